@@ -1,0 +1,58 @@
+cmake_minimum_required(VERSION 3.22)
+project(orbeez VERSION 0.1.0 DESCRIPTION "Real-time visual SLAM with dense neural maps" LANGUAGES CXX)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+option(ORBEEZ_WERROR "Treat warnings as errors" OFF)
+option(ORBEEZ_BUILD_TESTS "Build the test suite" ON)
+option(ORBEEZ_SANITIZE "Build with address and undefined-behaviour sanitizers" OFF)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+  set(CMAKE_CUDA_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+include(GNUInstallDirs)
+list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
+# Debian's libopenvdb-dev ships FindOpenVDB.cmake in its own folder instead of a config file.
+list(APPEND CMAKE_MODULE_PATH "/usr/lib/${CMAKE_LIBRARY_ARCHITECTURE}/cmake/OpenVDB")
+
+set(ORBEEZ_WARNINGS -Wall -Wextra -Wpedantic -Wno-unused-parameter)
+if(ORBEEZ_WERROR)
+  list(APPEND ORBEEZ_WARNINGS -Werror)
+endif()
+if(ORBEEZ_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenCVModules REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
+find_package(Boost 1.74 REQUIRED COMPONENTS filesystem)
+find_package(spdlog REQUIRED)
+find_package(yaml-cpp REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(Threads REQUIRED)
+
+# Where the project's own plugins land in the build tree; the host searches it first.
+set(ORBEEZ_BUILD_PLUGIN_DIR "${CMAKE_BINARY_DIR}/plugins")
+set(ORBEEZ_INSTALL_PLUGIN_DIR "${CMAKE_INSTALL_LIBDIR}/orbeez/plugins")
+
+add_subdirectory(sdk)
+add_subdirectory(framework)
+add_subdirectory(plugins)
+add_subdirectory(examples)
+
+if(ORBEEZ_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,35 @@
+// File output helpers: every result file is written to "<path>.tmp-<pid>" and renamed into place,
+// so a crash or a full disk never leaves a half-written file under the final name.
+#pragma once
+
+#include <functional>
+#include <ostream>
+#include <string>
+
+#include <opencv2/core.hpp>
+
+#include "orbeez/sdk/image.h"
+
+namespace orbeez {
+
+// Calls `write(stream)` on a temporary file next to `path`, then renames it to `path`.
+// Throws std::runtime_error naming the path (and the OS error) if anything fails; the temporary
+// file is removed on failure.
+void write_file_atomic(const std::string& path, const std::function<void(std::ostream&)>& write);
+void write_text_atomic(const std::string& path, const std::string& contents);
+// PNG/JPG by extension via OpenCV (expects BGR order for colour, as cv::imwrite).
+void write_image_atomic(const std::string& path, const cv::Mat& image);
+
+// Creates the folder (and parents) and checks it is writable; throws std::runtime_error
+// "output folder '...' is not writable: <reason>; choose another with --set output.dir=..."
+void ensure_writable_dir(const std::string& path);
+
+// Conversions between SDK images (RGB order) and OpenCV matrices (BGR order for colour).
+// The returned Mat owns its pixels.
+cv::Mat to_bgr_mat(const sdk::ColorView& rgb);       // CV_8UC3 (grey input gives grey->BGR)
+cv::Mat to_mat(const sdk::DepthView& depth);          // CV_32FC1
+cv::Mat float_rgb_to_bgr_mat(const sdk::FloatImage& rgb);  // CV_32FC3, [0,1]
+sdk::ColorImage from_bgr_mat(const cv::Mat& bgr_or_grey);  // CV_8UC3 -> RGB, CV_8UC1 -> grey
+sdk::DepthImage depth_from_mat(const cv::Mat& depth_f32);  // CV_32FC1
+
+}  // namespace orbeez

@@ -1,0 +1,1 @@
+// config sources go in this folder.

@@ -1,0 +1,1 @@
+// dataset sources go in this folder.

@@ -1,0 +1,1 @@
+// evaluation sources go in this folder.

@@ -1,0 +1,1 @@
+// host sources go in this folder.

@@ -1,0 +1,31 @@
+# The SDK: header-only interfaces and value types, plus the CMake helper every plugin (ours and
+# third parties') is built with. Installed as the CMake package `orbeez_sdk`.
+add_library(orbeez_sdk INTERFACE)
+add_library(orbeez::sdk ALIAS orbeez_sdk)
+target_include_directories(orbeez_sdk INTERFACE
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_features(orbeez_sdk INTERFACE cxx_std_17)
+# Boost.DLL (header-only in 1.74) provides the export alias used by ORBEEZ_PLUGIN.
+target_link_libraries(orbeez_sdk INTERFACE Eigen3::Eigen Boost::headers)
+set_target_properties(orbeez_sdk PROPERTIES EXPORT_NAME sdk)
+
+include(${CMAKE_CURRENT_SOURCE_DIR}/cmake/orbeez_add_plugin.cmake)
+
+include(CMakePackageConfigHelpers)
+set(ORBEEZ_SDK_CMAKE_DIR "${CMAKE_INSTALL_LIBDIR}/cmake/orbeez_sdk")
+install(TARGETS orbeez_sdk EXPORT orbeez_sdk_targets)
+install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(EXPORT orbeez_sdk_targets NAMESPACE orbeez:: DESTINATION ${ORBEEZ_SDK_CMAKE_DIR})
+configure_package_config_file(cmake/orbeez_sdkConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake
+  INSTALL_DESTINATION ${ORBEEZ_SDK_CMAKE_DIR}
+  PATH_VARS ORBEEZ_INSTALL_PLUGIN_DIR)
+# SDK major versions are incompatible with each other (the namespace changes).
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake
+  VERSION 1.0.0 COMPATIBILITY SameMajorVersion)
+install(FILES
+  ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake
+  ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake
+  cmake/orbeez_add_plugin.cmake
+  DESTINATION ${ORBEEZ_SDK_CMAKE_DIR})
