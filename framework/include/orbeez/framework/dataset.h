@@ -21,6 +21,21 @@
 
 namespace orbeez {
 
+// Procedural scene generator settings (format: synthetic; see synthetic.h).
+struct SyntheticOptions {
+  std::uint64_t seed = 7;
+  std::size_t frames = 300;
+  int width = 320;
+  int height = 240;
+  double fps = 30.0;
+  double fov_x_deg = 70.0;
+  // Path shape: "orbit" (a wobbling loop around the room centre that returns to its start,
+  // for loop-closure tests) or "sweep" (an open hand-held path that never revisits, for
+  // checks that no false loop is found).
+  std::string path = "orbit";
+  double noise_px = 0.0;  // std-dev of Gaussian image noise in grey levels (0 = clean)
+};
+
 // Everything a dataset reader needs from the config's `dataset:` section.
 struct DatasetOptions {
   std::string format;      // tum | 7scenes | euroc | kitti | nerf | synthetic | auto
@@ -33,6 +48,7 @@ struct DatasetOptions {
   double max_depth = 0.0;      // metres; larger depths become 0 (invalid); 0 = keep all
   double association_max_dt = 0.02;  // seconds, rgb/depth/ground-truth association (TUM: 20 ms)
   std::optional<sdk::Camera> camera;  // overrides the format's intrinsics
+  SyntheticOptions synthetic;         // used by format: synthetic
 };
 
 // One frame with its pixels loaded and owned.

@@ -12,19 +12,6 @@
 
 namespace orbeez {
 
-struct SyntheticOptions {
-  std::uint64_t seed = 7;
-  std::size_t frames = 300;
-  int width = 320;
-  int height = 240;
-  double fps = 30.0;
-  double fov_x_deg = 70.0;
-  // Path shape: "orbit" (a wobbling loop around the room centre that returns to its start,
-  // for loop-closure tests) or "sweep" (an open hand-held path that never revisits, for
-  // checks that no false loop is found).
-  std::string path = "orbit";
-  double noise_px = 0.0;  // std-dev of Gaussian image noise (0 = clean)
-};
 
 // Dataset that renders frames on demand (format: synthetic).
 std::unique_ptr<Dataset> make_synthetic_dataset(const SyntheticOptions& options,
