@@ -1,0 +1,264 @@
+// Trajectory plot: top view and side view of ground truth vs the aligned estimate, drawn with
+// OpenCV imgproc only (no plotting library), equal metres per pixel on both axes of a panel.
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <opencv2/imgproc.hpp>
+
+#include "orbeez/framework/evaluation.h"
+#include "orbeez/framework/io.h"
+
+namespace orbeez {
+
+namespace {
+
+// BGR colours.
+const cv::Scalar kBackground(255, 255, 255);
+const cv::Scalar kPlotBackground(250, 250, 250);
+const cv::Scalar kGrid(225, 225, 225);
+const cv::Scalar kFrame(120, 120, 120);
+const cv::Scalar kText(30, 30, 30);
+const cv::Scalar kGroundTruthColour(40, 40, 40);
+const cv::Scalar kEstimateColour(200, 110, 20);
+const cv::Scalar kStartColour(60, 170, 60);
+const cv::Scalar kEndColour(40, 40, 210);
+
+constexpr int kCanvasWidth = 1600;
+constexpr int kCanvasHeight = 860;
+constexpr int kTitleBand = 70;
+constexpr int kFont = cv::FONT_HERSHEY_SIMPLEX;
+// Sub-pixel drawing: OpenCV takes fixed-point coordinates with this many fractional bits.
+constexpr int kShift = 4;
+constexpr double kShiftScale = 1 << kShift;
+
+const char* axis_name(int axis) {
+  static const char* names[] = {"x", "y", "z"};
+  return names[axis];
+}
+
+// Positions with non-finite coordinates dropped (they would break the bounds and the lines).
+std::vector<Eigen::Vector3d> finite_positions(const Trajectory& trajectory) {
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(trajectory.size());
+  for (const StampedPose& p : trajectory) {
+    if (p.T_world_cam.translation().allFinite()) out.push_back(p.T_world_cam.translation());
+  }
+  return out;
+}
+
+// 1, 2 or 5 times a power of ten, close to range / target_ticks: the usual "nice" tick spacing.
+double nice_step(double range, int target_ticks) {
+  const double raw = range / target_ticks;
+  const double magnitude = std::pow(10.0, std::floor(std::log10(raw)));
+  const double fraction = raw / magnitude;
+  const double nice = fraction < 1.5 ? 1.0 : fraction < 3.5 ? 2.0 : fraction < 7.5 ? 5.0 : 10.0;
+  return nice * magnitude;
+}
+
+std::string format_tick(double value, double step) {
+  const int decimals = std::max(0, static_cast<int>(-std::floor(std::log10(step) + 1e-9)));
+  char buffer[32];
+  std::snprintf(buffer, sizeof(buffer), "%.*f", decimals, std::abs(value) < 0.5 * step * 1e-6 ? 0.0 : value);
+  return buffer;
+}
+
+void put_text_centered(cv::Mat& canvas, const std::string& text, cv::Point centre, double scale, int thickness,
+                       const cv::Scalar& colour) {
+  int baseline = 0;
+  const cv::Size size = cv::getTextSize(text, kFont, scale, thickness, &baseline);
+  cv::putText(canvas, text, cv::Point(centre.x - size.width / 2, centre.y + size.height / 2), kFont, scale, colour,
+              thickness, cv::LINE_AA);
+}
+
+// One panel: the projection of both trajectories onto (horizontal, vertical) world axes.
+class Panel {
+ public:
+  Panel(cv::Rect area, int horizontal_axis, int vertical_axis)
+      : area_(area), horizontal_(horizontal_axis), vertical_(vertical_axis) {}
+
+  void fit(const std::vector<const std::vector<Eigen::Vector3d>*>& sets) {
+    double h_lo = std::numeric_limits<double>::infinity(), h_hi = -h_lo, v_lo = h_lo, v_hi = -h_lo;
+    for (const auto* set : sets) {
+      for (const Eigen::Vector3d& p : *set) {
+        h_lo = std::min(h_lo, p(horizontal_));
+        h_hi = std::max(h_hi, p(horizontal_));
+        v_lo = std::min(v_lo, p(vertical_));
+        v_hi = std::max(v_hi, p(vertical_));
+      }
+    }
+    if (!std::isfinite(h_lo)) h_lo = h_hi = v_lo = v_hi = 0.0;
+    // 6 % margin, and at least 1 cm of range so a static camera still gets a sensible scale.
+    const double span = std::max({h_hi - h_lo, v_hi - v_lo, 0.01});
+    const double pad = 0.06 * span;
+    const double h_range = std::max(h_hi - h_lo, 0.01) + 2 * pad;
+    const double v_range = std::max(v_hi - v_lo, 0.01) + 2 * pad;
+    // Equal metres per pixel on both axes, so shapes are not distorted.
+    metres_per_pixel_ = std::max(h_range / area_.width, v_range / area_.height);
+    h_centre_ = 0.5 * (h_lo + h_hi);
+    v_centre_ = 0.5 * (v_lo + v_hi);
+  }
+
+  cv::Point2d to_pixel(const Eigen::Vector3d& p) const {
+    const double x = area_.x + 0.5 * area_.width + (p(horizontal_) - h_centre_) / metres_per_pixel_;
+    // Image rows grow downwards; the vertical world axis is drawn upwards.
+    const double y = area_.y + 0.5 * area_.height - (p(vertical_) - v_centre_) / metres_per_pixel_;
+    return {x, y};
+  }
+
+  void draw_axes(cv::Mat& canvas, const std::string& heading) const {
+    cv::rectangle(canvas, area_, kPlotBackground, cv::FILLED);
+    const double h_min = h_centre_ - 0.5 * area_.width * metres_per_pixel_;
+    const double h_max = h_centre_ + 0.5 * area_.width * metres_per_pixel_;
+    const double v_min = v_centre_ - 0.5 * area_.height * metres_per_pixel_;
+    const double v_max = v_centre_ + 0.5 * area_.height * metres_per_pixel_;
+    // Same tick step on both axes, matching the equal scale.
+    const double step = nice_step(std::max(h_max - h_min, v_max - v_min), 8);
+    for (double h = std::ceil(h_min / step) * step; h <= h_max; h += step) {
+      const int x = static_cast<int>(std::lround(area_.x + 0.5 * area_.width + (h - h_centre_) / metres_per_pixel_));
+      cv::line(canvas, {x, area_.y}, {x, area_.y + area_.height}, kGrid, 1);
+      cv::line(canvas, {x, area_.y + area_.height}, {x, area_.y + area_.height + 5}, kFrame, 1);
+      put_text_centered(canvas, format_tick(h, step), {x, area_.y + area_.height + 18}, 0.42, 1, kText);
+    }
+    for (double v = std::ceil(v_min / step) * step; v <= v_max; v += step) {
+      const int y = static_cast<int>(std::lround(area_.y + 0.5 * area_.height - (v - v_centre_) / metres_per_pixel_));
+      cv::line(canvas, {area_.x, y}, {area_.x + area_.width, y}, kGrid, 1);
+      cv::line(canvas, {area_.x - 5, y}, {area_.x, y}, kFrame, 1);
+      const std::string label = format_tick(v, step);
+      int baseline = 0;
+      const cv::Size size = cv::getTextSize(label, kFont, 0.42, 1, &baseline);
+      cv::putText(canvas, label, {area_.x - 8 - size.width, y + size.height / 2}, kFont, 0.42, kText, 1,
+                  cv::LINE_AA);
+    }
+    cv::rectangle(canvas, area_, kFrame, 1);
+    put_text_centered(canvas, std::string(axis_name(horizontal_)) + " [m]",
+                      {area_.x + area_.width / 2, area_.y + area_.height + 42}, 0.55, 1, kText);
+    // Vertical axis label above the tick labels (putText cannot rotate text).
+    cv::putText(canvas, std::string(axis_name(vertical_)) + " [m]", {area_.x - 55, area_.y - 10}, kFont, 0.55, kText,
+                1, cv::LINE_AA);
+    put_text_centered(canvas, heading, {area_.x + area_.width / 2, area_.y - 18}, 0.65, 1, kText);
+  }
+
+  void draw_path(cv::Mat& canvas, const std::vector<Eigen::Vector3d>& points, const cv::Scalar& colour,
+                 int thickness) const {
+    cv::Mat roi = canvas(area_);  // clip to the panel: lines outside it are cut by OpenCV
+    const cv::Point2d offset(area_.x, area_.y);
+    for (std::size_t i = 1; i < points.size(); ++i) {
+      cv::line(roi, fixed(to_pixel(points[i - 1]) - offset), fixed(to_pixel(points[i]) - offset), colour,
+               thickness, cv::LINE_AA, kShift);
+    }
+    if (points.size() == 1) {
+      cv::circle(roi, fixed(to_pixel(points[0]) - offset), static_cast<int>(2 * kShiftScale), colour, cv::FILLED,
+                 cv::LINE_AA, kShift);
+    }
+  }
+
+  void draw_marker(cv::Mat& canvas, const Eigen::Vector3d& p, const cv::Scalar& colour) const {
+    cv::Mat roi = canvas(area_);
+    const cv::Point centre = fixed(to_pixel(p) - cv::Point2d(area_.x, area_.y));
+    cv::circle(roi, centre, static_cast<int>(6 * kShiftScale), colour, cv::FILLED, cv::LINE_AA, kShift);
+    cv::circle(roi, centre, static_cast<int>(6 * kShiftScale), cv::Scalar(255, 255, 255), 1, cv::LINE_AA, kShift);
+  }
+
+ private:
+  static cv::Point fixed(const cv::Point2d& p) {
+    return {static_cast<int>(std::lround(p.x * kShiftScale)), static_cast<int>(std::lround(p.y * kShiftScale))};
+  }
+
+  cv::Rect area_;
+  int horizontal_, vertical_;
+  double metres_per_pixel_ = 1.0;
+  double h_centre_ = 0.0, v_centre_ = 0.0;
+};
+
+void draw_legend(cv::Mat& canvas, bool has_estimate) {
+  struct Entry {
+    std::string label;
+    cv::Scalar colour;
+    bool line;
+  };
+  std::vector<Entry> entries = {{"ground truth", kGroundTruthColour, true}};
+  if (has_estimate) entries.push_back({"estimate (aligned)", kEstimateColour, true});
+  entries.push_back({"start", kStartColour, false});
+  entries.push_back({"end", kEndColour, false});
+
+  // Right-aligned in the title band, so it never hides data.
+  int width = 0;
+  std::vector<int> widths;
+  for (const Entry& e : entries) {
+    int baseline = 0;
+    widths.push_back(cv::getTextSize(e.label, kFont, 0.55, 1, &baseline).width);
+    width += 40 + widths.back() + 28;
+  }
+  int x = kCanvasWidth - 30 - width;
+  const int y = 44;
+  for (std::size_t i = 0; i < entries.size(); ++i) {
+    const Entry& e = entries[i];
+    if (e.line) {
+      cv::line(canvas, {x, y - 5}, {x + 32, y - 5}, e.colour, 3, cv::LINE_AA);
+    } else {
+      cv::circle(canvas, {x + 16, y - 5}, 6, e.colour, cv::FILLED, cv::LINE_AA);
+    }
+    cv::putText(canvas, e.label, {x + 40, y}, kFont, 0.55, kText, 1, cv::LINE_AA);
+    x += 40 + widths[i] + 28;
+  }
+}
+
+}  // namespace
+
+void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned, const Trajectory& groundtruth,
+                       const std::string& title) {
+  const std::vector<Eigen::Vector3d> gt = finite_positions(groundtruth);
+  const std::vector<Eigen::Vector3d> est = finite_positions(estimate_aligned);
+
+  cv::Mat canvas(kCanvasHeight, kCanvasWidth, CV_8UC3, kBackground);
+  cv::putText(canvas, title, {30, 44}, kFont, 0.9, kText, 2, cv::LINE_AA);
+  draw_legend(canvas, !est.empty());
+
+  // The top view shows the two axes along which the ground truth moves most (for a ground robot
+  // or car that is the ground plane whatever the world convention); the side view pairs the
+  // largest with the remaining one. Without ground truth the estimate decides.
+  const std::vector<Eigen::Vector3d>& reference = gt.empty() ? est : gt;
+  std::array<double, 3> extent{0.0, 0.0, 0.0};
+  if (!reference.empty()) {
+    Eigen::Vector3d lo = reference.front(), hi = reference.front();
+    for (const Eigen::Vector3d& p : reference) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    for (int a = 0; a < 3; ++a) extent[a] = hi(a) - lo(a);
+  }
+  std::array<int, 3> axes{0, 1, 2};
+  std::stable_sort(axes.begin(), axes.end(), [&](int a, int b) { return extent[a] > extent[b]; });
+
+  const int margin_left = 80, margin_right = 30, margin_top = kTitleBand + 50, margin_bottom = 70, gap = 90;
+  const int panel_width = (kCanvasWidth - margin_left - margin_right - gap) / 2;
+  const int panel_height = kCanvasHeight - margin_top - margin_bottom;
+  Panel top(cv::Rect(margin_left, margin_top, panel_width, panel_height), axes[0], axes[1]);
+  Panel side(cv::Rect(margin_left + panel_width + gap, margin_top, panel_width, panel_height), axes[0], axes[2]);
+  const std::string top_heading = std::string("top view (") + axis_name(axes[0]) + "-" + axis_name(axes[1]) + ")";
+  const std::string side_heading = std::string("side view (") + axis_name(axes[0]) + "-" + axis_name(axes[2]) + ")";
+
+  for (auto [panel, heading] : {std::make_pair(&top, top_heading), std::make_pair(&side, side_heading)}) {
+    panel->fit({&gt, &est});
+    panel->draw_axes(canvas, heading);
+    // Ground truth drawn thicker and first, so the estimate stays visible where they overlap.
+    panel->draw_path(canvas, gt, kGroundTruthColour, 3);
+    panel->draw_path(canvas, est, kEstimateColour, 2);
+    if (!reference.empty()) {
+      panel->draw_marker(canvas, reference.front(), kStartColour);
+      panel->draw_marker(canvas, reference.back(), kEndColour);
+    }
+  }
+  if (reference.empty()) {
+    put_text_centered(canvas, "no poses to plot", {kCanvasWidth / 2, kCanvasHeight / 2}, 1.0, 2, kEndColour);
+  }
+  write_image_atomic(png_path, canvas);
+}
+
+}  // namespace orbeez

@@ -1,0 +1,200 @@
+// Trajectory error metrics: timestamp association, ATE (Sturm et al. 2012, TUM RGB-D benchmark,
+// Eq. 3-4 after Umeyama alignment) and RPE (Eq. 1-2).
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <sstream>
+#include <stdexcept>
+#include <tuple>
+
+#include "orbeez/framework/evaluation.h"
+
+namespace orbeez {
+
+namespace {
+
+// Indices of `trajectory` sorted by timestamp, so the association can binary-search even when a
+// file is not in time order.
+std::vector<std::size_t> sorted_by_time(const Trajectory& trajectory) {
+  std::vector<std::size_t> order(trajectory.size());
+  std::iota(order.begin(), order.end(), std::size_t{0});
+  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    return trajectory[a].timestamp < trajectory[b].timestamp;
+  });
+  return order;
+}
+
+std::string time_range(const Trajectory& trajectory) {
+  if (trajectory.empty()) return "no poses";
+  double lo = trajectory.front().timestamp, hi = lo;
+  for (const StampedPose& p : trajectory) {
+    lo = std::min(lo, p.timestamp);
+    hi = std::max(hi, p.timestamp);
+  }
+  std::ostringstream out;
+  out.precision(16);
+  out << trajectory.size() << " poses, t = " << lo << " .. " << hi << " s";
+  return out.str();
+}
+
+}  // namespace
+
+std::vector<AssociatedPair> associate(const Trajectory& estimate, const Trajectory& groundtruth, double max_dt) {
+  // As TUM's associate.py: collect every (estimate, ground truth) candidate within max_dt, then
+  // accept them greedily from the smallest time difference, each pose used at most once.
+  struct Candidate {
+    double dt;
+    std::size_t estimate_index;
+    std::size_t groundtruth_index;
+  };
+  const std::vector<std::size_t> gt_order = sorted_by_time(groundtruth);
+  std::vector<double> gt_times(gt_order.size());
+  for (std::size_t k = 0; k < gt_order.size(); ++k) gt_times[k] = groundtruth[gt_order[k]].timestamp;
+
+  std::vector<Candidate> candidates;
+  for (std::size_t i = 0; i < estimate.size(); ++i) {
+    const double t = estimate[i].timestamp;
+    auto it = std::lower_bound(gt_times.begin(), gt_times.end(), t - max_dt);
+    for (; it != gt_times.end() && *it <= t + max_dt; ++it) {
+      const std::size_t k = static_cast<std::size_t>(it - gt_times.begin());
+      candidates.push_back({std::abs(*it - t), i, gt_order[k]});
+    }
+  }
+  // Ties broken by index so the result does not depend on the sort implementation.
+  std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
+    return std::tie(a.dt, a.estimate_index, a.groundtruth_index) <
+           std::tie(b.dt, b.estimate_index, b.groundtruth_index);
+  });
+
+  std::vector<bool> estimate_used(estimate.size(), false);
+  std::vector<bool> gt_used(groundtruth.size(), false);
+  std::vector<AssociatedPair> pairs;
+  for (const Candidate& c : candidates) {
+    if (estimate_used[c.estimate_index] || gt_used[c.groundtruth_index]) continue;
+    estimate_used[c.estimate_index] = true;
+    gt_used[c.groundtruth_index] = true;
+    pairs.push_back({c.estimate_index, c.groundtruth_index});
+  }
+  std::sort(pairs.begin(), pairs.end(), [&](const AssociatedPair& a, const AssociatedPair& b) {
+    return std::make_tuple(estimate[a.estimate_index].timestamp, a.estimate_index) <
+           std::make_tuple(estimate[b.estimate_index].timestamp, b.estimate_index);
+  });
+  return pairs;
+}
+
+ErrorStats error_stats(std::vector<double> errors) {
+  ErrorStats s;
+  s.count = errors.size();
+  if (errors.empty()) {
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    s.rmse = s.mean = s.median = s.std = s.min = s.max = nan;
+    return s;
+  }
+  const double n = static_cast<double>(errors.size());
+  double sum = 0.0, sum_sq = 0.0;
+  for (double e : errors) {
+    sum += e;
+    sum_sq += e * e;
+  }
+  s.mean = sum / n;
+  s.rmse = std::sqrt(sum_sq / n);
+  // Population standard deviation (as numpy.std in TUM's scripts), computed from deviations
+  // rather than sum_sq/n - mean^2 to avoid cancellation.
+  double dev_sq = 0.0;
+  for (double e : errors) dev_sq += (e - s.mean) * (e - s.mean);
+  s.std = std::sqrt(dev_sq / n);
+  std::sort(errors.begin(), errors.end());
+  s.min = errors.front();
+  s.max = errors.back();
+  const std::size_t mid = errors.size() / 2;
+  s.median = errors.size() % 2 == 1 ? errors[mid] : 0.5 * (errors[mid - 1] + errors[mid]);
+  return s;
+}
+
+AteResult compute_ate(const Trajectory& estimate, const Trajectory& groundtruth, Alignment alignment,
+                      double max_dt) {
+  const std::vector<AssociatedPair> pairs = associate(estimate, groundtruth, max_dt);
+  if (pairs.size() < 3) {
+    std::ostringstream msg;
+    msg << "ATE needs at least 3 estimate poses whose timestamps match ground truth within " << max_dt
+        << " s, but only " << pairs.size() << " matched (estimate: " << time_range(estimate)
+        << "; ground truth: " << time_range(groundtruth)
+        << "); check that both use the same clock and units (seconds)";
+    throw std::invalid_argument(msg.str());
+  }
+
+  std::vector<Eigen::Vector3d> estimate_positions, gt_positions;
+  estimate_positions.reserve(pairs.size());
+  gt_positions.reserve(pairs.size());
+  for (const AssociatedPair& p : pairs) {
+    estimate_positions.push_back(estimate[p.estimate_index].T_world_cam.translation());
+    gt_positions.push_back(groundtruth[p.groundtruth_index].T_world_cam.translation());
+  }
+
+  AteResult result;
+  if (alignment != Alignment::none) {
+    result.alignment = umeyama_alignment(estimate_positions, gt_positions, alignment == Alignment::sim3);
+  }
+  result.matched = pairs.size();
+  result.errors.reserve(pairs.size());
+  for (std::size_t i = 0; i < pairs.size(); ++i) {
+    result.errors.push_back((gt_positions[i] - result.alignment.apply(estimate_positions[i])).norm());
+  }
+  result.translation = error_stats(result.errors);
+  return result;
+}
+
+RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth, double delta_s, double max_dt,
+                      double scale) {
+  if (!(delta_s > 0.0)) throw std::invalid_argument("RPE delta must be positive, got " + std::to_string(delta_s));
+
+  // Only associated frames are used, so each estimate pose has its ground-truth counterpart; pairs
+  // are in estimate time order.
+  const std::vector<AssociatedPair> pairs = associate(estimate, groundtruth, max_dt);
+  std::vector<double> times(pairs.size());
+  for (std::size_t k = 0; k < pairs.size(); ++k) times[k] = estimate[pairs[k].estimate_index].timestamp;
+
+  std::vector<double> translation_errors, rotation_errors;
+  for (std::size_t a = 0; a < pairs.size(); ++a) {
+    // Partner: the associated frame nearest to t_a + delta. It must really be about delta later
+    // (within delta / 2), otherwise gaps or the trajectory's end would give shorter intervals.
+    const double target = times[a] + delta_s;
+    auto it = std::lower_bound(times.begin() + static_cast<std::ptrdiff_t>(a) + 1, times.end(), target);
+    std::size_t b = pairs.size();
+    double best = std::numeric_limits<double>::infinity();
+    if (it != times.end()) {
+      b = static_cast<std::size_t>(it - times.begin());
+      best = std::abs(*it - target);
+    }
+    if (it != times.begin() + static_cast<std::ptrdiff_t>(a) + 1) {
+      const std::size_t before = static_cast<std::size_t>(it - times.begin()) - 1;
+      if (std::abs(times[before] - target) < best) {
+        b = before;
+        best = std::abs(times[before] - target);
+      }
+    }
+    if (b >= pairs.size() || best > 0.5 * delta_s) continue;
+
+    // E = (Q_a^-1 Q_b)^-1 (P_a^-1 P_b) (Sturm et al. Eq. 1), with the estimate's relative
+    // translation scaled first for monocular runs.
+    const sdk::SE3& gt_a = groundtruth[pairs[a].groundtruth_index].T_world_cam;
+    const sdk::SE3& gt_b = groundtruth[pairs[b].groundtruth_index].T_world_cam;
+    const sdk::SE3& est_a = estimate[pairs[a].estimate_index].T_world_cam;
+    const sdk::SE3& est_b = estimate[pairs[b].estimate_index].T_world_cam;
+    const sdk::SE3 gt_delta = gt_a.inverse() * gt_b;
+    const sdk::SE3 est_delta_unscaled = est_a.inverse() * est_b;
+    const sdk::SE3 est_delta(est_delta_unscaled.rotation(), scale * est_delta_unscaled.translation());
+    const sdk::SE3 error = gt_delta.inverse() * est_delta;
+    translation_errors.push_back(error.translation().norm());
+    rotation_errors.push_back(sdk::rotation_angle(error.rotation()));
+  }
+
+  RpeResult result;
+  result.delta_s = delta_s;
+  result.translation = error_stats(std::move(translation_errors));
+  result.rotation = error_stats(std::move(rotation_errors));
+  return result;
+}
+
+}  // namespace orbeez
