@@ -28,6 +28,9 @@ struct Frame {
   Camera camera;
   ColorView color;           // RGB (3 channels) or grey (1 channel)
   DepthView depth;           // metres, 0 = invalid; empty for monocular input
+  // Ground-truth pose when the dataset has one for this frame, else nullptr. Only for oracle
+  // front ends (replay_frontend) and debugging; a real front end must not look at it.
+  const SE3* T_world_cam_groundtruth = nullptr;
 };
 
 // A landmark of a front end's sparse map.

@@ -1,0 +1,176 @@
+// replay_frontend: a front end that does no vision at all. It replays known poses (the
+// dataset's ground truth, or a TUM trajectory file from another system) and emits keyframes on a
+// schedule, so maps can be evaluated without tracking error ("oracle" poses), or on the
+// trajectory of any SLAM system.
+//
+// Keyframes: every `keyframe_every` frames, or earlier when the camera moved more than
+// `keyframe_distance` metres or `keyframe_angle_deg` degrees since the last keyframe. With depth,
+// each keyframe carries sparse points back-projected from a regular pixel grid.
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <optional>
+#include <sstream>
+
+#include "orbeez/sdk/orbeez_sdk.h"
+
+namespace {
+using namespace orbeez::sdk;
+
+class ReplayFrontend : public Frontend {
+ public:
+  Status configure(const ParamSet& params, HostContext& host) override {
+    host_ = &host;
+    keyframe_every_ = params.get_int("keyframe_every");
+    keyframe_distance_ = params.get_real("keyframe_distance");
+    keyframe_angle_rad_ = params.get_real("keyframe_angle_deg") * M_PI / 180.0;
+    point_grid_px_ = static_cast<int>(params.get_int("point_grid_px"));
+    max_time_offset_ = params.get_real("max_time_offset");
+    const std::string& file = params.get_string("trajectory");
+    if (!file.empty()) ORBEEZ_RETURN_IF_ERROR(read_tum(file));
+    return Status::ok();
+  }
+
+  Status track(const Frame& frame, const TrackContext& context, TrackingResult& result) override {
+    result = TrackingResult{};
+    std::optional<SE3> pose = pose_for(frame);
+    if (!pose) {
+      // No known pose for this frame: report it as lost, as a real front end would.
+      result.state = TrackingState::lost;
+      return Status::ok();
+    }
+    result.state = TrackingState::ok;
+    result.has_pose = true;
+    result.T_world_cam = *pose;
+    if (!keyframe_due(frame.index, *pose)) return Status::ok();
+    if (context.maps_busy) {
+      result.keyframe_dropped = true;
+      return Status::ok();
+    }
+    auto keyframe = std::make_shared<Keyframe>();
+    keyframe->id = next_keyframe_id_++;
+    keyframe->frame_index = frame.index;
+    keyframe->timestamp = frame.timestamp;
+    keyframe->T_world_cam = *pose;
+    keyframe->camera = frame.camera;
+    keyframe->color = ColorImage::from_view(frame.color);
+    if (!frame.depth.empty()) {
+      keyframe->depth = DepthImage::from_view(frame.depth);
+      add_depth_points(frame, *keyframe, result.output.sparse_points);
+    }
+    result.tracked_points = static_cast<std::uint32_t>(keyframe->observations.size());
+    last_keyframe_frame_ = frame.index;
+    last_keyframe_pose_ = *pose;
+    has_keyframe_ = true;
+    result.output.keyframes.push_back(std::move(keyframe));
+    return Status::ok();
+  }
+
+  Status sparse_points(std::vector<SparsePoint>& points) const override {
+    points = all_points_;
+    return Status::ok();
+  }
+
+ private:
+  Status read_tum(const std::string& path) {
+    std::ifstream in(path);
+    if (!in) return Status::not_found("replay_frontend: trajectory file '" + path + "' not found");
+    std::string line;
+    int line_number = 0;
+    while (std::getline(in, line)) {
+      ++line_number;
+      if (line.empty() || line[0] == '#') continue;
+      std::istringstream ss(line);
+      double t, x, y, z, qx, qy, qz, qw;
+      if (!(ss >> t >> x >> y >> z >> qx >> qy >> qz >> qw)) {
+        return Status::invalid_argument("replay_frontend: '" + path + "' line " + std::to_string(line_number) +
+                                        " is not 'timestamp tx ty tz qx qy qz qw'");
+      }
+      trajectory_[t] = SE3(Eigen::Quaterniond(qw, qx, qy, qz), Eigen::Vector3d(x, y, z));
+    }
+    if (trajectory_.empty()) return Status::invalid_argument("replay_frontend: '" + path + "' holds no poses");
+    return Status::ok();
+  }
+
+  std::optional<SE3> pose_for(const Frame& frame) const {
+    if (trajectory_.empty()) {
+      if (frame.T_world_cam_groundtruth) return *frame.T_world_cam_groundtruth;
+      return std::nullopt;
+    }
+    // Nearest timestamp within max_time_offset.
+    auto after = trajectory_.lower_bound(frame.timestamp);
+    std::optional<SE3> best;
+    double best_dt = max_time_offset_;
+    if (after != trajectory_.end() && after->first - frame.timestamp <= best_dt) {
+      best_dt = after->first - frame.timestamp;
+      best = after->second;
+    }
+    if (after != trajectory_.begin()) {
+      auto before = std::prev(after);
+      if (frame.timestamp - before->first <= best_dt) best = before->second;
+    }
+    return best;
+  }
+
+  bool keyframe_due(std::uint64_t index, const SE3& pose) const {
+    if (!has_keyframe_) return true;
+    if (index - last_keyframe_frame_ >= static_cast<std::uint64_t>(keyframe_every_)) return true;
+    const SE3 delta = last_keyframe_pose_.inverse() * pose;
+    if (keyframe_distance_ > 0 && delta.translation().norm() > keyframe_distance_) return true;
+    if (keyframe_angle_rad_ > 0 && rotation_angle(delta.rotation()) > keyframe_angle_rad_) return true;
+    return false;
+  }
+
+  void add_depth_points(const Frame& frame, Keyframe& keyframe, std::vector<SparsePoint>& new_points) {
+    const int step = std::max(1, point_grid_px_);
+    for (int v = step / 2; v < frame.depth.height; v += step) {
+      for (int u = step / 2; u < frame.depth.width; u += step) {
+        const float z = frame.depth.at(u, v);
+        if (!(z > 0.0f) || !std::isfinite(z)) continue;
+        const Eigen::Vector3d p_world = keyframe.T_world_cam * frame.camera.unproject(Eigen::Vector2d(u, v), z);
+        SparsePoint point;
+        point.landmark_id = next_landmark_id_++;
+        point.position_world = p_world;
+        if (frame.color.channels == 3) {
+          point.color = {frame.color.at(u, v, 0), frame.color.at(u, v, 1), frame.color.at(u, v, 2)};
+        } else {
+          const std::uint8_t g = frame.color.at(u, v, 0);
+          point.color = {g, g, g};
+        }
+        point.observation_count = 1;
+        keyframe.observations.push_back(
+            Observation{point.landmark_id, Eigen::Vector2f(static_cast<float>(u), static_cast<float>(v)), p_world});
+        new_points.push_back(point);
+        all_points_.push_back(point);
+      }
+    }
+  }
+
+  HostContext* host_ = nullptr;
+  std::int64_t keyframe_every_ = 10;
+  double keyframe_distance_ = 0.0;
+  double keyframe_angle_rad_ = 0.0;
+  int point_grid_px_ = 32;
+  double max_time_offset_ = 0.02;
+  std::map<double, SE3> trajectory_;
+  std::uint64_t next_keyframe_id_ = 0;
+  std::uint64_t next_landmark_id_ = 0;
+  std::uint64_t last_keyframe_frame_ = 0;
+  SE3 last_keyframe_pose_;
+  bool has_keyframe_ = false;
+  std::vector<SparsePoint> all_points_;
+};
+
+const ParamSpec kParams[] = {
+    {"keyframe_every", ParamType::integer, "10", "emit a keyframe at least every N frames", 1, 1e9},
+    {"keyframe_distance", ParamType::real, "0.1", "also emit one after moving this many metres (0 = off)", 0, 1e3},
+    {"keyframe_angle_deg", ParamType::real, "10", "also emit one after turning this many degrees (0 = off)", 0, 180},
+    {"point_grid_px", ParamType::integer, "32", "pixel spacing of sparse points back-projected from depth", 1, 4096},
+    {"trajectory", ParamType::string, "", "TUM file of poses to replay instead of the ground truth", 1, 0},
+    {"max_time_offset", ParamType::real, "0.02", "seconds between a frame and its pose in `trajectory`", 0, 10},
+};
+
+}  // namespace
+
+ORBEEZ_PLUGIN(frontend, ReplayFrontend, "replay_frontend", "0.1.0",
+              "replays ground-truth (or given) poses; keyframes on a schedule (oracle front end)", kParams)

@@ -1,0 +1,114 @@
+// Plugin registry: finds plugin libraries (orbeez_<name>.so) on a search path, reads and checks
+// their descriptors, and creates instances whose deleter keeps the library loaded while the
+// instance lives (boost::dll::shared_library held by the deleter), so no library is unloaded
+// under a live object and every object is destroyed by the library that made it.
+#pragma once
+
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "orbeez/sdk/compute_backend.h"
+#include "orbeez/sdk/descriptor.h"
+#include "orbeez/sdk/frontend.h"
+#include "orbeez/sdk/map.h"
+
+namespace boost::dll {
+class shared_library;
+}
+
+namespace orbeez {
+
+struct RegistryError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// Owned copy of a ParamSpec (the plugin's strings die with the library).
+struct ParamInfo {
+  std::string name;
+  sdk::ParamType type = sdk::ParamType::string;
+  std::string default_value;
+  std::string doc;
+  double min = 1.0, max = 0.0;
+  std::string choices;
+  sdk::ParamSpec spec() const;  // view valid while this ParamInfo lives
+};
+
+struct PluginInfo {
+  std::string name;
+  sdk::PluginKind kind = sdk::PluginKind::map;
+  std::string version;
+  std::string description;
+  std::string path;      // absolute path of the library
+  std::string compiler;
+  std::string stdlib_abi;
+  std::uint32_t sdk_major = 0, sdk_minor = 0;
+  std::uint32_t eigen_max_align_bytes = 0;
+  std::uint32_t cuda_runtime_version = 0;
+  std::vector<ParamInfo> params;
+  std::vector<sdk::ParamSpec> param_specs() const;  // views into `params`
+};
+
+// A library that was found but not accepted, with the one-line reason.
+struct RejectedPlugin {
+  std::string path;
+  std::string reason;
+};
+
+class PluginDeleter {
+ public:
+  PluginDeleter() = default;
+  PluginDeleter(std::shared_ptr<boost::dll::shared_library> library, sdk::DestroyFunction* destroy)
+      : library_(std::move(library)), destroy_(destroy) {}
+  void operator()(sdk::Plugin* plugin) const noexcept;
+
+ private:
+  std::shared_ptr<boost::dll::shared_library> library_;
+  sdk::DestroyFunction* destroy_ = nullptr;
+};
+
+template <typename T>
+using PluginPtr = std::unique_ptr<T, PluginDeleter>;
+
+// Checks a descriptor against this host; returns "" when compatible, else the reason naming
+// both sides ("built for SDK 2.0, this host is SDK 1.0; rebuild it against orbeez_sdk 1").
+std::string check_descriptor(const sdk::PluginDescriptor& descriptor);
+
+class Registry {
+ public:
+  // Search order: ORBEEZ_PLUGIN_PATH (':'-separated), the build tree's plugin folder, the
+  // install prefix's lib/orbeez/plugins, and lib/orbeez/plugins next to the executable.
+  static std::vector<std::string> default_search_paths();
+
+  explicit Registry(std::vector<std::string> search_paths = default_search_paths());
+  ~Registry();
+  Registry(const Registry&) = delete;
+  Registry& operator=(const Registry&) = delete;
+
+  const std::vector<std::string>& search_paths() const { return search_paths_; }
+  const std::vector<PluginInfo>& plugins() const { return plugins_; }
+  const std::vector<RejectedPlugin>& rejected() const { return rejected_; }
+  // nullptr when unknown.
+  const PluginInfo* find(const std::string& name) const;
+
+  // Create instances. Throw RegistryError with one line for an unknown name (with the nearest
+  // name and the list of available plugins of that kind), a plugin of another kind, a rejected
+  // library (its reason) or a create function that failed.
+  PluginPtr<sdk::Frontend> create_frontend(const std::string& name) const;
+  PluginPtr<sdk::Map> create_map(const std::string& name) const;
+  PluginPtr<sdk::ComputeBackend> create_compute(const std::string& name) const;
+
+ private:
+  struct Entry;
+  void scan();
+  void load_library(const std::string& path);
+  sdk::Plugin* create_raw(const std::string& name, sdk::PluginKind kind, PluginDeleter& deleter) const;
+
+  std::vector<std::string> search_paths_;
+  std::vector<PluginInfo> plugins_;
+  std::vector<std::unique_ptr<Entry>> entries_;  // parallel to plugins_
+  std::vector<RejectedPlugin> rejected_;
+};
+
+}  // namespace orbeez

@@ -1,1 +1,0 @@
-// host sources go in this folder.

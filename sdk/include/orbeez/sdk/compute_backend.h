@@ -1,0 +1,372 @@
+// Compute backends: the NeRF kernels of Orbeez-SLAM (instant-ngp style) behind one interface, so
+// `nerf_map` runs unchanged on the CPU (gpu_cpu) or CUDA (gpu_cuda) and both can be compared on
+// one sequence. nerf_map orchestrates a training step as a sequence of calls on one backend;
+// data stays in backend memory between calls (BufferHandle), and only small results (counts,
+// the loss) come back to the caller. No device type appears in this header.
+//
+// Threading: a backend instance is used by one map at a time; calls on one stream execute in
+// issue order. Calls may run asynchronously: a call returns once its work is queued; reading
+// results back (download, synchronize, and every call with a host out-parameter such as a
+// count or a loss) waits for the stream's earlier work.
+//
+// Conventions shared by every backend (the parity tests compare results element by element):
+//  - All arrays are tightly packed little-endian; types are stated per buffer as f32 / u32 /
+//    u8; "N x 3" means N consecutive xyz (or rgb) triples (array of structures).
+//  - Field space: the scene is mapped by nerf_map (a similarity, world -> field) so that
+//    cascade 0 of the occupancy grid is the unit cube [0,1]^3; cascade c covers the cube of side
+//    2^c centred at (0.5, 0.5, 0.5). Positions, ray origins and distances t are in field units.
+//  - Occupancy cells: index = x + R*(y + R*z) + c*R^3 for cascade c and resolution R, cell
+//    (x,y,z) of cascade c spanning [0.5 - 2^(c-1) + (x, y, z) * 2^c / R, ... + 2^c / R).
+//  - Parameters of the field: one f32 buffer laid out by field_layout() below.
+#pragma once
+
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "orbeez/sdk/plugin.h"
+
+ORBEEZ_SDK_NAMESPACE_BEGIN
+
+// Opaque handles; id 0 is "none". Only the backend that made a handle may interpret it.
+struct BufferHandle {
+  std::uint64_t id = 0;
+  bool valid() const { return id != 0; }
+};
+struct StreamHandle {
+  std::uint64_t id = 0;  // 0 = the backend's default stream
+};
+struct WorkspaceHandle {
+  std::uint64_t id = 0;  // per-kernel scratch memory the backend manages (e.g. activations)
+  bool valid() const { return id != 0; }
+};
+
+struct BackendInfo {
+  std::string device_name;            // "CPU (2 threads, AVX-512)", "NVIDIA H100 80GB"
+  bool is_gpu = false;
+  std::uint64_t device_memory_bytes = 0;  // total device memory (host RAM for the CPU backend)
+  int threads = 1;                    // CPU threads used / SM count on a GPU
+  bool half_precision_tables = false; // hash tables held in fp16 (fp32 master copy for Adam)
+};
+
+struct MemoryUsage {
+  std::uint64_t used_bytes = 0;   // currently allocated by this backend instance
+  std::uint64_t peak_bytes = 0;
+  std::uint64_t limit_bytes = 0;  // 0 = no cap; alloc fails with out_of_memory beyond it
+};
+
+// ---- The field: multiresolution hash encoding + two small MLPs (instant-ngp, Sec. 3) ----
+
+struct HashGridConfig {
+  int levels = 16;              // L
+  int features_per_level = 2;   // F
+  int log2_table_size = 19;     // T = 2^19 rows per level (configurable 14..22)
+  int base_resolution = 16;     // N_min
+  double per_level_scale = 1.5; // b; N_l = floor(N_min * b^l); nerf_map derives it from N_max
+};
+
+struct FieldConfig {
+  HashGridConfig grid;
+  int density_hidden = 64;       // density net: L*F -> 64 (ReLU) -> geo_features
+  int geo_features = 16;         // density net outputs; output 0 is log-density, sigma = exp(out0)
+  int color_hidden = 64;         // colour net: geo_features + SH(dir) -> 64 -> 64 (ReLU) -> 3
+  int color_hidden_layers = 2;
+  int sh_degree = 4;             // spherical harmonics degree; sh_degree^2 coefficients (16)
+};
+
+// Grid resolution of level l (cells per axis); vertices per axis are resolution + 1.
+inline std::uint32_t hash_level_resolution(const HashGridConfig& grid, int level) {
+  return static_cast<std::uint32_t>(std::floor(grid.base_resolution * std::pow(grid.per_level_scale, level)));
+}
+
+// Rows of level l: dense indexing (x + (R+1)(y + (R+1)z)) while (R+1)^3 fits the table, else
+// T rows addressed by the spatial hash (x*1 XOR y*2654435761 XOR z*805459861) mod T. Row
+// counts are rounded up to a multiple of 8 so every level starts aligned.
+inline std::uint64_t hash_level_rows(const HashGridConfig& grid, int level) {
+  const std::uint64_t vertices = hash_level_resolution(grid, level) + 1ull;
+  const std::uint64_t dense = vertices * vertices * vertices;
+  const std::uint64_t table = 1ull << grid.log2_table_size;
+  const std::uint64_t rows = dense < table ? dense : table;
+  return (rows + 7) / 8 * 8;
+}
+
+// Offsets (in f32 elements) of each parameter block in the field's parameter buffer. Matrices
+// are row-major [outputs x inputs] with no biases (as tiny-cuda-nn's fully fused MLP).
+struct FieldLayout {
+  std::vector<std::uint64_t> level_offset;  // hash table of level l: rows_l x F
+  std::uint64_t hash_count = 0;             // all hash-table parameters (they come first)
+  std::uint64_t density_w0 = 0;             // density_hidden x (L*F)
+  std::uint64_t density_w1 = 0;             // geo_features x density_hidden
+  std::vector<std::uint64_t> color_w;       // color_hidden x (geo+sh^2), [hidden x hidden]..., 3 x hidden
+  std::uint64_t mlp_count = 0;              // all MLP weights (they follow the tables)
+  std::uint64_t total = 0;
+  int encoding_width = 0;                   // L * F
+  int color_input_width = 0;                // geo_features + sh_degree^2
+};
+
+inline FieldLayout field_layout(const FieldConfig& config) {
+  FieldLayout layout;
+  std::uint64_t offset = 0;
+  for (int l = 0; l < config.grid.levels; ++l) {
+    layout.level_offset.push_back(offset);
+    offset += hash_level_rows(config.grid, l) * config.grid.features_per_level;
+  }
+  layout.hash_count = offset;
+  layout.encoding_width = config.grid.levels * config.grid.features_per_level;
+  layout.color_input_width = config.geo_features + config.sh_degree * config.sh_degree;
+  layout.density_w0 = offset;
+  offset += static_cast<std::uint64_t>(config.density_hidden) * layout.encoding_width;
+  layout.density_w1 = offset;
+  offset += static_cast<std::uint64_t>(config.geo_features) * config.density_hidden;
+  int inputs = layout.color_input_width;
+  for (int i = 0; i < config.color_hidden_layers; ++i) {
+    layout.color_w.push_back(offset);
+    offset += static_cast<std::uint64_t>(config.color_hidden) * inputs;
+    inputs = config.color_hidden;
+  }
+  layout.color_w.push_back(offset);
+  offset += 3ull * inputs;
+  layout.mlp_count = offset - layout.hash_count;
+  layout.total = offset;
+  return layout;
+}
+
+// Points to evaluate. positions: f32 N x 3 (field space); directions: f32 N x 3 unit vectors
+// (ignored, may be invalid, when density_only).
+struct FieldQuery {
+  BufferHandle positions;
+  BufferHandle directions;
+  std::uint32_t count = 0;
+  bool density_only = false;
+};
+
+// density: f32 N, sigma = exp(log-density) in 1/field unit; rgb: f32 N x 3 in [0,1] (sigmoid),
+// not written when density_only.
+struct FieldOutput {
+  BufferHandle density;
+  BufferHandle rgb;
+};
+
+// ---- Rays and samples ----
+
+// One keyframe (or render camera) as the ray generators read it; an array of these lives in a
+// buffer. Pose maps camera to field space (rotation row-major, then translation), camera
+// convention of camera.h; pixels are RGBA8 rows in the `images` buffer at pixel_offset (bytes);
+// depth (f32 metres * depth_to_field, 0 = none) at depth_offset, or depth_offset = ~0 for none.
+struct RayFrame {
+  float R_field_cam[9];
+  float t_field_cam[3];
+  float fx, fy, cx, cy;
+  float distortion[5];          // k1 k2 p1 p2 k3 (zeros: pinhole); rays are undistorted
+  std::uint32_t width, height;
+  std::uint64_t pixel_offset;
+  std::uint64_t depth_offset;
+};
+
+// origins, directions: f32 N x 3 in field space (directions unit length).
+struct RayBatch {
+  BufferHandle origins;
+  BufferHandle directions;
+  std::uint32_t count = 0;
+};
+
+// Training rays drawn uniformly over the pixels of the frames. target_rgba: f32 N x 4 in [0,1];
+// target_depth: f32 N, z-depth in field units (0 = none; may be an invalid handle);
+// ray_frame: u32 N, index of the frame each ray came from (may be invalid).
+struct TrainingRays {
+  RayBatch rays;
+  BufferHandle target_rgba;
+  BufferHandle target_depth;
+  BufferHandle ray_frame;
+};
+
+// Ray marching through the occupancy grid with the skip-voxel strategy (paper Fig. 2):
+// unoccupied cells are jumped over, occupied cells are sampled with step
+// dt = clamp(t * cone_angle, min_step, max_step) (instant-ngp: min_step = sqrt(3)/1024 for
+// cascade 0's 1024 steps across the diagonal; cone_angle 1/256 makes steps grow with distance in
+// outer cascades). Rays start at t_near, stop at t_far, outside the last cascade, or after
+// max_samples_per_ray samples.
+struct MarchConfig {
+  float min_step = 1.7320508f / 1024.0f;
+  float max_step = 1.7320508f * 8.0f / 128.0f;
+  float cone_angle = 1.0f / 256.0f;
+  float t_near = 0.0f;
+  float t_far = 1e4f;
+  std::uint32_t max_samples_per_ray = 1024;
+};
+
+// Samples grouped by ray: positions, directions f32 S x 3; t, dt f32 S (t at the sample, dt its
+// step); ray_ranges u32 rays x 2 (first sample, sample count) - rays with no samples have count
+// 0. capacity bounds S; marching stops adding samples when it is reached (and says so).
+struct SampleBatch {
+  BufferHandle positions;
+  BufferHandle directions;
+  BufferHandle t;
+  BufferHandle dt;
+  BufferHandle ray_ranges;
+  std::uint32_t capacity = 0;
+};
+
+struct MarchResult {
+  std::uint32_t sample_count = 0;
+  bool capacity_reached = false;
+};
+
+// ---- Occupancy (density) grid ----
+
+// density: f32 cascades x R^3, the running estimate of sigma per cell; bitfield: u8
+// cascades x R^3 / 8, bit (i % 8) of byte i / 8 set when cell i is occupied.
+struct OccupancyGrid {
+  BufferHandle density;
+  BufferHandle bitfield;
+  int resolution = 128;
+  int cascades = 1;
+};
+
+// Occupancy update (instant-ngp Sec. 4, every 16 training steps): every cell's density decays
+// by `decay`, then takes the max with fresh density samples; a cell is occupied when
+// sigma * min_step > opacity_threshold (0.01 in opacity per minimal step).
+struct OccupancyUpdateConfig {
+  float decay = 0.95f;
+  float opacity_threshold = 0.01f;
+  float min_step = 1.7320508f / 1024.0f;
+};
+
+// ---- Compositing, loss, optimizer ----
+
+// Volume rendering (paper Eq. 3-5): alpha_i = 1 - exp(-sigma_i dt_i), T_i = prod_{j<i}(1 -
+// alpha_j), w_i = T_i alpha_i; C = sum w_i c_i + T_N * background; depth = sum w_i t_i (field
+// units along the ray; nerf_map converts to z-depth); opacity = sum w_i. Marching along a ray
+// stops once T_i < min_transmittance (early ray termination).
+struct CompositeConfig {
+  float background[3] = {0.0f, 0.0f, 0.0f};
+  float min_transmittance = 1e-4f;
+};
+
+// rgb: f32 rays x 3; depth, opacity: f32 rays; weights: f32 S (per sample, may be invalid when
+// not needed); the backward pass recomputes what it needs from the inputs and these outputs.
+struct CompositeOutput {
+  BufferHandle rgb;
+  BufferHandle depth;
+  BufferHandle opacity;
+  BufferHandle weights;
+};
+
+enum class LossKind : int { l2 = 0, huber = 1 };
+
+struct LossConfig {
+  LossKind kind = LossKind::l2;
+  float huber_delta = 0.1f;
+};
+
+// Adam (Kingma & Ba) with beta1/beta2/eps as instant-ngp (0.9, 0.99, 1e-15); L2 regularisation
+// `l2` is added to the gradient (applied by nerf_map to the MLP range only); entries whose
+// gradient is exactly zero are skipped entirely (their moments do not decay), which keeps hash
+// rows that no ray touched untouched, as instant-ngp does.
+struct AdamConfig {
+  float learning_rate = 1e-2f;
+  float beta1 = 0.9f;
+  float beta2 = 0.99f;
+  float epsilon = 1e-15f;
+  float l2 = 0.0f;
+};
+
+class ComputeBackend : public Plugin {
+ public:
+  virtual Status info(BackendInfo& info) const = 0;
+  virtual Status memory_usage(MemoryUsage& usage) const = 0;
+
+  // -- memory (bytes; contents undefined after alloc) --
+  virtual Status alloc(std::size_t bytes, BufferHandle& buffer) = 0;
+  virtual Status release(BufferHandle buffer) = 0;
+  virtual Status upload(BufferHandle dst, std::size_t dst_offset, const void* src, std::size_t bytes,
+                        StreamHandle stream = {}) = 0;
+  // Waits for the stream, then copies into host memory.
+  virtual Status download(BufferHandle src, std::size_t src_offset, void* dst, std::size_t bytes,
+                          StreamHandle stream = {}) = 0;
+  virtual Status fill_zero(BufferHandle buffer, std::size_t offset, std::size_t bytes, StreamHandle stream = {}) = 0;
+  virtual Status create_stream(StreamHandle& stream) = 0;
+  virtual Status destroy_stream(StreamHandle stream) = 0;
+  virtual Status synchronize(StreamHandle stream = {}) = 0;
+  virtual Status create_workspace(WorkspaceHandle& workspace) = 0;
+  virtual Status release_workspace(WorkspaceHandle workspace) = 0;
+
+  // -- field --
+  // Initialises `params` (field_layout(config).total f32): hash entries uniform in [-1e-4,
+  // 1e-4], MLP weights uniform in +-sqrt(6 / (fan_in + fan_out)); deterministic for a seed
+  // (both backends produce the same values from the same seed).
+  virtual Status field_init(const FieldConfig& config, BufferHandle params, std::uint64_t seed,
+                            StreamHandle stream = {}) = 0;
+  // Hash-grid encoding (trilinear interpolation per level) -> density MLP -> sigma, and (unless
+  // density_only) colour MLP on [geo features, SH_4(direction)] -> rgb. With a valid
+  // workspace, keeps what field_backward needs (valid until the next forward on it).
+  virtual Status field_forward(const FieldConfig& config, BufferHandle params, const FieldQuery& query,
+                               const FieldOutput& output, WorkspaceHandle workspace, StreamHandle stream = {}) = 0;
+  // Given dL/dsigma (f32 N) and dL/drgb (f32 N x 3) for the last forward on `workspace`, adds
+  // dL/dparams into `gradients` (f32, layout total; the caller zeroes it per step).
+  virtual Status field_backward(const FieldConfig& config, BufferHandle params, const FieldQuery& query,
+                                BufferHandle d_density, BufferHandle d_rgb, WorkspaceHandle workspace,
+                                BufferHandle gradients, StreamHandle stream = {}) = 0;
+
+  // -- rays --
+  // Draws `count` training rays uniformly over the pixels of frames[0..frame_count) (a buffer of
+  // RayFrame) with their target colours (and depths), deterministic for `seed`.
+  virtual Status sample_training_rays(BufferHandle frames, std::uint32_t frame_count, BufferHandle images,
+                                      std::uint32_t count, std::uint64_t seed, const TrainingRays& output,
+                                      StreamHandle stream = {}) = 0;
+  // Rays through the pixel centres first_pixel .. first_pixel+count-1 (row-major) of one camera.
+  virtual Status camera_rays(const RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count,
+                             const RayBatch& output, StreamHandle stream = {}) = 0;
+  virtual Status march_rays(const OccupancyGrid& grid, const MarchConfig& config, const RayBatch& rays,
+                            const SampleBatch& samples, MarchResult& result, StreamHandle stream = {}) = 0;
+
+  // -- compositing and loss --
+  virtual Status composite_forward(const CompositeConfig& config, const SampleBatch& samples,
+                                   std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,
+                                   const CompositeOutput& output, StreamHandle stream = {}) = 0;
+  // From dL/d(ray rgb) (f32 rays x 3) and optionally dL/d(ray depth) (f32 rays; may be invalid)
+  // computes dL/dsigma (f32 S) and dL/d(sample rgb) (f32 S x 3).
+  virtual Status composite_backward(const CompositeConfig& config, const SampleBatch& samples,
+                                    std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,
+                                    const CompositeOutput& forward, BufferHandle d_ray_rgb,
+                                    BufferHandle d_ray_depth, BufferHandle d_density, BufferHandle d_rgb,
+                                    StreamHandle stream = {}) = 0;
+  // Mean colour loss over rays of predicted rgb (f32 rays x 3) against target_rgba's rgb; writes
+  // dL/dpred (f32 rays x 3) and returns the mean loss (waits for the stream).
+  virtual Status color_loss(const LossConfig& config, BufferHandle predicted, BufferHandle target_rgba,
+                            std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
+                            StreamHandle stream = {}) = 0;
+  // One Adam step on params[offset, offset+count) (f32 elements), moments m, v alike; `step` is
+  // the 1-based step number for bias correction.
+  virtual Status adam_step(const AdamConfig& config, BufferHandle params, BufferHandle gradients,
+                           BufferHandle first_moment, BufferHandle second_moment, std::uint64_t offset,
+                           std::uint64_t count, std::uint64_t step, StreamHandle stream = {}) = 0;
+
+  // -- occupancy grid --
+  // Picks `uniform_count` cells uniformly and `occupied_count` among currently occupied cells,
+  // one jittered position inside each: positions f32 N x 3, cells u32 N; returns N.
+  virtual Status occupancy_sample_cells(const OccupancyGrid& grid, std::uint32_t uniform_count,
+                                        std::uint32_t occupied_count, std::uint64_t seed, BufferHandle positions,
+                                        BufferHandle cells, std::uint32_t& count, StreamHandle stream = {}) = 0;
+  // density[c] = max(decay * density[c], sigma of the samples in c) for the sampled cells, decay
+  // only for the others; then rebuilds the bitfield.
+  virtual Status occupancy_update(const OccupancyGrid& grid, const OccupancyUpdateConfig& config,
+                                  BufferHandle cells, BufferHandle sample_density, std::uint32_t count,
+                                  StreamHandle stream = {}) = 0;
+
+  // -- ray-casting triangulation (paper Sec. IV-C) --
+  // counters: u32 cascades x R^3 (grid indexing). Adds 1 to the cell of every sample whose
+  // weight w_i (Eq. 5) exceeds weight_threshold.
+  virtual Status triangulation_accumulate(const OccupancyGrid& grid, BufferHandle counters,
+                                          const SampleBatch& samples, BufferHandle weights,
+                                          std::uint32_t sample_count, float weight_threshold,
+                                          StreamHandle stream = {}) = 0;
+  // Adds `boost` to the cells containing the given points (f32 M x 3, field space): sparse map
+  // points mark likely surface ("we add a significant number to the sample counter").
+  virtual Status triangulation_boost(const OccupancyGrid& grid, BufferHandle counters, BufferHandle points,
+                                     std::uint32_t point_count, std::uint32_t boost, StreamHandle stream = {}) = 0;
+};
+
+ORBEEZ_SDK_NAMESPACE_END

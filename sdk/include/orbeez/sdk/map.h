@@ -1,0 +1,65 @@
+// Maps: dense scene representations fed by a front end (NeRF, TSDF, point clouds).
+//
+// Threads: the host serialises every call to one Map instance - they all come from that map's
+// worker thread, one at a time (render requests from other threads are queued onto it) - so a
+// map needs no locking for its own state. Keyframes arrive in id order. All poses are
+// T_world_cam in metres (geometry.h); images follow image.h.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "orbeez/sdk/data.h"
+#include "orbeez/sdk/plugin.h"
+
+ORBEEZ_SDK_NAMESPACE_BEGIN
+
+class ComputeBackend;
+
+// How much work one step() may do. `seconds` bounds wall time in realtime mode; `iterations`
+// bounds work units (training steps, integrated keyframes) so sequential runs are
+// deterministic. A value of 0 means "no bound of that kind"; at least one bound is set.
+struct StepBudget {
+  double seconds = 0.0;
+  std::uint64_t iterations = 0;
+};
+
+struct StepResult {
+  std::uint64_t iterations = 0;  // work units done in this call
+  double loss = 0.0;             // the map's training loss after the step (NaN if none)
+  bool idle = false;             // nothing left to do until new input arrives
+};
+
+struct MapStats {
+  std::uint64_t keyframes = 0;       // keyframes held
+  std::uint64_t iterations = 0;      // total work units so far
+  std::uint64_t memory_bytes = 0;    // host + device memory held
+  double loss = 0.0;                 // latest loss (NaN if the map does not train)
+  // Map-specific numbers for metrics.json, flat keys with SI units in the name
+  // (e.g. {"occupied_voxels", 1234}, {"integration_ms", 3.1}).
+  std::vector<std::pair<std::string, double>> extra;
+};
+
+class Map : public Plugin {
+ public:
+  // Takes shared, read-only ownership of the keyframe (kept as long as the map needs it).
+  virtual Status add_keyframe(const KeyframePtr& keyframe) = 0;
+  // Moves published keyframes (ids unknown to the map are ignored).
+  virtual Status apply_corrections(const std::vector<PoseCorrection>& corrections) = 0;
+  // New or updated landmarks (same landmark_id replaces).
+  virtual Status add_sparse_points(const std::vector<SparsePoint>& points) { return Status::ok(); }
+  // Train / integrate within the budget.
+  virtual Status step(const StepBudget& budget, StepResult& result) = 0;
+  // Renders colour, depth and opacity from any camera and pose (request.camera gives the size).
+  virtual Status render(const RenderRequest& request, RenderResult& result) = 0;
+  // The map's dense point cloud (NeRF: ray-casting triangulation; TSDF: surface voxels).
+  virtual Status export_points(PointCloud& cloud) = 0;
+  // Writes the map's state into `dir` (exists; the map's own subfolder) / reads it back.
+  virtual Status save(const std::string& dir) = 0;
+  virtual Status load(const std::string& dir) { return Status::unimplemented("load"); }
+  virtual Status stats(MapStats& stats) const = 0;
+};
+
+ORBEEZ_SDK_NAMESPACE_END
