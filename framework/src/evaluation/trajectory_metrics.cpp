@@ -155,10 +155,23 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
   std::vector<double> times(pairs.size());
   for (std::size_t k = 0; k < pairs.size(); ++k) times[k] = estimate[pairs[k].estimate_index].timestamp;
 
+  // How far a partner may lie from t_a + delta: half the typical frame spacing (so on a regular
+  // trajectory the partner is the frame at t_a + delta and the end of the trajectory gives no
+  // shorter intervals), at least the association tolerance, at most delta / 2 (sparse keyframe
+  // trajectories still give pairs of roughly the requested spacing).
+  std::vector<double> spacings;
+  for (std::size_t k = 1; k < times.size(); ++k) spacings.push_back(times[k] - times[k - 1]);
+  double tolerance = 0.5 * delta_s;
+  if (!spacings.empty()) {
+    std::nth_element(spacings.begin(), spacings.begin() + static_cast<std::ptrdiff_t>(spacings.size() / 2),
+                     spacings.end());
+    const double median_spacing = spacings[spacings.size() / 2];
+    tolerance = std::min(0.5 * delta_s, std::max(max_dt, 0.5 * median_spacing));
+  }
+
   std::vector<double> translation_errors, rotation_errors;
   for (std::size_t a = 0; a < pairs.size(); ++a) {
-    // Partner: the associated frame nearest to t_a + delta. It must really be about delta later
-    // (within delta / 2), otherwise gaps or the trajectory's end would give shorter intervals.
+    // Partner: the associated frame nearest to t_a + delta, later than a.
     const double target = times[a] + delta_s;
     auto it = std::lower_bound(times.begin() + static_cast<std::ptrdiff_t>(a) + 1, times.end(), target);
     std::size_t b = pairs.size();
@@ -174,7 +187,7 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
         best = std::abs(times[before] - target);
       }
     }
-    if (b >= pairs.size() || best > 0.5 * delta_s) continue;
+    if (b >= pairs.size() || best > tolerance) continue;
 
     // E = (Q_a^-1 Q_b)^-1 (P_a^-1 P_b) (Sturm et al. Eq. 1), with the estimate's relative
     // translation scaled first for monocular runs.

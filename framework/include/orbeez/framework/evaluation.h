@@ -29,8 +29,9 @@ struct Sim3 {
 Sim3 umeyama_alignment(const std::vector<Eigen::Vector3d>& src, const std::vector<Eigen::Vector3d>& dst,
                        bool with_scale);
 
-// Pairs estimate and ground truth by nearest timestamp within max_dt (each ground-truth pose
-// used at most once), like TUM's associate.py.
+// Pairs estimate and ground truth by nearest timestamp within max_dt (|dt| <= max_dt, seconds;
+// each estimate and each ground-truth pose used at most once), like TUM's associate.py: all
+// candidate pairs are accepted greedily from the smallest |dt|. Sorted by estimate timestamp.
 struct AssociatedPair {
   std::size_t estimate_index;
   std::size_t groundtruth_index;
@@ -41,6 +42,9 @@ struct ErrorStats {
   double rmse = 0, mean = 0, median = 0, std = 0, min = 0, max = 0;
   std::size_t count = 0;
 };
+// Statistics of `errors` (std is the population standard deviation, as numpy.std in TUM's
+// scripts; median of an even count is the mean of the two middle values). All NaN, count 0, when
+// `errors` is empty.
 ErrorStats error_stats(std::vector<double> errors);
 
 struct AteResult {
@@ -49,6 +53,9 @@ struct AteResult {
   std::size_t matched = 0;         // associated pairs used
   std::vector<double> errors;      // per matched pair
 };
+// Absolute trajectory error (Sturm et al. 2012, Eq. 3-4): associates by timestamp, aligns the
+// estimate positions to the ground-truth positions (Umeyama; Alignment::none leaves them as they
+// are, with an identity `alignment`) and measures |p_gt - S p_est| per pair.
 // Throws std::invalid_argument when fewer than 3 poses associate (names the problem).
 AteResult compute_ate(const Trajectory& estimate, const Trajectory& groundtruth, Alignment alignment,
                       double max_dt = 0.02);
@@ -58,19 +65,33 @@ struct RpeResult {
   ErrorStats rotation;     // radians per delta
   double delta_s = 1.0;
 };
-// Relative pose error over pairs of frames `delta_s` seconds apart (TUM's evaluate_rpe.py);
-// for monocular runs the estimate is first scaled by the Sim3 ATE alignment's scale.
+// Relative pose error over pairs of frames `delta_s` seconds apart (TUM's evaluate_rpe.py with a
+// fixed delta; Sturm et al. 2012, Eq. 1): E = (Q_a^-1 Q_b)^-1 (P_a^-1 P_b) for every associated
+// frame a and the associated frame b nearest to t_a + delta_s, which must lie within
+// min(delta_s / 2, max(max_dt, half the median frame spacing)) of it (otherwise a is skipped, e.g.
+// at the end of the trajectory). Translation error |trans(E)|, rotation error angle(E).
+// For monocular runs the estimate's relative translations are first multiplied by `scale` (pass
+// the Sim3 ATE alignment's scale). Statistics are NaN when no pair qualifies.
 RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth, double delta_s = 1.0,
                       double max_dt = 0.02, double scale = 1.0);
 
 // Image metrics. Images are CV_32FC3/CV_32FC1 in [0,1] or CV_8UC3/CV_8UC1 (scaled to [0,1]).
-double psnr(const cv::Mat& a, const cv::Mat& b);  // dB, peak 1.0 (= cv::PSNR at R=255 for 8 bit)
-double ssim(const cv::Mat& a, const cv::Mat& b);  // Wang et al. 2004, 11x11 Gaussian, sigma 1.5
-// Mean |a - b| in metres over pixels where both depths are valid (> 0); NaN if none.
+// Both images must have the same size and channel count; throws std::invalid_argument otherwise.
+// PSNR in dB with peak 1.0, MSE over all pixels and channels (= cv::PSNR(a, b, 255) for 8 bit);
+// identical images give +infinity (cv::PSNR returns ~361 dB there).
+double psnr(const cv::Mat& a, const cv::Mat& b);
+// SSIM (Wang et al. 2004): 11x11 Gaussian window, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2 on [0,1],
+// averaged over channels and the "valid" windows (those wholly inside the image, as the authors'
+// ssim_index.m); images smaller than 11x11 use same-size filtering with reflected borders.
+double ssim(const cv::Mat& a, const cv::Mat& b);
+// Mean |a - b| in metres over pixels where both depths are valid (> 0 and finite); NaN if none.
+// Single-channel CV_32F or CV_64F depth maps of equal size; throws std::invalid_argument otherwise.
 double depth_l1(const cv::Mat& estimate, const cv::Mat& groundtruth);
 
-// Top-view (x-z... chosen as the two axes of largest ground-truth extent) and side-view plot of
-// estimate (aligned) vs ground truth, written atomically as PNG.
+// Top-view (the two axes of largest ground-truth extent) and side-view (largest and smallest)
+// plot of estimate (aligned) vs ground truth, equal scale on both axes of a panel, ticks in
+// metres, written atomically as PNG (1600x860). An empty estimate draws the ground truth only.
+// Throws std::runtime_error (from write_image_atomic) when the file cannot be written.
 void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned,
                        const Trajectory& groundtruth, const std::string& title);
 
