@@ -1,0 +1,210 @@
+// The run configuration: one YAML file per run, parsed strictly in one place.
+//
+// Everything the host needs is read here into typed structs whose in-class initialisers are the
+// documented defaults, so the rest of the host never touches YAML. The parser rejects what it
+// does not understand instead of guessing: unknown keys (with the nearest valid key), duplicate
+// keys, wrong types, out-of-range numbers and unknown enum values all throw ConfigError with one
+// line naming the file, the line (or the --set that caused it), the key path, the problem and
+// the fix.
+//
+// Plugin parameters are the exception: their meaning depends on the plugin, so they are kept as
+// raw text (RawParam) here and checked later with validate_params() against the ParamSpecs the
+// plugin declares, once the plugin is known.
+//
+// Schema (defaults shown; see examples/configs/ for complete files):
+//   dataset:     format (required), path (required unless synthetic), sensor, start, stride,
+//                max_frames, depth_scale, max_depth, association_max_dt, camera {...},
+//                synthetic {...}                                       -> DatasetOptions
+//   frontend:    plugin (required), params {...}                       -> PluginConfig
+//   maps:        list of {plugin (required), name, compute, params}   -> MapConfig
+//   pipeline:    mode, pace, keyframe_queue, on_full, map_step_ms, map_steps_per_keyframe,
+//                train_after_s, train_after_steps, threads, seed       -> PipelineConfig
+//   evaluation:  enabled, render_stride, max_render_frames, render_scale, align, rpe_delta_s,
+//                association_max_dt, save_renders                      -> EvaluationConfig
+//   output:      dir (required), overwrite                             -> OutputConfig
+//   log:         level                                                 -> LogConfig
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "orbeez/framework/dataset.h"
+#include "orbeez/sdk/params.h"
+
+namespace orbeez {
+
+// Any problem with a run config or a plugin's parameters. what() is one line meant for the user.
+struct ConfigError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// One plugin parameter as written in the config, before its type is known: a scalar's text or
+// the texts of a list of scalars (nested maps and lists are rejected when the config is parsed).
+struct RawParam {
+  bool is_list = false;
+  std::string text;                // the scalar's text when !is_list
+  std::vector<std::string> items;  // the items' texts when is_list
+  // Where it came from, for error messages: the 1-based line in the config file (0 when not
+  // from the file), or the --set string that set it (empty when from the file).
+  int line = 0;
+  std::string override_text;
+
+  static RawParam scalar(std::string text, int line = 0);
+  static RawParam list(std::vector<std::string> items, int line = 0);
+};
+// Compares the value only (not where it came from), so a config equals its to_yaml round trip.
+bool operator==(const RawParam& a, const RawParam& b);
+inline bool operator!=(const RawParam& a, const RawParam& b) { return !(a == b); }
+
+// Parameters in the order they were written (the order is kept for printing and round trips).
+using RawParams = std::vector<std::pair<std::string, RawParam>>;
+
+// A plugin choice with its untyped parameters (frontend:, maps[i].compute.params).
+struct PluginConfig {
+  std::string plugin;
+  RawParams params;
+};
+bool operator==(const PluginConfig& a, const PluginConfig& b);
+
+// maps[i].compute: `compute: NAME` or `compute: {plugin: NAME, fallback: OTHER, params: {...}}`.
+// An empty `plugin` means the map did not ask for a compute backend.
+struct ComputeConfig {
+  std::string plugin;
+  std::string fallback;  // used when `plugin` cannot be created (e.g. no GPU); empty = none
+  RawParams params;
+
+  bool requested() const { return !plugin.empty(); }
+};
+bool operator==(const ComputeConfig& a, const ComputeConfig& b);
+
+struct MapConfig {
+  std::string plugin;
+  std::string name;  // unique among maps; defaults to the plugin name; [A-Za-z0-9_.-]+
+  ComputeConfig compute;
+  RawParams params;
+};
+bool operator==(const MapConfig& a, const MapConfig& b);
+
+enum class PipelineMode { sequential, realtime };
+enum class Pace { dataset, max };           // realtime: feed at the dataset's frame rate or flat out
+enum class QueueFullPolicy { drop, block };  // realtime: what a full keyframe queue does
+
+struct PipelineConfig {
+  PipelineMode mode = PipelineMode::sequential;
+  Pace pace = Pace::dataset;
+  std::size_t keyframe_queue = 8;                       // >= 1
+  QueueFullPolicy on_full = QueueFullPolicy::drop;      // sequential mode always blocks
+  double map_step_ms = 20.0;                            // > 0; budget of one Map::step (realtime)
+  std::size_t map_steps_per_keyframe = 10;              // sequential: Map::step calls per keyframe
+  double train_after_s = 0.0;                           // realtime: extra training after tracking
+  std::size_t train_after_steps = 0;                    // sequential: extra Map::step calls
+  std::size_t threads = 0;                              // plugin thread budget; 0 = hardware
+  std::uint64_t seed = 0;
+};
+bool operator==(const PipelineConfig& a, const PipelineConfig& b);
+
+// `auto` is a keyword, hence `automatic` (written `auto` in YAML).
+enum class AlignMode { automatic, se3, sim3, none };
+
+struct EvaluationConfig {
+  bool enabled = true;
+  std::size_t render_stride = 1;      // >= 1; evaluate renders on every n-th ground-truth frame
+  std::size_t max_render_frames = 0;  // 0 = no limit
+  double render_scale = 1.0;          // in (0, 1]; fraction of the camera resolution
+  AlignMode align = AlignMode::automatic;
+  double rpe_delta_s = 1.0;           // > 0
+  double association_max_dt = 0.02;   // > 0; seconds, estimate <-> ground truth
+  std::size_t save_renders = 4;       // render/real PNG pairs to save
+};
+bool operator==(const EvaluationConfig& a, const EvaluationConfig& b);
+
+// The alignment `auto` stands for: SE(3) when depth fixes the scale, Sim(3) for monocular.
+AlignMode effective_align(AlignMode align, sdk::SensorType sensor);
+
+struct OutputConfig {
+  std::string dir;         // required; kept as written (relative to the working directory)
+  bool overwrite = true;   // false: refuse an existing non-empty folder
+};
+bool operator==(const OutputConfig& a, const OutputConfig& b);
+
+enum class LogLevel { trace, debug, info, warn, error };
+
+struct LogConfig {
+  LogLevel level = LogLevel::info;
+};
+bool operator==(const LogConfig& a, const LogConfig& b);
+
+struct RunConfig {
+  // Name of the config file as the user gave it (or parse_config's source_name), for messages.
+  // Not part of operator==.
+  std::string source;
+  DatasetOptions dataset;  // `path` is absolute (resolved against the config file's folder)
+  PluginConfig frontend;
+  std::vector<MapConfig> maps;
+  PipelineConfig pipeline;
+  EvaluationConfig evaluation;
+  OutputConfig output;
+  LogConfig log;
+};
+// Field-by-field equality of everything parsed (ignores `source` and where params came from).
+bool operator==(const RunConfig& a, const RunConfig& b);
+inline bool operator!=(const RunConfig& a, const RunConfig& b) { return !(a == b); }
+
+bool operator==(const SyntheticOptions& a, const SyntheticOptions& b);
+bool operator==(const DatasetOptions& a, const DatasetOptions& b);
+bool same_camera(const sdk::Camera& a, const sdk::Camera& b);
+
+// Reads and parses the config file at `path`. `overrides` are --set strings "a.b=c" applied to
+// the YAML tree before it is parsed, so they go through the same checks as the file:
+//   pipeline.mode=realtime, maps.0.params.voxel_size=0.05 (or maps[0].params.voxel_size=0.05),
+//   frontend.params.keyframe_every=5, dataset.camera.distortion=[0.1,0,0,0,0].
+// The value is parsed as YAML (numbers, [lists], {maps}); a missing key along the path is
+// created (and then validated like any other key), and `maps.N` with N = the number of maps
+// appends a new map. Relative dataset paths resolve against the config file's folder.
+// Throws ConfigError for a missing or unreadable file, invalid YAML, a malformed override or
+// any schema violation.
+RunConfig load_config(const std::string& path, const std::vector<std::string>& overrides = {});
+
+// As load_config, from text: `source_name` names it in messages and `base_dir` is the folder
+// relative dataset paths resolve against (empty = the current working directory).
+RunConfig parse_config(const std::string& yaml_text, const std::string& source_name,
+                       const std::vector<std::string>& overrides = {}, const std::string& base_dir = "");
+
+// The fully resolved config as YAML: every default written out, the dataset path absolute, map
+// names explicit. parse_config(to_yaml(c), ...) == c. Saved next to a run's results so the run
+// can be repeated exactly.
+std::string to_yaml(const RunConfig& config);
+
+// Valid values of the config's enums, as written in YAML.
+const char* to_string(PipelineMode mode);
+const char* to_string(Pace pace);
+const char* to_string(QueueFullPolicy policy);
+const char* to_string(AlignMode align);
+const char* to_string(LogLevel level);
+// Format names accepted in dataset.format: dataset_formats() plus the built-in names and "auto".
+std::vector<std::string> config_dataset_formats();
+
+// Checks a plugin's raw parameters against the parameters it declares and returns them typed,
+// with every declared parameter present (missing ones get the spec's default). `where` names
+// the plugin's place in the config for messages, e.g. param_where(config, "maps[0]"); the
+// message then reads
+//   "config 'demo.yaml' maps[0] (points_map), line 12: unknown parameter 'voxle_size' (did you
+//    mean 'voxel_size'?); run `orbeez plugins --params points_map` to list them".
+// Throws ConfigError for an unknown name, a wrong type, a value out of [min, max] or not among
+// the choices (naming the value and what is allowed), and for a spec whose default does not
+// satisfy its own rules (a bug in the plugin, named as such).
+sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSpec* specs, std::size_t count,
+                              const RawParams& raw, const std::string& where);
+
+// "config 'demo.yaml' <section>" for validate_params' `where` (section: "frontend", "maps[0]",
+// "maps[0].compute").
+std::string param_where(const RunConfig& config, const std::string& section);
+
+// A parameter value as a user would write it in YAML: true, 16, 0.02, l2, [0, 0.5].
+std::string format_param_value(const sdk::ParamValue& value);
+
+}  // namespace orbeez

@@ -1,1 +1,0 @@
-// config sources go in this folder.
