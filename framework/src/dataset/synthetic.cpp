@@ -1,0 +1,178 @@
+#include "orbeez/framework/synthetic.h"
+
+#include <unistd.h>
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <sstream>
+
+#include <opencv2/core.hpp>
+
+#include "orbeez/framework/io.h"
+#include "synthetic_scene.h"
+
+namespace orbeez {
+namespace {
+namespace fs = std::filesystem;
+
+void validate(const SyntheticOptions& o) {
+  const auto fail = [](const std::string& what) {
+    throw DatasetError("synthetic dataset: " + what + "; fix dataset.synthetic in the config");
+  };
+  if (o.frames == 0) fail("frames must be at least 1");
+  if (o.width < 8 || o.height < 8) fail("width and height must be at least 8 pixels");
+  if (!(o.fps > 0.0)) fail("fps must be positive");
+  if (!(o.fov_x_deg > 1.0 && o.fov_x_deg < 170.0)) fail("fov_x_deg must be between 1 and 170 degrees");
+  if (o.path != "orbit" && o.path != "sweep") fail("path '" + o.path + "' is unknown (use orbit or sweep)");
+  if (!(o.noise_px >= 0.0)) fail("noise_px must be >= 0");
+}
+
+class SyntheticDataset final : public Dataset {
+ public:
+  SyntheticDataset(const SyntheticOptions& options, const DatasetOptions& dataset_options)
+      : options_((validate(options), options)),
+        dataset_options_(dataset_options),
+        camera_(dataset_options.camera && dataset_options.camera->valid() ? *dataset_options.camera
+                                                                           : synthetic::make_camera(options)),
+        scene_(options.seed),
+        path_(options),
+        renderer_(scene_, camera_) {
+    const std::size_t stride = std::max<std::size_t>(1, dataset_options.stride);
+    for (std::size_t f = dataset_options.start; f < options.frames; f += stride) {
+      if (dataset_options.max_frames && frames_.size() >= dataset_options.max_frames) break;
+      frames_.push_back(f);
+      ground_truth_.push_back({path_.timestamp(f), path_.pose(f)});
+    }
+    if (frames_.empty()) {
+      throw DatasetError("synthetic dataset: no frames left after start=" + std::to_string(dataset_options.start) +
+                         " of " + std::to_string(options.frames) + "; lower dataset.start or raise frames");
+    }
+    name_ = "synthetic:seed=" + std::to_string(options.seed) + ",path=" + options.path;
+  }
+
+  std::string name() const override { return name_; }
+  const sdk::Camera& camera() const override { return camera_; }
+  std::size_t size() const override { return frames_.size(); }
+  bool has_depth() const override { return dataset_options_.sensor == sdk::SensorType::rgbd; }
+  double timestamp(std::size_t i) const override { return ground_truth_.at(i).timestamp; }
+  const Trajectory& ground_truth() const override { return ground_truth_; }
+  double frame_rate() const override { return options_.fps / static_cast<double>(std::max<std::size_t>(1, dataset_options_.stride)); }
+
+  LoadedFrame load(std::size_t i) const override {
+    if (i >= frames_.size()) {
+      throw DatasetError("synthetic dataset: frame " + std::to_string(i) + " out of range (size " +
+                         std::to_string(frames_.size()) + ")");
+    }
+    LoadedFrame frame;
+    frame.index = i;
+    frame.timestamp = ground_truth_[i].timestamp;
+    frame.T_world_cam_gt = ground_truth_[i].T_world_cam;
+    renderer_.render(ground_truth_[i].T_world_cam, &frame.color, has_depth() ? &frame.depth : nullptr);
+    synthetic::add_image_noise(frame.color, options_.noise_px, options_.seed, frames_[i]);
+    if (has_depth() && dataset_options_.max_depth > 0.0) {
+      float* d = frame.depth.data();
+      for (std::size_t k = 0; k < frame.depth.size(); ++k) {
+        if (d[k] > dataset_options_.max_depth) d[k] = 0.0f;
+      }
+    }
+    return frame;
+  }
+
+ private:
+  SyntheticOptions options_;
+  DatasetOptions dataset_options_;
+  sdk::Camera camera_;
+  synthetic::Scene scene_;
+  synthetic::CameraPath path_;
+  synthetic::Renderer renderer_;
+  std::vector<std::size_t> frames_;  // indices into the full sequence
+  Trajectory ground_truth_;
+  std::string name_;
+};
+
+std::string format_timestamp(double t) {
+  char buffer[64];
+  std::snprintf(buffer, sizeof buffer, "%.6f", t);
+  return buffer;
+}
+
+void make_output_dirs(const std::string& out_dir) {
+  for (const fs::path dir : {fs::path(out_dir), fs::path(out_dir) / "rgb", fs::path(out_dir) / "depth"}) {
+    std::error_code ec;
+    fs::create_directories(dir, ec);
+    if (ec) {
+      throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': creating '" +
+                               dir.string() + "' failed: " + ec.message());
+    }
+    if (::access(dir.c_str(), W_OK) != 0) {
+      throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': '" + dir.string() +
+                               "' is not writable: " + std::strerror(errno));
+    }
+  }
+}
+
+}  // namespace
+
+std::unique_ptr<Dataset> make_synthetic_dataset(const SyntheticOptions& options,
+                                                const DatasetOptions& dataset_options) {
+  return std::make_unique<SyntheticDataset>(options, dataset_options);
+}
+
+void write_synthetic_sequence(const SyntheticOptions& options, const std::string& out_dir,
+                              const std::function<void(std::size_t, std::size_t)>& progress) {
+  DatasetOptions dataset_options;
+  dataset_options.format = "synthetic";
+  dataset_options.sensor = sdk::SensorType::rgbd;
+  const SyntheticDataset dataset(options, dataset_options);
+  make_output_dirs(out_dir);
+  const fs::path root(out_dir);
+  const std::string header_name = "# file: '" + dataset.name() + "'\n";
+
+  std::ostringstream rgb_list, depth_list, ground_truth;
+  rgb_list << "# color images\n" << header_name << "# timestamp filename\n";
+  depth_list << "# depth maps\n" << header_name << "# timestamp filename\n";
+  ground_truth << "# ground truth trajectory\n" << header_name << "# timestamp tx ty tz qx qy qz qw\n";
+  constexpr double depth_scale = 5000.0;  // TUM RGB-D convention
+  const std::size_t total = dataset.size();
+  for (std::size_t i = 0; i < total; ++i) {
+    const LoadedFrame frame = dataset.load(i);
+    const std::string stamp = format_timestamp(frame.timestamp);
+    write_image_atomic((root / "rgb" / (stamp + ".png")).string(), to_bgr_mat(frame.color.view()));
+    cv::Mat depth16(frame.depth.height(), frame.depth.width(), CV_16UC1);
+    for (int y = 0; y < depth16.rows; ++y) {
+      for (int x = 0; x < depth16.cols; ++x) {
+        const double scaled = std::round(frame.depth.at(x, y) * depth_scale);
+        depth16.at<std::uint16_t>(y, x) = static_cast<std::uint16_t>(std::clamp(scaled, 0.0, 65535.0));
+      }
+    }
+    write_image_atomic((root / "depth" / (stamp + ".png")).string(), depth16);
+    rgb_list << stamp << " rgb/" << stamp << ".png\n";
+    depth_list << stamp << " depth/" << stamp << ".png\n";
+    const sdk::SE3& T = *frame.T_world_cam_gt;
+    const Eigen::Vector3d& t = T.translation();
+    const Eigen::Quaterniond& q = T.rotation();
+    char line[256];
+    std::snprintf(line, sizeof line, "%s %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp.c_str(), t.x(), t.y(), t.z(),
+                  q.x(), q.y(), q.z(), q.w());
+    ground_truth << line;
+    if (progress) progress(i + 1, total);
+  }
+  write_text_atomic((root / "rgb.txt").string(), rgb_list.str());
+  write_text_atomic((root / "depth.txt").string(), depth_list.str());
+  write_text_atomic((root / "groundtruth.txt").string(), ground_truth.str());
+
+  const sdk::Camera& c = dataset.camera();
+  char yaml[512];
+  std::snprintf(yaml, sizeof yaml,
+                "# Intrinsics of the synthetic sequence '%s' (pinhole, no distortion).\n"
+                "camera: {model: pinhole, width: %d, height: %d, fx: %.10g, fy: %.10g, cx: %.10g, cy: %.10g, "
+                "distortion: [0, 0, 0, 0, 0]}\n"
+                "depth_scale: 5000\n",
+                dataset.name().c_str(), c.width, c.height, c.fx, c.fy, c.cx, c.cy);
+  write_text_atomic((root / "camera.yaml").string(), yaml);
+}
+
+}  // namespace orbeez
