@@ -3,6 +3,7 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include <opencv2/imgproc.hpp>
 
@@ -62,27 +63,35 @@ double ssim(const cv::Mat& a, const cv::Mat& b) {
     cv::GaussianBlur(m, out, cv::Size(window, window), sigma, sigma, cv::BORDER_REFLECT);
     return out;
   };
-  const cv::Mat mu_x = blur(x), mu_y = blur(y);
-  const cv::Mat mu_x2 = mu_x.mul(mu_x), mu_y2 = mu_y.mul(mu_y), mu_xy = mu_x.mul(mu_y);
-  const cv::Mat sigma_x2 = blur(x.mul(x)) - mu_x2;
-  const cv::Mat sigma_y2 = blur(y.mul(y)) - mu_y2;
-  const cv::Mat sigma_xy = blur(x.mul(y)) - mu_xy;
-  cv::Mat numerator = (2.0 * mu_xy + C1).mul(2.0 * sigma_xy + C2);
-  cv::Mat denominator = (mu_x2 + mu_y2 + C1).mul(sigma_x2 + sigma_y2 + C2);
-  cv::Mat ssim_map;
-  cv::divide(numerator, denominator, ssim_map);
-
-  // "Valid" filtering as in the authors' ssim_index.m (filter2(..., 'valid')): only windows that
-  // lie wholly inside the image count, so the 5-pixel border (where the blur above had to
-  // reflect) is dropped. Images smaller than the window keep the reflected, same-size map.
-  constexpr int half = window / 2;
-  if (ssim_map.cols > 2 * half && ssim_map.rows > 2 * half) {
-    ssim_map = ssim_map(cv::Rect(half, half, ssim_map.cols - 2 * half, ssim_map.rows - 2 * half));
-  }
-  const cv::Scalar per_channel = cv::mean(ssim_map);
+  // Channel by channel: OpenCV's matrix expressions add a scalar to the first channel only of a
+  // multi-channel matrix, so single-channel planes keep the arithmetic below unambiguous.
+  std::vector<cv::Mat> x_planes, y_planes;
+  cv::split(x, x_planes);
+  cv::split(y, y_planes);
   double sum = 0.0;
-  for (int c = 0; c < ssim_map.channels(); ++c) sum += per_channel[c];
-  return sum / ssim_map.channels();
+  for (std::size_t c = 0; c < x_planes.size(); ++c) {
+    const cv::Mat& xc = x_planes[c];
+    const cv::Mat& yc = y_planes[c];
+    const cv::Mat mu_x = blur(xc), mu_y = blur(yc);
+    const cv::Mat mu_x2 = mu_x.mul(mu_x), mu_y2 = mu_y.mul(mu_y), mu_xy = mu_x.mul(mu_y);
+    const cv::Mat sigma_x2 = blur(xc.mul(xc)) - mu_x2;
+    const cv::Mat sigma_y2 = blur(yc.mul(yc)) - mu_y2;
+    const cv::Mat sigma_xy = blur(xc.mul(yc)) - mu_xy;
+    const cv::Mat numerator = (2.0 * mu_xy + C1).mul(2.0 * sigma_xy + C2);
+    const cv::Mat denominator = (mu_x2 + mu_y2 + C1).mul(sigma_x2 + sigma_y2 + C2);
+    cv::Mat ssim_map;
+    cv::divide(numerator, denominator, ssim_map);
+
+    // "Valid" filtering as in the authors' ssim_index.m (filter2(..., 'valid')): only windows that
+    // lie wholly inside the image count, so the 5-pixel border (where the blur above had to
+    // reflect) is dropped. Images smaller than the window keep the reflected, same-size map.
+    constexpr int half = window / 2;
+    if (ssim_map.cols > 2 * half && ssim_map.rows > 2 * half) {
+      ssim_map = ssim_map(cv::Rect(half, half, ssim_map.cols - 2 * half, ssim_map.rows - 2 * half));
+    }
+    sum += cv::mean(ssim_map)[0];
+  }
+  return sum / static_cast<double>(x_planes.size());
 }
 
 double depth_l1(const cv::Mat& estimate, const cv::Mat& groundtruth) {
