@@ -1,0 +1,440 @@
+#include "orbeez/framework/dataset.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
+
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+
+DatasetOptions options_for(const std::string& format, const std::string& path,
+                           sdk::SensorType sensor = sdk::SensorType::monocular) {
+  DatasetOptions options;
+  options.format = format;
+  options.path = path;
+  options.sensor = sensor;
+  return options;
+}
+
+std::string error_of(const DatasetOptions& options) {
+  try {
+    open_dataset(options);
+  } catch (const DatasetError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+void write_text(const std::string& path, const std::string& text) {
+  std::ofstream out(path);
+  out << text;
+}
+
+Eigen::Matrix4d read_matrix(const std::string& path) {
+  std::ifstream in(path);
+  Eigen::Matrix4d T;
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) in >> T(r, c);
+  return T;
+}
+
+double pose_difference(const sdk::SE3& a, const sdk::SE3& b) {
+  return (a.matrix() - b.matrix()).cwiseAbs().maxCoeff();
+}
+
+TEST(SevenScenes, LoadsFramesDepthAndPoses) {
+  ORBEEZ_REQUIRE_DATASET(path, "7scenes_redkitchen_a");
+  const auto dataset = open_dataset(options_for("7scenes", path, sdk::SensorType::rgbd));
+  ASSERT_EQ(dataset->size(), 500u);
+  EXPECT_TRUE(dataset->has_depth());
+  EXPECT_EQ(dataset->name(), "7scenes:7scenes_redkitchen_a");
+  const sdk::Camera& camera = dataset->camera();
+  EXPECT_DOUBLE_EQ(camera.fx, 585.0);
+  EXPECT_DOUBLE_EQ(camera.fy, 585.0);
+  EXPECT_DOUBLE_EQ(camera.cx, 320.0);
+  EXPECT_DOUBLE_EQ(camera.cy, 240.0);
+  EXPECT_EQ(camera.width, 640);
+  EXPECT_EQ(camera.height, 480);
+  EXPECT_NEAR(dataset->frame_rate(), 30.0, 1e-9);
+  EXPECT_NEAR(dataset->timestamp(30), 1.0, 1e-12);
+  ASSERT_EQ(dataset->ground_truth().size(), 500u);
+
+  const LoadedFrame frame = dataset->load(123);
+  EXPECT_EQ(frame.index, 123u);
+  EXPECT_EQ(frame.color.channels(), 3);
+  EXPECT_EQ(frame.color.width(), 640);
+  ASSERT_EQ(frame.depth.width(), 640);
+  ASSERT_TRUE(frame.T_world_cam_gt);
+  const Eigen::Matrix4d expected = read_matrix(path + "/frame-000123.pose.txt");
+  // The stored rotations are orthonormal only to ~1e-4; the pose keeps the nearest rotation.
+  EXPECT_LT((frame.T_world_cam_gt->matrix() - expected).cwiseAbs().maxCoeff(), 2e-4);
+  EXPECT_LT((frame.T_world_cam_gt->translation() - expected.topRightCorner<3, 1>()).norm(), 1e-12);
+  EXPECT_LT(pose_difference(dataset->ground_truth()[123].T_world_cam, *frame.T_world_cam_gt), 1e-12);
+
+  // Depth in metres: a kitchen seen from 0.5-5 m, and 65535/0 become invalid (0).
+  std::size_t valid = 0;
+  double sum = 0.0;
+  float max_depth = 0.0f;
+  for (std::size_t k = 0; k < frame.depth.size(); ++k) {
+    const float d = frame.depth.data()[k];
+    if (d > 0.0f) {
+      ++valid;
+      sum += d;
+      max_depth = std::max(max_depth, d);
+    }
+  }
+  ASSERT_GT(valid, frame.depth.size() / 2);
+  EXPECT_GT(sum / valid, 0.5);
+  EXPECT_LT(sum / valid, 5.0);
+  EXPECT_LT(max_depth, 10.0f);  // 65535 mm would be 65.5 m
+
+  const sdk::Frame view = frame.as_frame(camera);
+  EXPECT_EQ(view.index, 123u);
+  EXPECT_EQ(view.color.data, frame.color.data());
+  EXPECT_EQ(view.depth.data, frame.depth.data());
+  EXPECT_EQ(view.camera.fx, 585.0);
+}
+
+TEST(SevenScenes, AppliesSelectionMaxDepthAndCameraOverride) {
+  ORBEEZ_REQUIRE_DATASET(path, "7scenes_redkitchen_a");
+  DatasetOptions options = options_for("auto", path, sdk::SensorType::rgbd);
+  options.start = 10;
+  options.stride = 3;
+  options.max_frames = 7;
+  options.max_depth = 1.5;
+  sdk::Camera camera;
+  camera.width = 640, camera.height = 480, camera.fx = 500, camera.fy = 501, camera.cx = 319.5, camera.cy = 239.5;
+  options.camera = camera;
+  const auto dataset = open_dataset(options);
+  ASSERT_EQ(dataset->size(), 7u);
+  EXPECT_DOUBLE_EQ(dataset->camera().fy, 501.0);
+  EXPECT_NEAR(dataset->timestamp(0), 10.0 / 30.0, 1e-12);
+  EXPECT_NEAR(dataset->timestamp(6), 28.0 / 30.0, 1e-12);
+  EXPECT_NEAR(dataset->frame_rate(), 10.0, 1e-9);
+  EXPECT_EQ(dataset->ground_truth().size(), 7u);
+  const LoadedFrame frame = dataset->load(6);
+  EXPECT_EQ(frame.index, 28u);
+  for (std::size_t k = 0; k < frame.depth.size(); ++k) ASSERT_LE(frame.depth.data()[k], 1.5f);
+
+  // Monocular does not load depth.
+  options.sensor = sdk::SensorType::monocular;
+  const auto mono = open_dataset(options);
+  EXPECT_FALSE(mono->has_depth());
+  EXPECT_TRUE(mono->load(0).depth.empty());
+  EXPECT_TRUE(mono->load(0).as_frame(mono->camera()).depth.empty());
+
+  options.start = 500;
+  EXPECT_NE(error_of(options).find("dataset.start"), std::string::npos);
+}
+
+TEST(Tum, MonocularFolderAssociatesGroundTruth) {
+  ORBEEZ_REQUIRE_DATASET(path, "tum_fr3_long_office_17");
+  const auto dataset = open_dataset(options_for("tum", path));
+  ASSERT_EQ(dataset->size(), 17u);
+  EXPECT_FALSE(dataset->has_depth());
+  // fr3 intrinsics, detected from the folder name / file headers.
+  EXPECT_DOUBLE_EQ(dataset->camera().fx, 535.4);
+  EXPECT_DOUBLE_EQ(dataset->camera().fy, 539.2);
+  EXPECT_DOUBLE_EQ(dataset->camera().cx, 320.1);
+  EXPECT_DOUBLE_EQ(dataset->camera().cy, 247.6);
+  EXPECT_FALSE(dataset->camera().has_distortion());
+  EXPECT_NEAR(dataset->timestamp(0), 1341847980.722988, 1e-6);
+  EXPECT_NEAR(dataset->frame_rate(), 1.0, 0.05);
+
+  // Frame 0 is 67 ms before the first ground-truth pose: 16 of 17 frames match at 20 ms.
+  const Trajectory& gt = dataset->ground_truth();
+  ASSERT_EQ(gt.size(), 16u);
+  EXPECT_FALSE(dataset->load(0).T_world_cam_gt);
+  EXPECT_NEAR(gt.front().timestamp, dataset->timestamp(1), 1e-9);
+
+  // Every matched pose is the nearest groundtruth.txt line (within 20 ms).
+  const Trajectory lines = read_trajectory(path + "/groundtruth.txt");
+  for (std::size_t i = 1; i < dataset->size(); ++i) {
+    const LoadedFrame frame = dataset->load(i);
+    ASSERT_TRUE(frame.T_world_cam_gt) << i;
+    std::size_t nearest = 0;
+    for (std::size_t k = 1; k < lines.size(); ++k)
+      if (std::abs(lines[k].timestamp - frame.timestamp) < std::abs(lines[nearest].timestamp - frame.timestamp)) nearest = k;
+    EXPECT_LE(std::abs(lines[nearest].timestamp - frame.timestamp), 0.02);
+    EXPECT_LT(pose_difference(*frame.T_world_cam_gt, lines[nearest].T_world_cam), 1e-12) << i;
+  }
+  const LoadedFrame frame = dataset->load(3);
+  EXPECT_EQ(frame.color.channels(), 3);
+  EXPECT_EQ(frame.color.width(), 640);
+  EXPECT_EQ(frame.color.height(), 480);
+
+  // Monocular folder: asking for depth says what to do.
+  EXPECT_NE(error_of(options_for("tum", path, sdk::SensorType::rgbd)).find("sensor: monocular"), std::string::npos);
+}
+
+TEST(Tum, ColourIsRgbOrder) {
+  const std::string dir = test::make_temp_dir("tum_rgb");
+  cv::Mat bgr(4, 4, CV_8UC3, cv::Scalar(10, 20, 200));  // OpenCV order: blue 10, red 200
+  cv::imwrite(dir + "/a.png", bgr);
+  cv::Mat depth(4, 4, CV_16UC1, cv::Scalar(10000));
+  cv::imwrite(dir + "/d.png", depth);
+  write_text(dir + "/rgb.txt", "# rgb\n1.0 a.png\n2.0 a.png\n");
+  write_text(dir + "/depth.txt", "1.01 d.png\n1.5 d.png\n");
+  write_text(dir + "/camera.yaml",
+             "camera: {model: pinhole, width: 4, height: 4, fx: 3, fy: 3, cx: 1.5, cy: 1.5, "
+             "distortion: [0, 0, 0, 0, 0]}\ndepth_scale: 5000\n");
+  const auto mono = open_dataset(options_for("auto", dir));
+  ASSERT_EQ(mono->size(), 2u);
+  EXPECT_DOUBLE_EQ(mono->camera().fx, 3.0);
+  const LoadedFrame frame = mono->load(0);
+  EXPECT_EQ(frame.color.at(0, 0, 0), 200);
+  EXPECT_EQ(frame.color.at(0, 0, 2), 10);
+
+  // RGB-D keeps only frames with a depth image within 20 ms; 10000 / 5000 = 2 m.
+  const auto rgbd = open_dataset(options_for("tum", dir, sdk::SensorType::rgbd));
+  ASSERT_EQ(rgbd->size(), 1u);
+  EXPECT_FLOAT_EQ(rgbd->load(0).depth.at(2, 2), 2.0f);
+  DatasetOptions scaled = options_for("tum", dir, sdk::SensorType::rgbd);
+  scaled.depth_scale = 1000.0;
+  EXPECT_FLOAT_EQ(open_dataset(scaled)->load(0).depth.at(2, 2), 10.0f);
+}
+
+TEST(Euroc, ReadsCameraDistortionAndTimestamps) {
+  ORBEEZ_REQUIRE_DATASET(path, "euroc_v101_head");
+  const auto dataset = open_dataset(options_for("auto", path));
+  ASSERT_EQ(dataset->size(), 40u);
+  const sdk::Camera& camera = dataset->camera();
+  EXPECT_EQ(camera.model, sdk::CameraModel::pinhole_radtan);
+  EXPECT_EQ(camera.width, 752);
+  EXPECT_EQ(camera.height, 480);
+  EXPECT_DOUBLE_EQ(camera.fx, 458.654);
+  EXPECT_DOUBLE_EQ(camera.cy, 248.375);
+  EXPECT_DOUBLE_EQ(camera.distortion[0], -0.28340811);
+  EXPECT_DOUBLE_EQ(camera.distortion[3], 1.76187114e-05);
+  EXPECT_DOUBLE_EQ(camera.distortion[4], 0.0);
+  EXPECT_NEAR(dataset->timestamp(0), 1403715273.262142976, 1e-6);
+  EXPECT_NEAR(dataset->frame_rate(), 20.0, 0.1);
+
+  const LoadedFrame frame = dataset->load(0);
+  EXPECT_EQ(frame.color.channels(), 1);
+  EXPECT_EQ(frame.color.width(), 752);
+
+  // Undistortion inverts distortion across the image, corners included.
+  for (const Eigen::Vector2d& uv : {Eigen::Vector2d(0, 0), Eigen::Vector2d(751, 479), Eigen::Vector2d(100, 400),
+                                   Eigen::Vector2d(367, 248)}) {
+    const Eigen::Vector2d xy = camera.pixel_to_normalized(uv);
+    const Eigen::Vector2d back = camera.project(Eigen::Vector3d(xy.x(), xy.y(), 1.0));
+    EXPECT_LT((back - uv).norm(), 1e-6) << uv.transpose();
+  }
+  // Strong barrel distortion: the undistorted corner lies further out than the distorted one.
+  EXPECT_LT(camera.pixel_to_normalized({0, 0}).x(), (0 - camera.cx) / camera.fx);
+
+  // Ground truth (cam0_groundtruth.txt) starts at the 22nd image (index 21); the camera sits
+  // still on the ground.
+  const Trajectory& gt = dataset->ground_truth();
+  ASSERT_EQ(gt.size(), 19u);
+  EXPECT_FALSE(dataset->load(20).T_world_cam_gt);
+  ASSERT_TRUE(dataset->load(21).T_world_cam_gt);
+  EXPECT_NEAR(gt.front().timestamp, dataset->timestamp(21), 1e-6);
+  EXPECT_LT((gt.front().T_world_cam.translation() - gt.back().T_world_cam.translation()).norm(), 0.01);
+  EXPECT_NEAR(gt.front().T_world_cam.translation().x(), 0.8687393558, 1e-9);
+  // Orientation sanity (the file's quaternion is inverted on load): the camera's y axis (down in
+  // the image) points along gravity, world -z in the Vicon frame.
+  const Eigen::Vector3d down = gt.front().T_world_cam.rotation_matrix().col(1);
+  EXPECT_LT(down.z(), -0.8);
+}
+
+TEST(Kitti, ReadsCalibPosesAndRate) {
+  ORBEEZ_REQUIRE_DATASET(path, "kitti_odom_snippet_a");
+  const auto dataset = open_dataset(options_for("auto", path));
+  ASSERT_EQ(dataset->size(), 51u);
+  EXPECT_EQ(dataset->name(), "kitti:kitti_odom_snippet_a");
+  EXPECT_DOUBLE_EQ(dataset->camera().fx, 707.0912);
+  EXPECT_DOUBLE_EQ(dataset->camera().fy, 707.0912);
+  EXPECT_DOUBLE_EQ(dataset->camera().cx, 601.8873);
+  EXPECT_DOUBLE_EQ(dataset->camera().cy, 183.1104);
+  EXPECT_EQ(dataset->camera().width, 1226);
+  EXPECT_EQ(dataset->camera().height, 370);
+  EXPECT_NEAR(dataset->timestamp(10), 1.0, 1e-12);
+  EXPECT_NEAR(dataset->frame_rate(), 10.0, 1e-9);
+  ASSERT_EQ(dataset->ground_truth().size(), 51u);
+  EXPECT_LT(pose_difference(dataset->ground_truth().front().T_world_cam, sdk::SE3::identity()), 1e-9);
+  // The car drives forward (camera z) about 1.2 m per frame at the start.
+  EXPECT_NEAR(dataset->ground_truth()[1].T_world_cam.translation().z(), 1.198998, 1e-9);
+  const LoadedFrame frame = dataset->load(50);
+  EXPECT_EQ(frame.color.channels(), 1);
+  EXPECT_EQ(frame.color.width(), 1226);
+}
+
+TEST(Nerf, ConvertsBlenderCamerasToOpenCv) {
+  ORBEEZ_REQUIRE_DATASET(path, "nerf_synthetic_lego");
+  const auto dataset = open_dataset(options_for("auto", path));
+  ASSERT_EQ(dataset->size(), 80u);
+  const sdk::Camera& camera = dataset->camera();
+  EXPECT_EQ(camera.width, 800);
+  EXPECT_EQ(camera.height, 800);
+  // fx = 0.5 w / tan(camera_angle_x / 2), the published lego focal length.
+  EXPECT_NEAR(camera.fx, 1111.111, 1e-3);
+  EXPECT_NEAR(camera.cx, 399.5, 1e-12);
+  ASSERT_EQ(dataset->ground_truth().size(), 80u);
+  for (const StampedPose& pose : dataset->ground_truth()) {
+    // Every view looks at the object at the origin, along our +z.
+    const Eigen::Vector3d axis = pose.T_world_cam.rotation_matrix() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d to_centre = -pose.T_world_cam.translation().normalized();
+    EXPECT_GT(axis.dot(to_centre), 0.9);
+    // Image "up" (-y in our convention) has a positive world z component: the scene is upright.
+    EXPECT_GT((pose.T_world_cam.rotation_matrix() * -Eigen::Vector3d::UnitY()).z(), 0.0);
+  }
+  // RGBA on white: a corner pixel of a render is background.
+  const LoadedFrame frame = dataset->load(0);
+  EXPECT_EQ(frame.color.channels(), 3);
+  EXPECT_EQ(frame.color.at(0, 0, 0), 255);
+  EXPECT_EQ(frame.color.at(0, 0, 1), 255);
+}
+
+TEST(Nerf, ReadsInstantNgpIntrinsics) {
+  const std::string dir = test::make_temp_dir("nerf_ngp");
+  cv::imwrite(dir + "/img0.png", cv::Mat(6, 8, CV_8UC3, cv::Scalar(1, 2, 3)));
+  write_text(dir + "/transforms.json",
+             R"({"fl_x": 10, "fl_y": 11, "cx": 4, "cy": 3, "w": 8, "h": 6, "k1": 0.1,
+                 "frames": [{"file_path": "img0.png",
+                             "transform_matrix": [[1,0,0,1],[0,1,0,2],[0,0,1,3],[0,0,0,1]]}]})");
+  const auto dataset = open_dataset(options_for("nerf", dir));
+  ASSERT_EQ(dataset->size(), 1u);
+  EXPECT_DOUBLE_EQ(dataset->camera().fy, 11.0);
+  EXPECT_DOUBLE_EQ(dataset->camera().cx, 3.5);
+  EXPECT_EQ(dataset->camera().model, sdk::CameraModel::pinhole_radtan);
+  const sdk::SE3& pose = dataset->ground_truth().front().T_world_cam;
+  EXPECT_LT((pose.translation() - Eigen::Vector3d(1, 2, 3)).norm(), 1e-12);
+  // An identity OpenGL camera looks down world -z: ours then has z = -z_world, y = -y_world.
+  EXPECT_LT((pose.rotation_matrix() - Eigen::Vector3d(1, -1, -1).asDiagonal().toDenseMatrix()).norm(), 1e-12);
+}
+
+TEST(Replica, ReadsNiceSlamLayout) {
+  const std::string dir = test::make_temp_dir("replica");
+  std::filesystem::create_directories(dir + "/room0/results");
+  const std::string scene = dir + "/room0";
+  for (int i = 0; i < 3; ++i) {
+    char name[64];
+    std::snprintf(name, sizeof(name), "/results/frame%06d.jpg", i);
+    cv::imwrite(scene + name, cv::Mat(4, 6, CV_8UC3, cv::Scalar(50, 60, 70)));
+    std::snprintf(name, sizeof(name), "/results/depth%06d.png", i);
+    cv::imwrite(scene + name, cv::Mat(4, 6, CV_16UC1, cv::Scalar(13107)));  // 2 m
+  }
+  write_text(scene + "/traj.txt",
+             "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 0.5 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 1 0 1 0 0 0 0 1 0 0 0 0 1\n");
+  write_text(dir + "/cam_params.json",
+             R"({"camera": {"w": 6, "h": 4, "fx": 3.0, "fy": 3.0, "cx": 2.5, "cy": 1.5, "scale": 6553.5}})");
+  const auto dataset = open_dataset(options_for("auto", scene, sdk::SensorType::rgbd));
+  ASSERT_EQ(dataset->size(), 3u);
+  EXPECT_EQ(dataset->name(), "replica:room0");
+  EXPECT_DOUBLE_EQ(dataset->camera().cx, 2.5);
+  EXPECT_NEAR(dataset->load(2).depth.at(1, 1), 2.0f, 1e-6);
+  EXPECT_NEAR(dataset->ground_truth()[2].T_world_cam.translation().x(), 1.0, 1e-12);
+}
+
+TEST(Scannet, ReadsExportAndResizesColourToDepth) {
+  const std::string dir = test::make_temp_dir("scannet");
+  for (const char* sub : {"color", "depth", "pose", "intrinsic"}) std::filesystem::create_directories(dir + "/" + sub);
+  for (int i : {0, 1, 10}) {
+    cv::imwrite(dir + "/color/" + std::to_string(i) + ".jpg", cv::Mat(8, 12, CV_8UC3, cv::Scalar(9, 9, 9)));
+    cv::imwrite(dir + "/depth/" + std::to_string(i) + ".png", cv::Mat(4, 6, CV_16UC1, cv::Scalar(1500)));
+  }
+  write_text(dir + "/pose/0.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+  write_text(dir + "/pose/1.txt", "-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n");
+  write_text(dir + "/pose/10.txt", "1 0 0 2\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+  write_text(dir + "/intrinsic/intrinsic_color.txt", "10 0 5.5 0\n0 10 3.5 0\n0 0 1 0\n0 0 0 1\n");
+  write_text(dir + "/intrinsic/intrinsic_depth.txt", "5 0 2.5 0\n0 5 1.5 0\n0 0 1 0\n0 0 0 1\n");
+
+  const auto rgbd = open_dataset(options_for("auto", dir, sdk::SensorType::rgbd));
+  ASSERT_EQ(rgbd->size(), 3u);
+  EXPECT_EQ(rgbd->camera().width, 6);
+  EXPECT_DOUBLE_EQ(rgbd->camera().fx, 5.0);
+  EXPECT_EQ(rgbd->ground_truth().size(), 2u);  // the lost (inf) pose is left out
+  const LoadedFrame frame = rgbd->load(2);
+  EXPECT_EQ(frame.index, 2u);
+  EXPECT_NEAR(frame.timestamp, 10.0 / 30.0, 1e-12);
+  EXPECT_EQ(frame.color.width(), 6);
+  EXPECT_FLOAT_EQ(frame.depth.at(0, 0), 1.5f);
+
+  const auto mono = open_dataset(options_for("scannet", dir));
+  EXPECT_EQ(mono->camera().width, 12);
+  EXPECT_DOUBLE_EQ(mono->camera().fx, 10.0);
+}
+
+TEST(DatasetErrors, MissingFolderUnknownFormatAndUndetectable) {
+  const std::string missing = test::make_temp_dir("missing") + "/nope";
+  std::string message = error_of(options_for("tum", missing));
+  EXPECT_NE(message.find(missing), std::string::npos) << message;
+  EXPECT_NE(message.find("does not exist"), std::string::npos) << message;
+
+  message = error_of(options_for("tumm", missing));
+  EXPECT_NE(message.find("unknown dataset format 'tumm'"), std::string::npos) << message;
+  EXPECT_NE(message.find("7scenes"), std::string::npos) << message;
+
+  const std::string empty = test::make_temp_dir("empty");
+  message = error_of(options_for("auto", empty));
+  EXPECT_NE(message.find("cannot detect"), std::string::npos) << message;
+}
+
+TEST(DatasetErrors, EmptyRgbListAndUnknownTumCamera) {
+  const std::string dir = test::make_temp_dir("tum_empty");
+  write_text(dir + "/rgb.txt", "# color images\n# timestamp filename\n");
+  std::string message = error_of(options_for("tum", dir));
+  EXPECT_NE(message.find(dir + "/rgb.txt"), std::string::npos) << message;
+  EXPECT_NE(message.find("no images"), std::string::npos) << message;
+
+  write_text(dir + "/rgb.txt", "1.0 rgb/1.png\n");
+  message = error_of(options_for("tum", dir));
+  EXPECT_NE(message.find("dataset.camera"), std::string::npos) << message;
+
+  write_text(dir + "/rgb.txt", "1.0 rgb/1.png\nbad line\n");
+  message = error_of(options_for("tum", dir));
+  EXPECT_NE(message.find("line 2"), std::string::npos) << message;
+}
+
+TEST(DatasetErrors, CorruptAndMissingImagesNameTheFile) {
+  const std::string dir = test::make_temp_dir("tum_corrupt");
+  write_text(dir + "/bad.png", "this is not a png at all");
+  write_text(dir + "/rgb.txt", "1.0 bad.png\n2.0 gone.png\n");
+  DatasetOptions options = options_for("tum", dir);
+  sdk::Camera camera;
+  camera.width = 4, camera.height = 4, camera.fx = camera.fy = 3, camera.cx = camera.cy = 1.5;
+  options.camera = camera;
+  const auto dataset = open_dataset(options);
+  ASSERT_EQ(dataset->size(), 2u);
+  try {
+    dataset->load(0);
+    ADD_FAILURE() << "corrupt image loaded";
+  } catch (const DatasetError& e) {
+    EXPECT_NE(std::string(e.what()).find(dir + "/bad.png"), std::string::npos) << e.what();
+  }
+  try {
+    dataset->load(1);
+    ADD_FAILURE() << "missing image loaded";
+  } catch (const DatasetError& e) {
+    EXPECT_NE(std::string(e.what()).find("gone.png"), std::string::npos) << e.what();
+  }
+
+  // A camera of the wrong size is reported with the fix.
+  cv::imwrite(dir + "/good.png", cv::Mat(5, 7, CV_8UC3, cv::Scalar(0, 0, 0)));
+  write_text(dir + "/rgb.txt", "1.0 good.png\n");
+  try {
+    open_dataset(options)->load(0);
+    ADD_FAILURE() << "size mismatch not reported";
+  } catch (const DatasetError& e) {
+    EXPECT_NE(std::string(e.what()).find("7x5"), std::string::npos) << e.what();
+  }
+}
+
+TEST(DatasetFormats, ListsEverySupportedFormat) {
+  const auto formats = dataset_formats();
+  for (const char* f : {"tum", "7scenes", "euroc", "kitti", "nerf", "synthetic", "auto"}) {
+    EXPECT_NE(std::find(formats.begin(), formats.end(), f), formats.end()) << f;
+  }
+}
+
+}  // namespace
+}  // namespace orbeez
