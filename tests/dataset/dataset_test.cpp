@@ -415,7 +415,7 @@ TEST(DatasetErrors, CorruptAndMissingImagesNameTheFile) {
     dataset->load(1);
     ADD_FAILURE() << "missing image loaded";
   } catch (const DatasetError& e) {
-    EXPECT_NE(std::string(e.what()).find("gone.png"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(dir + "/gone.png' does not exist"), std::string::npos) << e.what();
   }
 
   // A camera of the wrong size is reported with the fix.
@@ -427,6 +427,65 @@ TEST(DatasetErrors, CorruptAndMissingImagesNameTheFile) {
   } catch (const DatasetError& e) {
     EXPECT_NE(std::string(e.what()).find("7x5"), std::string::npos) << e.what();
   }
+}
+
+TEST(Tum, CameraFromListHeaderWhenFolderNameDoesNotSay) {
+  const std::string dir = test::make_temp_dir("sequence");
+  write_text(dir + "/rgb.txt", "# color images\n# file: 'rgbd_dataset_freiburg1_xyz.bag'\n1.0 a.png\n");
+  const auto dataset = open_dataset(options_for("tum", dir));
+  const sdk::Camera& camera = dataset->camera();
+  EXPECT_DOUBLE_EQ(camera.fx, 517.3);
+  EXPECT_DOUBLE_EQ(camera.cy, 255.3);
+  EXPECT_EQ(camera.model, sdk::CameraModel::pinhole_radtan);
+  EXPECT_DOUBLE_EQ(camera.distortion[4], 1.1633);
+  EXPECT_TRUE(dataset->ground_truth().empty());
+
+  write_text(dir + "/rgb.txt", "# file: 'rgbd_dataset_freiburg2_desk.bag'\n1.0 a.png\n");
+  EXPECT_DOUBLE_EQ(open_dataset(options_for("tum", dir))->camera().fx, 520.9);
+}
+
+TEST(Euroc, BodyGroundTruthMovedToTheCameraWithTbs) {
+  const std::string dir = test::make_temp_dir("euroc_body");
+  const std::string mav0 = dir + "/mav0";
+  std::filesystem::create_directories(mav0 + "/cam0/data");
+  std::filesystem::create_directories(mav0 + "/state_groundtruth_estimate0");
+  cv::imwrite(mav0 + "/cam0/data/1000000000.png", cv::Mat(4, 6, CV_8UC1, cv::Scalar(7)));
+  cv::imwrite(mav0 + "/cam0/data/1050000000.png", cv::Mat(4, 6, CV_8UC1, cv::Scalar(7)));
+  write_text(mav0 + "/cam0/data.csv", "#timestamp [ns],filename\n1000000000,1000000000.png\n1050000000,1050000000.png\n");
+  // Camera 10 cm along body x, rotated 90 degrees about body z.
+  write_text(mav0 + "/cam0/sensor.yaml",
+             "%YAML:1.0\nsensor_type: camera\nT_BS:\n  cols: 4\n  rows: 4\n"
+             "  data: [0, -1, 0, 0.1,\n         1, 0, 0, 0,\n         0, 0, 1, 0,\n         0, 0, 0, 1]\n"
+             "rate_hz: 20\nresolution: [6, 4]\ncamera_model: pinhole\nintrinsics: [5, 5, 2.5, 1.5]\n"
+             "distortion_model: radial-tangential\ndistortion_coefficients: [0.1, 0, 0, 0]\n");
+  // Body at (1, 2, 3), rotated 90 degrees about world z (w x y z = c 0 0 s); 200 Hz like EuRoC.
+  const double h = std::sqrt(0.5);
+  std::string gt = "#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n";
+  for (long t = 990000000; t <= 1060000000; t += 5000000)
+    gt += std::to_string(t) + ",1,2,3," + std::to_string(h) + ",0,0," + std::to_string(h) + ",0,0,0\n";
+  write_text(mav0 + "/state_groundtruth_estimate0/data.csv", gt);
+  const auto dataset = open_dataset(options_for("euroc", dir));
+  ASSERT_EQ(dataset->size(), 2u);
+  EXPECT_DOUBLE_EQ(dataset->timestamp(1), 1.05);
+  ASSERT_EQ(dataset->ground_truth().size(), 2u);
+  const sdk::SE3& pose = dataset->ground_truth()[0].T_world_cam;
+  // Camera centre = body position + R_world_body * (0.1, 0, 0) = (1, 2.1, 3).
+  EXPECT_LT((pose.translation() - Eigen::Vector3d(1, 2.1, 3)).norm(), 1e-6);
+  // Camera x = R_wb * R_bc * x = R_wb * body y = world -x.
+  EXPECT_LT((pose.rotation_matrix().col(0) - Eigen::Vector3d(-1, 0, 0)).norm(), 1e-6);
+
+  // Pointing at mav0 itself works too.
+  EXPECT_EQ(open_dataset(options_for("euroc", mav0))->size(), 2u);
+}
+
+TEST(OpenDataset, SyntheticFormatDispatchesToTheGenerator) {
+  DatasetOptions options = options_for("synthetic", "");
+  options.synthetic.frames = 3;
+  options.synthetic.width = 32;
+  options.synthetic.height = 24;
+  const auto dataset = open_dataset(options);
+  ASSERT_EQ(dataset->size(), 3u);
+  EXPECT_EQ(dataset->camera().width, 32);
 }
 
 TEST(DatasetFormats, ListsEverySupportedFormat) {

@@ -178,9 +178,16 @@ CameraFile read_camera_yaml(const std::string& path) {
   return result;
 }
 
+cv::Mat read_image(const std::string& path, const std::string& what) {
+  // Checked first so that a missing file is told apart from an undecodable one.
+  if (!is_file(path)) throw DatasetError(what + " '" + path + "' does not exist");
+  cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
+  if (image.empty()) throw DatasetError(what + " '" + path + "' cannot be decoded (corrupt or not an image)");
+  return image;
+}
+
 void image_size(const std::string& path, int& width, int& height) {
-  const cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
-  if (image.empty()) throw DatasetError("cannot read image '" + path + "' (missing or corrupt)");
+  const cv::Mat image = read_image(path, "image");
   width = image.cols;
   height = image.rows;
 }
@@ -297,8 +304,7 @@ class SequenceDataset final : public Dataset {
   }
 
   sdk::ColorImage load_color(const std::string& path) const {
-    cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
-    if (image.empty()) throw DatasetError("cannot read image '" + path + "' (missing or corrupt)");
+    cv::Mat image = read_image(path, "image");
     image = to_8bit(image);
     if (image.channels() == 4) image = composite_on_white(image);
     if (spec_.color_mode == ColorMode::grey && image.channels() == 3) {
@@ -315,8 +321,7 @@ class SequenceDataset final : public Dataset {
   }
 
   sdk::DepthImage load_depth(const std::string& path) const {
-    const cv::Mat raw = cv::imread(path, cv::IMREAD_UNCHANGED);
-    if (raw.empty()) throw DatasetError("cannot read depth image '" + path + "' (missing or corrupt)");
+    const cv::Mat raw = read_image(path, "depth image");
     if (raw.channels() != 1 || (raw.depth() != CV_16U && raw.depth() != CV_32F)) {
       throw DatasetError("depth image '" + path + "' is not a 1-channel 16-bit or float image");
     }

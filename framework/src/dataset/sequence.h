@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/core.hpp>
+
 #include "orbeez/framework/dataset.h"
 
 namespace orbeez::dataset_detail {
@@ -77,6 +79,9 @@ struct CameraFile {
   double depth_scale = 0.0;
 };
 CameraFile read_camera_yaml(const std::string& path);
+
+// cv::imread(IMREAD_UNCHANGED); throws DatasetError "<what> '<path>' does not exist / cannot be decoded".
+cv::Mat read_image(const std::string& path, const std::string& what);
 
 // Reads only the size of an image file (by decoding it); throws DatasetError naming the file.
 void image_size(const std::string& path, int& width, int& height);
