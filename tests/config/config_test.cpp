@@ -167,9 +167,11 @@ TEST(Config, UnknownTopLevelKeyNamesLineAndSuggestion) {
 }
 
 TEST(Config, UnknownNestedKeyNamesItsPath) {
-  const std::string e = config_error(std::string(kMinimalConfig) + "pipeline:\n  mode: realtime\n  keyframe_qeue: 3\n");
-  EXPECT_EQ(e, "config 'x.yaml' line 10: unknown key 'pipeline.keyframe_qeue' (did you mean "
-               "'pipeline.keyframe_queue'?)");
+  const std::string e =
+      config_error(std::string(kMinimalConfig) + "pipeline:\n  mode: realtime\n  keyframe_qeue: 3\n");
+  EXPECT_EQ(e,
+            "config 'x.yaml' line 10: unknown key 'pipeline.keyframe_qeue' (did you mean "
+            "'pipeline.keyframe_queue'?)");
 }
 
 TEST(Config, UnknownKeyWithoutCloseMatchListsValidKeys) {
@@ -179,8 +181,10 @@ TEST(Config, UnknownKeyWithoutCloseMatchListsValidKeys) {
 }
 
 TEST(Config, UnknownKeyInsideMapsAndCamera) {
-  std::string e = config_error(std::string(kMinimalConfig) + "maps:\n  - plugin: points_map\n    parms: {}\n");
-  EXPECT_NE(e.find("line 10: unknown key 'maps[0].parms' (did you mean 'maps[0].params'?)"), std::string::npos)
+  std::string e =
+      config_error(std::string(kMinimalConfig) + "maps:\n  - plugin: points_map\n    parms: {}\n");
+  EXPECT_NE(e.find("line 10: unknown key 'maps[0].parms' (did you mean 'maps[0].params'?)"),
+            std::string::npos)
       << e;
   e = config_error(R"(
 dataset:
@@ -227,9 +231,11 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
   EXPECT_EQ(config_error(std::string(kMinimalConfig) + "pipeline:\n  keyframe_queue: 0\n"),
             "config 'x.yaml' line 9: 'pipeline.keyframe_queue' must be an integer >= 1 (got '0')");
   std::string e = config_error(std::string(kMinimalConfig) + "pipeline:\n  map_steps_per_keyframe: 2.5\n");
-  EXPECT_NE(e.find("'pipeline.map_steps_per_keyframe' must be an integer >= 0 (got '2.5')"), std::string::npos);
+  EXPECT_NE(e.find("'pipeline.map_steps_per_keyframe' must be an integer >= 0 (got '2.5')"),
+            std::string::npos);
   e = config_error(std::string(kMinimalConfig) + "evaluation:\n  render_scale: 1.5\n");
-  EXPECT_NE(e.find("'evaluation.render_scale' must be a number in (0, 1] (got '1.5')"), std::string::npos) << e;
+  EXPECT_NE(e.find("'evaluation.render_scale' must be a number in (0, 1] (got '1.5')"), std::string::npos)
+      << e;
   e = config_error(std::string(kMinimalConfig) + "evaluation:\n  enabled: yes\n");
   EXPECT_NE(e.find("'evaluation.enabled' must be true or false (got 'yes')"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "pipeline:\n  map_step_ms: nan\n");
@@ -251,14 +257,17 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
 }
 
 TEST(Config, BadEnumValueListsTheAllowedValues) {
-  EXPECT_EQ(config_error(std::string(kMinimalConfig) + "pipeline:\n  mode: realtim\n"),
-            "config 'x.yaml' line 9: 'pipeline.mode' must be one of sequential, realtime (got 'realtim'; did you "
-            "mean 'realtime'?)");
+  EXPECT_EQ(
+      config_error(std::string(kMinimalConfig) + "pipeline:\n  mode: realtim\n"),
+      "config 'x.yaml' line 9: 'pipeline.mode' must be one of sequential, realtime (got 'realtim'; did you "
+      "mean 'realtime'?)");
   std::string e = config_error(std::string(kMinimalConfig) + "evaluation:\n  align: affine\n");
-  EXPECT_NE(e.find("'evaluation.align' must be one of auto, se3, sim3, none (got 'affine')"), std::string::npos)
+  EXPECT_NE(e.find("'evaluation.align' must be one of auto, se3, sim3, none (got 'affine')"),
+            std::string::npos)
       << e;
   e = config_error("dataset: {format: tumm, path: x}\nfrontend: {plugin: f}\noutput: {dir: o}\n");
-  EXPECT_NE(e.find("'dataset.format' must be one of tum, 7scenes, euroc, kitti, nerf, synthetic"), std::string::npos)
+  EXPECT_NE(e.find("'dataset.format' must be one of tum, 7scenes, euroc, kitti, nerf, synthetic"),
+            std::string::npos)
       << e;
   EXPECT_NE(e.find("did you mean 'tum'?"), std::string::npos) << e;
   e = config_error("dataset: {format: synthetic, sensor: stereo}\nfrontend: {plugin: f}\noutput: {dir: o}\n");
@@ -269,7 +278,8 @@ TEST(Config, BadEnumValueListsTheAllowedValues) {
 
 TEST(Config, AcceptsEveryListedDatasetFormat) {
   for (const std::string& format : config_dataset_formats()) {
-    const RunConfig c = parse("dataset: {format: " + format + ", path: d}\nfrontend: {plugin: f}\noutput: {dir: o}\n");
+    const RunConfig c =
+        parse("dataset: {format: " + format + ", path: d}\nfrontend: {plugin: f}\noutput: {dir: o}\n");
     EXPECT_EQ(c.dataset.format, format);
   }
   const std::vector<std::string> formats = config_dataset_formats();
@@ -280,10 +290,11 @@ TEST(Config, AcceptsEveryListedDatasetFormat) {
 }
 
 TEST(Config, MapNamesDefaultToThePluginAndMustBeUnique) {
-  std::string e = config_error(std::string(kMinimalConfig) + "maps:\n  - plugin: points_map\n  - plugin: points_map\n");
+  std::string e =
+      config_error(std::string(kMinimalConfig) + "maps:\n  - plugin: points_map\n  - plugin: points_map\n");
   EXPECT_NE(e.find("'maps[1]' is named 'points_map' like maps[0]"), std::string::npos) << e;
-  const RunConfig c =
-      parse(std::string(kMinimalConfig) + "maps:\n  - plugin: points_map\n  - {plugin: points_map, name: fine}\n");
+  const RunConfig c = parse(std::string(kMinimalConfig) +
+                            "maps:\n  - plugin: points_map\n  - {plugin: points_map, name: fine}\n");
   EXPECT_EQ(c.maps[1].name, "fine");
   e = config_error(std::string(kMinimalConfig) + "maps:\n  - {plugin: points_map, name: a/b}\n");
   EXPECT_NE(e.find("'maps[0].name' must be letters, digits"), std::string::npos) << e;
@@ -297,7 +308,8 @@ TEST(Config, EmptyOptionalSectionsMeanDefaults) {
 }
 
 TEST(Config, CameraDistortionAcceptsFourOrFiveCoefficients) {
-  const std::string head = "dataset:\n  format: synthetic\n  camera: {width: 4, height: 3, fx: 2, fy: 2, cx: 1, cy: 1";
+  const std::string head =
+      "dataset:\n  format: synthetic\n  camera: {width: 4, height: 3, fx: 2, fy: 2, cx: 1, cy: 1";
   const std::string tail = "}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
   RunConfig c = parse(head + ", distortion: [0.1, 0.2, 0.3, 0.4]" + tail);
   EXPECT_DOUBLE_EQ(c.dataset.camera->distortion[3], 0.4);
@@ -312,13 +324,16 @@ TEST(Config, CameraDistortionAcceptsFourOrFiveCoefficients) {
 }
 
 TEST(Config, RelativeDatasetPathResolvesAgainstTheConfigFolder) {
-  const std::string text = "dataset: {format: tum, path: ../shared/data/x/}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
+  const std::string text =
+      "dataset: {format: tum, path: ../shared/data/x/}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
   EXPECT_EQ(parse_config(text, "c.yaml", {}, "/work/main/configs").dataset.path, "/work/main/shared/data/x");
-  const std::string absolute = "dataset: {format: tum, path: /abs/x}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
+  const std::string absolute =
+      "dataset: {format: tum, path: /abs/x}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
   EXPECT_EQ(parse_config(absolute, "c.yaml", {}, "/elsewhere").dataset.path, "/abs/x");
   // No base folder: the working directory.
   const std::string here = "dataset: {format: tum, path: d}\nfrontend: {plugin: f}\noutput: {dir: o}\n";
-  EXPECT_EQ(parse_config(here, "c.yaml").dataset.path, (fs::current_path() / "d").lexically_normal().string());
+  EXPECT_EQ(parse_config(here, "c.yaml").dataset.path,
+            (fs::current_path() / "d").lexically_normal().string());
 
   const std::string dir = test::make_temp_dir("config");
   fs::create_directories(dir + "/configs");
@@ -346,7 +361,8 @@ TEST(Config, MissingFileSaysWhatToPass) {
 }
 
 TEST(Config, SyntaxErrorNamesTheLine) {
-  const std::string e = config_error("dataset:\n  format: synthetic\nfrontend: {plugin: [a, b}\noutput: {dir: o}\n");
+  const std::string e =
+      config_error("dataset:\n  format: synthetic\nfrontend: {plugin: [a, b}\noutput: {dir: o}\n");
   EXPECT_EQ(e.rfind("config 'x.yaml' line 3", 0), 0u) << e;
   EXPECT_NE(e.find("invalid YAML"), std::string::npos) << e;
 

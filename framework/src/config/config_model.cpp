@@ -43,17 +43,17 @@ bool operator==(const MapConfig& a, const MapConfig& b) {
 }
 
 bool operator==(const PipelineConfig& a, const PipelineConfig& b) {
-  return a.mode == b.mode && a.pace == b.pace && a.keyframe_queue == b.keyframe_queue && a.on_full == b.on_full &&
-         a.map_step_ms == b.map_step_ms && a.map_steps_per_keyframe == b.map_steps_per_keyframe &&
-         a.train_after_s == b.train_after_s && a.train_after_steps == b.train_after_steps &&
-         a.threads == b.threads && a.seed == b.seed;
+  return a.mode == b.mode && a.pace == b.pace && a.keyframe_queue == b.keyframe_queue &&
+         a.on_full == b.on_full && a.map_step_ms == b.map_step_ms &&
+         a.map_steps_per_keyframe == b.map_steps_per_keyframe && a.train_after_s == b.train_after_s &&
+         a.train_after_steps == b.train_after_steps && a.threads == b.threads && a.seed == b.seed;
 }
 
 bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
   return a.enabled == b.enabled && a.render_stride == b.render_stride &&
-         a.max_render_frames == b.max_render_frames && a.render_scale == b.render_scale && a.align == b.align &&
-         a.rpe_delta_s == b.rpe_delta_s && a.association_max_dt == b.association_max_dt &&
-         a.save_renders == b.save_renders;
+         a.max_render_frames == b.max_render_frames && a.render_scale == b.render_scale &&
+         a.align == b.align && a.rpe_delta_s == b.rpe_delta_s &&
+         a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders;
 }
 
 bool operator==(const OutputConfig& a, const OutputConfig& b) {
@@ -73,8 +73,8 @@ bool same_camera(const sdk::Camera& a, const sdk::Camera& b) {
 }
 
 bool operator==(const DatasetOptions& a, const DatasetOptions& b) {
-  const bool cameras_equal = a.camera.has_value() == b.camera.has_value() &&
-                             (!a.camera || same_camera(*a.camera, *b.camera));
+  const bool cameras_equal =
+      a.camera.has_value() == b.camera.has_value() && (!a.camera || same_camera(*a.camera, *b.camera));
   return a.format == b.format && a.path == b.path && a.sensor == b.sensor && a.start == b.start &&
          a.stride == b.stride && a.max_frames == b.max_frames && a.depth_scale == b.depth_scale &&
          a.max_depth == b.max_depth && a.association_max_dt == b.association_max_dt && cameras_equal &&
@@ -101,21 +101,30 @@ const char* to_string(QueueFullPolicy policy) { return policy == QueueFullPolicy
 
 const char* to_string(AlignMode align) {
   switch (align) {
-    case AlignMode::automatic: return "auto";
-    case AlignMode::se3: return "se3";
-    case AlignMode::sim3: return "sim3";
-    case AlignMode::none: return "none";
+    case AlignMode::automatic:
+      return "auto";
+    case AlignMode::se3:
+      return "se3";
+    case AlignMode::sim3:
+      return "sim3";
+    case AlignMode::none:
+      return "none";
   }
   return "auto";
 }
 
 const char* to_string(LogLevel level) {
   switch (level) {
-    case LogLevel::trace: return "trace";
-    case LogLevel::debug: return "debug";
-    case LogLevel::info: return "info";
-    case LogLevel::warn: return "warn";
-    case LogLevel::error: return "error";
+    case LogLevel::trace:
+      return "trace";
+    case LogLevel::debug:
+      return "debug";
+    case LogLevel::info:
+      return "info";
+    case LogLevel::warn:
+      return "warn";
+    case LogLevel::error:
+      return "error";
   }
   return "info";
 }
@@ -138,14 +147,18 @@ std::string param_where(const RunConfig& config, const std::string& section) {
 
 namespace {
 
-const char* sensor_name(sdk::SensorType sensor) { return sensor == sdk::SensorType::rgbd ? "rgbd" : "monocular"; }
+const char* sensor_name(sdk::SensorType sensor) {
+  return sensor == sdk::SensorType::rgbd ? "rgbd" : "monocular";
+}
 
 template <typename T>
 void emit_entry(YAML::Emitter& out, const char* key, const T& value) {
   out << YAML::Key << key << YAML::Value << value;
 }
 
-void emit_real(YAML::Emitter& out, const char* key, double value) { emit_entry(out, key, format_real(value)); }
+void emit_real(YAML::Emitter& out, const char* key, double value) {
+  emit_entry(out, key, format_real(value));
+}
 
 void emit_count(YAML::Emitter& out, const char* key, std::uint64_t value) {
   emit_entry(out, key, std::to_string(value));

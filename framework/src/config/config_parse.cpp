@@ -54,7 +54,8 @@ RealRange above(double min) { return {min, true, kInf, false}; }
 const RealRange kAnyReal{};
 
 std::string describe_int_range(std::int64_t min, std::int64_t max) {
-  if (max == kMaxCount) return min == std::numeric_limits<std::int64_t>::min() ? "" : " >= " + std::to_string(min);
+  if (max == kMaxCount)
+    return min == std::numeric_limits<std::int64_t>::min() ? "" : " >= " + std::to_string(min);
   return " in [" + std::to_string(min) + ", " + std::to_string(max) + "]";
 }
 
@@ -95,6 +96,10 @@ bool split_key_path(const std::string& path, std::vector<std::string>& segments)
   return !segments.empty();
 }
 
+bool is_index(const std::string& segment) {
+  return !segment.empty() && segment.find_first_not_of("0123456789") == std::string::npos;
+}
+
 std::string trim(const std::string& s) {
   const std::size_t b = s.find_first_not_of(" \t");
   if (b == std::string::npos) return "";
@@ -111,7 +116,8 @@ const char* node_kind(const YAML::Node& node) {
 
 class Parser {
  public:
-  Parser(std::string source, std::string base_dir) : source_(std::move(source)), base_dir_(std::move(base_dir)) {}
+  Parser(std::string source, std::string base_dir)
+      : source_(std::move(source)), base_dir_(std::move(base_dir)) {}
 
   // --- overrides -------------------------------------------------------------------------------
 
@@ -128,8 +134,8 @@ class Parser {
     try {
       value = YAML::Load(text.substr(eq + 1));
     } catch (const YAML::Exception& e) {
-      throw ConfigError("config '" + source_ + "': --set '" + text + "': the value is not valid YAML (" + e.msg +
-                        "); quote it if it is text, e.g. --set " + key + "='\"...\"'");
+      throw ConfigError("config '" + source_ + "': --set '" + text + "': the value is not valid YAML (" +
+                        e.msg + "); quote it if it is text, e.g. --set " + key + "='\"...\"'");
     }
 
     YAML::Node current = root;  // copies of a Node refer to the same node
@@ -140,9 +146,10 @@ class Parser {
       const std::string here = walked.empty() ? segment : walked + "." + segment;
       YAML::Node next;
       bool created = false;
-      if (current.IsSequence()) {
+      // A missing or empty key followed by an index ("maps.0.plugin=x" without maps) is a list.
+      if (current.IsSequence() || (current.IsNull() && is_index(segment))) {
         const std::optional<std::uint64_t> index = parse_uint(segment);
-        if (!index || segment[0] == '+') {
+        if (!is_index(segment) || !index) {
           throw ConfigError("config '" + source_ + "': --set '" + text + "': '" + walked +
                             "' is a list, so the next part of the key must be an index such as " + walked +
                             ".0 (got '" + segment + "')");
@@ -164,7 +171,8 @@ class Parser {
         if (last) {
           current[segment] = value;
         } else if (!current[segment].IsDefined()) {
-          current[segment] = YAML::Node(YAML::NodeType::Map);
+          const bool list = is_index(segments[i + 1]);
+          current[segment] = YAML::Node(list ? YAML::NodeType::Sequence : YAML::NodeType::Map);
           created = true;
         }
         next = current[segment];
@@ -215,8 +223,8 @@ class Parser {
     Section(const Parser& parser, const YAML::Node& node, std::string path, std::vector<std::string> keys)
         : parser_(parser), node_(node), path_(std::move(path)), keys_(std::move(keys)) {
       if (node_.IsDefined() && !node_.IsNull() && !node_.IsMap()) {
-        parser_.fail(node_, in_quotes(path_) + " must be a section of keys (" + join(keys_, ", ") + "), not " +
-                                node_kind(node_));
+        parser_.fail(node_, in_quotes(path_) + " must be a section of keys (" + join(keys_, ", ") +
+                                "), not " + node_kind(node_));
       }
       if (!node_.IsMap()) return;
       std::set<std::string> seen;
@@ -231,9 +239,11 @@ class Parser {
         if (std::find(keys_.begin(), keys_.end(), name) == keys_.end()) {
           const std::string suggestion = nearest_name(name, keys_);
           std::string problem = "unknown key " + in_quotes(key_path(name));
-          if (!suggestion.empty()) problem += " (did you mean " + in_quotes(key_path(suggestion)) + "?)";
-          else problem += " (valid keys" + std::string(path_.empty() ? "" : " in " + in_quotes(path_)) + ": " +
-                          join(keys_, ", ") + ")";
+          if (!suggestion.empty())
+            problem += " (did you mean " + in_quotes(key_path(suggestion)) + "?)";
+          else
+            problem += " (valid keys" + std::string(path_.empty() ? "" : " in " + in_quotes(path_)) + ": " +
+                       join(keys_, ", ") + ")";
           parser_.fail(at, problem);
         }
         entries_.emplace_back(name, it->second);
@@ -263,7 +273,8 @@ class Parser {
               const std::string& hint = "") const {
     node = s.get(key);
     if (!node.IsDefined()) {
-      if (required) fail("missing required key " + in_quotes(s.key_path(key)) + (hint.empty() ? "" : "; " + hint));
+      if (required)
+        fail("missing required key " + in_quotes(s.key_path(key)) + (hint.empty() ? "" : "; " + hint));
       return false;
     }
     if (node.IsNull()) {
@@ -283,7 +294,8 @@ class Parser {
     std::string text;
     YAML::Node node;
     if (!scalar(s, key, text, node, required, hint)) return;
-    if (text.empty()) fail(node, in_quotes(s.key_path(key)) + " must not be empty" + (hint.empty() ? "" : "; " + hint));
+    if (text.empty())
+      fail(node, in_quotes(s.key_path(key)) + " must not be empty" + (hint.empty() ? "" : "; " + hint));
     out = text;
   }
 
@@ -295,8 +307,8 @@ class Parser {
     if (!scalar(s, key, text, node, false)) return;
     const std::optional<std::int64_t> value = parse_int(text);
     if (!value || *value < min || *value > max) {
-      fail(node, in_quotes(s.key_path(key)) + " must be an integer" + describe_int_range(min, max) + " (got " +
-                     in_quotes(text) + ")");
+      fail(node, in_quotes(s.key_path(key)) + " must be an integer" + describe_int_range(min, max) +
+                     " (got " + in_quotes(text) + ")");
     }
     out = static_cast<Int>(*value);
   }
@@ -306,7 +318,8 @@ class Parser {
     YAML::Node node;
     if (!scalar(s, key, text, node, false)) return;
     const std::optional<std::uint64_t> value = parse_uint(text);
-    if (!value) fail(node, in_quotes(s.key_path(key)) + " must be an integer >= 0 (got " + in_quotes(text) + ")");
+    if (!value)
+      fail(node, in_quotes(s.key_path(key)) + " must be an integer >= 0 (got " + in_quotes(text) + ")");
     out = *value;
   }
 
@@ -316,7 +329,8 @@ class Parser {
     if (!scalar(s, key, text, node, false)) return;
     const std::optional<double> value = parse_real(text);
     if (!value || !range.contains(*value)) {
-      fail(node, in_quotes(s.key_path(key)) + " must be a number" + range.describe() + " (got " + in_quotes(text) + ")");
+      fail(node, in_quotes(s.key_path(key)) + " must be a number" + range.describe() + " (got " +
+                     in_quotes(text) + ")");
     }
     out = *value;
   }
@@ -326,7 +340,8 @@ class Parser {
     YAML::Node node;
     if (!scalar(s, key, text, node, false)) return;
     const std::optional<bool> value = parse_bool(text);
-    if (!value) fail(node, in_quotes(s.key_path(key)) + " must be true or false (got " + in_quotes(text) + ")");
+    if (!value)
+      fail(node, in_quotes(s.key_path(key)) + " must be true or false (got " + in_quotes(text) + ")");
     out = *value;
   }
 
@@ -360,8 +375,10 @@ class Parser {
 
   RunConfig parse(const YAML::Node& root) const {
     if (root.IsDefined() && !root.IsNull() && !root.IsMap()) {
-      fail(root, "the file must be a map of sections (dataset:, frontend:, maps:, pipeline:, evaluation:, "
-                 "output:, log:), not " + std::string(node_kind(root)));
+      fail(root,
+           "the file must be a map of sections (dataset:, frontend:, maps:, pipeline:, evaluation:, "
+           "output:, log:), not " +
+               std::string(node_kind(root)));
     }
     const Section top(*this, root, "",
                       {"dataset", "frontend", "maps", "pipeline", "evaluation", "output", "log"});
@@ -399,7 +416,8 @@ class Parser {
     d.format = text;
 
     const bool synthetic = d.format == "synthetic";
-    if (scalar(s, "path", text, at, !synthetic, "set it to the dataset's folder (relative to the config file)")) {
+    if (scalar(s, "path", text, at, !synthetic,
+               "set it to the dataset's folder (relative to the config file)")) {
       if (text.empty()) fail(at, "'dataset.path' must not be empty; set it to the dataset's folder");
       d.path = resolve_path(text);
     }
@@ -426,9 +444,9 @@ class Parser {
       }
     }
     sdk::Camera c;
-    read_enum<sdk::CameraModel>(s, "model", c.model,
-                                {{"pinhole", sdk::CameraModel::pinhole},
-                                 {"pinhole_radtan", sdk::CameraModel::pinhole_radtan}});
+    read_enum<sdk::CameraModel>(
+        s, "model", c.model,
+        {{"pinhole", sdk::CameraModel::pinhole}, {"pinhole_radtan", sdk::CameraModel::pinhole_radtan}});
     read_int(s, "width", c.width, 1, std::numeric_limits<int>::max());
     read_int(s, "height", c.height, 1, std::numeric_limits<int>::max());
     read_real(s, "fx", c.fx, above(0));
@@ -440,9 +458,10 @@ class Parser {
       const std::string expected =
           "'dataset.camera.distortion' must be a list of 4 or 5 numbers [k1, k2, p1, p2(, k3)]";
       if (!distortion.IsSequence() || (distortion.size() != 4 && distortion.size() != 5)) {
-        fail(distortion, expected + " (got " + (distortion.IsSequence() ? std::to_string(distortion.size()) +
-                                                                              " entries"
-                                                                        : node_kind(distortion)) + ")");
+        fail(distortion, expected + " (got " +
+                             (distortion.IsSequence() ? std::to_string(distortion.size()) + " entries"
+                                                      : node_kind(distortion)) +
+                             ")");
       }
       for (std::size_t i = 0; i < distortion.size(); ++i) {
         const YAML::Node item = distortion[i];
@@ -496,24 +515,29 @@ class Parser {
       }
       const Section s(*this, item, path, {"plugin", "name", "compute", "params"});
       MapConfig map;
-      if (!s.has("plugin")) fail(item, "missing required key " + in_quotes(path + ".plugin") +
-                                           "; run `orbeez plugins` to list the installed maps");
+      if (!s.has("plugin"))
+        fail(item, "missing required key " + in_quotes(path + ".plugin") +
+                       "; run `orbeez plugins` to list the installed maps");
       read_string(s, "plugin", map.plugin, true);
       map.name = map.plugin;
       std::string name;
       YAML::Node at;
       if (scalar(s, "name", name, at, false)) {
-        const bool valid = !name.empty() && name.find_first_not_of("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
-                                                                   "0123456789_.-") == std::string::npos &&
+        const bool valid = !name.empty() &&
+                           name.find_first_not_of(
+                               "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
+                               "0123456789_.-") == std::string::npos &&
                            name != "." && name != "..";
         // Map names become file and folder names in the run's output.
-        if (!valid) fail(at, in_quotes(path + ".name") + " must be letters, digits, '_', '-' or '.' (got " +
-                                 in_quotes(name) + ")");
+        if (!valid)
+          fail(at, in_quotes(path + ".name") + " must be letters, digits, '_', '-' or '.' (got " +
+                       in_quotes(name) + ")");
         map.name = name;
       }
       for (std::size_t j = 0; j < maps.size(); ++j) {
         if (maps[j].name == map.name) {
-          fail(item, in_quotes(path) + " is named " + in_quotes(map.name) + " like maps[" + std::to_string(j) +
+          fail(item, in_quotes(path) + " is named " + in_quotes(map.name) + " like maps[" +
+                         std::to_string(j) +
                          "]; map names must be unique, so give one of them another `name:`");
         }
       }
@@ -533,7 +557,8 @@ class Parser {
       return compute;
     }
     if (!node.IsMap()) {
-      fail(node, in_quotes(path) + " must be a plugin name or {plugin: NAME, fallback: NAME, params: {...}}, not " +
+      fail(node, in_quotes(path) +
+                     " must be a plugin name or {plugin: NAME, fallback: NAME, params: {...}}, not " +
                      std::string(node_kind(node)));
     }
     const Section s(*this, node, path, {"plugin", "fallback", "params"});
@@ -548,7 +573,8 @@ class Parser {
     RawParams params;
     if (!node.IsDefined() || node.IsNull()) return params;
     if (!node.IsMap()) {
-      fail(node, in_quotes(path) + " must be a map of parameter names to values, not " + std::string(node_kind(node)));
+      fail(node, in_quotes(path) + " must be a map of parameter names to values, not " +
+                     std::string(node_kind(node)));
     }
     for (auto it = node.begin(); it != node.end(); ++it) {
       const YAML::Node key = it->first;
@@ -674,8 +700,9 @@ RunConfig parse_config(const std::string& yaml_text, const std::string& source_n
   try {
     root = YAML::Load(yaml_text);
   } catch (const YAML::Exception& e) {
-    const std::string where = e.mark.is_null() ? "" : " line " + std::to_string(e.mark.line + 1) + ", column " +
-                                                          std::to_string(e.mark.column + 1);
+    const std::string where = e.mark.is_null() ? ""
+                                               : " line " + std::to_string(e.mark.line + 1) + ", column " +
+                                                     std::to_string(e.mark.column + 1);
     throw ConfigError("config '" + source_name + "'" + where + ": invalid YAML: " + e.msg +
                       " (check the indentation and brackets around there)");
   }
@@ -692,7 +719,8 @@ RunConfig load_config(const std::string& path, const std::vector<std::string>& o
   if (!fs::exists(file, error)) throw ConfigError("config file '" + path + "' not found" + hint);
   if (fs::is_directory(file, error)) throw ConfigError("config file '" + path + "' is a folder" + hint);
   std::ifstream in(file, std::ios::binary);
-  if (!in.is_open()) throw ConfigError("config file '" + path + "' could not be opened (check its permissions)");
+  if (!in.is_open())
+    throw ConfigError("config file '" + path + "' could not be opened (check its permissions)");
   std::ostringstream text;
   text << in.rdbuf();
   if (in.bad()) throw ConfigError("config file '" + path + "' could not be read");

@@ -55,8 +55,9 @@ std::string convert(const sdk::ParamSpec& spec, const RawParam& raw, sdk::ParamV
     }
     case sdk::ParamType::integer: {
       const std::optional<std::int64_t> v = raw.is_list ? std::nullopt : config_detail::parse_int(raw.text);
-      const bool in_range = v && (!has_range(spec) || (static_cast<double>(*v) >= spec.min &&
-                                                       static_cast<double>(*v) <= spec.max));
+      const bool in_range =
+          v &&
+          (!has_range(spec) || (static_cast<double>(*v) >= spec.min && static_cast<double>(*v) <= spec.max));
       if (!in_range) return "parameter " + name + " must be an integer" + range_text(spec) + got;
       value = *v;
       return "";
@@ -73,7 +74,8 @@ std::string convert(const sdk::ParamSpec& spec, const RawParam& raw, sdk::ParamV
       const std::vector<std::string> choices = split_choices(spec.choices);
       if (!choices.empty() && std::find(choices.begin(), choices.end(), raw.text) == choices.end()) {
         const std::string suggestion = nearest_name(raw.text, choices);
-        return "parameter " + name + " must be one of " + join(choices, ", ") + " (got " + in_quotes(raw.text) +
+        return "parameter " + name + " must be one of " + join(choices, ", ") + " (got " +
+               in_quotes(raw.text) +
                (suggestion.empty() ? "" : "; did you mean " + in_quotes(suggestion) + "?") + ")";
       }
       value = raw.text;
@@ -138,7 +140,8 @@ sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSp
   if (count > 0 && !specs) plugin_bug(plugin_name, "a parameter count without parameters");
   std::vector<std::string> names;
   for (std::size_t i = 0; i < count; ++i) {
-    if (!specs[i].name || !*specs[i].name) plugin_bug(plugin_name, "parameter " + std::to_string(i) + " has no name");
+    if (!specs[i].name || !*specs[i].name)
+      plugin_bug(plugin_name, "parameter " + std::to_string(i) + " has no name");
     if (std::find(names.begin(), names.end(), specs[i].name) != names.end()) {
       plugin_bug(plugin_name, "parameter " + in_quotes(specs[i].name) + " is declared twice");
     }
@@ -148,8 +151,10 @@ sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSp
   const std::string prefix = where + " (" + plugin_name + ")";
   auto fail = [&](const RawParam& at, const std::string& problem) {
     std::string origin;
-    if (!at.override_text.empty()) origin = ", --set " + at.override_text;
-    else if (at.line > 0) origin = ", line " + std::to_string(at.line);
+    if (!at.override_text.empty())
+      origin = ", --set " + at.override_text;
+    else if (at.line > 0)
+      origin = ", line " + std::to_string(at.line);
     throw ConfigError(prefix + origin + ": " + problem);
   };
 
@@ -158,10 +163,12 @@ sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSp
     const auto spec = std::find(names.begin(), names.end(), name);
     if (spec == names.end()) {
       const std::string list_hint = "; run `orbeez plugins --params " + plugin_name + "` to list them";
-      if (names.empty()) fail(value, "unknown parameter " + in_quotes(name) + ": this plugin takes no parameters");
+      if (names.empty())
+        fail(value, "unknown parameter " + in_quotes(name) + ": this plugin takes no parameters");
       const std::string suggestion = nearest_name(name, names);
       fail(value, "unknown parameter " + in_quotes(name) +
-                      (suggestion.empty() ? "" : " (did you mean " + in_quotes(suggestion) + "?)") + list_hint);
+                      (suggestion.empty() ? "" : " (did you mean " + in_quotes(suggestion) + "?)") +
+                      list_hint);
     }
     sdk::ParamValue typed;
     const std::string problem = convert(specs[spec - names.begin()], value, typed);
@@ -180,7 +187,8 @@ sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSp
     }
     sdk::ParamValue typed;
     const std::string problem = convert(spec, default_raw, typed);
-    if (!problem.empty()) plugin_bug(plugin_name, "its default " + in_quotes(default_text) + " fails its own rule: " + problem);
+    if (!problem.empty())
+      plugin_bug(plugin_name, "its default " + in_quotes(default_text) + " fails its own rule: " + problem);
     set.set(spec.name, std::move(typed));
   }
   return set;

@@ -36,7 +36,8 @@ std::optional<std::uint64_t> parse_uint(const std::string& text) {
 std::optional<double> parse_real(const std::string& text) {
   const std::string_view view = without_plus(text);
   // from_chars also accepts "inf" and "nan"; a config number is always decimal.
-  if (view.empty() || view.find_first_not_of("0123456789+-.eE") != std::string_view::npos) return std::nullopt;
+  if (view.empty() || view.find_first_not_of("0123456789+-.eE") != std::string_view::npos)
+    return std::nullopt;
   const std::optional<double> value = parse_whole<double>(view);
   if (!value || !std::isfinite(*value)) return std::nullopt;
   return value;
@@ -49,8 +50,14 @@ std::optional<bool> parse_bool(const std::string& text) {
 }
 
 std::string format_real(double value) {
-  char buffer[64];
-  const auto [end, error] = std::to_chars(buffer, buffer + sizeof(buffer), value);
+  char buffer[400];
+  // Shortest round-trip digits; plain notation for everyday magnitudes (10000000 reads better
+  // than 1e+07 in a config), exponent notation for the very small and very large.
+  const double magnitude = std::fabs(value);
+  const bool plain = value == 0.0 || (magnitude >= 1e-4 && magnitude < 1e15);
+  const auto [end, error] =
+      plain ? std::to_chars(buffer, buffer + sizeof(buffer), value, std::chars_format::fixed)
+            : std::to_chars(buffer, buffer + sizeof(buffer), value);
   if (error != std::errc()) return std::to_string(value);
   return std::string(buffer, end);
 }

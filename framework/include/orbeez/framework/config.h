@@ -90,19 +90,19 @@ struct MapConfig {
 bool operator==(const MapConfig& a, const MapConfig& b);
 
 enum class PipelineMode { sequential, realtime };
-enum class Pace { dataset, max };           // realtime: feed at the dataset's frame rate or flat out
+enum class Pace { dataset, max };            // realtime: feed at the dataset's frame rate or flat out
 enum class QueueFullPolicy { drop, block };  // realtime: what a full keyframe queue does
 
 struct PipelineConfig {
   PipelineMode mode = PipelineMode::sequential;
   Pace pace = Pace::dataset;
-  std::size_t keyframe_queue = 8;                       // >= 1
-  QueueFullPolicy on_full = QueueFullPolicy::drop;      // sequential mode always blocks
-  double map_step_ms = 20.0;                            // > 0; budget of one Map::step (realtime)
-  std::size_t map_steps_per_keyframe = 10;              // sequential: Map::step calls per keyframe
-  double train_after_s = 0.0;                           // realtime: extra training after tracking
-  std::size_t train_after_steps = 0;                    // sequential: extra Map::step calls
-  std::size_t threads = 0;                              // plugin thread budget; 0 = hardware
+  std::size_t keyframe_queue = 8;                   // >= 1
+  QueueFullPolicy on_full = QueueFullPolicy::drop;  // sequential mode always blocks
+  double map_step_ms = 20.0;                        // > 0; budget of one Map::step (realtime)
+  std::size_t map_steps_per_keyframe = 10;          // sequential: Map::step calls per keyframe
+  double train_after_s = 0.0;                       // realtime: extra training after tracking
+  std::size_t train_after_steps = 0;                // sequential: extra Map::step calls
+  std::size_t threads = 0;                          // plugin thread budget; 0 = hardware
   std::uint64_t seed = 0;
 };
 bool operator==(const PipelineConfig& a, const PipelineConfig& b);
@@ -116,9 +116,9 @@ struct EvaluationConfig {
   std::size_t max_render_frames = 0;  // 0 = no limit
   double render_scale = 1.0;          // in (0, 1]; fraction of the camera resolution
   AlignMode align = AlignMode::automatic;
-  double rpe_delta_s = 1.0;           // > 0
-  double association_max_dt = 0.02;   // > 0; seconds, estimate <-> ground truth
-  std::size_t save_renders = 4;       // render/real PNG pairs to save
+  double rpe_delta_s = 1.0;          // > 0
+  double association_max_dt = 0.02;  // > 0; seconds, estimate <-> ground truth
+  std::size_t save_renders = 4;      // render/real PNG pairs to save
 };
 bool operator==(const EvaluationConfig& a, const EvaluationConfig& b);
 
@@ -126,8 +126,8 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b);
 AlignMode effective_align(AlignMode align, sdk::SensorType sensor);
 
 struct OutputConfig {
-  std::string dir;         // required; kept as written (relative to the working directory)
-  bool overwrite = true;   // false: refuse an existing non-empty folder
+  std::string dir;        // required; kept as written (relative to the working directory)
+  bool overwrite = true;  // false: refuse an existing non-empty folder
 };
 bool operator==(const OutputConfig& a, const OutputConfig& b);
 
