@@ -9,6 +9,7 @@
 #include <gtest/gtest.h>
 #include <opencv2/imgcodecs.hpp>
 
+#include "orbeez/framework/synthetic.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -110,7 +111,8 @@ TEST(SevenScenes, AppliesSelectionMaxDepthAndCameraOverride) {
   options.max_frames = 7;
   options.max_depth = 1.5;
   sdk::Camera camera;
-  camera.width = 640, camera.height = 480, camera.fx = 500, camera.fy = 501, camera.cx = 319.5, camera.cy = 239.5;
+  camera.width = 640, camera.height = 480, camera.fx = 500, camera.fy = 501, camera.cx = 319.5,
+  camera.cy = 239.5;
   options.camera = camera;
   const auto dataset = open_dataset(options);
   ASSERT_EQ(dataset->size(), 7u);
@@ -161,7 +163,9 @@ TEST(Tum, MonocularFolderAssociatesGroundTruth) {
     ASSERT_TRUE(frame.T_world_cam_gt) << i;
     std::size_t nearest = 0;
     for (std::size_t k = 1; k < lines.size(); ++k)
-      if (std::abs(lines[k].timestamp - frame.timestamp) < std::abs(lines[nearest].timestamp - frame.timestamp)) nearest = k;
+      if (std::abs(lines[k].timestamp - frame.timestamp) <
+          std::abs(lines[nearest].timestamp - frame.timestamp))
+        nearest = k;
     EXPECT_LE(std::abs(lines[nearest].timestamp - frame.timestamp), 0.02);
     EXPECT_LT(pose_difference(*frame.T_world_cam_gt, lines[nearest].T_world_cam), 1e-12) << i;
   }
@@ -171,7 +175,8 @@ TEST(Tum, MonocularFolderAssociatesGroundTruth) {
   EXPECT_EQ(frame.color.height(), 480);
 
   // Monocular folder: asking for depth says what to do.
-  EXPECT_NE(error_of(options_for("tum", path, sdk::SensorType::rgbd)).find("sensor: monocular"), std::string::npos);
+  EXPECT_NE(error_of(options_for("tum", path, sdk::SensorType::rgbd)).find("sensor: monocular"),
+            std::string::npos);
 }
 
 TEST(Tum, ColourIsRgbOrder) {
@@ -222,8 +227,8 @@ TEST(Euroc, ReadsCameraDistortionAndTimestamps) {
   EXPECT_EQ(frame.color.width(), 752);
 
   // Undistortion inverts distortion across the image, corners included.
-  for (const Eigen::Vector2d& uv : {Eigen::Vector2d(0, 0), Eigen::Vector2d(751, 479), Eigen::Vector2d(100, 400),
-                                   Eigen::Vector2d(367, 248)}) {
+  for (const Eigen::Vector2d& uv : {Eigen::Vector2d(0, 0), Eigen::Vector2d(751, 479),
+                                    Eigen::Vector2d(100, 400), Eigen::Vector2d(367, 248)}) {
     const Eigen::Vector2d xy = camera.pixel_to_normalized(uv);
     const Eigen::Vector2d back = camera.project(Eigen::Vector3d(xy.x(), xy.y(), 1.0));
     EXPECT_LT((back - uv).norm(), 1e-6) << uv.transpose();
@@ -324,7 +329,8 @@ TEST(Replica, ReadsNiceSlamLayout) {
     cv::imwrite(scene + name, cv::Mat(4, 6, CV_16UC1, cv::Scalar(13107)));  // 2 m
   }
   write_text(scene + "/traj.txt",
-             "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 0.5 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 1 0 1 0 0 0 0 1 0 0 0 0 1\n");
+             "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 0.5 0 1 0 0 0 0 1 0 0 0 0 1\n1 0 0 1 0 1 0 0 0 0 1 0 0 "
+             "0 0 1\n");
   write_text(dir + "/cam_params.json",
              R"({"camera": {"w": 6, "h": 4, "fx": 3.0, "fy": 3.0, "cx": 2.5, "cy": 1.5, "scale": 6553.5}})");
   const auto dataset = open_dataset(options_for("auto", scene, sdk::SensorType::rgbd));
@@ -337,13 +343,15 @@ TEST(Replica, ReadsNiceSlamLayout) {
 
 TEST(Scannet, ReadsExportAndResizesColourToDepth) {
   const std::string dir = test::make_temp_dir("scannet");
-  for (const char* sub : {"color", "depth", "pose", "intrinsic"}) std::filesystem::create_directories(dir + "/" + sub);
+  for (const char* sub : {"color", "depth", "pose", "intrinsic"})
+    std::filesystem::create_directories(dir + "/" + sub);
   for (int i : {0, 1, 10}) {
     cv::imwrite(dir + "/color/" + std::to_string(i) + ".jpg", cv::Mat(8, 12, CV_8UC3, cv::Scalar(9, 9, 9)));
     cv::imwrite(dir + "/depth/" + std::to_string(i) + ".png", cv::Mat(4, 6, CV_16UC1, cv::Scalar(1500)));
   }
   write_text(dir + "/pose/0.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
-  write_text(dir + "/pose/1.txt", "-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n");
+  write_text(dir + "/pose/1.txt",
+             "-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n");
   write_text(dir + "/pose/10.txt", "1 0 0 2\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
   write_text(dir + "/intrinsic/intrinsic_color.txt", "10 0 5.5 0\n0 10 3.5 0\n0 0 1 0\n0 0 0 1\n");
   write_text(dir + "/intrinsic/intrinsic_depth.txt", "5 0 2.5 0\n0 5 1.5 0\n0 0 1 0\n0 0 0 1\n");
@@ -451,7 +459,8 @@ TEST(Euroc, BodyGroundTruthMovedToTheCameraWithTbs) {
   std::filesystem::create_directories(mav0 + "/state_groundtruth_estimate0");
   cv::imwrite(mav0 + "/cam0/data/1000000000.png", cv::Mat(4, 6, CV_8UC1, cv::Scalar(7)));
   cv::imwrite(mav0 + "/cam0/data/1050000000.png", cv::Mat(4, 6, CV_8UC1, cv::Scalar(7)));
-  write_text(mav0 + "/cam0/data.csv", "#timestamp [ns],filename\n1000000000,1000000000.png\n1050000000,1050000000.png\n");
+  write_text(mav0 + "/cam0/data.csv",
+             "#timestamp [ns],filename\n1000000000,1000000000.png\n1050000000,1050000000.png\n");
   // Camera 10 cm along body x, rotated 90 degrees about body z.
   write_text(mav0 + "/cam0/sensor.yaml",
              "%YAML:1.0\nsensor_type: camera\nT_BS:\n  cols: 4\n  rows: 4\n"
@@ -460,7 +469,8 @@ TEST(Euroc, BodyGroundTruthMovedToTheCameraWithTbs) {
              "distortion_model: radial-tangential\ndistortion_coefficients: [0.1, 0, 0, 0]\n");
   // Body at (1, 2, 3), rotated 90 degrees about world z (w x y z = c 0 0 s); 200 Hz like EuRoC.
   const double h = std::sqrt(0.5);
-  std::string gt = "#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n";
+  std::string gt =
+      "#timestamp,p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n";
   for (long t = 990000000; t <= 1060000000; t += 5000000)
     gt += std::to_string(t) + ",1,2,3," + std::to_string(h) + ",0,0," + std::to_string(h) + ",0,0,0\n";
   write_text(mav0 + "/state_groundtruth_estimate0/data.csv", gt);
@@ -486,6 +496,33 @@ TEST(OpenDataset, SyntheticFormatDispatchesToTheGenerator) {
   const auto dataset = open_dataset(options);
   ASSERT_EQ(dataset->size(), 3u);
   EXPECT_EQ(dataset->camera().width, 32);
+}
+
+TEST(OpenDataset, SyntheticSequenceWrittenAsTumReadsBackTheSame) {
+  SyntheticOptions synthetic;
+  synthetic.frames = 3;
+  synthetic.width = 40;
+  synthetic.height = 30;
+  const std::string dir = test::make_temp_dir("synthetic_tum");
+  write_synthetic_sequence(synthetic, dir);
+  DatasetOptions generated = options_for("synthetic", "", sdk::SensorType::rgbd);
+  generated.synthetic = synthetic;
+  const auto original = open_dataset(generated);
+  const auto reread = open_dataset(options_for("auto", dir, sdk::SensorType::rgbd));
+  ASSERT_EQ(reread->size(), 3u);
+  EXPECT_EQ(reread->camera().width, 40);
+  EXPECT_NEAR(reread->camera().fx, original->camera().fx, 1e-6);
+  ASSERT_EQ(reread->ground_truth().size(), 3u);
+  for (std::size_t i = 0; i < 3; ++i) {
+    EXPECT_NEAR(reread->timestamp(i), original->timestamp(i), 1e-6);
+    const LoadedFrame a = original->load(i), b = reread->load(i);
+    ASSERT_TRUE(a.T_world_cam_gt && b.T_world_cam_gt);
+    EXPECT_LT(pose_difference(*a.T_world_cam_gt, *b.T_world_cam_gt), 1e-5);
+    ASSERT_EQ(b.depth.size(), a.depth.size());
+    for (std::size_t k = 0; k < a.depth.size(); ++k) ASSERT_NEAR(b.depth.data()[k], a.depth.data()[k], 1e-3);
+    ASSERT_EQ(b.color.size(), a.color.size());
+    EXPECT_EQ(b.color.at(5, 5, 0), a.color.at(5, 5, 0));
+  }
 }
 
 TEST(DatasetFormats, ListsEverySupportedFormat) {

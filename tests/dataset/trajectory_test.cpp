@@ -48,10 +48,11 @@ TEST(Trajectory, TumRoundTrip) {
 TEST(Trajectory, ReadsEurocCsvWithNanosecondsAndWxyz) {
   const std::string dir = test::make_temp_dir("trajectory");
   const std::string path = dir + "/gt.csv";
-  write_text(path,
-             "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []\n"
-             "1403715524907143168,0.5,2.0,0.9,0.0,1.0,0.0,0.0,9,9,9\n"
-             "1403715524912143104,0.6,2.1,1.0,1.0,0.0,0.0,0.0,9,9,9\n");
+  write_text(
+      path,
+      "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []\n"
+      "1403715524907143168,0.5,2.0,0.9,0.0,1.0,0.0,0.0,9,9,9\n"
+      "1403715524912143104,0.6,2.1,1.0,1.0,0.0,0.0,0.0,9,9,9\n");
   const Trajectory t = read_trajectory(path);
   ASSERT_EQ(t.size(), 2u);
   EXPECT_NEAR(t[0].timestamp, 1403715524.907143168, 1e-6);

@@ -25,10 +25,13 @@ std::string trim(const std::string& s) {
   return s.substr(begin, end - begin + 1);
 }
 
-bool is_comment_or_blank(const std::string& trimmed) { return trimmed.empty() || trimmed[0] == '#'; }
+bool is_comment_or_blank(const std::string& trimmed) {
+  return trimmed.empty() || trimmed[0] == '#';
+}
 
 [[noreturn]] void fail(const std::string& path, std::size_t line_number, const std::string& what) {
-  throw std::runtime_error("trajectory file '" + path + "' line " + std::to_string(line_number) + ": " + what);
+  throw std::runtime_error("trajectory file '" + path + "' line " + std::to_string(line_number) + ": " +
+                           what);
 }
 
 // Splits on commas (EuRoC csv) or whitespace (TUM, KITTI).
@@ -128,9 +131,9 @@ Trajectory read_trajectory(const std::string& path, std::optional<TrajectoryForm
         }
         const auto v = parse_numbers(fields, 8, path, line_number);
         pose.timestamp = static_cast<double>(v[0]);
-        pose.T_world_cam = pose_from_quaternion(v, 1, static_cast<double>(v[7]), static_cast<double>(v[4]),
-                                                static_cast<double>(v[5]), static_cast<double>(v[6]), path,
-                                                line_number);
+        pose.T_world_cam =
+            pose_from_quaternion(v, 1, static_cast<double>(v[7]), static_cast<double>(v[4]),
+                                 static_cast<double>(v[5]), static_cast<double>(v[6]), path, line_number);
         break;
       }
       case TrajectoryFormat::euroc_csv: {
@@ -143,9 +146,9 @@ Trajectory read_trajectory(const std::string& path, std::optional<TrajectoryForm
         }
         const auto v = parse_numbers(fields, 8, path, line_number);
         pose.timestamp = static_cast<double>(v[0] / 1e9L);
-        pose.T_world_cam = pose_from_quaternion(v, 1, static_cast<double>(v[4]), static_cast<double>(v[5]),
-                                                static_cast<double>(v[6]), static_cast<double>(v[7]), path,
-                                                line_number);
+        pose.T_world_cam =
+            pose_from_quaternion(v, 1, static_cast<double>(v[4]), static_cast<double>(v[5]),
+                                 static_cast<double>(v[6]), static_cast<double>(v[7]), path, line_number);
         break;
       }
       case TrajectoryFormat::kitti: {

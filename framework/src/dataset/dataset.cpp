@@ -8,9 +8,9 @@
 #include <limits>
 #include <sstream>
 
+#include <yaml-cpp/yaml.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <yaml-cpp/yaml.h>
 
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/synthetic.h"
@@ -43,7 +43,9 @@ bool is_file(const std::string& path) {
   return fs::is_regular_file(path, ec);
 }
 
-std::string join_path(const std::string& a, const std::string& b) { return (fs::path(a) / b).string(); }
+std::string join_path(const std::string& a, const std::string& b) {
+  return (fs::path(a) / b).string();
+}
 
 std::string folder_name(const std::string& path) {
   fs::path p(path);
@@ -98,7 +100,8 @@ std::vector<double> read_numbers(const std::string& path) {
   std::string line;
   while (std::getline(lines, line)) {
     ++line_number;
-    for (const std::string& field : split_whitespace(line)) values.push_back(parse_double(field, path, line_number));
+    for (const std::string& field : split_whitespace(line))
+      values.push_back(parse_double(field, path, line_number));
   }
   return values;
 }
@@ -216,7 +219,8 @@ cv::Mat composite_on_white(const cv::Mat& bgra) {
     cv::Vec3b* dst = bgr.ptr<cv::Vec3b>(y);
     for (int x = 0; x < bgra.cols; ++x) {
       const int alpha = src[x][3];
-      for (int c = 0; c < 3; ++c) dst[x][c] = static_cast<uchar>((src[x][c] * alpha + 255 * (255 - alpha) + 127) / 255);
+      for (int c = 0; c < 3; ++c)
+        dst[x][c] = static_cast<uchar>((src[x][c] * alpha + 255 * (255 - alpha) + 127) / 255);
     }
   }
   return bgr;
@@ -224,13 +228,15 @@ cv::Mat composite_on_white(const cv::Mat& bgra) {
 
 class SequenceDataset final : public Dataset {
  public:
-  SequenceDataset(SequenceSpec spec, const DatasetOptions& options) : spec_(std::move(spec)), options_(options) {
+  SequenceDataset(SequenceSpec spec, const DatasetOptions& options)
+      : spec_(std::move(spec)), options_(options) {
     if (options.camera) spec_.camera = *options.camera;
     if (!spec_.camera.valid()) {
       throw DatasetError("dataset '" + options.path + "': no valid camera intrinsics; set dataset.camera");
     }
     if (options.stride == 0) throw DatasetError("dataset.stride must be at least 1");
-    if (spec_.frames.empty()) throw DatasetError("dataset '" + options.path + "' (" + spec_.name + ") has no frames");
+    if (spec_.frames.empty())
+      throw DatasetError("dataset '" + options.path + "' (" + spec_.name + ") has no frames");
 
     load_depth_ = options.sensor == sdk::SensorType::rgbd;
     if (load_depth_) {
@@ -264,7 +270,8 @@ class SequenceDataset final : public Dataset {
     if (selected_.size() >= 2 && span > 0.0) {
       frame_rate_ = static_cast<double>(selected_.size() - 1) / span;
     } else {
-      frame_rate_ = (spec_.nominal_rate > 0.0 ? spec_.nominal_rate : 30.0) / static_cast<double>(options.stride);
+      frame_rate_ =
+          (spec_.nominal_rate > 0.0 ? spec_.nominal_rate : 30.0) / static_cast<double>(options.stride);
     }
   }
 
@@ -298,9 +305,10 @@ class SequenceDataset final : public Dataset {
 
   void check_size(const cv::Mat& image, const std::string& path) const {
     if (image.cols == spec_.camera.width && image.rows == spec_.camera.height) return;
-    throw DatasetError("image '" + path + "' is " + std::to_string(image.cols) + "x" + std::to_string(image.rows) +
-                       " but the camera is " + std::to_string(spec_.camera.width) + "x" +
-                       std::to_string(spec_.camera.height) + "; fix dataset.camera");
+    throw DatasetError("image '" + path + "' is " + std::to_string(image.cols) + "x" +
+                       std::to_string(image.rows) + " but the camera is " +
+                       std::to_string(spec_.camera.width) + "x" + std::to_string(spec_.camera.height) +
+                       "; fix dataset.camera");
   }
 
   sdk::ColorImage load_color(const std::string& path) const {
@@ -335,7 +343,8 @@ class SequenceDataset final : public Dataset {
         float d = 0.0f;
         if (raw.depth() == CV_16U) {
           const std::uint16_t value = raw.ptr<std::uint16_t>(y)[x];
-          if (value != 0 && (!spec_.depth_invalid_raw || value != *spec_.depth_invalid_raw)) d = value * inv_scale;
+          if (value != 0 && (!spec_.depth_invalid_raw || value != *spec_.depth_invalid_raw))
+            d = value * inv_scale;
         } else {
           const float value = raw.ptr<float>(y)[x];
           if (std::isfinite(value) && value > 0.0f) d = value * inv_scale;

@@ -60,7 +60,8 @@ sdk::Camera read_camera(const YAML::Node& sensor, const std::string& path) {
                            "' is not supported (radial-tangential only); set dataset.camera");
       }
       const auto d = sensor["distortion_coefficients"].as<std::vector<double>>();
-      if (d.size() < 4 || d.size() > 5) throw DatasetError("'" + path + "': expected 4 or 5 distortion coefficients");
+      if (d.size() < 4 || d.size() > 5)
+        throw DatasetError("'" + path + "': expected 4 or 5 distortion coefficients");
       std::copy(d.begin(), d.end(), c.distortion.begin());  // k1 k2 p1 p2 [k3], OpenCV order
       c.model = sdk::CameraModel::pinhole_radtan;
     }
@@ -107,7 +108,8 @@ SequenceSpec read_euroc(const DatasetOptions& options) {
     T_body_cam = read_T_BS(sensor, sensor_file);
     if (sensor["rate_hz"]) spec.nominal_rate = sensor["rate_hz"].as<double>();
   } else if (!options.camera) {
-    throw DatasetError("EuRoC dataset '" + options.path + "' has no mav0/cam0/sensor.yaml; set dataset.camera");
+    throw DatasetError("EuRoC dataset '" + options.path +
+                       "' has no mav0/cam0/sensor.yaml; set dataset.camera");
   }
 
   std::istringstream lines(read_text_file(list));
@@ -119,13 +121,15 @@ SequenceSpec read_euroc(const DatasetOptions& options) {
     if (trimmed.empty() || trimmed[0] == '#') continue;
     const auto comma = trimmed.find(',');
     if (comma == std::string::npos) {
-      throw DatasetError("'" + list + "' line " + std::to_string(line_number) + ": expected 'timestamp,filename'");
+      throw DatasetError("'" + list + "' line " + std::to_string(line_number) +
+                         ": expected 'timestamp,filename'");
     }
     const std::string stamp = trim(trimmed.substr(0, comma));
     char* end = nullptr;
     const long double ns = std::strtold(stamp.c_str(), &end);
     if (stamp.empty() || end != stamp.c_str() + stamp.size()) {
-      throw DatasetError("'" + list + "' line " + std::to_string(line_number) + ": '" + stamp + "' is not a number");
+      throw DatasetError("'" + list + "' line " + std::to_string(line_number) + ": '" + stamp +
+                         "' is not a number");
     }
     FrameRecord frame;
     frame.timestamp = static_cast<double>(ns / 1e9L);
@@ -143,13 +147,16 @@ SequenceSpec read_euroc(const DatasetOptions& options) {
     // rotation: with it inverted the camera's y axis points down (gravity, world -z) and agrees
     // with body ground truth * T_BS; as stored, y would lie horizontal. So invert it here.
     gt = read_gt(cam_gt_file);
-    for (StampedPose& p : gt) p.T_world_cam = sdk::SE3(p.T_world_cam.rotation().conjugate(), p.T_world_cam.translation());
+    for (StampedPose& p : gt)
+      p.T_world_cam = sdk::SE3(p.T_world_cam.rotation().conjugate(), p.T_world_cam.translation());
   } else if (is_file(body_gt_file)) {
     // The estimate is of the ground-truth sensor S' (its own T_BS, usually identity):
     // T_world_cam = T_world_S' * T_S'_body * T_body_cam.
     sdk::SE3 T_body_gtsensor;
-    const std::string gt_sensor_file = join_path(join_path(mav0, "state_groundtruth_estimate0"), "sensor.yaml");
-    if (is_file(gt_sensor_file)) T_body_gtsensor = read_T_BS(load_opencv_yaml(gt_sensor_file), gt_sensor_file);
+    const std::string gt_sensor_file =
+        join_path(join_path(mav0, "state_groundtruth_estimate0"), "sensor.yaml");
+    if (is_file(gt_sensor_file))
+      T_body_gtsensor = read_T_BS(load_opencv_yaml(gt_sensor_file), gt_sensor_file);
     const sdk::SE3 T_gtsensor_cam = T_body_gtsensor.inverse() * T_body_cam;
     gt = read_gt(body_gt_file);
     for (StampedPose& p : gt) p.T_world_cam = p.T_world_cam * T_gtsensor_cam;

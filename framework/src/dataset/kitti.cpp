@@ -25,7 +25,8 @@ sdk::Camera read_calib(const std::string& path) {
       fields.erase(fields.begin());
     }
     if (fields.size() < 12) {
-      throw DatasetError("'" + path + "' line " + std::to_string(line_number) + ": expected P0 as 12 numbers");
+      throw DatasetError("'" + path + "' line " + std::to_string(line_number) +
+                         ": expected P0 as 12 numbers");
     }
     sdk::Camera c;
     c.fx = parse_double(fields[0], path, line_number);
@@ -49,7 +50,8 @@ SequenceSpec read_kitti(const DatasetOptions& options) {
       break;
     }
   }
-  if (image_dir.empty()) throw DatasetError("KITTI dataset '" + root + "' has no image_0/ or image_l/ folder");
+  if (image_dir.empty())
+    throw DatasetError("KITTI dataset '" + root + "' has no image_0/ or image_l/ folder");
 
   std::vector<std::string> images;
   std::error_code ec;

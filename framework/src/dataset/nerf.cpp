@@ -36,7 +36,8 @@ SequenceSpec read_nerf(const DatasetOptions& options) {
   const std::string& root = options.path;
   std::string file = join_path(root, "transforms.json");
   if (!is_file(file)) file = join_path(root, "transforms_train.json");
-  if (!is_file(file)) throw DatasetError("NeRF dataset '" + root + "' has no transforms.json or transforms_train.json");
+  if (!is_file(file))
+    throw DatasetError("NeRF dataset '" + root + "' has no transforms.json or transforms_train.json");
 
   nlohmann::json json;
   try {
@@ -60,7 +61,8 @@ SequenceSpec read_nerf(const DatasetOptions& options) {
   std::size_t index = 0;
   for (const auto& entry : json["frames"]) {
     if (!entry.contains("file_path") || !entry.contains("transform_matrix")) {
-      throw DatasetError("'" + file + "' frame " + std::to_string(index) + ": needs file_path and transform_matrix");
+      throw DatasetError("'" + file + "' frame " + std::to_string(index) +
+                         ": needs file_path and transform_matrix");
     }
     Eigen::Matrix4d T;
     try {
@@ -72,7 +74,8 @@ SequenceSpec read_nerf(const DatasetOptions& options) {
         for (std::size_t c = 0; c < 4; ++c) T(static_cast<int>(r), static_cast<int>(c)) = rows[r][c];
       }
     } catch (const std::exception&) {
-      throw DatasetError("'" + file + "' frame " + std::to_string(index) + ": transform_matrix is not a 4x4 matrix");
+      throw DatasetError("'" + file + "' frame " + std::to_string(index) +
+                         ": transform_matrix is not a 4x4 matrix");
     }
     FrameRecord frame;
     frame.timestamp = static_cast<double>(index) / kNerfRateHz;
@@ -98,11 +101,13 @@ SequenceSpec read_nerf(const DatasetOptions& options) {
     const double k1 = json.value("k1", 0.0), k2 = json.value("k2", 0.0), p1 = json.value("p1", 0.0),
                  p2 = json.value("p2", 0.0), k3 = json.value("k3", 0.0);
     c.distortion = {{k1, k2, p1, p2, k3}};
-    if (k1 != 0.0 || k2 != 0.0 || p1 != 0.0 || p2 != 0.0 || k3 != 0.0) c.model = sdk::CameraModel::pinhole_radtan;
+    if (k1 != 0.0 || k2 != 0.0 || p1 != 0.0 || p2 != 0.0 || k3 != 0.0)
+      c.model = sdk::CameraModel::pinhole_radtan;
   } else if (json.contains("camera_angle_x")) {
     c.fx = 0.5 * c.width / std::tan(0.5 * number(json, "camera_angle_x", file));
-    c.fy = json.contains("camera_angle_y") ? 0.5 * c.height / std::tan(0.5 * number(json, "camera_angle_y", file))
-                                           : c.fx;
+    c.fy = json.contains("camera_angle_y")
+               ? 0.5 * c.height / std::tan(0.5 * number(json, "camera_angle_y", file))
+               : c.fx;
     // A Blender render's optical axis passes through the image centre.
     c.cx = 0.5 * c.width - 0.5;
     c.cy = 0.5 * c.height - 0.5;

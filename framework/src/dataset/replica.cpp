@@ -65,10 +65,12 @@ SequenceSpec read_replica(const DatasetOptions& options) {
       const auto fields = split_whitespace(line);
       if (fields.empty()) continue;
       if (fields.size() != 16) {
-        throw DatasetError("'" + traj + "' line " + std::to_string(line_number) + ": expected 16 numbers (4x4)");
+        throw DatasetError("'" + traj + "' line " + std::to_string(line_number) +
+                           ": expected 16 numbers (4x4)");
       }
       Eigen::Matrix4d T;
-      for (int k = 0; k < 16; ++k) T(k / 4, k % 4) = parse_double(fields[static_cast<std::size_t>(k)], traj, line_number);
+      for (int k = 0; k < 16; ++k)
+        T(k / 4, k % 4) = parse_double(fields[static_cast<std::size_t>(k)], traj, line_number);
       poses.push_back(sdk::SE3::from_matrix(T));
     }
   }
@@ -78,7 +80,8 @@ SequenceSpec read_replica(const DatasetOptions& options) {
     frame.timestamp = static_cast<double>(i) / kReplicaRateHz;
     frame.color_path = colors[i];
     const std::string name = fs::path(colors[i]).filename().string();
-    const std::string depth = join_path(results, "depth" + fs::path(name.substr(5)).replace_extension(".png").string());
+    const std::string depth =
+        join_path(results, "depth" + fs::path(name.substr(5)).replace_extension(".png").string());
     if (is_file(depth)) frame.depth_path = depth;
     if (i < poses.size()) frame.T_world_cam_gt = poses[i];
     spec.frames.push_back(frame);

@@ -74,7 +74,8 @@ SequenceSpec read_scannet(const DatasetOptions& options) {
     frame.timestamp = static_cast<double>(number) / kScannetRateHz;
     frame.color_path = color_path;
     if (const auto d = depths.find(number); d != depths.end()) frame.depth_path = d->second;
-    if (const auto p = poses.find(number); p != poses.end()) frame.T_world_cam_gt = read_pose_matrix_file(p->second);
+    if (const auto p = poses.find(number); p != poses.end())
+      frame.T_world_cam_gt = read_pose_matrix_file(p->second);
     spec.frames.push_back(frame);
   }
   return spec;

@@ -54,7 +54,7 @@ SequenceSpec read_scannet(const DatasetOptions& options);
 bool is_directory(const std::string& path);
 bool is_file(const std::string& path);
 std::string join_path(const std::string& a, const std::string& b);
-std::string folder_name(const std::string& path);  // last component, trailing '/' ignored
+std::string folder_name(const std::string& path);     // last component, trailing '/' ignored
 std::string read_text_file(const std::string& path);  // throws DatasetError naming the file
 std::string trim(const std::string& s);
 std::string to_lower(std::string s);

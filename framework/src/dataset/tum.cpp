@@ -152,7 +152,8 @@ SequenceSpec read_tum(const DatasetOptions& options) {
   }
   if (spec.frames.empty()) {
     throw DatasetError("TUM dataset '" + root + "': no rgb image has a depth image within " +
-                       std::to_string(options.association_max_dt) + " s; check depth.txt or "
+                       std::to_string(options.association_max_dt) +
+                       " s; check depth.txt or "
                        "dataset.association_max_dt");
   }
   return spec;
