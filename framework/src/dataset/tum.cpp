@@ -1,5 +1,6 @@
 // TUM RGB-D: rgb.txt / depth.txt lists ("timestamp filename"), groundtruth.txt in TUM trajectory
 // format; frames are associated by nearest timestamp like TUM's associate.py.
+#include <fstream>
 #include <regex>
 #include <sstream>
 
@@ -41,8 +42,7 @@ std::vector<ListEntry> read_list(const std::string& path) {
 
 // First lines of a file (its comment header names the recording, e.g. "rgbd_dataset_freiburg3_...").
 std::string header_of(const std::string& path) {
-  if (!is_file(path)) return "";
-  std::istringstream lines(read_text_file(path));
+  std::ifstream lines(path);  // only the first lines: groundtruth.txt can be megabytes
   std::string header, line;
   for (int i = 0; i < 5 && std::getline(lines, line); ++i) header += line + "\n";
   return header;
