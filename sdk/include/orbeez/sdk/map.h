@@ -1,8 +1,9 @@
 // Maps: dense scene representations fed by a front end (NeRF, TSDF, point clouds).
 //
-// Threads: the host serialises every call to one Map instance - they all come from that map's
-// worker thread, one at a time (render requests from other threads are queued onto it) - so a
-// map needs no locking for its own state. Keyframes arrive in id order. All poses are
+// Threads: the host serialises every call to one Map instance - never two at the same time; work
+// calls come from the map's worker thread, render requests from other maps are queued onto it,
+// configure/save/evaluation may come from the host's main thread while the worker is idle or
+// gone - so a map needs no locking for its own state. Keyframes arrive in id order. All poses are
 // T_world_cam in metres (geometry.h); images follow image.h.
 #pragma once
 

@@ -1,0 +1,102 @@
+// MapWorker: owns the thread that drives one Map (realtime mode) or runs its calls inline
+// (sequential mode). It is the only caller of its map, which keeps the SDK's promise that calls
+// into one map never overlap.
+//
+// Keyframes go through a bounded queue (capacity = pipeline.keyframe_queue) with the run's
+// policy when full; corrections, sparse points and render requests are never dropped and are
+// executed in the order they were posted, interleaved with keyframes. Between tasks, while
+// training is on, the worker calls Map::step with a time budget until the map says it is idle.
+#pragma once
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "orbeez/framework/bounded_queue.h"
+#include "orbeez/sdk/map.h"
+
+namespace orbeez {
+
+struct MapWorkerCounters {
+  std::uint64_t keyframes_received = 0;   // accepted into the queue
+  std::uint64_t keyframes_dropped = 0;    // refused because the queue was full (realtime, drop)
+  std::uint64_t steps = 0;                // Map::step calls
+  std::uint64_t iterations = 0;           // work units reported by the map
+  double step_seconds = 0.0;              // wall time inside Map::step
+  double last_loss = 0.0;
+  std::vector<std::pair<double, double>> loss_history;  // (seconds since start, loss), sparse
+};
+
+class MapWorker {
+ public:
+  // threaded = false runs every call inline on the caller's thread (sequential mode).
+  MapWorker(std::string name, sdk::Map& map, std::size_t keyframe_capacity, bool threaded, double step_seconds);
+  ~MapWorker();
+  MapWorker(const MapWorker&) = delete;
+  MapWorker& operator=(const MapWorker&) = delete;
+
+  const std::string& name() const { return name_; }
+  void start();
+
+  // Producers (any thread).
+  PushResult offer_keyframe(sdk::KeyframePtr keyframe, bool block);
+  void post_corrections(std::vector<sdk::PoseCorrection> corrections);
+  void post_sparse_points(std::vector<sdk::SparsePoint> points);
+  bool keyframes_full() const;
+  // Renders on the worker (waits for the result).
+  sdk::Status render(const sdk::RenderRequest& request, sdk::RenderResult& result);
+
+  // Realtime: keep calling Map::step between tasks while training is on.
+  void set_training(bool on);
+  // Sequential: `count` Map::step calls bounded by `iterations` each (0 = one default unit).
+  sdk::Status step_inline(std::size_t count, std::uint64_t iterations);
+  // Waits until every posted task has run.
+  void drain();
+  // Runs what is left, then joins the thread. Idempotent.
+  void stop();
+
+  // First failed map call ("map 'nerf' add_keyframe: internal: ..."), or ok.
+  sdk::Status error() const;
+  MapWorkerCounters counters() const;
+  sdk::Map& map() { return map_; }
+
+ private:
+  struct Task {
+    std::function<sdk::Status()> run;
+    const char* what;
+    bool is_keyframe;
+  };
+  void post(Task task);
+  void execute(Task& task);
+  void loop();
+  void do_step(double seconds, std::uint64_t iterations);
+
+  std::string name_;
+  sdk::Map& map_;
+  const std::size_t keyframe_capacity_;
+  const bool threaded_;
+  const double step_seconds_;
+
+  mutable std::mutex mutex_;
+  std::condition_variable work_cv_;
+  std::condition_variable drained_cv_;
+  std::deque<Task> tasks_;
+  std::size_t queued_keyframes_ = 0;
+  bool busy_ = false;
+  bool training_ = false;
+  bool idle_ = true;
+  bool stopping_ = false;
+  bool started_ = false;
+  sdk::Status error_;
+  MapWorkerCounters counters_;
+  std::chrono::steady_clock::time_point start_time_;
+  std::thread thread_;
+};
+
+}  // namespace orbeez

@@ -1,0 +1,333 @@
+#include "commands.h"
+
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include "orbeez/framework/config.h"
+#include "orbeez/framework/evaluation.h"
+#include "orbeez/framework/io.h"
+#include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/registry.h"
+#include "orbeez/framework/run.h"
+#include "orbeez/framework/synthetic.h"
+#include "orbeez/framework/trajectory.h"
+
+extern char** environ;
+
+namespace orbeez::cli {
+namespace fs = std::filesystem;
+
+ProgressBar::ProgressBar(std::string label, bool enabled)
+    : label_(std::move(label)), enabled_(enabled), tty_(::isatty(STDERR_FILENO) != 0) {}
+
+void ProgressBar::update(std::size_t done, std::size_t total, const std::string& suffix) {
+  if (!enabled_ || total == 0) return;
+  const double fraction = std::min(1.0, static_cast<double>(done) / total);
+  if (tty_) {
+    const int width = 30;
+    const int filled = static_cast<int>(fraction * width);
+    std::fprintf(stderr, "\r%s [%s%s] %zu/%zu %s\033[K", label_.c_str(), std::string(filled, '#').c_str(),
+                 std::string(width - filled, '.').c_str(), done, total, suffix.c_str());
+    std::fflush(stderr);
+    drawn_ = true;
+  } else {
+    const int decile = static_cast<int>(fraction * 10);
+    if (decile != last_decile_) {
+      last_decile_ = decile;
+      spdlog::info("{} {}/{} {}", label_, done, total, suffix);
+    }
+  }
+}
+
+void ProgressBar::finish() {
+  if (drawn_) std::fprintf(stderr, "\n");
+  drawn_ = false;
+}
+
+namespace {
+
+std::string fmt_number(const nlohmann::json& m, const std::string& key, int precision, double scale = 1.0) {
+  if (!m.contains(key) || !m[key].is_number()) return "-";
+  std::ostringstream ss;
+  ss << std::fixed << std::setprecision(precision) << m[key].get<double>() * scale;
+  return ss.str();
+}
+
+}  // namespace
+
+int run_command(const RunArgs& args, bool quiet) {
+  const RunConfig config = load_config(args.config, args.overrides);
+  switch (config.log.level) {
+    case LogLevel::trace: spdlog::set_level(spdlog::level::trace); break;
+    case LogLevel::debug: spdlog::set_level(spdlog::level::debug); break;
+    case LogLevel::info: if (!quiet) spdlog::set_level(spdlog::level::info); break;
+    case LogLevel::warn: spdlog::set_level(spdlog::level::warn); break;
+    case LogLevel::error: spdlog::set_level(spdlog::level::err); break;
+  }
+  Registry registry;
+  ProgressBar bar("tracking", !quiet);
+  std::string stage = "tracking";
+  RunCallbacks callbacks;
+  callbacks.progress = [&](const RunProgress& p) {
+    if (p.stage != stage) {
+      bar.finish();
+      stage = p.stage;
+      if (!quiet) spdlog::info("{}...", stage);
+      return;
+    }
+    std::ostringstream suffix;
+    suffix << "frames, " << p.keyframes << " keyframes, " << std::fixed << std::setprecision(1) << p.tracking_fps
+           << " fps";
+    bar.update(p.frames_done, p.frames_total, suffix.str());
+  };
+  const RunSummary summary = run_pipeline(config, registry, callbacks);
+  bar.finish();
+  const nlohmann::json& m = summary.metrics;
+  // One-line summary, then where the results are.
+  std::cout << "orbeez run: " << m.value("frames", 0) << " frames, tracked "
+            << fmt_number(m, "tracked_fraction", 1, 100.0) << "%, " << m.value("keyframes", 0) << " keyframes ("
+            << m.value("keyframes_dropped", 0) << " dropped), ATE " << fmt_number(m, "ate_rmse_m", 4)
+            << " m, PSNR " << fmt_number(m, "psnr_db", 2) << " dB, SSIM " << fmt_number(m, "ssim", 3)
+            << ", Depth L1 " << fmt_number(m, "depth_l1_m", 4) << " m, tracking " << fmt_number(m, "tracking_fps", 1)
+            << " fps\n";
+  std::cout << "results: " << summary.output_dir << " (metrics.json, trajectory.txt, trajectory.png, renders/)\n";
+  return 0;
+}
+
+int eval_command(const EvalArgs& args) {
+  if (!args.run_dir.empty()) {
+    if (!args.estimate.empty()) throw UsageError("pass either RUN_DIR or --estimate/--groundtruth, not both");
+    Registry registry;
+    const RunSummary summary = evaluate_run_dir(args.run_dir, registry);
+    std::cout << summary.metrics.dump(2) << "\n";
+    return 0;
+  }
+  if (args.estimate.empty() || args.groundtruth.empty()) {
+    throw UsageError("orbeez eval needs RUN_DIR, or --estimate FILE --groundtruth FILE_OR_DATASET_DIR");
+  }
+  if (!fs::exists(args.estimate)) throw UsageError("estimate file '" + args.estimate + "' not found");
+  const Trajectory estimate = read_trajectory(args.estimate);
+  Trajectory groundtruth;
+  if (fs::is_directory(args.groundtruth)) {
+    DatasetOptions options;
+    options.format = "auto";
+    options.path = args.groundtruth;
+    groundtruth = open_dataset(options)->ground_truth();
+  } else if (fs::exists(args.groundtruth)) {
+    groundtruth = read_trajectory(args.groundtruth);
+  } else {
+    throw UsageError("ground truth '" + args.groundtruth + "' not found; pass a trajectory file or a dataset folder");
+  }
+  if (groundtruth.empty()) throw UsageError("ground truth '" + args.groundtruth + "' holds no poses");
+  const Alignment alignment = parse_alignment(args.align);
+  AteResult ate;
+  try {
+    ate = compute_ate(estimate, groundtruth, alignment, args.max_dt);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string(e.what()) + "; check that both files use the same clock (--max-dt widens matching)");
+  }
+  nlohmann::json metrics = ate_to_json(ate, alignment);
+  merge_json(metrics, rpe_to_json(compute_rpe(estimate, groundtruth, args.rpe_delta_s, args.max_dt, ate.alignment.scale)));
+  metrics["estimate_poses"] = estimate.size();
+  metrics["groundtruth_poses"] = groundtruth.size();
+  std::cout << metrics.dump(2) << "\n";
+  if (!args.json.empty()) write_json_atomic(args.json, metrics);
+  if (!args.plot.empty()) {
+    plot_trajectories(args.plot, transform_trajectory(estimate, ate.alignment), groundtruth,
+                      fs::path(args.estimate).filename().string());
+  }
+  return 0;
+}
+
+namespace {
+
+// Runs `orbeez run` in a child process so each config gets a fresh process (fair peak memory,
+// no state carried between runs). Returns the exit code.
+int run_child(const std::string& exe, const std::vector<std::string>& arguments) {
+  std::vector<char*> argv;
+  argv.push_back(const_cast<char*>(exe.c_str()));
+  for (const auto& a : arguments) argv.push_back(const_cast<char*>(a.c_str()));
+  argv.push_back(nullptr);
+  pid_t pid;
+  if (posix_spawn(&pid, exe.c_str(), nullptr, nullptr, argv.data(), environ) != 0) return 127;
+  int status = 0;
+  waitpid(pid, &status, 0);
+  return WIFEXITED(status) ? WEXITSTATUS(status) : 128;
+}
+
+struct Column {
+  const char* title;
+  const char* key;
+  int precision;
+  double scale;
+};
+
+const Column kColumns[] = {
+    {"tracked %", "tracked_fraction", 1, 100.0},   {"keyframes", "keyframes", 0, 1.0},
+    {"dropped", "keyframes_dropped", 0, 1.0},       {"ATE (m)", "ate_rmse_m", 4, 1.0},
+    {"PSNR (dB)", "psnr_db", 2, 1.0},               {"SSIM", "ssim", 3, 1.0},
+    {"Depth L1 (m)", "depth_l1_m", 4, 1.0},         {"tracking fps", "tracking_fps", 1, 1.0},
+    {"map it/s", "map_iterations_per_s", 1, 1.0},   {"peak MiB", "peak_rss_bytes", 0, 1.0 / (1 << 20)},
+    {"wall (s)", "wall_time_s", 1, 1.0},
+};
+
+double median_of(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+}  // namespace
+
+int compare_command(const CompareArgs& args, const char* argv0) {
+  if (args.repeat < 1) throw UsageError("--repeat must be >= 1");
+  std::error_code ec;
+  const fs::path exe_path = fs::read_symlink("/proc/self/exe", ec);
+  const std::string exe = ec ? std::string(argv0) : exe_path.string();
+  ensure_writable_dir(args.out);
+  // Validate every config before spending time on any run.
+  std::vector<std::string> names;
+  for (const auto& c : args.configs) {
+    load_config(c, args.overrides);
+    std::string name = fs::path(c).stem().string();
+    while (std::count(names.begin(), names.end(), name)) name += "_";
+    names.push_back(name);
+  }
+  std::vector<std::vector<nlohmann::json>> results(args.configs.size());
+  for (std::size_t i = 0; i < args.configs.size(); ++i) {
+    for (int r = 0; r < args.repeat; ++r) {
+      const std::string run_dir = (fs::path(args.out) / (names[i] + (args.repeat > 1 ? "_r" + std::to_string(r) : "")))
+                                      .string();
+      spdlog::info("compare: {} (run {}/{}) -> {}", args.configs[i], r + 1, args.repeat, run_dir);
+      std::vector<std::string> child{"-q", "run", args.configs[i]};
+      for (const auto& o : args.overrides) {
+        child.push_back("--set");
+        child.push_back(o);
+      }
+      child.push_back("--set");
+      child.push_back("output.dir=" + run_dir);
+      const int code = run_child(exe, child);
+      if (code != 0) throw UsageError("run of '" + args.configs[i] + "' failed (exit " + std::to_string(code) + ")");
+      std::ifstream in(run_dir + "/metrics.json");
+      nlohmann::json m = nlohmann::json::parse(in);
+      // The first map's training throughput, under a config-independent key.
+      for (const auto& [key, value] : m.items()) {
+        const std::string suffix = "_iterations_per_s";
+        if (key.rfind("map_", 0) == 0 && key.size() > suffix.size() &&
+            key.compare(key.size() - suffix.size(), suffix.size(), suffix) == 0 && !m.contains("map_iterations_per_s")) {
+          m["map_iterations_per_s"] = value;
+        }
+      }
+      results[i].push_back(m);
+    }
+  }
+  // Table: median over repeats, with the spread (max - min) when repeated.
+  std::ostringstream md, csv;
+  md << "| config |";
+  csv << "config";
+  for (const auto& c : kColumns) {
+    md << " " << c.title << " |";
+    csv << "," << c.key << "_median" << (args.repeat > 1 ? std::string(",") + c.key + "_spread" : "");
+  }
+  md << "\n|---|";
+  for (std::size_t k = 0; k < std::size(kColumns); ++k) md << "---:|";
+  md << "\n";
+  csv << "\n";
+  for (std::size_t i = 0; i < results.size(); ++i) {
+    md << "| " << names[i] << " |";
+    csv << names[i];
+    for (const auto& c : kColumns) {
+      std::vector<double> values;
+      for (const auto& m : results[i])
+        if (m.contains(c.key) && m[c.key].is_number()) values.push_back(m[c.key].get<double>() * c.scale);
+      if (values.empty()) {
+        md << " - |";
+        csv << "," << (args.repeat > 1 ? "," : "");
+        continue;
+      }
+      const double median = median_of(values);
+      const double spread = *std::max_element(values.begin(), values.end()) - *std::min_element(values.begin(), values.end());
+      std::ostringstream cell;
+      cell << std::fixed << std::setprecision(c.precision) << median;
+      if (args.repeat > 1) cell << " ± " << std::setprecision(c.precision) << spread / 2;
+      md << " " << cell.str() << " |";
+      csv << "," << std::setprecision(10) << median;
+      if (args.repeat > 1) csv << "," << spread;
+    }
+    md << "\n";
+    csv << "\n";
+  }
+  md << "\nMedian over " << args.repeat << " run(s) per config" << (args.repeat > 1 ? "; ± is half the spread (max - min)" : "")
+     << ". Runs are sequential, each in its own process.\n";
+  write_text_atomic((fs::path(args.out) / "compare.md").string(), md.str());
+  write_text_atomic((fs::path(args.out) / "compare.csv").string(), csv.str());
+  std::cout << md.str();
+  std::cout << "results: " << fs::absolute(args.out).string() << "/compare.md\n";
+  return 0;
+}
+
+int plugins_command(const PluginsArgs& args) {
+  Registry registry;
+  if (!args.params_of.empty()) {
+    const PluginInfo* info = registry.find(args.params_of);
+    if (!info) {
+      throw UsageError("unknown plugin '" + args.params_of + "'; `orbeez plugins` lists them");
+    }
+    std::cout << info->name << " (" << sdk::to_string(info->kind) << " " << info->version << "): " << info->description
+              << "\n";
+    if (info->params.empty()) std::cout << "  (no parameters)\n";
+    for (const auto& p : info->params) {
+      std::cout << "  " << std::left << std::setw(22) << p.name << std::setw(10) << sdk::to_string(p.type)
+                << "default " << std::setw(10) << (p.default_value.empty() ? "\"\"" : p.default_value);
+      if (p.min <= p.max) std::cout << " range [" << p.min << ", " << p.max << "]";
+      if (!p.choices.empty()) std::cout << " one of " << p.choices;
+      std::cout << "\n      " << p.doc << "\n";
+    }
+    return 0;
+  }
+  std::cout << std::left << std::setw(18) << "NAME" << std::setw(10) << "KIND" << std::setw(9) << "VERSION"
+            << std::setw(8) << "PARAMS" << "PATH\n";
+  for (const auto& p : registry.plugins()) {
+    std::cout << std::left << std::setw(18) << p.name << std::setw(10) << sdk::to_string(p.kind) << std::setw(9)
+              << p.version << std::setw(8) << p.params.size() << p.path << "\n";
+    std::cout << "    " << p.description << "\n";
+    std::cout << "    params:";
+    for (const auto& param : p.params) std::cout << " " << param.name << "=" << (param.default_value.empty() ? "\"\"" : param.default_value);
+    std::cout << "\n";
+  }
+  for (const auto& r : registry.rejected()) std::cout << "refused " << r.path << ": " << r.reason << "\n";
+  if (registry.plugins().empty()) {
+    std::cout << "no plugins found in:";
+    for (const auto& p : registry.search_paths()) std::cout << " " << p;
+    std::cout << "\n(set ORBEEZ_PLUGIN_PATH)\n";
+  }
+  return 0;
+}
+
+int synth_command(const SynthArgs& args, bool quiet) {
+  ProgressBar bar("synth", !quiet);
+  write_synthetic_sequence(args.options, args.out, [&](std::size_t done, std::size_t total) {
+    bar.update(done, total, "frames");
+  });
+  bar.finish();
+  std::cout << "orbeez synth: " << args.options.frames << " frames (" << args.options.width << "x"
+            << args.options.height << ", seed " << args.options.seed << ", path " << args.options.path
+            << ") written to " << fs::absolute(args.out).string() << " (TUM RGB-D layout)\n";
+  return 0;
+}
+
+}  // namespace orbeez::cli

@@ -1,0 +1,76 @@
+// `orbeez eval RUN_DIR`: recompute a finished run's metrics from what it saved.
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include <spdlog/spdlog.h>
+
+#include "orbeez/framework/io.h"
+#include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/run.h"
+#include "run_components.h"
+
+namespace orbeez {
+namespace fs = std::filesystem;
+
+RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry) {
+  const std::string config_path = run_dir + "/config.resolved.yaml";
+  if (!fs::exists(config_path)) {
+    throw RunError("'" + run_dir + "' is not a run folder (no config.resolved.yaml); pass the output.dir of a run");
+  }
+  RunConfig config = load_config(config_path);
+  const std::string trajectory_path = run_dir + "/trajectory.txt";
+  if (!fs::exists(trajectory_path)) throw RunError("run folder '" + run_dir + "' has no trajectory.txt");
+  const Trajectory estimate = read_trajectory(trajectory_path, TrajectoryFormat::tum);
+  std::unique_ptr<Dataset> dataset = open_dataset(config.dataset);
+
+  nlohmann::json metrics = nlohmann::json::object();
+  {
+    std::ifstream previous(run_dir + "/metrics.json");
+    if (previous) {
+      try {
+        metrics = nlohmann::json::parse(previous);
+      } catch (const std::exception&) {
+        spdlog::warn("{}/metrics.json is not valid JSON; writing a fresh one", run_dir);
+        metrics = nlohmann::json::object();
+      }
+    }
+  }
+  Sim3 alignment;
+  if (dataset->ground_truth().empty()) {
+    throw RunError("dataset '" + config.dataset.path + "' has no ground truth to evaluate against");
+  }
+  if (estimate.size() >= 3) merge_json(metrics, evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment));
+
+  // Renders: recreate each map from its snapshot.
+  std::atomic<bool> stop{false};
+  const std::string abs_dir = fs::absolute(run_dir).string();
+  std::vector<std::unique_ptr<MapInstance>> maps = create_maps(config, registry, abs_dir + "/eval",
+                  static_cast<int>(std::max(1u, std::thread::hardware_concurrency())), &stop);
+  bool first = true;
+  for (auto& instance : maps) {
+    const sdk::Status loaded = instance->map->load(abs_dir + "/maps/" + instance->name);
+    if (loaded.code() == sdk::StatusCode::unimplemented) {
+      spdlog::warn("map '{}' ({}) cannot load snapshots; its render metrics are kept from the run", instance->name,
+                   instance->plugin);
+      continue;
+    }
+    check_status(loaded, "map '" + instance->name + "' load");
+    const nlohmann::json r = evaluate_renders(
+        *dataset, config, alignment, instance->name,
+        [&](const sdk::RenderRequest& q, sdk::RenderResult& res) { return instance->map->render(q, res); },
+        abs_dir + "/renders");
+    for (const auto& [key, value] : r.items()) {
+      metrics["map_" + instance->name + "_" + key] = value;
+      if (first) metrics[key] = value;
+    }
+    first = false;
+  }
+  for (auto& m : maps) (void)m->map->stop();
+  std::error_code ec;
+  fs::remove_all(abs_dir + "/eval", ec);
+  write_json_atomic(run_dir + "/metrics.json", metrics);
+  return RunSummary{abs_dir, metrics};
+}
+
+}  // namespace orbeez

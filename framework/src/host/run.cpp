@@ -1,0 +1,527 @@
+#include "orbeez/framework/run.h"
+
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <mutex>
+#include <numeric>
+#include <thread>
+
+#include <spdlog/spdlog.h>
+
+#include "orbeez/framework/bounded_queue.h"
+#include "orbeez/framework/io.h"
+#include "orbeez/framework/map_worker.h"
+#include "orbeez/framework/metrics_json.h"
+#include "run_components.h"
+
+namespace orbeez {
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+std::uint64_t peak_rss_bytes() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return static_cast<std::uint64_t>(usage.ru_maxrss) * 1024;  // Linux reports KiB
+}
+
+void prepare_output_dir(const OutputConfig& output) {
+  if (output.dir.empty()) throw RunError("output.dir is empty; set it in the config or with --set output.dir=...");
+  std::error_code ec;
+  if (!output.overwrite && fs::exists(output.dir, ec) && !fs::is_empty(output.dir, ec)) {
+    throw RunError("output folder '" + output.dir +
+                   "' exists and is not empty, and output.overwrite is false; choose another output.dir");
+  }
+  try {
+    ensure_writable_dir(output.dir);
+  } catch (const std::runtime_error& e) {
+    throw RunError(e.what());
+  }
+}
+
+// Statistics of per-frame tracking times.
+struct TimingStats {
+  double mean = 0, median = 0, p95 = 0, max = 0;
+};
+TimingStats timing_stats(std::vector<double> ms) {
+  TimingStats s;
+  if (ms.empty()) return s;
+  std::sort(ms.begin(), ms.end());
+  s.mean = std::accumulate(ms.begin(), ms.end(), 0.0) / ms.size();
+  s.median = ms[ms.size() / 2];
+  s.p95 = ms[std::min(ms.size() - 1, static_cast<std::size_t>(0.95 * ms.size()))];
+  s.max = ms.back();
+  return s;
+}
+
+// Everything the tracking side produces, guarded by one mutex in realtime mode.
+struct TrackingLog {
+  std::mutex mutex;
+  Trajectory trajectory;  // frames with a pose
+  Trajectory keyframes;   // keyframe poses (corrected ones updated in place)
+  std::vector<std::uint64_t> keyframe_ids;
+  std::vector<double> track_ms;
+  std::size_t frames = 0;
+  std::size_t tracked = 0;
+  std::size_t keyframes_withheld = 0;  // front end reported a keyframe dropped (maps busy)
+  std::size_t corrections = 0;
+  std::size_t sparse_points = 0;
+};
+
+class Pipeline {
+ public:
+  Pipeline(const RunConfig& config, const Registry& registry, const RunCallbacks& callbacks)
+      : config_(config), registry_(registry), callbacks_(callbacks) {}
+
+  // On an error path the plugins still get stop() (the SDK's lifecycle promise) before they are
+  // destroyed, threads first.
+  ~Pipeline() {
+    stop_ = true;
+    for (auto& w : workers_) w->stop();
+    if (plugins_stopped_) return;
+    for (auto& m : maps_) {
+      if (m->map) (void)m->map->stop();
+      if (m->compute) (void)m->compute->stop();
+    }
+    if (frontend_) (void)frontend_->stop();
+  }
+
+  RunSummary run() {
+    const auto t_start = Clock::now();
+    prepare_output_dir(config_.output);
+    const std::string out = fs::absolute(config_.output.dir).string();
+    write_text_atomic(out + "/config.resolved.yaml", to_yaml(config_));
+
+    dataset_ = open_dataset(config_.dataset);
+    if (dataset_->size() == 0) {
+      throw RunError("dataset '" + config_.dataset.path + "' has no frames (after start/stride/max_frames); "
+                     "check dataset.path and dataset.start");
+    }
+    spdlog::info("dataset {}: {} frames, {}x{}, {}", dataset_->name(), dataset_->size(), dataset_->camera().width,
+                 dataset_->camera().height, dataset_->has_depth() ? "rgb-d" : "monocular");
+
+    const bool realtime = config_.pipeline.mode == PipelineMode::realtime;
+    const int threads = config_.pipeline.threads
+                            ? static_cast<int>(config_.pipeline.threads)
+                            : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+    // Sequential runs use one thread at a time, so every plugin may use all of them; realtime
+    // runs split them between the tracking side and the maps.
+    const int frontend_threads = realtime ? std::max(1, threads / 2) : threads;
+    const int map_threads =
+        realtime ? std::max(1, (threads - threads / 2) / std::max<int>(1, static_cast<int>(config_.maps.size())))
+                 : threads;
+
+    // Front end.
+    ensure_writable_dir(out + "/frontend");
+    frontend_context_ = std::make_unique<HostContextImpl>(config_.frontend.plugin, out + "/frontend", frontend_threads,
+                                                          config_.pipeline.seed, &stop_);
+    frontend_ = registry_.create_frontend(config_.frontend.plugin);
+    {
+      const PluginInfo* info = registry_.find(config_.frontend.plugin);
+      const auto specs = info->param_specs();
+      const sdk::ParamSet params = validate_params(info->name, specs.data(), specs.size(), config_.frontend.params,
+                                                   param_where(config_, "frontend"));
+      check_status(frontend_->configure(params, *frontend_context_), "frontend '" + info->name + "' configure");
+    }
+
+    // Maps, each behind a worker.
+    maps_ = create_maps(config_, registry_, out, map_threads, &stop_);
+    for (auto& m : maps_) {
+      workers_.push_back(std::make_unique<MapWorker>(m->name, *m->map, config_.pipeline.keyframe_queue, realtime,
+                                                     config_.pipeline.map_step_ms / 1000.0));
+      m->context->set_render_function(
+          [this](const std::string& name, const sdk::RenderRequest& request, sdk::RenderResult& result) {
+            return render_named(name, request, result);
+          });
+    }
+    check_status(frontend_->start(), "frontend start");
+
+    const auto t_track = Clock::now();
+    if (realtime) {
+      run_realtime();
+    } else {
+      run_sequential();
+    }
+    const double tracking_seconds = seconds_since(t_track);
+
+    // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
+    if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
+      report("training", dataset_->size());
+      for (auto& w : workers_) w->set_training(true);
+      std::this_thread::sleep_for(std::chrono::duration<double>(config_.pipeline.train_after_s));
+    }
+    for (auto& w : workers_) w->set_training(false);
+    for (auto& w : workers_) w->drain();
+    if (!realtime && config_.pipeline.train_after_steps > 0) {
+      report("training", dataset_->size());
+      for (auto& w : workers_) check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
+    }
+    for (auto& w : workers_) w->stop();
+    for (auto& w : workers_) check_status(w->error(), "map");
+    check_status(frontend_error(), "frontend");
+
+    nlohmann::json metrics = collect_metrics(out, tracking_seconds);
+    save_outputs(out, metrics);
+    metrics["wall_time_s"] = seconds_since(t_start);
+    metrics["peak_rss_bytes"] = peak_rss_bytes();
+    write_json_atomic(out + "/metrics.json", metrics);
+
+    plugins_stopped_ = true;
+    for (auto& m : maps_) {
+      check_status(m->map->stop(), "map '" + m->name + "' stop");
+      if (m->compute) check_status(m->compute->stop(), "compute '" + m->compute_plugin + "' stop");
+    }
+    check_status(frontend_->stop(), "frontend stop");
+    return RunSummary{out, metrics};
+  }
+
+ private:
+  void report(const std::string& stage, std::size_t done) {
+    if (!callbacks_.progress) return;
+    RunProgress p;
+    p.stage = stage;
+    p.frames_done = done;
+    p.frames_total = dataset_->size();
+    {
+      std::lock_guard<std::mutex> lock(log_.mutex);
+      p.keyframes = log_.keyframes.size();
+      double total_ms = std::accumulate(log_.track_ms.begin(), log_.track_ms.end(), 0.0);
+      p.tracking_fps = total_ms > 0 ? 1000.0 * log_.track_ms.size() / total_ms : 0.0;
+    }
+    callbacks_.progress(p);
+  }
+
+  sdk::Status render_named(const std::string& name, const sdk::RenderRequest& request, sdk::RenderResult& result) {
+    for (auto& w : workers_)
+      if (w->name() == name) return w->render(request, result);
+    return sdk::Status::not_found("no map named '" + name + "' in this run");
+  }
+
+  sdk::Status frontend_error() {
+    std::lock_guard<std::mutex> lock(frontend_error_mutex_);
+    return frontend_error_;
+  }
+  void set_frontend_error(const sdk::Status& s, const std::string& what) {
+    std::lock_guard<std::mutex> lock(frontend_error_mutex_);
+    if (frontend_error_.is_ok()) frontend_error_ = sdk::Status(s.code(), what + ": " + s.message());
+    stop_ = true;
+  }
+
+  bool maps_busy() const {
+    for (const auto& w : workers_)
+      if (w->keyframes_full()) return true;
+    return false;
+  }
+
+  // Hands front-end output to every map: keyframes, then corrections, then sparse points.
+  void deliver(sdk::FrontendOutput& output, bool block) {
+    if (output.empty()) return;
+    {
+      std::lock_guard<std::mutex> lock(log_.mutex);
+      for (const auto& kf : output.keyframes) {
+        log_.keyframes.push_back({kf->timestamp, kf->T_world_cam});
+        log_.keyframe_ids.push_back(kf->id);
+      }
+      for (const auto& c : output.corrections) {
+        auto it = std::find(log_.keyframe_ids.begin(), log_.keyframe_ids.end(), c.keyframe_id);
+        if (it != log_.keyframe_ids.end()) log_.keyframes[it - log_.keyframe_ids.begin()].T_world_cam = c.T_world_cam;
+      }
+      log_.corrections += output.corrections.size();
+      log_.sparse_points += output.sparse_points.size();
+    }
+    for (auto& w : workers_) {
+      for (const auto& kf : output.keyframes) w->offer_keyframe(kf, block);
+      w->post_corrections(output.corrections);
+      w->post_sparse_points(output.sparse_points);
+    }
+  }
+
+  void record_tracking(const LoadedFrame& frame, const sdk::TrackingResult& result, double ms) {
+    std::lock_guard<std::mutex> lock(log_.mutex);
+    ++log_.frames;
+    log_.track_ms.push_back(ms);
+    if (result.has_pose && result.state == sdk::TrackingState::ok) {
+      ++log_.tracked;
+      log_.trajectory.push_back({frame.timestamp, result.T_world_cam});
+    }
+    if (result.keyframe_dropped) ++log_.keyframes_withheld;
+  }
+
+  // Tracks one frame; returns false when the run must stop.
+  bool track_one(const LoadedFrame& frame, bool realtime, sdk::TrackingResult& result) {
+    sdk::Frame view = frame.as_frame(dataset_->camera());
+    sdk::TrackContext context;
+    context.maps_busy = realtime && maps_busy();
+    const auto t0 = Clock::now();
+    const sdk::Status status = frontend_->track(view, context, result);
+    const double ms = 1000.0 * seconds_since(t0);
+    if (!status.is_ok()) {
+      set_frontend_error(status, "frontend track (frame " + std::to_string(frame.index) + ")");
+      return false;
+    }
+    record_tracking(frame, result, ms);
+    return true;
+  }
+
+  void run_sequential() {
+    for (auto& w : workers_) w->start();
+    for (std::size_t i = 0; i < dataset_->size() && !stop_; ++i) {
+      const LoadedFrame frame = dataset_->load(i);
+      sdk::TrackingResult result;
+      if (!track_one(frame, false, result)) break;
+      const bool made_keyframe = !result.output.keyframes.empty();
+      deliver(result.output, true);
+      // Local mapping until the front end has nothing left to do for now.
+      for (int guard = 0; guard < 10000; ++guard) {
+        sdk::FrontendOutput output;
+        bool did_work = false;
+        const sdk::Status s = frontend_->background_step(output, did_work);
+        if (!s.is_ok()) {
+          set_frontend_error(s, "frontend background_step");
+          return;
+        }
+        deliver(output, true);
+        if (!did_work) break;
+      }
+      if (made_keyframe) {
+        for (auto& w : workers_) {
+          const sdk::Status s = w->step_inline(config_.pipeline.map_steps_per_keyframe, 1);
+          if (!s.is_ok()) return;
+        }
+      }
+      report("tracking", i + 1);
+    }
+    finish_frontend(true);
+  }
+
+  void finish_frontend(bool block) {
+    sdk::FrontendOutput output;
+    const sdk::Status s = frontend_->finish(output);
+    if (!s.is_ok()) {
+      set_frontend_error(s, "frontend finish");
+      return;
+    }
+    deliver(output, block);
+  }
+
+  void run_realtime() {
+    const bool block = config_.pipeline.on_full == QueueFullPolicy::block;
+    for (auto& w : workers_) {
+      w->start();
+      w->set_training(true);
+    }
+    // Loader: reads (and paces) frames ahead of tracking.
+    BoundedQueue<LoadedFrame> frames(4);
+    std::exception_ptr loader_error;
+    std::thread loader([&] {
+      try {
+        const auto t0 = Clock::now();
+        const double first = dataset_->timestamp(0);
+        for (std::size_t i = 0; i < dataset_->size() && !stop_; ++i) {
+          LoadedFrame frame = dataset_->load(i);
+          if (config_.pipeline.pace == Pace::dataset) {
+            std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
+                                                   std::chrono::duration<double>(dataset_->timestamp(i) - first)));
+          }
+          // Pacing at the sensor rate: a frame the tracker is not ready for waits in a short queue.
+          if (frames.push(std::move(frame), true) == PushResult::closed) break;
+        }
+      } catch (...) {
+        loader_error = std::current_exception();
+        stop_ = true;
+      }
+      frames.close();
+    });
+
+    // The front end's mapping thread: background_step whenever tracking produced something.
+    std::mutex bg_mutex;
+    std::condition_variable bg_cv;
+    std::uint64_t bg_generation = 0;
+    bool bg_stop = false;
+    std::thread background([&] {
+      std::uint64_t seen = 0;
+      for (;;) {
+        {
+          std::unique_lock<std::mutex> lock(bg_mutex);
+          bg_cv.wait(lock, [&] { return bg_stop || bg_generation != seen; });
+          if (bg_stop && bg_generation == seen) return;
+          seen = bg_generation;
+        }
+        for (;;) {
+          sdk::FrontendOutput output;
+          bool did_work = false;
+          const sdk::Status s = frontend_->background_step(output, did_work);
+          if (!s.is_ok()) {
+            set_frontend_error(s, "frontend background_step");
+            return;
+          }
+          deliver(output, block);
+          if (!did_work || stop_) break;
+        }
+      }
+    });
+
+    std::size_t done = 0;
+    while (auto frame = frames.pop()) {
+      sdk::TrackingResult result;
+      if (!track_one(*frame, true, result)) break;
+      deliver(result.output, block);
+      {
+        std::lock_guard<std::mutex> lock(bg_mutex);
+        ++bg_generation;
+      }
+      bg_cv.notify_one();
+      report("tracking", ++done);
+      if (stop_) break;
+    }
+    frames.close();
+    loader.join();
+    {
+      std::lock_guard<std::mutex> lock(bg_mutex);
+      bg_stop = true;
+      ++bg_generation;  // one last pass
+    }
+    bg_cv.notify_one();
+    background.join();
+    if (loader_error) std::rethrow_exception(loader_error);
+    if (frontend_error().is_ok()) finish_frontend(true);
+  }
+
+  nlohmann::json collect_metrics(const std::string& out, double tracking_seconds) {
+    nlohmann::json m;
+    m["dataset"] = dataset_->name();
+    m["sensor"] = config_.dataset.sensor == sdk::SensorType::rgbd ? "rgbd" : "monocular";
+    m["mode"] = to_string(config_.pipeline.mode);
+    m["frontend"] = config_.frontend.plugin;
+    m["frames"] = log_.frames;
+    m["frames_tracked"] = log_.tracked;
+    m["tracked_fraction"] = log_.frames ? static_cast<double>(log_.tracked) / log_.frames : 0.0;
+    m["keyframes"] = log_.keyframes.size();
+    m["keyframes_withheld"] = log_.keyframes_withheld;
+    m["pose_corrections"] = log_.corrections;
+    m["sparse_points"] = log_.sparse_points;
+    const TimingStats t = timing_stats(log_.track_ms);
+    m["track_ms_mean"] = t.mean;
+    m["track_ms_median"] = t.median;
+    m["track_ms_p95"] = t.p95;
+    m["track_ms_max"] = t.max;
+    m["tracking_fps"] = t.mean > 0 ? 1000.0 / t.mean : 0.0;  // throughput of track() alone
+    m["tracking_wall_s"] = tracking_seconds;
+    m["sequence_fps"] = tracking_seconds > 0 ? log_.frames / tracking_seconds : 0.0;  // frames / wall time
+
+    std::uint64_t dropped = 0;
+    for (std::size_t i = 0; i < maps_.size(); ++i) {
+      const MapWorkerCounters c = workers_[i]->counters();
+      sdk::MapStats stats;
+      check_status(maps_[i]->map->stats(stats), "map '" + maps_[i]->name + "' stats");
+      const std::string p = "map_" + maps_[i]->name + "_";
+      m[p + "plugin"] = maps_[i]->plugin;
+      if (!maps_[i]->compute_plugin.empty()) m[p + "compute"] = maps_[i]->compute_plugin;
+      m[p + "keyframes"] = stats.keyframes;
+      m[p + "keyframes_dropped"] = c.keyframes_dropped;
+      m[p + "steps"] = c.steps;
+      m[p + "iterations"] = stats.iterations;
+      m[p + "step_s"] = c.step_seconds;
+      m[p + "iterations_per_s"] = c.step_seconds > 0 ? stats.iterations / c.step_seconds : 0.0;
+      m[p + "memory_bytes"] = stats.memory_bytes;
+      if (std::isfinite(stats.loss)) m[p + "loss"] = stats.loss;
+      for (const auto& [key, value] : stats.extra) m[p + key] = value;
+      if (maps_[i]->compute) {
+        sdk::MemoryUsage usage;
+        if (maps_[i]->compute->memory_usage(usage).is_ok()) m[p + "compute_peak_bytes"] = usage.peak_bytes;
+      }
+      dropped += c.keyframes_dropped;
+    }
+    m["keyframes_dropped"] = dropped + log_.keyframes_withheld;
+
+    // Trajectory and render evaluation.
+    Sim3 alignment;
+    if (config_.evaluation.enabled) {
+      report("evaluating", dataset_->size());
+      const Trajectory& gt = dataset_->ground_truth();
+      if (gt.empty()) {
+        spdlog::warn("dataset has no ground truth: trajectory and render metrics are skipped");
+      } else if (log_.trajectory.size() >= 3) {
+        merge_json(m, evaluate_trajectory(log_.trajectory, gt, config_, alignment));
+        plot_trajectories(out + "/trajectory.png", transform_trajectory(log_.trajectory, alignment), gt,
+                          dataset_->name());
+      } else {
+        spdlog::warn("only {} tracked frames: ATE needs at least 3", log_.trajectory.size());
+        plot_trajectories(out + "/trajectory.png", {}, gt, dataset_->name());
+      }
+      if (!gt.empty()) {
+        bool first = true;
+        for (auto& instance : maps_) {
+          const nlohmann::json r = evaluate_renders(
+              *dataset_, config_, alignment, instance->name,
+              [&](const sdk::RenderRequest& q, sdk::RenderResult& res) { return instance->map->render(q, res); },
+              out + "/renders");
+          for (const auto& [key, value] : r.items()) {
+            m["map_" + instance->name + "_" + key] = value;
+            if (first) m[key] = value;  // the first map's figures are the run's headline numbers
+          }
+          first = false;
+        }
+      }
+    }
+    return m;
+  }
+
+  void save_outputs(const std::string& out, nlohmann::json& metrics) {
+    report("saving", dataset_->size());
+    write_trajectory_tum(out + "/trajectory.txt", log_.trajectory);
+    write_trajectory_tum(out + "/keyframes.txt", log_.keyframes);
+    std::vector<sdk::SparsePoint> points;
+    check_status(frontend_->sparse_points(points), "frontend sparse_points");
+    sdk::PointCloud sparse;
+    for (const auto& p : points) {
+      sparse.positions.push_back(p.position_world.cast<float>());
+      sparse.colors.push_back(p.color);
+    }
+    write_ply(out + "/sparse.ply", sparse);
+    bool first = true;
+    for (auto& m : maps_) {
+      check_status(m->map->save(m->dir), "map '" + m->name + "' save");
+      sdk::PointCloud dense;
+      const sdk::Status s = m->map->export_points(dense);
+      if (s.code() == sdk::StatusCode::unimplemented) continue;
+      check_status(s, "map '" + m->name + "' export_points");
+      write_ply(m->dir + "/dense.ply", dense);
+      if (first) write_ply(out + "/dense.ply", dense);
+      metrics["map_" + m->name + "_dense_points"] = dense.positions.size();
+      first = false;
+    }
+  }
+
+  const RunConfig& config_;
+  const Registry& registry_;
+  const RunCallbacks& callbacks_;
+  std::atomic<bool> stop_{false};
+  bool plugins_stopped_ = false;
+  std::unique_ptr<Dataset> dataset_;
+  std::unique_ptr<HostContextImpl> frontend_context_;
+  PluginPtr<sdk::Frontend> frontend_;
+  // Destroyed in reverse order: workers (threads) before the maps they drive.
+  std::vector<std::unique_ptr<MapInstance>> maps_;
+  std::vector<std::unique_ptr<MapWorker>> workers_;
+  TrackingLog log_;
+  std::mutex frontend_error_mutex_;
+  sdk::Status frontend_error_;
+};
+
+}  // namespace
+
+RunSummary run_pipeline(const RunConfig& config, const Registry& registry, const RunCallbacks& callbacks) {
+  Pipeline pipeline(config, registry, callbacks);
+  return pipeline.run();
+}
+
+}  // namespace orbeez

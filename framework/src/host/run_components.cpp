@@ -1,0 +1,272 @@
+#include "run_components.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <iomanip>
+#include <sstream>
+
+#include <opencv2/imgproc.hpp>
+#include <spdlog/spdlog.h>
+
+#include "orbeez/framework/io.h"
+#include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/run.h"
+
+namespace orbeez {
+namespace fs = std::filesystem;
+
+void check_status(const sdk::Status& status, const std::string& what) {
+  if (!status.is_ok()) throw RunError(what + ": " + status.to_string());
+}
+
+namespace {
+
+sdk::ParamSet plugin_params(const Registry& registry, const std::string& plugin, const RawParams& raw,
+                            const std::string& where) {
+  const PluginInfo* info = registry.find(plugin);
+  if (!info) throw RunError("unknown plugin '" + plugin + "'");  // create_* reported it better already
+  const auto specs = info->param_specs();
+  return validate_params(info->name, specs.data(), specs.size(), raw, where);
+}
+
+// Tries the requested backend, then the fallback; the first that configures wins.
+void attach_compute(MapInstance& instance, const MapConfig& map_config, const RunConfig& config,
+                    const Registry& registry, const std::string& dir, int threads, const std::atomic<bool>* stop,
+                    const std::string& where) {
+  std::vector<std::string> candidates{map_config.compute.plugin};
+  if (!map_config.compute.fallback.empty()) candidates.push_back(map_config.compute.fallback);
+  std::string first_failure;
+  for (std::size_t i = 0; i < candidates.size(); ++i) {
+    const std::string& name = candidates[i];
+    const bool last = i + 1 == candidates.size();
+    try {
+      auto context = std::make_unique<HostContextImpl>(name, dir, threads, config.pipeline.seed, stop);
+      auto backend = registry.create_compute(name);
+      // The fallback is configured with its own defaults: the params belong to the requested
+      // backend, whose parameter names may not exist in the fallback.
+      const sdk::ParamSet params =
+          i == 0 ? plugin_params(registry, name, map_config.compute.params, where + ".compute")
+                 : plugin_params(registry, name, {}, where + ".compute.fallback");
+      const sdk::Status status = backend->configure(params, *context);
+      if (!status.is_ok()) {
+        if (last) throw RunError(where + ".compute '" + name + "' configure: " + status.to_string());
+        first_failure = status.to_string();
+        continue;
+      }
+      check_status(backend->start(), where + ".compute '" + name + "' start");
+      if (i > 0) {
+        spdlog::warn("map '{}': compute backend '{}' is unavailable ({}); falling back to '{}'", instance.name,
+                     candidates[0], first_failure, name);
+      }
+      instance.compute_plugin = name;
+      instance.compute_context = std::move(context);
+      instance.compute = std::move(backend);
+      return;
+    } catch (const RegistryError& e) {
+      if (last) throw RunError(where + ".compute: " + e.what());
+      first_failure = e.what();
+    }
+  }
+}
+
+}  // namespace
+
+std::vector<std::unique_ptr<MapInstance>> create_maps(const RunConfig& config, const Registry& registry,
+                                                      const std::string& output_dir, int threads_per_map,
+                                                      const std::atomic<bool>* stop_flag) {
+  std::vector<std::unique_ptr<MapInstance>> maps;
+  for (std::size_t i = 0; i < config.maps.size(); ++i) {
+    const MapConfig& mc = config.maps[i];
+    const std::string where = "maps[" + std::to_string(i) + "]";
+    auto instance = std::make_unique<MapInstance>();
+    instance->name = mc.name.empty() ? mc.plugin : mc.name;
+    instance->plugin = mc.plugin;
+    instance->dir = output_dir + "/maps/" + instance->name;
+    ensure_writable_dir(instance->dir);
+    instance->map = registry.create_map(mc.plugin);
+    const sdk::ParamSet params = plugin_params(registry, mc.plugin, mc.params, param_where(config, where));
+    if (mc.compute.requested()) {
+      attach_compute(*instance, mc, config, registry, instance->dir, threads_per_map, stop_flag,
+                     param_where(config, where));
+    }
+    instance->context = std::make_unique<HostContextImpl>(instance->name, instance->dir, threads_per_map,
+                                                          config.pipeline.seed, stop_flag);
+    instance->context->set_compute_backend(instance->compute.get());
+    check_status(instance->map->configure(params, *instance->context), "map '" + instance->name + "' configure");
+    check_status(instance->map->start(), "map '" + instance->name + "' start");
+    maps.push_back(std::move(instance));
+  }
+  return maps;
+}
+
+nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
+                                   const RunConfig& config, Sim3& alignment) {
+  const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
+  const Alignment a = mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3
+                                                                                        : Alignment::none;
+  nlohmann::json j;
+  try {
+    const AteResult ate = compute_ate(estimate, groundtruth, a, config.evaluation.association_max_dt);
+    alignment = ate.alignment;
+    j = ate_to_json(ate, a);
+    const RpeResult rpe = compute_rpe(estimate, groundtruth, config.evaluation.rpe_delta_s,
+                                      config.evaluation.association_max_dt, ate.alignment.scale);
+    merge_json(j, rpe_to_json(rpe));
+  } catch (const std::invalid_argument& e) {
+    spdlog::warn("trajectory not evaluated: {}", e.what());
+  }
+  return j;
+}
+
+namespace {
+
+// The ground-truth pose expressed in the map's (= estimate's) frame: the alignment maps estimate
+// to ground truth, p_gt = s R p_est + t, so p_est = R^T (p_gt - t) / s and R_est = R^T R_gt.
+sdk::SE3 to_map_frame(const sdk::SE3& T_world_cam_gt, const Sim3& alignment) {
+  const Eigen::Matrix3d Rt = alignment.R.transpose();
+  const Eigen::Vector3d p = Rt * (T_world_cam_gt.translation() - alignment.t) / alignment.scale;
+  return sdk::SE3(Eigen::Matrix3d(Rt * T_world_cam_gt.rotation_matrix()), p);
+}
+
+cv::Mat to_rgb_float(const sdk::ColorImage& image, cv::Size size) {
+  cv::Mat bgr = to_bgr_mat(image.view());
+  if (bgr.size() != size) cv::resize(bgr, bgr, size, 0, 0, cv::INTER_AREA);
+  cv::Mat f;
+  bgr.convertTo(f, CV_32FC3, 1.0 / 255.0);
+  return f;
+}
+
+cv::Mat colorize_depth(const cv::Mat& depth, double max_depth) {
+  cv::Mat scaled;
+  depth.convertTo(scaled, CV_8UC1, 255.0 / std::max(1e-6, max_depth));
+  cv::Mat colored;
+  cv::applyColorMap(scaled, colored, cv::COLORMAP_TURBO);
+  colored.setTo(cv::Scalar(0, 0, 0), depth <= 0);
+  return colored;
+}
+
+}  // namespace
+
+nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
+                                const std::string& map_name, const RenderFunction& render,
+                                const std::string& renders_dir) {
+  const EvaluationConfig& ec = config.evaluation;
+  const Trajectory& gt = dataset.ground_truth();
+  // Frames with a ground-truth pose, in order.
+  std::vector<std::pair<std::size_t, sdk::SE3>> frames;
+  std::size_t g = 0;
+  for (std::size_t i = 0; i < dataset.size() && g < gt.size(); ++i) {
+    const double t = dataset.timestamp(i);
+    while (g < gt.size() && gt[g].timestamp < t - ec.association_max_dt) ++g;
+    if (g < gt.size() && std::abs(gt[g].timestamp - t) <= ec.association_max_dt) frames.emplace_back(i, gt[g].T_world_cam);
+  }
+  std::vector<std::pair<std::size_t, sdk::SE3>> selected;
+  for (std::size_t k = 0; k < frames.size(); k += std::max<std::size_t>(1, ec.render_stride)) {
+    selected.push_back(frames[k]);
+    if (ec.max_render_frames && selected.size() >= ec.max_render_frames) break;
+  }
+  nlohmann::json j;
+  if (selected.empty()) return j;
+
+  const sdk::Camera camera = dataset.camera().scaled(ec.render_scale);
+  const cv::Size size(camera.width, camera.height);
+  double psnr_sum = 0, ssim_sum = 0, depth_sum = 0, ms_sum = 0;
+  std::size_t psnr_n = 0, depth_n = 0, saved = 0;
+  bool unsupported = false;
+  for (std::size_t k = 0; k < selected.size(); ++k) {
+    const LoadedFrame frame = dataset.load(selected[k].first);
+    sdk::RenderRequest request;
+    request.camera = camera;
+    request.T_world_cam = to_map_frame(selected[k].second, alignment);
+    sdk::RenderResult result;
+    const auto t0 = std::chrono::steady_clock::now();
+    const sdk::Status s = render(request, result);
+    ms_sum += 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (s.code() == sdk::StatusCode::unimplemented) {
+      unsupported = true;
+      break;
+    }
+    check_status(s, "map '" + map_name + "' render");
+    const cv::Mat real = to_rgb_float(frame.color, size);
+    cv::Mat rendered;
+    if (!result.color.empty()) {
+      rendered = float_rgb_to_bgr_mat(result.color);
+      if (rendered.size() != size) {
+        throw RunError("map '" + map_name + "' rendered " + std::to_string(rendered.cols) + "x" +
+                       std::to_string(rendered.rows) + " for a " + std::to_string(size.width) + "x" +
+                       std::to_string(size.height) + " request");
+      }
+      const double p = psnr(rendered, real);
+      if (std::isfinite(p)) {
+        psnr_sum += p;
+        ++psnr_n;
+      }
+      ssim_sum += ssim(rendered, real);
+    }
+    cv::Mat depth_rendered, depth_real;
+    if (!result.depth.empty()) depth_rendered = to_mat(result.depth.view()) * alignment.scale;
+    if (!frame.depth.empty()) {
+      depth_real = to_mat(frame.depth.view());
+      if (depth_real.size() != size) cv::resize(depth_real, depth_real, size, 0, 0, cv::INTER_NEAREST);
+      if (!depth_rendered.empty()) {
+        const double l1 = depth_l1(depth_rendered, depth_real);
+        if (std::isfinite(l1)) {
+          depth_sum += l1;
+          ++depth_n;
+        }
+      }
+    }
+    if (saved < ec.save_renders) {
+      ensure_writable_dir(renders_dir);
+      // [real | render] on top, [real depth | rendered depth] below when depth exists.
+      cv::Mat top;
+      cv::Mat real8, rendered8;
+      real.convertTo(real8, CV_8UC3, 255.0);
+      (rendered.empty() ? cv::Mat::zeros(size, CV_32FC3) : rendered).convertTo(rendered8, CV_8UC3, 255.0);
+      cv::hconcat(real8, rendered8, top);
+      cv::Mat sheet = top;
+      if (!depth_rendered.empty() || !depth_real.empty()) {
+        double max_depth = 1.0;
+        const cv::Mat& ref = depth_real.empty() ? depth_rendered : depth_real;
+        cv::minMaxLoc(ref, nullptr, &max_depth);
+        cv::Mat bottom;
+        cv::hconcat(depth_real.empty() ? cv::Mat::zeros(size, CV_8UC3) : colorize_depth(depth_real, max_depth),
+                    depth_rendered.empty() ? cv::Mat::zeros(size, CV_8UC3) : colorize_depth(depth_rendered, max_depth),
+                    bottom);
+        cv::vconcat(top, bottom, sheet);
+      }
+      std::ostringstream name;
+      name << renders_dir << "/" << map_name << "_" << std::setw(6) << std::setfill('0') << frame.index << ".png";
+      write_image_atomic(name.str(), sheet);
+      ++saved;
+    }
+  }
+  if (unsupported) return j;
+  j["rendered_frames"] = selected.size();
+  j["render_ms_mean"] = ms_sum / selected.size();
+  if (psnr_n) {
+    j["psnr_db"] = psnr_sum / psnr_n;
+    j["ssim"] = ssim_sum / psnr_n;
+  }
+  if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
+  return j;
+}
+
+void write_ply(const std::string& path, const sdk::PointCloud& cloud) {
+  const bool colors = cloud.colors.size() == cloud.positions.size();
+  write_file_atomic(path, [&](std::ostream& out) {
+    out << "ply\nformat binary_little_endian 1.0\ncomment written by orbeez\nelement vertex "
+        << cloud.positions.size() << "\nproperty float x\nproperty float y\nproperty float z\n";
+    if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+    out << "end_header\n";
+    for (std::size_t i = 0; i < cloud.positions.size(); ++i) {
+      const float xyz[3] = {cloud.positions[i].x(), cloud.positions[i].y(), cloud.positions[i].z()};
+      out.write(reinterpret_cast<const char*>(xyz), sizeof(xyz));
+      if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);
+    }
+  });
+}
+
+}  // namespace orbeez
