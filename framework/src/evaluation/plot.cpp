@@ -31,7 +31,7 @@ const cv::Scalar kEndColour(40, 40, 210);
 
 constexpr int kCanvasWidth = 1600;
 constexpr int kCanvasHeight = 860;
-constexpr int kTitleBand = 70;
+constexpr int kTitleBand = 90;
 constexpr int kFont = cv::FONT_HERSHEY_SIMPLEX;
 // Sub-pixel drawing: OpenCV takes fixed-point coordinates with this many fractional bits.
 constexpr int kShift = 4;
@@ -42,14 +42,35 @@ const char* axis_name(int axis) {
   return names[axis];
 }
 
-// Positions with non-finite coordinates dropped (they would break the bounds and the lines).
-std::vector<Eigen::Vector3d> finite_positions(const Trajectory& trajectory) {
-  std::vector<Eigen::Vector3d> out;
-  out.reserve(trajectory.size());
-  for (const StampedPose& p : trajectory) {
-    if (p.T_world_cam.translation().allFinite()) out.push_back(p.T_world_cam.translation());
+// Positions with non-finite coordinates dropped (they would break the bounds and the lines),
+// and for each whether it follows a gap in time: ground truth often has dropouts (fr2/desk has
+// 27), and a straight line across one would look like a real path.
+struct Path {
+  std::vector<Eigen::Vector3d> points;
+  std::vector<bool> after_gap;
+};
+
+Path make_path(const Trajectory& trajectory) {
+  std::vector<double> spacings;
+  for (std::size_t i = 1; i < trajectory.size(); ++i) {
+    spacings.push_back(std::abs(trajectory[i].timestamp - trajectory[i - 1].timestamp));
   }
-  return out;
+  double gap = std::numeric_limits<double>::infinity();
+  if (!spacings.empty()) {
+    std::nth_element(spacings.begin(), spacings.begin() + static_cast<std::ptrdiff_t>(spacings.size() / 2),
+                     spacings.end());
+    // Sparse keyframe trajectories have irregular spacing, hence the generous factor and floor.
+    gap = std::max(10.0 * spacings[spacings.size() / 2], 0.5);
+  }
+  Path path;
+  double previous_time = std::numeric_limits<double>::quiet_NaN();
+  for (const StampedPose& p : trajectory) {
+    if (!p.T_world_cam.translation().allFinite()) continue;
+    path.points.push_back(p.T_world_cam.translation());
+    path.after_gap.push_back(std::abs(p.timestamp - previous_time) > gap);
+    previous_time = p.timestamp;
+  }
+  return path;
 }
 
 // 1, 2 or 5 times a power of ten, close to range / target_ticks: the usual "nice" tick spacing.
@@ -144,11 +165,12 @@ class Panel {
     put_text_centered(canvas, heading, {area_.x + area_.width / 2, area_.y - 18}, 0.65, 1, kText);
   }
 
-  void draw_path(cv::Mat& canvas, const std::vector<Eigen::Vector3d>& points, const cv::Scalar& colour,
-                 int thickness) const {
+  void draw_path(cv::Mat& canvas, const Path& path, const cv::Scalar& colour, int thickness) const {
+    const std::vector<Eigen::Vector3d>& points = path.points;
     cv::Mat roi = canvas(area_);  // clip to the panel: lines outside it are cut by OpenCV
     const cv::Point2d offset(area_.x, area_.y);
     for (std::size_t i = 1; i < points.size(); ++i) {
+      if (path.after_gap[i]) continue;
       cv::line(roi, fixed(to_pixel(points[i - 1]) - offset), fixed(to_pixel(points[i]) - offset), colour,
                thickness, cv::LINE_AA, kShift);
     }
@@ -187,16 +209,14 @@ void draw_legend(cv::Mat& canvas, bool has_estimate) {
   entries.push_back({"start", kStartColour, false});
   entries.push_back({"end", kEndColour, false});
 
-  // Right-aligned in the title band, so it never hides data.
-  int width = 0;
+  // A row under the title, so it never hides data.
   std::vector<int> widths;
   for (const Entry& e : entries) {
     int baseline = 0;
     widths.push_back(cv::getTextSize(e.label, kFont, 0.55, 1, &baseline).width);
-    width += 40 + widths.back() + 28;
   }
-  int x = kCanvasWidth - 30 - width;
-  const int y = 44;
+  int x = 30;
+  const int y = 76;
   for (std::size_t i = 0; i < entries.size(); ++i) {
     const Entry& e = entries[i];
     if (e.line) {
@@ -213,16 +233,24 @@ void draw_legend(cv::Mat& canvas, bool has_estimate) {
 
 void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned, const Trajectory& groundtruth,
                        const std::string& title) {
-  const std::vector<Eigen::Vector3d> gt = finite_positions(groundtruth);
-  const std::vector<Eigen::Vector3d> est = finite_positions(estimate_aligned);
+  const Path gt_path = make_path(groundtruth);
+  const Path est_path = make_path(estimate_aligned);
+  const std::vector<Eigen::Vector3d>& gt = gt_path.points;
+  const std::vector<Eigen::Vector3d>& est = est_path.points;
 
   cv::Mat canvas(kCanvasHeight, kCanvasWidth, CV_8UC3, kBackground);
-  cv::putText(canvas, title, {30, 44}, kFont, 0.9, kText, 2, cv::LINE_AA);
+  // Long titles are shrunk to fit the width rather than cut off.
+  double title_scale = 0.9;
+  int baseline = 0;
+  const int title_width = cv::getTextSize(title, kFont, title_scale, 2, &baseline).width;
+  if (title_width > kCanvasWidth - 60) title_scale *= static_cast<double>(kCanvasWidth - 60) / title_width;
+  cv::putText(canvas, title, {30, 40}, kFont, title_scale, kText, 2, cv::LINE_AA);
   draw_legend(canvas, !est.empty());
 
   // The top view shows the two axes along which the ground truth moves most (for a ground robot
-  // or car that is the ground plane whatever the world convention); the side view pairs the
-  // largest with the remaining one. Without ground truth the estimate decides.
+  // or car that is the ground plane whatever the world convention); the side view shares its
+  // horizontal axis and shows the remaining one, as a front view under a plan drawing. Without
+  // ground truth the estimate decides.
   const std::vector<Eigen::Vector3d>& reference = gt.empty() ? est : gt;
   std::array<double, 3> extent{0.0, 0.0, 0.0};
   if (!reference.empty()) {
@@ -235,21 +263,26 @@ void plot_trajectories(const std::string& png_path, const Trajectory& estimate_a
   }
   std::array<int, 3> axes{0, 1, 2};
   std::stable_sort(axes.begin(), axes.end(), [&](int a, int b) { return extent[a] > extent[b]; });
+  // Top-view axes in index order (x-y, x-z or y-z): with z up (TUM, EuRoC) that looks down from
+  // +z, with y down (KITTI, camera-initialised SLAM worlds) it looks down from -y, i.e. from above
+  // in both conventions.
+  const int top_h = std::min(axes[0], axes[1]);
+  const int top_v = std::max(axes[0], axes[1]);
 
-  const int margin_left = 80, margin_right = 30, margin_top = kTitleBand + 50, margin_bottom = 70, gap = 90;
+  const int margin_left = 80, margin_right = 30, margin_top = kTitleBand + 45, margin_bottom = 70, gap = 90;
   const int panel_width = (kCanvasWidth - margin_left - margin_right - gap) / 2;
   const int panel_height = kCanvasHeight - margin_top - margin_bottom;
-  Panel top(cv::Rect(margin_left, margin_top, panel_width, panel_height), axes[0], axes[1]);
-  Panel side(cv::Rect(margin_left + panel_width + gap, margin_top, panel_width, panel_height), axes[0], axes[2]);
-  const std::string top_heading = std::string("top view (") + axis_name(axes[0]) + "-" + axis_name(axes[1]) + ")";
-  const std::string side_heading = std::string("side view (") + axis_name(axes[0]) + "-" + axis_name(axes[2]) + ")";
+  Panel top(cv::Rect(margin_left, margin_top, panel_width, panel_height), top_h, top_v);
+  Panel side(cv::Rect(margin_left + panel_width + gap, margin_top, panel_width, panel_height), top_h, axes[2]);
+  const std::string top_heading = std::string("top view (") + axis_name(top_h) + "-" + axis_name(top_v) + ")";
+  const std::string side_heading = std::string("side view (") + axis_name(top_h) + "-" + axis_name(axes[2]) + ")";
 
   for (auto [panel, heading] : {std::make_pair(&top, top_heading), std::make_pair(&side, side_heading)}) {
     panel->fit({&gt, &est});
     panel->draw_axes(canvas, heading);
     // Ground truth drawn thicker and first, so the estimate stays visible where they overlap.
-    panel->draw_path(canvas, gt, kGroundTruthColour, 3);
-    panel->draw_path(canvas, est, kEstimateColour, 2);
+    panel->draw_path(canvas, gt_path, kGroundTruthColour, 3);
+    panel->draw_path(canvas, est_path, kEstimateColour, 2);
     if (!reference.empty()) {
       panel->draw_marker(canvas, reference.front(), kStartColour);
       panel->draw_marker(canvas, reference.back(), kEndColour);

@@ -1,0 +1,176 @@
+// Trajectory plot PNGs and the flat metrics JSON.
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+
+#include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "orbeez/framework/evaluation.h"
+#include "orbeez/framework/metrics_json.h"
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+namespace fs = std::filesystem;
+
+Trajectory helix(int n, double radius, double z_extent) {
+  Trajectory t;
+  for (int i = 0; i < n; ++i) {
+    const double s = i / 30.0;
+    t.push_back({s, sdk::SE3(Eigen::Quaterniond::Identity(),
+                             Eigen::Vector3d(radius * std::cos(0.5 * s), z_extent * s / (n / 30.0),
+                                             radius * std::sin(0.5 * s)))});
+  }
+  return t;
+}
+
+// Folder for plots to look at: ORBEEZ_TEST_PLOT_DIR when set (kept), else a fresh temp folder.
+std::string plot_dir() {
+  if (const char* env = std::getenv("ORBEEZ_TEST_PLOT_DIR"); env && *env) {
+    fs::create_directories(env);
+    return env;
+  }
+  return test::make_temp_dir("plot");
+}
+
+// Share of pixels that differ from the white background.
+double drawn_fraction(const cv::Mat& image) {
+  cv::Mat grey;
+  cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
+  return static_cast<double>(cv::countNonZero(grey < 245)) / static_cast<double>(grey.total());
+}
+
+// Pixels close to a BGR colour.
+int pixels_near(const cv::Mat& image, const cv::Scalar& bgr, int tolerance) {
+  cv::Mat mask;
+  cv::inRange(image, bgr - cv::Scalar::all(tolerance), bgr + cv::Scalar::all(tolerance), mask);
+  return cv::countNonZero(mask);
+}
+
+TEST(Plot, WritesAReadableNonBlankPng) {
+  const std::string dir = plot_dir();
+  const Trajectory gt = helix(600, 2.0, 0.5);
+  Sim3 off;
+  off.t = Eigen::Vector3d(0.1, 0.0, -0.05);
+  off.scale = 1.03;
+  const std::string path = dir + "/helix.png";
+  plot_trajectories(path, transform_trajectory(gt, off), gt, "synthetic helix: ATE test");
+  const cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty()) << path;
+  EXPECT_EQ(image.cols, 1600);
+  EXPECT_EQ(image.rows, 860);
+  EXPECT_GT(drawn_fraction(image), 0.02);
+  // Both trajectories are drawn in their colours (ground truth dark grey, estimate blue).
+  EXPECT_GT(pixels_near(image, cv::Scalar(200, 110, 20), 30), 500);
+  EXPECT_GT(pixels_near(image, cv::Scalar(40, 40, 40), 20), 500);
+  EXPECT_FALSE(fs::exists(path + ".tmp-" + std::to_string(::getpid())));
+}
+
+TEST(Plot, EmptyEstimateDrawsGroundTruthOnly) {
+  const std::string dir = plot_dir();
+  const std::string path = dir + "/gt_only.png";
+  plot_trajectories(path, {}, helix(300, 1.0, 0.2), "ground truth only");
+  const cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty());
+  EXPECT_GT(pixels_near(image, cv::Scalar(40, 40, 40), 20), 300);
+  EXPECT_EQ(pixels_near(image, cv::Scalar(200, 110, 20), 30), 0);
+
+  // Nothing at all, or a single static pose, still gives a valid picture.
+  plot_trajectories(dir + "/empty.png", {}, {}, "nothing");
+  EXPECT_FALSE(cv::imread(dir + "/empty.png").empty());
+  const Trajectory one = {{0.0, sdk::SE3()}};
+  plot_trajectories(dir + "/single.png", one, one, "one pose");
+  EXPECT_FALSE(cv::imread(dir + "/single.png").empty());
+}
+
+TEST(Plot, UnwritableFolderThrows) {
+  EXPECT_THROW(plot_trajectories("/nonexistent-folder/x/plot.png", {}, helix(10, 1, 1), "t"), std::runtime_error);
+}
+
+TEST(Plot, RealMonocularRunAlignedWithSim3) {
+  ORBEEZ_REQUIRE_DATASET(data, "trajectories");
+  const Trajectory gt = read_trajectory(data + "/fr2_desk_groundtruth.txt");
+  const Trajectory est = read_trajectory(data + "/fr2_desk_ORB_kf_mono.txt");
+  const AteResult ate = compute_ate(est, gt, Alignment::sim3);
+  const std::string dir = plot_dir();
+  char title[128];
+  std::snprintf(title, sizeof(title), "fr2/desk ORB-SLAM mono keyframes, sim3 aligned, ATE RMSE %.1f mm",
+                1000.0 * ate.translation.rmse);
+  plot_trajectories(dir + "/fr2_desk_mono.png", transform_trajectory(est, ate.alignment), gt, title);
+  const cv::Mat image = cv::imread(dir + "/fr2_desk_mono.png");
+  ASSERT_FALSE(image.empty());
+  EXPECT_GT(pixels_near(image, cv::Scalar(200, 110, 20), 30), 500);
+
+  const std::vector<double> times = [&] {
+    std::ifstream in(data + "/KITTI_00_gt_times.txt");
+    std::vector<double> t;
+    for (double v; in >> v;) t.push_back(v);
+    return t;
+  }();
+  const Trajectory kitti_gt = read_trajectory(data + "/KITTI_00_gt.txt", TrajectoryFormat::kitti, &times);
+  const Trajectory kitti_est = read_trajectory(data + "/KITTI_00_ORB.txt", TrajectoryFormat::kitti, &times);
+  const AteResult kitti = compute_ate(kitti_est, kitti_gt, Alignment::se3, 0.001);
+  plot_trajectories(dir + "/kitti00.png", transform_trajectory(kitti_est, kitti.alignment), kitti_gt,
+                    "KITTI 00 ORB-SLAM2 stereo, se3");
+  EXPECT_FALSE(cv::imread(dir + "/kitti00.png").empty());
+}
+
+TEST(MetricsJson, AteAndRpeKeysInSiUnits) {
+  const Trajectory gt = helix(300, 1.0, 0.3);
+  Sim3 shift;
+  shift.t = Eigen::Vector3d(0.0, 0.0, 0.05);
+  const Trajectory est = transform_trajectory(gt, shift);
+  const AteResult ate = compute_ate(est, gt, Alignment::none);
+  const nlohmann::json j = ate_to_json(ate, Alignment::none);
+  EXPECT_NEAR(j.at("ate_rmse_m").get<double>(), 0.05, 1e-12);
+  EXPECT_NEAR(j.at("ate_mean_m").get<double>(), 0.05, 1e-12);
+  EXPECT_NEAR(j.at("ate_median_m").get<double>(), 0.05, 1e-12);
+  EXPECT_NEAR(j.at("ate_max_m").get<double>(), 0.05, 1e-12);
+  EXPECT_NEAR(j.at("ate_std_m").get<double>(), 0.0, 1e-12);
+  EXPECT_EQ(j.at("ate_matched").get<std::size_t>(), 300u);
+  EXPECT_EQ(j.at("ate_alignment").get<std::string>(), "none");
+  EXPECT_EQ(j.at("ate_scale").get<double>(), 1.0);
+  EXPECT_EQ(ate_to_json(compute_ate(est, gt, Alignment::sim3), Alignment::sim3).at("ate_alignment"), "sim3");
+
+  const nlohmann::json r = rpe_to_json(compute_rpe(est, gt, 0.5));
+  EXPECT_NEAR(r.at("rpe_trans_rmse_m").get<double>(), 0.0, 1e-12);
+  EXPECT_NEAR(r.at("rpe_rot_rmse_rad").get<double>(), 0.0, 1e-6);
+  EXPECT_EQ(r.at("rpe_delta_s").get<double>(), 0.5);
+
+  nlohmann::json all = j;
+  merge_json(all, r);
+  EXPECT_EQ(all.size(), 11u);
+}
+
+TEST(MetricsJson, WritesAtomicallyAndNanBecomesNull) {
+  const std::string dir = test::make_temp_dir("metrics-json");
+  RpeResult empty_rpe;
+  empty_rpe.translation = error_stats({});
+  empty_rpe.rotation = error_stats({});
+  nlohmann::json record = rpe_to_json(empty_rpe);
+  record["run"] = "demo";
+  const std::string path = dir + "/metrics.json";
+  write_json_atomic(path, record);
+  std::ifstream in(path);
+  const nlohmann::json back = nlohmann::json::parse(in);
+  EXPECT_TRUE(back.at("rpe_trans_rmse_m").is_null());
+  EXPECT_EQ(back.at("run"), "demo");
+  EXPECT_EQ(back.at("rpe_delta_s").get<double>(), 1.0);
+  EXPECT_THROW(write_json_atomic("/nonexistent-folder/m.json", record), std::runtime_error);
+}
+
+TEST(MetricsJson, AlignmentNamesRoundTrip) {
+  for (Alignment a : {Alignment::none, Alignment::se3, Alignment::sim3}) {
+    EXPECT_EQ(parse_alignment(alignment_name(a)), a);
+  }
+  EXPECT_THROW(parse_alignment("SE3x"), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace orbeez
