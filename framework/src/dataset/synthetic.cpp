@@ -67,7 +67,7 @@ class SyntheticDataset final : public Dataset {
                          std::to_string(frames_.size()) + ")");
     }
     LoadedFrame frame;
-    frame.index = i;
+    frame.index = frames_[i];  // full-sequence index, as the file-based readers report it
     frame.timestamp = ground_truth_[i].timestamp;
     frame.T_world_cam_gt = ground_truth_[i].T_world_cam;
     renderer_.render(ground_truth_[i].T_world_cam, &frame.color, has_depth() ? &frame.depth : nullptr);
@@ -100,7 +100,7 @@ std::string format_timestamp(double t) {
 }
 
 void make_output_dirs(const std::string& out_dir) {
-  for (const fs::path dir : {fs::path(out_dir), fs::path(out_dir) / "rgb", fs::path(out_dir) / "depth"}) {
+  for (const fs::path& dir : {fs::path(out_dir), fs::path(out_dir) / "rgb", fs::path(out_dir) / "depth"}) {
     std::error_code ec;
     fs::create_directories(dir, ec);
     if (ec) {

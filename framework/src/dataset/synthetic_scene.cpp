@@ -14,6 +14,10 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 // Hits closer than this are the surface a ray starts on (never happens for camera rays, which
 // start in free space, but keeps the tests robust).
 constexpr double kMinT = 1e-6;
+// Camera path ellipse (metres at scale 1) and the sweep's starting scale.
+constexpr double kEllipseX = 1.25;
+constexpr double kEllipseZ = 0.95;
+constexpr double kSweepStartScale = 0.55;
 
 double deg(double degrees) { return degrees * kPi / 180.0; }
 
@@ -491,51 +495,33 @@ CameraPath::CameraPath(const SyntheticOptions& options)
     return w;
   };
   radial_ = {wobble(0.05, 0.12, 0.25), wobble(0.02, 0.4, 0.6)};
-  lateral_ = {wobble(0.05, 0.15, 0.3), wobble(0.015, 0.5, 0.8)};
   height_ = {wobble(0.05, 0.12, 0.25), wobble(0.012, 0.5, 0.8)};
   yaw_ = {wobble(deg(7.0), 0.08, 0.2), wobble(deg(2.0), 0.4, 0.6)};
   pitch_ = {wobble(deg(4.0), 0.1, 0.2), wobble(deg(1.2), 0.45, 0.7)};
   roll_ = {wobble(deg(2.5), 0.08, 0.15), wobble(deg(0.8), 0.35, 0.55)};
+  start_angle_ = rng.uniform(0.0, 2.0 * kPi);
+  direction_ = rng.sign();
 
-  // Orbit: ellipse radii 1.25 x 0.95 m at scale 1 (kept inside the camera region with the radial
-  // wobble); long sequences go round several times instead of growing the loop.
-  const double a = 1.25, b = 0.95;
-  const double perimeter = kPi * (3 * (a + b) - std::sqrt((3 * a + b) * (a + 3 * b)));  // Ramanujan
+  // Ellipse at scale 1, kept inside the camera region with the radial wobble. Long orbits go
+  // round several times rather than growing the loop; long sweeps slow down instead.
+  const double perimeter = kPi * (3 * (kEllipseX + kEllipseZ) -
+                                  std::sqrt((3 * kEllipseX + kEllipseZ) * (kEllipseX + 3 * kEllipseZ)));  // Ramanujan
   orbit_laps_ = std::max(1.0, std::round(length / perimeter));
   orbit_scale_ = std::clamp(length / (orbit_laps_ * perimeter), 0.35, 1.0);
-  orbit_start_angle_ = rng.uniform(0.0, 2.0 * kPi);
-  orbit_direction_ = rng.sign();
-
-  // Sweep: the chord through the centre of a slightly shrunk camera region, at a seeded angle.
-  sweep_angle_ = rng.uniform(0.0, kPi);
-  const double cx = std::abs(std::cos(sweep_angle_)), sz = std::abs(std::sin(sweep_angle_));
-  const double half_chord = std::min(cx > 1e-9 ? 1.3 / cx : kInf, sz > 1e-9 ? 1.0 / sz : kInf);
-  sweep_length_ = std::min(length, 1.9 * half_chord);
-  sweep_side_ = rng.sign();
-  sweep_turn_ = rng.sign() * deg(rng.uniform(25.0, 45.0)) * sweep_length_ / (1.9 * half_chord);
+  const double mean_sweep_scale = 0.5 * (kSweepStartScale + 1.0);
+  sweep_arc_ = std::min(1.5 * kPi, 2.0 * kPi * length / (mean_sweep_scale * perimeter));
 }
 
 sdk::SE3 CameraPath::pose(std::size_t frame) const {
   const double s = frames_ > 1 ? static_cast<double>(frame) / static_cast<double>(frames_ - 1) : 0.0;
   const double camera_height = 0.1;  // 1.4 m above the floor
-  Eigen::Vector3d position;
-  double heading;  // angle of the viewing direction in the floor plane, from +x towards +z
-  if (orbit_) {
-    const double angle = orbit_start_angle_ + orbit_direction_ * 2.0 * kPi * orbit_laps_ * s;
-    const double radius = orbit_scale_ * (1.0 + wobble_sum(radial_, s));
-    position = {1.25 * radius * std::cos(angle), camera_height, 0.95 * radius * std::sin(angle)};
-    // Look outward at the walls and objects, turned 35 degrees into the direction of travel.
-    heading = angle + orbit_direction_ * deg(35.0);
-  } else {
-    const Eigen::Vector3d along(std::cos(sweep_angle_), 0.0, std::sin(sweep_angle_));
-    const Eigen::Vector3d across(-std::sin(sweep_angle_), 0.0, std::cos(sweep_angle_));
-    position = along * ((s - 0.5) * sweep_length_) + across * wobble_sum(lateral_, s);
-    position.y() = camera_height;
-    // Look to one side of the line (with a lead into the motion), turning slowly.
-    heading = sweep_angle_ + sweep_side_ * deg(70.0) + sweep_turn_ * (s - 0.5);
-  }
-  position.y() += wobble_sum(height_, s);
-  heading += wobble_sum(yaw_, s);
+  const double angle = start_angle_ + direction_ * (orbit_ ? 2.0 * kPi * orbit_laps_ : sweep_arc_) * s;
+  const double scale = orbit_ ? orbit_scale_ : kSweepStartScale + (1.0 - kSweepStartScale) * s;
+  const double radius = scale * (1.0 + wobble_sum(radial_, s));
+  const Eigen::Vector3d position(kEllipseX * radius * std::cos(angle), camera_height + wobble_sum(height_, s),
+                                 kEllipseZ * radius * std::sin(angle));
+  // Look outward at the walls and objects, turned 35 degrees into the direction of travel.
+  const double heading = angle + direction_ * deg(35.0) + wobble_sum(yaw_, s);
   const double pitch = deg(8.0) + wobble_sum(pitch_, s);  // positive looks down
   const double roll = wobble_sum(roll_, s);
 

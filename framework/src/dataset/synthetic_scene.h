@@ -101,17 +101,17 @@ class CameraPath {
   bool orbit_ = true;
   std::size_t frames_ = 1;
   double fps_ = 30.0;
-  // Orbit: ellipse around the room centre, camera looking outward with a lead into the motion.
+  // Both shapes run along an ellipse around the room centre (radii 1.25 x 0.95 m at scale 1)
+  // with the camera looking outward, turned into the direction of travel.
+  double start_angle_ = 0.0;
+  double direction_ = 1.0;     // +1 or -1: sense of travel
+  // Orbit: constant scale, whole laps.
   double orbit_scale_ = 1.0;
   double orbit_laps_ = 1.0;
-  double orbit_start_angle_ = 0.0;
-  double orbit_direction_ = 1.0;
-  // Sweep: a line through the room centre, camera looking to one side of it.
-  double sweep_angle_ = 0.0;
-  double sweep_length_ = 1.0;
-  double sweep_side_ = 1.0;
-  double sweep_turn_ = 0.0;
-  std::array<Wobble, 2> radial_, lateral_, height_, yaw_, pitch_, roll_;
+  // Sweep: an open spiral arc (at most 3/4 of a turn) whose scale grows from 0.55 to 1, so
+  // neither the positions nor the viewing directions repeat.
+  double sweep_arc_ = 0.0;     // radians
+  std::array<Wobble, 2> radial_, height_, yaw_, pitch_, roll_;
 };
 
 // Pinhole camera of the options (square pixels, principal point at the image centre).
