@@ -97,8 +97,9 @@ Trajectory constant_motion(double rate, double seconds, double speed, double yaw
   const int n = static_cast<int>(std::lround(seconds * rate)) + 1;
   for (int i = 0; i < n; ++i) {
     const double s = i / rate;
-    t.push_back({100.0 + s, sdk::SE3(Eigen::Quaterniond(Eigen::AngleAxisd(yaw_rate * s, Eigen::Vector3d::UnitZ())),
-                                     Eigen::Vector3d(speed * s, 0, 0))});
+    t.push_back(
+        {100.0 + s, sdk::SE3(Eigen::Quaterniond(Eigen::AngleAxisd(yaw_rate * s, Eigen::Vector3d::UnitZ())),
+                             Eigen::Vector3d(speed * s, 0, 0))});
   }
   return t;
 }

@@ -104,8 +104,8 @@ TEST(Ssim, KnownValueForAConstantShift) {
   const double C1 = 1e-4;
   EXPECT_NEAR(ssim(a, b), (2 * 0.4 * 0.6 + C1) / (0.16 + 0.36 + C1), 1e-6);
   // Smaller than the 11x11 window: same-size filtering still gives the same constant answer.
-  EXPECT_NEAR(ssim(a(cv::Rect(0, 0, 8, 8)), b(cv::Rect(0, 0, 8, 8))), (2 * 0.4 * 0.6 + C1) / (0.16 + 0.36 + C1),
-              1e-6);
+  EXPECT_NEAR(ssim(a(cv::Rect(0, 0, 8, 8)), b(cv::Rect(0, 0, 8, 8))),
+              (2 * 0.4 * 0.6 + C1) / (0.16 + 0.36 + C1), 1e-6);
 }
 
 // Direct evaluation of Wang et al. Eq. 13-16 with explicit 11x11 Gaussian weights over every
@@ -114,7 +114,8 @@ double naive_ssim(const cv::Mat& a, const cv::Mat& b) {
   const int half = 5;
   double weights[11][11], total = 0;
   for (int i = -half; i <= half; ++i) {
-    for (int j = -half; j <= half; ++j) total += weights[i + half][j + half] = std::exp(-(i * i + j * j) / (2 * 1.5 * 1.5));
+    for (int j = -half; j <= half; ++j)
+      total += weights[i + half][j + half] = std::exp(-(i * i + j * j) / (2 * 1.5 * 1.5));
   }
   const double C1 = 1e-4, C2 = 9e-4;
   double sum = 0;

@@ -90,7 +90,8 @@ TEST(Plot, EmptyEstimateDrawsGroundTruthOnly) {
 }
 
 TEST(Plot, UnwritableFolderThrows) {
-  EXPECT_THROW(plot_trajectories("/nonexistent-folder/x/plot.png", {}, helix(10, 1, 1), "t"), std::runtime_error);
+  EXPECT_THROW(plot_trajectories("/nonexistent-folder/x/plot.png", {}, helix(10, 1, 1), "t"),
+               std::runtime_error);
 }
 
 TEST(Plot, RealMonocularRunAlignedWithSim3) {

@@ -18,7 +18,8 @@ struct Ates {
 };
 
 Ates all_alignments(const Trajectory& estimate, const Trajectory& gt, double max_dt = 0.02) {
-  return {compute_ate(estimate, gt, Alignment::none, max_dt), compute_ate(estimate, gt, Alignment::se3, max_dt),
+  return {compute_ate(estimate, gt, Alignment::none, max_dt),
+          compute_ate(estimate, gt, Alignment::se3, max_dt),
           compute_ate(estimate, gt, Alignment::sim3, max_dt)};
 }
 
@@ -107,8 +108,9 @@ TEST(RealTrajectories, MonocularKeyframesNeedSim3) {
     const char* gt;
     const char* est;
   };
-  for (const Case& c : {Case{"fr1/xyz ORB-SLAM mono KF", "freiburg1_xyz-groundtruth.txt", "freiburg1_xyz-ORB_kf_mono.txt"},
-                        Case{"fr2/desk ORB-SLAM mono KF", "fr2_desk_groundtruth.txt", "fr2_desk_ORB_kf_mono.txt"}}) {
+  for (const Case& c :
+       {Case{"fr1/xyz ORB-SLAM mono KF", "freiburg1_xyz-groundtruth.txt", "freiburg1_xyz-ORB_kf_mono.txt"},
+        Case{"fr2/desk ORB-SLAM mono KF", "fr2_desk_groundtruth.txt", "fr2_desk_ORB_kf_mono.txt"}}) {
     SCOPED_TRACE(c.name);
     const Trajectory gt = read_trajectory(dir + "/" + c.gt);
     const Trajectory est = read_trajectory(dir + "/" + c.est);
@@ -158,8 +160,8 @@ TEST(RealTrajectories, KittiSequence00) {
     EXPECT_NEAR(a.sim3.alignment.scale, 1.0, 0.02);
   }
   // ORB-SLAM2 stereo reports 1.3 m ATE RMSE on KITTI 00 (Mur-Artal & Tardos 2017, Table I).
-  const Ates orb = all_alignments(read_trajectory(dir + "/KITTI_00_ORB.txt", TrajectoryFormat::kitti, &times), gt,
-                                  0.001);
+  const Ates orb =
+      all_alignments(read_trajectory(dir + "/KITTI_00_ORB.txt", TrajectoryFormat::kitti, &times), gt, 0.001);
   EXPECT_NEAR(orb.se3.translation.rmse, 1.3, 0.1);
 }
 

@@ -51,8 +51,9 @@ Sim3 umeyama_alignment(const std::vector<Eigen::Vector3d>& src, const std::vecto
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(src_scatter / static_cast<double>(n)).eigenvalues();
   const double largest = spread(2);
   if (!(largest > 0.0) || spread(1) <= 1e-12 * largest) {
-    throw std::invalid_argument("umeyama_alignment: the " + std::to_string(n) +
-                                " source points are collinear or coincident, so the rotation is undetermined");
+    throw std::invalid_argument(
+        "umeyama_alignment: the " + std::to_string(n) +
+        " source points are collinear or coincident, so the rotation is undetermined");
   }
 
   const Eigen::JacobiSVD<Eigen::Matrix3d> svd(covariance, Eigen::ComputeFullU | Eigen::ComputeFullV);
@@ -66,9 +67,9 @@ Sim3 umeyama_alignment(const std::vector<Eigen::Vector3d>& src, const std::vecto
   if (U.determinant() * V.determinant() < 0.0) S(2) = -1.0;
 
   Sim3 result;
-  result.R = U * S.asDiagonal() * V.transpose();                         // Eq. 40
-  result.scale = with_scale ? D.dot(S) / var_src : 1.0;                  // Eq. 42: c = tr(DS) / sigma_x^2
-  result.t = mean_dst - result.scale * (result.R * mean_src);            // Eq. 41
+  result.R = U * S.asDiagonal() * V.transpose();               // Eq. 40
+  result.scale = with_scale ? D.dot(S) / var_src : 1.0;        // Eq. 42: c = tr(DS) / sigma_x^2
+  result.t = mean_dst - result.scale * (result.R * mean_src);  // Eq. 41
   return result;
 }
 
@@ -81,7 +82,8 @@ Trajectory transform_trajectory(const Trajectory& trajectory, const Sim3& s) {
   for (const StampedPose& pose : trajectory) {
     StampedPose moved;
     moved.timestamp = pose.timestamp;
-    moved.T_world_cam = sdk::SE3(q_align * pose.T_world_cam.rotation(), s.apply(pose.T_world_cam.translation()));
+    moved.T_world_cam =
+        sdk::SE3(q_align * pose.T_world_cam.rotation(), s.apply(pose.T_world_cam.translation()));
     out.push_back(moved);
   }
   return out;

@@ -21,7 +21,8 @@ std::string describe(const cv::Mat& m) {
 // is taken as already in [0,1]. Double precision keeps PSNR equal to cv::PSNR on 8-bit input.
 void to_unit_doubles(const cv::Mat& a, const cv::Mat& b, const char* metric, cv::Mat& a64, cv::Mat& b64) {
   if (a.empty() || b.empty() || a.size() != b.size() || a.channels() != b.channels()) {
-    throw std::invalid_argument(std::string(metric) + ": images must be non-empty with equal size and channels, got " +
+    throw std::invalid_argument(std::string(metric) +
+                                ": images must be non-empty with equal size and channels, got " +
                                 describe(a) + " and " + describe(b));
   }
   for (const cv::Mat* m : {&a, &b}) {
@@ -98,8 +99,9 @@ double depth_l1(const cv::Mat& estimate, const cv::Mat& groundtruth) {
   if (estimate.empty() || estimate.size() != groundtruth.size() || estimate.channels() != 1 ||
       groundtruth.channels() != 1 || (estimate.depth() != CV_32F && estimate.depth() != CV_64F) ||
       (groundtruth.depth() != CV_32F && groundtruth.depth() != CV_64F)) {
-    throw std::invalid_argument("depth_l1: expected two single-channel float depth maps in metres of equal size, got " +
-                                describe(estimate) + " and " + describe(groundtruth));
+    throw std::invalid_argument(
+        "depth_l1: expected two single-channel float depth maps in metres of equal size, got " +
+        describe(estimate) + " and " + describe(groundtruth));
   }
   cv::Mat est64, gt64;
   estimate.convertTo(est64, CV_64F);

@@ -89,12 +89,12 @@ std::string format_tick(double value, double step) {
   return buffer;
 }
 
-void put_text_centered(cv::Mat& canvas, const std::string& text, cv::Point centre, double scale, int thickness,
-                       const cv::Scalar& colour) {
+void put_text_centered(cv::Mat& canvas, const std::string& text, cv::Point centre, double scale,
+                       int thickness, const cv::Scalar& colour) {
   int baseline = 0;
   const cv::Size size = cv::getTextSize(text, kFont, scale, thickness, &baseline);
-  cv::putText(canvas, text, cv::Point(centre.x - size.width / 2, centre.y + size.height / 2), kFont, scale, colour,
-              thickness, cv::LINE_AA);
+  cv::putText(canvas, text, cv::Point(centre.x - size.width / 2, centre.y + size.height / 2), kFont, scale,
+              colour, thickness, cv::LINE_AA);
 }
 
 // One panel: the projection of both trajectories onto (horizontal, vertical) world axes.
@@ -141,13 +141,15 @@ class Panel {
     // Same tick step on both axes, matching the equal scale.
     const double step = nice_step(std::max(h_max - h_min, v_max - v_min), 8);
     for (double h = std::ceil(h_min / step) * step; h <= h_max; h += step) {
-      const int x = static_cast<int>(std::lround(area_.x + 0.5 * area_.width + (h - h_centre_) / metres_per_pixel_));
+      const int x =
+          static_cast<int>(std::lround(area_.x + 0.5 * area_.width + (h - h_centre_) / metres_per_pixel_));
       cv::line(canvas, {x, area_.y}, {x, area_.y + area_.height}, kGrid, 1);
       cv::line(canvas, {x, area_.y + area_.height}, {x, area_.y + area_.height + 5}, kFrame, 1);
       put_text_centered(canvas, format_tick(h, step), {x, area_.y + area_.height + 18}, 0.42, 1, kText);
     }
     for (double v = std::ceil(v_min / step) * step; v <= v_max; v += step) {
-      const int y = static_cast<int>(std::lround(area_.y + 0.5 * area_.height - (v - v_centre_) / metres_per_pixel_));
+      const int y =
+          static_cast<int>(std::lround(area_.y + 0.5 * area_.height - (v - v_centre_) / metres_per_pixel_));
       cv::line(canvas, {area_.x, y}, {area_.x + area_.width, y}, kGrid, 1);
       cv::line(canvas, {area_.x - 5, y}, {area_.x, y}, kFrame, 1);
       const std::string label = format_tick(v, step);
@@ -160,8 +162,8 @@ class Panel {
     put_text_centered(canvas, std::string(axis_name(horizontal_)) + " [m]",
                       {area_.x + area_.width / 2, area_.y + area_.height + 42}, 0.55, 1, kText);
     // Vertical axis label above the tick labels (putText cannot rotate text).
-    cv::putText(canvas, std::string(axis_name(vertical_)) + " [m]", {area_.x - 55, area_.y - 10}, kFont, 0.55, kText,
-                1, cv::LINE_AA);
+    cv::putText(canvas, std::string(axis_name(vertical_)) + " [m]", {area_.x - 55, area_.y - 10}, kFont, 0.55,
+                kText, 1, cv::LINE_AA);
     put_text_centered(canvas, heading, {area_.x + area_.width / 2, area_.y - 18}, 0.65, 1, kText);
   }
 
@@ -175,8 +177,8 @@ class Panel {
                thickness, cv::LINE_AA, kShift);
     }
     if (points.size() == 1) {
-      cv::circle(roi, fixed(to_pixel(points[0]) - offset), static_cast<int>(2 * kShiftScale), colour, cv::FILLED,
-                 cv::LINE_AA, kShift);
+      cv::circle(roi, fixed(to_pixel(points[0]) - offset), static_cast<int>(2 * kShiftScale), colour,
+                 cv::FILLED, cv::LINE_AA, kShift);
     }
   }
 
@@ -184,12 +186,14 @@ class Panel {
     cv::Mat roi = canvas(area_);
     const cv::Point centre = fixed(to_pixel(p) - cv::Point2d(area_.x, area_.y));
     cv::circle(roi, centre, static_cast<int>(6 * kShiftScale), colour, cv::FILLED, cv::LINE_AA, kShift);
-    cv::circle(roi, centre, static_cast<int>(6 * kShiftScale), cv::Scalar(255, 255, 255), 1, cv::LINE_AA, kShift);
+    cv::circle(roi, centre, static_cast<int>(6 * kShiftScale), cv::Scalar(255, 255, 255), 1, cv::LINE_AA,
+               kShift);
   }
 
  private:
   static cv::Point fixed(const cv::Point2d& p) {
-    return {static_cast<int>(std::lround(p.x * kShiftScale)), static_cast<int>(std::lround(p.y * kShiftScale))};
+    return {static_cast<int>(std::lround(p.x * kShiftScale)),
+            static_cast<int>(std::lround(p.y * kShiftScale))};
   }
 
   cv::Rect area_;
@@ -231,8 +235,8 @@ void draw_legend(cv::Mat& canvas, bool has_estimate) {
 
 }  // namespace
 
-void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned, const Trajectory& groundtruth,
-                       const std::string& title) {
+void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned,
+                       const Trajectory& groundtruth, const std::string& title) {
   const Path gt_path = make_path(groundtruth);
   const Path est_path = make_path(estimate_aligned);
   const std::vector<Eigen::Vector3d>& gt = gt_path.points;
@@ -273,9 +277,11 @@ void plot_trajectories(const std::string& png_path, const Trajectory& estimate_a
   const int panel_width = (kCanvasWidth - margin_left - margin_right - gap) / 2;
   const int panel_height = kCanvasHeight - margin_top - margin_bottom;
   Panel top(cv::Rect(margin_left, margin_top, panel_width, panel_height), top_h, top_v);
-  Panel side(cv::Rect(margin_left + panel_width + gap, margin_top, panel_width, panel_height), top_h, axes[2]);
+  Panel side(cv::Rect(margin_left + panel_width + gap, margin_top, panel_width, panel_height), top_h,
+             axes[2]);
   const std::string top_heading = std::string("top view (") + axis_name(top_h) + "-" + axis_name(top_v) + ")";
-  const std::string side_heading = std::string("side view (") + axis_name(top_h) + "-" + axis_name(axes[2]) + ")";
+  const std::string side_heading =
+      std::string("side view (") + axis_name(top_h) + "-" + axis_name(axes[2]) + ")";
 
   for (auto [panel, heading] : {std::make_pair(&top, top_heading), std::make_pair(&side, side_heading)}) {
     panel->fit({&gt, &est});

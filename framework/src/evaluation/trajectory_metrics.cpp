@@ -40,7 +40,8 @@ std::string time_range(const Trajectory& trajectory) {
 
 }  // namespace
 
-std::vector<AssociatedPair> associate(const Trajectory& estimate, const Trajectory& groundtruth, double max_dt) {
+std::vector<AssociatedPair> associate(const Trajectory& estimate, const Trajectory& groundtruth,
+                                      double max_dt) {
   // As TUM's associate.py: collect every (estimate, ground truth) candidate within max_dt, then
   // accept them greedily from the smallest time difference, each pose used at most once.
   struct Candidate {
@@ -145,9 +146,10 @@ AteResult compute_ate(const Trajectory& estimate, const Trajectory& groundtruth,
   return result;
 }
 
-RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth, double delta_s, double max_dt,
-                      double scale) {
-  if (!(delta_s > 0.0)) throw std::invalid_argument("RPE delta must be positive, got " + std::to_string(delta_s));
+RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth, double delta_s,
+                      double max_dt, double scale) {
+  if (!(delta_s > 0.0))
+    throw std::invalid_argument("RPE delta must be positive, got " + std::to_string(delta_s));
 
   // Only associated frames are used, so each estimate pose has its ground-truth counterpart; pairs
   // are in estimate time order.
