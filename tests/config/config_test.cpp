@@ -247,7 +247,12 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
   e = config_error(std::string(kMinimalConfig) + "pipeline:\n  seed: -1\n");
   EXPECT_NE(e.find("'pipeline.seed' must be an integer >= 0 (got '-1')"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "log:\n  level:\n");
-  EXPECT_NE(e.find("'log.level' has no value"), std::string::npos) << e;
+  EXPECT_NE(e.find("line 9: 'log.level' has no value"), std::string::npos) << e;
+  e = config_error(std::string(kMinimalConfig) + "frontend:\n  plugin: f\n  params:\n    x:\n");
+  EXPECT_NE(e.find("duplicate key 'frontend'"), std::string::npos) << e;
+  e = config_error(
+      "dataset: {format: synthetic}\nfrontend:\n  plugin: f\n  params:\n    x:\noutput: {dir: o}\n");
+  EXPECT_NE(e.find("line 5: 'frontend.params.x' has no value"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "maps: points_map\n");
   EXPECT_NE(e.find("'maps' must be a list"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "maps:\n  - points_map\n");
@@ -378,6 +383,11 @@ TEST(Config, SyntaxErrorNamesTheLine) {
     const std::string what = err.what();
     EXPECT_EQ(what.rfind("config '" + dir + "/bad.yaml' line 3", 0), 0u) << what;
   }
+}
+
+TEST(Config, SeveralYamlDocumentsAreRejected) {
+  const std::string e = config_error(std::string(kMinimalConfig) + "---\nlog: {level: debug}\n");
+  EXPECT_NE(e.find("holds 2 YAML documents"), std::string::npos) << e;
 }
 
 TEST(Config, EmptyFileReportsTheFirstMissingSection) {

@@ -246,14 +246,20 @@ class Parser {
                        join(keys_, ", ") + ")";
           parser_.fail(at, problem);
         }
-        entries_.emplace_back(name, it->second);
+        entries_.push_back({name, key, it->second});
       }
     }
 
     // The value of `key`, or an undefined node when absent.
     YAML::Node get(const std::string& key) const {
-      for (const auto& [name, value] : entries_)
-        if (name == key) return value;
+      for (const Entry& entry : entries_)
+        if (entry.name == key) return entry.value;
+      return YAML::Node(YAML::NodeType::Undefined);
+    }
+    // The key's own node (for its line), or an undefined node when absent.
+    YAML::Node key_node(const std::string& key) const {
+      for (const Entry& entry : entries_)
+        if (entry.name == key) return entry.key;
       return YAML::Node(YAML::NodeType::Undefined);
     }
     bool has(const std::string& key) const { return get(key).IsDefined(); }
@@ -265,8 +271,20 @@ class Parser {
     YAML::Node node_;
     std::string path_;
     std::vector<std::string> keys_;
-    std::vector<std::pair<std::string, YAML::Node>> entries_;
+    struct Entry {
+      std::string name;
+      YAML::Node key;
+      YAML::Node value;
+    };
+    std::vector<Entry> entries_;
   };
+
+  // Where to point for a key written without a value: yaml-cpp marks the empty value at the
+  // start of the next line, so the key's own line is the useful one (unless a --set emptied it).
+  YAML::Node empty_value_blame(const YAML::Node& key, const YAML::Node& value) const {
+    if (override_of(value) || !key.IsDefined() || key.Mark().line < 0) return value;
+    return key;
+  }
 
   // The scalar text of `key`; false when absent (after failing if it is required).
   bool scalar(const Section& s, const std::string& key, std::string& text, YAML::Node& node, bool required,
@@ -278,8 +296,9 @@ class Parser {
       return false;
     }
     if (node.IsNull()) {
-      fail(node, in_quotes(s.key_path(key)) + " has no value; " +
-                     (hint.empty() ? "give it one or remove the key to use the default" : hint));
+      fail(empty_value_blame(s.key_node(key), node),
+           in_quotes(s.key_path(key)) + " has no value; " +
+               (hint.empty() ? "give it one or remove the key to use the default" : hint));
     }
     if (!node.IsScalar()) {
       fail(node, in_quotes(s.key_path(key)) + " must be a single value, not " + node_kind(node) +
@@ -587,7 +606,7 @@ class Parser {
         if (existing.first == name) fail(key_at, "duplicate parameter " + where + "; keep only one of them");
       }
       if (value.IsNull()) {
-        fail(value.Mark().line >= 0 ? value : key_at,
+        fail(empty_value_blame(key, value),
              where + " has no value; give it one or remove it to use the plugin's default");
       }
       if (value.IsScalar()) {
@@ -698,7 +717,13 @@ RunConfig parse_config(const std::string& yaml_text, const std::string& source_n
   Parser parser(source_name, base_dir);
   YAML::Node root;
   try {
-    root = YAML::Load(yaml_text);
+    // LoadAll rather than Load: a stray "---" would otherwise silently drop the rest of the file.
+    const std::vector<YAML::Node> documents = YAML::LoadAll(yaml_text);
+    if (documents.size() > 1) {
+      throw ConfigError("config '" + source_name + "' holds " + std::to_string(documents.size()) +
+                        " YAML documents (separated by '---'); a run config is a single document");
+    }
+    if (!documents.empty()) root = documents.front();
   } catch (const YAML::Exception& e) {
     const std::string where = e.mark.is_null() ? ""
                                                : " line " + std::to_string(e.mark.line + 1) + ", column " +
