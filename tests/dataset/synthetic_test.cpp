@@ -11,9 +11,9 @@
 #include <string>
 #include <vector>
 
+#include <yaml-cpp/yaml.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <yaml-cpp/yaml.h>
 
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/synthetic.h"
@@ -70,7 +70,8 @@ cv::Vec3f bilinear(const cv::Mat& m, double u, double v) {
   const double weights[4] = {(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b};
   const int dx[4] = {0, 1, 0, 1}, dy[4] = {0, 0, 1, 1};
   for (int k = 0; k < 4; ++k) {
-    for (int c = 0; c < m.channels(); ++c) out[c] += weights[k] * m.ptr<float>(y + dy[k])[(x + dx[k]) * m.channels() + c];
+    for (int c = 0; c < m.channels(); ++c)
+      out[c] += weights[k] * m.ptr<float>(y + dy[k])[(x + dx[k]) * m.channels() + c];
   }
   return out;
 }
@@ -153,7 +154,8 @@ TEST(Synthetic, CameraOptionsAndFrameSelection) {
   EXPECT_EQ(f.color.channels(), 3);
   EXPECT_EQ(f.depth.width(), 320);
   ASSERT_TRUE(f.T_world_cam_gt.has_value());
-  EXPECT_LT((f.T_world_cam_gt->translation() - dataset->ground_truth()[2].T_world_cam.translation()).norm(), 1e-12);
+  EXPECT_LT((f.T_world_cam_gt->translation() - dataset->ground_truth()[2].T_world_cam.translation()).norm(),
+            1e-12);
 
   DatasetOptions mono = rgbd();
   mono.sensor = sdk::SensorType::monocular;
@@ -208,7 +210,8 @@ TEST(Synthetic, DepthAndColourAgreeAcrossViews) {
             ++a.compared;
             if (std::abs(observed - predicted) < 0.01) ++a.depth_ok;
             const cv::Vec3f ci = colour_i.at<cv::Vec3f>(y, x), cj = bilinear(colour_j, uv.x(), uv.y());
-            colour_errors.push_back((std::abs(ci[0] - cj[0]) + std::abs(ci[1] - cj[1]) + std::abs(ci[2] - cj[2])) / 3.0);
+            colour_errors.push_back(
+                (std::abs(ci[0] - cj[0]) + std::abs(ci[1] - cj[1]) + std::abs(ci[2] - cj[2])) / 3.0);
           }
         }
         if (colour_errors.empty()) return a;
@@ -250,7 +253,8 @@ TEST(Synthetic, OrbitClosesExactlyAndSweepNeverReturns) {
     double closest = 1e9;
     for (std::size_t i = 0; i < open.size(); ++i) {
       for (std::size_t j = i + 60; j < open.size(); ++j) {
-        closest = std::min(closest, (open[i].T_world_cam.translation() - open[j].T_world_cam.translation()).norm());
+        closest =
+            std::min(closest, (open[i].T_world_cam.translation() - open[j].T_world_cam.translation()).norm());
       }
     }
     EXPECT_GT(closest, 0.4) << "poses two seconds apart should be far apart (seed " << seed << ")";
@@ -337,7 +341,8 @@ TEST(Synthetic, TexturesGiveManyWellSpreadCorners) {
         }
       }
       int covered = 0;
-      for (const auto& row : cells) covered += static_cast<int>(std::count_if(row, row + 4, [](int n) { return n >= 5; }));
+      for (const auto& row : cells)
+        covered += static_cast<int>(std::count_if(row, row + 4, [](int n) { return n >= 5; }));
       SCOPED_TRACE(path + " frame " + std::to_string(i));
       EXPECT_GT(total, 300);
       EXPECT_GE(covered, 14) << "of 16 cells with at least 5 corners";
@@ -364,7 +369,8 @@ TEST(Synthetic, WritesATumSequenceMatchingTheRenderedFrames) {
   SyntheticOptions o = small_options(5, "sweep");
   o.frames = 6;
   std::vector<std::pair<std::size_t, std::size_t>> calls;
-  write_synthetic_sequence(o, dir, [&](std::size_t done, std::size_t total) { calls.emplace_back(done, total); });
+  write_synthetic_sequence(o, dir,
+                           [&](std::size_t done, std::size_t total) { calls.emplace_back(done, total); });
   ASSERT_EQ(calls.size(), 6u);
   EXPECT_EQ(calls.back(), std::make_pair(std::size_t{6}, std::size_t{6}));
 

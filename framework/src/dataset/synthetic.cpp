@@ -36,7 +36,7 @@ class SyntheticDataset final : public Dataset {
       : options_((validate(options), options)),
         dataset_options_(dataset_options),
         camera_(dataset_options.camera && dataset_options.camera->valid() ? *dataset_options.camera
-                                                                           : synthetic::make_camera(options)),
+                                                                          : synthetic::make_camera(options)),
         scene_(options.seed),
         path_(options),
         renderer_(scene_, camera_) {
@@ -47,8 +47,9 @@ class SyntheticDataset final : public Dataset {
       ground_truth_.push_back({path_.timestamp(f), path_.pose(f)});
     }
     if (frames_.empty()) {
-      throw DatasetError("synthetic dataset: no frames left after start=" + std::to_string(dataset_options.start) +
-                         " of " + std::to_string(options.frames) + "; lower dataset.start or raise frames");
+      throw DatasetError(
+          "synthetic dataset: no frames left after start=" + std::to_string(dataset_options.start) + " of " +
+          std::to_string(options.frames) + "; lower dataset.start or raise frames");
     }
     name_ = "synthetic:seed=" + std::to_string(options.seed) + ",path=" + options.path;
   }
@@ -59,7 +60,9 @@ class SyntheticDataset final : public Dataset {
   bool has_depth() const override { return dataset_options_.sensor == sdk::SensorType::rgbd; }
   double timestamp(std::size_t i) const override { return ground_truth_.at(i).timestamp; }
   const Trajectory& ground_truth() const override { return ground_truth_; }
-  double frame_rate() const override { return options_.fps / static_cast<double>(std::max<std::size_t>(1, dataset_options_.stride)); }
+  double frame_rate() const override {
+    return options_.fps / static_cast<double>(std::max<std::size_t>(1, dataset_options_.stride));
+  }
 
   LoadedFrame load(std::size_t i) const override {
     if (i >= frames_.size()) {
@@ -155,8 +158,8 @@ void write_synthetic_sequence(const SyntheticOptions& options, const std::string
     const Eigen::Vector3d& t = T.translation();
     const Eigen::Quaterniond& q = T.rotation();
     char line[256];
-    std::snprintf(line, sizeof line, "%s %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp.c_str(), t.x(), t.y(), t.z(),
-                  q.x(), q.y(), q.z(), q.w());
+    std::snprintf(line, sizeof line, "%s %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp.c_str(), t.x(), t.y(),
+                  t.z(), q.x(), q.y(), q.z(), q.w());
     ground_truth << line;
     if (progress) progress(i + 1, total);
   }

@@ -264,7 +264,8 @@ bool intersect_sphere(const Object& o, const Eigen::Vector3d& origin, const Eige
   return true;
 }
 
-bool intersect_cylinder(const Object& o, const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, Hit& hit) {
+bool intersect_cylinder(const Object& o, const Eigen::Vector3d& origin, const Eigen::Vector3d& dir,
+                        Hit& hit) {
   const double r = o.half_extent.x(), half_height = o.half_extent.y();
   const double ox = origin.x() - o.centre.x(), oz = origin.z() - o.centre.z();
   bool found = false;
@@ -318,8 +319,9 @@ Scene::Scene(std::uint64_t seed) {
     materials_.push_back(make_material(rng, p, scale, rng.uniform(0.25, 0.35), rng.uniform(0.3, 0.42),
                                        rng.uniform(0.35, 0.55)));
   }
-  materials_.push_back(make_material(rng, Pattern::tiles, rng.uniform(0.4, 0.6), 0.3, 0.35, 0.0));   // floor
-  materials_.push_back(make_material(rng, Pattern::panels, rng.uniform(0.55, 0.7), 0.3, 0.3, 0.0));  // ceiling
+  materials_.push_back(make_material(rng, Pattern::tiles, rng.uniform(0.4, 0.6), 0.3, 0.35, 0.0));  // floor
+  materials_.push_back(
+      make_material(rng, Pattern::panels, rng.uniform(0.55, 0.7), 0.3, 0.3, 0.0));  // ceiling
 
   // Objects stand on the floor around the walls, outside the region the camera moves in.
   const Footprint keep_out{-kCameraHalfX - kObjectClearance, kCameraHalfX + kObjectClearance,
@@ -356,12 +358,12 @@ Scene::Scene(std::uint64_t seed) {
       if (std::any_of(taken.begin(), taken.end(), [&](const Footprint& t) { return t.overlaps(f, 0.15); })) {
         continue;
       }
-      const Pattern pattern = shape == Shape::cylinder ? Pattern::stripes
+      const Pattern pattern = shape == Shape::cylinder       ? Pattern::stripes
                               : rng.uniform(0.0, 1.0) < 0.35 ? Pattern::tiles
                                                              : Pattern::stickers;
       o.material = static_cast<int>(materials_.size());
-      materials_.push_back(
-          make_material(rng, pattern, rng.uniform(0.08, 0.16), rng.uniform(0.12, 0.2), rng.uniform(0.4, 0.55), 0.0));
+      materials_.push_back(make_material(rng, pattern, rng.uniform(0.08, 0.16), rng.uniform(0.12, 0.2),
+                                         rng.uniform(0.4, 0.55), 0.0));
       o.cos_yaw = std::cos(o.yaw);
       o.sin_yaw = std::sin(o.yaw);
       taken.push_back(f);
@@ -426,7 +428,8 @@ Eigen::Vector3d Scene::albedo(const Material& m, std::uint64_t face_salt, double
       if (shifted - col * m.scale < mortar || v - row * height < mortar) {
         colour = m.accent * shade_noise;
       } else {
-        const std::uint64_t h = hash_cell(salt + 11, static_cast<std::int64_t>(col), static_cast<std::int64_t>(row));
+        const std::uint64_t h =
+            hash_cell(salt + 11, static_cast<std::int64_t>(col), static_cast<std::int64_t>(row));
         colour = lerp(m.palette[static_cast<std::size_t>(unit_of(h) * 6.0) % 6], m.ground_b, 0.55) *
                  ((0.8 + 0.4 * unit_of(h, 1)) * shade_noise);
       }
@@ -439,7 +442,8 @@ Eigen::Vector3d Scene::albedo(const Material& m, std::uint64_t face_salt, double
       if (u - i * m.scale < grout || v - j * m.scale < grout) {
         colour = m.accent * shade_noise;
       } else {
-        const std::uint64_t h = hash_cell(salt + 12, static_cast<std::int64_t>(i), static_cast<std::int64_t>(j));
+        const std::uint64_t h =
+            hash_cell(salt + 12, static_cast<std::int64_t>(i), static_cast<std::int64_t>(j));
         const bool odd = m.pattern == Pattern::tiles && ((static_cast<std::int64_t>(i + j) & 1) != 0);
         colour = (odd ? m.ground_a : m.ground_b) * ((0.8 + 0.35 * unit_of(h)) * shade_noise);
       }
@@ -464,8 +468,10 @@ Eigen::Vector3d Scene::shade(const Hit& hit) const {
   // Lambertian shading, so a surface point has the same colour in every view.
   static const Eigen::Vector3d key = Eigen::Vector3d(0.35, -0.85, 0.4).normalized();
   static const Eigen::Vector3d fill = Eigen::Vector3d(-0.6, 0.3, -0.5).normalized();
-  const double light = 0.58 + 0.45 * std::max(0.0, hit.normal.dot(key)) + 0.2 * std::max(0.0, hit.normal.dot(fill));
-  const Eigen::Vector3d c = albedo(materials_[static_cast<std::size_t>(hit.material)], hit.face_salt, hit.u, hit.v) * light;
+  const double light =
+      0.58 + 0.45 * std::max(0.0, hit.normal.dot(key)) + 0.2 * std::max(0.0, hit.normal.dot(fill));
+  const Eigen::Vector3d c =
+      albedo(materials_[static_cast<std::size_t>(hit.material)], hit.face_salt, hit.u, hit.v) * light;
   return c.cwiseMax(0.0).cwiseMin(1.0);
 }
 
@@ -504,8 +510,9 @@ CameraPath::CameraPath(const SyntheticOptions& options)
 
   // Ellipse at scale 1, kept inside the camera region with the radial wobble. Long orbits go
   // round several times rather than growing the loop; long sweeps slow down instead.
-  const double perimeter = kPi * (3 * (kEllipseX + kEllipseZ) -
-                                  std::sqrt((3 * kEllipseX + kEllipseZ) * (kEllipseX + 3 * kEllipseZ)));  // Ramanujan
+  const double perimeter =
+      kPi * (3 * (kEllipseX + kEllipseZ) -
+             std::sqrt((3 * kEllipseX + kEllipseZ) * (kEllipseX + 3 * kEllipseZ)));  // Ramanujan
   orbit_laps_ = std::max(1.0, std::round(length / perimeter));
   orbit_scale_ = std::clamp(length / (orbit_laps_ * perimeter), 0.35, 1.0);
   const double mean_sweep_scale = 0.5 * (kSweepStartScale + 1.0);
@@ -552,7 +559,8 @@ sdk::Camera make_camera(const SyntheticOptions& options) {
 }
 
 Renderer::Renderer(const Scene& scene, const sdk::Camera& camera) : scene_(scene), camera_(camera) {
-  static constexpr double offsets[5][2] = {{0, 0}, {-0.25, -0.25}, {0.25, -0.25}, {-0.25, 0.25}, {0.25, 0.25}};
+  static constexpr double offsets[5][2] = {
+      {0, 0}, {-0.25, -0.25}, {0.25, -0.25}, {-0.25, 0.25}, {0.25, 0.25}};
   rays_.resize(static_cast<std::size_t>(camera.width) * camera.height * 5);
   std::size_t k = 0;
   for (int y = 0; y < camera.height; ++y) {
@@ -584,7 +592,8 @@ void Renderer::render(const sdk::SE3& T_world_cam, sdk::ColorImage* color, sdk::
           Eigen::Vector3d sum = Eigen::Vector3d::Zero();
           for (int k = 1; k <= 4; ++k) sum += scene_.shade(scene_.intersect(origin, direction(k)));
           for (int c = 0; c < 3; ++c) {
-            color->at(x, y, c) = static_cast<std::uint8_t>(std::clamp(std::lround(sum[c] * (255.0 / 4.0)), 0L, 255L));
+            color->at(x, y, c) =
+                static_cast<std::uint8_t>(std::clamp(std::lround(sum[c] * (255.0 / 4.0)), 0L, 255L));
           }
         }
       }
@@ -606,7 +615,9 @@ void add_image_noise(sdk::ColorImage& image, double sigma, std::uint64_t seed, s
   if (sigma <= 0.0) return;
   std::mt19937_64 engine(mix64(seed ^ mix64(0xA0153ULL + frame)));
   // Box-Muller on the engine's raw output (portable, unlike std::normal_distribution).
-  const auto open_unit = [&] { return (static_cast<double>(engine() >> 11) + 0.5) * (1.0 / 9007199254740992.0); };
+  const auto open_unit = [&] {
+    return (static_cast<double>(engine() >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+  };
   std::uint8_t* pixels = image.data();
   for (std::size_t i = 0; i < image.size(); i += 2) {
     const double radius = sigma * std::sqrt(-2.0 * std::log(open_unit()));

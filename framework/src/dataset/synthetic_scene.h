@@ -33,15 +33,15 @@ enum class Pattern { stickers, bricks, tiles, panels, stripes };
 
 struct Material {
   Pattern pattern = Pattern::stickers;
-  std::uint64_t salt = 0;          // seeds every hashed texture detail of this material
+  std::uint64_t salt = 0;                   // seeds every hashed texture detail of this material
   Eigen::Vector3d ground_a{0.5, 0.5, 0.5};  // noise-blended base colours
   Eigen::Vector3d ground_b{0.5, 0.5, 0.5};
-  Eigen::Vector3d accent{0.2, 0.2, 0.2};    // mortar, grout, frames
-  std::array<Eigen::Vector3d, 6> palette;   // sticker / poster colours
-  double scale = 0.3;              // main cell of the pattern, metres
-  double sticker_cell = 0.3;       // coarse sticker grid, metres (a finer grid uses 0.4 of it)
-  double sticker_density = 0.5;    // fraction of cells carrying a sticker
-  double poster_density = 0.0;     // fraction of ~1.2 m cells carrying a poster (walls)
+  Eigen::Vector3d accent{0.2, 0.2, 0.2};   // mortar, grout, frames
+  std::array<Eigen::Vector3d, 6> palette;  // sticker / poster colours
+  double scale = 0.3;                      // main cell of the pattern, metres
+  double sticker_cell = 0.3;               // coarse sticker grid, metres (a finer grid uses 0.4 of it)
+  double sticker_density = 0.5;            // fraction of cells carrying a sticker
+  double poster_density = 0.0;             // fraction of ~1.2 m cells carrying a poster (walls)
 };
 
 enum class Shape { box, sphere, cylinder };
@@ -50,17 +50,17 @@ struct Object {
   Shape shape = Shape::box;
   Eigen::Vector3d centre{0, 0, 0};
   Eigen::Vector3d half_extent{0.5, 0.5, 0.5};  // box; sphere/cylinder: x = radius, y = half height
-  double yaw = 0.0;            // box rotation about the world y axis, radians
-  double cos_yaw = 1.0, sin_yaw = 0.0;  // of yaw, precomputed (the ray caster's hot loop needs them)
+  double yaw = 0.0;                            // box rotation about the world y axis, radians
+  double cos_yaw = 1.0, sin_yaw = 0.0;         // of yaw, precomputed (the ray caster's hot loop needs them)
   int material = 0;
 };
 
 struct Hit {
-  double t = 0.0;              // ray parameter: point = origin + t * direction
+  double t = 0.0;                   // ray parameter: point = origin + t * direction
   Eigen::Vector3d normal{0, 0, 0};  // unit, world frame, fixed per surface (not flipped to the viewer)
-  double u = 0.0, v = 0.0;     // surface coordinates in metres
+  double u = 0.0, v = 0.0;          // surface coordinates in metres
   int material = 0;
-  std::uint64_t face_salt = 0; // distinguishes the faces sharing a material
+  std::uint64_t face_salt = 0;  // distinguishes the faces sharing a material
 };
 
 class Scene {
@@ -104,13 +104,13 @@ class CameraPath {
   // Both shapes run along an ellipse around the room centre (radii 1.25 x 0.95 m at scale 1)
   // with the camera looking outward, turned into the direction of travel.
   double start_angle_ = 0.0;
-  double direction_ = 1.0;     // +1 or -1: sense of travel
+  double direction_ = 1.0;  // +1 or -1: sense of travel
   // Orbit: constant scale, whole laps.
   double orbit_scale_ = 1.0;
   double orbit_laps_ = 1.0;
   // Sweep: an open spiral arc (at most 3/4 of a turn) whose scale grows from 0.55 to 1, so
   // neither the positions nor the viewing directions repeat.
-  double sweep_arc_ = 0.0;     // radians
+  double sweep_arc_ = 0.0;  // radians
   std::array<Wobble, 2> radial_, height_, yaw_, pitch_, roll_;
 };
 
