@@ -1,7 +1,7 @@
 # The host, split into small libraries by concern so each can be tested (and broken) alone.
 # Sources are collected per folder: add a .cpp to framework/src/<area>/ and it is built.
 function(orbeez_framework_library name area)
-  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${area}/*.cpp ${CMAKE_CURRENT_SOURCE_DIR}/src/${area}/.keep.cpp)
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${area}/*.cpp)
   add_library(${name} STATIC ${sources})
   add_library(orbeez::${area} ALIAS ${name})
   target_include_directories(${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

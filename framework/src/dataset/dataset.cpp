@@ -28,6 +28,7 @@ sdk::Frame LoadedFrame::as_frame(const sdk::Camera& camera) const {
   frame.camera = camera;
   frame.color = color.view();
   if (!depth.empty()) frame.depth = depth.view();
+  if (T_world_cam_gt) frame.T_world_cam_groundtruth = &*T_world_cam_gt;
   return frame;
 }
 

@@ -35,7 +35,7 @@ std::vector<sdk::ParamSpec> PluginInfo::param_specs() const {
 
 void PluginDeleter::operator()(sdk::Plugin* plugin) const noexcept {
   if (plugin && destroy_) destroy_(plugin);
-  // library_ is released after the object is gone (member destruction follows this call).
+  library_.reset();
 }
 
 std::string check_descriptor(const sdk::PluginDescriptor& d) {

@@ -61,10 +61,14 @@ class PluginDeleter {
   PluginDeleter() = default;
   PluginDeleter(std::shared_ptr<boost::dll::shared_library> library, sdk::DestroyFunction* destroy)
       : library_(std::move(library)), destroy_(destroy) {}
+  // Destroys the object in its own library, then lets go of the library (which unloads once
+  // no other object or registry holds it).
   void operator()(sdk::Plugin* plugin) const noexcept;
 
  private:
-  std::shared_ptr<boost::dll::shared_library> library_;
+  // mutable: unique_ptr::reset keeps the deleter alive, but the library must be released as
+  // soon as the object is gone.
+  mutable std::shared_ptr<boost::dll::shared_library> library_;
   sdk::DestroyFunction* destroy_ = nullptr;
 };
 

@@ -1,1 +1,0 @@
-// dataset sources go in this folder.

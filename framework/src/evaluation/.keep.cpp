@@ -1,1 +1,0 @@
-// evaluation sources go in this folder.

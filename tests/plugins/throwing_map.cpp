@@ -1,0 +1,66 @@
+// A map plugin for the conformance tests: it works (keeps keyframe ids, renders a constant
+// image) but throws from the entry point named by its `throw_in` parameter, so tests can check
+// that every exception comes back to the host as a Status and nothing crashes.
+#include <stdexcept>
+
+#include "orbeez/sdk/orbeez_sdk.h"
+
+namespace {
+using namespace orbeez::sdk;
+
+class ThrowingMap : public Map {
+ public:
+  Status configure(const ParamSet& params, HostContext& host) override {
+    throw_in_ = params.get_string("throw_in");
+    maybe_throw("configure");
+    return Status::ok();
+  }
+  Status add_keyframe(const KeyframePtr& keyframe) override {
+    maybe_throw("add_keyframe");
+    ids_.push_back(keyframe->id);
+    return Status::ok();
+  }
+  Status apply_corrections(const std::vector<PoseCorrection>&) override {
+    maybe_throw("apply_corrections");
+    return Status::ok();
+  }
+  Status step(const StepBudget&, StepResult& result) override {
+    maybe_throw("step");
+    if (throw_in_ == "step_bad_alloc") throw std::bad_alloc();
+    result.idle = true;
+    return Status::ok();
+  }
+  Status render(const RenderRequest& request, RenderResult& result) override {
+    maybe_throw("render");
+    result.color = FloatImage(request.camera.width, request.camera.height, 3, 0.5f);
+    return Status::ok();
+  }
+  Status export_points(PointCloud&) override {
+    maybe_throw("export_points");
+    return Status::ok();
+  }
+  Status save(const std::string&) override {
+    maybe_throw("save");
+    return Status::ok();
+  }
+  Status stats(MapStats& stats) const override {
+    if (throw_in_ == "stats") throw 42;  // not even a std::exception
+    stats.keyframes = ids_.size();
+    return Status::ok();
+  }
+
+ private:
+  void maybe_throw(const char* where) const {
+    if (throw_in_ == where) throw std::runtime_error(std::string("fixture threw in ") + where);
+  }
+  std::string throw_in_;
+  std::vector<std::uint64_t> ids_;
+};
+
+const ParamSpec kParams[] = {
+    {"throw_in", ParamType::string, "", "entry point that throws (configure, step, step_bad_alloc, render, ...)"},
+};
+
+}  // namespace
+
+ORBEEZ_PLUGIN(map, ThrowingMap, "throwing_map", "0.0.1", "test fixture: throws from a chosen entry point", kParams)
