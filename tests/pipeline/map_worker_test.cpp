@@ -1,0 +1,164 @@
+#include <gtest/gtest.h>
+
+#include <condition_variable>
+#include <mutex>
+#include <set>
+#include <thread>
+
+#include "orbeez/framework/map_worker.h"
+
+namespace orbeez {
+namespace {
+
+// A map that records the order of calls and can be held inside add_keyframe.
+class RecordingMap : public sdk::Map {
+ public:
+  sdk::Status configure(const sdk::ParamSet&, sdk::HostContext&) override { return sdk::Status::ok(); }
+  sdk::Status add_keyframe(const sdk::KeyframePtr& keyframe) override {
+    std::unique_lock<std::mutex> lock(mutex);
+    ++entered;
+    held_cv.notify_all();
+    held_cv.wait(lock, [&] { return !hold; });
+    events.push_back("kf" + std::to_string(keyframe->id));
+    threads.insert(std::this_thread::get_id());
+    return sdk::Status::ok();
+  }
+  sdk::Status apply_corrections(const std::vector<sdk::PoseCorrection>& c) override {
+    std::lock_guard<std::mutex> lock(mutex);
+    events.push_back("corr" + std::to_string(c.front().keyframe_id));
+    return sdk::Status::ok();
+  }
+  sdk::Status step(const sdk::StepBudget& budget, sdk::StepResult& result) override {
+    std::lock_guard<std::mutex> lock(mutex);
+    ++steps;
+    result.iterations = 1;
+    result.loss = 1.0 / steps;
+    result.idle = steps >= idle_after;
+    if (fail_step) return sdk::Status::internal("step failed on purpose");
+    return sdk::Status::ok();
+  }
+  sdk::Status render(const sdk::RenderRequest& request, sdk::RenderResult& result) override {
+    std::lock_guard<std::mutex> lock(mutex);
+    threads.insert(std::this_thread::get_id());
+    result.color = sdk::FloatImage(request.camera.width, request.camera.height, 3, 0.25f);
+    return sdk::Status::ok();
+  }
+  sdk::Status export_points(sdk::PointCloud&) override { return sdk::Status::ok(); }
+  sdk::Status save(const std::string&) override { return sdk::Status::ok(); }
+  sdk::Status stats(sdk::MapStats&) const override { return sdk::Status::ok(); }
+
+  void wait_entered(int n) {
+    std::unique_lock<std::mutex> lock(mutex);
+    held_cv.wait(lock, [&] { return entered >= n; });
+  }
+  void release() {
+    std::lock_guard<std::mutex> lock(mutex);
+    hold = false;
+    held_cv.notify_all();
+  }
+
+  std::mutex mutex;
+  std::condition_variable held_cv;
+  bool hold = false;
+  int entered = 0;
+  bool fail_step = false;
+  int steps = 0;
+  int idle_after = 1000000;
+  std::vector<std::string> events;
+  std::set<std::thread::id> threads;
+};
+
+sdk::KeyframePtr keyframe(std::uint64_t id) {
+  auto k = std::make_shared<sdk::Keyframe>();
+  k->id = id;
+  return k;
+}
+
+TEST(MapWorker, InlineModeRunsCallsImmediatelyInOrder) {
+  RecordingMap map;
+  MapWorker worker("m", map, 2, false, 0.0);
+  worker.start();
+  EXPECT_EQ(worker.offer_keyframe(keyframe(0), true), PushResult::pushed);
+  worker.post_corrections({{0, sdk::SE3()}});
+  EXPECT_EQ(worker.offer_keyframe(keyframe(1), true), PushResult::pushed);
+  EXPECT_EQ(map.events, (std::vector<std::string>{"kf0", "corr0", "kf1"}));
+  EXPECT_EQ(map.threads.count(std::this_thread::get_id()), 1u);
+  map.idle_after = 3;
+  EXPECT_TRUE(worker.step_inline(10, 1).is_ok());
+  EXPECT_EQ(map.steps, 3) << "step_inline stops once the map reports idle";
+  EXPECT_EQ(worker.counters().keyframes_received, 2u);
+}
+
+TEST(MapWorker, ThreadedModeKeepsPostOrderAndRunsOnItsOwnThread) {
+  RecordingMap map;
+  map.idle_after = 0;  // never trains
+  MapWorker worker("m", map, 8, true, 0.001);
+  worker.start();
+  for (std::uint64_t i = 0; i < 5; ++i) {
+    worker.offer_keyframe(keyframe(i), true);
+    worker.post_corrections({{i, sdk::SE3()}});
+  }
+  worker.drain();
+  std::vector<std::string> expected;
+  for (int i = 0; i < 5; ++i) {
+    expected.push_back("kf" + std::to_string(i));
+    expected.push_back("corr" + std::to_string(i));
+  }
+  EXPECT_EQ(map.events, expected);
+  EXPECT_EQ(map.threads.count(std::this_thread::get_id()), 0u);
+  worker.stop();
+}
+
+TEST(MapWorker, FullQueueDropsKeyframesUnderTheDropPolicy) {
+  RecordingMap map;
+  map.hold = true;  // the map is busy in its first add_keyframe
+  map.idle_after = 0;
+  MapWorker worker("m", map, 2, true, 0.001);
+  worker.start();
+  worker.offer_keyframe(keyframe(0), false);  // taken by the worker, which blocks in the map
+  map.wait_entered(1);  // keyframe 0 has left the queue and the map is busy with it
+  EXPECT_EQ(worker.offer_keyframe(keyframe(1), false), PushResult::pushed);
+  EXPECT_EQ(worker.offer_keyframe(keyframe(2), false), PushResult::pushed);
+  EXPECT_TRUE(worker.keyframes_full());
+  EXPECT_EQ(worker.offer_keyframe(keyframe(3), false), PushResult::dropped);
+  map.release();
+  worker.drain();
+  EXPECT_EQ(map.events, (std::vector<std::string>{"kf0", "kf1", "kf2"}));
+  EXPECT_EQ(worker.counters().keyframes_dropped, 1u);
+  EXPECT_EQ(worker.counters().keyframes_received, 3u);
+  worker.stop();
+}
+
+TEST(MapWorker, TrainsBetweenTasksUntilIdleAndRendersOnTheWorker) {
+  RecordingMap map;
+  map.idle_after = 5;
+  MapWorker worker("m", map, 4, true, 0.001);
+  worker.start();
+  worker.set_training(true);
+  worker.offer_keyframe(keyframe(0), true);
+  // Training runs until the map says idle; wait for that.
+  for (int i = 0; i < 2000 && worker.counters().steps < 5; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  EXPECT_GE(worker.counters().steps, 5u);
+  sdk::RenderRequest request;
+  request.camera.width = 3;
+  request.camera.height = 2;
+  sdk::RenderResult result;
+  ASSERT_TRUE(worker.render(request, result).is_ok());
+  EXPECT_FLOAT_EQ(result.color.at(2, 1, 0), 0.25f);
+  EXPECT_EQ(map.threads.count(std::this_thread::get_id()), 0u) << "render ran on the caller's thread";
+  worker.stop();
+}
+
+TEST(MapWorker, AFailedMapCallIsReportedWithTheMapName) {
+  RecordingMap map;
+  map.fail_step = true;
+  MapWorker worker("nerf", map, 4, false, 0.0);
+  worker.start();
+  const sdk::Status s = worker.step_inline(3, 1);
+  ASSERT_FALSE(s.is_ok());
+  EXPECT_NE(s.message().find("map 'nerf' step: step failed on purpose"), std::string::npos) << s.message();
+  EXPECT_EQ(map.steps, 1) << "the worker stops stepping a failed map";
+}
+
+}  // namespace
+}  // namespace orbeez

@@ -1,0 +1,94 @@
+// run_pipeline on the synthetic sequence with the example plugins: sequential runs are
+// deterministic; realtime runs use the threaded pipeline and count dropped keyframes.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "orbeez/framework/config.h"
+#include "orbeez/framework/registry.h"
+#include "orbeez/framework/run.h"
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+
+std::string read_file(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+RunConfig small_config(const std::string& out, const std::string& mode) {
+  const std::string yaml = R"(
+dataset:
+  format: synthetic
+  sensor: rgbd
+  synthetic: {seed: 3, frames: 40, width: 96, height: 72}
+frontend:
+  plugin: replay_frontend
+  params: {keyframe_every: 4, keyframe_distance: 0, keyframe_angle_deg: 0}
+maps:
+  - plugin: points_map
+    name: points
+    params: {voxel_size: 0.05}
+pipeline:
+  mode: )" + mode + R"(
+  pace: max
+evaluation:
+  render_stride: 8
+output:
+  dir: )" + out + "\n";
+  return parse_config(yaml, "run_test.yaml");
+}
+
+TEST(RunPipeline, SequentialRunsAreDeterministic) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const std::string a = test::make_temp_dir("run-a"), b = test::make_temp_dir("run-b");
+  const RunSummary ra = run_pipeline(small_config(a, "sequential"), registry);
+  const RunSummary rb = run_pipeline(small_config(b, "sequential"), registry);
+  EXPECT_EQ(read_file(a + "/trajectory.txt"), read_file(b + "/trajectory.txt"));
+  EXPECT_EQ(read_file(a + "/keyframes.txt"), read_file(b + "/keyframes.txt"));
+  EXPECT_EQ(read_file(a + "/dense.ply"), read_file(b + "/dense.ply"));
+  for (const char* key : {"keyframes", "psnr_db", "ssim", "depth_l1_m", "ate_rmse_m", "map_points_dense_points"}) {
+    ASSERT_TRUE(ra.metrics.contains(key)) << key;
+    EXPECT_EQ(ra.metrics[key], rb.metrics[key]) << key;
+  }
+  EXPECT_EQ(ra.metrics["keyframes"], 10);  // frames 0, 4, ..., 36
+  EXPECT_EQ(ra.metrics["frames"], 40);
+  EXPECT_EQ(ra.metrics["tracked_fraction"], 1.0);
+}
+
+TEST(RunPipeline, RealtimeRunUsesThreadsAndCompletes) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const std::string out = test::make_temp_dir("run-rt");
+  RunConfig config = small_config(out, "realtime");
+  config.pipeline.keyframe_queue = 1;
+  const RunSummary r = run_pipeline(config, registry);
+  EXPECT_EQ(r.metrics["frames"], 40);
+  EXPECT_EQ(r.metrics["tracked_fraction"], 1.0);
+  // Every keyframe the front end made either reached the map or was counted as dropped.
+  const int made = r.metrics["keyframes"];
+  const int received = r.metrics["map_points_keyframes"];
+  const int dropped = r.metrics["map_points_keyframes_dropped"];
+  EXPECT_EQ(made, received + dropped);
+  EXPECT_GT(received, 0);
+  EXPECT_LT(r.metrics["ate_rmse_m"].get<double>(), 1e-9);
+}
+
+TEST(RunPipeline, RealtimePacedAtTheDatasetRate) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const std::string out = test::make_temp_dir("run-paced");
+  RunConfig config = small_config(out, "realtime");
+  config.pipeline.pace = Pace::dataset;
+  config.dataset.synthetic.frames = 15;  // 0.5 s at 30 Hz
+  config.evaluation.enabled = false;
+  const RunSummary r = run_pipeline(config, registry);
+  // 15 frames at 30 Hz span 14/30 s: pacing must not let tracking finish much sooner.
+  EXPECT_GE(r.metrics["tracking_wall_s"].get<double>(), 14.0 / 30.0 - 0.02);
+}
+
+}  // namespace
+}  // namespace orbeez
