@@ -1,0 +1,199 @@
+// End to end in sequential mode with the replay front end: the synthetic sequence (exact ground
+// truth) and 7-Scenes redkitchen (real data, 100 frames), through the CLI, checking the output
+// folder and the metrics against what ground-truth poses must give.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "orbeez/framework/config.h"
+#include "orbeez/framework/trajectory.h"
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+namespace fs = std::filesystem;
+
+struct CommandResult {
+  int exit_code;
+  std::string output;
+};
+
+// Runs the orbeez CLI with stdout and stderr captured together.
+CommandResult orbeez(const std::string& args) {
+  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
+                          args + " 2>&1";
+  FILE* pipe = popen(cmd.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
+  const int status = pipe ? pclose(pipe) : -1;
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+nlohmann::json read_json(const std::string& path) {
+  std::ifstream in(path);
+  return nlohmann::json::parse(in);
+}
+
+std::size_t count_lines(const std::string& path) {
+  std::ifstream in(path);
+  std::size_t n = 0;
+  std::string line;
+  while (std::getline(in, line))
+    if (!line.empty() && line[0] != '#') ++n;
+  return n;
+}
+
+std::string write_config(const std::string& dir, const std::string& yaml) {
+  const std::string path = dir + "/config.yaml";
+  std::ofstream(path) << yaml;
+  return path;
+}
+
+TEST(EndToEnd, SyntheticReplayIntoPointsMap) {
+  const std::string dir = test::make_temp_dir("e2e-synth");
+  const std::string config = write_config(dir, R"(
+dataset:
+  format: synthetic
+  sensor: rgbd
+  synthetic: {seed: 7, frames: 60, width: 160, height: 120}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 6}}
+maps: [{plugin: points_map, name: points, params: {voxel_size: 0.02, pixel_stride: 1}}]
+evaluation: {render_stride: 6, save_renders: 2}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("results: " + dir + "/run"), std::string::npos) << r.output;
+  const std::string run = dir + "/run";
+  for (const char* f : {"config.resolved.yaml", "trajectory.txt", "keyframes.txt", "metrics.json", "trajectory.png",
+                        "sparse.ply", "dense.ply", "maps/points/points.ply", "maps/points/dense.ply"}) {
+    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
+  }
+  EXPECT_EQ(count_lines(run + "/trajectory.txt"), 60u);
+  EXPECT_GE(count_lines(run + "/keyframes.txt"), 10u);
+  int renders = 0;
+  for (const auto& e : fs::directory_iterator(run + "/renders")) renders += e.path().extension() == ".png";
+  EXPECT_EQ(renders, 2);
+
+  const nlohmann::json m = read_json(run + "/metrics.json");
+  // Ground-truth poses: no trajectory error, every frame tracked.
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-9);
+  EXPECT_EQ(m["tracked_fraction"].get<double>(), 1.0);
+  EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
+  // A point map of exact depth re-renders the geometry closely; colour is limited by splatting.
+  EXPECT_LT(m["depth_l1_m"].get<double>(), 0.05);
+  EXPECT_GT(m["psnr_db"].get<double>(), 15.0);
+  EXPECT_GT(m["ssim"].get<double>(), 0.3);
+  for (const char* key : {"tracking_fps", "track_ms_mean", "keyframes_dropped", "wall_time_s", "peak_rss_bytes"}) {
+    EXPECT_TRUE(m.contains(key)) << key;
+  }
+  // The resolved config reproduces the run's config.
+  const RunConfig original = load_config(config);
+  const RunConfig resolved = load_config(run + "/config.resolved.yaml");
+  EXPECT_TRUE(original == resolved);
+
+  // `orbeez eval RUN_DIR` recomputes the same numbers from the saved map.
+  const CommandResult e = orbeez("eval " + run);
+  ASSERT_EQ(e.exit_code, 0) << e.output;
+  const nlohmann::json m2 = read_json(run + "/metrics.json");
+  EXPECT_NEAR(m2["psnr_db"].get<double>(), m["psnr_db"].get<double>(), 0.5);
+  EXPECT_NEAR(m2["depth_l1_m"].get<double>(), m["depth_l1_m"].get<double>(), 0.01);
+  EXPECT_LT(m2["ate_rmse_m"].get<double>(), 1e-6);  // re-read from trajectory.txt (9 decimals)
+}
+
+TEST(EndToEnd, SynthWritesATumSequenceThatRunsAsTum) {
+  const std::string dir = test::make_temp_dir("e2e-tum");
+  const CommandResult s = orbeez("synth --out " + dir + "/seq --frames 20 --width 80 --height 60 --seed 2");
+  ASSERT_EQ(s.exit_code, 0) << s.output;
+  EXPECT_EQ(count_lines(dir + "/seq/rgb.txt"), 20u);
+  const std::string config = write_config(dir, R"(
+dataset: {format: tum, path: seq, sensor: rgbd}
+frontend: {plugin: replay_frontend}
+maps: [{plugin: points_map}]
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("-q run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["frames"].get<int>(), 20);
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-5);  // TUM files store poses to 9 decimals
+}
+
+TEST(EndToEnd, SevenScenesHundredFramesWithReplay) {
+  ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
+  const std::string dir = test::make_temp_dir("e2e-7scenes");
+  const std::string config = write_config(dir, R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 100}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0}}
+maps: [{plugin: points_map, params: {voxel_size: 0.02}}]
+evaluation: {render_stride: 10, render_scale: 0.5}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("-q run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["frames"].get<int>(), 100);
+  EXPECT_EQ(m["tracked_fraction"].get<double>(), 1.0);
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-9);
+  EXPECT_EQ(m["keyframes"].get<int>(), 10);
+  EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
+  // Measured 16.7 dB / 0.085 m with these settings (Kinect colour is not registered to depth,
+  // and 2 cm splats leave holes); the bounds catch a broken pose convention, which gives < 10 dB.
+  EXPECT_GT(m["psnr_db"].get<double>(), 14.0);
+  EXPECT_LT(m["depth_l1_m"].get<double>(), 0.15);
+}
+
+TEST(EndToEnd, EvalScoresAnyTumTrajectory) {
+  ORBEEZ_REQUIRE_DATASET(data, "trajectories");
+  const std::string estimate = data + "/freiburg1_xyz-rgbdslam.txt";
+  const std::string groundtruth = data + "/freiburg1_xyz-groundtruth.txt";
+  const std::string dir = test::make_temp_dir("e2e-eval");
+  const CommandResult r = orbeez("eval --estimate " + estimate + " --groundtruth " + groundtruth + " --align se3 --json " +
+                                 dir + "/m.json --plot " + dir + "/p.png");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/m.json");
+  EXPECT_GT(m["ate_rmse_m"].get<double>(), 0.005);
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.03);  // RGBD-SLAM on fr1/xyz: 1.4 cm published
+  EXPECT_TRUE(fs::exists(dir + "/p.png"));
+}
+
+TEST(EndToEnd, PluginsListsTheExamplesWithParameters) {
+  const CommandResult r = orbeez("plugins");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("replay_frontend"), std::string::npos);
+  EXPECT_NE(r.output.find("points_map"), std::string::npos);
+  EXPECT_NE(r.output.find("voxel_size=0.02"), std::string::npos) << r.output;
+  const CommandResult p = orbeez("plugins --params replay_frontend");
+  ASSERT_EQ(p.exit_code, 0) << p.output;
+  EXPECT_NE(p.output.find("keyframe_every"), std::string::npos);
+  EXPECT_NE(p.output.find("range [1,"), std::string::npos) << p.output;
+}
+
+TEST(EndToEnd, CompareTabulatesTwoConfigs) {
+  const std::string dir = test::make_temp_dir("e2e-compare");
+  const std::string base = R"(
+dataset: {format: synthetic, sensor: rgbd, synthetic: {frames: 12, width: 64, height: 48}}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 4}}
+evaluation: {render_stride: 6}
+output: {dir: unused}
+)";
+  std::ofstream(dir + "/coarse.yaml") << base << "maps: [{plugin: points_map, params: {voxel_size: 0.1}}]\n";
+  std::ofstream(dir + "/fine.yaml") << base << "maps: [{plugin: points_map, params: {voxel_size: 0.01}}]\n";
+  const CommandResult r = orbeez("compare " + dir + "/coarse.yaml " + dir + "/fine.yaml --repeat 2 --out " + dir + "/cmp");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream md(dir + "/cmp/compare.md");
+  std::stringstream ss;
+  ss << md.rdbuf();
+  const std::string table = ss.str();
+  EXPECT_NE(table.find("| coarse |"), std::string::npos) << table;
+  EXPECT_NE(table.find("| fine |"), std::string::npos) << table;
+  EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
+  EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
+  EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));
+}
+
+}  // namespace
+}  // namespace orbeez
