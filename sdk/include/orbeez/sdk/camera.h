@@ -8,6 +8,7 @@
 #include <string>
 
 #include <Eigen/Core>
+#include <Eigen/LU>  // Matrix2d::inverse / determinant
 
 #include "orbeez/sdk/version.h"
 
@@ -46,15 +47,34 @@ struct Camera {
             y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y};
   }
 
-  // Inverse of distort by fixed-point iteration (converges for the mild distortions of real
-  // lenses; 20 iterations reach < 1e-10 for TUM fr1 and EuRoC inside the image).
+  // Inverse of distort by Newton's method on the analytic Jacobian. (Plain fixed-point iteration
+  // contracts by only ~0.6 per step at EuRoC's corners and stopped 3e-5 px short after 20 steps.)
+  // Converges to < 1e-9 px inside the image for TUM fr1 and EuRoC in a handful of steps; the
+  // inverse is defined where the distortion is monotonic (inside the calibrated field of view).
   Eigen::Vector2d undistort(const Eigen::Vector2d& distorted) const {
     if (!has_distortion()) return distorted;
+    const double k1 = distortion[0], k2 = distortion[1], p1 = distortion[2], p2 = distortion[3],
+                 k3 = distortion[4];
     Eigen::Vector2d xy = distorted;
     for (int i = 0; i < 20; ++i) {
       const Eigen::Vector2d error = distort(xy) - distorted;
-      xy -= error;
-      if (error.squaredNorm() < 1e-24) break;
+      if (error.squaredNorm() < 1e-28) break;
+      const double x = xy.x(), y = xy.y();
+      const double r2 = x * x + y * y;
+      const double radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+      const double dradial = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3);  // d radial / d r^2
+      Eigen::Matrix2d J;
+      J(0, 0) = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x;
+      J(0, 1) = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
+      J(1, 0) = J(0, 1);
+      J(1, 1) = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x;
+      const double det = J.determinant();
+      // Past the fold of the distortion the Jacobian degenerates: fall back to a fixed-point step.
+      if (!(std::abs(det) > 1e-12)) {
+        xy -= error;
+        continue;
+      }
+      xy -= J.inverse() * error;
     }
     return xy;
   }

@@ -77,8 +77,12 @@ struct FieldConfig {
 };
 
 // Grid resolution of level l (cells per axis); vertices per axis are resolution + 1.
+// per_level_scale is usually derived from a target N_max as exp(ln(N_max / N_min) / (L - 1)), and
+// pow() then lands a few ulps below the intended integer (2047.9999999999984 for N_max = 2048);
+// the relative 1e-9 nudge keeps floor() from losing a whole cell at such levels.
 inline std::uint32_t hash_level_resolution(const HashGridConfig& grid, int level) {
-  return static_cast<std::uint32_t>(std::floor(grid.base_resolution * std::pow(grid.per_level_scale, level)));
+  const double n = grid.base_resolution * std::pow(grid.per_level_scale, level);
+  return static_cast<std::uint32_t>(std::floor(n * (1.0 + 1e-9)));
 }
 
 // Rows of level l: dense indexing (x + (R+1)(y + (R+1)z)) while (R+1)^3 fits the table, else

@@ -62,8 +62,14 @@ class SE3 {
       V = Eigen::Matrix3d::Identity() + 0.5 * phi_hat;
       q = Eigen::Quaterniond(1.0, 0.5 * phi.x(), 0.5 * phi.y(), 0.5 * phi.z()).normalized();
     } else {
-      const double a = (1.0 - std::cos(theta)) / (theta * theta);
-      const double b = (theta - std::sin(theta)) / (theta * theta * theta);
+      // (1 - cos t) / t^2 written as 2 sin^2(t/2) / t^2: the plain form cancels to 0 below
+      // t ~ 1e-8 and would drop the first-order coupling of rotation into translation.
+      const double s = std::sin(0.5 * theta) / theta;
+      const double a = 2.0 * s * s;
+      // (t - sin t) / t^3 cancels catastrophically for small t; use its Taylor series there.
+      const double t2 = theta * theta;
+      const double b = theta < 1e-3 ? (1.0 / 6.0) * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0))
+                                     : (theta - std::sin(theta)) / (t2 * theta);
       V = Eigen::Matrix3d::Identity() + a * phi_hat + b * phi_hat * phi_hat;
       q = Eigen::Quaterniond(Eigen::AngleAxisd(theta, phi / theta));
     }
@@ -75,8 +81,9 @@ class SE3 {
     Eigen::AngleAxisd aa(q_);
     double theta = aa.angle();
     Eigen::Vector3d axis = aa.axis();
-    if (theta > M_PI) {
-      theta = 2.0 * M_PI - theta;
+    constexpr double kPi = 3.14159265358979323846;  // M_PI is POSIX, not standard C++
+    if (theta > kPi) {
+      theta = 2.0 * kPi - theta;
       axis = -axis;
     }
     const Eigen::Vector3d phi = theta * axis;
@@ -101,10 +108,10 @@ class SE3 {
   Eigen::Vector3d t_;
 };
 
-// Angle of a rotation in radians, in [0, pi].
+// Angle of a rotation in radians, in [0, pi]. atan2 rather than 2 acos(|w|): acos loses all
+// precision near w = 1, i.e. for the small rotation errors that RPE measures.
 inline double rotation_angle(const Eigen::Quaterniond& q) {
-  const double w = std::min(1.0, std::abs(q.normalized().w()));
-  return 2.0 * std::acos(w);
+  return 2.0 * std::atan2(q.vec().norm(), std::abs(q.w()));
 }
 
 ORBEEZ_SDK_NAMESPACE_END

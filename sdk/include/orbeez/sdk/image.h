@@ -41,6 +41,7 @@ class Image {
         pixels_(static_cast<std::size_t>(width) * height * channels, fill) {}
   // Deep copy of a view.
   static Image from_view(const ImageView<T>& view) {
+    if (view.empty()) return Image();  // a null view has no rows to read
     Image image(view.width, view.height, view.channels);
     const std::size_t row_elems = static_cast<std::size_t>(view.width) * view.channels;
     for (int y = 0; y < view.height; ++y) {
