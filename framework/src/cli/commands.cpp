@@ -24,6 +24,7 @@
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/run.h"
 #include "orbeez/framework/synthetic.h"
+#include "orbeez/framework/text.h"
 #include "orbeez/framework/trajectory.h"
 
 extern char** environ;
@@ -119,7 +120,10 @@ int eval_command(const EvalArgs& args) {
   if (args.estimate.empty() || args.groundtruth.empty()) {
     throw UsageError("orbeez eval needs RUN_DIR, or --estimate FILE --groundtruth FILE_OR_DATASET_DIR");
   }
-  if (!fs::exists(args.estimate)) throw UsageError("estimate file '" + args.estimate + "' not found");
+  if (!fs::exists(args.estimate)) {
+    throw UsageError("estimate file '" + args.estimate + "' not found; pass the trajectory.txt of a run or another "
+                     "TUM/EuRoC/KITTI trajectory file");
+  }
   const Trajectory estimate = read_trajectory(args.estimate);
   Trajectory groundtruth;
   if (fs::is_directory(args.groundtruth)) {
@@ -138,7 +142,7 @@ int eval_command(const EvalArgs& args) {
   try {
     ate = compute_ate(estimate, groundtruth, alignment, args.max_dt);
   } catch (const std::invalid_argument& e) {
-    throw UsageError(std::string(e.what()) + "; check that both files use the same clock (--max-dt widens matching)");
+    throw UsageError(std::string(e.what()) + " (--max-dt widens matching)");
   }
   nlohmann::json metrics = ate_to_json(ate, alignment);
   merge_json(metrics, rpe_to_json(compute_rpe(estimate, groundtruth, args.rpe_delta_s, args.max_dt, ate.alignment.scale)));
@@ -198,8 +202,7 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   std::error_code ec;
   const fs::path exe_path = fs::read_symlink("/proc/self/exe", ec);
   const std::string exe = ec ? std::string(argv0) : exe_path.string();
-  ensure_writable_dir(args.out);
-  // Validate every config before spending time on any run.
+  // Validate every config before spending time on any run, or creating anything on disk.
   std::vector<std::string> names;
   for (const auto& c : args.configs) {
     load_config(c, args.overrides);
@@ -207,6 +210,7 @@ int compare_command(const CompareArgs& args, const char* argv0) {
     while (std::count(names.begin(), names.end(), name)) name += "_";
     names.push_back(name);
   }
+  ensure_writable_dir(args.out);
   std::vector<std::vector<nlohmann::json>> results(args.configs.size());
   for (std::size_t i = 0; i < args.configs.size(); ++i) {
     for (int r = 0; r < args.repeat; ++r) {
@@ -222,8 +226,14 @@ int compare_command(const CompareArgs& args, const char* argv0) {
       child.push_back("output.dir=" + run_dir);
       const int code = run_child(exe, child);
       if (code != 0) throw UsageError("run of '" + args.configs[i] + "' failed (exit " + std::to_string(code) + ")");
+      // A child that exits 0 always writes metrics.json; anything else here means the folder was
+      // changed under us, which is worth one clear line rather than a JSON parser's exception.
       std::ifstream in(run_dir + "/metrics.json");
-      nlohmann::json m = nlohmann::json::parse(in);
+      nlohmann::json m = nlohmann::json::parse(in, nullptr, false);
+      if (!in || m.is_discarded() || !m.is_object()) {
+        throw UsageError("run of '" + args.configs[i] + "' left no readable " + run_dir +
+                         "/metrics.json; check the folder is not shared with another run");
+      }
       // The first map's training throughput, under a config-independent key.
       for (const auto& [key, value] : m.items()) {
         const std::string suffix = "_iterations_per_s";
@@ -285,7 +295,12 @@ int plugins_command(const PluginsArgs& args) {
   if (!args.params_of.empty()) {
     const PluginInfo* info = registry.find(args.params_of);
     if (!info) {
-      throw UsageError("unknown plugin '" + args.params_of + "'; `orbeez plugins` lists them");
+      std::vector<std::string> names;
+      for (const auto& p : registry.plugins()) names.push_back(p.name);
+      const std::string guess = nearest_name(args.params_of, names);
+      throw UsageError("unknown plugin '" + args.params_of + "'" +
+                       (guess.empty() ? std::string() : " (did you mean '" + guess + "'?)") +
+                       "; `orbeez plugins` lists them");
     }
     std::cout << info->name << " (" << sdk::to_string(info->kind) << " " << info->version << "): " << info->description
               << "\n";

@@ -17,6 +17,7 @@
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/run.h"
+#include "orbeez/framework/text.h"
 
 int main(int argc, char** argv) {
   using namespace orbeez;
@@ -78,7 +79,27 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
+    // --help and --version arrive as "successful" parse errors and print their own text.
+    if (e.get_exit_code() == 0) return app.exit(e);
+    // A usage mistake is bad input like any other: one "error:" line, not CLI11's two-line form.
+    const auto chosen = app.get_subcommands();
+    if (chosen.empty()) {
+      // CLI11 reports a misspelt command as "a subcommand is required"; name the word it did not know.
+      for (int i = 1; i < argc; ++i) {
+        const std::string word = argv[i];
+        if (word.empty() || word[0] == '-') continue;
+        std::vector<std::string> commands;
+        for (const auto* sub : app.get_subcommands({})) commands.push_back(sub->get_name());
+        const std::string guess = nearest_name(word, commands);
+        std::cerr << "error: unknown command '" << word << "'"
+                  << (guess.empty() ? std::string() : " (did you mean '" + guess + "'?)") << "; commands are "
+                  << join(commands, ", ") << " (see `orbeez --help`)\n";
+        return 2;
+      }
+    }
+    const std::string help = chosen.empty() ? "orbeez --help" : "orbeez " + chosen.back()->get_name() + " --help";
+    std::cerr << "error: " << e.what() << "; see `" << help << "`\n";
+    return 2;
   }
   if (quiet) spdlog::set_level(spdlog::level::warn);
   if (verbose) spdlog::set_level(spdlog::level::debug);

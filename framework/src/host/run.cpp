@@ -45,6 +45,9 @@ void prepare_output_dir(const OutputConfig& output) {
   } catch (const std::runtime_error& e) {
     throw RunError(e.what());
   }
+  // metrics.json is written last and marks a finished run; an earlier run's copy must not survive a
+  // failed rerun next to the new config.resolved.yaml, where it would pass for this run's results.
+  if (output.overwrite) fs::remove(fs::path(output.dir) / "metrics.json", ec);
 }
 
 // Statistics of per-frame tracking times.
