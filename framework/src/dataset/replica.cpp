@@ -39,7 +39,7 @@ SequenceSpec read_replica(const DatasetOptions& options) {
   // NICE-SLAM's configs/Replica/replica.yaml values, used when no cam_params.json is found.
   sdk::Camera& c = spec.camera;
   c.width = 1200, c.height = 680, c.fx = 600.0, c.fy = 600.0, c.cx = 599.5, c.cy = 339.5;
-  for (const std::string dir : {root, join_path(root, "..")}) {
+  for (const std::string& dir : {root, join_path(root, "..")}) {
     const std::string params = join_path(dir, "cam_params.json");
     if (!is_file(params)) continue;
     try {
