@@ -45,7 +45,10 @@ find_package(Threads REQUIRED)
 
 # Where the project's own plugins land in the build tree; the host searches it first.
 set(ORBEEZ_BUILD_PLUGIN_DIR "${CMAKE_BINARY_DIR}/plugins")
-set(ORBEEZ_INSTALL_PLUGIN_DIR "${CMAKE_INSTALL_LIBDIR}/orbeez/plugins")
+# Plugins are private to Orbeez, so they live in lib/orbeez/plugins under every prefix, not in
+# CMAKE_INSTALL_LIBDIR (lib/x86_64-linux-gnu for a Debian /usr install): the host finds them
+# relative to its executable, and orbeez_add_plugin installs there by default.
+set(ORBEEZ_INSTALL_PLUGIN_DIR "lib/orbeez/plugins")
 
 add_subdirectory(sdk)
 add_subdirectory(framework)

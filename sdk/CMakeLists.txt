@@ -16,6 +16,9 @@ include(CMakePackageConfigHelpers)
 set(ORBEEZ_SDK_CMAKE_DIR "${CMAKE_INSTALL_LIBDIR}/cmake/orbeez_sdk")
 install(TARGETS orbeez_sdk EXPORT orbeez_sdk_targets)
 install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+# The package config checks that the plugin folder exists; create it even when no plugin is
+# installed with the SDK.
+install(DIRECTORY DESTINATION ${ORBEEZ_INSTALL_PLUGIN_DIR})
 install(EXPORT orbeez_sdk_targets NAMESPACE orbeez:: DESTINATION ${ORBEEZ_SDK_CMAKE_DIR})
 configure_package_config_file(cmake/orbeez_sdkConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake

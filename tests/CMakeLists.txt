@@ -46,3 +46,10 @@ endif()
 if(TARGET test_pipeline)
   add_dependencies(test_pipeline replay_frontend points_map test_fixture_plugins)
 endif()
+
+# Installs the whole project into a temporary prefix and builds examples/ against that installed
+# SDK, as a third party would; then runs the installed host on both sets of plugins. It builds
+# the tree first (everything installed must exist), so it runs alone.
+add_test(NAME sdk_install_out_of_tree
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/sdk/install_and_build_examples.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
+set_tests_properties(sdk_install_out_of_tree PROPERTIES LABELS integration RUN_SERIAL TRUE TIMEOUT 3600)

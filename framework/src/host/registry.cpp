@@ -74,6 +74,25 @@ std::string check_descriptor(const sdk::PluginDescriptor& d) {
   return {};
 }
 
+namespace {
+
+// Plugin folder relative to the install prefix. Must equal ORBEEZ_INSTALL_PLUGIN_DIR (top-level
+// CMakeLists.txt) and orbeez_add_plugin's default destination, which install there.
+constexpr const char* kInstallPluginSubdir = "lib/orbeez/plugins";
+
+// True when `path` (absolute, canonical) lies inside folder `root`.
+bool is_within(const fs::path& path, const fs::path& root) {
+  std::error_code ec;
+  const fs::path r = fs::weakly_canonical(root, ec);
+  if (ec || r.empty()) return false;
+  auto p = path.begin();
+  for (auto it = r.begin(); it != r.end(); ++it, ++p)
+    if (p == path.end() || *p != *it) return false;
+  return true;
+}
+
+}  // namespace
+
 std::vector<std::string> Registry::default_search_paths() {
   std::vector<std::string> paths;
   if (const char* env = std::getenv("ORBEEZ_PLUGIN_PATH"); env && *env) {
@@ -82,11 +101,16 @@ std::vector<std::string> Registry::default_search_paths() {
     while (std::getline(ss, item, ':'))
       if (!item.empty()) paths.push_back(item);
   }
-  paths.push_back(ORBEEZ_BUILD_PLUGIN_DIR);
-  paths.push_back(ORBEEZ_INSTALL_PLUGIN_DIR);
   std::error_code ec;
   const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) paths.push_back((exe.parent_path().parent_path() / "lib" / "orbeez" / "plugins").string());
+  // The build tree's plugins only for executables of that build tree: an installed orbeez must
+  // find its own plugins, not whatever the tree it was built from holds now.
+  if (ec || is_within(exe, fs::path(ORBEEZ_BUILD_PLUGIN_DIR).parent_path()))
+    paths.push_back(ORBEEZ_BUILD_PLUGIN_DIR);
+  // Next to the executable before the configured prefix: the same folder in a normal install,
+  // and the right one for an install relocated with `cmake --install --prefix`.
+  if (!ec) paths.push_back((exe.parent_path().parent_path() / kInstallPluginSubdir).string());
+  paths.push_back(ORBEEZ_INSTALL_PLUGIN_DIR);
   return paths;
 }
 

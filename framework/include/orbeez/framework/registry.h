@@ -81,8 +81,9 @@ std::string check_descriptor(const sdk::PluginDescriptor& descriptor);
 
 class Registry {
  public:
-  // Search order: ORBEEZ_PLUGIN_PATH (':'-separated), the build tree's plugin folder, the
-  // install prefix's lib/orbeez/plugins, and lib/orbeez/plugins next to the executable.
+  // Search order: ORBEEZ_PLUGIN_PATH (':'-separated), the build tree's plugin folder (only for
+  // executables inside that build tree), ../lib/orbeez/plugins from the executable, and the
+  // configured install prefix's lib/orbeez/plugins.
   static std::vector<std::string> default_search_paths();
 
   explicit Registry(std::vector<std::string> search_paths = default_search_paths());
