@@ -387,6 +387,17 @@ TEST_F(CliBadInput, EvalOfNonRunFolder) {
   EXPECT_FALSE(fs::exists(dir_ + "/not_a_run/metrics.json"));
 }
 
+TEST_F(CliBadInput, EvalOfFailedRun) {
+  REQUIRE_FIXTURE("throwing_map");
+  // The run fails while saving, after trajectory.txt is written: the folder is incomplete, and
+  // `orbeez eval` must say so instead of writing a metrics.json that makes it look finished.
+  const std::string out = dir_ + "/out";
+  const std::string config = write_config("throw.yaml", out, "[{plugin: throwing_map, params: {throw_in: save}}]");
+  ASSERT_EQ(run_cli({"-q", "run", config}, fixture_env()).exit_code, 2);
+  expect_refusal(run_cli({"-q", "eval", out}, fixture_env()), {"metrics.json", "did not finish"}, out);
+  EXPECT_FALSE(fs::exists(out + "/metrics.json"));
+}
+
 TEST_F(CliBadInput, PluginsParamsOfUnknownPlugin) {
   expect_refusal(run_cli({"-q", "plugins", "--params", "nope"}), {"nope", "orbeez plugins"});
   expect_refusal(run_cli({"-q", "plugins", "--params", "points_mapp"}), {"did you mean 'points_map'"});
@@ -415,7 +426,8 @@ TEST_F(CliBadInput, PluginThrowingDuringRun) {
     const std::string out = dir_ + "/out_" + mode;
     const std::string config =
         write_config("throw_" + mode + ".yaml", out, "[{plugin: throwing_map, params: {throw_in: step}}]", mode);
-    expect_refusal(run_cli({"-q", "run", config}, fixture_env()), {"fixture threw in step"}, out);
+    // Without -q: info lines come first, the error is still the single last line.
+    expect_refusal(run_cli({"run", config}, fixture_env()), {"fixture threw in step"}, out);
     EXPECT_FALSE(fs::exists(out + "/metrics.json")) << "a failed run must not look finished";
   }
   // Later entry points fail while results are being written: still one line, nothing half-written.
