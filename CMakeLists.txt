@@ -43,6 +43,28 @@ find_package(CLI11 REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(Threads REQUIRED)
 
+# CUDA is optional: the gpu_cuda backend is built only where nvcc is found (the CUDA 13 toolkit
+# at /usr/local/cuda on our machines); everything else builds without it.
+option(ORBEEZ_ENABLE_CUDA "Build the CUDA compute backend when nvcc is available" ON)
+set(ORBEEZ_HAVE_CUDA OFF)
+if(ORBEEZ_ENABLE_CUDA)
+  if(NOT CMAKE_CUDA_COMPILER AND EXISTS /usr/local/cuda/bin/nvcc)
+    set(CMAKE_CUDA_COMPILER /usr/local/cuda/bin/nvcc)
+  endif()
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES)
+      set(CMAKE_CUDA_ARCHITECTURES 80 86 89 90)
+    endif()
+    enable_language(CUDA)
+    set(ORBEEZ_HAVE_CUDA ON)
+    message(STATUS "orbeez: CUDA ${CMAKE_CUDA_COMPILER_VERSION} found, archs ${CMAKE_CUDA_ARCHITECTURES}")
+  else()
+    message(STATUS "orbeez: nvcc not found, the gpu_cuda plugin is skipped")
+  endif()
+endif()
+
 # Where the project's own plugins land in the build tree; the host searches it first.
 set(ORBEEZ_BUILD_PLUGIN_DIR "${CMAKE_BINARY_DIR}/plugins")
 # Plugins are private to Orbeez, so they live in lib/orbeez/plugins under every prefix, not in

@@ -192,6 +192,7 @@ output: {dir: unused}
   EXPECT_NE(table.find("| fine |"), std::string::npos) << table;
   EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
   EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
+  EXPECT_NE(table.find("| map_points_map_dense_points |"), std::string::npos) << "every metric is tabulated";
   EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));
 }
 

@@ -12,6 +12,8 @@
 #include <iomanip>
 #include <iostream>
 #include <map>
+#include <optional>
+#include <set>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
@@ -121,8 +123,8 @@ int eval_command(const EvalArgs& args) {
     throw UsageError("orbeez eval needs RUN_DIR, or --estimate FILE --groundtruth FILE_OR_DATASET_DIR");
   }
   if (!fs::exists(args.estimate)) {
-    throw UsageError("estimate file '" + args.estimate + "' not found; pass the trajectory.txt of a run or another "
-                     "TUM/EuRoC/KITTI trajectory file");
+    throw UsageError("estimate file '" + args.estimate +
+                     "' not found; pass the trajectory.txt of a run or another TUM/EuRoC/KITTI trajectory file");
   }
   const Trajectory estimate = read_trajectory(args.estimate);
   Trajectory groundtruth;
@@ -195,6 +197,17 @@ double median_of(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+// (median, max - min) of a metric over the repeats of one config; nullopt if no run has it.
+std::optional<std::pair<double, double>> summarize(const std::vector<nlohmann::json>& runs, const std::string& key,
+                                                   double scale) {
+  std::vector<double> values;
+  for (const auto& m : runs)
+    if (m.contains(key) && m[key].is_number()) values.push_back(m[key].get<double>() * scale);
+  if (values.empty()) return std::nullopt;
+  const auto [lo, hi] = std::minmax_element(values.begin(), values.end());
+  return std::make_pair(median_of(values), *hi - *lo);
+}
+
 }  // namespace
 
 int compare_command(const CompareArgs& args, const char* argv0) {
@@ -245,40 +258,56 @@ int compare_command(const CompareArgs& args, const char* argv0) {
       results[i].push_back(m);
     }
   }
-  // Table: median over repeats, with the spread (max - min) when repeated.
+  // Headline table (markdown): median over repeats, with half the spread when repeated.
   std::ostringstream md, csv;
   md << "| config |";
-  csv << "config";
-  for (const auto& c : kColumns) {
-    md << " " << c.title << " |";
-    csv << "," << c.key << "_median" << (args.repeat > 1 ? std::string(",") + c.key + "_spread" : "");
-  }
+  for (const auto& c : kColumns) md << " " << c.title << " |";
   md << "\n|---|";
   for (std::size_t k = 0; k < std::size(kColumns); ++k) md << "---:|";
   md << "\n";
-  csv << "\n";
+  const auto cell = [&](std::size_t config, const std::string& key, int precision, double scale) -> std::string {
+    const auto s = summarize(results[config], key, scale);
+    if (!s) return "-";
+    std::ostringstream out;
+    out << std::fixed << std::setprecision(precision) << s->first;
+    if (args.repeat > 1) out << " ± " << s->second / 2;
+    return out.str();
+  };
   for (std::size_t i = 0; i < results.size(); ++i) {
     md << "| " << names[i] << " |";
-    csv << names[i];
-    for (const auto& c : kColumns) {
-      std::vector<double> values;
-      for (const auto& m : results[i])
-        if (m.contains(c.key) && m[c.key].is_number()) values.push_back(m[c.key].get<double>() * c.scale);
-      if (values.empty()) {
-        md << " - |";
-        csv << "," << (args.repeat > 1 ? "," : "");
-        continue;
-      }
-      const double median = median_of(values);
-      const double spread = *std::max_element(values.begin(), values.end()) - *std::min_element(values.begin(), values.end());
-      std::ostringstream cell;
-      cell << std::fixed << std::setprecision(c.precision) << median;
-      if (args.repeat > 1) cell << " ± " << std::setprecision(c.precision) << spread / 2;
-      md << " " << cell.str() << " |";
-      csv << "," << std::setprecision(10) << median;
-      if (args.repeat > 1) csv << "," << spread;
-    }
+    for (const auto& c : kColumns) md << " " << cell(i, c.key, c.precision, c.scale) << " |";
     md << "\n";
+  }
+  // Every numeric metric any run reported: a transposed markdown table and the CSV.
+  std::set<std::string> keys;
+  for (const auto& runs : results)
+    for (const auto& m : runs)
+      for (const auto& [key, value] : m.items())
+        if (value.is_number()) keys.insert(key);
+  md << "\n### All metrics\n\n| metric |";
+  for (const auto& n : names) md << " " << n << " |";
+  md << "\n|---|";
+  for (std::size_t i = 0; i < names.size(); ++i) md << "---:|";
+  md << "\n";
+  for (const auto& key : keys) {
+    md << "| " << key << " |";
+    for (std::size_t i = 0; i < names.size(); ++i) md << " " << cell(i, key, 4, 1.0) << " |";
+    md << "\n";
+  }
+  csv << "config";
+  for (const auto& key : keys) csv << "," << key << (args.repeat > 1 ? "," + key + "_spread" : "");
+  csv << "\n";
+  for (std::size_t i = 0; i < results.size(); ++i) {
+    csv << names[i] << std::setprecision(10);
+    for (const auto& key : keys) {
+      const auto s = summarize(results[i], key, 1.0);
+      csv << ",";
+      if (s) csv << s->first;
+      if (args.repeat > 1) {
+        csv << ",";
+        if (s) csv << s->second;
+      }
+    }
     csv << "\n";
   }
   md << "\nMedian over " << args.repeat << " run(s) per config" << (args.repeat > 1 ? "; ± is half the spread (max - min)" : "")
