@@ -3,6 +3,7 @@
 // line "error: ..." on stderr that names the problem, never with a crash, an uncaught exception or a
 // half-written result file.
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -15,8 +16,6 @@
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "orbeez/sdk/version.h"
 #include "test_support.h"
@@ -100,7 +99,8 @@ std::vector<std::string> temp_leftovers(const std::string& dir) {
   if (dir.empty() || !fs::exists(dir, ec)) return found;
   for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::recursive_directory_iterator();
        it.increment(ec)) {
-    if (it->path().filename().string().find(".tmp-") != std::string::npos) found.push_back(it->path().string());
+    if (it->path().filename().string().find(".tmp-") != std::string::npos)
+      found.push_back(it->path().string());
   }
   return found;
 }
@@ -108,18 +108,21 @@ std::vector<std::string> temp_leftovers(const std::string& dir) {
 std::string describe(const CliResult& r) {
   std::ostringstream ss;
   ss << "exit " << r.exit_code << (r.signal ? ", killed by signal " + std::to_string(r.signal) : "")
-     << "\n--- stderr ---\n" << r.err << "--- stdout ---\n" << r.out;
+     << "\n--- stderr ---\n"
+     << r.err << "--- stdout ---\n"
+     << r.out;
   return ss.str();
 }
 
 // The rule itself. `mentions` are the key words the error line must contain; `out_dir`, when
 // given, is searched for half-written files.
-void expect_refusal(const CliResult& r, const std::vector<std::string>& mentions, const std::string& out_dir = "") {
+void expect_refusal(const CliResult& r, const std::vector<std::string>& mentions,
+                    const std::string& out_dir = "") {
   SCOPED_TRACE(describe(r));
   EXPECT_EQ(r.signal, 0) << "the CLI crashed";
   EXPECT_EQ(r.exit_code, 2);
-  for (const char* crash : {"terminate called", "core dumped", "Aborted", "Segmentation fault", "internal error",
-                            "what():"}) {
+  for (const char* crash :
+       {"terminate called", "core dumped", "Aborted", "Segmentation fault", "internal error", "what():"}) {
     EXPECT_EQ(r.err.find(crash), std::string::npos) << "stderr shows a crash: " << crash;
   }
   const std::vector<std::string> lines = lines_of(r.err);
@@ -136,7 +139,8 @@ void expect_refusal(const CliResult& r, const std::vector<std::string>& mentions
   EXPECT_EQ(error_lines, 1u) << "expected exactly one 'error: ' line";
   const std::string& last = lines.back();
   EXPECT_EQ(last.rfind("error: ", 0), 0u) << "the error must be the last line";
-  for (const auto& m : mentions) EXPECT_NE(last.find(m), std::string::npos) << "error line does not mention '" << m << "'";
+  for (const auto& m : mentions)
+    EXPECT_NE(last.find(m), std::string::npos) << "error line does not mention '" << m << "'";
   for (const auto& f : temp_leftovers(out_dir)) ADD_FAILURE() << "half-written file left behind: " << f;
 }
 
@@ -162,27 +166,36 @@ class CliBadInput : public ::testing::Test {
                "  sensor: rgbd\n"
                "  synthetic: {seed: 3, frames: 6, width: 64, height: 48, path: orbit}\n"
                "frontend: {plugin: replay_frontend}\n"
-               "maps: " + maps + "\n"
-               "pipeline: {mode: " + mode + "}\n"
-               "evaluation: {save_renders: 1}\n"
-               "output: {dir: " + out_dir + "}\n");
+               "maps: " +
+                   maps +
+                   "\n"
+                   "pipeline: {mode: " +
+                   mode +
+                   "}\n"
+                   "evaluation: {save_renders: 1}\n"
+                   "output: {dir: " +
+                   out_dir + "}\n");
     return path;
   }
 
   // A run config on a TUM-layout folder.
-  std::string write_tum_config(const std::string& name, const std::string& dataset_dir, const std::string& out_dir) {
+  std::string write_tum_config(const std::string& name, const std::string& dataset_dir,
+                               const std::string& out_dir) {
     const std::string path = dir_ + "/" + name;
-    write_file(path, "dataset: {format: tum, path: " + dataset_dir + ", sensor: monocular}\n"
-                     "frontend: {plugin: replay_frontend}\n"
-                     "maps: [{plugin: points_map}]\n"
-                     "pipeline: {mode: sequential}\n"
-                     "output: {dir: " + out_dir + "}\n");
+    write_file(path, "dataset: {format: tum, path: " + dataset_dir +
+                         ", sensor: monocular}\n"
+                         "frontend: {plugin: replay_frontend}\n"
+                         "maps: [{plugin: points_map}]\n"
+                         "pipeline: {mode: sequential}\n"
+                         "output: {dir: " +
+                         out_dir + "}\n");
     return path;
   }
 
   // A TUM folder of our own: camera.yaml, and rgb.txt listing `images` (name -> file contents;
   // empty contents = listed but not written).
-  std::string write_tum_folder(const std::string& name, const std::vector<std::pair<std::string, std::string>>& images) {
+  std::string write_tum_folder(const std::string& name,
+                               const std::vector<std::pair<std::string, std::string>>& images) {
     const std::string root = dir_ + "/" + name;
     write_file(root + "/camera.yaml",
                "camera: {model: pinhole, width: 64, height: 48, fx: 50, fy: 50, cx: 32, cy: 24, "
@@ -266,8 +279,9 @@ TEST_F(CliBadInput, UnknownPluginSuggestsNearestName) {
   const std::string config = write_config("ok.yaml", out);
   expect_refusal(run_cli({"-q", "run", config, "--set", "frontend.plugin=replay_fronted"}),
                  {"replay_fronted", "did you mean 'replay_frontend'"}, out);
-  expect_refusal(run_cli({"-q", "run", config, "--set", "maps.0.plugin=point_map", "--set", "output.overwrite=true"}),
-                 {"point_map", "did you mean 'points_map'"}, out);
+  expect_refusal(
+      run_cli({"-q", "run", config, "--set", "maps.0.plugin=point_map", "--set", "output.overwrite=true"}),
+      {"point_map", "did you mean 'points_map'"}, out);
 }
 
 TEST_F(CliBadInput, AbiMismatchedPluginNamesBothVersions) {
@@ -276,19 +290,21 @@ TEST_F(CliBadInput, AbiMismatchedPluginNamesBothVersions) {
   const std::string config = write_config("abi.yaml", out, "[{plugin: bad_sdk_major}]");
   const std::string plugin_sdk = "SDK " + std::to_string(ORBEEZ_SDK_VERSION_MAJOR + 1) + ".";
   const std::string host_sdk = "SDK " + std::to_string(ORBEEZ_SDK_VERSION_MAJOR) + ".";
-  expect_refusal(run_cli({"-q", "run", config}, fixture_env()), {"bad_sdk_major", "refused", plugin_sdk, host_sdk},
-                 out);
+  expect_refusal(run_cli({"-q", "run", config}, fixture_env()),
+                 {"bad_sdk_major", "refused", plugin_sdk, host_sdk}, out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
 }
 
 TEST_F(CliBadInput, CorruptImage) {
-  const std::string root = write_tum_folder("tum", {{"rgb/1.png", "this is not a png"}, {"rgb/2.png", "nor this"}});
+  const std::string root =
+      write_tum_folder("tum", {{"rgb/1.png", "this is not a png"}, {"rgb/2.png", "nor this"}});
   const std::string out = dir_ + "/out";
-  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}), {"rgb/1.png", "corrupt"}, out);
+  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}), {"rgb/1.png", "corrupt"},
+                 out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
   // The realtime loader thread hits the same image: the error must reach the main thread intact.
-  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out), "--set", "pipeline.mode=realtime",
-                          "--set", "output.overwrite=true"}),
+  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out), "--set",
+                          "pipeline.mode=realtime", "--set", "output.overwrite=true"}),
                  {"rgb/1.png", "corrupt"}, out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
 }
@@ -296,14 +312,15 @@ TEST_F(CliBadInput, CorruptImage) {
 TEST_F(CliBadInput, MissingImage) {
   const std::string root = write_tum_folder("tum", {{"rgb/1.png", ""}});
   const std::string out = dir_ + "/out";
-  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}), {"rgb/1.png", "does not exist"},
-                 out);
+  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}),
+                 {"rgb/1.png", "does not exist"}, out);
 }
 
 TEST_F(CliBadInput, EmptySequence) {
   const std::string root = write_tum_folder("tum", {});
   const std::string out = dir_ + "/out";
-  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}), {"rgb.txt", "no images"}, out);
+  expect_refusal(run_cli({"-q", "run", write_tum_config("tum.yaml", root, out)}), {"rgb.txt", "no images"},
+                 out);
   // A sequence that start/stride leave empty.
   expect_refusal(run_cli({"-q", "run", write_config("ok.yaml", dir_ + "/out2"), "--set", "dataset.start=50"}),
                  {"start"}, dir_ + "/out2");
@@ -350,7 +367,8 @@ TEST_F(CliBadInput, OutputFolderNotWritable) {
   if (::geteuid() != 0) {
     fs::create_directories(dir_ + "/locked");
     ::chmod((dir_ + "/locked").c_str(), 0555);
-    expect_refusal(run_cli({"-q", "run", write_config("ok.yaml", dir_ + "/locked/out")}), {"locked", "output.dir"});
+    expect_refusal(run_cli({"-q", "run", write_config("ok.yaml", dir_ + "/locked/out")}),
+                   {"locked", "output.dir"});
     ::chmod((dir_ + "/locked").c_str(), 0755);
   }
 }
@@ -361,14 +379,16 @@ TEST_F(CliBadInput, BadSet) {
   expect_refusal(run_cli({"-q", "run", config, "--set", "nope"}), {"--set", "nope", "KEY.PATH=VALUE"}, out);
   expect_refusal(run_cli({"-q", "run", config, "--set", "pipelin.mode=realtime"}),
                  {"pipelin", "did you mean 'pipeline'"}, out);
-  expect_refusal(run_cli({"-q", "run", config, "--set", "pipeline.mode=fast"}), {"pipeline.mode", "fast"}, out);
+  expect_refusal(run_cli({"-q", "run", config, "--set", "pipeline.mode=fast"}), {"pipeline.mode", "fast"},
+                 out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
 }
 
 TEST_F(CliBadInput, BadPluginParams) {
   const std::string out = dir_ + "/out";
   const std::string config = write_config("ok.yaml", out);
-  expect_refusal(run_cli({"-q", "run", config, "--set", "maps.0.params.voxel_size=abc"}), {"voxel_size", "abc"}, out);
+  expect_refusal(run_cli({"-q", "run", config, "--set", "maps.0.params.voxel_size=abc"}),
+                 {"voxel_size", "abc"}, out);
   expect_refusal(run_cli({"-q", "run", config, "--set", "maps.0.params.voxelsize=0.1", "--set",
                           "output.overwrite=true"}),
                  {"voxelsize", "did you mean 'voxel_size'", "orbeez plugins --params points_map"}, out);
@@ -392,7 +412,8 @@ TEST_F(CliBadInput, EvalOfFailedRun) {
   // The run fails while saving, after trajectory.txt is written: the folder is incomplete, and
   // `orbeez eval` must say so instead of writing a metrics.json that makes it look finished.
   const std::string out = dir_ + "/out";
-  const std::string config = write_config("throw.yaml", out, "[{plugin: throwing_map, params: {throw_in: save}}]");
+  const std::string config =
+      write_config("throw.yaml", out, "[{plugin: throwing_map, params: {throw_in: save}}]");
   ASSERT_EQ(run_cli({"-q", "run", config}, fixture_env()).exit_code, 2);
   expect_refusal(run_cli({"-q", "eval", out}, fixture_env()), {"metrics.json", "did not finish"}, out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
@@ -409,13 +430,14 @@ TEST_F(CliBadInput, CompareWithOneBadConfigRunsNothing) {
   const std::string out = dir_ + "/compare";
   expect_refusal(run_cli({"-q", "compare", good, dir_ + "/broken.yaml", "--out", out}), {"broken.yaml"}, out);
   // Validation comes first: not even the good config's run folder may exist.
-  EXPECT_FALSE(fs::exists(out)) << "compare created its folder (or started a run) before checking every config";
+  EXPECT_FALSE(fs::exists(out))
+      << "compare created its folder (or started a run) before checking every config";
 }
 
 TEST_F(CliBadInput, SynthToUnwritableFolder) {
   write_file(dir_ + "/a_file", "x");
-  expect_refusal(run_cli({"-q", "synth", "--out", dir_ + "/a_file/seq", "--frames", "3", "--width", "64", "--height",
-                          "48"}),
+  expect_refusal(run_cli({"-q", "synth", "--out", dir_ + "/a_file/seq", "--frames", "3", "--width", "64",
+                          "--height", "48"}),
                  {"a_file/seq"});
 }
 
@@ -424,8 +446,8 @@ TEST_F(CliBadInput, PluginThrowingDuringRun) {
   for (const std::string mode : {"sequential", "realtime"}) {
     SCOPED_TRACE(mode);
     const std::string out = dir_ + "/out_" + mode;
-    const std::string config =
-        write_config("throw_" + mode + ".yaml", out, "[{plugin: throwing_map, params: {throw_in: step}}]", mode);
+    const std::string config = write_config("throw_" + mode + ".yaml", out,
+                                            "[{plugin: throwing_map, params: {throw_in: step}}]", mode);
     // Without -q: info lines come first, the error is still the single last line.
     expect_refusal(run_cli({"run", config}, fixture_env()), {"fixture threw in step"}, out);
     EXPECT_FALSE(fs::exists(out + "/metrics.json")) << "a failed run must not look finished";
@@ -434,8 +456,8 @@ TEST_F(CliBadInput, PluginThrowingDuringRun) {
   for (const std::string where : {"render", "save", "export_points", "stats", "step_bad_alloc"}) {
     SCOPED_TRACE(where);
     const std::string out = dir_ + "/out_" + where;
-    const std::string config =
-        write_config("throw_" + where + ".yaml", out, "[{plugin: throwing_map, params: {throw_in: " + where + "}}]");
+    const std::string config = write_config("throw_" + where + ".yaml", out,
+                                            "[{plugin: throwing_map, params: {throw_in: " + where + "}}]");
     expect_refusal(run_cli({"-q", "run", config}, fixture_env()), {"map"}, out);
     EXPECT_FALSE(fs::exists(out + "/metrics.json"));
   }
@@ -448,7 +470,8 @@ TEST_F(CliBadInput, FailedRerunLeavesNoStaleMetrics) {
   ASSERT_TRUE(fs::exists(out + "/metrics.json"));
   // Re-running into the same folder: a failure must not leave the earlier run's metrics.json
   // next to the new config.resolved.yaml, where it would pass for this run's results.
-  const std::string config = write_config("throw.yaml", out, "[{plugin: throwing_map, params: {throw_in: step}}]");
+  const std::string config =
+      write_config("throw.yaml", out, "[{plugin: throwing_map, params: {throw_in: step}}]");
   expect_refusal(run_cli({"-q", "run", config, "--set", "output.overwrite=true"}, fixture_env()),
                  {"fixture threw in step"}, out);
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));

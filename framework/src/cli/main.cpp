@@ -97,7 +97,8 @@ int main(int argc, char** argv) {
         return 2;
       }
     }
-    const std::string help = chosen.empty() ? "orbeez --help" : "orbeez " + chosen.back()->get_name() + " --help";
+    const std::string help =
+        chosen.empty() ? "orbeez --help" : "orbeez " + chosen.back()->get_name() + " --help";
     std::cerr << "error: " << e.what() << "; see `" << help << "`\n";
     return 2;
   }

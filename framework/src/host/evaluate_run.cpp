@@ -21,8 +21,8 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   // metrics.json is the last thing a run writes: without it the run failed or never finished, and
   // writing one here would make a broken folder look like a finished run.
   if (!fs::exists(run_dir + "/metrics.json")) {
-    throw RunError("run folder '" + run_dir + "' has no metrics.json: that run did not finish; run it again with "
-                   "`orbeez run " + config_path + " --set output.overwrite=true`");
+    throw RunError("run folder '" + run_dir + "' has no metrics.json: that run did not finish; run it again "
+                   "with `orbeez run " + config_path + " --set output.overwrite=true`");
   }
   RunConfig config = load_config(config_path);
   const std::string trajectory_path = run_dir + "/trajectory.txt";
