@@ -30,7 +30,9 @@ Camera make_camera(int w, int h, double fx, double fy, double cx, double cy, std
 }
 
 // TUM RGB-D fr1 (freiburg1) colour camera and EuRoC MAV cam0, as published with the datasets.
-Camera tum_fr1() { return make_camera(640, 480, 517.3, 516.5, 318.6, 255.3, {0.2624, -0.9531, -0.0054, 0.0026, 1.1633}); }
+Camera tum_fr1() {
+  return make_camera(640, 480, 517.3, 516.5, 318.6, 255.3, {0.2624, -0.9531, -0.0054, 0.0026, 1.1633});
+}
 Camera euroc_cam0() {
   return make_camera(752, 480, 458.654, 457.296, 367.215, 248.375,
                      {-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05, 0.0});

@@ -25,7 +25,8 @@ TEST(HeaderSelfContained, EveryHeaderHasItsOwnTranslationUnit) {
     if (!fs::exists(tests / ("include_" + stem + "_test.cpp"))) missing.push_back(stem + ".h");
   }
   EXPECT_GE(count, 15);
-  EXPECT_TRUE(missing.empty()) << "add tests/sdk/include_<name>_test.cpp for: " << ::testing::PrintToString(missing);
+  EXPECT_TRUE(missing.empty()) << "add tests/sdk/include_<name>_test.cpp for: "
+                               << ::testing::PrintToString(missing);
 }
 
 }  // namespace

@@ -28,7 +28,10 @@ echo "== building $build_dir"
 cmake --build "$build_dir" -j2
 
 echo "== installing into $prefix"
-cmake --install "$build_dir" --prefix "$prefix" > "$work/install.log" || { cat "$work/install.log"; fail "install"; }
+if ! cmake --install "$build_dir" --prefix "$prefix" > "$work/install.log"; then
+  cat "$work/install.log"
+  fail "install"
+fi
 
 [[ -x "$prefix/bin/orbeez" ]] || fail "no bin/orbeez in the install"
 [[ -f "$prefix/include/orbeez/sdk/orbeez_sdk.h" ]] || fail "SDK headers not installed"
@@ -39,7 +42,8 @@ extra_headers=$(find "$prefix/include" -type f ! -path "$prefix/include/orbeez/s
 [[ -z "$extra_headers" ]] || fail "headers outside orbeez/sdk installed: $extra_headers"
 # Our own plugins go where the host looks for them relative to its executable.
 for plugin in replay_frontend points_map; do
-  [[ -f "$prefix/lib/orbeez/plugins/orbeez_$plugin.so" ]] || fail "orbeez_$plugin.so not in $prefix/lib/orbeez/plugins"
+  [[ -f "$prefix/lib/orbeez/plugins/orbeez_$plugin.so" ]] \
+    || fail "orbeez_$plugin.so not in $prefix/lib/orbeez/plugins"
 done
 
 echo "== building examples/ standalone against the installed SDK"
@@ -56,7 +60,7 @@ for plugin in replay_frontend points_map; do
   [[ -f "$plugins_out/orbeez_$plugin.so" ]] || fail "standalone build made no $plugins_out/orbeez_$plugin.so"
 done
 
-# Lists `orbeez plugins` output and checks that both example plugins come from folder $1.
+# Checks that `orbeez plugins` output ($1) lists both example plugins from folder $2.
 check_listing() {
   local listing=$1 folder=$2 plugin
   for plugin in replay_frontend points_map; do

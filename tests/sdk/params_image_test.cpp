@@ -70,7 +70,8 @@ TEST(ImageView, StrideSkipsRowPadding) {
   std::vector<std::uint8_t> buffer(2 * 11, 255);
   for (int y = 0; y < 2; ++y)
     for (int x = 0; x < 3; ++x)
-      for (int c = 0; c < 3; ++c) buffer[y * 11 + x * 3 + c] = static_cast<std::uint8_t>(100 * y + 10 * x + c);
+      for (int c = 0; c < 3; ++c)
+        buffer[y * 11 + x * 3 + c] = static_cast<std::uint8_t>(100 * y + 10 * x + c);
   const sdk::ColorView view{buffer.data(), 3, 2, 3, 11};
   EXPECT_FALSE(view.empty());
   EXPECT_EQ(view.row_stride(), 11u);

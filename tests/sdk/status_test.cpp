@@ -13,7 +13,9 @@ namespace {
 using sdk::Status;
 using sdk::StatusCode;
 
-bool contains(const std::string& text, const std::string& part) { return text.find(part) != std::string::npos; }
+bool contains(const std::string& text, const std::string& part) {
+  return text.find(part) != std::string::npos;
+}
 
 TEST(Status, DefaultIsOkAndFactoriesSetTheCode) {
   EXPECT_TRUE(Status().is_ok());

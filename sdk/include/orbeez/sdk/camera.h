@@ -19,6 +19,8 @@ enum class CameraModel : int {
   pinhole_radtan = 1,     // OpenCV's k1 k2 p1 p2 k3 (TUM fr1/fr2, EuRoC "radial-tangential")
 };
 
+// Value type. Intrinsics are in pixels of an image of width x height; distortion acts on
+// normalised coordinates (OpenCV's model, so OpenCV calibrations can be copied verbatim).
 struct Camera {
   CameraModel model = CameraModel::pinhole;
   int width = 0;
@@ -79,7 +81,8 @@ struct Camera {
     return xy;
   }
 
-  // Camera-frame point (z > 0) -> pixel, distortion applied.
+  // Camera-frame point (metres, z > 0; not checked - callers cull z <= 0) -> pixel, distortion
+  // applied. The pixel may lie outside the image; callers test the bounds.
   Eigen::Vector2d project(const Eigen::Vector3d& p_cam) const {
     const Eigen::Vector2d xy = distort(Eigen::Vector2d(p_cam.x() / p_cam.z(), p_cam.y() / p_cam.z()));
     return {fx * xy.x() + cx, fy * xy.y() + cy};

@@ -18,6 +18,13 @@
 //  - Occupancy cells: index = x + R*(y + R*z) + c*R^3 for cascade c and resolution R, cell
 //    (x,y,z) of cascade c spanning [0.5 - 2^(c-1) + (x, y, z) * 2^c / R, ... + 2^c / R).
 //  - Parameters of the field: one f32 buffer laid out by field_layout() below.
+//  - Sizes and offsets of alloc/upload/download/fill_zero are in bytes; adam_step's offset and
+//    count are in f32 elements.
+//
+// Ownership: a buffer, stream or workspace belongs to whoever created it until they release it;
+// the backend frees whatever is left at stop() and destruction. Handles mean nothing to another
+// backend instance. The backend never keeps host pointers passed to it past the call (upload
+// copies, or finishes reading before it returns).
 #pragma once
 
 #include <cmath>

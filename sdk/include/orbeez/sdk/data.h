@@ -25,11 +25,12 @@ enum class SensorType : int { monocular = 0, rgbd = 1 };
 struct Frame {
   std::uint64_t index = 0;   // position in the sequence, 0-based, strictly increasing
   double timestamp = 0.0;    // seconds, same clock as the dataset's ground truth (TUM style)
-  Camera camera;
+  Camera camera;             // the dataset's calibration; color (and depth) are camera.width x height
   ColorView color;           // RGB (3 channels) or grey (1 channel)
-  DepthView depth;           // metres, 0 = invalid; empty for monocular input
+  DepthView depth;           // metres, 0 = invalid, registered to color; empty for monocular input
   // Ground-truth pose when the dataset has one for this frame, else nullptr. Only for oracle
-  // front ends (replay_frontend) and debugging; a real front end must not look at it.
+  // front ends (replay_frontend) and debugging; a real front end must not look at it. Points
+  // at host memory valid only during the call, like the views.
   const SE3* T_world_cam_groundtruth = nullptr;
 };
 
@@ -44,27 +45,31 @@ struct SparsePoint {
 // A keyframe's observation of a landmark at a pixel.
 struct Observation {
   std::uint64_t landmark_id = 0;
-  Eigen::Vector2f pixel{0, 0};          // raw (distorted) image coordinates
+  Eigen::Vector2f pixel{0, 0};          // raw (distorted) image coordinates, camera.h pixel centres
   Eigen::Vector3d position_world{0, 0, 0};  // landmark position when the keyframe was published
 };
 
 // A keyframe as published by a front end. Immutable once published and shared read-only
 // between maps as shared_ptr<const Keyframe>; later pose changes arrive as PoseCorrection, never
-// by editing the keyframe.
+// by editing the keyframe. The front end creates it (std::make_shared is fine: C++17 new honours
+// Eigen's alignment), so the shared_ptr's deleter is code of the front end's library: the host
+// destroys every map (and drops every queued keyframe) before it unloads the front end. Maps
+// may keep the pointer for as long as they like within that.
 struct Keyframe {
   std::uint64_t id = 0;          // unique within the run, increasing in publication order
   std::uint64_t frame_index = 0; // Frame::index it was made from
   double timestamp = 0.0;
   SE3 T_world_cam;               // pose at publication time
-  Camera camera;
+  Camera camera;                 // intrinsics of these images (color.width() == camera.width)
   ColorImage color;              // owned copy of the frame's colour image
   DepthImage depth;              // owned copy of the depth (empty for monocular)
   std::vector<Observation> observations;  // sparse points seen in this keyframe
 };
 using KeyframePtr = std::shared_ptr<const Keyframe>;
 
-// New pose of a published keyframe (from local BA or loop closing). Corrections come in
-// batches; a later batch overrides an earlier one for the same id.
+// New pose of a published keyframe (from local BA or loop closing): the absolute T_world_cam,
+// not a delta. Corrections come in batches; a later batch overrides an earlier one for the same
+// id; a correction never precedes the keyframe it names (FrontendOutput delivery order).
 struct PoseCorrection {
   std::uint64_t keyframe_id = 0;
   SE3 T_world_cam;
@@ -85,6 +90,10 @@ struct RenderRequest {
   bool want_depth = true;
   float max_depth = 0.0f;        // metres; 0 = the map's own bound
 };
+
+// Filled by Map::render into a default-constructed result; every non-empty image has the
+// request's camera.width x camera.height pixels. A map with nothing to show yet returns ok with
+// opacity 0 (or empty images), not an error.
 
 struct RenderResult {
   FloatImage color;    // RGB in [0,1], 3 channels (empty if not requested or not supported)

@@ -10,7 +10,13 @@
 // The macro exports the descriptor, create and destroy functions under fixed Boost.DLL aliases
 // (PARAMS_ARRAY may be nullptr for a plugin without parameters) and instantiates Guarded<...> around the class: every virtual entry point is wrapped so that an
 // exception thrown inside the plugin comes back to the host as a Status (internal or
-// out_of_memory), never as an exception crossing the library boundary. Use it once per library.
+// out_of_memory), never as an exception crossing the library boundary. Use it once per library,
+// at namespace scope in one .cpp.
+//
+// CLASS must be default-constructible. Its constructor and destructor are not guarded: a
+// constructor that throws makes create return nullptr (the host reports it), a destructor must
+// not throw. Keep construction cheap and do the real work in configure(). Everything but the
+// three exports stays hidden (orbeez_add_plugin builds with -fvisibility=hidden).
 #pragma once
 
 #include <cstddef>

@@ -6,6 +6,9 @@
 // sparse_points, finish) is called while neither of them runs. In `mode: sequential` all calls
 // come from one thread in a fixed order, so the run is deterministic.
 //
+// Out-parameters (TrackingResult, FrontendOutput) arrive default-constructed on every call; the
+// host takes what they hold after an ok return (a failed track stops the run).
+//
 // A front end never touches a map. What maps need it puts into FrontendOutput, which the host
 // delivers to every map in order: keyframes first, then corrections, then sparse points.
 #pragma once
@@ -63,7 +66,9 @@ struct TrackingResult {
 
 class Frontend : public Plugin {
  public:
-  // Tracks one frame (tracking thread). `frame`'s pixels are valid only during this call.
+  // Tracks one frame (tracking thread). `frame`'s pixels are valid only during this call. Frames
+  // come in increasing Frame::index order, each at most once. A keyframe made here goes into
+  // result.output.keyframes with the frame's pose; the host does not set keyframe ids.
   virtual Status track(const Frame& frame, const TrackContext& context, TrackingResult& result) = 0;
 
   // One unit of background work (local mapping, BA, loop closing) on the front end's mapping

@@ -16,7 +16,8 @@
 
 ORBEEZ_SDK_NAMESPACE_BEGIN
 
-// A rotation (unit quaternion) and a translation, double precision. Value type.
+// A rotation (unit quaternion) and a translation, double precision. Value type; the quaternion
+// is normalised on construction, its sign is not canonical (q and -q are the same rotation).
 class SE3 {
  public:
   EIGEN_MAKE_ALIGNED_OPERATOR_NEW
@@ -49,7 +50,9 @@ class SE3 {
   Eigen::Vector3d operator*(const Eigen::Vector3d& p) const { return q_ * p + t_; }
 
   // Exponential map of a twist xi = (rho, phi) (translation first, then rotation vector), as
-  // in Barfoot's "State Estimation for Robotics" (Eq. 7.85). Used for small pose updates.
+  // in Barfoot's "State Estimation for Robotics" (Eq. 7.85). Used for small pose updates:
+  // exp(xi) * T perturbs in the left (world) frame, T * exp(xi) in the right (body) frame; a
+  // component that exchanges Jacobians says which one it uses.
   static SE3 exp(const Eigen::Matrix<double, 6, 1>& xi) {
     const Eigen::Vector3d rho = xi.head<3>();
     const Eigen::Vector3d phi = xi.tail<3>();

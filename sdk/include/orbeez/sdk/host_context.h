@@ -1,5 +1,7 @@
 // What the host offers a plugin. Implemented by the host; a plugin receives a reference in
 // configure() and may keep it: the host guarantees the HostContext outlives the plugin instance.
+// Every member may be called from any of the plugin's threads (the host synchronises them),
+// except render_map as documented.
 #pragma once
 
 #include <cstdint>

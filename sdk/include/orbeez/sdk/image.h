@@ -16,7 +16,8 @@
 ORBEEZ_SDK_NAMESPACE_BEGIN
 
 // Non-owning view. The owner keeps the pixels alive for as long as the view is used
-// (for Frame: for the duration of the call that receives it).
+// (for Frame: for the duration of the call that receives it). A view with data == nullptr is
+// empty whatever its sizes say (e.g. the depth of a monocular frame).
 template <typename T>
 struct ImageView {
   const T* data = nullptr;
@@ -31,7 +32,9 @@ struct ImageView {
   const T& at(int x, int y, int c = 0) const { return row(y)[static_cast<std::size_t>(x) * channels + c]; }
 };
 
-// Owning image (value type, cheap to move). Used inside Keyframe and RenderResult.
+// Owning image (value type, cheap to move; copying copies the pixels). Used inside Keyframe and
+// RenderResult. Always tightly packed (its view() has stride 0). No internal locking: a published
+// Keyframe's images are read-only and may be read from several threads at once.
 template <typename T>
 class Image {
  public:

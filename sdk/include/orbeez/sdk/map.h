@@ -47,17 +47,20 @@ class Map : public Plugin {
  public:
   // Takes shared, read-only ownership of the keyframe (kept as long as the map needs it).
   virtual Status add_keyframe(const KeyframePtr& keyframe) = 0;
-  // Moves published keyframes (ids unknown to the map are ignored).
+  // Moves published keyframes to the absolute poses given (ids unknown to the map are ignored).
   virtual Status apply_corrections(const std::vector<PoseCorrection>& corrections) = 0;
   // New or updated landmarks (same landmark_id replaces).
   virtual Status add_sparse_points(const std::vector<SparsePoint>& points) { return Status::ok(); }
-  // Train / integrate within the budget.
+  // Train / integrate within the budget, then return: the host calls it again (the map keeps its
+  // own progress). With nothing to do, return promptly with result.idle = true.
   virtual Status step(const StepBudget& budget, StepResult& result) = 0;
   // Renders colour, depth and opacity from any camera and pose (request.camera gives the size).
   virtual Status render(const RenderRequest& request, RenderResult& result) = 0;
-  // The map's dense point cloud (NeRF: ray-casting triangulation; TSDF: surface voxels).
+  // The map's dense point cloud (NeRF: ray-casting triangulation; TSDF: surface voxels), world
+  // frame. Return unimplemented when the map has none; the host then writes no dense.ply.
   virtual Status export_points(PointCloud& cloud) = 0;
-  // Writes the map's state into `dir` (exists; the map's own subfolder) / reads it back.
+  // Writes the map's state into `dir` (exists; the map's own subfolder) / reads it back. Called
+  // after the last step, with no worker running.
   virtual Status save(const std::string& dir) = 0;
   virtual Status load(const std::string& dir) { return Status::unimplemented("load"); }
   virtual Status stats(MapStats& stats) const = 0;

@@ -46,6 +46,8 @@ using ParamValue = std::variant<bool, std::int64_t, double, std::string, std::ve
 // Typed, validated parameter values: every parameter the plugin declared is present (defaults
 // filled in by the host). Accessors throw std::out_of_range / std::bad_variant_access on a name
 // or type the plugin did not declare; inside a plugin entry point that becomes a Status.
+// Integer parameters also read as real (get_real promotes); nothing else converts. Handed to
+// configure() by reference, valid only during that call.
 class ParamSet {
  public:
   void set(const std::string& name, ParamValue value) { values_[name] = std::move(value); }

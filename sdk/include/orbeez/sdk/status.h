@@ -28,7 +28,9 @@ enum class StatusCode : int {
 const char* to_string(StatusCode code) noexcept;
 
 // A code plus one human-readable line. Messages name the problem and, where possible, the fix:
-// "parameter 'voxel_size' must be > 0 (got -1); set maps[0].params.voxel_size".
+// "parameter 'voxel_size' must be > 0 (got -1); set maps[0].params.voxel_size". A value type
+// that crosses the boundary by value (its std::string is why the descriptor checks the standard
+// library ABI).
 class [[nodiscard]] Status {
  public:
   Status() = default;  // ok
@@ -80,7 +82,9 @@ inline std::string Status::to_string() const {
 }
 
 // Runs `body` (a callable returning Status) and turns any exception into a Status, so nothing
-// thrown inside a component escapes it. `where` names the entry point for the message.
+// thrown inside a component escapes it. `where` names the entry point for the message:
+// std::bad_alloc -> out_of_memory, other std::exception -> internal "<where>: exception: <what>",
+// anything else -> internal "<where>: unknown exception". A returned Status passes unchanged.
 template <typename Body>
 Status guard(const char* where, Body&& body) noexcept {
   try {
