@@ -346,7 +346,13 @@ TEST_F(CliBadInput, GroundTruthCoversNoFrame) {
   const std::string root = write_tum_folder("tum", {{"rgb/1.png", "x"}, {"rgb/2.png", "x"}});
   write_file(root + "/groundtruth.txt", groundtruth);
   expect_refusal(run_cli({"-q", "eval", "--estimate", dir_ + "/estimate.txt", "--groundtruth", root}),
-                 {"ground truth", "no poses"});
+                 {"ground truth", "covers none of the frames"});
+  // A run on that folder is refused up front instead of silently skipping the evaluation.
+  const std::string config = dir_ + "/tum_run.yaml";
+  write_file(config, "dataset: {format: tum, path: " + root +
+                         ", sensor: monocular}\nfrontend: {plugin: replay_frontend}\noutput: {dir: " + dir_ +
+                         "/tum_run}\n");
+  expect_refusal(run_cli({"-q", "run", config}), {"ground truth", "covers none of the frames"});
 }
 
 TEST_F(CliBadInput, GroundTruthCoversNoFrameOfRealDataset) {

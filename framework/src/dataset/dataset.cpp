@@ -418,7 +418,10 @@ std::unique_ptr<Dataset> open_dataset(const DatasetOptions& options) {
   }
   if (options.path.empty()) throw DatasetError("dataset.path is empty; set it to the dataset folder");
   if (!is_directory(options.path)) {
-    throw DatasetError("dataset folder '" + options.path + "' does not exist; check dataset.path");
+    std::error_code ec;
+    const bool exists = std::filesystem::exists(options.path, ec);
+    throw DatasetError("dataset folder '" + options.path + (exists ? "' is not a folder" : "' does not exist") +
+                       "; set dataset.path to the dataset's root folder");
   }
   if (format == "auto") format = detect_format(options.path);
 

@@ -1,6 +1,8 @@
 // TUM RGB-D: rgb.txt / depth.txt lists ("timestamp filename"), groundtruth.txt in TUM trajectory
 // format; frames are associated by nearest timestamp like TUM's associate.py.
+#include <algorithm>
 #include <fstream>
+#include <iomanip>
 #include <regex>
 #include <sstream>
 
@@ -149,6 +151,17 @@ SequenceSpec read_tum(const DatasetOptions& options) {
     }
     if (gt_match[i] >= 0) frame.T_world_cam_gt = gt[static_cast<std::size_t>(gt_match[i])].T_world_cam;
     spec.frames.push_back(frame);
+  }
+  // A ground-truth file that matches no frame is almost always a wrong file or clock; evaluating
+  // nothing silently would hide it.
+  if (!gt.empty() && !spec.frames.empty() &&
+      std::none_of(spec.frames.begin(), spec.frames.end(), [](const FrameRecord& f) { return f.T_world_cam_gt; })) {
+    std::ostringstream why;
+    why << std::fixed << std::setprecision(3) << "TUM dataset '" << root << "': the ground truth in groundtruth.txt ("
+        << gt.front().timestamp << " .. " << gt.back().timestamp << " s) covers none of the frames (" << spec.frames.front().timestamp << " .. "
+        << spec.frames.back().timestamp << " s) within " << options.association_max_dt
+        << " s; check the file or dataset.association_max_dt";
+    throw DatasetError(why.str());
   }
   if (spec.frames.empty()) {
     throw DatasetError("TUM dataset '" + root + "': no rgb image has a depth image within " +

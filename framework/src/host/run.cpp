@@ -25,6 +25,10 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
+void throw_if_error(const sdk::Status& status) {
+  if (!status.is_ok()) throw RunError(status.message() + " (" + sdk::to_string(status.code()) + ")");
+}
+
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 std::uint64_t peak_rss_bytes() {
@@ -168,8 +172,9 @@ class Pipeline {
       for (auto& w : workers_) check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
     }
     for (auto& w : workers_) w->stop();
-    for (auto& w : workers_) check_status(w->error(), "map");
-    check_status(frontend_error(), "frontend");
+    // These errors already name the component and the call ("map 'nerf' step: ...").
+    for (auto& w : workers_) throw_if_error(w->error());
+    throw_if_error(frontend_error());
 
     nlohmann::json metrics = collect_metrics(out, tracking_seconds);
     save_outputs(out, metrics);
