@@ -119,6 +119,40 @@ TEST(Registry, LibraryStaysLoadedWhileAnInstanceLivesAndUnloadsAfter) {
   EXPECT_FALSE(library_loaded(path)) << "the last instance is gone, the library must be unloaded";
 }
 
+TEST(Registry, KeyframesFromAFrontEndOutliveItsLibraryWhenShared) {
+  std::string path;
+  sdk::KeyframePtr keyframe;
+  {
+    Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+    path = registry.find("replay_frontend")->path;
+    auto frontend = registry.create_frontend("replay_frontend");
+    test::TestHost host;
+    sdk::ParamSet params;
+    for (const auto& p : registry.find("replay_frontend")->params) {
+      if (p.type == sdk::ParamType::integer) params.set(p.name, std::int64_t{std::stoll(p.default_value)});
+      if (p.type == sdk::ParamType::real) params.set(p.name, std::stod(p.default_value));
+      if (p.type == sdk::ParamType::string) params.set(p.name, p.default_value);
+    }
+    ASSERT_TRUE(frontend->configure(params, host).is_ok());
+    sdk::ColorImage color(4, 3, 3, 7);
+    const sdk::SE3 pose = sdk::SE3::exp((Eigen::Matrix<double, 6, 1>() << 1, 2, 3, 0.1, 0.2, 0.3).finished());
+    sdk::Frame frame;
+    frame.camera.width = 4;
+    frame.camera.height = 3;
+    frame.camera.fx = frame.camera.fy = 2;
+    frame.color = color.view();
+    frame.T_world_cam_groundtruth = &pose;
+    sdk::TrackingResult result;
+    ASSERT_TRUE(frontend->track(frame, {}, result).is_ok());
+    ASSERT_EQ(result.output.keyframes.size(), 1u);
+    keyframe = share_with_library(result.output.keyframes.front(), frontend.get_deleter().library_guard());
+  }  // front end and registry destroyed; the keyframe's deleter lives in the library
+  EXPECT_TRUE(library_loaded(path));
+  EXPECT_EQ(keyframe->color.at(3, 2, 2), 7);
+  keyframe.reset();
+  EXPECT_FALSE(library_loaded(path));
+}
+
 TEST(Registry, PluginPathEnvironmentVariableComesFirst) {
   ::setenv("ORBEEZ_PLUGIN_PATH", "/opt/a:/opt/b", 1);
   const auto paths = Registry::default_search_paths();

@@ -232,6 +232,8 @@ class Pipeline {
   // Hands front-end output to every map: keyframes, then corrections, then sparse points.
   void deliver(sdk::FrontendOutput& output, bool block) {
     if (output.empty()) return;
+    // Maps may keep keyframes after the front end (whose code deletes them) is destroyed.
+    for (auto& kf : output.keyframes) kf = share_with_library(std::move(kf), frontend_.get_deleter().library_guard());
     {
       std::lock_guard<std::mutex> lock(log_.mutex);
       for (const auto& kf : output.keyframes) {

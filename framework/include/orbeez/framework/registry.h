@@ -64,6 +64,10 @@ class PluginDeleter {
   // Destroys the object in its own library, then lets go of the library (which unloads once
   // no other object or registry holds it).
   void operator()(sdk::Plugin* plugin) const noexcept;
+  // Shares ownership of the library (keeps it loaded while the returned pointer lives), e.g.
+  // for objects a plugin hands out whose deleter is the plugin's code (keyframes made with
+  // make_shared inside a front end).
+  std::shared_ptr<const void> library_guard() const { return library_; }
 
  private:
   // mutable: unique_ptr::reset keeps the deleter alive, but the library must be released as
@@ -74,6 +78,19 @@ class PluginDeleter {
 
 template <typename T>
 using PluginPtr = std::unique_ptr<T, PluginDeleter>;
+
+// Re-owns a shared object a plugin created (its control block, and so its deleter, is plugin
+// code) by a host-side holder that also keeps the plugin's library loaded until the last copy is
+// gone. The host applies it to every keyframe before maps see it: maps may outlive the front end.
+template <typename T>
+std::shared_ptr<T> share_with_library(std::shared_ptr<T> object, std::shared_ptr<const void> library) {
+  struct Holder {
+    std::shared_ptr<const void> library;  // declared first, so released after the object
+    std::shared_ptr<T> object;
+  };
+  auto holder = std::make_shared<Holder>(Holder{std::move(library), std::move(object)});
+  return std::shared_ptr<T>(holder, holder->object.get());
+}
 
 // Checks a descriptor against this host; returns "" when compatible, else the reason naming
 // both sides ("built for SDK 2.0, this host is SDK 1.0; rebuild it against orbeez_sdk 1").

@@ -92,7 +92,7 @@ inline std::uint32_t hash_level_resolution(const HashGridConfig& grid, int level
   return static_cast<std::uint32_t>(std::floor(n * (1.0 + 1e-9)));
 }
 
-// Rows of level l: dense indexing (x + (R+1)(y + (R+1)z)) while (R+1)^3 fits the table, else
+// Rows of level l: dense indexing (x + (R+1)(y + (R+1)z)) when (R+1)^3 <= T (it fits), else
 // T rows addressed by the spatial hash (x*1 XOR y*2654435761 XOR z*805459861) mod T. Row
 // counts are rounded up to a multiple of 8 so every level starts aligned.
 inline std::uint64_t hash_level_rows(const HashGridConfig& grid, int level) {
