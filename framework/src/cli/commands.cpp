@@ -5,6 +5,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <csignal>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -72,6 +74,17 @@ std::string fmt_number(const nlohmann::json& m, const std::string& key, int prec
 
 }  // namespace
 
+namespace {
+// Ctrl-C during `orbeez run`: the first stops tracking and still writes results, the second
+// (default handler restored) ends the process. Signal handlers can only reach process state,
+// so this flag is the CLI's one global.
+std::atomic<bool> g_interrupt{false};
+extern "C" void on_sigint(int) {
+  g_interrupt = true;
+  std::signal(SIGINT, SIG_DFL);
+}
+}  // namespace
+
 int run_command(const RunArgs& args, bool quiet) {
   const RunConfig config = load_config(args.config, args.overrides);
   switch (config.log.level) {
@@ -85,6 +98,8 @@ int run_command(const RunArgs& args, bool quiet) {
   ProgressBar bar("tracking", !quiet);
   std::string stage = "tracking";
   RunCallbacks callbacks;
+  callbacks.interrupt = &g_interrupt;
+  std::signal(SIGINT, on_sigint);
   callbacks.progress = [&](const RunProgress& p) {
     if (p.stage != stage) {
       bar.finish();
@@ -99,6 +114,8 @@ int run_command(const RunArgs& args, bool quiet) {
   };
   const RunSummary summary = run_pipeline(config, registry, callbacks);
   bar.finish();
+  std::signal(SIGINT, SIG_DFL);
+  if (g_interrupt) std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
   const nlohmann::json& m = summary.metrics;
   // One-line summary, then where the results are.
   std::cout << "orbeez run: " << m.value("frames", 0) << " frames, tracked "
@@ -108,7 +125,7 @@ int run_command(const RunArgs& args, bool quiet) {
             << ", Depth L1 " << fmt_number(m, "depth_l1_m", 4) << " m, tracking " << fmt_number(m, "tracking_fps", 1)
             << " fps\n";
   std::cout << "results: " << summary.output_dir << " (metrics.json, trajectory.txt, trajectory.png, renders/)\n";
-  return 0;
+  return g_interrupt ? 130 : 0;  // the shell convention for SIGINT, results written nonetheless
 }
 
 int eval_command(const EvalArgs& args) {

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <mutex>
 #include <numeric>
+#include <sstream>
 #include <thread>
 
 #include <spdlog/spdlog.h>
@@ -78,6 +79,8 @@ struct TrackingLog {
   std::vector<double> track_ms;
   std::size_t frames = 0;
   std::size_t tracked = 0;
+  std::size_t lost = 0;          // frames reported lost
+  std::size_t initializing = 0;  // frames before the front end had a map
   std::size_t keyframes_withheld = 0;  // front end reported a keyframe dropped (maps busy)
   std::size_t corrections = 0;
   std::size_t sparse_points = 0;
@@ -213,6 +216,8 @@ class Pipeline {
     return sdk::Status::not_found("no map named '" + name + "' in this run");
   }
 
+  bool interrupted() const { return callbacks_.interrupt && callbacks_.interrupt->load(); }
+
   sdk::Status frontend_error() {
     std::lock_guard<std::mutex> lock(frontend_error_mutex_);
     return frontend_error_;
@@ -262,6 +267,10 @@ class Pipeline {
       ++log_.tracked;
       log_.trajectory.push_back({frame.timestamp, result.T_world_cam});
     }
+    if (result.state == sdk::TrackingState::lost) ++log_.lost;
+    if (result.state == sdk::TrackingState::initializing || result.state == sdk::TrackingState::not_initialized) {
+      ++log_.initializing;
+    }
     if (result.keyframe_dropped) ++log_.keyframes_withheld;
   }
 
@@ -283,7 +292,7 @@ class Pipeline {
 
   void run_sequential() {
     for (auto& w : workers_) w->start();
-    for (std::size_t i = 0; i < dataset_->size() && !stop_; ++i) {
+    for (std::size_t i = 0; i < dataset_->size() && !stop_ && !interrupted(); ++i) {
       const LoadedFrame frame = dataset_->load(i);
       sdk::TrackingResult result;
       if (!track_one(frame, false, result)) break;
@@ -335,7 +344,7 @@ class Pipeline {
       try {
         const auto t0 = Clock::now();
         const double first = dataset_->timestamp(0);
-        for (std::size_t i = 0; i < dataset_->size() && !stop_; ++i) {
+        for (std::size_t i = 0; i < dataset_->size() && !stop_ && !interrupted(); ++i) {
           LoadedFrame frame = dataset_->load(i);
           if (config_.pipeline.pace == Pace::dataset) {
             std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
@@ -390,7 +399,7 @@ class Pipeline {
       }
       bg_cv.notify_one();
       report("tracking", ++done);
-      if (stop_) break;
+      if (stop_ || interrupted()) break;
     }
     frames.close();
     loader.join();
@@ -414,6 +423,9 @@ class Pipeline {
     m["frames"] = log_.frames;
     m["frames_tracked"] = log_.tracked;
     m["tracked_fraction"] = log_.frames ? static_cast<double>(log_.tracked) / log_.frames : 0.0;
+    m["frames_lost"] = log_.lost;
+    m["frames_initializing"] = log_.initializing;
+    m["interrupted"] = interrupted();
     m["keyframes"] = log_.keyframes.size();
     m["keyframes_withheld"] = log_.keyframes_withheld;
     m["pose_corrections"] = log_.corrections;
@@ -498,6 +510,14 @@ class Pipeline {
     }
     write_ply(out + "/sparse.ply", sparse);
     bool first = true;
+    for (std::size_t i = 0; i < maps_.size(); ++i) {
+      const MapWorkerCounters c = workers_[i]->counters();
+      if (c.loss_history.empty()) continue;
+      std::ostringstream csv;
+      csv << "seconds,loss\n";
+      for (const auto& [t, loss] : c.loss_history) csv << t << "," << loss << "\n";
+      write_text_atomic(maps_[i]->dir + "/loss.csv", csv.str());
+    }
     for (auto& m : maps_) {
       check_status(m->map->save(m->dir), "map '" + m->name + "' save");
       sdk::PointCloud dense;

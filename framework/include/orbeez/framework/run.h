@@ -12,6 +12,7 @@
 //   sparse.ply, maps/<name>/ (map snapshot + dense.ply), renders/ (render vs real PNGs).
 #pragma once
 
+#include <atomic>
 #include <functional>
 #include <map>
 #include <memory>
@@ -44,6 +45,9 @@ struct RunProgress {
 
 struct RunCallbacks {
   std::function<void(const RunProgress&)> progress;  // called from the tracking/main thread
+  // When set and it becomes true (Ctrl-C), tracking stops after the current frame; the run then
+  // evaluates and writes what it has, and metrics.json says `interrupted: true`.
+  const std::atomic<bool>* interrupt = nullptr;
 };
 
 struct RunSummary {
