@@ -290,6 +290,23 @@ class Pipeline {
     return true;
   }
 
+  // Local mapping (background_step) until the front end has nothing left to do for now. The
+  // bound only guards against a front end that always claims work. False on a front-end error.
+  bool background_until_idle(bool block) {
+    for (int round = 0; round < 100000 && !stop_; ++round) {
+      sdk::FrontendOutput output;
+      bool did_work = false;
+      const sdk::Status s = frontend_->background_step(output, did_work);
+      if (!s.is_ok()) {
+        set_frontend_error(s, "frontend background_step");
+        return false;
+      }
+      deliver(output, block);
+      if (!did_work) break;
+    }
+    return true;
+  }
+
   void run_sequential() {
     for (auto& w : workers_) w->start();
     for (std::size_t i = 0; i < dataset_->size() && !stop_ && !interrupted(); ++i) {
@@ -298,18 +315,7 @@ class Pipeline {
       if (!track_one(frame, false, result)) break;
       const bool made_keyframe = !result.output.keyframes.empty();
       deliver(result.output, true);
-      // Local mapping until the front end has nothing left to do for now.
-      for (int guard = 0; guard < 10000; ++guard) {
-        sdk::FrontendOutput output;
-        bool did_work = false;
-        const sdk::Status s = frontend_->background_step(output, did_work);
-        if (!s.is_ok()) {
-          set_frontend_error(s, "frontend background_step");
-          return;
-        }
-        deliver(output, true);
-        if (!did_work) break;
-      }
+      if (!background_until_idle(true)) return;
       if (made_keyframe) {
         for (auto& w : workers_) {
           const sdk::Status s = w->step_inline(config_.pipeline.map_steps_per_keyframe, 1);
@@ -374,17 +380,7 @@ class Pipeline {
           if (bg_stop && bg_generation == seen) return;
           seen = bg_generation;
         }
-        for (;;) {
-          sdk::FrontendOutput output;
-          bool did_work = false;
-          const sdk::Status s = frontend_->background_step(output, did_work);
-          if (!s.is_ok()) {
-            set_frontend_error(s, "frontend background_step");
-            return;
-          }
-          deliver(output, block);
-          if (!did_work || stop_) break;
-        }
+        if (!background_until_idle(block)) return;
       }
     });
 
