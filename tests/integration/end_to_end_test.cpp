@@ -87,6 +87,7 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
   // A point map of exact depth re-renders the geometry closely; colour is limited by splatting.
   EXPECT_LT(m["depth_l1_m"].get<double>(), 0.05);
+  EXPECT_GT(m["depth_hit_fraction"].get<double>(), 0.9);  // 1 px stride, 2 cm voxels: few holes
   EXPECT_GT(m["psnr_db"].get<double>(), 15.0);
   EXPECT_GT(m["ssim"].get<double>(), 0.3);
   for (const char* key : {"tracking_fps", "track_ms_mean", "keyframes_dropped", "wall_time_s", "peak_rss_bytes"}) {

@@ -174,6 +174,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   const cv::Size size(camera.width, camera.height);
   double psnr_sum = 0, ssim_sum = 0, depth_sum = 0, ms_sum = 0;
   std::size_t psnr_n = 0, depth_n = 0, saved = 0;
+  std::size_t depth_valid_pixels = 0, depth_hit_pixels = 0;
   bool unsupported = false;
   for (std::size_t k = 0; k < selected.size(); ++k) {
     const LoadedFrame frame = dataset.load(selected[k].first);
@@ -216,6 +217,10 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
           depth_sum += l1;
           ++depth_n;
         }
+        // Hit fraction: of the pixels with real depth, how many the map rendered a surface for.
+        const cv::Mat real_valid = depth_real > 0;
+        depth_valid_pixels += static_cast<std::size_t>(cv::countNonZero(real_valid));
+        depth_hit_pixels += static_cast<std::size_t>(cv::countNonZero(real_valid & (depth_rendered > 0)));
       }
     }
     if (saved < ec.save_renders) {
@@ -251,6 +256,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     j["ssim"] = ssim_sum / psnr_n;
   }
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
+  if (depth_valid_pixels) j["depth_hit_fraction"] = static_cast<double>(depth_hit_pixels) / depth_valid_pixels;
   return j;
 }
 
