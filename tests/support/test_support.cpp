@@ -5,6 +5,9 @@
 #include <atomic>
 #include <cstdlib>
 #include <filesystem>
+#include <mutex>
+#include <string>
+#include <vector>
 
 namespace orbeez::test {
 namespace fs = std::filesystem;
@@ -24,12 +27,35 @@ std::string skip_message(const std::string& name) {
          "'; set ORBEEZ_DATA_DIR to the folder holding the shared datasets to run this test";
 }
 
+namespace {
+// Removes the folders tests made when the test process exits (set ORBEEZ_KEEP_TEST_FILES=1 to
+// keep them for a look).
+struct TempDirs {
+  std::mutex mutex;
+  std::vector<fs::path> paths;
+  ~TempDirs() {
+    if (const char* keep = std::getenv("ORBEEZ_KEEP_TEST_FILES"); keep && *keep && std::string(keep) != "0") return;
+    std::error_code ec;
+    for (const auto& p : paths) fs::remove_all(p, ec);
+  }
+};
+TempDirs& temp_dirs() {
+  static TempDirs dirs;
+  return dirs;
+}
+}  // namespace
+
 std::string make_temp_dir(const std::string& prefix) {
   static std::atomic<int> counter{0};
   const fs::path p = fs::temp_directory_path() /
                      ("orbeez-" + prefix + "-" + std::to_string(::getpid()) + "-" + std::to_string(counter++));
   fs::remove_all(p);
   fs::create_directories(p);
+  {
+    TempDirs& dirs = temp_dirs();
+    std::lock_guard<std::mutex> lock(dirs.mutex);
+    dirs.paths.push_back(p);
+  }
   return p.string();
 }
 
