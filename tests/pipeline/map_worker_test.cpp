@@ -149,6 +149,29 @@ TEST(MapWorker, TrainsBetweenTasksUntilIdleAndRendersOnTheWorker) {
   worker.stop();
 }
 
+TEST(MapWorker, RendersRacingStopNeitherHangNorOverlap) {
+  // A render from another thread while the worker stops must still complete (it runs on the
+  // worker if queued before it exits, else inline, serialised with the map's other calls).
+  for (int round = 0; round < 300; ++round) {
+    RecordingMap map;
+    map.idle_after = 0;
+    MapWorker worker("m", map, 4, true, 0.0);
+    worker.start();
+    worker.offer_keyframe(keyframe(0), true);
+    std::thread renderer([&] {
+      sdk::RenderRequest request;
+      request.camera.width = 2;
+      request.camera.height = 2;
+      for (int i = 0; i < 3; ++i) {
+        sdk::RenderResult result;
+        EXPECT_TRUE(worker.render(request, result).is_ok());
+      }
+    });
+    worker.stop();
+    renderer.join();
+  }
+}
+
 TEST(MapWorker, AFailedMapCallIsReportedWithTheMapName) {
   RecordingMap map;
   map.fail_step = true;

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <atomic>
 #include <csignal>
 #include <cmath>
@@ -115,7 +116,8 @@ int run_command(const RunArgs& args, bool quiet) {
   const RunSummary summary = run_pipeline(config, registry, callbacks);
   bar.finish();
   std::signal(SIGINT, SIG_DFL);
-  if (g_interrupt) std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
+  const bool interrupted = summary.metrics.value("interrupted", false);
+  if (interrupted) std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
   const nlohmann::json& m = summary.metrics;
   // One-line summary, then where the results are.
   std::cout << "orbeez run: " << m.value("frames", 0) << " frames, tracked "
@@ -125,7 +127,7 @@ int run_command(const RunArgs& args, bool quiet) {
             << ", Depth L1 " << fmt_number(m, "depth_l1_m", 4) << " m, tracking " << fmt_number(m, "tracking_fps", 1)
             << " fps\n";
   std::cout << "results: " << summary.output_dir << " (metrics.json, trajectory.txt, trajectory.png, renders/)\n";
-  return g_interrupt ? 130 : 0;  // the shell convention for SIGINT, results written nonetheless
+  return interrupted ? 130 : 0;  // the shell convention for SIGINT, results written nonetheless
 }
 
 int eval_command(const EvalArgs& args) {
@@ -188,7 +190,8 @@ int run_child(const std::string& exe, const std::vector<std::string>& arguments)
   pid_t pid;
   if (posix_spawn(&pid, exe.c_str(), nullptr, nullptr, argv.data(), environ) != 0) return 127;
   int status = 0;
-  waitpid(pid, &status, 0);
+  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128;
 }
 

@@ -46,13 +46,27 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   if (dataset->ground_truth().empty()) {
     throw RunError("dataset '" + config.dataset.path + "' has no ground truth to evaluate against");
   }
-  if (estimate.size() >= 3) merge_json(metrics, evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment));
+  bool aligned = false;
+  if (estimate.size() >= 3) {
+    merge_json(metrics, evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment, aligned));
+  }
+  const std::string abs_dir = fs::absolute(run_dir).string();
+  if (!aligned && effective_align(config.evaluation.align, config.dataset.sensor) != AlignMode::none) {
+    spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
+    write_json_atomic(run_dir + "/metrics.json", metrics);
+    return RunSummary{abs_dir, metrics};
+  }
 
   // Renders: recreate each map from its snapshot.
   std::atomic<bool> stop{false};
-  const std::string abs_dir = fs::absolute(run_dir).string();
-  std::vector<std::unique_ptr<MapInstance>> maps = create_maps(config, registry, abs_dir + "/eval",
-                  static_cast<int>(std::max(1u, std::thread::hardware_concurrency())), &stop);
+  std::vector<std::unique_ptr<MapInstance>> maps;
+  // Stops every created plugin however this function is left.
+  struct StopAll {
+    std::vector<std::unique_ptr<MapInstance>>& maps;
+    ~StopAll() { stop_maps(maps); }
+  } stop_all{maps};
+  create_maps(config, registry, abs_dir + "/eval", static_cast<int>(std::max(1u, std::thread::hardware_concurrency())),
+              &stop, maps);
   bool first = true;
   for (auto& instance : maps) {
     const sdk::Status loaded = instance->map->load(abs_dir + "/maps/" + instance->name);
@@ -72,7 +86,6 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
     }
     first = false;
   }
-  for (auto& m : maps) (void)m->map->stop();
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);
   write_json_atomic(run_dir + "/metrics.json", metrics);

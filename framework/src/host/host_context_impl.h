@@ -41,7 +41,8 @@ class HostContextImpl final : public sdk::HostContext {
   sdk::Status render_map(const std::string& map_name, const sdk::RenderRequest& request,
                          sdk::RenderResult& result) override {
     if (!render_) return sdk::Status::not_found("no maps to render in this run");
-    return render_(map_name, request, result);
+    // Nothing thrown on the host side may reach the plugin that asked.
+    return sdk::guard("render_map", [&] { return render_(map_name, request, result); });
   }
   bool stop_requested() const noexcept override { return stop_flag_ && stop_flag_->load(); }
 

@@ -17,33 +17,46 @@ void MapWorker::start() {
   if (started_) return;
   started_ = true;
   start_time_ = std::chrono::steady_clock::now();
-  if (threaded_) thread_ = std::thread([this] { loop(); });
+  if (threaded_) {
+    thread_ = std::thread([this] { loop(); });
+    worker_id_ = thread_.get_id();
+  }
 }
 
 void MapWorker::execute(Task& task) {
-  const sdk::Status status = task.run();
+  sdk::Status status;
+  {
+    std::lock_guard<std::recursive_mutex> call(call_mutex_);
+    status = task.run();
+  }
   std::lock_guard<std::mutex> lock(mutex_);
   if (!status.is_ok() && error_.is_ok()) {
     error_ = sdk::Status(status.code(), "map '" + name_ + "' " + task.what + ": " + status.message());
   }
-  // New input means the map has work again.
-  if (task.is_keyframe || std::string(task.what) == "apply_corrections") idle_ = false;
+  if (task.is_input) idle_ = false;  // new input means the map has work again
 }
 
-void MapWorker::post(Task task) {
-  if (!threaded_) {
+void MapWorker::post_locked(Task task, std::unique_lock<std::mutex>& lock) {
+  // Inline when there is no worker (sequential mode) or it is gone (after stop): in order, now.
+  if (!threaded_ || exited_ || !started_) {
+    lock.unlock();
     execute(task);
+    lock.lock();
     return;
   }
-  std::lock_guard<std::mutex> lock(mutex_);
   if (task.is_keyframe) ++queued_keyframes_;
   tasks_.push_back(std::move(task));
   work_cv_.notify_one();
 }
 
+void MapWorker::post(Task task) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  post_locked(std::move(task), lock);
+}
+
 PushResult MapWorker::offer_keyframe(sdk::KeyframePtr keyframe, bool block) {
-  if (threaded_) {
-    std::unique_lock<std::mutex> lock(mutex_);
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (threaded_ && !exited_) {
     if (stopping_) return PushResult::closed;
     if (queued_keyframes_ >= keyframe_capacity_) {
       if (!block) {
@@ -53,45 +66,49 @@ PushResult MapWorker::offer_keyframe(sdk::KeyframePtr keyframe, bool block) {
       drained_cv_.wait(lock, [&] { return stopping_ || queued_keyframes_ < keyframe_capacity_; });
       if (stopping_) return PushResult::closed;
     }
-    ++counters_.keyframes_received;
-  } else {
-    std::lock_guard<std::mutex> lock(mutex_);
-    ++counters_.keyframes_received;
   }
-  post(Task{[this, keyframe] { return map_.add_keyframe(keyframe); }, "add_keyframe", true});
+  // Checked and queued under one lock, so concurrent producers cannot exceed the capacity.
+  ++counters_.keyframes_received;
+  post_locked(Task{[this, keyframe] { return map_.add_keyframe(keyframe); }, "add_keyframe", true, true}, lock);
   return PushResult::pushed;
 }
 
 void MapWorker::post_corrections(std::vector<sdk::PoseCorrection> corrections) {
   if (corrections.empty()) return;
-  post(Task{[this, c = std::move(corrections)] { return map_.apply_corrections(c); }, "apply_corrections", false});
+  post(Task{[this, c = std::move(corrections)] { return map_.apply_corrections(c); }, "apply_corrections", false,
+            true});
 }
 
 void MapWorker::post_sparse_points(std::vector<sdk::SparsePoint> points) {
   if (points.empty()) return;
-  post(Task{[this, p = std::move(points)] { return map_.add_sparse_points(p); }, "add_sparse_points", false});
+  post(Task{[this, p = std::move(points)] { return map_.add_sparse_points(p); }, "add_sparse_points", false, true});
 }
 
 bool MapWorker::keyframes_full() const {
   std::lock_guard<std::mutex> lock(mutex_);
-  return threaded_ && queued_keyframes_ >= keyframe_capacity_;
+  return threaded_ && !exited_ && queued_keyframes_ >= keyframe_capacity_;
 }
 
 sdk::Status MapWorker::render(const sdk::RenderRequest& request, sdk::RenderResult& result) {
-  bool run_here;
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    run_here = !threaded_ || !thread_.joinable() || std::this_thread::get_id() == thread_.get_id();
+  std::unique_lock<std::mutex> lock(mutex_);
+  // On the worker itself (a map rendering itself), with no worker, or once it has exited: run
+  // here, serialised with every other call by call_mutex_. Otherwise queue it; the decision and
+  // the enqueue happen under one lock, and the worker only exits with an empty queue, so a
+  // queued render always runs.
+  if (!threaded_ || !started_ || exited_ || std::this_thread::get_id() == worker_id_) {
+    lock.unlock();
+    std::lock_guard<std::recursive_mutex> call(call_mutex_);
+    return map_.render(request, result);
   }
-  if (run_here) return map_.render(request, result);
   auto promise = std::make_shared<std::promise<sdk::Status>>();
   std::future<sdk::Status> done = promise->get_future();
-  post(Task{[this, &request, &result, promise] {
-              const sdk::Status s = map_.render(request, result);
-              promise->set_value(s);
-              return sdk::Status::ok();  // a failed render is reported to the caller, not the run
-            },
-            "render", false});
+  tasks_.push_back(Task{[this, &request, &result, promise] {
+                          promise->set_value(map_.render(request, result));
+                          return sdk::Status::ok();  // a failed render is the caller's to report
+                        },
+                        "render", false, false});
+  work_cv_.notify_one();
+  lock.unlock();
   return done.get();
 }
 
@@ -104,8 +121,12 @@ void MapWorker::set_training(bool on) {
 
 void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   sdk::StepResult result;
+  sdk::Status status;
   const auto t0 = std::chrono::steady_clock::now();
-  const sdk::Status status = map_.step(sdk::StepBudget{seconds, iterations}, result);
+  {
+    std::lock_guard<std::recursive_mutex> call(call_mutex_);
+    status = map_.step(sdk::StepBudget{seconds, iterations}, result);
+  }
   const auto t1 = std::chrono::steady_clock::now();
   std::lock_guard<std::mutex> lock(mutex_);
   ++counters_.steps;
@@ -152,17 +173,23 @@ void MapWorker::loop() {
       continue;
     }
     if (stopping_) break;
+    busy_ = true;
     lock.unlock();
     do_step(step_seconds_, 0);
     lock.lock();
+    busy_ = false;
+    drained_cv_.notify_all();
   }
+  exited_ = true;  // under the lock, with an empty queue
+  drained_cv_.notify_all();
 }
 
 void MapWorker::drain() {
-  if (!threaded_) return;
   std::unique_lock<std::mutex> lock(mutex_);
-  if (!thread_.joinable()) return;
-  drained_cv_.wait(lock, [&] { return tasks_.empty() && !busy_; });
+  if (!threaded_ || !started_ || exited_) return;
+  // Waits for queued tasks and an in-flight step; call set_training(false) first to keep new
+  // steps from starting.
+  drained_cv_.wait(lock, [&] { return exited_ || (tasks_.empty() && !busy_); });
 }
 
 void MapWorker::stop() {
@@ -174,14 +201,9 @@ void MapWorker::stop() {
     drained_cv_.notify_all();
   }
   if (thread_.joinable()) thread_.join();
-  // Tasks posted after the thread ended (none in a well-ordered run) still run, in order.
-  std::deque<Task> rest;
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    rest.swap(tasks_);
-    queued_keyframes_ = 0;
-  }
-  for (auto& t : rest) execute(t);
+  std::lock_guard<std::mutex> lock(mutex_);
+  exited_ = true;
+  queued_keyframes_ = 0;
 }
 
 sdk::Status MapWorker::error() const {

@@ -46,8 +46,8 @@ std::string check_descriptor(const sdk::PluginDescriptor& d) {
         << "; rebuild it against orbeez_sdk " << ORBEEZ_SDK_VERSION_MAJOR;
     return why.str();
   }
-  if (d.struct_size < sizeof(sdk::PluginDescriptor)) {
-    why << "descriptor is " << d.struct_size << " bytes, this host expects " << sizeof(sdk::PluginDescriptor)
+  if (d.struct_size < sdk::kPluginDescriptorSizeV1_0) {
+    why << "descriptor is " << d.struct_size << " bytes, this host expects at least " << sdk::kPluginDescriptorSizeV1_0
         << "; rebuild it against the installed orbeez_sdk";
     return why.str();
   }
@@ -71,6 +71,11 @@ std::string check_descriptor(const sdk::PluginDescriptor& d) {
     return why.str();
   }
   if (!d.name || !*d.name) return "has an empty name";
+  for (const char* c = d.name; *c; ++c) {
+    if (!((*c >= 'a' && *c <= 'z') || (*c >= '0' && *c <= '9') || *c == '_')) {
+      return "has the name '" + std::string(d.name) + "'; plugin names use only a-z, 0-9 and _";
+    }
+  }
   return {};
 }
 
@@ -141,7 +146,9 @@ void Registry::scan() {
 void Registry::load_library(const std::string& path) {
   auto library = std::make_shared<boost::dll::shared_library>();
   boost::dll::fs::error_code ec;
-  library->load(path, ec, boost::dll::load_mode::rtld_lazy | boost::dll::load_mode::rtld_local);
+  // rtld_now: a plugin with an unresolved symbol (a missing or wrong dependency) is refused here
+  // with the loader's message, not at its first call.
+  library->load(path, ec, boost::dll::load_mode::rtld_now | boost::dll::load_mode::rtld_local);
   if (ec) {
     const char* err = dlerror();
     rejected_.push_back({path, std::string("cannot be loaded: ") + (err ? err : ec.message())});

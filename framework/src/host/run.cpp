@@ -7,7 +7,9 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <map>
 #include <mutex>
+#include <unordered_map>
 #include <numeric>
 #include <sstream>
 #include <thread>
@@ -75,8 +77,8 @@ struct TrackingLog {
   std::mutex mutex;
   Trajectory trajectory;  // frames with a pose
   Trajectory keyframes;   // keyframe poses (corrected ones updated in place)
-  std::vector<std::uint64_t> keyframe_ids;
   std::vector<double> track_ms;
+  double track_ms_total = 0.0;
   std::size_t frames = 0;
   std::size_t tracked = 0;
   std::size_t lost = 0;          // frames reported lost
@@ -97,10 +99,7 @@ class Pipeline {
     stop_ = true;
     for (auto& w : workers_) w->stop();
     if (plugins_stopped_) return;
-    for (auto& m : maps_) {
-      if (m->map) (void)m->map->stop();
-      if (m->compute) (void)m->compute->stop();
-    }
+    stop_maps(maps_);
     if (frontend_) (void)frontend_->stop();
   }
 
@@ -132,7 +131,7 @@ class Pipeline {
     // Front end.
     ensure_writable_dir(out + "/frontend");
     frontend_context_ = std::make_unique<HostContextImpl>(config_.frontend.plugin, out + "/frontend", frontend_threads,
-                                                          config_.pipeline.seed, &stop_);
+                                                          plugin_seed(config_.pipeline.seed, "frontend"), &stop_);
     frontend_ = registry_.create_frontend(config_.frontend.plugin);
     {
       const PluginInfo* info = registry_.find(config_.frontend.plugin);
@@ -143,7 +142,7 @@ class Pipeline {
     }
 
     // Maps, each behind a worker.
-    maps_ = create_maps(config_, registry_, out, map_threads, &stop_);
+    create_maps(config_, registry_, out, map_threads, &stop_, maps_);
     for (auto& m : maps_) {
       workers_.push_back(std::make_unique<MapWorker>(m->name, *m->map, config_.pipeline.keyframe_queue, realtime,
                                                      config_.pipeline.map_step_ms / 1000.0));
@@ -161,26 +160,39 @@ class Pipeline {
       run_sequential();
     }
     const double tracking_seconds = seconds_since(t_track);
+    tracking_interrupted_ = interrupted() && log_.frames < dataset_->size();
 
     // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
     if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
       report("training", dataset_->size());
       for (auto& w : workers_) w->set_training(true);
-      std::this_thread::sleep_for(std::chrono::duration<double>(config_.pipeline.train_after_s));
+      // Sliced so Ctrl-C (a flag set by a signal handler, which cannot notify) ends it early.
+      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                            std::chrono::duration<double>(config_.pipeline.train_after_s));
+      while (Clock::now() < until && !interrupted()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
     for (auto& w : workers_) w->set_training(false);
     for (auto& w : workers_) w->drain();
     if (!realtime && config_.pipeline.train_after_steps > 0) {
       report("training", dataset_->size());
-      for (auto& w : workers_) check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
+      for (auto& w : workers_) {
+        if (interrupted()) break;
+        check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
+      }
     }
     for (auto& w : workers_) w->stop();
-    // These errors already name the component and the call ("map 'nerf' step: ...").
-    for (auto& w : workers_) throw_if_error(w->error());
+    // These errors already name the component and the call ("map 'nerf' step: ..."). The front
+    // end's comes first: a map that saw stop_requested() after it may only report `cancelled`.
     throw_if_error(frontend_error());
+    for (auto& w : workers_) {
+      const sdk::Status e = w->error();
+      if (!(stop_ && e.code() == sdk::StatusCode::cancelled)) throw_if_error(e);
+    }
 
-    nlohmann::json metrics = collect_metrics(out, tracking_seconds);
+    // Results first, evaluation second: a failing render must not cost the trajectory or maps.
+    nlohmann::json metrics;
     save_outputs(out, metrics);
+    merge_json(metrics, collect_metrics(out, tracking_seconds));
     metrics["wall_time_s"] = seconds_since(t_start);
     metrics["peak_rss_bytes"] = peak_rss_bytes();
     write_json_atomic(out + "/metrics.json", metrics);
@@ -204,8 +216,7 @@ class Pipeline {
     {
       std::lock_guard<std::mutex> lock(log_.mutex);
       p.keyframes = log_.keyframes.size();
-      double total_ms = std::accumulate(log_.track_ms.begin(), log_.track_ms.end(), 0.0);
-      p.tracking_fps = total_ms > 0 ? 1000.0 * log_.track_ms.size() / total_ms : 0.0;
+      p.tracking_fps = log_.track_ms_total > 0 ? 1000.0 * log_.track_ms.size() / log_.track_ms_total : 0.0;
     }
     callbacks_.progress(p);
   }
@@ -217,6 +228,9 @@ class Pipeline {
   }
 
   bool interrupted() const { return callbacks_.interrupt && callbacks_.interrupt->load(); }
+  // Whether Ctrl-C cut tracking short (read when tracking ends, so a Ctrl-C during evaluation
+  // does not mark a complete run as interrupted).
+  bool tracking_interrupted_ = false;
 
   sdk::Status frontend_error() {
     std::lock_guard<std::mutex> lock(frontend_error_mutex_);
@@ -235,26 +249,41 @@ class Pipeline {
   }
 
   // Hands front-end output to every map: keyframes, then corrections, then sparse points.
+  // Called from the tracking thread and the front end's mapping thread; one mutex keeps their
+  // deliveries whole and ordered. A correction can still arrive before the keyframe it names
+  // (track() returned the keyframe, the mapping thread corrected it before the tracking thread
+  // delivered it): such corrections wait and go out right after that keyframe.
   void deliver(sdk::FrontendOutput& output, bool block) {
     if (output.empty()) return;
+    std::lock_guard<std::mutex> order(deliver_mutex_);
     // Maps may keep keyframes after the front end (whose code deletes them) is destroyed.
     for (auto& kf : output.keyframes) kf = share_with_library(std::move(kf), frontend_.get_deleter().library_guard());
+    std::vector<sdk::PoseCorrection> ready;
     {
       std::lock_guard<std::mutex> lock(log_.mutex);
       for (const auto& kf : output.keyframes) {
+        keyframe_index_[kf->id] = log_.keyframes.size();
         log_.keyframes.push_back({kf->timestamp, kf->T_world_cam});
-        log_.keyframe_ids.push_back(kf->id);
+        auto waiting = pending_corrections_.find(kf->id);
+        if (waiting != pending_corrections_.end()) {
+          ready.push_back(waiting->second);
+          pending_corrections_.erase(waiting);
+        }
       }
       for (const auto& c : output.corrections) {
-        auto it = std::find(log_.keyframe_ids.begin(), log_.keyframe_ids.end(), c.keyframe_id);
-        if (it != log_.keyframe_ids.end()) log_.keyframes[it - log_.keyframe_ids.begin()].T_world_cam = c.T_world_cam;
+        if (keyframe_index_.count(c.keyframe_id)) {
+          ready.push_back(c);
+        } else {
+          pending_corrections_[c.keyframe_id] = c;  // a later correction replaces an earlier one
+        }
       }
+      for (const auto& c : ready) log_.keyframes[keyframe_index_.at(c.keyframe_id)].T_world_cam = c.T_world_cam;
       log_.corrections += output.corrections.size();
       log_.sparse_points += output.sparse_points.size();
     }
     for (auto& w : workers_) {
       for (const auto& kf : output.keyframes) w->offer_keyframe(kf, block);
-      w->post_corrections(output.corrections);
+      w->post_corrections(ready);
       w->post_sparse_points(output.sparse_points);
     }
   }
@@ -263,6 +292,7 @@ class Pipeline {
     std::lock_guard<std::mutex> lock(log_.mutex);
     ++log_.frames;
     log_.track_ms.push_back(ms);
+    log_.track_ms_total += ms;
     if (result.has_pose && result.state == sdk::TrackingState::ok) {
       ++log_.tracked;
       log_.trajectory.push_back({frame.timestamp, result.T_world_cam});
@@ -371,16 +401,39 @@ class Pipeline {
     std::condition_variable bg_cv;
     std::uint64_t bg_generation = 0;
     bool bg_stop = false;
-    std::thread background([&] {
-      std::uint64_t seen = 0;
-      for (;;) {
-        {
-          std::unique_lock<std::mutex> lock(bg_mutex);
-          bg_cv.wait(lock, [&] { return bg_stop || bg_generation != seen; });
-          if (bg_stop && bg_generation == seen) return;
-          seen = bg_generation;
+    std::exception_ptr background_error;
+    // Ends both threads on every way out of this function, exceptions included (a joinable
+    // std::thread destroyed by unwinding would call std::terminate).
+    std::thread background;
+    struct JoinAll {
+      std::function<void()> run;
+      ~JoinAll() { run(); }
+    } join_all{[&] {
+      frames.close();
+      {
+        std::lock_guard<std::mutex> lock(bg_mutex);
+        bg_stop = true;
+        ++bg_generation;  // one last pass over what tracking produced
+      }
+      bg_cv.notify_one();
+      if (loader.joinable()) loader.join();
+      if (background.joinable()) background.join();
+    }};
+    background = std::thread([&] {
+      try {
+        std::uint64_t seen = 0;
+        for (;;) {
+          {
+            std::unique_lock<std::mutex> lock(bg_mutex);
+            bg_cv.wait(lock, [&] { return bg_stop || bg_generation != seen; });
+            if (bg_stop && bg_generation == seen) return;
+            seen = bg_generation;
+          }
+          if (!background_until_idle(block)) return;
         }
-        if (!background_until_idle(block)) return;
+      } catch (...) {
+        background_error = std::current_exception();
+        stop_ = true;
       }
     });
 
@@ -397,16 +450,10 @@ class Pipeline {
       report("tracking", ++done);
       if (stop_ || interrupted()) break;
     }
-    frames.close();
-    loader.join();
-    {
-      std::lock_guard<std::mutex> lock(bg_mutex);
-      bg_stop = true;
-      ++bg_generation;  // one last pass
-    }
-    bg_cv.notify_one();
-    background.join();
+    join_all.run();
+    join_all.run = [] {};
     if (loader_error) std::rethrow_exception(loader_error);
+    if (background_error) std::rethrow_exception(background_error);
     if (frontend_error().is_ok()) finish_frontend(true);
   }
 
@@ -421,7 +468,7 @@ class Pipeline {
     m["tracked_fraction"] = log_.frames ? static_cast<double>(log_.tracked) / log_.frames : 0.0;
     m["frames_lost"] = log_.lost;
     m["frames_initializing"] = log_.initializing;
-    m["interrupted"] = interrupted();
+    m["interrupted"] = tracking_interrupted_;
     m["keyframes"] = log_.keyframes.size();
     m["keyframes_withheld"] = log_.keyframes_withheld;
     m["pose_corrections"] = log_.corrections;
@@ -456,26 +503,36 @@ class Pipeline {
         sdk::MemoryUsage usage;
         if (maps_[i]->compute->memory_usage(usage).is_ok()) m[p + "compute_peak_bytes"] = usage.peak_bytes;
       }
-      dropped += c.keyframes_dropped;
+      dropped = std::max<std::uint64_t>(dropped, c.keyframes_dropped);
     }
+    // Keyframes lost to busy mapping: withheld by the front end (never made) plus the most any
+    // one map refused (a keyframe refused by two maps counts once there; per map: map_*_...).
     m["keyframes_dropped"] = dropped + log_.keyframes_withheld;
 
     // Trajectory and render evaluation.
     Sim3 alignment;
+    bool aligned = false;
     if (config_.evaluation.enabled) {
       report("evaluating", dataset_->size());
       const Trajectory& gt = dataset_->ground_truth();
       if (gt.empty()) {
         spdlog::warn("dataset has no ground truth: trajectory and render metrics are skipped");
       } else if (log_.trajectory.size() >= 3) {
-        merge_json(m, evaluate_trajectory(log_.trajectory, gt, config_, alignment));
+        merge_json(m, evaluate_trajectory(log_.trajectory, gt, config_, alignment, aligned));
         plot_trajectories(out + "/trajectory.png", transform_trajectory(log_.trajectory, alignment), gt,
                           dataset_->name());
       } else {
         spdlog::warn("only {} tracked frames: ATE needs at least 3", log_.trajectory.size());
         plot_trajectories(out + "/trajectory.png", {}, gt, dataset_->name());
       }
-      if (!gt.empty()) {
+      // Renders are compared in the ground-truth frame, which needs the estimate's alignment to
+      // it (unless the user said the frames coincide with align: none).
+      const bool frames_known =
+          aligned || effective_align(config_.evaluation.align, config_.dataset.sensor) == AlignMode::none;
+      if (!gt.empty() && !frames_known && !maps_.empty()) {
+        spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
+      }
+      if (!gt.empty() && frames_known) {
         bool first = true;
         for (auto& instance : maps_) {
           const nlohmann::json r = evaluate_renders(
@@ -539,6 +596,9 @@ class Pipeline {
   std::vector<std::unique_ptr<MapInstance>> maps_;
   std::vector<std::unique_ptr<MapWorker>> workers_;
   TrackingLog log_;
+  std::mutex deliver_mutex_;
+  std::unordered_map<std::uint64_t, std::size_t> keyframe_index_;      // id -> log_.keyframes index
+  std::map<std::uint64_t, sdk::PoseCorrection> pending_corrections_;  // for keyframes not delivered yet
   std::mutex frontend_error_mutex_;
   sdk::Status frontend_error_;
 };

@@ -42,7 +42,8 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
     const std::string& name = candidates[i];
     const bool last = i + 1 == candidates.size();
     try {
-      auto context = std::make_unique<HostContextImpl>(name, dir, threads, config.pipeline.seed, stop);
+      auto context = std::make_unique<HostContextImpl>(
+          name, dir, threads, plugin_seed(config.pipeline.seed, "compute:" + instance.name), stop);
       auto backend = registry.create_compute(name);
       // The fallback is configured with its own defaults: the params belong to the requested
       // backend, whose parameter names may not exist in the fallback.
@@ -51,6 +52,7 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
                  : plugin_params(registry, name, {}, where + ".compute.fallback");
       const sdk::Status status = backend->configure(params, *context);
       if (!status.is_ok()) {
+        (void)backend->stop();  // the lifecycle promise holds for a refused candidate too
         if (last) throw RunError(where + ".compute '" + name + "' configure: " + status.to_string());
         first_failure = status.to_string();
         continue;
@@ -73,36 +75,52 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
 
 }  // namespace
 
-std::vector<std::unique_ptr<MapInstance>> create_maps(const RunConfig& config, const Registry& registry,
-                                                      const std::string& output_dir, int threads_per_map,
-                                                      const std::atomic<bool>* stop_flag) {
-  std::vector<std::unique_ptr<MapInstance>> maps;
+void create_maps(const RunConfig& config, const Registry& registry, const std::string& output_dir,
+                 int threads_per_map, const std::atomic<bool>* stop_flag,
+                 std::vector<std::unique_ptr<MapInstance>>& maps) {
   for (std::size_t i = 0; i < config.maps.size(); ++i) {
     const MapConfig& mc = config.maps[i];
     const std::string where = "maps[" + std::to_string(i) + "]";
-    auto instance = std::make_unique<MapInstance>();
-    instance->name = mc.name.empty() ? mc.plugin : mc.name;
-    instance->plugin = mc.plugin;
-    instance->dir = output_dir + "/maps/" + instance->name;
-    ensure_writable_dir(instance->dir);
-    instance->map = registry.create_map(mc.plugin);
+    maps.push_back(std::make_unique<MapInstance>());
+    MapInstance& instance = *maps.back();
+    instance.name = mc.name.empty() ? mc.plugin : mc.name;
+    instance.plugin = mc.plugin;
+    instance.dir = output_dir + "/maps/" + instance.name;
+    ensure_writable_dir(instance.dir);
+    instance.map = registry.create_map(mc.plugin);  // first: names an unknown plugin best
     const sdk::ParamSet params = plugin_params(registry, mc.plugin, mc.params, param_where(config, where));
     if (mc.compute.requested()) {
-      attach_compute(*instance, mc, config, registry, instance->dir, threads_per_map, stop_flag,
+      attach_compute(instance, mc, config, registry, instance.dir, threads_per_map, stop_flag,
                      param_where(config, where));
     }
-    instance->context = std::make_unique<HostContextImpl>(instance->name, instance->dir, threads_per_map,
-                                                          config.pipeline.seed, stop_flag);
-    instance->context->set_compute_backend(instance->compute.get());
-    check_status(instance->map->configure(params, *instance->context), "map '" + instance->name + "' configure");
-    check_status(instance->map->start(), "map '" + instance->name + "' start");
-    maps.push_back(std::move(instance));
+    instance.context = std::make_unique<HostContextImpl>(instance.name, instance.dir, threads_per_map,
+                                                         plugin_seed(config.pipeline.seed, "map:" + instance.name), stop_flag);
+    instance.context->set_compute_backend(instance.compute.get());
+    check_status(instance.map->configure(params, *instance.context), "map '" + instance.name + "' configure");
+    check_status(instance.map->start(), "map '" + instance.name + "' start");
   }
-  return maps;
+}
+
+void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept {
+  for (auto& m : maps) {
+    if (m->map) (void)m->map->stop();
+    if (m->compute) (void)m->compute->stop();
+  }
+}
+
+std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label) {
+  // FNV-1a over the label, mixed with the run seed by a splitmix64 finaliser.
+  std::uint64_t h = 1469598103934665603ull;
+  for (unsigned char c : label) h = (h ^ c) * 1099511628211ull;
+  std::uint64_t z = run_seed + 0x9e3779b97f4a7c15ull * (h | 1);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+  return z ^ (z >> 31);
 }
 
 nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
-                                   const RunConfig& config, Sim3& alignment) {
+                                   const RunConfig& config, Sim3& alignment, bool& aligned) {
+  aligned = false;
   const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
   const Alignment a = mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3
                                                                                         : Alignment::none;
@@ -110,6 +128,7 @@ nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory&
   try {
     const AteResult ate = compute_ate(estimate, groundtruth, a, config.evaluation.association_max_dt);
     alignment = ate.alignment;
+    aligned = true;
     j = ate_to_json(ate, a);
     const RpeResult rpe = compute_rpe(estimate, groundtruth, config.evaluation.rpe_delta_s,
                                       config.evaluation.association_max_dt, ate.alignment.scale);
@@ -160,7 +179,12 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   for (std::size_t i = 0; i < dataset.size() && g < gt.size(); ++i) {
     const double t = dataset.timestamp(i);
     while (g < gt.size() && gt[g].timestamp < t - ec.association_max_dt) ++g;
-    if (g < gt.size() && std::abs(gt[g].timestamp - t) <= ec.association_max_dt) frames.emplace_back(i, gt[g].T_world_cam);
+    // The nearest ground-truth pose within the window (gt is sorted by time).
+    std::size_t best = g;
+    while (best + 1 < gt.size() && std::abs(gt[best + 1].timestamp - t) < std::abs(gt[best].timestamp - t)) ++best;
+    if (best < gt.size() && std::abs(gt[best].timestamp - t) <= ec.association_max_dt) {
+      frames.emplace_back(i, gt[best].T_world_cam);
+    }
   }
   std::vector<std::pair<std::size_t, sdk::SE3>> selected;
   for (std::size_t k = 0; k < frames.size(); k += std::max<std::size_t>(1, ec.render_stride)) {
@@ -173,7 +197,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   const sdk::Camera camera = dataset.camera().scaled(ec.render_scale);
   const cv::Size size(camera.width, camera.height);
   double psnr_sum = 0, ssim_sum = 0, depth_sum = 0, ms_sum = 0;
-  std::size_t psnr_n = 0, depth_n = 0, saved = 0;
+  std::size_t color_n = 0, depth_n = 0, saved = 0;
   std::size_t depth_valid_pixels = 0, depth_hit_pixels = 0;
   bool unsupported = false;
   for (std::size_t k = 0; k < selected.size(); ++k) {
@@ -191,23 +215,29 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     }
     check_status(s, "map '" + map_name + "' render");
     const cv::Mat real = to_rgb_float(frame.color, size);
+    // A map that breaks the RenderResult contract (size, channels) is reported, not misread.
+    const auto check_image = [&](const char* what, int width, int height, int channels, int want_channels) {
+      if (width != size.width || height != size.height || channels != want_channels) {
+        throw RunError("map '" + map_name + "' rendered " + what + " as " + std::to_string(width) + "x" +
+                       std::to_string(height) + "x" + std::to_string(channels) + " for a " +
+                       std::to_string(size.width) + "x" + std::to_string(size.height) + "x" +
+                       std::to_string(want_channels) + " request (a bug in the map plugin)");
+      }
+    };
     cv::Mat rendered;
     if (!result.color.empty()) {
+      check_image("colour", result.color.width(), result.color.height(), result.color.channels(), 3);
       rendered = float_rgb_to_bgr_mat(result.color);
-      if (rendered.size() != size) {
-        throw RunError("map '" + map_name + "' rendered " + std::to_string(rendered.cols) + "x" +
-                       std::to_string(rendered.rows) + " for a " + std::to_string(size.width) + "x" +
-                       std::to_string(size.height) + " request");
-      }
-      const double p = psnr(rendered, real);
-      if (std::isfinite(p)) {
-        psnr_sum += p;
-        ++psnr_n;
-      }
+      // A perfect render has infinite PSNR; cap it so it still counts in the mean.
+      psnr_sum += std::min(psnr(rendered, real), 100.0);
       ssim_sum += ssim(rendered, real);
+      ++color_n;
     }
     cv::Mat depth_rendered, depth_real;
-    if (!result.depth.empty()) depth_rendered = to_mat(result.depth.view()) * alignment.scale;
+    if (!result.depth.empty()) {
+      check_image("depth", result.depth.width(), result.depth.height(), result.depth.channels(), 1);
+      depth_rendered = to_mat(result.depth.view()) * alignment.scale;
+    }
     if (!frame.depth.empty()) {
       depth_real = to_mat(frame.depth.view());
       if (depth_real.size() != size) cv::resize(depth_real, depth_real, size, 0, 0, cv::INTER_NEAREST);
@@ -251,9 +281,9 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   if (unsupported) return j;
   j["rendered_frames"] = selected.size();
   j["render_ms_mean"] = ms_sum / selected.size();
-  if (psnr_n) {
-    j["psnr_db"] = psnr_sum / psnr_n;
-    j["ssim"] = ssim_sum / psnr_n;
+  if (color_n) {
+    j["psnr_db"] = psnr_sum / color_n;
+    j["ssim"] = ssim_sum / color_n;
   }
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
   if (depth_valid_pixels) j["depth_hit_fraction"] = static_cast<double>(depth_hit_pixels) / depth_valid_pixels;
@@ -262,12 +292,19 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
 
 void write_ply(const std::string& path, const sdk::PointCloud& cloud) {
   const bool colors = cloud.colors.size() == cloud.positions.size();
+  if (!colors && !cloud.colors.empty()) {
+    spdlog::warn("{}: {} colours for {} points; writing positions only", path, cloud.colors.size(),
+                 cloud.positions.size());
+  }
+  std::vector<std::size_t> finite;  // non-finite points are dropped: PLY readers choke on NaN
+  for (std::size_t i = 0; i < cloud.positions.size(); ++i)
+    if (cloud.positions[i].allFinite()) finite.push_back(i);
   write_file_atomic(path, [&](std::ostream& out) {
-    out << "ply\nformat binary_little_endian 1.0\ncomment written by orbeez\nelement vertex "
-        << cloud.positions.size() << "\nproperty float x\nproperty float y\nproperty float z\n";
+    out << "ply\nformat binary_little_endian 1.0\ncomment written by orbeez\nelement vertex " << finite.size()
+        << "\nproperty float x\nproperty float y\nproperty float z\n";
     if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
     out << "end_header\n";
-    for (std::size_t i = 0; i < cloud.positions.size(); ++i) {
+    for (const std::size_t i : finite) {
       const float xyz[3] = {cloud.positions[i].x(), cloud.positions[i].y(), cloud.positions[i].z()};
       out.write(reinterpret_cast<const char*>(xyz), sizeof(xyz));
       if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);

@@ -31,14 +31,25 @@ struct MapInstance {
 };
 
 // Creates, configures and starts the maps of `config` (compute backends first, with fallback).
-std::vector<std::unique_ptr<MapInstance>> create_maps(const RunConfig& config, const Registry& registry,
-                                                      const std::string& output_dir, int threads_per_map,
-                                                      const std::atomic<bool>* stop_flag);
+// Each instance is appended to `maps` before it is configured, so the caller's cleanup stops
+// (plugin.h: stop() follows even a failed configure) and destroys whatever was created when a
+// later step throws.
+void create_maps(const RunConfig& config, const Registry& registry, const std::string& output_dir,
+                 int threads_per_map, const std::atomic<bool>* stop_flag,
+                 std::vector<std::unique_ptr<MapInstance>>& maps);
+
+// Stops every map and its backend (errors ignored): cleanup on failure paths.
+void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept;
+
+// A seed for one plugin, derived from the run's seed and the plugin's place in the config, so
+// plugins do not share random streams.
+std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label);
 
 // The trajectory part of metrics.json (ate_*, rpe_*, tracked_fraction is the caller's) and the
 // alignment that maps the estimate into the ground-truth frame (identity when not computed).
+// `aligned` tells whether the ATE (and so `alignment`) could be computed.
 nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
-                                   const RunConfig& config, Sim3& alignment);
+                                   const RunConfig& config, Sim3& alignment, bool& aligned);
 
 // Renders each map along the ground-truth poses of the dataset (every render_stride-th frame),
 // compares with the real images and returns per-map metrics (psnr_db, ssim, depth_l1_m - mean

@@ -71,8 +71,11 @@ class MapWorker {
     std::function<sdk::Status()> run;
     const char* what;
     bool is_keyframe;
+    bool is_input;  // new data for the map (keyframe, corrections, points): training resumes
   };
   void post(Task task);
+  // Queues (threaded, worker running) or runs inline; the caller holds `lock` on mutex_.
+  void post_locked(Task task, std::unique_lock<std::mutex>& lock);
   void execute(Task& task);
   void loop();
   void do_step(double seconds, std::uint64_t iterations);
@@ -83,12 +86,18 @@ class MapWorker {
   const bool threaded_;
   const double step_seconds_;
 
+  // Every call into map_ holds call_mutex_, so calls never overlap even when a render runs on the
+  // caller's thread after the worker has exited. Recursive: a map may render itself (through
+  // HostContext::render_map) from inside one of its own calls.
+  std::recursive_mutex call_mutex_;
   mutable std::mutex mutex_;
   std::condition_variable work_cv_;
   std::condition_variable drained_cv_;
   std::deque<Task> tasks_;
   std::size_t queued_keyframes_ = 0;
-  bool busy_ = false;
+  bool busy_ = false;       // a task or a step is running on the worker
+  bool exited_ = false;     // the worker thread has left its loop (tasks now run inline)
+  std::thread::id worker_id_;
   bool training_ = false;
   bool idle_ = true;
   bool stopping_ = false;

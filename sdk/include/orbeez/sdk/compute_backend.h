@@ -18,6 +18,9 @@
 //  - Occupancy cells: index = x + R*(y + R*z) + c*R^3 for cascade c and resolution R, cell
 //    (x,y,z) of cascade c spanning [0.5 - 2^(c-1) + (x, y, z) * 2^c / R, ... + 2^c / R).
 //  - Parameters of the field: one f32 buffer laid out by field_layout() below.
+//  - Camera poses are inputs only: no kernel returns gradients with respect to rays, since the
+//    paper optimises poses with the reprojection error alone (its ablation, Tab. IV);
+//    photometric pose refinement would come as new kernels in a later minor version.
 //  - Sizes and offsets of alloc/upload/download/fill_zero are in bytes; adam_step's offset and
 //    count are in f32 elements.
 //
@@ -165,16 +168,19 @@ struct FieldOutput {
 // One keyframe (or render camera) as the ray generators read it; an array of these lives in a
 // buffer. Pose maps camera to field space (rotation row-major, then translation), camera
 // convention of camera.h; pixels are RGBA8 rows in the `images` buffer at pixel_offset (bytes);
-// depth (f32 metres * depth_to_field, 0 = none) at depth_offset, or depth_offset = ~0 for none.
+// depth (f32 z-depth in metres, 0 = none) at depth_offset, or depth_offset = ~0 for none.
+// Plain data with no implicit padding (112 bytes), copied byte for byte to the device.
 struct RayFrame {
   float R_field_cam[9];
   float t_field_cam[3];
   float fx, fy, cx, cy;
   float distortion[5];          // k1 k2 p1 p2 k3 (zeros: pinhole); rays are undistorted
+  float depth_to_field;         // field units per metre (the world -> field similarity's scale)
   std::uint32_t width, height;
   std::uint64_t pixel_offset;
   std::uint64_t depth_offset;
 };
+static_assert(sizeof(RayFrame) == 112, "RayFrame is copied to devices byte for byte: keep it packed");
 
 // origins, directions: f32 N x 3 in field space (directions unit length).
 struct RayBatch {
@@ -184,7 +190,9 @@ struct RayBatch {
 };
 
 // Training rays drawn uniformly over the pixels of the frames. target_rgba: f32 N x 4 in [0,1];
-// target_depth: f32 N, z-depth in field units (0 = none; may be an invalid handle);
+// target_depth: f32 N, distance along the ray to the observed surface in field units - the
+// frame's z-depth * depth_to_field divided by the ray's cosine to the optical axis, so it
+// compares directly with composite depth (0 = none; may be an invalid handle);
 // ray_frame: u32 N, index of the frame each ray came from (may be invalid).
 struct TrainingRays {
   RayBatch rays;
@@ -206,6 +214,10 @@ struct MarchConfig {
   float t_near = 0.0f;
   float t_far = 1e4f;
   std::uint32_t max_samples_per_ray = 1024;
+  // Training: jitter each ray's first sample by a random fraction of a step (seeded, so runs
+  // repeat) so samples do not sit on the same lattice every step. Rendering: jitter = false.
+  bool jitter = false;
+  std::uint64_t seed = 0;
 };
 
 // Samples grouped by ray: positions, directions f32 S x 3; t, dt f32 S (t at the sample, dt its
@@ -347,6 +359,13 @@ class ComputeBackend : public Plugin {
   // Mean colour loss over rays of predicted rgb (f32 rays x 3) against target_rgba's rgb; writes
   // dL/dpred (f32 rays x 3) and returns the mean loss (waits for the stream).
   virtual Status color_loss(const LossConfig& config, BufferHandle predicted, BufferHandle target_rgba,
+                            std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
+                            StreamHandle stream = {}) = 0;
+  // Depth supervision (RGB-D runs): mean loss of predicted ray depth (f32 rays, composite
+  // depth) against target depth (f32 rays, TrainingRays::target_depth) over rays whose target is
+  // > 0, times `weight`; writes dL/dpred (f32 rays; 0 where the target is 0) for
+  // composite_backward's d_ray_depth and returns the loss (waits for the stream).
+  virtual Status depth_loss(const LossConfig& config, float weight, BufferHandle predicted, BufferHandle target,
                             std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
                             StreamHandle stream = {}) = 0;
   // One Adam step on params[offset, offset+count) (f32 elements), moments m, v alike; `step` is

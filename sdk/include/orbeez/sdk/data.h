@@ -52,9 +52,9 @@ struct Observation {
 // A keyframe as published by a front end. Immutable once published and shared read-only
 // between maps as shared_ptr<const Keyframe>; later pose changes arrive as PoseCorrection, never
 // by editing the keyframe. The front end creates it (std::make_shared is fine: C++17 new honours
-// Eigen's alignment), so the shared_ptr's deleter is code of the front end's library: the host
-// destroys every map (and drops every queued keyframe) before it unloads the front end. Maps
-// may keep the pointer for as long as they like within that.
+// Eigen's alignment), so the shared_ptr's deleter is code of the front end's library; the host
+// re-owns every keyframe it delivers by a holder that keeps that library loaded, so maps may
+// keep the pointer as long as they like, even after the front end is destroyed.
 struct Keyframe {
   std::uint64_t id = 0;          // unique within the run, increasing in publication order
   std::uint64_t frame_index = 0; // Frame::index it was made from

@@ -55,6 +55,12 @@ struct PluginDescriptor {
   std::size_t param_count;
 };
 
+// Size of the descriptor as SDK 1.0 defined it: the host reads the fields up to param_count from
+// any 1.x plugin, and later fields only when struct_size covers them.
+constexpr std::size_t kPluginDescriptorSizeV1_0 = 80;
+static_assert(sizeof(void*) != 8 || sizeof(PluginDescriptor) == kPluginDescriptorSizeV1_0,
+              "PluginDescriptor's 1.0 fields are frozen; add new fields at the end and keep this size");
+
 // The exported entry points (Boost.DLL aliases of these types).
 using DescriptorFunction = const PluginDescriptor*();
 using CreateFunction = Plugin*();        // nullptr on failure (never throws)

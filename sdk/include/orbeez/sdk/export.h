@@ -145,6 +145,10 @@ class GuardedCompute final : public GuardedLifecycle<Impl, ComputeBackend> {
                     double& loss, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("color_loss", Impl::color_loss(c, p, t, n, dp, loss, st));
   }
+  Status depth_loss(const LossConfig& c, float w, BufferHandle p, BufferHandle t, std::uint32_t n, BufferHandle dp,
+                    double& loss, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("depth_loss", Impl::depth_loss(c, w, p, t, n, dp, loss, st));
+  }
   Status adam_step(const AdamConfig& c, BufferHandle p, BufferHandle g, BufferHandle m, BufferHandle v,
                    std::uint64_t o, std::uint64_t n, std::uint64_t step, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("adam_step", Impl::adam_step(c, p, g, m, v, o, n, step, st));

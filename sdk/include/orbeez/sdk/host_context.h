@@ -48,10 +48,11 @@ class HostContext {
   // Renders another map of the same run, named by its config name (`maps[i].name`), e.g. a
   // TSDF map integrating depth rendered by the NeRF in monocular runs. Blocks until the other
   // map's worker has rendered; must not be called from inside that map's own calls.
-  // Returns not_found for an unknown name.
+  // Returns not_found for an unknown name. Maps must not render each other in a cycle (A
+  // rendering B while B renders A deadlocks); a map may render itself.
   virtual Status render_map(const std::string& map_name, const RenderRequest& request, RenderResult& result) = 0;
 
-  // True once the host asked the run to stop (Ctrl-C, error elsewhere): long loops inside a
+  // True once the host asked the run to stop (an error elsewhere in the run): long loops inside a
   // plugin call should return early (with Status::cancelled or a partial result).
   virtual bool stop_requested() const noexcept = 0;
 };

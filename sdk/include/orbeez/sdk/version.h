@@ -2,9 +2,14 @@
 //
 // Every SDK symbol lives in orbeez::sdk::v1 (an inline namespace), so code compiled against
 // stale headers of another major version fails to link instead of misbehaving at run time.
-// Rules: interfaces are append-only within a major version; adding a method at the end of an
-// interface or a field at the end of a value type bumps the minor version; removing or
-// reordering anything bumps the major version and the namespace.
+// Rules within a major version:
+//  - Interfaces are append-only: a method added at the end bumps the minor version, and the host
+//    calls it only on plugins whose descriptor says sdk_minor >= that minor.
+//  - Value types are frozen: they travel inside std::vector, arrays and shared_ptr, where a new
+//    field would change the element size under an older plugin. New data goes into new types
+//    (reached through new methods). PluginDescriptor grows only at its end, with struct_size
+//    telling the host which fields exist (at least kPluginDescriptorSizeV1_0).
+//  - Removing or reordering anything bumps the major version and the namespace.
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
