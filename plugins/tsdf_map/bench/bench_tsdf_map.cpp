@@ -1,0 +1,225 @@
+// bench_tsdf_map: integrates a 7-Scenes sequence with ground-truth poses and prints a table of
+// integration time per frame, mesh extraction and render time, memory, Depth L1 / hit fraction of
+// renders along the ground truth, and mesh accuracy, beside the Open3D 0.16 bars of issue 8.
+//
+//   bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N]
+//                  [--render-stride N] [--mesh PLY]
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "orbeez/framework/dataset.h"
+#include "tsdf_volume.h"
+
+namespace {
+using namespace orbeez;
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point t0) { return 1000.0 * std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * v.size()))];
+}
+
+double peak_rss_mb() {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  return 0;
+}
+
+// Points of the ground-truth depth maps bucketed in cells of `radius`, to test whether a mesh
+// vertex lies within `radius` of a surface the sensor saw.
+class SurfaceSet {
+ public:
+  explicit SurfaceSet(double radius) : r_(radius) {}
+  void add(const Eigen::Vector3f& p) { cells_[key(cell(p))].push_back(p); }
+  bool near(const Eigen::Vector3f& p) const {
+    const auto c = cell(p);
+    const float r2 = static_cast<float>(r_ * r_);
+    for (int dx = -1; dx <= 1; ++dx)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dz = -1; dz <= 1; ++dz) {
+          auto it = cells_.find(key({c[0] + dx, c[1] + dy, c[2] + dz}));
+          if (it == cells_.end()) continue;
+          for (const auto& q : it->second)
+            if ((q - p).squaredNorm() <= r2) return true;
+        }
+    return false;
+  }
+
+ private:
+  std::array<long, 3> cell(const Eigen::Vector3f& p) const {
+    return {static_cast<long>(std::floor(p.x() / r_)), static_cast<long>(std::floor(p.y() / r_)),
+            static_cast<long>(std::floor(p.z() / r_))};
+  }
+  static long key(const std::array<long, 3>& c) {
+    return ((c[0] + (1 << 20)) & 0x1fffff) | (((c[1] + (1 << 20)) & 0x1fffff) << 21) |
+           (((c[2] + (1 << 20)) & 0x1fffff) << 42);
+  }
+  double r_;
+  std::unordered_map<long, std::vector<Eigen::Vector3f>> cells_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const char* env = std::getenv("ORBEEZ_DATA_DIR");
+  std::string data = std::string(env && *env ? env : "../shared/data") + "/7scenes_redkitchen_a";
+  std::size_t frames = 500, render_stride = 5;
+  double voxel = 0.02, trunc = 0.0;
+  int threads = 2;
+  std::string mesh_path;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "error: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--data") data = next();
+    else if (a == "--frames") frames = std::stoul(next());
+    else if (a == "--voxel") voxel = std::stod(next());
+    else if (a == "--trunc") trunc = std::stod(next());
+    else if (a == "--threads") threads = std::stoi(next());
+    else if (a == "--render-stride") render_stride = std::max(1ul, std::stoul(next()));
+    else if (a == "--mesh") mesh_path = next();
+    else {
+      std::fprintf(stderr, "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
+                           "[--render-stride N] [--mesh PLY]\n");
+      return 2;
+    }
+  }
+  DatasetOptions opt;
+  opt.format = "7scenes";
+  opt.path = data;
+  opt.sensor = sdk::SensorType::rgbd;
+  opt.max_frames = frames;
+  std::unique_ptr<Dataset> dataset;
+  try {
+    dataset = open_dataset(opt);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 2;
+  }
+  tsdf::VolumeOptions o;
+  o.voxel_size = voxel;
+  o.truncation = trunc > 0 ? trunc : 4 * voxel;
+  o.threads = threads;
+  tsdf::TsdfVolume volume(o);
+  const sdk::Camera camera = dataset->camera();
+
+  std::vector<double> integrate_ms;
+  for (std::size_t i = 0; i < dataset->size(); ++i) {
+    const LoadedFrame f = dataset->load(i);
+    if (!f.T_world_cam_gt) continue;
+    const auto t0 = Clock::now();
+    const sdk::Status s = volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f);
+    integrate_ms.push_back(ms_since(t0));
+    if (!s.is_ok()) {
+      std::fprintf(stderr, "error: frame %zu: %s\n", i, s.to_string().c_str());
+      return 1;
+    }
+  }
+  const double rss_after_integration = peak_rss_mb();
+  const double volume_mb = volume.memory_bytes() / 1048576.0;
+
+  auto t0 = Clock::now();
+  const tsdf::Mesh mesh = volume.extract_mesh();
+  const double mesh_ms = ms_since(t0);
+  if (!mesh_path.empty()) {
+    const sdk::Status s = tsdf::write_mesh_ply(mesh_path, mesh);
+    if (!s.is_ok()) std::fprintf(stderr, "warning: %s\n", s.to_string().c_str());
+  }
+
+  // Renders at 320x240 along the ground truth; Depth L1 over pixels valid in both (the host's
+  // protocol: per-frame mean, then the mean over frames), hit fraction over valid real pixels.
+  const sdk::Camera half = camera.scaled(0.5);
+  std::vector<double> render_ms;
+  double l1_sum = 0, signed_sum = 0;
+  std::size_t l1_frames = 0, valid = 0, hit = 0;
+  SurfaceSet surface(0.03);
+  for (std::size_t i = 0; i < dataset->size(); i += render_stride) {
+    const LoadedFrame f = dataset->load(i);
+    if (!f.T_world_cam_gt) continue;
+    sdk::RenderRequest req;
+    req.camera = half;
+    req.T_world_cam = *f.T_world_cam_gt;
+    sdk::RenderResult res;
+    t0 = Clock::now();
+    if (!volume.render(req, res).is_ok()) return 1;
+    render_ms.push_back(ms_since(t0));
+    double sum = 0, ssum = 0;
+    std::size_t n = 0;
+    for (int v = 0; v < half.height; ++v)
+      for (int u = 0; u < half.width; ++u) {
+        const float real = f.depth.at(2 * u, 2 * v);  // nearest-neighbour downsampling, as the host
+        if (!(real > 0)) continue;
+        ++valid;
+        const float d = res.depth.at(u, v);
+        if (!(d > 0)) continue;
+        ++hit;
+        sum += std::abs(d - real);
+        ssum += d - real;
+        ++n;
+      }
+    if (n) {
+      l1_sum += sum / n;
+      signed_sum += ssum / n;
+      ++l1_frames;
+    }
+    // The surface the sensor saw, for mesh accuracy (every 2nd pixel of these frames).
+    const Eigen::Matrix3f R = f.T_world_cam_gt->rotation_matrix().cast<float>();
+    const Eigen::Vector3f t = f.T_world_cam_gt->translation().cast<float>();
+    for (int v = 0; v < camera.height; v += 2)
+      for (int u = 0; u < camera.width; u += 2) {
+        const float d = f.depth.at(u, v);
+        if (!(d > 0)) continue;
+        surface.add(R * camera.unproject(Eigen::Vector2d(u, v), d).cast<float>() + t);
+      }
+  }
+  std::size_t accurate = 0;
+  for (const auto& p : mesh.vertices) accurate += surface.near(p);
+
+  const double l1_cm = 100.0 * l1_sum / std::max<std::size_t>(1, l1_frames);
+  const double bias_cm = 100.0 * signed_sum / std::max<std::size_t>(1, l1_frames);
+  const bool two_cm = std::abs(voxel - 0.02) < 1e-9;
+  std::printf("# tsdf_map on %s: %zu frames, voxel %.3f m, truncation %.3f m, %d thread(s), renders every %zu\n\n",
+              dataset->name().c_str(), integrate_ms.size(), voxel, o.truncation, threads, render_stride);
+  std::printf("| metric | tsdf_map | Open3D 0.16 bar |\n|---|---|---|\n");
+  std::printf("| Depth L1 of renders (cm) | %.2f | %s |\n", l1_cm,
+              two_cm ? "2.80 (mesh render), 5.28 (grid ray cast)" : "2.70 (1 cm)");
+  std::printf("| signed depth error (cm, + = too far) | %+.2f | about +0.9 (grid ray cast) |\n", bias_cm);
+  std::printf("| hit fraction | %.4f | 0.992 (mesh), 0.988 (grid) |\n", valid ? double(hit) / valid : 0.0);
+  std::printf("| mesh vertices within 3 cm of seen surface | %.1f%% of %zu | 94.4%% legacy, 95.2%% tensor |\n",
+              mesh.vertices.empty() ? 0.0 : 100.0 * accurate / mesh.vertices.size(), mesh.vertices.size());
+  std::printf("| integration per 640x480 frame, median (ms) | %.2f (mean %.2f, p95 %.2f) | %s |\n",
+              percentile(integrate_ms, 0.5), [&] {
+                double s = 0;
+                for (double x : integrate_ms) s += x;
+                return integrate_ms.empty() ? 0.0 : s / integrate_ms.size();
+              }(),
+              percentile(integrate_ms, 0.95),
+              two_cm ? (threads >= 2 ? "9.8 tensor, 13.5 legacy (2 cores)" : "15.8 tensor, 18.9 legacy (1 core)")
+                     : "42 (1 cm)");
+  std::printf("| mesh extraction (ms) | %.0f (%zu triangles) | - |\n", mesh_ms, mesh.triangles.size());
+  std::printf("| render 320x240, median (ms) | %.1f | - |\n", percentile(render_ms, 0.5));
+  std::printf("| peak RSS after integration (MB) | %.0f (volume %.0f) | about 300 (process) |\n",
+              rss_after_integration, volume_mb);
+  std::printf("| active voxels | %llu | - |\n", static_cast<unsigned long long>(volume.active_voxels()));
+  return 0;
+}
