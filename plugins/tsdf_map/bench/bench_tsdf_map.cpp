@@ -124,18 +124,32 @@ int main(int argc, char** argv) {
   const sdk::Camera camera = dataset->camera();
 
   std::vector<double> integrate_ms;
+  tsdf::IntegrateStats sum_stats;
   for (std::size_t i = 0; i < dataset->size(); ++i) {
     const LoadedFrame f = dataset->load(i);
     if (!f.T_world_cam_gt) continue;
     const auto t0 = Clock::now();
-    const sdk::Status s = volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f);
+    tsdf::IntegrateStats st;
+    const sdk::Status s = volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f, &st);
     integrate_ms.push_back(ms_since(t0));
+    sum_stats.blocks += st.blocks;
+    sum_stats.voxels_updated += st.voxels_updated;
+    sum_stats.ms_find += st.ms_find;
+    sum_stats.ms_allocate += st.ms_allocate;
+    sum_stats.ms_update += st.ms_update;
+    sum_stats.ms_prune += st.ms_prune;
     if (!s.is_ok()) {
       std::fprintf(stderr, "error: frame %zu: %s\n", i, s.to_string().c_str());
       return 1;
     }
   }
   const double rss_after_integration = peak_rss_mb();
+  if (!integrate_ms.empty()) {
+    const double n = static_cast<double>(integrate_ms.size());
+    std::printf("per frame: %.0f blocks, %.0f voxels updated; ms: find %.2f, allocate %.2f, update %.2f, prune %.2f\n",
+                sum_stats.blocks / n, sum_stats.voxels_updated / n, sum_stats.ms_find / n, sum_stats.ms_allocate / n,
+                sum_stats.ms_update / n, sum_stats.ms_prune / n);
+  }
   const double volume_mb = volume.memory_bytes() / 1048576.0;
 
   auto t0 = Clock::now();

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -158,33 +159,48 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   // 1. Blocks the frame touches: sample each (strided) pixel's ray over the updated depth
   // interval - the truncation band for a TSDF, camera to surface for density - at a quarter of a
   // leaf. Only these blocks are visited, so cost follows what the camera sees.
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point a) { return 1000.0 * std::chrono::duration<double>(Clock::now() - a).count(); };
+  auto phase = Clock::now();
   const int stride = std::max(1, options_.block_pixel_stride);
   const double sample_step = 0.25 * kLeafDim * vs;
   std::atomic<std::size_t> valid_pixels{0};
-  tbb::enumerable_thread_specific<std::vector<Coord>> local_blocks;
+  // Per thread: the blocks found, behind a small direct-mapped cache of recent blocks, because
+  // neighbouring pixels and samples hit the same few blocks hundreds of times.
+  struct Found {
+    std::vector<Coord> blocks;
+    std::vector<Coord> cache = std::vector<Coord>(1024, Coord(std::numeric_limits<int>::max()));
+  };
+  tbb::enumerable_thread_specific<Found> local_blocks;
   parallel([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, H), [&](const tbb::blocked_range<int>& rows) {
-      std::vector<Coord>& out = local_blocks.local();
+      Found& found = local_blocks.local();
       std::size_t valid = 0;
       for (int v = rows.begin(); v < rows.end(); ++v) {
+        const float* row = depth.row(v);
         for (int u = 0; u < W; ++u) {
-          const float d = depth.at(u, v);
+          const float d = row[u];
           if (!depth_ok(d, min_depth, max_depth)) continue;
           ++valid;
           if (v % stride != 0 || u % stride != 0) continue;
           const Eigen::Vector2f& xy = rays_[static_cast<std::size_t>(v) * W + u];
-          const Eigen::Vector3d ray_w = R_wc * Eigen::Vector3d(xy.x(), xy.y(), 1.0);  // per metre of z
+          const Eigen::Vector3d ray_w = R_wc * Eigen::Vector3d(xy.x(), xy.y(), 1.0) / vs;  // index units per metre of z
+          const Eigen::Vector3d origin = t_wc / vs;
           const double z0 = density ? min_depth : std::max<double>(min_depth, d - trunc);
           const double z1 = d + (density ? hit_band : trunc);
-          Coord last(std::numeric_limits<int>::max());
           const int n = static_cast<int>(std::ceil((z1 - z0) / sample_step));
           for (int i = 0; i <= n; ++i) {
             const double z = std::min(z1, z0 + i * sample_step);
-            const Eigen::Vector3d p = (t_wc + z * ray_w) / vs;
-            const Coord o = leaf_origin(Coord(static_cast<int>(std::lround(p.x())), static_cast<int>(std::lround(p.y())),
-                                              static_cast<int>(std::lround(p.z()))));
-            if (o != last) out.push_back(o);
-            last = o;
+            const Eigen::Vector3d p = origin + z * ray_w;
+            const Coord o = leaf_origin(Coord(static_cast<int>(std::floor(p.x() + 0.5)),
+                                              static_cast<int>(std::floor(p.y() + 0.5)),
+                                              static_cast<int>(std::floor(p.z() + 0.5))));
+            const std::size_t h = (static_cast<std::size_t>(o.x() >> 3) * 73856093u ^
+                                   static_cast<std::size_t>(o.y() >> 3) * 19349663u ^
+                                   static_cast<std::size_t>(o.z() >> 3) * 83492791u) & 1023u;
+            if (found.cache[h] == o) continue;
+            found.cache[h] = o;
+            found.blocks.push_back(o);
           }
         }
       }
@@ -197,9 +213,11 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
     return sdk::Status::ok();
   }
   std::vector<Coord> blocks;
-  for (auto& local : local_blocks) blocks.insert(blocks.end(), local.begin(), local.end());
+  for (auto& local : local_blocks) blocks.insert(blocks.end(), local.blocks.begin(), local.blocks.end());
   std::sort(blocks.begin(), blocks.end());
   blocks.erase(std::unique(blocks.begin(), blocks.end()), blocks.end());
+  stats.ms_find = ms(phase);
+  phase = Clock::now();
 
   // 2. Allocate the leaves serially (tree topology is not thread-safe); removal only visits
   // leaves that exist. After this the parallel pass only writes inside distinct leaves.
@@ -224,6 +242,8 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
     work.push_back({f, weight_tree.touchLeaf(o), color_tree.touchLeaf(o), created});
   }
   stats.blocks = work.size();
+  stats.ms_allocate = ms(phase);
+  phase = Clock::now();
 
   // 3. Project every voxel centre of the visited blocks into the image and update it.
   const Eigen::Matrix3d R_cw = R_wc.transpose();
@@ -240,9 +260,19 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
       for (std::size_t b = r.begin(); b < r.end(); ++b) {
         Block& blk = work[b];
         const Coord o = blk.field->origin();
-        for (openvdb::Index off = 0; off < FloatLeaf::SIZE; ++off) {
-          const Coord ijk = FloatLeaf::offsetToLocalCoord(off) + o;
-          const Eigen::Vector3d pc = A * Eigen::Vector3d(ijk.x(), ijk.y(), ijk.z()) + t_cw;
+        float* field_data = blk.field->buffer().data();
+        float* weight_data = blk.weight->buffer().data();
+        openvdb::Vec3s* color_data = blk.color->buffer().data();
+        auto& field_mask = blk.field->getValueMask();
+        auto& weight_mask = blk.weight->getValueMask();
+        auto& color_mask = blk.color->getValueMask();
+        const Eigen::Vector3d p0 = A * Eigen::Vector3d(o.x(), o.y(), o.z()) + t_cw;
+        for (int lx = 0; lx < kLeafDim; ++lx) {
+          for (int ly = 0; ly < kLeafDim; ++ly) {
+            Eigen::Vector3d pc = p0 + A.col(0) * lx + A.col(1) * ly;
+            const openvdb::Index row_off = static_cast<openvdb::Index>((lx << 6) | (ly << 3));
+            for (int lz = 0; lz < kLeafDim; ++lz, pc += A.col(2)) {
+          const openvdb::Index off = row_off + static_cast<openvdb::Index>(lz);
           if (pc.z() < 1e-3) continue;
           double u, v;
           if (distorted) {
@@ -250,11 +280,12 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
             u = uv.x();
             v = uv.y();
           } else {
-            u = fx * pc.x() / pc.z() + cx;
-            v = fy * pc.y() / pc.z() + cy;
+            const double inv_z = 1.0 / pc.z();
+            u = fx * pc.x() * inv_z + cx;
+            v = fy * pc.y() * inv_z + cy;
           }
-          const int ui = static_cast<int>(std::lround(u)), vi = static_cast<int>(std::lround(v));
-          if (ui < 0 || vi < 0 || ui >= W || vi >= H) continue;
+          if (!(u > -0.5 && v > -0.5 && u < W - 0.5 && v < H - 0.5)) continue;
+          const int ui = static_cast<int>(u + 0.5), vi = static_cast<int>(v + 0.5);
           const float d = depth.at(ui, vi);
           if (!depth_ok(d, min_depth, max_depth)) continue;
           const float sdf = d - static_cast<float>(pc.z());
@@ -278,54 +309,57 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
           if (has_color) {
             for (int ch = 0; ch < 3; ++ch) c[ch] = color.at(ui, vi, color.channels == 3 ? ch : 0) / 255.0f;
           }
-          float W0 = 0.0f, F0 = 0.0f;
-          openvdb::Vec3s c0(0.0f);
-          const bool was_on = blk.weight->probeValue(off, W0);
-          blk.field->probeValue(off, F0);
-          blk.color->probeValue(off, c0);
-          if (!was_on) {
-            W0 = 0.0f;
-            F0 = 0.0f;
-            c0 = openvdb::Vec3s(0.0f);
-          }
+          // Raw leaf buffers: this thread owns the leaf, and the masks say what is observed.
+          const bool was_on = weight_mask.isOn(off);
+          const float W0 = was_on ? weight_data[off] : 0.0f;
+          const float F0 = was_on ? field_data[off] : 0.0f;
+          const openvdb::Vec3s c0 = was_on ? color_data[off] : openvdb::Vec3s(0.0f);
+          auto set_off = [&](float background) {
+            field_data[off] = background;
+            weight_data[off] = 0.0f;
+            color_data[off] = openvdb::Vec3s(0.0f);
+            field_mask.setOff(off);
+            weight_mask.setOff(off);
+            color_mask.setOff(off);
+          };
+          auto set_on = [&](float f, float wt, const openvdb::Vec3s& col) {
+            field_data[off] = f;
+            weight_data[off] = wt;
+            color_data[off] = col;
+            field_mask.setOn(off);
+            weight_mask.setOn(off);
+            color_mask.setOn(off);
+          };
           if (density) {
             // Log-odds add exactly (clamped only when read); the weight counts hits. A voxel is
             // observed while it holds any evidence.
             const float F1 = F0 + sign * obs;
             const float W1 = std::max(0.0f, W0 + w);
             if (std::abs(F1) < 1e-5f && W1 <= 0.0f) {
-              blk.field->setValueOff(off, 0.0f);
-              blk.weight->setValueOff(off, 0.0f);
-              blk.color->setValueOff(off, openvdb::Vec3s(0.0f));
+              set_off(0.0f);
             } else {
-              blk.field->setValueOn(off, F1);
-              blk.weight->setValueOn(off, W1);
-              if (colour_update) {
-                blk.color->setValueOn(off, W1 > 0.0f ? (c0 * W0 + c * w) / W1 : openvdb::Vec3s(0.0f));
-              } else {
-                blk.color->setValueOn(off, c0);
-              }
+              set_on(F1, W1, colour_update ? (W1 > 0.0f ? (c0 * W0 + c * w) / W1 : openvdb::Vec3s(0.0f)) : c0);
             }
           } else {
             const float W1 = W0 + w;
             if (W1 <= 1e-7f) {  // removed the last observation: back to unobserved
-              blk.field->setValueOff(off, trunc);
-              blk.weight->setValueOff(off, 0.0f);
-              blk.color->setValueOff(off, openvdb::Vec3s(0.0f));
+              set_off(trunc);
             } else {
               // Distance and colour are weighted means with the same per-pixel weight.
-              blk.field->setValueOn(off, (F0 * W0 + obs * w) / W1);
-              blk.weight->setValueOn(off, W1);
-              blk.color->setValueOn(off, (c0 * W0 + c * w) / W1);
+              set_on((F0 * W0 + obs * w) / W1, W1, (c0 * W0 + c * w) / W1);
             }
           }
           ++count;
+            }
+          }
         }
       }
       updated += count;
     });
   });
   stats.voxels_updated = updated.load();
+  stats.ms_update = ms(phase);
+  phase = Clock::now();
 
   // 4. Drop leaves left without an observed voxel (new blocks at the band's corners, or blocks
   // emptied by a removal) so memory follows the observed surface.
@@ -336,6 +370,7 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
     delete weight_tree.stealNode<FloatLeaf>(o, 0.0f, false);
     delete color_tree.stealNode<ColorLeaf>(o, openvdb::Vec3s(0.0f), false);
   }
+  stats.ms_prune = ms(phase);
   if (stats_out) *stats_out = stats;
   return sdk::Status::ok();
 }

@@ -60,6 +60,7 @@ struct IntegrateStats {
   std::size_t valid_pixels = 0;    // depth pixels inside the depth range
   std::size_t blocks = 0;          // 8^3 leaf blocks visited
   std::size_t voxels_updated = 0;
+  double ms_find = 0, ms_allocate = 0, ms_update = 0, ms_prune = 0;  // phase timings
 };
 
 struct Mesh {
