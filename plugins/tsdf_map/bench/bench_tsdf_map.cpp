@@ -81,6 +81,7 @@ int main(int argc, char** argv) {
   std::size_t frames = 500, render_stride = 5;
   double voxel = 0.02, trunc = 0.0;
   int threads = 2;
+  double edge = 0.0, step = 0.8, min_weight = 0.0, wexp = 2.0, behind = 1.0;
   std::string mesh_path;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -98,9 +99,14 @@ int main(int argc, char** argv) {
     else if (a == "--threads") threads = std::stoi(next());
     else if (a == "--render-stride") render_stride = std::max(1ul, std::stoul(next()));
     else if (a == "--mesh") mesh_path = next();
+    else if (a == "--edge") edge = std::stod(next());
+    else if (a == "--step") step = std::stod(next());
+    else if (a == "--weight-exponent") wexp = std::stod(next());
+    else if (a == "--behind-weight") behind = std::stod(next());
+    else if (a == "--min-weight") min_weight = std::stod(next());
     else {
       std::fprintf(stderr, "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
-                           "[--render-stride N] [--mesh PLY]\n");
+                           "[--render-stride N] [--mesh PLY] [--edge RATIO] [--step FRACTION] [--min-weight W] [--weight-exponent E] [--behind-weight F]\n");
       return 2;
     }
   }
@@ -120,6 +126,11 @@ int main(int argc, char** argv) {
   o.voxel_size = voxel;
   o.truncation = trunc > 0 ? trunc : 4 * voxel;
   o.threads = threads;
+  o.edge_jump_ratio = edge;
+  o.render_step_fraction = step;
+  o.min_weight = min_weight;
+  o.weight_exponent = wexp;
+  o.behind_weight = behind;
   tsdf::TsdfVolume volume(o);
   const sdk::Camera camera = dataset->camera();
 
@@ -165,7 +176,8 @@ int main(int argc, char** argv) {
   const sdk::Camera half = camera.scaled(0.5);
   std::vector<double> render_ms;
   double l1_sum = 0, signed_sum = 0;
-  std::size_t l1_frames = 0, valid = 0, hit = 0;
+  std::size_t l1_frames = 0, valid = 0, hit = 0, big = 0, big_near = 0, all_hits = 0;
+  double big_sum = 0;
   SurfaceSet surface(0.03);
   for (std::size_t i = 0; i < dataset->size(); i += render_stride) {
     const LoadedFrame f = dataset->load(i);
@@ -189,6 +201,12 @@ int main(int argc, char** argv) {
         ++hit;
         sum += std::abs(d - real);
         ssum += d - real;
+        if (std::abs(d - real) > 0.05f) {
+          ++big;
+          big_sum += std::abs(d - real);
+          big_near += d < real;
+        }
+        ++all_hits;
         ++n;
       }
     if (n) {
@@ -234,6 +252,9 @@ int main(int argc, char** argv) {
   std::printf("| render 320x240, median (ms) | %.1f | - |\n", percentile(render_ms, 0.5));
   std::printf("| peak RSS after integration (MB) | %.0f (volume %.0f) | about 300 (process) |\n",
               rss_after_integration, volume_mb);
+  std::printf("| hits off by > 5 cm | %.2f%% (%.0f%% of them too near), %.2f cm of the L1 | - |\n",
+              100.0 * big / std::max<std::size_t>(1, all_hits), 100.0 * big_near / std::max<std::size_t>(1, big),
+              100.0 * big_sum / std::max<std::size_t>(1, all_hits));
   std::printf("| active voxels | %llu | - |\n", static_cast<unsigned long long>(volume.active_voxels()));
   return 0;
 }

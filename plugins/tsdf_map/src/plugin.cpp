@@ -55,6 +55,10 @@ class TsdfMap : public Map {
                                       std::to_string(o.min_depth) + " and " + std::to_string(o.max_depth) + ")");
     }
     o.weight_reference_depth = params.get_real("weight_reference_depth");
+    o.weight_exponent = params.get_real("weight_exponent");
+    o.behind_weight = params.get_real("behind_weight");
+    o.edge_jump_ratio = params.get_real("edge_jump_ratio");
+    o.render_step_fraction = params.get_real("render_step_fraction");
     o.min_weight = params.get_real("min_weight");
     o.block_pixel_stride = static_cast<int>(params.get_int("block_pixel_stride"));
     o.log_odds_hit = params.get_real("log_odds_hit");
@@ -322,7 +326,17 @@ const ParamSpec kParams[] = {
     {"max_depth", ParamType::real, "6", "ignore depth beyond this (metres); also the default render range", 0.01,
      1000.0},
     {"weight_reference_depth", ParamType::real, "1",
-     "per-pixel weight is (this / depth)^2, metres: far, noisier depth counts less", 1e-3, 100.0},
+     "reference depth in metres of the per-pixel weight (see weight_exponent): far, noisier depth counts less",
+     1e-3, 100.0},
+    {"weight_exponent", ParamType::real, "2",
+     "per-pixel weight is (weight_reference_depth / depth)^this; 0 = uniform (on 7-Scenes: 2 gives the best "
+     "hit fraction and mesh accuracy, 1 the best Depth L1)", 0.0, 4.0},
+    {"behind_weight", ParamType::real, "1",
+     "weight fraction reached at -truncation behind the surface (linear falloff; 1 = none)", 0.0, 1.0},
+    {"edge_jump_ratio", ParamType::real, "0",
+     "skip pixels whose depth jumps by more than this fraction of it to a 4-neighbour (0 = off)", 0.0, 1.0},
+    {"render_step_fraction", ParamType::real, "0.8",
+     "ray casting steps by this fraction of the sampled distance (min half a voxel)", 0.05, 1.0},
     {"min_weight", ParamType::real, "0",
      "surfaces (render, mesh, points) only where the summed weight reaches this", 0.0, 1e9},
     {"block_pixel_stride", ParamType::integer, "2",

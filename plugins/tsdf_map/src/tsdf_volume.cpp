@@ -156,6 +156,33 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   const Eigen::Matrix3d R_wc = T_world_cam.rotation_matrix();
   const Eigen::Vector3d t_wc = T_world_cam.translation();
 
+  // The depth that is fused: invalid and out-of-range pixels as 0, and depth edges removed. A
+  // pure function of the input, so removing an observation sees exactly what adding it saw.
+  filtered_.resize(static_cast<std::size_t>(W) * H);
+  const float jump = static_cast<float>(options_.edge_jump_ratio);
+  parallel([&] {
+    tbb::parallel_for(tbb::blocked_range<int>(0, H), [&](const tbb::blocked_range<int>& rows) {
+      for (int v = rows.begin(); v < rows.end(); ++v) {
+        const float* row = depth.row(v);
+        float* out = filtered_.data() + static_cast<std::size_t>(v) * W;
+        for (int u = 0; u < W; ++u) {
+          const float d = row[u];
+          float keep = depth_ok(d, min_depth, max_depth) ? d : 0.0f;
+          if (keep > 0 && jump > 0) {
+            const float limit = jump * d;
+            auto far_from = [&](float n) { return !(n > 0) || std::abs(n - d) > limit; };
+            // Missing neighbours (0/NaN) count as edges too: the mixed pixel borders a hole.
+            if ((u > 0 && far_from(row[u - 1])) || (u + 1 < W && far_from(row[u + 1])) ||
+                (v > 0 && far_from(depth.row(v - 1)[u])) || (v + 1 < H && far_from(depth.row(v + 1)[u]))) {
+              keep = 0.0f;
+            }
+          }
+          out[u] = keep;
+        }
+      }
+    });
+  });
+
   // 1. Blocks the frame touches: sample each (strided) pixel's ray over the updated depth
   // interval - the truncation band for a TSDF, camera to surface for density - at a quarter of a
   // leaf. Only these blocks are visited, so cost follows what the camera sees.
@@ -177,10 +204,10 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
       Found& found = local_blocks.local();
       std::size_t valid = 0;
       for (int v = rows.begin(); v < rows.end(); ++v) {
-        const float* row = depth.row(v);
+        const float* row = filtered_.data() + static_cast<std::size_t>(v) * W;
         for (int u = 0; u < W; ++u) {
           const float d = row[u];
-          if (!depth_ok(d, min_depth, max_depth)) continue;
+          if (!(d > 0)) continue;
           ++valid;
           if (v % stride != 0 || u % stride != 0) continue;
           const Eigen::Vector2f& xy = rays_[static_cast<std::size_t>(v) * W + u];
@@ -252,6 +279,8 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   const bool distorted = camera.has_distortion();
   const double fx = camera.fx, fy = camera.fy, cx = camera.cx, cy = camera.cy;
   const double ref2 = options_.weight_reference_depth * options_.weight_reference_depth;
+  const double weight_exp = options_.weight_exponent;
+  const float behind = static_cast<float>(options_.behind_weight);
   const float miss = static_cast<float>(options_.log_odds_miss), hit = static_cast<float>(options_.log_odds_hit);
   std::atomic<std::size_t> updated{0};
   parallel([&] {
@@ -286,8 +315,8 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
           }
           if (!(u > -0.5 && v > -0.5 && u < W - 0.5 && v < H - 0.5)) continue;
           const int ui = static_cast<int>(u + 0.5), vi = static_cast<int>(v + 0.5);
-          const float d = depth.at(ui, vi);
-          if (!depth_ok(d, min_depth, max_depth)) continue;
+          const float d = filtered_[static_cast<std::size_t>(vi) * W + ui];
+          if (!(d > 0)) continue;
           const float sdf = d - static_cast<float>(pc.z());
           float obs;
           float w;
@@ -301,7 +330,9 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
           } else {
             if (sdf < -trunc) continue;  // hidden behind the surface: unknown
             obs = std::min(sdf, trunc);
-            w = static_cast<float>(ref2 / (static_cast<double>(d) * d));
+            w = weight_exp == 2.0 ? static_cast<float>(ref2 / (static_cast<double>(d) * d))
+                                  : static_cast<float>(std::pow(options_.weight_reference_depth / d, weight_exp));
+            if (sdf < 0 && behind < 1.0f) w *= 1.0f + (behind - 1.0f) * (-sdf / trunc);
             colour_update = true;
           }
           w *= sign;
@@ -394,6 +425,7 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
                                   request.T_world_cam.translation().z() / vs);
   const float min_weight = static_cast<float>(options_.min_weight);
   const float occupied = static_cast<float>(options_.occupied_log_odds);
+  const double step_fraction = options_.render_step_fraction;
 
   parallel([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, H), [&](const tbb::blocked_range<int>& rows) {
@@ -491,8 +523,8 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
             prev_t = t;
             // Step by a fraction of the distance the field promises, never below half a voxel;
             // inside the surface (negative without a crossing) march on at the coarse step.
-            const double step = all_on && val > 0 ? std::max(0.5 * vs, 0.8 * std::min<double>(val, trunc))
-                                                  : std::max(0.5 * vs, 0.5 * trunc);
+            const double step = all_on && val > 0 ? std::max(0.5 * vs, step_fraction * std::min<double>(val, trunc))
+                                                  : std::max(0.5 * vs, step_fraction * trunc);
             t += step;
           }
           if (hit_t < 0) continue;

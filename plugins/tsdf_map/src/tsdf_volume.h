@@ -44,10 +44,23 @@ struct VolumeOptions {
   // Per-pixel weight (reference_depth / depth)^2: a Kinect-like sensor's depth noise grows with
   // the square of the depth, so far pixels count less.
   double weight_reference_depth = 1.0;
+  double weight_exponent = 2.0;   // weight = (reference / depth)^exponent; 0 = every pixel counts 1
+  // Behind the surface the weight falls linearly to this fraction at -truncation (1 = flat): a
+  // measurement says little about how far a surface extends backwards, so views that see past a
+  // thin object's edge should win over the band behind it.
+  double behind_weight = 1.0;
+  // Depth discontinuities: a pixel whose depth differs from a 4-neighbour's by more than this
+  // fraction of its depth is not fused (sensors return "flying" mixed depths there, which would
+  // put surfaces into free space). 0 disables the filter.
+  double edge_jump_ratio = 0.0;
   int block_pixel_stride = 2;  // pixel stride when finding the 8^3 blocks a frame touches
   int threads = 1;             // TBB worker threads for integration, rendering and meshing
   // Surfaces (mesh, render, points) only where the weight of the voxels is at least this much.
   double min_weight = 0.0;
+  // Ray casting steps by this fraction of the distance the field promises (at most the truncation),
+  // never less than half a voxel. The projective distance can overstate the distance along a
+  // ray from another view, so big steps may jump over thin objects.
+  double render_step_fraction = 0.8;
   // density mode: log-odds added per hit / per miss, clamp range when read, occupied threshold.
   double log_odds_hit = 0.85;
   double log_odds_miss = -0.4;
@@ -125,6 +138,7 @@ class TsdfVolume {
   // Normalised ray coordinates per pixel, cached for the last camera (undistortion is costly).
   mutable std::vector<Eigen::Vector2f> rays_;
   mutable sdk::Camera rays_camera_;
+  std::vector<float> filtered_;  // the depth actually fused (edges removed), reused per call
 };
 
 // Binary little-endian PLY writers, atomic (temp file + rename). io_error naming the path.
