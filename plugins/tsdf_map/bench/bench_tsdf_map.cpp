@@ -24,7 +24,9 @@ namespace {
 using namespace orbeez;
 using Clock = std::chrono::steady_clock;
 
-double ms_since(Clock::time_point t0) { return 1000.0 * std::chrono::duration<double>(Clock::now() - t0).count(); }
+double ms_since(Clock::time_point t0) {
+  return 1000.0 * std::chrono::duration<double>(Clock::now() - t0).count();
+}
 
 double percentile(std::vector<double> v, double q) {
   if (v.empty()) return 0;
@@ -92,21 +94,35 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (a == "--data") data = next();
-    else if (a == "--frames") frames = std::stoul(next());
-    else if (a == "--voxel") voxel = std::stod(next());
-    else if (a == "--trunc") trunc = std::stod(next());
-    else if (a == "--threads") threads = std::stoi(next());
-    else if (a == "--render-stride") render_stride = std::max(1ul, std::stoul(next()));
-    else if (a == "--mesh") mesh_path = next();
-    else if (a == "--edge") edge = std::stod(next());
-    else if (a == "--step") step = std::stod(next());
-    else if (a == "--weight-exponent") wexp = std::stod(next());
-    else if (a == "--behind-weight") behind = std::stod(next());
-    else if (a == "--min-weight") min_weight = std::stod(next());
+    if (a == "--data")
+      data = next();
+    else if (a == "--frames")
+      frames = std::stoul(next());
+    else if (a == "--voxel")
+      voxel = std::stod(next());
+    else if (a == "--trunc")
+      trunc = std::stod(next());
+    else if (a == "--threads")
+      threads = std::stoi(next());
+    else if (a == "--render-stride")
+      render_stride = std::max(1ul, std::stoul(next()));
+    else if (a == "--mesh")
+      mesh_path = next();
+    else if (a == "--edge")
+      edge = std::stod(next());
+    else if (a == "--step")
+      step = std::stod(next());
+    else if (a == "--weight-exponent")
+      wexp = std::stod(next());
+    else if (a == "--behind-weight")
+      behind = std::stod(next());
+    else if (a == "--min-weight")
+      min_weight = std::stod(next());
     else {
-      std::fprintf(stderr, "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
-                           "[--render-stride N] [--mesh PLY] [--edge RATIO] [--step FRACTION] [--min-weight W] [--weight-exponent E] [--behind-weight F]\n");
+      std::fprintf(stderr,
+                   "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
+                   "[--render-stride N] [--mesh PLY] [--edge RATIO] [--step FRACTION] [--min-weight W] "
+                   "[--weight-exponent E] [--behind-weight F]\n");
       return 2;
     }
   }
@@ -141,7 +157,8 @@ int main(int argc, char** argv) {
     if (!f.T_world_cam_gt) continue;
     const auto t0 = Clock::now();
     tsdf::IntegrateStats st;
-    const sdk::Status s = volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f, &st);
+    const sdk::Status s =
+        volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f, &st);
     integrate_ms.push_back(ms_since(t0));
     sum_stats.blocks += st.blocks;
     sum_stats.voxels_updated += st.voxels_updated;
@@ -157,9 +174,11 @@ int main(int argc, char** argv) {
   const double rss_after_integration = peak_rss_mb();
   if (!integrate_ms.empty()) {
     const double n = static_cast<double>(integrate_ms.size());
-    std::printf("per frame: %.0f blocks, %.0f voxels updated; ms: find %.2f, allocate %.2f, update %.2f, prune %.2f\n",
-                sum_stats.blocks / n, sum_stats.voxels_updated / n, sum_stats.ms_find / n, sum_stats.ms_allocate / n,
-                sum_stats.ms_update / n, sum_stats.ms_prune / n);
+    std::printf(
+        "per frame: %.0f blocks, %.0f voxels updated; ms: find %.2f, allocate %.2f, update %.2f, prune "
+        "%.2f\n",
+        sum_stats.blocks / n, sum_stats.voxels_updated / n, sum_stats.ms_find / n, sum_stats.ms_allocate / n,
+        sum_stats.ms_update / n, sum_stats.ms_prune / n);
   }
   const double volume_mb = volume.memory_bytes() / 1048576.0;
 
@@ -230,30 +249,35 @@ int main(int argc, char** argv) {
   const double l1_cm = 100.0 * l1_sum / std::max<std::size_t>(1, l1_frames);
   const double bias_cm = 100.0 * signed_sum / std::max<std::size_t>(1, l1_frames);
   const bool two_cm = std::abs(voxel - 0.02) < 1e-9;
-  std::printf("# tsdf_map on %s: %zu frames, voxel %.3f m, truncation %.3f m, %d thread(s), renders every %zu\n\n",
-              dataset->name().c_str(), integrate_ms.size(), voxel, o.truncation, threads, render_stride);
+  std::printf(
+      "# tsdf_map on %s: %zu frames, voxel %.3f m, truncation %.3f m, %d thread(s), renders every %zu\n\n",
+      dataset->name().c_str(), integrate_ms.size(), voxel, o.truncation, threads, render_stride);
   std::printf("| metric | tsdf_map | Open3D 0.16 bar |\n|---|---|---|\n");
   std::printf("| Depth L1 of renders (cm) | %.2f | %s |\n", l1_cm,
               two_cm ? "2.80 (mesh render), 5.28 (grid ray cast)" : "2.70 (1 cm)");
   std::printf("| signed depth error (cm, + = too far) | %+.2f | about +0.9 (grid ray cast) |\n", bias_cm);
   std::printf("| hit fraction | %.4f | 0.992 (mesh), 0.988 (grid) |\n", valid ? double(hit) / valid : 0.0);
-  std::printf("| mesh vertices within 3 cm of seen surface | %.1f%% of %zu | 94.4%% legacy, 95.2%% tensor |\n",
-              mesh.vertices.empty() ? 0.0 : 100.0 * accurate / mesh.vertices.size(), mesh.vertices.size());
-  std::printf("| integration per 640x480 frame, median (ms) | %.2f (mean %.2f, p95 %.2f) | %s |\n",
-              percentile(integrate_ms, 0.5), [&] {
-                double s = 0;
-                for (double x : integrate_ms) s += x;
-                return integrate_ms.empty() ? 0.0 : s / integrate_ms.size();
-              }(),
-              percentile(integrate_ms, 0.95),
-              two_cm ? (threads >= 2 ? "9.8 tensor, 13.5 legacy (2 cores)" : "15.8 tensor, 18.9 legacy (1 core)")
-                     : "42 (1 cm)");
+  std::printf(
+      "| mesh vertices within 3 cm of seen surface | %.1f%% of %zu | 94.4%% legacy, 95.2%% tensor |\n",
+      mesh.vertices.empty() ? 0.0 : 100.0 * accurate / mesh.vertices.size(), mesh.vertices.size());
+  std::printf(
+      "| integration per 640x480 frame, median (ms) | %.2f (mean %.2f, p95 %.2f) | %s |\n",
+      percentile(integrate_ms, 0.5),
+      [&] {
+        double s = 0;
+        for (double x : integrate_ms) s += x;
+        return integrate_ms.empty() ? 0.0 : s / integrate_ms.size();
+      }(),
+      percentile(integrate_ms, 0.95),
+      two_cm ? (threads >= 2 ? "9.8 tensor, 13.5 legacy (2 cores)" : "15.8 tensor, 18.9 legacy (1 core)")
+             : "42 (1 cm)");
   std::printf("| mesh extraction (ms) | %.0f (%zu triangles) | - |\n", mesh_ms, mesh.triangles.size());
   std::printf("| render 320x240, median (ms) | %.1f | - |\n", percentile(render_ms, 0.5));
   std::printf("| peak RSS after integration (MB) | %.0f (volume %.0f) | about 300 (process) |\n",
               rss_after_integration, volume_mb);
   std::printf("| hits off by > 5 cm | %.2f%% (%.0f%% of them too near), %.2f cm of the L1 | - |\n",
-              100.0 * big / std::max<std::size_t>(1, all_hits), 100.0 * big_near / std::max<std::size_t>(1, big),
+              100.0 * big / std::max<std::size_t>(1, all_hits),
+              100.0 * big_near / std::max<std::size_t>(1, big),
               100.0 * big_sum / std::max<std::size_t>(1, all_hits));
   std::printf("| active voxels | %llu | - |\n", static_cast<unsigned long long>(volume.active_voxels()));
   return 0;

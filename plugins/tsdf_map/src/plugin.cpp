@@ -18,16 +18,17 @@ using orbeez::tsdf::TsdfVolume;
 using orbeez::tsdf::VolumeOptions;
 
 struct Record {
-  KeyframePtr keyframe;     // null once dropped (keep_keyframes: false) after integration
-  DepthImage rendered;      // depth rendered by depth_from_map (monocular), else empty
-  SE3 target_pose;          // latest pose (publication or correction)
-  SE3 integrated_pose;      // pose the volume holds this keyframe at
+  KeyframePtr keyframe;  // null once dropped (keep_keyframes: false) after integration
+  DepthImage rendered;   // depth rendered by depth_from_map (monocular), else empty
+  SE3 target_pose;       // latest pose (publication or correction)
+  SE3 integrated_pose;   // pose the volume holds this keyframe at
   bool integrated = false;
-  bool queued = false;      // waiting in pending_ or reintegrate_
+  bool queued = false;  // waiting in pending_ or reintegrate_
 };
 
 bool same_pose(const SE3& a, const SE3& b) {
-  return (a.translation() - b.translation()).norm() < 1e-9 && a.rotation().angularDistance(b.rotation()) < 1e-9;
+  return (a.translation() - b.translation()).norm() < 1e-9 &&
+         a.rotation().angularDistance(b.rotation()) < 1e-9;
 }
 
 class TsdfMap : public Map {
@@ -37,7 +38,8 @@ class TsdfMap : public Map {
     VolumeOptions o;
     const std::string& mode = params.get_string("mode");
     if (mode != "tsdf" && mode != "density") {
-      return Status::invalid_argument("tsdf_map: parameter 'mode' must be tsdf or density (got '" + mode + "')");
+      return Status::invalid_argument("tsdf_map: parameter 'mode' must be tsdf or density (got '" + mode +
+                                      "')");
     }
     o.mode = mode == "tsdf" ? Mode::tsdf : Mode::density;
     o.voxel_size = params.get_real("voxel_size");
@@ -52,7 +54,8 @@ class TsdfMap : public Map {
     o.max_depth = params.get_real("max_depth");
     if (!(o.min_depth < o.max_depth)) {
       return Status::invalid_argument("tsdf_map: 'min_depth' must be below 'max_depth' (got " +
-                                      std::to_string(o.min_depth) + " and " + std::to_string(o.max_depth) + ")");
+                                      std::to_string(o.min_depth) + " and " + std::to_string(o.max_depth) +
+                                      ")");
     }
     o.weight_reference_depth = params.get_real("weight_reference_depth");
     o.weight_exponent = params.get_real("weight_exponent");
@@ -87,8 +90,9 @@ class TsdfMap : public Map {
     if (!volume_) return Status::failed_precondition("tsdf_map: add_keyframe before configure");
     if (keyframe->depth.empty() && depth_from_map_.empty()) {
       if (!warned_no_depth_) {
-        ORBEEZ_LOG(*host_, warn, "keyframes carry no depth and no 'depth_from_map' is set; tsdf_map stays empty "
-                                 "(set maps[i].params.depth_from_map to a map's name to mesh its renders)");
+        ORBEEZ_LOG(*host_, warn,
+                   "keyframes carry no depth and no 'depth_from_map' is set; tsdf_map stays empty "
+                   "(set maps[i].params.depth_from_map to a map's name to mesh its renders)");
       }
       warned_no_depth_ = true;
       return Status::ok();
@@ -110,8 +114,9 @@ class TsdfMap : public Map {
       if (!r.integrated || r.queued || same_pose(r.integrated_pose, r.target_pose)) continue;
       if (!r.keyframe) {
         if (!warned_dropped_) {
-          ORBEEZ_LOG(*host_, warn, "pose corrections ignored: keep_keyframes is false, so integrated keyframes "
-                                   "cannot be moved");
+          ORBEEZ_LOG(*host_, warn,
+                     "pose corrections ignored: keep_keyframes is false, so integrated keyframes "
+                     "cannot be moved");
         }
         warned_dropped_ = true;
         continue;
@@ -172,8 +177,9 @@ class TsdfMap : public Map {
       mesh_ms_ = 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       mesh_vertices_ = mesh.vertices.size();
       ORBEEZ_RETURN_IF_ERROR(orbeez::tsdf::write_mesh_ply(dir + "/mesh.ply", mesh));
-      ORBEEZ_LOG(*host_, info, "mesh.ply: " << mesh.vertices.size() << " vertices, " << mesh.triangles.size()
-                                            << " triangles in " << mesh_ms_ << " ms");
+      ORBEEZ_LOG(*host_, info,
+                 "mesh.ply: " << mesh.vertices.size() << " vertices, " << mesh.triangles.size()
+                              << " triangles in " << mesh_ms_ << " ms");
     }
     return Status::ok();
   }
@@ -251,19 +257,22 @@ class TsdfMap : public Map {
     if (!s.is_ok()) {
       if (s.code() != StatusCode::invalid_argument) return s;
       if (!warned_bad_depth_) {
-        ORBEEZ_LOG(*host_, warn, "keyframe " << r.keyframe->id << " skipped: " << s.message()
-                                             << " (further bad keyframes are skipped silently)");
+        ORBEEZ_LOG(*host_, warn,
+                   "keyframe " << r.keyframe->id << " skipped: " << s.message()
+                               << " (further bad keyframes are skipped silently)");
       }
       warned_bad_depth_ = true;
       return Status::ok();
     }
-    if (sign > 0) integrate_ms_ += 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (sign > 0)
+      integrate_ms_ += 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (st.valid_pixels == 0) {
       if (!warned_out_of_range_) {
         const VolumeOptions& o = volume_->options();
-        ORBEEZ_LOG(*host_, warn, "keyframe " << r.keyframe->id << " has no depth inside [" << o.min_depth << ", "
-                                             << o.max_depth << "] m (wrong dataset.depth_scale?); nothing integrated"
-                                             << " (warned once)");
+        ORBEEZ_LOG(*host_, warn,
+                   "keyframe " << r.keyframe->id << " has no depth inside [" << o.min_depth << ", "
+                               << o.max_depth << "] m (wrong dataset.depth_scale?); nothing integrated"
+                               << " (warned once)");
       }
       warned_out_of_range_ = true;
       return Status::ok();
@@ -307,7 +316,8 @@ class TsdfMap : public Map {
   std::string depth_from_map_;
   bool keep_keyframes_ = true;
   bool save_mesh_ = true;
-  bool warned_no_depth_ = false, warned_dropped_ = false, warned_bad_depth_ = false, warned_out_of_range_ = false;
+  bool warned_no_depth_ = false, warned_dropped_ = false, warned_bad_depth_ = false,
+       warned_out_of_range_ = false;
   std::unordered_map<std::uint64_t, Record> records_;
   std::vector<std::uint64_t> pending_;
   std::vector<std::uint64_t> reintegrate_;
@@ -323,14 +333,16 @@ const ParamSpec kParams[] = {
     {"voxel_size", ParamType::real, "0.02", "voxel edge in metres", 1e-3, 1.0},
     {"truncation", ParamType::real, "0", "TSDF truncation distance in metres; 0 = 4 voxels", 0.0, 10.0},
     {"min_depth", ParamType::real, "0.1", "ignore depth nearer than this (metres)", 0.0, 100.0},
-    {"max_depth", ParamType::real, "6", "ignore depth beyond this (metres); also the default render range", 0.01,
-     1000.0},
+    {"max_depth", ParamType::real, "6", "ignore depth beyond this (metres); also the default render range",
+     0.01, 1000.0},
     {"weight_reference_depth", ParamType::real, "1",
-     "reference depth in metres of the per-pixel weight (see weight_exponent): far, noisier depth counts less",
+     "reference depth in metres of the per-pixel weight (see weight_exponent): far, noisier depth counts "
+     "less",
      1e-3, 100.0},
     {"weight_exponent", ParamType::real, "2",
      "per-pixel weight is (weight_reference_depth / depth)^this; 0 = uniform (on 7-Scenes: 2 gives the best "
-     "hit fraction and mesh accuracy, 1 the best Depth L1)", 0.0, 4.0},
+     "hit fraction and mesh accuracy, 1 the best Depth L1)",
+     0.0, 4.0},
     {"behind_weight", ParamType::real, "1",
      "weight fraction reached at -truncation behind the surface (linear falloff; 1 = none)", 0.0, 1.0},
     {"edge_jump_ratio", ParamType::real, "0",
@@ -341,20 +353,26 @@ const ParamSpec kParams[] = {
      "surfaces (render, mesh, points) only where the summed weight reaches this", 0.0, 1e9},
     {"block_pixel_stride", ParamType::integer, "2",
      "pixel stride when finding the 8^3 blocks a frame touches (1 = every pixel)", 1, 16},
-    {"threads", ParamType::integer, "0", "integration/render/mesh threads; 0 = the host's thread budget", 0, 256},
+    {"threads", ParamType::integer, "0", "integration/render/mesh threads; 0 = the host's thread budget", 0,
+     256},
     {"depth_from_map", ParamType::string, "",
      "name of another map of the run whose rendered depth is fused when keyframes have none (monocular)"},
     {"keep_keyframes", ParamType::boolean, "true",
-     "keep integrated keyframes so pose corrections can re-integrate them (false: less memory, no corrections)"},
+     "keep integrated keyframes so pose corrections can re-integrate them (false: less memory, no "
+     "corrections)"},
     {"save_mesh", ParamType::boolean, "true", "save() also writes mesh.ply (marching cubes, vertex colours)"},
     {"log_odds_hit", ParamType::real, "0.85", "density mode: log-odds added where a ray ends", 0.0, 100.0},
-    {"log_odds_miss", ParamType::real, "-0.4", "density mode: log-odds added where a ray passes", -100.0, 0.0},
-    {"log_odds_min", ParamType::real, "-2", "density mode: lower clamp of the log-odds when read", -1000.0, 0.0},
-    {"log_odds_max", ParamType::real, "3.5", "density mode: upper clamp of the log-odds when read", 0.0, 1000.0},
+    {"log_odds_miss", ParamType::real, "-0.4", "density mode: log-odds added where a ray passes", -100.0,
+     0.0},
+    {"log_odds_min", ParamType::real, "-2", "density mode: lower clamp of the log-odds when read", -1000.0,
+     0.0},
+    {"log_odds_max", ParamType::real, "3.5", "density mode: upper clamp of the log-odds when read", 0.0,
+     1000.0},
 };
 
 }  // namespace
 
-ORBEEZ_PLUGIN(map, TsdfMap, "tsdf_map", "0.1.0",
-              "OpenVDB TSDF / log-odds density map: projective fusion, ray-cast rendering, mesh and .vdb export",
-              kParams)
+ORBEEZ_PLUGIN(
+    map, TsdfMap, "tsdf_map", "0.1.0",
+    "OpenVDB TSDF / log-odds density map: projective fusion, ray-cast rendering, mesh and .vdb export",
+    kParams)

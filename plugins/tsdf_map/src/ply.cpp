@@ -43,7 +43,8 @@ sdk::Status write_mesh_ply(const std::string& path, const Mesh& mesh) {
         << "element vertex " << mesh.vertices.size()
         << "\nproperty float x\nproperty float y\nproperty float z\n"
            "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-        << "element face " << mesh.triangles.size() << "\nproperty list uchar int vertex_indices\nend_header\n";
+        << "element face " << mesh.triangles.size()
+        << "\nproperty list uchar int vertex_indices\nend_header\n";
     for (std::size_t i = 0; i < mesh.vertices.size(); ++i) {
       for (int a = 0; a < 3; ++a) put<float>(out, mesh.vertices[i][a]);
       for (int a = 0; a < 3; ++a) put<std::uint8_t>(out, mesh.colors[i][a]);

@@ -10,7 +10,6 @@
 #include <limits>
 #include <mutex>
 
-
 namespace orbeez::tsdf {
 namespace {
 
@@ -25,7 +24,9 @@ void initialize_openvdb_once() {
   std::call_once(once, [] { openvdb::initialize(); });
 }
 
-inline Coord leaf_origin(const Coord& ijk) { return Coord(ijk.x() & kLeafMask, ijk.y() & kLeafMask, ijk.z() & kLeafMask); }
+inline Coord leaf_origin(const Coord& ijk) {
+  return Coord(ijk.x() & kLeafMask, ijk.y() & kLeafMask, ijk.z() & kLeafMask);
+}
 
 inline bool depth_ok(float d, float min_depth, float max_depth) {
   return d >= min_depth && d <= max_depth;  // false for NaN as well
@@ -91,9 +92,9 @@ void TsdfVolume::clear() {
   weight_ = openvdb::FloatGrid::create(0.0f);
   color_ = openvdb::Vec3SGrid::create(openvdb::Vec3s(0.0f));
   const auto transform = openvdb::math::Transform::createLinearTransform(vs);
-  for (openvdb::GridBase* g : {static_cast<openvdb::GridBase*>(field_.get()),
-                               static_cast<openvdb::GridBase*>(weight_.get()),
-                               static_cast<openvdb::GridBase*>(color_.get())}) {
+  for (openvdb::GridBase* g :
+       {static_cast<openvdb::GridBase*>(field_.get()), static_cast<openvdb::GridBase*>(weight_.get()),
+        static_cast<openvdb::GridBase*>(color_.get())}) {
     g->setTransform(transform->copy());
   }
   field_->setName(options_.mode == Mode::tsdf ? "tsdf" : "density");
@@ -114,11 +115,13 @@ void TsdfVolume::parallel(Body&& body) const {
 }
 
 float TsdfVolume::read_log_odds(float raw) const {
-  return std::clamp(raw, static_cast<float>(options_.log_odds_min), static_cast<float>(options_.log_odds_max));
+  return std::clamp(raw, static_cast<float>(options_.log_odds_min),
+                    static_cast<float>(options_.log_odds_max));
 }
 
-sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorView& color, const sdk::Camera& camera,
-                                  const sdk::SE3& T_world_cam, float sign, IntegrateStats* stats_out) {
+sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorView& color,
+                                  const sdk::Camera& camera, const sdk::SE3& T_world_cam, float sign,
+                                  IntegrateStats* stats_out) {
   IntegrateStats stats;
   if (!camera.valid()) return sdk::Status::invalid_argument("tsdf: camera has no size or focal length");
   if (depth.empty()) return sdk::Status::invalid_argument("tsdf: empty depth image");
@@ -135,21 +138,23 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   }
   const int W = camera.width, H = camera.height;
   const double vs = options_.voxel_size;
-  const float min_depth = static_cast<float>(options_.min_depth), max_depth = static_cast<float>(options_.max_depth);
+  const float min_depth = static_cast<float>(options_.min_depth),
+              max_depth = static_cast<float>(options_.max_depth);
   const bool density = options_.mode == Mode::density;
   const float trunc = static_cast<float>(options_.truncation);
   // Density: a hit is within half a voxel of the depth; the band beyond it is unknown.
   const float hit_band = static_cast<float>(0.5 * vs * std::sqrt(3.0));
 
   // Normalised coordinates of every pixel (cached per camera: undistortion is iterative).
-  if (rays_.size() != static_cast<std::size_t>(W) * H || rays_camera_.width != W || rays_camera_.height != H ||
-      rays_camera_.fx != camera.fx || rays_camera_.fy != camera.fy || rays_camera_.cx != camera.cx ||
-      rays_camera_.cy != camera.cy || rays_camera_.distortion != camera.distortion ||
-      rays_camera_.model != camera.model) {
+  if (rays_.size() != static_cast<std::size_t>(W) * H || rays_camera_.width != W ||
+      rays_camera_.height != H || rays_camera_.fx != camera.fx || rays_camera_.fy != camera.fy ||
+      rays_camera_.cx != camera.cx || rays_camera_.cy != camera.cy ||
+      rays_camera_.distortion != camera.distortion || rays_camera_.model != camera.model) {
     rays_.resize(static_cast<std::size_t>(W) * H);
     for (int v = 0; v < H; ++v)
       for (int u = 0; u < W; ++u)
-        rays_[static_cast<std::size_t>(v) * W + u] = camera.pixel_to_normalized(Eigen::Vector2d(u, v)).cast<float>();
+        rays_[static_cast<std::size_t>(v) * W + u] =
+            camera.pixel_to_normalized(Eigen::Vector2d(u, v)).cast<float>();
     rays_camera_ = camera;
   }
 
@@ -187,7 +192,9 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   // interval - the truncation band for a TSDF, camera to surface for density - at a quarter of a
   // leaf. Only these blocks are visited, so cost follows what the camera sees.
   using Clock = std::chrono::steady_clock;
-  auto ms = [](Clock::time_point a) { return 1000.0 * std::chrono::duration<double>(Clock::now() - a).count(); };
+  auto ms = [](Clock::time_point a) {
+    return 1000.0 * std::chrono::duration<double>(Clock::now() - a).count();
+  };
   auto phase = Clock::now();
   const int stride = std::max(1, options_.block_pixel_stride);
   const double sample_step = 0.25 * kLeafDim * vs;
@@ -211,7 +218,8 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
           ++valid;
           if (v % stride != 0 || u % stride != 0) continue;
           const Eigen::Vector2f& xy = rays_[static_cast<std::size_t>(v) * W + u];
-          const Eigen::Vector3d ray_w = R_wc * Eigen::Vector3d(xy.x(), xy.y(), 1.0) / vs;  // index units per metre of z
+          const Eigen::Vector3d ray_w =
+              R_wc * Eigen::Vector3d(xy.x(), xy.y(), 1.0) / vs;  // index units per metre of z
           const Eigen::Vector3d origin = t_wc / vs;
           const double z0 = density ? min_depth : std::max<double>(min_depth, d - trunc);
           const double z1 = d + (density ? hit_band : trunc);
@@ -224,7 +232,8 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
                                               static_cast<int>(std::floor(p.z() + 0.5))));
             const std::size_t h = (static_cast<std::size_t>(o.x() >> 3) * 73856093u ^
                                    static_cast<std::size_t>(o.y() >> 3) * 19349663u ^
-                                   static_cast<std::size_t>(o.z() >> 3) * 83492791u) & 1023u;
+                                   static_cast<std::size_t>(o.z() >> 3) * 83492791u) &
+                                  1023u;
             if (found.cache[h] == o) continue;
             found.cache[h] = o;
             found.blocks.push_back(o);
@@ -281,112 +290,118 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
   const double ref2 = options_.weight_reference_depth * options_.weight_reference_depth;
   const double weight_exp = options_.weight_exponent;
   const float behind = static_cast<float>(options_.behind_weight);
-  const float miss = static_cast<float>(options_.log_odds_miss), hit = static_cast<float>(options_.log_odds_hit);
+  const float miss = static_cast<float>(options_.log_odds_miss),
+              hit = static_cast<float>(options_.log_odds_hit);
   std::atomic<std::size_t> updated{0};
   parallel([&] {
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, work.size(), 4), [&](const tbb::blocked_range<std::size_t>& r) {
-      std::size_t count = 0;
-      for (std::size_t b = r.begin(); b < r.end(); ++b) {
-        Block& blk = work[b];
-        const Coord o = blk.field->origin();
-        float* field_data = blk.field->buffer().data();
-        float* weight_data = blk.weight->buffer().data();
-        openvdb::Vec3s* color_data = blk.color->buffer().data();
-        auto& field_mask = blk.field->getValueMask();
-        auto& weight_mask = blk.weight->getValueMask();
-        auto& color_mask = blk.color->getValueMask();
-        const Eigen::Vector3d p0 = A * Eigen::Vector3d(o.x(), o.y(), o.z()) + t_cw;
-        for (int lx = 0; lx < kLeafDim; ++lx) {
-          for (int ly = 0; ly < kLeafDim; ++ly) {
-            Eigen::Vector3d pc = p0 + A.col(0) * lx + A.col(1) * ly;
-            const openvdb::Index row_off = static_cast<openvdb::Index>((lx << 6) | (ly << 3));
-            for (int lz = 0; lz < kLeafDim; ++lz, pc += A.col(2)) {
-          const openvdb::Index off = row_off + static_cast<openvdb::Index>(lz);
-          if (pc.z() < 1e-3) continue;
-          double u, v;
-          if (distorted) {
-            const Eigen::Vector2d uv = camera.project(pc);
-            u = uv.x();
-            v = uv.y();
-          } else {
-            const double inv_z = 1.0 / pc.z();
-            u = fx * pc.x() * inv_z + cx;
-            v = fy * pc.y() * inv_z + cy;
-          }
-          if (!(u > -0.5 && v > -0.5 && u < W - 0.5 && v < H - 0.5)) continue;
-          const int ui = static_cast<int>(u + 0.5), vi = static_cast<int>(v + 0.5);
-          const float d = filtered_[static_cast<std::size_t>(vi) * W + ui];
-          if (!(d > 0)) continue;
-          const float sdf = d - static_cast<float>(pc.z());
-          float obs;
-          float w;
-          bool colour_update;
-          if (density) {
-            if (sdf < -hit_band) continue;
-            const bool is_hit = sdf <= hit_band;
-            obs = is_hit ? hit : miss;
-            w = is_hit ? 1.0f : 0.0f;  // weight counts hits
-            colour_update = is_hit;
-          } else {
-            if (sdf < -trunc) continue;  // hidden behind the surface: unknown
-            obs = std::min(sdf, trunc);
-            w = weight_exp == 2.0 ? static_cast<float>(ref2 / (static_cast<double>(d) * d))
-                                  : static_cast<float>(std::pow(options_.weight_reference_depth / d, weight_exp));
-            if (sdf < 0 && behind < 1.0f) w *= 1.0f + (behind - 1.0f) * (-sdf / trunc);
-            colour_update = true;
-          }
-          w *= sign;
-          openvdb::Vec3s c(0.0f);
-          if (has_color) {
-            for (int ch = 0; ch < 3; ++ch) c[ch] = color.at(ui, vi, color.channels == 3 ? ch : 0) / 255.0f;
-          }
-          // Raw leaf buffers: this thread owns the leaf, and the masks say what is observed.
-          const bool was_on = weight_mask.isOn(off);
-          const float W0 = was_on ? weight_data[off] : 0.0f;
-          const float F0 = was_on ? field_data[off] : 0.0f;
-          const openvdb::Vec3s c0 = was_on ? color_data[off] : openvdb::Vec3s(0.0f);
-          auto set_off = [&](float background) {
-            field_data[off] = background;
-            weight_data[off] = 0.0f;
-            color_data[off] = openvdb::Vec3s(0.0f);
-            field_mask.setOff(off);
-            weight_mask.setOff(off);
-            color_mask.setOff(off);
-          };
-          auto set_on = [&](float f, float wt, const openvdb::Vec3s& col) {
-            field_data[off] = f;
-            weight_data[off] = wt;
-            color_data[off] = col;
-            field_mask.setOn(off);
-            weight_mask.setOn(off);
-            color_mask.setOn(off);
-          };
-          if (density) {
-            // Log-odds add exactly (clamped only when read); the weight counts hits. A voxel is
-            // observed while it holds any evidence.
-            const float F1 = F0 + sign * obs;
-            const float W1 = std::max(0.0f, W0 + w);
-            if (std::abs(F1) < 1e-5f && W1 <= 0.0f) {
-              set_off(0.0f);
-            } else {
-              set_on(F1, W1, colour_update ? (W1 > 0.0f ? (c0 * W0 + c * w) / W1 : openvdb::Vec3s(0.0f)) : c0);
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, work.size(), 4), [&](const tbb::blocked_range<std::size_t>& r) {
+          std::size_t count = 0;
+          for (std::size_t b = r.begin(); b < r.end(); ++b) {
+            Block& blk = work[b];
+            const Coord o = blk.field->origin();
+            float* field_data = blk.field->buffer().data();
+            float* weight_data = blk.weight->buffer().data();
+            openvdb::Vec3s* color_data = blk.color->buffer().data();
+            auto& field_mask = blk.field->getValueMask();
+            auto& weight_mask = blk.weight->getValueMask();
+            auto& color_mask = blk.color->getValueMask();
+            const Eigen::Vector3d p0 = A * Eigen::Vector3d(o.x(), o.y(), o.z()) + t_cw;
+            for (int lx = 0; lx < kLeafDim; ++lx) {
+              for (int ly = 0; ly < kLeafDim; ++ly) {
+                Eigen::Vector3d pc = p0 + A.col(0) * lx + A.col(1) * ly;
+                const openvdb::Index row_off = static_cast<openvdb::Index>((lx << 6) | (ly << 3));
+                for (int lz = 0; lz < kLeafDim; ++lz, pc += A.col(2)) {
+                  const openvdb::Index off = row_off + static_cast<openvdb::Index>(lz);
+                  if (pc.z() < 1e-3) continue;
+                  double u, v;
+                  if (distorted) {
+                    const Eigen::Vector2d uv = camera.project(pc);
+                    u = uv.x();
+                    v = uv.y();
+                  } else {
+                    const double inv_z = 1.0 / pc.z();
+                    u = fx * pc.x() * inv_z + cx;
+                    v = fy * pc.y() * inv_z + cy;
+                  }
+                  if (!(u > -0.5 && v > -0.5 && u < W - 0.5 && v < H - 0.5)) continue;
+                  const int ui = static_cast<int>(u + 0.5), vi = static_cast<int>(v + 0.5);
+                  const float d = filtered_[static_cast<std::size_t>(vi) * W + ui];
+                  if (!(d > 0)) continue;
+                  const float sdf = d - static_cast<float>(pc.z());
+                  float obs;
+                  float w;
+                  bool colour_update;
+                  if (density) {
+                    if (sdf < -hit_band) continue;
+                    const bool is_hit = sdf <= hit_band;
+                    obs = is_hit ? hit : miss;
+                    w = is_hit ? 1.0f : 0.0f;  // weight counts hits
+                    colour_update = is_hit;
+                  } else {
+                    if (sdf < -trunc) continue;  // hidden behind the surface: unknown
+                    obs = std::min(sdf, trunc);
+                    w = weight_exp == 2.0
+                            ? static_cast<float>(ref2 / (static_cast<double>(d) * d))
+                            : static_cast<float>(std::pow(options_.weight_reference_depth / d, weight_exp));
+                    if (sdf < 0 && behind < 1.0f) w *= 1.0f + (behind - 1.0f) * (-sdf / trunc);
+                    colour_update = true;
+                  }
+                  w *= sign;
+                  openvdb::Vec3s c(0.0f);
+                  if (has_color) {
+                    for (int ch = 0; ch < 3; ++ch)
+                      c[ch] = color.at(ui, vi, color.channels == 3 ? ch : 0) / 255.0f;
+                  }
+                  // Raw leaf buffers: this thread owns the leaf, and the masks say what is observed.
+                  const bool was_on = weight_mask.isOn(off);
+                  const float W0 = was_on ? weight_data[off] : 0.0f;
+                  const float F0 = was_on ? field_data[off] : 0.0f;
+                  const openvdb::Vec3s c0 = was_on ? color_data[off] : openvdb::Vec3s(0.0f);
+                  auto set_off = [&](float background) {
+                    field_data[off] = background;
+                    weight_data[off] = 0.0f;
+                    color_data[off] = openvdb::Vec3s(0.0f);
+                    field_mask.setOff(off);
+                    weight_mask.setOff(off);
+                    color_mask.setOff(off);
+                  };
+                  auto set_on = [&](float f, float wt, const openvdb::Vec3s& col) {
+                    field_data[off] = f;
+                    weight_data[off] = wt;
+                    color_data[off] = col;
+                    field_mask.setOn(off);
+                    weight_mask.setOn(off);
+                    color_mask.setOn(off);
+                  };
+                  if (density) {
+                    // Log-odds add exactly (clamped only when read); the weight counts hits. A voxel is
+                    // observed while it holds any evidence.
+                    const float F1 = F0 + sign * obs;
+                    const float W1 = std::max(0.0f, W0 + w);
+                    if (std::abs(F1) < 1e-5f && W1 <= 0.0f) {
+                      set_off(0.0f);
+                    } else {
+                      set_on(
+                          F1, W1,
+                          colour_update ? (W1 > 0.0f ? (c0 * W0 + c * w) / W1 : openvdb::Vec3s(0.0f)) : c0);
+                    }
+                  } else {
+                    const float W1 = W0 + w;
+                    if (W1 <= 1e-7f) {  // removed the last observation: back to unobserved
+                      set_off(trunc);
+                    } else {
+                      // Distance and colour are weighted means with the same per-pixel weight.
+                      set_on((F0 * W0 + obs * w) / W1, W1, (c0 * W0 + c * w) / W1);
+                    }
+                  }
+                  ++count;
+                }
+              }
             }
-          } else {
-            const float W1 = W0 + w;
-            if (W1 <= 1e-7f) {  // removed the last observation: back to unobserved
-              set_off(trunc);
-            } else {
-              // Distance and colour are weighted means with the same per-pixel weight.
-              set_on((F0 * W0 + obs * w) / W1, W1, (c0 * W0 + c * w) / W1);
-            }
           }
-          ++count;
-            }
-          }
-        }
-      }
-      updated += count;
-    });
+          updated += count;
+        });
   });
   stats.voxels_updated = updated.load();
   stats.ms_update = ms(phase);
@@ -421,7 +436,8 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
   const double max_z = request.max_depth > 0 ? request.max_depth : options_.max_depth + trunc;
   const double min_z = std::min(options_.min_depth, max_z);
   const Eigen::Matrix3d R_wc = request.T_world_cam.rotation_matrix();
-  const openvdb::Vec3d origin_idx(request.T_world_cam.translation().x() / vs, request.T_world_cam.translation().y() / vs,
+  const openvdb::Vec3d origin_idx(request.T_world_cam.translation().x() / vs,
+                                  request.T_world_cam.translation().y() / vs,
                                   request.T_world_cam.translation().z() / vs);
   const float min_weight = static_cast<float>(options_.min_weight);
   const float occupied = static_cast<float>(options_.occupied_log_odds);
@@ -453,8 +469,10 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
               const Coord lo = leaf_origin(ijk);
               double dt = std::numeric_limits<double>::infinity();
               for (int a = 0; a < 3; ++a) {
-                if (d_idx[a] > 1e-12) dt = std::min(dt, (lo[a] + kLeafDim - p[a]) / d_idx[a]);
-                else if (d_idx[a] < -1e-12) dt = std::min(dt, (lo[a] - p[a]) / d_idx[a]);
+                if (d_idx[a] > 1e-12)
+                  dt = std::min(dt, (lo[a] + kLeafDim - p[a]) / d_idx[a]);
+                else if (d_idx[a] < -1e-12)
+                  dt = std::min(dt, (lo[a] - p[a]) / d_idx[a]);
               }
               t += std::max(dt, 1e-3) + 1e-4;
               prev_ok = false;
@@ -523,8 +541,9 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
             prev_t = t;
             // Step by a fraction of the distance the field promises, never below half a voxel;
             // inside the surface (negative without a crossing) march on at the coarse step.
-            const double step = all_on && val > 0 ? std::max(0.5 * vs, step_fraction * std::min<double>(val, trunc))
-                                                  : std::max(0.5 * vs, step_fraction * trunc);
+            const double step = all_on && val > 0
+                                    ? std::max(0.5 * vs, step_fraction * std::min<double>(val, trunc))
+                                    : std::max(0.5 * vs, step_fraction * trunc);
             t += step;
           }
           if (hit_t < 0) continue;
@@ -702,11 +721,12 @@ sdk::Status TsdfVolume::load_vdb(const std::string& path) {
   if (!field || !weight || !color) {
     return sdk::Status::invalid_argument("tsdf: '" + path +
                                          "' lacks the float grids 'tsdf' (or 'density') and 'weight' and the "
-                                         "vec3s grid 'color' (it has: " + (names.empty() ? "no grids" : names) + ")");
+                                         "vec3s grid 'color' (it has: " +
+                                         (names.empty() ? "no grids" : names) + ")");
   }
   const openvdb::Vec3d vsz = field->voxelSize();
-  if (!field->transform().isLinear() || std::abs(vsz.x() - vsz.y()) > 1e-9 || std::abs(vsz.x() - vsz.z()) > 1e-9 ||
-      weight->voxelSize() != vsz || color->voxelSize() != vsz) {
+  if (!field->transform().isLinear() || std::abs(vsz.x() - vsz.y()) > 1e-9 ||
+      std::abs(vsz.x() - vsz.z()) > 1e-9 || weight->voxelSize() != vsz || color->voxelSize() != vsz) {
     return sdk::Status::invalid_argument("tsdf: '" + path + "' grids need one uniform linear voxel size");
   }
   options_.mode = mode;

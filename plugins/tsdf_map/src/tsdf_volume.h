@@ -24,12 +24,11 @@
 #include <string>
 #include <vector>
 
-#include "vdb.h"
-
 #include "orbeez/sdk/camera.h"
 #include "orbeez/sdk/data.h"
 #include "orbeez/sdk/image.h"
 #include "orbeez/sdk/status.h"
+#include "vdb.h"
 
 namespace orbeez::tsdf {
 
@@ -37,14 +36,14 @@ enum class Mode { tsdf, density };
 
 struct VolumeOptions {
   Mode mode = Mode::tsdf;
-  double voxel_size = 0.02;   // metres
-  double truncation = 0.08;   // metres (tsdf mode); default in the plugin: 4 voxels
-  double min_depth = 0.1;     // metres; depth outside [min_depth, max_depth] is ignored
+  double voxel_size = 0.02;  // metres
+  double truncation = 0.08;  // metres (tsdf mode); default in the plugin: 4 voxels
+  double min_depth = 0.1;    // metres; depth outside [min_depth, max_depth] is ignored
   double max_depth = 6.0;
   // Per-pixel weight (reference_depth / depth)^2: a Kinect-like sensor's depth noise grows with
   // the square of the depth, so far pixels count less.
   double weight_reference_depth = 1.0;
-  double weight_exponent = 2.0;   // weight = (reference / depth)^exponent; 0 = every pixel counts 1
+  double weight_exponent = 2.0;  // weight = (reference / depth)^exponent; 0 = every pixel counts 1
   // Behind the surface the weight falls linearly to this fraction at -truncation (1 = flat): a
   // measurement says little about how far a surface extends backwards, so views that see past a
   // thin object's edge should win over the band behind it.
@@ -70,16 +69,16 @@ struct VolumeOptions {
 };
 
 struct IntegrateStats {
-  std::size_t valid_pixels = 0;    // depth pixels inside the depth range
-  std::size_t blocks = 0;          // 8^3 leaf blocks visited
+  std::size_t valid_pixels = 0;  // depth pixels inside the depth range
+  std::size_t blocks = 0;        // 8^3 leaf blocks visited
   std::size_t voxels_updated = 0;
   double ms_find = 0, ms_allocate = 0, ms_update = 0, ms_prune = 0;  // phase timings
 };
 
 struct Mesh {
-  std::vector<Eigen::Vector3f> vertices;                 // world, metres
-  std::vector<std::array<std::uint8_t, 3>> colors;       // one per vertex
-  std::vector<std::array<std::uint32_t, 3>> triangles;   // indices into vertices
+  std::vector<Eigen::Vector3f> vertices;                // world, metres
+  std::vector<std::array<std::uint8_t, 3>> colors;      // one per vertex
+  std::vector<std::array<std::uint32_t, 3>> triangles;  // indices into vertices
 };
 
 class TsdfVolume {
@@ -130,7 +129,7 @@ class TsdfVolume {
   float read_log_odds(float raw) const;
 
   VolumeOptions options_;
-  openvdb::FloatGrid::Ptr field_;   // tsdf (metres) or density (log-odds)
+  openvdb::FloatGrid::Ptr field_;  // tsdf (metres) or density (log-odds)
   openvdb::FloatGrid::Ptr weight_;
   openvdb::Vec3SGrid::Ptr color_;
   struct Arena;

@@ -5,8 +5,8 @@
 #pragma once
 
 #pragma GCC visibility push(default)
-#include <openvdb/openvdb.h>
 #include <openvdb/io/File.h>
+#include <openvdb/openvdb.h>
 #include <openvdb/tools/VolumeToMesh.h>
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>

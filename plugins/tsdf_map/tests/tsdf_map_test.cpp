@@ -165,11 +165,21 @@ ParamSet params_with(const std::map<std::string, std::string>& overrides = {}) {
     auto it = overrides.find(s.name);
     const std::string text = it != overrides.end() ? it->second : s.default_value;
     switch (s.type) {
-      case ParamType::boolean: set.set(s.name, text == "true"); break;
-      case ParamType::integer: set.set(s.name, static_cast<std::int64_t>(std::stoll(text))); break;
-      case ParamType::real: set.set(s.name, std::stod(text)); break;
-      case ParamType::string: set.set(s.name, text); break;
-      case ParamType::real_list: set.set(s.name, std::vector<double>{}); break;
+      case ParamType::boolean:
+        set.set(s.name, text == "true");
+        break;
+      case ParamType::integer:
+        set.set(s.name, static_cast<std::int64_t>(std::stoll(text)));
+        break;
+      case ParamType::real:
+        set.set(s.name, std::stod(text));
+        break;
+      case ParamType::string:
+        set.set(s.name, text);
+        break;
+      case ParamType::real_list:
+        set.set(s.name, std::vector<double>{});
+        break;
     }
   }
   return set;
@@ -480,7 +490,8 @@ TEST(TsdfMapPlugin, DepthFromAnotherMapWhenKeyframesHaveNone) {
   MapPtr map = make_map(host, {{"depth_from_map", "nerf"}});
   const Camera cam = test_camera();
   std::uint64_t id = 0;
-  for (const SE3& pose : scene_poses()) ASSERT_TRUE(map->add_keyframe(make_keyframe(++id, cam, pose, {})).is_ok());
+  for (const SE3& pose : scene_poses())
+    ASSERT_TRUE(map->add_keyframe(make_keyframe(++id, cam, pose, {})).is_ok());
   run_steps(*map);
   EXPECT_EQ(calls, 8);
   const SE3 view = look_at(Eigen::Vector3d(0.1, 0.05, 0.05), Eigen::Vector3d(0, 0, kPlaneZ));
@@ -488,7 +499,8 @@ TEST(TsdfMapPlugin, DepthFromAnotherMapWhenKeyframesHaveNone) {
   EXPECT_LT(l1, 0.002);
   EXPECT_GT(hits, 0.97);
   // A correction re-uses the stored render: no new render call.
-  ASSERT_TRUE(map->apply_corrections({{1, look_at(Eigen::Vector3d(0, 0, 0.05), Eigen::Vector3d(0, 0, 2))}}).is_ok());
+  ASSERT_TRUE(
+      map->apply_corrections({{1, look_at(Eigen::Vector3d(0, 0, 0.05), Eigen::Vector3d(0, 0, 2))}}).is_ok());
   run_steps(*map);
   EXPECT_EQ(calls, 8);
   // A name that is not a map of the run is an error naming it.
@@ -507,7 +519,8 @@ TEST(TsdfMapPlugin, NoDepthAnywhereSaysSoOnceAndStaysEmpty) {
   TestHost host(temp_dir("nodepth"));
   MapPtr map = make_map(host);
   const Camera cam = test_camera();
-  for (std::uint64_t i = 1; i <= 3; ++i) ASSERT_TRUE(map->add_keyframe(make_keyframe(i, cam, SE3(), {})).is_ok());
+  for (std::uint64_t i = 1; i <= 3; ++i)
+    ASSERT_TRUE(map->add_keyframe(make_keyframe(i, cam, SE3(), {})).is_ok());
   run_steps(*map);
   EXPECT_EQ(host.count(LogLevel::warn, "no depth"), 1u);
   MapStats stats;
@@ -523,17 +536,22 @@ TEST(TsdfMapPlugin, BadDepthIsSkippedOrIgnoredWithoutCrashing) {
   DepthImage holes = analytic_depth(cam, SE3(), false);
   for (int v = 0; v < cam.height; ++v)
     for (int u = 0; u < cam.width; ++u) {
-      if (u < 40) holes.at(u, v) = 0.0f;
-      else if (u < 60) holes.at(u, v) = std::numeric_limits<float>::quiet_NaN();
-      else if (u < 70) holes.at(u, v) = std::numeric_limits<float>::infinity();
-      else if (u < 75) holes.at(u, v) = -1.0f;
+      if (u < 40)
+        holes.at(u, v) = 0.0f;
+      else if (u < 60)
+        holes.at(u, v) = std::numeric_limits<float>::quiet_NaN();
+      else if (u < 70)
+        holes.at(u, v) = std::numeric_limits<float>::infinity();
+      else if (u < 75)
+        holes.at(u, v) = -1.0f;
     }
   ASSERT_TRUE(map->add_keyframe(make_keyframe(1, cam, SE3(), holes)).is_ok());
   // Wrong size: skipped with a warning.
   ASSERT_TRUE(map->add_keyframe(make_keyframe(2, cam, SE3(), DepthImage(10, 10, 1, 2.0f))).is_ok());
   // Everything beyond range (depth in millimetres read as metres): warned once, nothing integrated.
   for (std::uint64_t i = 3; i <= 5; ++i)
-    ASSERT_TRUE(map->add_keyframe(make_keyframe(i, cam, SE3(), DepthImage(cam.width, cam.height, 1, 2000.0f))).is_ok());
+    ASSERT_TRUE(map->add_keyframe(make_keyframe(i, cam, SE3(), DepthImage(cam.width, cam.height, 1, 2000.0f)))
+                    .is_ok());
   run_steps(*map);
   EXPECT_EQ(host.count(LogLevel::warn, "skipped"), 1u);
   EXPECT_EQ(host.count(LogLevel::warn, "no depth inside"), 1u);
@@ -621,7 +639,8 @@ TEST(TsdfMapRealData, SevenScenesRedkitchenDepthL1) {
   for (std::size_t i = 0; i < dataset->size(); ++i) {
     LoadedFrame f = dataset->load(i);
     ASSERT_TRUE(f.T_world_cam_gt.has_value());
-    ASSERT_TRUE(volume.integrate(f.depth.view(), f.color.view(), dataset->camera(), *f.T_world_cam_gt, 1.0f).is_ok());
+    ASSERT_TRUE(
+        volume.integrate(f.depth.view(), f.color.view(), dataset->camera(), *f.T_world_cam_gt, 1.0f).is_ok());
     if (i % 10 == 5) eval.push_back(std::move(f));
   }
   const Camera half = dataset->camera().scaled(0.5);
