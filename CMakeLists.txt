@@ -72,12 +72,16 @@ set(ORBEEZ_BUILD_PLUGIN_DIR "${CMAKE_BINARY_DIR}/plugins")
 # relative to its executable, and orbeez_add_plugin installs there by default.
 set(ORBEEZ_INSTALL_PLUGIN_DIR "lib/orbeez/plugins")
 
+# Before any subdirectory: plugins register their own tests (e.g. plugins/tsdf_map).
+if(ORBEEZ_BUILD_TESTS)
+  enable_testing()
+endif()
+
 add_subdirectory(sdk)
 add_subdirectory(framework)
 add_subdirectory(plugins)
 add_subdirectory(examples)
 
 if(ORBEEZ_BUILD_TESTS)
-  enable_testing()
   add_subdirectory(tests)
 endif()
