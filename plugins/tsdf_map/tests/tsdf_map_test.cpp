@@ -12,6 +12,7 @@
 #include <random>
 
 #include "orbeez/framework/dataset.h"
+#include "orbeez/framework/synthetic.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "tsdf_volume.h"
 
@@ -333,6 +334,74 @@ TEST(TsdfVolume, SyntheticSceneMeshAndRenderMatchTheTrueSurface) {
   std::size_t close = 0;
   for (const auto& p : cloud.positions) close += surface_distance(p.cast<double>(), true) <= o.voxel_size;
   EXPECT_GT(double(close) / cloud.positions.size(), 0.99);
+}
+
+// The foundation's synthetic room (exact depth, known poses): the fused surface must match the
+// generator's own depth to within half a voxel, seen from the integrated views.
+TEST(TsdfVolume, FoundationSyntheticRoomMatchesItsExactDepth) {
+  DatasetOptions dataset_options;
+  dataset_options.format = "synthetic";
+  dataset_options.sensor = SensorType::rgbd;
+  SyntheticOptions synth;
+  synth.frames = 60;
+  synth.width = 160;
+  synth.height = 120;
+  synth.seed = 11;
+  std::unique_ptr<Dataset> dataset = make_synthetic_dataset(synth, dataset_options);
+  const Camera cam = dataset->camera();
+  VolumeOptions o;
+  o.voxel_size = 0.02;
+  o.truncation = 0.08;
+  o.max_depth = 8.0;
+  o.threads = 2;
+  TsdfVolume volume(o);
+  std::vector<LoadedFrame> frames;
+  for (std::size_t i = 0; i < dataset->size(); i += 3) {
+    frames.push_back(dataset->load(i));
+    const LoadedFrame& f = frames.back();
+    ASSERT_TRUE(f.T_world_cam_gt.has_value());
+    ASSERT_TRUE(volume.integrate(f.depth.view(), f.color.view(), cam, *f.T_world_cam_gt, 1.0f).is_ok());
+  }
+  // Mesh: every vertex should sit on the surface some integrated view saw; its distance to that
+  // surface along the view's axis is |z - depth| at its pixel, minimised over the views (the
+  // others may see it occluded).
+  const tsdf::Mesh mesh = volume.extract_mesh();
+  ASSERT_GT(mesh.vertices.size(), 2000u);
+  const double half_voxel = 0.5 * o.voxel_size;
+  std::size_t within = 0, checked = 0;
+  for (std::size_t k = 0; k < mesh.vertices.size(); k += 7) {
+    const Eigen::Vector3d p = mesh.vertices[k].cast<double>();
+    double best = std::numeric_limits<double>::infinity();
+    for (const LoadedFrame& f : frames) {
+      const Eigen::Vector3d p_cam = f.T_world_cam_gt->inverse() * p;
+      if (p_cam.z() <= 0.1) continue;
+      const Eigen::Vector2d uv = cam.project(p_cam);
+      const int u = static_cast<int>(std::lround(uv.x())), v = static_cast<int>(std::lround(uv.y()));
+      if (u < 0 || v < 0 || u >= cam.width || v >= cam.height) continue;
+      const float d = f.depth.at(u, v);
+      if (d > 0) best = std::min(best, std::abs(p_cam.z() - d));
+    }
+    if (!std::isfinite(best)) continue;
+    ++checked;
+    within += best <= half_voxel;
+  }
+  ASSERT_GT(checked, 200u);
+  RecordProperty("mesh_fraction_within_half_voxel", std::to_string(double(within) / checked));
+  EXPECT_GE(double(within) / checked, 0.95) << within << " of " << checked << " vertices within half a voxel";
+
+  // Renders along integrated poses reproduce the generator's depth.
+  for (std::size_t k = 0; k < frames.size(); k += 5) {
+    RenderRequest req;
+    req.camera = cam;
+    req.T_world_cam = *frames[k].T_world_cam_gt;
+    RenderResult res;
+    ASSERT_TRUE(volume.render(req, res).is_ok());
+    const auto [l1, hits] = depth_error(res.depth, frames[k].depth);
+    RecordProperty("render_l1_m_frame_" + std::to_string(frames[k].index), std::to_string(l1));
+    RecordProperty("render_hits_frame_" + std::to_string(frames[k].index), std::to_string(hits));
+    EXPECT_LT(l1, half_voxel) << "frame " << frames[k].index;
+    EXPECT_GT(hits, 0.97) << "frame " << frames[k].index;
+  }
 }
 
 TEST(TsdfVolume, RemovingAnObservationRestoresTheVolume) {
