@@ -111,23 +111,10 @@ int main(int argc, char** argv) {
     if (*compare) return cli::compare_command(compare_args, argv[0]);
     if (*plugins) return cli::plugins_command(plugins_args);
     if (*synth) return cli::synth_command(synth_args, quiet);
-  } catch (const ConfigError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const DatasetError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const RegistryError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const RunError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
-  } catch (const cli::UsageError& e) {
-    std::cerr << "error: " << e.what() << "\n";
-    return 2;
   } catch (const std::runtime_error& e) {
-    // File and format problems (unreadable trajectory, unwritable file) are the user's input too.
+    // Every user-facing error type (ConfigError, DatasetError, RegistryError, RunError,
+    // UsageError) is a runtime_error, and so are file and format problems (unreadable
+    // trajectory, unwritable file): all are the user's input, reported as one line.
     std::cerr << "error: " << e.what() << "\n";
     return 2;
   } catch (const std::exception& e) {
