@@ -1,0 +1,166 @@
+// Geometry solvers of the ORB front end, on plain Eigen data so each is tested alone against
+// synthetic ground truth: two-view initialization, triangulation, PnP in RANSAC (OpenGV), the
+// pose-only optimization of Eq. 6 and the local bundle adjustment of Eq. 7-8 (Ceres).
+//
+// Conventions: poses here are T_cam_world (world point -> camera point), the direction the
+// reprojection error needs; the SDK's T_world_cam is its inverse. Pixels are undistorted pixel
+// coordinates of a pinhole camera with intrinsics `PinholeK` (orb_features.h `undistorted`).
+// Information of an observation at pyramid level l is 1/sigma_l^2 = 1/1.2^(2l) (inv_sigma2).
+// Every function is thread-compatible (no shared state); Ceres runs with `threads` threads.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "orbeez/sdk/geometry.h"
+
+namespace orbeez::orb {
+
+struct PinholeK {
+  double fx = 0, fy = 0, cx = 0, cy = 0;
+  // RGB-D: fx times the virtual stereo baseline (ORB-SLAM2's "bf", metres * pixels) that turns
+  // a depth measurement d into a virtual right-image coordinate u_r = u - bf / d, so depth
+  // enters the same pixel-unit residual. 0 for monocular.
+  double bf = 0;
+  Eigen::Vector2d project(const Eigen::Vector3d& p_cam) const {
+    return {fx * p_cam.x() / p_cam.z() + cx, fy * p_cam.y() / p_cam.z() + cy};
+  }
+  Eigen::Vector3d bearing(const Eigen::Vector2d& uv) const {  // unit ray in the camera frame
+    return Eigen::Vector3d((uv.x() - cx) / fx, (uv.y() - cy) / fy, 1.0).normalized();
+  }
+};
+
+// ---------------------------------------------------------------- two-view initialization
+
+struct TwoViewOptions {
+  int ransac_iterations = 200;
+  double sigma = 1.0;             // pixel noise for the model scores (ORB-SLAM: 1)
+  double min_parallax_deg = 1.0;  // median-free: at least this parallax for accepted points
+  int min_triangulated = 50;      // points needed to accept the initialization
+  double min_model_ratio = 0.9;   // best decomposition must beat the second by this margin
+  std::uint64_t seed = 0;
+};
+
+struct TwoViewResult {
+  bool success = false;
+  bool used_homography = false;  // model selected: H (planar / low parallax) or F
+  sdk::SE3 T_cam2_cam1;          // second camera from the first (first camera = world)
+  std::vector<Eigen::Vector3d> points_cam1;  // one per match; valid where triangulated[i]
+  std::vector<bool> triangulated;
+  double parallax_deg = 0;       // parallax of the accepted points (ORB-SLAM's 50th-ish pct)
+};
+
+// Monocular initialization from matched undistorted pixels (ORB-SLAM2's Initializer): H and F
+// estimated in parallel RANSAC with the same minimal sets, scored by symmetric transfer error
+// with a chi-square cut, selected by R_H = S_H / (S_H + S_F) > 0.45, decomposed, the
+// decomposition with most points in front of both cameras and enough parallax kept. Refuses
+// (success = false) with too little parallax or an ambiguous decomposition: a static camera
+// must not initialize. Translation has the arbitrary scale of the decomposition (|t| = 1);
+// the caller rescales to median depth 1.
+TwoViewResult initialize_two_view(const PinholeK& K, const std::vector<Eigen::Vector2d>& pixels1,
+                                  const std::vector<Eigen::Vector2d>& pixels2,
+                                  const TwoViewOptions& options);
+
+// Linear triangulation (DLT) of one point seen in two cameras with projection matrices
+// P = K [R | t] (T_cam_world). Returns false for a degenerate solution (w ~ 0).
+bool triangulate_dlt(const Eigen::Matrix<double, 3, 4>& P1, const Eigen::Matrix<double, 3, 4>& P2,
+                     const Eigen::Vector2d& pixel1, const Eigen::Vector2d& pixel2,
+                     Eigen::Vector3d& point_world);
+
+// Projection matrix K [R | t] of a pose T_cam_world.
+Eigen::Matrix<double, 3, 4> projection_matrix(const PinholeK& K, const sdk::SE3& T_cam_world);
+
+// ---------------------------------------------------------------- PnP (relocalization)
+
+struct PnpOptions {
+  int max_iterations = 300;
+  double max_reprojection_px = 3.0;  // inlier threshold, scaled by the level's sigma
+  int min_inliers = 15;
+  std::uint64_t seed = 0;
+};
+
+struct PnpResult {
+  bool success = false;
+  sdk::SE3 T_cam_world;
+  std::vector<int> inliers;  // indices into the correspondences
+};
+
+// Absolute pose from 2D-3D correspondences: OpenGV's P3P (Kneip) in RANSAC, then a nonlinear
+// refinement on the inliers (EPnP/ optimization). `sigma2[i]` is the level variance of pixel i
+// (empty = all 1).
+PnpResult solve_pnp_ransac(const PinholeK& K, const std::vector<Eigen::Vector2d>& pixels,
+                           const std::vector<Eigen::Vector3d>& points_world,
+                           const std::vector<float>& sigma2, const PnpOptions& options);
+
+// ---------------------------------------------------------------- pose optimization (Eq. 6)
+
+struct PoseObservation {
+  Eigen::Vector2d pixel{0, 0};       // undistorted
+  Eigen::Vector3d point_world{0, 0, 0};
+  double inv_sigma2 = 1.0;           // information of the pixel (level)
+  double depth = 0.0;                // RGB-D measured depth in metres, 0 = monocular residual
+  bool outlier = false;              // in: ignored if set by the caller; out: chi-square result
+};
+
+struct PoseOptimizationOptions {
+  int rounds = 4;                // re-classification rounds (ORB-SLAM2: 4 x 10 iterations)
+  int iterations_per_round = 10;
+  double chi2_mono = 5.991;      // 95% chi-square, 2 DOF
+  double chi2_depth = 7.815;     // 95% chi-square, 3 DOF (u, v, u_r)
+  bool robust = true;            // Huber with delta sqrt(chi2) in the first rounds
+};
+
+// Minimizes sum rho(e^T Omega e) over the observations, e = pixel - pi(T_cam_world * X) (and the
+// virtual right coordinate for depth observations), analytic Jacobians on the SE3 tangent
+// (left-multiplied increment). Marks outliers by chi-square after each round. Returns the
+// number of inliers; `T_cam_world` is updated in place (untouched if fewer than 3 observations).
+int optimize_pose(const PinholeK& K, std::vector<PoseObservation>& observations,
+                  sdk::SE3& T_cam_world, const PoseOptimizationOptions& options = {});
+
+// Residual and its 2x6 Jacobian w.r.t. a left increment xi = (rho, phi) of T_cam_world
+// (T <- exp(xi) T), exposed for the analytic-vs-numeric test.
+void reprojection_jacobian(const PinholeK& K, const sdk::SE3& T_cam_world,
+                           const Eigen::Vector3d& point_world, const Eigen::Vector2d& pixel,
+                           Eigen::Vector2d& residual, Eigen::Matrix<double, 2, 6>& J_pose,
+                           Eigen::Matrix<double, 2, 3>& J_point);
+
+// ---------------------------------------------------------------- local bundle adjustment (Eq. 7-8)
+
+struct BaKeyframe {
+  sdk::SE3 T_cam_world;
+  bool fixed = false;  // outer keyframes observing local points are fixed
+};
+
+struct BaObservation {
+  int keyframe = 0;  // index into the keyframe vector
+  int point = 0;     // index into the point vector
+  Eigen::Vector2d pixel{0, 0};
+  double inv_sigma2 = 1.0;
+  double depth = 0.0;  // RGB-D depth in metres, 0 = monocular
+};
+
+struct BundleAdjustmentOptions {
+  int iterations = 10;          // ORB-SLAM2: 5 robust + 10 after outlier removal
+  double chi2_mono = 5.991;
+  double chi2_depth = 7.815;
+  int threads = 1;
+  double max_seconds = 0.5;     // wall-clock cap per solve; the mapper must keep up
+};
+
+struct BundleAdjustmentResult {
+  bool ok = false;                 // Ceres reported a usable solution
+  double initial_cost = 0, final_cost = 0;
+  std::vector<bool> outlier;       // per observation after the final chi-square test
+};
+
+// Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust
+// solve, drop chi-square outliers, solve again). Inputs are updated in place. Points must have
+// at least one observation; a point whose observations all become outliers is left where it is.
+BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>& keyframes,
+                                     std::vector<Eigen::Vector3d>& points,
+                                     const std::vector<BaObservation>& observations,
+                                     const BundleAdjustmentOptions& options = {});
+
+}  // namespace orbeez::orb
