@@ -10,6 +10,7 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -39,7 +40,13 @@ struct TwoViewOptions {
   double sigma = 1.0;             // pixel noise for the model scores (ORB-SLAM: 1)
   double min_parallax_deg = 1.0;  // median-free: at least this parallax for accepted points
   int min_triangulated = 50;      // points needed to accept the initialization
-  double min_model_ratio = 0.9;   // best decomposition must beat the second by this margin
+  // Ambiguity test: refused when the second-best decomposition explains at least this fraction
+  // of the best one's points (ORB-SLAM2: 0.75 for H, 0.7 for F).
+  double min_model_ratio = 0.75;
+  // The accepted motion must triangulate at least this fraction of the model's inliers
+  // (ORB-SLAM2: 0.9).
+  double min_triangulated_fraction = 0.9;
+  double homography_ratio = 0.45;  // H chosen when R_H = S_H / (S_H + S_F) exceeds this
   std::uint64_t seed = 0;
 };
 
@@ -50,6 +57,7 @@ struct TwoViewResult {
   std::vector<Eigen::Vector3d> points_cam1;  // one per match; valid where triangulated[i]
   std::vector<bool> triangulated;
   double parallax_deg = 0;       // parallax of the accepted points (ORB-SLAM's 50th-ish pct)
+  std::string failure;           // why success is false (empty on success)
 };
 
 // Monocular initialization from matched undistorted pixels (ORB-SLAM2's Initializer): H and F
@@ -85,6 +93,7 @@ struct PnpResult {
   bool success = false;
   sdk::SE3 T_cam_world;
   std::vector<int> inliers;  // indices into the correspondences
+  std::string failure;       // why success is false (empty on success)
 };
 
 // Absolute pose from 2D-3D correspondences: OpenGV's P3P (Kneip) in RANSAC, then a nonlinear
@@ -153,6 +162,7 @@ struct BundleAdjustmentResult {
   bool ok = false;                 // Ceres reported a usable solution
   double initial_cost = 0, final_cost = 0;
   std::vector<bool> outlier;       // per observation after the final chi-square test
+  std::string failure;             // why ok is false (bad input or Ceres failure)
 };
 
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust
