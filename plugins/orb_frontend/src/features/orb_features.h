@@ -16,6 +16,7 @@
 #include <opencv2/core.hpp>
 
 #include "orbeez/sdk/camera.h"
+#include "orbeez/sdk/status.h"
 
 namespace orbeez::orb {
 
@@ -31,6 +32,11 @@ struct OrbOptions {
   float scale_factor = 1.2f;      // between consecutive levels
   int fast_threshold = 20;        // initial FAST threshold
   int fast_threshold_min = 7;     // fallback in a cell where the initial one finds nothing
+  int cell_size = 30;             // FAST cell side in level pixels (ORB-SLAM2: 30)
+  int threads = 2;                // levels are split over this many threads (1 = caller only)
+
+  // ok, or invalid_argument naming the first bad field and its valid range.
+  sdk::Status check() const;
 };
 
 struct Keypoint {
@@ -57,6 +63,7 @@ class FeatureSet {
 
   // Indices of keypoints whose undistorted position lies within `radius` (square window, as
   // ORB-SLAM) of (x, y), optionally restricted to levels [min_level, max_level] (-1 = no limit).
+  // Ascending index order. Without a grid (build_grid not called) every keypoint is scanned.
   std::vector<int> features_in_area(float x, float y, float radius, int min_level = -1,
                                     int max_level = -1) const;
 
@@ -69,12 +76,17 @@ class FeatureSet {
 
 class OrbExtractor {
  public:
+  // Throws std::invalid_argument with options.check()'s message for invalid options.
   explicit OrbExtractor(const OrbOptions& options);
 
   // Detects and describes features in an 8-bit single-channel image (CV_8UC1, continuous or
   // not). Fills `out.keypoints` (pixel, angle, response, level; undistorted = pixel) and
-  // `out.descriptors`. Deterministic for a given image.
+  // `out.descriptors`. Deterministic for a given image (also across `threads`). Keypoints are
+  // ordered by level. Throws std::invalid_argument (message as extract_checked) on a bad image.
   void extract(const cv::Mat& gray, FeatureSet& out) const;
+  // Same, but a bad image (empty, not CV_8UC1, smaller than 2 * 16 + 1 pixels a side) gives
+  // invalid_argument naming the problem, and `out` is left empty.
+  sdk::Status extract_checked(const cv::Mat& gray, FeatureSet& out) const;
 
   const OrbOptions& options() const { return options_; }
   // Per level: scale (1.2^level), its inverse, sigma^2 = scale^2 and 1/sigma^2 (for the
@@ -83,6 +95,9 @@ class OrbExtractor {
   const std::vector<float>& inv_scale_factors() const { return inv_scale_; }
   const std::vector<float>& level_sigma2() const { return sigma2_; }
   const std::vector<float>& inv_level_sigma2() const { return inv_sigma2_; }
+  // Target keypoint count per level: a geometric series of ratio 1/scale_factor summing to
+  // options.features (ORB-SLAM2's split).
+  const std::vector<int>& features_per_level() const { return features_per_level_; }
 
  private:
   OrbOptions options_;
@@ -112,11 +127,13 @@ std::vector<DescriptorMatch> filter_by_rotation(const std::vector<DescriptorMatc
                                                 const std::vector<Keypoint>& train);
 
 // Window matching for monocular initialization and frame-to-frame search: for each keypoint of
-// `query` at level 0..max_level, candidates of `train` within `radius` of its undistorted
-// position, best distance <= max_distance, best < ratio * second best, one-to-one (a later
-// better match replaces an earlier one), then the rotation check when `check_rotation`.
+// `query` at level 0..max_level, candidates of `train` at levels 0..max_level within `radius` of
+// its undistorted position, best distance <= max_distance, best < ratio * second best,
+// one-to-one (a later better match replaces an earlier one), then the rotation check when
+// `check_rotation`. max_level = 0 is ORB-SLAM2's SearchForInitialization. Sorted by query.
 std::vector<DescriptorMatch> match_in_window(const FeatureSet& query, const FeatureSet& train,
                                              float radius, int max_distance = 50,
-                                             float ratio = 0.9f, bool check_rotation = true);
+                                             float ratio = 0.9f, bool check_rotation = true,
+                                             int max_level = 0);
 
 }  // namespace orbeez::orb
