@@ -1,0 +1,27 @@
+# nerf_map: the online hash-grid NeRF map. The host-side algorithm lives in a static library
+# (nerf_map_core, SDK + Eigen only: every kernel runs in the configured ComputeBackend) shared by
+# the plugin and the tests.
+add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp)
+target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
+target_compile_features(nerf_map_core PUBLIC cxx_std_17)
+target_compile_options(nerf_map_core PRIVATE ${ORBEEZ_WARNINGS})
+set_target_properties(nerf_map_core PROPERTIES POSITION_INDEPENDENT_CODE ON
+  CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+
+orbeez_add_plugin(nerf_map KIND map SOURCES src/plugin.cpp LINK nerf_map_core)
+
+if(ORBEEZ_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  get_filename_component(NERF_DEFAULT_DATA_DIR "${CMAKE_SOURCE_DIR}/../shared/data" ABSOLUTE)
+  # plugin.cpp is compiled in, so the tests drive the plugin's guarded entry points. The kernels
+  # come from the gpu_cpu plugin, loaded at run time through the host's registry (tests that
+  # need it skip with a message while it is not built).
+  add_executable(test_nerf_map tests/nerf_map_test.cpp src/plugin.cpp)
+  target_compile_options(test_nerf_map PRIVATE ${ORBEEZ_WARNINGS})
+  target_link_libraries(test_nerf_map PRIVATE nerf_map_core orbeez::dataset orbeez::host GTest::gtest GTest::gtest_main)
+  target_compile_definitions(test_nerf_map PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${NERF_DEFAULT_DATA_DIR}"
+    NERF_TEST_PLUGIN_DIR="${CMAKE_BINARY_DIR}/plugins")
+  gtest_discover_tests(test_nerf_map PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+endif()

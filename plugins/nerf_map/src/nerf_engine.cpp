@@ -1,0 +1,838 @@
+#include "nerf_engine.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <random>
+#include <sstream>
+
+namespace orbeez::nerf {
+namespace {
+
+using sdk::BufferHandle;
+using sdk::Status;
+
+std::uint64_t mix_seed(std::uint64_t a, std::uint64_t b) {
+  // splitmix64 of a combination: independent streams per step and purpose.
+  std::uint64_t z = a + 0x9E3779B97F4A7C15ull * (b + 1);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+std::size_t align16(std::size_t n) { return (n + 15) / 16 * 16; }
+
+bool finite_pose(const sdk::SE3& T) {
+  return T.translation().allFinite() && T.rotation().coeffs().allFinite();
+}
+
+}  // namespace
+
+NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend, sdk::HostContext* host)
+    : options_(options), backend_(backend), host_(host), layout_(sdk::field_layout(options.field)) {
+  grid_.resolution = options_.grid_resolution;
+  rays_per_step_ = options_.initial_rays;
+}
+
+NerfEngine::~NerfEngine() { release_all(); }
+
+void NerfEngine::free_buffer(Buffer& buffer) {
+  if (buffer.handle.valid()) (void)backend_.release(buffer.handle);
+  buffer = Buffer{};
+}
+
+void NerfEngine::release_all() {
+  for (Buffer* b : {&params_, &gradients_, &adam_m_, &adam_v_, &counters_, &images_, &frames_, &ray_origins_,
+                    &ray_directions_, &target_rgba_, &target_depth_, &ray_frame_index_, &sample_positions_,
+                    &sample_directions_, &sample_t_, &sample_dt_, &ray_ranges_, &sample_density_, &sample_rgb_,
+                    &weights_, &ray_rgb_, &ray_depth_, &ray_opacity_, &d_ray_rgb_, &d_ray_depth_, &d_density_,
+                    &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_}) {
+    free_buffer(*b);
+  }
+  if (grid_.density.valid()) (void)backend_.release(grid_.density);
+  if (grid_.bitfield.valid()) (void)backend_.release(grid_.bitfield);
+  grid_.density = grid_.bitfield = BufferHandle{};
+  if (workspace_.valid()) (void)backend_.release_workspace(workspace_);
+  workspace_ = sdk::WorkspaceHandle{};
+  images_used_ = 0;
+  initialized_ = false;
+}
+
+// Grows a scratch buffer to at least `bytes` (contents are not kept).
+Status NerfEngine::ensure(Buffer& buffer, std::size_t bytes) {
+  if (buffer.handle.valid() && buffer.bytes >= bytes) return Status::ok();
+  free_buffer(buffer);
+  const std::size_t size = std::max<std::size_t>(bytes + bytes / 4, 64);
+  ORBEEZ_RETURN_IF_ERROR(backend_.alloc(size, buffer.handle));
+  buffer.bytes = size;
+  return Status::ok();
+}
+
+float NerfEngine::occupancy_sigma_threshold() const {
+  return options_.occupancy_threshold / sdk::MarchConfig{}.min_step;
+}
+
+sdk::MarchConfig NerfEngine::march_config(bool training) const {
+  sdk::MarchConfig m;
+  m.cone_angle = options_.cone_angle;
+  m.max_samples_per_ray = options_.max_samples_per_ray;
+  m.jitter = training;
+  m.seed = mix_seed(options_.seed, 3 * steps_ + 1);
+  return m;
+}
+
+std::vector<Eigen::Vector3d> NerfEngine::camera_centres() const {
+  std::vector<Eigen::Vector3d> c;
+  c.reserve(records_.size());
+  for (const auto& r : records_) c.push_back(r.T_world_cam.translation());
+  return c;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Input
+
+Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
+  if (!keyframe) return Status::invalid_argument("nerf_map: add_keyframe got a null keyframe");
+  const sdk::Keyframe& k = *keyframe;
+  const std::string name = "nerf_map: keyframe " + std::to_string(k.id);
+  if (record_index_.count(k.id)) return Status::invalid_argument(name + " was already added (ids must be unique)");
+  if (!k.camera.valid()) {
+    return Status::invalid_argument(name + " has an invalid camera (" + std::to_string(k.camera.width) + "x" +
+                                    std::to_string(k.camera.height) + ", fx " + std::to_string(k.camera.fx) +
+                                    "); the front end must set width, height, fx, fy > 0");
+  }
+  if (k.color.empty()) return Status::invalid_argument(name + " has no colour image; a NeRF trains on colour");
+  if (k.color.width() != k.camera.width || k.color.height() != k.camera.height) {
+    return Status::invalid_argument(name + ": colour image is " + std::to_string(k.color.width()) + "x" +
+                                    std::to_string(k.color.height()) + " but its camera is " +
+                                    std::to_string(k.camera.width) + "x" + std::to_string(k.camera.height));
+  }
+  if (k.color.channels() != 1 && k.color.channels() != 3 && k.color.channels() != 4) {
+    return Status::invalid_argument(name + ": colour image has " + std::to_string(k.color.channels()) +
+                                    " channels; expected 1 (grey), 3 (RGB) or 4 (RGBA)");
+  }
+  if (!k.depth.empty() && (k.depth.width() != k.camera.width || k.depth.height() != k.camera.height ||
+                           k.depth.channels() != 1)) {
+    return Status::invalid_argument(name + ": depth image is " + std::to_string(k.depth.width()) + "x" +
+                                    std::to_string(k.depth.height()) + "x" + std::to_string(k.depth.channels()) +
+                                    " but its camera is " + std::to_string(k.camera.width) + "x" +
+                                    std::to_string(k.camera.height) + "x1");
+  }
+  if (!finite_pose(k.T_world_cam)) return Status::invalid_argument(name + " has a non-finite pose (NaN or inf)");
+  if (static_cast<std::uint64_t>(k.camera.width) * k.camera.height > (1ull << 31)) {
+    return Status::invalid_argument(name + " is too large (" + std::to_string(k.camera.width) + "x" +
+                                    std::to_string(k.camera.height) + ")");
+  }
+  Record r;
+  r.id = k.id;
+  r.keyframe = keyframe;
+  r.T_world_cam = k.T_world_cam;
+  r.camera = k.camera;
+  record_index_[k.id] = records_.size();
+  records_.push_back(std::move(r));
+  images_dirty_ = true;
+  frames_dirty_ = true;
+  return Status::ok();
+}
+
+Status NerfEngine::apply_corrections(const std::vector<sdk::PoseCorrection>& corrections) {
+  for (const auto& c : corrections) {
+    if (!finite_pose(c.T_world_cam)) {
+      return Status::invalid_argument("nerf_map: pose correction for keyframe " + std::to_string(c.keyframe_id) +
+                                      " is not finite (NaN or inf); no correction of this batch applied");
+    }
+  }
+  for (const auto& c : corrections) {
+    auto it = record_index_.find(c.keyframe_id);
+    if (it == record_index_.end()) continue;
+    records_[it->second].T_world_cam = c.T_world_cam;
+    frames_dirty_ = true;  // the RayFrames are rebuilt and re-uploaded before the next step
+  }
+  return Status::ok();
+}
+
+Status NerfEngine::add_sparse_points(const std::vector<sdk::SparsePoint>& points) {
+  for (const auto& p : points) {
+    if (!p.position_world.allFinite()) continue;  // a front end's failed triangulation: ignore
+    const bool is_new = sparse_points_.count(p.landmark_id) == 0;
+    sparse_points_[p.landmark_id] = p.position_world;
+    if (is_new) pending_seeds_.push_back(p.position_world);
+  }
+  return Status::ok();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Setup
+
+Status NerfEngine::initialize() {
+  if (initialized_) return Status::ok();
+  std::vector<Eigen::Vector3d> points;
+  points.reserve(sparse_points_.size());
+  for (const auto& kv : sparse_points_) points.push_back(kv.second);
+  SceneBounds bounds;
+  ORBEEZ_RETURN_IF_ERROR(compute_scene_bounds(options_.bounds, points, camera_centres(), bounds));
+  world_to_field_ = make_world_to_field(options_.bounds, bounds, camera_centres());
+  bounds_source_ = bounds.source;
+  grid_.cascades = world_to_field_.cascades;
+  grid_.resolution = options_.grid_resolution;
+
+  const std::size_t params_bytes = layout_.total * sizeof(float);
+  ORBEEZ_RETURN_IF_ERROR(ensure(params_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(gradients_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(adam_m_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(adam_v_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(backend_.field_init(options_.field, params_.handle, options_.seed));
+  ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_m_.handle, 0, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_v_.handle, 0, params_bytes));
+
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                            grid_.resolution;
+  ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells * sizeof(float), grid_.density));
+  ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells / 8, grid_.bitfield));
+  ORBEEZ_RETURN_IF_ERROR(ensure(counters_, cells * sizeof(std::uint32_t)));
+  ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(counters_.handle, 0, cells * sizeof(std::uint32_t)));
+  // Every cell starts occupied, just above the threshold, so the first rays sample the whole
+  // volume (instant-ngp); the first occupancy update's decay then drops what the field does not
+  // confirm.
+  const std::vector<float> density(cells, occupancy_sigma_threshold() * 1.01f);
+  const std::vector<std::uint8_t> bits(cells / 8, 0xFF);
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.bitfield, 0, bits.data(), bits.size()));
+  ORBEEZ_RETURN_IF_ERROR(backend_.create_workspace(workspace_));
+  initialized_ = true;
+  // Every landmark known so far seeds the grid and the counters.
+  pending_seeds_ = points;
+  images_dirty_ = frames_dirty_ = true;
+  if (host_) {
+    ORBEEZ_LOG(*host_, info,
+               "field space: " << world_to_field_.scale << " field units per metre, " << grid_.cascades
+                               << " cascade(s), bounds from "
+                               << (bounds.source == BoundsSource::aabb            ? "the aabb parameter"
+                                   : bounds.source == BoundsSource::sparse_points ? "sparse points"
+                                                                                   : "camera centres (no sparse points)")
+                               << ", " << layout_.total << " field parameters");
+  }
+  return Status::ok();
+}
+
+Status NerfEngine::upload_images() {
+  if (!images_dirty_) return Status::ok();
+  images_dirty_ = false;
+  const bool depth = options_.depth_weight > 0;
+  // Offsets of every keyframe with pixels; the buffer is rebuilt whole when it must grow (the
+  // host keeps the keyframes, and growth doubles, so this happens O(log n) times).
+  std::size_t total = 0;
+  for (const auto& r : records_) {
+    if (!r.keyframe) continue;
+    total += align16(static_cast<std::size_t>(r.camera.width) * r.camera.height * 4);
+    if (depth && !r.keyframe->depth.empty()) total += align16(static_cast<std::size_t>(r.camera.width) * r.camera.height * 4);
+  }
+  const bool rebuild = !images_.handle.valid() || images_.bytes < total;
+  if (rebuild) {
+    free_buffer(images_);
+    const std::size_t size = std::max<std::size_t>(total * 2, 64);
+    ORBEEZ_RETURN_IF_ERROR(backend_.alloc(size, images_.handle));
+    images_.bytes = size;
+    images_used_ = 0;
+    for (auto& r : records_) r.pixel_offset = kNoDepth;
+  }
+  for (auto& r : records_) {
+    if (!r.keyframe || r.pixel_offset != kNoDepth) continue;
+    const std::size_t pixels = static_cast<std::size_t>(r.camera.width) * r.camera.height;
+    const std::vector<std::uint8_t> rgba = to_rgba8(r.keyframe->color);
+    r.pixel_offset = images_used_;
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(images_.handle, images_used_, rgba.data(), rgba.size()));
+    images_used_ += align16(rgba.size());
+    r.depth_offset = kNoDepth;
+    if (depth && !r.keyframe->depth.empty()) {
+      r.depth_offset = images_used_;
+      ORBEEZ_RETURN_IF_ERROR(
+          backend_.upload(images_.handle, images_used_, r.keyframe->depth.data(), pixels * sizeof(float)));
+      images_used_ += align16(pixels * sizeof(float));
+    }
+  }
+  frames_dirty_ = true;
+  return Status::ok();
+}
+
+Status NerfEngine::upload_frames() {
+  if (!frames_dirty_) return Status::ok();
+  frames_dirty_ = false;
+  std::vector<std::size_t> trainable;
+  for (std::size_t i = 0; i < records_.size(); ++i)
+    if (records_[i].keyframe) trainable.push_back(i);
+  uploaded_frames_.clear();
+  have_depth_targets_ = false;
+  const auto order = training_frame_order(static_cast<std::uint32_t>(trainable.size()), options_.recent_keyframes,
+                                          options_.recent_fraction);
+  for (std::uint32_t i : order) {
+    const Record& r = records_[trainable[i]];
+    uploaded_frames_.push_back(make_ray_frame(r.camera, r.T_world_cam, world_to_field_, r.pixel_offset, r.depth_offset));
+    if (r.depth_offset != kNoDepth) have_depth_targets_ = true;
+  }
+  trainable_frames_ = static_cast<std::uint32_t>(uploaded_frames_.size());
+  if (uploaded_frames_.empty()) return Status::ok();
+  ORBEEZ_RETURN_IF_ERROR(ensure(frames_, uploaded_frames_.size() * sizeof(sdk::RayFrame)));
+  return backend_.upload(frames_.handle, 0, uploaded_frames_.data(), uploaded_frames_.size() * sizeof(sdk::RayFrame));
+}
+
+// Sparse points mark likely surface (paper Sec. IV-C): their cells get a head start in the
+// triangulation counters and are marked occupied in the density grid, with a density that
+// survives a few decays even if the young field has not learnt them yet.
+Status NerfEngine::seed_sparse_points() {
+  if (pending_seeds_.empty()) return Status::ok();
+  std::vector<float> field_points;
+  field_points.reserve(3 * pending_seeds_.size());
+  for (const auto& p : pending_seeds_) {
+    const Eigen::Vector3d f = world_to_field_.to_field(p);
+    if (!world_to_field_.inside_cascade(f, grid_.cascades - 1)) continue;
+    for (int i = 0; i < 3; ++i) field_points.push_back(static_cast<float>(f[i]));
+  }
+  pending_seeds_.clear();
+  const auto n = static_cast<std::uint32_t>(field_points.size() / 3);
+  if (n == 0) return Status::ok();
+  Buffer points;
+  ORBEEZ_RETURN_IF_ERROR(ensure(points, field_points.size() * sizeof(float)));
+  Status s = backend_.upload(points.handle, 0, field_points.data(), field_points.size() * sizeof(float));
+  if (s.is_ok() && options_.triangulation_boost > 0) {
+    s = backend_.triangulation_boost(grid_, counters_.handle, points.handle, n, options_.triangulation_boost);
+  }
+  free_buffer(points);
+  ORBEEZ_RETURN_IF_ERROR(s);
+
+  std::vector<float> density;
+  std::vector<std::uint8_t> bits;
+  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  const int R = grid_.resolution;
+  const float seed_density = 4.0f * occupancy_sigma_threshold();
+  for (std::uint32_t i = 0; i < n; ++i) {
+    const Eigen::Vector3d f(field_points[3 * i], field_points[3 * i + 1], field_points[3 * i + 2]);
+    // The finest cascade that contains the point.
+    int c = 0;
+    while (c < grid_.cascades - 1 && !world_to_field_.inside_cascade(f, c)) ++c;
+    const double side = static_cast<double>(1 << c);
+    const Eigen::Vector3d local = (f.array() - (0.5 - 0.5 * side)) / side * R;
+    const int x = std::clamp(static_cast<int>(std::floor(local.x())), 0, R - 1);
+    const int y = std::clamp(static_cast<int>(std::floor(local.y())), 0, R - 1);
+    const int z = std::clamp(static_cast<int>(std::floor(local.z())), 0, R - 1);
+    const std::size_t cell = static_cast<std::size_t>(x) + static_cast<std::size_t>(R) * (y + static_cast<std::size_t>(R) * z) +
+                             static_cast<std::size_t>(c) * R * R * R;
+    density[cell] = std::max(density[cell], seed_density);
+    bits[cell / 8] |= static_cast<std::uint8_t>(1u << (cell % 8));
+  }
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
+  return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Training
+
+float NerfEngine::learning_rate_at(std::uint64_t step) const {
+  if (step < options_.lr_decay_start || options_.lr_decay_interval == 0) return options_.learning_rate;
+  const double k = std::floor(static_cast<double>(step - options_.lr_decay_start) / options_.lr_decay_interval) + 1.0;
+  return static_cast<float>(options_.learning_rate * std::pow(options_.lr_decay_factor, k));
+}
+
+Status NerfEngine::step(const sdk::StepBudget& budget, sdk::StepResult& result) {
+  result = sdk::StepResult{};
+  result.loss = std::nan("");
+  bool any_pixels = false;
+  for (const auto& r : records_) any_pixels = any_pixels || static_cast<bool>(r.keyframe);
+  if (!any_pixels) {
+    result.idle = true;
+    return Status::ok();
+  }
+  ORBEEZ_RETURN_IF_ERROR(initialize());
+  ORBEEZ_RETURN_IF_ERROR(upload_images());
+  ORBEEZ_RETURN_IF_ERROR(upload_frames());
+  ORBEEZ_RETURN_IF_ERROR(seed_sparse_points());
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::uint64_t limit = budget.iterations ? budget.iterations : ~0ull;
+  double loss_sum = 0;
+  while (result.iterations < limit) {
+    if (budget.seconds > 0 && result.iterations > 0 &&
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() >= budget.seconds) {
+      break;
+    }
+    if (host_ && host_->stop_requested()) break;
+    double loss = 0;
+    ORBEEZ_RETURN_IF_ERROR(train_step(loss));
+    loss_sum += loss;
+    ++result.iterations;
+  }
+  train_seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (result.iterations > 0) {
+    last_loss_ = loss_sum / static_cast<double>(result.iterations);
+    has_loss_ = true;
+    result.loss = last_loss_;
+  }
+  return Status::ok();
+}
+
+Status NerfEngine::train_step(double& loss) {
+  const auto rays = static_cast<std::uint32_t>(
+      std::clamp(rays_per_step_, static_cast<double>(options_.min_rays), static_cast<double>(options_.max_rays)));
+  // Samples beyond the target are cut off by the march; a little headroom keeps that rare.
+  const std::uint32_t capacity = options_.target_samples + options_.target_samples / 4;
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, rays * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, rays * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(target_rgba_, rays * 16ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(target_depth_, rays * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_frame_index_, rays * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, rays * 8ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, rays * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, rays * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, rays * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(d_ray_rgb_, rays * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(d_ray_depth_, rays * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(d_density_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(d_rgb_, capacity * 12ull));
+
+  const bool use_depth = options_.depth_weight > 0 && have_depth_targets_;
+  sdk::TrainingRays training;
+  training.rays = sdk::RayBatch{ray_origins_.handle, ray_directions_.handle, rays};
+  training.target_rgba = target_rgba_.handle;
+  training.target_depth = use_depth ? target_depth_.handle : BufferHandle{};
+  training.ray_frame = ray_frame_index_.handle;
+  ORBEEZ_RETURN_IF_ERROR(backend_.sample_training_rays(frames_.handle, trainable_frames_, images_.handle, rays,
+                                                       mix_seed(options_.seed, 3 * steps_), training));
+
+  sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
+                           sample_dt_.handle,        ray_ranges_.handle,        capacity};
+  sdk::MarchResult marched;
+  ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march_config(true), training.rays, samples, marched));
+
+  sdk::CompositeConfig composite;
+  std::copy(options_.background.begin(), options_.background.end(), composite.background);
+  const sdk::CompositeOutput out{ray_rgb_.handle, ray_depth_.handle, ray_opacity_.handle, weights_.handle};
+  const sdk::FieldQuery query{sample_positions_.handle, sample_directions_.handle, marched.sample_count, false};
+  if (marched.sample_count > 0) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, query,
+                                                  sdk::FieldOutput{sample_density_.handle, sample_rgb_.handle},
+                                                  workspace_));
+  }
+  ORBEEZ_RETURN_IF_ERROR(backend_.composite_forward(composite, samples, rays, sample_density_.handle,
+                                                    sample_rgb_.handle, out));
+  double color = 0, depth = 0;
+  ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, ray_rgb_.handle, target_rgba_.handle, rays,
+                                             d_ray_rgb_.handle, color));
+  if (use_depth) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.depth_loss(options_.loss, options_.depth_weight, ray_depth_.handle,
+                                               target_depth_.handle, rays, d_ray_depth_.handle, depth));
+  }
+  loss = color + depth;
+
+  if (marched.sample_count > 0) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.composite_backward(composite, samples, rays, sample_density_.handle,
+                                                       sample_rgb_.handle, out, d_ray_rgb_.handle,
+                                                       use_depth ? d_ray_depth_.handle : BufferHandle{},
+                                                       d_density_.handle, d_rgb_.handle));
+    ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
+    ORBEEZ_RETURN_IF_ERROR(backend_.field_backward(options_.field, params_.handle, query, d_density_.handle,
+                                                   d_rgb_.handle, workspace_, gradients_.handle));
+    // Adam, lr 1e-2 with step decay; L2 1e-6 on the MLP weights only (instant-ngp).
+    ++adam_steps_;
+    sdk::AdamConfig adam;
+    adam.learning_rate = learning_rate_at(steps_);
+    adam.l2 = 0.0f;
+    ORBEEZ_RETURN_IF_ERROR(backend_.adam_step(adam, params_.handle, gradients_.handle, adam_m_.handle,
+                                              adam_v_.handle, 0, layout_.hash_count, adam_steps_));
+    adam.l2 = options_.l2;
+    ORBEEZ_RETURN_IF_ERROR(backend_.adam_step(adam, params_.handle, gradients_.handle, adam_m_.handle,
+                                              adam_v_.handle, layout_.hash_count, layout_.mlp_count, adam_steps_));
+    // Ray-casting triangulation (Sec. IV-C): count high-weight samples per cell.
+    ORBEEZ_RETURN_IF_ERROR(backend_.triangulation_accumulate(grid_, counters_.handle, samples, weights_.handle,
+                                                             marched.sample_count, options_.triangulation_weight));
+  }
+  ++steps_;
+  // Keep the samples per step near the target (instant-ngp): rays scale with the measured
+  // samples per ray; a full sample buffer means too many rays.
+  last_samples_ = marched.sample_count;
+  double next = rays_per_step_;
+  if (marched.capacity_reached) {
+    next *= 0.75;
+  } else if (marched.sample_count > 0) {
+    const double ratio = static_cast<double>(options_.target_samples) / marched.sample_count;
+    next *= std::clamp(ratio, 0.5, 2.0);
+  } else {
+    next *= 2.0;
+  }
+  rays_per_step_ = std::clamp(next, static_cast<double>(options_.min_rays), static_cast<double>(options_.max_rays));
+
+  if (steps_ % options_.occupancy_interval == 0) ORBEEZ_RETURN_IF_ERROR(update_occupancy());
+  return Status::ok();
+}
+
+// instant-ngp's density-grid update: during warm-up every cell gets a fresh density sample;
+// afterwards a quarter of the cells uniformly plus as many among the occupied ones.
+Status NerfEngine::update_occupancy() {
+  const std::uint64_t cells = static_cast<std::uint64_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                              grid_.resolution;
+  std::uint32_t uniform = 0, occupied = 0;
+  if (steps_ <= options_.occupancy_warmup) {
+    uniform = static_cast<std::uint32_t>(cells);
+  } else {
+    uniform = static_cast<std::uint32_t>(cells / 4);
+    occupied = static_cast<std::uint32_t>(cells / 4);
+  }
+  const std::size_t n = static_cast<std::size_t>(uniform) + occupied;
+  ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
+  ORBEEZ_RETURN_IF_ERROR(ensure(occ_cells_, n * 4));
+  ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, n * 4));
+  std::uint32_t count = 0;
+  ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_sample_cells(grid_, uniform, occupied, mix_seed(options_.seed, 3 * steps_ + 2),
+                                                         occ_positions_.handle, occ_cells_.handle, count));
+  if (count > 0) {
+    const sdk::FieldQuery q{occ_positions_.handle, BufferHandle{}, count, true};
+    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                  sdk::FieldOutput{occ_density_.handle, BufferHandle{}},
+                                                  sdk::WorkspaceHandle{}));
+  }
+  sdk::OccupancyUpdateConfig u;
+  u.decay = options_.occupancy_decay;
+  u.opacity_threshold = options_.occupancy_threshold;
+  return backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Output
+
+Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& result) {
+  const sdk::Camera& cam = request.camera;
+  if (!cam.valid()) {
+    return Status::invalid_argument("nerf_map: render camera is invalid (" + std::to_string(cam.width) + "x" +
+                                    std::to_string(cam.height) + ", fx " + std::to_string(cam.fx) + ")");
+  }
+  if (!finite_pose(request.T_world_cam)) return Status::invalid_argument("nerf_map: render pose is not finite");
+  const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
+  result = sdk::RenderResult{};
+  if (request.want_color) {
+    result.color = sdk::FloatImage(cam.width, cam.height, 3);
+    for (std::size_t i = 0; i < pixels; ++i)
+      for (int c = 0; c < 3; ++c) result.color.data()[3 * i + c] = options_.background[c];
+  }
+  if (request.want_depth) result.depth = sdk::DepthImage(cam.width, cam.height, 1, 0.0f);
+  result.opacity = sdk::FloatImage(cam.width, cam.height, 1, 0.0f);
+  if (!initialized_) return Status::ok();  // nothing trained yet: background, opacity 0
+
+  const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
+  sdk::MarchConfig march = march_config(false);
+  if (request.max_depth > 0) march.t_far = static_cast<float>(request.max_depth * world_to_field_.scale * 2.0);
+  sdk::CompositeConfig composite;
+  std::copy(options_.background.begin(), options_.background.end(), composite.background);
+
+  std::uint32_t chunk = std::max<std::uint32_t>(1, options_.render_chunk);
+  const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 16u * chunk);
+  std::vector<float> rgb, depth, opacity;
+  std::size_t first = 0;
+  while (first < pixels) {
+    if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
+    const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
+    const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
+    ORBEEZ_RETURN_IF_ERROR(backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, rays));
+    const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
+                                   sample_dt_.handle,        ray_ranges_.handle,        capacity};
+    sdk::MarchResult marched;
+    ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
+    if (marched.capacity_reached && n > 1) {
+      chunk = std::max<std::uint32_t>(1, n / 2);  // too many samples for the buffer: fewer rays
+      continue;
+    }
+    if (marched.sample_count > 0) {
+      const sdk::FieldQuery q{sample_positions_.handle, sample_directions_.handle, marched.sample_count, false};
+      ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                    sdk::FieldOutput{sample_density_.handle, sample_rgb_.handle},
+                                                    sdk::WorkspaceHandle{}));
+      const sdk::CompositeOutput out{ray_rgb_.handle, ray_depth_.handle, ray_opacity_.handle, weights_.handle};
+      ORBEEZ_RETURN_IF_ERROR(
+          backend_.composite_forward(composite, samples, n, sample_density_.handle, sample_rgb_.handle, out));
+      rgb.resize(3ull * n);
+      depth.resize(n);
+      opacity.resize(n);
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_rgb_.handle, 0, rgb.data(), rgb.size() * 4));
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_depth_.handle, 0, depth.data(), depth.size() * 4));
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_opacity_.handle, 0, opacity.data(), opacity.size() * 4));
+      for (std::uint32_t i = 0; i < n; ++i) {
+        const std::size_t p = first + i;
+        if (request.want_color)
+          for (int c = 0; c < 3; ++c) result.color.data()[3 * p + c] = std::clamp(rgb[3 * i + c], 0.0f, 1.0f);
+        result.opacity.data()[p] = std::clamp(opacity[i], 0.0f, 1.0f);
+        if (request.want_depth && opacity[i] >= options_.render_min_opacity) {
+          // Composite depth is sum w_i t_i along the unit ray in field units: normalise by the
+          // opacity (expected termination distance given a hit) and convert to z metres.
+          const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
+          const double cos_axis = cam.ray_direction(Eigen::Vector2d(u, v)).z();
+          const double z = depth[i] / opacity[i] / world_to_field_.scale * cos_axis;
+          if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
+        }
+      }
+    }
+    first += n;
+  }
+  return Status::ok();
+}
+
+Status NerfEngine::download_counters(std::vector<std::uint32_t>& counters) {
+  if (!initialized_) return Status::failed_precondition("nerf_map: no field yet");
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                            grid_.resolution;
+  counters.resize(cells);
+  return backend_.download(counters_.handle, 0, counters.data(), cells * 4);
+}
+
+Status NerfEngine::download_grid(std::vector<float>& density, std::vector<std::uint8_t>& bitfield) {
+  if (!initialized_) return Status::failed_precondition("nerf_map: no field yet");
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                            grid_.resolution;
+  density.resize(cells);
+  bitfield.resize(cells / 8);
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.density, 0, density.data(), cells * 4));
+  return backend_.download(grid_.bitfield, 0, bitfield.data(), cells / 8);
+}
+
+// Dense cloud by ray-casting triangulation (Sec. IV-C): cells whose counter reached the
+// threshold hold surface; each contributes the density-weighted mean of jittered samples inside
+// it (so the point sits on the surface, not at the cell centre), coloured by the field as seen
+// from the nearest keyframe, or nothing when the field's density there is below the occupancy
+// threshold (a cell the field no longer believes in).
+Status NerfEngine::export_points(sdk::PointCloud& cloud) {
+  cloud = sdk::PointCloud{};
+  if (!initialized_) return Status::ok();
+  std::vector<std::uint32_t> counters;
+  ORBEEZ_RETURN_IF_ERROR(download_counters(counters));
+  const int R = grid_.resolution;
+  const std::size_t per_cascade = static_cast<std::size_t>(R) * R * R;
+  std::vector<std::uint32_t> cells;
+  for (std::size_t i = 0; i < counters.size(); ++i) {
+    if (counters[i] < options_.triangulation_count) continue;
+    const int c = static_cast<int>(i / per_cascade);
+    if (c > 0) {
+      // Cascades overlap: the inner part of cascade c is cascade c-1's, which is finer.
+      const std::size_t local = i % per_cascade;
+      const double side = static_cast<double>(1 << c);
+      const Eigen::Vector3d centre(0.5 - 0.5 * side + (static_cast<double>(local % R) + 0.5) * side / R,
+                                   0.5 - 0.5 * side + (static_cast<double>((local / R) % R) + 0.5) * side / R,
+                                   0.5 - 0.5 * side + (static_cast<double>(local / R / R) + 0.5) * side / R);
+      if (world_to_field_.inside_cascade(centre, c - 1)) continue;
+    }
+    cells.push_back(static_cast<std::uint32_t>(i));
+  }
+  if (cells.empty()) return Status::ok();
+  const std::vector<Eigen::Vector3d> centres = camera_centres();
+  const std::uint32_t k = std::max<std::uint32_t>(1, options_.export_samples_per_cell);
+  const float sigma_threshold = occupancy_sigma_threshold();
+  std::mt19937_64 rng(mix_seed(options_.seed, 0xE4407));
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const std::size_t cells_per_chunk = std::max<std::size_t>(1, (1u << 18) / k);
+  for (std::size_t begin = 0; begin < cells.size(); begin += cells_per_chunk) {
+    const std::size_t end = std::min(cells.size(), begin + cells_per_chunk);
+    const std::size_t n = (end - begin) * k;
+    std::vector<float> positions(3 * n), directions(3 * n);
+    for (std::size_t j = begin; j < end; ++j) {
+      const std::uint32_t cell = cells[j];
+      const int c = static_cast<int>(cell / per_cascade);
+      const std::size_t local = cell % per_cascade;
+      const double side = static_cast<double>(1 << c);
+      const Eigen::Vector3d corner(0.5 - 0.5 * side + static_cast<double>(local % R) * side / R,
+                                   0.5 - 0.5 * side + static_cast<double>((local / R) % R) * side / R,
+                                   0.5 - 0.5 * side + static_cast<double>(local / R / R) * side / R);
+      const Eigen::Vector3d centre_world = world_to_field_.to_world(corner + Eigen::Vector3d::Constant(0.5 * side / R));
+      Eigen::Vector3d view_dir(0, 0, 1);
+      double best = 1e300;
+      for (const auto& cam : centres) {
+        const double d = (cam - centre_world).squaredNorm();
+        if (d < best && d > 0) {
+          best = d;
+          view_dir = (centre_world - cam).normalized();
+        }
+      }
+      for (std::uint32_t s = 0; s < k; ++s) {
+        const std::size_t q = (j - begin) * k + s;
+        const Eigen::Vector3d jitter = k == 1 ? Eigen::Vector3d::Constant(0.5)
+                                              : Eigen::Vector3d(unit(rng), unit(rng), unit(rng));
+        const Eigen::Vector3d p = corner + jitter * (side / R);
+        for (int a = 0; a < 3; ++a) {
+          positions[3 * q + a] = static_cast<float>(p[a]);
+          directions[3 * q + a] = static_cast<float>(view_dir[a]);
+        }
+      }
+    }
+    ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, n * 12));
+    ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, n * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, n * 12));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, positions.data(), positions.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(sample_directions_.handle, 0, directions.data(), directions.size() * 4));
+    const sdk::FieldQuery q{occ_positions_.handle, sample_directions_.handle, static_cast<std::uint32_t>(n), false};
+    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                  sdk::FieldOutput{occ_density_.handle, sample_rgb_.handle},
+                                                  sdk::WorkspaceHandle{}));
+    std::vector<float> sigma(n), rgb(3 * n);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(occ_density_.handle, 0, sigma.data(), n * 4));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_rgb_.handle, 0, rgb.data(), n * 12));
+    for (std::size_t j = 0; j < end - begin; ++j) {
+      double wsum = 0, wmax = 0;
+      Eigen::Vector3d p = Eigen::Vector3d::Zero(), color = Eigen::Vector3d::Zero();
+      for (std::uint32_t s = 0; s < k; ++s) {
+        const std::size_t q = j * k + s;
+        const double w = std::isfinite(sigma[q]) ? sigma[q] : 0.0;
+        wmax = std::max(wmax, w);
+        wsum += w;
+        p += w * Eigen::Vector3d(positions[3 * q], positions[3 * q + 1], positions[3 * q + 2]);
+        color += w * Eigen::Vector3d(rgb[3 * q], rgb[3 * q + 1], rgb[3 * q + 2]);
+      }
+      if (wmax <= sigma_threshold || wsum <= 0) continue;
+      const Eigen::Vector3d world = world_to_field_.to_world(p / wsum);
+      cloud.positions.push_back(world.cast<float>());
+      color /= wsum;
+      std::array<std::uint8_t, 3> c8{};
+      for (int a = 0; a < 3; ++a) c8[a] = static_cast<std::uint8_t>(std::lround(255.0 * std::clamp(color[a], 0.0, 1.0)));
+      cloud.colors.push_back(c8);
+    }
+  }
+  return Status::ok();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Snapshots
+
+Status NerfEngine::save(const std::string& dir) {
+  Snapshot s;
+  s.field = options_.field;
+  s.grid_resolution = options_.grid_resolution;
+  s.config_text = options_.config_text;
+  s.world_to_field = world_to_field_;
+  s.steps = steps_;
+  s.adam_steps = adam_steps_;
+  s.rays_per_step = rays_per_step_;
+  s.loss = last_loss_;
+  if (initialized_) {
+    s.params.resize(layout_.total);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(params_.handle, 0, s.params.data(), layout_.total * 4));
+    if (options_.save_optimizer) {
+      s.adam_m.resize(layout_.total);
+      s.adam_v.resize(layout_.total);
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(adam_m_.handle, 0, s.adam_m.data(), layout_.total * 4));
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(adam_v_.handle, 0, s.adam_v.data(), layout_.total * 4));
+    }
+    ORBEEZ_RETURN_IF_ERROR(download_grid(s.grid_density, s.grid_bitfield));
+    ORBEEZ_RETURN_IF_ERROR(download_counters(s.counters));
+  }
+  for (const auto& r : records_) s.keyframes.push_back(SnapshotKeyframe{r.id, r.T_world_cam, r.camera});
+  return write_snapshot(dir + "/" + kSnapshotFile, s);
+}
+
+Status NerfEngine::load(const std::string& dir) {
+  Snapshot s;
+  ORBEEZ_RETURN_IF_ERROR(read_snapshot(dir + "/" + kSnapshotFile, s));
+  if (!same_shape(s.field, options_.field) || s.grid_resolution != options_.grid_resolution) {
+    return Status::invalid_argument(
+        "nerf_map: snapshot in '" + dir +
+        "' has another field shape (levels, table size, resolutions, widths or grid resolution) than this map's "
+        "parameters; configure the map with the snapshot's parameters (its config text is saved inside)");
+  }
+  const std::uint64_t cells = static_cast<std::uint64_t>(s.world_to_field.cascades) * s.grid_resolution *
+                              s.grid_resolution * s.grid_resolution;
+  const bool has_field = !s.params.empty();
+  if (has_field && (s.params.size() != layout_.total || s.grid_density.size() != cells ||
+                    s.grid_bitfield.size() != cells / 8 || s.counters.size() != cells ||
+                    (!s.adam_m.empty() && (s.adam_m.size() != layout_.total || s.adam_v.size() != layout_.total)) ||
+                    s.world_to_field.cascades < 1 || !(s.world_to_field.scale > 0))) {
+    return Status::invalid_argument("nerf_map: snapshot in '" + dir + "' has inconsistent section sizes; nothing loaded");
+  }
+  // Checked: replace the state.
+  release_all();
+  records_.clear();
+  record_index_.clear();
+  sparse_points_.clear();
+  pending_seeds_.clear();
+  uploaded_frames_.clear();
+  trainable_frames_ = 0;
+  for (const auto& k : s.keyframes) {
+    Record r;
+    r.id = k.id;
+    r.T_world_cam = k.T_world_cam;
+    r.camera = k.camera;
+    record_index_[k.id] = records_.size();
+    records_.push_back(r);
+  }
+  steps_ = s.steps;
+  adam_steps_ = s.adam_steps;
+  rays_per_step_ = s.rays_per_step;
+  last_loss_ = s.loss;
+  has_loss_ = s.steps > 0;
+  world_to_field_ = s.world_to_field;
+  if (!has_field) return Status::ok();
+  grid_.cascades = world_to_field_.cascades;
+  grid_.resolution = s.grid_resolution;
+  const std::size_t params_bytes = layout_.total * sizeof(float);
+  ORBEEZ_RETURN_IF_ERROR(ensure(params_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(gradients_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(adam_m_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(ensure(adam_v_, params_bytes));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(params_.handle, 0, s.params.data(), params_bytes));
+  if (s.adam_m.empty()) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_m_.handle, 0, params_bytes));
+    ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_v_.handle, 0, params_bytes));
+    adam_steps_ = 0;
+  } else {
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(adam_m_.handle, 0, s.adam_m.data(), params_bytes));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(adam_v_.handle, 0, s.adam_v.data(), params_bytes));
+  }
+  ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells * sizeof(float), grid_.density));
+  ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells / 8, grid_.bitfield));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, s.grid_density.data(), cells * sizeof(float)));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.bitfield, 0, s.grid_bitfield.data(), cells / 8));
+  ORBEEZ_RETURN_IF_ERROR(ensure(counters_, cells * 4));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(counters_.handle, 0, s.counters.data(), cells * 4));
+  ORBEEZ_RETURN_IF_ERROR(backend_.create_workspace(workspace_));
+  initialized_ = true;
+  return Status::ok();
+}
+
+Status NerfEngine::stats(sdk::MapStats& stats) const {
+  stats.keyframes = records_.size();
+  stats.iterations = steps_;
+  stats.loss = has_loss_ ? last_loss_ : std::nan("");
+  sdk::MemoryUsage usage;
+  std::uint64_t host_bytes = 0;
+  for (const auto& r : records_)
+    if (r.keyframe) host_bytes += r.keyframe->color.size() + r.keyframe->depth.size() * sizeof(float);
+  const bool have_usage = backend_.memory_usage(usage).is_ok();
+  stats.memory_bytes = host_bytes + (have_usage ? usage.used_bytes : 0);
+  stats.extra.emplace_back("training_steps", static_cast<double>(steps_));
+  stats.extra.emplace_back("train_s", train_seconds_);
+  stats.extra.emplace_back("steps_per_s", train_seconds_ > 0 ? static_cast<double>(steps_) / train_seconds_ : 0.0);
+  stats.extra.emplace_back("samples_per_step", last_samples_);
+  stats.extra.emplace_back("rays_per_step", rays_per_step_);
+  stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
+  stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
+  stats.extra.emplace_back("cascades", static_cast<double>(initialized_ ? grid_.cascades : 0));
+  stats.extra.emplace_back("backend_memory_bytes", have_usage ? static_cast<double>(usage.used_bytes) : 0.0);
+  stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);
+  stats.extra.emplace_back("keyframe_image_bytes", static_cast<double>(host_bytes));
+  return Status::ok();
+}
+
+}  // namespace orbeez::nerf

@@ -1,0 +1,160 @@
+// The online NeRF map (Orbeez-SLAM Sec. III-IV, instant-ngp's training loop) driven entirely
+// through an sdk::ComputeBackend: keyframe packing, scene normalisation, the training step
+// (ray sampling -> occupancy-grid marching -> field -> compositing -> loss -> backward ->
+// Adam), occupancy updates, ray-casting triangulation, rendering, the dense cloud and snapshots.
+// Host-side only: no kernel code lives here, so it runs unchanged on gpu_cpu or gpu_cuda.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "field_space.h"
+#include "orbeez/sdk/compute_backend.h"
+#include "orbeez/sdk/map.h"
+#include "ray_frames.h"
+#include "snapshot.h"
+
+namespace orbeez::nerf {
+
+struct NerfOptions {
+  sdk::FieldConfig field;
+  int grid_resolution = 128;  // occupancy cells per axis and cascade (multiple of 8)
+  BoundsOptions bounds;
+  std::uint32_t target_samples = 1u << 18;  // samples per training step (instant-ngp: 256Ki)
+  std::uint32_t initial_rays = 4096;
+  std::uint32_t min_rays = 64;
+  std::uint32_t max_rays = 1u << 20;
+  std::uint32_t max_samples_per_ray = 1024;
+  float cone_angle = 1.0f / 256.0f;
+  float learning_rate = 1e-2f;
+  std::uint64_t lr_decay_start = 20000;  // steps; then x lr_decay_factor every lr_decay_interval
+  std::uint64_t lr_decay_interval = 10000;
+  double lr_decay_factor = 0.33;
+  float l2 = 1e-6f;  // on MLP weights only
+  std::uint32_t occupancy_interval = 16;
+  std::uint32_t occupancy_warmup = 256;  // steps during which every cell is sampled uniformly
+  float occupancy_decay = 0.95f;
+  float occupancy_threshold = 0.01f;
+  float triangulation_weight = 0.1f;
+  std::uint32_t triangulation_count = 64;
+  std::uint32_t triangulation_boost = 64;
+  std::uint32_t export_samples_per_cell = 8;
+  std::array<float, 3> background{{0, 0, 0}};
+  float depth_weight = 0.0f;
+  sdk::LossConfig loss;
+  std::uint32_t recent_keyframes = 4;
+  double recent_fraction = 0.25;
+  std::uint64_t seed = 0;
+  std::uint32_t render_chunk = 1u << 14;
+  float render_min_opacity = 0.5f;
+  bool save_optimizer = true;
+  std::string config_text;  // written into snapshots
+};
+
+class NerfEngine {
+ public:
+  // `backend` must outlive the engine.
+  NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend, sdk::HostContext* host = nullptr);
+  ~NerfEngine();
+  NerfEngine(const NerfEngine&) = delete;
+  NerfEngine& operator=(const NerfEngine&) = delete;
+
+  sdk::Status add_keyframe(const sdk::KeyframePtr& keyframe);
+  sdk::Status apply_corrections(const std::vector<sdk::PoseCorrection>& corrections);
+  sdk::Status add_sparse_points(const std::vector<sdk::SparsePoint>& points);
+  sdk::Status step(const sdk::StepBudget& budget, sdk::StepResult& result);
+  sdk::Status render(const sdk::RenderRequest& request, sdk::RenderResult& result);
+  sdk::Status export_points(sdk::PointCloud& cloud);
+  sdk::Status save(const std::string& dir);
+  sdk::Status load(const std::string& dir);
+  sdk::Status stats(sdk::MapStats& stats) const;
+  // Frees every backend buffer (also done by the destructor).
+  void release_all();
+
+  // Introspection for tests.
+  bool initialized() const { return initialized_; }
+  const WorldToField& world_to_field() const { return world_to_field_; }
+  BoundsSource bounds_source() const { return bounds_source_; }
+  std::uint64_t training_steps() const { return steps_; }
+  std::uint32_t rays_per_step() const { return static_cast<std::uint32_t>(rays_per_step_); }
+  double last_samples_per_step() const { return last_samples_; }
+  // RayFrames currently in the training buffer (as uploaded), in buffer order.
+  const std::vector<sdk::RayFrame>& training_frames() const { return uploaded_frames_; }
+  sdk::Status download_counters(std::vector<std::uint32_t>& counters);
+  sdk::Status download_grid(std::vector<float>& density, std::vector<std::uint8_t>& bitfield);
+  sdk::OccupancyGrid grid() const { return grid_; }
+  // Fixes the field's frame now (normally done by the first training step).
+  sdk::Status initialize();
+
+ private:
+  struct Record {
+    std::uint64_t id = 0;
+    sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot (no pixels)
+    sdk::SE3 T_world_cam;
+    sdk::Camera camera;
+    std::uint64_t pixel_offset = kNoDepth;  // kNoDepth until uploaded
+    std::uint64_t depth_offset = kNoDepth;
+  };
+
+  struct Buffer {
+    sdk::BufferHandle handle;
+    std::size_t bytes = 0;
+  };
+
+  sdk::Status ensure(Buffer& buffer, std::size_t bytes);
+  void free_buffer(Buffer& buffer);
+  sdk::Status upload_images();
+  sdk::Status upload_frames();
+  sdk::Status seed_sparse_points();
+  sdk::Status train_step(double& loss);
+  sdk::Status update_occupancy();
+  float learning_rate_at(std::uint64_t step) const;
+  float occupancy_sigma_threshold() const;
+  std::vector<Eigen::Vector3d> camera_centres() const;
+  sdk::MarchConfig march_config(bool training) const;
+
+  NerfOptions options_;
+  sdk::ComputeBackend& backend_;
+  sdk::HostContext* host_;
+  sdk::FieldLayout layout_;
+
+  std::vector<Record> records_;
+  std::unordered_map<std::uint64_t, std::size_t> record_index_;
+  std::unordered_map<std::uint64_t, Eigen::Vector3d> sparse_points_;
+  std::vector<Eigen::Vector3d> pending_seeds_;  // new landmarks not yet in the grid/counters
+
+  bool initialized_ = false;
+  WorldToField world_to_field_;
+  BoundsSource bounds_source_ = BoundsSource::camera_centres;
+  sdk::OccupancyGrid grid_;
+  sdk::WorkspaceHandle workspace_;
+
+  Buffer params_, gradients_, adam_m_, adam_v_, counters_;
+  Buffer images_, frames_;
+  std::size_t images_used_ = 0;
+  bool images_dirty_ = false, frames_dirty_ = false;
+  std::vector<sdk::RayFrame> uploaded_frames_;
+  std::uint32_t trainable_frames_ = 0;
+  bool have_depth_targets_ = false;
+
+  // Per-step buffers (training and rendering share them).
+  Buffer ray_origins_, ray_directions_, target_rgba_, target_depth_, ray_frame_index_;
+  Buffer sample_positions_, sample_directions_, sample_t_, sample_dt_, ray_ranges_;
+  Buffer sample_density_, sample_rgb_, weights_;
+  Buffer ray_rgb_, ray_depth_, ray_opacity_, d_ray_rgb_, d_ray_depth_, d_density_, d_rgb_;
+  Buffer occ_positions_, occ_cells_, occ_density_;
+
+  std::uint64_t steps_ = 0;
+  std::uint64_t adam_steps_ = 0;
+  double rays_per_step_ = 0;
+  double last_samples_ = 0;
+  double last_loss_ = 0;
+  double train_seconds_ = 0;
+  bool has_loss_ = false;
+};
+
+}  // namespace orbeez::nerf

@@ -1,0 +1,218 @@
+// nerf_map: the online hash-grid NeRF map of Orbeez-SLAM (Sec. III, IV-B(c), IV-C) as an
+// orbeez::sdk::Map. Parameters are validated here; the algorithm is NerfEngine, which talks only
+// to the ComputeBackend the host configured for this map (`compute: {plugin: gpu_cpu}`).
+#include <cmath>
+#include <memory>
+#include <sstream>
+
+#include "nerf_engine.h"
+#include "orbeez/sdk/orbeez_sdk.h"
+
+namespace {
+using namespace orbeez::sdk;
+using orbeez::nerf::NerfEngine;
+using orbeez::nerf::NerfOptions;
+
+Status bad(const std::string& name, const std::string& why) {
+  return Status::invalid_argument("nerf_map: parameter '" + name + "' " + why + "; set maps[i].params." + name);
+}
+
+class NerfMap : public Map {
+ public:
+  Status configure(const ParamSet& params, HostContext& host) override {
+    host_ = &host;
+    ComputeBackend* backend = host.compute_backend();
+    if (!backend) {
+      return Status::failed_precondition(
+          "nerf_map needs a compute backend for its kernels; add `compute: {plugin: gpu_cpu}` (or gpu_cuda with "
+          "fallback: gpu_cpu) to this map's entry in the config");
+    }
+    NerfOptions o;
+    o.field.grid.levels = static_cast<int>(params.get_int("levels"));
+    o.field.grid.features_per_level = static_cast<int>(params.get_int("features_per_level"));
+    o.field.grid.log2_table_size = static_cast<int>(params.get_int("log2_table_size"));
+    o.field.grid.base_resolution = static_cast<int>(params.get_int("base_resolution"));
+    const double finest = static_cast<double>(params.get_int("finest_resolution"));
+    if (finest < o.field.grid.base_resolution) {
+      return bad("finest_resolution", "must be >= base_resolution (" + std::to_string(o.field.grid.base_resolution) + ")");
+    }
+    // instant-ngp: b = exp(ln(N_max / N_min) / (L - 1)).
+    o.field.grid.per_level_scale =
+        o.field.grid.levels > 1 ? std::exp(std::log(finest / o.field.grid.base_resolution) / (o.field.grid.levels - 1))
+                                : 1.0;
+    const int fpl = o.field.grid.features_per_level;
+    if (fpl != 1 && fpl != 2 && fpl != 4 && fpl != 8) return bad("features_per_level", "must be 1, 2, 4 or 8");
+    o.field.density_hidden = static_cast<int>(params.get_int("hidden_width"));
+    o.field.color_hidden = o.field.density_hidden;
+    o.field.geo_features = static_cast<int>(params.get_int("geo_features"));
+    o.field.color_hidden_layers = static_cast<int>(params.get_int("color_hidden_layers"));
+    o.grid_resolution = static_cast<int>(params.get_int("grid_resolution"));
+    if (o.grid_resolution % 8 != 0) return bad("grid_resolution", "must be a multiple of 8 (got " + std::to_string(o.grid_resolution) + ")");
+    o.bounds.aabb = params.get_real_list("aabb");
+    if (!o.bounds.aabb.empty() && o.bounds.aabb.size() != 6) {
+      return bad("aabb", "needs 6 values [xmin, ymin, zmin, xmax, ymax, zmax] or none (got " +
+                             std::to_string(o.bounds.aabb.size()) + ")");
+    }
+    if (o.bounds.aabb.size() == 6) {
+      for (int i = 0; i < 3; ++i) {
+        if (!(o.bounds.aabb[i] < o.bounds.aabb[i + 3]) || !std::isfinite(o.bounds.aabb[i]) || !std::isfinite(o.bounds.aabb[i + 3])) {
+          return bad("aabb", "must have min < max on every axis");
+        }
+      }
+    }
+    o.bounds.margin = params.get_real("bounds_margin");
+    o.bounds.fallback_margin_m = params.get_real("fallback_margin");
+    o.bounds.cascades = static_cast<int>(params.get_int("cascades"));
+    o.target_samples = static_cast<std::uint32_t>(params.get_int("samples_per_step"));
+    o.initial_rays = static_cast<std::uint32_t>(params.get_int("rays_per_step"));
+    o.max_samples_per_ray = static_cast<std::uint32_t>(params.get_int("max_samples_per_ray"));
+    o.cone_angle = static_cast<float>(params.get_real("cone_angle"));
+    o.learning_rate = static_cast<float>(params.get_real("learning_rate"));
+    o.lr_decay_start = static_cast<std::uint64_t>(params.get_int("lr_decay_start"));
+    o.lr_decay_interval = static_cast<std::uint64_t>(params.get_int("lr_decay_interval"));
+    o.lr_decay_factor = params.get_real("lr_decay_factor");
+    o.l2 = static_cast<float>(params.get_real("l2_reg"));
+    o.occupancy_interval = static_cast<std::uint32_t>(params.get_int("occupancy_interval"));
+    o.occupancy_warmup = static_cast<std::uint32_t>(params.get_int("occupancy_warmup"));
+    o.occupancy_decay = static_cast<float>(params.get_real("occupancy_decay"));
+    o.occupancy_threshold = static_cast<float>(params.get_real("occupancy_threshold"));
+    o.triangulation_weight = static_cast<float>(params.get_real("triangulation_weight"));
+    o.triangulation_count = static_cast<std::uint32_t>(params.get_int("triangulation_count"));
+    o.triangulation_boost = static_cast<std::uint32_t>(params.get_int("triangulation_boost"));
+    o.export_samples_per_cell = static_cast<std::uint32_t>(params.get_int("export_samples_per_cell"));
+    const std::vector<double>& bg = params.get_real_list("background");
+    if (bg.size() != 3) return bad("background", "needs 3 values (RGB in [0, 1]), got " + std::to_string(bg.size()));
+    for (int i = 0; i < 3; ++i) {
+      if (!(bg[i] >= 0 && bg[i] <= 1)) return bad("background", "values must lie in [0, 1]");
+      o.background[i] = static_cast<float>(bg[i]);
+    }
+    o.depth_weight = static_cast<float>(params.get_real("depth_weight"));
+    const std::string& loss = params.get_string("loss");
+    o.loss.kind = loss == "huber" ? LossKind::huber : LossKind::l2;
+    o.loss.huber_delta = static_cast<float>(params.get_real("huber_delta"));
+    o.recent_keyframes = static_cast<std::uint32_t>(params.get_int("recent_keyframes"));
+    o.recent_fraction = params.get_real("recent_fraction");
+    const std::int64_t seed = params.get_int("seed");
+    o.seed = seed != 0 ? static_cast<std::uint64_t>(seed) : host.seed();
+    o.render_chunk = static_cast<std::uint32_t>(params.get_int("render_chunk"));
+    o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
+    o.save_optimizer = params.get_bool("save_optimizer");
+    o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
+    std::ostringstream text;
+    for (const auto& kv : params.values()) {
+      text << kv.first << ": ";
+      std::visit(
+          [&](const auto& v) {
+            using T = std::decay_t<decltype(v)>;
+            if constexpr (std::is_same_v<T, std::vector<double>>) {
+              text << "[";
+              for (std::size_t i = 0; i < v.size(); ++i) text << (i ? ", " : "") << v[i];
+              text << "]";
+            } else if constexpr (std::is_same_v<T, bool>) {
+              text << (v ? "true" : "false");
+            } else {
+              text << v;
+            }
+          },
+          kv.second);
+      text << "\n";
+    }
+    o.config_text = text.str();
+    engine_ = std::make_unique<NerfEngine>(o, *backend, &host);
+    return Status::ok();
+  }
+
+  Status stop() override {
+    if (engine_) engine_->release_all();  // backend buffers go back before the backend stops
+    return Status::ok();
+  }
+
+  Status add_keyframe(const KeyframePtr& keyframe) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: add_keyframe before configure");
+    return engine_->add_keyframe(keyframe);
+  }
+  Status apply_corrections(const std::vector<PoseCorrection>& corrections) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: apply_corrections before configure");
+    return engine_->apply_corrections(corrections);
+  }
+  Status add_sparse_points(const std::vector<SparsePoint>& points) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: add_sparse_points before configure");
+    return engine_->add_sparse_points(points);
+  }
+  Status step(const StepBudget& budget, StepResult& result) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: step before configure");
+    return engine_->step(budget, result);
+  }
+  Status render(const RenderRequest& request, RenderResult& result) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: render before configure");
+    return engine_->render(request, result);
+  }
+  Status export_points(PointCloud& cloud) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: export_points before configure");
+    return engine_->export_points(cloud);
+  }
+  Status save(const std::string& dir) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: save before configure");
+    return engine_->save(dir);
+  }
+  Status load(const std::string& dir) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: load before configure");
+    return engine_->load(dir);
+  }
+  Status stats(MapStats& stats) const override {
+    if (!engine_) return Status::failed_precondition("nerf_map: stats before configure");
+    return engine_->stats(stats);
+  }
+
+ private:
+  HostContext* host_ = nullptr;
+  std::unique_ptr<NerfEngine> engine_;
+};
+
+const ParamSpec kParams[] = {
+    {"log2_table_size", ParamType::integer, "19", "hash table rows per level, log2 (instant-ngp T)", 14, 24},
+    {"levels", ParamType::integer, "16", "hash-grid levels L", 1, 32},
+    {"features_per_level", ParamType::integer, "2", "features per level F (1, 2, 4 or 8)", 1, 8},
+    {"base_resolution", ParamType::integer, "16", "coarsest grid resolution N_min", 2, 4096},
+    {"finest_resolution", ParamType::integer, "2048", "finest grid resolution N_max (sets the per-level scale)", 2, 1 << 20},
+    {"hidden_width", ParamType::integer, "64", "neurons of the hidden layers (density and colour MLPs)", 8, 256},
+    {"geo_features", ParamType::integer, "16", "density MLP outputs (log-density + geometric features)", 2, 64},
+    {"color_hidden_layers", ParamType::integer, "2", "hidden layers of the colour MLP", 1, 8},
+    {"grid_resolution", ParamType::integer, "128", "occupancy cells per axis and cascade (multiple of 8)", 8, 512},
+    {"cascades", ParamType::integer, "1", "occupancy cascades (1 = the unit cube the hash encoding covers; 0 = enough for every camera, plus one)", 0, 8},
+    {"aabb", ParamType::real_list, "[]", "scene box [xmin, ymin, zmin, xmax, ymax, zmax] in world metres (empty = from sparse points / cameras)"},
+    {"bounds_margin", ParamType::real, "0.1", "margin added to the sparse-point box, fraction of its size per side", 0, 10},
+    {"fallback_margin", ParamType::real, "1.5", "metres around the camera centres when there are no sparse points", 0.01, 1e4},
+    {"samples_per_step", ParamType::integer, "262144", "target samples per training step (rays adapt to it)", 256, 1 << 24},
+    {"rays_per_step", ParamType::integer, "4096", "initial rays per training step", 1, 1 << 22},
+    {"max_samples_per_ray", ParamType::integer, "1024", "march limit per ray", 1, 1 << 16},
+    {"cone_angle", ParamType::real, "0.00390625", "step growth with distance (instant-ngp cone angle; 0 = constant steps)", 0, 1},
+    {"learning_rate", ParamType::real, "0.01", "Adam learning rate", 1e-6, 1},
+    {"lr_decay_start", ParamType::integer, "20000", "training step where the learning-rate decay begins", 0, 1e12},
+    {"lr_decay_interval", ParamType::integer, "10000", "steps between learning-rate decays (0 = no decay)", 0, 1e12},
+    {"lr_decay_factor", ParamType::real, "0.33", "learning-rate factor per decay", 1e-6, 1},
+    {"l2_reg", ParamType::real, "1e-6", "L2 regularisation on the MLP weights (not the hash tables)", 0, 1},
+    {"occupancy_interval", ParamType::integer, "16", "training steps between occupancy-grid updates", 1, 1e6},
+    {"occupancy_warmup", ParamType::integer, "256", "steps during which occupancy updates sample every cell", 0, 1e9},
+    {"occupancy_decay", ParamType::real, "0.95", "occupancy density decay per update", 0, 1},
+    {"occupancy_threshold", ParamType::real, "0.01", "opacity per minimal step that marks a cell occupied", 1e-6, 1},
+    {"triangulation_weight", ParamType::real, "0.1", "sample weight w_i (Eq. 5) counted as a surface hit", 0, 1},
+    {"triangulation_count", ParamType::integer, "64", "hits for a cell to enter the dense cloud (paper: 64)", 1, 1e9},
+    {"triangulation_boost", ParamType::integer, "64", "counter added to cells holding a sparse point (0 = off)", 0, 1e9},
+    {"export_samples_per_cell", ParamType::integer, "8", "jittered density samples per dense-cloud cell", 1, 1024},
+    {"background", ParamType::real_list, "[0, 0, 0]", "background colour RGB in [0, 1] (NeRF-synthetic: [1, 1, 1])"},
+    {"depth_weight", ParamType::real, "0", "depth supervision weight (0 = colour only, as the paper)", 0, 1e6},
+    {"loss", ParamType::string, "l2", "colour loss", 1, 0, "l2|huber"},
+    {"huber_delta", ParamType::real, "0.1", "Huber loss transition", 1e-6, 10},
+    {"recent_keyframes", ParamType::integer, "4", "newest keyframes whose rays are weighted up", 0, 1e6},
+    {"recent_fraction", ParamType::real, "0.25", "share of training rays from the newest keyframes", 0, 0.95},
+    {"seed", ParamType::integer, "0", "random seed (0 = the host's per-plugin seed)", 0, 9.2e18},
+    {"render_chunk", ParamType::integer, "16384", "rays per render chunk", 1, 1 << 22},
+    {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
+    {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
+};
+
+}  // namespace
+
+ORBEEZ_PLUGIN(map, NerfMap, "nerf_map", "0.1.0",
+              "online hash-grid NeRF (instant-ngp) with occupancy grid and ray-casting triangulation", kParams)

@@ -1,0 +1,57 @@
+// The nerf_map snapshot (Map::save / load): one versioned binary file, nerf.snapshot.
+//
+//   "ORBZNERF" | u32 version | u64 payload bytes | payload | u64 FNV-1a of the payload
+//
+// Payload, little-endian, in this order: the field's shape (ints), the config text (the
+// resolved parameters, for humans), the world -> field similarity, the training state, the
+// field parameters, the Adam moments (possibly empty), the occupancy grid (density and bitfield),
+// the triangulation counters and every keyframe's id, pose and camera. Written to a temporary
+// name and renamed; read whole, checked (magic, version, length, checksum) before anything is
+// handed to the map, so a truncated, corrupt or foreign file loads nothing.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "field_space.h"
+#include "orbeez/sdk/compute_backend.h"
+#include "orbeez/sdk/data.h"
+
+namespace orbeez::nerf {
+
+constexpr char kSnapshotMagic[8] = {'O', 'R', 'B', 'Z', 'N', 'E', 'R', 'F'};
+constexpr std::uint32_t kSnapshotVersion = 1;
+constexpr const char* kSnapshotFile = "nerf.snapshot";
+
+struct SnapshotKeyframe {
+  std::uint64_t id = 0;
+  sdk::SE3 T_world_cam;
+  sdk::Camera camera;
+};
+
+struct Snapshot {
+  // Shape of the field and grid: must match the loading map's configuration.
+  sdk::FieldConfig field;
+  int grid_resolution = 0;
+  std::string config_text;
+  WorldToField world_to_field;
+  std::uint64_t steps = 0;
+  std::uint64_t adam_steps = 0;
+  double rays_per_step = 0;
+  double loss = 0;
+  std::vector<float> params;
+  std::vector<float> adam_m, adam_v;  // empty when saved without the optimizer state
+  std::vector<float> grid_density;
+  std::vector<std::uint8_t> grid_bitfield;
+  std::vector<std::uint32_t> counters;
+  std::vector<SnapshotKeyframe> keyframes;
+};
+
+sdk::Status write_snapshot(const std::string& path, const Snapshot& snapshot);
+sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot);
+
+// Same field shape (everything field_layout and the grid depend on)?
+bool same_shape(const sdk::FieldConfig& a, const sdk::FieldConfig& b);
+
+}  // namespace orbeez::nerf

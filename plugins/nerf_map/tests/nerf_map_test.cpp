@@ -1,0 +1,819 @@
+// nerf_map tests. Host-side pieces (field space, RayFrame packing, snapshots) are checked
+// against exact answers; the training loop, rendering, triangulation and bad input run on the
+// gpu_cpu backend loaded through the host's registry (skipped with a message while it is not
+// built), on a textured plane whose exact colour and depth the test renders itself, and briefly
+// on 7-Scenes (skipped without the data).
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <iostream>
+#include <sstream>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <random>
+
+#include "field_space.h"
+#include "nerf_engine.h"
+#include "orbeez/framework/dataset.h"
+#include "orbeez/framework/registry.h"
+#include "orbeez/sdk/orbeez_sdk.h"
+#include "ray_frames.h"
+#include "snapshot.h"
+
+namespace orbeez_plugin_exports {
+const ::orbeez::sdk::PluginDescriptor* descriptor();
+::orbeez::sdk::Plugin* create();
+void destroy(::orbeez::sdk::Plugin* plugin);
+}  // namespace orbeez_plugin_exports
+
+namespace {
+namespace fs = std::filesystem;
+using namespace orbeez::sdk;
+using namespace orbeez::nerf;
+
+std::string temp_dir(const std::string& name) {
+  const fs::path p = fs::temp_directory_path() / ("nerf_map_test_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(p);
+  fs::create_directories(p);
+  return p.string();
+}
+
+std::string data_dir() {
+  const char* env = std::getenv("ORBEEZ_DATA_DIR");
+  return env && *env ? env : ORBEEZ_DEFAULT_DATA_DIR;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Field space
+
+TEST(FieldSpace, AabbMapsToUnitCube) {
+  BoundsOptions o;
+  o.aabb = {-1, -2, -3, 1, 2, 3};
+  o.cascades = 0;
+  SceneBounds b;
+  ASSERT_TRUE(compute_scene_bounds(o, {}, {}, b).is_ok());
+  EXPECT_EQ(b.source, BoundsSource::aabb);
+  const WorldToField w = make_world_to_field(o, b, {Eigen::Vector3d(0, 0, 0)});
+  EXPECT_NEAR(w.scale, 1.0 / 6.0, 1e-12);
+  EXPECT_LT((w.to_field(Eigen::Vector3d(0, 0, 0)) - Eigen::Vector3d::Constant(0.5)).norm(), 1e-12);
+  // The longest axis spans exactly [0, 1]; the others sit centred inside it.
+  EXPECT_NEAR(w.to_field(Eigen::Vector3d(0, 0, -3)).z(), 0.0, 1e-12);
+  EXPECT_NEAR(w.to_field(Eigen::Vector3d(0, 0, 3)).z(), 1.0, 1e-12);
+  EXPECT_NEAR(w.to_field(Eigen::Vector3d(1, 0, 0)).x(), 0.5 + 1.0 / 6.0, 1e-12);
+  const Eigen::Vector3d p(0.3, -1.7, 2.2);
+  EXPECT_LT((w.to_world(w.to_field(p)) - p).norm(), 1e-12);
+  // The camera at the centre needs no extra cascade; one spare is added.
+  EXPECT_EQ(w.cascades, 2);
+}
+
+TEST(FieldSpace, SparsePointsGiveRobustBoxIncludingCameras) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::vector<Eigen::Vector3d> points;
+  for (int i = 0; i < 2000; ++i) points.emplace_back(4 * u(rng) - 2, 2 * u(rng) - 1, 1 + 3 * u(rng));  // [-2,2]x[-1,1]x[1,4]
+  points.emplace_back(500, 0, 0);  // stray triangulations
+  points.emplace_back(0, -300, 0);
+  points.emplace_back(std::nan(""), 0, 0);
+  BoundsOptions o;
+  o.margin = 0.0;
+  o.point_quantile = 0.01;
+  SceneBounds b;
+  const std::vector<Eigen::Vector3d> cams{Eigen::Vector3d(0, 0, -1)};
+  ASSERT_TRUE(compute_scene_bounds(o, points, cams, b).is_ok());
+  EXPECT_EQ(b.source, BoundsSource::sparse_points);
+  EXPECT_NEAR(b.content.min.x(), -2, 0.1);
+  EXPECT_NEAR(b.content.max.x(), 2, 0.1);
+  EXPECT_NEAR(b.content.max.y(), 1, 0.1);
+  EXPECT_NEAR(b.content.min.z(), -1, 1e-12);  // the camera extends the box
+  EXPECT_NEAR(b.content.max.z(), 4, 0.1);
+  const WorldToField w = make_world_to_field(o, b, cams);
+  EXPECT_NEAR(w.scale, 1.0 / 5.0, 0.01);  // longest side: z from -1 to 4
+  // Margin 0: only the 1% tails per axis and side fall outside cascade 0.
+  int inside = 0;
+  for (int i = 0; i < 2000; ++i) inside += w.inside_cascade(w.to_field(points[i]), 0);
+  EXPECT_GT(inside, 1900);
+  EXPECT_LT(inside, 2000);
+}
+
+TEST(FieldSpace, CameraCentreFallbackWithoutPoints) {
+  BoundsOptions o;
+  o.fallback_margin_m = 1.5;
+  const std::vector<Eigen::Vector3d> cams{Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(1, 0.5, 0)};
+  SceneBounds b;
+  // Fewer than min_points sparse points count as none.
+  ASSERT_TRUE(compute_scene_bounds(o, {Eigen::Vector3d(9, 9, 9)}, cams, b).is_ok());
+  EXPECT_EQ(b.source, BoundsSource::camera_centres);
+  EXPECT_LT((b.content.min - Eigen::Vector3d(-1.5, -1.5, -1.5)).norm(), 1e-12);
+  EXPECT_LT((b.content.max - Eigen::Vector3d(2.5, 2.0, 1.5)).norm(), 1e-12);
+  const WorldToField w = make_world_to_field(o, b, cams);
+  EXPECT_NEAR(w.scale, 0.25, 1e-12);
+  for (const auto& c : cams) {
+    EXPECT_TRUE(w.inside_cascade(w.to_field(c), 0));
+  }
+  // Nothing at all: a clear error, not a box at the origin.
+  EXPECT_EQ(compute_scene_bounds(o, {}, {}, b).code(), StatusCode::failed_precondition);
+}
+
+TEST(FieldSpace, CascadesGrowUntilTheCamerasAreInside) {
+  BoundsOptions o;
+  o.aabb = {-0.5, -0.5, -0.5, 0.5, 0.5, 0.5};
+  o.cascades = 0;
+  SceneBounds b;
+  ASSERT_TRUE(compute_scene_bounds(o, {}, {}, b).is_ok());
+  // A camera 3 m away: field distance 3 from the centre needs half side >= 3 -> cascade 3 (side 8).
+  const WorldToField w = make_world_to_field(o, b, {Eigen::Vector3d(3, 0, 0)});
+  EXPECT_EQ(w.cascades, 5);
+  EXPECT_TRUE(w.inside_cascade(w.to_field(Eigen::Vector3d(3, 0, 0)), 3));
+  EXPECT_FALSE(w.inside_cascade(w.to_field(Eigen::Vector3d(3, 0, 0)), 2));
+  o.cascades = 1;
+  EXPECT_EQ(make_world_to_field(o, b, {Eigen::Vector3d(3, 0, 0)}).cascades, 1);
+}
+
+TEST(FieldSpace, MalformedAabbIsRejected) {
+  BoundsOptions o;
+  SceneBounds b;
+  o.aabb = {0, 0, 0, 1, 1};
+  EXPECT_EQ(compute_scene_bounds(o, {}, {}, b).code(), StatusCode::invalid_argument);
+  o.aabb = {0, 0, 0, 1, -1, 1};
+  EXPECT_EQ(compute_scene_bounds(o, {}, {}, b).code(), StatusCode::invalid_argument);
+}
+
+// ---------------------------------------------------------------------------------------------
+// RayFrame packing
+
+Camera tum_camera() {
+  Camera c;
+  c.model = CameraModel::pinhole_radtan;
+  c.width = 64;
+  c.height = 48;
+  c.fx = 52.0;
+  c.fy = 51.5;
+  c.cx = 31.7;
+  c.cy = 24.4;
+  c.distortion = {0.2624, -0.9531, -0.0054, 0.0026, 1.1633};
+  return c;
+}
+
+TEST(RayFrames, RaysReprojectToTheirPixelThroughCameraH) {
+  const Camera cam = tum_camera();
+  const SE3 pose(Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(0.3, -1, 0.2).normalized())),
+                 Eigen::Vector3d(1.0, -0.5, 2.0));
+  WorldToField w;
+  w.scale = 0.37;
+  w.offset = Eigen::Vector3d(0.1, 0.6, 0.4);
+  const RayFrame f = make_ray_frame(cam, pose, w, 4096, kNoDepth);
+  EXPECT_EQ(f.width, 64u);
+  EXPECT_EQ(f.height, 48u);
+  EXPECT_EQ(f.pixel_offset, 4096u);
+  EXPECT_EQ(f.depth_offset, kNoDepth);
+  EXPECT_FLOAT_EQ(f.depth_to_field, 0.37f);
+  EXPECT_FLOAT_EQ(f.distortion[0], 0.2624f);
+  const Eigen::Vector3d origin_expected = w.to_field(pose.translation());
+  for (double v : {0.0, 10.0, 23.5, 47.0}) {
+    for (double u : {0.0, 17.0, 31.7, 63.0}) {
+      Eigen::Vector3d o, d;
+      ray_frame_ray(f, u, v, o, d);
+      EXPECT_LT((o - origin_expected).norm(), 1e-6);
+      EXPECT_NEAR(d.norm(), 1.0, 1e-9);
+      // A point 2.5 field units along the ray, back in the world and in the camera, projects
+      // (with distortion) onto the pixel the ray came from.
+      const Eigen::Vector3d p_world = w.to_world(o + 2.5 * d);
+      const Eigen::Vector2d uv = cam.project(pose.inverse() * p_world);
+      EXPECT_NEAR(uv.x(), u, 2e-3);
+      EXPECT_NEAR(uv.y(), v, 2e-3);
+    }
+  }
+  // A pinhole camera's distortion is not packed even when coefficients are set.
+  Camera pin = cam;
+  pin.model = CameraModel::pinhole;
+  const RayFrame g = make_ray_frame(pin, pose, w);
+  for (float k : g.distortion) {
+    EXPECT_EQ(k, 0.0f);
+  }
+}
+
+TEST(RayFrames, TrainingOrderWeightsTheNewestUp) {
+  // 20 frames, the 4 newest should get ~40% of uniform draws.
+  const auto order = training_frame_order(20, 4, 0.4);
+  std::size_t recent = 0;
+  for (auto i : order) {
+    ASSERT_LT(i, 20u);
+    if (i >= 16) ++recent;
+  }
+  for (std::uint32_t i = 0; i < 20; ++i) EXPECT_NE(std::find(order.begin(), order.end(), i), order.end());
+  EXPECT_NEAR(static_cast<double>(recent) / order.size(), 0.4, 0.05);
+  // Already above the share, or everything is recent: no repeats.
+  EXPECT_EQ(training_frame_order(4, 4, 0.5).size(), 4u);
+  EXPECT_EQ(training_frame_order(10, 5, 0.3).size(), 10u);
+  EXPECT_EQ(training_frame_order(10, 0, 0.9).size(), 10u);
+}
+
+TEST(RayFrames, Rgba8FromRgbAndGrey) {
+  ColorImage rgb(2, 1, 3);
+  rgb.at(0, 0, 0) = 10;
+  rgb.at(0, 0, 1) = 20;
+  rgb.at(0, 0, 2) = 30;
+  rgb.at(1, 0, 2) = 200;
+  const auto a = to_rgba8(rgb);
+  EXPECT_EQ(a, (std::vector<std::uint8_t>{10, 20, 30, 255, 0, 0, 200, 255}));
+  ColorImage grey(1, 1, 1, 77);
+  EXPECT_EQ(to_rgba8(grey), (std::vector<std::uint8_t>{77, 77, 77, 255}));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Snapshots
+
+Snapshot sample_snapshot() {
+  Snapshot s;
+  s.field.grid.log2_table_size = 14;
+  s.field.grid.per_level_scale = 1.3819128799677;
+  s.grid_resolution = 16;
+  s.config_text = "levels: 16\n";
+  s.world_to_field.scale = 0.123456789;
+  s.world_to_field.offset = Eigen::Vector3d(0.1, 0.2, 0.3);
+  s.world_to_field.cascades = 2;
+  s.steps = 77;
+  s.adam_steps = 76;
+  s.rays_per_step = 1234.5;
+  s.loss = 0.0125;
+  for (int i = 0; i < 1000; ++i) s.params.push_back(std::sin(i * 0.37f));
+  s.adam_m = s.params;
+  s.adam_v.assign(1000, 1e-7f);
+  s.grid_density.assign(2 * 16 * 16 * 16, 0.5f);
+  s.grid_density[17] = 123.0f;
+  s.grid_bitfield.assign(2 * 16 * 16 * 16 / 8, 0x5A);
+  s.counters.assign(2 * 16 * 16 * 16, 3);
+  SnapshotKeyframe k;
+  k.id = 42;
+  k.T_world_cam = SE3(Eigen::Quaterniond(0.5, 0.5, -0.5, 0.5), Eigen::Vector3d(1, 2, 3));
+  k.camera = tum_camera();
+  s.keyframes.push_back(k);
+  return s;
+}
+
+TEST(Snapshot, RoundTripsExactly) {
+  const std::string dir = temp_dir("snapshot");
+  const Snapshot s = sample_snapshot();
+  ASSERT_TRUE(write_snapshot(dir + "/a.snapshot", s).is_ok());
+  EXPECT_FALSE(fs::exists(dir + "/a.snapshot.tmp"));
+  Snapshot r;
+  ASSERT_TRUE(read_snapshot(dir + "/a.snapshot", r).is_ok());
+  EXPECT_TRUE(same_shape(r.field, s.field));
+  EXPECT_EQ(r.grid_resolution, 16);
+  EXPECT_EQ(r.config_text, s.config_text);
+  EXPECT_EQ(r.world_to_field.scale, s.world_to_field.scale);
+  EXPECT_EQ(r.world_to_field.offset, s.world_to_field.offset);
+  EXPECT_EQ(r.world_to_field.cascades, 2);
+  EXPECT_EQ(r.steps, 77u);
+  EXPECT_EQ(r.adam_steps, 76u);
+  EXPECT_EQ(r.rays_per_step, 1234.5);
+  EXPECT_EQ(r.loss, 0.0125);
+  EXPECT_EQ(r.params, s.params);
+  EXPECT_EQ(r.adam_m, s.adam_m);
+  EXPECT_EQ(r.adam_v, s.adam_v);
+  EXPECT_EQ(r.grid_density, s.grid_density);
+  EXPECT_EQ(r.grid_bitfield, s.grid_bitfield);
+  EXPECT_EQ(r.counters, s.counters);
+  ASSERT_EQ(r.keyframes.size(), 1u);
+  EXPECT_EQ(r.keyframes[0].id, 42u);
+  EXPECT_LT((r.keyframes[0].T_world_cam.matrix() - s.keyframes[0].T_world_cam.matrix()).norm(), 1e-15);
+  EXPECT_EQ(r.keyframes[0].camera.distortion, s.keyframes[0].camera.distortion);
+  EXPECT_EQ(r.keyframes[0].camera.model, CameraModel::pinhole_radtan);
+  fs::remove_all(dir);
+}
+
+std::string read_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+void write_bytes(const std::string& path, const std::string& bytes) {
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+}
+
+TEST(Snapshot, TruncatedCorruptForeignAndOtherVersionAreRefused) {
+  const std::string dir = temp_dir("snapshot_bad");
+  const std::string path = dir + "/a.snapshot";
+  ASSERT_TRUE(write_snapshot(path, sample_snapshot()).is_ok());
+  const std::string good = read_bytes(path);
+  Snapshot r;
+  r.steps = 5;  // must stay untouched by every failed read
+
+  write_bytes(path, good.substr(0, good.size() - 100));
+  Status s = read_snapshot(path, r);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("truncated"), std::string::npos) << s.message();
+
+  std::string corrupt = good;
+  corrupt[corrupt.size() / 2] ^= 0x01;
+  write_bytes(path, corrupt);
+  s = read_snapshot(path, r);
+  EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
+
+  std::string other = good;
+  other[8] = 2;  // version 2 (little-endian u32 after the magic)
+  write_bytes(path, other);
+  s = read_snapshot(path, r);
+  EXPECT_NE(s.message().find("version 2"), std::string::npos) << s.message();
+
+  write_bytes(path, "tsdf.vdb is something else entirely");
+  s = read_snapshot(path, r);
+  EXPECT_NE(s.message().find("magic"), std::string::npos) << s.message();
+
+  EXPECT_EQ(read_snapshot(dir + "/missing.snapshot", r).code(), StatusCode::not_found);
+  EXPECT_EQ(r.steps, 5u);
+  fs::remove_all(dir);
+}
+
+// ---------------------------------------------------------------------------------------------
+// The plugin with a host
+
+class TestHost : public HostContext {
+ public:
+  explicit TestHost(ComputeBackend* backend, std::string dir = "/tmp") : backend_(backend), dir_(std::move(dir)) {}
+  void log(LogLevel, const std::string& message) noexcept override { lines.push_back(message); }
+  bool log_enabled(LogLevel) const noexcept override { return true; }
+  int thread_budget() const noexcept override { return 2; }
+  std::string output_dir() const override { return dir_; }
+  std::uint64_t seed() const noexcept override { return 11; }
+  ComputeBackend* compute_backend() noexcept override { return backend_; }
+  Status render_map(const std::string& name, const RenderRequest&, RenderResult&) override {
+    return Status::not_found(name);
+  }
+  bool stop_requested() const noexcept override { return false; }
+  std::vector<std::string> lines;
+
+ private:
+  ComputeBackend* backend_;
+  std::string dir_;
+};
+
+ParamValue parse_value(ParamType type, const std::string& text) {
+  switch (type) {
+    case ParamType::boolean: return text == "true";
+    case ParamType::integer: return static_cast<std::int64_t>(std::stoll(text));
+    case ParamType::real: return std::stod(text);
+    case ParamType::string: return text;
+    case ParamType::real_list: {
+      std::vector<double> v;
+      std::string t = text;
+      for (char& c : t)
+        if (c == '[' || c == ']' || c == ',') c = ' ';
+      std::istringstream in(t);
+      double x;
+      while (in >> x) v.push_back(x);
+      return v;
+    }
+  }
+  return text;
+}
+
+struct PluginDeleter {
+  void operator()(Map* m) const { orbeez_plugin_exports::destroy(m); }
+};
+using MapPtr = std::unique_ptr<Map, PluginDeleter>;
+
+ParamSet map_params(const std::map<std::string, std::string>& overrides = {}) {
+  const PluginDescriptor* d = orbeez_plugin_exports::descriptor();
+  ParamSet set;
+  for (std::size_t i = 0; i < d->param_count; ++i) {
+    const ParamSpec& s = d->params[i];
+    auto it = overrides.find(s.name);
+    set.set(s.name, parse_value(s.type, it != overrides.end() ? it->second : s.default_value));
+  }
+  for (const auto& kv : overrides) EXPECT_TRUE(set.has(kv.first)) << "unknown parameter " << kv.first;
+  return set;
+}
+
+TEST(NerfMapPlugin, WithoutComputeBackendConfigureNamesTheFix) {
+  TestHost host(nullptr);
+  MapPtr map(static_cast<Map*>(orbeez_plugin_exports::create()));
+  const Status s = map->configure(map_params(), host);
+  EXPECT_EQ(s.code(), StatusCode::failed_precondition);
+  EXPECT_NE(s.message().find("compute: {plugin: gpu_cpu}"), std::string::npos) << s.message();
+  EXPECT_TRUE(map->stop().is_ok());
+}
+
+// ---------------------------------------------------------------------------------------------
+// With the gpu_cpu backend
+
+struct LoadedBackend {
+  std::unique_ptr<orbeez::Registry> registry;
+  std::unique_ptr<TestHost> host;
+  orbeez::PluginPtr<ComputeBackend> backend;
+  std::string why;
+};
+
+LoadedBackend load_gpu_cpu() {
+  LoadedBackend b;
+  try {
+    b.registry = std::make_unique<orbeez::Registry>(std::vector<std::string>{NERF_TEST_PLUGIN_DIR});
+    const orbeez::PluginInfo* info = b.registry->find("gpu_cpu");
+    if (!info) {
+      b.why = "the gpu_cpu plugin is not built (" NERF_TEST_PLUGIN_DIR "/orbeez_gpu_cpu.so); build target gpu_cpu";
+      return b;
+    }
+    ParamSet params;
+    for (const auto& p : info->params) params.set(p.name, parse_value(p.type, p.default_value));
+    b.host = std::make_unique<TestHost>(nullptr);
+    b.backend = b.registry->create_compute("gpu_cpu");
+    const Status s = b.backend->configure(params, *b.host);
+    if (!s.is_ok()) {
+      b.why = "gpu_cpu configure: " + s.to_string();
+      b.backend.reset();
+      return b;
+    }
+    if (!b.backend->start().is_ok()) b.backend.reset();
+  } catch (const std::exception& e) {
+    b.why = std::string("gpu_cpu could not be loaded: ") + e.what();
+    b.backend.reset();
+  }
+  return b;
+}
+
+#define REQUIRE_GPU_CPU(var)              \
+  LoadedBackend var = load_gpu_cpu();     \
+  if (!var.backend) GTEST_SKIP() << var.why
+
+// A textured plane z = 2 m seen by cameras near the origin looking along +z: the test renders
+// its exact colour and depth, so PSNR, Depth L1 and the dense cloud have known answers.
+struct PlaneScene {
+  Camera camera;
+  double plane_z = 2.0;
+  PlaneScene() {
+    camera.width = 40;
+    camera.height = 30;
+    camera.fx = camera.fy = 34.0;
+    camera.cx = 19.5;
+    camera.cy = 14.5;
+  }
+  static Eigen::Vector3d texture(double x, double y) {
+    const bool check = (static_cast<int>(std::floor(x / 0.25)) + static_cast<int>(std::floor(y / 0.25))) % 2 == 0;
+    return Eigen::Vector3d(0.5 + 0.3 * std::sin(2.0 * x), 0.5 + 0.3 * std::cos(1.5 * y), check ? 0.8 : 0.2);
+  }
+  SE3 pose(int i, int n) const {
+    const double a = 2.0 * 3.14159265358979 * i / n;
+    const Eigen::Vector3d c(0.35 * std::cos(a), 0.35 * std::sin(a), 0.1 * std::sin(2 * a));
+    // Look at a point on the plane near the centre, so views overlap but differ.
+    const Eigen::Vector3d target(0.1 * std::cos(a + 1), 0.1 * std::sin(a + 1), plane_z);
+    const Eigen::Vector3d z = (target - c).normalized();
+    const Eigen::Vector3d x = Eigen::Vector3d(0, 1, 0).cross(z).normalized() * -1.0;
+    const Eigen::Vector3d y = z.cross(x);
+    Eigen::Matrix3d R;
+    R << x, y, z;
+    return SE3(R, c);
+  }
+  void image(const SE3& T_world_cam, ColorImage& color, DepthImage& depth) const {
+    color = ColorImage(camera.width, camera.height, 3);
+    depth = DepthImage(camera.width, camera.height, 1);
+    for (int v = 0; v < camera.height; ++v) {
+      for (int u = 0; u < camera.width; ++u) {
+        const Eigen::Vector3d d_cam = camera.ray_direction(Eigen::Vector2d(u, v));
+        const Eigen::Vector3d d = T_world_cam.rotation() * d_cam;
+        const double t = (plane_z - T_world_cam.translation().z()) / d.z();
+        const Eigen::Vector3d hit = T_world_cam.translation() + t * d;
+        const Eigen::Vector3d c = texture(hit.x(), hit.y());
+        for (int k = 0; k < 3; ++k) color.at(u, v, k) = static_cast<std::uint8_t>(std::lround(255 * c[k]));
+        depth.at(u, v) = static_cast<float>(t * d_cam.z());
+      }
+    }
+  }
+  KeyframePtr keyframe(std::uint64_t id, const SE3& pose) const {
+    auto k = std::make_shared<Keyframe>();
+    k->id = id;
+    k->frame_index = id;
+    k->T_world_cam = pose;
+    k->camera = camera;
+    image(pose, k->color, k->depth);
+    return k;
+  }
+  std::vector<SparsePoint> sparse_points() const {
+    std::vector<SparsePoint> pts;
+    std::uint64_t id = 0;
+    for (double x = -1.3; x <= 1.31; x += 0.2)
+      for (double y = -1.3; y <= 1.31; y += 0.2) pts.push_back(SparsePoint{id++, Eigen::Vector3d(x, y, plane_z), {{0, 0, 0}}, 2});
+    return pts;
+  }
+};
+
+double psnr(const FloatImage& render, const ColorImage& truth) {
+  double se = 0;
+  for (std::size_t i = 0; i < render.size(); ++i) {
+    const double d = render.data()[i] - truth.data()[i] / 255.0;
+    se += d * d;
+  }
+  return 10.0 * std::log10(1.0 / (se / render.size()));
+}
+
+// Small enough to train in seconds on two cores.
+std::map<std::string, std::string> tiny_params() {
+  return {{"log2_table_size", "15"}, {"levels", "8"},          {"base_resolution", "8"},
+          {"finest_resolution", "256"}, {"hidden_width", "32"}, {"grid_resolution", "32"},
+          {"samples_per_step", "16384"}, {"rays_per_step", "512"}, {"occupancy_warmup", "64"},
+          {"seed", "5"}};
+}
+
+MapPtr make_map(TestHost& host, std::map<std::string, std::string> overrides = tiny_params()) {
+  MapPtr map(static_cast<Map*>(orbeez_plugin_exports::create()));
+  const Status s = map->configure(map_params(overrides), host);
+  EXPECT_TRUE(s.is_ok()) << s.to_string();
+  EXPECT_TRUE(map->start().is_ok());
+  return map;
+}
+
+RenderRequest request_for(const Camera& camera, const SE3& pose) {
+  RenderRequest r;
+  r.camera = camera;
+  r.T_world_cam = pose;
+  return r;
+}
+
+TEST(NerfMapBackend, BadInputGivesClearStatus) {
+  REQUIRE_GPU_CPU(b);
+  TestHost host(b.backend.get());
+  MapPtr map = make_map(host);
+  const PlaneScene scene;
+  // Render before any keyframe: background, opacity 0, no depth.
+  RenderResult r;
+  ASSERT_TRUE(map->render(request_for(scene.camera, scene.pose(0, 4)), r).is_ok());
+  ASSERT_EQ(r.opacity.width(), scene.camera.width);
+  for (std::size_t i = 0; i < r.opacity.size(); ++i) {
+    ASSERT_EQ(r.opacity.data()[i], 0.0f);
+    ASSERT_EQ(r.depth.data()[i], 0.0f);
+  }
+  StepResult step;
+  ASSERT_TRUE(map->step(StepBudget{0, 5}, step).is_ok());
+  EXPECT_TRUE(step.idle);
+  EXPECT_EQ(step.iterations, 0u);
+  PointCloud cloud;
+  EXPECT_TRUE(map->export_points(cloud).is_ok());
+  EXPECT_TRUE(cloud.positions.empty());
+
+  auto zero = std::make_shared<Keyframe>(*scene.keyframe(1, scene.pose(0, 4)));
+  zero->color = ColorImage();
+  Status s = map->add_keyframe(zero);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("no colour"), std::string::npos) << s.message();
+
+  auto mismatched = std::make_shared<Keyframe>(*scene.keyframe(2, scene.pose(0, 4)));
+  mismatched->color = ColorImage(20, 15, 3);
+  s = map->add_keyframe(mismatched);
+  EXPECT_NE(s.message().find("20x15 but its camera is 40x30"), std::string::npos) << s.message();
+
+  auto bad_depth = std::make_shared<Keyframe>(*scene.keyframe(3, scene.pose(0, 4)));
+  bad_depth->depth = DepthImage(3, 3, 1);
+  EXPECT_EQ(map->add_keyframe(bad_depth).code(), StatusCode::invalid_argument);
+
+  auto nan_pose = std::make_shared<Keyframe>(*scene.keyframe(4, scene.pose(0, 4)));
+  nan_pose->T_world_cam = SE3(Eigen::Quaterniond::Identity(), Eigen::Vector3d(std::nan(""), 0, 0));
+  s = map->add_keyframe(nan_pose);
+  EXPECT_NE(s.message().find("non-finite pose"), std::string::npos) << s.message();
+  EXPECT_EQ(map->add_keyframe(nullptr).code(), StatusCode::invalid_argument);
+
+  ASSERT_TRUE(map->add_keyframe(scene.keyframe(5, scene.pose(0, 4))).is_ok());
+  EXPECT_EQ(map->add_keyframe(scene.keyframe(5, scene.pose(1, 4))).code(), StatusCode::invalid_argument);
+  const PoseCorrection nan_fix{5, SE3(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0, std::nan(""), 0))};
+  EXPECT_EQ(map->apply_corrections({nan_fix}).code(), StatusCode::invalid_argument);
+  RenderRequest bad_cam = request_for(scene.camera, scene.pose(0, 4));
+  bad_cam.camera.fx = 0;
+  EXPECT_EQ(map->render(bad_cam, r).code(), StatusCode::invalid_argument);
+
+  // No sparse points: the map still trains, with bounds around the camera centres.
+  ASSERT_TRUE(map->step(StepBudget{0, 3}, step).is_ok());
+  EXPECT_EQ(step.iterations, 3u);
+  EXPECT_TRUE(std::isfinite(step.loss));
+  bool fallback_logged = false;
+  for (const auto& line : host.lines) fallback_logged = fallback_logged || line.find("camera centres") != std::string::npos;
+  EXPECT_TRUE(fallback_logged);
+  EXPECT_TRUE(map->stop().is_ok());
+}
+
+// The engine directly, to look at its RayFrames.
+NerfOptions tiny_options() {
+  NerfOptions o;
+  o.field.grid.levels = 8;
+  o.field.grid.log2_table_size = 15;
+  o.field.grid.base_resolution = 8;
+  o.field.grid.per_level_scale = std::exp(std::log(256.0 / 8.0) / 7.0);
+  o.field.density_hidden = o.field.color_hidden = 32;
+  o.grid_resolution = 32;
+  o.target_samples = 16384;
+  o.initial_rays = 512;
+  o.occupancy_warmup = 64;
+  o.seed = 5;
+  return o;
+}
+
+TEST(NerfMapBackend, PoseCorrectionsMoveTheTrainingRays) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  NerfEngine engine(tiny_options(), *b.backend);
+  ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+  for (int i = 0; i < 3; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(10 + i, scene.pose(i, 3))).is_ok());
+  StepResult r;
+  ASSERT_TRUE(engine.step(StepBudget{0, 2}, r).is_ok());
+  ASSERT_EQ(engine.training_frames().size(), 3u);
+  EXPECT_EQ(engine.bounds_source(), BoundsSource::sparse_points);
+  const SE3 moved = SE3(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())), Eigen::Vector3d(0.5, 0, 0.3));
+  ASSERT_TRUE(engine.apply_corrections({PoseCorrection{11, moved}, PoseCorrection{999, moved}}).is_ok());
+  ASSERT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+  const RayFrame expected = make_ray_frame(scene.camera, moved, engine.world_to_field());
+  const RayFrame& got = engine.training_frames()[1];
+  for (int i = 0; i < 9; ++i) EXPECT_FLOAT_EQ(got.R_field_cam[i], expected.R_field_cam[i]);
+  for (int i = 0; i < 3; ++i) EXPECT_FLOAT_EQ(got.t_field_cam[i], expected.t_field_cam[i]);
+  // The others did not move, and every frame points at its own pixels.
+  const RayFrame first = make_ray_frame(scene.camera, scene.pose(0, 3), engine.world_to_field());
+  for (int i = 0; i < 3; ++i) EXPECT_FLOAT_EQ(engine.training_frames()[0].t_field_cam[i], first.t_field_cam[i]);
+  EXPECT_NE(engine.training_frames()[0].pixel_offset, engine.training_frames()[1].pixel_offset);
+  EXPECT_EQ(engine.training_frames()[1].pixel_offset, 40u * 30u * 4u);
+}
+
+// Trains the plane, then checks the render, the depth, the dense cloud and the snapshot.
+TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
+  REQUIRE_GPU_CPU(b);
+  const std::string dir = temp_dir("plane");
+  TestHost host(b.backend.get(), dir);
+  auto params = tiny_params();
+  params["grid_resolution"] = "64";
+  MapPtr map = make_map(host, params);
+  const PlaneScene scene;
+  const int n = 8;
+  ASSERT_TRUE(map->add_sparse_points(scene.sparse_points()).is_ok());
+  for (int i = 0; i < n; ++i) ASSERT_TRUE(map->add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+
+  // A held-out view between two keyframes.
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+
+  StepResult r;
+  ASSERT_TRUE(map->step(StepBudget{0, 1}, r).is_ok());
+  RenderResult before;
+  ASSERT_TRUE(map->render(request_for(scene.camera, held_out), before).is_ok());
+  const double psnr_before = psnr(before.color, truth_color);
+
+  const auto t0 = std::chrono::steady_clock::now();
+  ASSERT_TRUE(map->step(StepBudget{0, 400}, r).is_ok());
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_EQ(r.iterations, 400u);
+  RenderResult after;
+  ASSERT_TRUE(map->render(request_for(scene.camera, held_out), after).is_ok());
+  const double psnr_after = psnr(after.color, truth_color);
+  double depth_err = 0;
+  std::size_t depth_n = 0;
+  for (std::size_t i = 0; i < after.depth.size(); ++i) {
+    if (after.depth.data()[i] <= 0) continue;
+    depth_err += std::abs(after.depth.data()[i] - truth_depth.data()[i]);
+    ++depth_n;
+  }
+  std::cout << "[ plane    ] PSNR " << psnr_before << " -> " << psnr_after << " dB, depth L1 "
+            << depth_err / std::max<std::size_t>(1, depth_n) << " m over " << depth_n << " px, 400 steps in "
+            << seconds << " s\n";
+  EXPECT_GT(psnr_after, psnr_before + 10.0);
+  EXPECT_GT(psnr_after, 20.0);
+  EXPECT_GT(depth_n, after.depth.size() * 8 / 10);
+  EXPECT_LT(depth_err / std::max<std::size_t>(1, depth_n), 0.1);
+
+  MapStats stats;
+  ASSERT_TRUE(map->stats(stats).is_ok());
+  EXPECT_EQ(stats.iterations, 401u);
+  EXPECT_EQ(stats.keyframes, static_cast<std::uint64_t>(n));
+  EXPECT_GT(stats.memory_bytes, 0u);
+
+  // Ray-casting triangulation: the dense cloud lies on the plane (cells are 2.9 m / 64 = 4.5 cm).
+  PointCloud cloud;
+  ASSERT_TRUE(map->export_points(cloud).is_ok());
+  ASSERT_GT(cloud.positions.size(), 50u);
+  ASSERT_EQ(cloud.colors.size(), cloud.positions.size());
+  std::size_t near = 0;
+  for (const auto& p : cloud.positions) near += std::abs(p.z() - scene.plane_z) < 0.05;
+  std::cout << "[ plane    ] dense cloud " << cloud.positions.size() << " points, " << 100.0 * near / cloud.positions.size()
+            << "% within 5 cm of the plane\n";
+  EXPECT_GT(static_cast<double>(near) / cloud.positions.size(), 0.8);
+
+  // Snapshot: a fresh map loading it renders bit for bit the same.
+  ASSERT_TRUE(map->save(dir).is_ok());
+  TestHost host2(b.backend.get(), dir);
+  MapPtr loaded = make_map(host2, params);
+  ASSERT_TRUE(loaded->load(dir).is_ok());
+  RenderResult again;
+  ASSERT_TRUE(loaded->render(request_for(scene.camera, held_out), again).is_ok());
+  ASSERT_EQ(again.color.size(), after.color.size());
+  EXPECT_EQ(0, std::memcmp(again.color.data(), after.color.data(), after.color.size() * sizeof(float)));
+  EXPECT_EQ(0, std::memcmp(again.depth.data(), after.depth.data(), after.depth.size() * sizeof(float)));
+  MapStats loaded_stats;
+  ASSERT_TRUE(loaded->stats(loaded_stats).is_ok());
+  EXPECT_EQ(loaded_stats.iterations, 401u);
+  EXPECT_EQ(loaded_stats.keyframes, static_cast<std::uint64_t>(n));
+
+  // A truncated snapshot loads nothing: the map keeps rendering what it had.
+  const std::string path = dir + "/nerf.snapshot";
+  const std::string bytes = read_bytes(path);
+  write_bytes(path, bytes.substr(0, bytes.size() / 2));
+  const Status s = loaded->load(dir);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("truncated"), std::string::npos) << s.message();
+  RenderResult still;
+  ASSERT_TRUE(loaded->render(request_for(scene.camera, held_out), still).is_ok());
+  EXPECT_EQ(0, std::memcmp(still.color.data(), after.color.data(), after.color.size() * sizeof(float)));
+  // Another field shape is refused with the reason.
+  write_bytes(path, bytes);
+  TestHost host3(b.backend.get(), dir);
+  auto other = params;
+  other["levels"] = "6";
+  MapPtr wrong = make_map(host3, other);
+  EXPECT_NE(wrong->load(dir).message().find("another field shape"), std::string::npos);
+  for (Map* m : {map.get(), loaded.get(), wrong.get()}) EXPECT_TRUE(m->stop().is_ok());
+  fs::remove_all(dir);
+}
+
+TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  std::vector<float> renders[2];
+  for (int run = 0; run < 2; ++run) {
+    NerfEngine engine(tiny_options(), *b.backend);
+    for (int i = 0; i < 3; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, 3))).is_ok());
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, 20}, r).is_ok());
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, scene.pose(1, 6)), out).is_ok());
+    renders[run].assign(out.color.data(), out.color.data() + out.color.size());
+  }
+  EXPECT_EQ(renders[0], renders[1]);
+}
+
+// 7-Scenes: a few keyframes at 80x60, trained briefly; the held-out render must improve.
+TEST(NerfMapBackend, SevenScenesImprovesOverUntrained) {
+  const std::string path = data_dir() + "/7scenes_redkitchen_a";
+  if (!fs::exists(path)) GTEST_SKIP() << "7-Scenes data not found at " << path << " (set ORBEEZ_DATA_DIR)";
+  REQUIRE_GPU_CPU(b);
+  orbeez::DatasetOptions options;
+  options.format = "7scenes";
+  options.path = path;
+  options.sensor = SensorType::rgbd;
+  options.stride = 10;
+  options.max_frames = 7;
+  const auto dataset = orbeez::open_dataset(options);
+  const Camera camera = dataset->camera().scaled(0.125);
+  TestHost host(b.backend.get());
+  MapPtr map = make_map(host, {{"log2_table_size", "16"}, {"levels", "16"}, {"finest_resolution", "512"},
+                               {"grid_resolution", "32"}, {"samples_per_step", "16384"}, {"rays_per_step", "512"},
+                               {"occupancy_warmup", "64"}, {"seed", "3"}});
+  std::vector<SparsePoint> points;
+  ColorImage held_color;
+  SE3 held_pose;
+  for (std::size_t i = 0; i < dataset->size(); ++i) {
+    const orbeez::LoadedFrame f = dataset->load(i);
+    ASSERT_TRUE(f.T_world_cam_gt.has_value());
+    // Downsample by 8 (box filter) to the 80x60 camera.
+    ColorImage small(camera.width, camera.height, 3);
+    for (int v = 0; v < camera.height; ++v)
+      for (int u = 0; u < camera.width; ++u)
+        for (int c = 0; c < 3; ++c) {
+          int sum = 0;
+          for (int dy = 0; dy < 8; ++dy)
+            for (int dx = 0; dx < 8; ++dx) sum += f.color.at(8 * u + dx, 8 * v + dy, c);
+          small.at(u, v, c) = static_cast<std::uint8_t>(sum / 64);
+        }
+    if (i == 3) {  // held out
+      held_color = small;
+      held_pose = *f.T_world_cam_gt;
+      continue;
+    }
+    // Sparse points from depth, as the replay front end makes them.
+    for (int v = 16; v < f.depth.height(); v += 32)
+      for (int u = 16; u < f.depth.width(); u += 32) {
+        const float z = f.depth.at(u, v);
+        if (z <= 0) continue;
+        const Eigen::Vector3d p = *f.T_world_cam_gt * dataset->camera().unproject(Eigen::Vector2d(u, v), z);
+        points.push_back(SparsePoint{points.size(), p, {{0, 0, 0}}, 1});
+      }
+    auto k = std::make_shared<Keyframe>();
+    k->id = i;
+    k->T_world_cam = *f.T_world_cam_gt;
+    k->camera = camera;
+    k->color = small;
+    ASSERT_TRUE(map->add_sparse_points(points).is_ok());
+    ASSERT_TRUE(map->add_keyframe(k).is_ok());
+  }
+  StepResult r;
+  const Status first = map->step(StepBudget{0, 1}, r);
+  ASSERT_TRUE(first.is_ok()) << first.to_string();
+  RenderResult before, after;
+  ASSERT_TRUE(map->render(request_for(camera, held_pose), before).is_ok());
+  ASSERT_TRUE(map->step(StepBudget{0, 300}, r).is_ok());
+  ASSERT_TRUE(map->render(request_for(camera, held_pose), after).is_ok());
+  const double p0 = psnr(before.color, held_color), p1 = psnr(after.color, held_color);
+  std::cout << "[ 7-Scenes ] held-out PSNR " << p0 << " -> " << p1 << " dB after 300 steps\n";
+  EXPECT_GT(p1, p0 + 3.0);
+  EXPECT_TRUE(map->stop().is_ok());
+}
+
+}  // namespace
