@@ -1,0 +1,492 @@
+#include "field.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <sstream>
+
+#include "random.h"
+#include "simd_kernels.h"
+
+#define ORBEEZ_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+
+namespace orbeez::gpu_cpu {
+namespace {
+
+using simd::kBlock;
+
+// Spatial hash of instant-ngp (Eq. 4): the first prime is 1.
+constexpr std::uint32_t kPrimeY = 2654435761u;
+constexpr std::uint32_t kPrimeZ = 805459861u;
+
+struct Level {
+  std::uint32_t resolution;  // cells per axis; vertices are resolution + 1
+  std::uint32_t vertices;
+  std::uint32_t mask;        // T - 1 for hashed levels
+  bool dense;
+  const float* table;        // rows x F
+};
+
+// Trilinear corners of one position on one level (instant-ngp Sec. 3: the position scaled by
+// the level's resolution, its voxel's 8 corners, weights from the fractional part). Positions
+// are clamped to [0,1]^3 and the voxel index to resolution - 1, so the corners stay inside the
+// vertex grid (a position on the upper face uses the last voxel with weight 1 on that face).
+inline __attribute__((always_inline)) void level_corners(const Level& level, float x, float y, float z,
+                                                         std::uint32_t index[8], float weight[8]) {
+  const float r = static_cast<float>(level.resolution);
+  const float sx = std::min(std::max(x, 0.0f), 1.0f) * r;
+  const float sy = std::min(std::max(y, 0.0f), 1.0f) * r;
+  const float sz = std::min(std::max(z, 0.0f), 1.0f) * r;
+  const std::uint32_t last = level.resolution - 1;
+  const std::uint32_t ix = std::min(static_cast<std::uint32_t>(sx), last);
+  const std::uint32_t iy = std::min(static_cast<std::uint32_t>(sy), last);
+  const std::uint32_t iz = std::min(static_cast<std::uint32_t>(sz), last);
+  const float fx = sx - static_cast<float>(ix), fy = sy - static_cast<float>(iy), fz = sz - static_cast<float>(iz);
+  for (int c = 0; c < 8; ++c) {
+    const std::uint32_t cx = ix + (c & 1), cy = iy + ((c >> 1) & 1), cz = iz + ((c >> 2) & 1);
+    weight[c] = ((c & 1) ? fx : 1.0f - fx) * (((c >> 1) & 1) ? fy : 1.0f - fy) * (((c >> 2) & 1) ? fz : 1.0f - fz);
+    index[c] = level.dense ? cx + level.vertices * (cy + level.vertices * cz)
+                           : (cx ^ (cy * kPrimeY) ^ (cz * kPrimeZ)) & level.mask;
+  }
+}
+
+Level make_level(const FieldModel& model, const float* params, int l) {
+  Level level;
+  level.resolution = model.resolution[l];
+  level.vertices = level.resolution + 1;
+  level.mask = model.hash_mask;
+  level.dense = model.dense[l];
+  level.table = params + model.layout.level_offset[l];
+  return level;
+}
+
+// Encoding of one level for a block: out rows l*F .. l*F+F-1 (stride kBlock).
+template <int F>
+inline __attribute__((always_inline)) void encode_level_block(const Level& level, const float* px, const float* py,
+                                                              const float* pz, float* out) {
+  for (int j = 0; j < kBlock; ++j) {
+    std::uint32_t index[8];
+    float weight[8];
+    level_corners(level, px[j], py[j], pz[j], index, weight);
+    float acc[F] = {};
+    for (int c = 0; c < 8; ++c)
+      for (int f = 0; f < F; ++f) acc[f] += weight[c] * level.table[static_cast<std::size_t>(index[c]) * F + f];
+    for (int f = 0; f < F; ++f) out[f * kBlock + j] = acc[f];
+  }
+}
+
+ORBEEZ_CLONES
+void encode_block(const Level* levels, int level_count, int features, const float* px, const float* py,
+                  const float* pz, float* enc) {
+  for (int l = 0; l < level_count; ++l) {
+    float* out = enc + static_cast<std::size_t>(l) * features * kBlock;
+    switch (features) {
+      case 1: encode_level_block<1>(levels[l], px, py, pz, out); break;
+      case 2: encode_level_block<2>(levels[l], px, py, pz, out); break;
+      case 4: encode_level_block<4>(levels[l], px, py, pz, out); break;
+      default: encode_level_block<8>(levels[l], px, py, pz, out); break;
+    }
+  }
+}
+
+// Scatter of dL/d(encoding) of one level into its table's gradient (the transpose of the
+// trilinear gather). Run for one level by one thread, so the adds need no atomics and happen
+// in sample order: bitwise repeatable.
+template <int F>
+void encode_level_backward(const Level& level, const float* positions, std::uint32_t count, const float* d_enc,
+                           std::size_t block_stride, int row, float* grad_table) {
+  for (std::uint32_t s = 0; s < count; ++s) {
+    std::uint32_t index[8];
+    float weight[8];
+    level_corners(level, positions[3 * s], positions[3 * s + 1], positions[3 * s + 2], index, weight);
+    const float* d = d_enc + (s / kBlock) * block_stride + static_cast<std::size_t>(row) * kBlock + s % kBlock;
+    float g[F];
+    for (int f = 0; f < F; ++f) g[f] = d[f * kBlock];
+    for (int c = 0; c < 8; ++c)
+      for (int f = 0; f < F; ++f) grad_table[static_cast<std::size_t>(index[c]) * F + f] += weight[c] * g[f];
+  }
+}
+
+// Offsets (floats) of the activations inside one workspace block.
+struct BlockLayout {
+  std::size_t enc, hd, cin, hidden0, out, d_enc, total;
+};
+BlockLayout block_layout(const FieldModel& m) {
+  BlockLayout b;
+  std::size_t o = 0;
+  b.enc = o;
+  o += static_cast<std::size_t>(m.encoding_width) * kBlock;
+  b.hd = o;
+  o += static_cast<std::size_t>(m.density_hidden) * kBlock;
+  b.cin = o;
+  o += static_cast<std::size_t>(m.color_input) * kBlock;
+  b.hidden0 = o;
+  o += static_cast<std::size_t>(m.color_layers) * m.color_hidden * kBlock;
+  b.out = o;
+  o += 3ull * kBlock;
+  b.d_enc = o;
+  o += static_cast<std::size_t>(m.encoding_width) * kBlock;
+  b.total = o;
+  return b;
+}
+
+inline float sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
+inline float truncated_exp(float x) { return std::exp(std::min(x, kMaxLogDensity)); }
+
+// Forward of one block into `act` (block layout). n <= kBlock real samples; the rest are padding
+// (the unit cube's centre, direction +z) whose outputs are never read.
+void forward_block(const FieldModel& m, const std::vector<Level>& levels, const float* params,
+                   const float* positions, const float* directions, std::uint32_t n, bool density_only,
+                   float* act) {
+  const BlockLayout b = block_layout(m);
+  alignas(64) float px[kBlock], py[kBlock], pz[kBlock];
+  for (std::uint32_t j = 0; j < kBlock; ++j) {
+    const bool real = j < n;
+    px[j] = real ? positions[3 * j] : 0.5f;
+    py[j] = real ? positions[3 * j + 1] : 0.5f;
+    pz[j] = real ? positions[3 * j + 2] : 0.5f;
+  }
+  encode_block(levels.data(), m.levels, m.features, px, py, pz, act + b.enc);
+  const sdk::FieldLayout& L = m.layout;
+  // Density net: E -> Hd (ReLU) -> G, no biases.
+  simd::gemm(m.density_hidden, kBlock, m.encoding_width, params + L.density_w0, m.encoding_width, act + b.enc,
+             kBlock, act + b.hd, kBlock, false);
+  simd::relu_inplace(act + b.hd, static_cast<std::size_t>(m.density_hidden) * kBlock);
+  simd::gemm(m.geo, kBlock, m.density_hidden, params + L.density_w1, m.density_hidden, act + b.hd, kBlock,
+             act + b.cin, kBlock, false);
+  if (density_only) return;
+  // Colour net input: the G density outputs (rows 0..G-1 of cin, written above), then SH(dir).
+  float* sh = act + b.cin + static_cast<std::size_t>(m.geo) * kBlock;
+  for (std::uint32_t j = 0; j < kBlock; ++j) {
+    float coefficients[16];
+    const float pad[3] = {0.0f, 0.0f, 1.0f};
+    spherical_harmonics(j < n ? directions + 3 * j : pad, m.sh_coefficients, coefficients);
+    for (int k = 0; k < m.sh_coefficients; ++k) sh[static_cast<std::size_t>(k) * kBlock + j] = coefficients[k];
+  }
+  const float* in = act + b.cin;
+  int in_width = m.color_input;
+  for (int layer = 0; layer < m.color_layers; ++layer) {
+    float* h = act + b.hidden0 + static_cast<std::size_t>(layer) * m.color_hidden * kBlock;
+    simd::gemm(m.color_hidden, kBlock, in_width, params + L.color_w[layer], in_width, in, kBlock, h, kBlock, false);
+    simd::relu_inplace(h, static_cast<std::size_t>(m.color_hidden) * kBlock);
+    in = h;
+    in_width = m.color_hidden;
+  }
+  float* out = act + b.out;
+  simd::gemm(3, kBlock, in_width, params + L.color_w[m.color_layers], in_width, in, kBlock, out, kBlock, false);
+  for (std::size_t i = 0; i < 3ull * kBlock; ++i) out[i] = sigmoid(out[i]);
+}
+
+std::size_t block_count(std::uint32_t count) { return (static_cast<std::size_t>(count) + kBlock - 1) / kBlock; }
+
+}  // namespace
+
+std::size_t FieldModel::block_floats() const { return block_layout(*this).total; }
+
+double FieldModel::mlp_macs_forward() const {
+  double macs = static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
+  macs += static_cast<double>(color_input) * color_hidden;
+  macs += static_cast<double>(color_layers - 1) * color_hidden * color_hidden + 3.0 * color_hidden;
+  return macs;
+}
+
+double FieldModel::mlp_macs_backward() const {
+  // Weight gradients: as many MACs as the forward. Input gradients: every layer but the colour
+  // net's SH inputs, which need none.
+  double input = static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
+  input += static_cast<double>(geo) * color_hidden;
+  input += static_cast<double>(color_layers - 1) * color_hidden * color_hidden + 3.0 * color_hidden;
+  return mlp_macs_forward() + input;
+}
+
+std::string check_field_config(const sdk::FieldConfig& c) {
+  std::ostringstream e;
+  const auto& g = c.grid;
+  if (g.levels < 1 || g.levels > 32) e << "grid.levels must be in 1..32 (got " << g.levels << "); ";
+  if (g.features_per_level != 1 && g.features_per_level != 2 && g.features_per_level != 4 &&
+      g.features_per_level != 8)
+    e << "grid.features_per_level must be 1, 2, 4 or 8 (got " << g.features_per_level << "); ";
+  if (g.log2_table_size < 14 || g.log2_table_size > 24)
+    e << "grid.log2_table_size must be in 14..24 (got " << g.log2_table_size << "); ";
+  if (g.base_resolution < 2 || g.base_resolution > 1 << 16)
+    e << "grid.base_resolution must be in 2..65536 (got " << g.base_resolution << "); ";
+  if (!(g.per_level_scale >= 1.0 && g.per_level_scale <= 4.0))
+    e << "grid.per_level_scale must be in [1, 4] (got " << g.per_level_scale << "); ";
+  if (e.str().empty() && hash_level_resolution(g, g.levels - 1) > (1u << 20))
+    e << "the finest level's resolution exceeds 2^20 cells; lower per_level_scale or levels; ";
+  const int E = g.levels * g.features_per_level;
+  auto multiple = [&](const char* name, int v) {
+    if (v < 16 || v % 16 != 0 || v > 1024)
+      e << name << " must be a multiple of 16 in 16..1024 (got " << v << ") for the vectorised MLP; ";
+  };
+  multiple("levels * features_per_level", E);
+  multiple("density_hidden", c.density_hidden);
+  multiple("color_hidden", c.color_hidden);
+  if (c.geo_features < 1 || c.geo_features > 1024) e << "geo_features must be in 1..1024; ";
+  if (c.sh_degree < 1 || c.sh_degree > 4) e << "sh_degree must be 1..4 (got " << c.sh_degree << "); ";
+  else multiple("geo_features + sh_degree^2", c.geo_features + c.sh_degree * c.sh_degree);
+  if (c.color_hidden_layers < 1 || c.color_hidden_layers > 8)
+    e << "color_hidden_layers must be in 1..8 (got " << c.color_hidden_layers << "); ";
+  std::string s = e.str();
+  if (!s.empty()) s.resize(s.size() - 2);
+  return s;
+}
+
+FieldModel make_field_model(const sdk::FieldConfig& c) {
+  FieldModel m;
+  m.config = c;
+  m.layout = sdk::field_layout(c);
+  m.levels = c.grid.levels;
+  m.features = c.grid.features_per_level;
+  m.encoding_width = m.levels * m.features;
+  m.density_hidden = c.density_hidden;
+  m.geo = c.geo_features;
+  m.sh_coefficients = c.sh_degree * c.sh_degree;
+  m.color_input = m.geo + m.sh_coefficients;
+  m.color_hidden = c.color_hidden;
+  m.color_layers = c.color_hidden_layers;
+  m.hash_mask = (1u << c.grid.log2_table_size) - 1u;
+  const std::uint64_t table = 1ull << c.grid.log2_table_size;
+  for (int l = 0; l < m.levels; ++l) {
+    const std::uint32_t r = hash_level_resolution(c.grid, l);
+    m.resolution.push_back(r);
+    const std::uint64_t v = r + 1ull;
+    m.dense.push_back(v * v * v <= table);
+  }
+  return m;
+}
+
+std::string field_config_key(const sdk::FieldConfig& c) {
+  std::ostringstream s;
+  s << c.grid.levels << ',' << c.grid.features_per_level << ',' << c.grid.log2_table_size << ','
+    << c.grid.base_resolution << ',' << c.grid.per_level_scale << ',' << c.density_hidden << ',' << c.geo_features
+    << ',' << c.color_hidden << ',' << c.color_hidden_layers << ',' << c.sh_degree;
+  return s.str();
+}
+
+void spherical_harmonics(const float* d, int coefficients, float* out) {
+  const float x = d[0], y = d[1], z = d[2];
+  const float xx = x * x, yy = y * y, zz = z * z;
+  out[0] = 0.28209479177387814f;
+  if (coefficients <= 1) return;
+  out[1] = -0.48860251190291987f * y;
+  out[2] = 0.48860251190291987f * z;
+  out[3] = -0.48860251190291987f * x;
+  if (coefficients <= 4) return;
+  out[4] = 1.0925484305920792f * x * y;
+  out[5] = -1.0925484305920792f * y * z;
+  out[6] = 0.94617469575755997f * zz - 0.31539156525251999f;
+  out[7] = -1.0925484305920792f * x * z;
+  out[8] = 0.54627421529603959f * (xx - yy);
+  if (coefficients <= 9) return;
+  out[9] = 0.59004358992664352f * y * (-3.0f * xx + yy);
+  out[10] = 2.8906114426405538f * x * y * z;
+  out[11] = 0.45704579946446572f * y * (1.0f - 5.0f * zz);
+  out[12] = 0.3731763325901154f * z * (5.0f * zz - 3.0f);
+  out[13] = 0.45704579946446572f * x * (1.0f - 5.0f * zz);
+  out[14] = 1.4453057213202769f * z * (xx - yy);
+  out[15] = 0.59004358992664352f * x * (-xx + 3.0f * yy);
+}
+
+void hash_encode_point(const FieldModel& model, const float* params, int l, const float* position, float* out) {
+  const Level level = make_level(model, params, l);
+  std::uint32_t index[8];
+  float weight[8];
+  level_corners(level, position[0], position[1], position[2], index, weight);
+  for (int f = 0; f < model.features; ++f) {
+    float acc = 0.0f;
+    for (int c = 0; c < 8; ++c) acc += weight[c] * level.table[static_cast<std::size_t>(index[c]) * model.features + f];
+    out[f] = acc;
+  }
+}
+
+void field_init(const FieldModel& model, float* params, std::uint64_t seed, ThreadPool& pool) {
+  const sdk::FieldLayout& L = model.layout;
+  // Per-parameter half-width of the uniform distribution: one range per matrix.
+  struct Range {
+    std::uint64_t begin, end;
+    float half_width;
+  };
+  std::vector<Range> ranges;
+  ranges.push_back({0, L.hash_count, 1e-4f});
+  auto matrix = [&](std::uint64_t offset, int outputs, int inputs) {
+    ranges.push_back({offset, offset + static_cast<std::uint64_t>(outputs) * inputs,
+                      static_cast<float>(std::sqrt(6.0 / (inputs + outputs)))});
+  };
+  matrix(L.density_w0, model.density_hidden, model.encoding_width);
+  matrix(L.density_w1, model.geo, model.density_hidden);
+  int inputs = model.color_input;
+  for (int i = 0; i < model.color_layers; ++i) {
+    matrix(L.color_w[i], model.color_hidden, inputs);
+    inputs = model.color_hidden;
+  }
+  matrix(L.color_w[model.color_layers], 3, inputs);
+  pool.run([&](int thread, int threads) {
+    const std::uint64_t begin = ThreadPool::range_begin(L.total, thread, threads);
+    const std::uint64_t end = ThreadPool::range_begin(L.total, thread + 1, threads);
+    for (const Range& r : ranges) {
+      for (std::uint64_t i = std::max(begin, r.begin); i < std::min(end, r.end); ++i)
+        params[i] = (2.0f * random_unit(seed, i) - 1.0f) * r.half_width;
+    }
+  });
+}
+
+void field_forward(const FieldModel& m, const float* params, const float* positions, const float* directions,
+                   std::uint32_t count, bool density_only, float* density, float* rgb, FieldWorkspace* workspace,
+                   ThreadPool& pool) {
+  const std::size_t blocks = block_count(count);
+  const std::size_t stride = m.block_floats();
+  const BlockLayout b = block_layout(m);
+  if (workspace) {
+    workspace->storage.reserve(blocks * stride * sizeof(float));
+    workspace->count = count;
+    workspace->density_only = density_only;
+    workspace->config_key = field_config_key(m.config);
+    workspace->valid = true;
+  }
+  std::vector<Level> levels;
+  for (int l = 0; l < m.levels; ++l) levels.push_back(make_level(m, params, l));
+  pool.run([&](int thread, int threads) {
+    AlignedBytes scratch;
+    if (!workspace) scratch.resize(stride * sizeof(float));
+    const std::size_t first = ThreadPool::range_begin(blocks, thread, threads);
+    const std::size_t last = ThreadPool::range_begin(blocks, thread + 1, threads);
+    for (std::size_t k = first; k < last; ++k) {
+      float* act = workspace ? workspace->storage.as<float>() + k * stride : scratch.as<float>();
+      const std::size_t s0 = k * kBlock;
+      const std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(kBlock, count - s0));
+      forward_block(m, levels, params, positions + 3 * s0, directions ? directions + 3 * s0 : nullptr, n,
+                    density_only, act);
+      const float* log_density = act + b.cin;
+      for (std::uint32_t j = 0; j < n; ++j) density[s0 + j] = truncated_exp(log_density[j]);
+      if (!density_only) {
+        const float* out = act + b.out;
+        for (std::uint32_t j = 0; j < n; ++j)
+          for (int c = 0; c < 3; ++c) rgb[3 * (s0 + j) + c] = out[c * kBlock + j];
+      }
+    }
+  });
+}
+
+void field_backward(const FieldModel& m, const float* params, const float* positions, const float* d_density,
+                    const float* d_rgb, FieldWorkspace& ws, float* gradients, ThreadPool& pool) {
+  const std::uint32_t count = ws.count;
+  const bool density_only = ws.density_only || d_rgb == nullptr;
+  const std::size_t blocks = block_count(count);
+  const std::size_t stride = m.block_floats();
+  const BlockLayout b = block_layout(m);
+  const sdk::FieldLayout& L = m.layout;
+  const int threads = pool.size();
+
+  // Transposed weights for the input gradients (dX = W^T dY is a product with W^T on the left).
+  const int Hc = m.color_hidden, Hd = m.density_hidden, E = m.encoding_width, G = m.geo, Cin = m.color_input;
+  std::vector<std::vector<float>> Wt(m.color_layers + 3);
+  auto transpose_weights = [&](std::vector<float>& dst, std::uint64_t offset, int outputs, int inputs) {
+    dst.resize(static_cast<std::size_t>(outputs) * inputs);
+    simd::transpose(params + offset, outputs, inputs, inputs, dst.data(), outputs);
+  };
+  transpose_weights(Wt[0], L.density_w0, Hd, E);
+  transpose_weights(Wt[1], L.density_w1, G, Hd);
+  int in_width = Cin;
+  for (int i = 0; i <= m.color_layers; ++i) {
+    const int outputs = i < m.color_layers ? Hc : 3;
+    transpose_weights(Wt[2 + i], L.color_w[i], outputs, in_width);
+    in_width = Hc;
+  }
+
+  // MLP weight gradients: one accumulator per thread, summed in thread order below.
+  const std::size_t mlp = L.mlp_count;
+  AlignedBytes mlp_grads(static_cast<std::size_t>(threads) * mlp * sizeof(float));
+  const int widest = std::max({E, Hd, Cin, Hc});
+  pool.run([&](int thread, int nthreads) {
+    float* dW = mlp_grads.as<float>() + thread * mlp;
+    std::fill(dW, dW + mlp, 0.0f);
+    auto grad_at = [&](std::uint64_t offset) { return dW + (offset - L.hash_count); };
+    AlignedBytes scratch(sizeof(float) * kBlock * (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) +
+                                                   static_cast<std::size_t>(G) + widest));
+    float* d_out = scratch.as<float>();
+    float* d_a = d_out + 3 * kBlock;                                   // gradient wrt a hidden layer
+    float* d_b = d_a + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;  // the layer below it
+    float* d_geo = d_b + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;
+    float* xt = d_geo + static_cast<std::size_t>(G) * kBlock;         // activation^T [kBlock x width]
+    // dW[outputs x inputs] += dY[outputs x kBlock] X[inputs x kBlock]^T.
+    auto weight_grad = [&](const float* dY, int outputs, const float* X, int inputs, float* dWm) {
+      simd::transpose(X, inputs, kBlock, kBlock, xt, inputs);
+      simd::gemm(outputs, inputs, kBlock, dY, kBlock, xt, inputs, dWm, inputs, true);
+    };
+    const std::size_t first = ThreadPool::range_begin(blocks, thread, nthreads);
+    const std::size_t last = ThreadPool::range_begin(blocks, thread + 1, nthreads);
+    for (std::size_t k = first; k < last; ++k) {
+      float* act = ws.storage.as<float>() + k * stride;
+      const std::size_t s0 = k * kBlock;
+      const std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(kBlock, count - s0));
+      std::fill(d_geo, d_geo + static_cast<std::size_t>(G) * kBlock, 0.0f);
+      if (!density_only) {
+        // Sigmoid: d pre = d rgb * s (1 - s). Padding rows get 0, so they add nothing below.
+        const float* out = act + b.out;
+        for (int c = 0; c < 3; ++c)
+          for (int j = 0; j < kBlock; ++j) {
+            const float s = out[c * kBlock + j];
+            d_out[c * kBlock + j] = j < static_cast<int>(n) ? d_rgb[3 * (s0 + j) + c] * s * (1.0f - s) : 0.0f;
+          }
+        // Colour net, top layer down.
+        const float* dY = d_out;
+        int outputs = 3;
+        float* d_cur = d_a;
+        float* d_next = d_b;
+        for (int layer = m.color_layers; layer >= 0; --layer) {
+          const float* X = layer == 0 ? act + b.cin : act + b.hidden0 + (layer - 1) * static_cast<std::size_t>(Hc) * kBlock;
+          const int inputs = layer == 0 ? Cin : Hc;
+          weight_grad(dY, outputs, X, inputs, grad_at(L.color_w[layer]));
+          if (layer > 0) {
+            simd::gemm(Hc, kBlock, outputs, Wt[2 + layer].data(), outputs, dY, kBlock, d_cur, kBlock, false);
+            simd::relu_mask(d_cur, X, static_cast<std::size_t>(Hc) * kBlock);
+            dY = d_cur;
+            std::swap(d_cur, d_next);
+          } else {
+            // Only the density outputs (rows 0..G-1 of the input) carry a gradient on.
+            simd::gemm(G, kBlock, outputs, Wt[2].data(), outputs, dY, kBlock, d_geo, kBlock, false);
+          }
+          outputs = Hc;
+        }
+      }
+      // sigma = exp(min(out0, kMaxLogDensity)): d out0 += d sigma * exp(min(out0, kMax)).
+      const float* log_density = act + b.cin;
+      for (std::uint32_t j = 0; j < n; ++j) d_geo[j] += d_density[s0 + j] * truncated_exp(log_density[j]);
+      // Density net.
+      weight_grad(d_geo, G, act + b.hd, Hd, grad_at(L.density_w1));
+      simd::gemm(Hd, kBlock, G, Wt[1].data(), G, d_geo, kBlock, d_a, kBlock, false);
+      simd::relu_mask(d_a, act + b.hd, static_cast<std::size_t>(Hd) * kBlock);
+      weight_grad(d_a, Hd, act + b.enc, E, grad_at(L.density_w0));
+      simd::gemm(E, kBlock, Hd, Wt[0].data(), Hd, d_a, kBlock, act + b.d_enc, kBlock, false);
+    }
+  });
+  // Hash tables: each thread owns whole levels (disjoint parameter ranges), so no two threads
+  // write one entry and each entry's sum runs in sample order.
+  pool.run([&](int thread, int nthreads) {
+    // MLP reduction, split by parameter range, threads summed in index order.
+    const std::size_t begin = ThreadPool::range_begin(mlp, thread, nthreads);
+    const std::size_t end = ThreadPool::range_begin(mlp, thread + 1, nthreads);
+    float* g = gradients + L.hash_count;
+    for (int t = 0; t < threads; ++t) {
+      const float* src = mlp_grads.as<float>() + t * mlp;
+      for (std::size_t i = begin; i < end; ++i) g[i] += src[i];
+    }
+    const int l_begin = static_cast<int>(ThreadPool::range_begin(m.levels, thread, nthreads));
+    const int l_end = static_cast<int>(ThreadPool::range_begin(m.levels, thread + 1, nthreads));
+    for (int l = l_begin; l < l_end; ++l) {
+      const Level level = make_level(m, params, l);
+      float* grad_table = gradients + L.level_offset[l];
+      const float* d_enc = ws.storage.as<float>() + b.d_enc;
+      const int row = l * m.features;
+      switch (m.features) {
+        case 1: encode_level_backward<1>(level, positions, count, d_enc, stride, row, grad_table); break;
+        case 2: encode_level_backward<2>(level, positions, count, d_enc, stride, row, grad_table); break;
+        case 4: encode_level_backward<4>(level, positions, count, d_enc, stride, row, grad_table); break;
+        default: encode_level_backward<8>(level, positions, count, d_enc, stride, row, grad_table); break;
+      }
+    }
+  });
+}
+
+}  // namespace orbeez::gpu_cpu

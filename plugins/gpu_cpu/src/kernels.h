@@ -1,0 +1,100 @@
+// The non-field kernels of the backend on host memory: ray generation, skip-voxel marching,
+// volume rendering (paper Eq. 3-5) and its gradient, losses, Adam, the occupancy grid and the
+// triangulation counters. Buffers are validated by the plugin (plugin.cpp) before these run;
+// here sizes are trusted. Work is split statically over the pool's threads, and every reduction
+// runs in a fixed order, so results repeat bitwise for a seed and thread count.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "orbeez/sdk/compute_backend.h"
+#include "thread_pool.h"
+
+namespace orbeez::gpu_cpu {
+
+// ---- grid geometry (compute_backend.h: cascade c is the cube of side 2^c centred at 0.5) ----
+
+// Smallest cascade whose cube contains p (half-open cells; may be >= the grid's cascades).
+int cascade_of(const float p[3]);
+// Cell of p in cascade c (coordinates clamped into the cascade), grid indexing.
+std::uint32_t cell_in_cascade(const float p[3], int c, int resolution);
+// Cell of p in its smallest cascade; false when p lies outside the last cascade.
+bool cell_of(const float p[3], int resolution, int cascades, std::uint32_t& cell);
+inline bool cell_occupied(const std::uint8_t* bitfield, std::uint32_t cell) {
+  return (bitfield[cell >> 3] >> (cell & 7)) & 1u;
+}
+
+// ---- rays ----
+
+// Ray through pixel (u, v) (camera.h convention: (0,0) is the top-left pixel's centre), with
+// the frame's radtan distortion removed: origin, unit direction in field space, and the cosine
+// of the ray to the optical axis (z of the unit camera-frame direction).
+void pixel_ray(const sdk::RayFrame& frame, float u, float v, float origin[3], float direction[3],
+               float& cos_axis);
+void camera_rays(const sdk::RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count, float* origins,
+                 float* directions, ThreadPool& pool);
+// frames[0..frame_count); images: the images buffer. Outputs may be null where optional.
+void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count, const std::uint8_t* images,
+                          std::uint32_t count, std::uint64_t seed, float* origins, float* directions,
+                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame, ThreadPool& pool);
+
+struct SampleArrays {
+  float* positions;
+  float* directions;
+  float* t;
+  float* dt;
+  std::uint32_t* ray_ranges;
+  std::uint32_t capacity;
+};
+// Thread-local sample lists reused between calls.
+struct MarchScratch {
+  std::vector<std::vector<float>> samples;        // per thread: 8 floats per sample
+  std::vector<std::uint32_t> counts;              // per ray
+};
+// The step at distance t: clamp(t * cone_angle, min_step, max_step).
+float march_step(const sdk::MarchConfig& config, float t);
+sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades,
+                            const sdk::MarchConfig& config, const float* origins, const float* directions,
+                            std::uint32_t ray_count, const SampleArrays& out, MarchScratch& scratch,
+                            ThreadPool& pool);
+
+// ---- volume rendering, losses, optimiser ----
+
+void composite_forward(const sdk::CompositeConfig& config, const float* t, const float* dt,
+                       const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
+                       const float* rgb, float* ray_rgb, float* ray_depth, float* ray_opacity, float* weights,
+                       ThreadPool& pool);
+// d_ray_depth may be null.
+void composite_backward(const sdk::CompositeConfig& config, const float* t, const float* dt,
+                        const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
+                        const float* rgb, const float* ray_rgb, const float* ray_depth, const float* d_ray_rgb,
+                        const float* d_ray_depth, float* d_density, float* d_rgb, ThreadPool& pool);
+
+// Per-element penalty and its derivative: l2 r^2; huber 0.5 r^2 for |r| <= delta, else
+// delta (|r| - delta / 2).
+double loss_value(const sdk::LossConfig& config, float residual);
+float loss_derivative(const sdk::LossConfig& config, float residual);
+// Mean over rays and the 3 channels (so an l2 loss is the MSE: PSNR = -10 log10(loss)).
+double color_loss(const sdk::LossConfig& config, const float* predicted, const float* target_rgba,
+                  std::uint32_t ray_count, float* d_predicted);
+// weight * mean over rays with target > 0.
+double depth_loss(const sdk::LossConfig& config, float weight, const float* predicted, const float* target,
+                  std::uint32_t ray_count, float* d_predicted);
+void adam_step(const sdk::AdamConfig& config, float* params, const float* gradients, float* m, float* v,
+               std::uint64_t count, std::uint64_t step, ThreadPool& pool);
+
+// ---- occupancy grid and triangulation counters ----
+
+std::uint32_t occupancy_sample_cells(const std::uint8_t* bitfield, int resolution, int cascades,
+                                     std::uint32_t uniform_count, std::uint32_t occupied_count, std::uint64_t seed,
+                                     float* positions, std::uint32_t* cells);
+void occupancy_update(float* density, std::uint8_t* bitfield, int resolution, int cascades,
+                      const sdk::OccupancyUpdateConfig& config, const std::uint32_t* cells,
+                      const float* sample_density, std::uint32_t count, ThreadPool& pool);
+void triangulation_accumulate(std::uint32_t* counters, int resolution, int cascades, const float* positions,
+                              const float* weights, std::uint32_t sample_count, float weight_threshold);
+void triangulation_boost(std::uint32_t* counters, int resolution, int cascades, const float* points,
+                         std::uint32_t point_count, std::uint32_t boost);
+
+}  // namespace orbeez::gpu_cpu

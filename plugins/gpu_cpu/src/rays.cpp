@@ -1,0 +1,270 @@
+// Ray generation and skip-voxel ray marching (paper Sec. III-B, Fig. 2; instant-ngp Sec. 4).
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "kernels.h"
+#include "random.h"
+
+namespace orbeez::gpu_cpu {
+namespace {
+
+// Random streams of one seed, kept apart by a per-purpose salt.
+constexpr std::uint64_t kSaltPixel = 0x70697865ull;
+constexpr std::uint64_t kSaltJitter = 0x6a697474ull;
+
+}  // namespace
+
+int cascade_of(const float p[3]) {
+  const float m = std::max({std::fabs(p[0] - 0.5f), std::fabs(p[1] - 0.5f), std::fabs(p[2] - 0.5f)});
+  // |p - 0.5| < 2^(c-1) holds from c = e on, with 2m = f 2^e, f in [0.5, 1). Cells are
+  // half-open ([lo, lo + size)), so a point on a cube's lower face belongs to that cube: one less.
+  int e = 0;
+  std::frexp(2.0f * m, &e);
+  int c = std::max(e, 0);
+  if (c > 0) {
+    const float lo = 0.5f - std::ldexp(0.5f, c - 1), hi = 0.5f + std::ldexp(0.5f, c - 1);
+    bool inside = true;
+    for (int a = 0; a < 3; ++a) inside = inside && p[a] >= lo && p[a] < hi;
+    if (inside) --c;
+  }
+  return c;
+}
+
+std::uint32_t cell_in_cascade(const float p[3], int c, int resolution) {
+  const float size = std::ldexp(1.0f, c);  // side of cascade c
+  const float lo = 0.5f - 0.5f * size;
+  const float scale = static_cast<float>(resolution) / size;
+  std::uint32_t xyz[3];
+  for (int a = 0; a < 3; ++a) {
+    const float x = std::floor((p[a] - lo) * scale);
+    xyz[a] = static_cast<std::uint32_t>(std::min(std::max(x, 0.0f), static_cast<float>(resolution - 1)));
+  }
+  const std::uint32_t R = static_cast<std::uint32_t>(resolution);
+  return xyz[0] + R * (xyz[1] + R * xyz[2]) + static_cast<std::uint32_t>(c) * R * R * R;
+}
+
+bool cell_of(const float p[3], int resolution, int cascades, std::uint32_t& cell) {
+  if (!(std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]))) return false;
+  const int c = cascade_of(p);
+  if (c >= cascades) return false;
+  cell = cell_in_cascade(p, c, resolution);
+  return true;
+}
+
+void pixel_ray(const sdk::RayFrame& f, float u, float v, float origin[3], float direction[3], float& cos_axis) {
+  const float xd = (u - f.cx) / f.fx, yd = (v - f.cy) / f.fy;
+  float x = xd, y = yd;
+  const float k1 = f.distortion[0], k2 = f.distortion[1], p1 = f.distortion[2], p2 = f.distortion[3],
+              k3 = f.distortion[4];
+  if (k1 != 0.0f || k2 != 0.0f || p1 != 0.0f || p2 != 0.0f || k3 != 0.0f) {
+    // Newton on the radtan model (camera.h's undistort, in fp32 with a fixed step count so a
+    // GPU backend runs the same iterations): converges quadratically inside the image.
+    for (int i = 0; i < 8; ++i) {
+      const float r2 = x * x + y * y;
+      const float radial = 1.0f + r2 * (k1 + r2 * (k2 + r2 * k3));
+      const float ex = x * radial + 2.0f * p1 * x * y + p2 * (r2 + 2.0f * x * x) - xd;
+      const float ey = y * radial + p1 * (r2 + 2.0f * y * y) + 2.0f * p2 * x * y - yd;
+      const float dradial = k1 + r2 * (2.0f * k2 + 3.0f * r2 * k3);
+      const float j00 = radial + 2.0f * x * x * dradial + 2.0f * p1 * y + 6.0f * p2 * x;
+      const float j01 = 2.0f * x * y * dradial + 2.0f * p1 * x + 2.0f * p2 * y;
+      const float j11 = radial + 2.0f * y * y * dradial + 6.0f * p1 * y + 2.0f * p2 * x;
+      const float det = j00 * j11 - j01 * j01;
+      if (!(std::fabs(det) > 1e-12f)) {
+        x -= ex;
+        y -= ey;
+        continue;
+      }
+      x -= (j11 * ex - j01 * ey) / det;
+      y -= (j00 * ey - j01 * ex) / det;
+    }
+  }
+  const float inv = 1.0f / std::sqrt(x * x + y * y + 1.0f);
+  const float d_cam[3] = {x * inv, y * inv, inv};
+  const float* R = f.R_field_cam;
+  for (int r = 0; r < 3; ++r) {
+    direction[r] = R[3 * r] * d_cam[0] + R[3 * r + 1] * d_cam[1] + R[3 * r + 2] * d_cam[2];
+    origin[r] = f.t_field_cam[r];
+  }
+  cos_axis = inv;
+}
+
+void camera_rays(const sdk::RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count, float* origins,
+                 float* directions, ThreadPool& pool) {
+  pool.run([&](int thread, int threads) {
+    const std::uint64_t begin = ThreadPool::range_begin(count, thread, threads);
+    const std::uint64_t end = ThreadPool::range_begin(count, thread + 1, threads);
+    for (std::uint64_t i = begin; i < end; ++i) {
+      const std::uint64_t pixel = first_pixel + i;
+      float cos_axis;
+      pixel_ray(camera, static_cast<float>(pixel % camera.width), static_cast<float>(pixel / camera.width),
+                origins + 3 * i, directions + 3 * i, cos_axis);
+    }
+  });
+}
+
+void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count, const std::uint8_t* images,
+                          std::uint32_t count, std::uint64_t seed, float* origins, float* directions,
+                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame, ThreadPool& pool) {
+  // Uniform over all pixels of all frames: a global pixel index, then its frame by bisection.
+  std::vector<std::uint64_t> first(frame_count + 1, 0);
+  for (std::uint32_t f = 0; f < frame_count; ++f)
+    first[f + 1] = first[f] + static_cast<std::uint64_t>(frames[f].width) * frames[f].height;
+  const std::uint64_t total = first[frame_count];
+  pool.run([&](int thread, int threads) {
+    const std::uint64_t begin = ThreadPool::range_begin(count, thread, threads);
+    const std::uint64_t end = ThreadPool::range_begin(count, thread + 1, threads);
+    for (std::uint64_t i = begin; i < end; ++i) {
+      const std::uint64_t global = random_below(seed ^ kSaltPixel, i, total);
+      const std::uint32_t f =
+          static_cast<std::uint32_t>(std::upper_bound(first.begin(), first.end(), global) - first.begin() - 1);
+      const sdk::RayFrame& frame = frames[f];
+      const std::uint64_t pixel = global - first[f];
+      float cos_axis;
+      pixel_ray(frame, static_cast<float>(pixel % frame.width), static_cast<float>(pixel / frame.width),
+                origins + 3 * i, directions + 3 * i, cos_axis);
+      if (target_rgba) {
+        const std::uint8_t* px = images + frame.pixel_offset + 4 * pixel;
+        for (int c = 0; c < 4; ++c) target_rgba[4 * i + c] = static_cast<float>(px[c]) * (1.0f / 255.0f);
+      }
+      if (target_depth) {
+        float z = 0.0f;
+        if (frame.depth_offset != ~0ull) {
+          std::memcpy(&z, images + frame.depth_offset + 4 * pixel, sizeof(float));
+          if (!(std::isfinite(z) && z > 0.0f)) z = 0.0f;
+        }
+        // z-depth -> field distance along the unit ray: z * scale / cos(ray, optical axis).
+        target_depth[i] = z > 0.0f ? z * frame.depth_to_field / cos_axis : 0.0f;
+      }
+      if (ray_frame) ray_frame[i] = f;
+    }
+  });
+}
+
+float march_step(const sdk::MarchConfig& c, float t) {
+  return std::min(std::max(t * c.cone_angle, c.min_step), c.max_step);
+}
+
+sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades, const sdk::MarchConfig& config,
+                            const float* origins, const float* directions, std::uint32_t ray_count,
+                            const SampleArrays& out, MarchScratch& scratch, ThreadPool& pool) {
+  const int threads = pool.size();
+  scratch.samples.resize(threads);
+  scratch.counts.assign(ray_count, 0);
+  std::vector<char> truncated(threads, 0);
+  const float half_extent = std::ldexp(0.5f, cascades - 1);  // half side of the last cascade
+  const float R = static_cast<float>(resolution);
+  pool.run([&](int thread, int nthreads) {
+    std::vector<float>& local = scratch.samples[thread];
+    local.clear();
+    std::uint64_t stored = 0;
+    const std::uint64_t begin = ThreadPool::range_begin(ray_count, thread, nthreads);
+    const std::uint64_t end = ThreadPool::range_begin(ray_count, thread + 1, nthreads);
+    for (std::uint64_t r = begin; r < end; ++r) {
+      const float* o = origins + 3 * r;
+      const float* d = directions + 3 * r;
+      // Entry and exit of the last cascade's cube (slab test).
+      float t0 = config.t_near, t1 = config.t_far;
+      bool miss = false;
+      for (int a = 0; a < 3; ++a) {
+        const float lo = 0.5f - half_extent, hi = 0.5f + half_extent;
+        if (std::fabs(d[a]) < 1e-20f) {
+          if (o[a] < lo || o[a] >= hi) miss = true;
+          continue;
+        }
+        const float inv = 1.0f / d[a];
+        const float ta = (lo - o[a]) * inv, tb = (hi - o[a]) * inv;
+        t0 = std::max(t0, std::min(ta, tb));
+        t1 = std::min(t1, std::max(ta, tb));
+      }
+      if (miss || !(t0 < t1)) continue;
+      float t = t0;
+      if (config.jitter) t += march_step(config, t) * random_unit(config.seed ^ kSaltJitter, r);
+      std::uint32_t n = 0;
+      // Stop collecting once this thread alone holds `capacity` samples: the caller drops
+      // everything past the capacity in ray order anyway.
+      while (t < t1 && n < config.max_samples_per_ray && stored < out.capacity) {
+        const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+        const float dt = march_step(config, t);
+        // Inside the last cascade's cube by the slab test (up to rounding at its faces).
+        const int c_pos = std::min(cascade_of(p), cascades - 1);
+        // The cascade whose cells are at least a step long (instant-ngp's mip_from_dt), so a long
+        // step never jumps a whole occupied cell of a finer cascade unseen.
+        int c_dt = 0;
+        std::frexp(dt * R, &c_dt);
+        const int c = std::min(std::max(c_pos, c_dt), cascades - 1);
+        const std::uint32_t cell = cell_in_cascade(p, c, resolution);
+        if (cell_occupied(bitfield, cell)) {
+          local.insert(local.end(), {p[0], p[1], p[2], d[0], d[1], d[2], t, dt});
+          ++n;
+          ++stored;
+          t += dt;
+          continue;
+        }
+        // Skip voxel (Fig. 2): find where the ray leaves this empty cell (DDA) and step over it
+        // on the ray's own step lattice, so the jittered offset survives the skip (instant-ngp's
+        // advance_to_next_voxel). Where the step is constant the lattice is jumped in one go.
+        const float size = std::ldexp(1.0f, c) / R;
+        const float lo = 0.5f - std::ldexp(0.5f, c);
+        const std::uint32_t local_cell = cell - static_cast<std::uint32_t>(c) * resolution * resolution * resolution;
+        const std::uint32_t xyz[3] = {local_cell % resolution, (local_cell / resolution) % resolution,
+                                      local_cell / (resolution * resolution)};
+        float t_exit = std::numeric_limits<float>::infinity();
+        for (int a = 0; a < 3; ++a) {
+          if (std::fabs(d[a]) < 1e-20f) continue;
+          const float face = lo + (static_cast<float>(xyz[a]) + (d[a] > 0.0f ? 1.0f : 0.0f)) * size;
+          t_exit = std::min(t_exit, (face - o[a]) / d[a]);
+        }
+        t_exit = std::min(t_exit, t1);
+        do {
+          const float step = march_step(config, t);
+          const bool constant = (t_exit * config.cone_angle <= config.min_step) || (t * config.cone_angle >= config.max_step);
+          if (constant && t_exit - t > 2.0f * step) {
+            t += std::ceil((t_exit - t) / step) * step;
+            break;
+          }
+          t += step;
+        } while (t < t_exit);
+      }
+      if (stored >= out.capacity && t < t1 && n < config.max_samples_per_ray) truncated[thread] = 1;
+      scratch.counts[r] = n;
+    }
+  });
+  // Ray order decides who keeps samples at the capacity: ranges from a prefix sum.
+  std::uint64_t total = 0;
+  for (std::uint32_t r = 0; r < ray_count; ++r) {
+    const std::uint64_t first = std::min<std::uint64_t>(total, out.capacity);
+    const std::uint64_t kept = std::min<std::uint64_t>(scratch.counts[r], out.capacity - first);
+    out.ray_ranges[2 * r] = static_cast<std::uint32_t>(first);
+    out.ray_ranges[2 * r + 1] = static_cast<std::uint32_t>(kept);
+    total += scratch.counts[r];
+  }
+  pool.run([&](int thread, int nthreads) {
+    const std::vector<float>& local = scratch.samples[thread];
+    const std::uint64_t begin = ThreadPool::range_begin(ray_count, thread, nthreads);
+    const std::uint64_t end = ThreadPool::range_begin(ray_count, thread + 1, nthreads);
+    std::uint64_t k = 0;  // position in this thread's list
+    for (std::uint64_t r = begin; r < end; ++r) {
+      const std::uint32_t first = out.ray_ranges[2 * r], kept = out.ray_ranges[2 * r + 1];
+      for (std::uint32_t i = 0; i < kept; ++i) {
+        const float* s = local.data() + 8 * (k + i);
+        const std::uint64_t j = first + i;
+        for (int a = 0; a < 3; ++a) {
+          out.positions[3 * j + a] = s[a];
+          out.directions[3 * j + a] = s[3 + a];
+        }
+        out.t[j] = s[6];
+        out.dt[j] = s[7];
+      }
+      k += scratch.counts[r];
+    }
+  });
+  sdk::MarchResult result;
+  result.sample_count = static_cast<std::uint32_t>(std::min<std::uint64_t>(total, out.capacity));
+  result.capacity_reached = total > out.capacity;
+  for (char t : truncated) result.capacity_reached = result.capacity_reached || t != 0;
+  return result;
+}
+
+}  // namespace orbeez::gpu_cpu

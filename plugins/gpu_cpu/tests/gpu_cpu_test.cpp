@@ -1,0 +1,1269 @@
+// gpu_cpu tests against ground truth: analytic vs numeric gradients (a double-precision
+// reference of the field written independently here, central differences), the hash indexing
+// of compute_backend.h, marching and the occupancy grid on an analytic sphere, ray geometry
+// against camera.h's projection (with distortion), Adam by hand, determinism, the memory cap,
+// bad input, and a tiny end-to-end fit of a coloured sphere. The plugin's entry points are
+// compiled into this executable and driven through its guarded exports.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <random>
+#include <set>
+
+#include "field.h"
+#include "kernels.h"
+#include "orbeez/sdk/orbeez_sdk.h"
+#include "test_host.h"
+
+namespace orbeez_plugin_exports {
+const orbeez::sdk::PluginDescriptor* descriptor();
+orbeez::sdk::Plugin* create();
+void destroy(orbeez::sdk::Plugin* plugin);
+}  // namespace orbeez_plugin_exports
+
+namespace {
+using namespace orbeez::sdk;
+namespace core = orbeez::gpu_cpu;
+
+// ---------------------------------------------------------------------------------------------
+// Harness: a configured backend and typed buffer helpers.
+struct Backend {
+  explicit Backend(int threads = 2, int memory_limit_mb = 0) {
+    plugin = orbeez_plugin_exports::create();
+    backend = static_cast<ComputeBackend*>(plugin);
+    ParamSet params;
+    params.set("threads", std::int64_t{threads});
+    params.set("memory_limit_mb", std::int64_t{memory_limit_mb});
+    const Status s = backend->configure(params, host);
+    EXPECT_TRUE(s.is_ok()) << s.to_string();
+  }
+  ~Backend() {
+    EXPECT_TRUE(backend->stop().is_ok());
+    orbeez_plugin_exports::destroy(plugin);
+  }
+  template <typename T>
+  BufferHandle upload(const std::vector<T>& v) {
+    BufferHandle b;
+    EXPECT_TRUE(backend->alloc(std::max<std::size_t>(1, v.size() * sizeof(T)), b).is_ok());
+    if (!v.empty()) {
+      EXPECT_TRUE(backend->upload(b, 0, v.data(), v.size() * sizeof(T)).is_ok());
+    }
+    return b;
+  }
+  template <typename T>
+  BufferHandle zeros(std::size_t n) {
+    return upload(std::vector<T>(n, T{}));
+  }
+  template <typename T>
+  std::vector<T> download(BufferHandle b, std::size_t n) {
+    std::vector<T> v(n);
+    const Status s = backend->download(b, 0, v.data(), n * sizeof(T));
+    EXPECT_TRUE(s.is_ok()) << s.to_string();
+    return v;
+  }
+  ComputeBackend* operator->() { return backend; }
+
+  orbeez::test::TestHost host;
+  Plugin* plugin = nullptr;
+  ComputeBackend* backend = nullptr;
+};
+
+#define EXPECT_OK(expr)                         \
+  do {                                          \
+    const ::orbeez::sdk::Status s_ = (expr);    \
+    EXPECT_TRUE(s_.is_ok()) << s_.to_string();  \
+  } while (false)
+
+// A small field: 8 levels of F = 2 (E = 16) on a 2^14 table (5 dense and 3 hashed levels), narrow
+// MLPs, SH degree 4 -> colour input 32.
+FieldConfig small_config() {
+  FieldConfig c;
+  c.grid.levels = 8;
+  c.grid.features_per_level = 2;
+  c.grid.log2_table_size = 14;
+  c.grid.base_resolution = 4;
+  c.grid.per_level_scale = 1.5;
+  c.density_hidden = 16;
+  c.geo_features = 16;
+  c.color_hidden = 16;
+  c.color_hidden_layers = 2;
+  c.sh_degree = 4;
+  return c;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Double-precision reference of the field, written from compute_backend.h's text.
+struct Reference {
+  FieldConfig config;
+  FieldLayout layout;
+
+  explicit Reference(const FieldConfig& c) : config(c), layout(field_layout(c)) {}
+
+  std::uint64_t row(int l, std::int64_t x, std::int64_t y, std::int64_t z) const {
+    const std::uint64_t R = hash_level_resolution(config.grid, l);
+    const std::uint64_t V = R + 1, T = 1ull << config.grid.log2_table_size;
+    if (V * V * V <= T) return x + V * (y + V * z);
+    const std::uint32_t h = static_cast<std::uint32_t>(x) ^ (static_cast<std::uint32_t>(y) * 2654435761u) ^
+                            (static_cast<std::uint32_t>(z) * 805459861u);
+    return h % T;
+  }
+
+  void encode(const std::vector<double>& p, const float* pos, std::vector<double>& enc) const {
+    const int F = config.grid.features_per_level;
+    enc.assign(layout.encoding_width, 0.0);
+    for (int l = 0; l < config.grid.levels; ++l) {
+      const double R = hash_level_resolution(config.grid, l);
+      double s[3];
+      std::int64_t i[3];
+      double f[3];
+      for (int a = 0; a < 3; ++a) {
+        // Same fp32 scaling as the contract's kernels, so cell choice matches bit for bit.
+        const float clamped = std::min(std::max(pos[a], 0.0f), 1.0f);
+        s[a] = static_cast<double>(clamped * static_cast<float>(R));
+        i[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(s[a])), static_cast<std::int64_t>(R) - 1);
+        f[a] = s[a] - static_cast<double>(i[a]);
+      }
+      for (int c = 0; c < 8; ++c) {
+        const int bx = c & 1, by = (c >> 1) & 1, bz = (c >> 2) & 1;
+        const double w = (bx ? f[0] : 1 - f[0]) * (by ? f[1] : 1 - f[1]) * (bz ? f[2] : 1 - f[2]);
+        const std::uint64_t r = row(l, i[0] + bx, i[1] + by, i[2] + bz);
+        for (int k = 0; k < F; ++k) enc[l * F + k] += w * p[layout.level_offset[l] + r * F + k];
+      }
+    }
+  }
+
+  static void dense(const std::vector<double>& p, std::uint64_t offset, int outputs, const std::vector<double>& in,
+                    std::vector<double>& out, bool relu) {
+    out.assign(outputs, 0.0);
+    for (int o = 0; o < outputs; ++o) {
+      double acc = 0.0;
+      for (std::size_t k = 0; k < in.size(); ++k) acc += p[offset + o * in.size() + k] * in[k];
+      out[o] = relu ? std::max(acc, 0.0) : acc;
+    }
+  }
+
+  // sigma and rgb of one sample.
+  void forward(const std::vector<double>& p, const float* pos, const float* dir, double& sigma, double rgb[3]) const {
+    std::vector<double> enc, h, geo, x;
+    encode(p, pos, enc);
+    dense(p, layout.density_w0, config.density_hidden, enc, h, true);
+    dense(p, layout.density_w1, config.geo_features, h, geo, false);
+    sigma = std::exp(std::min(geo[0], 15.0));
+    float sh[16];
+    core::spherical_harmonics(dir, config.sh_degree * config.sh_degree, sh);
+    x = geo;
+    for (int k = 0; k < config.sh_degree * config.sh_degree; ++k) x.push_back(sh[k]);
+    for (int i = 0; i < config.color_hidden_layers; ++i) {
+      dense(p, layout.color_w[i], config.color_hidden, x, h, true);
+      x = h;
+    }
+    dense(p, layout.color_w[config.color_hidden_layers], 3, x, h, false);
+    for (int k = 0; k < 3; ++k) rgb[k] = 1.0 / (1.0 + std::exp(-h[k]));
+  }
+};
+
+struct FieldProblem {
+  FieldConfig config = small_config();
+  FieldLayout layout = field_layout(config);
+  std::vector<float> params, positions, directions, a, b;  // L = sum a sigma + sum b . rgb
+  std::uint32_t n = 300;                                    // one full block and a partial one
+
+  explicit FieldProblem(std::uint32_t seed = 7) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+    params.resize(layout.total);
+    // Larger than field_init's values so every layer is exercised away from zero.
+    for (std::uint64_t i = 0; i < layout.hash_count; ++i) params[i] = 0.5f * u(rng);
+    for (std::uint64_t i = layout.hash_count; i < layout.total; ++i) params[i] = 0.4f * u(rng);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      for (int k = 0; k < 3; ++k) positions.push_back(0.5f + 0.55f * u(rng));  // a few outside [0,1]
+      float d[3] = {u(rng), u(rng), u(rng)};
+      const float norm = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) + 1e-6f;
+      for (float x : d) directions.push_back(x / norm);
+      a.push_back(0.3f * u(rng));
+      for (int k = 0; k < 3; ++k) b.push_back(u(rng));
+    }
+  }
+
+  double reference_loss(const Reference& ref, const std::vector<double>& p, bool density_only) const {
+    double loss = 0.0;
+    for (std::uint32_t i = 0; i < n; ++i) {
+      double sigma, rgb[3];
+      ref.forward(p, &positions[3 * i], &directions[3 * i], sigma, rgb);
+      loss += a[i] * sigma;
+      if (!density_only)
+        for (int k = 0; k < 3; ++k) loss += b[3 * i + k] * rgb[k];
+    }
+    return loss;
+  }
+};
+
+// Runs forward + backward on the backend; returns density, rgb, gradients.
+void run_field(Backend& be, const FieldProblem& fp, bool density_only, std::vector<float>& density,
+               std::vector<float>& rgb, std::vector<float>& grads) {
+  BufferHandle params = be.upload(fp.params), pos = be.upload(fp.positions), dir = be.upload(fp.directions);
+  BufferHandle d_out = be.zeros<float>(fp.n), rgb_out = be.zeros<float>(3 * fp.n);
+  BufferHandle da = be.upload(fp.a), db = be.upload(fp.b), g = be.zeros<float>(fp.layout.total);
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  FieldQuery q{pos, dir, fp.n, density_only};
+  EXPECT_OK(be->field_forward(fp.config, params, q, FieldOutput{d_out, rgb_out}, ws));
+  EXPECT_OK(be->field_backward(fp.config, params, q, da, db, ws, g));
+  density = be.download<float>(d_out, fp.n);
+  rgb = be.download<float>(rgb_out, 3 * fp.n);
+  grads = be.download<float>(g, fp.layout.total);
+  EXPECT_OK(be->release_workspace(ws));
+}
+
+// Central differences of the double reference at chosen parameters vs the backend's gradient.
+void check_gradients(const FieldProblem& fp, bool density_only) {
+  Backend be;
+  std::vector<float> density, rgb, grads;
+  run_field(be, fp, density_only, density, rgb, grads);
+  const Reference ref(fp.config);
+  std::vector<double> p(fp.params.begin(), fp.params.end());
+
+  // Forward values first: fp32 kernels vs the double reference.
+  for (std::uint32_t i = 0; i < fp.n; ++i) {
+    double sigma, c[3];
+    ref.forward(p, &fp.positions[3 * i], &fp.directions[3 * i], sigma, c);
+    ASSERT_NEAR(density[i], sigma, 1e-4 * sigma + 1e-6) << "sample " << i;
+    if (!density_only) {
+      for (int k = 0; k < 3; ++k) ASSERT_NEAR(rgb[3 * i + k], c[k], 2e-5) << "sample " << i;
+    }
+  }
+
+  // Parameters to check: per block, some random entries; for the tables, entries the samples
+  // touch (non-zero gradient) on every level, and some untouched ones (zero both ways).
+  std::mt19937 rng(3);
+  std::vector<std::uint64_t> picks;
+  const FieldLayout& L = fp.layout;
+  for (int l = 0; l < fp.config.grid.levels; ++l) {
+    const std::uint64_t begin = L.level_offset[l];
+    const std::uint64_t end = l + 1 < fp.config.grid.levels ? L.level_offset[l + 1] : L.hash_count;
+    std::vector<std::uint64_t> touched, untouched;
+    for (std::uint64_t i = begin; i < end; ++i) (grads[i] != 0.0f ? touched : untouched).push_back(i);
+    ASSERT_FALSE(touched.empty()) << "level " << l;
+    for (int k = 0; k < 12; ++k) picks.push_back(touched[rng() % touched.size()]);
+    if (!untouched.empty()) picks.push_back(untouched[rng() % untouched.size()]);
+  }
+  std::vector<std::pair<std::uint64_t, std::uint64_t>> blocks = {{L.density_w0, L.density_w1},
+                                                                 {L.density_w1, L.color_w[0]}};
+  if (!density_only) {
+    for (std::size_t i = 0; i < L.color_w.size(); ++i)
+      blocks.push_back({L.color_w[i], i + 1 < L.color_w.size() ? L.color_w[i + 1] : L.total});
+  }
+  for (auto [begin, end] : blocks)
+    for (int k = 0; k < 25; ++k) picks.push_back(begin + rng() % (end - begin));
+
+  double rms = 0.0;
+  for (auto i : picks) rms += static_cast<double>(grads[i]) * grads[i];
+  rms = std::sqrt(rms / picks.size());
+  int checked = 0;
+  for (auto i : picks) {
+    const double h = 1e-5;
+    std::vector<double> q = p;
+    q[i] = p[i] + h;
+    const double up = fp.reference_loss(ref, q, density_only);
+    q[i] = p[i] - h;
+    const double down = fp.reference_loss(ref, q, density_only);
+    const double numeric = (up - down) / (2 * h);
+    // fp32 accumulation over 300 samples (relative ~1e-5) against an O(h^2) difference quotient.
+    EXPECT_NEAR(grads[i], numeric, 2e-3 * std::fabs(numeric) + 2e-4 * rms) << "param " << i;
+    ++checked;
+  }
+  EXPECT_GT(checked, 150);
+  // Colour weights get nothing in a density-only pass.
+  if (density_only) {
+    for (std::uint64_t i = L.color_w[0]; i < L.total; ++i) ASSERT_EQ(grads[i], 0.0f);
+  }
+}
+
+TEST(GpuCpuField, GradientsMatchCentralDifferences) { check_gradients(FieldProblem(7), false); }
+
+TEST(GpuCpuField, DensityOnlyGradientsMatchCentralDifferences) { check_gradients(FieldProblem(11), true); }
+
+TEST(GpuCpuField, HashIndexingFollowsTheContract) {
+  // At a vertex the trilinear weights are one-hot: the encoding is that vertex's row.
+  const FieldConfig config = small_config();
+  const core::FieldModel model = core::make_field_model(config);
+  std::vector<float> params(model.layout.total);
+  for (std::size_t i = 0; i < params.size(); ++i) params[i] = static_cast<float>(i % 977) * 1e-3f;
+  const Reference ref(config);
+  int dense = 0, hashed = 0;
+  for (int l = 0; l < config.grid.levels; ++l) {
+    const std::uint32_t R = hash_level_resolution(config.grid, l);
+    const std::uint64_t V = R + 1;
+    (V * V * V <= (1u << config.grid.log2_table_size) ? dense : hashed)++;
+    EXPECT_EQ(model.dense[l], V * V * V <= (1u << config.grid.log2_table_size));
+    for (std::uint32_t x : {0u, 1u, R / 2, R - 1}) {
+      const std::uint32_t y = (x * 7 + 1) % R, z = (x * 3 + 2) % R;
+      const float pos[3] = {static_cast<float>(x) / R, static_cast<float>(y) / R, static_cast<float>(z) / R};
+      // Positions are exact multiples of 1/R only approximately; pick the vertex the fp32 scale lands on.
+      std::int64_t v[3];
+      for (int a = 0; a < 3; ++a) v[a] = static_cast<std::int64_t>(std::lround(pos[a] * static_cast<float>(R)));
+      float out[2];
+      core::hash_encode_point(model, params.data(), l, pos, out);
+      const std::uint64_t row = ref.row(l, v[0], v[1], v[2]);
+      EXPECT_NEAR(out[0], params[model.layout.level_offset[l] + 2 * row], 1e-5f) << "level " << l;
+      EXPECT_NEAR(out[1], params[model.layout.level_offset[l] + 2 * row + 1], 1e-5f) << "level " << l;
+    }
+  }
+  EXPECT_EQ(dense, 5);
+  EXPECT_EQ(hashed, 3);
+}
+
+TEST(GpuCpuField, InitIsDeterministicAndInRange) {
+  Backend be;
+  const FieldConfig config;  // the default 16 x 2^19 field
+  const FieldLayout L = field_layout(config);
+  BufferHandle p1 = be.zeros<float>(L.total), p2 = be.zeros<float>(L.total);
+  EXPECT_OK(be->field_init(config, p1, 42));
+  EXPECT_OK(be->field_init(config, p2, 42));
+  const auto a = be.download<float>(p1, L.total), b = be.download<float>(p2, L.total);
+  EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float)));
+  float hash_max = 0, w0_max = 0;
+  for (std::uint64_t i = 0; i < L.hash_count; ++i) hash_max = std::max(hash_max, std::fabs(a[i]));
+  for (std::uint64_t i = L.density_w0; i < L.density_w1; ++i) w0_max = std::max(w0_max, std::fabs(a[i]));
+  EXPECT_LE(hash_max, 1e-4f);
+  EXPECT_GT(hash_max, 0.99e-4f);
+  const float bound = std::sqrt(6.0f / (32 + 64));
+  EXPECT_LE(w0_max, bound);
+  EXPECT_GT(w0_max, 0.98f * bound);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Compositing, losses, Adam.
+
+struct RaySamples {
+  std::vector<float> t, dt, sigma, rgb;
+  std::vector<std::uint32_t> ranges;
+};
+
+RaySamples random_rays(int rays, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  RaySamples s;
+  std::uint32_t first = 0;
+  for (int r = 0; r < rays; ++r) {
+    const std::uint32_t n = r == 2 ? 0 : 1 + rng() % 12;
+    s.ranges.push_back(first);
+    s.ranges.push_back(n);
+    float t = 0.2f + u(rng);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      const float dt = 0.01f + 0.05f * u(rng);
+      s.t.push_back(t);
+      s.dt.push_back(dt);
+      s.sigma.push_back(30.0f * u(rng) * u(rng));
+      for (int k = 0; k < 3; ++k) s.rgb.push_back(u(rng));
+      t += dt;
+    }
+    first += n;
+  }
+  return s;
+}
+
+// Eq. 3-5 in double: colour (with background) and depth of one ray.
+void reference_composite(const RaySamples& s, int r, const std::vector<double>& sigma, const std::vector<double>& rgb,
+                         const float bg[3], double C[3], double& D) {
+  double T = 1.0;
+  C[0] = C[1] = C[2] = D = 0.0;
+  for (std::uint32_t i = s.ranges[2 * r]; i < s.ranges[2 * r] + s.ranges[2 * r + 1]; ++i) {
+    const double alpha = 1.0 - std::exp(-sigma[i] * s.dt[i]);
+    for (int k = 0; k < 3; ++k) C[k] += T * alpha * rgb[3 * i + k];
+    D += T * alpha * s.t[i];
+    T *= 1.0 - alpha;
+  }
+  for (int k = 0; k < 3; ++k) C[k] += T * bg[k];
+}
+
+TEST(GpuCpuComposite, ForwardAndGradientsMatchTheReference) {
+  Backend be;
+  const int rays = 9;
+  const RaySamples s = random_rays(rays, 5);
+  const std::uint32_t S = static_cast<std::uint32_t>(s.t.size());
+  CompositeConfig config;
+  config.background[0] = 0.2f;
+  config.background[1] = 0.5f;
+  config.background[2] = 0.9f;
+  config.min_transmittance = 0.0f;  // no termination: a smooth function for differences
+  SampleBatch batch;
+  batch.t = be.upload(s.t);
+  batch.dt = be.upload(s.dt);
+  batch.ray_ranges = be.upload(s.ranges);
+  batch.capacity = S;
+  BufferHandle sigma = be.upload(s.sigma), rgb = be.upload(s.rgb);
+  CompositeOutput out{be.zeros<float>(3 * rays), be.zeros<float>(rays), be.zeros<float>(rays), be.zeros<float>(S)};
+  EXPECT_OK(be->composite_forward(config, batch, rays, sigma, rgb, out));
+  const auto C = be.download<float>(out.rgb, 3 * rays), D = be.download<float>(out.depth, rays);
+  const auto O = be.download<float>(out.opacity, rays), W = be.download<float>(out.weights, S);
+  std::vector<double> sig(s.sigma.begin(), s.sigma.end()), col(s.rgb.begin(), s.rgb.end());
+  for (int r = 0; r < rays; ++r) {
+    double c[3], d;
+    reference_composite(s, r, sig, col, config.background, c, d);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(C[3 * r + k], c[k], 1e-5);
+    EXPECT_NEAR(D[r], d, 1e-5);
+    double wsum = 0;
+    for (std::uint32_t i = s.ranges[2 * r]; i < s.ranges[2 * r] + s.ranges[2 * r + 1]; ++i) wsum += W[i];
+    EXPECT_NEAR(O[r], wsum, 1e-5);
+  }
+  // L = sum u . C + v D (depth loss path included).
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  std::vector<float> dC(3 * rays), dD(rays);
+  for (auto& x : dC) x = uni(rng);
+  for (auto& x : dD) x = uni(rng);
+  BufferHandle gs = be.zeros<float>(S), gc = be.zeros<float>(3 * S);
+  EXPECT_OK(be->composite_backward(config, batch, rays, sigma, rgb, out, be.upload(dC), be.upload(dD), gs, gc));
+  const auto g_sigma = be.download<float>(gs, S), g_rgb = be.download<float>(gc, 3 * S);
+  auto loss = [&](const std::vector<double>& sg, const std::vector<double>& cl) {
+    double L = 0;
+    for (int r = 0; r < rays; ++r) {
+      double c[3], d;
+      reference_composite(s, r, sg, cl, config.background, c, d);
+      for (int k = 0; k < 3; ++k) L += dC[3 * r + k] * c[k];
+      L += dD[r] * d;
+    }
+    return L;
+  };
+  for (std::uint32_t i = 0; i < S; ++i) {
+    const double h = 1e-6;
+    auto sp = sig, sm = sig;
+    sp[i] += h;
+    sm[i] -= h;
+    EXPECT_NEAR(g_sigma[i], (loss(sp, col) - loss(sm, col)) / (2 * h), 1e-4) << "sigma " << i;
+    for (int k = 0; k < 3; ++k) {
+      auto cp = col, cm = col;
+      cp[3 * i + k] += h;
+      cm[3 * i + k] -= h;
+      EXPECT_NEAR(g_rgb[3 * i + k], (loss(sig, cp) - loss(sig, cm)) / (2 * h), 1e-5) << "rgb " << i;
+    }
+  }
+}
+
+TEST(GpuCpuComposite, UniformMediumAndEarlyTermination) {
+  // A constant sigma along a ray: T = exp(-sigma sum dt), C = (1 - T) c + T bg. With the
+  // default min_transmittance, samples past T < 1e-4 weigh exactly 0.
+  Backend be;
+  const std::uint32_t n = 200;
+  std::vector<float> t(n), dt(n, 0.01f), sigma(n, 5.0f), rgb(3 * n, 0.25f);
+  for (std::uint32_t i = 0; i < n; ++i) t[i] = 0.5f + 0.01f * i;
+  std::vector<std::uint32_t> ranges = {0, 50, 50, 150};  // ray 0: 50 samples (T = e^-2.5); ray 1: 150
+  for (std::uint32_t i = 50; i < n; ++i) sigma[i] = 100.0f;  // ray 1: T falls below 1e-4 after 10 samples
+  SampleBatch batch;
+  batch.t = be.upload(t);
+  batch.dt = be.upload(dt);
+  batch.ray_ranges = be.upload(ranges);
+  CompositeConfig config;
+  config.background[0] = config.background[1] = config.background[2] = 1.0f;
+  CompositeOutput out{be.zeros<float>(6), be.zeros<float>(2), be.zeros<float>(2), be.zeros<float>(n)};
+  EXPECT_OK(be->composite_forward(config, batch, 2, be.upload(sigma), be.upload(rgb), out));
+  const auto C = be.download<float>(out.rgb, 6), O = be.download<float>(out.opacity, 2);
+  const auto W = be.download<float>(out.weights, n);
+  const double T0 = std::exp(-2.5);
+  EXPECT_NEAR(C[0], (1 - T0) * 0.25 + T0, 1e-5);
+  EXPECT_NEAR(O[0], 1 - T0, 1e-5);
+  // Ray 1: exp(-100*0.01*k) < 1e-4 from k = 10 on: samples 60.. carry no weight.
+  for (std::uint32_t i = 50; i < 60; ++i) EXPECT_GT(W[i], 0.0f);
+  for (std::uint32_t i = 60; i < n; ++i) EXPECT_EQ(W[i], 0.0f);
+  EXPECT_NEAR(O[1], 1 - std::exp(-10.0), 1e-5);
+}
+
+TEST(GpuCpuLoss, ColorAndDepthLossesAndDerivatives) {
+  Backend be;
+  std::vector<float> pred = {0.1f, 0.5f, 0.9f, 0.3f, 0.3f, 0.3f};
+  std::vector<float> target = {0.2f, 0.5f, 0.5f, 1.0f, 0.0f, 0.35f, 0.3f, 1.0f};
+  BufferHandle p = be.upload(pred), t = be.upload(target), d = be.zeros<float>(6);
+  double loss = 0;
+  EXPECT_OK(be->color_loss(LossConfig{}, p, t, 2, d, loss));
+  // MSE over 6 elements: residuals -0.1, 0, 0.4, 0.3, -0.05, 0.
+  EXPECT_NEAR(loss, (0.01 + 0.16 + 0.09 + 0.0025) / 6.0, 1e-7);
+  auto g = be.download<float>(d, 6);
+  EXPECT_NEAR(g[0], 2 * (0.1 - 0.2) / 6, 1e-7);
+  EXPECT_NEAR(g[2], 2 * 0.4 / 6, 1e-7);
+  LossConfig huber{LossKind::huber, 0.1f};
+  EXPECT_OK(be->color_loss(huber, p, t, 2, d, loss));
+  // 0.5*0.01, 0, 0.1*(0.4-0.05), 0.1*(0.3-0.05), 0.5*0.0025, 0.
+  EXPECT_NEAR(loss, (0.005 + 0.035 + 0.025 + 0.00125) / 6.0, 1e-7);
+  g = be.download<float>(d, 6);
+  EXPECT_NEAR(g[2], 0.1 / 6, 1e-7);   // clipped at delta
+  EXPECT_NEAR(g[0], -0.1 / 6, 1e-7);  // |r| = delta: still quadratic
+  // Depth: targets of 0 are skipped; mean over the rest, times the weight.
+  std::vector<float> dp = {1.0f, 2.0f, 3.0f}, dt = {1.5f, 0.0f, 2.0f};
+  BufferHandle dd = be.zeros<float>(3);
+  EXPECT_OK(be->depth_loss(LossConfig{}, 0.5f, be.upload(dp), be.upload(dt), 3, dd, loss));
+  EXPECT_NEAR(loss, 0.5 * (0.25 + 1.0) / 2, 1e-7);
+  const auto gd = be.download<float>(dd, 3);
+  EXPECT_NEAR(gd[0], 0.5 * 2 * (-0.5) / 2, 1e-7);
+  EXPECT_EQ(gd[1], 0.0f);
+  EXPECT_NEAR(gd[2], 0.5 * 2 * 1.0 / 2, 1e-7);
+}
+
+TEST(GpuCpuAdam, MatchesAHandComputation) {
+  Backend be;
+  std::vector<float> p = {1.0f, -2.0f, 0.5f, 3.0f}, m(4, 0.0f), v(4, 0.0f);
+  BufferHandle P = be.upload(p), M = be.upload(m), V = be.upload(v);
+  AdamConfig c;
+  c.learning_rate = 0.1f;
+  c.l2 = 0.01f;
+  const std::vector<std::vector<float>> steps = {{0.5f, 0.0f, -1.0f, 2.0f}, {0.25f, 0.0f, 0.0f, -1.0f}};
+  // By hand in double: only offsets 1..3 are updated (offset 1, count 3); zero gradients skipped.
+  std::vector<double> hp(p.begin(), p.end()), hm(4, 0.0), hv(4, 0.0);
+  for (std::size_t s = 0; s < steps.size(); ++s) {
+    EXPECT_OK(be->adam_step(c, P, be.upload(steps[s]), M, V, 1, 3, s + 1));
+    for (int i = 1; i < 4; ++i) {
+      if (steps[s][i] == 0.0f) continue;
+      const double g = steps[s][i] + 0.01 * hp[i];
+      hm[i] = 0.9 * hm[i] + 0.1 * g;
+      hv[i] = 0.99 * hv[i] + 0.01 * g * g;
+      const double mh = hm[i] / (1 - std::pow(0.9, s + 1)), vh = hv[i] / (1 - std::pow(0.99, s + 1));
+      hp[i] -= 0.1 * mh / (std::sqrt(vh) + 1e-15);
+    }
+  }
+  const auto got = be.download<float>(P, 4), gm = be.download<float>(M, 4);
+  EXPECT_EQ(got[0], 1.0f);    // outside the range
+  EXPECT_EQ(got[1], -2.0f);   // gradient always 0: untouched
+  EXPECT_EQ(gm[1], 0.0f);
+  for (int i = 2; i < 4; ++i) EXPECT_NEAR(got[i], hp[i], 1e-6) << i;
+  for (int i = 2; i < 4; ++i) EXPECT_NEAR(gm[i], hm[i], 1e-7) << i;
+  // Entry 2 had g = 0 at step 2: its moments are those of step 1 (no decay).
+  EXPECT_NEAR(gm[2], 0.1 * (-1.0 + 0.01 * 0.5), 1e-7);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Occupancy grid and marching on an analytic sphere.
+
+constexpr float kCentre[3] = {0.5f, 0.5f, 0.5f};
+constexpr float kRadius = 0.25f;
+
+float sphere_sdf(const float* p) {
+  const float d[3] = {p[0] - kCentre[0], p[1] - kCentre[1], p[2] - kCentre[2]};
+  return std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) - kRadius;
+}
+
+// Cell bounds of grid index `cell`.
+void cell_bounds(std::uint32_t cell, int R, float lo[3], float& size) {
+  const std::uint32_t R3 = R * R * R;
+  const int c = static_cast<int>(cell / R3);
+  const std::uint32_t l = cell % R3;
+  const std::uint32_t xyz[3] = {l % R, (l / R) % R, l / (R * R)};
+  size = std::ldexp(1.0f, c) / R;
+  for (int a = 0; a < 3; ++a) lo[a] = 0.5f - std::ldexp(0.5f, c) + xyz[a] * size;
+}
+
+// Occupancy grid whose occupied cells are those the sphere (solid) overlaps, set through
+// occupancy_update with decay 0.
+OccupancyGrid sphere_grid(Backend& be, int R, int cascades, std::uint32_t* occupied_out = nullptr) {
+  OccupancyGrid g;
+  g.resolution = R;
+  g.cascades = cascades;
+  const std::uint32_t total = cascades * R * R * R;
+  g.density = be.zeros<float>(total);
+  g.bitfield = be.zeros<std::uint8_t>(total / 8);
+  std::vector<std::uint32_t> cells(total);
+  std::vector<float> density(total);
+  std::uint32_t occupied = 0;
+  for (std::uint32_t i = 0; i < total; ++i) {
+    float lo[3], size;
+    cell_bounds(i, R, lo, size);
+    const float centre[3] = {lo[0] + size / 2, lo[1] + size / 2, lo[2] + size / 2};
+    const bool overlaps = sphere_sdf(centre) < 0.5f * std::sqrt(3.0f) * size;
+    cells[i] = i;
+    density[i] = overlaps ? 1000.0f : 0.0f;
+    occupied += overlaps;
+  }
+  OccupancyUpdateConfig u;
+  u.decay = 0.0f;
+  EXPECT_OK(be->occupancy_update(g, u, be.upload(cells), be.upload(density), total));
+  if (occupied_out) *occupied_out = occupied;
+  return g;
+}
+
+struct Marched {
+  MarchResult result;
+  std::vector<float> pos, t, dt;
+  std::vector<std::uint32_t> ranges;
+};
+
+Marched march(Backend& be, const OccupancyGrid& g, const MarchConfig& mc, const std::vector<float>& o,
+              const std::vector<float>& d, std::uint32_t capacity) {
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
+  RayBatch rays{be.upload(o), be.upload(d), n};
+  SampleBatch s{be.zeros<float>(3 * capacity), be.zeros<float>(3 * capacity), be.zeros<float>(capacity),
+                be.zeros<float>(capacity), be.zeros<std::uint32_t>(2 * n), capacity};
+  Marched m;
+  EXPECT_OK(be->march_rays(g, mc, rays, s, m.result));
+  m.pos = be.download<float>(s.positions, 3 * capacity);
+  m.t = be.download<float>(s.t, capacity);
+  m.dt = be.download<float>(s.dt, capacity);
+  m.ranges = be.download<std::uint32_t>(s.ray_ranges, 2 * n);
+  return m;
+}
+
+// Rays from outside the whole grid (z = -1.2, outside cascade 1's [-0.5, 1.5]) towards the sphere.
+void sphere_rays(int n, std::vector<float>& o, std::vector<float>& d, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-0.4f, 0.4f);
+  for (int i = 0; i < n; ++i) {
+    const float origin[3] = {0.5f + u(rng), 0.5f + u(rng), -1.2f};
+    const float target[3] = {0.5f + u(rng), 0.5f + u(rng), 0.5f};
+    float dir[3], norm = 0;
+    for (int a = 0; a < 3; ++a) {
+      dir[a] = target[a] - origin[a];
+      norm += dir[a] * dir[a];
+    }
+    norm = std::sqrt(norm);
+    for (int a = 0; a < 3; ++a) {
+      o.push_back(origin[a]);
+      d.push_back(dir[a] / norm);
+    }
+  }
+}
+
+// Distance along the ray to the sphere's entry, or -1 when the ray passes more than 0.9 radius off
+// centre (grazing rays are left out of the "must hit" check).
+float sphere_entry(const float* o, const float* d) {
+  float oc[3], b = 0, c = 0;
+  for (int a = 0; a < 3; ++a) {
+    oc[a] = o[a] - kCentre[a];
+    b += oc[a] * d[a];
+    c += oc[a] * oc[a];
+  }
+  const float miss2 = c - b * b;  // squared distance of the line from the centre
+  if (miss2 > 0.81f * kRadius * kRadius) return -1.0f;
+  return -b - std::sqrt(kRadius * kRadius - miss2);
+}
+
+TEST(GpuCpuMarch, SkipsEmptyCellsAndSamplesTheSphere) {
+  Backend be;
+  const int R = 64, cascades = 2;
+  const OccupancyGrid g = sphere_grid(be, R, cascades);
+  std::vector<float> o, d;
+  sphere_rays(400, o, d, 1);
+  // One ray that misses the grid entirely and one through empty space only.
+  o.insert(o.end(), {3.0f, 3.0f, -2.0f, 0.05f, 0.05f, -1.0f});
+  d.insert(d.end(), {0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 1.0f});
+  MarchConfig mc;
+  const Marched m = march(be, g, mc, o, d, 400000);
+  ASSERT_FALSE(m.result.capacity_reached);
+  ASSERT_GT(m.result.sample_count, 1000u);
+  const float cell_diagonal = std::sqrt(3.0f) / R;
+  int hits = 0;
+  for (std::uint32_t r = 0; r < 402; ++r) {
+    const std::uint32_t first = m.ranges[2 * r], n = m.ranges[2 * r + 1];
+    if (r > 0) {
+      EXPECT_EQ(first, m.ranges[2 * r - 2] + m.ranges[2 * r - 1]);
+    }
+    bool inside = false;
+    for (std::uint32_t i = first; i < first + n; ++i) {
+      // Only occupied cells are sampled: every sample lies within a cell diagonal of the solid.
+      ASSERT_LT(sphere_sdf(&m.pos[3 * i]), cell_diagonal) << "ray " << r;
+      // Steps as configured; positions on the ray at t.
+      EXPECT_FLOAT_EQ(m.dt[i], std::min(std::max(m.t[i] * mc.cone_angle, mc.min_step), mc.max_step));
+      for (int a = 0; a < 3; ++a) EXPECT_NEAR(m.pos[3 * i + a], o[3 * r + a] + m.t[i] * d[3 * r + a], 1e-5f);
+      if (i > first) {
+        EXPECT_GE(m.t[i], m.t[i - 1] + m.dt[i - 1] - 1e-6f);
+      }
+      inside = inside || sphere_sdf(&m.pos[3 * i]) <= 0.0f;
+    }
+    if (r >= 400) {
+      EXPECT_EQ(n, 0u) << "ray " << r << " should find no occupied cell";
+      continue;
+    }
+    const float entry = sphere_entry(&o[3 * r], &d[3 * r]);
+    if (entry < 0) continue;
+    ++hits;
+    ASSERT_GT(n, 0u) << "ray " << r << " hits the sphere at t = " << entry;
+    EXPECT_TRUE(inside) << "ray " << r;
+    // The first sample is no later than one step past the surface (nothing occupied is skipped).
+    EXPECT_LE(m.t[first], entry + m.dt[first] + 1e-4f) << "ray " << r;
+    EXPECT_GE(m.t[first], entry - 2 * cell_diagonal) << "ray " << r;
+  }
+  EXPECT_GT(hits, 60);
+}
+
+TEST(GpuCpuMarch, ConeStepsCapacityJitterAndLimits) {
+  Backend be;
+  const int R = 64;
+  const OccupancyGrid g = sphere_grid(be, R, 3);
+  std::vector<float> o, d;
+  sphere_rays(64, o, d, 2);
+  // Large cone angle: steps grow with t, capped at max_step, and the coarser cascade is consulted.
+  MarchConfig cone;
+  cone.cone_angle = 0.05f;
+  cone.max_step = 0.04f;
+  const Marched mc = march(be, g, cone, o, d, 100000);
+  ASSERT_GT(mc.result.sample_count, 0u);
+  for (std::uint32_t i = 0; i < mc.result.sample_count; ++i) {
+    EXPECT_FLOAT_EQ(mc.dt[i], std::min(std::max(mc.t[i] * 0.05f, cone.min_step), 0.04f));
+    EXPECT_LT(sphere_sdf(&mc.pos[3 * i]), 2 * std::sqrt(3.0f) * 2 / R);  // within cascade-1 cells
+  }
+  // Capacity: the samples kept are the unlimited run's first ones, in ray order.
+  MarchConfig plain;
+  const Marched full = march(be, g, plain, o, d, 100000);
+  const std::uint32_t cap = full.result.sample_count / 3;
+  const Marched part = march(be, g, plain, o, d, cap);
+  EXPECT_TRUE(part.result.capacity_reached);
+  EXPECT_EQ(part.result.sample_count, cap);
+  for (std::uint32_t i = 0; i < cap; ++i) ASSERT_EQ(part.t[i], full.t[i]);
+  std::uint32_t kept = 0;
+  for (std::size_t r = 0; r < part.ranges.size() / 2; ++r) {
+    kept += part.ranges[2 * r + 1];
+    EXPECT_LE(part.ranges[2 * r] + part.ranges[2 * r + 1], cap);
+  }
+  EXPECT_EQ(kept, cap);
+  // max_samples_per_ray and t_far.
+  MarchConfig limited;
+  limited.max_samples_per_ray = 5;
+  const Marched lim = march(be, g, limited, o, d, 100000);
+  for (std::size_t r = 0; r < lim.ranges.size() / 2; ++r) EXPECT_LE(lim.ranges[2 * r + 1], 5u);
+  MarchConfig near_far;
+  near_far.t_far = 1.6f;
+  const Marched nf = march(be, g, near_far, o, d, 100000);
+  for (std::uint32_t i = 0; i < nf.result.sample_count; ++i) EXPECT_LT(nf.t[i], 1.6f);
+  // Jitter: repeatable for a seed, different for another, first sample within one step.
+  MarchConfig j1;
+  j1.jitter = true;
+  j1.seed = 5;
+  const Marched a = march(be, g, j1, o, d, 100000), b = march(be, g, j1, o, d, 100000);
+  j1.seed = 6;
+  const Marched c = march(be, g, j1, o, d, 100000);
+  EXPECT_EQ(a.t, b.t);
+  EXPECT_NE(a.t, c.t);
+}
+
+TEST(GpuCpuOccupancy, DecayMaxBitfieldAndCellSampling) {
+  Backend be;
+  const int R = 16, C = 2;
+  const std::uint32_t total = C * R * R * R;
+  OccupancyGrid g;
+  g.resolution = R;
+  g.cascades = C;
+  std::vector<float> density(total, 0.0f);
+  density[10] = 100.0f;  // decays to 95 < threshold (0.01 / min_step = 5.91) ? no: stays occupied
+  density[11] = 6.0f;    // decays to 5.7: no longer occupied
+  density[12] = 1.0f;
+  g.density = be.upload(density);
+  g.bitfield = be.zeros<std::uint8_t>(total / 8);
+  std::vector<std::uint32_t> cells = {12, 12, 4000};
+  std::vector<float> fresh = {3.0f, 8.0f, 7.0f};
+  EXPECT_OK(be->occupancy_update(g, OccupancyUpdateConfig{}, be.upload(cells), be.upload(fresh), 3));
+  const auto dens = be.download<float>(g.density, total);
+  const auto bits = be.download<std::uint8_t>(g.bitfield, total / 8);
+  EXPECT_FLOAT_EQ(dens[10], 95.0f);
+  EXPECT_FLOAT_EQ(dens[11], 5.7f);
+  EXPECT_FLOAT_EQ(dens[12], 8.0f);  // max(0.95, 3, 8)
+  EXPECT_FLOAT_EQ(dens[4000], 7.0f);
+  const float threshold = 0.01f / (1.7320508f / 1024.0f);
+  int set = 0;
+  for (std::uint32_t i = 0; i < total; ++i) {
+    const bool bit = (bits[i / 8] >> (i % 8)) & 1;
+    EXPECT_EQ(bit, dens[i] > threshold) << i;
+    set += bit;
+  }
+  EXPECT_EQ(set, 3);  // 10, 12, 4000
+  // Sampling: uniform cells anywhere, occupied picks only among {10, 12, 4000}; each position
+  // inside its cell.
+  BufferHandle pos = be.zeros<float>(3 * 300), cel = be.zeros<std::uint32_t>(300);
+  std::uint32_t count = 0;
+  EXPECT_OK(be->occupancy_sample_cells(g, 200, 100, 9, pos, cel, count));
+  EXPECT_EQ(count, 300u);
+  const auto p = be.download<float>(pos, 900);
+  const auto c = be.download<std::uint32_t>(cel, 300);
+  std::set<std::uint32_t> distinct_uniform;
+  for (std::uint32_t i = 0; i < 300; ++i) {
+    ASSERT_LT(c[i], total);
+    if (i < 200) distinct_uniform.insert(c[i]);
+    else EXPECT_TRUE(c[i] == 10 || c[i] == 12 || c[i] == 4000) << c[i];
+    float lo[3], size;
+    cell_bounds(c[i], R, lo, size);
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_GE(p[3 * i + a], lo[a]);
+      EXPECT_LE(p[3 * i + a], lo[a] + size);
+    }
+  }
+  EXPECT_GT(distinct_uniform.size(), 190u);  // 200 draws out of 8192 cells
+  // Cells outside the grid are refused, with the grid untouched.
+  std::vector<std::uint32_t> bad = {total};
+  const Status s = be->occupancy_update(g, OccupancyUpdateConfig{}, be.upload(bad), be.upload(fresh), 1);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("outside the grid"), std::string::npos) << s.message();
+}
+
+TEST(GpuCpuTriangulation, CountersConcentrateOnAPlane) {
+  // Grid occupied on the slab around the plane z = 0.6; rays straight down +z; densities from
+  // the analytic plane (opaque below it), so the composite weights peak at the plane.
+  Backend be;
+  const int R = 32;
+  const std::uint32_t total = R * R * R;
+  OccupancyGrid g;
+  g.resolution = R;
+  g.cascades = 1;
+  std::vector<std::uint32_t> all(total);
+  std::vector<float> dens(total);
+  for (std::uint32_t i = 0; i < total; ++i) {
+    all[i] = i;
+    const float z = (static_cast<float>(i / (R * R)) + 0.5f) / R;
+    dens[i] = std::fabs(z - 0.6f) < 2.0f / R ? 1000.0f : 0.0f;
+  }
+  g.density = be.zeros<float>(total);
+  g.bitfield = be.zeros<std::uint8_t>(total / 8);
+  OccupancyUpdateConfig u;
+  u.decay = 0;
+  EXPECT_OK(be->occupancy_update(g, u, be.upload(all), be.upload(dens), total));
+  std::vector<float> o, d;
+  for (int i = 0; i < 100; ++i) {
+    o.insert(o.end(), {0.05f + 0.009f * i, 0.3f + 0.004f * i, -0.2f});
+    d.insert(d.end(), {0.0f, 0.0f, 1.0f});
+  }
+  const Marched m = march(be, g, MarchConfig{}, o, d, 100000);
+  const std::uint32_t S = m.result.sample_count;
+  ASSERT_GT(S, 100u);
+  std::vector<float> sigma(S), rgb(3 * S, 0.5f);
+  for (std::uint32_t i = 0; i < S; ++i) sigma[i] = m.pos[3 * i + 2] > 0.6f ? 4000.0f : 0.0f;  // alpha 0.999 per step
+  SampleBatch batch{be.upload(m.pos), be.zeros<float>(3 * S), be.upload(m.t), be.upload(m.dt), be.upload(m.ranges), S};
+  CompositeOutput out{be.zeros<float>(300), be.zeros<float>(100), be.zeros<float>(100), be.zeros<float>(S)};
+  EXPECT_OK(be->composite_forward(CompositeConfig{}, batch, 100, be.upload(sigma), be.upload(rgb), out));
+  BufferHandle counters = be.zeros<std::uint32_t>(total);
+  EXPECT_OK(be->triangulation_accumulate(g, counters, batch, out.weights, S, 0.1f));
+  auto cnt = be.download<std::uint32_t>(counters, total);
+  std::uint32_t sum = 0;
+  for (std::uint32_t i = 0; i < total; ++i) {
+    if (!cnt[i]) continue;
+    sum += cnt[i];
+    const float z_lo = static_cast<float>(i / (R * R)) / R;
+    EXPECT_LE(z_lo, 0.6f + 1e-6f);               // the cell holding the plane ...
+    EXPECT_GT(z_lo + 1.0f / R, 0.6f - 1e-6f);    // ... and no other
+  }
+  EXPECT_EQ(sum, 100u);  // one sample per ray carries > 0.1 of the weight (the first past z = 0.6)
+  // Boost: every sparse point adds `boost` to its cell.
+  std::vector<float> pts = {0.5f, 0.5f, 0.6f, 0.51f, 0.5f, 0.6f, 0.9f, 0.1f, 0.6f, 5.0f, 5.0f, 5.0f};
+  std::fill(cnt.begin(), cnt.end(), 0u);
+  BufferHandle c2 = be.upload(cnt);
+  EXPECT_OK(be->triangulation_boost(g, c2, be.upload(pts), 4, 1000));
+  cnt = be.download<std::uint32_t>(c2, total);
+  std::uint32_t cell_a, cell_b;
+  ASSERT_TRUE(core::cell_of(&pts[0], R, 1, cell_a));
+  ASSERT_TRUE(core::cell_of(&pts[6], R, 1, cell_b));
+  EXPECT_EQ(cnt[cell_a], 2000u);  // two points share a cell
+  EXPECT_EQ(cnt[cell_b], 1000u);
+  std::uint64_t all_sum = 0;
+  for (auto x : cnt) all_sum += x;
+  EXPECT_EQ(all_sum, 3000u);  // the point outside the grid is dropped
+}
+
+// ---------------------------------------------------------------------------------------------
+// Rays against camera.h.
+
+Camera distorted_camera() {
+  Camera c;
+  c.model = CameraModel::pinhole_radtan;
+  c.width = 64;
+  c.height = 48;
+  c.fx = 52.0;
+  c.fy = 51.0;
+  c.cx = 31.7;
+  c.cy = 24.2;
+  c.distortion = {0.2624, -0.9531, -0.0054, 0.0026, 1.1633};  // TUM fr1's calibration
+  return c;
+}
+
+RayFrame frame_of(const Camera& cam, const double R[9], const double t[3], float depth_to_field) {
+  RayFrame f{};
+  for (int i = 0; i < 9; ++i) f.R_field_cam[i] = static_cast<float>(R[i]);
+  for (int i = 0; i < 3; ++i) f.t_field_cam[i] = static_cast<float>(t[i]);
+  f.fx = static_cast<float>(cam.fx);
+  f.fy = static_cast<float>(cam.fy);
+  f.cx = static_cast<float>(cam.cx);
+  f.cy = static_cast<float>(cam.cy);
+  for (int i = 0; i < 5; ++i) f.distortion[i] = static_cast<float>(cam.distortion[i]);
+  f.depth_to_field = depth_to_field;
+  f.width = cam.width;
+  f.height = cam.height;
+  f.pixel_offset = 0;
+  f.depth_offset = ~0ull;
+  return f;
+}
+
+// A rotation about an oblique axis and a translation.
+void test_pose(double R[9], double t[3]) {
+  const double ax[3] = {0.3, -0.5, 0.81}, n = std::sqrt(0.09 + 0.25 + 0.6561), angle = 0.7;
+  const double x = ax[0] / n, y = ax[1] / n, z = ax[2] / n, c = std::cos(angle), s = std::sin(angle);
+  const double m[9] = {c + x * x * (1 - c),     x * y * (1 - c) - z * s, x * z * (1 - c) + y * s,
+                       y * x * (1 - c) + z * s, c + y * y * (1 - c),     y * z * (1 - c) - x * s,
+                       z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)};
+  std::copy(m, m + 9, R);
+  t[0] = 0.4;
+  t[1] = 0.55;
+  t[2] = -0.3;
+}
+
+// Pixel of a field-space point seen by the posed camera (camera.h's projection, distortion on).
+Eigen::Vector2d project_field(const Camera& cam, const double R[9], const double t[3], const Eigen::Vector3d& p) {
+  Eigen::Vector3d rel = p - Eigen::Vector3d(t[0], t[1], t[2]), pc;
+  for (int r = 0; r < 3; ++r) pc[r] = R[r] * rel[0] + R[3 + r] * rel[1] + R[6 + r] * rel[2];  // R^T (p - t)
+  return cam.project(pc);
+}
+
+TEST(GpuCpuRays, CameraRaysReprojectToTheirPixels) {
+  Backend be;
+  const Camera cam = distorted_camera();
+  double R[9], t[3];
+  test_pose(R, t);
+  const RayFrame f = frame_of(cam, R, t, 1.0f);
+  const std::uint32_t first = 100, n = cam.width * cam.height - 100;
+  RayBatch out{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n};
+  EXPECT_OK(be->camera_rays(f, first, n, out));
+  const auto o = be.download<float>(out.origins, 3 * n), d = be.download<float>(out.directions, 3 * n);
+  double worst = 0;
+  for (std::uint32_t i = 0; i < n; ++i) {
+    const std::uint32_t pixel = first + i;
+    const Eigen::Vector3d dir(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
+    EXPECT_NEAR(dir.norm(), 1.0, 1e-6);
+    for (int a = 0; a < 3; ++a) EXPECT_FLOAT_EQ(o[3 * i + a], static_cast<float>(t[a]));
+    const Eigen::Vector3d p = Eigen::Vector3d(t[0], t[1], t[2]) + 2.5 * dir;
+    const Eigen::Vector2d uv = project_field(cam, R, t, p);
+    worst = std::max(worst, (uv - Eigen::Vector2d(pixel % cam.width, pixel / cam.width)).norm());
+  }
+  EXPECT_LT(worst, 2e-3);  // pixels, fp32 undistortion at TUM fr1's corners
+  // Past the image: refused.
+  const Status s = be->camera_rays(f, first, n + 1, out);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+}
+
+TEST(GpuCpuRays, TrainingRaysCarryTheirPixelsColourAndDepth) {
+  Backend be;
+  const Camera cam = distorted_camera();
+  double R[9], t[3];
+  test_pose(R, t);
+  // Two frames, the second 2x2 smaller in pixels and offset in the images buffer, with depth.
+  Camera small = cam;
+  small.width = 32;
+  small.height = 24;
+  std::vector<RayFrame> frames = {frame_of(cam, R, t, 0.5f), frame_of(small, R, t, 0.5f)};
+  const std::uint64_t px0 = 64ull * 48, px1 = 32ull * 24;
+  std::vector<std::uint8_t> images(4 * px0 + 4 * px1 + 4 * px1);
+  frames[1].pixel_offset = 4 * px0;
+  frames[1].depth_offset = 4 * px0 + 4 * px1;
+  auto paint = [&](std::uint64_t offset, const Camera& c, std::uint8_t tag) {
+    for (int y = 0; y < c.height; ++y)
+      for (int x = 0; x < c.width; ++x) {
+        std::uint8_t* p = &images[offset + 4 * (y * c.width + x)];
+        p[0] = static_cast<std::uint8_t>(x * 3);
+        p[1] = static_cast<std::uint8_t>(y * 5);
+        p[2] = tag;
+        p[3] = 255;
+      }
+  };
+  paint(0, cam, 10);
+  paint(4 * px0, small, 200);
+  for (std::uint64_t i = 0; i < px1; ++i) {
+    const float z = 1.0f + 0.01f * static_cast<float>(i % 32);  // depth grows with x
+    std::memcpy(&images[frames[1].depth_offset + 4 * i], &z, 4);
+  }
+  BufferHandle fb;
+  EXPECT_OK(be->alloc(frames.size() * sizeof(RayFrame), fb));
+  EXPECT_OK(be->upload(fb, 0, frames.data(), frames.size() * sizeof(RayFrame)));
+  const std::uint32_t n = 4000;
+  TrainingRays out{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), be.zeros<float>(n),
+                   be.zeros<std::uint32_t>(n)};
+  EXPECT_OK(be->sample_training_rays(fb, 2, be.upload(images), n, 77, out));
+  const auto o = be.download<float>(out.rays.origins, 3 * n), d = be.download<float>(out.rays.directions, 3 * n);
+  const auto rgba = be.download<float>(out.target_rgba, 4 * n), depth = be.download<float>(out.target_depth, n);
+  const auto fr = be.download<std::uint32_t>(out.ray_frame, n);
+  int in_second = 0;
+  for (std::uint32_t i = 0; i < n; ++i) {
+    const Camera& c = fr[i] == 0 ? cam : small;
+    ASSERT_LT(fr[i], 2u);
+    in_second += fr[i];
+    const Eigen::Vector3d dir(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
+    const Eigen::Vector2d uv = project_field(c, R, t, Eigen::Vector3d(o[3 * i], o[3 * i + 1], o[3 * i + 2]) + dir);
+    const long x = std::lround(uv.x()), y = std::lround(uv.y());
+    EXPECT_NEAR(uv.x(), x, 2e-3);
+    EXPECT_NEAR(uv.y(), y, 2e-3);
+    EXPECT_FLOAT_EQ(rgba[4 * i], static_cast<float>(x * 3) / 255.0f);
+    EXPECT_FLOAT_EQ(rgba[4 * i + 1], static_cast<float>(y * 5) / 255.0f);
+    EXPECT_FLOAT_EQ(rgba[4 * i + 2], (fr[i] ? 200.0f : 10.0f) / 255.0f);
+    if (fr[i] == 0) {
+      EXPECT_EQ(depth[i], 0.0f);  // no depth for frame 0
+    } else {
+      // z * depth_to_field / cos: the field distance of the surface point along the unit ray.
+      const float z = 1.0f + 0.01f * static_cast<float>(x);
+      Eigen::Vector3d pc;
+      for (int r = 0; r < 3; ++r) pc[r] = R[r] * dir[0] + R[3 + r] * dir[1] + R[6 + r] * dir[2];  // camera frame
+      EXPECT_NEAR(depth[i], z * 0.5 / pc.z(), 1e-5);
+    }
+  }
+  // Uniform over pixels: the small frame holds 768 of 3840 pixels (20%).
+  EXPECT_NEAR(in_second / static_cast<double>(n), 0.2, 0.03);
+  // Repeatable for the seed.
+  EXPECT_OK(be->sample_training_rays(fb, 2, be.upload(images), n, 77, out));
+  EXPECT_EQ(be.download<float>(out.rays.directions, 3 * n), d);
+}
+
+// ---------------------------------------------------------------------------------------------
+// A whole training step, memory, bad input.
+
+struct StepOutputs {
+  std::vector<float> gradients, ray_rgb;
+  double loss = 0;
+};
+
+StepOutputs training_step(int threads, std::uint64_t seed) {
+  Backend be(threads);
+  const FieldConfig config = small_config();
+  const FieldLayout L = field_layout(config);
+  BufferHandle params = be.zeros<float>(L.total), grads = be.zeros<float>(L.total);
+  EXPECT_OK(be->field_init(config, params, 3));
+  const OccupancyGrid g = sphere_grid(be, 32, 1);
+  const Camera cam = distorted_camera();
+  double R[9], t[3];
+  test_pose(R, t);
+  RayFrame f = frame_of(cam, R, t, 1.0f);
+  f.t_field_cam[0] = 0.5f - 1.2f * f.R_field_cam[2];  // look at the sphere from 1.2 away
+  f.t_field_cam[1] = 0.5f - 1.2f * f.R_field_cam[5];
+  f.t_field_cam[2] = 0.5f - 1.2f * f.R_field_cam[8];
+  std::vector<std::uint8_t> image(4ull * cam.width * cam.height, 128);
+  BufferHandle fb;
+  EXPECT_OK(be->alloc(sizeof(RayFrame), fb));
+  EXPECT_OK(be->upload(fb, 0, &f, sizeof(RayFrame)));
+  const std::uint32_t n = 700, cap = 200000;
+  TrainingRays tr{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), {}, {}};
+  EXPECT_OK(be->sample_training_rays(fb, 1, be.upload(image), n, seed, tr));
+  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap), be.zeros<float>(cap), be.zeros<float>(cap),
+                be.zeros<std::uint32_t>(2 * n), cap};
+  MarchConfig mc;
+  mc.jitter = true;
+  mc.seed = seed;
+  MarchResult mr;
+  EXPECT_OK(be->march_rays(g, mc, tr.rays, s, mr));
+  EXPECT_GT(mr.sample_count, 1000u);
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  BufferHandle sigma = be.zeros<float>(cap), rgb = be.zeros<float>(3 * cap);
+  FieldQuery q{s.positions, s.directions, mr.sample_count, false};
+  EXPECT_OK(be->field_forward(config, params, q, FieldOutput{sigma, rgb}, ws));
+  CompositeOutput co{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n), {}};
+  EXPECT_OK(be->composite_forward(CompositeConfig{}, s, n, sigma, rgb, co));
+  BufferHandle d_ray = be.zeros<float>(3 * n), d_sigma = be.zeros<float>(cap), d_rgb = be.zeros<float>(3 * cap);
+  StepOutputs result;
+  EXPECT_OK(be->color_loss(LossConfig{}, co.rgb, tr.target_rgba, n, d_ray, result.loss));
+  EXPECT_OK(be->composite_backward(CompositeConfig{}, s, n, sigma, rgb, co, d_ray, {}, d_sigma, d_rgb));
+  EXPECT_OK(be->field_backward(config, params, q, d_sigma, d_rgb, ws, grads));
+  result.gradients = be.download<float>(grads, L.total);
+  result.ray_rgb = be.download<float>(co.rgb, 3 * n);
+  return result;
+}
+
+TEST(GpuCpuDeterminism, SameSeedAndThreadsGiveBitwiseIdenticalSteps) {
+  const StepOutputs a = training_step(2, 5), b = training_step(2, 5);
+  ASSERT_EQ(a.gradients.size(), b.gradients.size());
+  EXPECT_EQ(0, std::memcmp(a.gradients.data(), b.gradients.data(), a.gradients.size() * sizeof(float)));
+  EXPECT_EQ(a.loss, b.loss);
+  // One thread: the same numbers up to the order of the MLP-gradient sums.
+  const StepOutputs c = training_step(1, 5);
+  EXPECT_EQ(a.ray_rgb, c.ray_rgb);
+  double max_g = 0, max_diff = 0;
+  for (std::size_t i = 0; i < a.gradients.size(); ++i) {
+    max_g = std::max(max_g, std::fabs(static_cast<double>(a.gradients[i])));
+    max_diff = std::max(max_diff, std::fabs(static_cast<double>(a.gradients[i]) - c.gradients[i]));
+  }
+  EXPECT_GT(max_g, 0.0);
+  EXPECT_LT(max_diff, 1e-5 * max_g);
+  // Another seed: other rays.
+  const StepOutputs d = training_step(2, 6);
+  EXPECT_NE(a.loss, d.loss);
+}
+
+TEST(GpuCpuMemory, CapUsageAndPeak) {
+  Backend be(2, 1);  // 1 MiB cap
+  BufferHandle a, b, c;
+  EXPECT_OK(be->alloc(600 << 10, a));
+  const Status s = be->alloc(600 << 10, b);
+  EXPECT_EQ(s.code(), StatusCode::out_of_memory);
+  EXPECT_NE(s.message().find("memory_limit_mb"), std::string::npos) << s.message();
+  MemoryUsage u;
+  EXPECT_OK(be->memory_usage(u));
+  EXPECT_EQ(u.used_bytes, 600u << 10);
+  EXPECT_EQ(u.limit_bytes, 1u << 20);
+  EXPECT_OK(be->release(a));
+  EXPECT_OK(be->alloc(300 << 10, b));
+  EXPECT_OK(be->alloc(300 << 10, c));
+  EXPECT_OK(be->memory_usage(u));
+  EXPECT_EQ(u.used_bytes, 600u << 10);
+  EXPECT_EQ(u.peak_bytes, 600u << 10);
+  // Workspaces count too: a forward whose activations do not fit is refused.
+  const FieldConfig config = small_config();
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  FieldProblem fp;
+  Backend big;  // no cap: holds the inputs
+  BufferHandle params, pos, dir, dens, rgb;
+  EXPECT_OK(be->release(b));
+  EXPECT_OK(be->release(c));
+  std::vector<float> many_pos(3 * 2000, 0.5f), many_dir(3 * 2000, 0.0f);
+  params = be.upload(fp.params);
+  pos = be.upload(many_pos);
+  dir = be.upload(many_dir);
+  dens = be.zeros<float>(2000);
+  rgb = be.zeros<float>(6000);
+  const Status f = be->field_forward(config, params, FieldQuery{pos, dir, 2000, false}, FieldOutput{dens, rgb}, ws);
+  EXPECT_EQ(f.code(), StatusCode::out_of_memory) << f.to_string();
+  EXPECT_OK(be->field_forward(config, params, FieldQuery{pos, dir, 2000, false}, FieldOutput{dens, rgb}, {}));
+  BackendInfo info;
+  EXPECT_OK(be->info(info));
+  EXPECT_FALSE(info.is_gpu);
+  EXPECT_EQ(info.threads, 2);
+  EXPECT_NE(info.device_name.find("CPU"), std::string::npos);
+}
+
+TEST(GpuCpuBadInput, ClearStatusesInsteadOfCrashes) {
+  Backend be;
+  const FieldConfig config = small_config();
+  BufferHandle small = be.zeros<float>(10), unknown{999999};
+  float x[4] = {};
+  Status s = be->upload(small, 32, x, 16);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  s = be->download(unknown, 0, x, 4);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("not a live buffer"), std::string::npos) << s.message();
+  s = be->field_init(config, small, 1);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("params"), std::string::npos) << s.message();
+  FieldConfig odd = config;
+  odd.density_hidden = 20;
+  s = be->field_init(odd, small, 1);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("density_hidden"), std::string::npos) << s.message();
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  const FieldLayout L = field_layout(config);
+  BufferHandle params = be.zeros<float>(L.total);
+  s = be->field_backward(config, params, FieldQuery{small, small, 1, false}, small, small, ws, params);
+  EXPECT_EQ(s.code(), StatusCode::failed_precondition) << s.to_string();
+  s = be->synchronize(StreamHandle{12345});
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  StreamHandle st;
+  EXPECT_OK(be->create_stream(st));
+  EXPECT_OK(be->upload(small, 0, x, 16, st));
+  EXPECT_OK(be->synchronize(st));
+  EXPECT_OK(be->destroy_stream(st));
+  EXPECT_EQ(be->destroy_stream(st).code(), StatusCode::invalid_argument);
+  OccupancyGrid g;
+  g.resolution = 7;
+  MarchResult mr;
+  s = be->march_rays(g, MarchConfig{}, RayBatch{}, SampleBatch{}, mr);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_EQ(be->release(unknown).code(), StatusCode::invalid_argument);
+  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 0, 10, 0).code(), StatusCode::invalid_argument);
+  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 5, 10, 1).code(), StatusCode::invalid_argument);
+  // Before configure.
+  Plugin* raw = orbeez_plugin_exports::create();
+  BufferHandle b;
+  EXPECT_EQ(static_cast<ComputeBackend*>(raw)->alloc(16, b).code(), StatusCode::failed_precondition);
+  orbeez_plugin_exports::destroy(raw);
+}
+
+// ---------------------------------------------------------------------------------------------
+// End to end: fit a coloured sphere rendered analytically from four poses.
+
+TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
+  Backend be;
+  FieldConfig config = small_config();
+  config.grid.levels = 8;
+  config.grid.base_resolution = 8;
+  config.grid.log2_table_size = 15;
+  const FieldLayout L = field_layout(config);
+  BufferHandle params = be.zeros<float>(L.total), grads = be.zeros<float>(L.total);
+  BufferHandle m1 = be.zeros<float>(L.total), m2 = be.zeros<float>(L.total);
+  EXPECT_OK(be->field_init(config, params, 1));
+  const OccupancyGrid grid = sphere_grid(be, 32, 1);
+  // Four pinhole views from 1.3 away; the sphere's colour follows its normal.
+  Camera cam;
+  cam.width = cam.height = 40;
+  cam.fx = cam.fy = 45.0;
+  cam.cx = cam.cy = 19.5;
+  std::vector<RayFrame> frames;
+  std::vector<std::uint8_t> images;
+  for (int v = 0; v < 4; ++v) {
+    const double a = v * 1.5708 + 0.3;
+    const Eigen::Vector3d centre(0.5 + 1.3 * std::sin(a), 0.5 - 0.3, 0.5 - 1.3 * std::cos(a));
+    const Eigen::Vector3d z = (Eigen::Vector3d(0.5, 0.5, 0.5) - centre).normalized();
+    const Eigen::Vector3d x = Eigen::Vector3d(0, 1, 0).cross(z).normalized(), y = z.cross(x);
+    double R[9], t[3] = {centre.x(), centre.y(), centre.z()};
+    for (int r = 0; r < 3; ++r) {
+      R[3 * r] = x[r];
+      R[3 * r + 1] = y[r];
+      R[3 * r + 2] = z[r];
+    }
+    RayFrame f = frame_of(cam, R, t, 1.0f);
+    f.pixel_offset = images.size();
+    for (int py = 0; py < cam.height; ++py)
+      for (int px = 0; px < cam.width; ++px) {
+        const Eigen::Vector3d d = (x * ((px - cam.cx) / cam.fx) + y * ((py - cam.cy) / cam.fy) + z).normalized();
+        const float o[3] = {static_cast<float>(t[0]), static_cast<float>(t[1]), static_cast<float>(t[2])};
+        const float df[3] = {static_cast<float>(d.x()), static_cast<float>(d.y()), static_cast<float>(d.z())};
+        float rgb[3] = {0, 0, 0};
+        const float entry = sphere_entry(o, df);
+        float oc[3], b = 0, c2 = 0;
+        for (int k = 0; k < 3; ++k) {
+          oc[k] = o[k] - kCentre[k];
+          b += oc[k] * df[k];
+          c2 += oc[k] * oc[k];
+        }
+        const float disc = b * b - (c2 - kRadius * kRadius);
+        if (disc > 0 || entry > 0) {
+          const float th = -b - std::sqrt(std::max(disc, 0.0f));
+          for (int k = 0; k < 3; ++k) rgb[k] = 0.5f + 0.5f * (o[k] + th * df[k] - kCentre[k]) / kRadius;
+        }
+        for (int k = 0; k < 3; ++k) images.push_back(static_cast<std::uint8_t>(std::lround(255 * std::clamp(rgb[k], 0.0f, 1.0f))));
+        images.push_back(255);
+      }
+    frames.push_back(f);
+  }
+  BufferHandle fb;
+  EXPECT_OK(be->alloc(frames.size() * sizeof(RayFrame), fb));
+  EXPECT_OK(be->upload(fb, 0, frames.data(), frames.size() * sizeof(RayFrame)));
+  BufferHandle img = be.upload(images);
+  const std::uint32_t n = 1024, cap = 1 << 17;
+  TrainingRays tr{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), {}, {}};
+  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap), be.zeros<float>(cap), be.zeros<float>(cap),
+                be.zeros<std::uint32_t>(2 * n), cap};
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  BufferHandle sigma = be.zeros<float>(cap), rgb = be.zeros<float>(3 * cap);
+  BufferHandle d_sigma = be.zeros<float>(cap), d_rgb = be.zeros<float>(3 * cap), d_ray = be.zeros<float>(3 * n);
+  CompositeOutput co{be.zeros<float>(3 * n), {}, {}, {}};
+  AdamConfig adam;
+  adam.learning_rate = 2e-2f;
+  double first_loss = 0, last_loss = 0;
+  const int steps = 150;
+  for (int step = 1; step <= steps; ++step) {
+    EXPECT_OK(be->sample_training_rays(fb, 4, img, n, step, tr));
+    MarchConfig mc;
+    mc.min_step = 1.7320508f / 256.0f;
+    mc.jitter = true;
+    mc.seed = step;
+    MarchResult mr;
+    EXPECT_OK(be->march_rays(grid, mc, tr.rays, s, mr));
+    FieldQuery q{s.positions, s.directions, mr.sample_count, false};
+    EXPECT_OK(be->field_forward(config, params, q, FieldOutput{sigma, rgb}, ws));
+    EXPECT_OK(be->composite_forward(CompositeConfig{}, s, n, sigma, rgb, co));
+    double loss = 0;
+    EXPECT_OK(be->color_loss(LossConfig{}, co.rgb, tr.target_rgba, n, d_ray, loss));
+    EXPECT_OK(be->composite_backward(CompositeConfig{}, s, n, sigma, rgb, co, d_ray, {}, d_sigma, d_rgb));
+    EXPECT_OK(be->fill_zero(grads, 0, L.total * sizeof(float)));
+    EXPECT_OK(be->field_backward(config, params, q, d_sigma, d_rgb, ws, grads));
+    EXPECT_OK(be->adam_step(adam, params, grads, m1, m2, 0, L.total, step));
+    if (step <= 5) first_loss += loss / 5;
+    if (step > steps - 10) last_loss += loss / 10;
+  }
+  const double psnr_first = -10 * std::log10(first_loss), psnr_last = -10 * std::log10(last_loss);
+  std::printf("end-to-end fit: PSNR %.1f dB (first 5 steps) -> %.1f dB (last 10 of %d)\n", psnr_first, psnr_last, steps);
+  EXPECT_GT(psnr_last, 20.0);
+  EXPECT_GT(psnr_last, psnr_first + 8.0);
+}
+
+}  // namespace
