@@ -15,6 +15,10 @@ packages=(
   libspdlog-dev libyaml-cpp-dev libcli11-dev nlohmann-json3-dev
   libgtest-dev libgmock-dev libbenchmark-dev
 )
+# Extra packages a caller needs beyond the build (scripts/test.sh: chromium, for the check that
+# report.html renders in a headless browser).
+read -r -a extra <<< "${ORBEEZ_EXTRA_PACKAGES:-}"
+packages+=("${extra[@]}")
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -6,7 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$(date +%s)
-scripts/setup.sh -DORBEEZ_WERROR=ON -DORBEEZ_BUILD_TESTS=ON
+# chromium: the report test renders report.html headless (it skips where chromium is missing).
+ORBEEZ_EXTRA_PACKAGES="${ORBEEZ_EXTRA_PACKAGES:-chromium}" scripts/setup.sh -DORBEEZ_WERROR=ON -DORBEEZ_BUILD_TESTS=ON
 cd build
 ctest -j"${ORBEEZ_JOBS:-2}" --output-on-failure --timeout 600 "$@"
 echo "orbeez tests: passed in $(( $(date +%s) - start )) s (build included)"

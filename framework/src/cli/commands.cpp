@@ -127,6 +127,9 @@ int run_command(const RunArgs& args, bool quiet) {
             << ", Depth L1 " << fmt_number(m, "depth_l1_m", 4) << " m, tracking " << fmt_number(m, "tracking_fps", 1)
             << " fps\n";
   std::cout << "results: " << summary.output_dir << " (metrics.json, trajectory.txt, trajectory.png, renders/)\n";
+  if (fs::exists(summary.output_dir + "/report.html")) {
+    std::cout << "report: " << summary.output_dir << "/report.html\n";
+  }
   return interrupted ? 130 : 0;  // the shell convention for SIGINT, results written nonetheless
 }
 
@@ -391,6 +394,31 @@ int synth_command(const SynthArgs& args, bool quiet) {
   std::cout << "orbeez synth: " << args.options.frames << " frames (" << args.options.width << "x"
             << args.options.height << ", seed " << args.options.seed << ", path " << args.options.path
             << ") written to " << fs::absolute(args.out).string() << " (TUM RGB-D layout)\n";
+  return 0;
+}
+
+int render_command(const RenderArgs& args, bool quiet) {
+  Registry registry;
+  RenderRunOptions options;
+  options.poses = args.poses;
+  options.out_dir = args.out;
+  options.scale = args.scale;
+  options.stride = args.stride;
+  options.map = args.map;
+  options.video = !args.no_video;
+  ProgressBar bar("rendering", !quiet);
+  options.progress = [&](std::size_t done, std::size_t total) { bar.update(done, total, "frames"); };
+  const RenderRunResult result = render_run_dir(args.run_dir, registry, options);
+  bar.finish();
+  std::cout << "orbeez render: " << result.frames << " frames per map in " << result.out_dir << "\n";
+  for (const std::string& video : result.videos) std::cout << "video: " << video << "\n";
+  return 0;
+}
+
+int export_command(const ExportArgs& args) {
+  Registry registry;
+  const std::vector<std::string> files = export_run_dir(args.run_dir, registry, args.out);
+  for (const std::string& f : files) std::cout << "wrote " << f << "\n";
   return 0;
 }
 

@@ -41,11 +41,27 @@ struct SynthArgs {
   SyntheticOptions options;
 };
 
+struct RenderArgs {
+  std::string run_dir;
+  std::string poses;
+  std::string out;
+  double scale = 1.0;
+  std::size_t stride = 1;
+  std::string map;
+  bool no_video = false;
+};
+struct ExportArgs {
+  std::string run_dir;
+  std::string out;
+};
+
 int run_command(const RunArgs& args, bool quiet);
 int eval_command(const EvalArgs& args);
 int compare_command(const CompareArgs& args, const char* argv0);
 int plugins_command(const PluginsArgs& args);
 int synth_command(const SynthArgs& args, bool quiet);
+int render_command(const RenderArgs& args, bool quiet);
+int export_command(const ExportArgs& args);
 
 // A one-line progress bar on stderr when it is a terminal, else a log line every 10%.
 class ProgressBar {

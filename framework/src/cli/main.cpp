@@ -1,4 +1,4 @@
-// The `orbeez` command line: run, eval, compare, plugins, synth.
+// The `orbeez` command line: run, eval, compare, plugins, synth, render, export.
 //
 // Exit codes: 0 success, 2 a problem with the user's input (config, dataset, plugin, output
 // folder) reported as one line "error: <problem>; <fix>", 1 an internal error.
@@ -76,6 +76,22 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"orbit", "sweep"}));
   synth->add_option("--noise", synth_args.options.noise_px, "image noise std-dev in grey levels");
 
+  cli::RenderArgs render_args;
+  auto* render = app.add_subcommand("render", "render a finished run's maps along a trajectory (PNG, MP4 with ffmpeg)");
+  render->add_option("run_dir", render_args.run_dir, "output folder of an earlier `orbeez run`")->required();
+  render->add_option("--poses", render_args.poses,
+                     "TUM trajectory in the map's frame (default: the ground truth, aligned as in evaluation)");
+  render->add_option("--out", render_args.out, "output folder (default RUN_DIR/render)");
+  render->add_option("--scale", render_args.scale, "image scale of the dataset camera (default 1)");
+  render->add_option("--stride", render_args.stride, "render every N-th pose (default 1)");
+  render->add_option("--map", render_args.map, "render only this map");
+  render->add_flag("--no-video", render_args.no_video, "write PNGs only, even when ffmpeg is present");
+
+  cli::ExportArgs export_args;
+  auto* export_cmd = app.add_subcommand("export", "write a finished run's dense cloud, sparse cloud and mesh");
+  export_cmd->add_option("run_dir", export_args.run_dir, "output folder of an earlier `orbeez run`")->required();
+  export_cmd->add_option("--out", export_args.out, "output folder (default RUN_DIR/export)");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -111,6 +127,8 @@ int main(int argc, char** argv) {
     if (*compare) return cli::compare_command(compare_args, argv[0]);
     if (*plugins) return cli::plugins_command(plugins_args);
     if (*synth) return cli::synth_command(synth_args, quiet);
+    if (*render) return cli::render_command(render_args, quiet);
+    if (*export_cmd) return cli::export_command(export_args);
   } catch (const std::runtime_error& e) {
     // Every user-facing error type (ConfigError, DatasetError, RegistryError, RunError,
     // UsageError) is a runtime_error, and so are file and format problems (unreadable

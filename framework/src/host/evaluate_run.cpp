@@ -7,13 +7,14 @@
 
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/report.h"
 #include "orbeez/framework/run.h"
 #include "run_components.h"
 
 namespace orbeez {
 namespace fs = std::filesystem;
 
-RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry) {
+RunConfig load_run_config(const std::string& run_dir) {
   const std::string config_path = run_dir + "/config.resolved.yaml";
   if (!fs::exists(config_path)) {
     throw RunError("'" + run_dir + "' is not a run folder (no config.resolved.yaml); pass the output.dir of a run");
@@ -24,7 +25,31 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
     throw RunError("run folder '" + run_dir + "' has no metrics.json: that run did not finish; run it again "
                    "with `orbeez run " + config_path + " --set output.overwrite=true`");
   }
-  RunConfig config = load_config(config_path);
+  return load_config(config_path);
+}
+
+void load_run_maps(const RunConfig& config, const Registry& registry, const std::string& run_dir,
+                   const std::string& scratch_dir, const std::atomic<bool>* stop_flag,
+                   std::vector<std::unique_ptr<MapInstance>>& maps) {
+  create_maps(config, registry, scratch_dir, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())),
+              stop_flag, maps);
+  for (auto it = maps.begin(); it != maps.end();) {
+    MapInstance& instance = **it;
+    const sdk::Status loaded = instance.map->load(run_dir + "/maps/" + instance.name);
+    if (loaded.code() == sdk::StatusCode::unimplemented) {
+      spdlog::warn("map '{}' ({}) cannot load snapshots; it is left out (its metrics from the run are kept)", instance.name, instance.plugin);
+      (void)instance.map->stop();
+      if (instance.compute) (void)instance.compute->stop();
+      it = maps.erase(it);
+      continue;
+    }
+    check_status(loaded, "map '" + instance.name + "' load");
+    ++it;
+  }
+}
+
+RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry) {
+  RunConfig config = load_run_config(run_dir);
   const std::string trajectory_path = run_dir + "/trajectory.txt";
   if (!fs::exists(trajectory_path)) throw RunError("run folder '" + run_dir + "' has no trajectory.txt");
   const Trajectory estimate = read_trajectory(trajectory_path, TrajectoryFormat::tum);
@@ -65,17 +90,9 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
     std::vector<std::unique_ptr<MapInstance>>& maps;
     ~StopAll() { stop_maps(maps); }
   } stop_all{maps};
-  create_maps(config, registry, abs_dir + "/eval", static_cast<int>(std::max(1u, std::thread::hardware_concurrency())),
-              &stop, maps);
+  load_run_maps(config, registry, abs_dir, abs_dir + "/eval", &stop, maps);
   bool first = true;
   for (auto& instance : maps) {
-    const sdk::Status loaded = instance->map->load(abs_dir + "/maps/" + instance->name);
-    if (loaded.code() == sdk::StatusCode::unimplemented) {
-      spdlog::warn("map '{}' ({}) cannot load snapshots; its render metrics are kept from the run", instance->name,
-                   instance->plugin);
-      continue;
-    }
-    check_status(loaded, "map '" + instance->name + "' load");
     const nlohmann::json r = evaluate_renders(
         *dataset, config, alignment, instance->name,
         [&](const sdk::RenderRequest& q, sdk::RenderResult& res) { return instance->map->render(q, res); },
@@ -89,6 +106,11 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);
   write_json_atomic(run_dir + "/metrics.json", metrics);
+  try {
+    write_run_report(abs_dir);
+  } catch (const std::exception& e) {
+    spdlog::warn("report.html not written: {}", e.what());
+  }
   return RunSummary{abs_dir, metrics};
 }
 

@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <iomanip>
 #include <map>
 #include <mutex>
 #include <unordered_map>
@@ -20,6 +21,7 @@
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/map_worker.h"
 #include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/report.h"
 #include "run_components.h"
 
 namespace orbeez {
@@ -73,8 +75,21 @@ TimingStats timing_stats(std::vector<double> ms) {
 }
 
 // Everything the tracking side produces, guarded by one mutex in realtime mode.
+// One tracked frame as frames.csv records it (the report's timeline).
+struct FrameRecord {
+  std::uint64_t index = 0;
+  double timestamp = 0.0;
+  double wall_s = 0.0;  // since tracking started
+  sdk::TrackingState state = sdk::TrackingState::not_initialized;
+  std::uint32_t tracked_points = 0;
+  double track_ms = 0.0;
+  std::int64_t keyframe_id = -1;  // keyframe made from this frame, -1 = none
+  bool keyframe_dropped = false;
+};
+
 struct TrackingLog {
   std::mutex mutex;
+  std::vector<FrameRecord> frames_log;
   Trajectory trajectory;  // frames with a pose
   Trajectory keyframes;   // keyframe poses (corrected ones updated in place)
   std::vector<double> track_ms;
@@ -154,6 +169,7 @@ class Pipeline {
     check_status(frontend_->start(), "frontend start");
 
     const auto t_track = Clock::now();
+    t_track_ = t_track;
     if (realtime) {
       run_realtime();
     } else {
@@ -196,6 +212,12 @@ class Pipeline {
     metrics["wall_time_s"] = seconds_since(t_start);
     metrics["peak_rss_bytes"] = peak_rss_bytes();
     write_json_atomic(out + "/metrics.json", metrics);
+    // The report only reads what is already written: a failure costs the page, not the run.
+    try {
+      write_run_report(out);
+    } catch (const std::exception& e) {
+      spdlog::warn("report.html not written: {}", e.what());
+    }
 
     plugins_stopped_ = true;
     for (auto& m : maps_) {
@@ -231,6 +253,7 @@ class Pipeline {
   // Whether Ctrl-C cut tracking short (read when tracking ends, so a Ctrl-C during evaluation
   // does not mark a complete run as interrupted).
   bool tracking_interrupted_ = false;
+  Clock::time_point t_track_ = Clock::now();
 
   sdk::Status frontend_error() {
     std::lock_guard<std::mutex> lock(frontend_error_mutex_);
@@ -302,6 +325,18 @@ class Pipeline {
       ++log_.initializing;
     }
     if (result.keyframe_dropped) ++log_.keyframes_withheld;
+    FrameRecord r;
+    r.index = frame.index;
+    r.timestamp = frame.timestamp;
+    r.wall_s = seconds_since(t_track_);
+    r.state = result.state;
+    r.tracked_points = result.tracked_points;
+    r.track_ms = ms;
+    if (!result.output.keyframes.empty() && result.output.keyframes.front()) {
+      r.keyframe_id = static_cast<std::int64_t>(result.output.keyframes.front()->id);
+    }
+    r.keyframe_dropped = result.keyframe_dropped;
+    log_.frames_log.push_back(r);
   }
 
   // Tracks one frame; returns false when the run must stop.
@@ -554,6 +589,17 @@ class Pipeline {
     report("saving", dataset_->size());
     write_trajectory_tum(out + "/trajectory.txt", log_.trajectory);
     write_trajectory_tum(out + "/keyframes.txt", log_.keyframes);
+    {
+      std::ostringstream csv;
+      csv << "frame_index,timestamp,wall_s,state,tracked_points,track_ms,keyframe_id,keyframe_dropped\n";
+      csv << std::setprecision(12);
+      for (const FrameRecord& r : log_.frames_log) {
+        csv << r.index << "," << r.timestamp << "," << r.wall_s << "," << sdk::to_string(r.state) << ","
+            << r.tracked_points << "," << r.track_ms << "," << r.keyframe_id << "," << (r.keyframe_dropped ? 1 : 0)
+            << "\n";
+      }
+      write_text_atomic(out + "/frames.csv", csv.str());
+    }
     std::vector<sdk::SparsePoint> points;
     check_status(frontend_->sparse_points(points), "frontend sparse_points");
     sdk::PointCloud sparse;

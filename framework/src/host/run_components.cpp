@@ -139,8 +139,6 @@ nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory&
   return j;
 }
 
-namespace {
-
 // The ground-truth pose expressed in the map's (= estimate's) frame: the alignment maps estimate
 // to ground truth, p_gt = s R p_est + t, so p_est = R^T (p_gt - t) / s and R_est = R^T R_gt.
 sdk::SE3 to_map_frame(const sdk::SE3& T_world_cam_gt, const Sim3& alignment) {
@@ -165,8 +163,6 @@ cv::Mat colorize_depth(const cv::Mat& depth, double max_depth) {
   colored.setTo(cv::Scalar(0, 0, 0), depth <= 0);
   return colored;
 }
-
-}  // namespace
 
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
@@ -200,6 +196,10 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   std::size_t color_n = 0, depth_n = 0, saved = 0;
   std::size_t depth_valid_pixels = 0, depth_hit_pixels = 0;
   bool unsupported = false;
+  // One row per rendered frame (renders/<map>_frames.csv, read by report.html): empty cells
+  // where the map gave no colour or the dataset no depth.
+  std::ostringstream rows;
+  rows << "frame_index,timestamp,psnr_db,ssim,depth_l1_m,depth_hit_fraction\n";
   for (std::size_t k = 0; k < selected.size(); ++k) {
     const LoadedFrame frame = dataset.load(selected[k].first);
     sdk::RenderRequest request;
@@ -225,14 +225,22 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
       }
     };
     cv::Mat rendered;
+    rows << frame.index << "," << std::setprecision(12) << dataset.timestamp(selected[k].first)
+         << std::setprecision(6) << ",";
     if (!result.color.empty()) {
       check_image("colour", result.color.width(), result.color.height(), result.color.channels(), 3);
       rendered = float_rgb_to_bgr_mat(result.color);
       // A perfect render has infinite PSNR; cap it so it still counts in the mean.
-      psnr_sum += std::min(psnr(rendered, real), 100.0);
-      ssim_sum += ssim(rendered, real);
+      const double frame_psnr = std::min(psnr(rendered, real), 100.0);
+      const double frame_ssim = ssim(rendered, real);
+      psnr_sum += frame_psnr;
+      ssim_sum += frame_ssim;
       ++color_n;
+      rows << frame_psnr << "," << frame_ssim;
+    } else {
+      rows << ",";
     }
+    rows << ",";
     cv::Mat depth_rendered, depth_real;
     if (!result.depth.empty()) {
       check_image("depth", result.depth.width(), result.depth.height(), result.depth.channels(), 1);
@@ -246,13 +254,23 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
         if (std::isfinite(l1)) {
           depth_sum += l1;
           ++depth_n;
+          rows << l1;
         }
         // Hit fraction: of the pixels with real depth, how many the map rendered a surface for.
         const cv::Mat real_valid = depth_real > 0;
-        depth_valid_pixels += static_cast<std::size_t>(cv::countNonZero(real_valid));
-        depth_hit_pixels += static_cast<std::size_t>(cv::countNonZero(real_valid & (depth_rendered > 0)));
+        const auto valid = static_cast<std::size_t>(cv::countNonZero(real_valid));
+        const auto hits = static_cast<std::size_t>(cv::countNonZero(real_valid & (depth_rendered > 0)));
+        depth_valid_pixels += valid;
+        depth_hit_pixels += hits;
+        rows << ",";
+        if (valid) rows << static_cast<double>(hits) / valid;
+      } else {
+        rows << ",";
       }
+    } else {
+      rows << ",";
     }
+    rows << "\n";
     if (saved < ec.save_renders) {
       ensure_writable_dir(renders_dir);
       // [real | render] on top, [real depth | rendered depth] below when depth exists.
@@ -279,6 +297,8 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     }
   }
   if (unsupported) return j;
+  ensure_writable_dir(renders_dir);
+  write_text_atomic(renders_dir + "/" + map_name + "_frames.csv", rows.str());
   j["rendered_frames"] = selected.size();
   j["render_ms_mean"] = ms_sum / selected.size();
   if (color_n) {

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 
 #include "host_context_impl.h"
 #include "orbeez/framework/config.h"
@@ -60,6 +61,24 @@ using RenderFunction = std::function<sdk::Status(const sdk::RenderRequest&, sdk:
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
                                 const std::string& renders_dir);
+
+// The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
+// that maps the estimate into the ground truth (p_gt = s R p_est + t).
+sdk::SE3 to_map_frame(const sdk::SE3& T_world_cam_gt, const Sim3& alignment);
+// An image as BGR CV_32FC3 in [0,1], resized (INTER_AREA) to `size`.
+cv::Mat to_rgb_float(const sdk::ColorImage& image, cv::Size size);
+// Depth (metres) as a TURBO false-colour BGR image over [0, max_depth]; no depth is black.
+cv::Mat colorize_depth(const cv::Mat& depth, double max_depth);
+
+// Loads the config of a finished run folder (config.resolved.yaml) with a clear error when the
+// folder is not one.
+RunConfig load_run_config(const std::string& run_dir);
+// Creates the run's maps (create_maps into `scratch_dir`) and loads each one's snapshot from
+// run_dir/maps/<name>. Maps whose plugin cannot load snapshots are dropped with a warning, so
+// `maps` holds only maps that show the run's state.
+void load_run_maps(const RunConfig& config, const Registry& registry, const std::string& run_dir,
+                   const std::string& scratch_dir, const std::atomic<bool>* stop_flag,
+                   std::vector<std::unique_ptr<MapInstance>>& maps);
 
 // Writes a coloured point cloud as binary little-endian PLY, atomically.
 void write_ply(const std::string& path, const sdk::PointCloud& cloud);

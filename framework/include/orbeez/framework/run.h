@@ -64,4 +64,32 @@ RunSummary run_pipeline(const RunConfig& config, const Registry& registry, const
 // (Map::load) when the plugin supports it.
 RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry);
 
+// `orbeez render RUN_DIR`: renders the run's maps (loaded from their snapshots) along a
+// trajectory and writes one PNG per pose and map - colour beside false-colour depth - into
+// out_dir, plus an MP4 per map when ffmpeg is on the PATH.
+struct RenderRunOptions {
+  // TUM trajectory (timestamp tx ty tz qx qy qz qw) of T_world_cam in the map's frame, e.g. the
+  // run's own trajectory.txt. Empty: the dataset's ground truth, brought into the map's frame by
+  // the run's trajectory alignment (as the evaluation renders are).
+  std::string poses;
+  std::string out_dir;       // default RUN_DIR/render
+  double scale = 1.0;        // of the dataset camera
+  std::size_t stride = 1;    // every stride-th pose
+  std::string map;           // only this map ("" = all that load)
+  bool video = true;         // MP4 via ffmpeg when available
+  std::function<void(std::size_t done, std::size_t total)> progress;
+};
+struct RenderRunResult {
+  std::string out_dir;
+  std::size_t frames = 0;            // PNGs written per map
+  std::vector<std::string> videos;   // MP4 files written
+};
+RenderRunResult render_run_dir(const std::string& run_dir, const Registry& registry, const RenderRunOptions& options);
+
+// `orbeez export RUN_DIR`: the run's geometry in files other tools open: per map the dense
+// cloud (Map::export_points of the loaded snapshot) and its mesh when the map saved one
+// (mesh.ply), and the front end's sparse cloud. Returns the files written.
+std::vector<std::string> export_run_dir(const std::string& run_dir, const Registry& registry,
+                                        const std::string& out_dir);
+
 }  // namespace orbeez

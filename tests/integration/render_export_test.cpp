@@ -1,0 +1,126 @@
+// `orbeez render RUN_DIR` and `orbeez export RUN_DIR` on a finished synthetic run: the map is
+// rebuilt from its snapshot, rendered along the ground truth or a given trajectory, and its
+// geometry exported; bad input gets one error line and exit code 2.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "orbeez/framework/trajectory.h"
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+namespace fs = std::filesystem;
+
+int run_cli(const std::string& args, std::string* output = nullptr) {
+  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
+                          args + " 2>&1";
+  FILE* pipe = popen(cmd.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
+  const int status = pipe ? pclose(pipe) : -1;
+  if (output) *output = out;
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+std::size_t count_files(const std::string& dir, const std::string& extension) {
+  std::size_t n = 0;
+  for (const auto& e : fs::directory_iterator(dir)) n += e.path().extension() == extension;
+  return n;
+}
+
+class RenderExport : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new std::string(test::make_temp_dir("render-export"));
+    std::ofstream(*dir_ + "/config.yaml") << "dataset:\n  format: synthetic\n  sensor: rgbd\n"
+                                             "  synthetic: {seed: 5, frames: 30, width: 120, height: 90}\n"
+                                             "frontend: {plugin: replay_frontend, params: {keyframe_every: 3}}\n"
+                                             "maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.02}}]\n"
+                                             "evaluation: {render_stride: 10, save_renders: 0}\n"
+                                             "output: {dir: " + *dir_ + "/run}\n";
+    exit_code_ = run_cli("run " + *dir_ + "/config.yaml", output_);
+  }
+  static void TearDownTestSuite() {
+    delete dir_;
+    delete output_;
+  }
+  static std::string run() { return *dir_ + "/run"; }
+  static std::string* dir_;
+  static std::string* output_;
+  static int exit_code_;
+};
+std::string* RenderExport::dir_ = nullptr;
+std::string* RenderExport::output_ = new std::string;
+int RenderExport::exit_code_ = -1;
+
+TEST_F(RenderExport, RendersAlongTheGroundTruth) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  std::string out;
+  ASSERT_EQ(run_cli("render " + run() + " --stride 3 --scale 0.5 --no-video", &out), 0) << out;
+  EXPECT_NE(out.find("10 frames per map"), std::string::npos) << out;
+  ASSERT_TRUE(fs::is_directory(run() + "/render"));
+  EXPECT_EQ(count_files(run() + "/render", ".png"), 10u);
+  EXPECT_EQ(count_files(run() + "/render", ".mp4"), 0u);
+  // Colour beside depth, at half the 120x90 camera; the point map shows the scene (not black).
+  const cv::Mat sheet = cv::imread(run() + "/render/pts_000000.png", cv::IMREAD_COLOR);
+  ASSERT_FALSE(sheet.empty());
+  EXPECT_EQ(sheet.cols, 120);
+  EXPECT_EQ(sheet.rows, 45);
+  EXPECT_GT(cv::countNonZero(sheet.reshape(1)), static_cast<int>(sheet.total()));  // > 1/3 of channels lit
+}
+
+TEST_F(RenderExport, RendersAlongAGivenTrajectory) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  // The run's own keyframe poses, in the map's frame.
+  const Trajectory keyframes = read_trajectory(run() + "/keyframes.txt");
+  ASSERT_FALSE(keyframes.empty());
+  std::string out;
+  ASSERT_EQ(run_cli("render " + run() + " --poses " + run() + "/keyframes.txt --out " + *dir_ +
+                        "/along_keyframes --map pts --no-video",
+                    &out),
+            0)
+      << out;
+  EXPECT_EQ(count_files(*dir_ + "/along_keyframes", ".png"), keyframes.size());
+}
+
+TEST_F(RenderExport, ExportWritesCloudsAndMeshes) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  std::string out;
+  ASSERT_EQ(run_cli("export " + run() + " --out " + *dir_ + "/export", &out), 0) << out;
+  EXPECT_TRUE(fs::exists(*dir_ + "/export/sparse.ply"));
+  ASSERT_TRUE(fs::exists(*dir_ + "/export/pts_dense.ply"));
+  std::ifstream ply(*dir_ + "/export/pts_dense.ply");
+  std::string magic;
+  std::getline(ply, magic);
+  EXPECT_EQ(magic, "ply");
+  EXPECT_GT(fs::file_size(*dir_ + "/export/pts_dense.ply"), 1000u);
+  // Nothing half-written left behind.
+  for (const auto& e : fs::directory_iterator(*dir_ + "/export")) {
+    EXPECT_NE(e.path().extension(), ".tmp") << e.path();
+  }
+}
+
+TEST_F(RenderExport, BadInputIsOneErrorLine) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  std::string out;
+  EXPECT_EQ(run_cli("render " + *dir_ + "/nowhere", &out), 2);
+  EXPECT_NE(out.find("error: '" + *dir_ + "/nowhere' is not a run folder"), std::string::npos) << out;
+  EXPECT_EQ(run_cli("render " + run() + " --poses " + *dir_ + "/missing.txt", &out), 2);
+  EXPECT_NE(out.find("poses file"), std::string::npos) << out;
+  EXPECT_EQ(run_cli("render " + run() + " --map nosuchmap --no-video", &out), 2);
+  EXPECT_NE(out.find("no loadable map named 'nosuchmap'"), std::string::npos) << out;
+  EXPECT_EQ(run_cli("render " + run() + " --scale 0", &out), 2);
+  EXPECT_NE(out.find("--scale"), std::string::npos) << out;
+  EXPECT_EQ(run_cli("export " + *dir_ + "/nowhere", &out), 2);
+  EXPECT_NE(out.find("is not a run folder"), std::string::npos) << out;
+}
+
+}  // namespace
+}  // namespace orbeez
