@@ -1,0 +1,124 @@
+// orb_frontend: the ORB visual odometry front end of Orbeez-SLAM (paper Sec. IV-A/B after
+// ORB-SLAM2) as an SDK Frontend plugin. Parameters map one to one onto SystemOptions; the work
+// is OrbSystem's (src/system).
+#include <memory>
+
+#include "orb_system.h"
+#include "orbeez/sdk/export.h"
+
+namespace {
+using namespace orbeez::sdk;
+using orbeez::orb::OrbSystem;
+using orbeez::orb::SensorMode;
+using orbeez::orb::SystemOptions;
+
+class OrbFrontend : public Frontend {
+ public:
+  Status configure(const ParamSet& params, HostContext& host) override {
+    host_ = &host;
+    SystemOptions o;
+    const std::string& sensor = params.get_string("sensor");
+    o.sensor = sensor == "monocular" ? SensorMode::monocular : sensor == "rgbd" ? SensorMode::rgbd : SensorMode::from_frame;
+    o.orb.features = static_cast<int>(params.get_int("features"));
+    o.orb.levels = static_cast<int>(params.get_int("levels"));
+    o.orb.scale_factor = static_cast<float>(params.get_real("scale_factor"));
+    o.orb.fast_threshold = static_cast<int>(params.get_int("fast_threshold"));
+    o.orb.fast_threshold_min = static_cast<int>(params.get_int("fast_threshold_min"));
+    o.stereo_baseline = params.get_real("stereo_baseline");
+    o.close_depth_factor = params.get_real("close_depth_factor");
+    o.max_depth = params.get_real("max_depth");
+    o.depth_factor = params.get_real("depth_factor");
+    o.keyframe_ratio_mono = params.get_real("keyframe_ratio_mono");
+    o.keyframe_ratio_rgbd = params.get_real("keyframe_ratio_rgbd");
+    o.keyframe_max_frames = static_cast<int>(params.get_int("keyframe_max_frames"));
+    o.triangulation_neighbors_mono = static_cast<int>(params.get_int("triangulation_neighbors_mono"));
+    o.triangulation_neighbors_rgbd = static_cast<int>(params.get_int("triangulation_neighbors_rgbd"));
+    o.ba_iterations = static_cast<int>(params.get_int("ba_iterations"));
+    o.ba_max_seconds = params.get_real("ba_max_seconds");
+    o.final_ba_seconds = params.get_real("final_ba_seconds");
+    o.chi2_mono = params.get_real("chi2_mono");
+    o.chi2_depth = params.get_real("chi2_depth");
+    o.init_reset_frames = static_cast<int>(params.get_int("init_reset_frames"));
+    o.init_min_matches = static_cast<int>(params.get_int("init_min_matches"));
+    o.relocalization_min_inliers = static_cast<int>(params.get_int("relocalization_min_inliers"));
+    o.relocalization_candidates = static_cast<int>(params.get_int("relocalization_candidates"));
+    const std::int64_t seed = params.get_int("seed");
+    o.seed = seed >= 0 ? static_cast<std::uint64_t>(seed) : host.seed();
+    o.threads = 1;  // the mapping thread is one of the host's threads; Ceres stays on it
+    const std::string problem = o.check();
+    if (!problem.empty()) return Status::invalid_argument("orb_frontend: " + problem);
+    system_ = std::make_unique<OrbSystem>(o);
+    return Status::ok();
+  }
+
+  Status track(const Frame& frame, const TrackContext& context, TrackingResult& result) override {
+    if (!system_) return Status::failed_precondition("orb_frontend: track before configure");
+    return system_->track(frame, context, result);
+  }
+
+  Status background_step(FrontendOutput& output, bool& did_work) override {
+    did_work = false;
+    if (!system_) return Status::ok();
+    return system_->background_step(output, did_work);
+  }
+
+  Status finish(FrontendOutput& output) override {
+    if (!system_) return Status::ok();
+    return system_->finish(output);
+  }
+
+  Status sparse_points(std::vector<SparsePoint>& points) const override {
+    points.clear();
+    if (system_) points = system_->sparse_points();
+    return Status::ok();
+  }
+
+ private:
+  HostContext* host_ = nullptr;
+  std::unique_ptr<OrbSystem> system_;
+};
+
+const ParamSpec kParams[] = {
+    {"sensor", ParamType::string, "auto", "monocular | rgbd | auto (RGB-D when the first frame has depth)", 1, 0,
+     "auto|monocular|rgbd"},
+    {"features", ParamType::integer, "1000", "ORB features per frame (ORB-SLAM2: 1000; KITTI 2000)", 50, 20000},
+    {"levels", ParamType::integer, "8", "pyramid levels", 1, 16},
+    {"scale_factor", ParamType::real, "1.2", "scale between pyramid levels", 1.01, 3.99},
+    {"fast_threshold", ParamType::integer, "20", "initial FAST threshold", 1, 255},
+    {"fast_threshold_min", ParamType::integer, "7", "FAST threshold for cells where the initial one finds nothing",
+     1, 255},
+    {"stereo_baseline", ParamType::real, "0.08", "RGB-D virtual stereo baseline in metres (bf = fx * baseline)",
+     1e-4, 10},
+    {"close_depth_factor", ParamType::real, "40", "close points: depth < factor * baseline (ORB-SLAM2 ThDepth)", 1,
+     1e4},
+    {"max_depth", ParamType::real, "0", "ignore depths beyond this many metres (0 = keep all)", 0, 1e4},
+    {"depth_factor", ParamType::real, "1", "multiplies the host's metric depth (only for a mis-scaled dataset)",
+     1e-6, 1e6},
+    {"keyframe_ratio_mono", ParamType::real, "0.9", "keyframe when tracked < ratio * reference keyframe's (mono)",
+     0.01, 1},
+    {"keyframe_ratio_rgbd", ParamType::real, "0.75", "the same ratio for RGB-D", 0.01, 1},
+    {"keyframe_max_frames", ParamType::integer, "0", "keyframe at least every N frames (0 = the frame rate)", 0,
+     100000},
+    {"triangulation_neighbors_mono", ParamType::integer, "20", "covisible keyframes to triangulate with (mono)", 1,
+     200},
+    {"triangulation_neighbors_rgbd", ParamType::integer, "10", "covisible keyframes to triangulate with (RGB-D)", 1,
+     200},
+    {"ba_iterations", ParamType::integer, "10", "local BA iterations per stage", 1, 1000},
+    {"ba_max_seconds", ParamType::real, "0.5", "wall-clock cap of one local BA", 0.001, 600},
+    {"final_ba_seconds", ParamType::real, "2", "global BA at the end of the run (0 = none)", 0, 3600},
+    {"chi2_mono", ParamType::real, "5.991", "chi-square outlier gate, 2 DOF (Huber width is its square root)", 0.1,
+     1000},
+    {"chi2_depth", ParamType::real, "7.815", "chi-square outlier gate with depth, 3 DOF", 0.1, 1000},
+    {"init_reset_frames", ParamType::integer, "30", "monocular: new reference frame after N frames without init", 2,
+     100000},
+    {"init_min_matches", ParamType::integer, "100", "monocular: matches needed to attempt the two-view init", 8,
+     100000},
+    {"relocalization_min_inliers", ParamType::integer, "50", "inliers to accept a relocalized pose", 10, 100000},
+    {"relocalization_candidates", ParamType::integer, "5", "keyframes tried by relocalization", 1, 1000},
+    {"seed", ParamType::integer, "-1", "RANSAC seed (-1 = the host's seed)", -1, 9.2e18},
+};
+
+}  // namespace
+
+ORBEEZ_PLUGIN(frontend, OrbFrontend, "orb_frontend", "0.1.0",
+              "ORB visual odometry (tracking + local mapping, ORB-SLAM2 style), monocular or RGB-D", kParams)

@@ -1,0 +1,282 @@
+#include "local_mapper.h"
+
+#include <algorithm>
+#include <cmath>
+#include <set>
+
+#include "matching.h"
+
+namespace orbeez::orb {
+namespace {
+
+Eigen::Vector3d normalized_ray(const Calibration& c, const Keypoint& kp) {
+  return {(kp.undistorted.x() - c.K.cx) / c.K.fx, (kp.undistorted.y() - c.K.cy) / c.K.fy, 1.0};
+}
+
+std::array<std::uint8_t, 3> keyframe_color(const KeyframeData& kf, const Keypoint& kp) {
+  if (!kf.published || kf.published->color.empty()) return {{128, 128, 128}};
+  const sdk::ColorImage& image = kf.published->color;
+  const int u = std::clamp(static_cast<int>(std::lround(kp.pixel.x())), 0, image.width() - 1);
+  const int v = std::clamp(static_cast<int>(std::lround(kp.pixel.y())), 0, image.height() - 1);
+  if (image.channels() >= 3) return {{image.at(u, v, 0), image.at(u, v, 1), image.at(u, v, 2)}};
+  return {{image.at(u, v, 0), image.at(u, v, 0), image.at(u, v, 0)}};
+}
+
+double median_depth(const SparseMap& map, const KeyframeData& kf) {
+  std::vector<double> depths;
+  for (int pid : kf.map_points)
+    if (pid != kNoPoint && !map.point(pid).bad) depths.push_back((kf.T_cam_world * map.point(pid).position).z());
+  if (depths.empty()) return 0;
+  std::nth_element(depths.begin(), depths.begin() + static_cast<long>(depths.size() / 2), depths.end());
+  return depths[depths.size() / 2];
+}
+
+// Reprojection chi-square test of a world point in a keyframe feature (with the virtual right
+// coordinate when the feature has depth).
+bool reprojection_ok(const Calibration& c, const SystemOptions& o, const KeyframeData& kf, std::size_t feature,
+                     const Eigen::Vector3d& p_cam) {
+  const Keypoint& kp = kf.features.keypoints[feature];
+  const Eigen::Vector2d uv = c.K.project(p_cam);
+  const double ex = uv.x() - kp.undistorted.x(), ey = uv.y() - kp.undistorted.y();
+  const double sigma2 = c.sigma2[static_cast<std::size_t>(kp.level)];
+  if (c.rgbd && kf.depth[feature] > 0) {
+    const double ur = uv.x() - c.K.bf / p_cam.z();
+    const double er = ur - virtual_right(c, kp.undistorted.x(), kf.depth[feature]);
+    return ex * ex + ey * ey + er * er <= o.chi2_depth * sigma2;
+  }
+  return ex * ex + ey * ey <= o.chi2_mono * sigma2;
+}
+
+}  // namespace
+
+LocalMapper::LocalMapper(const SystemOptions& options, const Calibration& calibration, SparseMap& map)
+    : options_(options), calibration_(calibration), map_(map) {}
+
+void LocalMapper::process_keyframe(int keyframe_id, std::vector<int>& new_points) {
+  // Points this keyframe created from depth are "recent" too (culled if not re-observed).
+  for (int pid : map_.keyframe(keyframe_id).map_points)
+    if (pid != kNoPoint && map_.point(pid).first_keyframe == keyframe_id) recent_points_.push_back(pid);
+  cull_recent_points(keyframe_id);
+  const int neighbors = calibration_.rgbd ? options_.triangulation_neighbors_rgbd : options_.triangulation_neighbors_mono;
+  for (int n : map_.keyframe(keyframe_id).best_covisible(neighbors)) triangulate_pair(keyframe_id, n, new_points);
+  fuse_with_neighbors(keyframe_id);
+}
+
+void LocalMapper::cull_recent_points(int keyframe_id) {
+  // ORB-SLAM2 MapPointCulling: found in < 25% of the frames predicted to see it, or seen by too
+  // few keyframes two keyframes after its creation; mature after three.
+  const int min_weight = calibration_.rgbd ? 3 : 2;
+  std::deque<int> kept;
+  for (int pid : recent_points_) {
+    MapPoint& p = map_.point(pid);
+    if (p.bad) continue;
+    const int age = keyframe_id - p.first_keyframe;
+    if (p.found_ratio() < 0.25) {
+      map_.set_bad(pid);
+    } else if (age >= 2 && map_.observation_weight(p) <= min_weight) {
+      map_.set_bad(pid);
+    } else if (age < 3) {
+      kept.push_back(pid);
+    }
+  }
+  recent_points_.swap(kept);
+}
+
+int LocalMapper::triangulate_pair(int keyframe_id, int neighbor_id, std::vector<int>& new_points) {
+  KeyframeData& kf1 = map_.keyframe(keyframe_id);
+  KeyframeData& kf2 = map_.keyframe(neighbor_id);
+  const Eigen::Vector3d c1 = kf1.camera_center(), c2 = kf2.camera_center();
+  const double baseline = (c2 - c1).norm();
+  if (calibration_.rgbd) {
+    if (baseline < options_.stereo_baseline) return 0;
+  } else {
+    const double depth = median_depth(map_, kf2);
+    if (!(depth > 0) || baseline / depth < 0.01) return 0;
+  }
+  const std::vector<std::pair<int, int>> pairs = search_for_triangulation(calibration_, kf1, kf2, !calibration_.rgbd);
+  const sdk::SE3 T_world_1 = kf1.T_cam_world.inverse(), T_world_2 = kf2.T_cam_world.inverse();
+  const Eigen::Matrix3d R_w1 = T_world_1.rotation_matrix(), R_w2 = T_world_2.rotation_matrix();
+  const Eigen::Matrix<double, 3, 4> P1 = projection_matrix(calibration_.K, kf1.T_cam_world);
+  const Eigen::Matrix<double, 3, 4> P2 = projection_matrix(calibration_.K, kf2.T_cam_world);
+  const double ratio_factor = 1.5 * calibration_.scale_factor;
+  const double half_baseline = 0.5 * options_.stereo_baseline;
+  int created = 0;
+  for (const auto& [i1, i2] : pairs) {
+    const std::size_t f1 = static_cast<std::size_t>(i1), f2 = static_cast<std::size_t>(i2);
+    if (kf1.map_points[f1] != kNoPoint || kf2.map_points[f2] != kNoPoint) continue;
+    const Keypoint& kp1 = kf1.features.keypoints[f1];
+    const Keypoint& kp2 = kf2.features.keypoints[f2];
+    const Eigen::Vector3d xn1 = normalized_ray(calibration_, kp1), xn2 = normalized_ray(calibration_, kp2);
+    const Eigen::Vector3d ray1 = R_w1 * xn1, ray2 = R_w2 * xn2;
+    const double cos_rays = ray1.dot(ray2) / (ray1.norm() * ray2.norm());
+    const float d1 = kf1.depth[f1], d2 = kf2.depth[f2];
+    // Parallax a depth measurement gives (ORB-SLAM2 cosParallaxStereo); above any ray parallax
+    // when absent.
+    const double cos_stereo1 = d1 > 0 ? std::cos(2.0 * std::atan2(half_baseline, d1)) : cos_rays + 1;
+    const double cos_stereo2 = d2 > 0 ? std::cos(2.0 * std::atan2(half_baseline, d2)) : cos_rays + 1;
+    const double cos_stereo = std::min(cos_stereo1, cos_stereo2);
+    Eigen::Vector3d x_world;
+    if (cos_rays < cos_stereo && cos_rays > 0 && (d1 > 0 || d2 > 0 || cos_rays < 0.9998)) {
+      if (!triangulate_dlt(P1, P2, kp1.undistorted.cast<double>(), kp2.undistorted.cast<double>(), x_world)) continue;
+    } else if (d1 > 0 && cos_stereo1 < cos_stereo2) {
+      x_world = T_world_1 * (xn1 * d1);
+    } else if (d2 > 0 && cos_stereo2 < cos_stereo1) {
+      x_world = T_world_2 * (xn2 * d2);
+    } else {
+      continue;  // too little parallax for a reliable point
+    }
+    if (!x_world.allFinite()) continue;
+    const Eigen::Vector3d p1 = kf1.T_cam_world * x_world, p2 = kf2.T_cam_world * x_world;
+    if (p1.z() <= 0 || p2.z() <= 0) continue;
+    if (!reprojection_ok(calibration_, options_, kf1, f1, p1) || !reprojection_ok(calibration_, options_, kf2, f2, p2))
+      continue;
+    // Scale consistency: the distance ratio must agree with the pyramid-level ratio.
+    const double dist1 = (x_world - c1).norm(), dist2 = (x_world - c2).norm();
+    if (dist1 <= 0 || dist2 <= 0) continue;
+    const double ratio_dist = dist2 / dist1;
+    const double ratio_octave = calibration_.scale[static_cast<std::size_t>(kp1.level)] /
+                                calibration_.scale[static_cast<std::size_t>(kp2.level)];
+    if (ratio_dist * ratio_factor < ratio_octave || ratio_dist > ratio_octave * ratio_factor) continue;
+    MapPoint& p = map_.add_point(x_world, kf1.features.descriptors[f1], keyframe_id);
+    p.color = keyframe_color(kf1, kp1);
+    map_.add_observation(p.id, keyframe_id, i1);
+    map_.add_observation(p.id, neighbor_id, i2);
+    map_.update_descriptor(p.id);
+    map_.update_normal_and_depth(p.id, calibration_);
+    recent_points_.push_back(p.id);
+    new_points.push_back(p.id);
+    ++created;
+  }
+  return created;
+}
+
+void LocalMapper::fuse_with_neighbors(int keyframe_id) {
+  const int n = calibration_.rgbd ? 10 : 20;
+  std::vector<int> targets;
+  std::set<int> in_targets{keyframe_id};
+  for (int id : map_.keyframe(keyframe_id).best_covisible(n)) {
+    if (!in_targets.insert(id).second) continue;
+    targets.push_back(id);
+  }
+  const std::size_t first_ring = targets.size();
+  for (std::size_t k = 0; k < first_ring; ++k)
+    for (int id : map_.keyframe(targets[k]).best_covisible(5))
+      if (in_targets.insert(id).second) targets.push_back(id);
+
+  std::vector<int> own;
+  for (int pid : map_.keyframe(keyframe_id).map_points)
+    if (pid != kNoPoint && !map_.point(pid).bad) own.push_back(pid);
+  for (int target : targets)
+    fuse_points(map_, calibration_, target, own, 3.f, options_.chi2_mono, options_.chi2_depth);
+
+  std::vector<int> theirs;
+  std::set<int> seen;
+  for (int target : targets)
+    for (int pid : map_.keyframe(target).map_points)
+      if (pid != kNoPoint && !map_.point(pid).bad && seen.insert(pid).second) theirs.push_back(pid);
+  fuse_points(map_, calibration_, keyframe_id, theirs, 3.f, options_.chi2_mono, options_.chi2_depth);
+
+  for (int pid : map_.keyframe(keyframe_id).map_points) {
+    if (pid == kNoPoint || map_.point(pid).bad) continue;
+    map_.update_descriptor(pid);
+    map_.update_normal_and_depth(pid, calibration_);
+  }
+  map_.update_connections(keyframe_id);
+}
+
+LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
+  LocalBaProblem problem;
+  problem.keyframe_id = keyframe_id;
+  std::vector<int> local;
+  if (keyframe_id >= 0) {
+    local.push_back(keyframe_id);
+    for (int id : map_.keyframe(keyframe_id).best_covisible(-1)) local.push_back(id);
+  } else {
+    for (const KeyframeData& kf : map_.keyframes) local.push_back(kf.id);
+  }
+  std::vector<int> kf_index(map_.keyframes.size(), -1);
+  for (int id : local) {
+    kf_index[static_cast<std::size_t>(id)] = static_cast<int>(problem.keyframe_ids.size());
+    problem.keyframe_ids.push_back(id);
+    // The first keyframe anchors the gauge.
+    problem.keyframes.push_back({map_.keyframe(id).T_cam_world, id == 0});
+  }
+  std::vector<char> seen(map_.points.size(), 0);
+  for (int id : local) {
+    for (int pid : map_.keyframe(id).map_points) {
+      if (pid == kNoPoint || seen[static_cast<std::size_t>(pid)] || map_.point(pid).bad) continue;
+      seen[static_cast<std::size_t>(pid)] = 1;
+      problem.point_ids.push_back(pid);
+    }
+  }
+  std::sort(problem.point_ids.begin(), problem.point_ids.end());
+  for (int pid : problem.point_ids) {
+    const MapPoint& p = map_.point(pid);
+    const int point_index = static_cast<int>(problem.points.size());
+    problem.points.push_back(p.position);
+    for (const auto& [kf_id, feature] : p.observations) {
+      int& index = kf_index[static_cast<std::size_t>(kf_id)];
+      if (index < 0) {  // an outer keyframe observing a local point: fixed
+        index = static_cast<int>(problem.keyframe_ids.size());
+        problem.keyframe_ids.push_back(kf_id);
+        problem.keyframes.push_back({map_.keyframe(kf_id).T_cam_world, true});
+      }
+      const KeyframeData& kf = map_.keyframe(kf_id);
+      const Keypoint& kp = kf.features.keypoints[static_cast<std::size_t>(feature)];
+      BaObservation o;
+      o.keyframe = index;
+      o.point = point_index;
+      o.pixel = kp.undistorted.cast<double>();
+      o.inv_sigma2 = calibration_.inv_sigma2[static_cast<std::size_t>(kp.level)];
+      o.depth = calibration_.rgbd ? kf.depth[static_cast<std::size_t>(feature)] : 0.0;
+      problem.observations.push_back(o);
+      problem.observation_feature.push_back(feature);
+    }
+  }
+  bool any_free = false;
+  for (const BaKeyframe& k : problem.keyframes) any_free = any_free || !k.fixed;
+  if (!any_free || problem.keyframes.size() < 2) problem.observations.clear();
+  return problem;
+}
+
+void LocalMapper::solve(LocalBaProblem& problem, double max_seconds) const {
+  if (problem.empty()) return;
+  BundleAdjustmentOptions ba;
+  ba.iterations = options_.ba_iterations;
+  ba.chi2_mono = options_.chi2_mono;
+  ba.chi2_depth = options_.chi2_depth;
+  ba.threads = options_.threads;
+  ba.max_seconds = max_seconds;
+  problem.result = bundle_adjust(calibration_.K, problem.keyframes, problem.points, problem.observations, ba);
+}
+
+std::vector<int> LocalMapper::apply(const LocalBaProblem& problem) {
+  std::vector<int> moved;
+  if (problem.empty() || !problem.result.ok) return moved;
+  for (std::size_t k = 0; k < problem.keyframe_ids.size(); ++k) {
+    if (problem.keyframes[k].fixed) continue;
+    map_.keyframe(problem.keyframe_ids[k]).T_cam_world = problem.keyframes[k].T_cam_world;
+    moved.push_back(problem.keyframe_ids[k]);
+  }
+  // Outlier observations go (if tracking/fusion did not already change them meanwhile).
+  for (std::size_t k = 0; k < problem.observations.size(); ++k) {
+    if (k >= problem.result.outlier.size() || !problem.result.outlier[k]) continue;
+    const BaObservation& o = problem.observations[k];
+    const int pid = problem.point_ids[static_cast<std::size_t>(o.point)];
+    const int kf_id = problem.keyframe_ids[static_cast<std::size_t>(o.keyframe)];
+    MapPoint& p = map_.point(pid);
+    auto it = p.observations.find(kf_id);
+    if (!p.bad && it != p.observations.end() && it->second == problem.observation_feature[k])
+      map_.erase_observation(pid, kf_id);
+  }
+  for (std::size_t i = 0; i < problem.point_ids.size(); ++i) {
+    MapPoint& p = map_.point(problem.point_ids[i]);
+    if (p.bad || !problem.points[i].allFinite()) continue;
+    p.position = problem.points[i];
+    p.dirty = true;
+    map_.update_normal_and_depth(p.id, calibration_);
+  }
+  return moved;
+}
+
+}  // namespace orbeez::orb

@@ -1,0 +1,156 @@
+#include "orb_system.h"
+
+#include <chrono>
+#include <stdexcept>
+
+#include "track_frame.h"
+
+namespace orbeez::orb {
+namespace {
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+OrbSystem::OrbSystem(const SystemOptions& options) : options_(options) {
+  const std::string problem = options_.check();
+  if (!problem.empty()) throw std::invalid_argument(problem);
+  extractor_ = std::make_unique<OrbExtractor>(options_.orb);
+}
+
+sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& context, sdk::TrackingResult& result) {
+  if (!started_) {
+    rgbd_ = options_.sensor == SensorMode::rgbd || (options_.sensor == SensorMode::from_frame && !frame.depth.empty());
+  }
+  const std::string problem = check_frame(frame, started_ ? calibration_.camera : sdk::Camera{}, rgbd_);
+  if (!problem.empty()) return sdk::Status::invalid_argument("orb_frontend: " + problem);
+  if (have_index_ && frame.index <= last_index_)
+    return sdk::Status::invalid_argument("orb_frontend: frame index " + std::to_string(frame.index) +
+                                         " does not increase (previous " + std::to_string(last_index_) + ")");
+  have_index_ = true;
+  last_index_ = frame.index;
+  if (!started_) {
+    calibration_ = make_calibration(frame.camera, *extractor_, rgbd_, options_);
+    std::lock_guard<std::mutex> lock(mutex_);
+    tracker_ = std::make_unique<Tracker>(options_, calibration_, map_);
+    mapper_ = std::make_unique<LocalMapper>(options_, calibration_, map_);
+    started_ = true;
+  }
+
+  // Extraction needs no map: outside the lock.
+  const auto t0 = std::chrono::steady_clock::now();
+  TrackFrame current;
+  build_track_frame(frame, to_gray(frame.color), *extractor_, calibration_, rgbd_, options_, current);
+  last_extraction_ms_ = ms_since(t0);
+
+  std::lock_guard<std::mutex> lock(mutex_);
+  TrackerOutput out;
+  tracker_->track(current, frame, context.maps_busy, mapping_queue_.size(), out);
+  result.state = out.state;
+  result.has_pose = out.has_pose;
+  result.T_world_cam = out.T_world_cam;
+  result.tracked_points = static_cast<std::uint32_t>(std::max(0, out.tracked_points));
+  result.keyframe_dropped = out.keyframe_dropped;
+  for (int id : out.new_keyframes) {
+    result.output.keyframes.push_back(map_.keyframe(id).published);
+    mapping_queue_.push_back(id);
+  }
+  emit_points(out.new_points, result.output.sparse_points);
+  return sdk::Status::ok();
+}
+
+void OrbSystem::emit_points(const std::vector<int>& ids, std::vector<sdk::SparsePoint>& out) {
+  for (int id : ids) {
+    MapPoint& p = map_.point(id);
+    if (p.bad) continue;
+    sdk::SparsePoint s;
+    s.landmark_id = static_cast<std::uint64_t>(p.id);
+    s.position_world = p.position;
+    s.color = p.color;
+    s.observation_count = static_cast<std::uint32_t>(p.observations.size());
+    out.push_back(s);
+    p.dirty = false;
+  }
+}
+
+void OrbSystem::emit_dirty_points(std::vector<sdk::SparsePoint>& out) {
+  std::vector<int> dirty;
+  for (const MapPoint& p : map_.points)
+    if (p.dirty && !p.bad) dirty.push_back(p.id);
+  emit_points(dirty, out);
+}
+
+void OrbSystem::emit_corrections(const std::vector<int>& keyframes, std::vector<sdk::PoseCorrection>& out) {
+  for (int id : keyframes) {
+    KeyframeData& kf = map_.keyframe(id);
+    const sdk::SE3 T_world_cam = kf.T_cam_world.inverse();
+    const bool moved = (T_world_cam.translation() - kf.published_T_world_cam.translation()).norm() > 1e-9 ||
+                       sdk::rotation_angle(T_world_cam.rotation() * kf.published_T_world_cam.rotation().conjugate()) > 1e-9;
+    if (!moved) continue;
+    out.push_back({static_cast<std::uint64_t>(id), T_world_cam});
+    kf.published_T_world_cam = T_world_cam;
+  }
+}
+
+void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendOutput& output,
+                             std::unique_lock<std::mutex>& lock) {
+  LocalBaProblem problem = mapper_->prepare_bundle_adjustment(keyframe_id);
+  lock.unlock();  // tracking goes on while the window is optimized
+  const auto t0 = std::chrono::steady_clock::now();
+  mapper_->solve(problem, max_seconds);
+  last_local_ba_ms_ = ms_since(t0);
+  lock.lock();
+  const std::vector<int> moved = mapper_->apply(problem);
+  emit_corrections(moved, output.corrections);
+}
+
+sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_work) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  did_work = false;
+  if (!mapper_ || mapping_queue_.empty()) return sdk::Status::ok();
+  const int keyframe_id = mapping_queue_.front();
+  mapping_queue_.pop_front();
+  did_work = true;
+  std::vector<int> new_points;
+  mapper_->process_keyframe(keyframe_id, new_points);
+  // ORB-SLAM2 skips the BA while more keyframes wait; the last of a burst optimizes the window.
+  if (mapping_queue_.empty()) run_local_ba(keyframe_id, options_.ba_max_seconds, output, lock);
+  emit_dirty_points(output.sparse_points);
+  return sdk::Status::ok();
+}
+
+sdk::Status OrbSystem::finish(sdk::FrontendOutput& output) {
+  const double final_ba_seconds = options_.final_ba_seconds;
+  bool did_work = true;
+  while (did_work) ORBEEZ_RETURN_IF_ERROR(background_step(output, did_work));
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (!mapper_ || map_.keyframes.size() < 2 || final_ba_seconds <= 0) return sdk::Status::ok();
+  run_local_ba(-1, final_ba_seconds, output, lock);
+  emit_dirty_points(output.sparse_points);
+  return sdk::Status::ok();
+}
+
+std::vector<sdk::SparsePoint> OrbSystem::sparse_points() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<sdk::SparsePoint> points;
+  for (const MapPoint& p : map_.points) {
+    if (p.bad) continue;
+    points.push_back({static_cast<std::uint64_t>(p.id), p.position, p.color,
+                      static_cast<std::uint32_t>(p.observations.size())});
+  }
+  return points;
+}
+
+std::size_t OrbSystem::keyframe_count() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return map_.keyframes.size();
+}
+
+std::size_t OrbSystem::queued_keyframes() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return mapping_queue_.size();
+}
+
+}  // namespace orbeez::orb

@@ -1,0 +1,64 @@
+// The ORB front end as one object: the SDK-facing track / background_step / finish /
+// sparse_points, on top of the tracker and the local mapper. Owns the sparse map and the one
+// mutex that guards it between the tracking thread (track) and the mapping thread
+// (background_step); the local BA solves outside the lock on a copy of its window.
+#pragma once
+
+#include <deque>
+#include <memory>
+#include <mutex>
+#include <vector>
+
+#include "local_mapper.h"
+#include "orbeez/sdk/frontend.h"
+#include "sparse_map.h"
+#include "system_options.h"
+#include "tracker.h"
+
+namespace orbeez::orb {
+
+class OrbSystem {
+ public:
+  explicit OrbSystem(const SystemOptions& options);
+
+  // Tracking thread. Invalid input (bad intrinsics, wrong sizes, missing depth in RGB-D mode) is
+  // an invalid_argument Status naming the problem; tracking failure is a `lost` state, not an
+  // error.
+  sdk::Status track(const sdk::Frame& frame, const sdk::TrackContext& context, sdk::TrackingResult& result);
+  // Mapping thread: one queued keyframe through local mapping and local BA.
+  sdk::Status background_step(sdk::FrontendOutput& output, bool& did_work);
+  // The rest of the queue, then a global BA capped at options.final_ba_seconds.
+  sdk::Status finish(sdk::FrontendOutput& output);
+  std::vector<sdk::SparsePoint> sparse_points() const;
+
+  // For tests and the benchmark: counters and timings of the last calls.
+  std::size_t keyframe_count() const;
+  std::size_t queued_keyframes() const;
+  double last_extraction_ms() const { return last_extraction_ms_; }
+  double last_local_ba_ms() const { return last_local_ba_ms_; }
+
+ private:
+  void emit_points(const std::vector<int>& ids, std::vector<sdk::SparsePoint>& out);
+  void emit_corrections(const std::vector<int>& keyframes, std::vector<sdk::PoseCorrection>& out);
+  void emit_dirty_points(std::vector<sdk::SparsePoint>& out);
+  void run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendOutput& output,
+                    std::unique_lock<std::mutex>& lock);
+
+  SystemOptions options_;
+  std::unique_ptr<OrbExtractor> extractor_;
+  bool started_ = false;
+  bool rgbd_ = false;
+  bool have_index_ = false;
+  std::uint64_t last_index_ = 0;
+  Calibration calibration_;
+
+  mutable std::mutex mutex_;  // guards everything below
+  SparseMap map_;
+  std::deque<int> mapping_queue_;
+  std::unique_ptr<Tracker> tracker_;
+  std::unique_ptr<LocalMapper> mapper_;
+  double last_extraction_ms_ = 0;
+  double last_local_ba_ms_ = 0;
+};
+
+}  // namespace orbeez::orb

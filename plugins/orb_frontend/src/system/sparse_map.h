@@ -1,0 +1,107 @@
+// The front end's sparse map: map points (landmarks), keyframes with their features, the
+// covisibility graph and the spanning tree (ORB-SLAM2 semantics). Everything is addressed by id
+// (map point id = SDK landmark_id, keyframe id = SDK keyframe id), never by pointer, and stored in
+// deques so references stay valid while the map grows. Nothing is ever erased: a culled point is
+// marked bad, keyframes are never culled (the paper keeps every keyframe for the NeRF).
+//
+// Thread safety: none inside. The system holds one mutex around every access from the tracking
+// and mapping threads (OrbSystem).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <deque>
+#include <map>
+#include <memory>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "orb_features.h"
+#include "orbeez/sdk/data.h"
+#include "system_options.h"
+
+namespace orbeez::orb {
+
+constexpr int kNoPoint = -1;
+
+struct MapPoint {
+  int id = 0;
+  Eigen::Vector3d position{0, 0, 0};  // world
+  Descriptor descriptor{};            // the observation descriptor with least median distance
+  std::map<int, int> observations;    // keyframe id -> feature index (ordered: deterministic)
+  Eigen::Vector3d normal{0, 0, 1};    // mean unit viewing direction (camera centre -> point)
+  float min_distance = 0, max_distance = 0;  // scale-invariance range (ORB-SLAM2 Sec. III-C)
+  int first_keyframe = 0;             // keyframe that created it
+  int visible = 1, found = 1;         // frames it was predicted in / matched in
+  bool bad = false;
+  int replaced_by = kNoPoint;         // after fusion, the point that absorbed this one
+  std::array<std::uint8_t, 3> color{{128, 128, 128}};
+  bool dirty = true;                  // new or moved since last emitted as a SparsePoint
+
+  double found_ratio() const { return static_cast<double>(found) / visible; }
+};
+
+struct KeyframeData {
+  int id = 0;
+  std::uint64_t frame_index = 0;
+  double timestamp = 0;
+  sdk::SE3 T_cam_world;
+  FeatureSet features;
+  std::vector<float> depth;    // per feature, metres, 0 = none (monocular: all 0)
+  std::vector<int> map_points; // per feature, map point id or kNoPoint
+  std::map<int, int> covisibility;                  // keyframe id -> shared points
+  std::vector<std::pair<int, int>> ordered_covisible;  // (weight, id), descending weight
+  int parent = -1;
+  std::vector<int> children;
+  sdk::KeyframePtr published;  // the SDK keyframe (its colour image colours new points)
+  sdk::SE3 published_T_world_cam;  // pose last sent to the maps (publication or correction)
+
+  Eigen::Vector3d camera_center() const { return T_cam_world.inverse().translation(); }
+  // Top-n covisible keyframe ids (all when n < 0).
+  std::vector<int> best_covisible(int n) const;
+  // Keyframes sharing at least `min_weight` points.
+  std::vector<int> covisible_with_weight(int min_weight) const;
+};
+
+class SparseMap {
+ public:
+  std::deque<MapPoint> points;
+  std::deque<KeyframeData> keyframes;
+
+  MapPoint& point(int id) { return points[static_cast<std::size_t>(id)]; }
+  const MapPoint& point(int id) const { return points[static_cast<std::size_t>(id)]; }
+  KeyframeData& keyframe(int id) { return keyframes[static_cast<std::size_t>(id)]; }
+  const KeyframeData& keyframe(int id) const { return keyframes[static_cast<std::size_t>(id)]; }
+
+  // A new point, first seen by `keyframe_id` (no observation added yet).
+  MapPoint& add_point(const Eigen::Vector3d& position, const Descriptor& descriptor, int keyframe_id);
+  KeyframeData& add_keyframe();
+
+  // Links point and feature both ways.
+  void add_observation(int point_id, int keyframe_id, int feature);
+  // Unlinks; a point left with fewer than 2 observation weights becomes bad (ORB-SLAM).
+  void erase_observation(int point_id, int keyframe_id);
+  void set_bad(int point_id);
+  // Fusion: every observation of `from` goes to `into` (unless that keyframe already sees `into`).
+  void replace(int from, int into);
+  // Follows replaced_by links to a live point (or kNoPoint).
+  int resolve(int point_id) const;
+
+  // Observation weight: an RGB-D observation (feature with depth) counts twice, as in ORB-SLAM2.
+  int observation_weight(const MapPoint& point) const;
+  // Points of a keyframe with at least `min_weight` observation weight (ORB-SLAM2
+  // KeyFrame::TrackedMapPoints).
+  int tracked_points(int keyframe_id, int min_weight) const;
+
+  // Descriptor with the least median Hamming distance to the others (ORB-SLAM2
+  // ComputeDistinctiveDescriptors).
+  void update_descriptor(int point_id);
+  // Mean viewing direction and the distance range from the reference keyframe's level.
+  void update_normal_and_depth(int point_id, const Calibration& calibration);
+  // Rebuilds the covisibility edges of a keyframe (weight >= 15, or the strongest edge), updates
+  // its neighbours' edges and sets the spanning-tree parent on first call.
+  void update_connections(int keyframe_id);
+};
+
+}  // namespace orbeez::orb

@@ -1,0 +1,57 @@
+#include "system_options.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+namespace orbeez::orb {
+
+std::string SystemOptions::check() const {
+  std::ostringstream problem;
+  if (orb.features < 50) problem << "parameter 'features' must be >= 50 (got " << orb.features << ")";
+  else if (orb.levels < 1 || orb.levels > 16) problem << "parameter 'levels' must be in [1, 16] (got " << orb.levels << ")";
+  else if (!(orb.scale_factor > 1.0f && orb.scale_factor < 4.0f))
+    problem << "parameter 'scale_factor' must be in (1, 4) (got " << orb.scale_factor << ")";
+  else if (orb.fast_threshold_min < 1 || orb.fast_threshold_min > orb.fast_threshold)
+    problem << "parameter 'fast_threshold_min' must be in [1, fast_threshold] (got " << orb.fast_threshold_min
+            << ", fast_threshold " << orb.fast_threshold << ")";
+  else if (!(stereo_baseline > 0)) problem << "parameter 'stereo_baseline' must be > 0 metres";
+  else if (!(keyframe_ratio_mono > 0 && keyframe_ratio_mono <= 1) || !(keyframe_ratio_rgbd > 0 && keyframe_ratio_rgbd <= 1))
+    problem << "parameters 'keyframe_ratio_mono/rgbd' must be in (0, 1]";
+  else if (!(depth_factor > 0)) problem << "parameter 'depth_factor' must be > 0 (got " << depth_factor << ")";
+  else if (!(chi2_mono > 0) || !(chi2_depth > 0))
+    problem << "parameters 'chi2_mono' and 'chi2_depth' must be > 0";
+  if (problem.str().empty()) return "";
+  return problem.str() + "; set frontend.params accordingly";
+}
+
+int Calibration::predict_level(double distance, double max_distance) const {
+  if (!(distance > 0)) return 0;
+  const double ratio = max_distance / distance;
+  int level = static_cast<int>(std::ceil(std::log(ratio) / log_scale_factor));
+  return std::clamp(level, 0, levels - 1);
+}
+
+Calibration make_calibration(const sdk::Camera& camera, const OrbExtractor& extractor, bool rgbd,
+                             const SystemOptions& options) {
+  Calibration c;
+  c.camera = camera;
+  c.K.fx = camera.fx;
+  c.K.fy = camera.fy;
+  c.K.cx = camera.cx;
+  c.K.cy = camera.cy;
+  c.K.bf = rgbd ? camera.fx * options.stereo_baseline : 0.0;
+  compute_undistorted_bounds(camera, c.bounds_min, c.bounds_max);
+  c.levels = extractor.options().levels;
+  c.scale_factor = extractor.options().scale_factor;
+  c.log_scale_factor = std::log(c.scale_factor);
+  c.scale = extractor.scale_factors();
+  c.inv_scale = extractor.inv_scale_factors();
+  c.sigma2 = extractor.level_sigma2();
+  c.inv_sigma2 = extractor.inv_level_sigma2();
+  c.rgbd = rgbd;
+  c.close_depth = options.stereo_baseline * options.close_depth_factor;
+  return c;
+}
+
+}  // namespace orbeez::orb

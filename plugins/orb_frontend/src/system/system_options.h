@@ -1,0 +1,90 @@
+// Options of the tracking + local mapping system (paper Sec. IV-A/B after ORB-SLAM2) and the
+// calibration every stage shares. Plain values with in-class defaults; the plugin fills them from
+// its ParamSpec table and check() names the first bad value.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "orb_features.h"
+#include "orb_geometry.h"
+#include "orbeez/sdk/camera.h"
+
+namespace orbeez::orb {
+
+enum class SensorMode { monocular, rgbd, from_frame };
+
+struct SystemOptions {
+  SensorMode sensor = SensorMode::from_frame;  // from_frame: RGB-D when the first frame has depth
+  OrbOptions orb;
+
+  // RGB-D: virtual stereo baseline in metres (bf = fx * baseline, orb_geometry.h) and the
+  // close/far split of ORB-SLAM2's ThDepth: points closer than close_depth_factor * baseline are
+  // "close" (reliable depth). Depths above max_depth (metres, 0 = keep all) are ignored.
+  double stereo_baseline = 0.08;
+  double close_depth_factor = 40.0;
+  double max_depth = 0.0;
+  // Multiplies the host's depth (already metres, sdk/data.h); only for data whose depth scale
+  // the dataset reader got wrong. Published keyframe depth is scaled the same way.
+  double depth_factor = 1.0;
+
+  // Keyframe decision (ORB-SLAM2 NeedNewKeyFrame): fewer tracked points than this ratio of the
+  // reference keyframe's (monocular / RGB-D), or more than max_frames since the last one
+  // (0 = the sequence's frame rate, 30 when unknown).
+  double keyframe_ratio_mono = 0.9;
+  double keyframe_ratio_rgbd = 0.75;
+  int keyframe_max_frames = 0;
+
+  // Local mapping.
+  int triangulation_neighbors_mono = 20;  // covisible keyframes searched for new points
+  int triangulation_neighbors_rgbd = 10;
+  int ba_iterations = 10;
+  double ba_max_seconds = 0.5;
+  double chi2_mono = 5.991;   // 2 DOF 95% (Huber width sqrt of it)
+  double chi2_depth = 7.815;  // 3 DOF 95%
+
+  // Monocular initialization: the reference frame is replaced after this many frames without a
+  // successful two-view initialization (and when too few matches survive).
+  int init_reset_frames = 30;
+  int init_min_matches = 100;
+
+  // Relocalization: inliers needed to accept a recovered pose (ORB-SLAM: 50).
+  int relocalization_min_inliers = 50;
+  int relocalization_candidates = 5;
+
+  double final_ba_seconds = 2.0;  // global BA in finish(); 0 = none
+
+  std::uint64_t seed = 0;
+  int threads = 1;  // Ceres threads for BA
+
+  // "" when valid, else a message naming the parameter and the fix.
+  std::string check() const;
+};
+
+// Camera and pyramid facts every matcher and solver needs. Built once per run.
+struct Calibration {
+  sdk::Camera camera;
+  PinholeK K;  // K.bf set for RGB-D
+  Eigen::Vector2f bounds_min{0, 0}, bounds_max{0, 0};  // undistorted image extent
+  int levels = 8;
+  float scale_factor = 1.2f;
+  float log_scale_factor = 0.f;
+  std::vector<float> scale, inv_scale, sigma2, inv_sigma2;
+  bool rgbd = false;
+  double close_depth = 0.0;  // metres; see SystemOptions::close_depth_factor
+
+  bool in_image(double u, double v) const {
+    return u >= bounds_min.x() && u < bounds_max.x() && v >= bounds_min.y() && v < bounds_max.y();
+  }
+  // Pyramid level at which a point at `distance` would be detected, given the largest distance
+  // at which it stays visible (ORB-SLAM MapPoint::PredictScale).
+  int predict_level(double distance, double max_distance) const;
+};
+
+Calibration make_calibration(const sdk::Camera& camera, const OrbExtractor& extractor, bool rgbd,
+                             const SystemOptions& options);
+
+}  // namespace orbeez::orb

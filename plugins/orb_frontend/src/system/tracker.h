@@ -1,0 +1,98 @@
+// Tracking (paper Sec. IV-A, ORB-SLAM2 Tracking without its god-class wiring): initialization
+// (RGB-D from the first frame's depth, monocular from two views), frame-to-frame tracking with a
+// constant-velocity motion model (fallback: the reference keyframe), local-map tracking, the
+// keyframe decision and relocalization. Runs on the tracking thread; every call here expects the
+// caller (OrbSystem) to hold the map mutex.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <vector>
+
+#include "matching.h"
+#include "orb_geometry.h"
+#include "orbeez/sdk/frontend.h"
+#include "sparse_map.h"
+#include "system_options.h"
+#include "track_frame.h"
+
+namespace orbeez::orb {
+
+struct TrackerOutput {
+  sdk::TrackingState state = sdk::TrackingState::not_initialized;
+  bool has_pose = false;
+  sdk::SE3 T_world_cam;
+  int tracked_points = 0;
+  bool keyframe_dropped = false;
+  std::vector<int> new_keyframes;  // created by this frame, in id order (monocular init: two)
+  std::vector<int> new_points;     // created by this frame (RGB-D keyframe points, init map)
+};
+
+// Pose-only optimization (Eq. 6) of a frame against its matched map points; sets the frame's
+// outlier flags and returns the inliers.
+int optimize_frame_pose(const SparseMap& map, const Calibration& calibration, const SystemOptions& options,
+                        TrackFrame& frame);
+
+class Tracker {
+ public:
+  Tracker(const SystemOptions& options, const Calibration& calibration, SparseMap& map);
+
+  // Tracks one frame. `mapping_queue` is the number of keyframes waiting for local mapping.
+  void track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy, std::size_t mapping_queue,
+             TrackerOutput& out);
+
+  // Relocalization against the whole map: candidate keyframes by descriptor agreement, PnP in
+  // RANSAC, pose optimization and a projection search. On success sets frame.T_cam_world and its
+  // matches and returns true.
+  bool relocalize(TrackFrame& frame);
+
+  // Frames per second the keyframe interval is based on (from the timestamps when not set).
+  int keyframe_max_frames() const { return max_frames_; }
+
+ private:
+  bool initialize_rgbd(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
+  bool initialize_monocular(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
+  void update_last_frame();
+  bool track_reference_keyframe(TrackFrame& frame);
+  bool track_motion_model(TrackFrame& frame);
+  bool track_local_map(TrackFrame& frame);
+  void update_local_map(const TrackFrame& frame);
+  bool need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const;
+  int create_keyframe(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
+  // Copies of the SDK keyframe (images, observations) for a map keyframe.
+  void publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, const sdk::DepthView& depth,
+                        const sdk::Camera& camera);
+  void discard_outliers(TrackFrame& frame) const;
+
+  const SystemOptions& options_;
+  const Calibration& calibration_;
+  SparseMap& map_;
+
+  bool initialized_ = false;
+  bool lost_ = false;
+  TrackFrame last_frame_;
+  bool have_last_frame_ = false;
+  sdk::SE3 T_last_reference_;  // last frame relative to its reference keyframe (follows BA)
+  bool have_velocity_ = false;
+  sdk::SE3 velocity_;          // T_cur_last of the last two frames
+  int reference_keyframe_ = -1;
+  std::uint64_t last_keyframe_frame_ = 0;
+  std::uint64_t last_relocalization_frame_ = 0;
+  bool relocalized_ = false;
+  int max_frames_ = 30;
+  bool have_first_timestamp_ = false;
+  double first_timestamp_ = 0;
+  std::uint64_t first_index_ = 0;
+  bool frame_rate_known_ = false;
+  int last_inliers_ = 0;
+  std::vector<int> local_keyframes_;
+  std::vector<int> local_points_;
+
+  // Monocular initialization reference.
+  bool have_init_frame_ = false;
+  TrackFrame init_frame_;
+  sdk::ColorImage init_color_;
+  double init_timestamp_ = 0;
+};
+
+}  // namespace orbeez::orb

@@ -1,0 +1,139 @@
+// Shared by the orb_frontend system tests: the plugin created through its exported factory (as
+// the host does), a minimal HostContext, the ParamSet of the plugin's defaults with overrides,
+// and a sequential driver that feeds a dataset and collects everything the front end emits.
+#pragma once
+
+#include <cmath>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "orbeez/framework/dataset.h"
+#include "orbeez/framework/evaluation.h"
+#include "orbeez/sdk/orbeez_sdk.h"
+
+namespace orbeez_plugin_exports {
+const ::orbeez::sdk::PluginDescriptor* descriptor();
+::orbeez::sdk::Plugin* create();
+void destroy(::orbeez::sdk::Plugin* plugin);
+}  // namespace orbeez_plugin_exports
+
+namespace orbeez::orb::test {
+
+class TestHost final : public sdk::HostContext {
+ public:
+  void log(sdk::LogLevel, const std::string& message) noexcept override { lines.push_back(message); }
+  bool log_enabled(sdk::LogLevel level) const noexcept override { return level >= sdk::LogLevel::info; }
+  int thread_budget() const noexcept override { return 1; }
+  std::string output_dir() const override { return "/tmp"; }
+  std::uint64_t seed() const noexcept override { return 0; }
+  sdk::ComputeBackend* compute_backend() noexcept override { return nullptr; }
+  sdk::Status render_map(const std::string&, const sdk::RenderRequest&, sdk::RenderResult&) override {
+    return sdk::Status::not_found("no maps in this test");
+  }
+  bool stop_requested() const noexcept override { return false; }
+  std::vector<std::string> lines;
+};
+
+// Defaults from the plugin's ParamSpec table, then `overrides` (text as in YAML).
+inline sdk::ParamSet make_params(const std::map<std::string, std::string>& overrides = {}) {
+  const sdk::PluginDescriptor* d = orbeez_plugin_exports::descriptor();
+  sdk::ParamSet params;
+  for (std::size_t i = 0; i < d->param_count; ++i) {
+    const sdk::ParamSpec& spec = d->params[i];
+    auto it = overrides.find(spec.name);
+    const std::string text = it != overrides.end() ? it->second : spec.default_value;
+    switch (spec.type) {
+      case sdk::ParamType::boolean: params.set(spec.name, text == "true"); break;
+      case sdk::ParamType::integer: params.set(spec.name, static_cast<std::int64_t>(std::stoll(text))); break;
+      case sdk::ParamType::real: params.set(spec.name, std::stod(text)); break;
+      case sdk::ParamType::string: params.set(spec.name, text); break;
+      case sdk::ParamType::real_list: params.set(spec.name, std::vector<double>{}); break;
+    }
+  }
+  return params;
+}
+
+struct PluginDeleter {
+  void operator()(sdk::Frontend* f) const { orbeez_plugin_exports::destroy(f); }
+};
+using FrontendPtr = std::unique_ptr<sdk::Frontend, PluginDeleter>;
+
+inline FrontendPtr make_frontend(TestHost& host, const std::map<std::string, std::string>& overrides,
+                                 sdk::Status* status = nullptr) {
+  FrontendPtr fe(static_cast<sdk::Frontend*>(orbeez_plugin_exports::create()));
+  const sdk::Status s = fe->configure(make_params(overrides), host);
+  if (status) *status = s;
+  if (!s.is_ok()) return nullptr;
+  EXPECT_TRUE(fe->start().is_ok());
+  return fe;
+}
+
+struct RunLog {
+  std::vector<sdk::TrackingState> states;
+  Trajectory trajectory;   // frames with an ok pose
+  std::vector<sdk::KeyframePtr> keyframes;
+  std::vector<sdk::PoseCorrection> corrections;
+  std::vector<sdk::SparsePoint> points;  // every emission, in order
+  std::vector<std::uint32_t> tracked_points;
+  int first_ok = -1;
+  std::size_t ok_frames() const { return trajectory.size(); }
+};
+
+
+// Feeds frames [0, count) sequentially like the host's `mode: sequential`: track, then
+// background steps until idle; finish() at the end.
+inline RunLog run_sequential(sdk::Frontend& fe, const Dataset& dataset, std::size_t count, bool finish = true) {
+  RunLog log;
+  auto take = [&log](sdk::FrontendOutput& out) {
+    for (auto& k : out.keyframes) log.keyframes.push_back(k);
+    for (auto& c : out.corrections) log.corrections.push_back(c);
+    for (auto& p : out.sparse_points) log.points.push_back(p);
+  };
+  count = std::min(count, dataset.size());
+  for (std::size_t i = 0; i < count; ++i) {
+    const LoadedFrame frame = dataset.load(i);
+    sdk::TrackingResult result;
+    const sdk::Status s = fe.track(frame.as_frame(dataset.camera()), sdk::TrackContext{}, result);
+    EXPECT_TRUE(s.is_ok()) << s.to_string();
+    if (!s.is_ok()) return log;
+    log.states.push_back(result.state);
+    log.tracked_points.push_back(result.tracked_points);
+    if (result.state == sdk::TrackingState::ok && result.has_pose) {
+      if (log.first_ok < 0) log.first_ok = static_cast<int>(i);
+      log.trajectory.push_back({frame.timestamp, result.T_world_cam});
+    }
+    take(result.output);
+    for (int round = 0; round < 1000; ++round) {
+      sdk::FrontendOutput out;
+      bool did_work = false;
+      EXPECT_TRUE(fe.background_step(out, did_work).is_ok());
+      take(out);
+      if (!did_work) break;
+    }
+  }
+  if (finish) {
+    sdk::FrontendOutput out;
+    EXPECT_TRUE(fe.finish(out).is_ok());
+    take(out);
+  }
+  return log;
+}
+
+inline std::unique_ptr<Dataset> open_synthetic(sdk::SensorType sensor, std::size_t frames, const std::string& path,
+                                               int width = 640, int height = 480, double noise = 0.0) {
+  DatasetOptions o;
+  o.format = "synthetic";
+  o.sensor = sensor;
+  o.synthetic.frames = frames;
+  o.synthetic.width = width;
+  o.synthetic.height = height;
+  o.synthetic.path = path;
+  o.synthetic.noise_px = noise;
+  return open_dataset(o);
+}
+
+}  // namespace orbeez::orb::test

@@ -1,0 +1,276 @@
+// The tracking + local mapping system on the framework's synthetic room (exact poses and depth):
+// RGB-D and monocular tracking accuracy, keyframes and their observations, BA corrections,
+// sparse points, determinism and bad input, all through the plugin's guarded entry points.
+#include <algorithm>
+#include <cmath>
+#include <set>
+
+#include <gtest/gtest.h>
+
+#include "system_helpers.h"
+
+namespace orbeez::orb::test {
+namespace {
+
+using sdk::TrackingState;
+
+double ate_rmse(const RunLog& log, const Dataset& dataset, Alignment alignment) {
+  return compute_ate(log.trajectory, dataset.ground_truth(), alignment, 1e-3).translation.rmse;
+}
+
+TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 90, "sweep");
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  ASSERT_EQ(log.states.size(), dataset->size());
+  EXPECT_EQ(log.first_ok, 0) << "RGB-D initializes on the first frame";
+  EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
+  const double ate = ate_rmse(log, *dataset, Alignment::se3);
+  // Exact depth and rendering: the error is sub-centimetre (pixel quantization of the features).
+  EXPECT_LT(ate, 0.01) << "ATE RMSE " << ate << " m";
+  // No alignment at all: the first frame is the world origin only up to the ground truth's own
+  // first pose, so compare relative to it instead: the frame-0 pose is identity.
+  EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
+}
+
+TEST(OrbSystemSynthetic, KeyframesCarryObservationsAndIncreasingIds) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 60, "sweep");
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  ASSERT_GE(log.keyframes.size(), 2u);
+  std::set<std::uint64_t> landmarks;
+  for (const auto& p : log.points) landmarks.insert(p.landmark_id);
+  for (std::size_t k = 0; k < log.keyframes.size(); ++k) {
+    const sdk::Keyframe& kf = *log.keyframes[k];
+    EXPECT_EQ(kf.id, k) << "ids increase from 0 in publication order";
+    EXPECT_EQ(kf.color.width(), dataset->camera().width);
+    EXPECT_FALSE(kf.depth.empty()) << "RGB-D keyframes carry a depth copy";
+    EXPECT_GE(kf.observations.size(), 100u);
+    const LoadedFrame frame = dataset->load(kf.frame_index);
+    ASSERT_TRUE(frame.T_world_cam_gt.has_value());
+    // Observations: the landmark projects onto its raw pixel with the keyframe's pose, and its
+    // position agrees with the ground-truth depth at that pixel (world frame = first camera).
+    int consistent = 0;
+    const sdk::SE3 T_cam_world = kf.T_world_cam.inverse();
+    for (const sdk::Observation& o : kf.observations) {
+      EXPECT_TRUE(landmarks.count(o.landmark_id)) << "observed landmark emitted as a sparse point";
+      const Eigen::Vector3d pc = T_cam_world * o.position_world;
+      ASSERT_GT(pc.z(), 0);
+      const Eigen::Vector2d uv = kf.camera.project(pc);
+      if ((uv - o.pixel.cast<double>()).norm() < 3.0) ++consistent;
+    }
+    EXPECT_GT(consistent, 0.9 * kf.observations.size()) << "keyframe " << kf.id;
+  }
+}
+
+TEST(OrbSystemSynthetic, LocalBundleAdjustmentCorrectsPublishedKeyframes) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 90, "sweep", 640, 480, 2.0);
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  ASSERT_GE(log.keyframes.size(), 3u);
+  ASSERT_FALSE(log.corrections.empty()) << "local BA moved keyframes";
+  std::map<std::uint64_t, sdk::SE3> poses;
+  for (const auto& kf : log.keyframes) poses[kf->id] = kf->T_world_cam;
+  for (const auto& c : log.corrections) {
+    ASSERT_TRUE(poses.count(c.keyframe_id)) << "a correction names a published keyframe";
+    poses[c.keyframe_id] = c.T_world_cam;
+  }
+  // Corrected keyframe poses stay (or get) close to the ground truth (SE3-aligned).
+  Trajectory keyframes;
+  for (const auto& kf : log.keyframes) keyframes.push_back({kf->timestamp, poses[kf->id]});
+  const double ate = compute_ate(keyframes, dataset->ground_truth(), Alignment::se3, 1e-3).translation.rmse;
+  EXPECT_LT(ate, 0.015) << "keyframe ATE after corrections " << ate;
+}
+
+TEST(OrbSystemSynthetic, SparsePointsMatchTheSceneDepth) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 40, "sweep");
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  std::vector<sdk::SparsePoint> points;
+  ASSERT_TRUE(fe->sparse_points(points).is_ok());
+  ASSERT_GT(points.size(), 300u);
+  // Every point reprojected into the first frame where it is in view lies on the rendered
+  // surface: |z - depth(u, v)| small for most of them.
+  const LoadedFrame first = dataset->load(0);
+  const sdk::SE3 T_cam_world;  // the map's world is the first camera
+  int checked = 0, on_surface = 0;
+  for (const auto& p : points) {
+    const Eigen::Vector3d pc = T_cam_world * p.position_world;
+    if (pc.z() <= 0.1) continue;
+    const Eigen::Vector2d uv = dataset->camera().project(pc);
+    const int u = static_cast<int>(std::lround(uv.x())), v = static_cast<int>(std::lround(uv.y()));
+    if (u < 0 || v < 0 || u >= first.depth.width() || v >= first.depth.height()) continue;
+    const float d = first.depth.at(u, v);
+    if (!(d > 0)) continue;
+    ++checked;
+    if (std::abs(d - pc.z()) < 0.02 * pc.z() + 0.01) ++on_surface;
+  }
+  ASSERT_GT(checked, 100);
+  EXPECT_GT(on_surface, 0.8 * checked) << on_surface << " of " << checked;
+}
+
+TEST(OrbSystemSynthetic, MonocularInitializesAndTracksUpToScale) {
+  auto dataset = open_synthetic(sdk::SensorType::monocular, 120, "sweep");
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  ASSERT_GE(log.first_ok, 1) << "monocular needs a second view";
+  EXPECT_LE(log.first_ok, 40);
+  for (int i = 0; i < log.first_ok; ++i) EXPECT_EQ(log.states[static_cast<std::size_t>(i)], TrackingState::initializing);
+  const std::size_t after_init = dataset->size() - static_cast<std::size_t>(log.first_ok);
+  EXPECT_GE(log.ok_frames(), 0.95 * after_init);
+  const AteResult ate = compute_ate(log.trajectory, dataset->ground_truth(), Alignment::sim3, 1e-3);
+  // Path length ~1 m; sim3-aligned error within a couple of centimetres.
+  EXPECT_LT(ate.translation.rmse, 0.03) << "Sim3 ATE " << ate.translation.rmse << " scale " << ate.alignment.scale;
+  ASSERT_GE(log.keyframes.size(), 2u);
+  EXPECT_TRUE(log.keyframes[0]->depth.empty());
+  EXPECT_LT(log.keyframes[0]->frame_index, log.keyframes[1]->frame_index) << "first keyframe is the reference frame";
+}
+
+TEST(OrbSystemSynthetic, SequentialRunsAreDeterministic) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 30, "sweep");
+  TestHost host_a, host_b;
+  auto a = make_frontend(host_a, {});
+  auto b = make_frontend(host_b, {});
+  ASSERT_TRUE(a && b);
+  const RunLog la = run_sequential(*a, *dataset, dataset->size());
+  const RunLog lb = run_sequential(*b, *dataset, dataset->size());
+  ASSERT_EQ(la.trajectory.size(), lb.trajectory.size());
+  for (std::size_t i = 0; i < la.trajectory.size(); ++i) {
+    EXPECT_EQ(la.trajectory[i].T_world_cam.translation(), lb.trajectory[i].T_world_cam.translation());
+    EXPECT_EQ(la.trajectory[i].T_world_cam.rotation().coeffs(), lb.trajectory[i].T_world_cam.rotation().coeffs());
+  }
+  ASSERT_EQ(la.points.size(), lb.points.size());
+  for (std::size_t i = 0; i < la.points.size(); ++i) {
+    EXPECT_EQ(la.points[i].landmark_id, lb.points[i].landmark_id);
+    EXPECT_EQ(la.points[i].position_world, lb.points[i].position_world);
+  }
+  EXPECT_EQ(la.corrections.size(), lb.corrections.size());
+}
+
+TEST(OrbSystemSynthetic, MapsBusyWithholdsKeyframes) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 40, "sweep");
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  int dropped = 0, keyframes = 0;
+  for (std::size_t i = 0; i < dataset->size(); ++i) {
+    const LoadedFrame frame = dataset->load(i);
+    sdk::TrackContext context;
+    context.maps_busy = i > 0;  // the maps are full after the first keyframe
+    sdk::TrackingResult result;
+    ASSERT_TRUE(fe->track(frame.as_frame(dataset->camera()), context, result).is_ok());
+    EXPECT_EQ(result.state, TrackingState::ok);
+    dropped += result.keyframe_dropped ? 1 : 0;
+    keyframes += static_cast<int>(result.output.keyframes.size());
+    sdk::FrontendOutput out;
+    bool did_work = true;
+    while (did_work) ASSERT_TRUE(fe->background_step(out, did_work).is_ok());
+  }
+  EXPECT_EQ(keyframes, 1) << "only the initial keyframe: every later one was withheld";
+  EXPECT_GT(dropped, 0);
+}
+
+// ---------------------------------------------------------------- bad input
+
+sdk::Status track_once(sdk::Frontend& fe, const sdk::Frame& frame) {
+  sdk::TrackingResult result;
+  return fe.track(frame, sdk::TrackContext{}, result);
+}
+
+TEST(OrbSystemBadInput, InvalidFramesAreClearErrors) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 3, "sweep", 320, 240);
+  const LoadedFrame good = dataset->load(0);
+  TestHost host;
+  {
+    auto fe = make_frontend(host, {});
+    sdk::Camera nan_camera = dataset->camera();
+    nan_camera.fx = std::nan("");
+    const sdk::Status s = track_once(*fe, good.as_frame(nan_camera));
+    EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+    EXPECT_NE(s.message().find("intrinsics"), std::string::npos) << s.message();
+  }
+  {
+    auto fe = make_frontend(host, {});
+    sdk::Camera zero = dataset->camera();
+    zero.fy = 0;
+    EXPECT_EQ(track_once(*fe, good.as_frame(zero)).code(), sdk::StatusCode::invalid_argument);
+  }
+  {
+    auto fe = make_frontend(host, {});
+    sdk::Camera wrong_size = dataset->camera();
+    wrong_size.width = 640;
+    const sdk::Status s = track_once(*fe, good.as_frame(wrong_size));
+    EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+    EXPECT_NE(s.message().find("320x240"), std::string::npos) << s.message();
+  }
+  {
+    auto fe = make_frontend(host, {});
+    sdk::Frame empty = good.as_frame(dataset->camera());
+    empty.color = sdk::ColorView{};
+    EXPECT_EQ(track_once(*fe, empty).code(), sdk::StatusCode::invalid_argument);
+  }
+  {
+    auto fe = make_frontend(host, {{"sensor", "rgbd"}});
+    sdk::Frame no_depth = good.as_frame(dataset->camera());
+    no_depth.depth = sdk::DepthView{};
+    const sdk::Status s = track_once(*fe, no_depth);
+    EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+    EXPECT_NE(s.message().find("depth"), std::string::npos) << s.message();
+  }
+  {
+    auto fe = make_frontend(host, {});
+    ASSERT_TRUE(track_once(*fe, good.as_frame(dataset->camera())).is_ok());
+    EXPECT_EQ(track_once(*fe, good.as_frame(dataset->camera())).code(), sdk::StatusCode::invalid_argument)
+        << "the same index twice";
+    const LoadedFrame next = dataset->load(1);
+    sdk::Camera other = dataset->camera();
+    other.fx *= 2;
+    EXPECT_EQ(track_once(*fe, next.as_frame(other)).code(), sdk::StatusCode::invalid_argument)
+        << "camera changed mid-run";
+  }
+}
+
+TEST(OrbSystemBadInput, BlankImagesAreTrackedAsLostOrInitializingNotErrors) {
+  auto dataset = open_synthetic(sdk::SensorType::rgbd, 3, "sweep", 320, 240);
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  // A blank (featureless) frame first: nothing to initialize from.
+  LoadedFrame blank = dataset->load(0);
+  std::fill(blank.color.data(), blank.color.data() + blank.color.size(), std::uint8_t{90});
+  sdk::TrackingResult r0;
+  ASSERT_TRUE(fe->track(blank.as_frame(dataset->camera()), sdk::TrackContext{}, r0).is_ok());
+  EXPECT_EQ(r0.state, TrackingState::initializing);
+  EXPECT_FALSE(r0.has_pose);
+  // Then real frames initialize, and a blank one in the middle is lost, not an error.
+  const LoadedFrame f1 = dataset->load(1);
+  sdk::TrackingResult r1;
+  ASSERT_TRUE(fe->track(f1.as_frame(dataset->camera()), sdk::TrackContext{}, r1).is_ok());
+  EXPECT_EQ(r1.state, TrackingState::ok);
+  LoadedFrame blank2 = dataset->load(2);
+  std::fill(blank2.color.data(), blank2.color.data() + blank2.color.size(), std::uint8_t{90});
+  sdk::TrackingResult r2;
+  ASSERT_TRUE(fe->track(blank2.as_frame(dataset->camera()), sdk::TrackContext{}, r2).is_ok());
+  EXPECT_EQ(r2.state, TrackingState::lost);
+}
+
+TEST(OrbSystemBadInput, InvalidParametersAreRejectedAtConfigure) {
+  TestHost host;
+  sdk::Status s;
+  EXPECT_FALSE(make_frontend(host, {{"fast_threshold", "5"}, {"fast_threshold_min", "9"}}, &s));
+  EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("fast_threshold_min"), std::string::npos) << s.message();
+}
+
+}  // namespace
+}  // namespace orbeez::orb::test
