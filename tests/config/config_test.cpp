@@ -94,6 +94,7 @@ evaluation:
   rpe_delta_s: 0.5
   association_max_dt: 0.01
   save_renders: 0
+  holdout_every: 8
 output:
   dir: runs/full
   overwrite: false
@@ -156,6 +157,10 @@ log:
   EXPECT_DOUBLE_EQ(c.evaluation.rpe_delta_s, 0.5);
   EXPECT_DOUBLE_EQ(c.evaluation.association_max_dt, 0.01);
   EXPECT_EQ(c.evaluation.save_renders, 0u);
+  EXPECT_EQ(c.evaluation.holdout_every, 8u);
+  EXPECT_TRUE(is_held_out(c.evaluation, 7));
+  EXPECT_TRUE(is_held_out(c.evaluation, 15));
+  EXPECT_FALSE(is_held_out(c.evaluation, 8));
   EXPECT_EQ(c.output.dir, "runs/full");
   EXPECT_FALSE(c.output.overwrite);
   EXPECT_EQ(c.log.level, LogLevel::debug);
@@ -257,6 +262,8 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
   EXPECT_NE(e.find("'maps' must be a list"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "maps:\n  - points_map\n");
   EXPECT_NE(e.find("write \"- plugin: points_map\""), std::string::npos) << e;
+  e = config_error(std::string(kMinimalConfig) + "evaluation:\n  holdout_every: 1\n");
+  EXPECT_NE(e.find("'evaluation.holdout_every' is 1, which would hold out every frame"), std::string::npos) << e;
   e = config_error("- a\n- b\n");
   EXPECT_NE(e.find("the file must be a map of sections"), std::string::npos) << e;
 }

@@ -48,7 +48,8 @@ maps:
     compute: gpu_cpu
 pipeline: {mode: realtime, pace: max, keyframe_queue: 2, on_full: block, map_step_ms: 0.1, seed: 9,
            train_after_s: 1e-7, threads: 3}
-evaluation: {enabled: false, render_stride: 3, render_scale: 0.333333333333, align: none, save_renders: 1}
+evaluation: {enabled: false, render_stride: 3, render_scale: 0.333333333333, align: none, save_renders: 1,
+             holdout_every: 10}
 output: {dir: "runs/with space", overwrite: false}
 log: {level: trace}
 )",

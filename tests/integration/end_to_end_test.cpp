@@ -107,6 +107,43 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m2["ate_rmse_m"].get<double>(), 1e-6);  // re-read from trajectory.txt (9 decimals)
 }
 
+// evaluation.holdout_every: the front end never sees the held-out frames; renders are judged on
+// exactly those.
+TEST(EndToEnd, HoldOutFramesAreEvaluatedOnly) {
+  const std::string dir = test::make_temp_dir("e2e-holdout");
+  const std::string config = write_config(dir, R"(
+dataset:
+  format: synthetic
+  sensor: rgbd
+  synthetic: {seed: 7, frames: 40, width: 120, height: 90}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 2}}
+maps: [{plugin: points_map, name: points, params: {voxel_size: 0.02}}]
+evaluation: {holdout_every: 4, save_renders: 0}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["frames"].get<int>(), 30);
+  EXPECT_EQ(m["holdout_frames"].get<int>(), 10);
+  EXPECT_EQ(m["tracked_fraction"].get<double>(), 1.0);
+  EXPECT_FALSE(m["interrupted"].get<bool>());
+  EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
+  EXPECT_EQ(count_lines(dir + "/run/trajectory.txt"), 30u);
+  // The rendered frames are the held-out ones (index % 4 == 3), and none of them was tracked.
+  std::ifstream csv(dir + "/run/renders/points_frames.csv");
+  std::string line;
+  std::getline(csv, line);
+  int rows = 0;
+  while (std::getline(csv, line)) {
+    EXPECT_EQ(std::stoi(line.substr(0, line.find(','))) % 4, 3) << line;
+    ++rows;
+  }
+  EXPECT_EQ(rows, 10);
+  std::ifstream frames(dir + "/run/frames.csv");
+  std::getline(frames, line);
+  while (std::getline(frames, line)) EXPECT_NE(std::stoi(line.substr(0, line.find(','))) % 4, 3) << line;
+}
+
 TEST(EndToEnd, SynthWritesATumSequenceThatRunsAsTum) {
   const std::string dir = test::make_temp_dir("e2e-tum");
   const CommandResult s = orbeez("synth --out " + dir + "/seq --frames 20 --width 80 --height 60 --seed 2");

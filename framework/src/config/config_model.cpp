@@ -53,7 +53,8 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
   return a.enabled == b.enabled && a.render_stride == b.render_stride &&
          a.max_render_frames == b.max_render_frames && a.render_scale == b.render_scale &&
          a.align == b.align && a.rpe_delta_s == b.rpe_delta_s &&
-         a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders;
+         a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders &&
+         a.holdout_every == b.holdout_every;
 }
 
 bool operator==(const OutputConfig& a, const OutputConfig& b) {
@@ -278,6 +279,7 @@ std::string to_yaml(const RunConfig& c) {
   emit_real(out, "rpe_delta_s", e.rpe_delta_s);
   emit_real(out, "association_max_dt", e.association_max_dt);
   emit_count(out, "save_renders", e.save_renders);
+  emit_count(out, "holdout_every", e.holdout_every);
   out << YAML::EndMap;
 
   out << YAML::Key << "output" << YAML::Value << YAML::BeginMap;

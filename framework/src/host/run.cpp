@@ -176,7 +176,9 @@ class Pipeline {
       run_sequential();
     }
     const double tracking_seconds = seconds_since(t_track);
-    tracking_interrupted_ = interrupted() && log_.frames < dataset_->size();
+    std::size_t fed = 0;  // frames the front end was to see (held-out ones excluded)
+    for (std::size_t i = 0; i < dataset_->size(); ++i) fed += !is_held_out(config_.evaluation, i);
+    tracking_interrupted_ = interrupted() && log_.frames < fed;
 
     // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
     if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
@@ -375,6 +377,7 @@ class Pipeline {
   void run_sequential() {
     for (auto& w : workers_) w->start();
     for (std::size_t i = 0; i < dataset_->size() && !stop_ && !interrupted(); ++i) {
+      if (is_held_out(config_.evaluation, i)) continue;  // evaluation-only frame: the front end never sees it
       const LoadedFrame frame = dataset_->load(i);
       sdk::TrackingResult result;
       if (!track_one(frame, false, result)) break;
@@ -416,6 +419,7 @@ class Pipeline {
         const auto t0 = Clock::now();
         const double first = dataset_->timestamp(0);
         for (std::size_t i = 0; i < dataset_->size() && !stop_ && !interrupted(); ++i) {
+          if (is_held_out(config_.evaluation, i)) continue;
           LoadedFrame frame = dataset_->load(i);
           if (config_.pipeline.pace == Pace::dataset) {
             std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
@@ -499,6 +503,11 @@ class Pipeline {
     m["mode"] = to_string(config_.pipeline.mode);
     m["frontend"] = config_.frontend.plugin;
     m["frames"] = log_.frames;
+    if (config_.evaluation.holdout_every > 1) {
+      std::size_t held_out = 0;
+      for (std::size_t i = 0; i < dataset_->size(); ++i) held_out += is_held_out(config_.evaluation, i);
+      m["holdout_frames"] = held_out;  // not tracked; the render metrics are on these only
+    }
     m["frames_tracked"] = log_.tracked;
     m["tracked_fraction"] = log_.frames ? static_cast<double>(log_.tracked) / log_.frames : 0.0;
     m["frames_lost"] = log_.lost;

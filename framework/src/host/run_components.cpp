@@ -173,6 +173,8 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   std::vector<std::pair<std::size_t, sdk::SE3>> frames;
   std::size_t g = 0;
   for (std::size_t i = 0; i < dataset.size() && g < gt.size(); ++i) {
+    // With a hold-out split the maps are judged on the views they never trained on.
+    if (ec.holdout_every > 1 && !is_held_out(ec, i)) continue;
     const double t = dataset.timestamp(i);
     while (g < gt.size() && gt[g].timestamp < t - ec.association_max_dt) ++g;
     // The nearest ground-truth pose within the window (gt is sorted by time).

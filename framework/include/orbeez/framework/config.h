@@ -119,7 +119,16 @@ struct EvaluationConfig {
   double rpe_delta_s = 1.0;          // > 0
   double association_max_dt = 0.02;  // > 0; seconds, estimate <-> ground truth
   std::size_t save_renders = 4;      // render/real PNG pairs to save
+  // Novel-view evaluation (NeRF practice, e.g. 70 of lego's 80 views for training): with N > 1,
+  // every N-th frame (the last of each group of N: index % N == N - 1, counted after
+  // dataset.start/stride) is held out - never shown to the front end - and the render metrics
+  // are computed on the held-out frames only. 0 = off (renders along every frame).
+  std::size_t holdout_every = 0;
 };
+// Whether sequence frame `index` is held out for evaluation.
+inline bool is_held_out(const EvaluationConfig& e, std::size_t index) {
+  return e.holdout_every > 1 && index % e.holdout_every == e.holdout_every - 1;
+}
 bool operator==(const EvaluationConfig& a, const EvaluationConfig& b);
 
 // The alignment `auto` stands for: SE(3) when depth fixes the scale, Sim(3) for monocular.
