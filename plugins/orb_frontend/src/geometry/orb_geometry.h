@@ -41,8 +41,10 @@ struct TwoViewOptions {
   double min_parallax_deg = 1.0;  // median-free: at least this parallax for accepted points
   int min_triangulated = 50;      // points needed to accept the initialization
   // Ambiguity test: refused when the second-best decomposition explains at least this fraction
-  // of the best one's points (ORB-SLAM2: 0.75 for H, 0.7 for F).
-  double min_model_ratio = 0.75;
+  // of the best one's points. ORB-SLAM2 uses 0.75 (H) / 0.7 (F), but a plane's two physically
+  // valid decompositions typically differ by only 10-25% of the points (the wrong one puts the
+  // points near the image border behind a camera), so 0.75 refuses nearly every planar scene.
+  double min_model_ratio = 0.9;
   // The accepted motion must triangulate at least this fraction of the model's inliers
   // (ORB-SLAM2: 0.9).
   double min_triangulated_fraction = 0.9;
@@ -160,6 +162,8 @@ struct BundleAdjustmentOptions {
 
 struct BundleAdjustmentResult {
   bool ok = false;                 // Ceres reported a usable solution
+  // 0.5 * sum e^T Omega e over the observations that are inliers at the end, at the input and at
+  // the optimized estimate (an input point behind its camera counts as +inf).
   double initial_cost = 0, final_cost = 0;
   std::vector<bool> outlier;       // per observation after the final chi-square test
   std::string failure;             // why ok is false (bad input or Ceres failure)

@@ -1,0 +1,196 @@
+// Local bundle adjustment (paper Eq. 7-8, ORB-SLAM2's Optimizer::LocalBundleAdjustment) with
+// Ceres: keyframe poses on the left-SE3 manifold, points in R^3, analytic Jacobians, a Schur
+// complement solver that eliminates the points first.
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "ceres_terms.h"
+#include "orb_geometry.h"
+
+namespace orbeez::orb {
+namespace {
+
+struct BaTerm {
+  std::unique_ptr<detail::PosePointCost<2>> mono;
+  std::unique_ptr<detail::PosePointCost<3>> depth;
+  ceres::CostFunction* cost() const {
+    return mono ? static_cast<ceres::CostFunction*>(mono.get())
+                : static_cast<ceres::CostFunction*>(depth.get());
+  }
+  double chi2(const double* pose, const double* point) const {
+    return mono ? mono->chi2(pose, point) : depth->chi2(pose, point);
+  }
+};
+
+std::string validate(const PinholeK& K, const std::vector<BaKeyframe>& keyframes,
+                     const std::vector<Eigen::Vector3d>& points,
+                     const std::vector<BaObservation>& observations, const BundleAdjustmentOptions& options) {
+  if (!detail::valid_intrinsics(K)) return "invalid intrinsics (fx, fy must be positive and finite, bf >= 0)";
+  if (options.iterations < 1 || !(options.max_seconds > 0) || options.threads < 1) {
+    return "invalid options (iterations >= 1, max_seconds > 0, threads >= 1)";
+  }
+  for (std::size_t k = 0; k < keyframes.size(); ++k) {
+    const sdk::SE3& T = keyframes[k].T_cam_world;
+    if (!T.translation().allFinite() || !T.rotation().coeffs().allFinite()) {
+      return "keyframe " + std::to_string(k) + " has a non-finite pose";
+    }
+  }
+  for (std::size_t p = 0; p < points.size(); ++p) {
+    if (!points[p].allFinite()) return "point " + std::to_string(p) + " is not finite";
+  }
+  for (std::size_t i = 0; i < observations.size(); ++i) {
+    const BaObservation& o = observations[i];
+    if (o.keyframe < 0 || o.keyframe >= static_cast<int>(keyframes.size()) || o.point < 0 ||
+        o.point >= static_cast<int>(points.size())) {
+      return "observation " + std::to_string(i) + " refers to keyframe " + std::to_string(o.keyframe) +
+             " / point " + std::to_string(o.point) + " out of range";
+    }
+    if (!o.pixel.allFinite() || !(o.inv_sigma2 > 0) || !std::isfinite(o.inv_sigma2) ||
+        !std::isfinite(o.depth)) {
+      return "observation " + std::to_string(i) + " has a non-finite pixel/depth or inv_sigma2 <= 0";
+    }
+  }
+  return {};
+}
+
+// 0.5 * sum chi2 (Ceres' cost convention) over the observations not flagged in `outlier`.
+double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObservation>& observations,
+                   const std::vector<std::array<double, 7>>& poses,
+                   const std::vector<Eigen::Vector3d>& points, const std::vector<char>& outlier) {
+  double cost = 0;
+  for (std::size_t i = 0; i < terms.size(); ++i) {
+    if (outlier[i]) continue;
+    cost += 0.5 * terms[i].chi2(poses[observations[i].keyframe].data(), points[observations[i].point].data());
+  }
+  return cost;
+}
+
+}  // namespace
+
+BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>& keyframes,
+                                     std::vector<Eigen::Vector3d>& points,
+                                     const std::vector<BaObservation>& observations,
+                                     const BundleAdjustmentOptions& options) {
+  BundleAdjustmentResult result;
+  result.failure = validate(K, keyframes, points, observations, options);
+  if (!result.failure.empty()) return result;
+  result.outlier.assign(observations.size(), false);
+  if (observations.empty()) {
+    result.ok = true;
+    return result;
+  }
+
+  std::vector<std::array<double, 7>> poses(keyframes.size());
+  for (std::size_t k = 0; k < keyframes.size(); ++k)
+    detail::pack_pose(keyframes[k].T_cam_world, poses[k].data());
+  const std::vector<Eigen::Vector3d> input_points = points;
+
+  std::vector<BaTerm> terms(observations.size());
+  for (std::size_t i = 0; i < observations.size(); ++i) {
+    const BaObservation& o = observations[i];
+    const double sqrt_info = std::sqrt(o.inv_sigma2);
+    if (detail::uses_depth(K, o.depth)) {
+      terms[i].depth = std::make_unique<detail::PosePointCost<3>>(
+          K, detail::measurement<3>(K, o.pixel, o.depth), sqrt_info);
+    } else {
+      terms[i].mono = std::make_unique<detail::PosePointCost<2>>(K, o.pixel, sqrt_info);
+    }
+  }
+  // Inputs kept to evaluate the initial cost once the final inlier set is known.
+  const std::vector<std::array<double, 7>> input_poses = poses;
+
+  detail::LeftSe3Manifold manifold;
+  ceres::HuberLoss huber_mono(std::sqrt(options.chi2_mono)), huber_depth(std::sqrt(options.chi2_depth));
+  const auto start = std::chrono::steady_clock::now();
+
+  // One stage: the observations not excluded, robust or not. Returns Ceres' verdict.
+  auto solve = [&](const std::vector<char>& excluded, bool robust, int iterations) {
+    ceres::Problem::Options problem_options;
+    problem_options.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    problem_options.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    problem_options.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    ceres::Problem problem(problem_options);
+    std::vector<char> pose_added(keyframes.size(), 0);
+    int free_poses = 0;
+    for (std::size_t i = 0; i < observations.size(); ++i) {
+      if (excluded[i]) continue;
+      const BaObservation& o = observations[i];
+      // A point behind a camera at the start has no defined residual: leave it out this stage.
+      if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
+      double* pose = poses[o.keyframe].data();
+      if (!pose_added[o.keyframe]) {
+        problem.AddParameterBlock(pose, 7, &manifold);
+        if (keyframes[o.keyframe].fixed) {
+          problem.SetParameterBlockConstant(pose);
+        } else {
+          ++free_poses;
+        }
+        pose_added[o.keyframe] = 1;
+      }
+      ceres::LossFunction* loss = robust ? (terms[i].mono ? &huber_mono : &huber_depth) : nullptr;
+      problem.AddResidualBlock(terms[i].cost(), loss, pose, points[o.point].data());
+    }
+    if (problem.NumResidualBlocks() == 0) return true;
+    ceres::Solver::Options solver_options;
+    // Points are eliminated first (Ceres finds the independent set); the reduced camera system
+    // of a local window (tens of keyframes) is small and dense, larger windows go sparse.
+    solver_options.linear_solver_type = free_poses <= 40 ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
+    solver_options.max_num_iterations = iterations;
+    solver_options.num_threads = options.threads;
+    solver_options.logging_type = ceres::SILENT;
+    solver_options.minimizer_progress_to_stdout = false;
+    const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    solver_options.max_solver_time_in_seconds = std::max(1e-3, options.max_seconds - elapsed);
+    ceres::Solver::Summary summary;
+    ceres::Solve(solver_options, &problem, &summary);
+    return summary.IsSolutionUsable();
+  };
+  auto classify = [&](std::vector<char>& outlier) {
+    for (std::size_t i = 0; i < observations.size(); ++i) {
+      const double threshold = terms[i].mono ? options.chi2_mono : options.chi2_depth;
+      outlier[i] = terms[i].chi2(poses[observations[i].keyframe].data(),
+                                 points[observations[i].point].data()) > threshold
+                       ? 1
+                       : 0;
+    }
+  };
+
+  // Stage 1 (ORB-SLAM2: 5 iterations): robust solve over everything.
+  std::vector<char> outlier(observations.size(), 0);
+  if (!solve(outlier, true, std::max(1, options.iterations / 2))) {
+    result.failure = "Ceres found no usable solution in the robust stage";
+    return result;
+  }
+  // Stage 2: chi-square outliers out, plain least squares on the rest.
+  classify(outlier);
+  if (!solve(outlier, false, options.iterations)) {
+    result.failure = "Ceres found no usable solution after outlier removal";
+    return result;
+  }
+  classify(outlier);
+
+  // A point with no inlier left is restored: nothing trustworthy moved it.
+  std::vector<char> has_inlier(points.size(), 0);
+  for (std::size_t i = 0; i < observations.size(); ++i) {
+    if (!outlier[i]) has_inlier[observations[i].point] = 1;
+  }
+  for (std::size_t p = 0; p < points.size(); ++p) {
+    if (!has_inlier[p]) points[p] = input_points[p];
+  }
+  for (std::size_t k = 0; k < keyframes.size(); ++k) {
+    if (!keyframes[k].fixed) keyframes[k].T_cam_world = detail::unpack_pose(poses[k].data());
+  }
+  for (std::size_t i = 0; i < observations.size(); ++i) result.outlier[i] = outlier[i] != 0;
+  // Both costs over the final inliers, so they measure the fit and not how many outliers exist.
+  result.initial_cost = inlier_cost(terms, observations, input_poses, input_points, outlier);
+  result.final_cost = inlier_cost(terms, observations, poses, points, outlier);
+  result.ok = true;
+  return result;
+}
+
+}  // namespace orbeez::orb

@@ -1,0 +1,168 @@
+// bundle_adjust (Eq. 7-8) on a synthetic keyframe window with exact ground truth.
+#include <gtest/gtest.h>
+
+#include <vector>
+
+#include "geometry_scene.h"
+#include "orb_geometry.h"
+
+namespace orbeez::orb {
+namespace {
+
+using test::kDegToRad;
+
+struct BaScene {
+  std::vector<sdk::SE3> T_cam_world_gt;
+  std::vector<Eigen::Vector3d> points_gt;
+  std::vector<BaObservation> observations;
+  std::vector<bool> injected_outlier;
+};
+
+// `keyframes` cameras along a 1.5 m sideways path looking at points 3-7 m ahead, every point
+// observed by every camera that sees it, 0.7 px noise, `outlier_fraction` gross outliers.
+BaScene make_scene(test::SceneRng& rng, int keyframes, int point_count, double outlier_fraction, bool depth) {
+  const PinholeK K = test::test_camera();
+  BaScene scene;
+  for (int k = 0; k < keyframes; ++k) {
+    const sdk::SE3 T_world_cam(rng.rotation(2 * kDegToRad),
+                               Eigen::Vector3d(1.5 * k / keyframes, 0.1 * std::sin(k), 0.05 * k));
+    scene.T_cam_world_gt.push_back(T_world_cam.inverse());
+  }
+  scene.points_gt =
+      test::points_in_view(rng, K, scene.T_cam_world_gt[keyframes / 2].inverse(), point_count, 3, 7);
+  for (int p = 0; p < point_count; ++p) {
+    for (int k = 0; k < keyframes; ++k) {
+      const Eigen::Vector3d p_cam = scene.T_cam_world_gt[k] * scene.points_gt[p];
+      const Eigen::Vector2d uv = K.project(p_cam);
+      if (p_cam.z() < 0.5 || !test::in_image(uv)) continue;
+      BaObservation o;
+      o.keyframe = k;
+      o.point = p;
+      o.pixel = uv + rng.pixel_noise(0.7);
+      o.depth = depth ? p_cam.z() * (1 + rng.normal(0.002)) : 0.0;
+      const bool bad = rng.uniform(0, 1) < outlier_fraction;
+      if (bad) o.pixel += Eigen::Vector2d(rng.uniform(15, 40), rng.uniform(-40, -15));
+      scene.observations.push_back(o);
+      scene.injected_outlier.push_back(bad);
+    }
+  }
+  return scene;
+}
+
+double mean_translation_error(const std::vector<BaKeyframe>& keyframes, const BaScene& scene) {
+  double sum = 0;
+  for (std::size_t k = 0; k < keyframes.size(); ++k) {
+    sum +=
+        (keyframes[k].T_cam_world.inverse().translation() - scene.T_cam_world_gt[k].inverse().translation())
+            .norm();
+  }
+  return sum / keyframes.size();
+}
+
+double mean_rotation_error_deg(const std::vector<BaKeyframe>& keyframes, const BaScene& scene) {
+  double sum = 0;
+  for (std::size_t k = 0; k < keyframes.size(); ++k) {
+    sum += test::rotation_error_deg(keyframes[k].T_cam_world, scene.T_cam_world_gt[k]);
+  }
+  return sum / keyframes.size();
+}
+
+void run_convergence(bool depth) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(depth ? 32 : 31);
+  const BaScene scene = make_scene(rng, 10, 300, 0.05, depth);
+  // Two fixed keyframes fix the gauge, scale included (ORB-SLAM2 fixes the outer keyframes).
+  std::vector<BaKeyframe> keyframes;
+  for (int k = 0; k < 10; ++k) {
+    BaKeyframe kf;
+    kf.fixed = k < 2;
+    kf.T_cam_world =
+        kf.fixed ? scene.T_cam_world_gt[k] : rng.perturb(scene.T_cam_world_gt[k], 0.05, 2 * kDegToRad);
+    keyframes.push_back(kf);
+  }
+  std::vector<Eigen::Vector3d> points = scene.points_gt;
+  for (Eigen::Vector3d& X : points) X += 0.05 * rng.unit_vector();
+  const double translation_before = mean_translation_error(keyframes, scene);
+  const double rotation_before = mean_rotation_error_deg(keyframes, scene);
+
+  BundleAdjustmentOptions options;
+  options.max_seconds = 10;  // the cap is not under test; a slow CI machine must still converge
+  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, options);
+  ASSERT_TRUE(result.ok) << result.failure;
+  EXPECT_LT(result.final_cost, 0.1 * result.initial_cost);
+  EXPECT_EQ(keyframes[0].T_cam_world.matrix(), scene.T_cam_world_gt[0].matrix());
+  EXPECT_EQ(keyframes[1].T_cam_world.matrix(), scene.T_cam_world_gt[1].matrix());
+  const double translation_after = mean_translation_error(keyframes, scene);
+  const double rotation_after = mean_rotation_error_deg(keyframes, scene);
+  EXPECT_LT(translation_after, 0.01) << "before " << translation_before;
+  EXPECT_LT(rotation_after, 0.1) << "before " << rotation_before;
+  double point_error = 0;
+  for (std::size_t p = 0; p < points.size(); ++p) point_error += (points[p] - scene.points_gt[p]).norm();
+  EXPECT_LT(point_error / points.size(), 0.03);
+
+  ASSERT_EQ(result.outlier.size(), scene.observations.size());
+  int injected = 0, caught = 0, false_alarms = 0;
+  for (std::size_t i = 0; i < scene.observations.size(); ++i) {
+    injected += scene.injected_outlier[i] ? 1 : 0;
+    caught += scene.injected_outlier[i] && result.outlier[i] ? 1 : 0;
+    false_alarms += !scene.injected_outlier[i] && result.outlier[i] ? 1 : 0;
+  }
+  ASSERT_GT(injected, 20);
+  EXPECT_EQ(caught, injected);
+  // 0.7 px noise against a 2.45 px gate: ~0.5% of good observations exceed it by chance.
+  EXPECT_LT(false_alarms, static_cast<int>(scene.observations.size() / 50));
+}
+
+TEST(GeometryBundleAdjustment, MonocularWindowConvergesToGroundTruthAndFlagsOutliers) {
+  run_convergence(false);
+}
+
+TEST(GeometryBundleAdjustment, RgbdWindowConvergesToGroundTruthAndFlagsOutliers) { run_convergence(true); }
+
+TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(33);
+  BaScene scene = make_scene(rng, 5, 80, 0.0, false);
+  std::vector<BaKeyframe> keyframes;
+  for (const sdk::SE3& T : scene.T_cam_world_gt) keyframes.push_back({T, true});
+  keyframes[4].fixed = false;
+  std::vector<Eigen::Vector3d> points = scene.points_gt;
+  // Point 0: its observations 50 px off in alternating directions, so no position explains them.
+  double sign = 1;
+  for (BaObservation& o : scene.observations) {
+    if (o.point != 0) continue;
+    o.pixel += sign * Eigen::Vector2d(50, -50);
+    sign = -sign;
+  }
+  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  ASSERT_TRUE(result.ok) << result.failure;
+  for (std::size_t i = 0; i < scene.observations.size(); ++i) {
+    if (scene.observations[i].point == 0) {
+      EXPECT_TRUE(result.outlier[i]);
+    }
+  }
+  EXPECT_EQ(points[0], scene.points_gt[0]);
+}
+
+TEST(GeometryBundleAdjustment, BadInputRefusedWithReasonAndNothingChanged) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(34);
+  BaScene scene = make_scene(rng, 3, 30, 0.0, false);
+  std::vector<BaKeyframe> keyframes;
+  for (const sdk::SE3& T : scene.T_cam_world_gt) keyframes.push_back({rng.perturb(T, 0.02, 0.01), false});
+  std::vector<Eigen::Vector3d> points = scene.points_gt;
+  const auto keyframes_before = keyframes;
+  scene.observations[5].point = 30;  // one past the end
+  BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  EXPECT_FALSE(result.ok);
+  EXPECT_NE(result.failure.find("out of range"), std::string::npos) << result.failure;
+  EXPECT_EQ(keyframes[2].T_cam_world.matrix(), keyframes_before[2].T_cam_world.matrix());
+  scene.observations[5].point = 3;
+  scene.observations[7].inv_sigma2 = 0;
+  result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  EXPECT_FALSE(result.ok);
+  EXPECT_NE(result.failure.find("inv_sigma2"), std::string::npos) << result.failure;
+}
+
+}  // namespace
+}  // namespace orbeez::orb
