@@ -306,6 +306,13 @@ int main(int argc, char** argv) {
     core::adam_step(sdk::AdamConfig{}, params.data(), grads.data(), m1.data(), m2.data(), model.layout.total, step, pool);
   });
 
+  // The field on the step's own samples: consecutive samples walk along rays, as in training.
+  const std::uint32_t ray_samples = static_cast<std::uint32_t>(step_samples);
+  const double t_ray_field = best_time(repeats, [&] {
+    core::field_forward(model, params.data(), sp.data(), sd.data(), ray_samples, false, sig.data(), col.data(), &ws, pool);
+    core::field_backward(model, params.data(), sp.data(), dsig.data(), dcol.data(), ws, grads.data(), pool);
+  });
+
   // Render one 320x240 frame (all rays at once, no jitter, no workspace).
   const std::uint32_t pixels = W * H;
   std::vector<float> ro(3ull * pixels), rd(3ull * pixels), image(3ull * pixels), depth(pixels);
@@ -332,8 +339,11 @@ int main(int argc, char** argv) {
   std::printf("| MLP FLOPs per sample, fwd+bwd | %.1f k |\n", mlp_flops * 1e-3);
   std::printf("| field forward | %.2f M samples/s |\n", samples / t_fwd * 1e-6);
   std::printf("| field backward | %.2f M samples/s |\n", samples / t_bwd * 1e-6);
-  std::printf("| field fwd+bwd (fused, encoding + MLPs) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% of peak) |\n",
+  std::printf("| field fwd+bwd, uniform random positions (fused, encoding + MLPs) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% of peak) |\n",
               samples / t_field * 1e-6, mlp_flops * samples / t_field * 1e-9, 100.0 * mlp_flops * samples / t_field * 1e-9 / peak);
+  std::printf("| field fwd+bwd on marched ray samples (%u) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% of peak) |\n",
+              ray_samples, ray_samples / t_ray_field * 1e-6, mlp_flops * ray_samples / t_ray_field * 1e-9,
+              100.0 * mlp_flops * ray_samples / t_ray_field * 1e-9 / peak);
   std::printf("| MLP part alone (same products, no encoding) | %.1f GFLOP/s (%.0f%% of peak) |\n",
               mlp_flops * samples / t_mlp * 1e-9, 100.0 * mlp_flops * samples / t_mlp * 1e-9 / peak);
   std::printf("| naive per-sample loops fwd+bwd | %.3f M samples/s (fused is %.1fx faster) |\n", samples / t_naive * 1e-6,

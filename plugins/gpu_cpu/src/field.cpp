@@ -60,17 +60,99 @@ Level make_level(const FieldModel& model, const float* params, int l) {
   return level;
 }
 
-// Encoding of one level for a block: out rows l*F .. l*F+F-1 (stride kBlock).
+// Encoding of one level for a block, in two passes: corner indices and trilinear weights for all
+// kBlock samples first (arithmetic only, vectorised by the compiler in each clone), then the
+// gathers, prefetching the rows of a sample kPrefetchAhead samples on so the fine levels' cache
+// misses (tables of megabytes, hit at random) overlap instead of queueing one by one.
+constexpr int kPrefetchAhead = 8;
+
+struct CornerBlock {
+  alignas(64) std::uint32_t index[8][kBlock];
+  alignas(64) float weight[8][kBlock];
+};
+
+// Index of corner c from the voxel's lower corner (ix, iy, iz): dense or hashed.
+template <bool kDense>
+inline __attribute__((always_inline)) void corner_indices(const Level& level, const std::uint32_t* ix,
+                                                          const std::uint32_t* iy, const std::uint32_t* iz,
+                                                          CornerBlock& cb) {
+  const std::uint32_t V = level.vertices, mask = level.mask;
+  for (int j = 0; j < kBlock; ++j) {
+    if (kDense) {
+      const std::uint32_t base = ix[j] + V * (iy[j] + V * iz[j]);
+      cb.index[0][j] = base;
+      cb.index[1][j] = base + 1;
+      cb.index[2][j] = base + V;
+      cb.index[3][j] = base + V + 1;
+      cb.index[4][j] = base + V * V;
+      cb.index[5][j] = base + V * V + 1;
+      cb.index[6][j] = base + V * V + V;
+      cb.index[7][j] = base + V * V + V + 1;
+    } else {
+      const std::uint32_t x0 = ix[j], x1 = ix[j] + 1;
+      const std::uint32_t hy0 = iy[j] * kPrimeY, hy1 = (iy[j] + 1) * kPrimeY;
+      const std::uint32_t hz0 = iz[j] * kPrimeZ, hz1 = (iz[j] + 1) * kPrimeZ;
+      cb.index[0][j] = (x0 ^ hy0 ^ hz0) & mask;
+      cb.index[1][j] = (x1 ^ hy0 ^ hz0) & mask;
+      cb.index[2][j] = (x0 ^ hy1 ^ hz0) & mask;
+      cb.index[3][j] = (x1 ^ hy1 ^ hz0) & mask;
+      cb.index[4][j] = (x0 ^ hy0 ^ hz1) & mask;
+      cb.index[5][j] = (x1 ^ hy0 ^ hz1) & mask;
+      cb.index[6][j] = (x0 ^ hy1 ^ hz1) & mask;
+      cb.index[7][j] = (x1 ^ hy1 ^ hz1) & mask;
+    }
+  }
+}
+
+// Same arithmetic as level_corners (bit for bit), for a whole block and branch-free so it
+// vectorises.
+inline __attribute__((always_inline)) void block_corners(const Level& level, const float* px, const float* py,
+                                                         const float* pz, CornerBlock& cb) {
+  const float r = static_cast<float>(level.resolution);
+  const std::uint32_t last = level.resolution - 1;
+  alignas(64) std::uint32_t ix[kBlock], iy[kBlock], iz[kBlock];
+  for (int j = 0; j < kBlock; ++j) {
+    const float sx = std::min(std::max(px[j], 0.0f), 1.0f) * r;
+    const float sy = std::min(std::max(py[j], 0.0f), 1.0f) * r;
+    const float sz = std::min(std::max(pz[j], 0.0f), 1.0f) * r;
+    ix[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sx)), last);
+    iy[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sy)), last);
+    iz[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sz)), last);
+    const float fx = sx - static_cast<float>(static_cast<int>(ix[j]));
+    const float fy = sy - static_cast<float>(static_cast<int>(iy[j]));
+    const float fz = sz - static_cast<float>(static_cast<int>(iz[j]));
+    const float gx = 1.0f - fx, gy = 1.0f - fy, gz = 1.0f - fz;
+    cb.weight[0][j] = gx * gy * gz;
+    cb.weight[1][j] = fx * gy * gz;
+    cb.weight[2][j] = gx * fy * gz;
+    cb.weight[3][j] = fx * fy * gz;
+    cb.weight[4][j] = gx * gy * fz;
+    cb.weight[5][j] = fx * gy * fz;
+    cb.weight[6][j] = gx * fy * fz;
+    cb.weight[7][j] = fx * fy * fz;
+  }
+  if (level.dense) corner_indices<true>(level, ix, iy, iz, cb);
+  else corner_indices<false>(level, ix, iy, iz, cb);
+}
+
 template <int F>
 inline __attribute__((always_inline)) void encode_level_block(const Level& level, const float* px, const float* py,
-                                                              const float* pz, float* out) {
+                                                              const float* pz, CornerBlock& cb, float* out) {
+  block_corners(level, px, py, pz, cb);
+  const float* table = level.table;
+  for (int j = 0; j < kPrefetchAhead; ++j)
+    for (int c = 0; c < 8; ++c) __builtin_prefetch(table + static_cast<std::size_t>(cb.index[c][j]) * F);
   for (int j = 0; j < kBlock; ++j) {
-    std::uint32_t index[8];
-    float weight[8];
-    level_corners(level, px[j], py[j], pz[j], index, weight);
+    if (j + kPrefetchAhead < kBlock) {
+      for (int c = 0; c < 8; ++c)
+        __builtin_prefetch(table + static_cast<std::size_t>(cb.index[c][j + kPrefetchAhead]) * F);
+    }
     float acc[F] = {};
-    for (int c = 0; c < 8; ++c)
-      for (int f = 0; f < F; ++f) acc[f] += weight[c] * level.table[static_cast<std::size_t>(index[c]) * F + f];
+    for (int c = 0; c < 8; ++c) {
+      const float w = cb.weight[c][j];
+      const float* row = table + static_cast<std::size_t>(cb.index[c][j]) * F;
+      for (int f = 0; f < F; ++f) acc[f] += w * row[f];
+    }
     for (int f = 0; f < F; ++f) out[f * kBlock + j] = acc[f];
   }
 }
@@ -78,32 +160,63 @@ inline __attribute__((always_inline)) void encode_level_block(const Level& level
 ORBEEZ_CLONES
 void encode_block(const Level* levels, int level_count, int features, const float* px, const float* py,
                   const float* pz, float* enc) {
+  CornerBlock cb;
   for (int l = 0; l < level_count; ++l) {
     float* out = enc + static_cast<std::size_t>(l) * features * kBlock;
     switch (features) {
-      case 1: encode_level_block<1>(levels[l], px, py, pz, out); break;
-      case 2: encode_level_block<2>(levels[l], px, py, pz, out); break;
-      case 4: encode_level_block<4>(levels[l], px, py, pz, out); break;
-      default: encode_level_block<8>(levels[l], px, py, pz, out); break;
+      case 1: encode_level_block<1>(levels[l], px, py, pz, cb, out); break;
+      case 2: encode_level_block<2>(levels[l], px, py, pz, cb, out); break;
+      case 4: encode_level_block<4>(levels[l], px, py, pz, cb, out); break;
+      default: encode_level_block<8>(levels[l], px, py, pz, cb, out); break;
     }
   }
 }
 
 // Scatter of dL/d(encoding) of one level into its table's gradient (the transpose of the
-// trilinear gather). Run for one level by one thread, so the adds need no atomics and happen
-// in sample order: bitwise repeatable.
+// trilinear gather), block by block with the same corner pass and prefetching as the forward.
+// Run for one level by one thread, so the adds need no atomics and happen in sample order:
+// bitwise repeatable.
 template <int F>
-void encode_level_backward(const Level& level, const float* positions, std::uint32_t count, const float* d_enc,
-                           std::size_t block_stride, int row, float* grad_table) {
-  for (std::uint32_t s = 0; s < count; ++s) {
-    std::uint32_t index[8];
-    float weight[8];
-    level_corners(level, positions[3 * s], positions[3 * s + 1], positions[3 * s + 2], index, weight);
-    const float* d = d_enc + (s / kBlock) * block_stride + static_cast<std::size_t>(row) * kBlock + s % kBlock;
-    float g[F];
-    for (int f = 0; f < F; ++f) g[f] = d[f * kBlock];
-    for (int c = 0; c < 8; ++c)
-      for (int f = 0; f < F; ++f) grad_table[static_cast<std::size_t>(index[c]) * F + f] += weight[c] * g[f];
+inline __attribute__((always_inline)) void encode_level_backward_t(const Level& level, const float* positions,
+                                                                   std::uint32_t count, const float* d_enc,
+                                                                   std::size_t block_stride, int row,
+                                                                   float* grad_table) {
+  CornerBlock cb;
+  alignas(64) float px[kBlock], py[kBlock], pz[kBlock];
+  for (std::uint32_t s0 = 0; s0 < count; s0 += kBlock) {
+    const std::uint32_t n = std::min<std::uint32_t>(kBlock, count - s0);
+    for (std::uint32_t j = 0; j < kBlock; ++j) {
+      const bool real = j < n;
+      px[j] = real ? positions[3 * (s0 + j)] : 0.5f;
+      py[j] = real ? positions[3 * (s0 + j) + 1] : 0.5f;
+      pz[j] = real ? positions[3 * (s0 + j) + 2] : 0.5f;
+    }
+    block_corners(level, px, py, pz, cb);
+    const float* d = d_enc + (s0 / kBlock) * block_stride + static_cast<std::size_t>(row) * kBlock;
+    for (std::uint32_t j = 0; j < n; ++j) {
+      if (j + kPrefetchAhead < n) {
+        for (int c = 0; c < 8; ++c)
+          __builtin_prefetch(grad_table + static_cast<std::size_t>(cb.index[c][j + kPrefetchAhead]) * F, 1);
+      }
+      float g[F];
+      for (int f = 0; f < F; ++f) g[f] = d[f * kBlock + j];
+      for (int c = 0; c < 8; ++c) {
+        const float w = cb.weight[c][j];
+        float* dst = grad_table + static_cast<std::size_t>(cb.index[c][j]) * F;
+        for (int f = 0; f < F; ++f) dst[f] += w * g[f];
+      }
+    }
+  }
+}
+
+ORBEEZ_CLONES
+void encode_level_backward(const Level& level, int features, const float* positions, std::uint32_t count,
+                           const float* d_enc, std::size_t block_stride, int row, float* grad_table) {
+  switch (features) {
+    case 1: encode_level_backward_t<1>(level, positions, count, d_enc, block_stride, row, grad_table); break;
+    case 2: encode_level_backward_t<2>(level, positions, count, d_enc, block_stride, row, grad_table); break;
+    case 4: encode_level_backward_t<4>(level, positions, count, d_enc, block_stride, row, grad_table); break;
+    default: encode_level_backward_t<8>(level, positions, count, d_enc, block_stride, row, grad_table); break;
   }
 }
 
@@ -479,12 +592,7 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
       float* grad_table = gradients + L.level_offset[l];
       const float* d_enc = ws.storage.as<float>() + b.d_enc;
       const int row = l * m.features;
-      switch (m.features) {
-        case 1: encode_level_backward<1>(level, positions, count, d_enc, stride, row, grad_table); break;
-        case 2: encode_level_backward<2>(level, positions, count, d_enc, stride, row, grad_table); break;
-        case 4: encode_level_backward<4>(level, positions, count, d_enc, stride, row, grad_table); break;
-        default: encode_level_backward<8>(level, positions, count, d_enc, stride, row, grad_table); break;
-      }
+      encode_level_backward(level, m.features, positions, count, d_enc, stride, row, grad_table);
     }
   });
 }
