@@ -499,7 +499,23 @@ Status NerfEngine::update_occupancy() {
   sdk::OccupancyUpdateConfig u;
   u.decay = options_.occupancy_decay;
   u.opacity_threshold = options_.occupancy_threshold;
-  return backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count);
+  ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count));
+  if (!options_.adaptive_occupancy_threshold) return Status::ok();
+  // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean
+  // density): with the fixed threshold alone a young field whose density is still ~exp(0) = 1
+  // everywhere empties the whole grid at the first update and no ray is ever sampled again.
+  std::vector<float> density;
+  std::vector<std::uint8_t> bits;
+  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  double sum = 0;
+  for (float d : density) sum += d;
+  const float mean = static_cast<float>(sum / static_cast<double>(density.size()));
+  const float threshold = std::min(occupancy_sigma_threshold(), mean);
+  if (threshold >= occupancy_sigma_threshold()) return Status::ok();  // the backend's bitfield already is this one
+  std::fill(bits.begin(), bits.end(), 0);
+  for (std::size_t i = 0; i < density.size(); ++i)
+    if (density[i] > threshold) bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+  return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
 }
 
 // ---------------------------------------------------------------------------------------------

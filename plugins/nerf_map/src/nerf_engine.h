@@ -39,6 +39,7 @@ struct NerfOptions {
   std::uint32_t occupancy_warmup = 256;  // steps during which every cell is sampled uniformly
   float occupancy_decay = 0.95f;
   float occupancy_threshold = 0.01f;
+  bool adaptive_occupancy_threshold = true;  // min(threshold, mean density) as instant-ngp
   float triangulation_weight = 0.1f;
   std::uint32_t triangulation_count = 64;
   std::uint32_t triangulation_boost = 64;

@@ -76,6 +76,7 @@ class NerfMap : public Map {
     o.occupancy_warmup = static_cast<std::uint32_t>(params.get_int("occupancy_warmup"));
     o.occupancy_decay = static_cast<float>(params.get_real("occupancy_decay"));
     o.occupancy_threshold = static_cast<float>(params.get_real("occupancy_threshold"));
+    o.adaptive_occupancy_threshold = params.get_bool("adaptive_occupancy_threshold");
     o.triangulation_weight = static_cast<float>(params.get_real("triangulation_weight"));
     o.triangulation_count = static_cast<std::uint32_t>(params.get_int("triangulation_count"));
     o.triangulation_boost = static_cast<std::uint32_t>(params.get_int("triangulation_boost"));
@@ -98,6 +99,8 @@ class NerfMap : public Map {
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.save_optimizer = params.get_bool("save_optimizer");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
+    // At least one sample per ray on average: more rays than samples only cost ray generation.
+    o.max_rays = std::max(o.initial_rays, o.target_samples);
     std::ostringstream text;
     for (const auto& kv : params.values()) {
       text << kv.first << ": ";
@@ -196,6 +199,7 @@ const ParamSpec kParams[] = {
     {"occupancy_warmup", ParamType::integer, "256", "steps during which occupancy updates sample every cell", 0, 1e9},
     {"occupancy_decay", ParamType::real, "0.95", "occupancy density decay per update", 0, 1},
     {"occupancy_threshold", ParamType::real, "0.01", "opacity per minimal step that marks a cell occupied", 1e-6, 1},
+    {"adaptive_occupancy_threshold", ParamType::boolean, "true", "occupied above min(occupancy_threshold, mean grid density), as instant-ngp"},
     {"triangulation_weight", ParamType::real, "0.1", "sample weight w_i (Eq. 5) counted as a surface hit", 0, 1},
     {"triangulation_count", ParamType::integer, "64", "hits for a cell to enter the dense cloud (paper: 64)", 1, 1e9},
     {"triangulation_boost", ParamType::integer, "64", "counter added to cells holding a sparse point (0 = off)", 0, 1e9},

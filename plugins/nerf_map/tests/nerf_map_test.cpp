@@ -458,7 +458,7 @@ struct PlaneScene {
   }
   SE3 pose(int i, int n) const {
     const double a = 2.0 * 3.14159265358979 * i / n;
-    const Eigen::Vector3d c(0.35 * std::cos(a), 0.35 * std::sin(a), 0.1 * std::sin(2 * a));
+    const Eigen::Vector3d c(0.8 * std::cos(a), 0.8 * std::sin(a), 0.1 * std::sin(2 * a));
     // Look at a point on the plane near the centre, so views overlap but differ.
     const Eigen::Vector3d target(0.1 * std::cos(a + 1), 0.1 * std::sin(a + 1), plane_z);
     const Eigen::Vector3d z = (target - c).normalized();
@@ -642,7 +642,7 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   params["grid_resolution"] = "64";
   MapPtr map = make_map(host, params);
   const PlaneScene scene;
-  const int n = 8;
+  const int n = 12;
   ASSERT_TRUE(map->add_sparse_points(scene.sparse_points()).is_ok());
   for (int i = 0; i < n; ++i) ASSERT_TRUE(map->add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
 
@@ -667,11 +667,15 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   const double psnr_after = psnr(after.color, truth_color);
   double depth_err = 0;
   std::size_t depth_n = 0;
+  std::vector<double> errors;
   for (std::size_t i = 0; i < after.depth.size(); ++i) {
     if (after.depth.data()[i] <= 0) continue;
     depth_err += std::abs(after.depth.data()[i] - truth_depth.data()[i]);
+    errors.push_back(std::abs(after.depth.data()[i] - truth_depth.data()[i]));
     ++depth_n;
   }
+  std::sort(errors.begin(), errors.end());
+  if (!errors.empty()) std::cout << "[ plane    ] depth error median " << errors[errors.size() / 2] << " m, p90 " << errors[errors.size() * 9 / 10] << " m\n";
   std::cout << "[ plane    ] PSNR " << psnr_before << " -> " << psnr_after << " dB, depth L1 "
             << depth_err / std::max<std::size_t>(1, depth_n) << " m over " << depth_n << " px, 400 steps in "
             << seconds << " s\n";
