@@ -48,6 +48,8 @@ class OrbFrontend : public Frontend {
     const std::string problem = o.check();
     if (!problem.empty()) return Status::invalid_argument("orb_frontend: " + problem);
     system_ = std::make_unique<OrbSystem>(o);
+    HostContext* h = host_;
+    system_->set_log([h](const std::string& line) { ORBEEZ_LOG(*h, debug, line); });
     return Status::ok();
   }
 

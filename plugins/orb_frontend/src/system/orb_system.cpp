@@ -35,6 +35,7 @@ sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& c
     calibration_ = make_calibration(frame.camera, *extractor_, rgbd_, options_);
     std::lock_guard<std::mutex> lock(mutex_);
     tracker_ = std::make_unique<Tracker>(options_, calibration_, map_);
+    tracker_->set_log(log_);
     mapper_ = std::make_unique<LocalMapper>(options_, calibration_, map_);
     started_ = true;
   }

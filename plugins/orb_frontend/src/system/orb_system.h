@@ -5,6 +5,7 @@
 #pragma once
 
 #include <deque>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <vector>
@@ -31,6 +32,9 @@ class OrbSystem {
   sdk::Status finish(sdk::FrontendOutput& output);
   std::vector<sdk::SparsePoint> sparse_points() const;
 
+  // Diagnostics of the tracker (see Tracker::set_log); call before the first frame.
+  void set_log(std::function<void(const std::string&)> log) { log_ = std::move(log); }
+
   // For tests and the benchmark: counters and timings of the last calls.
   std::size_t keyframe_count() const;
   std::size_t queued_keyframes() const;
@@ -45,6 +49,7 @@ class OrbSystem {
                     std::unique_lock<std::mutex>& lock);
 
   SystemOptions options_;
+  std::function<void(const std::string&)> log_;
   std::unique_ptr<OrbExtractor> extractor_;
   bool started_ = false;
   bool rgbd_ = false;

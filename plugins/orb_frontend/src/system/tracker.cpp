@@ -115,12 +115,16 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
   } else {
     ok = relocalize(frame);
     relocalized_ = ok;
-    if (ok) last_relocalization_frame_ = frame.index;
+    if (ok) {
+      last_relocalization_frame_ = frame.index;
+      log("frame " + std::to_string(frame.index) + ": relocalized");
+    }
   }
   frame.reference_keyframe = reference_keyframe_;
   if (ok) ok = track_local_map(frame);
 
   if (!ok) {
+    if (!lost_) log("frame " + std::to_string(frame.index) + ": tracking lost");
     lost_ = true;
     have_velocity_ = false;
     out.state = sdk::TrackingState::lost;
@@ -201,9 +205,12 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
     have_init_frame_ = false;
     return false;
   }
-  const std::vector<DescriptorMatch> matches = match_in_window(init_frame_.features, frame.features, 100.f, 50, 0.9f, true);
+  const std::vector<DescriptorMatch> matches = match_in_window(init_frame_.features, frame.features, 100.f, 50, 0.9f, true,
+                                                                  calibration_.levels - 1);
   const bool too_old = frame.index >= init_frame_.index + static_cast<std::uint64_t>(options_.init_reset_frames);
   if (static_cast<int>(matches.size()) < options_.init_min_matches) {
+    log("frame " + std::to_string(frame.index) + ": " + std::to_string(matches.size()) +
+        " matches with the initialization reference (frame " + std::to_string(init_frame_.index) + "), new reference");
     set_reference();
     return false;
   }
@@ -216,6 +223,8 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
   two_view.seed = options_.seed + frame.index;
   const TwoViewResult init = initialize_two_view(calibration_.K, pixels1, pixels2, two_view);
   if (!init.success) {
+    log("frame " + std::to_string(frame.index) + ": two-view init with frame " + std::to_string(init_frame_.index) +
+        " refused (" + std::to_string(matches.size()) + " matches): " + init.failure);
     if (too_old) set_reference();
     return false;
   }
@@ -289,6 +298,8 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
     median = depths[depths.size() / 2];
   }
   if (!(median > 0) || tracked < kMinInitFeatures) {
+    log("frame " + std::to_string(frame.index) + ": initial map rejected (median depth " + std::to_string(median) +
+        ", " + std::to_string(tracked) + " points)");
     // Bad initialization (ORB-SLAM2 resets): nothing was published yet, so drop the map.
     map_.points.clear();
     map_.keyframes.clear();

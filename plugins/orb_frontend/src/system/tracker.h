@@ -7,6 +7,8 @@
 
 #include <cstdint>
 #include <deque>
+#include <functional>
+#include <string>
 #include <vector>
 
 #include "matching.h"
@@ -46,6 +48,9 @@ class Tracker {
   // matches and returns true.
   bool relocalize(TrackFrame& frame);
 
+  // Diagnostics (initialization attempts, losses, relocalizations) go here when set.
+  void set_log(std::function<void(const std::string&)> log) { log_ = std::move(log); }
+
   // Frames per second the keyframe interval is based on (from the timestamps when not set).
   int keyframe_max_frames() const { return max_frames_; }
 
@@ -64,9 +69,14 @@ class Tracker {
                         const sdk::Camera& camera);
   void discard_outliers(TrackFrame& frame) const;
 
+  void log(const std::string& message) const {
+    if (log_) log_(message);
+  }
+
   const SystemOptions& options_;
   const Calibration& calibration_;
   SparseMap& map_;
+  std::function<void(const std::string&)> log_;
 
   bool initialized_ = false;
   bool lost_ = false;
