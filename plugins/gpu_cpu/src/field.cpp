@@ -509,14 +509,17 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
 
   // MLP weight gradients: one accumulator per thread, summed in thread order below.
   const std::size_t mlp = L.mlp_count;
-  AlignedBytes mlp_grads(static_cast<std::size_t>(threads) * mlp * sizeof(float));
+  AlignedBytes& mlp_grads = ws.mlp_gradients;
+  mlp_grads.reserve(static_cast<std::size_t>(threads) * mlp * sizeof(float));
   const int widest = std::max({E, Hd, Cin, Hc});
+  if (ws.thread_scratch.size() < static_cast<std::size_t>(threads)) ws.thread_scratch.resize(threads);
   pool.run([&](int thread, int nthreads) {
     float* dW = mlp_grads.as<float>() + thread * mlp;
     std::fill(dW, dW + mlp, 0.0f);
     auto grad_at = [&](std::uint64_t offset) { return dW + (offset - L.hash_count); };
-    AlignedBytes scratch(sizeof(float) * kBlock * (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) +
-                                                   static_cast<std::size_t>(G) + widest));
+    AlignedBytes& scratch = ws.thread_scratch[thread];
+    scratch.reserve(sizeof(float) * kBlock *
+                    (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) + static_cast<std::size_t>(G) + widest));
     float* d_out = scratch.as<float>();
     float* d_a = d_out + 3 * kBlock;                                   // gradient wrt a hidden layer
     float* d_b = d_a + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;  // the layer below it

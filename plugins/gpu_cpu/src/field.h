@@ -63,6 +63,10 @@ struct FieldWorkspace {
   bool density_only = false;
   bool valid = false;
   std::string config_key;  // the model the activations belong to
+  // Backward scratch kept between steps (fresh large allocations fault in zeroed pages on
+  // every call): per-thread MLP gradient accumulators and gradient blocks.
+  AlignedBytes mlp_gradients;
+  std::vector<AlignedBytes> thread_scratch;
   std::size_t bytes() const { return storage.size(); }
 };
 std::string field_config_key(const sdk::FieldConfig& config);

@@ -41,6 +41,22 @@
 ORBEEZ_SDK_NAMESPACE_BEGIN
 
 // Opaque handles; id 0 is "none". Only the backend that made a handle may interpret it.
+// The seeded random numbers both backends use where values must agree (field_init): value
+// `index` of stream `seed`, counter-based (SplitMix64's finaliser) so thread order and device do
+// not matter. Uniform in [0, 1) with 24 bits.
+inline std::uint64_t compute_random_mix(std::uint64_t x) {
+  x += 0x9E3779B97F4A7C15ull;
+  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+inline std::uint64_t compute_random_bits(std::uint64_t seed, std::uint64_t index) {
+  return compute_random_mix(compute_random_mix(seed) ^ (index * 0xD1B54A32D192ED03ull));
+}
+inline float compute_random_unit(std::uint64_t seed, std::uint64_t index) {
+  return static_cast<float>(compute_random_bits(seed, index) >> 40) * (1.0f / 16777216.0f);
+}
+
 struct BufferHandle {
   std::uint64_t id = 0;
   bool valid() const { return id != 0; }
@@ -157,7 +173,9 @@ struct FieldQuery {
 };
 
 // density: f32 N, sigma = exp(log-density) in 1/field unit; rgb: f32 N x 3 in [0,1] (sigmoid),
-// not written when density_only.
+// not written when density_only. Both backends: sigma = exp(min(out0, 15)) with d sigma / d out0
+// = exp(min(out0, 15)) (instant-ngp's truncated exp), and positions are clamped to [0,1]^3 (the
+// hash grid spans cascade 0) before encoding.
 struct FieldOutput {
   BufferHandle density;
   BufferHandle rgb;
@@ -319,7 +337,8 @@ class ComputeBackend : public Plugin {
   // -- field --
   // Initialises `params` (field_layout(config).total f32): hash entries uniform in [-1e-4,
   // 1e-4], MLP weights uniform in +-sqrt(6 / (fan_in + fan_out)); deterministic for a seed
-  // (both backends produce the same values from the same seed).
+  // (both backends produce the same values from the same seed: element i is
+  // (2 u - 1) * half_width with u = compute_random_unit(seed, i), below).
   virtual Status field_init(const FieldConfig& config, BufferHandle params, std::uint64_t seed,
                             StreamHandle stream = {}) = 0;
   // Hash-grid encoding (trilinear interpolation per level) -> density MLP -> sigma, and (unless
@@ -357,7 +376,9 @@ class ComputeBackend : public Plugin {
                                     BufferHandle d_ray_depth, BufferHandle d_density, BufferHandle d_rgb,
                                     StreamHandle stream = {}) = 0;
   // Mean colour loss over rays of predicted rgb (f32 rays x 3) against target_rgba's rgb; writes
-  // dL/dpred (f32 rays x 3) and returns the mean loss (waits for the stream).
+  // dL/dpred (f32 rays x 3) and returns the mean loss (waits for the stream). The mean runs over
+  // rays and the 3 channels of the per-element penalty r^2 (l2, so the loss is the MSE) or
+  // 0.5 r^2 for |r| <= delta, delta (|r| - delta / 2) beyond (huber); depth_loss likewise.
   virtual Status color_loss(const LossConfig& config, BufferHandle predicted, BufferHandle target_rgba,
                             std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
                             StreamHandle stream = {}) = 0;
