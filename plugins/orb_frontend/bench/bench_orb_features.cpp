@@ -9,19 +9,20 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <string>
-#include <vector>
-
 #include <opencv2/core/hal/hal.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <string>
+#include <vector>
 
 #include "orb_features.h"
 
 namespace {
 using Clock = std::chrono::steady_clock;
 
-double ms_since(Clock::time_point t0) { return 1000.0 * std::chrono::duration<double>(Clock::now() - t0).count(); }
+double ms_since(Clock::time_point t0) {
+  return 1000.0 * std::chrono::duration<double>(Clock::now() - t0).count();
+}
 
 double percentile(std::vector<double> v, double q) {
   if (v.empty()) return 0;
@@ -44,7 +45,8 @@ void print_row(const char* name, const Timing& t, double reference_median) {
 
 int main(int argc, char** argv) {
   std::string data = std::string(ORBEEZ_DEFAULT_DATA_DIR) + "/7scenes_redkitchen_a";
-  if (const char* env = std::getenv("ORBEEZ_DATA_DIR"); env && *env) data = std::string(env) + "/7scenes_redkitchen_a";
+  if (const char* env = std::getenv("ORBEEZ_DATA_DIR"); env && *env)
+    data = std::string(env) + "/7scenes_redkitchen_a";
   int frames = 50, features = 1000, levels = 8, repeat = 5;
   for (int i = 1; i < argc; ++i) {
     const auto next = [&](const char* flag) -> const char* {
@@ -54,13 +56,19 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (!std::strcmp(argv[i], "--data")) data = next("--data");
-    else if (!std::strcmp(argv[i], "--frames")) frames = std::atoi(next("--frames"));
-    else if (!std::strcmp(argv[i], "--features")) features = std::atoi(next("--features"));
-    else if (!std::strcmp(argv[i], "--levels")) levels = std::atoi(next("--levels"));
-    else if (!std::strcmp(argv[i], "--repeat")) repeat = std::atoi(next("--repeat"));
+    if (!std::strcmp(argv[i], "--data"))
+      data = next("--data");
+    else if (!std::strcmp(argv[i], "--frames"))
+      frames = std::atoi(next("--frames"));
+    else if (!std::strcmp(argv[i], "--features"))
+      features = std::atoi(next("--features"));
+    else if (!std::strcmp(argv[i], "--levels"))
+      levels = std::atoi(next("--levels"));
+    else if (!std::strcmp(argv[i], "--repeat"))
+      repeat = std::atoi(next("--repeat"));
     else {
-      std::fprintf(stderr, "usage: %s [--data DIR] [--frames N] [--features N] [--levels N] [--repeat N]\n", argv[0]);
+      std::fprintf(stderr, "usage: %s [--data DIR] [--frames N] [--features N] [--levels N] [--repeat N]\n",
+                   argv[0]);
       return 2;
     }
   }
@@ -74,7 +82,8 @@ int main(int argc, char** argv) {
     images.push_back(gray);
   }
   if (images.empty()) {
-    std::fprintf(stderr, "no frames under '%s' (frame-000000.color.jpg ...); pass --data DIR\n", data.c_str());
+    std::fprintf(stderr, "no frames under '%s' (frame-000000.color.jpg ...); pass --data DIR\n",
+                 data.c_str());
     return 1;
   }
 
@@ -116,9 +125,10 @@ int main(int argc, char** argv) {
   t_single.features /= n;
   t_cv.features /= n;
 
-  std::printf("ORB extraction, %zu frames %dx%d of %s, %d features, %d levels, x%d passes (OpenCV threads %d)\n\n",
-              images.size(), images[0].cols, images[0].rows, data.c_str(), features, levels, repeat,
-              cv::getNumThreads());
+  std::printf(
+      "ORB extraction, %zu frames %dx%d of %s, %d features, %d levels, x%d passes (OpenCV threads %d)\n\n",
+      images.size(), images[0].cols, images[0].rows, data.c_str(), features, levels, repeat,
+      cv::getNumThreads());
   std::printf("| %-34s | %8s | %8s | %8s | %8s | %6s |\n", "extractor", "median", "p10", "p90", "features",
               "ratio");
   std::printf("|%s|%s|%s|%s|%s|%s|\n", std::string(36, '-').c_str(), std::string(10, '-').c_str(),
@@ -146,9 +156,10 @@ int main(int argc, char** argv) {
       cv_checksum += cv::hal::normHamming(reinterpret_cast<const std::uint8_t*>(da.data()),
                                           reinterpret_cast<const std::uint8_t*>(db.data()), 32);
   const double cv_ms = ms_since(t1);
-  std::printf("\nhamming (256 bit), %.0f pairs: orb::hamming %.1f M/s (%.2f ns/pair), cv::hal::normHamming %.1f M/s "
-              "(%.2f ns/pair)%s\n",
-              pairs, pairs / ms / 1e3, ms * 1e6 / pairs, pairs / cv_ms / 1e3, cv_ms * 1e6 / pairs,
-              checksum == cv_checksum ? "" : "  CHECKSUM MISMATCH");
+  std::printf(
+      "\nhamming (256 bit), %.0f pairs: orb::hamming %.1f M/s (%.2f ns/pair), cv::hal::normHamming %.1f M/s "
+      "(%.2f ns/pair)%s\n",
+      pairs, pairs / ms / 1e3, ms * 1e6 / pairs, pairs / cv_ms / 1e3, cv_ms * 1e6 / pairs,
+      checksum == cv_checksum ? "" : "  CHECKSUM MISMATCH");
   return checksum == cv_checksum ? 0 : 1;
 }

@@ -25,3 +25,12 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_orb_features.cpp)
   target_link_libraries(bench_orb_features PRIVATE orb_features opencv::imgcodecs)
   set_target_properties(bench_orb_features PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
+
+# The generator of src/features/orb_pattern_learned.inc (run by hand; see its header).
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/learn_orb_pattern.cpp)
+  add_executable(learn_orb_pattern bench/learn_orb_pattern.cpp)
+  target_compile_options(learn_orb_pattern PRIVATE ${ORBEEZ_WARNINGS})
+  target_compile_definitions(learn_orb_pattern PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${ORB_DEFAULT_DATA_DIR}")
+  target_link_libraries(learn_orb_pattern PRIVATE orb_features opencv::imgcodecs)
+  set_target_properties(learn_orb_pattern PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()

@@ -7,9 +7,8 @@
 #include <cmath>
 #include <cstring>
 #include <numeric>
-#include <vector>
-
 #include <opencv2/imgproc.hpp>
+#include <vector>
 
 #include "features_test_images.h"
 #include "orb_features.h"
@@ -85,7 +84,8 @@ TEST(OrbExtractor, SpreadsFeaturesOverTheImage) {
     const int cy = std::clamp(static_cast<int>(kp.pixel.y() / 80.0f), 0, 5);
     ++cells[static_cast<std::size_t>(cy * 8 + cx)];
   }
-  const int occupied = static_cast<int>(std::count_if(cells.begin(), cells.end(), [](int c) { return c > 0; }));
+  const int occupied =
+      static_cast<int>(std::count_if(cells.begin(), cells.end(), [](int c) { return c > 0; }));
   EXPECT_GE(occupied, 46);
   // No cell hoards features: an even spread puts ~21 in each; allow 3x.
   EXPECT_LE(*std::max_element(cells.begin(), cells.end()), 63);
@@ -171,8 +171,10 @@ TEST(OrbExtractor, RepeatableOrientedAndMatchableUnderASimilarityWarp) {
     std::size_t best_j = 0;
     for (std::size_t j = 0; j < warped.size(); ++j) {
       const int d = hamming(original.descriptors[i], warped.descriptors[j]);
-      if (d < best) second = best, best = d, best_j = j;
-      else if (d < second) second = d;
+      if (d < best)
+        second = best, best = d, best_j = j;
+      else if (d < second)
+        second = d;
     }
     if (best > 64 || best >= 0.8 * second) continue;
     ++matches;
@@ -200,7 +202,8 @@ TEST(OrbExtractor, OrientationFollowsAnImageRotation) {
       const float tolerance = 1.5f * extractor.scale_factors()[static_cast<std::size_t>(kp.level)];
       for (const auto& w : warped.keypoints)
         if (w.level == kp.level && (w.pixel - mapped).norm() <= tolerance) {
-          errors.push_back(std::abs(angle_difference_deg(kp.angle_deg - w.angle_deg, static_cast<float>(rotation_deg))));
+          errors.push_back(
+              std::abs(angle_difference_deg(kp.angle_deg - w.angle_deg, static_cast<float>(rotation_deg))));
           break;
         }
     }
@@ -227,12 +230,14 @@ TEST(OrbExtractor, NinetyDegreeRotationGivesTheSameCornersAnglesAndDescriptors) 
   std::vector<float> angle_errors;
   for (std::size_t i = 0; i < a.size(); ++i) {
     if (a.keypoints[i].level != 0) continue;  // coarser levels round their sizes differently
-    const Eigen::Vector2f mapped(static_cast<float>(image.rows - 1) - a.keypoints[i].pixel.y(), a.keypoints[i].pixel.x());
+    const Eigen::Vector2f mapped(static_cast<float>(image.rows - 1) - a.keypoints[i].pixel.y(),
+                                 a.keypoints[i].pixel.x());
     for (std::size_t j = 0; j < b.size(); ++j) {
       if (b.keypoints[j].level != 0 || (b.keypoints[j].pixel - mapped).norm() > 1e-3f) continue;
       ++pairs;
       // Clockwise on screen is +90 degrees in y-down image angles.
-      angle_errors.push_back(std::abs(angle_difference_deg(b.keypoints[j].angle_deg - a.keypoints[i].angle_deg, 90.0f)));
+      angle_errors.push_back(
+          std::abs(angle_difference_deg(b.keypoints[j].angle_deg - a.keypoints[i].angle_deg, 90.0f)));
       distances.push_back(hamming(a.descriptors[i], b.descriptors[j]));
     }
   }
@@ -319,8 +324,8 @@ TEST(OrbExtractor, BadInputIsAClearError) {
   for (const auto& kp : set.keypoints) EXPECT_EQ(kp.level, 0);
 }
 
-TEST(RbriefPattern, IsGaussianInsideTheDiscAndReproducible) {
-  const auto& pattern = rbrief_pattern();
+TEST(RbriefPattern, GaussianGeneratorFollowsGII) {
+  const auto pattern = generate_gaussian_pattern(kPatternSeed);
   double sum = 0, sum2 = 0;
   int coincident = 0;
   for (const auto& p : pattern) {
@@ -342,6 +347,115 @@ TEST(RbriefPattern, IsGaussianInsideTheDiscAndReproducible) {
   EXPECT_EQ(std::memcmp(again.data(), pattern.data(), sizeof(again)), 0);
   const auto other = generate_gaussian_pattern(1);
   EXPECT_NE(std::memcmp(other.data(), pattern.data(), sizeof(other)), 0);
+}
+
+TEST(RbriefPattern, LearnedTableIsAValidPattern) {
+  const auto& pattern = rbrief_pattern();
+  for (std::size_t i = 0; i < pattern.size(); ++i) {
+    const auto& p = pattern[i];
+    EXPECT_LE(p.x1 * p.x1 + p.y1 * p.y1, 225.0f) << i;
+    EXPECT_LE(p.x2 * p.x2 + p.y2 * p.y2, 225.0f) << i;
+    EXPECT_FALSE(p.x1 == p.x2 && p.y1 == p.y2) << i;
+    for (std::size_t j = 0; j < i; ++j) {  // no test twice, in either sense
+      const auto& q = pattern[j];
+      const bool same = p.x1 == q.x1 && p.y1 == q.y1 && p.x2 == q.x2 && p.y2 == q.y2;
+      const bool swapped = p.x1 == q.x2 && p.y1 == q.y2 && p.x2 == q.x1 && p.y2 == q.y1;
+      EXPECT_FALSE(same || swapped) << i << " repeats " << j;
+    }
+  }
+}
+
+// Synthetic training data with a known answer: lattice point values built so that some tests are
+// constant (useless), some are duplicates of each other (perfectly correlated) and the rest are
+// independent fair coins. The search must pick only fair, mutually independent tests.
+TEST(LearnPattern, PicksFairUncorrelatedTestsAndRejectsDuplicates) {
+  const std::vector<cv::Point> lattice = {{0, 0}, {1, 0}, {2, 0}, {3, 0}, {4, 0}, {5, 0}, {6, 0}, {7, 0}};
+  constexpr int kRows = 4000;
+  cv::Mat patches(kRows, 8, CV_8UC1);
+  cv::RNG rng(11);
+  for (int k = 0; k < kRows; ++k) {
+    auto* row = patches.ptr<std::uint8_t>(k);
+    // Points 0-3: independent uniform values (pairs among them are fair, weakly correlated).
+    for (int i = 0; i < 4; ++i) row[i] = static_cast<std::uint8_t>(rng.uniform(10, 240));
+    row[4] = row[0];                                 // a copy: (0,1) and (4,1) are the same test
+    row[5] = static_cast<std::uint8_t>(row[1] / 2);  // below point 1 always... unless 0: near constant
+    row[6] = 255;                                    // brighter than everything: constant tests
+    row[7] = 0;                                      // darker than everything: constant tests
+  }
+  PatternLearningOptions options;
+  options.candidates = 28;  // all pairs of 8 points
+  options.initial_correlation = 0.5;
+  const auto tests = learn_pattern(patches, lattice, 4, options);
+  ASSERT_EQ(tests.size(), 4u);
+  for (const auto& t : tests) {
+    const int a = static_cast<int>(t.x1), b = static_cast<int>(t.x2);
+    EXPECT_TRUE(a != 6 && a != 7 && b != 6 && b != 7) << a << "," << b << " is constant";
+    EXPECT_FALSE((a == 0 && b == 4) || (a == 4 && b == 0)) << "identical points";
+    EXPECT_FALSE((a == 1 && b == 5) || (a == 5 && b == 1)) << "near-constant test";
+  }
+  // Never both a test and its copy through point 4 (correlation 1 with the original).
+  for (const auto& s : tests)
+    for (const auto& t : tests) {
+      if (&s == &t) continue;
+      const auto canonical = [](int p) { return p == 4 ? 0 : p; };
+      const bool same = canonical(static_cast<int>(s.x1)) == canonical(static_cast<int>(t.x1)) &&
+                        canonical(static_cast<int>(s.x2)) == canonical(static_cast<int>(t.x2));
+      const bool swapped = canonical(static_cast<int>(s.x1)) == canonical(static_cast<int>(t.x2)) &&
+                           canonical(static_cast<int>(s.x2)) == canonical(static_cast<int>(t.x1));
+      EXPECT_FALSE(same || swapped) << "duplicate test picked";
+    }
+  EXPECT_THROW(learn_pattern(cv::Mat(10, 3, CV_8UC1), lattice, 4), std::invalid_argument);
+}
+
+// The learned table on real, held-out frames: its bits are closer to fair coins than G II's
+// (the reason it replaced G II; numbers in the README's Features section).
+TEST(RbriefPattern, LearnedBitsAreLessPredictableThanGIIOnSynthetic) {
+  const OrbExtractor extractor{OrbOptions{}};
+  const std::vector<cv::Point> lattice = pattern_lattice();
+  ASSERT_EQ(lattice.size(), 709u);  // pixels of the radius-15 disc
+  const cv::Mat patches = sample_oriented_patches(extractor, test::textured_image(), lattice);
+  ASSERT_EQ(patches.rows, 1000);
+  const auto bias = [&](const PatternPair* pattern) {
+    const auto index = [&](float x, float y) {
+      return static_cast<int>(
+          std::find(lattice.begin(), lattice.end(), cv::Point(static_cast<int>(x), static_cast<int>(y))) -
+          lattice.begin());
+    };
+    double total = 0;
+    for (int t = 0; t < kPatternBits; ++t) {
+      const int i1 = index(pattern[t].x1, pattern[t].y1), i2 = index(pattern[t].x2, pattern[t].y2);
+      int ones = 0;
+      for (int k = 0; k < patches.rows; ++k)
+        ones += patches.at<std::uint8_t>(k, i1) < patches.at<std::uint8_t>(k, i2);
+      total += std::abs(static_cast<double>(ones) / patches.rows - 0.5);
+    }
+    return total / kPatternBits;
+  };
+  const auto gauss = generate_gaussian_pattern(kPatternSeed);
+  const double learned_bias = bias(rbrief_pattern().data()), gauss_bias = bias(gauss.data());
+  RecordProperty("learned_bias", std::to_string(learned_bias));
+  RecordProperty("gauss_bias", std::to_string(gauss_bias));
+  EXPECT_LT(learned_bias, 0.75 * gauss_bias) << learned_bias << " vs " << gauss_bias;
+
+  // The sampled patches are what the descriptor reads: rebuilding bits from them gives the
+  // extractor's descriptors exactly.
+  FeatureSet set;
+  extractor.extract(test::textured_image(), set);
+  const auto& pattern = rbrief_pattern();
+  for (int k = 0; k < 50; ++k) {
+    Descriptor d{0, 0, 0, 0};
+    for (int t = 0; t < kPatternBits; ++t) {
+      const auto idx = [&](float x, float y) {
+        return static_cast<int>(
+            std::find(lattice.begin(), lattice.end(), cv::Point(static_cast<int>(x), static_cast<int>(y))) -
+            lattice.begin());
+      };
+      const auto& p = pattern[static_cast<std::size_t>(t)];
+      if (patches.at<std::uint8_t>(k, idx(p.x1, p.y1)) < patches.at<std::uint8_t>(k, idx(p.x2, p.y2)))
+        d[static_cast<std::size_t>(t / 64)] |= std::uint64_t{1} << (t % 64);
+    }
+    EXPECT_EQ(d, set.descriptors[static_cast<std::size_t>(k)]) << k;
+  }
 }
 
 }  // namespace

@@ -4,11 +4,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <opencv2/imgproc.hpp>
 #include <random>
 #include <set>
 #include <vector>
-
-#include <opencv2/imgproc.hpp>
 
 #include "features_test_images.h"
 #include "orb_features.h"
@@ -20,7 +19,8 @@ int naive_hamming(const Descriptor& a, const Descriptor& b) {
   int d = 0;
   for (int bit = 0; bit < 256; ++bit) {
     const std::uint64_t mask = std::uint64_t{1} << (bit % 64);
-    d += ((a[static_cast<std::size_t>(bit / 64)] & mask) != 0) != ((b[static_cast<std::size_t>(bit / 64)] & mask) != 0);
+    d += ((a[static_cast<std::size_t>(bit / 64)] & mask) != 0) !=
+         ((b[static_cast<std::size_t>(bit / 64)] & mask) != 0);
   }
   return d;
 }
@@ -29,7 +29,7 @@ TEST(Hamming, EqualsTheNaiveBitLoop) {
   std::mt19937_64 rng(3);
   for (int i = 0; i < 2000; ++i) {
     Descriptor a{rng(), rng(), rng(), rng()}, b{rng(), rng(), rng(), rng()};
-    if (i % 7 == 0) b = a;                     // distance 0
+    if (i % 7 == 0) b = a;                        // distance 0
     if (i % 11 == 0) b[2] = a[2] ^ (1ull << 63);  // a single high bit
     ASSERT_EQ(hamming(a, b), naive_hamming(a, b));
   }
@@ -52,13 +52,15 @@ FeatureSet random_set(std::mt19937& rng, int n, float width, float height) {
   return set;
 }
 
-std::vector<int> brute_force_area(const FeatureSet& set, float x, float y, float r, int min_level, int max_level) {
+std::vector<int> brute_force_area(const FeatureSet& set, float x, float y, float r, int min_level,
+                                  int max_level) {
   std::vector<int> found;
   for (std::size_t i = 0; i < set.size(); ++i) {
     const Keypoint& kp = set.keypoints[i];
     if (min_level >= 0 && kp.level < min_level) continue;
     if (max_level >= 0 && kp.level > max_level) continue;
-    if (std::abs(kp.undistorted.x() - x) < r && std::abs(kp.undistorted.y() - y) < r) found.push_back(static_cast<int>(i));
+    if (std::abs(kp.undistorted.x() - x) < r && std::abs(kp.undistorted.y() - y) < r)
+      found.push_back(static_cast<int>(i));
   }
   return found;
 }
@@ -185,14 +187,15 @@ sdk::Camera tum_fr1_camera() {
 }
 
 TEST(Undistortion, RoundTripsThroughTheRadtanModel) {
-  for (const sdk::Camera& camera : {tum_fr1_camera(), [] {
-         sdk::Camera euroc;  // EuRoC cam0, strong barrel distortion
-         euroc.model = sdk::CameraModel::pinhole_radtan;
-         euroc.width = 752, euroc.height = 480;
-         euroc.fx = 458.654, euroc.fy = 457.296, euroc.cx = 367.215, euroc.cy = 248.375;
-         euroc.distortion = {-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05, 0};
-         return euroc;
-       }()}) {
+  for (const sdk::Camera& camera :
+       {tum_fr1_camera(), [] {
+          sdk::Camera euroc;  // EuRoC cam0, strong barrel distortion
+          euroc.model = sdk::CameraModel::pinhole_radtan;
+          euroc.width = 752, euroc.height = 480;
+          euroc.fx = 458.654, euroc.fy = 457.296, euroc.cx = 367.215, euroc.cy = 248.375;
+          euroc.distortion = {-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05, 0};
+          return euroc;
+        }()}) {
     FeatureSet set;
     for (int y = 0; y < camera.height; y += 16)
       for (int x = 0; x < camera.width; x += 16) {
@@ -207,7 +210,8 @@ TEST(Undistortion, RoundTripsThroughTheRadtanModel) {
     float max_error = 0, max_shift = 0;
     for (const auto& kp : set.keypoints) {
       // Undistorted pixel -> normalised -> distort -> pixel must give the raw pixel back.
-      const Eigen::Vector2d xy((kp.undistorted.x() - camera.cx) / camera.fx, (kp.undistorted.y() - camera.cy) / camera.fy);
+      const Eigen::Vector2d xy((kp.undistorted.x() - camera.cx) / camera.fx,
+                               (kp.undistorted.y() - camera.cy) / camera.fy);
       const Eigen::Vector2d d = camera.distort(xy);
       const Eigen::Vector2f back(static_cast<float>(camera.fx * d.x() + camera.cx),
                                  static_cast<float>(camera.fy * d.y() + camera.cy));

@@ -2,7 +2,6 @@
 #pragma once
 
 #include <cstdint>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -36,8 +35,9 @@ inline cv::Mat textured_image(int width = 640, int height = 480, std::uint64_t s
     if (rng.uniform(0, 2) == 0) {
       cv::circle(image, c, size, cv::Scalar(value), cv::FILLED, cv::LINE_AA);
     } else {
-      const cv::RotatedRect box(c, cv::Size2f(static_cast<float>(size * 2), static_cast<float>(rng.uniform(3, 30))),
-                                static_cast<float>(rng.uniform(0, 180)));
+      const cv::RotatedRect box(
+          c, cv::Size2f(static_cast<float>(size * 2), static_cast<float>(rng.uniform(3, 30))),
+          static_cast<float>(rng.uniform(0, 180)));
       cv::Point2f corners[4];
       box.points(corners);
       cv::Point poly[4];

@@ -18,13 +18,16 @@ void FeatureSet::build_grid(const Eigen::Vector2f& bounds_min, const Eigen::Vect
   // cell, not away: features_in_area clamps its cell range the same way and checks exactly.
   for (std::size_t i = 0; i < keypoints.size(); ++i) {
     const Eigen::Vector2f& p = keypoints[i].undistorted;
-    const int cx = std::clamp(static_cast<int>(std::floor((p.x() - bounds_min_.x()) * inv_cell_w_)), 0, kGridCols - 1);
-    const int cy = std::clamp(static_cast<int>(std::floor((p.y() - bounds_min_.y()) * inv_cell_h_)), 0, kGridRows - 1);
+    const int cx =
+        std::clamp(static_cast<int>(std::floor((p.x() - bounds_min_.x()) * inv_cell_w_)), 0, kGridCols - 1);
+    const int cy =
+        std::clamp(static_cast<int>(std::floor((p.y() - bounds_min_.y()) * inv_cell_h_)), 0, kGridRows - 1);
     grid_[static_cast<std::size_t>(cy * kGridCols + cx)].push_back(static_cast<int>(i));
   }
 }
 
-std::vector<int> FeatureSet::features_in_area(float x, float y, float radius, int min_level, int max_level) const {
+std::vector<int> FeatureSet::features_in_area(float x, float y, float radius, int min_level,
+                                              int max_level) const {
   std::vector<int> found;
   if (!(radius >= 0) || !std::isfinite(x) || !std::isfinite(y)) return found;
   const auto accept = [&](int i) {
@@ -60,7 +63,8 @@ std::vector<int> FeatureSet::features_in_area(float x, float y, float radius, in
 namespace {
 Eigen::Vector2f undistort_pixel(const sdk::Camera& camera, const Eigen::Vector2f& pixel) {
   const Eigen::Vector2d xy = camera.pixel_to_normalized(pixel.cast<double>());
-  return {static_cast<float>(camera.fx * xy.x() + camera.cx), static_cast<float>(camera.fy * xy.y() + camera.cy)};
+  return {static_cast<float>(camera.fx * xy.x() + camera.cx),
+          static_cast<float>(camera.fy * xy.y() + camera.cy)};
 }
 }  // namespace
 
@@ -73,7 +77,8 @@ void undistort_keypoints(const sdk::Camera& camera, FeatureSet& features) {
   features.build_grid(bounds_min, bounds_max);
 }
 
-void compute_undistorted_bounds(const sdk::Camera& camera, Eigen::Vector2f& bounds_min, Eigen::Vector2f& bounds_max) {
+void compute_undistorted_bounds(const sdk::Camera& camera, Eigen::Vector2f& bounds_min,
+                                Eigen::Vector2f& bounds_max) {
   // The image covers pixel centres 0..w-1, i.e. the extent [-0.5, w - 0.5] (sdk/camera.h).
   const float x0 = -0.5f, y0 = -0.5f, x1 = static_cast<float>(camera.width) - 0.5f,
               y1 = static_cast<float>(camera.height) - 0.5f;

@@ -5,14 +5,13 @@
 #include <cmath>
 #include <exception>
 #include <numeric>
+#include <opencv2/features2d.hpp>
+#include <opencv2/imgproc.hpp>
 #include <queue>
 #include <stdexcept>
 #include <string>
 #include <thread>
 #include <utility>
-
-#include <opencv2/features2d.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "orb_features.h"
 #include "orb_pattern.h"
@@ -61,7 +60,8 @@ std::vector<Candidate> detect_fast(const cv::Mat& level, const OrbOptions& optio
   if (options.fast_threshold_min >= options.fast_threshold) return candidates;
 
   for (int cy = 0; cy < rows; ++cy) {
-    const int y0 = kEdgeMargin + cy * cell_h, y1 = std::min(kEdgeMargin + (cy + 1) * cell_h, level.rows - kEdgeMargin);
+    const int y0 = kEdgeMargin + cy * cell_h,
+              y1 = std::min(kEdgeMargin + (cy + 1) * cell_h, level.rows - kEdgeMargin);
     if (y1 <= y0) continue;
     for (int cx = 0; cx < cols; ++cx) {
       if (cell_has_corner[static_cast<std::size_t>(cy * cols + cx)]) continue;
@@ -71,7 +71,8 @@ std::vector<Candidate> detect_fast(const cv::Mat& level, const OrbOptions& optio
       const cv::Rect cell_roi(x0 - kFastRadius, y0 - kFastRadius, x1 - x0 + 2 * kFastRadius,
                               y1 - y0 + 2 * kFastRadius);
       corners.clear();
-      cv::FAST(level(cell_roi), corners, options.fast_threshold_min, true, cv::FastFeatureDetector::TYPE_9_16);
+      cv::FAST(level(cell_roi), corners, options.fast_threshold_min, true,
+               cv::FastFeatureDetector::TYPE_9_16);
       for (const auto& c : corners)
         candidates.push_back({c.pt.x + cell_roi.x, c.pt.y + cell_roi.y, c.response});
     }
@@ -95,9 +96,12 @@ void split_node(const QuadNode& node, const std::vector<Candidate>& cands, std::
                 std::vector<QuadNode>& out) {
   const float xm = 0.5f * (node.x0 + node.x1), ym = 0.5f * (node.y0 + node.y1);
   auto first = order.begin() + node.begin, last = order.begin() + node.end;
-  auto mid_y = std::stable_partition(first, last, [&](int i) { return cands[static_cast<std::size_t>(i)].y < ym; });
-  auto left_top = std::stable_partition(first, mid_y, [&](int i) { return cands[static_cast<std::size_t>(i)].x < xm; });
-  auto left_bottom = std::stable_partition(mid_y, last, [&](int i) { return cands[static_cast<std::size_t>(i)].x < xm; });
+  auto mid_y =
+      std::stable_partition(first, last, [&](int i) { return cands[static_cast<std::size_t>(i)].y < ym; });
+  auto left_top =
+      std::stable_partition(first, mid_y, [&](int i) { return cands[static_cast<std::size_t>(i)].x < xm; });
+  auto left_bottom =
+      std::stable_partition(mid_y, last, [&](int i) { return cands[static_cast<std::size_t>(i)].x < xm; });
   const auto index = [&](std::vector<int>::iterator it) { return static_cast<int>(it - order.begin()); };
   const QuadNode children[4] = {
       {node.x0, node.y0, xm, ym, index(first), index(left_top)},
@@ -138,8 +142,9 @@ std::vector<int> distribute_quadtree(const std::vector<Candidate>& cands, float 
     for (int i = 0; i < initial; ++i) {
       const float nx1 = i + 1 == initial ? x1 : x0 + node_w * static_cast<float>(i + 1);
       int end = begin;
-      while (end < static_cast<int>(order.size()) &&
-             (i + 1 == initial || cands[static_cast<std::size_t>(order[static_cast<std::size_t>(end)])].x < nx1))
+      while (
+          end < static_cast<int>(order.size()) &&
+          (i + 1 == initial || cands[static_cast<std::size_t>(order[static_cast<std::size_t>(end)])].x < nx1))
         ++end;
       if (end > begin) nodes.push_back({x0 + node_w * static_cast<float>(i), y0, nx1, y1, begin, end});
       begin = end;
@@ -186,7 +191,8 @@ std::vector<int> distribute_quadtree(const std::vector<Candidate>& cands, float 
     int best = order[static_cast<std::size_t>(n.begin)];
     for (int k = n.begin + 1; k < n.end; ++k) {
       const int i = order[static_cast<std::size_t>(k)];
-      const float r = cands[static_cast<std::size_t>(i)].response, rb = cands[static_cast<std::size_t>(best)].response;
+      const float r = cands[static_cast<std::size_t>(i)].response,
+                  rb = cands[static_cast<std::size_t>(best)].response;
       if (r > rb || (r == rb && i < best)) best = i;
     }
     selected.push_back(best);
@@ -194,7 +200,8 @@ std::vector<int> distribute_quadtree(const std::vector<Candidate>& cands, float 
   // The last split can overshoot by up to three nodes: drop the weakest so the count is exact.
   if (static_cast<int>(selected.size()) > target) {
     std::sort(selected.begin(), selected.end(), [&](int a, int b) {
-      const float ra = cands[static_cast<std::size_t>(a)].response, rb = cands[static_cast<std::size_t>(b)].response;
+      const float ra = cands[static_cast<std::size_t>(a)].response,
+                  rb = cands[static_cast<std::size_t>(b)].response;
       return ra > rb || (ra == rb && a < b);
     });
     selected.resize(static_cast<std::size_t>(target));
@@ -210,7 +217,8 @@ struct DiscRows {
   int umax[kOrientationRadius + 1];
   DiscRows() {
     for (int v = 0; v <= kOrientationRadius; ++v)
-      umax[v] = static_cast<int>(std::floor(std::sqrt(static_cast<double>(kOrientationRadius * kOrientationRadius - v * v))));
+      umax[v] = static_cast<int>(
+          std::floor(std::sqrt(static_cast<double>(kOrientationRadius * kOrientationRadius - v * v))));
   }
 };
 const DiscRows& disc_rows() {
@@ -220,8 +228,8 @@ const DiscRows& disc_rows() {
 
 // Intensity-centroid orientation (Rosin; ORB Sec. 3.2): theta = atan2(m01, m10) with the moments
 // m_pq = sum x^p y^q I(x, y) over the disc of radius 15 around the keypoint. Degrees, [0, 360).
-__attribute__((target_clones("avx512f", "avx2", "default")))
-float intensity_centroid_angle(const cv::Mat& level, int x, int y) {
+__attribute__((target_clones("avx512f", "avx2", "default"))) float intensity_centroid_angle(
+    const cv::Mat& level, int x, int y) {
   const DiscRows& disc = disc_rows();
   const std::ptrdiff_t step = static_cast<std::ptrdiff_t>(level.step1());
   const std::uint8_t* center = level.ptr<std::uint8_t>(y) + x;
@@ -238,7 +246,8 @@ float intensity_centroid_angle(const cv::Mat& level, int x, int y) {
     m10 += row_moment;
     m01 += v * row_sum;
   }
-  float angle = static_cast<float>(std::atan2(static_cast<double>(m01), static_cast<double>(m10)) * (180.0 / M_PI));
+  float angle =
+      static_cast<float>(std::atan2(static_cast<double>(m01), static_cast<double>(m10)) * (180.0 / M_PI));
   if (angle < 0) angle += 360.0f;
   if (angle >= 360.0f) angle -= 360.0f;
   return angle;
@@ -264,18 +273,29 @@ const PatternSoA& pattern_soa() {
 
 inline int round_half_away(float v) { return static_cast<int>(v + (v >= 0 ? 0.5f : -0.5f)); }
 
+// cos/sin of the steering angle, computed once per keypoint the same way wherever a pattern is
+// rotated (descriptor and learning must see identical pixels).
+inline void steering(float angle_deg, float& c, float& s) {
+  const float angle = angle_deg * static_cast<float>(M_PI / 180.0);
+  c = std::cos(angle);
+  s = std::sin(angle);
+}
+
 // Steered BRIEF (ORB Sec. 4): the pattern rotated by the keypoint angle, each point rounded to a
 // pixel of the blurred level, bit i = I(p1_i) < I(p2_i).
-__attribute__((target_clones("avx512f", "avx2", "default")))
-void steered_brief(const cv::Mat& blurred, int x, int y, float angle_deg, Descriptor& out) {
+__attribute__((target_clones("avx512f", "avx2", "default"))) void steered_brief(const cv::Mat& blurred, int x,
+                                                                                int y, float angle_deg,
+                                                                                Descriptor& out) {
   const PatternSoA& p = pattern_soa();
-  const float angle = angle_deg * static_cast<float>(M_PI / 180.0);
-  const float c = std::cos(angle), s = std::sin(angle);
+  float c, s;
+  steering(angle_deg, c, s);
   const int step = static_cast<int>(blurred.step1());
   alignas(64) int offset1[kPatternBits], offset2[kPatternBits];
   for (int i = 0; i < kPatternBits; ++i) {
-    offset1[i] = round_half_away(p.x1[i] * s + p.y1[i] * c) * step + round_half_away(p.x1[i] * c - p.y1[i] * s);
-    offset2[i] = round_half_away(p.x2[i] * s + p.y2[i] * c) * step + round_half_away(p.x2[i] * c - p.y2[i] * s);
+    offset1[i] =
+        round_half_away(p.x1[i] * s + p.y1[i] * c) * step + round_half_away(p.x1[i] * c - p.y1[i] * s);
+    offset2[i] =
+        round_half_away(p.x2[i] * s + p.y2[i] * c) * step + round_half_away(p.x2[i] * c - p.y2[i] * s);
   }
   const std::uint8_t* center = blurred.ptr<std::uint8_t>(y) + x;
   for (int w = 0; w < 4; ++w) {
@@ -288,6 +308,30 @@ void steered_brief(const cv::Mat& blurred, int x, int y, float angle_deg, Descri
   }
 }
 
+constexpr int kMinSide = 2 * kEdgeMargin + 1;  // a level smaller than this has no detection area
+
+// Pyramid by successive bilinear downscaling (ORB-SLAM2); level l is round(size / scale^l).
+// Levels too small to hold a keypoint are left empty.
+std::vector<cv::Mat> build_pyramid(const cv::Mat& gray, const std::vector<float>& inv_scale) {
+  std::vector<cv::Mat> pyramid(inv_scale.size());
+  pyramid[0] = gray;
+  for (std::size_t l = 1; l < inv_scale.size(); ++l) {
+    const cv::Size size(static_cast<int>(std::lround(gray.cols * inv_scale[l])),
+                        static_cast<int>(std::lround(gray.rows * inv_scale[l])));
+    if (size.width < kMinSide || size.height < kMinSide) break;  // coarser levels hold no feature
+    cv::resize(pyramid[l - 1], pyramid[l], size, 0, 0, cv::INTER_LINEAR);
+  }
+  return pyramid;
+}
+
+// rBRIEF compares single pixels, so it reads a smoothed level (ORB-SLAM2: 7x7, sigma 2).
+// BORDER_ISOLATED: an ROI's outside pixels must not leak in (the result equals its copy's).
+cv::Mat blur_for_descriptor(const cv::Mat& level) {
+  cv::Mat blurred;
+  cv::GaussianBlur(level, blurred, cv::Size(7, 7), 2.0, 2.0, cv::BORDER_REFLECT_101 | cv::BORDER_ISOLATED);
+  return blurred;
+}
+
 struct LevelOutput {
   std::vector<Keypoint> keypoints;
   std::vector<Descriptor> descriptors;
@@ -298,7 +342,9 @@ struct LevelOutput {
 // ------------------------------------------------------------------ OrbOptions / OrbExtractor
 
 sdk::Status OrbOptions::check() const {
-  const auto bad = [](const std::string& what) { return sdk::Status::invalid_argument("ORB options: " + what); };
+  const auto bad = [](const std::string& what) {
+    return sdk::Status::invalid_argument("ORB options: " + what);
+  };
   if (features < 1 || features > 100000)
     return bad("features must be in [1, 100000] (got " + std::to_string(features) + ")");
   if (levels < 1 || levels > 32) return bad("levels must be in [1, 32] (got " + std::to_string(levels) + ")");
@@ -307,16 +353,19 @@ sdk::Status OrbOptions::check() const {
   if (fast_threshold < 1 || fast_threshold > 254)
     return bad("fast_threshold must be in [1, 254] (got " + std::to_string(fast_threshold) + ")");
   if (fast_threshold_min < 1 || fast_threshold_min > fast_threshold)
-    return bad("fast_threshold_min must be in [1, fast_threshold] (got " + std::to_string(fast_threshold_min) +
-               " with fast_threshold " + std::to_string(fast_threshold) + ")");
+    return bad("fast_threshold_min must be in [1, fast_threshold] (got " +
+               std::to_string(fast_threshold_min) + " with fast_threshold " + std::to_string(fast_threshold) +
+               ")");
   if (cell_size < 8 || cell_size > 1000)
     return bad("cell_size must be in [8, 1000] pixels (got " + std::to_string(cell_size) + ")");
-  if (threads < 1 || threads > 64) return bad("threads must be in [1, 64] (got " + std::to_string(threads) + ")");
+  if (threads < 1 || threads > 64)
+    return bad("threads must be in [1, 64] (got " + std::to_string(threads) + ")");
   return sdk::Status::ok();
 }
 
 OrbExtractor::OrbExtractor(const OrbOptions& options) : options_(options) {
-  if (const sdk::Status status = options.check(); !status.is_ok()) throw std::invalid_argument(status.message());
+  if (const sdk::Status status = options.check(); !status.is_ok())
+    throw std::invalid_argument(status.message());
   const int levels = options.levels;
   scale_.resize(static_cast<std::size_t>(levels));
   inv_scale_.resize(scale_.size());
@@ -346,29 +395,21 @@ OrbExtractor::OrbExtractor(const OrbOptions& options) : options_(options) {
 
 sdk::Status OrbExtractor::extract_checked(const cv::Mat& gray, FeatureSet& out) const {
   out = FeatureSet();
-  if (gray.empty()) return sdk::Status::invalid_argument("ORB extract: the image is empty; pass a loaded grey image");
+  if (gray.empty())
+    return sdk::Status::invalid_argument("ORB extract: the image is empty; pass a loaded grey image");
   if (gray.type() != CV_8UC1)
-    return sdk::Status::invalid_argument("ORB extract: the image must be 8-bit single channel (CV_8UC1), got " +
-                                         std::to_string(gray.channels()) + " channel(s) of depth " +
-                                         std::to_string(gray.depth()) + "; convert with cv::cvtColor to grey");
-  constexpr int kMinSide = 2 * kEdgeMargin + 1;
+    return sdk::Status::invalid_argument(
+        "ORB extract: the image must be 8-bit single channel (CV_8UC1), got " +
+        std::to_string(gray.channels()) + " channel(s) of depth " + std::to_string(gray.depth()) +
+        "; convert with cv::cvtColor to grey");
   if (gray.cols < kMinSide || gray.rows < kMinSide)
     return sdk::Status::invalid_argument("ORB extract: the image is " + std::to_string(gray.cols) + "x" +
                                          std::to_string(gray.rows) + " pixels; both sides must be at least " +
                                          std::to_string(kMinSide));
 
-  // Pyramid by successive bilinear downscaling (ORB-SLAM2). Level sizes are rounded, so the exact
-  // per-axis ratio to level 0 is recorded for mapping coordinates back.
+  // Level sizes are rounded, so coordinates map back with each level's exact per-axis ratio.
   const int levels = options_.levels;
-  std::vector<cv::Mat> pyramid(static_cast<std::size_t>(levels));
-  pyramid[0] = gray;
-  for (int l = 1; l < levels; ++l) {
-    const cv::Size size(static_cast<int>(std::lround(gray.cols * inv_scale_[static_cast<std::size_t>(l)])),
-                        static_cast<int>(std::lround(gray.rows * inv_scale_[static_cast<std::size_t>(l)])));
-    if (size.width < kMinSide || size.height < kMinSide) break;  // coarser levels hold no feature
-    cv::resize(pyramid[static_cast<std::size_t>(l - 1)], pyramid[static_cast<std::size_t>(l)], size, 0, 0,
-               cv::INTER_LINEAR);
-  }
+  const std::vector<cv::Mat> pyramid = build_pyramid(gray, inv_scale_);
 
   std::vector<LevelOutput> per_level(static_cast<std::size_t>(levels));
   const auto process_level = [&](int l) {
@@ -376,14 +417,11 @@ sdk::Status OrbExtractor::extract_checked(const cv::Mat& gray, FeatureSet& out) 
     if (level.empty()) return;
     const int target = features_per_level_[static_cast<std::size_t>(l)];
     const std::vector<Candidate> cands = detect_fast(level, options_);
-    const std::vector<int> selected =
-        distribute_quadtree(cands, static_cast<float>(kEdgeMargin), static_cast<float>(kEdgeMargin),
-                            static_cast<float>(level.cols - kEdgeMargin),
-                            static_cast<float>(level.rows - kEdgeMargin), target);
+    const std::vector<int> selected = distribute_quadtree(
+        cands, static_cast<float>(kEdgeMargin), static_cast<float>(kEdgeMargin),
+        static_cast<float>(level.cols - kEdgeMargin), static_cast<float>(level.rows - kEdgeMargin), target);
     if (selected.empty()) return;
-    // rBRIEF compares single pixels, so it reads a smoothed level (ORB-SLAM2: 7x7, sigma 2).
-    cv::Mat blurred;
-    cv::GaussianBlur(level, blurred, cv::Size(7, 7), 2.0, 2.0, cv::BORDER_REFLECT_101 | cv::BORDER_ISOLATED);
+    const cv::Mat blurred = blur_for_descriptor(level);
     // Level pixel -> level-0 pixel with pixel centres: u0 + 0.5 = (u_l + 0.5) * W / w_l.
     const float ratio_x = static_cast<float>(gray.cols) / static_cast<float>(level.cols);
     const float ratio_y = static_cast<float>(gray.rows) / static_cast<float>(level.rows);
@@ -411,7 +449,8 @@ sdk::Status OrbExtractor::extract_checked(const cv::Mat& gray, FeatureSet& out) 
     std::vector<std::vector<int>> assignment(static_cast<std::size_t>(threads));
     std::vector<double> load(static_cast<std::size_t>(threads), 0.0);
     for (int l = 0; l < levels; ++l) {
-      const std::size_t t = static_cast<std::size_t>(std::min_element(load.begin(), load.end()) - load.begin());
+      const std::size_t t =
+          static_cast<std::size_t>(std::min_element(load.begin(), load.end()) - load.begin());
       assignment[t].push_back(l);
       load[t] += static_cast<double>(pyramid[static_cast<std::size_t>(l)].total());
     }
@@ -447,6 +486,36 @@ sdk::Status OrbExtractor::extract_checked(const cv::Mat& gray, FeatureSet& out) 
 void OrbExtractor::extract(const cv::Mat& gray, FeatureSet& out) const {
   if (const sdk::Status status = extract_checked(gray, out); !status.is_ok())
     throw std::invalid_argument(status.message());
+}
+
+cv::Mat sample_oriented_patches(const OrbExtractor& extractor, const cv::Mat& gray,
+                                const std::vector<cv::Point>& lattice) {
+  FeatureSet set;
+  extractor.extract(gray, set);
+  const std::vector<cv::Mat> pyramid = build_pyramid(gray, extractor.inv_scale_factors());
+  std::vector<cv::Mat> blurred(pyramid.size());
+  cv::Mat patches(static_cast<int>(set.size()), static_cast<int>(lattice.size()), CV_8UC1);
+  for (std::size_t k = 0; k < set.size(); ++k) {
+    const Keypoint& kp = set.keypoints[k];
+    const std::size_t l = static_cast<std::size_t>(kp.level);
+    if (blurred[l].empty()) blurred[l] = blur_for_descriptor(pyramid[l]);
+    const cv::Mat& level = blurred[l];
+    // Invert the level -> level-0 mapping of extract(); level coordinates are integers.
+    const int x = static_cast<int>(std::lround(
+        (kp.pixel.x() + 0.5f) * static_cast<float>(level.cols) / static_cast<float>(gray.cols) - 0.5f));
+    const int y = static_cast<int>(std::lround(
+        (kp.pixel.y() + 0.5f) * static_cast<float>(level.rows) / static_cast<float>(gray.rows) - 0.5f));
+    float c, s;
+    steering(kp.angle_deg, c, s);
+    std::uint8_t* row = patches.ptr<std::uint8_t>(static_cast<int>(k));
+    for (std::size_t i = 0; i < lattice.size(); ++i) {
+      const float px = static_cast<float>(lattice[i].x), py = static_cast<float>(lattice[i].y);
+      const int dx = round_half_away(px * c - py * s), dy = round_half_away(px * s + py * c);
+      row[i] = level.at<std::uint8_t>(std::clamp(y + dy, 0, level.rows - 1),
+                                      std::clamp(x + dx, 0, level.cols - 1));
+    }
+  }
+  return patches;
 }
 
 }  // namespace orbeez::orb

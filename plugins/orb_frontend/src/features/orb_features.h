@@ -8,12 +8,11 @@
 // run concurrently on different images.
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
-#include <vector>
-
-#include <Eigen/Core>
 #include <opencv2/core.hpp>
+#include <vector>
 
 #include "orbeez/sdk/camera.h"
 #include "orbeez/sdk/status.h"
@@ -27,13 +26,13 @@ using Descriptor = std::array<std::uint64_t, 4>;
 int hamming(const Descriptor& a, const Descriptor& b);
 
 struct OrbOptions {
-  int features = 1000;            // target total over all levels (ORB-SLAM2: 1000, KITTI 2000)
-  int levels = 8;                 // pyramid levels
-  float scale_factor = 1.2f;      // between consecutive levels
-  int fast_threshold = 20;        // initial FAST threshold
-  int fast_threshold_min = 7;     // fallback in a cell where the initial one finds nothing
-  int cell_size = 30;             // FAST cell side in level pixels (ORB-SLAM2: 30)
-  int threads = 2;                // levels are split over this many threads (1 = caller only)
+  int features = 1000;         // target total over all levels (ORB-SLAM2: 1000, KITTI 2000)
+  int levels = 8;              // pyramid levels
+  float scale_factor = 1.2f;   // between consecutive levels
+  int fast_threshold = 20;     // initial FAST threshold
+  int fast_threshold_min = 7;  // fallback in a cell where the initial one finds nothing
+  int cell_size = 30;          // FAST cell side in level pixels (ORB-SLAM2: 30)
+  int threads = 2;             // levels are split over this many threads (1 = caller only)
 
   // ok, or invalid_argument naming the first bad field and its valid range.
   sdk::Status check() const;
@@ -131,9 +130,8 @@ std::vector<DescriptorMatch> filter_by_rotation(const std::vector<DescriptorMatc
 // its undistorted position, best distance <= max_distance, best < ratio * second best,
 // one-to-one (a later better match replaces an earlier one), then the rotation check when
 // `check_rotation`. max_level = 0 is ORB-SLAM2's SearchForInitialization. Sorted by query.
-std::vector<DescriptorMatch> match_in_window(const FeatureSet& query, const FeatureSet& train,
-                                             float radius, int max_distance = 50,
-                                             float ratio = 0.9f, bool check_rotation = true,
-                                             int max_level = 0);
+std::vector<DescriptorMatch> match_in_window(const FeatureSet& query, const FeatureSet& train, float radius,
+                                             int max_distance = 50, float ratio = 0.9f,
+                                             bool check_rotation = true, int max_level = 0);
 
 }  // namespace orbeez::orb

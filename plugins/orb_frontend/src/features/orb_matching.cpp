@@ -19,8 +19,9 @@ constexpr int kRotationBins = 30;  // 12 degrees per bin
 }  // namespace
 
 // Without the popcnt target GCC calls a libgcc bit-twiddling routine; dispatch picks POPCNT.
-__attribute__((target_clones("popcnt", "default")))
-int hamming(const Descriptor& a, const Descriptor& b) { return hamming_inline(a, b); }
+__attribute__((target_clones("popcnt", "default"))) int hamming(const Descriptor& a, const Descriptor& b) {
+  return hamming_inline(a, b);
+}
 
 std::vector<DescriptorMatch> filter_by_rotation(const std::vector<DescriptorMatch>& matches,
                                                 const std::vector<Keypoint>& query,
@@ -32,7 +33,8 @@ std::vector<DescriptorMatch> filter_by_rotation(const std::vector<DescriptorMatc
   int counts[kRotationBins] = {0};
   for (std::size_t m = 0; m < matches.size(); ++m) {
     const int q = matches[m].query, t = matches[m].train;
-    if (q < 0 || t < 0 || static_cast<std::size_t>(q) >= query.size() || static_cast<std::size_t>(t) >= train.size())
+    if (q < 0 || t < 0 || static_cast<std::size_t>(q) >= query.size() ||
+        static_cast<std::size_t>(t) >= train.size())
       continue;  // a malformed match is dropped, not dereferenced
     float rot = query[static_cast<std::size_t>(q)].angle_deg - train[static_cast<std::size_t>(t)].angle_deg;
     rot = std::fmod(rot, 360.0f);
@@ -70,19 +72,20 @@ std::vector<DescriptorMatch> filter_by_rotation(const std::vector<DescriptorMatc
   return kept;
 }
 
-__attribute__((target_clones("popcnt", "default")))
-std::vector<DescriptorMatch> match_in_window(const FeatureSet& query, const FeatureSet& train, float radius,
-                                             int max_distance, float ratio, bool check_rotation, int max_level) {
+__attribute__((target_clones("popcnt", "default"))) std::vector<DescriptorMatch> match_in_window(
+    const FeatureSet& query, const FeatureSet& train, float radius, int max_distance, float ratio,
+    bool check_rotation, int max_level) {
   std::vector<DescriptorMatch> matches;
-  if (query.descriptors.size() != query.keypoints.size() || train.descriptors.size() != train.keypoints.size())
+  if (query.descriptors.size() != query.keypoints.size() ||
+      train.descriptors.size() != train.keypoints.size())
     return matches;  // a set without its descriptors cannot be matched
   std::vector<int> train_of_query(query.size(), -1), query_of_train(train.size(), -1);
   std::vector<int> matched_distance(train.size(), INT_MAX), distance_of_query(query.size(), INT_MAX);
   for (std::size_t i1 = 0; i1 < query.size(); ++i1) {
     const Keypoint& kp = query.keypoints[i1];
     if (kp.level > max_level) continue;
-    const std::vector<int> candidates = train.features_in_area(kp.undistorted.x(), kp.undistorted.y(), radius,
-                                                               -1, std::max(0, max_level));
+    const std::vector<int> candidates =
+        train.features_in_area(kp.undistorted.x(), kp.undistorted.y(), radius, -1, std::max(0, max_level));
     int best = INT_MAX, second = INT_MAX, best_index = -1;
     for (int i2 : candidates) {
       const int d = hamming_inline(query.descriptors[i1], train.descriptors[static_cast<std::size_t>(i2)]);
@@ -107,7 +110,8 @@ std::vector<DescriptorMatch> match_in_window(const FeatureSet& query, const Feat
     matched_distance[i2] = best;
   }
   for (std::size_t i1 = 0; i1 < query.size(); ++i1)
-    if (train_of_query[i1] >= 0) matches.push_back({static_cast<int>(i1), train_of_query[i1], distance_of_query[i1]});
+    if (train_of_query[i1] >= 0)
+      matches.push_back({static_cast<int>(i1), train_of_query[i1], distance_of_query[i1]});
   if (check_rotation) matches = filter_by_rotation(matches, query.keypoints, train.keypoints);
   return matches;
 }
