@@ -25,7 +25,9 @@ namespace core = orbeez::gpu_cpu;
 using core::simd::kBlock;
 using Clock = std::chrono::steady_clock;
 
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
 
 // Best of `repeats` timings of fn().
 template <typename Fn>
@@ -44,7 +46,9 @@ double measure_peak_gflops(core::ThreadPool& pool) {
   const long iterations = 20000000;
   std::vector<double> flops(pool.size());
   const double t = best_time(3, [&] {
-    pool.run([&](int thread, int) { flops[thread] = core::simd::fma_peak_kernel(iterations, &sink[16 * thread]); });
+    pool.run([&](int thread, int) {
+      flops[thread] = core::simd::fma_peak_kernel(iterations, &sink[16 * thread]);
+    });
   });
   double total = 0;
   for (double f : flops) total += f;
@@ -58,9 +62,9 @@ double mlp_part_seconds(const core::FieldModel& m, const std::vector<float>& par
   const sdk::FieldLayout& L = m.layout;
   return best_time(repeats, [&] {
     pool.run([&](int thread, int threads) {
-      std::vector<float> x(static_cast<std::size_t>(E) * kBlock, 0.1f), hd(Hd * kBlock), cin(Cin * kBlock, 0.2f),
-          h0(Hc * kBlock), h1(Hc * kBlock), out(3 * kBlock), d(Hc * kBlock, 0.01f), d2(Hc * kBlock),
-          xt(kBlock * 64), dW(L.mlp_count, 0.0f), wt(64 * 64, 0.01f);
+      std::vector<float> x(static_cast<std::size_t>(E) * kBlock, 0.1f), hd(Hd * kBlock),
+          cin(Cin * kBlock, 0.2f), h0(Hc * kBlock), h1(Hc * kBlock), out(3 * kBlock), d(Hc * kBlock, 0.01f),
+          d2(Hc * kBlock), xt(kBlock * 64), dW(L.mlp_count, 0.0f), wt(64 * 64, 0.01f);
       const std::size_t first = core::ThreadPool::range_begin(blocks, thread, threads);
       const std::size_t last = core::ThreadPool::range_begin(blocks, thread + 1, threads);
       auto gemm = core::simd::gemm;
@@ -94,14 +98,16 @@ double mlp_part_seconds(const core::FieldModel& m, const std::vector<float>& par
 // loops (what a first CPU port looks like), MLP gradients in per-thread buffers, table gradients
 // scattered per thread into private copies of the touched level ranges... kept simple: one
 // shared table-gradient array written by thread 0 after the parallel MLP part.
-double naive_seconds(const core::FieldModel& m, const std::vector<float>& params, const std::vector<float>& pos,
-                     const std::vector<float>& dir, std::uint32_t n, core::ThreadPool& pool, int repeats) {
+double naive_seconds(const core::FieldModel& m, const std::vector<float>& params,
+                     const std::vector<float>& pos, const std::vector<float>& dir, std::uint32_t n,
+                     core::ThreadPool& pool, int repeats) {
   const sdk::FieldLayout& L = m.layout;
   std::vector<float> grads(L.total, 0.0f);
   std::vector<float> d_enc_all(static_cast<std::size_t>(n) * m.encoding_width);
   return best_time(repeats, [&] {
     pool.run([&](int thread, int threads) {
-      const int E = m.encoding_width, Hd = m.density_hidden, G = m.geo, Cin = m.color_input, Hc = m.color_hidden;
+      const int E = m.encoding_width, Hd = m.density_hidden, G = m.geo, Cin = m.color_input,
+                Hc = m.color_hidden;
       std::vector<float> enc(E), hd(Hd), cin(Cin), h0(Hc), h1(Hc), o(3), dh1(Hc), dh0(Hc), dcin(G), dhd(Hd);
       std::vector<float> dW(L.mlp_count, 0.0f);
       auto W = [&](std::uint64_t off) { return &params[off]; };
@@ -113,7 +119,8 @@ double naive_seconds(const core::FieldModel& m, const std::vector<float>& params
           y[i] = relu ? std::max(a, 0.0f) : a;
         }
       };
-      auto backward = [](const float* w, int outs, int ins, const float* dy, const float* x, float* dx, float* gw) {
+      auto backward = [](const float* w, int outs, int ins, const float* dy, const float* x, float* dx,
+                         float* gw) {
         for (int i = 0; i < outs; ++i)
           for (int k = 0; k < ins; ++k) gw[i * ins + k] += dy[i] * x[k];
         if (!dx) return;
@@ -126,7 +133,8 @@ double naive_seconds(const core::FieldModel& m, const std::vector<float>& params
       const std::uint64_t first = core::ThreadPool::range_begin(n, thread, threads);
       const std::uint64_t last = core::ThreadPool::range_begin(n, thread + 1, threads);
       for (std::uint64_t s = first; s < last; ++s) {
-        for (int l = 0; l < m.levels; ++l) core::hash_encode_point(m, params.data(), l, &pos[3 * s], &enc[2 * l]);
+        for (int l = 0; l < m.levels; ++l)
+          core::hash_encode_point(m, params.data(), l, &pos[3 * s], &enc[2 * l]);
         matvec(W(L.density_w0), Hd, E, enc.data(), hd.data(), true);
         matvec(W(L.density_w1), G, Hd, hd.data(), cin.data(), false);
         core::spherical_harmonics(&dir[3 * s], m.sh_coefficients, &cin[G]);
@@ -164,10 +172,13 @@ double naive_seconds(const core::FieldModel& m, const std::vector<float>& params
         }
         for (int c = 0; c < 8; ++c) {
           const std::uint32_t x = i[0] + (c & 1), y = i[1] + ((c >> 1) & 1), z = i[2] + ((c >> 2) & 1);
-          const float w = ((c & 1) ? f[0] : 1 - f[0]) * ((c & 2) ? f[1] : 1 - f[1]) * ((c & 4) ? f[2] : 1 - f[2]);
+          const float w =
+              ((c & 1) ? f[0] : 1 - f[0]) * ((c & 2) ? f[1] : 1 - f[1]) * ((c & 4) ? f[2] : 1 - f[2]);
           const std::uint32_t V = m.resolution[l] + 1;
-          const std::uint64_t row = m.dense[l] ? x + V * (y + V * z) : ((x ^ (y * 2654435761u) ^ (z * 805459861u)) & m.hash_mask);
-          for (int k = 0; k < 2; ++k) grads[L.level_offset[l] + 2 * row + k] += w * d_enc_all[s * m.encoding_width + 2 * l + k];
+          const std::uint64_t row =
+              m.dense[l] ? x + V * (y + V * z) : ((x ^ (y * 2654435761u) ^ (z * 805459861u)) & m.hash_mask);
+          for (int k = 0; k < 2; ++k)
+            grads[L.level_offset[l] + 2 * row + k] += w * d_enc_all[s * m.encoding_width + 2 * l + k];
         }
       }
     }
@@ -220,12 +231,19 @@ int main(int argc, char** argv) {
   std::uint32_t samples = 1 << 17, rays = 4096;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
-    if (a == "--threads") threads = std::atoi(argv[i + 1]);
-    else if (a == "--samples") samples = static_cast<std::uint32_t>(std::atol(argv[i + 1]));
-    else if (a == "--rays") rays = static_cast<std::uint32_t>(std::atol(argv[i + 1]));
-    else if (a == "--repeats") repeats = std::atoi(argv[i + 1]);
+    if (a == "--threads")
+      threads = std::atoi(argv[i + 1]);
+    else if (a == "--samples")
+      samples = static_cast<std::uint32_t>(std::atol(argv[i + 1]));
+    else if (a == "--rays")
+      rays = static_cast<std::uint32_t>(std::atol(argv[i + 1]));
+    else if (a == "--repeats")
+      repeats = std::atoi(argv[i + 1]);
     else {
-      std::fprintf(stderr, "unknown option %s\nusage: bench_gpu_cpu [--threads N] [--samples N] [--rays N] [--repeats N]\n", argv[i]);
+      std::fprintf(
+          stderr,
+          "unknown option %s\nusage: bench_gpu_cpu [--threads N] [--samples N] [--rays N] [--repeats N]\n",
+          argv[i]);
       return 2;
     }
   }
@@ -237,7 +255,8 @@ int main(int argc, char** argv) {
   for (std::uint64_t i = 0; i < model.layout.hash_count; ++i) params[i] *= 1000.0f;  // non-trivial features
   std::mt19937 rng(1);
   std::uniform_real_distribution<float> u(0.0f, 1.0f);
-  std::vector<float> pos(3ull * samples), dir(3ull * samples), dd(samples, 0.01f), drgb(3ull * samples, 0.01f);
+  std::vector<float> pos(3ull * samples), dir(3ull * samples), dd(samples, 0.01f),
+      drgb(3ull * samples, 0.01f);
   for (std::uint32_t i = 0; i < samples; ++i) {
     float d[3] = {u(rng) - 0.5f, u(rng) - 0.5f, u(rng) - 0.5f};
     const float n = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) + 1e-6f;
@@ -253,7 +272,8 @@ int main(int argc, char** argv) {
   const double mlp_flops = 2.0 * (model.mlp_macs_forward() + model.mlp_macs_backward());  // per sample
 
   const double t_fwd = best_time(repeats, [&] {
-    core::field_forward(model, params.data(), pos.data(), dir.data(), samples, false, density.data(), rgb.data(), &ws, pool);
+    core::field_forward(model, params.data(), pos.data(), dir.data(), samples, false, density.data(),
+                        rgb.data(), &ws, pool);
   });
   const double t_bwd = best_time(repeats, [&] {
     core::field_backward(model, params.data(), pos.data(), dd.data(), drgb.data(), ws, grads.data(), pool);
@@ -281,35 +301,41 @@ int main(int argc, char** argv) {
   std::vector<float> sp(3ull * cap), sd(3ull * cap), st(cap), sdt(cap), sig(cap), col(3ull * cap), dsig(cap),
       dcol(3ull * cap);
   std::vector<std::uint32_t> ranges(2ull * rays);
-  std::vector<float> ray_rgb(3ull * rays), d_ray(3ull * rays), m1(model.layout.total, 0.0f), m2(model.layout.total, 0.0f);
+  std::vector<float> ray_rgb(3ull * rays), d_ray(3ull * rays), m1(model.layout.total, 0.0f),
+      m2(model.layout.total, 0.0f);
   core::MarchScratch scratch;
   std::uint64_t step_samples = 0;
   int step = 0;
   const double t_step = best_time(repeats, [&] {
     ++step;
-    core::sample_training_rays(frames.data(), 4, images.data(), rays, step, o.data(), d.data(), target.data(), nullptr,
-                               nullptr, pool);
+    core::sample_training_rays(frames.data(), 4, images.data(), rays, step, o.data(), d.data(), target.data(),
+                               nullptr, nullptr, pool);
     sdk::MarchConfig mc;
     mc.jitter = true;
     mc.seed = step;
     const core::SampleArrays out{sp.data(), sd.data(), st.data(), sdt.data(), ranges.data(), cap};
-    const sdk::MarchResult mr = core::march_rays(bits.data(), R, 1, mc, o.data(), d.data(), rays, out, scratch, pool);
+    const sdk::MarchResult mr =
+        core::march_rays(bits.data(), R, 1, mc, o.data(), d.data(), rays, out, scratch, pool);
     step_samples = mr.sample_count;
-    core::field_forward(model, params.data(), sp.data(), sd.data(), mr.sample_count, false, sig.data(), col.data(), &ws, pool);
-    core::composite_forward(sdk::CompositeConfig{}, st.data(), sdt.data(), ranges.data(), rays, sig.data(), col.data(),
-                            ray_rgb.data(), nullptr, nullptr, nullptr, pool);
+    core::field_forward(model, params.data(), sp.data(), sd.data(), mr.sample_count, false, sig.data(),
+                        col.data(), &ws, pool);
+    core::composite_forward(sdk::CompositeConfig{}, st.data(), sdt.data(), ranges.data(), rays, sig.data(),
+                            col.data(), ray_rgb.data(), nullptr, nullptr, nullptr, pool);
     core::color_loss(sdk::LossConfig{}, ray_rgb.data(), target.data(), rays, d_ray.data());
-    core::composite_backward(sdk::CompositeConfig{}, st.data(), sdt.data(), ranges.data(), rays, sig.data(), col.data(),
-                             ray_rgb.data(), nullptr, d_ray.data(), nullptr, dsig.data(), dcol.data(), pool);
+    core::composite_backward(sdk::CompositeConfig{}, st.data(), sdt.data(), ranges.data(), rays, sig.data(),
+                             col.data(), ray_rgb.data(), nullptr, d_ray.data(), nullptr, dsig.data(),
+                             dcol.data(), pool);
     std::fill(grads.begin(), grads.end(), 0.0f);
     core::field_backward(model, params.data(), sp.data(), dsig.data(), dcol.data(), ws, grads.data(), pool);
-    core::adam_step(sdk::AdamConfig{}, params.data(), grads.data(), m1.data(), m2.data(), model.layout.total, step, pool);
+    core::adam_step(sdk::AdamConfig{}, params.data(), grads.data(), m1.data(), m2.data(), model.layout.total,
+                    step, pool);
   });
 
   // The field on the step's own samples: consecutive samples walk along rays, as in training.
   const std::uint32_t ray_samples = static_cast<std::uint32_t>(step_samples);
   const double t_ray_field = best_time(repeats, [&] {
-    core::field_forward(model, params.data(), sp.data(), sd.data(), ray_samples, false, sig.data(), col.data(), &ws, pool);
+    core::field_forward(model, params.data(), sp.data(), sd.data(), ray_samples, false, sig.data(),
+                        col.data(), &ws, pool);
     core::field_backward(model, params.data(), sp.data(), dsig.data(), dcol.data(), ws, grads.data(), pool);
   });
 
@@ -323,34 +349,39 @@ int main(int argc, char** argv) {
   const double t_render = best_time(repeats, [&] {
     core::camera_rays(frames[0], 0, pixels, ro.data(), rd.data(), pool);
     const core::SampleArrays out{rp.data(), rdir.data(), rt.data(), rdt.data(), rranges.data(), rcap};
-    const sdk::MarchResult mr = core::march_rays(bits.data(), R, 1, sdk::MarchConfig{}, ro.data(), rd.data(), pixels, out,
-                                                 scratch, pool);
+    const sdk::MarchResult mr = core::march_rays(bits.data(), R, 1, sdk::MarchConfig{}, ro.data(), rd.data(),
+                                                 pixels, out, scratch, pool);
     render_samples = mr.sample_count;
-    core::field_forward(model, params.data(), rp.data(), rdir.data(), mr.sample_count, false, rsig.data(), rcol.data(),
-                        nullptr, pool);
-    core::composite_forward(sdk::CompositeConfig{}, rt.data(), rdt.data(), rranges.data(), pixels, rsig.data(),
-                            rcol.data(), image.data(), depth.data(), nullptr, nullptr, pool);
+    core::field_forward(model, params.data(), rp.data(), rdir.data(), mr.sample_count, false, rsig.data(),
+                        rcol.data(), nullptr, pool);
+    core::composite_forward(sdk::CompositeConfig{}, rt.data(), rdt.data(), rranges.data(), pixels,
+                            rsig.data(), rcol.data(), image.data(), depth.data(), nullptr, nullptr, pool);
   });
 
-  std::printf("bench_gpu_cpu: %d threads, ISA %s, %u samples, field 16x2^19 + 64-wide MLPs, best of %d\n", threads,
-              core::simd::active_isa(), samples, repeats);
+  std::printf("bench_gpu_cpu: %d threads, ISA %s, %u samples, field 16x2^19 + 64-wide MLPs, best of %d\n",
+              threads, core::simd::active_isa(), samples, repeats);
   std::printf("| measurement | value |\n|---|---|\n");
   std::printf("| FMA peak (measured, %d threads) | %.1f GFLOP/s |\n", threads, peak);
   std::printf("| MLP FLOPs per sample, fwd+bwd | %.1f k |\n", mlp_flops * 1e-3);
   std::printf("| field forward | %.2f M samples/s |\n", samples / t_fwd * 1e-6);
   std::printf("| field backward | %.2f M samples/s |\n", samples / t_bwd * 1e-6);
-  std::printf("| field fwd+bwd, uniform random positions (fused, encoding + MLPs) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% of peak) |\n",
-              samples / t_field * 1e-6, mlp_flops * samples / t_field * 1e-9, 100.0 * mlp_flops * samples / t_field * 1e-9 / peak);
-  std::printf("| field fwd+bwd on marched ray samples (%u) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% of peak) |\n",
-              ray_samples, ray_samples / t_ray_field * 1e-6, mlp_flops * ray_samples / t_ray_field * 1e-9,
-              100.0 * mlp_flops * ray_samples / t_ray_field * 1e-9 / peak);
+  std::printf(
+      "| field fwd+bwd, uniform random positions (fused, encoding + MLPs) | %.2f M samples/s, %.1f GFLOP/s "
+      "MLP-equivalent (%.0f%% of peak) |\n",
+      samples / t_field * 1e-6, mlp_flops * samples / t_field * 1e-9,
+      100.0 * mlp_flops * samples / t_field * 1e-9 / peak);
+  std::printf(
+      "| field fwd+bwd on marched ray samples (%u) | %.2f M samples/s, %.1f GFLOP/s MLP-equivalent (%.0f%% "
+      "of peak) |\n",
+      ray_samples, ray_samples / t_ray_field * 1e-6, mlp_flops * ray_samples / t_ray_field * 1e-9,
+      100.0 * mlp_flops * ray_samples / t_ray_field * 1e-9 / peak);
   std::printf("| MLP part alone (same products, no encoding) | %.1f GFLOP/s (%.0f%% of peak) |\n",
               mlp_flops * samples / t_mlp * 1e-9, 100.0 * mlp_flops * samples / t_mlp * 1e-9 / peak);
-  std::printf("| naive per-sample loops fwd+bwd | %.3f M samples/s (fused is %.1fx faster) |\n", samples / t_naive * 1e-6,
-              t_naive / t_field);
+  std::printf("| naive per-sample loops fwd+bwd | %.3f M samples/s (fused is %.1fx faster) |\n",
+              samples / t_naive * 1e-6, t_naive / t_field);
   std::printf("| training step (%u rays, %llu samples) | %.1f ms, %.2f M samples/s |\n", rays,
               static_cast<unsigned long long>(step_samples), t_step * 1e3, step_samples / t_step * 1e-6);
-  std::printf("| render 320x240 (%llu samples) | %.1f ms |\n", static_cast<unsigned long long>(render_samples),
-              t_render * 1e3);
+  std::printf("| render 320x240 (%llu samples) | %.1f ms |\n",
+              static_cast<unsigned long long>(render_samples), t_render * 1e3);
   return 0;
 }

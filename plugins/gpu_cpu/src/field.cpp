@@ -22,9 +22,9 @@ constexpr std::uint32_t kPrimeZ = 805459861u;
 struct Level {
   std::uint32_t resolution;  // cells per axis; vertices are resolution + 1
   std::uint32_t vertices;
-  std::uint32_t mask;        // T - 1 for hashed levels
+  std::uint32_t mask;  // T - 1 for hashed levels
   bool dense;
-  const float* table;        // rows x F
+  const float* table;  // rows x F
 };
 
 // Trilinear corners of one position on one level (instant-ngp Sec. 3: the position scaled by
@@ -41,10 +41,12 @@ inline __attribute__((always_inline)) void level_corners(const Level& level, flo
   const std::uint32_t ix = std::min(static_cast<std::uint32_t>(sx), last);
   const std::uint32_t iy = std::min(static_cast<std::uint32_t>(sy), last);
   const std::uint32_t iz = std::min(static_cast<std::uint32_t>(sz), last);
-  const float fx = sx - static_cast<float>(ix), fy = sy - static_cast<float>(iy), fz = sz - static_cast<float>(iz);
+  const float fx = sx - static_cast<float>(ix), fy = sy - static_cast<float>(iy),
+              fz = sz - static_cast<float>(iz);
   for (int c = 0; c < 8; ++c) {
     const std::uint32_t cx = ix + (c & 1), cy = iy + ((c >> 1) & 1), cz = iz + ((c >> 2) & 1);
-    weight[c] = ((c & 1) ? fx : 1.0f - fx) * (((c >> 1) & 1) ? fy : 1.0f - fy) * (((c >> 2) & 1) ? fz : 1.0f - fz);
+    weight[c] =
+        ((c & 1) ? fx : 1.0f - fx) * (((c >> 1) & 1) ? fy : 1.0f - fy) * (((c >> 2) & 1) ? fz : 1.0f - fz);
     index[c] = level.dense ? cx + level.vertices * (cy + level.vertices * cz)
                            : (cx ^ (cy * kPrimeY) ^ (cz * kPrimeZ)) & level.mask;
   }
@@ -131,13 +133,16 @@ inline __attribute__((always_inline)) void block_corners(const Level& level, con
     cb.weight[6][j] = gx * fy * fz;
     cb.weight[7][j] = fx * fy * fz;
   }
-  if (level.dense) corner_indices<true>(level, ix, iy, iz, cb);
-  else corner_indices<false>(level, ix, iy, iz, cb);
+  if (level.dense)
+    corner_indices<true>(level, ix, iy, iz, cb);
+  else
+    corner_indices<false>(level, ix, iy, iz, cb);
 }
 
 template <int F>
-inline __attribute__((always_inline)) void encode_level_block(const Level& level, const float* px, const float* py,
-                                                              const float* pz, CornerBlock& cb, float* out) {
+inline __attribute__((always_inline)) void encode_level_block(const Level& level, const float* px,
+                                                              const float* py, const float* pz,
+                                                              CornerBlock& cb, float* out) {
   block_corners(level, px, py, pz, cb);
   const float* table = level.table;
   for (int j = 0; j < kPrefetchAhead; ++j)
@@ -164,10 +169,18 @@ void encode_block(const Level* levels, int level_count, int features, const floa
   for (int l = 0; l < level_count; ++l) {
     float* out = enc + static_cast<std::size_t>(l) * features * kBlock;
     switch (features) {
-      case 1: encode_level_block<1>(levels[l], px, py, pz, cb, out); break;
-      case 2: encode_level_block<2>(levels[l], px, py, pz, cb, out); break;
-      case 4: encode_level_block<4>(levels[l], px, py, pz, cb, out); break;
-      default: encode_level_block<8>(levels[l], px, py, pz, cb, out); break;
+      case 1:
+        encode_level_block<1>(levels[l], px, py, pz, cb, out);
+        break;
+      case 2:
+        encode_level_block<2>(levels[l], px, py, pz, cb, out);
+        break;
+      case 4:
+        encode_level_block<4>(levels[l], px, py, pz, cb, out);
+        break;
+      default:
+        encode_level_block<8>(levels[l], px, py, pz, cb, out);
+        break;
     }
   }
 }
@@ -213,10 +226,18 @@ ORBEEZ_CLONES
 void encode_level_backward(const Level& level, int features, const float* positions, std::uint32_t count,
                            const float* d_enc, std::size_t block_stride, int row, float* grad_table) {
   switch (features) {
-    case 1: encode_level_backward_t<1>(level, positions, count, d_enc, block_stride, row, grad_table); break;
-    case 2: encode_level_backward_t<2>(level, positions, count, d_enc, block_stride, row, grad_table); break;
-    case 4: encode_level_backward_t<4>(level, positions, count, d_enc, block_stride, row, grad_table); break;
-    default: encode_level_backward_t<8>(level, positions, count, d_enc, block_stride, row, grad_table); break;
+    case 1:
+      encode_level_backward_t<1>(level, positions, count, d_enc, block_stride, row, grad_table);
+      break;
+    case 2:
+      encode_level_backward_t<2>(level, positions, count, d_enc, block_stride, row, grad_table);
+      break;
+    case 4:
+      encode_level_backward_t<4>(level, positions, count, d_enc, block_stride, row, grad_table);
+      break;
+    default:
+      encode_level_backward_t<8>(level, positions, count, d_enc, block_stride, row, grad_table);
+      break;
   }
 }
 
@@ -274,30 +295,36 @@ void forward_block(const FieldModel& m, const std::vector<Level>& levels, const 
     float coefficients[16];
     const float pad[3] = {0.0f, 0.0f, 1.0f};
     spherical_harmonics(j < n ? directions + 3 * j : pad, m.sh_coefficients, coefficients);
-    for (int k = 0; k < m.sh_coefficients; ++k) sh[static_cast<std::size_t>(k) * kBlock + j] = coefficients[k];
+    for (int k = 0; k < m.sh_coefficients; ++k)
+      sh[static_cast<std::size_t>(k) * kBlock + j] = coefficients[k];
   }
   const float* in = act + b.cin;
   int in_width = m.color_input;
   for (int layer = 0; layer < m.color_layers; ++layer) {
     float* h = act + b.hidden0 + static_cast<std::size_t>(layer) * m.color_hidden * kBlock;
-    simd::gemm(m.color_hidden, kBlock, in_width, params + L.color_w[layer], in_width, in, kBlock, h, kBlock, false);
+    simd::gemm(m.color_hidden, kBlock, in_width, params + L.color_w[layer], in_width, in, kBlock, h, kBlock,
+               false);
     simd::relu_inplace(h, static_cast<std::size_t>(m.color_hidden) * kBlock);
     in = h;
     in_width = m.color_hidden;
   }
   float* out = act + b.out;
-  simd::gemm(3, kBlock, in_width, params + L.color_w[m.color_layers], in_width, in, kBlock, out, kBlock, false);
+  simd::gemm(3, kBlock, in_width, params + L.color_w[m.color_layers], in_width, in, kBlock, out, kBlock,
+             false);
   for (std::size_t i = 0; i < 3ull * kBlock; ++i) out[i] = sigmoid(out[i]);
 }
 
-std::size_t block_count(std::uint32_t count) { return (static_cast<std::size_t>(count) + kBlock - 1) / kBlock; }
+std::size_t block_count(std::uint32_t count) {
+  return (static_cast<std::size_t>(count) + kBlock - 1) / kBlock;
+}
 
 }  // namespace
 
 std::size_t FieldModel::block_floats() const { return block_layout(*this).total; }
 
 double FieldModel::mlp_macs_forward() const {
-  double macs = static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
+  double macs =
+      static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
   macs += static_cast<double>(color_input) * color_hidden;
   macs += static_cast<double>(color_layers - 1) * color_hidden * color_hidden + 3.0 * color_hidden;
   return macs;
@@ -306,7 +333,8 @@ double FieldModel::mlp_macs_forward() const {
 double FieldModel::mlp_macs_backward() const {
   // Weight gradients: as many MACs as the forward. Input gradients: every layer but the colour
   // net's SH inputs, which need none.
-  double input = static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
+  double input =
+      static_cast<double>(encoding_width) * density_hidden + static_cast<double>(density_hidden) * geo;
   input += static_cast<double>(geo) * color_hidden;
   input += static_cast<double>(color_layers - 1) * color_hidden * color_hidden + 3.0 * color_hidden;
   return mlp_macs_forward() + input;
@@ -336,8 +364,10 @@ std::string check_field_config(const sdk::FieldConfig& c) {
   multiple("density_hidden", c.density_hidden);
   multiple("color_hidden", c.color_hidden);
   if (c.geo_features < 1 || c.geo_features > 1024) e << "geo_features must be in 1..1024; ";
-  if (c.sh_degree < 1 || c.sh_degree > 4) e << "sh_degree must be 1..4 (got " << c.sh_degree << "); ";
-  else multiple("geo_features + sh_degree^2", c.geo_features + c.sh_degree * c.sh_degree);
+  if (c.sh_degree < 1 || c.sh_degree > 4)
+    e << "sh_degree must be 1..4 (got " << c.sh_degree << "); ";
+  else
+    multiple("geo_features + sh_degree^2", c.geo_features + c.sh_degree * c.sh_degree);
   if (c.color_hidden_layers < 1 || c.color_hidden_layers > 8)
     e << "color_hidden_layers must be in 1..8 (got " << c.color_hidden_layers << "); ";
   std::string s = e.str();
@@ -372,8 +402,8 @@ FieldModel make_field_model(const sdk::FieldConfig& c) {
 std::string field_config_key(const sdk::FieldConfig& c) {
   std::ostringstream s;
   s << c.grid.levels << ',' << c.grid.features_per_level << ',' << c.grid.log2_table_size << ','
-    << c.grid.base_resolution << ',' << c.grid.per_level_scale << ',' << c.density_hidden << ',' << c.geo_features
-    << ',' << c.color_hidden << ',' << c.color_hidden_layers << ',' << c.sh_degree;
+    << c.grid.base_resolution << ',' << c.grid.per_level_scale << ',' << c.density_hidden << ','
+    << c.geo_features << ',' << c.color_hidden << ',' << c.color_hidden_layers << ',' << c.sh_degree;
   return s.str();
 }
 
@@ -401,14 +431,16 @@ void spherical_harmonics(const float* d, int coefficients, float* out) {
   out[15] = 0.59004358992664352f * x * (-xx + 3.0f * yy);
 }
 
-void hash_encode_point(const FieldModel& model, const float* params, int l, const float* position, float* out) {
+void hash_encode_point(const FieldModel& model, const float* params, int l, const float* position,
+                       float* out) {
   const Level level = make_level(model, params, l);
   std::uint32_t index[8];
   float weight[8];
   level_corners(level, position[0], position[1], position[2], index, weight);
   for (int f = 0; f < model.features; ++f) {
     float acc = 0.0f;
-    for (int c = 0; c < 8; ++c) acc += weight[c] * level.table[static_cast<std::size_t>(index[c]) * model.features + f];
+    for (int c = 0; c < 8; ++c)
+      acc += weight[c] * level.table[static_cast<std::size_t>(index[c]) * model.features + f];
     out[f] = acc;
   }
 }
@@ -445,8 +477,8 @@ void field_init(const FieldModel& model, float* params, std::uint64_t seed, Thre
 }
 
 void field_forward(const FieldModel& m, const float* params, const float* positions, const float* directions,
-                   std::uint32_t count, bool density_only, float* density, float* rgb, FieldWorkspace* workspace,
-                   ThreadPool& pool) {
+                   std::uint32_t count, bool density_only, float* density, float* rgb,
+                   FieldWorkspace* workspace, ThreadPool& pool) {
   const std::size_t blocks = block_count(count);
   const std::size_t stride = m.block_floats();
   const BlockLayout b = block_layout(m);
@@ -518,13 +550,14 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
     std::fill(dW, dW + mlp, 0.0f);
     auto grad_at = [&](std::uint64_t offset) { return dW + (offset - L.hash_count); };
     AlignedBytes& scratch = ws.thread_scratch[thread];
-    scratch.reserve(sizeof(float) * kBlock *
-                    (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) + static_cast<std::size_t>(G) + widest));
+    scratch.reserve(
+        sizeof(float) * kBlock *
+        (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) + static_cast<std::size_t>(G) + widest));
     float* d_out = scratch.as<float>();
-    float* d_a = d_out + 3 * kBlock;                                   // gradient wrt a hidden layer
+    float* d_a = d_out + 3 * kBlock;                                         // gradient wrt a hidden layer
     float* d_b = d_a + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;  // the layer below it
     float* d_geo = d_b + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;
-    float* xt = d_geo + static_cast<std::size_t>(G) * kBlock;         // activation^T [kBlock x width]
+    float* xt = d_geo + static_cast<std::size_t>(G) * kBlock;  // activation^T [kBlock x width]
     // dW[outputs x inputs] += dY[outputs x kBlock] X[inputs x kBlock]^T.
     auto weight_grad = [&](const float* dY, int outputs, const float* X, int inputs, float* dWm) {
       simd::transpose(X, inputs, kBlock, kBlock, xt, inputs);
@@ -551,7 +584,8 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
         float* d_cur = d_a;
         float* d_next = d_b;
         for (int layer = m.color_layers; layer >= 0; --layer) {
-          const float* X = layer == 0 ? act + b.cin : act + b.hidden0 + (layer - 1) * static_cast<std::size_t>(Hc) * kBlock;
+          const float* X = layer == 0 ? act + b.cin
+                                      : act + b.hidden0 + (layer - 1) * static_cast<std::size_t>(Hc) * kBlock;
           const int inputs = layer == 0 ? Cin : Hc;
           weight_grad(dY, outputs, X, inputs, grad_at(L.color_w[layer]));
           if (layer > 0) {

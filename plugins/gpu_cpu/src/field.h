@@ -33,13 +33,13 @@ struct FieldModel {
   sdk::FieldConfig config;
   sdk::FieldLayout layout;
   int levels = 0, features = 0;
-  int encoding_width = 0;  // E = L * F
-  int density_hidden = 0;  // Hd
-  int geo = 0;             // G
-  int sh_coefficients = 0; // S = sh_degree^2
-  int color_input = 0;     // G + S
-  int color_hidden = 0;    // Hc
-  int color_layers = 0;    // hidden layers of the colour net
+  int encoding_width = 0;                 // E = L * F
+  int density_hidden = 0;                 // Hd
+  int geo = 0;                            // G
+  int sh_coefficients = 0;                // S = sh_degree^2
+  int color_input = 0;                    // G + S
+  int color_hidden = 0;                   // Hc
+  int color_layers = 0;                   // hidden layers of the colour net
   std::vector<std::uint32_t> resolution;  // per level
   std::vector<bool> dense;                // per level: dense indexing
   std::uint32_t hash_mask = 0;            // T - 1
@@ -77,18 +77,20 @@ void field_init(const FieldModel& model, float* params, std::uint64_t seed, Thre
 
 // positions/directions: N x 3; density N; rgb N x 3 (unless density_only; directions may be
 // null then). workspace may be null (inference).
-void field_forward(const FieldModel& model, const float* params, const float* positions, const float* directions,
-                   std::uint32_t count, bool density_only, float* density, float* rgb, FieldWorkspace* workspace,
-                   ThreadPool& pool);
+void field_forward(const FieldModel& model, const float* params, const float* positions,
+                   const float* directions, std::uint32_t count, bool density_only, float* density,
+                   float* rgb, FieldWorkspace* workspace, ThreadPool& pool);
 
 // Adds dL/dparams to gradients for the forward kept in `workspace`. d_rgb may be null when the
 // forward was density_only.
-void field_backward(const FieldModel& model, const float* params, const float* positions, const float* d_density,
-                    const float* d_rgb, FieldWorkspace& workspace, float* gradients, ThreadPool& pool);
+void field_backward(const FieldModel& model, const float* params, const float* positions,
+                    const float* d_density, const float* d_rgb, FieldWorkspace& workspace, float* gradients,
+                    ThreadPool& pool);
 
 // Building blocks, exposed for the tests and the benchmark's naive baseline.
 // The encoding of one level at one position: features [F], written to out.
-void hash_encode_point(const FieldModel& model, const float* params, int level, const float* position, float* out);
+void hash_encode_point(const FieldModel& model, const float* params, int level, const float* position,
+                       float* out);
 // Real spherical harmonics up to degree 4 (tiny-cuda-nn's ordering and constants) of a unit
 // direction; writes `coefficients` (1, 4, 9 or 16) values.
 void spherical_harmonics(const float* direction, int coefficients, float* out);

@@ -37,7 +37,8 @@ void camera_rays(const sdk::RayFrame& camera, std::uint32_t first_pixel, std::ui
 // frames[0..frame_count); images: the images buffer. Outputs may be null where optional.
 void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count, const std::uint8_t* images,
                           std::uint32_t count, std::uint64_t seed, float* origins, float* directions,
-                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame, ThreadPool& pool);
+                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame,
+                          ThreadPool& pool);
 
 struct SampleArrays {
   float* positions;
@@ -49,8 +50,8 @@ struct SampleArrays {
 };
 // Thread-local sample lists reused between calls.
 struct MarchScratch {
-  std::vector<std::vector<float>> samples;        // per thread: 8 floats per sample
-  std::vector<std::uint32_t> counts;              // per ray
+  std::vector<std::vector<float>> samples;  // per thread: 8 floats per sample
+  std::vector<std::uint32_t> counts;        // per ray
 };
 // The step at distance t: clamp(t * cone_angle, min_step, max_step).
 float march_step(const sdk::MarchConfig& config, float t);
@@ -68,8 +69,9 @@ void composite_forward(const sdk::CompositeConfig& config, const float* t, const
 // d_ray_depth may be null.
 void composite_backward(const sdk::CompositeConfig& config, const float* t, const float* dt,
                         const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
-                        const float* rgb, const float* ray_rgb, const float* ray_depth, const float* d_ray_rgb,
-                        const float* d_ray_depth, float* d_density, float* d_rgb, ThreadPool& pool);
+                        const float* rgb, const float* ray_rgb, const float* ray_depth,
+                        const float* d_ray_rgb, const float* d_ray_depth, float* d_density, float* d_rgb,
+                        ThreadPool& pool);
 
 // Per-element penalty and its derivative: l2 r^2; huber 0.5 r^2 for |r| <= delta, else
 // delta (|r| - delta / 2).
@@ -87,8 +89,8 @@ void adam_step(const sdk::AdamConfig& config, float* params, const float* gradie
 // ---- occupancy grid and triangulation counters ----
 
 std::uint32_t occupancy_sample_cells(const std::uint8_t* bitfield, int resolution, int cascades,
-                                     std::uint32_t uniform_count, std::uint32_t occupied_count, std::uint64_t seed,
-                                     float* positions, std::uint32_t* cells);
+                                     std::uint32_t uniform_count, std::uint32_t occupied_count,
+                                     std::uint64_t seed, float* positions, std::uint32_t* cells);
 void occupancy_update(float* density, std::uint8_t* bitfield, int resolution, int cascades,
                       const sdk::OccupancyUpdateConfig& config, const std::uint32_t* cells,
                       const float* sample_density, std::uint32_t count, ThreadPool& pool);

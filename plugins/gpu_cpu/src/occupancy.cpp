@@ -27,8 +27,8 @@ void position_in_cell(std::uint32_t cell, int resolution, std::uint64_t seed, st
 }  // namespace
 
 std::uint32_t occupancy_sample_cells(const std::uint8_t* bitfield, int resolution, int cascades,
-                                     std::uint32_t uniform_count, std::uint32_t occupied_count, std::uint64_t seed,
-                                     float* positions, std::uint32_t* cells) {
+                                     std::uint32_t uniform_count, std::uint32_t occupied_count,
+                                     std::uint64_t seed, float* positions, std::uint32_t* cells) {
   const std::uint64_t total = static_cast<std::uint64_t>(cascades) * resolution * resolution * resolution;
   std::uint32_t n = 0;
   for (std::uint32_t i = 0; i < uniform_count; ++i, ++n) {
@@ -77,7 +77,8 @@ void occupancy_update(float* density, std::uint8_t* bitfield, int resolution, in
     const std::uint64_t end = ThreadPool::range_begin(bytes, thread + 1, threads);
     for (std::uint64_t byte = begin; byte < end; ++byte) {
       std::uint8_t bits = 0;
-      for (int b = 0; b < 8; ++b) bits |= static_cast<std::uint8_t>((density[8 * byte + b] > sigma_threshold) << b);
+      for (int b = 0; b < 8; ++b)
+        bits |= static_cast<std::uint8_t>((density[8 * byte + b] > sigma_threshold) << b);
       bitfield[byte] = bits;
     }
   });

@@ -4,6 +4,8 @@
 // work statically over a fixed pool of threads: results repeat bitwise for a seed and thread
 // count. Every call checks its handles and buffer sizes first and reports what is wrong as a
 // Status naming the argument and the size it needs.
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -13,8 +15,6 @@
 #include <sstream>
 #include <thread>
 #include <type_traits>
-
-#include <unistd.h>
 
 #include "aligned.h"
 #include "field.h"
@@ -41,8 +41,10 @@ class CpuBackend : public ComputeBackend {
   Status configure(const ParamSet& params, HostContext& host) override {
     const std::int64_t threads = params.get_int("threads");
     const std::int64_t limit_mb = params.get_int("memory_limit_mb");
-    if (threads < 0) return Status::invalid_argument("gpu_cpu: parameter 'threads' must be >= 0 (0 = host budget)");
-    if (limit_mb < 0) return Status::invalid_argument("gpu_cpu: parameter 'memory_limit_mb' must be >= 0 (0 = no cap)");
+    if (threads < 0)
+      return Status::invalid_argument("gpu_cpu: parameter 'threads' must be >= 0 (0 = host budget)");
+    if (limit_mb < 0)
+      return Status::invalid_argument("gpu_cpu: parameter 'memory_limit_mb' must be >= 0 (0 = no cap)");
     const int budget = std::max(1, host.thread_budget());
     threads_ = threads > 0 ? static_cast<int>(std::min<std::int64_t>(threads, budget)) : budget;
     limit_bytes_ = static_cast<std::uint64_t>(limit_mb) << 20;
@@ -94,7 +96,8 @@ class CpuBackend : public ComputeBackend {
     buffers_.erase(it);
     return Status::ok();
   }
-  Status upload(BufferHandle dst, std::size_t offset, const void* src, std::size_t bytes, StreamHandle stream) override {
+  Status upload(BufferHandle dst, std::size_t offset, const void* src, std::size_t bytes,
+                StreamHandle stream) override {
     ORBEEZ_RETURN_IF_ERROR(check_stream(stream, "upload"));
     AlignedBytes* b = nullptr;
     ORBEEZ_RETURN_IF_ERROR(range(dst, offset, bytes, "upload", b));
@@ -102,7 +105,8 @@ class CpuBackend : public ComputeBackend {
     if (bytes) std::memcpy(b->data() + offset, src, bytes);
     return Status::ok();
   }
-  Status download(BufferHandle src, std::size_t offset, void* dst, std::size_t bytes, StreamHandle stream) override {
+  Status download(BufferHandle src, std::size_t offset, void* dst, std::size_t bytes,
+                  StreamHandle stream) override {
     ORBEEZ_RETURN_IF_ERROR(check_stream(stream, "download"));
     AlignedBytes* b = nullptr;
     ORBEEZ_RETURN_IF_ERROR(range(src, offset, bytes, "download", b));
@@ -123,7 +127,8 @@ class CpuBackend : public ComputeBackend {
     return Status::ok();
   }
   Status destroy_stream(StreamHandle stream) override {
-    if (stream.id == 0) return Status::invalid_argument("gpu_cpu: the default stream (id 0) cannot be destroyed");
+    if (stream.id == 0)
+      return Status::invalid_argument("gpu_cpu: the default stream (id 0) cannot be destroyed");
     if (!streams_.erase(stream.id))
       return Status::invalid_argument("gpu_cpu: destroy_stream: stream " + std::to_string(stream.id) +
                                       " was not created by this backend (or is already destroyed)");
@@ -138,7 +143,8 @@ class CpuBackend : public ComputeBackend {
   Status release_workspace(WorkspaceHandle workspace) override {
     auto it = workspaces_.find(workspace.id);
     if (it == workspaces_.end())
-      return Status::invalid_argument("gpu_cpu: release_workspace: workspace " + std::to_string(workspace.id) +
+      return Status::invalid_argument("gpu_cpu: release_workspace: workspace " +
+                                      std::to_string(workspace.id) +
                                       " was not created by this backend (or is already released)");
     used_bytes_ -= it->second->bytes();
     workspaces_.erase(it);
@@ -146,12 +152,14 @@ class CpuBackend : public ComputeBackend {
   }
 
   // ---- field ----
-  Status field_init(const FieldConfig& config, BufferHandle params, std::uint64_t seed, StreamHandle stream) override {
+  Status field_init(const FieldConfig& config, BufferHandle params, std::uint64_t seed,
+                    StreamHandle stream) override {
     ORBEEZ_RETURN_IF_ERROR(ready(stream, "field_init"));
     ORBEEZ_RETURN_IF_ERROR(check_config(config, "field_init"));
     const FieldModel& m = model(config);
     float* p = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(get(params, m.layout.total, "field_init", "params (field_layout(config).total f32)", p));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(params, m.layout.total, "field_init", "params (field_layout(config).total f32)", p));
     core::field_init(m, p, seed, *pool_);
     return Status::ok();
   }
@@ -184,13 +192,14 @@ class CpuBackend : public ComputeBackend {
         commit(ws->bytes() - before);
       }
     }
-    core::field_forward(m, p, positions, directions, query.count, query.density_only, density, rgb, ws, *pool_);
+    core::field_forward(m, p, positions, directions, query.count, query.density_only, density, rgb, ws,
+                        *pool_);
     return Status::ok();
   }
 
   Status field_backward(const FieldConfig& config, BufferHandle params, const FieldQuery& query,
-                        BufferHandle d_density, BufferHandle d_rgb, WorkspaceHandle workspace, BufferHandle gradients,
-                        StreamHandle stream) override {
+                        BufferHandle d_density, BufferHandle d_rgb, WorkspaceHandle workspace,
+                        BufferHandle gradients, StreamHandle stream) override {
     const char* where = "field_backward";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
@@ -201,7 +210,8 @@ class CpuBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(find_workspace(workspace, where, ws));
     if (!ws->valid || ws->config_key != core::field_config_key(config))
       return Status::failed_precondition(
-          "gpu_cpu: field_backward: the workspace holds no field_forward of this FieldConfig; run field_forward "
+          "gpu_cpu: field_backward: the workspace holds no field_forward of this FieldConfig; run "
+          "field_forward "
           "with this workspace first");
     if (ws->count != query.count)
       return Status::invalid_argument("gpu_cpu: field_backward: query.count " + std::to_string(query.count) +
@@ -210,7 +220,8 @@ class CpuBackend : public ComputeBackend {
     const float *p = nullptr, *positions = nullptr, *dd = nullptr, *dr = nullptr;
     float* g = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(params, m.layout.total, where, "params (field_layout(config).total f32)", p));
-    ORBEEZ_RETURN_IF_ERROR(get(gradients, m.layout.total, where, "gradients (field_layout(config).total f32)", g));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(gradients, m.layout.total, where, "gradients (field_layout(config).total f32)", g));
     ORBEEZ_RETURN_IF_ERROR(get(query.positions, 3 * n, where, "query.positions (N x 3 f32)", positions));
     ORBEEZ_RETURN_IF_ERROR(get(d_density, n, where, "d_density (N f32)", dd));
     if (!ws->density_only) ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * n, where, "d_rgb (N x 3 f32)", dr));
@@ -235,10 +246,11 @@ class CpuBackend : public ComputeBackend {
       if (f[i].pixel_offset > image_buffer->size() || 4 * pixels > image_buffer->size() - f[i].pixel_offset)
         return Status::invalid_argument("gpu_cpu: sample_training_rays: frames[" + std::to_string(i) +
                                         "] RGBA8 pixels at offset " + std::to_string(f[i].pixel_offset) +
-                                        " overrun the images buffer (" + bytes_text(image_buffer->size()) + ")");
+                                        " overrun the images buffer (" + bytes_text(image_buffer->size()) +
+                                        ")");
       if (f[i].depth_offset != ~0ull &&
-          (f[i].depth_offset > image_buffer->size() || 4 * pixels > image_buffer->size() - f[i].depth_offset ||
-           f[i].depth_offset % 4 != 0))
+          (f[i].depth_offset > image_buffer->size() ||
+           4 * pixels > image_buffer->size() - f[i].depth_offset || f[i].depth_offset % 4 != 0))
         return Status::invalid_argument("gpu_cpu: sample_training_rays: frames[" + std::to_string(i) +
                                         "] f32 depth at offset " + std::to_string(f[i].depth_offset) +
                                         " overruns the images buffer or is not 4-byte aligned");
@@ -246,26 +258,28 @@ class CpuBackend : public ComputeBackend {
     float *o = nullptr, *d = nullptr, *rgba = nullptr, *depth = nullptr;
     std::uint32_t* frame_index = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(output.rays.origins, 3ull * count, where, "rays.origins (N x 3 f32)", o));
-    ORBEEZ_RETURN_IF_ERROR(get(output.rays.directions, 3ull * count, where, "rays.directions (N x 3 f32)", d));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(output.rays.directions, 3ull * count, where, "rays.directions (N x 3 f32)", d));
     ORBEEZ_RETURN_IF_ERROR(get(output.target_rgba, 4ull * count, where, "target_rgba (N x 4 f32)", rgba));
     if (output.target_depth.valid())
       ORBEEZ_RETURN_IF_ERROR(get(output.target_depth, count, where, "target_depth (N f32)", depth));
     if (output.ray_frame.valid())
       ORBEEZ_RETURN_IF_ERROR(get(output.ray_frame, count, where, "ray_frame (N u32)", frame_index));
-    core::sample_training_rays(f, frame_count, image_buffer->data(), count, seed, o, d, rgba, depth, frame_index,
-                               *pool_);
+    core::sample_training_rays(f, frame_count, image_buffer->data(), count, seed, o, d, rgba, depth,
+                               frame_index, *pool_);
     return Status::ok();
   }
 
-  Status camera_rays(const RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count, const RayBatch& output,
-                     StreamHandle stream) override {
+  Status camera_rays(const RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count,
+                     const RayBatch& output, StreamHandle stream) override {
     const char* where = "camera_rays";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_frame(camera, "camera"));
     const std::uint64_t pixels = static_cast<std::uint64_t>(camera.width) * camera.height;
     if (static_cast<std::uint64_t>(first_pixel) + count > pixels)
       return Status::invalid_argument("gpu_cpu: camera_rays: pixels " + std::to_string(first_pixel) + " + " +
-                                      std::to_string(count) + " run past the image's " + std::to_string(pixels));
+                                      std::to_string(count) + " run past the image's " +
+                                      std::to_string(pixels));
     float *o = nullptr, *d = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(output.origins, 3ull * count, where, "output.origins (N x 3 f32)", o));
     ORBEEZ_RETURN_IF_ERROR(get(output.directions, 3ull * count, where, "output.directions (N x 3 f32)", d));
@@ -284,20 +298,24 @@ class CpuBackend : public ComputeBackend {
           "gpu_cpu: march_rays: MarchConfig needs 0 < min_step <= max_step (finite), cone_angle >= 0 and "
           "0 <= t_near < t_far");
     const std::uint8_t* bits = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     const float *o = nullptr, *d = nullptr;
     const std::uint64_t n = rays.count, cap = samples.capacity;
     ORBEEZ_RETURN_IF_ERROR(get(rays.origins, 3 * n, where, "rays.origins (N x 3 f32)", o));
     ORBEEZ_RETURN_IF_ERROR(get(rays.directions, 3 * n, where, "rays.directions (N x 3 f32)", d));
     core::SampleArrays out{};
     out.capacity = samples.capacity;
-    ORBEEZ_RETURN_IF_ERROR(get(samples.positions, 3 * cap, where, "samples.positions (capacity x 3 f32)", out.positions));
-    ORBEEZ_RETURN_IF_ERROR(get(samples.directions, 3 * cap, where, "samples.directions (capacity x 3 f32)", out.directions));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(samples.positions, 3 * cap, where, "samples.positions (capacity x 3 f32)", out.positions));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(samples.directions, 3 * cap, where, "samples.directions (capacity x 3 f32)", out.directions));
     ORBEEZ_RETURN_IF_ERROR(get(samples.t, cap, where, "samples.t (capacity f32)", out.t));
     ORBEEZ_RETURN_IF_ERROR(get(samples.dt, cap, where, "samples.dt (capacity f32)", out.dt));
-    ORBEEZ_RETURN_IF_ERROR(get(samples.ray_ranges, 2 * n, where, "samples.ray_ranges (rays x 2 u32)", out.ray_ranges));
-    result = core::march_rays(bits, grid.resolution, grid.cascades, config, o, d, rays.count, out, march_scratch_,
-                              *pool_);
+    ORBEEZ_RETURN_IF_ERROR(
+        get(samples.ray_ranges, 2 * n, where, "samples.ray_ranges (rays x 2 u32)", out.ray_ranges));
+    result = core::march_rays(bits, grid.resolution, grid.cascades, config, o, d, rays.count, out,
+                              march_scratch_, *pool_);
     return Status::ok();
   }
 
@@ -311,19 +329,21 @@ class CpuBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(sample_inputs(samples, ray_count, density, rgb, where, in));
     float *c = nullptr, *depth = nullptr, *opacity = nullptr, *w = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3ull * ray_count, where, "output.rgb (rays x 3 f32)", c));
-    if (output.depth.valid()) ORBEEZ_RETURN_IF_ERROR(get(output.depth, ray_count, where, "output.depth (rays f32)", depth));
+    if (output.depth.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.depth, ray_count, where, "output.depth (rays f32)", depth));
     if (output.opacity.valid())
       ORBEEZ_RETURN_IF_ERROR(get(output.opacity, ray_count, where, "output.opacity (rays f32)", opacity));
-    if (output.weights.valid()) ORBEEZ_RETURN_IF_ERROR(get(output.weights, in.samples, where, "output.weights (S f32)", w));
-    core::composite_forward(config, in.t, in.dt, in.ranges, ray_count, in.density, in.rgb, c, depth, opacity, w,
-                            *pool_);
+    if (output.weights.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.weights, in.samples, where, "output.weights (S f32)", w));
+    core::composite_forward(config, in.t, in.dt, in.ranges, ray_count, in.density, in.rgb, c, depth, opacity,
+                            w, *pool_);
     return Status::ok();
   }
 
-  Status composite_backward(const CompositeConfig& config, const SampleBatch& samples, std::uint32_t ray_count,
-                            BufferHandle density, BufferHandle rgb, const CompositeOutput& forward,
-                            BufferHandle d_ray_rgb, BufferHandle d_ray_depth, BufferHandle d_density,
-                            BufferHandle d_rgb, StreamHandle stream) override {
+  Status composite_backward(const CompositeConfig& config, const SampleBatch& samples,
+                            std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,
+                            const CompositeOutput& forward, BufferHandle d_ray_rgb, BufferHandle d_ray_depth,
+                            BufferHandle d_density, BufferHandle d_rgb, StreamHandle stream) override {
     const char* where = "composite_backward";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     SampleInputs in;
@@ -334,7 +354,8 @@ class CpuBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(get(d_ray_rgb, 3ull * ray_count, where, "d_ray_rgb (rays x 3 f32)", dc));
     if (d_ray_depth.valid()) {
       ORBEEZ_RETURN_IF_ERROR(get(d_ray_depth, ray_count, where, "d_ray_depth (rays f32)", dd));
-      ORBEEZ_RETURN_IF_ERROR(get(forward.depth, ray_count, where, "forward.depth (rays f32, needed with d_ray_depth)", depth));
+      ORBEEZ_RETURN_IF_ERROR(
+          get(forward.depth, ray_count, where, "forward.depth (rays f32, needed with d_ray_depth)", depth));
     }
     ORBEEZ_RETURN_IF_ERROR(get(d_density, in.samples, where, "d_density (S f32)", g_density));
     ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * in.samples, where, "d_rgb (S x 3 f32)", g_rgb));
@@ -344,7 +365,8 @@ class CpuBackend : public ComputeBackend {
   }
 
   Status color_loss(const LossConfig& config, BufferHandle predicted, BufferHandle target_rgba,
-                    std::uint32_t ray_count, BufferHandle d_predicted, double& loss, StreamHandle stream) override {
+                    std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
+                    StreamHandle stream) override {
     const char* where = "color_loss";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_loss(config, where));
@@ -358,7 +380,8 @@ class CpuBackend : public ComputeBackend {
   }
 
   Status depth_loss(const LossConfig& config, float weight, BufferHandle predicted, BufferHandle target,
-                    std::uint32_t ray_count, BufferHandle d_predicted, double& loss, StreamHandle stream) override {
+                    std::uint32_t ray_count, BufferHandle d_predicted, double& loss,
+                    StreamHandle stream) override {
     const char* where = "depth_loss";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_loss(config, where));
@@ -373,15 +396,16 @@ class CpuBackend : public ComputeBackend {
     return Status::ok();
   }
 
-  Status adam_step(const AdamConfig& config, BufferHandle params, BufferHandle gradients, BufferHandle first_moment,
-                   BufferHandle second_moment, std::uint64_t offset, std::uint64_t count, std::uint64_t step,
-                   StreamHandle stream) override {
+  Status adam_step(const AdamConfig& config, BufferHandle params, BufferHandle gradients,
+                   BufferHandle first_moment, BufferHandle second_moment, std::uint64_t offset,
+                   std::uint64_t count, std::uint64_t step, StreamHandle stream) override {
     const char* where = "adam_step";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     if (step == 0) return Status::invalid_argument("gpu_cpu: adam_step: step is 1-based (got 0)");
     if (!(config.beta1 >= 0.0f && config.beta1 < 1.0f && config.beta2 >= 0.0f && config.beta2 < 1.0f &&
           config.learning_rate >= 0.0f && config.epsilon >= 0.0f))
-      return Status::invalid_argument("gpu_cpu: adam_step: need 0 <= beta1, beta2 < 1, learning_rate >= 0, epsilon >= 0");
+      return Status::invalid_argument(
+          "gpu_cpu: adam_step: need 0 <= beta1, beta2 < 1, learning_rate >= 0, epsilon >= 0");
     float *p = nullptr, *m = nullptr, *v = nullptr;
     const float* g = nullptr;
     const std::uint64_t end = offset + count;
@@ -394,9 +418,10 @@ class CpuBackend : public ComputeBackend {
   }
 
   // ---- occupancy grid ----
-  Status occupancy_sample_cells(const OccupancyGrid& grid, std::uint32_t uniform_count, std::uint32_t occupied_count,
-                                std::uint64_t seed, BufferHandle positions, BufferHandle cell_buffer,
-                                std::uint32_t& count, StreamHandle stream) override {
+  Status occupancy_sample_cells(const OccupancyGrid& grid, std::uint32_t uniform_count,
+                                std::uint32_t occupied_count, std::uint64_t seed, BufferHandle positions,
+                                BufferHandle cell_buffer, std::uint32_t& count,
+                                StreamHandle stream) override {
     const char* where = "occupancy_sample_cells";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
@@ -404,40 +429,48 @@ class CpuBackend : public ComputeBackend {
     float* p = nullptr;
     std::uint32_t* c = nullptr;
     const std::uint64_t n = static_cast<std::uint64_t>(uniform_count) + occupied_count;
-    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(positions, 3 * n, where, "positions ((uniform + occupied) x 3 f32)", p));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, n, where, "cells (uniform + occupied u32)", c));
-    count = core::occupancy_sample_cells(bits, grid.resolution, grid.cascades, uniform_count, occupied_count, seed, p, c);
+    count = core::occupancy_sample_cells(bits, grid.resolution, grid.cascades, uniform_count, occupied_count,
+                                         seed, p, c);
     return Status::ok();
   }
 
-  Status occupancy_update(const OccupancyGrid& grid, const OccupancyUpdateConfig& config, BufferHandle cell_buffer,
-                          BufferHandle sample_density, std::uint32_t count, StreamHandle stream) override {
+  Status occupancy_update(const OccupancyGrid& grid, const OccupancyUpdateConfig& config,
+                          BufferHandle cell_buffer, BufferHandle sample_density, std::uint32_t count,
+                          StreamHandle stream) override {
     const char* where = "occupancy_update";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    if (!(config.decay >= 0.0f && config.decay <= 1.0f && config.min_step > 0.0f && config.opacity_threshold >= 0.0f))
-      return Status::invalid_argument("gpu_cpu: occupancy_update needs decay in [0,1], min_step > 0, opacity_threshold >= 0");
+    if (!(config.decay >= 0.0f && config.decay <= 1.0f && config.min_step > 0.0f &&
+          config.opacity_threshold >= 0.0f))
+      return Status::invalid_argument(
+          "gpu_cpu: occupancy_update needs decay in [0,1], min_step > 0, opacity_threshold >= 0");
     float* density = nullptr;
     std::uint8_t* bits = nullptr;
     const std::uint32_t* c = nullptr;
     const float* d = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
-    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
     ORBEEZ_RETURN_IF_ERROR(get(sample_density, count, where, "sample_density (count f32)", d));
     for (std::uint32_t i = 0; i < count; ++i)
       if (c[i] >= cells(grid))
-        return Status::invalid_argument("gpu_cpu: occupancy_update: cells[" + std::to_string(i) + "] = " +
-                                        std::to_string(c[i]) + " is outside the grid's " + std::to_string(cells(grid)) +
-                                        " cells");
+        return Status::invalid_argument("gpu_cpu: occupancy_update: cells[" + std::to_string(i) +
+                                        "] = " + std::to_string(c[i]) + " is outside the grid's " +
+                                        std::to_string(cells(grid)) + " cells");
     core::occupancy_update(density, bits, grid.resolution, grid.cascades, config, c, d, count, *pool_);
     return Status::ok();
   }
 
   // ---- triangulation ----
-  Status triangulation_accumulate(const OccupancyGrid& grid, BufferHandle counters, const SampleBatch& samples,
-                                  BufferHandle weights, std::uint32_t sample_count, float weight_threshold,
+  Status triangulation_accumulate(const OccupancyGrid& grid, BufferHandle counters,
+                                  const SampleBatch& samples, BufferHandle weights,
+                                  std::uint32_t sample_count, float weight_threshold,
                                   StreamHandle stream) override {
     const char* where = "triangulation_accumulate";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
@@ -445,7 +478,8 @@ class CpuBackend : public ComputeBackend {
     std::uint32_t* c = nullptr;
     const float *p = nullptr, *w = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(counters, cells(grid), where, "counters (cascades x R^3 u32)", c));
-    ORBEEZ_RETURN_IF_ERROR(get(samples.positions, 3ull * sample_count, where, "samples.positions (S x 3 f32)", p));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(samples.positions, 3ull * sample_count, where, "samples.positions (S x 3 f32)", p));
     ORBEEZ_RETURN_IF_ERROR(get(weights, sample_count, where, "weights (S f32)", w));
     core::triangulation_accumulate(c, grid.resolution, grid.cascades, p, w, sample_count, weight_threshold);
     return Status::ok();
@@ -473,13 +507,14 @@ class CpuBackend : public ComputeBackend {
 
   Status configured(const char* where) const {
     if (!pool_)
-      return Status::failed_precondition(std::string("gpu_cpu: ") + where + " before configure (or after stop)");
+      return Status::failed_precondition(std::string("gpu_cpu: ") + where +
+                                         " before configure (or after stop)");
     return Status::ok();
   }
   Status check_stream(StreamHandle stream, const char* where) const {
     if (stream.id != 0 && !streams_.count(stream.id))
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": stream " + std::to_string(stream.id) +
-                                      " was not created by this backend");
+      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": stream " +
+                                      std::to_string(stream.id) + " was not created by this backend");
     return Status::ok();
   }
   Status ready(StreamHandle stream, const char* where) const {
@@ -488,9 +523,10 @@ class CpuBackend : public ComputeBackend {
   }
   Status reserve(std::uint64_t bytes, const char* where) const {
     if (limit_bytes_ && used_bytes_ + bytes > limit_bytes_)
-      return Status::out_of_memory(std::string("gpu_cpu: ") + where + " of " + bytes_text(bytes) + " exceeds the cap: " +
-                                   bytes_text(used_bytes_) + " in use of memory_limit_mb = " +
-                                   std::to_string(limit_bytes_ >> 20) + "; raise memory_limit_mb or release buffers");
+      return Status::out_of_memory(std::string("gpu_cpu: ") + where + " of " + bytes_text(bytes) +
+                                   " exceeds the cap: " + bytes_text(used_bytes_) +
+                                   " in use of memory_limit_mb = " + std::to_string(limit_bytes_ >> 20) +
+                                   "; raise memory_limit_mb or release buffers");
     return Status::ok();
   }
   void commit(std::uint64_t bytes) {
@@ -506,9 +542,9 @@ class CpuBackend : public ComputeBackend {
     auto it = buffers_.find(b.id);
     if (it == buffers_.end()) return unknown_buffer(b, where);
     if (offset > it->second.size() || bytes > it->second.size() - offset)
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": bytes [" + std::to_string(offset) + ", " +
-                                      std::to_string(offset + bytes) + ") run past the buffer's " +
-                                      bytes_text(it->second.size()));
+      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": bytes [" +
+                                      std::to_string(offset) + ", " + std::to_string(offset + bytes) +
+                                      ") run past the buffer's " + bytes_text(it->second.size()));
     out = &it->second;
     return Status::ok();
   }
@@ -528,14 +564,15 @@ class CpuBackend : public ComputeBackend {
   Status find_workspace(WorkspaceHandle w, const char* where, FieldWorkspace*& out) {
     auto it = workspaces_.find(w.id);
     if (it == workspaces_.end())
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": workspace " + std::to_string(w.id) +
-                                      " was not created by this backend");
+      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": workspace " +
+                                      std::to_string(w.id) + " was not created by this backend");
     out = it->second.get();
     return Status::ok();
   }
   Status check_config(const FieldConfig& config, const char* where) {
     const std::string error = core::check_field_config(config);
-    if (!error.empty()) return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": FieldConfig: " + error);
+    if (!error.empty())
+      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": FieldConfig: " + error);
     return Status::ok();
   }
   const FieldModel& model(const FieldConfig& config) {
@@ -550,17 +587,19 @@ class CpuBackend : public ComputeBackend {
     return static_cast<std::uint64_t>(g.cascades) * g.resolution * g.resolution * g.resolution;
   }
   static Status check_grid(const OccupancyGrid& g, const char* where) {
-    if (g.resolution < 8 || g.resolution > 1024 || g.resolution % 2 != 0 || g.cascades < 1 || g.cascades > 16 ||
-        cells(g) > (1ull << 32))
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where +
-                                      ": OccupancyGrid needs an even resolution in 8..1024 and 1..16 cascades (got " +
-                                      std::to_string(g.resolution) + ", " + std::to_string(g.cascades) + ")");
+    if (g.resolution < 8 || g.resolution > 1024 || g.resolution % 2 != 0 || g.cascades < 1 ||
+        g.cascades > 16 || cells(g) > (1ull << 32))
+      return Status::invalid_argument(
+          std::string("gpu_cpu: ") + where +
+          ": OccupancyGrid needs an even resolution in 8..1024 and 1..16 cascades (got " +
+          std::to_string(g.resolution) + ", " + std::to_string(g.cascades) + ")");
     return Status::ok();
   }
   static Status check_frame(const RayFrame& f, const std::string& name) {
     if (f.width == 0 || f.height == 0 || !(f.fx > 0.0f) || !(f.fy > 0.0f) || !std::isfinite(f.cx) ||
         !std::isfinite(f.cy))
-      return Status::invalid_argument("gpu_cpu: " + name + ": RayFrame needs width, height > 0 and fx, fy > 0");
+      return Status::invalid_argument("gpu_cpu: " + name +
+                                      ": RayFrame needs width, height > 0 and fx, fy > 0");
     if (static_cast<std::uint64_t>(f.width) * f.height > (1ull << 32))
       return Status::invalid_argument("gpu_cpu: " + name + ": more than 2^32 pixels");
     return Status::ok();
@@ -574,9 +613,11 @@ class CpuBackend : public ComputeBackend {
   }
   Status sample_inputs(const SampleBatch& s, std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,
                        const char* where, SampleInputs& in) {
-    ORBEEZ_RETURN_IF_ERROR(get(s.ray_ranges, 2ull * ray_count, where, "samples.ray_ranges (rays x 2 u32)", in.ranges));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(s.ray_ranges, 2ull * ray_count, where, "samples.ray_ranges (rays x 2 u32)", in.ranges));
     for (std::uint32_t r = 0; r < ray_count; ++r)
-      in.samples = std::max<std::uint64_t>(in.samples, static_cast<std::uint64_t>(in.ranges[2 * r]) + in.ranges[2 * r + 1]);
+      in.samples = std::max<std::uint64_t>(
+          in.samples, static_cast<std::uint64_t>(in.ranges[2 * r]) + in.ranges[2 * r + 1]);
     ORBEEZ_RETURN_IF_ERROR(get(s.t, in.samples, where, "samples.t (S f32)", in.t));
     ORBEEZ_RETURN_IF_ERROR(get(s.dt, in.samples, where, "samples.dt (S f32)", in.dt));
     ORBEEZ_RETURN_IF_ERROR(get(density, in.samples, where, "density (S f32)", in.density));
@@ -597,13 +638,16 @@ class CpuBackend : public ComputeBackend {
 };
 
 const ParamSpec kGpuCpuParams[] = {
-    {"threads", ParamType::integer, "0", "worker threads (0 = the host's thread budget; capped by it)", 0, 1024},
+    {"threads", ParamType::integer, "0", "worker threads (0 = the host's thread budget; capped by it)", 0,
+     1024},
     {"memory_limit_mb", ParamType::integer, "0",
-     "cap on buffer + workspace memory in MiB; alloc beyond it fails with out_of_memory (0 = no cap)", 0, 1 << 24},
+     "cap on buffer + workspace memory in MiB; alloc beyond it fails with out_of_memory (0 = no cap)", 0,
+     1 << 24},
 };
 
 }  // namespace
 
 ORBEEZ_PLUGIN(compute, CpuBackend, "gpu_cpu", "0.1.0",
-              "CPU NeRF kernels (hash grid, fused MLPs, occupancy marching, compositing, Adam) with AVX-512/AVX2 dispatch",
+              "CPU NeRF kernels (hash grid, fused MLPs, occupancy marching, compositing, Adam) with "
+              "AVX-512/AVX2 dispatch",
               kGpuCpuParams)

@@ -15,7 +15,9 @@ inline std::uint64_t random_bits(std::uint64_t seed, std::uint64_t index) {
 }
 
 // Uniform in [0, 1) with 24 bits (exactly representable in f32).
-inline float random_unit(std::uint64_t seed, std::uint64_t index) { return sdk::compute_random_unit(seed, index); }
+inline float random_unit(std::uint64_t seed, std::uint64_t index) {
+  return sdk::compute_random_unit(seed, index);
+}
 
 // Uniform integer in [0, n) by the multiply-high method (Lemire) on 64 random bits.
 inline std::uint64_t random_below(std::uint64_t seed, std::uint64_t index, std::uint64_t n) {

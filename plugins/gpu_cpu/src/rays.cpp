@@ -53,7 +53,8 @@ bool cell_of(const float p[3], int resolution, int cascades, std::uint32_t& cell
   return true;
 }
 
-void pixel_ray(const sdk::RayFrame& f, float u, float v, float origin[3], float direction[3], float& cos_axis) {
+void pixel_ray(const sdk::RayFrame& f, float u, float v, float origin[3], float direction[3],
+               float& cos_axis) {
   const float xd = (u - f.cx) / f.fx, yd = (v - f.cy) / f.fy;
   float x = xd, y = yd;
   const float k1 = f.distortion[0], k2 = f.distortion[1], p1 = f.distortion[2], p2 = f.distortion[3],
@@ -106,7 +107,8 @@ void camera_rays(const sdk::RayFrame& camera, std::uint32_t first_pixel, std::ui
 
 void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count, const std::uint8_t* images,
                           std::uint32_t count, std::uint64_t seed, float* origins, float* directions,
-                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame, ThreadPool& pool) {
+                          float* target_rgba, float* target_depth, std::uint32_t* ray_frame,
+                          ThreadPool& pool) {
   // Uniform over all pixels of all frames: a global pixel index, then its frame by bisection.
   std::vector<std::uint64_t> first(frame_count + 1, 0);
   for (std::uint32_t f = 0; f < frame_count; ++f)
@@ -117,8 +119,8 @@ void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count
     const std::uint64_t end = ThreadPool::range_begin(count, thread + 1, threads);
     for (std::uint64_t i = begin; i < end; ++i) {
       const std::uint64_t global = random_below(seed ^ kSaltPixel, i, total);
-      const std::uint32_t f =
-          static_cast<std::uint32_t>(std::upper_bound(first.begin(), first.end(), global) - first.begin() - 1);
+      const std::uint32_t f = static_cast<std::uint32_t>(
+          std::upper_bound(first.begin(), first.end(), global) - first.begin() - 1);
       const sdk::RayFrame& frame = frames[f];
       const std::uint64_t pixel = global - first[f];
       float cos_axis;
@@ -146,9 +148,10 @@ float march_step(const sdk::MarchConfig& c, float t) {
   return std::min(std::max(t * c.cone_angle, c.min_step), c.max_step);
 }
 
-sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades, const sdk::MarchConfig& config,
-                            const float* origins, const float* directions, std::uint32_t ray_count,
-                            const SampleArrays& out, MarchScratch& scratch, ThreadPool& pool) {
+sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades,
+                            const sdk::MarchConfig& config, const float* origins, const float* directions,
+                            std::uint32_t ray_count, const SampleArrays& out, MarchScratch& scratch,
+                            ThreadPool& pool) {
   const int threads = pool.size();
   scratch.samples.resize(threads);
   scratch.counts.assign(ray_count, 0);
@@ -207,7 +210,8 @@ sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int ca
         // advance_to_next_voxel). Where the step is constant the lattice is jumped in one go.
         const float size = std::ldexp(1.0f, c) / R;
         const float lo = 0.5f - std::ldexp(0.5f, c);
-        const std::uint32_t local_cell = cell - static_cast<std::uint32_t>(c) * resolution * resolution * resolution;
+        const std::uint32_t local_cell =
+            cell - static_cast<std::uint32_t>(c) * resolution * resolution * resolution;
         const std::uint32_t xyz[3] = {local_cell % resolution, (local_cell / resolution) % resolution,
                                       local_cell / (resolution * resolution)};
         float t_exit = std::numeric_limits<float>::infinity();
@@ -219,7 +223,8 @@ sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int ca
         t_exit = std::min(t_exit, t1);
         do {
           const float step = march_step(config, t);
-          const bool constant = (t_exit * config.cone_angle <= config.min_step) || (t * config.cone_angle >= config.max_step);
+          const bool constant =
+              (t_exit * config.cone_angle <= config.min_step) || (t * config.cone_angle >= config.max_step);
           if (constant && t_exit - t > 2.0f * step) {
             t += std::ceil((t_exit - t) / step) * step;
             break;

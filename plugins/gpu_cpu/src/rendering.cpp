@@ -23,8 +23,8 @@ void composite_forward(const sdk::CompositeConfig& config, const float* t, const
           continue;
         }
         const float alpha = 1.0f - std::exp(-density[i] * dt[i]);  // Eq. 4
-        const float w = T * alpha;                                  // Eq. 5
-        for (int k = 0; k < 3; ++k) c[k] += w * rgb[3 * i + k];     // Eq. 3
+        const float w = T * alpha;                                 // Eq. 5
+        for (int k = 0; k < 3; ++k) c[k] += w * rgb[3 * i + k];    // Eq. 3
         depth += w * t[i];
         opacity += w;
         if (weights) weights[i] = w;
@@ -39,8 +39,9 @@ void composite_forward(const sdk::CompositeConfig& config, const float* t, const
 
 void composite_backward(const sdk::CompositeConfig& config, const float* t, const float* dt,
                         const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
-                        const float* rgb, const float* ray_rgb, const float* ray_depth, const float* d_ray_rgb,
-                        const float* d_ray_depth, float* d_density, float* d_rgb, ThreadPool& pool) {
+                        const float* rgb, const float* ray_rgb, const float* ray_depth,
+                        const float* d_ray_rgb, const float* d_ray_depth, float* d_density, float* d_rgb,
+                        ThreadPool& pool) {
   // With T_{i+1} = T_i exp(-sigma_i dt_i): d w_i / d sigma_i = dt_i T_{i+1}, and every later
   // weight and the background's T_N scale by exp(-sigma_i dt_i), so
   //   dC/dsigma_i = dt_i (T_{i+1} c_i - (C - sum_{j<=i} w_j c_j)),

@@ -21,7 +21,8 @@ inline __attribute__((always_inline)) void tile(int P, const float* A, int lda, 
 #pragma GCC unroll 4
   for (int r = 0; r < MR; ++r) {
 #pragma GCC unroll 4
-    for (int v = 0; v < NV; ++v) acc[r][v] = zero ? vf{} : *reinterpret_cast<const vfu*>(C + r * ldc + 16 * v);
+    for (int v = 0; v < NV; ++v)
+      acc[r][v] = zero ? vf{} : *reinterpret_cast<const vfu*>(C + r * ldc + 16 * v);
   }
   for (int p = 0; p < P; ++p) {
     const float* b = B + static_cast<std::ptrdiff_t>(p) * ldb;

@@ -70,10 +70,10 @@ struct Backend {
   ComputeBackend* backend = nullptr;
 };
 
-#define EXPECT_OK(expr)                         \
-  do {                                          \
-    const ::orbeez::sdk::Status s_ = (expr);    \
-    EXPECT_TRUE(s_.is_ok()) << s_.to_string();  \
+#define EXPECT_OK(expr)                        \
+  do {                                         \
+    const ::orbeez::sdk::Status s_ = (expr);   \
+    EXPECT_TRUE(s_.is_ok()) << s_.to_string(); \
   } while (false)
 
 // A small field: 8 levels of F = 2 (E = 16) on a 2^14 table (5 dense and 3 hashed levels), narrow
@@ -122,7 +122,8 @@ struct Reference {
         // Same fp32 scaling as the contract's kernels, so cell choice matches bit for bit.
         const float clamped = std::min(std::max(pos[a], 0.0f), 1.0f);
         s[a] = static_cast<double>(clamped * static_cast<float>(R));
-        i[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(s[a])), static_cast<std::int64_t>(R) - 1);
+        i[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(s[a])),
+                                      static_cast<std::int64_t>(R) - 1);
         f[a] = s[a] - static_cast<double>(i[a]);
       }
       for (int c = 0; c < 8; ++c) {
@@ -134,8 +135,8 @@ struct Reference {
     }
   }
 
-  static void dense(const std::vector<double>& p, std::uint64_t offset, int outputs, const std::vector<double>& in,
-                    std::vector<double>& out, bool relu) {
+  static void dense(const std::vector<double>& p, std::uint64_t offset, int outputs,
+                    const std::vector<double>& in, std::vector<double>& out, bool relu) {
     out.assign(outputs, 0.0);
     for (int o = 0; o < outputs; ++o) {
       double acc = 0.0;
@@ -145,7 +146,8 @@ struct Reference {
   }
 
   // sigma and rgb of one sample.
-  void forward(const std::vector<double>& p, const float* pos, const float* dir, double& sigma, double rgb[3]) const {
+  void forward(const std::vector<double>& p, const float* pos, const float* dir, double& sigma,
+               double rgb[3]) const {
     std::vector<double> enc, h, geo, x;
     encode(p, pos, enc);
     dense(p, layout.density_w0, config.density_hidden, enc, h, true);
@@ -168,7 +170,7 @@ struct FieldProblem {
   FieldConfig config = small_config();
   FieldLayout layout = field_layout(config);
   std::vector<float> params, positions, directions, a, b;  // L = sum a sigma + sum b . rgb
-  std::uint32_t n = 300;                                    // one full block and a partial one
+  std::uint32_t n = 300;                                   // one full block and a partial one
 
   explicit FieldProblem(std::uint32_t seed = 7) {
     std::mt19937 rng(seed);
@@ -303,7 +305,8 @@ TEST(GpuCpuField, HashIndexingFollowsTheContract) {
       const float pos[3] = {static_cast<float>(x) / R, static_cast<float>(y) / R, static_cast<float>(z) / R};
       // Positions are exact multiples of 1/R only approximately; pick the vertex the fp32 scale lands on.
       std::int64_t v[3];
-      for (int a = 0; a < 3; ++a) v[a] = static_cast<std::int64_t>(std::lround(pos[a] * static_cast<float>(R)));
+      for (int a = 0; a < 3; ++a)
+        v[a] = static_cast<std::int64_t>(std::lround(pos[a] * static_cast<float>(R)));
       float out[2];
       core::hash_encode_point(model, params.data(), l, pos, out);
       const std::uint64_t row = ref.row(l, v[0], v[1], v[2]);
@@ -366,8 +369,8 @@ RaySamples random_rays(int rays, std::uint32_t seed) {
 }
 
 // Eq. 3-5 in double: colour (with background) and depth of one ray.
-void reference_composite(const RaySamples& s, int r, const std::vector<double>& sigma, const std::vector<double>& rgb,
-                         const float bg[3], double C[3], double& D) {
+void reference_composite(const RaySamples& s, int r, const std::vector<double>& sigma,
+                         const std::vector<double>& rgb, const float bg[3], double C[3], double& D) {
   double T = 1.0;
   C[0] = C[1] = C[2] = D = 0.0;
   for (std::uint32_t i = s.ranges[2 * r]; i < s.ranges[2 * r] + s.ranges[2 * r + 1]; ++i) {
@@ -395,7 +398,8 @@ TEST(GpuCpuComposite, ForwardAndGradientsMatchTheReference) {
   batch.ray_ranges = be.upload(s.ranges);
   batch.capacity = S;
   BufferHandle sigma = be.upload(s.sigma), rgb = be.upload(s.rgb);
-  CompositeOutput out{be.zeros<float>(3 * rays), be.zeros<float>(rays), be.zeros<float>(rays), be.zeros<float>(S)};
+  CompositeOutput out{be.zeros<float>(3 * rays), be.zeros<float>(rays), be.zeros<float>(rays),
+                      be.zeros<float>(S)};
   EXPECT_OK(be->composite_forward(config, batch, rays, sigma, rgb, out));
   const auto C = be.download<float>(out.rgb, 3 * rays), D = be.download<float>(out.depth, rays);
   const auto O = be.download<float>(out.opacity, rays), W = be.download<float>(out.weights, S);
@@ -416,7 +420,8 @@ TEST(GpuCpuComposite, ForwardAndGradientsMatchTheReference) {
   for (auto& x : dC) x = uni(rng);
   for (auto& x : dD) x = uni(rng);
   BufferHandle gs = be.zeros<float>(S), gc = be.zeros<float>(3 * S);
-  EXPECT_OK(be->composite_backward(config, batch, rays, sigma, rgb, out, be.upload(dC), be.upload(dD), gs, gc));
+  EXPECT_OK(
+      be->composite_backward(config, batch, rays, sigma, rgb, out, be.upload(dC), be.upload(dD), gs, gc));
   const auto g_sigma = be.download<float>(gs, S), g_rgb = be.download<float>(gc, 3 * S);
   auto loss = [&](const std::vector<double>& sg, const std::vector<double>& cl) {
     double L = 0;
@@ -450,7 +455,7 @@ TEST(GpuCpuComposite, UniformMediumAndEarlyTermination) {
   const std::uint32_t n = 200;
   std::vector<float> t(n), dt(n, 0.01f), sigma(n, 5.0f), rgb(3 * n, 0.25f);
   for (std::uint32_t i = 0; i < n; ++i) t[i] = 0.5f + 0.01f * i;
-  std::vector<std::uint32_t> ranges = {0, 50, 50, 150};  // ray 0: 50 samples (T = e^-2.5); ray 1: 150
+  std::vector<std::uint32_t> ranges = {0, 50, 50, 150};      // ray 0: 50 samples (T = e^-2.5); ray 1: 150
   for (std::uint32_t i = 50; i < n; ++i) sigma[i] = 100.0f;  // ray 1: T falls below 1e-4 after 10 samples
   SampleBatch batch;
   batch.t = be.upload(t);
@@ -523,8 +528,8 @@ TEST(GpuCpuAdam, MatchesAHandComputation) {
     }
   }
   const auto got = be.download<float>(P, 4), gm = be.download<float>(M, 4);
-  EXPECT_EQ(got[0], 1.0f);    // outside the range
-  EXPECT_EQ(got[1], -2.0f);   // gradient always 0: untouched
+  EXPECT_EQ(got[0], 1.0f);   // outside the range
+  EXPECT_EQ(got[1], -2.0f);  // gradient always 0: untouched
   EXPECT_EQ(gm[1], 0.0f);
   for (int i = 2; i < 4; ++i) EXPECT_NEAR(got[i], hp[i], 1e-6) << i;
   for (int i = 2; i < 4; ++i) EXPECT_NEAR(gm[i], hm[i], 1e-7) << i;
@@ -591,8 +596,8 @@ Marched march(Backend& be, const OccupancyGrid& g, const MarchConfig& mc, const 
               const std::vector<float>& d, std::uint32_t capacity) {
   const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
   RayBatch rays{be.upload(o), be.upload(d), n};
-  SampleBatch s{be.zeros<float>(3 * capacity), be.zeros<float>(3 * capacity), be.zeros<float>(capacity),
-                be.zeros<float>(capacity), be.zeros<std::uint32_t>(2 * n), capacity};
+  SampleBatch s{be.zeros<float>(3 * capacity), be.zeros<float>(3 * capacity),  be.zeros<float>(capacity),
+                be.zeros<float>(capacity),     be.zeros<std::uint32_t>(2 * n), capacity};
   Marched m;
   EXPECT_OK(be->march_rays(g, mc, rays, s, m.result));
   m.pos = be.download<float>(s.positions, 3 * capacity);
@@ -775,8 +780,10 @@ TEST(GpuCpuOccupancy, DecayMaxBitfieldAndCellSampling) {
   std::set<std::uint32_t> distinct_uniform;
   for (std::uint32_t i = 0; i < 300; ++i) {
     ASSERT_LT(c[i], total);
-    if (i < 200) distinct_uniform.insert(c[i]);
-    else EXPECT_TRUE(c[i] == 10 || c[i] == 12 || c[i] == 4000) << c[i];
+    if (i < 200)
+      distinct_uniform.insert(c[i]);
+    else
+      EXPECT_TRUE(c[i] == 10 || c[i] == 12 || c[i] == 4000) << c[i];
     float lo[3], size;
     cell_bounds(c[i], R, lo, size);
     for (int a = 0; a < 3; ++a) {
@@ -822,8 +829,10 @@ TEST(GpuCpuTriangulation, CountersConcentrateOnAPlane) {
   const std::uint32_t S = m.result.sample_count;
   ASSERT_GT(S, 100u);
   std::vector<float> sigma(S), rgb(3 * S, 0.5f);
-  for (std::uint32_t i = 0; i < S; ++i) sigma[i] = m.pos[3 * i + 2] > 0.6f ? 4000.0f : 0.0f;  // alpha 0.999 per step
-  SampleBatch batch{be.upload(m.pos), be.zeros<float>(3 * S), be.upload(m.t), be.upload(m.dt), be.upload(m.ranges), S};
+  for (std::uint32_t i = 0; i < S; ++i)
+    sigma[i] = m.pos[3 * i + 2] > 0.6f ? 4000.0f : 0.0f;  // alpha 0.999 per step
+  SampleBatch batch{be.upload(m.pos), be.zeros<float>(3 * S), be.upload(m.t),
+                    be.upload(m.dt),  be.upload(m.ranges),    S};
   CompositeOutput out{be.zeros<float>(300), be.zeros<float>(100), be.zeros<float>(100), be.zeros<float>(S)};
   EXPECT_OK(be->composite_forward(CompositeConfig{}, batch, 100, be.upload(sigma), be.upload(rgb), out));
   BufferHandle counters = be.zeros<std::uint32_t>(total);
@@ -834,8 +843,8 @@ TEST(GpuCpuTriangulation, CountersConcentrateOnAPlane) {
     if (!cnt[i]) continue;
     sum += cnt[i];
     const float z_lo = static_cast<float>(i / (R * R)) / R;
-    EXPECT_LE(z_lo, 0.6f + 1e-6f);               // the cell holding the plane ...
-    EXPECT_GT(z_lo + 1.0f / R, 0.6f - 1e-6f);    // ... and no other
+    EXPECT_LE(z_lo, 0.6f + 1e-6f);             // the cell holding the plane ...
+    EXPECT_GT(z_lo + 1.0f / R, 0.6f - 1e-6f);  // ... and no other
   }
   EXPECT_EQ(sum, 100u);  // one sample per ray carries > 0.1 of the weight (the first past z = 0.6)
   // Boost: every sparse point adds `boost` to its cell.
@@ -901,7 +910,8 @@ void test_pose(double R[9], double t[3]) {
 }
 
 // Pixel of a field-space point seen by the posed camera (camera.h's projection, distortion on).
-Eigen::Vector2d project_field(const Camera& cam, const double R[9], const double t[3], const Eigen::Vector3d& p) {
+Eigen::Vector2d project_field(const Camera& cam, const double R[9], const double t[3],
+                              const Eigen::Vector3d& p) {
   Eigen::Vector3d rel = p - Eigen::Vector3d(t[0], t[1], t[2]), pc;
   for (int r = 0; r < 3; ++r) pc[r] = R[r] * rel[0] + R[3 + r] * rel[1] + R[6 + r] * rel[2];  // R^T (p - t)
   return cam.project(pc);
@@ -967,11 +977,15 @@ TEST(GpuCpuRays, TrainingRaysCarryTheirPixelsColourAndDepth) {
   EXPECT_OK(be->alloc(frames.size() * sizeof(RayFrame), fb));
   EXPECT_OK(be->upload(fb, 0, frames.data(), frames.size() * sizeof(RayFrame)));
   const std::uint32_t n = 4000;
-  TrainingRays out{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), be.zeros<float>(n),
+  TrainingRays out{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n},
+                   be.zeros<float>(4 * n),
+                   be.zeros<float>(n),
                    be.zeros<std::uint32_t>(n)};
   EXPECT_OK(be->sample_training_rays(fb, 2, be.upload(images), n, 77, out));
-  const auto o = be.download<float>(out.rays.origins, 3 * n), d = be.download<float>(out.rays.directions, 3 * n);
-  const auto rgba = be.download<float>(out.target_rgba, 4 * n), depth = be.download<float>(out.target_depth, n);
+  const auto o = be.download<float>(out.rays.origins, 3 * n),
+             d = be.download<float>(out.rays.directions, 3 * n);
+  const auto rgba = be.download<float>(out.target_rgba, 4 * n),
+             depth = be.download<float>(out.target_depth, n);
   const auto fr = be.download<std::uint32_t>(out.ray_frame, n);
   int in_second = 0;
   for (std::uint32_t i = 0; i < n; ++i) {
@@ -979,7 +993,8 @@ TEST(GpuCpuRays, TrainingRaysCarryTheirPixelsColourAndDepth) {
     ASSERT_LT(fr[i], 2u);
     in_second += fr[i];
     const Eigen::Vector3d dir(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
-    const Eigen::Vector2d uv = project_field(c, R, t, Eigen::Vector3d(o[3 * i], o[3 * i + 1], o[3 * i + 2]) + dir);
+    const Eigen::Vector2d uv =
+        project_field(c, R, t, Eigen::Vector3d(o[3 * i], o[3 * i + 1], o[3 * i + 2]) + dir);
     const long x = std::lround(uv.x()), y = std::lround(uv.y());
     EXPECT_NEAR(uv.x(), x, 2e-3);
     EXPECT_NEAR(uv.y(), y, 2e-3);
@@ -992,7 +1007,8 @@ TEST(GpuCpuRays, TrainingRaysCarryTheirPixelsColourAndDepth) {
       // z * depth_to_field / cos: the field distance of the surface point along the unit ray.
       const float z = 1.0f + 0.01f * static_cast<float>(x);
       Eigen::Vector3d pc;
-      for (int r = 0; r < 3; ++r) pc[r] = R[r] * dir[0] + R[3 + r] * dir[1] + R[6 + r] * dir[2];  // camera frame
+      for (int r = 0; r < 3; ++r)
+        pc[r] = R[r] * dir[0] + R[3 + r] * dir[1] + R[6 + r] * dir[2];  // camera frame
       EXPECT_NEAR(depth[i], z * 0.5 / pc.z(), 1e-5);
     }
   }
@@ -1032,8 +1048,8 @@ StepOutputs training_step(int threads, std::uint64_t seed) {
   const std::uint32_t n = 700, cap = 200000;
   TrainingRays tr{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), {}, {}};
   EXPECT_OK(be->sample_training_rays(fb, 1, be.upload(image), n, seed, tr));
-  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap), be.zeros<float>(cap), be.zeros<float>(cap),
-                be.zeros<std::uint32_t>(2 * n), cap};
+  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap),       be.zeros<float>(cap),
+                be.zeros<float>(cap),     be.zeros<std::uint32_t>(2 * n), cap};
   MarchConfig mc;
   mc.jitter = true;
   mc.seed = seed;
@@ -1047,7 +1063,8 @@ StepOutputs training_step(int threads, std::uint64_t seed) {
   EXPECT_OK(be->field_forward(config, params, q, FieldOutput{sigma, rgb}, ws));
   CompositeOutput co{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n), {}};
   EXPECT_OK(be->composite_forward(CompositeConfig{}, s, n, sigma, rgb, co));
-  BufferHandle d_ray = be.zeros<float>(3 * n), d_sigma = be.zeros<float>(cap), d_rgb = be.zeros<float>(3 * cap);
+  BufferHandle d_ray = be.zeros<float>(3 * n), d_sigma = be.zeros<float>(cap),
+               d_rgb = be.zeros<float>(3 * cap);
   StepOutputs result;
   EXPECT_OK(be->color_loss(LossConfig{}, co.rgb, tr.target_rgba, n, d_ray, result.loss));
   EXPECT_OK(be->composite_backward(CompositeConfig{}, s, n, sigma, rgb, co, d_ray, {}, d_sigma, d_rgb));
@@ -1109,7 +1126,8 @@ TEST(GpuCpuMemory, CapUsageAndPeak) {
   dir = be.upload(many_dir);
   dens = be.zeros<float>(2000);
   rgb = be.zeros<float>(6000);
-  const Status f = be->field_forward(config, params, FieldQuery{pos, dir, 2000, false}, FieldOutput{dens, rgb}, ws);
+  const Status f =
+      be->field_forward(config, params, FieldQuery{pos, dir, 2000, false}, FieldOutput{dens, rgb}, ws);
   EXPECT_EQ(f.code(), StatusCode::out_of_memory) << f.to_string();
   EXPECT_OK(be->field_forward(config, params, FieldQuery{pos, dir, 2000, false}, FieldOutput{dens, rgb}, {}));
   BackendInfo info;
@@ -1157,8 +1175,10 @@ TEST(GpuCpuBadInput, ClearStatusesInsteadOfCrashes) {
   s = be->march_rays(g, MarchConfig{}, RayBatch{}, SampleBatch{}, mr);
   EXPECT_EQ(s.code(), StatusCode::invalid_argument);
   EXPECT_EQ(be->release(unknown).code(), StatusCode::invalid_argument);
-  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 0, 10, 0).code(), StatusCode::invalid_argument);
-  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 5, 10, 1).code(), StatusCode::invalid_argument);
+  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 0, 10, 0).code(),
+            StatusCode::invalid_argument);
+  EXPECT_EQ(be->adam_step(AdamConfig{}, small, small, small, small, 5, 10, 1).code(),
+            StatusCode::invalid_argument);
   // Before configure.
   Plugin* raw = orbeez_plugin_exports::create();
   BufferHandle b;
@@ -1202,7 +1222,8 @@ TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
     f.pixel_offset = images.size();
     for (int py = 0; py < cam.height; ++py)
       for (int px = 0; px < cam.width; ++px) {
-        const Eigen::Vector3d d = (x * ((px - cam.cx) / cam.fx) + y * ((py - cam.cy) / cam.fy) + z).normalized();
+        const Eigen::Vector3d d =
+            (x * ((px - cam.cx) / cam.fx) + y * ((py - cam.cy) / cam.fy) + z).normalized();
         const float o[3] = {static_cast<float>(t[0]), static_cast<float>(t[1]), static_cast<float>(t[2])};
         const float df[3] = {static_cast<float>(d.x()), static_cast<float>(d.y()), static_cast<float>(d.z())};
         float rgb[3] = {0, 0, 0};
@@ -1218,7 +1239,8 @@ TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
           const float th = -b - std::sqrt(std::max(disc, 0.0f));
           for (int k = 0; k < 3; ++k) rgb[k] = 0.5f + 0.5f * (o[k] + th * df[k] - kCentre[k]) / kRadius;
         }
-        for (int k = 0; k < 3; ++k) images.push_back(static_cast<std::uint8_t>(std::lround(255 * std::clamp(rgb[k], 0.0f, 1.0f))));
+        for (int k = 0; k < 3; ++k)
+          images.push_back(static_cast<std::uint8_t>(std::lround(255 * std::clamp(rgb[k], 0.0f, 1.0f))));
         images.push_back(255);
       }
     frames.push_back(f);
@@ -1229,12 +1251,13 @@ TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
   BufferHandle img = be.upload(images);
   const std::uint32_t n = 1024, cap = 1 << 17;
   TrainingRays tr{{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n}, be.zeros<float>(4 * n), {}, {}};
-  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap), be.zeros<float>(cap), be.zeros<float>(cap),
-                be.zeros<std::uint32_t>(2 * n), cap};
+  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap),       be.zeros<float>(cap),
+                be.zeros<float>(cap),     be.zeros<std::uint32_t>(2 * n), cap};
   WorkspaceHandle ws;
   EXPECT_OK(be->create_workspace(ws));
   BufferHandle sigma = be.zeros<float>(cap), rgb = be.zeros<float>(3 * cap);
-  BufferHandle d_sigma = be.zeros<float>(cap), d_rgb = be.zeros<float>(3 * cap), d_ray = be.zeros<float>(3 * n);
+  BufferHandle d_sigma = be.zeros<float>(cap), d_rgb = be.zeros<float>(3 * cap),
+               d_ray = be.zeros<float>(3 * n);
   CompositeOutput co{be.zeros<float>(3 * n), {}, {}, {}};
   AdamConfig adam;
   adam.learning_rate = 2e-2f;
@@ -1261,7 +1284,8 @@ TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
     if (step > steps - 10) last_loss += loss / 10;
   }
   const double psnr_first = -10 * std::log10(first_loss), psnr_last = -10 * std::log10(last_loss);
-  std::printf("end-to-end fit: PSNR %.1f dB (first 5 steps) -> %.1f dB (last 10 of %d)\n", psnr_first, psnr_last, steps);
+  std::printf("end-to-end fit: PSNR %.1f dB (first 5 steps) -> %.1f dB (last 10 of %d)\n", psnr_first,
+              psnr_last, steps);
   EXPECT_GT(psnr_last, 20.0);
   EXPECT_GT(psnr_last, psnr_first + 8.0);
 }
