@@ -262,6 +262,10 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
   EXPECT_NE(e.find("'maps' must be a list"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "maps:\n  - points_map\n");
   EXPECT_NE(e.find("write \"- plugin: points_map\""), std::string::npos) << e;
+  e = config_error(std::string(kMinimalConfig) + "evaluation:\n  progress_at_s: [10, 5]\n");
+  EXPECT_NE(e.find("'evaluation.progress_at_s' must be a list of increasing training times"), std::string::npos) << e;
+  e = config_error(std::string(kMinimalConfig) + "evaluation:\n  progress_at_s: 10\n");
+  EXPECT_NE(e.find("'evaluation.progress_at_s' must be a list"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "evaluation:\n  holdout_every: 1\n");
   EXPECT_NE(e.find("'evaluation.holdout_every' is 1, which would hold out every frame"), std::string::npos) << e;
   e = config_error("- a\n- b\n");

@@ -49,7 +49,7 @@ maps:
 pipeline: {mode: realtime, pace: max, keyframe_queue: 2, on_full: block, map_step_ms: 0.1, seed: 9,
            train_after_s: 1e-7, threads: 3}
 evaluation: {enabled: false, render_stride: 3, render_scale: 0.333333333333, align: none, save_renders: 1,
-             holdout_every: 10}
+             holdout_every: 10, progress_at_s: [10, 30.5, 100], progress_frames: 3}
 output: {dir: "runs/with space", overwrite: false}
 log: {level: trace}
 )",

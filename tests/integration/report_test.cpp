@@ -60,7 +60,8 @@ class Report : public ::testing::Test {
                              "  synthetic: {seed: 3, frames: 40, width: 160, height: 120}\n"
                              "frontend: {plugin: replay_frontend, params: {keyframe_every: 5}}\n"
                              "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.02}}]\n"
-                             "evaluation: {render_stride: 4, save_renders: 3}\n"
+                             "evaluation: {render_stride: 4, save_renders: 3, progress_at_s: [1e-6, 1e-5, 1e4],"
+                             " progress_frames: 2}\n"
                              "output: {dir: " + *dir_ + "/run}\n";
     exit_code_ = run_cli("run " + config, &output_);
   }
@@ -142,6 +143,36 @@ TEST_F(Report, PerFrameLogsBehindTheCharts) {
   }
   ASSERT_GT(n, 0u);
   EXPECT_NEAR(psnr_sum / n, m["psnr_db"].get<double>(), 1e-3);
+}
+
+// evaluation.progress_at_s: the map's worker evaluates when its training time reaches each
+// checkpoint (the tiny ones here pass on the first steps; 1e4 s never comes) with the
+// alignment known so far, and the report charts PSNR over training time.
+TEST_F(Report, ProgressCheckpointsRecordPsnrOverTrainingTime) {
+  ASSERT_EQ(exit_code_, 0) << output_;
+  const std::string path = run_dir() + "/maps/points/progress.csv";
+  ASSERT_TRUE(fs::exists(path));
+  std::ifstream in(path);
+  std::string line;
+  std::getline(in, line);
+  EXPECT_EQ(line, "training_s,wall_s,psnr_db,ssim,depth_l1_m,depth_hit_fraction,rendered_frames");
+  std::vector<double> times;
+  while (std::getline(in, line)) {
+    std::stringstream cells(line);
+    std::vector<std::string> c;
+    std::string cell;
+    while (std::getline(cells, cell, ',')) c.push_back(cell);
+    ASSERT_EQ(c.size(), 7u) << line;
+    times.push_back(std::stod(c[0]));
+    EXPECT_GT(std::stod(c[2]), 10.0) << line;  // a real PSNR of the point map, not NaN
+    EXPECT_EQ(std::stoi(c[6]), 2) << line;     // progress_frames views
+  }
+  // One row per checkpoint passed (at most the two reachable ones), in increasing time.
+  ASSERT_GE(times.size(), 1u);
+  EXPECT_LE(times.size(), 2u);
+  EXPECT_GE(times.front(), 1e-6);
+  for (std::size_t i = 1; i < times.size(); ++i) EXPECT_GT(times[i], times[i - 1]);
+  EXPECT_NE(read_file(run_dir() + "/report.html").find("PSNR over training time"), std::string::npos);
 }
 
 TEST_F(Report, EvalRewritesTheReport) {

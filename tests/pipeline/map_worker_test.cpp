@@ -185,3 +185,70 @@ TEST(MapWorker, AFailedMapCallIsReportedWithTheMapName) {
 
 }  // namespace
 }  // namespace orbeez
+
+namespace orbeez {
+namespace {
+
+// A map whose every step takes at least 2 ms of training time.
+class SlowStepMap : public RecordingMap {
+ public:
+  sdk::Status step(const sdk::StepBudget& budget, sdk::StepResult& result) override {
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    return RecordingMap::step(budget, result);
+  }
+};
+
+// evaluation.progress_at_s underneath: each checkpoint is evaluated once, after the step that
+// reaches it, on the map's thread, with the training time so far; several passed by one step give
+// one call; a callback that cannot evaluate yet is asked again after the next step.
+TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
+  for (const bool threaded : {false, true}) {
+    SlowStepMap map;
+    map.idle_after = 150;  // >= 0.3 s of training
+    MapWorker worker("m", map, 2, threaded, 0.0);
+    std::mutex mutex;
+    std::vector<double> times;
+    std::set<std::thread::id> threads;
+    int refusals = 1;  // the first call cannot evaluate yet
+    worker.set_checkpoints({0.001, 0.0011, 0.2, 1000.0},
+                           [&](double training_s, double, const std::function<sdk::Status(
+                                                              const sdk::RenderRequest&, sdk::RenderResult&)>& render) {
+                             std::lock_guard<std::mutex> lock(mutex);
+                             threads.insert(std::this_thread::get_id());
+                             if (refusals-- > 0) return false;
+                             sdk::RenderRequest request;
+                             request.camera.width = 4;
+                             request.camera.height = 3;
+                             sdk::RenderResult result;
+                             EXPECT_TRUE(render(request, result).is_ok());  // directly, no queue to wait on
+                             EXPECT_EQ(result.color.width(), 4);
+                             times.push_back(training_s);
+                             return true;
+                           });
+    worker.start();
+    if (threaded) {
+      worker.set_training(true);
+      for (int i = 0; i < 2000 && worker.counters().steps < 150; ++i) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      }
+      worker.set_training(false);
+      worker.drain();
+    } else {
+      EXPECT_TRUE(worker.step_inline(150, 1).is_ok());
+    }
+    worker.stop();
+    ASSERT_EQ(worker.counters().steps, 150u);
+    std::lock_guard<std::mutex> lock(mutex);
+    // Step 1 passes 1 ms and 1.1 ms (refused), step 2 evaluates them once; 0.2 s comes later;
+    // 1000 s never.
+    ASSERT_EQ(times.size(), 2u) << "threaded " << threaded;
+    EXPECT_GE(times[0], 0.004);  // two steps of >= 2 ms
+    EXPECT_LT(times[0], 0.2);
+    EXPECT_GE(times[1], 0.2);
+    EXPECT_EQ(threads.size(), 1u);
+    EXPECT_EQ(threads.count(std::this_thread::get_id()), threaded ? 0u : 1u);
+  }
+}
+
+}  // namespace
+}  // namespace orbeez

@@ -54,7 +54,8 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
          a.max_render_frames == b.max_render_frames && a.render_scale == b.render_scale &&
          a.align == b.align && a.rpe_delta_s == b.rpe_delta_s &&
          a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders &&
-         a.holdout_every == b.holdout_every;
+         a.holdout_every == b.holdout_every && a.progress_at_s == b.progress_at_s &&
+         a.progress_frames == b.progress_frames;
 }
 
 bool operator==(const OutputConfig& a, const OutputConfig& b) {
@@ -280,6 +281,10 @@ std::string to_yaml(const RunConfig& c) {
   emit_real(out, "association_max_dt", e.association_max_dt);
   emit_count(out, "save_renders", e.save_renders);
   emit_count(out, "holdout_every", e.holdout_every);
+  out << YAML::Key << "progress_at_s" << YAML::Value << YAML::Flow << YAML::BeginSeq;
+  for (double t : e.progress_at_s) out << format_real(t);
+  out << YAML::EndSeq;
+  emit_count(out, "progress_frames", e.progress_frames);
   out << YAML::EndMap;
 
   out << YAML::Key << "output" << YAML::Value << YAML::BeginMap;

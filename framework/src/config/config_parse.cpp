@@ -649,7 +649,7 @@ class Parser {
   void parse_evaluation(const YAML::Node& node, EvaluationConfig& e) const {
     const Section s(*this, node, "evaluation",
                     {"enabled", "render_stride", "max_render_frames", "render_scale", "align", "rpe_delta_s",
-                     "association_max_dt", "save_renders", "holdout_every"});
+                     "association_max_dt", "save_renders", "holdout_every", "progress_at_s", "progress_frames"});
     read_bool(s, "enabled", e.enabled);
     read_int(s, "render_stride", e.render_stride, 1);
     read_int(s, "max_render_frames", e.max_render_frames, 0);
@@ -666,6 +666,23 @@ class Parser {
     if (e.holdout_every == 1) {
       fail(in_quotes(s.key_path("holdout_every")) +
            " is 1, which would hold out every frame; use 0 (off) or N >= 2 (every N-th frame held out)");
+    }
+    read_int(s, "progress_frames", e.progress_frames, 1);
+    const YAML::Node at = s.get("progress_at_s");
+    if (at.IsDefined() && !at.IsNull()) {
+      const std::string expected = "'evaluation.progress_at_s' must be a list of increasing training times in "
+                                   "seconds > 0, e.g. [10, 30, 100, 300]";
+      if (!at.IsSequence()) fail(at, expected + " (got " + node_kind(at) + ")");
+      e.progress_at_s.clear();
+      for (std::size_t i = 0; i < at.size(); ++i) {
+        const YAML::Node item = at[i];
+        const std::optional<double> value = item.IsScalar() ? parse_real(item.Scalar()) : std::nullopt;
+        if (!value || !(*value > 0) || !std::isfinite(*value) ||
+            (!e.progress_at_s.empty() && *value <= e.progress_at_s.back())) {
+          fail(item, expected + " (entry " + std::to_string(i) + ")");
+        }
+        e.progress_at_s.push_back(*value);
+      }
     }
   }
 

@@ -119,6 +119,13 @@ void MapWorker::set_training(bool on) {
   work_cv_.notify_one();
 }
 
+void MapWorker::set_checkpoints(std::vector<double> at_training_seconds, CheckpointFunction on_checkpoint) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  checkpoints_ = std::move(at_training_seconds);
+  next_checkpoint_ = 0;
+  on_checkpoint_ = std::move(on_checkpoint);
+}
+
 void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   sdk::StepResult result;
   sdk::Status status;
@@ -128,7 +135,7 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
     status = map_.step(sdk::StepBudget{seconds, iterations}, result);
   }
   const auto t1 = std::chrono::steady_clock::now();
-  std::lock_guard<std::mutex> lock(mutex_);
+  std::unique_lock<std::mutex> lock(mutex_);
   ++counters_.steps;
   counters_.iterations += result.iterations;
   counters_.step_seconds += std::chrono::duration<double>(t1 - t0).count();
@@ -143,6 +150,28 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   idle_ = result.idle;
   if (!status.is_ok() && error_.is_ok()) {
     error_ = sdk::Status(status.code(), "map '" + name_ + "' step: " + status.message());
+  }
+  // Checkpoints this step passed: one evaluation even if a long step passed several (the map is
+  // the same for all of them; the later ones are skipped rather than recorded at a wrong time).
+  if (!on_checkpoint_ || next_checkpoint_ >= checkpoints_.size() || !error_.is_ok() ||
+      counters_.step_seconds < checkpoints_[next_checkpoint_]) {
+    return;
+  }
+  std::size_t passed = next_checkpoint_;
+  while (passed < checkpoints_.size() && counters_.step_seconds >= checkpoints_[passed]) ++passed;
+  const double training = counters_.step_seconds;
+  const double wall = std::chrono::duration<double>(t1 - start_time_).count();
+  lock.unlock();
+  bool done = false;
+  {
+    std::lock_guard<std::recursive_mutex> call(call_mutex_);
+    done = on_checkpoint_(training, wall, [this](const sdk::RenderRequest& request, sdk::RenderResult& out) {
+      return map_.render(request, out);
+    });
+  }
+  if (done) {
+    lock.lock();
+    next_checkpoint_ = passed;
   }
 }
 

@@ -377,6 +377,26 @@ std::string write_run_report(const std::string& run_dir) {
   } else {
     h << line_chart("training loss over time", "seconds since the map started", "loss", losses, true);
   }
+  // PSNR over training time (evaluation.progress_at_s), the paper's Fig. 6.
+  std::vector<Series> progress;
+  std::ostringstream progress_table;
+  for (std::size_t i = 0; i < maps.size(); ++i) {
+    Csv csv;
+    if (!read_csv(run_dir + "/maps/" + maps[i] + "/progress.csv", csv)) continue;
+    Series s{maps[i], kPalette[i % 6], {}};
+    const int ct = csv.column("training_s"), cp = csv.column("psnr_db"), cd = csv.column("depth_l1_m");
+    for (std::size_t r = 0; r < csv.rows.size(); ++r) {
+      s.points.emplace_back(csv.number(r, ct), csv.number(r, cp));
+      progress_table << "<tr><td>" << html_escape(maps[i]) << "</td><td>" << fmt(csv.number(r, ct), 4) << "</td><td>"
+                     << fmt(csv.number(r, cp), 4) << "</td><td>" << fmt(100.0 * csv.number(r, cd), 3) << "</td></tr>";
+    }
+    progress.push_back(std::move(s));
+  }
+  if (!progress.empty()) {
+    h << line_chart("PSNR over training time (evaluation.progress_at_s)", "training seconds", "PSNR (dB)", progress);
+    h << "<table><tr><th>map</th><th>training s</th><th>PSNR dB</th><th>Depth L1 cm</th></tr>" << progress_table.str()
+      << "</table>";
+  }
   std::vector<Series> psnr, depth;
   for (std::size_t i = 0; i < maps.size(); ++i) {
     Csv csv;

@@ -158,9 +158,19 @@ class Pipeline {
 
     // Maps, each behind a worker.
     create_maps(config_, registry_, out, map_threads, &stop_, maps_);
+    progress_.resize(maps_.size());
     for (auto& m : maps_) {
       workers_.push_back(std::make_unique<MapWorker>(m->name, *m->map, config_.pipeline.keyframe_queue, realtime,
                                                      config_.pipeline.map_step_ms / 1000.0));
+      if (!config_.evaluation.progress_at_s.empty() && config_.evaluation.enabled &&
+          !dataset_->ground_truth().empty()) {
+        const std::size_t index = workers_.size() - 1;
+        workers_.back()->set_checkpoints(
+            config_.evaluation.progress_at_s,
+            [this, index](double training_s, double wall_s, const RenderFunction& render) {
+              return progress_checkpoint(index, training_s, wall_s, render);
+            });
+      }
       m->context->set_render_function(
           [this](const std::string& name, const sdk::RenderRequest& request, sdk::RenderResult& result) {
             return render_named(name, request, result);
@@ -251,11 +261,63 @@ class Pipeline {
     return sdk::Status::not_found("no map named '" + name + "' in this run");
   }
 
+  // evaluation.progress_at_s: on map `index`'s thread, a few evaluation renders with the
+  // alignment of the trajectory so far. False (try again after the next step) while the
+  // trajectory cannot be aligned yet; a failure costs this row only, never the run.
+  bool progress_checkpoint(std::size_t index, double training_s, double wall_s, const RenderFunction& render) {
+    const std::string& name = maps_[index]->name;
+    try {
+      Trajectory trajectory;
+      {
+        std::lock_guard<std::mutex> lock(log_.mutex);
+        trajectory = log_.trajectory;
+      }
+      Sim3 alignment;
+      bool aligned = false;
+      if (trajectory.size() >= 3) {
+        (void)evaluate_trajectory(trajectory, dataset_->ground_truth(), config_, alignment, aligned);
+      }
+      if (!aligned && effective_align(config_.evaluation.align, config_.dataset.sensor) != AlignMode::none) {
+        return false;
+      }
+      RunConfig probe = config_;
+      const std::size_t frames = std::max(config_.evaluation.progress_frames, std::size_t{1});
+      const std::size_t candidates =
+          config_.evaluation.holdout_every > 1 ? dataset_->size() / config_.evaluation.holdout_every : dataset_->size();
+      probe.evaluation.render_stride = std::max<std::size_t>(1, candidates / frames);
+      probe.evaluation.max_render_frames = frames;
+      probe.evaluation.save_renders = 0;
+      const nlohmann::json r = evaluate_renders(*dataset_, probe, alignment, name, render, "");
+      ProgressRow row;
+      row.training_s = training_s;
+      row.wall_s = wall_s;
+      row.psnr_db = r.value("psnr_db", std::nan(""));
+      row.ssim = r.value("ssim", std::nan(""));
+      row.depth_l1_m = r.value("depth_l1_m", std::nan(""));
+      row.depth_hit_fraction = r.value("depth_hit_fraction", std::nan(""));
+      row.frames = r.value("rendered_frames", std::size_t{0});
+      spdlog::info("map '{}' after {:.1f} s of training: PSNR {:.2f} dB over {} views", name, training_s, row.psnr_db,
+                   row.frames);
+      std::lock_guard<std::mutex> lock(progress_mutex_);
+      progress_[index].push_back(row);
+    } catch (const std::exception& e) {
+      spdlog::warn("map '{}' progress evaluation at {:.1f} s failed: {}", name, training_s, e.what());
+    }
+    return true;
+  }
+
   bool interrupted() const { return callbacks_.interrupt && callbacks_.interrupt->load(); }
   // Whether Ctrl-C cut tracking short (read when tracking ends, so a Ctrl-C during evaluation
   // does not mark a complete run as interrupted).
   bool tracking_interrupted_ = false;
   Clock::time_point t_track_ = Clock::now();
+  // evaluation.progress_at_s rows, one list per map (written by that map's thread).
+  struct ProgressRow {
+    double training_s = 0, wall_s = 0, psnr_db = 0, ssim = 0, depth_l1_m = 0, depth_hit_fraction = 0;
+    std::size_t frames = 0;
+  };
+  std::mutex progress_mutex_;
+  std::vector<std::vector<ProgressRow>> progress_;
 
   sdk::Status frontend_error() {
     std::lock_guard<std::mutex> lock(frontend_error_mutex_);
@@ -625,6 +687,19 @@ class Pipeline {
       csv << "seconds,loss\n";
       for (const auto& [t, loss] : c.loss_history) csv << t << "," << loss << "\n";
       write_text_atomic(maps_[i]->dir + "/loss.csv", csv.str());
+    }
+    {
+      std::lock_guard<std::mutex> lock(progress_mutex_);
+      for (std::size_t i = 0; i < maps_.size() && i < progress_.size(); ++i) {
+        if (progress_[i].empty()) continue;
+        std::ostringstream csv;
+        csv << "training_s,wall_s,psnr_db,ssim,depth_l1_m,depth_hit_fraction,rendered_frames\n";
+        for (const ProgressRow& r : progress_[i]) {
+          csv << r.training_s << "," << r.wall_s << "," << r.psnr_db << "," << r.ssim << "," << r.depth_l1_m << ","
+              << r.depth_hit_fraction << "," << r.frames << "\n";
+        }
+        write_text_atomic(maps_[i]->dir + "/progress.csv", csv.str());
+      }
     }
     for (auto& m : maps_) {
       check_status(m->map->save(m->dir), "map '" + m->name + "' save");

@@ -299,8 +299,10 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     }
   }
   if (unsupported) return j;
-  ensure_writable_dir(renders_dir);
-  write_text_atomic(renders_dir + "/" + map_name + "_frames.csv", rows.str());
+  if (!renders_dir.empty()) {
+    ensure_writable_dir(renders_dir);
+    write_text_atomic(renders_dir + "/" + map_name + "_frames.csv", rows.str());
+  }
   j["rendered_frames"] = selected.size();
   j["render_ms_mean"] = ms_sum / selected.size();
   if (color_n) {

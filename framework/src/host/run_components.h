@@ -55,7 +55,8 @@ nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory&
 // Renders each map along the ground-truth poses of the dataset (every render_stride-th frame),
 // compares with the real images and returns per-map metrics (psnr_db, ssim, depth_l1_m - mean
 // over frames of the per-frame mean over pixels valid in both -, depth_hit_fraction,
-// rendered_frames, render_ms_mean). `alignment` maps the estimate (= map) frame into ground truth;
+// rendered_frames, render_ms_mean) and, unless renders_dir is empty, writes the saved renders and
+// renders_dir/<map>_frames.csv there. `alignment` maps the estimate (= map) frame into ground truth;
 // ground-truth poses are mapped back through it so maps are rendered in their own frame.
 using RenderFunction = std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>;
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,

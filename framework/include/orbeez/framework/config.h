@@ -124,6 +124,12 @@ struct EvaluationConfig {
   // dataset.start/stride) is held out - never shown to the front end - and the render metrics
   // are computed on the held-out frames only. 0 = off (renders along every frame).
   std::size_t holdout_every = 0;
+  // PSNR over training time (the paper's Fig. 6): when a map's accumulated training time
+  // (seconds inside Map::step) reaches each of these, its worker renders `progress_frames`
+  // evaluation views (the same selection rules: ground truth, hold-out, render_scale) and
+  // records PSNR / SSIM / Depth L1 in maps/<name>/progress.csv. Increasing, > 0; empty = off.
+  std::vector<double> progress_at_s;
+  std::size_t progress_frames = 5;  // >= 1
 };
 // Whether sequence frame `index` is held out for evaluation.
 inline bool is_held_out(const EvaluationConfig& e, std::size_t index) {

@@ -33,6 +33,15 @@ struct MapWorkerCounters {
   std::vector<std::pair<double, double>> loss_history;  // (seconds since start, loss), sparse
 };
 
+// Called on the map's own thread (between two steps, holding the map) when its training time
+// first reaches a checkpoint: `render` calls Map::render directly (never through the worker's
+// queue, which would wait on itself). Time spent here is not counted as training time. Returns
+// false when it cannot evaluate yet (e.g. too few tracked frames to align): it is called again
+// after the next step, with the later time.
+using CheckpointFunction =
+    std::function<bool(double training_seconds, double wall_seconds,
+                       const std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>& render)>;
+
 class MapWorker {
  public:
   // threaded = false runs every call inline on the caller's thread (sequential mode).
@@ -43,6 +52,9 @@ class MapWorker {
 
   const std::string& name() const { return name_; }
   void start();
+  // Before start(): training-time checkpoints (seconds inside Map::step, increasing) and what to
+  // do at each (evaluation.progress_at_s).
+  void set_checkpoints(std::vector<double> at_training_seconds, CheckpointFunction on_checkpoint);
 
   // Producers (any thread).
   PushResult offer_keyframe(sdk::KeyframePtr keyframe, bool block);
@@ -90,6 +102,9 @@ class MapWorker {
   // caller's thread after the worker has exited. Recursive: a map may render itself (through
   // HostContext::render_map) from inside one of its own calls.
   std::recursive_mutex call_mutex_;
+  std::vector<double> checkpoints_;   // still ahead, ascending
+  std::size_t next_checkpoint_ = 0;
+  CheckpointFunction on_checkpoint_;
   mutable std::mutex mutex_;
   std::condition_variable work_cv_;
   std::condition_variable drained_cv_;

@@ -4,7 +4,8 @@
 //
 // Contents: the headline metrics table (every metrics.json key in a collapsible table below),
 // the trajectory plot (trajectory.png: estimate vs ground truth, top and side views), the loss of
-// every map over time (maps/<name>/loss.csv), per-frame PSNR / Depth L1 of the evaluation renders
+// every map over time (maps/<name>/loss.csv), PSNR over training time (maps/<name>/progress.csv,
+// evaluation.progress_at_s), per-frame PSNR / Depth L1 of the evaluation renders
 // (renders/<map>_frames.csv), the tracking timeline (frames.csv: state, tracked points, keyframes,
 // dropped keyframes, time per frame) and a strip of rendered frames beside the real ones
 // (renders/<map>_NNNNNN.png). Images are inlined as base64 data URIs (renders re-encoded as
