@@ -104,7 +104,7 @@ int optimize_pose(const PinholeK& K, std::vector<PoseObservation>& observations,
   }
 
   ceres::Solver::Options solver_options;
-  solver_options.linear_solver_type = ceres::DENSE_QR;  // one 6-dof block: tiny dense system
+  solver_options.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;  // one 6-dof block: J^T J is 6x6
   solver_options.max_num_iterations = std::max(1, options.iterations_per_round);
   solver_options.num_threads = 1;
   solver_options.logging_type = ceres::SILENT;

@@ -1,0 +1,181 @@
+// Micro-benchmark of the geometry solvers on synthetic scenes: median wall time per call of
+// optimize_pose (300 / 1000 points, mono and RGB-D), initialize_two_view, solve_pnp_ransac and
+// a 10-keyframe local bundle adjustment. Usage: bench_orb_geometry [repetitions]
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <functional>
+#include <random>
+#include <vector>
+
+#include "orb_geometry.h"
+
+namespace {
+
+using orbeez::sdk::SE3;
+using namespace orbeez::orb;
+
+constexpr double kDeg = 3.14159265358979323846 / 180.0;
+
+PinholeK camera() {
+  PinholeK K;
+  K.fx = 520;
+  K.fy = 515;
+  K.cx = 320;
+  K.cy = 240;
+  K.bf = 40;
+  return K;
+}
+
+struct Rng {
+  std::mt19937 engine{1234};
+  double uniform(double lo, double hi) { return std::uniform_real_distribution<double>(lo, hi)(engine); }
+  double normal(double s) { return std::normal_distribution<double>(0, s)(engine); }
+  Eigen::Vector3d unit() { return Eigen::Vector3d(normal(1), normal(1), normal(1)).normalized(); }
+  Eigen::Quaterniond rotation(double a) { return Eigen::Quaterniond(Eigen::AngleAxisd(a, unit())); }
+};
+
+Eigen::Vector3d point_in_view(Rng& rng, const PinholeK& K, const SE3& T_world_cam, double near, double far) {
+  const double z = rng.uniform(near, far);
+  return T_world_cam * Eigen::Vector3d((rng.uniform(10, 630) - K.cx) / K.fx * z,
+                                       (rng.uniform(10, 470) - K.cy) / K.fy * z, z);
+}
+
+double median_ms(int repetitions, const std::function<void()>& setup, const std::function<void()>& run) {
+  std::vector<double> ms;
+  for (int r = 0; r < repetitions; ++r) {
+    setup();
+    const auto t0 = std::chrono::steady_clock::now();
+    run();
+    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  }
+  std::nth_element(ms.begin(), ms.begin() + ms.size() / 2, ms.end());
+  return ms[ms.size() / 2];
+}
+
+void bench_pose(int repetitions, int count, bool depth) {
+  const PinholeK K = camera();
+  Rng rng;
+  const SE3 T_gt(rng.rotation(0.2), Eigen::Vector3d(0.1, 0.2, -0.1));
+  std::vector<PoseObservation> reference;
+  for (int i = 0; i < count; ++i) {
+    PoseObservation o;
+    o.point_world = point_in_view(rng, K, T_gt.inverse(), 1, 6);
+    const Eigen::Vector3d p = T_gt * o.point_world;
+    o.pixel = K.project(p) + Eigen::Vector2d(rng.normal(0.7), rng.normal(0.7));
+    if (rng.uniform(0, 1) < 0.1) o.pixel += Eigen::Vector2d(30, -20);  // 10% outliers
+    o.depth = depth ? p.z() : 0.0;
+    reference.push_back(o);
+  }
+  std::vector<PoseObservation> observations;
+  SE3 T;
+  int inliers = 0;
+  const double ms = median_ms(
+      repetitions,
+      [&] {
+        observations = reference;
+        T = SE3(rng.rotation(1 * kDeg) * T_gt.rotation(), T_gt.translation() + 0.02 * rng.unit());
+      },
+      [&] { inliers = optimize_pose(K, observations, T); });
+  std::printf("optimize_pose %-5s %4d points      median %7.3f ms  (inliers %d)\n", depth ? "rgbd" : "mono",
+              count, ms, inliers);
+}
+
+void bench_two_view(int repetitions) {
+  const PinholeK K = camera();
+  Rng rng;
+  const SE3 T21(rng.rotation(4 * kDeg), Eigen::Vector3d(-0.3, 0.05, 0.05));
+  std::vector<Eigen::Vector2d> p1, p2;
+  while (p1.size() < 500) {
+    const Eigen::Vector3d X = point_in_view(rng, K, SE3(), 2, 8);
+    const Eigen::Vector2d u2 = K.project(T21 * X);
+    if (u2.x() < 0 || u2.x() > 640 || u2.y() < 0 || u2.y() > 480) continue;
+    p1.push_back(K.project(X) + Eigen::Vector2d(rng.normal(0.7), rng.normal(0.7)));
+    p2.push_back(rng.uniform(0, 1) < 0.1
+                     ? Eigen::Vector2d(rng.uniform(0, 640), rng.uniform(0, 480))
+                     : Eigen::Vector2d(u2 + Eigen::Vector2d(rng.normal(0.7), rng.normal(0.7))));
+  }
+  bool ok = false;
+  const double ms = median_ms(
+      repetitions, [] {}, [&] { ok = initialize_two_view(K, p1, p2, TwoViewOptions{}).success; });
+  std::printf("initialize_two_view 500 matches   median %7.3f ms  (success %d)\n", ms, ok ? 1 : 0);
+}
+
+void bench_pnp(int repetitions) {
+  const PinholeK K = camera();
+  Rng rng;
+  const SE3 T(rng.rotation(0.5), Eigen::Vector3d(1, -0.5, 2));
+  std::vector<Eigen::Vector2d> pixels;
+  std::vector<Eigen::Vector3d> points;
+  for (int i = 0; i < 300; ++i) {
+    points.push_back(point_in_view(rng, K, T.inverse(), 1, 8));
+    pixels.push_back(rng.uniform(0, 1) < 0.3
+                         ? Eigen::Vector2d(rng.uniform(0, 640), rng.uniform(0, 480))
+                         : Eigen::Vector2d(K.project(T * points.back()) +
+                                           Eigen::Vector2d(rng.normal(0.7), rng.normal(0.7))));
+  }
+  std::size_t inliers = 0;
+  const double ms = median_ms(
+      repetitions, [] {},
+      [&] { inliers = solve_pnp_ransac(K, pixels, points, {}, PnpOptions{}).inliers.size(); });
+  std::printf("solve_pnp_ransac 300 matches 30%%  median %7.3f ms  (inliers %zu)\n", ms, inliers);
+}
+
+void bench_ba(int repetitions) {
+  const PinholeK K = camera();
+  Rng rng;
+  std::vector<SE3> gt;
+  for (int k = 0; k < 10; ++k) {
+    gt.push_back(
+        SE3(rng.rotation(2 * kDeg), Eigen::Vector3d(0.15 * k, 0.1 * std::sin(k), 0.05 * k)).inverse());
+  }
+  std::vector<Eigen::Vector3d> points_gt;
+  std::vector<BaObservation> observations;
+  for (int p = 0; p < 1000; ++p) {
+    points_gt.push_back(point_in_view(rng, K, gt[5].inverse(), 3, 7));
+    for (int k = 0; k < 10; ++k) {
+      const Eigen::Vector3d pc = gt[k] * points_gt.back();
+      const Eigen::Vector2d uv = K.project(pc);
+      if (pc.z() < 0.5 || uv.x() < 0 || uv.x() > 640 || uv.y() < 0 || uv.y() > 480) continue;
+      observations.push_back({k, p, uv + Eigen::Vector2d(rng.normal(0.7), rng.normal(0.7)), 1.0, 0.0});
+    }
+  }
+  std::vector<BaKeyframe> keyframes;
+  std::vector<Eigen::Vector3d> points;
+  BundleAdjustmentResult result;
+  BundleAdjustmentOptions options;
+  options.max_seconds = 10;
+  const double ms = median_ms(
+      repetitions,
+      [&] {
+        keyframes.clear();
+        for (int k = 0; k < 10; ++k) {
+          const bool fixed = k < 2;
+          keyframes.push_back({fixed ? gt[k]
+                                     : SE3(rng.rotation(1 * kDeg) * gt[k].rotation(),
+                                           gt[k].translation() + 0.03 * rng.unit()),
+                               fixed});
+        }
+        points = points_gt;
+        for (Eigen::Vector3d& X : points) X += 0.03 * rng.unit();
+      },
+      [&] { result = bundle_adjust(K, keyframes, points, observations, options); });
+  std::printf("bundle_adjust 10 kf (2 fixed), %zu pts, %zu obs  median %7.3f ms  (cost %.0f -> %.0f)\n",
+              points.size(), observations.size(), ms, result.initial_cost, result.final_cost);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const int repetitions = argc > 1 ? std::max(1, std::atoi(argv[1])) : 50;
+  bench_pose(repetitions, 300, false);
+  bench_pose(repetitions, 1000, false);
+  bench_pose(repetitions, 300, true);
+  bench_pose(repetitions, 1000, true);
+  bench_two_view(std::max(1, repetitions / 5));
+  bench_pnp(repetitions);
+  bench_ba(std::max(1, repetitions / 5));
+  return 0;
+}
