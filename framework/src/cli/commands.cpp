@@ -76,13 +76,15 @@ std::string fmt_number(const nlohmann::json& m, const std::string& key, int prec
 }  // namespace
 
 namespace {
-// Ctrl-C during `orbeez run`: the first stops tracking and still writes results, the second
-// (default handler restored) ends the process. Signal handlers can only reach process state,
-// so this flag is the CLI's one global.
+// Ctrl-C (SIGINT) or SIGTERM during `orbeez run`: the first stops tracking and still writes
+// results, a second one (default handler restored) ends the process. Signal handlers can only
+// reach process state, so these are the CLI's globals.
 std::atomic<bool> g_interrupt{false};
-extern "C" void on_sigint(int) {
+std::atomic<int> g_signal{0};
+extern "C" void on_sigint(int signal_number) {
   g_interrupt = true;
-  std::signal(SIGINT, SIG_DFL);
+  g_signal = signal_number;
+  std::signal(signal_number, SIG_DFL);
 }
 }  // namespace
 
@@ -101,6 +103,7 @@ int run_command(const RunArgs& args, bool quiet) {
   RunCallbacks callbacks;
   callbacks.interrupt = &g_interrupt;
   std::signal(SIGINT, on_sigint);
+  std::signal(SIGTERM, on_sigint);
   callbacks.progress = [&](const RunProgress& p) {
     if (p.stage != stage) {
       bar.finish();
@@ -116,6 +119,7 @@ int run_command(const RunArgs& args, bool quiet) {
   const RunSummary summary = run_pipeline(config, registry, callbacks);
   bar.finish();
   std::signal(SIGINT, SIG_DFL);
+  std::signal(SIGTERM, SIG_DFL);
   const bool interrupted = summary.metrics.value("interrupted", false);
   if (interrupted) std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
   const nlohmann::json& m = summary.metrics;
@@ -130,7 +134,8 @@ int run_command(const RunArgs& args, bool quiet) {
   if (fs::exists(summary.output_dir + "/report.html")) {
     std::cout << "report: " << summary.output_dir << "/report.html\n";
   }
-  return interrupted ? 130 : 0;  // the shell convention for SIGINT, results written nonetheless
+  // The shell convention 128 + signal (130 SIGINT, 143 SIGTERM); results are written nonetheless.
+  return interrupted ? 128 + (g_signal.load() ? g_signal.load() : SIGINT) : 0;
 }
 
 int eval_command(const EvalArgs& args) {

@@ -1,0 +1,71 @@
+// Stopping a realtime run from outside: SIGTERM (what a job scheduler sends) or SIGINT (Ctrl-C)
+// ends tracking after the current frame; the run still evaluates and writes every output,
+// metrics.json says `interrupted: true`, and the exit code is 128 + the signal.
+#include <gtest/gtest.h>
+
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "test_support.h"
+
+namespace orbeez {
+namespace {
+namespace fs = std::filesystem;
+
+std::size_t data_lines(const std::string& path) {
+  std::ifstream in(path);
+  std::string line;
+  std::size_t n = 0;
+  while (std::getline(in, line)) n += !line.empty() && line[0] != '#';
+  return n;
+}
+
+void interrupt_run(int signal_number) {
+  const std::string dir = test::make_temp_dir("interrupt");
+  // 600 frames paced at 30 fps take 20 s; the signal comes after 2 s.
+  std::ofstream(dir + "/config.yaml") << "dataset:\n  format: synthetic\n  sensor: rgbd\n"
+                                         "  synthetic: {seed: 2, frames: 600, width: 96, height: 72, fps: 30}\n"
+                                         "frontend: {plugin: replay_frontend, params: {keyframe_every: 5}}\n"
+                                         "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.03}}]\n"
+                                         "pipeline: {mode: realtime, pace: dataset}\n"
+                                         "evaluation: {render_stride: 50, save_renders: 1}\n"
+                                         "output: {dir: " + dir + "/run}\n";
+  const std::string cmd = "ORBEEZ_PLUGIN_PATH=" + std::string(ORBEEZ_BUILD_PLUGIN_DIR) + " " + ORBEEZ_CLI +
+                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; sleep 2; kill -" +
+                          std::to_string(signal_number) + " $pid; wait $pid; echo $? > " + dir + "/rc.txt";
+  ASSERT_EQ(std::system(("bash -c '" + cmd + "'").c_str()), 0);
+  int rc = -1;
+  std::ifstream(dir + "/rc.txt") >> rc;
+  std::ifstream log_file(dir + "/log.txt");
+  std::stringstream log;
+  log << log_file.rdbuf();
+  EXPECT_EQ(rc, 128 + signal_number) << log.str();
+  EXPECT_NE(log.str().find("interrupted; results cover the frames tracked so far"), std::string::npos) << log.str();
+  const std::string run = dir + "/run";
+  ASSERT_TRUE(fs::exists(run + "/metrics.json")) << log.str();
+  std::ifstream metrics_file(run + "/metrics.json");
+  const nlohmann::json m = nlohmann::json::parse(metrics_file);
+  EXPECT_TRUE(m["interrupted"].get<bool>());
+  const std::size_t tracked = data_lines(run + "/trajectory.txt");
+  EXPECT_GT(tracked, 10u);
+  EXPECT_LT(tracked, 600u);
+  EXPECT_EQ(m["frames"].get<std::size_t>(), tracked);
+  for (const char* f : {"report.html", "frames.csv", "trajectory.png", "maps/points/dense.ply", "sparse.ply"}) {
+    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
+  }
+  // Nothing half-written: no temporary names left behind.
+  for (const auto& e : fs::recursive_directory_iterator(run)) {
+    EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
+  }
+}
+
+TEST(Interrupt, SigtermWritesPartialResults) { interrupt_run(SIGTERM); }
+TEST(Interrupt, SigintWritesPartialResults) { interrupt_run(SIGINT); }
+
+}  // namespace
+}  // namespace orbeez
