@@ -622,9 +622,9 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
       const float* src = mlp_grads.as<float>() + t * mlp;
       for (std::size_t i = begin; i < end; ++i) g[i] += src[i];
     }
-    const int l_begin = static_cast<int>(ThreadPool::range_begin(m.levels, thread, nthreads));
-    const int l_end = static_cast<int>(ThreadPool::range_begin(m.levels, thread + 1, nthreads));
-    for (int l = l_begin; l < l_end; ++l) {
+    // Levels dealt round-robin: the coarse dense levels (small, cached) and the fine hashed ones
+    // (cache misses) spread evenly over the threads.
+    for (int l = thread; l < m.levels; l += nthreads) {
       const Level level = make_level(m, params, l);
       float* grad_table = gradients + L.level_offset[l];
       const float* d_enc = ws.storage.as<float>() + b.d_enc;

@@ -1116,7 +1116,6 @@ TEST(GpuCpuMemory, CapUsageAndPeak) {
   WorkspaceHandle ws;
   EXPECT_OK(be->create_workspace(ws));
   FieldProblem fp;
-  Backend big;  // no cap: holds the inputs
   BufferHandle params, pos, dir, dens, rgb;
   EXPECT_OK(be->release(b));
   EXPECT_OK(be->release(c));
