@@ -23,6 +23,7 @@ maps:
 pipeline:
   mode: realtime
   pace: max
+  keyframe_queue: 128     # every training view reaches the map (no busy-map withholding)
   map_step_ms: 200
   train_after_s: 300
 evaluation:

@@ -192,10 +192,10 @@ Status NerfEngine::initialize() {
   ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells / 8, grid_.bitfield));
   ORBEEZ_RETURN_IF_ERROR(ensure(counters_, cells * sizeof(std::uint32_t)));
   ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(counters_.handle, 0, cells * sizeof(std::uint32_t)));
-  // Every cell starts occupied, just above the threshold, so the first rays sample the whole
-  // volume (instant-ngp); the first occupancy update's decay then drops what the field does not
-  // confirm.
-  const std::vector<float> density(cells, occupancy_sigma_threshold() * 1.01f);
+  // Every cell starts occupied (bitfield all set) with density 0, so the first rays sample the
+  // whole volume and the first occupancy update keeps only what the field's fresh samples say
+  // (instant-ngp); an initial density above the fresh values would flatten the grid instead.
+  const std::vector<float> density(cells, 0.0f);
   const std::vector<std::uint8_t> bits(cells / 8, 0xFF);
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.bitfield, 0, bits.data(), bits.size()));
@@ -511,10 +511,21 @@ Status NerfEngine::update_occupancy() {
   for (float d : density) sum += d;
   const float mean = static_cast<float>(sum / static_cast<double>(density.size()));
   const float threshold = std::min(occupancy_sigma_threshold(), mean);
-  if (threshold >= occupancy_sigma_threshold()) return Status::ok();  // the backend's bitfield already is this one
+  std::size_t occupied_cells = 0;
   std::fill(bits.begin(), bits.end(), 0);
-  for (std::size_t i = 0; i < density.size(); ++i)
-    if (density[i] > threshold) bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+  for (std::size_t i = 0; i < density.size(); ++i) {
+    if (density[i] > threshold) {
+      bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+      ++occupied_cells;
+    }
+  }
+  occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(density.size());
+  if (host_) {
+    ORBEEZ_LOG(*host_, debug,
+               "occupancy update at step " << steps_ << ": mean density " << mean << ", threshold " << threshold
+                                           << ", " << 100.0 * occupied_fraction_ << "% occupied, last step "
+                                           << last_samples_ << " samples from " << rays_per_step_ << " rays");
+  }
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
 }
 
@@ -844,6 +855,7 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("rays_per_step", rays_per_step_);
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
+  stats.extra.emplace_back("occupied_fraction", occupied_fraction_);
   stats.extra.emplace_back("cascades", static_cast<double>(initialized_ ? grid_.cascades : 0));
   stats.extra.emplace_back("backend_memory_bytes", have_usage ? static_cast<double>(usage.used_bytes) : 0.0);
   stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);

@@ -154,6 +154,7 @@ class NerfEngine {
   double rays_per_step_ = 0;
   double last_samples_ = 0;
   double last_loss_ = 0;
+  double occupied_fraction_ = 1.0;
   double train_seconds_ = 0;
   bool has_loss_ = false;
 };

@@ -1,0 +1,30 @@
+# 7-Scenes redkitchen (first 500 frames) with ground-truth poses into nerf_map on the CPU backend:
+# a keyframe every 10th frame (50 keyframes, 640x480), colour loss only (no depth supervision);
+# replay_frontend's depth-grid points give the scene bounds and seed the occupancy grid and the
+# triangulation counters. 300 s of training after tracking, then renders along all 500
+# ground-truth poses at 320x240 for PSNR / Depth L1, and the dense cloud (maps/nerf_map/dense.ply).
+dataset:
+  format: 7scenes
+  path: ../../../shared/data/7scenes_redkitchen_a
+  sensor: rgbd
+frontend:
+  plugin: replay_frontend
+  params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0}
+maps:
+  - plugin: nerf_map
+    compute: gpu_cpu
+    params:
+      bounds_margin: 0.5    # the first keyframe's points fix the box: leave room for the later views
+      samples_per_step: 65536
+      depth_weight: 0
+pipeline:
+  mode: realtime
+  pace: max
+  keyframe_queue: 128
+  map_step_ms: 200
+  train_after_s: 300
+evaluation:
+  render_stride: 1
+  render_scale: 0.5
+output:
+  dir: runs/nerf_7scenes_replay
