@@ -72,7 +72,8 @@ class Dataset {
   virtual bool has_depth() const = 0;       // true when depth is loaded for frames
   virtual double timestamp(std::size_t i) const = 0;
   // Loads frame i (0 <= i < size()). Throws DatasetError naming the file on a missing or
-  // corrupt image.
+  // corrupt image. Thread-safe: the realtime loader and the maps' progress evaluations
+  // (evaluation.progress_at_s) call it at the same time, so readers keep no mutable state.
   virtual LoadedFrame load(std::size_t i) const = 0;
   // Ground-truth poses (T_world_cam) associated to frames, in frame order; may be empty. Only
   // frames with a ground-truth pose within association_max_dt appear.
