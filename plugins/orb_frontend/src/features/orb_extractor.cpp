@@ -33,7 +33,8 @@ struct Candidate {
 // ------------------------------------------------------------------ detection
 
 // FAST over the detection area of one level with the initial threshold, then again with the
-// fallback threshold in each cell that got nothing (ORB-SLAM2's ComputeKeyPointsOctTree). One
+// fallback threshold in each cell that got nothing (ORB-SLAM2's ComputeKeyPointsOctTree, cells of
+// options.cell_size). One
 // full-level pass is cheaper than one FAST call per cell and gives the same corners: a cell's
 // corners at the initial threshold are the full pass's corners that fall inside it.
 std::vector<Candidate> detect_fast(const cv::Mat& level, const OrbOptions& options) {
@@ -59,22 +60,30 @@ std::vector<Candidate> detect_fast(const cv::Mat& level, const OrbOptions& optio
   }
   if (options.fast_threshold_min >= options.fast_threshold) return candidates;
 
+  // Runs of horizontally adjacent empty cells share one FAST call (a call costs ~15 us of set-up
+  // on a 36x36 patch, and low-texture walls empty whole rows of cells). Within a run, non-maximum
+  // suppression then also acts across the cell borders, as the full-level pass does.
   for (int cy = 0; cy < rows; ++cy) {
     const int y0 = kEdgeMargin + cy * cell_h,
               y1 = std::min(kEdgeMargin + (cy + 1) * cell_h, level.rows - kEdgeMargin);
     if (y1 <= y0) continue;
-    for (int cx = 0; cx < cols; ++cx) {
-      if (cell_has_corner[static_cast<std::size_t>(cy * cols + cx)]) continue;
+    for (int cx = 0; cx < cols;) {
+      if (cell_has_corner[static_cast<std::size_t>(cy * cols + cx)]) {
+        ++cx;
+        continue;
+      }
+      int run_end = cx + 1;
+      while (run_end < cols && !cell_has_corner[static_cast<std::size_t>(cy * cols + run_end)]) ++run_end;
       const int x0 = kEdgeMargin + cx * cell_w,
-                x1 = std::min(kEdgeMargin + (cx + 1) * cell_w, level.cols - kEdgeMargin);
+                x1 = std::min(kEdgeMargin + run_end * cell_w, level.cols - kEdgeMargin);
+      cx = run_end;
       if (x1 <= x0) continue;
-      const cv::Rect cell_roi(x0 - kFastRadius, y0 - kFastRadius, x1 - x0 + 2 * kFastRadius,
-                              y1 - y0 + 2 * kFastRadius);
+      const cv::Rect run_roi(x0 - kFastRadius, y0 - kFastRadius, x1 - x0 + 2 * kFastRadius,
+                             y1 - y0 + 2 * kFastRadius);
       corners.clear();
-      cv::FAST(level(cell_roi), corners, options.fast_threshold_min, true,
-               cv::FastFeatureDetector::TYPE_9_16);
+      cv::FAST(level(run_roi), corners, options.fast_threshold_min, true, cv::FastFeatureDetector::TYPE_9_16);
       for (const auto& c : corners)
-        candidates.push_back({c.pt.x + cell_roi.x, c.pt.y + cell_roi.y, c.response});
+        candidates.push_back({c.pt.x + run_roi.x, c.pt.y + run_roi.y, c.response});
     }
   }
   return candidates;
