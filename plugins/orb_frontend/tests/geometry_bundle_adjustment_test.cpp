@@ -144,6 +144,28 @@ TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
   EXPECT_EQ(points[0], scene.points_gt[0]);
 }
 
+// Every keyframe fixed: a points-only adjustment (structure refinement) moves each point to its
+// triangulation from the exact poses.
+TEST(GeometryBundleAdjustment, AllKeyframesFixedRefinesPointsOnly) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(35);
+  const BaScene scene = make_scene(rng, 6, 100, 0.0, false);
+  std::vector<BaKeyframe> keyframes;
+  for (const sdk::SE3& T : scene.T_cam_world_gt) keyframes.push_back({T, true});
+  std::vector<Eigen::Vector3d> points = scene.points_gt;
+  for (Eigen::Vector3d& X : points) X += 0.1 * rng.unit_vector();
+  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  ASSERT_TRUE(result.ok) << result.failure;
+  EXPECT_LT(result.final_cost, 0.01 * result.initial_cost);
+  double error = 0;
+  for (std::size_t p = 0; p < points.size(); ++p) error += (points[p] - scene.points_gt[p]).norm();
+  // From 10 cm off to the triangulation precision of a 0.75 m baseline at 3-7 m (~3 cm).
+  EXPECT_LT(error / points.size(), 0.05);
+  for (std::size_t k = 0; k < keyframes.size(); ++k) {
+    EXPECT_EQ(keyframes[k].T_cam_world.matrix(), scene.T_cam_world_gt[k].matrix());
+  }
+}
+
 TEST(GeometryBundleAdjustment, BadInputRefusedWithReasonAndNothingChanged) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(34);
