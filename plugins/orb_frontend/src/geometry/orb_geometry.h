@@ -100,7 +100,10 @@ struct PnpResult {
 
 // Absolute pose from 2D-3D correspondences: OpenGV's P3P (Kneip) in RANSAC, then a nonlinear
 // refinement on the inliers (EPnP/ optimization). `sigma2[i]` is the level variance of pixel i
-// (empty = all 1).
+// (empty = all 1). As implemented: hypotheses are scored by the squared pixel error over
+// sigma2[i] against max_reprojection_px^2 (OpenGV's sampling, seeded from `seed`: deterministic),
+// then optimize_pose runs on all correspondences from the RANSAC pose with chi2_mono =
+// max_reprojection_px^2, and its inliers are the result (ascending indices).
 PnpResult solve_pnp_ransac(const PinholeK& K, const std::vector<Eigen::Vector2d>& pixels,
                            const std::vector<Eigen::Vector3d>& points_world,
                            const std::vector<float>& sigma2, const PnpOptions& options);
@@ -112,6 +115,7 @@ struct PoseObservation {
   Eigen::Vector3d point_world{0, 0, 0};
   double inv_sigma2 = 1.0;           // information of the pixel (level)
   double depth = 0.0;                // RGB-D measured depth in metres, 0 = monocular residual
+                                     // (also monocular when K.bf == 0)
   bool outlier = false;              // in: ignored if set by the caller; out: chi-square result
 };
 
