@@ -1,0 +1,121 @@
+// The CUDA side of gpu_cuda behind a plain C++ interface: plugin.cpp (compiled by the host
+// compiler with the project's warnings) sees no CUDA type; device pointers are void*/float*,
+// streams are void* (a cudaStream_t inside the .cu files). Every function returns an empty
+// string on success, else the CUDA error text with the operation that failed.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+
+#include "orbeez/sdk/compute_backend.h"
+
+namespace orbeez::gpu_cuda {
+
+using Stream = void*;
+
+// ---- device, memory, streams (device.cu) ----
+struct DeviceProperties {
+  std::string name;
+  std::uint64_t memory_bytes = 0;
+  int multiprocessors = 0;
+  int major = 0, minor = 0;
+};
+// Number of CUDA devices; a missing driver or no device gives count 0 and the runtime's reason.
+// The runtime loads libcuda lazily here, so the plugin itself loads on a machine without one.
+std::string device_count(int& count);
+std::string use_device(int ordinal, DeviceProperties& properties);
+std::string device_alloc(std::size_t bytes, void** pointer);
+void device_free(void* pointer);
+std::string stream_create(Stream* stream);
+void stream_destroy(Stream stream);
+std::string stream_sync(Stream stream);
+std::string copy_to_device(void* dst, const void* src, std::size_t bytes, Stream stream);
+// Waits for the stream's earlier work and the copy.
+std::string copy_to_host(void* dst, const void* src, std::size_t bytes, Stream stream);
+std::string fill_zero(void* dst, std::size_t bytes, Stream stream);
+
+// ---- the field (field.cu) ----
+// Shapes of a FieldConfig as plain numbers the kernels take by value.
+struct FieldShape {
+  int levels = 0, features = 0, encoding_width = 0, density_hidden = 0, geo = 0, sh_coefficients = 0,
+      color_input = 0, color_hidden = 0, color_layers = 0;
+  std::uint32_t resolution[32] = {};
+  std::uint32_t dense_levels = 0;  // bit l set: level l is densely indexed
+  std::uint32_t hash_mask = 0;
+  std::uint64_t level_offset[32] = {};
+  std::uint64_t hash_count = 0, density_w0 = 0, density_w1 = 0, total = 0;
+  std::uint64_t color_w[9] = {};
+};
+FieldShape make_field_shape(const sdk::FieldConfig& config);
+// Floats per sample of the activations field_forward keeps (forward_only: without the
+// backward's gradient rows, for inference scratch).
+std::size_t field_floats_per_sample(const FieldShape& shape, bool forward_only);
+std::string field_init(const FieldShape& shape, float* params, std::uint64_t seed, Stream stream);
+// act: field_floats_per_sample(shape, false) * count floats (or forward_only for inference).
+std::string field_forward(const FieldShape& shape, const float* params, const float* positions,
+                          const float* directions, std::uint32_t count, bool density_only, float* density,
+                          float* rgb, float* act, Stream stream);
+std::string field_backward(const FieldShape& shape, const float* params, const float* positions,
+                           const float* d_density, const float* d_rgb, bool density_only, std::uint32_t count,
+                           float* act, float* gradients, Stream stream);
+
+// ---- rays, marching, rendering, optimiser, occupancy (kernels.cu) ----
+struct SampleArrays {
+  float* positions;
+  float* directions;
+  float* t;
+  float* dt;
+  std::uint32_t* ray_ranges;
+  std::uint32_t capacity;
+};
+
+std::string camera_rays(const sdk::RayFrame& camera, std::uint32_t first_pixel, std::uint32_t count,
+                        float* origins, float* directions, Stream stream);
+// frames: device RayFrame array; first_pixel: device u64 [frame_count + 1] prefix of pixel counts.
+std::string sample_training_rays(const sdk::RayFrame* frames, const std::uint64_t* first_pixel,
+                                 std::uint32_t frame_count, const std::uint8_t* images, std::uint32_t count,
+                                 std::uint64_t seed, float* origins, float* directions, float* target_rgba,
+                                 float* target_depth, std::uint32_t* ray_frame, Stream stream);
+std::size_t march_scratch_bytes(std::uint32_t ray_count);
+std::string march_rays(const std::uint8_t* bitfield, int resolution, int cascades, const sdk::MarchConfig& config,
+                       const float* origins, const float* directions, std::uint32_t ray_count,
+                       const SampleArrays& out, void* scratch, std::size_t scratch_bytes, sdk::MarchResult& result,
+                       Stream stream);
+// max over rays of first + count of ray_ranges (waits); scratch: 8 bytes.
+std::string ranges_end(const std::uint32_t* ray_ranges, std::uint32_t ray_count, void* scratch,
+                       std::uint64_t& end, Stream stream);
+std::string composite_forward(const sdk::CompositeConfig& config, const float* t, const float* dt,
+                              const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
+                              const float* rgb, float* ray_rgb, float* ray_depth, float* ray_opacity,
+                              float* weights, Stream stream);
+std::string composite_backward(const sdk::CompositeConfig& config, const float* t, const float* dt,
+                               const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
+                               const float* rgb, const float* ray_rgb, const float* ray_depth,
+                               const float* d_ray_rgb, const float* d_ray_depth, float* d_density, float* d_rgb,
+                               Stream stream);
+// scratch: 16 bytes. Both wait for the stream (they return the loss).
+std::string color_loss(const sdk::LossConfig& config, const float* predicted, const float* target_rgba,
+                       std::uint32_t ray_count, float* d_predicted, void* scratch, double& loss, Stream stream);
+std::string depth_loss(const sdk::LossConfig& config, float weight, const float* predicted, const float* target,
+                       std::uint32_t ray_count, float* d_predicted, void* scratch, double& loss, Stream stream);
+std::string adam_step(const sdk::AdamConfig& config, float* params, const float* gradients, float* m, float* v,
+                      std::uint64_t count, std::uint64_t step, Stream stream);
+std::size_t occupancy_scratch_bytes(std::uint64_t cells);
+std::string occupancy_sample_cells(const std::uint8_t* bitfield, int resolution, int cascades,
+                                   std::uint32_t uniform_count, std::uint32_t occupied_count, std::uint64_t seed,
+                                   float* positions, std::uint32_t* cells, void* scratch, std::size_t scratch_bytes,
+                                   std::uint32_t& count, Stream stream);
+// First index i < count with cells[i] >= total (or ~0u when all are inside); scratch: 4 bytes.
+std::string first_bad_cell(const std::uint32_t* cells, std::uint32_t count, std::uint64_t total, void* scratch,
+                           std::uint32_t& first_bad, Stream stream);
+std::string occupancy_update(float* density, std::uint8_t* bitfield, int resolution, int cascades,
+                             const sdk::OccupancyUpdateConfig& config, const std::uint32_t* cells,
+                             const float* sample_density, std::uint32_t count, Stream stream);
+std::string triangulation_accumulate(std::uint32_t* counters, int resolution, int cascades, const float* positions,
+                                     const float* weights, std::uint32_t sample_count, float weight_threshold,
+                                     Stream stream);
+std::string triangulation_boost(std::uint32_t* counters, int resolution, int cascades, const float* points,
+                                std::uint32_t point_count, std::uint32_t boost, Stream stream);
+
+}  // namespace orbeez::gpu_cuda

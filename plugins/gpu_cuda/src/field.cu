@@ -1,0 +1,518 @@
+// The field of instant-ngp (Mueller et al. 2022, Sec. 3) on the device, in the conventions of
+// gpu_cpu (compute_backend.h + field.h there): positions clamped to [0,1]^3, trilinear corners
+// with the voxel index clamped to resolution - 1, sigma = exp(min(out0, 15)), rgb = sigmoid.
+//
+// Layout: activations are feature-major [width x count] (row k of a layer holds feature k of
+// every sample), so each MLP layer is one matrix product out[o x N] = W[o x i] X[i x N] and the
+// weight gradients are dW += dY X^T (split over sample chunks, atomically added). The tables are
+// fp32 (no half-precision copy). Encoding forward/backward run one thread per (sample, level);
+// the backward scatters with fp32 atomicAdd, so sums reorder against gpu_cpu's sample order.
+#include <cuda_runtime.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "common.cuh"
+#include "device.h"
+
+namespace orbeez::gpu_cuda {
+namespace {
+using namespace detail;
+
+constexpr float kMaxLogDensity = 15.0f;  // gpu_cpu's truncated exp: exp(15) = 3.3e6 per unit
+constexpr std::uint32_t kPrimeY = 2654435761u;
+constexpr std::uint32_t kPrimeZ = 805459861u;
+
+// Row offsets (in rows of `count` floats) of the activations in a workspace.
+struct Rows {
+  std::size_t enc, hd, cin, hidden0, out, d_out, d_a, d_b, d_geo, d_enc, total, forward_total;
+};
+Rows rows_of(const FieldShape& s) {
+  Rows r{};
+  std::size_t o = 0;
+  r.enc = o;
+  o += s.encoding_width;
+  r.hd = o;
+  o += s.density_hidden;
+  r.cin = o;
+  o += s.color_input;
+  r.hidden0 = o;
+  o += static_cast<std::size_t>(s.color_layers) * s.color_hidden;
+  r.out = o;
+  o += 3;
+  r.forward_total = o;
+  const std::size_t widest = std::max(s.color_hidden, s.density_hidden);
+  r.d_out = o;
+  o += 3;
+  r.d_a = o;
+  o += widest;
+  r.d_b = o;
+  o += widest;
+  r.d_geo = o;
+  o += s.geo;
+  r.d_enc = o;
+  o += s.encoding_width;
+  r.total = o;
+  return r;
+}
+
+// ---- encoding ----
+
+struct LevelArgs {
+  std::uint32_t resolution[32];
+  std::uint64_t offset[32];
+  std::uint32_t dense_levels, hash_mask;
+};
+
+// Corners and trilinear weights of one position on one level: gpu_cpu's block_corners, the same
+// operations in the same order.
+__device__ __forceinline__ void level_corners(std::uint32_t resolution, bool dense, std::uint32_t mask, float x,
+                                              float y, float z, std::uint32_t index[8], float weight[8]) {
+  const float r = static_cast<float>(resolution);
+  const float sx = smin(smax(x, 0.0f), 1.0f) * r;
+  const float sy = smin(smax(y, 0.0f), 1.0f) * r;
+  const float sz = smin(smax(z, 0.0f), 1.0f) * r;
+  const std::uint32_t last = resolution - 1;
+  const std::uint32_t ix = min(static_cast<std::uint32_t>(static_cast<int>(sx)), last);
+  const std::uint32_t iy = min(static_cast<std::uint32_t>(static_cast<int>(sy)), last);
+  const std::uint32_t iz = min(static_cast<std::uint32_t>(static_cast<int>(sz)), last);
+  const float fx = __fsub_rn(sx, static_cast<float>(static_cast<int>(ix)));
+  const float fy = __fsub_rn(sy, static_cast<float>(static_cast<int>(iy)));
+  const float fz = __fsub_rn(sz, static_cast<float>(static_cast<int>(iz)));
+  const float gx = 1.0f - fx, gy = 1.0f - fy, gz = 1.0f - fz;
+  weight[0] = __fmul_rn(__fmul_rn(gx, gy), gz);
+  weight[1] = __fmul_rn(__fmul_rn(fx, gy), gz);
+  weight[2] = __fmul_rn(__fmul_rn(gx, fy), gz);
+  weight[3] = __fmul_rn(__fmul_rn(fx, fy), gz);
+  weight[4] = __fmul_rn(__fmul_rn(gx, gy), fz);
+  weight[5] = __fmul_rn(__fmul_rn(fx, gy), fz);
+  weight[6] = __fmul_rn(__fmul_rn(gx, fy), fz);
+  weight[7] = __fmul_rn(__fmul_rn(fx, fy), fz);
+  const std::uint32_t V = resolution + 1;
+  for (int c = 0; c < 8; ++c) {
+    const std::uint32_t cx = ix + (c & 1), cy = iy + ((c >> 1) & 1), cz = iz + ((c >> 2) & 1);
+    index[c] = dense ? cx + V * (cy + V * cz) : (cx ^ (cy * kPrimeY) ^ (cz * kPrimeZ)) & mask;
+  }
+}
+
+template <int F>
+__global__ void encode_forward_kernel(LevelArgs levels, int level_count, const float* __restrict__ params,
+                                      const float* __restrict__ positions, std::uint32_t count,
+                                      float* __restrict__ enc) {
+  const std::uint64_t i = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= static_cast<std::uint64_t>(count) * level_count) return;
+  const int l = static_cast<int>(i / count);
+  const std::uint32_t s = static_cast<std::uint32_t>(i % count);
+  std::uint32_t index[8];
+  float weight[8];
+  level_corners(levels.resolution[l], (levels.dense_levels >> l) & 1u, levels.hash_mask, positions[3 * s],
+                positions[3 * s + 1], positions[3 * s + 2], index, weight);
+  const float* table = params + levels.offset[l];
+  float acc[F];
+  for (int f = 0; f < F; ++f) acc[f] = 0.0f;
+  for (int c = 0; c < 8; ++c) {
+    const float* row = table + static_cast<std::size_t>(index[c]) * F;
+    for (int f = 0; f < F; ++f) acc[f] += weight[c] * __ldg(row + f);
+  }
+  for (int f = 0; f < F; ++f) enc[static_cast<std::size_t>(l * F + f) * count + s] = acc[f];
+}
+
+template <int F>
+__global__ void encode_backward_kernel(LevelArgs levels, int level_count, const float* __restrict__ positions,
+                                       std::uint32_t count, const float* __restrict__ d_enc,
+                                       float* __restrict__ gradients) {
+  const std::uint64_t i = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= static_cast<std::uint64_t>(count) * level_count) return;
+  const int l = static_cast<int>(i / count);
+  const std::uint32_t s = static_cast<std::uint32_t>(i % count);
+  float g[F];
+  bool any = false;
+  for (int f = 0; f < F; ++f) {
+    g[f] = d_enc[static_cast<std::size_t>(l * F + f) * count + s];
+    any = any || g[f] != 0.0f;
+  }
+  if (!any) return;  // adds of zero change nothing; skipping saves the atomics
+  std::uint32_t index[8];
+  float weight[8];
+  level_corners(levels.resolution[l], (levels.dense_levels >> l) & 1u, levels.hash_mask, positions[3 * s],
+                positions[3 * s + 1], positions[3 * s + 2], index, weight);
+  float* table = gradients + levels.offset[l];
+  for (int c = 0; c < 8; ++c)
+    for (int f = 0; f < F; ++f) atomicAdd(table + static_cast<std::size_t>(index[c]) * F + f, weight[c] * g[f]);
+}
+
+// ---- matrix products: C[M x N] (op) = op(A)[M x K] op(B)[K x N] ----
+// op(A)[m][k] = TA ? A[k lda + m] : A[m lda + k]; op(B)[k][n] = TB ? B[n ldb + k] : B[k ldb + n].
+// Modes: store, store ReLU(x), store x masked where mask[m ldc + n] <= 0 (ReLU backward), or
+// atomically add (weight gradients: blockIdx.z takes one chunk of K, the chunks' partial sums
+// are added into C).
+enum GemmMode : int { kStore = 0, kStoreRelu = 1, kStoreMasked = 2, kAtomicAdd = 3 };
+constexpr int kTile = 32;  // 32 x 32 outputs per block, 2 x 2 per thread (16 x 16 threads)
+constexpr int kTileK = 16;
+
+template <bool TA, bool TB>
+__global__ void __launch_bounds__(256) gemm_kernel(int M, int N, int K, const float* __restrict__ A, std::size_t lda,
+                                                   const float* __restrict__ B, std::size_t ldb, float* C,
+                                                   std::size_t ldc, int mode, const float* __restrict__ mask,
+                                                   int k_chunk) {
+  __shared__ float As[kTileK][kTile + 1];  // As[k][m]
+  __shared__ float Bs[kTileK][kTile + 1];  // Bs[k][n]
+  const int tx = threadIdx.x % 16, ty = threadIdx.x / 16;
+  const int m0 = blockIdx.y * kTile, n0 = blockIdx.x * kTile;
+  const int k_begin = blockIdx.z * k_chunk;
+  const int k_end = min(K, k_begin + k_chunk);
+  float acc[2][2] = {{0.0f, 0.0f}, {0.0f, 0.0f}};
+  for (int k0 = k_begin; k0 < k_end; k0 += kTileK) {
+    // 512 elements of each tile, 2 per thread.
+    for (int e = threadIdx.x; e < kTile * kTileK; e += 256) {
+      int m, k;
+      if (TA) {  // consecutive threads along m: A[k lda + m] is contiguous in m
+        m = e % kTile;
+        k = e / kTile;
+      } else {  // along k: A[m lda + k] contiguous in k
+        k = e % kTileK;
+        m = e / kTileK;
+      }
+      const int gm = m0 + m, gk = k0 + k;
+      float a = 0.0f;
+      if (gm < M && gk < k_end) a = TA ? A[static_cast<std::size_t>(gk) * lda + gm] : A[static_cast<std::size_t>(gm) * lda + gk];
+      As[k][m] = a;
+      int n;
+      if (TB) {
+        k = e % kTileK;
+        n = e / kTileK;
+      } else {
+        n = e % kTile;
+        k = e / kTile;
+      }
+      const int gn = n0 + n, gk2 = k0 + k;
+      float b = 0.0f;
+      if (gn < N && gk2 < k_end)
+        b = TB ? B[static_cast<std::size_t>(gn) * ldb + gk2] : B[static_cast<std::size_t>(gk2) * ldb + gn];
+      Bs[k][n] = b;
+    }
+    __syncthreads();
+#pragma unroll
+    for (int k = 0; k < kTileK; ++k) {
+      const float a0 = As[k][ty], a1 = As[k][ty + 16];
+      const float b0 = Bs[k][tx], b1 = Bs[k][tx + 16];
+      acc[0][0] += a0 * b0;
+      acc[0][1] += a0 * b1;
+      acc[1][0] += a1 * b0;
+      acc[1][1] += a1 * b1;
+    }
+    __syncthreads();
+  }
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 2; ++j) {
+      const int gm = m0 + ty + 16 * i, gn = n0 + tx + 16 * j;
+      if (gm >= M || gn >= N) continue;
+      float* c = C + static_cast<std::size_t>(gm) * ldc + gn;
+      const float v = acc[i][j];
+      switch (mode) {
+        case kStore:
+          *c = v;
+          break;
+        case kStoreRelu:
+          *c = v > 0.0f ? v : 0.0f;
+          break;
+        case kStoreMasked:
+          *c = mask[static_cast<std::size_t>(gm) * ldc + gn] > 0.0f ? v : 0.0f;
+          break;
+        default:
+          if (v != 0.0f) atomicAdd(c, v);
+          break;
+      }
+    }
+}
+
+std::string gemm(bool ta, bool tb, int M, int N, int K, const float* A, std::size_t lda, const float* B,
+                 std::size_t ldb, float* C, std::size_t ldc, int mode, const float* mask, cudaStream_t stream) {
+  int k_chunk = K;
+  unsigned chunks = 1;
+  if (mode == kAtomicAdd && K > 2048) {
+    // Weight gradients reduce over every sample: chunks of 1024 samples in parallel.
+    k_chunk = std::max(1024, (K + 65534) / 65535 + kTileK);  // gridDim.z <= 65535
+    chunks = static_cast<unsigned>((K + k_chunk - 1) / k_chunk);
+  }
+  const dim3 grid((N + kTile - 1) / kTile, (M + kTile - 1) / kTile, chunks);
+  if (ta && tb)
+    gemm_kernel<true, true><<<grid, 256, 0, stream>>>(M, N, K, A, lda, B, ldb, C, ldc, mode, mask, k_chunk);
+  else if (ta)
+    gemm_kernel<true, false><<<grid, 256, 0, stream>>>(M, N, K, A, lda, B, ldb, C, ldc, mode, mask, k_chunk);
+  else if (tb)
+    gemm_kernel<false, true><<<grid, 256, 0, stream>>>(M, N, K, A, lda, B, ldb, C, ldc, mode, mask, k_chunk);
+  else
+    gemm_kernel<false, false><<<grid, 256, 0, stream>>>(M, N, K, A, lda, B, ldb, C, ldc, mode, mask, k_chunk);
+  return launch_error("gemm_kernel");
+}
+
+// ---- element-wise stages ----
+
+__device__ __forceinline__ float truncated_exp(float x) { return expf(smin(x, kMaxLogDensity)); }
+
+__global__ void density_kernel(const float* __restrict__ log_density, std::uint32_t count, float* __restrict__ density) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i < count) density[i] = truncated_exp(log_density[i]);
+}
+
+// Real spherical harmonics up to degree 4 (tiny-cuda-nn's ordering and constants, as gpu_cpu),
+// written as rows geo .. geo + S - 1 of the colour input.
+__global__ void sh_kernel(const float* __restrict__ directions, std::uint32_t count, int coefficients,
+                          float* __restrict__ out) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= count) return;
+  const float x = directions[3 * i], y = directions[3 * i + 1], z = directions[3 * i + 2];
+  const float xx = x * x, yy = y * y, zz = z * z;
+  float v[16];
+  v[0] = 0.28209479177387814f;
+  v[1] = -0.48860251190291987f * y;
+  v[2] = 0.48860251190291987f * z;
+  v[3] = -0.48860251190291987f * x;
+  v[4] = 1.0925484305920792f * x * y;
+  v[5] = -1.0925484305920792f * y * z;
+  v[6] = 0.94617469575755997f * zz - 0.31539156525251999f;
+  v[7] = -1.0925484305920792f * x * z;
+  v[8] = 0.54627421529603959f * (xx - yy);
+  v[9] = 0.59004358992664352f * y * (-3.0f * xx + yy);
+  v[10] = 2.8906114426405538f * x * y * z;
+  v[11] = 0.45704579946446572f * y * (1.0f - 5.0f * zz);
+  v[12] = 0.3731763325901154f * z * (5.0f * zz - 3.0f);
+  v[13] = 0.45704579946446572f * x * (1.0f - 5.0f * zz);
+  v[14] = 1.4453057213202769f * z * (xx - yy);
+  v[15] = 0.59004358992664352f * x * (-xx + 3.0f * yy);
+  for (int k = 0; k < coefficients; ++k) out[static_cast<std::size_t>(k) * count + i] = v[k];
+}
+
+// Sigmoid of the colour net's 3 output rows, in place, and the AoS rgb output.
+__global__ void sigmoid_kernel(float* __restrict__ out, std::uint32_t count, float* __restrict__ rgb) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= count) return;
+  for (int c = 0; c < 3; ++c) {
+    float& o = out[static_cast<std::size_t>(c) * count + i];
+    o = 1.0f / (1.0f + expf(-o));
+    rgb[3 * i + c] = o;
+  }
+}
+
+// d pre-sigmoid = d rgb * s (1 - s).
+__global__ void sigmoid_backward_kernel(const float* __restrict__ out, const float* __restrict__ d_rgb,
+                                        std::uint32_t count, float* __restrict__ d_out) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= count) return;
+  for (int c = 0; c < 3; ++c) {
+    const float s = out[static_cast<std::size_t>(c) * count + i];
+    d_out[static_cast<std::size_t>(c) * count + i] = d_rgb[3 * i + c] * s * (1.0f - s);
+  }
+}
+
+// d out0 += d sigma * exp(min(out0, 15)) (the truncated exp's gradient never vanishes).
+__global__ void density_backward_kernel(const float* __restrict__ log_density, const float* __restrict__ d_density,
+                                        std::uint32_t count, float* __restrict__ d_geo0) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i < count) d_geo0[i] += d_density[i] * truncated_exp(log_density[i]);
+}
+
+__global__ void init_kernel(float* params, std::uint64_t begin, std::uint64_t end, float half_width,
+                            std::uint64_t seed) {
+  const std::uint64_t i = begin + static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i < end) params[i] = __fmul_rn(__fsub_rn(2.0f * random_unit(seed, i), 1.0f), half_width);
+}
+
+LevelArgs level_args(const FieldShape& s) {
+  LevelArgs a{};
+  for (int l = 0; l < s.levels; ++l) {
+    a.resolution[l] = s.resolution[l];
+    a.offset[l] = s.level_offset[l];
+  }
+  a.dense_levels = s.dense_levels;
+  a.hash_mask = s.hash_mask;
+  return a;
+}
+
+#define ORBEEZ_TRY(expr)                  \
+  do {                                    \
+    std::string error_ = (expr);          \
+    if (!error_.empty()) return error_;   \
+  } while (0)
+
+}  // namespace
+
+FieldShape make_field_shape(const sdk::FieldConfig& c) {
+  FieldShape s;
+  const sdk::FieldLayout L = sdk::field_layout(c);
+  s.levels = c.grid.levels;
+  s.features = c.grid.features_per_level;
+  s.encoding_width = L.encoding_width;
+  s.density_hidden = c.density_hidden;
+  s.geo = c.geo_features;
+  s.sh_coefficients = c.sh_degree * c.sh_degree;
+  s.color_input = L.color_input_width;
+  s.color_hidden = c.color_hidden;
+  s.color_layers = c.color_hidden_layers;
+  s.hash_mask = (1u << c.grid.log2_table_size) - 1u;
+  const std::uint64_t table = 1ull << c.grid.log2_table_size;
+  for (int l = 0; l < s.levels && l < 32; ++l) {
+    s.resolution[l] = sdk::hash_level_resolution(c.grid, l);
+    const std::uint64_t v = s.resolution[l] + 1ull;
+    if (v * v * v <= table) s.dense_levels |= 1u << l;
+    s.level_offset[l] = L.level_offset[l];
+  }
+  s.hash_count = L.hash_count;
+  s.density_w0 = L.density_w0;
+  s.density_w1 = L.density_w1;
+  for (std::size_t i = 0; i < L.color_w.size() && i < 9; ++i) s.color_w[i] = L.color_w[i];
+  s.total = L.total;
+  return s;
+}
+
+std::size_t field_floats_per_sample(const FieldShape& shape, bool forward_only) {
+  const Rows r = rows_of(shape);
+  return forward_only ? r.forward_total : r.total;
+}
+
+std::string field_init(const FieldShape& s, float* params, std::uint64_t seed, Stream stream) {
+  struct Range {
+    std::uint64_t begin, end;
+    float half_width;
+  };
+  std::vector<Range> ranges;
+  ranges.push_back({0, s.hash_count, 1e-4f});
+  auto matrix = [&](std::uint64_t offset, int outputs, int inputs) {
+    ranges.push_back({offset, offset + static_cast<std::uint64_t>(outputs) * inputs,
+                      static_cast<float>(std::sqrt(6.0 / (inputs + outputs)))});
+  };
+  matrix(s.density_w0, s.density_hidden, s.encoding_width);
+  matrix(s.density_w1, s.geo, s.density_hidden);
+  int inputs = s.color_input;
+  for (int i = 0; i < s.color_layers; ++i) {
+    matrix(s.color_w[i], s.color_hidden, inputs);
+    inputs = s.color_hidden;
+  }
+  matrix(s.color_w[s.color_layers], 3, inputs);
+  for (const Range& r : ranges) {
+    if (r.end <= r.begin) continue;
+    init_kernel<<<blocks_for(r.end - r.begin), kThreads, 0, static_cast<cudaStream_t>(stream)>>>(
+        params, r.begin, r.end, r.half_width, seed);
+    ORBEEZ_TRY(launch_error("init_kernel"));
+  }
+  return {};
+}
+
+std::string field_forward(const FieldShape& s, const float* params, const float* positions, const float* directions,
+                          std::uint32_t count, bool density_only, float* density, float* rgb, float* act,
+                          Stream stream_handle) {
+  if (count == 0) return {};
+  cudaStream_t stream = static_cast<cudaStream_t>(stream_handle);
+  const Rows r = rows_of(s);
+  const std::size_t N = count;
+  auto row = [&](std::size_t k) { return act + k * N; };
+  const LevelArgs levels = level_args(s);
+  const unsigned enc_blocks = blocks_for(N * s.levels);
+  switch (s.features) {
+    case 1:
+      encode_forward_kernel<1><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count, row(r.enc));
+      break;
+    case 2:
+      encode_forward_kernel<2><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count, row(r.enc));
+      break;
+    case 4:
+      encode_forward_kernel<4><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count, row(r.enc));
+      break;
+    default:
+      encode_forward_kernel<8><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count, row(r.enc));
+      break;
+  }
+  ORBEEZ_TRY(launch_error("encode_forward_kernel"));
+  // Density net: E -> Hd (ReLU) -> G, no biases.
+  ORBEEZ_TRY(gemm(false, false, s.density_hidden, count, s.encoding_width, params + s.density_w0, s.encoding_width,
+                  row(r.enc), N, row(r.hd), N, kStoreRelu, nullptr, stream));
+  ORBEEZ_TRY(gemm(false, false, s.geo, count, s.density_hidden, params + s.density_w1, s.density_hidden, row(r.hd), N,
+                  row(r.cin), N, kStore, nullptr, stream));
+  density_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.cin), count, density);
+  ORBEEZ_TRY(launch_error("density_kernel"));
+  if (density_only) return {};
+  sh_kernel<<<blocks_for(N), kThreads, 0, stream>>>(directions, count, s.sh_coefficients, row(r.cin + s.geo));
+  ORBEEZ_TRY(launch_error("sh_kernel"));
+  const float* in = row(r.cin);
+  int in_width = s.color_input;
+  for (int layer = 0; layer < s.color_layers; ++layer) {
+    float* h = row(r.hidden0 + static_cast<std::size_t>(layer) * s.color_hidden);
+    ORBEEZ_TRY(gemm(false, false, s.color_hidden, count, in_width, params + s.color_w[layer], in_width, in, N, h, N,
+                    kStoreRelu, nullptr, stream));
+    in = h;
+    in_width = s.color_hidden;
+  }
+  ORBEEZ_TRY(gemm(false, false, 3, count, in_width, params + s.color_w[s.color_layers], in_width, in, N, row(r.out),
+                  N, kStore, nullptr, stream));
+  sigmoid_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.out), count, rgb);
+  return launch_error("sigmoid_kernel");
+}
+
+std::string field_backward(const FieldShape& s, const float* params, const float* positions, const float* d_density,
+                           const float* d_rgb, bool density_only, std::uint32_t count, float* act, float* gradients,
+                           Stream stream_handle) {
+  if (count == 0) return {};
+  cudaStream_t stream = static_cast<cudaStream_t>(stream_handle);
+  const Rows r = rows_of(s);
+  const std::size_t N = count;
+  auto row = [&](std::size_t k) { return act + k * N; };
+  const int Hc = s.color_hidden, Hd = s.density_hidden, E = s.encoding_width, G = s.geo, Cin = s.color_input;
+  ORBEEZ_TRY(call_error(cudaMemsetAsync(row(r.d_geo), 0, sizeof(float) * G * N, stream), "cudaMemsetAsync"));
+  if (!density_only) {
+    sigmoid_backward_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.out), d_rgb, count, row(r.d_out));
+    ORBEEZ_TRY(launch_error("sigmoid_backward_kernel"));
+    const float* dY = row(r.d_out);
+    int outputs = 3;
+    float* d_cur = row(r.d_a);
+    float* d_next = row(r.d_b);
+    for (int layer = s.color_layers; layer >= 0; --layer) {
+      const float* X = layer == 0 ? row(r.cin) : row(r.hidden0 + static_cast<std::size_t>(layer - 1) * Hc);
+      const int inputs = layer == 0 ? Cin : Hc;
+      const float* W = params + s.color_w[layer];
+      // dW[outputs x inputs] += dY X^T.
+      ORBEEZ_TRY(gemm(false, true, outputs, inputs, count, dY, N, X, N, gradients + s.color_w[layer], inputs,
+                      kAtomicAdd, nullptr, stream));
+      if (layer > 0) {
+        // dX = W^T dY, through the ReLU (its output X is the mask).
+        ORBEEZ_TRY(gemm(true, false, Hc, count, outputs, W, inputs, dY, N, d_cur, N, kStoreMasked, X, stream));
+        dY = d_cur;
+        std::swap(d_cur, d_next);
+      } else {
+        // Only the density outputs (rows 0..G-1 of the colour input) pass a gradient on.
+        ORBEEZ_TRY(gemm(true, false, G, count, outputs, W, inputs, dY, N, row(r.d_geo), N, kStore, nullptr, stream));
+      }
+      outputs = Hc;
+    }
+  }
+  density_backward_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.cin), d_density, count, row(r.d_geo));
+  ORBEEZ_TRY(launch_error("density_backward_kernel"));
+  ORBEEZ_TRY(gemm(false, true, G, Hd, count, row(r.d_geo), N, row(r.hd), N, gradients + s.density_w1, Hd, kAtomicAdd,
+                  nullptr, stream));
+  ORBEEZ_TRY(gemm(true, false, Hd, count, G, params + s.density_w1, Hd, row(r.d_geo), N, row(r.d_a), N, kStoreMasked,
+                  row(r.hd), stream));
+  ORBEEZ_TRY(gemm(false, true, Hd, E, count, row(r.d_a), N, row(r.enc), N, gradients + s.density_w0, E, kAtomicAdd,
+                  nullptr, stream));
+  ORBEEZ_TRY(gemm(true, false, E, count, Hd, params + s.density_w0, E, row(r.d_a), N, row(r.d_enc), N, kStore,
+                  nullptr, stream));
+  const LevelArgs levels = level_args(s);
+  const unsigned enc_blocks = blocks_for(N * s.levels);
+  switch (s.features) {
+    case 1:
+      encode_backward_kernel<1><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, positions, count, row(r.d_enc), gradients);
+      break;
+    case 2:
+      encode_backward_kernel<2><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, positions, count, row(r.d_enc), gradients);
+      break;
+    case 4:
+      encode_backward_kernel<4><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, positions, count, row(r.d_enc), gradients);
+      break;
+    default:
+      encode_backward_kernel<8><<<enc_blocks, kThreads, 0, stream>>>(levels, s.levels, positions, count, row(r.d_enc), gradients);
+      break;
+  }
+  return launch_error("encode_backward_kernel");
+}
+
+}  // namespace orbeez::gpu_cuda
