@@ -12,6 +12,9 @@ set_target_properties(gpu_cuda_core PROPERTIES POSITION_INDEPENDENT_CODE ON CUDA
   CUDA_STANDARD_REQUIRED ON CUDA_VISIBILITY_PRESET hidden CUDA_SEPARABLE_COMPILATION OFF)
 # Host-side warnings of the .cu files through nvcc (ORBEEZ_WARNINGS are host-compiler flags;
 # -Wpedantic is left out: nvcc's generated host stubs are not pedantic-clean).
+# The SDK headers pull in Eigen; the .cu files use none of it, so Eigen's CUDA annotations are off
+# (they raise nvcc diagnostics that -Werror would turn into errors).
+target_compile_definitions(gpu_cuda_core PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:EIGEN_NO_CUDA>)
 target_compile_options(gpu_cuda_core PRIVATE
   $<$<COMPILE_LANGUAGE:CUDA>:-Xcompiler=-Wall,-Wextra,-Wno-unused-parameter,-fno-gnu-unique>
   $<$<COMPILE_LANGUAGE:CUDA>:--Werror=all-warnings>)

@@ -14,6 +14,7 @@
 #include <cstring>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "orbeez/framework/registry.h"
@@ -28,7 +29,7 @@ class BenchHost final : public HostContext {
  public:
   void log(LogLevel, const std::string& message) noexcept override { std::fprintf(stderr, "  [%s]\n", message.c_str()); }
   bool log_enabled(LogLevel) const noexcept override { return true; }
-  int thread_budget() const noexcept override { return 0; }
+  int thread_budget() const noexcept override { return static_cast<int>(std::thread::hardware_concurrency()); }
   std::string output_dir() const override { return "/tmp"; }
   std::uint64_t seed() const noexcept override { return 1; }
   ComputeBackend* compute_backend() noexcept override { return nullptr; }

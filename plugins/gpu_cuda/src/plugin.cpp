@@ -670,7 +670,10 @@ class CudaBackend : public ComputeBackend {
     if (b.bytes >= bytes) return Status::ok();
     sync_all();
     device_free(b);
-    return device_alloc(bytes + bytes / 4, where, b);
+    // 25 % headroom so slowly growing batches do not reallocate every call, where the cap allows.
+    std::size_t ask = bytes + bytes / 4;
+    if (limit_bytes_ && used_bytes_ + ask > limit_bytes_) ask = std::max<std::size_t>(bytes, limit_bytes_ - std::min(limit_bytes_, used_bytes_));
+    return device_alloc(ask, where, b);
   }
   Status stream_scratch(StreamHandle stream, std::size_t bytes, const char* where, void*& out) {
     DeviceBuffer& b = scratch_[stream.id];

@@ -13,6 +13,7 @@
 // in the block: |cuda - cpu| <= 1e-4 * max|cpu| (fp32 sums of n terms err ~ n * 6e-8 relative).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdio>
