@@ -42,8 +42,11 @@ step "lego on gpu_cuda (PSNR over training time)"
 LEGO="$ROOT/../shared/data/nerf_synthetic_lego"
 if [ -d "$LEGO" ] && [ "$(left)" -gt 100 ]; then
   RUN="$OUT/lego_gpu_cuda"
+  # The config replays runs/nerf/lego_train70.txt (git-ignored); without it, the ground truth.
+  TRAJ=()
+  [ -f "$ROOT/runs/nerf/lego_train70.txt" ] || TRAJ=(--set 'frontend.params.trajectory=""')
   timeout $(( $(left) - 20 )) "$BUILD/bin/orbeez" run "$ROOT/examples/configs/nerf_lego_replay.yaml" \
-    --set maps.0.compute=gpu_cuda --set pipeline.train_after_s=60 \
+    --set maps.0.compute=gpu_cuda --set pipeline.train_after_s=60 "${TRAJ[@]}" \
     --set "evaluation.progress_at_s=[5,10,20,40,60]" --set output.dir="$RUN" > "$OUT/lego_gpu_cuda.log" 2>&1
   echo "lego rc=$?"
   tail -20 "$OUT/lego_gpu_cuda.log"
