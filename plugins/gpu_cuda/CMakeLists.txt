@@ -35,7 +35,8 @@ if(ORBEEZ_BUILD_TESTS)
   target_link_libraries(test_gpu_cuda PRIVATE orbeez::host GTest::gtest GTest::gtest_main)
   target_compile_definitions(test_gpu_cuda PRIVATE ORBEEZ_BUILD_PLUGIN_DIR="${ORBEEZ_BUILD_PLUGIN_DIR}"
     ORBEEZ_DEFAULT_DATA_DIR="${CMAKE_SOURCE_DIR}/../shared/data" ORBEEZ_CLI="${CMAKE_BINARY_DIR}/bin/orbeez")
-  add_dependencies(test_gpu_cuda gpu_cuda gpu_cpu)
+  # The fallback test runs `orbeez run` with the example plugins.
+  add_dependencies(test_gpu_cuda gpu_cuda gpu_cpu orbeez replay_frontend points_map)
   gtest_discover_tests(test_gpu_cuda PROPERTIES LABELS gpu DISCOVERY_TIMEOUT 60)
 endif()
 
