@@ -237,15 +237,23 @@ int main(int argc, char** argv) {
   BenchHost host;
   std::printf("bench_gpu_cuda: field fwd+bwd on %u samples, training steps of %u rays, default FieldConfig\n",
               samples, rays);
-  for (const char* name : {"gpu_cuda", "gpu_cpu"}) {
+  // gpu_cuda with fp32 MLP kernels, with TF32 tensor cores, then gpu_cpu.
+  const struct {
+    const char* name;
+    bool tensor_cores;
+  } rows[] = {{"gpu_cuda", false}, {"gpu_cuda", true}, {"gpu_cpu", false}};
+  for (const auto& row : rows) {
+    const char* name = row.name;
     if (!run_cpu && std::string(name) == "gpu_cpu") continue;
     auto be = registry.create_compute(name);
     ParamSet params;
     params.set("memory_limit_mb", std::int64_t{0});
-    if (std::string(name) == "gpu_cpu")
+    if (std::string(name) == "gpu_cpu") {
       params.set("threads", std::int64_t{0});
-    else
+    } else {
       params.set("device", std::int64_t{0});
+      params.set("tensor_cores", row.tensor_cores);
+    }
     const Status s = be->configure(params, host);
     if (!s.is_ok()) {
       std::printf("%-9s skipped: %s\n", name, s.to_string().c_str());
@@ -253,7 +261,7 @@ int main(int argc, char** argv) {
     }
     BackendInfo info;
     CHECK(be->info(info));
-    std::printf("%-9s %s\n", name, info.device_name.c_str());
+    std::printf("%-9s %s%s\n", name, info.device_name.c_str(), row.tensor_cores ? " (tensor_cores: TF32 forward)" : "");
     const std::uint32_t n = std::string(name) == "gpu_cpu" ? std::min(samples, 1u << 16) : samples;
     const double field = bench_field(*be, n);
     std::printf("  field fwd+bwd   %12.3e samples/s (%u samples per call)\n", field, n);

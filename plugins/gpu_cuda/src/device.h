@@ -46,6 +46,9 @@ struct FieldShape {
   std::uint64_t level_offset[32] = {};
   std::uint64_t hash_count = 0, density_w0 = 0, density_w1 = 0, total = 0;
   std::uint64_t color_w[9] = {};
+  // Forward products of the 16-row-multiple layers on TF32 tensor cores (sm_80+, WMMA 16x16x8,
+  // fp32 accumulate); false: the fp32 tiled kernel everywhere. Not part of the config key.
+  bool tensor_cores = false;
 };
 FieldShape make_field_shape(const sdk::FieldConfig& config);
 // Floats per sample of the activations field_forward keeps (forward_only: without the

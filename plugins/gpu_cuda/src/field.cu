@@ -8,6 +8,7 @@
 // fp32 (no half-precision copy). Encoding forward/backward run one thread per (sample, level);
 // the backward scatters with fp32 atomicAdd, so sums reorder against gpu_cpu's sample order.
 #include <cuda_runtime.h>
+#include <mma.h>
 
 #include <algorithm>
 #include <cmath>
@@ -248,6 +249,69 @@ std::string gemm(bool ta, bool tb, int M, int N, int K, const float* A, std::siz
   return launch_error("gemm_kernel");
 }
 
+// ---- forward products on TF32 tensor cores ----
+// C[M x N] = W[M x K] X[K x N] (ReLU optional), M a multiple of 16, any K and N. A block of 4
+// warps computes 16 rows x 64 columns; W and X tiles are staged through shared memory (zero
+// padded at the edges, rows 32-byte aligned as WMMA needs), rounded to TF32 (10-bit mantissa,
+// fp32 range) and multiplied with fp32 accumulation (wmma 16x16x8).
+constexpr int kWmmaColumns = 64;
+constexpr int kWmmaLd = kWmmaColumns + 8;  // 72 floats = 288 bytes per row: 32-byte aligned rows
+
+__global__ void __launch_bounds__(128) wmma_forward_kernel(int M, int N, int K, const float* __restrict__ W,
+                                                           const float* __restrict__ X, std::size_t ldx,
+                                                           float* __restrict__ C, std::size_t ldc, bool relu) {
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+  using namespace nvcuda;
+  __shared__ __align__(32) float As[16][16];  // 16 x 8 used, ld 16
+  __shared__ __align__(32) float Bs[8][kWmmaLd];
+  __shared__ __align__(32) float Cs[16][kWmmaLd];
+  const int warp = threadIdx.x / 32;
+  const int m0 = blockIdx.y * 16, n0 = blockIdx.x * kWmmaColumns;
+  wmma::fragment<wmma::accumulator, 16, 16, 8, float> acc;
+  wmma::fill_fragment(acc, 0.0f);
+  for (int k0 = 0; k0 < K; k0 += 8) {
+    {
+      const int r = threadIdx.x / 8, c = threadIdx.x % 8;
+      As[r][c] = k0 + c < K ? W[static_cast<std::size_t>(m0 + r) * K + k0 + c] : 0.0f;
+    }
+    for (int e = threadIdx.x; e < 8 * kWmmaColumns; e += 128) {
+      const int r = e / kWmmaColumns, c = e % kWmmaColumns;
+      const int gk = k0 + r, gn = n0 + c;
+      Bs[r][c] = gk < K && gn < N ? X[static_cast<std::size_t>(gk) * ldx + gn] : 0.0f;
+    }
+    __syncthreads();
+    wmma::fragment<wmma::matrix_a, 16, 16, 8, wmma::precision::tf32, wmma::row_major> a;
+    wmma::fragment<wmma::matrix_b, 16, 16, 8, wmma::precision::tf32, wmma::row_major> b;
+    wmma::load_matrix_sync(a, &As[0][0], 16);
+    wmma::load_matrix_sync(b, &Bs[0][warp * 16], kWmmaLd);
+    for (int i = 0; i < a.num_elements; ++i) a.x[i] = wmma::__float_to_tf32(a.x[i]);
+    for (int i = 0; i < b.num_elements; ++i) b.x[i] = wmma::__float_to_tf32(b.x[i]);
+    wmma::mma_sync(acc, a, b, acc);
+    __syncthreads();
+  }
+  wmma::store_matrix_sync(&Cs[0][warp * 16], acc, kWmmaLd, wmma::mem_row_major);
+  __syncthreads();
+  for (int e = threadIdx.x; e < 16 * kWmmaColumns; e += 128) {
+    const int r = e / kWmmaColumns, c = e % kWmmaColumns, gn = n0 + c;
+    if (gn >= N) continue;
+    const float v = Cs[r][c];
+    C[static_cast<std::size_t>(m0 + r) * ldc + gn] = relu ? (v > 0.0f ? v : 0.0f) : v;
+  }
+#endif
+}
+
+// A forward layer: tensor cores where enabled and the layer has a multiple of 16 outputs, else the
+// fp32 tiled kernel.
+std::string forward_layer(bool tensor_cores, int M, int N, int K, const float* W, const float* X, std::size_t ldx,
+                          float* C, std::size_t ldc, bool relu, cudaStream_t stream) {
+  if (tensor_cores && M % 16 == 0) {
+    const dim3 grid((N + kWmmaColumns - 1) / kWmmaColumns, M / 16);
+    wmma_forward_kernel<<<grid, 128, 0, stream>>>(M, N, K, W, X, ldx, C, ldc, relu);
+    return launch_error("wmma_forward_kernel");
+  }
+  return gemm(false, false, M, N, K, W, K, X, ldx, C, ldc, relu ? kStoreRelu : kStore, nullptr, stream);
+}
+
 // ---- element-wise stages ----
 
 __device__ __forceinline__ float truncated_exp(float x) { return expf(smin(x, kMaxLogDensity)); }
@@ -426,10 +490,11 @@ std::string field_forward(const FieldShape& s, const float* params, const float*
   }
   ORBEEZ_TRY(launch_error("encode_forward_kernel"));
   // Density net: E -> Hd (ReLU) -> G, no biases.
-  ORBEEZ_TRY(gemm(false, false, s.density_hidden, count, s.encoding_width, params + s.density_w0, s.encoding_width,
-                  row(r.enc), N, row(r.hd), N, kStoreRelu, nullptr, stream));
-  ORBEEZ_TRY(gemm(false, false, s.geo, count, s.density_hidden, params + s.density_w1, s.density_hidden, row(r.hd), N,
-                  row(r.cin), N, kStore, nullptr, stream));
+  const bool tc = s.tensor_cores;
+  ORBEEZ_TRY(forward_layer(tc, s.density_hidden, count, s.encoding_width, params + s.density_w0, row(r.enc), N,
+                           row(r.hd), N, true, stream));
+  ORBEEZ_TRY(forward_layer(tc, s.geo, count, s.density_hidden, params + s.density_w1, row(r.hd), N, row(r.cin), N,
+                           false, stream));
   density_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.cin), count, density);
   ORBEEZ_TRY(launch_error("density_kernel"));
   if (density_only) return {};
@@ -439,8 +504,7 @@ std::string field_forward(const FieldShape& s, const float* params, const float*
   int in_width = s.color_input;
   for (int layer = 0; layer < s.color_layers; ++layer) {
     float* h = row(r.hidden0 + static_cast<std::size_t>(layer) * s.color_hidden);
-    ORBEEZ_TRY(gemm(false, false, s.color_hidden, count, in_width, params + s.color_w[layer], in_width, in, N, h, N,
-                    kStoreRelu, nullptr, stream));
+    ORBEEZ_TRY(forward_layer(tc, s.color_hidden, count, in_width, params + s.color_w[layer], in, N, h, N, true, stream));
     in = h;
     in_width = s.color_hidden;
   }

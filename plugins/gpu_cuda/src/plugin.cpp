@@ -101,6 +101,7 @@ class CudaBackend : public ComputeBackend {
     // Parameters first: a host that forgets one gets its error before any CUDA call.
     const std::int64_t device = params.get_int("device");
     const std::int64_t limit_mb = params.get_int("memory_limit_mb");
+    const bool tensor_cores = params.get_bool("tensor_cores");
     if (device < 0) return Status::invalid_argument("gpu_cuda: parameter 'device' must be >= 0");
     if (limit_mb < 0)
       return Status::invalid_argument("gpu_cuda: parameter 'memory_limit_mb' must be >= 0 (0 = no cap)");
@@ -116,6 +117,10 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_CUDA_TRY("configure", dev::use_device(static_cast<int>(device), properties_));
     ORBEEZ_CUDA_TRY("configure (default stream)", dev::stream_create(&default_stream_));
     limit_bytes_ = static_cast<std::uint64_t>(limit_mb) << 20;
+    // TF32 WMMA needs sm_80; older devices keep the fp32 kernels.
+    tensor_cores_ = tensor_cores && properties_.major >= 8;
+    if (tensor_cores && !tensor_cores_)
+      host.log(LogLevel::warn, "gpu_cuda: tensor_cores needs sm_80 or newer; using the fp32 MLP kernels");
     configured_ = true;
     host.log(LogLevel::info, "gpu_cuda: " + properties_.name + " (sm_" + std::to_string(properties_.major) +
                                  std::to_string(properties_.minor) + ", " +
@@ -745,6 +750,7 @@ class CudaBackend : public ComputeBackend {
       shape_ = dev::make_field_shape(config);
       shape_key_ = key;
     }
+    shape_.tensor_cores = tensor_cores_;
     return shape_;
   }
   static std::uint64_t cells(const OccupancyGrid& g) {
@@ -788,6 +794,7 @@ class CudaBackend : public ComputeBackend {
   }
 
   bool configured_ = false;
+  bool tensor_cores_ = false;
   dev::DeviceProperties properties_;
   dev::Stream default_stream_ = nullptr;
   std::map<std::uint64_t, DeviceBuffer> buffers_;
@@ -802,6 +809,9 @@ class CudaBackend : public ComputeBackend {
 
 const ParamSpec kGpuCudaParams[] = {
     {"device", ParamType::integer, "0", "CUDA device ordinal", 0, 64},
+    {"tensor_cores", ParamType::boolean, "false",
+     "forward MLP layers on TF32 tensor cores (WMMA 16x16x8, fp32 accumulate; sm_80+); false: fp32 kernels "
+     "(closest to gpu_cpu)"},
     {"memory_limit_mb", ParamType::integer, "0",
      "cap on buffer + workspace + scratch device memory in MiB; alloc beyond it fails with out_of_memory (0 = no "
      "cap)",

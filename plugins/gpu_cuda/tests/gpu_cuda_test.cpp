@@ -50,14 +50,16 @@ struct Backend {
   PluginPtr<ComputeBackend> backend;
   test::TestHost host;
   Status configure_status;
-  explicit Backend(const std::string& name, int memory_limit_mb = 0) {
+  explicit Backend(const std::string& name, int memory_limit_mb = 0, bool tensor_cores = false) {
     backend = registry().create_compute(name);
     ParamSet params;
     params.set("memory_limit_mb", std::int64_t{memory_limit_mb});
     if (name == "gpu_cpu")
       params.set("threads", std::int64_t{2});
-    else
+    else {
       params.set("device", std::int64_t{0});
+      params.set("tensor_cores", tensor_cores);
+    }
     configure_status = backend->configure(params, host);
   }
   ~Backend() {
@@ -84,8 +86,9 @@ struct Backend {
 };
 
 // Both backends, or a skip where no CUDA device is present.
-#define REQUIRE_DEVICE(cuda)                                                                          \
-  Backend cuda("gpu_cuda");                                                                           \
+#define REQUIRE_DEVICE(cuda) REQUIRE_DEVICE_WITH(cuda, false)
+#define REQUIRE_DEVICE_WITH(cuda, tensor_cores)                                                       \
+  Backend cuda("gpu_cuda", 0, tensor_cores);                                                          \
   if (cuda.configure_status.code() == StatusCode::unavailable)                                        \
     GTEST_SKIP() << "no CUDA device: " << cuda.configure_status.message();                            \
   ASSERT_TRUE(cuda.configure_status.is_ok()) << cuda.configure_status.to_string();                    \
@@ -314,8 +317,12 @@ FieldRun run_field(Backend& be, const FieldConfig& config, const std::vector<flo
   return r;
 }
 
-void field_parity(bool density_only) {
-  REQUIRE_DEVICE(cuda);
+// fp32 kernels: sigma/rgb within 1e-5, gradients within 1e-4 of each block's largest magnitude.
+// TF32 tensor cores (forward products only): inputs rounded to a 10-bit mantissa (relative 4.9e-4
+// per operand) through four layers, so 1e-2 for outputs and gradients.
+void field_parity(bool density_only, bool tensor_cores) {
+  REQUIRE_DEVICE_WITH(cuda, tensor_cores);
+  const double out_tol = tensor_cores ? 1e-2 : 1e-5, grad_tol = tensor_cores ? 1e-2 : 1e-4;
   FieldConfig config = small_config();
   const FieldLayout L = field_layout(config);
   // Larger hash values than the init's 1e-4, so the MLPs see a varied encoding.
@@ -327,30 +334,31 @@ void field_parity(bool density_only) {
   const std::vector<float> d_density = random_floats(n, -1, 1, 6), d_rgb = random_floats(3 * n, -1, 1, 7);
   const FieldRun a = run_field(cuda, config, params, positions, directions, d_density, d_rgb, density_only);
   const FieldRun b = run_field(cpu, config, params, positions, directions, d_density, d_rgb, density_only);
-  expect_close(a.density, b.density, 1e-5, 1e-6, "density");
-  if (!density_only) expect_close(a.rgb, b.rgb, 1e-5, 1e-6, "rgb");
+  expect_close(a.density, b.density, out_tol, 1e-6, "density");
+  if (!density_only) expect_close(a.rgb, b.rgb, out_tol, 1e-6, "rgb");
   auto slice = [](const std::vector<float>& v, std::uint64_t begin, std::uint64_t end) {
     return std::vector<float>(v.begin() + begin, v.begin() + end);
   };
   for (int l = 0; l < config.grid.levels; ++l) {
     const std::uint64_t end = l + 1 < config.grid.levels ? L.level_offset[l + 1] : L.hash_count;
-    expect_close(slice(a.gradients, L.level_offset[l], end), slice(b.gradients, L.level_offset[l], end), 1e-4,
+    expect_close(slice(a.gradients, L.level_offset[l], end), slice(b.gradients, L.level_offset[l], end), grad_tol,
                  1e-9, "hash gradients level " + std::to_string(l));
   }
-  expect_close(slice(a.gradients, L.density_w0, L.density_w1), slice(b.gradients, L.density_w0, L.density_w1), 1e-4,
+  expect_close(slice(a.gradients, L.density_w0, L.density_w1), slice(b.gradients, L.density_w0, L.density_w1), grad_tol,
                1e-9, "density_w0 gradients");
-  expect_close(slice(a.gradients, L.density_w1, L.color_w[0]), slice(b.gradients, L.density_w1, L.color_w[0]), 1e-4,
+  expect_close(slice(a.gradients, L.density_w1, L.color_w[0]), slice(b.gradients, L.density_w1, L.color_w[0]), grad_tol,
                1e-9, "density_w1 gradients");
   if (!density_only)
     for (std::size_t k = 0; k < L.color_w.size(); ++k) {
       const std::uint64_t end = k + 1 < L.color_w.size() ? L.color_w[k + 1] : L.total;
-      expect_close(slice(a.gradients, L.color_w[k], end), slice(b.gradients, L.color_w[k], end), 1e-4, 1e-9,
+      expect_close(slice(a.gradients, L.color_w[k], end), slice(b.gradients, L.color_w[k], end), grad_tol, 1e-9,
                    "color_w[" + std::to_string(k) + "] gradients");
     }
 }
 
-TEST(GpuCudaParity, FieldForwardAndBackward) { field_parity(false); }
-TEST(GpuCudaParity, FieldForwardAndBackwardDensityOnly) { field_parity(true); }
+TEST(GpuCudaParity, FieldForwardAndBackward) { field_parity(false, false); }
+TEST(GpuCudaParity, FieldForwardAndBackwardDensityOnly) { field_parity(true, false); }
+TEST(GpuCudaParity, FieldForwardAndBackwardOnTensorCores) { field_parity(false, true); }
 
 TEST(GpuCudaParity, CameraAndTrainingRays) {
   REQUIRE_DEVICE(cuda);
@@ -742,6 +750,15 @@ TEST(GpuCudaEndToEnd, FitsAColouredSphereLikeGpuCpu) {
   EXPECT_GT(last_cuda, 20.0);
   EXPECT_GT(last_cuda, first_cuda + 8.0);
   EXPECT_NEAR(last_cuda, last_cpu, 1.5);
+}
+
+TEST(GpuCudaEndToEnd, FitsAColouredSphereOnTensorCores) {
+  REQUIRE_DEVICE_WITH(cuda, true);
+  double first = 0;
+  const double last = train_sphere(cuda, first);
+  std::printf("sphere fit PSNR on TF32 tensor cores: %.1f -> %.1f dB\n", first, last);
+  EXPECT_GT(last, 20.0);
+  EXPECT_GT(last, first + 8.0);
 }
 
 }  // namespace
