@@ -320,8 +320,9 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(get(gradients, m.total, where, "gradients (field_layout(config).total f32)", g));
     ORBEEZ_RETURN_IF_ERROR(get(query.positions, 3 * n, where, "query.positions (N x 3 f32)", positions));
     ORBEEZ_RETURN_IF_ERROR(get(d_density, n, where, "d_density (N f32)", dd));
-    const bool density_only = ws->density_only || !d_rgb.valid();
-    if (!ws->density_only && d_rgb.valid()) ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * n, where, "d_rgb (N x 3 f32)", dr));
+    // As gpu_cpu: d_rgb is required unless the forward was density-only.
+    const bool density_only = ws->density_only;
+    if (!density_only) ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * n, where, "d_rgb (N x 3 f32)", dr));
     ORBEEZ_CUDA_TRY(where, dev::field_backward(m, p, positions, dd, dr, density_only, query.count,
                                                 static_cast<float*>(ws->storage.pointer), g, s));
     return Status::ok();
