@@ -25,3 +25,9 @@ if(ORBEEZ_BUILD_TESTS)
     NERF_TEST_PLUGIN_DIR="${CMAKE_BINARY_DIR}/plugins")
   gtest_discover_tests(test_nerf_map PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
 endif()
+
+# Dense-cloud accuracy against a dataset's ground-truth depth (README's 7-Scenes number).
+add_executable(nerf_cloud_accuracy bench/nerf_cloud_accuracy.cpp)
+target_compile_options(nerf_cloud_accuracy PRIVATE ${ORBEEZ_WARNINGS})
+target_link_libraries(nerf_cloud_accuracy PRIVATE orbeez::dataset)
+set_target_properties(nerf_cloud_accuracy PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
