@@ -123,6 +123,44 @@ inline RunLog run_sequential(sdk::Frontend& fe, const Dataset& dataset, std::siz
   return log;
 }
 
+// A dataset loaded once into memory (the synthetic renderer is the slow part of these tests), with
+// the option to drop depth so one rendering serves the RGB-D and the monocular tests.
+class CachedDataset final : public Dataset {
+ public:
+  CachedDataset(const Dataset& source, bool keep_depth)
+      : name_(source.name()), camera_(source.camera()), has_depth_(keep_depth && source.has_depth()),
+        rate_(source.frame_rate()), ground_truth_(source.ground_truth()) {
+    for (std::size_t i = 0; i < source.size(); ++i) {
+      frames_.push_back(source.load(i));
+      if (!keep_depth) frames_.back().depth = sdk::DepthImage();
+    }
+  }
+  CachedDataset(const CachedDataset& source, bool keep_depth, std::size_t count)
+      : name_(source.name_), camera_(source.camera_), has_depth_(keep_depth && source.has_depth_),
+        rate_(source.rate_), ground_truth_(source.ground_truth_) {
+    for (std::size_t i = 0; i < std::min(count, source.size()); ++i) {
+      frames_.push_back(source.frames_[i]);
+      if (!keep_depth) frames_.back().depth = sdk::DepthImage();
+    }
+  }
+  std::string name() const override { return name_; }
+  const sdk::Camera& camera() const override { return camera_; }
+  std::size_t size() const override { return frames_.size(); }
+  bool has_depth() const override { return has_depth_; }
+  double timestamp(std::size_t i) const override { return frames_.at(i).timestamp; }
+  LoadedFrame load(std::size_t i) const override { return frames_.at(i); }
+  const Trajectory& ground_truth() const override { return ground_truth_; }
+  double frame_rate() const override { return rate_; }
+
+ private:
+  std::string name_;
+  sdk::Camera camera_;
+  bool has_depth_;
+  double rate_;
+  Trajectory ground_truth_;
+  std::vector<LoadedFrame> frames_;
+};
+
 inline std::unique_ptr<Dataset> open_synthetic(sdk::SensorType sensor, std::size_t frames, const std::string& path,
                                                int width = 640, int height = 480, double noise = 0.0) {
   DatasetOptions o;

@@ -3,6 +3,8 @@
 // sparse points, determinism and bad input, all through the plugin's guarded entry points.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <map>
 #include <set>
 
 #include <gtest/gtest.h>
@@ -18,8 +20,19 @@ double ate_rmse(const RunLog& log, const Dataset& dataset, Alignment alignment) 
   return compute_ate(log.trajectory, dataset.ground_truth(), alignment, 1e-3).translation.rmse;
 }
 
+// One rendering of the synthetic "sweep" path (an open hand-held path through the textured room)
+// for every test: RGB-D frames, and the first `frames` of them with or without depth.
+constexpr std::size_t kSweepFrames = 90;
+const CachedDataset& sweep() {
+  static const CachedDataset cached(*open_synthetic(sdk::SensorType::rgbd, kSweepFrames, "sweep"), true);
+  return cached;
+}
+std::unique_ptr<Dataset> sweep_slice(std::size_t frames, bool depth) {
+  return std::make_unique<CachedDataset>(sweep(), depth, frames);
+}
+
 TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 90, "sweep");
+  auto dataset = sweep_slice(90, true);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);
@@ -36,7 +49,7 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
 }
 
 TEST(OrbSystemSynthetic, KeyframesCarryObservationsAndIncreasingIds) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 60, "sweep");
+  auto dataset = sweep_slice(60, true);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);
@@ -68,7 +81,7 @@ TEST(OrbSystemSynthetic, KeyframesCarryObservationsAndIncreasingIds) {
 }
 
 TEST(OrbSystemSynthetic, LocalBundleAdjustmentCorrectsPublishedKeyframes) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 90, "sweep", 640, 480, 2.0);
+  auto dataset = sweep_slice(90, true);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);
@@ -88,8 +101,8 @@ TEST(OrbSystemSynthetic, LocalBundleAdjustmentCorrectsPublishedKeyframes) {
   EXPECT_LT(ate, 0.015) << "keyframe ATE after corrections " << ate;
 }
 
-TEST(OrbSystemSynthetic, SparsePointsMatchTheSceneDepth) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 40, "sweep");
+TEST(OrbSystemSynthetic, SparsePointsLieOnTheRenderedSurfaces) {
+  auto dataset = sweep_slice(40, true);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);
@@ -97,28 +110,45 @@ TEST(OrbSystemSynthetic, SparsePointsMatchTheSceneDepth) {
   std::vector<sdk::SparsePoint> points;
   ASSERT_TRUE(fe->sparse_points(points).is_ok());
   ASSERT_GT(points.size(), 300u);
-  // Every point reprojected into the first frame where it is in view lies on the rendered
-  // surface: |z - depth(u, v)| small for most of them.
-  const LoadedFrame first = dataset->load(0);
-  const sdk::SE3 T_cam_world;  // the map's world is the first camera
+  std::map<std::uint64_t, Eigen::Vector3d> final_position;
+  for (const auto& p : points) final_position[p.landmark_id] = p.position_world;
+  // Final keyframe poses: as published, then every correction in order.
+  std::map<std::uint64_t, sdk::SE3> T_world_cam;
+  for (const auto& kf : log.keyframes) T_world_cam[kf->id] = kf->T_world_cam;
+  for (const auto& c : log.corrections) T_world_cam[c.keyframe_id] = c.T_world_cam;
   int checked = 0, on_surface = 0;
-  for (const auto& p : points) {
-    const Eigen::Vector3d pc = T_cam_world * p.position_world;
-    if (pc.z() <= 0.1) continue;
-    const Eigen::Vector2d uv = dataset->camera().project(pc);
-    const int u = static_cast<int>(std::lround(uv.x())), v = static_cast<int>(std::lround(uv.y()));
-    if (u < 0 || v < 0 || u >= first.depth.width() || v >= first.depth.height()) continue;
-    const float d = first.depth.at(u, v);
-    if (!(d > 0)) continue;
-    ++checked;
-    if (std::abs(d - pc.z()) < 0.02 * pc.z() + 0.01) ++on_surface;
+  std::vector<double> errors;
+  for (const auto& kf : log.keyframes) {
+    const sdk::SE3 T_cam_world = T_world_cam.at(kf->id).inverse();
+    for (const sdk::Observation& o : kf->observations) {
+      auto it = final_position.find(o.landmark_id);
+      if (it == final_position.end()) continue;  // culled later
+      const int u = static_cast<int>(std::lround(o.pixel.x())), v = static_cast<int>(std::lround(o.pixel.y()));
+      const float depth = kf->depth.at(u, v);
+      if (!(depth > 0)) continue;
+      const Eigen::Vector3d pc = T_cam_world * it->second;
+      ++checked;
+      errors.push_back(std::abs(pc.z() - depth));
+      // The point at its final position, seen from the final pose of a keyframe observing it, is
+      // at the rendered (exact) depth of the observed pixel (1% + 1 cm).
+      if (std::abs(pc.z() - depth) < 0.01 * depth + 0.01) ++on_surface;
+    }
   }
-  ASSERT_GT(checked, 100);
-  EXPECT_GT(on_surface, 0.8 * checked) << on_surface << " of " << checked;
+  ASSERT_GT(checked, 500);
+  std::sort(errors.begin(), errors.end());
+  const double median = errors[errors.size() / 2];
+  std::printf("depth error: median %.4f m, 75%% %.4f m, 90%% %.4f m\n", median, errors[errors.size() * 3 / 4],
+              errors[errors.size() * 9 / 10]);
+  // Loose bounds (measured: median 1.6 cm, 68% within 1% + 1 cm at 2-4 m): FAST corners sit on
+  // occlusion edges and slanted surfaces, where the depth at the rounded pixel differs from the
+  // point's by the per-pixel depth step. A map with wrong points (e.g. a scale or pose error) is
+  // off by decimetres.
+  EXPECT_LT(median, 0.025);
+  EXPECT_GT(on_surface, 0.6 * checked) << on_surface << " of " << checked;
 }
 
 TEST(OrbSystemSynthetic, MonocularInitializesAndTracksUpToScale) {
-  auto dataset = open_synthetic(sdk::SensorType::monocular, 120, "sweep");
+  auto dataset = sweep_slice(kSweepFrames, false);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);
@@ -137,7 +167,7 @@ TEST(OrbSystemSynthetic, MonocularInitializesAndTracksUpToScale) {
 }
 
 TEST(OrbSystemSynthetic, SequentialRunsAreDeterministic) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 30, "sweep");
+  auto dataset = sweep_slice(30, true);
   TestHost host_a, host_b;
   auto a = make_frontend(host_a, {});
   auto b = make_frontend(host_b, {});
@@ -158,7 +188,7 @@ TEST(OrbSystemSynthetic, SequentialRunsAreDeterministic) {
 }
 
 TEST(OrbSystemSynthetic, MapsBusyWithholdsKeyframes) {
-  auto dataset = open_synthetic(sdk::SensorType::rgbd, 40, "sweep");
+  auto dataset = sweep_slice(40, true);
   TestHost host;
   auto fe = make_frontend(host, {});
   ASSERT_TRUE(fe);

@@ -90,8 +90,10 @@ int LocalMapper::triangulate_pair(int keyframe_id, int neighbor_id, std::vector<
   if (calibration_.rgbd) {
     if (baseline < options_.stereo_baseline) return 0;
   } else {
+    // Too short a baseline for the scene depth: no reliable triangulation (a neighbour without
+    // points yet, e.g. a relocalization map under construction, has no depth to compare with).
     const double depth = median_depth(map_, kf2);
-    if (!(depth > 0) || baseline / depth < 0.01) return 0;
+    if (depth > 0 && baseline / depth < 0.01) return 0;
   }
   const std::vector<std::pair<int, int>> pairs = search_for_triangulation(calibration_, kf1, kf2, !calibration_.rgbd);
   const sdk::SE3 T_world_1 = kf1.T_cam_world.inverse(), T_world_2 = kf2.T_cam_world.inverse();
