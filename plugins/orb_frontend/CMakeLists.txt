@@ -16,7 +16,9 @@ function(orb_static_lib name dir)
   endif()
   add_library(${name} STATIC ${sources})
   target_include_directories(${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src/${dir})
-  target_compile_options(${name} PRIVATE ${ORBEEZ_WARNINGS})
+  # -fno-gnu-unique: template statics of the headers (Boost, libstdc++) would otherwise be
+  # STB_GNU_UNIQUE symbols, which make dlclose a no-op and the plugin impossible to unload.
+  target_compile_options(${name} PRIVATE ${ORBEEZ_WARNINGS} -fno-gnu-unique)
   set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON
     CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 endfunction()

@@ -65,9 +65,23 @@ TEST(Conformance, EveryPluginInTheBuildTree) {
       RawParams unknown{{"no_such_parameter_xyz", RawParam::scalar("1")}};
       EXPECT_THROW(validate_params(info.name, specs.data(), specs.size(), unknown, "conformance"), ConfigError);
     }
-    // 100 create/destroy cycles, configured with defaults every other time.
+    // 100 create/destroy cycles, configured with defaults every other time. Maps get the CPU
+    // compute backend, configured as the host would, when it is built (a NeRF map needs one).
     const std::string dir = test::make_temp_dir("conformance");
     test::TestHost host(dir);
+    test::TestHost backend_host(dir);  // outlives the backend, which may keep it
+    PluginPtr<sdk::ComputeBackend> backend;
+    if (info.kind == sdk::PluginKind::map && registry.find("gpu_cpu")) {
+      const PluginInfo* cpu = registry.find("gpu_cpu");
+      const auto cpu_specs = cpu->param_specs();
+      backend = registry.create_compute("gpu_cpu");
+      ASSERT_TRUE(backend
+                      ->configure(validate_params("gpu_cpu", cpu_specs.data(), cpu_specs.size(), {}, "conformance"),
+                                  backend_host)
+                      .is_ok());
+      ASSERT_TRUE(backend->start().is_ok());
+      host.compute = backend.get();
+    }
     for (int i = 0; i < 100; ++i) {
       auto plugin = create_any(registry, info);
       ASSERT_TRUE(plugin);
@@ -84,6 +98,7 @@ TEST(Conformance, EveryPluginInTheBuildTree) {
       EXPECT_FALSE(s.is_ok());
       EXPECT_EQ(s.code(), sdk::StatusCode::internal) << s.to_string();
     }
+    if (backend) (void)backend->stop();
   }
 }
 

@@ -20,13 +20,14 @@ class TestHost final : public sdk::HostContext {
   int thread_budget() const noexcept override { return 2; }
   std::string output_dir() const override { return dir_; }
   std::uint64_t seed() const noexcept override { return 1; }
-  sdk::ComputeBackend* compute_backend() noexcept override { return nullptr; }
+  sdk::ComputeBackend* compute_backend() noexcept override { return compute; }
   sdk::Status render_map(const std::string& name, const sdk::RenderRequest&, sdk::RenderResult&) override {
     return sdk::Status::not_found(name);
   }
   bool stop_requested() const noexcept override { return false; }
 
   std::vector<std::string> lines;
+  sdk::ComputeBackend* compute = nullptr;  // what compute_backend() offers (not owned)
 
  private:
   std::mutex mutex_;

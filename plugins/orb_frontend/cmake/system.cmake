@@ -8,35 +8,19 @@ endif()
 add_library(orb_system STATIC ${orb_system_sources})
 target_include_directories(orb_system PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src/system
   ${CMAKE_CURRENT_SOURCE_DIR}/src/features ${CMAKE_CURRENT_SOURCE_DIR}/src/geometry)
-target_compile_options(orb_system PRIVATE ${ORBEEZ_WARNINGS})
+target_compile_options(orb_system PRIVATE ${ORBEEZ_WARNINGS} -fno-gnu-unique)
 set_target_properties(orb_system PROPERTIES POSITION_INDEPENDENT_CODE ON
   CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 target_link_libraries(orb_system PUBLIC orbeez::sdk opencv::core opencv::imgproc)
 
-# The library compiles on its own; the plugin, tests and bench need the two parts it links,
-# with every solver the system calls defined (the geometry part lands solver by solver).
-if(NOT (TARGET orb_features AND TARGET orb_geometry))
-  message(STATUS "orb_frontend: orb_features/orb_geometry not built yet; plugin, tests and bench skipped")
-  return()
-endif()
-file(GLOB orb_geometry_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/geometry/*.cpp)
-set(orb_geometry_text "")
-foreach(source ${orb_geometry_sources})
-  file(READ ${source} text)
-  string(APPEND orb_geometry_text "${text}")
-endforeach()
-foreach(solver "TwoViewResult initialize_two_view(" "PnpResult solve_pnp_ransac(" "BundleAdjustmentResult bundle_adjust(")
-  string(FIND "${orb_geometry_text}" "${solver}" found)
-  if(found EQUAL -1)
-    message(STATUS "orb_frontend: '${solver}' not in src/geometry yet; plugin, tests and bench skipped")
-    # Re-check when the geometry sources change.
-    set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${orb_geometry_sources})
-    return()
-  endif()
-endforeach()
 target_link_libraries(orb_system PUBLIC orb_features orb_geometry)
 
 orbeez_add_plugin(orb_frontend KIND frontend SOURCES src/plugin.cpp LINK orb_system)
+# Unloadable (conformance: clean unload): no STB_GNU_UNIQUE statics, and only the three
+# ORBEEZ_PLUGIN exports global, so Ceres/OpenCV/OpenGV never bind to symbols of ours.
+target_compile_options(orb_frontend PRIVATE -fno-gnu-unique)
+target_link_options(orb_frontend PRIVATE -Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/src/exports.map)
+set_property(TARGET orb_frontend APPEND PROPERTY LINK_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/exports.map)
 
 if(ORBEEZ_BUILD_TESTS)
   file(GLOB orb_system_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/tests/system_*.cpp)

@@ -1,0 +1,31 @@
+# Orbeez-SLAM, monocular: ORB two-view initialization and tracking on 7-Scenes redkitchen's
+# colour images only (500 frames at 30 fps); the NeRF trains online on the keyframes (the
+# sparse map fixes its scene box) and the TSDF turns the NeRF's rendered depth of each keyframe
+# into a mesh (depth_from_map). Monocular scale is arbitrary: ATE after a Sim3 alignment, and the
+# maps are rendered in their own frame through it.
+dataset:
+  format: 7scenes
+  path: ../../../shared/data/7scenes_redkitchen_a
+  sensor: monocular
+frontend:
+  plugin: orb_frontend
+  params: {sensor: monocular, features: 1000}
+maps:
+  - plugin: nerf_map
+    name: nerf
+    compute: {plugin: gpu_cpu}
+  - plugin: tsdf_map
+    name: tsdf
+    params: {depth_from_map: nerf}
+pipeline:
+  mode: realtime
+  pace: dataset
+  keyframe_queue: 4
+  on_full: drop
+  train_after_s: 120
+evaluation:
+  render_stride: 1
+  render_scale: 0.5
+  progress_at_s: [10, 30, 60, 120]
+output:
+  dir: runs/orbeez_7scenes_mono

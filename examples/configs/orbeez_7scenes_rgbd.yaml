@@ -1,0 +1,34 @@
+# Orbeez-SLAM as the paper runs it, RGB-D: the ORB front end tracks 7-Scenes redkitchen (500
+# frames, fed at the sensor's 30 fps) while a hash-grid NeRF (CPU backend) trains online on its
+# keyframes and an OpenVDB TSDF integrates their depth; BA corrections move both maps. A keyframe
+# due while a map's queue is full is withheld (the paper's second keyframe condition) and
+# counted in keyframes_dropped. After tracking the NeRF trains 120 s more (Fig. 6, "after the
+# real-time SLAM is ended"); PSNR is recorded along the way (progress_at_s) and renders along
+# all ground-truth poses at 320x240 give PSNR / Depth L1 per map.
+dataset:
+  format: 7scenes
+  path: ../../../shared/data/7scenes_redkitchen_a
+  sensor: rgbd
+frontend:
+  plugin: orb_frontend
+  params: {sensor: rgbd, features: 1000}
+maps:
+  - plugin: nerf_map
+    name: nerf
+    compute: {plugin: gpu_cpu}
+    params: {depth_weight: 0}       # colour loss only, as the paper
+  - plugin: tsdf_map
+    name: tsdf
+    params: {voxel_size: 0.02, truncation: 0.08}
+pipeline:
+  mode: realtime
+  pace: dataset
+  keyframe_queue: 4
+  on_full: drop
+  train_after_s: 120
+evaluation:
+  render_stride: 1
+  render_scale: 0.5
+  progress_at_s: [10, 30, 60, 120]
+output:
+  dir: runs/orbeez_7scenes_rgbd
