@@ -25,14 +25,9 @@ struct CommandResult {
 
 // Runs the orbeez CLI with stdout and stderr captured together.
 CommandResult orbeez(const std::string& args) {
-  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
-                          args + " 2>&1";
-  FILE* pipe = popen(cmd.c_str(), "r");
-  std::string out;
-  char buffer[4096];
-  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
-  const int status = pipe ? pclose(pipe) : -1;
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  CommandResult r;
+  r.exit_code = test::run_orbeez(args, &r.output);
+  return r;
 }
 
 nlohmann::json read_json(const std::string& path) {

@@ -17,17 +17,7 @@ namespace orbeez {
 namespace {
 namespace fs = std::filesystem;
 
-int run_cli(const std::string& args, std::string* output = nullptr) {
-  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
-                          args + " 2>&1";
-  FILE* pipe = popen(cmd.c_str(), "r");
-  std::string out;
-  char buffer[4096];
-  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
-  const int status = pipe ? pclose(pipe) : -1;
-  if (output) *output = out;
-  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-}
+using test::run_orbeez;
 
 std::size_t count_files(const std::string& dir, const std::string& extension) {
   std::size_t n = 0;
@@ -45,7 +35,7 @@ class RenderExport : public ::testing::Test {
                                              "maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.02}}]\n"
                                              "evaluation: {render_stride: 10, save_renders: 0}\n"
                                              "output: {dir: " + *dir_ + "/run}\n";
-    exit_code_ = run_cli("run " + *dir_ + "/config.yaml", output_);
+    exit_code_ = run_orbeez("run " + *dir_ + "/config.yaml", output_);
   }
   static void TearDownTestSuite() {
     delete dir_;
@@ -63,7 +53,7 @@ int RenderExport::exit_code_ = -1;
 TEST_F(RenderExport, RendersAlongTheGroundTruth) {
   ASSERT_EQ(exit_code_, 0) << *output_;
   std::string out;
-  ASSERT_EQ(run_cli("render " + run() + " --stride 3 --scale 0.5 --no-video", &out), 0) << out;
+  ASSERT_EQ(run_orbeez("render " + run() + " --stride 3 --scale 0.5 --no-video", &out), 0) << out;
   EXPECT_NE(out.find("10 frames per map"), std::string::npos) << out;
   ASSERT_TRUE(fs::is_directory(run() + "/render"));
   EXPECT_EQ(count_files(run() + "/render", ".png"), 10u);
@@ -82,7 +72,7 @@ TEST_F(RenderExport, RendersAlongAGivenTrajectory) {
   const Trajectory keyframes = read_trajectory(run() + "/keyframes.txt");
   ASSERT_FALSE(keyframes.empty());
   std::string out;
-  ASSERT_EQ(run_cli("render " + run() + " --poses " + run() + "/keyframes.txt --out " + *dir_ +
+  ASSERT_EQ(run_orbeez("render " + run() + " --poses " + run() + "/keyframes.txt --out " + *dir_ +
                         "/along_keyframes --map pts --no-video",
                     &out),
             0)
@@ -93,7 +83,7 @@ TEST_F(RenderExport, RendersAlongAGivenTrajectory) {
 TEST_F(RenderExport, ExportWritesCloudsAndMeshes) {
   ASSERT_EQ(exit_code_, 0) << *output_;
   std::string out;
-  ASSERT_EQ(run_cli("export " + run() + " --out " + *dir_ + "/export", &out), 0) << out;
+  ASSERT_EQ(run_orbeez("export " + run() + " --out " + *dir_ + "/export", &out), 0) << out;
   EXPECT_TRUE(fs::exists(*dir_ + "/export/sparse.ply"));
   ASSERT_TRUE(fs::exists(*dir_ + "/export/pts_dense.ply"));
   std::ifstream ply(*dir_ + "/export/pts_dense.ply");
@@ -110,15 +100,15 @@ TEST_F(RenderExport, ExportWritesCloudsAndMeshes) {
 TEST_F(RenderExport, BadInputIsOneErrorLine) {
   ASSERT_EQ(exit_code_, 0) << *output_;
   std::string out;
-  EXPECT_EQ(run_cli("render " + *dir_ + "/nowhere", &out), 2);
+  EXPECT_EQ(run_orbeez("render " + *dir_ + "/nowhere", &out), 2);
   EXPECT_NE(out.find("error: '" + *dir_ + "/nowhere' is not a run folder"), std::string::npos) << out;
-  EXPECT_EQ(run_cli("render " + run() + " --poses " + *dir_ + "/missing.txt", &out), 2);
+  EXPECT_EQ(run_orbeez("render " + run() + " --poses " + *dir_ + "/missing.txt", &out), 2);
   EXPECT_NE(out.find("poses file"), std::string::npos) << out;
-  EXPECT_EQ(run_cli("render " + run() + " --map nosuchmap --no-video", &out), 2);
+  EXPECT_EQ(run_orbeez("render " + run() + " --map nosuchmap --no-video", &out), 2);
   EXPECT_NE(out.find("no loadable map named 'nosuchmap'"), std::string::npos) << out;
-  EXPECT_EQ(run_cli("render " + run() + " --scale 0", &out), 2);
+  EXPECT_EQ(run_orbeez("render " + run() + " --scale 0", &out), 2);
   EXPECT_NE(out.find("--scale"), std::string::npos) << out;
-  EXPECT_EQ(run_cli("export " + *dir_ + "/nowhere", &out), 2);
+  EXPECT_EQ(run_orbeez("export " + *dir_ + "/nowhere", &out), 2);
   EXPECT_NE(out.find("is not a run folder"), std::string::npos) << out;
 }
 

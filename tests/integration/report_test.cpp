@@ -21,17 +21,7 @@ namespace orbeez {
 namespace {
 namespace fs = std::filesystem;
 
-int run_cli(const std::string& args, std::string* output = nullptr) {
-  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
-                          args + " 2>&1";
-  FILE* pipe = popen(cmd.c_str(), "r");
-  std::string out;
-  char buffer[4096];
-  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
-  const int status = pipe ? pclose(pipe) : -1;
-  if (output) *output = out;
-  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-}
+using test::run_orbeez;
 
 std::string read_file(const std::string& path) {
   std::ifstream in(path);
@@ -63,7 +53,7 @@ class Report : public ::testing::Test {
                              "evaluation: {render_stride: 4, save_renders: 3, progress_at_s: [1e-6, 1e-5, 1e4],"
                              " progress_frames: 2}\n"
                              "output: {dir: " + *dir_ + "/run}\n";
-    exit_code_ = run_cli("run " + config, &output_);
+    exit_code_ = run_orbeez("run " + config, &output_);
   }
   static void TearDownTestSuite() {
     delete dir_;
@@ -180,7 +170,7 @@ TEST_F(Report, EvalRewritesTheReport) {
   const std::string path = run_dir() + "/report.html";
   fs::remove(path);
   std::string out;
-  ASSERT_EQ(run_cli("eval " + run_dir(), &out), 0) << out;
+  ASSERT_EQ(run_orbeez("eval " + run_dir(), &out), 0) << out;
   EXPECT_TRUE(fs::exists(path));
 }
 

@@ -2,7 +2,10 @@
 
 #include <unistd.h>
 
+#include <sys/wait.h>
+
 #include <atomic>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <mutex>
@@ -58,5 +61,19 @@ std::string make_temp_dir(const std::string& prefix) {
   }
   return p.string();
 }
+
+#ifdef ORBEEZ_CLI
+int run_orbeez(const std::string& args, std::string* output) {
+  const std::string cmd = std::string("ORBEEZ_PLUGIN_PATH=") + ORBEEZ_BUILD_PLUGIN_DIR + " " + ORBEEZ_CLI + " " +
+                          args + " 2>&1";
+  FILE* pipe = popen(cmd.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  while (pipe && fgets(buffer, sizeof(buffer), pipe)) out += buffer;
+  const int status = pipe ? pclose(pipe) : -1;
+  if (output) *output = out;
+  return status != -1 && WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+#endif
 
 }  // namespace orbeez::test
