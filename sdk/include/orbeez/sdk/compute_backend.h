@@ -314,6 +314,42 @@ struct AdamConfig {
   float l2 = 0.0f;
 };
 
+// ---- Inference rendering in rounds (render_rays) ----
+
+// render_rays marches, evaluates and composites in rounds (instant-ngp's testbed renderer):
+// each round every alive ray marches up to `steps` more samples (steps = clamp(round_samples /
+// alive rays, min_steps_per_round, max_steps_per_round)), the field runs on those samples only,
+// they are composited into the ray's running colour / depth / opacity / transmittance, and a ray
+// retires once its transmittance drops below composite.min_transmittance, it leaves the grid or
+// t_far, or it has max_samples_per_ray samples; the alive rays are compacted for the next round.
+// The samples are exactly those march_rays gives the ray (same lattice, skips and jitter), cut
+// where compositing stops counting them, so the output equals march_rays -> field_forward ->
+// composite_forward on an unlimited sample capacity up to float rounding, for any round
+// schedule; the schedule only changes the work (early ray termination: a ray behind an opaque
+// surface costs a few samples past it instead of every occupied cell to the far wall).
+struct RenderConfig {
+  MarchConfig march;
+  CompositeConfig composite;
+  std::uint32_t round_samples = 1u << 18;  // target samples per round over all alive rays
+  std::uint32_t min_steps_per_round = 1;
+  std::uint32_t max_steps_per_round = 16;
+};
+
+// rgb: f32 rays x 3 (composited on composite.background); depth: f32 rays, sum w_i t_i (field
+// units along the ray, as composite_forward); opacity: f32 rays, sum w_i. depth and opacity may be
+// invalid handles (not written).
+struct RenderOutput {
+  BufferHandle rgb;
+  BufferHandle depth;
+  BufferHandle opacity;
+};
+
+// What a render cost: samples the field evaluated (only real samples are counted), rounds run.
+struct RenderStats {
+  std::uint64_t samples = 0;
+  std::uint32_t rounds = 0;
+};
+
 class ComputeBackend : public Plugin {
  public:
   virtual Status info(BackendInfo& info) const = 0;
@@ -418,6 +454,21 @@ class ComputeBackend : public Plugin {
   // points mark likely surface ("we add a significant number to the sample counter").
   virtual Status triangulation_boost(const OccupancyGrid& grid, BufferHandle counters, BufferHandle points,
                                      std::uint32_t point_count, std::uint32_t boost, StreamHandle stream = {}) = 0;
+
+  // -- inference rendering (appended; see RenderConfig above) --
+  // Renders `rays` (a RayBatch, e.g. from camera_rays) through the field and the occupancy grid
+  // in rounds with early ray termination; waits for the stream (stats is a host result). The
+  // backend keeps its own scratch (sample lists, ray state), counted in memory_usage. Backends
+  // without it return unimplemented and callers fall back to march_rays -> field_forward ->
+  // composite_forward.
+  virtual Status render_rays(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                             const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
+                             RenderStats& stats, StreamHandle stream = {}) {
+    (void)config, (void)params, (void)grid, (void)render, (void)rays, (void)output, (void)stream;
+    stats = RenderStats{};
+    return Status::unimplemented("this compute backend has no render_rays; use march_rays + field_forward + "
+                                 "composite_forward");
+  }
 };
 
 ORBEEZ_SDK_NAMESPACE_END
