@@ -18,9 +18,10 @@
 //  - Occupancy cells: index = x + R*(y + R*z) + c*R^3 for cascade c and resolution R, cell
 //    (x,y,z) of cascade c spanning [0.5 - 2^(c-1) + (x, y, z) * 2^c / R, ... + 2^c / R).
 //  - Parameters of the field: one f32 buffer laid out by field_layout() below.
-//  - Camera poses are inputs only: no kernel returns gradients with respect to rays, since the
-//    paper optimises poses with the reprojection error alone (its ablation, Tab. IV);
-//    photometric pose refinement would come as new kernels in a later minor version.
+//  - Camera poses are inputs to the training kernels; the paper optimises poses with the
+//    reprojection error alone (Tab. IV). Its ablation's photometric refinement (L_rpj + L_pht) is
+//    served by the appended input-gradient kernels (field_backward_inputs, ray_gradients, below):
+//    dL/d(ray origin, direction), which the caller chains into its pose parameters.
 //  - Sizes and offsets of alloc/upload/download/fill_zero are in bytes; adam_step's offset and
 //    count are in f32 elements.
 //
@@ -350,6 +351,28 @@ struct RenderStats {
   std::uint32_t rounds = 0;
 };
 
+// ---- Input gradients for photometric pose refinement (field_backward_inputs, ray_gradients) ----
+
+// Gradients of the loss with respect to the field's inputs (written, not added), from the same
+// backward pass as the parameter gradients. d_positions: f32 N x 3, dL/d(query position) through
+// the hash encoding (the derivative of the trilinear weights of every level, through the density
+// net and, unless density_only, the colour net's geo inputs); 0 on a component whose position lies
+// outside [0,1] (the encoding clamps it there). d_directions: f32 N x 3, dL/d(query direction)
+// through SH_4 and the colour net, taken on the raw direction the SH polynomials read (no
+// renormalisation; a caller that keeps directions unit uses the tangential part); 0 for a
+// density_only forward. Either handle may be invalid (not computed).
+struct FieldInputGradients {
+  BufferHandle d_positions;
+  BufferHandle d_directions;
+};
+
+// Per-ray gradients (written): d_origins, d_directions f32 rays x 3, dL/do and dL/dd for the rays
+// a SampleBatch was marched from.
+struct RayGradients {
+  BufferHandle d_origins;
+  BufferHandle d_directions;
+};
+
 class ComputeBackend : public Plugin {
  public:
   virtual Status info(BackendInfo& info) const = 0;
@@ -468,6 +491,34 @@ class ComputeBackend : public Plugin {
     stats = RenderStats{};
     return Status::unimplemented("this compute backend has no render_rays; use march_rays + field_forward + "
                                  "composite_forward");
+  }
+
+  // -- input gradients (appended; photometric pose refinement, see FieldInputGradients above) --
+  // field_backward that also writes the input gradients `inputs` asks for. `gradients` may be
+  // invalid: then no parameter gradient is computed or added (pose-only passes, tests).
+  virtual Status field_backward_inputs(const FieldConfig& config, BufferHandle params, const FieldQuery& query,
+                                       BufferHandle d_density, BufferHandle d_rgb, WorkspaceHandle workspace,
+                                       BufferHandle gradients, const FieldInputGradients& inputs,
+                                       StreamHandle stream = {}) {
+    (void)config, (void)params, (void)query, (void)d_density, (void)d_rgb, (void)workspace, (void)gradients,
+        (void)inputs, (void)stream;
+    return Status::unimplemented("this compute backend has no field_backward_inputs (input gradients for "
+                                 "photometric pose refinement); turn pose refinement off or use gpu_cpu");
+  }
+  // Chains per-sample input gradients (f32 S x 3 each, from field_backward_inputs on the samples'
+  // positions and directions) to the rays they were marched from. The march places sample i of a
+  // ray at x_i = o + t_i d with direction d, so with t_i and dt_i held fixed (the placement is
+  // piecewise constant in the ray: lattice and skipped cells do not move under an infinitesimal
+  // change): dL/do = sum_i dL/dx_i, dL/dd = sum_i (t_i dL/dx_i + dL/d dir_i), over each ray's
+  // range in samples.ray_ranges, summed in sample order. d_sample_directions may be invalid (no
+  // direction term). Rays with no samples get 0.
+  virtual Status ray_gradients(const SampleBatch& samples, std::uint32_t ray_count, BufferHandle d_sample_positions,
+                               BufferHandle d_sample_directions, const RayGradients& output,
+                               StreamHandle stream = {}) {
+    (void)samples, (void)ray_count, (void)d_sample_positions, (void)d_sample_directions, (void)output,
+        (void)stream;
+    return Status::unimplemented("this compute backend has no ray_gradients (photometric pose refinement); turn "
+                                 "pose refinement off or use gpu_cpu");
   }
 };
 
