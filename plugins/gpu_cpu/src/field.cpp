@@ -318,6 +318,147 @@ std::size_t block_count(std::uint32_t count) {
   return (static_cast<std::size_t>(count) + kBlock - 1) / kBlock;
 }
 
+// ---- Input gradients (photometric pose refinement: compute_backend.h, FieldInputGradients) ----
+
+// dL/d(position) of one level for a block, added to gx/gy/gz. With s = clamp(p, 0, 1) R and f =
+// s - floor(s) per axis, the trilinear weight of corner c is w_c = prod_a (b_a ? f_a : 1 - f_a),
+// so dw_c / dp_x = R (b_x ? 1 : -1) w_y w_z inside (0, 1), and 0 where the clamp holds (a
+// position outside the hash grid sees its boundary values). The level's encoding is sum_c w_c
+// row_c, hence dL/dp_x = sum_c (d_enc . row_c) dw_c/dp_x. The corner pass (fractions, indices) is
+// block_corners' arithmetic, vectorised by the clone; the row gathers prefetch as the forward does.
+template <int F>
+inline __attribute__((always_inline)) void position_gradient_level(const Level& level, const float* px,
+                                                                   const float* py, const float* pz,
+                                                                   const float* d_enc, std::uint32_t n,
+                                                                   CornerBlock& cb, float* gx, float* gy,
+                                                                   float* gz) {
+  const float r = static_cast<float>(level.resolution);
+  const std::uint32_t last = level.resolution - 1;
+  alignas(64) std::uint32_t ix[kBlock], iy[kBlock], iz[kBlock];
+  alignas(64) float fx[kBlock], fy[kBlock], fz[kBlock], rx[kBlock], ry[kBlock], rz[kBlock];
+  for (int j = 0; j < kBlock; ++j) {
+    const float sx = std::min(std::max(px[j], 0.0f), 1.0f) * r;
+    const float sy = std::min(std::max(py[j], 0.0f), 1.0f) * r;
+    const float sz = std::min(std::max(pz[j], 0.0f), 1.0f) * r;
+    ix[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sx)), last);
+    iy[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sy)), last);
+    iz[j] = std::min(static_cast<std::uint32_t>(static_cast<int>(sz)), last);
+    fx[j] = sx - static_cast<float>(static_cast<int>(ix[j]));
+    fy[j] = sy - static_cast<float>(static_cast<int>(iy[j]));
+    fz[j] = sz - static_cast<float>(static_cast<int>(iz[j]));
+    rx[j] = (px[j] > 0.0f && px[j] < 1.0f) ? r : 0.0f;
+    ry[j] = (py[j] > 0.0f && py[j] < 1.0f) ? r : 0.0f;
+    rz[j] = (pz[j] > 0.0f && pz[j] < 1.0f) ? r : 0.0f;
+  }
+  if (level.dense)
+    corner_indices<true>(level, ix, iy, iz, cb);
+  else
+    corner_indices<false>(level, ix, iy, iz, cb);
+  const float* table = level.table;
+  for (std::uint32_t j = 0; j < n; ++j) {
+    if (j + kPrefetchAhead < n) {
+      for (int c = 0; c < 8; ++c)
+        __builtin_prefetch(table + static_cast<std::size_t>(cb.index[c][j + kPrefetchAhead]) * F);
+    }
+    float g[F];
+    for (int f = 0; f < F; ++f) g[f] = d_enc[f * kBlock + j];
+    const float w1[3] = {fx[j], fy[j], fz[j]};
+    const float w0[3] = {1.0f - fx[j], 1.0f - fy[j], 1.0f - fz[j]};
+    float ax = 0.0f, ay = 0.0f, az = 0.0f;
+    for (int c = 0; c < 8; ++c) {
+      const float* row = table + static_cast<std::size_t>(cb.index[c][j]) * F;
+      float dot = 0.0f;
+      for (int f = 0; f < F; ++f) dot += g[f] * row[f];
+      const int bx = c & 1, by = (c >> 1) & 1, bz = (c >> 2) & 1;
+      const float wx = bx ? w1[0] : w0[0], wy = by ? w1[1] : w0[1], wz = bz ? w1[2] : w0[2];
+      ax += (bx ? dot : -dot) * wy * wz;
+      ay += (by ? dot : -dot) * wx * wz;
+      az += (bz ? dot : -dot) * wx * wy;
+    }
+    gx[j] += ax * rx[j];
+    gy[j] += ay * ry[j];
+    gz[j] += az * rz[j];
+  }
+}
+
+// dL/d(position) of a block over every level (d_enc: the block's E x kBlock encoding gradient).
+ORBEEZ_CLONES
+void position_gradient_block(const Level* levels, int level_count, int features, const float* px, const float* py,
+                             const float* pz, const float* d_enc, std::uint32_t n, float* gx, float* gy, float* gz) {
+  CornerBlock cb;
+  for (int j = 0; j < kBlock; ++j) gx[j] = gy[j] = gz[j] = 0.0f;
+  for (int l = 0; l < level_count; ++l) {
+    const float* d = d_enc + static_cast<std::size_t>(l) * features * kBlock;
+    switch (features) {
+      case 1:
+        position_gradient_level<1>(levels[l], px, py, pz, d, n, cb, gx, gy, gz);
+        break;
+      case 2:
+        position_gradient_level<2>(levels[l], px, py, pz, d, n, cb, gx, gy, gz);
+        break;
+      case 4:
+        position_gradient_level<4>(levels[l], px, py, pz, d, n, cb, gx, gy, gz);
+        break;
+      default:
+        position_gradient_level<8>(levels[l], px, py, pz, d, n, cb, gx, gy, gz);
+        break;
+    }
+  }
+}
+
+// dL/d(direction) of a block through SH (spherical_harmonics' polynomials differentiated term by
+// term): g = sum_k d_sh[k] dY_k/d(x, y, z), d_sh [coefficients x kBlock]. Branch-free over the
+// block, so each clone vectorises it.
+ORBEEZ_CLONES
+void sh_backward_block(int coefficients, const float* dx, const float* dy, const float* dz, const float* d_sh,
+                       float* gx, float* gy, float* gz) {
+  constexpr float C1 = 0.48860251190291987f, C4 = 1.0925484305920792f, C6 = 0.94617469575755997f,
+                  C8 = 0.54627421529603959f, C9 = 0.59004358992664352f, C10 = 2.8906114426405538f,
+                  C11 = 0.45704579946446572f, C12 = 0.3731763325901154f, C14 = 1.4453057213202769f;
+  for (int j = 0; j < kBlock; ++j) {
+    const float x = dx[j], y = dy[j], z = dz[j];
+    const float xx = x * x, yy = y * y, zz = z * z;
+    auto s = [&](int k) { return d_sh[static_cast<std::size_t>(k) * kBlock + j]; };
+    float ax = 0.0f, ay = 0.0f, az = 0.0f;
+    if (coefficients > 1) {
+      ay -= C1 * s(1);
+      az += C1 * s(2);
+      ax -= C1 * s(3);
+    }
+    if (coefficients > 4) {
+      ax += C4 * y * s(4);
+      ay += C4 * x * s(4);
+      ay -= C4 * z * s(5);
+      az -= C4 * y * s(5);
+      az += 2.0f * C6 * z * s(6);
+      ax -= C4 * z * s(7);
+      az -= C4 * x * s(7);
+      ax += 2.0f * C8 * x * s(8);
+      ay -= 2.0f * C8 * y * s(8);
+    }
+    if (coefficients > 9) {
+      ax -= 6.0f * C9 * x * y * s(9);
+      ay += 3.0f * C9 * (yy - xx) * s(9);
+      ax += C10 * y * z * s(10);
+      ay += C10 * x * z * s(10);
+      az += C10 * x * y * s(10);
+      ay += C11 * (1.0f - 5.0f * zz) * s(11);
+      az -= 10.0f * C11 * y * z * s(11);
+      az += C12 * (15.0f * zz - 3.0f) * s(12);
+      ax += C11 * (1.0f - 5.0f * zz) * s(13);
+      az -= 10.0f * C11 * x * z * s(13);
+      ax += 2.0f * C14 * x * z * s(14);
+      ay -= 2.0f * C14 * y * z * s(14);
+      az += C14 * (xx - yy) * s(14);
+      ax += 3.0f * C9 * (yy - xx) * s(15);
+      ay += 6.0f * C9 * x * y * s(15);
+    }
+    gx[j] = ax;
+    gy[j] = ay;
+    gz[j] = az;
+  }
+}
+
 }  // namespace
 
 std::size_t FieldModel::block_floats() const { return block_layout(*this).total; }
@@ -514,7 +655,8 @@ void field_forward(const FieldModel& m, const float* params, const float* positi
 }
 
 void field_backward(const FieldModel& m, const float* params, const float* positions, const float* d_density,
-                    const float* d_rgb, FieldWorkspace& ws, float* gradients, ThreadPool& pool) {
+                    const float* d_rgb, FieldWorkspace& ws, float* gradients, ThreadPool& pool,
+                    float* d_positions, float* d_directions, const float* directions) {
   const std::uint32_t count = ws.count;
   const bool density_only = ws.density_only || d_rgb == nullptr;
   const std::size_t blocks = block_count(count);
@@ -544,6 +686,13 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
   AlignedBytes& mlp_grads = ws.mlp_gradients;
   mlp_grads.reserve(static_cast<std::size_t>(threads) * mlp * sizeof(float));
   const int widest = std::max({E, Hd, Cin, Hc});
+  // Input gradients (pose refinement): the SH rows of the colour input's gradient, and the
+  // per-sample position / direction gradients of a block (SoA), in the same scratch.
+  const int S = m.sh_coefficients;
+  const bool want_directions = d_directions != nullptr && !density_only;
+  std::vector<Level> levels;
+  if (d_positions)
+    for (int l = 0; l < m.levels; ++l) levels.push_back(make_level(m, params, l));
   if (ws.thread_scratch.size() < static_cast<std::size_t>(threads)) ws.thread_scratch.resize(threads);
   pool.run([&](int thread, int nthreads) {
     float* dW = mlp_grads.as<float>() + thread * mlp;
@@ -552,16 +701,57 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
     AlignedBytes& scratch = ws.thread_scratch[thread];
     scratch.reserve(
         sizeof(float) * kBlock *
-        (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) + static_cast<std::size_t>(G) + widest));
+        (3 + 2 * static_cast<std::size_t>(std::max(Hc, Hd)) + static_cast<std::size_t>(G) + widest + S + 9));
     float* d_out = scratch.as<float>();
     float* d_a = d_out + 3 * kBlock;                                         // gradient wrt a hidden layer
     float* d_b = d_a + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;  // the layer below it
     float* d_geo = d_b + static_cast<std::size_t>(std::max(Hc, Hd)) * kBlock;
     float* xt = d_geo + static_cast<std::size_t>(G) * kBlock;  // activation^T [kBlock x width]
-    // dW[outputs x inputs] += dY[outputs x kBlock] X[inputs x kBlock]^T.
+    float* d_sh = xt + static_cast<std::size_t>(widest) * kBlock;   // S x kBlock
+    float* soa = d_sh + static_cast<std::size_t>(S) * kBlock;       // px py pz gx gy gz (+3 spare)
+    // dW[outputs x inputs] += dY[outputs x kBlock] X[inputs x kBlock]^T (none for an inputs-only pass).
     auto weight_grad = [&](const float* dY, int outputs, const float* X, int inputs, float* dWm) {
+      if (!gradients) return;
       simd::transpose(X, inputs, kBlock, kBlock, xt, inputs);
       simd::gemm(outputs, inputs, kBlock, dY, kBlock, xt, inputs, dWm, inputs, true);
+    };
+    // Writes the block's dL/d(position) and dL/d(direction) (real samples only).
+    auto input_gradients_block = [&](std::size_t s0, std::uint32_t n, const float* d_enc, const float* dsh,
+                                     float* tmp) {
+      float *px = tmp, *py = tmp + kBlock, *pz = tmp + 2 * kBlock;
+      float *gx = tmp + 3 * kBlock, *gy = tmp + 4 * kBlock, *gz = tmp + 5 * kBlock;
+      if (d_positions) {
+        for (std::uint32_t j = 0; j < static_cast<std::uint32_t>(kBlock); ++j) {
+          const bool real = j < n;
+          px[j] = real ? positions[3 * (s0 + j)] : 0.5f;
+          py[j] = real ? positions[3 * (s0 + j) + 1] : 0.5f;
+          pz[j] = real ? positions[3 * (s0 + j) + 2] : 0.5f;
+        }
+        position_gradient_block(levels.data(), m.levels, m.features, px, py, pz, d_enc, n, gx, gy, gz);
+        for (std::uint32_t j = 0; j < n; ++j) {
+          d_positions[3 * (s0 + j)] = gx[j];
+          d_positions[3 * (s0 + j) + 1] = gy[j];
+          d_positions[3 * (s0 + j) + 2] = gz[j];
+        }
+      }
+      if (d_directions) {
+        if (!want_directions) {
+          std::fill(d_directions + 3 * s0, d_directions + 3 * (s0 + n), 0.0f);
+          return;
+        }
+        for (std::uint32_t j = 0; j < static_cast<std::uint32_t>(kBlock); ++j) {
+          const bool real = j < n;
+          px[j] = real ? directions[3 * (s0 + j)] : 0.0f;
+          py[j] = real ? directions[3 * (s0 + j) + 1] : 0.0f;
+          pz[j] = real ? directions[3 * (s0 + j) + 2] : 1.0f;
+        }
+        sh_backward_block(S, px, py, pz, dsh, gx, gy, gz);
+        for (std::uint32_t j = 0; j < n; ++j) {
+          d_directions[3 * (s0 + j)] = gx[j];
+          d_directions[3 * (s0 + j) + 1] = gy[j];
+          d_directions[3 * (s0 + j) + 2] = gz[j];
+        }
+      }
     };
     const std::size_t first = ThreadPool::range_begin(blocks, thread, nthreads);
     const std::size_t last = ThreadPool::range_begin(blocks, thread + 1, nthreads);
@@ -596,6 +786,10 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
           } else {
             // Only the density outputs (rows 0..G-1 of the input) carry a gradient on.
             simd::gemm(G, kBlock, outputs, Wt[2].data(), outputs, dY, kBlock, d_geo, kBlock, false);
+            // ... unless the direction's gradient is wanted: rows G..G+S-1 are SH(dir)'s.
+            if (want_directions)
+              simd::gemm(S, kBlock, outputs, Wt[2].data() + static_cast<std::size_t>(G) * outputs, outputs, dY,
+                         kBlock, d_sh, kBlock, false);
           }
           outputs = Hc;
         }
@@ -609,8 +803,10 @@ void field_backward(const FieldModel& m, const float* params, const float* posit
       simd::relu_mask(d_a, act + b.hd, static_cast<std::size_t>(Hd) * kBlock);
       weight_grad(d_a, Hd, act + b.enc, E, grad_at(L.density_w0));
       simd::gemm(E, kBlock, Hd, Wt[0].data(), Hd, d_a, kBlock, act + b.d_enc, kBlock, false);
+      if (d_positions || want_directions) input_gradients_block(s0, n, act + b.d_enc, d_sh, soa);
     }
   });
+  if (!gradients) return;
   // Hash tables: each thread owns whole levels (disjoint parameter ranges), so no two threads
   // write one entry and each entry's sum runs in sample order.
   pool.run([&](int thread, int nthreads) {

@@ -82,10 +82,13 @@ void field_forward(const FieldModel& model, const float* params, const float* po
                    float* rgb, FieldWorkspace* workspace, ThreadPool& pool);
 
 // Adds dL/dparams to gradients for the forward kept in `workspace`. d_rgb may be null when the
-// forward was density_only.
+// forward was density_only. Input gradients (compute_backend.h's FieldInputGradients), from the
+// same pass: d_positions (N x 3) and d_directions (N x 3, needs `directions`, the forward's
+// query directions) are written when non-null; gradients may be null (inputs only).
 void field_backward(const FieldModel& model, const float* params, const float* positions,
                     const float* d_density, const float* d_rgb, FieldWorkspace& workspace, float* gradients,
-                    ThreadPool& pool);
+                    ThreadPool& pool, float* d_positions = nullptr, float* d_directions = nullptr,
+                    const float* directions = nullptr);
 
 // Building blocks, exposed for the tests and the benchmark's naive baseline.
 // The encoding of one level at one position: features [F], written to out.

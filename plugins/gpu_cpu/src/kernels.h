@@ -73,6 +73,13 @@ void composite_backward(const sdk::CompositeConfig& config, const float* t, cons
                         const float* d_ray_rgb, const float* d_ray_depth, float* d_density, float* d_rgb,
                         ThreadPool& pool);
 
+// Input gradients chained to the rays (compute_backend.h's ray_gradients): per ray, sums over its
+// samples of dL/dx_i (-> d_origins) and t_i dL/dx_i + dL/d dir_i (-> d_directions), in sample
+// order. d_sample_directions may be null.
+void ray_gradients(const float* t, const std::uint32_t* ray_ranges, std::uint32_t ray_count,
+                   const float* d_sample_positions, const float* d_sample_directions, float* d_origins,
+                   float* d_directions, ThreadPool& pool);
+
 // Per-element penalty and its derivative: l2 r^2; huber 0.5 r^2 for |r| <= delta, else
 // delta (|r| - delta / 2).
 double loss_value(const sdk::LossConfig& config, float residual);

@@ -81,6 +81,34 @@ void composite_backward(const sdk::CompositeConfig& config, const float* t, cons
   });
 }
 
+void ray_gradients(const float* t, const std::uint32_t* ray_ranges, std::uint32_t ray_count,
+                   const float* d_sample_positions, const float* d_sample_directions, float* d_origins,
+                   float* d_directions, ThreadPool& pool) {
+  // x_i = o + t_i d and dir_i = d (march_rays), t_i held fixed: dx_i/do = I, dx_i/dd = t_i I.
+  // One ray per thread iteration, its samples summed in order: bitwise repeatable.
+  pool.run([&](int thread, int threads) {
+    const std::uint64_t begin = ThreadPool::range_begin(ray_count, thread, threads);
+    const std::uint64_t end = ThreadPool::range_begin(ray_count, thread + 1, threads);
+    for (std::uint64_t r = begin; r < end; ++r) {
+      const std::uint32_t first = ray_ranges[2 * r], n = ray_ranges[2 * r + 1];
+      float go[3] = {0, 0, 0}, gd[3] = {0, 0, 0};
+      for (std::uint32_t i = first; i < first + n; ++i) {
+        const float* g = d_sample_positions + 3 * static_cast<std::size_t>(i);
+        for (int k = 0; k < 3; ++k) {
+          go[k] += g[k];
+          gd[k] += t[i] * g[k];
+        }
+        if (d_sample_directions)
+          for (int k = 0; k < 3; ++k) gd[k] += d_sample_directions[3 * static_cast<std::size_t>(i) + k];
+      }
+      for (int k = 0; k < 3; ++k) {
+        d_origins[3 * r + k] = go[k];
+        d_directions[3 * r + k] = gd[k];
+      }
+    }
+  });
+}
+
 double loss_value(const sdk::LossConfig& config, float residual) {
   const double r = residual;
   if (config.kind == sdk::LossKind::huber) {

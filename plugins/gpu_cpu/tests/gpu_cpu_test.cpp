@@ -338,6 +338,291 @@ TEST(GpuCpuField, InitIsDeterministicAndInRange) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Input gradients (photometric pose refinement): dL/d(position), dL/d(direction), dL/d(ray).
+
+// Real SH up to degree 4 in double, from the polynomials (tiny-cuda-nn's constants).
+void sh_double(const double* d, int coefficients, double* out) {
+  const double x = d[0], y = d[1], z = d[2], xx = x * x, yy = y * y, zz = z * z;
+  const double v[16] = {0.28209479177387814,
+                        -0.48860251190291987 * y,
+                        0.48860251190291987 * z,
+                        -0.48860251190291987 * x,
+                        1.0925484305920792 * x * y,
+                        -1.0925484305920792 * y * z,
+                        0.94617469575755997 * zz - 0.31539156525251999,
+                        -1.0925484305920792 * x * z,
+                        0.54627421529603959 * (xx - yy),
+                        0.59004358992664352 * y * (-3.0 * xx + yy),
+                        2.8906114426405538 * x * y * z,
+                        0.45704579946446572 * y * (1.0 - 5.0 * zz),
+                        0.3731763325901154 * z * (5.0 * zz - 3.0),
+                        0.45704579946446572 * x * (1.0 - 5.0 * zz),
+                        1.4453057213202769 * z * (xx - yy),
+                        0.59004358992664352 * x * (-xx + 3.0 * yy)};
+  for (int k = 0; k < coefficients; ++k) out[k] = v[k];
+}
+
+// The field of Reference, but with double positions and directions (so central differences in
+// the inputs are exact to ~1e-10), trilinear interpolation written out again.
+void reference_forward_d(const Reference& ref, const std::vector<double>& p, const double* pos, const double* dir,
+                         double& sigma, double rgb[3]) {
+  const FieldConfig& c = ref.config;
+  const FieldLayout& L = ref.layout;
+  const int F = c.grid.features_per_level;
+  std::vector<double> enc(L.encoding_width, 0.0), h, geo, x;
+  for (int l = 0; l < c.grid.levels; ++l) {
+    const double R = hash_level_resolution(c.grid, l);
+    std::int64_t i[3];
+    double f[3];
+    for (int a = 0; a < 3; ++a) {
+      const double s = std::min(std::max(pos[a], 0.0), 1.0) * R;
+      i[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(s)), static_cast<std::int64_t>(R) - 1);
+      f[a] = s - static_cast<double>(i[a]);
+    }
+    for (int k = 0; k < 8; ++k) {
+      const int bx = k & 1, by = (k >> 1) & 1, bz = (k >> 2) & 1;
+      const double w = (bx ? f[0] : 1 - f[0]) * (by ? f[1] : 1 - f[1]) * (bz ? f[2] : 1 - f[2]);
+      const std::uint64_t r = ref.row(l, i[0] + bx, i[1] + by, i[2] + bz);
+      for (int q = 0; q < F; ++q) enc[l * F + q] += w * p[L.level_offset[l] + r * F + q];
+    }
+  }
+  Reference::dense(p, L.density_w0, c.density_hidden, enc, h, true);
+  Reference::dense(p, L.density_w1, c.geo_features, h, geo, false);
+  sigma = std::exp(std::min(geo[0], 15.0));
+  double sh[16];
+  sh_double(dir, c.sh_degree * c.sh_degree, sh);
+  x = geo;
+  for (int k = 0; k < c.sh_degree * c.sh_degree; ++k) x.push_back(sh[k]);
+  for (int i = 0; i < c.color_hidden_layers; ++i) {
+    Reference::dense(p, L.color_w[i], c.color_hidden, x, h, true);
+    x = h;
+  }
+  Reference::dense(p, L.color_w[c.color_hidden_layers], 3, x, h, false);
+  for (int k = 0; k < 3; ++k) rgb[k] = 1.0 / (1.0 + std::exp(-h[k]));
+}
+
+TEST(GpuCpuField, InputGradientsMatchCentralDifferences) {
+  const FieldProblem fp(13);
+  Backend be;
+  BufferHandle params = be.upload(fp.params), pos = be.upload(fp.positions), dir = be.upload(fp.directions);
+  BufferHandle d_out = be.zeros<float>(fp.n), rgb_out = be.zeros<float>(3 * fp.n);
+  BufferHandle da = be.upload(fp.a), db = be.upload(fp.b);
+  BufferHandle g_plain = be.zeros<float>(fp.layout.total), g_inputs = be.zeros<float>(fp.layout.total);
+  BufferHandle gp = be.zeros<float>(3 * fp.n), gd = be.zeros<float>(3 * fp.n);
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  const FieldQuery q{pos, dir, fp.n, false};
+  EXPECT_OK(be->field_forward(fp.config, params, q, FieldOutput{d_out, rgb_out}, ws));
+  EXPECT_OK(be->field_backward(fp.config, params, q, da, db, ws, g_plain));
+  EXPECT_OK(be->field_backward_inputs(fp.config, params, q, da, db, ws, g_inputs, FieldInputGradients{gp, gd}));
+  // The parameter gradients do not change when the input gradients are asked for.
+  EXPECT_EQ(be.download<float>(g_plain, fp.layout.total), be.download<float>(g_inputs, fp.layout.total));
+  const auto d_pos = be.download<float>(gp, 3 * fp.n), d_dir = be.download<float>(gd, 3 * fp.n);
+  // Inputs only (no parameter gradient buffer): the same input gradients.
+  BufferHandle gp2 = be.zeros<float>(3 * fp.n);
+  EXPECT_OK(be->field_backward_inputs(fp.config, params, q, da, db, ws, BufferHandle{}, FieldInputGradients{gp2, {}}));
+  EXPECT_EQ(be.download<float>(gp2, 3 * fp.n), d_pos);
+
+  const Reference ref(fp.config);
+  const std::vector<double> p(fp.params.begin(), fp.params.end());
+  auto sample_loss = [&](std::uint32_t i, const double* x, const double* d) {
+    double sigma, rgb[3];
+    reference_forward_d(ref, p, x, d, sigma, rgb);
+    return fp.a[i] * sigma + fp.b[3 * i] * rgb[0] + fp.b[3 * i + 1] * rgb[1] + fp.b[3 * i + 2] * rgb[2];
+  };
+  double rms_p = 0, rms_d = 0;
+  for (std::uint32_t i = 0; i < 3 * fp.n; ++i) {
+    rms_p += static_cast<double>(d_pos[i]) * d_pos[i];
+    rms_d += static_cast<double>(d_dir[i]) * d_dir[i];
+  }
+  rms_p = std::sqrt(rms_p / (3 * fp.n));
+  rms_d = std::sqrt(rms_d / (3 * fp.n));
+  ASSERT_GT(rms_p, 0.0);
+  ASSERT_GT(rms_d, 0.0);
+  int clamped = 0, inside = 0;
+  for (std::uint32_t i = 0; i < fp.n; i += 3) {
+    for (int a = 0; a < 3; ++a) {
+      double x[3], d[3];
+      for (int k = 0; k < 3; ++k) {
+        x[k] = fp.positions[3 * i + k];
+        d[k] = fp.directions[3 * i + k];
+      }
+      const double h = 1e-6;  // far below the finest cell (1/68): kinks are crossed rarely
+      x[a] += h;
+      const double up = sample_loss(i, x, d);
+      x[a] -= 2 * h;
+      const double down = sample_loss(i, x, d);
+      x[a] += h;
+      const double numeric = (up - down) / (2 * h);
+      EXPECT_NEAR(d_pos[3 * i + a], numeric, 2e-3 * std::fabs(numeric) + 2e-4 * rms_p) << "position " << i << "." << a;
+      if (x[a] < 0.0 || x[a] > 1.0) {
+        ++clamped;
+        EXPECT_EQ(d_pos[3 * i + a], 0.0f) << "clamped component " << i << "." << a;
+      } else {
+        ++inside;
+      }
+      d[a] += h;
+      const double dup = sample_loss(i, x, d);
+      d[a] -= 2 * h;
+      const double ddown = sample_loss(i, x, d);
+      const double dnumeric = (dup - ddown) / (2 * h);
+      EXPECT_NEAR(d_dir[3 * i + a], dnumeric, 2e-3 * std::fabs(dnumeric) + 2e-4 * rms_d) << "direction " << i << "." << a;
+    }
+  }
+  EXPECT_GT(clamped, 5);
+  EXPECT_GT(inside, 200);
+  EXPECT_OK(be->release_workspace(ws));
+
+  // A density-only forward: direction gradients are 0, position gradients are sigma's alone.
+  WorkspaceHandle ws2;
+  EXPECT_OK(be->create_workspace(ws2));
+  const FieldQuery qd{pos, BufferHandle{}, fp.n, true};
+  EXPECT_OK(be->field_forward(fp.config, params, qd, FieldOutput{d_out, BufferHandle{}}, ws2));
+  BufferHandle gd3 = be.upload(std::vector<float>(3 * fp.n, 7.0f)), gp3 = be.zeros<float>(3 * fp.n);
+  EXPECT_OK(be->field_backward_inputs(fp.config, params, qd, da, BufferHandle{}, ws2, BufferHandle{},
+                                      FieldInputGradients{gp3, gd3}));
+  for (float v : be.download<float>(gd3, 3 * fp.n)) ASSERT_EQ(v, 0.0f);
+  const auto d_pos_density = be.download<float>(gp3, 3 * fp.n);
+  for (std::uint32_t i = 0; i < fp.n; i += 7) {
+    for (int a = 0; a < 3; ++a) {
+      double x[3] = {fp.positions[3 * i], fp.positions[3 * i + 1], fp.positions[3 * i + 2]};
+      const double d[3] = {0, 0, 1};
+      double s_up, s_down, c[3];
+      x[a] += 1e-6;
+      reference_forward_d(ref, p, x, d, s_up, c);
+      x[a] -= 2e-6;
+      reference_forward_d(ref, p, x, d, s_down, c);
+      const double numeric = fp.a[i] * (s_up - s_down) / 2e-6;
+      EXPECT_NEAR(d_pos_density[3 * i + a], numeric, 2e-3 * std::fabs(numeric) + 2e-4 * rms_p);
+    }
+  }
+  EXPECT_OK(be->release_workspace(ws2));
+}
+
+// Rays x_i = o + t_i d through a field, composited, L = sum u . C: dL/do and dL/dd from
+// field_backward_inputs -> ray_gradients against central differences of the double reference
+// (t_i, dt_i held fixed, as the contract states).
+TEST(GpuCpuField, RayGradientsChainPositionsAndDirectionsToRays) {
+  const FieldProblem fp(17);
+  Backend be;
+  const int rays = 12;
+  std::mt19937 rng(21);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  std::vector<float> origins, dirs, t, dt, ray_u;
+  std::vector<std::uint32_t> ranges;
+  std::uint32_t first = 0;
+  for (int r = 0; r < rays; ++r) {
+    const float o[3] = {0.5f + 0.2f * u(rng), 0.5f + 0.2f * u(rng), -0.3f};
+    float d[3] = {0.3f * u(rng), 0.3f * u(rng), 1.0f};
+    const float norm = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    for (int k = 0; k < 3; ++k) {
+      origins.push_back(o[k]);
+      dirs.push_back(d[k] / norm);
+      ray_u.push_back(u(rng));
+    }
+    const std::uint32_t n = r == 3 ? 0 : 20 + rng() % 20;
+    ranges.push_back(first);
+    ranges.push_back(n);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      t.push_back(0.35f + 0.03f * static_cast<float>(i));
+      dt.push_back(0.03f);
+    }
+    first += n;
+  }
+  const std::uint32_t S = first;
+  std::vector<float> positions, sample_dirs;
+  for (int r = 0; r < rays; ++r)
+    for (std::uint32_t i = ranges[2 * r]; i < ranges[2 * r] + ranges[2 * r + 1]; ++i)
+      for (int k = 0; k < 3; ++k) {
+        positions.push_back(origins[3 * r + k] + t[i] * dirs[3 * r + k]);
+        sample_dirs.push_back(dirs[3 * r + k]);
+      }
+  // Densities of this random field are exp(O(1)): scale the steps so the rays are half opaque.
+  SampleBatch batch{be.upload(positions), be.upload(sample_dirs), be.upload(t), be.upload(dt), be.upload(ranges), S};
+  BufferHandle params = be.upload(fp.params), sigma = be.zeros<float>(S), rgb = be.zeros<float>(3 * S);
+  WorkspaceHandle ws;
+  EXPECT_OK(be->create_workspace(ws));
+  const FieldQuery q{batch.positions, batch.directions, S, false};
+  EXPECT_OK(be->field_forward(fp.config, params, q, FieldOutput{sigma, rgb}, ws));
+  CompositeConfig config;
+  config.background[1] = 1.0f;
+  config.min_transmittance = 0.0f;
+  CompositeOutput out{be.zeros<float>(3 * rays), be.zeros<float>(rays), be.zeros<float>(rays), be.zeros<float>(S)};
+  EXPECT_OK(be->composite_forward(config, batch, rays, sigma, rgb, out));
+  BufferHandle g_sigma = be.zeros<float>(S), g_rgb = be.zeros<float>(3 * S);
+  EXPECT_OK(be->composite_backward(config, batch, rays, sigma, rgb, out, be.upload(ray_u), BufferHandle{}, g_sigma,
+                                   g_rgb));
+  BufferHandle gp = be.zeros<float>(3 * S), gd = be.zeros<float>(3 * S);
+  EXPECT_OK(be->field_backward_inputs(fp.config, params, q, g_sigma, g_rgb, ws, BufferHandle{},
+                                      FieldInputGradients{gp, gd}));
+  RayGradients rg{be.zeros<float>(3 * rays), be.zeros<float>(3 * rays)};
+  EXPECT_OK(be->ray_gradients(batch, rays, gp, gd, rg));
+  const auto d_o = be.download<float>(rg.d_origins, 3 * rays), d_d = be.download<float>(rg.d_directions, 3 * rays);
+  // The position-only chain (no direction term) differs by exactly the summed direction gradients.
+  RayGradients rg_pos{be.zeros<float>(3 * rays), be.zeros<float>(3 * rays)};
+  EXPECT_OK(be->ray_gradients(batch, rays, gp, BufferHandle{}, rg_pos));
+  const auto d_d_pos = be.download<float>(rg_pos.d_directions, 3 * rays);
+  EXPECT_EQ(be.download<float>(rg_pos.d_origins, 3 * rays), d_o);
+
+  const Reference ref(fp.config);
+  const std::vector<double> p(fp.params.begin(), fp.params.end());
+  auto ray_loss = [&](int r, const double* o, const double* d) {
+    double T = 1.0, C[3] = {0, 0, 0};
+    for (std::uint32_t i = ranges[2 * r]; i < ranges[2 * r] + ranges[2 * r + 1]; ++i) {
+      const double x[3] = {o[0] + t[i] * d[0], o[1] + t[i] * d[1], o[2] + t[i] * d[2]};
+      double s, c[3];
+      reference_forward_d(ref, p, x, d, s, c);
+      const double alpha = 1.0 - std::exp(-s * dt[i]);
+      for (int k = 0; k < 3; ++k) C[k] += T * alpha * c[k];
+      T *= 1.0 - alpha;
+    }
+    double L = 0;
+    for (int k = 0; k < 3; ++k) L += ray_u[3 * r + k] * (C[k] + T * config.background[k]);
+    return L;
+  };
+  double rms = 0;
+  for (int i = 0; i < 3 * rays; ++i) rms += static_cast<double>(d_o[i]) * d_o[i] + static_cast<double>(d_d[i]) * d_d[i];
+  rms = std::sqrt(rms / (6 * rays));
+  ASSERT_GT(rms, 1e-3);
+  for (int r = 0; r < rays; ++r) {
+    for (int a = 0; a < 3; ++a) {
+      double o[3], d[3];
+      for (int k = 0; k < 3; ++k) {
+        o[k] = origins[3 * r + k];
+        d[k] = dirs[3 * r + k];
+      }
+      const double h = 1e-6;
+      o[a] += h;
+      const double up = ray_loss(r, o, d);
+      o[a] -= 2 * h;
+      const double down = ray_loss(r, o, d);
+      o[a] += h;
+      const double numeric_o = (up - down) / (2 * h);
+      d[a] += h;
+      const double dup = ray_loss(r, o, d);
+      d[a] -= 2 * h;
+      const double ddown = ray_loss(r, o, d);
+      const double numeric_d = (dup - ddown) / (2 * h);
+      EXPECT_NEAR(d_o[3 * r + a], numeric_o, 3e-3 * std::fabs(numeric_o) + 3e-4 * rms) << "ray " << r << " origin " << a;
+      EXPECT_NEAR(d_d[3 * r + a], numeric_d, 3e-3 * std::fabs(numeric_d) + 3e-4 * rms) << "ray " << r << " dir " << a;
+      if (r == 3) {
+        EXPECT_EQ(d_o[3 * r + a], 0.0f);  // no samples
+        EXPECT_EQ(d_d[3 * r + a], 0.0f);
+      }
+    }
+  }
+  // Direction term by hand: d_d - d_d_pos = sum of the samples' direction gradients.
+  const auto g_dir = be.download<float>(gd, 3 * S);
+  for (int r = 0; r < rays; ++r)
+    for (int a = 0; a < 3; ++a) {
+      double sum = 0;
+      for (std::uint32_t i = ranges[2 * r]; i < ranges[2 * r] + ranges[2 * r + 1]; ++i) sum += g_dir[3 * i + a];
+      EXPECT_NEAR(d_d[3 * r + a] - d_d_pos[3 * r + a], sum, 1e-5 + 1e-4 * std::fabs(sum));
+    }
+  EXPECT_OK(be->release_workspace(ws));
+}
+
+// ---------------------------------------------------------------------------------------------
 // Compositing, losses, Adam.
 
 struct RaySamples {
