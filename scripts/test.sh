@@ -6,8 +6,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$(date +%s)
-# chromium: the report test renders report.html headless (it skips where chromium is missing).
-ORBEEZ_EXTRA_PACKAGES="${ORBEEZ_EXTRA_PACKAGES:-chromium}" scripts/setup.sh -DORBEEZ_WERROR=ON -DORBEEZ_BUILD_TESTS=ON
+# chromium: the report test renders report.html headless; ffmpeg: the render test checks the MP4
+# (both tests skip where the tool is missing).
+ORBEEZ_EXTRA_PACKAGES="${ORBEEZ_EXTRA_PACKAGES:-chromium ffmpeg}" scripts/setup.sh -DORBEEZ_WERROR=ON -DORBEEZ_BUILD_TESTS=ON
 cd build
 ctest -j"${ORBEEZ_JOBS:-2}" --output-on-failure --timeout 600 "$@"
 echo "orbeez tests: passed in $(( $(date +%s) - start )) s (build included)"

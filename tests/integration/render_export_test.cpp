@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 
@@ -64,6 +65,33 @@ TEST_F(RenderExport, RendersAlongTheGroundTruth) {
   EXPECT_EQ(sheet.cols, 120);
   EXPECT_EQ(sheet.rows, 45);
   EXPECT_GT(cv::countNonZero(sheet.reshape(1)), static_cast<int>(sheet.total()));  // > 1/3 of channels lit
+}
+
+// With ffmpeg on the PATH the PNG frames also become one MP4 per map; 120x45 sheets have an odd
+// height, which libx264 refuses, so this also checks the padding. ffprobe decodes every frame.
+TEST_F(RenderExport, WritesAnMp4WhenFfmpegIsPresent) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  if (std::system("command -v ffmpeg >/dev/null 2>&1 && command -v ffprobe >/dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "ffmpeg/ffprobe not on the PATH (Debian package ffmpeg; scripts/test.sh installs it)";
+  }
+  std::string out;
+  const std::string dir = *dir_ + "/video";
+  ASSERT_EQ(run_orbeez("render " + run() + " --stride 3 --scale 0.5 --out " + dir, &out), 0) << out;
+  ASSERT_TRUE(fs::is_regular_file(dir + "/pts.mp4")) << out;
+  EXPECT_FALSE(fs::exists(dir + "/.pts.tmp.mp4"));
+  const std::string probe = "ffprobe -v error -count_frames -select_streams v:0 -show_entries "
+                            "stream=nb_read_frames,width,height -of csv=p=0 " + dir + "/pts.mp4";
+  FILE* pipe = popen(probe.c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  char line[256] = {};
+  const bool got = std::fgets(line, sizeof line, pipe) != nullptr;
+  pclose(pipe);
+  ASSERT_TRUE(got) << "ffprobe printed nothing for " << dir << "/pts.mp4";
+  int width = 0, height = 0, frames = 0;
+  ASSERT_EQ(std::sscanf(line, "%d,%d,%d", &width, &height, &frames), 3) << line;
+  EXPECT_EQ(width, 120);
+  EXPECT_EQ(height, 46);  // 45 padded to even
+  EXPECT_EQ(frames, 10);
 }
 
 TEST_F(RenderExport, RendersAlongAGivenTrajectory) {
