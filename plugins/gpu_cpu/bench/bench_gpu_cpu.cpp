@@ -17,6 +17,7 @@
 
 #include "field.h"
 #include "kernels.h"
+#include "render.h"
 #include "simd_kernels.h"
 
 namespace {
@@ -358,6 +359,47 @@ int main(int argc, char** argv) {
                             rsig.data(), rcol.data(), image.data(), depth.data(), nullptr, nullptr, pool);
   });
 
+  // The same frame through render_rays (rounds with early ray termination), on this translucent
+  // untrained field and on an opaque one (density-net output 0 made positive and large, sigma ~ 1e3
+  // per field unit: rays stop a few samples into the sphere's shell, as on a trained surface).
+  core::RenderScratch render_scratch;
+  auto render_in_rounds = [&](const std::vector<float>& field_params, sdk::RenderStats& stats) {
+    return best_time(repeats, [&] {
+      core::camera_rays(frames[0], 0, pixels, ro.data(), rd.data(), pool);
+      sdk::RenderConfig rc;
+      rc.round_samples = 4 * pixels;
+      stats = core::render_rays(model, field_params.data(), bits.data(), R, 1, rc, ro.data(), rd.data(), pixels,
+                                image.data(), depth.data(), nullptr, render_scratch, pool);
+    });
+  };
+  auto render_reference = [&](const std::vector<float>& field_params, std::uint64_t& count) {
+    return best_time(repeats, [&] {
+      core::camera_rays(frames[0], 0, pixels, ro.data(), rd.data(), pool);
+      const core::SampleArrays out{rp.data(), rdir.data(), rt.data(), rdt.data(), rranges.data(), rcap};
+      const sdk::MarchResult mr = core::march_rays(bits.data(), R, 1, sdk::MarchConfig{}, ro.data(), rd.data(),
+                                                   pixels, out, scratch, pool);
+      count = mr.sample_count;
+      core::field_forward(model, field_params.data(), rp.data(), rdir.data(), mr.sample_count, false, rsig.data(),
+                          rcol.data(), nullptr, pool);
+      core::composite_forward(sdk::CompositeConfig{}, rt.data(), rdt.data(), rranges.data(), pixels, rsig.data(),
+                              rcol.data(), image.data(), depth.data(), nullptr, nullptr, pool);
+    });
+  };
+  sdk::RenderStats translucent_stats, opaque_stats;
+  const double t_rounds = render_in_rounds(params, translucent_stats);
+  std::vector<float> opaque = params;
+  {
+    // sigma = exp(out0), out0 = w0 . h with h >= 0 (ReLU): |w0| scaled to put out0 near 7.
+    double dot = 0;
+    for (int k = 0; k < model.density_hidden; ++k) dot += std::fabs(opaque[model.layout.density_w1 + k]);
+    const float scale = static_cast<float>(7.0 / (0.05 * dot + 1e-12));
+    for (int k = 0; k < model.density_hidden; ++k)
+      opaque[model.layout.density_w1 + k] = std::fabs(opaque[model.layout.density_w1 + k]) * scale;
+  }
+  std::uint64_t opaque_reference_samples = 0;
+  const double t_opaque_reference = render_reference(opaque, opaque_reference_samples);
+  const double t_opaque_rounds = render_in_rounds(opaque, opaque_stats);
+
   std::printf("bench_gpu_cpu: %d threads, ISA %s, %u samples, field 16x2^19 + 64-wide MLPs, best of %d\n",
               threads, core::simd::active_isa(), samples, repeats);
   std::printf("| measurement | value |\n|---|---|\n");
@@ -381,7 +423,15 @@ int main(int argc, char** argv) {
               samples / t_naive * 1e-6, t_naive / t_field);
   std::printf("| training step (%u rays, %llu samples) | %.1f ms, %.2f M samples/s |\n", rays,
               static_cast<unsigned long long>(step_samples), t_step * 1e3, step_samples / t_step * 1e-6);
-  std::printf("| render 320x240 (%llu samples) | %.1f ms |\n",
+  std::printf("| render 320x240, untrained (translucent) field: march -> field -> composite (%llu samples) | %.1f ms |\n",
               static_cast<unsigned long long>(render_samples), t_render * 1e3);
+  std::printf("| same, render_rays in rounds (%llu samples, %u rounds) | %.1f ms (%.2fx) |\n",
+              static_cast<unsigned long long>(translucent_stats.samples), translucent_stats.rounds, t_rounds * 1e3,
+              t_render / t_rounds);
+  std::printf("| render 320x240, opaque sphere: march -> field -> composite (%llu samples) | %.1f ms |\n",
+              static_cast<unsigned long long>(opaque_reference_samples), t_opaque_reference * 1e3);
+  std::printf("| same, render_rays in rounds (%llu samples, %u rounds) | %.1f ms (%.2fx faster) |\n",
+              static_cast<unsigned long long>(opaque_stats.samples), opaque_stats.rounds, t_opaque_rounds * 1e3,
+              t_opaque_reference / t_opaque_rounds);
   return 0;
 }

@@ -20,6 +20,7 @@
 #include "field.h"
 #include "kernels.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "render.h"
 #include "simd_kernels.h"
 
 namespace {
@@ -56,6 +57,8 @@ class CpuBackend : public ComputeBackend {
     buffers_.clear();
     workspaces_.clear();
     streams_.clear();
+    march_scratch_ = core::MarchScratch{};
+    render_scratch_ = core::RenderScratch{};
     used_bytes_ = 0;
     pool_.reset();
     return Status::ok();
@@ -71,9 +74,11 @@ class CpuBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  // used/peak: buffers, workspace activations and the kernel scratch kept between calls (march
+  // lists, render_rays' ray state and round samples); the cap applies to buffers and workspaces.
   Status memory_usage(MemoryUsage& usage) const override {
-    usage.used_bytes = used_bytes_;
-    usage.peak_bytes = peak_bytes_;
+    usage.used_bytes = used_bytes_ + scratch_bytes();
+    usage.peak_bytes = std::max(peak_bytes_, usage.used_bytes);
     usage.limit_bytes = limit_bytes_;
     return Status::ok();
   }
@@ -358,6 +363,7 @@ class CpuBackend : public ComputeBackend {
         get(samples.ray_ranges, 2 * n, where, "samples.ray_ranges (rays x 2 u32)", out.ray_ranges));
     result = core::march_rays(bits, grid.resolution, grid.cascades, config, o, d, rays.count, out,
                               march_scratch_, *pool_);
+    note_scratch();
     return Status::ok();
   }
 
@@ -563,6 +569,50 @@ class CpuBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  // ---- inference rendering (render.cpp) ----
+  Status render_rays(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                     const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
+                     RenderStats& stats, StreamHandle stream) override {
+    const char* where = "render_rays";
+    stats = RenderStats{};
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
+    ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
+    ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
+    const MarchConfig& mc = render.march;
+    if (!(mc.min_step > 0.0f && mc.max_step >= mc.min_step && mc.cone_angle >= 0.0f && mc.t_near >= 0.0f &&
+          mc.t_far > mc.t_near && std::isfinite(mc.max_step)))
+      return Status::invalid_argument(
+          "gpu_cpu: render_rays: RenderConfig.march needs 0 < min_step <= max_step (finite), cone_angle >= 0 "
+          "and 0 <= t_near < t_far");
+    if (render.round_samples == 0 || render.min_steps_per_round == 0 ||
+        render.max_steps_per_round < render.min_steps_per_round)
+      return Status::invalid_argument(
+          "gpu_cpu: render_rays: RenderConfig needs round_samples >= 1 and 1 <= min_steps_per_round <= "
+          "max_steps_per_round");
+    if (!(render.composite.min_transmittance >= 0.0f && render.composite.min_transmittance < 1.0f))
+      return Status::invalid_argument("gpu_cpu: render_rays: composite.min_transmittance must be in [0, 1)");
+    const FieldModel& m = model(config);
+    const float* p = nullptr;
+    const std::uint8_t* bits = nullptr;
+    const float *o = nullptr, *d = nullptr;
+    float *rgb = nullptr, *depth = nullptr, *opacity = nullptr;
+    const std::uint64_t n = rays.count;
+    ORBEEZ_RETURN_IF_ERROR(get(params, m.layout.total, where, "params (field_layout(config).total f32)", p));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(get(rays.origins, 3 * n, where, "rays.origins (N x 3 f32)", o));
+    ORBEEZ_RETURN_IF_ERROR(get(rays.directions, 3 * n, where, "rays.directions (N x 3 f32)", d));
+    ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3 * n, where, "output.rgb (rays x 3 f32)", rgb));
+    if (output.depth.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.depth, n, where, "output.depth (rays f32)", depth));
+    if (output.opacity.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.opacity, n, where, "output.opacity (rays f32)", opacity));
+    stats = core::render_rays(m, p, bits, grid.resolution, grid.cascades, render, o, d, rays.count, rgb, depth,
+                              opacity, render_scratch_, *pool_);
+    note_scratch();
+    return Status::ok();
+  }
+
  private:
   struct SampleInputs {
     const float *t = nullptr, *dt = nullptr, *density = nullptr, *rgb = nullptr;
@@ -594,6 +644,13 @@ class CpuBackend : public ComputeBackend {
                                    "; raise memory_limit_mb or release buffers");
     return Status::ok();
   }
+  std::uint64_t scratch_bytes() const {
+    std::uint64_t bytes = march_scratch_.counts.capacity() * sizeof(std::uint32_t) + render_scratch_.bytes();
+    for (const auto& list : march_scratch_.samples) bytes += list.capacity() * sizeof(float);
+    return bytes;
+  }
+  // Scratch grows inside kernels: fold it into the peak after each call that may grow it.
+  void note_scratch() { peak_bytes_ = std::max(peak_bytes_, used_bytes_ + scratch_bytes()); }
   void commit(std::uint64_t bytes) {
     used_bytes_ += bytes;
     peak_bytes_ = std::max(peak_bytes_, used_bytes_);
@@ -700,6 +757,7 @@ class CpuBackend : public ComputeBackend {
   std::unique_ptr<FieldModel> model_;
   std::string model_key_;
   core::MarchScratch march_scratch_;
+  core::RenderScratch render_scratch_;
 };
 
 const ParamSpec kGpuCpuParams[] = {

@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "kernels.h"
+#include "march.h"
 #include "random.h"
 
 namespace orbeez::gpu_cpu {
@@ -12,7 +13,6 @@ namespace {
 
 // Random streams of one seed, kept apart by a per-purpose salt.
 constexpr std::uint64_t kSaltPixel = 0x70697865ull;
-constexpr std::uint64_t kSaltJitter = 0x6a697474ull;
 
 }  // namespace
 
@@ -156,8 +156,7 @@ sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int ca
   scratch.samples.resize(threads);
   scratch.counts.assign(ray_count, 0);
   std::vector<char> truncated(threads, 0);
-  const float half_extent = std::ldexp(0.5f, cascades - 1);  // half side of the last cascade
-  const float R = static_cast<float>(resolution);
+  const MarchGrid grid{bitfield, resolution, cascades};
   pool.run([&](int thread, int nthreads) {
     std::vector<float>& local = scratch.samples[thread];
     local.clear();
@@ -167,71 +166,15 @@ sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int ca
     for (std::uint64_t r = begin; r < end; ++r) {
       const float* o = origins + 3 * r;
       const float* d = directions + 3 * r;
-      // Entry and exit of the last cascade's cube (slab test).
-      float t0 = config.t_near, t1 = config.t_far;
-      bool miss = false;
-      for (int a = 0; a < 3; ++a) {
-        const float lo = 0.5f - half_extent, hi = 0.5f + half_extent;
-        if (std::fabs(d[a]) < 1e-20f) {
-          if (o[a] < lo || o[a] >= hi) miss = true;
-          continue;
-        }
-        const float inv = 1.0f / d[a];
-        const float ta = (lo - o[a]) * inv, tb = (hi - o[a]) * inv;
-        t0 = std::max(t0, std::min(ta, tb));
-        t1 = std::min(t1, std::max(ta, tb));
-      }
-      if (miss || !(t0 < t1)) continue;
-      float t = t0;
-      if (config.jitter) t += march_step(config, t) * random_unit(config.seed ^ kSaltJitter, r);
+      float t = 0.0f, t1 = 0.0f;
+      if (!march_entry(grid, config, o, d, r, t, t1)) continue;
       std::uint32_t n = 0;
       // Stop collecting once this thread alone holds `capacity` samples: the caller drops
       // everything past the capacity in ray order anyway.
-      while (t < t1 && n < config.max_samples_per_ray && stored < out.capacity) {
-        const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
-        const float dt = march_step(config, t);
-        // Inside the last cascade's cube by the slab test (up to rounding at its faces).
-        const int c_pos = std::min(cascade_of(p), cascades - 1);
-        // The cascade whose cells are at least a step long (instant-ngp's mip_from_dt), so a long
-        // step never jumps a whole occupied cell of a finer cascade unseen.
-        int c_dt = 0;
-        std::frexp(dt * R, &c_dt);
-        const int c = std::min(std::max(c_pos, c_dt), cascades - 1);
-        const std::uint32_t cell = cell_in_cascade(p, c, resolution);
-        if (cell_occupied(bitfield, cell)) {
-          local.insert(local.end(), {p[0], p[1], p[2], d[0], d[1], d[2], t, dt});
-          ++n;
-          ++stored;
-          t += dt;
-          continue;
-        }
-        // Skip voxel (Fig. 2): find where the ray leaves this empty cell (DDA) and step over it
-        // on the ray's own step lattice, so the jittered offset survives the skip (instant-ngp's
-        // advance_to_next_voxel). Where the step is constant the lattice is jumped in one go.
-        const float size = std::ldexp(1.0f, c) / R;
-        const float lo = 0.5f - std::ldexp(0.5f, c);
-        const std::uint32_t local_cell =
-            cell - static_cast<std::uint32_t>(c) * resolution * resolution * resolution;
-        const std::uint32_t xyz[3] = {local_cell % resolution, (local_cell / resolution) % resolution,
-                                      local_cell / (resolution * resolution)};
-        float t_exit = std::numeric_limits<float>::infinity();
-        for (int a = 0; a < 3; ++a) {
-          if (std::fabs(d[a]) < 1e-20f) continue;
-          const float face = lo + (static_cast<float>(xyz[a]) + (d[a] > 0.0f ? 1.0f : 0.0f)) * size;
-          t_exit = std::min(t_exit, (face - o[a]) / d[a]);
-        }
-        t_exit = std::min(t_exit, t1);
-        do {
-          const float step = march_step(config, t);
-          const bool constant =
-              (t_exit * config.cone_angle <= config.min_step) || (t * config.cone_angle >= config.max_step);
-          if (constant && t_exit - t > 2.0f * step) {
-            t += std::ceil((t_exit - t) / step) * step;
-            break;
-          }
-          t += step;
-        } while (t < t_exit);
-      }
+      stored += march_advance(grid, config, o, d, t, t1, n, out.capacity - stored,
+                              [&](const float* p, float ts, float dt) {
+                                local.insert(local.end(), {p[0], p[1], p[2], d[0], d[1], d[2], ts, dt});
+                              });
       if (stored >= out.capacity && t < t1 && n < config.max_samples_per_ray) truncated[thread] = 1;
       scratch.counts[r] = n;
     }

@@ -1574,4 +1574,191 @@ TEST(GpuCpuEndToEnd, FitsAColouredSphere) {
   EXPECT_GT(psnr_last, psnr_first + 8.0);
 }
 
+// ---------------------------------------------------------------------------------------------
+// render_rays (rounds with early ray termination) against march_rays -> field_forward ->
+// composite_forward.
+
+// A field whose density varies strongly in space: the initialised tables scaled up (encoding
+// of order 1) and the log-density row made positive and scaled (log-density = 4 |w| . h, h >= 0
+// after the ReLU): about three quarters of the rays through the sphere turn opaque (T < 1e-4)
+// part way, the rest cross it translucent.
+std::vector<float> contrasty_field(const FieldConfig& config, Backend& be) {
+  const FieldLayout L = field_layout(config);
+  BufferHandle params = be.zeros<float>(L.total);
+  EXPECT_OK(be->field_init(config, params, 5));
+  std::vector<float> p = be.download<float>(params, L.total);
+  for (std::uint64_t i = 0; i < L.hash_count; ++i) p[i] *= 2e4f;
+  for (int k = 0; k < config.density_hidden; ++k) p[L.density_w1 + k] = std::fabs(p[L.density_w1 + k]) * 4.0f;
+  return p;
+}
+
+struct Rendered {
+  std::vector<float> rgb, depth, opacity;
+  std::uint64_t samples = 0;
+  std::uint32_t rounds = 0;
+};
+
+Rendered render_reference(Backend& be, const FieldConfig& config, BufferHandle params, const OccupancyGrid& g,
+                          const RenderConfig& rc, const std::vector<float>& o, const std::vector<float>& d,
+                          std::vector<float>* sigma_out = nullptr, std::vector<std::uint32_t>* ranges_out = nullptr,
+                          std::vector<float>* dt_out = nullptr) {
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3), cap = 1u << 21;
+  RayBatch rays{be.upload(o), be.upload(d), n};
+  SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap),  be.zeros<float>(cap),
+                be.zeros<float>(cap),     be.zeros<std::uint32_t>(2 * n), cap};
+  MarchResult mr;
+  EXPECT_OK(be->march_rays(g, rc.march, rays, s, mr));
+  EXPECT_FALSE(mr.capacity_reached);
+  BufferHandle sigma = be.zeros<float>(cap), rgb = be.zeros<float>(3 * cap);
+  if (mr.sample_count > 0)
+    EXPECT_OK(be->field_forward(config, params, FieldQuery{s.positions, s.directions, mr.sample_count, false},
+                                FieldOutput{sigma, rgb}, {}));
+  CompositeOutput co{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n), {}};
+  EXPECT_OK(be->composite_forward(rc.composite, s, n, sigma, rgb, co));
+  Rendered r;
+  r.rgb = be.download<float>(co.rgb, 3 * n);
+  r.depth = be.download<float>(co.depth, n);
+  r.opacity = be.download<float>(co.opacity, n);
+  r.samples = mr.sample_count;
+  if (sigma_out) *sigma_out = be.download<float>(sigma, std::max<std::uint32_t>(1, mr.sample_count));
+  if (ranges_out) *ranges_out = be.download<std::uint32_t>(s.ray_ranges, 2 * n);
+  if (dt_out) *dt_out = be.download<float>(s.dt, std::max<std::uint32_t>(1, mr.sample_count));
+  return r;
+}
+
+Rendered render_in_rounds(Backend& be, const FieldConfig& config, BufferHandle params, const OccupancyGrid& g,
+                          const RenderConfig& rc, const std::vector<float>& o, const std::vector<float>& d) {
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
+  RayBatch rays{be.upload(o), be.upload(d), n};
+  RenderOutput out{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n)};
+  RenderStats stats;
+  EXPECT_OK(be->render_rays(config, params, g, rc, rays, out, stats));
+  Rendered r;
+  r.rgb = be.download<float>(out.rgb, 3 * n);
+  r.depth = be.download<float>(out.depth, n);
+  r.opacity = be.download<float>(out.opacity, n);
+  r.samples = stats.samples;
+  r.rounds = stats.rounds;
+  return r;
+}
+
+TEST(GpuCpuRender, RoundsGiveTheReferenceImageWithEarlyTermination) {
+  const FieldConfig config = small_config();
+  std::vector<float> o, d;
+  sphere_rays(700, o, d, 4);
+  // A ray that misses the grid, one through empty space only, one starting inside the sphere.
+  o.insert(o.end(), {3.0f, 3.0f, -2.0f, 0.05f, 0.05f, -1.0f, 0.5f, 0.52f, 0.47f});
+  d.insert(d.end(), {0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 1.0f, 0.0f, 0.6f, 0.8f});
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
+
+  // Schedules: the default, one sample per round, a fixed 3; marching: plain, and jittered with
+  // cone steps, a sample cap and a near t_far.
+  std::vector<RenderConfig> configs(4);
+  configs[0].march.min_step = 1.7320508f / 256.0f;
+  configs[1] = configs[0];
+  configs[1].round_samples = 1;
+  configs[2] = configs[0];
+  configs[2].min_steps_per_round = configs[2].max_steps_per_round = 3;
+  configs[3].march.min_step = 1.7320508f / 512.0f;
+  configs[3].march.cone_angle = 1.0f / 64.0f;
+  configs[3].march.jitter = true;
+  configs[3].march.seed = 77;
+  configs[3].march.max_samples_per_ray = 40;
+  configs[3].march.t_far = 2.0f;
+  configs[3].composite.background[0] = 0.3f;
+  configs[3].composite.background[2] = 0.9f;
+
+  for (int threads : {2, 1}) {
+    Backend be(threads);
+    const OccupancyGrid g = sphere_grid(be, 32, 2);
+    BufferHandle params = be.upload(contrasty_field(config, be));
+    for (std::size_t k = 0; k < configs.size(); ++k) {
+      SCOPED_TRACE("threads " + std::to_string(threads) + ", config " + std::to_string(k));
+      const RenderConfig& rc = configs[k];
+      std::vector<float> sigma, dt;
+      std::vector<std::uint32_t> ranges;
+      const Rendered ref = render_reference(be, config, params, g, rc, o, d, &sigma, &ranges, &dt);
+      const Rendered got = render_in_rounds(be, config, params, g, rc, o, d);
+      // The same samples composited by the same operations: bit for bit.
+      EXPECT_EQ(got.rgb, ref.rgb);
+      EXPECT_EQ(got.depth, ref.depth);
+      EXPECT_EQ(got.opacity, ref.opacity);
+      // Samples the reference reaches with T >= min_transmittance (the ones that count): the
+      // rounds evaluate those, plus at most steps - 1 past the termination per ray.
+      std::uint64_t needed = 0, terminated = 0, translucent = 0, hit = 0;
+      for (std::uint32_t r = 0; r < n; ++r) {
+        double T = 1.0;
+        float Tf = 1.0f;
+        const std::uint32_t first = ranges[2 * r], count = ranges[2 * r + 1];
+        for (std::uint32_t i = first; i < first + count && Tf >= rc.composite.min_transmittance; ++i) {
+          ++needed;
+          const float alpha = 1.0f - std::exp(-sigma[i] * dt[i]);
+          Tf *= 1.0f - alpha;
+          T = Tf;
+        }
+        if (count > 0) ++hit;
+        if (T < rc.composite.min_transmittance) ++terminated;
+        if (count > 0 && ref.opacity[r] < 0.9f) ++translucent;
+      }
+      const std::uint32_t max_steps = std::max(rc.min_steps_per_round, rc.max_steps_per_round);
+      EXPECT_GE(got.samples, needed);
+      EXPECT_LE(got.samples, needed + terminated * (max_steps - 1));
+      if (rc.round_samples == 1) {
+        EXPECT_EQ(got.samples, needed);  // one sample per round: exact
+        EXPECT_GT(got.rounds, 10u);
+      }
+      // The scene exercises both outcomes, and termination saves most of the samples.
+      EXPECT_GT(terminated, hit / 4) << "rays terminated " << terminated << " of " << hit;
+      EXPECT_GT(translucent, 10u);
+      if (k == 0) {
+        EXPECT_LT(got.samples, ref.samples * 3 / 4) << "rounds " << got.samples << " vs reference " << ref.samples;
+        std::printf("render_rays: %llu samples in %u rounds vs %llu marched (%.1fx fewer), %llu of %llu rays terminated\n",
+                    static_cast<unsigned long long>(got.samples), got.rounds,
+                    static_cast<unsigned long long>(ref.samples), static_cast<double>(ref.samples) / got.samples,
+                    static_cast<unsigned long long>(terminated), static_cast<unsigned long long>(hit));
+      }
+    }
+    // Background, opacity 0 and depth 0 for the ray that misses the grid and the empty one.
+    const Rendered got = render_in_rounds(be, config, params, g, configs[3], o, d);
+    for (std::uint32_t r : {n - 3, n - 2}) {
+      EXPECT_EQ(got.opacity[r], 0.0f);
+      EXPECT_EQ(got.depth[r], 0.0f);
+      EXPECT_EQ(got.rgb[3 * r], 0.3f);
+      EXPECT_EQ(got.rgb[3 * r + 2], 0.9f);
+    }
+    // Scratch is counted in memory_usage.
+    MemoryUsage u;
+    EXPECT_OK(be->memory_usage(u));
+    EXPECT_GT(u.used_bytes, 0u);
+    EXPECT_GE(u.peak_bytes, u.used_bytes);
+  }
+}
+
+TEST(GpuCpuRender, BadInputGivesClearStatuses) {
+  Backend be;
+  const FieldConfig config = small_config();
+  const OccupancyGrid g = sphere_grid(be, 16, 1);
+  BufferHandle params = be.zeros<float>(field_layout(config).total);
+  std::vector<float> o = {0.5f, 0.5f, -1.0f}, d = {0.0f, 0.0f, 1.0f};
+  RayBatch rays{be.upload(o), be.upload(d), 1};
+  RenderOutput out{be.zeros<float>(3), {}, {}};
+  RenderStats stats;
+  RenderConfig rc;
+  EXPECT_OK(be->render_rays(config, params, g, rc, rays, out, stats));
+  RenderConfig bad = rc;
+  bad.min_steps_per_round = 0;
+  Status s = be->render_rays(config, params, g, bad, rays, out, stats);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("min_steps_per_round"), std::string::npos) << s.message();
+  bad = rc;
+  bad.march.min_step = 0.0f;
+  EXPECT_EQ(be->render_rays(config, params, g, bad, rays, out, stats).code(), StatusCode::invalid_argument);
+  RenderOutput small{be.zeros<float>(2), {}, {}};
+  s = be->render_rays(config, params, g, rc, RayBatch{rays.origins, rays.directions, 1}, small, stats);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("output.rgb"), std::string::npos) << s.message();
+  s = be->render_rays(config, params, g, rc, RayBatch{rays.origins, rays.directions, 2}, out, stats);
+  EXPECT_NE(s.message().find("rays.origins"), std::string::npos) << s.message();
+}
+
 }  // namespace
