@@ -532,6 +532,73 @@ Status NerfEngine::update_occupancy() {
 // ---------------------------------------------------------------------------------------------
 // Output
 
+// One batch of render rays (ray_origins_/ray_directions_, n of them) -> ray_rgb_, ray_depth_,
+// ray_opacity_. The backend's render_rays marches, evaluates and composites in rounds and retires
+// rays at low transmittance (the same image as the reference path at a fraction of the samples in
+// a room, where a ray otherwise samples every occupied cell to the far wall); backends without it
+// (unimplemented) and render_in_rounds: false take the reference path, march_rays ->
+// field_forward -> composite_forward, which halves n when the sample buffer overflows (the caller
+// re-generates the rays of the shorter batch).
+Status NerfEngine::render_batch(const sdk::MarchConfig& march, const sdk::CompositeConfig& composite,
+                                std::uint32_t& n, bool& rendered) {
+  rendered = false;
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, n * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, n * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, n * 4ull));
+  const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
+  if (options_.render_in_rounds && backend_renders_) {
+    sdk::RenderConfig rc;
+    rc.march = march;
+    rc.composite = composite;
+    // ~4 samples per ray in the first round, up to 16 as rays retire (instant-ngp's schedule).
+    rc.round_samples = std::max<std::uint32_t>(4u * n, 1u << 12);
+    sdk::RenderStats stats;
+    const Status s = backend_.render_rays(options_.field, params_.handle, grid_, rc, rays,
+                                          sdk::RenderOutput{ray_rgb_.handle, ray_depth_.handle, ray_opacity_.handle},
+                                          stats);
+    if (s.is_ok()) {
+      render_samples_ += stats.samples;
+      render_rays_ += n;
+      rendered = true;
+      return Status::ok();
+    }
+    if (s.code() != sdk::StatusCode::unimplemented) return s;
+    backend_renders_ = false;
+    if (host_) ORBEEZ_LOG(*host_, info, "compute backend has no render_rays (" << s.message() << "); rendering by march -> field -> composite");
+  }
+  const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 16u * n);
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
+  const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
+                                 sample_dt_.handle,        ray_ranges_.handle,        capacity};
+  sdk::MarchResult marched;
+  ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
+  if (marched.capacity_reached && n > 1) {
+    n = std::max<std::uint32_t>(1, n / 2);  // too many samples for the buffer: fewer rays
+    return Status::ok();
+  }
+  if (marched.sample_count > 0) {
+    const sdk::FieldQuery q{sample_positions_.handle, sample_directions_.handle, marched.sample_count, false};
+    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                  sdk::FieldOutput{sample_density_.handle, sample_rgb_.handle},
+                                                  sdk::WorkspaceHandle{}));
+  }
+  // Rays without samples composite to the background (ranges of count 0).
+  const sdk::CompositeOutput out{ray_rgb_.handle, ray_depth_.handle, ray_opacity_.handle, weights_.handle};
+  ORBEEZ_RETURN_IF_ERROR(
+      backend_.composite_forward(composite, samples, n, sample_density_.handle, sample_rgb_.handle, out));
+  render_samples_ += marched.sample_count;
+  render_rays_ += n;
+  rendered = true;
+  return Status::ok();
+}
+
 Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& result) {
   const sdk::Camera& cam = request.camera;
   if (!cam.valid()) {
@@ -557,43 +624,20 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   std::copy(options_.background.begin(), options_.background.end(), composite.background);
 
   std::uint32_t chunk = std::max<std::uint32_t>(1, options_.render_chunk);
-  const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 16u * chunk);
   std::vector<float> rgb, depth, opacity;
   std::size_t first = 0;
   while (first < pixels) {
     if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
-    const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, n * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, n * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, n * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
     const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
     ORBEEZ_RETURN_IF_ERROR(backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, rays));
-    const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
-                                   sample_dt_.handle,        ray_ranges_.handle,        capacity};
-    sdk::MarchResult marched;
-    ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
-    if (marched.capacity_reached && n > 1) {
-      chunk = std::max<std::uint32_t>(1, n / 2);  // too many samples for the buffer: fewer rays
-      continue;
-    }
-    if (marched.sample_count > 0) {
-      const sdk::FieldQuery q{sample_positions_.handle, sample_directions_.handle, marched.sample_count, false};
-      ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                    sdk::FieldOutput{sample_density_.handle, sample_rgb_.handle},
-                                                    sdk::WorkspaceHandle{}));
-      const sdk::CompositeOutput out{ray_rgb_.handle, ray_depth_.handle, ray_opacity_.handle, weights_.handle};
-      ORBEEZ_RETURN_IF_ERROR(
-          backend_.composite_forward(composite, samples, n, sample_density_.handle, sample_rgb_.handle, out));
+    bool rendered = false;
+    ORBEEZ_RETURN_IF_ERROR(render_batch(march, composite, n, rendered));
+    chunk = std::min(chunk, n);  // the reference path halves n when its sample buffer overflows
+    if (!rendered) continue;     // retry these pixels with the shorter batch
+    {
       rgb.resize(3ull * n);
       depth.resize(n);
       opacity.resize(n);
@@ -852,6 +896,8 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("train_s", train_seconds_);
   stats.extra.emplace_back("steps_per_s", train_seconds_ > 0 ? static_cast<double>(steps_) / train_seconds_ : 0.0);
   stats.extra.emplace_back("samples_per_step", last_samples_);
+  stats.extra.emplace_back("render_samples_per_ray",
+                           render_rays_ > 0 ? static_cast<double>(render_samples_) / static_cast<double>(render_rays_) : 0.0);
   stats.extra.emplace_back("rays_per_step", rays_per_step_);
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);

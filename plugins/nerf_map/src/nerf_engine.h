@@ -51,6 +51,7 @@ struct NerfOptions {
   double recent_fraction = 0.25;
   std::uint64_t seed = 0;
   std::uint32_t render_chunk = 1u << 14;
+  bool render_in_rounds = true;  // backend render_rays when it has one (early ray termination)
   float render_min_opacity = 0.5f;
   bool save_optimizer = true;
   std::string config_text;  // written into snapshots
@@ -117,6 +118,12 @@ class NerfEngine {
   float occupancy_sigma_threshold() const;
   std::vector<Eigen::Vector3d> camera_centres() const;
   sdk::MarchConfig march_config(bool training) const;
+  // One chunk of render rays (already in ray_origins_/ray_directions_) into ray_rgb_/ray_depth_/
+  // ray_opacity_: the backend's render_rays, or march -> field -> composite. `n` may be lowered
+  // (halved chunk) when the reference path's sample buffer overflows; rendered says whether
+  // anything was written.
+  sdk::Status render_batch(const sdk::MarchConfig& march, const sdk::CompositeConfig& composite, std::uint32_t& n,
+                           bool& rendered);
 
   NerfOptions options_;
   sdk::ComputeBackend& backend_;
@@ -157,6 +164,8 @@ class NerfEngine {
   double occupied_fraction_ = 1.0;
   double train_seconds_ = 0;
   bool has_loss_ = false;
+  bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
+  std::uint64_t render_samples_ = 0, render_rays_ = 0;  // totals for stats
 };
 
 }  // namespace orbeez::nerf

@@ -96,6 +96,7 @@ class NerfMap : public Map {
     const std::int64_t seed = params.get_int("seed");
     o.seed = seed != 0 ? static_cast<std::uint64_t>(seed) : host.seed();
     o.render_chunk = static_cast<std::uint32_t>(params.get_int("render_chunk"));
+    o.render_in_rounds = params.get_bool("render_in_rounds");
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.save_optimizer = params.get_bool("save_optimizer");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
@@ -212,6 +213,9 @@ const ParamSpec kParams[] = {
     {"recent_fraction", ParamType::real, "0.25", "share of training rays from the newest keyframes", 0, 0.95},
     {"seed", ParamType::integer, "0", "random seed (0 = the host's per-plugin seed)", 0, 9.2e18},
     {"render_chunk", ParamType::integer, "16384", "rays per render chunk", 1, 1 << 22},
+    {"render_in_rounds", ParamType::boolean, "true",
+     "render with the backend's render_rays (rounds with early ray termination; same image); false or a "
+     "backend without it: march all samples, then field, then composite"},
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
 };
