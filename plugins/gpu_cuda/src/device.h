@@ -121,4 +121,14 @@ std::string triangulation_accumulate(std::uint32_t* counters, int resolution, in
 std::string triangulation_boost(std::uint32_t* counters, int resolution, int cascades, const float* points,
                                 std::uint32_t point_count, std::uint32_t boost, Stream stream);
 
+// ---- inference rendering in rounds (kernels.cu; compute_backend.h render_rays) ----
+// Scratch for render_rays of ray_count rays: ray state, alive lists, the largest round's samples
+// with their field outputs and activations, and cub's compaction storage.
+std::size_t render_scratch_bytes(const FieldShape& shape, const sdk::RenderConfig& config, std::uint32_t ray_count);
+// rgb ray_count x 3; depth, opacity ray_count or null. Waits for the stream (stats).
+std::string render_rays(const FieldShape& shape, const float* params, const std::uint8_t* bitfield, int resolution,
+                        int cascades, const sdk::RenderConfig& config, const float* origins, const float* directions,
+                        std::uint32_t ray_count, float* rgb, float* depth, float* opacity, void* scratch,
+                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream);
+
 }  // namespace orbeez::gpu_cuda

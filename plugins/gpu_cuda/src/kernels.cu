@@ -5,9 +5,11 @@
 // rounds twice: ray geometry, marching decisions, Adam and the grid match bit for bit, and only
 // expf (CUDA: 2 ulp) and summation order differ elsewhere.
 #include <cub/device/device_scan.cuh>
+#include <cub/device/device_select.cuh>
 #include <cuda_runtime.h>
 
 #include <cmath>
+#include <utility>
 
 #include "common.cuh"
 #include "device.h"
@@ -805,5 +807,311 @@ std::string triangulation_boost(std::uint32_t* counters, int resolution, int cas
                                                                             point_count, boost);
   return launch_error("boost_kernel");
 }
+
+// ---- inference rendering in rounds (render_rays; gpu_cpu's render.cpp) ----
+//
+// Per round: one thread per alive ray resumes its march for up to `steps` samples into its own
+// fixed slots (unused slots padded with a harmless point; the field evaluates them and nobody
+// reads the result, as instant-ngp's testbed does), the field runs on alive * steps slots, one
+// thread per alive ray composites its samples and retires or keeps the ray, and
+// cub::DeviceSelect::Flagged compacts the alive list in ray order (stable, so every ray's result
+// is independent of the schedule). The march is march_one's loop made resumable (the same
+// operations in the same order), so a ray gets exactly march_rays' samples.
+namespace {
+
+struct RenderRay {
+  float t, t1, T;
+  float rgb[3];
+  float depth, opacity;
+  std::uint32_t n;
+};
+
+__device__ bool render_entry(const MarchArgs& a, const float* o, const float* d, std::uint32_t ray, float& t,
+                             float& t1) {
+  const sdk::MarchConfig& config = a.config;
+  float t0 = config.t_near;
+  t1 = config.t_far;
+  for (int ax = 0; ax < 3; ++ax) {
+    const float lo = 0.5f - a.half_extent, hi = 0.5f + a.half_extent;
+    if (fabsf(d[ax]) < 1e-20f) {
+      if (o[ax] < lo || o[ax] >= hi) return false;
+      continue;
+    }
+    const float inv = 1.0f / d[ax];
+    const float ta = (lo - o[ax]) * inv, tb = (hi - o[ax]) * inv;
+    t0 = smax(t0, smin(ta, tb));
+    t1 = smin(t1, smax(ta, tb));
+  }
+  if (!(t0 < t1)) return false;
+  t = t0;
+  if (config.jitter) t += march_step(config, t) * random_unit(config.seed ^ kSaltJitter, ray);
+  return true;
+}
+
+// march_one's loop from (t, n) until `budget` samples were written at slot `first` on.
+__device__ std::uint32_t render_march(const MarchArgs& a, const std::uint8_t* bitfield, const float* o, const float* d,
+                                      float& t, float t1, std::uint32_t& n, std::uint32_t budget, std::uint64_t first,
+                                      float* positions, float* directions, float* ts, float* dts) {
+  const sdk::MarchConfig& config = a.config;
+  const float R = static_cast<float>(a.resolution);
+  const std::uint32_t Ru = static_cast<std::uint32_t>(a.resolution);
+  std::uint32_t emitted = 0;
+  while (t < t1 && n < config.max_samples_per_ray && emitted < budget) {
+    const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+    const float dt = march_step(config, t);
+    const int c_pos = min(cascade_of(p), a.cascades - 1);
+    int c_dt = 0;
+    if (dt * R >= 1.0f) frexpf(dt * R, &c_dt);
+    const int c = min(max(c_pos, c_dt), a.cascades - 1);
+    const std::uint32_t cell = cell_in_cascade(p, c, a.resolution);
+    if (cell_occupied(bitfield, cell)) {
+      const std::uint64_t j = first + emitted;
+      for (int ax = 0; ax < 3; ++ax) {
+        positions[3 * j + ax] = p[ax];
+        directions[3 * j + ax] = d[ax];
+      }
+      ts[j] = t;
+      dts[j] = dt;
+      ++n;
+      ++emitted;
+      t += dt;
+      continue;
+    }
+    const float size = a.cell_size[c];
+    const float lo = a.cascade_lo[c];
+    const std::uint32_t local_cell = cell - static_cast<std::uint32_t>(c) * Ru * Ru * Ru;
+    const std::uint32_t xyz[3] = {local_cell % Ru, (local_cell / Ru) % Ru, local_cell / (Ru * Ru)};
+    float t_exit = INFINITY;
+    for (int ax = 0; ax < 3; ++ax) {
+      if (fabsf(d[ax]) < 1e-20f) continue;
+      const float face = lo + (static_cast<float>(xyz[ax]) + (d[ax] > 0.0f ? 1.0f : 0.0f)) * size;
+      t_exit = smin(t_exit, (face - o[ax]) / d[ax]);
+    }
+    t_exit = smin(t_exit, t1);
+    do {
+      const float step = march_step(config, t);
+      const bool constant = (t_exit * config.cone_angle <= config.min_step) || (t * config.cone_angle >= config.max_step);
+      if (constant && t_exit - t > 2.0f * step) {
+        t += ceilf((t_exit - t) / step) * step;
+        break;
+      }
+      t += step;
+    } while (t < t_exit);
+  }
+  return emitted;
+}
+
+__device__ void render_finish(const RenderRay& st, const float* background, std::uint32_t r, float* rgb, float* depth,
+                              float* opacity) {
+  for (int k = 0; k < 3; ++k) rgb[3ull * r + k] = st.rgb[k] + st.T * background[k];
+  if (depth) depth[r] = st.depth;
+  if (opacity) opacity[r] = st.opacity;
+}
+
+__global__ void render_init_kernel(MarchArgs a, sdk::CompositeConfig cc, const float* origins, const float* directions,
+                                   std::uint32_t ray_count, RenderRay* state, std::uint32_t* ids, std::uint8_t* flags,
+                                   float* rgb, float* depth, float* opacity) {
+  const std::uint32_t r = blockIdx.x * blockDim.x + threadIdx.x;
+  if (r >= ray_count) return;
+  RenderRay st{};
+  st.T = 1.0f;
+  const bool enters = render_entry(a, origins + 3ull * r, directions + 3ull * r, r, st.t, st.t1);
+  state[r] = st;
+  ids[r] = r;
+  flags[r] = enters ? 1 : 0;
+  if (!enters) render_finish(st, cc.background, r, rgb, depth, opacity);
+}
+
+__global__ void render_march_kernel(MarchArgs a, const std::uint8_t* bitfield, const float* origins,
+                                    const float* directions, const std::uint32_t* alive, std::uint32_t alive_count,
+                                    std::uint32_t steps, RenderRay* state, std::uint32_t* counts, float* positions,
+                                    float* dirs, float* ts, float* dts, unsigned long long* total) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= alive_count) return;
+  const std::uint32_t r = alive[i];
+  RenderRay st = state[r];
+  const std::uint64_t first = static_cast<std::uint64_t>(i) * steps;
+  const std::uint32_t n = render_march(a, bitfield, origins + 3ull * r, directions + 3ull * r, st.t, st.t1, st.n, steps,
+                                       first, positions, dirs, ts, dts);
+  for (std::uint32_t j = n; j < steps; ++j) {  // padding the field may evaluate freely
+    const std::uint64_t k = first + j;
+    for (int ax = 0; ax < 3; ++ax) {
+      positions[3 * k + ax] = 0.5f;
+      dirs[3 * k + ax] = ax == 2 ? 1.0f : 0.0f;
+    }
+    ts[k] = 0.0f;
+    dts[k] = 0.0f;
+  }
+  state[r] = st;
+  counts[i] = n;
+  if (n) atomicAdd(total, static_cast<unsigned long long>(n));
+}
+
+__global__ void render_composite_kernel(sdk::CompositeConfig cc, sdk::MarchConfig mc, const std::uint32_t* alive,
+                                        std::uint32_t alive_count, std::uint32_t steps, const std::uint32_t* counts,
+                                        const float* ts, const float* dts, const float* density, const float* srgb,
+                                        RenderRay* state, std::uint8_t* flags, float* rgb, float* depth,
+                                        float* opacity) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= alive_count) return;
+  const std::uint32_t r = alive[i];
+  RenderRay st = state[r];
+  const std::uint64_t first = static_cast<std::uint64_t>(i) * steps;
+  for (std::uint64_t j = first; j < first + counts[i]; ++j) {
+    if (st.T < cc.min_transmittance) break;  // early ray termination
+    const float alpha = 1.0f - expf(-density[j] * dts[j]);      // Eq. 4
+    const float w = st.T * alpha;                                // Eq. 5
+    for (int k = 0; k < 3; ++k) st.rgb[k] += w * srgb[3 * j + k];  // Eq. 3
+    st.depth += w * ts[j];
+    st.opacity += w;
+    st.T *= 1.0f - alpha;
+  }
+  state[r] = st;
+  const bool done = st.T < cc.min_transmittance || !(st.t < st.t1) || st.n >= mc.max_samples_per_ray;
+  flags[i] = done ? 0 : 1;
+  if (done) render_finish(st, cc.background, r, rgb, depth, opacity);
+}
+
+struct RenderLayout {
+  std::size_t state, ids_a, ids_b, flags, counts, selected, total, positions, dirs, ts, dts, density, rgb, act, temp,
+      temp_bytes, end;
+  std::uint64_t slots;
+};
+
+std::size_t select_temp_bytes(std::uint32_t n) {
+  std::size_t bytes = 0;
+  cub::DeviceSelect::Flagged(nullptr, bytes, static_cast<const std::uint32_t*>(nullptr),
+                             static_cast<const std::uint8_t*>(nullptr), static_cast<std::uint32_t*>(nullptr),
+                             static_cast<std::uint32_t*>(nullptr), static_cast<std::int64_t>(n));
+  return bytes;
+}
+
+// Most slots a round can ask for: steps = clamp(round_samples / alive, min, max), so alive *
+// steps <= max(round_samples, rays * min_steps) (and <= rays * max_steps).
+std::uint64_t render_slots(const sdk::RenderConfig& c, std::uint32_t rays) {
+  const std::uint64_t min_steps = c.min_steps_per_round ? c.min_steps_per_round : 1;
+  const std::uint64_t max_steps = c.max_steps_per_round > min_steps ? c.max_steps_per_round : min_steps;
+  std::uint64_t s = c.round_samples > rays * min_steps ? c.round_samples : rays * min_steps;
+  if (s > rays * max_steps) s = rays * max_steps;
+  return s ? s : 1;
+}
+
+RenderLayout render_layout(const FieldShape& shape, const sdk::RenderConfig& c, std::uint32_t rays) {
+  RenderLayout l{};
+  const std::uint64_t n = rays ? rays : 1;
+  l.slots = render_slots(c, rays);
+  std::size_t at = 0;
+  auto take = [&](std::size_t bytes) {
+    const std::size_t here = at;
+    at += align_up(bytes);
+    return here;
+  };
+  l.state = take(n * sizeof(RenderRay));
+  l.ids_a = take(4 * n);
+  l.ids_b = take(4 * n);
+  l.flags = take(n);
+  l.counts = take(4 * n);
+  l.selected = take(8);
+  l.total = take(8);
+  l.positions = take(12 * l.slots);
+  l.dirs = take(12 * l.slots);
+  l.ts = take(4 * l.slots);
+  l.dts = take(4 * l.slots);
+  l.density = take(4 * l.slots);
+  l.rgb = take(12 * l.slots);
+  l.act = take(4 * l.slots * field_floats_per_sample(shape, true));
+  l.temp_bytes = select_temp_bytes(static_cast<std::uint32_t>(n));
+  l.temp = take(l.temp_bytes);
+  l.end = at;
+  return l;
+}
+
+}  // namespace
+
+std::size_t render_scratch_bytes(const FieldShape& shape, const sdk::RenderConfig& config, std::uint32_t ray_count) {
+  return render_layout(shape, config, ray_count).end;
+}
+
+std::string render_rays(const FieldShape& shape, const float* params, const std::uint8_t* bitfield, int resolution,
+                        int cascades, const sdk::RenderConfig& config, const float* origins, const float* directions,
+                        std::uint32_t ray_count, float* rgb, float* depth, float* opacity, void* scratch,
+                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream_handle) {
+  stats = {};
+  if (ray_count == 0) return {};
+  cudaStream_t stream = as_stream(stream_handle);
+  const RenderLayout l = render_layout(shape, config, ray_count);
+  if (scratch_bytes < l.end) return "render_rays: scratch of " + std::to_string(scratch_bytes) + " bytes, needs " + std::to_string(l.end);
+  char* base = static_cast<char*>(scratch);
+  auto* state = reinterpret_cast<RenderRay*>(base + l.state);
+  auto* ids_a = reinterpret_cast<std::uint32_t*>(base + l.ids_a);
+  auto* ids_b = reinterpret_cast<std::uint32_t*>(base + l.ids_b);
+  auto* flags = reinterpret_cast<std::uint8_t*>(base + l.flags);
+  auto* counts = reinterpret_cast<std::uint32_t*>(base + l.counts);
+  auto* selected = reinterpret_cast<std::uint32_t*>(base + l.selected);
+  auto* total = reinterpret_cast<unsigned long long*>(base + l.total);
+  auto* positions = reinterpret_cast<float*>(base + l.positions);
+  auto* dirs = reinterpret_cast<float*>(base + l.dirs);
+  auto* ts = reinterpret_cast<float*>(base + l.ts);
+  auto* dts = reinterpret_cast<float*>(base + l.dts);
+  auto* density = reinterpret_cast<float*>(base + l.density);
+  auto* srgb = reinterpret_cast<float*>(base + l.rgb);
+  auto* act = reinterpret_cast<float*>(base + l.act);
+  void* temp = base + l.temp;
+
+  MarchArgs a{};
+  a.config = config.march;
+  a.resolution = resolution;
+  a.cascades = cascades;
+  a.half_extent = ldexpf(0.5f, cascades - 1);
+  for (int c = 0; c < cascades && c < 16; ++c) {
+    a.cell_size[c] = ldexpf(1.0f, c) / static_cast<float>(resolution);
+    a.cascade_lo[c] = 0.5f - ldexpf(0.5f, c);
+  }
+  ORBEEZ_TRY(call_error(cudaMemsetAsync(total, 0, 8, stream), "cudaMemsetAsync"));
+  render_init_kernel<<<blocks_for(ray_count), kThreads, 0, stream>>>(a, config.composite, origins, directions,
+                                                                     ray_count, state, ids_a, flags, rgb, depth, opacity);
+  ORBEEZ_TRY(launch_error("render_init_kernel"));
+  // Compacts `from` (count entries) by flags into `to`; returns the survivors (waits).
+  auto compact = [&](const std::uint32_t* from, std::uint32_t count, std::uint32_t* to, std::uint32_t& kept) -> std::string {
+    std::size_t temp_bytes = l.temp_bytes;
+    ORBEEZ_TRY(call_error(cub::DeviceSelect::Flagged(temp, temp_bytes, from, flags, to, selected,
+                                                     static_cast<std::int64_t>(count), stream),
+                          "cub::DeviceSelect::Flagged"));
+    ORBEEZ_TRY(call_error(cudaMemcpyAsync(&kept, selected, 4, cudaMemcpyDeviceToHost, stream), "cudaMemcpyAsync"));
+    return call_error(cudaStreamSynchronize(stream), "cudaStreamSynchronize");
+  };
+  std::uint32_t alive = 0;
+  ORBEEZ_TRY(compact(ids_a, ray_count, ids_b, alive));
+  std::uint32_t* cur = ids_b;
+  std::uint32_t* other = ids_a;
+  const std::uint32_t min_steps = config.min_steps_per_round ? config.min_steps_per_round : 1;
+  const std::uint32_t max_steps = config.max_steps_per_round > min_steps ? config.max_steps_per_round : min_steps;
+  while (alive > 0) {
+    std::uint32_t steps = config.round_samples / alive;
+    steps = steps < min_steps ? min_steps : (steps > max_steps ? max_steps : steps);
+    const std::uint64_t slots = static_cast<std::uint64_t>(alive) * steps;
+    if (slots > l.slots) return "render_rays: round of " + std::to_string(slots) + " slots exceeds the scratch's " + std::to_string(l.slots);
+    render_march_kernel<<<blocks_for(alive), kThreads, 0, stream>>>(a, bitfield, origins, directions, cur, alive, steps,
+                                                                    state, counts, positions, dirs, ts, dts, total);
+    ORBEEZ_TRY(launch_error("render_march_kernel"));
+    ORBEEZ_TRY(field_forward(shape, params, positions, dirs, static_cast<std::uint32_t>(slots), false, density, srgb,
+                             act, stream_handle));
+    render_composite_kernel<<<blocks_for(alive), kThreads, 0, stream>>>(config.composite, config.march, cur, alive, steps,
+                                                                        counts, ts, dts, density, srgb, state, flags,
+                                                                        rgb, depth, opacity);
+    ORBEEZ_TRY(launch_error("render_composite_kernel"));
+    std::uint32_t kept = 0;
+    ORBEEZ_TRY(compact(cur, alive, other, kept));
+    std::swap(cur, other);
+    alive = kept;
+    ++stats.rounds;
+  }
+  unsigned long long samples = 0;
+  ORBEEZ_TRY(call_error(cudaMemcpyAsync(&samples, total, 8, cudaMemcpyDeviceToHost, stream), "cudaMemcpyAsync"));
+  ORBEEZ_TRY(call_error(cudaStreamSynchronize(stream), "cudaStreamSynchronize"));
+  stats.samples = samples;
+  return {};
+}
+
 
 }  // namespace orbeez::gpu_cuda

@@ -621,6 +621,53 @@ class CudaBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  // ---- inference rendering in rounds (kernels.cu render_rays) ----
+  Status render_rays(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                     const RenderConfig& render, const RayBatch& rays, const RenderOutput& output, RenderStats& stats,
+                     StreamHandle stream) override {
+    const char* where = "render_rays";
+    stats = RenderStats{};
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
+    ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
+    const MarchConfig& mc = render.march;
+    if (!(mc.min_step > 0.0f && mc.max_step >= mc.min_step && mc.cone_angle >= 0.0f && mc.t_near >= 0.0f &&
+          mc.t_far > mc.t_near && std::isfinite(mc.max_step)))
+      return Status::invalid_argument(
+          "gpu_cuda: render_rays: RenderConfig.march needs 0 < min_step <= max_step (finite), cone_angle >= 0 "
+          "and 0 <= t_near < t_far");
+    if (render.round_samples == 0 || render.min_steps_per_round == 0 ||
+        render.max_steps_per_round < render.min_steps_per_round)
+      return Status::invalid_argument(
+          "gpu_cuda: render_rays: RenderConfig needs round_samples >= 1 and 1 <= min_steps_per_round <= "
+          "max_steps_per_round");
+    if (!(render.composite.min_transmittance >= 0.0f && render.composite.min_transmittance < 1.0f))
+      return Status::invalid_argument("gpu_cuda: render_rays: composite.min_transmittance must be in [0, 1)");
+    const dev::FieldShape& m = shape(config);
+    const float* p = nullptr;
+    const std::uint8_t* bits = nullptr;
+    const float *o = nullptr, *d = nullptr;
+    float *rgb = nullptr, *depth = nullptr, *opacity = nullptr;
+    const std::uint64_t n = rays.count;
+    ORBEEZ_RETURN_IF_ERROR(get(params, m.total, where, "params (field_layout(config).total f32)", p));
+    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(get(rays.origins, 3 * n, where, "rays.origins (N x 3 f32)", o));
+    ORBEEZ_RETURN_IF_ERROR(get(rays.directions, 3 * n, where, "rays.directions (N x 3 f32)", d));
+    ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3 * n, where, "output.rgb (rays x 3 f32)", rgb));
+    if (output.depth.valid()) ORBEEZ_RETURN_IF_ERROR(get(output.depth, n, where, "output.depth (rays f32)", depth));
+    if (output.opacity.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.opacity, n, where, "output.opacity (rays f32)", opacity));
+    if (n == 0) return Status::ok();
+    const std::size_t scratch_bytes = dev::render_scratch_bytes(m, render, rays.count);
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, scratch_bytes, where, scratch));
+    ORBEEZ_CUDA_TRY(where, dev::render_rays(m, p, bits, grid.resolution, grid.cascades, render, o, d, rays.count, rgb,
+                                             depth, opacity, scratch, scratch_bytes, stats, s));
+    return Status::ok();
+  }
+
+
  private:
   struct SampleInputs {
     const float *t = nullptr, *dt = nullptr, *density = nullptr, *rgb = nullptr;

@@ -537,6 +537,84 @@ TEST(GpuCudaParity, CompositeForwardBackwardAndLosses) {
   for (int k = 0; k < 3; ++k) EXPECT_NEAR(a.loss[k], b.loss[k], 1e-5 * std::fabs(b.loss[k]) + 1e-12) << "loss " << k;
 }
 
+// render_rays (rounds with early ray termination) on gpu_cuda against gpu_cpu's march ->
+// field -> composite on the same contrasty field (tables scaled up, log-density row scaled so
+// some rays turn opaque within a few samples): the same image within the field's 1e-5 and
+// expf's few ulp, and fewer samples than marched.
+TEST(GpuCudaParity, RenderRaysMatchesMarchFieldComposite) {
+  REQUIRE_DEVICE(cuda);
+  const FieldConfig config = small_config();
+  const FieldLayout L = field_layout(config);
+  BufferHandle init = cpu.zeros<float>(L.total);
+  EXPECT_OK(cpu->field_init(config, init, 5));
+  std::vector<float> params = cpu.download<float>(init, L.total);
+  for (std::uint64_t i = 0; i < L.hash_count; ++i) params[i] *= 2e4f;
+  for (int k = 0; k < config.density_hidden; ++k) params[L.density_w1 + k] *= 12.0f;
+  const int R = 32, cascades = 2;
+  const std::vector<std::uint8_t> bits = sphere_bits(R, cascades);
+  const RayFrame frame = test_frame(64, 48, 0.4f, true);
+  const std::uint32_t n = 64 * 48;
+  RenderConfig rc;
+  rc.march.jitter = true;
+  rc.march.seed = 9;
+  rc.composite.background[1] = 0.7f;
+  rc.round_samples = 4 * n;
+  struct Out {
+    std::vector<float> rgb, depth, opacity;
+    std::uint64_t samples = 0;
+  };
+  auto grid_on = [&](Backend& be) {
+    OccupancyGrid g;
+    g.resolution = R;
+    g.cascades = cascades;
+    g.bitfield = be.upload(bits);
+    g.density = be.zeros<float>(static_cast<std::size_t>(cascades) * R * R * R);
+    return g;
+  };
+  auto rounds = [&](Backend& be, Out& o) {
+    const OccupancyGrid g = grid_on(be);
+    RayBatch rays{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n};
+    EXPECT_OK(be->camera_rays(frame, 0, n, rays));
+    RenderOutput out{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n)};
+    RenderStats stats;
+    EXPECT_OK(be->render_rays(config, be.upload(params), g, rc, rays, out, stats));
+    o.rgb = be.download<float>(out.rgb, 3 * n);
+    o.depth = be.download<float>(out.depth, n);
+    o.opacity = be.download<float>(out.opacity, n);
+    o.samples = stats.samples;
+  };
+  Out a, b, ref;
+  rounds(cuda, a);
+  rounds(cpu, b);
+  {
+    const OccupancyGrid g = grid_on(cpu);
+    const std::uint32_t cap = 1u << 21;
+    RayBatch rays{cpu.zeros<float>(3 * n), cpu.zeros<float>(3 * n), n};
+    EXPECT_OK(cpu->camera_rays(frame, 0, n, rays));
+    SampleBatch s{cpu.zeros<float>(3 * cap), cpu.zeros<float>(3 * cap),  cpu.zeros<float>(cap),
+                  cpu.zeros<float>(cap),     cpu.zeros<std::uint32_t>(2 * n), cap};
+    MarchResult mr;
+    EXPECT_OK(cpu->march_rays(g, rc.march, rays, s, mr));
+    BufferHandle sigma = cpu.zeros<float>(cap), rgb = cpu.zeros<float>(3 * cap);
+    EXPECT_OK(cpu->field_forward(config, cpu.upload(params), FieldQuery{s.positions, s.directions, mr.sample_count, false},
+                                 FieldOutput{sigma, rgb}, {}));
+    CompositeOutput co{cpu.zeros<float>(3 * n), cpu.zeros<float>(n), cpu.zeros<float>(n), {}};
+    EXPECT_OK(cpu->composite_forward(rc.composite, s, n, sigma, rgb, co));
+    ref.rgb = cpu.download<float>(co.rgb, 3 * n);
+    ref.depth = cpu.download<float>(co.depth, n);
+    ref.opacity = cpu.download<float>(co.opacity, n);
+    ref.samples = mr.sample_count;
+  }
+  EXPECT_EQ(b.rgb, ref.rgb);  // gpu_cpu's rounds are bitwise its reference (test_gpu_cpu)
+  expect_close(a.rgb, ref.rgb, 1e-4, 1.0, "render rgb");
+  expect_close(a.depth, ref.depth, 1e-4, 1.0, "render depth");
+  expect_close(a.opacity, ref.opacity, 1e-4, 1.0, "render opacity");
+  EXPECT_LT(a.samples, ref.samples);
+  // Same march, same termination rule: the sample counts agree up to rays whose termination
+  // flips on a last-ulp transmittance (each worth at most one round of steps).
+  EXPECT_NEAR(static_cast<double>(a.samples), static_cast<double>(b.samples), 0.01 * b.samples);
+}
+
 TEST(GpuCudaParity, AdamStepIsIdentical) {
   REQUIRE_DEVICE(cuda);
   const std::size_t n = 10000;
