@@ -14,6 +14,7 @@ set_target_properties(orb_system PROPERTIES POSITION_INDEPENDENT_CODE ON
 target_link_libraries(orb_system PUBLIC orbeez::sdk opencv::core opencv::imgproc)
 
 target_link_libraries(orb_system PUBLIC orb_features orb_geometry)
+target_link_libraries(orb_system PUBLIC orb_loop)  # place index (relocalization) and loop closing
 
 orbeez_add_plugin(orb_frontend KIND frontend SOURCES src/plugin.cpp LINK orb_system)
 # Unloadable (conformance: clean unload): no STB_GNU_UNIQUE statics, and only the three

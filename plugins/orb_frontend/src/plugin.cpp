@@ -42,6 +42,14 @@ class OrbFrontend : public Frontend {
     o.init_min_matches = static_cast<int>(params.get_int("init_min_matches"));
     o.relocalization_min_inliers = static_cast<int>(params.get_int("relocalization_min_inliers"));
     o.relocalization_candidates = static_cast<int>(params.get_int("relocalization_candidates"));
+    o.loop_closing = params.get_bool("loop_closing");
+    o.loop_min_score_ratio = params.get_real("loop_min_score_ratio");
+    o.loop_consistency = static_cast<int>(params.get_int("loop_consistency"));
+    o.loop_min_inliers = static_cast<int>(params.get_int("loop_min_inliers"));
+    o.loop_min_matches = static_cast<int>(params.get_int("loop_min_matches"));
+    o.loop_merge_distance = static_cast<int>(params.get_int("loop_merge_distance"));
+    o.loop_pose_graph_seconds = params.get_real("loop_pose_graph_seconds");
+    o.loop_global_ba_seconds = params.get_real("loop_global_ba_seconds");
     const std::int64_t seed = params.get_int("seed");
     o.seed = seed >= 0 ? static_cast<std::uint64_t>(seed) : host.seed();
     o.threads = 1;  // the mapping thread is one of the host's threads; Ceres stays on it
@@ -50,6 +58,11 @@ class OrbFrontend : public Frontend {
     system_ = std::make_unique<OrbSystem>(o);
     HostContext* h = host_;
     system_->set_log([h](const std::string& line) { ORBEEZ_LOG(*h, debug, line); });
+    system_->set_loop_log([h](int level, const std::string& line) {
+      if (level >= 2) ORBEEZ_LOG(*h, warn, "orb_frontend: " << line);
+      else if (level == 1) ORBEEZ_LOG(*h, info, "orb_frontend: " << line);
+      else ORBEEZ_LOG(*h, debug, "orb_frontend: " << line);
+    });
     return Status::ok();
   }
 
@@ -117,6 +130,16 @@ const ParamSpec kParams[] = {
      100000},
     {"relocalization_min_inliers", ParamType::integer, "50", "inliers to accept a relocalized pose", 10, 100000},
     {"relocalization_candidates", ParamType::integer, "5", "keyframes tried by relocalization", 1, 1000},
+    {"loop_closing", ParamType::boolean, "false", "detect and close loops (the place index is built either way)"},
+    {"loop_min_score_ratio", ParamType::real, "0.5", "loop candidates score >= ratio * best covisible neighbour", 0,
+     1},
+    {"loop_consistency", ParamType::integer, "3", "consecutive consistent detections before verification", 1, 100},
+    {"loop_min_inliers", ParamType::integer, "20", "Sim3/SE3 RANSAC inliers to accept a loop", 6, 10000},
+    {"loop_min_matches", ParamType::integer, "40", "matches after the guided search to accept a loop", 6, 10000},
+    {"loop_merge_distance", ParamType::integer, "50", "bits within which a descriptor is an instance of a word", 0,
+     256},
+    {"loop_pose_graph_seconds", ParamType::real, "2", "wall-clock cap of the essential-graph solve", 0.001, 600},
+    {"loop_global_ba_seconds", ParamType::real, "1", "global BA after a loop (0 = none)", 0, 3600},
     {"seed", ParamType::integer, "-1", "RANSAC seed (-1 = the host's seed)", -1, 9.2e18},
 };
 

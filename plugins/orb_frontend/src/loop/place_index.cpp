@@ -52,10 +52,75 @@ Descriptor majority(const std::vector<const Descriptor*>& members) {
   return out;
 }
 
+
+// Greedy descent (nearest centroid at each level) from `root` to a leaf.
+__attribute__((target_clones("popcnt", "default"))) int greedy_leaf(const std::vector<VocabularyNode>& nodes, int root,
+                                                                  const Descriptor& d) {
+  int node = root;
+  while (!nodes[static_cast<std::size_t>(node)].leaf()) {
+    const VocabularyNode& n = nodes[static_cast<std::size_t>(node)];
+    int best = std::numeric_limits<int>::max(), best_c = 0;
+    for (std::size_t c = 0; c < n.centroids.size(); ++c) {
+      const int dist = distance(d, n.centroids[c]);
+      if (dist < best) {
+        best = dist;
+        best_c = static_cast<int>(c);
+      }
+    }
+    node = n.children[static_cast<std::size_t>(best_c)];
+  }
+  return node;
+}
+
+// Beam descent in every tree: the `beam` nodes whose centroids are nearest at each level, so a
+// descriptor near a cluster boundary still reaches the leaf holding its word (greedy descent in
+// one tree loses about half of the 10-bit-noise instances of random descriptors; see the tests);
+// then the nearest word of the leaves reached. No allocation: the frontier lives on the stack.
+__attribute__((target_clones("popcnt", "default"))) int beam_search(const std::vector<VocabularyNode>& nodes,
+                                                                  const std::vector<int>& roots,
+                                                                  const std::vector<Descriptor>& words,
+                                                                  const Descriptor& d, std::size_t beam, int& best) {
+  constexpr std::size_t kMax = 8 * 16;  // beam <= 8, branching <= 16
+  std::pair<int, int> frontier[8], next[kMax];  // (centroid distance, node)
+  best = std::numeric_limits<int>::max();
+  int best_word = -1;
+  for (int root : roots) {
+    std::size_t size = 1;
+    frontier[0] = {0, root};
+    for (bool internal = true; internal;) {
+      internal = false;
+      std::size_t count = 0;
+      for (std::size_t f = 0; f < size; ++f) {
+        const VocabularyNode& n = nodes[static_cast<std::size_t>(frontier[f].second)];
+        if (n.leaf()) {
+          next[count++] = frontier[f];
+          continue;
+        }
+        internal = true;
+        for (std::size_t c = 0; c < n.children.size(); ++c) next[count++] = {distance(d, n.centroids[c]), n.children[c]};
+      }
+      size = std::min(count, beam);
+      std::partial_sort(next, next + size, next + count);
+      std::copy(next, next + size, frontier);
+    }
+    for (std::size_t f = 0; f < size; ++f) {
+      const VocabularyNode& leaf = nodes[static_cast<std::size_t>(frontier[f].second)];
+      for (std::size_t k = 0; k < leaf.words.size(); ++k) {
+        const int dist = distance(d, leaf.word_descriptors[k]);
+        if (dist < best) {
+          best = dist;
+          best_word = leaf.words[k];
+        }
+      }
+    }
+  }
+  return best_word;
+}
+
 }  // namespace
 
 IncrementalVocabulary::IncrementalVocabulary(const VocabularyOptions& options) : options_(options) {
-  if (options_.branching < 2 || options_.leaf_capacity < options_.branching || options_.merge_distance < 0 || options_.beam < 1 || options_.trees < 1 ||
+  if (options_.branching < 2 || options_.leaf_capacity < options_.branching || options_.merge_distance < 0 || options_.beam < 1 || options_.beam > 8 || options_.branching > 16 || options_.trees < 1 ||
       options_.merge_distance > 256 || options_.kmajority_iterations < 1)
     throw std::invalid_argument("loop vocabulary: branching >= 2, leaf_capacity >= branching, merge_distance in [0, 256]");
   for (int t = 0; t < options_.trees; ++t) {
@@ -65,60 +130,15 @@ IncrementalVocabulary::IncrementalVocabulary(const VocabularyOptions& options) :
   }
 }
 
-int IncrementalVocabulary::descend(const Descriptor& d, int root) const {
-  int node = root;
-  while (!nodes_[static_cast<std::size_t>(node)].leaf()) {
-    const Node& n = nodes_[static_cast<std::size_t>(node)];
-    int best = 0;
-    const int c = scan_nearest(n.centroids.data(), nullptr, n.centroids.size(), d, best);
-    node = n.children[static_cast<std::size_t>(c)];
-  }
-  return node;
-}
+int IncrementalVocabulary::descend(const Descriptor& d, int root) const { return greedy_leaf(nodes_, root, d); }
 
 int IncrementalVocabulary::nearest_in_leaf(const Node& leaf, const Descriptor& d, int& best) const {
-  const int k = scan_nearest(words_.data(), leaf.words.data(), leaf.words.size(), d, best);
+  const int k = scan_nearest(leaf.word_descriptors.data(), nullptr, leaf.words.size(), d, best);
   return k < 0 ? -1 : leaf.words[static_cast<std::size_t>(k)];
 }
 
 int IncrementalVocabulary::search(const Descriptor& d, int& best) const {
-  // Beam descent: the `beam` nodes whose centroids are nearest at each level, so a descriptor
-  // near a cluster boundary still reaches the leaf holding its word (greedy descent alone loses
-  // about half of the 10-bit-noise instances of random descriptors; see the tests).
-  const std::size_t beam = static_cast<std::size_t>(options_.beam);
-  best = std::numeric_limits<int>::max();
-  int best_word = -1;
-  for (int root : roots_) {
-  std::vector<std::pair<int, int>> frontier{{0, root}}, next;  // (centroid distance, node)
-  for (bool internal = true; internal;) {
-    internal = false;
-    next.clear();
-    for (const auto& [dist, node] : frontier) {
-      const Node& n = nodes_[static_cast<std::size_t>(node)];
-      if (n.leaf()) {
-        next.emplace_back(dist, node);
-        continue;
-      }
-      internal = true;
-      for (std::size_t c = 0; c < n.children.size(); ++c)
-        next.emplace_back(distance(d, n.centroids[c]), n.children[c]);
-    }
-    if (next.size() > beam) {
-      std::partial_sort(next.begin(), next.begin() + static_cast<long>(beam), next.end());
-      next.resize(beam);
-    }
-    frontier.swap(next);
-  }
-  for (const auto& entry : frontier) {
-    int dist = 0;
-    const int w = nearest_in_leaf(nodes_[static_cast<std::size_t>(entry.second)], d, dist);
-    if (w >= 0 && dist < best) {
-      best = dist;
-      best_word = w;
-    }
-  }
-  }
-  return best_word;
+  return beam_search(nodes_, roots_, words_, d, static_cast<std::size_t>(options_.beam), best);
 }
 
 int IncrementalVocabulary::lookup(const Descriptor& d) const {
@@ -138,6 +158,7 @@ int IncrementalVocabulary::insert(const Descriptor& d) {
     const int leaf_id = descend(d, roots_[t]);
     Node& leaf = nodes_[static_cast<std::size_t>(leaf_id)];
     leaf.words.push_back(id);
+    leaf.word_descriptors.push_back(d);
     leaf.tree = static_cast<int>(t);
     if (static_cast<int>(leaf.words.size()) > leaf.capacity) split(leaf_id);
   }
@@ -147,37 +168,26 @@ int IncrementalVocabulary::insert(const Descriptor& d) {
 void IncrementalVocabulary::split(int node_id) {
   const std::vector<int> words = nodes_[static_cast<std::size_t>(node_id)].words;
   const std::size_t k = static_cast<std::size_t>(options_.branching);
-  // Seeds: farthest-point (deterministic k-means++): a first word that differs per tree (so the
-  // trees partition the space differently and their misses are independent, as OBIndex2's
-  // randomized trees), then each next seed the word farthest from the seeds so far.
+  // Seeds: k distinct words picked by a hash of (tree, node), so the trees partition the space
+  // differently and their misses are independent (OBIndex2's randomized trees). Farthest-point
+  // seeding was tried first: on real ORB descriptors it picks outliers as seeds, one cluster keeps
+  // most words and the trees degenerate into chains (depth 21 after 500 7-Scenes keyframes).
   const int tree = nodes_[static_cast<std::size_t>(node_id)].tree;
-  const std::uint64_t h = (static_cast<std::uint64_t>(node_id) + 1) * 0x9E3779B97F4A7C15ull ^ (static_cast<std::uint64_t>(tree) << 32);
-  const std::size_t first = tree == 0 ? 0 : static_cast<std::size_t>((h >> 17) % words.size());
-  std::vector<Descriptor> centroids{words_[static_cast<std::size_t>(words[first])]};
-  std::vector<int> nearest(words.size(), std::numeric_limits<int>::max());
-  while (centroids.size() < k) {
-    int far = -1, far_dist = -1;
-    for (std::size_t i = 0; i < words.size(); ++i) {
-      nearest[i] = std::min(nearest[i], distance(words_[static_cast<std::size_t>(words[i])], centroids.back()));
-      if (nearest[i] > far_dist) {
-        far_dist = nearest[i];
-        far = static_cast<int>(i);
-      }
-    }
-    if (far_dist <= 0) break;  // fewer distinct descriptors than children
-    centroids.push_back(words_[static_cast<std::size_t>(words[static_cast<std::size_t>(far)])]);
+  std::uint64_t h = (static_cast<std::uint64_t>(node_id) + 1) * 0x9E3779B97F4A7C15ull ^ (static_cast<std::uint64_t>(tree) << 40);
+  std::vector<Descriptor> centroids;
+  for (std::size_t attempt = 0; attempt < 4 * k && centroids.size() < k; ++attempt) {
+    h ^= h >> 29;
+    h *= 0xBF58476D1CE4E5B9ull;
+    h ^= h >> 32;
+    const Descriptor& candidate = words_[static_cast<std::size_t>(words[static_cast<std::size_t>(h % words.size())])];
+    if (std::none_of(centroids.begin(), centroids.end(), [&](const Descriptor& c) { return c == candidate; }))
+      centroids.push_back(candidate);
   }
   std::vector<int> assignment(words.size(), 0);
   for (int it = 0; it < options_.kmajority_iterations; ++it) {
     for (std::size_t i = 0; i < words.size(); ++i) {
-      int best = std::numeric_limits<int>::max();
-      for (std::size_t c = 0; c < centroids.size(); ++c) {
-        const int dist = distance(words_[static_cast<std::size_t>(words[i])], centroids[c]);
-        if (dist < best) {
-          best = dist;
-          assignment[i] = static_cast<int>(c);
-        }
-      }
+      int best = 0;
+      assignment[i] = scan_nearest(centroids.data(), nullptr, centroids.size(), words_[static_cast<std::size_t>(words[i])], best);
     }
     if (it + 1 == options_.kmajority_iterations) break;
     for (std::size_t c = 0; c < centroids.size(); ++c) {
@@ -202,6 +212,7 @@ void IncrementalVocabulary::split(int node_id) {
     Node child;
     child.tree = tree;
     child.words = std::move(groups[c]);
+    for (int w : child.words) child.word_descriptors.push_back(words_[static_cast<std::size_t>(w)]);
     child.capacity = options_.leaf_capacity;
     kept_centroids.push_back(centroids[c]);
     children.push_back(static_cast<int>(nodes_.size()));
@@ -210,6 +221,8 @@ void IncrementalVocabulary::split(int node_id) {
   Node& node = nodes_[static_cast<std::size_t>(node_id)];
   node.words.clear();
   node.words.shrink_to_fit();
+  node.word_descriptors.clear();
+  node.word_descriptors.shrink_to_fit();
   node.centroids = std::move(kept_centroids);
   node.children = std::move(children);
   // A child that is still over capacity (one dominant cluster) splits on its next insertion.
@@ -219,8 +232,19 @@ std::size_t IncrementalVocabulary::memory_bytes() const {
   std::size_t bytes = words_.capacity() * sizeof(Descriptor) + nodes_.capacity() * sizeof(Node) +
                       roots_.capacity() * sizeof(int);
   for (const Node& n : nodes_)
-    bytes += n.centroids.capacity() * sizeof(Descriptor) + (n.children.capacity() + n.words.capacity()) * sizeof(int);
+    bytes += (n.centroids.capacity() + n.word_descriptors.capacity()) * sizeof(Descriptor) +
+             (n.children.capacity() + n.words.capacity()) * sizeof(int);
   return bytes;
+}
+
+std::size_t IncrementalVocabulary::largest_leaf() const {
+  std::size_t m = 0;
+  for (const Node& n : nodes_) m = std::max(m, n.words.size());
+  return m;
+}
+
+std::size_t IncrementalVocabulary::leaves() const {
+  return static_cast<std::size_t>(std::count_if(nodes_.begin(), nodes_.end(), [](const Node& n) { return n.leaf(); }));
 }
 
 int IncrementalVocabulary::depth() const {

@@ -32,11 +32,11 @@
 namespace orbeez::orb::loop {
 
 struct VocabularyOptions {
-  int branching = 8;        // children per split leaf
+  int branching = 8;        // children per split leaf (<= 16)
   int leaf_capacity = 64;   // words a leaf holds before it is split
   int merge_distance = 50;  // bits: a descriptor this close to a word is an instance of it (TH_LOW)
   int kmajority_iterations = 4;
-  int beam = 2;             // nodes kept per level and tree when searching (1 = greedy descent)
+  int beam = 2;             // nodes kept per level and tree when searching (1 = greedy, <= 8)
   int trees = 3;            // trees over the same words, seeded differently
 };
 
@@ -45,6 +45,18 @@ struct VocabularyOptions {
 struct BowVector {
   std::vector<std::pair<int, int>> words;
   int total = 0;
+};
+
+// A node of the vocabulary trees (internal to IncrementalVocabulary).
+struct VocabularyNode {
+  std::vector<Descriptor> centroids;  // one per child (internal nodes)
+  std::vector<int> children;          // node ids (internal nodes)
+  std::vector<int> words;             // word ids (leaves)
+  std::vector<Descriptor> word_descriptors;  // their descriptors, inline: a leaf scan reads one
+                                             // contiguous block instead of missing the cache per word
+  int capacity = 0;                   // a leaf that could not be split gets a larger one
+  int tree = 0;
+  bool leaf() const { return children.empty(); }
 };
 
 class IncrementalVocabulary {
@@ -59,17 +71,12 @@ class IncrementalVocabulary {
   std::size_t size() const { return words_.size(); }
   const Descriptor& word(int id) const { return words_[static_cast<std::size_t>(id)]; }
   std::size_t memory_bytes() const;
-  int depth() const;  // levels of the tree (1 = a single leaf)
+  int depth() const;  // levels of the deepest tree (1 = a single leaf)
+  std::size_t largest_leaf() const;  // words in the fullest leaf
+  std::size_t leaves() const;
 
  private:
-  struct Node {
-    std::vector<Descriptor> centroids;  // one per child (internal nodes)
-    std::vector<int> children;          // node ids (internal nodes)
-    std::vector<int> words;             // word ids (leaves)
-    int capacity = 0;                   // a leaf that could not be split gets a larger one
-    int tree = 0;
-    bool leaf() const { return children.empty(); }
-  };
+  using Node = VocabularyNode;
   int descend(const Descriptor& d, int root) const;  // leaf node id (greedy)
   int search(const Descriptor& d, int& best) const;  // nearest word found by the beam, -1 if none
   int nearest_in_leaf(const Node& leaf, const Descriptor& d, int& distance) const;

@@ -37,6 +37,13 @@ sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& c
     tracker_ = std::make_unique<Tracker>(options_, calibration_, map_);
     tracker_->set_log(log_);
     mapper_ = std::make_unique<LocalMapper>(options_, calibration_, map_);
+    loop_closer_ = std::make_unique<LoopCloser>(options_, calibration_, map_);
+    loop_closer_->set_log(loop_log_);
+    // Relocalization asks the place index (tracking thread, map mutex held by track()).
+    LoopCloser* closer = loop_closer_.get();
+    tracker_->set_relocalization_candidates([closer](const std::vector<Descriptor>& descriptors, int n) {
+      return closer->relocalization_candidates(descriptors, n);
+    });
     started_ = true;
   }
 
@@ -118,8 +125,29 @@ sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_wo
   mapper_->process_keyframe(keyframe_id, new_points);
   // ORB-SLAM2 skips the BA while more keyframes wait; the last of a burst optimizes the window.
   if (mapping_queue_.empty()) run_local_ba(keyframe_id, options_.ba_max_seconds, output, lock);
+  run_loop_closing(keyframe_id, output, lock);
   emit_dirty_points(output.sparse_points);
   return sdk::Status::ok();
+}
+
+void OrbSystem::run_loop_closing(int keyframe_id, sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock) {
+  LoopCorrection correction;
+  if (!loop_closer_->process_keyframe(keyframe_id, correction)) return;
+  loop_closer_->prepare_correction(correction);
+  lock.unlock();  // tracking goes on while the essential graph is optimized
+  loop_closer_->solve_correction(correction);
+  lock.lock();
+  const std::vector<int> moved = loop_closer_->apply_correction(correction);
+  if (moved.empty()) return;  // not converged: nothing changed (warned)
+  emit_corrections(moved, output.corrections);
+  // Global BA over the corrected map (ORB-SLAM2 runs it in a thread of its own; here it is the
+  // mapping thread's, capped, and outside the lock like the local BA).
+  if (options_.loop_global_ba_seconds > 0) run_local_ba(-1, options_.loop_global_ba_seconds, output, lock);
+}
+
+LoopStats OrbSystem::loop_stats() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return loop_closer_ ? loop_closer_->stats() : LoopStats{};
 }
 
 sdk::Status OrbSystem::finish(sdk::FrontendOutput& output) {

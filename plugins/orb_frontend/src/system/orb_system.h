@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "local_mapper.h"
+#include "loop_closing.h"
 #include "orbeez/sdk/frontend.h"
 #include "sparse_map.h"
 #include "system_options.h"
@@ -34,12 +35,16 @@ class OrbSystem {
 
   // Diagnostics of the tracker (see Tracker::set_log); call before the first frame.
   void set_log(std::function<void(const std::string&)> log) { log_ = std::move(log); }
+  // Loop closing events by level (0 debug: rejected candidates, 1 info: loops closed, 2 warn:
+  // pose graph not converged); call before the first frame.
+  void set_loop_log(std::function<void(int, const std::string&)> log) { loop_log_ = std::move(log); }
 
   // For tests and the benchmark: counters and timings of the last calls.
   std::size_t keyframe_count() const;
   std::size_t queued_keyframes() const;
   double last_extraction_ms() const { return last_extraction_ms_; }
   double last_local_ba_ms() const { return last_local_ba_ms_; }
+  LoopStats loop_stats() const;
 
  private:
   void emit_points(const std::vector<int>& ids, std::vector<sdk::SparsePoint>& out);
@@ -47,9 +52,13 @@ class OrbSystem {
   void emit_dirty_points(std::vector<sdk::SparsePoint>& out);
   void run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendOutput& output,
                     std::unique_lock<std::mutex>& lock);
+  // Index the keyframe; detect, verify and correct a loop (pose graph outside the lock, then a
+  // capped global BA outside the lock too).
+  void run_loop_closing(int keyframe_id, sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock);
 
   SystemOptions options_;
   std::function<void(const std::string&)> log_;
+  std::function<void(int, const std::string&)> loop_log_;
   std::unique_ptr<OrbExtractor> extractor_;
   bool started_ = false;
   bool rgbd_ = false;
@@ -62,6 +71,7 @@ class OrbSystem {
   std::deque<int> mapping_queue_;
   std::unique_ptr<Tracker> tracker_;
   std::unique_ptr<LocalMapper> mapper_;
+  std::unique_ptr<LoopCloser> loop_closer_;
   double last_extraction_ms_ = 0;
   double last_local_ba_ms_ = 0;
 };

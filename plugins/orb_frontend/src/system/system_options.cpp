@@ -21,6 +21,12 @@ std::string SystemOptions::check() const {
   else if (!(depth_factor > 0)) problem << "parameter 'depth_factor' must be > 0 (got " << depth_factor << ")";
   else if (!(chi2_mono > 0) || !(chi2_depth > 0))
     problem << "parameters 'chi2_mono' and 'chi2_depth' must be > 0";
+  else if (!(loop_min_score_ratio >= 0 && loop_min_score_ratio <= 1) || loop_consistency < 1 || loop_min_inliers < 6 ||
+           loop_min_matches < loop_min_inliers || loop_merge_distance < 0 || loop_merge_distance > 256 ||
+           !(loop_pose_graph_seconds > 0) || !(loop_global_ba_seconds >= 0))
+    problem << "loop parameters: loop_min_score_ratio in [0, 1], loop_consistency >= 1, loop_min_inliers >= 6, "
+               "loop_min_matches >= loop_min_inliers, loop_merge_distance in [0, 256], loop_pose_graph_seconds > 0, "
+               "loop_global_ba_seconds >= 0";
   if (problem.str().empty()) return "";
   return problem.str() + "; set frontend.params accordingly";
 }

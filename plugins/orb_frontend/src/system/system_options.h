@@ -57,6 +57,17 @@ struct SystemOptions {
 
   double final_ba_seconds = 2.0;  // global BA in finish(); 0 = none
 
+  // Loop closing (src/loop, src/system/loop_closing.h; README "Loop closing"). The place index
+  // is built in any case (relocalization queries it); detection and correction only when on.
+  bool loop_closing = false;
+  double loop_min_score_ratio = 0.5;  // of the best covisible neighbour's tf-idf score
+  int loop_consistency = 3;           // consecutive consistent detections
+  int loop_min_inliers = 20;          // Sim3/SE3 RANSAC inliers (ORB-SLAM2: 20)
+  int loop_min_matches = 40;          // after the guided search (ORB-SLAM2: 40)
+  int loop_merge_distance = 50;       // bits: descriptor -> visual word
+  double loop_pose_graph_seconds = 2.0;
+  double loop_global_ba_seconds = 1.0;  // global BA after a loop (0 = none)
+
   std::uint64_t seed = 0;
   int threads = 1;  // Ceres threads for BA
 

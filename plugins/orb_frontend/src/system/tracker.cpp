@@ -565,11 +565,19 @@ void Tracker::publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, co
 
 bool Tracker::relocalize(TrackFrame& frame) {
   if (map_.keyframes.empty()) return false;
-  // Candidates: keyframes whose map-point descriptors agree best with a subsample of the frame's
-  // (a full vocabulary is the loop closer's work; this is a brute-force place recognizer).
-  const std::size_t stride = std::max<std::size_t>(1, frame.size() / 250);
   std::vector<std::pair<int, int>> scores;  // (score, keyframe id)
+  if (relocalization_candidates_) {
+    // The loop closer's place index (tf-idf over the run's own vocabulary), best first; the rank
+    // stands in for the score so the order survives the sort below.
+    int rank = 0;
+    for (int id : relocalization_candidates_(frame.features.descriptors, options_.relocalization_candidates))
+      scores.emplace_back(1000000 - rank++, id);
+  }
+  // Without an index (a Tracker used alone): keyframes whose map-point descriptors agree best
+  // with a subsample of the frame's, a brute-force place recognizer.
+  const std::size_t stride = std::max<std::size_t>(1, frame.size() / 250);
   for (const KeyframeData& kf : map_.keyframes) {
+    if (relocalization_candidates_) break;
     std::vector<int> with_points;
     for (std::size_t j = 0; j < kf.map_points.size(); ++j)
       if (kf.map_points[j] != kNoPoint && !map_.point(kf.map_points[j]).bad) with_points.push_back(static_cast<int>(j));

@@ -50,6 +50,10 @@ class Tracker {
 
   // Diagnostics (initialization attempts, losses, relocalizations) go here when set.
   void set_log(std::function<void(const std::string&)> log) { log_ = std::move(log); }
+  // Relocalization candidates from a place index (descriptors, at most n, best first); without
+  // one relocalize() scores every keyframe by brute force.
+  using CandidateSource = std::function<std::vector<int>(const std::vector<Descriptor>&, int)>;
+  void set_relocalization_candidates(CandidateSource source) { relocalization_candidates_ = std::move(source); }
 
   // Frames per second the keyframe interval is based on (from the timestamps when not set).
   int keyframe_max_frames() const { return max_frames_; }
@@ -77,6 +81,7 @@ class Tracker {
   const Calibration& calibration_;
   SparseMap& map_;
   std::function<void(const std::string&)> log_;
+  CandidateSource relocalization_candidates_;
 
   bool initialized_ = false;
   bool lost_ = false;
