@@ -102,6 +102,59 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m2["ate_rmse_m"].get<double>(), 1e-6);  // re-read from trajectory.txt (9 decimals)
 }
 
+// The real system in `mode: realtime` at CI size: the synthetic RGB-D orbit paced as fast as
+// tracking goes, orb_frontend on the tracking and mapping threads, nerf_map (gpu_cpu, small
+// tables) and tsdf_map each on its worker, training between keyframes and for 2 s after.
+// Checks the threads deliver: every frame tracked, keyframes reach both maps (none lost to a
+// busy map in this size), the NeRF trained, both maps render the ground-truth views, and the
+// outputs of a realtime run (report, per-frame log, keyframe counts) are complete.
+TEST(EndToEnd, RealtimeOrbIntoNerfAndTsdf) {
+  for (const char* plugin : {"orb_frontend", "nerf_map", "gpu_cpu", "tsdf_map"}) {
+    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
+      GTEST_SKIP() << "plugin " << plugin << " is not built";
+    }
+  }
+  const std::string dir = test::make_temp_dir("e2e-realtime");
+  const std::string config = write_config(dir, R"(
+dataset:
+  format: synthetic
+  sensor: rgbd
+  synthetic: {seed: 7, frames: 90, width: 320, height: 240, fps: 30, path: orbit}
+frontend: {plugin: orb_frontend, params: {sensor: rgbd}}
+maps:
+  - {plugin: nerf_map, name: nerf, compute: {plugin: gpu_cpu}, params: {log2_table_size: 15, samples_per_step: 8192}}
+  - {plugin: tsdf_map, name: tsdf, params: {voxel_size: 0.04}}
+pipeline: {mode: realtime, pace: max, keyframe_queue: 32, on_full: drop, train_after_s: 2}
+evaluation: {render_stride: 30, render_scale: 0.25, save_renders: 1}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string run = dir + "/run";
+  EXPECT_NE(r.output.find("report: " + run + "/report.html"), std::string::npos) << r.output;
+  for (const char* f : {"report.html", "frames.csv", "trajectory.txt", "keyframes.txt", "metrics.json",
+                        "maps/nerf/nerf.snapshot", "maps/tsdf/mesh.ply"}) {
+    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
+  }
+  const nlohmann::json m = read_json(run + "/metrics.json");
+  EXPECT_EQ(m["mode"].get<std::string>(), "realtime");
+  EXPECT_EQ(m["frames"].get<int>(), 90);
+  EXPECT_GE(m["tracked_fraction"].get<double>(), 0.95);
+  EXPECT_FALSE(m["interrupted"].get<bool>());
+  const int keyframes = m["keyframes"].get<int>();
+  EXPECT_GE(keyframes, 3);
+  // A 32-deep queue holds every keyframe of 90 frames: nothing withheld or dropped.
+  EXPECT_EQ(m["keyframes_dropped"].get<int>(), 0);
+  EXPECT_EQ(m["map_nerf_keyframes"].get<int>(), keyframes);
+  EXPECT_EQ(m["map_tsdf_keyframes"].get<int>(), keyframes);
+  EXPECT_GT(m["map_nerf_iterations"].get<double>(), 0.0);
+  EXPECT_GT(m["pose_corrections"].get<int>(), 0) << "local BA corrections reached the maps";
+  // Loose bounds: this checks the wiring, not accuracy (the front end's README has that).
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.2);
+  EXPECT_GT(m["map_tsdf_depth_hit_fraction"].get<double>(), 0.5);
+  EXPECT_LT(m["map_tsdf_depth_l1_m"].get<double>(), 0.3);
+  EXPECT_EQ(count_lines(run + "/frames.csv"), 91u);  // header + one row per frame
+}
+
 // evaluation.holdout_every: the front end never sees the held-out frames; renders are judged on
 // exactly those.
 TEST(EndToEnd, HoldOutFramesAreEvaluatedOnly) {

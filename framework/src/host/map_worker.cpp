@@ -58,12 +58,14 @@ PushResult MapWorker::offer_keyframe(sdk::KeyframePtr keyframe, bool block) {
   std::unique_lock<std::mutex> lock(mutex_);
   if (threaded_ && !exited_) {
     if (stopping_) return PushResult::closed;
-    if (queued_keyframes_ >= keyframe_capacity_) {
+    // While a checkpoint evaluation holds the map, keyframes queue beyond the capacity: the
+    // measurement must not change what the front end does (withhold keyframes, lose track).
+    if (queued_keyframes_ >= keyframe_capacity_ && !evaluating_) {
       if (!block) {
         ++counters_.keyframes_dropped;
         return PushResult::dropped;
       }
-      drained_cv_.wait(lock, [&] { return stopping_ || queued_keyframes_ < keyframe_capacity_; });
+      drained_cv_.wait(lock, [&] { return stopping_ || evaluating_ || queued_keyframes_ < keyframe_capacity_; });
       if (stopping_) return PushResult::closed;
     }
   }
@@ -86,7 +88,7 @@ void MapWorker::post_sparse_points(std::vector<sdk::SparsePoint> points) {
 
 bool MapWorker::keyframes_full() const {
   std::lock_guard<std::mutex> lock(mutex_);
-  return threaded_ && !exited_ && queued_keyframes_ >= keyframe_capacity_;
+  return threaded_ && !exited_ && !evaluating_ && queued_keyframes_ >= keyframe_capacity_;
 }
 
 sdk::Status MapWorker::render(const sdk::RenderRequest& request, sdk::RenderResult& result) {
@@ -161,6 +163,8 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   while (passed < checkpoints_.size() && counters_.step_seconds >= checkpoints_[passed]) ++passed;
   const double training = counters_.step_seconds;
   const double wall = std::chrono::duration<double>(t1 - start_time_).count();
+  evaluating_ = true;
+  drained_cv_.notify_all();  // blocked producers may queue while the evaluation runs
   lock.unlock();
   bool done = false;
   {
@@ -169,10 +173,9 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
       return map_.render(request, out);
     });
   }
-  if (done) {
-    lock.lock();
-    next_checkpoint_ = passed;
-  }
+  lock.lock();
+  evaluating_ = false;
+  if (done) next_checkpoint_ = passed;
 }
 
 sdk::Status MapWorker::step_inline(std::size_t count, std::uint64_t iterations) {

@@ -35,7 +35,9 @@ struct MapWorkerCounters {
 
 // Called on the map's own thread (between two steps, holding the map) when its training time
 // first reaches a checkpoint: `render` calls Map::render directly (never through the worker's
-// queue, which would wait on itself). Time spent here is not counted as training time. Returns
+// queue, which would wait on itself). Time spent here is not counted as training time, and
+// keyframes offered meanwhile are queued even past the capacity (never dropped, never blocking,
+// keyframes_full() false), so evaluating a run does not change its tracking. Returns
 // false when it cannot evaluate yet (e.g. too few tracked frames to align): it is called again
 // after the next step, with the later time.
 using CheckpointFunction =
@@ -111,6 +113,7 @@ class MapWorker {
   std::deque<Task> tasks_;
   std::size_t queued_keyframes_ = 0;
   bool busy_ = false;       // a task or a step is running on the worker
+  bool evaluating_ = false; // a checkpoint evaluation holds the map: keyframes queue past capacity
   bool exited_ = false;     // the worker thread has left its loop (tasks now run inline)
   std::thread::id worker_id_;
   bool training_ = false;
