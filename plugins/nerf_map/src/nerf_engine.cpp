@@ -811,6 +811,16 @@ Status NerfEngine::save(const std::string& dir) {
     ORBEEZ_RETURN_IF_ERROR(download_counters(s.counters));
   }
   for (const auto& r : records_) s.keyframes.push_back(SnapshotKeyframe{r.id, r.T_world_cam, r.camera});
+  // Keyframe pixels, so a loaded map can resume training (depth only where depth supervision
+  // reads it: 1.2 MB a 640x480 frame).
+  if (options_.save_keyframe_images) {
+    s.pixels.resize(records_.size());
+    for (std::size_t i = 0; i < records_.size(); ++i) {
+      if (!records_[i].keyframe) continue;
+      s.pixels[i].color = records_[i].keyframe->color;
+      if (options_.depth_weight > 0) s.pixels[i].depth = records_[i].keyframe->depth;
+    }
+  }
   return write_snapshot(dir + "/" + kSnapshotFile, s);
 }
 
@@ -840,11 +850,23 @@ Status NerfEngine::load(const std::string& dir) {
   pending_seeds_.clear();
   uploaded_frames_.clear();
   trainable_frames_ = 0;
-  for (const auto& k : s.keyframes) {
+  for (std::size_t i = 0; i < s.keyframes.size(); ++i) {
+    const SnapshotKeyframe& k = s.keyframes[i];
     Record r;
     r.id = k.id;
     r.T_world_cam = k.T_world_cam;
     r.camera = k.camera;
+    if (i < s.pixels.size() && !s.pixels[i].color.empty()) {
+      // Saved pixels: the keyframe trains again (uploaded at the next step).
+      auto keyframe = std::make_shared<sdk::Keyframe>();
+      keyframe->id = k.id;
+      keyframe->T_world_cam = k.T_world_cam;
+      keyframe->camera = k.camera;
+      keyframe->color = std::move(s.pixels[i].color);
+      keyframe->depth = std::move(s.pixels[i].depth);
+      r.keyframe = std::move(keyframe);
+      images_dirty_ = frames_dirty_ = true;
+    }
     record_index_[k.id] = records_.size();
     records_.push_back(r);
   }

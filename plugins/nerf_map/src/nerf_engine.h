@@ -54,6 +54,7 @@ struct NerfOptions {
   bool render_in_rounds = true;  // backend render_rays when it has one (early ray termination)
   float render_min_opacity = 0.5f;
   bool save_optimizer = true;
+  bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   std::string config_text;  // written into snapshots
 };
 
@@ -95,7 +96,7 @@ class NerfEngine {
  private:
   struct Record {
     std::uint64_t id = 0;
-    sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot (no pixels)
+    sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot without pixels
     sdk::SE3 T_world_cam;
     sdk::Camera camera;
     std::uint64_t pixel_offset = kNoDepth;  // kNoDepth until uploaded

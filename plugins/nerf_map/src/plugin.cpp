@@ -99,6 +99,7 @@ class NerfMap : public Map {
     o.render_in_rounds = params.get_bool("render_in_rounds");
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.save_optimizer = params.get_bool("save_optimizer");
+    o.save_keyframe_images = params.get_bool("save_keyframe_images");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
     // At least one sample per ray on average: more rays than samples only cost ray generation.
     o.max_rays = std::max(o.initial_rays, o.target_samples);
@@ -218,6 +219,8 @@ const ParamSpec kParams[] = {
      "backend without it: march all samples, then field, then composite"},
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
+    {"save_keyframe_images", ParamType::boolean, "true",
+     "store the keyframes' pixels in snapshots (a loaded map resumes training; depth only with depth_weight > 0)"},
 };
 
 }  // namespace

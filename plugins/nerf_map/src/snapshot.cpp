@@ -1,5 +1,6 @@
 #include "snapshot.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
@@ -149,7 +150,8 @@ sdk::Status write_snapshot(const std::string& path, const Snapshot& s) {
   w.put_vector(s.grid_bitfield);
   w.put_vector(s.counters);
   w.put<std::uint64_t>(s.keyframes.size());
-  for (const auto& k : s.keyframes) {
+  for (std::size_t i = 0; i < s.keyframes.size(); ++i) {
+    const SnapshotKeyframe& k = s.keyframes[i];
     w.put<std::uint64_t>(k.id);
     const Eigen::Quaterniond& q = k.T_world_cam.rotation();
     w.put<double>(q.w());
@@ -165,6 +167,14 @@ sdk::Status write_snapshot(const std::string& path, const Snapshot& s) {
     w.put<double>(k.camera.cx);
     w.put<double>(k.camera.cy);
     for (double d : k.camera.distortion) w.put<double>(d);
+    // Pixels (version 2): a channel count (0 = none) then the tightly packed bytes; depth the same
+    // with 1 or 0. Sizes are the camera's.
+    static const SnapshotPixels kNone;
+    const SnapshotPixels& px = i < s.pixels.size() ? s.pixels[i] : kNone;
+    w.put<std::int32_t>(px.color.empty() ? 0 : px.color.channels());
+    if (!px.color.empty()) w.put_vector(std::vector<std::uint8_t>(px.color.data(), px.color.data() + px.color.size()));
+    w.put<std::int32_t>(px.depth.empty() ? 0 : 1);
+    if (!px.depth.empty()) w.put_vector(std::vector<float>(px.depth.data(), px.depth.data() + px.depth.size()));
   }
 
   Writer file;
@@ -203,9 +213,11 @@ sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot) {
   Reader header(bytes.data() + sizeof(kSnapshotMagic), bytes.size() - sizeof(kSnapshotMagic));
   const auto version = header.get<std::uint32_t>();
   const auto payload_size = header.get<std::uint64_t>();
-  if (version != kSnapshotVersion) {
+  // Version 1 is version 2 without the keyframe pixels: still read (such a map renders and
+  // exports; it trains again once new keyframes arrive).
+  if (version != kSnapshotVersion && version != 1) {
     return sdk::Status::invalid_argument("nerf_map: snapshot '" + path + "' has version " + std::to_string(version) +
-                                         ", this plugin reads version " + std::to_string(kSnapshotVersion) +
+                                         ", this plugin reads versions 1 and " + std::to_string(kSnapshotVersion) +
                                          "; re-save it with a matching nerf_map");
   }
   if (bytes.size() != kHeader + payload_size + sizeof(std::uint64_t)) {
@@ -253,7 +265,32 @@ sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot) {
     k.camera.cx = r.get<double>();
     k.camera.cy = r.get<double>();
     for (double& d : k.camera.distortion) d = r.get<double>();
+    const std::size_t pixels = k.camera.width > 0 && k.camera.height > 0
+                                   ? static_cast<std::size_t>(k.camera.width) * static_cast<std::size_t>(k.camera.height)
+                                   : 0;
+    SnapshotPixels px;
+    const auto channels = version >= 2 ? r.get<std::int32_t>() : 0;
+    if (channels != 0) {
+      const std::vector<std::uint8_t> bytes = r.get_vector<std::uint8_t>();
+      if (!(channels == 1 || channels == 3 || channels == 4) || bytes.size() != pixels * channels) {
+        return sdk::Status::invalid_argument("nerf_map: snapshot '" + path + "': keyframe " + std::to_string(k.id) +
+                                             " colour does not match its camera; nothing loaded");
+      }
+      px.color = sdk::ColorImage(k.camera.width, k.camera.height, channels);
+      std::copy(bytes.begin(), bytes.end(), px.color.data());
+    }
+    const auto has_depth = version >= 2 ? r.get<std::int32_t>() : 0;
+    if (has_depth != 0) {
+      const std::vector<float> depth = r.get_vector<float>();
+      if (has_depth != 1 || depth.size() != pixels) {
+        return sdk::Status::invalid_argument("nerf_map: snapshot '" + path + "': keyframe " + std::to_string(k.id) +
+                                             " depth does not match its camera; nothing loaded");
+      }
+      px.depth = sdk::DepthImage(k.camera.width, k.camera.height, 1);
+      std::copy(depth.begin(), depth.end(), px.depth.data());
+    }
     s.keyframes.push_back(k);
+    s.pixels.push_back(std::move(px));
   }
   if (!r.ok() || !r.at_end()) {
     return sdk::Status::invalid_argument("nerf_map: snapshot '" + path + "' is malformed (sections do not add up); nothing loaded");

@@ -5,7 +5,9 @@
 // Payload, little-endian, in this order: the field's shape (ints), the config text (the
 // resolved parameters, for humans), the world -> field similarity, the training state, the
 // field parameters, the Adam moments (possibly empty), the occupancy grid (density and bitfield),
-// the triangulation counters and every keyframe's id, pose and camera. Written to a temporary
+// the triangulation counters and every keyframe's id, pose, camera and (version 2) its pixels -
+// colour as given (grey / RGB / RGBA, 8 bit) and depth (f32 metres), each possibly absent - so
+// a loaded map can resume training. Written to a temporary
 // name and renamed; read whole, checked (magic, version, length, checksum) before anything is
 // handed to the map, so a truncated, corrupt or foreign file loads nothing.
 #pragma once
@@ -21,13 +23,19 @@
 namespace orbeez::nerf {
 
 constexpr char kSnapshotMagic[8] = {'O', 'R', 'B', 'Z', 'N', 'E', 'R', 'F'};
-constexpr std::uint32_t kSnapshotVersion = 1;
+constexpr std::uint32_t kSnapshotVersion = 2;  // 2: keyframe pixels
 constexpr const char* kSnapshotFile = "nerf.snapshot";
 
 struct SnapshotKeyframe {
   std::uint64_t id = 0;
   sdk::SE3 T_world_cam;
   sdk::Camera camera;
+};
+
+// A keyframe's pixels (Snapshot::pixels, parallel to keyframes).
+struct SnapshotPixels {
+  sdk::ColorImage color;  // empty: not saved (the map renders and exports, but cannot train on it)
+  sdk::DepthImage depth;  // empty: none or not saved
 };
 
 struct Snapshot {
@@ -46,6 +54,8 @@ struct Snapshot {
   std::vector<std::uint8_t> grid_bitfield;
   std::vector<std::uint32_t> counters;
   std::vector<SnapshotKeyframe> keyframes;
+  // Pixels of keyframes[i] (version 2); shorter than keyframes (or empty) means none for the rest.
+  std::vector<SnapshotPixels> pixels;
 };
 
 sdk::Status write_snapshot(const std::string& path, const Snapshot& snapshot);

@@ -253,6 +253,18 @@ Snapshot sample_snapshot() {
   k.T_world_cam = SE3(Eigen::Quaterniond(0.5, 0.5, -0.5, 0.5), Eigen::Vector3d(1, 2, 3));
   k.camera = tum_camera();
   s.keyframes.push_back(k);
+  // A second keyframe with pixels (RGB and depth), as a map that can resume training saves.
+  SnapshotKeyframe k2 = k;
+  k2.id = 43;
+  k2.camera.width = 5;
+  k2.camera.height = 4;
+  s.keyframes.push_back(k2);
+  s.pixels.resize(2);  // none for keyframe 42
+  SnapshotPixels& p = s.pixels[1];
+  p.color = ColorImage(5, 4, 3);
+  for (std::size_t i = 0; i < p.color.size(); ++i) p.color.data()[i] = static_cast<std::uint8_t>(7 * i + 1);
+  p.depth = DepthImage(5, 4, 1);
+  for (std::size_t i = 0; i < p.depth.size(); ++i) p.depth.data()[i] = 0.25f * static_cast<float>(i);
   return s;
 }
 
@@ -279,8 +291,18 @@ TEST(Snapshot, RoundTripsExactly) {
   EXPECT_EQ(r.grid_density, s.grid_density);
   EXPECT_EQ(r.grid_bitfield, s.grid_bitfield);
   EXPECT_EQ(r.counters, s.counters);
-  ASSERT_EQ(r.keyframes.size(), 1u);
+  ASSERT_EQ(r.keyframes.size(), 2u);
   EXPECT_EQ(r.keyframes[0].id, 42u);
+  ASSERT_EQ(r.pixels.size(), 2u);
+  EXPECT_TRUE(r.pixels[0].color.empty());
+  EXPECT_TRUE(r.pixels[0].depth.empty());
+  const Snapshot original = sample_snapshot();
+  EXPECT_EQ(r.keyframes[1].id, 43u);
+  ASSERT_EQ(r.pixels[1].color.size(), 60u);
+  EXPECT_EQ(r.pixels[1].color.channels(), 3);
+  EXPECT_EQ(0, std::memcmp(r.pixels[1].color.data(), original.pixels[1].color.data(), 60));
+  ASSERT_EQ(r.pixels[1].depth.size(), 20u);
+  EXPECT_EQ(0, std::memcmp(r.pixels[1].depth.data(), original.pixels[1].depth.data(), 20 * sizeof(float)));
   EXPECT_LT((r.keyframes[0].T_world_cam.matrix() - s.keyframes[0].T_world_cam.matrix()).norm(), 1e-15);
   EXPECT_EQ(r.keyframes[0].camera.distortion, s.keyframes[0].camera.distortion);
   EXPECT_EQ(r.keyframes[0].camera.model, CameraModel::pinhole_radtan);
@@ -316,10 +338,42 @@ TEST(Snapshot, TruncatedCorruptForeignAndOtherVersionAreRefused) {
   EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
 
   std::string other = good;
-  other[8] = 2;  // version 2 (little-endian u32 after the magic)
+  other[8] = 3;  // version 3 (little-endian u32 after the magic)
   write_bytes(path, other);
   s = read_snapshot(path, r);
-  EXPECT_NE(s.message().find("version 2"), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find("version 3"), std::string::npos) << s.message();
+
+  // Version 1 (before keyframe pixels) still reads: its keyframes have no pixel sections.
+  {
+    Snapshot v1 = sample_snapshot();
+    v1.pixels.clear();
+    ASSERT_TRUE(write_snapshot(path, v1).is_ok());
+    std::string bytes = read_bytes(path);
+    // Drop the two empty pixel markers (i32 0, i32 0) after each keyframe's camera and re-sign.
+    const std::size_t header = 8 + 4 + 8;
+    std::string payload = bytes.substr(header, bytes.size() - header - 8);
+    const std::size_t per_keyframe_tail = 8;
+    const std::size_t second_end = payload.size();
+    const std::size_t keyframe_bytes = 8 + 7 * 8 + 3 * 4 + 4 * 8 + 5 * 8 + per_keyframe_tail;
+    const std::size_t first_end = second_end - keyframe_bytes;
+    payload.erase(second_end - per_keyframe_tail, per_keyframe_tail);
+    payload.erase(first_end - per_keyframe_tail, per_keyframe_tail);
+    std::uint64_t size = payload.size(), hash = 1469598103934665603ull;
+    for (unsigned char c : payload) hash = (hash ^ c) * 1099511628211ull;
+    std::string v1_bytes = bytes.substr(0, 8);
+    const std::uint32_t version = 1;
+    v1_bytes.append(reinterpret_cast<const char*>(&version), 4);
+    v1_bytes.append(reinterpret_cast<const char*>(&size), 8);
+    v1_bytes += payload;
+    v1_bytes.append(reinterpret_cast<const char*>(&hash), 8);
+    write_bytes(path, v1_bytes);
+    Snapshot read_v1;
+    const Status ok = read_snapshot(path, read_v1);
+    EXPECT_TRUE(ok.is_ok()) << ok.to_string();
+    ASSERT_EQ(read_v1.keyframes.size(), 2u);
+    EXPECT_EQ(read_v1.keyframes[1].id, 43u);
+    EXPECT_TRUE(read_v1.pixels.empty() || read_v1.pixels[1].color.empty());
+  }
 
   write_bytes(path, "tsdf.vdb is something else entirely");
   s = read_snapshot(path, r);
@@ -736,6 +790,18 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   other["levels"] = "6";
   MapPtr wrong = make_map(host3, other);
   EXPECT_NE(wrong->load(dir).message().find("another field shape"), std::string::npos);
+  // The keyframes' pixels are in the snapshot: the loaded map resumes training exactly where the
+  // saved one stands (same loss, bit-identical render after 10 more steps on both).
+  StepResult saved_more, loaded_more;
+  ASSERT_TRUE(map->step(StepBudget{0, 10}, saved_more).is_ok());
+  ASSERT_TRUE(loaded->step(StepBudget{0, 10}, loaded_more).is_ok());
+  EXPECT_FALSE(loaded_more.idle);
+  EXPECT_EQ(loaded_more.iterations, 10u);
+  EXPECT_EQ(loaded_more.loss, saved_more.loss);
+  RenderResult saved_render, loaded_render;
+  ASSERT_TRUE(map->render(request_for(scene.camera, held_out), saved_render).is_ok());
+  ASSERT_TRUE(loaded->render(request_for(scene.camera, held_out), loaded_render).is_ok());
+  EXPECT_EQ(0, std::memcmp(saved_render.color.data(), loaded_render.color.data(), after.color.size() * sizeof(float)));
   for (Map* m : {map.get(), loaded.get(), wrong.get()}) EXPECT_TRUE(m->stop().is_ok());
   fs::remove_all(dir);
 }
