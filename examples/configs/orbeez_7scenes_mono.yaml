@@ -20,7 +20,7 @@ maps:
 pipeline:
   mode: realtime
   pace: dataset
-  keyframe_queue: 4
+  keyframe_queue: 32        # a CPU NeRF step must not make tracking withhold keyframes
   on_full: drop
   train_after_s: 120
 evaluation:
