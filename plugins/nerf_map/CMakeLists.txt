@@ -1,7 +1,8 @@
 # nerf_map: the online hash-grid NeRF map. The host-side algorithm lives in a static library
 # (nerf_map_core, SDK + Eigen only: every kernel runs in the configured ComputeBackend) shared by
 # the plugin and the tests.
-add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp)
+add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp
+  src/pose_refinement.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
 target_compile_features(nerf_map_core PUBLIC cxx_std_17)
@@ -24,6 +25,13 @@ if(ORBEEZ_BUILD_TESTS)
   target_compile_definitions(test_nerf_map PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${NERF_DEFAULT_DATA_DIR}"
     NERF_TEST_PLUGIN_DIR="${CMAKE_BINARY_DIR}/plugins")
   gtest_discover_tests(test_nerf_map PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+  # Photometric pose refinement (pose_refinement.h): gradient chain and pose handling on gpu_cpu.
+  add_executable(test_nerf_pose tests/pose_refinement_test.cpp)
+  target_compile_options(test_nerf_pose PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(test_nerf_pose PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(test_nerf_pose PRIVATE nerf_map_core orbeez::host GTest::gtest GTest::gtest_main)
+  target_compile_definitions(test_nerf_pose PRIVATE NERF_TEST_PLUGIN_DIR="${CMAKE_BINARY_DIR}/plugins")
+  gtest_discover_tests(test_nerf_pose PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
 endif()
 
 # Dense-cloud accuracy against a dataset's ground-truth depth (README's 7-Scenes number).

@@ -30,7 +30,8 @@ bool finite_pose(const sdk::SE3& T) {
 }  // namespace
 
 NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend, sdk::HostContext* host)
-    : options_(options), backend_(backend), host_(host), layout_(sdk::field_layout(options.field)) {
+    : options_(options), backend_(backend), host_(host), layout_(sdk::field_layout(options.field)),
+      refiner_(options.pose_refinement) {
   grid_.resolution = options_.grid_resolution;
   rays_per_step_ = options_.initial_rays;
 }
@@ -50,6 +51,7 @@ void NerfEngine::release_all() {
                     &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_}) {
     free_buffer(*b);
   }
+  release_pose_refinement();
   if (grid_.density.valid()) (void)backend_.release(grid_.density);
   if (grid_.bitfield.valid()) (void)backend_.release(grid_.bitfield);
   grid_.density = grid_.bitfield = BufferHandle{};
@@ -131,6 +133,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
   r.camera = k.camera;
   record_index_[k.id] = records_.size();
   records_.push_back(std::move(r));
+  refiner_.resize(records_.size());
   images_dirty_ = true;
   frames_dirty_ = true;
   return Status::ok();
@@ -147,6 +150,7 @@ Status NerfEngine::apply_corrections(const std::vector<sdk::PoseCorrection>& cor
     auto it = record_index_.find(c.keyframe_id);
     if (it == record_index_.end()) continue;
     records_[it->second].T_world_cam = c.T_world_cam;
+    refiner_.reset(it->second);  // the photometric correction was relative to the old pose
     frames_dirty_ = true;  // the RayFrames are rebuilt and re-uploaded before the next step
   }
   return Status::ok();
@@ -263,12 +267,16 @@ Status NerfEngine::upload_frames() {
   for (std::size_t i = 0; i < records_.size(); ++i)
     if (records_[i].keyframe) trainable.push_back(i);
   uploaded_frames_.clear();
+  frame_record_.clear();
   have_depth_targets_ = false;
   const auto order = training_frame_order(static_cast<std::uint32_t>(trainable.size()), options_.recent_keyframes,
                                           options_.recent_fraction);
   for (std::uint32_t i : order) {
     const Record& r = records_[trainable[i]];
-    uploaded_frames_.push_back(make_ray_frame(r.camera, r.T_world_cam, world_to_field_, r.pixel_offset, r.depth_offset));
+    // The pose trained on: the front end's, with the photometric correction when refining.
+    uploaded_frames_.push_back(make_ray_frame(r.camera, refiner_.refined(trainable[i], r.T_world_cam), world_to_field_,
+                                              r.pixel_offset, r.depth_offset));
+    frame_record_.push_back(static_cast<std::uint32_t>(trainable[i]));
     if (r.depth_offset != kNoDepth) have_depth_targets_ = true;
   }
   trainable_frames_ = static_cast<std::uint32_t>(uploaded_frames_.size());
@@ -436,8 +444,12 @@ Status NerfEngine::train_step(double& loss) {
                                                        use_depth ? d_ray_depth_.handle : BufferHandle{},
                                                        d_density_.handle, d_rgb_.handle));
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
-    ORBEEZ_RETURN_IF_ERROR(backend_.field_backward(options_.field, params_.handle, query, d_density_.handle,
-                                                   d_rgb_.handle, workspace_, gradients_.handle));
+    if (refiner_.active(steps_)) {
+      ORBEEZ_RETURN_IF_ERROR(refine_poses_backward(samples, rays, query));  // field gradients too
+    } else {
+      ORBEEZ_RETURN_IF_ERROR(backend_.field_backward(options_.field, params_.handle, query, d_density_.handle,
+                                                     d_rgb_.handle, workspace_, gradients_.handle));
+    }
     // Adam, lr 1e-2 with step decay; L2 1e-6 on the MLP weights only (instant-ngp).
     ++adam_steps_;
     sdk::AdamConfig adam;
@@ -810,7 +822,15 @@ Status NerfEngine::save(const std::string& dir) {
     ORBEEZ_RETURN_IF_ERROR(download_grid(s.grid_density, s.grid_bitfield));
     ORBEEZ_RETURN_IF_ERROR(download_counters(s.counters));
   }
-  for (const auto& r : records_) s.keyframes.push_back(SnapshotKeyframe{r.id, r.T_world_cam, r.camera});
+  // Keyframe poses as trained on (refined ones when pose refinement moved them).
+  for (std::size_t i = 0; i < records_.size(); ++i)
+  {
+    SnapshotKeyframe k;
+    k.id = records_[i].id;
+    k.T_world_cam = refiner_.refined(i, records_[i].T_world_cam);
+    k.camera = records_[i].camera;
+    s.keyframes.push_back(k);
+  }
   // Keyframe pixels, so a loaded map can resume training (depth only where depth supervision
   // reads it: 1.2 MB a 640x480 frame).
   if (options_.save_keyframe_images) {
@@ -870,6 +890,8 @@ Status NerfEngine::load(const std::string& dir) {
     record_index_[k.id] = records_.size();
     records_.push_back(r);
   }
+  refiner_ = PoseRefiner(options_.pose_refinement);  // the snapshot's poses are the refined ones
+  refiner_.resize(records_.size());
   steps_ = s.steps;
   adam_steps_ = s.adam_steps;
   rays_per_step_ = s.rays_per_step;
@@ -928,6 +950,7 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("backend_memory_bytes", have_usage ? static_cast<double>(usage.used_bytes) : 0.0);
   stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);
   stats.extra.emplace_back("keyframe_image_bytes", static_cast<double>(host_bytes));
+  append_pose_refinement_stats(stats);
   return Status::ok();
 }
 

@@ -15,6 +15,7 @@
 #include "field_space.h"
 #include "orbeez/sdk/compute_backend.h"
 #include "orbeez/sdk/map.h"
+#include "pose_refinement.h"
 #include "ray_frames.h"
 #include "snapshot.h"
 
@@ -55,6 +56,7 @@ struct NerfOptions {
   float render_min_opacity = 0.5f;
   bool save_optimizer = true;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
+  PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
   std::string config_text;  // written into snapshots
 };
 
@@ -92,6 +94,12 @@ class NerfEngine {
   sdk::OccupancyGrid grid() const { return grid_; }
   // Fixes the field's frame now (normally done by the first training step).
   sdk::Status initialize();
+  // Photometric pose refinement (pose_refinement.cpp): the keyframe poses the map trains on, as
+  // absolute T_world_cam per keyframe id (only keyframes whose pose the refinement changed).
+  std::vector<sdk::PoseCorrection> refined_poses() const;
+  const PoseRefiner& pose_refiner() const { return refiner_; }
+  // Test hook: sets the correction of a keyframe (by id) as if refinement had produced it.
+  sdk::Status set_pose_delta(std::uint64_t keyframe_id, const Eigen::Vector3d& tau, const Eigen::Vector3d& phi);
 
  private:
   struct Record {
@@ -119,6 +127,11 @@ class NerfEngine {
   float occupancy_sigma_threshold() const;
   std::vector<Eigen::Vector3d> camera_centres() const;
   sdk::MarchConfig march_config(bool training) const;
+  // Pose refinement (pose_refinement.cpp): the backward pass with input gradients, chained to
+  // the rays and into the keyframes' corrections (one Adam step); replaces field_backward.
+  sdk::Status refine_poses_backward(const sdk::SampleBatch& samples, std::uint32_t rays, const sdk::FieldQuery& query);
+  void release_pose_refinement();
+  void append_pose_refinement_stats(sdk::MapStats& stats) const;
   // One chunk of render rays (already in ray_origins_/ray_directions_) into ray_rgb_/ray_depth_/
   // ray_opacity_: the backend's render_rays, or march -> field -> composite. `n` may be lowered
   // (halved chunk) when the reference path's sample buffer overflows; rendered says whether
@@ -165,6 +178,11 @@ class NerfEngine {
   double occupied_fraction_ = 1.0;
   double train_seconds_ = 0;
   bool has_loss_ = false;
+  // Pose refinement state: a delta per record, the record of every uploaded RayFrame, buffers.
+  PoseRefiner refiner_;
+  std::vector<std::uint32_t> frame_record_;
+  Buffer d_sample_positions_, d_sample_directions_, d_ray_origins_, d_ray_directions_;
+  std::uint64_t pose_steps_ = 0;
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
   std::uint64_t render_samples_ = 0, render_rays_ = 0;  // totals for stats
 };

@@ -99,6 +99,12 @@ class NerfMap : public Map {
     o.render_in_rounds = params.get_bool("render_in_rounds");
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.save_optimizer = params.get_bool("save_optimizer");
+    // Photometric pose refinement (the ablation's L_rpj + L_pht; pose_refinement.h).
+    o.pose_refinement.enabled = params.get_bool("pose_refinement");
+    o.pose_refinement.rotation_lr = params.get_real("pose_refinement_rotation_lr");
+    o.pose_refinement.translation_lr = params.get_real("pose_refinement_translation_lr");
+    o.pose_refinement.start_step = static_cast<std::uint64_t>(params.get_int("pose_refinement_start_step"));
+    o.pose_refinement.fixed_keyframes = static_cast<std::uint32_t>(params.get_int("pose_refinement_fixed_keyframes"));
     o.save_keyframe_images = params.get_bool("save_keyframe_images");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
     // At least one sample per ray on average: more rays than samples only cost ray generation.
@@ -219,6 +225,13 @@ const ParamSpec kParams[] = {
      "backend without it: march all samples, then field, then composite"},
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
+    {"pose_refinement", ParamType::boolean, "false",
+     "photometric pose refinement: keyframe poses also optimised by the NeRF colour loss (paper ablation L_rpj + "
+     "L_pht; off = poses from the front end / bundle adjustment only, as the paper)"},
+    {"pose_refinement_rotation_lr", ParamType::real, "0.001", "pose refinement Adam step on rotations (radians)", 0, 1},
+    {"pose_refinement_translation_lr", ParamType::real, "0.001", "pose refinement Adam step on translations (metres)", 0, 10},
+    {"pose_refinement_start_step", ParamType::integer, "200", "training steps of the field alone before poses move", 0, 1e12},
+    {"pose_refinement_fixed_keyframes", ParamType::integer, "1", "first keyframes whose poses stay (at least 1: the gauge, as bundle adjustment)", 0, 1e9},
     {"save_keyframe_images", ParamType::boolean, "true",
      "store the keyframes' pixels in snapshots (a loaded map resumes training; depth only with depth_weight > 0)"},
 };
