@@ -389,12 +389,18 @@ int main(int argc, char** argv) {
   const double t_rounds = render_in_rounds(params, translucent_stats);
   std::vector<float> opaque = params;
   {
-    // sigma = exp(out0), out0 = w0 . h with h >= 0 (ReLU): |w0| scaled to put out0 near 7.
-    double dot = 0;
-    for (int k = 0; k < model.density_hidden; ++k) dot += std::fabs(opaque[model.layout.density_w1 + k]);
-    const float scale = static_cast<float>(7.0 / (0.05 * dot + 1e-12));
+    // sigma = exp(out0) with out0 = w0 . h, h >= 0 after the ReLU: with w0 = k |w0| the
+    // log-density is k times its value at k = 1, so k puts the median log-density at 7
+    // (sigma ~ 1e3 per field unit: alpha ~ 0.85 per minimal step, opaque after a few samples).
     for (int k = 0; k < model.density_hidden; ++k)
-      opaque[model.layout.density_w1 + k] = std::fabs(opaque[model.layout.density_w1 + k]) * scale;
+      opaque[model.layout.density_w1 + k] = std::fabs(opaque[model.layout.density_w1 + k]);
+    const std::uint32_t probe = 4096;
+    std::vector<float> sigma(probe);
+    core::field_forward(model, opaque.data(), pos.data(), nullptr, probe, true, sigma.data(), nullptr, nullptr, pool);
+    for (float& x : sigma) x = std::log(std::max(x, 1e-30f));
+    std::nth_element(sigma.begin(), sigma.begin() + probe / 2, sigma.end());
+    const float scale = 7.0f / std::max(sigma[probe / 2], 1e-6f);
+    for (int k = 0; k < model.density_hidden; ++k) opaque[model.layout.density_w1 + k] *= scale;
   }
   std::uint64_t opaque_reference_samples = 0;
   const double t_opaque_reference = render_reference(opaque, opaque_reference_samples);
