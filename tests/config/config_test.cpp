@@ -38,6 +38,7 @@ TEST(Config, MinimalConfigGetsEveryDefault) {
   EXPECT_EQ(c.pipeline.keyframe_queue, 8u);
   EXPECT_EQ(c.pipeline.on_full, QueueFullPolicy::drop);
   EXPECT_DOUBLE_EQ(c.pipeline.map_step_ms, 20.0);
+  EXPECT_EQ(c.pipeline.map_nice, 10);
   EXPECT_EQ(c.pipeline.map_steps_per_keyframe, 10u);
   EXPECT_TRUE(c.evaluation.enabled);
   EXPECT_EQ(c.evaluation.align, AlignMode::automatic);
@@ -80,6 +81,7 @@ pipeline:
   keyframe_queue: 4
   on_full: block
   map_step_ms: 12.5
+  map_nice: 3
   map_steps_per_keyframe: 3
   train_after_s: 2.5
   train_after_steps: 100
@@ -144,6 +146,7 @@ log:
   EXPECT_EQ(c.pipeline.keyframe_queue, 4u);
   EXPECT_EQ(c.pipeline.on_full, QueueFullPolicy::block);
   EXPECT_DOUBLE_EQ(c.pipeline.map_step_ms, 12.5);
+  EXPECT_EQ(c.pipeline.map_nice, 3);
   EXPECT_EQ(c.pipeline.map_steps_per_keyframe, 3u);
   EXPECT_DOUBLE_EQ(c.pipeline.train_after_s, 2.5);
   EXPECT_EQ(c.pipeline.train_after_steps, 100u);
@@ -245,6 +248,8 @@ TEST(Config, WrongTypesNameValueAndExpectation) {
   EXPECT_NE(e.find("'evaluation.enabled' must be true or false (got 'yes')"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "pipeline:\n  map_step_ms: nan\n");
   EXPECT_NE(e.find("'pipeline.map_step_ms' must be a number > 0 (got 'nan')"), std::string::npos) << e;
+  e = config_error(std::string(kMinimalConfig) + "pipeline:\n  map_nice: 20\n");
+  EXPECT_NE(e.find("'pipeline.map_nice' must be an integer"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "pipeline:\n  mode: [a, b]\n");
   EXPECT_NE(e.find("'pipeline.mode' must be a single value, not a list"), std::string::npos) << e;
   e = config_error(std::string(kMinimalConfig) + "pipeline: fast\n");

@@ -1,3 +1,10 @@
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+
 #include <gtest/gtest.h>
 
 #include <condition_variable>
@@ -248,6 +255,82 @@ TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
     EXPECT_EQ(threads.size(), 1u);
     EXPECT_EQ(threads.count(std::this_thread::get_id()), threaded ? 0u : 1u);
   }
+}
+
+// A map that records the nice value of the thread its step runs on.
+class PriorityProbeMap : public RecordingMap {
+ public:
+  sdk::Status step(const sdk::StepBudget& budget, sdk::StepResult& result) override {
+    errno = 0;
+    const int nice = ::getpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)));
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      if (errno == 0) step_nice = nice;
+    }
+    return RecordingMap::step(budget, result);
+  }
+  int step_nice = -100;
+};
+
+// pipeline.map_nice underneath: the worker lowers its own thread's priority, and only its own.
+TEST(MapWorker, WorkerThreadRunsAtTheRequestedNiceValue) {
+  errno = 0;
+  const int caller_nice = ::getpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)));
+  ASSERT_EQ(errno, 0);
+  if (caller_nice >= 7) GTEST_SKIP() << "the test itself runs at nice " << caller_nice;
+  PriorityProbeMap map;
+  map.idle_after = 3;
+  MapWorker worker("m", map, 4, true, 0.001);
+  worker.set_thread_nice(7);
+  worker.start();
+  worker.set_training(true);
+  worker.offer_keyframe(keyframe(0), true);
+  for (int i = 0; i < 2000 && worker.counters().steps < 3; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  worker.stop();
+  {
+    std::lock_guard<std::mutex> lock(map.mutex);
+    EXPECT_EQ(map.step_nice, 7);
+  }
+  EXPECT_EQ(::getpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid))), caller_nice);
+}
+
+// While a checkpoint evaluation holds the map, keyframes are queued past the capacity instead of
+// dropped, and keyframes_full() says the map can take them: measuring must not change tracking.
+TEST(MapWorker, KeyframesQueuePastCapacityDuringACheckpoint) {
+  RecordingMap map;
+  MapWorker worker("m", map, 1, true, 0.0);
+  std::mutex mutex;
+  std::condition_variable cv;
+  bool in_checkpoint = false, release = false;
+  worker.set_checkpoints({0.0}, [&](double, double, const auto&) {
+    std::unique_lock<std::mutex> lock(mutex);
+    in_checkpoint = true;
+    cv.notify_all();
+    cv.wait(lock, [&] { return release; });
+    return true;
+  });
+  worker.start();
+  worker.set_training(true);
+  {
+    std::unique_lock<std::mutex> lock(mutex);
+    ASSERT_TRUE(cv.wait_for(lock, std::chrono::seconds(10), [&] { return in_checkpoint; }));
+  }
+  for (std::uint64_t id = 0; id < 5; ++id) {
+    EXPECT_FALSE(worker.keyframes_full());
+    EXPECT_EQ(worker.offer_keyframe(keyframe(id), false), PushResult::pushed) << id;
+  }
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    release = true;
+  }
+  cv.notify_all();
+  worker.set_training(false);
+  worker.drain();
+  worker.stop();
+  EXPECT_EQ(worker.counters().keyframes_received, 5u);
+  EXPECT_EQ(worker.counters().keyframes_dropped, 0u);
+  std::lock_guard<std::mutex> lock(map.mutex);
+  EXPECT_EQ(std::count_if(map.events.begin(), map.events.end(), [](const std::string& e) { return e.rfind("kf", 0) == 0; }), 5);
 }
 
 }  // namespace

@@ -46,7 +46,8 @@ bool operator==(const PipelineConfig& a, const PipelineConfig& b) {
   return a.mode == b.mode && a.pace == b.pace && a.keyframe_queue == b.keyframe_queue &&
          a.on_full == b.on_full && a.map_step_ms == b.map_step_ms &&
          a.map_steps_per_keyframe == b.map_steps_per_keyframe && a.train_after_s == b.train_after_s &&
-         a.train_after_steps == b.train_after_steps && a.threads == b.threads && a.seed == b.seed;
+         a.train_after_steps == b.train_after_steps && a.threads == b.threads && a.seed == b.seed &&
+         a.map_nice == b.map_nice;
 }
 
 bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
@@ -268,6 +269,7 @@ std::string to_yaml(const RunConfig& c) {
   emit_count(out, "train_after_steps", p.train_after_steps);
   emit_count(out, "threads", p.threads);
   emit_count(out, "seed", p.seed);
+  emit_count(out, "map_nice", static_cast<std::uint64_t>(p.map_nice));
   out << YAML::EndMap;
 
   const EvaluationConfig& e = c.evaluation;

@@ -631,7 +631,7 @@ class Parser {
   void parse_pipeline(const YAML::Node& node, PipelineConfig& p) const {
     const Section s(*this, node, "pipeline",
                     {"mode", "pace", "keyframe_queue", "on_full", "map_step_ms", "map_steps_per_keyframe",
-                     "train_after_s", "train_after_steps", "threads", "seed"});
+                     "train_after_s", "train_after_steps", "threads", "seed", "map_nice"});
     read_enum<PipelineMode>(s, "mode", p.mode,
                             {{"sequential", PipelineMode::sequential}, {"realtime", PipelineMode::realtime}});
     read_enum<Pace>(s, "pace", p.pace, {{"dataset", Pace::dataset}, {"max", Pace::max}});
@@ -644,6 +644,7 @@ class Parser {
     read_int(s, "train_after_steps", p.train_after_steps, 0);
     read_int(s, "threads", p.threads, 0, 4096);
     read_seed(s, "seed", p.seed);
+    read_int(s, "map_nice", p.map_nice, 0, 19);
   }
 
   void parse_evaluation(const YAML::Node& node, EvaluationConfig& e) const {

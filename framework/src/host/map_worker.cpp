@@ -1,7 +1,15 @@
 #include "orbeez/framework/map_worker.h"
 
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <cerrno>
 #include <cmath>
+#include <cstring>
 #include <future>
+
+#include <spdlog/spdlog.h>
 
 namespace orbeez {
 
@@ -188,7 +196,18 @@ sdk::Status MapWorker::step_inline(std::size_t count, std::uint64_t iterations) 
   return error();
 }
 
+void lower_thread_priority(int nice, const std::string& who) {
+  if (nice <= 0) return;
+  // setpriority(PRIO_PROCESS, tid) changes only the calling thread on Linux; threads it starts
+  // afterwards inherit the value.
+  const auto tid = static_cast<id_t>(::syscall(SYS_gettid));
+  if (::setpriority(PRIO_PROCESS, tid, nice) != 0) {
+    spdlog::debug("{}: could not lower the thread priority to nice {}: {}", who, nice, std::strerror(errno));
+  }
+}
+
 void MapWorker::loop() {
+  lower_thread_priority(thread_nice_, "map '" + name_ + "'");
   std::unique_lock<std::mutex> lock(mutex_);
   for (;;) {
     work_cv_.wait(lock, [&] { return stopping_ || !tasks_.empty() || (training_ && !idle_ && error_.is_ok()); });

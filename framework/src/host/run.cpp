@@ -157,11 +157,28 @@ class Pipeline {
     }
 
     // Maps, each behind a worker.
-    create_maps(config_, registry_, out, map_threads, &stop_, maps_);
+    if (realtime && config_.pipeline.map_nice > 0) {
+      // Configured on a thread at the maps' priority, so the threads a map or its compute
+      // backend starts there (gpu_cpu's pool) inherit it and tracking keeps its own.
+      std::exception_ptr error;
+      std::thread configure([&] {
+        try {
+          lower_thread_priority(config_.pipeline.map_nice, "maps");
+          create_maps(config_, registry_, out, map_threads, &stop_, maps_);
+        } catch (...) {
+          error = std::current_exception();
+        }
+      });
+      configure.join();
+      if (error) std::rethrow_exception(error);
+    } else {
+      create_maps(config_, registry_, out, map_threads, &stop_, maps_);
+    }
     progress_.resize(maps_.size());
     for (auto& m : maps_) {
       workers_.push_back(std::make_unique<MapWorker>(m->name, *m->map, config_.pipeline.keyframe_queue, realtime,
                                                      config_.pipeline.map_step_ms / 1000.0));
+      if (realtime) workers_.back()->set_thread_nice(config_.pipeline.map_nice);
       if (!config_.evaluation.progress_at_s.empty() && config_.evaluation.enabled &&
           !dataset_->ground_truth().empty()) {
         const std::size_t index = workers_.size() - 1;

@@ -17,7 +17,7 @@
 //                synthetic {...}                                       -> DatasetOptions
 //   frontend:    plugin (required), params {...}                       -> PluginConfig
 //   maps:        list of {plugin (required), name, compute, params}   -> MapConfig
-//   pipeline:    mode, pace, keyframe_queue, on_full, map_step_ms, map_steps_per_keyframe,
+//   pipeline:    mode, pace, keyframe_queue, on_full, map_step_ms, map_steps_per_keyframe, map_nice,
 //                train_after_s, train_after_steps, threads, seed       -> PipelineConfig
 //   evaluation:  enabled, render_stride, max_render_frames, render_scale, align, rpe_delta_s,
 //                association_max_dt, save_renders                      -> EvaluationConfig
@@ -104,6 +104,10 @@ struct PipelineConfig {
   std::size_t train_after_steps = 0;                // sequential: extra Map::step calls
   std::size_t threads = 0;                          // plugin thread budget; 0 = hardware
   std::uint64_t seed = 0;
+  // Realtime: nice value (0..19) of every map thread (workers, and the threads maps and their
+  // compute backends start while configuring): tracking is latency-bound, training best-effort,
+  // so on a machine with few cores the scheduler lets tracking run first. 0 keeps one priority.
+  int map_nice = 10;
 };
 bool operator==(const PipelineConfig& a, const PipelineConfig& b);
 

@@ -44,6 +44,10 @@ using CheckpointFunction =
     std::function<bool(double training_seconds, double wall_seconds,
                        const std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>& render)>;
 
+// Lowers the calling thread's scheduling priority to `nice` (> 0; best effort, a failure is
+// logged at debug). Threads it starts afterwards inherit it.
+void lower_thread_priority(int nice, const std::string& who);
+
 class MapWorker {
  public:
   // threaded = false runs every call inline on the caller's thread (sequential mode).
@@ -54,6 +58,9 @@ class MapWorker {
 
   const std::string& name() const { return name_; }
   void start();
+  // Before start(): the worker thread lowers its own priority to this nice value (Linux: nice is
+  // per thread; raising it needs no privilege). 0 = leave it.
+  void set_thread_nice(int nice) { thread_nice_ = nice; }
   // Before start(): training-time checkpoints (seconds inside Map::step, increasing) and what to
   // do at each (evaluation.progress_at_s).
   void set_checkpoints(std::vector<double> at_training_seconds, CheckpointFunction on_checkpoint);
@@ -99,6 +106,7 @@ class MapWorker {
   const std::size_t keyframe_capacity_;
   const bool threaded_;
   const double step_seconds_;
+  int thread_nice_ = 0;
 
   // Every call into map_ holds call_mutex_, so calls never overlap even when a render runs on the
   // caller's thread after the worker has exited. Recursive: a map may render itself (through
