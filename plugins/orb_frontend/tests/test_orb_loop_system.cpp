@@ -19,8 +19,8 @@
 namespace orbeez::orb::test {
 namespace {
 
-constexpr std::size_t kOrbitFrames = 120;  // one lap
-constexpr std::size_t kRevisitFrames = 40; // fed again after the lap: the revisit
+constexpr std::size_t kOrbitFrames = 150;  // one lap
+constexpr std::size_t kRevisitFrames = 45; // fed again after the lap: the revisit
 constexpr int kWidth = 320, kHeight = 240;
 
 const CachedDataset& orbit() {

@@ -74,6 +74,8 @@ bool LoopCloser::process_keyframe(int keyframe_id, LoopCorrection& correction) {
     view.best_covisible = [this](int id, int n) { return map_.keyframe(id).best_covisible(n); };
     const loop::LoopDetection detection = detector_.detect(index_, keyframe_id, bow, view);
     stats_.last_query_ms = ms_since(t0);
+    stats_.query_ms_total += stats_.last_query_ms;
+    ++stats_.queries;
     const auto t1 = std::chrono::steady_clock::now();
     for (const loop::PlaceCandidate& c : detection.accepted) {
       ++stats_.detected;
@@ -279,13 +281,25 @@ void LoopCloser::prepare_correction(LoopCorrection& c) const {
   }
 }
 
+std::string LoopCloser::summary() const {
+  std::ostringstream line;
+  line << "loop closing: " << index_.keyframes() << " keyframes indexed (" << index_.vocabulary().size()
+       << " words, " << index_.memory_bytes() / 1024 << " KiB), " << stats_.queries << " queries (mean "
+       << (stats_.queries ? stats_.query_ms_total / stats_.queries : 0.0) << " ms), " << stats_.detected
+       << " consistent candidates, " << stats_.verified << " verified, " << stats_.closed << " loops closed, "
+       << stats_.failed_solves << " solves not converged";
+  return line.str();
+}
+
 void LoopCloser::solve_correction(LoopCorrection& c) const {
   loop::PoseGraphOptions o;
   o.fix_scale = calibration_.rgbd;
   o.iterations = 20;
   o.max_seconds = options_.loop_pose_graph_seconds;
   o.threads = options_.threads;
+  const auto t0 = std::chrono::steady_clock::now();
   c.result = loop::optimize_pose_graph(c.nodes, c.edges, o);
+  c.solve_ms = ms_since(t0);
 }
 
 std::vector<int> LoopCloser::apply_correction(const LoopCorrection& c) {
@@ -359,7 +373,7 @@ std::vector<int> LoopCloser::apply_correction(const LoopCorrection& c) {
   std::ostringstream line;
   line << "loop closed: keyframe " << c.query << " (frame " << kq.frame_index << ") <-> keyframe " << c.loop
        << " (frame " << map_.keyframe(c.loop).frame_index << "), " << c.matches << " matches, scale " << c.S_query_loop.s
-       << ", pose graph cost " << c.result.initial_cost << " -> " << c.result.final_cost;
+       << ", pose graph cost " << c.result.initial_cost << " -> " << c.result.final_cost << " in " << c.solve_ms << " ms";
   log(kInfo, line.str());
   return moved;
 }

@@ -40,6 +40,7 @@ struct LoopCorrection {
   std::vector<loop::PoseGraphEdge> edges;
   loop::PoseGraphResult result;
   int matches = 0;                         // verified matches (RANSAC inliers + guided search)
+  double solve_ms = 0;
 };
 
 struct LoopStats {
@@ -47,6 +48,8 @@ struct LoopStats {
   int verified = 0;   // passed geometric verification
   int closed = 0;     // corrected (pose graph converged)
   int failed_solves = 0;
+  int queries = 0;              // keyframes queried for a loop
+  double query_ms_total = 0;    // quantize + detection, summed over the queries
   double last_query_ms = 0, last_verify_ms = 0, last_solve_ms = 0;
 };
 
@@ -73,6 +76,8 @@ class LoopCloser {
 
   const loop::PlaceIndex& index() const { return index_; }
   const LoopStats& stats() const { return stats_; }
+  // One line: keyframes indexed, candidates, verified, closed, mean query ms, index memory.
+  std::string summary() const;
 
  private:
   bool verify(int query, int candidate, LoopCorrection& out);

@@ -155,6 +155,7 @@ sdk::Status OrbSystem::finish(sdk::FrontendOutput& output) {
   bool did_work = true;
   while (did_work) ORBEEZ_RETURN_IF_ERROR(background_step(output, did_work));
   std::unique_lock<std::mutex> lock(mutex_);
+  if (loop_closer_ && options_.loop_closing && loop_log_) loop_log_(1, loop_closer_->summary());
   if (!mapper_ || map_.keyframes.size() < 2 || final_ba_seconds <= 0) return sdk::Status::ok();
   run_local_ba(-1, final_ba_seconds, output, lock);
   emit_dirty_points(output.sparse_points);
