@@ -59,9 +59,13 @@ std::string field_init(const FieldShape& shape, float* params, std::uint64_t see
 std::string field_forward(const FieldShape& shape, const float* params, const float* positions,
                           const float* directions, std::uint32_t count, bool density_only, float* density,
                           float* rgb, float* act, Stream stream);
+// gradients may be null (input gradients only). d_positions / d_directions (N x 3, written when
+// non-null: compute_backend.h's FieldInputGradients; d_directions reads `directions`, the
+// forward's query directions).
 std::string field_backward(const FieldShape& shape, const float* params, const float* positions,
                            const float* d_density, const float* d_rgb, bool density_only, std::uint32_t count,
-                           float* act, float* gradients, Stream stream);
+                           float* act, float* gradients, Stream stream, float* d_positions = nullptr,
+                           float* d_directions = nullptr, const float* directions = nullptr);
 
 // ---- rays, marching, rendering, optimiser, occupancy (kernels.cu) ----
 struct SampleArrays {
@@ -92,6 +96,10 @@ std::string composite_forward(const sdk::CompositeConfig& config, const float* t
                               const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
                               const float* rgb, float* ray_rgb, float* ray_depth, float* ray_opacity,
                               float* weights, Stream stream);
+// compute_backend.h's ray_gradients: one thread per ray, its samples summed in order.
+std::string ray_gradients(const float* t, const std::uint32_t* ray_ranges, std::uint32_t ray_count,
+                          const float* d_sample_positions, const float* d_sample_directions, float* d_origins,
+                          float* d_directions, Stream stream);
 std::string composite_backward(const sdk::CompositeConfig& config, const float* t, const float* dt,
                                const std::uint32_t* ray_ranges, std::uint32_t ray_count, const float* density,
                                const float* rgb, const float* ray_rgb, const float* ray_depth,

@@ -143,6 +143,79 @@ __global__ void encode_backward_kernel(LevelArgs levels, int level_count, const 
     for (int f = 0; f < F; ++f) atomicAdd(table + static_cast<std::size_t>(index[c]) * F + f, weight[c] * g[f]);
 }
 
+// ---- input gradients (photometric pose refinement; gpu_cpu's position_gradient_level) ----
+// One thread per sample over every level (no atomics: each sample's sum runs in level order).
+// dw_c/dp_x = R (b_x ? 1 : -1) w_y w_z inside (0, 1), 0 where the clamp to [0,1] holds.
+template <int F>
+__global__ void position_gradient_kernel(LevelArgs levels, int level_count, const float* __restrict__ params,
+                                         const float* __restrict__ positions, std::uint32_t count,
+                                         const float* __restrict__ d_enc, float* __restrict__ d_positions) {
+  const std::uint32_t s = blockIdx.x * blockDim.x + threadIdx.x;
+  if (s >= count) return;
+  const float p[3] = {positions[3 * s], positions[3 * s + 1], positions[3 * s + 2]};
+  float acc[3] = {0.0f, 0.0f, 0.0f};
+  for (int l = 0; l < level_count; ++l) {
+    const std::uint32_t resolution = levels.resolution[l];
+    const float r = static_cast<float>(resolution);
+    const std::uint32_t last = resolution - 1;
+    std::uint32_t i[3];
+    float f[3];
+    for (int a = 0; a < 3; ++a) {
+      const float sa = smin(smax(p[a], 0.0f), 1.0f) * r;
+      i[a] = min(static_cast<std::uint32_t>(static_cast<int>(sa)), last);
+      f[a] = __fsub_rn(sa, static_cast<float>(static_cast<int>(i[a])));
+    }
+    float g[F];
+    for (int q = 0; q < F; ++q) g[q] = d_enc[static_cast<std::size_t>(l * F + q) * count + s];
+    const bool dense = (levels.dense_levels >> l) & 1u;
+    const std::uint32_t V = resolution + 1;
+    const float* table = params + levels.offset[l];
+    float level_acc[3] = {0.0f, 0.0f, 0.0f};
+    for (int c = 0; c < 8; ++c) {
+      const int bx = c & 1, by = (c >> 1) & 1, bz = (c >> 2) & 1;
+      const std::uint32_t cx = i[0] + bx, cy = i[1] + by, cz = i[2] + bz;
+      const std::uint32_t index = dense ? cx + V * (cy + V * cz) : (cx ^ (cy * kPrimeY) ^ (cz * kPrimeZ)) & levels.hash_mask;
+      const float* row = table + static_cast<std::size_t>(index) * F;
+      float dot = 0.0f;
+      for (int q = 0; q < F; ++q) dot += g[q] * __ldg(row + q);
+      const float wx = bx ? f[0] : 1.0f - f[0], wy = by ? f[1] : 1.0f - f[1], wz = bz ? f[2] : 1.0f - f[2];
+      level_acc[0] += (bx ? dot : -dot) * wy * wz;
+      level_acc[1] += (by ? dot : -dot) * wx * wz;
+      level_acc[2] += (bz ? dot : -dot) * wx * wy;
+    }
+    for (int a = 0; a < 3; ++a) acc[a] += level_acc[a] * ((p[a] > 0.0f && p[a] < 1.0f) ? r : 0.0f);
+  }
+  for (int a = 0; a < 3; ++a) d_positions[3 * s + a] = acc[a];
+}
+
+// dL/d(direction) through SH_4 (sh_kernel's polynomials differentiated term by term); d_sh holds
+// rows [coefficients x count] of the colour input's gradient.
+__global__ void sh_backward_kernel(const float* __restrict__ directions, const float* __restrict__ d_sh,
+                                   std::uint32_t count, int coefficients, float* __restrict__ d_directions) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= count) return;
+  constexpr float C1 = 0.48860251190291987f, C4 = 1.0925484305920792f, C6 = 0.94617469575755997f,
+                  C8 = 0.54627421529603959f, C9 = 0.59004358992664352f, C10 = 2.8906114426405538f,
+                  C11 = 0.45704579946446572f, C12 = 0.3731763325901154f, C14 = 1.4453057213202769f;
+  const float x = directions[3 * i], y = directions[3 * i + 1], z = directions[3 * i + 2];
+  const float xx = x * x, yy = y * y, zz = z * z;
+  float sv[16];
+  for (int k = 0; k < 16; ++k) sv[k] = k < coefficients ? d_sh[static_cast<std::size_t>(k) * count + i] : 0.0f;
+  float ax = -C1 * sv[3], ay = -C1 * sv[1], az = C1 * sv[2];
+  ax += C4 * y * sv[4] - C4 * z * sv[7] + 2.0f * C8 * x * sv[8];
+  ay += C4 * x * sv[4] - C4 * z * sv[5] - 2.0f * C8 * y * sv[8];
+  az += -C4 * y * sv[5] + 2.0f * C6 * z * sv[6] - C4 * x * sv[7];
+  ax += -6.0f * C9 * x * y * sv[9] + C10 * y * z * sv[10] + C11 * (1.0f - 5.0f * zz) * sv[13] +
+        2.0f * C14 * x * z * sv[14] + 3.0f * C9 * (yy - xx) * sv[15];
+  ay += 3.0f * C9 * (yy - xx) * sv[9] + C10 * x * z * sv[10] + C11 * (1.0f - 5.0f * zz) * sv[11] -
+        2.0f * C14 * y * z * sv[14] + 6.0f * C9 * x * y * sv[15];
+  az += C10 * x * y * sv[10] - 10.0f * C11 * y * z * sv[11] + C12 * (15.0f * zz - 3.0f) * sv[12] -
+        10.0f * C11 * x * z * sv[13] + C14 * (xx - yy) * sv[14];
+  d_directions[3 * i] = ax;
+  d_directions[3 * i + 1] = ay;
+  d_directions[3 * i + 2] = az;
+}
+
 // ---- matrix products: C[M x N] (op) = op(A)[M x K] op(B)[K x N] ----
 // op(A)[m][k] = TA ? A[k lda + m] : A[m lda + k]; op(B)[k][n] = TB ? B[n ldb + k] : B[k ldb + n].
 // Modes: store, store ReLU(x), store x masked where mask[m ldc + n] <= 0 (ReLU backward), or
@@ -516,8 +589,12 @@ std::string field_forward(const FieldShape& s, const float* params, const float*
 
 std::string field_backward(const FieldShape& s, const float* params, const float* positions, const float* d_density,
                            const float* d_rgb, bool density_only, std::uint32_t count, float* act, float* gradients,
-                           Stream stream_handle) {
+                           Stream stream_handle, float* d_positions, float* d_directions, const float* directions) {
   if (count == 0) return {};
+  // Without a parameter gradient buffer (an inputs-only pass) the weight-gradient products and
+  // the table scatter are skipped.
+  const bool params_wanted = gradients != nullptr;
+  const bool want_directions = d_directions != nullptr && !density_only;
   cudaStream_t stream = static_cast<cudaStream_t>(stream_handle);
   const Rows r = rows_of(s);
   const std::size_t N = count;
@@ -536,8 +613,9 @@ std::string field_backward(const FieldShape& s, const float* params, const float
       const int inputs = layer == 0 ? Cin : Hc;
       const float* W = params + s.color_w[layer];
       // dW[outputs x inputs] += dY X^T.
-      ORBEEZ_TRY(gemm(false, true, outputs, inputs, count, dY, N, X, N, gradients + s.color_w[layer], inputs,
-                      kAtomicAdd, nullptr, stream));
+      if (params_wanted)
+        ORBEEZ_TRY(gemm(false, true, outputs, inputs, count, dY, N, X, N, gradients + s.color_w[layer], inputs,
+                        kAtomicAdd, nullptr, stream));
       if (layer > 0) {
         // dX = W^T dY, through the ReLU (its output X is the mask).
         ORBEEZ_TRY(gemm(true, false, Hc, count, outputs, W, inputs, dY, N, d_cur, N, kStoreMasked, X, stream));
@@ -546,21 +624,56 @@ std::string field_backward(const FieldShape& s, const float* params, const float
       } else {
         // Only the density outputs (rows 0..G-1 of the colour input) pass a gradient on.
         ORBEEZ_TRY(gemm(true, false, G, count, outputs, W, inputs, dY, N, row(r.d_geo), N, kStore, nullptr, stream));
+        if (want_directions) {
+          // Rows G..G+S-1 of the input gradient belong to SH(dir); d_cur is free here (S <= widest).
+          ORBEEZ_TRY(gemm(true, false, s.sh_coefficients, count, outputs, W + G, inputs, dY, N, d_cur, N, kStore,
+                          nullptr, stream));
+          sh_backward_kernel<<<blocks_for(N), kThreads, 0, stream>>>(directions, d_cur, count, s.sh_coefficients,
+                                                                     d_directions);
+          ORBEEZ_TRY(launch_error("sh_backward_kernel"));
+        }
       }
       outputs = Hc;
     }
   }
   density_backward_kernel<<<blocks_for(N), kThreads, 0, stream>>>(row(r.cin), d_density, count, row(r.d_geo));
   ORBEEZ_TRY(launch_error("density_backward_kernel"));
-  ORBEEZ_TRY(gemm(false, true, G, Hd, count, row(r.d_geo), N, row(r.hd), N, gradients + s.density_w1, Hd, kAtomicAdd,
-                  nullptr, stream));
+  if (d_directions && !want_directions)
+    ORBEEZ_TRY(call_error(cudaMemsetAsync(d_directions, 0, sizeof(float) * 3 * N, stream), "cudaMemsetAsync"));
+  if (params_wanted)
+    ORBEEZ_TRY(gemm(false, true, G, Hd, count, row(r.d_geo), N, row(r.hd), N, gradients + s.density_w1, Hd,
+                    kAtomicAdd, nullptr, stream));
   ORBEEZ_TRY(gemm(true, false, Hd, count, G, params + s.density_w1, Hd, row(r.d_geo), N, row(r.d_a), N, kStoreMasked,
                   row(r.hd), stream));
-  ORBEEZ_TRY(gemm(false, true, Hd, E, count, row(r.d_a), N, row(r.enc), N, gradients + s.density_w0, E, kAtomicAdd,
-                  nullptr, stream));
+  if (params_wanted)
+    ORBEEZ_TRY(gemm(false, true, Hd, E, count, row(r.d_a), N, row(r.enc), N, gradients + s.density_w0, E,
+                    kAtomicAdd, nullptr, stream));
   ORBEEZ_TRY(gemm(true, false, E, count, Hd, params + s.density_w0, E, row(r.d_a), N, row(r.d_enc), N, kStore,
                   nullptr, stream));
   const LevelArgs levels = level_args(s);
+  if (d_positions) {
+    const unsigned sample_blocks = blocks_for(N);
+    switch (s.features) {
+      case 1:
+        position_gradient_kernel<1><<<sample_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count,
+                                                                             row(r.d_enc), d_positions);
+        break;
+      case 2:
+        position_gradient_kernel<2><<<sample_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count,
+                                                                             row(r.d_enc), d_positions);
+        break;
+      case 4:
+        position_gradient_kernel<4><<<sample_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count,
+                                                                             row(r.d_enc), d_positions);
+        break;
+      default:
+        position_gradient_kernel<8><<<sample_blocks, kThreads, 0, stream>>>(levels, s.levels, params, positions, count,
+                                                                             row(r.d_enc), d_positions);
+        break;
+    }
+    ORBEEZ_TRY(launch_error("position_gradient_kernel"));
+  }
+  if (!params_wanted) return {};
   const unsigned enc_blocks = blocks_for(N * s.levels);
   switch (s.features) {
     case 1:

@@ -345,6 +345,29 @@ __global__ void composite_backward_kernel(sdk::CompositeConfig config, const flo
   }
 }
 
+// x_i = o + t_i d, dir_i = d (march_rays), t_i fixed: dL/do = sum dL/dx_i, dL/dd = sum t_i dL/dx_i + dL/d dir_i.
+__global__ void ray_gradients_kernel(const float* t, const std::uint32_t* ray_ranges, std::uint32_t ray_count,
+                                     const float* d_sample_positions, const float* d_sample_directions,
+                                     float* d_origins, float* d_directions) {
+  const std::uint32_t r = blockIdx.x * blockDim.x + threadIdx.x;
+  if (r >= ray_count) return;
+  const std::uint32_t first = ray_ranges[2 * r], n = ray_ranges[2 * r + 1];
+  float go[3] = {0.0f, 0.0f, 0.0f}, gd[3] = {0.0f, 0.0f, 0.0f};
+  for (std::uint32_t i = first; i < first + n; ++i) {
+    for (int k = 0; k < 3; ++k) {
+      const float g = d_sample_positions[3 * static_cast<std::size_t>(i) + k];
+      go[k] += g;
+      gd[k] += t[i] * g;
+    }
+    if (d_sample_directions)
+      for (int k = 0; k < 3; ++k) gd[k] += d_sample_directions[3 * static_cast<std::size_t>(i) + k];
+  }
+  for (int k = 0; k < 3; ++k) {
+    d_origins[3 * r + k] = go[k];
+    d_directions[3 * r + k] = gd[k];
+  }
+}
+
 // ---- losses ----
 
 __device__ double loss_value(const sdk::LossConfig& config, float residual) {
@@ -656,6 +679,15 @@ std::string composite_backward(const sdk::CompositeConfig& config, const float* 
       config, t, dt, ray_ranges, ray_count, density, rgb, ray_rgb, ray_depth, d_ray_rgb, d_ray_depth, d_density,
       d_rgb);
   return launch_error("composite_backward_kernel");
+}
+
+std::string ray_gradients(const float* t, const std::uint32_t* ray_ranges, std::uint32_t ray_count,
+                          const float* d_sample_positions, const float* d_sample_directions, float* d_origins,
+                          float* d_directions, Stream stream) {
+  if (ray_count == 0) return {};
+  ray_gradients_kernel<<<blocks_for(ray_count, 128), 128, 0, as_stream(stream)>>>(
+      t, ray_ranges, ray_count, d_sample_positions, d_sample_directions, d_origins, d_directions);
+  return launch_error("ray_gradients_kernel");
 }
 
 std::string color_loss(const sdk::LossConfig& config, const float* predicted, const float* target_rgba,

@@ -328,6 +328,51 @@ class CudaBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  // Input gradients for photometric pose refinement (compute_backend.h), gpu_cpu's semantics: the
+  // same backward with dL/d(position, direction) written and the parameter gradient optional.
+  Status field_backward_inputs(const FieldConfig& config, BufferHandle params, const FieldQuery& query,
+                               BufferHandle d_density, BufferHandle d_rgb, WorkspaceHandle workspace,
+                               BufferHandle gradients, const FieldInputGradients& inputs,
+                               StreamHandle stream) override {
+    const char* where = "field_backward_inputs";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
+    const dev::FieldShape& m = shape(config);
+    if (!workspace.valid())
+      return Status::invalid_argument("gpu_cuda: field_backward_inputs needs the workspace its field_forward filled");
+    Workspace* ws = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(find_workspace(workspace, where, ws));
+    if (!ws->valid || ws->key != config_key(config))
+      return Status::failed_precondition(
+          "gpu_cuda: field_backward_inputs: the workspace holds no field_forward of this FieldConfig; run "
+          "field_forward with this workspace first");
+    if (ws->count != query.count)
+      return Status::invalid_argument("gpu_cuda: field_backward_inputs: query.count " + std::to_string(query.count) +
+                                      " differs from the forward's " + std::to_string(ws->count));
+    const std::uint64_t n = query.count;
+    const float *p = nullptr, *positions = nullptr, *directions = nullptr, *dd = nullptr, *dr = nullptr;
+    float *g = nullptr, *d_pos = nullptr, *d_dir = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(params, m.total, where, "params (field_layout(config).total f32)", p));
+    if (gradients.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(gradients, m.total, where, "gradients (field_layout(config).total f32)", g));
+    ORBEEZ_RETURN_IF_ERROR(get(query.positions, 3 * n, where, "query.positions (N x 3 f32)", positions));
+    ORBEEZ_RETURN_IF_ERROR(get(d_density, n, where, "d_density (N f32)", dd));
+    const bool density_only = ws->density_only;
+    if (!density_only) ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * n, where, "d_rgb (N x 3 f32)", dr));
+    if (inputs.d_positions.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(inputs.d_positions, 3 * n, where, "inputs.d_positions (N x 3 f32)", d_pos));
+    if (inputs.d_directions.valid()) {
+      ORBEEZ_RETURN_IF_ERROR(get(inputs.d_directions, 3 * n, where, "inputs.d_directions (N x 3 f32)", d_dir));
+      if (!density_only)
+        ORBEEZ_RETURN_IF_ERROR(get(query.directions, 3 * n, where, "query.directions (N x 3 f32)", directions));
+    }
+    ORBEEZ_CUDA_TRY(where, dev::field_backward(m, p, positions, dd, dr, density_only, query.count,
+                                                static_cast<float*>(ws->storage.pointer), g, s, d_pos, d_dir,
+                                                directions));
+    return Status::ok();
+  }
+
   // ---- rays ----
   Status sample_training_rays(BufferHandle frames, std::uint32_t frame_count, BufferHandle images,
                               std::uint32_t count, std::uint64_t seed, const TrainingRays& output,
@@ -470,6 +515,31 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3 * in.samples, where, "d_rgb (S x 3 f32)", g_rgb));
     ORBEEZ_CUDA_TRY(where, dev::composite_backward(config, in.t, in.dt, in.ranges, ray_count, in.density, in.rgb, c,
                                                     depth, dc, dd, g_density, g_rgb, s));
+    return Status::ok();
+  }
+
+  // Per-sample input gradients chained to the rays (compute_backend.h's ray_gradients).
+  Status ray_gradients(const SampleBatch& samples, std::uint32_t ray_count, BufferHandle d_sample_positions,
+                       BufferHandle d_sample_directions, const RayGradients& output, StreamHandle stream) override {
+    const char* where = "ray_gradients";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    const std::uint32_t* ranges = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(samples.ray_ranges, 2ull * ray_count, where, "samples.ray_ranges (rays x 2 u32)", ranges));
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 16, where, scratch));
+    std::uint64_t count = 0;
+    ORBEEZ_CUDA_TRY(where, dev::ranges_end(ranges, ray_count, scratch, count, s));
+    const float *t = nullptr, *dp = nullptr, *dd = nullptr;
+    float *go = nullptr, *gd = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(samples.t, count, where, "samples.t (S f32)", t));
+    ORBEEZ_RETURN_IF_ERROR(get(d_sample_positions, 3 * count, where, "d_sample_positions (S x 3 f32)", dp));
+    if (d_sample_directions.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(d_sample_directions, 3 * count, where, "d_sample_directions (S x 3 f32)", dd));
+    ORBEEZ_RETURN_IF_ERROR(get(output.d_origins, 3ull * ray_count, where, "output.d_origins (rays x 3 f32)", go));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(output.d_directions, 3ull * ray_count, where, "output.d_directions (rays x 3 f32)", gd));
+    ORBEEZ_CUDA_TRY(where, dev::ray_gradients(t, ranges, ray_count, dp, dd, go, gd, s));
     return Status::ok();
   }
 
@@ -666,7 +736,6 @@ class CudaBackend : public ComputeBackend {
                                              depth, opacity, scratch, scratch_bytes, stats, s));
     return Status::ok();
   }
-
 
  private:
   struct SampleInputs {

@@ -360,6 +360,51 @@ TEST(GpuCudaParity, FieldForwardAndBackward) { field_parity(false, false); }
 TEST(GpuCudaParity, FieldForwardAndBackwardDensityOnly) { field_parity(true, false); }
 TEST(GpuCudaParity, FieldForwardAndBackwardOnTensorCores) { field_parity(false, true); }
 
+// Input gradients for photometric pose refinement (compute_backend.h's field_backward_inputs and
+// ray_gradients): dL/d(position, direction) and their per-ray chain as gpu_cpu (fp32 sums in
+// another order: 1e-4 of the largest magnitude), and the parameter gradients unchanged.
+TEST(GpuCudaParity, InputGradientsAndRayGradients) {
+  REQUIRE_DEVICE(cuda);
+  const FieldConfig config = small_config();
+  const FieldLayout L = field_layout(config);
+  std::vector<float> params = random_floats(L.total, -0.5f, 0.5f, 13);
+  for (std::uint64_t i = L.hash_count; i < L.total; ++i) params[i] *= 0.6f;
+  const std::uint32_t rays = 300, per_ray = 10, n = rays * per_ray;
+  const std::vector<float> positions = random_floats(3 * n, -0.05f, 1.05f, 14), directions = random_directions(n, 15);
+  const std::vector<float> d_density = random_floats(n, -1, 1, 16), d_rgb = random_floats(3 * n, -1, 1, 17);
+  const std::vector<float> t = random_floats(n, 0.1f, 2.0f, 18);
+  std::vector<std::uint32_t> ranges(2 * rays);
+  for (std::uint32_t r = 0; r < rays; ++r) {
+    ranges[2 * r] = r * per_ray;
+    ranges[2 * r + 1] = r % 7 == 3 ? 0 : per_ray;
+  }
+  std::vector<float> out[2][5];
+  Backend* backends[2] = {&cuda, &cpu};
+  for (int k = 0; k < 2; ++k) {
+    Backend& be = *backends[k];
+    BufferHandle p = be.upload(params), pos = be.upload(positions), dir = be.upload(directions);
+    BufferHandle sigma = be.zeros<float>(n), rgb = be.zeros<float>(3 * n), g = be.zeros<float>(L.total);
+    BufferHandle gp = be.zeros<float>(3 * n), gd = be.zeros<float>(3 * n);
+    WorkspaceHandle ws;
+    EXPECT_OK(be->create_workspace(ws));
+    const FieldQuery q{pos, dir, n, false};
+    EXPECT_OK(be->field_forward(config, p, q, FieldOutput{sigma, rgb}, ws));
+    EXPECT_OK(be->field_backward_inputs(config, p, q, be.upload(d_density), be.upload(d_rgb), ws, g,
+                                        FieldInputGradients{gp, gd}));
+    SampleBatch samples{pos, dir, be.upload(t), be.upload(t), be.upload(ranges), n};
+    RayGradients rg{be.zeros<float>(3 * rays), be.zeros<float>(3 * rays)};
+    EXPECT_OK(be->ray_gradients(samples, rays, gp, gd, rg));
+    out[k][0] = be.download<float>(gp, 3 * n);
+    out[k][1] = be.download<float>(gd, 3 * n);
+    out[k][2] = be.download<float>(g, L.total);
+    out[k][3] = be.download<float>(rg.d_origins, 3 * rays);
+    out[k][4] = be.download<float>(rg.d_directions, 3 * rays);
+    EXPECT_OK(be->release_workspace(ws));
+  }
+  const char* names[5] = {"d_positions", "d_directions", "parameter gradients", "ray d_origins", "ray d_directions"};
+  for (int i = 0; i < 5; ++i) expect_close(out[0][i], out[1][i], 1e-4, 1e-9, names[i]);
+}
+
 TEST(GpuCudaParity, CameraAndTrainingRays) {
   REQUIRE_DEVICE(cuda);
   const std::uint32_t w = 64, h = 48;
