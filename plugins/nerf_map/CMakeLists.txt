@@ -39,3 +39,12 @@ add_executable(nerf_cloud_accuracy bench/nerf_cloud_accuracy.cpp)
 target_compile_options(nerf_cloud_accuracy PRIVATE ${ORBEEZ_WARNINGS})
 target_link_libraries(nerf_cloud_accuracy PRIVATE orbeez::dataset)
 set_target_properties(nerf_cloud_accuracy PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+# Photometric pose refinement on a real dataset with perturbed poses (README's lego table).
+if(ORBEEZ_BUILD_TESTS)
+  add_executable(nerf_pose_refinement bench/nerf_pose_refinement.cpp)
+  target_compile_options(nerf_pose_refinement PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(nerf_pose_refinement PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(nerf_pose_refinement PRIVATE nerf_map_core orbeez::dataset orbeez::host)
+  set_target_properties(nerf_pose_refinement PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()

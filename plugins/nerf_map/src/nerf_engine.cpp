@@ -841,6 +841,7 @@ Status NerfEngine::save(const std::string& dir) {
       if (options_.depth_weight > 0) s.pixels[i].depth = records_[i].keyframe->depth;
     }
   }
+  ORBEEZ_RETURN_IF_ERROR(write_refined_poses(dir));
   return write_snapshot(dir + "/" + kSnapshotFile, s);
 }
 

@@ -131,6 +131,9 @@ class NerfEngine {
   // the rays and into the keyframes' corrections (one Adam step); replaces field_backward.
   sdk::Status refine_poses_backward(const sdk::SampleBatch& samples, std::uint32_t rays, const sdk::FieldQuery& query);
   void release_pose_refinement();
+  // With pose refinement on, save() also writes `refined_keyframes.txt` (TUM: timestamp tx ty tz
+  // qx qy qz qw, world frame, every keyframe as trained on) into the map's folder.
+  sdk::Status write_refined_poses(const std::string& dir) const;
   void append_pose_refinement_stats(sdk::MapStats& stats) const;
   // One chunk of render rays (already in ray_origins_/ray_directions_) into ray_rgb_/ray_depth_/
   // ray_opacity_: the backend's render_rays, or march -> field -> composite. `n` may be lowered

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <fstream>
 
 #include <Eigen/Geometry>
 
@@ -145,6 +147,28 @@ sdk::Status NerfEngine::set_pose_delta(std::uint64_t keyframe_id, const Eigen::V
     return sdk::Status::not_found("nerf_map: no keyframe " + std::to_string(keyframe_id) + " for a pose delta");
   refiner_.set_delta(it->second, tau, phi);
   frames_dirty_ = true;
+  return sdk::Status::ok();
+}
+
+sdk::Status NerfEngine::write_refined_poses(const std::string& dir) const {
+  if (!options_.pose_refinement.enabled) return sdk::Status::ok();
+  // The SDK's Map has no channel for poses a map changed itself, so they travel as a file in the
+  // map's own folder: keyframe timestamps (id where a keyframe has no pixels any more) and the
+  // pose trained on.
+  const std::string path = dir + "/refined_keyframes.txt";
+  std::ofstream out(path);
+  if (!out) return sdk::Status::io_error("nerf_map: cannot write " + path);
+  out << "# timestamp tx ty tz qx qy qz qw (T_world_cam of every keyframe as trained on, photometric pose refinement)\n";
+  char line[256];
+  for (std::size_t i = 0; i < records_.size(); ++i) {
+    const sdk::SE3 T = refiner_.refined(i, records_[i].T_world_cam);
+    const double stamp = records_[i].keyframe ? records_[i].keyframe->timestamp : static_cast<double>(records_[i].id);
+    const Eigen::Quaterniond& q = T.rotation();
+    std::snprintf(line, sizeof(line), "%.6f %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp, T.translation().x(),
+                  T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w());
+    out << line;
+  }
+  if (!out) return sdk::Status::io_error("nerf_map: writing " + path + " failed");
   return sdk::Status::ok();
 }
 

@@ -6,8 +6,12 @@
 // kernels come from the gpu_cpu plugin through the host's registry (skipped while it is not built).
 #include <gtest/gtest.h>
 
+#include <unistd.h>
+
 #include <chrono>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <iostream>
 #include <memory>
 #include <random>
@@ -293,6 +297,7 @@ struct TwoPlaneScene {
     auto k = std::make_shared<Keyframe>();
     k->id = id;
     k->frame_index = id;
+    k->timestamp = static_cast<double>(id);
     k->T_world_cam = given;
     k->camera = camera;
     k->color = ColorImage(camera.width, camera.height, 3);
@@ -408,6 +413,28 @@ TEST(PoseRefinementBackend, OffKeepsPosesOnMovesOnlyTheFreeKeyframes) {
       }
       EXPECT_TRUE(found);
     }
+    // save() writes the poses trained on next to the snapshot (TUM lines, timestamp = frame id here).
+    const std::string dir = ::testing::TempDir() + "/nerf_pose_refinement_" + std::to_string(::getpid());
+    std::filesystem::create_directories(dir);
+    ASSERT_OK(engine.save(dir));
+    std::ifstream in(dir + "/refined_keyframes.txt");
+    ASSERT_TRUE(in.good());
+    std::string text;
+    std::getline(in, text);  // header
+    int lines = 0;
+    while (std::getline(in, text)) {
+      std::istringstream row(text);
+      double stamp, tx, ty, tz, qx, qy, qz, qw;
+      ASSERT_TRUE(static_cast<bool>(row >> stamp >> tx >> ty >> tz >> qx >> qy >> qz >> qw)) << text;
+      const SE3 written(Eigen::Quaterniond(qw, qx, qy, qz), Eigen::Vector3d(tx, ty, tz));
+      const int id = static_cast<int>(std::lround(stamp));
+      ASSERT_EQ(id, lines);
+      EXPECT_LT(pose_error(written, now[id]).translation_m, 1e-8);
+      EXPECT_LT(pose_error(written, now[id]).rotation_deg, 1e-5);
+      ++lines;
+    }
+    EXPECT_EQ(lines, n);
+    std::filesystem::remove_all(dir);
     MapStats stats;
     ASSERT_OK(engine.stats(stats));
     double pose_steps = -1;
