@@ -339,9 +339,9 @@ const ParamSpec kParams[] = {
      "reference depth in metres of the per-pixel weight (see weight_exponent): far, noisier depth counts "
      "less",
      1e-3, 100.0},
-    {"weight_exponent", ParamType::real, "2",
-     "per-pixel weight is (weight_reference_depth / depth)^this; 0 = uniform (on 7-Scenes: 2 gives the best "
-     "hit fraction and mesh accuracy, 1 the best Depth L1)",
+    {"weight_exponent", ParamType::real, "1",
+     "per-pixel weight is (weight_reference_depth / depth)^this; 0 = uniform (on 7-Scenes: 2 fattens "
+     "silhouettes, 0 erodes them, 1 balances them and gives the lowest Depth L1)",
      0.0, 4.0},
     {"behind_weight", ParamType::real, "1",
      "weight fraction reached at -truncation behind the surface (linear falloff; 1 = none)", 0.0, 1.0},

@@ -51,8 +51,56 @@ float trilinear(Accessor& acc, const openvdb::Vec3d& p, bool& all_active) {
   return static_cast<float>(y0 + tz * (y1 - y0));
 }
 
+// The field at index-space point p from the observed corners of its trilinear stencil:
+// trilinear interpolation with the unobserved corners left out and the weights renormalised.
+// `observed` is the observed corners' share of the trilinear weight: 1 = whole stencil (plain
+// trilinear), 0 = none (value undefined), in between = an estimate, always within the range of
+// the observed values, so unobserved space never creates a sign change. At the rim of the
+// observed region the estimate can be off by up to a voxel along the ray. (A least-squares
+// linear fit over the 4x4x4 neighbourhood was tried instead: it extrapolates past the observed
+// values, made false crossings in front of surfaces and raised 7-Scenes Depth L1.)
 template <typename Accessor>
-openvdb::Vec3s trilinear_color(Accessor& acc, const openvdb::Vec3d& p) {
+float field_observed(Accessor& acc, const openvdb::Vec3d& p, double& observed) {
+  const double fx = std::floor(p.x()), fy = std::floor(p.y()), fz = std::floor(p.z());
+  const Coord base(static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz));
+  const double t[3] = {p.x() - fx, p.y() - fy, p.z() - fz};
+  double value = 0.0, wsum = 0.0;
+  int count = 0;
+  for (int i = 0; i < 8; ++i) {
+    const int o[3] = {i & 1, (i >> 1) & 1, (i >> 2) & 1};
+    float v;
+    if (!acc.probeValue(base.offsetBy(o[0], o[1], o[2]), v)) continue;
+    double w = 1.0;
+    for (int a = 0; a < 3; ++a) w *= o[a] ? t[a] : 1.0 - t[a];
+    value += w * v;
+    wsum += w;
+    ++count;
+  }
+  if (count == 8) {
+    observed = 1.0;
+    return static_cast<float>(value);
+  }
+  if (count == 0) {
+    observed = 0.0;
+    return 0.0f;
+  }
+  // A corner can carry zero trilinear weight (p on a cell face): fall back to the plain mean.
+  observed = std::clamp(wsum, 1e-5, 1.0 - 1e-5);  // defined, and never taken for a whole stencil
+  if (!(wsum > 1e-9)) {
+    value = 0.0;
+    for (int i = 0; i < 8; ++i) {
+      float v;
+      if (acc.probeValue(base.offsetBy(i & 1, (i >> 1) & 1, (i >> 2) & 1), v)) value += v;
+    }
+    return static_cast<float>(value / count);
+  }
+  return static_cast<float>(value / wsum);
+}
+
+// Colour at p: trilinear over the corners that hold colour evidence (weight > 0: in density mode
+// free voxels are observed but carry no colour), renormalised.
+template <typename ColorAccessor, typename WeightAccessor>
+openvdb::Vec3s trilinear_color(ColorAccessor& cacc, WeightAccessor& wacc, const openvdb::Vec3d& p) {
   const double fx = std::floor(p.x()), fy = std::floor(p.y()), fz = std::floor(p.z());
   const Coord base(static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz));
   const double t[3] = {p.x() - fx, p.y() - fy, p.z() - fz};
@@ -60,11 +108,13 @@ openvdb::Vec3s trilinear_color(Accessor& acc, const openvdb::Vec3d& p) {
   double wsum = 0.0;
   for (int i = 0; i < 8; ++i) {
     const int o[3] = {i & 1, (i >> 1) & 1, (i >> 2) & 1};
-    openvdb::Vec3s c;
-    if (!acc.probeValue(base.offsetBy(o[0], o[1], o[2]), c)) continue;  // unobserved: no colour
+    const Coord c = base.offsetBy(o[0], o[1], o[2]);
+    float weight = 0.0f;
+    openvdb::Vec3s colour;
+    if (!wacc.probeValue(c, weight) || !(weight > 0.0f) || !cacc.probeValue(c, colour)) continue;
     double w = 1.0;
     for (int a = 0; a < 3; ++a) w *= o[a] ? t[a] : 1.0 - t[a];
-    sum += w * openvdb::Vec3d(c);
+    sum += w * openvdb::Vec3d(colour);
     wsum += w;
   }
   return wsum > 0 ? openvdb::Vec3s(sum / wsum) : openvdb::Vec3s(0.0f);
@@ -101,6 +151,11 @@ void TsdfVolume::clear() {
   field_->setGridClass(options_.mode == Mode::tsdf ? openvdb::GRID_LEVEL_SET : openvdb::GRID_FOG_VOLUME);
   weight_->setName("weight");
   color_->setName("color");
+}
+
+void TsdfVolume::set_surface_options(double render_step_fraction, double min_weight) {
+  options_.render_step_fraction = render_step_fraction;
+  options_.min_weight = min_weight;
 }
 
 bool TsdfVolume::empty() const { return field_->tree().activeVoxelCount() == 0; }
@@ -341,8 +396,11 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
                   } else {
                     if (sdf < -trunc) continue;  // hidden behind the surface: unknown
                     obs = std::min(sdf, trunc);
-                    w = weight_exp == 2.0
-                            ? static_cast<float>(ref2 / (static_cast<double>(d) * d))
+                    // Exponents 1, 2 and 0 without pow() (it would cost more than the update).
+                    w = weight_exp == 1.0   ? static_cast<float>(options_.weight_reference_depth / d)
+                        : weight_exp == 2.0 ? static_cast<float>(ref2 / (static_cast<double>(d) * d))
+                        : weight_exp == 0.0
+                            ? 1.0f
                             : static_cast<float>(std::pow(options_.weight_reference_depth / d, weight_exp));
                     if (sdf < 0 && behind < 1.0f) w *= 1.0f + (behind - 1.0f) * (-sdf / trunc);
                     colour_update = true;
@@ -501,17 +559,22 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
               t += 0.5 * vs;
               continue;
             }
-            bool all_on = false;
-            const float val = trilinear(facc, p, all_on);
-            if (all_on && prev_ok && prev_v > 0.0f && val <= 0.0f) {
+            // The field from the observed corners only: defined as soon as one corner was seen,
+            // so a ray entering the band through a partly observed stencil still sees the
+            // positive side, while the band's back (negative voxels next to unobserved ones) gets
+            // no false crossing - unobserved space never counts as positive.
+            double observed = 0.0;
+            const float val = field_observed(facc, p, observed);
+            const bool defined = observed > 1e-6;
+            if (defined && prev_ok && prev_v > 0.0f && val <= 0.0f) {
               // Zero crossing between prev_t and t: regula falsi, two refinements.
               double a = prev_t, b = t;
               float fa = prev_v, fb = val;
               for (int it = 0; it < 3; ++it) {
                 const double m = a + (b - a) * fa / (fa - fb);
-                bool on_m = false;
-                const float fm = trilinear(facc, at(m), on_m);
-                if (!on_m || it == 2) {
+                double observed_m = 0.0;
+                const float fm = field_observed(facc, at(m), observed_m);
+                if (observed_m <= 1e-6 || it == 2) {
                   a = m;
                   b = m;
                   break;
@@ -536,14 +599,17 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
                 break;
               }
             }
-            prev_ok = all_on;
+            prev_ok = defined;
             prev_v = val;
             prev_t = t;
-            // Step by a fraction of the distance the field promises, never below half a voxel;
-            // inside the surface (negative without a crossing) march on at the coarse step.
-            const double step = all_on && val > 0
-                                    ? std::max(0.5 * vs, step_fraction * std::min<double>(val, trunc))
-                                    : std::max(0.5 * vs, step_fraction * trunc);
+            // Step by a fraction of the distance the field promises, never below half a voxel.
+            // Where the stencil is only partly observed the value promises nothing: half a voxel
+            // (a coarse step there used to jump over the surface, and the ray then went on to the
+            // background or out of the map: 1 % of the pixels of 7-Scenes). Inside the surface
+            // (negative without a crossing) march on at the coarse step.
+            const double step = observed < 1.0 - 1e-6 ? 0.5 * vs
+                                : val > 0 ? std::max(0.5 * vs, step_fraction * std::min<double>(val, trunc))
+                                          : std::max(0.5 * vs, step_fraction * trunc);
             t += step;
           }
           if (hit_t < 0) continue;
@@ -552,7 +618,7 @@ sdk::Status TsdfVolume::render(const sdk::RenderRequest& request, sdk::RenderRes
           result.depth.at(u, v) = z;
           result.opacity.at(u, v) = 1.0f;
           if (request.want_color) {
-            const openvdb::Vec3s c = trilinear_color(cacc, at(hit_t));
+            const openvdb::Vec3s c = trilinear_color(cacc, wacc, at(hit_t));
             for (int ch = 0; ch < 3; ++ch) result.color.at(u, v, ch) = std::clamp(c[ch], 0.0f, 1.0f);
           }
         }
@@ -598,7 +664,7 @@ Mesh TsdfVolume::extract_mesh() const {
       if (!all_on || w < min_weight) continue;
       remap[i] = static_cast<std::int64_t>(mesh.vertices.size());
       mesh.vertices.emplace_back(points[i].x(), points[i].y(), points[i].z());
-      const openvdb::Vec3s c = trilinear_color(cacc, p);
+      const openvdb::Vec3s c = trilinear_color(cacc, wacc, p);
       mesh.colors.push_back({static_cast<std::uint8_t>(std::lround(std::clamp(c[0], 0.0f, 1.0f) * 255.0f)),
                              static_cast<std::uint8_t>(std::lround(std::clamp(c[1], 0.0f, 1.0f) * 255.0f)),
                              static_cast<std::uint8_t>(std::lround(std::clamp(c[2], 0.0f, 1.0f) * 255.0f))});

@@ -40,10 +40,14 @@ struct VolumeOptions {
   double truncation = 0.08;  // metres (tsdf mode); default in the plugin: 4 voxels
   double min_depth = 0.1;    // metres; depth outside [min_depth, max_depth] is ignored
   double max_depth = 6.0;
-  // Per-pixel weight (reference_depth / depth)^2: a Kinect-like sensor's depth noise grows with
-  // the square of the depth, so far pixels count less.
+  // Per-pixel weight (reference_depth / depth)^exponent: far pixels count less (a Kinect-like
+  // sensor's depth noise grows with the square of the depth). The exponent also decides whose
+  // silhouettes win: the band behind a surface seen from near fattens thin objects and closes
+  // gaps when seen from farther away, while uniform weights let far views carve them. Measured on
+  // 7-Scenes (README): exponent 2 renders silhouettes too near (mean signed error of the hits
+  // -0.6 cm), 0 too far (+0.5 cm), 1 balances them (-0.1 cm) and gives the lowest Depth L1.
   double weight_reference_depth = 1.0;
-  double weight_exponent = 2.0;  // weight = (reference / depth)^exponent; 0 = every pixel counts 1
+  double weight_exponent = 1.0;  // 0 = every pixel counts 1
   // Behind the surface the weight falls linearly to this fraction at -truncation (1 = flat): a
   // measurement says little about how far a surface extends backwards, so views that see past a
   // thin object's edge should win over the band behind it.
@@ -115,6 +119,9 @@ class TsdfVolume {
   sdk::Status load_vdb(const std::string& path);
 
   void clear();
+  // Changes the options that only shape read-out (render, mesh, points), not the grids: the
+  // benchmark compares them on one integrated volume. Not thread-safe against readers.
+  void set_surface_options(double render_step_fraction, double min_weight);
   std::uint64_t active_voxels() const;
   std::uint64_t memory_bytes() const;
   bool empty() const;

@@ -279,10 +279,10 @@ TEST(TsdfVolume, PlaneIntegratesToTheSignedDistance) {
     ++n;
   }
   EXPECT_GT(n, 1000u);
-  // Weight: (1 m / 2 m)^2 per observation.
+  // Weight: (1 m / 2 m)^weight_exponent per observation (default exponent 1).
   float w = 0;
   ASSERT_TRUE(volume.weight().getConstAccessor().probeValue(openvdb::Coord(0, 0, 100), w));
-  EXPECT_NEAR(w, 0.25, 1e-6);
+  EXPECT_NEAR(w, 0.5, 1e-6);
 }
 
 TEST(TsdfVolume, SyntheticSceneMeshAndRenderMatchTheTrueSurface) {
@@ -404,6 +404,48 @@ TEST(TsdfVolume, FoundationSyntheticRoomMatchesItsExactDepth) {
   }
 }
 
+// Density mode: the mesh of the occupied threshold wraps the seen side of the surface. Occupied
+// voxels are those within half a voxel diagonal (0.87 voxel) of a measured depth, free ones lie in
+// front, so the level sits between the last free and the first hit voxel: within a voxel of the
+// true surface, and on its camera side (the side behind it is unobserved and not meshed).
+TEST(TsdfVolume, DensityModeMeshLiesOnTheSurface) {
+  VolumeOptions o;
+  o.mode = Mode::density;
+  o.voxel_size = 0.02;
+  o.threads = 2;
+  TsdfVolume volume(o);
+  const Camera cam = test_camera();
+  for (const SE3& pose : scene_poses()) {
+    const DepthImage depth = analytic_depth(cam, pose, true);
+    const ColorImage color = flat_color(cam, 30, 140, 220);
+    ASSERT_TRUE(volume.integrate(depth.view(), color.view(), cam, pose, 1.0f).is_ok());
+  }
+  const tsdf::Mesh mesh = volume.extract_mesh();
+  ASSERT_GT(mesh.vertices.size(), 1000u);
+  ASSERT_GT(mesh.triangles.size(), 1000u);
+  std::vector<double> errors;
+  std::size_t camera_side = 0;
+  for (const auto& v : mesh.vertices) {
+    const Eigen::Vector3d p = v.cast<double>();
+    errors.push_back(surface_distance(p, true));
+    // The cameras sit near z = 0: the camera side of the plane is z < 2, of the sphere outside it.
+    const bool on_plane = std::abs(p.z() - kPlaneZ) < std::abs((p - kSphereCentre).norm() - kSphereRadius);
+    camera_side += on_plane ? p.z() <= kPlaneZ : (p - kSphereCentre).norm() >= kSphereRadius;
+  }
+  std::sort(errors.begin(), errors.end());
+  const double median = errors[errors.size() / 2];
+  const std::size_t within =
+      std::count_if(errors.begin(), errors.end(), [&](double e) { return e <= o.voxel_size; });
+  RecordProperty("density_mesh_median_error_m", std::to_string(median));
+  EXPECT_LT(median, 0.75 * o.voxel_size);
+  EXPECT_GE(double(within) / errors.size(), 0.95) << "max " << errors.back();
+  EXPECT_GE(double(camera_side) / errors.size(), 0.95);
+  // Vertex colours are the images' colour (mean colour of the hits).
+  EXPECT_NEAR(mesh.colors[mesh.colors.size() / 2][2], 220, 2);
+  // No vertex floats in the free space in front of the surface.
+  EXPECT_LT(errors.back(), 2 * o.voxel_size);
+}
+
 TEST(TsdfVolume, RemovingAnObservationRestoresTheVolume) {
   VolumeOptions o;
   o.threads = 2;
@@ -462,14 +504,19 @@ TEST(TsdfMapPlugin, PoseCorrectionMovesTheSurface) {
   EXPECT_LT(l1, 1e-3);
   EXPECT_GT(hits, 0.95);  // one view: the outermost pixel ring lacks observed neighbours
   // ...so seen from the original pose it is 2.1 m away, and nothing is left at 2.0 m.
+  // Where the old view reaches past what the corrected one saw, the rim of the observed band is
+  // rendered from partly observed stencils: within a voxel there, exact inside.
   const RenderResult from_old = render(*map, cam, pose);
   std::size_t hit_pixels = 0;
-  for (std::size_t i = 0; i < from_old.depth.size(); ++i) {
-    const float d = from_old.depth.data()[i];
-    if (d == 0) continue;
-    ++hit_pixels;
-    ASSERT_NEAR(d, kPlaneZ + 0.1, 1e-3);
-  }
+  for (int v = 0; v < cam.height; ++v)
+    for (int u = 0; u < cam.width; ++u) {
+      const float d = from_old.depth.at(u, v);
+      if (d == 0) continue;
+      ++hit_pixels;
+      // The old view reaches ~4 px (80 * (1 - 2.0 / 2.1)) past the corrected one's frustum.
+      const bool rim = u < 6 || v < 6 || u >= cam.width - 6 || v >= cam.height - 6;
+      ASSERT_NEAR(d, kPlaneZ + 0.1, rim ? 0.02 : 1e-3) << "pixel " << u << ", " << v;
+    }
   EXPECT_GT(hit_pixels, from_old.depth.size() * 8 / 10);
   MapStats stats;
   ASSERT_TRUE(map->stats(stats).is_ok());
@@ -632,7 +679,9 @@ TEST(TsdfMapPlugin, BadDepthIsSkippedOrIgnoredWithoutCrashing) {
       ASSERT_TRUE(std::isfinite(d));
       if (d > 0) (u < 70 ? hits_left : hits_right)++;
       if (u >= 80 && d > 0) {
-        ASSERT_NEAR(d, kPlaneZ, 1e-3);
+        // One view: its outermost pixel ring is rendered from partly observed stencils.
+        const bool rim = v < 3 || v >= cam.height - 3 || u >= cam.width - 3;
+        ASSERT_NEAR(d, kPlaneZ, rim ? 0.02 : 1e-3) << "pixel " << u << ", " << v;
       }
     }
   EXPECT_GT(hits_right, static_cast<std::size_t>(cam.height * 80 * 0.95));
@@ -733,9 +782,11 @@ TEST(TsdfMapRealData, SevenScenesRedkitchenDepthL1) {
   RecordProperty("hit_fraction", std::to_string(hits));
   std::printf("7-Scenes 100 frames: Depth L1 %.4f m, hit fraction %.4f, %zu active voxels\n", l1, hits,
               static_cast<std::size_t>(volume.active_voxels()));
-  // Measured 1.90 cm and 0.979 (100 frames cover the kitchen less densely than all 500).
-  EXPECT_LT(l1, 0.025);
-  EXPECT_GT(hits, 0.97);
+  // Measured 1.72 cm and 1.000 (100 frames cover the kitchen less densely than all 500); before
+  // the render stepped finely over partly observed stencils and weights went (1 m / d)^1:
+  // 1.90 cm and 0.979.
+  EXPECT_LT(l1, 0.021);
+  EXPECT_GT(hits, 0.99);
 }
 
 }  // namespace
