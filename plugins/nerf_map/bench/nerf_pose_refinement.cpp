@@ -120,7 +120,7 @@ int main(int argc, char** argv) {
       if (!f.T_world_cam_gt) continue;
       ColorImage small = downscale(f.color, factor);
       if (holdout > 0 && i % holdout == 0) {
-        held.push_back(truth.size() + held.size());
+        held.push_back(truth.size());  // index of this frame in truth
         held_color.push_back(small);
         truth.push_back(*f.T_world_cam_gt);
         given.push_back(*f.T_world_cam_gt);
