@@ -41,8 +41,11 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
   EXPECT_EQ(log.first_ok, 0) << "RGB-D initializes on the first frame";
   EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
   const double ate = ate_rmse(log, *dataset, Alignment::se3);
-  // Exact depth and rendering: the error is sub-centimetre (pixel quantization of the features).
-  EXPECT_LT(ate, 0.01) << "ATE RMSE " << ate << " m";
+  // Exact depth and rendering: the error is about a centimetre (pixel quantization of the
+  // features, mismatches on the room's repeated texture). Measured: 1.01 cm before keyframes took
+  // over the pose-optimization outliers (ORB-SLAM2's hand-over, which gains on 7-Scenes), 1.77 cm
+  // with it (README "Results").
+  EXPECT_LT(ate, 0.02) << "ATE RMSE " << ate << " m";
   // No alignment at all: the first frame is the world origin only up to the ground truth's own
   // first pose, so compare relative to it instead: the frame-0 pose is identity.
   EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
@@ -164,6 +167,90 @@ TEST(OrbSystemSynthetic, MonocularInitializesAndTracksUpToScale) {
   ASSERT_GE(log.keyframes.size(), 2u);
   EXPECT_TRUE(log.keyframes[0]->depth.empty());
   EXPECT_LT(log.keyframes[0]->frame_index, log.keyframes[1]->frame_index) << "first keyframe is the reference frame";
+}
+
+// The sweep with featureless (uniform grey) frames at `blank` indices: a camera covered for a
+// moment, so tracking is lost there for certain.
+class BlankedDataset final : public Dataset {
+ public:
+  BlankedDataset(std::unique_ptr<Dataset> source, std::set<std::size_t> blank)
+      : source_(std::move(source)), blank_(std::move(blank)) {}
+  std::string name() const override { return source_->name(); }
+  const sdk::Camera& camera() const override { return source_->camera(); }
+  std::size_t size() const override { return source_->size(); }
+  bool has_depth() const override { return source_->has_depth(); }
+  double timestamp(std::size_t i) const override { return source_->timestamp(i); }
+  LoadedFrame load(std::size_t i) const override {
+    LoadedFrame frame = source_->load(i);
+    if (blank_.count(i)) std::fill(frame.color.data(), frame.color.data() + frame.color.size(), std::uint8_t{90});
+    return frame;
+  }
+  const Trajectory& ground_truth() const override { return source_->ground_truth(); }
+  double frame_rate() const override { return source_->frame_rate(); }
+
+ private:
+  std::unique_ptr<Dataset> source_;
+  std::set<std::size_t> blank_;
+};
+
+TEST(OrbSystemSynthetic, MonocularLostSoonAfterInitializationResetsAndInitializesAgain) {
+  // Where the plain sweep initializes, then a loss one frame later (<= 5 keyframes in the map).
+  TestHost host0;
+  auto plain = make_frontend(host0, {});
+  ASSERT_TRUE(plain);
+  const RunLog reference = run_sequential(*plain, *sweep_slice(40, false), 40, false);
+  ASSERT_GE(reference.first_ok, 1);
+  const std::size_t lost_at = static_cast<std::size_t>(reference.first_ok) + 1;
+  ASSERT_LE(lost_at + 2, kSweepFrames);
+
+  BlankedDataset dataset(sweep_slice(kSweepFrames, false), {lost_at, lost_at + 1, lost_at + 2});
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, dataset, dataset.size());
+  ASSERT_EQ(log.first_ok, reference.first_ok) << "same initialization before the loss";
+  // The young map is dropped: initializing again, never "lost" (which would mean waiting for a
+  // relocalization in a map of a handful of keyframes).
+  for (std::size_t i = lost_at; i < lost_at + 3; ++i)
+    EXPECT_EQ(log.states[i], TrackingState::initializing) << "frame " << i;
+  std::size_t again = 0;
+  for (std::size_t i = lost_at + 3; i < log.states.size() && again == 0; ++i)
+    if (log.states[i] == TrackingState::ok) again = i;
+  ASSERT_GT(again, 0u) << "re-initialized after the reset";
+  EXPECT_LE(again, lost_at + 3 + 40);
+  for (std::size_t i = lost_at; i < log.states.size(); ++i)
+    EXPECT_NE(log.states[i], TrackingState::lost) << "frame " << i;
+
+  // Keyframe ids stay unique and increasing across the reset (the first map's were published).
+  ASSERT_GE(log.keyframes.size(), 4u);
+  for (std::size_t k = 0; k < log.keyframes.size(); ++k) EXPECT_EQ(log.keyframes[k]->id, k);
+  const double loss_time = dataset.timestamp(lost_at);
+  std::size_t before = 0;
+  for (const auto& kf : log.keyframes) before += kf->timestamp < loss_time ? 1 : 0;
+  EXPECT_LE(before, 5u);
+
+  // The new map tracks the rest of the sweep as well as a fresh start does (Sim3, exact poses).
+  Trajectory after;
+  for (const auto& pose : log.trajectory)
+    if (pose.timestamp > loss_time) after.push_back(pose);
+  const std::size_t remaining = dataset.size() - again;
+  EXPECT_GE(after.size(), 0.95 * remaining);
+  const AteResult ate = compute_ate(after, dataset.ground_truth(), Alignment::sim3, 1e-3);
+  EXPECT_LT(ate.translation.rmse, 0.03) << "Sim3 ATE after the reset " << ate.translation.rmse;
+}
+
+TEST(OrbSystemSynthetic, MonocularLostWithAnEstablishedMapWaitsForRelocalization) {
+  // With more than 5 keyframes a loss is "lost" (relocalization), not a reset: the map is kept.
+  BlankedDataset dataset(sweep_slice(kSweepFrames, false), {kSweepFrames - 5});
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, dataset, kSweepFrames - 4, false);
+  std::size_t before = 0;
+  for (const auto& kf : log.keyframes) before += kf->frame_index < kSweepFrames - 5 ? 1 : 0;
+  ASSERT_GT(before, 5u) << "the premise: an established map";
+  EXPECT_EQ(log.states[kSweepFrames - 6], TrackingState::ok);
+  EXPECT_EQ(log.states[kSweepFrames - 5], TrackingState::lost);
 }
 
 TEST(OrbSystemSynthetic, SequentialRunsAreDeterministic) {

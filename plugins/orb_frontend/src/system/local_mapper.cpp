@@ -53,6 +53,8 @@ LocalMapper::LocalMapper(const SystemOptions& options, const Calibration& calibr
     : options_(options), calibration_(calibration), map_(map) {}
 
 void LocalMapper::process_keyframe(int keyframe_id, std::vector<int>& new_points) {
+  // Queued before a monocular reset retired it: its map is gone.
+  if (map_.keyframe(keyframe_id).retired) return;
   // Points this keyframe created from depth are "recent" too (culled if not re-observed).
   for (int pid : map_.keyframe(keyframe_id).map_points)
     if (pid != kNoPoint && map_.point(pid).first_keyframe == keyframe_id) recent_points_.push_back(pid);
@@ -191,17 +193,19 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
   problem.keyframe_id = keyframe_id;
   std::vector<int> local;
   if (keyframe_id >= 0) {
+    if (map_.keyframe(keyframe_id).retired) return problem;
     local.push_back(keyframe_id);
     for (int id : map_.keyframe(keyframe_id).best_covisible(-1)) local.push_back(id);
   } else {
-    for (const KeyframeData& kf : map_.keyframes) local.push_back(kf.id);
+    for (const KeyframeData& kf : map_.keyframes)
+      if (!kf.retired) local.push_back(kf.id);
   }
   std::vector<int> kf_index(map_.keyframes.size(), -1);
   for (int id : local) {
     kf_index[static_cast<std::size_t>(id)] = static_cast<int>(problem.keyframe_ids.size());
     problem.keyframe_ids.push_back(id);
-    // The first keyframe anchors the gauge.
-    problem.keyframes.push_back({map_.keyframe(id).T_cam_world, id == 0});
+    // The current map's first keyframe anchors the gauge.
+    problem.keyframes.push_back({map_.keyframe(id).T_cam_world, id == map_.origin_keyframe});
   }
   std::vector<char> seen(map_.points.size(), 0);
   for (int id : local) {

@@ -204,7 +204,7 @@ void SparseMap::update_connections(int keyframe_id) {
     n.covisibility[keyframe_id] = weight;
     sort_covisible(n);
   }
-  if (kf.parent < 0 && keyframe_id != 0 && !kf.ordered_covisible.empty()) {
+  if (kf.parent < 0 && keyframe_id != origin_keyframe && !kf.ordered_covisible.empty()) {
     kf.parent = kf.ordered_covisible.front().second;
     keyframe(kf.parent).children.push_back(keyframe_id);
   }

@@ -56,6 +56,9 @@ struct KeyframeData {
   std::vector<int> children;
   sdk::KeyframePtr published;  // the SDK keyframe (its colour image colours new points)
   sdk::SE3 published_T_world_cam;  // pose last sent to the maps (publication or correction)
+  // Belongs to a map abandoned by a monocular reset (Tracker): kept because it was published,
+  // but without map points or covisibility edges, so nothing matches, fuses or optimizes it again.
+  bool retired = false;
 
   Eigen::Vector3d camera_center() const { return T_cam_world.inverse().translation(); }
   // Top-n covisible keyframe ids (all when n < 0).
@@ -68,6 +71,10 @@ class SparseMap {
  public:
   std::deque<MapPoint> points;
   std::deque<KeyframeData> keyframes;
+  // First keyframe of the current map: 0, or the first one after a monocular reset (the earlier
+  // ones are retired). It anchors the bundle-adjustment gauge and roots the spanning tree.
+  int origin_keyframe = 0;
+  int live_keyframes() const { return static_cast<int>(keyframes.size()) - origin_keyframe; }
 
   MapPoint& point(int id) { return points[static_cast<std::size_t>(id)]; }
   const MapPoint& point(int id) const { return points[static_cast<std::size_t>(id)]; }

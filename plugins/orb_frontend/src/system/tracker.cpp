@@ -99,6 +99,7 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
     T_last_reference_ = frame.T_cam_world * map_.keyframe(reference_keyframe_).T_cam_world.inverse();
     last_keyframe_frame_ = frame.index;
     have_velocity_ = false;
+    remember_anchor(frame);
     return;
   }
 
@@ -123,6 +124,16 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
   frame.reference_keyframe = reference_keyframe_;
   if (ok) ok = track_local_map(frame);
 
+  if (!ok && !calibration_.rgbd && map_.live_keyframes() <= kResetMaxKeyframes) {
+    // Lost right after a monocular initialization: the young map is more likely wrong (or too
+    // small to relocalize in) than worth waiting for, so start over (ORB-SLAM2 resets too).
+    log("frame " + std::to_string(frame.index) + ": tracking lost with " + std::to_string(map_.live_keyframes()) +
+        " keyframes in the map: reset, initializing again");
+    reset_map(frame, images);
+    out.state = sdk::TrackingState::initializing;
+    out.has_pose = false;
+    return;
+  }
   if (!ok) {
     if (!lost_) log("frame " + std::to_string(frame.index) + ": tracking lost");
     lost_ = true;
@@ -141,6 +152,7 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
   out.has_pose = true;
   out.T_world_cam = frame.T_cam_world.inverse();
   out.tracked_points = last_inliers_;
+  remember_anchor(frame);
 
   if (need_new_keyframe(frame, mapping_queue)) {
     if (maps_busy) {
@@ -229,7 +241,9 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
     return false;
   }
 
-  // Initial map: the reference frame is the world, the current frame at T_cam2_cam1.
+  // Initial map: the reference frame is the world, the current frame at T_cam2_cam1 (after a
+  // reset both move to the anchor below).
+  const std::size_t points_before = map_.points.size();
   KeyframeData& kf0 = map_.add_keyframe();
   kf0.frame_index = init_frame_.index;
   kf0.timestamp = init_frame_.timestamp;
@@ -264,14 +278,15 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
     std::vector<int> point_ids;
     std::vector<Eigen::Vector3d> points;
     std::vector<BaObservation> obs;
-    for (const MapPoint& p : map_.points) {
+    for (std::size_t i = points_before; i < map_.points.size(); ++i) {
+      const MapPoint& p = map_.points[i];
       if (p.bad) continue;
       const int index = static_cast<int>(points.size());
       point_ids.push_back(p.id);
       points.push_back(p.position);
       for (const auto& [kf_id, feature] : p.observations) {
         const Keypoint& kp = map_.keyframe(kf_id).features.keypoints[static_cast<std::size_t>(feature)];
-        obs.push_back({kf_id, index, kp.undistorted.cast<double>(),
+        obs.push_back({kf_id - kf0.id, index, kp.undistorted.cast<double>(),
                        calibration_.inv_sigma2[static_cast<std::size_t>(kp.level)], 0.0});
       }
     }
@@ -285,7 +300,8 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
       kf1.T_cam_world = kfs[1].T_cam_world;
       for (std::size_t i = 0; i < point_ids.size(); ++i) map_.point(point_ids[i]).position = points[i];
       for (std::size_t k = 0; k < obs.size(); ++k)
-        if (k < r.outlier.size() && r.outlier[k]) map_.erase_observation(point_ids[static_cast<std::size_t>(obs[k].point)], obs[k].keyframe);
+        if (k < r.outlier.size() && r.outlier[k])
+          map_.erase_observation(point_ids[static_cast<std::size_t>(obs[k].point)], obs[k].keyframe + kf0.id);
     }
   }
   std::vector<double> depths;
@@ -300,17 +316,28 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
   if (!(median > 0) || tracked < kMinInitFeatures) {
     log("frame " + std::to_string(frame.index) + ": initial map rejected (median depth " + std::to_string(median) +
         ", " + std::to_string(tracked) + " points)");
-    // Bad initialization (ORB-SLAM2 resets): nothing was published yet, so drop the map.
-    map_.points.clear();
-    map_.keyframes.clear();
+    // Bad initialization (ORB-SLAM2 resets): nothing of it was published yet, so drop it (a
+    // retired map before it stays).
+    map_.points.resize(points_before);
+    map_.keyframes.resize(static_cast<std::size_t>(map_.origin_keyframe));
     set_reference();
     return false;
   }
-  const double inv_median = 1.0 / median;
-  kf1.T_cam_world = sdk::SE3(kf1.T_cam_world.rotation(), kf1.T_cam_world.translation() * inv_median);
-  for (MapPoint& p : map_.points) {
+  // Median depth 1, or after a reset the median depth seen from the anchor pose; the world is
+  // the first camera, or after a reset the anchor.
+  double scale = 1.0 / median;
+  sdk::SE3 T_world_cam0;
+  if (have_anchor_) {
+    if (anchor_median_depth_ > 0) scale *= anchor_median_depth_;
+    T_world_cam0 = T_world_anchor_;
+    have_anchor_ = false;
+  }
+  kf1.T_cam_world = sdk::SE3(kf1.T_cam_world.rotation(), kf1.T_cam_world.translation() * scale) * T_world_cam0.inverse();
+  kf0.T_cam_world = T_world_cam0.inverse();
+  for (std::size_t i = points_before; i < map_.points.size(); ++i) {
+    MapPoint& p = map_.points[i];
     if (p.bad) continue;
-    p.position *= inv_median;
+    p.position = T_world_cam0 * (p.position * scale);
     map_.update_normal_and_depth(p.id, calibration_);
     out.new_points.push_back(p.id);
   }
@@ -334,6 +361,59 @@ void Tracker::update_last_frame() {
   if (reference_keyframe_ >= 0) last_frame_.T_cam_world = T_last_reference_ * map_.keyframe(reference_keyframe_).T_cam_world;
   for (std::size_t i = 0; i < last_frame_.size(); ++i)
     if (last_frame_.map_points[i] != kNoPoint) last_frame_.map_points[i] = map_.resolve(last_frame_.map_points[i]);
+}
+
+void Tracker::remember_anchor(const TrackFrame& frame) {
+  if (calibration_.rgbd || map_.live_keyframes() > kResetMaxKeyframes) return;
+  std::vector<double> depths;
+  for (std::size_t i = 0; i < frame.size(); ++i) {
+    if (frame.map_points[i] == kNoPoint || frame.outlier[i]) continue;
+    const double z = (frame.T_cam_world * map_.point(frame.map_points[i]).position).z();
+    if (z > 0) depths.push_back(z);
+  }
+  if (depths.empty()) return;
+  std::nth_element(depths.begin(), depths.begin() + static_cast<long>(depths.size() / 2), depths.end());
+  last_ok_median_depth_ = depths[depths.size() / 2];
+  T_world_last_ok_ = frame.T_cam_world.inverse();
+  have_last_ok_ = true;
+}
+
+void Tracker::reset_map(const TrackFrame& frame, const sdk::Frame& images) {
+  ++resets_;
+  for (MapPoint& p : map_.points)
+    if (!p.bad) map_.set_bad(p.id);
+  for (std::size_t k = static_cast<std::size_t>(map_.origin_keyframe); k < map_.keyframes.size(); ++k) {
+    KeyframeData& kf = map_.keyframes[k];
+    kf.retired = true;
+    kf.covisibility.clear();
+    kf.ordered_covisible.clear();
+  }
+  map_.origin_keyframe = static_cast<int>(map_.keyframes.size());
+  have_anchor_ = have_last_ok_;
+  T_world_anchor_ = T_world_last_ok_;
+  anchor_median_depth_ = last_ok_median_depth_;
+  have_last_ok_ = false;
+
+  initialized_ = false;
+  lost_ = false;
+  have_last_frame_ = false;
+  have_velocity_ = false;
+  reference_keyframe_ = -1;
+  last_relocalization_frame_ = 0;
+  relocalized_ = false;
+  last_inliers_ = 0;
+  local_keyframes_.clear();
+  local_points_.clear();
+
+  // This frame is the new initialization reference (as set_reference in initialize_monocular).
+  have_init_frame_ = false;
+  if (frame.size() <= static_cast<std::size_t>(kMinInitFeatures)) return;
+  init_frame_ = frame;
+  std::fill(init_frame_.map_points.begin(), init_frame_.map_points.end(), kNoPoint);
+  std::fill(init_frame_.outlier.begin(), init_frame_.outlier.end(), false);
+  init_color_ = sdk::ColorImage::from_view(images.color);
+  init_timestamp_ = frame.timestamp;
+  have_init_frame_ = true;
 }
 
 void Tracker::discard_outliers(TrackFrame& frame) const {
@@ -362,7 +442,10 @@ bool Tracker::track_motion_model(TrackFrame& frame) {
   frame.T_cam_world = velocity_ * last_frame_.T_cam_world;
   std::fill(frame.map_points.begin(), frame.map_points.end(), kNoPoint);
   std::fill(frame.outlier.begin(), frame.outlier.end(), false);
-  const float th = calibration_.rgbd ? 7.f : 15.f;
+  // Window th * 1.2^level around the predicted pixel. ORB-SLAM2 TrackWithMotionModel narrows it
+  // to 7 only for a rectified stereo rig (mSensor == STEREO); RGB-D keeps 15 like monocular
+  // (7-Scenes RGB-D: 7 gave ATE 4.09 cm, 15 gives 3.82 cm; README).
+  const float th = 15.f;
   int matches = search_by_projection_last_frame(map_, calibration_, frame, last_frame_, th);
   if (matches < kMinTrackMatches) {
     std::fill(frame.map_points.begin(), frame.map_points.end(), kNoPoint);
@@ -456,7 +539,7 @@ bool Tracker::track_local_map(TrackFrame& frame) {
 }
 
 bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const {
-  const int keyframes = static_cast<int>(map_.keyframes.size());
+  const int keyframes = map_.live_keyframes();
   if (last_relocalization_frame_ > 0 && frame.index < last_relocalization_frame_ + static_cast<std::uint64_t>(max_frames_) &&
       keyframes > max_frames_)
     return false;
@@ -494,9 +577,13 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
   kf.depth = frame.depth;
   kf.map_points.assign(frame.size(), kNoPoint);
   // Associate the tracked points (ORB-SLAM2 ProcessNewKeyFrame does this on the mapping thread;
-  // here it is cheap and keeps the covisibility graph current for the next frame).
+  // here it is cheap and keeps the covisibility graph current for the next frame). The matches
+  // the pose optimization flagged as outliers go in too: ORB-SLAM2 hands them to the keyframe
+  // ("points with high innovation ... so that bundle adjustment will finally decide") and only
+  // drops them from the frame; the local BA removes the ones that stay outliers. Their features
+  // then get no duplicate point from depth below.
   for (std::size_t i = 0; i < frame.size(); ++i) {
-    if (frame.map_points[i] == kNoPoint || frame.outlier[i]) continue;
+    if (frame.map_points[i] == kNoPoint) continue;
     const int pid = map_.resolve(frame.map_points[i]);
     if (pid == kNoPoint || map_.point(pid).observations.count(kf.id)) continue;
     map_.add_observation(pid, kf.id, static_cast<int>(i));
@@ -528,7 +615,7 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
     }
   }
   map_.update_connections(kf.id);
-  publish_keyframe(kf, images.color, images.depth, images.camera);
+  publish_keyframe(kf, images.color, images.depth, images.camera, &frame.outlier);
   out.new_keyframes.push_back(kf.id);
   frame.reference_keyframe = kf.id;
   last_keyframe_frame_ = frame.index;
@@ -536,7 +623,7 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
 }
 
 void Tracker::publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, const sdk::DepthView& depth,
-                               const sdk::Camera& camera) {
+                               const sdk::Camera& camera, const std::vector<bool>* withheld) {
   auto published = std::make_shared<sdk::Keyframe>();
   published->id = static_cast<std::uint64_t>(kf.id);
   published->frame_index = kf.frame_index;
@@ -553,6 +640,7 @@ void Tracker::publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, co
   for (std::size_t i = 0; i < kf.map_points.size(); ++i) {
     const int pid = kf.map_points[i];
     if (pid == kNoPoint || map_.point(pid).bad) continue;
+    if (withheld != nullptr && i < withheld->size() && (*withheld)[i]) continue;
     sdk::Observation o;
     o.landmark_id = static_cast<std::uint64_t>(pid);
     o.pixel = kf.features.keypoints[i].pixel;

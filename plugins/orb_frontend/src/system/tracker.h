@@ -58,6 +58,12 @@ class Tracker {
   // Frames per second the keyframe interval is based on (from the timestamps when not set).
   int keyframe_max_frames() const { return max_frames_; }
 
+  // Monocular maps abandoned so far: tracking lost while the map had at most
+  // kResetMaxKeyframes keyframes (ORB-SLAM2 Tracking::Track: "Track lost soon after
+  // initialisation, reseting..."). The frame that lost tracking starts a new initialization.
+  static constexpr int kResetMaxKeyframes = 5;
+  int resets() const { return resets_; }
+
  private:
   bool initialize_rgbd(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
   bool initialize_monocular(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
@@ -68,10 +74,17 @@ class Tracker {
   void update_local_map(const TrackFrame& frame);
   bool need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const;
   int create_keyframe(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
-  // Copies of the SDK keyframe (images, observations) for a map keyframe.
+  // Copies of the SDK keyframe (images, observations) for a map keyframe. Features flagged in
+  // `withheld` (the frame's pose-optimization outliers, which the map keyframe keeps for the BA
+  // to judge) are not published as observations: SDK keyframes are immutable.
   void publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, const sdk::DepthView& depth,
-                        const sdk::Camera& camera);
+                        const sdk::Camera& camera, const std::vector<bool>* withheld = nullptr);
   void discard_outliers(TrackFrame& frame) const;
+  // Retires the current map (points bad, keyframes retired, origin moved past them) and makes
+  // `frame` the new monocular initialization reference.
+  void reset_map(const TrackFrame& frame, const sdk::Frame& images);
+  // Remembers a tracked monocular pose and its median scene depth while a reset is possible.
+  void remember_anchor(const TrackFrame& frame);
 
   void log(const std::string& message) const {
     if (log_) log_(message);
@@ -102,6 +115,17 @@ class Tracker {
   int last_inliers_ = 0;
   std::vector<int> local_keyframes_;
   std::vector<int> local_points_;
+
+  // Monocular reset: the map after a reset starts at the last pose tracked before it, scaled so
+  // its median scene depth matches the one seen there (the trajectory continues in one frame, up
+  // to the motion while lost; ORB-SLAM2 instead starts a new world at identity).
+  int resets_ = 0;
+  bool have_last_ok_ = false;
+  sdk::SE3 T_world_last_ok_;
+  double last_ok_median_depth_ = 0;
+  bool have_anchor_ = false;
+  sdk::SE3 T_world_anchor_;
+  double anchor_median_depth_ = 0;
 
   // Monocular initialization reference.
   bool have_init_frame_ = false;
