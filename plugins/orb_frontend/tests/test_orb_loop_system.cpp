@@ -6,7 +6,8 @@
 //    detected and the corrected keyframe trajectory's ATE must drop to at most half of the same
 //    run with loop closing off;
 //  - a sweep (never revisits): no loop may be accepted;
-//  - relocalization through the place index after a jump back along the orbit.
+//  - relocalization through the place index after a jump back along the orbit (a kidnapped
+//    camera).
 #include <algorithm>
 #include <cstdio>
 #include <map>
@@ -143,6 +144,62 @@ TEST(OrbLoopSystem, NoLoopOnTheSweep) {
   for (const std::string& l : on.loop_lines) std::printf("  false loop: %s\n", l.c_str());
   EXPECT_EQ(on.loops, 0) << "no loop on a path that never revisits";
   EXPECT_EQ(on.ok_frames, dataset.size());
+}
+
+// Relocalization queries the place index: after 80 frames of the orbit the camera "jumps" back
+// to frames 25..40 (a kidnapped camera). Tracking must report the loss, then recover the pose
+// from the index's candidates by PnP. The recovered pose of an image must agree with the pose
+// the same image was tracked at on the first pass (the map's own frame: at 320x240 the
+// front end drifts by centimetres against the ground truth over 80 frames, so the first pass,
+// not the ground truth, is the reference for where the map puts that image).
+TEST(OrbLoopSystem, RelocalizationThroughThePlaceIndexAfterAJump) {
+  const CachedDataset& source = orbit();
+  std::vector<std::size_t> order;
+  for (std::size_t i = 0; i < 80; ++i) order.push_back(i);
+  for (std::size_t i = 25; i <= 40; ++i) order.push_back(i);
+  TestHost host;
+  auto fe = make_frontend(host, {{"sensor", "rgbd"}, {"features", "600"}, {"final_ba_seconds", "0"}});
+  ASSERT_TRUE(fe);
+  std::map<std::size_t, sdk::SE3> first_pass;
+  int lost = 0, recovered = 0, wrong = 0;
+  bool after_jump_lost = false;
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    LoadedFrame f = source.load(order[k]);
+    f.index = k;
+    f.timestamp = source.timestamp(0) + static_cast<double>(k) / source.frame_rate();
+    sdk::TrackingResult result;
+    ASSERT_TRUE(fe->track(f.as_frame(source.camera()), sdk::TrackContext{}, result).is_ok());
+    for (int round = 0; round < 100; ++round) {
+      sdk::FrontendOutput out;
+      bool did_work = false;
+      ASSERT_TRUE(fe->background_step(out, did_work).is_ok());
+      if (!did_work) break;
+    }
+    if (k < 80) {
+      if (result.state == sdk::TrackingState::ok && result.has_pose) first_pass[order[k]] = result.T_world_cam;
+      continue;
+    }
+    if (result.state == sdk::TrackingState::lost) {
+      ++lost;
+      after_jump_lost = true;
+      continue;
+    }
+    if (result.state != sdk::TrackingState::ok || !after_jump_lost || !first_pass.count(order[k])) continue;
+    const sdk::SE3 error = first_pass[order[k]].inverse() * result.T_world_cam;
+    const double dt = error.translation().norm(), dr = sdk::rotation_angle(error.rotation()) * 180 / M_PI;
+    // The relocalized frame itself and the next two (tracked from it) are checked; later frames
+    // only need to keep tracking (they drift on as any tracked frame does here).
+    const bool checked = recovered + wrong < 3;
+    const bool good = dt < 0.08 && dr < 3.0;  // a wrong place is metres / tens of degrees off
+    std::printf("frame %zu (image %zu): %.3f m, %.2f deg from its first-pass pose\n", k, order[k], dt, dr);
+    if (checked && !good) ++wrong;
+    else ++recovered;
+  }
+  sdk::FrontendOutput out;
+  ASSERT_TRUE(fe->finish(out).is_ok());
+  EXPECT_GE(lost, 1) << "the jump is detected as a loss";
+  EXPECT_GE(recovered, 10) << "relocalized and tracked on after the jump";
+  EXPECT_EQ(wrong, 0) << "the relocalized pose (and the two after) within 8 cm / 3 deg of the first pass";
 }
 
 }  // namespace

@@ -74,6 +74,14 @@ bool LoopCloser::process_keyframe(int keyframe_id, LoopCorrection& correction) {
     view.best_covisible = [this](int id, int n) { return map_.keyframe(id).best_covisible(n); };
     const loop::LoopDetection detection = detector_.detect(index_, keyframe_id, bow, view);
     stats_.last_query_ms = ms_since(t0);
+    if (detection.raw_candidates > 0) {
+      std::ostringstream line;
+      line << "keyframe " << keyframe_id << ": " << detection.raw_candidates << " loop candidates above "
+           << "the covisibility bar (best covisible score " << detection.reference_score << "), "
+           << detection.accepted.size() << " consistent";
+      for (const loop::PlaceCandidate& c : detection.accepted) line << " [kf " << c.keyframe << " score " << c.score << "]";
+      log(kDebug, line.str());
+    }
     stats_.query_ms_total += stats_.last_query_ms;
     ++stats_.queries;
     const auto t1 = std::chrono::steady_clock::now();
