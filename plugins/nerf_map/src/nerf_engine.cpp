@@ -823,8 +823,7 @@ Status NerfEngine::save(const std::string& dir) {
     ORBEEZ_RETURN_IF_ERROR(download_counters(s.counters));
   }
   // Keyframe poses as trained on (refined ones when pose refinement moved them).
-  for (std::size_t i = 0; i < records_.size(); ++i)
-  {
+  for (std::size_t i = 0; i < records_.size(); ++i) {
     SnapshotKeyframe k;
     k.id = records_[i].id;
     k.T_world_cam = refiner_.refined(i, records_[i].T_world_cam);
