@@ -3,7 +3,8 @@
 // renders along the ground truth, and mesh accuracy, beside the Open3D 0.16 bars of issue 8.
 //
 //   bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N]
-//                  [--render-stride N] [--mesh PLY]
+//                  [--render-stride N] [--mesh PLY] [--variants "STEP,MIN_WEIGHT;..."]
+//                  [--poses TUM.txt] [--load-vdb FILE] [--dump DIR] (see the flags below)
 #include <sys/resource.h>
 
 #include <algorithm>
@@ -14,6 +15,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <optional>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -86,7 +88,7 @@ int main(int argc, char** argv) {
   int threads = 2;
   double max_depth = 6.0;
   double edge = 0.0, step = 0.8, min_weight = 0.0, wexp = 1.0, behind = 1.0;
-  std::string mesh_path, variants_text, dump_dir;
+  std::string mesh_path, variants_text, dump_dir, load_vdb, poses_path;
   std::size_t dump_every = 100;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -121,6 +123,10 @@ int main(int argc, char** argv) {
       behind = std::stod(next());
     else if (a == "--max-depth")
       max_depth = std::stod(next());
+    else if (a == "--load-vdb")
+      load_vdb = next();
+    else if (a == "--poses")
+      poses_path = next();
     else if (a == "--dump")
       dump_dir = next();
     else if (a == "--dump-every")
@@ -130,10 +136,12 @@ int main(int argc, char** argv) {
     else if (a == "--min-weight")
       min_weight = std::stod(next());
     else {
-      std::fprintf(stderr,
-                   "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
-                   "[--render-stride N] [--mesh PLY] [--edge RATIO] [--step FRACTION] [--min-weight W] "
-                   "[--weight-exponent E] [--behind-weight F]\n");
+      std::fprintf(
+          stderr,
+          "usage: bench_tsdf_map [--data DIR] [--frames N] [--voxel M] [--trunc M] [--threads N] "
+          "[--render-stride N] [--mesh PLY] [--edge RATIO] [--step FRACTION] [--min-weight W] "
+          "[--weight-exponent E] [--behind-weight F] [--max-depth M] [--variants \"STEP,MIN_WEIGHT;...\"] "
+          "[--poses TUM.txt] [--load-vdb FILE] [--dump DIR] [--dump-every N]\n");
       return 2;
     }
   }
@@ -149,6 +157,34 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 2;
   }
+  // --poses: a TUM trajectory (timestamp tx ty tz qx qy qz qw) in the volume's frame, used instead
+  // of the ground truth for integration and renders (e.g. a run's trajectory.txt with its saved
+  // maps/tsdf_map/tsdf.vdb via --load-vdb: the map judged in its own frame, no alignment).
+  std::vector<std::pair<double, sdk::SE3>> trajectory;
+  if (!poses_path.empty()) {
+    std::ifstream in(poses_path);
+    if (!in) {
+      std::fprintf(stderr, "error: cannot read %s\n", poses_path.c_str());
+      return 2;
+    }
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.empty() || line[0] == '#') continue;
+      double t, x, y, z, qx, qy, qz, qw;
+      if (std::sscanf(line.c_str(), "%lf %lf %lf %lf %lf %lf %lf %lf", &t, &x, &y, &z, &qx, &qy, &qz, &qw) !=
+          8)
+        continue;
+      trajectory.emplace_back(
+          t, sdk::SE3(Eigen::Quaterniond(qw, qx, qy, qz).normalized(), Eigen::Vector3d(x, y, z)));
+    }
+  }
+  auto pose_of = [&](std::size_t i, const LoadedFrame& f) -> std::optional<sdk::SE3> {
+    if (trajectory.empty()) return f.T_world_cam_gt;
+    const double t = dataset->timestamp(i);
+    for (const auto& [ts, pose] : trajectory)
+      if (std::abs(ts - t) <= 0.02) return pose;
+    return std::nullopt;
+  };
   tsdf::VolumeOptions o;
   o.voxel_size = voxel;
   o.truncation = trunc > 0 ? trunc : 4 * voxel;
@@ -164,13 +200,21 @@ int main(int argc, char** argv) {
 
   std::vector<double> integrate_ms;
   tsdf::IntegrateStats sum_stats;
-  for (std::size_t i = 0; i < dataset->size(); ++i) {
+  if (!load_vdb.empty()) {
+    const sdk::Status s = volume.load_vdb(load_vdb);
+    if (!s.is_ok()) {
+      std::fprintf(stderr, "error: %s\n", s.to_string().c_str());
+      return 2;
+    }
+    volume.set_surface_options(step, min_weight);
+  }
+  for (std::size_t i = 0; i < dataset->size() && load_vdb.empty(); ++i) {
     const LoadedFrame f = dataset->load(i);
-    if (!f.T_world_cam_gt) continue;
+    const std::optional<sdk::SE3> pose = pose_of(i, f);
+    if (!pose) continue;
     const auto t0 = Clock::now();
     tsdf::IntegrateStats st;
-    const sdk::Status s =
-        volume.integrate(f.depth.view(), f.color.view(), camera, *f.T_world_cam_gt, 1.0f, &st);
+    const sdk::Status s = volume.integrate(f.depth.view(), f.color.view(), camera, *pose, 1.0f, &st);
     integrate_ms.push_back(ms_since(t0));
     sum_stats.blocks += st.blocks;
     sum_stats.voxels_updated += st.voxels_updated;
@@ -238,10 +282,11 @@ int main(int argc, char** argv) {
     Bucket buckets[2][3];
     for (std::size_t i = 0; i < dataset->size(); i += render_stride) {
       const LoadedFrame f = dataset->load(i);
-      if (!f.T_world_cam_gt) continue;
+      const std::optional<sdk::SE3> pose = pose_of(i, f);
+      if (!pose) continue;
       sdk::RenderRequest req;
       req.camera = half;
-      req.T_world_cam = *f.T_world_cam_gt;
+      req.T_world_cam = *pose;
       sdk::RenderResult res;
       t0 = Clock::now();
       if (!volume.render(req, res).is_ok()) return 1;
@@ -317,8 +362,8 @@ int main(int argc, char** argv) {
         ++l1_frames;
       }
       // The surface the sensor saw, for mesh accuracy (every 2nd pixel of these frames).
-      const Eigen::Matrix3f R = f.T_world_cam_gt->rotation_matrix().cast<float>();
-      const Eigen::Vector3f t = f.T_world_cam_gt->translation().cast<float>();
+      const Eigen::Matrix3f R = pose->rotation_matrix().cast<float>();
+      const Eigen::Vector3f t = pose->translation().cast<float>();
       for (int v = 0; v < camera.height && vi == 0; v += 2)
         for (int u = 0; u < camera.width; u += 2) {
           const float d = f.depth.at(u, v);
