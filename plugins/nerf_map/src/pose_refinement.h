@@ -1,6 +1,6 @@
 // Photometric pose refinement (the L_rpj + L_pht variant of Orbeez-SLAM's ablation, Tab. IV): the
 // keyframe poses the NeRF trains on get small se(3) corrections optimised by the photometric loss
-// L_pht (Eq. 7) through Eq. 6's ray r = o + t d, next to the field. Off by default: the paper
+// L_pht (Eq. 10) through Eq. 9's ray r = o + t d, next to the field. Off by default: the paper
 // keeps the poses of L_rpj (bundle adjustment) alone, since L_pht converges slowly online.
 //
 // Parametrisation, per keyframe, around the pose the front end gave (its "base"):
