@@ -204,5 +204,40 @@ TEST(Ate, TooFewMatchesIsAClearError) {
   }
 }
 
+// A straight path (a 7-Scenes slice moves ~1 m mostly along one line): the camera centres do not
+// fix the rotation about that line, so ATE's position-only fit cannot be used to render along the
+// ground truth. pose_alignment also fits the orientations and recovers the full transform,
+// scale included for sim3.
+TEST(PoseAlignment, RecoversTheRollAboutAStraightPathThatPositionsLeaveFree) {
+  Trajectory groundtruth;
+  for (int i = 0; i < 30; ++i) {
+    const double a = 0.02 * i;
+    const Eigen::Matrix3d R = (Eigen::AngleAxisd(0.3 + a, Eigen::Vector3d::UnitY()) *
+                               Eigen::AngleAxisd(0.1 * std::sin(a), Eigen::Vector3d::UnitX())).toRotationMatrix();
+    groundtruth.push_back({100.0 + i / 30.0, sdk::SE3(R, Eigen::Vector3d(0.03 * i, 0.5, 2.0))});
+  }
+  for (const bool sim3 : {false, true}) {
+    // estimate = S^-1 * groundtruth with S a similarity whose rotation is mostly about the path (x).
+    const Eigen::Matrix3d R_true =
+        (Eigen::AngleAxisd(0.7, Eigen::Vector3d::UnitX()) * Eigen::AngleAxisd(0.05, Eigen::Vector3d::UnitZ()))
+            .toRotationMatrix();
+    const Eigen::Vector3d t_true(0.2, -0.1, 0.4);
+    const double s_true = sim3 ? 2.5 : 1.0;
+    Trajectory estimate;
+    for (const auto& g : groundtruth) {
+      const Eigen::Vector3d p = R_true.transpose() * (g.T_world_cam.translation() - t_true) / s_true;
+      estimate.push_back({g.timestamp, sdk::SE3(Eigen::Matrix3d(R_true.transpose() * g.T_world_cam.rotation_matrix()), p)});
+    }
+    const Alignment mode = sim3 ? Alignment::sim3 : Alignment::se3;
+    const Sim3 S = pose_alignment(estimate, groundtruth, mode);
+    EXPECT_LT((S.R - R_true).norm(), 1e-6) << "sim3 " << sim3;
+    EXPECT_LT((S.t - t_true).norm(), 1e-6);
+    EXPECT_NEAR(S.scale, s_true, 1e-6);
+    // Positions alone cannot determine it: the position-only fit refuses collinear centres.
+    EXPECT_THROW(compute_ate(estimate, groundtruth, mode), std::invalid_argument);
+  }
+  EXPECT_LT((pose_alignment(groundtruth, groundtruth, Alignment::none).R - Eigen::Matrix3d::Identity()).norm(), 1e-12);
+}
+
 }  // namespace
 }  // namespace orbeez

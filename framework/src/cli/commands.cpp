@@ -213,6 +213,8 @@ struct Column {
 const Column kColumns[] = {
     {"tracked %", "tracked_fraction", 1, 100.0},   {"keyframes", "keyframes", 0, 1.0},
     {"dropped", "keyframes_dropped", 0, 1.0},       {"ATE (m)", "ate_rmse_m", 4, 1.0},
+    {"keyframe ATE (m)", "keyframe_ate_rmse_m", 4, 1.0},
+    {"refined keyframe ATE (m)", "map_refined_keyframe_ate_rmse_m", 4, 1.0},
     {"PSNR (dB)", "psnr_db", 2, 1.0},               {"SSIM", "ssim", 3, 1.0},
     {"Depth L1 (m)", "depth_l1_m", 4, 1.0},         {"tracking fps", "tracking_fps", 1, 1.0},
     {"map it/s", "map_iterations_per_s", 1, 1.0},   {"peak MiB", "peak_rss_bytes", 0, 1.0 / (1 << 20)},
@@ -275,14 +277,20 @@ int compare_command(const CompareArgs& args, const char* argv0) {
         throw UsageError("run of '" + args.configs[i] + "' left no readable " + run_dir +
                          "/metrics.json; check the folder is not shared with another run");
       }
-      // The first map's training throughput, under a config-independent key.
+      // The first map's training throughput and refined-keyframe ATE (the L_rpj + L_pht
+      // ablation), under config-independent keys; collected first, added after the iteration.
+      nlohmann::json headline = nlohmann::json::object();
       for (const auto& [key, value] : m.items()) {
-        const std::string suffix = "_iterations_per_s";
-        if (key.rfind("map_", 0) == 0 && key.size() > suffix.size() &&
-            key.compare(key.size() - suffix.size(), suffix.size(), suffix) == 0 && !m.contains("map_iterations_per_s")) {
-          m["map_iterations_per_s"] = value;
+        for (const std::string suffix : {"_iterations_per_s", "_refined_keyframe_ate_rmse_m"}) {
+          const std::string general = "map" + suffix;
+          if (key != general && key.rfind("map_", 0) == 0 && key.size() > suffix.size() &&
+              key.compare(key.size() - suffix.size(), suffix.size(), suffix) == 0 && !m.contains(general) &&
+              !headline.contains(general)) {
+            headline[general] = value;
+          }
         }
       }
+      merge_json(m, headline);
       results[i].push_back(m);
     }
   }

@@ -146,6 +146,50 @@ AteResult compute_ate(const Trajectory& estimate, const Trajectory& groundtruth,
   return result;
 }
 
+Sim3 pose_alignment(const Trajectory& estimate, const Trajectory& groundtruth, Alignment alignment,
+                    double max_dt) {
+  if (alignment == Alignment::none) return Sim3{};
+  const std::vector<AssociatedPair> pairs = associate(estimate, groundtruth, max_dt);
+  if (pairs.size() < 3) {
+    throw std::invalid_argument("pose alignment needs at least 3 estimate poses matching ground truth within " +
+                                std::to_string(max_dt) + " s, got " + std::to_string(pairs.size()));
+  }
+  // RMS spread of the camera centres about their centroid, on each side.
+  const auto spread = [&](const Trajectory& t, bool gt) {
+    Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    for (const AssociatedPair& p : pairs) centroid += t[gt ? p.groundtruth_index : p.estimate_index].T_world_cam.translation();
+    centroid /= static_cast<double>(pairs.size());
+    double sum = 0.0;
+    for (const AssociatedPair& p : pairs) {
+      sum += (t[gt ? p.groundtruth_index : p.estimate_index].T_world_cam.translation() - centroid).squaredNorm();
+    }
+    return std::sqrt(sum / static_cast<double>(pairs.size()));
+  };
+  const double spread_gt = spread(groundtruth, true), spread_est = spread(estimate, false);
+  // The lever arm in each frame's units: the scale guess only balances the two sides; the fit
+  // below estimates the scale itself.
+  const double lever_gt = std::max(0.1, spread_gt);
+  const double scale_guess = alignment == Alignment::sim3 && spread_est > 1e-9 && spread_gt > 1e-9
+                                 ? spread_gt / spread_est
+                                 : 1.0;
+  const double lever_est = lever_gt / scale_guess;
+  std::vector<Eigen::Vector3d> src, dst;
+  src.reserve(4 * pairs.size());
+  dst.reserve(4 * pairs.size());
+  for (const AssociatedPair& p : pairs) {
+    const sdk::SE3& e = estimate[p.estimate_index].T_world_cam;
+    const sdk::SE3& g = groundtruth[p.groundtruth_index].T_world_cam;
+    const Eigen::Matrix3d Re = e.rotation_matrix(), Rg = g.rotation_matrix();
+    src.push_back(e.translation());
+    dst.push_back(g.translation());
+    for (int k = 0; k < 3; ++k) {
+      src.push_back(e.translation() + lever_est * Re.col(k));
+      dst.push_back(g.translation() + lever_gt * Rg.col(k));
+    }
+  }
+  return umeyama_alignment(src, dst, alignment == Alignment::sim3);
+}
+
 RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth, double delta_s,
                       double max_dt, double scale) {
   if (!(delta_s > 0.0))

@@ -76,6 +76,15 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
     merge_json(metrics, evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment, aligned));
   }
   const std::string abs_dir = fs::absolute(run_dir).string();
+  if (fs::is_regular_file(run_dir + "/keyframes.txt")) {
+    std::vector<std::pair<std::string, std::string>> map_dirs;
+    for (std::size_t i = 0; i < config.maps.size(); ++i) {
+      const std::string name = config.maps[i].name.empty() ? config.maps[i].plugin : config.maps[i].name;
+      map_dirs.emplace_back(name, abs_dir + "/maps/" + name);
+    }
+    merge_json(metrics, evaluate_refined_keyframes(read_trajectory(run_dir + "/keyframes.txt", TrajectoryFormat::tum),
+                                                   dataset->ground_truth(), config, map_dirs));
+  }
   if (!aligned && effective_align(config.evaluation.align, config.dataset.sensor) != AlignMode::none) {
     spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
     write_json_atomic(run_dir + "/metrics.json", metrics);

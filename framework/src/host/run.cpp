@@ -648,6 +648,7 @@ class Pipeline {
         spdlog::warn("only {} tracked frames: ATE needs at least 3", log_.trajectory.size());
         plot_trajectories(out + "/trajectory.png", {}, gt, dataset_->name());
       }
+      if (!gt.empty()) merge_json(m, evaluate_refined_keyframes(log_.keyframes, gt, config_, map_dirs()));
       // Renders are compared in the ground-truth frame, which needs the estimate's alignment to
       // it (unless the user said the frames coincide with align: none).
       const bool frames_known =
@@ -671,6 +672,12 @@ class Pipeline {
       }
     }
     return m;
+  }
+
+  std::vector<std::pair<std::string, std::string>> map_dirs() const {
+    std::vector<std::pair<std::string, std::string>> dirs;
+    for (const auto& m : maps_) dirs.emplace_back(m->name, m->dir);
+    return dirs;
   }
 
   void save_outputs(const std::string& out, nlohmann::json& metrics) {

@@ -127,14 +127,42 @@ nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory&
   nlohmann::json j;
   try {
     const AteResult ate = compute_ate(estimate, groundtruth, a, config.evaluation.association_max_dt);
-    alignment = ate.alignment;
-    aligned = true;
     j = ate_to_json(ate, a);
+    // Renders along the ground truth need the orientation too: ATE's position-only fit leaves
+    // the roll about a near-straight path free (see pose_alignment).
+    alignment = pose_alignment(estimate, groundtruth, a, config.evaluation.association_max_dt);
+    aligned = true;
     const RpeResult rpe = compute_rpe(estimate, groundtruth, config.evaluation.rpe_delta_s,
                                       config.evaluation.association_max_dt, ate.alignment.scale);
     merge_json(j, rpe_to_json(rpe));
   } catch (const std::invalid_argument& e) {
     spdlog::warn("trajectory not evaluated: {}", e.what());
+  }
+  return j;
+}
+
+nlohmann::json evaluate_refined_keyframes(const Trajectory& keyframes, const Trajectory& groundtruth,
+                                          const RunConfig& config,
+                                          const std::vector<std::pair<std::string, std::string>>& map_dirs) {
+  nlohmann::json j = nlohmann::json::object();
+  const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
+  const Alignment a = mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3
+                                                                                        : Alignment::none;
+  const double max_dt = config.evaluation.association_max_dt;
+  for (const auto& [name, dir] : map_dirs) {
+    const std::string path = dir + "/refined_keyframes.txt";
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(path, ec)) continue;
+    try {
+      const Trajectory refined = read_trajectory(path, TrajectoryFormat::tum);
+      if (refined.size() < 3 || keyframes.size() < 3) continue;
+      if (!j.contains("keyframe_ate_rmse_m")) {
+        j["keyframe_ate_rmse_m"] = compute_ate(keyframes, groundtruth, a, max_dt).translation.rmse;
+      }
+      j["map_" + name + "_refined_keyframe_ate_rmse_m"] = compute_ate(refined, groundtruth, a, max_dt).translation.rmse;
+    } catch (const std::exception& e) {
+      spdlog::warn("map '{}': refined keyframes in {} not evaluated: {}", name, path, e.what());
+    }
   }
   return j;
 }

@@ -16,6 +16,15 @@
 
 namespace orbeez {
 
+// The paper's ablation (poses from L_rpj only vs L_rpj + L_pht): a map that refines the poses it
+// trains on (nerf_map with pose_refinement) writes them to maps/<name>/refined_keyframes.txt
+// (TUM) when saved. For each such map: "keyframe_ate_rmse_m" (the front end's keyframes) and
+// "map_<name>_refined_keyframe_ate_rmse_m" (the same keyframes as the map refined them), both
+// aligned as the run's trajectory is. Empty when no map wrote the file.
+nlohmann::json evaluate_refined_keyframes(const Trajectory& keyframes, const Trajectory& groundtruth,
+                                          const RunConfig& config,
+                                          const std::vector<std::pair<std::string, std::string>>& map_dirs);
+
 // Throws RunError "<what>: <status>" when a plugin call failed.
 void check_status(const sdk::Status& status, const std::string& what);
 
@@ -47,7 +56,8 @@ void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept;
 std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label);
 
 // The trajectory part of metrics.json (ate_*, rpe_*, tracked_fraction is the caller's) and the
-// alignment that maps the estimate into the ground-truth frame (identity when not computed).
+// alignment for rendering along the ground truth (pose_alignment: positions and orientations;
+// identity when not computed).
 // `aligned` tells whether the ATE (and so `alignment`) could be computed.
 nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
                                    const RunConfig& config, Sim3& alignment, bool& aligned);

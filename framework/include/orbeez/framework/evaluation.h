@@ -60,6 +60,17 @@ struct AteResult {
 AteResult compute_ate(const Trajectory& estimate, const Trajectory& groundtruth, Alignment alignment,
                       double max_dt = 0.02);
 
+// The estimate -> ground-truth similarity for RENDERING along the ground truth (not a metric):
+// ATE's alignment fits positions only, which leaves the rotation about a near-straight path
+// undetermined (a 7-Scenes slice moves ~1 m mostly along one line) and renders from those poses
+// look the wrong way. This one fits, per associated pair, the camera centre and three points one
+// lever arm ahead along the camera's axes (p + l R e_k), so orientations count as much as
+// positions; l is the ground truth's RMS spread about its centroid (at least 0.1 m) and l / s on
+// the estimate's side, s the scale of the position-only fit (1 for se3). Alignment::none gives
+// the identity. Throws std::invalid_argument like compute_ate.
+Sim3 pose_alignment(const Trajectory& estimate, const Trajectory& groundtruth, Alignment alignment,
+                    double max_dt = 0.02);
+
 struct RpeResult {
   ErrorStats translation;  // metres per delta
   ErrorStats rotation;     // radians per delta
