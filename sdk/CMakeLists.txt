@@ -26,7 +26,7 @@ configure_package_config_file(cmake/orbeez_sdkConfig.cmake.in
   PATH_VARS ORBEEZ_INSTALL_PLUGIN_DIR)
 # SDK major versions are incompatible with each other (the namespace changes).
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake
-  VERSION 1.0.0 COMPATIBILITY SameMajorVersion)
+  VERSION 1.1.0 COMPATIBILITY SameMajorVersion)
 install(FILES
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake

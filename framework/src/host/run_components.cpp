@@ -65,6 +65,9 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
       instance.compute_plugin = name;
       instance.compute_context = std::move(context);
       instance.compute = std::move(backend);
+      const PluginInfo* info = registry.find(name);
+      instance.compute_view =
+          std::make_unique<VersionedCompute>(*instance.compute, name, info ? info->sdk_minor : 0u);
       return;
     } catch (const RegistryError& e) {
       if (last) throw RunError(where + ".compute: " + e.what());
@@ -95,7 +98,7 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
     }
     instance.context = std::make_unique<HostContextImpl>(instance.name, instance.dir, threads_per_map,
                                                          plugin_seed(config.pipeline.seed, "map:" + instance.name), stop_flag);
-    instance.context->set_compute_backend(instance.compute.get());
+    instance.context->set_compute_backend(instance.compute_view.get());
     check_status(instance.map->configure(params, *instance.context), "map '" + instance.name + "' configure");
     check_status(instance.map->start(), "map '" + instance.name + "' start");
   }

@@ -13,6 +13,7 @@
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/evaluation.h"
 #include "orbeez/framework/registry.h"
+#include "orbeez/framework/versioned_compute.h"
 
 namespace orbeez {
 
@@ -35,6 +36,9 @@ struct MapInstance {
   std::string compute_plugin;  // the backend actually used ("" = none)
   std::unique_ptr<HostContextImpl> compute_context;
   PluginPtr<sdk::ComputeBackend> compute;
+  // What the map is given: `compute` behind the SDK-minor gate (declared after it, before the
+  // map, so it outlives the map and dies before the backend).
+  std::unique_ptr<VersionedCompute> compute_view;
   std::unique_ptr<HostContextImpl> context;
   PluginPtr<sdk::Map> map;
   std::string dir;  // maps/<name>

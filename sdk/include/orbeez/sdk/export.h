@@ -169,6 +169,20 @@ class GuardedCompute final : public GuardedLifecycle<Impl, ComputeBackend> {
                              std::uint32_t boost, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("triangulation_boost", Impl::triangulation_boost(g, counters, p, n, boost, st));
   }
+  // SDK 1.1 (an Impl without them inherits ComputeBackend's unimplemented defaults).
+  Status render_rays(const FieldConfig& c, BufferHandle p, const OccupancyGrid& g, const RenderConfig& r,
+                     const RayBatch& rays, const RenderOutput& o, RenderStats& stats, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("render_rays", Impl::render_rays(c, p, g, r, rays, o, stats, st));
+  }
+  Status field_backward_inputs(const FieldConfig& c, BufferHandle p, const FieldQuery& q, BufferHandle dd,
+                               BufferHandle dr, WorkspaceHandle w, BufferHandle g, const FieldInputGradients& in,
+                               StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("field_backward_inputs", Impl::field_backward_inputs(c, p, q, dd, dr, w, g, in, st));
+  }
+  Status ray_gradients(const SampleBatch& s, std::uint32_t n, BufferHandle dp, BufferHandle dd,
+                       const RayGradients& o, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("ray_gradients", Impl::ray_gradients(s, n, dp, dd, o, st));
+  }
 };
 
 // Picks the wrapper and the interface for a kind.

@@ -10,10 +10,14 @@
 //    (reached through new methods). PluginDescriptor grows only at its end, with struct_size
 //    telling the host which fields exist (at least kPluginDescriptorSizeV1_0).
 //  - Removing or reordering anything bumps the major version and the namespace.
+// History: 1.0 the first SDK; 1.1 appends ComputeBackend::render_rays (inference rendering with
+// early termination) and field_backward_inputs / ray_gradients (input gradients for photometric
+// pose refinement). The host hands maps their backend behind a proxy that answers those with
+// `unimplemented` when the backend's descriptor says 1.0 (framework/versioned_compute.h).
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 0
+#define ORBEEZ_SDK_VERSION_MINOR 1
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \

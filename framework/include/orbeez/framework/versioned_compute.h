@@ -1,0 +1,154 @@
+// What a map calls when it calls its compute backend: a forwarding proxy, compiled with this
+// host's SDK headers, in front of the backend plugin. The SDK's interfaces are append-only
+// within a major version (sdk/version.h): a backend built against SDK 1.0 has no vtable slots
+// for the methods 1.1 appended, so calling them on it directly would jump through garbage. The
+// proxy knows which minor the backend's descriptor declares and answers the newer methods with
+// `unimplemented` (the documented "fall back to the reference path" answer) without touching
+// the plugin; everything else is forwarded as is. Same threads, ownership and lifetime rules as
+// the backend it wraps; it owns nothing.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "orbeez/sdk/compute_backend.h"
+
+namespace orbeez {
+
+class VersionedCompute final : public sdk::ComputeBackend {
+ public:
+  // SDK minor version in which each appended ComputeBackend method first appeared.
+  static constexpr std::uint32_t kRenderRaysMinor = 1;
+  static constexpr std::uint32_t kInputGradientsMinor = 1;
+
+  VersionedCompute(sdk::ComputeBackend& inner, std::string plugin, std::uint32_t sdk_minor)
+      : inner_(inner), plugin_(std::move(plugin)), minor_(sdk_minor) {}
+
+  // The host configures, starts and stops the backend itself; a map never does.
+  sdk::Status configure(const sdk::ParamSet&, sdk::HostContext&) override {
+    return sdk::Status::failed_precondition("compute backends are configured by the host, not by a map");
+  }
+
+  sdk::Status info(sdk::BackendInfo& i) const override { return inner_.info(i); }
+  sdk::Status memory_usage(sdk::MemoryUsage& u) const override { return inner_.memory_usage(u); }
+  sdk::Status alloc(std::size_t bytes, sdk::BufferHandle& b) override { return inner_.alloc(bytes, b); }
+  sdk::Status release(sdk::BufferHandle b) override { return inner_.release(b); }
+  sdk::Status upload(sdk::BufferHandle d, std::size_t o, const void* s, std::size_t n, sdk::StreamHandle st) override {
+    return inner_.upload(d, o, s, n, st);
+  }
+  sdk::Status download(sdk::BufferHandle s, std::size_t o, void* d, std::size_t n, sdk::StreamHandle st) override {
+    return inner_.download(s, o, d, n, st);
+  }
+  sdk::Status fill_zero(sdk::BufferHandle b, std::size_t o, std::size_t n, sdk::StreamHandle st) override {
+    return inner_.fill_zero(b, o, n, st);
+  }
+  sdk::Status create_stream(sdk::StreamHandle& s) override { return inner_.create_stream(s); }
+  sdk::Status destroy_stream(sdk::StreamHandle s) override { return inner_.destroy_stream(s); }
+  sdk::Status synchronize(sdk::StreamHandle s) override { return inner_.synchronize(s); }
+  sdk::Status create_workspace(sdk::WorkspaceHandle& w) override { return inner_.create_workspace(w); }
+  sdk::Status release_workspace(sdk::WorkspaceHandle w) override { return inner_.release_workspace(w); }
+  sdk::Status field_init(const sdk::FieldConfig& c, sdk::BufferHandle p, std::uint64_t seed,
+                         sdk::StreamHandle st) override {
+    return inner_.field_init(c, p, seed, st);
+  }
+  sdk::Status field_forward(const sdk::FieldConfig& c, sdk::BufferHandle p, const sdk::FieldQuery& q,
+                            const sdk::FieldOutput& o, sdk::WorkspaceHandle w, sdk::StreamHandle st) override {
+    return inner_.field_forward(c, p, q, o, w, st);
+  }
+  sdk::Status field_backward(const sdk::FieldConfig& c, sdk::BufferHandle p, const sdk::FieldQuery& q,
+                             sdk::BufferHandle dd, sdk::BufferHandle dr, sdk::WorkspaceHandle w, sdk::BufferHandle g,
+                             sdk::StreamHandle st) override {
+    return inner_.field_backward(c, p, q, dd, dr, w, g, st);
+  }
+  sdk::Status sample_training_rays(sdk::BufferHandle f, std::uint32_t fc, sdk::BufferHandle im, std::uint32_t n,
+                                   std::uint64_t seed, const sdk::TrainingRays& o, sdk::StreamHandle st) override {
+    return inner_.sample_training_rays(f, fc, im, n, seed, o, st);
+  }
+  sdk::Status camera_rays(const sdk::RayFrame& c, std::uint32_t first, std::uint32_t n, const sdk::RayBatch& o,
+                          sdk::StreamHandle st) override {
+    return inner_.camera_rays(c, first, n, o, st);
+  }
+  sdk::Status march_rays(const sdk::OccupancyGrid& g, const sdk::MarchConfig& c, const sdk::RayBatch& r,
+                         const sdk::SampleBatch& s, sdk::MarchResult& res, sdk::StreamHandle st) override {
+    return inner_.march_rays(g, c, r, s, res, st);
+  }
+  sdk::Status composite_forward(const sdk::CompositeConfig& c, const sdk::SampleBatch& s, std::uint32_t n,
+                                sdk::BufferHandle d, sdk::BufferHandle rgb, const sdk::CompositeOutput& o,
+                                sdk::StreamHandle st) override {
+    return inner_.composite_forward(c, s, n, d, rgb, o, st);
+  }
+  sdk::Status composite_backward(const sdk::CompositeConfig& c, const sdk::SampleBatch& s, std::uint32_t n,
+                                 sdk::BufferHandle d, sdk::BufferHandle rgb, const sdk::CompositeOutput& f,
+                                 sdk::BufferHandle drr, sdk::BufferHandle drd, sdk::BufferHandle dd,
+                                 sdk::BufferHandle dr, sdk::StreamHandle st) override {
+    return inner_.composite_backward(c, s, n, d, rgb, f, drr, drd, dd, dr, st);
+  }
+  sdk::Status color_loss(const sdk::LossConfig& c, sdk::BufferHandle p, sdk::BufferHandle t, std::uint32_t n,
+                         sdk::BufferHandle dp, double& loss, sdk::StreamHandle st) override {
+    return inner_.color_loss(c, p, t, n, dp, loss, st);
+  }
+  sdk::Status depth_loss(const sdk::LossConfig& c, float w, sdk::BufferHandle p, sdk::BufferHandle t,
+                         std::uint32_t n, sdk::BufferHandle dp, double& loss, sdk::StreamHandle st) override {
+    return inner_.depth_loss(c, w, p, t, n, dp, loss, st);
+  }
+  sdk::Status adam_step(const sdk::AdamConfig& c, sdk::BufferHandle p, sdk::BufferHandle g, sdk::BufferHandle m,
+                        sdk::BufferHandle v, std::uint64_t o, std::uint64_t n, std::uint64_t step,
+                        sdk::StreamHandle st) override {
+    return inner_.adam_step(c, p, g, m, v, o, n, step, st);
+  }
+  sdk::Status occupancy_sample_cells(const sdk::OccupancyGrid& g, std::uint32_t u, std::uint32_t occ,
+                                     std::uint64_t seed, sdk::BufferHandle pos, sdk::BufferHandle cells,
+                                     std::uint32_t& count, sdk::StreamHandle st) override {
+    return inner_.occupancy_sample_cells(g, u, occ, seed, pos, cells, count, st);
+  }
+  sdk::Status occupancy_update(const sdk::OccupancyGrid& g, const sdk::OccupancyUpdateConfig& c,
+                               sdk::BufferHandle cells, sdk::BufferHandle d, std::uint32_t n,
+                               sdk::StreamHandle st) override {
+    return inner_.occupancy_update(g, c, cells, d, n, st);
+  }
+  sdk::Status triangulation_accumulate(const sdk::OccupancyGrid& g, sdk::BufferHandle counters,
+                                       const sdk::SampleBatch& s, sdk::BufferHandle w, std::uint32_t n, float thr,
+                                       sdk::StreamHandle st) override {
+    return inner_.triangulation_accumulate(g, counters, s, w, n, thr, st);
+  }
+  sdk::Status triangulation_boost(const sdk::OccupancyGrid& g, sdk::BufferHandle counters, sdk::BufferHandle p,
+                                  std::uint32_t n, std::uint32_t boost, sdk::StreamHandle st) override {
+    return inner_.triangulation_boost(g, counters, p, n, boost, st);
+  }
+
+  // -- SDK 1.1 --
+  sdk::Status render_rays(const sdk::FieldConfig& c, sdk::BufferHandle p, const sdk::OccupancyGrid& g,
+                          const sdk::RenderConfig& r, const sdk::RayBatch& rays, const sdk::RenderOutput& o,
+                          sdk::RenderStats& stats, sdk::StreamHandle st) override {
+    if (minor_ < kRenderRaysMinor) {
+      stats = sdk::RenderStats{};
+      return too_old("render_rays", kRenderRaysMinor);
+    }
+    return inner_.render_rays(c, p, g, r, rays, o, stats, st);
+  }
+  sdk::Status field_backward_inputs(const sdk::FieldConfig& c, sdk::BufferHandle p, const sdk::FieldQuery& q,
+                                    sdk::BufferHandle dd, sdk::BufferHandle dr, sdk::WorkspaceHandle w,
+                                    sdk::BufferHandle g, const sdk::FieldInputGradients& in,
+                                    sdk::StreamHandle st) override {
+    if (minor_ < kInputGradientsMinor) return too_old("field_backward_inputs", kInputGradientsMinor);
+    return inner_.field_backward_inputs(c, p, q, dd, dr, w, g, in, st);
+  }
+  sdk::Status ray_gradients(const sdk::SampleBatch& s, std::uint32_t n, sdk::BufferHandle dp, sdk::BufferHandle dd,
+                            const sdk::RayGradients& o, sdk::StreamHandle st) override {
+    if (minor_ < kInputGradientsMinor) return too_old("ray_gradients", kInputGradientsMinor);
+    return inner_.ray_gradients(s, n, dp, dd, o, st);
+  }
+
+ private:
+  sdk::Status too_old(const char* method, std::uint32_t since) const {
+    return sdk::Status::unimplemented("compute backend '" + plugin_ + "' was built for SDK 1." +
+                                      std::to_string(minor_) + ", which has no " + method + " (SDK 1." +
+                                      std::to_string(since) + "); rebuild it against the current orbeez_sdk");
+  }
+
+  sdk::ComputeBackend& inner_;
+  std::string plugin_;
+  std::uint32_t minor_;
+};
+
+}  // namespace orbeez
