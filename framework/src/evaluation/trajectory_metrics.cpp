@@ -154,18 +154,21 @@ Sim3 pose_alignment(const Trajectory& estimate, const Trajectory& groundtruth, A
     throw std::invalid_argument("pose alignment needs at least 3 estimate poses matching ground truth within " +
                                 std::to_string(max_dt) + " s, got " + std::to_string(pairs.size()));
   }
-  // RMS spread of the camera centres about their centroid, on each side.
-  const auto spread = [&](const Trajectory& t, bool gt) {
+  std::vector<const sdk::SE3*> est_poses, gt_poses;
+  for (const AssociatedPair& p : pairs) {
+    est_poses.push_back(&estimate[p.estimate_index].T_world_cam);
+    gt_poses.push_back(&groundtruth[p.groundtruth_index].T_world_cam);
+  }
+  // RMS spread of the camera centres about their centroid.
+  const auto spread = [](const std::vector<const sdk::SE3*>& poses) {
     Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
-    for (const AssociatedPair& p : pairs) centroid += t[gt ? p.groundtruth_index : p.estimate_index].T_world_cam.translation();
-    centroid /= static_cast<double>(pairs.size());
+    for (const sdk::SE3* T : poses) centroid += T->translation();
+    centroid /= static_cast<double>(poses.size());
     double sum = 0.0;
-    for (const AssociatedPair& p : pairs) {
-      sum += (t[gt ? p.groundtruth_index : p.estimate_index].T_world_cam.translation() - centroid).squaredNorm();
-    }
-    return std::sqrt(sum / static_cast<double>(pairs.size()));
+    for (const sdk::SE3* T : poses) sum += (T->translation() - centroid).squaredNorm();
+    return std::sqrt(sum / static_cast<double>(poses.size()));
   };
-  const double spread_gt = spread(groundtruth, true), spread_est = spread(estimate, false);
+  const double spread_gt = spread(gt_poses), spread_est = spread(est_poses);
   // The lever arm in each frame's units: the scale guess only balances the two sides; the fit
   // below estimates the scale itself.
   const double lever_gt = std::max(0.1, spread_gt);
@@ -173,19 +176,18 @@ Sim3 pose_alignment(const Trajectory& estimate, const Trajectory& groundtruth, A
                                  ? spread_gt / spread_est
                                  : 1.0;
   const double lever_est = lever_gt / scale_guess;
+  // Centre, then one point a lever arm along each camera axis (p + l R e_k).
+  const auto add = [](const sdk::SE3& T, double lever, std::vector<Eigen::Vector3d>& out) {
+    const Eigen::Matrix3d R = T.rotation_matrix();
+    out.push_back(T.translation());
+    for (int k = 0; k < 3; ++k) out.push_back(T.translation() + lever * R.col(k));
+  };
   std::vector<Eigen::Vector3d> src, dst;
   src.reserve(4 * pairs.size());
   dst.reserve(4 * pairs.size());
-  for (const AssociatedPair& p : pairs) {
-    const sdk::SE3& e = estimate[p.estimate_index].T_world_cam;
-    const sdk::SE3& g = groundtruth[p.groundtruth_index].T_world_cam;
-    const Eigen::Matrix3d Re = e.rotation_matrix(), Rg = g.rotation_matrix();
-    src.push_back(e.translation());
-    dst.push_back(g.translation());
-    for (int k = 0; k < 3; ++k) {
-      src.push_back(e.translation() + lever_est * Re.col(k));
-      dst.push_back(g.translation() + lever_gt * Rg.col(k));
-    }
+  for (std::size_t i = 0; i < pairs.size(); ++i) {
+    add(*est_poses[i], lever_est, src);
+    add(*gt_poses[i], lever_gt, dst);
   }
   return umeyama_alignment(src, dst, alignment == Alignment::sim3);
 }

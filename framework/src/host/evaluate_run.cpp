@@ -78,10 +78,7 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   const std::string abs_dir = fs::absolute(run_dir).string();
   if (fs::is_regular_file(run_dir + "/keyframes.txt")) {
     std::vector<std::pair<std::string, std::string>> map_dirs;
-    for (std::size_t i = 0; i < config.maps.size(); ++i) {
-      const std::string name = config.maps[i].name.empty() ? config.maps[i].plugin : config.maps[i].name;
-      map_dirs.emplace_back(name, abs_dir + "/maps/" + name);
-    }
+    for (const MapConfig& m : config.maps) map_dirs.emplace_back(map_name(m), abs_dir + "/maps/" + map_name(m));
     merge_json(metrics, evaluate_refined_keyframes(read_trajectory(run_dir + "/keyframes.txt", TrajectoryFormat::tum),
                                                    dataset->ground_truth(), config, map_dirs));
   }

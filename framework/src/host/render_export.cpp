@@ -181,7 +181,7 @@ std::vector<std::string> export_run_dir(const std::string& run_dir_in, const Reg
   }
   // Meshes are what a map saved (tsdf_map: mesh.ply); maps without one have none to export.
   for (const MapConfig& m : config.maps) {
-    const std::string name = m.name.empty() ? m.plugin : m.name;
+    const std::string name = map_name(m);
     const std::string mesh = run_dir + "/maps/" + name + "/mesh.ply";
     if (fs::exists(mesh)) copy(mesh, out_dir + "/" + name + "_mesh.ply");
   }

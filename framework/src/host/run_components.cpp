@@ -86,7 +86,7 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
     const std::string where = "maps[" + std::to_string(i) + "]";
     maps.push_back(std::make_unique<MapInstance>());
     MapInstance& instance = *maps.back();
-    instance.name = mc.name.empty() ? mc.plugin : mc.name;
+    instance.name = map_name(mc);
     instance.plugin = mc.plugin;
     instance.dir = output_dir + "/maps/" + instance.name;
     ensure_writable_dir(instance.dir);
@@ -111,6 +111,13 @@ void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept {
   }
 }
 
+std::string map_name(const MapConfig& map) { return map.name.empty() ? map.plugin : map.name; }
+
+Alignment run_alignment(const RunConfig& config) {
+  const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
+  return mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3 : Alignment::none;
+}
+
 std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label) {
   // FNV-1a over the label, mixed with the run seed by a splitmix64 finaliser.
   std::uint64_t h = 1469598103934665603ull;
@@ -124,9 +131,7 @@ std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label) {
 nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
                                    const RunConfig& config, Sim3& alignment, bool& aligned) {
   aligned = false;
-  const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
-  const Alignment a = mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3
-                                                                                        : Alignment::none;
+  const Alignment a = run_alignment(config);
   nlohmann::json j;
   try {
     const AteResult ate = compute_ate(estimate, groundtruth, a, config.evaluation.association_max_dt);
@@ -148,9 +153,7 @@ nlohmann::json evaluate_refined_keyframes(const Trajectory& keyframes, const Tra
                                           const RunConfig& config,
                                           const std::vector<std::pair<std::string, std::string>>& map_dirs) {
   nlohmann::json j = nlohmann::json::object();
-  const AlignMode mode = effective_align(config.evaluation.align, config.dataset.sensor);
-  const Alignment a = mode == AlignMode::se3 ? Alignment::se3 : mode == AlignMode::sim3 ? Alignment::sim3
-                                                                                        : Alignment::none;
+  const Alignment a = run_alignment(config);
   const double max_dt = config.evaluation.association_max_dt;
   for (const auto& [name, dir] : map_dirs) {
     const std::string path = dir + "/refined_keyframes.txt";

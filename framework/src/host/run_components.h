@@ -59,6 +59,12 @@ void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept;
 // plugins do not share random streams.
 std::uint64_t plugin_seed(std::uint64_t run_seed, const std::string& label);
 
+// A map's name in outputs (maps/<name>/, metric keys): `name`, else the plugin's.
+std::string map_name(const MapConfig& map);
+
+// The trajectory alignment the run's config asks for (evaluation.align resolved by sensor).
+Alignment run_alignment(const RunConfig& config);
+
 // The trajectory part of metrics.json (ate_*, rpe_*, tracked_fraction is the caller's) and the
 // alignment for rendering along the ground truth (pose_alignment: positions and orientations;
 // identity when not computed).
