@@ -481,41 +481,6 @@ double FieldModel::mlp_macs_backward() const {
   return mlp_macs_forward() + input;
 }
 
-std::string check_field_config(const sdk::FieldConfig& c) {
-  std::ostringstream e;
-  const auto& g = c.grid;
-  if (g.levels < 1 || g.levels > 32) e << "grid.levels must be in 1..32 (got " << g.levels << "); ";
-  if (g.features_per_level != 1 && g.features_per_level != 2 && g.features_per_level != 4 &&
-      g.features_per_level != 8)
-    e << "grid.features_per_level must be 1, 2, 4 or 8 (got " << g.features_per_level << "); ";
-  if (g.log2_table_size < 14 || g.log2_table_size > 24)
-    e << "grid.log2_table_size must be in 14..24 (got " << g.log2_table_size << "); ";
-  if (g.base_resolution < 2 || g.base_resolution > 1 << 16)
-    e << "grid.base_resolution must be in 2..65536 (got " << g.base_resolution << "); ";
-  if (!(g.per_level_scale >= 1.0 && g.per_level_scale <= 4.0))
-    e << "grid.per_level_scale must be in [1, 4] (got " << g.per_level_scale << "); ";
-  if (e.str().empty() && hash_level_resolution(g, g.levels - 1) > (1u << 20))
-    e << "the finest level's resolution exceeds 2^20 cells; lower per_level_scale or levels; ";
-  const int E = g.levels * g.features_per_level;
-  auto multiple = [&](const char* name, int v) {
-    if (v < 16 || v % 16 != 0 || v > 1024)
-      e << name << " must be a multiple of 16 in 16..1024 (got " << v << ") for the vectorised MLP; ";
-  };
-  multiple("levels * features_per_level", E);
-  multiple("density_hidden", c.density_hidden);
-  multiple("color_hidden", c.color_hidden);
-  if (c.geo_features < 1 || c.geo_features > 1024) e << "geo_features must be in 1..1024; ";
-  if (c.sh_degree < 1 || c.sh_degree > 4)
-    e << "sh_degree must be 1..4 (got " << c.sh_degree << "); ";
-  else
-    multiple("geo_features + sh_degree^2", c.geo_features + c.sh_degree * c.sh_degree);
-  if (c.color_hidden_layers < 1 || c.color_hidden_layers > 8)
-    e << "color_hidden_layers must be in 1..8 (got " << c.color_hidden_layers << "); ";
-  std::string s = e.str();
-  if (!s.empty()) s.resize(s.size() - 2);
-  return s;
-}
-
 FieldModel make_field_model(const sdk::FieldConfig& c) {
   FieldModel m;
   m.config = c;

@@ -52,8 +52,7 @@ struct FieldModel {
   double mlp_macs_backward() const;
 };
 
-// Empty string when the config can run here, else what is wrong and how to fix it.
-std::string check_field_config(const sdk::FieldConfig& config);
+// Expects a config that passed sdk::field_config_problem (compute_checks.h); the plugin checks.
 FieldModel make_field_model(const sdk::FieldConfig& config);
 
 // What field_forward keeps for field_backward.

@@ -19,6 +19,7 @@
 #include "aligned.h"
 #include "field.h"
 #include "kernels.h"
+#include "orbeez/sdk/compute_checks.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "render.h"
 #include "simd_kernels.h"
@@ -339,11 +340,7 @@ class CpuBackend : public ComputeBackend {
     const char* where = "march_rays";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    if (!(config.min_step > 0.0f && config.max_step >= config.min_step && config.cone_angle >= 0.0f &&
-          config.t_near >= 0.0f && config.t_far > config.t_near && std::isfinite(config.max_step)))
-      return Status::invalid_argument(
-          "gpu_cpu: march_rays: MarchConfig needs 0 < min_step <= max_step (finite), cone_angle >= 0 and "
-          "0 <= t_near < t_far");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, march_config_problem(config)));
     const std::uint8_t* bits = nullptr;
     ORBEEZ_RETURN_IF_ERROR(
         get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
@@ -472,11 +469,7 @@ class CpuBackend : public ComputeBackend {
                    std::uint64_t count, std::uint64_t step, StreamHandle stream) override {
     const char* where = "adam_step";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
-    if (step == 0) return Status::invalid_argument("gpu_cpu: adam_step: step is 1-based (got 0)");
-    if (!(config.beta1 >= 0.0f && config.beta1 < 1.0f && config.beta2 >= 0.0f && config.beta2 < 1.0f &&
-          config.learning_rate >= 0.0f && config.epsilon >= 0.0f))
-      return Status::invalid_argument(
-          "gpu_cpu: adam_step: need 0 <= beta1, beta2 < 1, learning_rate >= 0, epsilon >= 0");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, adam_problem(config, step)));
     float *p = nullptr, *m = nullptr, *v = nullptr;
     const float* g = nullptr;
     const std::uint64_t end = offset + count;
@@ -515,10 +508,7 @@ class CpuBackend : public ComputeBackend {
     const char* where = "occupancy_update";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    if (!(config.decay >= 0.0f && config.decay <= 1.0f && config.min_step > 0.0f &&
-          config.opacity_threshold >= 0.0f))
-      return Status::invalid_argument(
-          "gpu_cpu: occupancy_update needs decay in [0,1], min_step > 0, opacity_threshold >= 0");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, occupancy_update_problem(config)));
     float* density = nullptr;
     std::uint8_t* bits = nullptr;
     const std::uint32_t* c = nullptr;
@@ -578,19 +568,7 @@ class CpuBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    const MarchConfig& mc = render.march;
-    if (!(mc.min_step > 0.0f && mc.max_step >= mc.min_step && mc.cone_angle >= 0.0f && mc.t_near >= 0.0f &&
-          mc.t_far > mc.t_near && std::isfinite(mc.max_step)))
-      return Status::invalid_argument(
-          "gpu_cpu: render_rays: RenderConfig.march needs 0 < min_step <= max_step (finite), cone_angle >= 0 "
-          "and 0 <= t_near < t_far");
-    if (render.round_samples == 0 || render.min_steps_per_round == 0 ||
-        render.max_steps_per_round < render.min_steps_per_round)
-      return Status::invalid_argument(
-          "gpu_cpu: render_rays: RenderConfig needs round_samples >= 1 and 1 <= min_steps_per_round <= "
-          "max_steps_per_round");
-    if (!(render.composite.min_transmittance >= 0.0f && render.composite.min_transmittance < 1.0f))
-      return Status::invalid_argument("gpu_cpu: render_rays: composite.min_transmittance must be in [0, 1)");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, render_config_problem(render)));
     const FieldModel& m = model(config);
     const float* p = nullptr;
     const std::uint8_t* bits = nullptr;
@@ -691,11 +669,14 @@ class CpuBackend : public ComputeBackend {
     out = it->second.get();
     return Status::ok();
   }
-  Status check_config(const FieldConfig& config, const char* where) {
-    const std::string error = core::check_field_config(config);
-    if (!error.empty())
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": FieldConfig: " + error);
-    return Status::ok();
+  // The value types' own rules live in the SDK (compute_checks.h), shared with gpu_cuda.
+  static Status checked(const std::string& where, const std::string& problem) {
+    if (problem.empty()) return Status::ok();
+    return Status::invalid_argument("gpu_cpu: " + where + ": " + problem);
+  }
+  static Status check_config(const FieldConfig& config, const char* where) {
+    const std::string problem = field_config_problem(config);
+    return checked(where, problem.empty() ? problem : "FieldConfig: " + problem);
   }
   const FieldModel& model(const FieldConfig& config) {
     const std::string key = core::field_config_key(config);
@@ -705,33 +686,15 @@ class CpuBackend : public ComputeBackend {
     }
     return *model_;
   }
-  static std::uint64_t cells(const OccupancyGrid& g) {
-    return static_cast<std::uint64_t>(g.cascades) * g.resolution * g.resolution * g.resolution;
-  }
+  static std::uint64_t cells(const OccupancyGrid& g) { return occupancy_cells(g); }
   static Status check_grid(const OccupancyGrid& g, const char* where) {
-    if (g.resolution < 8 || g.resolution > 1024 || g.resolution % 2 != 0 || g.cascades < 1 ||
-        g.cascades > 16 || cells(g) > (1ull << 32))
-      return Status::invalid_argument(
-          std::string("gpu_cpu: ") + where +
-          ": OccupancyGrid needs an even resolution in 8..1024 and 1..16 cascades (got " +
-          std::to_string(g.resolution) + ", " + std::to_string(g.cascades) + ")");
-    return Status::ok();
+    return checked(where, occupancy_grid_problem(g));
   }
   static Status check_frame(const RayFrame& f, const std::string& name) {
-    if (f.width == 0 || f.height == 0 || !(f.fx > 0.0f) || !(f.fy > 0.0f) || !std::isfinite(f.cx) ||
-        !std::isfinite(f.cy))
-      return Status::invalid_argument("gpu_cpu: " + name +
-                                      ": RayFrame needs width, height > 0 and fx, fy > 0");
-    if (static_cast<std::uint64_t>(f.width) * f.height > (1ull << 32))
-      return Status::invalid_argument("gpu_cpu: " + name + ": more than 2^32 pixels");
-    return Status::ok();
+    return checked(name, ray_frame_problem(f));
   }
   static Status check_loss(const LossConfig& c, const char* where) {
-    if (c.kind != LossKind::l2 && c.kind != LossKind::huber)
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": unknown LossKind");
-    if (c.kind == LossKind::huber && !(c.huber_delta > 0.0f))
-      return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": huber_delta must be > 0");
-    return Status::ok();
+    return checked(where, loss_config_problem(c));
   }
   Status sample_inputs(const SampleBatch& s, std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,
                        const char* where, SampleInputs& in) {

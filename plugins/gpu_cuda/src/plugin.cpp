@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "device.h"
+#include "orbeez/sdk/compute_checks.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 
 namespace {
@@ -36,41 +37,6 @@ Status cuda_failure(const std::string& where, const std::string& error) {
     const std::string cuda_error_ = (expr);                          \
     if (!cuda_error_.empty()) return cuda_failure(where, cuda_error_); \
   } while (0)
-
-// Same rules as gpu_cpu's check_field_config (the parity tests run identical configs), plus the
-// CUDA kernels' own limits (at most 32 levels and 8 colour layers, both already gpu_cpu's).
-std::string check_field_config(const FieldConfig& c) {
-  std::ostringstream e;
-  const auto& g = c.grid;
-  if (g.levels < 1 || g.levels > 32) e << "grid.levels must be in 1..32 (got " << g.levels << "); ";
-  if (g.features_per_level != 1 && g.features_per_level != 2 && g.features_per_level != 4 &&
-      g.features_per_level != 8)
-    e << "grid.features_per_level must be 1, 2, 4 or 8 (got " << g.features_per_level << "); ";
-  if (g.log2_table_size < 14 || g.log2_table_size > 24)
-    e << "grid.log2_table_size must be in 14..24 (got " << g.log2_table_size << "); ";
-  if (g.base_resolution < 2 || g.base_resolution > 1 << 16)
-    e << "grid.base_resolution must be in 2..65536 (got " << g.base_resolution << "); ";
-  if (!(g.per_level_scale >= 1.0 && g.per_level_scale <= 4.0))
-    e << "grid.per_level_scale must be in [1, 4] (got " << g.per_level_scale << "); ";
-  if (e.str().empty() && hash_level_resolution(g, g.levels - 1) > (1u << 20))
-    e << "the finest level's resolution exceeds 2^20 cells; lower per_level_scale or levels; ";
-  auto multiple = [&](const char* name, int v) {
-    if (v < 16 || v % 16 != 0 || v > 1024) e << name << " must be a multiple of 16 in 16..1024 (got " << v << "); ";
-  };
-  multiple("levels * features_per_level", g.levels * g.features_per_level);
-  multiple("density_hidden", c.density_hidden);
-  multiple("color_hidden", c.color_hidden);
-  if (c.geo_features < 1 || c.geo_features > 1024) e << "geo_features must be in 1..1024; ";
-  if (c.sh_degree < 1 || c.sh_degree > 4)
-    e << "sh_degree must be 1..4 (got " << c.sh_degree << "); ";
-  else
-    multiple("geo_features + sh_degree^2", c.geo_features + c.sh_degree * c.sh_degree);
-  if (c.color_hidden_layers < 1 || c.color_hidden_layers > 8)
-    e << "color_hidden_layers must be in 1..8 (got " << c.color_hidden_layers << "); ";
-  std::string s = e.str();
-  if (!s.empty()) s.resize(s.size() - 2);
-  return s;
-}
 
 std::string config_key(const FieldConfig& c) {
   std::ostringstream s;
@@ -446,11 +412,7 @@ class CudaBackend : public ComputeBackend {
     dev::Stream s = nullptr;
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    if (!(config.min_step > 0.0f && config.max_step >= config.min_step && config.cone_angle >= 0.0f &&
-          config.t_near >= 0.0f && config.t_far > config.t_near && std::isfinite(config.max_step)))
-      return Status::invalid_argument(
-          "gpu_cuda: march_rays: MarchConfig needs 0 < min_step <= max_step (finite), cone_angle >= 0 and "
-          "0 <= t_near < t_far");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, march_config_problem(config)));
     const std::uint8_t* bits = nullptr;
     ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     const float *o = nullptr, *d = nullptr;
@@ -585,11 +547,7 @@ class CudaBackend : public ComputeBackend {
     const char* where = "adam_step";
     dev::Stream s = nullptr;
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
-    if (step == 0) return Status::invalid_argument("gpu_cuda: adam_step: step is 1-based (got 0)");
-    if (!(config.beta1 >= 0.0f && config.beta1 < 1.0f && config.beta2 >= 0.0f && config.beta2 < 1.0f &&
-          config.learning_rate >= 0.0f && config.epsilon >= 0.0f))
-      return Status::invalid_argument(
-          "gpu_cuda: adam_step: need 0 <= beta1, beta2 < 1, learning_rate >= 0, epsilon >= 0");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, adam_problem(config, step)));
     float *p = nullptr, *m = nullptr, *v = nullptr;
     const float* g = nullptr;
     const std::uint64_t end = offset + count;
@@ -633,9 +591,7 @@ class CudaBackend : public ComputeBackend {
     dev::Stream s = nullptr;
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    if (!(config.decay >= 0.0f && config.decay <= 1.0f && config.min_step > 0.0f && config.opacity_threshold >= 0.0f))
-      return Status::invalid_argument(
-          "gpu_cuda: occupancy_update needs decay in [0,1], min_step > 0, opacity_threshold >= 0");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, occupancy_update_problem(config)));
     float* density = nullptr;
     std::uint8_t* bits = nullptr;
     const std::uint32_t* c = nullptr;
@@ -701,19 +657,7 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
     ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
-    const MarchConfig& mc = render.march;
-    if (!(mc.min_step > 0.0f && mc.max_step >= mc.min_step && mc.cone_angle >= 0.0f && mc.t_near >= 0.0f &&
-          mc.t_far > mc.t_near && std::isfinite(mc.max_step)))
-      return Status::invalid_argument(
-          "gpu_cuda: render_rays: RenderConfig.march needs 0 < min_step <= max_step (finite), cone_angle >= 0 "
-          "and 0 <= t_near < t_far");
-    if (render.round_samples == 0 || render.min_steps_per_round == 0 ||
-        render.max_steps_per_round < render.min_steps_per_round)
-      return Status::invalid_argument(
-          "gpu_cuda: render_rays: RenderConfig needs round_samples >= 1 and 1 <= min_steps_per_round <= "
-          "max_steps_per_round");
-    if (!(render.composite.min_transmittance >= 0.0f && render.composite.min_transmittance < 1.0f))
-      return Status::invalid_argument("gpu_cuda: render_rays: composite.min_transmittance must be in [0, 1)");
+    ORBEEZ_RETURN_IF_ERROR(checked(where, render_config_problem(render)));
     const dev::FieldShape& m = shape(config);
     const float* p = nullptr;
     const std::uint8_t* bits = nullptr;
@@ -856,10 +800,14 @@ class CudaBackend : public ComputeBackend {
     out = it->second.get();
     return Status::ok();
   }
+  // The value types' own rules live in the SDK (compute_checks.h), shared with gpu_cpu.
+  static Status checked(const std::string& where, const std::string& problem) {
+    if (problem.empty()) return Status::ok();
+    return Status::invalid_argument("gpu_cuda: " + where + ": " + problem);
+  }
   static Status check_config(const FieldConfig& config, const char* where) {
-    const std::string error = check_field_config(config);
-    if (!error.empty()) return Status::invalid_argument(std::string("gpu_cuda: ") + where + ": FieldConfig: " + error);
-    return Status::ok();
+    const std::string problem = field_config_problem(config);
+    return checked(where, problem.empty() ? problem : "FieldConfig: " + problem);
   }
   const dev::FieldShape& shape(const FieldConfig& config) {
     const std::string key = config_key(config);
@@ -870,31 +818,15 @@ class CudaBackend : public ComputeBackend {
     shape_.tensor_cores = tensor_cores_;
     return shape_;
   }
-  static std::uint64_t cells(const OccupancyGrid& g) {
-    return static_cast<std::uint64_t>(g.cascades) * g.resolution * g.resolution * g.resolution;
-  }
+  static std::uint64_t cells(const OccupancyGrid& g) { return occupancy_cells(g); }
   static Status check_grid(const OccupancyGrid& g, const char* where) {
-    if (g.resolution < 8 || g.resolution > 1024 || g.resolution % 2 != 0 || g.cascades < 1 || g.cascades > 16 ||
-        cells(g) > (1ull << 32))
-      return Status::invalid_argument(std::string("gpu_cuda: ") + where +
-                                      ": OccupancyGrid needs an even resolution in 8..1024 and 1..16 cascades (got " +
-                                      std::to_string(g.resolution) + ", " + std::to_string(g.cascades) + ")");
-    return Status::ok();
+    return checked(where, occupancy_grid_problem(g));
   }
   static Status check_frame(const RayFrame& f, const std::string& name) {
-    if (f.width == 0 || f.height == 0 || !(f.fx > 0.0f) || !(f.fy > 0.0f) || !std::isfinite(f.cx) ||
-        !std::isfinite(f.cy))
-      return Status::invalid_argument("gpu_cuda: " + name + ": RayFrame needs width, height > 0 and fx, fy > 0");
-    if (static_cast<std::uint64_t>(f.width) * f.height > (1ull << 32))
-      return Status::invalid_argument("gpu_cuda: " + name + ": more than 2^32 pixels");
-    return Status::ok();
+    return checked(name, ray_frame_problem(f));
   }
   static Status check_loss(const LossConfig& c, const char* where) {
-    if (c.kind != LossKind::l2 && c.kind != LossKind::huber)
-      return Status::invalid_argument(std::string("gpu_cuda: ") + where + ": unknown LossKind");
-    if (c.kind == LossKind::huber && !(c.huber_delta > 0.0f))
-      return Status::invalid_argument(std::string("gpu_cuda: ") + where + ": huber_delta must be > 0");
-    return Status::ok();
+    return checked(where, loss_config_problem(c));
   }
   // The sample count comes from the ranges on the device (one small reduction and read-back).
   Status sample_inputs(const SampleBatch& s, std::uint32_t ray_count, BufferHandle density, BufferHandle rgb,

@@ -3,6 +3,7 @@
 
 #include "orbeez/sdk/camera.h"
 #include "orbeez/sdk/compute_backend.h"
+#include "orbeez/sdk/compute_checks.h"
 #include "orbeez/sdk/data.h"
 #include "orbeez/sdk/descriptor.h"
 #include "orbeez/sdk/export.h"
