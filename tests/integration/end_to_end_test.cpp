@@ -322,5 +322,55 @@ output: {dir: unused}
   EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));
 }
 
+// An ablation from one config: each --variant's overrides reach its run (the coarser voxel grid
+// keeps fewer points), rows are named config/variant, and the table lists what each variant set.
+TEST(EndToEnd, CompareRunsVariantsOfOneConfig) {
+  const std::string dir = test::make_temp_dir("e2e-compare-variants");
+  std::ofstream(dir + "/base.yaml") << R"(
+dataset: {format: synthetic, sensor: rgbd, synthetic: {frames: 12, width: 64, height: 48}}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 4}}
+maps: [{plugin: points_map, params: {voxel_size: 0.02}}]
+evaluation: {render_stride: 6}
+output: {dir: unused}
+)";
+  const CommandResult r = orbeez("compare " + dir + "/base.yaml --variant 'default:' --variant " +
+                                 "'coarse: maps.0.params.voxel_size=0.2; evaluation.render_stride=12' --out " + dir + "/cmp");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::stringstream md;
+  md << std::ifstream(dir + "/cmp/compare.md").rdbuf();
+  const std::string table = md.str();
+  EXPECT_NE(table.find("| base/default |"), std::string::npos) << table;
+  EXPECT_NE(table.find("| base/coarse |"), std::string::npos) << table;
+  EXPECT_NE(table.find("`default`: none (baseline)"), std::string::npos) << table;
+  EXPECT_NE(table.find("`coarse`: `maps.0.params.voxel_size=0.2` `evaluation.render_stride=12`"), std::string::npos)
+      << table;
+  // The dense-point counts of the two runs, read from their own metrics.
+  const auto points = [&](const std::string& run) {
+    const nlohmann::json m = read_json(dir + "/cmp/" + run + "/metrics.json");
+    return m.value("map_points_map_dense_points", -1.0);
+  };
+  const double fine = points("base-default"), coarse = points("base-coarse");
+  ASSERT_GT(coarse, 0.0);
+  EXPECT_GT(fine, 2.0 * coarse) << "the variant's voxel_size did not reach its run";
+
+  // A malformed variant is refused before anything runs or any folder is made.
+  const std::string out = dir + "/refused";
+  const CommandResult bad = orbeez("compare " + dir + "/base.yaml --variant 'no colon here' --out " + out);
+  EXPECT_NE(bad.exit_code, 0);
+  EXPECT_NE(bad.output.find("--variant"), std::string::npos) << bad.output;
+  EXPECT_FALSE(fs::exists(out));
+  // So is a variant whose overrides make the config invalid (checked with the config's loader).
+  const CommandResult bad_value = orbeez("compare " + dir + "/base.yaml --variant 'x: pipeline.mode=warp' --out " + out);
+  EXPECT_NE(bad_value.exit_code, 0);
+  EXPECT_NE(bad_value.output.find("warp"), std::string::npos) << bad_value.output;
+  EXPECT_FALSE(fs::exists(out));
+  // A plugin parameter is only known to the plugin: that run fails, and compare names the row.
+  const CommandResult bad_param =
+      orbeez("compare " + dir + "/base.yaml --variant 'x: maps.0.params.nope=1' --out " + out);
+  EXPECT_NE(bad_param.exit_code, 0);
+  EXPECT_NE(bad_param.output.find("nope"), std::string::npos) << bad_param.output;
+  EXPECT_NE(bad_param.output.find("base/x"), std::string::npos) << bad_param.output;
+}
+
 }  // namespace
 }  // namespace orbeez

@@ -238,6 +238,49 @@ std::optional<std::pair<double, double>> summarize(const std::vector<nlohmann::j
   return std::make_pair(median_of(values), *hi - *lo);
 }
 
+struct Variant {
+  std::string name;                    // empty: no variants given (rows are the configs)
+  std::vector<std::string> overrides;  // key=value, as --set
+};
+
+std::string trimmed(const std::string& s) {
+  const auto first = s.find_first_not_of(" \t");
+  if (first == std::string::npos) return {};
+  return s.substr(first, s.find_last_not_of(" \t") - first + 1);
+}
+
+// "NAME: key=value; key=value" -> Variant. No variants -> one unnamed variant without overrides.
+std::vector<Variant> parse_variants(const std::vector<std::string>& specs) {
+  if (specs.empty()) return {Variant{}};
+  std::vector<Variant> variants;
+  for (const auto& spec : specs) {
+    const auto colon = spec.find(':');
+    Variant v;
+    v.name = trimmed(spec.substr(0, colon));
+    const bool named = colon != std::string::npos && !v.name.empty() &&
+                       v.name.find_first_of("/\\=; \t") == std::string::npos && v.name != "." && v.name != "..";
+    if (!named)
+      throw UsageError("--variant '" + spec + "': expected 'NAME: key=value; key=value' (NAME without spaces, '/', "
+                       "'=' or ';'; 'NAME:' alone for the baseline)");
+    for (const auto& v2 : variants)
+      if (v2.name == v.name) throw UsageError("--variant '" + v.name + "' is given twice; name each variant once");
+    std::string rest = spec.substr(colon + 1);
+    std::size_t begin = 0;
+    while (begin <= rest.size()) {
+      const auto end = std::min(rest.find(';', begin), rest.size());
+      const std::string item = trimmed(rest.substr(begin, end - begin));
+      if (!item.empty()) {
+        if (item.find('=') == std::string::npos || item.front() == '=')
+          throw UsageError("--variant '" + v.name + "': '" + item + "' is not key=value");
+        v.overrides.push_back(item);
+      }
+      begin = end + 1;
+    }
+    variants.push_back(std::move(v));
+  }
+  return variants;
+}
+
 }  // namespace
 
 int compare_command(const CompareArgs& args, const char* argv0) {
@@ -245,36 +288,50 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   std::error_code ec;
   const fs::path exe_path = fs::read_symlink("/proc/self/exe", ec);
   const std::string exe = ec ? std::string(argv0) : exe_path.string();
-  // Validate every config before spending time on any run, or creating anything on disk.
+  const std::vector<Variant> variants = parse_variants(args.variants);
+  // One job per (config, variant): the rows of the table. Every config is validated with each
+  // variant's overrides before spending time on any run, or creating anything on disk.
+  struct Job {
+    std::string config;
+    std::vector<std::string> overrides;  // --set for every config, then the variant's
+  };
+  std::vector<Job> jobs;
   std::vector<std::string> names;
   for (const auto& c : args.configs) {
-    load_config(c, args.overrides);
-    std::string name = fs::path(c).stem().string();
-    while (std::count(names.begin(), names.end(), name)) name += "_";
-    names.push_back(name);
+    for (const auto& v : variants) {
+      Job job{c, args.overrides};
+      job.overrides.insert(job.overrides.end(), v.overrides.begin(), v.overrides.end());
+      load_config(c, job.overrides);
+      std::string name = fs::path(c).stem().string() + (v.name.empty() ? "" : "/" + v.name);
+      while (std::count(names.begin(), names.end(), name)) name += "_";
+      names.push_back(name);
+      jobs.push_back(std::move(job));
+    }
   }
   ensure_writable_dir(args.out);
-  std::vector<std::vector<nlohmann::json>> results(args.configs.size());
-  for (std::size_t i = 0; i < args.configs.size(); ++i) {
+  std::vector<std::vector<nlohmann::json>> results(jobs.size());
+  for (std::size_t i = 0; i < jobs.size(); ++i) {
     for (int r = 0; r < args.repeat; ++r) {
-      const std::string run_dir = (fs::path(args.out) / (names[i] + (args.repeat > 1 ? "_r" + std::to_string(r) : "")))
-                                      .string();
-      spdlog::info("compare: {} (run {}/{}) -> {}", args.configs[i], r + 1, args.repeat, run_dir);
-      std::vector<std::string> child{"-q", "run", args.configs[i]};
-      for (const auto& o : args.overrides) {
+      std::string folder = names[i];
+      std::replace(folder.begin(), folder.end(), '/', '-');
+      const std::string run_dir =
+          (fs::path(args.out) / (folder + (args.repeat > 1 ? "_r" + std::to_string(r) : ""))).string();
+      spdlog::info("compare: {} (run {}/{}) -> {}", names[i], r + 1, args.repeat, run_dir);
+      std::vector<std::string> child{"-q", "run", jobs[i].config};
+      for (const auto& o : jobs[i].overrides) {
         child.push_back("--set");
         child.push_back(o);
       }
       child.push_back("--set");
       child.push_back("output.dir=" + run_dir);
       const int code = run_child(exe, child);
-      if (code != 0) throw UsageError("run of '" + args.configs[i] + "' failed (exit " + std::to_string(code) + ")");
+      if (code != 0) throw UsageError("run of '" + names[i] + "' failed (exit " + std::to_string(code) + ")");
       // A child that exits 0 always writes metrics.json; anything else here means the folder was
       // changed under us, which is worth one clear line rather than a JSON parser's exception.
       std::ifstream in(run_dir + "/metrics.json");
       nlohmann::json m = nlohmann::json::parse(in, nullptr, false);
       if (!in || m.is_discarded() || !m.is_object()) {
-        throw UsageError("run of '" + args.configs[i] + "' left no readable " + run_dir +
+        throw UsageError("run of '" + names[i] + "' left no readable " + run_dir +
                          "/metrics.json; check the folder is not shared with another run");
       }
       // The first map's training throughput and refined-keyframe ATE (the L_rpj + L_pht
@@ -348,6 +405,17 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   }
   md << "\nMedian over " << args.repeat << " run(s) per config" << (args.repeat > 1 ? "; ± is half the spread (max - min)" : "")
      << ". Runs are sequential, each in its own process.\n";
+  if (!args.variants.empty()) {
+    md << "\nVariants (overrides on top of each config";
+    if (!args.overrides.empty()) md << " and of --set for all";
+    md << "):\n\n";
+    for (const auto& v : variants) {
+      md << "- `" << v.name << "`:";
+      if (v.overrides.empty()) md << " none (baseline)";
+      for (const auto& o : v.overrides) md << " `" << o << "`";
+      md << "\n";
+    }
+  }
   write_text_atomic((fs::path(args.out) / "compare.md").string(), md.str());
   write_text_atomic((fs::path(args.out) / "compare.csv").string(), csv.str());
   std::cout << md.str();

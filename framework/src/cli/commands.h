@@ -30,6 +30,9 @@ struct EvalArgs {
 struct CompareArgs {
   std::vector<std::string> configs;
   std::vector<std::string> overrides;
+  // "NAME: key=value; key=value" (overrides may be empty: the baseline). With variants every
+  // config runs once per variant, as row "<config stem>/<NAME>"; without, once as "<config stem>".
+  std::vector<std::string> variants;
   int repeat = 1;
   std::string out = "runs/compare";
 };

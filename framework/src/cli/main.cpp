@@ -57,6 +57,9 @@ int main(int argc, char** argv) {
   auto* compare = app.add_subcommand("compare", "run several configs on the same sequence and tabulate metrics");
   compare->add_option("configs", compare_args.configs, "run configs")->required();
   compare->add_option("--set", compare_args.overrides, "override applied to every config");
+  compare->add_option("--variant", compare_args.variants,
+                      "'NAME: key=value; key=value' - run every config once per variant with these overrides "
+                      "(an ablation from one config; 'NAME:' alone is the baseline)");
   compare->add_option("--repeat", compare_args.repeat, "runs per config (median and spread reported)");
   compare->add_option("--out", compare_args.out, "folder for compare.md/compare.csv and the runs");
 
