@@ -10,11 +10,21 @@ target_link_libraries(orb_loop PUBLIC orbeez::sdk orb_features orb_geometry Cere
 if(ORBEEZ_BUILD_TESTS)
   # Unit tests of the parts on synthetic descriptors and geometry with exact ground truth.
   file(GLOB orb_loop_unit_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_orb_loop_*.cpp)
-  list(REMOVE_ITEM orb_loop_unit_tests ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_orb_loop_system.cpp)
+  list(REMOVE_ITEM orb_loop_unit_tests ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_orb_loop_system.cpp
+    ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_orb_loop_closing.cpp)
   add_executable(test_orb_loop ${orb_loop_unit_tests})
   target_compile_options(test_orb_loop PRIVATE ${ORBEEZ_WARNINGS})
   target_link_libraries(test_orb_loop PRIVATE orb_loop GTest::gtest GTest::gtest_main)
   gtest_discover_tests(test_orb_loop PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+
+  # LoopCloser (orb_system) on a hand-built map with exact ground truth: correction, fusion,
+  # the anchor after a monocular reset, failed and cancelled solves.
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_orb_loop_closing.cpp)
+    add_executable(test_orb_loop_closing tests/test_orb_loop_closing.cpp)
+    target_compile_options(test_orb_loop_closing PRIVATE ${ORBEEZ_WARNINGS})
+    target_link_libraries(test_orb_loop_closing PRIVATE orb_system GTest::gtest GTest::gtest_main)
+    gtest_discover_tests(test_orb_loop_closing PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+  endif()
 
   # The front end with loop closing on the framework's synthetic orbit / sweep (through the
   # plugin's entry points, as the host drives it) and relocalization through the index.

@@ -63,6 +63,7 @@ class OrbFrontend : public Frontend {
       else if (level == 1) ORBEEZ_LOG(*h, info, "orb_frontend: " << line);
       else ORBEEZ_LOG(*h, debug, "orb_frontend: " << line);
     });
+    system_->set_stop_check([h] { return h->stop_requested(); });
     return Status::ok();
   }
 

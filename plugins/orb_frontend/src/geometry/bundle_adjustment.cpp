@@ -5,6 +5,7 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -14,6 +15,21 @@
 
 namespace orbeez::orb {
 namespace {
+
+// Ends a solve when the caller's stop predicate turns true (shutdown).
+class StopCallback final : public ceres::IterationCallback {
+ public:
+  explicit StopCallback(const std::function<bool()>& stop) : stop_(stop) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    if (!stop_ || !stop_()) return ceres::SOLVER_CONTINUE;
+    stopped = true;
+    return ceres::SOLVER_ABORT;
+  }
+  bool stopped = false;
+
+ private:
+  const std::function<bool()>& stop_;
+};
 
 struct BaTerm {
   std::unique_ptr<detail::PosePointCost<2>> mono;
@@ -109,6 +125,7 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
   const auto start = std::chrono::steady_clock::now();
 
   // One stage: the observations not excluded, robust or not. Returns Ceres' verdict.
+  StopCallback stop_callback(options.stop);
   auto solve = [&](const std::vector<char>& excluded, bool robust, int iterations) {
     ceres::Problem::Options problem_options;
     problem_options.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
@@ -146,9 +163,18 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     solver_options.minimizer_progress_to_stdout = false;
     const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     solver_options.max_solver_time_in_seconds = std::max(1e-3, options.max_seconds - elapsed);
+    if (options.stop) solver_options.callbacks.push_back(&stop_callback);
     ceres::Solver::Summary summary;
     ceres::Solve(solver_options, &problem, &summary);
-    return summary.IsSolutionUsable();
+    return summary.IsSolutionUsable() || stop_callback.stopped;
+  };
+  // A cancelled BA changes nothing: the points Ceres moved in place are restored.
+  auto cancelled = [&]() {
+    if (!stop_callback.stopped) return false;
+    points = input_points;
+    result.cancelled = true;
+    result.failure = "cancelled (stop requested)";
+    return true;
   };
   auto classify = [&](std::vector<char>& outlier) {
     for (std::size_t i = 0; i < observations.size(); ++i) {
@@ -162,13 +188,17 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
 
   // Stage 1 (ORB-SLAM2: 5 iterations): robust solve over everything.
   std::vector<char> outlier(observations.size(), 0);
-  if (!solve(outlier, true, std::max(1, options.iterations / 2))) {
+  const bool robust_ok = solve(outlier, true, std::max(1, options.iterations / 2));
+  if (cancelled()) return result;
+  if (!robust_ok) {
     result.failure = "Ceres found no usable solution in the robust stage";
     return result;
   }
   // Stage 2: chi-square outliers out, plain least squares on the rest.
   classify(outlier);
-  if (!solve(outlier, false, options.iterations)) {
+  const bool plain_ok = solve(outlier, false, options.iterations);
+  if (cancelled()) return result;
+  if (!plain_ok) {
     result.failure = "Ceres found no usable solution after outlier removal";
     return result;
   }

@@ -10,6 +10,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -162,6 +163,9 @@ struct BundleAdjustmentOptions {
   double chi2_depth = 7.815;
   int threads = 1;
   double max_seconds = 0.5;     // wall-clock cap per solve; the mapper must keep up
+  // Polled after every Ceres iteration (thread-safe predicate, e.g. the host's stop_requested):
+  // true aborts the BA, which then reports `cancelled` and leaves its inputs as they were.
+  std::function<bool()> stop;
 };
 
 struct BundleAdjustmentResult {
@@ -171,6 +175,7 @@ struct BundleAdjustmentResult {
   double initial_cost = 0, final_cost = 0;
   std::vector<bool> outlier;       // per observation after the final chi-square test
   std::string failure;             // why ok is false (bad input or Ceres failure)
+  bool cancelled = false;          // BundleAdjustmentOptions::stop ended it (ok is false)
 };
 
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust

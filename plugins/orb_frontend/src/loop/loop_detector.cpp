@@ -33,7 +33,7 @@ LoopDetection LoopDetector::detect(const PlaceIndex& index, int query, const Bow
   const double min_score = std::max(weakest_neighbour, options_.min_score_ratio * best_neighbour);
 
   const std::vector<PlaceCandidate> found =
-      index.query(bow, [&](int kf) { return kf == query || excluded.count(kf) > 0; }, options_.min_common_ratio,
+      index.query(bow, [&](int kf) { return kf == query || excluded.count(kf) > 0 || (view.excluded && view.excluded(kf)); }, options_.min_common_ratio,
                   options_.min_common_words);
   std::map<int, double> candidate_score;
   for (const PlaceCandidate& c : found)

@@ -34,6 +34,8 @@ struct LoopDetectorOptions {
 struct CovisibilityView {
   // The keyframe's covisible keyframes, strongest first (at most n; n < 0: all).
   std::function<std::vector<int>(int keyframe, int n)> best_covisible;
+  // Keyframes that may not be candidates (e.g. retired by a monocular reset); empty: none.
+  std::function<bool(int keyframe)> excluded;
 };
 
 struct LoopDetection {

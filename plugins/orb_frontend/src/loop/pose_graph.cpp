@@ -60,6 +60,21 @@ struct Sim3EdgeCost {
   double w_;
 };
 
+// Aborts the solve when the caller's stop predicate turns true (shutdown).
+class StopCallback final : public ceres::IterationCallback {
+ public:
+  explicit StopCallback(const std::function<bool()>& stop) : stop_(stop) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    if (!stop_()) return ceres::SOLVER_CONTINUE;
+    stopped = true;
+    return ceres::SOLVER_ABORT;
+  }
+  bool stopped = false;
+
+ private:
+  const std::function<bool()>& stop_;
+};
+
 }  // namespace
 
 PoseGraphResult optimize_pose_graph(std::vector<PoseGraphNode>& nodes, const std::vector<PoseGraphEdge>& edges,
@@ -112,8 +127,15 @@ PoseGraphResult optimize_pose_graph(std::vector<PoseGraphNode>& nodes, const std
   o.max_solver_time_in_seconds = options.max_seconds;
   o.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
   o.num_threads = options.threads;
+  StopCallback stop(options.stop);
+  if (options.stop) o.callbacks.push_back(&stop);
   ceres::Solver::Summary summary;
   ceres::Solve(o, &problem, &summary);
+  if (stop.stopped) {
+    result.cancelled = true;
+    result.failure = "cancelled (stop requested)";
+    return result;
+  }
   result.initial_cost = summary.initial_cost;
   result.final_cost = summary.final_cost;
   result.iterations = static_cast<int>(summary.iterations.size());

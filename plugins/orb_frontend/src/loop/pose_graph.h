@@ -10,6 +10,7 @@
 // Thread-compatible; the caller runs it on a copy of the poses, outside the map mutex.
 #pragma once
 
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -19,7 +20,7 @@ namespace orbeez::orb::loop {
 
 struct PoseGraphNode {
   Sim3 S_cw;           // in: initial (loop-corrected around the loop), out: optimized
-  bool fixed = false;  // gauge: the loop keyframe (and keyframe 0)
+  bool fixed = false;  // gauge: the current map's origin keyframe (and nodes kept out of the graph)
 };
 
 struct PoseGraphEdge {
@@ -33,12 +34,17 @@ struct PoseGraphOptions {
   int iterations = 20;     // ORB-SLAM2: 20 Levenberg-Marquardt iterations
   double max_seconds = 2.0;
   int threads = 1;
+  // Polled after every Ceres iteration (any thread-safe predicate, e.g. the host's
+  // stop_requested); true aborts the solve, which then counts as not converged with
+  // `cancelled` set. Empty: never.
+  std::function<bool()> stop;
 };
 
 struct PoseGraphResult {
   bool converged = false;  // usable solution with cost not above the initial one
   double initial_cost = 0, final_cost = 0;
   int iterations = 0;
+  bool cancelled = false;  // stopped by PoseGraphOptions::stop (not a failure of the graph)
   std::string failure;     // why converged is false
 };
 

@@ -245,7 +245,7 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
   return problem;
 }
 
-void LocalMapper::solve(LocalBaProblem& problem, double max_seconds) const {
+void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop) const {
   if (problem.empty()) return;
   BundleAdjustmentOptions ba;
   ba.iterations = options_.ba_iterations;
@@ -253,6 +253,7 @@ void LocalMapper::solve(LocalBaProblem& problem, double max_seconds) const {
   ba.chi2_depth = options_.chi2_depth;
   ba.threads = options_.threads;
   ba.max_seconds = max_seconds;
+  ba.stop = stop;
   problem.result = bundle_adjust(calibration_.K, problem.keyframes, problem.points, problem.observations, ba);
 }
 

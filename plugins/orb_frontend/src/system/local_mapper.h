@@ -5,6 +5,7 @@
 #pragma once
 
 #include <deque>
+#include <functional>
 #include <vector>
 
 #include "orb_geometry.h"
@@ -40,7 +41,8 @@ class LocalMapper {
   // Local BA over the keyframe and its covisible neighbours (outer observers fixed); with
   // keyframe_id < 0 over every keyframe (first fixed).
   LocalBaProblem prepare_bundle_adjustment(int keyframe_id) const;
-  void solve(LocalBaProblem& problem, double max_seconds) const;
+  // `stop` (optional, polled per Ceres iteration) cancels it: problem.result.cancelled, not ok.
+  void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {}) const;
   // Writes poses and points back, removes outlier observations; returns the moved keyframes.
   std::vector<int> apply(const LocalBaProblem& problem);
 

@@ -64,6 +64,8 @@ LoopCloser::LoopCloser(const SystemOptions& options, const Calibration& calibrat
 
 bool LoopCloser::process_keyframe(int keyframe_id, LoopCorrection& correction) {
   const KeyframeData& kf = map_.keyframe(keyframe_id);
+  // Queued before a monocular reset retired its map: nothing of it can be matched again.
+  if (kf.retired) return false;
   bool found = false;
   // No detection right after a loop: the neighbourhood of the last loop would re-detect it
   // (ORB-SLAM2 waits 10 keyframes).
@@ -72,6 +74,8 @@ bool LoopCloser::process_keyframe(int keyframe_id, LoopCorrection& correction) {
     const loop::BowVector bow = index_.quantize(kf.features.descriptors);
     loop::CovisibilityView view;
     view.best_covisible = [this](int id, int n) { return map_.keyframe(id).best_covisible(n); };
+    // Keyframes indexed before a reset retired them have no points left to verify against.
+    view.excluded = [this](int id) { return map_.keyframe(id).retired; };
     const loop::LoopDetection detection = detector_.detect(index_, keyframe_id, bow, view);
     stats_.last_query_ms = ms_since(t0);
     if (detection.raw_candidates > 0) {
@@ -244,10 +248,14 @@ void LoopCloser::prepare_correction(LoopCorrection& c) const {
   c.before.clear();
   c.nodes.clear();
   c.edges.clear();
+  // Gauge: the current map's origin keyframe, as in local and global BA (after a monocular reset
+  // that is not keyframe 0), so the world frame the maps hold does not move with the correction.
+  // Keyframes of a map a reset retired are fixed and take no edges: they are no part of this map.
   for (std::size_t k = 0; k < n; ++k) {
+    const KeyframeData& kf = map_.keyframes[k];
     c.keyframe_ids.push_back(static_cast<int>(k));
-    c.before.push_back(map_.keyframes[k].T_cam_world);
-    c.nodes.push_back({loop::Sim3(map_.keyframes[k].T_cam_world), false});
+    c.before.push_back(kf.T_cam_world);
+    c.nodes.push_back({loop::Sim3(kf.T_cam_world), kf.retired || kf.id == map_.origin_keyframe});
   }
   // The query's neighbourhood moves rigidly (Sim3) with the verified loop transform.
   const KeyframeData& kq = map_.keyframe(c.query);
@@ -256,12 +264,12 @@ void LoopCloser::prepare_correction(LoopCorrection& c) const {
   std::vector<int> connected = kq.best_covisible(-1);
   connected.push_back(c.query);
   for (int id : connected)
-    c.nodes[static_cast<std::size_t>(id)].S_cw = loop::Sim3(map_.keyframe(id).T_cam_world) * S_wq_old * S_qw;
-  c.nodes[static_cast<std::size_t>(c.loop)].fixed = true;
+    if (!c.nodes[static_cast<std::size_t>(id)].fixed)
+      c.nodes[static_cast<std::size_t>(id)].S_cw = loop::Sim3(map_.keyframe(id).T_cam_world) * S_wq_old * S_qw;
 
   std::set<std::pair<int, int>> have;
   auto add_edge = [&](int i, int j, const loop::Sim3& S_i, const loop::Sim3& S_j) {
-    if (i == j) return;
+    if (i == j || map_.keyframe(i).retired || map_.keyframe(j).retired) return;
     const std::pair<int, int> key(std::min(i, j), std::max(i, j));
     if (!have.insert(key).second) return;
     c.edges.push_back({i, j, S_i * S_j.inverse(), 1.0});
@@ -287,6 +295,12 @@ void LoopCloser::prepare_correction(LoopCorrection& c) const {
       if (other < kf.id) add_edge(kf.id, other, old_pose(kf.id), old_pose(other));
     }
   }
+  // An origin without edges (no spanning tree down from it) cannot hold the gauge: then the loop
+  // keyframe does, as in ORB-SLAM2.
+  const int origin = map_.origin_keyframe;
+  const bool origin_in_graph = std::any_of(c.edges.begin(), c.edges.end(),
+                                           [origin](const loop::PoseGraphEdge& e) { return e.i == origin || e.j == origin; });
+  if (!origin_in_graph) c.nodes[static_cast<std::size_t>(c.loop)].fixed = true;
 }
 
 std::string LoopCloser::summary() const {
@@ -299,12 +313,13 @@ std::string LoopCloser::summary() const {
   return line.str();
 }
 
-void LoopCloser::solve_correction(LoopCorrection& c) const {
+void LoopCloser::solve_correction(LoopCorrection& c, const std::function<bool()>& stop) const {
   loop::PoseGraphOptions o;
   o.fix_scale = calibration_.rgbd;
   o.iterations = 20;
   o.max_seconds = options_.loop_pose_graph_seconds;
   o.threads = options_.threads;
+  o.stop = stop;
   const auto t0 = std::chrono::steady_clock::now();
   c.result = loop::optimize_pose_graph(c.nodes, c.edges, o);
   c.solve_ms = ms_since(t0);
@@ -312,6 +327,11 @@ void LoopCloser::solve_correction(LoopCorrection& c) const {
 
 std::vector<int> LoopCloser::apply_correction(const LoopCorrection& c) {
   std::vector<int> moved;
+  if (c.result.cancelled) {  // shutdown: not a failure of the graph
+    log(kInfo, "loop keyframe " + std::to_string(c.query) + " <-> " + std::to_string(c.loop) +
+                   ": pose graph cancelled (stop requested); trajectory left unchanged");
+    return moved;
+  }
   if (!c.result.converged) {
     ++stats_.failed_solves;
     log(kWarn, "loop keyframe " + std::to_string(c.query) + " <-> " + std::to_string(c.loop) +
@@ -336,12 +356,13 @@ std::vector<int> LoopCloser::apply_correction(const LoopCorrection& c) {
   }
   // Points follow the keyframe that created them: x' = S_new^-1 (T_old x).
   for (MapPoint& p : map_.points) {
-    if (p.bad) continue;
+    if (p.bad) continue;  // (a retired map's points are all bad)
     const std::size_t r = static_cast<std::size_t>(std::clamp(p.first_keyframe, 0, static_cast<int>(n) - 1));
     p.position = S_new[r].inverse() * (T_old[r] * p.position);
     p.dirty = true;
   }
   for (std::size_t k = 0; k < n; ++k) {
+    if (map_.keyframes[k].retired) continue;
     map_.keyframes[k].T_cam_world = S_new[k].to_se3();
     moved.push_back(static_cast<int>(k));
   }
@@ -390,7 +411,8 @@ std::vector<int> LoopCloser::relocalization_candidates(const std::vector<Descrip
                                                        int max_candidates) const {
   const loop::BowVector bow = index_.quantize(descriptors);
   std::vector<int> out;
-  for (const loop::PlaceCandidate& c : index_.query(bow, nullptr, 0.8, 1, max_candidates)) out.push_back(c.keyframe);
+  const auto retired = [this](int id) { return map_.keyframe(id).retired; };
+  for (const loop::PlaceCandidate& c : index_.query(bow, retired, 0.8, 1, max_candidates)) out.push_back(c.keyframe);
   return out;
 }
 

@@ -67,8 +67,10 @@ class LoopCloser {
   bool process_keyframe(int keyframe_id, LoopCorrection& correction);
 
   void prepare_correction(LoopCorrection& correction) const;
-  void solve_correction(LoopCorrection& correction) const;
-  // Returns the keyframes whose pose changed (empty when the solve failed).
+  // `stop` (optional, polled per Ceres iteration, thread-safe) cancels the solve (shutdown).
+  void solve_correction(LoopCorrection& correction, const std::function<bool()>& stop = {}) const;
+  // Returns the keyframes whose pose changed: empty when the solve failed (one warning) or was
+  // cancelled (one info line); then nothing in the map changed.
   std::vector<int> apply_correction(const LoopCorrection& correction);
 
   // Up to `max_candidates` keyframes that look like the frame's descriptors, best first.

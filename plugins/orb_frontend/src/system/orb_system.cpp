@@ -107,7 +107,7 @@ void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendO
   LocalBaProblem problem = mapper_->prepare_bundle_adjustment(keyframe_id);
   lock.unlock();  // tracking goes on while the window is optimized
   const auto t0 = std::chrono::steady_clock::now();
-  mapper_->solve(problem, max_seconds);
+  mapper_->solve(problem, max_seconds, stop_);  // cancelled on shutdown: apply() then changes nothing
   last_local_ba_ms_ = ms_since(t0);
   lock.lock();
   const std::vector<int> moved = mapper_->apply(problem);
@@ -135,14 +135,31 @@ void OrbSystem::run_loop_closing(int keyframe_id, sdk::FrontendOutput& output, s
   if (!loop_closer_->process_keyframe(keyframe_id, correction)) return;
   loop_closer_->prepare_correction(correction);
   lock.unlock();  // tracking goes on while the essential graph is optimized
-  loop_closer_->solve_correction(correction);
+  loop_closer_->solve_correction(correction, stop_);
   lock.lock();
   const std::vector<int> moved = loop_closer_->apply_correction(correction);
-  if (moved.empty()) return;  // not converged: nothing changed (warned)
+  if (moved.empty()) return;  // not converged or cancelled: nothing changed (logged)
   emit_corrections(moved, output.corrections);
   // Global BA over the corrected map (ORB-SLAM2 runs it in a thread of its own; here it is the
   // mapping thread's, capped, and outside the lock like the local BA).
-  if (options_.loop_global_ba_seconds > 0) run_local_ba(-1, options_.loop_global_ba_seconds, output, lock);
+  if (options_.loop_global_ba_seconds > 0 && !(stop_ && stop_())) run_global_ba(output, lock);
+}
+
+void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock) {
+  LocalBaProblem problem = mapper_->prepare_bundle_adjustment(-1);
+  lock.unlock();  // tracking goes on while the whole map is optimized
+  if (loop_log_)
+    loop_log_(1, "global BA after the loop: " + std::to_string(problem.keyframe_ids.size()) + " keyframes, " +
+                     std::to_string(problem.points.size()) + " points (map unlocked)");
+  const auto t0 = std::chrono::steady_clock::now();
+  mapper_->solve(problem, options_.loop_global_ba_seconds, stop_);
+  const double ms = ms_since(t0);
+  lock.lock();
+  if (problem.result.cancelled) {
+    if (loop_log_) loop_log_(1, "global BA cancelled after " + std::to_string(ms) + " ms (stop requested); map left as the pose graph corrected it");
+    return;
+  }
+  emit_corrections(mapper_->apply(problem), output.corrections);
 }
 
 LoopStats OrbSystem::loop_stats() const {

@@ -38,6 +38,10 @@ class OrbSystem {
   // Loop closing events by level (0 debug: rejected candidates, 1 info: loops closed, 2 warn:
   // pose graph not converged); call before the first frame.
   void set_loop_log(std::function<void(int, const std::string&)> log) { loop_log_ = std::move(log); }
+  // Shutdown (the host's stop_requested; thread-safe, polled from the mapping thread): the pose
+  // graph and the global BA after a loop, and the final BA, stop at their next iteration and change
+  // nothing. Call before the first frame.
+  void set_stop_check(std::function<bool()> stop) { stop_ = std::move(stop); }
 
   // For tests and the benchmark: counters and timings of the last calls.
   std::size_t keyframe_count() const;
@@ -55,10 +59,15 @@ class OrbSystem {
   // Index the keyframe; detect, verify and correct a loop (pose graph outside the lock, then a
   // capped global BA outside the lock too).
   void run_loop_closing(int keyframe_id, sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock);
+  // Global BA after a loop (ORB-SLAM2 RunGlobalBundleAdjustment; here on the mapping thread):
+  // prepared under the lock, solved without it (tracking goes on), applied under it unless the
+  // stop check cancelled it.
+  void run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock);
 
   SystemOptions options_;
   std::function<void(const std::string&)> log_;
   std::function<void(int, const std::string&)> loop_log_;
+  std::function<bool()> stop_;
   std::unique_ptr<OrbExtractor> extractor_;
   bool started_ = false;
   bool rgbd_ = false;
