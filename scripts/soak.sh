@@ -76,7 +76,9 @@ import csv, json, sys
 out = sys.argv[1]
 m = json.load(open(f"{out}/run/metrics.json"))
 rows = [(int(r["seconds"]), int(r["rss_mb"])) for r in csv.DictReader(open(f"{out}/rss.csv")) if int(r["rss_mb"]) > 0]
-maps_mb = sum(v for k, v in m.items() if k.startswith("map_") and k.endswith("_memory_bytes")) / 2**20
+# A map's memory_bytes already includes its backend's buffers (backend_memory_bytes is a part).
+maps_mb = sum(v for k, v in m.items() if k.startswith("map_") and k.endswith("_memory_bytes")
+              and not k.endswith("_backend_memory_bytes")) / 2**20
 first = next((mb for s, mb in rows if s >= 60), rows[0][1] if rows else 0)
 last = rows[-1][1] if rows else 0
 peak = max((mb for _, mb in rows), default=0)
@@ -84,7 +86,14 @@ print(f"soak: {m.get('frames')} frames, tracked {100 * m.get('tracked_fraction',
       f"{m.get('keyframes')} keyframes ({m.get('keyframes_dropped')} dropped), interrupted {m.get('interrupted')}")
 print(f"soak: RSS after 1 min {first} MB, at the end {last} MB, peak {peak} MB; maps report {maps_mb:.0f} MB")
 growth = last - first
-print(f"soak: growth {growth} MB vs the maps' own {maps_mb:.0f} MB -> {growth - maps_mb:+.0f} MB unexplained")
+unexplained = growth - maps_mb
+print(f"soak: growth {growth} MB vs the maps' own {maps_mb:.0f} MB -> {unexplained:+.0f} MB unexplained")
+# The maps' end-of-run memory bounds their growth from above. The front end reports no memory;
+# its keyframes and points (no culling, by design) are allowed 200 MB or a quarter of the maps'.
+allowance = max(200.0, 0.25 * maps_mb)
+if unexplained > allowance:
+    print(f"soak: FAIL {unexplained:.0f} MB of growth is not the maps' own (allowance {allowance:.0f} MB): a leak")
+    sys.exit(1)
 if m.get("interrupted"):
     print("soak: FAIL the run was interrupted")
     sys.exit(1)
