@@ -17,6 +17,10 @@ maps:
       bounds_margin: 0.5    # the first keyframe's points fix the box: leave room for the later views
       samples_per_step: 65536
       depth_weight: 0
+      # 7-Scenes' colour and depth images are not registered and the dataset camera (f 585 px) is
+      # the depth sensor's; the colour camera's focal length, measured by the photometric
+      # consistency of depth points reprojected between frames, is ~530 px (nerf_map README).
+      color_intrinsics: [530, 530, 320, 240, 640, 480]
 pipeline:
   mode: realtime
   pace: max

@@ -1,7 +1,7 @@
 # nerf_map: the online hash-grid NeRF map. The host-side algorithm lives in a static library
 # (nerf_map_core, SDK + Eigen only: every kernel runs in the configured ComputeBackend) shared by
 # the plugin and the tests.
-add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp
+add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
   src/pose_refinement.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
@@ -47,4 +47,13 @@ if(ORBEEZ_BUILD_TESTS)
   target_include_directories(nerf_pose_refinement PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
   target_link_libraries(nerf_pose_refinement PRIVATE nerf_map_core orbeez::dataset orbeez::host)
   set_target_properties(nerf_pose_refinement PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()
+
+# Depth read-outs of a saved map against ground-truth depth, pixel by pixel (README's diagnosis).
+if(ORBEEZ_BUILD_TESTS)
+  add_executable(nerf_depth_probe bench/nerf_depth_probe.cpp)
+  target_compile_options(nerf_depth_probe PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(nerf_depth_probe PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(nerf_depth_probe PRIVATE nerf_map_core orbeez::dataset orbeez::host)
+  set_target_properties(nerf_depth_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()

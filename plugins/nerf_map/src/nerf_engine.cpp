@@ -274,7 +274,7 @@ Status NerfEngine::upload_frames() {
   for (std::uint32_t i : order) {
     const Record& r = records_[trainable[i]];
     // The pose trained on: the front end's, with the photometric correction when refining.
-    uploaded_frames_.push_back(make_ray_frame(r.camera, refiner_.refined(trainable[i], r.T_world_cam), world_to_field_,
+    uploaded_frames_.push_back(make_ray_frame(color_camera(r.camera), refiner_.refined(trainable[i], r.T_world_cam), world_to_field_,
                                               r.pixel_offset, r.depth_offset));
     frame_record_.push_back(static_cast<std::uint32_t>(trainable[i]));
     if (r.depth_offset != kNoDepth) have_depth_targets_ = true;
@@ -611,6 +611,157 @@ Status NerfEngine::render_batch(const sdk::MarchConfig& march, const sdk::Compos
   return Status::ok();
 }
 
+namespace {
+constexpr std::uint32_t kDepthChunk = 4096;  // rays per chunk of a density pass
+}  // namespace
+
+// Depth pass: march, density-only field, then composite on the host (composite_forward's float
+// operations in its order: alpha = 1 - exp(-sigma dt), w = T alpha, weights 0 once T is below
+// min_transmittance), so each ray's weights are at hand for the median. The march keeps every
+// sample (no early termination), but the colour net is skipped.
+Status NerfEngine::density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t& n, DensityBatch& out) {
+  const sdk::MarchConfig march = march_config(false);
+  for (;;) {
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
+    const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
+    ORBEEZ_RETURN_IF_ERROR(backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, rays));
+    // A translucent room samples every occupied cell to the far wall: a few hundred per ray.
+    const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 256u * n);
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
+    const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
+                                   sample_dt_.handle,        ray_ranges_.handle,        capacity};
+    sdk::MarchResult marched;
+    ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
+    if (marched.capacity_reached && n > 1) {
+      n = std::max<std::uint32_t>(1, n / 2);
+      continue;
+    }
+    const std::uint32_t S = marched.sample_count;
+    if (S > 0) {
+      const sdk::FieldQuery q{sample_positions_.handle, BufferHandle{}, S, true};
+      ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                    sdk::FieldOutput{sample_density_.handle, BufferHandle{}},
+                                                    sdk::WorkspaceHandle{}));
+    }
+    out.ranges.resize(2ull * n);
+    out.t.resize(S);
+    out.dt.resize(S);
+    out.w.resize(S);
+    out.opacity.assign(n, 0.0f);
+    std::vector<float> sigma(S);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, out.ranges.data(), out.ranges.size() * 4));
+    if (S > 0) {
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, out.t.data(), S * 4ull));
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, out.dt.data(), S * 4ull));
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, sigma.data(), S * 4ull));
+    }
+    const float min_transmittance = sdk::CompositeConfig{}.min_transmittance;
+    for (std::uint32_t r = 0; r < n; ++r) {
+      const std::uint32_t b = out.ranges[2 * r], c = out.ranges[2 * r + 1];
+      float T = 1.0f, opacity = 0.0f;
+      for (std::uint32_t i = b; i < b + c; ++i) {
+        if (T < min_transmittance) {
+          out.w[i] = 0.0f;
+          continue;
+        }
+        const float alpha = 1.0f - std::exp(-sigma[i] * out.dt[i]);
+        out.w[i] = T * alpha;
+        opacity += out.w[i];
+        T *= 1.0f - alpha;
+      }
+      out.opacity[r] = opacity;
+    }
+    render_samples_ += S;
+    render_rays_ += n;
+    return Status::ok();
+  }
+}
+
+Status NerfEngine::depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result) {
+  const sdk::Camera& cam = request.camera;
+  const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
+  const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
+  std::uint32_t chunk = std::min<std::uint32_t>(kDepthChunk, std::max<std::uint32_t>(1, options_.render_chunk));
+  DensityBatch batch;
+  for (std::size_t first = 0; first < pixels;) {
+    if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
+    std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, batch));
+    chunk = std::min(chunk, n);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      const std::size_t p = first + i;
+      const float opacity = batch.opacity[i];
+      result.opacity.data()[p] = std::clamp(opacity, 0.0f, 1.0f);
+      if (!request.want_depth || opacity < options_.render_min_opacity) continue;
+      const std::uint32_t b = batch.ranges[2 * i], c = batch.ranges[2 * i + 1];
+      float d = 0.0f;
+      if (options_.depth_readout == DepthReadout::median && opacity >= 0.5f) {
+        depth_at_opacity(batch.t.data() + b, batch.dt.data() + b, batch.w.data() + b, c, 0.5f, d);
+      } else {
+        double wt = 0.0;
+        for (std::uint32_t k = b; k < b + c; ++k) wt += static_cast<double>(batch.w[k]) * batch.t[k];
+        d = static_cast<float>(wt / opacity);
+      }
+      const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
+      const double z = d / world_to_field_.scale * cam.ray_direction(Eigen::Vector2d(u, v)).z();
+      if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
+    }
+    first += n;
+  }
+  return Status::ok();
+}
+
+Status NerfEngine::probe_rays(const sdk::RenderRequest& request, std::vector<RayProbe>& probes) {
+  probes.clear();
+  const sdk::Camera& cam = request.camera;
+  if (!cam.valid()) return Status::invalid_argument("nerf_map: probe camera is invalid");
+  if (!finite_pose(request.T_world_cam)) return Status::invalid_argument("nerf_map: probe pose is not finite");
+  if (!initialized_) return Status::failed_precondition("nerf_map: no field yet");
+  const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
+  probes.resize(pixels);
+  const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
+  std::uint32_t chunk = kDepthChunk;
+  const double to_m = 1.0 / world_to_field_.scale;
+  DensityBatch batch;
+  for (std::size_t first = 0; first < pixels;) {
+    std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, batch));
+    chunk = std::min(chunk, n);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      RayProbe& p = probes[first + i];
+      const std::uint32_t b = batch.ranges[2 * i], c = batch.ranges[2 * i + 1];
+      p.opacity = batch.opacity[i];
+      for (std::uint32_t k = b; k < b + c; ++k) {
+        p.t.push_back(static_cast<float>(batch.t[k] * to_m));
+        p.dt.push_back(static_cast<float>(batch.dt[k] * to_m));
+        p.w.push_back(batch.w[k]);
+      }
+    }
+    first += n;
+  }
+  return Status::ok();
+}
+
+sdk::Camera NerfEngine::color_camera(const sdk::Camera& camera) const {
+  const std::vector<double>& c = options_.color_intrinsics;
+  if (c.size() != 6) return camera;
+  // Given for a c[4] x c[5] image; a camera of another resolution (a scaled render) scales them.
+  sdk::Camera out = camera;
+  const double sx = camera.width / c[4], sy = camera.height / c[5];
+  out.fx = c[0] * sx;
+  out.fy = c[1] * sy;
+  // Pixel centres at integer coordinates (camera.h): (c + 0.5) s - 0.5 maps centre to centre.
+  out.cx = (c[2] + 0.5) * sx - 0.5;
+  out.cy = (c[3] + 0.5) * sy - 0.5;
+  return out;
+}
+
 Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& result) {
   const sdk::Camera& cam = request.camera;
   if (!cam.valid()) {
@@ -629,6 +780,23 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   result.opacity = sdk::FloatImage(cam.width, cam.height, 1, 0.0f);
   if (!initialized_) return Status::ok();  // nothing trained yet: background, opacity 0
 
+  // Colour through the colour camera (color_intrinsics; else the requested one), by render_rays.
+  // Depth and opacity through the requested camera (on 7-Scenes: the depth sensor's): the median
+  // needs each ray's weights, so it takes the density pass (depth_pass); the mean comes with the
+  // colour when both cameras are the same.
+  const bool separate_colour = options_.color_intrinsics.size() == 6;
+  const bool median = options_.depth_readout == DepthReadout::median;
+  if (!request.want_depth) return render_pass(request, color_camera(cam), request.want_color, false, result);
+  if (request.want_color && (median || separate_colour)) {
+    ORBEEZ_RETURN_IF_ERROR(render_pass(request, color_camera(cam), true, false, result));
+  }
+  if (median) return depth_pass(request, result);
+  return render_pass(request, cam, request.want_color && !separate_colour, true, result);
+}
+
+Status NerfEngine::render_pass(const sdk::RenderRequest& request, const sdk::Camera& cam, bool want_color,
+                               bool want_depth, sdk::RenderResult& result) {
+  const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
   const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
   sdk::MarchConfig march = march_config(false);
   if (request.max_depth > 0) march.t_far = static_cast<float>(request.max_depth * world_to_field_.scale * 2.0);
@@ -649,26 +817,25 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
     ORBEEZ_RETURN_IF_ERROR(render_batch(march, composite, n, rendered));
     chunk = std::min(chunk, n);  // the reference path halves n when its sample buffer overflows
     if (!rendered) continue;     // retry these pixels with the shorter batch
-    {
-      rgb.resize(3ull * n);
-      depth.resize(n);
-      opacity.resize(n);
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_rgb_.handle, 0, rgb.data(), rgb.size() * 4));
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_depth_.handle, 0, depth.data(), depth.size() * 4));
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_opacity_.handle, 0, opacity.data(), opacity.size() * 4));
-      for (std::uint32_t i = 0; i < n; ++i) {
-        const std::size_t p = first + i;
-        if (request.want_color)
-          for (int c = 0; c < 3; ++c) result.color.data()[3 * p + c] = std::clamp(rgb[3 * i + c], 0.0f, 1.0f);
-        result.opacity.data()[p] = std::clamp(opacity[i], 0.0f, 1.0f);
-        if (request.want_depth && opacity[i] >= options_.render_min_opacity) {
-          // Composite depth is sum w_i t_i along the unit ray in field units: normalise by the
-          // opacity (expected termination distance given a hit) and convert to z metres.
-          const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
-          const double cos_axis = cam.ray_direction(Eigen::Vector2d(u, v)).z();
-          const double z = depth[i] / opacity[i] / world_to_field_.scale * cos_axis;
-          if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
-        }
+    rgb.resize(3ull * n);
+    depth.resize(n);
+    opacity.resize(n);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_rgb_.handle, 0, rgb.data(), rgb.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_depth_.handle, 0, depth.data(), depth.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_opacity_.handle, 0, opacity.data(), opacity.size() * 4));
+    for (std::uint32_t i = 0; i < n; ++i) {
+      const std::size_t p = first + i;
+      if (want_color)
+        for (int c = 0; c < 3; ++c) result.color.data()[3 * p + c] = std::clamp(rgb[3 * i + c], 0.0f, 1.0f);
+      if (!want_depth && request.want_depth) continue;  // the depth pass writes the opacity
+      result.opacity.data()[p] = std::clamp(opacity[i], 0.0f, 1.0f);
+      if (want_depth && opacity[i] >= options_.render_min_opacity) {
+        // Composite depth is sum w_i t_i along the unit ray in field units: normalise by the
+        // opacity (expected termination distance given a hit) and convert to z metres.
+        const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
+        const double cos_axis = cam.ray_direction(Eigen::Vector2d(u, v)).z();
+        const double z = depth[i] / opacity[i] / world_to_field_.scale * cos_axis;
+        if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
       }
     }
     first += n;

@@ -12,6 +12,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "depth_readout.h"
 #include "field_space.h"
 #include "orbeez/sdk/compute_backend.h"
 #include "orbeez/sdk/map.h"
@@ -54,6 +55,17 @@ struct NerfOptions {
   std::uint32_t render_chunk = 1u << 14;
   bool render_in_rounds = true;  // backend render_rays when it has one (early ray termination)
   float render_min_opacity = 0.5f;
+  // Rendered depth: median (where the accumulated opacity reaches 1/2; depth_readout.h) or the
+  // opacity-normalised mean sum w_i t_i / sum w_i. The median needs the per-sample weights, so
+  // depth comes from a density pass (march -> density-only field -> host compositing, no early
+  // termination) and colour from its own render_rays pass.
+  DepthReadout depth_readout = DepthReadout::median;
+  // Intrinsics of the colour images when they differ from the keyframe camera's (the dataset's,
+  // which on 7-Scenes is the depth sensor's: colour and depth are not registered there):
+  // [fx, fy, cx, cy, width, height], pixels of a width x height image; empty = the keyframe
+  // camera's. Training rays use them; renders give colour through them and depth / opacity
+  // through the requested camera. The colour camera is taken at the same pose.
+  std::vector<double> color_intrinsics;
   bool save_optimizer = true;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
@@ -77,6 +89,14 @@ class NerfEngine {
   sdk::Status save(const std::string& dir);
   sdk::Status load(const std::string& dir);
   sdk::Status stats(sdk::MapStats& stats) const;
+  // Diagnostics (bench/nerf_depth_probe): the samples of every pixel's ray of a render request,
+  // in marching order: t and dt in metres along the unit ray, the weights w_i (Eq. 5), and the
+  // opacity sum w_i; from the density pass of a median-depth render.
+  struct RayProbe {
+    std::vector<float> t, dt, w;
+    float opacity = 0.0f;
+  };
+  sdk::Status probe_rays(const sdk::RenderRequest& request, std::vector<RayProbe>& rays);
   // Frees every backend buffer (also done by the destructor).
   void release_all();
 
@@ -141,6 +161,21 @@ class NerfEngine {
   // anything was written.
   sdk::Status render_batch(const sdk::MarchConfig& march, const sdk::CompositeConfig& composite, std::uint32_t& n,
                            bool& rendered);
+  // The colour camera of a keyframe / render camera (color_intrinsics scaled to its size).
+  sdk::Camera color_camera(const sdk::Camera& camera) const;
+  // One render_batch pass through `camera` of the colour (want_color) and/or depth and opacity
+  // (want_depth; a colour-only pass also writes the opacity when the request wants no depth).
+  sdk::Status render_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, bool want_color,
+                          bool want_depth, sdk::RenderResult& result);
+  // Density pass over pixels first .. first+n-1 of `frame` (n may be halved when the samples do
+  // not fit): march, density-only field, host compositing; t, dt in field units.
+  struct DensityBatch {
+    std::vector<std::uint32_t> ranges;
+    std::vector<float> t, dt, w, opacity;
+  };
+  sdk::Status density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t& n, DensityBatch& out);
+  // Depth and opacity of a request through its camera by density passes (median or mean).
+  sdk::Status depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result);
 
   NerfOptions options_;
   sdk::ComputeBackend& backend_;

@@ -98,6 +98,16 @@ class NerfMap : public Map {
     o.render_chunk = static_cast<std::uint32_t>(params.get_int("render_chunk"));
     o.render_in_rounds = params.get_bool("render_in_rounds");
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
+    o.depth_readout = params.get_string("depth_readout") == "mean" ? orbeez::nerf::DepthReadout::mean : orbeez::nerf::DepthReadout::median;
+    o.color_intrinsics = params.get_real_list("color_intrinsics");
+    if (!o.color_intrinsics.empty()) {
+      const auto& c = o.color_intrinsics;
+      if (c.size() != 6) {
+        return bad("color_intrinsics", "needs 6 values [fx, fy, cx, cy, width, height], got " + std::to_string(c.size()));
+      }
+      for (double v : c)
+        if (!(std::isfinite(v) && v > 0)) return bad("color_intrinsics", "values must be finite and > 0");
+    }
     o.save_optimizer = params.get_bool("save_optimizer");
     // Photometric pose refinement (the ablation's L_rpj + L_pht; pose_refinement.h).
     o.pose_refinement.enabled = params.get_bool("pose_refinement");
@@ -224,6 +234,11 @@ const ParamSpec kParams[] = {
      "render with the backend's render_rays (rounds with early ray termination; same image); false or a "
      "backend without it: march all samples, then field, then composite"},
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
+    {"depth_readout", ParamType::string, "median", "rendered depth: median (opacity 1/2 crossing) or mean (sum w t / sum w)", 1, 0,
+     "median|mean"},
+    {"color_intrinsics", ParamType::real_list, "[]",
+     "colour camera [fx, fy, cx, cy, width, height] when the colour images are not registered to the dataset camera "
+     "(7-Scenes: the given camera is the depth sensor's); empty = the keyframe camera"},
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
     {"pose_refinement", ParamType::boolean, "false",
      "photometric pose refinement: keyframe poses also optimised by the NeRF colour loss (paper ablation L_rpj + "

@@ -17,6 +17,7 @@
 #include <map>
 #include <random>
 
+#include "depth_readout.h"
 #include "field_space.h"
 #include "nerf_engine.h"
 #include "orbeez/framework/dataset.h"
@@ -454,6 +455,63 @@ TEST(NerfMapPlugin, WithoutComputeBackendConfigureNamesTheFix) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Depth read-outs (depth_readout.h)
+
+// Samples of one ray through piecewise-constant density, weights by Eq. 5 (double, then f32).
+struct SyntheticRay {
+  std::vector<float> t, dt, w;
+  double opacity = 0, mean = 0;
+  template <typename Sigma>
+  SyntheticRay(double t_end, double step, Sigma sigma) {
+    double T = 1.0;
+    for (double x = 0.5 * step; x < t_end; x += step) {
+      const double alpha = 1.0 - std::exp(-sigma(x) * step);
+      const double wi = T * alpha;
+      T *= 1.0 - alpha;
+      t.push_back(static_cast<float>(x));
+      dt.push_back(static_cast<float>(step));
+      w.push_back(static_cast<float>(wi));
+      opacity += wi;
+      mean += wi * x;
+    }
+    mean /= opacity;
+  }
+};
+
+TEST(DepthReadout, MedianFindsTheSurfaceBehindFogWhereTheMeanDoesNot) {
+  // A 2.2 m fog of 0.25 / m (opacity 0.42) in front of an opaque wall at 2.5 m, 1 cm steps, as
+  // the young 7-Scenes field looks: the opacity-normalised mean lands ~0.5 m in front of the
+  // wall, the median on it.
+  const SyntheticRay fog_wall(4.0, 0.01, [](double x) { return x < 2.5 ? (x > 0.3 ? 0.25 : 0.0) : 200.0; });
+  float median = 0;
+  ASSERT_TRUE(depth_at_opacity(fog_wall.t.data(), fog_wall.dt.data(), fog_wall.w.data(),
+                               static_cast<std::uint32_t>(fog_wall.t.size()), 0.5f, median));
+  EXPECT_NEAR(median, 2.5, 0.01);
+  EXPECT_LT(fog_wall.mean, 2.5 - 0.4);  // the read-out the median replaces
+  // A homogeneous medium from 0: the opacity reaches 1/2 at exactly ln 2 / sigma, between
+  // samples, whatever the step (the exponential inside the crossing step is exact).
+  for (double step : {0.01, 0.1, 0.37}) {
+    const SyntheticRay uniform(10.0, step, [](double) { return 0.8; });
+    float d = 0;
+    ASSERT_TRUE(depth_at_opacity(uniform.t.data(), uniform.dt.data(), uniform.w.data(),
+                                 static_cast<std::uint32_t>(uniform.t.size()), 0.5f, d));
+    EXPECT_NEAR(d, std::log(2.0) / 0.8, 1e-5) << "step " << step;
+    ASSERT_TRUE(depth_at_opacity(uniform.t.data(), uniform.dt.data(), uniform.w.data(),
+                                 static_cast<std::uint32_t>(uniform.t.size()), 0.9f, d));
+    EXPECT_NEAR(d, std::log(10.0) / 0.8, 1e-5) << "step " << step;
+  }
+  // A ray that never reaches the level, an empty ray, a level outside (0, 1): no depth.
+  const SyntheticRay thin(3.0, 0.05, [](double) { return 0.1; });  // opacity 0.26
+  float untouched = -7.0f;
+  EXPECT_FALSE(depth_at_opacity(thin.t.data(), thin.dt.data(), thin.w.data(),
+                                static_cast<std::uint32_t>(thin.t.size()), 0.5f, untouched));
+  EXPECT_FALSE(depth_at_opacity(nullptr, nullptr, nullptr, 0, 0.5f, untouched));
+  EXPECT_FALSE(depth_at_opacity(fog_wall.t.data(), fog_wall.dt.data(), fog_wall.w.data(),
+                                static_cast<std::uint32_t>(fog_wall.t.size()), 1.0f, untouched));
+  EXPECT_EQ(untouched, -7.0f);
+}
+
+// ---------------------------------------------------------------------------------------------
 // With the gpu_cpu backend
 
 struct LoadedBackend {
@@ -804,6 +862,60 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   EXPECT_EQ(0, std::memcmp(saved_render.color.data(), loaded_render.color.data(), after.color.size() * sizeof(float)));
   for (Map* m : {map.get(), loaded.get(), wrong.get()}) EXPECT_TRUE(m->stop().is_ok());
   fs::remove_all(dir);
+}
+
+// Colour images that are not registered to the keyframe camera (7-Scenes: the dataset camera is
+// the depth sensor's, f 585 px; the colour camera's focal length is ~530 px): the plane's colour
+// is rendered through a camera with 12 % shorter focal length than the keyframes' camera. With
+// color_intrinsics the NeRF trains on the true colour rays and renders colour through them and
+// depth through the requested (depth) camera: both match the truth; without, the views disagree
+// on where every texel is and the render is compared against the colour camera's image.
+TEST(NerfMapBackend, ColorIntrinsicsTrainAndRenderThroughTheColourCamera) {
+  REQUIRE_GPU_CPU(b);
+  PlaneScene depth_scene, color_scene;
+  color_scene.camera.fx = color_scene.camera.fy = 30.0;
+  const int n = 12;
+  const SE3 held_out = depth_scene.pose(1, 2 * n);
+  ColorImage truth_color, unused_color;
+  DepthImage truth_depth, unused_depth;
+  color_scene.image(held_out, truth_color, unused_depth);
+  depth_scene.image(held_out, unused_color, truth_depth);
+  double psnr_of[2] = {0, 0}, depth_of[2] = {0, 0};
+  for (int with = 0; with < 2; ++with) {
+    TestHost host(b.backend.get());
+    auto params = tiny_params();
+    params["grid_resolution"] = "64";
+    if (with) params["color_intrinsics"] = "[30, 30, 19.5, 14.5, 40, 30]";
+    MapPtr map = make_map(host, params);
+    ASSERT_TRUE(map->add_sparse_points(depth_scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) {
+      auto k = std::make_shared<Keyframe>(*depth_scene.keyframe(i, depth_scene.pose(i, n)));
+      DepthImage d;
+      color_scene.image(k->T_world_cam, k->color, d);  // colour through the colour camera
+      ASSERT_TRUE(map->add_keyframe(k).is_ok());
+    }
+    StepResult r;
+    ASSERT_TRUE(map->step(StepBudget{0, 800}, r).is_ok());
+    RenderResult out;
+    ASSERT_TRUE(map->render(request_for(depth_scene.camera, held_out), out).is_ok());
+    ASSERT_EQ(out.color.width(), depth_scene.camera.width);
+    psnr_of[with] = psnr(out.color, truth_color);
+    std::vector<double> errors;
+    for (std::size_t i = 0; i < out.depth.size(); ++i)
+      if (out.depth.data()[i] > 0) errors.push_back(std::abs(out.depth.data()[i] - truth_depth.data()[i]));
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    std::sort(errors.begin(), errors.end());
+    depth_of[with] = errors[errors.size() / 2];
+    EXPECT_TRUE(map->stop().is_ok());
+  }
+  std::cout << "[ colour cam ] held-out PSNR " << psnr_of[0] << " dB without, " << psnr_of[1]
+            << " dB with color_intrinsics; median depth error " << depth_of[0] << " / " << depth_of[1] << " m\n";
+  // Measured (seed 5, 800 steps): 19.45 dB without, 20.73 dB with; depth 3.8 / 2.6 cm. A plane
+  // is the mildest case (a focal error is nearly a change of its depth); a room's views disagree
+  // far more (7-Scenes: README).
+  EXPECT_GT(psnr_of[1], psnr_of[0] + 0.8);
+  EXPECT_GT(psnr_of[1], 19.5);
+  EXPECT_LT(depth_of[1], 0.05);
 }
 
 TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
