@@ -1,8 +1,12 @@
 // bench_gpu_cuda: throughput of gpu_cuda beside gpu_cpu, both loaded through the registry.
 //   field fwd+bwd   samples/s of field_forward + field_backward on random points (default
 //                   FieldConfig: 16 levels x 2, T = 2^19, 64-wide MLPs)
+//   field fwd       samples/s of field_forward alone without a workspace (inference, as
+//                   render_rays' rounds: the fused MLP writes no activations there)
 //   training step   samples/s of a full step (rays, marching, field, compositing, loss, Adam)
 //                   on a synthetic sphere
+// gpu_cuda rows: per-layer fp32, per-layer TF32 (tensor_cores), fused fp32 and fused TF32
+// (fused_mlp), then gpu_cpu.
 // Time to a PSNR on lego runs through the pipeline instead (scripts/gpu_check.sh: orbeez run on
 // the lego config with compute gpu_cuda, progress_at_s checkpoints), not in this binary.
 // Rows of a backend that cannot start (gpu_cuda without a device) are skipped with a note.
@@ -91,6 +95,35 @@ double bench_field(ComputeBackend& be, std::uint32_t n) {
   while (reps < 3 || seconds_since(t0) < 1.0) {
     CHECK(be.field_forward(config, params, q, FieldOutput{sigma, rgb}, ws));
     CHECK(be.field_backward(config, params, q, bdd, bdr, ws, grads));
+    CHECK(be.synchronize());
+    ++reps;
+  }
+  return reps * static_cast<double>(n) / seconds_since(t0);
+}
+
+// field_forward without a workspace (inference).
+double bench_field_forward(ComputeBackend& be, std::uint32_t n) {
+  const FieldConfig config;
+  const FieldLayout L = field_layout(config);
+  BufferHandle params = zeros(be, 4 * L.total);
+  CHECK(be.field_init(config, params, 1));
+  std::mt19937 rng(2);
+  std::uniform_real_distribution<float> u(0, 1);
+  std::vector<float> pos(3 * n), dir(3 * n);
+  for (auto& x : pos) x = u(rng);
+  for (std::uint32_t i = 0; i < n; ++i) {
+    dir[3 * i] = 0.6f;
+    dir[3 * i + 1] = 0.0f;
+    dir[3 * i + 2] = 0.8f;
+  }
+  BufferHandle bp = upload(be, pos), bd = upload(be, dir), sigma = zeros(be, 4ull * n), rgb = zeros(be, 12ull * n);
+  const FieldQuery q{bp, bd, n, false};
+  CHECK(be.field_forward(config, params, q, FieldOutput{sigma, rgb}, {}));  // warm-up
+  CHECK(be.synchronize());
+  int reps = 0;
+  const auto t0 = Clock::now();
+  while (reps < 3 || seconds_since(t0) < 1.0) {
+    CHECK(be.field_forward(config, params, q, FieldOutput{sigma, rgb}, {}));
     CHECK(be.synchronize());
     ++reps;
   }
@@ -237,11 +270,16 @@ int main(int argc, char** argv) {
   BenchHost host;
   std::printf("bench_gpu_cuda: field fwd+bwd on %u samples, training steps of %u rays, default FieldConfig\n",
               samples, rays);
-  // gpu_cuda with fp32 MLP kernels, with TF32 tensor cores, then gpu_cpu.
+  // gpu_cuda with per-layer fp32 MLP kernels, per-layer TF32 tensor cores, the fused MLP (fp32,
+  // TF32), then gpu_cpu.
   const struct {
     const char* name;
-    bool tensor_cores;
-  } rows[] = {{"gpu_cuda", false}, {"gpu_cuda", true}, {"gpu_cpu", false}};
+    bool tensor_cores, fused_mlp;
+  } rows[] = {{"gpu_cuda", false, false},
+              {"gpu_cuda", true, false},
+              {"gpu_cuda", false, true},
+              {"gpu_cuda", true, true},
+              {"gpu_cpu", false, false}};
   for (const auto& row : rows) {
     const char* name = row.name;
     if (!run_cpu && std::string(name) == "gpu_cpu") continue;
@@ -253,18 +291,23 @@ int main(int argc, char** argv) {
     } else {
       params.set("device", std::int64_t{0});
       params.set("tensor_cores", row.tensor_cores);
+      params.set("fused_mlp", row.fused_mlp);
     }
+    const char* variant = row.fused_mlp ? (row.tensor_cores ? " (fused_mlp, TF32 forward)" : " (fused_mlp, fp32)")
+                                        : (row.tensor_cores ? " (tensor_cores: TF32 forward)" : "");
     const Status s = be->configure(params, host);
     if (!s.is_ok()) {
-      std::printf("%-9s skipped: %s\n", name, s.to_string().c_str());
+      std::printf("%-9s%s skipped: %s\n", name, variant, s.to_string().c_str());
       continue;
     }
     BackendInfo info;
     CHECK(be->info(info));
-    std::printf("%-9s %s%s\n", name, info.device_name.c_str(), row.tensor_cores ? " (tensor_cores: TF32 forward)" : "");
+    std::printf("%-9s %s%s\n", name, info.device_name.c_str(), variant);
     const std::uint32_t n = std::string(name) == "gpu_cpu" ? std::min(samples, 1u << 16) : samples;
     const double field = bench_field(*be, n);
     std::printf("  field fwd+bwd   %12.3e samples/s (%u samples per call)\n", field, n);
+    const double forward = bench_field_forward(*be, n);
+    std::printf("  field fwd       %12.3e samples/s (inference, no workspace)\n", forward);
     const std::uint32_t r = std::string(name) == "gpu_cpu" ? std::min(rays, 1u << 12) : rays;
     const double step = bench_training(*be, r);
     std::printf("  training step   %12.3e samples/s (%u rays per step)\n", step, r);

@@ -49,13 +49,22 @@ struct FieldShape {
   // Forward products of the 16-row-multiple layers on TF32 tensor cores (sm_80+, WMMA 16x16x8,
   // fp32 accumulate); false: the fp32 tiled kernel everywhere. Not part of the config key.
   bool tensor_cores = false;
+  // The fused MLP (field.cu: one kernel per tile of 128 samples through encoding, both nets,
+  // SH, sigma and sigmoid, activations in shared memory; fp32, or TF32 WMMA with tensor_cores)
+  // instead of one launch per layer. Applies where fused_mlp_active says so. Not in the config key.
+  bool fused_mlp = false;
 };
 FieldShape make_field_shape(const sdk::FieldConfig& config);
 // Floats per sample of the activations field_forward keeps (forward_only: without the
 // backward's gradient rows, for inference scratch).
 std::size_t field_floats_per_sample(const FieldShape& shape, bool forward_only);
 std::string field_init(const FieldShape& shape, float* params, std::uint64_t seed, Stream stream);
+// fused_mlp set and the shape one the fused kernel is built for (64-wide hidden layers, 16 density
+// outputs, encoding width and colour input multiples of 8 up to 64); other shapes run per layer.
+bool fused_mlp_active(const FieldShape& shape);
 // act: field_floats_per_sample(shape, false) * count floats (or forward_only for inference).
+// With fused_mlp_active, act may be null: nothing is kept (inference); non-null, the rows
+// field_backward reads are written (the per-layer backward then runs on them unchanged).
 std::string field_forward(const FieldShape& shape, const float* params, const float* positions,
                           const float* directions, std::uint32_t count, bool density_only, float* density,
                           float* rgb, float* act, Stream stream);

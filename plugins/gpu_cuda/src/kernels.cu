@@ -1126,8 +1126,9 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
     render_march_kernel<<<blocks_for(alive), kThreads, 0, stream>>>(a, bitfield, origins, directions, cur, alive, steps,
                                                                     state, counts, positions, dirs, ts, dts, total);
     ORBEEZ_TRY(launch_error("render_march_kernel"));
+    // The fused MLP keeps nothing for inference (act unused).
     ORBEEZ_TRY(field_forward(shape, params, positions, dirs, static_cast<std::uint32_t>(slots), false, density, srgb,
-                             act, stream_handle));
+                             fused_mlp_active(shape) ? nullptr : act, stream_handle));
     render_composite_kernel<<<blocks_for(alive), kThreads, 0, stream>>>(config.composite, config.march, cur, alive, steps,
                                                                         counts, ts, dts, density, srgb, state, flags,
                                                                         rgb, depth, opacity);

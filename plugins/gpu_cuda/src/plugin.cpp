@@ -68,6 +68,7 @@ class CudaBackend : public ComputeBackend {
     const std::int64_t device = params.get_int("device");
     const std::int64_t limit_mb = params.get_int("memory_limit_mb");
     const bool tensor_cores = params.get_bool("tensor_cores");
+    const bool fused_mlp = params.get_bool("fused_mlp");
     if (device < 0) return Status::invalid_argument("gpu_cuda: parameter 'device' must be >= 0");
     if (limit_mb < 0)
       return Status::invalid_argument("gpu_cuda: parameter 'memory_limit_mb' must be >= 0 (0 = no cap)");
@@ -87,6 +88,10 @@ class CudaBackend : public ComputeBackend {
     tensor_cores_ = tensor_cores && properties_.major >= 8;
     if (tensor_cores && !tensor_cores_)
       host.log(LogLevel::warn, "gpu_cuda: tensor_cores needs sm_80 or newer; using the fp32 MLP kernels");
+    fused_mlp_ = fused_mlp;
+    if (fused_mlp)
+      host.log(LogLevel::info, std::string("gpu_cuda: fused MLP kernel (") + (tensor_cores_ ? "TF32 WMMA" : "fp32") +
+                                   "); never validated on a device before this build, compare against gpu_cpu");
     configured_ = true;
     host.log(LogLevel::info, "gpu_cuda: " + properties_.name + " (sm_" + std::to_string(properties_.major) +
                                  std::to_string(properties_.minor) + ", " +
@@ -249,7 +254,7 @@ class CudaBackend : public ComputeBackend {
       ws->key = config_key(config);
       ws->valid = true;
       act = static_cast<float*>(ws->storage.pointer);
-    } else {
+    } else if (!dev::fused_mlp_active(m)) {  // the fused MLP keeps nothing without a workspace
       void* scratch = nullptr;
       ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, n * dev::field_floats_per_sample(m, true) * sizeof(float), where,
                                             scratch));
@@ -816,6 +821,7 @@ class CudaBackend : public ComputeBackend {
       shape_key_ = key;
     }
     shape_.tensor_cores = tensor_cores_;
+    shape_.fused_mlp = fused_mlp_;
     return shape_;
   }
   static std::uint64_t cells(const OccupancyGrid& g) { return occupancy_cells(g); }
@@ -844,6 +850,7 @@ class CudaBackend : public ComputeBackend {
 
   bool configured_ = false;
   bool tensor_cores_ = false;
+  bool fused_mlp_ = false;
   dev::DeviceProperties properties_;
   dev::Stream default_stream_ = nullptr;
   std::map<std::uint64_t, DeviceBuffer> buffers_;
@@ -861,6 +868,10 @@ const ParamSpec kGpuCudaParams[] = {
     {"tensor_cores", ParamType::boolean, "false",
      "forward MLP layers on TF32 tensor cores (WMMA 16x16x8, fp32 accumulate; sm_80+); false: fp32 kernels "
      "(closest to gpu_cpu)"},
+    {"fused_mlp", ParamType::boolean, "false",
+     "field MLPs in one fused kernel per 128-sample tile (encoding, both nets, SH, sigma, sigmoid; activations in "
+     "shared memory; fp32, or TF32 WMMA with tensor_cores) for the default 64-wide shapes, per-layer otherwise; the "
+     "backward stays per layer. Off by default: not yet run on a device"},
     {"memory_limit_mb", ParamType::integer, "0",
      "cap on buffer + workspace + scratch device memory in MiB; alloc beyond it fails with out_of_memory (0 = no "
      "cap)",

@@ -50,7 +50,7 @@ struct Backend {
   PluginPtr<ComputeBackend> backend;
   test::TestHost host;
   Status configure_status;
-  explicit Backend(const std::string& name, int memory_limit_mb = 0, bool tensor_cores = false) {
+  explicit Backend(const std::string& name, int memory_limit_mb = 0, bool tensor_cores = false, bool fused_mlp = false) {
     backend = registry().create_compute(name);
     ParamSet params;
     params.set("memory_limit_mb", std::int64_t{memory_limit_mb});
@@ -59,6 +59,7 @@ struct Backend {
     else {
       params.set("device", std::int64_t{0});
       params.set("tensor_cores", tensor_cores);
+      params.set("fused_mlp", fused_mlp);
     }
     configure_status = backend->configure(params, host);
   }
@@ -87,8 +88,9 @@ struct Backend {
 
 // Both backends, or a skip where no CUDA device is present.
 #define REQUIRE_DEVICE(cuda) REQUIRE_DEVICE_WITH(cuda, false)
-#define REQUIRE_DEVICE_WITH(cuda, tensor_cores)                                                       \
-  Backend cuda("gpu_cuda", 0, tensor_cores);                                                          \
+#define REQUIRE_DEVICE_WITH(cuda, tensor_cores) REQUIRE_DEVICE_FUSED(cuda, tensor_cores, false)
+#define REQUIRE_DEVICE_FUSED(cuda, tensor_cores, fused_mlp)                                           \
+  Backend cuda("gpu_cuda", 0, tensor_cores, fused_mlp);                                               \
   if (cuda.configure_status.code() == StatusCode::unavailable)                                        \
     GTEST_SKIP() << "no CUDA device: " << cuda.configure_status.message();                            \
   ASSERT_TRUE(cuda.configure_status.is_ok()) << cuda.configure_status.to_string();                    \
@@ -202,13 +204,16 @@ TEST(GpuCudaPlugin, LoadsThroughTheRegistry) {
   const PluginInfo* info = registry().find("gpu_cuda");
   ASSERT_NE(info, nullptr) << "orbeez_gpu_cuda.so not found in " << ORBEEZ_BUILD_PLUGIN_DIR;
   EXPECT_EQ(info->kind, PluginKind::compute);
-  bool has_limit = false, has_device = false;
+  bool has_limit = false, has_device = false, fused_off = false;
   for (const auto& p : info->params) {
     has_limit = has_limit || p.name == "memory_limit_mb";
     has_device = has_device || p.name == "device";
+    // The fused MLP is opt-in until it has run on a device.
+    fused_off = fused_off || (p.name == "fused_mlp" && p.type == ParamType::boolean && p.default_value == "false");
   }
   EXPECT_TRUE(has_limit);
   EXPECT_TRUE(has_device);
+  EXPECT_TRUE(fused_off) << "gpu_cuda must declare fused_mlp (boolean, default false)";
   auto backend = registry().create_compute("gpu_cuda");
   ASSERT_TRUE(backend);
 }
@@ -320,20 +325,34 @@ FieldRun run_field(Backend& be, const FieldConfig& config, const std::vector<flo
 // fp32 kernels: sigma/rgb within 1e-5, gradients within 1e-4 of each block's largest magnitude.
 // TF32 tensor cores (forward products only): inputs rounded to a 10-bit mantissa (relative 4.9e-4
 // per operand) through four layers, so 1e-2 for outputs and gradients.
-void field_parity(bool density_only, bool tensor_cores) {
-  REQUIRE_DEVICE_WITH(cuda, tensor_cores);
+//
+// fused_mlp: the fused kernels (field.cu) instead of one launch per layer, the same bounds: the
+// fp32 fused kernel performs the per-layer path's operations (fused multiply-adds over k in
+// ascending order, the same expf) and differs from gpu_cpu only in summation order and in the
+// atomic order of the weight gradients (one partial sum per 128-sample tile instead of per
+// 1024-sample chunk), which the 1e-4-of-the-largest-magnitude gradient bound already covers;
+// the TF32 variant rounds the same operands as the per-layer TF32 path. `config` defaults to the
+// small test field (8 levels x 2 = 16 encoding inputs); `n` covers tails (5000 = 39 x 128 + 8),
+// a single sample, one past a tile, and zero samples (nothing written, gradients stay zero).
+void field_parity(bool density_only, bool tensor_cores, bool fused = false, std::uint32_t n = 5000,
+                  FieldConfig config = small_config()) {
+  REQUIRE_DEVICE_FUSED(cuda, tensor_cores, fused);
   const double out_tol = tensor_cores ? 1e-2 : 1e-5, grad_tol = tensor_cores ? 1e-2 : 1e-4;
-  FieldConfig config = small_config();
   const FieldLayout L = field_layout(config);
   // Larger hash values than the init's 1e-4, so the MLPs see a varied encoding.
   std::vector<float> params = random_floats(L.total, -0.5f, 0.5f, 3);
   for (std::uint64_t i = L.hash_count; i < L.total; ++i) params[i] *= 0.6f;
-  const std::uint32_t n = 5000;
   std::vector<float> positions = random_floats(3 * n, -0.05f, 1.05f, 4);  // some outside [0,1]^3
   const std::vector<float> directions = random_directions(n, 5);
   const std::vector<float> d_density = random_floats(n, -1, 1, 6), d_rgb = random_floats(3 * n, -1, 1, 7);
   const FieldRun a = run_field(cuda, config, params, positions, directions, d_density, d_rgb, density_only);
   const FieldRun b = run_field(cpu, config, params, positions, directions, d_density, d_rgb, density_only);
+  if (n == 0) {
+    // No samples: no output, and field_backward adds nothing to the (zeroed) gradients.
+    EXPECT_EQ(std::count(a.gradients.begin(), a.gradients.end(), 0.0f), static_cast<std::ptrdiff_t>(L.total));
+    EXPECT_EQ(a.gradients, b.gradients);
+    return;
+  }
   expect_close(a.density, b.density, out_tol, 1e-6, "density");
   if (!density_only) expect_close(a.rgb, b.rgb, out_tol, 1e-6, "rgb");
   auto slice = [](const std::vector<float>& v, std::uint64_t begin, std::uint64_t end) {
@@ -360,11 +379,33 @@ TEST(GpuCudaParity, FieldForwardAndBackward) { field_parity(false, false); }
 TEST(GpuCudaParity, FieldForwardAndBackwardDensityOnly) { field_parity(true, false); }
 TEST(GpuCudaParity, FieldForwardAndBackwardOnTensorCores) { field_parity(false, true); }
 
+// The fused MLP (fused_mlp: true), fp32 and TF32, on the inputs above; then the tails.
+TEST(GpuCudaParity, FusedFieldForwardAndBackward) { field_parity(false, false, true); }
+TEST(GpuCudaParity, FusedFieldForwardAndBackwardDensityOnly) { field_parity(true, false, true); }
+TEST(GpuCudaParity, FusedFieldForwardAndBackwardOnTensorCores) { field_parity(false, true, true); }
+TEST(GpuCudaParity, FusedFieldTailsAndZeroSamples) {
+  for (const std::uint32_t n : {1u, 127u, 129u, 0u}) {
+    SCOPED_TRACE("n = " + std::to_string(n));
+    field_parity(false, false, true, n);
+    field_parity(false, true, true, n);
+    if (HasFatalFailure() || IsSkipped()) return;
+  }
+}
+// The default encoding width (16 levels x 2 = 32 inputs) with a small table.
+TEST(GpuCudaParity, FusedFieldWithThirtyTwoEncodingInputs) {
+  FieldConfig config = small_config();
+  config.grid.levels = 16;
+  config.grid.per_level_scale = 1.25;
+  field_parity(false, false, true, 3000, config);
+  if (IsSkipped()) return;
+  field_parity(false, true, true, 3000, config);
+}
+
 // Input gradients for photometric pose refinement (compute_backend.h's field_backward_inputs and
 // ray_gradients): dL/d(position, direction) and their per-ray chain as gpu_cpu (fp32 sums in
 // another order: 1e-4 of the largest magnitude), and the parameter gradients unchanged.
-TEST(GpuCudaParity, InputGradientsAndRayGradients) {
-  REQUIRE_DEVICE(cuda);
+void input_gradient_parity(bool fused) {
+  REQUIRE_DEVICE_FUSED(cuda, false, fused);
   const FieldConfig config = small_config();
   const FieldLayout L = field_layout(config);
   std::vector<float> params = random_floats(L.total, -0.5f, 0.5f, 13);
@@ -404,6 +445,9 @@ TEST(GpuCudaParity, InputGradientsAndRayGradients) {
   const char* names[5] = {"d_positions", "d_directions", "parameter gradients", "ray d_origins", "ray d_directions"};
   for (int i = 0; i < 5; ++i) expect_close(out[0][i], out[1][i], 1e-4, 1e-9, names[i]);
 }
+
+TEST(GpuCudaParity, InputGradientsAndRayGradients) { input_gradient_parity(false); }
+TEST(GpuCudaParity, FusedInputGradientsAndRayGradients) { input_gradient_parity(true); }
 
 TEST(GpuCudaParity, CameraAndTrainingRays) {
   REQUIRE_DEVICE(cuda);
@@ -586,8 +630,8 @@ TEST(GpuCudaParity, CompositeForwardBackwardAndLosses) {
 // field -> composite on the same contrasty field (tables scaled up, log-density row scaled so
 // some rays turn opaque within a few samples): the same image within the field's 1e-5 and
 // expf's few ulp, and fewer samples than marched.
-TEST(GpuCudaParity, RenderRaysMatchesMarchFieldComposite) {
-  REQUIRE_DEVICE(cuda);
+void render_parity(bool fused) {
+  REQUIRE_DEVICE_FUSED(cuda, false, fused);
   const FieldConfig config = small_config();
   const FieldLayout L = field_layout(config);
   BufferHandle init = cpu.zeros<float>(L.total);
@@ -659,6 +703,10 @@ TEST(GpuCudaParity, RenderRaysMatchesMarchFieldComposite) {
   // flips on a last-ulp transmittance (each worth at most one round of steps).
   EXPECT_NEAR(static_cast<double>(a.samples), static_cast<double>(b.samples), 0.01 * b.samples);
 }
+
+TEST(GpuCudaParity, RenderRaysMatchesMarchFieldComposite) { render_parity(false); }
+// render_rays' rounds on the fused forward (nothing kept: no activations are written).
+TEST(GpuCudaParity, FusedRenderRaysMatchesMarchFieldComposite) { render_parity(true); }
 
 TEST(GpuCudaParity, AdamStepIsIdentical) {
   REQUIRE_DEVICE(cuda);
@@ -870,6 +918,18 @@ TEST(GpuCudaEndToEnd, FitsAColouredSphereLikeGpuCpu) {
   const double last_cpu = train_sphere(cpu, first_cpu);
   std::printf("sphere fit PSNR: gpu_cuda %.1f -> %.1f dB, gpu_cpu %.1f -> %.1f dB\n", first_cuda, last_cuda,
               first_cpu, last_cpu);
+  EXPECT_GT(last_cuda, 20.0);
+  EXPECT_GT(last_cuda, first_cuda + 8.0);
+  EXPECT_NEAR(last_cuda, last_cpu, 1.5);
+}
+
+TEST(GpuCudaEndToEnd, FitsAColouredSphereWithTheFusedMlp) {
+  REQUIRE_DEVICE_FUSED(cuda, false, true);
+  double first_cuda = 0, first_cpu = 0;
+  const double last_cuda = train_sphere(cuda, first_cuda);
+  const double last_cpu = train_sphere(cpu, first_cpu);
+  std::printf("sphere fit PSNR with the fused MLP: gpu_cuda %.1f -> %.1f dB, gpu_cpu %.1f -> %.1f dB\n", first_cuda,
+              last_cuda, first_cpu, last_cpu);
   EXPECT_GT(last_cuda, 20.0);
   EXPECT_GT(last_cuda, first_cuda + 8.0);
   EXPECT_NEAR(last_cuda, last_cpu, 1.5);
