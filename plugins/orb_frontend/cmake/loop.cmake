@@ -37,7 +37,10 @@ if(ORBEEZ_BUILD_TESTS)
     target_link_libraries(test_orb_loop_system PRIVATE orb_system orbeez::dataset orbeez::evaluation
       GTest::gtest GTest::gtest_main)
     target_compile_definitions(test_orb_loop_system PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${ORB_DEFAULT_DATA_DIR}")
-    gtest_discover_tests(test_orb_loop_system PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+    # One ctest entry, one process: the tests share the synthetic renderings (function statics),
+    # which cost more than the front-end runs.
+    add_test(NAME test_orb_loop_system COMMAND test_orb_loop_system)
+    set_tests_properties(test_orb_loop_system PROPERTIES LABELS plugin)
   endif()
 endif()
 

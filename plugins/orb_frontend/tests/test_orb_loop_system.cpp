@@ -1,17 +1,28 @@
 // Loop closing through the plugin's entry points on the framework's synthetic room, with exact
-// ground truth:
-//  - an orbit (returns to its start) run a bit past its start, with an injected drift: the
-//    front end is given a focal length 2% too long (a calibration error), so every rotation is
-//    under-estimated and the trajectory does not close. With loop closing on, the revisit is
-//    detected and the corrected keyframe trajectory's ATE must drop to at most half of the same
-//    run with loop closing off;
-//  - a sweep (never revisits): no loop may be accepted;
+// ground truth. Every test runs in one process (one ctest entry, see cmake/loop.cmake) so the
+// two renderings, the slow part, are made once:
+//  - an orbit (returns exactly to its start; 150 frames at 10 fps: one lap of ~6.7 m, 2.4 deg and
+//    ~4.5 cm per frame, wide enough for monocular parallax) run a little past its start, with an
+//    injected drift: the front end is given a focal length 2% too long (a calibration error), so
+//    rotations are under-estimated, monocular scale drifts, and the trajectory does not close.
+//    With loop closing on, the revisit is detected and the corrected keyframe trajectory's ATE
+//    must drop to at most half of the same run with loop closing off: RGB-D (SE3) and monocular
+//    (Sim3 verification and pose graph: the scale drift is corrected);
+//  - a sweep (never revisits): no loop may be accepted, RGB-D and monocular;
 //  - relocalization through the place index after a jump back along the orbit (a kidnapped
-//    camera).
+//    camera);
+//  - the global BA after a loop solves with the map unlocked (a frame is tracked meanwhile) and a
+//    stop request (the host's shutdown) ends it at once, and finish() after it returns promptly.
 #include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cstdio>
+#include <future>
+#include <functional>
 #include <map>
+#include <mutex>
 #include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -21,15 +32,39 @@ namespace orbeez::orb::test {
 namespace {
 
 constexpr std::size_t kOrbitFrames = 150;  // one lap
-constexpr std::size_t kRevisitFrames = 45; // fed again after the lap: the revisit
+constexpr double kOrbitFps = 10;           // sets the lap's length (the generator walks at 0.45 m/s)
+constexpr std::size_t kRgbdRevisit = 30;   // frames fed again after the lap (the revisit)
+constexpr std::size_t kMonoRevisit = 10;
 constexpr int kWidth = 320, kHeight = 240;
 
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
 const CachedDataset& orbit() {
-  static const CachedDataset cached(*open_synthetic(sdk::SensorType::rgbd, kOrbitFrames, "orbit", kWidth, kHeight), true);
+  static const CachedDataset cached = [] {
+    const auto t0 = std::chrono::steady_clock::now();
+    DatasetOptions o;
+    o.format = "synthetic";
+    o.sensor = sdk::SensorType::rgbd;
+    o.synthetic.frames = kOrbitFrames;
+    o.synthetic.fps = kOrbitFps;
+    o.synthetic.width = kWidth;
+    o.synthetic.height = kHeight;
+    o.synthetic.path = "orbit";
+    CachedDataset d(*open_dataset(o), true);
+    std::printf("orbit rendered in %.1f s\n", seconds_since(t0));
+    return d;
+  }();
   return cached;
 }
 const CachedDataset& sweep() {
-  static const CachedDataset cached(*open_synthetic(sdk::SensorType::rgbd, 100, "sweep", kWidth, kHeight), true);
+  static const CachedDataset cached = [] {
+    const auto t0 = std::chrono::steady_clock::now();
+    CachedDataset d(*open_synthetic(sdk::SensorType::rgbd, 100, "sweep", kWidth, kHeight), true);
+    std::printf("sweep rendered in %.1f s\n", seconds_since(t0));
+    return d;
+  }();
   return cached;
 }
 
@@ -91,59 +126,116 @@ int count_lines(const TestHost& host, const std::string& needle) {
 struct LoopRun {
   double ate_frames = 0, ate_keyframes = 0;
   int loops = 0;
-  std::size_t ok_frames = 0;
+  std::size_t ok_frames = 0, keyframes = 0;
   std::vector<std::string> loop_lines;
+  double seconds = 0;
 };
 
-LoopRun run(const Dataset& dataset, bool loop_closing, Alignment alignment, const std::string& sensor) {
+LoopRun run(const Dataset& dataset, bool loop_closing, Alignment alignment, const std::string& sensor,
+            const std::string& features) {
+  const auto t0 = std::chrono::steady_clock::now();
   TestHost host;
-  auto fe = make_frontend(host, {{"sensor", sensor}, {"features", "600"}, {"loop_closing", loop_closing ? "true" : "false"},
+  auto fe = make_frontend(host, {{"sensor", sensor}, {"features", features}, {"loop_closing", loop_closing ? "true" : "false"},
                                  {"final_ba_seconds", "0"}});
   EXPECT_TRUE(fe);
   LoopRun r;
   if (!fe) return r;
   const RunLog log = run_sequential(*fe, dataset, dataset.size());
   r.ok_frames = log.ok_frames();
+  r.keyframes = log.keyframes.size();
+  if (log.trajectory.size() < 3 || log.keyframes.size() < 3) {
+    ADD_FAILURE() << sensor << ": too little tracked (" << log.trajectory.size() << " frames)";
+    return r;
+  }
   r.ate_frames = compute_ate(log.trajectory, dataset.ground_truth(), alignment, 1e-3).translation.rmse;
   r.ate_keyframes = compute_ate(corrected_keyframes(log), dataset.ground_truth(), alignment, 1e-3).translation.rmse;
   for (const std::string& l : host.lines)
     if (l.find("loop closed") != std::string::npos) r.loop_lines.push_back(l);
   r.loops = static_cast<int>(r.loop_lines.size());
   EXPECT_EQ(count_lines(host, "did not converge"), 0);
+  r.seconds = seconds_since(t0);
   return r;
 }
 
-TEST(OrbLoopSystem, RgbdOrbitWithDriftIsClosedAndAteHalves) {
-  const DriftedLoop dataset(orbit(), kRevisitFrames, 0.02, true);
-  const LoopRun off = run(dataset, false, Alignment::se3, "rgbd");
-  const LoopRun on = run(dataset, true, Alignment::se3, "rgbd");
-  std::printf("RGB-D orbit, focal +2%%: keyframe ATE off %.4f m, on %.4f m (frames: %.4f / %.4f), loops %d\n",
-              off.ate_keyframes, on.ate_keyframes, off.ate_frames, on.ate_frames, on.loops);
+struct LoopLine {
+  unsigned query_kf = 0, query_frame = 0, loop_kf = 0, loop_frame = 0;
+  double scale = 0;
+};
+
+// "loop closed: keyframe Q (frame F) <-> keyframe L (frame G), N matches, scale S, ..."
+bool parse_loop_line(const std::string& line, LoopLine& out) {
+  const std::size_t at = line.find("keyframe");
+  const std::size_t sc = line.find("scale ");
+  if (at == std::string::npos || sc == std::string::npos) return false;
+  return std::sscanf(line.c_str() + at, "keyframe %u (frame %u) <-> keyframe %u (frame %u)", &out.query_kf,
+                     &out.query_frame, &out.loop_kf, &out.loop_frame) == 4 &&
+         std::sscanf(line.c_str() + sc, "scale %lf", &out.scale) == 1;
+}
+
+void print(const char* what, const LoopRun& off, const LoopRun& on) {
+  std::printf("%s: keyframe ATE off %.4f m, on %.4f m (frames: %.4f / %.4f), loops %d, tracked %zu / %zu, "
+              "keyframes %zu / %zu, %.1f s + %.1f s\n",
+              what, off.ate_keyframes, on.ate_keyframes, off.ate_frames, on.ate_frames, on.loops, off.ok_frames,
+              on.ok_frames, off.keyframes, on.keyframes, off.seconds, on.seconds);
   for (const std::string& l : on.loop_lines) std::printf("  %s\n", l.c_str());
+}
+
+TEST(OrbLoopSystem, RgbdOrbitWithDriftIsClosedAndAteHalves) {
+  const DriftedLoop dataset(orbit(), kRgbdRevisit, 0.02, true);
+  const LoopRun off = run(dataset, false, Alignment::se3, "rgbd", "600");
+  const LoopRun on = run(dataset, true, Alignment::se3, "rgbd", "600");
+  print("RGB-D orbit, focal +2%", off, on);
   EXPECT_EQ(off.loops, 0);
   EXPECT_EQ(off.ok_frames, dataset.size());
   EXPECT_EQ(on.ok_frames, dataset.size());
-  EXPECT_GT(off.ate_keyframes, 0.02) << "the injected drift must be visible";
+  EXPECT_GT(off.ate_keyframes, 0.05) << "the injected drift must be visible";
   ASSERT_GE(on.loops, 1) << "the revisit is detected";
   EXPECT_LE(on.ate_keyframes, 0.5 * off.ate_keyframes);
-  // The loop is closed at the revisit: a keyframe after the lap against one from its start.
-  const std::string& first = on.loop_lines.front();
-  unsigned q_kf = 0, q_frame = 0, l_kf = 0, l_frame = 0;
-  ASSERT_EQ(std::sscanf(first.c_str() + first.find("keyframe"), "keyframe %u (frame %u) <-> keyframe %u (frame %u)", &q_kf,
-                        &q_frame, &l_kf, &l_frame),
-            4)
-      << first;
-  EXPECT_GE(q_frame, kOrbitFrames - 5) << first;
-  // The revisit frame q_frame shows source frame q_frame - kOrbitFrames + 1; the loop keyframe is near it.
-  EXPECT_LE(l_frame, kRevisitFrames + 10) << first;
+  // The loop is closed at the revisit: a keyframe at the lap's end or after it against one from
+  // its start (the revisit frame F shows source frame F - kOrbitFrames + 1).
+  LoopLine first;
+  ASSERT_TRUE(parse_loop_line(on.loop_lines.front(), first)) << on.loop_lines.front();
+  EXPECT_GE(first.query_frame, kOrbitFrames - 5) << on.loop_lines.front();
+  EXPECT_LE(first.loop_frame, kRgbdRevisit + 10) << on.loop_lines.front();
+  EXPECT_EQ(first.scale, 1.0) << "RGB-D loops are rigid (SE3)";
+}
+
+// Monocular: the same orbit without depth. Verification estimates a Sim3 and the pose graph frees
+// every keyframe's scale, so the scale drift the focal error causes over the lap is corrected.
+TEST(OrbLoopSystem, MonocularOrbitWithDriftIsClosedBySim3AndAteHalves) {
+  const DriftedLoop dataset(orbit(), kMonoRevisit, 0.02, false);
+  const LoopRun off = run(dataset, false, Alignment::sim3, "monocular", "400");
+  const LoopRun on = run(dataset, true, Alignment::sim3, "monocular", "400");
+  print("monocular orbit, focal +2%", off, on);
+  EXPECT_EQ(off.loops, 0);
+  // Two frames initialize (the two-view reference and the first tracked frame).
+  EXPECT_GE(off.ok_frames, dataset.size() - 5);
+  EXPECT_GE(on.ok_frames, dataset.size() - 5);
+  EXPECT_GT(off.ate_keyframes, 0.03) << "the injected drift must be visible (Sim3-aligned)";
+  ASSERT_GE(on.loops, 1) << "the revisit is detected";
+  EXPECT_LE(on.ate_keyframes, 0.5 * off.ate_keyframes);
+  LoopLine first;
+  ASSERT_TRUE(parse_loop_line(on.loop_lines.front(), first)) << on.loop_lines.front();
+  EXPECT_GE(first.query_frame, kOrbitFrames - 5) << on.loop_lines.front();
+  EXPECT_LE(first.loop_frame, kMonoRevisit + 10) << on.loop_lines.front();
+  // The scale drift is there (the loop's similarity is far from 1) and was the loop's to fix.
+  EXPECT_GT(std::abs(std::log(first.scale)), std::log(1.05)) << on.loop_lines.front();
 }
 
 TEST(OrbLoopSystem, NoLoopOnTheSweep) {
-  const DriftedLoop dataset(sweep(), 0, 0.02, true);
-  const LoopRun on = run(dataset, true, Alignment::se3, "rgbd");
-  for (const std::string& l : on.loop_lines) std::printf("  false loop: %s\n", l.c_str());
-  EXPECT_EQ(on.loops, 0) << "no loop on a path that never revisits";
-  EXPECT_EQ(on.ok_frames, dataset.size());
+  const DriftedLoop rgbd(sweep(), 0, 0.02, true);
+  const LoopRun r = run(rgbd, true, Alignment::se3, "rgbd", "600");
+  for (const std::string& l : r.loop_lines) std::printf("  false RGB-D loop: %s\n", l.c_str());
+  EXPECT_EQ(r.loops, 0) << "no loop on a path that never revisits";
+  EXPECT_EQ(r.ok_frames, rgbd.size());
+  const DriftedLoop mono(sweep(), 0, 0.02, false);
+  const LoopRun m = run(mono, true, Alignment::sim3, "monocular", "400");
+  for (const std::string& l : m.loop_lines) std::printf("  false monocular loop: %s\n", l.c_str());
+  std::printf("sweep: RGB-D %zu/%zu tracked, %zu keyframes, %.1f s; monocular %zu/%zu, %zu keyframes, %.1f s\n",
+              r.ok_frames, rgbd.size(), r.keyframes, r.seconds, m.ok_frames, mono.size(), m.keyframes, m.seconds);
+  EXPECT_EQ(m.loops, 0) << "no monocular loop on a path that never revisits";
+  EXPECT_GE(m.ok_frames, 0.9 * static_cast<double>(mono.size())) << "the monocular run must track to be a check";
+  EXPECT_GE(m.keyframes, 30u);
 }
 
 // Relocalization queries the place index: after 80 frames of the orbit the camera "jumps" back
@@ -200,6 +292,105 @@ TEST(OrbLoopSystem, RelocalizationThroughThePlaceIndexAfterAJump) {
   EXPECT_GE(lost, 1) << "the jump is detected as a loss";
   EXPECT_GE(recovered, 10) << "relocalized and tracked on after the jump";
   EXPECT_EQ(wrong, 0) << "the relocalized pose (and the two after) within 8 cm / 3 deg of the first pass";
+}
+
+// A host whose stop_requested() the test sets (the host's shutdown flag) and whose log lines go
+// through a hook (called on the thread that logs: here the mapping side, inside background_step).
+class HookHost final : public sdk::HostContext {
+ public:
+  void log(sdk::LogLevel, const std::string& message) noexcept override {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      lines.push_back(message);
+    }
+    if (hook) hook(message);
+  }
+  bool log_enabled(sdk::LogLevel level) const noexcept override { return level >= sdk::LogLevel::info; }
+  int thread_budget() const noexcept override { return 1; }
+  std::string output_dir() const override { return "/tmp"; }
+  std::uint64_t seed() const noexcept override { return 0; }
+  sdk::ComputeBackend* compute_backend() noexcept override { return nullptr; }
+  sdk::Status render_map(const std::string&, const sdk::RenderRequest&, sdk::RenderResult&) override {
+    return sdk::Status::not_found("no maps in this test");
+  }
+  bool stop_requested() const noexcept override { return stop.load(); }
+
+  std::atomic<bool> stop{false};
+  std::function<void(const std::string&)> hook;
+  std::vector<std::string> lines;
+  int count(const std::string& needle) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return static_cast<int>(std::count_if(lines.begin(), lines.end(),
+                                          [&](const std::string& l) { return l.find(needle) != std::string::npos; }));
+  }
+
+ private:
+  std::mutex mutex_;
+};
+
+// The global BA after a loop runs on the mapping side (background_step) with the map unlocked: a
+// frame is tracked on another thread while it runs. Shutdown (stop_requested) then ends it at its
+// next Ceres iteration, and finish() (whose final BA would take up to 60 s here) returns at once.
+// Caps are 60 s, so only the stop can make either prompt.
+TEST(OrbLoopSystem, GlobalBaLetsTrackingRunAndStopsAtShutdown) {
+  const DriftedLoop dataset(orbit(), kRgbdRevisit, 0.02, true);
+  HookHost host;
+  FrontendPtr fe(static_cast<sdk::Frontend*>(orbeez_plugin_exports::create()));
+  ASSERT_TRUE(fe->configure(make_params({{"sensor", "rgbd"}, {"features", "600"}, {"loop_closing", "true"},
+                                         {"loop_global_ba_seconds", "60"}, {"final_ba_seconds", "60"}}),
+                            host)
+                  .is_ok());
+  ASSERT_TRUE(fe->start().is_ok());
+
+  std::size_t next = 0;  // next frame to track
+  bool tracked_during_ba = false;
+  sdk::TrackingState state_during_ba = sdk::TrackingState::not_initialized;
+  std::chrono::steady_clock::time_point stop_time;
+  host.hook = [&](const std::string& line) {
+    if (line.find("global BA after the loop") == std::string::npos || host.stop.load()) return;
+    // The mapping side is inside background_step, about to solve: track the next frame from
+    // another thread, as the host's tracking thread would. If the BA held the map, this waits.
+    const LoadedFrame f = dataset.load(next);
+    auto tracked = std::async(std::launch::async, [&] {
+      sdk::TrackingResult result;
+      const bool ok = fe->track(f.as_frame(dataset.camera()), sdk::TrackContext{}, result).is_ok();
+      state_during_ba = result.state;
+      return ok;
+    });
+    tracked_during_ba = tracked.wait_for(std::chrono::seconds(20)) == std::future_status::ready && tracked.get();
+    ++next;
+    stop_time = std::chrono::steady_clock::now();
+    host.stop = true;  // shutdown requested while the global BA is about to run
+  };
+
+  double background_after_stop = -1;
+  while (next < dataset.size() && !host.stop.load()) {
+    const LoadedFrame f = dataset.load(next++);
+    sdk::TrackingResult result;
+    ASSERT_TRUE(fe->track(f.as_frame(dataset.camera()), sdk::TrackContext{}, result).is_ok());
+    for (int round = 0; round < 1000; ++round) {
+      sdk::FrontendOutput out;
+      bool did_work = false;
+      ASSERT_TRUE(fe->background_step(out, did_work).is_ok());
+      if (host.stop.load() && background_after_stop < 0) background_after_stop = seconds_since(stop_time);
+      if (!did_work || host.stop.load()) break;
+    }
+  }
+  ASSERT_TRUE(host.stop.load()) << "a loop was closed and its global BA started";
+  EXPECT_TRUE(tracked_during_ba) << "tracking ran while the global BA solved";
+  EXPECT_EQ(state_during_ba, sdk::TrackingState::ok);
+  EXPECT_EQ(host.count("global BA cancelled"), 1);
+  const auto t_finish = std::chrono::steady_clock::now();
+  sdk::FrontendOutput out;
+  EXPECT_TRUE(fe->finish(out).is_ok());
+  const double finish_seconds = seconds_since(t_finish);
+  std::printf("background_step returned %.3f s after the stop request, finish() took %.3f s\n", background_after_stop,
+              finish_seconds);
+  // Prompt: far below the 60 s caps (one Ceres iteration of this map takes milliseconds).
+  EXPECT_GE(background_after_stop, 0);
+  EXPECT_LT(background_after_stop, 5.0);
+  EXPECT_LT(finish_seconds, 5.0);
+  EXPECT_TRUE(fe->stop().is_ok());
 }
 
 }  // namespace
