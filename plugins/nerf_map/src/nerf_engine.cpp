@@ -126,6 +126,11 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
     return Status::invalid_argument(name + " is too large (" + std::to_string(k.camera.width) + "x" +
                                     std::to_string(k.camera.height) + ")");
   }
+  if (options_.carve_free_space) {
+    // Sight lines keyframe centre -> observed point, carved once the field space is fixed.
+    for (const auto& o : k.observations)
+      if (o.position_world.allFinite()) pending_carves_.push_back({k.T_world_cam.translation(), o.position_world});
+  }
   Record r;
   r.id = k.id;
   r.keyframe = keyframe;
@@ -328,9 +333,95 @@ Status NerfEngine::seed_sparse_points() {
                              static_cast<std::size_t>(c) * R * R * R;
     density[cell] = std::max(density[cell], seed_density);
     bits[cell / 8] |= static_cast<std::uint8_t>(1u << (cell % 8));
+    if (options_.carve_free_space) {
+      // Cells within carve_keep_cells of a point are never carved: a sight line that ends
+      // carve_margin before its own point still grazes the surface near it at shallow angles.
+      if (point_cells_.size() != density.size()) point_cells_.assign(density.size(), 0);
+      const int k = static_cast<int>(options_.carve_keep_cells);
+      const std::size_t base = static_cast<std::size_t>(c) * R * R * R;
+      for (int dz = -k; dz <= k; ++dz)
+        for (int dy = -k; dy <= k; ++dy)
+          for (int dx = -k; dx <= k; ++dx) {
+            const int X = x + dx, Y = y + dy, Z = z + dz;
+            if (X < 0 || Y < 0 || Z < 0 || X >= R || Y >= R || Z >= R) continue;
+            point_cells_[base + static_cast<std::size_t>(X) + static_cast<std::size_t>(R) * (Y + static_cast<std::size_t>(R) * Z)] = 1;
+          }
+    }
   }
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+}
+
+// Free-space carving from the sparse map (carve_free_space): a point a keyframe observed means
+// its line of sight was empty, so the cells from the keyframe's centre to carve_margin before the
+// point are marked free and stay out of the bitfield (occupancy updates clear them again), unless
+// a sparse point lies in them. Without it the young colour-only field fills the room in front of
+// the surfaces with a fog the occupancy grid keeps (nerf_map README, 7-Scenes diagnosis). Cells of
+// cascade 0 only (the unit cube; outer cascades are not carved); each line visits exactly the
+// cells it crosses (3-D DDA).
+Status NerfEngine::carve_free_space() {
+  if (!options_.carve_free_space || pending_carves_.empty()) return Status::ok();
+  const int R = grid_.resolution;
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * R * R * R;
+  if (free_cells_.size() != cells) free_cells_.assign(cells, 0);
+  if (point_cells_.size() != cells) point_cells_.assign(cells, 0);
+  const double margin = options_.carve_margin * world_to_field_.scale;
+  for (const auto& line : pending_carves_) {
+    const Eigen::Vector3d a = world_to_field_.to_field(line.first), b = world_to_field_.to_field(line.second);
+    const double length = (b - a).norm() - margin;
+    if (!(length > 0)) continue;
+    const Eigen::Vector3d d = (b - a).normalized();
+    // Clip [0, length] to the unit cube, then walk its cells exactly (Amanatides & Woo DDA).
+    double t0 = 0.0, t1 = length;
+    for (int k = 0; k < 3; ++k) {
+      if (std::abs(d[k]) < 1e-12) {
+        if (a[k] < 0.0 || a[k] > 1.0) t0 = t1 + 1.0;
+        continue;
+      }
+      double lo = (0.0 - a[k]) / d[k], hi = (1.0 - a[k]) / d[k];
+      if (lo > hi) std::swap(lo, hi);
+      t0 = std::max(t0, lo);
+      t1 = std::min(t1, hi);
+    }
+    if (!(t0 < t1)) continue;
+    const Eigen::Vector3d start = (a + t0 * d) * R;
+    int cell[3], step[3];
+    double next[3], delta[3];
+    for (int k = 0; k < 3; ++k) {
+      cell[k] = std::clamp(static_cast<int>(std::floor(start[k])), 0, R - 1);
+      step[k] = d[k] > 0 ? 1 : -1;
+      delta[k] = std::abs(d[k]) > 1e-12 ? 1.0 / (R * std::abs(d[k])) : 1e300;
+      const double boundary = d[k] > 0 ? cell[k] + 1.0 : static_cast<double>(cell[k]);
+      next[k] = std::abs(d[k]) > 1e-12 ? t0 + (boundary - start[k]) / (R * d[k]) : 1e300;
+    }
+    for (;;) {
+      free_cells_[static_cast<std::size_t>(cell[0]) +
+                  static_cast<std::size_t>(R) * (cell[1] + static_cast<std::size_t>(R) * cell[2])] = 1;
+      const int k = next[0] < next[1] ? (next[0] < next[2] ? 0 : 2) : (next[1] < next[2] ? 1 : 2);
+      if (next[k] > t1) break;
+      cell[k] += step[k];
+      if (cell[k] < 0 || cell[k] >= R) break;
+      next[k] += delta[k];
+    }
+  }
+  pending_carves_.clear();
+  std::vector<float> density;
+  std::vector<std::uint8_t> bits;
+  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  clear_carved_bits(bits);
+  return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+}
+
+std::size_t NerfEngine::clear_carved_bits(std::vector<std::uint8_t>& bits) const {
+  std::size_t cleared = 0;
+  if (free_cells_.size() != bits.size() * 8) return 0;
+  for (std::size_t i = 0; i < free_cells_.size(); ++i) {
+    if (!free_cells_[i] || point_cells_[i]) continue;
+    const auto mask = static_cast<std::uint8_t>(1u << (i % 8));
+    if (bits[i / 8] & mask) ++cleared;
+    bits[i / 8] &= static_cast<std::uint8_t>(~mask);
+  }
+  return cleared;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -355,6 +446,7 @@ Status NerfEngine::step(const sdk::StepBudget& budget, sdk::StepResult& result) 
   ORBEEZ_RETURN_IF_ERROR(upload_images());
   ORBEEZ_RETURN_IF_ERROR(upload_frames());
   ORBEEZ_RETURN_IF_ERROR(seed_sparse_points());
+  ORBEEZ_RETURN_IF_ERROR(carve_free_space());
   const auto t0 = std::chrono::steady_clock::now();
   const std::uint64_t limit = budget.iterations ? budget.iterations : ~0ull;
   double loss_sum = 0;
@@ -512,7 +604,14 @@ Status NerfEngine::update_occupancy() {
   u.decay = options_.occupancy_decay;
   u.opacity_threshold = options_.occupancy_threshold;
   ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count));
-  if (!options_.adaptive_occupancy_threshold) return Status::ok();
+  if (!options_.adaptive_occupancy_threshold) {
+    if (free_cells_.empty()) return Status::ok();
+    std::vector<float> density;
+    std::vector<std::uint8_t> bits;
+    ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+    clear_carved_bits(bits);
+    return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+  }
   // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean
   // density): with the fixed threshold alone a young field whose density is still ~exp(0) = 1
   // everywhere empties the whole grid at the first update and no ray is ever sampled again.
@@ -531,6 +630,7 @@ Status NerfEngine::update_occupancy() {
       ++occupied_cells;
     }
   }
+  occupied_cells -= clear_carved_bits(bits);
   occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(density.size());
   if (host_) {
     ORBEEZ_LOG(*host_, debug,
@@ -1035,6 +1135,9 @@ Status NerfEngine::load(const std::string& dir) {
   record_index_.clear();
   sparse_points_.clear();
   pending_seeds_.clear();
+  pending_carves_.clear();
+  free_cells_.clear();  // the snapshot's bitfield already has the carved cells cleared
+  point_cells_.clear();
   uploaded_frames_.clear();
   trainable_frames_ = 0;
   for (std::size_t i = 0; i < s.keyframes.size(); ++i) {

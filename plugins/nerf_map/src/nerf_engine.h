@@ -66,6 +66,12 @@ struct NerfOptions {
   // camera's. Training rays use them; renders give colour through them and depth / opacity
   // through the requested camera. The colour camera is taken at the same pose.
   std::vector<double> color_intrinsics;
+  // Free-space carving: the sight line from a keyframe's centre to each point it observed (the
+  // keyframe's observations) is empty up to carve_margin metres before the point; those cells
+  // stay out of the occupancy bitfield. Uses the front end's sparse map only (no depth images).
+  bool carve_free_space = false;
+  double carve_margin = 0.1;
+  std::uint32_t carve_keep_cells = 1;  // cells around a sparse point's cell that are never carved
   bool save_optimizer = true;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
@@ -141,6 +147,9 @@ class NerfEngine {
   sdk::Status upload_images();
   sdk::Status upload_frames();
   sdk::Status seed_sparse_points();
+  sdk::Status carve_free_space();
+  // Clears the bits of carved cells that hold no sparse point; returns how many were set.
+  std::size_t clear_carved_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
   sdk::Status update_occupancy();
   float learning_rate_at(std::uint64_t step) const;
@@ -186,6 +195,10 @@ class NerfEngine {
   std::unordered_map<std::uint64_t, std::size_t> record_index_;
   std::unordered_map<std::uint64_t, Eigen::Vector3d> sparse_points_;
   std::vector<Eigen::Vector3d> pending_seeds_;  // new landmarks not yet in the grid/counters
+  // Free-space carving: sight lines (camera centre, point; world) not yet carved, and per cell of
+  // the grid: carved free / holds a sparse point (never carved). Empty while carving is off.
+  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pending_carves_;
+  std::vector<std::uint8_t> free_cells_, point_cells_;
 
   bool initialized_ = false;
   WorldToField world_to_field_;

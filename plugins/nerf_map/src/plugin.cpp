@@ -100,6 +100,9 @@ class NerfMap : public Map {
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.depth_readout = params.get_string("depth_readout") == "mean" ? orbeez::nerf::DepthReadout::mean : orbeez::nerf::DepthReadout::median;
     o.color_intrinsics = params.get_real_list("color_intrinsics");
+    o.carve_free_space = params.get_bool("carve_free_space");
+    o.carve_margin = params.get_real("carve_margin");
+    o.carve_keep_cells = static_cast<std::uint32_t>(params.get_int("carve_keep_cells"));
     if (!o.color_intrinsics.empty()) {
       const auto& c = o.color_intrinsics;
       if (c.size() != 6) {
@@ -236,6 +239,10 @@ const ParamSpec kParams[] = {
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
     {"depth_readout", ParamType::string, "median", "rendered depth: median (opacity 1/2 crossing) or mean (sum w t / sum w)", 1, 0,
      "median|mean"},
+    {"carve_free_space", ParamType::boolean, "false",
+     "keep the sight lines keyframe -> observed sparse point out of the occupancy grid (free space)"},
+    {"carve_margin", ParamType::real, "0.1", "carving stops this many metres before the observed point", 0, 10},
+    {"carve_keep_cells", ParamType::integer, "1", "occupancy cells around a sparse point's cell that are never carved", 0, 8},
     {"color_intrinsics", ParamType::real_list, "[]",
      "colour camera [fx, fy, cx, cy, width, height] when the colour images are not registered to the dataset camera "
      "(7-Scenes: the given camera is the depth sensor's); empty = the keyframe camera"},

@@ -918,6 +918,86 @@ TEST(NerfMapBackend, ColorIntrinsicsTrainAndRenderThroughTheColourCamera) {
   EXPECT_LT(depth_of[1], 0.05);
 }
 
+// Free-space carving: keyframes that observed points on the plane (observations, as a front end
+// publishes them) clear the cells of their sight lines up to carve_margin before the points; the
+// cells holding points stay occupied, the cells behind the plane are untouched, and occupancy
+// updates keep the carved cells out of the bitfield.
+TEST(NerfMapBackend, CarvingClearsSightLinesAndKeepsPointCells) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  NerfOptions o = tiny_options();
+  o.carve_free_space = true;
+  o.carve_margin = 0.2;
+  o.occupancy_interval = 4;
+  o.adaptive_occupancy_threshold = true;
+  NerfEngine engine(o, *b.backend);
+  ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> lines;
+  for (int i = 0; i < 4; ++i) {
+    auto k = std::make_shared<Keyframe>(*scene.keyframe(i, scene.pose(i, 4)));
+    for (int v = 2; v < scene.camera.height; v += 6)
+      for (int u = 2; u < scene.camera.width; u += 6) {
+        const Eigen::Vector3d d = k->T_world_cam.rotation() * scene.camera.ray_direction(Eigen::Vector2d(u, v));
+        const Eigen::Vector3d c = k->T_world_cam.translation();
+        const Eigen::Vector3d p = c + (scene.plane_z - c.z()) / d.z() * d;
+        k->observations.push_back(Observation{0, Eigen::Vector2f(u, v), p});
+        lines.emplace_back(c, p);
+      }
+    ASSERT_TRUE(engine.add_keyframe(k).is_ok());
+  }
+  StepResult r;
+  ASSERT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+  const WorldToField& w = engine.world_to_field();
+  const int R = o.grid_resolution;
+  const auto cell_of = [&](const Eigen::Vector3d& world) {
+    const Eigen::Vector3d f = w.to_field(world);
+    const auto c = [&](double x) { return std::clamp(static_cast<int>(x * R), 0, R - 1); };
+    return static_cast<std::size_t>(c(f.x())) + static_cast<std::size_t>(R) * (c(f.y()) + static_cast<std::size_t>(R) * c(f.z()));
+  };
+  const auto occupied = [](const std::vector<std::uint8_t>& bits, std::size_t cell) {
+    return (bits[cell / 8] >> (cell % 8)) & 1;
+  };
+  for (int pass = 0; pass < 2; ++pass) {
+    std::vector<float> density;
+    std::vector<std::uint8_t> bits;
+    ASSERT_TRUE(engine.download_grid(density, bits).is_ok());
+    std::size_t checked = 0, carved = 0, behind_occupied = 0, behind = 0;
+    for (const auto& [c, p] : lines) {
+      const double length = (p - c).norm();
+      const Eigen::Vector3d d = (p - c) / length;
+      // Sight line cells from 0.3 m out to 0.35 m before the point (margin 0.2 m + one cell).
+      for (double t = 0.3; t < length - 0.35; t += 0.05) {
+        const Eigen::Vector3d x = c + t * d;
+        if (!w.inside_cascade(w.to_field(x), 0)) continue;
+        const std::size_t cell = cell_of(x);
+        bool point_cell = false;
+        for (const auto& sp : scene.sparse_points()) point_cell = point_cell || cell_of(sp.position_world) == cell;
+        if (point_cell) continue;
+        ++checked;
+        carved += !occupied(bits, cell);
+      }
+      const Eigen::Vector3d beyond = p + 0.3 * d;
+      if (w.inside_cascade(w.to_field(beyond), 0)) {
+        ++behind;
+        behind_occupied += occupied(bits, cell_of(beyond));
+      }
+    }
+    for (const auto& sp : scene.sparse_points()) {
+      if (w.inside_cascade(w.to_field(sp.position_world), 0)) {
+        EXPECT_TRUE(occupied(bits, cell_of(sp.position_world))) << "pass " << pass;
+      }
+    }
+    ASSERT_GT(checked, 500u);
+    EXPECT_EQ(carved, checked) << "pass " << pass;
+    // Before any update every uncarved cell is still occupied (the grid starts full).
+    if (pass == 0) {
+      EXPECT_EQ(behind_occupied, behind);
+    }
+    // An occupancy update (every 4 steps here) must not bring the carved cells back.
+    ASSERT_TRUE(engine.step(StepBudget{0, 8}, r).is_ok());
+  }
+}
+
 TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
   REQUIRE_GPU_CPU(b);
   const PlaneScene scene;
