@@ -31,6 +31,10 @@ class OrbFrontend : public Frontend {
     o.keyframe_ratio_mono = params.get_real("keyframe_ratio_mono");
     o.keyframe_ratio_rgbd = params.get_real("keyframe_ratio_rgbd");
     o.keyframe_max_frames = static_cast<int>(params.get_int("keyframe_max_frames"));
+    o.keyframe_keeps_outliers = params.get_bool("keyframe_keeps_outliers");
+    o.keyframe_outlier_chi2 = params.get_real("keyframe_outlier_chi2");
+    o.motion_window = params.get_real("motion_window");
+    o.reset_max_keyframes = static_cast<int>(params.get_int("reset_max_keyframes"));
     o.triangulation_neighbors_mono = static_cast<int>(params.get_int("triangulation_neighbors_mono"));
     o.triangulation_neighbors_rgbd = static_cast<int>(params.get_int("triangulation_neighbors_rgbd"));
     o.ba_iterations = static_cast<int>(params.get_int("ba_iterations"));
@@ -112,9 +116,17 @@ const ParamSpec kParams[] = {
      1e-6, 1e6},
     {"keyframe_ratio_mono", ParamType::real, "0.9", "keyframe when tracked < ratio * reference keyframe's (mono)",
      0.01, 1},
-    {"keyframe_ratio_rgbd", ParamType::real, "0.75", "the same ratio for RGB-D", 0.01, 1},
+    {"keyframe_ratio_rgbd", ParamType::real, "0.9",
+     "the same ratio for RGB-D (ORB-SLAM2: 0.75, with its count; here 0.9, README)", 0.01, 1},
     {"keyframe_max_frames", ParamType::integer, "0", "keyframe at least every N frames (0 = the frame rate)", 0,
      100000},
+    {"keyframe_keeps_outliers", ParamType::boolean, "true",
+     "a new keyframe keeps the pose-optimization outlier matches for local BA to judge (ORB-SLAM2)"},
+    {"keyframe_outlier_chi2", ParamType::real, "5.991",
+     "RGB-D: hand over only outliers whose image reprojection chi2 (2 DOF) is below this", 0, 1e9},
+    {"motion_window", ParamType::real, "15", "motion-model search window in px at level 0 (ORB-SLAM2: 15)", 1, 200},
+    {"reset_max_keyframes", ParamType::integer, "5",
+     "monocular: lost with at most N keyframes -> reset and initialize again (0 = never)", 0, 1000},
     {"triangulation_neighbors_mono", ParamType::integer, "20", "covisible keyframes to triangulate with (mono)", 1,
      200},
     {"triangulation_neighbors_rgbd", ParamType::integer, "10", "covisible keyframes to triangulate with (RGB-D)", 1,

@@ -41,14 +41,39 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
   EXPECT_EQ(log.first_ok, 0) << "RGB-D initializes on the first frame";
   EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
   const double ate = ate_rmse(log, *dataset, Alignment::se3);
-  // Exact depth and rendering: the error is about a centimetre (pixel quantization of the
-  // features, mismatches on the room's repeated texture). Measured: 1.01 cm before keyframes took
-  // over the pose-optimization outliers (ORB-SLAM2's hand-over, which gains on 7-Scenes), 1.77 cm
-  // with it (README "Results").
-  EXPECT_LT(ate, 0.02) << "ATE RMSE " << ate << " m";
+  // Exact depth and rendering: the error is sub-centimetre (pixel quantization of the features).
+  // Handing every pose-optimization outlier (mostly mismatches on the room's repeated texture)
+  // to the new keyframe made it 1.77 cm; only image-consistent ones go now (README "Results").
+  EXPECT_LT(ate, 0.01) << "ATE RMSE " << ate << " m";
+  std::printf("sweep 640x480 RGB-D, %zu frames: SE3 ATE %.2f cm, %zu keyframes\n", dataset->size(), 100 * ate,
+              log.keyframes.size());
   // No alignment at all: the first frame is the world origin only up to the ground truth's own
   // first pose, so compare relative to it instead: the frame-0 pose is identity.
   EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
+}
+
+// Regression guard for the low-resolution RGB-D case (README "Results"): the first 100 frames of
+// the README demo's orbit (seed 7, 240 frames, 320x240). When keyframes took over every
+// pose-optimization outlier (12be517), ~25% of the matches at this resolution - nearly all image
+// mismatches on the repeated texture, consistent at the true pose for < 5% of them - became
+// keyframe observations: SE3 ATE 9.8 cm, Sim3 4.3 cm, scale 0.83 on these frames (3.1 cm / 2.2 cm
+// / 0.95 before it; 3.3 cm / 1.3 cm / 0.93 with the image-consistency gate and ratio 0.9).
+TEST(OrbSystemSynthetic, RgbdOrbitAtLowResolutionKeepsItsScale) {
+  const auto orbit = open_synthetic(sdk::SensorType::rgbd, 240, "orbit", 320, 240);
+  TestHost host;
+  auto fe = make_frontend(host, {});
+  ASSERT_TRUE(fe);
+  constexpr std::size_t kFrames = 100;
+  const RunLog log = run_sequential(*fe, *orbit, kFrames);
+  EXPECT_EQ(log.ok_frames(), kFrames) << "every frame tracked";
+  const double se3 = ate_rmse(log, *orbit, Alignment::se3);
+  const AteResult sim3 = compute_ate(log.trajectory, orbit->ground_truth(), Alignment::sim3, 1e-3);
+  EXPECT_LT(se3, 0.045) << "SE3 ATE RMSE " << se3 << " m";
+  EXPECT_LT(sim3.translation.rmse, 0.02) << "Sim3 ATE RMSE " << sim3.translation.rmse << " m";
+  // Exact depth fixes the scale; an estimate too large by > 10% is inconsistent geometry.
+  EXPECT_NEAR(sim3.alignment.scale, 1.0, 0.1) << "Sim3 scale " << sim3.alignment.scale;
+  std::printf("orbit 320x240, %zu frames: SE3 ATE %.2f cm, Sim3 ATE %.2f cm, scale %.3f, %zu keyframes\n", kFrames,
+              100 * se3, 100 * sim3.translation.rmse, sim3.alignment.scale, log.keyframes.size());
 }
 
 TEST(OrbSystemSynthetic, KeyframesCarryObservationsAndIncreasingIds) {

@@ -19,6 +19,11 @@ std::string SystemOptions::check() const {
   else if (!(keyframe_ratio_mono > 0 && keyframe_ratio_mono <= 1) || !(keyframe_ratio_rgbd > 0 && keyframe_ratio_rgbd <= 1))
     problem << "parameters 'keyframe_ratio_mono/rgbd' must be in (0, 1]";
   else if (!(depth_factor > 0)) problem << "parameter 'depth_factor' must be > 0 (got " << depth_factor << ")";
+  else if (!(keyframe_outlier_chi2 >= 0))
+    problem << "parameter 'keyframe_outlier_chi2' must be >= 0 (got " << keyframe_outlier_chi2 << ")";
+  else if (!(motion_window > 0)) problem << "parameter 'motion_window' must be > 0 pixels (got " << motion_window << ")";
+  else if (reset_max_keyframes < 0)
+    problem << "parameter 'reset_max_keyframes' must be >= 0 (got " << reset_max_keyframes << ")";
   else if (!(chi2_mono > 0) || !(chi2_depth > 0))
     problem << "parameters 'chi2_mono' and 'chi2_depth' must be > 0";
   else if (!(loop_min_score_ratio >= 0 && loop_min_score_ratio <= 1) || loop_consistency < 1 || loop_min_inliers < 6 ||

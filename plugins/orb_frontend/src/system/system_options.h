@@ -35,8 +35,24 @@ struct SystemOptions {
   // reference keyframe's (monocular / RGB-D), or more than max_frames since the last one
   // (0 = the sequence's frame rate, 30 when unknown).
   double keyframe_ratio_mono = 0.9;
-  double keyframe_ratio_rgbd = 0.75;
+  double keyframe_ratio_rgbd = 0.9;
   int keyframe_max_frames = 0;
+  // A new keyframe also takes the frame's pose-optimization outlier matches (ORB-SLAM2 hands them
+  // over "so that bundle adjustment will finally decide"); local BA removes those that stay
+  // outliers.
+  bool keyframe_keeps_outliers = true;
+  // RGB-D: only outliers whose image reprojection alone passes this chi2 gate (2 DOF) are handed
+  // over, i.e. matches flagged by their depth disagreement; an image mismatch is left out and its
+  // feature gets a fresh point from the keyframe's own depth (see tracker.h). Monocular outliers
+  // all go (no depth to make a point from; ORB-SLAM2).
+  double keyframe_outlier_chi2 = 5.991;
+
+  // Tracking: motion-model search window th * 1.2^level px around the predicted pixel
+  // (ORB-SLAM2: 15, 7 only for a rectified stereo rig); doubled once when too few matches.
+  double motion_window = 15.0;
+  // Monocular: lost with at most this many keyframes in the map -> reset and initialize again
+  // (ORB-SLAM2: 5); 0 = never reset.
+  int reset_max_keyframes = 5;
 
   // Local mapping.
   int triangulation_neighbors_mono = 20;  // covisible keyframes searched for new points

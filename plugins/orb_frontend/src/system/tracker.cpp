@@ -124,7 +124,7 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
   frame.reference_keyframe = reference_keyframe_;
   if (ok) ok = track_local_map(frame);
 
-  if (!ok && !calibration_.rgbd && map_.live_keyframes() <= kResetMaxKeyframes) {
+  if (!ok && !calibration_.rgbd && map_.live_keyframes() <= options_.reset_max_keyframes) {
     // Lost right after a monocular initialization: the young map is more likely wrong (or too
     // small to relocalize in) than worth waiting for, so start over (ORB-SLAM2 resets too).
     log("frame " + std::to_string(frame.index) + ": tracking lost with " + std::to_string(map_.live_keyframes()) +
@@ -364,7 +364,7 @@ void Tracker::update_last_frame() {
 }
 
 void Tracker::remember_anchor(const TrackFrame& frame) {
-  if (calibration_.rgbd || map_.live_keyframes() > kResetMaxKeyframes) return;
+  if (calibration_.rgbd || map_.live_keyframes() > options_.reset_max_keyframes) return;
   std::vector<double> depths;
   for (std::size_t i = 0; i < frame.size(); ++i) {
     if (frame.map_points[i] == kNoPoint || frame.outlier[i]) continue;
@@ -445,7 +445,7 @@ bool Tracker::track_motion_model(TrackFrame& frame) {
   // Window th * 1.2^level around the predicted pixel. ORB-SLAM2 TrackWithMotionModel narrows it
   // to 7 only for a rectified stereo rig (mSensor == STEREO); RGB-D keeps 15 like monocular
   // (7-Scenes RGB-D: 7 gave ATE 4.09 cm, 15 gives 3.82 cm; README).
-  const float th = 15.f;
+  const float th = static_cast<float>(options_.motion_window);
   int matches = search_by_projection_last_frame(map_, calibration_, frame, last_frame_, th);
   if (matches < kMinTrackMatches) {
     std::fill(frame.map_points.begin(), frame.map_points.end(), kNoPoint);
@@ -581,11 +581,17 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
   // the pose optimization flagged as outliers go in too: ORB-SLAM2 hands them to the keyframe
   // ("points with high innovation ... so that bundle adjustment will finally decide") and only
   // drops them from the frame; the local BA removes the ones that stay outliers. Their features
-  // then get no duplicate point from depth below.
+  // then get no duplicate point from depth below. RGB-D takes only those whose image residual
+  // alone is fine (flagged by depth): an image mismatch (a quarter of the matches on the
+  // synthetic room at 320x240, almost all wrong at the true pose) would replace the exact point
+  // the keyframe's own depth gives that feature, and rewrite the point's descriptor (README).
+  // Mismatches hurt the orbit's ATE 9.9 -> 30 cm when all were taken.
   for (std::size_t i = 0; i < frame.size(); ++i) {
     if (frame.map_points[i] == kNoPoint) continue;
+    if (frame.outlier[i] && !options_.keyframe_keeps_outliers) continue;
     const int pid = map_.resolve(frame.map_points[i]);
     if (pid == kNoPoint || map_.point(pid).observations.count(kf.id)) continue;
+    if (frame.outlier[i] && calibration_.rgbd && !image_consistent(frame, i, pid)) continue;
     map_.add_observation(pid, kf.id, static_cast<int>(i));
     map_.update_normal_and_depth(pid, calibration_);
     map_.update_descriptor(pid);
@@ -620,6 +626,15 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
   frame.reference_keyframe = kf.id;
   last_keyframe_frame_ = frame.index;
   return kf.id;
+}
+
+bool Tracker::image_consistent(const TrackFrame& frame, std::size_t feature, int point_id) const {
+  // Image part of Eq. 6 alone (2 DOF) at the frame's optimized pose.
+  const Keypoint& kp = frame.features.keypoints[feature];
+  const Eigen::Vector3d pc = frame.T_cam_world * map_.point(point_id).position;
+  if (!(pc.z() > 0)) return false;
+  const Eigen::Vector2d e = calibration_.K.project(pc) - kp.undistorted.cast<double>();
+  return e.squaredNorm() * calibration_.inv_sigma2[static_cast<std::size_t>(kp.level)] <= options_.keyframe_outlier_chi2;
 }
 
 void Tracker::publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, const sdk::DepthView& depth,

@@ -59,9 +59,8 @@ class Tracker {
   int keyframe_max_frames() const { return max_frames_; }
 
   // Monocular maps abandoned so far: tracking lost while the map had at most
-  // kResetMaxKeyframes keyframes (ORB-SLAM2 Tracking::Track: "Track lost soon after
-  // initialisation, reseting..."). The frame that lost tracking starts a new initialization.
-  static constexpr int kResetMaxKeyframes = 5;
+  // SystemOptions::reset_max_keyframes keyframes (ORB-SLAM2 Tracking::Track: "Track lost soon
+  // after initialisation, reseting..."). The frame that lost tracking starts a new initialization.
   int resets() const { return resets_; }
 
  private:
@@ -80,6 +79,9 @@ class Tracker {
   void publish_keyframe(KeyframeData& kf, const sdk::ColorView& color, const sdk::DepthView& depth,
                         const sdk::Camera& camera, const std::vector<bool>* withheld = nullptr);
   void discard_outliers(TrackFrame& frame) const;
+  // RGB-D hand-over test: the match of `feature` to `point_id`, a pose-optimization outlier, has
+  // an image reprojection chi2 (2 DOF, without the depth term) <= keyframe_outlier_chi2.
+  bool image_consistent(const TrackFrame& frame, std::size_t feature, int point_id) const;
   // Retires the current map (points bad, keyframes retired, origin moved past them) and makes
   // `frame` the new monocular initialization reference.
   void reset_map(const TrackFrame& frame, const sdk::Frame& images);
