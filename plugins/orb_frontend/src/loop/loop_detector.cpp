@@ -32,9 +32,11 @@ LoopDetection LoopDetector::detect(const PlaceIndex& index, int query, const Bow
   out.reference_score = best_neighbour;
   const double min_score = std::max(weakest_neighbour, options_.min_score_ratio * best_neighbour);
 
+  const auto rejected = [&](int kf) {
+    return kf == query || excluded.count(kf) > 0 || (view.excluded && view.excluded(kf));
+  };
   const std::vector<PlaceCandidate> found =
-      index.query(bow, [&](int kf) { return kf == query || excluded.count(kf) > 0 || (view.excluded && view.excluded(kf)); }, options_.min_common_ratio,
-                  options_.min_common_words);
+      index.query(bow, rejected, options_.min_common_ratio, options_.min_common_words);
   std::map<int, double> candidate_score;
   for (const PlaceCandidate& c : found)
     if (c.score >= min_score) candidate_score[c.keyframe] = c.score;

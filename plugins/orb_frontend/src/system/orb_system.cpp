@@ -156,7 +156,9 @@ void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std:
   const double ms = ms_since(t0);
   lock.lock();
   if (problem.result.cancelled) {
-    if (loop_log_) loop_log_(1, "global BA cancelled after " + std::to_string(ms) + " ms (stop requested); map left as the pose graph corrected it");
+    if (loop_log_)
+      loop_log_(1, "global BA cancelled after " + std::to_string(ms) +
+                       " ms (stop requested); map left as the pose graph corrected it");
     return;
   }
   emit_corrections(mapper_->apply(problem), output.corrections);
