@@ -148,12 +148,13 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["map_tsdf_keyframes"].get<int>(), keyframes);
   EXPECT_GT(m["map_nerf_iterations"].get<double>(), 0.0);
   EXPECT_GT(m["pose_corrections"].get<int>(), 0) << "local BA corrections reached the maps";
-  // Loose bounds: this checks the wiring, not accuracy (orb_frontend's tests and README have
-  // that). The front end reached 1.7 cm on this orbit at 640x480 before commit 12be517 and
-  // 0.10 m after it (0.30 m at 320x240): a regression on the synthetic scene, open in issue 7.
-  EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.25);
-  EXPECT_GT(m["map_tsdf_depth_hit_fraction"].get<double>(), 0.5);
-  EXPECT_LT(m["map_tsdf_depth_l1_m"].get<double>(), 0.3);
+  // Bounds at about 2.5x what this run measures at f167900 (ATE 3.3 cm, TSDF Depth L1 5.0 cm,
+  // hits 0.985; identical in two runs at load 13): realtime keyframe decisions vary with the
+  // machine, so this checks the system, not the front end's accuracy (its own tests do). Before
+  // f167900 the same run measured 10 cm (the 12be517 regression): this bound would catch it.
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.08);
+  EXPECT_GT(m["map_tsdf_depth_hit_fraction"].get<double>(), 0.9);
+  EXPECT_LT(m["map_tsdf_depth_l1_m"].get<double>(), 0.12);
   EXPECT_EQ(count_lines(run + "/frames.csv"), 61u);  // header + one row per frame
 }
 
