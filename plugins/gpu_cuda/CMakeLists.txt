@@ -38,6 +38,20 @@ if(ORBEEZ_BUILD_TESTS)
   # The fallback test runs `orbeez run` with the example plugins.
   add_dependencies(test_gpu_cuda gpu_cuda gpu_cpu orbeez replay_frontend points_map)
   gtest_discover_tests(test_gpu_cuda PROPERTIES LABELS gpu DISCOVERY_TIMEOUT 60)
+
+  # The fused MLP's fp32 kernels (header-only, src/fused_mlp.cuh) compiled by the host compiler
+  # under an emulation of the CUDA subset they use and checked against gpu_cpu: runs everywhere
+  # (no GPU, no CUDA runtime), so it is not labelled gpu. #pragma unroll is unknown to the host.
+  add_executable(test_gpu_cuda_emulation tests/fused_mlp_emulation_test.cpp)
+  target_compile_options(test_gpu_cuda_emulation PRIVATE ${ORBEEZ_WARNINGS} -Wno-unknown-pragmas)
+  target_include_directories(test_gpu_cuda_emulation PRIVATE ${CMAKE_SOURCE_DIR}/tests/support
+                             ${CMAKE_CURRENT_SOURCE_DIR}/src)
+  # gpu_cuda_core for make_field_shape / field_floats_per_sample (host functions of field.cu).
+  target_link_libraries(test_gpu_cuda_emulation PRIVATE gpu_cuda_core orbeez::host GTest::gtest GTest::gtest_main
+                        Threads::Threads)
+  target_compile_definitions(test_gpu_cuda_emulation PRIVATE ORBEEZ_BUILD_PLUGIN_DIR="${ORBEEZ_BUILD_PLUGIN_DIR}")
+  add_dependencies(test_gpu_cuda_emulation gpu_cpu)
+  gtest_discover_tests(test_gpu_cuda_emulation PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
 endif()
 
 # Benchmark: field and training-step throughput on gpu_cuda beside gpu_cpu (one binary, both

@@ -107,7 +107,12 @@ void expect_close(const std::vector<float>& a, const std::vector<float>& b, doub
   std::size_t at = 0;
   for (std::size_t i = 0; i < a.size(); ++i) {
     const double e = std::fabs(static_cast<double>(a[i]) - b[i]);
-    if (!(e <= worst)) {
+    if (std::isnan(e)) {  // a NaN is the worst element and stays so (NaN <= x is false below)
+      worst = e;
+      at = i;
+      break;
+    }
+    if (e > worst) {
       worst = e;
       at = i;
     }
