@@ -14,6 +14,14 @@ maps:
   - plugin: nerf_map
     name: nerf
     compute: {plugin: gpu_cpu}
+    # Colour loss only, as the paper. 64 k samples per step: several steps per second on 2 CPU
+    # cores. 7-Scenes' colour and depth cameras are not registered and the dataset camera
+    # (f 585 px) is the depth sensor's; the NeRF trains and renders colour with the colour
+    # camera's ~530 px (nerf_map README, as nerf_7scenes_replay.yaml).
+    params:
+      depth_weight: 0
+      samples_per_step: 65536
+      color_intrinsics: [530, 530, 320, 240, 640, 480]
   - plugin: tsdf_map
     name: tsdf
     params: {depth_from_map: nerf}

@@ -1368,10 +1368,13 @@ TEST(GpuCpuDeterminism, SameSeedAndThreadsGiveBitwiseIdenticalSteps) {
   const StepOutputs c = training_step(1, 5);
   EXPECT_EQ(a.ray_rgb, c.ray_rgb);
   double max_g = 0, max_diff = 0;
+  std::size_t non_finite = 0;  // std::max would skip a NaN, so count them apart
   for (std::size_t i = 0; i < a.gradients.size(); ++i) {
+    non_finite += !std::isfinite(a.gradients[i]) || !std::isfinite(c.gradients[i]);
     max_g = std::max(max_g, std::fabs(static_cast<double>(a.gradients[i])));
     max_diff = std::max(max_diff, std::fabs(static_cast<double>(a.gradients[i]) - c.gradients[i]));
   }
+  EXPECT_EQ(non_finite, 0u);
   EXPECT_GT(max_g, 0.0);
   EXPECT_LT(max_diff, 1e-5 * max_g);
   // Another seed: other rays.
