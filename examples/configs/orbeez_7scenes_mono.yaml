@@ -1,8 +1,10 @@
 # Orbeez-SLAM, monocular: ORB two-view initialization and tracking on 7-Scenes redkitchen's
 # colour images only (500 frames at 30 fps); the NeRF trains online on the keyframes (the
-# sparse map fixes its scene box) and the TSDF turns the NeRF's rendered depth of each keyframe
-# into a mesh (depth_from_map). Monocular scale is arbitrary: ATE after a Sim3 alignment, and the
-# maps are rendered in their own frame through it.
+# sparse map fixes its scene box). Monocular scale is arbitrary: ATE after a Sim3 alignment, and
+# the map is rendered in its own frame through it. No TSDF here: fed by the NeRF's rendered depth
+# (tsdf_map depth_from_map: nerf) each keyframe waits on a 10-20 s CPU render, the map queue
+# fills and the tracker, denied keyframes, lost 30% of the frames (measured at b1b6f17; add it
+# back on a GPU backend).
 dataset:
   format: 7scenes
   path: ../../../shared/data/7scenes_redkitchen_a
@@ -22,9 +24,6 @@ maps:
       depth_weight: 0
       samples_per_step: 65536
       color_intrinsics: [530, 530, 320, 240, 640, 480]
-  - plugin: tsdf_map
-    name: tsdf
-    params: {depth_from_map: nerf}
 pipeline:
   mode: realtime
   pace: dataset
