@@ -31,6 +31,7 @@
 
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "expect_close.h"
 #include "test_host.h"
 
 // ---- the emulated CUDA subset ----
@@ -148,23 +149,7 @@ std::vector<float> random_floats(std::size_t n, float lo, float hi, unsigned see
 // |a - b| <= tol * max(max|b|, floor) over [begin, end).
 void expect_close(const std::vector<float>& a, const std::vector<float>& b, std::size_t begin, std::size_t end,
                   double tol, double floor, const std::string& what) {
-  double scale = floor, worst = 0;
-  std::size_t at = begin;
-  for (std::size_t i = begin; i < end; ++i) scale = std::max(scale, static_cast<double>(std::fabs(b[i])));
-  for (std::size_t i = begin; i < end; ++i) {
-    const double e = std::fabs(static_cast<double>(a[i]) - b[i]);
-    if (std::isnan(e)) {  // a NaN is the worst element and stays so (NaN <= x is false below)
-      worst = e;
-      at = i;
-      break;
-    }
-    if (e > worst) {
-      worst = e;
-      at = i;
-    }
-  }
-  EXPECT_LE(worst, tol * scale) << what << ": worst element " << at - begin << " fused " << a[at] << " gpu_cpu "
-                                << b[at] << " (scale " << scale << ")";
+  gpu_cuda_test::expect_close_range(a, b, begin, end, tol, floor, what, "fused", "gpu_cpu");
 }
 
 template <class T>

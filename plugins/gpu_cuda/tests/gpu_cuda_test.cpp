@@ -27,6 +27,7 @@
 
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "expect_close.h"
 #include "test_host.h"
 #include "test_support.h"
 
@@ -101,24 +102,7 @@ struct Backend {
 void expect_close(const std::vector<float>& a, const std::vector<float>& b, double relative, double floor,
                   const std::string& what) {
   ASSERT_EQ(a.size(), b.size()) << what;
-  double scale = floor;
-  for (float v : b) scale = std::max(scale, static_cast<double>(std::fabs(v)));
-  double worst = 0;
-  std::size_t at = 0;
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    const double e = std::fabs(static_cast<double>(a[i]) - b[i]);
-    if (std::isnan(e)) {  // a NaN is the worst element and stays so (NaN <= x is false below)
-      worst = e;
-      at = i;
-      break;
-    }
-    if (e > worst) {
-      worst = e;
-      at = i;
-    }
-  }
-  EXPECT_LE(worst, relative * scale) << what << ": worst element " << at << " cuda " << a[at] << " cpu " << b[at]
-                                     << " (scale " << scale << ")";
+  gpu_cuda_test::expect_close_range(a, b, 0, a.size(), relative, floor, what, "cuda", "cpu");
 }
 
 FieldConfig small_config() {
