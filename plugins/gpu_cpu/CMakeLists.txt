@@ -7,6 +7,9 @@ target_link_libraries(gpu_cpu_core PUBLIC orbeez::sdk Threads::Threads)
 target_compile_options(gpu_cpu_core PRIVATE ${ORBEEZ_WARNINGS})
 # The MLP and encoding loops are contracted into FMAs in every target_clones variant.
 set_source_files_properties(src/simd_kernels.cpp src/field.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast")
+# Adam's vectorised clones (rendering.cpp) must round as the baseline does: no FMA contraction,
+# and sqrt without errno so it vectorises (its argument is never negative).
+set_source_files_properties(src/rendering.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-math-errno")
 set_target_properties(gpu_cpu_core PROPERTIES POSITION_INDEPENDENT_CODE ON
   CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 

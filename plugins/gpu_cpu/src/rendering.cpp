@@ -164,6 +164,36 @@ double depth_loss(const sdk::LossConfig& config, float weight, const float* pred
   return weight * sum / valid;
 }
 
+namespace {
+
+// One thread's range of adam_step. Branch-free, so the compiler vectorises it (the selects become
+// blends / masked stores; a profile of 7-Scenes training had the scalar loop with its branch at
+// 19 % of the step: 12.2 M parameters a step). An untouched entry (gradient exactly 0) keeps its
+// value and moments (instant-ngp): its update is computed and discarded. The arithmetic is the
+// scalar form's operation for operation and this file is compiled without FMA contraction and
+// without errno for sqrt (CMakeLists.txt), so every clone gives the same bits as the others.
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+void adam_range(float learning_rate, float beta1, float beta2, float epsilon, float l2, float inv_c1, float inv_c2,
+                float* __restrict params, const float* __restrict gradients, float* __restrict m,
+                float* __restrict v, std::uint64_t begin, std::uint64_t end) {
+  const float one_minus_beta1 = 1.0f - beta1, one_minus_beta2 = 1.0f - beta2;
+  for (std::uint64_t i = begin; i < end; ++i) {
+    const float raw = gradients[i];
+    const float p = params[i];
+    const float g = raw + l2 * p;
+    const float mi = beta1 * m[i] + one_minus_beta1 * g;
+    const float vi = beta2 * v[i] + one_minus_beta2 * g * g;
+    const float m_hat = mi * inv_c1, v_hat = vi * inv_c2;
+    const float updated = p - learning_rate * m_hat / (std::sqrt(v_hat) + epsilon);
+    const bool touched = raw != 0.0f;
+    m[i] = touched ? mi : m[i];
+    v[i] = touched ? vi : v[i];
+    params[i] = touched ? updated : p;
+  }
+}
+
+}  // namespace
+
 void adam_step(const sdk::AdamConfig& c, float* params, const float* gradients, float* m, float* v,
                std::uint64_t count, std::uint64_t step, ThreadPool& pool) {
   // Bias corrections of Kingma & Ba, Alg. 1, folded into the step size.
@@ -174,15 +204,7 @@ void adam_step(const sdk::AdamConfig& c, float* params, const float* gradients, 
   pool.run([&](int thread, int threads) {
     const std::uint64_t begin = ThreadPool::range_begin(count, thread, threads);
     const std::uint64_t end = ThreadPool::range_begin(count, thread + 1, threads);
-    for (std::uint64_t i = begin; i < end; ++i) {
-      float g = gradients[i];
-      if (g == 0.0f) continue;  // untouched entry: no update, moments kept (instant-ngp)
-      g += c.l2 * params[i];
-      m[i] = c.beta1 * m[i] + (1.0f - c.beta1) * g;
-      v[i] = c.beta2 * v[i] + (1.0f - c.beta2) * g * g;
-      const float m_hat = m[i] * inv_c1, v_hat = v[i] * inv_c2;
-      params[i] -= c.learning_rate * m_hat / (std::sqrt(v_hat) + c.epsilon);
-    }
+    adam_range(c.learning_rate, c.beta1, c.beta2, c.epsilon, c.l2, inv_c1, inv_c2, params, gradients, m, v, begin, end);
   });
 }
 

@@ -822,6 +822,42 @@ TEST(GpuCpuAdam, MatchesAHandComputation) {
   EXPECT_NEAR(gm[2], 0.1 * (-1.0 + 0.01 * 0.5), 1e-7);
 }
 
+// The vectorised Adam (branch-free, target_clones) against the scalar loop it replaced, in fp32
+// with the same operation order: bit for bit, on an odd count (vector tails), 30 % zero
+// gradients (entries left untouched, moments not decayed), with L2, over 5 steps, 2 threads.
+TEST(GpuCpuAdam, VectorisedStepEqualsTheScalarLoopBitwise) {
+  Backend be;
+  const std::size_t n = 10007;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  std::vector<float> p(n), m(n, 0.0f), v(n, 0.0f);
+  for (auto& x : p) x = u(rng);
+  BufferHandle P = be.upload(p), M = be.upload(m), V = be.upload(v);
+  AdamConfig c;
+  c.learning_rate = 0.01f;
+  c.l2 = 1e-3f;
+  for (std::uint64_t step = 1; step <= 5; ++step) {
+    std::vector<float> g(n);
+    for (auto& x : g) x = u(rng) < -0.4f ? 0.0f : 0.1f * u(rng);
+    EXPECT_OK(be->adam_step(c, P, be.upload(g), M, V, 0, n, step));
+    const float inv_c1 = static_cast<float>(1.0 / (1.0 - std::pow(static_cast<double>(c.beta1), static_cast<double>(step))));
+    const float inv_c2 = static_cast<float>(1.0 / (1.0 - std::pow(static_cast<double>(c.beta2), static_cast<double>(step))));
+    for (std::size_t i = 0; i < n; ++i) {
+      float gi = g[i];
+      if (gi == 0.0f) continue;
+      gi += c.l2 * p[i];
+      m[i] = c.beta1 * m[i] + (1.0f - c.beta1) * gi;
+      v[i] = c.beta2 * v[i] + (1.0f - c.beta2) * gi * gi;
+      const float m_hat = m[i] * inv_c1, v_hat = v[i] * inv_c2;
+      p[i] -= c.learning_rate * m_hat / (std::sqrt(v_hat) + c.epsilon);
+    }
+  }
+  const auto gp = be.download<float>(P, n), gm = be.download<float>(M, n), gv = be.download<float>(V, n);
+  EXPECT_EQ(0, std::memcmp(gp.data(), p.data(), n * sizeof(float)));
+  EXPECT_EQ(0, std::memcmp(gm.data(), m.data(), n * sizeof(float)));
+  EXPECT_EQ(0, std::memcmp(gv.data(), v.data(), n * sizeof(float)));
+}
+
 // ---------------------------------------------------------------------------------------------
 // Occupancy grid and marching on an analytic sphere.
 
