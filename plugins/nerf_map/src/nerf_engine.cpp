@@ -139,6 +139,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
   record_index_[k.id] = records_.size();
   records_.push_back(std::move(r));
   refiner_.resize(records_.size());
+  clip_inputs_changed_ = true;  // a new camera centre for the clip box
   images_dirty_ = true;
   frames_dirty_ = true;
   return Status::ok();
@@ -156,6 +157,7 @@ Status NerfEngine::apply_corrections(const std::vector<sdk::PoseCorrection>& cor
     if (it == record_index_.end()) continue;
     records_[it->second].T_world_cam = c.T_world_cam;
     refiner_.reset(it->second);  // the photometric correction was relative to the old pose
+    clip_inputs_changed_ = true;
     frames_dirty_ = true;  // the RayFrames are rebuilt and re-uploaded before the next step
   }
   return Status::ok();
@@ -167,6 +169,7 @@ Status NerfEngine::add_sparse_points(const std::vector<sdk::SparsePoint>& points
     const bool is_new = sparse_points_.count(p.landmark_id) == 0;
     sparse_points_[p.landmark_id] = p.position_world;
     if (is_new) pending_seeds_.push_back(p.position_world);
+    clip_inputs_changed_ = true;
   }
   return Status::ok();
 }
@@ -204,12 +207,19 @@ Status NerfEngine::initialize() {
   // Every cell starts occupied (bitfield all set) with density 0, so the first rays sample the
   // whole volume and the first occupancy update keeps only what the field's fresh samples say
   // (instant-ngp); an initial density above the fresh values would flatten the grid instead.
+  // Cells outside the clip box (clip_to_content) start, and stay, empty.
   const std::vector<float> density(cells, 0.0f);
-  const std::vector<std::uint8_t> bits(cells / 8, 0xFF);
+  std::vector<std::uint8_t> bits(cells / 8, 0xFF);
+  initialized_ = true;
+  clip_box_valid_ = false;
+  clip_inputs_changed_ = true;
+  outside_cells_.clear();
+  outside_count_ = 0;
+  update_clip_mask();
+  clear_clipped_bits(bits);
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.bitfield, 0, bits.data(), bits.size()));
   ORBEEZ_RETURN_IF_ERROR(backend_.create_workspace(workspace_));
-  initialized_ = true;
   // Every landmark known so far seeds the grid and the counters.
   pending_seeds_ = points;
   images_dirty_ = frames_dirty_ = true;
@@ -424,6 +434,93 @@ std::size_t NerfEngine::clear_carved_bits(std::vector<std::uint8_t>& bits) const
   return cleared;
 }
 
+bool NerfEngine::update_clip_mask() {
+  if (!options_.clip_to_content || !initialized_ || !clip_inputs_changed_) return false;
+  clip_inputs_changed_ = false;
+  Aabb box{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(-1e300)};
+  bool have = false;
+  if (options_.bounds.aabb.size() == 6) {
+    const auto& a = options_.bounds.aabb;
+    box.min = Eigen::Vector3d(a[0], a[1], a[2]);
+    box.max = Eigen::Vector3d(a[3], a[4], a[5]);
+    have = true;
+  } else {
+    std::vector<double> values[3];
+    for (const auto& kv : sparse_points_) {
+      if (!kv.second.allFinite()) continue;
+      for (int a = 0; a < 3; ++a) values[a].push_back(kv.second[a]);
+    }
+    if (static_cast<int>(values[0].size()) >= options_.bounds.min_points) {
+      for (int a = 0; a < 3; ++a) {
+        std::vector<double>& v = values[a];
+        const double q = std::clamp(options_.clip_quantile, 0.0, 0.5);
+        const auto k_lo = static_cast<std::ptrdiff_t>(q * static_cast<double>(v.size() - 1) + 0.5);
+        const auto k_hi = static_cast<std::ptrdiff_t>((1.0 - q) * static_cast<double>(v.size() - 1) + 0.5);
+        std::nth_element(v.begin(), v.begin() + k_lo, v.end());
+        box.min[a] = v[static_cast<std::size_t>(k_lo)];
+        std::nth_element(v.begin(), v.begin() + k_hi, v.end());
+        box.max[a] = v[static_cast<std::size_t>(k_hi)];
+      }
+      have = true;
+    }
+  }
+  if (!have) return false;  // nothing known about the content yet: no clipping
+  for (const auto& c : camera_centres())
+    if (c.allFinite()) box.extend(c);  // the space a camera stands in is seen from inside
+  box.min -= Eigen::Vector3d::Constant(options_.clip_margin);
+  box.max += Eigen::Vector3d::Constant(options_.clip_margin);
+  if (clip_box_valid_) {
+    box.extend(clip_box_.min);  // only grows: a cell once allowed stays allowed
+    box.extend(clip_box_.max);
+    if (box.min == clip_box_.min && box.max == clip_box_.max) return false;
+  }
+  clip_box_ = box;
+  clip_box_valid_ = true;
+  // Per axis, whether a cell's centre lies inside the box (world -> field is a scale and an
+  // offset per axis, so the test separates).
+  const int R = grid_.resolution;
+  const std::size_t per_cascade = static_cast<std::size_t>(R) * R * R;
+  outside_cells_.assign(per_cascade * static_cast<std::size_t>(grid_.cascades), 0);
+  outside_count_ = 0;
+  std::vector<std::uint8_t> inside(3ull * R);
+  for (int c = 0; c < grid_.cascades; ++c) {
+    const double side = static_cast<double>(1 << c), lo = 0.5 - 0.5 * side;
+    for (int a = 0; a < 3; ++a)
+      for (int i = 0; i < R; ++i) {
+        const double field = lo + (i + 0.5) * side / R;
+        const double world = (field - world_to_field_.offset[a]) / world_to_field_.scale;
+        inside[static_cast<std::size_t>(a) * R + i] = world >= box.min[a] && world <= box.max[a];
+      }
+    std::size_t cell = per_cascade * static_cast<std::size_t>(c);
+    for (int z = 0; z < R; ++z)
+      for (int y = 0; y < R; ++y)
+        for (int x = 0; x < R; ++x, ++cell) {
+          const bool in = inside[x] && inside[static_cast<std::size_t>(R) + y] && inside[2ull * R + z];
+          outside_cells_[cell] = in ? 0 : 1;
+          outside_count_ += in ? 0 : 1;
+        }
+  }
+  if (host_) {
+    ORBEEZ_LOG(*host_, debug,
+               "clip box [" << box.min.transpose() << "] - [" << box.max.transpose() << "] m: "
+                            << 100.0 * static_cast<double>(outside_count_) / static_cast<double>(outside_cells_.size())
+                            << "% of the cells outside");
+  }
+  return true;
+}
+
+std::size_t NerfEngine::clear_clipped_bits(std::vector<std::uint8_t>& bits) const {
+  std::size_t cleared = 0;
+  if (outside_cells_.size() != bits.size() * 8) return 0;
+  for (std::size_t i = 0; i < outside_cells_.size(); ++i) {
+    if (!outside_cells_[i]) continue;
+    const auto mask = static_cast<std::uint8_t>(1u << (i % 8));
+    if (bits[i / 8] & mask) ++cleared;
+    bits[i / 8] &= static_cast<std::uint8_t>(~mask);
+  }
+  return cleared;
+}
+
 // ---------------------------------------------------------------------------------------------
 // Training
 
@@ -576,7 +673,10 @@ Status NerfEngine::train_step(double& loss) {
 }
 
 // instant-ngp's density-grid update: during warm-up every cell gets a fresh density sample;
-// afterwards a quarter of the cells uniformly plus as many among the occupied ones.
+// afterwards occupancy_samples (instant-ngp: a quarter) of the cells uniformly plus as many
+// among the occupied ones. Its cost is a density-only field pass over those samples, so with
+// fewer training samples per step than instant-ngp's 256Ki the same update is a larger share of
+// the step time (at 64Ki: 1Mi update samples per 16 steps = one per training sample).
 Status NerfEngine::update_occupancy() {
   const std::uint64_t cells = static_cast<std::uint64_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
                               grid_.resolution;
@@ -584,8 +684,10 @@ Status NerfEngine::update_occupancy() {
   if (steps_ <= options_.occupancy_warmup) {
     uniform = static_cast<std::uint32_t>(cells);
   } else {
-    uniform = static_cast<std::uint32_t>(cells / 4);
-    occupied = static_cast<std::uint32_t>(cells / 4);
+    // instant-ngp: a quarter of the cells uniformly and a quarter among the occupied ones
+    // (occupancy_samples 0.25).
+    uniform = static_cast<std::uint32_t>(std::max<double>(1.0, static_cast<double>(cells) * options_.occupancy_samples));
+    occupied = uniform;
   }
   const std::size_t n = static_cast<std::size_t>(uniform) + occupied;
   ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
@@ -604,12 +706,14 @@ Status NerfEngine::update_occupancy() {
   u.decay = options_.occupancy_decay;
   u.opacity_threshold = options_.occupancy_threshold;
   ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count));
+  update_clip_mask();
   if (!options_.adaptive_occupancy_threshold) {
-    if (free_cells_.empty()) return Status::ok();
+    if (free_cells_.empty() && outside_cells_.empty()) return Status::ok();
     std::vector<float> density;
     std::vector<std::uint8_t> bits;
     ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
     clear_carved_bits(bits);
+    clear_clipped_bits(bits);
     return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
   }
   // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean
@@ -618,9 +722,15 @@ Status NerfEngine::update_occupancy() {
   std::vector<float> density;
   std::vector<std::uint8_t> bits;
   ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  // The mean over the cells that can be occupied: counting the clipped ones as empty would lower
+  // the threshold with the clipped share and let fog in (plane test: 73 % clipped gave 1.5x the
+  // samples per ray).
   double sum = 0;
-  for (float d : density) sum += d;
-  const float mean = static_cast<float>(sum / static_cast<double>(density.size()));
+  const bool clipped = outside_cells_.size() == density.size();
+  for (std::size_t i = 0; i < density.size(); ++i)
+    if (!clipped || !outside_cells_[i]) sum += density[i];
+  const std::size_t counted = density.size() - (clipped ? outside_count_ : 0);
+  const float mean = static_cast<float>(sum / static_cast<double>(std::max<std::size_t>(1, counted)));
   const float threshold = std::min(occupancy_sigma_threshold(), mean);
   std::size_t occupied_cells = 0;
   std::fill(bits.begin(), bits.end(), 0);
@@ -631,6 +741,7 @@ Status NerfEngine::update_occupancy() {
     }
   }
   occupied_cells -= clear_carved_bits(bits);
+  occupied_cells -= clear_clipped_bits(bits);
   occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(density.size());
   if (host_) {
     ORBEEZ_LOG(*host_, debug,
@@ -679,22 +790,11 @@ Status NerfEngine::render_batch(const sdk::MarchConfig& march, const sdk::Compos
     if (host_) ORBEEZ_LOG(*host_, info, "compute backend has no render_rays (" << s.message() << "); rendering by march -> field -> composite");
   }
   const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 16u * n);
-  ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
-  ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
-  const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
-                                 sample_dt_.handle,        ray_ranges_.handle,        capacity};
+  sdk::SampleBatch samples;
   sdk::MarchResult marched;
-  ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
-  if (marched.capacity_reached && n > 1) {
-    n = std::max<std::uint32_t>(1, n / 2);  // too many samples for the buffer: fewer rays
-    return Status::ok();
-  }
+  bool retry = false;
+  ORBEEZ_RETURN_IF_ERROR(march_into_buffers(march, n, capacity, true, samples, marched, retry));
+  if (retry) return Status::ok();  // too many samples for the buffer: fewer rays (n was halved)
   if (marched.sample_count > 0) {
     const sdk::FieldQuery q{sample_positions_.handle, sample_directions_.handle, marched.sample_count, false};
     ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
@@ -711,89 +811,208 @@ Status NerfEngine::render_batch(const sdk::MarchConfig& march, const sdk::Compos
   return Status::ok();
 }
 
+Status NerfEngine::march_into_buffers(const sdk::MarchConfig& march, std::uint32_t& n, std::uint32_t capacity,
+                                      bool with_rgb, sdk::SampleBatch& samples, sdk::MarchResult& marched,
+                                      bool& retry) {
+  retry = false;
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
+  if (with_rgb) {
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, capacity * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(weights_, capacity * 4ull));
+  }
+  samples = sdk::SampleBatch{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
+                             sample_dt_.handle,        ray_ranges_.handle,        capacity};
+  const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
+  ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
+  if (marched.capacity_reached && n > 1) {
+    n = std::max<std::uint32_t>(1, n / 2);
+    retry = true;
+  }
+  return Status::ok();
+}
+
 namespace {
-constexpr std::uint32_t kDepthChunk = 4096;  // rays per chunk of a density pass
+constexpr std::uint32_t kDepthChunk = 4096;         // rays per chunk of a density pass
+constexpr std::uint32_t kDepthFirstRound = 32;  // samples per ray of its first round
+// The per-ray sample limit grows x1.5 a round (rounded up to 16): a ray evaluates at most ~1.5x
+// the samples up to its termination, and the prefixes re-marched add up to ~3x one march.
+std::uint32_t next_depth_limit(std::uint32_t limit) { return (limit + limit / 2 + 15) / 16 * 16; }
 }  // namespace
 
 // Depth pass: march, density-only field, then composite on the host (composite_forward's float
 // operations in its order: alpha = 1 - exp(-sigma dt), w = T alpha, weights 0 once T is below
-// min_transmittance), so each ray's weights are at hand for the median. The march keeps every
-// sample (no early termination), but the colour net is skipped.
-Status NerfEngine::density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t& n, DensityBatch& out) {
-  const sdk::MarchConfig march = march_config(false);
-  for (;;) {
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
-    const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
-    ORBEEZ_RETURN_IF_ERROR(backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, rays));
-    // A translucent room samples every occupied cell to the far wall: a few hundred per ray.
-    const std::uint32_t capacity = std::max<std::uint32_t>(options_.target_samples, 256u * n);
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_ranges_, n * 8ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_positions_, capacity * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, capacity * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_t_, capacity * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_dt_, capacity * 4ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_density_, capacity * 4ull));
-    const sdk::SampleBatch samples{sample_positions_.handle, sample_directions_.handle, sample_t_.handle,
-                                   sample_dt_.handle,        ray_ranges_.handle,        capacity};
-    sdk::MarchResult marched;
-    ORBEEZ_RETURN_IF_ERROR(backend_.march_rays(grid_, march, rays, samples, marched));
-    if (marched.capacity_reached && n > 1) {
-      n = std::max<std::uint32_t>(1, n / 2);
-      continue;
-    }
-    const std::uint32_t S = marched.sample_count;
-    if (S > 0) {
-      const sdk::FieldQuery q{sample_positions_.handle, BufferHandle{}, S, true};
-      ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                    sdk::FieldOutput{sample_density_.handle, BufferHandle{}},
-                                                    sdk::WorkspaceHandle{}));
-    }
-    out.ranges.resize(2ull * n);
-    out.t.resize(S);
-    out.dt.resize(S);
-    out.w.resize(S);
-    out.opacity.assign(n, 0.0f);
-    std::vector<float> sigma(S);
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, out.ranges.data(), out.ranges.size() * 4));
-    if (S > 0) {
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, out.t.data(), S * 4ull));
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, out.dt.data(), S * 4ull));
-      ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, sigma.data(), S * 4ull));
-    }
-    const float min_transmittance = sdk::CompositeConfig{}.min_transmittance;
-    for (std::uint32_t r = 0; r < n; ++r) {
-      const std::uint32_t b = out.ranges[2 * r], c = out.ranges[2 * r + 1];
-      float T = 1.0f, opacity = 0.0f;
-      for (std::uint32_t i = b; i < b + c; ++i) {
-        if (T < min_transmittance) {
-          out.w[i] = 0.0f;
-          continue;
+// min_transmittance), so each ray's weights are at hand for the median. The colour net is
+// skipped. With render_in_rounds the rays go in rounds with early ray termination: round k marches
+// each alive ray up to ~32 * 1.5^k samples (max_samples_per_ray at most), evaluates only the samples
+// it had not evaluated before, and retires the ray once T < min_transmittance or its march ended.
+// The march has no jitter, so a ray's first m samples do not depend on the limit and every ray
+// gets exactly the samples, weights and opacity of one unlimited pass (render_in_rounds: false,
+// one round), only the samples behind its termination are not evaluated; re-marching the prefix
+// costs marching only. A ray also retires once its
+// opacity reaches stop_opacity (> 1: never): its samples up to that round are kept, so the
+// median (first crossing of 1/2) and the opacity test against a level <= stop_opacity come out
+// as in the full pass, while the opacity itself then stops growing there.
+Status NerfEngine::density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t n, float stop_opacity,
+                                 DensityBatch& out) {
+  sdk::MarchConfig march = march_config(false);
+  const std::uint32_t max_samples = std::max<std::uint32_t>(1, march.max_samples_per_ray);
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
+  ORBEEZ_RETURN_IF_ERROR(
+      backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, sdk::RayBatch{ray_origins_.handle, ray_directions_.handle, n}));
+  // The chunk's rays stay on the host so each round uploads the alive ones.
+  std::vector<float> origins(3ull * n), directions(3ull * n);
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_origins_.handle, 0, origins.data(), origins.size() * 4));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_directions_.handle, 0, directions.data(), directions.size() * 4));
+  const float min_transmittance = sdk::CompositeConfig{}.min_transmittance;
+  // Bounds the sample buffers: a round of m rays with limit L holds at most m * L samples.
+  const std::uint64_t buffer_samples = std::max<std::uint64_t>(options_.target_samples, 256ull * kDepthChunk);
+
+  std::vector<float> T(n, 1.0f);
+  out.opacity.assign(n, 0.0f);
+  std::vector<std::uint32_t> evaluated(n, 0);
+  // The evaluated samples of all rounds, ray after ray within a round; seg_* say where.
+  std::vector<float> all_t, all_dt, all_w;
+  std::vector<std::uint32_t> seg_ray, seg_first, seg_count;
+  std::vector<std::uint32_t> alive(n), next_alive;
+  for (std::uint32_t r = 0; r < n; ++r) alive[r] = r;
+  std::uint32_t limit = options_.render_in_rounds ? std::min(kDepthFirstRound, max_samples) : max_samples;
+  std::vector<std::uint32_t> ranges;
+  std::vector<float> t, dt, positions, new_positions, sigma;
+  while (!alive.empty()) {
+    march.max_samples_per_ray = limit;
+    next_alive.clear();
+    const auto per_batch = static_cast<std::uint32_t>(std::max<std::uint64_t>(1, buffer_samples / limit));
+    for (std::size_t a0 = 0; a0 < alive.size(); a0 += per_batch) {
+      std::uint32_t m = static_cast<std::uint32_t>(std::min<std::size_t>(per_batch, alive.size() - a0));
+      std::vector<float> o(3ull * m), d(3ull * m);
+      for (std::uint32_t i = 0; i < m; ++i)
+        for (int k = 0; k < 3; ++k) {
+          o[3 * i + k] = origins[3ull * alive[a0 + i] + k];
+          d[3 * i + k] = directions[3ull * alive[a0 + i] + k];
         }
-        const float alpha = 1.0f - std::exp(-sigma[i] * out.dt[i]);
-        out.w[i] = T * alpha;
-        opacity += out.w[i];
-        T *= 1.0f - alpha;
+      ORBEEZ_RETURN_IF_ERROR(backend_.upload(ray_origins_.handle, 0, o.data(), o.size() * 4));
+      ORBEEZ_RETURN_IF_ERROR(backend_.upload(ray_directions_.handle, 0, d.data(), d.size() * 4));
+      // Each ray gives at most `limit` samples: m * limit never overflows.
+      const auto capacity = static_cast<std::uint32_t>(static_cast<std::uint64_t>(m) * limit);
+      sdk::SampleBatch samples;
+      sdk::MarchResult marched;
+      bool retry = false;
+      ORBEEZ_RETURN_IF_ERROR(march_into_buffers(march, m, capacity, false, samples, marched, retry));
+      if (retry) return Status::internal("nerf_map: density pass overflowed a buffer sized for its sample limit");
+      const std::uint32_t S = marched.sample_count;
+      ranges.resize(2ull * m);
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, ranges.data(), ranges.size() * 4));
+      t.resize(S);
+      dt.resize(S);
+      positions.resize(3ull * S);
+      if (S > 0) {
+        ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, t.data(), S * 4ull));
+        ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, dt.data(), S * 4ull));
+        ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_positions_.handle, 0, positions.data(), S * 12ull));
       }
-      out.opacity[r] = opacity;
+      // Only the samples past what earlier rounds evaluated go to the field.
+      new_positions.clear();
+      const std::size_t base = all_t.size();
+      for (std::uint32_t i = 0; i < m; ++i) {
+        const std::uint32_t r = alive[a0 + i];
+        const std::uint32_t b = ranges[2 * i], c = ranges[2 * i + 1];
+        const std::uint32_t fresh_first = std::min(c, evaluated[r]);
+        seg_ray.push_back(r);
+        seg_first.push_back(static_cast<std::uint32_t>(all_t.size()));
+        seg_count.push_back(c - fresh_first);
+        for (std::uint32_t k = b + fresh_first; k < b + c; ++k) {
+          all_t.push_back(t[k]);
+          all_dt.push_back(dt[k]);
+          for (int a = 0; a < 3; ++a) new_positions.push_back(positions[3ull * k + a]);
+        }
+      }
+      const auto fresh = static_cast<std::uint32_t>(all_t.size() - base);
+      sigma.resize(fresh);
+      if (fresh > 0) {
+        ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, fresh * 12ull));
+        ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, fresh * 4ull));
+        ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, new_positions.data(), fresh * 12ull));
+        const sdk::FieldQuery q{occ_positions_.handle, BufferHandle{}, fresh, true};
+        ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                      sdk::FieldOutput{occ_density_.handle, BufferHandle{}},
+                                                      sdk::WorkspaceHandle{}));
+        ORBEEZ_RETURN_IF_ERROR(backend_.download(occ_density_.handle, 0, sigma.data(), fresh * 4ull));
+      }
+      all_w.resize(all_t.size());
+      const std::size_t first_segment = seg_ray.size() - m;
+      for (std::uint32_t i = 0; i < m; ++i) {
+        const std::size_t sgm = first_segment + i;
+        const std::uint32_t r = seg_ray[sgm];
+        float Tr = T[r], opacity = out.opacity[r];
+        for (std::uint32_t k = seg_first[sgm]; k < seg_first[sgm] + seg_count[sgm]; ++k) {
+          if (Tr < min_transmittance) {
+            all_w[k] = 0.0f;
+            continue;
+          }
+          const float alpha = 1.0f - std::exp(-sigma[k - base] * all_dt[k]);
+          all_w[k] = Tr * alpha;
+          opacity += all_w[k];
+          Tr *= 1.0f - alpha;
+        }
+        T[r] = Tr;
+        out.opacity[r] = opacity;
+        const std::uint32_t c = ranges[2 * i + 1];
+        evaluated[r] = std::max(evaluated[r], c);
+        // Alive while it can still change: transmittance left, its march not exhausted (fewer
+        // samples than the limit means the march ended) and its opacity below stop_opacity.
+        if (!(Tr < min_transmittance) && c >= limit && limit < max_samples && opacity < stop_opacity)
+          next_alive.push_back(r);
+      }
+      render_samples_ += fresh;
     }
-    render_samples_ += S;
-    render_rays_ += n;
-    return Status::ok();
+    alive.swap(next_alive);
+    limit = std::min(next_depth_limit(limit), max_samples);
   }
+  render_rays_ += n;
+  // Flatten: each ray's segments in round order are its samples in marching order.
+  std::vector<std::uint32_t> count(n, 0);
+  for (std::size_t g = 0; g < seg_ray.size(); ++g) count[seg_ray[g]] += seg_count[g];
+  out.ranges.resize(2ull * n);
+  std::uint32_t offset = 0;
+  for (std::uint32_t r = 0; r < n; ++r) {
+    out.ranges[2 * r] = offset;
+    out.ranges[2 * r + 1] = 0;
+    offset += count[r];
+  }
+  out.t.resize(offset);
+  out.dt.resize(offset);
+  out.w.resize(offset);
+  for (std::size_t g = 0; g < seg_ray.size(); ++g) {
+    const std::uint32_t r = seg_ray[g];
+    const std::uint32_t dst = out.ranges[2 * r] + out.ranges[2 * r + 1];
+    std::copy_n(all_t.begin() + seg_first[g], seg_count[g], out.t.begin() + dst);
+    std::copy_n(all_dt.begin() + seg_first[g], seg_count[g], out.dt.begin() + dst);
+    std::copy_n(all_w.begin() + seg_first[g], seg_count[g], out.w.begin() + dst);
+    out.ranges[2 * r + 1] += seg_count[g];
+  }
+  return Status::ok();
 }
 
 Status NerfEngine::depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result) {
   const sdk::Camera& cam = request.camera;
   const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
   const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
-  std::uint32_t chunk = std::min<std::uint32_t>(kDepthChunk, std::max<std::uint32_t>(1, options_.render_chunk));
+  const std::uint32_t chunk = std::min<std::uint32_t>(kDepthChunk, std::max<std::uint32_t>(1, options_.render_chunk));
+  // The median and the depth-or-not decision need the opacity up to max(1/2, render_min_opacity)
+  // only (depth_early_stop); the mean needs every weight.
+  const bool early = options_.depth_early_stop && options_.render_in_rounds && options_.depth_readout == DepthReadout::median;
+  const float stop_opacity = early ? std::max(0.5f, options_.render_min_opacity) : 2.0f;
   DensityBatch batch;
   for (std::size_t first = 0; first < pixels;) {
     if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
-    std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
-    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, batch));
-    chunk = std::min(chunk, n);
+    const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, stop_opacity, batch));
     for (std::uint32_t i = 0; i < n; ++i) {
       const std::size_t p = first + i;
       const float opacity = batch.opacity[i];
@@ -826,13 +1045,12 @@ Status NerfEngine::probe_rays(const sdk::RenderRequest& request, std::vector<Ray
   const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
   probes.resize(pixels);
   const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
-  std::uint32_t chunk = kDepthChunk;
+  const std::uint32_t chunk = kDepthChunk;
   const double to_m = 1.0 / world_to_field_.scale;
   DensityBatch batch;
   for (std::size_t first = 0; first < pixels;) {
-    std::uint32_t n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
-    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, batch));
-    chunk = std::min(chunk, n);
+    const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(density_batch(frame, first, n, 2.0f, batch));  // every weight
     for (std::uint32_t i = 0; i < n; ++i) {
       RayProbe& p = probes[first + i];
       const std::uint32_t b = batch.ranges[2 * i], c = batch.ranges[2 * i + 1];
@@ -1138,6 +1356,10 @@ Status NerfEngine::load(const std::string& dir) {
   pending_carves_.clear();
   free_cells_.clear();  // the snapshot's bitfield already has the carved cells cleared
   point_cells_.clear();
+  outside_cells_.clear();  // ... and the clipped ones; recomputed once points arrive again
+  outside_count_ = 0;
+  clip_box_valid_ = false;
+  clip_inputs_changed_ = true;
   uploaded_frames_.clear();
   trainable_frames_ = 0;
   for (std::size_t i = 0; i < s.keyframes.size(); ++i) {

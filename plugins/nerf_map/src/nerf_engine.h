@@ -39,6 +39,7 @@ struct NerfOptions {
   float l2 = 1e-6f;  // on MLP weights only
   std::uint32_t occupancy_interval = 16;
   std::uint32_t occupancy_warmup = 256;  // steps during which every cell is sampled uniformly
+  double occupancy_samples = 0.25;  // after warm-up: fraction of the cells sampled uniformly (and as many occupied)
   float occupancy_decay = 0.95f;
   float occupancy_threshold = 0.01f;
   bool adaptive_occupancy_threshold = true;  // min(threshold, mean density) as instant-ngp
@@ -60,6 +61,10 @@ struct NerfOptions {
   // depth comes from a density pass (march -> density-only field -> host compositing, no early
   // termination) and colour from its own render_rays pass.
   DepthReadout depth_readout = DepthReadout::median;
+  // Median read-out with render_in_rounds: the density pass retires a ray once its opacity reaches
+  // max(1/2, render_min_opacity), where its depth is decided (the same depth as a full pass); the
+  // opacity image then saturates there. false: rays run to T < 1e-4 (exact opacity).
+  bool depth_early_stop = true;
   // Intrinsics of the colour images when they differ from the keyframe camera's (the dataset's,
   // which on 7-Scenes is the depth sensor's: colour and depth are not registered there):
   // [fx, fy, cx, cy, width, height], pixels of a width x height image; empty = the keyframe
@@ -72,6 +77,14 @@ struct NerfOptions {
   bool carve_free_space = false;
   double carve_margin = 0.1;
   std::uint32_t carve_keep_cells = 1;  // cells around a sparse point's cell that are never carved
+  // Content clipping: occupancy cells whose centre lies outside the content box never enter the
+  // bitfield, so rays stop sampling behind the walls / under the floor of a room the field cube
+  // (a cube around the longest side) extends past. The box is the aabb parameter, else the
+  // clip_quantile box of every sparse point so far plus the camera centres; grown by clip_margin
+  // metres, recomputed at occupancy updates when points or keyframes arrived, and only ever grows.
+  bool clip_to_content = false;
+  double clip_margin = 0.3;
+  double clip_quantile = 0.005;
   bool save_optimizer = true;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
@@ -150,6 +163,11 @@ class NerfEngine {
   sdk::Status carve_free_space();
   // Clears the bits of carved cells that hold no sparse point; returns how many were set.
   std::size_t clear_carved_bits(std::vector<std::uint8_t>& bits) const;
+  // clip_to_content: recomputes the clip box and the per-cell mask when points or keyframes
+  // arrived since the last call (returns whether it changed); clear_clipped_bits clears the bits
+  // of the cells outside it and returns how many were set.
+  bool update_clip_mask();
+  std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
   sdk::Status update_occupancy();
   float learning_rate_at(std::uint64_t step) const;
@@ -176,13 +194,21 @@ class NerfEngine {
   // (want_depth; a colour-only pass also writes the opacity when the request wants no depth).
   sdk::Status render_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, bool want_color,
                           bool want_depth, sdk::RenderResult& result);
-  // Density pass over pixels first .. first+n-1 of `frame` (n may be halved when the samples do
-  // not fit): march, density-only field, host compositing; t, dt in field units.
+  // Sizes the sample buffers (positions, directions, t, dt, ray ranges, density; rgb and weights
+  // when with_rgb) for `capacity` samples and marches the n rays of ray_origins_/ray_directions_
+  // into them. When the march fills the buffer and n > 1, n is halved and retry set: the caller
+  // regenerates its rays for the shorter batch (nothing is cut off silently).
+  sdk::Status march_into_buffers(const sdk::MarchConfig& march, std::uint32_t& n, std::uint32_t capacity,
+                                 bool with_rgb, sdk::SampleBatch& samples, sdk::MarchResult& marched, bool& retry);
+  // Density pass over pixels first .. first+n-1 of `frame`: march, density-only field, host
+  // compositing, in rounds with early ray termination when render_in_rounds (nerf_engine.cpp);
+  // per ray its samples in marching order (ranges: first, count), t, dt in field units, weights.
   struct DensityBatch {
     std::vector<std::uint32_t> ranges;
     std::vector<float> t, dt, w, opacity;
   };
-  sdk::Status density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t& n, DensityBatch& out);
+  sdk::Status density_batch(const sdk::RayFrame& frame, std::size_t first, std::uint32_t n, float stop_opacity,
+                            DensityBatch& out);
   // Depth and opacity of a request through its camera by density passes (median or mean).
   sdk::Status depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result);
 
@@ -199,6 +225,11 @@ class NerfEngine {
   // the grid: carved free / holds a sparse point (never carved). Empty while carving is off.
   std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pending_carves_;
   std::vector<std::uint8_t> free_cells_, point_cells_;
+  // clip_to_content: the clip box (world), per cell 1 = outside it; empty while clipping is off.
+  Aabb clip_box_;
+  bool clip_box_valid_ = false, clip_inputs_changed_ = true;
+  std::vector<std::uint8_t> outside_cells_;
+  std::size_t outside_count_ = 0;
 
   bool initialized_ = false;
   WorldToField world_to_field_;

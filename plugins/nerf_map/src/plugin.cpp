@@ -75,6 +75,7 @@ class NerfMap : public Map {
     o.occupancy_interval = static_cast<std::uint32_t>(params.get_int("occupancy_interval"));
     o.occupancy_warmup = static_cast<std::uint32_t>(params.get_int("occupancy_warmup"));
     o.occupancy_decay = static_cast<float>(params.get_real("occupancy_decay"));
+    o.occupancy_samples = params.get_real("occupancy_samples");
     o.occupancy_threshold = static_cast<float>(params.get_real("occupancy_threshold"));
     o.adaptive_occupancy_threshold = params.get_bool("adaptive_occupancy_threshold");
     o.triangulation_weight = static_cast<float>(params.get_real("triangulation_weight"));
@@ -99,10 +100,14 @@ class NerfMap : public Map {
     o.render_in_rounds = params.get_bool("render_in_rounds");
     o.render_min_opacity = static_cast<float>(params.get_real("render_min_opacity"));
     o.depth_readout = params.get_string("depth_readout") == "mean" ? orbeez::nerf::DepthReadout::mean : orbeez::nerf::DepthReadout::median;
+    o.depth_early_stop = params.get_bool("depth_early_stop");
     o.color_intrinsics = params.get_real_list("color_intrinsics");
     o.carve_free_space = params.get_bool("carve_free_space");
     o.carve_margin = params.get_real("carve_margin");
     o.carve_keep_cells = static_cast<std::uint32_t>(params.get_int("carve_keep_cells"));
+    o.clip_to_content = params.get_bool("clip_to_content");
+    o.clip_margin = params.get_real("clip_margin");
+    o.clip_quantile = params.get_real("clip_quantile");
     if (!o.color_intrinsics.empty()) {
       const auto& c = o.color_intrinsics;
       if (c.size() != 6) {
@@ -219,6 +224,9 @@ const ParamSpec kParams[] = {
     {"occupancy_interval", ParamType::integer, "16", "training steps between occupancy-grid updates", 1, 1e6},
     {"occupancy_warmup", ParamType::integer, "256", "steps during which occupancy updates sample every cell", 0, 1e9},
     {"occupancy_decay", ParamType::real, "0.95", "occupancy density decay per update", 0, 1},
+    {"occupancy_samples", ParamType::real, "0.25",
+     "after warm-up, each occupancy update samples this fraction of the cells uniformly and as many among the "
+     "occupied ones (instant-ngp: 0.25)", 1e-6, 1},
     {"occupancy_threshold", ParamType::real, "0.01", "opacity per minimal step that marks a cell occupied", 1e-6, 1},
     {"adaptive_occupancy_threshold", ParamType::boolean, "true", "occupied above min(occupancy_threshold, mean grid density), as instant-ngp"},
     {"triangulation_weight", ParamType::real, "0.1", "sample weight w_i (Eq. 5) counted as a surface hit", 0, 1},
@@ -239,10 +247,19 @@ const ParamSpec kParams[] = {
     {"render_min_opacity", ParamType::real, "0.5", "rendered depth only where the opacity reaches this", 0, 1},
     {"depth_readout", ParamType::string, "median", "rendered depth: median (opacity 1/2 crossing) or mean (sum w t / sum w)", 1, 0,
      "median|mean"},
+    {"depth_early_stop", ParamType::boolean, "true",
+     "median depth in rounds: a ray's density pass stops once its opacity reaches max(0.5, render_min_opacity) "
+     "(same depth, opacity saturates there); false = every ray to T < 1e-4 (exact opacity)"},
     {"carve_free_space", ParamType::boolean, "false",
      "keep the sight lines keyframe -> observed sparse point out of the occupancy grid (free space)"},
     {"carve_margin", ParamType::real, "0.1", "carving stops this many metres before the observed point", 0, 10},
     {"carve_keep_cells", ParamType::integer, "1", "occupancy cells around a sparse point's cell that are never carved", 0, 8},
+    {"clip_to_content", ParamType::boolean, "false",
+     "occupancy cells outside the content box (the aabb, else the box of all sparse points so far and the cameras, "
+     "grown by clip_margin) are never occupied: rays stop sampling where the scene's points end"},
+    {"clip_margin", ParamType::real, "0.3", "metres added to each side of the content box for clip_to_content", 0, 1e4},
+    {"clip_quantile", ParamType::real, "0.005",
+     "fraction of the sparse points per axis and side left outside the clip box (stray triangulations)", 0, 0.25},
     {"color_intrinsics", ParamType::real_list, "[]",
      "colour camera [fx, fy, cx, cy, width, height] when the colour images are not registered to the dataset camera "
      "(7-Scenes: the given camera is the depth sensor's); empty = the keyframe camera"},

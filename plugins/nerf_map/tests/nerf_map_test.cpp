@@ -998,6 +998,146 @@ TEST(NerfMapBackend, CarvingClearsSightLinesAndKeepsPointCells) {
   }
 }
 
+double stat_of(const NerfEngine& engine, const std::string& key) {
+  MapStats stats;
+  EXPECT_TRUE(engine.stats(stats).is_ok());
+  for (const auto& kv : stats.extra)
+    if (kv.first == key) return kv.second;
+  ADD_FAILURE() << "no stat " << key;
+  return 0.0;
+}
+
+// The density pass (median depth, opacity) in rounds: with rays retired at T < 1e-4 it gives
+// exactly the depth and opacity of one unlimited pass; with depth_early_stop (default) rays also
+// retire once their opacity reaches 1/2 (render_min_opacity 0.5): the same depth from far fewer
+// field samples, and an opacity that equals the full one below 1/2 and lies in [1/2, full] above.
+TEST(NerfMapBackend, DensityPassInRoundsGivesTheSameDepthWithFewerSamples) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 8;
+  RenderResult out[3];
+  double samples_per_ray[3] = {0, 0, 0};
+  for (int mode = 0; mode < 3; ++mode) {  // one pass, rounds to T < 1e-4, rounds with early stop
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;  // a field cube reaching ~1.5 m behind the plane, as a room's behind its walls
+    o.render_in_rounds = mode > 0;
+    o.depth_early_stop = mode == 2;
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
+    RenderRequest request = request_for(scene.camera, scene.pose(1, 2 * n));
+    request.want_color = false;  // the density pass alone
+    ASSERT_TRUE(engine.render(request, out[mode]).is_ok());
+    samples_per_ray[mode] = stat_of(engine, "render_samples_per_ray");
+  }
+  std::cout << "[ density pass ] field samples per ray: " << samples_per_ray[0] << " in one pass, "
+            << samples_per_ray[1] << " in rounds to T < 1e-4, " << samples_per_ray[2] << " with the early stop\n";
+  const std::size_t pixels = out[0].depth.size();
+  std::size_t with_depth = 0, saturated = 0;
+  for (std::size_t i = 0; i < pixels; ++i) with_depth += out[0].depth.data()[i] > 0;
+  EXPECT_GT(with_depth, pixels * 8 / 10);
+  for (int mode = 1; mode < 3; ++mode)
+    EXPECT_EQ(0, std::memcmp(out[0].depth.data(), out[mode].depth.data(), pixels * sizeof(float))) << "mode " << mode;
+  EXPECT_EQ(0, std::memcmp(out[0].opacity.data(), out[1].opacity.data(), pixels * sizeof(float)));
+  for (std::size_t i = 0; i < pixels; ++i) {
+    const float full = out[0].opacity.data()[i], stopped = out[2].opacity.data()[i];
+    if (full < 0.5f) {
+      EXPECT_EQ(stopped, full) << "pixel " << i;
+    } else {
+      EXPECT_GE(stopped, 0.5f) << "pixel " << i;
+      EXPECT_LE(stopped, full) << "pixel " << i;
+      saturated += stopped < full;
+    }
+  }
+  EXPECT_GT(saturated, with_depth / 10);
+  // Measured (seed 5): 193.4 field samples per ray in one pass, 193.4 in rounds to T < 1e-4 (this
+  // young field is translucent), 126.9 with the early stop.
+  EXPECT_LE(samples_per_ray[1], samples_per_ray[0]);
+  EXPECT_LT(samples_per_ray[2], 0.75 * samples_per_ray[0]);
+}
+
+// clip_to_content: cells whose centre lies outside the box of the sparse points and cameras
+// (grown by clip_margin) never enter the bitfield, so training rays stop sampling behind the
+// plane where the field cube extends past the content; the plane is learnt as well as without.
+TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 12;
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+  double psnr_of[2] = {0, 0}, samples_of[2] = {0, 0}, median_error[2] = {0, 0};
+  for (int clip = 0; clip < 2; ++clip) {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;  // a cube that extends well past the plane (1.6 m behind it)
+    o.clip_to_content = clip == 1;
+    o.clip_margin = 0.7;  // the views see the plane ~0.7 m past its outermost points
+    o.clip_quantile = 0.0;
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    StepResult r;
+    double samples = 0, rays = 0;
+    for (int k = 0; k < 40; ++k) {  // 400 steps; samples per ray over the last 200
+      ASSERT_TRUE(engine.step(StepBudget{0, 10}, r).is_ok());
+      if (k >= 20) {
+        samples += engine.last_samples_per_step();
+        rays += engine.rays_per_step();
+      }
+    }
+    samples_of[clip] = samples / rays;
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_of[clip] = psnr(out.color, truth_color);
+    std::vector<double> errors;
+    for (std::size_t i = 0; i < out.depth.size(); ++i)
+      if (out.depth.data()[i] > 0) errors.push_back(std::abs(out.depth.data()[i] - truth_depth.data()[i]));
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    std::sort(errors.begin(), errors.end());
+    median_error[clip] = errors[errors.size() / 2];
+    if (clip == 1) {
+      // Every cell whose centre is outside [content box +- clip_margin] is empty.
+      Aabb box{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(-1e300)};
+      for (const auto& p : scene.sparse_points()) box.extend(p.position_world);
+      for (int i = 0; i < n; ++i) box.extend(scene.pose(i, n).translation());
+      box.min -= Eigen::Vector3d::Constant(o.clip_margin);
+      box.max += Eigen::Vector3d::Constant(o.clip_margin);
+      std::vector<float> density;
+      std::vector<std::uint8_t> bits;
+      ASSERT_TRUE(engine.download_grid(density, bits).is_ok());
+      const int R = o.grid_resolution;
+      std::size_t outside = 0, outside_occupied = 0;
+      for (int z = 0; z < R; ++z)
+        for (int y = 0; y < R; ++y)
+          for (int x = 0; x < R; ++x) {
+            const Eigen::Vector3d centre = engine.world_to_field().to_world(Eigen::Vector3d(x + 0.5, y + 0.5, z + 0.5) / R);
+            const bool in = (centre.array() >= box.min.array()).all() && (centre.array() <= box.max.array()).all();
+            if (in) continue;
+            const std::size_t cell = static_cast<std::size_t>(x) + static_cast<std::size_t>(R) * (y + static_cast<std::size_t>(R) * z);
+            ++outside;
+            outside_occupied += (bits[cell / 8] >> (cell % 8)) & 1;
+          }
+      std::cout << "[ clip ] " << 100.0 * outside / (static_cast<double>(R) * R * R) << "% of the cells outside the clip box\n";
+      EXPECT_GT(outside, static_cast<std::size_t>(R) * R * R / 10);
+      EXPECT_EQ(outside_occupied, 0u);
+    }
+  }
+  std::cout << "[ clip ] training samples per ray " << samples_of[0] << " -> " << samples_of[1] << ", held-out PSNR "
+            << psnr_of[0] << " -> " << psnr_of[1] << " dB, median depth error " << median_error[0] << " -> "
+            << median_error[1] << " m\n";
+  // Measured (seed 5, 400 steps, 16 Ki samples a step): 206 -> 172 samples per ray (so 1.2x the
+  // rays a step), PSNR 19.85 -> 19.55 dB, median depth error 3.7 -> 3.2 cm.
+  EXPECT_LT(samples_of[1], 0.9 * samples_of[0]);
+  EXPECT_GT(psnr_of[1], psnr_of[0] - 0.5);
+  EXPECT_GT(psnr_of[1], 19.0);
+  EXPECT_LT(median_error[1], 0.05);
+}
+
 TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
   REQUIRE_GPU_CPU(b);
   const PlaneScene scene;
