@@ -12,7 +12,10 @@
 //    graph holds the origin keyframe fixed (not keyframe 0, not the loop keyframe) and leaves the
 //    retired keyframes alone;
 //  - a solve that fails (non-finite loop transform) leaves poses and points exactly as they were
-//    and logs one warning; a cancelled solve (stop requested) changes nothing and is not a warning.
+//    and logs one warning; a cancelled solve (stop requested) changes nothing and is not a warning;
+//  - the global BA after the loop (LocalMapper prepare / solve / apply, as OrbSystem runs it with
+//    the map unlocked during the solve) carries its correction to keyframes and points tracking
+//    added while it solved: they end at their true poses / positions, and corrections are emitted.
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -22,6 +25,7 @@
 
 #include <gtest/gtest.h>
 
+#include "local_mapper.h"
 #include "loop_closing.h"
 #include "orb_features.h"
 #include "sparse_map.h"
@@ -45,6 +49,7 @@ struct Scene {
   Calibration calibration;
   SparseMap map;
   std::vector<Eigen::Vector3d> wall;     // true positions
+  std::vector<Descriptor> descriptors;   // per wall point (both copies share it)
   std::vector<sdk::SE3> true_T_cw;       // per keyframe (retired ones included)
   std::vector<int> point_a, point_b;     // wall point -> map point of each pass (-1: unseen)
   int retired = 0, first_a = 0, first_b = 0;
@@ -92,6 +97,7 @@ void build(Scene& s, bool mono, int retired) {
   }
   s.point_a.assign(kWallPoints, kNoPoint);
   s.point_b.assign(kWallPoints, kNoPoint);
+  s.descriptors = desc;
 
   const int total = retired + 2 * kPerPass;
   for (int k = 0; k < total; ++k) {
@@ -365,6 +371,195 @@ TEST(OrbLoopClosing, RetiredKeyframesAreNoCandidates) {
     EXPECT_FALSE(closer.process_keyframe(k, c));
   }
   EXPECT_EQ(closer.stats().detected, 0);
+}
+
+// What tracking does while the global BA solves with the map unlocked: a keyframe at the true pose
+// `T_true`, placed against `parent` as the map holds it now (its pose relative to the parent is
+// exact, T_est = T_true T_parent_true^-1 T_parent_est: tracked against the parent's
+// neighbourhood), linked to the live map points of the wall points it sees, and (RGB-D) a new
+// point from its depth for every third one (`made`: wall point -> point made so far by these
+// keyframes, reused by the next one as tracking would match it). Spanning-tree parent: `parent`.
+int track_keyframe_during_ba(Scene& s, int parent, const sdk::SE3& T_true, std::vector<int>& made) {
+  const sdk::SE3 T_est = T_true * s.true_T_cw[static_cast<std::size_t>(parent)].inverse() * s.map.keyframe(parent).T_cam_world;
+  KeyframeData& kf = s.map.add_keyframe();
+  const int id = kf.id;
+  s.true_T_cw.push_back(T_true);
+  kf.frame_index = static_cast<std::uint64_t>(10 * id);
+  kf.timestamp = 0.1 * id;
+  kf.T_cam_world = T_est;
+  kf.published_T_world_cam = T_est.inverse();  // published when created (Tracker::publish_keyframe)
+  const bool rgbd = s.calibration.rgbd;
+  std::vector<int> seen;
+  for (int j = 0; j < kWallPoints; ++j) {
+    const Eigen::Vector3d pc = T_true * s.wall[static_cast<std::size_t>(j)];
+    const Eigen::Vector2d uv = s.calibration.K.project(pc);
+    if (pc.z() <= 0 || uv.x() < 20 || uv.y() < 20 || uv.x() > 620 || uv.y() > 460) continue;
+    Keypoint kp;
+    kp.pixel = kp.undistorted = uv.cast<float>();
+    kp.level = 0;
+    kp.response = 1;
+    kf.features.keypoints.push_back(kp);
+    kf.features.descriptors.push_back(s.descriptors[static_cast<std::size_t>(j)]);
+    kf.depth.push_back(rgbd ? static_cast<float>(pc.z()) : 0.f);
+    seen.push_back(j);
+  }
+  kf.features.build_grid(s.calibration.bounds_min, s.calibration.bounds_max);
+  kf.map_points.assign(kf.features.size(), kNoPoint);
+  for (std::size_t f = 0; f < seen.size(); ++f) {
+    const std::size_t j = static_cast<std::size_t>(seen[f]);
+    int pid = made[j];
+    if (pid == kNoPoint && rgbd && j % 3 == 0) {  // unmatched: a new point from depth, in the map's frame now
+      const Eigen::Vector3d pc = T_true * s.wall[j];
+      pid = made[j] = s.map.add_point(T_est.inverse() * pc, s.descriptors[j], id).id;
+    }
+    if (pid == kNoPoint) {
+      const int b = s.point_b[j] != kNoPoint ? s.map.resolve(s.point_b[j]) : kNoPoint;
+      pid = b != kNoPoint ? b : (s.point_a[j] != kNoPoint ? s.map.resolve(s.point_a[j]) : kNoPoint);
+    }
+    if (pid == kNoPoint) continue;
+    s.map.add_observation(pid, id, static_cast<int>(f));
+    s.map.update_normal_and_depth(pid, s.calibration);
+  }
+  s.map.update_connections(id);
+  // The parent it was tracked against (update_connections picks the strongest covisible one).
+  KeyframeData& k = s.map.keyframe(id);
+  if (k.parent >= 0) {
+    auto& siblings = s.map.keyframe(k.parent).children;
+    siblings.erase(std::remove(siblings.begin(), siblings.end(), id), siblings.end());
+  }
+  k.parent = parent;
+  s.map.keyframe(parent).children.push_back(id);
+  return id;
+}
+
+double rotation_error(const Scene& s, int k) {
+  const sdk::SE3& T = s.map.keyframe(k).T_cam_world;
+  return sdk::rotation_angle(T.rotation() * s.true_T_cw[static_cast<std::size_t>(k)].rotation().conjugate());
+}
+
+// The global BA after a loop solves on a snapshot while tracking adds keyframes to the unlocked
+// map (OrbSystem::run_global_ba). Two keyframes made during the solve, C (tracked against the last
+// keyframe of pass B) and D (against C), continue pass B. The BA takes the snapshot to the exact
+// truth (exact observations; RGB-D depth fixes the scale, the origin the gauge), so after apply C
+// and D, whose poses relative to their parents are exact, and C's points from depth must be at
+// their truth too, up to the BA's own convergence; where they were placed (against pass B as the
+// pose graph left it) is centimetres off.
+TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
+  Scene s;
+  build(s, false, 0);
+  LoopCloser closer(s.options, s.calibration, s.map);
+  LoopCorrection c;
+  ASSERT_TRUE(find_loop(s, closer, c));
+  closer.prepare_correction(c);
+  closer.solve_correction(c);
+  ASSERT_TRUE(c.result.converged) << c.result.failure;
+  ASSERT_FALSE(closer.apply_correction(c).empty());
+  // Published as the maps hold them now (OrbSystem emits the pose graph's corrections first).
+  std::vector<sdk::PoseCorrection> corrections;
+  std::vector<int> all;
+  for (int k = 0; k < s.keyframes(); ++k) all.push_back(k);
+  s.map.publish_corrections(all, corrections);
+
+  LocalMapper mapper(s.options, s.calibration, s.map);
+  LocalBaProblem problem = mapper.prepare_bundle_adjustment(-1);  // locked: the snapshot
+  ASSERT_FALSE(problem.empty());
+  const int before_keyframes = s.keyframes();
+  const std::size_t before_points = s.map.points.size();
+  EXPECT_EQ(problem.map_keyframes, static_cast<std::size_t>(before_keyframes));
+  // Unlocked: tracking makes C and D from the map as it is, the BA solves the snapshot.
+  const int last_b = s.keyframes() - 1;
+  std::vector<int> made(kWallPoints, kNoPoint);
+  const int kc = track_keyframe_during_ba(s, last_b, camera_at(0.1 * kPerPass), made);
+  const int kd = track_keyframe_during_ba(s, kc, camera_at(0.1 * (kPerPass + 1)), made);
+  ASSERT_EQ(s.map.keyframe(kc).parent, last_b);
+  mapper.solve(problem, 30.0);
+  ASSERT_TRUE(problem.result.ok) << problem.result.failure;
+  const std::vector<int> c_points = [&] {
+    std::vector<int> ids;
+    for (std::size_t i = before_points; i < s.map.points.size(); ++i) ids.push_back(static_cast<int>(i));
+    return ids;
+  }();
+  ASSERT_GT(c_points.size(), 20u);
+  auto point_error = [&](int pid) {
+    for (int j = 0; j < kWallPoints; ++j)
+      if (made[static_cast<std::size_t>(j)] == pid) return (s.map.point(pid).position - s.wall[static_cast<std::size_t>(j)]).norm();
+    return 1e9;
+  };
+  auto max_point_error = [&] {
+    double e = 0;
+    for (int pid : c_points) e = std::max(e, point_error(pid));
+    return e;
+  };
+  const double c_before = centre_error(s, kc), d_before = centre_error(s, kd), p_before = max_point_error();
+
+  // Locked again: the solution, then the correction carried down the spanning tree.
+  const std::vector<int> moved = mapper.apply(problem);
+  double b_after = 0, b_rot = 0;
+  for (int k = s.first_a; k < before_keyframes; ++k) {
+    b_after = std::max(b_after, centre_error(s, k));
+    b_rot = std::max(b_rot, rotation_error(s, k));
+  }
+  const double c_after = centre_error(s, kc), d_after = centre_error(s, kd), p_after = max_point_error();
+  std::printf("global BA: snapshot keyframes at truth within %.2e m / %.2e rad; made during the solve: C %.4f -> %.2e m, "
+              "D %.4f -> %.2e m (%.2e / %.2e rad), C's %zu points %.4f -> %.2e m\n",
+              b_after, b_rot, c_before, c_after, d_before, d_after, rotation_error(s, kc), rotation_error(s, kd),
+              c_points.size(), p_before, p_after);
+  // Where tracking put them is off by pass B's residual error after the pose graph.
+  EXPECT_GT(c_before, 0.01);
+  EXPECT_GT(d_before, 0.01);
+  EXPECT_GT(p_before, 0.01);
+  EXPECT_LT(b_after, 1e-5) << "the BA itself converges to the truth";
+  EXPECT_LT(c_after, 1e-5);
+  EXPECT_LT(d_after, 1e-5);
+  EXPECT_LT(rotation_error(s, kc), 1e-6);
+  EXPECT_LT(rotation_error(s, kd), 1e-6);
+  EXPECT_LT(p_after, 1e-5);
+  for (int pid : c_points) EXPECT_TRUE(s.map.point(pid).dirty) << "point " << pid << " is emitted again";
+
+  // Both are reported moved, and their corrections (the SDK contract) carry the corrected pose.
+  EXPECT_EQ(std::count(moved.begin(), moved.end(), kc), 1);
+  EXPECT_EQ(std::count(moved.begin(), moved.end(), kd), 1);
+  corrections.clear();
+  s.map.publish_corrections(moved, corrections);
+  for (int k : {kc, kd}) {
+    auto it = std::find_if(corrections.begin(), corrections.end(),
+                           [k](const sdk::PoseCorrection& pc) { return pc.keyframe_id == static_cast<std::uint64_t>(k); });
+    ASSERT_NE(it, corrections.end()) << "no correction for keyframe " << k;
+    const sdk::SE3 truth = s.true_T_cw[static_cast<std::size_t>(k)].inverse();
+    EXPECT_LT((it->T_world_cam.translation() - truth.translation()).norm(), 1e-5);
+  }
+  // The origin (fixed) is not among them; nothing is published twice.
+  for (const sdk::PoseCorrection& pc : corrections) EXPECT_NE(pc.keyframe_id, static_cast<std::uint64_t>(s.first_a));
+  std::vector<sdk::PoseCorrection> again;
+  s.map.publish_corrections(moved, again);
+  EXPECT_TRUE(again.empty());
+}
+
+// A monocular reset during the solve retires the snapshot's map: apply leaves the retired keyframes
+// and the new map (whose origin was never in the problem) as they are.
+TEST(OrbLoopClosing, GlobalBaAfterAResetDuringTheSolveChangesNothing) {
+  Scene s;
+  build(s, true, 0);
+  LocalMapper mapper(s.options, s.calibration, s.map);
+  LocalBaProblem problem = mapper.prepare_bundle_adjustment(-1);
+  ASSERT_FALSE(problem.empty());
+  mapper.solve(problem, 30.0);
+  ASSERT_TRUE(problem.result.ok) << problem.result.failure;
+  // The reset (Tracker::reset_map): every point bad, every keyframe retired, a new origin, and a
+  // first keyframe of the new map.
+  for (MapPoint& p : s.map.points)
+    if (!p.bad) s.map.set_bad(p.id);
+  for (KeyframeData& kf : s.map.keyframes) {
+    kf.retired = true;
+    kf.covisibility.clear();
+    kf.ordered_covisible.clear();
+  }
+  s.map.origin_keyframe = s.keyframes();
+  KeyframeData& fresh = s.map.add_keyframe();
+  fresh.T_cam_world = camera_at(0.3);
+  const Snapshot before(s.map);
+  EXPECT_TRUE(mapper.apply(problem).empty());
+  before.expect_same(s.map);
 }
 
 }  // namespace

@@ -191,6 +191,8 @@ void LocalMapper::fuse_with_neighbors(int keyframe_id) {
 LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
   LocalBaProblem problem;
   problem.keyframe_id = keyframe_id;
+  problem.origin = map_.origin_keyframe;
+  problem.map_keyframes = map_.keyframes.size();
   std::vector<int> local;
   if (keyframe_id >= 0) {
     if (map_.keyframe(keyframe_id).retired) return problem;
@@ -239,6 +241,7 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
       problem.observation_feature.push_back(feature);
     }
   }
+  for (const BaKeyframe& k : problem.keyframes) problem.before.push_back(k.T_cam_world);
   bool any_free = false;
   for (const BaKeyframe& k : problem.keyframes) any_free = any_free || !k.fixed;
   if (!any_free || problem.keyframes.size() < 2) problem.observations.clear();
@@ -261,7 +264,7 @@ std::vector<int> LocalMapper::apply(const LocalBaProblem& problem) {
   std::vector<int> moved;
   if (problem.empty() || !problem.result.ok) return moved;
   for (std::size_t k = 0; k < problem.keyframe_ids.size(); ++k) {
-    if (problem.keyframes[k].fixed) continue;
+    if (problem.keyframes[k].fixed || map_.keyframe(problem.keyframe_ids[k]).retired) continue;
     map_.keyframe(problem.keyframe_ids[k]).T_cam_world = problem.keyframes[k].T_cam_world;
     moved.push_back(problem.keyframe_ids[k]);
   }
@@ -283,7 +286,75 @@ std::vector<int> LocalMapper::apply(const LocalBaProblem& problem) {
     p.dirty = true;
     map_.update_normal_and_depth(p.id, calibration_);
   }
+  // A reset during the solve moved the origin: the problem's map is retired (its points bad, its
+  // keyframes skipped above) and the new one was never in it.
+  if (problem.keyframe_id < 0 && map_.origin_keyframe == problem.origin) propagate_global_correction(problem, moved);
   return moved;
+}
+
+void LocalMapper::propagate_global_correction(const LocalBaProblem& problem, std::vector<int>& moved) {
+  const std::size_t n = map_.keyframes.size();
+  // Per keyframe id: pose before and after the correction, once known.
+  std::vector<sdk::SE3> T_old(n), T_new(n);
+  std::vector<char> known(n, 0);
+  for (std::size_t k = 0; k < problem.keyframe_ids.size(); ++k) {
+    const std::size_t id = static_cast<std::size_t>(problem.keyframe_ids[k]);
+    T_old[id] = problem.before[k];
+    T_new[id] = problem.keyframes[k].T_cam_world;  // fixed ones: unchanged
+    known[id] = 1;
+  }
+  // The keyframe keeps its pose relative to `ref` (tracking placed it against ref's old pose).
+  auto follow = [&](std::size_t k, std::size_t ref) {
+    KeyframeData& kf = map_.keyframes[k];
+    T_old[k] = kf.T_cam_world;
+    T_new[k] = T_old[k] * T_old[ref].inverse() * T_new[ref];
+    kf.T_cam_world = T_new[k];
+    known[k] = 1;
+    moved.push_back(kf.id);
+  };
+  std::vector<char> visited(n, 0);
+  auto walk = [&](std::size_t root) {  // breadth first down the spanning tree: parents first
+    std::deque<std::size_t> queue{root};
+    visited[root] = 1;
+    while (!queue.empty()) {
+      const std::size_t p = queue.front();
+      queue.pop_front();
+      for (int c : map_.keyframes[p].children) {
+        const std::size_t child = static_cast<std::size_t>(c);
+        if (child >= n || visited[child] || map_.keyframes[child].retired) continue;
+        visited[child] = 1;
+        if (!known[child]) follow(child, p);
+        queue.push_back(child);
+      }
+    }
+  };
+  const std::size_t origin = static_cast<std::size_t>(problem.origin);
+  if (origin >= n || !known[origin]) return;  // nothing anchored the problem: nothing to carry
+  walk(origin);
+  // Not reached from the origin: a keyframe tracking made without a parent yet (no shared points
+  // when created), and its subtree. Ids grow with time, so an earlier keyframe is corrected.
+  for (std::size_t k = origin + 1; k < n; ++k) {
+    if (visited[k] || map_.keyframes[k].retired) continue;
+    if (!known[k]) {
+      const int parent = map_.keyframes[k].parent;
+      std::size_t ref = parent >= 0 && known[static_cast<std::size_t>(parent)] ? static_cast<std::size_t>(parent) : k - 1;
+      while (ref > origin && !known[ref]) --ref;
+      follow(k, ref);
+    }
+    walk(k);
+  }
+  // Points the problem did not hold (made by tracking during the solve) follow their creator.
+  std::vector<char> point_in_problem(map_.points.size(), 0);
+  for (int pid : problem.point_ids) point_in_problem[static_cast<std::size_t>(pid)] = 1;
+  for (MapPoint& p : map_.points) {
+    if (p.bad || point_in_problem[static_cast<std::size_t>(p.id)]) continue;
+    if (p.first_keyframe < 0 || p.first_keyframe >= static_cast<int>(n)) continue;
+    const std::size_t ref = static_cast<std::size_t>(p.first_keyframe);
+    if (!known[ref]) continue;
+    p.position = T_new[ref].inverse() * (T_old[ref] * p.position);
+    p.dirty = true;
+    map_.update_normal_and_depth(p.id, calibration_);
+  }
 }
 
 }  // namespace orbeez::orb

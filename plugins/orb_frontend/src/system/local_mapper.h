@@ -22,6 +22,10 @@ struct LocalBaProblem {
   std::vector<Eigen::Vector3d> points;
   std::vector<BaObservation> observations;
   std::vector<int> observation_feature; // feature index of each observation
+  // The map as prepare saw it (solve overwrites `keyframes` in place; apply needs both):
+  std::vector<sdk::SE3> before;         // BaKeyframe index -> T_cam_world when prepared
+  int origin = -1;                      // SparseMap::origin_keyframe when prepared
+  std::size_t map_keyframes = 0;        // keyframes in the map when prepared (later ids: made during the solve)
   BundleAdjustmentResult result;
   bool empty() const { return observations.empty(); }
 };
@@ -44,9 +48,22 @@ class LocalMapper {
   // `stop` (optional, polled per Ceres iteration) cancels it: problem.result.cancelled, not ok.
   void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {}) const;
   // Writes poses and points back, removes outlier observations; returns the moved keyframes.
+  // Keyframes retired meanwhile (a monocular reset during the solve) are left alone.
+  // Global problems (keyframe_id < 0) then carry the correction to what the problem did not
+  // hold (propagate_global_correction); their return value includes those keyframes.
   std::vector<int> apply(const LocalBaProblem& problem);
 
  private:
+  // After a global BA (ORB-SLAM2 RunGlobalBundleAdjustment's propagation, Mur-Artal et al. 2017
+  // Sec. V-C): the map was unlocked while it solved, so tracking may have added keyframes (and,
+  // RGB-D, their points from depth) positioned against the poses before the solve. Walking the
+  // spanning tree from the origin, each live keyframe not in the problem takes its parent's
+  // correction, T_new = T_old * T_parent_old^-1 * T_parent_new (T_cam_world; its pose relative to
+  // the parent is kept), so children of new keyframes follow too. A live keyframe no tree path
+  // reaches (no parent yet) follows the nearest earlier corrected keyframe. Every live point not in
+  // the problem moves rigidly with the keyframe that created it: x_new = T_ref_new^-1 T_ref_old x.
+  // Appends the moved keyframes to `moved`. Map mutex held.
+  void propagate_global_correction(const LocalBaProblem& problem, std::vector<int>& moved);
   void cull_recent_points(int keyframe_id);
   void fuse_with_neighbors(int keyframe_id);
 

@@ -91,15 +91,7 @@ void OrbSystem::emit_dirty_points(std::vector<sdk::SparsePoint>& out) {
 }
 
 void OrbSystem::emit_corrections(const std::vector<int>& keyframes, std::vector<sdk::PoseCorrection>& out) {
-  for (int id : keyframes) {
-    KeyframeData& kf = map_.keyframe(id);
-    const sdk::SE3 T_world_cam = kf.T_cam_world.inverse();
-    const bool moved = (T_world_cam.translation() - kf.published_T_world_cam.translation()).norm() > 1e-9 ||
-                       sdk::rotation_angle(T_world_cam.rotation() * kf.published_T_world_cam.rotation().conjugate()) > 1e-9;
-    if (!moved) continue;
-    out.push_back({static_cast<std::uint64_t>(id), T_world_cam});
-    kf.published_T_world_cam = T_world_cam;
-  }
+  map_.publish_corrections(keyframes, out);
 }
 
 void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendOutput& output,
@@ -146,6 +138,13 @@ void OrbSystem::run_loop_closing(int keyframe_id, sdk::FrontendOutput& output, s
 }
 
 void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std::mutex>& lock) {
+  // Snapshot (locked): every live keyframe's pose and every live point, with their observations,
+  // the origin and the keyframe count (LocalBaProblem). Solve (unlocked): on the copy only; the
+  // tracker meanwhile adds keyframes (already in the map, queued for the mapper), their points and
+  // observations, against the poses of the snapshot. Apply (locked): the snapshot's keyframes and
+  // points take the solution; the rest follows the spanning tree (LocalMapper::
+  // propagate_global_correction), so the tracker's reference keyframe, from which its last frame
+  // is re-derived (Tracker::update_last_frame), is corrected whether or not it was in the problem.
   LocalBaProblem problem = mapper_->prepare_bundle_adjustment(-1);
   lock.unlock();  // tracking goes on while the whole map is optimized
   if (loop_log_)
@@ -161,7 +160,13 @@ void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std:
                        " ms (stop requested); map left as the pose graph corrected it");
     return;
   }
-  emit_corrections(mapper_->apply(problem), output.corrections);
+  const std::vector<int> moved = mapper_->apply(problem);
+  if (loop_log_ && problem.result.ok) {
+    const std::size_t made = map_.keyframes.size() - problem.map_keyframes;
+    loop_log_(1, "global BA applied after " + std::to_string(ms) + " ms; " + std::to_string(made) +
+                     " keyframes made during it followed their spanning-tree parent");
+  }
+  emit_corrections(moved, output.corrections);
 }
 
 LoopStats OrbSystem::loop_stats() const {

@@ -168,6 +168,18 @@ void SparseMap::update_normal_and_depth(int point_id, const Calibration& calibra
   p.min_distance = p.max_distance / calibration.scale[static_cast<std::size_t>(calibration.levels - 1)];
 }
 
+void SparseMap::publish_corrections(const std::vector<int>& keyframe_ids, std::vector<sdk::PoseCorrection>& out) {
+  for (int id : keyframe_ids) {
+    KeyframeData& kf = keyframe(id);
+    const sdk::SE3 T_world_cam = kf.T_cam_world.inverse();
+    const bool moved = (T_world_cam.translation() - kf.published_T_world_cam.translation()).norm() > 1e-9 ||
+                       sdk::rotation_angle(T_world_cam.rotation() * kf.published_T_world_cam.rotation().conjugate()) > 1e-9;
+    if (!moved) continue;
+    out.push_back({static_cast<std::uint64_t>(id), T_world_cam});
+    kf.published_T_world_cam = T_world_cam;
+  }
+}
+
 void SparseMap::update_connections(int keyframe_id) {
   KeyframeData& kf = keyframe(keyframe_id);
   std::map<int, int> counts;

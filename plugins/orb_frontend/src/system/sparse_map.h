@@ -106,6 +106,10 @@ class SparseMap {
   void update_descriptor(int point_id);
   // Mean viewing direction and the distance range from the reference keyframe's level.
   void update_normal_and_depth(int point_id, const Calibration& calibration);
+  // The SDK contract for moved keyframes (maps must follow): a PoseCorrection (T_world_cam) for
+  // each of `keyframe_ids` whose pose differs from the one last published (first publication or
+  // correction; 1e-9 m / rad), which then becomes the published pose. Unmoved ones emit nothing.
+  void publish_corrections(const std::vector<int>& keyframe_ids, std::vector<sdk::PoseCorrection>& out);
   // Rebuilds the covisibility edges of a keyframe (weight >= 15, or the strongest edge), updates
   // its neighbours' edges and sets the spanning-tree parent on first call.
   void update_connections(int keyframe_id);
