@@ -344,6 +344,30 @@ TEST(Config, CameraDistortionAcceptsFourOrFiveCoefficients) {
   EXPECT_NE(e.find("must be one of pinhole, pinhole_radtan"), std::string::npos) << e;
 }
 
+TEST(Config, DepthCameraAndExtrinsicForDepthRegistration) {
+  const std::string head =
+      "dataset:\n  format: 7scenes\n  path: d\n  camera: {width: 4, height: 3, fx: 2, fy: 2, cx: 1, cy: 1}\n";
+  const std::string depth_camera = "  depth_camera: {width: 4, height: 3, fx: 3, fy: 3, cx: 1.5, cy: 1}\n";
+  const std::string tail = "frontend: {plugin: f}\noutput: {dir: o}\n";
+  RunConfig c = parse(head + depth_camera + "  T_color_depth: [0.025, 0, 0, 0, 0, 0.7071068, 0.7071068]\n" + tail);
+  ASSERT_TRUE(c.dataset.depth_camera.has_value());
+  EXPECT_DOUBLE_EQ(c.dataset.depth_camera->fx, 3.0);
+  EXPECT_DOUBLE_EQ(c.dataset.T_color_depth.translation().x(), 0.025);
+  // 90 degrees about z: depth x maps to colour y.
+  EXPECT_NEAR((c.dataset.T_color_depth.rotation() * Eigen::Vector3d::UnitX()).y(), 1.0, 1e-6);
+  // Without an extrinsic the cameras share their centre.
+  c = parse(head + depth_camera + tail);
+  EXPECT_EQ(c.dataset.T_color_depth.translation(), Eigen::Vector3d::Zero());
+  std::string e = config_error(head + depth_camera + "  T_color_depth: [0, 0, 0, 0, 0, 1]\n" + tail);
+  EXPECT_NE(e.find("must be a list of 7 numbers"), std::string::npos) << e;
+  e = config_error(head + depth_camera + "  T_color_depth: [0, 0, 0, 0, 0, 0, 2]\n" + tail);
+  EXPECT_NE(e.find("unit norm"), std::string::npos) << e;
+  e = config_error(head + "  T_color_depth: [0, 0, 0, 0, 0, 0, 1]\n" + tail);
+  EXPECT_NE(e.find("needs 'dataset.depth_camera'"), std::string::npos) << e;
+  e = config_error(head + "  depth_camera: {width: 4, fx: 3, fy: 3, cx: 1.5, cy: 1}\n" + tail);
+  EXPECT_NE(e.find("dataset.depth_camera.height"), std::string::npos) << e;
+}
+
 TEST(Config, RelativeDatasetPathResolvesAgainstTheConfigFolder) {
   const std::string text =
       "dataset: {format: tum, path: ../shared/data/x/}\nfrontend: {plugin: f}\noutput: {dir: o}\n";

@@ -33,6 +33,8 @@ dataset:
   association_max_dt: 0.015
   camera: {model: pinhole_radtan, width: 640, height: 480, fx: 517.3, fy: 516.5, cx: 318.6, cy: 255.3,
            distortion: [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]}
+  depth_camera: {width: 640, height: 480, fx: 585, fy: 585, cx: 320, cy: 240}
+  T_color_depth: [0.025, -0.001, 0.002, 0, 0, 0.6, 0.8]
   synthetic: {seed: 18446744073709551615, frames: 5, fps: 29.97, path: sweep, noise_px: 0.3}
 frontend:
   plugin: orb_frontend

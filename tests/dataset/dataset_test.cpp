@@ -452,6 +452,133 @@ TEST(Tum, CameraFromListHeaderWhenFolderNameDoesNotSay) {
   EXPECT_DOUBLE_EQ(open_dataset(options_for("tum", dir))->camera().fx, 520.9);
 }
 
+sdk::Camera pinhole(int width, int height, double f, double cx, double cy) {
+  sdk::Camera c;
+  c.width = width, c.height = height, c.fx = c.fy = f, c.cx = cx, c.cy = cy;
+  return c;
+}
+
+// Depth of a scene (the plane z = plane_z of the depth camera, with a box at box_z in front of it
+// over depth pixels x in [box_x0, box_x1)) as the depth camera sees it.
+sdk::DepthImage plane_with_box(const sdk::Camera& camera, float plane_z, float box_z, int box_x0, int box_x1) {
+  sdk::DepthImage depth(camera.width, camera.height, 1, plane_z);
+  for (int y = 0; y < camera.height; ++y)
+    for (int x = box_x0; x < box_x1; ++x) depth.at(x, y) = box_z;
+  return depth;
+}
+
+TEST(RegisterDepth, PlaneLandsAtTheColourPixelsItProjectsTo) {
+  // Kinect-like: depth f 585, colour f 530 (wider), colour camera 2.5 cm to the depth camera's
+  // right (a depth point has x 2.5 cm smaller in the colour frame).
+  const sdk::Camera depth_camera = pinhole(640, 480, 585, 320, 240);
+  const sdk::Camera color_camera = pinhole(640, 480, 530, 320, 240);
+  const sdk::SE3 T_color_depth(Eigen::Quaterniond::Identity(), Eigen::Vector3d(-0.025, 0, 0));
+  const sdk::DepthImage out =
+      register_depth(plane_with_box(depth_camera, 2.0f, 2.0f, 0, 0), depth_camera, T_color_depth, color_camera);
+  ASSERT_EQ(out.width(), 640);
+  ASSERT_EQ(out.height(), 480);
+  int inside = 0, outside = 0;
+  for (int v = 0; v < 480; ++v) {
+    for (int u = 0; u < 640; ++u) {
+      // The colour ray of (u, v) meets the plane at X_c; in the depth camera X_d = X_c + 2.5 cm x.
+      const double x_c = 2.0 * (u - 320) / 530.0, y_c = 2.0 * (v - 240) / 530.0;
+      const double u_d = 585.0 * (x_c + 0.025) / 2.0 + 320, v_d = 585.0 * y_c / 2.0 + 240;
+      const float d = out.at(u, v);
+      if (u_d > 0.5 && u_d < 638.5 && v_d > 0.5 && v_d < 478.5) {
+        ASSERT_FLOAT_EQ(d, 2.0f) << "colour pixel " << u << "," << v << " should see the plane";
+        ++inside;
+      } else if (u_d < -1.0 || u_d > 640.0 || v_d < -1.0 || v_d > 480.0) {
+        ASSERT_EQ(d, 0.0f) << "colour pixel " << u << "," << v << " is outside the depth camera's view";
+        ++outside;
+      }
+    }
+  }
+  // The colour camera is wider: a border of its image has no depth.
+  EXPECT_GT(inside, 640 * 480 * 3 / 4);
+  EXPECT_GT(outside, 640 * 20);
+}
+
+TEST(RegisterDepth, NearestSurfaceWinsAndALongerColourFocalLeavesNoHoles) {
+  const sdk::Camera depth_camera = pinhole(160, 120, 140, 80, 60);
+  const sdk::Camera color_camera = pinhole(160, 120, 200, 80, 60);  // narrower: upsampling
+  // The colour camera sits 5 cm to the depth camera's left (X_c = X_d + 5 cm x).
+  const sdk::SE3 T_color_depth(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0.05, 0, 0));
+  // A wall at 3 m alone: every colour pixel inside the depth camera's view gets it, no holes.
+  const sdk::DepthImage wall =
+      register_depth(plane_with_box(depth_camera, 3.0f, 3.0f, 0, 0), depth_camera, T_color_depth, color_camera);
+  for (int v = 2; v < 118; ++v)
+    for (int u = 2; u < 158; ++u) ASSERT_EQ(wall.at(u, v), 3.0f) << "hole at " << u << "," << v;
+
+  // A box at 1 m over depth columns [70, 90) (x_d in [x0, x1] at 1 m) in front of the wall.
+  const double x0 = (69.5 - 80) / 140.0, x1 = (89.5 - 80) / 140.0, margin = 1.5 / 140.0;
+  const sdk::DepthImage out = register_depth(plane_with_box(depth_camera, 3.0f, 1.0f, 70, 90), depth_camera,
+                                             T_color_depth, color_camera);
+  int box = 0, occluded_wall = 0, shadow = 0;
+  for (int v = 2; v < 118; ++v) {
+    for (int u = 2; u < 158; ++u) {
+      const float d = out.at(u, v);
+      const double x_c1 = (u - 80) / 200.0;  // the colour ray's x at z = 1 m (colour frame)
+      const double box_x = x_c1 - 0.05;      // ... in the depth frame, where the box is
+      if (box_x > x0 + margin && box_x < x1 - margin) {
+        // The box, also where the depth camera saw the wall beside it that the colour camera
+        // sees behind the box: the nearest surface wins.
+        ASSERT_EQ(d, 1.0f) << u << "," << v;
+        ++box;
+        const double wall_x = 3.0 * x_c1 - 0.05;  // the wall point behind, depth frame
+        if (wall_x / 3.0 > x1 + margin) ++occluded_wall;
+      } else if (box_x < x0 - margin || box_x > x1 + margin) {
+        // The colour ray passes the box and meets the wall at 3 x_c1 (depth frame x - 5 cm).
+        const double wall_x = 3.0 * x_c1 - 0.05;
+        const bool depth_sees_it = wall_x / 3.0 < x0 - margin || wall_x / 3.0 > x1 + margin;
+        const bool depth_hidden = wall_x / 3.0 > x0 + margin && wall_x / 3.0 < x1 - margin;
+        if (depth_sees_it) {
+          ASSERT_EQ(d, 3.0f) << u << "," << v;
+        }
+        if (depth_hidden) {
+          ASSERT_EQ(d, 0.0f) << "the box's shadow has no depth, at " << u << "," << v;
+          ++shadow;
+        }
+      }
+    }
+  }
+  EXPECT_GT(box, 116 * 20);
+  EXPECT_GE(occluded_wall, 116 * 2);  // the z-buffer case was exercised (2 columns away from the margins)
+  EXPECT_GE(shadow, 116 * 2);
+  EXPECT_THROW(register_depth(sdk::DepthImage(10, 10, 1, 1.0f), depth_camera, T_color_depth, color_camera),
+               std::invalid_argument);
+}
+
+TEST(SevenScenes, RegistersDepthIntoTheColourCameraAndMovesTheGroundTruth) {
+  const std::string dir = test::make_temp_dir("7scenes_register");
+  cv::imwrite(dir + "/frame-000000.color.png", cv::Mat(48, 64, CV_8UC3, cv::Scalar(10, 20, 30)));
+  cv::imwrite(dir + "/frame-000000.depth.png", cv::Mat(48, 64, CV_16UC1, cv::Scalar(2000)));
+  write_text(dir + "/frame-000000.pose.txt", "1 0 0 1\n0 1 0 2\n0 0 1 3\n0 0 0 1\n");
+  DatasetOptions options = options_for("7scenes", dir, sdk::SensorType::rgbd);
+  options.camera = pinhole(64, 48, 50, 32, 24);
+  options.depth_camera = pinhole(64, 48, 60, 32, 24);
+  options.T_color_depth = sdk::SE3(Eigen::Quaterniond::Identity(), Eigen::Vector3d(-0.02, 0, 0));
+  const auto dataset = open_dataset(options);
+  EXPECT_DOUBLE_EQ(dataset->camera().fx, 50.0);
+  const LoadedFrame frame = dataset->load(0);
+  EXPECT_FLOAT_EQ(frame.depth.at(32, 24), 2.0f);  // the centre sees the 2 m plane
+  EXPECT_EQ(frame.depth.at(0, 24), 0.0f);         // the wider colour view's border has no depth
+  // The colour camera sits 2 cm along the depth camera's x: T_world_color = T_world_depth T_depth_color.
+  ASSERT_EQ(dataset->ground_truth().size(), 1u);
+  EXPECT_NEAR(dataset->ground_truth()[0].T_world_cam.translation().x(), 1.02, 1e-12);
+  EXPECT_NEAR(frame.T_world_cam_gt->translation().x(), 1.02, 1e-12);
+
+  // A depth camera of another size than the depth images: the load names the key to fix.
+  options.depth_camera = pinhole(32, 24, 60, 16, 12);
+  const auto mis_sized = open_dataset(options);
+  std::string message;
+  try {
+    mis_sized->load(0);
+  } catch (const DatasetError& e) {
+    message = e.what();
+  }
+  EXPECT_NE(message.find("fix dataset.depth_camera"), std::string::npos) << message;
+}
+
 TEST(Euroc, BodyGroundTruthMovedToTheCameraWithTbs) {
   const std::string dir = test::make_temp_dir("euroc_body");
   const std::string mav0 = dir + "/mav0";

@@ -78,7 +78,12 @@ bool same_camera(const sdk::Camera& a, const sdk::Camera& b) {
 bool operator==(const DatasetOptions& a, const DatasetOptions& b) {
   const bool cameras_equal =
       a.camera.has_value() == b.camera.has_value() && (!a.camera || same_camera(*a.camera, *b.camera));
-  return a.format == b.format && a.path == b.path && a.sensor == b.sensor && a.start == b.start &&
+  const bool depth_cameras_equal = a.depth_camera.has_value() == b.depth_camera.has_value() &&
+                                   (!a.depth_camera || same_camera(*a.depth_camera, *b.depth_camera));
+  const bool extrinsics_equal = a.T_color_depth.translation() == b.T_color_depth.translation() &&
+                                a.T_color_depth.rotation().coeffs() == b.T_color_depth.rotation().coeffs();
+  return depth_cameras_equal && extrinsics_equal && a.format == b.format && a.path == b.path &&
+         a.sensor == b.sensor && a.start == b.start &&
          a.stride == b.stride && a.max_frames == b.max_frames && a.depth_scale == b.depth_scale &&
          a.max_depth == b.max_depth && a.association_max_dt == b.association_max_dt && cameras_equal &&
          a.synthetic == b.synthetic;
@@ -204,9 +209,8 @@ std::string to_yaml(const RunConfig& c) {
   emit_real(out, "depth_scale", d.depth_scale);
   emit_real(out, "max_depth", d.max_depth);
   emit_real(out, "association_max_dt", d.association_max_dt);
-  if (d.camera) {
-    const sdk::Camera& cam = *d.camera;
-    out << YAML::Key << "camera" << YAML::Value << YAML::BeginMap;
+  const auto emit_camera = [&out](const char* key, const sdk::Camera& cam) {
+    out << YAML::Key << key << YAML::Value << YAML::BeginMap;
     emit_entry(out, "model", cam.model == sdk::CameraModel::pinhole_radtan ? "pinhole_radtan" : "pinhole");
     emit_entry(out, "width", cam.width);
     emit_entry(out, "height", cam.height);
@@ -217,6 +221,15 @@ std::string to_yaml(const RunConfig& c) {
     out << YAML::Key << "distortion" << YAML::Value << YAML::Flow << YAML::BeginSeq;
     for (double k : cam.distortion) out << format_real(k);
     out << YAML::EndSeq << YAML::EndMap;
+  };
+  if (d.camera) emit_camera("camera", *d.camera);
+  if (d.depth_camera) {
+    emit_camera("depth_camera", *d.depth_camera);
+    const Eigen::Vector3d& t = d.T_color_depth.translation();
+    const Eigen::Quaterniond& q = d.T_color_depth.rotation();
+    out << YAML::Key << "T_color_depth" << YAML::Value << YAML::Flow << YAML::BeginSeq;
+    for (double v : {t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w()}) out << format_real(v);
+    out << YAML::EndSeq;
   }
   const SyntheticOptions& s = d.synthetic;
   out << YAML::Key << "synthetic" << YAML::Value << YAML::BeginMap;

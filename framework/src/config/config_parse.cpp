@@ -426,7 +426,7 @@ class Parser {
   void parse_dataset(const YAML::Node& node, DatasetOptions& d) const {
     const Section s(*this, node, "dataset",
                     {"format", "path", "sensor", "start", "stride", "max_frames", "depth_scale", "max_depth",
-                     "association_max_dt", "camera", "synthetic"});
+                     "association_max_dt", "camera", "depth_camera", "T_color_depth", "synthetic"});
     const std::vector<std::string> formats = config_dataset_formats();
     std::string text;
     YAML::Node at;
@@ -449,17 +449,40 @@ class Parser {
     read_real(s, "max_depth", d.max_depth, at_least(0));
     read_real(s, "association_max_dt", d.association_max_dt, above(0));
     const YAML::Node camera = s.get("camera");
-    if (camera.IsDefined() && !camera.IsNull()) d.camera = parse_camera(camera);
+    if (camera.IsDefined() && !camera.IsNull()) d.camera = parse_camera(camera, "dataset.camera");
+    const YAML::Node depth_camera = s.get("depth_camera");
+    if (depth_camera.IsDefined() && !depth_camera.IsNull())
+      d.depth_camera = parse_camera(depth_camera, "dataset.depth_camera");
+    const YAML::Node extrinsic = s.get("T_color_depth");
+    if (extrinsic.IsDefined() && !extrinsic.IsNull()) {
+      const std::string expected =
+          "'dataset.T_color_depth' must be a list of 7 numbers [tx, ty, tz, qx, qy, qz, qw] (metres; maps "
+          "depth-camera points into the colour camera)";
+      if (!extrinsic.IsSequence() || extrinsic.size() != 7) fail(extrinsic, expected);
+      double v[7];
+      for (std::size_t i = 0; i < 7; ++i) {
+        const YAML::Node item = extrinsic[i];
+        const std::optional<double> value = item.IsScalar() ? parse_real(item.Scalar()) : std::nullopt;
+        if (!value) fail(item, expected + " (entry " + std::to_string(i) + " is not a number)");
+        v[i] = *value;
+      }
+      const Eigen::Quaterniond q(v[6], v[3], v[4], v[5]);
+      if (!(std::abs(q.norm() - 1.0) < 1e-3))
+        fail(extrinsic, "'dataset.T_color_depth' quaternion [qx, qy, qz, qw] must have unit norm");
+      d.T_color_depth = sdk::SE3(q.normalized(), Eigen::Vector3d(v[0], v[1], v[2]));
+      if (!depth_camera.IsDefined() || depth_camera.IsNull())
+        fail(extrinsic, "'dataset.T_color_depth' needs 'dataset.depth_camera' (the depth images' intrinsics)");
+    }
     parse_synthetic(s.get("synthetic"), d.synthetic);
   }
 
-  sdk::Camera parse_camera(const YAML::Node& node) const {
-    const Section s(*this, node, "dataset.camera",
+  sdk::Camera parse_camera(const YAML::Node& node, const std::string& key) const {
+    const Section s(*this, node, key,
                     {"model", "width", "height", "fx", "fy", "cx", "cy", "distortion"});
     for (const char* required : {"width", "height", "fx", "fy", "cx", "cy"}) {
       if (!s.has(required)) {
         fail(node, "missing required key " + in_quotes(s.key_path(required)) +
-                       "; a camera override needs width, height, fx, fy, cx and cy");
+                       "; a camera needs width, height, fx, fy, cx and cy");
       }
     }
     sdk::Camera c;
@@ -475,7 +498,7 @@ class Parser {
     const YAML::Node distortion = s.get("distortion");
     if (distortion.IsDefined()) {
       const std::string expected =
-          "'dataset.camera.distortion' must be a list of 4 or 5 numbers [k1, k2, p1, p2(, k3)]";
+          "'" + key + ".distortion' must be a list of 4 or 5 numbers [k1, k2, p1, p2(, k3)]";
       if (!distortion.IsSequence() || (distortion.size() != 4 && distortion.size() != 5)) {
         fail(distortion, expected + " (got " +
                              (distortion.IsSequence() ? std::to_string(distortion.size()) + " entries"

@@ -262,6 +262,16 @@ class SequenceDataset final : public Dataset {
                          " frames, none left after dataset.start=" + std::to_string(options.start) +
                          "; lower dataset.start");
     }
+    if (options.depth_camera) {
+      if (!options.depth_camera->valid()) {
+        throw DatasetError("dataset '" + options.path +
+                           "': dataset.depth_camera has invalid intrinsics; give width, height, fx, fy, cx, cy");
+      }
+      // The ground truth follows the colour camera, the one the frames are now expressed in.
+      const sdk::SE3 T_depth_color = options.T_color_depth.inverse();
+      for (FrameRecord& f : spec_.frames)
+        if (f.T_world_cam_gt) f.T_world_cam_gt = *f.T_world_cam_gt * T_depth_color;
+    }
     for (std::size_t full_index : selected_) {
       const FrameRecord& f = spec_.frames[full_index];
       if (f.T_world_cam_gt) ground_truth_.push_back({f.timestamp, *f.T_world_cam_gt});
@@ -291,7 +301,12 @@ class SequenceDataset final : public Dataset {
     frame.timestamp = f.timestamp;
     frame.T_world_cam_gt = f.T_world_cam_gt;
     frame.color = load_color(f.color_path);
-    if (load_depth_ && !f.depth_path.empty()) frame.depth = load_depth(f.depth_path);
+    if (load_depth_ && !f.depth_path.empty()) {
+      frame.depth = options_.depth_camera
+                        ? register_depth(load_depth(f.depth_path, *options_.depth_camera), *options_.depth_camera,
+                                         options_.T_color_depth, spec_.camera)
+                        : load_depth(f.depth_path, spec_.camera);
+    }
     return frame;
   }
 
@@ -304,12 +319,15 @@ class SequenceDataset final : public Dataset {
     return spec_.frames[selected_[i]];
   }
 
+  static void check_size(const cv::Mat& image, const std::string& path, const sdk::Camera& camera,
+                         const char* camera_key) {
+    if (image.cols == camera.width && image.rows == camera.height) return;
+    throw DatasetError("image '" + path + "' is " + std::to_string(image.cols) + "x" + std::to_string(image.rows) +
+                       " but the camera is " + std::to_string(camera.width) + "x" + std::to_string(camera.height) +
+                       "; fix " + camera_key);
+  }
   void check_size(const cv::Mat& image, const std::string& path) const {
-    if (image.cols == spec_.camera.width && image.rows == spec_.camera.height) return;
-    throw DatasetError("image '" + path + "' is " + std::to_string(image.cols) + "x" +
-                       std::to_string(image.rows) + " but the camera is " +
-                       std::to_string(spec_.camera.width) + "x" + std::to_string(spec_.camera.height) +
-                       "; fix dataset.camera");
+    check_size(image, path, spec_.camera, "dataset.camera");
   }
 
   sdk::ColorImage load_color(const std::string& path) const {
@@ -329,12 +347,14 @@ class SequenceDataset final : public Dataset {
     return from_bgr_mat(image);
   }
 
-  sdk::DepthImage load_depth(const std::string& path) const {
+  // Depth in metres in the image's own camera (`camera`: the dataset camera, or the depth camera
+  // when depth is registered).
+  sdk::DepthImage load_depth(const std::string& path, const sdk::Camera& camera) const {
     const cv::Mat raw = read_image(path, "depth image");
     if (raw.channels() != 1 || (raw.depth() != CV_16U && raw.depth() != CV_32F)) {
       throw DatasetError("depth image '" + path + "' is not a 1-channel 16-bit or float image");
     }
-    check_size(raw, path);
+    check_size(raw, path, camera, options_.depth_camera ? "dataset.depth_camera" : "dataset.camera");
     cv::Mat metres(raw.rows, raw.cols, CV_32FC1);
     const float inv_scale = static_cast<float>(1.0 / depth_scale_);
     const float max_depth = static_cast<float>(options_.max_depth);
@@ -403,6 +423,51 @@ std::unique_ptr<Dataset> make_sequence_dataset(SequenceSpec spec, const DatasetO
 }
 
 }  // namespace dataset_detail
+
+sdk::DepthImage register_depth(const sdk::DepthImage& depth, const sdk::Camera& depth_camera,
+                               const sdk::SE3& T_color_depth, const sdk::Camera& color_camera) {
+  if (depth.width() != depth_camera.width || depth.height() != depth_camera.height || depth.channels() != 1) {
+    throw std::invalid_argument("register_depth: the depth image is " + std::to_string(depth.width()) + "x" +
+                                std::to_string(depth.height()) + " but the depth camera is " +
+                                std::to_string(depth_camera.width) + "x" + std::to_string(depth_camera.height));
+  }
+  const int W = color_camera.width, H = color_camera.height;
+  sdk::DepthImage out(W, H, 1, 0.0f);
+  const Eigen::Matrix3d R = T_color_depth.rotation_matrix();
+  const Eigen::Vector3d t = T_color_depth.translation();
+  // Half the side of a depth pixel's square in colour pixels per metre of colour depth ratio:
+  // a depth pixel at z_d spans z_d / f_d metres, which at z_c is f_c z_d / (f_d z_c) pixels.
+  const double half_x = 0.5 * color_camera.fx / depth_camera.fx;
+  const double half_y = 0.5 * color_camera.fy / depth_camera.fy;
+  for (int v = 0; v < depth.height(); ++v) {
+    for (int u = 0; u < depth.width(); ++u) {
+      const double z_d = depth.at(u, v);
+      if (!(z_d > 0.0)) continue;
+      const Eigen::Vector3d X_d(z_d * (u - depth_camera.cx) / depth_camera.fx,
+                                z_d * (v - depth_camera.cy) / depth_camera.fy, z_d);
+      const Eigen::Vector3d X_c = R * X_d + t;
+      if (!(X_c.z() > 1e-6)) continue;
+      const double uc = color_camera.fx * X_c.x() / X_c.z() + color_camera.cx;
+      const double vc = color_camera.fy * X_c.y() / X_c.z() + color_camera.cy;
+      // (1e-9 px of slack: neighbouring footprints meet exactly, so rounding must not drop the
+      // pixel centre on their common edge.)
+      const double ratio = z_d / X_c.z() + 1e-9;
+      // Colour pixels (centres at integer coordinates) inside the footprint; at least the nearest.
+      int x0 = static_cast<int>(std::ceil(uc - half_x * ratio)), x1 = static_cast<int>(std::floor(uc + half_x * ratio));
+      int y0 = static_cast<int>(std::ceil(vc - half_y * ratio)), y1 = static_cast<int>(std::floor(vc + half_y * ratio));
+      if (x1 < x0) x0 = x1 = static_cast<int>(std::lround(uc));
+      if (y1 < y0) y0 = y1 = static_cast<int>(std::lround(vc));
+      x0 = std::max(x0, 0), y0 = std::max(y0, 0), x1 = std::min(x1, W - 1), y1 = std::min(y1, H - 1);
+      const float z_c = static_cast<float>(X_c.z());
+      for (int y = y0; y <= y1; ++y)
+        for (int x = x0; x <= x1; ++x) {
+          float& d = out.at(x, y);
+          if (d == 0.0f || z_c < d) d = z_c;
+        }
+    }
+  }
+  return out;
+}
 
 std::vector<std::string> dataset_formats() {
   return {"tum", "7scenes", "euroc", "kitti", "nerf", "replica", "scannet", "synthetic", "auto"};

@@ -48,8 +48,27 @@ struct DatasetOptions {
   double max_depth = 0.0;      // metres; larger depths become 0 (invalid); 0 = keep all
   double association_max_dt = 0.02;  // seconds, rgb/depth/ground-truth association (TUM: 20 ms)
   std::optional<sdk::Camera> camera;  // overrides the format's intrinsics
+  // Depth registration, for sensors whose depth images come from another camera than the
+  // colour images (7-Scenes and raw Kinect v1 recordings: the published intrinsics are the depth
+  // camera's and the colour camera has a shorter focal length). When set, each depth pixel is
+  // back-projected with these intrinsics, moved into the colour camera by T_color_depth, and
+  // written at its colour pixel (nearest pixel, the nearest surface wins); `camera` (or the
+  // format's) is then the colour camera, and every consumer gets depth aligned with colour.
+  // Ground-truth poses are taken to be the depth camera's (KinectFusion's, as 7-Scenes) and are
+  // converted to the colour camera: T_world_color = T_world_depth * T_color_depth^-1.
+  std::optional<sdk::Camera> depth_camera;
+  sdk::SE3 T_color_depth;  // maps depth-camera points into the colour camera (metres)
   SyntheticOptions synthetic;         // used by format: synthetic
 };
+
+// Depth registration (see DatasetOptions::depth_camera): returns `depth` (metres along z of
+// `depth_camera`) re-expressed in `color_camera`: z along the colour camera's axis at the colour
+// pixels the depth pixels land on, 0 where none lands. Each depth pixel covers the footprint of
+// its square (so a colour camera with a longer focal length gets no holes), and where several
+// land on one colour pixel the nearest wins (occlusion). Both cameras are treated as pinhole
+// (distortion is not applied). Throws std::invalid_argument when `depth` is not depth_camera's size.
+sdk::DepthImage register_depth(const sdk::DepthImage& depth, const sdk::Camera& depth_camera,
+                               const sdk::SE3& T_color_depth, const sdk::Camera& color_camera);
 
 // One frame with its pixels loaded and owned.
 struct LoadedFrame {
