@@ -21,6 +21,12 @@ maps:
       # the depth sensor's; the colour camera's focal length, measured by the photometric
       # consistency of depth points reprojected between frames, is ~530 px (nerf_map README).
       color_intrinsics: [530, 530, 320, 240, 640, 480]
+      # The field cube (6 m, around the first keyframes' points) reaches far past the room's walls,
+      # floor and ceiling; cells outside the box of all points so far (+0.3 m) stay empty, so rays
+      # stop sampling there (100 s runs: 248 -> 134 samples per ray, Depth L1 0.58 -> 0.36 m).
+      clip_to_content: true
+      # Steps grow with distance from 1.3 m on (1 cm below): a further 134 -> 116 samples per ray.
+      cone_angle: 0.0078125
 pipeline:
   mode: realtime
   pace: max

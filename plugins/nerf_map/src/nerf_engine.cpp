@@ -539,6 +539,24 @@ Status NerfEngine::step(const sdk::StepBudget& budget, sdk::StepResult& result) 
     result.idle = true;
     return Status::ok();
   }
+  // The field space is fixed at the first step. When that step came before any sparse point
+  // (realtime: a keyframe can reach the map before its points; seen in 2 of 9 7-Scenes runs, which
+  // then trained a 3 m cube around the first camera: 17.2 dB, Depth L1 1.14 m instead of 19.7 dB,
+  // 0.34 m) and points arrive within the first kRefitSteps steps, the field restarts in their box.
+  constexpr std::uint64_t kRefitSteps = 256;
+  if (initialized_ && bounds_source_ == BoundsSource::camera_centres && options_.bounds.aabb.empty() &&
+      sparse_points_.size() >= static_cast<std::size_t>(options_.bounds.min_points) && steps_ < kRefitSteps) {
+    if (host_) {
+      ORBEEZ_LOG(*host_, info,
+                 "sparse points arrived after " << steps_ << " training step(s) in the camera-centre box: the field restarts in the points' box");
+    }
+    release_all();
+    steps_ = adam_steps_ = 0;
+    rays_per_step_ = options_.initial_rays;
+    has_loss_ = false;
+    occupied_fraction_ = 1.0;
+    images_dirty_ = frames_dirty_ = true;
+  }
   ORBEEZ_RETURN_IF_ERROR(initialize());
   ORBEEZ_RETURN_IF_ERROR(upload_images());
   ORBEEZ_RETURN_IF_ERROR(upload_frames());

@@ -1138,6 +1138,35 @@ TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
   EXPECT_LT(median_error[1], 0.05);
 }
 
+// Realtime hosts can deliver a keyframe before its sparse points: the first steps then fix the
+// field in the camera-centre box. Points that arrive within the first 256 steps restart the field
+// in their box (training restarts); later ones do not.
+TEST(NerfMapBackend, EarlySparsePointsRefitTheCameraCentreBox) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  for (int late = 0; late < 2; ++late) {
+    NerfEngine engine(tiny_options(), *b.backend);
+    for (int i = 0; i < 3; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, 3))).is_ok());
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, late ? 260u : 5u}, r).is_ok());
+    ASSERT_EQ(engine.bounds_source(), BoundsSource::camera_centres);
+    const double fallback_scale = engine.world_to_field().scale;
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    ASSERT_TRUE(engine.step(StepBudget{0, 2}, r).is_ok());
+    if (late) {
+      EXPECT_EQ(engine.bounds_source(), BoundsSource::camera_centres);
+      EXPECT_EQ(engine.training_steps(), 262u);
+      EXPECT_EQ(engine.world_to_field().scale, fallback_scale);
+    } else {
+      EXPECT_EQ(engine.bounds_source(), BoundsSource::sparse_points);
+      EXPECT_EQ(engine.training_steps(), 2u);  // restarted
+      // The points' box (2.6 m plane + cameras, 10 % margin): 1 / 2.86 m.
+      EXPECT_NEAR(engine.world_to_field().scale, 1.0 / (2.6 * 1.2), 0.02);
+      EXPECT_TRUE(std::isfinite(r.loss));
+    }
+  }
+}
+
 TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
   REQUIRE_GPU_CPU(b);
   const PlaneScene scene;
