@@ -86,12 +86,55 @@ void relu_mask(float* grad, const float* activation, std::size_t n) {
   for (std::size_t i = 0; i < n; ++i) grad[i] = activation[i] > 0.0f ? grad[i] : 0.0f;
 }
 
+namespace {
+
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v8u __attribute__((vector_size(32), aligned(4)));
+
+// One full 8 x 8 tile through registers: the unpack / shuffle / lane-swap network (24 shuffles)
+// instead of 64 scalar strided stores. A transpose moves values only, so it is exact.
+inline __attribute__((always_inline)) void transpose8x8(const float* src, int lds, float* dst, int ldd) {
+  v8 r[8], t[8], u[8];
+#pragma GCC unroll 8
+  for (int i = 0; i < 8; ++i) r[i] = *reinterpret_cast<const v8u*>(src + static_cast<std::ptrdiff_t>(i) * lds);
+#pragma GCC unroll 4
+  for (int i = 0; i < 8; i += 2) {
+    t[i] = __builtin_shufflevector(r[i], r[i + 1], 0, 8, 1, 9, 4, 12, 5, 13);
+    t[i + 1] = __builtin_shufflevector(r[i], r[i + 1], 2, 10, 3, 11, 6, 14, 7, 15);
+  }
+#pragma GCC unroll 2
+  for (int i = 0; i < 8; i += 4) {
+    u[i] = __builtin_shufflevector(t[i], t[i + 2], 0, 1, 8, 9, 4, 5, 12, 13);
+    u[i + 1] = __builtin_shufflevector(t[i], t[i + 2], 2, 3, 10, 11, 6, 7, 14, 15);
+    u[i + 2] = __builtin_shufflevector(t[i + 1], t[i + 3], 0, 1, 8, 9, 4, 5, 12, 13);
+    u[i + 3] = __builtin_shufflevector(t[i + 1], t[i + 3], 2, 3, 10, 11, 6, 7, 14, 15);
+  }
+  // u[k] (k < 4) holds columns k | k + 4 of rows 0-3, u[k + 4] the same of rows 4-7.
+#pragma GCC unroll 4
+  for (int k = 0; k < 4; ++k) {
+    *reinterpret_cast<v8u*>(dst + static_cast<std::ptrdiff_t>(k) * ldd) =
+        __builtin_shufflevector(u[k], u[k + 4], 0, 1, 2, 3, 8, 9, 10, 11);
+    *reinterpret_cast<v8u*>(dst + static_cast<std::ptrdiff_t>(k + 4) * ldd) =
+        __builtin_shufflevector(u[k], u[k + 4], 4, 5, 6, 7, 12, 13, 14, 15);
+  }
+}
+
+}  // namespace
+
+ORBEEZ_CLONES
 void transpose(const float* src, int rows, int cols, int lds, float* dst, int ldd) {
-  // 8 x 8 tiles keep both sides in cache lines; the sizes here are at most 256 x 64.
+  // 8 x 8 tiles keep both sides in cache lines; the sizes here are at most 256 x 64. Full tiles
+  // go through registers (the weight gradients transpose ~16 M floats a 64 Ki-sample step: 11 %
+  // of a 7-Scenes training step in a profile with the scalar loop); the edges stay scalar.
   for (int r0 = 0; r0 < rows; r0 += 8)
-    for (int c0 = 0; c0 < cols; c0 += 8)
+    for (int c0 = 0; c0 < cols; c0 += 8) {
+      if (r0 + 8 <= rows && c0 + 8 <= cols) {
+        transpose8x8(src + static_cast<std::ptrdiff_t>(r0) * lds + c0, lds, dst + static_cast<std::ptrdiff_t>(c0) * ldd + r0, ldd);
+        continue;
+      }
       for (int r = r0; r < r0 + 8 && r < rows; ++r)
         for (int c = c0; c < c0 + 8 && c < cols; ++c) dst[c * ldd + r] = src[r * lds + c];
+    }
 }
 
 ORBEEZ_CLONES

@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <random>
@@ -14,6 +15,7 @@
 
 #include "field.h"
 #include "kernels.h"
+#include "simd_kernels.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "test_host.h"
 
@@ -820,6 +822,23 @@ TEST(GpuCpuAdam, MatchesAHandComputation) {
   for (int i = 2; i < 4; ++i) EXPECT_NEAR(gm[i], hm[i], 1e-7) << i;
   // Entry 2 had g = 0 at step 2: its moments are those of step 1 (no decay).
   EXPECT_NEAR(gm[2], 0.1 * (-1.0 + 0.01 * 0.5), 1e-7);
+}
+
+// simd::transpose (8 x 8 register tiles, scalar edges) against the definition, bit for bit, on
+// shapes with full tiles, edges in both directions and padded leading dimensions.
+TEST(GpuCpuSimd, TransposeMatchesTheDefinition) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  for (const auto& shape : std::vector<std::array<int, 4>>{{32, 256, 256, 32}, {64, 256, 256, 64}, {13, 21, 24, 17}, {8, 8, 8, 8}, {3, 40, 41, 5}}) {
+    const int rows = shape[0], cols = shape[1], lds = shape[2], ldd = shape[3];
+    std::vector<float> src(static_cast<std::size_t>(rows) * lds), dst(static_cast<std::size_t>(cols) * ldd, -7.0f);
+    for (auto& x : src) x = u(rng);
+    orbeez::gpu_cpu::simd::transpose(src.data(), rows, cols, lds, dst.data(), ldd);
+    for (int r = 0; r < rows; ++r)
+      for (int c = 0; c < cols; ++c) ASSERT_EQ(dst[static_cast<std::size_t>(c) * ldd + r], src[static_cast<std::size_t>(r) * lds + c]) << rows << "x" << cols << " at " << r << "," << c;
+    for (int c = 0; c < cols; ++c)
+      for (int r = rows; r < ldd; ++r) ASSERT_EQ(dst[static_cast<std::size_t>(c) * ldd + r], -7.0f) << "padding written";
+  }
 }
 
 // The vectorised Adam (branch-free, target_clones) against the scalar loop it replaced, in fp32
