@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <memory>
 #include <vector>
 
 #include "ceres_terms.h"
@@ -159,6 +161,113 @@ TEST(GeometryPoseOptimization, MarksInjectedOutliers) {
   EXPECT_EQ(inliers, static_cast<int>(scene.observations.size()) - caught - false_alarms);
   EXPECT_LT((T.translation() - scene.T_cam_world.translation()).norm(), 0.01);
   EXPECT_LT(test::rotation_error_deg(T, scene.T_cam_world), 0.1);
+}
+
+// Reference: the same 4-round chi-square schedule solved by Ceres (LEVENBERG_MARQUARDT,
+// DENSE_NORMAL_CHOLESKY, the switchable Huber and the left-SE3 manifold of ceres_terms.h), which is
+// what optimize_pose ran on before its dedicated solver. Returns the inliers, sets the flags.
+int optimize_pose_with_ceres(const PinholeK& K, std::vector<PoseObservation>& observations, sdk::SE3& T,
+                             const PoseOptimizationOptions& options = {}) {
+  struct Term {
+    std::size_t observation;
+    std::unique_ptr<detail::PoseOnlyCost<2>> mono;
+    std::unique_ptr<detail::PoseOnlyCost<3>> depth;
+    double chi2(const double* pose) const { return mono ? mono->chi2(pose) : depth->chi2(pose); }
+  };
+  std::vector<Term> terms;
+  for (std::size_t i = 0; i < observations.size(); ++i) {
+    const PoseObservation& o = observations[i];
+    if (o.outlier) continue;
+    Term t{i, nullptr, nullptr};
+    if (detail::uses_depth(K, o.depth)) {
+      t.depth = std::make_unique<detail::PoseOnlyCost<3>>(K, o.point_world, detail::measurement<3>(K, o.pixel, o.depth),
+                                                          std::sqrt(o.inv_sigma2));
+    } else {
+      t.mono = std::make_unique<detail::PoseOnlyCost<2>>(K, o.point_world, o.pixel, std::sqrt(o.inv_sigma2));
+    }
+    terms.push_back(std::move(t));
+  }
+  detail::SwitchableHuberLoss huber_mono(std::sqrt(options.chi2_mono)), huber_depth(std::sqrt(options.chi2_depth));
+  detail::LeftSe3Manifold manifold;
+  ceres::Problem::Options po;
+  po.cost_function_ownership = po.loss_function_ownership = po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(po);
+  double initial[7], pose[7], result[7];
+  detail::pack_pose(T, initial);
+  std::copy(initial, initial + 7, pose);
+  std::copy(initial, initial + 7, result);
+  problem.AddParameterBlock(pose, 7, &manifold);
+  for (Term& t : terms) {
+    if (t.mono) problem.AddResidualBlock(t.mono.get(), &huber_mono, pose);
+    if (t.depth) problem.AddResidualBlock(t.depth.get(), &huber_depth, pose);
+  }
+  ceres::Solver::Options so;
+  so.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
+  so.max_num_iterations = options.iterations_per_round;
+  so.logging_type = ceres::SILENT;
+  std::vector<char> outlier(terms.size(), 0);
+  for (int round = 0; round < options.rounds; ++round) {
+    std::copy(initial, initial + 7, pose);
+    for (std::size_t k = 0; k < terms.size(); ++k) {
+      const bool in = outlier[k] == 0 && std::isfinite(terms[k].chi2(pose));
+      (terms[k].mono ? terms[k].mono->active : terms[k].depth->active) = in;
+    }
+    huber_mono.enabled = huber_depth.enabled = round < options.rounds - 1;
+    ceres::Solver::Summary summary;
+    ceres::Solve(so, &problem, &summary);
+    if (!summary.IsSolutionUsable()) break;
+    std::copy(pose, pose + 7, result);
+    for (std::size_t k = 0; k < terms.size(); ++k)
+      outlier[k] = terms[k].chi2(pose) > (terms[k].mono ? options.chi2_mono : options.chi2_depth) ? 1 : 0;
+  }
+  T = detail::unpack_pose(result);
+  int inliers = 0;
+  for (std::size_t k = 0; k < terms.size(); ++k) {
+    observations[terms[k].observation].outlier = outlier[k] != 0;
+    inliers += outlier[k] ? 0 : 1;
+  }
+  return inliers;
+}
+
+// The dedicated Levenberg-Marquardt reproduces the Ceres solve it replaced: same pose (to far
+// below the ~mm accuracy the data allow) and the same outlier flags, monocular and RGB-D, with
+// 0-30% gross outliers, from 1-10 cm / 1-5 degree starts; one round and Huber-free too.
+TEST(GeometryPoseOptimization, MatchesTheCeresSolve) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(21);
+  int cases = 0, flags_compared = 0;
+  double max_translation = 0, max_rotation_deg = 0;
+  for (int trial = 0; trial < 24; ++trial) {
+    const bool depth = trial % 2 == 1;
+    PoseScene scene = make_scene(rng, 60 + 40 * (trial % 6), 0.7, 0.1 * (trial % 4));
+    if (depth) {
+      for (PoseObservation& o : scene.observations) {
+        o.depth = (scene.T_cam_world * o.point_world).z() + rng.normal(0.01);
+      }
+    }
+    PoseOptimizationOptions options;
+    if (trial % 8 == 7) options.rounds = 1;
+    if (trial % 8 == 5) options.iterations_per_round = 3;
+    const sdk::SE3 start = rng.perturb(scene.T_cam_world, rng.uniform(0.01, 0.1), rng.uniform(1, 5) * kDegToRad);
+    std::vector<PoseObservation> ours = scene.observations, reference = scene.observations;
+    sdk::SE3 T_ours = start, T_ref = start;
+    const int inliers_ours = optimize_pose(K, ours, T_ours, options);
+    const int inliers_ref = optimize_pose_with_ceres(K, reference, T_ref, options);
+    EXPECT_EQ(inliers_ours, inliers_ref) << "trial " << trial;
+    EXPECT_LT((T_ours.translation() - T_ref.translation()).norm(), 1e-9) << "trial " << trial;
+    EXPECT_LT(test::rotation_error_deg(T_ours, T_ref), 1e-7) << "trial " << trial;
+    max_translation = std::max(max_translation, (T_ours.translation() - T_ref.translation()).norm());
+    max_rotation_deg = std::max(max_rotation_deg, test::rotation_error_deg(T_ours, T_ref));
+    for (std::size_t i = 0; i < ours.size(); ++i) {
+      EXPECT_EQ(ours[i].outlier, reference[i].outlier) << "trial " << trial << " observation " << i;
+      ++flags_compared;
+    }
+    ++cases;
+  }
+  EXPECT_EQ(cases, 24);
+  EXPECT_GT(flags_compared, 2000);
+  std::printf("largest difference to Ceres: %.3g m, %.3g deg over %d flags\n", max_translation, max_rotation_deg,
+              flags_compared);
 }
 
 TEST(GeometryPoseOptimization, CallerFlaggedObservationsAreIgnored) {

@@ -13,33 +13,49 @@ void FeatureSet::build_grid(const Eigen::Vector2f& bounds_min, const Eigen::Vect
   const float height = std::max(bounds_max.y() - bounds_min.y(), 1.0f);
   inv_cell_w_ = static_cast<float>(kGridCols) / width;
   inv_cell_h_ = static_cast<float>(kGridRows) / height;
-  grid_.assign(static_cast<std::size_t>(kGridCols * kGridRows), {});
   // Keypoints outside the bounds (possible at the strongly distorted corners) go to the border
   // cell, not away: features_in_area clamps its cell range the same way and checks exactly.
+  constexpr std::size_t cells = static_cast<std::size_t>(kGridCols * kGridRows);
+  std::vector<int> cell_of(keypoints.size());
+  cell_start_.assign(cells + 1, 0);
   for (std::size_t i = 0; i < keypoints.size(); ++i) {
     const Eigen::Vector2f& p = keypoints[i].undistorted;
     const int cx =
         std::clamp(static_cast<int>(std::floor((p.x() - bounds_min_.x()) * inv_cell_w_)), 0, kGridCols - 1);
     const int cy =
         std::clamp(static_cast<int>(std::floor((p.y() - bounds_min_.y()) * inv_cell_h_)), 0, kGridRows - 1);
-    grid_[static_cast<std::size_t>(cy * kGridCols + cx)].push_back(static_cast<int>(i));
+    cell_of[i] = cy * kGridCols + cx;
+    ++cell_start_[static_cast<std::size_t>(cell_of[i]) + 1];
   }
+  for (std::size_t c = 0; c < cells; ++c) cell_start_[c + 1] += cell_start_[c];
+  // Counting sort by cell; a stable pass in index order keeps each cell ascending.
+  cell_items_.resize(keypoints.size());
+  std::vector<int> next(cell_start_.begin(), cell_start_.end() - 1);
+  for (std::size_t i = 0; i < keypoints.size(); ++i)
+    cell_items_[static_cast<std::size_t>(next[static_cast<std::size_t>(cell_of[i])]++)] = static_cast<int>(i);
 }
 
 std::vector<int> FeatureSet::features_in_area(float x, float y, float radius, int min_level,
                                               int max_level) const {
   std::vector<int> found;
-  if (!(radius >= 0) || !std::isfinite(x) || !std::isfinite(y)) return found;
+  features_in_area(x, y, radius, min_level, max_level, found);
+  return found;
+}
+
+void FeatureSet::features_in_area(float x, float y, float radius, int min_level, int max_level,
+                                  std::vector<int>& found) const {
+  found.clear();
+  if (!(radius >= 0) || !std::isfinite(x) || !std::isfinite(y)) return;
   const auto accept = [&](int i) {
     const Keypoint& kp = keypoints[static_cast<std::size_t>(i)];
     if (min_level >= 0 && kp.level < min_level) return false;
     if (max_level >= 0 && kp.level > max_level) return false;
     return std::abs(kp.undistorted.x() - x) < radius && std::abs(kp.undistorted.y() - y) < radius;
   };
-  if (grid_.empty()) {
+  if (cell_start_.empty()) {
     for (std::size_t i = 0; i < keypoints.size(); ++i)
       if (accept(static_cast<int>(i))) found.push_back(static_cast<int>(i));
-    return found;
+    return;
   }
   // Cell range of the window, clamped to the grid (border cells hold the out-of-bounds points).
   const auto cell_of = [](float v, float inv, int cells) {
@@ -52,12 +68,18 @@ std::vector<int> FeatureSet::features_in_area(float x, float y, float radius, in
   const int cx1 = cell_of(x + radius - bounds_min_.x(), inv_cell_w_, kGridCols);
   const int cy0 = cell_of(y - radius - bounds_min_.y(), inv_cell_h_, kGridRows);
   const int cy1 = cell_of(y + radius - bounds_min_.y(), inv_cell_h_, kGridRows);
-  for (int cy = cy0; cy <= cy1; ++cy)
-    for (int cx = cx0; cx <= cx1; ++cx)
-      for (int i : grid_[static_cast<std::size_t>(cy * kGridCols + cx)])
-        if (accept(i)) found.push_back(i);
+  for (int cy = cy0; cy <= cy1; ++cy) {
+    // The cells cx0..cx1 of one row are contiguous in cell_items_.
+    const std::size_t row = static_cast<std::size_t>(cy * kGridCols);
+    const int begin = cell_start_[row + static_cast<std::size_t>(cx0)];
+    const int end = cell_start_[row + static_cast<std::size_t>(cx1) + 1];
+    for (int k = begin; k < end; ++k) {
+      const int i = cell_items_[static_cast<std::size_t>(k)];
+      if (accept(i)) found.push_back(i);
+    }
+  }
+  // Ascending index order (callers break descriptor ties by the first candidate).
   std::sort(found.begin(), found.end());
-  return found;
 }
 
 namespace {

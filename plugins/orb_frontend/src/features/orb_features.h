@@ -65,12 +65,21 @@ class FeatureSet {
   // Ascending index order. Without a grid (build_grid not called) every keypoint is scanned.
   std::vector<int> features_in_area(float x, float y, float radius, int min_level = -1,
                                     int max_level = -1) const;
+  // Same query into `found` (cleared first), so a caller looping over many windows reuses one
+  // buffer instead of allocating per query (the tracker makes ~2000 queries per frame).
+  void features_in_area(float x, float y, float radius, int min_level, int max_level,
+                        std::vector<int>& found) const;
 
  private:
   static constexpr int kGridCols = 64, kGridRows = 48;
   Eigen::Vector2f bounds_min_{0, 0};
   float inv_cell_w_ = 0, inv_cell_h_ = 0;
-  std::vector<std::vector<int>> grid_;  // kGridCols * kGridRows cells, row-major
+  // The grid in compressed rows: the keypoints of cell c (row-major, kGridCols * kGridRows
+  // cells) are cell_items_[cell_start_[c] .. cell_start_[c + 1]), ascending. Two flat arrays
+  // instead of one vector per cell: a FeatureSet is copied per frame (last frame, keyframes),
+  // and 3072 small vectors made that copy and the build a few thousand allocations.
+  std::vector<int> cell_start_;
+  std::vector<int> cell_items_;
 };
 
 class OrbExtractor {

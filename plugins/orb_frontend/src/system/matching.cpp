@@ -42,6 +42,7 @@ int search_by_projection_last_frame(const SparseMap& map, const Calibration& cal
   const bool backward = rgbd && -t_last_cur.z() > baseline;
 
   std::vector<DescriptorMatch> matches;
+  std::vector<int> candidates;  // reused by every window query
   int count = 0;
   for (std::size_t i = 0; i < last.size(); ++i) {
     if (last.map_points[i] == kNoPoint || last.outlier[i]) continue;
@@ -54,14 +55,13 @@ int search_by_projection_last_frame(const SparseMap& map, const Calibration& cal
     if (!calibration.in_image(uv.x(), uv.y())) continue;
     const int last_level = last.features.keypoints[i].level;
     const float radius = radius_factor * calibration.scale[static_cast<std::size_t>(last_level)];
-    std::vector<int> candidates;
     if (forward) {
-      candidates = current.features.features_in_area(float(uv.x()), float(uv.y()), radius, last_level);
+      current.features.features_in_area(float(uv.x()), float(uv.y()), radius, last_level, -1, candidates);
     } else if (backward) {
-      candidates = current.features.features_in_area(float(uv.x()), float(uv.y()), radius, 0, last_level);
+      current.features.features_in_area(float(uv.x()), float(uv.y()), radius, 0, last_level, candidates);
     } else {
-      candidates = current.features.features_in_area(float(uv.x()), float(uv.y()), radius,
-                                                     std::max(0, last_level - 1), last_level + 1);
+      current.features.features_in_area(float(uv.x()), float(uv.y()), radius, std::max(0, last_level - 1),
+                                        last_level + 1, candidates);
     }
     const float ur_projected = rgbd ? static_cast<float>(uv.x() - calibration.K.bf / pc.z()) : -1.f;
     int best = kDescriptorHigh + 1, best_index = -1;
@@ -100,12 +100,13 @@ int search_keyframe_window(const SparseMap& map, const Calibration& calibration,
                            TrackFrame& current, float radius) {
   std::vector<int> best_distance(current.size(), 256);
   std::vector<int> best_source(current.size(), -1);
+  std::vector<int> candidates;
   for (std::size_t i = 0; i < keyframe.features.size(); ++i) {
     const int pid = keyframe.map_points[i] == kNoPoint ? kNoPoint : map.resolve(keyframe.map_points[i]);
     if (pid == kNoPoint) continue;
     const Keypoint& kp = keyframe.features.keypoints[i];
-    const std::vector<int> candidates = current.features.features_in_area(
-        kp.undistorted.x(), kp.undistorted.y(), radius, std::max(0, kp.level - 2), kp.level + 2);
+    current.features.features_in_area(kp.undistorted.x(), kp.undistorted.y(), radius, std::max(0, kp.level - 2),
+                                      kp.level + 2, candidates);
     const Descriptor& d = keyframe.features.descriptors[i];
     int best = 256, second = 256, best_index = -1;
     for (int c : candidates) {
@@ -160,13 +161,13 @@ bool project_if_visible(const MapPoint& point, const Calibration& calibration, c
 int search_by_projection_points(const SparseMap& map, const Calibration& calibration, TrackFrame& current,
                                 const std::vector<ProjectedPoint>& candidates, float th) {
   int count = 0;
+  std::vector<int> features;
   for (const ProjectedPoint& c : candidates) {
     const MapPoint& p = map.point(c.point);
     if (p.bad) continue;
     const float radius =
         th * (c.view_cos > 0.998f ? 2.5f : 4.0f) * calibration.scale[static_cast<std::size_t>(c.level)];
-    const std::vector<int> features =
-        current.features.features_in_area(c.u, c.v, radius, std::max(0, c.level - 1), c.level);
+    current.features.features_in_area(c.u, c.v, radius, std::max(0, c.level - 1), c.level, features);
     int best = 256, second = 256, best_level = -1, second_level = -1, best_index = -1;
     for (int f : features) {
       const std::size_t fi = static_cast<std::size_t>(f);
@@ -269,6 +270,7 @@ std::vector<std::pair<int, int>> search_for_triangulation(const Calibration& cal
 int fuse_points(SparseMap& map, const Calibration& calibration, int keyframe_id, const std::vector<int>& point_ids,
                 float th, double chi2_mono, double chi2_depth) {
   int fused = 0;
+  std::vector<int> features;
   for (int pid0 : point_ids) {
     const int pid = map.resolve(pid0);
     if (pid == kNoPoint) continue;
@@ -278,7 +280,7 @@ int fuse_points(SparseMap& map, const Calibration& calibration, int keyframe_id,
     ProjectedPoint proj;
     if (!project_if_visible(p, calibration, kf.T_cam_world, kf.camera_center(), 0.5f, proj)) continue;
     const float radius = th * calibration.scale[static_cast<std::size_t>(proj.level)];
-    const std::vector<int> features = kf.features.features_in_area(proj.u, proj.v, radius);
+    kf.features.features_in_area(proj.u, proj.v, radius, -1, -1, features);
     int best = 256, best_index = -1;
     for (int f : features) {
       const std::size_t fi = static_cast<std::size_t>(f);

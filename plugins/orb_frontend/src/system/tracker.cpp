@@ -2,9 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <map>
 #include <numeric>
-#include <set>
 
 namespace orbeez::orb {
 namespace {
@@ -459,23 +457,29 @@ bool Tracker::track_motion_model(TrackFrame& frame) {
 
 void Tracker::update_local_map(const TrackFrame& frame) {
   // Local keyframes: those observing the frame's points, then their best neighbours, children
-  // and parents (ORB-SLAM2 UpdateLocalKeyFrames, at most 80).
-  std::map<int, int> counts;
+  // and parents (ORB-SLAM2 UpdateLocalKeyFrames, at most 80). Counts and membership are flat
+  // arrays indexed by id (ids are dense) instead of ordered std::map / std::set: the selection
+  // visits ~100 local keyframes x ~1000 features per frame (same result, same order).
+  std::vector<int> counts(map_.keyframes.size(), 0);
+  std::vector<int> observed;  // keyframe ids with a count, in first-seen order
   for (std::size_t i = 0; i < frame.size(); ++i) {
     if (frame.map_points[i] == kNoPoint) continue;
     const MapPoint& p = map_.point(frame.map_points[i]);
     if (p.bad) continue;
-    for (const auto& [kf_id, feature] : p.observations) ++counts[kf_id];
+    for (const auto& [kf_id, feature] : p.observations) {
+      if (counts[static_cast<std::size_t>(kf_id)]++ == 0) observed.push_back(kf_id);
+    }
   }
   std::vector<std::pair<int, int>> ranked;  // (count, id)
-  for (const auto& [id, count] : counts) ranked.emplace_back(count, id);
+  ranked.reserve(observed.size());
+  for (int id : observed) ranked.emplace_back(counts[static_cast<std::size_t>(id)], id);
   std::sort(ranked.begin(), ranked.end(),
             [](const auto& a, const auto& b) { return a.first != b.first ? a.first > b.first : a.second > b.second; });
   local_keyframes_.clear();
-  std::set<int> in_local;
+  std::vector<char> in_local(map_.keyframes.size(), 0);
   for (const auto& [count, id] : ranked) {
     local_keyframes_.push_back(id);
-    in_local.insert(id);
+    in_local[static_cast<std::size_t>(id)] = 1;
   }
   if (!ranked.empty()) reference_keyframe_ = ranked.front().second;
   constexpr std::size_t kMaxLocalKeyframes = 80;
@@ -483,19 +487,22 @@ void Tracker::update_local_map(const TrackFrame& frame) {
   for (std::size_t k = 0; k < direct && local_keyframes_.size() < kMaxLocalKeyframes; ++k) {
     const KeyframeData& kf = map_.keyframe(local_keyframes_[k]);
     auto add = [&](int id) {
-      if (id >= 0 && in_local.insert(id).second) local_keyframes_.push_back(id);
+      if (id < 0 || in_local[static_cast<std::size_t>(id)]) return;
+      in_local[static_cast<std::size_t>(id)] = 1;
+      local_keyframes_.push_back(id);
     };
     for (int n : kf.best_covisible(10)) add(n);
     for (int c : kf.children) add(c);
     add(kf.parent);
   }
-  // Local points: every live point of the local keyframes.
+  // Local points: every live point of the local keyframes, each once, in keyframe order.
   local_points_.clear();
-  std::set<int> seen;
+  std::vector<char> seen(map_.points.size(), 0);
   for (int kf_id : local_keyframes_) {
     for (int pid : map_.keyframe(kf_id).map_points) {
-      if (pid == kNoPoint || map_.point(pid).bad) continue;
-      if (seen.insert(pid).second) local_points_.push_back(pid);
+      if (pid == kNoPoint || seen[static_cast<std::size_t>(pid)] || map_.point(pid).bad) continue;
+      seen[static_cast<std::size_t>(pid)] = 1;
+      local_points_.push_back(pid);
     }
   }
 }
