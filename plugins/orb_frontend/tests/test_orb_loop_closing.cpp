@@ -440,13 +440,14 @@ double rotation_error(const Scene& s, int k) {
 // The global BA after a loop solves on a snapshot while tracking adds keyframes to the unlocked
 // map (OrbSystem::run_global_ba). Two keyframes made during the solve, C (tracked against the last
 // keyframe of pass B) and D (against C), continue pass B. The BA takes the snapshot to the exact
-// truth (exact observations; RGB-D depth fixes the scale, the origin the gauge), so after apply C
-// and D, whose poses relative to their parents are exact, and C's points from depth must be at
-// their truth too, up to the BA's own convergence; where they were placed (against pass B as the
-// pose graph left it) is centimetres off.
-TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
+// truth (exact observations; the origin fixes the gauge, RGB-D depth the scale; monocular: the
+// truth at the scale the BA ends at), so after apply C and D, whose poses relative to their
+// parents are exact, and (RGB-D) their points from depth must be at their truth too, up to the
+// BA's own convergence; where they were placed (against pass B as the pose graph left it) is
+// centimetres off.
+void expect_global_ba_reaches_keyframes_tracked_during_it(bool mono) {
   Scene s;
-  build(s, false, 0);
+  build(s, mono, 0);
   LoopCloser closer(s.options, s.calibration, s.map);
   LoopCorrection c;
   ASSERT_TRUE(find_loop(s, closer, c));
@@ -479,7 +480,9 @@ TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
     for (std::size_t i = before_points; i < s.map.points.size(); ++i) ids.push_back(static_cast<int>(i));
     return ids;
   }();
-  ASSERT_GT(c_points.size(), 20u);
+  if (!mono) {
+    ASSERT_GT(c_points.size(), 20u);
+  }
   auto point_error = [&](int pid) {
     for (int j = 0; j < kWallPoints; ++j)
       if (made[static_cast<std::size_t>(j)] == pid) return (s.map.point(pid).position - s.wall[static_cast<std::size_t>(j)]).norm();
@@ -490,27 +493,57 @@ TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
     for (int pid : c_points) e = std::max(e, point_error(pid));
     return e;
   };
-  const double c_before = centre_error(s, kc), d_before = centre_error(s, kd), p_before = max_point_error();
+  const Eigen::Vector3d c_centre = s.map.keyframe(kc).camera_center(), d_centre = s.map.keyframe(kd).camera_center();
+  const double p_before = max_point_error();
 
   // Locked again: the solution, then the correction carried down the spanning tree.
   const std::vector<int> moved = mapper.apply(problem);
+  // Monocular: nothing fixes the scale but the start, so the BA ends at the truth scaled by some
+  // sigma about the origin camera (at the world origin here): T_cw = [R | sigma t]. Fitted on the
+  // keyframes it held; the ones made during it must be at the same scaled truth.
+  double sigma = 1;
+  if (mono) {
+    double num = 0, den = 0;
+    for (int k = s.first_a; k < before_keyframes; ++k) {
+      const Eigen::Vector3d t_true = s.true_T_cw[static_cast<std::size_t>(k)].translation();
+      num += s.map.keyframe(k).T_cam_world.translation().dot(t_true);
+      den += t_true.squaredNorm();
+    }
+    sigma = num / den;
+  }
+  auto true_centre = [&](int k) -> Eigen::Vector3d {
+    return sigma * s.true_T_cw[static_cast<std::size_t>(k)].inverse().translation();
+  };
+  auto error = [&](int k) { return (s.map.keyframe(k).camera_center() - true_centre(k)).norm(); };
+  const double c_before = (c_centre - true_centre(kc)).norm(), d_before = (d_centre - true_centre(kd)).norm();
   double b_after = 0, b_rot = 0;
   for (int k = s.first_a; k < before_keyframes; ++k) {
-    b_after = std::max(b_after, centre_error(s, k));
+    b_after = std::max(b_after, error(k));
     b_rot = std::max(b_rot, rotation_error(s, k));
   }
-  const double c_after = centre_error(s, kc), d_after = centre_error(s, kd), p_after = max_point_error();
-  std::printf("global BA: snapshot keyframes at truth within %.2e m / %.2e rad; made during the solve: C %.4f -> %.2e m, "
+  const double c_after = error(kc), d_after = error(kd), p_after = max_point_error();
+  std::printf("%s global BA (scale %.5f): snapshot keyframes at truth within %.2e m / %.2e rad; made during the solve: C %.4f -> %.2e m, "
               "D %.4f -> %.2e m (%.2e / %.2e rad), C's %zu points %.4f -> %.2e m\n",
-              b_after, b_rot, c_before, c_after, d_before, d_after, rotation_error(s, kc), rotation_error(s, kd),
+              mono ? "mono" : "rgbd", sigma, b_after, b_rot, c_before, c_after, d_before, d_after, rotation_error(s, kc), rotation_error(s, kd),
               c_points.size(), p_before, p_after);
   // Where tracking put them is off by pass B's residual error after the pose graph.
   EXPECT_GT(c_before, 0.01);
   EXPECT_GT(d_before, 0.01);
-  EXPECT_GT(p_before, 0.01);
+  if (!mono) {
+    EXPECT_GT(p_before, 0.01);
+  }
   EXPECT_LT(b_after, 1e-5) << "the BA itself converges to the truth";
-  EXPECT_LT(c_after, 1e-5);
-  EXPECT_LT(d_after, 1e-5);
+  // Monocular: a keyframe keeps its metric offset from its parent (SE3 propagation, as ORB-SLAM2),
+  // so the BA's scale change sigma - 1 remains on the path from the held keyframe: measured
+  // sigma 1.00219, C 2.19e-4 m and D 4.38e-4 m off for 0.1 m steps (3.8 cm without propagation).
+  auto bound = [&](int k) {
+    double path = 0;
+    for (int j = k; j > last_b; j = s.map.keyframe(j).parent)
+      path += (true_centre(j) - true_centre(s.map.keyframe(j).parent)).norm() / sigma;
+    return 1e-5 + 1.01 * std::abs(sigma - 1) * path;
+  };
+  EXPECT_LT(c_after, bound(kc));
+  EXPECT_LT(d_after, bound(kd));
   EXPECT_LT(rotation_error(s, kc), 1e-6);
   EXPECT_LT(rotation_error(s, kd), 1e-6);
   EXPECT_LT(p_after, 1e-5);
@@ -525,14 +558,20 @@ TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
     auto it = std::find_if(corrections.begin(), corrections.end(),
                            [k](const sdk::PoseCorrection& pc) { return pc.keyframe_id == static_cast<std::uint64_t>(k); });
     ASSERT_NE(it, corrections.end()) << "no correction for keyframe " << k;
-    const sdk::SE3 truth = s.true_T_cw[static_cast<std::size_t>(k)].inverse();
-    EXPECT_LT((it->T_world_cam.translation() - truth.translation()).norm(), 1e-5);
+    EXPECT_LT((it->T_world_cam.translation() - true_centre(k)).norm(), bound(k));
   }
   // The origin (fixed) is not among them; nothing is published twice.
   for (const sdk::PoseCorrection& pc : corrections) EXPECT_NE(pc.keyframe_id, static_cast<std::uint64_t>(s.first_a));
   std::vector<sdk::PoseCorrection> again;
   s.map.publish_corrections(moved, again);
   EXPECT_TRUE(again.empty());
+}
+
+TEST(OrbLoopClosing, GlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
+  expect_global_ba_reaches_keyframes_tracked_during_it(false);
+}
+TEST(OrbLoopClosing, MonocularGlobalBaCorrectionReachesKeyframesTrackedDuringTheSolve) {
+  expect_global_ba_reaches_keyframes_tracked_during_it(true);
 }
 
 // A monocular reset during the solve retires the snapshot's map: apply leaves the retired keyframes
