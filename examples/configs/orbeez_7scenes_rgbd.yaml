@@ -24,6 +24,11 @@ maps:
       depth_weight: 0
       samples_per_step: 65536
       color_intrinsics: [530, 530, 320, 240, 640, 480]
+      # As nerf_7scenes_replay.yaml (measured there, 100 s at stride 25): the occupancy grid ignores
+      # cells outside the sparse points' box + 0.3 (map units), and steps grow with distance:
+      # 248 -> 116 samples per ray, Depth L1 0.58 -> 0.34 m, renders 19 -> 12 s per 320x240 frame.
+      clip_to_content: true
+      cone_angle: 0.0078125
   - plugin: tsdf_map
     name: tsdf
     params: {voxel_size: 0.02, truncation: 0.08}
