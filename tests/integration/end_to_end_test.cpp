@@ -353,6 +353,18 @@ output: {dir: unused}
   const double fine = points("base-default"), coarse = points("base-coarse");
   ASSERT_GT(coarse, 0.0);
   EXPECT_GT(fine, 2.0 * coarse) << "the variant's voxel_size did not reach its run";
+  // Each row ran the config as resolved when the compare started (OUT/configs/<row>.yaml), so an
+  // edit of base.yaml during a long compare cannot reach later rows: the snapshot holds the
+  // variant's overrides, and each run's resolved config is that snapshot (but for output.dir).
+  for (const char* row : {"base-default", "base-coarse"}) {
+    const std::string snapshot = dir + "/cmp/configs/" + row + ".yaml";
+    ASSERT_TRUE(fs::exists(snapshot)) << snapshot;
+    const RunConfig ran = load_config(dir + "/cmp/" + row + "/config.resolved.yaml");
+    RunConfig expected = load_config(snapshot);
+    expected.output = ran.output;
+    EXPECT_EQ(ran, expected) << row;
+  }
+  EXPECT_EQ(load_config(dir + "/cmp/configs/base-coarse.yaml").evaluation.render_stride, 12u);
 
   // A malformed variant is refused before anything runs or any folder is made.
   const std::string out = dir + "/refused";

@@ -294,14 +294,15 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   struct Job {
     std::string config;
     std::vector<std::string> overrides;  // --set for every config, then the variant's
+    RunConfig resolved;                  // the config with its overrides, as read now
   };
   std::vector<Job> jobs;
   std::vector<std::string> names;
   for (const auto& c : args.configs) {
     for (const auto& v : variants) {
-      Job job{c, args.overrides};
+      Job job{c, args.overrides, {}};
       job.overrides.insert(job.overrides.end(), v.overrides.begin(), v.overrides.end());
-      load_config(c, job.overrides);
+      job.resolved = load_config(c, job.overrides);
       std::string name = fs::path(c).stem().string() + (v.name.empty() ? "" : "/" + v.name);
       while (std::count(names.begin(), names.end(), name)) name += "_";
       names.push_back(name);
@@ -309,19 +310,26 @@ int compare_command(const CompareArgs& args, const char* argv0) {
     }
   }
   ensure_writable_dir(args.out);
+  // Every run reads the config as it was when the compare started, not the file at the time its
+  // turn comes (a config edited during an hour-long compare would otherwise change later rows):
+  // the resolved configs (dataset paths absolute, overrides applied) are written to
+  // OUT/configs/<row>.yaml and the runs are made from those.
+  std::vector<std::string> folders, snapshots;
+  fs::create_directories(fs::path(args.out) / "configs");
+  for (std::size_t i = 0; i < jobs.size(); ++i) {
+    std::string folder = names[i];
+    std::replace(folder.begin(), folder.end(), '/', '-');
+    folders.push_back(folder);
+    snapshots.push_back((fs::path(args.out) / "configs" / (folder + ".yaml")).string());
+    write_text_atomic(snapshots.back(), to_yaml(jobs[i].resolved));
+  }
   std::vector<std::vector<nlohmann::json>> results(jobs.size());
   for (std::size_t i = 0; i < jobs.size(); ++i) {
     for (int r = 0; r < args.repeat; ++r) {
-      std::string folder = names[i];
-      std::replace(folder.begin(), folder.end(), '/', '-');
       const std::string run_dir =
-          (fs::path(args.out) / (folder + (args.repeat > 1 ? "_r" + std::to_string(r) : ""))).string();
+          (fs::path(args.out) / (folders[i] + (args.repeat > 1 ? "_r" + std::to_string(r) : ""))).string();
       spdlog::info("compare: {} (run {}/{}) -> {}", names[i], r + 1, args.repeat, run_dir);
-      std::vector<std::string> child{"-q", "run", jobs[i].config};
-      for (const auto& o : jobs[i].overrides) {
-        child.push_back("--set");
-        child.push_back(o);
-      }
+      std::vector<std::string> child{"-q", "run", snapshots[i]};
       child.push_back("--set");
       child.push_back("output.dir=" + run_dir);
       const int code = run_child(exe, child);
