@@ -291,18 +291,14 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   const std::vector<Variant> variants = parse_variants(args.variants);
   // One job per (config, variant): the rows of the table. Every config is validated with each
   // variant's overrides before spending time on any run, or creating anything on disk.
-  struct Job {
-    std::string config;
-    std::vector<std::string> overrides;  // --set for every config, then the variant's
-    RunConfig resolved;                  // the config with its overrides, as read now
-  };
-  std::vector<Job> jobs;
+  // Each job's config is resolved now, with --set for every config, then the variant's.
+  std::vector<RunConfig> jobs;
   std::vector<std::string> names;
   for (const auto& c : args.configs) {
     for (const auto& v : variants) {
-      Job job{c, args.overrides, {}};
-      job.overrides.insert(job.overrides.end(), v.overrides.begin(), v.overrides.end());
-      job.resolved = load_config(c, job.overrides);
+      std::vector<std::string> overrides = args.overrides;
+      overrides.insert(overrides.end(), v.overrides.begin(), v.overrides.end());
+      RunConfig job = load_config(c, overrides);
       std::string name = fs::path(c).stem().string() + (v.name.empty() ? "" : "/" + v.name);
       while (std::count(names.begin(), names.end(), name)) name += "_";
       names.push_back(name);
@@ -321,7 +317,7 @@ int compare_command(const CompareArgs& args, const char* argv0) {
     std::replace(folder.begin(), folder.end(), '/', '-');
     folders.push_back(folder);
     snapshots.push_back((fs::path(args.out) / "configs" / (folder + ".yaml")).string());
-    write_text_atomic(snapshots.back(), to_yaml(jobs[i].resolved));
+    write_text_atomic(snapshots.back(), to_yaml(jobs[i]));
   }
   std::vector<std::vector<nlohmann::json>> results(jobs.size());
   for (std::size_t i = 0; i < jobs.size(); ++i) {

@@ -459,13 +459,7 @@ class Parser {
           "'dataset.T_color_depth' must be a list of 7 numbers [tx, ty, tz, qx, qy, qz, qw] (metres; maps "
           "depth-camera points into the colour camera)";
       if (!extrinsic.IsSequence() || extrinsic.size() != 7) fail(extrinsic, expected);
-      double v[7];
-      for (std::size_t i = 0; i < 7; ++i) {
-        const YAML::Node item = extrinsic[i];
-        const std::optional<double> value = item.IsScalar() ? parse_real(item.Scalar()) : std::nullopt;
-        if (!value) fail(item, expected + " (entry " + std::to_string(i) + " is not a number)");
-        v[i] = *value;
-      }
+      const std::vector<double> v = number_entries(extrinsic, expected);
       const Eigen::Quaterniond q(v[6], v[3], v[4], v[5]);
       if (!(std::abs(q.norm() - 1.0) < 1e-3))
         fail(extrinsic, "'dataset.T_color_depth' quaternion [qx, qy, qz, qw] must have unit norm");
@@ -474,6 +468,19 @@ class Parser {
         fail(extrinsic, "'dataset.T_color_depth' needs 'dataset.depth_camera' (the depth images' intrinsics)");
     }
     parse_synthetic(s.get("synthetic"), d.synthetic);
+  }
+
+  // The entries of a YAML sequence as numbers; the first that is not one fails with `expected`
+  // and its index. The caller has checked that `node` is a sequence of the right length.
+  std::vector<double> number_entries(const YAML::Node& node, const std::string& expected) const {
+    std::vector<double> values;
+    for (std::size_t i = 0; i < node.size(); ++i) {
+      const YAML::Node item = node[i];
+      const std::optional<double> value = item.IsScalar() ? parse_real(item.Scalar()) : std::nullopt;
+      if (!value) fail(item, expected + " (entry " + std::to_string(i) + " is not a number)");
+      values.push_back(*value);
+    }
+    return values;
   }
 
   sdk::Camera parse_camera(const YAML::Node& node, const std::string& key) const {
@@ -505,12 +512,8 @@ class Parser {
                                                       : node_kind(distortion)) +
                              ")");
       }
-      for (std::size_t i = 0; i < distortion.size(); ++i) {
-        const YAML::Node item = distortion[i];
-        const std::optional<double> value = item.IsScalar() ? parse_real(item.Scalar()) : std::nullopt;
-        if (!value) fail(item, expected + " (entry " + std::to_string(i) + " is not a number)");
-        c.distortion[i] = *value;
-      }
+      const std::vector<double> k = number_entries(distortion, expected);
+      std::copy(k.begin(), k.end(), c.distortion.begin());
       if (distortion.size() == 4) c.distortion[4] = 0.0;
     }
     return c;
