@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -15,6 +16,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <numeric>
 #include <random>
 
 #include "depth_readout.h"
@@ -36,6 +38,15 @@ namespace {
 namespace fs = std::filesystem;
 using namespace orbeez::sdk;
 using namespace orbeez::nerf;
+
+// |rendered - true| depth of every pixel the render hit (depth > 0), sorted ascending.
+std::vector<double> sorted_hit_depth_errors(const DepthImage& rendered, const DepthImage& truth) {
+  std::vector<double> errors;
+  for (std::size_t i = 0; i < rendered.size(); ++i)
+    if (rendered.data()[i] > 0) errors.push_back(std::abs(rendered.data()[i] - truth.data()[i]));
+  std::sort(errors.begin(), errors.end());
+  return errors;
+}
 
 std::string temp_dir(const std::string& name) {
   const fs::path p = fs::temp_directory_path() / ("nerf_map_test_" + name + "_" + std::to_string(::getpid()));
@@ -777,16 +788,9 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   RenderResult after;
   ASSERT_TRUE(map->render(request_for(scene.camera, held_out), after).is_ok());
   const double psnr_after = psnr(after.color, truth_color);
-  double depth_err = 0;
-  std::size_t depth_n = 0;
-  std::vector<double> errors;
-  for (std::size_t i = 0; i < after.depth.size(); ++i) {
-    if (after.depth.data()[i] <= 0) continue;
-    depth_err += std::abs(after.depth.data()[i] - truth_depth.data()[i]);
-    errors.push_back(std::abs(after.depth.data()[i] - truth_depth.data()[i]));
-    ++depth_n;
-  }
-  std::sort(errors.begin(), errors.end());
+  const std::vector<double> errors = sorted_hit_depth_errors(after.depth, truth_depth);
+  const double depth_err = std::accumulate(errors.begin(), errors.end(), 0.0);
+  const std::size_t depth_n = errors.size();
   if (!errors.empty()) std::cout << "[ plane    ] depth error median " << errors[errors.size() / 2] << " m, p90 " << errors[errors.size() * 9 / 10] << " m\n";
   std::cout << "[ plane    ] PSNR " << psnr_before << " -> " << psnr_after << " dB, depth L1 "
             << depth_err / std::max<std::size_t>(1, depth_n) << " m over " << depth_n << " px, 800 steps in "
@@ -900,11 +904,8 @@ TEST(NerfMapBackend, ColorIntrinsicsTrainAndRenderThroughTheColourCamera) {
     ASSERT_TRUE(map->render(request_for(depth_scene.camera, held_out), out).is_ok());
     ASSERT_EQ(out.color.width(), depth_scene.camera.width);
     psnr_of[with] = psnr(out.color, truth_color);
-    std::vector<double> errors;
-    for (std::size_t i = 0; i < out.depth.size(); ++i)
-      if (out.depth.data()[i] > 0) errors.push_back(std::abs(out.depth.data()[i] - truth_depth.data()[i]));
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
     ASSERT_GT(errors.size(), out.depth.size() / 2);
-    std::sort(errors.begin(), errors.end());
     depth_of[with] = errors[errors.size() / 2];
     EXPECT_TRUE(map->stop().is_ok());
   }
@@ -1094,11 +1095,8 @@ TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
     RenderResult out;
     ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
     psnr_of[clip] = psnr(out.color, truth_color);
-    std::vector<double> errors;
-    for (std::size_t i = 0; i < out.depth.size(); ++i)
-      if (out.depth.data()[i] > 0) errors.push_back(std::abs(out.depth.data()[i] - truth_depth.data()[i]));
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
     ASSERT_GT(errors.size(), out.depth.size() / 2);
-    std::sort(errors.begin(), errors.end());
     median_error[clip] = errors[errors.size() / 2];
     if (clip == 1) {
       // Every cell whose centre is outside [content box +- clip_margin] is empty.
