@@ -150,6 +150,49 @@ TEST(Rpe, InvariantToAGlobalRigidMotionOfTheEstimate) {
   EXPECT_NEAR(rpe.rotation.rmse, 0.0, 1e-6);  // acos near 1 resolves ~1e-8 rad
 }
 
+TEST(Rpe, RotationRatioMeasuresUnderRotation) {
+  // The estimate turns at 0.83 of the ground truth's rate, as a tracker with a 20 % too long focal
+  // length would: every pair's rotation angle is 0.83 of the truth's, whatever the gap.
+  const Trajectory gt = constant_motion(30, 10, 0.3, 0.2);
+  const Trajectory est = constant_motion(30, 10, 0.3, 0.166);
+  const RpeResult rpe = compute_rpe(est, gt, 1.0);
+  EXPECT_EQ(rpe.rotation_ratio_pairs, 271u);  // 0.2 rad per 1 s pair > 1 degree
+  EXPECT_NEAR(rpe.rotation_ratio, 0.83, 1e-9);
+  EXPECT_NEAR(rpe.translation_ratio, 1.0, 1e-9);  // the camera centres move alike
+  // A fixed camera-to-body rotation (conjugation) and a rigid motion of the whole estimate
+  // change neither ratio.
+  Trajectory offset = est;
+  const sdk::SE3 T_body_cam(Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(1, -1, 2).normalized())),
+                            Eigen::Vector3d::Zero());
+  Sim3 moved;
+  moved.R = Eigen::AngleAxisd(1.0, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+  moved.t = Eigen::Vector3d(5, -3, 2);
+  for (auto& pose : offset) pose.T_world_cam = pose.T_world_cam * T_body_cam;
+  const RpeResult conjugated = compute_rpe(transform_trajectory(offset, moved), gt, 1.0);
+  EXPECT_NEAR(conjugated.rotation_ratio, 0.83, 1e-9);
+  EXPECT_NEAR(conjugated.translation_ratio, 1.0, 1e-9);
+  // Over 2 s pairs too.
+  EXPECT_NEAR(compute_rpe(est, gt, 2.0).rotation_ratio, 0.83, 1e-9);
+}
+
+TEST(Rpe, TranslationRatioUsesTheScaleAndSkipsTinyMotions) {
+  // A quarter of the true scale: ratio 0.25, and 1 once the Sim3 scale (4) is passed.
+  const Trajectory gt = constant_motion(10, 10, 0.8, 0.0);
+  const Trajectory est = constant_motion(10, 10, 0.2, 0.0);
+  EXPECT_NEAR(compute_rpe(est, gt, 1.0).translation_ratio, 0.25, 1e-9);
+  const RpeResult scaled = compute_rpe(est, gt, 1.0, 0.02, 4.0);
+  EXPECT_NEAR(scaled.translation_ratio, 1.0, 1e-9);
+  EXPECT_EQ(scaled.translation_ratio_pairs, 91u);
+  // No rotation above 1 degree: the rotation ratio has no pairs and is NaN, not 0/0 noise.
+  EXPECT_EQ(scaled.rotation_ratio_pairs, 0u);
+  EXPECT_TRUE(std::isnan(scaled.rotation_ratio));
+  // A camera that creeps 5 mm per second never qualifies for the translation ratio either.
+  const Trajectory creeping = constant_motion(10, 10, 0.005, 0.0);
+  const RpeResult creep = compute_rpe(creeping, creeping, 1.0);
+  EXPECT_EQ(creep.translation_ratio_pairs, 0u);
+  EXPECT_TRUE(std::isnan(creep.translation_ratio));
+}
+
 TEST(Rpe, NoPairsGivesNanAndBadDeltaThrows) {
   const Trajectory gt = constant_motion(10, 0.5, 1.0, 0.0);
   const RpeResult rpe = compute_rpe(gt, gt, 2.0);  // the trajectory is shorter than delta

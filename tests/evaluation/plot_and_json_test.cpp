@@ -143,10 +143,16 @@ TEST(MetricsJson, AteAndRpeKeysInSiUnits) {
   EXPECT_NEAR(r.at("rpe_trans_rmse_m").get<double>(), 0.0, 1e-12);
   EXPECT_NEAR(r.at("rpe_rot_rmse_rad").get<double>(), 0.0, 1e-6);
   EXPECT_EQ(r.at("rpe_delta_s").get<double>(), 0.5);
+  // A shifted copy moves exactly as the ground truth; the helix never turns the camera, so no
+  // pair qualifies for the rotation ratio (NaN, written as null).
+  EXPECT_NEAR(r.at("rpe_trans_ratio").get<double>(), 1.0, 1e-9);
+  EXPECT_GT(r.at("rpe_trans_ratio_pairs").get<std::size_t>(), 0u);
+  EXPECT_TRUE(std::isnan(r.at("rpe_rot_ratio").get<double>()));
+  EXPECT_EQ(r.at("rpe_rot_ratio_pairs").get<std::size_t>(), 0u);
 
   nlohmann::json all = j;
   merge_json(all, r);
-  EXPECT_EQ(all.size(), 11u);
+  EXPECT_EQ(all.size(), 15u);
 }
 
 TEST(MetricsJson, WritesAtomicallyAndNanBecomesNull) {
@@ -161,6 +167,8 @@ TEST(MetricsJson, WritesAtomicallyAndNanBecomesNull) {
   std::ifstream in(path);
   const nlohmann::json back = nlohmann::json::parse(in);
   EXPECT_TRUE(back.at("rpe_trans_rmse_m").is_null());
+  EXPECT_TRUE(back.at("rpe_rot_ratio").is_null());  // no pair qualified: null, not 0
+  EXPECT_EQ(back.at("rpe_rot_ratio_pairs").get<int>(), 0);
   EXPECT_EQ(back.at("run"), "demo");
   EXPECT_EQ(back.at("rpe_delta_s").get<double>(), 1.0);
   EXPECT_THROW(write_json_atomic("/nonexistent-folder/m.json", record), std::runtime_error);

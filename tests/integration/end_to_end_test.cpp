@@ -78,6 +78,8 @@ output: {dir: )" + dir + "/run}\n");
   const nlohmann::json m = read_json(run + "/metrics.json");
   // Ground-truth poses: no trajectory error, every frame tracked.
   EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-9);
+  ASSERT_TRUE(m["rpe_rot_ratio"].is_number()) << "the orbit turns more than 1 degree per RPE pair";
+  EXPECT_NEAR(m["rpe_rot_ratio"].get<double>(), 1.0, 1e-6);
   EXPECT_EQ(m["tracked_fraction"].get<double>(), 1.0);
   EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
   // A point map of exact depth re-renders the geometry closely; colour is limited by splatting.
@@ -318,6 +320,7 @@ output: {dir: unused}
   EXPECT_NE(table.find("| coarse |"), std::string::npos) << table;
   EXPECT_NE(table.find("| fine |"), std::string::npos) << table;
   EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
+  EXPECT_NE(table.find("rotation ratio"), std::string::npos);
   EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
   EXPECT_NE(table.find("| map_points_map_dense_points |"), std::string::npos) << "every metric is tabulated";
   EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));

@@ -215,6 +215,7 @@ const Column kColumns[] = {
     {"dropped", "keyframes_dropped", 0, 1.0},       {"ATE (m)", "ate_rmse_m", 4, 1.0},
     {"keyframe ATE (m)", "keyframe_ate_rmse_m", 4, 1.0},
     {"refined keyframe ATE (m)", "map_refined_keyframe_ate_rmse_m", 4, 1.0},
+    {"rotation ratio", "rpe_rot_ratio", 3, 1.0},
     {"PSNR (dB)", "psnr_db", 2, 1.0},               {"SSIM", "ssim", 3, 1.0},
     {"Depth L1 (m)", "depth_l1_m", 4, 1.0},         {"tracking fps", "tracking_fps", 1, 1.0},
     {"map it/s", "map_iterations_per_s", 1, 1.0},   {"peak MiB", "peak_rss_bytes", 0, 1.0 / (1 << 20)},

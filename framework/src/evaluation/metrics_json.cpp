@@ -44,6 +44,10 @@ nlohmann::json rpe_to_json(const RpeResult& rpe) {
       {"rpe_trans_rmse_m", rpe.translation.rmse},
       {"rpe_rot_rmse_rad", rpe.rotation.rmse},
       {"rpe_delta_s", rpe.delta_s},
+      {"rpe_rot_ratio", rpe.rotation_ratio},
+      {"rpe_trans_ratio", rpe.translation_ratio},
+      {"rpe_rot_ratio_pairs", rpe.rotation_ratio_pairs},
+      {"rpe_trans_ratio_pairs", rpe.translation_ratio_pairs},
   };
 }
 

@@ -217,7 +217,10 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
     tolerance = std::min(0.5 * delta_s, std::max(max_dt, 0.5 * median_spacing));
   }
 
-  std::vector<double> translation_errors, rotation_errors;
+  std::vector<double> translation_errors, rotation_errors, rotation_ratios, translation_ratios;
+  // Below these the ratio is dominated by noise (a 0.1 degree jitter on a 0.2 degree motion).
+  const double min_ratio_angle_rad = 1.0 * M_PI / 180.0;
+  const double min_ratio_translation_m = 0.01;
   for (std::size_t a = 0; a < pairs.size(); ++a) {
     // Partner: the associated frame nearest to t_a + delta, later than a.
     const double target = times[a] + delta_s;
@@ -249,12 +252,22 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
     const sdk::SE3 error = gt_delta.inverse() * est_delta;
     translation_errors.push_back(error.translation().norm());
     rotation_errors.push_back(sdk::rotation_angle(error.rotation()));
+    const double gt_angle = sdk::rotation_angle(gt_delta.rotation());
+    if (gt_angle > min_ratio_angle_rad)
+      rotation_ratios.push_back(sdk::rotation_angle(est_delta.rotation()) / gt_angle);
+    const double gt_distance = gt_delta.translation().norm();
+    if (gt_distance > min_ratio_translation_m)
+      translation_ratios.push_back(est_delta.translation().norm() / gt_distance);
   }
 
   RpeResult result;
   result.delta_s = delta_s;
   result.translation = error_stats(std::move(translation_errors));
   result.rotation = error_stats(std::move(rotation_errors));
+  result.rotation_ratio_pairs = rotation_ratios.size();
+  result.translation_ratio_pairs = translation_ratios.size();
+  result.rotation_ratio = error_stats(std::move(rotation_ratios)).median;
+  result.translation_ratio = error_stats(std::move(translation_ratios)).median;
   return result;
 }
 

@@ -3,6 +3,8 @@
 // the ground-truth trajectory are compared with the real images.
 #pragma once
 
+#include <cstddef>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -75,6 +77,18 @@ struct RpeResult {
   ErrorStats translation;  // metres per delta
   ErrorStats rotation;     // radians per delta
   double delta_s = 1.0;
+  // How large the estimate's motions are against the ground truth's, over the same pairs: the
+  // median of angle(est_delta) / angle(gt_delta) over pairs whose ground-truth rotation exceeds
+  // 1 degree, and of |scale * trans(est_delta)| / |trans(gt_delta)| over pairs whose ground-truth
+  // translation exceeds 1 cm. 1 is right; a wrong focal length, or anything else that makes a
+  // tracker under- or over-rotate, moves the first away from 1 while ATE (after alignment) and
+  // the RPE above hide what kind of error it is. Both are independent of the world frames and of
+  // a fixed camera-to-body offset (conjugation keeps rotation angles; translation norms change
+  // only through the offset's lever arm). NaN when no pair qualifies; *_pairs count those used.
+  double rotation_ratio = std::numeric_limits<double>::quiet_NaN();
+  double translation_ratio = std::numeric_limits<double>::quiet_NaN();
+  std::size_t rotation_ratio_pairs = 0;
+  std::size_t translation_ratio_pairs = 0;
 };
 // Relative pose error over pairs of frames `delta_s` seconds apart (TUM's evaluate_rpe.py with a
 // fixed delta; Sturm et al. 2012, Eq. 1): E = (Q_a^-1 Q_b)^-1 (P_a^-1 P_b) for every associated

@@ -13,6 +13,11 @@
 //   rpe_trans_rmse_m RPE translation RMSE over frame pairs rpe_delta_s apart
 //   rpe_rot_rmse_rad RPE rotation RMSE over the same pairs
 //   rpe_delta_s      the RPE frame spacing
+//   rpe_rot_ratio    median over those pairs of angle(estimated relative rotation) / angle(ground
+//                    truth's), pairs with a ground-truth rotation > 1 degree (1 = right; < 1:
+//                    the estimate under-rotates, e.g. a too-long focal length)
+//   rpe_trans_ratio  the same for relative translation norms (> 1 cm), after the Sim3 scale
+//   rpe_rot_ratio_pairs, rpe_trans_ratio_pairs  how many pairs each ratio used
 #pragma once
 
 #include <string>
