@@ -6,8 +6,10 @@
 # much the process grew against the memory its maps say they hold.
 #
 #   scripts/soak.sh [MINUTES (20)] [OUT_DIR (runs/soak)] [FRONTEND (orb_frontend)] [MAPS (tsdf_map)]
+#                   [FRONTEND_PARAMS ({})]
 #
-# MAPS is a comma-separated list of map plugins. Writes OUT_DIR/rss.csv (seconds, rss_mb),
+# MAPS is a comma-separated list of map plugins; FRONTEND_PARAMS a YAML flow map for the front
+# end's params, e.g. '{loop_closing: false}'. Writes OUT_DIR/rss.csv (seconds, rss_mb),
 # OUT_DIR/soak.log and the run folder OUT_DIR/run. Needs a built tree (scripts/setup.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,6 +17,7 @@ minutes=${1:-20}
 out=${2:-runs/soak}
 frontend=${3:-orb_frontend}
 maps=${4:-tsdf_map}
+frontend_params=${5:-"{}"}
 fps=30
 frames=$((minutes * 60 * fps))
 mkdir -p "$out"
@@ -35,7 +38,7 @@ dataset:
   format: synthetic
   sensor: rgbd
   synthetic: {seed: 11, frames: $frames, width: 320, height: 240, fps: $fps, path: orbit}
-frontend: {plugin: $frontend}
+frontend: {plugin: $frontend, params: $frontend_params}
 maps:
 $maps_yaml
 pipeline: {mode: realtime, pace: dataset}
@@ -43,7 +46,7 @@ evaluation: {render_stride: $((frames / 20 > 0 ? frames / 20 : 1)), render_scale
 output: {dir: $out/run, overwrite: true}
 EOF
 
-echo "soak: $minutes min, $frames frames at $fps fps, $frontend -> $maps; log $out/soak.log"
+echo "soak: $minutes min, $frames frames at $fps fps, $frontend $frontend_params -> $maps; log $out/soak.log"
 build/bin/orbeez run "$out/soak.yaml" > "$out/soak.log" 2>&1 &
 pid=$!
 echo "seconds,rss_mb" > "$out/rss.csv"

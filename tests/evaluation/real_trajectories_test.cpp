@@ -58,6 +58,12 @@ TEST(RealTrajectories, OrbSlamRgbdOnFr2Desk) {
   EXPECT_LE(a.se3.translation.rmse, a.none.translation.rmse);
   // Regression pin (this implementation, 2 decimals of a millimetre): 8.1 mm.
   EXPECT_NEAR(a.se3.translation.rmse, 0.0081, 0.0005);
+  // On calibrated data a good tracker turns as much as the truth: 1.0009 over ~2000 1 s pairs
+  // (against ~0.83 for ours on 7-Scenes' uncalibrated colour camera), and moves as far (1.0037).
+  const RpeResult rpe = compute_rpe(est, gt, 1.0);
+  EXPECT_GT(rpe.rotation_ratio_pairs, 1900u);
+  EXPECT_NEAR(rpe.rotation_ratio, 1.0, 0.01);
+  EXPECT_NEAR(rpe.translation_ratio, 1.0, 0.01);
 }
 
 TEST(RealTrajectories, RgbdSlamOnFr1Xyz) {
