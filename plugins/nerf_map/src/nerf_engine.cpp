@@ -7,6 +7,8 @@
 #include <random>
 #include <sstream>
 
+#include "distortion_loss.h"
+
 namespace orbeez::nerf {
 namespace {
 
@@ -650,6 +652,11 @@ Status NerfEngine::train_step(double& loss) {
                                                        sample_rgb_.handle, out, d_ray_rgb_.handle,
                                                        use_depth ? d_ray_depth_.handle : BufferHandle{},
                                                        d_density_.handle, d_rgb_.handle));
+    if (options_.distortion_weight > 0) {
+      double distortion = 0;
+      ORBEEZ_RETURN_IF_ERROR(add_distortion_gradient(rays, marched.sample_count, composite, distortion));
+      loss += distortion;
+    }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
     if (refiner_.active(steps_)) {
       ORBEEZ_RETURN_IF_ERROR(refine_poses_backward(samples, rays, query));  // field gradients too
@@ -688,6 +695,32 @@ Status NerfEngine::train_step(double& loss) {
 
   if (steps_ % options_.occupancy_interval == 0) ORBEEZ_RETURN_IF_ERROR(update_occupancy());
   return Status::ok();
+}
+
+// The distortion loss needs every sample of a ray in order with its density, which
+// composite_backward's interface (per-ray dL/drgb, dL/ddepth) cannot carry, so it runs on the
+// host between composite_backward and field_backward: download t, dt, sigma, the ray ranges and
+// dL/dsigma, add weight * dL_dist/dsigma (distortion_loss.h), upload dL/dsigma. On gpu_cpu the
+// transfers are copies of ~1 MB per step at 64 Ki samples.
+Status NerfEngine::add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count,
+                                           const sdk::CompositeConfig& composite, double& loss) {
+  host_t_.resize(sample_count);
+  host_dt_.resize(sample_count);
+  host_density_.resize(sample_count);
+  host_d_density_.resize(sample_count);
+  host_ranges_.resize(2ull * rays);
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, host_t_.data(), sample_count * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull));
+  std::uint64_t counted = 0;
+  loss = distortion_loss_batch(host_t_.data(), host_dt_.data(), host_density_.data(), host_ranges_.data(), rays,
+                               composite.min_transmittance, options_.distortion_weight, host_d_density_.data(),
+                               &counted);
+  last_distortion_loss_ = loss;
+  last_counted_fraction_ = sample_count > 0 ? static_cast<double>(counted) / sample_count : 0.0;
+  return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
 }
 
 // instant-ngp's density-grid update: during warm-up every cell gets a fresh density sample;
@@ -1453,6 +1486,11 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("render_samples_per_ray",
                            render_rays_ > 0 ? static_cast<double>(render_samples_) / static_cast<double>(render_rays_) : 0.0);
   stats.extra.emplace_back("rays_per_step", rays_per_step_);
+  if (options_.distortion_weight > 0) {
+    stats.extra.emplace_back("distortion_loss", last_distortion_loss_);
+    // Share of the last step's samples in front of the T < 1e-4 cut (the rest get no gradient).
+    stats.extra.emplace_back("training_counted_fraction", last_counted_fraction_);
+  }
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
   stats.extra.emplace_back("occupied_fraction", occupied_fraction_);

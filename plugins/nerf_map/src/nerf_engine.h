@@ -49,6 +49,9 @@ struct NerfOptions {
   std::uint32_t export_samples_per_cell = 8;
   std::array<float, 3> background{{0, 0, 0}};
   float depth_weight = 0.0f;
+  // mip-NeRF 360's distortion loss (Eq. 15, distortion_loss.h) on the training rays' weights,
+  // times this weight, added to the colour loss; 0 = off (the step is then exactly as without it).
+  float distortion_weight = 0.0f;
   sdk::LossConfig loss;
   std::uint32_t recent_keyframes = 4;
   double recent_fraction = 0.25;
@@ -169,6 +172,9 @@ class NerfEngine {
   bool update_clip_mask();
   std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
+  // Adds the distortion loss's density gradient to d_density_ (host round trip; returns the loss).
+  sdk::Status add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count, const sdk::CompositeConfig& composite,
+                                      double& loss);
   sdk::Status update_occupancy();
   float learning_rate_at(std::uint64_t step) const;
   float occupancy_sigma_threshold() const;
@@ -257,6 +263,11 @@ class NerfEngine {
   double rays_per_step_ = 0;
   double last_samples_ = 0;
   double last_loss_ = 0;
+  double last_distortion_loss_ = 0;  // weight * mean L_dist of the last step (distortion_weight > 0)
+  double last_counted_fraction_ = 0;  // its samples in front of the T < 1e-4 cut, share of all
+  // Host copies of a training step's samples for the distortion loss (distortion_weight > 0).
+  std::vector<float> host_t_, host_dt_, host_density_, host_d_density_;
+  std::vector<std::uint32_t> host_ranges_;
   double occupied_fraction_ = 1.0;
   double train_seconds_ = 0;
   bool has_loss_ = false;

@@ -89,6 +89,7 @@ class NerfMap : public Map {
       o.background[i] = static_cast<float>(bg[i]);
     }
     o.depth_weight = static_cast<float>(params.get_real("depth_weight"));
+    o.distortion_weight = static_cast<float>(params.get_real("distortion_weight"));
     const std::string& loss = params.get_string("loss");
     o.loss.kind = loss == "huber" ? LossKind::huber : LossKind::l2;
     o.loss.huber_delta = static_cast<float>(params.get_real("huber_delta"));
@@ -235,6 +236,9 @@ const ParamSpec kParams[] = {
     {"export_samples_per_cell", ParamType::integer, "8", "jittered density samples per dense-cloud cell", 1, 1024},
     {"background", ParamType::real_list, "[0, 0, 0]", "background colour RGB in [0, 1] (NeRF-synthetic: [1, 1, 1])"},
     {"depth_weight", ParamType::real, "0", "depth supervision weight (0 = colour only, as the paper)", 0, 1e6},
+    {"distortion_weight", ParamType::real, "0",
+     "weight of mip-NeRF 360's distortion loss (Eq. 15) on the training rays' weights, distances in field units "
+     "(0 = off); concentrates each ray's weight at one surface", 0, 1e3},
     {"loss", ParamType::string, "l2", "colour loss", 1, 0, "l2|huber"},
     {"huber_delta", ParamType::real, "0.1", "Huber loss transition", 1e-6, 10},
     {"recent_keyframes", ParamType::integer, "4", "newest keyframes whose rays are weighted up", 0, 1e6},

@@ -20,6 +20,7 @@
 #include <random>
 
 #include "depth_readout.h"
+#include "distortion_loss.h"
 #include "field_space.h"
 #include "nerf_engine.h"
 #include "orbeez/framework/dataset.h"
@@ -398,6 +399,121 @@ TEST(Snapshot, TruncatedCorruptForeignAndOtherVersionAreRefused) {
 
 // ---------------------------------------------------------------------------------------------
 // The plugin with a host
+
+// ---- Distortion loss (mip-NeRF 360 Eq. 15, distortion_loss.h) ----
+
+// Eq. 15 as written, O(n^2), in double: the reference for the O(n) prefix-sum form.
+double distortion_by_definition(const std::vector<float>& t, const std::vector<float>& dt,
+                                const std::vector<float>& density, float min_transmittance) {
+  std::vector<double> w, mid;
+  double T = 1.0;
+  for (std::size_t i = 0; i < t.size() && T >= min_transmittance; ++i) {
+    const double transmit = std::exp(-static_cast<double>(density[i]) * dt[i]);
+    w.push_back(T * (1.0 - transmit));
+    mid.push_back(t[i] + 0.5 * dt[i]);
+    T *= transmit;
+  }
+  double loss = 0.0;
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    for (std::size_t j = 0; j < w.size(); ++j) loss += w[i] * w[j] * std::abs(mid[i] - mid[j]);
+    loss += w[i] * w[i] * dt[i] / 3.0;
+  }
+  return loss;
+}
+
+// A ray as the skip-voxel march makes it: runs of contiguous steps with gaps between them,
+// densities from fog (0.5) to a surface (200 per field unit).
+struct DistortionRay {
+  std::vector<float> t, dt, density;
+  explicit DistortionRay(unsigned seed, std::size_t n = 48) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> u(0.0f, 1.0f);
+    float x = 0.05f;
+    for (std::size_t i = 0; i < n; ++i) {
+      const float step = 0.004f + 0.004f * u(rng);
+      if (u(rng) < 0.15f) x += 0.05f * u(rng);  // a skipped empty cell
+      t.push_back(x);
+      dt.push_back(step);
+      density.push_back(u(rng) < 0.1f ? 200.0f * u(rng) : 0.5f + 20.0f * u(rng));
+      x += step;
+    }
+  }
+};
+
+TEST(DistortionLoss, PrefixSumFormEqualsEquationFifteen) {
+  // One sample: only the interval's own term, w^2 dt / 3.
+  const float t1 = 0.3f, dt1 = 0.01f, s1 = 50.0f;
+  const double w1 = 1.0 - std::exp(-static_cast<double>(s1) * dt1);
+  EXPECT_NEAR(distortion_loss_ray(&t1, &dt1, &s1, 1, 1e-4f, 1.0, nullptr), w1 * w1 * dt1 / 3.0, 1e-15);
+  // Two opaque-ish samples 0.5 apart: 2 w1 w2 |m1 - m2| + the self terms.
+  const float t2[2] = {0.1f, 0.6f}, dt2[2] = {0.01f, 0.01f}, s2[2] = {30.0f, 80.0f};
+  const double tau0 = static_cast<double>(s2[0]) * dt2[0], tau1 = static_cast<double>(s2[1]) * dt2[1];  // ~0.3, 0.8
+  const double a = 1.0 - std::exp(-tau0), b = std::exp(-tau0) * (1.0 - std::exp(-tau1));
+  const double expected = 2.0 * a * b * (static_cast<double>(t2[1]) - t2[0]) + (a * a + b * b) * dt2[0] / 3.0;
+  EXPECT_NEAR(distortion_loss_ray(t2, dt2, s2, 2, 1e-4f, 1.0, nullptr), expected, 1e-9);
+  for (unsigned seed = 1; seed <= 20; ++seed) {
+    const DistortionRay ray(seed);
+    const double reference = distortion_by_definition(ray.t, ray.dt, ray.density, 1e-4f);
+    const double fast = distortion_loss_ray(ray.t.data(), ray.dt.data(), ray.density.data(),
+                                            static_cast<std::uint32_t>(ray.t.size()), 1e-4f, 1.0, nullptr);
+    EXPECT_NEAR(fast, reference, 1e-12 + 1e-10 * reference) << "seed " << seed;
+  }
+}
+
+TEST(DistortionLoss, DensityGradientMatchesCentralDifferences) {
+  for (unsigned seed = 1; seed <= 10; ++seed) {
+    DistortionRay ray(seed);
+    const auto n = static_cast<std::uint32_t>(ray.t.size());
+    std::vector<float> grad(n, 0.25f);  // the gradient is added to what is there
+    distortion_loss_ray(ray.t.data(), ray.dt.data(), ray.density.data(), n, 1e-4f, 1.0, grad.data());
+    double norm = 0.0, dot = 0.0, numeric_norm = 0.0, worst = 0.0;
+    std::vector<double> numeric(n);
+    for (std::uint32_t k = 0; k < n; ++k) {
+      // Central differences of Eq. 15 by definition (double), step relative to sigma_k.
+      const float h = 1e-3f * std::max(1.0f, ray.density[k]);
+      std::vector<float> plus = ray.density, minus = ray.density;
+      plus[k] += h;
+      minus[k] -= h;
+      const double hp = static_cast<double>(plus[k]) - ray.density[k], hm = static_cast<double>(ray.density[k]) - minus[k];
+      numeric[k] = (distortion_by_definition(ray.t, ray.dt, plus, 1e-4f) -
+                    distortion_by_definition(ray.t, ray.dt, minus, 1e-4f)) / (hp + hm);
+      const double analytic = grad[k] - 0.25;
+      norm += analytic * analytic;
+      numeric_norm += numeric[k] * numeric[k];
+      dot += analytic * numeric[k];
+    }
+    for (std::uint32_t k = 0; k < n; ++k)
+      worst = std::max(worst, std::abs((grad[k] - 0.25) - numeric[k]));
+    EXPECT_LT(worst, 1e-3 * std::sqrt(numeric_norm)) << "seed " << seed;
+    EXPECT_GT(dot / std::sqrt(norm * numeric_norm), 0.99999) << "seed " << seed;
+  }
+}
+
+TEST(DistortionLoss, OpaqueRaysStopAndBatchesAverageOverRays) {
+  // Behind an opaque sample (T < 1e-4 after it) nothing counts and nothing gets a gradient.
+  DistortionRay ray(3, 20);
+  ray.density[9] = 1e4f;
+  const auto n = static_cast<std::uint32_t>(ray.t.size());
+  std::vector<float> grad(n, 0.0f);
+  const double full = distortion_loss_ray(ray.t.data(), ray.dt.data(), ray.density.data(), n, 1e-4f, 1.0, grad.data());
+  const double front = distortion_loss_ray(ray.t.data(), ray.dt.data(), ray.density.data(), 10, 1e-4f, 1.0, nullptr);
+  EXPECT_DOUBLE_EQ(full, front);
+  for (std::uint32_t k = 10; k < n; ++k) EXPECT_EQ(grad[k], 0.0f) << k;
+  // A batch: weight times the mean over its rays (empty rays count), gradient scaled alike.
+  const DistortionRay a(4, 16), b(5, 24);
+  std::vector<float> t = a.t, dt = a.dt, density = a.density;
+  t.insert(t.end(), b.t.begin(), b.t.end());
+  dt.insert(dt.end(), b.dt.begin(), b.dt.end());
+  density.insert(density.end(), b.density.begin(), b.density.end());
+  const std::uint32_t ranges[6] = {0, 16, 16, 0, 16, 24};
+  std::vector<float> batch_grad(t.size(), 0.0f), grad_b(24, 0.0f);
+  const double weight = 0.02;
+  const double batch = distortion_loss_batch(t.data(), dt.data(), density.data(), ranges, 3, 1e-4f, weight, batch_grad.data());
+  const double la = distortion_by_definition(a.t, a.dt, a.density, 1e-4f);
+  const double lb = distortion_loss_ray(b.t.data(), b.dt.data(), b.density.data(), 24, 1e-4f, weight / 3.0, grad_b.data());
+  EXPECT_NEAR(batch, weight * (la + lb) / 3.0, 1e-12);
+  for (std::uint32_t k = 0; k < 24; ++k) EXPECT_EQ(batch_grad[16 + k], grad_b[k]) << k;
+}
 
 class TestHost : public HostContext {
  public:
@@ -1134,6 +1250,100 @@ TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
   EXPECT_GT(psnr_of[1], psnr_of[0] - 0.5);
   EXPECT_GT(psnr_of[1], 19.0);
   EXPECT_LT(median_error[1], 0.05);
+}
+
+// Spread of the weights along a ray (standard deviation of the termination distance given a
+// hit, metres) and the share of the weight within 10 cm of the true surface, mean over the rays
+// of a render that hit (opacity >= 0.5) where the truth has depth.
+struct WeightSpread {
+  double spread_m = 0, near_share = 0;
+  std::size_t rays = 0;
+};
+WeightSpread weight_spread(const std::vector<NerfEngine::RayProbe>& probes, const Camera& camera,
+                           const DepthImage& truth_depth) {
+  WeightSpread out;
+  for (int v = 0; v < camera.height; ++v)
+    for (int u = 0; u < camera.width; ++u) {
+      const NerfEngine::RayProbe& p = probes[static_cast<std::size_t>(v) * camera.width + u];
+      const double z = truth_depth.at(u, v);
+      if (p.opacity < 0.5f || !(z > 0)) continue;
+      const Eigen::Vector3d d = camera.ray_direction(Eigen::Vector2d(u, v));
+      const double t_true = z * d.norm() / d.z();  // distance along the unit ray
+      double W = 0, mean = 0, near = 0;
+      for (std::size_t i = 0; i < p.w.size(); ++i) {
+        const double m = p.t[i] + 0.5 * p.dt[i];
+        W += p.w[i];
+        mean += p.w[i] * m;
+        if (std::abs(m - t_true) < 0.1) near += p.w[i];
+      }
+      mean /= W;
+      double var = 0;
+      for (std::size_t i = 0; i < p.w.size(); ++i) {
+        const double m = p.t[i] + 0.5 * p.dt[i];
+        var += p.w[i] * (m - mean) * (m - mean);
+      }
+      out.spread_m += std::sqrt(var / W);
+      out.near_share += near / W;
+      ++out.rays;
+    }
+  if (out.rays > 0) {
+    out.spread_m /= out.rays;
+    out.near_share /= out.rays;
+  }
+  return out;
+}
+
+// The test's distortion weight. Measured (seed 5, 400 steps): 0.01 gives spread 0.62 -> 0.48 m,
+// weight within 10 cm 0.41 -> 0.47, PSNR +0.3 dB; 0.1 gives 0.62 -> 0.14 m, 0.41 -> 0.59, PSNR
+// 19.85 -> 19.36 dB, median depth error 3.7 -> 3.1 cm, 1200 / 1192 of 1200 rays hit.
+constexpr float kTestDistortionWeight = 0.1f;
+
+// distortion_weight > 0: the same training (seed, steps) with the loss pulls each ray's weight
+// together at the plane - a smaller spread and more of the weight within 10 cm of the true
+// surface at a held-out view - and the median depth stays on the plane.
+TEST(NerfMapBackend, DistortionLossConcentratesTheWeightAtTheSurface) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 12;
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+  const float weights[2] = {0.0f, kTestDistortionWeight};
+  WeightSpread spread[2];
+  double psnr_of[2] = {0, 0}, median_error[2] = {0, 0}, distortion_stat = 0;
+  for (int on = 0; on < 2; ++on) {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;  // room for fog in front of and behind the plane
+    o.distortion_weight = weights[on];
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
+    std::vector<NerfEngine::RayProbe> probes;
+    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, held_out), probes).is_ok());
+    spread[on] = weight_spread(probes, scene.camera, truth_depth);
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_of[on] = psnr(out.color, truth_color);
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    median_error[on] = errors[errors.size() / 2];
+    if (on) distortion_stat = stat_of(engine, "distortion_loss");
+  }
+  std::cout << "[ distortion ] weight " << weights[1] << ": spread " << spread[0].spread_m << " -> "
+            << spread[1].spread_m << " m, weight within 10 cm " << spread[0].near_share << " -> "
+            << spread[1].near_share << " (" << spread[0].rays << " / " << spread[1].rays << " hit rays), PSNR "
+            << psnr_of[0] << " -> " << psnr_of[1] << " dB, median depth error " << median_error[0] << " -> "
+            << median_error[1] << " m, last step's loss " << distortion_stat << "\n";
+  EXPECT_GT(distortion_stat, 0.0);
+  EXPECT_LT(spread[1].spread_m, 0.7 * spread[0].spread_m);
+  EXPECT_GT(spread[1].near_share, spread[0].near_share + 0.1);
+  EXPECT_GT(spread[1].rays, spread[0].rays / 2);
+  EXPECT_LT(median_error[1], 0.05);
+  EXPECT_GT(psnr_of[1], psnr_of[0] - 1.0);
 }
 
 // Realtime hosts can deliver a keyframe before its sparse points: the first steps then fix the
