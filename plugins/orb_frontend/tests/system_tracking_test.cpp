@@ -6,6 +6,9 @@
 #include <cstdio>
 #include <map>
 #include <set>
+#include <vector>
+
+#include <Eigen/Geometry>
 
 #include <gtest/gtest.h>
 
@@ -18,6 +21,39 @@ using sdk::TrackingState;
 
 double ate_rmse(const RunLog& log, const Dataset& dataset, Alignment alignment) {
   return compute_ate(log.trajectory, dataset.ground_truth(), alignment, 1e-3).translation.rmse;
+}
+
+// Median over frame pairs (i, i + gap) of angle(R_est_rel) / angle(R_gt_rel), R_rel = R_i^T R_{i+gap}
+// (T_world_cam rotations, so the rotation between the two camera frames), over the pairs whose
+// ground-truth angle exceeds `min_deg`. Independent of the world frames and of the monocular
+// scale. 1 when rotations are right; a focal length too long by x % (or a shrinking update)
+// gives ~1 / (1 + x %) for a panning camera (README "Known limits": 7-Scenes).
+double median_rotation_ratio(const Trajectory& estimate, const Trajectory& groundtruth, std::size_t gap,
+                             double min_deg = 1.0) {
+  std::vector<const sdk::SE3*> gt_of(estimate.size(), nullptr);
+  for (std::size_t i = 0; i < estimate.size(); ++i) {
+    for (const StampedPose& g : groundtruth) {
+      if (std::abs(g.timestamp - estimate[i].timestamp) < 1e-3) gt_of[i] = &g.T_world_cam;
+    }
+  }
+  const double frame_dt = groundtruth.size() > 1 ? groundtruth[1].timestamp - groundtruth[0].timestamp : 1.0;
+  std::vector<double> ratios;
+  for (std::size_t i = 0; i + gap < estimate.size(); ++i) {
+    const std::size_t j = i + gap;
+    // Pairs `gap` frames apart in time (frames missing from the estimate would shift the index).
+    if (!gt_of[i] || !gt_of[j] ||
+        std::abs(estimate[j].timestamp - estimate[i].timestamp - static_cast<double>(gap) * frame_dt) > 0.5 * frame_dt) {
+      continue;
+    }
+    const double gt_angle = Eigen::AngleAxisd(gt_of[i]->rotation().conjugate() * gt_of[j]->rotation()).angle();
+    if (gt_angle < min_deg * M_PI / 180.0) continue;
+    const double est_angle =
+        Eigen::AngleAxisd(estimate[i].T_world_cam.rotation().conjugate() * estimate[j].T_world_cam.rotation()).angle();
+    ratios.push_back(est_angle / gt_angle);
+  }
+  if (ratios.empty()) return 0.0;
+  std::nth_element(ratios.begin(), ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2), ratios.end());
+  return ratios[ratios.size() / 2];
 }
 
 // One rendering of the synthetic "sweep" path (an open hand-held path through the textured room)
@@ -45,8 +81,12 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
   // Handing every pose-optimization outlier (mostly mismatches on the room's repeated texture)
   // to the new keyframe made it 1.77 cm; only image-consistent ones go now (README "Results").
   EXPECT_LT(ate, 0.01) << "ATE RMSE " << ate << " m";
-  std::printf("sweep 640x480 RGB-D, %zu frames: SE3 ATE %.2f cm, %zu keyframes\n", dataset->size(), 100 * ate,
-              log.keyframes.size());
+  // Relative rotations at their true size (7-Scenes came out at 0.85 of its ground truth; README
+  // "Known limits": its colour focal length, not the tracker). 10 frames here turn ~10 degrees.
+  const double rotation_ratio = median_rotation_ratio(log.trajectory, dataset->ground_truth(), 10);
+  EXPECT_NEAR(rotation_ratio, 1.0, 0.01) << "median rotation ratio over 10-frame gaps";
+  std::printf("sweep 640x480 RGB-D, %zu frames: SE3 ATE %.2f cm, %zu keyframes, rotation ratio %.4f\n",
+              dataset->size(), 100 * ate, log.keyframes.size(), rotation_ratio);
   // No alignment at all: the first frame is the world origin only up to the ground truth's own
   // first pose, so compare relative to it instead: the frame-0 pose is identity.
   EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
@@ -189,6 +229,11 @@ TEST(OrbSystemSynthetic, MonocularInitializesAndTracksUpToScale) {
   const AteResult ate = compute_ate(log.trajectory, dataset->ground_truth(), Alignment::sim3, 1e-3);
   // Path length ~1 m; sim3-aligned error within a couple of centimetres.
   EXPECT_LT(ate.translation.rmse, 0.03) << "Sim3 ATE " << ate.translation.rmse << " scale " << ate.alignment.scale;
+  // Rotations are scale free: monocular must get their size right too.
+  const double rotation_ratio = median_rotation_ratio(log.trajectory, dataset->ground_truth(), 10);
+  EXPECT_NEAR(rotation_ratio, 1.0, 0.01) << "median rotation ratio over 10-frame gaps";
+  std::printf("sweep 640x480 mono: Sim3 ATE %.2f cm, rotation ratio %.4f\n", 100 * ate.translation.rmse,
+              rotation_ratio);
   ASSERT_GE(log.keyframes.size(), 2u);
   EXPECT_TRUE(log.keyframes[0]->depth.empty());
   EXPECT_LT(log.keyframes[0]->frame_index, log.keyframes[1]->frame_index) << "first keyframe is the reference frame";
