@@ -15,7 +15,11 @@ maps:
     compute: gpu_cpu
     params:
       bounds_margin: 0.5    # the first keyframe's points fix the box: leave room for the later views
-      samples_per_step: 65536
+      # Steps are the first limit on one CPU core: 2^17 hash rows per level (3.4 M parameters, was
+      # 2^19 / 12.2 M) and 32 Ki samples a step gave 2.5x the steps in 300 s (242 -> 608, three runs
+      # side by side), PSNR 19.98 -> 20.72 dB, Depth L1 0.333 -> 0.241 m (nerf_map README).
+      log2_table_size: 17
+      samples_per_step: 32768
       depth_weight: 0
       # 7-Scenes' colour and depth images are not registered and the dataset camera (f 585 px) is
       # the depth sensor's; the colour camera's focal length, measured by the photometric
