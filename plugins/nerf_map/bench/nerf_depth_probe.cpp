@@ -7,7 +7,7 @@
 // of the median's absolute error (0..1 m -> 0..255) and of the opacity.
 //
 //   nerf_depth_probe SNAPSHOT_DIR DATASET_DIR [--format 7scenes] [--stride 50] [--scale 0.25]
-//       [--band 0.1] [--maps OUT_DIR] [--threads 2] [--plugins build/plugins]
+//       [--band 0.1] [--maps OUT_DIR] [--threads 2] [--plugins build/plugins] [--log2_table_size 19]
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -60,7 +60,7 @@ int main(int argc, char** argv) {
   }
   std::map<std::string, std::string> a = {{"--format", "7scenes"}, {"--stride", "50"},  {"--scale", "0.25"},
                                           {"--band", "0.1"},       {"--maps", ""},      {"--threads", "2"},
-                                          {"--plugins", "build/plugins"}};
+                                          {"--plugins", "build/plugins"}, {"--log2_table_size", "19"}};
   for (int i = 3; i + 1 < argc; i += 2) {
     if (!a.count(argv[i])) {
       std::fprintf(stderr, "nerf_depth_probe: unknown option %s\n", argv[i]);
@@ -94,8 +94,9 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "nerf_depth_probe: gpu_cpu: %s\n", s.to_string().c_str());
       return 1;
     }
-    NerfOptions o;  // nerf_map's default field shape (plugin.cpp)
+    NerfOptions o;  // nerf_map's default field shape (plugin.cpp), but for the table size
     o.field.grid.per_level_scale = std::exp(std::log(2048.0 / 16.0) / 15.0);
+    o.field.grid.log2_table_size = std::stoi(a["--log2_table_size"]);
     NerfEngine engine(o, *backend, nullptr);
     if (!(s = engine.load(argv[1])).is_ok()) {
       std::fprintf(stderr, "nerf_depth_probe: %s\n", s.to_string().c_str());
