@@ -7,6 +7,7 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <condition_variable>
 #include <mutex>
 #include <set>
@@ -255,6 +256,37 @@ TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
     EXPECT_EQ(threads.size(), 1u);
     EXPECT_EQ(threads.count(std::this_thread::get_id()), threaded ? 0u : 1u);
   }
+}
+
+// The host extends pipeline.train_after_s by the time maps spent in checkpoint evaluations, so
+// the worker counts that time apart from training, including an evaluation still running.
+TEST(MapWorker, CheckpointEvaluationTimeIsCountedApartFromTraining) {
+  SlowStepMap map;
+  map.idle_after = 20;
+  MapWorker worker("m", map, 2, /*threaded=*/true, 0.0);
+  std::atomic<bool> evaluating{false};
+  worker.set_checkpoints({0.001}, [&](double, double, const auto&) {
+    evaluating = true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    evaluating = false;
+    return true;
+  });
+  worker.start();
+  worker.set_training(true);
+  for (int i = 0; i < 400 && !evaluating; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  ASSERT_TRUE(evaluating.load());
+  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  const MapWorkerCounters during = worker.counters();
+  EXPECT_GT(during.checkpoint_seconds, 0.1) << "a running evaluation counts with its time so far";
+  EXPECT_LT(during.checkpoint_seconds, 0.3);
+  for (int i = 0; i < 2000 && worker.counters().steps < 20; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  worker.set_training(false);
+  worker.drain();
+  worker.stop();
+  const MapWorkerCounters after = worker.counters();
+  EXPECT_GE(after.checkpoint_seconds, 0.3);
+  EXPECT_LT(after.checkpoint_seconds, 0.3 + 0.25);  // the evaluation only, not the steps
+  EXPECT_LT(after.step_seconds, 0.3) << "20 steps of ~2 ms: the evaluation is not training time";
 }
 
 // A map that records the nice value of the thread its step runs on.

@@ -175,6 +175,8 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   drained_cv_.notify_all();  // blocked producers may queue while the evaluation runs
   lock.unlock();
   bool done = false;
+  const auto t_evaluation = std::chrono::steady_clock::now();
+  evaluation_start_ = t_evaluation;
   {
     std::lock_guard<std::recursive_mutex> call(call_mutex_);
     done = on_checkpoint_(training, wall, [this](const sdk::RenderRequest& request, sdk::RenderResult& out) {
@@ -182,6 +184,7 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
     });
   }
   lock.lock();
+  counters_.checkpoint_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_evaluation).count();
   evaluating_ = false;
   if (done) next_checkpoint_ = passed;
 }
@@ -264,7 +267,11 @@ sdk::Status MapWorker::error() const {
 
 MapWorkerCounters MapWorker::counters() const {
   std::lock_guard<std::mutex> lock(mutex_);
-  return counters_;
+  MapWorkerCounters c = counters_;
+  // An evaluation still running counts with its time so far (the host extends training by it).
+  if (evaluating_)
+    c.checkpoint_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - evaluation_start_).count();
+  return c;
 }
 
 }  // namespace orbeez

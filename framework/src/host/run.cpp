@@ -211,10 +211,25 @@ class Pipeline {
     if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
       report("training", dataset_->size());
       for (auto& w : workers_) w->set_training(true);
-      // Sliced so Ctrl-C (a flag set by a signal handler, which cannot notify) ends it early.
-      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                                            std::chrono::duration<double>(config_.pipeline.train_after_s));
-      while (Clock::now() < until && !interrupted()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      // train_after_s is training time: the progress renders (evaluation.progress_at_s) a map runs
+      // meanwhile hold it, so the phase is extended by the longest evaluation time any map spent
+      // in it (each map then had at least train_after_s to train). Without this, 7-Scenes' five
+      // 9 s progress renders at 10 and 30 s took 90 of the 120 s after tracking and the map
+      // trained 30 s. Sliced so Ctrl-C (a flag set by a signal handler, which cannot notify)
+      // ends it early.
+      std::vector<double> evaluation_before;
+      for (auto& w : workers_) evaluation_before.push_back(w->counters().checkpoint_seconds);
+      const auto evaluation_in_phase = [&] {
+        double longest = 0.0;
+        for (std::size_t k = 0; k < workers_.size(); ++k)
+          longest = std::max(longest, workers_[k]->counters().checkpoint_seconds - evaluation_before[k]);
+        return longest;
+      };
+      const auto start = Clock::now();
+      while (!interrupted() &&
+             seconds_since(start) < config_.pipeline.train_after_s + evaluation_in_phase()) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      }
     }
     for (auto& w : workers_) w->set_training(false);
     for (auto& w : workers_) w->drain();
@@ -618,6 +633,7 @@ class Pipeline {
       m[p + "steps"] = c.steps;
       m[p + "iterations"] = stats.iterations;
       m[p + "step_s"] = c.step_seconds;
+      m[p + "progress_eval_s"] = c.checkpoint_seconds;
       m[p + "iterations_per_s"] = c.step_seconds > 0 ? stats.iterations / c.step_seconds : 0.0;
       m[p + "memory_bytes"] = stats.memory_bytes;
       if (std::isfinite(stats.loss)) m[p + "loss"] = stats.loss;

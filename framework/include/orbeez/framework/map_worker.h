@@ -29,6 +29,7 @@ struct MapWorkerCounters {
   std::uint64_t steps = 0;                // Map::step calls
   std::uint64_t iterations = 0;           // work units reported by the map
   double step_seconds = 0.0;              // wall time inside Map::step
+  double checkpoint_seconds = 0.0;        // wall time of the checkpoint evaluations (not training)
   double last_loss = 0.0;
   std::vector<std::pair<double, double>> loss_history;  // (seconds since start, loss), sparse
 };
@@ -122,6 +123,7 @@ class MapWorker {
   std::size_t queued_keyframes_ = 0;
   bool busy_ = false;       // a task or a step is running on the worker
   bool evaluating_ = false; // a checkpoint evaluation holds the map: keyframes queue past capacity
+  std::chrono::steady_clock::time_point evaluation_start_;  // of the running one, if evaluating_
   bool exited_ = false;     // the worker thread has left its loop (tasks now run inline)
   std::thread::id worker_id_;
   bool training_ = false;
