@@ -16,13 +16,15 @@ maps:
   - plugin: nerf_map
     name: nerf
     compute: {plugin: gpu_cpu}
-    # Colour loss only, as the paper. 64 k samples per step: several steps per second on 2 CPU
-    # cores. 7-Scenes' colour and depth cameras are not registered and the dataset camera
+    # Colour loss only, as the paper. 7-Scenes' colour and depth cameras are not registered and the dataset camera
     # (f 585 px) is the depth sensor's; the NeRF trains and renders colour with the colour
     # camera's ~530 px (nerf_map README, as nerf_7scenes_replay.yaml).
     params:
       depth_weight: 0
-      samples_per_step: 65536
+      # As nerf_7scenes_replay.yaml (measured there): a 2^17-row table (3.4 M parameters, was
+      # 2^19 / 12.2 M) and 32 Ki samples a step gave 2.5x the training steps on the CPU.
+      log2_table_size: 17
+      samples_per_step: 32768
       color_intrinsics: [530, 530, 320, 240, 640, 480]
       # As nerf_7scenes_replay.yaml (measured there, 100 s at stride 25): the occupancy grid ignores
       # cells outside the sparse points' box + 0.3 (map units), and steps grow with distance:
