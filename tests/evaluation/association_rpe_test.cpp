@@ -175,6 +175,35 @@ TEST(Rpe, RotationRatioMeasuresUnderRotation) {
   EXPECT_NEAR(compute_rpe(est, gt, 2.0).rotation_ratio, 0.83, 1e-9);
 }
 
+// Constant rotation about a fixed axis: every relative rotation vector is (t_b - t_a) omega in
+// the camera's axes, so the per-axis slopes are the ratios of the rates.
+Trajectory spinning(double rate, double seconds, const Eigen::Vector3d& omega) {
+  Trajectory t;
+  const int n = static_cast<int>(std::lround(seconds * rate)) + 1;
+  for (int i = 0; i < n; ++i) {
+    const double s = i / rate;
+    const Eigen::Vector3d phi = s * omega;
+    t.push_back({100.0 + s, sdk::SE3(Eigen::Quaterniond(Eigen::AngleAxisd(phi.norm(), phi.normalized())),
+                                     Eigen::Vector3d(0.2 * s, 0, 0))});
+  }
+  return t;
+}
+
+TEST(Rpe, PerAxisRotationRatiosSeparateTiltPanAndRoll) {
+  // A focal-length-like error: tilt and pan at 0.8 and 0.9 of the truth, roll right.
+  const Trajectory gt = spinning(30, 10, Eigen::Vector3d(0.10, 0.20, 0.15));
+  const Trajectory est = spinning(30, 10, Eigen::Vector3d(0.08, 0.18, 0.15));
+  const RpeResult rpe = compute_rpe(est, gt, 1.0);
+  EXPECT_NEAR(rpe.rotation_axis_ratio.x(), 0.8, 1e-9);
+  EXPECT_NEAR(rpe.rotation_axis_ratio.y(), 0.9, 1e-9);
+  EXPECT_NEAR(rpe.rotation_axis_ratio.z(), 1.0, 1e-9);
+  // A truth that never rolls has no roll slope (NaN), whatever the estimate does about z.
+  const Trajectory flat = spinning(30, 10, Eigen::Vector3d(0.10, 0.20, 0.0));
+  const RpeResult no_roll = compute_rpe(spinning(30, 10, Eigen::Vector3d(0.10, 0.20, 0.05)), flat, 1.0);
+  EXPECT_NEAR(no_roll.rotation_axis_ratio.x(), 1.0, 1e-9);
+  EXPECT_TRUE(std::isnan(no_roll.rotation_axis_ratio.z()));
+}
+
 TEST(Rpe, TranslationRatioUsesTheScaleAndSkipsTinyMotions) {
   // A quarter of the true scale: ratio 0.25, and 1 once the Sim3 scale (4) is passed.
   const Trajectory gt = constant_motion(10, 10, 0.8, 0.0);

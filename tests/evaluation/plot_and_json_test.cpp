@@ -152,7 +152,7 @@ TEST(MetricsJson, AteAndRpeKeysInSiUnits) {
 
   nlohmann::json all = j;
   merge_json(all, r);
-  EXPECT_EQ(all.size(), 15u);
+  EXPECT_EQ(all.size(), 18u);
 }
 
 TEST(MetricsJson, WritesAtomicallyAndNanBecomesNull) {

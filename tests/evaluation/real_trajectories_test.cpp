@@ -64,6 +64,9 @@ TEST(RealTrajectories, OrbSlamRgbdOnFr2Desk) {
   EXPECT_GT(rpe.rotation_ratio_pairs, 1900u);
   EXPECT_NEAR(rpe.rotation_ratio, 1.0, 0.01);
   EXPECT_NEAR(rpe.translation_ratio, 1.0, 0.01);
+  // Per axis too (tilt 0.984, pan 0.995, roll 1.019), where ours on 7-Scenes gives 0.76 / 0.80 /
+  // 1.08: the focal-length signature (roll untouched).
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(rpe.rotation_axis_ratio[k], 1.0, 0.03) << "axis " << k;
 }
 
 TEST(RealTrajectories, RgbdSlamOnFr1Xyz) {

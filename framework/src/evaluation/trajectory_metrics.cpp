@@ -218,6 +218,18 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
   }
 
   std::vector<double> translation_errors, rotation_errors, rotation_ratios, translation_ratios;
+  Eigen::Vector3d axis_products = Eigen::Vector3d::Zero(), axis_squares = Eigen::Vector3d::Zero();
+  // Rotation vector (axis * angle, angle in [0, pi]) of a relative rotation, in its camera's axes.
+  const auto rotation_vector = [](const Eigen::Quaterniond& q) -> Eigen::Vector3d {
+    const Eigen::AngleAxisd aa(q.normalized());
+    double angle = aa.angle();
+    Eigen::Vector3d axis = aa.axis();
+    if (angle > M_PI) {
+      angle = 2.0 * M_PI - angle;
+      axis = -axis;
+    }
+    return angle * axis;
+  };
   // Below these the ratio is dominated by noise (a 0.1 degree jitter on a 0.2 degree motion).
   const double min_ratio_angle_rad = 1.0 * M_PI / 180.0;
   const double min_ratio_translation_m = 0.01;
@@ -253,8 +265,13 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
     translation_errors.push_back(error.translation().norm());
     rotation_errors.push_back(sdk::rotation_angle(error.rotation()));
     const double gt_angle = sdk::rotation_angle(gt_delta.rotation());
-    if (gt_angle > min_ratio_angle_rad)
+    if (gt_angle > min_ratio_angle_rad) {
       rotation_ratios.push_back(sdk::rotation_angle(est_delta.rotation()) / gt_angle);
+      const Eigen::Vector3d g = rotation_vector(gt_delta.rotation());
+      const Eigen::Vector3d e = rotation_vector(est_delta.rotation());
+      axis_products += e.cwiseProduct(g);
+      axis_squares += g.cwiseProduct(g);
+    }
     const double gt_distance = gt_delta.translation().norm();
     if (gt_distance > min_ratio_translation_m)
       translation_ratios.push_back(est_delta.translation().norm() / gt_distance);
@@ -268,6 +285,12 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
   result.translation_ratio_pairs = translation_ratios.size();
   result.rotation_ratio = error_stats(std::move(rotation_ratios)).median;
   result.translation_ratio = error_stats(std::move(translation_ratios)).median;
+  // An axis turned about by less than 0.1 degree per pair (RMS) has no usable slope.
+  const double min_axis_rad = 0.1 * M_PI / 180.0;
+  const double min_axis_square = static_cast<double>(result.rotation_ratio_pairs) * min_axis_rad * min_axis_rad;
+  for (int k = 0; k < 3; ++k)
+    if (result.rotation_ratio_pairs > 0 && axis_squares[k] > min_axis_square)
+      result.rotation_axis_ratio[k] = axis_products[k] / axis_squares[k];
   return result;
 }
 

@@ -86,6 +86,13 @@ struct RpeResult {
   // a fixed camera-to-body offset (conjugation keeps rotation angles; translation norms change
   // only through the offset's lever arm). NaN when no pair qualifies; *_pairs count those used.
   double rotation_ratio = std::numeric_limits<double>::quiet_NaN();
+  // Per camera axis (x right, y down, z forward: tilt, pan, roll): the least-squares slope of the
+  // estimate's relative rotation vector component on the ground truth's, sum(e_k g_k) / sum(g_k^2),
+  // over the same pairs. A focal length too long shrinks tilt and pan but leaves roll (z) at 1,
+  // which tells it apart from a tracker that under-rotates about every axis. Meaningful when
+  // both trajectories use the same camera axes (as TUM-style files do); NaN for an axis the
+  // ground truth never turns about.
+  Eigen::Vector3d rotation_axis_ratio = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
   double translation_ratio = std::numeric_limits<double>::quiet_NaN();
   std::size_t rotation_ratio_pairs = 0;
   std::size_t translation_ratio_pairs = 0;

@@ -17,6 +17,9 @@
 //                    truth's), pairs with a ground-truth rotation > 1 degree (1 = right; < 1:
 //                    the estimate under-rotates, e.g. a too-long focal length)
 //   rpe_trans_ratio  the same for relative translation norms (> 1 cm), after the Sim3 scale
+//   rpe_rot_ratio_x, _y, _z  per camera axis (tilt, pan, roll): slope of the estimate's relative
+//                    rotation vector component on the ground truth's over those pairs (a focal
+//                    error shrinks x and y, not z); null for an axis the truth never turns about
 //   rpe_rot_ratio_pairs, rpe_trans_ratio_pairs  how many pairs each ratio used
 #pragma once
 
