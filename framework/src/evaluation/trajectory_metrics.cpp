@@ -219,17 +219,6 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
 
   std::vector<double> translation_errors, rotation_errors, rotation_ratios, translation_ratios;
   Eigen::Vector3d axis_products = Eigen::Vector3d::Zero(), axis_squares = Eigen::Vector3d::Zero();
-  // Rotation vector (axis * angle, angle in [0, pi]) of a relative rotation, in its camera's axes.
-  const auto rotation_vector = [](const Eigen::Quaterniond& q) -> Eigen::Vector3d {
-    const Eigen::AngleAxisd aa(q.normalized());
-    double angle = aa.angle();
-    Eigen::Vector3d axis = aa.axis();
-    if (angle > M_PI) {
-      angle = 2.0 * M_PI - angle;
-      axis = -axis;
-    }
-    return angle * axis;
-  };
   // Below these the ratio is dominated by noise (a 0.1 degree jitter on a 0.2 degree motion).
   const double min_ratio_angle_rad = 1.0 * M_PI / 180.0;
   const double min_ratio_translation_m = 0.01;
@@ -267,8 +256,9 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
     const double gt_angle = sdk::rotation_angle(gt_delta.rotation());
     if (gt_angle > min_ratio_angle_rad) {
       rotation_ratios.push_back(sdk::rotation_angle(est_delta.rotation()) / gt_angle);
-      const Eigen::Vector3d g = rotation_vector(gt_delta.rotation());
-      const Eigen::Vector3d e = rotation_vector(est_delta.rotation());
+      // Rotation vectors (angle in [0, pi]) in each trajectory's own camera axes.
+      const Eigen::Vector3d g = gt_delta.log().tail<3>();
+      const Eigen::Vector3d e = est_delta.log().tail<3>();
       axis_products += e.cwiseProduct(g);
       axis_squares += g.cwiseProduct(g);
     }
