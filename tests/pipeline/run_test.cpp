@@ -61,6 +61,22 @@ TEST(RunPipeline, SequentialRunsAreDeterministic) {
   EXPECT_EQ(ra.metrics["tracked_fraction"], 1.0);
 }
 
+// SDK 1.2: plugins learn whether they must bound their work by counts (sequential) or may cap it
+// by wall clock (realtime); the fixture map reports what its HostContext said.
+TEST(RunPipeline, HostContextSaysWhetherTheRunMustBeDeterministic) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR, ORBEEZ_TEST_PLUGIN_DIR});
+  for (const std::string mode : {"sequential", "realtime"}) {
+    SCOPED_TRACE(mode);
+    RunConfig config = small_config(test::make_temp_dir("run-det-" + mode), mode);
+    config.maps[0].plugin = "throwing_map";
+    config.maps[0].name = "fixture";
+    config.maps[0].params.clear();
+    const RunSummary summary = run_pipeline(config, registry);
+    ASSERT_TRUE(summary.metrics.contains("map_fixture_host_deterministic"));
+    EXPECT_EQ(summary.metrics["map_fixture_host_deterministic"], mode == "sequential" ? 1.0 : 0.0);
+  }
+}
+
 TEST(RunPipeline, RealtimeRunUsesThreadsAndCompletes) {
   Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
   const std::string out = test::make_temp_dir("run-rt");

@@ -12,6 +12,7 @@ class ThrowingMap : public Map {
  public:
   Status configure(const ParamSet& params, HostContext& host) override {
     throw_in_ = params.get_string("throw_in");
+    deterministic_ = host.deterministic();  // reported in stats: the host's SDK 1.2 promise, tested
     maybe_throw("configure");
     return Status::ok();
   }
@@ -46,6 +47,7 @@ class ThrowingMap : public Map {
   Status stats(MapStats& stats) const override {
     if (throw_in_ == "stats") throw 42;  // not even a std::exception
     stats.keyframes = ids_.size();
+    stats.extra.emplace_back("host_deterministic", deterministic_ ? 1.0 : 0.0);
     return Status::ok();
   }
 
@@ -54,6 +56,7 @@ class ThrowingMap : public Map {
     if (throw_in_ == where) throw std::runtime_error(std::string("fixture threw in ") + where);
   }
   std::string throw_in_;
+  bool deterministic_ = false;
   std::vector<std::uint64_t> ids_;
 };
 

@@ -16,10 +16,11 @@ class HostContextImpl final : public sdk::HostContext {
   using RenderFunction =
       std::function<sdk::Status(const std::string&, const sdk::RenderRequest&, sdk::RenderResult&)>;
 
+  // `deterministic`: the run is sequential (HostContext::deterministic()).
   HostContextImpl(std::string plugin_label, std::string output_dir, int thread_budget, std::uint64_t seed,
-                  const std::atomic<bool>* stop_flag)
+                  bool deterministic, const std::atomic<bool>* stop_flag)
       : label_(std::move(plugin_label)), output_dir_(std::move(output_dir)), threads_(thread_budget),
-        seed_(seed), stop_flag_(stop_flag) {}
+        seed_(seed), deterministic_(deterministic), stop_flag_(stop_flag) {}
 
   void set_compute_backend(sdk::ComputeBackend* backend) { backend_ = backend; }
   void set_render_function(RenderFunction render) { render_ = std::move(render); }
@@ -45,6 +46,7 @@ class HostContextImpl final : public sdk::HostContext {
     return sdk::guard("render_map", [&] { return render_(map_name, request, result); });
   }
   bool stop_requested() const noexcept override { return stop_flag_ && stop_flag_->load(); }
+  bool deterministic() const noexcept override { return deterministic_; }
 
  private:
   static spdlog::level::level_enum to_spdlog(sdk::LogLevel level) {
@@ -62,6 +64,7 @@ class HostContextImpl final : public sdk::HostContext {
   std::string output_dir_;
   int threads_;
   std::uint64_t seed_;
+  bool deterministic_;
   const std::atomic<bool>* stop_flag_;
   sdk::ComputeBackend* backend_ = nullptr;
   RenderFunction render_;

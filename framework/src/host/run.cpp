@@ -146,7 +146,7 @@ class Pipeline {
     // Front end.
     ensure_writable_dir(out + "/frontend");
     frontend_context_ = std::make_unique<HostContextImpl>(config_.frontend.plugin, out + "/frontend", frontend_threads,
-                                                          plugin_seed(config_.pipeline.seed, "frontend"), &stop_);
+                                                          plugin_seed(config_.pipeline.seed, "frontend"), !realtime, &stop_);
     frontend_ = registry_.create_frontend(config_.frontend.plugin);
     {
       const PluginInfo* info = registry_.find(config_.frontend.plugin);

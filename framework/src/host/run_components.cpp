@@ -43,7 +43,8 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
     const bool last = i + 1 == candidates.size();
     try {
       auto context = std::make_unique<HostContextImpl>(
-          name, dir, threads, plugin_seed(config.pipeline.seed, "compute:" + instance.name), stop);
+          name, dir, threads, plugin_seed(config.pipeline.seed, "compute:" + instance.name),
+          config.pipeline.mode == PipelineMode::sequential, stop);
       auto backend = registry.create_compute(name);
       // The fallback is configured with its own defaults: the params belong to the requested
       // backend, whose parameter names may not exist in the fallback.
@@ -97,7 +98,8 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
                      param_where(config, where));
     }
     instance.context = std::make_unique<HostContextImpl>(instance.name, instance.dir, threads_per_map,
-                                                         plugin_seed(config.pipeline.seed, "map:" + instance.name), stop_flag);
+                                                         plugin_seed(config.pipeline.seed, "map:" + instance.name),
+                                                         config.pipeline.mode == PipelineMode::sequential, stop_flag);
     instance.context->set_compute_backend(instance.compute_view.get());
     check_status(instance.map->configure(params, *instance.context), "map '" + instance.name + "' configure");
     check_status(instance.map->start(), "map '" + instance.name + "' start");

@@ -37,7 +37,7 @@ class HostContext {
   virtual std::string output_dir() const = 0;
 
   // Seed for every random choice of the plugin (a run is deterministic for a seed and thread
-  // count in sequential mode).
+  // count in sequential mode; see deterministic()).
   virtual std::uint64_t seed() const noexcept = 0;
 
   // The compute backend configured for this map (`maps[i].compute`), or nullptr when none was
@@ -55,6 +55,14 @@ class HostContext {
   // True once the host asked the run to stop (an error elsewhere in the run): long loops inside a
   // plugin call should return early (with Status::cancelled or a partial result).
   virtual bool stop_requested() const noexcept = 0;
+
+  // SDK 1.2. True in `pipeline.mode: sequential`, where a run must be reproducible for a seed and
+  // thread count (DESIGN.md "Threads"): the plugin then bounds its work by counts (iterations,
+  // steps) and never by wall-clock time, since time caps cut solves at load-dependent points.
+  // False in realtime mode, where wall-clock caps keep threads responsive. The default answers
+  // false, for hosts written before 1.2; a plugin built against 1.2 is refused by older hosts, so
+  // it may always call this.
+  virtual bool deterministic() const noexcept { return false; }
 };
 
 // printf-free helpers for plugins: ORBEEZ_LOG(host, info, "loaded " << n << " keyframes")

@@ -13,11 +13,13 @@
 // History: 1.0 the first SDK; 1.1 appends ComputeBackend::render_rays (inference rendering with
 // early termination) and field_backward_inputs / ray_gradients (input gradients for photometric
 // pose refinement). The host hands maps their backend behind a proxy that answers those with
-// `unimplemented` when the backend's descriptor says 1.0 (framework/versioned_compute.h).
+// `unimplemented` when the backend's descriptor says 1.0 (framework/versioned_compute.h). 1.2
+// appends HostContext::deterministic() (sequential runs: bound work by counts, not by time); a
+// host implements it, so a 1.2 plugin is refused by a 1.0/1.1 host (sdk_minor newer than the host's).
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 1
+#define ORBEEZ_SDK_VERSION_MINOR 2
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \
