@@ -57,6 +57,7 @@ class OrbFrontend : public Frontend {
     const std::int64_t seed = params.get_int("seed");
     o.seed = seed >= 0 ? static_cast<std::uint64_t>(seed) : host.seed();
     o.threads = 1;  // the mapping thread is one of the host's threads; Ceres stays on it
+    o.deterministic = host.deterministic();
     const std::string problem = o.check();
     if (!problem.empty()) return Status::invalid_argument("orb_frontend: " + problem);
     system_ = std::make_unique<OrbSystem>(o);

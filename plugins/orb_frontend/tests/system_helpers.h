@@ -35,7 +35,9 @@ class TestHost final : public sdk::HostContext {
     return sdk::Status::not_found("no maps in this test");
   }
   bool stop_requested() const noexcept override { return false; }
+  bool deterministic() const noexcept override { return deterministic_run; }
   std::vector<std::string> lines;
+  bool deterministic_run = false;  // what a sequential host says (SDK 1.2)
 };
 
 // Defaults from the plugin's ParamSpec table, then `overrides` (text as in YAML).

@@ -317,7 +317,7 @@ void LoopCloser::solve_correction(LoopCorrection& c, const std::function<bool()>
   loop::PoseGraphOptions o;
   o.fix_scale = calibration_.rgbd;
   o.iterations = 20;
-  o.max_seconds = options_.loop_pose_graph_seconds;
+  o.max_seconds = options_.solve_seconds(options_.loop_pose_graph_seconds);
   o.threads = options_.threads;
   o.stop = stop;
   const auto t0 = std::chrono::steady_clock::now();

@@ -116,7 +116,7 @@ sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_wo
   std::vector<int> new_points;
   mapper_->process_keyframe(keyframe_id, new_points);
   // ORB-SLAM2 skips the BA while more keyframes wait; the last of a burst optimizes the window.
-  if (mapping_queue_.empty()) run_local_ba(keyframe_id, options_.ba_max_seconds, output, lock);
+  if (mapping_queue_.empty()) run_local_ba(keyframe_id, options_.solve_seconds(options_.ba_max_seconds), output, lock);
   run_loop_closing(keyframe_id, output, lock);
   emit_dirty_points(output.sparse_points);
   return sdk::Status::ok();
@@ -151,7 +151,7 @@ void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std:
     loop_log_(1, "global BA after the loop: " + std::to_string(problem.keyframe_ids.size()) + " keyframes, " +
                      std::to_string(problem.points.size()) + " points (map unlocked)");
   const auto t0 = std::chrono::steady_clock::now();
-  mapper_->solve(problem, options_.loop_global_ba_seconds, stop_);
+  mapper_->solve(problem, options_.solve_seconds(options_.loop_global_ba_seconds), stop_);
   const double ms = ms_since(t0);
   lock.lock();
   if (problem.result.cancelled) {
@@ -181,7 +181,7 @@ sdk::Status OrbSystem::finish(sdk::FrontendOutput& output) {
   std::unique_lock<std::mutex> lock(mutex_);
   if (loop_closer_ && options_.loop_closing && loop_log_) loop_log_(1, loop_closer_->summary());
   if (!mapper_ || map_.keyframes.size() < 2 || final_ba_seconds <= 0) return sdk::Status::ok();
-  run_local_ba(-1, final_ba_seconds, output, lock);
+  run_local_ba(-1, options_.solve_seconds(final_ba_seconds), output, lock);
   emit_dirty_points(output.sparse_points);
   return sdk::Status::ok();
 }

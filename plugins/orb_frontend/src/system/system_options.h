@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -86,6 +87,14 @@ struct SystemOptions {
 
   std::uint64_t seed = 0;
   int threads = 1;  // Ceres threads for BA
+  // The host's HostContext::deterministic() (sequential runs): the *_seconds caps above are then
+  // ignored and the solves' iteration counts alone bound them, so a run does not depend on the
+  // machine's load. Realtime runs keep the caps (the mapper must keep up with the camera).
+  bool deterministic = false;
+  // A solve's wall-clock cap: `seconds`, or none (infinity) in deterministic runs.
+  double solve_seconds(double seconds) const {
+    return deterministic ? std::numeric_limits<double>::infinity() : seconds;
+  }
 
   // "" when valid, else a message naming the parameter and the fix.
   std::string check() const;
