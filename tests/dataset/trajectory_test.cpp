@@ -128,5 +128,56 @@ TEST(Trajectory, ReadsPublishedFiles) {
   EXPECT_EQ(read_trajectory(dir + "/KITTI_00_SPTAM.txt").size(), 4541u);
 }
 
+sdk::SE3 twist(double x, double y, double z, double rx, double ry, double rz) {
+  Eigen::Matrix<double, 6, 1> xi;
+  xi << x, y, z, rx, ry, rz;
+  return sdk::SE3::exp(xi);
+}
+
+// Frames follow the keyframe they were tracked against: a correction of keyframe k moves the
+// frames tracked after k (and before the next keyframe) rigidly with it, leaves the others
+// untouched bit for bit, and the online poses stay as tracked.
+TEST(AnchoredTrajectory, FramesFollowTheirKeyframesCorrections) {
+  AnchoredTrajectory t;
+  const sdk::SE3 before_any = twist(0.01, 0, 0, 0, 0, 0);
+  t.add_frame(0.0, before_any);  // no keyframe yet: never moves
+  const sdk::SE3 kf1 = twist(0.1, 0.2, 0.3, 0.01, 0.02, 0.03);
+  t.add_keyframe(7, kf1);
+  t.add_frame(1.0, kf1);  // the keyframe's own frame
+  const sdk::SE3 f2 = twist(0.15, 0.22, 0.31, 0.012, 0.018, 0.035);
+  t.add_frame(2.0, f2);
+  const sdk::SE3 kf2 = twist(0.3, 0.2, 0.3, 0.0, 0.05, 0.03);
+  t.add_keyframe(9, kf2);
+  const sdk::SE3 f3 = twist(0.35, 0.21, 0.29, 0.0, 0.06, 0.02);
+  t.add_frame(3.0, f3);
+
+  // Nothing corrected: the corrected trajectory is the online one, bit for bit.
+  const Trajectory same = t.corrected();
+  ASSERT_EQ(same.size(), 4u);
+  for (std::size_t i = 0; i < same.size(); ++i) {
+    EXPECT_EQ(same[i].T_world_cam.translation(), t.online()[i].T_world_cam.translation());
+    EXPECT_EQ(same[i].T_world_cam.rotation().coeffs(), t.online()[i].T_world_cam.rotation().coeffs());
+  }
+
+  // Keyframe 7 moves by delta (a world-frame rigid motion): frames 1 and 2 move with it.
+  const sdk::SE3 delta = twist(0.02, -0.01, 0.03, 0.01, -0.02, 0.015);
+  EXPECT_TRUE(t.correct_keyframe(7, delta * kf1));
+  EXPECT_FALSE(t.correct_keyframe(8, delta)) << "unknown keyframe";
+  const Trajectory c = t.corrected();
+  EXPECT_EQ(c[0].T_world_cam.translation(), before_any.translation());
+  for (std::size_t i : {1u, 2u}) {
+    const sdk::SE3 expected = delta * t.online()[i].T_world_cam;
+    EXPECT_LT((c[i].T_world_cam.translation() - expected.translation()).norm(), 1e-12) << i;
+    EXPECT_LT(c[i].T_world_cam.rotation().angularDistance(expected.rotation()), 1e-12) << i;
+  }
+  EXPECT_EQ(c[3].T_world_cam.translation(), f3.translation()) << "anchored to keyframe 9, which did not move";
+  // The relative pose to the keyframe is what is kept: frame 2 seen from keyframe 7.
+  const sdk::SE3 rel_before = kf1.inverse() * f2;
+  const sdk::SE3 rel_after = (delta * kf1).inverse() * c[2].T_world_cam;
+  EXPECT_LT((rel_before.translation() - rel_after.translation()).norm(), 1e-12);
+  // The online poses are untouched.
+  EXPECT_EQ(t.online()[2].T_world_cam.translation(), f2.translation());
+}
+
 }  // namespace
 }  // namespace orbeez

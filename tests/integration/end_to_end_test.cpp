@@ -3,6 +3,7 @@
 // folder and the metrics against what ground-truth poses must give.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -158,6 +159,21 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["map_tsdf_depth_hit_fraction"].get<double>(), 0.9);
   EXPECT_LT(m["map_tsdf_depth_l1_m"].get<double>(), 0.12);
   EXPECT_EQ(count_lines(run + "/frames.csv"), 61u);  // header + one row per frame
+  // Frames follow their keyframes' corrections (AnchoredTrajectory): trajectory.txt moved away
+  // from the poses as tracked, which trajectory_online.txt keeps, one line per tracked frame each.
+  ASSERT_TRUE(fs::exists(run + "/trajectory_online.txt"));
+  EXPECT_EQ(count_lines(run + "/trajectory_online.txt"), count_lines(run + "/trajectory.txt"));
+  const Trajectory corrected = read_trajectory(run + "/trajectory.txt", TrajectoryFormat::tum);
+  const Trajectory online = read_trajectory(run + "/trajectory_online.txt", TrajectoryFormat::tum);
+  ASSERT_EQ(corrected.size(), online.size());
+  double moved_m = 0.0;
+  for (std::size_t i = 0; i < corrected.size(); ++i) {
+    EXPECT_EQ(corrected[i].timestamp, online[i].timestamp);
+    moved_m = std::max(moved_m, (corrected[i].T_world_cam.translation() - online[i].T_world_cam.translation()).norm());
+  }
+  EXPECT_GT(moved_m, 1e-5) << "local BA corrections must move the frames anchored to the corrected keyframes";
+  ASSERT_TRUE(m.contains("ate_online_rmse_m"));
+  EXPECT_LT(m["ate_online_rmse_m"].get<double>(), 0.08);
 }
 
 // The L_rpj vs L_rpj + L_pht ablation's metric: a map that refines the poses it trains on writes

@@ -181,4 +181,45 @@ Trajectory read_trajectory(const std::string& path, std::optional<TrajectoryForm
   return trajectory;
 }
 
+void AnchoredTrajectory::add_keyframe(std::uint64_t id, const sdk::SE3& T_world_kf) {
+  index_of_[id] = keyframes_.size();
+  keyframes_.push_back(T_world_kf);
+}
+
+bool AnchoredTrajectory::correct_keyframe(std::uint64_t id, const sdk::SE3& T_world_kf) {
+  const auto it = index_of_.find(id);
+  if (it == index_of_.end()) return false;
+  keyframes_[it->second] = T_world_kf;
+  return true;
+}
+
+void AnchoredTrajectory::add_frame(double timestamp, const sdk::SE3& T_world_cam) {
+  online_.push_back({timestamp, T_world_cam});
+  Anchor anchor;
+  if (!keyframes_.empty()) {
+    anchor.keyframe = static_cast<std::int64_t>(keyframes_.size() - 1);
+    anchor.T_world_kf_then = keyframes_.back();
+    anchor.T_kf_frame = anchor.T_world_kf_then.inverse() * T_world_cam;
+  }
+  anchors_.push_back(anchor);
+}
+
+namespace {
+bool same_pose(const sdk::SE3& a, const sdk::SE3& b) {
+  return a.translation() == b.translation() && a.rotation().coeffs() == b.rotation().coeffs();
+}
+}  // namespace
+
+Trajectory AnchoredTrajectory::corrected() const {
+  Trajectory out = online_;
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const Anchor& a = anchors_[i];
+    if (a.keyframe < 0) continue;
+    const sdk::SE3& T_world_kf = keyframes_[static_cast<std::size_t>(a.keyframe)];
+    if (same_pose(T_world_kf, a.T_world_kf_then)) continue;
+    out[i].T_world_cam = T_world_kf * a.T_kf_frame;
+  }
+  return out;
+}
+
 }  // namespace orbeez

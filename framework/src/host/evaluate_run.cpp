@@ -75,6 +75,11 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   if (estimate.size() >= 3) {
     merge_json(metrics, evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment, aligned));
   }
+  if (fs::is_regular_file(run_dir + "/trajectory_online.txt")) {
+    merge_json(metrics, evaluate_online_trajectory(read_trajectory(run_dir + "/trajectory_online.txt",
+                                                                   TrajectoryFormat::tum),
+                                                   dataset->ground_truth(), config));
+  }
   const std::string abs_dir = fs::absolute(run_dir).string();
   if (fs::is_regular_file(run_dir + "/keyframes.txt")) {
     std::vector<std::pair<std::string, std::string>> map_dirs;

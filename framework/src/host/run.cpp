@@ -90,7 +90,7 @@ struct FrameRecord {
 struct TrackingLog {
   std::mutex mutex;
   std::vector<FrameRecord> frames_log;
-  Trajectory trajectory;  // frames with a pose
+  AnchoredTrajectory trajectory;  // frames with a pose, anchored to their keyframes' corrections
   Trajectory keyframes;   // keyframe poses (corrected ones updated in place)
   std::vector<double> track_ms;
   double track_ms_total = 0.0;
@@ -302,7 +302,7 @@ class Pipeline {
       Trajectory trajectory;
       {
         std::lock_guard<std::mutex> lock(log_.mutex);
-        trajectory = log_.trajectory;
+        trajectory = log_.trajectory.corrected();
       }
       Sim3 alignment;
       bool aligned = false;
@@ -396,7 +396,10 @@ class Pipeline {
           pending_corrections_[c.keyframe_id] = c;  // a later correction replaces an earlier one
         }
       }
-      for (const auto& c : ready) log_.keyframes[keyframe_index_.at(c.keyframe_id)].T_world_cam = c.T_world_cam;
+      for (const auto& c : ready) {
+        log_.keyframes[keyframe_index_.at(c.keyframe_id)].T_world_cam = c.T_world_cam;
+        log_.trajectory.correct_keyframe(c.keyframe_id, c.T_world_cam);
+      }
       log_.corrections += output.corrections.size();
       log_.sparse_points += output.sparse_points.size();
     }
@@ -412,9 +415,14 @@ class Pipeline {
     ++log_.frames;
     log_.track_ms.push_back(ms);
     log_.track_ms_total += ms;
+    // A keyframe made from this frame anchors it and the frames after it (AnchoredTrajectory);
+    // it is added here, on the tracking thread, before deliver() can see corrections naming it.
+    for (const auto& kf : result.output.keyframes) {
+      if (kf) log_.trajectory.add_keyframe(kf->id, kf->T_world_cam);
+    }
     if (result.has_pose && result.state == sdk::TrackingState::ok) {
       ++log_.tracked;
-      log_.trajectory.push_back({frame.timestamp, result.T_world_cam});
+      log_.trajectory.add_frame(frame.timestamp, result.T_world_cam);
     }
     if (result.state == sdk::TrackingState::lost) ++log_.lost;
     if (result.state == sdk::TrackingState::initializing || result.state == sdk::TrackingState::not_initialized) {
@@ -657,8 +665,12 @@ class Pipeline {
       if (gt.empty()) {
         spdlog::warn("dataset has no ground truth: trajectory and render metrics are skipped");
       } else if (log_.trajectory.size() >= 3) {
-        merge_json(m, evaluate_trajectory(log_.trajectory, gt, config_, alignment, aligned));
-        plot_trajectories(out + "/trajectory.png", transform_trajectory(log_.trajectory, alignment), gt,
+        // The headline ATE is on the trajectory through the keyframes' final poses (as ORB-SLAM2
+        // reports it); the poses as tracked, before later BA / loop corrections, get ate_online_*.
+        const Trajectory corrected = log_.trajectory.corrected();
+        merge_json(m, evaluate_trajectory(corrected, gt, config_, alignment, aligned));
+        merge_json(m, evaluate_online_trajectory(log_.trajectory.online(), gt, config_));
+        plot_trajectories(out + "/trajectory.png", transform_trajectory(corrected, alignment), gt,
                           dataset_->name());
       } else {
         spdlog::warn("only {} tracked frames: ATE needs at least 3", log_.trajectory.size());
@@ -698,7 +710,8 @@ class Pipeline {
 
   void save_outputs(const std::string& out, nlohmann::json& metrics) {
     report("saving", dataset_->size());
-    write_trajectory_tum(out + "/trajectory.txt", log_.trajectory);
+    write_trajectory_tum(out + "/trajectory.txt", log_.trajectory.corrected());
+    write_trajectory_tum(out + "/trajectory_online.txt", log_.trajectory.online());
     write_trajectory_tum(out + "/keyframes.txt", log_.keyframes);
     {
       std::ostringstream csv;

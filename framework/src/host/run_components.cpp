@@ -151,6 +151,22 @@ nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory&
   return j;
 }
 
+nlohmann::json evaluate_online_trajectory(const Trajectory& online, const Trajectory& groundtruth,
+                                          const RunConfig& config) {
+  nlohmann::json j = nlohmann::json::object();
+  if (online.size() < 3) return j;
+  try {
+    const Alignment a = run_alignment(config);
+    const AteResult ate = compute_ate(online, groundtruth, a, config.evaluation.association_max_dt);
+    j["ate_online_rmse_m"] = ate.translation.rmse;
+    j["ate_online_median_m"] = ate.translation.median;
+    j["ate_online_max_m"] = ate.translation.max;
+  } catch (const std::invalid_argument& e) {
+    spdlog::warn("online trajectory not evaluated: {}", e.what());
+  }
+  return j;
+}
+
 nlohmann::json evaluate_refined_keyframes(const Trajectory& keyframes, const Trajectory& groundtruth,
                                           const RunConfig& config,
                                           const std::vector<std::pair<std::string, std::string>>& map_dirs) {

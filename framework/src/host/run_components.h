@@ -72,6 +72,12 @@ Alignment run_alignment(const RunConfig& config);
 nlohmann::json evaluate_trajectory(const Trajectory& estimate, const Trajectory& groundtruth,
                                    const RunConfig& config, Sim3& alignment, bool& aligned);
 
+// ATE of the poses as the front end tracked them (trajectory_online.txt, before later keyframe
+// corrections reached them; AnchoredTrajectory): "ate_online_rmse_m", "_median_m", "_max_m",
+// aligned as the run's trajectory is. Empty when it cannot be computed.
+nlohmann::json evaluate_online_trajectory(const Trajectory& online, const Trajectory& groundtruth,
+                                          const RunConfig& config);
+
 // Renders each map along the ground-truth poses of the dataset (every render_stride-th frame),
 // compares with the real images and returns per-map metrics (psnr_db, ssim, depth_l1_m - mean
 // over frames of the per-frame mean over pixels valid in both -, depth_hit_fraction,

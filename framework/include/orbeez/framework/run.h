@@ -8,7 +8,8 @@
 //             steps until idle, map steps - so a run is deterministic for a seed.
 // Afterwards: optional further training, evaluation (ATE/RPE, renders along the ground truth:
 // PSNR, SSIM, Depth L1), and the output folder:
-//   config.resolved.yaml, trajectory.txt, keyframes.txt (TUM), metrics.json, trajectory.png,
+//   config.resolved.yaml, trajectory.txt (each frame through its keyframe's final pose),
+//   trajectory_online.txt (as tracked), keyframes.txt (TUM), metrics.json, trajectory.png,
 //   sparse.ply, maps/<name>/ (map snapshot + dense.ply), renders/ (render vs real PNGs).
 #pragma once
 
