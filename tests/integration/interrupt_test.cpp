@@ -27,7 +27,8 @@ std::size_t data_lines(const std::string& path) {
 
 void interrupt_run(int signal_number) {
   const std::string dir = test::make_temp_dir("interrupt");
-  // 600 frames paced at 30 fps take 20 s; the signal comes after 2 s.
+  // 600 frames paced at 30 fps take 20 s; the signal comes once the progress line of frame 60 (a decile)
+  // is out (a fixed 2 s sleep saw only 10 frames on a machine at load 11: start-up is slow).
   std::ofstream(dir + "/config.yaml") << "dataset:\n  format: synthetic\n  sensor: rgbd\n"
                                          "  synthetic: {seed: 2, frames: 600, width: 96, height: 72, fps: 30}\n"
                                          "frontend: {plugin: replay_frontend, params: {keyframe_every: 5}}\n"
@@ -36,7 +37,9 @@ void interrupt_run(int signal_number) {
                                          "evaluation: {render_stride: 50, save_renders: 1}\n"
                                          "output: {dir: " + dir + "/run}\n";
   const std::string cmd = "ORBEEZ_PLUGIN_PATH=" + std::string(ORBEEZ_BUILD_PLUGIN_DIR) + " " + ORBEEZ_CLI +
-                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; sleep 2; kill -" +
+                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; " +
+                          "for i in $(seq 300); do grep -q \"tracking 60/600\" " + dir +
+                          "/log.txt && break; sleep 0.1; done; kill -" +
                           std::to_string(signal_number) + " $pid; wait $pid; echo $? > " + dir + "/rc.txt";
   ASSERT_EQ(std::system(("bash -c '" + cmd + "'").c_str()), 0);
   int rc = -1;
