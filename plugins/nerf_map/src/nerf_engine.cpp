@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <random>
 #include <sstream>
 
@@ -33,7 +34,7 @@ bool finite_pose(const sdk::SE3& T) {
 
 NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend, sdk::HostContext* host)
     : options_(options), backend_(backend), host_(host), layout_(sdk::field_layout(options.field)),
-      refiner_(options.pose_refinement) {
+      refiner_(options.pose_refinement), extrinsic_(options.color_extrinsic) {
   grid_.resolution = options_.grid_resolution;
   rays_per_step_ = options_.initial_rays;
 }
@@ -290,9 +291,11 @@ Status NerfEngine::upload_frames() {
                                           options_.recent_fraction);
   for (std::uint32_t i : order) {
     const Record& r = records_[trainable[i]];
-    // The pose trained on: the front end's, with the photometric correction when refining.
-    uploaded_frames_.push_back(make_ray_frame(color_camera(r.camera), refiner_.refined(trainable[i], r.T_world_cam), world_to_field_,
-                                              r.pixel_offset, r.depth_offset));
+    // The pose trained on: the front end's, with the photometric correction when refining, and
+    // the colour camera's offset from it when the extrinsic is learned (color_extrinsic.h).
+    uploaded_frames_.push_back(make_ray_frame(color_camera(r.camera),
+                                              extrinsic_.color_pose(refiner_.refined(trainable[i], r.T_world_cam)),
+                                              world_to_field_, r.pixel_offset, r.depth_offset));
     frame_record_.push_back(static_cast<std::uint32_t>(trainable[i]));
     if (r.depth_offset != kNoDepth) have_depth_targets_ = true;
   }
@@ -658,7 +661,7 @@ Status NerfEngine::train_step(double& loss) {
       loss += distortion;
     }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
-    if (refiner_.active(steps_)) {
+    if (refiner_.active(steps_) || extrinsic_.active(steps_)) {
       ORBEEZ_RETURN_IF_ERROR(refine_poses_backward(samples, rays, query));  // field gradients too
     } else {
       ORBEEZ_RETURN_IF_ERROR(backend_.field_backward(options_.field, params_.handle, query, d_density_.handle,
@@ -1149,24 +1152,27 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   result.opacity = sdk::FloatImage(cam.width, cam.height, 1, 0.0f);
   if (!initialized_) return Status::ok();  // nothing trained yet: background, opacity 0
 
-  // Colour through the colour camera (color_intrinsics; else the requested one), by render_rays.
-  // Depth and opacity through the requested camera (on 7-Scenes: the depth sensor's): the median
-  // needs each ray's weights, so it takes the density pass (depth_pass); the mean comes with the
-  // colour when both cameras are the same.
-  const bool separate_colour = options_.color_intrinsics.size() == 6;
+  // Colour through the colour camera (color_intrinsics; else the requested one) at the colour
+  // camera's pose (T_world_cam * T_depth_color when the extrinsic is learned), by render_rays.
+  // Depth and opacity through the requested camera and pose (on 7-Scenes: the depth sensor's):
+  // the median needs each ray's weights, so it takes the density pass (depth_pass); the mean
+  // comes with the colour when both cameras are the same.
+  const bool separate_colour = options_.color_intrinsics.size() == 6 || options_.color_extrinsic.enabled;
   const bool median = options_.depth_readout == DepthReadout::median;
-  if (!request.want_depth) return render_pass(request, color_camera(cam), request.want_color, false, result);
+  const sdk::SE3 T_world_color = extrinsic_.color_pose(request.T_world_cam);
+  if (!request.want_depth)
+    return render_pass(request, color_camera(cam), T_world_color, request.want_color, false, result);
   if (request.want_color && (median || separate_colour)) {
-    ORBEEZ_RETURN_IF_ERROR(render_pass(request, color_camera(cam), true, false, result));
+    ORBEEZ_RETURN_IF_ERROR(render_pass(request, color_camera(cam), T_world_color, true, false, result));
   }
   if (median) return depth_pass(request, result);
-  return render_pass(request, cam, request.want_color && !separate_colour, true, result);
+  return render_pass(request, cam, request.T_world_cam, request.want_color && !separate_colour, true, result);
 }
 
-Status NerfEngine::render_pass(const sdk::RenderRequest& request, const sdk::Camera& cam, bool want_color,
-                               bool want_depth, sdk::RenderResult& result) {
+Status NerfEngine::render_pass(const sdk::RenderRequest& request, const sdk::Camera& cam, const sdk::SE3& T_world_cam,
+                               bool want_color, bool want_depth, sdk::RenderResult& result) {
   const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
-  const sdk::RayFrame frame = make_ray_frame(cam, request.T_world_cam, world_to_field_);
+  const sdk::RayFrame frame = make_ray_frame(cam, T_world_cam, world_to_field_);
   sdk::MarchConfig march = march_config(false);
   if (request.max_depth > 0) march.t_far = static_cast<float>(request.max_depth * world_to_field_.scale * 2.0);
   sdk::CompositeConfig composite;
@@ -1377,6 +1383,8 @@ Status NerfEngine::save(const std::string& dir) {
     }
   }
   ORBEEZ_RETURN_IF_ERROR(write_refined_poses(dir));
+  // The learned colour extrinsic next to the snapshot (its format stays as it is).
+  if (options_.color_extrinsic.enabled) ORBEEZ_RETURN_IF_ERROR(extrinsic_.write(dir + "/" + kColorExtrinsicFile));
   return write_snapshot(dir + "/" + kSnapshotFile, s);
 }
 
@@ -1398,8 +1406,13 @@ Status NerfEngine::load(const std::string& dir) {
                     s.world_to_field.cascades < 1 || !(s.world_to_field.scale > 0))) {
     return Status::invalid_argument("nerf_map: snapshot in '" + dir + "' has inconsistent section sizes; nothing loaded");
   }
+  // The colour extrinsic saved with it (a snapshot of a map without the option has none: zero).
+  ColorExtrinsic extrinsic(options_.color_extrinsic);
+  if (options_.color_extrinsic.enabled && std::filesystem::exists(dir + "/" + kColorExtrinsicFile))
+    ORBEEZ_RETURN_IF_ERROR(extrinsic.read(dir + "/" + kColorExtrinsicFile));
   // Checked: replace the state.
   release_all();
+  extrinsic_ = extrinsic;
   records_.clear();
   record_index_.clear();
   sparse_points_.clear();
@@ -1499,7 +1512,21 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);
   stats.extra.emplace_back("keyframe_image_bytes", static_cast<double>(host_bytes));
   append_pose_refinement_stats(stats);
+  if (options_.color_extrinsic.enabled) {
+    constexpr double kDeg = 180.0 / 3.14159265358979323846;
+    stats.extra.emplace_back("color_extrinsic_steps", static_cast<double>(extrinsic_.steps()));
+    const char* axes[3] = {"x", "y", "z"};
+    for (int k = 0; k < 3; ++k) {
+      stats.extra.emplace_back(std::string("color_extrinsic_t") + axes[k] + "_m", extrinsic_.tau()[k]);
+      stats.extra.emplace_back(std::string("color_extrinsic_r") + axes[k] + "_deg", kDeg * extrinsic_.phi()[k]);
+    }
+  }
   return Status::ok();
+}
+
+void NerfEngine::set_color_extrinsic(const Eigen::Vector3d& tau, const Eigen::Vector3d& phi) {
+  extrinsic_.set(tau, phi);
+  frames_dirty_ = true;
 }
 
 }  // namespace orbeez::nerf

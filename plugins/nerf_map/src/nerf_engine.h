@@ -12,6 +12,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "color_extrinsic.h"
 #include "depth_readout.h"
 #include "field_space.h"
 #include "orbeez/sdk/compute_backend.h"
@@ -91,6 +92,10 @@ struct NerfOptions {
   bool save_optimizer = true;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
+  // A shared colour-camera extrinsic T_depth_color learned from the photometric loss
+  // (color_extrinsic.h): training rays and colour renders start at T_world_cam * T_depth_color,
+  // depth renders at T_world_cam. Off: the colour camera is taken at the keyframe's pose.
+  ColorExtrinsicOptions color_extrinsic;
   std::string config_text;  // written into snapshots
 };
 
@@ -142,6 +147,9 @@ class NerfEngine {
   const PoseRefiner& pose_refiner() const { return refiner_; }
   // Test hook: sets the correction of a keyframe (by id) as if refinement had produced it.
   sdk::Status set_pose_delta(std::uint64_t keyframe_id, const Eigen::Vector3d& tau, const Eigen::Vector3d& phi);
+  // The learned colour-camera extrinsic (color_extrinsic.h) and a test hook that sets it.
+  const ColorExtrinsic& color_extrinsic() const { return extrinsic_; }
+  void set_color_extrinsic(const Eigen::Vector3d& tau, const Eigen::Vector3d& phi);
 
  private:
   struct Record {
@@ -181,7 +189,8 @@ class NerfEngine {
   std::vector<Eigen::Vector3d> camera_centres() const;
   sdk::MarchConfig march_config(bool training) const;
   // Pose refinement (pose_refinement.cpp): the backward pass with input gradients, chained to
-  // the rays and into the keyframes' corrections (one Adam step); replaces field_backward.
+  // the rays and into the keyframes' corrections and / or the colour extrinsic (one Adam step
+  // each); replaces field_backward.
   sdk::Status refine_poses_backward(const sdk::SampleBatch& samples, std::uint32_t rays, const sdk::FieldQuery& query);
   void release_pose_refinement();
   // With pose refinement on, save() also writes `refined_keyframes.txt` (TUM: timestamp tx ty tz
@@ -196,10 +205,11 @@ class NerfEngine {
                            bool& rendered);
   // The colour camera of a keyframe / render camera (color_intrinsics scaled to its size).
   sdk::Camera color_camera(const sdk::Camera& camera) const;
-  // One render_batch pass through `camera` of the colour (want_color) and/or depth and opacity
-  // (want_depth; a colour-only pass also writes the opacity when the request wants no depth).
-  sdk::Status render_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, bool want_color,
-                          bool want_depth, sdk::RenderResult& result);
+  // One render_batch pass through `camera` at `T_world_cam` of the colour (want_color) and/or
+  // depth and opacity (want_depth; a colour-only pass also writes the opacity when the request
+  // wants no depth).
+  sdk::Status render_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, const sdk::SE3& T_world_cam,
+                          bool want_color, bool want_depth, sdk::RenderResult& result);
   // Sizes the sample buffers (positions, directions, t, dt, ray ranges, density; rgb and weights
   // when with_rgb) for `capacity` samples and marches the n rays of ray_origins_/ray_directions_
   // into them. When the march fills the buffer and n > 1, n is halved and retry set: the caller
@@ -276,6 +286,7 @@ class NerfEngine {
   std::vector<std::uint32_t> frame_record_;
   Buffer d_sample_positions_, d_sample_directions_, d_ray_origins_, d_ray_directions_;
   std::uint64_t pose_steps_ = 0;
+  ColorExtrinsic extrinsic_;  // the colour camera in the depth camera's frame (zero while off)
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
   std::uint64_t render_samples_ = 0, render_rays_ = 0;  // totals for stats
 };

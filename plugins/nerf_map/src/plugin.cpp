@@ -124,6 +124,11 @@ class NerfMap : public Map {
     o.pose_refinement.translation_lr = params.get_real("pose_refinement_translation_lr");
     o.pose_refinement.start_step = static_cast<std::uint64_t>(params.get_int("pose_refinement_start_step"));
     o.pose_refinement.fixed_keyframes = static_cast<std::uint32_t>(params.get_int("pose_refinement_fixed_keyframes"));
+    // Shared colour-camera extrinsic T_depth_color learned photometrically (color_extrinsic.h).
+    o.color_extrinsic.enabled = params.get_bool("color_extrinsic_refinement");
+    o.color_extrinsic.rotation_lr = params.get_real("color_extrinsic_rotation_lr");
+    o.color_extrinsic.translation_lr = params.get_real("color_extrinsic_translation_lr");
+    o.color_extrinsic.start_step = static_cast<std::uint64_t>(params.get_int("color_extrinsic_start_step"));
     o.save_keyframe_images = params.get_bool("save_keyframe_images");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
     // At least one sample per ray on average: more rays than samples only cost ray generation.
@@ -275,6 +280,15 @@ const ParamSpec kParams[] = {
     {"pose_refinement_translation_lr", ParamType::real, "0.001", "pose refinement Adam step on translations (metres)", 0, 10},
     {"pose_refinement_start_step", ParamType::integer, "200", "training steps of the field alone before poses move", 0, 1e12},
     {"pose_refinement_fixed_keyframes", ParamType::integer, "1", "first keyframes whose poses stay (at least 1: the gauge, as bundle adjustment)", 0, 1e9},
+    {"color_extrinsic_refinement", ParamType::boolean, "false",
+     "learn one colour-camera extrinsic T_depth_color for all keyframes from the colour loss (keyframe poses are the "
+     "depth camera's, as 7-Scenes' ground truth); training rays and colour renders start at T_world_cam * "
+     "T_depth_color, depth renders at T_world_cam"},
+    {"color_extrinsic_rotation_lr", ParamType::real, "0.0001", "colour extrinsic Adam step on its rotation (radians)", 0, 1},
+    {"color_extrinsic_translation_lr", ParamType::real, "0.0001", "colour extrinsic Adam step on its translation (metres)",
+     0, 10},
+    {"color_extrinsic_start_step", ParamType::integer, "200", "training steps of the field alone before the extrinsic moves",
+     0, 1e12},
     {"save_keyframe_images", ParamType::boolean, "true",
      "store the keyframes' pixels in snapshots (a loaded map resumes training; depth only with depth_weight > 0)"},
 };

@@ -56,7 +56,8 @@ Eigen::Matrix<double, 6, 1> PoseRefiner::ray_pose_gradient(const Eigen::Vector3d
 }
 
 void PoseRefiner::accumulate(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& directions,
-                             const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale) {
+                             const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale,
+                             const std::vector<Eigen::Vector3d>& levers) {
   for (std::size_t i = 0; i < ray_record.size(); ++i) {
     const std::uint32_t k = ray_record[i];
     if (k >= deltas_.size()) continue;
@@ -65,6 +66,8 @@ void PoseRefiner::accumulate(const std::vector<std::uint32_t>& ray_record, const
     const Eigen::Vector3d gd(d_directions[3 * i], d_directions[3 * i + 1], d_directions[3 * i + 2]);
     if (!go.allFinite() || !gd.allFinite()) continue;  // a diverged sample must not poison a pose
     deltas_[k].gradient += ray_pose_gradient(d, go, gd, scale, deltas_[k].phi);
+    if (k < levers.size() && !levers[k].isZero(0.0))
+      deltas_[k].gradient.tail<3>() += so3_left_jacobian(deltas_[k].phi).transpose() * levers[k].cross(scale * go);
   }
 }
 
@@ -119,12 +122,30 @@ sdk::Status NerfEngine::refine_poses_backward(const sdk::SampleBatch& samples, s
   ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_frame_index_.handle, 0, frame.data(), frame.size() * 4));
   // Buffer frames -> keyframe records (the training order repeats the newest keyframes).
   for (auto& f : frame) f = f < frame_record_.size() ? frame_record_[f] : ~0u;
-  refiner_.accumulate(frame, dirs, go, gd, world_to_field_.scale);
-  if (refiner_.step() > 0) {
+  // Both corrections are taken from this step's gradients at this step's poses, then both move.
+  const bool keyframes = refiner_.active(steps_), rig = extrinsic_.active(steps_);
+  std::vector<Eigen::Matrix3d> R_world_depth;
+  std::vector<Eigen::Vector3d> levers;  // colour centre - depth centre, world (color_extrinsic.h)
+  if (rig || !extrinsic_.zero()) {
+    R_world_depth.resize(records_.size());
+    levers.resize(records_.size());
+    for (std::size_t i = 0; i < records_.size(); ++i) {
+      R_world_depth[i] = refiner_.refined(i, records_[i].T_world_cam).rotation_matrix();
+      levers[i] = R_world_depth[i] * extrinsic_.tau();
+    }
+  }
+  if (rig) extrinsic_.accumulate(frame, R_world_depth, dirs, go, gd, world_to_field_.scale);
+  bool moved = false;
+  if (keyframes) {
+    refiner_.accumulate(frame, dirs, go, gd, world_to_field_.scale, levers);
+    moved = refiner_.step() > 0;
+    ++pose_steps_;
+  }
+  if (rig && extrinsic_.step()) moved = true;
+  if (moved) {
     frames_dirty_ = true;
     ORBEEZ_RETURN_IF_ERROR(upload_frames());  // the next step's rays start from the refined poses
   }
-  ++pose_steps_;
   return sdk::Status::ok();
 }
 

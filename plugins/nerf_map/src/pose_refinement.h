@@ -83,8 +83,13 @@ class PoseRefiner {
                                                        const Eigen::Vector3d& phi);
   // Sums the rays' gradients into their keyframes: ray_record[i] is the record of ray i (or
   // ~0u for none); directions, d_origins, d_directions are rays x 3 (field space).
+  // `levers` (empty, or one per record): where the rays start relative to the refined camera's
+  // centre, world frame (a colour camera rigidly offset from the keyframe's depth camera,
+  // color_extrinsic.h). Rotating the keyframe by J_l delta then also moves the ray origin by
+  // (J_l delta) x lever, which adds J_l^T (lever x s dL/do) to dL/dphi.
   void accumulate(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& directions,
-                  const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale);
+                  const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale,
+                  const std::vector<Eigen::Vector3d>& levers = {});
   // One Adam step on every keyframe with a gradient (the first fixed_keyframes stay), then
   // clears the gradients. Returns the number of keyframes moved.
   std::size_t step();

@@ -20,6 +20,7 @@
 #include "nerf_engine.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "color_extrinsic.h"
 #include "pose_refinement.h"
 #include "ray_frames.h"
 #include "test_host.h"
@@ -125,125 +126,248 @@ FieldConfig tiny_field() {
   return c;
 }
 
-// d(colour loss)/d(keyframe pose correction) through every kernel of the chain, against central
-// differences of the same loss (samples at fixed distances t_i along each ray, as the contract's
-// ray_gradients assumes), on a random tiny field and a camera with a non-trivial pose.
-TEST(PoseRefinementBackend, PoseGradientMatchesCentralDifferences) {
-  REQUIRE_GPU_CPU(b);
-  ComputeBackend& be = *b.backend;
-  // Coarse levels (4 .. 24 cells): the random field's kinks (cell faces, ReLUs) are far apart
-  // compared with the difference step, so central differences are meaningful.
-  FieldConfig field = tiny_field();
-  field.grid.base_resolution = 4;
-  field.grid.per_level_scale = std::exp(std::log(24.0 / 4.0) / 7.0);
-  const FieldLayout layout = field_layout(field);
-  std::mt19937 rng(5);
-  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
-  std::vector<float> params(layout.total);
-  for (std::uint64_t i = 0; i < layout.hash_count; ++i) params[i] = 0.5f * u(rng);
-  for (std::uint64_t i = layout.hash_count; i < layout.total; ++i) params[i] = 0.4f * u(rng);
-  Camera camera;
-  camera.width = 24;
-  camera.height = 16;
-  camera.fx = camera.fy = 20.0;
-  camera.cx = 11.5;
-  camera.cy = 7.5;
-  WorldToField w2f;
-  w2f.scale = 0.4;  // field units per metre: the chain's scale is not 1
-  w2f.offset = Eigen::Vector3d(0.5, 0.5, 0.5);
-  const SE3 base(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(0.2, 1, 0.1).normalized())),
-                 Eigen::Vector3d(-0.4, 0.1, -1.1));
-  const std::uint32_t rays = static_cast<std::uint32_t>(camera.width * camera.height), per_ray = 24;
-  const std::uint32_t S = rays * per_ray;
-  std::vector<float> target(4 * rays);
-  for (auto& x : target) x = 0.5f + 0.5f * u(rng);
-
-  auto alloc = [&](std::size_t bytes) {
-    BufferHandle h;
-    EXPECT_TRUE(be.alloc(bytes, h).is_ok());
-    return h;
-  };
-  BufferHandle p = alloc(layout.total * 4), origins = alloc(rays * 12), dirs = alloc(rays * 12);
-  BufferHandle pos = alloc(S * 12), sdir = alloc(S * 12), t = alloc(S * 4), dt = alloc(S * 4), ranges = alloc(rays * 8);
-  BufferHandle sigma = alloc(S * 4), rgb = alloc(S * 12), ray_rgb = alloc(rays * 12), tgt = alloc(rays * 16);
-  BufferHandle d_ray = alloc(rays * 12), g_sigma = alloc(S * 4), g_rgb = alloc(S * 12), gp = alloc(S * 12),
-               gd = alloc(S * 12), go_ray = alloc(rays * 12), gd_ray = alloc(rays * 12);
-  ASSERT_OK(be.upload(p, 0, params.data(), params.size() * 4));
-  ASSERT_OK(be.upload(tgt, 0, target.data(), target.size() * 4));
-  std::vector<float> tv(S), dtv(S, 0.8f / per_ray);
-  std::vector<std::uint32_t> rv(2 * rays);
-  for (std::uint32_t r = 0; r < rays; ++r) {
-    rv[2 * r] = r * per_ray;
-    rv[2 * r + 1] = per_ray;
-    for (std::uint32_t i = 0; i < per_ray; ++i) tv[r * per_ray + i] = 0.15f + dtv[0] * (static_cast<float>(i) + 0.5f);
+// The kernels of the pose-gradient chain on a random tiny field: camera rays of a pose -> samples
+// at fixed distances t_i along each ray (as the contract's ray_gradients assumes) -> field ->
+// compositing -> colour loss, and with gradients the backward pass to dL/do, dL/dd per ray.
+class GradientChain {
+ public:
+  explicit GradientChain(ComputeBackend& be) : be_(be) {
+    // Coarse levels (4 .. 24 cells): the random field's kinks (cell faces, ReLUs) are far apart
+    // compared with the difference step, so central differences are meaningful.
+    field_ = tiny_field();
+    field_.grid.base_resolution = 4;
+    field_.grid.per_level_scale = std::exp(std::log(24.0 / 4.0) / 7.0);
+    const FieldLayout layout = field_layout(field_);
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+    std::vector<float> params(layout.total);
+    for (std::uint64_t i = 0; i < layout.hash_count; ++i) params[i] = 0.5f * u(rng);
+    for (std::uint64_t i = layout.hash_count; i < layout.total; ++i) params[i] = 0.4f * u(rng);
+    camera.width = 24;
+    camera.height = 16;
+    camera.fx = camera.fy = 20.0;
+    camera.cx = 11.5;
+    camera.cy = 7.5;
+    w2f.scale = 0.4;  // field units per metre: the chain's scale is not 1
+    w2f.offset = Eigen::Vector3d(0.5, 0.5, 0.5);
+    rays = static_cast<std::uint32_t>(camera.width * camera.height);
+    S_ = rays * kPerRay;
+    std::vector<float> target(4 * rays);
+    for (auto& x : target) x = 0.5f + 0.5f * u(rng);
+    p_ = alloc(layout.total * 4), origins_ = alloc(rays * 12), dirs_ = alloc(rays * 12);
+    pos_ = alloc(S_ * 12), sdir_ = alloc(S_ * 12), t_ = alloc(S_ * 4), dt_ = alloc(S_ * 4), ranges_ = alloc(rays * 8);
+    sigma_ = alloc(S_ * 4), rgb_ = alloc(S_ * 12), ray_rgb_ = alloc(rays * 12), tgt_ = alloc(rays * 16);
+    d_ray_ = alloc(rays * 12), g_sigma_ = alloc(S_ * 4), g_rgb_ = alloc(S_ * 12), gp_ = alloc(S_ * 12),
+    gd_ = alloc(S_ * 12), go_ray_ = alloc(rays * 12), gd_ray_ = alloc(rays * 12);
+    EXPECT_TRUE(be_.upload(p_, 0, params.data(), params.size() * 4).is_ok());
+    EXPECT_TRUE(be_.upload(tgt_, 0, target.data(), target.size() * 4).is_ok());
+    tv_.resize(S_);
+    std::vector<float> dtv(S_, 0.8f / kPerRay);
+    std::vector<std::uint32_t> rv(2 * rays);
+    for (std::uint32_t r = 0; r < rays; ++r) {
+      rv[2 * r] = r * kPerRay;
+      rv[2 * r + 1] = kPerRay;
+      for (std::uint32_t i = 0; i < kPerRay; ++i) tv_[r * kPerRay + i] = 0.15f + dtv[0] * (static_cast<float>(i) + 0.5f);
+    }
+    EXPECT_TRUE(be_.upload(t_, 0, tv_.data(), S_ * 4).is_ok());
+    EXPECT_TRUE(be_.upload(dt_, 0, dtv.data(), S_ * 4).is_ok());
+    EXPECT_TRUE(be_.upload(ranges_, 0, rv.data(), rv.size() * 4).is_ok());
+    EXPECT_TRUE(be_.create_workspace(ws_).is_ok());
+    composite_.background[0] = composite_.background[1] = composite_.background[2] = 1.0f;
+    composite_.min_transmittance = 0.0f;  // smooth in the inputs
   }
-  ASSERT_OK(be.upload(t, 0, tv.data(), S * 4));
-  ASSERT_OK(be.upload(dt, 0, dtv.data(), S * 4));
-  ASSERT_OK(be.upload(ranges, 0, rv.data(), rv.size() * 4));
-  WorkspaceHandle ws;
-  ASSERT_OK(be.create_workspace(ws));
-  const SampleBatch samples{pos, sdir, t, dt, ranges, S};
-  const FieldQuery query{pos, sdir, S, false};
-  CompositeConfig composite;
-  composite.background[0] = composite.background[1] = composite.background[2] = 1.0f;
-  composite.min_transmittance = 0.0f;  // smooth in the inputs
+  ~GradientChain() { EXPECT_TRUE(be_.release_workspace(ws_).is_ok()); }
 
-  // Loss at a pose correction; with `gradient`, also the analytic dL/d(tau, phi).
-  auto loss_at = [&](const Eigen::Vector3d& tau, const Eigen::Vector3d& phi, Vector6d* gradient) {
-    const RayFrame frame = make_ray_frame(camera, apply_pose_delta(base, tau, phi), w2f);
-    EXPECT_TRUE(be.camera_rays(frame, 0, rays, RayBatch{origins, dirs, rays}).is_ok());
-    std::vector<float> o(3 * rays), d(3 * rays), x(3 * S), xd(3 * S);
-    EXPECT_TRUE(be.download(origins, 0, o.data(), o.size() * 4).is_ok());
-    EXPECT_TRUE(be.download(dirs, 0, d.data(), d.size() * 4).is_ok());
+  // Loss of the camera at `pose`; with `grads`, also each ray's field-space direction and dL/do,
+  // dL/dd (rays x 3).
+  struct RayGrads {
+    std::vector<float> d, go, gd;
+  };
+  double loss(const SE3& pose, RayGrads* grads) {
+    const RayFrame frame = make_ray_frame(camera, pose, w2f);
+    EXPECT_TRUE(be_.camera_rays(frame, 0, rays, RayBatch{origins_, dirs_, rays}).is_ok());
+    std::vector<float> o(3 * rays), d(3 * rays), x(3 * S_), xd(3 * S_);
+    EXPECT_TRUE(be_.download(origins_, 0, o.data(), o.size() * 4).is_ok());
+    EXPECT_TRUE(be_.download(dirs_, 0, d.data(), d.size() * 4).is_ok());
     for (std::uint32_t r = 0; r < rays; ++r)
-      for (std::uint32_t i = r * per_ray; i < (r + 1) * per_ray; ++i)
+      for (std::uint32_t i = r * kPerRay; i < (r + 1) * kPerRay; ++i)
         for (int k = 0; k < 3; ++k) {
-          x[3 * i + k] = o[3 * r + k] + tv[i] * d[3 * r + k];
+          x[3 * i + k] = o[3 * r + k] + tv_[i] * d[3 * r + k];
           xd[3 * i + k] = d[3 * r + k];
         }
-    EXPECT_TRUE(be.upload(pos, 0, x.data(), x.size() * 4).is_ok());
-    EXPECT_TRUE(be.upload(sdir, 0, xd.data(), xd.size() * 4).is_ok());
-    EXPECT_TRUE(be.field_forward(field, p, query, FieldOutput{sigma, rgb}, ws).is_ok());
-    EXPECT_TRUE(be.composite_forward(composite, samples, rays, sigma, rgb, CompositeOutput{ray_rgb, {}, {}, {}}).is_ok());
+    EXPECT_TRUE(be_.upload(pos_, 0, x.data(), x.size() * 4).is_ok());
+    EXPECT_TRUE(be_.upload(sdir_, 0, xd.data(), xd.size() * 4).is_ok());
+    const SampleBatch samples{pos_, sdir_, t_, dt_, ranges_, S_};
+    const FieldQuery query{pos_, sdir_, S_, false};
+    EXPECT_TRUE(be_.field_forward(field_, p_, query, FieldOutput{sigma_, rgb_}, ws_).is_ok());
+    EXPECT_TRUE(
+        be_.composite_forward(composite_, samples, rays, sigma_, rgb_, CompositeOutput{ray_rgb_, {}, {}, {}}).is_ok());
     double loss = 0;
-    EXPECT_TRUE(be.color_loss(LossConfig{}, ray_rgb, tgt, rays, d_ray, loss).is_ok());
+    EXPECT_TRUE(be_.color_loss(LossConfig{}, ray_rgb_, tgt_, rays, d_ray_, loss).is_ok());
+    if (grads) {
+      EXPECT_TRUE(be_.composite_backward(composite_, samples, rays, sigma_, rgb_, CompositeOutput{ray_rgb_, {}, {}, {}},
+                                         d_ray_, BufferHandle{}, g_sigma_, g_rgb_)
+                      .is_ok());
+      EXPECT_TRUE(be_.field_backward_inputs(field_, p_, query, g_sigma_, g_rgb_, ws_, BufferHandle{},
+                                            FieldInputGradients{gp_, gd_})
+                      .is_ok());
+      EXPECT_TRUE(be_.ray_gradients(samples, rays, gp_, gd_, RayGradients{go_ray_, gd_ray_}).is_ok());
+      grads->d = d;
+      grads->go.resize(3 * rays);
+      grads->gd.resize(3 * rays);
+      EXPECT_TRUE(be_.download(go_ray_, 0, grads->go.data(), grads->go.size() * 4).is_ok());
+      EXPECT_TRUE(be_.download(gd_ray_, 0, grads->gd.data(), grads->gd.size() * 4).is_ok());
+    }
+    return loss;
+  }
+
+  Camera camera;
+  WorldToField w2f;
+  std::uint32_t rays = 0;
+
+ private:
+  static constexpr std::uint32_t kPerRay = 24;
+  BufferHandle alloc(std::size_t bytes) {
+    BufferHandle h;
+    EXPECT_TRUE(be_.alloc(bytes, h).is_ok());
+    return h;
+  }
+  ComputeBackend& be_;
+  FieldConfig field_;
+  std::uint32_t S_ = 0;
+  std::vector<float> tv_;
+  BufferHandle p_, origins_, dirs_, pos_, sdir_, t_, dt_, ranges_, sigma_, rgb_, ray_rgb_, tgt_, d_ray_, g_sigma_, g_rgb_,
+      gp_, gd_, go_ray_, gd_ray_;
+  WorkspaceHandle ws_;
+  CompositeConfig composite_;
+};
+
+// Central differences of `loss` in the 6 parameters (3 translations, 3 rotations) around x0.
+template <typename Loss>
+Vector6d central_differences(const Loss& loss, const Vector6d& x0) {
+  Vector6d numeric;
+  for (int k = 0; k < 6; ++k) {
+    const double h = 5e-5;  // metres / radians: above fp32 noise, far below the finest cell (4 cm)
+    Vector6d plus = x0, minus = x0;
+    plus[k] += h;
+    minus[k] -= h;
+    numeric[k] = (loss(plus) - loss(minus)) / (2 * h);
+  }
+  return numeric;
+}
+
+// d(colour loss)/d(keyframe pose correction) through every kernel of the chain, against central
+// differences of the same loss, on a random tiny field and a camera with a non-trivial pose.
+TEST(PoseRefinementBackend, PoseGradientMatchesCentralDifferences) {
+  REQUIRE_GPU_CPU(b);
+  GradientChain chain(*b.backend);
+  const SE3 base(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(0.2, 1, 0.1).normalized())),
+                 Eigen::Vector3d(-0.4, 0.1, -1.1));
+  // Loss at a pose correction x = (tau, phi); with `gradient`, also the analytic dL/d(tau, phi).
+  auto loss_at = [&](const Vector6d& x, Vector6d* gradient) {
+    const Eigen::Vector3d tau = x.head<3>(), phi = x.tail<3>();
+    GradientChain::RayGrads g;
+    const double loss = chain.loss(apply_pose_delta(base, tau, phi), gradient ? &g : nullptr);
     if (gradient) {
-      EXPECT_TRUE(be.composite_backward(composite, samples, rays, sigma, rgb, CompositeOutput{ray_rgb, {}, {}, {}},
-                                        d_ray, BufferHandle{}, g_sigma, g_rgb)
-                      .is_ok());
-      EXPECT_TRUE(be.field_backward_inputs(field, p, query, g_sigma, g_rgb, ws, BufferHandle{}, FieldInputGradients{gp, gd})
-                      .is_ok());
-      EXPECT_TRUE(be.ray_gradients(samples, rays, gp, gd, RayGradients{go_ray, gd_ray}).is_ok());
-      std::vector<float> go(3 * rays), gdv(3 * rays);
-      EXPECT_TRUE(be.download(go_ray, 0, go.data(), go.size() * 4).is_ok());
-      EXPECT_TRUE(be.download(gd_ray, 0, gdv.data(), gdv.size() * 4).is_ok());
       PoseRefiner refiner;
       refiner.resize(1);
       refiner.set_delta(0, tau, phi);
-      refiner.accumulate(std::vector<std::uint32_t>(rays, 0u), d, go, gdv, w2f.scale);
+      refiner.accumulate(std::vector<std::uint32_t>(chain.rays, 0u), g.d, g.go, g.gd, chain.w2f.scale);
       *gradient = refiner.delta(0).gradient;
     }
     return loss;
   };
   // At a non-zero correction, so the left Jacobian matters.
-  const Eigen::Vector3d tau0(0.01, -0.02, 0.015), phi0(0.02, 0.05, -0.03);
+  Vector6d x0;
+  x0 << 0.01, -0.02, 0.015, 0.02, 0.05, -0.03;
   Vector6d analytic;
-  const double loss0 = loss_at(tau0, phi0, &analytic);
+  const double loss0 = loss_at(x0, &analytic);
   ASSERT_TRUE(std::isfinite(loss0));
   ASSERT_GT(analytic.norm(), 1e-4);
-  Vector6d numeric;
-  for (int k = 0; k < 6; ++k) {
-    const double h = 5e-5;  // metres / radians: above fp32 noise, far below the finest cell (4 cm)
-    Eigen::Vector3d tp = tau0, tm = tau0, pp = phi0, pm = phi0;
-    (k < 3 ? tp : pp)[k % 3] += h;
-    (k < 3 ? tm : pm)[k % 3] -= h;
-    numeric[k] = (loss_at(tp, pp, nullptr) - loss_at(tm, pm, nullptr)) / (2 * h);
-  }
+  const Vector6d numeric = central_differences([&](const Vector6d& x) { return loss_at(x, nullptr); }, x0);
   std::cout << "[ pose grad] analytic " << analytic.transpose() << "\n[ pose grad] numeric  " << numeric.transpose()
             << "\n";
   for (int k = 0; k < 6; ++k) EXPECT_NEAR(analytic[k], numeric[k], 0.03 * numeric.norm()) << "component " << k;
   EXPECT_GT(analytic.dot(numeric), 0.995 * analytic.norm() * numeric.norm());
-  EXPECT_TRUE(be.release_workspace(ws).is_ok());
+}
+
+// d(colour loss)/d(colour extrinsic) (color_extrinsic.h): the camera rendered is the depth pose
+// times T_depth_color = (Exp(phi), tau), at a non-zero extrinsic and a rotated depth pose (so both
+// the R_wd^T and the J_l in the chain matter), against central differences; and the keyframe
+// gradient of pose refinement at that non-zero extrinsic, whose rotation also swings the colour
+// camera's centre about the depth camera's (the lever term of PoseRefiner::accumulate).
+TEST(ColorExtrinsicBackend, ExtrinsicAndLeverGradientsMatchCentralDifferences) {
+  REQUIRE_GPU_CPU(b);
+  GradientChain chain(*b.backend);
+  const SE3 depth_pose(Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(-0.3, 1, 0.4).normalized())),
+                       Eigen::Vector3d(-0.3, 0.2, -1.0));
+  auto extrinsic_loss = [&](const Vector6d& x, Vector6d* gradient) {
+    ColorExtrinsic extrinsic;
+    extrinsic.set(x.head<3>(), x.tail<3>());
+    GradientChain::RayGrads g;
+    const double loss = chain.loss(extrinsic.color_pose(depth_pose), gradient ? &g : nullptr);
+    if (gradient) {
+      extrinsic.accumulate(std::vector<std::uint32_t>(chain.rays, 0u), {depth_pose.rotation_matrix()}, g.d, g.go, g.gd,
+                           chain.w2f.scale);
+      *gradient = extrinsic.gradient();
+    }
+    return loss;
+  };
+  Vector6d e0;
+  e0 << 0.03, -0.01, 0.02, 0.04, -0.06, 0.03;  // 3.7 cm, 4.3 degrees: a Kinect-sized offset
+  Vector6d analytic;
+  ASSERT_TRUE(std::isfinite(extrinsic_loss(e0, &analytic)));
+  ASSERT_GT(analytic.norm(), 1e-4);
+  Vector6d numeric = central_differences([&](const Vector6d& x) { return extrinsic_loss(x, nullptr); }, e0);
+  std::cout << "[ rig grad ] analytic " << analytic.transpose() << "\n[ rig grad ] numeric  " << numeric.transpose()
+            << "\n";
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(analytic[k], numeric[k], 0.03 * numeric.norm()) << "component " << k;
+  EXPECT_GT(analytic.dot(numeric), 0.995 * analytic.norm() * numeric.norm());
+
+  // Keyframe correction (tau_k, phi_k) of the depth pose with the colour camera 15 cm from it (a
+  // long lever, so the term is well above the differences' noise; at 3.7 cm it is ~2 %).
+  ColorExtrinsic rig;
+  rig.set(4.0 * e0.head<3>(), e0.tail<3>());
+  auto keyframe_loss = [&](const Vector6d& x, Vector6d* gradient) {
+    const SE3 depth = apply_pose_delta(depth_pose, x.head<3>(), x.tail<3>());
+    GradientChain::RayGrads g;
+    const double loss = chain.loss(rig.color_pose(depth), gradient ? &g : nullptr);
+    if (gradient) {
+      PoseRefiner refiner;
+      refiner.resize(1);
+      refiner.set_delta(0, x.head<3>(), x.tail<3>());
+      refiner.accumulate(std::vector<std::uint32_t>(chain.rays, 0u), g.d, g.go, g.gd, chain.w2f.scale,
+                         {Eigen::Vector3d(depth.rotation_matrix() * rig.tau())});
+      *gradient = refiner.delta(0).gradient;
+    }
+    return loss;
+  };
+  Vector6d k0;
+  k0 << 0.01, -0.02, 0.015, 0.02, 0.05, -0.03;
+  ASSERT_TRUE(std::isfinite(keyframe_loss(k0, &analytic)));
+  numeric = central_differences([&](const Vector6d& x) { return keyframe_loss(x, nullptr); }, k0);
+  std::cout << "[ lever    ] analytic " << analytic.transpose() << "\n[ lever    ] numeric  " << numeric.transpose()
+            << "\n";
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(analytic[k], numeric[k], 0.03 * numeric.norm()) << "component " << k;
+  EXPECT_GT(analytic.dot(numeric), 0.995 * analytic.norm() * numeric.norm());
+  // Without the lever term the keyframe's rotation gradient misses the centre's swing.
+  {
+    const SE3 depth = apply_pose_delta(depth_pose, k0.head<3>(), k0.tail<3>());
+    GradientChain::RayGrads g;
+    chain.loss(rig.color_pose(depth), &g);
+    PoseRefiner refiner;
+    refiner.resize(1);
+    refiner.set_delta(0, k0.head<3>(), k0.tail<3>());
+    refiner.accumulate(std::vector<std::uint32_t>(chain.rays, 0u), g.d, g.go, g.gd, chain.w2f.scale);
+    const double miss = (refiner.delta(0).gradient - numeric).lpNorm<Eigen::Infinity>() / numeric.norm();
+    std::cout << "[ lever    ] without the lever term: largest component error " << miss << " of the norm\n";
+    EXPECT_GT(miss, 0.05);
+  }
+  // Zero extrinsic: the colour pose is the depth pose bit for bit (the option off changes nothing).
+  const ColorExtrinsic off;
+  const SE3 same = off.color_pose(depth_pose);
+  EXPECT_EQ(same.translation(), depth_pose.translation());
+  EXPECT_EQ(same.rotation().coeffs(), depth_pose.rotation().coeffs());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -261,9 +385,13 @@ struct TwoPlaneScene {
     camera.cx = 31.5;
     camera.cy = 23.5;
   }
-  static Eigen::Vector3d texture(double x, double y, double z) {
-    return Eigen::Vector3d(0.5 + 0.35 * std::sin(5.0 * x + 1.3 * z), 0.5 + 0.35 * std::cos(4.0 * y - 0.7 * x),
-                           0.5 + 0.35 * std::sin(3.0 * (x + y) + 2.0 * z));
+  // Spatial frequencies times `detail` (1: ~30 px periods at 64x48; higher makes small camera
+  // offsets visible in the colours).
+  double detail = 1.0;
+  Eigen::Vector3d texture(double x, double y, double z) const {
+    const double f = detail;
+    return Eigen::Vector3d(0.5 + 0.35 * std::sin(f * (5.0 * x + 1.3 * z)), 0.5 + 0.35 * std::cos(f * (4.0 * y - 0.7 * x)),
+                           0.5 + 0.35 * std::sin(f * (3.0 * (x + y) + 2.0 * z)));
   }
   // Closest hit of the ray c + t d with the planes z = 2.2 and x + 0.6 z = 1.4 (clipped to x > 0).
   static bool hit(const Eigen::Vector3d& c, const Eigen::Vector3d& d, Eigen::Vector3d& p) {
@@ -442,6 +570,96 @@ TEST(PoseRefinementBackend, OffKeepsPosesOnMovesOnlyTheFreeKeyframes) {
       if (kv.first == "pose_refinement_steps") pose_steps = kv.second;
     EXPECT_GE(pose_steps, static_cast<double>(steps - 110));
     EXPECT_LE(pose_steps, static_cast<double>(steps - 100));
+  }
+}
+
+// A rig with a known colour-camera offset: every keyframe's pose is the exact depth-camera pose,
+// its colour image is rendered from T_world_depth * T_depth_color (2.66 cm, 1.5 degrees). With
+// color_extrinsic_refinement the one shared extrinsic is learned from the colour loss and comes
+// close to the truth; off, the colour camera stays at the depth camera (the whole offset). The
+// recovered extrinsic also survives save -> load.
+TEST(ColorExtrinsicBackend, RecoversAKnownColourCameraOffset) {
+  REQUIRE_GPU_CPU(b);
+  TwoPlaneScene scene;
+  scene.detail = 4.0;  // ~8 px periods: a 1.5 degree offset (~1.4 px) changes the colours
+  const int n = 10;
+  const Eigen::Vector3d true_tau(0.025, -0.008, 0.004);
+  const Eigen::Vector3d true_phi = Eigen::Vector3d(0.3, 1.0, -0.4).normalized() * (1.5 * kPi / 180.0);
+  const SE3 T_depth_color(so3_exp(true_phi), true_tau);
+  // The ring of views, rolled by -30 / 0 / +30 degrees about their optical axes: without roll a
+  // rotation of the colour camera about its optical axis looks like one rotation of the whole
+  // scene from every view of the ring, which the field absorbs.
+  const double ring = 0.5;
+  auto depth_pose = [&](int i) {
+    const double a = 2.0 * kPi * i / n;
+    const Eigen::Vector3d c(ring * std::cos(a), ring * std::sin(a), 0.1 * std::sin(2 * a));
+    const Eigen::Vector3d target(0.35 + 0.1 * std::cos(a + 1), 0.1 * std::sin(a + 1), 1.8);
+    const Eigen::Vector3d z = (target - c).normalized();
+    const Eigen::Vector3d x = -Eigen::Vector3d(0, 1, 0).cross(z).normalized();
+    Eigen::Matrix3d R;
+    R << x, z.cross(x), z;
+    const double roll = (i % 3 - 1) * 30.0 * kPi / 180.0;
+    return SE3(Eigen::Matrix3d(R * Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()).toRotationMatrix()), c);
+  };
+  const std::uint64_t warm = 100, steps = 500;
+  for (bool learn : {false, true}) {
+    NerfOptions o = scene_options(false);
+    o.color_extrinsic.enabled = learn;
+    o.color_extrinsic.rotation_lr = 5e-4;
+    o.color_extrinsic.translation_lr = o.color_extrinsic.rotation_lr;
+    o.color_extrinsic.start_step = warm;
+    NerfEngine engine(o, *b.backend);
+    for (int i = 0; i < n; ++i) {
+      ASSERT_OK(engine.add_keyframe(scene.keyframe(i, depth_pose(i) * T_depth_color, depth_pose(i))));
+    }
+    StepResult r;
+    const auto t0 = std::chrono::steady_clock::now();
+    // The field first learns the scene through the true rig, then the rig is reset to zero (the
+    // colour camera at the depth camera) and training goes on, learning it or not. From a cold
+    // start (zero rig from step 0) the young field co-adapts to the wrong rig instead: 400 - 600
+    // steps left 1.3 - 1.7 degrees and 2.5 - 3.7 cm of the 1.5 degree / 2.7 cm offset (README).
+    engine.set_color_extrinsic(true_tau, true_phi);
+    ASSERT_OK(engine.step(StepBudget{0, warm}, r));
+    engine.set_color_extrinsic(Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero());
+    ASSERT_OK(engine.step(StepBudget{0, learn ? steps : 50}, r));  // off: nothing can move, fewer suffice
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const ColorExtrinsic& e = engine.color_extrinsic();
+    const PoseError error = pose_error(e.T_depth_color(), T_depth_color);
+    std::cout << "[ rig      ] learn " << (learn ? "on " : "off") << ": T_depth_color tau " << 100 * e.tau().transpose()
+              << " cm (truth " << 100 * true_tau.transpose() << "), phi " << (180 / kPi) * e.phi().transpose()
+              << " deg (truth " << (180 / kPi) * true_phi.transpose() << "); error " << 100 * error.translation_m
+              << " cm / " << error.rotation_deg << " deg after " << engine.training_steps() - warm << " steps ("
+              << seconds << " s), " << e.steps() << " extrinsic steps, loss " << r.loss << "\n";
+    ASSERT_TRUE(std::isfinite(r.loss));
+    if (!learn) {
+      EXPECT_TRUE(e.zero());  // as reset: nothing learns it
+      EXPECT_EQ(e.steps(), 0u);
+      continue;
+    }
+    EXPECT_EQ(e.steps(), steps);  // every step's rays come from some keyframe
+    // The offset the colour images were taken with (1.5 degrees, 2.66 cm), recovered to a third
+    // of it (measured: 0.04 degrees, 0.33 cm).
+    EXPECT_LT(error.rotation_deg, 0.5);
+    EXPECT_LT(error.translation_m, 0.009);
+    // The training rays start at the colour camera: keyframe 0's RayFrame is its depth pose times
+    // the learned extrinsic.
+    const RayFrame expected = make_ray_frame(scene.camera, e.color_pose(depth_pose(0)), engine.world_to_field());
+    for (int k = 0; k < 3; ++k) EXPECT_FLOAT_EQ(engine.training_frames()[0].t_field_cam[k], expected.t_field_cam[k]);
+    // save -> load keeps it (color_extrinsic.txt next to the snapshot).
+    const std::string dir = ::testing::TempDir() + "/nerf_color_extrinsic_" + std::to_string(::getpid());
+    std::filesystem::create_directories(dir);
+    ASSERT_OK(engine.save(dir));
+    NerfEngine loaded(o, *b.backend);
+    ASSERT_OK(loaded.load(dir));
+    EXPECT_EQ(loaded.color_extrinsic().tau(), e.tau());
+    EXPECT_EQ(loaded.color_extrinsic().phi(), e.phi());
+    std::filesystem::remove_all(dir);
+    MapStats stats;
+    ASSERT_OK(engine.stats(stats));
+    double tx = 0;
+    for (const auto& kv : stats.extra)
+      if (kv.first == "color_extrinsic_tx_m") tx = kv.second;
+    EXPECT_EQ(tx, e.tau().x());
   }
 }
 
