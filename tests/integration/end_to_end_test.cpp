@@ -105,6 +105,49 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m2["ate_rmse_m"].get<double>(), 1e-6);  // re-read from trajectory.txt (9 decimals)
 }
 
+// evaluation.render_at_estimate: the maps are also rendered at the front end's own poses. With
+// replay (exact poses) those renders are the ground-truth ones; after `orbeez eval` on a
+// trajectory whose frames alternate +-8 cm along x (the SE3 alignment stays near identity, so
+// the ground-truth renders do not move), only the renders at the estimate get worse.
+TEST(EndToEnd, RendersAtTheEstimatedPosesAreScoredApart) {
+  const std::string dir = test::make_temp_dir("e2e-at-estimate");
+  const std::string config = write_config(dir, R"(
+dataset:
+  format: synthetic
+  sensor: rgbd
+  synthetic: {seed: 4, frames: 40, width: 160, height: 120}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 4}}
+maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.02}}]
+evaluation: {render_stride: 5, save_renders: 0, render_at_estimate: true}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string run = dir + "/run";
+  nlohmann::json m = read_json(run + "/metrics.json");
+  for (const char* key : {"psnr_db", "depth_l1_m", "est_psnr_db", "est_depth_l1_m", "map_pts_est_psnr_db"}) {
+    ASSERT_TRUE(m.contains(key)) << key << "\n" << m.dump(1);
+  }
+  EXPECT_NEAR(m["est_psnr_db"].get<double>(), m["psnr_db"].get<double>(), 1e-6);
+  EXPECT_NEAR(m["est_depth_l1_m"].get<double>(), m["depth_l1_m"].get<double>(), 1e-9);
+  EXPECT_EQ(m["est_rendered_frames"].get<int>(), m["rendered_frames"].get<int>());
+  const double psnr_before = m["psnr_db"].get<double>();
+
+  Trajectory shifted = read_trajectory(run + "/trajectory.txt", TrajectoryFormat::tum);
+  for (std::size_t i = 0; i < shifted.size(); ++i) {
+    const double dx = (i % 2 ? 0.08 : -0.08);
+    shifted[i].T_world_cam = sdk::SE3(shifted[i].T_world_cam.rotation_matrix(),
+                                      shifted[i].T_world_cam.translation() + Eigen::Vector3d(dx, 0, 0));
+  }
+  write_trajectory_tum(run + "/trajectory.txt", shifted);
+  const CommandResult e = orbeez("eval " + run);
+  ASSERT_EQ(e.exit_code, 0) << e.output;
+  m = read_json(run + "/metrics.json");
+  std::printf("psnr %.3f -> %.3f dB, at the estimate %.3f dB\n", psnr_before, m["psnr_db"].get<double>(),
+              m["est_psnr_db"].get<double>());
+  EXPECT_NEAR(m["psnr_db"].get<double>(), psnr_before, 0.5) << "ground-truth renders barely move";
+  EXPECT_LT(m["est_psnr_db"].get<double>(), m["psnr_db"].get<double>() - 1.0) << "renders at the shifted poses";
+}
+
 // The real system in `mode: realtime` at CI size: the synthetic RGB-D orbit paced as fast as
 // tracking goes, orb_frontend on the tracking and mapping threads, nerf_map (gpu_cpu, small
 // tables) and tsdf_map each on its worker, training between keyframes and for 2 s after.

@@ -55,6 +55,7 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
          a.max_render_frames == b.max_render_frames && a.render_scale == b.render_scale &&
          a.align == b.align && a.rpe_delta_s == b.rpe_delta_s &&
          a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders &&
+         a.render_at_estimate == b.render_at_estimate &&
          a.holdout_every == b.holdout_every && a.progress_at_s == b.progress_at_s &&
          a.progress_frames == b.progress_frames;
 }
@@ -295,6 +296,7 @@ std::string to_yaml(const RunConfig& c) {
   emit_real(out, "rpe_delta_s", e.rpe_delta_s);
   emit_real(out, "association_max_dt", e.association_max_dt);
   emit_count(out, "save_renders", e.save_renders);
+  emit_entry(out, "render_at_estimate", e.render_at_estimate ? "true" : "false");
   emit_count(out, "holdout_every", e.holdout_every);
   out << YAML::Key << "progress_at_s" << YAML::Value << YAML::Flow << YAML::BeginSeq;
   for (double t : e.progress_at_s) out << format_real(t);

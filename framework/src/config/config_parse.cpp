@@ -676,7 +676,8 @@ class Parser {
   void parse_evaluation(const YAML::Node& node, EvaluationConfig& e) const {
     const Section s(*this, node, "evaluation",
                     {"enabled", "render_stride", "max_render_frames", "render_scale", "align", "rpe_delta_s",
-                     "association_max_dt", "save_renders", "holdout_every", "progress_at_s", "progress_frames"});
+                     "association_max_dt", "save_renders", "render_at_estimate", "holdout_every", "progress_at_s",
+                     "progress_frames"});
     read_bool(s, "enabled", e.enabled);
     read_int(s, "render_stride", e.render_stride, 1);
     read_int(s, "max_render_frames", e.max_render_frames, 0);
@@ -689,6 +690,7 @@ class Parser {
     read_real(s, "rpe_delta_s", e.rpe_delta_s, above(0));
     read_real(s, "association_max_dt", e.association_max_dt, above(0));
     read_int(s, "save_renders", e.save_renders, 0);
+    read_bool(s, "render_at_estimate", e.render_at_estimate);
     read_int(s, "holdout_every", e.holdout_every, 0);
     if (e.holdout_every == 1) {
       fail(in_quotes(s.key_path("holdout_every")) +

@@ -102,18 +102,7 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
     ~StopAll() { stop_maps(maps); }
   } stop_all{maps};
   load_run_maps(config, registry, abs_dir, abs_dir + "/eval", &stop, maps);
-  bool first = true;
-  for (auto& instance : maps) {
-    const nlohmann::json r = evaluate_renders(
-        *dataset, config, alignment, instance->name,
-        [&](const sdk::RenderRequest& q, sdk::RenderResult& res) { return instance->map->render(q, res); },
-        abs_dir + "/renders");
-    for (const auto& [key, value] : r.items()) {
-      metrics["map_" + instance->name + "_" + key] = value;
-      if (first) metrics[key] = value;
-    }
-    first = false;
-  }
+  merge_map_render_metrics(metrics, *dataset, config, alignment, estimate, maps, abs_dir + "/renders");
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);
   write_json_atomic(run_dir + "/metrics.json", metrics);

@@ -685,18 +685,8 @@ class Pipeline {
         spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
       }
       if (!gt.empty() && frames_known) {
-        bool first = true;
-        for (auto& instance : maps_) {
-          const nlohmann::json r = evaluate_renders(
-              *dataset_, config_, alignment, instance->name,
-              [&](const sdk::RenderRequest& q, sdk::RenderResult& res) { return instance->map->render(q, res); },
-              out + "/renders");
-          for (const auto& [key, value] : r.items()) {
-            m["map_" + instance->name + "_" + key] = value;
-            if (first) m[key] = value;  // the first map's figures are the run's headline numbers
-          }
-          first = false;
-        }
+        merge_map_render_metrics(m, *dataset_, config_, alignment, log_.trajectory.corrected(), maps_,
+                                 out + "/renders");
       }
     }
     return m;

@@ -218,10 +218,10 @@ cv::Mat colorize_depth(const cv::Mat& depth, double max_depth) {
 
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
-                                const std::string& renders_dir) {
+                                const std::string& renders_dir, const Trajectory* at_estimate) {
   const EvaluationConfig& ec = config.evaluation;
-  const Trajectory& gt = dataset.ground_truth();
-  // Frames with a ground-truth pose, in order.
+  // Frames with a pose (ground truth, or the estimate's), in order.
+  const Trajectory& gt = at_estimate ? *at_estimate : dataset.ground_truth();
   std::vector<std::pair<std::size_t, sdk::SE3>> frames;
   std::size_t g = 0;
   for (std::size_t i = 0; i < dataset.size() && g < gt.size(); ++i) {
@@ -258,7 +258,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     const LoadedFrame frame = dataset.load(selected[k].first);
     sdk::RenderRequest request;
     request.camera = camera;
-    request.T_world_cam = to_map_frame(selected[k].second, alignment);
+    request.T_world_cam = at_estimate ? selected[k].second : to_map_frame(selected[k].second, alignment);
     sdk::RenderResult result;
     const auto t0 = std::chrono::steady_clock::now();
     const sdk::Status s = render(request, result);
@@ -364,6 +364,27 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
   if (depth_valid_pixels) j["depth_hit_fraction"] = static_cast<double>(depth_hit_pixels) / depth_valid_pixels;
   return j;
+}
+
+void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, const RunConfig& config,
+                              const Sim3& alignment, const Trajectory& estimate,
+                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir) {
+  bool first = true;
+  for (auto& instance : maps) {
+    const RenderFunction render = [&](const sdk::RenderRequest& q, sdk::RenderResult& res) {
+      return instance->map->render(q, res);
+    };
+    nlohmann::json r = evaluate_renders(dataset, config, alignment, instance->name, render, renders_dir);
+    if (config.evaluation.render_at_estimate && !estimate.empty()) {
+      const nlohmann::json e = evaluate_renders(dataset, config, alignment, instance->name, render, "", &estimate);
+      for (const auto& [key, value] : e.items()) r["est_" + key] = value;
+    }
+    for (const auto& [key, value] : r.items()) {
+      metrics["map_" + instance->name + "_" + key] = value;
+      if (first) metrics[key] = value;  // the first map's figures are the run's headline numbers
+    }
+    first = false;
+  }
 }
 
 void write_ply(const std::string& path, const sdk::PointCloud& cloud) {

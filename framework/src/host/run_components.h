@@ -83,11 +83,22 @@ nlohmann::json evaluate_online_trajectory(const Trajectory& online, const Trajec
 // over frames of the per-frame mean over pixels valid in both -, depth_hit_fraction,
 // rendered_frames, render_ms_mean) and, unless renders_dir is empty, writes the saved renders and
 // renders_dir/<map>_frames.csv there. `alignment` maps the estimate (= map) frame into ground truth;
-// ground-truth poses are mapped back through it so maps are rendered in their own frame.
+// ground-truth poses are mapped back through it so maps are rendered in their own frame. With
+// `at_estimate`, the same frames are rendered at the estimate's pose nearest in time (within
+// association_max_dt; frames without one are skipped) instead, used as given (map frame); depths
+// are still scaled into metres by alignment.scale.
 using RenderFunction = std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>;
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
-                                const std::string& renders_dir);
+                                const std::string& renders_dir, const Trajectory* at_estimate = nullptr);
+
+// Every map's render metrics into `metrics` (map_<name>_<key>; the first map's also as the run's
+// headline <key>), along the ground truth into renders_dir; with evaluation.render_at_estimate
+// also at the poses of `estimate` (map frame), as est_<key>, nothing saved. Used by `orbeez run`
+// and `orbeez eval`.
+void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, const RunConfig& config,
+                              const Sim3& alignment, const Trajectory& estimate,
+                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir);
 
 // The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
 // that maps the estimate into the ground truth (p_gt = s R p_est + t).

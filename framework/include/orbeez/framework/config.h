@@ -20,7 +20,7 @@
 //   pipeline:    mode, pace, keyframe_queue, on_full, map_step_ms, map_steps_per_keyframe, map_nice,
 //                train_after_s, train_after_steps, threads, seed       -> PipelineConfig
 //   evaluation:  enabled, render_stride, max_render_frames, render_scale, align, rpe_delta_s,
-//                association_max_dt, save_renders                      -> EvaluationConfig
+//                association_max_dt, save_renders, render_at_estimate  -> EvaluationConfig
 //   output:      dir (required), overwrite                             -> OutputConfig
 //   log:         level                                                 -> LogConfig
 #pragma once
@@ -123,6 +123,11 @@ struct EvaluationConfig {
   double rpe_delta_s = 1.0;          // > 0
   double association_max_dt = 0.02;  // > 0; seconds, estimate <-> ground truth
   std::size_t save_renders = 4;      // render/real PNG pairs to save
+  // Also render each map at the front end's own (corrected) pose of the same frames and score
+  // those renders (metrics est_psnr_db, est_ssim, est_depth_l1_m; map_<name>_est_*): what the
+  // map learnt, apart from how well the trajectory agrees with the ground truth. The headline
+  // metrics stay along the ground truth, as the paper's. Doubles the render time.
+  bool render_at_estimate = false;
   // Novel-view evaluation (NeRF practice, e.g. 70 of lego's 80 views for training): with N > 1,
   // every N-th frame (the last of each group of N: index % N == N - 1, counted after
   // dataset.start/stride) is held out - never shown to the front end - and the render metrics
