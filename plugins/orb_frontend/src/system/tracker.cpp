@@ -151,6 +151,12 @@ void Tracker::track(TrackFrame& frame, const sdk::Frame& images, bool maps_busy,
   out.T_world_cam = frame.T_cam_world.inverse();
   out.tracked_points = last_inliers_;
   remember_anchor(frame);
+  if (keyframe_awaiting_first_frame_ >= 0) {
+    // The first frame tracked after a keyframe sees it as well as any frame will (the keyframe's
+    // own depth points included once they are established): the yardstick of the ratio rule.
+    remember_reference_inliers(keyframe_awaiting_first_frame_, established_inliers(frame, ratio_min_weight()));
+    keyframe_awaiting_first_frame_ = -1;
+  }
 
   if (need_new_keyframe(frame, mapping_queue)) {
     if (maps_busy) {
@@ -192,6 +198,8 @@ bool Tracker::initialize_rgbd(TrackFrame& frame, const sdk::Frame& images, Track
   reference_keyframe_ = kf.id;
   frame.reference_keyframe = kf.id;
   last_inliers_ = static_cast<int>(out.new_points.size());
+  remember_reference_inliers(kf.id, established_inliers(frame, ratio_min_weight()));
+  keyframe_awaiting_first_frame_ = kf.id;
   out.new_keyframes.push_back(kf.id);
   return true;
 }
@@ -349,6 +357,9 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
   frame.reference_keyframe = kf1.id;
   reference_keyframe_ = kf1.id;
   last_inliers_ = tracked;
+  remember_reference_inliers(kf0.id, established_inliers(frame, ratio_min_weight()));
+  remember_reference_inliers(kf1.id, established_inliers(frame, ratio_min_weight()));
+  keyframe_awaiting_first_frame_ = kf1.id;
   have_init_frame_ = false;
   init_color_ = sdk::ColorImage();
   return true;
@@ -550,8 +561,27 @@ bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_que
   if (last_relocalization_frame_ > 0 && frame.index < last_relocalization_frame_ + static_cast<std::uint64_t>(max_frames_) &&
       keyframes > max_frames_)
     return false;
-  const int min_observations = keyframes <= 2 ? 2 : 3;
-  const int reference_matches = map_.tracked_points(reference_keyframe_, min_observations);
+  // ORB-SLAM2's ratio rule (Tracking::NeedNewKeyFrame: fewer than thRefRatio of the points the
+  // reference keyframe tracks), with both sides counted the same way: inliers on established
+  // points (observation weight >= 3, 2 while the map has two keyframes) of this frame against
+  // those of the first frame tracked after the reference was made. ORB-SLAM2 counts the
+  // reference's side on the map as it is now (KeyFrame::TrackedMapPoints), which keeps growing
+  // as local mapping attaches points triangulated with later keyframes and fused duplicates; a
+  // frame re-finds about half of them, so without keyframe culling (the paper keeps every
+  // keyframe) nearly every frame of a revisit fell under the ratio (synthetic orbit, 30 fps:
+  // 33-44 keyframes per 75 frames). Counting only established points on the frame's side is
+  // what tells a revisit from exploration: where the map already holds the scene, the points
+  // in view are established and the count holds as the view moves; into new space the points
+  // in view are the last keyframe's own depth points, seen once, and the count falls.
+  // RGB-D only: a monocular keyframe brings no points of its own (they come from triangulation
+  // with its neighbours, so the keyframe rate is the map's point supply), and the rule above
+  // starved it (the loop-closing test's monocular orbit at 10 fps: 60 keyframes, lost at frame
+  // 159 of 165; the sweep 28 keyframes where >= 30 are needed). Monocular keeps ORB-SLAM2's
+  // counts: all the frame's inliers against the reference's points on the current map.
+  const int min_observations = ratio_min_weight();
+  const int reference_matches =
+      calibration_.rgbd ? reference_inliers(min_observations) : map_.tracked_points(reference_keyframe_, min_observations);
+  const int frame_inliers = calibration_.rgbd ? established_inliers(frame, min_observations) : last_inliers_;
   const bool mapper_idle = mapping_queue == 0;
   int tracked_close = 0, untracked_close = 0;
   if (calibration_.rgbd) {
@@ -568,11 +598,39 @@ bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_que
   double ratio = calibration_.rgbd ? options_.keyframe_ratio_rgbd : options_.keyframe_ratio_mono;
   if (keyframes < 2) ratio = 0.4;
   const bool interval = frame.index >= last_keyframe_frame_ + static_cast<std::uint64_t>(max_frames_);
-  const bool weak = calibration_.rgbd && (last_inliers_ < reference_matches * 0.25 || need_close);
+  const bool weak = calibration_.rgbd && (frame_inliers < reference_matches * 0.25 || need_close);
   const bool c1 = interval || mapper_idle || weak;
-  const bool c2 = (last_inliers_ < reference_matches * ratio || need_close) && last_inliers_ > 15;
+  const bool c2 = (frame_inliers < reference_matches * ratio || need_close) && last_inliers_ > 15;
   if (!(c1 && c2)) return false;
   return mapper_idle || (calibration_.rgbd && mapping_queue < 3);
+}
+
+void Tracker::remember_reference_inliers(int keyframe_id, int inliers) {
+  if (keyframe_id < 0) return;
+  const std::size_t id = static_cast<std::size_t>(keyframe_id);
+  if (reference_inliers_.size() <= id) reference_inliers_.resize(id + 1, -1);
+  reference_inliers_[id] = inliers;
+}
+
+int Tracker::established_inliers(const TrackFrame& frame, int min_weight) const {
+  int count = 0;
+  for (std::size_t i = 0; i < frame.size(); ++i) {
+    if (frame.map_points[i] == kNoPoint || frame.outlier[i]) continue;
+    const int pid = map_.resolve(frame.map_points[i]);
+    if (pid == kNoPoint) continue;
+    const MapPoint& p = map_.point(pid);
+    if (!p.bad && map_.observation_weight(p) >= min_weight) ++count;
+  }
+  return count;
+}
+
+int Tracker::reference_inliers(int min_weight) const {
+  const std::size_t id = static_cast<std::size_t>(reference_keyframe_);
+  if (reference_keyframe_ >= 0 && id < reference_inliers_.size() && reference_inliers_[id] >= 0)
+    return reference_inliers_[id];
+  // Every keyframe this tracker made has its count; a reference it did not make (none today)
+  // falls back to ORB-SLAM2's count on the current map.
+  return map_.tracked_points(reference_keyframe_, min_weight);
 }
 
 int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out) {
@@ -628,6 +686,10 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
     }
   }
   map_.update_connections(kf.id);
+  // Provisional (the next frame tracked replaces it): the keyframe's new depth points are
+  // observed once, so they count only once a later keyframe or local mapping adds to them.
+  remember_reference_inliers(kf.id, established_inliers(frame, ratio_min_weight()));
+  keyframe_awaiting_first_frame_ = kf.id;
   publish_keyframe(kf, images.color, images.depth, images.camera, &frame.outlier);
   out.new_keyframes.push_back(kf.id);
   frame.reference_keyframe = kf.id;

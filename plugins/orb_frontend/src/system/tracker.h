@@ -72,6 +72,13 @@ class Tracker {
   bool track_local_map(TrackFrame& frame);
   void update_local_map(const TrackFrame& frame);
   bool need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const;
+  // The keyframe ratio rule's two sides. Frame: its inliers on points of observation weight
+  // >= min_weight (SparseMap::observation_weight). Reference keyframe: the same count for the
+  // first frame tracked after it was made (remember_reference_inliers).
+  int established_inliers(const TrackFrame& frame, int min_weight) const;
+  int reference_inliers(int min_weight) const;
+  void remember_reference_inliers(int keyframe_id, int inliers);
+  int ratio_min_weight() const { return map_.live_keyframes() <= 2 ? 2 : 3; }
   int create_keyframe(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
   // Copies of the SDK keyframe (images, observations) for a map keyframe. Features flagged in
   // `withheld` (the frame's pose-optimization outliers, which the map keyframe keeps for the BA
@@ -115,6 +122,8 @@ class Tracker {
   std::uint64_t first_index_ = 0;
   bool frame_rate_known_ = false;
   int last_inliers_ = 0;
+  std::vector<int> reference_inliers_;      // by keyframe id; -1: none recorded
+  int keyframe_awaiting_first_frame_ = -1;  // made by the last frame: its count is the next frame's
   std::vector<int> local_keyframes_;
   std::vector<int> local_points_;
 
