@@ -45,6 +45,17 @@ std::size_t count_lines(const std::string& path) {
   return n;
 }
 
+// Every pose moved by -dx, +dx, -dx, ... along the world x axis: an error of RMSE dx whose mean
+// an alignment cannot absorb.
+Trajectory alternate_along_x(Trajectory trajectory, double dx) {
+  for (std::size_t i = 0; i < trajectory.size(); ++i) {
+    const sdk::SE3& T = trajectory[i].T_world_cam;
+    trajectory[i].T_world_cam =
+        sdk::SE3(T.rotation_matrix(), T.translation() + Eigen::Vector3d(i % 2 ? dx : -dx, 0, 0));
+  }
+  return trajectory;
+}
+
 std::string write_config(const std::string& dir, const std::string& yaml) {
   const std::string path = dir + "/config.yaml";
   std::ofstream(path) << yaml;
@@ -132,13 +143,8 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["est_rendered_frames"].get<int>(), m["rendered_frames"].get<int>());
   const double psnr_before = m["psnr_db"].get<double>();
 
-  Trajectory shifted = read_trajectory(run + "/trajectory.txt", TrajectoryFormat::tum);
-  for (std::size_t i = 0; i < shifted.size(); ++i) {
-    const double dx = (i % 2 ? 0.08 : -0.08);
-    shifted[i].T_world_cam = sdk::SE3(shifted[i].T_world_cam.rotation_matrix(),
-                                      shifted[i].T_world_cam.translation() + Eigen::Vector3d(dx, 0, 0));
-  }
-  write_trajectory_tum(run + "/trajectory.txt", shifted);
+  write_trajectory_tum(run + "/trajectory.txt",
+                       alternate_along_x(read_trajectory(run + "/trajectory.txt", TrajectoryFormat::tum), 0.08));
   const CommandResult e = orbeez("eval " + run);
   ASSERT_EQ(e.exit_code, 0) << e.output;
   m = read_json(run + "/metrics.json");
@@ -240,13 +246,8 @@ output: {dir: )" + dir + "/run}\n");
   const std::string run = dir + "/run";
   nlohmann::json m = read_json(run + "/metrics.json");
   EXPECT_FALSE(m.contains("keyframe_ate_rmse_m")) << "no map refined anything";
-  Trajectory refined = read_trajectory(run + "/keyframes.txt", TrajectoryFormat::tum);
+  const Trajectory refined = alternate_along_x(read_trajectory(run + "/keyframes.txt", TrajectoryFormat::tum), 0.01);
   ASSERT_GE(refined.size(), 8u);
-  for (std::size_t i = 0; i < refined.size(); ++i) {
-    const double dx = (i % 2 ? 0.01 : -0.01);
-    refined[i].T_world_cam = sdk::SE3(refined[i].T_world_cam.rotation_matrix(),
-                                      refined[i].T_world_cam.translation() + Eigen::Vector3d(dx, 0, 0));
-  }
   write_trajectory_tum(run + "/maps/pts/refined_keyframes.txt", refined);
   const CommandResult e = orbeez("eval " + run);
   ASSERT_EQ(e.exit_code, 0) << e.output;
