@@ -129,7 +129,7 @@ dataset:
   synthetic: {seed: 4, frames: 40, width: 160, height: 120}
 frontend: {plugin: replay_frontend, params: {keyframe_every: 4}}
 maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.02}}]
-evaluation: {render_stride: 5, save_renders: 0, render_at_estimate: true}
+evaluation: {render_stride: 5, save_renders: 2, render_at_estimate: true}
 output: {dir: )" + dir + "/run}\n");
   const CommandResult r = orbeez("run " + config);
   ASSERT_EQ(r.exit_code, 0) << r.output;
@@ -141,6 +141,7 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_NEAR(m["est_psnr_db"].get<double>(), m["psnr_db"].get<double>(), 1e-6);
   EXPECT_NEAR(m["est_depth_l1_m"].get<double>(), m["depth_l1_m"].get<double>(), 1e-9);
   EXPECT_EQ(m["est_rendered_frames"].get<int>(), m["rendered_frames"].get<int>());
+  EXPECT_TRUE(fs::exists(run + "/renders/pts_frames.csv")) << "the ground-truth renders are saved as before";
   const double psnr_before = m["psnr_db"].get<double>();
 
   write_trajectory_tum(run + "/trajectory.txt",

@@ -325,7 +325,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
       rows << ",";
     }
     rows << "\n";
-    if (saved < ec.save_renders) {
+    if (!renders_dir.empty() && saved < ec.save_renders) {
       ensure_writable_dir(renders_dir);
       // [real | render] on top, [real depth | rendered depth] below when depth exists.
       cv::Mat top;
