@@ -762,12 +762,19 @@ Status NerfEngine::update_occupancy() {
   ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count));
   update_clip_mask();
   if (!options_.adaptive_occupancy_threshold) {
-    if (free_cells_.empty() && outside_cells_.empty()) return Status::ok();
-    std::vector<float> density;
-    std::vector<std::uint8_t> bits;
-    ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+    // The backend set the bits by the fixed threshold; read them back (cells / 8 bytes) for the
+    // occupied_fraction stat, which otherwise stayed at its initial 1.0 with this option.
+    const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                              grid_.resolution;
+    std::vector<std::uint8_t> bits(cells / 8);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.bitfield, 0, bits.data(), bits.size()));
+    const bool masked = !free_cells_.empty() || !outside_cells_.empty();
     clear_carved_bits(bits);
     clear_clipped_bits(bits);
+    std::size_t occupied_cells = 0;
+    for (std::uint8_t byte : bits) occupied_cells += static_cast<std::size_t>(__builtin_popcount(byte));
+    occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(cells);
+    if (!masked) return Status::ok();
     return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
   }
   // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean

@@ -1391,6 +1391,29 @@ TEST(NerfMapBackend, SequentialTrainingIsDeterministic) {
   EXPECT_EQ(renders[0], renders[1]);
 }
 
+// With the fixed occupancy threshold (adaptive_occupancy_threshold: false) the occupied_fraction
+// stat is the share of set bits of the grid, as with the adaptive one (it used to stay at 1.0).
+TEST(NerfMapBackend, FixedOccupancyThresholdReportsTheOccupiedFraction) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  NerfOptions o = tiny_options();
+  o.adaptive_occupancy_threshold = false;
+  NerfEngine engine(o, *b.backend);
+  ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+  for (int i = 0; i < 6; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, 6))).is_ok());
+  StepResult r;
+  ASSERT_TRUE(engine.step(StepBudget{0, 64}, r).is_ok());  // four occupancy updates
+  std::vector<float> density;
+  std::vector<std::uint8_t> bits;
+  ASSERT_TRUE(engine.download_grid(density, bits).is_ok());
+  std::size_t set = 0;
+  for (std::size_t i = 0; i < density.size(); ++i) set += (bits[i / 8] >> (i % 8)) & 1u;
+  const double fraction = static_cast<double>(set) / static_cast<double>(density.size());
+  std::cout << "[ fixed thr] occupied " << fraction << " of " << density.size() << " cells\n";
+  EXPECT_LT(fraction, 1.0);
+  EXPECT_DOUBLE_EQ(stat_of(engine, "occupied_fraction"), fraction);
+}
+
 // 7-Scenes: a few keyframes at 80x60, trained briefly; the held-out render must improve.
 TEST(NerfMapBackend, SevenScenesImprovesOverUntrained) {
   const std::string path = data_dir() + "/7scenes_redkitchen_a";
