@@ -144,7 +144,7 @@ const ParamSpec kParams[] = {
      100000},
     {"relocalization_min_inliers", ParamType::integer, "50", "inliers to accept a relocalized pose", 10, 100000},
     {"relocalization_candidates", ParamType::integer, "5", "keyframes tried by relocalization", 1, 1000},
-    {"loop_closing", ParamType::boolean, "false", "detect and close loops (the place index is built either way)"},
+    {"loop_closing", ParamType::boolean, "true", "detect and close loops (the place index is built either way)"},
     {"loop_min_score_ratio", ParamType::real, "0.5", "loop candidates score >= ratio * best covisible neighbour", 0,
      1},
     {"loop_consistency", ParamType::integer, "3", "consecutive consistent detections before verification", 1, 100},
