@@ -37,7 +37,10 @@ class TestHost final : public sdk::HostContext {
   bool stop_requested() const noexcept override { return false; }
   bool deterministic() const noexcept override { return deterministic_run; }
   std::vector<std::string> lines;
-  bool deterministic_run = false;  // what a sequential host says (SDK 1.2)
+  // What a sequential host says (SDK 1.2): the tests drive the plugin as `mode: sequential` does,
+  // so no solve is cut by a wall-clock cap and results do not depend on the machine's load (the
+  // monocular loop test's ATE ranged 1.75-5.59 cm with the load while the caps applied).
+  bool deterministic_run = true;
 };
 
 // Defaults from the plugin's ParamSpec table, then `overrides` (text as in YAML).
