@@ -34,15 +34,11 @@ ColorExtrinsic::Vector6d ColorExtrinsic::ray_gradient(const Eigen::Matrix3d& R_w
 void ColorExtrinsic::accumulate(const std::vector<std::uint32_t>& ray_record, const std::vector<Eigen::Matrix3d>& R_world_depth,
                                 const std::vector<float>& directions, const std::vector<float>& d_origins,
                                 const std::vector<float>& d_directions, double scale) {
-  for (std::size_t i = 0; i < ray_record.size(); ++i) {
-    const std::uint32_t k = ray_record[i];
-    if (k >= R_world_depth.size()) continue;
-    const Eigen::Vector3d d(directions[3 * i], directions[3 * i + 1], directions[3 * i + 2]);
-    const Eigen::Vector3d go(d_origins[3 * i], d_origins[3 * i + 1], d_origins[3 * i + 2]);
-    const Eigen::Vector3d gd(d_directions[3 * i], d_directions[3 * i + 1], d_directions[3 * i + 2]);
-    if (!go.allFinite() || !gd.allFinite()) continue;  // a diverged sample must not poison the rig
-    gradient_ += ray_gradient(R_world_depth[k], d, go, gd, scale, phi_);
-  }
+  for_each_ray_gradient(ray_record, R_world_depth.size(), directions, d_origins, d_directions,
+                        [&](std::uint32_t k, const Eigen::Vector3d& d, const Eigen::Vector3d& go,
+                            const Eigen::Vector3d& gd) {
+                          gradient_ += ray_gradient(R_world_depth[k], d, go, gd, scale, phi_);
+                        });
 }
 
 bool ColorExtrinsic::step() {

@@ -58,17 +58,15 @@ Eigen::Matrix<double, 6, 1> PoseRefiner::ray_pose_gradient(const Eigen::Vector3d
 void PoseRefiner::accumulate(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& directions,
                              const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale,
                              const std::vector<Eigen::Vector3d>& levers) {
-  for (std::size_t i = 0; i < ray_record.size(); ++i) {
-    const std::uint32_t k = ray_record[i];
-    if (k >= deltas_.size()) continue;
-    const Eigen::Vector3d d(directions[3 * i], directions[3 * i + 1], directions[3 * i + 2]);
-    const Eigen::Vector3d go(d_origins[3 * i], d_origins[3 * i + 1], d_origins[3 * i + 2]);
-    const Eigen::Vector3d gd(d_directions[3 * i], d_directions[3 * i + 1], d_directions[3 * i + 2]);
-    if (!go.allFinite() || !gd.allFinite()) continue;  // a diverged sample must not poison a pose
-    deltas_[k].gradient += ray_pose_gradient(d, go, gd, scale, deltas_[k].phi);
-    if (k < levers.size() && !levers[k].isZero(0.0))
-      deltas_[k].gradient.tail<3>() += so3_left_jacobian(deltas_[k].phi).transpose() * levers[k].cross(scale * go);
-  }
+  for_each_ray_gradient(ray_record, deltas_.size(), directions, d_origins, d_directions,
+                        [&](std::uint32_t k, const Eigen::Vector3d& d, const Eigen::Vector3d& go,
+                            const Eigen::Vector3d& gd) {
+                          deltas_[k].gradient += ray_pose_gradient(d, go, gd, scale, deltas_[k].phi);
+                          if (k < levers.size() && !levers[k].isZero(0.0)) {
+                            deltas_[k].gradient.tail<3>() +=
+                                so3_left_jacobian(deltas_[k].phi).transpose() * levers[k].cross(scale * go);
+                          }
+                        });
 }
 
 std::size_t PoseRefiner::step() {

@@ -42,6 +42,25 @@ struct PoseRefinementOptions {
 Eigen::Matrix3d so3_exp(const Eigen::Vector3d& phi);
 Eigen::Matrix3d so3_left_jacobian(const Eigen::Vector3d& phi);
 
+// Walks the training rays' input gradients (ComputeBackend::ray_gradients: per ray xyz of
+// dL/d origin and dL/d direction, with the ray's world direction) and calls
+// visit(keyframe, direction, d_origin, d_direction) for each ray whose keyframe index is below
+// `keyframes` and whose gradients are finite (a diverged sample must not poison a pose).
+template <typename Visit>
+void for_each_ray_gradient(const std::vector<std::uint32_t>& ray_record, std::size_t keyframes,
+                           const std::vector<float>& directions, const std::vector<float>& d_origins,
+                           const std::vector<float>& d_directions, Visit&& visit) {
+  for (std::size_t i = 0; i < ray_record.size(); ++i) {
+    const std::uint32_t k = ray_record[i];
+    if (k >= keyframes) continue;
+    const Eigen::Vector3d d(directions[3 * i], directions[3 * i + 1], directions[3 * i + 2]);
+    const Eigen::Vector3d go(d_origins[3 * i], d_origins[3 * i + 1], d_origins[3 * i + 2]);
+    const Eigen::Vector3d gd(d_directions[3 * i], d_directions[3 * i + 1], d_directions[3 * i + 2]);
+    if (!go.allFinite() || !gd.allFinite()) continue;
+    visit(k, d, go, gd);
+  }
+}
+
 // The refined pose of a keyframe: R = Exp(phi) R_base, t = t_base + tau.
 sdk::SE3 apply_pose_delta(const sdk::SE3& base, const Eigen::Vector3d& tau, const Eigen::Vector3d& phi);
 
