@@ -662,12 +662,13 @@ class Pipeline {
     if (config_.evaluation.enabled) {
       report("evaluating", dataset_->size());
       const Trajectory& gt = dataset_->ground_truth();
+      // The headline ATE and the renders use the trajectory through the keyframes' final poses (as
+      // ORB-SLAM2 reports it); the poses as tracked, before later BA / loop corrections, get
+      // ate_online_*.
+      const Trajectory corrected = log_.trajectory.corrected();
       if (gt.empty()) {
         spdlog::warn("dataset has no ground truth: trajectory and render metrics are skipped");
-      } else if (log_.trajectory.size() >= 3) {
-        // The headline ATE is on the trajectory through the keyframes' final poses (as ORB-SLAM2
-        // reports it); the poses as tracked, before later BA / loop corrections, get ate_online_*.
-        const Trajectory corrected = log_.trajectory.corrected();
+      } else if (corrected.size() >= 3) {
         merge_json(m, evaluate_trajectory(corrected, gt, config_, alignment, aligned));
         merge_json(m, evaluate_online_trajectory(log_.trajectory.online(), gt, config_));
         plot_trajectories(out + "/trajectory.png", transform_trajectory(corrected, alignment), gt,
@@ -685,8 +686,7 @@ class Pipeline {
         spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
       }
       if (!gt.empty() && frames_known) {
-        merge_map_render_metrics(m, *dataset_, config_, alignment, log_.trajectory.corrected(), maps_,
-                                 out + "/renders");
+        merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders");
       }
     }
     return m;
