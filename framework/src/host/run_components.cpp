@@ -221,19 +221,19 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
                                 const std::string& renders_dir, const Trajectory* at_estimate) {
   const EvaluationConfig& ec = config.evaluation;
   // Frames with a pose (ground truth, or the estimate's), in order.
-  const Trajectory& gt = at_estimate ? *at_estimate : dataset.ground_truth();
+  const Trajectory& poses = at_estimate ? *at_estimate : dataset.ground_truth();
   std::vector<std::pair<std::size_t, sdk::SE3>> frames;
   std::size_t g = 0;
-  for (std::size_t i = 0; i < dataset.size() && g < gt.size(); ++i) {
+  for (std::size_t i = 0; i < dataset.size() && g < poses.size(); ++i) {
     // With a hold-out split the maps are judged on the views they never trained on.
     if (ec.holdout_every > 1 && !is_held_out(ec, i)) continue;
     const double t = dataset.timestamp(i);
-    while (g < gt.size() && gt[g].timestamp < t - ec.association_max_dt) ++g;
-    // The nearest ground-truth pose within the window (gt is sorted by time).
+    while (g < poses.size() && poses[g].timestamp < t - ec.association_max_dt) ++g;
+    // The nearest pose within the window (sorted by time).
     std::size_t best = g;
-    while (best + 1 < gt.size() && std::abs(gt[best + 1].timestamp - t) < std::abs(gt[best].timestamp - t)) ++best;
-    if (best < gt.size() && std::abs(gt[best].timestamp - t) <= ec.association_max_dt) {
-      frames.emplace_back(i, gt[best].T_world_cam);
+    while (best + 1 < poses.size() && std::abs(poses[best + 1].timestamp - t) < std::abs(poses[best].timestamp - t)) ++best;
+    if (best < poses.size() && std::abs(poses[best].timestamp - t) <= ec.association_max_dt) {
+      frames.emplace_back(i, poses[best].T_world_cam);
     }
   }
   std::vector<std::pair<std::size_t, sdk::SE3>> selected;
