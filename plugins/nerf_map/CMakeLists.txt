@@ -57,3 +57,13 @@ if(ORBEEZ_BUILD_TESTS)
   target_link_libraries(nerf_depth_probe PRIVATE nerf_map_core orbeez::dataset orbeez::host)
   set_target_properties(nerf_depth_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
+
+# Training keyframes rendered at the poses the map trained on vs at their ground-truth poses
+# (README's 7-Scenes pose-refinement PSNR question).
+if(ORBEEZ_BUILD_TESTS)
+  add_executable(nerf_train_views bench/nerf_train_views.cpp)
+  target_compile_options(nerf_train_views PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(nerf_train_views PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(nerf_train_views PRIVATE nerf_map_core orbeez::dataset orbeez::evaluation orbeez::host)
+  set_target_properties(nerf_train_views PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()

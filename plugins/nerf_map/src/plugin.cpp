@@ -124,6 +124,8 @@ class NerfMap : public Map {
     o.pose_refinement.translation_lr = params.get_real("pose_refinement_translation_lr");
     o.pose_refinement.start_step = static_cast<std::uint64_t>(params.get_int("pose_refinement_start_step"));
     o.pose_refinement.fixed_keyframes = static_cast<std::uint32_t>(params.get_int("pose_refinement_fixed_keyframes"));
+    o.pose_refinement.prior_translation_weight = params.get_real("pose_refinement_prior_translation");
+    o.pose_refinement.prior_rotation_weight = params.get_real("pose_refinement_prior_rotation");
     // Shared colour-camera extrinsic T_depth_color learned photometrically (color_extrinsic.h).
     o.color_extrinsic.enabled = params.get_bool("color_extrinsic_refinement");
     o.color_extrinsic.rotation_lr = params.get_real("color_extrinsic_rotation_lr");
@@ -280,6 +282,11 @@ const ParamSpec kParams[] = {
     {"pose_refinement_translation_lr", ParamType::real, "0.001", "pose refinement Adam step on translations (metres)", 0, 10},
     {"pose_refinement_start_step", ParamType::integer, "200", "training steps of the field alone before poses move", 0, 1e12},
     {"pose_refinement_fixed_keyframes", ParamType::integer, "1", "first keyframes whose poses stay (at least 1: the gauge, as bundle adjustment)", 0, 1e9},
+    {"pose_refinement_prior_translation", ParamType::real, "0",
+     "pose refinement prior towards the front end's pose: 1/2 w |tau|^2 per training ray of the keyframe (MSE per m^2; 0 = off)",
+     0, 1e12},
+    {"pose_refinement_prior_rotation", ParamType::real, "0",
+     "the same on the rotation correction: 1/2 w |phi|^2 per training ray (MSE per rad^2; 0 = off)", 0, 1e12},
     {"color_extrinsic_refinement", ParamType::boolean, "false",
      "learn one colour-camera extrinsic T_depth_color for all keyframes from the colour loss (keyframe poses are the "
      "depth camera's, as 7-Scenes' ground truth); training rays and colour renders start at T_world_cam * "

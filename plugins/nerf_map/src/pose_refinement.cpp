@@ -67,6 +67,19 @@ void PoseRefiner::accumulate(const std::vector<std::uint32_t>& ray_record, const
                                 so3_left_jacobian(deltas_[k].phi).transpose() * levers[k].cross(scale * go);
                           }
                         });
+  const PoseRefinementOptions& o = options_;
+  if (!(o.prior_translation_weight > 0 || o.prior_rotation_weight > 0) || ray_record.empty()) return;
+  // d/dtau_k of mean_r 1/2 (w_t |tau_k(r)|^2 + w_r |phi_k(r)|^2) = (n_k / N) w_t tau_k (and alike for phi).
+  std::vector<std::uint32_t> rays_on(deltas_.size(), 0);
+  for (const std::uint32_t k : ray_record)
+    if (k < deltas_.size()) ++rays_on[k];
+  const double N = static_cast<double>(ray_record.size());
+  for (std::size_t k = 0; k < deltas_.size(); ++k) {
+    if (rays_on[k] == 0) continue;
+    const double share = rays_on[k] / N;
+    deltas_[k].gradient.head<3>() += share * o.prior_translation_weight * deltas_[k].tau;
+    deltas_[k].gradient.tail<3>() += share * o.prior_rotation_weight * deltas_[k].phi;
+  }
 }
 
 std::size_t PoseRefiner::step() {

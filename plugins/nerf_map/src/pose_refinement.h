@@ -35,6 +35,15 @@ struct PoseRefinementOptions {
   // The first keyframes (in arrival order) keep their poses: at least the first one fixes the
   // gauge as bundle adjustment does; more anchor the map (e.g. keyframes outside a local window).
   std::uint32_t fixed_keyframes = 1;
+  // A Gaussian prior pulling each correction towards the front end's pose, so refinement moves a
+  // keyframe only as far as the photometric loss insists. Per training ray r of keyframe k(r) the
+  // loss gains 1/2 (prior_translation_weight |tau_k|^2 + prior_rotation_weight |phi_k|^2) (MSE
+  // units per m^2 / rad^2), averaged over the step's rays like the colour loss (a mean over rays),
+  // so keyframe k's gradient gains (n_k / N) (w_t tau_k, w_r phi_k) with n_k of the step's N rays
+  // on it: the balance with the data term does not depend on the ray count or the number of
+  // keyframes. 0 = off (the update is then exactly as without it).
+  double prior_translation_weight = 0.0;
+  double prior_rotation_weight = 0.0;
   double beta1 = 0.9, beta2 = 0.999, epsilon = 1e-12;
 };
 
@@ -105,7 +114,9 @@ class PoseRefiner {
   // `levers` (empty, or one per record): where the rays start relative to the refined camera's
   // centre, world frame (a colour camera rigidly offset from the keyframe's depth camera,
   // color_extrinsic.h). Rotating the keyframe by J_l delta then also moves the ray origin by
-  // (J_l delta) x lever, which adds J_l^T (lever x s dL/do) to dL/dphi.
+  // (J_l delta) x lever, which adds J_l^T (lever x s dL/do) to dL/dphi. With a prior weight > 0
+  // (options) each keyframe with rays also gains its prior gradient (n_k / N) (w_t tau, w_r phi),
+  // N = ray_record.size().
   void accumulate(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& directions,
                   const std::vector<float>& d_origins, const std::vector<float>& d_directions, double scale,
                   const std::vector<Eigen::Vector3d>& levers = {});

@@ -31,6 +31,7 @@ using namespace orbeez::nerf;
 using Vector6d = Eigen::Matrix<double, 6, 1>;
 
 constexpr double kPi = 3.14159265358979323846;
+constexpr double kPriorWeight = 10.0;
 
 TEST(PoseRefinementMath, So3ExpAndLeftJacobianMatchFiniteDifferences) {
   const Eigen::Vector3d phi(0.3, -0.2, 0.5);
@@ -58,6 +59,60 @@ TEST(PoseRefinementMath, So3ExpAndLeftJacobianMatchFiniteDifferences) {
   const SE3 same = refiner.refined(1, base);
   EXPECT_EQ(same.translation(), base.translation());
   EXPECT_EQ(same.rotation().coeffs(), base.rotation().coeffs());
+}
+
+// The prior towards the front end's pose (PoseRefinementOptions::prior_*_weight): its gradient is
+// that of L = mean over the step's rays of 1/2 (w_t |tau_k(r)|^2 + w_r |phi_k(r)|^2), checked by
+// central differences of L as written; weights 0 leave the gradient exactly the data term's.
+TEST(PoseRefinementMath, PriorGradientIsTheRayMeanOfTheWeightedCorrection) {
+  PoseRefinementOptions o;
+  o.enabled = true;
+  o.prior_translation_weight = 40.0;
+  o.prior_rotation_weight = 7.0;
+  // Rays: keyframe 0 twice, keyframe 2 three times, one ray of no keyframe; keyframe 1 none.
+  const std::vector<std::uint32_t> ray_record = {0, 2, 2, ~0u, 0, 2};
+  const std::size_t N = ray_record.size();
+  const std::vector<float> zeros(3 * N, 0.0f), dirs = [&] {
+    std::vector<float> d(3 * N, 0.0f);
+    for (std::size_t i = 0; i < N; ++i) d[3 * i + 2] = 1.0f;
+    return d;
+  }();
+  const std::vector<Eigen::Vector3d> tau = {{0.01, -0.02, 0.005}, {0.03, 0.0, 0.0}, {-0.004, 0.008, 0.02}};
+  const std::vector<Eigen::Vector3d> phi = {{0.002, 0.01, -0.004}, {0.0, 0.05, 0.0}, {-0.007, 0.0, 0.003}};
+  const auto prior_loss = [&](std::size_t k, const Vector6d& x) {
+    double L = 0;
+    for (const std::uint32_t r : ray_record) {
+      if (r >= tau.size()) continue;
+      const Eigen::Vector3d t = r == k ? Eigen::Vector3d(x.head<3>()) : tau[r];
+      const Eigen::Vector3d p = r == k ? Eigen::Vector3d(x.tail<3>()) : phi[r];
+      L += 0.5 * (o.prior_translation_weight * t.squaredNorm() + o.prior_rotation_weight * p.squaredNorm());
+    }
+    return L / static_cast<double>(N);
+  };
+  PoseRefiner refiner(o);
+  refiner.resize(3);
+  for (std::size_t k = 0; k < 3; ++k) refiner.set_delta(k, tau[k], phi[k]);
+  refiner.accumulate(ray_record, dirs, zeros, zeros, 0.4);  // zero data gradients: the prior alone
+  for (std::size_t k = 0; k < 3; ++k) {
+    Vector6d x0;
+    x0 << tau[k], phi[k];
+    Vector6d numeric;
+    for (int i = 0; i < 6; ++i) {
+      Vector6d hi = x0, lo = x0;
+      hi[i] += 1e-6;
+      lo[i] -= 1e-6;
+      numeric[i] = (prior_loss(k, hi) - prior_loss(k, lo)) / 2e-6;
+    }
+    EXPECT_NEAR((refiner.delta(k).gradient - numeric).norm(), 0.0, 1e-8 * (1.0 + numeric.norm())) << "keyframe " << k;
+  }
+  EXPECT_TRUE(refiner.delta(1).gradient.isZero(0.0));  // no rays on it this step: no prior term either
+  EXPECT_NEAR(refiner.delta(0).gradient[0], 2.0 / 6.0 * 40.0 * 0.01, 1e-12);  // (n_k / N) w_t tau
+  // Off: accumulate adds nothing.
+  PoseRefiner plain;
+  plain.resize(3);
+  for (std::size_t k = 0; k < 3; ++k) plain.set_delta(k, tau[k], phi[k]);
+  plain.accumulate(ray_record, dirs, zeros, zeros, 0.4);
+  for (std::size_t k = 0; k < 3; ++k) EXPECT_TRUE(plain.delta(k).gradient.isZero(0.0));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -571,6 +626,45 @@ TEST(PoseRefinementBackend, OffKeepsPosesOnMovesOnlyTheFreeKeyframes) {
     EXPECT_GE(pose_steps, static_cast<double>(steps - 110));
     EXPECT_LE(pose_steps, static_cast<double>(steps - 100));
   }
+}
+
+// The prior against ground truth: every keyframe is given its exact pose, so the true correction
+// is zero and whatever refinement moves is error. Photometric refinement on the small noisy scene
+// walks the free keyframes away from the truth; with the prior towards the given pose (weights as
+// the 7-Scenes runs, README) they stay measurably closer to it, and the renders still fit.
+TEST(PoseRefinementBackend, PriorKeepsExactPosesCloserToTheTruth) {
+  REQUIRE_GPU_CPU(b);
+  const TwoPlaneScene scene;
+  const int n = 10;
+  std::vector<SE3> truth;
+  for (int i = 0; i < n; ++i) truth.push_back(scene.pose(i, n));
+  const std::uint64_t steps = 300;
+  double error_t[2] = {0, 0}, error_r[2] = {0, 0}, loss[2] = {0, 0};
+  for (int with_prior = 0; with_prior < 2; ++with_prior) {
+    NerfOptions o = scene_options(true);
+    o.pose_refinement.fixed_keyframes = 1;
+    o.pose_refinement.prior_translation_weight = with_prior ? kPriorWeight : 0.0;
+    o.pose_refinement.prior_rotation_weight = with_prior ? kPriorWeight : 0.0;
+    NerfEngine engine(o, *b.backend);
+    for (int i = 0; i < n; ++i) ASSERT_OK(engine.add_keyframe(scene.keyframe(i, truth[i], truth[i])));
+    StepResult r;
+    ASSERT_OK(engine.step(StepBudget{0, steps}, r));
+    ASSERT_TRUE(std::isfinite(r.loss));
+    loss[with_prior] = r.loss;
+    std::vector<SE3> now = truth;
+    for (const auto& c : engine.refined_poses()) now[c.keyframe_id] = c.T_world_cam;
+    for (int i = 1; i < n; ++i) {
+      error_t[with_prior] += pose_error(now[i], truth[i]).translation_m / (n - 1);
+      error_r[with_prior] += pose_error(now[i], truth[i]).rotation_deg / (n - 1);
+    }
+    std::cout << "[ pose ref ] exact poses, prior " << (with_prior ? kPriorWeight : 0.0) << ": free keyframes' mean error "
+              << 100 * error_t[with_prior] << " cm / " << error_r[with_prior] << " deg after " << steps
+              << " steps, loss " << r.loss << "\n";
+  }
+  EXPECT_GT(error_t[0] + error_r[0], 0.0);  // refinement without the prior does move them
+  EXPECT_LT(error_t[1], 0.5 * error_t[0]);
+  EXPECT_LT(error_r[1], 0.5 * error_r[0]);
+  EXPECT_LT(loss[1], 1.5 * loss[0]);
 }
 
 // A rig with a known colour-camera offset: every keyframe's pose is the exact depth-camera pose,
