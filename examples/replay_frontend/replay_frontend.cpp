@@ -71,6 +71,17 @@ class ReplayFrontend : public Frontend {
     return Status::ok();
   }
 
+  // It keeps no keyframes (the maps hold the images it published); what it holds is the
+  // trajectory it replays and the sparse points.
+  Status stats(FrontendStats& stats) const override {
+    stats = FrontendStats{};
+    stats.points = all_points_.size();
+    stats.memory_bytes = all_points_.capacity() * sizeof(SparsePoint) +
+                         trajectory_.size() * (sizeof(std::pair<const double, SE3>) + 4 * sizeof(void*));
+    stats.extra.emplace_back("keyframes_published", static_cast<double>(next_keyframe_id_));
+    return Status::ok();
+  }
+
  private:
   Status read_tum(const std::string& path) {
     std::ifstream in(path);

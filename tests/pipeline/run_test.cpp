@@ -61,6 +61,26 @@ TEST(RunPipeline, SequentialRunsAreDeterministic) {
   EXPECT_EQ(ra.metrics["tracked_fraction"], 1.0);
 }
 
+// SDK 1.3: the host writes what the front end holds (Frontend::stats) next to the maps' memory.
+// replay_frontend keeps no keyframes; it holds its sparse points (one per 32-px grid cell with
+// depth) and the trajectory it replays from a file (none here: the ground truth).
+TEST(RunPipeline, MetricsSayWhatTheFrontEndHolds) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const std::string dir = test::make_temp_dir("run-frontend-stats");
+  const RunSummary r = run_pipeline(small_config(dir, "sequential"), registry);
+  for (const char* key : {"frontend_keyframes", "frontend_points", "frontend_memory_bytes",
+                          "frontend_keyframes_published"})
+    ASSERT_TRUE(r.metrics.contains(key)) << key;
+  EXPECT_EQ(r.metrics["frontend_keyframes"], 0);
+  EXPECT_EQ(r.metrics["frontend_keyframes_published"], r.metrics["keyframes"]);
+  EXPECT_EQ(r.metrics["frontend_points"], r.metrics["sparse_points"]);
+  EXPECT_GT(r.metrics["frontend_points"].get<double>(), 0);
+  // The points (a few kB): not zero, not the images.
+  const double points = r.metrics["frontend_points"].get<double>();
+  EXPECT_GE(r.metrics["frontend_memory_bytes"].get<double>(), points * sizeof(sdk::SparsePoint));
+  EXPECT_LT(r.metrics["frontend_memory_bytes"].get<double>(), 96 * 72 * 3);
+}
+
 // SDK 1.2: plugins learn whether they must bound their work by counts (sequential) or may cap it
 // by wall clock (realtime); the fixture map reports what its HostContext said.
 TEST(RunPipeline, HostContextSaysWhetherTheRunMustBeDeterministic) {

@@ -652,6 +652,17 @@ class Pipeline {
       }
       dropped = std::max<std::uint64_t>(dropped, c.keyframes_dropped);
     }
+    // What the front end holds (SDK 1.3; older front ends have no stats() slot and report none).
+    const PluginInfo* frontend_info = registry_.find(config_.frontend.plugin);
+    if (frontend_info && frontend_info->sdk_minor >= 3) {
+      sdk::FrontendStats fs;
+      check_status(frontend_->stats(fs), "frontend '" + frontend_info->name + "' stats");
+      m["frontend_keyframes"] = fs.keyframes;
+      m["frontend_points"] = fs.points;
+      m["frontend_memory_bytes"] = fs.memory_bytes;
+      for (const auto& [key, value] : fs.extra) m["frontend_" + key] = value;
+    }
+
     // Keyframes lost to busy mapping: withheld by the front end (never made) plus the most any
     // one map refused (a keyframe refused by two maps counts once there; per map: map_*_...).
     m["keyframes_dropped"] = dropped + log_.keyframes_withheld;

@@ -14,6 +14,8 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
+#include <utility>
 #include <vector>
 
 #include "orbeez/sdk/data.h"
@@ -64,6 +66,20 @@ struct TrackingResult {
   FrontendOutput output;          // usually empty; a keyframe when one was made
 };
 
+// What a front end holds after a run (SDK 1.3; Frontend::stats). The host writes it to
+// metrics.json as frontend_keyframes / frontend_points / frontend_memory_bytes (+ extra), so a
+// run's memory can be attributed: maps report theirs in MapStats, the front end here.
+struct FrontendStats {
+  std::uint64_t keyframes = 0;     // keyframes in the front end's own map
+  std::uint64_t points = 0;        // live landmarks (not culled)
+  // Host memory the front end holds, in bytes: its map's containers and the pixels of the
+  // published keyframes it keeps references to (each image counted once, here and not by the
+  // maps that share it). Payload sizes; allocator overhead is not included.
+  std::uint64_t memory_bytes = 0;
+  // Front-end-specific numbers, flat keys with units in the name (e.g. {"keyframes_skipped", 3}).
+  std::vector<std::pair<std::string, double>> extra;
+};
+
 class Frontend : public Plugin {
  public:
   // Tracks one frame (tracking thread). `frame`'s pixels are valid only during this call. Frames
@@ -84,6 +100,10 @@ class Frontend : public Plugin {
 
   // Snapshot of the whole sparse map (for sparse.ply).
   virtual Status sparse_points(std::vector<SparsePoint>& points) const { return Status::ok(); }
+
+  // SDK 1.3 (the host calls it only on plugins built for >= 1.3): what the front end holds, after
+  // finish() and before stop(), while neither track() nor background_step() runs.
+  virtual Status stats(FrontendStats& stats) const { return Status::ok(); }
 };
 
 ORBEEZ_SDK_NAMESPACE_END

@@ -16,10 +16,12 @@
 // `unimplemented` when the backend's descriptor says 1.0 (framework/versioned_compute.h). 1.2
 // appends HostContext::deterministic() (sequential runs: bound work by counts, not by time); a
 // host implements it, so a 1.2 plugin is refused by a 1.0/1.1 host (sdk_minor newer than the host's).
+// 1.3 appends Frontend::stats() (what a front end holds: keyframes, points, memory); the host
+// calls it only on front ends whose descriptor says 1.3 or newer.
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 2
+#define ORBEEZ_SDK_VERSION_MINOR 3
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \
