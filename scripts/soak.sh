@@ -82,20 +82,27 @@ rows = [(int(r["seconds"]), int(r["rss_mb"])) for r in csv.DictReader(open(f"{ou
 # A map's memory_bytes already includes its backend's buffers (backend_memory_bytes is a part).
 maps_mb = sum(v for k, v in m.items() if k.startswith("map_") and k.endswith("_memory_bytes")
               and not k.endswith("_backend_memory_bytes")) / 2**20
+# The front end's own map (keyframes with their images, points, place index; SDK 1.3 stats).
+frontend_mb = m.get("frontend_memory_bytes", 0) / 2**20
 first = next((mb for s, mb in rows if s >= 60), rows[0][1] if rows else 0)
 last = rows[-1][1] if rows else 0
 peak = max((mb for _, mb in rows), default=0)
 print(f"soak: {m.get('frames')} frames, tracked {100 * m.get('tracked_fraction', 0):.1f}%, "
       f"{m.get('keyframes')} keyframes ({m.get('keyframes_dropped')} dropped), interrupted {m.get('interrupted')}")
-print(f"soak: RSS after 1 min {first} MB, at the end {last} MB, peak {peak} MB; maps report {maps_mb:.0f} MB")
+print(f"soak: RSS after 1 min {first} MB, at the end {last} MB, peak {peak} MB; maps report {maps_mb:.0f} MB, "
+      f"the front end {frontend_mb:.0f} MB ({m.get('frontend_keyframes', '?')} keyframes, "
+      f"{m.get('frontend_keyframe_candidates_redundant', '?')} frames turned down as redundant keyframes)")
 growth = last - first
-unexplained = growth - maps_mb
-print(f"soak: growth {growth} MB vs the maps' own {maps_mb:.0f} MB -> {unexplained:+.0f} MB unexplained")
-# The maps' end-of-run memory bounds their growth from above. The front end reports no memory;
-# its keyframes and points (no culling, by design) are allowed 200 MB or a quarter of the maps'.
-allowance = max(200.0, 0.25 * maps_mb)
+held = maps_mb + frontend_mb
+unexplained = growth - held
+print(f"soak: growth {growth} MB vs what the components hold {held:.0f} MB -> {unexplained:+.0f} MB unexplained")
+# What the components hold at the end bounds their growth from above (they held some of it
+# after 1 min already). The rest is allocator slack and the host's own buffers: 50 MB or a tenth
+# of what is held. A front end without stats (SDK < 1.3) reports 0 and gets no share.
+allowance = max(50.0, 0.1 * held)
 if unexplained > allowance:
-    print(f"soak: FAIL {unexplained:.0f} MB of growth is not the maps' own (allowance {allowance:.0f} MB): a leak")
+    print(f"soak: FAIL {unexplained:.0f} MB of growth is not held by the maps or the front end "
+          f"(allowance {allowance:.0f} MB): a leak")
     sys.exit(1)
 if m.get("interrupted"):
     print("soak: FAIL the run was interrupted")

@@ -29,7 +29,8 @@ if(ORBEEZ_BUILD_TESTS)
     # plugin.cpp is compiled in, so tests drive the plugin's guarded entry points as the host does;
     # the framework's dataset readers, synthetic generator and evaluation give the ground truth.
     add_executable(test_orb_system ${orb_system_tests} src/plugin.cpp ${CMAKE_SOURCE_DIR}/tests/support/test_support.cpp)
-    target_include_directories(test_orb_system PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+    # framework/src: the synthetic renderer itself, for a revisit along poses of the test's choosing.
+    target_include_directories(test_orb_system PRIVATE ${CMAKE_SOURCE_DIR}/tests/support ${CMAKE_SOURCE_DIR}/framework/src)
     target_compile_options(test_orb_system PRIVATE ${ORBEEZ_WARNINGS})
     target_link_libraries(test_orb_system PRIVATE orb_system orbeez::dataset orbeez::evaluation
       GTest::gtest GTest::gtest_main)

@@ -10,6 +10,7 @@
 // here: that rule 24 keyframes in lap 1, 83 in lap 2, SE3 ATE 6.86 cm; this one 64 and 2,
 // 3.55-3.65 cm (two runs: the local BA's time cap makes the numbers load-dependent).
 #include <cstdio>
+#include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -18,6 +19,13 @@
 
 namespace orbeez::orb::test {
 namespace {
+
+double stat_value(const sdk::FrontendStats& stats, const std::string& key) {
+  for (const auto& [k, v] : stats.extra)
+    if (k == key) return v;
+  ADD_FAILURE() << "no stat " << key;
+  return -1;
+}
 
 // The orbit generator walks its ~6.7 m closed path at 0.45 m/s: one lap is 15 s of frames.
 constexpr double kFps = 10;
@@ -39,12 +47,16 @@ TEST(OrbKeyframeRevisit, SecondLapOfAnOrbitAddsFewKeyframes) {
   ASSERT_TRUE(fe);
   const RunLog log = run_sequential(*fe, *orbit, kFrames);
   EXPECT_EQ(log.ok_frames(), kFrames) << "every frame tracked";
+  sdk::FrontendStats stats;
+  ASSERT_TRUE(fe->stats(stats).is_ok());
+  const double skipped = stat_value(stats, "keyframe_candidates_redundant");
 
   std::size_t first_lap = 0, second_lap = 0;
   for (const auto& kf : log.keyframes) (kf->frame_index < kLapFrames ? first_lap : second_lap)++;
   const double ate = compute_ate(log.trajectory, orbit->ground_truth(), Alignment::se3, 1e-3).translation.rmse;
-  std::printf("orbit 2 laps at %.0f fps, loop closing on: keyframes %zu in lap 1, %zu in lap 2; SE3 ATE %.2f cm\n",
-              kFps, first_lap, second_lap, 100 * ate);
+  std::printf("orbit 2 laps at %.0f fps, loop closing on: keyframes %zu in lap 1, %zu in lap 2, %.0f turned down "
+              "as redundant; SE3 ATE %.2f cm\n",
+              kFps, first_lap, second_lap, skipped, 100 * ate);
   ASSERT_GE(first_lap, 5u) << "the first lap maps the room";
   // The revisit is seen from the same path: a few keyframes where tracking thins out (the
   // interval and close-point conditions), not a second map of the room.

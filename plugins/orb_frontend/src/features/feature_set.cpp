@@ -7,6 +7,11 @@
 
 namespace orbeez::orb {
 
+std::size_t FeatureSet::memory_bytes() const {
+  return keypoints.capacity() * sizeof(Keypoint) + descriptors.capacity() * sizeof(Descriptor) +
+         (cell_start_.capacity() + cell_items_.capacity()) * sizeof(int);
+}
+
 void FeatureSet::build_grid(const Eigen::Vector2f& bounds_min, const Eigen::Vector2f& bounds_max) {
   bounds_min_ = bounds_min;
   const float width = std::max(bounds_max.x() - bounds_min.x(), 1.0f);

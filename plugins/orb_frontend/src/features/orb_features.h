@@ -70,6 +70,9 @@ class FeatureSet {
   void features_in_area(float x, float y, float radius, int min_level, int max_level,
                         std::vector<int>& found) const;
 
+  // Heap bytes held (keypoints, descriptors, the grid's arrays), for memory accounting.
+  std::size_t memory_bytes() const;
+
  private:
   static constexpr int kGridCols = 64, kGridRows = 48;
   Eigen::Vector2f bounds_min_{0, 0};

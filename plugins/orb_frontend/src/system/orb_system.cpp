@@ -169,6 +169,16 @@ void OrbSystem::run_global_ba(sdk::FrontendOutput& output, std::unique_lock<std:
   emit_corrections(moved, output.corrections);
 }
 
+sdk::FrontendStats OrbSystem::stats() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  sdk::FrontendStats s;
+  s.keyframes = map_.keyframes.size();
+  for (const MapPoint& p : map_.points) s.points += p.bad ? 0 : 1;
+  s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
+  if (tracker_) s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
+  return s;
+}
+
 LoopStats OrbSystem::loop_stats() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return loop_closer_ ? loop_closer_->stats() : LoopStats{};

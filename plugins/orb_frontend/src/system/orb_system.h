@@ -32,6 +32,9 @@ class OrbSystem {
   // The rest of the queue, then a global BA capped at options.final_ba_seconds.
   sdk::Status finish(sdk::FrontendOutput& output);
   std::vector<sdk::SparsePoint> sparse_points() const;
+  // What the system holds (SDK FrontendStats): keyframes, live points, memory (sparse map with
+  // the published keyframes' images, place index), keyframes skipped as redundant.
+  sdk::FrontendStats stats() const;
 
   // Diagnostics of the tracker (see Tracker::set_log); call before the first frame.
   void set_log(std::function<void(const std::string&)> log) { log_ = std::move(log); }

@@ -41,6 +41,29 @@ MapPoint& SparseMap::add_point(const Eigen::Vector3d& position, const Descriptor
   return p;
 }
 
+namespace {
+template <typename Key, typename Value>
+std::uint64_t map_node_bytes(const std::map<Key, Value>& m) {
+  return m.size() * (sizeof(std::pair<const Key, Value>) + 4 * sizeof(void*));
+}
+}  // namespace
+
+std::uint64_t SparseMap::memory_bytes() const {
+  std::uint64_t bytes = points.size() * sizeof(MapPoint) + keyframes.size() * sizeof(KeyframeData);
+  for (const MapPoint& p : points) bytes += map_node_bytes(p.observations);
+  for (const KeyframeData& kf : keyframes) {
+    bytes += kf.features.memory_bytes() + kf.depth.capacity() * sizeof(float) +
+             kf.map_points.capacity() * sizeof(int) + map_node_bytes(kf.covisibility) +
+             kf.ordered_covisible.capacity() * sizeof(std::pair<int, int>) + kf.children.capacity() * sizeof(int);
+    if (kf.published) {
+      bytes += sizeof(sdk::Keyframe) + kf.published->color.size() * sizeof(std::uint8_t) +
+               kf.published->depth.size() * sizeof(float) +
+               kf.published->observations.capacity() * sizeof(sdk::Observation);
+    }
+  }
+  return bytes;
+}
+
 KeyframeData& SparseMap::add_keyframe() {
   KeyframeData& kf = keyframes.emplace_back();
   kf.id = static_cast<int>(keyframes.size()) - 1;

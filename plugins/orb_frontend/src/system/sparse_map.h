@@ -113,6 +113,11 @@ class SparseMap {
   // Rebuilds the covisibility edges of a keyframe (weight >= 15, or the strongest edge), updates
   // its neighbours' edges and sets the spanning-tree parent on first call.
   void update_connections(int keyframe_id);
+
+  // Heap bytes held: points with their observation lists, keyframes with their features and
+  // graph edges, and the pixels of the SDK keyframes they keep (payload sizes; a std::map node is
+  // taken as its element plus three pointers and a colour word, allocator overhead aside).
+  std::uint64_t memory_bytes() const;
 };
 
 }  // namespace orbeez::orb

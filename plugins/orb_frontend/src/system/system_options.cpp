@@ -21,6 +21,8 @@ std::string SystemOptions::check() const {
   else if (!(depth_factor > 0)) problem << "parameter 'depth_factor' must be > 0 (got " << depth_factor << ")";
   else if (!(keyframe_outlier_chi2 >= 0))
     problem << "parameter 'keyframe_outlier_chi2' must be >= 0 (got " << keyframe_outlier_chi2 << ")";
+  else if (!(keyframe_redundancy_rgbd >= 0 && keyframe_redundancy_rgbd <= 1))
+    problem << "parameter 'keyframe_redundancy_rgbd' must be in [0, 1] (got " << keyframe_redundancy_rgbd << ")";
   else if (!(motion_window > 0)) problem << "parameter 'motion_window' must be > 0 pixels (got " << motion_window << ")";
   else if (reset_max_keyframes < 0)
     problem << "parameter 'reset_max_keyframes' must be >= 0 (got " << reset_max_keyframes << ")";

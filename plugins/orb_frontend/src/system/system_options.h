@@ -47,6 +47,12 @@ struct SystemOptions {
   // feature gets a fresh point from the keyframe's own depth (see tracker.h). Monocular outliers
   // all go (no depth to make a point from; ORB-SLAM2).
   double keyframe_outlier_chi2 = 5.991;
+  // RGB-D: a frame the rule above chose is not made a keyframe when at least this fraction of its
+  // inlier points with close depth is already observed by three keyframes at the same or a finer
+  // scale (ORB-SLAM2's keyframe-culling criterion, 0.9 there, applied before creation because
+  // the maps keep every keyframe; Tracker::redundant_fraction). Bounds the map on revisits.
+  // 0 = off. Monocular never (its new points come after the keyframe exists; README).
+  double keyframe_redundancy_rgbd = 0.9;
 
   // Tracking: motion-model search window th * 1.2^level px around the predicted pixel
   // (ORB-SLAM2: 15, 7 only for a rectified stereo rig); doubled once when too few matches.

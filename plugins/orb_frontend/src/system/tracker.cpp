@@ -556,7 +556,7 @@ bool Tracker::track_local_map(TrackFrame& frame) {
   return inliers >= kMinLocalMapInliers;
 }
 
-bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const {
+bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) {
   const int keyframes = map_.live_keyframes();
   if (last_relocalization_frame_ > 0 && frame.index < last_relocalization_frame_ + static_cast<std::uint64_t>(max_frames_) &&
       keyframes > max_frames_)
@@ -602,7 +602,54 @@ bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_que
   const bool c1 = interval || mapper_idle || weak;
   const bool c2 = (frame_inliers < reference_matches * ratio || need_close) && last_inliers_ > 15;
   if (!(c1 && c2)) return false;
-  return mapper_idle || (calibration_.rgbd && mapping_queue < 3);
+  if (!(mapper_idle || (calibration_.rgbd && mapping_queue < 3))) return false;
+  // Redundancy (RGB-D, keyframe_redundancy_rgbd > 0): ORB-SLAM2 bounds its map on revisits by
+  // culling keyframes whose points are >= 90 % seen by three other keyframes; the maps here keep
+  // every keyframe they are given (the NeRF trains on all of them), so the same test is applied
+  // before a keyframe exists. On a revisit the ratio rule still fires whenever the view is a few
+  // centimetres / degrees from every keyframe (the hand-held wobble brings new combinations for
+  // ever, and the 0.9 ratio is crossed by frame-to-frame noise), but the points in view are old
+  // and well observed: such a keyframe adds a view, not scene, and memory grows without bound
+  // (20-minute soak: 452 keyframes, +602 MB). Exploring, the frame tracks the last keyframe's
+  // own depth points (seen once or twice) and the test passes. Monocular is exempt: its keyframe
+  // brings no points until it is triangulated with its neighbours, so while exploring every
+  // tracked point is an old, well-observed one and the test starved the map (7-Scenes mono:
+  // 39 % tracked). Never when tracking weakens (`weak`): that keyframe is needed to go on.
+  if (calibration_.rgbd && options_.keyframe_redundancy_rgbd > 0 && !weak && keyframes >= 2 &&
+      redundant_fraction(frame) >= options_.keyframe_redundancy_rgbd) {
+    ++redundant_candidates_;
+    log("keyframe turned down as redundant at frame " + std::to_string(frame.index));
+    return false;
+  }
+  log("keyframe at frame " + std::to_string(frame.index) + ": " + std::to_string(frame_inliers) +
+      " established inliers vs " + std::to_string(reference_matches) + " of reference keyframe " +
+      std::to_string(reference_keyframe_) + (need_close ? ", close points needed" : "") +
+      (interval ? ", interval" : "") + (weak ? ", weak" : "") +
+      (calibration_.rgbd ? ", redundant fraction " + std::to_string(redundant_fraction(frame)) : std::string()));
+  return true;
+}
+
+double Tracker::redundant_fraction(const TrackFrame& frame) const {
+  constexpr int kObservers = 3;  // ORB-SLAM2 KeyFrameCulling: thObs
+  int counted = 0, redundant = 0;
+  for (std::size_t i = 0; i < frame.size(); ++i) {
+    if (frame.map_points[i] == kNoPoint || frame.outlier[i]) continue;
+    if (calibration_.rgbd && !(frame.depth[i] > 0 && frame.depth[i] <= calibration_.close_depth)) continue;
+    const int pid = map_.resolve(frame.map_points[i]);
+    if (pid == kNoPoint) continue;
+    const MapPoint& p = map_.point(pid);
+    if (p.bad) continue;
+    ++counted;
+    if (static_cast<int>(p.observations.size()) < kObservers) continue;
+    const int level = frame.features.keypoints[i].level;
+    int observers = 0;
+    for (const auto& [kf_id, feature] : p.observations) {
+      if (map_.keyframe(kf_id).features.keypoints[static_cast<std::size_t>(feature)].level <= level + 1) ++observers;
+      if (observers >= kObservers) break;
+    }
+    if (observers >= kObservers) ++redundant;
+  }
+  return counted > 0 ? static_cast<double>(redundant) / counted : 0.0;
 }
 
 void Tracker::remember_reference_inliers(int keyframe_id, int inliers) {

@@ -63,6 +63,10 @@ class Tracker {
   // after initialisation, reseting..."). The frame that lost tracking starts a new initialization.
   int resets() const { return resets_; }
 
+  // Frames the keyframe rule chose but the redundancy test (SystemOptions::keyframe_redundancy_rgbd)
+  // turned down: the scene they see is already covered by the map's keyframes.
+  int redundant_candidates() const { return redundant_candidates_; }
+
  private:
   bool initialize_rgbd(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
   bool initialize_monocular(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
@@ -71,7 +75,12 @@ class Tracker {
   bool track_motion_model(TrackFrame& frame);
   bool track_local_map(TrackFrame& frame);
   void update_local_map(const TrackFrame& frame);
-  bool need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue) const;
+  bool need_new_keyframe(const TrackFrame& frame, std::size_t mapping_queue);
+  // ORB-SLAM2 KeyFrameCulling's redundancy measure, applied to a keyframe candidate: the fraction
+  // of the frame's inlier points (RGB-D: those with a close depth, as ORB-SLAM2 counts for
+  // stereo; the decision uses it for RGB-D only) that at least three keyframes already observe at the same or a finer scale (octave
+  // <= the frame's + 1). 0 when no point qualifies.
+  double redundant_fraction(const TrackFrame& frame) const;
   // The keyframe ratio rule's two sides. Frame: its inliers on points of observation weight
   // >= min_weight (SparseMap::observation_weight). Reference keyframe: the same count for the
   // first frame tracked after it was made (remember_reference_inliers).
@@ -124,6 +133,7 @@ class Tracker {
   int last_inliers_ = 0;
   std::vector<int> reference_inliers_;      // by keyframe id; -1: none recorded
   int keyframe_awaiting_first_frame_ = -1;  // made by the last frame: its count is the next frame's
+  int redundant_candidates_ = 0;
   std::vector<int> local_keyframes_;
   std::vector<int> local_points_;
 
