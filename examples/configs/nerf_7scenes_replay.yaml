@@ -31,6 +31,17 @@ maps:
       clip_to_content: true
       # Steps grow with distance from 1.3 m on (1 cm below): a further 134 -> 116 samples per ray.
       cone_angle: 0.0078125
+      # Photometric pose refinement with a prior towards the given (ground-truth) poses: the
+      # colour-only field fits its views better at slightly moved poses (0.6 cm / 0.5 deg without
+      # the prior), which the evaluator's ground-truth renders cannot follow; the prior (30 per m^2
+      # and rad^2) keeps the corrections at ~0.2 cm / 0.2 deg. 300 s, every 5th pose, back to back:
+      # Depth L1 0.350 -> 0.198 m, PSNR 22.74 -> 22.97 dB (nerf_map README).
+      pose_refinement: true
+      pose_refinement_rotation_lr: 0.0003
+      pose_refinement_translation_lr: 0.0003
+      pose_refinement_start_step: 100
+      pose_refinement_prior_translation: 30
+      pose_refinement_prior_rotation: 30
 pipeline:
   mode: realtime
   pace: max
