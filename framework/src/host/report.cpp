@@ -334,6 +334,11 @@ std::string write_run_report(const std::string& run_dir) {
     << metric_cell(m, "tracking_fps", 1, 1, "") << "</td><td>" << metric_cell(m, "track_ms_median", 1, 1, "")
     << "</td><td>" << metric_cell(m, "peak_rss_bytes", 1.0 / (1 << 20), 0, " MiB") << "</td><td>"
     << metric_cell(m, "wall_time_s", 1, 1, " s") << "</td></tr></table>";
+  if (m.contains("frontend_memory_bytes")) {
+    h << "<p>The front end holds " << metric_cell(m, "frontend_keyframes", 1, 0, "") << " keyframes and "
+      << metric_cell(m, "frontend_points", 1, 0, "") << " points in "
+      << metric_cell(m, "frontend_memory_bytes", 1.0 / (1 << 20), 0, " MiB") << ".</p>";
+  }
   if (!maps.empty()) {
     h << "<table><tr><th>map</th><th>plugin</th><th>PSNR</th><th>Depth L1</th><th>iterations/s</th><th>loss</th>"
          "<th>memory</th></tr>";
