@@ -28,15 +28,18 @@ namespace orbeez::nerf {
 // One ray's loss from its samples (t, dt, density: n values in marching order, t increasing).
 // When d_density is not null, adds scale * dL/dsigma_i to d_density[i]. Double precision inside.
 // counted (optional) gets the samples in front of the early-termination cut (the others weigh 0).
+// normalize_epsilon > 0: the opacity-normalised loss L_dist / (W + eps)^2 (W = sum w_i, the ray's
+// opacity) and its gradient, which only concentrating the weight lowers (Eq. 15 itself, quadratic
+// in the weights, also falls when a ray turns transparent); 0 = Eq. 15 as is.
 double distortion_loss_ray(const float* t, const float* dt, const float* density, std::uint32_t n,
                            float min_transmittance, double scale, float* d_density,
-                           std::uint32_t* counted = nullptr);
+                           std::uint32_t* counted = nullptr, double normalize_epsilon = 0.0);
 
 // Every ray of a batch (ray_ranges: first sample, count per ray): returns weight * the mean of
 // L_dist over the rays and adds its gradient, weight / ray_count * dL_ray/dsigma, into d_density.
 // counted (optional) gets the samples of all rays in front of their early-termination cut.
 double distortion_loss_batch(const float* t, const float* dt, const float* density, const std::uint32_t* ray_ranges,
                              std::uint32_t ray_count, float min_transmittance, double weight, float* d_density,
-                             std::uint64_t* counted = nullptr);
+                             std::uint64_t* counted = nullptr, double normalize_epsilon = 0.0);
 
 }  // namespace orbeez::nerf

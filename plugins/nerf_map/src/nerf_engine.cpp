@@ -720,7 +720,7 @@ Status NerfEngine::add_distortion_gradient(std::uint32_t rays, std::uint32_t sam
   std::uint64_t counted = 0;
   loss = distortion_loss_batch(host_t_.data(), host_dt_.data(), host_density_.data(), host_ranges_.data(), rays,
                                composite.min_transmittance, options_.distortion_weight, host_d_density_.data(),
-                               &counted);
+                               &counted, options_.distortion_normalization);
   last_distortion_loss_ = loss;
   last_counted_fraction_ = sample_count > 0 ? static_cast<double>(counted) / sample_count : 0.0;
   return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);

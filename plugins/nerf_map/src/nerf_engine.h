@@ -53,6 +53,9 @@ struct NerfOptions {
   // mip-NeRF 360's distortion loss (Eq. 15, distortion_loss.h) on the training rays' weights,
   // times this weight, added to the colour loss; 0 = off (the step is then exactly as without it).
   float distortion_weight = 0.0f;
+  // > 0: the distortion loss divided by (ray opacity + this)^2 (distortion_loss.h), so a ray lowers
+  // it only by concentrating its weight, not by turning transparent; 0 = Eq. 15 as is.
+  double distortion_normalization = 0.0;
   sdk::LossConfig loss;
   std::uint32_t recent_keyframes = 4;
   double recent_fraction = 0.25;

@@ -90,6 +90,7 @@ class NerfMap : public Map {
     }
     o.depth_weight = static_cast<float>(params.get_real("depth_weight"));
     o.distortion_weight = static_cast<float>(params.get_real("distortion_weight"));
+    o.distortion_normalization = params.get_real("distortion_normalization");
     const std::string& loss = params.get_string("loss");
     o.loss.kind = loss == "huber" ? LossKind::huber : LossKind::l2;
     o.loss.huber_delta = static_cast<float>(params.get_real("huber_delta"));
@@ -246,6 +247,9 @@ const ParamSpec kParams[] = {
     {"distortion_weight", ParamType::real, "0",
      "weight of mip-NeRF 360's distortion loss (Eq. 15) on the training rays' weights, distances in field units "
      "(0 = off); concentrates each ray's weight at one surface", 0, 1e3},
+    {"distortion_normalization", ParamType::real, "0",
+     "> 0: the distortion loss divided by (ray opacity + this)^2, so a ray lowers it only by concentrating its weight, "
+     "not by turning transparent (0 = Eq. 15 as is)", 0, 10},
     {"loss", ParamType::string, "l2", "colour loss", 1, 0, "l2|huber"},
     {"huber_delta", ParamType::real, "0.1", "Huber loss transition", 1e-6, 10},
     {"recent_keyframes", ParamType::integer, "4", "newest keyframes whose rays are weighted up", 0, 1e6},

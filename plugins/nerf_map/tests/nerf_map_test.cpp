@@ -489,6 +489,66 @@ TEST(DistortionLoss, DensityGradientMatchesCentralDifferences) {
   }
 }
 
+// distortion_normalization: L_dist / (W + eps)^2 (W = the ray's opacity). Its gradient against
+// central differences of that quotient by definition, and against the closed form of a
+// homogeneous medium filling [a, a + len): for a faint medium the weight is uniform and L / W^2 is
+// the uniform distribution's mean |u - v| = len / 3, the largest any weight along that stretch can
+// have. Eq. 15 itself falls quadratically as the medium fades (a ray lowers it by turning
+// transparent); the normalised loss rises (it only falls when the weight concentrates).
+TEST(DistortionLoss, NormalisedLossIgnoresOpacityAndItsGradientMatchesCentralDifferences) {
+  const double eps = 0.05;
+  const auto normalised_by_definition = [&](const DistortionRay& ray, const std::vector<float>& density) {
+    double W = 0.0, T = 1.0;
+    for (std::size_t i = 0; i < ray.t.size() && T >= 1e-4f; ++i) {
+      const double transmit = std::exp(-static_cast<double>(density[i]) * ray.dt[i]);
+      W += T * (1.0 - transmit);
+      T *= transmit;
+    }
+    return distortion_by_definition(ray.t, ray.dt, density, 1e-4f) / ((W + eps) * (W + eps));
+  };
+  for (unsigned seed = 1; seed <= 10; ++seed) {
+    DistortionRay ray(seed);
+    const auto n = static_cast<std::uint32_t>(ray.t.size());
+    std::vector<float> grad(n, 0.0f);
+    const double value = distortion_loss_ray(ray.t.data(), ray.dt.data(), ray.density.data(), n, 1e-4f, 1.0, grad.data(),
+                                             nullptr, eps);
+    EXPECT_NEAR(value, normalised_by_definition(ray, ray.density), 1e-10 * (1.0 + value)) << "seed " << seed;
+    double dot = 0.0, norm = 0.0, numeric_norm = 0.0, worst = 0.0;
+    std::vector<double> numeric(n);
+    for (std::uint32_t k = 0; k < n; ++k) {
+      const float h = 1e-3f * std::max(1.0f, ray.density[k]);
+      std::vector<float> plus = ray.density, minus = ray.density;
+      plus[k] += h;
+      minus[k] -= h;
+      const double hp = static_cast<double>(plus[k]) - ray.density[k], hm = static_cast<double>(ray.density[k]) - minus[k];
+      numeric[k] = (normalised_by_definition(ray, plus) - normalised_by_definition(ray, minus)) / (hp + hm);
+      norm += static_cast<double>(grad[k]) * grad[k];
+      numeric_norm += numeric[k] * numeric[k];
+      dot += grad[k] * numeric[k];
+    }
+    for (std::uint32_t k = 0; k < n; ++k) worst = std::max(worst, std::abs(grad[k] - numeric[k]));
+    EXPECT_LT(worst, 1e-3 * std::sqrt(numeric_norm)) << "seed " << seed;
+    EXPECT_GT(dot / std::sqrt(norm * numeric_norm), 0.99999) << "seed " << seed;
+  }
+  // Homogeneous medium: 200 contiguous steps of 0.005 over [0.1, 1.1).
+  const std::uint32_t n = 200;
+  std::vector<float> t(n), dt(n, 0.005f);
+  for (std::uint32_t i = 0; i < n; ++i) t[i] = 0.1f + 0.005f * static_cast<float>(i);
+  const double len = 1.0;
+  const auto losses = [&](float sigma, double normalize, double& opacity) {
+    const std::vector<float> density(n, sigma);
+    opacity = 1.0 - std::exp(-static_cast<double>(sigma) * len);
+    return distortion_loss_ray(t.data(), dt.data(), density.data(), n, 1e-4f, 1.0, nullptr, nullptr, normalize);
+  };
+  double W_faint = 0, W_fog = 0;
+  const double plain_faint = losses(0.01f, 0.0, W_faint), plain_fog = losses(1.0f, 0.0, W_fog);
+  const double norm_faint = losses(0.01f, 1e-9, W_faint), norm_fog = losses(1.0f, 1e-9, W_fog);
+  EXPECT_NEAR(norm_faint, len / 3.0, 0.01 * len / 3.0);  // uniform weight: mean |u - v| = len / 3
+  EXPECT_LT(plain_faint, 0.01 * plain_fog);               // Eq. 15: fading the fog lowers it 100x+
+  EXPECT_GT(norm_faint, norm_fog);                        // normalised: fading it raises it
+  EXPECT_NEAR(norm_fog, plain_fog / (W_fog * W_fog), 1e-6 * norm_fog);
+}
+
 TEST(DistortionLoss, OpaqueRaysStopAndBatchesAverageOverRays) {
   // Behind an opaque sample (T < 1e-4 after it) nothing counts and nothing gets a gradient.
   DistortionRay ray(3, 20);
