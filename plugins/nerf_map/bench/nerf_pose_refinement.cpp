@@ -20,6 +20,7 @@
 #include "nerf_engine.h"
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
+#include "bench_backend.h"
 #include "test_host.h"
 
 namespace {
@@ -28,16 +29,6 @@ using orbeez::nerf::NerfEngine;
 using orbeez::nerf::NerfOptions;
 constexpr double kPi = 3.14159265358979323846;
 
-ParamValue default_value(ParamType type, const std::string& text) {
-  switch (type) {
-    case ParamType::boolean: return text == "true";
-    case ParamType::integer: return static_cast<std::int64_t>(std::stoll(text));
-    case ParamType::real: return std::stod(text);
-    case ParamType::string: return text;
-    case ParamType::real_list: return std::vector<double>{};
-  }
-  return text;
-}
 
 ColorImage downscale(const ColorImage& in, int factor) {
   if (factor <= 1) return in;
@@ -81,20 +72,11 @@ int main(int argc, char** argv) {
     const std::size_t holdout = std::stoul(a["--holdout"]);
 
     orbeez::Registry registry({a["--plugins"]});
-    if (!registry.find("gpu_cpu")) {
-      std::fprintf(stderr, "nerf_pose_refinement: gpu_cpu plugin not found in %s\n", a["--plugins"].c_str());
-      return 1;
-    }
     orbeez::test::TestHost host;
-    auto backend = registry.create_compute("gpu_cpu");
-    ParamSet bp;
-    for (const auto& p : registry.find("gpu_cpu")->params) bp.set(p.name, default_value(p.type, p.default_value));
-    bp.set("threads", std::int64_t{std::stoi(a["--threads"])});
-    Status s = backend->configure(bp, host);
-    if (!s.is_ok() || !(s = backend->start()).is_ok()) {
-      std::fprintf(stderr, "nerf_pose_refinement: gpu_cpu: %s\n", s.to_string().c_str());
-      return 1;
-    }
+    auto backend = orbeez::nerf::bench::start_cpu_backend(registry, host, std::stoi(a["--threads"]), a["--plugins"],
+                                                          "nerf_pose_refinement");
+    if (!backend) return 1;
+    Status s;
     // nerf_map's defaults (plugin.cpp) and the lego config's aabb / background / samples.
     NerfOptions o;
     o.field.grid.per_level_scale = std::exp(std::log(2048.0 / 16.0) / 15.0);

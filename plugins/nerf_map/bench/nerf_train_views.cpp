@@ -28,23 +28,13 @@
 #include "orbeez/framework/evaluation.h"
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/registry.h"
+#include "bench_backend.h"
 #include "test_host.h"
 
 namespace {
 using namespace orbeez::sdk;
 using orbeez::nerf::NerfEngine;
 using orbeez::nerf::NerfOptions;
-
-ParamValue default_value(ParamType type, const std::string& text) {
-  switch (type) {
-    case ParamType::boolean: return text == "true";
-    case ParamType::integer: return static_cast<std::int64_t>(std::stoll(text));
-    case ParamType::real: return std::stod(text);
-    case ParamType::string: return text;
-    case ParamType::real_list: return std::vector<double>{};
-  }
-  return text;
-}
 
 struct TimedPose {
   double timestamp;
@@ -101,20 +91,11 @@ int main(int argc, char** argv) {
     const std::vector<TimedPose> trained = read_tum(argv[3]);
 
     orbeez::Registry registry({a["--plugins"]});
-    if (!registry.find("gpu_cpu")) {
-      std::fprintf(stderr, "nerf_train_views: gpu_cpu plugin not found in %s\n", a["--plugins"].c_str());
-      return 1;
-    }
     orbeez::test::TestHost host;
-    auto backend = registry.create_compute("gpu_cpu");
-    ParamSet bp;
-    for (const auto& p : registry.find("gpu_cpu")->params) bp.set(p.name, default_value(p.type, p.default_value));
-    bp.set("threads", std::int64_t{std::stoi(a["--threads"])});
-    Status s = backend->configure(bp, host);
-    if (!s.is_ok() || !(s = backend->start()).is_ok()) {
-      std::fprintf(stderr, "nerf_train_views: gpu_cpu: %s\n", s.to_string().c_str());
-      return 1;
-    }
+    auto backend = orbeez::nerf::bench::start_cpu_backend(registry, host, std::stoi(a["--threads"]), a["--plugins"],
+                                                          "nerf_train_views");
+    if (!backend) return 1;
+    Status s;
     NerfOptions o;  // nerf_map's default field shape (plugin.cpp), the 7-Scenes config's render settings
     o.field.grid.per_level_scale = std::exp(std::log(2048.0 / 16.0) / 15.0);
     o.field.grid.log2_table_size = std::stoi(a["--log2_table_size"]);

@@ -460,6 +460,18 @@ TEST(DistortionLoss, PrefixSumFormEqualsEquationFifteen) {
   }
 }
 
+// Central difference of loss(density) in density[k], the step relative to sigma_k (float steps,
+// so the taken step is measured back in double).
+template <typename Loss>
+double density_central_difference(const std::vector<float>& density, std::uint32_t k, const Loss& loss) {
+  const float h = 1e-3f * std::max(1.0f, density[k]);
+  std::vector<float> plus = density, minus = density;
+  plus[k] += h;
+  minus[k] -= h;
+  const double hp = static_cast<double>(plus[k]) - density[k], hm = static_cast<double>(density[k]) - minus[k];
+  return (loss(plus) - loss(minus)) / (hp + hm);
+}
+
 TEST(DistortionLoss, DensityGradientMatchesCentralDifferences) {
   for (unsigned seed = 1; seed <= 10; ++seed) {
     DistortionRay ray(seed);
@@ -469,14 +481,10 @@ TEST(DistortionLoss, DensityGradientMatchesCentralDifferences) {
     double norm = 0.0, dot = 0.0, numeric_norm = 0.0, worst = 0.0;
     std::vector<double> numeric(n);
     for (std::uint32_t k = 0; k < n; ++k) {
-      // Central differences of Eq. 15 by definition (double), step relative to sigma_k.
-      const float h = 1e-3f * std::max(1.0f, ray.density[k]);
-      std::vector<float> plus = ray.density, minus = ray.density;
-      plus[k] += h;
-      minus[k] -= h;
-      const double hp = static_cast<double>(plus[k]) - ray.density[k], hm = static_cast<double>(ray.density[k]) - minus[k];
-      numeric[k] = (distortion_by_definition(ray.t, ray.dt, plus, 1e-4f) -
-                    distortion_by_definition(ray.t, ray.dt, minus, 1e-4f)) / (hp + hm);
+      // Central differences of Eq. 15 by definition (double).
+      numeric[k] = density_central_difference(ray.density, k, [&](const std::vector<float>& density) {
+        return distortion_by_definition(ray.t, ray.dt, density, 1e-4f);
+      });
       const double analytic = grad[k] - 0.25;
       norm += analytic * analytic;
       numeric_norm += numeric[k] * numeric[k];
@@ -516,12 +524,8 @@ TEST(DistortionLoss, NormalisedLossIgnoresOpacityAndItsGradientMatchesCentralDif
     double dot = 0.0, norm = 0.0, numeric_norm = 0.0, worst = 0.0;
     std::vector<double> numeric(n);
     for (std::uint32_t k = 0; k < n; ++k) {
-      const float h = 1e-3f * std::max(1.0f, ray.density[k]);
-      std::vector<float> plus = ray.density, minus = ray.density;
-      plus[k] += h;
-      minus[k] -= h;
-      const double hp = static_cast<double>(plus[k]) - ray.density[k], hm = static_cast<double>(ray.density[k]) - minus[k];
-      numeric[k] = (normalised_by_definition(ray, plus) - normalised_by_definition(ray, minus)) / (hp + hm);
+      numeric[k] = density_central_difference(
+          ray.density, k, [&](const std::vector<float>& density) { return normalised_by_definition(ray, density); });
       norm += static_cast<double>(grad[k]) * grad[k];
       numeric_norm += numeric[k] * numeric[k];
       dot += grad[k] * numeric[k];
