@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <cstdio>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -24,6 +25,20 @@ inline sdk::ParamValue default_value(sdk::ParamType type, const std::string& tex
     case sdk::ParamType::real_list: return std::vector<double>{};
   }
   return text;
+}
+
+// "--name value" pairs from argv[first..] into `options`, which holds every accepted name with its
+// default. An unknown name prints "<tool>: unknown option ..." and returns false.
+inline bool parse_options(int argc, char** argv, int first, std::map<std::string, std::string>& options,
+                          const char* tool) {
+  for (int i = first; i + 1 < argc; i += 2) {
+    if (!options.count(argv[i])) {
+      std::fprintf(stderr, "%s: unknown option %s\n", tool, argv[i]);
+      return false;
+    }
+    options[argv[i]] = argv[i + 1];
+  }
+  return true;
 }
 
 // gpu_cpu from `registry`, configured with its defaults and `threads`, started. On failure prints

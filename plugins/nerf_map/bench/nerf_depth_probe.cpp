@@ -51,13 +51,7 @@ int main(int argc, char** argv) {
   std::map<std::string, std::string> a = {{"--format", "7scenes"}, {"--stride", "50"},  {"--scale", "0.25"},
                                           {"--band", "0.1"},       {"--maps", ""},      {"--threads", "2"},
                                           {"--plugins", "build/plugins"}, {"--log2_table_size", "19"}};
-  for (int i = 3; i + 1 < argc; i += 2) {
-    if (!a.count(argv[i])) {
-      std::fprintf(stderr, "nerf_depth_probe: unknown option %s\n", argv[i]);
-      return 2;
-    }
-    a[argv[i]] = argv[i + 1];
-  }
+  if (!orbeez::nerf::bench::parse_options(argc, argv, 3, a, "nerf_depth_probe")) return 2;
   try {
     orbeez::DatasetOptions options;
     options.format = a["--format"];

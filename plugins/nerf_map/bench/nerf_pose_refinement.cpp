@@ -55,13 +55,7 @@ int main(int argc, char** argv) {
                                           {"--translation", "0.02"}, {"--degrees", "1"}, {"--scale", "0.5"},
                                           {"--holdout", "8"},    {"--lr", "1e-3"},         {"--start", "200"},
                                           {"--threads", "2"},    {"--background", "1"},    {"--plugins", "build/plugins"}};
-  for (int i = 2; i + 1 < argc; i += 2) {
-    if (!a.count(argv[i])) {
-      std::fprintf(stderr, "nerf_pose_refinement: unknown option %s\n", argv[i]);
-      return 2;
-    }
-    a[argv[i]] = argv[i + 1];
-  }
+  if (!orbeez::nerf::bench::parse_options(argc, argv, 2, a, "nerf_pose_refinement")) return 2;
   try {
     orbeez::DatasetOptions options;
     options.format = a["--format"];

@@ -73,13 +73,7 @@ int main(int argc, char** argv) {
                                           {"--log2_table_size", "17"},
                                           {"--threads", "2"},
                                           {"--plugins", "build/plugins"}};
-  for (int i = 4; i + 1 < argc; i += 2) {
-    if (!a.count(argv[i])) {
-      std::fprintf(stderr, "nerf_train_views: unknown option %s\n", argv[i]);
-      return 2;
-    }
-    a[argv[i]] = argv[i + 1];
-  }
+  if (!orbeez::nerf::bench::parse_options(argc, argv, 4, a, "nerf_train_views")) return 2;
   try {
     orbeez::DatasetOptions options;
     options.format = a["--format"];
