@@ -792,7 +792,10 @@ Status NerfEngine::update_occupancy() {
     if (!clipped || !outside_cells_[i]) sum += density[i];
   const std::size_t counted = density.size() - (clipped ? outside_count_ : 0);
   const float mean = static_cast<float>(sum / static_cast<double>(std::max<std::size_t>(1, counted)));
-  const float threshold = std::min(occupancy_sigma_threshold(), mean);
+  float threshold = std::min(occupancy_sigma_threshold(), mean);
+  if (options_.occupancy_late_threshold > 0 && steps_ >= options_.occupancy_late_step) {
+    threshold = std::max(threshold, options_.occupancy_late_threshold / sdk::MarchConfig{}.min_step);
+  }
   std::size_t occupied_cells = 0;
   std::fill(bits.begin(), bits.end(), 0);
   for (std::size_t i = 0; i < density.size(); ++i) {

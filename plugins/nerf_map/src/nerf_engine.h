@@ -44,6 +44,16 @@ struct NerfOptions {
   float occupancy_decay = 0.95f;
   float occupancy_threshold = 0.01f;
   bool adaptive_occupancy_threshold = true;  // min(threshold, mean density) as instant-ngp
+  // Late occupancy threshold (opacity per minimal step, as occupancy_threshold; 0 = off): from
+  // training step occupancy_late_step on, a cell is occupied only above max(the threshold above,
+  // occupancy_late_threshold / min_step), without the cap by the grid's mean density that keeps a
+  // young field from emptying the grid. Cells whose density stayed low (fog in front of the
+  // surfaces) leave the bitfield, so rays spend their samples on the surfaces (instant-ngp's grid,
+  // Mueller et al. 2022, App. E.2, with its threshold raised late). Adaptive threshold only.
+  // 7-Scenes, 2000 steps: 0.01 from step 1000 (the cap lifted only) Depth L1 0.163 -> 0.159 m,
+  // -0.10 dB; 0.02 / 0.05 cull faint surfaces too (worse; nerf_map README).
+  float occupancy_late_threshold = 0.0f;
+  std::uint64_t occupancy_late_step = 0;
   float triangulation_weight = 0.1f;
   std::uint32_t triangulation_count = 64;
   std::uint32_t triangulation_boost = 64;

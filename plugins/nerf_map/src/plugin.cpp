@@ -91,6 +91,8 @@ class NerfMap : public Map {
     o.depth_weight = static_cast<float>(params.get_real("depth_weight"));
     o.distortion_weight = static_cast<float>(params.get_real("distortion_weight"));
     o.distortion_normalization = params.get_real("distortion_normalization");
+    o.occupancy_late_threshold = static_cast<float>(params.get_real("occupancy_late_threshold"));
+    o.occupancy_late_step = static_cast<std::uint64_t>(params.get_int("occupancy_late_step"));
     const std::string& loss = params.get_string("loss");
     o.loss.kind = loss == "huber" ? LossKind::huber : LossKind::l2;
     o.loss.huber_delta = static_cast<float>(params.get_real("huber_delta"));
@@ -250,6 +252,10 @@ const ParamSpec kParams[] = {
     {"distortion_normalization", ParamType::real, "0",
      "> 0: the distortion loss divided by (ray opacity + this)^2, so a ray lowers it only by concentrating its weight, "
      "not by turning transparent (0 = Eq. 15 as is)", 0, 10},
+    {"occupancy_late_threshold", ParamType::real, "0",
+     "> 0: from occupancy_late_step on, cells are occupied only above max(adaptive threshold, this opacity per minimal "
+     "step), not capped by the mean density (0 = off)", 0, 1},
+    {"occupancy_late_step", ParamType::integer, "0", "training step from which occupancy_late_threshold applies", 0, 1e12},
     {"loss", ParamType::string, "l2", "colour loss", 1, 0, "l2|huber"},
     {"huber_delta", ParamType::real, "0.1", "Huber loss transition", 1e-6, 10},
     {"recent_keyframes", ParamType::integer, "4", "newest keyframes whose rays are weighted up", 0, 1e6},

@@ -1362,6 +1362,9 @@ WeightSpread weight_spread(const std::vector<NerfEngine::RayProbe>& probes, cons
 // 19.85 -> 19.36 dB, median depth error 3.7 -> 3.1 cm, 1200 / 1192 of 1200 rays hit.
 constexpr float kTestDistortionWeight = 0.1f;
 
+// The late occupancy threshold of its test (opacity per minimal step; the default threshold is 0.01).
+constexpr float kTestLateOccupancyThreshold = 0.05f;
+
 // distortion_weight > 0: the same training (seed, steps) with the loss pulls each ray's weight
 // together at the plane - a smaller spread and more of the weight within 10 cm of the true
 // surface at a held-out view - and the median depth stays on the plane.
@@ -1408,6 +1411,60 @@ TEST(NerfMapBackend, DistortionLossConcentratesTheWeightAtTheSurface) {
   EXPECT_GT(spread[1].rays, spread[0].rays / 2);
   EXPECT_LT(median_error[1], 0.05);
   EXPECT_GT(psnr_of[1], psnr_of[0] - 1.0);
+}
+
+// occupancy_late_threshold: from occupancy_late_step on, cells below the late threshold leave the
+// bitfield (no cap by the mean density), so fewer cells stay occupied and training rays take
+// fewer samples, while the plane keeps its depth at a held-out view; before the step the grid is
+// the plain one.
+TEST(NerfMapBackend, LateOccupancyThresholdCullsLowDensityCells) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 12;
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+  double occupied_of[2] = {0, 0}, occupied_before[2] = {0, 0}, samples_of[2] = {0, 0}, psnr_of[2] = {0, 0},
+         median_error[2] = {0, 0};
+  for (int late = 0; late < 2; ++late) {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;
+    o.occupancy_late_threshold = late ? kTestLateOccupancyThreshold : 0.0f;
+    o.occupancy_late_step = 200;
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    StepResult r;
+    double samples = 0, rays = 0;
+    for (int k = 0; k < 40; ++k) {  // 400 steps; samples per ray over the last 150
+      ASSERT_TRUE(engine.step(StepBudget{0, 10}, r).is_ok());
+      if (k == 19) occupied_before[late] = stat_of(engine, "occupied_fraction");
+      if (k >= 25) {
+        samples += engine.last_samples_per_step();
+        rays += engine.rays_per_step();
+      }
+    }
+    samples_of[late] = samples / rays;
+    occupied_of[late] = stat_of(engine, "occupied_fraction");
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_of[late] = psnr(out.color, truth_color);
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    median_error[late] = errors[errors.size() / 2];
+  }
+  std::cout << "[ late occ ] threshold " << kTestLateOccupancyThreshold << " from step 200: occupied at 200 "
+            << occupied_before[0] << " / " << occupied_before[1] << ", at 400 " << occupied_of[0] << " -> "
+            << occupied_of[1] << ", training samples per ray " << samples_of[0] << " -> " << samples_of[1]
+            << ", PSNR " << psnr_of[0] << " -> " << psnr_of[1] << " dB, median depth error " << median_error[0]
+            << " -> " << median_error[1] << " m\n";
+  EXPECT_EQ(occupied_before[1], occupied_before[0]);
+  EXPECT_LT(occupied_of[1], 0.8 * occupied_of[0]);
+  EXPECT_LT(samples_of[1], 0.9 * samples_of[0]);
+  EXPECT_GT(psnr_of[1], psnr_of[0] - 1.0);
+  EXPECT_LT(median_error[1], 0.05);
 }
 
 // Realtime hosts can deliver a keyframe before its sparse points: the first steps then fix the
