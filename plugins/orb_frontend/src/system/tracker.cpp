@@ -615,8 +615,10 @@ bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_que
   // brings no points until it is triangulated with its neighbours, so while exploring every
   // tracked point is an old, well-observed one and the test starved the map (7-Scenes mono:
   // 39 % tracked). Never when tracking weakens (`weak`): that keyframe is needed to go on.
+  // Measured once per RGB-D candidate: the gate and the decision's log line both use it.
+  const double redundant = calibration_.rgbd ? redundant_fraction(frame) : 0.0;
   if (calibration_.rgbd && options_.keyframe_redundancy_rgbd > 0 && !weak && keyframes >= 2 &&
-      redundant_fraction(frame) >= options_.keyframe_redundancy_rgbd) {
+      redundant >= options_.keyframe_redundancy_rgbd) {
     ++redundant_candidates_;
     log("keyframe turned down as redundant at frame " + std::to_string(frame.index));
     return false;
@@ -625,7 +627,7 @@ bool Tracker::need_new_keyframe(const TrackFrame& frame, std::size_t mapping_que
       " established inliers vs " + std::to_string(reference_matches) + " of reference keyframe " +
       std::to_string(reference_keyframe_) + (need_close ? ", close points needed" : "") +
       (interval ? ", interval" : "") + (weak ? ", weak" : "") +
-      (calibration_.rgbd ? ", redundant fraction " + std::to_string(redundant_fraction(frame)) : std::string()));
+      (calibration_.rgbd ? ", redundant fraction " + std::to_string(redundant) : std::string()));
   return true;
 }
 
