@@ -47,8 +47,25 @@ sdk::Status compute_scene_bounds(const BoundsOptions& options, const std::vector
       box.max[axis] = quantile(values, 1.0 - options.point_quantile);
     }
     // Include the cameras: the space between them and the surfaces is what rays cross.
+    std::vector<Eigen::Vector3d> cameras;
     for (const auto& c : camera_centres)
-      if (c.allFinite()) box.extend(c);
+      if (c.allFinite()) cameras.push_back(c);
+    for (const auto& c : cameras) box.extend(c);
+    if (options.view_sphere && !cameras.empty()) {
+      // The view distance is robust like the box: the same quantile drops stray far points.
+      std::vector<double> distances;
+      distances.reserve(points.size());
+      for (const auto& p : points) {
+        double nearest = 1e300;
+        for (const auto& c : cameras) nearest = std::min(nearest, (p - c).norm());
+        distances.push_back(nearest);
+      }
+      const double radius = quantile(distances, 1.0 - options.point_quantile);
+      for (const auto& c : cameras) {
+        box.extend(c - Eigen::Vector3d::Constant(radius));
+        box.extend(c + Eigen::Vector3d::Constant(radius));
+      }
+    }
     const Eigen::Vector3d grow = box.extent() * options.margin;
     box.min -= grow;
     box.max += grow;

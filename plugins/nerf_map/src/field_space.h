@@ -47,6 +47,12 @@ struct BoundsOptions {
   double fallback_margin_m = 1.5;  // metres around the camera centres when no points are known
   double point_quantile = 0.02;    // robust box: drop this fraction of outliers per axis and side
   int min_points = 16;             // fewer sparse points -> camera-centre fallback
+  // Inside-out captures (a room scanned from within): the box is fixed at the first training step,
+  // when the first views have seen one side of the room only, and whatever lies outside it is
+  // never mapped. With this on, the box also holds a sphere around every camera centre of radius
+  // the (1 - point_quantile) quantile of the sparse points' distances to their nearest camera: a
+  // camera that turns may see as far as the first views did.
+  bool view_sphere = false;
   // 1 = the unit cube only (the backends' hash encoding covers [0,1]^3 and clamps beyond it);
   // 0 = enough to contain every camera centre, and then one more (instant-ngp's aabb_scale).
   int cascades = 1;
@@ -61,7 +67,8 @@ struct SceneBounds {
   BoundsSource source = BoundsSource::camera_centres;
 };
 
-// Content box: the given aabb, else the robust box of the sparse points (with the margin), else
+// Content box: the given aabb, else the robust box of the sparse points (grown to the cameras'
+// view spheres with view_sphere, then the margin), else
 // the camera centres' box grown by fallback_margin_m. Fails (invalid_argument) on a malformed
 // aabb or when there is neither an aabb, nor points, nor a camera.
 sdk::Status compute_scene_bounds(const BoundsOptions& options, const std::vector<Eigen::Vector3d>& sparse_points,

@@ -62,6 +62,7 @@ class NerfMap : public Map {
     }
     o.bounds.margin = params.get_real("bounds_margin");
     o.bounds.fallback_margin_m = params.get_real("fallback_margin");
+    o.bounds.view_sphere = params.get_bool("bounds_view_sphere");
     o.bounds.cascades = static_cast<int>(params.get_int("cascades"));
     o.target_samples = static_cast<std::uint32_t>(params.get_int("samples_per_step"));
     o.initial_rays = static_cast<std::uint32_t>(params.get_int("rays_per_step"));
@@ -222,6 +223,9 @@ const ParamSpec kParams[] = {
     {"cascades", ParamType::integer, "1", "occupancy cascades (1 = the unit cube the hash encoding covers; 0 = enough for every camera, plus one)", 0, 8},
     {"aabb", ParamType::real_list, "[]", "scene box [xmin, ymin, zmin, xmax, ymax, zmax] in world metres (empty = from sparse points / cameras)"},
     {"bounds_margin", ParamType::real, "0.1", "margin added to the sparse-point box, fraction of its size per side", 0, 10},
+    {"bounds_view_sphere", ParamType::boolean, "false",
+     "inside-out captures (a room scanned from within): the box also holds a sphere around each camera of the first views' "
+     "sparse-point distance (their 98 % quantile)"},
     {"fallback_margin", ParamType::real, "1.5", "metres around the camera centres when there are no sparse points", 0.01, 1e4},
     {"samples_per_step", ParamType::integer, "262144", "target samples per training step (rays adapt to it)", 256, 1 << 24},
     {"rays_per_step", ParamType::integer, "4096", "initial rays per training step", 1, 1 << 22},

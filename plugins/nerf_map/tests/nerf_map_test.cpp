@@ -113,6 +113,51 @@ TEST(FieldSpace, SparsePointsGiveRobustBoxIncludingCameras) {
   EXPECT_LT(inside, 2000);
 }
 
+// A room 6 x 3 x 5 m scanned from inside: the first views (cameras near the centre, looking at
+// +x) see only the wall at x = 3. The points' box leaves out the rest of the room, which the later
+// views see; the view sphere (the first views' 98 % distance around each camera) holds it.
+TEST(FieldSpace, ViewSphereHoldsARoomSeenFromInside) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::vector<Eigen::Vector3d> wall;
+  for (int i = 0; i < 3000; ++i) wall.emplace_back(3.0, 1.6 * u(rng) - 0.8, 2.4 * u(rng) - 1.2);
+  const std::vector<Eigen::Vector3d> cams{Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(0.2, 0.05, 0.1)};
+  BoundsOptions o;
+  o.margin = 0.0;
+  SceneBounds points_only, sphere;
+  ASSERT_TRUE(compute_scene_bounds(o, wall, cams, points_only).is_ok());
+  o.view_sphere = true;
+  ASSERT_TRUE(compute_scene_bounds(o, wall, cams, sphere).is_ok());
+  EXPECT_EQ(sphere.source, BoundsSource::sparse_points);
+  const Aabb room{Eigen::Vector3d(-3, -1.5, -2.5), Eigen::Vector3d(3, 1.5, 2.5)};
+  // Without the option the box ends at the cameras (x >= 0): half the room is outside.
+  EXPECT_NEAR(points_only.content.min.x(), 0.0, 1e-12);
+  // The radius is the 98 % quantile of the wall's distances to the nearest camera: between the
+  // wall's nearest distance (2.8 m, from the second camera) and its farthest corner (3.4 m).
+  const double radius = sphere.content.max.x() - 0.2;
+  EXPECT_GT(radius, 3.0);
+  EXPECT_LT(radius, 3.4);
+  EXPECT_NEAR(sphere.content.min.x(), -radius, 1e-12);
+  EXPECT_NEAR(sphere.content.min.y(), -radius, 1e-12);
+  EXPECT_NEAR(sphere.content.max.z(), 0.1 + radius, 1e-12);
+  for (int axis = 0; axis < 3; ++axis) {
+    EXPECT_LE(sphere.content.min[axis], room.min[axis]) << axis;
+    EXPECT_GE(sphere.content.max[axis], room.max[axis]) << axis;
+  }
+  // The field cube holds the whole room in cascade 0.
+  const WorldToField w = make_world_to_field(o, sphere, cams);
+  const WorldToField points_field = make_world_to_field(o, points_only, cams);
+  for (int corner = 0; corner < 8; ++corner) {
+    const Eigen::Vector3d p(corner & 1 ? room.max.x() : room.min.x(), corner & 2 ? room.max.y() : room.min.y(),
+                            corner & 4 ? room.max.z() : room.min.z());
+    EXPECT_TRUE(w.inside_cascade(w.to_field(p), 0)) << corner;
+    // Without it, the far wall (x = -3) lies outside the field.
+    if (!(corner & 1)) {
+      EXPECT_FALSE(points_field.inside_cascade(points_field.to_field(p), 0)) << corner;
+    }
+  }
+}
+
 TEST(FieldSpace, CameraCentreFallbackWithoutPoints) {
   BoundsOptions o;
   o.fallback_margin_m = 1.5;
