@@ -2,7 +2,8 @@
 # (nerf_map_core, SDK + Eigen only: every kernel runs in the configured ComputeBackend) shared by
 # the plugin and the tests.
 add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
-  src/pose_refinement.cpp src/distortion_loss.cpp src/color_extrinsic.cpp)
+  src/pose_refinement.cpp src/distortion_loss.cpp src/color_extrinsic.cpp src/keyframe_exposure.cpp
+  src/opacity_prior.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
 target_compile_features(nerf_map_core PUBLIC cxx_std_17)

@@ -34,7 +34,7 @@ bool finite_pose(const sdk::SE3& T) {
 
 NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend, sdk::HostContext* host)
     : options_(options), backend_(backend), host_(host), layout_(sdk::field_layout(options.field)),
-      refiner_(options.pose_refinement), extrinsic_(options.color_extrinsic) {
+      refiner_(options.pose_refinement), extrinsic_(options.color_extrinsic), exposure_(options.keyframe_exposure) {
   grid_.resolution = options_.grid_resolution;
   rays_per_step_ = options_.initial_rays;
 }
@@ -51,7 +51,7 @@ void NerfEngine::release_all() {
                     &ray_directions_, &target_rgba_, &target_depth_, &ray_frame_index_, &sample_positions_,
                     &sample_directions_, &sample_t_, &sample_dt_, &ray_ranges_, &sample_density_, &sample_rgb_,
                     &weights_, &ray_rgb_, &ray_depth_, &ray_opacity_, &d_ray_rgb_, &d_ray_depth_, &d_density_,
-                    &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_}) {
+                    &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_, &corrected_rgb_}) {
     free_buffer(*b);
   }
   release_pose_refinement();
@@ -142,6 +142,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
   record_index_[k.id] = records_.size();
   records_.push_back(std::move(r));
   refiner_.resize(records_.size());
+  exposure_.resize(records_.size());
   clip_inputs_changed_ = true;  // a new camera centre for the clip box
   images_dirty_ = true;
   frames_dirty_ = true;
@@ -642,8 +643,13 @@ Status NerfEngine::train_step(double& loss) {
   ORBEEZ_RETURN_IF_ERROR(backend_.composite_forward(composite, samples, rays, sample_density_.handle,
                                                     sample_rgb_.handle, out));
   double color = 0, depth = 0;
-  ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, ray_rgb_.handle, target_rgba_.handle, rays,
-                                             d_ray_rgb_.handle, color));
+  const bool exposure = exposure_.active(steps_);
+  if (exposure) {
+    ORBEEZ_RETURN_IF_ERROR(exposure_color_loss(rays, color));
+  } else {
+    ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, ray_rgb_.handle, target_rgba_.handle, rays,
+                                               d_ray_rgb_.handle, color));
+  }
   if (use_depth) {
     ORBEEZ_RETURN_IF_ERROR(backend_.depth_loss(options_.loss, options_.depth_weight, ray_depth_.handle,
                                                target_depth_.handle, rays, d_ray_depth_.handle, depth));
@@ -659,6 +665,11 @@ Status NerfEngine::train_step(double& loss) {
       double distortion = 0;
       ORBEEZ_RETURN_IF_ERROR(add_distortion_gradient(rays, marched.sample_count, composite, distortion));
       loss += distortion;
+    }
+    if (options_.opacity_prior_weight > 0 && steps_ >= options_.opacity_prior_start_step) {
+      double opacity = 0;
+      ORBEEZ_RETURN_IF_ERROR(add_opacity_prior_gradient(rays, marched.sample_count, composite, opacity));
+      loss += opacity;
     }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
     if (refiner_.active(steps_) || extrinsic_.active(steps_)) {
@@ -677,6 +688,7 @@ Status NerfEngine::train_step(double& loss) {
     adam.l2 = options_.l2;
     ORBEEZ_RETURN_IF_ERROR(backend_.adam_step(adam, params_.handle, gradients_.handle, adam_m_.handle,
                                               adam_v_.handle, layout_.hash_count, layout_.mlp_count, adam_steps_));
+    if (exposure) exposure_.step();  // from this step's gradients, as the field's Adam step
     // Ray-casting triangulation (Sec. IV-C): count high-weight samples per cell.
     ORBEEZ_RETURN_IF_ERROR(backend_.triangulation_accumulate(grid_, counters_.handle, samples, weights_.handle,
                                                              marched.sample_count, options_.triangulation_weight));
@@ -705,6 +717,50 @@ Status NerfEngine::train_step(double& loss) {
 // host between composite_backward and field_backward: download t, dt, sigma, the ray ranges and
 // dL/dsigma, add weight * dL_dist/dsigma (distortion_loss.h), upload dL/dsigma. On gpu_cpu the
 // transfers are copies of ~1 MB per step at 64 Ki samples.
+// The opacity prior (opacity_prior.h) acts on dL/dsigma, which composite_backward's per-ray
+// inputs cannot carry: as the distortion loss, a host round trip of dt, sigma, the ray ranges and
+// dL/dsigma between composite_backward and field_backward.
+Status NerfEngine::add_opacity_prior_gradient(std::uint32_t rays, std::uint32_t sample_count,
+                                              const sdk::CompositeConfig& composite, double& loss) {
+  host_dt_.resize(sample_count);
+  host_density_.resize(sample_count);
+  host_d_density_.resize(sample_count);
+  host_ranges_.resize(2ull * rays);
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull));
+  loss = opacity_prior_batch(options_.opacity_prior, host_dt_.data(), host_density_.data(), host_ranges_.data(), rays,
+                             composite.min_transmittance, options_.opacity_prior_weight, host_d_density_.data(),
+                             &last_training_opacity_);
+  last_opacity_prior_loss_ = loss;
+  return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
+}
+
+// The colour loss through the keyframes' corrections (keyframe_exposure.h). The backend's loss
+// kernel runs on C' = g C + b (a scratch buffer: composite_backward reads the uncorrected
+// composite from ray_rgb_), so any LossKind applies; the host then turns dL/dC' into dL/dC = g dL/dC'
+// for composite_backward and keeps dL/d(s, b) for the keyframes' Adam step.
+Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
+  ORBEEZ_RETURN_IF_ERROR(ensure(corrected_rgb_, rays * 12ull));
+  host_ray_rgb_.resize(3ull * rays);
+  host_d_ray_rgb_.resize(3ull * rays);
+  host_ray_record_.resize(rays);
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_rgb_.handle, 0, host_ray_rgb_.data(), host_ray_rgb_.size() * 4));
+  ORBEEZ_RETURN_IF_ERROR(
+      backend_.download(ray_frame_index_.handle, 0, host_ray_record_.data(), host_ray_record_.size() * 4));
+  // Buffer frames -> keyframe records (the training order repeats the newest keyframes).
+  for (auto& f : host_ray_record_) f = f < frame_record_.size() ? frame_record_[f] : ~0u;
+  exposure_.apply(host_ray_record_, host_ray_rgb_, host_corrected_rgb_);
+  ORBEEZ_RETURN_IF_ERROR(
+      backend_.upload(corrected_rgb_.handle, 0, host_corrected_rgb_.data(), host_corrected_rgb_.size() * 4));
+  ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, corrected_rgb_.handle, target_rgba_.handle, rays,
+                                             d_ray_rgb_.handle, loss));
+  ORBEEZ_RETURN_IF_ERROR(backend_.download(d_ray_rgb_.handle, 0, host_d_ray_rgb_.data(), host_d_ray_rgb_.size() * 4));
+  exposure_.backward(host_ray_record_, host_ray_rgb_, host_d_ray_rgb_);
+  return backend_.upload(d_ray_rgb_.handle, 0, host_d_ray_rgb_.data(), host_d_ray_rgb_.size() * 4);
+}
+
 Status NerfEngine::add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count,
                                            const sdk::CompositeConfig& composite, double& loss) {
   host_t_.resize(sample_count);
@@ -1395,6 +1451,13 @@ Status NerfEngine::save(const std::string& dir) {
   ORBEEZ_RETURN_IF_ERROR(write_refined_poses(dir));
   // The learned colour extrinsic next to the snapshot (its format stays as it is).
   if (options_.color_extrinsic.enabled) ORBEEZ_RETURN_IF_ERROR(extrinsic_.write(dir + "/" + kColorExtrinsicFile));
+  // The learned exposure corrections next to it, by keyframe id (a map that resumes keeps them).
+  if (options_.keyframe_exposure.enabled) {
+    std::vector<std::uint64_t> ids;
+    for (const Record& r : records_) ids.push_back(r.id);
+    if (!exposure_.write(dir + "/" + kKeyframeExposureFile, ids))
+      return Status::io_error("nerf_map: cannot write " + dir + "/" + kKeyframeExposureFile);
+  }
   return write_snapshot(dir + "/" + kSnapshotFile, s);
 }
 
@@ -1458,6 +1521,14 @@ Status NerfEngine::load(const std::string& dir) {
   }
   refiner_ = PoseRefiner(options_.pose_refinement);  // the snapshot's poses are the refined ones
   refiner_.resize(records_.size());
+  exposure_ = KeyframeExposure(options_.keyframe_exposure);
+  exposure_.resize(records_.size());
+  if (options_.keyframe_exposure.enabled && std::filesystem::exists(dir + "/" + kKeyframeExposureFile)) {
+    std::vector<std::uint64_t> ids;
+    for (const Record& r : records_) ids.push_back(r.id);
+    if (!exposure_.read(dir + "/" + kKeyframeExposureFile, ids))
+      return Status::io_error("nerf_map: cannot read " + dir + "/" + kKeyframeExposureFile);
+  }
   steps_ = s.steps;
   adam_steps_ = s.adam_steps;
   rays_per_step_ = s.rays_per_step;
@@ -1514,6 +1585,10 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
     // Share of the last step's samples in front of the T < 1e-4 cut (the rest get no gradient).
     stats.extra.emplace_back("training_counted_fraction", last_counted_fraction_);
   }
+  if (options_.opacity_prior_weight > 0) {
+    stats.extra.emplace_back("opacity_prior_loss", last_opacity_prior_loss_);
+    stats.extra.emplace_back("training_mean_opacity", last_training_opacity_);  // of the last step's rays
+  }
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
   stats.extra.emplace_back("occupied_fraction", occupied_fraction_);
@@ -1530,6 +1605,14 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
       stats.extra.emplace_back(std::string("color_extrinsic_t") + axes[k] + "_m", extrinsic_.tau()[k]);
       stats.extra.emplace_back(std::string("color_extrinsic_r") + axes[k] + "_deg", kDeg * extrinsic_.phi()[k]);
     }
+  }
+  if (options_.keyframe_exposure.enabled) {
+    const KeyframeExposure::Summary e = exposure_.summary();
+    stats.extra.emplace_back("keyframe_exposure_steps", static_cast<double>(e.steps));
+    stats.extra.emplace_back("keyframe_exposure_gain_min", e.gain_min);
+    stats.extra.emplace_back("keyframe_exposure_gain_max", e.gain_max);
+    stats.extra.emplace_back("keyframe_exposure_log_gain_std", e.log_gain_std);
+    stats.extra.emplace_back("keyframe_exposure_bias_abs_max", e.bias_abs_max);
   }
   return Status::ok();
 }

@@ -15,6 +15,8 @@
 #include "color_extrinsic.h"
 #include "depth_readout.h"
 #include "field_space.h"
+#include "keyframe_exposure.h"
+#include "opacity_prior.h"
 #include "orbeez/sdk/compute_backend.h"
 #include "orbeez/sdk/map.h"
 #include "pose_refinement.h"
@@ -66,6 +68,12 @@ struct NerfOptions {
   // > 0: the distortion loss divided by (ray opacity + this)^2 (distortion_loss.h), so a ray lowers
   // it only by concentrating its weight, not by turning transparent; 0 = Eq. 15 as is.
   double distortion_normalization = 0.0;
+  // Opacity prior on the training rays (opacity_prior.h): weight times the mean over rays of the
+  // binary entropy of the ray's opacity, or of -ln(opacity); from opacity_prior_start_step on.
+  // 0 = off (the step is then exactly as without it).
+  float opacity_prior_weight = 0.0f;
+  OpacityPrior opacity_prior = OpacityPrior::entropy;
+  std::uint64_t opacity_prior_start_step = 0;
   sdk::LossConfig loss;
   std::uint32_t recent_keyframes = 4;
   double recent_fraction = 0.25;
@@ -109,6 +117,9 @@ struct NerfOptions {
   // (color_extrinsic.h): training rays and colour renders start at T_world_cam * T_depth_color,
   // depth renders at T_world_cam. Off: the colour camera is taken at the keyframe's pose.
   ColorExtrinsicOptions color_extrinsic;
+  // Per-keyframe exposure / white balance (keyframe_exposure.h): each keyframe's training rays are
+  // compared with its pixels after a learned C' = exp(s_k) C + b_k. Renders use the identity.
+  KeyframeExposureOptions keyframe_exposure;
   std::string config_text;  // written into snapshots
 };
 
@@ -163,6 +174,8 @@ class NerfEngine {
   // The learned colour-camera extrinsic (color_extrinsic.h) and a test hook that sets it.
   const ColorExtrinsic& color_extrinsic() const { return extrinsic_; }
   void set_color_extrinsic(const Eigen::Vector3d& tau, const Eigen::Vector3d& phi);
+  // The learned per-keyframe colour corrections (keyframe_exposure.h), by record (arrival order).
+  const KeyframeExposure& keyframe_exposure() const { return exposure_; }
 
  private:
   struct Record {
@@ -196,6 +209,12 @@ class NerfEngine {
   // Adds the distortion loss's density gradient to d_density_ (host round trip; returns the loss).
   sdk::Status add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count, const sdk::CompositeConfig& composite,
                                       double& loss);
+  // keyframe_exposure: replaces the colour loss of C with that of C' = g C + b per keyframe (host
+  // round trip of the rays' colours and colour gradients); d_ray_rgb_ then holds dL/dC.
+  sdk::Status exposure_color_loss(std::uint32_t rays, double& loss);
+  // Adds the opacity prior's density gradient to d_density_ (host round trip; returns the loss).
+  sdk::Status add_opacity_prior_gradient(std::uint32_t rays, std::uint32_t sample_count,
+                                         const sdk::CompositeConfig& composite, double& loss);
   sdk::Status update_occupancy();
   float learning_rate_at(std::uint64_t step) const;
   float occupancy_sigma_threshold() const;
@@ -288,6 +307,7 @@ class NerfEngine {
   double last_loss_ = 0;
   double last_distortion_loss_ = 0;  // weight * mean L_dist of the last step (distortion_weight > 0)
   double last_counted_fraction_ = 0;  // its samples in front of the T < 1e-4 cut, share of all
+  double last_opacity_prior_loss_ = 0, last_training_opacity_ = 0;  // opacity_prior_weight > 0
   // Host copies of a training step's samples for the distortion loss (distortion_weight > 0).
   std::vector<float> host_t_, host_dt_, host_density_, host_d_density_;
   std::vector<std::uint32_t> host_ranges_;
@@ -300,6 +320,10 @@ class NerfEngine {
   Buffer d_sample_positions_, d_sample_directions_, d_ray_origins_, d_ray_directions_;
   std::uint64_t pose_steps_ = 0;
   ColorExtrinsic extrinsic_;  // the colour camera in the depth camera's frame (zero while off)
+  KeyframeExposure exposure_;  // per-keyframe colour corrections (identity while off)
+  Buffer corrected_rgb_;
+  std::vector<float> host_ray_rgb_, host_corrected_rgb_, host_d_ray_rgb_;
+  std::vector<std::uint32_t> host_ray_record_;
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
   std::uint64_t render_samples_ = 0, render_rays_ = 0;  // totals for stats
 };

@@ -92,6 +92,10 @@ class NerfMap : public Map {
     o.depth_weight = static_cast<float>(params.get_real("depth_weight"));
     o.distortion_weight = static_cast<float>(params.get_real("distortion_weight"));
     o.distortion_normalization = params.get_real("distortion_normalization");
+    o.opacity_prior_weight = static_cast<float>(params.get_real("opacity_prior_weight"));
+    if (!orbeez::nerf::parse_opacity_prior(params.get_string("opacity_prior"), o.opacity_prior))
+      return bad("opacity_prior", "must be entropy or log");
+    o.opacity_prior_start_step = static_cast<std::uint64_t>(params.get_int("opacity_prior_start_step"));
     o.occupancy_late_threshold = static_cast<float>(params.get_real("occupancy_late_threshold"));
     o.occupancy_late_step = static_cast<std::uint64_t>(params.get_int("occupancy_late_step"));
     const std::string& loss = params.get_string("loss");
@@ -135,6 +139,14 @@ class NerfMap : public Map {
     o.color_extrinsic.rotation_lr = params.get_real("color_extrinsic_rotation_lr");
     o.color_extrinsic.translation_lr = params.get_real("color_extrinsic_translation_lr");
     o.color_extrinsic.start_step = static_cast<std::uint64_t>(params.get_int("color_extrinsic_start_step"));
+    // Per-keyframe exposure / white balance (keyframe_exposure.h).
+    o.keyframe_exposure.enabled = params.get_bool("keyframe_exposure");
+    o.keyframe_exposure.learning_rate = params.get_real("keyframe_exposure_lr");
+    o.keyframe_exposure.start_step = static_cast<std::uint64_t>(params.get_int("keyframe_exposure_start_step"));
+    o.keyframe_exposure.fixed_keyframes = static_cast<std::uint32_t>(params.get_int("keyframe_exposure_fixed_keyframes"));
+    o.keyframe_exposure.prior_weight = params.get_real("keyframe_exposure_prior");
+    o.keyframe_exposure.mean_gauge = params.get_bool("keyframe_exposure_mean_gauge");
+    o.keyframe_exposure.learn_bias = params.get_bool("keyframe_exposure_bias");
     o.save_keyframe_images = params.get_bool("save_keyframe_images");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
     // At least one sample per ray on average: more rays than samples only cost ray generation.
@@ -253,6 +265,13 @@ const ParamSpec kParams[] = {
     {"distortion_weight", ParamType::real, "0",
      "weight of mip-NeRF 360's distortion loss (Eq. 15) on the training rays' weights, distances in field units "
      "(0 = off); concentrates each ray's weight at one surface", 0, 1e3},
+    {"opacity_prior_weight", ParamType::real, "0",
+     "weight of the opacity prior on the training rays (mean over rays of opacity_prior of the ray's opacity; 0 = off)",
+     0, 1e6},
+    {"opacity_prior", ParamType::string, "entropy",
+     "entropy: binary entropy of the ray's opacity (each ray passes or stops); log: -ln(opacity) (every ray stops)", 1, 0,
+     "entropy|log"},
+    {"opacity_prior_start_step", ParamType::integer, "0", "training step from which the opacity prior acts", 0, 1e12},
     {"distortion_normalization", ParamType::real, "0",
      "> 0: the distortion loss divided by (ray opacity + this)^2, so a ray lowers it only by concentrating its weight, "
      "not by turning transparent (0 = Eq. 15 as is)", 0, 10},
@@ -310,6 +329,20 @@ const ParamSpec kParams[] = {
      0, 10},
     {"color_extrinsic_start_step", ParamType::integer, "200", "training steps of the field alone before the extrinsic moves",
      0, 1e12},
+    {"keyframe_exposure", ParamType::boolean, "false",
+     "learn a colour correction C' = exp(s_k) C + b_k per keyframe (auto exposure / white balance) applied to its "
+     "training rays before the colour loss; renders use the identity (the first keyframe's colours)"},
+    {"keyframe_exposure_lr", ParamType::real, "0.001", "exposure correction Adam step on log-gains and biases", 0, 1},
+    {"keyframe_exposure_start_step", ParamType::integer, "100", "training steps of the field alone before the corrections move",
+     0, 1e12},
+    {"keyframe_exposure_fixed_keyframes", ParamType::integer, "1",
+     "first keyframes that keep the identity (at least 1: the gauge, else the field's colours drift)", 0, 1e9},
+    {"keyframe_exposure_mean_gauge", ParamType::boolean, "false",
+     "gauge of the corrections: zero mean over the keyframes (the field shows the average exposure) instead of the "
+     "first keyframes fixed at the identity"},
+    {"keyframe_exposure_bias", ParamType::boolean, "true", "learn the biases b_k too (false: gains only)"},
+    {"keyframe_exposure_prior", ParamType::real, "0",
+     "prior towards the identity: 1/2 w (|s_k|^2 + |b_k|^2) per training ray of the keyframe (0 = off)", 0, 1e12},
     {"save_keyframe_images", ParamType::boolean, "true",
      "store the keyframes' pixels in snapshots (a loaded map resumes training; depth only with depth_weight > 0)"},
 };

@@ -23,6 +23,7 @@
 #include "distortion_loss.h"
 #include "field_space.h"
 #include "nerf_engine.h"
+#include "opacity_prior.h"
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
@@ -540,6 +541,70 @@ TEST(DistortionLoss, DensityGradientMatchesCentralDifferences) {
     EXPECT_LT(worst, 1e-3 * std::sqrt(numeric_norm)) << "seed " << seed;
     EXPECT_GT(dot / std::sqrt(norm * numeric_norm), 0.99999) << "seed " << seed;
   }
+}
+
+// ---- Opacity prior (opacity_prior.h) ----
+
+// The prior by definition (double): the ray's opacity from its weights, then H(O) or -ln O.
+double opacity_prior_by_definition(OpacityPrior prior, const std::vector<float>& dt, const std::vector<float>& density) {
+  double W = 0.0, T = 1.0;
+  for (std::size_t i = 0; i < dt.size() && T >= 1e-4f; ++i) {
+    const double transmit = std::exp(-static_cast<double>(density[i]) * dt[i]);
+    W += T * (1.0 - transmit);
+    T *= transmit;
+  }
+  return prior == OpacityPrior::entropy ? -(W * std::log(W) + (1.0 - W) * std::log(1.0 - W)) : -std::log(W);
+}
+
+// dL/dsigma of both priors against central differences of the definition on 10 rays of 12 samples
+// whose opacity is between 0.1 and 0.95 (where the priors act), the gradient added to what the
+// buffer holds; the batch is weight x the mean over rays; an opaque ray (O = 1 - 1e-9) and an
+// empty one get no gradient; the entropy pushes a ray that is mostly opaque to more opacity and a
+// mostly transparent one to less, -ln O pushes both to more.
+TEST(OpacityPrior, DensityGradientMatchesCentralDifferences) {
+  for (OpacityPrior prior : {OpacityPrior::entropy, OpacityPrior::log}) {
+    for (unsigned seed = 1; seed <= 10; ++seed) {
+      DistortionRay ray(seed, 12);
+      for (auto& d : ray.density) d *= 0.05f + 0.3f * seed / 10.0f;  // opacities from ~0.1 to ~0.95
+      const auto n = static_cast<std::uint32_t>(ray.dt.size());
+      std::vector<float> grad(n, 0.25f);
+      double O = 0;
+      const double value = opacity_prior_ray(prior, ray.dt.data(), ray.density.data(), n, 1e-4f, 1.0, grad.data(), &O);
+      ASSERT_GT(O, 0.05) << "seed " << seed;
+      ASSERT_LT(O, 0.99) << "seed " << seed;
+      EXPECT_NEAR(value, opacity_prior_by_definition(prior, ray.dt, ray.density), 1e-9);
+      double worst = 0.0, numeric_norm = 0.0;
+      for (std::uint32_t k = 0; k < n; ++k) {
+        const double numeric = density_central_difference(ray.density, k, [&](const std::vector<float>& density) {
+          return opacity_prior_by_definition(prior, ray.dt, density);
+        });
+        numeric_norm += numeric * numeric;
+        worst = std::max(worst, std::abs((grad[k] - 0.25) - numeric));
+      }
+      EXPECT_LT(worst, 1e-3 * std::sqrt(numeric_norm)) << "seed " << seed;
+      // The direction: dL/dsigma < 0 raises the opacity under gradient descent.
+      const bool raises = grad[0] - 0.25f < 0.0f;
+      EXPECT_EQ(raises, prior == OpacityPrior::log || O > 0.5) << "seed " << seed << ", opacity " << O;
+    }
+  }
+  // Batch: weight x the mean over rays, gradient scaled alike; an empty and an opaque ray.
+  DistortionRay a(3, 12), opaque(4, 12);
+  for (auto& d : a.density) d *= 0.1f;
+  for (auto& d : opaque.density) d = 1e4f;
+  std::vector<float> dt = a.dt, density = a.density;
+  dt.insert(dt.end(), opaque.dt.begin(), opaque.dt.end());
+  density.insert(density.end(), opaque.density.begin(), opaque.density.end());
+  const std::uint32_t ranges[6] = {0, 12, 12, 12, 24, 0};
+  std::vector<float> grad(24, 0.0f), single(12, 0.0f);
+  double mean_opacity = 0;
+  const double batch = opacity_prior_batch(OpacityPrior::log, dt.data(), density.data(), ranges, 3, 1e-4f, 0.6,
+                                           grad.data(), &mean_opacity);
+  double O_a = 0;
+  const double la = opacity_prior_ray(OpacityPrior::log, a.dt.data(), a.density.data(), 12, 1e-4f, 1.0, single.data(), &O_a);
+  EXPECT_NEAR(batch, 0.6 * (la - std::log(1.0 - 1e-4) - std::log(1e-4)) / 3.0, 1e-9);
+  EXPECT_NEAR(mean_opacity, (O_a + 1.0 + 0.0) / 3.0, 1e-6);
+  for (int k = 0; k < 12; ++k) EXPECT_NEAR(grad[k], 0.6 / 3.0 * single[k], 1e-7);
+  for (int k = 12; k < 24; ++k) EXPECT_EQ(grad[k], 0.0f);  // opaque: flat (clamped), and cut after sample 0
 }
 
 // distortion_normalization: L_dist / (W + eps)^2 (W = the ray's opacity). Its gradient against
@@ -1456,6 +1521,68 @@ TEST(NerfMapBackend, DistortionLossConcentratesTheWeightAtTheSurface) {
   EXPECT_GT(spread[1].rays, spread[0].rays / 2);
   EXPECT_LT(median_error[1], 0.05);
   EXPECT_GT(psnr_of[1], psnr_of[0] - 1.0);
+}
+
+// The test's opacity prior weight (both kinds).
+constexpr float kTestOpacityPriorWeight = 0.01f;
+
+// opacity_prior_weight > 0 (entropy and log): the same training with the prior on the plane with
+// room for fog in front of and behind it (cube 0.5 m past it). Reports where the weight of a
+// held-out view's rays lies (spread, share within 10 cm of the true plane) and its opacity, and
+// checks that the median depth stays on the plane and the colour holds.
+TEST(NerfMapBackend, OpacityPriorOnThePlane) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 12;
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+  WeightSpread spread[3];
+  double psnr_of[3] = {0, 0, 0}, median_error[3] = {0, 0, 0}, opacity_of[3] = {0, 0, 0}, training_opacity[3] = {0, 0, 0};
+  for (int mode = 0; mode < 3; ++mode) {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;
+    o.opacity_prior_weight = mode == 0 ? 0.0f : kTestOpacityPriorWeight;
+    o.opacity_prior = mode == 2 ? OpacityPrior::log : OpacityPrior::entropy;
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
+    std::vector<NerfEngine::RayProbe> probes;
+    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, held_out), probes).is_ok());
+    spread[mode] = weight_spread(probes, scene.camera, truth_depth);
+    for (const auto& p : probes) opacity_of[mode] += p.opacity / probes.size();
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_of[mode] = psnr(out.color, truth_color);
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    median_error[mode] = errors[errors.size() / 2];
+    if (mode > 0) {
+      training_opacity[mode] = stat_of(engine, "training_mean_opacity");
+      EXPECT_GT(stat_of(engine, "opacity_prior_loss"), 0.0);
+    }
+    std::cout << "[ opacity ] " << (mode == 0 ? "off    " : mode == 1 ? "entropy" : "log    ") << ": spread "
+              << spread[mode].spread_m << " m, weight within 10 cm " << spread[mode].near_share << " ("
+              << spread[mode].rays << " hit rays), opacity " << opacity_of[mode] << " (training "
+              << training_opacity[mode] << "), PSNR " << psnr_of[mode] << " dB, median depth error "
+              << median_error[mode] << " m\n";
+  }
+  // Measured (seed 5, 400 steps, weight 0.01): off / entropy / log: weight within 10 cm 0.410 /
+  // 0.531 / 0.421, spread 0.62 / 0.56 / 0.61 m, opacity 0.891 / 0.997 / 0.930, PSNR 19.85 / 19.92 /
+  // 18.76 dB, median depth error 3.7 / 5.2 / 5.0 cm. The entropy moves weight from the fog onto
+  // the plane; -ln O only makes the rays more opaque where they already are (at a PSNR cost).
+  for (int mode = 1; mode < 3; ++mode) {
+    EXPECT_GT(opacity_of[mode], opacity_of[0] + 0.02);
+    EXPECT_GT(training_opacity[mode], 0.9);
+    EXPECT_LT(median_error[mode], 0.07);
+  }
+  EXPECT_GT(spread[1].near_share, spread[0].near_share + 0.07);
+  EXPECT_GT(psnr_of[1], psnr_of[0] - 0.5);
+  EXPECT_GT(psnr_of[2], psnr_of[0] - 1.5);
 }
 
 // occupancy_late_threshold: from occupancy_late_step on, cells below the late threshold leave the

@@ -21,6 +21,7 @@
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "color_extrinsic.h"
+#include "keyframe_exposure.h"
 #include "pose_refinement.h"
 #include "ray_frames.h"
 #include "test_host.h"
@@ -755,6 +756,225 @@ TEST(ColorExtrinsicBackend, RecoversAKnownColourCameraOffset) {
       if (kv.first == "color_extrinsic_tx_m") tx = kv.second;
     EXPECT_EQ(tx, e.tau().x());
   }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Per-keyframe exposure / white balance (keyframe_exposure.h).
+
+// dL/d(log-gain, bias) and dL/dC of the correction C' = exp(s_k) C + b_k through the backend's
+// colour loss (l2 and huber), with the prior on, against central differences of the same loss:
+// 3 keyframes, random colours and targets, one ray record that belongs to no keyframe.
+TEST(KeyframeExposureBackend, CorrectionGradientMatchesCentralDifferences) {
+  REQUIRE_GPU_CPU(b);
+  ComputeBackend& be = *b.backend;
+  const std::uint32_t rays = 300;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<float> rgb(3 * rays), target(4 * rays);
+  std::vector<std::uint32_t> record(rays);
+  for (auto& x : rgb) x = 0.1f + 0.8f * u(rng);
+  for (auto& x : target) x = u(rng);
+  for (std::uint32_t i = 0; i < rays; ++i) record[i] = i == 7 ? ~0u : i % 3;
+  BufferHandle pred, tgt, d_pred;
+  ASSERT_OK(be.alloc(rays * 12, pred));
+  ASSERT_OK(be.alloc(rays * 16, tgt));
+  ASSERT_OK(be.alloc(rays * 12, d_pred));
+  ASSERT_OK(be.upload(tgt, 0, target.data(), target.size() * 4));
+  KeyframeExposureOptions o;
+  o.enabled = true;
+  o.prior_weight = 0.3;
+  for (LossKind kind : {LossKind::l2, LossKind::huber}) {
+    LossConfig loss_config;
+    loss_config.kind = kind;
+    // The loss of corrections x (6 per keyframe) and colours c; with outputs, the analytic gradients.
+    auto loss_at = [&](const std::vector<double>& x, const std::vector<float>& c, std::vector<double>* d_x,
+                       std::vector<float>* d_c) {
+      KeyframeExposure exposure(o);
+      exposure.resize(3);
+      for (int k = 0; k < 3; ++k)
+        exposure.set(k, Eigen::Vector3d(x[6 * k], x[6 * k + 1], x[6 * k + 2]),
+                     Eigen::Vector3d(x[6 * k + 3], x[6 * k + 4], x[6 * k + 5]));
+      std::vector<float> corrected;
+      exposure.apply(record, c, corrected);
+      EXPECT_TRUE(be.upload(pred, 0, corrected.data(), corrected.size() * 4).is_ok());
+      double loss = 0;
+      EXPECT_TRUE(be.color_loss(loss_config, pred, tgt, rays, d_pred, loss).is_ok());
+      // The prior's value, 1/2 w (|s_k|^2 + |b_k|^2) averaged over the rays.
+      for (std::uint32_t i = 0; i < rays; ++i) {
+        if (record[i] >= 3) continue;
+        for (int j = 0; j < 6; ++j) loss += 0.5 * o.prior_weight * x[6 * record[i] + j] * x[6 * record[i] + j] / rays;
+      }
+      if (d_x) {
+        std::vector<float> d(3 * rays);
+        EXPECT_TRUE(be.download(d_pred, 0, d.data(), d.size() * 4).is_ok());
+        exposure.backward(record, c, d);
+        d_x->resize(18);
+        for (int k = 0; k < 3; ++k)
+          for (int j = 0; j < 6; ++j) (*d_x)[6 * k + j] = exposure.correction(k).gradient[j];
+        *d_c = d;
+      }
+      return loss;
+    };
+    const std::vector<double> x0 = {0.1,  -0.05, 0.2, 0.03,  -0.02, 0.01, -0.15, 0.08, 0.0,
+                                    -0.04, 0.05,  0.0, 0.0,  0.0,   0.0,  0.0,   0.0,  0.0};
+    std::vector<double> analytic;
+    std::vector<float> analytic_c;
+    ASSERT_TRUE(std::isfinite(loss_at(x0, rgb, &analytic, &analytic_c)));
+    double worst = 0, norm = 0;
+    for (int j = 0; j < 18; ++j) {
+      const double h = 1e-3;  // the loss is a quadratic (l2) or piecewise quadratic (huber) in x
+      std::vector<double> plus = x0, minus = x0;
+      plus[j] += h;
+      minus[j] -= h;
+      const double numeric = (loss_at(plus, rgb, nullptr, nullptr) - loss_at(minus, rgb, nullptr, nullptr)) / (2 * h);
+      worst = std::max(worst, std::abs(numeric - analytic[j]));
+      norm = std::max(norm, std::abs(numeric));
+    }
+    // dL/dC of a few rays (one of each keyframe and the ray of no keyframe).
+    double worst_c = 0, norm_c = 0;
+    for (std::uint32_t i : {0u, 1u, 2u, 7u}) {
+      for (int ch = 0; ch < 3; ++ch) {
+        const float h = 2e-3f;
+        std::vector<float> plus = rgb, minus = rgb;
+        plus[3 * i + ch] += h;
+        minus[3 * i + ch] -= h;
+        const double numeric = (loss_at(x0, plus, nullptr, nullptr) - loss_at(x0, minus, nullptr, nullptr)) / (2.0 * h);
+        worst_c = std::max(worst_c, std::abs(numeric - analytic_c[3 * i + ch]));
+        norm_c = std::max(norm_c, std::abs(numeric));
+      }
+    }
+    std::cout << "[ exposure ] " << (kind == LossKind::l2 ? "l2   " : "huber") << " dL/d(s, b): largest error " << worst
+              << " of largest " << norm << "; dL/dC: " << worst_c << " of " << norm_c << "\n";
+    ASSERT_GT(norm, 1e-4);
+    EXPECT_LT(worst, 2e-3 * norm);
+    EXPECT_LT(worst_c, 2e-2 * norm_c);  // fp32 loss at h = 2e-3 on single colours
+  }
+  for (BufferHandle h : {pred, tgt, d_pred}) ASSERT_OK(be.release(h));
+  // The identity changes nothing: C' = C bit for bit.
+  KeyframeExposure identity(o);
+  identity.resize(3);
+  std::vector<float> same;
+  identity.apply(record, rgb, same);
+  EXPECT_EQ(same, rgb);
+}
+
+// Known exposures: keyframe k of the two-plane scene is taken with gains g_k (up to +-12 %) and
+// biases b_k (up to +-0.03) per channel, keyframe 0 at the identity (the gauge); exact depth is
+// supervised. With keyframe_exposure the learned corrections come close to the truth and held-out
+// views rendered at the identity match their neutral images better than the field trained without
+// it, which has to fit the images' disagreement with view-dependent colour. A correction is
+// compared by its effect on the scene's colours, max over c in {0.15, 0.85} (the textures' range)
+// of |g c + b - g_true c - b_true|: the data fix that, while the split of a small change between
+// gain and bias is only weakly determined (it trades g against b at mid-grey).
+TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr) {
+  REQUIRE_GPU_CPU(b);
+  const TwoPlaneScene scene;
+  const int n = 10;
+  std::vector<Eigen::Vector3d> true_log_gain(n), true_bias(n);
+  for (int k = 0; k < n; ++k)
+    for (int c = 0; c < 3; ++c) {
+      true_log_gain[k][c] = k == 0 ? 0.0 : std::log(1.0 + 0.12 * std::sin(1.7 * k + 2.1 * c));
+      true_bias[k][c] = k == 0 ? 0.0 : 0.03 * std::cos(1.1 * k + 0.9 * c);
+    }
+  auto expose = [&](Keyframe& k, int i) {
+    for (int v = 0; v < scene.camera.height; ++v)
+      for (int x = 0; x < scene.camera.width; ++x)
+        for (int c = 0; c < 3; ++c) {
+          const double value = std::exp(true_log_gain[i][c]) * k.color.at(x, v, c) / 255.0 + true_bias[i][c];
+          k.color.at(x, v, c) = static_cast<std::uint8_t>(std::lround(255 * std::clamp(value, 0.0, 1.0)));
+        }
+  };
+  // Exact depth (z along the optical axis) for depth supervision.
+  auto add_depth = [&](Keyframe& k) {
+    k.depth = DepthImage(scene.camera.width, scene.camera.height, 1);
+    for (int v = 0; v < scene.camera.height; ++v)
+      for (int x = 0; x < scene.camera.width; ++x) {
+        const Eigen::Vector3d d_cam = scene.camera.ray_direction(Eigen::Vector2d(x, v));
+        Eigen::Vector3d p;
+        k.depth.at(x, v) = TwoPlaneScene::hit(k.T_world_cam.translation(), k.T_world_cam.rotation() * d_cam, p)
+                               ? static_cast<float>((k.T_world_cam.rotation().inverse() * (p - k.T_world_cam.translation())).z())
+                               : 0.0f;
+      }
+  };
+  // The colour error of correction (s, b) against keyframe k's truth over the textures' range.
+  auto colour_error = [&](const Eigen::Vector3d& s, const Eigen::Vector3d& bias, int k) {
+    double worst = 0;
+    for (double c : {0.15, 0.85})
+      for (int ch = 0; ch < 3; ++ch)
+        worst = std::max(worst, std::abs(std::exp(s[ch]) * c + bias[ch] - std::exp(true_log_gain[k][ch]) * c -
+                                         true_bias[k][ch]));
+    return worst;
+  };
+  const std::uint64_t steps = 400;
+  double psnr[2] = {0, 0}, error[2] = {0, 0};
+  for (int on = 0; on < 2; ++on) {
+    NerfOptions o = scene_options(false);
+    o.keyframe_exposure.enabled = on;
+    o.keyframe_exposure.learning_rate = 2e-3;
+    o.keyframe_exposure.start_step = 100;
+    // Depth supervision pins the geometry: colour-only, 10 views of a tiny field leave it free
+    // enough to explain each view's exposure with floaters (measured without depth: held-out
+    // 18.5 -> 19.7 dB, colour error 0.124 -> 0.065; the 7-Scenes fog hypothesis in miniature).
+    o.depth_weight = 0.1f;
+    NerfEngine engine(o, *b.backend);
+    for (int i = 0; i < n; ++i) {
+      auto k = std::make_shared<Keyframe>(*scene.keyframe(i, scene.pose(i, n), scene.pose(i, n)));
+      expose(*k, i);
+      add_depth(*k);
+      ASSERT_OK(engine.add_keyframe(k));
+    }
+    StepResult r;
+    const auto t0 = std::chrono::steady_clock::now();
+    ASSERT_OK(engine.step(StepBudget{0, steps}, r));
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    ASSERT_TRUE(std::isfinite(r.loss));
+    // Held out: the n poses halfway between neighbouring keyframes of the ring, neutral exposure.
+    double se = 0, values = 0;
+    for (int i = 0; i < n; ++i) {
+      const SE3 held_pose = scene.pose(2 * i + 1, 2 * n);
+      const KeyframePtr held = scene.keyframe(99, held_pose, held_pose);
+      RenderRequest request;
+      request.camera = scene.camera;
+      request.T_world_cam = held_pose;
+      request.want_depth = false;
+      RenderResult out;
+      ASSERT_OK(engine.render(request, out));
+      ASSERT_EQ(out.color.size(), held->color.size());
+      for (std::size_t p = 0; p < out.color.size(); ++p) {
+        const double d = out.color.data()[p] - held->color.data()[p] / 255.0;
+        se += d * d;
+      }
+      values += static_cast<double>(out.color.size());
+    }
+    psnr[on] = 10.0 * std::log10(values / se);
+    const KeyframeExposure& e = engine.keyframe_exposure();
+    ASSERT_EQ(e.size(), static_cast<std::size_t>(n));
+    for (int k = 0; k < n; ++k)
+      error[on] = std::max(error[on], colour_error(e.correction(k).log_gain, e.correction(k).bias, k));
+    std::cout << "[ exposure ] " << (on ? "on " : "off") << ": held-out PSNR " << psnr[on]
+              << " dB at the identity (10 views); largest colour error of a keyframe's correction " << error[on]
+              << " after " << steps << " steps (" << seconds << " s)\n";
+    if (!on) {
+      for (int k = 0; k < n; ++k) EXPECT_TRUE(e.correction(k).identity());
+      continue;
+    }
+    EXPECT_TRUE(e.correction(0).identity());  // the gauge
+    EXPECT_EQ(e.correction(1).steps, steps - 100);
+    // save -> load keeps the corrections (keyframe_exposure.txt next to the snapshot).
+    const std::string dir = ::testing::TempDir() + "/nerf_keyframe_exposure_" + std::to_string(::getpid());
+    std::filesystem::create_directories(dir);
+    ASSERT_OK(engine.save(dir));
+    NerfEngine loaded(o, *b.backend);
+    ASSERT_OK(loaded.load(dir));
+    for (int k = 0; k < n; ++k) {
+      EXPECT_EQ(loaded.keyframe_exposure().correction(k).log_gain, e.correction(k).log_gain);
+      EXPECT_EQ(loaded.keyframe_exposure().correction(k).bias, e.correction(k).bias);
+    }
+    std::filesystem::remove_all(dir);
+  }
+  // Measured (seed 7, 400 steps): 28.6 -> 34.3 dB, colour error 0.124 -> 0.027.
+  EXPECT_GT(psnr[1], psnr[0] + 3.0);
+  EXPECT_LT(error[1], 0.35 * error[0]);
 }
 
 }  // namespace
