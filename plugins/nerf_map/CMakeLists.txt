@@ -68,3 +68,13 @@ if(ORBEEZ_BUILD_TESTS)
   target_link_libraries(nerf_train_views PRIVATE nerf_map_core orbeez::dataset orbeez::evaluation orbeez::host)
   set_target_properties(nerf_train_views PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
+
+# Exposure / white balance change between neighbouring keyframes from reprojected ground-truth
+# depth (README's keyframe_exposure check on 7-Scenes).
+if(ORBEEZ_BUILD_TESTS)
+  add_executable(nerf_exposure_pairs bench/nerf_exposure_pairs.cpp)
+  target_compile_options(nerf_exposure_pairs PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(nerf_exposure_pairs PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(nerf_exposure_pairs PRIVATE nerf_map_core orbeez::dataset orbeez::host)
+  set_target_properties(nerf_exposure_pairs PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()
