@@ -30,6 +30,11 @@ maps:
       # cells outside the sparse points' box + 0.3 (map units), and steps grow with distance:
       # 248 -> 116 samples per ray, Depth L1 0.58 -> 0.34 m, renders 19 -> 12 s per 320x240 frame.
       clip_to_content: true
+      # The box is fixed at the first training step, on the first keyframes' points: with the
+      # default margin (0.1) a 3.5 m cube, and the later views reach past it. Realtime RGB-D, back to
+      # back (nerf_map README): margin 0.5 (5.8 m cube) PSNR at our own poses 20.77 -> 21.79 dB,
+      # Depth L1 0.51 -> 0.36 m, as nerf_7scenes_replay.yaml.
+      bounds_margin: 0.5
       cone_angle: 0.0078125
   - plugin: tsdf_map
     name: tsdf
