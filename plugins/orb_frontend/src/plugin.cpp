@@ -34,6 +34,7 @@ class OrbFrontend : public Frontend {
     o.keyframe_keeps_outliers = params.get_bool("keyframe_keeps_outliers");
     o.keyframe_outlier_chi2 = params.get_real("keyframe_outlier_chi2");
     o.keyframe_redundancy_rgbd = params.get_real("keyframe_redundancy_rgbd");
+    o.keyframe_point_dedup_rgbd = params.get_bool("keyframe_point_dedup_rgbd");
     o.motion_window = params.get_real("motion_window");
     o.reset_max_keyframes = static_cast<int>(params.get_int("reset_max_keyframes"));
     o.triangulation_neighbors_mono = static_cast<int>(params.get_int("triangulation_neighbors_mono"));
@@ -131,6 +132,9 @@ const ParamSpec kParams[] = {
      "a new keyframe keeps the pose-optimization outlier matches for local BA to judge (ORB-SLAM2)"},
     {"keyframe_outlier_chi2", ParamType::real, "5.991",
      "RGB-D: hand over only outliers whose image reprojection chi2 (2 DOF) is below this", 0, 1e9},
+    {"keyframe_point_dedup_rgbd", ParamType::boolean, "false",
+     "RGB-D: no fresh depth point for a keyframe feature where a live point already projects (2 px, depth 1 cm + 2 %); "
+     "the feature joins it if the descriptors agree (<= 100)"},
     {"keyframe_redundancy_rgbd", ParamType::real, "0.9",
      "RGB-D: no keyframe when this fraction of its points is seen by 3 keyframes already (0 = off)", 0, 1},
     {"motion_window", ParamType::real, "15", "motion-model search window in px at level 0 (ORB-SLAM2: 15)", 1, 200},

@@ -82,11 +82,16 @@ class OffsetRevisit final : public Dataset {
 struct PassResult {
   std::size_t first = 0, second = 0;
   double candidates = 0, ate = 0;
+  double candidates_for_points = 0, points_made = 0, duplicating = 0, not_local = 0, far_descriptor = 0,
+         close_descriptor = 0;
+  std::size_t live_points = 0;
 };
 
-PassResult fly(const CachedDataset& data, const std::string& redundancy) {
+PassResult fly(const CachedDataset& data, const std::string& redundancy, const std::string& dedup = "false") {
   TestHost host;
-  auto fe = make_frontend(host, {{"keyframe_redundancy_rgbd", redundancy}, {"keyframe_ratio_rgbd", "0.98"}});
+  auto fe = make_frontend(host, {{"keyframe_redundancy_rgbd", redundancy},
+                                 {"keyframe_ratio_rgbd", "0.98"},
+                                 {"keyframe_point_dedup_rgbd", dedup}});
   EXPECT_TRUE(fe);
   PassResult r;
   if (!fe) return r;
@@ -96,19 +101,48 @@ PassResult fly(const CachedDataset& data, const std::string& redundancy) {
   sdk::FrontendStats stats;
   EXPECT_TRUE(fe->stats(stats).is_ok());
   for (const auto& [key, value] : stats.extra)
-    if (key == "keyframe_candidates_redundant") r.candidates = value;
+    if (key == "keyframe_candidates_redundant") {
+      r.candidates = value;
+    } else if (key == "keyframe_depth_point_candidates") {
+      r.candidates_for_points = value;
+    } else if (key == "keyframe_depth_points_made") {
+      r.points_made = value;
+    } else if (key == "keyframe_depth_points_duplicating") {
+      r.duplicating = value;
+    } else if (key == "keyframe_depth_points_duplicating_not_local") {
+      r.not_local = value;
+    } else if (key == "keyframe_depth_points_duplicating_far_descriptor") {
+      r.far_descriptor = value;
+    } else if (key == "keyframe_depth_points_duplicating_close_descriptor") {
+      r.close_descriptor = value;
+    }
+  r.live_points = stats.points;
   EXPECT_EQ(stats.keyframes, log.keyframes.size());
   r.ate = compute_ate(log.trajectory, data.ground_truth(), Alignment::se3, 1e-3).translation.rmse;
-  std::printf("redundancy %s: keyframes %zu in pass 1, %zu in the offset pass 2; %.0f frames turned down; "
-              "SE3 ATE %.2f cm\n",
-              redundancy.c_str(), r.first, r.second, r.candidates, 100 * r.ate);
+  std::printf("redundancy %s, dedup %s: keyframes %zu in pass 1, %zu in the offset pass 2; %.0f frames turned "
+              "down; depth points: %.0f candidates, %.0f made, %.0f duplicating a live point (not local %.0f, "
+              "descriptor far %.0f / close %.0f); %zu live points; SE3 ATE %.2f cm\n",
+              redundancy.c_str(), dedup.c_str(), r.first, r.second, r.candidates, r.candidates_for_points,
+              r.points_made, r.duplicating,
+              r.not_local, r.far_descriptor, r.close_descriptor, r.live_points, 100 * r.ate);
   return r;
 }
 
+// The rendered frames and the run with both options off, shared by the tests below (each run
+// takes ~40 s on 2 cores; the run is deterministic).
+const CachedDataset& revisit_frames() {
+  static const OffsetRevisit source;
+  static const CachedDataset data(source, true);
+  return data;
+}
+const PassResult& run_with_both_off() {
+  static const PassResult off = fly(revisit_frames(), "0", "false");
+  return off;
+}
+
 TEST(OrbKeyframeRedundancy, AnOffsetRevisitAddsFewKeyframesWhereTheRatioRuleAloneAddsMany) {
-  const OffsetRevisit source;
-  const CachedDataset data(source, true);
-  const PassResult off = fly(data, "0");
+  const CachedDataset& data = revisit_frames();
+  const PassResult& off = run_with_both_off();
   const PassResult on = fly(data, "0.7");
   // Measured: off 105 + 9 keyframes, 4.78 cm; on 104 + 0, 19 frames turned down, 4.10 cm.
   ASSERT_GE(off.first, 30u) << "the first pass maps the room";
@@ -122,6 +156,27 @@ TEST(OrbKeyframeRedundancy, AnOffsetRevisitAddsFewKeyframesWhereTheRatioRuleAlon
   // And the map it keeps tracks as well: exact depth, one room.
   EXPECT_LT(on.ate, 0.06) << "SE3 ATE RMSE " << on.ate << " m";
   EXPECT_LT(on.ate, off.ate * 1.2 + 0.005);
+}
+
+// The cascade's cause (keyframe_point_dedup_rgbd): a keyframe's features that tracking did not
+// match get fresh depth points although live points stand there already (within 2 px x scale and
+// 1 cm + 2 % of depth). On the exact synthetic room these are real duplicates: their count per
+// px^2 falls from ~8000 within 0.25 px to ~190 at 2-4 px (600-frame orbit, README). With the
+// option they are not made (their feature joins the point if the descriptors agree), so the map
+// holds fewer points and the offset pass's frames keep matching the established ones.
+TEST(OrbKeyframeRedundancy, KeyframeDepthPointsAreNotMadeWhereALivePointStands) {
+  const PassResult& off = run_with_both_off();
+  const PassResult on = fly(revisit_frames(), "0", "true");
+  // Measured: off 105 + 9 keyframes, 49 889 candidates, all made, 25 443 duplicating, 14 708 live
+  // points, 4.78 cm; on 105 + 7, 56 261 candidates, 27 144 duplicating and not made, 12 173 live
+  // points, 3.13 cm.
+  ASSERT_GT(off.candidates_for_points, 10000);
+  EXPECT_EQ(off.points_made, off.candidates_for_points) << "without the option every candidate gets a point";
+  EXPECT_GT(off.duplicating, 0.2 * off.candidates_for_points) << "the duplicates the option is for";
+  EXPECT_EQ(on.points_made, on.candidates_for_points - on.duplicating) << "with it, none of them";
+  EXPECT_LT(on.live_points, 0.9 * off.live_points);
+  EXPECT_LE(on.second, off.second);
+  EXPECT_LT(on.ate, off.ate * 1.2 + 0.005) << "the map it keeps tracks as well";
 }
 
 // SDK 1.3 stats: what the front end holds, checked against what it published.

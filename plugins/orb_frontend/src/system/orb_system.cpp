@@ -175,7 +175,20 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.keyframes = map_.keyframes.size();
   for (const MapPoint& p : map_.points) s.points += p.bad ? 0 : 1;
   s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
-  if (tracker_) s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
+  if (tracker_) {
+    s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
+    if (rgbd_) {
+      const Tracker::FreshPointStats& f = tracker_->fresh_point_stats();
+      s.extra.emplace_back("keyframe_depth_point_candidates", static_cast<double>(f.candidates));
+      s.extra.emplace_back("keyframe_depth_points_made", static_cast<double>(f.created));
+      s.extra.emplace_back("keyframe_depth_points_duplicating", static_cast<double>(f.duplicating));
+      s.extra.emplace_back("keyframe_depth_points_duplicating_not_local", static_cast<double>(f.duplicating_not_local));
+      s.extra.emplace_back("keyframe_depth_points_duplicating_far_descriptor",
+                           static_cast<double>(f.duplicating_far_descriptor));
+      s.extra.emplace_back("keyframe_depth_points_duplicating_close_descriptor",
+                           static_cast<double>(f.duplicating_close_descriptor));
+    }
+  }
   return s;
 }
 

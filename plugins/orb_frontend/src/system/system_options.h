@@ -53,6 +53,14 @@ struct SystemOptions {
   // the maps keep every keyframe; Tracker::redundant_fraction). Bounds the map on revisits.
   // 0 = off. Monocular never (its new points come after the keyframe exists; README).
   double keyframe_redundancy_rgbd = 0.9;
+  // RGB-D: a keyframe's feature that no tracked point matched gets no fresh point from its depth
+  // when a live point already stands there (projects within 2 px x the level's scale, depth
+  // within 1 cm + 2 %): the feature joins that point if their descriptors are within TH_HIGH
+  // (100), else it stays without one (Tracker::FreshPointStats counts these cases either way).
+  // Off by default: fewer points and keyframes everywhere, but not better tracking everywhere
+  // (sequential, loop closing on: 7-Scenes RGB-D 3.49 -> 3.47 cm, synthetic orbit 3600 frames
+  // 140 -> 121 keyframes at 0.91 cm both, the 10 fps two-lap orbit 3.88 -> 5.58 cm; README).
+  bool keyframe_point_dedup_rgbd = false;
 
   // Tracking: motion-model search window th * 1.2^level px around the predicted pixel
   // (ORB-SLAM2: 15, 7 only for a rectified stereo rig); doubled once when too few matches.

@@ -717,12 +717,45 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
     for (std::size_t i = 0; i < frame.size(); ++i)
       if (frame.depth[i] > 0) by_depth.emplace_back(frame.depth[i], static_cast<int>(i));
     std::sort(by_depth.begin(), by_depth.end());
+    const ProjectedIndex index = project_live_points(kf);
+    std::vector<char> local(map_.points.size(), 0);
+    for (int pid : local_points_) local[static_cast<std::size_t>(pid)] = 1;
     int created = 0;
     for (const auto& [depth, i] : by_depth) {
       const std::size_t fi = static_cast<std::size_t>(i);
       if (kf.map_points[fi] == kNoPoint) {
+        ++fresh_points_.candidates;
+        const int duplicate = find_duplicate(index, kf, fi, depth);
+        if (duplicate != kNoPoint) {
+          ++fresh_points_.duplicating;
+          if (!local[static_cast<std::size_t>(duplicate)]) {
+            ++fresh_points_.duplicating_not_local;
+          } else if (hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) > kDescriptorHigh) {
+            ++fresh_points_.duplicating_far_descriptor;
+          } else {
+            ++fresh_points_.duplicating_close_descriptor;
+          }
+        }
+        if (duplicate != kNoPoint && options_.keyframe_point_dedup_rgbd) {
+          // The point is there already: the feature joins it when it looks alike (the fusion
+          // local mapping would do, had the point been among its neighbours' points), else it
+          // stays without a point; a second point at the same place would split the matches
+          // of the frames that follow between the two (README, "Redundant keyframes").
+          if (hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) <= kDescriptorHigh &&
+              !map_.point(duplicate).observations.count(kf.id)) {
+            map_.add_observation(duplicate, kf.id, i);
+            map_.update_normal_and_depth(duplicate, calibration_);
+            map_.update_descriptor(duplicate);
+            frame.map_points[fi] = duplicate;
+            frame.outlier[fi] = false;
+          }
+          ++created;
+          if (depth > calibration_.close_depth && created > 100) break;
+          continue;
+        }
         const Eigen::Vector3d p_cam = unproject_undistorted(calibration_, frame.features.keypoints[fi], depth);
         MapPoint& p = map_.add_point(kf.T_cam_world.inverse() * p_cam, frame.features.descriptors[fi], kf.id);
+        ++fresh_points_.created;
         p.color = sample_color(images.color, frame.features.keypoints[fi].pixel);
         map_.add_observation(p.id, kf.id, i);
         map_.update_normal_and_depth(p.id, calibration_);
@@ -744,6 +777,49 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
   frame.reference_keyframe = kf.id;
   last_keyframe_frame_ = frame.index;
   return kf.id;
+}
+
+Tracker::ProjectedIndex Tracker::project_live_points(const KeyframeData& kf) const {
+  constexpr float kCell = 8.f;
+  ProjectedIndex index;
+  index.cols = static_cast<int>(std::ceil(calibration_.bounds_max.x() / kCell)) + 1;
+  index.rows = static_cast<int>(std::ceil(calibration_.bounds_max.y() / kCell)) + 1;
+  index.cells.assign(static_cast<std::size_t>(index.cols * index.rows), {});
+  for (const MapPoint& p : map_.points) {
+    if (p.bad || p.observations.count(kf.id)) continue;
+    const Eigen::Vector3d pc = kf.T_cam_world * p.position;
+    if (!(pc.z() > 0)) continue;
+    const Eigen::Vector2d uv = calibration_.K.project(pc);
+    if (!calibration_.in_image(uv.x(), uv.y())) continue;
+    const int cx = static_cast<int>(uv.x() / kCell), cy = static_cast<int>(uv.y() / kCell);
+    if (cx < 0 || cy < 0 || cx >= index.cols || cy >= index.rows) continue;
+    index.cells[static_cast<std::size_t>(cy * index.cols + cx)].emplace_back(
+        p.id, Eigen::Vector3f(static_cast<float>(uv.x()), static_cast<float>(uv.y()), static_cast<float>(pc.z())));
+  }
+  return index;
+}
+
+int Tracker::find_duplicate(const ProjectedIndex& index, const KeyframeData& kf, std::size_t feature, float depth) const {
+  constexpr float kCell = 8.f;
+  const Keypoint& kp = kf.features.keypoints[feature];
+  const float radius = 2.f * calibration_.scale[static_cast<std::size_t>(kp.level)];
+  const float depth_tolerance = 0.01f + 0.02f * depth;
+  const int cx = static_cast<int>(kp.undistorted.x() / kCell), cy = static_cast<int>(kp.undistorted.y() / kCell);
+  int best = kNoPoint;
+  float best_d2 = radius * radius;
+  for (int y = std::max(0, cy - 1); y <= std::min(index.rows - 1, cy + 1); ++y) {
+    for (int x = std::max(0, cx - 1); x <= std::min(index.cols - 1, cx + 1); ++x) {
+      for (const auto& [pid, uvz] : index.cells[static_cast<std::size_t>(y * index.cols + x)]) {
+        if (std::abs(uvz.z() - depth) > depth_tolerance) continue;
+        const float d2 = (uvz.head<2>() - kp.undistorted).squaredNorm();
+        if (d2 <= best_d2) {
+          best_d2 = d2;
+          best = pid;
+        }
+      }
+    }
+  }
+  return best;
 }
 
 bool Tracker::image_consistent(const TrackFrame& frame, std::size_t feature, int point_id) const {

@@ -67,6 +67,21 @@ class Tracker {
   // turned down: the scene they see is already covered by the map's keyframes.
   int redundant_candidates() const { return redundant_candidates_; }
 
+  // RGB-D keyframe points from depth (ORB-SLAM2 CreateNewKeyFrame), and how many of their
+  // candidates an existing live point already stood for: one that projects within 2 px (x the level's scale)
+  // of the feature in the new keyframe, at a depth within 1 cm + 2 % of the measured one. Split by
+  // why tracking missed it: it was not among the local map's points, or it was but its
+  // descriptor was further than ORB-SLAM2's TH_HIGH (100) from the feature, or it was close.
+  struct FreshPointStats {
+    long long candidates = 0;  // features without a point that the keyframe's depth could give one
+    long long created = 0;     // points made (all candidates unless keyframe_point_dedup_rgbd)
+    long long duplicating = 0;
+    long long duplicating_not_local = 0;
+    long long duplicating_far_descriptor = 0;
+    long long duplicating_close_descriptor = 0;
+  };
+  const FreshPointStats& fresh_point_stats() const { return fresh_points_; }
+
  private:
   bool initialize_rgbd(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
   bool initialize_monocular(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
@@ -89,6 +104,15 @@ class Tracker {
   void remember_reference_inliers(int keyframe_id, int inliers);
   int ratio_min_weight() const { return map_.live_keyframes() <= 2 ? 2 : 3; }
   int create_keyframe(TrackFrame& frame, const sdk::Frame& images, TrackerOutput& out);
+  // For RGB-D keyframe creation: the live points not observed by `kf`, projected into it and
+  // bucketed by 8 px cells, and the lookup of one that duplicates feature `i` at `depth`
+  // (FreshPointStats' rule); kNoPoint if none.
+  struct ProjectedIndex {
+    int cols = 0, rows = 0;
+    std::vector<std::vector<std::pair<int, Eigen::Vector3f>>> cells;  // (point, (u, v, z))
+  };
+  ProjectedIndex project_live_points(const KeyframeData& kf) const;
+  int find_duplicate(const ProjectedIndex& index, const KeyframeData& kf, std::size_t feature, float depth) const;
   // Copies of the SDK keyframe (images, observations) for a map keyframe. Features flagged in
   // `withheld` (the frame's pose-optimization outliers, which the map keyframe keeps for the BA
   // to judge) are not published as observations: SDK keyframes are immutable.
@@ -134,6 +158,7 @@ class Tracker {
   std::vector<int> reference_inliers_;      // by keyframe id; -1: none recorded
   int keyframe_awaiting_first_frame_ = -1;  // made by the last frame: its count is the next frame's
   int redundant_candidates_ = 0;
+  FreshPointStats fresh_points_;
   std::vector<int> local_keyframes_;
   std::vector<int> local_points_;
 
