@@ -157,19 +157,26 @@ class TsdfMap : public Map {
     return Status::ok();
   }
 
+  // Renders, exports and snapshots show every keyframe and correction received so far: step()
+  // spreads that work over its budget (new keyframes first), and a sequential run that ends with
+  // loop closing's corrections still queued was evaluated on a volume half at the old poses (the
+  // demo's room: Depth L1 10.0 cm instead of 0.94 cm; RenderIncludesQueuedCorrections).
   Status render(const RenderRequest& request, RenderResult& result) override {
     if (!volume_) return Status::failed_precondition("tsdf_map: render before configure");
+    ORBEEZ_RETURN_IF_ERROR(catch_up());
     return volume_->render(request, result);
   }
 
   Status export_points(PointCloud& cloud) override {
     if (!volume_) return Status::failed_precondition("tsdf_map: export_points before configure");
+    ORBEEZ_RETURN_IF_ERROR(catch_up());
     volume_->surface_points(cloud);
     return Status::ok();
   }
 
   Status save(const std::string& dir) override {
     if (!volume_) return Status::failed_precondition("tsdf_map: save before configure");
+    ORBEEZ_RETURN_IF_ERROR(catch_up());
     ORBEEZ_RETURN_IF_ERROR(volume_->save_vdb(dir + "/tsdf.vdb"));
     if (save_mesh_) {
       const auto t0 = std::chrono::steady_clock::now();
@@ -297,6 +304,24 @@ class TsdfMap : public Map {
       r.rendered = DepthImage();
     }
     if (!any) records_.erase(id);
+    return Status::ok();
+  }
+
+  // Does all queued work (what step() would, without its budget).
+  Status catch_up() {
+    while (!pending_.empty() || !reintegrate_.empty()) {
+      if (host_ && host_->stop_requested()) break;
+      if (!pending_.empty()) {
+        const std::uint64_t id = pending_.front();
+        pending_.erase(pending_.begin());
+        ORBEEZ_RETURN_IF_ERROR(integrate_new(records_.at(id), id));
+      } else {
+        const std::uint64_t id = reintegrate_.front();
+        reintegrate_.erase(reintegrate_.begin());
+        ORBEEZ_RETURN_IF_ERROR(move_keyframe(records_.at(id)));
+      }
+      ++iterations_;
+    }
     return Status::ok();
   }
 

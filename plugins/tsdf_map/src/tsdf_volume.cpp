@@ -446,11 +446,21 @@ sdk::Status TsdfVolume::integrate(const sdk::DepthView& depth, const sdk::ColorV
                     }
                   } else {
                     const float W1 = W0 + w;
-                    if (W1 <= 1e-7f) {  // removed the last observation: back to unobserved
+                    // Removed the last observation: back to unobserved. The test is relative: a
+                    // weight summed and subtracted in float keeps a residue of a few ulps of the
+                    // sum (~1e-7 of it per operation), and a voxel left on with that residue holds
+                    // a distance of (F0 W0 + obs w) / residue, i.e. noise, where a fresh
+                    // integration has nothing: after ORB loop closing and BA had moved every
+                    // keyframe a few times, the demo's TSDF rendered 7.6 cm Depth L1 against 0.94
+                    // cm for the same keyframes integrated once at their final poses
+                    // (RepeatedMovesEqualAFreshIntegration). 1e-5 leaves room for ~100 operations.
+                    if (W1 <= 1e-5f * (W0 + std::abs(w))) {
                       set_off(trunc);
                     } else {
-                      // Distance and colour are weighted means with the same per-pixel weight.
-                      set_on((F0 * W0 + obs * w) / W1, W1, (c0 * W0 + c * w) / W1);
+                      // Distance and colour are weighted means with the same per-pixel weight;
+                      // a removal can still leave rounding beyond the truncation band: clamp.
+                      const float F1 = std::clamp((F0 * W0 + obs * w) / W1, -trunc, trunc);
+                      set_on(F1, W1, (c0 * W0 + c * w) / W1);
                     }
                   }
                   ++count;

@@ -472,6 +472,48 @@ TEST(TsdfVolume, RemovingAnObservationRestoresTheVolume) {
   EXPECT_TRUE(volume.empty());
 }
 
+// Moving keyframes (remove at the old pose, add at the new one), many times and interleaved, as
+// loop closing and bundle adjustment do: the volume must equal one integrated at the final poses.
+TEST(TsdfVolume, RepeatedMovesEqualAFreshIntegration) {
+  VolumeOptions o;
+  o.threads = 2;
+  const Camera cam = test_camera();
+  const auto poses = scene_poses();
+  std::vector<DepthImage> depth;
+  for (std::size_t k = 0; k < poses.size(); ++k) depth.push_back(analytic_depth(cam, poses[k], true));
+  auto moved = [&](std::size_t k, int step) {
+    const Eigen::Vector3d t(0.03 * std::sin(1.0 + step + k), -0.02 * std::cos(2.0 * step + k), 0.04 * std::sin(0.5 * step));
+    const Eigen::Matrix3d R = Eigen::AngleAxisd(0.02 * std::sin(step + 2.0 * k), Eigen::Vector3d(0.3, 1, 0.2).normalized()).toRotationMatrix();
+    return SE3(R, t) * poses[k];
+  };
+  TsdfVolume volume(o);
+  std::vector<SE3> at = poses;
+  for (std::size_t k = 0; k < poses.size(); ++k)
+    ASSERT_TRUE(volume.integrate(depth[k].view(), ColorView{}, cam, at[k], 1.0f).is_ok());
+  for (int step = 0; step < 6; ++step) {
+    for (std::size_t k = 0; k < poses.size(); ++k) {
+      const SE3 next = step == 5 ? moved(k, 100) : moved(k, step);
+      ASSERT_TRUE(volume.integrate(depth[k].view(), ColorView{}, cam, at[k], -1.0f).is_ok());
+      ASSERT_TRUE(volume.integrate(depth[k].view(), ColorView{}, cam, next, 1.0f).is_ok());
+      at[k] = next;
+    }
+  }
+  TsdfVolume fresh(o);
+  for (std::size_t k = 0; k < poses.size(); ++k)
+    ASSERT_TRUE(fresh.integrate(depth[k].view(), ColorView{}, cam, at[k], 1.0f).is_ok());
+  EXPECT_EQ(volume.active_voxels(), fresh.active_voxels());
+  auto acc = volume.field().getConstAccessor();
+  double worst = 0;
+  std::size_t missing = 0;
+  for (auto it = fresh.field().tree().cbeginValueOn(); it; ++it) {
+    float v = 0;
+    if (!acc.probeValue(it.getCoord(), v)) { ++missing; continue; }
+    worst = std::max(worst, static_cast<double>(std::abs(v - *it)));
+  }
+  EXPECT_EQ(missing, 0u);
+  EXPECT_LT(worst, 1e-3) << "largest field difference (m)";
+}
+
 // ---------------------------------------------------------------------------------------------
 TEST(TsdfMapPlugin, EmptyMapRendersNoHits) {
   TestHost host(temp_dir("empty"));
@@ -524,6 +566,33 @@ TEST(TsdfMapPlugin, PoseCorrectionMovesTheSurface) {
   for (const auto& [k, v] : stats.extra)
     if (k == "reintegrated_keyframes") reintegrated = v;
   EXPECT_EQ(reintegrated, 1.0);
+}
+
+// A render (and an export or a snapshot) shows every keyframe and correction the map has been
+// given, whether or not step() got to them: the host evaluates a sequential run right after its
+// last frame, when loop closing's corrections may still be queued.
+TEST(TsdfMapPlugin, RenderIncludesQueuedCorrections) {
+  TestHost host(temp_dir("queued"));
+  MapPtr map = make_map(host);
+  const Camera cam = test_camera();
+  const SE3 pose = SE3::identity();
+  ASSERT_TRUE(map->add_keyframe(make_keyframe(1, cam, pose, analytic_depth(cam, pose, false))).is_ok());
+  // Not stepped: the render integrates the queued keyframe first.
+  auto [l1, hits] = depth_error(render(*map, cam, pose).depth, analytic_depth(cam, pose, false));
+  EXPECT_LT(l1, 1e-3);
+  EXPECT_GT(hits, 0.95);
+  const SE3 corrected(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0, 0, 0.1));
+  ASSERT_TRUE(map->apply_corrections({{1, corrected}}).is_ok());
+  // Not stepped either: seen from the corrected pose the plane is 2 m away, as its depth said.
+  std::tie(l1, hits) = depth_error(render(*map, cam, corrected).depth, analytic_depth(cam, SE3(), false));
+  EXPECT_LT(l1, 1e-3);
+  EXPECT_GT(hits, 0.95);
+  StepBudget budget;
+  budget.iterations = 10;
+  StepResult r;
+  ASSERT_TRUE(map->step(budget, r).is_ok());
+  EXPECT_TRUE(r.idle) << "the render did the queued work";
+  EXPECT_EQ(r.iterations, 0u);
 }
 
 TEST(TsdfMapPlugin, SaveLoadRoundTrip) {
