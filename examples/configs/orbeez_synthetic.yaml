@@ -13,9 +13,18 @@ maps:
   - plugin: nerf_map
     name: nerf
     compute: {plugin: gpu_cpu}
-    # 32 k samples per step (default 256 k): on 2 CPU cores that is ~10 steps/s instead of ~1,
-    # which a NeRF trained for under a minute needs more than large batches.
-    params: {samples_per_step: 32768}
+    params:
+      # 32 k samples per step (default 256 k): on 2 CPU cores that is ~10 steps/s instead of ~1,
+      # which a NeRF trained for under a minute needs more than large batches.
+      samples_per_step: 32768
+      # 2^17 hash rows per level (default 2^19) and no occupied cells beyond the points seen so far:
+      # 526 -> 879 steps in the same run time.
+      log2_table_size: 17
+      clip_to_content: true
+      # The camera circles inside a 6 x 3 x 5 m room: the box fixed on the first keyframes' points
+      # held only the wall they saw (a 4 m cube; the far side of the orbit rendered nothing). The
+      # cameras' view sphere holds the room: 15.4 -> 22.6 dB, Depth L1 0.76 -> 0.22 m (nerf_map README).
+      bounds_view_sphere: true
   - plugin: tsdf_map
     name: tsdf
     params: {voxel_size: 0.02, truncation: 0.08}
