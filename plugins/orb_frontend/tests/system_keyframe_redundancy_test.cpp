@@ -128,8 +128,9 @@ PassResult fly(const CachedDataset& data, const std::string& redundancy, const s
   return r;
 }
 
-// The rendered frames and the run with both options off, shared by the tests below (each run
-// takes ~40 s on 2 cores; the run is deterministic).
+// The rendered frames and the run with both options off (deterministic, ~40 s on 2 cores),
+// computed once per process: shared when the binary runs the tests below together; ctest runs
+// each in its own process, and each then computes its own.
 const CachedDataset& revisit_frames() {
   static const OffsetRevisit source;
   static const CachedDataset data(source, true);

@@ -138,17 +138,9 @@ class TsdfMap : public Map {
              std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() >= budget.seconds;
     };
     while (result.iterations < limit && !out_of_time() && !host_->stop_requested()) {
-      if (!pending_.empty()) {
-        const std::uint64_t id = pending_.front();
-        pending_.erase(pending_.begin());
-        ORBEEZ_RETURN_IF_ERROR(integrate_new(records_.at(id), id));
-      } else if (!reintegrate_.empty()) {
-        const std::uint64_t id = reintegrate_.front();
-        reintegrate_.erase(reintegrate_.begin());
-        ORBEEZ_RETURN_IF_ERROR(move_keyframe(records_.at(id)));
-      } else {
-        break;
-      }
+      bool did = false;
+      ORBEEZ_RETURN_IF_ERROR(do_next_work(did));
+      if (!did) break;
       ++result.iterations;
     }
     iterations_ += result.iterations;
@@ -307,20 +299,29 @@ class TsdfMap : public Map {
     return Status::ok();
   }
 
+  // One unit of queued work: a new keyframe first, else one move; `did` false when none is left.
+  Status do_next_work(bool& did) {
+    did = false;
+    if (!pending_.empty()) {
+      const std::uint64_t id = pending_.front();
+      pending_.erase(pending_.begin());
+      did = true;
+      return integrate_new(records_.at(id), id);
+    }
+    if (!reintegrate_.empty()) {
+      const std::uint64_t id = reintegrate_.front();
+      reintegrate_.erase(reintegrate_.begin());
+      did = true;
+      return move_keyframe(records_.at(id));
+    }
+    return Status::ok();
+  }
+
   // Does all queued work (what step() would, without its budget).
   Status catch_up() {
-    while (!pending_.empty() || !reintegrate_.empty()) {
-      if (host_ && host_->stop_requested()) break;
-      if (!pending_.empty()) {
-        const std::uint64_t id = pending_.front();
-        pending_.erase(pending_.begin());
-        ORBEEZ_RETURN_IF_ERROR(integrate_new(records_.at(id), id));
-      } else {
-        const std::uint64_t id = reintegrate_.front();
-        reintegrate_.erase(reintegrate_.begin());
-        ORBEEZ_RETURN_IF_ERROR(move_keyframe(records_.at(id)));
-      }
-      ++iterations_;
+    for (bool did = true; did && !(host_ && host_->stop_requested());) {
+      ORBEEZ_RETURN_IF_ERROR(do_next_work(did));
+      if (did) ++iterations_;
     }
     return Status::ok();
   }
