@@ -2,6 +2,7 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <vector>
 
 #include <gtest/gtest.h>
 #include <opencv2/core.hpp>
@@ -75,6 +76,35 @@ TEST(Psnr, MismatchedImagesThrow) {
   EXPECT_THROW(psnr(cv::Mat(4, 4, CV_8UC3), cv::Mat(4, 5, CV_8UC3)), std::invalid_argument);
   EXPECT_THROW(psnr(cv::Mat(4, 4, CV_8UC3), cv::Mat(4, 4, CV_8UC1)), std::invalid_argument);
   EXPECT_THROW(psnr(cv::Mat(), cv::Mat()), std::invalid_argument);
+}
+
+// Colour-corrected PSNR: a real image that is the render under another exposure (per-channel
+// gain and offset, kept inside [0,1]) scores as the render itself; noise is not corrected away.
+TEST(PsnrColorCorrected, UndoesAPerChannelGainAndOffset) {
+  const cv::Mat render = structured_image() * 0.8 + cv::Scalar::all(0.05);  // inside [0.05, 0.85]
+  std::vector<cv::Mat> planes;
+  cv::split(render, planes);
+  const double gain[3] = {1.15, 0.9, 1.05}, offset[3] = {-0.02, 0.06, 0.0};
+  for (int ch = 0; ch < 3; ++ch) planes[ch] = planes[ch] * gain[ch] + offset[ch];
+  cv::Mat exposed;
+  cv::merge(planes, exposed);
+  const double plain = psnr(render, exposed);
+  EXPECT_LT(plain, 30.0) << "the exposure change must cost PSNR, or this test proves nothing";
+  EXPECT_GT(psnr_color_corrected(render, exposed), 100.0) << "an affine change is undone exactly";
+  // With noise on top, correction removes the exposure part only: the result is the noise's
+  // PSNR (sigma 0.02 -> ~34 dB), whatever the exposure.
+  const cv::Mat noisy = with_noise(exposed, 0.02, 7);
+  const double noise_only = psnr(exposed, noisy);
+  EXPECT_NEAR(psnr_color_corrected(render, noisy), noise_only, 0.3);
+  EXPECT_LT(psnr(render, noisy), noise_only - 3.0);
+  // Never below the plain PSNR by more than clipping can cost (least squares can only help).
+  EXPECT_GE(psnr_color_corrected(render, noisy) + 1e-9, psnr(render, noisy));
+  // A constant render gets its channel means: the PSNR of the image against its own mean colour.
+  const cv::Mat flat(render.size(), CV_32FC3, cv::Scalar(0.3, 0.3, 0.3));
+  cv::Scalar mean = cv::mean(exposed);
+  const cv::Mat mean_image(render.size(), CV_32FC3, mean);
+  EXPECT_NEAR(psnr_color_corrected(flat, exposed), psnr(mean_image, exposed), 1e-6);
+  EXPECT_THROW(psnr_color_corrected(render, cv::Mat(10, 10, CV_32FC3, cv::Scalar::all(0))), std::invalid_argument);
 }
 
 TEST(Ssim, IdenticalImagesAreOne) {

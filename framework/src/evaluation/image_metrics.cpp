@@ -49,6 +49,28 @@ double psnr(const cv::Mat& a, const cv::Mat& b) {
   return 10.0 * std::log10(1.0 / mse);
 }
 
+double psnr_color_corrected(const cv::Mat& render, const cv::Mat& real) {
+  cv::Mat x, y;
+  to_unit_doubles(render, real, "psnr_color_corrected", x, y);
+  std::vector<cv::Mat> x_planes, y_planes;
+  cv::split(x, x_planes);
+  cv::split(y, y_planes);
+  for (std::size_t ch = 0; ch < x_planes.size(); ++ch) {
+    // Least squares y = g x + c: g = cov(x, y) / var(x), c = mean(y) - g mean(x).
+    cv::Scalar mean_x, std_x, mean_y, std_y;
+    cv::meanStdDev(x_planes[ch], mean_x, std_x);
+    cv::meanStdDev(y_planes[ch], mean_y, std_y);
+    const double var_x = std_x[0] * std_x[0];
+    const double cov = x_planes[ch].dot(y_planes[ch]) / static_cast<double>(x_planes[ch].total()) - mean_x[0] * mean_y[0];
+    const double gain = var_x > 1e-12 ? cov / var_x : 0.0;
+    const double offset = mean_y[0] - gain * mean_x[0];
+    cv::Mat corrected = x_planes[ch] * gain + offset;
+    cv::min(cv::max(corrected, 0.0), 1.0, x_planes[ch]);
+  }
+  cv::merge(x_planes, x);
+  return psnr(x, y);
+}
+
 double ssim(const cv::Mat& a, const cv::Mat& b) {
   cv::Mat x, y;
   to_unit_doubles(a, b, "ssim", x, y);

@@ -246,7 +246,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
 
   const sdk::Camera camera = dataset.camera().scaled(ec.render_scale);
   const cv::Size size(camera.width, camera.height);
-  double psnr_sum = 0, ssim_sum = 0, depth_sum = 0, ms_sum = 0;
+  double psnr_sum = 0, psnr_cc_sum = 0, ssim_sum = 0, depth_sum = 0, ms_sum = 0;
   std::size_t color_n = 0, depth_n = 0, saved = 0;
   std::size_t depth_valid_pixels = 0, depth_hit_pixels = 0;
   bool unsupported = false;
@@ -288,6 +288,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
       const double frame_psnr = std::min(psnr(rendered, real), 100.0);
       const double frame_ssim = ssim(rendered, real);
       psnr_sum += frame_psnr;
+      psnr_cc_sum += std::min(psnr_color_corrected(rendered, real), 100.0);
       ssim_sum += frame_ssim;
       ++color_n;
       rows << frame_psnr << "," << frame_ssim;
@@ -359,6 +360,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   j["render_ms_mean"] = ms_sum / selected.size();
   if (color_n) {
     j["psnr_db"] = psnr_sum / color_n;
+    j["psnr_cc_db"] = psnr_cc_sum / color_n;
     j["ssim"] = ssim_sum / color_n;
   }
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;

@@ -112,6 +112,14 @@ RpeResult compute_rpe(const Trajectory& estimate, const Trajectory& groundtruth,
 // PSNR in dB with peak 1.0, MSE over all pixels and channels (= cv::PSNR(a, b, 255) for 8 bit);
 // identical images give +infinity (cv::PSNR returns ~361 dB there).
 double psnr(const cv::Mat& a, const cv::Mat& b);
+// PSNR of `render` against `real` after the per-channel affine colour map (gain and offset) that
+// fits them best in least squares, applied to `render` and clipped to [0,1]: the colour-corrected
+// PSNR of mip-NeRF 360-style evaluations (there a 3x3 matrix plus offset; here the gain and bias
+// of a camera's exposure and white balance, as nerf_map's keyframe_exposure models them). It
+// tells a field's geometry and texture from the real images' exposure changes, which a map
+// trained across auto-exposed views cannot know at an unseen pose. Same inputs as psnr(); a
+// constant channel in `render` gets gain 0 and its mean as offset.
+double psnr_color_corrected(const cv::Mat& render, const cv::Mat& real);
 // SSIM (Wang et al. 2004): 11x11 Gaussian window, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2 on [0,1],
 // averaged over channels and the "valid" windows (those wholly inside the image, as the authors'
 // ssim_index.m); images smaller than 11x11 use same-size filtering with reflected borders.
