@@ -661,15 +661,13 @@ Status NerfEngine::train_step(double& loss) {
                                                        sample_rgb_.handle, out, d_ray_rgb_.handle,
                                                        use_depth ? d_ray_depth_.handle : BufferHandle{},
                                                        d_density_.handle, d_rgb_.handle));
-    if (options_.distortion_weight > 0) {
-      double distortion = 0;
-      ORBEEZ_RETURN_IF_ERROR(add_distortion_gradient(rays, marched.sample_count, composite, distortion));
-      loss += distortion;
-    }
-    if (options_.opacity_prior_weight > 0 && steps_ >= options_.opacity_prior_start_step) {
-      double opacity = 0;
-      ORBEEZ_RETURN_IF_ERROR(add_opacity_prior_gradient(rays, marched.sample_count, composite, opacity));
-      loss += opacity;
+    const bool distortion = options_.distortion_weight > 0;
+    const bool opacity_prior = options_.opacity_prior_weight > 0 && steps_ >= options_.opacity_prior_start_step;
+    if (distortion || opacity_prior) {
+      double extra = 0;
+      ORBEEZ_RETURN_IF_ERROR(
+          add_host_density_gradients(rays, marched.sample_count, composite, distortion, opacity_prior, extra));
+      loss += extra;
     }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
     if (refiner_.active(steps_) || extrinsic_.active(steps_)) {
@@ -712,31 +710,6 @@ Status NerfEngine::train_step(double& loss) {
   return Status::ok();
 }
 
-// The distortion loss needs every sample of a ray in order with its density, which
-// composite_backward's interface (per-ray dL/drgb, dL/ddepth) cannot carry, so it runs on the
-// host between composite_backward and field_backward: download t, dt, sigma, the ray ranges and
-// dL/dsigma, add weight * dL_dist/dsigma (distortion_loss.h), upload dL/dsigma. On gpu_cpu the
-// transfers are copies of ~1 MB per step at 64 Ki samples.
-// The opacity prior (opacity_prior.h) acts on dL/dsigma, which composite_backward's per-ray
-// inputs cannot carry: as the distortion loss, a host round trip of dt, sigma, the ray ranges and
-// dL/dsigma between composite_backward and field_backward.
-Status NerfEngine::add_opacity_prior_gradient(std::uint32_t rays, std::uint32_t sample_count,
-                                              const sdk::CompositeConfig& composite, double& loss) {
-  host_dt_.resize(sample_count);
-  host_density_.resize(sample_count);
-  host_d_density_.resize(sample_count);
-  host_ranges_.resize(2ull * rays);
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull));
-  loss = opacity_prior_batch(options_.opacity_prior, host_dt_.data(), host_density_.data(), host_ranges_.data(), rays,
-                             composite.min_transmittance, options_.opacity_prior_weight, host_d_density_.data(),
-                             &last_training_opacity_);
-  last_opacity_prior_loss_ = loss;
-  return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
-}
-
 // The colour loss through the keyframes' corrections (keyframe_exposure.h). The backend's loss
 // kernel runs on C' = g C + b (a scratch buffer: composite_backward reads the uncorrected
 // composite from ray_rgb_), so any LossKind applies; the host then turns dL/dC' into dL/dC = g dL/dC'
@@ -761,26 +734,47 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
   return backend_.upload(d_ray_rgb_.handle, 0, host_d_ray_rgb_.data(), host_d_ray_rgb_.size() * 4);
 }
 
-Status NerfEngine::add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count,
-                                           const sdk::CompositeConfig& composite, double& loss) {
-  host_t_.resize(sample_count);
+// The distortion loss needs every sample of a ray in order with its density, and the opacity prior
+// (opacity_prior.h) the ray's samples for its opacity; composite_backward's interface (per-ray
+// dL/drgb, dL/ddepth) can carry neither, so both run on the host between composite_backward and
+// field_backward, in one round trip: download t (distortion only), dt, sigma, the ray ranges and
+// dL/dsigma, add each term's weight * dL/dsigma (distortion first), upload dL/dsigma. On gpu_cpu
+// the transfers are copies of ~1 MB per step at 64 Ki samples.
+Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
+                                              const sdk::CompositeConfig& composite, bool distortion,
+                                              bool opacity_prior, double& loss) {
+  loss = 0;
   host_dt_.resize(sample_count);
   host_density_.resize(sample_count);
   host_d_density_.resize(sample_count);
   host_ranges_.resize(2ull * rays);
   ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, host_t_.data(), sample_count * 4ull));
+  if (distortion) {
+    host_t_.resize(sample_count);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, host_t_.data(), sample_count * 4ull));
+  }
   ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
   ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
   ORBEEZ_RETURN_IF_ERROR(backend_.download(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull));
-  std::uint64_t counted = 0;
-  loss = distortion_loss_batch(host_t_.data(), host_dt_.data(), host_density_.data(), host_ranges_.data(), rays,
-                               composite.min_transmittance, options_.distortion_weight, host_d_density_.data(),
-                               &counted, options_.distortion_normalization);
-  last_distortion_loss_ = loss;
-  last_counted_fraction_ = sample_count > 0 ? static_cast<double>(counted) / sample_count : 0.0;
+  if (distortion) {
+    std::uint64_t counted = 0;
+    last_distortion_loss_ = distortion_loss_batch(host_t_.data(), host_dt_.data(), host_density_.data(),
+                                                  host_ranges_.data(), rays, composite.min_transmittance,
+                                                  options_.distortion_weight, host_d_density_.data(), &counted,
+                                                  options_.distortion_normalization);
+    last_counted_fraction_ = sample_count > 0 ? static_cast<double>(counted) / sample_count : 0.0;
+    loss += last_distortion_loss_;
+  }
+  if (opacity_prior) {
+    last_opacity_prior_loss_ = opacity_prior_batch(options_.opacity_prior, host_dt_.data(), host_density_.data(),
+                                                   host_ranges_.data(), rays, composite.min_transmittance,
+                                                   options_.opacity_prior_weight, host_d_density_.data(),
+                                                   &last_training_opacity_);
+    loss += last_opacity_prior_loss_;
+  }
   return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
 }
+
 
 // instant-ngp's density-grid update: during warm-up every cell gets a fresh density sample;
 // afterwards occupancy_samples (instant-ngp: a quarter) of the cells uniformly plus as many

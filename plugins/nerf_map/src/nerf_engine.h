@@ -206,15 +206,14 @@ class NerfEngine {
   bool update_clip_mask();
   std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
-  // Adds the distortion loss's density gradient to d_density_ (host round trip; returns the loss).
-  sdk::Status add_distortion_gradient(std::uint32_t rays, std::uint32_t sample_count, const sdk::CompositeConfig& composite,
-                                      double& loss);
+  // Adds the distortion loss's and / or the opacity prior's density gradients to d_density_ (one
+  // host round trip; returns the sum of their losses).
+  sdk::Status add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
+                                         const sdk::CompositeConfig& composite, bool distortion, bool opacity_prior,
+                                         double& loss);
   // keyframe_exposure: replaces the colour loss of C with that of C' = g C + b per keyframe (host
   // round trip of the rays' colours and colour gradients); d_ray_rgb_ then holds dL/dC.
   sdk::Status exposure_color_loss(std::uint32_t rays, double& loss);
-  // Adds the opacity prior's density gradient to d_density_ (host round trip; returns the loss).
-  sdk::Status add_opacity_prior_gradient(std::uint32_t rays, std::uint32_t sample_count,
-                                         const sdk::CompositeConfig& composite, double& loss);
   sdk::Status update_occupancy();
   float learning_rate_at(std::uint64_t step) const;
   float occupancy_sigma_threshold() const;
