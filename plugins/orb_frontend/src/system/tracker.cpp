@@ -726,11 +726,13 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
       if (kf.map_points[fi] == kNoPoint) {
         ++fresh_points_.candidates;
         const int duplicate = find_duplicate(index, kf, fi, depth);
+        const bool alike = duplicate != kNoPoint &&
+                           hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) <= kDescriptorHigh;
         if (duplicate != kNoPoint) {
           ++fresh_points_.duplicating;
           if (!local[static_cast<std::size_t>(duplicate)]) {
             ++fresh_points_.duplicating_not_local;
-          } else if (hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) > kDescriptorHigh) {
+          } else if (!alike) {
             ++fresh_points_.duplicating_far_descriptor;
           } else {
             ++fresh_points_.duplicating_close_descriptor;
@@ -741,8 +743,7 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
           // local mapping would do, had the point been among its neighbours' points), else it
           // stays without a point; a second point at the same place would split the matches
           // of the frames that follow between the two (README, "Redundant keyframes").
-          if (hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) <= kDescriptorHigh &&
-              !map_.point(duplicate).observations.count(kf.id)) {
+          if (alike && !map_.point(duplicate).observations.count(kf.id)) {
             map_.add_observation(duplicate, kf.id, i);
             map_.update_normal_and_depth(duplicate, calibration_);
             map_.update_descriptor(duplicate);
@@ -780,7 +781,7 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
 }
 
 Tracker::ProjectedIndex Tracker::project_live_points(const KeyframeData& kf) const {
-  constexpr float kCell = 8.f;
+  constexpr float kCell = ProjectedIndex::kCell;
   ProjectedIndex index;
   index.cols = static_cast<int>(std::ceil(calibration_.bounds_max.x() / kCell)) + 1;
   index.rows = static_cast<int>(std::ceil(calibration_.bounds_max.y() / kCell)) + 1;
@@ -800,7 +801,7 @@ Tracker::ProjectedIndex Tracker::project_live_points(const KeyframeData& kf) con
 }
 
 int Tracker::find_duplicate(const ProjectedIndex& index, const KeyframeData& kf, std::size_t feature, float depth) const {
-  constexpr float kCell = 8.f;
+  constexpr float kCell = ProjectedIndex::kCell;
   const Keypoint& kp = kf.features.keypoints[feature];
   const float radius = 2.f * calibration_.scale[static_cast<std::size_t>(kp.level)];
   const float depth_tolerance = 0.01f + 0.02f * depth;

@@ -108,6 +108,7 @@ class Tracker {
   // bucketed by 8 px cells, and the lookup of one that duplicates feature `i` at `depth`
   // (FreshPointStats' rule); kNoPoint if none.
   struct ProjectedIndex {
+    static constexpr float kCell = 8.f;  // px
     int cols = 0, rows = 0;
     std::vector<std::vector<std::pair<int, Eigen::Vector3f>>> cells;  // (point, (u, v, z))
   };
