@@ -3,7 +3,7 @@
 # the plugin and the tests.
 add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
   src/pose_refinement.cpp src/distortion_loss.cpp src/color_extrinsic.cpp src/keyframe_exposure.cpp
-  src/opacity_prior.cpp)
+  src/opacity_prior.cpp src/near_gradient_scale.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
 target_compile_features(nerf_map_core PUBLIC cxx_std_17)
@@ -55,7 +55,7 @@ if(ORBEEZ_BUILD_TESTS)
   add_executable(nerf_depth_probe bench/nerf_depth_probe.cpp)
   target_compile_options(nerf_depth_probe PRIVATE ${ORBEEZ_WARNINGS})
   target_include_directories(nerf_depth_probe PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
-  target_link_libraries(nerf_depth_probe PRIVATE nerf_map_core orbeez::dataset orbeez::host)
+  target_link_libraries(nerf_depth_probe PRIVATE nerf_map_core orbeez::dataset orbeez::evaluation orbeez::host)
   set_target_properties(nerf_depth_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
 

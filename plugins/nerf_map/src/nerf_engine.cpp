@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "distortion_loss.h"
+#include "near_gradient_scale.h"
 
 namespace orbeez::nerf {
 namespace {
@@ -663,10 +664,11 @@ Status NerfEngine::train_step(double& loss) {
                                                        d_density_.handle, d_rgb_.handle));
     const bool distortion = options_.distortion_weight > 0;
     const bool opacity_prior = options_.opacity_prior_weight > 0 && steps_ >= options_.opacity_prior_start_step;
-    if (distortion || opacity_prior) {
+    const bool near_scale = options_.near_gradient_scale_m > 0;
+    if (distortion || opacity_prior || near_scale) {
       double extra = 0;
-      ORBEEZ_RETURN_IF_ERROR(
-          add_host_density_gradients(rays, marched.sample_count, composite, distortion, opacity_prior, extra));
+      ORBEEZ_RETURN_IF_ERROR(add_host_density_gradients(rays, marched.sample_count, composite, distortion,
+                                                        opacity_prior, near_scale, extra));
       loss += extra;
     }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
@@ -739,22 +741,26 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
 // dL/drgb, dL/ddepth) can carry neither, so both run on the host between composite_backward and
 // field_backward, in one round trip: download t (distortion only), dt, sigma, the ray ranges and
 // dL/dsigma, add each term's weight * dL/dsigma (distortion first), upload dL/dsigma. On gpu_cpu
-// the transfers are copies of ~1 MB per step at 64 Ki samples.
+// the transfers are copies of ~1 MB per step at 64 Ki samples. The near-camera gradient scaling
+// (near_gradient_scale.h) comes last, so it scales each sample's whole dL/dsigma (colour, distortion
+// and prior terms) and its dL/dcolour (downloaded and uploaded for it only).
 Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
                                               const sdk::CompositeConfig& composite, bool distortion,
-                                              bool opacity_prior, double& loss) {
+                                              bool opacity_prior, bool near_scale, double& loss) {
   loss = 0;
   host_dt_.resize(sample_count);
   host_density_.resize(sample_count);
   host_d_density_.resize(sample_count);
   host_ranges_.resize(2ull * rays);
   ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
-  if (distortion) {
+  if (distortion || near_scale) {
     host_t_.resize(sample_count);
     ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, host_t_.data(), sample_count * 4ull));
   }
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
+  if (distortion || opacity_prior) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
+  }
   ORBEEZ_RETURN_IF_ERROR(backend_.download(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull));
   if (distortion) {
     std::uint64_t counted = 0;
@@ -771,6 +777,15 @@ Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t 
                                                    options_.opacity_prior_weight, host_d_density_.data(),
                                                    &last_training_opacity_);
     loss += last_opacity_prior_loss_;
+  }
+  if (near_scale) {
+    // t: field units from the ray's origin, the training (colour) camera's centre.
+    host_d_sample_rgb_.resize(3ull * sample_count);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(d_rgb_.handle, 0, host_d_sample_rgb_.data(), sample_count * 12ull));
+    last_near_gradient_factor_ =
+        scale_near_gradients(host_t_.data(), sample_count, options_.near_gradient_scale_m, world_to_field_.scale,
+                             host_d_density_.data(), host_d_sample_rgb_.data());
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(d_rgb_.handle, 0, host_d_sample_rgb_.data(), sample_count * 12ull));
   }
   return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
 }
@@ -1582,6 +1597,10 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   if (options_.opacity_prior_weight > 0) {
     stats.extra.emplace_back("opacity_prior_loss", last_opacity_prior_loss_);
     stats.extra.emplace_back("training_mean_opacity", last_training_opacity_);  // of the last step's rays
+  }
+  if (options_.near_gradient_scale_m > 0) {
+    // Mean min(1, (t / t0)^2) over the last step's samples (1: no sample nearer than t0).
+    stats.extra.emplace_back("near_gradient_mean_factor", last_near_gradient_factor_);
   }
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);

@@ -74,6 +74,10 @@ struct NerfOptions {
   float opacity_prior_weight = 0.0f;
   OpacityPrior opacity_prior = OpacityPrior::entropy;
   std::uint64_t opacity_prior_start_step = 0;
+  // Near-camera gradient scaling (near_gradient_scale.h, Philip & Deschaintre 2023): each training
+  // sample's dL/dsigma and dL/dcolour times min(1, (t / t0)^2), t its distance from the ray's
+  // camera centre, t0 this many metres. 0 = off (the step is then exactly as without it).
+  double near_gradient_scale_m = 0.0;
   sdk::LossConfig loss;
   std::uint32_t recent_keyframes = 4;
   double recent_fraction = 0.25;
@@ -206,11 +210,12 @@ class NerfEngine {
   bool update_clip_mask();
   std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
-  // Adds the distortion loss's and / or the opacity prior's density gradients to d_density_ (one
-  // host round trip; returns the sum of their losses).
+  // Adds the distortion loss's and / or the opacity prior's density gradients to d_density_, then
+  // (near_scale) scales d_density_ and d_rgb_ per sample by near_gradient_scale_m (one host round
+  // trip; returns the sum of their losses).
   sdk::Status add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
                                          const sdk::CompositeConfig& composite, bool distortion, bool opacity_prior,
-                                         double& loss);
+                                         bool near_scale, double& loss);
   // keyframe_exposure: replaces the colour loss of C with that of C' = g C + b per keyframe (host
   // round trip of the rays' colours and colour gradients); d_ray_rgb_ then holds dL/dC.
   sdk::Status exposure_color_loss(std::uint32_t rays, double& loss);
@@ -307,8 +312,10 @@ class NerfEngine {
   double last_distortion_loss_ = 0;  // weight * mean L_dist of the last step (distortion_weight > 0)
   double last_counted_fraction_ = 0;  // its samples in front of the T < 1e-4 cut, share of all
   double last_opacity_prior_loss_ = 0, last_training_opacity_ = 0;  // opacity_prior_weight > 0
-  // Host copies of a training step's samples for the distortion loss (distortion_weight > 0).
-  std::vector<float> host_t_, host_dt_, host_density_, host_d_density_;
+  double last_near_gradient_factor_ = 1;  // mean min(1, (t / t0)^2) of the last step's samples
+  // Host copies of a training step's samples for the distortion loss (distortion_weight > 0), the
+  // opacity prior and the near-camera gradient scaling.
+  std::vector<float> host_t_, host_dt_, host_density_, host_d_density_, host_d_sample_rgb_;
   std::vector<std::uint32_t> host_ranges_;
   double occupied_fraction_ = 1.0;
   double train_seconds_ = 0;

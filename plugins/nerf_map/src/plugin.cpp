@@ -96,6 +96,7 @@ class NerfMap : public Map {
     if (!orbeez::nerf::parse_opacity_prior(params.get_string("opacity_prior"), o.opacity_prior))
       return bad("opacity_prior", "must be entropy or log");
     o.opacity_prior_start_step = static_cast<std::uint64_t>(params.get_int("opacity_prior_start_step"));
+    o.near_gradient_scale_m = params.get_real("near_gradient_scale_m");
     o.occupancy_late_threshold = static_cast<float>(params.get_real("occupancy_late_threshold"));
     o.occupancy_late_step = static_cast<std::uint64_t>(params.get_int("occupancy_late_step"));
     const std::string& loss = params.get_string("loss");
@@ -272,6 +273,9 @@ const ParamSpec kParams[] = {
      "entropy: binary entropy of the ray's opacity (each ray passes or stops); log: -ln(opacity) (every ray stops)", 1, 0,
      "entropy|log"},
     {"opacity_prior_start_step", ParamType::integer, "0", "training step from which the opacity prior acts", 0, 1e12},
+    {"near_gradient_scale_m", ParamType::real, "0",
+     "> 0: near-camera gradient scaling (Philip & Deschaintre 2023): each training sample's dL/dsigma and dL/dcolour "
+     "times min(1, (t / this)^2), t its distance in metres from the ray's camera (0 = off)", 0, 1e4},
     {"distortion_normalization", ParamType::real, "0",
      "> 0: the distortion loss divided by (ray opacity + this)^2, so a ray lowers it only by concentrating its weight, "
      "not by turning transparent (0 = Eq. 15 as is)", 0, 10},

@@ -22,6 +22,7 @@
 #include "depth_readout.h"
 #include "distortion_loss.h"
 #include "field_space.h"
+#include "near_gradient_scale.h"
 #include "nerf_engine.h"
 #include "opacity_prior.h"
 #include "orbeez/framework/dataset.h"
@@ -1583,6 +1584,108 @@ TEST(NerfMapBackend, OpacityPriorOnThePlane) {
   EXPECT_GT(spread[1].near_share, spread[0].near_share + 0.07);
   EXPECT_GT(psnr_of[1], psnr_of[0] - 0.5);
   EXPECT_GT(psnr_of[2], psnr_of[0] - 1.5);
+}
+
+// near_gradient_scale_m: every sample's dL/dsigma and dL/dcolour times min(1, (t / t0)^2) (Philip &
+// Deschaintre 2023), t0 in metres through the field scale, against a direct computation in double;
+// t0 = 0 leaves the gradients exactly as they were.
+TEST(NearGradientScale, ScalesEachSamplesGradientsByMinOneTOverT0Squared) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> t_of(0.0f, 3.0f), g_of(-1.0f, 1.0f);
+  const std::uint32_t n = 257;
+  const double field_per_m = 0.25, t0_m = 2.0;  // t0 = 0.5 field units
+  std::vector<float> t(n), d_density(n), d_rgb(3 * n);
+  for (auto& v : t) v = t_of(rng);
+  for (auto& v : d_density) v = g_of(rng);
+  for (auto& v : d_rgb) v = g_of(rng);
+  std::vector<float> scaled_density = d_density, scaled_rgb = d_rgb;
+  const double mean = scale_near_gradients(t.data(), n, t0_m, field_per_m, scaled_density.data(), scaled_rgb.data());
+  double factor_sum = 0;
+  int below = 0;
+  for (std::uint32_t i = 0; i < n; ++i) {
+    const double r = t[i] / (t0_m * field_per_m);
+    const double factor = std::min(1.0, r * r);
+    factor_sum += factor;
+    below += factor < 1.0;
+    EXPECT_NEAR(scaled_density[i], d_density[i] * factor, 1e-6) << i;
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(scaled_rgb[3 * i + c], d_rgb[3 * i + c] * factor, 1e-6) << i;
+  }
+  EXPECT_GT(below, 10);  // both sides of t0 are covered
+  EXPECT_LT(below, static_cast<int>(n) - 10);
+  EXPECT_NEAR(mean, factor_sum / n, 1e-6);
+  EXPECT_EQ(near_gradient_factor(0.0f, 0.5f), 0.0f);
+  EXPECT_EQ(near_gradient_factor(0.25f, 0.5f), 0.25f);
+  EXPECT_EQ(near_gradient_factor(0.7f, 0.5f), 1.0f);
+  // Off: bit for bit the same gradients.
+  std::vector<float> off_density = d_density, off_rgb = d_rgb;
+  EXPECT_EQ(scale_near_gradients(t.data(), n, 0.0, field_per_m, off_density.data(), off_rgb.data()), 1.0);
+  EXPECT_EQ(off_density, d_density);
+  EXPECT_EQ(off_rgb, d_rgb);
+}
+
+// The test's near-camera gradient scaling distance (the plane lies ~2 m from the cameras).
+constexpr double kTestNearGradientScaleM = 1.0;
+
+// A floater in front of one training camera: keyframe 0's image shows a red patch that no other
+// view sees on the plane, which the field explains cheapest by density right in front of that
+// camera. With near_gradient_scale_m the samples within t0 of the camera learn at (t / t0)^2 of
+// the rate, so after the same training the weight keyframe 0's patch rays put within 1 m of
+// its centre (the plane is ~2 m away) is smaller, while a held-out view keeps its colour.
+TEST(NerfMapBackend, NearGradientScalingKeepsAOneViewFloaterAwayFromItsCamera) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 12;
+  const SE3 held_out = scene.pose(1, 2 * n);
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  scene.image(held_out, truth_color, truth_depth);
+  const int u0 = 14, u1 = 26, v0 = 10, v1 = 20;  // the patch in keyframe 0's image
+  double near_weight[2] = {0, 0}, psnr_of[2] = {0, 0}, mean_factor = 0;
+  for (int on = 0; on < 2; ++on) {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;
+    o.near_gradient_scale_m = on ? kTestNearGradientScaleM : 0.0;
+    NerfEngine engine(o, *b.backend);
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) {
+      KeyframePtr k = scene.keyframe(i, scene.pose(i, n));
+      if (i == 0) {
+        auto patched = std::make_shared<Keyframe>(*k);
+        for (int v = v0; v < v1; ++v)
+          for (int u = u0; u < u1; ++u) {
+            patched->color.at(u, v, 0) = 255;
+            patched->color.at(u, v, 1) = patched->color.at(u, v, 2) = 0;
+          }
+        k = patched;
+      }
+      ASSERT_TRUE(engine.add_keyframe(k).is_ok());
+    }
+    StepResult r;
+    ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
+    std::vector<NerfEngine::RayProbe> probes;
+    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, scene.pose(0, n)), probes).is_ok());
+    int rays = 0;  // probe_rays gives t in metres
+    for (int v = v0; v < v1; ++v)
+      for (int u = u0; u < u1; ++u) {
+        const NerfEngine::RayProbe& p = probes[static_cast<std::size_t>(v) * scene.camera.width + u];
+        for (std::size_t i = 0; i < p.w.size(); ++i)
+          if (p.t[i] < 1.0) near_weight[on] += p.w[i];
+        ++rays;
+      }
+    near_weight[on] /= rays;
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_of[on] = psnr(out.color, truth_color);
+    if (on) mean_factor = stat_of(engine, "near_gradient_mean_factor");
+  }
+  std::cout << "[ near gradient ] t0 " << kTestNearGradientScaleM << " m: keyframe 0's patch rays, weight within 1 m "
+            << near_weight[0] << " -> " << near_weight[1] << "; held-out PSNR " << psnr_of[0] << " -> " << psnr_of[1]
+            << " dB; last step's mean factor " << mean_factor << "\n";
+  EXPECT_GT(mean_factor, 0.0);
+  EXPECT_LT(mean_factor, 1.0);
+  EXPECT_LT(near_weight[1], 0.5 * near_weight[0]);
+  EXPECT_GT(psnr_of[1], psnr_of[0] - 1.0);
 }
 
 // occupancy_late_threshold: from occupancy_late_step on, cells below the late threshold leave the
