@@ -35,6 +35,7 @@ class OrbFrontend : public Frontend {
     o.keyframe_outlier_chi2 = params.get_real("keyframe_outlier_chi2");
     o.keyframe_redundancy_rgbd = params.get_real("keyframe_redundancy_rgbd");
     o.keyframe_point_dedup_rgbd = params.get_bool("keyframe_point_dedup_rgbd");
+    o.point_recent_descriptor = params.get_bool("point_recent_descriptor");
     o.motion_window = params.get_real("motion_window");
     o.reset_max_keyframes = static_cast<int>(params.get_int("reset_max_keyframes"));
     o.triangulation_neighbors_mono = static_cast<int>(params.get_int("triangulation_neighbors_mono"));
@@ -135,6 +136,8 @@ const ParamSpec kParams[] = {
     {"keyframe_point_dedup_rgbd", ParamType::boolean, "false",
      "RGB-D: no fresh depth point for a keyframe feature where a live point already projects (2 px, depth 1 cm + 2 %); "
      "the feature joins it if the descriptors agree (<= 100)"},
+    {"point_recent_descriptor", ParamType::boolean, "false",
+     "map points also keep their newest keyframe observation's descriptor and match by the nearer one"},
     {"keyframe_redundancy_rgbd", ParamType::real, "0.9",
      "RGB-D: no keyframe when this fraction of its points is seen by 3 keyframes already (0 = off)", 0, 1},
     {"motion_window", ParamType::real, "15", "motion-model search window in px at level 0 (ORB-SLAM2: 15)", 1, 200},

@@ -227,7 +227,7 @@ int LoopCloser::guided_search(int query, const loop::Sim3& S_qw, const std::vect
     for (int f : kq.features.features_in_area(static_cast<float>(uv.x()), static_cast<float>(uv.y()), radius,
                                                std::max(0, level - 1), level + 1)) {
       if (matched_point[static_cast<std::size_t>(f)] != kNoPoint) continue;
-      const int d = hamming(p.descriptor, kq.features.descriptors[static_cast<std::size_t>(f)]);
+      const int d = map_.descriptor_distance(p, kq.features.descriptors[static_cast<std::size_t>(f)]);
       if (d < best) {
         best = d;
         best_f = f;

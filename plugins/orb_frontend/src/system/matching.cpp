@@ -73,7 +73,7 @@ int search_by_projection_last_frame(const SparseMap& map, const Calibration& cal
                                        current.depth[static_cast<std::size_t>(c)]);
         if (std::abs(ur_projected - ur) > radius) continue;
       }
-      const int d = hamming(p.descriptor, current.features.descriptors[static_cast<std::size_t>(c)]);
+      const int d = map.descriptor_distance(p, current.features.descriptors[static_cast<std::size_t>(c)]);
       if (d < best) {
         best = d;
         best_index = c;
@@ -177,7 +177,7 @@ int search_by_projection_points(const SparseMap& map, const Calibration& calibra
         const float ur = virtual_right(calibration, current.features.keypoints[fi].undistorted.x(), current.depth[fi]);
         if (std::abs(c.u_right - ur) > radius) continue;
       }
-      const int d = hamming(p.descriptor, current.features.descriptors[fi]);
+      const int d = map.descriptor_distance(p, current.features.descriptors[fi]);
       const int level = current.features.keypoints[fi].level;
       if (d < best) {
         second = best;
@@ -295,7 +295,7 @@ int fuse_points(SparseMap& map, const Calibration& calibration, int keyframe_id,
         chi2 = chi2_depth;
       }
       if (e2 * calibration.inv_sigma2[static_cast<std::size_t>(kp.level)] > chi2) continue;
-      const int d = hamming(p.descriptor, kf.features.descriptors[fi]);
+      const int d = map.descriptor_distance(p, kf.features.descriptors[fi]);
       if (d < best) {
         best = d;
         best_index = f;

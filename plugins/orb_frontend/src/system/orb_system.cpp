@@ -18,6 +18,7 @@ OrbSystem::OrbSystem(const SystemOptions& options) : options_(options) {
   const std::string problem = options_.check();
   if (!problem.empty()) throw std::invalid_argument(problem);
   extractor_ = std::make_unique<OrbExtractor>(options_.orb);
+  map_.keep_recent_descriptor = options_.point_recent_descriptor;
 }
 
 sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& context, sdk::TrackingResult& result) {

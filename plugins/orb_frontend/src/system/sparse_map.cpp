@@ -1,6 +1,7 @@
 #include "sparse_map.h"
 
 #include <algorithm>
+#include <iterator>
 #include <limits>
 
 namespace orbeez::orb {
@@ -51,6 +52,8 @@ std::uint64_t map_node_bytes(const std::map<Key, Value>& m) {
 std::uint64_t SparseMap::memory_bytes() const {
   std::uint64_t bytes = points.size() * sizeof(MapPoint) + keyframes.size() * sizeof(KeyframeData);
   for (const MapPoint& p : points) bytes += map_node_bytes(p.observations);
+  bytes += recent_descriptors.size() * (sizeof(std::pair<const int, Descriptor>) + 2 * sizeof(void*)) +
+           recent_descriptors.bucket_count() * sizeof(void*);
   for (const KeyframeData& kf : keyframes) {
     bytes += kf.features.memory_bytes() + kf.depth.capacity() * sizeof(float) +
              kf.map_points.capacity() * sizeof(int) + map_node_bytes(kf.covisibility) +
@@ -99,13 +102,21 @@ void SparseMap::erase_observation(int point_id, int keyframe_id) {
   KeyframeData& kf = keyframe(keyframe_id);
   if (kf.map_points[static_cast<std::size_t>(it->second)] == point_id)
     kf.map_points[static_cast<std::size_t>(it->second)] = kNoPoint;
+  // The recent descriptor is the newest observation's: when that one goes (an outlier local BA
+  // dropped), it must not keep standing for the point.
+  const bool newest = std::next(it) == p.observations.end();
   p.observations.erase(it);
-  if (observation_weight(p) <= 2) set_bad(point_id);
+  if (observation_weight(p) <= 2) {
+    set_bad(point_id);
+  } else if (newest && recent_descriptors.count(point_id)) {
+    update_descriptor(point_id);
+  }
 }
 
 void SparseMap::set_bad(int point_id) {
   MapPoint& p = point(point_id);
   p.bad = true;
+  recent_descriptors.erase(point_id);
   for (const auto& [kf_id, feature] : p.observations) {
     KeyframeData& kf = keyframe(kf_id);
     if (kf.map_points[static_cast<std::size_t>(feature)] == point_id)
@@ -132,6 +143,7 @@ void SparseMap::replace(int from, int into) {
   b.dirty = true;
   a.observations.clear();
   a.bad = true;
+  recent_descriptors.erase(from);
   a.replaced_by = into;
 }
 
@@ -169,6 +181,20 @@ void SparseMap::update_descriptor(int point_id) {
     }
   }
   p.descriptor = *descriptors[best];
+  if (!keep_recent_descriptor) return;
+  // Observations are ordered by keyframe id: the last one is the newest view of the point.
+  if (n > 1 && best != n - 1 && hamming(*descriptors[n - 1], p.descriptor) > 0) {
+    recent_descriptors[point_id] = *descriptors[n - 1];
+  } else {
+    recent_descriptors.erase(point_id);
+  }
+}
+
+int SparseMap::descriptor_distance(const MapPoint& p, const Descriptor& d) const {
+  const int distinctive = hamming(p.descriptor, d);
+  if (recent_descriptors.empty()) return distinctive;
+  const auto it = recent_descriptors.find(p.id);
+  return it == recent_descriptors.end() ? distinctive : std::min(distinctive, hamming(it->second, d));
 }
 
 void SparseMap::update_normal_and_depth(int point_id, const Calibration& calibration) {

@@ -13,6 +13,7 @@
 #include <deque>
 #include <map>
 #include <memory>
+#include <unordered_map>
 #include <vector>
 
 #include <Eigen/Core>
@@ -74,6 +75,13 @@ class SparseMap {
   // First keyframe of the current map: 0, or the first one after a monocular reset (the earlier
   // ones are retired). It anchors the bundle-adjustment gauge and roots the spanning tree.
   int origin_keyframe = 0;
+  // Points also keep their newest observation's descriptor (SystemOptions::point_recent_descriptor).
+  bool keep_recent_descriptor = false;
+  // With keep_recent_descriptor: point id -> the descriptor of its newest keyframe observation,
+  // where that differs from the distinctive one (the point's latest appearance: a revisit's new
+  // viewpoint, scale or lighting, which the distinctive descriptor, a median, is slow to take
+  // on). A side table, so points cost nothing more with the option off.
+  std::unordered_map<int, Descriptor> recent_descriptors;
   int live_keyframes() const { return static_cast<int>(keyframes.size()) - origin_keyframe; }
 
   MapPoint& point(int id) { return points[static_cast<std::size_t>(id)]; }
@@ -102,8 +110,12 @@ class SparseMap {
   int tracked_points(int keyframe_id, int min_weight) const;
 
   // Descriptor with the least median Hamming distance to the others (ORB-SLAM2
-  // ComputeDistinctiveDescriptors).
+  // ComputeDistinctiveDescriptors); with keep_recent_descriptor also the newest keyframe's.
   void update_descriptor(int point_id);
+  // Hamming distance of a feature's descriptor to a point: to its distinctive descriptor, or the
+  // nearer of that and its recent one where the point has both. Every point-to-feature match
+  // goes through here.
+  int descriptor_distance(const MapPoint& point, const Descriptor& d) const;
   // Mean viewing direction and the distance range from the reference keyframe's level.
   void update_normal_and_depth(int point_id, const Calibration& calibration);
   // The SDK contract for moved keyframes (maps must follow): a PoseCorrection (T_world_cam) for

@@ -61,6 +61,9 @@ struct SystemOptions {
   // (sequential, loop closing on: 7-Scenes RGB-D 3.49 -> 3.47 cm, synthetic orbit 3600 frames
   // 140 -> 121 keyframes at 0.91 cm both, the 10 fps two-lap orbit 3.88 -> 5.58 cm; README).
   bool keyframe_point_dedup_rgbd = false;
+  // Every map point also keeps the descriptor of its newest keyframe observation, and a feature
+  // matches the point by the nearer of the two (projection searches, fusion, loop matching).
+  bool point_recent_descriptor = false;
 
   // Tracking: motion-model search window th * 1.2^level px around the predicted pixel
   // (ORB-SLAM2: 15, 7 only for a rectified stereo rig); doubled once when too few matches.

@@ -726,8 +726,9 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
       if (kf.map_points[fi] == kNoPoint) {
         ++fresh_points_.candidates;
         const int duplicate = find_duplicate(index, kf, fi, depth);
-        const bool alike = duplicate != kNoPoint &&
-                           hamming(map_.point(duplicate).descriptor, frame.features.descriptors[fi]) <= kDescriptorHigh;
+        const bool alike =
+            duplicate != kNoPoint &&
+            map_.descriptor_distance(map_.point(duplicate), frame.features.descriptors[fi]) <= kDescriptorHigh;
         if (duplicate != kNoPoint) {
           ++fresh_points_.duplicating;
           if (!local[static_cast<std::size_t>(duplicate)]) {
