@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <numeric>
 #include <random>
@@ -1351,28 +1352,67 @@ TEST(NerfMapBackend, DensityPassInRoundsGivesTheSameDepthWithFewerSamples) {
   EXPECT_LT(samples_per_ray[2], 0.75 * samples_per_ray[0]);
 }
 
+// The held-out plane setup the option tests share (clip_to_content, distortion loss, opacity prior,
+// late occupancy threshold, near-camera gradient scaling): 12 keyframes of the PlaneScene on its
+// circle with the sparse points, the field cube 0.5 m past the content (room for fog in front of
+// and behind the plane, as a room's behind its walls), a 64^3 grid, and the view halfway between
+// keyframes 0 and 1 held out with its exact colour and depth.
+struct HeldOutPlane {
+  PlaneScene scene;
+  int n = 12;
+  SE3 held_out;
+  ColorImage truth_color;
+  DepthImage truth_depth;
+  HeldOutPlane() : held_out(scene.pose(1, 2 * n)) { scene.image(held_out, truth_color, truth_depth); }
+  // tiny_options() with this setup's grid and margin; tests set their option on top.
+  static NerfOptions options() {
+    NerfOptions o = tiny_options();
+    o.grid_resolution = 64;
+    o.bounds.margin = 0.5;
+    return o;
+  }
+  // The sparse points, then keyframes 0..n-1; `edit` (optional) may change keyframe i's copy
+  // before it is added. Use under ASSERT_NO_FATAL_FAILURE.
+  void add_scene(NerfEngine& engine, const std::function<void(int, Keyframe&)>& edit = nullptr) const {
+    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+    for (int i = 0; i < n; ++i) {
+      KeyframePtr k = scene.keyframe(i, scene.pose(i, n));
+      if (edit) {
+        auto edited = std::make_shared<Keyframe>(*k);  // KeyframePtr points to const
+        edit(i, *edited);
+        k = edited;
+      }
+      ASSERT_TRUE(engine.add_keyframe(k).is_ok());
+    }
+  }
+  // Renders the held-out view: PSNR against its exact colour and the median of the depth errors
+  // over the pixels with depth (more than half of them must have one). Use under ASSERT_NO_FATAL_FAILURE.
+  void score(NerfEngine& engine, double& psnr_db, double& median_error_m) const {
+    RenderResult out;
+    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
+    psnr_db = psnr(out.color, truth_color);
+    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
+    ASSERT_GT(errors.size(), out.depth.size() / 2);
+    median_error_m = errors[errors.size() / 2];
+  }
+};
+
 // clip_to_content: cells whose centre lies outside the box of the sparse points and cameras
 // (grown by clip_margin) never enter the bitfield, so training rays stop sampling behind the
 // plane where the field cube extends past the content; the plane is learnt as well as without.
 TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
   REQUIRE_GPU_CPU(b);
-  const PlaneScene scene;
-  const int n = 12;
-  const SE3 held_out = scene.pose(1, 2 * n);
-  ColorImage truth_color;
-  DepthImage truth_depth;
-  scene.image(held_out, truth_color, truth_depth);
+  const HeldOutPlane plane;  // its cube extends well past the plane (1.6 m behind it)
+  const PlaneScene& scene = plane.scene;
+  const int n = plane.n;
   double psnr_of[2] = {0, 0}, samples_of[2] = {0, 0}, median_error[2] = {0, 0};
   for (int clip = 0; clip < 2; ++clip) {
-    NerfOptions o = tiny_options();
-    o.grid_resolution = 64;
-    o.bounds.margin = 0.5;  // a cube that extends well past the plane (1.6 m behind it)
+    NerfOptions o = HeldOutPlane::options();
     o.clip_to_content = clip == 1;
     o.clip_margin = 0.7;  // the views see the plane ~0.7 m past its outermost points
     o.clip_quantile = 0.0;
     NerfEngine engine(o, *b.backend);
-    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
-    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    ASSERT_NO_FATAL_FAILURE(plane.add_scene(engine));
     StepResult r;
     double samples = 0, rays = 0;
     for (int k = 0; k < 40; ++k) {  // 400 steps; samples per ray over the last 200
@@ -1383,12 +1423,7 @@ TEST(NerfMapBackend, ClipToContentKeepsCellsOutsideTheContentBoxEmpty) {
       }
     }
     samples_of[clip] = samples / rays;
-    RenderResult out;
-    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
-    psnr_of[clip] = psnr(out.color, truth_color);
-    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
-    ASSERT_GT(errors.size(), out.depth.size() / 2);
-    median_error[clip] = errors[errors.size() / 2];
+    ASSERT_NO_FATAL_FAILURE(plane.score(engine, psnr_of[clip], median_error[clip]));
     if (clip == 1) {
       // Every cell whose centre is outside [content box +- clip_margin] is empty.
       Aabb box{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(-1e300)};
@@ -1481,34 +1516,21 @@ constexpr float kTestLateOccupancyThreshold = 0.05f;
 // surface at a held-out view - and the median depth stays on the plane.
 TEST(NerfMapBackend, DistortionLossConcentratesTheWeightAtTheSurface) {
   REQUIRE_GPU_CPU(b);
-  const PlaneScene scene;
-  const int n = 12;
-  const SE3 held_out = scene.pose(1, 2 * n);
-  ColorImage truth_color;
-  DepthImage truth_depth;
-  scene.image(held_out, truth_color, truth_depth);
+  const HeldOutPlane plane;
   const float weights[2] = {0.0f, kTestDistortionWeight};
   WeightSpread spread[2];
   double psnr_of[2] = {0, 0}, median_error[2] = {0, 0}, distortion_stat = 0;
   for (int on = 0; on < 2; ++on) {
-    NerfOptions o = tiny_options();
-    o.grid_resolution = 64;
-    o.bounds.margin = 0.5;  // room for fog in front of and behind the plane
+    NerfOptions o = HeldOutPlane::options();
     o.distortion_weight = weights[on];
     NerfEngine engine(o, *b.backend);
-    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
-    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    ASSERT_NO_FATAL_FAILURE(plane.add_scene(engine));
     StepResult r;
     ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
     std::vector<NerfEngine::RayProbe> probes;
-    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, held_out), probes).is_ok());
-    spread[on] = weight_spread(probes, scene.camera, truth_depth);
-    RenderResult out;
-    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
-    psnr_of[on] = psnr(out.color, truth_color);
-    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
-    ASSERT_GT(errors.size(), out.depth.size() / 2);
-    median_error[on] = errors[errors.size() / 2];
+    ASSERT_TRUE(engine.probe_rays(request_for(plane.scene.camera, plane.held_out), probes).is_ok());
+    spread[on] = weight_spread(probes, plane.scene.camera, plane.truth_depth);
+    ASSERT_NO_FATAL_FAILURE(plane.score(engine, psnr_of[on], median_error[on]));
     if (on) distortion_stat = stat_of(engine, "distortion_loss");
   }
   std::cout << "[ distortion ] weight " << weights[1] << ": spread " << spread[0].spread_m << " -> "
@@ -1533,35 +1555,22 @@ constexpr float kTestOpacityPriorWeight = 0.01f;
 // checks that the median depth stays on the plane and the colour holds.
 TEST(NerfMapBackend, OpacityPriorOnThePlane) {
   REQUIRE_GPU_CPU(b);
-  const PlaneScene scene;
-  const int n = 12;
-  const SE3 held_out = scene.pose(1, 2 * n);
-  ColorImage truth_color;
-  DepthImage truth_depth;
-  scene.image(held_out, truth_color, truth_depth);
+  const HeldOutPlane plane;
   WeightSpread spread[3];
   double psnr_of[3] = {0, 0, 0}, median_error[3] = {0, 0, 0}, opacity_of[3] = {0, 0, 0}, training_opacity[3] = {0, 0, 0};
   for (int mode = 0; mode < 3; ++mode) {
-    NerfOptions o = tiny_options();
-    o.grid_resolution = 64;
-    o.bounds.margin = 0.5;
+    NerfOptions o = HeldOutPlane::options();
     o.opacity_prior_weight = mode == 0 ? 0.0f : kTestOpacityPriorWeight;
     o.opacity_prior = mode == 2 ? OpacityPrior::log : OpacityPrior::entropy;
     NerfEngine engine(o, *b.backend);
-    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
-    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    ASSERT_NO_FATAL_FAILURE(plane.add_scene(engine));
     StepResult r;
     ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
     std::vector<NerfEngine::RayProbe> probes;
-    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, held_out), probes).is_ok());
-    spread[mode] = weight_spread(probes, scene.camera, truth_depth);
+    ASSERT_TRUE(engine.probe_rays(request_for(plane.scene.camera, plane.held_out), probes).is_ok());
+    spread[mode] = weight_spread(probes, plane.scene.camera, plane.truth_depth);
     for (const auto& p : probes) opacity_of[mode] += p.opacity / probes.size();
-    RenderResult out;
-    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
-    psnr_of[mode] = psnr(out.color, truth_color);
-    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
-    ASSERT_GT(errors.size(), out.depth.size() / 2);
-    median_error[mode] = errors[errors.size() / 2];
+    ASSERT_NO_FATAL_FAILURE(plane.score(engine, psnr_of[mode], median_error[mode]));
     if (mode > 0) {
       training_opacity[mode] = stat_of(engine, "training_mean_opacity");
       EXPECT_GT(stat_of(engine, "opacity_prior_loss"), 0.0);
@@ -1633,50 +1642,37 @@ constexpr double kTestNearGradientScaleM = 1.0;
 // its centre (the plane is ~2 m away) is smaller, while a held-out view keeps its colour.
 TEST(NerfMapBackend, NearGradientScalingKeepsAOneViewFloaterAwayFromItsCamera) {
   REQUIRE_GPU_CPU(b);
-  const PlaneScene scene;
-  const int n = 12;
-  const SE3 held_out = scene.pose(1, 2 * n);
-  ColorImage truth_color;
-  DepthImage truth_depth;
-  scene.image(held_out, truth_color, truth_depth);
+  const HeldOutPlane plane;
   const int u0 = 14, u1 = 26, v0 = 10, v1 = 20;  // the patch in keyframe 0's image
   double near_weight[2] = {0, 0}, psnr_of[2] = {0, 0}, mean_factor = 0;
   for (int on = 0; on < 2; ++on) {
-    NerfOptions o = tiny_options();
-    o.grid_resolution = 64;
-    o.bounds.margin = 0.5;
+    NerfOptions o = HeldOutPlane::options();
     o.near_gradient_scale_m = on ? kTestNearGradientScaleM : 0.0;
     NerfEngine engine(o, *b.backend);
-    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
-    for (int i = 0; i < n; ++i) {
-      KeyframePtr k = scene.keyframe(i, scene.pose(i, n));
-      if (i == 0) {
-        auto patched = std::make_shared<Keyframe>(*k);
-        for (int v = v0; v < v1; ++v)
-          for (int u = u0; u < u1; ++u) {
-            patched->color.at(u, v, 0) = 255;
-            patched->color.at(u, v, 1) = patched->color.at(u, v, 2) = 0;
-          }
-        k = patched;
-      }
-      ASSERT_TRUE(engine.add_keyframe(k).is_ok());
-    }
+    ASSERT_NO_FATAL_FAILURE(plane.add_scene(engine, [&](int i, Keyframe& k) {
+      if (i != 0) return;
+      for (int v = v0; v < v1; ++v)
+        for (int u = u0; u < u1; ++u) {
+          k.color.at(u, v, 0) = 255;
+          k.color.at(u, v, 1) = k.color.at(u, v, 2) = 0;
+        }
+    }));
     StepResult r;
     ASSERT_TRUE(engine.step(StepBudget{0, 400}, r).is_ok());
     std::vector<NerfEngine::RayProbe> probes;
-    ASSERT_TRUE(engine.probe_rays(request_for(scene.camera, scene.pose(0, n)), probes).is_ok());
+    ASSERT_TRUE(engine.probe_rays(request_for(plane.scene.camera, plane.scene.pose(0, plane.n)), probes).is_ok());
     int rays = 0;  // probe_rays gives t in metres
     for (int v = v0; v < v1; ++v)
       for (int u = u0; u < u1; ++u) {
-        const NerfEngine::RayProbe& p = probes[static_cast<std::size_t>(v) * scene.camera.width + u];
+        const NerfEngine::RayProbe& p = probes[static_cast<std::size_t>(v) * plane.scene.camera.width + u];
         for (std::size_t i = 0; i < p.w.size(); ++i)
           if (p.t[i] < 1.0) near_weight[on] += p.w[i];
         ++rays;
       }
     near_weight[on] /= rays;
     RenderResult out;
-    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
-    psnr_of[on] = psnr(out.color, truth_color);
+    ASSERT_TRUE(engine.render(request_for(plane.scene.camera, plane.held_out), out).is_ok());
+    psnr_of[on] = psnr(out.color, plane.truth_color);
     if (on) mean_factor = stat_of(engine, "near_gradient_mean_factor");
   }
   std::cout << "[ near gradient ] t0 " << kTestNearGradientScaleM << " m: keyframe 0's patch rays, weight within 1 m "
@@ -1694,23 +1690,15 @@ TEST(NerfMapBackend, NearGradientScalingKeepsAOneViewFloaterAwayFromItsCamera) {
 // the plain one.
 TEST(NerfMapBackend, LateOccupancyThresholdCullsLowDensityCells) {
   REQUIRE_GPU_CPU(b);
-  const PlaneScene scene;
-  const int n = 12;
-  const SE3 held_out = scene.pose(1, 2 * n);
-  ColorImage truth_color;
-  DepthImage truth_depth;
-  scene.image(held_out, truth_color, truth_depth);
+  const HeldOutPlane plane;
   double occupied_of[2] = {0, 0}, occupied_before[2] = {0, 0}, samples_of[2] = {0, 0}, psnr_of[2] = {0, 0},
          median_error[2] = {0, 0};
   for (int late = 0; late < 2; ++late) {
-    NerfOptions o = tiny_options();
-    o.grid_resolution = 64;
-    o.bounds.margin = 0.5;
+    NerfOptions o = HeldOutPlane::options();
     o.occupancy_late_threshold = late ? kTestLateOccupancyThreshold : 0.0f;
     o.occupancy_late_step = 200;
     NerfEngine engine(o, *b.backend);
-    ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
-    for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+    ASSERT_NO_FATAL_FAILURE(plane.add_scene(engine));
     StepResult r;
     double samples = 0, rays = 0;
     for (int k = 0; k < 40; ++k) {  // 400 steps; samples per ray over the last 150
@@ -1723,12 +1711,7 @@ TEST(NerfMapBackend, LateOccupancyThresholdCullsLowDensityCells) {
     }
     samples_of[late] = samples / rays;
     occupied_of[late] = stat_of(engine, "occupied_fraction");
-    RenderResult out;
-    ASSERT_TRUE(engine.render(request_for(scene.camera, held_out), out).is_ok());
-    psnr_of[late] = psnr(out.color, truth_color);
-    const std::vector<double> errors = sorted_hit_depth_errors(out.depth, truth_depth);
-    ASSERT_GT(errors.size(), out.depth.size() / 2);
-    median_error[late] = errors[errors.size() / 2];
+    ASSERT_NO_FATAL_FAILURE(plane.score(engine, psnr_of[late], median_error[late]));
   }
   std::cout << "[ late occ ] threshold " << kTestLateOccupancyThreshold << " from step 200: occupied at 200 "
             << occupied_before[0] << " / " << occupied_before[1] << ", at 400 " << occupied_of[0] << " -> "
