@@ -45,9 +45,9 @@ maps:
       # Near-camera gradient scaling (Philip & Deschaintre 2023): training samples closer than
       # 0.5 m to their keyframe's camera get min(1, (t / 0.5 m)^2) of their gradient. Without it
       # 37-46 % of the weight in front of the surfaces sat within 0.25 m of the rendering camera.
-      # 300 s, every 5th pose, back to back: PSNR 22.88 -> 23.59 dB, Depth L1 0.222 -> 0.175 m;
-      # 2000 sequential steps 22.28 -> 22.70 dB, 0.163 -> 0.163 m (t0 0.25 / 1.0 m: 0.167 m both;
-      # nerf_map README).
+      # 300 s, every 5th pose, two runs each alternating: PSNR 22.88 / 22.71 -> 23.59 / 23.35 dB,
+      # Depth L1 0.222 / 0.227 -> 0.175 / 0.215 m; 2000 sequential steps 22.28 -> 22.70 dB,
+      # 0.163 -> 0.163 m, 4000 steps 22.79 -> 23.26 dB, 0.187 -> 0.170 m (nerf_map README).
       near_gradient_scale_m: 0.5
 pipeline:
   mode: realtime
