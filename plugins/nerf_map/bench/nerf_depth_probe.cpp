@@ -49,6 +49,7 @@
 #include "orbeez/framework/evaluation.h"
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/registry.h"
+#include "orbeez/framework/trajectory.h"
 #include "bench_backend.h"
 #include "test_host.h"
 
@@ -114,27 +115,6 @@ struct ProbeKeyframe {
   Eigen::Vector3d centre;
   DepthImage depth;
 };
-
-struct TimedPose {
-  double timestamp;
-  SE3 T_world_cam;
-};
-
-// TUM lines: timestamp tx ty tz qx qy qz qw ('#' lines skipped).
-std::vector<TimedPose> read_tum(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error("cannot read " + path);
-  std::vector<TimedPose> poses;
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#') continue;
-    std::istringstream s(line);
-    double t, x, y, z, qx, qy, qz, qw;
-    if (!(s >> t >> x >> y >> z >> qx >> qy >> qz >> qw)) continue;
-    poses.push_back({t, SE3(Eigen::Quaterniond(qw, qx, qy, qz), Eigen::Vector3d(x, y, z))});
-  }
-  return poses;
-}
 
 // How many keyframes (other than `self_frame`) see world point X as free space: X projects inside
 // the keyframe's depth image onto a valid ground-truth depth more than `band` behind it.
@@ -273,10 +253,11 @@ int main(int argc, char** argv) {
       }
     }
     // --refined: each frame's correction from the keyframe nearest in time.
-    const std::vector<TimedPose> refined = a["--refined"].empty() ? std::vector<TimedPose>{} : read_tum(a["--refined"]);
+    const orbeez::Trajectory refined =
+        a["--refined"].empty() ? orbeez::Trajectory{} : orbeez::read_trajectory(a["--refined"], orbeez::TrajectoryFormat::tum);
     std::vector<SE3> refined_corrections;  // T_world_cam_gt(k)^-1 T_world_cam_refined(k), per refined line
     std::vector<double> refined_times;
-    for (const TimedPose& r : refined) {
+    for (const orbeez::StampedPose& r : refined) {
       std::size_t best = 0;
       double best_dt = 1e9;
       for (std::size_t i = 0; i < dataset->size(); ++i) {

@@ -28,6 +28,7 @@
 #include "orbeez/framework/evaluation.h"
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/registry.h"
+#include "orbeez/framework/trajectory.h"
 #include "bench_backend.h"
 #include "test_host.h"
 
@@ -35,27 +36,6 @@ namespace {
 using namespace orbeez::sdk;
 using orbeez::nerf::NerfEngine;
 using orbeez::nerf::NerfOptions;
-
-struct TimedPose {
-  double timestamp;
-  SE3 T_world_cam;
-};
-
-// TUM lines: timestamp tx ty tz qx qy qz qw ('#' lines skipped).
-std::vector<TimedPose> read_tum(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error("cannot read " + path);
-  std::vector<TimedPose> poses;
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#') continue;
-    std::istringstream s(line);
-    double t, x, y, z, qx, qy, qz, qw;
-    if (!(s >> t >> x >> y >> z >> qx >> qy >> qz >> qw)) continue;
-    poses.push_back({t, SE3(Eigen::Quaterniond(qw, qx, qy, qz), Eigen::Vector3d(x, y, z))});
-  }
-  return poses;
-}
 
 }  // namespace
 
@@ -82,7 +62,7 @@ int main(int argc, char** argv) {
     const auto dataset = orbeez::open_dataset(options);
     const Camera camera = dataset->camera().scaled(std::stod(a["--scale"]));
     const std::size_t stride = std::max<std::size_t>(1, std::stoul(a["--stride"]));
-    const std::vector<TimedPose> trained = read_tum(argv[3]);
+    const orbeez::Trajectory trained = orbeez::read_trajectory(argv[3], orbeez::TrajectoryFormat::tum);
 
     orbeez::Registry registry({a["--plugins"]});
     orbeez::test::TestHost host;
