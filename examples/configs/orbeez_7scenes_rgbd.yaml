@@ -36,6 +36,13 @@ maps:
       # Depth L1 0.51 -> 0.36 m, as nerf_7scenes_replay.yaml.
       bounds_margin: 0.5
       cone_angle: 0.0078125
+      # Near-camera gradient scaling (as nerf_7scenes_replay.yaml; nerf_map README): training samples
+      # nearer than 0.5 m to their keyframe's camera get min(1, (t / 0.5 m)^2) of their gradient, so
+      # the floaters only one view sees stop growing. Realtime RGB-D, back to back, load 1-2, render
+      # at our own poses every 10th frame: PSNR 22.38 -> 23.71 dB, Depth L1 0.48 -> 0.39 m (2784 /
+      # 3017 steps); along the ground truth 14.93 -> 14.77 dB (the poses' limit, unchanged). Not set
+      # in the monocular config: t0 is in map units there, and it was not measured.
+      near_gradient_scale_m: 0.5
   - plugin: tsdf_map
     name: tsdf
     params: {voxel_size: 0.02, truncation: 0.08}
