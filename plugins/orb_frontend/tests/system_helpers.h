@@ -77,6 +77,14 @@ inline FrontendPtr make_frontend(TestHost& host, const std::map<std::string, std
   return fe;
 }
 
+// A front end's named statistic (FrontendStats::extra); a missing one is a test failure.
+inline double stat_value(const sdk::FrontendStats& stats, const std::string& key) {
+  for (const auto& [k, v] : stats.extra)
+    if (k == key) return v;
+  ADD_FAILURE() << "no stat " << key;
+  return -1;
+}
+
 struct RunLog {
   std::vector<sdk::TrackingState> states;
   Trajectory trajectory;   // frames with an ok pose

@@ -100,22 +100,13 @@ PassResult fly(const CachedDataset& data, const std::string& redundancy, const s
   for (const auto& kf : log.keyframes) (kf->frame_index < kLapFrames ? r.first : r.second)++;
   sdk::FrontendStats stats;
   EXPECT_TRUE(fe->stats(stats).is_ok());
-  for (const auto& [key, value] : stats.extra)
-    if (key == "keyframe_candidates_redundant") {
-      r.candidates = value;
-    } else if (key == "keyframe_depth_point_candidates") {
-      r.candidates_for_points = value;
-    } else if (key == "keyframe_depth_points_made") {
-      r.points_made = value;
-    } else if (key == "keyframe_depth_points_duplicating") {
-      r.duplicating = value;
-    } else if (key == "keyframe_depth_points_duplicating_not_local") {
-      r.not_local = value;
-    } else if (key == "keyframe_depth_points_duplicating_far_descriptor") {
-      r.far_descriptor = value;
-    } else if (key == "keyframe_depth_points_duplicating_close_descriptor") {
-      r.close_descriptor = value;
-    }
+  r.candidates = stat_value(stats, "keyframe_candidates_redundant");
+  r.candidates_for_points = stat_value(stats, "keyframe_depth_point_candidates");
+  r.points_made = stat_value(stats, "keyframe_depth_points_made");
+  r.duplicating = stat_value(stats, "keyframe_depth_points_duplicating");
+  r.not_local = stat_value(stats, "keyframe_depth_points_duplicating_not_local");
+  r.far_descriptor = stat_value(stats, "keyframe_depth_points_duplicating_far_descriptor");
+  r.close_descriptor = stat_value(stats, "keyframe_depth_points_duplicating_close_descriptor");
   r.live_points = stats.points;
   EXPECT_EQ(stats.keyframes, log.keyframes.size());
   r.ate = compute_ate(log.trajectory, data.ground_truth(), Alignment::se3, 1e-3).translation.rmse;

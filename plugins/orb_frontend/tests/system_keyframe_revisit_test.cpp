@@ -20,13 +20,6 @@
 namespace orbeez::orb::test {
 namespace {
 
-double stat_value(const sdk::FrontendStats& stats, const std::string& key) {
-  for (const auto& [k, v] : stats.extra)
-    if (k == key) return v;
-  ADD_FAILURE() << "no stat " << key;
-  return -1;
-}
-
 // The orbit generator walks its ~6.7 m closed path at 0.45 m/s: one lap is 15 s of frames.
 constexpr double kFps = 10;
 constexpr std::size_t kLapFrames = 150;

@@ -751,19 +751,17 @@ int Tracker::create_keyframe(TrackFrame& frame, const sdk::Frame& images, Tracke
             frame.map_points[fi] = duplicate;
             frame.outlier[fi] = false;
           }
-          ++created;
-          if (depth > calibration_.close_depth && created > 100) break;
-          continue;
+        } else {
+          const Eigen::Vector3d p_cam = unproject_undistorted(calibration_, frame.features.keypoints[fi], depth);
+          MapPoint& p = map_.add_point(kf.T_cam_world.inverse() * p_cam, frame.features.descriptors[fi], kf.id);
+          ++fresh_points_.created;
+          p.color = sample_color(images.color, frame.features.keypoints[fi].pixel);
+          map_.add_observation(p.id, kf.id, i);
+          map_.update_normal_and_depth(p.id, calibration_);
+          frame.map_points[fi] = p.id;
+          frame.outlier[fi] = false;
+          out.new_points.push_back(p.id);
         }
-        const Eigen::Vector3d p_cam = unproject_undistorted(calibration_, frame.features.keypoints[fi], depth);
-        MapPoint& p = map_.add_point(kf.T_cam_world.inverse() * p_cam, frame.features.descriptors[fi], kf.id);
-        ++fresh_points_.created;
-        p.color = sample_color(images.color, frame.features.keypoints[fi].pixel);
-        map_.add_observation(p.id, kf.id, i);
-        map_.update_normal_and_depth(p.id, calibration_);
-        frame.map_points[fi] = p.id;
-        frame.outlier[fi] = false;
-        out.new_points.push_back(p.id);
       }
       ++created;
       if (depth > calibration_.close_depth && created > 100) break;
