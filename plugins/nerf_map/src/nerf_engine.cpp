@@ -739,25 +739,26 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
 // The distortion loss needs every sample of a ray in order with its density, and the opacity prior
 // (opacity_prior.h) the ray's samples for its opacity; composite_backward's interface (per-ray
 // dL/drgb, dL/ddepth) can carry neither, so both run on the host between composite_backward and
-// field_backward, in one round trip: download t (distortion only), dt, sigma, the ray ranges and
-// dL/dsigma, add each term's weight * dL/dsigma (distortion first), upload dL/dsigma. On gpu_cpu
-// the transfers are copies of ~1 MB per step at 64 Ki samples. The near-camera gradient scaling
-// (near_gradient_scale.h) comes last, so it scales each sample's whole dL/dsigma (colour, distortion
-// and prior terms) and its dL/dcolour (downloaded and uploaded for it only).
+// field_backward, in one round trip: download dL/dsigma and only what the terms read (t:
+// distortion, gradient scaling; the ray ranges, dt, sigma: distortion, prior), add each term's
+// weight * dL/dsigma (distortion first), upload dL/dsigma. On gpu_cpu the transfers are copies of
+// ~1 MB per step at 64 Ki samples. The near-camera gradient scaling (near_gradient_scale.h) comes
+// last, so it scales each sample's whole dL/dsigma (colour, distortion and prior terms) and its
+// dL/dcolour (downloaded and uploaded for it only).
 Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
                                               const sdk::CompositeConfig& composite, bool distortion,
                                               bool opacity_prior, bool near_scale, double& loss) {
   loss = 0;
-  host_dt_.resize(sample_count);
-  host_density_.resize(sample_count);
   host_d_density_.resize(sample_count);
-  host_ranges_.resize(2ull * rays);
-  ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
   if (distortion || near_scale) {
     host_t_.resize(sample_count);
     ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_t_.handle, 0, host_t_.data(), sample_count * 4ull));
   }
   if (distortion || opacity_prior) {
+    host_ranges_.resize(2ull * rays);
+    host_dt_.resize(sample_count);
+    host_density_.resize(sample_count);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_ranges_.handle, 0, host_ranges_.data(), host_ranges_.size() * 4ull));
     ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_dt_.handle, 0, host_dt_.data(), sample_count * 4ull));
     ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_density_.handle, 0, host_density_.data(), sample_count * 4ull));
   }
@@ -789,7 +790,6 @@ Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t 
   }
   return backend_.upload(d_density_.handle, 0, host_d_density_.data(), sample_count * 4ull);
 }
-
 
 // instant-ngp's density-grid update: during warm-up every cell gets a fresh density sample;
 // afterwards occupancy_samples (instant-ngp: a quarter) of the cells uniformly plus as many
