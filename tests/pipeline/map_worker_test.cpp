@@ -9,6 +9,7 @@
 
 #include <atomic>
 #include <condition_variable>
+#include <limits>
 #include <mutex>
 #include <set>
 #include <thread>
@@ -51,6 +52,14 @@ class RecordingMap : public sdk::Map {
     result.color = sdk::FloatImage(request.camera.width, request.camera.height, 3, 0.25f);
     return sdk::Status::ok();
   }
+  // SDK 1.4: records the time and renders a different grey.
+  sdk::Status render_at_time(const sdk::RenderRequest& request, double timestamp,
+                             sdk::RenderResult& result) override {
+    std::lock_guard<std::mutex> lock(mutex);
+    render_times.push_back(timestamp);
+    result.color = sdk::FloatImage(request.camera.width, request.camera.height, 3, 0.75f);
+    return sdk::Status::ok();
+  }
   sdk::Status export_points(sdk::PointCloud&) override { return sdk::Status::ok(); }
   sdk::Status save(const std::string&) override { return sdk::Status::ok(); }
   sdk::Status stats(sdk::MapStats&) const override { return sdk::Status::ok(); }
@@ -74,6 +83,7 @@ class RecordingMap : public sdk::Map {
   int idle_after = 1000000;
   std::vector<std::string> events;
   std::set<std::thread::id> threads;
+  std::vector<double> render_times;  // of render_at_time calls
 };
 
 sdk::KeyframePtr keyframe(std::uint64_t id) {
@@ -209,6 +219,49 @@ class SlowStepMap : public RecordingMap {
 // evaluation.progress_at_s underneath: each checkpoint is evaluated once, after the step that
 // reaches it, on the map's thread, with the training time so far; several passed by one step give
 // one call; a callback that cannot evaluate yet is asked again after the next step.
+// SDK 1.4: a render at a time reaches Map::render_at_time only where the map's plugin says 1.4 or
+// newer and the time is finite; a 1.3 map (no such vtable slot in its build) and renders without
+// a time get Map::render. The checkpoint's render function goes the same way.
+TEST(MapWorker, RendersAtATimeReachRenderAtTimeOnlyOnSdk14Maps) {
+  RecordingMap map;
+  sdk::RenderRequest request;
+  request.camera.width = 2;
+  request.camera.height = 2;
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  struct Case {
+    std::uint32_t minor;
+    double timestamp;
+    float grey;  // 0.75 from render_at_time, 0.25 from render
+  };
+  for (const Case& c : {Case{4, 2.5, 0.75f}, Case{5, 0.0, 0.75f}, Case{3, 2.5, 0.25f}, Case{4, nan, 0.25f},
+                        Case{0, 1.0, 0.25f}}) {
+    SCOPED_TRACE("minor " + std::to_string(c.minor) + ", t " + std::to_string(c.timestamp));
+    sdk::RenderResult result;
+    ASSERT_TRUE(render_map_at_time(map, c.minor, request, c.timestamp, result).is_ok());
+    EXPECT_EQ(result.color.data()[0], c.grey);
+  }
+  EXPECT_EQ(map.render_times, (std::vector<double>{2.5, 0.0}));
+
+  for (const std::uint32_t minor : {3u, 4u}) {
+    RecordingMap m;
+    m.idle_after = 1;
+    MapWorker worker("m", m, 2, false, 0.0);
+    worker.set_map_sdk_minor(minor);
+    float grey = 0;
+    worker.set_checkpoints({0.0}, [&](double, double, const TimedRenderFunction& render) {
+      sdk::RenderResult result;
+      EXPECT_TRUE(render(request, 7.25, result).is_ok());
+      grey = result.color.data()[0];
+      return true;
+    });
+    worker.start();
+    ASSERT_TRUE(worker.step_inline(1, 1).is_ok());
+    worker.stop();
+    EXPECT_EQ(grey, minor >= 4 ? 0.75f : 0.25f) << "minor " << minor;
+    EXPECT_EQ(m.render_times, minor >= 4 ? std::vector<double>{7.25} : std::vector<double>{});
+  }
+}
+
 TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
   for (const bool threaded : {false, true}) {
     SlowStepMap map;
@@ -219,8 +272,7 @@ TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
     std::set<std::thread::id> threads;
     int refusals = 1;  // the first call cannot evaluate yet
     worker.set_checkpoints({0.001, 0.0011, 0.2, 1000.0},
-                           [&](double training_s, double, const std::function<sdk::Status(
-                                                              const sdk::RenderRequest&, sdk::RenderResult&)>& render) {
+                           [&](double training_s, double, const TimedRenderFunction& render) {
                              std::lock_guard<std::mutex> lock(mutex);
                              threads.insert(std::this_thread::get_id());
                              if (refusals-- > 0) return false;
@@ -228,7 +280,8 @@ TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
                              request.camera.width = 4;
                              request.camera.height = 3;
                              sdk::RenderResult result;
-                             EXPECT_TRUE(render(request, result).is_ok());  // directly, no queue to wait on
+                             // Directly, no queue to wait on.
+                             EXPECT_TRUE(render(request, 1.5, result).is_ok());
                              EXPECT_EQ(result.color.width(), 4);
                              times.push_back(training_s);
                              return true;

@@ -97,6 +97,35 @@ TEST(RunPipeline, HostContextSaysWhetherTheRunMustBeDeterministic) {
   }
 }
 
+// SDK 1.4: every evaluation render reaches a 1.4 map through Map::render_at_time with its frame's
+// timestamp (the fixture logs them), the ones renders/<map>_frames.csv lists.
+TEST(RunPipeline, EvaluationRendersCarryTheFramesTimestamps) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR, ORBEEZ_TEST_PLUGIN_DIR});
+  const std::string dir = test::make_temp_dir("run-render-times");
+  RunConfig config = small_config(dir, "sequential");
+  config.maps[0].plugin = "throwing_map";
+  config.maps[0].name = "fixture";
+  config.maps[0].params.clear();
+  const RunSummary summary = run_pipeline(config, registry);
+  EXPECT_EQ(summary.metrics["map_fixture_rendered_frames"], 5);  // frames 0, 8, ..., 32
+  std::vector<double> csv_times;
+  std::istringstream csv(read_file(dir + "/renders/fixture_frames.csv"));
+  std::string line;
+  std::getline(csv, line);  // header
+  while (std::getline(csv, line)) {
+    const std::size_t a = line.find(','), b = line.find(',', a + 1);
+    csv_times.push_back(std::stod(line.substr(a + 1, b - a - 1)));
+  }
+  std::vector<double> map_times;
+  std::istringstream logged(read_file(dir + "/maps/fixture/render_times.txt"));
+  for (double t; logged >> t;) map_times.push_back(t);
+  ASSERT_EQ(csv_times.size(), 5u);
+  ASSERT_EQ(map_times.size(), csv_times.size());
+  // The CSV has 12 significant digits.
+  for (std::size_t i = 0; i < csv_times.size(); ++i) EXPECT_NEAR(map_times[i], csv_times[i], 1e-7) << i;
+  EXPECT_GT(csv_times.back(), csv_times.front());
+}
+
 TEST(RunPipeline, RealtimeRunUsesThreadsAndCompletes) {
   Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
   const std::string out = test::make_temp_dir("run-rt");

@@ -1,6 +1,10 @@
 // A map plugin for the conformance tests: it works (keeps keyframe ids, renders a constant
 // image) but throws from the entry point named by its `throw_in` parameter, so tests can check
-// that every exception comes back to the host as a Status and nothing crashes.
+// that every exception comes back to the host as a Status and nothing crashes. Renders at a time
+// (SDK 1.4) append the time to render_times.txt in the map's folder, so tests see what the host
+// passed.
+#include <fstream>
+#include <iomanip>
 #include <stdexcept>
 
 #include "orbeez/sdk/orbeez_sdk.h"
@@ -13,6 +17,7 @@ class ThrowingMap : public Map {
   Status configure(const ParamSet& params, HostContext& host) override {
     throw_in_ = params.get_string("throw_in");
     deterministic_ = host.deterministic();  // reported in stats: the host's SDK 1.2 promise, tested
+    dir_ = host.output_dir();
     maybe_throw("configure");
     return Status::ok();
   }
@@ -36,6 +41,11 @@ class ThrowingMap : public Map {
     result.color = FloatImage(request.camera.width, request.camera.height, 3, 0.5f);
     return Status::ok();
   }
+  Status render_at_time(const RenderRequest& request, double timestamp, RenderResult& result) override {
+    maybe_throw("render_at_time");
+    std::ofstream(dir_ + "/render_times.txt", std::ios::app) << std::setprecision(17) << timestamp << "\n";
+    return render(request, result);
+  }
   Status export_points(PointCloud&) override {
     maybe_throw("export_points");
     return Status::ok();
@@ -56,6 +66,7 @@ class ThrowingMap : public Map {
     if (throw_in_ == where) throw std::runtime_error(std::string("fixture threw in ") + where);
   }
   std::string throw_in_;
+  std::string dir_;
   bool deterministic_ = false;
   std::vector<std::uint64_t> ids_;
 };

@@ -13,6 +13,12 @@
 
 namespace orbeez {
 
+sdk::Status render_map_at_time(sdk::Map& map, std::uint32_t map_sdk_minor, const sdk::RenderRequest& request,
+                               double timestamp, sdk::RenderResult& result) {
+  if (map_sdk_minor >= 4 && std::isfinite(timestamp)) return map.render_at_time(request, timestamp, result);
+  return map.render(request, result);
+}
+
 MapWorker::MapWorker(std::string name, sdk::Map& map, std::size_t keyframe_capacity, bool threaded,
                      double step_seconds)
     : name_(std::move(name)), map_(map), keyframe_capacity_(keyframe_capacity ? keyframe_capacity : 1),
@@ -179,9 +185,10 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   evaluation_start_ = t_evaluation;
   {
     std::lock_guard<std::recursive_mutex> call(call_mutex_);
-    done = on_checkpoint_(training, wall, [this](const sdk::RenderRequest& request, sdk::RenderResult& out) {
-      return map_.render(request, out);
-    });
+    done = on_checkpoint_(
+        training, wall, [this](const sdk::RenderRequest& request, double timestamp, sdk::RenderResult& out) {
+          return render_map_at_time(map_, map_sdk_minor_, request, timestamp, out);
+        });
   }
   lock.lock();
   counters_.checkpoint_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_evaluation).count();

@@ -100,7 +100,9 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
       request.camera = camera;
       request.T_world_cam = poses[k].T_world_cam;
       sdk::RenderResult rendered;
-      check_status(instance->map->render(request, rendered), "map '" + instance->name + "' render");
+      check_status(
+          render_map_at_time(*instance->map, instance->sdk_minor, request, poses[k].timestamp, rendered),
+          "map '" + instance->name + "' render");
       const cv::Size size(camera.width, camera.height);
       cv::Mat color = cv::Mat::zeros(size, CV_8UC3), depth = cv::Mat::zeros(size, CV_8UC3);
       if (!rendered.color.empty() && rendered.color.width() == camera.width &&

@@ -179,6 +179,7 @@ class Pipeline {
       workers_.push_back(std::make_unique<MapWorker>(m->name, *m->map, config_.pipeline.keyframe_queue, realtime,
                                                      config_.pipeline.map_step_ms / 1000.0));
       if (realtime) workers_.back()->set_thread_nice(config_.pipeline.map_nice);
+      workers_.back()->set_map_sdk_minor(m->sdk_minor);
       if (!config_.evaluation.progress_at_s.empty() && config_.evaluation.enabled &&
           !dataset_->ground_truth().empty()) {
         const std::size_t index = workers_.size() - 1;

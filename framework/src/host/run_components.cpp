@@ -92,6 +92,7 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
     instance.dir = output_dir + "/maps/" + instance.name;
     ensure_writable_dir(instance.dir);
     instance.map = registry.create_map(mc.plugin);  // first: names an unknown plugin best
+    if (const PluginInfo* info = registry.find(mc.plugin)) instance.sdk_minor = info->sdk_minor;
     const sdk::ParamSet params = plugin_params(registry, mc.plugin, mc.params, param_where(config, where));
     if (mc.compute.requested()) {
       attach_compute(instance, mc, config, registry, instance.dir, threads_per_map, stop_flag,
@@ -261,7 +262,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     request.T_world_cam = at_estimate ? selected[k].second : to_map_frame(selected[k].second, alignment);
     sdk::RenderResult result;
     const auto t0 = std::chrono::steady_clock::now();
-    const sdk::Status s = render(request, result);
+    const sdk::Status s = render(request, dataset.timestamp(selected[k].first), result);
     ms_sum += 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (s.code() == sdk::StatusCode::unimplemented) {
       unsupported = true;
@@ -373,8 +374,8 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
                               std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir) {
   bool first = true;
   for (auto& instance : maps) {
-    const RenderFunction render = [&](const sdk::RenderRequest& q, sdk::RenderResult& res) {
-      return instance->map->render(q, res);
+    const RenderFunction render = [&](const sdk::RenderRequest& q, double timestamp, sdk::RenderResult& res) {
+      return render_map_at_time(*instance->map, instance->sdk_minor, q, timestamp, res);
     };
     nlohmann::json r = evaluate_renders(dataset, config, alignment, instance->name, render, renders_dir);
     if (config.evaluation.render_at_estimate && !estimate.empty()) {

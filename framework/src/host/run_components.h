@@ -12,6 +12,7 @@
 #include "orbeez/framework/config.h"
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/evaluation.h"
+#include "orbeez/framework/map_worker.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/versioned_compute.h"
 
@@ -41,7 +42,8 @@ struct MapInstance {
   std::unique_ptr<VersionedCompute> compute_view;
   std::unique_ptr<HostContextImpl> context;
   PluginPtr<sdk::Map> map;
-  std::string dir;  // maps/<name>
+  std::uint32_t sdk_minor = 0;  // the map plugin's descriptor (render_map_at_time)
+  std::string dir;              // maps/<name>
 };
 
 // Creates, configures and starts the maps of `config` (compute backends first, with fallback).
@@ -87,7 +89,8 @@ nlohmann::json evaluate_online_trajectory(const Trajectory& online, const Trajec
 // `at_estimate`, the same frames are rendered at the estimate's pose nearest in time (within
 // association_max_dt; frames without one are skipped) instead, used as given (map frame); depths
 // are still scaled into metres by alignment.scale.
-using RenderFunction = std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>;
+// Every render gets the frame's timestamp (dataset.timestamp), for maps with per-frame appearance.
+using RenderFunction = TimedRenderFunction;
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
                                 const std::string& renders_dir, const Trajectory* at_estimate = nullptr);

@@ -41,9 +41,18 @@ struct MapWorkerCounters {
 // keyframes_full() false), so evaluating a run does not change its tracking. Returns
 // false when it cannot evaluate yet (e.g. too few tracked frames to align): it is called again
 // after the next step, with the later time.
+// A render at a pose and a time (seconds, the dataset's clock; NaN = none): what evaluation
+// calls, so maps with a per-keyframe appearance can show the frame's (SDK 1.4).
+using TimedRenderFunction =
+    std::function<sdk::Status(const sdk::RenderRequest& request, double timestamp, sdk::RenderResult& result)>;
 using CheckpointFunction =
-    std::function<bool(double training_seconds, double wall_seconds,
-                       const std::function<sdk::Status(const sdk::RenderRequest&, sdk::RenderResult&)>& render)>;
+    std::function<bool(double training_seconds, double wall_seconds, const TimedRenderFunction& render)>;
+
+// Map::render_at_time where the map's plugin was built for SDK 1.4 or newer (`map_sdk_minor`, its
+// descriptor's) and `timestamp` is finite; Map::render otherwise (older plugins have no such
+// entry point: calling it would run past their vtable).
+sdk::Status render_map_at_time(sdk::Map& map, std::uint32_t map_sdk_minor, const sdk::RenderRequest& request,
+                               double timestamp, sdk::RenderResult& result);
 
 // Lowers the calling thread's scheduling priority to `nice` (> 0; best effort, a failure is
 // logged at debug). Threads it starts afterwards inherit it.
@@ -62,6 +71,9 @@ class MapWorker {
   // Before start(): the worker thread lowers its own priority to this nice value (Linux: nice is
   // per thread; raising it needs no privilege). 0 = leave it.
   void set_thread_nice(int nice) { thread_nice_ = nice; }
+  // Before start(): the SDK minor of the map's plugin (its descriptor's), so checkpoint renders
+  // reach Map::render_at_time on 1.4 maps. 0 (the default) = Map::render only.
+  void set_map_sdk_minor(std::uint32_t minor) { map_sdk_minor_ = minor; }
   // Before start(): training-time checkpoints (seconds inside Map::step, increasing) and what to
   // do at each (evaluation.progress_at_s).
   void set_checkpoints(std::vector<double> at_training_seconds, CheckpointFunction on_checkpoint);
@@ -108,6 +120,7 @@ class MapWorker {
   const bool threaded_;
   const double step_seconds_;
   int thread_nice_ = 0;
+  std::uint32_t map_sdk_minor_ = 0;
 
   // Every call into map_ holds call_mutex_, so calls never overlap even when a render runs on the
   // caller's thread after the worker has exited. Recursive: a map may render itself (through

@@ -82,6 +82,9 @@ class GuardedMap final : public GuardedLifecycle<Impl, Map> {
   Status save(const std::string& dir) override { ORBEEZ_SDK_GUARDED("save", Impl::save(dir)); }
   Status load(const std::string& dir) override { ORBEEZ_SDK_GUARDED("load", Impl::load(dir)); }
   Status stats(MapStats& stats) const override { ORBEEZ_SDK_GUARDED("stats", Impl::stats(stats)); }
+  Status render_at_time(const RenderRequest& request, double timestamp, RenderResult& result) override {
+    ORBEEZ_SDK_GUARDED("render_at_time", Impl::render_at_time(request, timestamp, result));
+  }
 };
 
 template <typename Impl>

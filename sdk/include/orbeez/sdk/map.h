@@ -64,6 +64,16 @@ class Map : public Plugin {
   virtual Status save(const std::string& dir) = 0;
   virtual Status load(const std::string& dir) { return Status::unimplemented("load"); }
   virtual Status stats(MapStats& stats) const = 0;
+  // SDK 1.4. Renders as render() does, with the appearance the scene had at `timestamp` (seconds,
+  // the dataset's clock, as Keyframe::timestamp): a map that learns a per-keyframe appearance
+  // (exposure, white balance) shows that of its keyframes nearest in time, so a render at a
+  // tracked frame's pose and time can be compared with that frame's image. Geometry (depth,
+  // opacity) never depends on the time. The host calls it only on maps whose descriptor says
+  // sdk_minor >= 4 and only with a finite timestamp; otherwise, and by this default, render().
+  virtual Status render_at_time(const RenderRequest& request, double timestamp, RenderResult& result) {
+    (void)timestamp;
+    return render(request, result);
+  }
 };
 
 ORBEEZ_SDK_NAMESPACE_END

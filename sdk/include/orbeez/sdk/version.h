@@ -17,11 +17,13 @@
 // appends HostContext::deterministic() (sequential runs: bound work by counts, not by time); a
 // host implements it, so a 1.2 plugin is refused by a 1.0/1.1 host (sdk_minor newer than the host's).
 // 1.3 appends Frontend::stats() (what a front end holds: keyframes, points, memory); the host
-// calls it only on front ends whose descriptor says 1.3 or newer.
+// calls it only on front ends whose descriptor says 1.3 or newer. 1.4 appends
+// Map::render_at_time (renders with the appearance of a moment: per-keyframe exposure); the host
+// calls it only on maps whose descriptor says 1.4 or newer, render() on older ones.
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 3
+#define ORBEEZ_SDK_VERSION_MINOR 4
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \
