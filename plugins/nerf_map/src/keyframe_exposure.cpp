@@ -2,7 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <fstream>
+#include <limits>
 #include <sstream>
 #include <unordered_map>
 
@@ -120,19 +123,60 @@ KeyframeExposure::Summary KeyframeExposure::summary() const {
   return s;
 }
 
-bool KeyframeExposure::write(const std::string& path, const std::vector<std::uint64_t>& ids) const {
-  std::ofstream out(path);
-  if (!out) return false;
-  out << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b (C' = exp(log_gain) C + bias)\n";
-  out.precision(17);
-  for (std::size_t k = 0; k < corrections_.size() && k < ids.size(); ++k) {
-    const ExposureCorrection& e = corrections_[k];
-    out << ids[k];
-    for (int c = 0; c < 3; ++c) out << ' ' << e.log_gain[c];
-    for (int c = 0; c < 3; ++c) out << ' ' << e.bias[c];
-    out << '\n';
+bool KeyframeExposure::at_time(double t, Eigen::Vector3d& log_gain, Eigen::Vector3d& bias) const {
+  log_gain.setZero();
+  bias.setZero();
+  if (!std::isfinite(t)) return false;
+  const ExposureCorrection* before = nullptr;  // latest keyframe at or before t
+  const ExposureCorrection* after = nullptr;   // earliest keyframe at or after t
+  for (const ExposureCorrection& e : corrections_) {
+    if (!std::isfinite(e.timestamp)) continue;
+    if (e.timestamp <= t && (!before || e.timestamp > before->timestamp)) before = &e;
+    if (e.timestamp >= t && (!after || e.timestamp < after->timestamp)) after = &e;
   }
-  return static_cast<bool>(out);
+  if (!before && !after) return false;
+  if (!before || !after || after->timestamp <= before->timestamp) {
+    const ExposureCorrection& nearest = before ? *before : *after;
+    log_gain = nearest.log_gain;
+    bias = nearest.bias;
+    return true;
+  }
+  const double a = (t - before->timestamp) / (after->timestamp - before->timestamp);
+  log_gain = (1.0 - a) * before->log_gain + a * after->log_gain;
+  bias = (1.0 - a) * before->bias + a * after->bias;
+  return true;
+}
+
+bool KeyframeExposure::write(const std::string& path, const std::vector<std::uint64_t>& ids) const {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp);
+    if (!out) return false;
+    out << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b timestamp (C' = exp(log_gain) C + "
+           "bias; timestamp in seconds, nan = unknown)\n";
+    out.precision(17);
+    for (std::size_t k = 0; k < corrections_.size() && k < ids.size(); ++k) {
+      const ExposureCorrection& e = corrections_[k];
+      out << ids[k];
+      for (int c = 0; c < 3; ++c) out << ' ' << e.log_gain[c];
+      for (int c = 0; c < 3; ++c) out << ' ' << e.bias[c];
+      if (std::isfinite(e.timestamp))
+        out << ' ' << e.timestamp;
+      else
+        out << " nan";
+      out << '\n';
+    }
+    out.flush();
+    if (!out) {
+      std::remove(tmp.c_str());
+      return false;
+    }
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return false;
+  }
+  return true;
 }
 
 bool KeyframeExposure::read(const std::string& path, const std::vector<std::uint64_t>& ids) {
@@ -148,10 +192,19 @@ bool KeyframeExposure::read(const std::string& path, const std::vector<std::uint
     std::uint64_t id = 0;
     Eigen::Vector3d s, b;
     if (!(row >> id >> s[0] >> s[1] >> s[2] >> b[0] >> b[1] >> b[2])) return false;
+    // The timestamp column (absent in older files; "nan" where unknown: strtod reads both).
+    std::string stamp;
+    double timestamp = std::numeric_limits<double>::quiet_NaN();
+    if (row >> stamp) {
+      char* end = nullptr;
+      timestamp = std::strtod(stamp.c_str(), &end);
+      if (end == stamp.c_str() || *end != '\0') return false;
+    }
     const auto it = index.find(id);
     if (it == index.end()) continue;
     corrections_[it->second].log_gain = s;
     corrections_[it->second].bias = b;
+    corrections_[it->second].timestamp = timestamp;
   }
   return true;
 }

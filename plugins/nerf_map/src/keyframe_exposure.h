@@ -16,14 +16,17 @@
 // Gauge: a global change of every gain could equally be absorbed by the field's colours (the field
 // would drift in brightness). Either the first `fixed_keyframes` keyframes keep the identity, so
 // the field's colour is that of the first keyframe's exposure, or (mean_gauge) the corrections are
-// kept at zero mean over the keyframes, so it is the average exposure's. Renders use the identity
-// (the field's neutral colour): evaluation compares them with images taken at their own exposure,
-// which the map does not know.
+// kept at zero mean over the keyframes, so it is the average exposure's. Renders without a time use
+// the identity (the field's neutral colour). Renders at a time (Map::render_at_time, SDK 1.4: the
+// evaluation's frames, which were taken at their own exposure) use at_time(): the corrections of
+// the keyframes before and after that moment, interpolated linearly in time, as a camera's auto
+// exposure drifts smoothly between two keyframes (a third of a second apart on 7-Scenes).
 //
 // Threads: used by the engine's thread only.
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -55,6 +58,7 @@ struct ExposureCorrection {
   Eigen::Matrix<double, 6, 1> v = Eigen::Matrix<double, 6, 1>::Zero();
   Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();  // this step's dL/d(s, b)
   std::uint64_t steps = 0;
+  double timestamp = std::numeric_limits<double>::quiet_NaN();  // the keyframe's (s); NaN = unknown
   Eigen::Vector3d gain() const { return log_gain.array().exp().matrix(); }
   bool identity() const { return log_gain.isZero(0.0) && bias.isZero(0.0); }
 };
@@ -72,6 +76,12 @@ class KeyframeExposure {
     corrections_[record].log_gain = log_gain;
     corrections_[record].bias = bias;
   }
+  void set_timestamp(std::size_t record, double timestamp) { corrections_[record].timestamp = timestamp; }
+
+  // The correction of moment t (seconds, the keyframes' clock): linear in t between the latest
+  // keyframe at or before t and the earliest at or after it, the nearer end's outside the span of
+  // the keyframes' times. False (and the identity) when t is not finite or no keyframe has a time.
+  bool at_time(double t, Eigen::Vector3d& log_gain, Eigen::Vector3d& bias) const;
 
   // corrected[3i..] = g (.) rgb[3i..] + b of ray i's keyframe ray_record[i] (a record >= size()
   // keeps the colour). rgb, corrected: rays x 3.
@@ -94,8 +104,10 @@ class KeyframeExposure {
   };
   Summary summary() const;
 
-  // Text file, one line per record: "id s_r s_g s_b b_r b_g b_b" (ids given by the caller, one per
-  // record, in record order); read() restores the corrections by id (unknown ids are skipped).
+  // Text file, one line per record: "id s_r s_g s_b b_r b_g b_b timestamp" (ids given by the caller,
+  // one per record, in record order), written to a temporary name and renamed; read() restores
+  // the corrections by id (unknown ids are skipped) and the timestamps where the line has one
+  // (files written before render_at_time have seven columns).
   bool write(const std::string& path, const std::vector<std::uint64_t>& ids) const;
   bool read(const std::string& path, const std::vector<std::uint64_t>& ids);
 

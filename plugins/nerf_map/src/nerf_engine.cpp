@@ -144,6 +144,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
   records_.push_back(std::move(r));
   refiner_.resize(records_.size());
   exposure_.resize(records_.size());
+  exposure_.set_timestamp(records_.size() - 1, k.timestamp);  // render_at_time's lookup
   clip_inputs_changed_ = true;  // a new camera centre for the clip box
   images_dirty_ = true;
   frames_dirty_ = true;
@@ -1242,6 +1243,25 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   }
   if (median) return depth_pass(request, result);
   return render_pass(request, cam, request.T_world_cam, request.want_color && !separate_colour, true, result);
+}
+
+Status NerfEngine::render_at_time(const sdk::RenderRequest& request, double timestamp,
+                                  sdk::RenderResult& result) {
+  ORBEEZ_RETURN_IF_ERROR(render(request, result));
+  if (!options_.keyframe_exposure.enabled || !options_.keyframe_exposure_render_at_time ||
+      result.color.empty())
+    return Status::ok();
+  Eigen::Vector3d log_gain, bias;
+  if (!exposure_.at_time(timestamp, log_gain, bias)) return Status::ok();
+  // The training model C' = exp(s) C + b (keyframe_exposure.h) on the rendered colour, clamped
+  // to the range an image has.
+  const Eigen::Vector3d gain = log_gain.array().exp().matrix();
+  float* rgb = result.color.data();
+  const std::size_t pixels = static_cast<std::size_t>(result.color.width()) * result.color.height();
+  for (std::size_t i = 0; i < pixels; ++i)
+    for (int c = 0; c < 3; ++c)
+      rgb[3 * i + c] = static_cast<float>(std::clamp(gain[c] * rgb[3 * i + c] + bias[c], 0.0, 1.0));
+  return Status::ok();
 }
 
 Status NerfEngine::render_pass(const sdk::RenderRequest& request, const sdk::Camera& cam, const sdk::SE3& T_world_cam,

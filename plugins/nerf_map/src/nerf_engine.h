@@ -124,6 +124,8 @@ struct NerfOptions {
   // Per-keyframe exposure / white balance (keyframe_exposure.h): each keyframe's training rays are
   // compared with its pixels after a learned C' = exp(s_k) C + b_k. Renders use the identity.
   KeyframeExposureOptions keyframe_exposure;
+  // Renders at a time (Map::render_at_time) show that moment's exposure; false: always neutral.
+  bool keyframe_exposure_render_at_time = true;
   std::string config_text;  // written into snapshots
 };
 
@@ -140,6 +142,9 @@ class NerfEngine {
   sdk::Status add_sparse_points(const std::vector<sdk::SparsePoint>& points);
   sdk::Status step(const sdk::StepBudget& budget, sdk::StepResult& result);
   sdk::Status render(const sdk::RenderRequest& request, sdk::RenderResult& result);
+  // render(), then (keyframe_exposure with keyframe_exposure_render_at_time) the colour at the
+  // exposure correction of `timestamp` (KeyframeExposure::at_time); depth and opacity unchanged.
+  sdk::Status render_at_time(const sdk::RenderRequest& request, double timestamp, sdk::RenderResult& result);
   sdk::Status export_points(sdk::PointCloud& cloud);
   sdk::Status save(const std::string& dir);
   sdk::Status load(const std::string& dir);

@@ -148,6 +148,7 @@ class NerfMap : public Map {
     o.keyframe_exposure.prior_weight = params.get_real("keyframe_exposure_prior");
     o.keyframe_exposure.mean_gauge = params.get_bool("keyframe_exposure_mean_gauge");
     o.keyframe_exposure.learn_bias = params.get_bool("keyframe_exposure_bias");
+    o.keyframe_exposure_render_at_time = params.get_bool("keyframe_exposure_render_at_time");
     o.save_keyframe_images = params.get_bool("save_keyframe_images");
     o.min_rays = std::min<std::uint32_t>(64, o.initial_rays);
     // At least one sample per ray on average: more rays than samples only cost ray generation.
@@ -200,6 +201,10 @@ class NerfMap : public Map {
   Status render(const RenderRequest& request, RenderResult& result) override {
     if (!engine_) return Status::failed_precondition("nerf_map: render before configure");
     return engine_->render(request, result);
+  }
+  Status render_at_time(const RenderRequest& request, double timestamp, RenderResult& result) override {
+    if (!engine_) return Status::failed_precondition("nerf_map: render before configure");
+    return engine_->render_at_time(request, timestamp, result);
   }
   Status export_points(PointCloud& cloud) override {
     if (!engine_) return Status::failed_precondition("nerf_map: export_points before configure");
@@ -335,7 +340,11 @@ const ParamSpec kParams[] = {
      0, 1e12},
     {"keyframe_exposure", ParamType::boolean, "false",
      "learn a colour correction C' = exp(s_k) C + b_k per keyframe (auto exposure / white balance) applied to its "
-     "training rays before the colour loss; renders use the identity (the first keyframe's colours)"},
+     "training rays before the colour loss; renders use the identity (the field's neutral colour), renders at a "
+     "time (evaluation) that moment's correction (keyframe_exposure_render_at_time)"},
+    {"keyframe_exposure_render_at_time", ParamType::boolean, "true",
+     "renders at a time (the evaluation's frames, orbeez render) apply the correction interpolated in time between "
+     "the keyframes before and after it; false: every render at the identity"},
     {"keyframe_exposure_lr", ParamType::real, "0.001", "exposure correction Adam step on log-gains and biases", 0, 1},
     {"keyframe_exposure_start_step", ParamType::integer, "100", "training steps of the field alone before the corrections move",
      0, 1e12},

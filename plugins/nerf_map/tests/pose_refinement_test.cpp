@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <memory>
 #include <random>
 #include <sstream>
@@ -764,6 +765,69 @@ TEST(ColorExtrinsicBackend, RecoversAKnownColourCameraOffset) {
 // dL/d(log-gain, bias) and dL/dC of the correction C' = exp(s_k) C + b_k through the backend's
 // colour loss (l2 and huber), with the prior on, against central differences of the same loss:
 // 3 keyframes, random colours and targets, one ray record that belongs to no keyframe.
+// The exposure of a moment (render_at_time): linear in time between the keyframes around it, the
+// nearer end's outside their span, none without times; the file keeps the times, and a file of
+// the seven-column format before them still reads.
+TEST(KeyframeExposureMath, AtTimeInterpolatesBetweenTheKeyframesAroundIt) {
+  KeyframeExposureOptions options;
+  options.enabled = true;
+  KeyframeExposure e(options);
+  e.resize(4);
+  Eigen::Vector3d s, b;
+  EXPECT_FALSE(e.at_time(1.0, s, b)) << "no keyframe has a time";
+  EXPECT_TRUE(s.isZero(0.0) && b.isZero(0.0));
+  // Arrival order need not be time order; record 3 has no time.
+  e.set(0, Eigen::Vector3d(0.1, 0.2, 0.3), Eigen::Vector3d(0.01, 0.02, 0.03));
+  e.set(1, Eigen::Vector3d(-0.3, 0.0, 0.1), Eigen::Vector3d(0.0, -0.04, 0.05));
+  e.set(2, Eigen::Vector3d(0.5, 0.5, 0.5), Eigen::Vector3d(0.1, 0.1, 0.1));
+  e.set(3, Eigen::Vector3d(9, 9, 9), Eigen::Vector3d(9, 9, 9));
+  e.set_timestamp(0, 2.0);
+  e.set_timestamp(1, 1.0);
+  e.set_timestamp(2, 4.0);
+  ASSERT_TRUE(e.at_time(1.5, s, b));
+  EXPECT_LT((s - Eigen::Vector3d(-0.1, 0.1, 0.2)).norm(), 1e-15);
+  EXPECT_LT((b - Eigen::Vector3d(0.005, -0.01, 0.04)).norm(), 1e-15);
+  ASSERT_TRUE(e.at_time(3.5, s, b));  // 1/4 of record 0, 3/4 of record 2
+  EXPECT_LT((s - Eigen::Vector3d(0.4, 0.425, 0.45)).norm(), 1e-15);
+  EXPECT_LT((b - Eigen::Vector3d(0.0775, 0.08, 0.0825)).norm(), 1e-15);
+  ASSERT_TRUE(e.at_time(2.0, s, b));  // exactly a keyframe's time
+  EXPECT_EQ(s, e.correction(0).log_gain);
+  ASSERT_TRUE(e.at_time(-7.0, s, b));
+  EXPECT_EQ(s, e.correction(1).log_gain);
+  EXPECT_EQ(b, e.correction(1).bias);
+  ASSERT_TRUE(e.at_time(99.0, s, b));
+  EXPECT_EQ(s, e.correction(2).log_gain);
+  EXPECT_FALSE(e.at_time(std::numeric_limits<double>::quiet_NaN(), s, b));
+
+  const std::string dir = ::testing::TempDir() + "/nerf_exposure_times_" + std::to_string(::getpid());
+  std::filesystem::create_directories(dir);
+  const std::vector<std::uint64_t> ids = {10, 11, 12, 13};
+  ASSERT_TRUE(e.write(dir + "/e.txt", ids));
+  EXPECT_FALSE(std::filesystem::exists(dir + "/e.txt.tmp"));
+  KeyframeExposure back(options);
+  ASSERT_TRUE(back.read(dir + "/e.txt", ids));
+  for (std::size_t k = 0; k < 3; ++k) {
+    EXPECT_EQ(back.correction(k).log_gain, e.correction(k).log_gain);
+    EXPECT_EQ(back.correction(k).timestamp, e.correction(k).timestamp);
+  }
+  EXPECT_TRUE(std::isnan(back.correction(3).timestamp));
+  {
+    std::ofstream old(dir + "/old.txt");
+    old << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b\n10 0.1 0.2 0.3 0.01 0.02 "
+           "0.03\n";
+  }
+  KeyframeExposure before_times(options);
+  ASSERT_TRUE(before_times.read(dir + "/old.txt", ids));
+  EXPECT_EQ(before_times.correction(0).log_gain, Eigen::Vector3d(0.1, 0.2, 0.3));
+  EXPECT_FALSE(before_times.at_time(1.0, s, b));
+  {
+    std::ofstream bad(dir + "/bad.txt");
+    bad << "10 0.1 0.2 0.3 0.01 0.02 0.03 yesterday\n";
+  }
+  EXPECT_FALSE(before_times.read(dir + "/bad.txt", ids));
+  std::filesystem::remove_all(dir);
+}
+
 TEST(KeyframeExposureBackend, CorrectionGradientMatchesCentralDifferences) {
   REQUIRE_GPU_CPU(b);
   ComputeBackend& be = *b.backend;
@@ -907,6 +971,29 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
   };
   const std::uint64_t steps = 400;
   double psnr[2] = {0, 0}, error[2] = {0, 0};
+  // Held-out view i (halfway between keyframes i and i + 1, at time i + 0.5) as the camera took it:
+  // the exposure drifts linearly from keyframe i's to i + 1's (the last one keeps keyframe n-1's).
+  auto held_exposed = [&](int i) {
+    const SE3 held_pose = scene.pose(2 * i + 1, 2 * n);
+    auto held = std::make_shared<Keyframe>(*scene.keyframe(99, held_pose, held_pose));
+    const int j = std::min(i + 1, n - 1);
+    for (int v = 0; v < scene.camera.height; ++v)
+      for (int x = 0; x < scene.camera.width; ++x)
+        for (int c = 0; c < 3; ++c) {
+          const double s = 0.5 * (true_log_gain[i][c] + true_log_gain[j][c]);
+          const double b0 = 0.5 * (true_bias[i][c] + true_bias[j][c]);
+          const double value = std::exp(s) * held->color.at(x, v, c) / 255.0 + b0;
+          held->color.at(x, v, c) = static_cast<std::uint8_t>(std::lround(255 * std::clamp(value, 0.0, 1.0)));
+        }
+    return held;
+  };
+  auto squared_error = [](const RenderResult& out, const Keyframe& truth, double& se, double& values) {
+    for (std::size_t p = 0; p < out.color.size(); ++p) {
+      const double d = out.color.data()[p] - truth.color.data()[p] / 255.0;
+      se += d * d;
+    }
+    values += static_cast<double>(out.color.size());
+  };
   for (int on = 0; on < 2; ++on) {
     NerfOptions o = scene_options(false);
     o.keyframe_exposure.enabled = on;
@@ -960,6 +1047,59 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
     }
     EXPECT_TRUE(e.correction(0).identity());  // the gauge
     EXPECT_EQ(e.correction(1).steps, steps - 100);
+    // Renders at a time (SDK 1.4, render_at_time): keyframe k's correction at its own time, the
+    // interpolation between, the ends' outside, the neutral render without a time.
+    RenderRequest request;
+    request.camera = scene.camera;
+    request.T_world_cam = scene.pose(3, 2 * n);
+    request.want_depth = false;
+    RenderResult neutral, at_nan, at_kf, at_half, at_before, at_after;
+    ASSERT_OK(engine.render(request, neutral));
+    ASSERT_OK(engine.render_at_time(request, std::numeric_limits<double>::quiet_NaN(), at_nan));
+    ASSERT_OK(engine.render_at_time(request, 3.0, at_kf));
+    ASSERT_OK(engine.render_at_time(request, 3.25, at_half));
+    ASSERT_OK(engine.render_at_time(request, -4.0, at_before));
+    ASSERT_OK(engine.render_at_time(request, 40.0, at_after));
+    EXPECT_EQ(at_nan.color.size(), neutral.color.size());
+    EXPECT_TRUE(
+        std::equal(neutral.color.data(), neutral.color.data() + neutral.color.size(), at_nan.color.data()));
+    auto expect_corrected = [&](const RenderResult& got, const Eigen::Vector3d& s,
+                                const Eigen::Vector3d& bias, const char* what) {
+      SCOPED_TRACE(what);
+      ASSERT_EQ(got.color.size(), neutral.color.size());
+      double worst = 0;
+      for (std::size_t p = 0; p < neutral.color.size(); ++p) {
+        const int ch = static_cast<int>(p % 3);
+        const double want = std::clamp(std::exp(s[ch]) * neutral.color.data()[p] + bias[ch], 0.0, 1.0);
+        worst = std::max(worst, std::abs(got.color.data()[p] - want));
+      }
+      EXPECT_LT(worst, 1e-6);
+    };
+    expect_corrected(at_kf, e.correction(3).log_gain, e.correction(3).bias, "t = 3: keyframe 3's");
+    expect_corrected(at_half, 0.75 * e.correction(3).log_gain + 0.25 * e.correction(4).log_gain,
+                     0.75 * e.correction(3).bias + 0.25 * e.correction(4).bias,
+                     "t = 3.25: 3/4 of 3 and 1/4 of 4");
+    expect_corrected(at_before, e.correction(0).log_gain, e.correction(0).bias, "before the first keyframe");
+    expect_corrected(at_after, e.correction(n - 1).log_gain, e.correction(n - 1).bias,
+                     "after the last keyframe");
+    // Against held-out views taken at their own (drifting) exposure, the render at their time
+    // beats the neutral one.
+    double se_neutral = 0, se_timed = 0, values_neutral = 0, values_timed = 0;
+    for (int i = 0; i < n; ++i) {
+      const KeyframePtr held = held_exposed(i);
+      request.T_world_cam = scene.pose(2 * i + 1, 2 * n);
+      RenderResult plain, timed;
+      ASSERT_OK(engine.render(request, plain));
+      ASSERT_OK(engine.render_at_time(request, i + 0.5, timed));
+      squared_error(plain, *held, se_neutral, values_neutral);
+      squared_error(timed, *held, se_timed, values_timed);
+    }
+    const double psnr_neutral = 10.0 * std::log10(values_neutral / se_neutral);
+    const double psnr_timed = 10.0 * std::log10(values_timed / se_timed);
+    std::cout << "[ exposure ] held-out views at their own exposure: neutral render " << psnr_neutral
+              << " dB, render at their time " << psnr_timed << " dB\n";
+    EXPECT_GT(psnr_timed, psnr_neutral + 5.0);  // measured 28.27 -> 36.99 dB
+
     // save -> load keeps the corrections (keyframe_exposure.txt next to the snapshot).
     const std::string dir = ::testing::TempDir() + "/nerf_keyframe_exposure_" + std::to_string(::getpid());
     std::filesystem::create_directories(dir);
@@ -969,7 +1109,25 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
     for (int k = 0; k < n; ++k) {
       EXPECT_EQ(loaded.keyframe_exposure().correction(k).log_gain, e.correction(k).log_gain);
       EXPECT_EQ(loaded.keyframe_exposure().correction(k).bias, e.correction(k).bias);
+      EXPECT_EQ(loaded.keyframe_exposure().correction(k).timestamp,
+                static_cast<double>(k));  // the keyframe's
     }
+    // The loaded map renders at a time as the saved one did; with render_at_time off, neutral.
+    request.T_world_cam = scene.pose(3, 2 * n);
+    RenderResult loaded_half;
+    ASSERT_OK(loaded.render_at_time(request, 3.25, loaded_half));
+    ASSERT_EQ(loaded_half.color.size(), at_half.color.size());
+    EXPECT_TRUE(std::equal(at_half.color.data(), at_half.color.data() + at_half.color.size(),
+                           loaded_half.color.data()));
+    NerfOptions off = o;
+    off.keyframe_exposure_render_at_time = false;
+    NerfEngine loaded_off(off, *b.backend);
+    ASSERT_OK(loaded_off.load(dir));
+    RenderResult off_half;
+    ASSERT_OK(loaded_off.render_at_time(request, 3.25, off_half));
+    ASSERT_EQ(off_half.color.size(), neutral.color.size());
+    EXPECT_TRUE(
+        std::equal(neutral.color.data(), neutral.color.data() + neutral.color.size(), off_half.color.data()));
     std::filesystem::remove_all(dir);
   }
   // Measured (seed 7, 400 steps): 28.6 -> 34.3 dB, colour error 0.124 -> 0.027.
