@@ -18,6 +18,14 @@
 //   (d) by the distance to the nearest keyframe centre (what near-camera gradient scaling, Philip
 //       & Deschaintre 2023, acts on),
 // with the cross tables (a) x (b) and (c) x (b).
+//   (e) the median read-out's error by the texture the pixel sees: the mean Sobel gradient of the
+//       ground-truth colour image (grey levels per pixel, 9x9 box at full resolution) where the
+//       depth camera's pixel lands in the colour camera (--color_intrinsics). Colour alone cannot
+//       place a surface of uniform colour (any depth gives the same images), so depth error
+//       that concentrates in the flat bins is an ambiguity of the colour loss, not a defect of
+//       the sampling or of the field. Also split by depth edges: pixels whose 3x3 neighbourhood
+//       (at the probe's resolution) spans more than 10 cm of ground-truth depth, where a
+//       misregistration of colour and depth of a pixel costs the depth step.
 //
 // --refined POSES (a run's refined_keyframes.txt, TUM lines): also renders every frame at its
 // ground-truth pose corrected by the pose correction of the keyframe nearest in time,
@@ -68,13 +76,29 @@ void write_pgm(const std::string& path, int w, int h, const std::vector<std::uin
 constexpr int kDistanceBins = 5;  // (a), (d): 0-0.25, 0.25-0.5, 0.5-1, 1-2, > 2 m
 constexpr int kGapBins = 4;       // (b): band-0.25, 0.25-0.5, 0.5-1, > 1 m in front
 constexpr int kFreeBins = 4;      // (c): 0, 1-2, 3-5, > 5 keyframes
+constexpr int kTextureBins = 5;   // (e): < 1, 1-2, 2-4, 4-8, > 8 grey levels per pixel
 const char* const kDistanceNames[kDistanceBins] = {"0-0.25 m", "0.25-0.5 m", "0.5-1 m", "1-2 m", "> 2 m"};
 const char* const kGapNames[kGapBins] = {"band-25cm", "25-50cm", "50-100cm", "> 1m"};
 const char* const kFreeNames[kFreeBins] = {"0", "1-2", "3-5", "> 5"};
+const char* const kTextureNames[kTextureBins] = {"< 1", "1-2", "2-4", "4-8", "> 8"};
 
 int distance_bin(double d) { return d < 0.25 ? 0 : d < 0.5 ? 1 : d < 1.0 ? 2 : d < 2.0 ? 3 : 4; }
 int gap_bin(double g) { return g < 0.25 ? 0 : g < 0.5 ? 1 : g < 1.0 ? 2 : 3; }
 int free_bin(int n) { return n == 0 ? 0 : n <= 2 ? 1 : n <= 5 ? 2 : 3; }
+int texture_bin(double g) { return g < 1 ? 0 : g < 2 ? 1 : g < 4 ? 2 : g < 8 ? 3 : 4; }
+
+// (e): mean gradient magnitude of the grey image (grey levels per pixel) over a 9x9 box.
+cv::Mat texture_map(const cv::Mat& bgr) {
+  cv::Mat grey, gx, gy, magnitude, box;
+  cv::cvtColor(bgr, grey, cv::COLOR_BGR2GRAY);
+  grey.convertTo(grey, CV_32F);
+  // The 3x3 Sobel kernel is 8x the derivative.
+  cv::Sobel(grey, gx, CV_32F, 1, 0, 3, 1.0 / 8.0);
+  cv::Sobel(grey, gy, CV_32F, 0, 1, 3, 1.0 / 8.0);
+  cv::magnitude(gx, gy, magnitude);
+  cv::blur(magnitude, box, cv::Size(9, 9));
+  return box;
+}
 
 struct Sums {
   double valid = 0, hit = 0, mean_err = 0, median_err = 0, median_signed = 0, median_hits = 0;
@@ -84,6 +108,9 @@ struct Sums {
   double by_camera[kDistanceBins][kGapBins] = {};   // (a) x (b)
   double by_free[kFreeBins][kGapBins] = {};         // (c) x (b)
   double by_keyframe[kDistanceBins] = {};           // (d)
+  double texture_valid[kTextureBins] = {}, texture_front[kTextureBins] = {};  // (e), per valid pixel
+  double texture_hits[kTextureBins] = {}, texture_err[kTextureBins] = {}, texture_signed[kTextureBins] = {};
+  double edge_valid[2] = {}, edge_hits[2] = {}, edge_err[2] = {}, edge_signed[2] = {};  // (e) no edge / edge
   double eval_psnr = 0, eval_l1 = 0, eval_color_frames = 0, eval_depth_frames = 0;
 
   void add(const Sums& f) {
@@ -98,6 +125,15 @@ struct Sums {
     }
     for (int i = 0; i < kFreeBins; ++i)
       for (int j = 0; j < kGapBins; ++j) by_free[i][j] += f.by_free[i][j];
+    for (int i = 0; i < kTextureBins; ++i) {
+      texture_valid[i] += f.texture_valid[i], texture_front[i] += f.texture_front[i];
+      texture_hits[i] += f.texture_hits[i], texture_err[i] += f.texture_err[i];
+      texture_signed[i] += f.texture_signed[i];
+    }
+    for (int i = 0; i < 2; ++i) {
+      edge_valid[i] += f.edge_valid[i], edge_hits[i] += f.edge_hits[i];
+      edge_err[i] += f.edge_err[i], edge_signed[i] += f.edge_signed[i];
+    }
     if (f.hit > 0) {
       frame_mean_l1 += f.mean_err / f.hit;
       frame_median_l1 += f.median_err / std::max(1.0, f.median_hits);
@@ -190,6 +226,31 @@ void print_totals(const char* label, const Sums& total, double band, bool with_k
   std::printf("\n");
 }
 
+void print_texture_table(const Sums& total) {
+  double err = 0;
+  for (int i = 0; i < kTextureBins; ++i) err += total.texture_err[i];
+  std::printf(
+      "\n(e) median read-out by the texture the pixel sees (mean Sobel gradient, grey levels / px)\n"
+      "%-10s  %12s  %12s  %12s  %13s  %15s  %14s\n",
+      "texture", "valid share", "hit share", "mean |err|", "mean signed", "share of error", "w in front");
+  for (int i = 0; i < kTextureBins; ++i) {
+    const double h = std::max(1.0, total.texture_hits[i]);
+    std::printf("%-10s  %12.3f  %12.3f  %10.3f m  %+11.3f m  %15.3f  %14.3f\n", kTextureNames[i],
+                total.texture_valid[i] / std::max(1.0, total.valid),
+                total.texture_hits[i] / std::max(1.0, total.median_hits), total.texture_err[i] / h,
+                total.texture_signed[i] / h, total.texture_err[i] / std::max(1e-12, err),
+                total.texture_front[i] / std::max(1.0, total.texture_valid[i]));
+  }
+  const char* const edge_names[2] = {"no edge", "depth edge"};
+  for (int i = 0; i < 2; ++i) {
+    const double h = std::max(1.0, total.edge_hits[i]);
+    std::printf("%-10s  %12.3f  %12.3f  %10.3f m  %+11.3f m  %15.3f\n", edge_names[i],
+                total.edge_valid[i] / std::max(1.0, total.valid),
+                total.edge_hits[i] / std::max(1.0, total.median_hits), total.edge_err[i] / h,
+                total.edge_signed[i] / h, total.edge_err[i] / std::max(1e-12, err));
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -231,6 +292,15 @@ int main(int argc, char** argv) {
       while (std::getline(ci, v, ',')) o.color_intrinsics.push_back(std::stod(v));
       if (o.color_intrinsics.size() != 6) throw std::runtime_error("--color_intrinsics needs 6 values");
     }
+    // (e): the colour camera the texture is read in (the dataset camera where colour is registered).
+    const Camera full_camera = dataset->camera();
+    const bool colour_given = o.color_intrinsics.size() == 6;
+    const double colour_fx = colour_given ? o.color_intrinsics[0] : full_camera.fx;
+    const double colour_fy = colour_given ? o.color_intrinsics[1] : full_camera.fy;
+    const double colour_cx = colour_given ? o.color_intrinsics[2] : full_camera.cx;
+    const double colour_cy = colour_given ? o.color_intrinsics[3] : full_camera.cy;
+    const double colour_width = colour_given ? o.color_intrinsics[4] : full_camera.width;
+    const double colour_height = colour_given ? o.color_intrinsics[5] : full_camera.height;
     NerfEngine engine(o, *backend, nullptr);
     if (!(s = engine.load(argv[1])).is_ok()) {
       std::fprintf(stderr, "nerf_depth_probe: %s\n", s.to_string().c_str());
@@ -302,6 +372,7 @@ int main(int argc, char** argv) {
         const Eigen::Matrix3d R_world_cam = pose.rotation_matrix();
         const Eigen::Vector3d centre = pose.translation();
         std::vector<std::uint8_t> err_map(static_cast<std::size_t>(W) * H, 0), op_map(err_map.size(), 0);
+        const cv::Mat texture = texture_map(orbeez::to_bgr_mat(f.color.view()));
         for (int v = 0; v < H; ++v)
           for (int u = 0; u < W; ++u) {
             const std::size_t p = static_cast<std::size_t>(v) * W + u;
@@ -339,6 +410,28 @@ int main(int argc, char** argv) {
             fr.w_front += front;
             fr.w_at += at;
             fr.w_behind += behind;
+            // (e): where the depth pixel lands in the colour image (same pose, colour intrinsics).
+            const double u_full = (u + 0.5) / scale - 0.5, v_full = (v + 0.5) / scale - 0.5;
+            const double u_colour = colour_cx + (u_full - full_camera.cx) * colour_fx / full_camera.fx;
+            const double v_colour = colour_cy + (v_full - full_camera.cy) * colour_fy / full_camera.fy;
+            const int tu = std::clamp(static_cast<int>(std::lround(u_colour * texture.cols / colour_width)),
+                                      0, texture.cols - 1);
+            const int tv = std::clamp(static_cast<int>(std::lround(v_colour * texture.rows / colour_height)),
+                                      0, texture.rows - 1);
+            const int tb = texture_bin(texture.at<float>(tv, tu));
+            fr.texture_valid[tb] += 1;
+            fr.texture_front[tb] += front;
+            double gt_min = gt, gt_max = gt;
+            for (int dv = -1; dv <= 1; ++dv)
+              for (int du = -1; du <= 1; ++du) {
+                const int nu = std::clamp(static_cast<int>((u + du) / scale), 0, f.depth.width() - 1);
+                const int nv = std::clamp(static_cast<int>((v + dv) / scale), 0, f.depth.height() - 1);
+                const double d = f.depth.at(nu, nv);
+                if (!(d > 0) || !std::isfinite(d)) continue;
+                gt_min = std::min(gt_min, d), gt_max = std::max(gt_max, d);
+              }
+            const int eb = gt_max - gt_min > 0.1 ? 1 : 0;
+            fr.edge_valid[eb] += 1;
             if (r.opacity < 0.5f) continue;
             fr.hit += 1;
             const double mean_z = wt / r.opacity * cos_axis;
@@ -352,6 +445,12 @@ int main(int argc, char** argv) {
               fr.median_hits += 1;
               const double lim[4] = {0.05, 0.10, 0.25, 0.50};
               for (int q = 0; q < 4; ++q) fr.within[q] += std::abs(e) < lim[q];
+              fr.texture_hits[tb] += 1;
+              fr.texture_err[tb] += std::abs(e);
+              fr.texture_signed[tb] += e;
+              fr.edge_hits[eb] += 1;
+              fr.edge_err[eb] += std::abs(e);
+              fr.edge_signed[eb] += e;
               err_map[p] = static_cast<std::uint8_t>(std::lround(255.0 * std::min(1.0, std::abs(e))));
             }
           }
@@ -394,6 +493,7 @@ int main(int argc, char** argv) {
       }
     }
     print_totals("at the ground-truth poses", total[0], band, !keyframes.empty(), eval);
+    print_texture_table(total[0]);
     if (variants == 2)
       print_totals("at the ground-truth poses corrected by the nearest keyframe's refinement", total[1], band,
                    !keyframes.empty(), eval);
