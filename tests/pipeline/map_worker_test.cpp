@@ -216,9 +216,6 @@ class SlowStepMap : public RecordingMap {
   }
 };
 
-// evaluation.progress_at_s underneath: each checkpoint is evaluated once, after the step that
-// reaches it, on the map's thread, with the training time so far; several passed by one step give
-// one call; a callback that cannot evaluate yet is asked again after the next step.
 // SDK 1.4: a render at a time reaches Map::render_at_time only where the map's plugin says 1.4 or
 // newer and the time is finite; a 1.3 map (no such vtable slot in its build) and renders without
 // a time get Map::render. The checkpoint's render function goes the same way.
@@ -262,6 +259,9 @@ TEST(MapWorker, RendersAtATimeReachRenderAtTimeOnlyOnSdk14Maps) {
   }
 }
 
+// evaluation.progress_at_s underneath: each checkpoint is evaluated once, after the step that
+// reaches it, on the map's thread, with the training time so far; several passed by one step give
+// one call; a callback that cannot evaluate yet is asked again after the next step.
 TEST(MapWorker, CheckpointsFireOncePerTrainingTimeReached) {
   for (const bool threaded : {false, true}) {
     SlowStepMap map;

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "orbeez/framework/config.h"
+#include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/run.h"
 #include "test_support.h"
@@ -98,7 +99,8 @@ TEST(RunPipeline, HostContextSaysWhetherTheRunMustBeDeterministic) {
 }
 
 // SDK 1.4: every evaluation render reaches a 1.4 map through Map::render_at_time with its frame's
-// timestamp (the fixture logs them), the ones renders/<map>_frames.csv lists.
+// timestamp (the fixture logs them): those of frames 0, 8, ..., 32 of the dataset, as
+// renders/<map>_frames.csv lists them.
 TEST(RunPipeline, EvaluationRendersCarryTheFramesTimestamps) {
   Registry registry({ORBEEZ_BUILD_PLUGIN_DIR, ORBEEZ_TEST_PLUGIN_DIR});
   const std::string dir = test::make_temp_dir("run-render-times");
@@ -119,10 +121,13 @@ TEST(RunPipeline, EvaluationRendersCarryTheFramesTimestamps) {
   std::vector<double> map_times;
   std::istringstream logged(read_file(dir + "/maps/fixture/render_times.txt"));
   for (double t; logged >> t;) map_times.push_back(t);
+  const std::unique_ptr<Dataset> dataset = open_dataset(config.dataset);
   ASSERT_EQ(csv_times.size(), 5u);
   ASSERT_EQ(map_times.size(), csv_times.size());
-  // The CSV has 12 significant digits.
-  for (std::size_t i = 0; i < csv_times.size(); ++i) EXPECT_NEAR(map_times[i], csv_times[i], 1e-7) << i;
+  for (std::size_t i = 0; i < csv_times.size(); ++i) {
+    EXPECT_EQ(map_times[i], dataset->timestamp(8 * i)) << i;
+    EXPECT_EQ(csv_times[i], dataset->timestamp(8 * i)) << i;  // the CSV keeps 17 digits
+  }
   EXPECT_GT(csv_times.back(), csv_times.front());
 }
 

@@ -146,6 +146,7 @@ TEST_P(ThrowingMapTest, ExceptionArrivesAsStatus) {
   if (where == "apply_corrections") s = map->apply_corrections({});
   if (where == "step" || where == "step_bad_alloc") s = map->step({0.0, 1}, step);
   if (where == "render") s = map->render(request, render);
+  if (where == "render_at_time") s = map->render_at_time(request, 1.0, render);
   if (where == "export_points") s = map->export_points(cloud);
   if (where == "save") s = map->save("/tmp");
   if (where == "stats") s = map->stats(stats);
@@ -165,7 +166,7 @@ TEST_P(ThrowingMapTest, ExceptionArrivesAsStatus) {
 
 INSTANTIATE_TEST_SUITE_P(EntryPoints, ThrowingMapTest,
                          ::testing::Values("configure", "add_keyframe", "apply_corrections", "step", "step_bad_alloc",
-                                           "render", "export_points", "save", "stats"));
+                                           "render", "render_at_time", "export_points", "save", "stats"));
 
 }  // namespace
 }  // namespace orbeez

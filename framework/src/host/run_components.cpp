@@ -280,7 +280,8 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
       }
     };
     cv::Mat rendered;
-    rows << frame.index << "," << std::setprecision(12) << dataset.timestamp(selected[k].first)
+    // 17 digits: TUM-style epoch stamps (~1.3e9 s) keep their microseconds.
+    rows << frame.index << "," << std::setprecision(17) << dataset.timestamp(selected[k].first)
          << std::setprecision(6) << ",";
     if (!result.color.empty()) {
       check_image("colour", result.color.width(), result.color.height(), result.color.channels(), 3);

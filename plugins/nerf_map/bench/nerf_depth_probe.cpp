@@ -351,6 +351,7 @@ int main(int argc, char** argv) {
     for (std::size_t i = 0; i < dataset->size(); i += stride) {
       const orbeez::LoadedFrame f = dataset->load(i);
       if (!f.T_world_cam_gt || f.depth.empty()) continue;
+      const cv::Mat texture = texture_map(orbeez::to_bgr_mat(f.color.view()));  // (e), once per frame
       for (int variant = 0; variant < variants; ++variant) {
         SE3 pose = *f.T_world_cam_gt;
         if (variant == 1) {
@@ -372,7 +373,6 @@ int main(int argc, char** argv) {
         const Eigen::Matrix3d R_world_cam = pose.rotation_matrix();
         const Eigen::Vector3d centre = pose.translation();
         std::vector<std::uint8_t> err_map(static_cast<std::size_t>(W) * H, 0), op_map(err_map.size(), 0);
-        const cv::Mat texture = texture_map(orbeez::to_bgr_mat(f.color.view()));
         for (int v = 0; v < H; ++v)
           for (int u = 0; u < W; ++u) {
             const std::size_t p = static_cast<std::size_t>(v) * W + u;
@@ -414,10 +414,13 @@ int main(int argc, char** argv) {
             const double u_full = (u + 0.5) / scale - 0.5, v_full = (v + 0.5) / scale - 0.5;
             const double u_colour = colour_cx + (u_full - full_camera.cx) * colour_fx / full_camera.fx;
             const double v_colour = colour_cy + (v_full - full_camera.cy) * colour_fy / full_camera.fy;
-            const int tu = std::clamp(static_cast<int>(std::lround(u_colour * texture.cols / colour_width)),
-                                      0, texture.cols - 1);
-            const int tv = std::clamp(static_cast<int>(std::lround(v_colour * texture.rows / colour_height)),
-                                      0, texture.rows - 1);
+            // Pixel centres: the colour image may be stored at another size than the intrinsics'.
+            const int tu = std::clamp(
+                static_cast<int>(std::lround((u_colour + 0.5) * texture.cols / colour_width - 0.5)), 0,
+                texture.cols - 1);
+            const int tv = std::clamp(
+                static_cast<int>(std::lround((v_colour + 0.5) * texture.rows / colour_height - 0.5)), 0,
+                texture.rows - 1);
             const int tb = texture_bin(texture.at<float>(tv, tu));
             fr.texture_valid[tb] += 1;
             fr.texture_front[tb] += front;

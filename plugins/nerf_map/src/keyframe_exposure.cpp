@@ -123,6 +123,12 @@ KeyframeExposure::Summary KeyframeExposure::summary() const {
   return s;
 }
 
+std::size_t KeyframeExposure::untimed() const {
+  std::size_t n = 0;
+  for (const ExposureCorrection& e : corrections_) n += !std::isfinite(e.timestamp);
+  return n;
+}
+
 bool KeyframeExposure::at_time(double t, Eigen::Vector3d& log_gain, Eigen::Vector3d& bias) const {
   log_gain.setZero();
   bias.setZero();

@@ -77,6 +77,8 @@ class KeyframeExposure {
     corrections_[record].bias = bias;
   }
   void set_timestamp(std::size_t record, double timestamp) { corrections_[record].timestamp = timestamp; }
+  // Records without a finite timestamp (at_time leaves them out).
+  std::size_t untimed() const;
 
   // The correction of moment t (seconds, the keyframes' clock): linear in t between the latest
   // keyframe at or before t and the earliest at or after it, the nearer end's outside the span of

@@ -1557,6 +1557,14 @@ Status NerfEngine::load(const std::string& dir) {
     for (const Record& r : records_) ids.push_back(r.id);
     if (!exposure_.read(dir + "/" + kKeyframeExposureFile, ids))
       return Status::io_error("nerf_map: cannot read " + dir + "/" + kKeyframeExposureFile);
+    const std::size_t untimed = exposure_.untimed();
+    if (untimed > 0 && host_) {
+      ORBEEZ_LOG(*host_, warn,
+                 "nerf_map: " << untimed << " of " << records_.size() << " keyframes have no timestamp in " << dir
+                              << "/" << kKeyframeExposureFile
+                              << " (saved before renders at a time existed); renders at a time interpolate "
+                                 "between the timed ones only (none: the neutral colour)");
+    }
   }
   steps_ = s.steps;
   adam_steps_ = s.adam_steps;
@@ -1646,6 +1654,7 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
     stats.extra.emplace_back("keyframe_exposure_gain_max", e.gain_max);
     stats.extra.emplace_back("keyframe_exposure_log_gain_std", e.log_gain_std);
     stats.extra.emplace_back("keyframe_exposure_bias_abs_max", e.bias_abs_max);
+    stats.extra.emplace_back("keyframe_exposure_untimed_keyframes", static_cast<double>(exposure_.untimed()));
   }
   return Status::ok();
 }

@@ -762,9 +762,6 @@ TEST(ColorExtrinsicBackend, RecoversAKnownColourCameraOffset) {
 // ---------------------------------------------------------------------------------------------
 // Per-keyframe exposure / white balance (keyframe_exposure.h).
 
-// dL/d(log-gain, bias) and dL/dC of the correction C' = exp(s_k) C + b_k through the backend's
-// colour loss (l2 and huber), with the prior on, against central differences of the same loss:
-// 3 keyframes, random colours and targets, one ray record that belongs to no keyframe.
 // The exposure of a moment (render_at_time): linear in time between the keyframes around it, the
 // nearer end's outside their span, none without times; the file keeps the times, and a file of
 // the seven-column format before them still reads.
@@ -811,6 +808,7 @@ TEST(KeyframeExposureMath, AtTimeInterpolatesBetweenTheKeyframesAroundIt) {
     EXPECT_EQ(back.correction(k).timestamp, e.correction(k).timestamp);
   }
   EXPECT_TRUE(std::isnan(back.correction(3).timestamp));
+  EXPECT_EQ(back.untimed(), 1u);
   {
     std::ofstream old(dir + "/old.txt");
     old << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b\n10 0.1 0.2 0.3 0.01 0.02 "
@@ -820,6 +818,7 @@ TEST(KeyframeExposureMath, AtTimeInterpolatesBetweenTheKeyframesAroundIt) {
   ASSERT_TRUE(before_times.read(dir + "/old.txt", ids));
   EXPECT_EQ(before_times.correction(0).log_gain, Eigen::Vector3d(0.1, 0.2, 0.3));
   EXPECT_FALSE(before_times.at_time(1.0, s, b));
+  EXPECT_EQ(before_times.untimed(), 4u);
   {
     std::ofstream bad(dir + "/bad.txt");
     bad << "10 0.1 0.2 0.3 0.01 0.02 0.03 yesterday\n";
@@ -828,6 +827,9 @@ TEST(KeyframeExposureMath, AtTimeInterpolatesBetweenTheKeyframesAroundIt) {
   std::filesystem::remove_all(dir);
 }
 
+// dL/d(log-gain, bias) and dL/dC of the correction C' = exp(s_k) C + b_k through the backend's
+// colour loss (l2 and huber), with the prior on, against central differences of the same loss:
+// 3 keyframes, random colours and targets, one ray record that belongs to no keyframe.
 TEST(KeyframeExposureBackend, CorrectionGradientMatchesCentralDifferences) {
   REQUIRE_GPU_CPU(b);
   ComputeBackend& be = *b.backend;
@@ -1048,17 +1050,17 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
     EXPECT_TRUE(e.correction(0).identity());  // the gauge
     EXPECT_EQ(e.correction(1).steps, steps - 100);
     // Renders at a time (SDK 1.4, render_at_time): keyframe k's correction at its own time, the
-    // interpolation between, the ends' outside, the neutral render without a time.
+    // interpolation between, the last one's after the span, the neutral render without a time
+    // (before the span is keyframe 0's, the gauge's identity here: KeyframeExposureMath checks it).
     RenderRequest request;
     request.camera = scene.camera;
     request.T_world_cam = scene.pose(3, 2 * n);
     request.want_depth = false;
-    RenderResult neutral, at_nan, at_kf, at_half, at_before, at_after;
+    RenderResult neutral, at_nan, at_kf, at_half, at_after;
     ASSERT_OK(engine.render(request, neutral));
     ASSERT_OK(engine.render_at_time(request, std::numeric_limits<double>::quiet_NaN(), at_nan));
     ASSERT_OK(engine.render_at_time(request, 3.0, at_kf));
     ASSERT_OK(engine.render_at_time(request, 3.25, at_half));
-    ASSERT_OK(engine.render_at_time(request, -4.0, at_before));
     ASSERT_OK(engine.render_at_time(request, 40.0, at_after));
     EXPECT_EQ(at_nan.color.size(), neutral.color.size());
     EXPECT_TRUE(
@@ -1079,7 +1081,6 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
     expect_corrected(at_half, 0.75 * e.correction(3).log_gain + 0.25 * e.correction(4).log_gain,
                      0.75 * e.correction(3).bias + 0.25 * e.correction(4).bias,
                      "t = 3.25: 3/4 of 3 and 1/4 of 4");
-    expect_corrected(at_before, e.correction(0).log_gain, e.correction(0).bias, "before the first keyframe");
     expect_corrected(at_after, e.correction(n - 1).log_gain, e.correction(n - 1).bias,
                      "after the last keyframe");
     // Against held-out views taken at their own (drifting) exposure, the render at their time
