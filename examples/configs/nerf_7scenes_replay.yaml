@@ -49,6 +49,14 @@ maps:
       # Depth L1 0.222 / 0.227 -> 0.175 / 0.215 m; 2000 sequential steps 22.28 -> 22.70 dB,
       # 0.163 -> 0.163 m, 4000 steps 22.79 -> 23.26 dB, 0.187 -> 0.170 m (nerf_map README).
       near_gradient_scale_m: 0.5
+      # Per-keyframe exposure / white balance (Kinect v1 auto exposure: gains 0.89-1.11 learned
+      # here), the field at the keyframes' mean exposure, and renders at a frame's time with the
+      # correction interpolated between the keyframes around it (SDK 1.4 render_at_time; nerf_map
+      # README). 300 s, every 5th pose, three runs against the two above: PSNR 23.80 / 23.48 /
+      # 23.69 dB (mean 23.66, was 23.47), Depth L1 0.164 / 0.173 / 0.143 m (mean 0.160, was 0.195):
+      # the correction takes away part of the haze that explained exposure changes.
+      keyframe_exposure: true
+      keyframe_exposure_mean_gauge: true
 pipeline:
   mode: realtime
   pace: max
