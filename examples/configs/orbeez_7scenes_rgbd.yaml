@@ -43,6 +43,14 @@ maps:
       # 3017 steps); along the ground truth 14.93 -> 14.77 dB (the poses' limit, unchanged). Not set
       # in the monocular config: t0 is in map units there, and it was not measured.
       near_gradient_scale_m: 0.5
+      # Per-keyframe exposure / white balance (Kinect v1 auto exposure), the field at the keyframes'
+      # mean exposure, renders at each evaluated frame's time with the correction interpolated
+      # between the keyframes around it (SDK 1.4 render_at_time; as nerf_7scenes_replay.yaml).
+      # Realtime, render at our own poses every 10th frame, one run each, load 1: PSNR 23.71 ->
+      # 24.03 dB, Depth L1 0.392 -> 0.341 m (3017 / 3078 steps); along the ground truth 14.77 ->
+      # 14.93 dB; ATE 3.60 / 3.52 cm. Not set in the monocular config (not measured there).
+      keyframe_exposure: true
+      keyframe_exposure_mean_gauge: true
   - plugin: tsdf_map
     name: tsdf
     params: {voxel_size: 0.02, truncation: 0.08}
