@@ -140,6 +140,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
   r.keyframe = keyframe;
   r.T_world_cam = k.T_world_cam;
   r.camera = k.camera;
+  r.timestamp = k.timestamp;
   record_index_[k.id] = records_.size();
   records_.push_back(std::move(r));
   refiner_.resize(records_.size());
@@ -1465,6 +1466,7 @@ Status NerfEngine::save(const std::string& dir) {
     k.id = records_[i].id;
     k.T_world_cam = refiner_.refined(i, records_[i].T_world_cam);
     k.camera = records_[i].camera;
+    k.timestamp = records_[i].timestamp;
     s.keyframes.push_back(k);
   }
   // Keyframe pixels, so a loaded map can resume training (depth only where depth supervision
@@ -1534,10 +1536,12 @@ Status NerfEngine::load(const std::string& dir) {
     r.id = k.id;
     r.T_world_cam = k.T_world_cam;
     r.camera = k.camera;
+    r.timestamp = k.timestamp;
     if (i < s.pixels.size() && !s.pixels[i].color.empty()) {
       // Saved pixels: the keyframe trains again (uploaded at the next step).
       auto keyframe = std::make_shared<sdk::Keyframe>();
       keyframe->id = k.id;
+      keyframe->timestamp = std::isfinite(k.timestamp) ? k.timestamp : 0.0;
       keyframe->T_world_cam = k.T_world_cam;
       keyframe->camera = k.camera;
       keyframe->color = std::move(s.pixels[i].color);
@@ -1557,14 +1561,17 @@ Status NerfEngine::load(const std::string& dir) {
     for (const Record& r : records_) ids.push_back(r.id);
     if (!exposure_.read(dir + "/" + kKeyframeExposureFile, ids))
       return Status::io_error("nerf_map: cannot read " + dir + "/" + kKeyframeExposureFile);
-    const std::size_t untimed = exposure_.untimed();
-    if (untimed > 0 && host_) {
-      ORBEEZ_LOG(*host_, warn,
-                 "nerf_map: " << untimed << " of " << records_.size() << " keyframes have no timestamp in " << dir
-                              << "/" << kKeyframeExposureFile
-                              << " (saved before renders at a time existed); renders at a time interpolate "
-                                 "between the timed ones only (none: the neutral colour)");
-    }
+  }
+  // The snapshot's times where it has them (version 3), else the exposure table's.
+  for (std::size_t i = 0; i < records_.size(); ++i)
+    if (std::isfinite(records_[i].timestamp)) exposure_.set_timestamp(i, records_[i].timestamp);
+  const std::size_t untimed = exposure_.untimed();
+  if (options_.keyframe_exposure.enabled && untimed > 0 && host_) {
+    ORBEEZ_LOG(*host_, warn,
+               "nerf_map: " << untimed << " of " << records_.size() << " keyframes in " << dir
+                            << " have no timestamp (saved before snapshot version 3 and timed exposure tables); "
+                               "renders at a time interpolate between the timed ones only (none: the neutral "
+                               "colour)");
   }
   steps_ = s.steps;
   adam_steps_ = s.adam_steps;

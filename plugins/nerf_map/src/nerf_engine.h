@@ -192,6 +192,7 @@ class NerfEngine {
     sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot without pixels
     sdk::SE3 T_world_cam;
     sdk::Camera camera;
+    double timestamp = std::numeric_limits<double>::quiet_NaN();  // seconds; NaN: unknown (old snapshot)
     std::uint64_t pixel_offset = kNoDepth;  // kNoDepth until uploaded
     std::uint64_t depth_offset = kNoDepth;
   };

@@ -194,7 +194,8 @@ sdk::Status NerfEngine::write_refined_poses(const std::string& dir) const {
   char line[256];
   for (std::size_t i = 0; i < records_.size(); ++i) {
     const sdk::SE3 T = refiner_.refined(i, records_[i].T_world_cam);
-    const double stamp = records_[i].keyframe ? records_[i].keyframe->timestamp : static_cast<double>(records_[i].id);
+    const double stamp =
+        std::isfinite(records_[i].timestamp) ? records_[i].timestamp : static_cast<double>(records_[i].id);
     const Eigen::Quaterniond& q = T.rotation();
     std::snprintf(line, sizeof(line), "%.6f %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp, T.translation().x(),
                   T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w());

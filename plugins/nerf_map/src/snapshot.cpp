@@ -167,6 +167,7 @@ sdk::Status write_snapshot(const std::string& path, const Snapshot& s) {
     w.put<double>(k.camera.cx);
     w.put<double>(k.camera.cy);
     for (double d : k.camera.distortion) w.put<double>(d);
+    w.put<double>(k.timestamp);  // version 3
     // Pixels (version 2): a channel count (0 = none) then the tightly packed bytes; depth the same
     // with 1 or 0. Sizes are the camera's.
     static const SnapshotPixels kNone;
@@ -213,11 +214,12 @@ sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot) {
   Reader header(bytes.data() + sizeof(kSnapshotMagic), bytes.size() - sizeof(kSnapshotMagic));
   const auto version = header.get<std::uint32_t>();
   const auto payload_size = header.get<std::uint64_t>();
-  // Version 1 is version 2 without the keyframe pixels: still read (such a map renders and
-  // exports; it trains again once new keyframes arrive).
-  if (version != kSnapshotVersion && version != 1) {
+  // Version 2 is version 3 without the keyframe timestamps, version 1 also without the pixels:
+  // both still read (a version-1 map renders and exports; it trains again once new keyframes
+  // arrive; keyframes without a time render at the neutral exposure).
+  if (version < 1 || version > kSnapshotVersion) {
     return sdk::Status::invalid_argument("nerf_map: snapshot '" + path + "' has version " + std::to_string(version) +
-                                         ", this plugin reads versions 1 and " + std::to_string(kSnapshotVersion) +
+                                         ", this plugin reads versions 1 to " + std::to_string(kSnapshotVersion) +
                                          "; re-save it with a matching nerf_map");
   }
   if (bytes.size() != kHeader + payload_size + sizeof(std::uint64_t)) {
@@ -265,6 +267,7 @@ sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot) {
     k.camera.cx = r.get<double>();
     k.camera.cy = r.get<double>();
     for (double& d : k.camera.distortion) d = r.get<double>();
+    if (version >= 3) k.timestamp = r.get<double>();
     const std::size_t pixels = k.camera.width > 0 && k.camera.height > 0
                                    ? static_cast<std::size_t>(k.camera.width) * static_cast<std::size_t>(k.camera.height)
                                    : 0;

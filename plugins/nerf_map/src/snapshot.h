@@ -5,14 +5,16 @@
 // Payload, little-endian, in this order: the field's shape (ints), the config text (the
 // resolved parameters, for humans), the world -> field similarity, the training state, the
 // field parameters, the Adam moments (possibly empty), the occupancy grid (density and bitfield),
-// the triangulation counters and every keyframe's id, pose, camera and (version 2) its pixels -
-// colour as given (grey / RGB / RGBA, 8 bit) and depth (f32 metres), each possibly absent - so
-// a loaded map can resume training. Written to a temporary
+// the triangulation counters and every keyframe's id, pose, camera, (version 3) timestamp and
+// (version 2) its pixels - colour as given (grey / RGB / RGBA, 8 bit) and depth (f32 metres),
+// each possibly absent - so a loaded map can resume training, and render and write its refined
+// poses at the keyframes' times. Written to a temporary
 // name and renamed; read whole, checked (magic, version, length, checksum) before anything is
 // handed to the map, so a truncated, corrupt or foreign file loads nothing.
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -23,13 +25,14 @@
 namespace orbeez::nerf {
 
 constexpr char kSnapshotMagic[8] = {'O', 'R', 'B', 'Z', 'N', 'E', 'R', 'F'};
-constexpr std::uint32_t kSnapshotVersion = 2;  // 2: keyframe pixels
+constexpr std::uint32_t kSnapshotVersion = 3;  // 2: keyframe pixels; 3: keyframe timestamps
 constexpr const char* kSnapshotFile = "nerf.snapshot";
 
 struct SnapshotKeyframe {
   std::uint64_t id = 0;
   sdk::SE3 T_world_cam;
   sdk::Camera camera;
+  double timestamp = std::numeric_limits<double>::quiet_NaN();  // seconds; NaN: unknown (versions 1, 2)
 };
 
 // A keyframe's pixels (Snapshot::pixels, parallel to keyframes).

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <iostream>
 #include <sstream>
 #include <cstdio>
@@ -313,10 +314,12 @@ Snapshot sample_snapshot() {
   k.id = 42;
   k.T_world_cam = SE3(Eigen::Quaterniond(0.5, 0.5, -0.5, 0.5), Eigen::Vector3d(1, 2, 3));
   k.camera = tum_camera();
+  k.timestamp = 1305031102.175304;  // a TUM-style epoch stamp: all its digits must survive
   s.keyframes.push_back(k);
   // A second keyframe with pixels (RGB and depth), as a map that can resume training saves.
   SnapshotKeyframe k2 = k;
   k2.id = 43;
+  k2.timestamp = std::numeric_limits<double>::quiet_NaN();  // unknown stays unknown
   k2.camera.width = 5;
   k2.camera.height = 4;
   s.keyframes.push_back(k2);
@@ -367,6 +370,8 @@ TEST(Snapshot, RoundTripsExactly) {
   EXPECT_LT((r.keyframes[0].T_world_cam.matrix() - s.keyframes[0].T_world_cam.matrix()).norm(), 1e-15);
   EXPECT_EQ(r.keyframes[0].camera.distortion, s.keyframes[0].camera.distortion);
   EXPECT_EQ(r.keyframes[0].camera.model, CameraModel::pinhole_radtan);
+  EXPECT_EQ(r.keyframes[0].timestamp, 1305031102.175304);  // version 3
+  EXPECT_TRUE(std::isnan(r.keyframes[1].timestamp));
   fs::remove_all(dir);
 }
 
@@ -399,41 +404,45 @@ TEST(Snapshot, TruncatedCorruptForeignAndOtherVersionAreRefused) {
   EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
 
   std::string other = good;
-  other[8] = 3;  // version 3 (little-endian u32 after the magic)
+  other[8] = 4;  // version 4 (little-endian u32 after the magic): newer than this plugin
   write_bytes(path, other);
   s = read_snapshot(path, r);
-  EXPECT_NE(s.message().find("version 3"), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find("version 4"), std::string::npos) << s.message();
 
-  // Version 1 (before keyframe pixels) still reads: its keyframes have no pixel sections.
-  {
-    Snapshot v1 = sample_snapshot();
-    v1.pixels.clear();
-    ASSERT_TRUE(write_snapshot(path, v1).is_ok());
+  // Versions 1 (before keyframe pixels) and 2 (before keyframe timestamps) still read. Each
+  // keyframe of a pixel-less snapshot ends with its timestamp (f64) and two empty pixel markers
+  // (i32 0, i32 0): version 2 drops the timestamp, version 1 all 16 bytes; then re-signed.
+  for (const std::uint32_t version : {1u, 2u}) {
+    SCOPED_TRACE("version " + std::to_string(version));
+    Snapshot old = sample_snapshot();
+    old.pixels.clear();
+    ASSERT_TRUE(write_snapshot(path, old).is_ok());
     std::string bytes = read_bytes(path);
-    // Drop the two empty pixel markers (i32 0, i32 0) after each keyframe's camera and re-sign.
     const std::size_t header = 8 + 4 + 8;
     std::string payload = bytes.substr(header, bytes.size() - header - 8);
-    const std::size_t per_keyframe_tail = 8;
+    const std::size_t tail = 8 + 8;  // timestamp, pixel markers
+    const std::size_t drop = version == 1 ? tail : 8;
     const std::size_t second_end = payload.size();
-    const std::size_t keyframe_bytes = 8 + 7 * 8 + 3 * 4 + 4 * 8 + 5 * 8 + per_keyframe_tail;
+    const std::size_t keyframe_bytes = 8 + 7 * 8 + 3 * 4 + 4 * 8 + 5 * 8 + tail;
     const std::size_t first_end = second_end - keyframe_bytes;
-    payload.erase(second_end - per_keyframe_tail, per_keyframe_tail);
-    payload.erase(first_end - per_keyframe_tail, per_keyframe_tail);
+    payload.erase(second_end - tail, drop);
+    payload.erase(first_end - tail, drop);
     std::uint64_t size = payload.size(), hash = 1469598103934665603ull;
     for (unsigned char c : payload) hash = (hash ^ c) * 1099511628211ull;
-    std::string v1_bytes = bytes.substr(0, 8);
-    const std::uint32_t version = 1;
-    v1_bytes.append(reinterpret_cast<const char*>(&version), 4);
-    v1_bytes.append(reinterpret_cast<const char*>(&size), 8);
-    v1_bytes += payload;
-    v1_bytes.append(reinterpret_cast<const char*>(&hash), 8);
-    write_bytes(path, v1_bytes);
-    Snapshot read_v1;
-    const Status ok = read_snapshot(path, read_v1);
+    std::string old_bytes = bytes.substr(0, 8);
+    old_bytes.append(reinterpret_cast<const char*>(&version), 4);
+    old_bytes.append(reinterpret_cast<const char*>(&size), 8);
+    old_bytes += payload;
+    old_bytes.append(reinterpret_cast<const char*>(&hash), 8);
+    write_bytes(path, old_bytes);
+    Snapshot read_old;
+    const Status ok = read_snapshot(path, read_old);
     EXPECT_TRUE(ok.is_ok()) << ok.to_string();
-    ASSERT_EQ(read_v1.keyframes.size(), 2u);
-    EXPECT_EQ(read_v1.keyframes[1].id, 43u);
-    EXPECT_TRUE(read_v1.pixels.empty() || read_v1.pixels[1].color.empty());
+    ASSERT_EQ(read_old.keyframes.size(), 2u);
+    EXPECT_EQ(read_old.keyframes[1].id, 43u);
+    EXPECT_TRUE(read_old.pixels.empty() || read_old.pixels[1].color.empty());
+    EXPECT_TRUE(std::isnan(read_old.keyframes[0].timestamp)) << "no timestamps before version 3";
+    EXPECT_EQ(read_old.keyframes[0].camera.distortion, old.keyframes[0].camera.distortion);
   }
 
   write_bytes(path, "tsdf.vdb is something else entirely");

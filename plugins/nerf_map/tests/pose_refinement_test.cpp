@@ -1129,6 +1129,25 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
     ASSERT_EQ(off_half.color.size(), neutral.color.size());
     EXPECT_TRUE(
         std::equal(neutral.color.data(), neutral.color.data() + neutral.color.size(), off_half.color.data()));
+    // The keyframes' times travel in the snapshot too (version 3): without the exposure table a
+    // loaded map still knows them, and a re-saved one writes them into refined_keyframes.txt
+    // (which before took them from the keyframes restored from pixels: 0).
+    std::filesystem::remove(dir + "/" + kKeyframeExposureFile);
+    NerfOptions refine = o;
+    refine.pose_refinement.enabled = true;
+    NerfEngine no_table(refine, *b.backend);
+    ASSERT_OK(no_table.load(dir));
+    for (int k = 0; k < n; ++k)
+      EXPECT_EQ(no_table.keyframe_exposure().correction(k).timestamp, static_cast<double>(k));
+    const std::string again = dir + "/again";
+    std::filesystem::create_directories(again);
+    ASSERT_OK(no_table.save(again));
+    std::ifstream refined(again + "/refined_keyframes.txt");
+    std::vector<double> stamps;
+    for (std::string line; std::getline(refined, line);)
+      if (!line.empty() && line[0] != '#') stamps.push_back(std::stod(line));
+    ASSERT_EQ(stamps.size(), static_cast<std::size_t>(n));
+    for (int k = 0; k < n; ++k) EXPECT_EQ(stamps[k], static_cast<double>(k)) << k;
     std::filesystem::remove_all(dir);
   }
   // Measured (seed 7, 400 steps): 28.6 -> 34.3 dB, colour error 0.124 -> 0.027.
