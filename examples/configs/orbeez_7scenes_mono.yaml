@@ -37,6 +37,15 @@ maps:
       # fraction of the box, so it carries over to the monocular scale.
       bounds_margin: 0.5
       cone_angle: 0.0078125
+      # As orbeez_7scenes_rgbd.yaml: near-camera gradient scaling and per-keyframe exposure (mean
+      # gauge) rendered at each frame's time. The map's unit is the monocular scale, ~2.2 m here
+      # (ate_scale 2.19), so t0 = 0.23 map units is the RGB-D configs' 0.5 m. Realtime, render at our
+      # own poses every 10th frame, both together against neither, one run each, load 1: PSNR
+      # 23.34 -> 24.10 dB (3168 / 3139 steps); along the ground truth 15.63 -> 15.69 dB (the poses'
+      # limit); ATE 3.30 / 3.28 cm Sim3, 102 keyframes each.
+      near_gradient_scale_m: 0.23
+      keyframe_exposure: true
+      keyframe_exposure_mean_gauge: true
 pipeline:
   mode: realtime
   pace: dataset
