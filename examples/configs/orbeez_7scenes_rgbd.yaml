@@ -40,15 +40,15 @@ maps:
       # nearer than 0.5 m to their keyframe's camera get min(1, (t / 0.5 m)^2) of their gradient, so
       # the floaters only one view sees stop growing. Realtime RGB-D, back to back, load 1-2, render
       # at our own poses every 10th frame: PSNR 22.38 -> 23.71 dB, Depth L1 0.48 -> 0.39 m (2784 /
-      # 3017 steps); along the ground truth 14.93 -> 14.77 dB (the poses' limit, unchanged). Not set
-      # in the monocular config: t0 is in map units there, and it was not measured.
+      # 3017 steps); along the ground truth 14.93 -> 14.77 dB (the poses' limit, unchanged). The
+      # monocular config sets t0 in map units (orbeez_7scenes_mono.yaml).
       near_gradient_scale_m: 0.5
       # Per-keyframe exposure / white balance (Kinect v1 auto exposure), the field at the keyframes'
       # mean exposure, renders at each evaluated frame's time with the correction interpolated
       # between the keyframes around it (SDK 1.4 render_at_time; as nerf_7scenes_replay.yaml).
       # Realtime, render at our own poses every 10th frame, one run each, load 1: PSNR 23.71 ->
       # 24.03 dB, Depth L1 0.392 -> 0.341 m (3017 / 3078 steps); along the ground truth 14.77 ->
-      # 14.93 dB; ATE 3.60 / 3.52 cm. Not set in the monocular config (not measured there).
+      # 14.93 dB; ATE 3.60 / 3.52 cm. The monocular config has it too (measured there).
       keyframe_exposure: true
       keyframe_exposure_mean_gauge: true
   - plugin: tsdf_map
