@@ -1,5 +1,7 @@
 #include "color_extrinsic.h"
 
+#include "atomic_file.h"
+
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -59,17 +61,13 @@ bool ColorExtrinsic::step() {
 }
 
 sdk::Status ColorExtrinsic::write(const std::string& path) const {
-  std::ofstream out(path);
-  if (!out) return sdk::Status::io_error("nerf_map: cannot write " + path);
   const Eigen::Quaterniond q = T_depth_color().rotation();
   char line[512];
   std::snprintf(line, sizeof(line),
                 "# T_depth_color (colour camera in the depth camera's frame): tau (m), phi (rad); then its rotation "
                 "qx qy qz qw\n%.17g %.17g %.17g %.17g %.17g %.17g\n%.12f %.12f %.12f %.12f\n",
                 tau_.x(), tau_.y(), tau_.z(), phi_.x(), phi_.y(), phi_.z(), q.x(), q.y(), q.z(), q.w());
-  out << line;
-  if (!out) return sdk::Status::io_error("nerf_map: writing " + path + " failed");
-  return sdk::Status::ok();
+  return write_file_atomic(path, {line});
 }
 
 sdk::Status ColorExtrinsic::read(const std::string& path) {

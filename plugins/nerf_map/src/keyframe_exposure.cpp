@@ -1,5 +1,7 @@
 #include "keyframe_exposure.h"
 
+#include "atomic_file.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -154,35 +156,22 @@ bool KeyframeExposure::at_time(double t, Eigen::Vector3d& log_gain, Eigen::Vecto
 }
 
 bool KeyframeExposure::write(const std::string& path, const std::vector<std::uint64_t>& ids) const {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp);
-    if (!out) return false;
-    out << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b timestamp (C' = exp(log_gain) C + "
-           "bias; timestamp in seconds, nan = unknown)\n";
-    out.precision(17);
-    for (std::size_t k = 0; k < corrections_.size() && k < ids.size(); ++k) {
-      const ExposureCorrection& e = corrections_[k];
-      out << ids[k];
-      for (int c = 0; c < 3; ++c) out << ' ' << e.log_gain[c];
-      for (int c = 0; c < 3; ++c) out << ' ' << e.bias[c];
-      if (std::isfinite(e.timestamp))
-        out << ' ' << e.timestamp;
-      else
-        out << " nan";
-      out << '\n';
-    }
-    out.flush();
-    if (!out) {
-      std::remove(tmp.c_str());
-      return false;
-    }
+  std::ostringstream out;
+  out << "# keyframe_id log_gain_r log_gain_g log_gain_b bias_r bias_g bias_b timestamp (C' = exp(log_gain) C + "
+         "bias; timestamp in seconds, nan = unknown)\n";
+  out.precision(17);
+  for (std::size_t k = 0; k < corrections_.size() && k < ids.size(); ++k) {
+    const ExposureCorrection& e = corrections_[k];
+    out << ids[k];
+    for (int c = 0; c < 3; ++c) out << ' ' << e.log_gain[c];
+    for (int c = 0; c < 3; ++c) out << ' ' << e.bias[c];
+    if (std::isfinite(e.timestamp))
+      out << ' ' << e.timestamp;
+    else
+      out << " nan";
+    out << '\n';
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    return false;
-  }
-  return true;
+  return write_file_atomic(path, {out.str()}).is_ok();
 }
 
 bool KeyframeExposure::read(const std::string& path, const std::vector<std::uint64_t>& ids) {

@@ -4,9 +4,11 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <sstream>
 
 #include <Eigen/Geometry>
 
+#include "atomic_file.h"
 #include "nerf_engine.h"
 
 namespace orbeez::nerf {
@@ -185,11 +187,9 @@ sdk::Status NerfEngine::set_pose_delta(std::uint64_t keyframe_id, const Eigen::V
 sdk::Status NerfEngine::write_refined_poses(const std::string& dir) const {
   if (!options_.pose_refinement.enabled) return sdk::Status::ok();
   // The SDK's Map has no channel for poses a map changed itself, so they travel as a file in the
-  // map's own folder: keyframe timestamps (id where a keyframe has no pixels any more) and the
-  // pose trained on.
-  const std::string path = dir + "/refined_keyframes.txt";
-  std::ofstream out(path);
-  if (!out) return sdk::Status::io_error("nerf_map: cannot write " + path);
+  // map's own folder: keyframe timestamps (the id where the time is unknown: a snapshot before
+  // version 3) and the pose trained on.
+  std::ostringstream out;
   out << "# timestamp tx ty tz qx qy qz qw (T_world_cam of every keyframe as trained on, photometric pose refinement)\n";
   char line[256];
   for (std::size_t i = 0; i < records_.size(); ++i) {
@@ -201,8 +201,7 @@ sdk::Status NerfEngine::write_refined_poses(const std::string& dir) const {
                   T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w());
     out << line;
   }
-  if (!out) return sdk::Status::io_error("nerf_map: writing " + path + " failed");
-  return sdk::Status::ok();
+  return write_file_atomic(dir + "/refined_keyframes.txt", {out.str()});
 }
 
 void NerfEngine::append_pose_refinement_stats(sdk::MapStats& stats) const {

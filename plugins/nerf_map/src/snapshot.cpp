@@ -1,5 +1,7 @@
 #include "snapshot.h"
 
+#include "atomic_file.h"
+
 #include <algorithm>
 #include <cstdio>
 #include <cstring>
@@ -182,25 +184,9 @@ sdk::Status write_snapshot(const std::string& path, const Snapshot& s) {
   for (char c : kSnapshotMagic) file.put<char>(c);
   file.put<std::uint32_t>(kSnapshotVersion);
   file.put<std::uint64_t>(w.bytes().size());
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) return sdk::Status::io_error("nerf_map: cannot write '" + tmp + "'; check the output folder is writable");
-    out.write(file.bytes().data(), static_cast<std::streamsize>(file.bytes().size()));
-    out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
-    const std::uint64_t checksum = fnv1a(w.bytes());
-    out.write(reinterpret_cast<const char*>(&checksum), sizeof(checksum));
-    out.flush();
-    if (!out) {
-      std::remove(tmp.c_str());
-      return sdk::Status::io_error("nerf_map: writing '" + tmp + "' failed (disk full?)");
-    }
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    return sdk::Status::io_error("nerf_map: cannot rename '" + tmp + "' to '" + path + "'");
-  }
-  return sdk::Status::ok();
+  const std::uint64_t checksum = fnv1a(w.bytes());
+  return write_file_atomic(
+      path, {file.bytes(), w.bytes(), std::string_view(reinterpret_cast<const char*>(&checksum), sizeof(checksum))});
 }
 
 sdk::Status read_snapshot(const std::string& path, Snapshot& snapshot) {
