@@ -45,6 +45,9 @@ class OrbFrontend : public Frontend {
     o.final_ba_seconds = params.get_real("final_ba_seconds");
     o.chi2_mono = params.get_real("chi2_mono");
     o.chi2_depth = params.get_real("chi2_depth");
+    o.depth_alignment_neighbors = static_cast<int>(params.get_int("depth_alignment_neighbors"));
+    o.depth_alignment_weight = params.get_real("depth_alignment_weight");
+    o.depth_alignment_factor = static_cast<int>(params.get_int("depth_alignment_factor"));
     o.init_reset_frames = static_cast<int>(params.get_int("init_reset_frames"));
     o.init_min_matches = static_cast<int>(params.get_int("init_min_matches"));
     o.relocalization_min_inliers = static_cast<int>(params.get_int("relocalization_min_inliers"));
@@ -153,6 +156,13 @@ const ParamSpec kParams[] = {
     {"chi2_mono", ParamType::real, "5.991", "chi-square outlier gate, 2 DOF (Huber width is its square root)", 0.1,
      1000},
     {"chi2_depth", ParamType::real, "7.815", "chi-square outlier gate with depth, 3 DOF", 0.1, 1000},
+    {"depth_alignment_neighbors", ParamType::integer, "0",
+     "RGB-D: align each keyframe's depth (point-to-plane ICP) to the previous and best covisible keyframes, up to N, "
+     "as relative-pose terms in BA (0 = off, ORB-SLAM2)", 0, 64},
+    {"depth_alignment_weight", ParamType::real, "1", "scale of the dense alignment terms' information (sigma 1 cm)",
+     1e-9, 1e9},
+    {"depth_alignment_factor", ParamType::integer, "4", "depth reduction for the alignment (4: 640x480 -> 160x120)", 1,
+     16},
     {"init_reset_frames", ParamType::integer, "30", "monocular: new reference frame after N frames without init", 2,
      100000},
     {"init_min_matches", ParamType::integer, "100", "monocular: matches needed to attempt the two-view init", 8,

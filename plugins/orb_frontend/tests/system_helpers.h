@@ -3,12 +3,15 @@
 // and a sequential driver that feeds a dataset and collects everything the front end emits.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <map>
 #include <memory>
 #include <string>
 #include <vector>
 
+#include <Eigen/Geometry>
 #include <gtest/gtest.h>
 
 #include "orbeez/framework/dataset.h"
@@ -60,6 +63,39 @@ inline sdk::ParamSet make_params(const std::map<std::string, std::string>& overr
     }
   }
   return params;
+}
+
+// Median over frame pairs (i, i + gap) of angle(R_est_rel) / angle(R_gt_rel), R_rel = R_i^T R_{i+gap}
+// (T_world_cam rotations, so the rotation between the two camera frames), over the pairs whose
+// ground-truth angle exceeds `min_deg`. Independent of the world frames and of the monocular
+// scale. 1 when rotations are right; a focal length too long by x % (or a shrinking update)
+// gives ~1 / (1 + x %) for a panning camera (README "Known limits": 7-Scenes).
+inline double median_rotation_ratio(const Trajectory& estimate, const Trajectory& groundtruth, std::size_t gap,
+                             double min_deg = 1.0) {
+  std::vector<const sdk::SE3*> gt_of(estimate.size(), nullptr);
+  for (std::size_t i = 0; i < estimate.size(); ++i) {
+    for (const StampedPose& g : groundtruth) {
+      if (std::abs(g.timestamp - estimate[i].timestamp) < 1e-3) gt_of[i] = &g.T_world_cam;
+    }
+  }
+  const double frame_dt = groundtruth.size() > 1 ? groundtruth[1].timestamp - groundtruth[0].timestamp : 1.0;
+  std::vector<double> ratios;
+  for (std::size_t i = 0; i + gap < estimate.size(); ++i) {
+    const std::size_t j = i + gap;
+    // Pairs `gap` frames apart in time (frames missing from the estimate would shift the index).
+    if (!gt_of[i] || !gt_of[j] ||
+        std::abs(estimate[j].timestamp - estimate[i].timestamp - static_cast<double>(gap) * frame_dt) > 0.5 * frame_dt) {
+      continue;
+    }
+    const double gt_angle = Eigen::AngleAxisd(gt_of[i]->rotation().conjugate() * gt_of[j]->rotation()).angle();
+    if (gt_angle < min_deg * M_PI / 180.0) continue;
+    const double est_angle =
+        Eigen::AngleAxisd(estimate[i].T_world_cam.rotation().conjugate() * estimate[j].T_world_cam.rotation()).angle();
+    ratios.push_back(est_angle / gt_angle);
+  }
+  if (ratios.empty()) return 0.0;
+  std::nth_element(ratios.begin(), ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2), ratios.end());
+  return ratios[ratios.size() / 2];
 }
 
 struct PluginDeleter {

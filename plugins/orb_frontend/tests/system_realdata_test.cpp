@@ -39,6 +39,35 @@ TEST(OrbSystemRealData, SevenScenesRgbdFirst100FramesAllTracked) {
   EXPECT_GE(log.keyframes.size(), 3u);
 }
 
+TEST(OrbSystemRealData, SevenScenesDenseDepthTermsBringRotationsToTheGroundTruthsSize) {
+  // 7-Scenes' colour geometry makes the ORB rotations ~15 % too small against the ground truth
+  // (README "The 7-Scenes rotation shortfall"); the depth, from which KinectFusion made that
+  // ground truth, does not. The dense depth terms must bring the relative rotations closer to
+  // their true size.
+  ORBEEZ_REQUIRE_DATASET(path, "7scenes_redkitchen_a");
+  auto dataset = open_real("7scenes", path, sdk::SensorType::rgbd, 150);
+  double ratio[2] = {0, 0};
+  for (int dense = 0; dense < 2; ++dense) {
+    TestHost host;
+    std::map<std::string, std::string> params;
+    if (dense) params = {{"depth_alignment_neighbors", "3"}, {"depth_alignment_weight", "100"}};
+    auto fe = make_frontend(host, params);
+    ASSERT_TRUE(fe);
+    const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+    EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
+    ratio[dense] = median_rotation_ratio(log.trajectory, dataset->ground_truth(), 10);
+    if (dense) {
+      sdk::FrontendStats stats;
+      ASSERT_TRUE(fe->stats(stats).is_ok());
+      EXPECT_GE(stat_value(stats, "depth_alignment_edges"), static_cast<double>(log.keyframes.size()) / 2);
+    }
+  }
+  std::printf("7-Scenes RGB-D, %zu frames: rotation ratio (10-frame gaps) %.3f without, %.3f with dense depth terms\n",
+              dataset->size(), ratio[0], ratio[1]);
+  EXPECT_GT(ratio[1], ratio[0] + 0.03);
+  EXPECT_GT(ratio[1], 0.9);
+}
+
 TEST(OrbSystemRealData, SevenScenesMonocularInitializesByFrame30) {
   ORBEEZ_REQUIRE_DATASET(path, "7scenes_redkitchen_a");
   auto dataset = open_real("7scenes", path, sdk::SensorType::monocular, 60);

@@ -23,38 +23,6 @@ double ate_rmse(const RunLog& log, const Dataset& dataset, Alignment alignment) 
   return compute_ate(log.trajectory, dataset.ground_truth(), alignment, 1e-3).translation.rmse;
 }
 
-// Median over frame pairs (i, i + gap) of angle(R_est_rel) / angle(R_gt_rel), R_rel = R_i^T R_{i+gap}
-// (T_world_cam rotations, so the rotation between the two camera frames), over the pairs whose
-// ground-truth angle exceeds `min_deg`. Independent of the world frames and of the monocular
-// scale. 1 when rotations are right; a focal length too long by x % (or a shrinking update)
-// gives ~1 / (1 + x %) for a panning camera (README "Known limits": 7-Scenes).
-double median_rotation_ratio(const Trajectory& estimate, const Trajectory& groundtruth, std::size_t gap,
-                             double min_deg = 1.0) {
-  std::vector<const sdk::SE3*> gt_of(estimate.size(), nullptr);
-  for (std::size_t i = 0; i < estimate.size(); ++i) {
-    for (const StampedPose& g : groundtruth) {
-      if (std::abs(g.timestamp - estimate[i].timestamp) < 1e-3) gt_of[i] = &g.T_world_cam;
-    }
-  }
-  const double frame_dt = groundtruth.size() > 1 ? groundtruth[1].timestamp - groundtruth[0].timestamp : 1.0;
-  std::vector<double> ratios;
-  for (std::size_t i = 0; i + gap < estimate.size(); ++i) {
-    const std::size_t j = i + gap;
-    // Pairs `gap` frames apart in time (frames missing from the estimate would shift the index).
-    if (!gt_of[i] || !gt_of[j] ||
-        std::abs(estimate[j].timestamp - estimate[i].timestamp - static_cast<double>(gap) * frame_dt) > 0.5 * frame_dt) {
-      continue;
-    }
-    const double gt_angle = Eigen::AngleAxisd(gt_of[i]->rotation().conjugate() * gt_of[j]->rotation()).angle();
-    if (gt_angle < min_deg * M_PI / 180.0) continue;
-    const double est_angle =
-        Eigen::AngleAxisd(estimate[i].T_world_cam.rotation().conjugate() * estimate[j].T_world_cam.rotation()).angle();
-    ratios.push_back(est_angle / gt_angle);
-  }
-  if (ratios.empty()) return 0.0;
-  std::nth_element(ratios.begin(), ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2), ratios.end());
-  return ratios[ratios.size() / 2];
-}
 
 // One rendering of the synthetic "sweep" path (an open hand-held path through the textured room)
 // for every test: RGB-D frames, and the first `frames` of them with or without depth.
@@ -90,6 +58,27 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
   // No alignment at all: the first frame is the world origin only up to the ground truth's own
   // first pose, so compare relative to it instead: the frame-0 pose is identity.
   EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
+}
+
+TEST(OrbSystemSynthetic, RgbdWithDenseDepthTermsStaysExact) {
+  // Exact depth agrees with the exact images: the dense terms (depth_alignment_neighbors) must
+  // not pull the poses anywhere, and every keyframe after the first gets its terms.
+  auto dataset = sweep_slice(90, true);
+  TestHost host;
+  auto fe = make_frontend(host, {{"depth_alignment_neighbors", "3"}, {"depth_alignment_weight", "100"}});
+  ASSERT_TRUE(fe);
+  const RunLog log = run_sequential(*fe, *dataset, dataset->size());
+  EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
+  const double ate = ate_rmse(log, *dataset, Alignment::se3);
+  EXPECT_LT(ate, 0.01) << "ATE RMSE " << ate << " m";
+  const double rotation_ratio = median_rotation_ratio(log.trajectory, dataset->ground_truth(), 10);
+  EXPECT_NEAR(rotation_ratio, 1.0, 0.01) << "median rotation ratio over 10-frame gaps";
+  sdk::FrontendStats stats;
+  ASSERT_TRUE(fe->stats(stats).is_ok());
+  const double edges = stat_value(stats, "depth_alignment_edges");
+  EXPECT_GE(edges, static_cast<double>(log.keyframes.size()) - 1.0) << "at least one term per keyframe after the first";
+  std::printf("sweep RGB-D + dense depth terms: SE3 ATE %.2f cm, %zu keyframes, %.0f terms, rotation ratio %.4f\n",
+              100 * ate, log.keyframes.size(), edges, rotation_ratio);
 }
 
 // Regression guard for the low-resolution RGB-D case (README "Results"): the first 100 frames of
@@ -457,6 +446,8 @@ TEST(OrbSystemBadInput, InvalidParametersAreRejectedAtConfigure) {
   EXPECT_FALSE(make_frontend(host, {{"fast_threshold", "5"}, {"fast_threshold_min", "9"}}, &s));
   EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
   EXPECT_NE(s.message().find("fast_threshold_min"), std::string::npos) << s.message();
+  EXPECT_FALSE(make_frontend(host, {{"depth_alignment_weight", "0"}}, &s));
+  EXPECT_NE(s.message().find("depth_alignment_weight"), std::string::npos) << s.message();
 }
 
 }  // namespace

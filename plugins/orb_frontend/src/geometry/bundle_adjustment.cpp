@@ -43,6 +43,36 @@ struct BaTerm {
   }
 };
 
+// Keyframe-to-keyframe term (BaRelativePose): 6 residuals, both poses on the left-SE3 manifold
+// (Jacobians in the first 6 ambient columns, as ceres_terms.h's costs).
+class RelativePoseCost final : public ceres::SizedCostFunction<6, 7, 7> {
+ public:
+  explicit RelativePoseCost(const BaRelativePose& term) : term_(term) {}
+  bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    Eigen::Matrix<double, 6, 1> r;
+    Eigen::Matrix<double, 6, 6> J_a, J_b;
+    const bool want_a = jacobians != nullptr && jacobians[0] != nullptr;
+    const bool want_b = jacobians != nullptr && jacobians[1] != nullptr;
+    relative_pose_residual(detail::unpack_pose(parameters[0]), detail::unpack_pose(parameters[1]), term_, r,
+                           want_a ? &J_a : nullptr, want_b ? &J_b : nullptr);
+    Eigen::Map<Eigen::Matrix<double, 6, 1>>{residuals} = r;
+    if (want_a) {
+      Eigen::Map<Eigen::Matrix<double, 6, 7, Eigen::RowMajor>> J(jacobians[0]);
+      J.leftCols<6>() = J_a;
+      J.col(6).setZero();
+    }
+    if (want_b) {
+      Eigen::Map<Eigen::Matrix<double, 6, 7, Eigen::RowMajor>> J(jacobians[1]);
+      J.leftCols<6>() = J_b;
+      J.col(6).setZero();
+    }
+    return r.allFinite();
+  }
+
+ private:
+  BaRelativePose term_;
+};
+
 std::string validate(const PinholeK& K, const std::vector<BaKeyframe>& keyframes,
                      const std::vector<Eigen::Vector3d>& points,
                      const std::vector<BaObservation>& observations, const BundleAdjustmentOptions& options) {
@@ -91,12 +121,24 @@ double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObserva
 BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>& keyframes,
                                      std::vector<Eigen::Vector3d>& points,
                                      const std::vector<BaObservation>& observations,
-                                     const BundleAdjustmentOptions& options) {
+                                     const BundleAdjustmentOptions& options,
+                                     const std::vector<BaRelativePose>& relative) {
   BundleAdjustmentResult result;
   result.failure = validate(K, keyframes, points, observations, options);
+  for (std::size_t i = 0; i < relative.size() && result.failure.empty(); ++i) {
+    const BaRelativePose& r = relative[i];
+    const int n = static_cast<int>(keyframes.size());
+    if (r.keyframe_a < 0 || r.keyframe_a >= n || r.keyframe_b < 0 || r.keyframe_b >= n || r.keyframe_a == r.keyframe_b ||
+        !r.sqrt_information.allFinite() || !r.T_a_b.translation().allFinite() ||
+        !r.T_a_b.rotation().coeffs().allFinite()) {
+      result.failure = "relative pose term " + std::to_string(i) + " has keyframes out of range or non-finite values";
+    }
+  }
   if (!result.failure.empty()) return result;
+  std::vector<std::unique_ptr<RelativePoseCost>> relative_costs;
+  for (const BaRelativePose& r : relative) relative_costs.push_back(std::make_unique<RelativePoseCost>(r));
   result.outlier.assign(observations.size(), false);
-  if (observations.empty()) {
+  if (observations.empty() && relative.empty()) {
     result.ok = true;
     return result;
   }
@@ -151,6 +193,21 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
       }
       ceres::LossFunction* loss = robust ? (terms[i].mono ? &huber_mono : &huber_depth) : nullptr;
       problem.AddResidualBlock(terms[i].cost(), loss, pose, points[o.point].data());
+    }
+    // Relative terms bring in their poses too (fixed ones stay constant).
+    for (std::size_t i = 0; i < relative.size(); ++i) {
+      const BaRelativePose& r = relative[i];
+      for (int k : {r.keyframe_a, r.keyframe_b}) {
+        if (pose_added[k]) continue;
+        problem.AddParameterBlock(poses[k].data(), 7, &manifold);
+        if (keyframes[k].fixed) {
+          problem.SetParameterBlockConstant(poses[k].data());
+        } else {
+          ++free_poses;
+        }
+        pose_added[k] = 1;
+      }
+      problem.AddResidualBlock(relative_costs[i].get(), nullptr, poses[r.keyframe_a].data(), poses[r.keyframe_b].data());
     }
     if (problem.NumResidualBlocks() == 0) return true;
     ceres::Solver::Options solver_options;

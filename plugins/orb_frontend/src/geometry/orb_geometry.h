@@ -157,6 +157,17 @@ struct BaObservation {
   double depth = 0.0;  // RGB-D depth in metres, 0 = monocular
 };
 
+// A relative-pose measurement between two keyframes (dense depth alignment, below): T_a_b maps
+// points of camera b into camera a. Its residual is e = S log(T_a_world T_b_world^-1 T_a_b^-1),
+// the left-tangent error at a (sdk::SE3::log order: translation, then rotation), whitened by
+// S with S^T S = the measurement's information (DepthAlignmentResult::information).
+struct BaRelativePose {
+  int keyframe_a = 0;  // index into the keyframe vector
+  int keyframe_b = 0;
+  sdk::SE3 T_a_b;
+  Eigen::Matrix<double, 6, 6> sqrt_information = Eigen::Matrix<double, 6, 6>::Identity();
+};
+
 struct BundleAdjustmentOptions {
   int iterations = 10;          // ORB-SLAM2: 5 robust + 10 after outlier removal
   double chi2_mono = 5.991;
@@ -181,9 +192,73 @@ struct BundleAdjustmentResult {
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust
 // solve, drop chi-square outliers, solve again). Inputs are updated in place. Points must have
 // at least one observation; a point whose observations all become outliers is left where it is.
+// `relative` adds keyframe-to-keyframe terms (plain least squares, in both stages, never
+// classified as outliers); their keyframes join the problem (fixed ones constant).
 BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>& keyframes,
                                      std::vector<Eigen::Vector3d>& points,
                                      const std::vector<BaObservation>& observations,
-                                     const BundleAdjustmentOptions& options = {});
+                                     const BundleAdjustmentOptions& options = {},
+                                     const std::vector<BaRelativePose>& relative = {});
+
+// The 6x6 Jacobians of the relative-pose residual (BaRelativePose) w.r.t. the left tangents of
+// T_a_world and T_b_world (T <- exp(xi) T), by central differences of sdk::SE3::log (a residual
+// evaluated a dozen times per term and iteration; a few hundred terms per BA).
+void relative_pose_residual(const sdk::SE3& T_a_world, const sdk::SE3& T_b_world, const BaRelativePose& term,
+                            Eigen::Matrix<double, 6, 1>& residual, Eigen::Matrix<double, 6, 6>* J_a,
+                            Eigen::Matrix<double, 6, 6>* J_b);
+
+// ---------------------------------------------------------------- dense depth alignment (RGB-D)
+//
+// Point-to-plane ICP between two depth maps with projective data association (Chen & Medioni
+// 1991; KinectFusion, Newcombe et al. 2011, Sec. 3.5). ORB-SLAM2's RGB-D mode uses depth only at
+// its keypoints; where the colour camera's geometry disagrees with the depth sensor's (7-Scenes:
+// depth not registered to colour, colour focal unknown; orb_frontend README, "The 7-Scenes rotation
+// shortfall"), keyframe poses fitted to colour alone disagree with the depth they carry. The
+// dense alignment of each keyframe's depth against its neighbours' enters local BA as a
+// BaRelativePose term, so the poses the maps integrate at agree with the depth.
+
+// A depth map reduced for alignment (block-averaged), in its own pinhole intrinsics, with the
+// back-projected points and their normals (camera frame, metres; normal zero where undefined).
+struct AlignmentDepth {
+  int width = 0, height = 0;
+  PinholeK K;
+  std::vector<float> depth;              // 0 = no depth
+  std::vector<Eigen::Vector3f> points;
+  std::vector<Eigen::Vector3f> normals;  // unit, facing the camera, or zero
+  int valid = 0;                         // pixels with a point and a normal
+  bool empty() const { return valid == 0; }
+};
+
+// Reduces a full-resolution depth map (metres, 0 = none, `row_stride` floats per row) of a pinhole
+// camera K by `factor` (each output pixel = the mean of a factor x factor block whose valid depths
+// agree within 3 %, else none). Depth outside (0, max_depth] (max_depth 0 = no limit) is dropped.
+AlignmentDepth make_alignment_depth(const float* depth, int width, int height, std::size_t row_stride,
+                                    const PinholeK& K, int factor, double max_depth = 0.0);
+
+struct DepthAlignmentOptions {
+  int iterations = 15;          // Gauss-Newton iterations
+  double max_distance = 0.05;   // m: a pair farther apart than this is not one surface (2x in the first third)
+  double min_normal_cos = 0.7;  // the two normals of a pair must agree this well
+  // Residuals are whitened by the depth noise model sigma(z) = sigma * z^2 (z in metres, at
+  // least 0.3): `huber` and `sigma` are their values at 1 m.
+  double huber = 0.01;          // m at 1 m, Huber width of the point-to-plane residual
+  double sigma = 0.01;          // m at 1 m, one residual's noise: information = sum w J^T J / sigma(z)^2
+  int min_inliers = 300;
+  double min_overlap = 0.2;     // inlier pairs / valid pixels of `cur`
+};
+
+struct DepthAlignmentResult {
+  bool ok = false;
+  sdk::SE3 T_ref_cur;                       // maps cur's camera points into ref's camera
+  Eigen::Matrix<double, 6, 6> information;  // left tangent of T_ref_cur (T <- exp(xi) T)
+  int inliers = 0;
+  double overlap = 0;  // inliers / cur.valid
+  double rms = 0;      // m, point-to-plane residual of the inliers
+  std::string failure; // why ok is false
+};
+
+// Aligns `cur` to `ref` from T_ref_cur_init. Deterministic; no shared state.
+DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth& cur, const sdk::SE3& T_ref_cur_init,
+                                 const DepthAlignmentOptions& options = {});
 
 }  // namespace orbeez::orb

@@ -2,6 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
 #include <set>
 
 #include "matching.h"
@@ -62,6 +66,68 @@ void LocalMapper::process_keyframe(int keyframe_id, std::vector<int>& new_points
   const int neighbors = calibration_.rgbd ? options_.triangulation_neighbors_rgbd : options_.triangulation_neighbors_mono;
   for (int n : map_.keyframe(keyframe_id).best_covisible(neighbors)) triangulate_pair(keyframe_id, n, new_points);
   fuse_with_neighbors(keyframe_id);
+  add_depth_edges(keyframe_id);
+}
+
+std::shared_ptr<const AlignmentDepth> LocalMapper::alignment_depth(int keyframe_id) {
+  for (const auto& [id, depth] : depth_cache_)
+    if (id == keyframe_id) return depth;
+  const KeyframeData& kf = map_.keyframe(keyframe_id);
+  auto depth = std::make_shared<AlignmentDepth>();
+  if (kf.published && !kf.published->depth.empty()) {
+    const sdk::DepthImage& d = kf.published->depth;
+    *depth = make_alignment_depth(d.data(), d.width(), d.height(), static_cast<std::size_t>(d.width()), calibration_.K,
+                                  options_.depth_alignment_factor, options_.max_depth);
+  }
+  depth_cache_.emplace_back(keyframe_id, depth);
+  // Each new keyframe aligns to the previous one and its covisible ones, mostly recent: a few
+  // cached depths spare most reductions (~0.5 MB each at 160x120).
+  const std::size_t capacity = static_cast<std::size_t>(2 * options_.depth_alignment_neighbors + 2);
+  while (depth_cache_.size() > capacity) depth_cache_.pop_front();
+  return depth;
+}
+
+void LocalMapper::add_depth_edges(int keyframe_id) {
+  // Projective association needs a pinhole image: a distorted camera's depth is left out (the
+  // datasets with depth here have none; undistorting the depth map first would lift this).
+  if (!calibration_.rgbd || options_.depth_alignment_neighbors <= 0 || calibration_.camera.has_distortion()) return;
+  const KeyframeData& kf = map_.keyframe(keyframe_id);
+  if (kf.retired) return;
+  std::vector<int> partners;
+  for (int id = keyframe_id - 1; id >= map_.origin_keyframe; --id) {
+    if (!map_.keyframe(id).retired) {
+      partners.push_back(id);  // the previous live keyframe: the pair the camera's motion links
+      break;
+    }
+  }
+  for (int id : kf.best_covisible(-1)) {
+    if (static_cast<int>(partners.size()) >= options_.depth_alignment_neighbors) break;
+    if (map_.keyframe(id).retired || std::find(partners.begin(), partners.end(), id) != partners.end()) continue;
+    partners.push_back(id);
+  }
+  if (static_cast<int>(partners.size()) > options_.depth_alignment_neighbors)
+    partners.resize(static_cast<std::size_t>(options_.depth_alignment_neighbors));
+  const std::shared_ptr<const AlignmentDepth> cur = alignment_depth(keyframe_id);
+  if (cur->empty()) return;
+  for (int id : partners) {
+    const std::shared_ptr<const AlignmentDepth> ref = alignment_depth(id);
+    if (ref->empty()) continue;
+    const sdk::SE3 T_ref_cur_init = map_.keyframe(id).T_cam_world * kf.T_cam_world.inverse();
+    const DepthAlignmentResult r = align_depth(*ref, *cur, T_ref_cur_init);
+    if (!r.ok) continue;
+    // ICP from a good start moves a keyframe by millimetres to a few centimetres; a larger jump
+    // is a wrong basin (repeated structure, little overlap), not a correction.
+    const sdk::SE3 step = r.T_ref_cur * T_ref_cur_init.inverse();
+    if (step.translation().norm() > 0.1 || Eigen::AngleAxisd(step.rotation()).angle() > 0.0873) continue;
+    const Eigen::LLT<Eigen::Matrix<double, 6, 6>> llt(options_.depth_alignment_weight * r.information);
+    if (llt.info() != Eigen::Success) continue;
+    DepthEdge edge;
+    edge.a = id;
+    edge.b = keyframe_id;
+    edge.T_a_b = r.T_ref_cur;
+    edge.sqrt_information = llt.matrixU();  // U^T U = information
+    map_.depth_edges.push_back(edge);
+  }
 }
 
 void LocalMapper::cull_recent_points(int keyframe_id) {
@@ -241,6 +307,28 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
       problem.observation_feature.push_back(feature);
     }
   }
+  // Dense depth terms touching a free keyframe; a partner outside the window joins it fixed, as
+  // an outer observer does.
+  for (const DepthEdge& e : map_.depth_edges) {
+    const int ia = kf_index[static_cast<std::size_t>(e.a)], ib = kf_index[static_cast<std::size_t>(e.b)];
+    const bool a_free = ia >= 0 && !problem.keyframes[static_cast<std::size_t>(ia)].fixed;
+    const bool b_free = ib >= 0 && !problem.keyframes[static_cast<std::size_t>(ib)].fixed;
+    if (!a_free && !b_free) continue;
+    if (map_.keyframe(e.a).retired || map_.keyframe(e.b).retired) continue;
+    for (int id : {e.a, e.b}) {
+      int& index = kf_index[static_cast<std::size_t>(id)];
+      if (index >= 0) continue;
+      index = static_cast<int>(problem.keyframe_ids.size());
+      problem.keyframe_ids.push_back(id);
+      problem.keyframes.push_back({map_.keyframe(id).T_cam_world, true});
+    }
+    BaRelativePose term;
+    term.keyframe_a = kf_index[static_cast<std::size_t>(e.a)];
+    term.keyframe_b = kf_index[static_cast<std::size_t>(e.b)];
+    term.T_a_b = e.T_a_b;
+    term.sqrt_information = e.sqrt_information;
+    problem.relative.push_back(term);
+  }
   for (const BaKeyframe& k : problem.keyframes) problem.before.push_back(k.T_cam_world);
   bool any_free = false;
   for (const BaKeyframe& k : problem.keyframes) any_free = any_free || !k.fixed;
@@ -257,7 +345,8 @@ void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::
   ba.threads = options_.threads;
   ba.max_seconds = max_seconds;
   ba.stop = stop;
-  problem.result = bundle_adjust(calibration_.K, problem.keyframes, problem.points, problem.observations, ba);
+  problem.result =
+      bundle_adjust(calibration_.K, problem.keyframes, problem.points, problem.observations, ba, problem.relative);
 }
 
 std::vector<int> LocalMapper::apply(const LocalBaProblem& problem) {

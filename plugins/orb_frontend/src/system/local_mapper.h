@@ -6,6 +6,8 @@
 
 #include <deque>
 #include <functional>
+#include <memory>
+#include <utility>
 #include <vector>
 
 #include "orb_geometry.h"
@@ -22,6 +24,7 @@ struct LocalBaProblem {
   std::vector<Eigen::Vector3d> points;
   std::vector<BaObservation> observations;
   std::vector<int> observation_feature; // feature index of each observation
+  std::vector<BaRelativePose> relative;  // dense depth terms (SparseMap::depth_edges) between its keyframes
   // The map as prepare saw it (solve overwrites `keyframes` in place; apply needs both):
   std::vector<sdk::SE3> before;         // BaKeyframe index -> T_cam_world when prepared
   int origin = -1;                      // SparseMap::origin_keyframe when prepared
@@ -64,6 +67,13 @@ class LocalMapper {
   // the problem moves rigidly with the keyframe that created it: x_new = T_ref_new^-1 T_ref_old x.
   // Appends the moved keyframes to `moved`. Map mutex held.
   void propagate_global_correction(const LocalBaProblem& problem, std::vector<int>& moved);
+  // RGB-D with depth_alignment_neighbors > 0: aligns the keyframe's depth to the previous live
+  // keyframe's and its best covisible ones' and appends the converged alignments to
+  // map_.depth_edges. Map mutex held.
+  void add_depth_edges(int keyframe_id);
+  // The keyframe's reduced depth (a few recent ones cached: each new keyframe aligns to its
+  // neighbours); empty when it has none.
+  std::shared_ptr<const AlignmentDepth> alignment_depth(int keyframe_id);
   void cull_recent_points(int keyframe_id);
   void fuse_with_neighbors(int keyframe_id);
 
@@ -71,6 +81,7 @@ class LocalMapper {
   const Calibration& calibration_;
   SparseMap& map_;
   std::deque<int> recent_points_;
+  std::deque<std::pair<int, std::shared_ptr<const AlignmentDepth>>> depth_cache_;  // newest last
 };
 
 }  // namespace orbeez::orb

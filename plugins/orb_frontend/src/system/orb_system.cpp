@@ -178,6 +178,8 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
   if (tracker_) {
     s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
+    if (options_.depth_alignment_neighbors > 0)
+      s.extra.emplace_back("depth_alignment_edges", static_cast<double>(map_.depth_edges.size()));
     if (rgbd_) {
       const Tracker::FreshPointStats& f = tracker_->fresh_point_stats();
       s.extra.emplace_back("keyframe_depth_point_candidates", static_cast<double>(f.candidates));

@@ -68,8 +68,18 @@ struct KeyframeData {
   std::vector<int> covisible_with_weight(int min_weight) const;
 };
 
+// A dense depth alignment between two keyframes (SystemOptions::depth_alignment_neighbors), by
+// keyframe id: T_a_b maps b's camera points into a's; sqrt_information whitens the left-tangent
+// error at a (orb_geometry.h BaRelativePose). Made once, when b is mapped, at the poses of then.
+struct DepthEdge {
+  int a = -1, b = -1;
+  sdk::SE3 T_a_b;
+  Eigen::Matrix<double, 6, 6> sqrt_information = Eigen::Matrix<double, 6, 6>::Identity();
+};
+
 class SparseMap {
  public:
+  std::vector<DepthEdge> depth_edges;
   std::deque<MapPoint> points;
   std::deque<KeyframeData> keyframes;
   // First keyframe of the current map: 0, or the first one after a monocular reset (the earlier

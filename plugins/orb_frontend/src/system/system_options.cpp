@@ -26,6 +26,11 @@ std::string SystemOptions::check() const {
   else if (!(motion_window > 0)) problem << "parameter 'motion_window' must be > 0 pixels (got " << motion_window << ")";
   else if (reset_max_keyframes < 0)
     problem << "parameter 'reset_max_keyframes' must be >= 0 (got " << reset_max_keyframes << ")";
+  else if (depth_alignment_neighbors < 0 || !(depth_alignment_weight > 0) || !std::isfinite(depth_alignment_weight) ||
+           depth_alignment_factor < 1 || depth_alignment_factor > 16)
+    problem << "parameters 'depth_alignment_neighbors' >= 0, 'depth_alignment_weight' > 0, 'depth_alignment_factor' in "
+               "[1, 16] (got "
+            << depth_alignment_neighbors << ", " << depth_alignment_weight << ", " << depth_alignment_factor << ")";
   else if (!(chi2_mono > 0) || !(chi2_depth > 0))
     problem << "parameters 'chi2_mono' and 'chi2_depth' must be > 0";
   else if (!(loop_min_score_ratio >= 0 && loop_min_score_ratio <= 1) || loop_consistency < 1 || loop_min_inliers < 6 ||

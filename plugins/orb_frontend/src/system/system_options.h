@@ -79,6 +79,15 @@ struct SystemOptions {
   double ba_max_seconds = 0.5;
   double chi2_mono = 5.991;   // 2 DOF 95% (Huber width sqrt of it)
   double chi2_depth = 7.815;  // 3 DOF 95%
+  // RGB-D dense depth alignment (orb_geometry.h "dense depth alignment"; README "Dense depth
+  // terms in local BA"): each new keyframe's depth is aligned by point-to-plane ICP to that of
+  // the previous keyframe and of its best covisible ones, up to this many (0 = off, ORB-SLAM2),
+  // and every alignment that converges enters local and global BA as a relative-pose term with
+  // information depth_alignment_weight * sum J^T J / sigma^2 (sigma 1 cm per residual). Depth
+  // reduced by depth_alignment_factor (4: 640x480 -> 160x120).
+  int depth_alignment_neighbors = 0;
+  double depth_alignment_weight = 1.0;
+  int depth_alignment_factor = 4;
 
   // Monocular initialization: the reference frame is replaced after this many frames without a
   // successful two-view initialization (and when too few matches survive).

@@ -1,0 +1,204 @@
+// Dense depth alignment (point-to-plane ICP, projective association) and the relative-pose
+// residual that carries its result into bundle adjustment (orb_geometry.h).
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+
+#include "orb_geometry.h"
+
+namespace orbeez::orb {
+
+AlignmentDepth make_alignment_depth(const float* depth, int width, int height, std::size_t row_stride,
+                                    const PinholeK& K, int factor, double max_depth) {
+  AlignmentDepth out;
+  if (depth == nullptr || width <= 0 || height <= 0 || factor < 1 || !(K.fx > 0) || !(K.fy > 0)) return out;
+  out.width = width / factor;
+  out.height = height / factor;
+  if (out.width < 3 || out.height < 3) return AlignmentDepth{};
+  // Intrinsics of the reduced image in the pixel-centre convention: u' + 0.5 = (u + 0.5) / factor.
+  const double f = static_cast<double>(factor);
+  out.K.fx = K.fx / f;
+  out.K.fy = K.fy / f;
+  out.K.cx = (K.cx + 0.5) / f - 0.5;
+  out.K.cy = (K.cy + 0.5) / f - 0.5;
+  const std::size_t n = static_cast<std::size_t>(out.width) * static_cast<std::size_t>(out.height);
+  out.depth.assign(n, 0.f);
+  for (int y = 0; y < out.height; ++y) {
+    for (int x = 0; x < out.width; ++x) {
+      double sum = 0, lo = 1e30, hi = 0;
+      int count = 0;
+      for (int by = 0; by < factor; ++by) {
+        const float* row = depth + static_cast<std::size_t>(y * factor + by) * row_stride;
+        for (int bx = 0; bx < factor; ++bx) {
+          const double d = row[x * factor + bx];
+          if (!(d > 0) || !std::isfinite(d) || (max_depth > 0 && d > max_depth)) continue;
+          sum += d;
+          lo = std::min(lo, d);
+          hi = std::max(hi, d);
+          ++count;
+        }
+      }
+      // A block across a depth edge has no single surface: its mean would float between the two.
+      if (count * 2 < factor * factor || hi > lo * 1.03) continue;
+      out.depth[static_cast<std::size_t>(y) * out.width + x] = static_cast<float>(sum / count);
+    }
+  }
+  out.points.assign(n, Eigen::Vector3f::Zero());
+  out.normals.assign(n, Eigen::Vector3f::Zero());
+  for (int y = 0; y < out.height; ++y) {
+    for (int x = 0; x < out.width; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
+      const double d = out.depth[i];
+      if (!(d > 0)) continue;
+      out.points[i] = Eigen::Vector3f(static_cast<float>((x - out.K.cx) / out.K.fx * d),
+                                      static_cast<float>((y - out.K.cy) / out.K.fy * d), static_cast<float>(d));
+    }
+  }
+  // Normals from central differences; a neighbour across a depth jump (> 5 % of the depth) leaves
+  // the pixel without one.
+  for (int y = 1; y + 1 < out.height; ++y) {
+    for (int x = 1; x + 1 < out.width; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
+      const float d = out.depth[i];
+      if (!(d > 0)) continue;
+      const std::size_t l = i - 1, r = i + 1, u = i - out.width, b = i + out.width;
+      bool ok = true;
+      for (std::size_t j : {l, r, u, b}) ok = ok && out.depth[j] > 0 && std::abs(out.depth[j] - d) < 0.05f * d;
+      if (!ok) continue;
+      Eigen::Vector3f normal = (out.points[r] - out.points[l]).cross(out.points[b] - out.points[u]);
+      const float norm = normal.norm();
+      if (!(norm > 1e-12f)) continue;
+      normal /= norm;
+      if (normal.dot(out.points[i]) > 0) normal = -normal;
+      out.normals[i] = normal;
+      ++out.valid;
+    }
+  }
+  return out;
+}
+
+DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth& cur, const sdk::SE3& T_ref_cur_init,
+                                 const DepthAlignmentOptions& options) {
+  DepthAlignmentResult result;
+  result.T_ref_cur = T_ref_cur_init;
+  result.information.setZero();
+  if (ref.empty() || cur.empty()) {
+    result.failure = "empty depth map";
+    return result;
+  }
+  if (!T_ref_cur_init.translation().allFinite() || !T_ref_cur_init.rotation().coeffs().allFinite()) {
+    result.failure = "non-finite initial pose";
+    return result;
+  }
+  using Vector6d = Eigen::Matrix<double, 6, 1>;
+  using Matrix6d = Eigen::Matrix<double, 6, 6>;
+  sdk::SE3 T = T_ref_cur_init;
+  const int iterations = std::max(1, options.iterations);
+  // One pass: associate every valid pixel of cur with ref's pixel under its projection and
+  // accumulate the normal equations of r = n_ref . (T p_cur - p_ref) (Huber-weighted).
+  // d(T p)/d xi = [I | -[T p]x] for T <- exp(xi) T, so J = [n^T, ((T p) x n)^T].
+  auto accumulate = [&](const sdk::SE3& pose, double gate, Matrix6d& H, Vector6d& g, int& inliers,
+                        double& sum_r2) {
+    H.setZero();
+    g.setZero();
+    inliers = 0;
+    sum_r2 = 0;
+    const Eigen::Matrix3d R = pose.rotation().toRotationMatrix();
+    const Eigen::Vector3d t = pose.translation();
+    for (std::size_t i = 0; i < cur.points.size(); ++i) {
+      if (cur.normals[i].isZero()) continue;
+      const Eigen::Vector3d q = R * cur.points[i].cast<double>() + t;
+      if (!(q.z() > 1e-3)) continue;
+      const long u = std::lround(ref.K.fx * q.x() / q.z() + ref.K.cx);
+      const long v = std::lround(ref.K.fy * q.y() / q.z() + ref.K.cy);
+      if (u < 0 || v < 0 || u >= ref.width || v >= ref.height) continue;
+      const std::size_t j = static_cast<std::size_t>(v) * ref.width + static_cast<std::size_t>(u);
+      if (ref.normals[j].isZero()) continue;
+      const Eigen::Vector3d p = ref.points[j].cast<double>();
+      const Eigen::Vector3d n = ref.normals[j].cast<double>();
+      if ((q - p).norm() > gate) continue;
+      if (n.dot(R * cur.normals[i].cast<double>()) < options.min_normal_cos) continue;
+      // Structured-light depth noise grows with the square of the depth (Khoshelham & Elberink
+      // 2012, Kinect v1: sigma_z ~ z^2), so each residual is whitened to its 1 m equivalent:
+      // without it the far, noisy points dominate and the fit trades translation for rotation
+      // (7-Scenes, pairs 10 frames apart against the ground truth: translations 0.92 of it
+      // unweighted, 0.99 weighted; bench/rotation README section).
+      const double noise_scale = 1.0 / std::max(q.z() * q.z(), 0.09);
+      const double r = n.dot(q - p) * noise_scale;
+      const double w = std::abs(r) <= options.huber ? 1.0 : options.huber / std::abs(r);
+      Vector6d J;
+      J.head<3>() = n * noise_scale;
+      J.tail<3>() = q.cross(n) * noise_scale;
+      H.noalias() += w * J * J.transpose();
+      g.noalias() += w * r * J;
+      ++inliers;
+      sum_r2 += r * r / (noise_scale * noise_scale);  // rms in metres, unwhitened
+    }
+  };
+  Matrix6d H;
+  Vector6d g;
+  int inliers = 0;
+  double sum_r2 = 0;
+  for (int it = 0; it < iterations; ++it) {
+    const double gate = options.max_distance * (it < iterations / 3 ? 2.0 : 1.0);
+    accumulate(T, gate, H, g, inliers, sum_r2);
+    if (inliers < 6) break;
+    const Vector6d xi = -H.ldlt().solve(g);
+    if (!xi.allFinite()) break;
+    T = sdk::SE3::exp(xi) * T;
+    if (xi.head<3>().norm() < 1e-6 && xi.tail<3>().norm() < 1e-7) break;
+  }
+  // The information and the statistics at the final pose, with the final gate.
+  accumulate(T, options.max_distance, H, g, inliers, sum_r2);
+  result.T_ref_cur = T;
+  result.inliers = inliers;
+  result.overlap = static_cast<double>(inliers) / static_cast<double>(cur.valid);
+  result.rms = inliers > 0 ? std::sqrt(sum_r2 / inliers) : 0.0;
+  result.information = H / (options.sigma * options.sigma);
+  if (inliers < options.min_inliers) {
+    result.failure = "too few point pairs (" + std::to_string(inliers) + " < " + std::to_string(options.min_inliers) + ")";
+    return result;
+  }
+  if (result.overlap < options.min_overlap) {
+    result.failure = "overlap " + std::to_string(result.overlap) + " below " + std::to_string(options.min_overlap);
+    return result;
+  }
+  // A plane or a corridor leaves a direction unconstrained (a plane: its in-plane shifts and the
+  // turn about its normal have no term at all): the smallest eigenvalue is then ~0 next to the
+  // largest, and that direction of the result would be noise.
+  const Eigen::SelfAdjointEigenSolver<Matrix6d> eig(H);
+  if (!(eig.eigenvalues()(0) > 1e-6 * eig.eigenvalues()(5))) {
+    result.failure = "degenerate geometry (a direction the depth does not constrain)";
+    return result;
+  }
+  result.ok = true;
+  return result;
+}
+
+void relative_pose_residual(const sdk::SE3& T_a_world, const sdk::SE3& T_b_world, const BaRelativePose& term,
+                            Eigen::Matrix<double, 6, 1>& residual, Eigen::Matrix<double, 6, 6>* J_a,
+                            Eigen::Matrix<double, 6, 6>* J_b) {
+  using Vector6d = Eigen::Matrix<double, 6, 1>;
+  const sdk::SE3 measured_inverse = term.T_a_b.inverse();
+  auto error = [&](const sdk::SE3& Ta, const sdk::SE3& Tb) -> Vector6d {
+    return term.sqrt_information * (Ta * Tb.inverse() * measured_inverse).log();
+  };
+  residual = error(T_a_world, T_b_world);
+  constexpr double h = 1e-6;
+  for (int k = 0; k < 6; ++k) {
+    Vector6d d = Vector6d::Zero();
+    d(k) = h;
+    if (J_a != nullptr)
+      J_a->col(k) = (error(sdk::SE3::exp(d) * T_a_world, T_b_world) - error(sdk::SE3::exp(-d) * T_a_world, T_b_world)) /
+                    (2 * h);
+    if (J_b != nullptr)
+      J_b->col(k) = (error(T_a_world, sdk::SE3::exp(d) * T_b_world) - error(T_a_world, sdk::SE3::exp(-d) * T_b_world)) /
+                    (2 * h);
+  }
+}
+
+}  // namespace orbeez::orb

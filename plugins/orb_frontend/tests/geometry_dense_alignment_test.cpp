@@ -1,0 +1,305 @@
+// Dense depth alignment (point-to-plane ICP) on depth maps ray-cast from a synthetic room with
+// exact poses, and the relative-pose term it feeds into bundle adjustment.
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include <Eigen/Eigenvalues>
+#include <gtest/gtest.h>
+
+#include "geometry_scene.h"
+#include "orb_geometry.h"
+
+namespace orbeez::orb::test {
+namespace {
+
+constexpr int kWidth = 640, kHeight = 480;
+
+// Inside of a 4 x 3 x 6 m box (walls x = +-2, floor/ceiling y = +-1.5, back wall z = 4.5,
+// front z = -1.5) with a sphere and a block standing in it: enough relief that every direction
+// of motion changes some point-to-plane distance.
+struct Room {
+  bool flat_wall_only = false;
+
+  // Depth (camera z) of the first surface along the ray through pixel (u, v) of a camera at
+  // T_world_cam, or 0.
+  double depth(const PinholeK& K, const sdk::SE3& T_world_cam, double u, double v) const {
+    const Eigen::Vector3d d_cam((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0);  // z = 1: t is the depth
+    const Eigen::Vector3d o = T_world_cam.translation();
+    const Eigen::Vector3d d = T_world_cam.rotation() * d_cam;
+    double best = std::numeric_limits<double>::infinity();
+    auto plane = [&](int axis, double at) {
+      if (std::abs(d(axis)) < 1e-12) return;
+      const double t = (at - o(axis)) / d(axis);
+      if (t > 1e-6 && t < best) best = t;
+    };
+    if (flat_wall_only) {
+      plane(2, 4.5);
+      return std::isfinite(best) ? best : 0.0;
+    }
+    plane(0, -2.0);
+    plane(0, 2.0);
+    plane(1, -1.5);
+    plane(1, 1.5);
+    plane(2, 4.5);
+    plane(2, -1.5);
+    // Sphere, centre (0.6, 0.4, 3), radius 0.5.
+    const Eigen::Vector3d c(0.6, 0.4, 3.0);
+    const double a = d.squaredNorm(), b = 2 * d.dot(o - c), cc = (o - c).squaredNorm() - 0.25;
+    const double disc = b * b - 4 * a * cc;
+    if (disc > 0) {
+      const double t = (-b - std::sqrt(disc)) / (2 * a);
+      if (t > 1e-6 && t < best) best = t;
+    }
+    // Axis-aligned block [-1.2, -0.4] x [0.5, 1.5] x [2.2, 3.0] (slab test).
+    double t0 = 0, t1 = std::numeric_limits<double>::infinity();
+    const Eigen::Vector3d lo(-1.2, 0.5, 2.2), hi(-0.4, 1.5, 3.0);
+    bool hit = true;
+    for (int k = 0; k < 3 && hit; ++k) {
+      if (std::abs(d(k)) < 1e-12) {
+        hit = o(k) >= lo(k) && o(k) <= hi(k);
+        continue;
+      }
+      double ta = (lo(k) - o(k)) / d(k), tb = (hi(k) - o(k)) / d(k);
+      if (ta > tb) std::swap(ta, tb);
+      t0 = std::max(t0, ta);
+      t1 = std::min(t1, tb);
+      hit = t0 <= t1;
+    }
+    if (hit && t0 > 1e-6 && t0 < best) best = t0;
+    return std::isfinite(best) ? best : 0.0;
+  }
+
+  std::vector<float> render(const PinholeK& K, const sdk::SE3& T_world_cam) const {
+    std::vector<float> out(static_cast<std::size_t>(kWidth) * kHeight, 0.f);
+    for (int v = 0; v < kHeight; ++v)
+      for (int u = 0; u < kWidth; ++u)
+        out[static_cast<std::size_t>(v) * kWidth + u] = static_cast<float>(depth(K, T_world_cam, u, v));
+    return out;
+  }
+};
+
+PinholeK depth_camera() {
+  PinholeK K;
+  K.fx = K.fy = 525;
+  K.cx = 319.5;
+  K.cy = 239.5;
+  return K;
+}
+
+double angle_deg(const Eigen::Quaterniond& q) { return Eigen::AngleAxisd(q).angle() / kDegToRad; }
+
+TEST(GeometryDenseAlignment, RecoversAKnownRelativePoseFromAPerturbedStart) {
+  const Room room;
+  const PinholeK K = depth_camera();
+  const sdk::SE3 T_world_ref(Eigen::Quaterniond(Eigen::AngleAxisd(5 * kDegToRad, Eigen::Vector3d::UnitY())),
+                             Eigen::Vector3d(0.1, 0.0, 0.0));
+  SceneRng rng(7);
+  const sdk::SE3 T_world_cur = rng.perturb(T_world_ref, 0.06, 4 * kDegToRad);
+  const AlignmentDepth ref = make_alignment_depth(room.render(K, T_world_ref).data(), kWidth, kHeight, kWidth, K, 4);
+  const AlignmentDepth cur = make_alignment_depth(room.render(K, T_world_cur).data(), kWidth, kHeight, kWidth, K, 4);
+  ASSERT_EQ(ref.width, 160);
+  ASSERT_EQ(ref.height, 120);
+  ASSERT_GT(ref.valid, 15000);  // 19 200 pixels, minus borders and depth edges
+  const sdk::SE3 truth = T_world_ref.inverse() * T_world_cur;
+  // The start is 2 cm and 1.5 deg from the truth, as a tracked pose might be.
+  const sdk::SE3 start = rng.perturb(truth, 0.02, 1.5 * kDegToRad);
+  const DepthAlignmentResult r = align_depth(ref, cur, start);
+  ASSERT_TRUE(r.ok) << r.failure;
+  const sdk::SE3 error = r.T_ref_cur * truth.inverse();
+  EXPECT_LT(error.translation().norm(), 1e-3) << "translation error (m)";
+  EXPECT_LT(angle_deg(error.rotation()), 0.05) << "rotation error (deg)";
+  EXPECT_GT(r.overlap, 0.8);
+  EXPECT_LT(r.rms, 2e-3) << "exact surfaces leave only the 160x120 sampling";
+  // The information is symmetric positive definite: every direction is constrained.
+  EXPECT_LT((r.information - r.information.transpose()).norm(), 1e-9 * r.information.norm());
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(r.information);
+  EXPECT_GT(eig.eigenvalues()(0), 0.0);
+  // Starting at the truth, it stays there.
+  const DepthAlignmentResult at_truth = align_depth(ref, cur, truth);
+  ASSERT_TRUE(at_truth.ok);
+  EXPECT_LT((at_truth.T_ref_cur * truth.inverse()).translation().norm(), 1e-3);
+}
+
+TEST(GeometryDenseAlignment, AFlatWallIsRefusedAsDegenerate) {
+  Room wall;
+  wall.flat_wall_only = true;
+  const PinholeK K = depth_camera();
+  const sdk::SE3 T_world_cur(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0.05, 0.0, 0.0));
+  const AlignmentDepth ref = make_alignment_depth(wall.render(K, sdk::SE3()).data(), kWidth, kHeight, kWidth, K, 4);
+  const AlignmentDepth cur = make_alignment_depth(wall.render(K, T_world_cur).data(), kWidth, kHeight, kWidth, K, 4);
+  ASSERT_FALSE(ref.empty());
+  const DepthAlignmentResult r = align_depth(ref, cur, T_world_cur);
+  EXPECT_FALSE(r.ok);
+  EXPECT_NE(r.failure.find("degenerate"), std::string::npos) << r.failure;
+}
+
+TEST(GeometryDenseAlignment, EmptyDepthTooLittleOverlapAndBadStartsAreRefused) {
+  const Room room;
+  const PinholeK K = depth_camera();
+  const AlignmentDepth full = make_alignment_depth(room.render(K, sdk::SE3()).data(), kWidth, kHeight, kWidth, K, 4);
+  const std::vector<float> zeros(static_cast<std::size_t>(kWidth) * kHeight, 0.f);
+  const AlignmentDepth none = make_alignment_depth(zeros.data(), kWidth, kHeight, kWidth, K, 4);
+  EXPECT_TRUE(none.empty());
+  EXPECT_FALSE(align_depth(full, none, sdk::SE3()).ok);
+  EXPECT_FALSE(align_depth(none, full, sdk::SE3()).ok);
+  EXPECT_TRUE(make_alignment_depth(nullptr, kWidth, kHeight, kWidth, K, 4).empty());
+  const sdk::SE3 nan_pose(Eigen::Quaterniond::Identity(), Eigen::Vector3d(std::nan(""), 0, 0));
+  const DepthAlignmentResult bad = align_depth(full, full, nan_pose);
+  EXPECT_FALSE(bad.ok);
+  EXPECT_NE(bad.failure.find("non-finite"), std::string::npos);
+  // Looking the other way (180 deg about y): the views share nothing.
+  const sdk::SE3 away(Eigen::Quaterniond(Eigen::AngleAxisd(3.14159265358979, Eigen::Vector3d::UnitY())),
+                      Eigen::Vector3d::Zero());
+  const AlignmentDepth back = make_alignment_depth(room.render(K, away).data(), kWidth, kHeight, kWidth, K, 4);
+  EXPECT_FALSE(align_depth(full, back, away).ok);
+}
+
+TEST(GeometryDenseAlignment, ReducedDepthBackProjectsOntoTheSameSurface) {
+  const Room room;
+  const PinholeK K = depth_camera();
+  const sdk::SE3 T_world_cam(Eigen::Quaterniond(Eigen::AngleAxisd(10 * kDegToRad, Eigen::Vector3d::UnitX())),
+                             Eigen::Vector3d(0.2, -0.1, 0.3));
+  const std::vector<float> depth = room.render(K, T_world_cam);
+  for (int factor : {1, 2, 4, 8}) {
+    const AlignmentDepth a = make_alignment_depth(depth.data(), kWidth, kHeight, kWidth, K, factor);
+    ASSERT_EQ(a.width, kWidth / factor);
+    // Every kept pixel's point lies on the room's surface: the ray through it (reduced
+    // intrinsics) hits the surface at that depth, within the block's spread over a plane.
+    int checked = 0;
+    for (int v = 2; v < a.height - 2; v += 3) {
+      for (int u = 2; u < a.width - 2; u += 3) {
+        const std::size_t i = static_cast<std::size_t>(v) * a.width + u;
+        if (a.normals[i].isZero()) continue;
+        const double truth = room.depth(a.K, T_world_cam, u, v);
+        EXPECT_NEAR(a.depth[i], truth, 0.01 * truth + 1e-4) << "factor " << factor << " pixel " << u << "," << v;
+        EXPECT_NEAR(a.normals[i].norm(), 1.0, 1e-5);
+        EXPECT_LT(a.normals[i].dot(a.points[i]), 0.f) << "normals face the camera";
+        ++checked;
+      }
+    }
+    EXPECT_GT(checked, 50) << "factor " << factor;
+  }
+  // Depth beyond max_depth is dropped.
+  const AlignmentDepth near_only = make_alignment_depth(depth.data(), kWidth, kHeight, kWidth, K, 4, 2.5);
+  for (float d : near_only.depth) EXPECT_LE(d, 2.5f);
+}
+
+// Left-tangent adjoint of T in the (rho, phi) order: exp(Ad_T xi) = T exp(xi) T^-1.
+Eigen::Matrix<double, 6, 6> adjoint(const sdk::SE3& T) {
+  const Eigen::Matrix3d R = T.rotation().toRotationMatrix();
+  const Eigen::Vector3d t = T.translation();
+  Eigen::Matrix3d t_hat;
+  t_hat << 0, -t.z(), t.y(), t.z(), 0, -t.x(), -t.y(), t.x(), 0;
+  Eigen::Matrix<double, 6, 6> A = Eigen::Matrix<double, 6, 6>::Zero();
+  A.topLeftCorner<3, 3>() = R;
+  A.topRightCorner<3, 3>() = t_hat * R;
+  A.bottomRightCorner<3, 3>() = R;
+  return A;
+}
+
+TEST(GeometryBundleAdjustment, RelativePoseJacobiansMatchTheAnalyticFormAtTheMeasurement) {
+  // At zero error e = log(T_a T_b^-1 T_ab^-1): de/dxi_a = S, de/dxi_b = -S Ad(T_a T_b^-1).
+  SceneRng rng(3);
+  const sdk::SE3 T_a = rng.perturb(sdk::SE3(), 0.5, 20 * kDegToRad);
+  const sdk::SE3 T_b = rng.perturb(sdk::SE3(), 0.5, 20 * kDegToRad);
+  BaRelativePose term;
+  term.T_a_b = T_a * T_b.inverse();
+  Eigen::Matrix<double, 6, 6> S = Eigen::Matrix<double, 6, 6>::Random();
+  S = S.triangularView<Eigen::Upper>();
+  S.diagonal().array() = S.diagonal().array().abs() + 1.0;
+  term.sqrt_information = S;
+  Eigen::Matrix<double, 6, 1> r;
+  Eigen::Matrix<double, 6, 6> J_a, J_b;
+  relative_pose_residual(T_a, T_b, term, r, &J_a, &J_b);
+  EXPECT_LT(r.norm(), 1e-12);
+  EXPECT_LT((J_a - S).norm(), 1e-6 * S.norm());
+  EXPECT_LT((J_b + S * adjoint(term.T_a_b)).norm(), 1e-6 * S.norm());
+  // Away from the measurement the Jacobians predict the residual's change to first order.
+  const sdk::SE3 T_a2 = rng.perturb(T_a, 0.02, 1 * kDegToRad);
+  relative_pose_residual(T_a2, T_b, term, r, &J_a, &J_b);
+  Eigen::Matrix<double, 6, 1> step;
+  step << 1e-4, -2e-4, 1e-4, 2e-4, 1e-4, -1e-4;
+  Eigen::Matrix<double, 6, 1> r_a, r_b;
+  relative_pose_residual(sdk::SE3::exp(step) * T_a2, T_b, term, r_a, nullptr, nullptr);
+  relative_pose_residual(T_a2, sdk::SE3::exp(step) * T_b, term, r_b, nullptr, nullptr);
+  EXPECT_LT((r_a - r - J_a * step).norm(), 1e-3 * (J_a * step).norm());
+  EXPECT_LT((r_b - r - J_b * step).norm(), 1e-3 * (J_b * step).norm());
+}
+
+// Two keyframes, 0 fixed at the origin, 1 free; points observed (RGB-D) by both at the truth.
+struct TwoKeyframes {
+  PinholeK K = test_camera();
+  sdk::SE3 T1_truth;  // T_cam_world of keyframe 1
+  std::vector<BaKeyframe> keyframes;
+  std::vector<Eigen::Vector3d> points;
+  std::vector<BaObservation> observations;
+
+  explicit TwoKeyframes(int count) {
+    SceneRng rng(11);
+    T1_truth = sdk::SE3(Eigen::Quaterniond(Eigen::AngleAxisd(3 * kDegToRad, Eigen::Vector3d::UnitY())),
+                        Eigen::Vector3d(-0.1, 0.02, 0.01));
+    keyframes = {{sdk::SE3(), true}, {T1_truth, false}};
+    for (const Eigen::Vector3d& X : points_in_view(rng, K, sdk::SE3(), count, 1.0, 4.0)) {
+      const Eigen::Vector3d p1 = T1_truth * X;
+      if (!(p1.z() > 0.1) || !in_image(K.project(p1))) continue;
+      const int index = static_cast<int>(points.size());
+      points.push_back(X);
+      for (int k = 0; k < 2; ++k) {
+        const Eigen::Vector3d p = keyframes[static_cast<std::size_t>(k)].T_cam_world * X;
+        BaObservation o;
+        o.keyframe = k;
+        o.point = index;
+        o.pixel = K.project(p);
+        o.depth = p.z();
+        observations.push_back(o);
+      }
+    }
+  }
+};
+
+TEST(GeometryBundleAdjustment, RelativePoseTermsPullAFreeKeyframeByTheirWeight) {
+  // The dense term says keyframe 1 is 3 cm and 0.5 deg away from where the points put it.
+  const TwoKeyframes base(60);
+  ASSERT_GE(base.points.size(), 40u);
+  const sdk::SE3 T1_dense = sdk::SE3(Eigen::Quaterniond(Eigen::AngleAxisd(0.5 * kDegToRad, Eigen::Vector3d::UnitX())),
+                                     Eigen::Vector3d(0.03, 0, 0)) *
+                            base.T1_truth;
+  BaRelativePose term;
+  term.keyframe_a = 1;
+  term.keyframe_b = 0;
+  term.T_a_b = T1_dense * base.keyframes[0].T_cam_world.inverse();
+  BundleAdjustmentOptions options;
+  options.iterations = 20;
+  auto solve = [&](double sqrt_weight, const std::vector<BaObservation>& observations) {
+    TwoKeyframes s = base;
+    s.keyframes[1].T_cam_world = base.T1_truth;
+    BaRelativePose t = term;
+    t.sqrt_information *= sqrt_weight;
+    const BundleAdjustmentResult r = bundle_adjust(s.K, s.keyframes, s.points, observations, options, {t});
+    EXPECT_TRUE(r.ok) << r.failure;
+    return s.keyframes[1].T_cam_world;
+  };
+  auto distance_to = [](const sdk::SE3& a, const sdk::SE3& b) { return (a * b.inverse()).translation().norm(); };
+  // Relative terms alone: the free keyframe lands on the measurement.
+  const sdk::SE3 only = solve(1.0, {});
+  EXPECT_LT(distance_to(only, T1_dense), 1e-6);
+  EXPECT_LT(angle_deg((only * T1_dense.inverse()).rotation()), 1e-5);
+  // A negligible term leaves the points' answer; a dominant one gives the measurement.
+  EXPECT_LT(distance_to(solve(1e-6, base.observations), base.T1_truth), 1e-4);
+  EXPECT_LT(distance_to(solve(1e6, base.observations), T1_dense), 1e-4);
+  // In between, in between.
+  const sdk::SE3 mid = solve(1500.0, base.observations);
+  EXPECT_GT(distance_to(mid, base.T1_truth), 1e-3);
+  EXPECT_GT(distance_to(mid, T1_dense), 1e-3);
+  // A term on a keyframe out of range is refused.
+  TwoKeyframes s = base;
+  BaRelativePose bad = term;
+  bad.keyframe_b = 5;
+  const BundleAdjustmentResult refused = bundle_adjust(s.K, s.keyframes, s.points, s.observations, options, {bad});
+  EXPECT_FALSE(refused.ok);
+  EXPECT_NE(refused.failure.find("relative pose term 0"), std::string::npos) << refused.failure;
+}
+
+}  // namespace
+}  // namespace orbeez::orb::test
