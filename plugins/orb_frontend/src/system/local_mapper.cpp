@@ -1,6 +1,7 @@
 #include "local_mapper.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <memory>
 
@@ -66,33 +67,15 @@ void LocalMapper::process_keyframe(int keyframe_id, std::vector<int>& new_points
   const int neighbors = calibration_.rgbd ? options_.triangulation_neighbors_rgbd : options_.triangulation_neighbors_mono;
   for (int n : map_.keyframe(keyframe_id).best_covisible(neighbors)) triangulate_pair(keyframe_id, n, new_points);
   fuse_with_neighbors(keyframe_id);
-  add_depth_edges(keyframe_id);
 }
 
-std::shared_ptr<const AlignmentDepth> LocalMapper::alignment_depth(int keyframe_id) {
-  for (const auto& [id, depth] : depth_cache_)
-    if (id == keyframe_id) return depth;
-  const KeyframeData& kf = map_.keyframe(keyframe_id);
-  auto depth = std::make_shared<AlignmentDepth>();
-  if (kf.published && !kf.published->depth.empty()) {
-    const sdk::DepthImage& d = kf.published->depth;
-    *depth = make_alignment_depth(d.data(), d.width(), d.height(), static_cast<std::size_t>(d.width()), calibration_.K,
-                                  options_.depth_alignment_factor, options_.max_depth);
-  }
-  depth_cache_.emplace_back(keyframe_id, depth);
-  // Each new keyframe aligns to the previous one and its covisible ones, mostly recent: a few
-  // cached depths spare most reductions (~0.5 MB each at 160x120).
-  const std::size_t capacity = static_cast<std::size_t>(2 * options_.depth_alignment_neighbors + 2);
-  while (depth_cache_.size() > capacity) depth_cache_.pop_front();
-  return depth;
-}
-
-void LocalMapper::add_depth_edges(int keyframe_id) {
+DepthEdgeJob LocalMapper::prepare_depth_edges(int keyframe_id) const {
+  DepthEdgeJob job;
   // Projective association needs a pinhole image: a distorted camera's depth is left out (the
   // datasets with depth here have none; undistorting the depth map first would lift this).
-  if (!calibration_.rgbd || options_.depth_alignment_neighbors <= 0 || calibration_.camera.has_distortion()) return;
+  if (!calibration_.rgbd || options_.depth_alignment_neighbors <= 0 || calibration_.camera.has_distortion()) return job;
   const KeyframeData& kf = map_.keyframe(keyframe_id);
-  if (kf.retired) return;
+  if (kf.retired || !kf.published) return job;
   std::vector<int> partners;
   for (int id = keyframe_id - 1; id >= map_.origin_keyframe; --id) {
     if (!map_.keyframe(id).retired) {
@@ -107,27 +90,69 @@ void LocalMapper::add_depth_edges(int keyframe_id) {
   }
   if (static_cast<int>(partners.size()) > options_.depth_alignment_neighbors)
     partners.resize(static_cast<std::size_t>(options_.depth_alignment_neighbors));
-  const std::shared_ptr<const AlignmentDepth> cur = alignment_depth(keyframe_id);
-  if (cur->empty()) return;
+  job.keyframe_id = keyframe_id;
+  job.keyframe = kf.published;
   for (int id : partners) {
-    const std::shared_ptr<const AlignmentDepth> ref = alignment_depth(id);
+    const KeyframeData& partner = map_.keyframe(id);
+    if (!partner.published) continue;
+    job.partners.push_back({id, partner.published, partner.T_cam_world * kf.T_cam_world.inverse()});
+  }
+  return job;
+}
+
+std::shared_ptr<const AlignmentDepth> LocalMapper::alignment_depth(int keyframe_id, const sdk::Keyframe& keyframe) {
+  for (const auto& [id, depth] : depth_cache_)
+    if (id == keyframe_id) return depth;
+  auto depth = std::make_shared<AlignmentDepth>();
+  if (!keyframe.depth.empty()) {
+    const sdk::DepthImage& d = keyframe.depth;
+    *depth = make_alignment_depth(d.data(), d.width(), d.height(), static_cast<std::size_t>(d.width()), calibration_.K,
+                                  options_.depth_alignment_factor, options_.max_depth);
+  }
+  depth_cache_.emplace_back(keyframe_id, depth);
+  // Each new keyframe aligns to the previous one and its covisible ones, mostly recent: a few
+  // cached depths spare most reductions (~0.5 MB each at 160x120).
+  const std::size_t capacity = static_cast<std::size_t>(2 * options_.depth_alignment_neighbors + 2);
+  while (depth_cache_.size() > capacity) depth_cache_.pop_front();
+  return depth;
+}
+
+void LocalMapper::compute_depth_edges(DepthEdgeJob& job) {
+  if (job.empty()) return;
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::shared_ptr<const AlignmentDepth> cur = alignment_depth(job.keyframe_id, *job.keyframe);
+  for (const DepthEdgeJob::Partner& partner : job.partners) {
+    if (cur->empty()) break;
+    const std::shared_ptr<const AlignmentDepth> ref = alignment_depth(partner.id, *partner.keyframe);
     if (ref->empty()) continue;
-    const sdk::SE3 T_ref_cur_init = map_.keyframe(id).T_cam_world * kf.T_cam_world.inverse();
-    const DepthAlignmentResult r = align_depth(*ref, *cur, T_ref_cur_init);
-    if (!r.ok) continue;
+    ++job.tried;
+    const DepthAlignmentResult r = align_depth(*ref, *cur, partner.T_ref_cur_init);
     // ICP from a good start moves a keyframe by millimetres to a few centimetres; a larger jump
     // is a wrong basin (repeated structure, little overlap), not a correction.
-    const sdk::SE3 step = r.T_ref_cur * T_ref_cur_init.inverse();
-    if (step.translation().norm() > 0.1 || Eigen::AngleAxisd(step.rotation()).angle() > 0.0873) continue;
+    const sdk::SE3 step = r.T_ref_cur * partner.T_ref_cur_init.inverse();
+    const bool jumped = step.translation().norm() > 0.1 || Eigen::AngleAxisd(step.rotation()).angle() > 0.0873;
     const Eigen::LLT<Eigen::Matrix<double, 6, 6>> llt(options_.depth_alignment_weight * r.information);
-    if (llt.info() != Eigen::Success) continue;
+    if (!r.ok || jumped || llt.info() != Eigen::Success) {
+      ++job.refused;
+      continue;
+    }
     DepthEdge edge;
-    edge.a = id;
-    edge.b = keyframe_id;
+    edge.a = partner.id;
+    edge.b = job.keyframe_id;
     edge.T_a_b = r.T_ref_cur;
     edge.sqrt_information = llt.matrixU();  // U^T U = information
-    map_.depth_edges.push_back(edge);
+    job.edges.push_back(edge);
   }
+  job.milliseconds = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+void LocalMapper::apply_depth_edges(const DepthEdgeJob& job) {
+  depth_stats_.tried += job.tried;
+  depth_stats_.refused += job.refused;
+  depth_stats_.milliseconds += job.milliseconds;
+  // A monocular reset cannot retire RGB-D keyframes, but the check costs nothing.
+  for (const DepthEdge& e : job.edges)
+    if (!map_.keyframe(e.a).retired && !map_.keyframe(e.b).retired) map_.depth_edges.push_back(e);
 }
 
 void LocalMapper::cull_recent_points(int keyframe_id) {

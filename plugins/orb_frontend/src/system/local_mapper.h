@@ -4,6 +4,7 @@
 // holding the map mutex: prepare (locked) -> solve (unlocked) -> apply (locked).
 #pragma once
 
+#include <cstdint>
 #include <deque>
 #include <functional>
 #include <memory>
@@ -33,6 +34,25 @@ struct LocalBaProblem {
   bool empty() const { return observations.empty(); }
 };
 
+// Dense depth alignments for one new keyframe (SystemOptions::depth_alignment_neighbors), split
+// like the BA: prepare (map locked) picks the partners and their starting poses, compute
+// (unlocked) runs the ICPs on the keyframes' published depth, which never changes, and apply
+// (locked) adds the converged ones to SparseMap::depth_edges.
+struct DepthEdgeJob {
+  struct Partner {
+    int id = -1;
+    sdk::KeyframePtr keyframe;  // its published depth
+    sdk::SE3 T_ref_cur_init;    // partner camera <- new keyframe camera, at the poses of prepare
+  };
+  int keyframe_id = -1;
+  sdk::KeyframePtr keyframe;
+  std::vector<Partner> partners;
+  std::vector<DepthEdge> edges;  // compute's result, and its counts (LocalMapper::DepthAlignmentStats)
+  std::uint64_t tried = 0, refused = 0;
+  double milliseconds = 0;
+  bool empty() const { return partners.empty(); }
+};
+
 class LocalMapper {
  public:
   LocalMapper(const SystemOptions& options, const Calibration& calibration, SparseMap& map);
@@ -50,11 +70,26 @@ class LocalMapper {
   LocalBaProblem prepare_bundle_adjustment(int keyframe_id) const;
   // `stop` (optional, polled per Ceres iteration) cancels it: problem.result.cancelled, not ok.
   void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {}) const;
+  // RGB-D with depth_alignment_neighbors > 0 (DepthEdgeJob): the new keyframe's depth against
+  // the previous live keyframe's and its best covisible ones'. prepare and apply with the map
+  // mutex held, compute without; all on the mapping thread.
+  DepthEdgeJob prepare_depth_edges(int keyframe_id) const;
+  void compute_depth_edges(DepthEdgeJob& job);
+  void apply_depth_edges(const DepthEdgeJob& job);
   // Writes poses and points back, removes outlier observations; returns the moved keyframes.
   // Keyframes retired meanwhile (a monocular reset during the solve) are left alone.
   // Global problems (keyframe_id < 0) then carry the correction to what the problem did not
   // hold (propagate_global_correction); their return value includes those keyframes.
   std::vector<int> apply(const LocalBaProblem& problem);
+
+  // Dense depth alignment counters (compute_depth_edges, added up by apply under the map mutex
+  // that stats() takes): alignments tried, refused (no convergence, too little overlap,
+  // degenerate, or a jump from the start), and their time.
+  struct DepthAlignmentStats {
+    std::uint64_t tried = 0, refused = 0;
+    double milliseconds = 0;
+  };
+  const DepthAlignmentStats& depth_alignment_stats() const { return depth_stats_; }
 
  private:
   // After a global BA (ORB-SLAM2 RunGlobalBundleAdjustment's propagation, Mur-Artal et al. 2017
@@ -67,13 +102,9 @@ class LocalMapper {
   // the problem moves rigidly with the keyframe that created it: x_new = T_ref_new^-1 T_ref_old x.
   // Appends the moved keyframes to `moved`. Map mutex held.
   void propagate_global_correction(const LocalBaProblem& problem, std::vector<int>& moved);
-  // RGB-D with depth_alignment_neighbors > 0: aligns the keyframe's depth to the previous live
-  // keyframe's and its best covisible ones' and appends the converged alignments to
-  // map_.depth_edges. Map mutex held.
-  void add_depth_edges(int keyframe_id);
   // The keyframe's reduced depth (a few recent ones cached: each new keyframe aligns to its
-  // neighbours); empty when it has none.
-  std::shared_ptr<const AlignmentDepth> alignment_depth(int keyframe_id);
+  // neighbours); empty when it has none. Mapping thread only (the cache is not locked).
+  std::shared_ptr<const AlignmentDepth> alignment_depth(int keyframe_id, const sdk::Keyframe& keyframe);
   void cull_recent_points(int keyframe_id);
   void fuse_with_neighbors(int keyframe_id);
 
@@ -82,6 +113,7 @@ class LocalMapper {
   SparseMap& map_;
   std::deque<int> recent_points_;
   std::deque<std::pair<int, std::shared_ptr<const AlignmentDepth>>> depth_cache_;  // newest last
+  DepthAlignmentStats depth_stats_;
 };
 
 }  // namespace orbeez::orb

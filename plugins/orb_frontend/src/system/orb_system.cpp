@@ -116,6 +116,13 @@ sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_wo
   did_work = true;
   std::vector<int> new_points;
   mapper_->process_keyframe(keyframe_id, new_points);
+  DepthEdgeJob depth_job = mapper_->prepare_depth_edges(keyframe_id);
+  if (!depth_job.empty()) {
+    lock.unlock();  // tracking goes on while the depth maps are aligned (a few ms each)
+    mapper_->compute_depth_edges(depth_job);
+    lock.lock();
+    mapper_->apply_depth_edges(depth_job);
+  }
   // ORB-SLAM2 skips the BA while more keyframes wait; the last of a burst optimizes the window.
   if (mapping_queue_.empty()) run_local_ba(keyframe_id, options_.solve_seconds(options_.ba_max_seconds), output, lock);
   run_loop_closing(keyframe_id, output, lock);
@@ -178,8 +185,12 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
   if (tracker_) {
     s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
-    if (options_.depth_alignment_neighbors > 0)
+    if (options_.depth_alignment_neighbors > 0 && mapper_) {
+      const LocalMapper::DepthAlignmentStats& d = mapper_->depth_alignment_stats();
       s.extra.emplace_back("depth_alignment_edges", static_cast<double>(map_.depth_edges.size()));
+      s.extra.emplace_back("depth_alignment_refused", static_cast<double>(d.refused));
+      s.extra.emplace_back("depth_alignment_ms_mean", d.tried > 0 ? d.milliseconds / static_cast<double>(d.tried) : 0.0);
+    }
     if (rgbd_) {
       const Tracker::FreshPointStats& f = tracker_->fresh_point_stats();
       s.extra.emplace_back("keyframe_depth_point_candidates", static_cast<double>(f.candidates));
