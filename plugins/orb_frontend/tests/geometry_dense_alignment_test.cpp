@@ -17,7 +17,7 @@ constexpr int kWidth = 640, kHeight = 480;
 
 // Inside of a 4 x 3 x 6 m box (walls x = +-2, floor/ceiling y = +-1.5, back wall z = 4.5,
 // front z = -1.5) with a sphere and a block standing in it: enough relief that every direction
-// of motion changes some point-to-plane distance.
+// of motion changes some point-to-plane distance. `flat_wall_only`: a single wall at z = 2.
 struct Room {
   bool flat_wall_only = false;
 
@@ -34,7 +34,7 @@ struct Room {
       if (t > 1e-6 && t < best) best = t;
     };
     if (flat_wall_only) {
-      plane(2, 4.5);
+      plane(2, 2.0);
       return std::isfinite(best) ? best : 0.0;
     }
     plane(0, -2.0);
@@ -70,11 +70,19 @@ struct Room {
     return std::isfinite(best) ? best : 0.0;
   }
 
-  std::vector<float> render(const PinholeK& K, const sdk::SE3& T_world_cam) const {
+  // Depth image; with noise_per_m2 > 0, Gaussian noise of that many metres per square metre of
+  // depth (a Kinect v1 is ~1.5-3 mm at 1 m: Khoshelham & Elberink 2012).
+  std::vector<float> render(const PinholeK& K, const sdk::SE3& T_world_cam, double noise_per_m2 = 0,
+                            unsigned seed = 1) const {
+    SceneRng rng(seed);
     std::vector<float> out(static_cast<std::size_t>(kWidth) * kHeight, 0.f);
-    for (int v = 0; v < kHeight; ++v)
-      for (int u = 0; u < kWidth; ++u)
-        out[static_cast<std::size_t>(v) * kWidth + u] = static_cast<float>(depth(K, T_world_cam, u, v));
+    for (int v = 0; v < kHeight; ++v) {
+      for (int u = 0; u < kWidth; ++u) {
+        double d = depth(K, T_world_cam, u, v);
+        if (d > 0 && noise_per_m2 > 0) d += rng.normal(noise_per_m2 * d * d);
+        out[static_cast<std::size_t>(v) * kWidth + u] = static_cast<float>(d);
+      }
+    }
     return out;
   }
 };
@@ -121,17 +129,74 @@ TEST(GeometryDenseAlignment, RecoversAKnownRelativePoseFromAPerturbedStart) {
   EXPECT_LT((at_truth.T_ref_cur * truth.inverse()).translation().norm(), 1e-3);
 }
 
-TEST(GeometryDenseAlignment, AFlatWallIsRefusedAsDegenerate) {
+TEST(GeometryDenseAlignment, NoisyDepthStillGivesThePoseAndOneStepUndoesASmallOffset) {
+  const Room room;
+  const PinholeK K = depth_camera();
+  const sdk::SE3 T_world_ref;
+  SceneRng rng(5);
+  const sdk::SE3 T_world_cur = rng.perturb(T_world_ref, 0.05, 3 * kDegToRad);
+  const sdk::SE3 truth = T_world_ref.inverse() * T_world_cur;
+  // Kinect-like noise, 1.5 mm at 1 m (3 cm at the back wall).
+  const AlignmentDepth ref = make_alignment_depth(room.render(K, T_world_ref, 0.0015, 1).data(), kWidth, kHeight, kWidth, K, 4);
+  const AlignmentDepth cur = make_alignment_depth(room.render(K, T_world_cur, 0.0015, 2).data(), kWidth, kHeight, kWidth, K, 4);
+  const DepthAlignmentResult r = align_depth(ref, cur, rng.perturb(truth, 0.02, 1.5 * kDegToRad));
+  ASSERT_TRUE(r.ok) << r.failure;
+  const sdk::SE3 error = r.T_ref_cur * truth.inverse();
+  EXPECT_LT(error.translation().norm(), 5e-3);
+  EXPECT_LT(angle_deg(error.rotation()), 0.3);
+  // One Gauss-Newton step from an offset exp(xi0) * truth removes most of it: the Jacobian points
+  // along the left tangent the information is given in (a sign slip moves away; the step leaves
+  // ~40 % here because the projective association changes with the pose). Exact depth, so the
+  // truth is the minimum.
+  const AlignmentDepth ref0 = make_alignment_depth(room.render(K, T_world_ref).data(), kWidth, kHeight, kWidth, K, 4);
+  const AlignmentDepth cur0 = make_alignment_depth(room.render(K, T_world_cur).data(), kWidth, kHeight, kWidth, K, 4);
+  Eigen::Matrix<double, 6, 1> xi0;
+  xi0 << 0.004, -0.003, 0.002, 0.003, -0.002, 0.004;
+  DepthAlignmentOptions one;
+  one.iterations = 1;
+  const DepthAlignmentResult step = align_depth(ref0, cur0, sdk::SE3::exp(xi0) * truth, one);
+  const Eigen::Matrix<double, 6, 1> left = (step.T_ref_cur * truth.inverse()).log();
+  EXPECT_LT(left.norm(), 0.5 * xi0.norm()) << "offset left after one step: " << left.transpose();
+}
+
+TEST(GeometryDenseAlignment, AFlatWallConstrainsOnlyItsDistanceAndTilt) {
+  // A wall at z = 2 fixes the distance along its normal and the two tilts; the in-plane shifts
+  // and the turn about the normal are free. With exact depth the alignment keeps the three
+  // constrained directions and carries no information in the other three; with Kinect-like
+  // noise the constrained ones stay right.
   Room wall;
   wall.flat_wall_only = true;
   const PinholeK K = depth_camera();
-  const sdk::SE3 T_world_cur(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0.05, 0.0, 0.0));
-  const AlignmentDepth ref = make_alignment_depth(wall.render(K, sdk::SE3()).data(), kWidth, kHeight, kWidth, K, 4);
-  const AlignmentDepth cur = make_alignment_depth(wall.render(K, T_world_cur).data(), kWidth, kHeight, kWidth, K, 4);
-  ASSERT_FALSE(ref.empty());
-  const DepthAlignmentResult r = align_depth(ref, cur, T_world_cur);
-  EXPECT_FALSE(r.ok);
-  EXPECT_NE(r.failure.find("degenerate"), std::string::npos) << r.failure;
+  const sdk::SE3 truth(Eigen::Quaterniond(Eigen::AngleAxisd(2 * kDegToRad, Eigen::Vector3d::UnitX())),
+                       Eigen::Vector3d(0.05, 0.0, 0.03));
+  for (double noise : {0.0, 0.0015}) {
+    const AlignmentDepth ref =
+        make_alignment_depth(wall.render(K, sdk::SE3(), noise, 1).data(), kWidth, kHeight, kWidth, K, 4);
+    const AlignmentDepth cur =
+        make_alignment_depth(wall.render(K, truth, noise, 2).data(), kWidth, kHeight, kWidth, K, 4);
+    ASSERT_FALSE(ref.empty());
+    // Start 1 cm off along the normal and 1 cm in the plane.
+    const sdk::SE3 start = sdk::SE3(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0.01, 0.0, 0.01)) * truth;
+    const DepthAlignmentResult r = align_depth(ref, cur, start);
+    ASSERT_TRUE(r.ok) << "noise " << noise << ": " << r.failure;
+    if (noise == 0.0) {
+      EXPECT_EQ(r.weak_directions, 3);
+      // The free directions carry nothing: x and y shifts, rotation about z.
+      for (int k : {0, 1, 5}) EXPECT_LT(r.information.col(k).norm(), 1e-6 * r.information.norm()) << "direction " << k;
+    } else {
+      // Normals from 6 mm of noise on 1.5 cm pixels scatter by ~3 deg: the free directions get
+      // ~4e-3 of the strongest one's information, above the 2e-3 cut, so only the rotation
+      // about the normal goes (a limit: README "Dense depth terms in local BA").
+      EXPECT_GE(r.weak_directions, 1);
+    }
+    // The constrained ones are right: the normal distance within 2 mm, the tilts within 0.1 deg.
+    const Eigen::Matrix<double, 6, 1> error = (r.T_ref_cur * truth.inverse()).log();
+    EXPECT_LT(std::abs(error(2)), 2e-3) << "noise " << noise;
+    EXPECT_LT(std::abs(error(3)), 0.1 * kDegToRad);
+    EXPECT_LT(std::abs(error(4)), 0.1 * kDegToRad);
+    // The damped steps leave the free in-plane shift about where it started (1 cm off).
+    EXPECT_LT(std::abs(error(0)), 0.02);
+  }
 }
 
 TEST(GeometryDenseAlignment, EmptyDepthTooLittleOverlapAndBadStartsAreRefused) {
@@ -171,8 +236,17 @@ TEST(GeometryDenseAlignment, ReducedDepthBackProjectsOntoTheSameSurface) {
       for (int u = 2; u < a.width - 2; u += 3) {
         const std::size_t i = static_cast<std::size_t>(v) * a.width + u;
         if (a.normals[i].isZero()) continue;
-        const double truth = room.depth(a.K, T_world_cam, u, v);
-        EXPECT_NEAR(a.depth[i], truth, 0.01 * truth + 1e-4) << "factor " << factor << " pixel " << u << "," << v;
+        // The truth through the block's centre at full resolution (u f + (f - 1) / 2), not through
+        // the reduced intrinsics: a slip of the pixel-centre convention shifts the ray by
+        // 0.375 px at factor 4, centimetres on the room's oblique walls. The block mean of a
+        // plane's depth differs from its centre's by second-order terms only (up to 0.2 % on the grazing walls).
+        const double centre = 0.5 * (factor - 1);
+        const double truth = room.depth(K, T_world_cam, u * factor + centre, v * factor + centre);
+        EXPECT_NEAR(a.depth[i], truth, 0.003 * truth) << "factor " << factor << " pixel " << u << "," << v;
+        // The point lies on the full-resolution ray through the block's centre (the reduced
+        // intrinsics' convention, exactly).
+        const Eigen::Vector3d ray((u * factor + centre - K.cx) / K.fx, (v * factor + centre - K.cy) / K.fy, 1.0);
+        EXPECT_LT((a.points[i].cast<double>() - a.depth[i] * ray).norm(), 1e-5) << "point on its block's ray";
         EXPECT_NEAR(a.normals[i].norm(), 1.0, 1e-5);
         EXPECT_LT(a.normals[i].dot(a.points[i]), 0.f) << "normals face the camera";
         ++checked;

@@ -39,11 +39,11 @@ TEST(OrbSystemRealData, SevenScenesRgbdFirst100FramesAllTracked) {
   EXPECT_GE(log.keyframes.size(), 3u);
 }
 
-TEST(OrbSystemRealData, SevenScenesDenseDepthTermsBringRotationsToTheGroundTruthsSize) {
+TEST(OrbSystemRealData, SevenScenesDenseDepthTermsMoveRotationsTowardTheGroundTruthsSize) {
   // 7-Scenes' colour geometry makes the ORB rotations ~15 % too small against the ground truth
   // (README "The 7-Scenes rotation shortfall"); the depth, from which KinectFusion made that
   // ground truth, does not. The dense depth terms must bring the relative rotations closer to
-  // their true size.
+  // their true size (0.832 -> 0.923 measured on these frames).
   ORBEEZ_REQUIRE_DATASET(path, "7scenes_redkitchen_a");
   auto dataset = open_real("7scenes", path, sdk::SensorType::rgbd, 150);
   double ratio[2] = {0, 0};

@@ -76,7 +76,9 @@ TEST(OrbSystemSynthetic, RgbdWithDenseDepthTermsStaysExact) {
   sdk::FrontendStats stats;
   ASSERT_TRUE(fe->stats(stats).is_ok());
   const double edges = stat_value(stats, "depth_alignment_edges");
-  EXPECT_GE(edges, static_cast<double>(log.keyframes.size()) - 1.0) << "at least one term per keyframe after the first";
+  EXPECT_GE(edges, static_cast<double>(log.keyframes.size()) - 1.0) << "as many terms as keyframes after the first, or more";
+  EXPECT_EQ(stat_value(stats, "depth_alignment_refused"), 0.0) << "exact depth of a textured room";
+  EXPECT_GE(stat_value(stats, "depth_alignment_ba_terms"), edges) << "every term reached a BA";
   std::printf("sweep RGB-D + dense depth terms: SE3 ATE %.2f cm, %zu keyframes, %.0f terms, rotation ratio %.4f\n",
               100 * ate, log.keyframes.size(), edges, rotation_ratio);
 }

@@ -1,9 +1,11 @@
 #!/usr/bin/python3
 """Depth-only odometry on a 7-Scenes folder: a chain of frame-to-frame point-to-plane ICPs
-(README "Dense depth terms in local BA"), as a yardstick for what the depth alone says.
+(README "Dense depth terms in local BA"), as a yardstick for what the depth alone says. A
+simpler ICP than the C++ align_depth (subsampling instead of block means, no Huber weights,
+no normal test), the same association and noise model.
 
 Each frame `step` apart is aligned to the previous one (projective association on the depth
-reduced by `reduce`, normals by central differences, residuals whitened by sigma ~ z^2, 5 cm gate
+subsampled by `reduce`, normals by central differences, residuals whitened by sigma ~ z^2, 5 cm gate
 (10 cm in the first 5 iterations), 25 Gauss-Newton iterations, the previous motion as the start).
 Prints the SE3-aligned ATE of the chain against the ground truth and the error at 10 points along it.
 Usage: icp_chain.py 7SCENES_FOLDER [--step 3] [--frames 500] [--reduce 4] [--focal 585]
@@ -29,7 +31,7 @@ def gt_pose(folder, i):
 
 def back_project(d, f, reduce):
     h, w = d.shape
-    c = (320 + 0.5) / reduce - 0.5, (240 + 0.5) / reduce - 0.5
+    c = 320 / reduce, 240 / reduce  # d[::reduce] keeps full pixel x * reduce: c' = c / reduce
     v, u = np.mgrid[0:h, 0:w]
     return np.dstack(((u - c[0]) * d / f, (v - c[1]) * d / f, d)), c
 

@@ -98,6 +98,14 @@ DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth
   using Matrix6d = Eigen::Matrix<double, 6, 6>;
   sdk::SE3 T = T_ref_cur_init;
   const int iterations = std::max(1, options.iterations);
+  // Rotations are compared with translations as displacements at the scene: the rotation
+  // columns scaled by the mean depth (used for the damping and the weak directions below).
+  double mean_depth = 0;
+  for (std::size_t i = 0; i < cur.points.size(); ++i)
+    if (!cur.normals[i].isZero()) mean_depth += cur.points[i].z();
+  mean_depth = std::max(0.1, mean_depth / cur.valid);
+  Vector6d scale;
+  scale << 1, 1, 1, 1 / mean_depth, 1 / mean_depth, 1 / mean_depth;
   // One pass: associate every valid pixel of cur with ref's pixel under its projection and
   // accumulate the normal equations of r = n_ref . (T p_cur - p_ref) (Huber-weighted).
   // d(T p)/d xi = [I | -[T p]x] for T <- exp(xi) T, so J = [n^T, ((T p) x n)^T].
@@ -147,7 +155,12 @@ DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth
     const double gate = options.max_distance * (it < iterations / 3 ? 2.0 : 1.0);
     accumulate(T, gate, H, g, inliers, sum_r2);
     if (inliers < 6) break;
-    const Vector6d xi = -H.ldlt().solve(g);
+    // Levenberg damping (1e-3 of the mean scaled eigenvalue): a direction the depth barely
+    // constrains (a wall's in-plane shift) takes no large step on noise.
+    const Matrix6d H_scaled = scale.asDiagonal() * H * scale.asDiagonal();
+    const double damping = 1e-3 * H_scaled.trace() / 6.0;
+    const Vector6d xi =
+        -(scale.asDiagonal() * (H_scaled + damping * Matrix6d::Identity()).ldlt().solve(scale.asDiagonal() * g));
     if (!xi.allFinite()) break;
     T = sdk::SE3::exp(xi) * T;
     if (xi.head<3>().norm() < 1e-6 && xi.tail<3>().norm() < 1e-7) break;
@@ -167,12 +180,29 @@ DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth
     result.failure = "overlap " + std::to_string(result.overlap) + " below " + std::to_string(options.min_overlap);
     return result;
   }
-  // A plane or a corridor leaves a direction unconstrained (a plane: its in-plane shifts and the
-  // turn about its normal have no term at all): the smallest eigenvalue is then ~0 next to the
-  // largest, and that direction of the result would be noise.
-  const Eigen::SelfAdjointEigenSolver<Matrix6d> eig(H);
-  if (!(eig.eigenvalues()(0) > 1e-6 * eig.eigenvalues()(5))) {
-    result.failure = "degenerate geometry (a direction the depth does not constrain)";
+  // A plane or a corridor leaves directions unconstrained (a plane: its in-plane shifts and the
+  // turn about its normal have no term at all), and on real depth, whose normals scatter by a
+  // degree or so, they get ~sin^2(1 deg) = 3e-4 of the strongest direction's information from
+  // noise alone, information the result in those directions does not deserve. So directions
+  // below 2e-3 of the strongest (in the scaled coordinates; 7-Scenes kitchen pairs: the weakest
+  // is 3.6e-3 to 8e-2 of it) are taken out of the information: a wall still gives its distance
+  // and tilt. All gone but one is a failure.
+  const Matrix6d H_scaled = scale.asDiagonal() * H * scale.asDiagonal();
+  const Eigen::SelfAdjointEigenSolver<Matrix6d> eig(H_scaled);
+  const double strongest = eig.eigenvalues()(5);
+  Matrix6d kept = Matrix6d::Zero();
+  for (int k = 0; k < 6; ++k) {
+    const double lambda = eig.eigenvalues()(k);
+    if (!(lambda >= 2e-3 * strongest)) {
+      ++result.weak_directions;
+      continue;
+    }
+    kept += lambda * eig.eigenvectors().col(k) * eig.eigenvectors().col(k).transpose();
+  }
+  const Vector6d unscale = scale.cwiseInverse();
+  result.information = unscale.asDiagonal() * kept * unscale.asDiagonal() / (options.sigma * options.sigma);
+  if (result.weak_directions >= 5 || !(strongest > 0)) {
+    result.failure = "degenerate geometry (the depth constrains at most one direction)";
     return result;
   }
   result.ok = true;

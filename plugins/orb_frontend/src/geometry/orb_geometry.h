@@ -250,7 +250,10 @@ struct DepthAlignmentOptions {
 struct DepthAlignmentResult {
   bool ok = false;
   sdk::SE3 T_ref_cur;                       // maps cur's camera points into ref's camera
-  Eigen::Matrix<double, 6, 6> information;  // left tangent of T_ref_cur (T <- exp(xi) T)
+  // Left tangent of T_ref_cur (T <- exp(xi) T); positive semi-definite: directions the depth
+  // does not constrain (weak_directions of them) carry none.
+  Eigen::Matrix<double, 6, 6> information;
+  int weak_directions = 0;
   int inliers = 0;
   double overlap = 0;  // inliers / cur.valid
   double rms = 0;      // m, point-to-plane residual of the inliers

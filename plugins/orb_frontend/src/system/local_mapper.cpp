@@ -5,7 +5,7 @@
 #include <cmath>
 #include <memory>
 
-#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <set>
 
@@ -83,9 +83,13 @@ DepthEdgeJob LocalMapper::prepare_depth_edges(int keyframe_id) const {
       break;
     }
   }
+  // Only older keyframes: a newer one (already covisible when a burst queued both) makes its own
+  // terms with this one when it is mapped, and the pair must not enter BA twice.
   for (int id : kf.best_covisible(-1)) {
     if (static_cast<int>(partners.size()) >= options_.depth_alignment_neighbors) break;
-    if (map_.keyframe(id).retired || std::find(partners.begin(), partners.end(), id) != partners.end()) continue;
+    if (id >= keyframe_id || map_.keyframe(id).retired ||
+        std::find(partners.begin(), partners.end(), id) != partners.end())
+      continue;
     partners.push_back(id);
   }
   if (static_cast<int>(partners.size()) > options_.depth_alignment_neighbors)
@@ -111,18 +115,19 @@ std::shared_ptr<const AlignmentDepth> LocalMapper::alignment_depth(int keyframe_
   }
   depth_cache_.emplace_back(keyframe_id, depth);
   // Each new keyframe aligns to the previous one and its covisible ones, mostly recent: a few
-  // cached depths spare most reductions (~0.5 MB each at 160x120).
-  const std::size_t capacity = static_cast<std::size_t>(2 * options_.depth_alignment_neighbors + 2);
+  // cached depths spare most reductions (28 bytes a pixel: 0.5 MB at 160x120, 8 MB at 640x480),
+  // at most 18 whatever the neighbour count.
+  const std::size_t capacity = static_cast<std::size_t>(std::min(2 * options_.depth_alignment_neighbors + 2, 18));
   while (depth_cache_.size() > capacity) depth_cache_.pop_front();
   return depth;
 }
 
-void LocalMapper::compute_depth_edges(DepthEdgeJob& job) {
+void LocalMapper::compute_depth_edges(DepthEdgeJob& job, const std::function<bool()>& stop) {
   if (job.empty()) return;
   const auto t0 = std::chrono::steady_clock::now();
   const std::shared_ptr<const AlignmentDepth> cur = alignment_depth(job.keyframe_id, *job.keyframe);
   for (const DepthEdgeJob::Partner& partner : job.partners) {
-    if (cur->empty()) break;
+    if (cur->empty() || (stop && stop())) break;  // shutdown: the rest is not needed
     const std::shared_ptr<const AlignmentDepth> ref = alignment_depth(partner.id, *partner.keyframe);
     if (ref->empty()) continue;
     ++job.tried;
@@ -131,16 +136,20 @@ void LocalMapper::compute_depth_edges(DepthEdgeJob& job) {
     // is a wrong basin (repeated structure, little overlap), not a correction.
     const sdk::SE3 step = r.T_ref_cur * partner.T_ref_cur_init.inverse();
     const bool jumped = step.translation().norm() > 0.1 || Eigen::AngleAxisd(step.rotation()).angle() > 0.0873;
-    const Eigen::LLT<Eigen::Matrix<double, 6, 6>> llt(options_.depth_alignment_weight * r.information);
-    if (!r.ok || jumped || llt.info() != Eigen::Success) {
+    if (!r.ok || jumped) {
       ++job.refused;
       continue;
     }
+    // S = Lambda^(1/2) V^T, so S^T S = the information; semi-definite (a wall's free directions
+    // carry none), hence no Cholesky factor.
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(options_.depth_alignment_weight * r.information);
     DepthEdge edge;
     edge.a = partner.id;
     edge.b = job.keyframe_id;
     edge.T_a_b = r.T_ref_cur;
-    edge.sqrt_information = llt.matrixU();  // U^T U = information
+    edge.sqrt_information =
+        eig.eigenvalues().cwiseMax(0.0).cwiseSqrt().asDiagonal() * eig.eigenvectors().transpose();
+    job.weak_directions += static_cast<std::uint64_t>(r.weak_directions);
     job.edges.push_back(edge);
   }
   job.milliseconds = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -149,10 +158,14 @@ void LocalMapper::compute_depth_edges(DepthEdgeJob& job) {
 void LocalMapper::apply_depth_edges(const DepthEdgeJob& job) {
   depth_stats_.tried += job.tried;
   depth_stats_.refused += job.refused;
+  depth_stats_.weak_directions += job.weak_directions;
   depth_stats_.milliseconds += job.milliseconds;
   // A monocular reset cannot retire RGB-D keyframes, but the check costs nothing.
-  for (const DepthEdge& e : job.edges)
-    if (!map_.keyframe(e.a).retired && !map_.keyframe(e.b).retired) map_.depth_edges.push_back(e);
+  for (const DepthEdge& e : job.edges) {
+    if (map_.keyframe(e.a).retired || map_.keyframe(e.b).retired) continue;
+    map_.depth_edges.push_back(e);
+    ++depth_stats_.edges;
+  }
 }
 
 void LocalMapper::cull_recent_points(int keyframe_id) {

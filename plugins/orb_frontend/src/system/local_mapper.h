@@ -48,7 +48,7 @@ struct DepthEdgeJob {
   sdk::KeyframePtr keyframe;
   std::vector<Partner> partners;
   std::vector<DepthEdge> edges;  // compute's result, and its counts (LocalMapper::DepthAlignmentStats)
-  std::uint64_t tried = 0, refused = 0;
+  std::uint64_t tried = 0, refused = 0, weak_directions = 0;
   double milliseconds = 0;
   bool empty() const { return partners.empty(); }
 };
@@ -71,10 +71,14 @@ class LocalMapper {
   // `stop` (optional, polled per Ceres iteration) cancels it: problem.result.cancelled, not ok.
   void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {}) const;
   // RGB-D with depth_alignment_neighbors > 0 (DepthEdgeJob): the new keyframe's depth against
-  // the previous live keyframe's and its best covisible ones'. prepare and apply with the map
-  // mutex held, compute without; all on the mapping thread.
+  // the previous live keyframe's and its best covisible older ones'. prepare and apply with the
+  // map mutex held, compute without; all on the mapping thread. The depth is back-projected with
+  // the frame camera's intrinsics: the depth must be registered to it (check_frame), so on
+  // 7-Scenes, whose dataset camera is the depth sensor's (585 px), a colour focal override would
+  // scale the alignments' rotations too.
   DepthEdgeJob prepare_depth_edges(int keyframe_id) const;
-  void compute_depth_edges(DepthEdgeJob& job);
+  // `stop` (optional) ends it early on shutdown.
+  void compute_depth_edges(DepthEdgeJob& job, const std::function<bool()>& stop = {});
   void apply_depth_edges(const DepthEdgeJob& job);
   // Writes poses and points back, removes outlier observations; returns the moved keyframes.
   // Keyframes retired meanwhile (a monocular reset during the solve) are left alone.
@@ -86,10 +90,12 @@ class LocalMapper {
   // that stats() takes): alignments tried, refused (no convergence, too little overlap,
   // degenerate, or a jump from the start), and their time.
   struct DepthAlignmentStats {
-    std::uint64_t tried = 0, refused = 0;
-    double milliseconds = 0;
+    std::uint64_t tried = 0, refused = 0, edges = 0;
+    std::uint64_t weak_directions = 0;  // taken out of accepted alignments' information
+    double milliseconds = 0;  // reductions and alignments
   };
-  const DepthAlignmentStats& depth_alignment_stats() const { return depth_stats_; }
+  // A copy: the counters change under the map mutex, which the caller holds.
+  DepthAlignmentStats depth_alignment_stats() const { return depth_stats_; }
 
  private:
   // After a global BA (ORB-SLAM2 RunGlobalBundleAdjustment's propagation, Mur-Artal et al. 2017

@@ -98,6 +98,7 @@ void OrbSystem::emit_corrections(const std::vector<int>& keyframes, std::vector<
 void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendOutput& output,
                              std::unique_lock<std::mutex>& lock) {
   LocalBaProblem problem = mapper_->prepare_bundle_adjustment(keyframe_id);
+  if (!problem.empty()) ba_relative_terms_ += problem.relative.size();
   lock.unlock();  // tracking goes on while the window is optimized
   const auto t0 = std::chrono::steady_clock::now();
   mapper_->solve(problem, max_seconds, stop_);  // cancelled on shutdown: apply() then changes nothing
@@ -119,7 +120,7 @@ sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_wo
   DepthEdgeJob depth_job = mapper_->prepare_depth_edges(keyframe_id);
   if (!depth_job.empty()) {
     lock.unlock();  // tracking goes on while the depth maps are aligned (a few ms each)
-    mapper_->compute_depth_edges(depth_job);
+    mapper_->compute_depth_edges(depth_job, stop_);
     lock.lock();
     mapper_->apply_depth_edges(depth_job);
   }
@@ -186,9 +187,12 @@ sdk::FrontendStats OrbSystem::stats() const {
   if (tracker_) {
     s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
     if (options_.depth_alignment_neighbors > 0 && mapper_) {
-      const LocalMapper::DepthAlignmentStats& d = mapper_->depth_alignment_stats();
+      const LocalMapper::DepthAlignmentStats d = mapper_->depth_alignment_stats();
       s.extra.emplace_back("depth_alignment_edges", static_cast<double>(map_.depth_edges.size()));
+      s.extra.emplace_back("depth_alignment_tried", static_cast<double>(d.tried));
       s.extra.emplace_back("depth_alignment_refused", static_cast<double>(d.refused));
+      s.extra.emplace_back("depth_alignment_weak_directions", static_cast<double>(d.weak_directions));
+      s.extra.emplace_back("depth_alignment_ba_terms", static_cast<double>(ba_relative_terms_));
       s.extra.emplace_back("depth_alignment_ms_mean", d.tried > 0 ? d.milliseconds / static_cast<double>(d.tried) : 0.0);
     }
     if (rgbd_) {

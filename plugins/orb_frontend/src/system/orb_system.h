@@ -86,6 +86,7 @@ class OrbSystem {
   std::unique_ptr<LoopCloser> loop_closer_;
   double last_extraction_ms_ = 0;
   double last_local_ba_ms_ = 0;
+  std::uint64_t ba_relative_terms_ = 0;  // dense depth terms handed to local BAs and the final BA (stat)
 };
 
 }  // namespace orbeez::orb
