@@ -11,6 +11,13 @@ dataset:
   sensor: rgbd
 frontend:
   plugin: orb_frontend
+  # ORB-SLAM2's RGB-D tracking, as the paper. orb_frontend's dense depth terms (point-to-plane ICP
+  # between keyframes in BA; README "Dense depth terms in local BA") make both maps agree with the
+  # depth: --set frontend.params.depth_alignment_neighbors=8 --set frontend.params.depth_alignment_weight=10,
+  # back to back at load 1 (render_stride 10): TSDF at our own poses 6.8 -> 3.0 cm, along the
+  # ground truth 15.7 -> 8.1 cm; NeRF Depth L1 at our poses 0.35 -> 0.18 m, PSNR along the ground
+  # truth 15.0 -> 17.2 dB but at our poses 24.1 -> 23.5 dB; ATE 3.6 -> 4.2 cm. Not the paper's
+  # tracker and a worse ATE, so off here.
   params: {sensor: rgbd, features: 1000}
 maps:
   - plugin: nerf_map
