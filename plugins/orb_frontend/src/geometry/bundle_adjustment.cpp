@@ -176,38 +176,33 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     ceres::Problem problem(problem_options);
     std::vector<char> pose_added(keyframes.size(), 0);
     int free_poses = 0;
+    // A keyframe's pose block, added on first use (fixed ones constant).
+    auto pose_block = [&](int k) {
+      double* pose = poses[static_cast<std::size_t>(k)].data();
+      if (!pose_added[static_cast<std::size_t>(k)]) {
+        problem.AddParameterBlock(pose, 7, &manifold);
+        if (keyframes[static_cast<std::size_t>(k)].fixed) {
+          problem.SetParameterBlockConstant(pose);
+        } else {
+          ++free_poses;
+        }
+        pose_added[static_cast<std::size_t>(k)] = 1;
+      }
+      return pose;
+    };
     for (std::size_t i = 0; i < observations.size(); ++i) {
       if (excluded[i]) continue;
       const BaObservation& o = observations[i];
       // A point behind a camera at the start has no defined residual: leave it out this stage.
       if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
-      double* pose = poses[o.keyframe].data();
-      if (!pose_added[o.keyframe]) {
-        problem.AddParameterBlock(pose, 7, &manifold);
-        if (keyframes[o.keyframe].fixed) {
-          problem.SetParameterBlockConstant(pose);
-        } else {
-          ++free_poses;
-        }
-        pose_added[o.keyframe] = 1;
-      }
       ceres::LossFunction* loss = robust ? (terms[i].mono ? &huber_mono : &huber_depth) : nullptr;
-      problem.AddResidualBlock(terms[i].cost(), loss, pose, points[o.point].data());
+      problem.AddResidualBlock(terms[i].cost(), loss, pose_block(o.keyframe), points[o.point].data());
     }
-    // Relative terms bring in their poses too (fixed ones stay constant).
+    // Relative terms bring in their poses too.
     for (std::size_t i = 0; i < relative.size(); ++i) {
-      const BaRelativePose& r = relative[i];
-      for (int k : {r.keyframe_a, r.keyframe_b}) {
-        if (pose_added[k]) continue;
-        problem.AddParameterBlock(poses[k].data(), 7, &manifold);
-        if (keyframes[k].fixed) {
-          problem.SetParameterBlockConstant(poses[k].data());
-        } else {
-          ++free_poses;
-        }
-        pose_added[k] = 1;
-      }
-      problem.AddResidualBlock(relative_costs[i].get(), nullptr, poses[r.keyframe_a].data(), poses[r.keyframe_b].data());
+      double* pose_a = pose_block(relative[i].keyframe_a);  // a first: argument order is unspecified
+      double* pose_b = pose_block(relative[i].keyframe_b);
+      problem.AddResidualBlock(relative_costs[i].get(), nullptr, pose_a, pose_b);
     }
     if (problem.NumResidualBlocks() == 0) return true;
     ceres::Solver::Options solver_options;

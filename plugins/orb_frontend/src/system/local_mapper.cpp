@@ -313,6 +313,17 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
     // The current map's first keyframe anchors the gauge.
     problem.keyframes.push_back({map_.keyframe(id).T_cam_world, id == map_.origin_keyframe});
   }
+  // The problem index of a keyframe; one not in it yet joins fixed (an outer observer of a local
+  // point, or a dense-term partner outside the window).
+  auto index_of = [&](int id) {
+    int& index = kf_index[static_cast<std::size_t>(id)];
+    if (index < 0) {
+      index = static_cast<int>(problem.keyframe_ids.size());
+      problem.keyframe_ids.push_back(id);
+      problem.keyframes.push_back({map_.keyframe(id).T_cam_world, true});
+    }
+    return index;
+  };
   std::vector<char> seen(map_.points.size(), 0);
   for (int id : local) {
     for (int pid : map_.keyframe(id).map_points) {
@@ -327,12 +338,7 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
     const int point_index = static_cast<int>(problem.points.size());
     problem.points.push_back(p.position);
     for (const auto& [kf_id, feature] : p.observations) {
-      int& index = kf_index[static_cast<std::size_t>(kf_id)];
-      if (index < 0) {  // an outer keyframe observing a local point: fixed
-        index = static_cast<int>(problem.keyframe_ids.size());
-        problem.keyframe_ids.push_back(kf_id);
-        problem.keyframes.push_back({map_.keyframe(kf_id).T_cam_world, true});
-      }
+      const int index = index_of(kf_id);
       const KeyframeData& kf = map_.keyframe(kf_id);
       const Keypoint& kp = kf.features.keypoints[static_cast<std::size_t>(feature)];
       BaObservation o;
@@ -353,16 +359,9 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
     const bool b_free = ib >= 0 && !problem.keyframes[static_cast<std::size_t>(ib)].fixed;
     if (!a_free && !b_free) continue;
     if (map_.keyframe(e.a).retired || map_.keyframe(e.b).retired) continue;
-    for (int id : {e.a, e.b}) {
-      int& index = kf_index[static_cast<std::size_t>(id)];
-      if (index >= 0) continue;
-      index = static_cast<int>(problem.keyframe_ids.size());
-      problem.keyframe_ids.push_back(id);
-      problem.keyframes.push_back({map_.keyframe(id).T_cam_world, true});
-    }
     BaRelativePose term;
-    term.keyframe_a = kf_index[static_cast<std::size_t>(e.a)];
-    term.keyframe_b = kf_index[static_cast<std::size_t>(e.b)];
+    term.keyframe_a = index_of(e.a);
+    term.keyframe_b = index_of(e.b);
     term.T_a_b = e.T_a_b;
     term.sqrt_information = e.sqrt_information;
     problem.relative.push_back(term);
