@@ -48,6 +48,8 @@ class OrbFrontend : public Frontend {
     o.depth_alignment_neighbors = static_cast<int>(params.get_int("depth_alignment_neighbors"));
     o.depth_alignment_weight = params.get_real("depth_alignment_weight");
     o.depth_alignment_factor = static_cast<int>(params.get_int("depth_alignment_factor"));
+    o.depth_alignment_model = params.get_bool("depth_alignment_model");
+    o.depth_model_voxel = params.get_real("depth_model_voxel");
     o.init_reset_frames = static_cast<int>(params.get_int("init_reset_frames"));
     o.init_min_matches = static_cast<int>(params.get_int("init_min_matches"));
     o.relocalization_min_inliers = static_cast<int>(params.get_int("relocalization_min_inliers"));
@@ -163,6 +165,10 @@ const ParamSpec kParams[] = {
      1e-9, 1e9},
     {"depth_alignment_factor", ParamType::integer, "4", "depth reduction for the alignment (4: 640x480 -> 160x120)", 1,
      16},
+    {"depth_alignment_model", ParamType::boolean, "false",
+     "RGB-D dense terms: align each keyframe once to a TSDF fused from its partners (frame-to-model) instead of to "
+     "each partner"},
+    {"depth_model_voxel", ParamType::real, "0.02", "voxel edge of that TSDF, m (truncation 3 voxels)", 0.002, 0.5},
     {"init_reset_frames", ParamType::integer, "30", "monocular: new reference frame after N frames without init", 2,
      100000},
     {"init_min_matches", ParamType::integer, "100", "monocular: matches needed to attempt the two-view init", 8,

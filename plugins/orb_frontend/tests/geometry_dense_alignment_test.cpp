@@ -1,5 +1,6 @@
 // Dense depth alignment (point-to-plane ICP) on depth maps ray-cast from a synthetic room with
 // exact poses, and the relative-pose term it feeds into bundle adjustment.
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -259,17 +260,160 @@ TEST(GeometryDenseAlignment, ReducedDepthBackProjectsOntoTheSameSurface) {
   for (float d : near_only.depth) EXPECT_LE(d, 2.5f);
 }
 
-// Left-tangent adjoint of T in the (rho, phi) order: exp(Ad_T xi) = T exp(xi) T^-1.
-Eigen::Matrix<double, 6, 6> adjoint(const sdk::SE3& T) {
-  const Eigen::Matrix3d R = T.rotation().toRotationMatrix();
-  const Eigen::Vector3d t = T.translation();
-  Eigen::Matrix3d t_hat;
-  t_hat << 0, -t.z(), t.y(), t.z(), 0, -t.x(), -t.y(), t.x(), 0;
-  Eigen::Matrix<double, 6, 6> A = Eigen::Matrix<double, 6, 6>::Zero();
-  A.topLeftCorner<3, 3>() = R;
-  A.topRightCorner<3, 3>() = t_hat * R;
-  A.bottomRightCorner<3, 3>() = R;
-  return A;
+// Views around a target pose, for the frame-to-model tests: the target at the origin of the room
+// looking down +z, partners up to 15 cm and 6 deg away.
+std::vector<sdk::SE3> partner_poses(unsigned seed, int count) {
+  SceneRng rng(seed);
+  std::vector<sdk::SE3> out;
+  for (int k = 0; k < count; ++k) out.push_back(rng.perturb(sdk::SE3(), 0.15, 6 * kDegToRad));
+  return out;
+}
+
+TEST(GeometryDepthModel, RayCastModelLiesOnTheSurfaceTheViewsSaw) {
+  const Room room;
+  const PinholeK K = depth_camera();
+  const std::vector<sdk::SE3> T_world_views = partner_poses(31, 4);
+  std::vector<AlignmentDepth> depths;
+  for (const sdk::SE3& T : T_world_views)
+    depths.push_back(make_alignment_depth(room.render(K, T).data(), kWidth, kHeight, kWidth, K, 4));
+  const sdk::SE3 T_world_target(Eigen::Quaterniond(Eigen::AngleAxisd(2 * kDegToRad, Eigen::Vector3d::UnitX())),
+                                Eigen::Vector3d(0.03, -0.02, 0.05));
+  std::vector<DepthModelView> views;
+  for (std::size_t k = 0; k < depths.size(); ++k) views.push_back({&depths[k], T_world_target.inverse() * T_world_views[k]});
+  const AlignmentDepth model = render_depth_model(views, depths[0].K, depths[0].width, depths[0].height);
+  ASSERT_EQ(model.width, 160);
+  // Every model pixel against the true depth along the same ray (the reduced pixel's centre ray).
+  std::vector<double> errors;
+  int hits = 0, seen = 0;
+  for (int y = 0; y < model.height; ++y) {
+    for (int x = 0; x < model.width; ++x) {
+      const double truth = room.depth(model.K, T_world_target, x, y);
+      if (truth > 0) ++seen;
+      const double d = model.depth[static_cast<std::size_t>(y) * model.width + x];
+      if (!(d > 0)) continue;
+      ++hits;
+      errors.push_back(std::abs(d - truth));
+    }
+  }
+  ASSERT_GT(hits, 0);
+  EXPECT_GT(hits, 0.9 * seen) << "the views overlap the target almost everywhere";
+  std::sort(errors.begin(), errors.end());
+  const double median = errors[errors.size() / 2], p95 = errors[errors.size() * 95 / 100];
+  // 2 cm voxels: the interpolated crossing lands within a fraction of one. The tail is the floor
+  // and ceiling at grazing angles, where one voxel up or down changes the projective SDF by most
+  // of the band, so the trilinear SDF is not linear across the crossing (1-1.3 cm there).
+  EXPECT_LT(median, 2e-3) << "median |model - truth| (m)";
+  EXPECT_LT(p95, 1.5e-2) << "95th percentile (m)";
+  EXPECT_GT(model.valid, 0.8 * hits) << "the model has normals";
+  // A view placed 10 cm off (a wrong pose) moves the surface it fuses: the check above can fail.
+  std::vector<DepthModelView> shifted = views;
+  for (DepthModelView& v : shifted) v.T_target_view = sdk::SE3(Eigen::Quaterniond::Identity(), Eigen::Vector3d(0, 0, 0.1)) * v.T_target_view;
+  const AlignmentDepth wrong = render_depth_model(shifted, model.K, model.width, model.height);
+  int moved = 0, compared = 0;
+  for (std::size_t i = 0; i < wrong.depth.size(); ++i) {
+    if (!(wrong.depth[i] > 0) || !(model.depth[i] > 0)) continue;
+    ++compared;
+    moved += std::abs(wrong.depth[i] - model.depth[i]) > 0.05;
+  }
+  EXPECT_GT(moved, compared / 2);
+  // No views, or no usable ones: an empty model.
+  EXPECT_TRUE(render_depth_model({}, model.K, model.width, model.height).empty());
+  const AlignmentDepth none;
+  EXPECT_TRUE(render_depth_model({{&none, sdk::SE3()}}, model.K, model.width, model.height).empty());
+}
+
+TEST(GeometryDepthModel, AligningToTheFusedModelBeatsAligningToOneNoisyView) {
+  // Kinect-like noise (1.5 mm at 1 m) in every depth map: the model averages it over the views.
+  const Room room;
+  const PinholeK K = depth_camera();
+  const std::vector<sdk::SE3> T_world_views = partner_poses(41, 6);
+  std::vector<AlignmentDepth> depths;
+  unsigned seed = 100;
+  for (const sdk::SE3& T : T_world_views)
+    depths.push_back(make_alignment_depth(room.render(K, T, 0.0015, ++seed).data(), kWidth, kHeight, kWidth, K, 4));
+  SceneRng rng(43);
+  double model_t = 0, model_r = 0, pair_t = 0, pair_r = 0;
+  const int trials = 4;
+  for (int trial = 0; trial < trials; ++trial) {
+    const sdk::SE3 T_world_cur = rng.perturb(sdk::SE3(), 0.1, 4 * kDegToRad);
+    const AlignmentDepth cur =
+        make_alignment_depth(room.render(K, T_world_cur, 0.0015, 200 + trial).data(), kWidth, kHeight, kWidth, K, 4);
+    // The model is fused in the frame of the predicted pose (the truth 2 cm / 1.5 deg off).
+    const sdk::SE3 T_world_pred = rng.perturb(T_world_cur, 0.02, 1.5 * kDegToRad);
+    std::vector<DepthModelView> views;
+    for (std::size_t k = 0; k < depths.size(); ++k) views.push_back({&depths[k], T_world_pred.inverse() * T_world_views[k]});
+    const AlignmentDepth model = render_depth_model(views, cur.K, cur.width, cur.height);
+    const DepthAlignmentResult r = align_depth(model, cur, sdk::SE3());
+    ASSERT_TRUE(r.ok) << r.failure;
+    const sdk::SE3 error = (T_world_pred * r.T_ref_cur) * T_world_cur.inverse();
+    model_t += error.translation().norm() / trials;
+    model_r += angle_deg(error.rotation()) / trials;
+    const DepthAlignmentResult p = align_depth(depths[0], cur, T_world_views[0].inverse() * T_world_pred);
+    ASSERT_TRUE(p.ok) << p.failure;
+    const sdk::SE3 pair_error = (T_world_views[0] * p.T_ref_cur) * T_world_cur.inverse();
+    pair_t += pair_error.translation().norm() / trials;
+    pair_r += angle_deg(pair_error.rotation()) / trials;
+  }
+  EXPECT_LT(model_t, 3e-3);
+  EXPECT_LT(model_r, 0.15);
+  EXPECT_LT(model_t, pair_t) << "mean translation error, model vs one view";
+  EXPECT_LT(model_r, pair_r) << "mean rotation error (deg), model vs one view";
+}
+
+TEST(GeometryDepthModel, SharedTermsVanishAtTheFusionPosesAndAddUpToTheAlignment) {
+  SceneRng rng(51);
+  const sdk::SE3 T_world_model = rng.perturb(sdk::SE3(), 1.0, 30 * kDegToRad);
+  const sdk::SE3 T_model_cur = rng.perturb(sdk::SE3(), 0.02, 1 * kDegToRad);
+  std::vector<sdk::SE3> T_world_views, T_view_model;
+  for (int k = 0; k < 3; ++k) {
+    T_world_views.push_back(rng.perturb(T_world_model, 0.3, 10 * kDegToRad));
+    T_view_model.push_back(T_world_views.back().inverse() * T_world_model);
+  }
+  Eigen::Matrix<double, 6, 6> A = Eigen::Matrix<double, 6, 6>::Random();
+  Eigen::Matrix<double, 6, 6> information = A * A.transpose() + Eigen::Matrix<double, 6, 6>::Identity();
+  information.row(5).setZero();  // semi-definite, as a wall's alignment
+  information.col(5).setZero();
+  const std::vector<BaRelativePose> terms = share_model_alignment(T_model_cur, information, T_view_model);
+  ASSERT_EQ(terms.size(), 3u);
+  const sdk::SE3 T_world_cur = T_world_model * T_model_cur;
+  Eigen::Matrix<double, 6, 1> r;
+  Eigen::Matrix<double, 6, 1> d;
+  d << 2e-3, -1e-3, 3e-3, 1e-3, 2e-3, -2e-3;
+  // The current keyframe moved by exp(d) in the model frame: together the terms cost d^T I d.
+  const sdk::SE3 T_world_moved = T_world_model * sdk::SE3::exp(d) * T_model_cur;
+  double sum = 0;
+  for (std::size_t k = 0; k < terms.size(); ++k) {
+    relative_pose_residual(T_world_views[k].inverse(), T_world_cur.inverse(), terms[k], r, nullptr, nullptr);
+    EXPECT_LT(r.norm(), 1e-9) << "term " << k << " at the fusion poses";
+    relative_pose_residual(T_world_views[k].inverse(), T_world_moved.inverse(), terms[k], r, nullptr, nullptr);
+    sum += r.squaredNorm();
+  }
+  const double expected = d.dot(information * d);
+  EXPECT_NEAR(sum, expected, 1e-6 * expected);
+  // A sign slip in the adjoint (the information left in the model's frame) fails it.
+  double slipped = 0;
+  for (std::size_t k = 0; k < terms.size(); ++k) {
+    BaRelativePose wrong = terms[k];
+    wrong.sqrt_information = terms[k].sqrt_information * se3_adjoint(T_view_model[k]);
+    relative_pose_residual(T_world_views[k].inverse(), T_world_moved.inverse(), wrong, r, nullptr, nullptr);
+    slipped += r.squaredNorm();
+  }
+  EXPECT_GT(std::abs(slipped - expected), 1e-3 * expected);
+  EXPECT_TRUE(share_model_alignment(T_model_cur, information, {}).empty());
+}
+
+TEST(GeometryBundleAdjustment, AdjointConjugatesTheExponential) {
+  // exp(Ad(T) xi) = T exp(xi) T^-1, checked on the group for a few random T and xi.
+  SceneRng rng(21);
+  for (int k = 0; k < 5; ++k) {
+    const sdk::SE3 T = rng.perturb(sdk::SE3(), 1.0, 60 * kDegToRad);
+    Eigen::Matrix<double, 6, 1> xi;
+    xi << rng.normal(0.1), rng.normal(0.1), rng.normal(0.1), rng.normal(0.1), rng.normal(0.1), rng.normal(0.1);
+    const sdk::SE3 lhs = sdk::SE3::exp(se3_adjoint(T) * xi);
+    const sdk::SE3 rhs = T * sdk::SE3::exp(xi) * T.inverse();
+    EXPECT_LT((lhs.translation() - rhs.translation()).norm(), 1e-9);
+    EXPECT_LT(Eigen::AngleAxisd(lhs.rotation() * rhs.rotation().inverse()).angle(), 1e-9);
+  }
 }
 
 TEST(GeometryBundleAdjustment, RelativePoseJacobiansMatchTheAnalyticFormAtTheMeasurement) {
@@ -288,7 +432,7 @@ TEST(GeometryBundleAdjustment, RelativePoseJacobiansMatchTheAnalyticFormAtTheMea
   relative_pose_residual(T_a, T_b, term, r, &J_a, &J_b);
   EXPECT_LT(r.norm(), 1e-12);
   EXPECT_LT((J_a - S).norm(), 1e-6 * S.norm());
-  EXPECT_LT((J_b + S * adjoint(term.T_a_b)).norm(), 1e-6 * S.norm());
+  EXPECT_LT((J_b + S * se3_adjoint(term.T_a_b)).norm(), 1e-6 * S.norm());
   // Away from the measurement the Jacobians predict the residual's change to first order.
   const sdk::SE3 T_a2 = rng.perturb(T_a, 0.02, 1 * kDegToRad);
   relative_pose_residual(T_a2, T_b, term, r, &J_a, &J_b);

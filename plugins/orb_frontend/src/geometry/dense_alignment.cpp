@@ -12,6 +12,42 @@
 
 namespace orbeez::orb {
 
+void fill_points_and_normals(AlignmentDepth& out) {
+  const std::size_t n = static_cast<std::size_t>(out.width) * static_cast<std::size_t>(out.height);
+  out.valid = 0;
+  out.points.assign(n, Eigen::Vector3f::Zero());
+  out.normals.assign(n, Eigen::Vector3f::Zero());
+  for (int y = 0; y < out.height; ++y) {
+    for (int x = 0; x < out.width; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
+      const double d = out.depth[i];
+      if (!(d > 0)) continue;
+      out.points[i] = Eigen::Vector3f(static_cast<float>((x - out.K.cx) / out.K.fx * d),
+                                      static_cast<float>((y - out.K.cy) / out.K.fy * d), static_cast<float>(d));
+    }
+  }
+  // Normals from central differences; a neighbour across a depth jump (> 5 % of the depth) leaves
+  // the pixel without one.
+  for (int y = 1; y + 1 < out.height; ++y) {
+    for (int x = 1; x + 1 < out.width; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
+      const float d = out.depth[i];
+      if (!(d > 0)) continue;
+      const std::size_t l = i - 1, r = i + 1, u = i - out.width, b = i + out.width;
+      bool ok = true;
+      for (std::size_t j : {l, r, u, b}) ok = ok && out.depth[j] > 0 && std::abs(out.depth[j] - d) < 0.05f * d;
+      if (!ok) continue;
+      Eigen::Vector3f normal = (out.points[r] - out.points[l]).cross(out.points[b] - out.points[u]);
+      const float norm = normal.norm();
+      if (!(norm > 1e-12f)) continue;
+      normal /= norm;
+      if (normal.dot(out.points[i]) > 0) normal = -normal;
+      out.normals[i] = normal;
+      ++out.valid;
+    }
+  }
+}
+
 AlignmentDepth make_alignment_depth(const float* depth, int width, int height, std::size_t row_stride,
                                     const PinholeK& K, int factor, double max_depth) {
   AlignmentDepth out;
@@ -47,37 +83,7 @@ AlignmentDepth make_alignment_depth(const float* depth, int width, int height, s
       out.depth[static_cast<std::size_t>(y) * out.width + x] = static_cast<float>(sum / count);
     }
   }
-  out.points.assign(n, Eigen::Vector3f::Zero());
-  out.normals.assign(n, Eigen::Vector3f::Zero());
-  for (int y = 0; y < out.height; ++y) {
-    for (int x = 0; x < out.width; ++x) {
-      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
-      const double d = out.depth[i];
-      if (!(d > 0)) continue;
-      out.points[i] = Eigen::Vector3f(static_cast<float>((x - out.K.cx) / out.K.fx * d),
-                                      static_cast<float>((y - out.K.cy) / out.K.fy * d), static_cast<float>(d));
-    }
-  }
-  // Normals from central differences; a neighbour across a depth jump (> 5 % of the depth) leaves
-  // the pixel without one.
-  for (int y = 1; y + 1 < out.height; ++y) {
-    for (int x = 1; x + 1 < out.width; ++x) {
-      const std::size_t i = static_cast<std::size_t>(y) * out.width + x;
-      const float d = out.depth[i];
-      if (!(d > 0)) continue;
-      const std::size_t l = i - 1, r = i + 1, u = i - out.width, b = i + out.width;
-      bool ok = true;
-      for (std::size_t j : {l, r, u, b}) ok = ok && out.depth[j] > 0 && std::abs(out.depth[j] - d) < 0.05f * d;
-      if (!ok) continue;
-      Eigen::Vector3f normal = (out.points[r] - out.points[l]).cross(out.points[b] - out.points[u]);
-      const float norm = normal.norm();
-      if (!(norm > 1e-12f)) continue;
-      normal /= norm;
-      if (normal.dot(out.points[i]) > 0) normal = -normal;
-      out.normals[i] = normal;
-      ++out.valid;
-    }
-  }
+  fill_points_and_normals(out);
   return out;
 }
 

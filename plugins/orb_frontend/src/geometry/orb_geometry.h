@@ -235,6 +235,49 @@ struct AlignmentDepth {
 AlignmentDepth make_alignment_depth(const float* depth, int width, int height, std::size_t row_stride,
                                     const PinholeK& K, int factor, double max_depth = 0.0);
 
+// Fills `points` and `normals` (central differences; none across a depth jump over 5 %) and
+// `valid` from `depth`, `width`, `height` and `K`.
+void fill_points_and_normals(AlignmentDepth& depth);
+
+// Frame-to-model reference (KinectFusion, Newcombe et al. 2011, Sec. 3.3-3.4): several depth
+// maps fused into one truncated signed distance function (TSDF) and ray-cast into a target camera.
+// Fusion averages each surface over every view, so the model is smoother than any one depth map;
+// on 7-Scenes, depth-only odometry against a model of the last 8 frames drifts to 3.7 cm ATE,
+// against the last frame alone (frame-to-frame) to 5.4 cm (orb_frontend README, "Frame-to-model
+// depth terms"). Each view's points are fused with its pose in the target camera's frame: the
+// result is in the target's camera frame, as if `ref` of align_depth. The volume is sparse (8^3
+// voxel blocks allocated around the fused points) and lives only for the call.
+struct DepthModelOptions {
+  double voxel = 0.02;       // m, voxel edge
+  double truncation = 0.06;  // m, SDF band fused on either side of each surface point
+  double max_depth = 8.0;    // m, far end of the ray-cast (and of the depth fused)
+  float max_weight = 64;     // running-average weight cap per voxel
+};
+
+struct DepthModelView {
+  const AlignmentDepth* depth = nullptr;  // not owned; points in the view's camera frame
+  sdk::SE3 T_target_view;                 // maps the view's camera points into the target camera
+};
+
+// Ray-casts the fused model into a camera with intrinsics K and size width x height at the
+// target frame's origin: the depth of the first zero crossing from + (in front) to - along each
+// pixel's ray, with points and normals (fill_points_and_normals). Pixels whose ray meets no fused
+// surface have none. Deterministic; no shared state.
+AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, const PinholeK& K, int width, int height,
+                                  const DepthModelOptions& options = {});
+
+// One alignment of cur to a model (T_model_cur, `information` on the left tangent at the model
+// frame, as DepthAlignmentResult) shared out as one relative-pose measurement per view p the
+// model was fused from (T_view_model[p]): T_p_cur = T_p_model T_model_cur, with S_p = S Ad(T_p_model)^-1
+// and 1/N of the information each, so the N terms together weigh what the one alignment does and
+// all vanish at the poses the model was fused at. `information` is positive semi-definite.
+std::vector<BaRelativePose> share_model_alignment(const sdk::SE3& T_model_cur, const Eigen::Matrix<double, 6, 6>& information,
+                                                  const std::vector<sdk::SE3>& T_view_model);
+
+// The adjoint of T on sdk::SE3's tangent (translation, then rotation): exp(Ad(T) xi) = T exp(xi) T^-1,
+// Ad = [R, [t]x R; 0, R]. Moves a left-tangent information into another frame (DepthEdge).
+Eigen::Matrix<double, 6, 6> se3_adjoint(const sdk::SE3& T);
+
 struct DepthAlignmentOptions {
   int iterations = 15;          // Gauss-Newton iterations
   double max_distance = 0.05;   // m: a pair farther apart than this is not one surface (2x in the first third)

@@ -126,6 +126,11 @@ void LocalMapper::compute_depth_edges(DepthEdgeJob& job, const std::function<boo
   if (job.empty()) return;
   const auto t0 = std::chrono::steady_clock::now();
   const std::shared_ptr<const AlignmentDepth> cur = alignment_depth(job.keyframe_id, *job.keyframe);
+  if (options_.depth_alignment_model) {
+    compute_model_edges(job, *cur, stop);
+    job.milliseconds = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    return;
+  }
   for (const DepthEdgeJob::Partner& partner : job.partners) {
     if (cur->empty() || (stop && stop())) break;  // shutdown: the rest is not needed
     const std::shared_ptr<const AlignmentDepth> ref = alignment_depth(partner.id, *partner.keyframe);
@@ -153,6 +158,52 @@ void LocalMapper::compute_depth_edges(DepthEdgeJob& job, const std::function<boo
     job.edges.push_back(edge);
   }
   job.milliseconds = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+void LocalMapper::compute_model_edges(DepthEdgeJob& job, const AlignmentDepth& cur, const std::function<bool()>& stop) {
+  if (cur.empty()) return;
+  // The model lives in the new keyframe's camera at the poses of prepare (frame m): each
+  // partner's depth enters it through T_m_partner = T_ref_cur_init^-1.
+  std::vector<std::shared_ptr<const AlignmentDepth>> depths;
+  std::vector<DepthModelView> views;
+  std::vector<const DepthEdgeJob::Partner*> used;
+  for (const DepthEdgeJob::Partner& partner : job.partners) {
+    if (stop && stop()) return;
+    std::shared_ptr<const AlignmentDepth> ref = alignment_depth(partner.id, *partner.keyframe);
+    if (ref->empty()) continue;
+    views.push_back({ref.get(), partner.T_ref_cur_init.inverse()});
+    depths.push_back(std::move(ref));
+    used.push_back(&partner);
+  }
+  if (views.empty() || (stop && stop())) return;
+  DepthModelOptions model_options;
+  model_options.voxel = options_.depth_model_voxel;
+  model_options.truncation = 3 * options_.depth_model_voxel;
+  if (options_.max_depth > 0) model_options.max_depth = options_.max_depth;
+  const AlignmentDepth model = render_depth_model(views, cur.K, cur.width, cur.height, model_options);
+  ++job.tried;
+  const DepthAlignmentResult r = align_depth(model, cur, sdk::SE3());
+  // As for a pair: a correction of more than 10 cm / 5 deg is a wrong basin.
+  const bool jumped =
+      r.T_ref_cur.translation().norm() > 0.1 || Eigen::AngleAxisd(r.T_ref_cur.rotation()).angle() > 0.0873;
+  if (!r.ok || jumped) {
+    ++job.refused;
+    return;
+  }
+  // T_m_k = r.T_ref_cur; each partner p gets T_p_k = T_p_m T_m_k with 1/N of the information.
+  std::vector<sdk::SE3> T_partner_model;
+  for (const DepthEdgeJob::Partner* partner : used) T_partner_model.push_back(partner->T_ref_cur_init);
+  const std::vector<BaRelativePose> terms =
+      share_model_alignment(r.T_ref_cur, options_.depth_alignment_weight * r.information, T_partner_model);
+  job.weak_directions += static_cast<std::uint64_t>(r.weak_directions);
+  for (std::size_t k = 0; k < terms.size(); ++k) {
+    DepthEdge edge;
+    edge.a = used[k]->id;
+    edge.b = job.keyframe_id;
+    edge.T_a_b = terms[k].T_a_b;
+    edge.sqrt_information = terms[k].sqrt_information;
+    job.edges.push_back(edge);
+  }
 }
 
 void LocalMapper::apply_depth_edges(const DepthEdgeJob& job) {

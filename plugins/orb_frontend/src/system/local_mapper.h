@@ -111,6 +111,9 @@ class LocalMapper {
   // The keyframe's reduced depth (a few recent ones cached: each new keyframe aligns to its
   // neighbours); empty when it has none. Mapping thread only (the cache is not locked).
   std::shared_ptr<const AlignmentDepth> alignment_depth(int keyframe_id, const sdk::Keyframe& keyframe);
+  // depth_alignment_model: the new keyframe against a TSDF of its partners (one alignment, one
+  // term per partner).
+  void compute_model_edges(DepthEdgeJob& job, const AlignmentDepth& cur, const std::function<bool()>& stop);
   void cull_recent_points(int keyframe_id);
   void fuse_with_neighbors(int keyframe_id);
 

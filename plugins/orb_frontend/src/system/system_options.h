@@ -88,6 +88,12 @@ struct SystemOptions {
   int depth_alignment_neighbors = 0;
   double depth_alignment_weight = 1.0;
   int depth_alignment_factor = 4;
+  // Frame-to-model instead of pairwise (README "Frame-to-model depth terms"): the partners'
+  // depths are fused into one TSDF (voxel depth_model_voxel, truncation 3 voxels) at their
+  // current poses and the new keyframe is aligned once to its ray-cast; the result is shared out
+  // as one relative-pose term per partner, each with 1/N of the alignment's information.
+  bool depth_alignment_model = false;
+  double depth_model_voxel = 0.02;  // m
 
   // Monocular initialization: the reference frame is replaced after this many frames without a
   // successful two-view initialization (and when too few matches survive).
