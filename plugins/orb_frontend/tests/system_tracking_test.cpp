@@ -60,12 +60,15 @@ TEST(OrbSystemSynthetic, RgbdTracksEveryFrameWithSmallError) {
   EXPECT_LT(log.trajectory.front().T_world_cam.translation().norm(), 1e-12);
 }
 
-TEST(OrbSystemSynthetic, RgbdWithDenseDepthTermsStaysExact) {
-  // Exact depth agrees with the exact images: the dense terms (depth_alignment_neighbors) must
-  // not pull the poses anywhere, and every keyframe after the first gets its terms.
+// Exact depth agrees with the exact images: the dense terms (depth_alignment_neighbors), pairwise
+// or frame-to-model (depth_alignment_model), must not pull the poses anywhere, and every keyframe
+// after the first gets its terms.
+void expect_dense_terms_stay_exact(bool model) {
   auto dataset = sweep_slice(90, true);
   TestHost host;
-  auto fe = make_frontend(host, {{"depth_alignment_neighbors", "3"}, {"depth_alignment_weight", "100"}});
+  auto fe = make_frontend(host, {{"depth_alignment_neighbors", "3"},
+                                 {"depth_alignment_weight", "100"},
+                                 {"depth_alignment_model", model ? "true" : "false"}});
   ASSERT_TRUE(fe);
   const RunLog log = run_sequential(*fe, *dataset, dataset->size());
   EXPECT_EQ(log.ok_frames(), dataset->size()) << "every frame tracked";
@@ -76,12 +79,21 @@ TEST(OrbSystemSynthetic, RgbdWithDenseDepthTermsStaysExact) {
   sdk::FrontendStats stats;
   ASSERT_TRUE(fe->stats(stats).is_ok());
   const double edges = stat_value(stats, "depth_alignment_edges");
+  const double tried = stat_value(stats, "depth_alignment_tried");
   EXPECT_GE(edges, static_cast<double>(log.keyframes.size()) - 1.0) << "as many terms as keyframes after the first, or more";
+  // Pairwise: one alignment per partner; frame-to-model: one per keyframe, shared by its partners.
+  if (model) EXPECT_EQ(tried, static_cast<double>(log.keyframes.size()) - 1.0);
+  else EXPECT_EQ(tried, edges);
   EXPECT_EQ(stat_value(stats, "depth_alignment_refused"), 0.0) << "exact depth of a textured room";
   EXPECT_GE(stat_value(stats, "depth_alignment_ba_terms"), edges) << "every term reached a BA";
-  std::printf("sweep RGB-D + dense depth terms: SE3 ATE %.2f cm, %zu keyframes, %.0f terms, rotation ratio %.4f\n",
-              100 * ate, log.keyframes.size(), edges, rotation_ratio);
+  std::printf("sweep RGB-D + dense depth terms%s: SE3 ATE %.2f cm, %zu keyframes, %.0f alignments, %.0f terms, "
+              "rotation ratio %.4f\n",
+              model ? " (frame-to-model)" : "", 100 * ate, log.keyframes.size(), tried, edges, rotation_ratio);
 }
+
+TEST(OrbSystemSynthetic, RgbdWithDenseDepthTermsStaysExact) { expect_dense_terms_stay_exact(false); }
+
+TEST(OrbSystemSynthetic, RgbdWithFrameToModelDepthTermsStaysExact) { expect_dense_terms_stay_exact(true); }
 
 // Regression guard for the low-resolution RGB-D case (README "Results"): the first 100 frames of
 // the README demo's orbit (seed 7, 240 frames, 320x240). When keyframes took over every
