@@ -55,11 +55,17 @@ def se3_exp_small(xi):
 
 
 def icp(ref_depth, cur_depth, T_ref_cur, f, reduce, iterations=25):
-    P_ref, (cx, cy) = back_project(ref_depth, f, reduce)
-    P_cur, _ = back_project(cur_depth, f, reduce)
+    P_ref, _ = back_project(ref_depth, f, reduce)
+    return icp_to_points(P_ref, cur_depth, T_ref_cur, f, reduce, iterations)
+
+
+def icp_to_points(P_ref, cur_depth, T_ref_cur, f, reduce, iterations=25):
+    """Aligns cur_depth to the vertex map P_ref (h x w x 3 in ref's camera, 0 = none; a depth
+    map back-projected, or a model ray-cast: tsdf_odometry.py)."""
+    P_cur, (cx, cy) = back_project(cur_depth, f, reduce)
     N_ref, ok_ref = normals(P_ref)
     src = P_cur[cur_depth > 0]
-    h, w = ref_depth.shape
+    h, w = P_ref.shape[:2]
     for it in range(iterations):
         q = src @ T_ref_cur[:3, :3].T + T_ref_cur[:3, 3]
         z = q[:, 2]
@@ -81,6 +87,18 @@ def icp(ref_depth, cur_depth, T_ref_cur, f, reduce, iterations=25):
     return T_ref_cur
 
 
+def se3_aligned_errors(folder, T_world, index):
+    """Position errors (m) of poses T_world[k] of frames index[k] after SE3 alignment to the GT."""
+    E = np.array([T[:3, 3] for T in T_world])
+    G0 = np.linalg.inv(gt_pose(folder, 0))
+    G = np.array([(G0 @ gt_pose(folder, i))[:3, 3] for i in index])
+    me, mg = E.mean(0), G.mean(0)
+    U, _, Vt = np.linalg.svd((E - me).T @ (G - mg))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    aligned = ((Vt.T @ D @ U.T) @ (E - me).T).T + mg
+    return np.linalg.norm(aligned - G, axis=1)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument('folder')
@@ -100,14 +118,7 @@ def main():
         T_world.append(T_world[-1] @ motion)
         index.append(j)
         previous = current
-    E = np.array([T[:3, 3] for T in T_world])
-    G0 = np.linalg.inv(gt_pose(a.folder, 0))
-    G = np.array([(G0 @ gt_pose(a.folder, i))[:3, 3] for i in index])
-    me, mg = E.mean(0), G.mean(0)
-    U, _, Vt = np.linalg.svd((E - me).T @ (G - mg))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    aligned = ((Vt.T @ D @ U.T) @ (E - me).T).T + mg
-    err = np.linalg.norm(aligned - G, axis=1)
+    err = se3_aligned_errors(a.folder, T_world, index)
     print(f'ICP chain, every {a.step}th frame, 1/{a.reduce} resolution: SE3 ATE {100 * np.sqrt(np.mean(err ** 2)):.2f} cm')
     print('error along it (cm):', ' '.join(f'{100 * e:.1f}' for e in err[::max(1, len(err) // 10)]))
 

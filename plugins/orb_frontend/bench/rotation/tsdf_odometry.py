@@ -13,39 +13,13 @@ import argparse, os, sys
 import numpy as np
 import cv2
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from icp_chain import load_depth, gt_pose, back_project, normals, se3_exp_small
+from icp_chain import load_depth, back_project, icp_to_points, se3_aligned_errors
 
 VOX = 0.02
 TRUNC = 0.06
 # Dense volume, 8 x 6 x 7.2 m in the first camera's frame (the 500-frame 7-Scenes snippets stay inside).
 ORIGIN = np.array([-3.0, -3.0, -1.5])
 DIMS = np.array([400, 300, 360])
-
-
-def icp_to_vertex_map(P_ref, cur_depth, f, reduce, T_ref_cur, iterations=20):
-    N_ref, ok_ref = normals(P_ref)
-    P_cur, (cx, cy) = back_project(cur_depth, f, reduce)
-    src = P_cur[cur_depth > 0]
-    h, w = P_ref.shape[:2]
-    for it in range(iterations):
-        q = src @ T_ref_cur[:3, :3].T + T_ref_cur[:3, 3]
-        z = q[:, 2]
-        front = z > 0.1
-        zs = np.where(front, z, 1)
-        u = np.round(q[:, 0] / zs * f + cx).astype(int)
-        v = np.round(q[:, 1] / zs * f + cy).astype(int)
-        keep = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        u, v, q = u[keep], v[keep], q[keep]
-        target, n = P_ref[v, u], N_ref[v, u]
-        r = np.einsum('ij,ij->i', n, q - target)
-        gate = 0.05 * (2 if it < 5 else 1)
-        good = ok_ref[v, u] & (np.abs(r) < gate) & (np.linalg.norm(q - target, axis=1) < gate)
-        q, n, r = q[good], n[good], r[good]
-        s = 1 / np.maximum(q[:, 2], 0.3) ** 2
-        J = np.hstack((n, np.cross(q, n))) * s[:, None]
-        xi = -np.linalg.solve(J.T @ J, J.T @ (r * s))
-        T_ref_cur = se3_exp_small(xi) @ T_ref_cur
-    return T_ref_cur
 
 
 class Tsdf:
@@ -131,7 +105,7 @@ def main():
             model = fused
         P_model, z = model.raycast(cur.shape, f, c, pred)
         P_model[z <= 0] = 0
-        T_new = pred @ icp_to_vertex_map(P_model, cur, f, reduce, np.eye(4))
+        T_new = pred @ icp_to_points(P_model, cur, np.eye(4), f, reduce, 20)
         motion = np.linalg.inv(T_world[-1]) @ T_new
         T_world.append(T_new)
         index.append(j)
@@ -140,14 +114,7 @@ def main():
             fused.integrate(fine[-1], 585.0 / 2, 2, T_new)
         if a.last > 0 and len(fine) > a.last:
             fine[-a.last - 1] = None
-    E = np.array([T[:3, 3] for T in T_world])
-    G0 = np.linalg.inv(gt_pose(a.folder, 0))
-    G = np.array([(G0 @ gt_pose(a.folder, i))[:3, 3] for i in index])
-    me, mg = E.mean(0), G.mean(0)
-    U, _, Vt = np.linalg.svd((E - me).T @ (G - mg))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    aligned = ((Vt.T @ D @ U.T) @ (E - me).T).T + mg
-    err = np.linalg.norm(aligned - G, axis=1)
+    err = se3_aligned_errors(a.folder, T_world, index)
     model_name = f'the last {a.last} frames' if a.last > 0 else 'all frames'
     print(f'frame-to-model ICP (TSDF of {model_name}), every {a.step}th frame: SE3 ATE {100 * np.sqrt(np.mean(err ** 2)):.2f} cm')
     print('error along it (cm):', ' '.join(f'{100 * e:.1f}' for e in err[::max(1, len(err) // 10)]))
