@@ -241,10 +241,10 @@ void fill_points_and_normals(AlignmentDepth& depth);
 
 // Frame-to-model reference (KinectFusion, Newcombe et al. 2011, Sec. 3.3-3.4): several depth
 // maps fused into one truncated signed distance function (TSDF) and ray-cast into a target camera.
-// Fusion averages each surface over every view, so the model is smoother than any one depth map;
-// on 7-Scenes, depth-only odometry against a model of the last 8 frames drifts to 3.7 cm ATE,
-// against the last frame alone (frame-to-frame) to 5.4 cm (orb_frontend README, "Frame-to-model
-// depth terms"). Each view's points are fused with its pose in the target camera's frame: the
+// Fusion averages each surface over every view, so the model is smoother than any one depth map.
+// On 7-Scenes, depth-only odometry against a model of the last 8 frames gets better rotations than
+// against the last frame alone, but about the same ATE (5.75 vs 5.87 cm; orb_frontend README,
+// "Frame-to-model depth terms"). Each view's points are fused with its pose in the target camera's frame: the
 // result is in the target's camera frame, as if `ref` of align_depth. The volume is sparse (8^3
 // voxel blocks allocated around the fused points) and lives only for the call.
 struct DepthModelOptions {
