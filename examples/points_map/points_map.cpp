@@ -130,10 +130,8 @@ class PointsMap : public Map {
     PointCloud cloud;
     ORBEEZ_RETURN_IF_ERROR(export_points(cloud));
     const std::string path = dir + "/points.ply";
-    const std::string tmp = path + ".tmp";
-    {
-      std::ofstream out(tmp);
-      if (!out) return Status::io_error("points_map: cannot write '" + path + "'");
+    // Atomic (temporary file, then rename): a reader never sees half a file.
+    const Status written = write_file_atomic(path, [&](std::ostream& out) {
       out << "ply\nformat ascii 1.0\nelement vertex " << cloud.positions.size()
           << "\nproperty float x\nproperty float y\nproperty float z\n"
              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n";
@@ -143,9 +141,8 @@ class PointsMap : public Map {
         out << p.x() << ' ' << p.y() << ' ' << p.z() << ' ' << int(c[0]) << ' ' << int(c[1]) << ' ' << int(c[2])
             << '\n';
       }
-      if (!out) return Status::io_error("points_map: writing '" + path + "' failed");
-    }
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) return Status::io_error("points_map: cannot rename " + tmp);
+    });
+    if (!written.is_ok()) return Status(written.code(), "points_map: " + written.message());
     return Status::ok();
   }
 

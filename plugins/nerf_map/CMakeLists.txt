@@ -1,7 +1,7 @@
 # nerf_map: the online hash-grid NeRF map. The host-side algorithm lives in a static library
 # (nerf_map_core, SDK + Eigen only: every kernel runs in the configured ComputeBackend) shared by
 # the plugin and the tests.
-add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/atomic_file.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
+add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
   src/pose_refinement.cpp src/distortion_loss.cpp src/color_extrinsic.cpp src/keyframe_exposure.cpp
   src/opacity_prior.cpp src/near_gradient_scale.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)

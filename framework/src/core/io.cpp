@@ -1,6 +1,6 @@
 #include "orbeez/framework/io.h"
 
-#include <unistd.h>
+#include <unistd.h>  // access
 
 #include <cerrno>
 #include <cstring>
@@ -10,44 +10,15 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include "orbeez/sdk/file_io.h"
+
 namespace orbeez {
 namespace fs = std::filesystem;
 
-namespace {
-std::string temp_path_for(const std::string& path) {
-  return path + ".tmp-" + std::to_string(::getpid());
-}
-}  // namespace
-
 void write_file_atomic(const std::string& path, const std::function<void(std::ostream&)>& write) {
-  const std::string tmp = temp_path_for(path);
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) {
-      throw std::runtime_error("cannot write '" + path + "': " + std::strerror(errno) +
-                               "; check the output folder exists and is writable");
-    }
-    try {
-      write(out);
-    } catch (...) {
-      out.close();
-      std::error_code ignored;
-      fs::remove(tmp, ignored);
-      throw;
-    }
-    out.flush();
-    if (!out) {
-      std::error_code ignored;
-      fs::remove(tmp, ignored);
-      throw std::runtime_error("writing '" + path + "' failed (disk full?)");
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    throw std::runtime_error("cannot move '" + tmp + "' to '" + path + "': " + ec.message());
-  }
+  // One implementation for the host and the plugins (the SDK's); the host reports by exception.
+  const sdk::Status status = sdk::write_file_atomic(path, write);
+  if (!status.is_ok()) throw std::runtime_error(status.message());
 }
 
 void write_text_atomic(const std::string& path, const std::string& contents) {

@@ -13,6 +13,7 @@
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/metrics_json.h"
 #include "orbeez/framework/run.h"
+#include "orbeez/sdk/file_io.h"
 
 namespace orbeez {
 namespace fs = std::filesystem;
@@ -392,25 +393,12 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 }
 
 void write_ply(const std::string& path, const sdk::PointCloud& cloud) {
-  const bool colors = cloud.colors.size() == cloud.positions.size();
-  if (!colors && !cloud.colors.empty()) {
+  if (cloud.colors.size() != cloud.positions.size() && !cloud.colors.empty()) {
     spdlog::warn("{}: {} colours for {} points; writing positions only", path, cloud.colors.size(),
                  cloud.positions.size());
   }
-  std::vector<std::size_t> finite;  // non-finite points are dropped: PLY readers choke on NaN
-  for (std::size_t i = 0; i < cloud.positions.size(); ++i)
-    if (cloud.positions[i].allFinite()) finite.push_back(i);
-  write_file_atomic(path, [&](std::ostream& out) {
-    out << "ply\nformat binary_little_endian 1.0\ncomment written by orbeez\nelement vertex " << finite.size()
-        << "\nproperty float x\nproperty float y\nproperty float z\n";
-    if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-    out << "end_header\n";
-    for (const std::size_t i : finite) {
-      const float xyz[3] = {cloud.positions[i].x(), cloud.positions[i].y(), cloud.positions[i].z()};
-      out.write(reinterpret_cast<const char*>(xyz), sizeof(xyz));
-      if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);
-    }
-  });
+  const sdk::Status status = sdk::write_point_cloud_ply(path, cloud, "written by orbeez");
+  if (!status.is_ok()) throw std::runtime_error(status.message());
 }
 
 }  // namespace orbeez

@@ -1,8 +1,10 @@
-// Binary little-endian PLY writers (what MeshLab, CloudCompare, Open3D and Blender read). Written
-// to a temporary file and renamed, so a reader never sees half a file.
-#include <cstdio>
-#include <cstring>
-#include <fstream>
+// Binary little-endian PLY of the mesh (what MeshLab, CloudCompare, Open3D and Blender read),
+// written with the SDK's write_file_atomic so a reader never sees half a file. The dense cloud goes
+// through Map::export_points to the host, which writes it (sdk::write_point_cloud_ply).
+#include <cstdint>
+#include <ostream>
+
+#include "orbeez/sdk/file_io.h"
 
 #include "tsdf_volume.h"
 
@@ -10,35 +12,15 @@ namespace orbeez::tsdf {
 namespace {
 
 template <typename T>
-void put(std::ofstream& out, T value) {
+void put(std::ostream& out, T value) {
   // x86-64 and aarch64 are little-endian, as the header declares.
   out.write(reinterpret_cast<const char*>(&value), sizeof(T));
-}
-
-template <typename Writer>
-sdk::Status write_atomically(const std::string& path, Writer&& writer) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) return sdk::Status::io_error("tsdf: cannot write '" + path + "': " + std::strerror(errno));
-    writer(out);
-    out.flush();
-    if (!out) {
-      std::remove(tmp.c_str());
-      return sdk::Status::io_error("tsdf: writing '" + path + "' failed (disk full?)");
-    }
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    return sdk::Status::io_error("tsdf: cannot rename '" + tmp + "' to '" + path + "'");
-  }
-  return sdk::Status::ok();
 }
 
 }  // namespace
 
 sdk::Status write_mesh_ply(const std::string& path, const Mesh& mesh) {
-  return write_atomically(path, [&](std::ofstream& out) {
+  const sdk::Status status = sdk::write_file_atomic(path, [&](std::ostream& out) {
     out << "ply\nformat binary_little_endian 1.0\ncomment orbeez tsdf_map mesh, world frame, metres\n"
         << "element vertex " << mesh.vertices.size()
         << "\nproperty float x\nproperty float y\nproperty float z\n"
@@ -54,25 +36,7 @@ sdk::Status write_mesh_ply(const std::string& path, const Mesh& mesh) {
       for (int a = 0; a < 3; ++a) put<std::int32_t>(out, static_cast<std::int32_t>(t[a]));
     }
   });
-}
-
-sdk::Status write_points_ply(const std::string& path, const sdk::PointCloud& cloud) {
-  const bool colors = cloud.colors.size() == cloud.positions.size();
-  const bool normals = cloud.normals.size() == cloud.positions.size();
-  return write_atomically(path, [&](std::ofstream& out) {
-    out << "ply\nformat binary_little_endian 1.0\nelement vertex " << cloud.positions.size()
-        << "\nproperty float x\nproperty float y\nproperty float z\n";
-    if (normals) out << "property float nx\nproperty float ny\nproperty float nz\n";
-    if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-    out << "end_header\n";
-    for (std::size_t i = 0; i < cloud.positions.size(); ++i) {
-      for (int a = 0; a < 3; ++a) put<float>(out, cloud.positions[i][a]);
-      if (normals)
-        for (int a = 0; a < 3; ++a) put<float>(out, cloud.normals[i][a]);
-      if (colors)
-        for (int a = 0; a < 3; ++a) put<std::uint8_t>(out, cloud.colors[i][a]);
-    }
-  });
+  return status.is_ok() ? status : sdk::Status(status.code(), "tsdf: " + status.message());
 }
 
 }  // namespace orbeez::tsdf

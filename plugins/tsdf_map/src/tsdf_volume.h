@@ -147,8 +147,7 @@ class TsdfVolume {
   std::vector<float> filtered_;  // the depth actually fused (edges removed), reused per call
 };
 
-// Binary little-endian PLY writers, atomic (temp file + rename). io_error naming the path.
+// Binary little-endian PLY of the mesh, atomic (sdk::write_file_atomic). io_error naming the path.
 sdk::Status write_mesh_ply(const std::string& path, const Mesh& mesh);
-sdk::Status write_points_ply(const std::string& path, const sdk::PointCloud& cloud);
 
 }  // namespace orbeez::tsdf

@@ -7,6 +7,7 @@
 #include "orbeez/sdk/data.h"
 #include "orbeez/sdk/descriptor.h"
 #include "orbeez/sdk/export.h"
+#include "orbeez/sdk/file_io.h"
 #include "orbeez/sdk/frontend.h"
 #include "orbeez/sdk/geometry.h"
 #include "orbeez/sdk/host_context.h"

@@ -1,0 +1,89 @@
+// Writing output files so that nothing is ever half-written, and the point-cloud PLY every map
+// exports: shared by the host and the plugins (header-only, no ABI of its own).
+//
+// write_file_atomic writes to `path`.tmp-PID and renames that over `path` (atomic on POSIX within
+// one file system): a reader, or a run stopped mid-write, sees the old file or the new one. Any
+// thread may call it, for different paths.
+#pragma once
+
+#include <unistd.h>
+
+#include <array>
+#include <cerrno>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <functional>
+#include <ostream>
+#include <string>
+#include <vector>
+
+#include "orbeez/sdk/data.h"
+#include "orbeez/sdk/status.h"
+
+namespace orbeez::sdk {
+
+// `write` fills the stream (binary mode). An io_error Status names the file and the likely fix
+// when the folder is not writable, the write fails (disk full) or the rename does; the temporary
+// is removed then. An exception thrown by `write` removes the temporary and propagates (a plugin
+// must not let it cross its boundary; ORBEEZ_PLUGIN's guards turn it into a Status).
+inline Status write_file_atomic(const std::string& path, const std::function<void(std::ostream&)>& write) {
+  const std::string tmp = path + ".tmp-" + std::to_string(::getpid());
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) {
+      return Status::io_error("cannot write '" + path + "': " + std::strerror(errno) +
+                              "; check the output folder exists and is writable");
+    }
+    try {
+      write(out);
+    } catch (...) {
+      out.close();
+      std::remove(tmp.c_str());
+      throw;
+    }
+    out.flush();
+    if (!out) {
+      out.close();
+      std::remove(tmp.c_str());
+      return Status::io_error("writing '" + path + "' failed (disk full?)");
+    }
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    const std::string why = std::strerror(errno);
+    std::remove(tmp.c_str());
+    return Status::io_error("cannot move '" + tmp + "' to '" + path + "': " + why);
+  }
+  return Status::ok();
+}
+
+// Binary little-endian PLY of `cloud` (what MeshLab, CloudCompare, Open3D and Blender read):
+// x y z as float, then nx ny nz (float) when there is one normal per position, then red green
+// blue (uchar) when there is one colour per position; colours or normals of another count are
+// left out. Non-finite points are dropped (PLY readers choke on NaN). `comment` (one line, may be
+// empty) goes into the header. Written with write_file_atomic.
+inline Status write_point_cloud_ply(const std::string& path, const PointCloud& cloud, const std::string& comment = "") {
+  const bool colors = cloud.colors.size() == cloud.positions.size();
+  const bool normals = cloud.normals.size() == cloud.positions.size();
+  std::vector<std::size_t> finite;
+  finite.reserve(cloud.positions.size());
+  for (std::size_t i = 0; i < cloud.positions.size(); ++i)
+    if (cloud.positions[i].allFinite() && (!normals || cloud.normals[i].allFinite())) finite.push_back(i);
+  return write_file_atomic(path, [&](std::ostream& out) {
+    out << "ply\nformat binary_little_endian 1.0\n";
+    if (!comment.empty()) out << "comment " << comment << "\n";
+    out << "element vertex " << finite.size() << "\nproperty float x\nproperty float y\nproperty float z\n";
+    if (normals) out << "property float nx\nproperty float ny\nproperty float nz\n";
+    if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+    out << "end_header\n";
+    // x86-64 and aarch64 are little-endian, as the header declares.
+    for (const std::size_t i : finite) {
+      out.write(reinterpret_cast<const char*>(cloud.positions[i].data()), 3 * sizeof(float));
+      if (normals) out.write(reinterpret_cast<const char*>(cloud.normals[i].data()), 3 * sizeof(float));
+      if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);
+    }
+  });
+}
+
+}  // namespace orbeez::sdk

@@ -1,0 +1,130 @@
+// The SDK's atomic file writer and point-cloud PLY (orbeez/sdk/file_io.h), shared by the host and
+// the plugins.
+#include "orbeez/sdk/file_io.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+
+namespace orbeez {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path scratch(const std::string& name) {
+  const fs::path dir = fs::temp_directory_path() / ("orbeez_file_io_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+std::string read_all(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+bool only_file_is(const fs::path& dir, const std::string& name) {
+  int count = 0;
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    ++count;
+    if (entry.path().filename() != name) return false;
+  }
+  return count == 1;
+}
+
+TEST(SdkFileIo, WritesAtomicallyAndKeepsTheOldFileWhenTheWriterThrows) {
+  const fs::path dir = scratch("atomic");
+  const std::string path = (dir / "out.txt").string();
+  ASSERT_TRUE(sdk::write_file_atomic(path, [](std::ostream& out) { out << "first"; }).is_ok());
+  EXPECT_EQ(read_all(path), "first");
+  ASSERT_TRUE(sdk::write_file_atomic(path, [](std::ostream& out) { out << "second"; }).is_ok());
+  EXPECT_EQ(read_all(path), "second");
+  // A writer that fails half way: the exception propagates, the old file stays, no temporary is left.
+  EXPECT_THROW(sdk::write_file_atomic(path,
+                                      [](std::ostream& out) {
+                                        out << "half";
+                                        throw std::runtime_error("writer failed");
+                                      }),
+               std::runtime_error);
+  EXPECT_EQ(read_all(path), "second");
+  EXPECT_TRUE(only_file_is(dir, "out.txt"));
+  fs::remove_all(dir);
+}
+
+TEST(SdkFileIo, AnUnwritableFolderIsAnIoErrorNamingThePath) {
+  const std::string path = "/proc/orbeez-not-writable/out.txt";
+  bool called = false;
+  const sdk::Status s = sdk::write_file_atomic(path, [&](std::ostream&) { called = true; });
+  EXPECT_EQ(s.code(), sdk::StatusCode::io_error);
+  EXPECT_NE(s.message().find(path), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find("writable"), std::string::npos) << s.message();
+  EXPECT_FALSE(called);
+}
+
+struct ParsedPly {
+  std::size_t vertices = 0;
+  std::vector<std::string> properties;
+  std::string comment;
+  std::string body;
+};
+
+ParsedPly parse_ply(const std::string& bytes) {
+  ParsedPly ply;
+  std::istringstream in(bytes);
+  std::string line;
+  while (std::getline(in, line) && line != "end_header") {
+    std::istringstream words(line);
+    std::string word;
+    words >> word;
+    if (word == "element") {
+      words >> word >> ply.vertices;
+    } else if (word == "property") {
+      words >> word >> word;
+      ply.properties.push_back(word);
+    } else if (word == "comment") {
+      ply.comment = line.substr(8);
+    }
+  }
+  ply.body = bytes.substr(static_cast<std::size_t>(in.tellg()));
+  return ply;
+}
+
+TEST(SdkFileIo, PointCloudPlyLaysOutPositionsNormalsColoursAndDropsNonFinitePoints) {
+  const fs::path dir = scratch("ply");
+  sdk::PointCloud cloud;
+  cloud.positions = {{1.f, 2.f, 3.f}, {std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f}, {-1.f, 0.5f, 4.f}};
+  cloud.normals = {{0.f, 0.f, 1.f}, {1.f, 0.f, 0.f}, {0.f, 1.f, 0.f}};
+  cloud.colors = {{{10, 20, 30}}, {{0, 0, 0}}, {{200, 100, 50}}};
+  const std::string path = (dir / "cloud.ply").string();
+  ASSERT_TRUE(sdk::write_point_cloud_ply(path, cloud, "test cloud").is_ok());
+  const ParsedPly ply = parse_ply(read_all(path));
+  EXPECT_EQ(ply.comment, "test cloud");
+  EXPECT_EQ(ply.vertices, 2u) << "the NaN point is dropped";
+  EXPECT_EQ(ply.properties, (std::vector<std::string>{"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue"}));
+  ASSERT_EQ(ply.body.size(), 2u * (6 * sizeof(float) + 3));
+  float xyz_n[6];
+  std::memcpy(xyz_n, ply.body.data() + 27, sizeof(xyz_n));  // the second vertex
+  EXPECT_EQ(xyz_n[0], -1.f);
+  EXPECT_EQ(xyz_n[2], 4.f);
+  EXPECT_EQ(xyz_n[4], 1.f) << "its normal's y";
+  EXPECT_EQ(static_cast<unsigned char>(ply.body[27 + 24]), 200);
+  // Colours of another count than the positions are left out, as are missing normals.
+  cloud.colors.pop_back();
+  cloud.normals.clear();
+  ASSERT_TRUE(sdk::write_point_cloud_ply(path, cloud).is_ok());
+  const ParsedPly plain = parse_ply(read_all(path));
+  EXPECT_EQ(plain.properties, (std::vector<std::string>{"x", "y", "z"}));
+  EXPECT_TRUE(plain.comment.empty());
+  EXPECT_EQ(plain.body.size(), 2u * 3 * sizeof(float));
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace orbeez
