@@ -3,6 +3,7 @@
 #include "orbeez/sdk/file_io.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstring>
@@ -100,7 +101,7 @@ TEST(SdkFileIo, PointCloudPlyLaysOutPositionsNormalsColoursAndDropsNonFinitePoin
   const fs::path dir = scratch("ply");
   sdk::PointCloud cloud;
   cloud.positions = {{1.f, 2.f, 3.f}, {std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f}, {-1.f, 0.5f, 4.f}};
-  cloud.normals = {{0.f, 0.f, 1.f}, {1.f, 0.f, 0.f}, {0.f, 1.f, 0.f}};
+  cloud.normals = {{0.f, 0.f, 1.f}, {1.f, 0.f, 0.f}, {0.f, std::numeric_limits<float>::infinity(), 0.f}};
   cloud.colors = {{{10, 20, 30}}, {{0, 0, 0}}, {{200, 100, 50}}};
   const std::string path = (dir / "cloud.ply").string();
   ASSERT_TRUE(sdk::write_point_cloud_ply(path, cloud, "test cloud").is_ok());
@@ -113,7 +114,7 @@ TEST(SdkFileIo, PointCloudPlyLaysOutPositionsNormalsColoursAndDropsNonFinitePoin
   std::memcpy(xyz_n, ply.body.data() + 27, sizeof(xyz_n));  // the second vertex
   EXPECT_EQ(xyz_n[0], -1.f);
   EXPECT_EQ(xyz_n[2], 4.f);
-  EXPECT_EQ(xyz_n[4], 1.f) << "its normal's y";
+  EXPECT_EQ(xyz_n[4], 0.f) << "its non-finite normal is written as zero";
   EXPECT_EQ(static_cast<unsigned char>(ply.body[27 + 24]), 200);
   // Colours of another count than the positions are left out, as are missing normals.
   cloud.colors.pop_back();

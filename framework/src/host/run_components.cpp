@@ -394,7 +394,7 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 
 void write_ply(const std::string& path, const sdk::PointCloud& cloud) {
   if (cloud.colors.size() != cloud.positions.size() && !cloud.colors.empty()) {
-    spdlog::warn("{}: {} colours for {} points; writing positions only", path, cloud.colors.size(),
+    spdlog::warn("{}: {} colours for {} points; writing them without colours", path, cloud.colors.size(),
                  cloud.positions.size());
   }
   const sdk::Status status = sdk::write_point_cloud_ply(path, cloud, "written by orbeez");

@@ -1,5 +1,6 @@
 // Frame-to-model reference for dense depth alignment: a few depth maps fused into a sparse TSDF
 // and ray-cast into a target camera (orb_geometry.h, render_depth_model).
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <unordered_map>
@@ -98,7 +99,8 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
                                   const DepthModelOptions& options) {
   AlignmentDepth out;
   if (width < 3 || height < 3 || !(K.fx > 0) || !(K.fy > 0) || !(options.voxel > 0) ||
-      !(options.truncation >= options.voxel) || !(options.max_depth > 0))
+      !(options.truncation >= options.voxel) || !std::isfinite(options.voxel) || !std::isfinite(options.truncation) ||
+      !(options.max_depth > 0) || !std::isfinite(options.max_depth))
     return out;
   out.width = width;
   out.height = height;
@@ -112,6 +114,7 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
   // the truncation band of a view's points can get a value, so those are the ones visited (along
   // each pixel's ray), once per view (`view`), rather than the whole volume.
   int view_index = 0;
+  double far = 0;  // target-frame depth beyond every fused voxel: where the ray-cast may stop
   for (const DepthModelView& view : views) {
     ++view_index;
     if (view.depth == nullptr || view.depth->empty()) continue;
@@ -127,7 +130,7 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
       // between them unvisited (holes in the model): n x n rays per pixel keep them < 1 voxel apart.
       const int px = static_cast<int>(i % static_cast<std::size_t>(d.width));
       const int py = static_cast<int>(i / static_cast<std::size_t>(d.width));
-      const int n = std::max(1, static_cast<int>(std::ceil((z + trunc) / (std::min(d.K.fx, d.K.fy) * options.voxel))));
+      const int n = std::clamp(static_cast<int>(std::ceil((z + trunc) / (std::min(d.K.fx, d.K.fy) * options.voxel))), 1, 8);
       for (int sub = 0; sub < n * n; ++sub) {
       const Eigen::Vector3d ray((px + (sub % n + 0.5) / n - 0.5 - d.K.cx) / d.K.fx,
                                 (py + (sub / n + 0.5) / n - 0.5 - d.K.cy) / d.K.fy, 1.0);  // z = 1
@@ -143,6 +146,7 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
         const double sdf = observed - c.z();
         if (sdf < -trunc) continue;
         Voxel& voxel = tsdf.get_or_add(v);
+        far = std::max(far, tsdf.centre(v).z() + options.voxel);
         if (voxel.view == view_index) continue;
         voxel.view = view_index;
         const float value = static_cast<float>(std::min(1.0, sdf / trunc));
@@ -156,7 +160,8 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
   // Ray-cast: march each pixel ray from 0.1 m, in steps of about a voxel near surfaces, of most
   // of the truncation band through fused free space and block by block elsewhere, until the SDF crosses
   // from + to -; the crossing is placed by interpolating the trilinear SDF at both ends. A step
-  // from unobserved space straight into - is the back of a surface seen from elsewhere: no hit.
+  // from empty space (no block) straight into - is the back of a surface seen from elsewhere: no
+  // hit. The march ends past the farthest fused voxel.
   const double block = kBlock * options.voxel;
   for (int y = 0; y < height; ++y) {
     for (int x = 0; x < width; ++x) {
@@ -164,7 +169,7 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
       const double ray_norm = ray.norm();
       double previous_t = 0, previous_sdf = 0;
       bool previous_in_front = false;
-      for (double t = 0.1; t <= options.max_depth;) {
+      for (double t = 0.1; t <= std::min(options.max_depth, far);) {
         const Eigen::Vector3d p = ray * t;
         const Voxel* v = tsdf.find(tsdf.voxel_of(p));
         double step = 0;
@@ -185,8 +190,10 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
           // half a voxel, at most 0.8 of the band, which a step must never cross).
           step = std::min(0.8 * trunc, std::max(0.5 * options.voxel, 0.5 * sdf * trunc));
         } else if (v != nullptr) {
-          // An unobserved voxel inside the band (seen by no view): the crossing may lie beyond it.
-          step = options.voxel;
+          // An unobserved voxel inside a block (seen by no view): a crossing just beyond it is
+          // interpolated from the last observed sample, so that one stays the previous one.
+          t += options.voxel / ray_norm;
+          continue;
         } else {
           // No block here: nothing was fused within the truncation of it. Jump to where the ray
           // leaves the block (a fixed jump could land behind the + half of the next band).

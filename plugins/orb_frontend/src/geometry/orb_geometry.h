@@ -250,7 +250,7 @@ void fill_points_and_normals(AlignmentDepth& depth);
 struct DepthModelOptions {
   double voxel = 0.02;       // m, voxel edge
   double truncation = 0.06;  // m, SDF band fused on either side of each surface point
-  double max_depth = 8.0;    // m, far end of the ray-cast (and of the depth fused)
+  double max_depth = 8.0;    // m, depth beyond it is not fused; the ray-cast ends past the farthest fused voxel
   float max_weight = 64;     // running-average weight cap per voxel
 };
 
@@ -262,7 +262,8 @@ struct DepthModelView {
 // Ray-casts the fused model into a camera with intrinsics K and size width x height at the
 // target frame's origin: the depth of the first zero crossing from + (in front) to - along each
 // pixel's ray, with points and normals (fill_points_and_normals). Pixels whose ray meets no fused
-// surface have none. Deterministic; no shared state.
+// surface have none. Options must be finite with truncation >= voxel (else an empty result).
+// Deterministic; no shared state.
 AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, const PinholeK& K, int width, int height,
                                   const DepthModelOptions& options = {});
 

@@ -179,7 +179,9 @@ void LocalMapper::compute_model_edges(DepthEdgeJob& job, const AlignmentDepth& c
   DepthModelOptions model_options;
   model_options.voxel = options_.depth_model_voxel;
   model_options.truncation = 3 * options_.depth_model_voxel;
-  if (options_.max_depth > 0) model_options.max_depth = options_.max_depth;
+  // max_depth 0 keeps all depth, as the pairwise path does (the ray-cast ends at the farthest
+  // fused voxel, so a far bound costs nothing).
+  model_options.max_depth = options_.max_depth > 0 ? options_.max_depth : 1e3;
   const AlignmentDepth model = render_depth_model(views, cur.K, cur.width, cur.height, model_options);
   ++job.tried;
   const DepthAlignmentResult r = align_depth(model, cur, sdk::SE3());

@@ -31,8 +31,8 @@ std::string SystemOptions::check() const {
     problem << "parameters 'depth_alignment_neighbors' >= 0, 'depth_alignment_weight' > 0, 'depth_alignment_factor' in "
                "[1, 16] (got "
             << depth_alignment_neighbors << ", " << depth_alignment_weight << ", " << depth_alignment_factor << ")";
-  else if (!(depth_model_voxel > 0) || !std::isfinite(depth_model_voxel))
-    problem << "parameter 'depth_model_voxel' must be > 0 metres (got " << depth_model_voxel << ")";
+  else if (!(depth_model_voxel >= 0.002) || !(depth_model_voxel <= 0.5))
+    problem << "parameter 'depth_model_voxel' must be in [0.002, 0.5] metres (got " << depth_model_voxel << ")";
   else if (!(chi2_mono > 0) || !(chi2_depth > 0))
     problem << "parameters 'chi2_mono' and 'chi2_depth' must be > 0";
   else if (!(loop_min_score_ratio >= 0 && loop_min_score_ratio <= 1) || loop_consistency < 1 || loop_min_inliers < 6 ||

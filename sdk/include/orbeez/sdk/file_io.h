@@ -1,14 +1,15 @@
 // Writing output files so that nothing is ever half-written, and the point-cloud PLY every map
 // exports: shared by the host and the plugins (header-only, no ABI of its own).
 //
-// write_file_atomic writes to `path`.tmp-PID and renames that over `path` (atomic on POSIX within
-// one file system): a reader, or a run stopped mid-write, sees the old file or the new one. Any
-// thread may call it, for different paths.
+// write_file_atomic writes to a temporary `path`.tmp-<unique> and renames that over `path`
+// (atomic on POSIX within one file system): a reader, or a run stopped mid-write, sees the old
+// file or the new one. Any thread may call it; two writers of one path at once leave one whole
+// file, the last renamed.
 #pragma once
 
-#include <unistd.h>
-
 #include <array>
+#include <atomic>
+#include <chrono>
 #include <cerrno>
 #include <cstdint>
 #include <cstdio>
@@ -17,6 +18,7 @@
 #include <functional>
 #include <ostream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "orbeez/sdk/data.h"
@@ -29,7 +31,13 @@ namespace orbeez::sdk {
 // is removed then. An exception thrown by `write` removes the temporary and propagates (a plugin
 // must not let it cross its boundary; ORBEEZ_PLUGIN's guards turn it into a Status).
 inline Status write_file_atomic(const std::string& path, const std::function<void(std::ostream&)>& write) {
-  const std::string tmp = path + ".tmp-" + std::to_string(::getpid());
+  // Unique per call across threads and processes (thread id, a counter, the clock), without
+  // pulling POSIX headers into every plugin.
+  static std::atomic<unsigned long long> counter{0};
+  const auto thread = std::hash<std::thread::id>{}(std::this_thread::get_id()) % 1000000007ULL;
+  const auto ticks = std::chrono::steady_clock::now().time_since_epoch().count() % 1000000007LL;
+  const std::string tmp = path + ".tmp-" + std::to_string(thread) + "-" + std::to_string(counter.fetch_add(1)) + "-" +
+                          std::to_string(ticks);
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) {
@@ -61,15 +69,16 @@ inline Status write_file_atomic(const std::string& path, const std::function<voi
 // Binary little-endian PLY of `cloud` (what MeshLab, CloudCompare, Open3D and Blender read):
 // x y z as float, then nx ny nz (float) when there is one normal per position, then red green
 // blue (uchar) when there is one colour per position; colours or normals of another count are
-// left out. Non-finite points are dropped (PLY readers choke on NaN). `comment` (one line, may be
-// empty) goes into the header. Written with write_file_atomic.
+// left out. Points with a non-finite position are dropped and non-finite normals written as zero
+// (PLY readers choke on NaN). `comment` (one line, may be empty) goes into the header. Written
+// with write_file_atomic.
 inline Status write_point_cloud_ply(const std::string& path, const PointCloud& cloud, const std::string& comment = "") {
   const bool colors = cloud.colors.size() == cloud.positions.size();
   const bool normals = cloud.normals.size() == cloud.positions.size();
   std::vector<std::size_t> finite;
   finite.reserve(cloud.positions.size());
   for (std::size_t i = 0; i < cloud.positions.size(); ++i)
-    if (cloud.positions[i].allFinite() && (!normals || cloud.normals[i].allFinite())) finite.push_back(i);
+    if (cloud.positions[i].allFinite()) finite.push_back(i);
   return write_file_atomic(path, [&](std::ostream& out) {
     out << "ply\nformat binary_little_endian 1.0\n";
     if (!comment.empty()) out << "comment " << comment << "\n";
@@ -80,7 +89,10 @@ inline Status write_point_cloud_ply(const std::string& path, const PointCloud& c
     // x86-64 and aarch64 are little-endian, as the header declares.
     for (const std::size_t i : finite) {
       out.write(reinterpret_cast<const char*>(cloud.positions[i].data()), 3 * sizeof(float));
-      if (normals) out.write(reinterpret_cast<const char*>(cloud.normals[i].data()), 3 * sizeof(float));
+      if (normals) {
+        const Eigen::Vector3f n = cloud.normals[i].allFinite() ? cloud.normals[i] : Eigen::Vector3f::Zero();
+        out.write(reinterpret_cast<const char*>(n.data()), 3 * sizeof(float));
+      }
       if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);
     }
   });
