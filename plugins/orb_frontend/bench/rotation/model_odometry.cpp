@@ -72,6 +72,11 @@ int main(int argc, char** argv) {
   const int last = std::atoi(argv[2]);
   const int step = argc > 3 ? std::atoi(argv[3]) : 3;
   const int frames = argc > 4 ? std::atoi(argv[4]) : 500;
+  if (last < 0 || step < 1 || frames < 1) {
+    std::fprintf(stderr, "model_odometry: LAST >= 0, STEP >= 1 and FRAMES >= 1 (got %s); usage: model_odometry "
+                 "7SCENES_FOLDER LAST [STEP] [FRAMES] [OUT]\n", argc > 3 ? argv[3] : "-");
+    return 2;
+  }
   orb::PinholeK K;
   K.fx = K.fy = 585;
   K.cx = 320;
