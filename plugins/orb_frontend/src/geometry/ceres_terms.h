@@ -33,12 +33,6 @@ inline sdk::SE3 unpack_pose(const double* x) {
                   Eigen::Vector3d(Eigen::Map<const Eigen::Vector3d>(x + 4)));
 }
 
-inline Eigen::Matrix3d hat(const Eigen::Vector3d& v) {
-  Eigen::Matrix3d m;
-  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
-  return m;
-}
-
 // Measurement vector of an observation: (u, v) or, with depth, (u, v, u_r = u - bf / d), the
 // virtual right coordinate of ORB-SLAM2's RGB-D mode that puts depth in pixel units.
 template <int kRows>

@@ -215,14 +215,16 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
   return out;
 }
 
+Eigen::Matrix<double, 6, 6> sqrt_information(const Eigen::Matrix<double, 6, 6>& information) {
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(information);
+  return eig.eigenvalues().cwiseMax(0.0).cwiseSqrt().asDiagonal() * eig.eigenvectors().transpose();
+}
+
 Eigen::Matrix<double, 6, 6> se3_adjoint(const sdk::SE3& T) {
   const Eigen::Matrix3d R = T.rotation().toRotationMatrix();
-  const Eigen::Vector3d t = T.translation();
-  Eigen::Matrix3d t_hat;
-  t_hat << 0, -t.z(), t.y(), t.z(), 0, -t.x(), -t.y(), t.x(), 0;
   Eigen::Matrix<double, 6, 6> Ad = Eigen::Matrix<double, 6, 6>::Zero();
   Ad.topLeftCorner<3, 3>() = R;
-  Ad.topRightCorner<3, 3>() = t_hat * R;
+  Ad.topRightCorner<3, 3>() = hat(T.translation()) * R;
   Ad.bottomRightCorner<3, 3>() = R;
   return Ad;
 }
@@ -233,11 +235,8 @@ std::vector<BaRelativePose> share_model_alignment(const sdk::SE3& T_model_cur, c
   if (T_view_model.empty()) return out;
   // exp(d) T_model_cur moves T_p_cur to exp(Ad(T_p_model) d) T_p_cur: the error d at the model
   // is Ad(T_p_model) d at p, whitened by S_p = S Ad(T_p_model)^-1 = S Ad(T_model_p).
-  // S = Lambda^(1/2) V^T (semi-definite: no Cholesky factor).
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(information);
-  const Eigen::Matrix<double, 6, 6> S = eig.eigenvalues().cwiseMax(0.0).cwiseSqrt().asDiagonal() *
-                                        eig.eigenvectors().transpose() /
-                                        std::sqrt(static_cast<double>(T_view_model.size()));
+  const Eigen::Matrix<double, 6, 6> S =
+      sqrt_information(information) / std::sqrt(static_cast<double>(T_view_model.size()));
   for (const sdk::SE3& T_p_model : T_view_model) {
     BaRelativePose term;
     term.T_a_b = T_p_model * T_model_cur;

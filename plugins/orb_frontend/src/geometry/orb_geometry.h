@@ -275,6 +275,19 @@ AlignmentDepth render_depth_model(const std::vector<DepthModelView>& views, cons
 std::vector<BaRelativePose> share_model_alignment(const sdk::SE3& T_model_cur, const Eigen::Matrix<double, 6, 6>& information,
                                                   const std::vector<sdk::SE3>& T_view_model);
 
+// [v]x: the matrix with hat(v) w = v x w.
+inline Eigen::Matrix3d hat(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d m;
+  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
+  return m;
+}
+
+// A square root S of a positive semi-definite information (S^T S = information): Lambda^(1/2) V^T
+// from its eigen-decomposition, as a Cholesky factor would not exist where a direction carries
+// none (a wall's in-plane shifts; DepthAlignmentResult::information). Negative round-off
+// eigenvalues count as zero.
+Eigen::Matrix<double, 6, 6> sqrt_information(const Eigen::Matrix<double, 6, 6>& information);
+
 // The adjoint of T on sdk::SE3's tangent (translation, then rotation): exp(Ad(T) xi) = T exp(xi) T^-1,
 // Ad = [R, [t]x R; 0, R]. Moves a left-tangent information into another frame (DepthEdge).
 Eigen::Matrix<double, 6, 6> se3_adjoint(const sdk::SE3& T);

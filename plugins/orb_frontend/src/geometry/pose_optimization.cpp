@@ -89,7 +89,7 @@ bool evaluate(const PinholeK& K, const PoseTerm& term, const PoseState& pose, Ei
   J_p.row(1) << 0.0, s * K.fy * iz, -s * K.fy * p.y() * iz2;
   if constexpr (kRows == 3) J_p.row(2) << s * K.fx * iz, 0.0, s * (-K.fx * p.x() * iz2 + K.bf * iz2);
   J->template leftCols<3>() = J_p;
-  J->template rightCols<3>() = -J_p * detail::hat(p);
+  J->template rightCols<3>() = -J_p * hat(p);
   return true;
 }
 

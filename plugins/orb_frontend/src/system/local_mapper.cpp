@@ -5,7 +5,6 @@
 #include <cmath>
 #include <memory>
 
-#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <set>
 
@@ -50,6 +49,12 @@ bool reprojection_ok(const Calibration& c, const SystemOptions& o, const Keyfram
     return ex * ex + ey * ey + er * er <= o.chi2_depth * sigma2;
   }
   return ex * ex + ey * ey <= o.chi2_mono * sigma2;
+}
+
+// ICP from a good start moves a keyframe by millimetres to a few centimetres; a correction over
+// 10 cm / 5 deg is a wrong basin (repeated structure, little overlap), not a correction.
+bool wrong_basin(const sdk::SE3& correction) {
+  return correction.translation().norm() > 0.1 || Eigen::AngleAxisd(correction.rotation()).angle() > 0.0873;
 }
 
 }  // namespace
@@ -137,23 +142,15 @@ void LocalMapper::compute_depth_edges(DepthEdgeJob& job, const std::function<boo
     if (ref->empty()) continue;
     ++job.tried;
     const DepthAlignmentResult r = align_depth(*ref, *cur, partner.T_ref_cur_init);
-    // ICP from a good start moves a keyframe by millimetres to a few centimetres; a larger jump
-    // is a wrong basin (repeated structure, little overlap), not a correction.
-    const sdk::SE3 step = r.T_ref_cur * partner.T_ref_cur_init.inverse();
-    const bool jumped = step.translation().norm() > 0.1 || Eigen::AngleAxisd(step.rotation()).angle() > 0.0873;
-    if (!r.ok || jumped) {
+    if (!r.ok || wrong_basin(r.T_ref_cur * partner.T_ref_cur_init.inverse())) {
       ++job.refused;
       continue;
     }
-    // S = Lambda^(1/2) V^T, so S^T S = the information; semi-definite (a wall's free directions
-    // carry none), hence no Cholesky factor.
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(options_.depth_alignment_weight * r.information);
     DepthEdge edge;
     edge.a = partner.id;
     edge.b = job.keyframe_id;
     edge.T_a_b = r.T_ref_cur;
-    edge.sqrt_information =
-        eig.eigenvalues().cwiseMax(0.0).cwiseSqrt().asDiagonal() * eig.eigenvectors().transpose();
+    edge.sqrt_information = sqrt_information(options_.depth_alignment_weight * r.information);
     job.weak_directions += static_cast<std::uint64_t>(r.weak_directions);
     job.edges.push_back(edge);
   }
@@ -185,10 +182,7 @@ void LocalMapper::compute_model_edges(DepthEdgeJob& job, const AlignmentDepth& c
   const AlignmentDepth model = render_depth_model(views, cur.K, cur.width, cur.height, model_options);
   ++job.tried;
   const DepthAlignmentResult r = align_depth(model, cur, sdk::SE3());
-  // As for a pair: a correction of more than 10 cm / 5 deg is a wrong basin.
-  const bool jumped =
-      r.T_ref_cur.translation().norm() > 0.1 || Eigen::AngleAxisd(r.T_ref_cur.rotation()).angle() > 0.0873;
-  if (!r.ok || jumped) {
+  if (!r.ok || wrong_basin(r.T_ref_cur)) {
     ++job.refused;
     return;
   }
