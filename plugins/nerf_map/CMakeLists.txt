@@ -20,7 +20,8 @@ if(ORBEEZ_BUILD_TESTS)
   # plugin.cpp is compiled in, so the tests drive the plugin's guarded entry points. The kernels
   # come from the gpu_cpu plugin, loaded at run time through the host's registry (tests that
   # need it skip with a message while it is not built).
-  add_executable(test_nerf_map tests/nerf_map_test.cpp src/plugin.cpp)
+  add_executable(test_nerf_map tests/nerf_map_test.cpp src/plugin.cpp ${CMAKE_SOURCE_DIR}/tests/support/test_support.cpp)
+  target_include_directories(test_nerf_map PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
   target_compile_options(test_nerf_map PRIVATE ${ORBEEZ_WARNINGS})
   target_link_libraries(test_nerf_map PRIVATE nerf_map_core orbeez::dataset orbeez::host GTest::gtest GTest::gtest_main)
   target_compile_definitions(test_nerf_map PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${NERF_DEFAULT_DATA_DIR}"

@@ -29,7 +29,8 @@ if(ORBEEZ_BUILD_TESTS)
   include(GoogleTest)
   get_filename_component(TSDF_DEFAULT_DATA_DIR "${CMAKE_SOURCE_DIR}/../shared/data" ABSOLUTE)
   # plugin.cpp is compiled in as well, so the tests drive the plugin's guarded entry points.
-  add_executable(test_tsdf_map tests/tsdf_map_test.cpp src/plugin.cpp)
+  add_executable(test_tsdf_map tests/tsdf_map_test.cpp src/plugin.cpp ${CMAKE_SOURCE_DIR}/tests/support/test_support.cpp)
+  target_include_directories(test_tsdf_map PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
   target_compile_options(test_tsdf_map PRIVATE ${ORBEEZ_WARNINGS})
   # The real-data test reads 7-Scenes with the host's dataset reader (tests may use the framework;
   # the plugin itself never does).

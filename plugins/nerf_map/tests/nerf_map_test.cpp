@@ -30,6 +30,7 @@
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "test_support.h"
 #include "ray_frames.h"
 #include "snapshot.h"
 
@@ -53,12 +54,8 @@ std::vector<double> sorted_hit_depth_errors(const DepthImage& rendered, const De
   return errors;
 }
 
-std::string temp_dir(const std::string& name) {
-  const fs::path p = fs::temp_directory_path() / ("nerf_map_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p.string();
-}
+// A fresh folder, removed when the test process exits (ORBEEZ_KEEP_TEST_FILES=1 keeps it).
+std::string temp_dir(const std::string& name) { return ::orbeez::test::make_temp_dir("nerf_map_test_" + name); }
 
 std::string data_dir() {
   const char* env = std::getenv("ORBEEZ_DATA_DIR");

@@ -14,6 +14,7 @@
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/synthetic.h"
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "test_support.h"
 #include "tsdf_volume.h"
 
 // The plugin's exports (plugin.cpp is compiled into this test).
@@ -112,12 +113,8 @@ ColorImage flat_color(const Camera& cam, std::uint8_t r, std::uint8_t g, std::ui
   return img;
 }
 
-std::string temp_dir(const std::string& name) {
-  const fs::path p = fs::temp_directory_path() / ("tsdf_map_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p.string();
-}
+// A fresh folder, removed when the test process exits (ORBEEZ_KEEP_TEST_FILES=1 keeps it).
+std::string temp_dir(const std::string& name) { return ::orbeez::test::make_temp_dir("tsdf_map_test_" + name); }
 
 // ---------------------------------------------------------------------------------------------
 // A host for the plugin: records log lines, renders "other maps" through a callback.
