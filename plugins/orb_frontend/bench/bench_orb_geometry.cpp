@@ -1,6 +1,8 @@
 // Micro-benchmark of the geometry solvers on synthetic scenes: median wall time per call of
 // optimize_pose (300 / 1000 points, mono and RGB-D), initialize_two_view, solve_pnp_ransac and
-// a 10-keyframe local bundle adjustment. Usage: bench_orb_geometry [repetitions]
+// a 10-keyframe local bundle adjustment, and the relative-pose residual with its Jacobians in
+// closed form against central differences (its form before, the baseline). Usage:
+// bench_orb_geometry [repetitions]
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -166,6 +168,58 @@ void bench_ba(int repetitions) {
               points.size(), observations.size(), ms, result.initial_cost, result.final_cost);
 }
 
+// The Jacobians as relative_pose_residual computed them before the closed form: central
+// differences of the residual, 24 more SE3 logs per term.
+void relative_pose_residual_numeric(const SE3& T_a, const SE3& T_b, const BaRelativePose& term,
+                                    Eigen::Matrix<double, 6, 1>& r, Eigen::Matrix<double, 6, 6>& J_a,
+                                    Eigen::Matrix<double, 6, 6>& J_b) {
+  using Vector6d = Eigen::Matrix<double, 6, 1>;
+  const SE3 measured_inverse = term.T_a_b.inverse();
+  auto error = [&](const SE3& Ta, const SE3& Tb) -> Vector6d {
+    return term.sqrt_information * (Ta * Tb.inverse() * measured_inverse).log();
+  };
+  r = error(T_a, T_b);
+  constexpr double h = 1e-6;
+  for (int k = 0; k < 6; ++k) {
+    Vector6d d = Vector6d::Zero();
+    d(k) = h;
+    J_a.col(k) = (error(SE3::exp(d) * T_a, T_b) - error(SE3::exp(-d) * T_a, T_b)) / (2 * h);
+    J_b.col(k) = (error(T_a, SE3::exp(d) * T_b) - error(T_a, SE3::exp(-d) * T_b)) / (2 * h);
+  }
+}
+
+void bench_relative_residual(int repetitions) {
+  Rng rng;
+  constexpr int kTerms = 1000;
+  std::vector<SE3> T_a, T_b;
+  std::vector<BaRelativePose> terms(kTerms);
+  for (int i = 0; i < kTerms; ++i) {
+    T_a.push_back(SE3(rng.rotation(20 * kDeg), rng.unit()));
+    T_b.push_back(SE3(rng.rotation(20 * kDeg), rng.unit()));
+    terms[i].T_a_b = SE3(rng.rotation(2 * kDeg), 0.02 * rng.unit()) * T_a[i] * T_b[i].inverse();
+  }
+  Eigen::Matrix<double, 6, 1> r;
+  Eigen::Matrix<double, 6, 6> J_a, J_b;
+  double sink = 0;
+  const double closed = median_ms(repetitions, [] {}, [&] {
+    for (int i = 0; i < kTerms; ++i) {
+      relative_pose_residual(T_a[i], T_b[i], terms[i], r, &J_a, &J_b);
+      sink += J_a(0, 0) + J_b(5, 5);
+    }
+  });
+  const double numeric = median_ms(repetitions, [] {}, [&] {
+    for (int i = 0; i < kTerms; ++i) {
+      relative_pose_residual_numeric(T_a[i], T_b[i], terms[i], r, J_a, J_b);
+      sink += J_a(0, 0) + J_b(5, 5);
+    }
+  });
+  std::printf("relative_pose_residual + Jacobians, %d terms: closed form %7.3f ms, central differences "
+              "%7.3f ms (baseline), ratio %.1fx\n",
+              kTerms, closed, numeric, numeric / closed);
+  volatile double keep = sink;  // the loops' results stay observable, so they are not optimized away
+  (void)keep;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -177,5 +231,6 @@ int main(int argc, char** argv) {
   bench_two_view(std::max(1, repetitions / 5));
   bench_pnp(repetitions);
   bench_ba(std::max(1, repetitions / 5));
+  bench_relative_residual(repetitions);
   return 0;
 }

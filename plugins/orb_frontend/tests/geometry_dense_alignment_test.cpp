@@ -445,6 +445,70 @@ TEST(GeometryBundleAdjustment, RelativePoseJacobiansMatchTheAnalyticFormAtTheMea
   EXPECT_LT((r_b - r - J_b * step).norm(), 1e-3 * (J_b * step).norm());
 }
 
+TEST(GeometryBundleAdjustment, Se3LeftJacobianInverseMatchesCentralDifferencesOfTheLog) {
+  // log(exp(d) exp(xi)) = xi + J_l^-1(xi) d to first order, on both sides of the series switch
+  // (theta = 1e-2) and up to 170 degrees; columns by central differences of sdk::SE3::log.
+  using Vector6d = Eigen::Matrix<double, 6, 1>;
+  SceneRng rng(17);
+  for (const double theta : {0.0, 1e-7, 5e-3, 0.0099999, 0.0100001, 0.3, 1.5, 2.97}) {
+    for (int trial = 0; trial < 3; ++trial) {
+      const sdk::SE3 random = rng.perturb(sdk::SE3(), 1.0, 0.5);
+      Vector6d xi = random.log();
+      const double norm = xi.tail<3>().norm();
+      xi.tail<3>() *= norm > 0 ? theta / norm : 0.0;
+      const sdk::SE3 T = sdk::SE3::exp(xi);
+      const Eigen::Matrix<double, 6, 6> analytic = se3_left_jacobian_inverse(xi);
+      Eigen::Matrix<double, 6, 6> numeric;
+      constexpr double h = 1e-6;
+      for (int k = 0; k < 6; ++k) {
+        Vector6d d = Vector6d::Zero();
+        d(k) = h;
+        numeric.col(k) = ((sdk::SE3::exp(d) * T).log() - (sdk::SE3::exp(-d) * T).log()) / (2 * h);
+      }
+      EXPECT_LT((analytic - numeric).norm(), 1e-6 * numeric.norm()) << "theta " << theta << "\n" << analytic << "\n\n" << numeric;
+    }
+  }
+}
+
+TEST(GeometryBundleAdjustment, RelativePoseJacobiansMatchCentralDifferencesFarFromTheMeasurement) {
+  // Closed-form Jacobians against central differences where the error is large (up to ~40
+  // degrees and 0.8 m), so J_l^-1 is far from the identity and a slip in Q or in the adjoint shows.
+  using Vector6d = Eigen::Matrix<double, 6, 1>;
+  SceneRng rng(29);
+  for (int trial = 0; trial < 5; ++trial) {
+    const sdk::SE3 T_a = rng.perturb(sdk::SE3(), 1.0, 40 * kDegToRad);
+    const sdk::SE3 T_b = rng.perturb(sdk::SE3(), 1.0, 40 * kDegToRad);
+    BaRelativePose term;
+    term.T_a_b = rng.perturb(sdk::SE3(), 0.5, 20 * kDegToRad);
+    Eigen::Matrix<double, 6, 6> S = Eigen::Matrix<double, 6, 6>::Random();
+    S.diagonal().array() = S.diagonal().array().abs() + 1.0;
+    term.sqrt_information = S;
+    Vector6d r;
+    Eigen::Matrix<double, 6, 6> J_a, J_b;
+    relative_pose_residual(T_a, T_b, term, r, &J_a, &J_b);
+    EXPECT_GT(r.norm(), 0.1);
+    Eigen::Matrix<double, 6, 6> N_a, N_b;
+    constexpr double h = 1e-6;
+    for (int k = 0; k < 6; ++k) {
+      Vector6d d = Vector6d::Zero();
+      d(k) = h;
+      Vector6d plus, minus;
+      relative_pose_residual(sdk::SE3::exp(d) * T_a, T_b, term, plus, nullptr, nullptr);
+      relative_pose_residual(sdk::SE3::exp(-d) * T_a, T_b, term, minus, nullptr, nullptr);
+      N_a.col(k) = (plus - minus) / (2 * h);
+      relative_pose_residual(T_a, sdk::SE3::exp(d) * T_b, term, plus, nullptr, nullptr);
+      relative_pose_residual(T_a, sdk::SE3::exp(-d) * T_b, term, minus, nullptr, nullptr);
+      N_b.col(k) = (plus - minus) / (2 * h);
+    }
+    EXPECT_LT((J_a - N_a).norm(), 1e-6 * N_a.norm()) << J_a << "\n\n" << N_a;
+    EXPECT_LT((J_b - N_b).norm(), 1e-6 * N_b.norm()) << J_b << "\n\n" << N_b;
+    // The residual alone (no Jacobians asked) is the same number.
+    Vector6d r_only;
+    relative_pose_residual(T_a, T_b, term, r_only, nullptr, nullptr);
+    EXPECT_EQ(r_only, r);
+  }
+}
+
 // Two keyframes, 0 fixed at the origin, 1 free; points observed (RGB-D) by both at the truth.
 struct TwoKeyframes {
   PinholeK K = test_camera();

@@ -215,26 +215,49 @@ DepthAlignmentResult align_depth(const AlignmentDepth& ref, const AlignmentDepth
   return result;
 }
 
+Eigen::Matrix<double, 6, 6> se3_left_jacobian_inverse(const Eigen::Matrix<double, 6, 1>& xi) {
+  // J_l(xi) = [[J, Q], [0, J]] with J the left Jacobian of SO(3) at phi and Q Barfoot's
+  // coupling block (the series of J_l summed in closed form), so J_l^-1 = [[J^-1, -J^-1 Q J^-1], [0, J^-1]]. Each coefficient
+  // switches to its Taylor series below theta = 1e-2, where the closed forms lose digits.
+  const Eigen::Vector3d rho = xi.head<3>();
+  const Eigen::Vector3d phi = xi.tail<3>();
+  const double theta = phi.norm();
+  const double t2 = theta * theta;
+  const Eigen::Matrix3d P = hat(phi);
+  const Eigen::Matrix3d Rh = hat(rho);
+  const Eigen::Matrix3d PP = P * P;
+  const bool small = theta < 1e-2;
+  // J^-1 = I - P / 2 + c PP, c = (1 - (t/2) cot(t/2)) / t^2.
+  const double c = small ? 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
+                         : (1.0 - 0.5 * theta * std::cos(0.5 * theta) / std::sin(0.5 * theta)) / t2;
+  const Eigen::Matrix3d J_inv = Eigen::Matrix3d::Identity() - 0.5 * P + c * PP;
+  const double a = small ? 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 : (theta - std::sin(theta)) / (t2 * theta);
+  const double b = small ? 1.0 / 24.0 - t2 / 720.0 + t2 * t2 / 40320.0
+                         : (t2 + 2.0 * std::cos(theta) - 2.0) / (2.0 * t2 * t2);
+  const double d = small ? 1.0 / 120.0 - t2 / 2520.0 + t2 * t2 / 120960.0
+                         : (2.0 * theta - 3.0 * std::sin(theta) + theta * std::cos(theta)) / (2.0 * t2 * t2 * theta);
+  const Eigen::Matrix3d PRP = P * Rh * P;
+  const Eigen::Matrix3d Q = 0.5 * Rh + a * (P * Rh + Rh * P + PRP) + b * (PP * Rh + Rh * PP - 3.0 * PRP) +
+                            d * (PRP * P + P * PRP);
+  Eigen::Matrix<double, 6, 6> out = Eigen::Matrix<double, 6, 6>::Zero();
+  out.topLeftCorner<3, 3>() = J_inv;
+  out.topRightCorner<3, 3>() = -J_inv * Q * J_inv;
+  out.bottomRightCorner<3, 3>() = J_inv;
+  return out;
+}
+
 void relative_pose_residual(const sdk::SE3& T_a_world, const sdk::SE3& T_b_world, const BaRelativePose& term,
                             Eigen::Matrix<double, 6, 1>& residual, Eigen::Matrix<double, 6, 6>* J_a,
                             Eigen::Matrix<double, 6, 6>* J_b) {
-  using Vector6d = Eigen::Matrix<double, 6, 1>;
-  const sdk::SE3 measured_inverse = term.T_a_b.inverse();
-  auto error = [&](const sdk::SE3& Ta, const sdk::SE3& Tb) -> Vector6d {
-    return term.sqrt_information * (Ta * Tb.inverse() * measured_inverse).log();
-  };
-  residual = error(T_a_world, T_b_world);
-  constexpr double h = 1e-6;
-  for (int k = 0; k < 6; ++k) {
-    Vector6d d = Vector6d::Zero();
-    d(k) = h;
-    if (J_a != nullptr)
-      J_a->col(k) = (error(sdk::SE3::exp(d) * T_a_world, T_b_world) - error(sdk::SE3::exp(-d) * T_a_world, T_b_world)) /
-                    (2 * h);
-    if (J_b != nullptr)
-      J_b->col(k) = (error(T_a_world, sdk::SE3::exp(d) * T_b_world) - error(T_a_world, sdk::SE3::exp(-d) * T_b_world)) /
-                    (2 * h);
-  }
+  // e = log(E), E = T_a T_b^-1 T_ab^-1. exp(xi) T_a gives E' = exp(xi) E, so de/dxi_a = J_l^-1(e);
+  // exp(xi) T_b gives E' = exp(-Ad(T_a T_b^-1) xi) E, so de/dxi_b = -J_l^-1(e) Ad(T_a T_b^-1).
+  const sdk::SE3 T_a_b = T_a_world * T_b_world.inverse();
+  const Eigen::Matrix<double, 6, 1> e = (T_a_b * term.T_a_b.inverse()).log();
+  residual = term.sqrt_information * e;
+  if (J_a == nullptr && J_b == nullptr) return;
+  const Eigen::Matrix<double, 6, 6> SJ = term.sqrt_information * se3_left_jacobian_inverse(e);
+  if (J_a != nullptr) *J_a = SJ;
+  if (J_b != nullptr) *J_b = -SJ * se3_adjoint(T_a_b);
 }
 
 }  // namespace orbeez::orb

@@ -200,9 +200,9 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
                                      const BundleAdjustmentOptions& options = {},
                                      const std::vector<BaRelativePose>& relative = {});
 
-// The 6x6 Jacobians of the relative-pose residual (BaRelativePose) w.r.t. the left tangents of
-// T_a_world and T_b_world (T <- exp(xi) T), by central differences of sdk::SE3::log (a residual
-// evaluated a dozen times per term and iteration; a few hundred terms per BA).
+// The residual S log(T_a_world T_b_world^-1 T_a_b^-1) of a BaRelativePose and its 6x6 Jacobians
+// w.r.t. the left tangents of T_a_world and T_b_world (T <- exp(xi) T), in closed form through
+// se3_left_jacobian_inverse and se3_adjoint (either Jacobian pointer may be null).
 void relative_pose_residual(const sdk::SE3& T_a_world, const sdk::SE3& T_b_world, const BaRelativePose& term,
                             Eigen::Matrix<double, 6, 1>& residual, Eigen::Matrix<double, 6, 6>* J_a,
                             Eigen::Matrix<double, 6, 6>* J_b);
@@ -291,6 +291,10 @@ Eigen::Matrix<double, 6, 6> sqrt_information(const Eigen::Matrix<double, 6, 6>& 
 // The adjoint of T on sdk::SE3's tangent (translation, then rotation): exp(Ad(T) xi) = T exp(xi) T^-1,
 // Ad = [R, [t]x R; 0, R]. Moves a left-tangent information into another frame (DepthEdge).
 Eigen::Matrix<double, 6, 6> se3_adjoint(const sdk::SE3& T);
+
+// The inverse left Jacobian of SE(3) at a twist xi = (rho, phi), in closed form (Barfoot, "State
+// Estimation for Robotics", Sec. 7.1): log(exp(d) exp(xi)) = xi + J_l^-1(xi) d + O(|d|^2).
+Eigen::Matrix<double, 6, 6> se3_left_jacobian_inverse(const Eigen::Matrix<double, 6, 1>& xi);
 
 struct DepthAlignmentOptions {
   int iterations = 15;          // Gauss-Newton iterations
