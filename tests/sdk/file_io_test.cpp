@@ -69,6 +69,28 @@ TEST(SdkFileIo, AnUnwritableFolderIsAnIoErrorNamingThePath) {
   EXPECT_FALSE(called);
 }
 
+TEST(SdkFileIo, AFailedRenameIsAnIoErrorAndLeavesNoTemporary) {
+  // The target is a folder with a file in it: writing the temporary succeeds, rename(2) fails
+  // (EISDIR), and whatever was there must stay as it was.
+  const fs::path dir = scratch("rename");
+  const fs::path target = dir / "out.ply";
+  fs::create_directories(target);
+  { std::ofstream(target / "keep.txt") << "kept"; }
+  bool called = false;
+  const sdk::Status s = sdk::write_file_atomic(target.string(), [&](std::ostream& out) {
+    called = true;
+    out << "new";
+  });
+  EXPECT_TRUE(called);
+  EXPECT_EQ(s.code(), sdk::StatusCode::io_error);
+  EXPECT_NE(s.message().find("cannot move"), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find(target.string()), std::string::npos) << s.message();
+  EXPECT_TRUE(only_file_is(dir, "out.ply"));
+  EXPECT_TRUE(only_file_is(target, "keep.txt"));
+  EXPECT_EQ(read_all(target / "keep.txt"), "kept");
+  fs::remove_all(dir);
+}
+
 struct ParsedPly {
   std::size_t vertices = 0;
   std::vector<std::string> properties;
