@@ -24,9 +24,21 @@ configure_package_config_file(cmake/orbeez_sdkConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake
   INSTALL_DESTINATION ${ORBEEZ_SDK_CMAKE_DIR}
   PATH_VARS ORBEEZ_INSTALL_PLUGIN_DIR)
-# SDK major versions are incompatible with each other (the namespace changes).
+# SDK major versions are incompatible with each other (the namespace changes). The version is
+# version.h's, read here so the package (find_package(orbeez_sdk 1.4)) and the headers agree.
+file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/include/orbeez/sdk/version.h orbeez_sdk_version_lines
+  REGEX "^#define ORBEEZ_SDK_VERSION_(MAJOR|MINOR) [0-9]+$")
+foreach(line IN LISTS orbeez_sdk_version_lines)
+  string(REGEX REPLACE "^#define ORBEEZ_SDK_VERSION_(MAJOR|MINOR) ([0-9]+)$" "\\1;\\2" pair "${line}")
+  list(GET pair 0 part)
+  list(GET pair 1 number)
+  set(ORBEEZ_SDK_VERSION_${part} ${number})
+endforeach()
+if(NOT DEFINED ORBEEZ_SDK_VERSION_MAJOR OR NOT DEFINED ORBEEZ_SDK_VERSION_MINOR)
+  message(FATAL_ERROR "sdk/include/orbeez/sdk/version.h: ORBEEZ_SDK_VERSION_MAJOR/MINOR not found")
+endif()
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake
-  VERSION 1.1.0 COMPATIBILITY SameMajorVersion)
+  VERSION ${ORBEEZ_SDK_VERSION_MAJOR}.${ORBEEZ_SDK_VERSION_MINOR}.0 COMPATIBILITY SameMajorVersion)
 install(FILES
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfig.cmake
   ${CMAKE_CURRENT_BINARY_DIR}/orbeez_sdkConfigVersion.cmake

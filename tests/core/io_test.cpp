@@ -2,8 +2,11 @@
 
 #include <filesystem>
 #include <fstream>
+#include <string>
+#include <vector>
 
 #include "orbeez/framework/io.h"
+#include "orbeez/sdk/file_io.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -47,6 +50,74 @@ TEST(AtomicWrite, UnwritableFolderNamesTheProblem) {
   } catch (const std::runtime_error& e) {
     EXPECT_NE(std::string(e.what()).find("output.dir"), std::string::npos) << e.what();
   }
+}
+
+TEST(AtomicWrite, TheFixNamesTheCallersOption) {
+  try {
+    ensure_writable_dir("/proc/orbeez-not-writable", "choose another with --out");
+    FAIL() << "expected an error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("; choose another with --out"), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).find("output.dir"), std::string::npos) << e.what();
+  }
+}
+
+// A binary mesh as tsdf_map writes it: float x y z, then faces as a uchar count and int indices.
+std::string binary_mesh(int vertices, const std::vector<std::vector<int>>& faces) {
+  std::string bytes = "ply\nformat binary_little_endian 1.0\ncomment a test mesh\nelement vertex " +
+                      std::to_string(vertices) +
+                      "\nproperty float x\nproperty float y\nproperty float z\nelement face " +
+                      std::to_string(faces.size()) + "\nproperty list uchar int vertex_indices\nend_header\n";
+  for (int v = 0; v < vertices; ++v) {
+    const float xyz[3] = {static_cast<float>(v), 0.5f, -1.0f};
+    bytes.append(reinterpret_cast<const char*>(xyz), sizeof(xyz));
+  }
+  for (const auto& f : faces) {
+    bytes.push_back(static_cast<char>(f.size()));
+    for (int i : f) bytes.append(reinterpret_cast<const char*>(&i), sizeof(i));
+  }
+  return bytes;
+}
+
+TEST(PlyCheck, WholeFilesPassAndTruncatedOrForeignOnesAreNamed) {
+  const std::string dir = test::make_temp_dir("ply");
+  const auto write = [&](const std::string& name, const std::string& bytes) {
+    const std::string path = dir + "/" + name;
+    std::ofstream(path, std::ios::binary) << bytes;
+    return path;
+  };
+  const std::string mesh = binary_mesh(4, {{0, 1, 2}, {0, 2, 3}, {0, 1, 2, 3}});
+  EXPECT_EQ(ply_file_problem(write("mesh.ply", mesh)), "");
+  // Lists walked record by record: one byte short, or one byte over, is caught.
+  EXPECT_NE(ply_file_problem(write("short.ply", mesh.substr(0, mesh.size() - 1))).find("truncated"), std::string::npos);
+  EXPECT_NE(ply_file_problem(write("long.ply", mesh + "x")).find("1 bytes after"), std::string::npos);
+  // Cut in the vertices: the fixed-size element is checked before the faces are walked.
+  EXPECT_NE(ply_file_problem(write("cut.ply", mesh.substr(0, mesh.find("end_header") + 20))).find("truncated"),
+            std::string::npos);
+  EXPECT_NE(ply_file_problem(write("header.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 3\n"))
+                .find("no end_header"),
+            std::string::npos);
+  EXPECT_NE(ply_file_problem(write("garbage.ply", "GIF89a....")).find("not a PLY file"), std::string::npos);
+  EXPECT_NE(ply_file_problem(write("type.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 1\n"
+                                               "property quad x\nend_header\n"))
+                .find("unknown property type"),
+            std::string::npos);
+  EXPECT_NE(ply_file_problem(dir + "/missing.ply").find("cannot be opened"), std::string::npos);
+  // A header that declares more vertices than any file could hold is truncated, not an overflow.
+  EXPECT_NE(ply_file_problem(write("huge.ply", "ply\nformat binary_little_endian 1.0\nelement vertex "
+                                               "4000000000000000000\nproperty double x\nend_header\n"))
+                .find("truncated"),
+            std::string::npos);
+  const std::string ascii = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n2\n";
+  EXPECT_EQ(ply_file_problem(write("ascii.ply", ascii)), "");
+  EXPECT_NE(ply_file_problem(write("ascii_short.ply", ascii.substr(0, ascii.size() - 2))).find("truncated"),
+            std::string::npos);
+  // What the host's own writer produces passes.
+  sdk::PointCloud cloud;
+  cloud.positions = {{0, 0, 1}, {1, 2, 3}};
+  cloud.colors = {{255, 0, 0}, {0, 255, 0}};
+  ASSERT_TRUE(sdk::write_point_cloud_ply(dir + "/cloud.ply", cloud, "two points").is_ok());
+  EXPECT_EQ(ply_file_problem(dir + "/cloud.ply"), "");
 }
 
 TEST(ImageConversion, RgbBgrRoundTrip) {

@@ -2,6 +2,7 @@
 // make (config, dataset, plugin, output folder, command line) ends with exit code 2 and exactly one
 // line "error: ..." on stderr that names the problem, never with a crash, an uncaught exception or a
 // half-written result file.
+#include <algorithm>
 #include <fcntl.h>
 #include <gtest/gtest.h>
 #include <sys/stat.h>
@@ -284,6 +285,40 @@ TEST_F(CliBadInput, UnknownPluginSuggestsNearestName) {
       {"point_map", "did you mean 'points_map'"}, out);
 }
 
+// Set-up failures (a plugin refused, unknown or misconfigured) must not touch the output folder:
+// a fresh one is not left behind half made, and an earlier run's results stay whole.
+TEST_F(CliBadInput, ASetUpFailureLeavesNoFolderAndAnEarlierRunWhole) {
+  const std::string fresh = dir_ + "/fresh";
+  const std::string bad_param = write_config("bad_param.yaml", fresh, "[{plugin: points_map, params: {voxel_size: -1}}]");
+  expect_refusal(run_cli({"-q", "run", bad_param}), {"voxel_size"});
+  EXPECT_FALSE(fs::exists(fresh)) << "a run that never started left its output folder";
+  expect_refusal(run_cli({"-q", "run", write_config("unknown.yaml", fresh, "[{plugin: point_map}]")}),
+                 {"point_map"});
+  EXPECT_FALSE(fs::exists(fresh));
+
+  const std::string out = dir_ + "/good";
+  ASSERT_EQ(run_cli({"-q", "run", write_config("good.yaml", out)}).exit_code, 0);
+  const std::string metrics = read_file(out + "/metrics.json");
+  const std::string resolved = read_file(out + "/config.resolved.yaml");
+  ASSERT_FALSE(metrics.empty());
+  std::vector<std::string> before;
+  for (const auto& e : fs::recursive_directory_iterator(out)) before.push_back(e.path().string());
+  std::sort(before.begin(), before.end());
+  // Overwriting it with a config whose set-up fails: a bad parameter, then a map of another name
+  // (its maps/<name> folder would be new).
+  for (const std::string& maps : {std::string("[{plugin: points_map, name: points, params: {voxel_size: -1}}]"),
+                                  std::string("[{plugin: points_map, name: other, params: {voxel_size: -1}}]")}) {
+    const std::string config = write_config("overwrite.yaml", out, maps);
+    expect_refusal(run_cli({"-q", "run", config, "--set", "output.overwrite=true"}), {"voxel_size"}, out);
+    EXPECT_EQ(read_file(out + "/metrics.json"), metrics) << "the earlier run's metrics.json changed";
+    EXPECT_EQ(read_file(out + "/config.resolved.yaml"), resolved) << "the earlier run's config changed";
+    std::vector<std::string> after;
+    for (const auto& e : fs::recursive_directory_iterator(out)) after.push_back(e.path().string());
+    std::sort(after.begin(), after.end());
+    EXPECT_EQ(after, before) << "files came or went in the earlier run's folder";
+  }
+}
+
 TEST_F(CliBadInput, AbiMismatchedPluginNamesBothVersions) {
   REQUIRE_FIXTURE("bad_sdk_major");
   const std::string out = dir_ + "/out";
@@ -440,6 +475,32 @@ TEST_F(CliBadInput, CompareWithOneBadConfigRunsNothing) {
       << "compare created its folder (or started a run) before checking every config";
 }
 
+// A plugin parameter out of range in the second variant is found before the first row runs, and
+// the error names the variant, not a --set the user never typed.
+TEST_F(CliBadInput, CompareChecksEveryVariantsPluginParametersFirst) {
+  const std::string config = write_config("base.yaml", dir_ + "/unused");
+  const std::string out = dir_ + "/compare";
+  expect_refusal(run_cli({"-q", "compare", config, "--variant", "a:", "--variant",
+                          "b: maps.0.params.voxel_size=-1", "--out", out}),
+                 {"compare row 'base/b'", "voxel_size", "--variant 'b'"}, out);
+  EXPECT_FALSE(fs::exists(out)) << "compare ran (or created) something before checking every row";
+  expect_refusal(run_cli({"-q", "compare", config, "--variant", "a:", "--variant", "b: maps.0.plugin=point_map",
+                          "--out", out}),
+                 {"compare row 'base/b'", "point_map", "did you mean 'points_map'"}, out);
+  EXPECT_FALSE(fs::exists(out));
+  expect_refusal(run_cli({"-q", "compare", config, "--variant", "b: pipeline.sead=1", "--out", out}),
+                 {"--variant 'b': pipeline.sead=1", "did you mean 'pipeline.seed'"});
+}
+
+TEST_F(CliBadInput, SynthOptionsOutOfRange) {
+  // The fix names synth's own flags (it reads no config), and an absurd size is refused before
+  // any allocation rather than ending in bad_alloc.
+  expect_refusal(run_cli({"-q", "synth", "--out", dir_ + "/s", "--frames", "0"}), {"frames", "orbeez synth"});
+  expect_refusal(run_cli({"-q", "synth", "--out", dir_ + "/s", "--width", "100000", "--height", "100000"}),
+                 {"at most 16384", "--width"});
+  EXPECT_FALSE(fs::exists(dir_ + "/s"));
+}
+
 TEST_F(CliBadInput, SynthToUnwritableFolder) {
   write_file(dir_ + "/a_file", "x");
   expect_refusal(run_cli({"-q", "synth", "--out", dir_ + "/a_file/seq", "--frames", "3", "--width", "64",
@@ -467,6 +528,32 @@ TEST_F(CliBadInput, PluginThrowingDuringRun) {
     expect_refusal(run_cli({"-q", "run", config}, fixture_env()), {"map"}, out);
     EXPECT_FALSE(fs::exists(out + "/metrics.json"));
   }
+}
+
+// A map failing early in a realtime run stops it (tracking does not run on to the end of the
+// sequence) and the trajectory tracked so far is kept, with no metrics.json.
+TEST_F(CliBadInput, AFailingMapStopsARealtimeRunAndKeepsTheTrajectory) {
+  REQUIRE_FIXTURE("throwing_map");
+  const std::string out = dir_ + "/out";
+  const std::string config = dir_ + "/long.yaml";
+  // 150 frames paced at 30 fps: 5 s of tracking if nothing stopped it.
+  write_file(config,
+             "dataset:\n  format: synthetic\n  sensor: rgbd\n"
+             "  synthetic: {seed: 3, frames: 150, width: 64, height: 48, path: orbit}\n"
+             "frontend: {plugin: replay_frontend}\n"
+             "maps: [{plugin: throwing_map, params: {throw_in: add_keyframe}}]\n"
+             "pipeline: {mode: realtime, pace: dataset}\n"
+             "output: {dir: " + out + "}\n");
+  expect_refusal(run_cli({"-q", "run", config}, fixture_env()), {"fixture threw in add_keyframe"}, out);
+  EXPECT_FALSE(fs::exists(out + "/metrics.json")) << "a failed run must not look finished";
+  ASSERT_TRUE(fs::exists(out + "/trajectory.txt")) << "the trajectory tracked so far was not kept";
+  ASSERT_TRUE(fs::exists(out + "/frames.csv"));
+  std::ifstream frames(out + "/frames.csv");
+  std::string line;
+  int rows = -1;  // the header
+  while (std::getline(frames, line)) ++rows;
+  EXPECT_GT(rows, 0);
+  EXPECT_LT(rows, 150) << "tracking ran on to the end of the sequence after the map had failed";
 }
 
 TEST_F(CliBadInput, FailedRerunLeavesNoStaleMetrics) {

@@ -12,6 +12,8 @@
 #include <nlohmann/json.hpp>
 
 #include "orbeez/framework/config.h"
+#include "orbeez/framework/registry.h"
+#include "orbeez/framework/run.h"
 #include "orbeez/framework/trajectory.h"
 #include "test_support.h"
 
@@ -102,10 +104,12 @@ output: {dir: )" + dir + "/run}\n");
   for (const char* key : {"tracking_fps", "track_ms_mean", "keyframes_dropped", "wall_time_s", "peak_rss_bytes"}) {
     EXPECT_TRUE(m.contains(key)) << key;
   }
-  // The resolved config reproduces the run's config.
-  const RunConfig original = load_config(config);
+  // The resolved config is the run's config with each plugin's defaults written out.
+  const Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const RunConfig original = with_plugin_defaults(load_config(config), registry);
   const RunConfig resolved = load_config(run + "/config.resolved.yaml");
   EXPECT_TRUE(original == resolved);
+  EXPECT_GT(resolved.frontend.params.size(), load_config(config).frontend.params.size());
 
   // `orbeez eval RUN_DIR` recomputes the same numbers from the saved map.
   const CommandResult e = orbeez("eval " + run);
@@ -424,7 +428,7 @@ output: {dir: unused}
     const std::string snapshot = dir + "/cmp/configs/" + row + ".yaml";
     ASSERT_TRUE(fs::exists(snapshot)) << snapshot;
     const RunConfig ran = load_config(dir + "/cmp/" + row + "/config.resolved.yaml");
-    RunConfig expected = load_config(snapshot);
+    RunConfig expected = with_plugin_defaults(load_config(snapshot), Registry({ORBEEZ_BUILD_PLUGIN_DIR}));
     expected.output = ran.output;
     EXPECT_EQ(ran, expected) << row;
   }

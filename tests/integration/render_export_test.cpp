@@ -121,7 +121,42 @@ TEST_F(RenderExport, ExportWritesCloudsAndMeshes) {
   EXPECT_GT(fs::file_size(*dir_ + "/export/pts_dense.ply"), 1000u);
   // Nothing half-written left behind.
   for (const auto& e : fs::directory_iterator(*dir_ + "/export")) {
-    EXPECT_NE(e.path().extension(), ".tmp") << e.path();
+    EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
+  }
+}
+
+// export checks what it copies and loads every map before it writes anything: a truncated or
+// foreign sparse.ply, or a map that does not load, is one error line and no export folder.
+TEST_F(RenderExport, ExportOfABrokenRunWritesNothing) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  const auto broken_copy = [&](const std::string& name) {
+    const std::string copy = *dir_ + "/" + name;
+    fs::remove_all(copy);
+    fs::copy(run(), copy, fs::copy_options::recursive);
+    return copy;
+  };
+  std::string out;
+  {
+    const std::string copy = broken_copy("truncated");
+    const auto size = fs::file_size(copy + "/sparse.ply");
+    ASSERT_GT(size, 200u);
+    fs::resize_file(copy + "/sparse.ply", size / 2);
+    EXPECT_EQ(run_orbeez("export " + copy, &out), 2) << out;
+    EXPECT_NE(out.find("error: '" + copy + "/sparse.ply' is truncated"), std::string::npos) << out;
+    EXPECT_FALSE(fs::exists(copy + "/export")) << "a failed export left its folder";
+  }
+  {
+    const std::string copy = broken_copy("garbage");
+    std::ofstream(copy + "/sparse.ply", std::ios::trunc) << "not a point cloud at all\n";
+    EXPECT_EQ(run_orbeez("export " + copy, &out), 2) << out;
+    EXPECT_NE(out.find("sparse.ply' is not a PLY file"), std::string::npos) << out;
+    EXPECT_FALSE(fs::exists(copy + "/export"));
+  }
+  {
+    const std::string copy = broken_copy("no_maps");
+    fs::remove_all(copy + "/maps");
+    EXPECT_EQ(run_orbeez("export " + copy, &out), 2) << out;
+    EXPECT_FALSE(fs::exists(copy + "/export")) << "export wrote sparse.ply before the maps loaded";
   }
 }
 
@@ -136,6 +171,13 @@ TEST_F(RenderExport, BadInputIsOneErrorLine) {
   EXPECT_NE(out.find("no loadable map named 'nosuchmap'"), std::string::npos) << out;
   EXPECT_EQ(run_orbeez("render " + run() + " --scale 0", &out), 2);
   EXPECT_NE(out.find("--scale"), std::string::npos) << out;
+  EXPECT_EQ(run_orbeez("render " + run() + " --stride 0 --no-video", &out), 2);
+  EXPECT_NE(out.find("--stride"), std::string::npos) << out;
+  // A file where the output folder should go: the fix names render's own option.
+  std::ofstream(*dir_ + "/a_file") << "x";
+  EXPECT_EQ(run_orbeez("render " + run() + " --no-video --out " + *dir_ + "/a_file/r", &out), 2);
+  EXPECT_NE(out.find("choose another with --out"), std::string::npos) << out;
+  EXPECT_EQ(out.find("--set output.dir"), std::string::npos) << out;
   EXPECT_EQ(run_orbeez("export " + *dir_ + "/nowhere", &out), 2);
   EXPECT_NE(out.find("is not a run folder"), std::string::npos) << out;
 }

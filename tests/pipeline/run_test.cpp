@@ -148,6 +148,71 @@ TEST(RunPipeline, RealtimeRunUsesThreadsAndCompletes) {
   EXPECT_LT(r.metrics["ate_rmse_m"].get<double>(), 1e-9);
 }
 
+// on_full: block makes every keyframe the drop policy withholds: the front end is never told the
+// maps are busy, the push waits for room, and the map receives as many keyframes as a sequential
+// run makes. The map (the throwing_map fixture, throwing nowhere) takes 40 ms a keyframe, so the
+// keyframe queue of one is full most of the time; with drop that costs keyframes.
+TEST(RunPipeline, RealtimeWithOnFullBlockWithholdsNoKeyframe) {
+#ifndef ORBEEZ_TEST_PLUGIN_DIR
+  GTEST_SKIP() << "fixture plugins not configured";
+#else
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR, ORBEEZ_TEST_PLUGIN_DIR});
+  if (!registry.find("throwing_map")) GTEST_SKIP() << "fixture plugin throwing_map not built (test_fixture_plugins)";
+  const auto config_for = [](const std::string& mode, QueueFullPolicy on_full) {
+    RunConfig config = small_config(test::make_temp_dir("run-" + mode), mode);
+    config.maps[0].plugin = "throwing_map";
+    config.maps[0].params = {{"keyframe_ms", RawParam::scalar("40")}};
+    config.pipeline.keyframe_queue = 1;
+    config.pipeline.on_full = on_full;
+    config.evaluation.enabled = false;
+    return config;
+  };
+  const RunSummary sequential = run_pipeline(config_for("sequential", QueueFullPolicy::drop), registry);
+  const RunSummary drop = run_pipeline(config_for("realtime", QueueFullPolicy::drop), registry);
+  const RunSummary block = run_pipeline(config_for("realtime", QueueFullPolicy::block), registry);
+  ASSERT_GT(sequential.metrics["keyframes"].get<int>(), 5);
+  EXPECT_GT(drop.metrics["keyframes_dropped"].get<int>(), 0) << "the map was never busy: the test shows nothing";
+  EXPECT_EQ(block.metrics["keyframes_dropped"], 0);
+  EXPECT_EQ(block.metrics["keyframes"], sequential.metrics["keyframes"]);
+  EXPECT_EQ(block.metrics["map_points_keyframes"], sequential.metrics["keyframes"]);
+#endif
+}
+
+// config.resolved.yaml names every parameter each plugin ran with, the defaults it was not given
+// included, and it is itself a config that runs the same job.
+TEST(RunPipeline, ResolvedConfigRecordsEveryPluginDefault) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const std::string out = test::make_temp_dir("run-resolved");
+  run_pipeline(small_config(out, "sequential"), registry);
+  const RunConfig resolved = load_config(out + "/config.resolved.yaml");
+  const auto has = [](const RawParams& params, const std::string& name) {
+    for (const auto& [key, value] : params)
+      if (key == name) return true;
+    return false;
+  };
+  const PluginInfo* frontend = registry.find("replay_frontend");
+  const PluginInfo* map = registry.find("points_map");
+  ASSERT_TRUE(frontend && map);
+  for (const auto& spec : frontend->param_specs()) EXPECT_TRUE(has(resolved.frontend.params, spec.name)) << spec.name;
+  for (const auto& spec : map->param_specs()) EXPECT_TRUE(has(resolved.maps.at(0).params, spec.name)) << spec.name;
+  // What the config gave stays as given (keyframe_every 4, voxel_size 0.05), not the defaults.
+  for (const auto& [key, value] : resolved.frontend.params) {
+    if (key == "keyframe_every") {
+      EXPECT_EQ(value.text, "4");
+    }
+  }
+  for (const auto& [key, value] : resolved.maps.at(0).params) {
+    if (key == "voxel_size") {
+      EXPECT_EQ(value.text, "0.05");
+    }
+  }
+  // Rerunning the resolved config gives the same trajectory.
+  RunConfig again = resolved;
+  again.output.dir = test::make_temp_dir("run-resolved-again");
+  run_pipeline(again, registry);
+  EXPECT_EQ(read_file(again.output.dir + "/trajectory.txt"), read_file(out + "/trajectory.txt"));
+}
+
 TEST(RunPipeline, RealtimePacedAtTheDatasetRate) {
   Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
   const std::string out = test::make_temp_dir("run-paced");

@@ -2,10 +2,12 @@
 // image) but throws from the entry point named by its `throw_in` parameter, so tests can check
 // that every exception comes back to the host as a Status and nothing crashes. Renders at a time
 // (SDK 1.4) append the time to render_times.txt in the map's folder, so tests see what the host
-// passed.
+// passed. `keyframe_ms` makes add_keyframe take that long, a map too slow for the keyframe rate.
+#include <chrono>
 #include <fstream>
 #include <iomanip>
 #include <stdexcept>
+#include <thread>
 
 #include "orbeez/sdk/orbeez_sdk.h"
 
@@ -16,6 +18,8 @@ class ThrowingMap : public Map {
  public:
   Status configure(const ParamSet& params, HostContext& host) override {
     throw_in_ = params.get_string("throw_in");
+    // Optional: the conformance tests configure it with throw_in alone.
+    keyframe_ms_ = params.has("keyframe_ms") ? params.get_real("keyframe_ms") : 0.0;
     deterministic_ = host.deterministic();  // reported in stats: the host's SDK 1.2 promise, tested
     dir_ = host.output_dir();
     maybe_throw("configure");
@@ -23,6 +27,7 @@ class ThrowingMap : public Map {
   }
   Status add_keyframe(const KeyframePtr& keyframe) override {
     maybe_throw("add_keyframe");
+    if (keyframe_ms_ > 0) std::this_thread::sleep_for(std::chrono::duration<double, std::milli>(keyframe_ms_));
     ids_.push_back(keyframe->id);
     return Status::ok();
   }
@@ -66,6 +71,7 @@ class ThrowingMap : public Map {
     if (throw_in_ == where) throw std::runtime_error(std::string("fixture threw in ") + where);
   }
   std::string throw_in_;
+  double keyframe_ms_ = 0;
   std::string dir_;
   bool deterministic_ = false;
   std::vector<std::uint64_t> ids_;
@@ -73,6 +79,7 @@ class ThrowingMap : public Map {
 
 const ParamSpec kParams[] = {
     {"throw_in", ParamType::string, "", "entry point that throws (configure, step, step_bad_alloc, render, ...)"},
+    {"keyframe_ms", ParamType::real, "0", "milliseconds each add_keyframe takes", 0.0, 10000.0},
 };
 
 }  // namespace

@@ -37,6 +37,12 @@ fi
 [[ -f "$prefix/include/orbeez/sdk/orbeez_sdk.h" ]] || fail "SDK headers not installed"
 config=$(find "$prefix" -name orbeez_sdkConfig.cmake | head -n 1)
 [[ -n "$config" ]] || fail "orbeez_sdkConfig.cmake not installed"
+# The package version is the headers' (find_package(orbeez_sdk 1.4) must accept an SDK 1.4).
+major=$(sed -n 's/^#define ORBEEZ_SDK_VERSION_MAJOR \([0-9]*\)$/\1/p' "$prefix/include/orbeez/sdk/version.h")
+minor=$(sed -n 's/^#define ORBEEZ_SDK_VERSION_MINOR \([0-9]*\)$/\1/p' "$prefix/include/orbeez/sdk/version.h")
+[[ -n "$major" && -n "$minor" ]] || fail "no SDK version in the installed version.h"
+grep -q "set(PACKAGE_VERSION \"$major.$minor.0\")" "$(dirname "$config")/orbeez_sdkConfigVersion.cmake" \
+  || fail "orbeez_sdkConfigVersion.cmake does not say the headers' version $major.$minor"
 # The SDK boundary: only SDK headers are public, nothing of the framework.
 extra_headers=$(find "$prefix/include" -type f ! -path "$prefix/include/orbeez/sdk/*")
 [[ -z "$extra_headers" ]] || fail "headers outside orbeez/sdk installed: $extra_headers"

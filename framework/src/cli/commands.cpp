@@ -295,18 +295,34 @@ int compare_command(const CompareArgs& args, const char* argv0) {
   // Each job's config is resolved now, with --set for every config, then the variant's.
   std::vector<RunConfig> jobs;
   std::vector<std::string> names;
+  const Registry registry;
   for (const auto& c : args.configs) {
     for (const auto& v : variants) {
       std::vector<std::string> overrides = args.overrides;
       overrides.insert(overrides.end(), v.overrides.begin(), v.overrides.end());
-      RunConfig job = load_config(c, overrides);
       std::string name = fs::path(c).stem().string() + (v.name.empty() ? "" : "/" + v.name);
       while (std::count(names.begin(), names.end(), name)) name += "_";
+      try {
+        RunConfig job = load_config(c, overrides);
+        // The plugins and their parameters too (a value out of range in the last variant must
+        // not surface after the other rows ran).
+        check_run_plugins(job, registry);
+        jobs.push_back(std::move(job));
+      } catch (const std::runtime_error& e) {
+        // The config parser labels every override "--set"; name the variant it came from.
+        std::string message = e.what();
+        for (const std::string& item : v.overrides) {
+          const std::string as_set = "--set " + item;
+          const std::string as_variant = "--variant '" + v.name + "': " + item;
+          for (auto at = message.find(as_set); at != std::string::npos; at = message.find(as_set, at + as_variant.size()))
+            message.replace(at, as_set.size(), as_variant);
+        }
+        throw UsageError("compare row '" + name + "': " + message);
+      }
       names.push_back(name);
-      jobs.push_back(std::move(job));
     }
   }
-  ensure_writable_dir(args.out);
+  ensure_writable_dir(args.out, "choose another with --out");
   // Every run reads the config as it was when the compare started, not the file at the time its
   // turn comes (a config edited during an hour-long compare would otherwise change later rows):
   // the resolved configs (dataset paths absolute, overrides applied) are written to

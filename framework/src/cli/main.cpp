@@ -48,7 +48,8 @@ int main(int argc, char** argv) {
   eval->add_option("--groundtruth", eval_args.groundtruth, "ground-truth trajectory file, or a dataset folder");
   eval->add_option("--align", eval_args.align, "se3 | sim3 | none (default se3)")
       ->check(CLI::IsMember({"se3", "sim3", "none"}));
-  eval->add_option("--max-dt", eval_args.max_dt, "timestamp association tolerance in seconds (default 0.02)");
+  eval->add_option("--max-dt", eval_args.max_dt, "timestamp association tolerance in seconds (default 0.02)")
+      ->check(CLI::NonNegativeNumber);
   eval->add_option("--rpe-delta", eval_args.rpe_delta_s, "RPE frame spacing in seconds (default 1)");
   eval->add_option("--json", eval_args.json, "also write the metrics to this JSON file");
   eval->add_option("--plot", eval_args.plot, "also write a trajectory plot (PNG)");
@@ -86,7 +87,8 @@ int main(int argc, char** argv) {
                      "TUM trajectory in the map's frame (default: the ground truth, aligned as in evaluation)");
   render->add_option("--out", render_args.out, "output folder (default RUN_DIR/render)");
   render->add_option("--scale", render_args.scale, "image scale of the dataset camera (default 1)");
-  render->add_option("--stride", render_args.stride, "render every N-th pose (default 1)");
+  render->add_option("--stride", render_args.stride, "render every N-th pose (default 1)")
+      ->check(CLI::PositiveNumber);
   render->add_option("--map", render_args.map, "render only this map");
   render->add_flag("--no-video", render_args.no_video, "write PNGs only, even when ffmpeg is present");
 

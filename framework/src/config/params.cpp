@@ -194,6 +194,18 @@ sdk::ParamSet validate_params(const std::string& plugin_name, const sdk::ParamSp
   return set;
 }
 
+RawParams with_declared_defaults(const sdk::ParamSpec* specs, std::size_t count, const RawParams& raw) {
+  RawParams out = raw;
+  for (std::size_t i = 0; i < count && specs; ++i) {
+    const sdk::ParamSpec& spec = specs[i];
+    if (!spec.name) continue;
+    const bool given = std::any_of(raw.begin(), raw.end(), [&](const auto& p) { return p.first == spec.name; });
+    RawParam value;
+    if (!given && parse_default(spec.default_value, value)) out.emplace_back(spec.name, std::move(value));
+  }
+  return out;
+}
+
 std::string format_param_value(const sdk::ParamValue& value) {
   struct Formatter {
     std::string operator()(bool v) const { return v ? "true" : "false"; }

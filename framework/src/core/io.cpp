@@ -3,9 +3,12 @@
 #include <unistd.h>  // access
 
 #include <cerrno>
+#include <cstdint>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
+#include <vector>
 #include <stdexcept>
 
 #include <opencv2/imgcodecs.hpp>
@@ -37,17 +40,136 @@ void write_image_atomic(const std::string& path, const cv::Mat& image) {
   });
 }
 
-void ensure_writable_dir(const std::string& path) {
+void ensure_writable_dir(const std::string& path, const std::string& fix) {
   std::error_code ec;
   fs::create_directories(path, ec);
-  if (ec) {
-    throw std::runtime_error("output folder '" + path + "' cannot be created: " + ec.message() +
-                             "; choose another with --set output.dir=...");
-  }
+  if (ec) throw std::runtime_error("output folder '" + path + "' cannot be created: " + ec.message() + "; " + fix);
   if (::access(path.c_str(), W_OK) != 0) {
-    throw std::runtime_error("output folder '" + path + "' is not writable: " + std::strerror(errno) +
-                             "; choose another with --set output.dir=...");
+    throw std::runtime_error("output folder '" + path + "' is not writable: " + std::strerror(errno) + "; " + fix);
   }
+}
+
+namespace {
+// Bytes of a PLY scalar type (both spellings of the 1.0 spec), 0 for an unknown name.
+int ply_type_size(const std::string& type) {
+  if (type == "char" || type == "uchar" || type == "int8" || type == "uint8") return 1;
+  if (type == "short" || type == "ushort" || type == "int16" || type == "uint16") return 2;
+  if (type == "int" || type == "uint" || type == "float" || type == "int32" || type == "uint32" ||
+      type == "float32")
+    return 4;
+  if (type == "double" || type == "float64") return 8;
+  return 0;
+}
+
+struct PlyProperty {
+  int size = 0;        // scalar bytes, or the list's item bytes
+  int count_size = 0;  // > 0 for a list: bytes of its count
+};
+struct PlyElement {
+  std::string name;
+  std::uint64_t count = 0;
+  std::vector<PlyProperty> properties;
+};
+}  // namespace
+
+std::string ply_file_problem(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return "cannot be opened";
+  std::string line;
+  if (!std::getline(in, line) || line != "ply") return "is not a PLY file (no 'ply' first line)";
+  std::string format;
+  std::vector<PlyElement> elements;
+  bool ended = false;
+  while (std::getline(in, line)) {
+    std::istringstream words(line);
+    std::string key;
+    words >> key;
+    if (key == "end_header") {
+      ended = true;
+      break;
+    }
+    if (key == "format") {
+      words >> format;
+    } else if (key == "element") {
+      PlyElement e;
+      if (!(words >> e.name >> e.count)) return "has a malformed element line: '" + line + "'";
+      elements.push_back(e);
+    } else if (key == "property") {
+      if (elements.empty()) return "declares a property before any element";
+      std::string type;
+      words >> type;
+      PlyProperty prop;
+      if (type == "list") {
+        std::string count_type, item_type;
+        words >> count_type >> item_type;
+        prop.count_size = ply_type_size(count_type);
+        prop.size = ply_type_size(item_type);
+        if (prop.count_size == 0 || prop.size == 0) return "has an unknown list type: '" + line + "'";
+      } else {
+        prop.size = ply_type_size(type);
+        if (prop.size == 0) return "has an unknown property type: '" + line + "'";
+      }
+      elements.back().properties.push_back(prop);
+    } else if (key != "comment" && key != "obj_info" && !key.empty()) {
+      return "has an unknown header line: '" + line + "'";
+    }
+  }
+  if (!ended) return "is truncated in its header (no end_header)";
+  if (format == "ascii") {
+    std::uint64_t records = 0, lines = 0;
+    for (const PlyElement& e : elements) records += e.count;
+    while (std::getline(in, line))
+      if (line.find_first_not_of(" \t\r") != std::string::npos) ++lines;
+    if (lines < records) {
+      return "is truncated: the header declares " + std::to_string(records) + " records, the body holds " +
+             std::to_string(lines) + " lines";
+    }
+    return "";
+  }
+  if (format != "binary_little_endian") return "has an unsupported format '" + format + "'";
+  const std::streamoff body = in.tellg();
+  in.seekg(0, std::ios::end);
+  const std::streamoff end = in.tellg();
+  std::streamoff at = body;
+  for (const PlyElement& e : elements) {
+    bool fixed = true;
+    std::streamoff record = 0;
+    for (const PlyProperty& p : e.properties) {
+      if (p.count_size > 0) fixed = false;
+      record += p.size;
+    }
+    if (fixed) {
+      // Guards the product against a header that declares more than any file could hold.
+      if (record > 0 && e.count > static_cast<std::uint64_t>(end - at) / static_cast<std::uint64_t>(record)) {
+        return "is truncated: element '" + e.name + "' needs " + std::to_string(e.count) + " records of " +
+               std::to_string(record) + " bytes";
+      }
+      at += static_cast<std::streamoff>(e.count) * record;
+      continue;
+    }
+    in.seekg(at);
+    for (std::uint64_t r = 0; r < e.count; ++r) {
+      for (const PlyProperty& p : e.properties) {
+        if (p.count_size == 0) {
+          at += p.size;
+          continue;
+        }
+        if (at + p.count_size > end) return "is truncated in element '" + e.name + "'";
+        in.seekg(at);
+        std::uint64_t n = 0;  // little-endian count of up to 8 bytes
+        unsigned char bytes[8] = {};
+        in.read(reinterpret_cast<char*>(bytes), p.count_size);
+        for (int b = p.count_size - 1; b >= 0; --b) n = (n << 8) | bytes[b];
+        at += p.count_size + static_cast<std::streamoff>(n) * p.size;
+      }
+      if (at > end) return "is truncated in element '" + e.name + "'";
+    }
+  }
+  if (at > end) return "is truncated: the header declares more data than the file holds";
+  if (at < end) {
+    return "has " + std::to_string(end - at) + " bytes after the data its header declares (corrupt or not this format)";
+  }
+  return "";
 }
 
 cv::Mat to_bgr_mat(const sdk::ColorView& rgb) {

@@ -18,12 +18,14 @@ namespace orbeez {
 namespace {
 namespace fs = std::filesystem;
 
-void validate(const SyntheticOptions& o) {
-  const auto fail = [](const std::string& what) {
-    throw DatasetError("synthetic dataset: " + what + "; fix dataset.synthetic in the config");
-  };
+// `fix` names where the options came from: the config's dataset.synthetic, or `orbeez synth`'s flags.
+void validate(const SyntheticOptions& o, const std::string& fix = "fix dataset.synthetic in the config") {
+  const auto fail = [&](const std::string& what) { throw DatasetError("synthetic dataset: " + what + "; " + fix); };
   if (o.frames == 0) fail("frames must be at least 1");
   if (o.width < 8 || o.height < 8) fail("width and height must be at least 8 pixels");
+  // A frame is rendered in memory (colour, depth and the renderer's buffers, ~40 bytes a pixel):
+  // 16384 a side is 10 GB, beyond that the allocation fails.
+  if (o.width > 16384 || o.height > 16384) fail("width and height must be at most 16384 pixels");
   if (!(o.fps > 0.0)) fail("fps must be positive");
   if (!(o.fov_x_deg > 1.0 && o.fov_x_deg < 170.0)) fail("fov_x_deg must be between 1 and 170 degrees");
   if (o.path != "orbit" && o.path != "sweep") fail("path '" + o.path + "' is unknown (use orbit or sweep)");
@@ -108,11 +110,11 @@ void make_output_dirs(const std::string& out_dir) {
     fs::create_directories(dir, ec);
     if (ec) {
       throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': creating '" +
-                               dir.string() + "' failed: " + ec.message());
+                               dir.string() + "' failed: " + ec.message() + "; choose another with --out");
     }
     if (::access(dir.c_str(), W_OK) != 0) {
       throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': '" + dir.string() +
-                               "' is not writable: " + std::strerror(errno));
+                               "' is not writable: " + std::strerror(errno) + "; choose another with --out");
     }
   }
 }
@@ -129,6 +131,7 @@ void write_synthetic_sequence(const SyntheticOptions& options, const std::string
   DatasetOptions dataset_options;
   dataset_options.format = "synthetic";
   dataset_options.sensor = sdk::SensorType::rgbd;
+  validate(options, "fix the option of orbeez synth (--frames, --width, --height, --fps, --path, --noise)");
   const SyntheticDataset dataset(options, dataset_options);
   make_output_dirs(out_dir);
   const fs::path root(out_dir);

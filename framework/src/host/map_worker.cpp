@@ -46,6 +46,7 @@ void MapWorker::execute(Task& task) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (!status.is_ok() && error_.is_ok()) {
     error_ = sdk::Status(status.code(), "map '" + name_ + "' " + task.what + ": " + status.message());
+    if (on_error_) on_error_();
   }
   if (task.is_input) idle_ = false;  // new input means the map has work again
 }
@@ -166,6 +167,7 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   idle_ = result.idle;
   if (!status.is_ok() && error_.is_ok()) {
     error_ = sdk::Status(status.code(), "map '" + name_ + "' step: " + status.message());
+    if (on_error_) on_error_();
   }
   // Checkpoints this step passed: one evaluation even if a long step passed several (the map is
   // the same for all of them; the later ones are skipped rather than recorded at a wrong time).
@@ -179,10 +181,10 @@ void MapWorker::do_step(double seconds, std::uint64_t iterations) {
   const double wall = std::chrono::duration<double>(t1 - start_time_).count();
   evaluating_ = true;
   drained_cv_.notify_all();  // blocked producers may queue while the evaluation runs
+  const auto t_evaluation = std::chrono::steady_clock::now();
+  evaluation_start_ = t_evaluation;  // under the lock: counters() reads it
   lock.unlock();
   bool done = false;
-  const auto t_evaluation = std::chrono::steady_clock::now();
-  evaluation_start_ = t_evaluation;
   {
     std::lock_guard<std::recursive_mutex> call(call_mutex_);
     done = on_checkpoint_(

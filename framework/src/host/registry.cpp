@@ -207,7 +207,7 @@ const PluginInfo* Registry::find(const std::string& name) const {
   return nullptr;
 }
 
-sdk::Plugin* Registry::create_raw(const std::string& name, sdk::PluginKind kind, PluginDeleter& deleter) const {
+const PluginInfo& Registry::require(const std::string& name, sdk::PluginKind kind) const {
   const PluginInfo* info = find(name);
   if (!info) {
     for (const auto& r : rejected_) {
@@ -232,9 +232,15 @@ sdk::Plugin* Registry::create_raw(const std::string& name, sdk::PluginKind kind,
     throw RegistryError("plugin '" + name + "' is a " + sdk::to_string(info->kind) + " plugin, but a " +
                         sdk::to_string(kind) + " plugin is needed here");
   }
+  return *info;
+}
+
+sdk::Plugin* Registry::create_raw(const std::string& name, sdk::PluginKind kind, PluginDeleter& deleter) const {
+  const PluginInfo* info = &require(name, kind);
   const Entry& entry = *entries_[static_cast<std::size_t>(info - plugins_.data())];
   sdk::Plugin* plugin = entry.create();
-  if (!plugin) throw RegistryError("plugin '" + name + "' failed to create an instance (out of memory?)");
+  if (!plugin) throw RegistryError("plugin '" + name + "' failed to create an instance (its create function returned null); "
+                                            "rebuild it, or report it to its author");
   deleter = PluginDeleter(entry.library, entry.destroy);
   return plugin;
 }

@@ -1,5 +1,7 @@
 // `orbeez render RUN_DIR` and `orbeez export RUN_DIR` (orbeez/framework/run.h): both rebuild the
 // run's maps from their snapshots (Map::load), so they work on any finished run folder.
+#include <unistd.h>  // getpid
+
 #include <algorithm>
 #include <atomic>
 #include <cstdlib>
@@ -89,7 +91,7 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
 
   RenderRunResult result;
   result.out_dir = options.out_dir.empty() ? run_dir + "/render" : fs::absolute(options.out_dir).string();
-  ensure_writable_dir(result.out_dir);
+  ensure_writable_dir(result.out_dir, "choose another with --out");
   const sdk::Camera camera = dataset->camera().scaled(options.scale);
   const std::size_t stride = std::max<std::size_t>(1, options.stride);
   const std::size_t total = (poses.size() + stride - 1) / stride;
@@ -153,41 +155,63 @@ std::vector<std::string> export_run_dir(const std::string& run_dir_in, const Reg
   const RunConfig config = load_run_config(run_dir_in);
   const std::string run_dir = fs::absolute(run_dir_in).string();
   const std::string out_dir = out_dir_in.empty() ? run_dir + "/export" : fs::absolute(out_dir_in).string();
-  ensure_writable_dir(out_dir);
-  std::vector<std::string> files;
   std::error_code ec;
-  const auto copy = [&](const std::string& from, const std::string& to) {
-    // Copy to a temporary name, then rename: the export folder never holds half a file.
-    const std::string tmp = to + ".tmp";
-    fs::copy_file(from, tmp, fs::copy_options::overwrite_existing, ec);
-    if (ec) throw RunError("cannot copy '" + from + "' to '" + out_dir + "': " + ec.message());
-    fs::rename(tmp, to, ec);
-    if (ec) throw RunError("cannot write '" + to + "': " + ec.message());
-    files.push_back(to);
-  };
-  if (fs::exists(run_dir + "/sparse.ply")) copy(run_dir + "/sparse.ply", out_dir + "/sparse.ply");
-
-  MapsGuard guard;
-  std::atomic<bool> stop{false};
-  load_run_maps(config, registry, run_dir, run_dir + "/export.scratch", &stop, guard.maps);
-  fs::remove_all(run_dir + "/export.scratch", ec);
-  for (auto& instance : guard.maps) {
-    sdk::PointCloud dense;
-    const sdk::Status s = instance->map->export_points(dense);
-    if (s.code() != sdk::StatusCode::unimplemented) {
-      check_status(s, "map '" + instance->name + "' export_points");
-      const std::string path = out_dir + "/" + instance->name + "_dense.ply";
-      write_ply(path, dense);
-      files.push_back(path);
+  // Everything that can fail on the run's side comes first (a copied file that is not whole, a
+  // map that does not load or export), so a failed export writes nothing.
+  const auto checked_source = [&](const std::string& path) {
+    const std::string problem = ply_file_problem(path);
+    if (!problem.empty()) {
+      throw RunError("'" + path + "' " + problem + "; rerun the run that wrote it (orbeez run its config.resolved.yaml)");
     }
-  }
+    return path;
+  };
+  std::vector<std::pair<std::string, std::string>> copies;  // from, to
+  if (fs::exists(run_dir + "/sparse.ply")) copies.emplace_back(checked_source(run_dir + "/sparse.ply"), out_dir + "/sparse.ply");
   // Meshes are what a map saved (tsdf_map: mesh.ply); maps without one have none to export.
   for (const MapConfig& m : config.maps) {
     const std::string name = map_name(m);
     const std::string mesh = run_dir + "/maps/" + name + "/mesh.ply";
-    if (fs::exists(mesh)) copy(mesh, out_dir + "/" + name + "_mesh.ply");
+    if (fs::exists(mesh)) copies.emplace_back(checked_source(mesh), out_dir + "/" + name + "_mesh.ply");
   }
-  if (files.empty()) throw RunError("run '" + run_dir + "' has nothing to export (no sparse.ply, no map output)");
+  MapsGuard guard;
+  std::atomic<bool> stop{false};
+  load_run_maps(config, registry, run_dir, run_dir + "/export.scratch", &stop, guard.maps);
+  fs::remove_all(run_dir + "/export.scratch", ec);
+  std::vector<std::pair<std::string, sdk::PointCloud>> clouds;  // name, dense cloud
+  for (auto& instance : guard.maps) {
+    sdk::PointCloud dense;
+    const sdk::Status s = instance->map->export_points(dense);
+    if (s.code() == sdk::StatusCode::unimplemented) continue;
+    check_status(s, "map '" + instance->name + "' export_points");
+    clouds.emplace_back(instance->name, std::move(dense));
+  }
+  if (copies.empty() && clouds.empty()) {
+    throw RunError("run '" + run_dir + "' has nothing to export (no sparse.ply, no map output); "
+                   "check it is a run folder of a finished run");
+  }
+
+  // Each file goes in whole (a temporary renamed into place).
+  ensure_writable_dir(out_dir, "choose another with --out");
+  std::vector<std::string> files;
+  for (const auto& [from, to] : copies) {
+    const std::string tmp = to + ".tmp-" + std::to_string(::getpid());
+    fs::copy_file(from, tmp, fs::copy_options::overwrite_existing, ec);
+    if (ec) {
+      fs::remove(tmp, ec);
+      throw RunError("cannot copy '" + from + "' to '" + out_dir + "': " + ec.message() + "; choose another with --out");
+    }
+    fs::rename(tmp, to, ec);
+    if (ec) {
+      fs::remove(tmp, ec);
+      throw RunError("cannot write '" + to + "': " + ec.message() + "; choose another with --out");
+    }
+    files.push_back(to);
+  }
+  for (const auto& [name, dense] : clouds) {
+    const std::string path = out_dir + "/" + name + "_dense.ply";
+    write_ply(path, dense);
+    files.push_back(path);
+  }
   return files;
 }
 

@@ -42,22 +42,70 @@ std::uint64_t peak_rss_bytes() {
   return static_cast<std::uint64_t>(usage.ru_maxrss) * 1024;  // Linux reports KiB
 }
 
-void prepare_output_dir(const OutputConfig& output) {
+// Checks output.dir without creating or changing anything: a run that cannot start must not touch
+// the folder (an earlier run's results in it stay whole).
+void check_output_dir(const OutputConfig& output) {
   if (output.dir.empty()) throw RunError("output.dir is empty; set it in the config or with --set output.dir=...");
   std::error_code ec;
-  if (!output.overwrite && fs::exists(output.dir, ec) && !fs::is_empty(output.dir, ec)) {
+  if (!fs::exists(output.dir, ec)) return;  // created by OutputFolderClaim
+  if (!fs::is_directory(output.dir, ec)) {
+    throw RunError("output folder '" + output.dir + "' is a file; choose another with --set output.dir=...");
+  }
+  if (!output.overwrite && !fs::is_empty(output.dir, ec)) {
     throw RunError("output folder '" + output.dir +
                    "' exists and is not empty, and output.overwrite is false; choose another output.dir");
   }
-  try {
-    ensure_writable_dir(output.dir);
-  } catch (const std::runtime_error& e) {
-    throw RunError(e.what());
-  }
-  // metrics.json is written last and marks a finished run; an earlier run's copy must not survive a
-  // failed rerun next to the new config.resolved.yaml, where it would pass for this run's results.
-  if (output.overwrite) fs::remove(fs::path(output.dir) / "metrics.json", ec);
 }
+
+// The output folder through a run's set-up (dataset open, plugins created, configured and
+// started). Until commit() it only creates what the plugins need (the folder, frontend/,
+// maps/<name>/); a set-up that fails removes what it created, so a fresh folder disappears and an
+// earlier run's folder keeps its results, config.resolved.yaml and metrics.json included. After
+// commit() the run owns the folder: the earlier metrics.json (which marks a finished run) goes,
+// so a failed rerun cannot pass for a finished one, and config.resolved.yaml is this run's.
+class OutputFolderClaim {
+ public:
+  OutputFolderClaim(const std::string& out, const RunConfig& config) : out_(out) {
+    std::error_code ec;
+    fresh_ = !fs::exists(out_, ec);
+    if (!fresh_) {
+      std::vector<fs::path> sub = {fs::path(out_) / "frontend", fs::path(out_) / "maps"};
+      for (const MapConfig& m : config.maps) sub.push_back(fs::path(out_) / "maps" / map_name(m));
+      for (const fs::path& p : sub)
+        if (!fs::exists(p, ec)) created_.push_back(p);
+    }
+    try {
+      ensure_writable_dir(out_);
+    } catch (const std::runtime_error& e) {
+      throw RunError(e.what());
+    }
+  }
+  OutputFolderClaim(const OutputFolderClaim&) = delete;
+  OutputFolderClaim& operator=(const OutputFolderClaim&) = delete;
+  ~OutputFolderClaim() {
+    if (committed_) return;
+    std::error_code ec;
+    if (fresh_) {
+      fs::remove_all(out_, ec);
+      return;
+    }
+    // Deepest first (maps/<name> before maps), each only if this set-up made it.
+    for (auto it = created_.rbegin(); it != created_.rend(); ++it) fs::remove_all(*it, ec);
+  }
+
+  void commit(const RunConfig& config) {
+    std::error_code ec;
+    if (config.output.overwrite) fs::remove(fs::path(out_) / "metrics.json", ec);
+    write_text_atomic(out_ + "/config.resolved.yaml", to_yaml(config));
+    committed_ = true;
+  }
+
+ private:
+  std::string out_;
+  bool fresh_ = false;
+  bool committed_ = false;
+  std::vector<fs::path> created_;  // subfolders absent before the set-up, in creation order
+};
 
 // Statistics of per-frame tracking times.
 struct TimingStats {
@@ -120,9 +168,8 @@ class Pipeline {
 
   RunSummary run() {
     const auto t_start = Clock::now();
-    prepare_output_dir(config_.output);
+    check_output_dir(config_.output);
     const std::string out = fs::absolute(config_.output.dir).string();
-    write_text_atomic(out + "/config.resolved.yaml", to_yaml(config_));
 
     dataset_ = open_dataset(config_.dataset);
     if (dataset_->size() == 0) {
@@ -133,6 +180,118 @@ class Pipeline {
                  dataset_->camera().height, dataset_->has_depth() ? "rgb-d" : "monocular");
 
     const bool realtime = config_.pipeline.mode == PipelineMode::realtime;
+    {
+      OutputFolderClaim claim(out, config_);
+      set_up(out, realtime);
+      claim.commit(with_plugin_defaults(config_, registry_));
+    }
+
+    const auto t_track = Clock::now();
+    t_track_ = t_track;
+    if (realtime) {
+      run_realtime();
+    } else {
+      run_sequential();
+    }
+    const double tracking_seconds = seconds_since(t_track);
+    std::size_t fed = 0;  // frames the front end was to see (held-out ones excluded)
+    for (std::size_t i = 0; i < dataset_->size(); ++i) fed += !is_held_out(config_.evaluation, i);
+    tracking_interrupted_ = interrupted() && log_.frames < fed;
+
+    // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
+    if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
+      report("training", dataset_->size());
+      for (auto& w : workers_) w->set_training(true);
+      // train_after_s is training time: the progress renders (evaluation.progress_at_s) a map runs
+      // meanwhile hold it, so the phase is extended by the longest evaluation time any map spent
+      // in it (each map then had at least train_after_s to train). Without this, 7-Scenes' five
+      // 9 s progress renders at 10 and 30 s took 90 of the 120 s after tracking and the map
+      // trained 30 s. Sliced so Ctrl-C (a flag set by a signal handler, which cannot notify)
+      // ends it early.
+      std::vector<double> evaluation_before;
+      for (auto& w : workers_) evaluation_before.push_back(w->counters().checkpoint_seconds);
+      const auto evaluation_in_phase = [&] {
+        double longest = 0.0;
+        for (std::size_t k = 0; k < workers_.size(); ++k)
+          longest = std::max(longest, workers_[k]->counters().checkpoint_seconds - evaluation_before[k]);
+        return longest;
+      };
+      const auto start = Clock::now();
+      while (!interrupted() && !stop_ &&
+             seconds_since(start) < config_.pipeline.train_after_s + evaluation_in_phase()) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      }
+    }
+    for (auto& w : workers_) w->set_training(false);
+    for (auto& w : workers_) w->drain();
+    if (!realtime && config_.pipeline.train_after_steps > 0 && !stop_) {
+      report("training", dataset_->size());
+      for (auto& w : workers_) {
+        if (interrupted() || stop_) break;
+        check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
+      }
+    }
+    for (auto& w : workers_) w->stop();
+    // These errors already name the component and the call ("map 'nerf' step: ..."). The first
+    // real one is reported: the plugins that saw stop_requested() after it may only say
+    // `cancelled` (the front end's comes first among equals, as before).
+    std::vector<sdk::Status> errors{frontend_error()};
+    for (auto& w : workers_) errors.push_back(w->error());
+    const sdk::Status* failure = nullptr;
+    for (const sdk::Status& e : errors) {
+      if (!e.is_ok() && e.code() != sdk::StatusCode::cancelled) {
+        failure = &e;
+        break;
+      }
+    }
+    if (!failure && !errors.front().is_ok()) failure = &errors.front();
+    if (failure) {
+      // The tracking so far is still a result (hours of it, in a long run): written whole, while
+      // metrics.json stays absent, so the folder does not pass for a finished run.
+      try {
+        save_tracking_outputs(out);
+        spdlog::warn("the run failed; its trajectory so far is in {}/trajectory.txt (no metrics.json: not a finished run)",
+                     out);
+      } catch (const std::exception& e) {
+        spdlog::warn("the run failed and its trajectory could not be written: {}", e.what());
+      }
+      throw_if_error(*failure);
+    }
+
+    // Results first, evaluation second: a failing render must not cost the trajectory or maps.
+    nlohmann::json metrics;
+    save_outputs(out, metrics);
+    merge_json(metrics, collect_metrics(out, tracking_seconds));
+    metrics["wall_time_s"] = seconds_since(t_start);
+    metrics["peak_rss_bytes"] = peak_rss_bytes();
+    write_json_atomic(out + "/metrics.json", metrics);
+    // The report only reads what is already written: a failure costs the page, not the run.
+    try {
+      write_run_report(out);
+    } catch (const std::exception& e) {
+      spdlog::warn("report.html not written: {}", e.what());
+    }
+
+    // Every plugin gets its stop() even when an earlier one fails (the SDK's lifecycle promise);
+    // the first failure is reported after.
+    plugins_stopped_ = true;
+    std::string stop_failure;
+    const auto stopped = [&](const sdk::Status& status, const std::string& what) {
+      if (!status.is_ok() && stop_failure.empty()) stop_failure = what + ": " + status.to_string();
+    };
+    for (auto& m : maps_) {
+      stopped(m->map->stop(), "map '" + m->name + "' stop");
+      if (m->compute) stopped(m->compute->stop(), "compute '" + m->compute_plugin + "' stop");
+    }
+    stopped(frontend_->stop(), "frontend stop");
+    if (!stop_failure.empty()) throw RunError(stop_failure);
+    return RunSummary{out, metrics};
+  }
+
+ private:
+  // Plugins created, configured and started (the front end, then each map behind its worker);
+  // throws on the first failure, the plugins made so far are stopped by the destructor.
+  void set_up(const std::string& out, bool realtime) {
     const int threads = config_.pipeline.threads
                             ? static_cast<int>(config_.pipeline.threads)
                             : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -180,6 +339,9 @@ class Pipeline {
                                                      config_.pipeline.map_step_ms / 1000.0));
       if (realtime) workers_.back()->set_thread_nice(config_.pipeline.map_nice);
       workers_.back()->set_map_sdk_minor(m->sdk_minor);
+      // A failing map stops the run (tracking, the other maps' training, stop_requested() for
+      // every plugin), as a failing front end does, instead of letting it run to the end.
+      workers_.back()->set_on_error([this] { stop_ = true; });
       if (!config_.evaluation.progress_at_s.empty() && config_.evaluation.enabled &&
           !dataset_->ground_truth().empty()) {
         const std::size_t index = workers_.size() - 1;
@@ -195,85 +357,8 @@ class Pipeline {
           });
     }
     check_status(frontend_->start(), "frontend start");
-
-    const auto t_track = Clock::now();
-    t_track_ = t_track;
-    if (realtime) {
-      run_realtime();
-    } else {
-      run_sequential();
-    }
-    const double tracking_seconds = seconds_since(t_track);
-    std::size_t fed = 0;  // frames the front end was to see (held-out ones excluded)
-    for (std::size_t i = 0; i < dataset_->size(); ++i) fed += !is_held_out(config_.evaluation, i);
-    tracking_interrupted_ = interrupted() && log_.frames < fed;
-
-    // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
-    if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
-      report("training", dataset_->size());
-      for (auto& w : workers_) w->set_training(true);
-      // train_after_s is training time: the progress renders (evaluation.progress_at_s) a map runs
-      // meanwhile hold it, so the phase is extended by the longest evaluation time any map spent
-      // in it (each map then had at least train_after_s to train). Without this, 7-Scenes' five
-      // 9 s progress renders at 10 and 30 s took 90 of the 120 s after tracking and the map
-      // trained 30 s. Sliced so Ctrl-C (a flag set by a signal handler, which cannot notify)
-      // ends it early.
-      std::vector<double> evaluation_before;
-      for (auto& w : workers_) evaluation_before.push_back(w->counters().checkpoint_seconds);
-      const auto evaluation_in_phase = [&] {
-        double longest = 0.0;
-        for (std::size_t k = 0; k < workers_.size(); ++k)
-          longest = std::max(longest, workers_[k]->counters().checkpoint_seconds - evaluation_before[k]);
-        return longest;
-      };
-      const auto start = Clock::now();
-      while (!interrupted() &&
-             seconds_since(start) < config_.pipeline.train_after_s + evaluation_in_phase()) {
-        std::this_thread::sleep_for(std::chrono::milliseconds(50));
-      }
-    }
-    for (auto& w : workers_) w->set_training(false);
-    for (auto& w : workers_) w->drain();
-    if (!realtime && config_.pipeline.train_after_steps > 0) {
-      report("training", dataset_->size());
-      for (auto& w : workers_) {
-        if (interrupted()) break;
-        check_status(w->step_inline(config_.pipeline.train_after_steps, 1), "map training");
-      }
-    }
-    for (auto& w : workers_) w->stop();
-    // These errors already name the component and the call ("map 'nerf' step: ..."). The front
-    // end's comes first: a map that saw stop_requested() after it may only report `cancelled`.
-    throw_if_error(frontend_error());
-    for (auto& w : workers_) {
-      const sdk::Status e = w->error();
-      if (!(stop_ && e.code() == sdk::StatusCode::cancelled)) throw_if_error(e);
-    }
-
-    // Results first, evaluation second: a failing render must not cost the trajectory or maps.
-    nlohmann::json metrics;
-    save_outputs(out, metrics);
-    merge_json(metrics, collect_metrics(out, tracking_seconds));
-    metrics["wall_time_s"] = seconds_since(t_start);
-    metrics["peak_rss_bytes"] = peak_rss_bytes();
-    write_json_atomic(out + "/metrics.json", metrics);
-    // The report only reads what is already written: a failure costs the page, not the run.
-    try {
-      write_run_report(out);
-    } catch (const std::exception& e) {
-      spdlog::warn("report.html not written: {}", e.what());
-    }
-
-    plugins_stopped_ = true;
-    for (auto& m : maps_) {
-      check_status(m->map->stop(), "map '" + m->name + "' stop");
-      if (m->compute) check_status(m->compute->stop(), "compute '" + m->compute_plugin + "' stop");
-    }
-    check_status(frontend_->stop(), "frontend stop");
-    return RunSummary{out, metrics};
   }
 
- private:
   void report(const std::string& stage, std::size_t done) {
     if (!callbacks_.progress) return;
     RunProgress p;
@@ -448,7 +533,9 @@ class Pipeline {
   bool track_one(const LoadedFrame& frame, bool realtime, sdk::TrackingResult& result) {
     sdk::Frame view = frame.as_frame(dataset_->camera());
     sdk::TrackContext context;
-    context.maps_busy = realtime && maps_busy();
+    // on_full: block trades real time for completeness: no keyframe is withheld, the push waits
+    // for room instead (deliver). drop is the paper's second keyframe condition.
+    context.maps_busy = realtime && config_.pipeline.on_full == QueueFullPolicy::drop && maps_busy();
     const auto t0 = Clock::now();
     const sdk::Status status = frontend_->track(view, context, result);
     const double ms = 1000.0 * seconds_since(t0);
@@ -710,8 +797,8 @@ class Pipeline {
     return dirs;
   }
 
-  void save_outputs(const std::string& out, nlohmann::json& metrics) {
-    report("saving", dataset_->size());
+  // The tracking log: trajectory (corrected and online), keyframes and frames.csv.
+  void save_tracking_outputs(const std::string& out) {
     write_trajectory_tum(out + "/trajectory.txt", log_.trajectory.corrected());
     write_trajectory_tum(out + "/trajectory_online.txt", log_.trajectory.online());
     write_trajectory_tum(out + "/keyframes.txt", log_.keyframes);
@@ -726,6 +813,11 @@ class Pipeline {
       }
       write_text_atomic(out + "/frames.csv", csv.str());
     }
+  }
+
+  void save_outputs(const std::string& out, nlohmann::json& metrics) {
+    report("saving", dataset_->size());
+    save_tracking_outputs(out);
     std::vector<sdk::SparsePoint> points;
     check_status(frontend_->sparse_points(points), "frontend sparse_points");
     sdk::PointCloud sparse;

@@ -108,6 +108,40 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
   }
 }
 
+RunConfig with_plugin_defaults(const RunConfig& config, const Registry& registry) {
+  RunConfig resolved = config;
+  const auto complete = [&](const std::string& plugin, RawParams& raw) {
+    if (const PluginInfo* info = registry.find(plugin)) {
+      const auto specs = info->param_specs();
+      raw = with_declared_defaults(specs.data(), specs.size(), raw);
+    }
+  };
+  complete(resolved.frontend.plugin, resolved.frontend.params);
+  for (MapConfig& m : resolved.maps) {
+    complete(m.plugin, m.params);
+    if (m.compute.requested()) complete(m.compute.plugin, m.compute.params);
+  }
+  return resolved;
+}
+
+void check_run_plugins(const RunConfig& config, const Registry& registry) {
+  const auto validate = [&](const PluginInfo& info, const RawParams& raw, const std::string& where) {
+    const auto specs = info.param_specs();
+    (void)validate_params(info.name, specs.data(), specs.size(), raw, param_where(config, where));
+  };
+  validate(registry.require(config.frontend.plugin, sdk::PluginKind::frontend), config.frontend.params, "frontend");
+  for (std::size_t i = 0; i < config.maps.size(); ++i) {
+    const MapConfig& mc = config.maps[i];
+    const std::string where = "maps[" + std::to_string(i) + "]";
+    validate(registry.require(mc.plugin, sdk::PluginKind::map), mc.params, where);
+    // The fallback is optional at run time (tried when the requested backend refuses), so only
+    // the requested backend must exist here.
+    if (mc.compute.requested()) {
+      validate(registry.require(mc.compute.plugin, sdk::PluginKind::compute), mc.compute.params, where + ".compute");
+    }
+  }
+}
+
 void stop_maps(std::vector<std::unique_ptr<MapInstance>>& maps) noexcept {
   for (auto& m : maps) {
     if (m->map) (void)m->map->stop();

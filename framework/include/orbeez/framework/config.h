@@ -231,4 +231,9 @@ std::string param_where(const RunConfig& config, const std::string& section);
 // A parameter value as a user would write it in YAML: true, 16, 0.02, l2, [0, 0.5].
 std::string format_param_value(const sdk::ParamValue& value);
 
+// `raw` followed by every declared parameter it leaves out, at the plugin's default (as the
+// plugin wrote it): what config.resolved.yaml records, so rerunning it reproduces the run even
+// after a plugin changes a default. Call after validate_params accepted `raw`.
+RawParams with_declared_defaults(const sdk::ParamSpec* specs, std::size_t count, const RawParams& raw);
+
 }  // namespace orbeez

@@ -21,8 +21,15 @@ void write_text_atomic(const std::string& path, const std::string& contents);
 void write_image_atomic(const std::string& path, const cv::Mat& image);
 
 // Creates the folder (and parents) and checks it is writable; throws std::runtime_error
-// "output folder '...' is not writable: <reason>; choose another with --set output.dir=..."
-void ensure_writable_dir(const std::string& path);
+// "output folder '...' is not writable: <reason>; <fix>", the fix naming the option the user
+// sets (run: output.dir; render, export, compare and synth: --out).
+void ensure_writable_dir(const std::string& path, const std::string& fix = "choose another with --set output.dir=...");
+
+// Why the PLY file at `path` is not whole, "" when it is: the header (magic, format, elements,
+// properties) must parse and the body hold exactly what it declares (binary_little_endian: every
+// record walked, lists included; ascii: a line per record). For files the host copies rather than
+// writes (export's sparse.ply and mesh.ply), so a truncated or foreign file is not passed on.
+std::string ply_file_problem(const std::string& path);
 
 // Conversions between SDK images (RGB order) and OpenCV matrices (BGR order for colour).
 // The returned Mat owns its pixels.

@@ -77,6 +77,10 @@ class MapWorker {
   // Before start(): training-time checkpoints (seconds inside Map::step, increasing) and what to
   // do at each (evaluation.progress_at_s).
   void set_checkpoints(std::vector<double> at_training_seconds, CheckpointFunction on_checkpoint);
+  // Before start(): called once, when the first failed map call is recorded (on the thread that
+  // made it, with the worker's lock held: it must not call back into this worker). The run uses
+  // it to raise its stop flag, so tracking and the other plugins end instead of running on.
+  void set_on_error(std::function<void()> on_error) { on_error_ = std::move(on_error); }
 
   // Producers (any thread).
   PushResult offer_keyframe(sdk::KeyframePtr keyframe, bool block);
@@ -129,6 +133,7 @@ class MapWorker {
   std::vector<double> checkpoints_;   // still ahead, ascending
   std::size_t next_checkpoint_ = 0;
   CheckpointFunction on_checkpoint_;
+  std::function<void()> on_error_;
   mutable std::mutex mutex_;
   std::condition_variable work_cv_;
   std::condition_variable drained_cv_;

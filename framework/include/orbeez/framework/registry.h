@@ -114,6 +114,9 @@ class Registry {
   // nullptr when unknown.
   const PluginInfo* find(const std::string& name) const;
 
+  // The plugin `name` of `kind`, or RegistryError as create_* would throw it (nothing is created).
+  const PluginInfo& require(const std::string& name, sdk::PluginKind kind) const;
+
   // Create instances. Throw RegistryError with one line for an unknown name (with the nearest
   // name and the list of available plugins of that kind), a plugin of another kind, a rejected
   // library (its reason) or a create function that failed.

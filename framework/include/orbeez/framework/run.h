@@ -60,6 +60,17 @@ struct RunSummary {
 // ConfigError (bad plugin parameters) or DatasetError.
 RunSummary run_pipeline(const RunConfig& config, const Registry& registry, const RunCallbacks& callbacks = {});
 
+// Checks, without creating anything, that every plugin `config` names (front end, maps, their
+// compute backends) is available with the right kind and that its parameters validate; throws
+// RegistryError or ConfigError as a run's set-up would. `orbeez compare` checks every row first.
+void check_run_plugins(const RunConfig& config, const Registry& registry);
+
+// `config` with every plugin's parameters complete: the ones it leaves out follow at the
+// plugin's declared default (with_declared_defaults). What config.resolved.yaml records, so
+// rerunning it reproduces the run even after a plugin changes a default; plugins the registry
+// does not know keep their parameters as given.
+RunConfig with_plugin_defaults(const RunConfig& config, const Registry& registry);
+
 // Recomputes metrics.json for an existing run folder: trajectory metrics from trajectory.txt and
 // the dataset named in config.resolved.yaml, render metrics by loading each map's snapshot
 // (Map::load) when the plugin supports it.

@@ -58,6 +58,8 @@ class GuardedFrontend final : public GuardedLifecycle<Impl, Frontend> {
   Status sparse_points(std::vector<SparsePoint>& points) const override {
     ORBEEZ_SDK_GUARDED("sparse_points", Impl::sparse_points(points));
   }
+  // SDK 1.3; the host calls it only on 1.3+ front ends, whose vtables have the slot.
+  Status stats(FrontendStats& stats) const override { ORBEEZ_SDK_GUARDED("stats", Impl::stats(stats)); }
 };
 
 template <typename Impl>

@@ -53,7 +53,8 @@ struct FrontendOutput {
 struct TrackContext {
   // The paper's second keyframe condition (Sec. IV, Fig. 3): when the mapping side (the
   // keyframe queue of any map) is full, a frame that would become a keyframe is not made one.
-  // The host sets this in realtime mode; in sequential mode it is always false.
+  // The host sets this in realtime mode with pipeline.on_full: drop; in sequential mode, and with
+  // on_full: block (the host then waits for room instead), it is always false.
   bool maps_busy = false;
 };
 
