@@ -7,10 +7,12 @@
 // `keyframe_distance` metres or `keyframe_angle_deg` degrees since the last keyframe. With depth,
 // each keyframe carries sparse points back-projected from a regular pixel grid.
 #include <cmath>
+#include <cstdint>
 #include <fstream>
 #include <map>
 #include <optional>
 #include <sstream>
+#include <string>
 
 #include "orbeez/sdk/orbeez_sdk.h"
 
@@ -33,7 +35,9 @@ class ReplayFrontend : public Frontend {
 
   Status track(const Frame& frame, const TrackContext& context, TrackingResult& result) override {
     result = TrackingResult{};
+    ++frames_seen_;
     std::optional<SE3> pose = pose_for(frame);
+    if (pose) ++frames_with_pose_;
     if (!pose) {
       // No known pose for this frame: report it as lost, as a real front end would.
       result.state = TrackingState::lost;
@@ -64,6 +68,18 @@ class ReplayFrontend : public Frontend {
     has_keyframe_ = true;
     result.output.keyframes.push_back(std::move(keyframe));
     return Status::ok();
+  }
+
+  // A whole sequence without one pose to replay is a configuration mistake, not a tracking
+  // failure: said once, at the end (a sequence's ground truth may start late: EuRoC's after 22
+  // frames), instead of a run that reports 0 % tracked.
+  Status finish(FrontendOutput&) override {
+    if (frames_seen_ == 0 || frames_with_pose_ > 0) return Status::ok();
+    return Status::invalid_argument(
+        "replay_frontend had no pose for any of the " + std::to_string(frames_seen_) + " frames: " +
+        (trajectory_.empty() ? std::string("the dataset has no ground truth and frontend.params.trajectory is not set")
+                             : "no pose of the trajectory file lies within max_time_offset of a frame") +
+        "; give a TUM file of poses in frontend.params.trajectory, or use a tracking front end (orb_frontend)");
   }
 
   Status sparse_points(std::vector<SparsePoint>& points) const override {
@@ -164,6 +180,8 @@ class ReplayFrontend : public Frontend {
   int point_grid_px_ = 32;
   double max_time_offset_ = 0.02;
   std::map<double, SE3> trajectory_;
+  std::uint64_t frames_seen_ = 0;
+  std::uint64_t frames_with_pose_ = 0;
   std::uint64_t next_keyframe_id_ = 0;
   std::uint64_t next_landmark_id_ = 0;
   std::uint64_t last_keyframe_frame_ = 0;

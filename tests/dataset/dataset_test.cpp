@@ -2,11 +2,15 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include <gtest/gtest.h>
+#include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
 #include "orbeez/framework/synthetic.h"
@@ -403,6 +407,42 @@ TEST(DatasetErrors, EmptyRgbListAndUnknownTumCamera) {
   EXPECT_NE(message.find("line 2"), std::string::npos) << message;
 }
 
+// A PNG or JPEG cut short (a copy that stopped half way) is refused by name: libjpeg would decode
+// a cut JPEG into a partly grey frame with a warning only, and libpng prints its own line first.
+TEST(DatasetErrors, TruncatedPngAndJpegAreRefusedAndWholeOnesLoad) {
+  const std::string dir = test::make_temp_dir("tum_truncated");
+  cv::Mat image(48, 64, CV_8UC3);
+  cv::randu(image, cv::Scalar::all(0), cv::Scalar::all(255));
+  const auto encoded = [&](const std::string& ext) {
+    std::vector<unsigned char> bytes;
+    EXPECT_TRUE(cv::imencode(ext, image, bytes));
+    return std::string(bytes.begin(), bytes.end());
+  };
+  const std::string png = encoded(".png"), jpg = encoded(".jpg");
+  write_text(dir + "/whole.png", png);
+  write_text(dir + "/whole.jpg", jpg);
+  write_text(dir + "/padded.jpg", jpg + std::string(16, '\0'));  // padding after the end marker
+  write_text(dir + "/cut.png", png.substr(0, png.size() * 2 / 3));
+  write_text(dir + "/cut.jpg", jpg.substr(0, jpg.size() * 2 / 3));
+  write_text(dir + "/rgb.txt", "1.0 whole.png\n2.0 whole.jpg\n3.0 padded.jpg\n4.0 cut.png\n5.0 cut.jpg\n");
+  DatasetOptions options = options_for("tum", dir);
+  sdk::Camera camera;
+  camera.width = 64, camera.height = 48, camera.fx = camera.fy = 50, camera.cx = 32, camera.cy = 24;
+  options.camera = camera;
+  const auto dataset = open_dataset(options);
+  ASSERT_EQ(dataset->size(), 5u);
+  for (std::size_t i = 0; i < 3; ++i) EXPECT_EQ(dataset->load(i).color.width(), 64) << i;
+  for (const auto& [index, name] : {std::pair<std::size_t, std::string>{3, "cut.png"}, {4, "cut.jpg"}}) {
+    try {
+      dataset->load(index);
+      ADD_FAILURE() << name << " loaded";
+    } catch (const DatasetError& e) {
+      EXPECT_NE(std::string(e.what()).find(dir + "/" + name + "' is truncated"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find("copy the file again"), std::string::npos) << e.what();
+    }
+  }
+}
+
 TEST(DatasetErrors, CorruptAndMissingImagesNameTheFile) {
   const std::string dir = test::make_temp_dir("tum_corrupt");
   write_text(dir + "/bad.png", "this is not a png at all");
@@ -546,6 +586,34 @@ TEST(RegisterDepth, NearestSurfaceWinsAndALongerColourFocalLeavesNoHoles) {
   EXPECT_GE(shadow, 116 * 2);
   EXPECT_THROW(register_depth(sdk::DepthImage(10, 10, 1, 1.0f), depth_camera, T_color_depth, color_camera),
                std::invalid_argument);
+}
+
+// Files missing from a copy of a sequence: a depth map is an error for an RGB-D run (naming the
+// file and the way out), not for a monocular one; a pose or a colour image missing only warns
+// (the frame leaves the ground truth, or the sequence).
+TEST(SevenScenes, MissingFilesOfACopiedSequenceAreNamed) {
+  const std::string dir = test::make_temp_dir("7scenes_missing");
+  for (int i : {0, 1, 2, 4}) {  // frame 3 has no colour image
+    char number[16];
+    std::snprintf(number, sizeof(number), "%06d", i);
+    const std::string stem = dir + "/frame-" + number;
+    cv::imwrite(stem + ".color.png", cv::Mat(48, 64, CV_8UC3, cv::Scalar(10, 20, 30)));
+    if (i != 1) cv::imwrite(stem + ".depth.png", cv::Mat(48, 64, CV_16UC1, cv::Scalar(2000)));
+    if (i != 2) write_text(stem + ".pose.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+  }
+  try {
+    open_dataset(options_for("7scenes", dir, sdk::SensorType::rgbd));
+    ADD_FAILURE() << "an RGB-D sequence with a depth map missing opened";
+  } catch (const DatasetError& e) {
+    const std::string message = e.what();
+    EXPECT_NE(message.find("frame-000001.depth.png' is missing"), std::string::npos) << message;
+    EXPECT_NE(message.find("dataset.sensor: mono"), std::string::npos) << message;
+  }
+  const auto mono = open_dataset(options_for("7scenes", dir, sdk::SensorType::monocular));
+  EXPECT_EQ(mono->size(), 4u);
+  EXPECT_EQ(mono->ground_truth().size(), 3u);  // frame 2 has no pose
+  // Timestamps keep the frame numbers across the gap.
+  EXPECT_NEAR(mono->timestamp(3), 4.0 / 30.0, 1e-12);
 }
 
 TEST(SevenScenes, RegistersDepthIntoTheColourCameraAndMovesTheGroundTruth) {

@@ -390,6 +390,22 @@ TEST_F(CliBadInput, GroundTruthCoversNoFrame) {
   expect_refusal(run_cli({"-q", "run", config}), {"ground truth", "covers none of the frames"});
 }
 
+// The replay front end on a sequence without ground truth (and no trajectory file) has nothing
+// to replay: one error naming the way out, not a finished run that tracked 0 %.
+TEST_F(CliBadInput, ReplayWithoutPosesSaysWhatToGive) {
+  const std::string root = dir_ + "/synth";
+  ASSERT_EQ(run_cli({"-q", "synth", "--out", root, "--frames", "5", "--width", "64", "--height", "48"}).exit_code, 0);
+  fs::remove(root + "/groundtruth.txt");
+  const std::string out = dir_ + "/out";
+  const std::string config = dir_ + "/replay.yaml";
+  write_file(config, "dataset: {format: tum, path: " + root +
+                         ", sensor: rgbd, camera: {fx: 50, fy: 50, cx: 32, cy: 24, width: 64, height: 48}}\n"
+                         "frontend: {plugin: replay_frontend}\nmaps: []\noutput: {dir: " + out + "}\n");
+  expect_refusal(run_cli({"-q", "run", config}),
+                 {"replay_frontend had no pose for any of the 5 frames", "frontend.params.trajectory"}, out);
+  EXPECT_FALSE(fs::exists(out + "/metrics.json"));
+}
+
 TEST_F(CliBadInput, GroundTruthCoversNoFrameOfRealDataset) {
   ORBEEZ_REQUIRE_DATASET(seven_scenes, "7scenes_redkitchen_a");
   // 7-Scenes frames are at n / 30 s (0 .. 16.7 s); this estimate lies an hour later.

@@ -340,6 +340,36 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m["depth_l1_m"].get<double>(), 0.15);
 }
 
+// The real system through the host on real data (DESIGN.md, Tests): 7-Scenes RGB-D, 150 frames,
+// orb_frontend into tsdf_map, sequential (deterministic). Bounds on ATE and on the TSDF's depth
+// at the run's own poses, from the measured values with room for a few mm of BA-cap jitter.
+TEST(EndToEnd, SevenScenesOrbRgbdIntoTsdfSequential) {
+  ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
+  for (const char* plugin : {"orb_frontend", "tsdf_map"}) {
+    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
+      GTEST_SKIP() << "plugin " << plugin << " is not built";
+    }
+  }
+  const std::string dir = test::make_temp_dir("e2e-7scenes-orb");
+  const std::string config = write_config(dir, R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 150}
+frontend: {plugin: orb_frontend, params: {sensor: rgbd, features: 1000}}
+maps: [{plugin: tsdf_map, params: {voxel_size: 0.02, truncation: 0.08}}]
+pipeline: {mode: sequential, map_steps_per_keyframe: 1000}
+evaluation: {render_stride: 15, render_scale: 0.5, render_at_estimate: true}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("-q run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["frames"].get<int>(), 150);
+  EXPECT_GE(m["tracked_fraction"].get<double>(), 0.99);
+  EXPECT_GE(m["keyframes"].get<int>(), 10);
+  // Measured 1.66 cm and 6.0 cm (2026-12-24); a wrong pose convention or scale gives decimetres.
+  EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.03);
+  EXPECT_LT(m["est_depth_l1_m"].get<double>(), 0.09);
+  EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
+}
+
 TEST(EndToEnd, EvalScoresAnyTumTrajectory) {
   ORBEEZ_REQUIRE_DATASET(data, "trajectories");
   const std::string estimate = data + "/freiburg1_xyz-rgbdslam.txt";

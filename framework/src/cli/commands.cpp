@@ -272,7 +272,8 @@ std::vector<Variant> parse_variants(const std::vector<std::string>& specs) {
       const std::string item = trimmed(rest.substr(begin, end - begin));
       if (!item.empty()) {
         if (item.find('=') == std::string::npos || item.front() == '=')
-          throw UsageError("--variant '" + v.name + "': '" + item + "' is not key=value");
+          throw UsageError("--variant '" + v.name + "': '" + item +
+                           "' is not key=value; write it as --variant 'NAME: key=value; key=value'");
         v.overrides.push_back(item);
       }
       begin = end + 1;

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <iomanip>
 #include <sstream>
@@ -30,8 +31,8 @@ bool is_comment_or_blank(const std::string& trimmed) {
 }
 
 [[noreturn]] void fail(const std::string& path, std::size_t line_number, const std::string& what) {
-  throw std::runtime_error("trajectory file '" + path + "' line " + std::to_string(line_number) + ": " +
-                           what);
+  throw std::runtime_error("trajectory file '" + path + "' line " + std::to_string(line_number) + ": " + what +
+                           "; fix that line (TUM: 'timestamp tx ty tz qx qy qz qw' per line)");
 }
 
 // Splits on commas (EuRoC csv) or whitespace (TUM, KITTI).
@@ -107,9 +108,14 @@ void write_trajectory_tum(const std::string& path, const Trajectory& trajectory)
 
 Trajectory read_trajectory(const std::string& path, std::optional<TrajectoryFormat> format,
                            const std::vector<double>* kitti_times) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) {
+    throw std::runtime_error("trajectory file '" + path + "' is a folder; pass the trajectory file itself");
+  }
   std::ifstream in(path);
   if (!in) {
-    throw std::runtime_error("cannot open trajectory file '" + path + "': " + std::strerror(errno));
+    throw std::runtime_error("cannot open trajectory file '" + path + "': " + std::strerror(errno) +
+                             "; check the path");
   }
   Trajectory trajectory;
   std::string line;
@@ -177,7 +183,7 @@ Trajectory read_trajectory(const std::string& path, std::optional<TrajectoryForm
     }
     trajectory.push_back(pose);
   }
-  if (in.bad()) throw std::runtime_error("reading trajectory file '" + path + "' failed");
+  if (in.bad()) throw std::runtime_error("reading trajectory file '" + path + "' failed; check the file is readable");
   return trajectory;
 }
 

@@ -7,6 +7,7 @@
 #include <fstream>
 #include <limits>
 #include <sstream>
+#include <vector>
 
 #include <yaml-cpp/yaml.h>
 #include <opencv2/imgcodecs.hpp>
@@ -87,7 +88,8 @@ double parse_double(const std::string& text, const std::string& file, std::size_
   char* end = nullptr;
   const double value = std::strtod(text.c_str(), &end);
   if (text.empty() || end != text.c_str() + text.size()) {
-    throw DatasetError("'" + file + "' line " + std::to_string(line) + ": '" + text + "' is not a number");
+    throw DatasetError("'" + file + "' line " + std::to_string(line) + ": '" + text +
+                       "' is not a number; fix that line or copy the file again from the original dataset");
   }
   return value;
 }
@@ -182,11 +184,50 @@ CameraFile read_camera_yaml(const std::string& path) {
   return result;
 }
 
+namespace {
+// Why the encoded bytes of a PNG or JPEG stop short, "" when they end as the format ends (or are
+// neither). libjpeg decodes a cut JPEG into a partly grey frame with only a warning on stderr,
+// and libpng prints its own error line before OpenCV gives up: both are told here, as one line.
+std::string truncation_of(const std::vector<unsigned char>& bytes) {
+  // Whether the marker lies within the last `window` bytes.
+  const auto ends_with_within = [&](const unsigned char* marker, std::size_t n, std::size_t window) {
+    const std::size_t from = bytes.size() > window ? bytes.size() - window : 0;
+    return std::search(bytes.begin() + static_cast<std::ptrdiff_t>(from), bytes.end(), marker, marker + n) !=
+           bytes.end();
+  };
+  static const unsigned char png_signature[] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  if (bytes.size() >= 8 && std::equal(png_signature, png_signature + 8, bytes.begin())) {
+    // The IEND chunk closes every PNG: its type, then a 4-byte CRC.
+    static const unsigned char iend[] = {'I', 'E', 'N', 'D', 0xae, 0x42, 0x60, 0x82};
+    return ends_with_within(iend, 8, 16) ? "" : "a PNG without its closing IEND chunk";
+  }
+  if (bytes.size() >= 3 && bytes[0] == 0xff && bytes[1] == 0xd8 && bytes[2] == 0xff) {
+    // The end-of-image marker FF D9 (some writers pad after it). Inside the entropy-coded data a
+    // 0xff byte is always followed by 0x00 or a restart marker, so FF D9 there means the end.
+    static const unsigned char eoi[] = {0xff, 0xd9};
+    return ends_with_within(eoi, 2, 64) ? "" : "a JPEG without its end-of-image marker";
+  }
+  return "";
+}
+}  // namespace
+
 cv::Mat read_image(const std::string& path, const std::string& what) {
   // Checked first so that a missing file is told apart from an undecodable one.
-  if (!is_file(path)) throw DatasetError(what + " '" + path + "' does not exist");
-  cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
-  if (image.empty()) throw DatasetError(what + " '" + path + "' cannot be decoded (corrupt or not an image)");
+  if (!is_file(path)) {
+    throw DatasetError(what + " '" + path + "' does not exist; check dataset.path and the sequence's file list");
+  }
+  std::ifstream in(path, std::ios::binary);
+  std::vector<unsigned char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string truncated = truncation_of(bytes);
+  if (!truncated.empty()) {
+    throw DatasetError(what + " '" + path + "' is truncated (" + truncated +
+                       "); copy the file again from the original dataset");
+  }
+  cv::Mat image = bytes.empty() ? cv::Mat() : cv::imdecode(bytes, cv::IMREAD_UNCHANGED);
+  if (image.empty()) {
+    throw DatasetError(what + " '" + path +
+                       "' cannot be decoded (corrupt or not an image); copy the file again from the original dataset");
+  }
   return image;
 }
 
@@ -352,7 +393,8 @@ class SequenceDataset final : public Dataset {
   sdk::DepthImage load_depth(const std::string& path, const sdk::Camera& camera) const {
     const cv::Mat raw = read_image(path, "depth image");
     if (raw.channels() != 1 || (raw.depth() != CV_16U && raw.depth() != CV_32F)) {
-      throw DatasetError("depth image '" + path + "' is not a 1-channel 16-bit or float image");
+      throw DatasetError("depth image '" + path +
+                         "' is not a 1-channel 16-bit or float image; check the sequence's depth list names depth maps");
     }
     check_size(raw, path, camera, options_.depth_camera ? "dataset.depth_camera" : "dataset.camera");
     cv::Mat metres(raw.rows, raw.cols, CV_32FC1);

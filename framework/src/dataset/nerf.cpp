@@ -37,13 +37,18 @@ SequenceSpec read_nerf(const DatasetOptions& options) {
   std::string file = join_path(root, "transforms.json");
   if (!is_file(file)) file = join_path(root, "transforms_train.json");
   if (!is_file(file))
-    throw DatasetError("NeRF dataset '" + root + "' has no transforms.json or transforms_train.json");
+    throw DatasetError("NeRF dataset '" + root +
+                       "' has no transforms.json or transforms_train.json; check dataset.path or dataset.format");
 
   nlohmann::json json;
   try {
     json = nlohmann::json::parse(read_text_file(file));
+  } catch (const nlohmann::json::parse_error& e) {
+    // e.byte: where the parser stopped (the library's own text names the JSON grammar rule).
+    throw DatasetError("'" + file + "' is not valid JSON (stopped at byte " + std::to_string(e.byte) +
+                       "); copy it again from the original dataset");
   } catch (const nlohmann::json::exception& e) {
-    throw DatasetError("'" + file + "': " + e.what());
+    throw DatasetError("'" + file + "': " + e.what() + "; copy it again from the original dataset");
   }
   if (!json.contains("frames") || !json["frames"].is_array() || json["frames"].empty()) {
     throw DatasetError("'" + file + "' has no frames");

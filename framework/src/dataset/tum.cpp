@@ -84,9 +84,12 @@ sdk::Camera tum_camera(int freiburg) {
 SequenceSpec read_tum(const DatasetOptions& options) {
   const std::string& root = options.path;
   const std::string rgb_list = join_path(root, "rgb.txt");
-  if (!is_file(rgb_list)) throw DatasetError("TUM dataset '" + root + "' has no rgb.txt");
+  if (!is_file(rgb_list)) {
+    throw DatasetError("TUM dataset '" + root + "' has no rgb.txt; check dataset.path (a TUM RGB-D sequence folder) "
+                       "or dataset.format");
+  }
   const std::vector<ListEntry> rgb = read_list(rgb_list);
-  if (rgb.empty()) throw DatasetError("'" + rgb_list + "' lists no images");
+  if (rgb.empty()) throw DatasetError("'" + rgb_list + "' lists no images; it needs 'timestamp filename' lines");
 
   SequenceSpec spec;
   spec.name = "tum:" + folder_name(root);

@@ -51,7 +51,10 @@ void load_run_maps(const RunConfig& config, const Registry& registry, const std:
 RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry) {
   RunConfig config = load_run_config(run_dir);
   const std::string trajectory_path = run_dir + "/trajectory.txt";
-  if (!fs::exists(trajectory_path)) throw RunError("run folder '" + run_dir + "' has no trajectory.txt");
+  if (!fs::exists(trajectory_path)) {
+    throw RunError("run folder '" + run_dir + "' has no trajectory.txt; that run did not finish: run it again with "
+                   "orbeez run " + run_dir + "/config.resolved.yaml");
+  }
   const Trajectory estimate = read_trajectory(trajectory_path, TrajectoryFormat::tum);
   std::unique_ptr<Dataset> dataset = open_dataset(config.dataset);
 

@@ -68,7 +68,10 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
     }
     for (const StampedPose& p : gt) poses.push_back({p.timestamp, to_map_frame(p.T_world_cam, alignment)});
   }
-  if (poses.empty()) throw RunError("no poses to render");
+  if (poses.empty()) {
+    throw RunError(options.poses.empty() ? "no poses to render; pass --poses FILE"
+                                         : "poses file '" + options.poses + "' holds no poses; pass a TUM trajectory");
+  }
 
   MapsGuard guard;
   std::atomic<bool> stop{false};

@@ -1,6 +1,7 @@
 // orb_frontend: the ORB visual odometry front end of Orbeez-SLAM (paper Sec. IV-A/B after
 // ORB-SLAM2) as an SDK Frontend plugin. Parameters map one to one onto SystemOptions; the work
 // is OrbSystem's (src/system).
+#include <algorithm>
 #include <memory>
 
 #include "orb_system.h"
@@ -65,6 +66,9 @@ class OrbFrontend : public Frontend {
     const std::int64_t seed = params.get_int("seed");
     o.seed = seed >= 0 ? static_cast<std::uint64_t>(seed) : host.seed();
     o.threads = 1;  // the mapping thread is one of the host's threads; Ceres stays on it
+    // Feature extraction splits pyramid levels over up to two threads; no more than the host's
+    // budget for this plugin (realtime on two cores gives the front end one: the maps have the other).
+    o.orb.threads = std::max(1, std::min(o.orb.threads, host.thread_budget()));
     o.deterministic = host.deterministic();
     const std::string problem = o.check();
     if (!problem.empty()) return Status::invalid_argument("orb_frontend: " + problem);

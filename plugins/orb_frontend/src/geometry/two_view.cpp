@@ -12,6 +12,7 @@
 #include <cmath>
 #include <numeric>
 #include <random>
+#include <exception>
 #include <thread>
 #include <vector>
 
@@ -438,16 +439,30 @@ TwoViewResult initialize_two_view(const PinholeK& K, const std::vector<Eigen::Ve
   const double inv_sigma2 = 1.0 / (options.sigma * options.sigma);
 
   // H in a second thread, F in this one (ORB-SLAM2 runs them concurrently too).
+  // An exception on that thread (bad_alloc) is carried back here: escaping a std::thread it would
+  // call std::terminate and take the host process down. The thread is joined on every way out.
   RansacModel homography;
+  std::exception_ptr homography_error;
   std::thread homography_thread([&] {
-    homography = ransac(
-        sets, [&](const auto& set) { return homography_dlt(n1, n2, set); },
-        [&](const Eigen::Matrix3d& H) { return score_homography(H, pixels1, pixels2, inv_sigma2); });
+    try {
+      homography = ransac(
+          sets, [&](const auto& set) { return homography_dlt(n1, n2, set); },
+          [&](const Eigen::Matrix3d& H) { return score_homography(H, pixels1, pixels2, inv_sigma2); });
+    } catch (...) {
+      homography_error = std::current_exception();
+    }
   });
-  RansacModel fundamental = ransac(
-      sets, [&](const auto& set) { return fundamental_8point(n1, n2, set); },
-      [&](const Eigen::Matrix3d& F) { return score_fundamental(F, pixels1, pixels2, inv_sigma2); });
+  RansacModel fundamental;
+  try {
+    fundamental = ransac(
+        sets, [&](const auto& set) { return fundamental_8point(n1, n2, set); },
+        [&](const Eigen::Matrix3d& F) { return score_fundamental(F, pixels1, pixels2, inv_sigma2); });
+  } catch (...) {
+    homography_thread.join();
+    throw;
+  }
   homography_thread.join();
+  if (homography_error) std::rethrow_exception(homography_error);
 
   const double total = std::max(0.0, homography.best.score) + std::max(0.0, fundamental.best.score);
   if (!(total > 0)) {

@@ -55,13 +55,14 @@ inline Status write_file_atomic(const std::string& path, const std::function<voi
     if (!out) {
       out.close();
       std::remove(tmp.c_str());
-      return Status::io_error("writing '" + path + "' failed (disk full?)");
+      return Status::io_error("writing '" + path + "' failed (disk full?); free space or write elsewhere");
     }
   }
   if (std::rename(tmp.c_str(), path.c_str()) != 0) {
     const std::string why = std::strerror(errno);
     std::remove(tmp.c_str());
-    return Status::io_error("cannot move '" + tmp + "' to '" + path + "': " + why);
+    return Status::io_error("cannot move '" + tmp + "' to '" + path + "': " + why + "; remove or rename what is at '" +
+                            path + "', or write elsewhere");
   }
   return Status::ok();
 }
