@@ -406,6 +406,42 @@ TEST_F(CliBadInput, ReplayWithoutPosesSaysWhatToGive) {
   EXPECT_FALSE(fs::exists(out + "/metrics.json"));
 }
 
+// A corrupt image part way through a sequence stops the run with one line naming the file; the
+// frames tracked before it are kept (trajectory.txt, frames.csv), with no metrics.json. Both modes.
+TEST_F(CliBadInput, ACorruptImagePartWayKeepsTheFramesBeforeIt) {
+  const std::string root = dir_ + "/synth";
+  ASSERT_EQ(run_cli({"-q", "synth", "--out", root, "--frames", "8", "--width", "64", "--height", "48"}).exit_code, 0);
+  std::vector<std::string> images;
+  for (const auto& e : fs::directory_iterator(root + "/rgb")) images.push_back(e.path().string());
+  std::sort(images.begin(), images.end());
+  ASSERT_EQ(images.size(), 8u);
+  fs::resize_file(images[5], fs::file_size(images[5]) / 2);  // frame 5 cut short
+  for (const std::string mode : {"sequential", "realtime"}) {
+    SCOPED_TRACE(mode);
+    const std::string out = dir_ + "/out_" + mode;
+    const std::string config = dir_ + "/cut_" + mode + ".yaml";
+    write_file(config, "dataset: {format: tum, path: " + root +
+                           ", sensor: rgbd, camera: {fx: 50, fy: 50, cx: 32, cy: 24, width: 64, height: 48}}\n"
+                           "frontend: {plugin: replay_frontend}\nmaps: []\npipeline: {mode: " + mode +
+                           ", pace: max}\noutput: {dir: " + out + "}\n");
+    expect_refusal(run_cli({"-q", "run", config}), {fs::path(images[5]).filename().string(), "truncated"}, out);
+    EXPECT_FALSE(fs::exists(out + "/metrics.json"));
+    ASSERT_TRUE(fs::exists(out + "/trajectory.txt")) << "the frames tracked before the bad image were lost";
+    std::ifstream trajectory(out + "/trajectory.txt");
+    std::string line;
+    int poses = 0;
+    while (std::getline(trajectory, line)) poses += !line.empty() && line[0] != '#';
+    // Sequential tracks frames 0-4 before it loads the cut one; realtime's loader runs up to four
+    // frames ahead of tracking, so tracking may stop sooner.
+    if (mode == "sequential") {
+      EXPECT_EQ(poses, 5) << "frames 0-4 come before the cut image";
+    } else {
+      EXPECT_GE(poses, 1);
+      EXPECT_LE(poses, 5);
+    }
+  }
+}
+
 TEST_F(CliBadInput, GroundTruthCoversNoFrameOfRealDataset) {
   ORBEEZ_REQUIRE_DATASET(seven_scenes, "7scenes_redkitchen_a");
   // 7-Scenes frames are at n / 30 s (0 .. 16.7 s); this estimate lies an hour later.

@@ -188,10 +188,20 @@ class Pipeline {
 
     const auto t_track = Clock::now();
     t_track_ = t_track;
-    if (realtime) {
-      run_realtime();
-    } else {
-      run_sequential();
+    try {
+      if (realtime) {
+        run_realtime();
+      } else {
+        run_sequential();
+      }
+    } catch (...) {
+      // An exception out of tracking (a corrupt image the loader hit, a dataset file gone): the
+      // plugins are stopped by the destructor; what was tracked so far is kept, as for a
+      // plugin's error below.
+      stop_ = true;
+      for (auto& w : workers_) w->stop();
+      keep_tracking_outputs(out);
+      throw;
     }
     const double tracking_seconds = seconds_since(t_track);
     std::size_t fed = 0;  // frames the front end was to see (held-out ones excluded)
@@ -246,15 +256,7 @@ class Pipeline {
     }
     if (!failure && !errors.front().is_ok()) failure = &errors.front();
     if (failure) {
-      // The tracking so far is still a result (hours of it, in a long run): written whole, while
-      // metrics.json stays absent, so the folder does not pass for a finished run.
-      try {
-        save_tracking_outputs(out);
-        spdlog::warn("the run failed; its trajectory so far is in {}/trajectory.txt (no metrics.json: not a finished run)",
-                     out);
-      } catch (const std::exception& e) {
-        spdlog::warn("the run failed and its trajectory could not be written: {}", e.what());
-      }
+      keep_tracking_outputs(out);
       throw_if_error(*failure);
     }
 
@@ -795,6 +797,20 @@ class Pipeline {
     std::vector<std::pair<std::string, std::string>> dirs;
     for (const auto& m : maps_) dirs.emplace_back(m->name, m->dir);
     return dirs;
+  }
+
+  // On a failed run: the tracking so far is still a result (hours of it, in a long run), written
+  // whole, while metrics.json stays absent, so the folder does not pass for a finished run. Best
+  // effort: the run's own error is the one reported.
+  void keep_tracking_outputs(const std::string& out) noexcept {
+    try {
+      save_tracking_outputs(out);
+      spdlog::warn("the run failed; its trajectory so far is in {}/trajectory.txt (no metrics.json: not a finished run)",
+                   out);
+    } catch (const std::exception& e) {
+      spdlog::warn("the run failed and its trajectory could not be written: {}", e.what());
+    } catch (...) {
+    }
   }
 
   // The tracking log: trajectory (corrected and online), keyframes and frames.csv.
