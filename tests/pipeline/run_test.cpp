@@ -150,8 +150,9 @@ TEST(RunPipeline, RealtimeRunUsesThreadsAndCompletes) {
 
 // on_full: block makes every keyframe the drop policy withholds: the front end is never told the
 // maps are busy, the push waits for room, and the map receives as many keyframes as a sequential
-// run makes. The map (the throwing_map fixture, throwing nowhere) takes 40 ms a keyframe, so the
-// keyframe queue of one is full most of the time; with drop that costs keyframes.
+// run makes. The map (the throwing_map fixture, throwing nowhere) takes 250 ms a keyframe, so the
+// keyframe queue of one is full most of the time (tracking four frames takes far less, even on a
+// loaded machine); with drop that costs keyframes.
 TEST(RunPipeline, RealtimeWithOnFullBlockWithholdsNoKeyframe) {
 #ifndef ORBEEZ_TEST_PLUGIN_DIR
   GTEST_SKIP() << "fixture plugins not configured";
@@ -161,7 +162,7 @@ TEST(RunPipeline, RealtimeWithOnFullBlockWithholdsNoKeyframe) {
   const auto config_for = [](const std::string& mode, QueueFullPolicy on_full) {
     RunConfig config = small_config(test::make_temp_dir("run-" + mode), mode);
     config.maps[0].plugin = "throwing_map";
-    config.maps[0].params = {{"keyframe_ms", RawParam::scalar("40")}};
+    config.maps[0].params = {{"keyframe_ms", RawParam::scalar("250")}};
     config.pipeline.keyframe_queue = 1;
     config.pipeline.on_full = on_full;
     config.evaluation.enabled = false;
@@ -211,6 +212,29 @@ TEST(RunPipeline, ResolvedConfigRecordsEveryPluginDefault) {
   again.output.dir = test::make_temp_dir("run-resolved-again");
   run_pipeline(again, registry);
   EXPECT_EQ(read_file(again.output.dir + "/trajectory.txt"), read_file(out + "/trajectory.txt"));
+}
+
+// metrics.json says where the time went, by stage; the stages fit in the run's wall time.
+TEST(RunPipeline, MetricsTimeEachStage) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  RunConfig config = small_config(test::make_temp_dir("run-stages"), "sequential");
+  config.pipeline.train_after_steps = 3;
+  const RunSummary r = run_pipeline(config, registry);
+  double stages = 0;
+  for (const char* key : {"frontend_background_s", "frontend_finish_s", "train_after_wall_s", "saving_s", "evaluation_s"}) {
+    ASSERT_TRUE(r.metrics.contains(key)) << key;
+    EXPECT_GE(r.metrics[key].get<double>(), 0.0) << key;
+    stages += r.metrics[key].get<double>();
+  }
+  // Renders along the ground truth take time; so does writing the map.
+  EXPECT_GT(r.metrics["evaluation_s"].get<double>(), 0.0);
+  EXPECT_GT(r.metrics["saving_s"].get<double>(), 0.0);
+  EXPECT_LE(r.metrics["train_after_wall_s"].get<double>() + r.metrics["saving_s"].get<double>() +
+                r.metrics["evaluation_s"].get<double>(),
+            r.metrics["wall_time_s"].get<double>());
+  EXPECT_LE(r.metrics["frontend_background_s"].get<double>() + r.metrics["frontend_finish_s"].get<double>(),
+            r.metrics["tracking_wall_s"].get<double>() + 1e-6);
+  EXPECT_GT(stages, 0.0);
 }
 
 TEST(RunPipeline, RealtimePacedAtTheDatasetRate) {

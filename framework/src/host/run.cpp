@@ -6,6 +6,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <filesystem>
 #include <iomanip>
 #include <map>
@@ -209,6 +210,7 @@ class Pipeline {
     tracking_interrupted_ = interrupted() && log_.frames < fed;
 
     // Further training after tracking (Fig. 6, "after the real-time SLAM is ended").
+    const auto t_train_after = Clock::now();
     if (realtime && config_.pipeline.train_after_s > 0 && !maps_.empty()) {
       report("training", dataset_->size());
       for (auto& w : workers_) w->set_training(true);
@@ -242,6 +244,7 @@ class Pipeline {
       }
     }
     for (auto& w : workers_) w->stop();
+    const double train_after_seconds = seconds_since(t_train_after);
     // These errors already name the component and the call ("map 'nerf' step: ..."). The first
     // real one is reported: the plugins that saw stop_requested() after it may only say
     // `cancelled` (the front end's comes first among equals, as before).
@@ -262,8 +265,19 @@ class Pipeline {
 
     // Results first, evaluation second: a failing render must not cost the trajectory or maps.
     nlohmann::json metrics;
+    const auto t_save = Clock::now();
     save_outputs(out, metrics);
+    const double saving_seconds = seconds_since(t_save);
+    const auto t_evaluate = Clock::now();
     merge_json(metrics, collect_metrics(out, tracking_seconds));
+    // Where the wall time went, by stage (DESIGN.md, Outputs): the front end's mapping side
+    // (local BA, loop closing) and its finish (final BA) inside tracking_wall_s; then training
+    // after tracking, saving, and the statistics and evaluation renders.
+    metrics["frontend_background_s"] = 1e-9 * static_cast<double>(frontend_background_ns_.load());
+    metrics["frontend_finish_s"] = frontend_finish_seconds_;
+    metrics["train_after_wall_s"] = train_after_seconds;
+    metrics["saving_s"] = saving_seconds;
+    metrics["evaluation_s"] = seconds_since(t_evaluate);
     metrics["wall_time_s"] = seconds_since(t_start);
     metrics["peak_rss_bytes"] = peak_rss_bytes();
     write_json_atomic(out + "/metrics.json", metrics);
@@ -555,7 +569,9 @@ class Pipeline {
     for (int round = 0; round < 100000 && !stop_; ++round) {
       sdk::FrontendOutput output;
       bool did_work = false;
+      const auto t0 = Clock::now();
       const sdk::Status s = frontend_->background_step(output, did_work);
+      frontend_background_ns_ += std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
       if (!s.is_ok()) {
         set_frontend_error(s, "frontend background_step");
         return false;
@@ -589,7 +605,9 @@ class Pipeline {
 
   void finish_frontend(bool block) {
     sdk::FrontendOutput output;
+    const auto t0 = Clock::now();
     const sdk::Status s = frontend_->finish(output);
+    frontend_finish_seconds_ += seconds_since(t0);
     if (!s.is_ok()) {
       set_frontend_error(s, "frontend finish");
       return;
@@ -881,6 +899,9 @@ class Pipeline {
   const Registry& registry_;
   const RunCallbacks& callbacks_;
   std::atomic<bool> stop_{false};
+  // Stage timings for metrics.json: background_step runs on the front end's mapping thread.
+  std::atomic<std::int64_t> frontend_background_ns_{0};
+  double frontend_finish_seconds_ = 0;
   bool plugins_stopped_ = false;
   std::unique_ptr<Dataset> dataset_;
   std::unique_ptr<HostContextImpl> frontend_context_;
