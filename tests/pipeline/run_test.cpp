@@ -237,6 +237,27 @@ TEST(RunPipeline, MetricsTimeEachStage) {
   EXPECT_GT(stages, 0.0);
 }
 
+// orb_frontend extracts features on at most the threads the host gives it (HostContext::
+// thread_budget): one under pipeline.threads: 1, two (its most) with two.
+TEST(RunPipeline, OrbFrontendKeepsToItsThreadBudget) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  if (!registry.find("orb_frontend")) GTEST_SKIP() << "plugin orb_frontend is not built";
+  for (const int threads : {1, 2}) {
+    RunConfig config = small_config(test::make_temp_dir("run-orb-threads"), "sequential");
+    config.frontend.plugin = "orb_frontend";
+    config.frontend.params = {{"sensor", RawParam::scalar("rgbd")}};
+    config.maps.clear();
+    config.dataset.synthetic.frames = 3;
+    config.dataset.synthetic.width = 320;
+    config.dataset.synthetic.height = 240;
+    config.evaluation.enabled = false;
+    config.pipeline.threads = static_cast<std::size_t>(threads);
+    const RunSummary r = run_pipeline(config, registry);
+    ASSERT_TRUE(r.metrics.contains("frontend_feature_threads"));
+    EXPECT_EQ(r.metrics["frontend_feature_threads"].get<double>(), threads) << "pipeline.threads " << threads;
+  }
+}
+
 TEST(RunPipeline, RealtimePacedAtTheDatasetRate) {
   Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
   const std::string out = test::make_temp_dir("run-paced");

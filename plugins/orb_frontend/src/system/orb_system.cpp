@@ -184,6 +184,8 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.keyframes = map_.keyframes.size();
   for (const MapPoint& p : map_.points) s.points += p.bad ? 0 : 1;
   s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
+  // Threads feature extraction splits the pyramid over (at most the host's budget; plugin.cpp).
+  s.extra.emplace_back("feature_threads", static_cast<double>(options_.orb.threads));
   if (tracker_) {
     s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
     if (options_.depth_alignment_neighbors > 0 && mapper_) {
