@@ -23,6 +23,10 @@ set_source_files_properties(src/kernels.cu PROPERTIES COMPILE_OPTIONS "--fmad=fa
 
 orbeez_add_plugin(gpu_cuda KIND compute SOURCES src/plugin.cpp LINK gpu_cuda_core)
 target_compile_options(gpu_cuda PRIVATE -fno-gnu-unique)
+# The descriptor says which CUDA runtime the plugin carries (CUDART_VERSION's encoding, major x
+# 1000 + minor x 10), so the host can refuse it, by name, on a driver of an older CUDA major.
+math(EXPR orbeez_cudart_version "${CUDAToolkit_VERSION_MAJOR} * 1000 + ${CUDAToolkit_VERSION_MINOR} * 10")
+target_compile_definitions(gpu_cuda PRIVATE ORBEEZ_PLUGIN_CUDA_RUNTIME_VERSION=${orbeez_cudart_version})
 
 if(ORBEEZ_BUILD_TESTS)
   find_package(GTest REQUIRED)

@@ -68,6 +68,48 @@ TEST(Registry, RefusesEigenAlignmentAndStdlibMismatches) {
   EXPECT_NE(stdlib->reason.find(ORBEEZ_SDK_STDLIB), std::string::npos) << stdlib->reason;
 }
 
+// A plugin that carries a CUDA runtime is refused, naming both versions, on a driver of an older
+// CUDA major; minor versions are compatible, and with no driver it loads (its configure reports
+// the missing device and compute.fallback applies).
+TEST(Registry, RefusesACudaRuntimeNewerThanTheDriverByMajorVersion) {
+  sdk::PluginDescriptor d{};
+  d.struct_size = sizeof(sdk::PluginDescriptor);
+  d.sdk_major = ORBEEZ_SDK_VERSION_MAJOR;
+  d.sdk_minor = ORBEEZ_SDK_VERSION_MINOR;
+  d.kind = sdk::PluginKind::compute;
+  d.name = "cuda_backend";
+  d.stdlib_abi = ORBEEZ_SDK_STDLIB;
+  d.eigen_max_align_bytes = EIGEN_MAX_ALIGN_BYTES;
+  d.cuda_runtime_version = 13000;
+  const std::string old_driver = check_descriptor(d, 12040);
+  EXPECT_NE(old_driver.find("CUDA 13.0 runtime"), std::string::npos) << old_driver;
+  EXPECT_NE(old_driver.find("driver supports CUDA 12.4"), std::string::npos) << old_driver;
+  EXPECT_NE(old_driver.find("compute.fallback"), std::string::npos) << old_driver;
+  EXPECT_EQ(check_descriptor(d, 13000), "");
+  EXPECT_EQ(check_descriptor(d, 13020), "");  // a newer minor driver
+  d.cuda_runtime_version = 13020;
+  EXPECT_EQ(check_descriptor(d, 13000), "");  // minor version compatibility
+  EXPECT_EQ(check_descriptor(d, 0), "");      // no driver: accepted
+  d.cuda_runtime_version = 0;
+  EXPECT_EQ(check_descriptor(d, 11000), "");  // no CUDA in the plugin: the driver does not matter
+}
+
+// gpu_cuda says which runtime it carries (CMake writes the toolkit's version into the descriptor).
+TEST(Registry, GpuCudaDescriptorCarriesItsCudaRuntimeVersion) {
+  Registry registry({ORBEEZ_BUILD_PLUGIN_DIR});
+  const PluginInfo* cuda = registry.find("gpu_cuda");
+  if (!cuda) {
+    const RejectedPlugin* refused = rejected(registry, "gpu_cuda");
+    if (refused) GTEST_SKIP() << "gpu_cuda refused here: " << refused->reason;
+    GTEST_SKIP() << "gpu_cuda is not built (no CUDA toolkit)";
+  }
+  EXPECT_GE(cuda->cuda_runtime_version, 11000u);
+  const PluginInfo* cpu = registry.find("gpu_cpu");
+  if (cpu) {
+    EXPECT_EQ(cpu->cuda_runtime_version, 0u);
+  }
+}
+
 TEST(Registry, RefusesALibraryWithoutExports) {
   Registry registry = fixtures_registry();
   const RejectedPlugin* r = rejected(registry, "not_a_plugin");

@@ -475,6 +475,14 @@ int plugins_command(const PluginsArgs& args) {
     std::cout << std::left << std::setw(18) << p.name << std::setw(10) << sdk::to_string(p.kind) << std::setw(9)
               << p.version << std::setw(8) << p.params.size() << p.path << "\n";
     std::cout << "    " << p.description << "\n";
+    if (p.cuda_runtime_version > 0) {
+      const int driver = cuda_driver_version();
+      std::cout << "    CUDA runtime " << p.cuda_runtime_version / 1000 << "." << p.cuda_runtime_version % 1000 / 10
+                << "; driver: "
+                << (driver > 0 ? "CUDA " + std::to_string(driver / 1000) + "." + std::to_string(driver % 1000 / 10)
+                               : std::string("none found (the backend reports unavailable at configure)"))
+                << "\n";
+    }
     std::cout << "    params:";
     for (const auto& param : p.params) std::cout << " " << param.name << "=" << (param.default_value.empty() ? "\"\"" : param.default_value);
     std::cout << "\n";

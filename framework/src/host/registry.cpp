@@ -38,7 +38,29 @@ void PluginDeleter::operator()(sdk::Plugin* plugin) const noexcept {
   library_.reset();
 }
 
+int cuda_driver_version() {
+  static const int version = [] {
+    // RTLD_LOCAL: the driver library is asked one question and stays out of the symbol space.
+    void* driver = ::dlopen("libcuda.so.1", RTLD_LAZY | RTLD_LOCAL);
+    if (!driver) return 0;
+    using GetVersion = int (*)(int*);  // CUresult cuDriverGetVersion(int*), CUDA_SUCCESS = 0
+    const auto get = reinterpret_cast<GetVersion>(::dlsym(driver, "cuDriverGetVersion"));
+    int v = 0;
+    if (!get || get(&v) != 0) v = 0;
+    // Not dlclose'd: a process that later runs CUDA keeps the driver loaded anyway.
+    return v;
+  }();
+  return version;
+}
+
 std::string check_descriptor(const sdk::PluginDescriptor& d) {
+  // The driver is only asked about when a plugin carries a CUDA runtime.
+  const std::string reason = check_descriptor(d, 0);
+  if (!reason.empty() || d.cuda_runtime_version == 0) return reason;
+  return check_descriptor(d, cuda_driver_version());
+}
+
+std::string check_descriptor(const sdk::PluginDescriptor& d, int driver_cuda_version) {
   std::ostringstream why;
   if (d.sdk_major != ORBEEZ_SDK_VERSION_MAJOR) {
     why << "built for SDK " << d.sdk_major << "." << d.sdk_minor << ", but this host is SDK "
@@ -68,6 +90,15 @@ std::string check_descriptor(const sdk::PluginDescriptor& d) {
   }
   if (d.kind != sdk::PluginKind::frontend && d.kind != sdk::PluginKind::map && d.kind != sdk::PluginKind::compute) {
     why << "has unknown kind " << static_cast<std::uint32_t>(d.kind);
+    return why.str();
+  }
+  if (d.cuda_runtime_version > 0 && driver_cuda_version > 0 &&
+      driver_cuda_version / 1000 < static_cast<int>(d.cuda_runtime_version) / 1000) {
+    const auto cuda = [](int v) { return std::to_string(v / 1000) + "." + std::to_string(v % 1000 / 10); };
+    why << "carries the CUDA " << cuda(static_cast<int>(d.cuda_runtime_version))
+        << " runtime, but the NVIDIA driver supports CUDA " << cuda(driver_cuda_version)
+        << "; update the driver to one for CUDA " << d.cuda_runtime_version / 1000
+        << ", or use another backend (compute.fallback: gpu_cpu)";
     return why.str();
   }
   if (!d.name || !*d.name) return "has an empty name";

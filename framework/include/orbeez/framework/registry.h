@@ -95,6 +95,14 @@ std::shared_ptr<T> share_with_library(std::shared_ptr<T> object, std::shared_ptr
 // Checks a descriptor against this host; returns "" when compatible, else the reason naming
 // both sides ("built for SDK 2.0, this host is SDK 1.0; rebuild it against orbeez_sdk 1").
 std::string check_descriptor(const sdk::PluginDescriptor& descriptor);
+// The same with the installed driver's CUDA version given (cuDriverGetVersion's encoding, 0 = no
+// driver): a plugin that carries a CUDA runtime (descriptor.cuda_runtime_version > 0) is refused
+// when the driver's CUDA major is older than the runtime's (minor versions are compatible). With
+// no driver it is accepted; its configure reports the missing device, and compute.fallback applies.
+std::string check_descriptor(const sdk::PluginDescriptor& descriptor, int driver_cuda_version);
+// The installed NVIDIA driver's CUDA version (libcuda's cuDriverGetVersion, loaded with dlopen,
+// so the host needs no CUDA), 0 when there is no driver. Queried once.
+int cuda_driver_version();
 
 class Registry {
  public:
