@@ -544,6 +544,21 @@ TEST_F(CliBadInput, CompareChecksEveryVariantsPluginParametersFirst) {
                  {"--variant 'b': pipeline.sead=1", "did you mean 'pipeline.seed'"});
 }
 
+// Rows on different sequences still run (a deliberate table), with one warning that their
+// metrics are not like for like; rows on one sequence get none.
+TEST_F(CliBadInput, CompareWarnsWhenRowsRunOnDifferentSequences) {
+  const std::string config = write_config("base.yaml", dir_ + "/unused");
+  const CliResult other = run_cli({"-q", "compare", config, "--variant", "a:", "--variant",
+                                   "b: dataset.synthetic.seed=4", "--out", dir_ + "/cmp_other"});
+  ASSERT_EQ(other.exit_code, 0) << describe(other);
+  EXPECT_NE(other.err.find("run on different sequences"), std::string::npos) << other.err;
+  EXPECT_NE(other.err.find("seed 4"), std::string::npos) << other.err;
+  const CliResult same = run_cli({"-q", "compare", config, "--variant", "a:", "--variant",
+                                  "b: maps.0.params.voxel_size=0.1", "--out", dir_ + "/cmp_same"});
+  ASSERT_EQ(same.exit_code, 0) << describe(same);
+  EXPECT_EQ(same.err.find("different sequences"), std::string::npos) << same.err;
+}
+
 TEST_F(CliBadInput, SynthOptionsOutOfRange) {
   // The fix names synth's own flags (it reads no config), and an absurd size is refused before
   // any allocation rather than ending in bad_alloc.

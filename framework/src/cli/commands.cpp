@@ -323,6 +323,29 @@ int compare_command(const CompareArgs& args, const char* argv0) {
       names.push_back(name);
     }
   }
+  // Rows on different sequences (another dataset, another frame range) are still run, as they
+  // can be a deliberate table, but their metrics do not compare like for like: say so once.
+  {
+    const auto sequence_of = [](const RunConfig& job) {
+      const DatasetOptions& d = job.dataset;
+      std::ostringstream key;
+      key << d.format << " '" << d.path << "' start " << d.start << " stride " << d.stride << " max_frames "
+          << d.max_frames;
+      if (d.format == "synthetic") {
+        const SyntheticOptions& o = d.synthetic;
+        key << " (seed " << o.seed << ", " << o.frames << " frames, " << o.width << "x" << o.height << ", " << o.fps
+            << " fps, " << o.fov_x_deg << " deg, " << o.path << ", noise " << o.noise_px << ")";
+      }
+      return key.str();
+    };
+    for (std::size_t i = 1; i < jobs.size(); ++i) {
+      if (sequence_of(jobs[i]) == sequence_of(jobs[0])) continue;
+      spdlog::warn("compare: rows '{}' and '{}' run on different sequences ({} vs {}); their metrics are not "
+                   "like for like",
+                   names[0], names[i], sequence_of(jobs[0]), sequence_of(jobs[i]));
+      break;
+    }
+  }
   ensure_writable_dir(args.out, "choose another with --out");
   // Every run reads the config as it was when the compare started, not the file at the time its
   // turn comes (a config edited during an hour-long compare would otherwise change later rows):
