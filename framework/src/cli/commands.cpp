@@ -338,11 +338,13 @@ int compare_command(const CompareArgs& args, const char* argv0) {
       }
       return key.str();
     };
+    const std::string first = jobs.empty() ? std::string() : sequence_of(jobs[0]);
     for (std::size_t i = 1; i < jobs.size(); ++i) {
-      if (sequence_of(jobs[i]) == sequence_of(jobs[0])) continue;
+      const std::string other = sequence_of(jobs[i]);
+      if (other == first) continue;
       spdlog::warn("compare: rows '{}' and '{}' run on different sequences ({} vs {}); their metrics are not "
                    "like for like",
-                   names[0], names[i], sequence_of(jobs[0]), sequence_of(jobs[i]));
+                   names[0], names[i], first, other);
       break;
     }
   }
@@ -500,9 +502,8 @@ int plugins_command(const PluginsArgs& args) {
     std::cout << "    " << p.description << "\n";
     if (p.cuda_runtime_version > 0) {
       const int driver = cuda_driver_version();
-      std::cout << "    CUDA runtime " << p.cuda_runtime_version / 1000 << "." << p.cuda_runtime_version % 1000 / 10
-                << "; driver: "
-                << (driver > 0 ? "CUDA " + std::to_string(driver / 1000) + "." + std::to_string(driver % 1000 / 10)
+      std::cout << "    CUDA runtime " << cuda_version_text(static_cast<int>(p.cuda_runtime_version)) << "; driver: "
+                << (driver > 0 ? "CUDA " + cuda_version_text(driver)
                                : std::string("none found (the backend reports unavailable at configure)"))
                 << "\n";
     }

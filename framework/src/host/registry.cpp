@@ -53,11 +53,13 @@ int cuda_driver_version() {
   return version;
 }
 
+std::string cuda_version_text(int version) {
+  return std::to_string(version / 1000) + "." + std::to_string(version % 1000 / 10);
+}
+
 std::string check_descriptor(const sdk::PluginDescriptor& d) {
   // The driver is only asked about when a plugin carries a CUDA runtime.
-  const std::string reason = check_descriptor(d, 0);
-  if (!reason.empty() || d.cuda_runtime_version == 0) return reason;
-  return check_descriptor(d, cuda_driver_version());
+  return check_descriptor(d, d.cuda_runtime_version > 0 ? cuda_driver_version() : 0);
 }
 
 std::string check_descriptor(const sdk::PluginDescriptor& d, int driver_cuda_version) {
@@ -94,9 +96,8 @@ std::string check_descriptor(const sdk::PluginDescriptor& d, int driver_cuda_ver
   }
   if (d.cuda_runtime_version > 0 && driver_cuda_version > 0 &&
       driver_cuda_version / 1000 < static_cast<int>(d.cuda_runtime_version) / 1000) {
-    const auto cuda = [](int v) { return std::to_string(v / 1000) + "." + std::to_string(v % 1000 / 10); };
-    why << "carries the CUDA " << cuda(static_cast<int>(d.cuda_runtime_version))
-        << " runtime, but the NVIDIA driver supports CUDA " << cuda(driver_cuda_version)
+    why << "carries the CUDA " << cuda_version_text(static_cast<int>(d.cuda_runtime_version))
+        << " runtime, but the NVIDIA driver supports CUDA " << cuda_version_text(driver_cuda_version)
         << "; update the driver to one for CUDA " << d.cuda_runtime_version / 1000
         << ", or use another backend (compute.fallback: gpu_cpu)";
     return why.str();

@@ -1,11 +1,10 @@
 // `orbeez render RUN_DIR` and `orbeez export RUN_DIR` (orbeez/framework/run.h): both rebuild the
 // run's maps from their snapshots (Map::load), so they work on any finished run folder.
-#include <unistd.h>  // getpid
-
 #include <algorithm>
 #include <atomic>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <iomanip>
 #include <sstream>
 
@@ -193,21 +192,11 @@ std::vector<std::string> export_run_dir(const std::string& run_dir_in, const Reg
                    "check it is a run folder of a finished run");
   }
 
-  // Each file goes in whole (a temporary renamed into place).
+  // Each file goes in whole, through the writer every output uses (a temporary renamed into place).
   ensure_writable_dir(out_dir, "choose another with --out");
   std::vector<std::string> files;
   for (const auto& [from, to] : copies) {
-    const std::string tmp = to + ".tmp-" + std::to_string(::getpid());
-    fs::copy_file(from, tmp, fs::copy_options::overwrite_existing, ec);
-    if (ec) {
-      fs::remove(tmp, ec);
-      throw RunError("cannot copy '" + from + "' to '" + out_dir + "': " + ec.message() + "; choose another with --out");
-    }
-    fs::rename(tmp, to, ec);
-    if (ec) {
-      fs::remove(tmp, ec);
-      throw RunError("cannot write '" + to + "': " + ec.message() + "; choose another with --out");
-    }
+    write_file_atomic(to, [&](std::ostream& out) { out << std::ifstream(from, std::ios::binary).rdbuf(); });
     files.push_back(to);
   }
   for (const auto& [name, dense] : clouds) {

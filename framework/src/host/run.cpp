@@ -323,13 +323,9 @@ class Pipeline {
     frontend_context_ = std::make_unique<HostContextImpl>(config_.frontend.plugin, out + "/frontend", frontend_threads,
                                                           plugin_seed(config_.pipeline.seed, "frontend"), !realtime, &stop_);
     frontend_ = registry_.create_frontend(config_.frontend.plugin);
-    {
-      const PluginInfo* info = registry_.find(config_.frontend.plugin);
-      const auto specs = info->param_specs();
-      const sdk::ParamSet params = validate_params(info->name, specs.data(), specs.size(), config_.frontend.params,
-                                                   param_where(config_, "frontend"));
-      check_status(frontend_->configure(params, *frontend_context_), "frontend '" + info->name + "' configure");
-    }
+    const sdk::ParamSet params = plugin_params(registry_, config_.frontend.plugin, sdk::PluginKind::frontend,
+                                               config_.frontend.params, param_where(config_, "frontend"));
+    check_status(frontend_->configure(params, *frontend_context_), "frontend '" + config_.frontend.plugin + "' configure");
 
     // Maps, each behind a worker.
     if (realtime && config_.pipeline.map_nice > 0) {

@@ -22,15 +22,14 @@ void check_status(const sdk::Status& status, const std::string& what) {
   if (!status.is_ok()) throw RunError(what + ": " + status.to_string());
 }
 
-namespace {
-
-sdk::ParamSet plugin_params(const Registry& registry, const std::string& plugin, const RawParams& raw,
-                            const std::string& where) {
-  const PluginInfo* info = registry.find(plugin);
-  if (!info) throw RunError("unknown plugin '" + plugin + "'");  // create_* reported it better already
-  const auto specs = info->param_specs();
-  return validate_params(info->name, specs.data(), specs.size(), raw, where);
+sdk::ParamSet plugin_params(const Registry& registry, const std::string& plugin, sdk::PluginKind kind,
+                            const RawParams& raw, const std::string& where) {
+  const PluginInfo& info = registry.require(plugin, kind);
+  const auto specs = info.param_specs();
+  return validate_params(info.name, specs.data(), specs.size(), raw, where);
 }
+
+namespace {
 
 // Tries the requested backend, then the fallback; the first that configures wins.
 void attach_compute(MapInstance& instance, const MapConfig& map_config, const RunConfig& config,
@@ -50,8 +49,8 @@ void attach_compute(MapInstance& instance, const MapConfig& map_config, const Ru
       // The fallback is configured with its own defaults: the params belong to the requested
       // backend, whose parameter names may not exist in the fallback.
       const sdk::ParamSet params =
-          i == 0 ? plugin_params(registry, name, map_config.compute.params, where + ".compute")
-                 : plugin_params(registry, name, {}, where + ".compute.fallback");
+          i == 0 ? plugin_params(registry, name, sdk::PluginKind::compute, map_config.compute.params, where + ".compute")
+                 : plugin_params(registry, name, sdk::PluginKind::compute, {}, where + ".compute.fallback");
       const sdk::Status status = backend->configure(params, *context);
       if (!status.is_ok()) {
         (void)backend->stop();  // the lifecycle promise holds for a refused candidate too
@@ -94,7 +93,8 @@ void create_maps(const RunConfig& config, const Registry& registry, const std::s
     ensure_writable_dir(instance.dir);
     instance.map = registry.create_map(mc.plugin);  // first: names an unknown plugin best
     if (const PluginInfo* info = registry.find(mc.plugin)) instance.sdk_minor = info->sdk_minor;
-    const sdk::ParamSet params = plugin_params(registry, mc.plugin, mc.params, param_where(config, where));
+    const sdk::ParamSet params =
+        plugin_params(registry, mc.plugin, sdk::PluginKind::map, mc.params, param_where(config, where));
     if (mc.compute.requested()) {
       attach_compute(instance, mc, config, registry, instance.dir, threads_per_map, stop_flag,
                      param_where(config, where));
@@ -125,19 +125,17 @@ RunConfig with_plugin_defaults(const RunConfig& config, const Registry& registry
 }
 
 void check_run_plugins(const RunConfig& config, const Registry& registry) {
-  const auto validate = [&](const PluginInfo& info, const RawParams& raw, const std::string& where) {
-    const auto specs = info.param_specs();
-    (void)validate_params(info.name, specs.data(), specs.size(), raw, param_where(config, where));
-  };
-  validate(registry.require(config.frontend.plugin, sdk::PluginKind::frontend), config.frontend.params, "frontend");
+  (void)plugin_params(registry, config.frontend.plugin, sdk::PluginKind::frontend, config.frontend.params,
+                      param_where(config, "frontend"));
   for (std::size_t i = 0; i < config.maps.size(); ++i) {
     const MapConfig& mc = config.maps[i];
     const std::string where = "maps[" + std::to_string(i) + "]";
-    validate(registry.require(mc.plugin, sdk::PluginKind::map), mc.params, where);
+    (void)plugin_params(registry, mc.plugin, sdk::PluginKind::map, mc.params, param_where(config, where));
     // The fallback is optional at run time (tried when the requested backend refuses), so only
     // the requested backend must exist here.
     if (mc.compute.requested()) {
-      validate(registry.require(mc.compute.plugin, sdk::PluginKind::compute), mc.compute.params, where + ".compute");
+      (void)plugin_params(registry, mc.compute.plugin, sdk::PluginKind::compute, mc.compute.params,
+                          param_where(config, where + ".compute"));
     }
   }
 }

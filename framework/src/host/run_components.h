@@ -29,6 +29,10 @@ nlohmann::json evaluate_refined_keyframes(const Trajectory& keyframes, const Tra
 
 // Throws RunError "<what>: <status>" when a plugin call failed.
 void check_status(const sdk::Status& status, const std::string& what);
+// The typed parameters of plugin `plugin` (of `kind`) from `raw`: RegistryError when the registry
+// has no such plugin, ConfigError (naming `where`) when a parameter does not validate.
+sdk::ParamSet plugin_params(const Registry& registry, const std::string& plugin, sdk::PluginKind kind,
+                            const RawParams& raw, const std::string& where);
 
 // A map plugin with its optional compute backend and their host contexts.
 struct MapInstance {

@@ -100,6 +100,8 @@ std::string check_descriptor(const sdk::PluginDescriptor& descriptor);
 // when the driver's CUDA major is older than the runtime's (minor versions are compatible). With
 // no driver it is accepted; its configure reports the missing device, and compute.fallback applies.
 std::string check_descriptor(const sdk::PluginDescriptor& descriptor, int driver_cuda_version);
+// "13.0" for a CUDA version in CUDART_VERSION / cuDriverGetVersion's encoding (13000).
+std::string cuda_version_text(int version);
 // The installed NVIDIA driver's CUDA version (libcuda's cuDriverGetVersion, loaded with dlopen,
 // so the host needs no CUDA), 0 when there is no driver. Queried once.
 int cuda_driver_version();
