@@ -1,7 +1,7 @@
 # gpu_cpu: the CPU ComputeBackend. The kernels live in a static library (gpu_cpu_core, SDK only)
 # so the plugin, the tests and the benchmark share one build of them.
 add_library(gpu_cpu_core STATIC src/thread_pool.cpp src/simd_kernels.cpp src/field.cpp src/rays.cpp
-  src/rendering.cpp src/occupancy.cpp src/render.cpp)
+  src/rendering.cpp src/occupancy.cpp src/render.cpp src/training_helpers.cpp)
 target_include_directories(gpu_cpu_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(gpu_cpu_core PUBLIC orbeez::sdk Threads::Threads)
 target_compile_options(gpu_cpu_core PRIVATE ${ORBEEZ_WARNINGS})

@@ -204,6 +204,12 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["map_nerf_keyframes"].get<int>(), keyframes);
   EXPECT_EQ(m["map_tsdf_keyframes"].get<int>(), keyframes);
   EXPECT_GT(m["map_nerf_iterations"].get<double>(), 0.0);
+  // Map <-> backend traffic (versioned_compute.h): images and frames went up, renders and step
+  // results came back; gpu_cpu (SDK 1.5) ran the step helpers itself.
+  EXPECT_GT(m["map_nerf_compute_upload_bytes"].get<double>(), 0.0);
+  EXPECT_GT(m["map_nerf_compute_download_bytes"].get<double>(), 0.0);
+  EXPECT_GE(m["map_nerf_compute_host_waits"].get<double>(), m["map_nerf_iterations"].get<double>());
+  EXPECT_EQ(m["map_nerf_training_helpers_on_host"].get<double>(), 0.0);
   EXPECT_GT(m["pose_corrections"].get<int>(), 0) << "local BA corrections reached the maps";
   // Bounds at about 2.5x what this run measures at f167900 (ATE 3.3 cm, TSDF Depth L1 5.0 cm,
   // hits 0.985; identical in two runs at load 13): realtime keyframe decisions vary with the

@@ -47,6 +47,19 @@ TEST_F(VersionedComputeTest, OlderBackendsGetNoCallToMethodsTheyLack) {
   EXPECT_EQ(stats.samples, 0u);
   EXPECT_EQ(old_view.field_backward_inputs({}, {}, {}, {}, {}, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(old_view.ray_gradients({}, 0, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
+  // SDK 1.5's training-step helpers: a 1.4 backend has no slots for them either.
+  VersionedCompute gate14(*backend_, "gpu_cpu", 4);
+  sdk::ComputeBackend& view14 = gate14;
+  sdk::OccupancyFinalizeResult finalized;
+  finalized.occupied_cells = 9;
+  const sdk::Status finalize = view14.occupancy_finalize({}, {}, {}, {}, finalized);
+  EXPECT_EQ(finalize.code(), sdk::StatusCode::unimplemented);
+  EXPECT_NE(finalize.message().find("SDK 1.4, which has no occupancy_finalize (SDK 1.5)"), std::string::npos)
+      << finalize.message();
+  EXPECT_EQ(finalized.occupied_cells, 0u);
+  EXPECT_EQ(view14.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
+  EXPECT_EQ(view14.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
+  EXPECT_EQ(view14.scale_near_gradients({}, 0, 0.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
 
   // 1.0 methods still reach the backend: a round trip through a buffer.
   sdk::BufferHandle buffer;
@@ -56,6 +69,13 @@ TEST_F(VersionedComputeTest, OlderBackendsGetNoCallToMethodsTheyLack) {
   ASSERT_TRUE(old_view.upload(buffer, 0, in.data(), 16).is_ok());
   ASSERT_TRUE(old_view.download(buffer, 0, out.data(), 16).is_ok());
   EXPECT_EQ(out, in);
+  // What crossed: 16 bytes each way, one wait (the download); a failed call counts nothing.
+  EXPECT_FALSE(old_view.download(buffer, 8, out.data(), 16).is_ok());
+  EXPECT_TRUE(old_view.synchronize().is_ok());
+  const VersionedCompute::Traffic traffic = gate.traffic();
+  EXPECT_EQ(traffic.upload_bytes, 16u);
+  EXPECT_EQ(traffic.download_bytes, 16u);
+  EXPECT_EQ(traffic.host_waits, 2u);  // the download and the synchronize
   EXPECT_TRUE(old_view.release(buffer).is_ok());
   sdk::BackendInfo info;
   EXPECT_TRUE(old_view.info(info).is_ok());
@@ -71,6 +91,12 @@ TEST_F(VersionedComputeTest, CurrentBackendsGetEveryCall) {
   EXPECT_EQ(render.message().find("was built for SDK"), std::string::npos) << render.message();
   const sdk::Status inputs = view.ray_gradients({}, 1, {}, {}, {});
   EXPECT_NE(inputs.code(), sdk::StatusCode::unimplemented) << inputs.message();
+  sdk::OccupancyFinalizeResult finalized;
+  const sdk::Status finalize = view.occupancy_finalize({}, {}, {}, {}, finalized);
+  EXPECT_NE(finalize.code(), sdk::StatusCode::unimplemented) << finalize.message();
+  EXPECT_NE(view.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
+  EXPECT_NE(view.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
+  EXPECT_NE(view.scale_near_gradients({}, 1, 1.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
   // A map cannot reconfigure the host's backend through its view.
   EXPECT_EQ(view.configure({}, host_).code(), sdk::StatusCode::failed_precondition);
 }

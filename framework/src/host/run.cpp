@@ -754,6 +754,13 @@ class Pipeline {
         sdk::MemoryUsage usage;
         if (maps_[i]->compute->memory_usage(usage).is_ok()) m[p + "compute_peak_bytes"] = usage.peak_bytes;
       }
+      if (maps_[i]->compute_view) {
+        // Between the map and its backend (versioned_compute.h): PCIe copies and stalls on a GPU.
+        const VersionedCompute::Traffic traffic = maps_[i]->compute_view->traffic();
+        m[p + "compute_upload_bytes"] = traffic.upload_bytes;
+        m[p + "compute_download_bytes"] = traffic.download_bytes;
+        m[p + "compute_host_waits"] = traffic.host_waits;
+      }
       dropped = std::max<std::uint64_t>(dropped, c.keyframes_dropped);
     }
     // What the front end holds (SDK 1.3; older front ends have no stats() slot and report none).

@@ -106,4 +106,27 @@ void triangulation_accumulate(std::uint32_t* counters, int resolution, int casca
 void triangulation_boost(std::uint32_t* counters, int resolution, int cascades, const float* points,
                          std::uint32_t point_count, std::uint32_t boost);
 
+// ---- training-step helpers (compute_backend.h, SDK 1.5) ----
+
+// Masks (keep_empty, may be null) and counts the bitfield; with config.adaptive first rebuilds it
+// from density with threshold max(min(sigma_threshold, mean), sigma_floor), the mean over the
+// cells whose mean_excluded bit is clear (null: all), summed in double per thread and combined
+// in thread order.
+sdk::OccupancyFinalizeResult occupancy_finalize(const float* density, std::uint8_t* bitfield, std::uint64_t cells,
+                                                const sdk::OccupancyFinalizeConfig& config,
+                                                const std::uint8_t* keep_empty, const std::uint8_t* mean_excluded,
+                                                ThreadPool& pool);
+// C' = g (.) C + b per ray (frame_affine: frames x 6); rays of frames >= frame_count are copied.
+void color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                          const float* frame_affine, std::uint32_t frame_count, float* corrected);
+// d_rgb in: dL/dC', out: dL/dC. d_frame_affine (frames x 6) and frame_rays (frames, may be null)
+// are overwritten; sums in double in ray order.
+void color_affine_backward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                           const float* frame_affine, std::uint32_t frame_count, float* d_rgb,
+                           float* d_frame_affine, std::uint32_t* frame_rays);
+// d_density[i] (and d_rgb[3i..3i+2] when non-null) *= min(1, (t[i] / t0)^2); returns the mean
+// factor (1 for no samples; t0 <= 0: every factor 1).
+double scale_near_gradients(const float* t, std::uint32_t count, float t0, float* d_density, float* d_rgb,
+                            ThreadPool& pool);
+
 }  // namespace orbeez::gpu_cpu

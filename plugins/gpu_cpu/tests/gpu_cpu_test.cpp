@@ -10,6 +10,7 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <random>
 #include <set>
 
@@ -1817,6 +1818,187 @@ TEST(GpuCpuRender, BadInputGivesClearStatuses) {
   EXPECT_NE(s.message().find("output.rgb"), std::string::npos) << s.message();
   s = be->render_rays(config, params, g, rc, RayBatch{rays.origins, rays.directions, 2}, out, stats);
   EXPECT_NE(s.message().find("rays.origins"), std::string::npos) << s.message();
+}
+
+// ---------------------------------------------------------------------------------------------
+// SDK 1.5 training-step helpers against values worked out by hand here.
+
+TEST(GpuCpuStepHelpers, OccupancyFinalizeThresholdMasksAndCounts) {
+  Backend be;
+  const int R = 8;
+  const std::size_t cells = R * R * R;  // one cascade, 64 bytes of bits
+  // Densities 0, 1, 2, ... 511 (exact in float and in their double sum).
+  std::vector<float> density(cells);
+  for (std::size_t i = 0; i < cells; ++i) density[i] = static_cast<float>(i);
+  OccupancyGrid grid;
+  grid.resolution = R;
+  grid.cascades = 1;
+  grid.density = be.upload(density);
+  grid.bitfield = be.zeros<std::uint8_t>(cells / 8);
+  // keep_empty: cells 300..303; mean_excluded: cells 256..511 (the upper half).
+  std::vector<std::uint8_t> keep(cells / 8, 0), excluded(cells / 8, 0);
+  for (int i = 300; i < 304; ++i) keep[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+  for (int i = 256; i < 512; ++i) excluded[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+  const BufferHandle keep_b = be.upload(keep), excluded_b = be.upload(excluded);
+
+  // Mean over cells 0..255 = 127.5 < the fixed 400: cells 128..511 but 300..303 -> 380 occupied.
+  OccupancyFinalizeConfig config;
+  config.sigma_threshold = 400.0f;
+  OccupancyFinalizeResult r;
+  EXPECT_OK(be->occupancy_finalize(grid, config, keep_b, excluded_b, r));
+  EXPECT_DOUBLE_EQ(r.mean_density, 127.5);
+  EXPECT_FLOAT_EQ(r.threshold, 127.5f);
+  EXPECT_EQ(r.occupied_cells, 384u - 4u);
+  std::vector<std::uint8_t> bits = be.download<std::uint8_t>(grid.bitfield, cells / 8);
+  for (std::size_t i = 0; i < cells; ++i) {
+    const bool want = i >= 128 && !(i >= 300 && i < 304);
+    EXPECT_EQ(core::cell_occupied(bits.data(), static_cast<std::uint32_t>(i)), want) << "cell " << i;
+  }
+  // Every cell in the mean (255.5) and a floor above it: the floor wins.
+  config.sigma_floor = 500.0f;
+  EXPECT_OK(be->occupancy_finalize(grid, config, {}, {}, r));
+  EXPECT_DOUBLE_EQ(r.mean_density, 255.5);
+  EXPECT_FLOAT_EQ(r.threshold, 500.0f);
+  EXPECT_EQ(r.occupied_cells, 11u);  // 501..511
+  // The fixed threshold below the mean wins.
+  config.sigma_threshold = 10.0f;
+  config.sigma_floor = 0.0f;
+  EXPECT_OK(be->occupancy_finalize(grid, config, {}, {}, r));
+  EXPECT_FLOAT_EQ(r.threshold, 10.0f);
+  EXPECT_EQ(r.occupied_cells, 501u);  // 11..511
+
+  // Not adaptive: the bits stay as they are, masked and counted; density is not read.
+  std::vector<std::uint8_t> pattern(cells / 8, 0xF0);  // the upper 4 of every 8 cells
+  EXPECT_OK(be->upload(grid.bitfield, 0, pattern.data(), pattern.size()));
+  config.adaptive = false;
+  OccupancyGrid no_density = grid;
+  no_density.density = BufferHandle{};
+  EXPECT_OK(be->occupancy_finalize(no_density, config, keep_b, {}, r));
+  EXPECT_EQ(r.occupied_cells, cells / 2 - 4);  // 300..303 are the set half of byte 37
+  EXPECT_EQ(r.threshold, 0.0f);
+  bits = be.download<std::uint8_t>(grid.bitfield, cells / 8);
+  EXPECT_EQ(bits[37], 0x00);
+  EXPECT_EQ(bits[36], 0xF0);
+
+  // Bad input names the argument.
+  config.adaptive = true;
+  config.sigma_threshold = std::nanf("");
+  Status s = be->occupancy_finalize(grid, config, {}, {}, r);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("sigma_threshold"), std::string::npos) << s.message();
+  config.sigma_threshold = 1.0f;
+  s = be->occupancy_finalize(grid, config, be.zeros<std::uint8_t>(3), {}, r);
+  EXPECT_NE(s.message().find("keep_empty"), std::string::npos) << s.message();
+}
+
+// The affine correction's gradients against central differences of a loss through it, in
+// double: L = sum_r sum_c w_rc C'_rc with C' = exp(s_f) C + b_f, so dL/dC' = w.
+TEST(GpuCpuStepHelpers, ColorAffineForwardAndBackwardMatchTheModel) {
+  Backend be;
+  const std::uint32_t rays = 50, frames = 3;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> unit(0.0f, 1.0f);
+  std::vector<float> rgb(3 * rays), w(3 * rays);
+  std::vector<std::uint32_t> frame(rays);
+  for (std::uint32_t r = 0; r < rays; ++r) {
+    frame[r] = r % 5;  // frames 3 and 4 are outside frame_count: left as they are
+    for (int c = 0; c < 3; ++c) {
+      rgb[3 * r + c] = unit(rng);
+      w[3 * r + c] = unit(rng) - 0.5f;
+    }
+  }
+  w[3 * 7 + 1] = std::numeric_limits<float>::infinity();  // ray 7 (frame 2): left out of the sums
+  std::vector<double> log_gain(3 * frames), bias(3 * frames);
+  std::vector<float> affine(6 * frames);
+  for (std::uint32_t f = 0; f < frames; ++f)
+    for (int c = 0; c < 3; ++c) {
+      log_gain[3 * f + c] = 0.2 * (unit(rng) - 0.5);
+      bias[3 * f + c] = 0.1 * (unit(rng) - 0.5);
+      affine[6 * f + c] = static_cast<float>(std::exp(log_gain[3 * f + c]));
+      affine[6 * f + 3 + c] = static_cast<float>(bias[3 * f + c]);
+    }
+  const ColorAffine a{be.upload(rgb), be.upload(frame), be.upload(affine), rays, frames};
+  const BufferHandle corrected = be.zeros<float>(3 * rays);
+  EXPECT_OK(be->color_affine_forward(a, corrected));
+  const std::vector<float> out = be.download<float>(corrected, 3 * rays);
+  for (std::uint32_t r = 0; r < rays; ++r)
+    for (int c = 0; c < 3; ++c) {
+      const float want = frame[r] < frames ? affine[6 * frame[r] + c] * rgb[3 * r + c] + affine[6 * frame[r] + 3 + c]
+                                           : rgb[3 * r + c];
+      EXPECT_EQ(out[3 * r + c], want) << r << " " << c;
+    }
+
+  const BufferHandle d = be.upload(w);
+  const ColorAffineGradients g{be.zeros<float>(6 * frames), be.zeros<std::uint32_t>(frames)};
+  EXPECT_OK(be->color_affine_backward(a, d, g));
+  const std::vector<float> d_rgb = be.download<float>(d, 3 * rays);
+  const std::vector<float> d_affine = be.download<float>(g.d_frame_affine, 6 * frames);
+  const std::vector<std::uint32_t> counts = be.download<std::uint32_t>(g.frame_rays, frames);
+  for (std::uint32_t f = 0; f < frames; ++f) EXPECT_EQ(counts[f], f < 3 ? 10u : 0u);
+  // Central differences of L in s_fc and b_fc (rays with a non-finite weight left out).
+  auto loss = [&](const std::vector<double>& s, const std::vector<double>& b) {
+    double sum = 0;
+    for (std::uint32_t r = 0; r < rays; ++r) {
+      if (frame[r] >= frames || r == 7) continue;
+      for (int c = 0; c < 3; ++c)
+        sum += w[3 * r + c] * (std::exp(s[3 * frame[r] + c]) * rgb[3 * r + c] + b[3 * frame[r] + c]);
+    }
+    return sum;
+  };
+  const double h = 1e-6;
+  for (std::uint32_t f = 0; f < frames; ++f)
+    for (int c = 0; c < 3; ++c) {
+      std::vector<double> sp = log_gain, sm = log_gain, bp = bias, bm = bias;
+      sp[3 * f + c] += h;
+      sm[3 * f + c] -= h;
+      bp[3 * f + c] += h;
+      bm[3 * f + c] -= h;
+      const double ds = (loss(sp, bias) - loss(sm, bias)) / (2 * h);
+      const double db = (loss(log_gain, bp) - loss(log_gain, bm)) / (2 * h);
+      EXPECT_NEAR(d_affine[6 * f + c], ds, 1e-5 * (1 + std::abs(ds))) << "frame " << f << " channel " << c;
+      EXPECT_NEAR(d_affine[6 * f + 3 + c], db, 1e-5 * (1 + std::abs(db))) << "frame " << f << " channel " << c;
+    }
+  // dL/dC = g dL/dC' for rays of known frames, unchanged otherwise (ray 7's inf stays inf).
+  for (std::uint32_t r = 0; r < rays; ++r)
+    for (int c = 0; c < 3; ++c) {
+      const float want = frame[r] < frames ? affine[6 * frame[r] + c] * w[3 * r + c] : w[3 * r + c];
+      EXPECT_EQ(d_rgb[3 * r + c], want) << r << " " << c;
+    }
+
+  // Frame count 0: everything passes through; bad sizes are named.
+  EXPECT_OK(be->color_affine_forward(ColorAffine{a.rgb, a.ray_frame, {}, rays, 0}, corrected));
+  EXPECT_EQ(be.download<float>(corrected, 3 * rays), rgb);
+  const Status s = be->color_affine_backward(a, d, ColorAffineGradients{be.zeros<float>(5), {}});
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("d_frame_affine"), std::string::npos) << s.message();
+}
+
+TEST(GpuCpuStepHelpers, NearGradientScalingByDistance) {
+  Backend be;
+  // t0 = 2: factors (t / 2)^2 below 2, 1 beyond.
+  const std::vector<float> t = {0.0f, 0.5f, 1.0f, 2.0f, 3.0f};
+  const std::vector<float> want = {0.0f, 0.0625f, 0.25f, 1.0f, 1.0f};
+  SampleBatch samples;
+  samples.t = be.upload(t);
+  const BufferHandle dd = be.upload(std::vector<float>(5, 2.0f));
+  const BufferHandle dr = be.upload(std::vector<float>(15, -4.0f));
+  const BufferHandle mean = be.zeros<float>(1);
+  EXPECT_OK(be->scale_near_gradients(samples, 5, 2.0f, dd, dr, mean));
+  const std::vector<float> d_density = be.download<float>(dd, 5), d_rgb = be.download<float>(dr, 15);
+  for (int i = 0; i < 5; ++i) {
+    EXPECT_EQ(d_density[i], 2.0f * want[i]) << i;
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(d_rgb[3 * i + c], -4.0f * want[i]) << i;
+  }
+  EXPECT_FLOAT_EQ(be.download<float>(mean, 1)[0], (0.0f + 0.0625f + 0.25f + 1.0f + 1.0f) / 5.0f);
+  // Off (t0 <= 0) and no samples: factor 1; d_rgb optional.
+  EXPECT_OK(be->scale_near_gradients(samples, 5, 0.0f, dd, {}, mean));
+  EXPECT_EQ(be.download<float>(dd, 5), d_density);
+  EXPECT_EQ(be.download<float>(mean, 1)[0], 1.0f);
+  EXPECT_OK(be->scale_near_gradients(samples, 0, 2.0f, dd, {}, {}));
+  const Status s = be->scale_near_gradients(samples, 5, std::numeric_limits<float>::infinity(), dd, {}, {});
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("t0"), std::string::npos) << s.message();
+  EXPECT_NE(be->scale_near_gradients(samples, 6, 2.0f, dd, {}, {}).message().find("samples.t"), std::string::npos);
 }
 
 }  // namespace

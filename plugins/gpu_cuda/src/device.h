@@ -148,4 +148,21 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
                         std::uint32_t ray_count, float* rgb, float* depth, float* opacity, void* scratch,
                         std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream);
 
+// ---- training-step helpers (kernels.cu; compute_backend.h, SDK 1.5) ----
+// scratch: 32 bytes. Waits for the stream (result).
+std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std::uint64_t cells,
+                               const sdk::OccupancyFinalizeConfig& config, const std::uint8_t* keep_empty,
+                               const std::uint8_t* mean_excluded, void* scratch, sdk::OccupancyFinalizeResult& result,
+                               Stream stream);
+std::size_t color_affine_scratch_bytes(std::uint32_t frame_count);
+std::string color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                 const float* frame_affine, std::uint32_t frame_count, float* corrected, Stream stream);
+// scratch: color_affine_scratch_bytes(frame_count) (the double sums). frame_rays may be null.
+std::string color_affine_backward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                  const float* frame_affine, std::uint32_t frame_count, float* d_rgb,
+                                  float* d_frame_affine, std::uint32_t* frame_rays, void* scratch, Stream stream);
+// scratch: 8 bytes; d_rgb and mean_factor may be null. Does not wait.
+std::string scale_near_gradients(const float* t, std::uint32_t count, float t0, float* d_density, float* d_rgb,
+                                 float* mean_factor, void* scratch, Stream stream);
+
 }  // namespace orbeez::gpu_cuda

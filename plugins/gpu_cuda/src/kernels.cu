@@ -1146,5 +1146,190 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
   return {};
 }
 
+// ---- training-step helpers (SDK 1.5; gpu_cpu's training_helpers.cpp) ----
+namespace {
+
+// Scratch layout of occupancy_finalize: sum of the counted densities, their count, the occupied
+// cells (doubles: block_add sums them; counts stay exact below 2^53).
+struct FinalizeSums {
+  double density_sum, counted, occupied;
+};
+
+__device__ __forceinline__ bool bit_set(const std::uint8_t* bits, std::uint64_t i) { return (bits[i >> 3] >> (i & 7)) & 1u; }
+
+__global__ void mean_density_kernel(const float* density, std::uint64_t cells, const std::uint8_t* mean_excluded,
+                                    FinalizeSums* sums) {
+  const std::uint64_t i = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  const bool counted = i < cells && !(mean_excluded && bit_set(mean_excluded, i));
+  block_add(counted ? static_cast<double>(density[i]) : 0.0, &sums->density_sum);
+  __syncthreads();  // block_add's shared partials are reused
+  block_add(counted ? 1.0 : 0.0, &sums->counted);
+}
+
+// The threshold from the device's sums, computed by every thread alike (as the host does from the
+// same two numbers), so no round trip sits between the mean and the bits.
+__device__ __forceinline__ float finalize_threshold(const sdk::OccupancyFinalizeConfig& c, const FinalizeSums* sums) {
+  const double counted = sums->counted > 1.0 ? sums->counted : 1.0;
+  return smax(smin(c.sigma_threshold, static_cast<float>(sums->density_sum / counted)), c.sigma_floor);
+}
+
+__global__ void finalize_bits_kernel(sdk::OccupancyFinalizeConfig config, const float* density, std::uint64_t bytes,
+                                     const std::uint8_t* keep_empty, std::uint8_t* bitfield, FinalizeSums* sums) {
+  const std::uint64_t byte = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  int occupied = 0;
+  if (byte < bytes) {
+    std::uint8_t b = bitfield[byte];
+    if (config.adaptive) {
+      const float threshold = finalize_threshold(config, sums);
+      b = 0;
+      for (int j = 0; j < 8; ++j) b |= static_cast<std::uint8_t>((density[8 * byte + j] > threshold) << j);
+    }
+    if (keep_empty) b = static_cast<std::uint8_t>(b & ~keep_empty[byte]);
+    bitfield[byte] = b;
+    occupied = __popc(b);
+  }
+  block_add(static_cast<double>(occupied), &sums->occupied);
+}
+
+__global__ void color_affine_forward_kernel(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                            const float* frame_affine, std::uint32_t frame_count, float* corrected) {
+  const std::uint64_t e = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (e >= 3ull * ray_count) return;
+  const std::uint64_t r = e / 3, c = e % 3;
+  const std::uint32_t f = ray_frame[r];
+  const float x = rgb[e];
+  corrected[e] = f < frame_count ? frame_affine[6ull * f + c] * x + frame_affine[6ull * f + 3 + c] : x;
+}
+
+// One thread per ray; frame sums in double atomics (frames x 6), ray counts in u32 atomics.
+__global__ void color_affine_backward_kernel(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                             const float* frame_affine, std::uint32_t frame_count, float* d_rgb,
+                                             double* sums, std::uint32_t* frame_rays) {
+  const std::uint32_t r = blockIdx.x * blockDim.x + threadIdx.x;
+  if (r >= ray_count) return;
+  const std::uint32_t f = ray_frame[r];
+  if (f >= frame_count) return;
+  if (frame_rays) atomicAdd(frame_rays + f, 1u);
+  const float* gain = frame_affine + 6ull * f;
+  float* d = d_rgb + 3ull * r;
+  const float* x = rgb + 3ull * r;
+  const bool finite = is_finite(d[0]) && is_finite(d[1]) && is_finite(d[2]) && is_finite(x[0]) && is_finite(x[1]) &&
+                      is_finite(x[2]);
+  for (int c = 0; c < 3; ++c) {
+    if (finite) {
+      atomicAdd(sums + 6ull * f + c, static_cast<double>(gain[c]) * x[c] * d[c]);
+      atomicAdd(sums + 6ull * f + 3 + c, static_cast<double>(d[c]));
+    }
+    d[c] = gain[c] * d[c];
+  }
+}
+
+__global__ void to_float_kernel(const double* in, std::uint64_t count, float* out) {
+  const std::uint64_t i = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i < count) out[i] = static_cast<float>(in[i]);
+}
+
+__global__ void scale_near_kernel(const float* t, std::uint32_t count, float t0, float* d_density, float* d_rgb,
+                                  double* sum) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  float s = 0.0f;
+  if (i < count) {
+    const float r = t[i] / t0;
+    s = smin(1.0f, r * r);  // Philip & Deschaintre 2023
+    if (s != 1.0f) {
+      d_density[i] *= s;
+      if (d_rgb)
+        for (int c = 0; c < 3; ++c) d_rgb[3ull * i + c] *= s;
+    }
+  }
+  block_add(static_cast<double>(s), sum);
+}
+
+__global__ void mean_kernel(const double* sum, std::uint32_t count, float* mean) {
+  if (blockIdx.x == 0 && threadIdx.x == 0) *mean = static_cast<float>(*sum / count);
+}
+
+__global__ void fill_kernel(float* out, float value) {
+  if (blockIdx.x == 0 && threadIdx.x == 0) *out = value;
+}
+
+}  // namespace
+
+std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std::uint64_t cells,
+                               const sdk::OccupancyFinalizeConfig& config, const std::uint8_t* keep_empty,
+                               const std::uint8_t* mean_excluded, void* scratch, sdk::OccupancyFinalizeResult& result,
+                               Stream stream_handle) {
+  result = {};
+  cudaStream_t stream = as_stream(stream_handle);
+  auto* sums = static_cast<FinalizeSums*>(scratch);
+  ORBEEZ_TRY(call_error(cudaMemsetAsync(sums, 0, sizeof(FinalizeSums), stream), "cudaMemsetAsync"));
+  if (config.adaptive) {
+    mean_density_kernel<<<blocks_for(cells), kThreads, 0, stream>>>(density, cells, mean_excluded, sums);
+    ORBEEZ_TRY(launch_error("mean_density_kernel"));
+  }
+  finalize_bits_kernel<<<blocks_for(cells / 8), kThreads, 0, stream>>>(config, density, cells / 8, keep_empty, bitfield,
+                                                                       sums);
+  ORBEEZ_TRY(launch_error("finalize_bits_kernel"));
+  FinalizeSums host{};
+  ORBEEZ_TRY(call_error(cudaMemcpyAsync(&host, sums, sizeof(host), cudaMemcpyDeviceToHost, stream), "cudaMemcpyAsync"));
+  ORBEEZ_TRY(call_error(cudaStreamSynchronize(stream), "cudaStreamSynchronize"));
+  result.occupied_cells = static_cast<std::uint64_t>(host.occupied);
+  if (config.adaptive) {
+    result.mean_density = host.density_sum / (host.counted > 1.0 ? host.counted : 1.0);
+    const float mean = static_cast<float>(result.mean_density);
+    const float lower = config.sigma_threshold < mean ? config.sigma_threshold : mean;
+    result.threshold = lower < config.sigma_floor ? config.sigma_floor : lower;
+  }
+  return {};
+}
+
+std::size_t color_affine_scratch_bytes(std::uint32_t frame_count) { return 6ull * frame_count * sizeof(double) + 8; }
+
+std::string color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                 const float* frame_affine, std::uint32_t frame_count, float* corrected, Stream stream) {
+  if (ray_count == 0) return {};
+  color_affine_forward_kernel<<<blocks_for(3ull * ray_count), kThreads, 0, as_stream(stream)>>>(
+      rgb, ray_frame, ray_count, frame_affine, frame_count, corrected);
+  return launch_error("color_affine_forward_kernel");
+}
+
+std::string color_affine_backward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
+                                  const float* frame_affine, std::uint32_t frame_count, float* d_rgb,
+                                  float* d_frame_affine, std::uint32_t* frame_rays, void* scratch,
+                                  Stream stream_handle) {
+  cudaStream_t stream = as_stream(stream_handle);
+  auto* sums = static_cast<double*>(scratch);
+  const std::uint64_t values = 6ull * frame_count;
+  if (values > 0)
+    ORBEEZ_TRY(call_error(cudaMemsetAsync(sums, 0, values * sizeof(double), stream), "cudaMemsetAsync"));
+  if (frame_rays && frame_count > 0)
+    ORBEEZ_TRY(call_error(cudaMemsetAsync(frame_rays, 0, 4ull * frame_count, stream), "cudaMemsetAsync"));
+  if (ray_count > 0) {
+    color_affine_backward_kernel<<<blocks_for(ray_count), kThreads, 0, stream>>>(
+        rgb, ray_frame, ray_count, frame_affine, frame_count, d_rgb, sums, frame_rays);
+    ORBEEZ_TRY(launch_error("color_affine_backward_kernel"));
+  }
+  if (values == 0) return {};
+  to_float_kernel<<<blocks_for(values), kThreads, 0, stream>>>(sums, values, d_frame_affine);
+  return launch_error("to_float_kernel");
+}
+
+std::string scale_near_gradients(const float* t, std::uint32_t count, float t0, float* d_density, float* d_rgb,
+                                 float* mean_factor, void* scratch, Stream stream_handle) {
+  cudaStream_t stream = as_stream(stream_handle);
+  if (count == 0 || !(t0 > 0.0f)) {
+    // Every factor is 1 (or there is none): nothing to scale.
+    if (!mean_factor) return {};
+    fill_kernel<<<1, 1, 0, stream>>>(mean_factor, 1.0f);
+    return launch_error("fill_kernel");
+  }
+  auto* sum = static_cast<double*>(scratch);
+  ORBEEZ_TRY(call_error(cudaMemsetAsync(sum, 0, 8, stream), "cudaMemsetAsync"));
+  scale_near_kernel<<<blocks_for(count), kThreads, 0, stream>>>(t, count, t0, d_density, d_rgb, sum);
+  ORBEEZ_TRY(launch_error("scale_near_kernel"));
+  if (!mean_factor) return {};
+  mean_kernel<<<1, 1, 0, stream>>>(sum, count, mean_factor);
+  return launch_error("mean_kernel");
+}
 
 }  // namespace orbeez::gpu_cuda

@@ -686,7 +686,102 @@ class CudaBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  // ---- training-step helpers (SDK 1.5; kernels.cu) ----
+  Status occupancy_finalize(const OccupancyGrid& grid, const OccupancyFinalizeConfig& config,
+                            BufferHandle keep_empty, BufferHandle mean_excluded, OccupancyFinalizeResult& result,
+                            StreamHandle stream) override {
+    const char* where = "occupancy_finalize";
+    result = OccupancyFinalizeResult{};
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
+    ORBEEZ_RETURN_IF_ERROR(checked(where, occupancy_finalize_problem(config)));
+    const float* density = nullptr;
+    std::uint8_t* bits = nullptr;
+    const std::uint8_t *keep = nullptr, *excluded = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    if (config.adaptive)
+      ORBEEZ_RETURN_IF_ERROR(get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
+    if (keep_empty.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(keep_empty, cells(grid) / 8, where, "keep_empty (cascades x R^3 / 8 u8)", keep));
+    if (mean_excluded.valid() && config.adaptive)
+      ORBEEZ_RETURN_IF_ERROR(
+          get(mean_excluded, cells(grid) / 8, where, "mean_excluded (cascades x R^3 / 8 u8)", excluded));
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 32, where, scratch));
+    ORBEEZ_CUDA_TRY(where, dev::occupancy_finalize(density, bits, cells(grid), config, keep, excluded, scratch, result, s));
+    return Status::ok();
+  }
+
+  Status color_affine_forward(const ColorAffine& affine, BufferHandle corrected, StreamHandle stream) override {
+    const char* where = "color_affine_forward";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    AffineInputs in;
+    ORBEEZ_RETURN_IF_ERROR(affine_inputs(affine, where, in));
+    float* out = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(corrected, 3ull * affine.ray_count, where, "corrected (rays x 3 f32)", out));
+    ORBEEZ_CUDA_TRY(where, dev::color_affine_forward(in.rgb, in.ray_frame, affine.ray_count, in.frame_affine,
+                                                      affine.frame_count, out, s));
+    return Status::ok();
+  }
+
+  Status color_affine_backward(const ColorAffine& affine, BufferHandle d_rgb, const ColorAffineGradients& gradients,
+                               StreamHandle stream) override {
+    const char* where = "color_affine_backward";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    AffineInputs in;
+    ORBEEZ_RETURN_IF_ERROR(affine_inputs(affine, where, in));
+    float *d = nullptr, *d_affine = nullptr;
+    std::uint32_t* rays = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3ull * affine.ray_count, where, "d_rgb (rays x 3 f32)", d));
+    if (affine.frame_count > 0)
+      ORBEEZ_RETURN_IF_ERROR(get(gradients.d_frame_affine, 6ull * affine.frame_count, where,
+                                 "gradients.d_frame_affine (frames x 6 f32)", d_affine));
+    if (gradients.frame_rays.valid() && affine.frame_count > 0)
+      ORBEEZ_RETURN_IF_ERROR(
+          get(gradients.frame_rays, affine.frame_count, where, "gradients.frame_rays (frames u32)", rays));
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, dev::color_affine_scratch_bytes(affine.frame_count), where, scratch));
+    ORBEEZ_CUDA_TRY(where, dev::color_affine_backward(in.rgb, in.ray_frame, affine.ray_count, in.frame_affine,
+                                                       affine.frame_count, d, d_affine, rays, scratch, s));
+    return Status::ok();
+  }
+
+  Status scale_near_gradients(const SampleBatch& samples, std::uint32_t sample_count, float t0,
+                              BufferHandle d_density, BufferHandle d_rgb, BufferHandle mean_factor,
+                              StreamHandle stream) override {
+    const char* where = "scale_near_gradients";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    ORBEEZ_RETURN_IF_ERROR(checked(where, near_gradient_problem(t0)));
+    const float* t = nullptr;
+    float *dd = nullptr, *dr = nullptr, *mean = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(samples.t, sample_count, where, "samples.t (S f32)", t));
+    ORBEEZ_RETURN_IF_ERROR(get(d_density, sample_count, where, "d_density (S f32)", dd));
+    if (d_rgb.valid()) ORBEEZ_RETURN_IF_ERROR(get(d_rgb, 3ull * sample_count, where, "d_rgb (S x 3 f32)", dr));
+    if (mean_factor.valid()) ORBEEZ_RETURN_IF_ERROR(get(mean_factor, 1, where, "mean_factor (1 f32)", mean));
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 8, where, scratch));
+    ORBEEZ_CUDA_TRY(where, dev::scale_near_gradients(t, sample_count, t0, dd, dr, mean, scratch, s));
+    return Status::ok();
+  }
+
  private:
+  struct AffineInputs {
+    const float *rgb = nullptr, *frame_affine = nullptr;
+    const std::uint32_t* ray_frame = nullptr;
+  };
+  Status affine_inputs(const ColorAffine& a, const char* where, AffineInputs& in) {
+    ORBEEZ_RETURN_IF_ERROR(get(a.rgb, 3ull * a.ray_count, where, "rgb (rays x 3 f32)", in.rgb));
+    ORBEEZ_RETURN_IF_ERROR(get(a.ray_frame, a.ray_count, where, "ray_frame (rays u32)", in.ray_frame));
+    if (a.frame_count > 0)
+      ORBEEZ_RETURN_IF_ERROR(
+          get(a.frame_affine, 6ull * a.frame_count, where, "frame_affine (frames x 6 f32)", in.frame_affine));
+    return Status::ok();
+  }
+
   struct SampleInputs {
     const float *t = nullptr, *dt = nullptr, *density = nullptr, *rgb = nullptr;
     const std::uint32_t* ranges = nullptr;

@@ -766,6 +766,95 @@ TEST(GpuCudaParity, OccupancyGridAndTriangulationCounters) {
   EXPECT_EQ(a.counters, b.counters);
 }
 
+// SDK 1.5's training-step helpers: gpu_cpu's results (checked against hand-worked values in
+// test_gpu_cpu) up to summation order.
+TEST(GpuCudaParity, TrainingStepHelpers) {
+  REQUIRE_DEVICE(cuda);
+  const int R = 32, cascades = 2;
+  const std::size_t cells = static_cast<std::size_t>(cascades) * R * R * R;
+  const std::vector<float> grid_density = random_floats(cells, 0, 20, 40);
+  std::vector<std::uint8_t> keep(cells / 8), excluded(cells / 8);
+  {
+    std::mt19937 rng(41);
+    for (auto& k : keep) k = static_cast<std::uint8_t>(rng() & rng());  // about a quarter of the bits
+    for (auto& e : excluded) e = static_cast<std::uint8_t>(rng());
+  }
+  const std::uint32_t rays = 3000, frames = 7, samples = 20000;
+  std::vector<std::uint32_t> ray_frame(rays);
+  for (std::uint32_t r = 0; r < rays; ++r) ray_frame[r] = (r * 2654435761u) % (frames + 2);  // some beyond
+  const std::vector<float> rgb = random_floats(3 * rays, 0, 1, 42), d_corrected = random_floats(3 * rays, -1, 1, 43);
+  std::vector<float> affine = random_floats(6 * frames, -0.05f, 0.05f, 44);
+  for (std::uint32_t f = 0; f < frames; ++f)
+    for (int c = 0; c < 3; ++c) affine[6 * f + c] += 1.0f;
+  const std::vector<float> t = random_floats(samples, 0, 1.5f, 45), dd = random_floats(samples, -1, 1, 46),
+                           dr = random_floats(3 * samples, -1, 1, 47);
+  struct Out {
+    std::vector<OccupancyFinalizeResult> finalized;
+    std::vector<std::uint8_t> bits;
+    std::vector<float> corrected, d_rgb, d_affine, d_density, d_sample_rgb, mean;
+    std::vector<std::uint32_t> frame_rays;
+  };
+  auto run = [&](Backend& be, Out& o) {
+    OccupancyGrid grid;
+    grid.resolution = R;
+    grid.cascades = cascades;
+    grid.density = be.upload(grid_density);
+    grid.bitfield = be.zeros<std::uint8_t>(cells / 8);
+    const BufferHandle keep_b = be.upload(keep), excluded_b = be.upload(excluded);
+    OccupancyFinalizeConfig c;
+    c.sigma_threshold = 15.0f;
+    for (const bool adaptive : {true, false}) {
+      c.adaptive = adaptive;
+      OccupancyFinalizeResult r;
+      EXPECT_OK(be->occupancy_finalize(grid, c, keep_b, excluded_b, r));
+      o.finalized.push_back(r);
+    }
+    c.adaptive = true;
+    c.sigma_threshold = 5.0f;  // below the mean (about 10)
+    c.sigma_floor = 6.0f;
+    OccupancyFinalizeResult r;
+    EXPECT_OK(be->occupancy_finalize(grid, c, {}, {}, r));
+    o.finalized.push_back(r);
+    o.bits = be.download<std::uint8_t>(grid.bitfield, cells / 8);
+
+    const ColorAffine a{be.upload(rgb), be.upload(ray_frame), be.upload(affine), rays, frames};
+    const BufferHandle corrected = be.zeros<float>(3 * rays), d = be.upload(d_corrected);
+    EXPECT_OK(be->color_affine_forward(a, corrected));
+    const ColorAffineGradients g{be.zeros<float>(6 * frames), be.zeros<std::uint32_t>(frames)};
+    EXPECT_OK(be->color_affine_backward(a, d, g));
+    o.corrected = be.download<float>(corrected, 3 * rays);
+    o.d_rgb = be.download<float>(d, 3 * rays);
+    o.d_affine = be.download<float>(g.d_frame_affine, 6 * frames);
+    o.frame_rays = be.download<std::uint32_t>(g.frame_rays, frames);
+
+    SampleBatch batch;
+    batch.t = be.upload(t);
+    const BufferHandle bdd = be.upload(dd), bdr = be.upload(dr), mean = be.zeros<float>(1);
+    EXPECT_OK(be->scale_near_gradients(batch, samples, 0.6f, bdd, bdr, mean));
+    o.d_density = be.download<float>(bdd, samples);
+    o.d_sample_rgb = be.download<float>(bdr, 3 * samples);
+    o.mean = be.download<float>(mean, 1);
+  };
+  Out a, b;
+  run(cuda, a);
+  run(cpu, b);
+  ASSERT_EQ(a.finalized.size(), b.finalized.size());
+  for (std::size_t i = 0; i < a.finalized.size(); ++i) {
+    EXPECT_EQ(a.finalized[i].occupied_cells, b.finalized[i].occupied_cells) << "finalize " << i;
+    EXPECT_NEAR(a.finalized[i].mean_density, b.finalized[i].mean_density, 1e-9 * b.finalized[i].mean_density + 1e-12)
+        << "finalize " << i;
+    EXPECT_EQ(a.finalized[i].threshold, b.finalized[i].threshold) << "finalize " << i;
+  }
+  EXPECT_EQ(a.bits, b.bits);
+  expect_close(a.corrected, b.corrected, 0.0, 1.0, "affine-corrected colours");
+  expect_close(a.d_rgb, b.d_rgb, 0.0, 1.0, "dL/dC");
+  expect_close(a.d_affine, b.d_affine, 1e-5, 1.0, "per-frame dL/d(s, b)");
+  EXPECT_EQ(a.frame_rays, b.frame_rays);
+  expect_close(a.d_density, b.d_density, 0.0, 1.0, "near-scaled dL/dsigma");
+  expect_close(a.d_sample_rgb, b.d_sample_rgb, 0.0, 1.0, "near-scaled dL/drgb");
+  expect_close(a.mean, b.mean, 1e-6, 1.0, "mean near factor");
+}
+
 TEST(GpuCudaMemory, UsagePeakAndCap) {
   Backend cuda("gpu_cuda", 1);  // 1 MiB cap
   if (cuda.configure_status.code() == StatusCode::unavailable)

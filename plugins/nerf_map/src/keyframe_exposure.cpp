@@ -57,6 +57,27 @@ void KeyframeExposure::backward(const std::vector<std::uint32_t>& ray_record, co
   }
 }
 
+void KeyframeExposure::add_frame_gradients(const std::vector<std::uint32_t>& frame_record,
+                                           const std::vector<float>& d_frame_affine,
+                                           const std::vector<std::uint32_t>& frame_rays, std::size_t total_rays) {
+  std::vector<std::uint64_t> rays_on(corrections_.size(), 0);
+  const std::size_t frames = std::min({frame_record.size(), d_frame_affine.size() / 6, frame_rays.size()});
+  for (std::size_t f = 0; f < frames; ++f) {
+    const std::uint32_t k = frame_record[f];
+    if (k >= corrections_.size() || frame_rays[f] == 0) continue;
+    rays_on[k] += frame_rays[f];
+    for (int i = 0; i < 6; ++i) corrections_[k].gradient[i] += d_frame_affine[6 * f + i];
+  }
+  if (!(options_.prior_weight > 0) || total_rays == 0) return;
+  const double N = static_cast<double>(total_rays);
+  for (std::size_t k = 0; k < corrections_.size(); ++k) {
+    if (rays_on[k] == 0) continue;
+    const double share = static_cast<double>(rays_on[k]) / N;
+    corrections_[k].gradient.head<3>() += share * options_.prior_weight * corrections_[k].log_gain;
+    corrections_[k].gradient.tail<3>() += share * options_.prior_weight * corrections_[k].bias;
+  }
+}
+
 std::size_t KeyframeExposure::step() {
   std::size_t moved = 0;
   const KeyframeExposureOptions& o = options_;

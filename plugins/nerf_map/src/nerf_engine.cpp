@@ -38,6 +38,7 @@ NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend,
       refiner_(options.pose_refinement), extrinsic_(options.color_extrinsic), exposure_(options.keyframe_exposure) {
   grid_.resolution = options_.grid_resolution;
   rays_per_step_ = options_.initial_rays;
+  occupancy_on_device_ = affine_on_device_ = near_on_device_ = options_.step_helpers_on_backend;
 }
 
 NerfEngine::~NerfEngine() { release_all(); }
@@ -52,9 +53,12 @@ void NerfEngine::release_all() {
                     &ray_directions_, &target_rgba_, &target_depth_, &ray_frame_index_, &sample_positions_,
                     &sample_directions_, &sample_t_, &sample_dt_, &ray_ranges_, &sample_density_, &sample_rgb_,
                     &weights_, &ray_rgb_, &ray_depth_, &ray_opacity_, &d_ray_rgb_, &d_ray_depth_, &d_density_,
-                    &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_, &corrected_rgb_}) {
+                    &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_, &corrected_rgb_, &keep_empty_bits_,
+                    &mean_excluded_bits_, &frame_affine_, &d_frame_affine_, &frame_rays_, &near_factor_}) {
     free_buffer(*b);
   }
+  empty_masks_dirty_ = true;
+  exposure_sums_pending_ = near_factor_pending_ = false;
   release_pose_refinement();
   if (grid_.density.valid()) (void)backend_.release(grid_.density);
   if (grid_.bitfield.valid()) (void)backend_.release(grid_.bitfield);
@@ -367,6 +371,7 @@ Status NerfEngine::seed_sparse_points() {
           }
     }
   }
+  if (options_.carve_free_space) empty_masks_dirty_ = true;  // new point cells are never carved
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
 }
@@ -424,11 +429,8 @@ Status NerfEngine::carve_free_space() {
     }
   }
   pending_carves_.clear();
-  std::vector<float> density;
-  std::vector<std::uint8_t> bits;
-  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
-  clear_carved_bits(bits);
-  return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+  empty_masks_dirty_ = true;
+  return finalize_occupancy(false);  // clears the newly carved cells' bits (and the clipped ones)
 }
 
 std::size_t NerfEngine::clear_carved_bits(std::vector<std::uint8_t>& bits) const {
@@ -485,6 +487,7 @@ bool NerfEngine::update_clip_mask() {
   }
   clip_box_ = box;
   clip_box_valid_ = true;
+  empty_masks_dirty_ = true;
   // Per axis, whether a cell's centre lies inside the box (world -> field is a scale and an
   // offset per axis, so the test separates).
   const int R = grid_.resolution;
@@ -667,11 +670,27 @@ Status NerfEngine::train_step(double& loss) {
     const bool distortion = options_.distortion_weight > 0;
     const bool opacity_prior = options_.opacity_prior_weight > 0 && steps_ >= options_.opacity_prior_start_step;
     const bool near_scale = options_.near_gradient_scale_m > 0;
-    if (distortion || opacity_prior || near_scale) {
+    if (distortion || opacity_prior || (near_scale && !near_on_device_)) {
       double extra = 0;
       ORBEEZ_RETURN_IF_ERROR(add_host_density_gradients(rays, marched.sample_count, composite, distortion,
-                                                        opacity_prior, near_scale, extra));
+                                                        opacity_prior, near_scale && !near_on_device_, extra));
       loss += extra;
+    }
+    if (near_scale && near_on_device_) {
+      // Last, as on the host: it scales each sample's whole dL/dsigma and dL/dcolour.
+      ORBEEZ_RETURN_IF_ERROR(ensure(near_factor_, 4));
+      const auto t0 = static_cast<float>(options_.near_gradient_scale_m * world_to_field_.scale);
+      const Status scaled = backend_.scale_near_gradients(samples, marched.sample_count, t0, d_density_.handle,
+                                                          d_rgb_.handle, near_factor_.handle);
+      if (scaled.code() == sdk::StatusCode::unimplemented) {
+        near_on_device_ = false;
+        double none = 0;
+        ORBEEZ_RETURN_IF_ERROR(
+            add_host_density_gradients(rays, marched.sample_count, composite, false, false, true, none));
+      } else {
+        ORBEEZ_RETURN_IF_ERROR(scaled);
+        near_factor_pending_ = true;
+      }
     }
     ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(gradients_.handle, 0, layout_.total * sizeof(float)));
     if (refiner_.active(steps_) || extrinsic_.active(steps_)) {
@@ -690,7 +709,10 @@ Status NerfEngine::train_step(double& loss) {
     adam.l2 = options_.l2;
     ORBEEZ_RETURN_IF_ERROR(backend_.adam_step(adam, params_.handle, gradients_.handle, adam_m_.handle,
                                               adam_v_.handle, layout_.hash_count, layout_.mlp_count, adam_steps_));
-    if (exposure) exposure_.step();  // from this step's gradients, as the field's Adam step
+    if (exposure) {
+      ORBEEZ_RETURN_IF_ERROR(collect_exposure_gradients());
+      exposure_.step();  // from this step's gradients, as the field's Adam step
+    }
     // Ray-casting triangulation (Sec. IV-C): count high-weight samples per cell.
     ORBEEZ_RETURN_IF_ERROR(backend_.triangulation_accumulate(grid_, counters_.handle, samples, weights_.handle,
                                                              marched.sample_count, options_.triangulation_weight));
@@ -720,6 +742,48 @@ Status NerfEngine::train_step(double& loss) {
 // for composite_backward and keeps dL/d(s, b) for the keyframes' Adam step.
 Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
   ORBEEZ_RETURN_IF_ERROR(ensure(corrected_rgb_, rays * 12ull));
+  if (affine_on_device_) {
+    // On the backend (SDK 1.5): only the frames' (g, b) go up and their gradient sums come back
+    // (collect_exposure_gradients, before the Adam step). Buffer frames repeat records (the
+    // training order weights the newest keyframes up): each carries its record's correction.
+    const auto frames = static_cast<std::uint32_t>(frame_record_.size());
+    host_frame_affine_.assign(6ull * frames, 0.0f);
+    for (std::uint32_t f = 0; f < frames; ++f) {
+      float* a = host_frame_affine_.data() + 6ull * f;
+      const std::uint32_t record = frame_record_[f];
+      if (record >= exposure_.size()) {
+        a[0] = a[1] = a[2] = 1.0f;  // identity
+        continue;
+      }
+      const ExposureCorrection& e = exposure_.correction(record);
+      const Eigen::Vector3d gain = e.gain();
+      for (int c = 0; c < 3; ++c) {
+        a[c] = static_cast<float>(gain[c]);
+        a[3 + c] = static_cast<float>(e.bias[c]);
+      }
+    }
+    ORBEEZ_RETURN_IF_ERROR(ensure(frame_affine_, std::max<std::size_t>(1, host_frame_affine_.size()) * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(d_frame_affine_, std::max<std::size_t>(1, host_frame_affine_.size()) * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(frame_rays_, std::max<std::size_t>(1, frames) * 4));
+    if (frames > 0)
+      ORBEEZ_RETURN_IF_ERROR(
+          backend_.upload(frame_affine_.handle, 0, host_frame_affine_.data(), host_frame_affine_.size() * 4));
+    const sdk::ColorAffine affine{ray_rgb_.handle, ray_frame_index_.handle, frame_affine_.handle, rays, frames};
+    const Status forward = backend_.color_affine_forward(affine, corrected_rgb_.handle);
+    if (forward.code() == sdk::StatusCode::unimplemented) {
+      affine_on_device_ = false;  // a pre-1.5 backend: the host path below from now on
+    } else {
+      ORBEEZ_RETURN_IF_ERROR(forward);
+      ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, corrected_rgb_.handle, target_rgba_.handle, rays,
+                                                 d_ray_rgb_.handle, loss));
+      ORBEEZ_RETURN_IF_ERROR(backend_.color_affine_backward(
+          affine, d_ray_rgb_.handle, sdk::ColorAffineGradients{d_frame_affine_.handle, frame_rays_.handle}));
+      affine_frames_ = frames;
+      affine_rays_ = rays;
+      exposure_sums_pending_ = true;
+      return Status::ok();
+    }
+  }
   host_ray_rgb_.resize(3ull * rays);
   host_d_ray_rgb_.resize(3ull * rays);
   host_ray_record_.resize(rays);
@@ -736,6 +800,21 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
   ORBEEZ_RETURN_IF_ERROR(backend_.download(d_ray_rgb_.handle, 0, host_d_ray_rgb_.data(), host_d_ray_rgb_.size() * 4));
   exposure_.backward(host_ray_record_, host_ray_rgb_, host_d_ray_rgb_);
   return backend_.upload(d_ray_rgb_.handle, 0, host_d_ray_rgb_.data(), host_d_ray_rgb_.size() * 4);
+}
+
+Status NerfEngine::collect_exposure_gradients() {
+  if (!exposure_sums_pending_) return Status::ok();
+  exposure_sums_pending_ = false;
+  host_d_frame_affine_.resize(6ull * affine_frames_);
+  host_frame_rays_.resize(affine_frames_);
+  if (affine_frames_ > 0) {
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(d_frame_affine_.handle, 0, host_d_frame_affine_.data(),
+                                             host_d_frame_affine_.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(
+        backend_.download(frame_rays_.handle, 0, host_frame_rays_.data(), host_frame_rays_.size() * 4));
+  }
+  exposure_.add_frame_gradients(frame_record_, host_d_frame_affine_, host_frame_rays_, affine_rays_);
+  return Status::ok();
 }
 
 // The distortion loss needs every sample of a ray in order with its density, and the opacity prior
@@ -828,59 +907,106 @@ Status NerfEngine::update_occupancy() {
   u.opacity_threshold = options_.occupancy_threshold;
   ORBEEZ_RETURN_IF_ERROR(backend_.occupancy_update(grid_, u, occ_cells_.handle, occ_density_.handle, count));
   update_clip_mask();
-  if (!options_.adaptive_occupancy_threshold) {
-    // The backend set the bits by the fixed threshold; read them back (cells / 8 bytes) for the
-    // occupied_fraction stat, which otherwise stayed at its initial 1.0 with this option.
-    const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+  return finalize_occupancy(options_.adaptive_occupancy_threshold);
+}
+
+Status NerfEngine::finalize_occupancy(bool adaptive) {
+  const std::uint64_t cells = static_cast<std::uint64_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
                               grid_.resolution;
-    std::vector<std::uint8_t> bits(cells / 8);
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.bitfield, 0, bits.data(), bits.size()));
-    const bool masked = !free_cells_.empty() || !outside_cells_.empty();
-    clear_carved_bits(bits);
-    clear_clipped_bits(bits);
-    std::size_t occupied_cells = 0;
-    for (std::uint8_t byte : bits) occupied_cells += static_cast<std::size_t>(__builtin_popcount(byte));
-    occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(cells);
-    if (!masked) return Status::ok();
-    return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
-  }
+  sdk::OccupancyFinalizeConfig config;
   // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean
   // density): with the fixed threshold alone a young field whose density is still ~exp(0) = 1
-  // everywhere empties the whole grid at the first update and no ray is ever sampled again.
+  // everywhere empties the whole grid at the first update and no ray is ever sampled again. The
+  // mean runs over the cells that can be occupied: counting the clipped ones as empty would lower
+  // the threshold with the clipped share and let fog in (plane test: 73 % clipped gave 1.5x the
+  // samples per ray). Without the adaptive threshold occupancy_update's fixed-threshold bits stay
+  // and are only masked and counted (the occupied_fraction stat).
+  config.adaptive = adaptive;
+  config.sigma_threshold = occupancy_sigma_threshold();
+  if (options_.occupancy_late_threshold > 0 && steps_ >= options_.occupancy_late_step)
+    config.sigma_floor = options_.occupancy_late_threshold / sdk::MarchConfig{}.min_step;
+  sdk::OccupancyFinalizeResult result;
+  if (occupancy_on_device_) {
+    ORBEEZ_RETURN_IF_ERROR(sync_empty_masks());
+    const Status s = backend_.occupancy_finalize(grid_, config, have_keep_empty_ ? keep_empty_bits_.handle : BufferHandle{},
+                                                 have_mean_excluded_ ? mean_excluded_bits_.handle : BufferHandle{},
+                                                 result);
+    if (s.code() == sdk::StatusCode::unimplemented) {
+      occupancy_on_device_ = false;
+    } else {
+      ORBEEZ_RETURN_IF_ERROR(s);
+    }
+  }
+  if (!occupancy_on_device_) ORBEEZ_RETURN_IF_ERROR(finalize_occupancy_on_host(config, result));
+  occupied_fraction_ = static_cast<double>(result.occupied_cells) / static_cast<double>(cells);
+  if (host_ && adaptive) {
+    ORBEEZ_LOG(*host_, debug,
+               "occupancy update at step " << steps_ << ": mean density " << result.mean_density << ", threshold "
+                                           << result.threshold << ", " << 100.0 * occupied_fraction_
+                                           << "% occupied, last step " << last_samples_ << " samples from "
+                                           << rays_per_step_ << " rays");
+  }
+  return Status::ok();
+}
+
+// The same arithmetic as gpu_cpu's occupancy_finalize, for backends built before SDK 1.5: the
+// density grid comes to the host every update (the round trip the kernel avoids).
+Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig& config,
+                                              sdk::OccupancyFinalizeResult& result) {
+  result = sdk::OccupancyFinalizeResult{};
   std::vector<float> density;
   std::vector<std::uint8_t> bits;
   ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
-  // The mean over the cells that can be occupied: counting the clipped ones as empty would lower
-  // the threshold with the clipped share and let fog in (plane test: 73 % clipped gave 1.5x the
-  // samples per ray).
-  double sum = 0;
-  const bool clipped = outside_cells_.size() == density.size();
-  for (std::size_t i = 0; i < density.size(); ++i)
-    if (!clipped || !outside_cells_[i]) sum += density[i];
-  const std::size_t counted = density.size() - (clipped ? outside_count_ : 0);
-  const float mean = static_cast<float>(sum / static_cast<double>(std::max<std::size_t>(1, counted)));
-  float threshold = std::min(occupancy_sigma_threshold(), mean);
-  if (options_.occupancy_late_threshold > 0 && steps_ >= options_.occupancy_late_step) {
-    threshold = std::max(threshold, options_.occupancy_late_threshold / sdk::MarchConfig{}.min_step);
+  if (config.adaptive) {
+    double sum = 0;
+    const bool clipped = outside_cells_.size() == density.size();
+    for (std::size_t i = 0; i < density.size(); ++i)
+      if (!clipped || !outside_cells_[i]) sum += density[i];
+    const std::size_t counted = density.size() - (clipped ? outside_count_ : 0);
+    result.mean_density = sum / static_cast<double>(std::max<std::size_t>(1, counted));
+    result.threshold =
+        std::max(std::min(config.sigma_threshold, static_cast<float>(result.mean_density)), config.sigma_floor);
+    std::fill(bits.begin(), bits.end(), 0);
+    for (std::size_t i = 0; i < density.size(); ++i)
+      if (density[i] > result.threshold) bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
   }
-  std::size_t occupied_cells = 0;
-  std::fill(bits.begin(), bits.end(), 0);
-  for (std::size_t i = 0; i < density.size(); ++i) {
-    if (density[i] > threshold) {
-      bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
-      ++occupied_cells;
-    }
-  }
-  occupied_cells -= clear_carved_bits(bits);
-  occupied_cells -= clear_clipped_bits(bits);
-  occupied_fraction_ = static_cast<double>(occupied_cells) / static_cast<double>(density.size());
-  if (host_) {
-    ORBEEZ_LOG(*host_, debug,
-               "occupancy update at step " << steps_ << ": mean density " << mean << ", threshold " << threshold
-                                           << ", " << 100.0 * occupied_fraction_ << "% occupied, last step "
-                                           << last_samples_ << " samples from " << rays_per_step_ << " rays");
-  }
+  const bool masked = !free_cells_.empty() || !outside_cells_.empty();
+  clear_carved_bits(bits);
+  clear_clipped_bits(bits);
+  for (std::uint8_t byte : bits) result.occupied_cells += static_cast<std::uint64_t>(__builtin_popcount(byte));
+  if (!config.adaptive && !masked) return Status::ok();
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
+}
+
+Status NerfEngine::sync_empty_masks() {
+  if (!empty_masks_dirty_) return Status::ok();
+  empty_masks_dirty_ = false;
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
+                            grid_.resolution;
+  const bool carved = free_cells_.size() == cells && point_cells_.size() == cells;
+  const bool clipped = outside_cells_.size() == cells;
+  std::vector<std::uint8_t> keep(cells / 8, 0);
+  bool any = false;
+  for (std::size_t i = 0; i < cells; ++i) {
+    const bool empty = (carved && free_cells_[i] && !point_cells_[i]) || (clipped && outside_cells_[i]);
+    if (!empty) continue;
+    keep[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+    any = true;
+  }
+  have_keep_empty_ = any;
+  if (any) {
+    ORBEEZ_RETURN_IF_ERROR(ensure(keep_empty_bits_, keep.size()));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(keep_empty_bits_.handle, 0, keep.data(), keep.size()));
+  }
+  have_mean_excluded_ = clipped && outside_count_ > 0;
+  if (have_mean_excluded_) {
+    std::fill(keep.begin(), keep.end(), 0);
+    for (std::size_t i = 0; i < cells; ++i)
+      if (outside_cells_[i]) keep[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+    ORBEEZ_RETURN_IF_ERROR(ensure(mean_excluded_bits_, keep.size()));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(mean_excluded_bits_.handle, 0, keep.data(), keep.size()));
+  }
+  return Status::ok();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1635,11 +1761,20 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   }
   if (options_.near_gradient_scale_m > 0) {
     // Mean min(1, (t / t0)^2) over the last step's samples (1: no sample nearer than t0).
+    if (near_factor_pending_) {
+      // Kept on the backend by scale_near_gradients so the step does not wait for it.
+      float mean = 1.0f;
+      if (backend_.download(near_factor_.handle, 0, &mean, sizeof(mean)).is_ok()) last_near_gradient_factor_ = mean;
+      near_factor_pending_ = false;
+    }
     stats.extra.emplace_back("near_gradient_mean_factor", last_near_gradient_factor_);
   }
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
   stats.extra.emplace_back("occupied_fraction", occupied_fraction_);
+  // SDK 1.5 helpers that fell back to the host (a pre-1.5 backend): 0 keeps the step on the device.
+  stats.extra.emplace_back("training_helpers_on_host",
+                           static_cast<double>(!occupancy_on_device_ + !affine_on_device_ + !near_on_device_));
   stats.extra.emplace_back("cascades", static_cast<double>(initialized_ ? grid_.cascades : 0));
   stats.extra.emplace_back("backend_memory_bytes", have_usage ? static_cast<double>(usage.used_bytes) : 0.0);
   stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);

@@ -112,6 +112,9 @@ struct NerfOptions {
   // clip_quantile box of every sparse point so far plus the camera centres; grown by clip_margin
   // metres, recomputed at occupancy updates when points or keyframes arrived, and only ever grows.
   bool clip_to_content = false;
+  // SDK 1.5's training-step helpers on the backend (occupancy_finalize, color_affine_*,
+  // scale_near_gradients); false, or a backend that answers unimplemented: the host path.
+  bool step_helpers_on_backend = true;
   double clip_margin = 0.3;
   double clip_quantile = 0.005;
   bool save_optimizer = true;
@@ -226,6 +229,16 @@ class NerfEngine {
   // round trip of the rays' colours and colour gradients); d_ray_rgb_ then holds dL/dC.
   sdk::Status exposure_color_loss(std::uint32_t rays, double& loss);
   sdk::Status update_occupancy();
+  // Masks (carved, clipped) and counts the bitfield; with `adaptive` first rebuilds it with
+  // instant-ngp's threshold min(0.01 opacity per minimal step, mean density), floored by the late
+  // threshold. On the backend (occupancy_finalize) or, for a pre-1.5 backend, on the host.
+  sdk::Status finalize_occupancy(bool adaptive);
+  sdk::Status finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig& config,
+                                         sdk::OccupancyFinalizeResult& result);
+  // Uploads the finalize masks when carving, seeding or clipping changed them.
+  sdk::Status sync_empty_masks();
+  // keyframe_exposure on the device: dL/d(s, b) sums of color_affine_backward -> the keyframes.
+  sdk::Status collect_exposure_gradients();
   float learning_rate_at(std::uint64_t step) const;
   float occupancy_sigma_threshold() const;
   std::vector<Eigen::Vector3d> camera_centres() const;
@@ -318,7 +331,7 @@ class NerfEngine {
   double last_distortion_loss_ = 0;  // weight * mean L_dist of the last step (distortion_weight > 0)
   double last_counted_fraction_ = 0;  // its samples in front of the T < 1e-4 cut, share of all
   double last_opacity_prior_loss_ = 0, last_training_opacity_ = 0;  // opacity_prior_weight > 0
-  double last_near_gradient_factor_ = 1;  // mean min(1, (t / t0)^2) of the last step's samples
+  mutable double last_near_gradient_factor_ = 1;  // mean min(1, (t / t0)^2) of the last step's samples
   // Host copies of a training step's samples for the distortion loss (distortion_weight > 0), the
   // opacity prior and the near-camera gradient scaling.
   std::vector<float> host_t_, host_dt_, host_density_, host_d_density_, host_d_sample_rgb_;
@@ -337,6 +350,22 @@ class NerfEngine {
   std::vector<float> host_ray_rgb_, host_corrected_rgb_, host_d_ray_rgb_;
   std::vector<std::uint32_t> host_ray_record_;
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
+  // SDK 1.5 training-step helpers (compute_backend.h): each flag is cleared when the backend
+  // answers unimplemented, and the host path (download, compute, upload) takes over for good.
+  bool occupancy_on_device_ = true, affine_on_device_ = true, near_on_device_ = true;
+  // occupancy_finalize's masks on the device: cells that stay empty (carved and not holding a
+  // point, or clipped) and cells left out of the mean (clipped); rebuilt when their inputs change.
+  Buffer keep_empty_bits_, mean_excluded_bits_;
+  bool empty_masks_dirty_ = true, have_keep_empty_ = false, have_mean_excluded_ = false;
+  // The exposure's per-buffer-frame affine (g, b) and its gradient sums on the device.
+  Buffer frame_affine_, d_frame_affine_, frame_rays_;
+  std::vector<float> host_frame_affine_, host_d_frame_affine_;
+  std::vector<std::uint32_t> host_frame_rays_;
+  std::uint32_t affine_frames_ = 0, affine_rays_ = 0;
+  bool exposure_sums_pending_ = false;  // color_affine_backward ran; its sums are read before Adam
+  // scale_near_gradients' mean factor (f32 [1]), read back only when stats() asks.
+  Buffer near_factor_;
+  mutable bool near_factor_pending_ = false;
   std::uint64_t render_samples_ = 0, render_rays_ = 0;  // totals for stats
 };
 

@@ -118,6 +118,7 @@ class NerfMap : public Map {
     o.clip_to_content = params.get_bool("clip_to_content");
     o.clip_margin = params.get_real("clip_margin");
     o.clip_quantile = params.get_real("clip_quantile");
+    o.step_helpers_on_backend = params.get_bool("step_helpers_on_backend");
     if (!o.color_intrinsics.empty()) {
       const auto& c = o.color_intrinsics;
       if (c.size() != 6) {
@@ -311,6 +312,9 @@ const ParamSpec kParams[] = {
      "occupancy cells outside the content box (the aabb, else the box of all sparse points so far and the cameras, "
      "grown by clip_margin) are never occupied: rays stop sampling where the scene's points end"},
     {"clip_margin", ParamType::real, "0.3", "metres added to each side of the content box for clip_to_content", 0, 1e4},
+    {"step_helpers_on_backend", ParamType::boolean, "true",
+     "run the occupancy threshold, the keyframe exposure and near-camera gradient scaling on the compute backend "
+     "(SDK 1.5); false runs them on the host after a download, as for an older backend (for comparisons)"},
     {"clip_quantile", ParamType::real, "0.005",
      "fraction of the sparse points per axis and side left outside the clip box (stray triangulations)", 0, 0.25},
     {"color_intrinsics", ParamType::real_list, "[]",

@@ -20,6 +20,7 @@
 
 #include "nerf_engine.h"
 #include "orbeez/framework/registry.h"
+#include "orbeez/framework/versioned_compute.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "color_extrinsic.h"
 #include "keyframe_exposure.h"
@@ -1153,6 +1154,107 @@ TEST(KeyframeExposureBackend, RecoversKnownGainsAndBiasesAndImprovesHeldOutPsnr)
   // Measured (seed 7, 400 steps): 28.6 -> 34.3 dB, colour error 0.124 -> 0.027.
   EXPECT_GT(psnr[1], psnr[0] + 3.0);
   EXPECT_LT(error[1], 0.35 * error[0]);
+}
+
+// SDK 1.5 moved three pieces of the training step onto the backend (the occupancy grid's adaptive
+// threshold and masks, the per-keyframe exposure's affine, near-camera gradient scaling). A
+// backend built for SDK 1.4 (the host's proxy then answers unimplemented) gets the host path, which
+// does the same arithmetic after a download. Both paths train the exposed two-plane scene to the
+// same result: the per-step loss, the occupancy, the learned corrections and a held-out render
+// agree within float rounding grown over the steps (gains are f32 on the device, f64 on the host).
+TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
+  REQUIRE_GPU_CPU(b);
+  const TwoPlaneScene scene;
+  const int n = 8;
+  struct Trained {
+    std::vector<double> losses;
+    std::vector<Eigen::Vector3d> log_gain, bias;
+    double occupied = -1, near_factor = -1, on_host = -1;
+    std::vector<float> render;
+  };
+  auto train = [&](ComputeBackend& backend, bool on_backend) {
+    Trained t;
+    NerfOptions o = scene_options(false);
+    o.step_helpers_on_backend = on_backend;
+    o.keyframe_exposure.enabled = true;
+    o.keyframe_exposure.learning_rate = 2e-3;
+    o.keyframe_exposure.start_step = 20;
+    o.keyframe_exposure.prior_weight = 1e-3;
+    o.near_gradient_scale_m = 0.8;
+    o.clip_to_content = true;  // the aabb's box: a mask and a mean over part of the grid
+    o.occupancy_warmup = 16;
+    o.occupancy_late_threshold = 0.002f;
+    o.occupancy_late_step = 64;
+    NerfEngine engine(o, backend);
+    for (int i = 0; i < n; ++i) {
+      auto k = std::make_shared<Keyframe>(*scene.keyframe(i, scene.pose(i, n), scene.pose(i, n)));
+      for (int v = 0; v < scene.camera.height; ++v)  // keyframe i a few per cent brighter than i - 1
+        for (int x = 0; x < scene.camera.width; ++x)
+          for (int c = 0; c < 3; ++c)
+            k->color.at(x, v, c) = static_cast<std::uint8_t>(std::min(255.0, k->color.at(x, v, c) * (1.0 + 0.03 * i)));
+      EXPECT_TRUE(engine.add_keyframe(k).is_ok());
+    }
+    for (int step = 0; step < 120; ++step) {
+      StepResult r;
+      EXPECT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+      t.losses.push_back(r.loss);
+    }
+    for (int k = 0; k < n; ++k) {
+      t.log_gain.push_back(engine.keyframe_exposure().correction(k).log_gain);
+      t.bias.push_back(engine.keyframe_exposure().correction(k).bias);
+    }
+    MapStats stats;
+    EXPECT_TRUE(engine.stats(stats).is_ok());
+    for (const auto& kv : stats.extra) {
+      if (kv.first == "occupied_fraction") t.occupied = kv.second;
+      if (kv.first == "near_gradient_mean_factor") t.near_factor = kv.second;
+      if (kv.first == "training_helpers_on_host") t.on_host = kv.second;
+    }
+    RenderRequest request;
+    request.camera = scene.camera;
+    request.T_world_cam = scene.pose(3, 2 * n);
+    request.want_depth = false;
+    RenderResult out;
+    EXPECT_TRUE(engine.render(request, out).is_ok());
+    t.render.assign(out.color.data(), out.color.data() + out.color.size());
+    return t;
+  };
+  const Trained device = train(*b.backend, true);
+  orbeez::VersionedCompute sdk14(*b.backend, "gpu_cpu", 4);
+  const Trained host = train(sdk14, true);
+  EXPECT_EQ(device.on_host, 0.0);
+  EXPECT_EQ(host.on_host, 3.0);
+  // step_helpers_on_backend: false takes the same host path on a current backend.
+  const Trained forced = train(*b.backend, false);
+  EXPECT_EQ(forced.on_host, 3.0);
+  EXPECT_EQ(forced.losses, host.losses);
+  ASSERT_EQ(device.losses.size(), host.losses.size());
+  // Before the exposure starts (step 20) the paths differ only in summation order: equal losses.
+  for (int i = 0; i < 20; ++i) EXPECT_NEAR(device.losses[i], host.losses[i], 1e-6 * host.losses[i]) << "step " << i;
+  double worst_loss = 0;
+  for (std::size_t i = 0; i < host.losses.size(); ++i)
+    worst_loss = std::max(worst_loss, std::abs(device.losses[i] - host.losses[i]) / host.losses[i]);
+  std::cout << "[ helpers  ] device vs host path: largest relative loss difference " << worst_loss
+            << ", occupied " << device.occupied << " / " << host.occupied << ", near factor "
+            << device.near_factor << " / " << host.near_factor << "\n";
+  EXPECT_LT(worst_loss, 0.02);
+  EXPECT_NEAR(device.occupied, host.occupied, 0.01);
+  EXPECT_GT(device.occupied, 0.0);
+  EXPECT_LT(device.occupied, 1.0);
+  EXPECT_NEAR(device.near_factor, host.near_factor, 0.01);
+  EXPECT_LT(device.near_factor, 1.0);  // some samples were scaled
+  double moved = 0;
+  for (int k = 0; k < n; ++k) {
+    moved = std::max(moved, host.log_gain[k].cwiseAbs().maxCoeff());
+    EXPECT_LT((device.log_gain[k] - host.log_gain[k]).cwiseAbs().maxCoeff(), 2e-3) << "keyframe " << k;
+    EXPECT_LT((device.bias[k] - host.bias[k]).cwiseAbs().maxCoeff(), 2e-3) << "keyframe " << k;
+  }
+  EXPECT_GT(moved, 0.02);  // the corrections did learn (100 steps at about 2e-3 each)
+  ASSERT_EQ(device.render.size(), host.render.size());
+  double se = 0;
+  for (std::size_t p = 0; p < host.render.size(); ++p) se += (device.render[p] - host.render[p]) * (device.render[p] - host.render[p]);
+  const double psnr_between = 10.0 * std::log10(static_cast<double>(host.render.size()) / std::max(se, 1e-30));
+  EXPECT_GT(psnr_between, 35.0) << "the two paths' renders differ";
 }
 
 }  // namespace

@@ -373,6 +373,50 @@ struct RayGradients {
   BufferHandle d_directions;
 };
 
+// ---- Training-step helpers on the device (appended in SDK 1.5) ----
+// What nerf_map used to do on the host between kernels, moved behind the interface so a GPU
+// backend keeps the whole training step on the device: only the small results below (three
+// scalars of the occupancy grid, frames x 7 numbers of the colour correction, one mean) come back.
+
+// occupancy_finalize (after occupancy_update): applies a mask of cells that must stay empty and,
+// with `adaptive`, rebuilds the bits with instant-ngp's threshold
+//   threshold = max(min(sigma_threshold, mean density), sigma_floor)
+// (a young field whose density is still ~exp(0) everywhere would otherwise be emptied by the
+// fixed threshold at the first update); the mean runs over the cells not in `mean_excluded`.
+// Without `adaptive` the bits occupancy_update set are kept and only masked and counted.
+struct OccupancyFinalizeConfig {
+  bool adaptive = true;
+  float sigma_threshold = 0.0f;  // 1/field unit (occupancy_update's opacity_threshold / min_step)
+  float sigma_floor = 0.0f;      // 1/field unit; 0 = none
+};
+
+struct OccupancyFinalizeResult {
+  std::uint64_t occupied_cells = 0;  // set bits after the mask
+  double mean_density = 0.0;         // over the cells not in mean_excluded (adaptive only, else 0)
+  float threshold = 0.0f;            // the threshold used (adaptive only, else 0)
+};
+
+// Per-frame affine colour correction of training rays (nerf_map's per-keyframe exposure):
+// C' = g_f (.) C + b_f per channel for a ray of frame f. frame_affine: f32 frames x 6, (g_r, g_g,
+// g_b, b_r, b_g, b_b) per frame of the ray's TrainingRays::ray_frame index; a ray whose index is
+// >= frame_count keeps its colour (and its gradient).
+struct ColorAffine {
+  BufferHandle rgb;           // f32 rays x 3, C (the composite)
+  BufferHandle ray_frame;     // u32 rays
+  BufferHandle frame_affine;  // f32 frame_count x 6
+  std::uint32_t ray_count = 0;
+  std::uint32_t frame_count = 0;
+};
+
+// Outputs of color_affine_backward, per frame (written, not added; frames without rays get 0):
+// d_frame_affine f32 frames x 6 = (sum_r g (.) C (.) dL/dC', sum_r dL/dC'), i.e. dL/d(log g) and
+// dL/db; frame_rays u32 frames, the rays of each frame (may be invalid). Rays whose dL/dC' or C is
+// not finite are left out of both sums (their dL/dC is still written).
+struct ColorAffineGradients {
+  BufferHandle d_frame_affine;
+  BufferHandle frame_rays;
+};
+
 class ComputeBackend : public Plugin {
  public:
   virtual Status info(BackendInfo& info) const = 0;
@@ -519,6 +563,45 @@ class ComputeBackend : public Plugin {
         (void)stream;
     return Status::unimplemented("this compute backend has no ray_gradients (photometric pose refinement); turn "
                                  "pose refinement off or use gpu_cpu");
+  }
+
+  // -- training-step helpers (appended in SDK 1.5; see OccupancyFinalizeConfig and ColorAffine
+  // above). Backends without them return unimplemented and nerf_map runs the same arithmetic on
+  // the host (downloading what it needs).
+  // Masks and counts the bitfield (and with config.adaptive rebuilds it from grid.density):
+  // keep_empty, mean_excluded: u8 bitfields of cascades x R^3 / 8 bytes (grid bit order) or
+  // invalid (none). A cell is occupied when density > threshold and its keep_empty bit is clear.
+  // Waits for the stream (result is a host result).
+  virtual Status occupancy_finalize(const OccupancyGrid& grid, const OccupancyFinalizeConfig& config,
+                                    BufferHandle keep_empty, BufferHandle mean_excluded,
+                                    OccupancyFinalizeResult& result, StreamHandle stream = {}) {
+    (void)grid, (void)config, (void)keep_empty, (void)mean_excluded, (void)stream;
+    result = OccupancyFinalizeResult{};
+    return Status::unimplemented("this compute backend has no occupancy_finalize (SDK 1.5)");
+  }
+  // corrected: f32 rays x 3, C' of every ray (may alias nothing else).
+  virtual Status color_affine_forward(const ColorAffine& affine, BufferHandle corrected, StreamHandle stream = {}) {
+    (void)affine, (void)corrected, (void)stream;
+    return Status::unimplemented("this compute backend has no color_affine_forward (SDK 1.5)");
+  }
+  // d_rgb: f32 rays x 3, dL/dC' on entry, overwritten with dL/dC = g (.) dL/dC'; gradients per
+  // ColorAffineGradients. Sums over a frame's rays run in float on the device; gpu_cpu sums in
+  // double in a fixed order (results repeat for a thread count).
+  virtual Status color_affine_backward(const ColorAffine& affine, BufferHandle d_rgb,
+                                       const ColorAffineGradients& gradients, StreamHandle stream = {}) {
+    (void)affine, (void)d_rgb, (void)gradients, (void)stream;
+    return Status::unimplemented("this compute backend has no color_affine_backward (SDK 1.5)");
+  }
+  // Near-camera gradient scaling (Philip & Deschaintre, EGSR 2023): multiplies each sample's
+  // dL/dsigma (d_density, f32 S) and dL/drgb (d_rgb, f32 S x 3; may be invalid) by
+  // s = min(1, (t / t0)^2), t from samples.t (field units from the ray's origin), t0 in field units
+  // (t0 <= 0: s = 1). mean_factor: f32 [1], written with the mean of s over the S samples (1 for
+  // none); may be invalid. Nothing comes back to the host, so the step does not wait.
+  virtual Status scale_near_gradients(const SampleBatch& samples, std::uint32_t sample_count, float t0,
+                                      BufferHandle d_density, BufferHandle d_rgb, BufferHandle mean_factor,
+                                      StreamHandle stream = {}) {
+    (void)samples, (void)sample_count, (void)t0, (void)d_density, (void)d_rgb, (void)mean_factor, (void)stream;
+    return Status::unimplemented("this compute backend has no scale_near_gradients (SDK 1.5)");
   }
 };
 

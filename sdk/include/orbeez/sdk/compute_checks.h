@@ -139,4 +139,18 @@ inline std::string occupancy_update_problem(const OccupancyUpdateConfig& c) {
   return {};
 }
 
+// occupancy_finalize: thresholds are densities (1/field unit), finite and >= 0.
+inline std::string occupancy_finalize_problem(const OccupancyFinalizeConfig& c) {
+  if (!(c.sigma_threshold >= 0.0f && std::isfinite(c.sigma_threshold) && c.sigma_floor >= 0.0f &&
+        std::isfinite(c.sigma_floor)))
+    return "OccupancyFinalizeConfig needs finite sigma_threshold >= 0 and sigma_floor >= 0";
+  return {};
+}
+
+// scale_near_gradients: t0 is a distance; NaN or infinity would turn every gradient into NaN or 0.
+inline std::string near_gradient_problem(float t0) {
+  if (!std::isfinite(t0)) return "t0 must be finite (<= 0 turns the scaling off)";
+  return {};
+}
+
 ORBEEZ_SDK_NAMESPACE_END

@@ -188,6 +188,22 @@ class GuardedCompute final : public GuardedLifecycle<Impl, ComputeBackend> {
                        const RayGradients& o, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("ray_gradients", Impl::ray_gradients(s, n, dp, dd, o, st));
   }
+  // SDK 1.5 (likewise).
+  Status occupancy_finalize(const OccupancyGrid& g, const OccupancyFinalizeConfig& c, BufferHandle keep,
+                            BufferHandle excluded, OccupancyFinalizeResult& r, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("occupancy_finalize", Impl::occupancy_finalize(g, c, keep, excluded, r, st));
+  }
+  Status color_affine_forward(const ColorAffine& a, BufferHandle out, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("color_affine_forward", Impl::color_affine_forward(a, out, st));
+  }
+  Status color_affine_backward(const ColorAffine& a, BufferHandle d, const ColorAffineGradients& g,
+                               StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("color_affine_backward", Impl::color_affine_backward(a, d, g, st));
+  }
+  Status scale_near_gradients(const SampleBatch& s, std::uint32_t n, float t0, BufferHandle dd, BufferHandle dr,
+                              BufferHandle mean, StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("scale_near_gradients", Impl::scale_near_gradients(s, n, t0, dd, dr, mean, st));
+  }
 };
 
 // Picks the wrapper and the interface for a kind.

@@ -19,11 +19,15 @@
 // 1.3 appends Frontend::stats() (what a front end holds: keyframes, points, memory); the host
 // calls it only on front ends whose descriptor says 1.3 or newer. 1.4 appends
 // Map::render_at_time (renders with the appearance of a moment: per-keyframe exposure); the host
-// calls it only on maps whose descriptor says 1.4 or newer, render() on older ones.
+// calls it only on maps whose descriptor says 1.4 or newer, render() on older ones. 1.5 appends
+// ComputeBackend::occupancy_finalize, color_affine_forward / color_affine_backward and
+// scale_near_gradients (training-step work that nerf_map did on the host, so a GPU backend keeps
+// the step on the device); the host's proxy answers them with `unimplemented` for older backends,
+// and nerf_map then runs the host path.
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 4
+#define ORBEEZ_SDK_VERSION_MINOR 5
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \
