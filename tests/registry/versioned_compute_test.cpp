@@ -57,6 +57,7 @@ TEST_F(VersionedComputeTest, OlderBackendsGetNoCallToMethodsTheyLack) {
   EXPECT_NE(finalize.message().find("SDK 1.4, which has no occupancy_finalize (SDK 1.5)"), std::string::npos)
       << finalize.message();
   EXPECT_EQ(finalized.occupied_cells, 0u);
+  EXPECT_EQ(view14.occupancy_mark_cells({}, {}, 0, 0.0f).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(view14.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(view14.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(view14.scale_near_gradients({}, 0, 0.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
@@ -94,6 +95,7 @@ TEST_F(VersionedComputeTest, CurrentBackendsGetEveryCall) {
   sdk::OccupancyFinalizeResult finalized;
   const sdk::Status finalize = view.occupancy_finalize({}, {}, {}, {}, finalized);
   EXPECT_NE(finalize.code(), sdk::StatusCode::unimplemented) << finalize.message();
+  EXPECT_NE(view.occupancy_mark_cells({}, {}, 0, 0.0f).code(), sdk::StatusCode::unimplemented);
   EXPECT_NE(view.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_NE(view.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_NE(view.scale_near_gradients({}, 1, 1.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);

@@ -245,6 +245,11 @@ class Pipeline {
     }
     for (auto& w : workers_) w->stop();
     const double train_after_seconds = seconds_since(t_train_after);
+    // The maps' backend traffic of tracking and training alone (saving and the evaluation renders
+    // come after and are not a training cost).
+    training_traffic_.clear();
+    for (const auto& m : maps_)
+      training_traffic_.push_back(m->compute_view ? m->compute_view->traffic() : VersionedCompute::Traffic{});
     // These errors already name the component and the call ("map 'nerf' step: ..."). The first
     // real one is reported: the plugins that saw stop_requested() after it may only say
     // `cancelled` (the front end's comes first among equals, as before).
@@ -754,9 +759,10 @@ class Pipeline {
         sdk::MemoryUsage usage;
         if (maps_[i]->compute->memory_usage(usage).is_ok()) m[p + "compute_peak_bytes"] = usage.peak_bytes;
       }
-      if (maps_[i]->compute_view) {
-        // Between the map and its backend (versioned_compute.h): PCIe copies and stalls on a GPU.
-        const VersionedCompute::Traffic traffic = maps_[i]->compute_view->traffic();
+      if (maps_[i]->compute_view && i < training_traffic_.size()) {
+        // Between the map and its backend while tracking and training (versioned_compute.h):
+        // PCIe copies and stalls on a GPU.
+        const VersionedCompute::Traffic& traffic = training_traffic_[i];
         m[p + "compute_upload_bytes"] = traffic.upload_bytes;
         m[p + "compute_download_bytes"] = traffic.download_bytes;
         m[p + "compute_host_waits"] = traffic.host_waits;
@@ -905,6 +911,7 @@ class Pipeline {
   // Stage timings for metrics.json: background_step runs on the front end's mapping thread.
   std::atomic<std::int64_t> frontend_background_ns_{0};
   double frontend_finish_seconds_ = 0;
+  std::vector<VersionedCompute::Traffic> training_traffic_;  // per map, when training ended
   bool plugins_stopped_ = false;
   std::unique_ptr<Dataset> dataset_;
   std::unique_ptr<HostContextImpl> frontend_context_;

@@ -116,6 +116,9 @@ sdk::OccupancyFinalizeResult occupancy_finalize(const float* density, std::uint8
                                                 const sdk::OccupancyFinalizeConfig& config,
                                                 const std::uint8_t* keep_empty, const std::uint8_t* mean_excluded,
                                                 ThreadPool& pool);
+// density[c] = max(density[c], floor) and bit c set for each of the (valid) cells.
+void occupancy_mark_cells(float* density, std::uint8_t* bitfield, const std::uint32_t* cells, std::uint32_t count,
+                          float density_floor);
 // C' = g (.) C + b per ray (frame_affine: frames x 6); rays of frames >= frame_count are copied.
 void color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
                           const float* frame_affine, std::uint32_t frame_count, float* corrected);

@@ -616,6 +616,28 @@ class CpuBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  Status occupancy_mark_cells(const OccupancyGrid& grid, BufferHandle cell_buffer, std::uint32_t count,
+                              float density_floor, StreamHandle stream) override {
+    const char* where = "occupancy_mark_cells";
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
+    ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
+    ORBEEZ_RETURN_IF_ERROR(checked(where, mark_cells_problem(density_floor)));
+    float* density = nullptr;
+    std::uint8_t* bits = nullptr;
+    const std::uint32_t* c = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
+    ORBEEZ_RETURN_IF_ERROR(
+        get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
+    for (std::uint32_t i = 0; i < count; ++i)
+      if (c[i] >= cells(grid))
+        return Status::invalid_argument("gpu_cpu: occupancy_mark_cells: cells[" + std::to_string(i) + "] = " +
+                                        std::to_string(c[i]) + " is outside the grid's " +
+                                        std::to_string(cells(grid)) + " cells");
+    core::occupancy_mark_cells(density, bits, c, count, density_floor);
+    return Status::ok();
+  }
+
   Status color_affine_forward(const ColorAffine& affine, BufferHandle corrected, StreamHandle stream) override {
     const char* where = "color_affine_forward";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));

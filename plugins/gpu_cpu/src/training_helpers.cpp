@@ -1,5 +1,5 @@
 // Training-step helpers of SDK 1.5 (compute_backend.h): the occupancy grid's adaptive threshold
-// and masks, the per-frame affine colour correction and near-camera gradient scaling. nerf_map
+// and masks, its seeding from sparse points, the per-frame affine colour correction and near-camera gradient scaling. nerf_map
 // ran these on the host between kernels; here they are backend kernels so a GPU backend keeps
 // the step on the device. The arithmetic matches nerf_map's host path (its tests compare them).
 #include <algorithm>
@@ -67,6 +67,15 @@ sdk::OccupancyFinalizeResult occupancy_finalize(const float* density, std::uint8
   });
   for (std::uint64_t k : occupied) result.occupied_cells += k;
   return result;
+}
+
+void occupancy_mark_cells(float* density, std::uint8_t* bitfield, const std::uint32_t* cells, std::uint32_t count,
+                          float density_floor) {
+  for (std::uint32_t i = 0; i < count; ++i) {
+    const std::uint32_t c = cells[i];
+    density[c] = std::max(density[c], density_floor);
+    bitfield[c >> 3] |= static_cast<std::uint8_t>(1u << (c & 7));
+  }
 }
 
 void color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,

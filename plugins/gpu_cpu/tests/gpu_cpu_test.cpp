@@ -1891,6 +1891,34 @@ TEST(GpuCpuStepHelpers, OccupancyFinalizeThresholdMasksAndCounts) {
   EXPECT_NE(s.message().find("keep_empty"), std::string::npos) << s.message();
 }
 
+TEST(GpuCpuStepHelpers, OccupancyMarkCellsRaisesDensityAndSetsBits) {
+  Backend be;
+  const int R = 8;
+  const std::size_t cells = 2 * R * R * R;  // two cascades
+  std::vector<float> density(cells, 0.0f);
+  density[100] = 5.0f;
+  OccupancyGrid grid;
+  grid.resolution = R;
+  grid.cascades = 2;
+  grid.density = be.upload(density);
+  grid.bitfield = be.zeros<std::uint8_t>(cells / 8);
+  const std::vector<std::uint32_t> marks = {3, 3, 100, 1000, 1023};
+  EXPECT_OK(be->occupancy_mark_cells(grid, be.upload(marks), 5, 2.0f));
+  const std::vector<float> d = be.download<float>(grid.density, cells);
+  const std::vector<std::uint8_t> bits = be.download<std::uint8_t>(grid.bitfield, cells / 8);
+  for (std::size_t i = 0; i < cells; ++i) {
+    const bool marked = i == 3 || i == 100 || i == 1000 || i == 1023;
+    EXPECT_EQ(core::cell_occupied(bits.data(), static_cast<std::uint32_t>(i)), marked) << "cell " << i;
+    EXPECT_EQ(d[i], i == 100 ? 5.0f : marked ? 2.0f : 0.0f) << "cell " << i;  // a max, not a write
+  }
+  // A cell outside the grid: an error naming it, and nothing written.
+  const Status s = be->occupancy_mark_cells(grid, be.upload(std::vector<std::uint32_t>{7, 1024}), 2, 9.0f);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("cells[1] = 1024"), std::string::npos) << s.message();
+  EXPECT_EQ(be.download<float>(grid.density, cells)[7], 0.0f);
+  EXPECT_EQ(be->occupancy_mark_cells(grid, be.upload(marks), 5, -1.0f).code(), StatusCode::invalid_argument);
+}
+
 // The affine correction's gradients against central differences of a loss through it, in
 // double: L = sum_r sum_c w_rc C'_rc with C' = exp(s_f) C + b_f, so dL/dC' = w.
 TEST(GpuCpuStepHelpers, ColorAffineForwardAndBackwardMatchTheModel) {

@@ -41,7 +41,7 @@ std::string use_device(int ordinal, DeviceProperties& properties) {
 
 std::string device_alloc(std::size_t bytes, void** pointer) {
   *pointer = nullptr;
-  return error_text(cudaMalloc(pointer, bytes), "cudaMalloc");
+  return error_text(cudaMalloc(pointer, (bytes + 15) / 16 * 16), "cudaMalloc");
 }
 
 void device_free(void* pointer) {

@@ -25,6 +25,8 @@ struct DeviceProperties {
 // The runtime loads libcuda lazily here, so the plugin itself loads on a machine without one.
 std::string device_count(int& count);
 std::string use_device(int ordinal, DeviceProperties& properties);
+// Rounds the allocation up to a multiple of 16 bytes (kernels may touch a byte buffer's last
+// partial 32-bit word with atomics); `bytes` stays the buffer's size for every check.
 std::string device_alloc(std::size_t bytes, void** pointer);
 void device_free(void* pointer);
 std::string stream_create(Stream* stream);
@@ -154,6 +156,10 @@ std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std
                                const sdk::OccupancyFinalizeConfig& config, const std::uint8_t* keep_empty,
                                const std::uint8_t* mean_excluded, void* scratch, sdk::OccupancyFinalizeResult& result,
                                Stream stream);
+// cells already checked against the grid; the bitfield's allocation is padded to whole words
+// (device_alloc), as the kernel sets bits with 32-bit atomics.
+std::string occupancy_mark_cells(float* density, std::uint8_t* bitfield, const std::uint32_t* cells,
+                                 std::uint32_t count, float density_floor, Stream stream);
 std::size_t color_affine_scratch_bytes(std::uint32_t frame_count);
 std::string color_affine_forward(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
                                  const float* frame_affine, std::uint32_t frame_count, float* corrected, Stream stream);

@@ -1191,6 +1191,26 @@ __global__ void finalize_bits_kernel(sdk::OccupancyFinalizeConfig config, const 
   block_add(static_cast<double>(occupied), &sums->occupied);
 }
 
+// density = max(density, floor) by CAS (max is order-free: exact), the bit by a word-wide atomicOr
+// (little-endian: bit c & 31 of word c >> 5 is bit c & 7 of byte c >> 3).
+__global__ void mark_cells_kernel(float* density, std::uint8_t* bitfield, const std::uint32_t* cells,
+                                  std::uint32_t count, float floor_value) {
+  const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= count) return;
+  const std::uint32_t c = cells[i];
+  unsigned int* address = reinterpret_cast<unsigned int*>(density + c);
+  unsigned int old = *address;
+  while (true) {
+    const float current = __uint_as_float(old);
+    const float updated = current < floor_value ? floor_value : current;  // std::max(current, floor)
+    if (__float_as_uint(updated) == old) break;
+    const unsigned int seen = atomicCAS(address, old, __float_as_uint(updated));
+    if (seen == old) break;
+    old = seen;
+  }
+  atomicOr(reinterpret_cast<unsigned int*>(bitfield) + (c >> 5), 1u << (c & 31));
+}
+
 __global__ void color_affine_forward_kernel(const float* rgb, const std::uint32_t* ray_frame, std::uint32_t ray_count,
                                             const float* frame_affine, std::uint32_t frame_count, float* corrected) {
   const std::uint64_t e = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
@@ -1281,6 +1301,14 @@ std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std
     result.threshold = lower < config.sigma_floor ? config.sigma_floor : lower;
   }
   return {};
+}
+
+std::string occupancy_mark_cells(float* density, std::uint8_t* bitfield, const std::uint32_t* cells,
+                                 std::uint32_t count, float density_floor, Stream stream) {
+  if (count == 0) return {};
+  mark_cells_kernel<<<blocks_for(count), kThreads, 0, as_stream(stream)>>>(density, bitfield, cells, count,
+                                                                           density_floor);
+  return launch_error("mark_cells_kernel");
 }
 
 std::size_t color_affine_scratch_bytes(std::uint32_t frame_count) { return 6ull * frame_count * sizeof(double) + 8; }

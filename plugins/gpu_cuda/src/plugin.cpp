@@ -713,6 +713,34 @@ class CudaBackend : public ComputeBackend {
     return Status::ok();
   }
 
+  Status occupancy_mark_cells(const OccupancyGrid& grid, BufferHandle cell_buffer, std::uint32_t count,
+                              float density_floor, StreamHandle stream) override {
+    const char* where = "occupancy_mark_cells";
+    dev::Stream s = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
+    ORBEEZ_RETURN_IF_ERROR(checked(where, mark_cells_problem(density_floor)));
+    float* density = nullptr;
+    std::uint8_t* bits = nullptr;
+    const std::uint32_t* c = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
+    ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
+    ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 16, where, scratch));
+    std::uint32_t bad = ~0u;
+    ORBEEZ_CUDA_TRY(where, dev::first_bad_cell(c, count, cells(grid), scratch, bad, s));
+    if (bad != ~0u) {
+      std::uint32_t value = 0;
+      ORBEEZ_CUDA_TRY(where, dev::copy_to_host(&value, c + bad, sizeof(value), s));
+      return Status::invalid_argument("gpu_cuda: occupancy_mark_cells: cells[" + std::to_string(bad) + "] = " +
+                                      std::to_string(value) + " is outside the grid's " + std::to_string(cells(grid)) +
+                                      " cells");
+    }
+    ORBEEZ_CUDA_TRY(where, dev::occupancy_mark_cells(density, bits, c, count, density_floor, s));
+    return Status::ok();
+  }
+
   Status color_affine_forward(const ColorAffine& affine, BufferHandle corrected, StreamHandle stream) override {
     const char* where = "color_affine_forward";
     dev::Stream s = nullptr;

@@ -791,7 +791,7 @@ TEST(GpuCudaParity, TrainingStepHelpers) {
   struct Out {
     std::vector<OccupancyFinalizeResult> finalized;
     std::vector<std::uint8_t> bits;
-    std::vector<float> corrected, d_rgb, d_affine, d_density, d_sample_rgb, mean;
+    std::vector<float> corrected, d_rgb, d_affine, d_density, d_sample_rgb, mean, density;
     std::vector<std::uint32_t> frame_rays;
   };
   auto run = [&](Backend& be, Out& o) {
@@ -815,7 +815,11 @@ TEST(GpuCudaParity, TrainingStepHelpers) {
     OccupancyFinalizeResult r;
     EXPECT_OK(be->occupancy_finalize(grid, c, {}, {}, r));
     o.finalized.push_back(r);
+    std::vector<std::uint32_t> marks;
+    for (std::uint32_t i = 0; i < 5000; ++i) marks.push_back((i * 2654435761u) % static_cast<std::uint32_t>(cells));
+    EXPECT_OK(be->occupancy_mark_cells(grid, be.upload(marks), 5000, 12.5f));
     o.bits = be.download<std::uint8_t>(grid.bitfield, cells / 8);
+    o.density = be.download<float>(grid.density, cells);
 
     const ColorAffine a{be.upload(rgb), be.upload(ray_frame), be.upload(affine), rays, frames};
     const BufferHandle corrected = be.zeros<float>(3 * rays), d = be.upload(d_corrected);
@@ -846,6 +850,7 @@ TEST(GpuCudaParity, TrainingStepHelpers) {
     EXPECT_EQ(a.finalized[i].threshold, b.finalized[i].threshold) << "finalize " << i;
   }
   EXPECT_EQ(a.bits, b.bits);
+  expect_close(a.density, b.density, 0.0, 1.0, "grid density after marking cells");
   expect_close(a.corrected, b.corrected, 0.0, 1.0, "affine-corrected colours");
   expect_close(a.d_rgb, b.d_rgb, 0.0, 1.0, "dL/dC");
   expect_close(a.d_affine, b.d_affine, 1e-5, 1.0, "per-frame dL/d(s, b)");

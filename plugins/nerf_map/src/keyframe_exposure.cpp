@@ -61,14 +61,16 @@ void KeyframeExposure::add_frame_gradients(const std::vector<std::uint32_t>& fra
                                            const std::vector<float>& d_frame_affine,
                                            const std::vector<std::uint32_t>& frame_rays, std::size_t total_rays) {
   std::vector<std::uint64_t> rays_on(corrections_.size(), 0);
-  const std::size_t frames = std::min({frame_record.size(), d_frame_affine.size() / 6, frame_rays.size()});
+  const bool counted = !frame_rays.empty();
+  std::size_t frames = std::min(frame_record.size(), d_frame_affine.size() / 6);
+  if (counted) frames = std::min(frames, frame_rays.size());
   for (std::size_t f = 0; f < frames; ++f) {
     const std::uint32_t k = frame_record[f];
-    if (k >= corrections_.size() || frame_rays[f] == 0) continue;
-    rays_on[k] += frame_rays[f];
+    if (k >= corrections_.size()) continue;
+    if (counted) rays_on[k] += frame_rays[f];
     for (int i = 0; i < 6; ++i) corrections_[k].gradient[i] += d_frame_affine[6 * f + i];
   }
-  if (!(options_.prior_weight > 0) || total_rays == 0) return;
+  if (!(options_.prior_weight > 0) || total_rays == 0 || !counted) return;
   const double N = static_cast<double>(total_rays);
   for (std::size_t k = 0; k < corrections_.size(); ++k) {
     if (rays_on[k] == 0) continue;

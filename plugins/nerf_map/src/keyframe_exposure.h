@@ -96,9 +96,9 @@ class KeyframeExposure {
   void backward(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& rgb, std::vector<float>& d_rgb);
   // The same gradients from the backend's per-frame sums (ComputeBackend::color_affine_backward):
   // d_frame_affine (frames x 6, dL/d(s, b) summed over each training-buffer frame's rays) and
-  // frame_rays (rays per frame), with frame_record mapping buffer frames to records (>= size():
-  // none). Adds them to the records' gradients, and the prior's (n_k / N) w (s, b) with N =
-  // total_rays, as backward() does.
+  // frame_rays (rays per frame; may be empty without a prior), with frame_record mapping buffer
+  // frames to records (>= size(): none). Adds them to the records' gradients, and the prior's
+  // (n_k / N) w (s, b) with N = total_rays, as backward() does.
   void add_frame_gradients(const std::vector<std::uint32_t>& frame_record, const std::vector<float>& d_frame_affine,
                            const std::vector<std::uint32_t>& frame_rays, std::size_t total_rays);
   // One Adam step on every keyframe with a gradient, except the first fixed_keyframes; clears

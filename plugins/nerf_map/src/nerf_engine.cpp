@@ -337,11 +337,11 @@ Status NerfEngine::seed_sparse_points() {
   free_buffer(points);
   ORBEEZ_RETURN_IF_ERROR(s);
 
-  std::vector<float> density;
-  std::vector<std::uint8_t> bits;
-  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
   const int R = grid_.resolution;
+  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * R * R * R;
   const float seed_density = 4.0f * occupancy_sigma_threshold();
+  std::vector<std::uint32_t> seed_cells;
+  seed_cells.reserve(n);
   for (std::uint32_t i = 0; i < n; ++i) {
     const Eigen::Vector3d f(field_points[3 * i], field_points[3 * i + 1], field_points[3 * i + 2]);
     // The finest cascade that contains the point.
@@ -354,12 +354,11 @@ Status NerfEngine::seed_sparse_points() {
     const int z = std::clamp(static_cast<int>(std::floor(local.z())), 0, R - 1);
     const std::size_t cell = static_cast<std::size_t>(x) + static_cast<std::size_t>(R) * (y + static_cast<std::size_t>(R) * z) +
                              static_cast<std::size_t>(c) * R * R * R;
-    density[cell] = std::max(density[cell], seed_density);
-    bits[cell / 8] |= static_cast<std::uint8_t>(1u << (cell % 8));
+    seed_cells.push_back(static_cast<std::uint32_t>(cell));
     if (options_.carve_free_space) {
       // Cells within carve_keep_cells of a point are never carved: a sight line that ends
       // carve_margin before its own point still grazes the surface near it at shallow angles.
-      if (point_cells_.size() != density.size()) point_cells_.assign(density.size(), 0);
+      if (point_cells_.size() != cells) point_cells_.assign(cells, 0);
       const int k = static_cast<int>(options_.carve_keep_cells);
       const std::size_t base = static_cast<std::size_t>(c) * R * R * R;
       for (int dz = -k; dz <= k; ++dz)
@@ -372,6 +371,24 @@ Status NerfEngine::seed_sparse_points() {
     }
   }
   if (options_.carve_free_space) empty_masks_dirty_ = true;  // new point cells are never carved
+  if (occupancy_on_device_) {
+    // Only the cells go to the backend (SDK 1.5), not the grid both ways.
+    Buffer cell_buffer;
+    Status marked = ensure(cell_buffer, seed_cells.size() * sizeof(std::uint32_t));
+    if (marked.is_ok())
+      marked = backend_.upload(cell_buffer.handle, 0, seed_cells.data(), seed_cells.size() * sizeof(std::uint32_t));
+    if (marked.is_ok()) marked = backend_.occupancy_mark_cells(grid_, cell_buffer.handle, n, seed_density);
+    free_buffer(cell_buffer);
+    if (marked.code() != sdk::StatusCode::unimplemented) return marked;
+    occupancy_on_device_ = false;
+  }
+  std::vector<float> density;
+  std::vector<std::uint8_t> bits;
+  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  for (std::uint32_t cell : seed_cells) {
+    density[cell] = std::max(density[cell], seed_density);
+    bits[cell / 8] |= static_cast<std::uint8_t>(1u << (cell % 8));
+  }
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
 }
@@ -776,8 +793,11 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
       ORBEEZ_RETURN_IF_ERROR(forward);
       ORBEEZ_RETURN_IF_ERROR(backend_.color_loss(options_.loss, corrected_rgb_.handle, target_rgba_.handle, rays,
                                                  d_ray_rgb_.handle, loss));
+      // Ray counts only feed the prior's (n_k / N) share: without a prior they are not asked for.
+      const bool counts = options_.keyframe_exposure.prior_weight > 0;
       ORBEEZ_RETURN_IF_ERROR(backend_.color_affine_backward(
-          affine, d_ray_rgb_.handle, sdk::ColorAffineGradients{d_frame_affine_.handle, frame_rays_.handle}));
+          affine, d_ray_rgb_.handle,
+          sdk::ColorAffineGradients{d_frame_affine_.handle, counts ? frame_rays_.handle : BufferHandle{}}));
       affine_frames_ = frames;
       affine_rays_ = rays;
       exposure_sums_pending_ = true;
@@ -805,13 +825,15 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
 Status NerfEngine::collect_exposure_gradients() {
   if (!exposure_sums_pending_) return Status::ok();
   exposure_sums_pending_ = false;
+  const bool counts = options_.keyframe_exposure.prior_weight > 0;
   host_d_frame_affine_.resize(6ull * affine_frames_);
-  host_frame_rays_.resize(affine_frames_);
+  host_frame_rays_.resize(counts ? affine_frames_ : 0);
   if (affine_frames_ > 0) {
     ORBEEZ_RETURN_IF_ERROR(backend_.download(d_frame_affine_.handle, 0, host_d_frame_affine_.data(),
                                              host_d_frame_affine_.size() * 4));
-    ORBEEZ_RETURN_IF_ERROR(
-        backend_.download(frame_rays_.handle, 0, host_frame_rays_.data(), host_frame_rays_.size() * 4));
+    if (counts)
+      ORBEEZ_RETURN_IF_ERROR(
+          backend_.download(frame_rays_.handle, 0, host_frame_rays_.data(), host_frame_rays_.size() * 4));
   }
   exposure_.add_frame_gradients(frame_record_, host_d_frame_affine_, host_frame_rays_, affine_rays_);
   return Status::ok();

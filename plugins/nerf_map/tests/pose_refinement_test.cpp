@@ -1170,7 +1170,8 @@ TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
     std::vector<double> losses;
     std::vector<Eigen::Vector3d> log_gain, bias;
     double occupied = -1, near_factor = -1, on_host = -1;
-    std::vector<float> render;
+    std::vector<float> render, density, early_density;
+    std::vector<std::uint8_t> bits, early_bits;
   };
   auto train = [&](ComputeBackend& backend, bool on_backend) {
     Trained t;
@@ -1185,14 +1186,36 @@ TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
     o.occupancy_warmup = 16;
     o.occupancy_late_threshold = 0.002f;
     o.occupancy_late_step = 64;
+    o.carve_free_space = true;  // sparse points seed the grid and carve their sight lines
+    o.carve_margin = 0.2;
     NerfEngine engine(o, backend);
+    std::uint64_t landmark = 0;
     for (int i = 0; i < n; ++i) {
       auto k = std::make_shared<Keyframe>(*scene.keyframe(i, scene.pose(i, n), scene.pose(i, n)));
       for (int v = 0; v < scene.camera.height; ++v)  // keyframe i a few per cent brighter than i - 1
         for (int x = 0; x < scene.camera.width; ++x)
           for (int c = 0; c < 3; ++c)
             k->color.at(x, v, c) = static_cast<std::uint8_t>(std::min(255.0, k->color.at(x, v, c) * (1.0 + 0.03 * i)));
+      std::vector<SparsePoint> points;
+      for (int v = 3; v < scene.camera.height; v += 7)
+        for (int x = 3; x < scene.camera.width; x += 7) {
+          const Eigen::Vector3d c = k->T_world_cam.translation();
+          const Eigen::Vector3d d = k->T_world_cam.rotation() * scene.camera.ray_direction(Eigen::Vector2d(x, v));
+          Eigen::Vector3d hit;
+          if (!TwoPlaneScene::hit(c, d, hit)) continue;
+          points.push_back(SparsePoint{++landmark, hit, {{128, 128, 128}}, 1});
+          k->observations.push_back(Observation{landmark, Eigen::Vector2f(x, v), hit});
+        }
+      EXPECT_TRUE(engine.add_sparse_points(points).is_ok());
       EXPECT_TRUE(engine.add_keyframe(k).is_ok());
+      if (i == n / 2) {  // seeding and carving between steps too, not only before the first
+        for (int step = 0; step < 10; ++step) {
+          StepResult r;
+          EXPECT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+          t.losses.push_back(r.loss);
+        }
+        EXPECT_TRUE(engine.download_grid(t.early_density, t.early_bits).is_ok());
+      }
     }
     for (int step = 0; step < 120; ++step) {
       StepResult r;
@@ -1203,6 +1226,7 @@ TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
       t.log_gain.push_back(engine.keyframe_exposure().correction(k).log_gain);
       t.bias.push_back(engine.keyframe_exposure().correction(k).bias);
     }
+    EXPECT_TRUE(engine.download_grid(t.density, t.bits).is_ok());
     MapStats stats;
     EXPECT_TRUE(engine.stats(stats).is_ok());
     for (const auto& kv : stats.extra) {
@@ -1229,7 +1253,17 @@ TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
   EXPECT_EQ(forced.on_host, 3.0);
   EXPECT_EQ(forced.losses, host.losses);
   ASSERT_EQ(device.losses.size(), host.losses.size());
-  // Before the exposure starts (step 20) the paths differ only in summation order: equal losses.
+  // Before the exposure starts (step 20) the paths differ only in summation order: equal losses,
+  // and after 10 steps (seeding, carving, clipping) the same grid.
+  EXPECT_EQ(device.early_density, host.early_density);
+  EXPECT_EQ(device.early_bits, host.early_bits);
+  ASSERT_EQ(device.bits.size(), host.bits.size());
+  std::size_t differing = 0, set = 0;
+  for (std::size_t i = 0; i < host.bits.size(); ++i) {
+    differing += static_cast<std::size_t>(__builtin_popcount(device.bits[i] ^ host.bits[i]));
+    set += static_cast<std::size_t>(__builtin_popcount(host.bits[i]));
+  }
+  EXPECT_LT(differing, set / 50 + 1) << "occupancy bits of the two paths after 130 steps";
   for (int i = 0; i < 20; ++i) EXPECT_NEAR(device.losses[i], host.losses[i], 1e-6 * host.losses[i]) << "step " << i;
   double worst_loss = 0;
   for (std::size_t i = 0; i < host.losses.size(); ++i)

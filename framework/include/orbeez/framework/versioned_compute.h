@@ -166,6 +166,11 @@ class VersionedCompute final : public sdk::ComputeBackend {
     }
     return count_wait(inner_.occupancy_finalize(g, c, keep, excluded, r, st));
   }
+  sdk::Status occupancy_mark_cells(const sdk::OccupancyGrid& g, sdk::BufferHandle cells, std::uint32_t n, float floor,
+                                   sdk::StreamHandle st) override {
+    if (minor_ < kTrainingHelpersMinor) return too_old("occupancy_mark_cells", kTrainingHelpersMinor);
+    return inner_.occupancy_mark_cells(g, cells, n, floor, st);
+  }
   sdk::Status color_affine_forward(const sdk::ColorAffine& a, sdk::BufferHandle out, sdk::StreamHandle st) override {
     if (minor_ < kTrainingHelpersMinor) return too_old("color_affine_forward", kTrainingHelpersMinor);
     return inner_.color_affine_forward(a, out, st);

@@ -376,7 +376,8 @@ struct RayGradients {
 // ---- Training-step helpers on the device (appended in SDK 1.5) ----
 // What nerf_map used to do on the host between kernels, moved behind the interface so a GPU
 // backend keeps the whole training step on the device: only the small results below (three
-// scalars of the occupancy grid, frames x 7 numbers of the colour correction, one mean) come back.
+// scalars of the occupancy grid, frames x 7 numbers of the colour correction, one mean) come back,
+// and seeding the grid from sparse points sends only the points' cells.
 
 // occupancy_finalize (after occupancy_update): applies a mask of cells that must stay empty and,
 // with `adaptive`, rebuilds the bits with instant-ngp's threshold
@@ -578,6 +579,15 @@ class ComputeBackend : public Plugin {
     (void)grid, (void)config, (void)keep_empty, (void)mean_excluded, (void)stream;
     result = OccupancyFinalizeResult{};
     return Status::unimplemented("this compute backend has no occupancy_finalize (SDK 1.5)");
+  }
+  // Seeds the grid where sparse map points lie (paper Sec. IV-C: landmarks mark likely surface):
+  // for each of the `count` cell indices in `cells` (u32, grid indexing, computed by the caller;
+  // repeats allowed) density = max(density, density_floor) and the cell's bit set. A cell index
+  // outside the grid is an error, and nothing is changed then.
+  virtual Status occupancy_mark_cells(const OccupancyGrid& grid, BufferHandle cells, std::uint32_t count,
+                                      float density_floor, StreamHandle stream = {}) {
+    (void)grid, (void)cells, (void)count, (void)density_floor, (void)stream;
+    return Status::unimplemented("this compute backend has no occupancy_mark_cells (SDK 1.5)");
   }
   // corrected: f32 rays x 3, C' of every ray (may alias nothing else).
   virtual Status color_affine_forward(const ColorAffine& affine, BufferHandle corrected, StreamHandle stream = {}) {

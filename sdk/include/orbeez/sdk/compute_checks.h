@@ -147,6 +147,12 @@ inline std::string occupancy_finalize_problem(const OccupancyFinalizeConfig& c) 
   return {};
 }
 
+// occupancy_mark_cells: the floor is a density (1/field unit).
+inline std::string mark_cells_problem(float density_floor) {
+  if (!(density_floor >= 0.0f && std::isfinite(density_floor))) return "density_floor must be finite and >= 0";
+  return {};
+}
+
 // scale_near_gradients: t0 is a distance; NaN or infinity would turn every gradient into NaN or 0.
 inline std::string near_gradient_problem(float t0) {
   if (!std::isfinite(t0)) return "t0 must be finite (<= 0 turns the scaling off)";

@@ -193,6 +193,10 @@ class GuardedCompute final : public GuardedLifecycle<Impl, ComputeBackend> {
                             BufferHandle excluded, OccupancyFinalizeResult& r, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("occupancy_finalize", Impl::occupancy_finalize(g, c, keep, excluded, r, st));
   }
+  Status occupancy_mark_cells(const OccupancyGrid& g, BufferHandle cells, std::uint32_t n, float floor,
+                              StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("occupancy_mark_cells", Impl::occupancy_mark_cells(g, cells, n, floor, st));
+  }
   Status color_affine_forward(const ColorAffine& a, BufferHandle out, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("color_affine_forward", Impl::color_affine_forward(a, out, st));
   }

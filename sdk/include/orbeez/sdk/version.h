@@ -20,7 +20,7 @@
 // calls it only on front ends whose descriptor says 1.3 or newer. 1.4 appends
 // Map::render_at_time (renders with the appearance of a moment: per-keyframe exposure); the host
 // calls it only on maps whose descriptor says 1.4 or newer, render() on older ones. 1.5 appends
-// ComputeBackend::occupancy_finalize, color_affine_forward / color_affine_backward and
+// ComputeBackend::occupancy_finalize, occupancy_mark_cells, color_affine_forward / color_affine_backward and
 // scale_near_gradients (training-step work that nerf_map did on the host, so a GPU backend keeps
 // the step on the device); the host's proxy answers them with `unimplemented` for older backends,
 // and nerf_map then runs the host path.
