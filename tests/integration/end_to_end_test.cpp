@@ -204,12 +204,15 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["map_nerf_keyframes"].get<int>(), keyframes);
   EXPECT_EQ(m["map_tsdf_keyframes"].get<int>(), keyframes);
   EXPECT_GT(m["map_nerf_iterations"].get<double>(), 0.0);
-  // Map <-> backend traffic (versioned_compute.h): images and frames went up, renders and step
-  // results came back; gpu_cpu (SDK 1.5) ran the step helpers itself.
+  // Map <-> backend traffic while tracking and training (versioned_compute.h): images, frames and
+  // seeded cells went up; with gpu_cpu (SDK 1.5) running the step helpers, no buffer came back at
+  // all - only the step's small results (sample count, loss), each a host wait.
   EXPECT_GT(m["map_nerf_compute_upload_bytes"].get<double>(), 0.0);
-  EXPECT_GT(m["map_nerf_compute_download_bytes"].get<double>(), 0.0);
+  EXPECT_EQ(m["map_nerf_compute_download_bytes"].get<double>(), 0.0);
   EXPECT_GE(m["map_nerf_compute_host_waits"].get<double>(), m["map_nerf_iterations"].get<double>());
   EXPECT_EQ(m["map_nerf_training_helpers_on_host"].get<double>(), 0.0);
+  EXPECT_GE(m["map_nerf_compute_host_waits_per_iteration"].get<double>(), 1.0);  // at least the loss
+  EXPECT_EQ(m["map_nerf_compute_download_bytes_per_iteration"].get<double>(), 0.0);
   EXPECT_GT(m["pose_corrections"].get<int>(), 0) << "local BA corrections reached the maps";
   // Bounds at about 2.5x what this run measures at f167900 (ATE 3.3 cm, TSDF Depth L1 5.0 cm,
   // hits 0.985; identical in two runs at load 13): realtime keyframe decisions vary with the
@@ -422,6 +425,7 @@ output: {dir: unused}
   EXPECT_NE(table.find("| fine |"), std::string::npos) << table;
   EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
   EXPECT_NE(table.find("rotation ratio"), std::string::npos);
+  EXPECT_NE(table.find("map waits/it"), std::string::npos);  // backend traffic (maps with compute)
   EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
   EXPECT_NE(table.find("| map_points_map_dense_points |"), std::string::npos) << "every metric is tabulated";
   EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));

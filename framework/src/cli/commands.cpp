@@ -218,7 +218,12 @@ const Column kColumns[] = {
     {"rotation ratio", "rpe_rot_ratio", 3, 1.0},
     {"PSNR (dB)", "psnr_db", 2, 1.0},               {"SSIM", "ssim", 3, 1.0},
     {"Depth L1 (m)", "depth_l1_m", 4, 1.0},         {"tracking fps", "tracking_fps", 1, 1.0},
-    {"map it/s", "map_iterations_per_s", 1, 1.0},   {"peak MiB", "peak_rss_bytes", 0, 1.0 / (1 << 20)},
+    {"map it/s", "map_iterations_per_s", 1, 1.0},
+    // What the first map's backend sent back per training iteration (versioned_compute.h): on a
+    // GPU, PCIe copies and stalls.
+    {"map KiB down/it", "map_compute_download_bytes_per_iteration", 1, 1.0 / 1024},
+    {"map waits/it", "map_compute_host_waits_per_iteration", 2, 1.0},
+    {"peak MiB", "peak_rss_bytes", 0, 1.0 / (1 << 20)},
     {"wall (s)", "wall_time_s", 1, 1.0},
 };
 
@@ -381,11 +386,12 @@ int compare_command(const CompareArgs& args, const char* argv0) {
         throw UsageError("run of '" + names[i] + "' left no readable " + run_dir +
                          "/metrics.json; check the folder is not shared with another run");
       }
-      // The first map's training throughput and refined-keyframe ATE (the L_rpj + L_pht
-      // ablation), under config-independent keys; collected first, added after the iteration.
+      // The first map's training throughput, backend traffic and refined-keyframe ATE (the L_rpj +
+      // L_pht ablation), under config-independent keys; collected first, added after the iteration.
       nlohmann::json headline = nlohmann::json::object();
       for (const auto& [key, value] : m.items()) {
-        for (const std::string suffix : {"_iterations_per_s", "_refined_keyframe_ate_rmse_m"}) {
+        for (const std::string suffix : {"_iterations_per_s", "_refined_keyframe_ate_rmse_m",
+                                         "_compute_download_bytes_per_iteration", "_compute_host_waits_per_iteration"}) {
           const std::string general = "map" + suffix;
           if (key != general && key.rfind("map_", 0) == 0 && key.size() > suffix.size() &&
               key.compare(key.size() - suffix.size(), suffix.size(), suffix) == 0 && !m.contains(general) &&

@@ -766,6 +766,11 @@ class Pipeline {
         m[p + "compute_upload_bytes"] = traffic.upload_bytes;
         m[p + "compute_download_bytes"] = traffic.download_bytes;
         m[p + "compute_host_waits"] = traffic.host_waits;
+        if (stats.iterations > 0) {
+          const double iterations = static_cast<double>(stats.iterations);
+          m[p + "compute_download_bytes_per_iteration"] = static_cast<double>(traffic.download_bytes) / iterations;
+          m[p + "compute_host_waits_per_iteration"] = static_cast<double>(traffic.host_waits) / iterations;
+        }
       }
       dropped = std::max<std::uint64_t>(dropped, c.keyframes_dropped);
     }

@@ -519,11 +519,7 @@ class CpuBackend : public ComputeBackend {
         get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
     ORBEEZ_RETURN_IF_ERROR(get(sample_density, count, where, "sample_density (count f32)", d));
-    for (std::uint32_t i = 0; i < count; ++i)
-      if (c[i] >= cells(grid))
-        return Status::invalid_argument("gpu_cpu: occupancy_update: cells[" + std::to_string(i) +
-                                        "] = " + std::to_string(c[i]) + " is outside the grid's " +
-                                        std::to_string(cells(grid)) + " cells");
+    ORBEEZ_RETURN_IF_ERROR(check_cells(grid, c, count, where));
     core::occupancy_update(density, bits, grid.resolution, grid.cascades, config, c, d, count, *pool_);
     return Status::ok();
   }
@@ -629,11 +625,7 @@ class CpuBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(
         get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
-    for (std::uint32_t i = 0; i < count; ++i)
-      if (c[i] >= cells(grid))
-        return Status::invalid_argument("gpu_cpu: occupancy_mark_cells: cells[" + std::to_string(i) + "] = " +
-                                        std::to_string(c[i]) + " is outside the grid's " +
-                                        std::to_string(cells(grid)) + " cells");
+    ORBEEZ_RETURN_IF_ERROR(check_cells(grid, c, count, where));
     core::occupancy_mark_cells(density, bits, c, count, density_floor);
     return Status::ok();
   }
@@ -687,6 +679,14 @@ class CpuBackend : public ComputeBackend {
   }
 
  private:
+  static Status check_cells(const OccupancyGrid& grid, const std::uint32_t* c, std::uint32_t count, const char* where) {
+    for (std::uint32_t i = 0; i < count; ++i)
+      if (c[i] >= cells(grid))
+        return Status::invalid_argument(std::string("gpu_cpu: ") + where + ": cells[" + std::to_string(i) + "] = " +
+                                        std::to_string(c[i]) + " is outside the grid's " +
+                                        std::to_string(cells(grid)) + " cells");
+    return Status::ok();
+  }
   struct AffineInputs {
     const float *rgb = nullptr, *frame_affine = nullptr;
     const std::uint32_t* ray_frame = nullptr;

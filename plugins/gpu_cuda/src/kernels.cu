@@ -513,24 +513,29 @@ __global__ void decay_kernel(float* density, std::uint64_t total, float decay) {
   if (i < total) density[i] *= decay;
 }
 
-// density[cell] = max(density[cell], d): max is order-free, so the atomic form is exact. NaN
-// densities are ignored (gpu_cpu: d == d).
+// *target = std::max(*target, value) by compare-and-swap: max is order-free, so the atomic form
+// is exact.
+__device__ void atomic_max_float(float* target, float value) {
+  unsigned int* address = reinterpret_cast<unsigned int*>(target);
+  unsigned int old = *address;
+  while (true) {
+    const float current = __uint_as_float(old);
+    const float updated = current < value ? value : current;  // std::max(current, value)
+    if (__float_as_uint(updated) == old) break;
+    const unsigned int seen = atomicCAS(address, old, __float_as_uint(updated));
+    if (seen == old) break;
+    old = seen;
+  }
+}
+
+// density[cell] = max(density[cell], d). NaN densities are ignored (gpu_cpu: d == d).
 __global__ void max_kernel(float* density, const std::uint32_t* cells, const float* sample_density,
                            std::uint32_t count) {
   const std::uint32_t s = blockIdx.x * blockDim.x + threadIdx.x;
   if (s >= count) return;
   const float d = sample_density[s];
   if (!(d == d)) return;
-  unsigned int* address = reinterpret_cast<unsigned int*>(density + cells[s]);
-  unsigned int old = *address;
-  while (true) {
-    const float current = __uint_as_float(old);
-    const float updated = current < d ? d : current;  // std::max(current, d)
-    if (__float_as_uint(updated) == old) break;
-    const unsigned int seen = atomicCAS(address, old, __float_as_uint(updated));
-    if (seen == old) break;
-    old = seen;
-  }
+  atomic_max_float(density + cells[s], d);
 }
 
 __global__ void bitfield_kernel(const float* density, std::uint64_t bytes, float sigma_threshold,
@@ -1191,23 +1196,14 @@ __global__ void finalize_bits_kernel(sdk::OccupancyFinalizeConfig config, const 
   block_add(static_cast<double>(occupied), &sums->occupied);
 }
 
-// density = max(density, floor) by CAS (max is order-free: exact), the bit by a word-wide atomicOr
-// (little-endian: bit c & 31 of word c >> 5 is bit c & 7 of byte c >> 3).
+// density = max(density, floor), the bit by a word-wide atomicOr (little-endian: bit c & 31 of
+// word c >> 5 is bit c & 7 of byte c >> 3).
 __global__ void mark_cells_kernel(float* density, std::uint8_t* bitfield, const std::uint32_t* cells,
                                   std::uint32_t count, float floor_value) {
   const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= count) return;
   const std::uint32_t c = cells[i];
-  unsigned int* address = reinterpret_cast<unsigned int*>(density + c);
-  unsigned int old = *address;
-  while (true) {
-    const float current = __uint_as_float(old);
-    const float updated = current < floor_value ? floor_value : current;  // std::max(current, floor)
-    if (__float_as_uint(updated) == old) break;
-    const unsigned int seen = atomicCAS(address, old, __float_as_uint(updated));
-    if (seen == old) break;
-    old = seen;
-  }
+  atomic_max_float(density + c, floor_value);
   atomicOr(reinterpret_cast<unsigned int*>(bitfield) + (c >> 5), 1u << (c & 31));
 }
 

@@ -605,17 +605,7 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
     ORBEEZ_RETURN_IF_ERROR(get(sample_density, count, where, "sample_density (count f32)", d));
-    void* scratch = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 16, where, scratch));
-    std::uint32_t bad = ~0u;
-    ORBEEZ_CUDA_TRY(where, dev::first_bad_cell(c, count, cells(grid), scratch, bad, s));
-    if (bad != ~0u) {
-      std::uint32_t value = 0;
-      ORBEEZ_CUDA_TRY(where, dev::copy_to_host(&value, c + bad, sizeof(value), s));
-      return Status::invalid_argument("gpu_cuda: occupancy_update: cells[" + std::to_string(bad) + "] = " +
-                                      std::to_string(value) + " is outside the grid's " + std::to_string(cells(grid)) +
-                                      " cells");
-    }
+    ORBEEZ_RETURN_IF_ERROR(check_cells(grid, c, count, stream, where, s));
     ORBEEZ_CUDA_TRY(where, dev::occupancy_update(density, bits, grid.resolution, grid.cascades, config, c, d, count, s));
     return Status::ok();
   }
@@ -726,17 +716,7 @@ class CudaBackend : public ComputeBackend {
     ORBEEZ_RETURN_IF_ERROR(get(grid.density, cells(grid), where, "grid.density (cascades x R^3 f32)", density));
     ORBEEZ_RETURN_IF_ERROR(get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(cell_buffer, count, where, "cells (count u32)", c));
-    void* scratch = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 16, where, scratch));
-    std::uint32_t bad = ~0u;
-    ORBEEZ_CUDA_TRY(where, dev::first_bad_cell(c, count, cells(grid), scratch, bad, s));
-    if (bad != ~0u) {
-      std::uint32_t value = 0;
-      ORBEEZ_CUDA_TRY(where, dev::copy_to_host(&value, c + bad, sizeof(value), s));
-      return Status::invalid_argument("gpu_cuda: occupancy_mark_cells: cells[" + std::to_string(bad) + "] = " +
-                                      std::to_string(value) + " is outside the grid's " + std::to_string(cells(grid)) +
-                                      " cells");
-    }
+    ORBEEZ_RETURN_IF_ERROR(check_cells(grid, c, count, stream, where, s));
     ORBEEZ_CUDA_TRY(where, dev::occupancy_mark_cells(density, bits, c, count, density_floor, s));
     return Status::ok();
   }
@@ -797,6 +777,21 @@ class CudaBackend : public ComputeBackend {
   }
 
  private:
+  // Every index of a device u32 array of cells inside the grid (one reduction, then the first bad
+  // one read back for the message).
+  Status check_cells(const OccupancyGrid& grid, const std::uint32_t* c, std::uint32_t count, StreamHandle stream,
+                     const char* where, dev::Stream s) {
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 16, where, scratch));
+    std::uint32_t bad = ~0u;
+    ORBEEZ_CUDA_TRY(where, dev::first_bad_cell(c, count, cells(grid), scratch, bad, s));
+    if (bad == ~0u) return Status::ok();
+    std::uint32_t value = 0;
+    ORBEEZ_CUDA_TRY(where, dev::copy_to_host(&value, c + bad, sizeof(value), s));
+    return Status::invalid_argument(std::string("gpu_cuda: ") + where + ": cells[" + std::to_string(bad) + "] = " +
+                                    std::to_string(value) + " is outside the grid's " + std::to_string(cells(grid)) +
+                                    " cells");
+  }
   struct AffineInputs {
     const float *rgb = nullptr, *frame_affine = nullptr;
     const std::uint32_t* ray_frame = nullptr;

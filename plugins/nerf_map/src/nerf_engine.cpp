@@ -755,8 +755,9 @@ Status NerfEngine::train_step(double& loss) {
 
 // The colour loss through the keyframes' corrections (keyframe_exposure.h). The backend's loss
 // kernel runs on C' = g C + b (a scratch buffer: composite_backward reads the uncorrected
-// composite from ray_rgb_), so any LossKind applies; the host then turns dL/dC' into dL/dC = g dL/dC'
-// for composite_backward and keeps dL/d(s, b) for the keyframes' Adam step.
+// composite from ray_rgb_), so any LossKind applies; dL/dC' then becomes dL/dC = g dL/dC' for
+// composite_backward, and dL/d(s, b) is kept for the keyframes' Adam step: on the backend
+// (color_affine_*, SDK 1.5), or on the host after downloading the rays' colours and gradients.
 Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
   ORBEEZ_RETURN_IF_ERROR(ensure(corrected_rgb_, rays * 12ull));
   if (affine_on_device_) {

@@ -220,13 +220,14 @@ class NerfEngine {
   std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
   // Adds the distortion loss's and / or the opacity prior's density gradients to d_density_, then
-  // (near_scale) scales d_density_ and d_rgb_ per sample by near_gradient_scale_m (one host round
-  // trip; returns the sum of their losses).
+  // (near_scale: the host path of scale_near_gradients) scales d_density_ and d_rgb_ per sample by
+  // near_gradient_scale_m (one host round trip; returns the sum of their losses).
   sdk::Status add_host_density_gradients(std::uint32_t rays, std::uint32_t sample_count,
                                          const sdk::CompositeConfig& composite, bool distortion, bool opacity_prior,
                                          bool near_scale, double& loss);
-  // keyframe_exposure: replaces the colour loss of C with that of C' = g C + b per keyframe (host
-  // round trip of the rays' colours and colour gradients); d_ray_rgb_ then holds dL/dC.
+  // keyframe_exposure: replaces the colour loss of C with that of C' = g C + b per keyframe (on the
+  // backend, or a host round trip of the rays' colours and colour gradients for a pre-1.5 one);
+  // d_ray_rgb_ then holds dL/dC.
   sdk::Status exposure_color_loss(std::uint32_t rays, double& loss);
   sdk::Status update_occupancy();
   // Masks (carved, clipped) and counts the bitfield; with `adaptive` first rebuilds it with
