@@ -2,7 +2,8 @@
 # One bounded device check for gpu_cuda (< 9 minutes on a 16-core machine with one GPU):
 # configure + build only what it needs for one architecture, run the gpu-labelled tests (the
 # fused-MLP ones first, so a short run still reports them), the benchmark (per-layer and fused
-# rows), compute-sanitizer's racecheck/memcheck on the fused kernels where the tool exists, and
+# rows), compute-sanitizer's racecheck/memcheck on the fused kernels where the tool exists, the
+# SDK 1.5 step helpers on and off on 7-Scenes (iterations/s and bus traffic per iteration), and
 # (if the lego data set is reachable) a short lego run on gpu_cuda for PSNR over training time.
 # Everything goes to $OUT/gpu_check.log. Run from the repository root:
 #   OUT=/some/dir plugins/gpu_cuda/scripts/gpu_check.sh
@@ -62,6 +63,25 @@ if [ -n "$SAN" ] && [ -x "$TEST_BIN" ] && [ "$(left)" -gt 220 ]; then
   echo "memcheck rc=${PIPESTATUS[0]}"
 else
   echo "skipped (compute-sanitizer: '${SAN:-not found}', $(left) s left)"
+fi
+
+step "SDK 1.5 step helpers on gpu_cuda: on vs off (7-Scenes, 500 sequential iterations)"
+SEVEN="$ROOT/../shared/data/7scenes_redkitchen_a"
+if [ -d "$SEVEN" ] && [ "$(left)" -gt 160 ]; then
+  for HELPERS in true false; do
+    RUN="$OUT/helpers_$HELPERS"
+    bounded "$(min 45 $(( ($(left) - 100) / 2 )))" "$BUILD/bin/orbeez" run "$ROOT/examples/configs/nerf_7scenes_replay.yaml" \
+      --set maps.0.compute=gpu_cuda --set dataset.path="$SEVEN" --set dataset.max_frames=100 \
+      --set pipeline.mode=sequential --set pipeline.map_steps_per_keyframe=20 --set pipeline.train_after_steps=300 \
+      --set evaluation.render_stride=100 --set maps.0.params.step_helpers_on_backend=$HELPERS \
+      --set output.dir="$RUN" > "$OUT/helpers_$HELPERS.log" 2>&1
+    echo "step_helpers_on_backend=$HELPERS rc=$?"
+    # Iterations per second and what crossed the bus per iteration (metrics.json, one key a line).
+    grep -E '"map_nerf_map_(iterations|iterations_per_s|step_s|compute_[a-z_]+|training_helpers_on_host|psnr_db)"' \
+      "$RUN/metrics.json" 2>/dev/null | tr -d ' ,'
+  done
+else
+  echo "skipped (no $SEVEN or too little time left: $(left) s)"
 fi
 
 step "lego on gpu_cuda (PSNR over training time)"
