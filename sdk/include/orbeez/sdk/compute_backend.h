@@ -595,8 +595,8 @@ class ComputeBackend : public Plugin {
     return Status::unimplemented("this compute backend has no color_affine_forward (SDK 1.5)");
   }
   // d_rgb: f32 rays x 3, dL/dC' on entry, overwritten with dL/dC = g (.) dL/dC'; gradients per
-  // ColorAffineGradients. Sums over a frame's rays run in float on the device; gpu_cpu sums in
-  // double in a fixed order (results repeat for a thread count).
+  // ColorAffineGradients. Sums over a frame's rays are accumulated in double and written as f32:
+  // gpu_cpu in ray order (results repeat bitwise), gpu_cuda by atomics (order varies by run).
   virtual Status color_affine_backward(const ColorAffine& affine, BufferHandle d_rgb,
                                        const ColorAffineGradients& gradients, StreamHandle stream = {}) {
     (void)affine, (void)d_rgb, (void)gradients, (void)stream;
