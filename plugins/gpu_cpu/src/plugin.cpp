@@ -616,6 +616,7 @@ class CpuBackend : public ComputeBackend {
                               float density_floor, StreamHandle stream) override {
     const char* where = "occupancy_mark_cells";
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
+    if (count == 0) return Status::ok();  // nothing to mark (other handles may be unset then)
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
     ORBEEZ_RETURN_IF_ERROR(checked(where, mark_cells_problem(density_floor)));
     float* density = nullptr;

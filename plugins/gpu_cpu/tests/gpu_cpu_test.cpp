@@ -1917,6 +1917,7 @@ TEST(GpuCpuStepHelpers, OccupancyMarkCellsRaisesDensityAndSetsBits) {
   EXPECT_NE(s.message().find("cells[1] = 1024"), std::string::npos) << s.message();
   EXPECT_EQ(be.download<float>(grid.density, cells)[7], 0.0f);
   EXPECT_EQ(be->occupancy_mark_cells(grid, be.upload(marks), 5, -1.0f).code(), StatusCode::invalid_argument);
+  EXPECT_OK(be->occupancy_mark_cells(grid, {}, 0, 1.0f));  // nothing to mark: no cells buffer needed
 }
 
 // The affine correction's gradients against central differences of a loss through it, in

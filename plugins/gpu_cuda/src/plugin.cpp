@@ -708,6 +708,7 @@ class CudaBackend : public ComputeBackend {
     const char* where = "occupancy_mark_cells";
     dev::Stream s = nullptr;
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where, s));
+    if (count == 0) return Status::ok();  // nothing to mark (other handles may be unset then)
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
     ORBEEZ_RETURN_IF_ERROR(checked(where, mark_cells_problem(density_floor)));
     float* density = nullptr;

@@ -38,7 +38,7 @@ NerfEngine::NerfEngine(const NerfOptions& options, sdk::ComputeBackend& backend,
       refiner_(options.pose_refinement), extrinsic_(options.color_extrinsic), exposure_(options.keyframe_exposure) {
   grid_.resolution = options_.grid_resolution;
   rays_per_step_ = options_.initial_rays;
-  occupancy_on_device_ = affine_on_device_ = near_on_device_ = options_.step_helpers_on_backend;
+  occupancy_on_device_ = mark_on_device_ = affine_on_device_ = near_on_device_ = options_.step_helpers_on_backend;
 }
 
 NerfEngine::~NerfEngine() { release_all(); }
@@ -371,7 +371,7 @@ Status NerfEngine::seed_sparse_points() {
     }
   }
   if (options_.carve_free_space) empty_masks_dirty_ = true;  // new point cells are never carved
-  if (occupancy_on_device_) {
+  if (mark_on_device_) {
     // Only the cells go to the backend (SDK 1.5), not the grid both ways.
     Buffer cell_buffer;
     Status marked = ensure(cell_buffer, seed_cells.size() * sizeof(std::uint32_t));
@@ -380,7 +380,7 @@ Status NerfEngine::seed_sparse_points() {
     if (marked.is_ok()) marked = backend_.occupancy_mark_cells(grid_, cell_buffer.handle, n, seed_density);
     free_buffer(cell_buffer);
     if (marked.code() != sdk::StatusCode::unimplemented) return marked;
-    occupancy_on_device_ = false;
+    mark_on_device_ = false;
   }
   std::vector<float> density;
   std::vector<std::uint8_t> bits;
@@ -580,6 +580,10 @@ Status NerfEngine::step(const sdk::StepBudget& budget, sdk::StepResult& result) 
                  "sparse points arrived after " << steps_ << " training step(s) in the camera-centre box: the field restarts in the points' box");
     }
     release_all();
+    // Carved and point cells were indexed in the old field space: dropped (the points are seeded
+    // again from pending_seeds_; sight lines already carved are not replayed).
+    free_cells_.clear();
+    point_cells_.clear();
     steps_ = adam_steps_ = 0;
     rays_per_step_ = options_.initial_rays;
     has_loss_ = false;
@@ -799,6 +803,9 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
       ORBEEZ_RETURN_IF_ERROR(backend_.color_affine_backward(
           affine, d_ray_rgb_.handle,
           sdk::ColorAffineGradients{d_frame_affine_.handle, counts ? frame_rays_.handle : BufferHandle{}}));
+      // Read back before this step's Adam step; a step that marched no sample takes no Adam step,
+      // and its sums are overwritten by the next one (the host path kept them for it: both are
+      // gradients of a step the field did not take).
       affine_frames_ = frames;
       affine_rays_ = rays;
       exposure_sums_pending_ = true;
@@ -979,7 +986,13 @@ Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig
   result = sdk::OccupancyFinalizeResult{};
   std::vector<float> density;
   std::vector<std::uint8_t> bits;
-  ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  if (config.adaptive) {
+    ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
+  } else {
+    // Masks and counts only: the bits (cells / 8 bytes) are all it reads.
+    bits.resize(static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution * grid_.resolution / 8);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.bitfield, 0, bits.data(), bits.size()));
+  }
   if (config.adaptive) {
     double sum = 0;
     const bool clipped = outside_cells_.size() == density.size();
@@ -1003,7 +1016,6 @@ Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig
 
 Status NerfEngine::sync_empty_masks() {
   if (!empty_masks_dirty_) return Status::ok();
-  empty_masks_dirty_ = false;
   const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
                             grid_.resolution;
   const bool carved = free_cells_.size() == cells && point_cells_.size() == cells;
@@ -1029,6 +1041,7 @@ Status NerfEngine::sync_empty_masks() {
     ORBEEZ_RETURN_IF_ERROR(ensure(mean_excluded_bits_, keep.size()));
     ORBEEZ_RETURN_IF_ERROR(backend_.upload(mean_excluded_bits_.handle, 0, keep.data(), keep.size()));
   }
+  empty_masks_dirty_ = false;  // only once both are on the backend: a failed upload retries
   return Status::ok();
 }
 
@@ -1795,9 +1808,11 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   stats.extra.emplace_back("field_params", static_cast<double>(layout_.total));
   stats.extra.emplace_back("field_scale_per_m", world_to_field_.scale);
   stats.extra.emplace_back("occupied_fraction", occupied_fraction_);
-  // SDK 1.5 helpers that fell back to the host (a pre-1.5 backend): 0 keeps the step on the device.
+  // SDK 1.5 helpers (finalize, mark cells, affine, near scaling) that fell back to the host (a
+  // pre-1.5 backend, or step_helpers_on_backend: false): 0 keeps the step on the device.
   stats.extra.emplace_back("training_helpers_on_host",
-                           static_cast<double>(!occupancy_on_device_ + !affine_on_device_ + !near_on_device_));
+                           static_cast<double>(!occupancy_on_device_ + !mark_on_device_ + !affine_on_device_ +
+                                               !near_on_device_));
   stats.extra.emplace_back("cascades", static_cast<double>(initialized_ ? grid_.cascades : 0));
   stats.extra.emplace_back("backend_memory_bytes", have_usage ? static_cast<double>(usage.used_bytes) : 0.0);
   stats.extra.emplace_back("backend_peak_bytes", have_usage ? static_cast<double>(usage.peak_bytes) : 0.0);

@@ -353,7 +353,7 @@ class NerfEngine {
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
   // SDK 1.5 training-step helpers (compute_backend.h): each flag is cleared when the backend
   // answers unimplemented, and the host path (download, compute, upload) takes over for good.
-  bool occupancy_on_device_ = true, affine_on_device_ = true, near_on_device_ = true;
+  bool occupancy_on_device_ = true, mark_on_device_ = true, affine_on_device_ = true, near_on_device_ = true;
   // occupancy_finalize's masks on the device: cells that stay empty (carved and not holding a
   // point, or clipped) and cells left out of the mean (clipped); rebuilt when their inputs change.
   Buffer keep_empty_bits_, mean_excluded_bits_;

@@ -1247,10 +1247,10 @@ TEST(KeyframeExposureBackend, StepHelpersOnTheBackendMatchTheHostPath) {
   orbeez::VersionedCompute sdk14(*b.backend, "gpu_cpu", 4);
   const Trained host = train(sdk14, true);
   EXPECT_EQ(device.on_host, 0.0);
-  EXPECT_EQ(host.on_host, 3.0);
+  EXPECT_EQ(host.on_host, 4.0);  // finalize, mark cells, affine, near scaling
   // step_helpers_on_backend: false takes the same host path on a current backend.
   const Trained forced = train(*b.backend, false);
-  EXPECT_EQ(forced.on_host, 3.0);
+  EXPECT_EQ(forced.on_host, 4.0);
   EXPECT_EQ(forced.losses, host.losses);
   ASSERT_EQ(device.losses.size(), host.losses.size());
   // Before the exposure starts (step 20) the paths differ only in summation order: equal losses,

@@ -11,7 +11,10 @@
 // downloaded, and host waits - the calls the SDK says wait for the stream (download,
 // synchronize, and every call with a host result: march_rays' count, the losses, ...). On a GPU
 // those are the PCIe copies and pipeline stalls of a training step; metrics.json reports them per
-// map (map_<name>_compute_*), so backends and map options can be compared by them.
+// map (map_<name>_compute_*), so backends and map options can be compared by them. These are the
+// waits the SDK's contract promises; a backend may stall more often inside a call (gpu_cuda reads
+// back the end of the sample ranges in composite_* and the first bad cell in occupancy_update /
+// occupancy_mark_cells to validate them), which only the backend itself could count.
 #pragma once
 
 #include <atomic>
