@@ -182,12 +182,13 @@ maps:
   - {plugin: nerf_map, name: nerf, compute: {plugin: gpu_cpu}, params: {log2_table_size: 15, samples_per_step: 8192}}
   - {plugin: tsdf_map, name: tsdf, params: {voxel_size: 0.04}}
 pipeline: {mode: realtime, pace: max, keyframe_queue: 32, on_full: drop, train_after_s: 2}
-evaluation: {render_stride: 20, render_scale: 0.25, save_renders: 1}
+evaluation: {render_stride: 20, render_scale: 0.25, save_renders: 1, progress_at_s: [1e-6], progress_frames: 1}
 output: {dir: )" + dir + "/run}\n");
   const CommandResult r = orbeez("run " + config);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string run = dir + "/run";
   EXPECT_NE(r.output.find("report: " + run + "/report.html"), std::string::npos) << r.output;
+  EXPECT_TRUE(fs::exists(run + "/maps/nerf/progress.csv")) << "the progress checkpoint ran (its renders download)";
   for (const char* f : {"report.html", "frames.csv", "trajectory.txt", "keyframes.txt", "metrics.json",
                         "maps/nerf/nerf.snapshot", "maps/tsdf/mesh.ply"}) {
     EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
@@ -206,7 +207,8 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["map_nerf_iterations"].get<double>(), 0.0);
   // Map <-> backend traffic while tracking and training (versioned_compute.h): images, frames and
   // seeded cells went up; with gpu_cpu (SDK 1.5) running the step helpers, no buffer came back at
-  // all - only the step's small results (sample count, loss), each a host wait.
+  // all - only the step's small results (sample count, loss), each a host wait. The progress
+  // checkpoint's renders (which do download) are evaluation and are not counted.
   EXPECT_GT(m["map_nerf_compute_upload_bytes"].get<double>(), 0.0);
   EXPECT_EQ(m["map_nerf_compute_download_bytes"].get<double>(), 0.0);
   EXPECT_GE(m["map_nerf_compute_host_waits"].get<double>(), m["map_nerf_iterations"].get<double>());

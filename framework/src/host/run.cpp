@@ -248,8 +248,17 @@ class Pipeline {
     // The maps' backend traffic of tracking and training alone (saving and the evaluation renders
     // come after and are not a training cost).
     training_traffic_.clear();
-    for (const auto& m : maps_)
-      training_traffic_.push_back(m->compute_view ? m->compute_view->traffic() : VersionedCompute::Traffic{});
+    for (std::size_t i = 0; i < maps_.size(); ++i) {
+      VersionedCompute::Traffic t = maps_[i]->compute_view ? maps_[i]->compute_view->traffic() : VersionedCompute::Traffic{};
+      std::lock_guard<std::mutex> lock(evaluation_traffic_mutex_);
+      const auto progress = evaluation_traffic_.find(i);  // the progress checkpoints' renders
+      if (progress != evaluation_traffic_.end()) {
+        t.upload_bytes -= progress->second.upload_bytes;
+        t.download_bytes -= progress->second.download_bytes;
+        t.host_waits -= progress->second.host_waits;
+      }
+      training_traffic_.push_back(t);
+    }
     // These errors already name the component and the call ("map 'nerf' step: ..."). The first
     // real one is reported: the plugins that saw stop_requested() after it may only say
     // `cancelled` (the front end's comes first among equals, as before).
@@ -365,7 +374,20 @@ class Pipeline {
         workers_.back()->set_checkpoints(
             config_.evaluation.progress_at_s,
             [this, index](double training_s, double wall_s, const RenderFunction& render) {
-              return progress_checkpoint(index, training_s, wall_s, render);
+              // The checkpoint's renders are evaluation, not training: their backend traffic is
+              // kept apart (on this map's thread, the only one calling its backend meanwhile).
+              VersionedCompute* view = maps_[index]->compute_view.get();
+              const VersionedCompute::Traffic before = view ? view->traffic() : VersionedCompute::Traffic{};
+              const bool done = progress_checkpoint(index, training_s, wall_s, render);
+              if (view) {
+                const VersionedCompute::Traffic after = view->traffic();
+                std::lock_guard<std::mutex> lock(evaluation_traffic_mutex_);
+                VersionedCompute::Traffic& t = evaluation_traffic_[index];
+                t.upload_bytes += after.upload_bytes - before.upload_bytes;
+                t.download_bytes += after.download_bytes - before.download_bytes;
+                t.host_waits += after.host_waits - before.host_waits;
+              }
+              return done;
             });
       }
       m->context->set_render_function(
@@ -917,6 +939,9 @@ class Pipeline {
   std::atomic<std::int64_t> frontend_background_ns_{0};
   double frontend_finish_seconds_ = 0;
   std::vector<VersionedCompute::Traffic> training_traffic_;  // per map, when training ended
+  // Per map index: backend traffic of the progress checkpoints' renders (subtracted from training).
+  std::mutex evaluation_traffic_mutex_;
+  std::map<std::size_t, VersionedCompute::Traffic> evaluation_traffic_;
   bool plugins_stopped_ = false;
   std::unique_ptr<Dataset> dataset_;
   std::unique_ptr<HostContextImpl> frontend_context_;
