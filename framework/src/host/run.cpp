@@ -252,11 +252,7 @@ class Pipeline {
       VersionedCompute::Traffic t = maps_[i]->compute_view ? maps_[i]->compute_view->traffic() : VersionedCompute::Traffic{};
       std::lock_guard<std::mutex> lock(evaluation_traffic_mutex_);
       const auto progress = evaluation_traffic_.find(i);  // the progress checkpoints' renders
-      if (progress != evaluation_traffic_.end()) {
-        t.upload_bytes -= progress->second.upload_bytes;
-        t.download_bytes -= progress->second.download_bytes;
-        t.host_waits -= progress->second.host_waits;
-      }
+      if (progress != evaluation_traffic_.end()) t -= progress->second;
       training_traffic_.push_back(t);
     }
     // These errors already name the component and the call ("map 'nerf' step: ..."). The first
@@ -380,12 +376,10 @@ class Pipeline {
               const VersionedCompute::Traffic before = view ? view->traffic() : VersionedCompute::Traffic{};
               const bool done = progress_checkpoint(index, training_s, wall_s, render);
               if (view) {
-                const VersionedCompute::Traffic after = view->traffic();
+                VersionedCompute::Traffic spent = view->traffic();
+                spent -= before;
                 std::lock_guard<std::mutex> lock(evaluation_traffic_mutex_);
-                VersionedCompute::Traffic& t = evaluation_traffic_[index];
-                t.upload_bytes += after.upload_bytes - before.upload_bytes;
-                t.download_bytes += after.download_bytes - before.download_bytes;
-                t.host_waits += after.host_waits - before.host_waits;
+                evaluation_traffic_[index] += spent;
               }
               return done;
             });

@@ -1173,9 +1173,16 @@ __global__ void mean_density_kernel(const float* density, std::uint64_t cells, c
 
 // The threshold from the device's sums, computed by every thread alike (as the host does from the
 // same two numbers), so no round trip sits between the mean and the bits.
-__device__ __forceinline__ float finalize_threshold(const sdk::OccupancyFinalizeConfig& c, const FinalizeSums* sums) {
-  const double counted = sums->counted > 1.0 ? sums->counted : 1.0;
-  return smax(smin(c.sigma_threshold, static_cast<float>(sums->density_sum / counted)), c.sigma_floor);
+__host__ __device__ __forceinline__ double finalize_mean(const FinalizeSums& sums) {
+  return sums.density_sum / (sums.counted > 1.0 ? sums.counted : 1.0);
+}
+// max(min(threshold, mean), floor) with std::min / std::max's comparisons (smin / smax), on the
+// device for the bits and on the host for the result.
+__host__ __device__ __forceinline__ float finalize_threshold(const sdk::OccupancyFinalizeConfig& c,
+                                                             const FinalizeSums& sums) {
+  const float mean = static_cast<float>(finalize_mean(sums));
+  const float lower = mean < c.sigma_threshold ? mean : c.sigma_threshold;
+  return lower < c.sigma_floor ? c.sigma_floor : lower;
 }
 
 __global__ void finalize_bits_kernel(sdk::OccupancyFinalizeConfig config, const float* density, std::uint64_t bytes,
@@ -1185,7 +1192,7 @@ __global__ void finalize_bits_kernel(sdk::OccupancyFinalizeConfig config, const 
   if (byte < bytes) {
     std::uint8_t b = bitfield[byte];
     if (config.adaptive) {
-      const float threshold = finalize_threshold(config, sums);
+      const float threshold = finalize_threshold(config, *sums);
       b = 0;
       for (int j = 0; j < 8; ++j) b |= static_cast<std::uint8_t>((density[8 * byte + j] > threshold) << j);
     }
@@ -1291,10 +1298,8 @@ std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std
   ORBEEZ_TRY(call_error(cudaStreamSynchronize(stream), "cudaStreamSynchronize"));
   result.occupied_cells = static_cast<std::uint64_t>(host.occupied);
   if (config.adaptive) {
-    result.mean_density = host.density_sum / (host.counted > 1.0 ? host.counted : 1.0);
-    const float mean = static_cast<float>(result.mean_density);
-    const float lower = config.sigma_threshold < mean ? config.sigma_threshold : mean;
-    result.threshold = lower < config.sigma_floor ? config.sigma_floor : lower;
+    result.mean_density = finalize_mean(host);
+    result.threshold = finalize_threshold(config, host);
   }
   return {};
 }

@@ -30,7 +30,7 @@ void KeyframeExposure::apply(const std::vector<std::uint32_t>& ray_record, const
 
 void KeyframeExposure::backward(const std::vector<std::uint32_t>& ray_record, const std::vector<float>& rgb,
                                 std::vector<float>& d_rgb) {
-  std::vector<std::uint32_t> rays_on(corrections_.size(), 0);
+  std::vector<std::uint64_t> rays_on(corrections_.size(), 0);
   std::vector<Eigen::Vector3d> gains(corrections_.size());
   for (std::size_t k = 0; k < corrections_.size(); ++k) gains[k] = corrections_[k].gain();
   for (std::size_t i = 0; i < ray_record.size() && 3 * i + 2 < rgb.size(); ++i) {
@@ -46,12 +46,16 @@ void KeyframeExposure::backward(const std::vector<std::uint32_t>& ray_record, co
     }
     for (int ch = 0; ch < 3; ++ch) d_rgb[3 * i + ch] = static_cast<float>(gains[k][ch] * d_corrected[ch]);
   }
-  if (!(options_.prior_weight > 0) || ray_record.empty()) return;
+  add_prior_gradients(rays_on, ray_record.size());
+}
+
+void KeyframeExposure::add_prior_gradients(const std::vector<std::uint64_t>& rays_on, std::size_t total_rays) {
+  if (!(options_.prior_weight > 0) || total_rays == 0) return;
   // d/ds_k of mean_r 1/2 w (|s_k(r)|^2 + |b_k(r)|^2) = (n_k / N) w s_k (and alike for b).
-  const double N = static_cast<double>(ray_record.size());
-  for (std::size_t k = 0; k < corrections_.size(); ++k) {
+  const double N = static_cast<double>(total_rays);
+  for (std::size_t k = 0; k < corrections_.size() && k < rays_on.size(); ++k) {
     if (rays_on[k] == 0) continue;
-    const double share = rays_on[k] / N;
+    const double share = static_cast<double>(rays_on[k]) / N;
     corrections_[k].gradient.head<3>() += share * options_.prior_weight * corrections_[k].log_gain;
     corrections_[k].gradient.tail<3>() += share * options_.prior_weight * corrections_[k].bias;
   }
@@ -70,14 +74,7 @@ void KeyframeExposure::add_frame_gradients(const std::vector<std::uint32_t>& fra
     if (counted) rays_on[k] += frame_rays[f];
     for (int i = 0; i < 6; ++i) corrections_[k].gradient[i] += d_frame_affine[6 * f + i];
   }
-  if (!(options_.prior_weight > 0) || total_rays == 0 || !counted) return;
-  const double N = static_cast<double>(total_rays);
-  for (std::size_t k = 0; k < corrections_.size(); ++k) {
-    if (rays_on[k] == 0) continue;
-    const double share = static_cast<double>(rays_on[k]) / N;
-    corrections_[k].gradient.head<3>() += share * options_.prior_weight * corrections_[k].log_gain;
-    corrections_[k].gradient.tail<3>() += share * options_.prior_weight * corrections_[k].bias;
-  }
+  if (counted) add_prior_gradients(rays_on, total_rays);
 }
 
 std::size_t KeyframeExposure::step() {

@@ -121,6 +121,9 @@ class KeyframeExposure {
   bool read(const std::string& path, const std::vector<std::uint64_t>& ids);
 
  private:
+  // The prior's (n_k / N) w (s_k, b_k) for the records with rays_on[k] rays of N = total_rays.
+  void add_prior_gradients(const std::vector<std::uint64_t>& rays_on, std::size_t total_rays);
+
   KeyframeExposureOptions options_;
   std::vector<ExposureCorrection> corrections_;
 };

@@ -10,6 +10,7 @@
 
 #include "distortion_loss.h"
 #include "near_gradient_scale.h"
+#include "orbeez/sdk/compute_checks.h"
 
 namespace orbeez::nerf {
 namespace {
@@ -209,8 +210,7 @@ Status NerfEngine::initialize() {
   ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_m_.handle, 0, params_bytes));
   ORBEEZ_RETURN_IF_ERROR(backend_.fill_zero(adam_v_.handle, 0, params_bytes));
 
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                            grid_.resolution;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells * sizeof(float), grid_.density));
   ORBEEZ_RETURN_IF_ERROR(backend_.alloc(cells / 8, grid_.bitfield));
   ORBEEZ_RETURN_IF_ERROR(ensure(counters_, cells * sizeof(std::uint32_t)));
@@ -227,7 +227,10 @@ Status NerfEngine::initialize() {
   outside_cells_.clear();
   outside_count_ = 0;
   update_clip_mask();
-  clear_clipped_bits(bits);
+  bool masked = false;
+  const std::vector<std::uint8_t> empty = empty_cell_bits(masked);
+  if (masked)
+    for (std::size_t i = 0; i < bits.size(); ++i) bits[i] &= static_cast<std::uint8_t>(~empty[i]);
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.density, 0, density.data(), density.size() * sizeof(float)));
   ORBEEZ_RETURN_IF_ERROR(backend_.upload(grid_.bitfield, 0, bits.data(), bits.size()));
   ORBEEZ_RETURN_IF_ERROR(backend_.create_workspace(workspace_));
@@ -338,7 +341,7 @@ Status NerfEngine::seed_sparse_points() {
   ORBEEZ_RETURN_IF_ERROR(s);
 
   const int R = grid_.resolution;
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * R * R * R;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   const float seed_density = 4.0f * occupancy_sigma_threshold();
   std::vector<std::uint32_t> seed_cells;
   seed_cells.reserve(n);
@@ -403,7 +406,7 @@ Status NerfEngine::seed_sparse_points() {
 Status NerfEngine::carve_free_space() {
   if (!options_.carve_free_space || pending_carves_.empty()) return Status::ok();
   const int R = grid_.resolution;
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * R * R * R;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   if (free_cells_.size() != cells) free_cells_.assign(cells, 0);
   if (point_cells_.size() != cells) point_cells_.assign(cells, 0);
   const double margin = options_.carve_margin * world_to_field_.scale;
@@ -448,18 +451,6 @@ Status NerfEngine::carve_free_space() {
   pending_carves_.clear();
   empty_masks_dirty_ = true;
   return finalize_occupancy(false);  // clears the newly carved cells' bits (and the clipped ones)
-}
-
-std::size_t NerfEngine::clear_carved_bits(std::vector<std::uint8_t>& bits) const {
-  std::size_t cleared = 0;
-  if (free_cells_.size() != bits.size() * 8) return 0;
-  for (std::size_t i = 0; i < free_cells_.size(); ++i) {
-    if (!free_cells_[i] || point_cells_[i]) continue;
-    const auto mask = static_cast<std::uint8_t>(1u << (i % 8));
-    if (bits[i / 8] & mask) ++cleared;
-    bits[i / 8] &= static_cast<std::uint8_t>(~mask);
-  }
-  return cleared;
 }
 
 bool NerfEngine::update_clip_mask() {
@@ -538,16 +529,19 @@ bool NerfEngine::update_clip_mask() {
   return true;
 }
 
-std::size_t NerfEngine::clear_clipped_bits(std::vector<std::uint8_t>& bits) const {
-  std::size_t cleared = 0;
-  if (outside_cells_.size() != bits.size() * 8) return 0;
-  for (std::size_t i = 0; i < outside_cells_.size(); ++i) {
-    if (!outside_cells_[i]) continue;
-    const auto mask = static_cast<std::uint8_t>(1u << (i % 8));
-    if (bits[i / 8] & mask) ++cleared;
-    bits[i / 8] &= static_cast<std::uint8_t>(~mask);
+std::vector<std::uint8_t> NerfEngine::empty_cell_bits(bool& any) const {
+  const std::size_t cells = sdk::occupancy_cells(grid_);
+  const bool carved = free_cells_.size() == cells && point_cells_.size() == cells;
+  const bool clipped = outside_cells_.size() == cells;
+  std::vector<std::uint8_t> bits(cells / 8, 0);
+  any = false;
+  if (!carved && !clipped) return bits;
+  for (std::size_t i = 0; i < cells; ++i) {
+    if (!((carved && free_cells_[i] && !point_cells_[i]) || (clipped && outside_cells_[i]))) continue;
+    bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+    any = true;
   }
-  return cleared;
+  return bits;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -784,9 +778,9 @@ Status NerfEngine::exposure_color_loss(std::uint32_t rays, double& loss) {
         a[3 + c] = static_cast<float>(e.bias[c]);
       }
     }
-    ORBEEZ_RETURN_IF_ERROR(ensure(frame_affine_, std::max<std::size_t>(1, host_frame_affine_.size()) * 4));
-    ORBEEZ_RETURN_IF_ERROR(ensure(d_frame_affine_, std::max<std::size_t>(1, host_frame_affine_.size()) * 4));
-    ORBEEZ_RETURN_IF_ERROR(ensure(frame_rays_, std::max<std::size_t>(1, frames) * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(frame_affine_, host_frame_affine_.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(d_frame_affine_, host_frame_affine_.size() * 4));
+    ORBEEZ_RETURN_IF_ERROR(ensure(frame_rays_, frames * 4ull));
     if (frames > 0)
       ORBEEZ_RETURN_IF_ERROR(
           backend_.upload(frame_affine_.handle, 0, host_frame_affine_.data(), host_frame_affine_.size() * 4));
@@ -908,8 +902,7 @@ Status NerfEngine::add_host_density_gradients(std::uint32_t rays, std::uint32_t 
 // fewer training samples per step than instant-ngp's 256Ki the same update is a larger share of
 // the step time (at 64Ki: 1Mi update samples per 16 steps = one per training sample).
 Status NerfEngine::update_occupancy() {
-  const std::uint64_t cells = static_cast<std::uint64_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                              grid_.resolution;
+  const std::uint64_t cells = sdk::occupancy_cells(grid_);
   std::uint32_t uniform = 0, occupied = 0;
   if (steps_ <= options_.occupancy_warmup) {
     uniform = static_cast<std::uint32_t>(cells);
@@ -941,8 +934,7 @@ Status NerfEngine::update_occupancy() {
 }
 
 Status NerfEngine::finalize_occupancy(bool adaptive) {
-  const std::uint64_t cells = static_cast<std::uint64_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                              grid_.resolution;
+  const std::uint64_t cells = sdk::occupancy_cells(grid_);
   sdk::OccupancyFinalizeConfig config;
   // instant-ngp marks a cell occupied above min(0.01 opacity per minimal step, the grid's mean
   // density): with the fixed threshold alone a young field whose density is still ~exp(0) = 1
@@ -990,7 +982,7 @@ Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig
     ORBEEZ_RETURN_IF_ERROR(download_grid(density, bits));
   } else {
     // Masks and counts only: the bits (cells / 8 bytes) are all it reads.
-    bits.resize(static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution * grid_.resolution / 8);
+    bits.resize(sdk::occupancy_cells(grid_) / 8);
     ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.bitfield, 0, bits.data(), bits.size()));
   }
   if (config.adaptive) {
@@ -1006,9 +998,10 @@ Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig
     for (std::size_t i = 0; i < density.size(); ++i)
       if (density[i] > result.threshold) bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
   }
-  const bool masked = !free_cells_.empty() || !outside_cells_.empty();
-  clear_carved_bits(bits);
-  clear_clipped_bits(bits);
+  bool masked = false;
+  const std::vector<std::uint8_t> empty = empty_cell_bits(masked);
+  if (masked)
+    for (std::size_t i = 0; i < bits.size(); ++i) bits[i] &= static_cast<std::uint8_t>(~empty[i]);
   for (std::uint8_t byte : bits) result.occupied_cells += static_cast<std::uint64_t>(__builtin_popcount(byte));
   if (!config.adaptive && !masked) return Status::ok();
   return backend_.upload(grid_.bitfield, 0, bits.data(), bits.size());
@@ -1016,18 +1009,10 @@ Status NerfEngine::finalize_occupancy_on_host(const sdk::OccupancyFinalizeConfig
 
 Status NerfEngine::sync_empty_masks() {
   if (!empty_masks_dirty_) return Status::ok();
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                            grid_.resolution;
-  const bool carved = free_cells_.size() == cells && point_cells_.size() == cells;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   const bool clipped = outside_cells_.size() == cells;
-  std::vector<std::uint8_t> keep(cells / 8, 0);
   bool any = false;
-  for (std::size_t i = 0; i < cells; ++i) {
-    const bool empty = (carved && free_cells_[i] && !point_cells_[i]) || (clipped && outside_cells_[i]);
-    if (!empty) continue;
-    keep[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
-    any = true;
-  }
+  std::vector<std::uint8_t> keep = empty_cell_bits(any);
   have_keep_empty_ = any;
   if (any) {
     ORBEEZ_RETURN_IF_ERROR(ensure(keep_empty_bits_, keep.size()));
@@ -1478,16 +1463,14 @@ Status NerfEngine::render_pass(const sdk::RenderRequest& request, const sdk::Cam
 
 Status NerfEngine::download_counters(std::vector<std::uint32_t>& counters) {
   if (!initialized_) return Status::failed_precondition("nerf_map: no field yet");
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                            grid_.resolution;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   counters.resize(cells);
   return backend_.download(counters_.handle, 0, counters.data(), cells * 4);
 }
 
 Status NerfEngine::download_grid(std::vector<float>& density, std::vector<std::uint8_t>& bitfield) {
   if (!initialized_) return Status::failed_precondition("nerf_map: no field yet");
-  const std::size_t cells = static_cast<std::size_t>(grid_.cascades) * grid_.resolution * grid_.resolution *
-                            grid_.resolution;
+  const std::size_t cells = sdk::occupancy_cells(grid_);
   density.resize(cells);
   bitfield.resize(cells / 8);
   ORBEEZ_RETURN_IF_ERROR(backend_.download(grid_.density, 0, density.data(), cells * 4));

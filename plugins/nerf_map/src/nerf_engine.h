@@ -211,13 +211,14 @@ class NerfEngine {
   sdk::Status upload_frames();
   sdk::Status seed_sparse_points();
   sdk::Status carve_free_space();
-  // Clears the bits of carved cells that hold no sparse point; returns how many were set.
-  std::size_t clear_carved_bits(std::vector<std::uint8_t>& bits) const;
+  // The cells that must stay out of the occupancy bitfield, as a bitfield in grid bit order
+  // (cells / 8 bytes): carved free and holding no sparse point, or outside the clip box. `any`
+  // says whether one is set. The one definition behind the backend's keep_empty mask and the
+  // host path's masking.
+  std::vector<std::uint8_t> empty_cell_bits(bool& any) const;
   // clip_to_content: recomputes the clip box and the per-cell mask when points or keyframes
-  // arrived since the last call (returns whether it changed); clear_clipped_bits clears the bits
-  // of the cells outside it and returns how many were set.
+  // arrived since the last call (returns whether it changed).
   bool update_clip_mask();
-  std::size_t clear_clipped_bits(std::vector<std::uint8_t>& bits) const;
   sdk::Status train_step(double& loss);
   // Adds the distortion loss's and / or the opacity prior's density gradients to d_density_, then
   // (near_scale: the host path of scale_near_gradients) scales d_density_ and d_rgb_ per sample by

@@ -37,6 +37,18 @@ class VersionedCompute final : public sdk::ComputeBackend {
 
   struct Traffic {
     std::uint64_t upload_bytes = 0, download_bytes = 0, host_waits = 0;
+    Traffic& operator+=(const Traffic& o) {
+      upload_bytes += o.upload_bytes;
+      download_bytes += o.download_bytes;
+      host_waits += o.host_waits;
+      return *this;
+    }
+    Traffic& operator-=(const Traffic& o) {
+      upload_bytes -= o.upload_bytes;
+      download_bytes -= o.download_bytes;
+      host_waits -= o.host_waits;
+      return *this;
+    }
   };
   // Totals since construction (successful calls; readable from any thread).
   Traffic traffic() const {
