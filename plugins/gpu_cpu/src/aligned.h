@@ -7,10 +7,14 @@
 #include <memory>
 #include <new>
 
+#include <sys/mman.h>
+
 namespace orbeez::gpu_cpu {
 
 class AlignedBytes {
  public:
+  static constexpr std::size_t kHugePage = std::size_t{2} << 20;
+
   AlignedBytes() = default;
   explicit AlignedBytes(std::size_t bytes) { resize(bytes); }
   // Contents are lost; throws std::bad_alloc when the system refuses.
@@ -19,9 +23,17 @@ class AlignedBytes {
     data_.reset();
     size_ = 0;
     if (bytes == 0) return;
-    const std::size_t rounded = (bytes + 63) / 64 * 64;
-    void* p = std::aligned_alloc(64, rounded);
+    // Large buffers (hash tables, their gradients and Adam moments: megabytes hit at random) go
+    // on 2 MiB pages where the kernel offers transparent huge pages: with 4 KiB pages nearly
+    // every gather of a fine level misses the TLB as well as the caches.
+    const bool huge = bytes >= kHugePage;
+    const std::size_t alignment = huge ? kHugePage : 64;
+    const std::size_t rounded = (bytes + alignment - 1) / alignment * alignment;
+    void* p = std::aligned_alloc(alignment, rounded);
     if (!p) throw std::bad_alloc();
+#ifdef MADV_HUGEPAGE
+    if (huge) madvise(p, rounded, MADV_HUGEPAGE);  // advice only: no huge pages is not an error
+#endif
     data_.reset(static_cast<unsigned char*>(p));
     size_ = bytes;
   }

@@ -5,7 +5,10 @@
 // runs in a fixed order, so results repeat bitwise for a seed and thread count.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 
 #include "orbeez/sdk/compute_backend.h"
@@ -15,10 +18,55 @@ namespace orbeez::gpu_cpu {
 
 // ---- grid geometry (compute_backend.h: cascade c is the cube of side 2^c centred at 0.5) ----
 
+// 2^e exactly, for e in [-126, 127]: what std::ldexp(1.0f, e) gives, without the libm call the
+// marcher used to make at every step (scalbnf, ~1 % of a training step in a profile).
+inline float pow2f(int e) {
+  const std::uint32_t bits = static_cast<std::uint32_t>(e + 127) << 23;
+  float f;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+// max(e, 0) for the e of std::frexp(x, &e) (|x| = f 2^e, f in [0.5, 1)), read from the exponent
+// bits: 0 for zero, subnormals, infinities and NaN (frexp stores 0 or e <= -125 for those, which
+// max(e, 0) maps to 0 as well).
+inline int frexp_exponent_clamped(float x) {
+  std::uint32_t bits;
+  std::memcpy(&bits, &x, sizeof bits);
+  const int biased = static_cast<int>((bits >> 23) & 0xffu);
+  if (biased == 0 || biased == 0xff) return 0;
+  return std::max(biased - 126, 0);
+}
+
 // Smallest cascade whose cube contains p (half-open cells; may be >= the grid's cascades).
-int cascade_of(const float p[3]);
-// Cell of p in cascade c (coordinates clamped into the cascade), grid indexing.
-std::uint32_t cell_in_cascade(const float p[3], int c, int resolution);
+inline int cascade_of(const float p[3]) {
+  const float m = std::max({std::fabs(p[0] - 0.5f), std::fabs(p[1] - 0.5f), std::fabs(p[2] - 0.5f)});
+  // |p - 0.5| < 2^(c-1) holds from c = e on, with 2m = f 2^e, f in [0.5, 1). Cells are
+  // half-open ([lo, lo + size)), so a point on a cube's lower face belongs to that cube: one less.
+  int c = frexp_exponent_clamped(2.0f * m);
+  if (c > 0) {
+    const float half = pow2f(c - 2);  // half the side of cascade c - 1
+    const float lo = 0.5f - half, hi = 0.5f + half;
+    bool inside = true;
+    for (int a = 0; a < 3; ++a) inside = inside && p[a] >= lo && p[a] < hi;
+    if (inside) --c;
+  }
+  return c;
+}
+// Cell of p in cascade c (coordinates clamped into the cascade), grid indexing; xyz (optional)
+// gets its coordinates inside the cascade.
+inline std::uint32_t cell_in_cascade(const float p[3], int c, int resolution, std::uint32_t* xyz = nullptr) {
+  const float size = pow2f(c);  // side of cascade c
+  const float lo = 0.5f - 0.5f * size;
+  const float scale = static_cast<float>(resolution) / size;
+  std::uint32_t local[3];
+  for (int a = 0; a < 3; ++a) {
+    const float x = std::floor((p[a] - lo) * scale);
+    local[a] = static_cast<std::uint32_t>(std::min(std::max(x, 0.0f), static_cast<float>(resolution - 1)));
+  }
+  if (xyz) std::copy(local, local + 3, xyz);
+  const std::uint32_t R = static_cast<std::uint32_t>(resolution);
+  return local[0] + R * (local[1] + R * local[2]) + static_cast<std::uint32_t>(c) * R * R * R;
+}
 // Cell of p in its smallest cascade; false when p lies outside the last cascade.
 bool cell_of(const float p[3], int resolution, int cascades, std::uint32_t& cell);
 inline bool cell_occupied(const std::uint8_t* bitfield, std::uint32_t cell) {
@@ -53,8 +101,11 @@ struct MarchScratch {
   std::vector<std::vector<float>> samples;  // per thread: 8 floats per sample
   std::vector<std::uint32_t> counts;        // per ray
 };
-// The step at distance t: clamp(t * cone_angle, min_step, max_step).
-float march_step(const sdk::MarchConfig& config, float t);
+// The step at distance t: clamp(t * cone_angle, min_step, max_step). Inline: the marcher takes
+// it at every step.
+inline float march_step(const sdk::MarchConfig& config, float t) {
+  return std::min(std::max(t * config.cone_angle, config.min_step), config.max_step);
+}
 sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades,
                             const sdk::MarchConfig& config, const float* origins, const float* directions,
                             std::uint32_t ray_count, const SampleArrays& out, MarchScratch& scratch,

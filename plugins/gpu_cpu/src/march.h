@@ -31,7 +31,7 @@ struct MarchGrid {
 // False when the ray misses the grid.
 inline bool march_entry(const MarchGrid& g, const sdk::MarchConfig& config, const float* o, const float* d,
                         std::uint64_t ray, float& t, float& t1) {
-  const float half_extent = std::ldexp(0.5f, g.cascades - 1);  // half side of the last cascade
+  const float half_extent = pow2f(g.cascades - 2);  // half side of the last cascade
   float t0 = config.t_near;
   t1 = config.t_far;
   for (int a = 0; a < 3; ++a) {
@@ -63,14 +63,18 @@ inline std::uint32_t march_advance(const MarchGrid& g, const sdk::MarchConfig& c
   while (t < t1 && n < config.max_samples_per_ray && emitted < budget) {
     const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
     const float dt = march_step(config, t);
-    // Inside the last cascade's cube by the slab test (up to rounding at its faces).
-    const int c_pos = std::min(cascade_of(p), cascades - 1);
-    // The cascade whose cells are at least a step long (instant-ngp's mip_from_dt), so a long
-    // step never jumps a whole occupied cell of a finer cascade unseen.
-    int c_dt = 0;
-    std::frexp(dt * R, &c_dt);
-    const int c = std::min(std::max(c_pos, c_dt), cascades - 1);
-    const std::uint32_t cell = cell_in_cascade(p, c, resolution);
+    // One cascade (every shipped config): always cascade 0, without the two exponent reads.
+    int c = 0;
+    if (cascades > 1) {
+      // Inside the last cascade's cube by the slab test (up to rounding at its faces).
+      const int c_pos = std::min(cascade_of(p), cascades - 1);
+      // The cascade whose cells are at least a step long (instant-ngp's mip_from_dt), so a long
+      // step never jumps a whole occupied cell of a finer cascade unseen.
+      const int c_dt = frexp_exponent_clamped(dt * R);  // max(c_pos, .) ignores values below 0
+      c = std::min(std::max(c_pos, c_dt), cascades - 1);
+    }
+    std::uint32_t xyz[3];
+    const std::uint32_t cell = cell_in_cascade(p, c, resolution, xyz);
     if (cell_occupied(g.bitfield, cell)) {
       emit(p, t, dt);
       ++n;
@@ -81,11 +85,8 @@ inline std::uint32_t march_advance(const MarchGrid& g, const sdk::MarchConfig& c
     // Skip voxel (Fig. 2): find where the ray leaves this empty cell (DDA) and step over it on
     // the ray's own step lattice, so the jittered offset survives the skip (instant-ngp's
     // advance_to_next_voxel). Where the step is constant the lattice is jumped in one go.
-    const float size = std::ldexp(1.0f, c) / R;
-    const float lo = 0.5f - std::ldexp(0.5f, c);
-    const std::uint32_t local_cell = cell - static_cast<std::uint32_t>(c) * resolution * resolution * resolution;
-    const std::uint32_t xyz[3] = {local_cell % resolution, (local_cell / resolution) % resolution,
-                                  local_cell / (resolution * resolution)};
+    const float size = pow2f(c) / R;
+    const float lo = 0.5f - pow2f(c - 1);
     float t_exit = std::numeric_limits<float>::infinity();
     for (int a = 0; a < 3; ++a) {
       if (std::fabs(d[a]) < 1e-20f) continue;

@@ -19,8 +19,8 @@ void position_in_cell(std::uint32_t cell, int resolution, std::uint64_t seed, st
   const int c = static_cast<int>(cell / R3);
   const std::uint32_t local = cell % R3;
   const std::uint32_t xyz[3] = {local % R, (local / R) % R, local / (R * R)};
-  const float size = std::ldexp(1.0f, c) / static_cast<float>(R);
-  const float lo = 0.5f - std::ldexp(0.5f, c);
+  const float size = pow2f(c) / static_cast<float>(R);
+  const float lo = 0.5f - pow2f(c - 1);
   for (int a = 0; a < 3; ++a)
     p[a] = lo + (static_cast<float>(xyz[a]) + random_unit(seed ^ kSaltCellJitter, 3 * i + a)) * size;
 }

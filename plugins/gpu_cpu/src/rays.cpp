@@ -16,35 +16,6 @@ constexpr std::uint64_t kSaltPixel = 0x70697865ull;
 
 }  // namespace
 
-int cascade_of(const float p[3]) {
-  const float m = std::max({std::fabs(p[0] - 0.5f), std::fabs(p[1] - 0.5f), std::fabs(p[2] - 0.5f)});
-  // |p - 0.5| < 2^(c-1) holds from c = e on, with 2m = f 2^e, f in [0.5, 1). Cells are
-  // half-open ([lo, lo + size)), so a point on a cube's lower face belongs to that cube: one less.
-  int e = 0;
-  std::frexp(2.0f * m, &e);
-  int c = std::max(e, 0);
-  if (c > 0) {
-    const float lo = 0.5f - std::ldexp(0.5f, c - 1), hi = 0.5f + std::ldexp(0.5f, c - 1);
-    bool inside = true;
-    for (int a = 0; a < 3; ++a) inside = inside && p[a] >= lo && p[a] < hi;
-    if (inside) --c;
-  }
-  return c;
-}
-
-std::uint32_t cell_in_cascade(const float p[3], int c, int resolution) {
-  const float size = std::ldexp(1.0f, c);  // side of cascade c
-  const float lo = 0.5f - 0.5f * size;
-  const float scale = static_cast<float>(resolution) / size;
-  std::uint32_t xyz[3];
-  for (int a = 0; a < 3; ++a) {
-    const float x = std::floor((p[a] - lo) * scale);
-    xyz[a] = static_cast<std::uint32_t>(std::min(std::max(x, 0.0f), static_cast<float>(resolution - 1)));
-  }
-  const std::uint32_t R = static_cast<std::uint32_t>(resolution);
-  return xyz[0] + R * (xyz[1] + R * xyz[2]) + static_cast<std::uint32_t>(c) * R * R * R;
-}
-
 bool cell_of(const float p[3], int resolution, int cascades, std::uint32_t& cell) {
   if (!(std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]))) return false;
   const int c = cascade_of(p);
@@ -142,10 +113,6 @@ void sample_training_rays(const sdk::RayFrame* frames, std::uint32_t frame_count
       if (ray_frame) ray_frame[i] = f;
     }
   });
-}
-
-float march_step(const sdk::MarchConfig& c, float t) {
-  return std::min(std::max(t * c.cone_angle, c.min_step), c.max_step);
 }
 
 sdk::MarchResult march_rays(const std::uint8_t* bitfield, int resolution, int cascades,

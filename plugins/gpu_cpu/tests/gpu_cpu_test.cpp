@@ -1204,6 +1204,75 @@ TEST(GpuCpuTriangulation, CountersConcentrateOnAPlane) {
   EXPECT_EQ(all_sum, 3000u);  // the point outside the grid is dropped
 }
 
+// The marcher's exponent arithmetic (kernels.h: pow2f, frexp_exponent_clamped, cascade_of,
+// cell_in_cascade) replaced libm's ldexp / frexp calls at every step; the results must be those
+// of the libm definitions exactly, or march_rays / render_rays would move samples.
+int reference_cascade_of(const float p[3]) {
+  const float m = std::max({std::fabs(p[0] - 0.5f), std::fabs(p[1] - 0.5f), std::fabs(p[2] - 0.5f)});
+  int e = 0;
+  std::frexp(2.0f * m, &e);
+  int c = std::max(e, 0);
+  if (c > 0) {
+    const float lo = 0.5f - std::ldexp(0.5f, c - 1), hi = 0.5f + std::ldexp(0.5f, c - 1);
+    bool inside = true;
+    for (int a = 0; a < 3; ++a) inside = inside && p[a] >= lo && p[a] < hi;
+    if (inside) --c;
+  }
+  return c;
+}
+std::uint32_t reference_cell_in_cascade(const float p[3], int c, int resolution) {
+  const float size = std::ldexp(1.0f, c);
+  const float lo = 0.5f - 0.5f * size;
+  const float scale = static_cast<float>(resolution) / size;
+  std::uint32_t xyz[3];
+  for (int a = 0; a < 3; ++a) {
+    const float x = std::floor((p[a] - lo) * scale);
+    xyz[a] = static_cast<std::uint32_t>(std::min(std::max(x, 0.0f), static_cast<float>(resolution - 1)));
+  }
+  const auto R = static_cast<std::uint32_t>(resolution);
+  return xyz[0] + R * (xyz[1] + R * xyz[2]) + static_cast<std::uint32_t>(c) * R * R * R;
+}
+
+TEST(GpuCpuGrid, ExponentArithmeticEqualsLibm) {
+  for (int e = -126; e <= 127; ++e) EXPECT_EQ(core::pow2f(e), std::ldexp(1.0f, e)) << e;
+  std::vector<float> xs = {0.0f, -0.0f, std::numeric_limits<float>::denorm_min(), 1e-40f,
+                           std::numeric_limits<float>::min(), 0.25f, 0.5f, 0.999999f, 1.0f, 1.5f, 2.0f, 3.0f,
+                           1e30f, std::numeric_limits<float>::max()};
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> exponent(-40.0f, 40.0f);
+  for (int i = 0; i < 20000; ++i) xs.push_back(std::exp2(exponent(rng)));
+  for (const float x : xs) {
+    int e = 0;
+    std::frexp(x, &e);
+    EXPECT_EQ(core::frexp_exponent_clamped(x), std::max(e, 0)) << x;
+  }
+  EXPECT_EQ(core::frexp_exponent_clamped(std::numeric_limits<float>::infinity()), 0);
+  EXPECT_EQ(core::frexp_exponent_clamped(std::nanf("")), 0);
+
+  // Points across five cascades, on their cubes' faces and cell boundaries and at random.
+  std::vector<std::array<float, 3>> points;
+  for (int c = 0; c < 5; ++c) {
+    const float half = std::ldexp(0.5f, c);
+    for (const float v : {0.5f - half, 0.5f + half, std::nextafter(0.5f + half, 0.0f), 0.5f, 0.5f - half / 64})
+      points.push_back({v, 0.5f, 0.5f}), points.push_back({0.3f, v, v}), points.push_back({v, v, v});
+  }
+  std::uniform_real_distribution<float> coordinate(-8.0f, 9.0f);
+  for (int i = 0; i < 50000; ++i) points.push_back({coordinate(rng), coordinate(rng), coordinate(rng)});
+  int cascades_seen[6] = {};
+  for (const auto& p : points) {
+    const int c = core::cascade_of(p.data());
+    ASSERT_EQ(c, reference_cascade_of(p.data())) << p[0] << " " << p[1] << " " << p[2];
+    ++cascades_seen[std::min(c, 5)];
+    for (int k = 0; k < 5; ++k) {
+      std::uint32_t xyz[3];
+      const std::uint32_t cell = core::cell_in_cascade(p.data(), k, 32, xyz);
+      ASSERT_EQ(cell, reference_cell_in_cascade(p.data(), k, 32));
+      EXPECT_EQ(cell, xyz[0] + 32 * (xyz[1] + 32 * xyz[2]) + k * 32u * 32 * 32);
+    }
+  }
+  for (int c = 0; c < 5; ++c) EXPECT_GT(cascades_seen[c], 0) << c;  // every branch ran
+}
+
 // ---------------------------------------------------------------------------------------------
 // Rays against camera.h.
 
