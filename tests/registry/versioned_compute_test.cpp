@@ -61,6 +61,16 @@ TEST_F(VersionedComputeTest, OlderBackendsGetNoCallToMethodsTheyLack) {
   EXPECT_EQ(view14.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(view14.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_EQ(view14.scale_near_gradients({}, 0, 0.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
+  // SDK 1.6's render_rays_readout: a 1.5 backend lacks it.
+  VersionedCompute gate15(*backend_, "gpu_cpu", 5);
+  sdk::ComputeBackend& view15 = gate15;
+  sdk::RenderStats readout_stats;
+  readout_stats.rounds = 3;
+  const sdk::Status readout = view15.render_rays_readout({}, {}, {}, {}, {}, {}, {}, readout_stats);
+  EXPECT_EQ(readout.code(), sdk::StatusCode::unimplemented);
+  EXPECT_NE(readout.message().find("SDK 1.5, which has no render_rays_readout (SDK 1.6)"), std::string::npos)
+      << readout.message();
+  EXPECT_EQ(readout_stats.rounds, 0u);
 
   // 1.0 methods still reach the backend: a round trip through a buffer.
   sdk::BufferHandle buffer;
@@ -99,6 +109,8 @@ TEST_F(VersionedComputeTest, CurrentBackendsGetEveryCall) {
   EXPECT_NE(view.color_affine_forward({}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_NE(view.color_affine_backward({}, {}, {}).code(), sdk::StatusCode::unimplemented);
   EXPECT_NE(view.scale_near_gradients({}, 1, 1.0f, {}, {}, {}).code(), sdk::StatusCode::unimplemented);
+  const sdk::Status readout = view.render_rays_readout({}, {}, {}, {}, {}, {}, {}, stats);
+  EXPECT_NE(readout.code(), sdk::StatusCode::unimplemented) << readout.message();
   // A map cannot reconfigure the host's backend through its view.
   EXPECT_EQ(view.configure({}, host_).code(), sdk::StatusCode::failed_precondition);
 }

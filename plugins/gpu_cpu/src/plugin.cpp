@@ -559,30 +559,46 @@ class CpuBackend : public ComputeBackend {
   Status render_rays(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
                      const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
                      RenderStats& stats, StreamHandle stream) override {
-    const char* where = "render_rays";
+    return render_in_rounds("render_rays", config, params, grid, render, rays, output, nullptr, stats, stream);
+  }
+  // SDK 1.6: render_rays with the readout (render.cpp).
+  Status render_rays_readout(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                             const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
+                             const RenderReadout& readout, RenderStats& stats, StreamHandle stream) override {
+    return render_in_rounds("render_rays_readout", config, params, grid, render, rays, output, &readout, stats,
+                            stream);
+  }
+  Status render_in_rounds(const char* where, const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                          const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
+                          const RenderReadout* readout, RenderStats& stats, StreamHandle stream) {
     stats = RenderStats{};
     ORBEEZ_RETURN_IF_ERROR(ready(stream, where));
     ORBEEZ_RETURN_IF_ERROR(check_config(config, where));
     ORBEEZ_RETURN_IF_ERROR(check_grid(grid, where));
     ORBEEZ_RETURN_IF_ERROR(checked(where, render_config_problem(render)));
+    if (readout) ORBEEZ_RETURN_IF_ERROR(checked(where, render_readout_problem(*readout)));
     const FieldModel& m = model(config);
     const float* p = nullptr;
     const std::uint8_t* bits = nullptr;
     const float *o = nullptr, *d = nullptr;
-    float *rgb = nullptr, *depth = nullptr, *opacity = nullptr;
+    float *rgb = nullptr, *depth = nullptr, *opacity = nullptr, *depth_at_level = nullptr;
     const std::uint64_t n = rays.count;
     ORBEEZ_RETURN_IF_ERROR(get(params, m.layout.total, where, "params (field_layout(config).total f32)", p));
     ORBEEZ_RETURN_IF_ERROR(
         get(grid.bitfield, cells(grid) / 8, where, "grid.bitfield (cascades x R^3 / 8 u8)", bits));
     ORBEEZ_RETURN_IF_ERROR(get(rays.origins, 3 * n, where, "rays.origins (N x 3 f32)", o));
     ORBEEZ_RETURN_IF_ERROR(get(rays.directions, 3 * n, where, "rays.directions (N x 3 f32)", d));
-    ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3 * n, where, "output.rgb (rays x 3 f32)", rgb));
+    if (!(readout && readout->density_only) || output.rgb.valid())
+      ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3 * n, where, "output.rgb (rays x 3 f32)", rgb));
     if (output.depth.valid())
       ORBEEZ_RETURN_IF_ERROR(get(output.depth, n, where, "output.depth (rays f32)", depth));
     if (output.opacity.valid())
       ORBEEZ_RETURN_IF_ERROR(get(output.opacity, n, where, "output.opacity (rays f32)", opacity));
+    if (readout && readout->depth_at_level.valid())
+      ORBEEZ_RETURN_IF_ERROR(
+          get(readout->depth_at_level, n, where, "readout.depth_at_level (rays f32)", depth_at_level));
     stats = core::render_rays(m, p, bits, grid.resolution, grid.cascades, render, o, d, rays.count, rgb, depth,
-                              opacity, render_scratch_, *pool_);
+                              opacity, render_scratch_, *pool_, readout, depth_at_level);
     note_scratch();
     return Status::ok();
   }

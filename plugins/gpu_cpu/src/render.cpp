@@ -38,11 +38,35 @@ void grow(std::vector<T>& v, std::size_t n) {
 
 }  // namespace
 
+bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing) {
+  const double wi = w > 0.0f && std::isfinite(w) ? w : 0.0;
+  if (before + wi < level) {
+    before += wi;
+    return false;
+  }
+  // Inside this step the opacity is before + T (1 - (1 - alpha)^f): solve for f.
+  const double T = std::max(1.0 - before, 1e-12);
+  const double alpha = std::min(wi / T, 1.0 - 1e-12);
+  const double need = std::clamp((level - before) / T, 0.0, alpha);
+  const double f = alpha > 0.0 ? std::log1p(-need) / std::log1p(-alpha) : 0.0;
+  crossing = static_cast<float>(t - 0.5 * dt + std::clamp(f, 0.0, 1.0) * dt);
+  return true;
+}
+
 sdk::RenderStats render_rays(const FieldModel& model, const float* params, const std::uint8_t* bitfield,
                              int resolution, int cascades, const sdk::RenderConfig& config, const float* origins,
                              const float* directions, std::uint32_t ray_count, float* out_rgb, float* out_depth,
-                             float* out_opacity, RenderScratch& s, ThreadPool& pool) {
+                             float* out_opacity, RenderScratch& s, ThreadPool& pool, const sdk::RenderReadout* readout,
+                             float* out_depth_at_level) {
   sdk::RenderStats stats;
+  const bool density_only = readout && readout->density_only;
+  const float level = readout ? readout->level : 0.5f;
+  const float stop_opacity = readout ? readout->stop_opacity : 2.0f;
+  // The opacity stop, once a level <= the stop has been crossed too: the float running opacity
+  // can reach the stop a sample before the double sum of the crossing reaches an equal level.
+  auto stopped = [&](const RenderRayState& st) {
+    return st.opacity >= stop_opacity && (st.crossed || level > stop_opacity);
+  };
   const MarchGrid grid{bitfield, resolution, cascades};
   const sdk::MarchConfig& march = config.march;
   const sdk::CompositeConfig& composite = config.composite;
@@ -53,9 +77,11 @@ sdk::RenderStats render_rays(const FieldModel& model, const float* params, const
 
   // Writes a retired ray's result (composite_forward's final expressions).
   auto finish = [&](std::uint32_t r, const RenderRayState& st) {
-    for (int k = 0; k < 3; ++k) out_rgb[3 * r + k] = st.rgb[k] + st.T * background[k];
+    if (out_rgb && !density_only)
+      for (int k = 0; k < 3; ++k) out_rgb[3 * r + k] = st.rgb[k] + st.T * background[k];
     if (out_depth) out_depth[r] = st.depth;
     if (out_opacity) out_opacity[r] = st.opacity;
+    if (out_depth_at_level) out_depth_at_level[r] = st.crossed ? st.crossing : 0.0f;
   };
 
   // Entry: rays that miss the grid are background now; the others start alive.
@@ -133,8 +159,8 @@ sdk::RenderStats render_rays(const FieldModel& model, const float* params, const
     grow(s.density, total);
     grow(s.rgb, 3 * total);
     if (total > 0) {
-      field_forward(model, params, s.positions.data(), s.directions.data(), static_cast<std::uint32_t>(total), false,
-                    s.density.data(), s.rgb.data(), nullptr, pool);
+      field_forward(model, params, s.positions.data(), s.directions.data(), static_cast<std::uint32_t>(total),
+                    density_only, s.density.data(), s.rgb.data(), nullptr, pool);
     }
     stats.samples += total;
     ++stats.rounds;
@@ -153,12 +179,16 @@ sdk::RenderStats render_rays(const FieldModel& model, const float* params, const
           if (st.T < composite.min_transmittance) break;  // early ray termination
           const float alpha = 1.0f - std::exp(-s.density[j] * s.dt[j]);  // Eq. 4
           const float w = st.T * alpha;                                  // Eq. 5
-          for (int k = 0; k < 3; ++k) st.rgb[k] += w * s.rgb[3 * j + k];  // Eq. 3
+          if (!density_only)
+            for (int k = 0; k < 3; ++k) st.rgb[k] += w * s.rgb[3 * j + k];  // Eq. 3
           st.depth += w * s.t[j];
           st.opacity += w;
           st.T *= 1.0f - alpha;
+          if (readout && !st.crossed)
+            st.crossed = opacity_crossing(st.level_opacity, w, s.t[j], s.dt[j], level, st.crossing);
+          if (stopped(st)) break;  // the readout's early exit
         }
-        if (st.T < composite.min_transmittance || march_done(march, st.t, st.t1, st.n)) {
+        if (st.T < composite.min_transmittance || stopped(st) || march_done(march, st.t, st.t1, st.n)) {
           finish(r, st);
         } else {
           keep[i] = 1;

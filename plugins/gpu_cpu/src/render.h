@@ -19,6 +19,10 @@ struct RenderRayState {
   float rgb[3] = {0.0f, 0.0f, 0.0f};
   float depth = 0.0f, opacity = 0.0f;
   std::uint32_t n = 0;  // samples marched so far (max_samples_per_ray counts these)
+  // RenderReadout's crossing: the double sum of the clean weights before it, and where it lies.
+  double level_opacity = 0.0;
+  float crossing = 0.0f;
+  bool crossed = false;
 };
 
 // Scratch kept between calls (grow-only, so a sequence of renders allocates once); its size is
@@ -35,9 +39,18 @@ struct RenderScratch {
 };
 
 // origins/directions: ray_count x 3; rgb ray_count x 3; depth, opacity ray_count or null.
+// readout (render_rays_readout, SDK 1.6; null: render_rays): the crossing of readout->level
+// into depth_at_level (ray_count, or null), readout->density_only (rgb then unused, may be null)
+// and readout->stop_opacity.
 sdk::RenderStats render_rays(const FieldModel& model, const float* params, const std::uint8_t* bitfield,
                              int resolution, int cascades, const sdk::RenderConfig& config, const float* origins,
                              const float* directions, std::uint32_t ray_count, float* rgb, float* depth,
-                             float* opacity, RenderScratch& scratch, ThreadPool& pool);
+                             float* opacity, RenderScratch& scratch, ThreadPool& pool,
+                             const sdk::RenderReadout* readout = nullptr, float* depth_at_level = nullptr);
+
+// The crossing of `level` by one more sample of weight w at (t, dt), given the double sum of the
+// clean weights before it (compute_backend.h, RenderReadout::depth_at_level): true and the
+// distance when this sample crosses; false (and `before` grown by the clean weight) otherwise.
+bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing);
 
 }  // namespace orbeez::gpu_cpu

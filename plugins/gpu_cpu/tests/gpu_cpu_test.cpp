@@ -1729,7 +1729,7 @@ struct Rendered {
 Rendered render_reference(Backend& be, const FieldConfig& config, BufferHandle params, const OccupancyGrid& g,
                           const RenderConfig& rc, const std::vector<float>& o, const std::vector<float>& d,
                           std::vector<float>* sigma_out = nullptr, std::vector<std::uint32_t>* ranges_out = nullptr,
-                          std::vector<float>* dt_out = nullptr) {
+                          std::vector<float>* dt_out = nullptr, std::vector<float>* t_out = nullptr) {
   const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3), cap = 1u << 21;
   RayBatch rays{be.upload(o), be.upload(d), n};
   SampleBatch s{be.zeros<float>(3 * cap), be.zeros<float>(3 * cap),  be.zeros<float>(cap),
@@ -1751,6 +1751,7 @@ Rendered render_reference(Backend& be, const FieldConfig& config, BufferHandle p
   if (sigma_out) *sigma_out = be.download<float>(sigma, std::max<std::uint32_t>(1, mr.sample_count));
   if (ranges_out) *ranges_out = be.download<std::uint32_t>(s.ray_ranges, 2 * n);
   if (dt_out) *dt_out = be.download<float>(s.dt, std::max<std::uint32_t>(1, mr.sample_count));
+  if (t_out) *t_out = be.download<float>(s.t, std::max<std::uint32_t>(1, mr.sample_count));
   return r;
 }
 
@@ -1862,6 +1863,148 @@ TEST(GpuCpuRender, RoundsGiveTheReferenceImageWithEarlyTermination) {
   }
 }
 
+// render_rays_readout (SDK 1.6) against the reference path's samples and weights: the same
+// image as render_rays, the opacity crossing where the opacity of a homogeneous step reaches the
+// level, the density-only mode, and the opacity stop.
+struct ReadoutRender {
+  Rendered image;
+  std::vector<float> crossing;
+};
+ReadoutRender render_readout(Backend& be, const FieldConfig& config, BufferHandle params, const OccupancyGrid& g,
+                             const RenderConfig& rc, const std::vector<float>& o, const std::vector<float>& d,
+                             const RenderReadout& readout_in, float rgb_fill = 0.0f) {
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
+  RayBatch rays{be.upload(o), be.upload(d), n};
+  RenderOutput out{be.upload(std::vector<float>(3 * n, rgb_fill)), be.zeros<float>(n), be.zeros<float>(n)};
+  RenderReadout readout = readout_in;
+  readout.depth_at_level = be.upload(std::vector<float>(n, -1.0f));
+  RenderStats stats;
+  EXPECT_OK(be->render_rays_readout(config, params, g, rc, rays, out, readout, stats));
+  ReadoutRender r;
+  r.image.rgb = be.download<float>(out.rgb, 3 * n);
+  r.image.depth = be.download<float>(out.depth, n);
+  r.image.opacity = be.download<float>(out.opacity, n);
+  r.image.samples = stats.samples;
+  r.crossing = be.download<float>(readout.depth_at_level, n);
+  return r;
+}
+
+TEST(GpuCpuRender, ReadoutGivesTheOpacityCrossingDensityOnlyAndTheStop) {
+  const FieldConfig config = small_config();
+  std::vector<float> o, d;
+  sphere_rays(700, o, d, 4);
+  o.insert(o.end(), {3.0f, 3.0f, -2.0f, 0.05f, 0.05f, -1.0f});  // misses the grid; empty space only
+  d.insert(d.end(), {0.0f, 0.0f, 1.0f, 0.0f, 0.0f, 1.0f});
+  const std::uint32_t n = static_cast<std::uint32_t>(o.size() / 3);
+  std::vector<RenderConfig> configs(3);
+  configs[0].march.min_step = 1.7320508f / 256.0f;
+  configs[1] = configs[0];
+  configs[1].round_samples = 1;  // one sample per round
+  configs[2].march.min_step = 1.7320508f / 512.0f;
+  configs[2].march.cone_angle = 1.0f / 64.0f;
+  configs[2].march.jitter = true;
+  configs[2].march.seed = 77;
+  for (int threads : {2, 1}) {
+    Backend be(threads);
+    const OccupancyGrid g = sphere_grid(be, 32, 2);
+    BufferHandle params = be.upload(contrasty_field(config, be));
+    for (std::size_t k = 0; k < configs.size(); ++k) {
+      const RenderConfig& rc = configs[k];
+      std::vector<float> sigma, dt, t;
+      std::vector<std::uint32_t> ranges;
+      render_reference(be, config, params, g, rc, o, d, &sigma, &ranges, &dt, &t);
+      const Rendered plain = render_in_rounds(be, config, params, g, rc, o, d);
+      for (const float level : {0.5f, 0.25f}) {
+        SCOPED_TRACE("threads " + std::to_string(threads) + ", config " + std::to_string(k) + ", level " +
+                     std::to_string(level));
+        RenderReadout readout;
+        readout.level = level;
+        const ReadoutRender full = render_readout(be, config, params, g, rc, o, d, readout);
+        // render_rays' image, bit for bit.
+        EXPECT_EQ(full.image.rgb, plain.rgb);
+        EXPECT_EQ(full.image.depth, plain.depth);
+        EXPECT_EQ(full.image.opacity, plain.opacity);
+        // The crossing from the reference's weights (composite_forward's float operations): inside
+        // the step of the first sample whose running opacity reaches the level, where a homogeneous
+        // step's opacity 1 - T_i (1 - alpha_i)^f takes the level.
+        std::uint32_t crossed = 0, missed = 0;
+        for (std::uint32_t r = 0; r < n; ++r) {
+          float T = 1.0f;
+          double before = 0.0;
+          bool found = false;
+          for (std::uint32_t i = ranges[2 * r]; i < ranges[2 * r] + ranges[2 * r + 1]; ++i) {
+            if (T < rc.composite.min_transmittance) break;
+            const float alpha = 1.0f - std::exp(-sigma[i] * dt[i]);
+            const float w = T * alpha;
+            T *= 1.0f - alpha;
+            if (before + w < level) {
+              before += w;
+              continue;
+            }
+            found = true;
+            const float x = full.crossing[r];
+            ASSERT_GE(x, t[i] - 0.5f * dt[i] - 1e-5f) << "ray " << r;
+            ASSERT_LE(x, t[i] + 0.5f * dt[i] + 1e-5f) << "ray " << r;
+            const double f = (x - (t[i] - 0.5 * dt[i])) / dt[i];
+            const double a = w / (1.0 - before);
+            if (a > 1.0 - 1e-6) {
+              // An opaque step: the level is reached right at its start (alpha is held below 1).
+              EXPECT_LT(f, 0.05) << "ray " << r;
+            } else {
+              const double reached = before + (1.0 - before) * (1.0 - std::pow(1.0 - a, std::clamp(f, 0.0, 1.0)));
+              EXPECT_NEAR(reached, level, 2e-4) << "ray " << r;
+            }
+            break;
+          }
+          if (found) {
+            ++crossed;
+          } else {
+            EXPECT_EQ(full.crossing[r], 0.0f) << "ray " << r;  // never reaches the level
+            ++missed;
+          }
+        }
+        EXPECT_GT(crossed, n / 4);
+        EXPECT_GE(missed, 2u);  // at least the ray that misses the grid and the one through empty space
+        // Density only: no colour written (the buffer keeps its fill), everything else the same.
+        readout.density_only = true;
+        const ReadoutRender dens = render_readout(be, config, params, g, rc, o, d, readout, 7.0f);
+        EXPECT_EQ(dens.image.rgb, std::vector<float>(3 * n, 7.0f));
+        EXPECT_EQ(dens.image.depth, full.image.depth);
+        EXPECT_EQ(dens.image.opacity, full.image.opacity);
+        EXPECT_EQ(dens.crossing, full.crossing);
+        // The stop: compositing ends at the first sample where the float opacity has reached the
+        // stop and the (lower) level has been crossed, so the opacity is the running sum there;
+        // the crossings are unchanged.
+        readout.stop_opacity = 0.6f;
+        const ReadoutRender stopped = render_readout(be, config, params, g, rc, o, d, readout);
+        std::uint32_t cut = 0;
+        for (std::uint32_t r = 0; r < n; ++r) {
+          float T = 1.0f, opacity = 0.0f;
+          double before = 0.0;
+          bool crossed = false;
+          for (std::uint32_t i = ranges[2 * r]; i < ranges[2 * r] + ranges[2 * r + 1]; ++i) {
+            if (T < rc.composite.min_transmittance) break;
+            const float alpha = 1.0f - std::exp(-sigma[i] * dt[i]);
+            const float w = T * alpha;
+            opacity += w;
+            T *= 1.0f - alpha;
+            if (!crossed) {
+              crossed = before + w >= level;
+              before += w;
+            }
+            if (opacity >= 0.6f && crossed) break;
+          }
+          EXPECT_EQ(stopped.image.opacity[r], opacity) << "ray " << r;
+          cut += opacity < full.image.opacity[r];
+        }
+        EXPECT_EQ(stopped.crossing, full.crossing);
+        EXPECT_GT(cut, n / 4);
+        EXPECT_LT(stopped.image.samples, full.image.samples);
+      }
+    }
+  }
+}
+
 TEST(GpuCpuRender, BadInputGivesClearStatuses) {
   Backend be;
   const FieldConfig config = small_config();
@@ -1887,6 +2030,32 @@ TEST(GpuCpuRender, BadInputGivesClearStatuses) {
   EXPECT_NE(s.message().find("output.rgb"), std::string::npos) << s.message();
   s = be->render_rays(config, params, g, rc, RayBatch{rays.origins, rays.directions, 2}, out, stats);
   EXPECT_NE(s.message().find("rays.origins"), std::string::npos) << s.message();
+  // render_rays_readout: the readout's level, stop and buffer; colour may be left out only
+  // density-only.
+  RenderReadout readout;
+  readout.depth_at_level = be.zeros<float>(1);
+  EXPECT_OK(be->render_rays_readout(config, params, g, rc, rays, out, readout, stats));
+  for (const float level : {0.0f, 1.0f, std::nanf("")}) {
+    RenderReadout bad_level = readout;
+    bad_level.level = level;
+    s = be->render_rays_readout(config, params, g, rc, rays, out, bad_level, stats);
+    EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+    EXPECT_NE(s.message().find("RenderReadout.level"), std::string::npos) << s.message();
+  }
+  RenderReadout bad_stop = readout;
+  bad_stop.stop_opacity = 0.0f;
+  s = be->render_rays_readout(config, params, g, rc, rays, out, bad_stop, stats);
+  EXPECT_NE(s.message().find("RenderReadout.stop_opacity"), std::string::npos) << s.message();
+  RenderReadout two = readout;
+  s = be->render_rays_readout(config, params, g, rc, RayBatch{rays.origins, rays.directions, 1},
+                              RenderOutput{be.zeros<float>(3), {}, {}}, RenderReadout{0.5f, be.zeros<float>(0), false, 2.0f},
+                              stats);
+  EXPECT_NE(s.message().find("readout.depth_at_level"), std::string::npos) << s.message();
+  const RenderOutput no_rgb{{}, {}, be.zeros<float>(1)};
+  s = be->render_rays_readout(config, params, g, rc, rays, no_rgb, readout, stats);
+  EXPECT_NE(s.message().find("output.rgb"), std::string::npos) << s.message();
+  two.density_only = true;
+  EXPECT_OK(be->render_rays_readout(config, params, g, rc, rays, no_rgb, two, stats));
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -144,11 +144,14 @@ std::string triangulation_boost(std::uint32_t* counters, int resolution, int cas
 // Scratch for render_rays of ray_count rays: ray state, alive lists, the largest round's samples
 // with their field outputs and activations, and cub's compaction storage.
 std::size_t render_scratch_bytes(const FieldShape& shape, const sdk::RenderConfig& config, std::uint32_t ray_count);
-// rgb ray_count x 3; depth, opacity ray_count or null. Waits for the stream (stats).
+// rgb ray_count x 3; depth, opacity ray_count or null. Waits for the stream (stats). readout
+// (render_rays_readout, SDK 1.6; null: render_rays): its level's crossing into depth_at_level
+// (ray_count, or null), density_only (rgb then unused, may be null), stop_opacity.
 std::string render_rays(const FieldShape& shape, const float* params, const std::uint8_t* bitfield, int resolution,
                         int cascades, const sdk::RenderConfig& config, const float* origins, const float* directions,
                         std::uint32_t ray_count, float* rgb, float* depth, float* opacity, void* scratch,
-                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream);
+                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream,
+                        const sdk::RenderReadout* readout = nullptr, float* depth_at_level = nullptr);
 
 // ---- training-step helpers (kernels.cu; compute_backend.h, SDK 1.5) ----
 // scratch: 32 bytes. Waits for the stream (result).

@@ -861,7 +861,41 @@ struct RenderRay {
   float rgb[3];
   float depth, opacity;
   std::uint32_t n;
+  // RenderReadout's crossing: the double sum of the clean weights before it, and where it lies.
+  double level_opacity;
+  float crossing;
+  std::uint32_t crossed;
 };
+
+// What render_composite_kernel needs of a RenderReadout (off: a plain render_rays).
+struct ReadoutArgs {
+  bool on;
+  bool density_only;
+  float level;
+  float stop_opacity;
+  float* depth_at_level;
+};
+
+// gpu_cpu's stop rule (render.cpp): the opacity reached the stop and a level <= the stop was
+// crossed too (the float running opacity can reach the stop a sample before the double sum).
+__device__ bool readout_stopped(const RenderRay& st, const ReadoutArgs& ro) {
+  return st.opacity >= ro.stop_opacity && (st.crossed || ro.level > ro.stop_opacity);
+}
+
+// gpu_cpu's opacity_crossing (render.cpp), operation for operation in double.
+__device__ bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing) {
+  const double wi = w > 0.0f && isfinite(w) ? static_cast<double>(w) : 0.0;
+  if (before + wi < level) {
+    before += wi;
+    return false;
+  }
+  const double T = fmax(1.0 - before, 1e-12);
+  const double alpha = fmin(wi / T, 1.0 - 1e-12);
+  const double need = fmin(fmax((level - before) / T, 0.0), alpha);
+  const double f = alpha > 0.0 ? log1p(-need) / log1p(-alpha) : 0.0;
+  crossing = static_cast<float>(t - 0.5 * dt + fmin(fmax(f, 0.0), 1.0) * dt);
+  return true;
+}
 
 __device__ bool render_entry(const MarchArgs& a, const float* o, const float* d, std::uint32_t ray, float& t,
                              float& t1) {
@@ -939,15 +973,17 @@ __device__ std::uint32_t render_march(const MarchArgs& a, const std::uint8_t* bi
 }
 
 __device__ void render_finish(const RenderRay& st, const float* background, std::uint32_t r, float* rgb, float* depth,
-                              float* opacity) {
-  for (int k = 0; k < 3; ++k) rgb[3ull * r + k] = st.rgb[k] + st.T * background[k];
+                              float* opacity, const ReadoutArgs& ro) {
+  if (rgb && !ro.density_only)
+    for (int k = 0; k < 3; ++k) rgb[3ull * r + k] = st.rgb[k] + st.T * background[k];
   if (depth) depth[r] = st.depth;
   if (opacity) opacity[r] = st.opacity;
+  if (ro.depth_at_level) ro.depth_at_level[r] = st.crossed ? st.crossing : 0.0f;
 }
 
 __global__ void render_init_kernel(MarchArgs a, sdk::CompositeConfig cc, const float* origins, const float* directions,
                                    std::uint32_t ray_count, RenderRay* state, std::uint32_t* ids, std::uint8_t* flags,
-                                   float* rgb, float* depth, float* opacity) {
+                                   float* rgb, float* depth, float* opacity, ReadoutArgs ro) {
   const std::uint32_t r = blockIdx.x * blockDim.x + threadIdx.x;
   if (r >= ray_count) return;
   RenderRay st{};
@@ -956,7 +992,7 @@ __global__ void render_init_kernel(MarchArgs a, sdk::CompositeConfig cc, const f
   state[r] = st;
   ids[r] = r;
   flags[r] = enters ? 1 : 0;
-  if (!enters) render_finish(st, cc.background, r, rgb, depth, opacity);
+  if (!enters) render_finish(st, cc.background, r, rgb, depth, opacity, ro);
 }
 
 __global__ void render_march_kernel(MarchArgs a, const std::uint8_t* bitfield, const float* origins,
@@ -988,7 +1024,7 @@ __global__ void render_composite_kernel(sdk::CompositeConfig cc, sdk::MarchConfi
                                         std::uint32_t alive_count, std::uint32_t steps, const std::uint32_t* counts,
                                         const float* ts, const float* dts, const float* density, const float* srgb,
                                         RenderRay* state, std::uint8_t* flags, float* rgb, float* depth,
-                                        float* opacity) {
+                                        float* opacity, ReadoutArgs ro) {
   const std::uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= alive_count) return;
   const std::uint32_t r = alive[i];
@@ -998,15 +1034,20 @@ __global__ void render_composite_kernel(sdk::CompositeConfig cc, sdk::MarchConfi
     if (st.T < cc.min_transmittance) break;  // early ray termination
     const float alpha = 1.0f - expf(-density[j] * dts[j]);      // Eq. 4
     const float w = st.T * alpha;                                // Eq. 5
-    for (int k = 0; k < 3; ++k) st.rgb[k] += w * srgb[3 * j + k];  // Eq. 3
+    if (!ro.density_only)
+      for (int k = 0; k < 3; ++k) st.rgb[k] += w * srgb[3 * j + k];  // Eq. 3
     st.depth += w * ts[j];
     st.opacity += w;
     st.T *= 1.0f - alpha;
+    if (ro.on && !st.crossed)
+      st.crossed = opacity_crossing(st.level_opacity, w, ts[j], dts[j], ro.level, st.crossing) ? 1u : 0u;
+    if (readout_stopped(st, ro)) break;  // the readout's early exit
   }
   state[r] = st;
-  const bool done = st.T < cc.min_transmittance || !(st.t < st.t1) || st.n >= mc.max_samples_per_ray;
+  const bool done = st.T < cc.min_transmittance || readout_stopped(st, ro) || !(st.t < st.t1) ||
+                    st.n >= mc.max_samples_per_ray;
   flags[i] = done ? 0 : 1;
-  if (done) render_finish(st, cc.background, r, rgb, depth, opacity);
+  if (done) render_finish(st, cc.background, r, rgb, depth, opacity, ro);
 }
 
 struct RenderLayout {
@@ -1072,8 +1113,15 @@ std::size_t render_scratch_bytes(const FieldShape& shape, const sdk::RenderConfi
 std::string render_rays(const FieldShape& shape, const float* params, const std::uint8_t* bitfield, int resolution,
                         int cascades, const sdk::RenderConfig& config, const float* origins, const float* directions,
                         std::uint32_t ray_count, float* rgb, float* depth, float* opacity, void* scratch,
-                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream_handle) {
+                        std::size_t scratch_bytes, sdk::RenderStats& stats, Stream stream_handle,
+                        const sdk::RenderReadout* readout, float* depth_at_level) {
   stats = {};
+  ReadoutArgs ro{};
+  ro.on = readout != nullptr;
+  ro.density_only = readout && readout->density_only;
+  ro.level = readout ? readout->level : 0.5f;
+  ro.stop_opacity = readout ? readout->stop_opacity : 2.0f;
+  ro.depth_at_level = readout ? depth_at_level : nullptr;
   if (ray_count == 0) return {};
   cudaStream_t stream = as_stream(stream_handle);
   const RenderLayout l = render_layout(shape, config, ray_count);
@@ -1106,7 +1154,8 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
   }
   ORBEEZ_TRY(call_error(cudaMemsetAsync(total, 0, 8, stream), "cudaMemsetAsync"));
   render_init_kernel<<<blocks_for(ray_count), kThreads, 0, stream>>>(a, config.composite, origins, directions,
-                                                                     ray_count, state, ids_a, flags, rgb, depth, opacity);
+                                                                     ray_count, state, ids_a, flags, rgb, depth, opacity,
+                                                                     ro);
   ORBEEZ_TRY(launch_error("render_init_kernel"));
   // Compacts `from` (count entries) by flags into `to`; returns the survivors (waits).
   auto compact = [&](const std::uint32_t* from, std::uint32_t count, std::uint32_t* to, std::uint32_t& kept) -> std::string {
@@ -1132,11 +1181,11 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
                                                                     state, counts, positions, dirs, ts, dts, total);
     ORBEEZ_TRY(launch_error("render_march_kernel"));
     // The fused MLP keeps nothing for inference (act unused).
-    ORBEEZ_TRY(field_forward(shape, params, positions, dirs, static_cast<std::uint32_t>(slots), false, density, srgb,
-                             fused_mlp_active(shape) ? nullptr : act, stream_handle));
+    ORBEEZ_TRY(field_forward(shape, params, positions, dirs, static_cast<std::uint32_t>(slots), ro.density_only, density,
+                             srgb, fused_mlp_active(shape) ? nullptr : act, stream_handle));
     render_composite_kernel<<<blocks_for(alive), kThreads, 0, stream>>>(config.composite, config.march, cur, alive, steps,
                                                                         counts, ts, dts, density, srgb, state, flags,
-                                                                        rgb, depth, opacity);
+                                                                        rgb, depth, opacity, ro);
     ORBEEZ_TRY(launch_error("render_composite_kernel"));
     std::uint32_t kept = 0;
     ORBEEZ_TRY(compact(cur, alive, other, kept));

@@ -697,6 +697,67 @@ TEST(GpuCudaParity, RenderRaysMatchesMarchFieldComposite) { render_parity(false)
 // render_rays' rounds on the fused forward (nothing kept: no activations are written).
 TEST(GpuCudaParity, FusedRenderRaysMatchesMarchFieldComposite) { render_parity(true); }
 
+// SDK 1.6's render_rays_readout: gpu_cpu's crossings (checked against the reference path's
+// weights in test_gpu_cpu), density-only and with the opacity stop.
+TEST(GpuCudaParity, RenderRaysReadoutMatchesGpuCpu) {
+  REQUIRE_DEVICE(cuda);
+  const FieldConfig config = small_config();
+  const FieldLayout L = field_layout(config);
+  BufferHandle init = cpu.zeros<float>(L.total);
+  EXPECT_OK(cpu->field_init(config, init, 5));
+  std::vector<float> params = cpu.download<float>(init, L.total);
+  for (std::uint64_t i = 0; i < L.hash_count; ++i) params[i] *= 2e4f;
+  for (int k = 0; k < config.density_hidden; ++k) params[L.density_w1 + k] *= 12.0f;
+  const int R = 32, cascades = 2;
+  const std::vector<std::uint8_t> bits = sphere_bits(R, cascades);
+  const RayFrame frame = test_frame(64, 48, 0.4f, true);
+  const std::uint32_t n = 64 * 48;
+  RenderConfig rc;
+  rc.round_samples = 4 * n;
+  struct Out {
+    std::vector<float> rgb, depth, opacity, crossing;
+  };
+  auto run = [&](Backend& be, const RenderReadout& readout_in) {
+    OccupancyGrid g;
+    g.resolution = R;
+    g.cascades = cascades;
+    g.bitfield = be.upload(bits);
+    g.density = be.zeros<float>(static_cast<std::size_t>(cascades) * R * R * R);
+    RayBatch rays{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n};
+    EXPECT_OK(be->camera_rays(frame, 0, n, rays));
+    RenderOutput out{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n)};
+    RenderReadout readout = readout_in;
+    readout.depth_at_level = be.zeros<float>(n);
+    RenderStats stats;
+    EXPECT_OK(be->render_rays_readout(config, be.upload(params), g, rc, rays, out, readout, stats));
+    Out o;
+    o.rgb = be.download<float>(out.rgb, 3 * n);
+    o.depth = be.download<float>(out.depth, n);
+    o.opacity = be.download<float>(out.opacity, n);
+    o.crossing = be.download<float>(readout.depth_at_level, n);
+    return o;
+  };
+  for (int mode = 0; mode < 3; ++mode) {  // full, density-only, density-only with a stop at 0.6
+    SCOPED_TRACE("mode " + std::to_string(mode));
+    RenderReadout readout;
+    readout.density_only = mode > 0;
+    if (mode == 2) readout.stop_opacity = 0.6f;
+    const Out a = run(cuda, readout), b = run(cpu, readout);
+    if (mode == 0) expect_close(a.rgb, b.rgb, 1e-4, 1.0, "readout rgb");
+    expect_close(a.depth, b.depth, 1e-4, 1.0, "readout depth");
+    expect_close(a.opacity, b.opacity, 1e-4, 1.0, "readout opacity");
+    // A ray whose running opacity meets the level within an ulp may cross one sample later on
+    // one side: allow a few.
+    std::size_t crossed = 0, apart = 0;
+    for (std::uint32_t r = 0; r < n; ++r) {
+      crossed += b.crossing[r] > 0;
+      apart += std::abs(a.crossing[r] - b.crossing[r]) > 1e-4f * std::max(1.0f, std::abs(b.crossing[r]));
+    }
+    EXPECT_GT(crossed, n / 10);
+    EXPECT_LE(apart, n / 100 + 1) << apart << " of " << n << " crossings differ";
+  }
+}
+
 TEST(GpuCudaParity, AdamStepIsIdentical) {
   REQUIRE_DEVICE(cuda);
   const std::size_t n = 10000;

@@ -55,7 +55,8 @@ void NerfEngine::release_all() {
                     &sample_directions_, &sample_t_, &sample_dt_, &ray_ranges_, &sample_density_, &sample_rgb_,
                     &weights_, &ray_rgb_, &ray_depth_, &ray_opacity_, &d_ray_rgb_, &d_ray_depth_, &d_density_,
                     &d_rgb_, &occ_positions_, &occ_cells_, &occ_density_, &corrected_rgb_, &keep_empty_bits_,
-                    &mean_excluded_bits_, &frame_affine_, &d_frame_affine_, &frame_rays_, &near_factor_}) {
+                    &mean_excluded_bits_, &frame_affine_, &d_frame_affine_, &frame_rays_, &near_factor_,
+                    &ray_level_depth_}) {
     free_buffer(*b);
   }
   empty_masks_dirty_ = true;
@@ -1314,6 +1315,82 @@ Status NerfEngine::depth_pass(const sdk::RenderRequest& request, sdk::RenderResu
   return Status::ok();
 }
 
+Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Camera& cam, const sdk::SE3& T_world_cam,
+                                bool want_color, sdk::RenderResult& result, bool& supported) {
+  supported = true;
+  const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
+  const sdk::RayFrame frame = make_ray_frame(cam, T_world_cam, world_to_field_);
+  sdk::RenderConfig rc;
+  rc.march = march_config(false);
+  // As render_pass (colour) and density_batch (depth only, which marches to the grid's end).
+  if (want_color && request.max_depth > 0)
+    rc.march.t_far = static_cast<float>(request.max_depth * world_to_field_.scale * 2.0);
+  std::copy(options_.background.begin(), options_.background.end(), rc.composite.background);
+  sdk::RenderReadout readout;
+  readout.level = 0.5f;
+  readout.density_only = !want_color;
+  // Colour needs every weight; the median and the depth-or-not test need the opacity up to
+  // max(1/2, render_min_opacity) only (depth_early_stop, as depth_pass).
+  readout.stop_opacity =
+      !want_color && options_.depth_early_stop ? std::max(0.5f, options_.render_min_opacity) : 2.0f;
+  const std::uint32_t chunk = std::max<std::uint32_t>(1, options_.render_chunk);
+  std::vector<float> rgb, depth, level_depth, opacity;
+  for (std::size_t first = 0; first < pixels;) {
+    if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
+    const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(ensure(ray_level_depth_, n * 4ull));
+    if (want_color) ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, n * 12ull));
+    const sdk::RayBatch rays{ray_origins_.handle, ray_directions_.handle, n};
+    ORBEEZ_RETURN_IF_ERROR(backend_.camera_rays(frame, static_cast<std::uint32_t>(first), n, rays));
+    rc.round_samples = std::max<std::uint32_t>(4u * n, 1u << 12);  // as render_batch
+    readout.depth_at_level = ray_level_depth_.handle;
+    sdk::RenderStats stats;
+    const Status s = backend_.render_rays_readout(
+        options_.field, params_.handle, grid_, rc, rays,
+        sdk::RenderOutput{want_color ? ray_rgb_.handle : BufferHandle{}, ray_depth_.handle, ray_opacity_.handle},
+        readout, stats);
+    if (s.code() == sdk::StatusCode::unimplemented && first == 0) {
+      backend_reads_out_ = supported = false;
+      if (host_)
+        ORBEEZ_LOG(*host_, info, "compute backend has no render_rays_readout (" << s.message()
+                                                                                 << "); median depth by a density pass");
+      return Status::ok();
+    }
+    ORBEEZ_RETURN_IF_ERROR(s);
+    render_samples_ += stats.samples;
+    render_rays_ += n;
+    depth.resize(n);
+    level_depth.resize(n);
+    opacity.resize(n);
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_depth_.handle, 0, depth.data(), n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_level_depth_.handle, 0, level_depth.data(), n * 4ull));
+    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_opacity_.handle, 0, opacity.data(), n * 4ull));
+    if (want_color) {
+      rgb.resize(3ull * n);
+      ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_rgb_.handle, 0, rgb.data(), rgb.size() * 4));
+    }
+    for (std::uint32_t i = 0; i < n; ++i) {
+      const std::size_t p = first + i;
+      if (want_color)
+        for (int c = 0; c < 3; ++c) result.color.data()[3 * p + c] = std::clamp(rgb[3 * i + c], 0.0f, 1.0f);
+      result.opacity.data()[p] = std::clamp(opacity[i], 0.0f, 1.0f);
+      if (opacity[i] < options_.render_min_opacity) continue;
+      // depth_pass' choice: the crossing where the ray reaches 1/2 (0 when the double sum of its
+      // weights just misses it), else the mean sum w t / opacity.
+      const float d = opacity[i] >= 0.5f ? level_depth[i] : depth[i] / opacity[i];
+      const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
+      const double z = d / world_to_field_.scale * cam.ray_direction(Eigen::Vector2d(u, v)).z();
+      if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
+    }
+    first += n;
+  }
+  return Status::ok();
+}
+
 Status NerfEngine::probe_rays(const sdk::RenderRequest& request, std::vector<RayProbe>& probes) {
   probes.clear();
   const sdk::Camera& cam = request.camera;
@@ -1386,6 +1463,18 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   const sdk::SE3 T_world_color = extrinsic_.color_pose(request.T_world_cam);
   if (!request.want_depth)
     return render_pass(request, color_camera(cam), T_world_color, request.want_color, false, result);
+  if (median && options_.render_in_rounds && backend_renders_ && backend_reads_out_) {
+    // SDK 1.6: the median comes out of the renderer, so one camera needs one pass, and the
+    // depth camera's pass is the renderer's (marched once, in rounds) instead of density_batch's.
+    bool supported = true;
+    const bool together = request.want_color && !separate_colour;
+    ORBEEZ_RETURN_IF_ERROR(readout_pass(request, cam, request.T_world_cam, together, result, supported));
+    if (supported) {
+      if (request.want_color && !together)
+        return render_pass(request, color_camera(cam), T_world_color, true, false, result);
+      return Status::ok();
+    }
+  }
   if (request.want_color && (median || separate_colour)) {
     ORBEEZ_RETURN_IF_ERROR(render_pass(request, color_camera(cam), T_world_color, true, false, result));
   }

@@ -284,6 +284,13 @@ class NerfEngine {
                             DensityBatch& out);
   // Depth and opacity of a request through its camera by density passes (median or mean).
   sdk::Status depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result);
+  // The median read-out by the backend's render_rays_readout (SDK 1.6): one pass through
+  // `camera` at `T_world_cam` gives the opacity, the depth (the crossing of 1/2, or the mean where
+  // the opacity stays below 1/2) and, with want_color, the colour; without colour it runs
+  // density-only and stops each ray at max(1/2, render_min_opacity) (depth_early_stop).
+  // supported: false when the backend lacks the method (nothing written then).
+  sdk::Status readout_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, const sdk::SE3& T_world_cam,
+                           bool want_color, sdk::RenderResult& result, bool& supported);
 
   NerfOptions options_;
   sdk::ComputeBackend& backend_;
@@ -352,6 +359,8 @@ class NerfEngine {
   std::vector<float> host_ray_rgb_, host_corrected_rgb_, host_d_ray_rgb_;
   std::vector<std::uint32_t> host_ray_record_;
   bool backend_renders_ = true;  // cleared when render_rays answers unimplemented
+  bool backend_reads_out_ = true;  // cleared when render_rays_readout answers unimplemented
+  Buffer ray_level_depth_;         // render_rays_readout's crossing of 1/2 per ray
   // SDK 1.5 training-step helpers (compute_backend.h): each flag is cleared when the backend
   // answers unimplemented, and the host path (download, compute, upload) takes over for good.
   bool occupancy_on_device_ = true, mark_on_device_ = true, affine_on_device_ = true, near_on_device_ = true;

@@ -29,6 +29,7 @@
 #include "opacity_prior.h"
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/registry.h"
+#include "orbeez/framework/versioned_compute.h"
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "test_support.h"
 #include "ray_frames.h"
@@ -1356,6 +1357,83 @@ TEST(NerfMapBackend, DensityPassInRoundsGivesTheSameDepthWithFewerSamples) {
   // young field is translucent), 126.9 with the early stop.
   EXPECT_LE(samples_per_ray[1], samples_per_ray[0]);
   EXPECT_LT(samples_per_ray[2], 0.75 * samples_per_ray[0]);
+}
+
+// SDK 1.6: with render_rays_readout the median depth comes out of the renderer. One camera takes
+// one pass (colour, depth, opacity); a separate colour camera takes the colour pass and a
+// density-only readout pass. Against the density pass of an SDK 1.5 backend (the same gpu_cpu
+// behind VersionedCompute(..., 5)): the same colour and depth bit for bit (the same samples,
+// float weights and crossing arithmetic), the full opacity (the density pass stops at 1/2), and
+// fewer field samples.
+TEST(NerfMapBackend, MedianDepthFromTheRendererEqualsTheDensityPass) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  const int n = 8;
+  orbeez::VersionedCompute sdk15(*b.backend, "gpu_cpu", 5);
+  for (const bool separate_colour : {false, true}) {
+    SCOPED_TRACE(separate_colour ? "colour camera of its own" : "one camera");
+    struct Out {
+      RenderResult both, colour_only;
+      double samples = 0;
+    } out[2];
+    for (int path = 0; path < 2; ++path) {  // 0: readout (SDK 1.6), 1: density pass (SDK 1.5)
+      NerfOptions o = tiny_options();
+      o.grid_resolution = 64;
+      o.bounds.margin = 0.5;
+      if (separate_colour) {  // the same camera written as colour intrinsics: two cameras' passes
+        o.color_intrinsics = {scene.camera.fx, scene.camera.fy, scene.camera.cx, scene.camera.cy,
+                              static_cast<double>(scene.camera.width), static_cast<double>(scene.camera.height)};
+      }
+      ComputeBackend& backend = path == 0 ? static_cast<ComputeBackend&>(*b.backend) : sdk15;
+      NerfEngine engine(o, backend);
+      ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+      for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+      StepResult r;
+      ASSERT_TRUE(engine.step(StepBudget{0, 300}, r).is_ok());
+      RenderRequest request = request_for(scene.camera, scene.pose(1, 2 * n));
+      ASSERT_TRUE(engine.render(request, out[path].both).is_ok());
+      out[path].samples = stat_of(engine, "render_samples_per_ray");
+      request.want_depth = false;
+      ASSERT_TRUE(engine.render(request, out[path].colour_only).is_ok());
+    }
+    const RenderResult &readout = out[0].both, &density = out[1].both;
+    const std::size_t pixels = readout.depth.size();
+    ASSERT_EQ(pixels, density.depth.size());
+    EXPECT_EQ(0, std::memcmp(readout.color.data(), density.color.data(), 3 * pixels * sizeof(float)));
+    EXPECT_EQ(0, std::memcmp(readout.depth.data(), density.depth.data(), pixels * sizeof(float)));
+    std::size_t with_depth = 0, saturated = 0;
+    for (std::size_t i = 0; i < pixels; ++i) {
+      with_depth += readout.depth.data()[i] > 0;
+      const float stopped = density.opacity.data()[i];
+      if (separate_colour) {
+        // The density-only readout pass stops at 1/2 too (depth_early_stop), at the sample that
+        // reaches it rather than at the end of a round: the same opacity below 1/2, at most the
+        // density pass's above.
+        if (stopped < 0.5f) {
+          EXPECT_EQ(readout.opacity.data()[i], stopped) << "pixel " << i;
+        } else {
+          EXPECT_GE(readout.opacity.data()[i], 0.5f) << "pixel " << i;
+          EXPECT_LE(readout.opacity.data()[i], stopped) << "pixel " << i;
+        }
+      } else {
+        // One pass: the colour pass's opacity, which the density pass cuts at 1/2.
+        EXPECT_EQ(readout.opacity.data()[i], out[0].colour_only.opacity.data()[i]) << "pixel " << i;
+        if (stopped < 0.5f) {
+          EXPECT_EQ(readout.opacity.data()[i], stopped) << "pixel " << i;
+        } else {
+          EXPECT_GE(readout.opacity.data()[i], stopped) << "pixel " << i;
+        }
+        saturated += readout.opacity.data()[i] > stopped;
+      }
+    }
+    EXPECT_GT(with_depth, pixels * 8 / 10);
+    if (!separate_colour) {
+      EXPECT_GT(saturated, with_depth / 10);
+    }
+    // render_samples_per_ray counts each pass's rays: the density path renders every pixel twice.
+    std::cout << "[ readout  ] field samples per rendered ray: " << out[0].samples << " readout, " << out[1].samples
+              << " colour + density passes\n";
+  }
 }
 
 // The held-out plane setup the option tests share (clip_to_content, distortion loss, opacity prior,

@@ -31,6 +31,7 @@ class VersionedCompute final : public sdk::ComputeBackend {
   static constexpr std::uint32_t kRenderRaysMinor = 1;
   static constexpr std::uint32_t kInputGradientsMinor = 1;
   static constexpr std::uint32_t kTrainingHelpersMinor = 5;
+  static constexpr std::uint32_t kRenderReadoutMinor = 6;
 
   VersionedCompute(sdk::ComputeBackend& inner, std::string plugin, std::uint32_t sdk_minor)
       : inner_(inner), plugin_(std::move(plugin)), minor_(sdk_minor) {}
@@ -199,6 +200,17 @@ class VersionedCompute final : public sdk::ComputeBackend {
                                    sdk::BufferHandle dr, sdk::BufferHandle mean, sdk::StreamHandle st) override {
     if (minor_ < kTrainingHelpersMinor) return too_old("scale_near_gradients", kTrainingHelpersMinor);
     return inner_.scale_near_gradients(s, n, t0, dd, dr, mean, st);
+  }
+
+  // -- SDK 1.6 --
+  sdk::Status render_rays_readout(const sdk::FieldConfig& c, sdk::BufferHandle p, const sdk::OccupancyGrid& g,
+                                  const sdk::RenderConfig& r, const sdk::RayBatch& rays, const sdk::RenderOutput& o,
+                                  const sdk::RenderReadout& ro, sdk::RenderStats& stats, sdk::StreamHandle st) override {
+    if (minor_ < kRenderReadoutMinor) {
+      stats = sdk::RenderStats{};
+      return too_old("render_rays_readout", kRenderReadoutMinor);
+    }
+    return count_wait(inner_.render_rays_readout(c, p, g, r, rays, o, ro, stats, st));
   }
 
  private:

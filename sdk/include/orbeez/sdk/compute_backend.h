@@ -351,6 +351,33 @@ struct RenderStats {
   std::uint32_t rounds = 0;
 };
 
+// ---- Depth read-outs inside the renderer (render_rays_readout, SDK 1.6) ----
+
+// What render_rays_readout adds to render_rays. A depth map of surfaces wants the distance where
+// a ray is stopped - where its accumulated opacity crosses 1/2 (the median) - which the mean
+// sum w_i t_i of RenderOutput::depth is not once weight spreads along the ray; without this a map
+// needs a second, density-only pass that keeps every ray's weights (nerf_map's depth pass).
+struct RenderReadout {
+  // The opacity whose first crossing is read out, in (0, 1).
+  float level = 0.5f;
+  // f32 rays, or invalid (not written): the distance along the ray (field units from the
+  // origin, as RenderOutput::depth) where O_i = sum_{j<=i} w_j first reaches `level`. Inside the
+  // crossing sample's step [t_i - dt_i/2, t_i + dt_i/2] the segment is homogeneous, its opacity
+  // grows as O_{i-1} + T_i (1 - (1 - alpha_i)^f), f in [0, 1], and the crossing is placed at that
+  // f (alpha_i = w_i / T_i, T_i = 1 - O_{i-1}). The sums and f run in double over the weights
+  // that are finite and > 0, in marching order. 0 where the ray's opacity never reaches `level`.
+  BufferHandle depth_at_level;
+  // Skip the colour net: output.rgb is not written and may be invalid; densities, weights,
+  // opacity and both depths are those of the full field.
+  bool density_only = false;
+  // A ray stops compositing after the first sample at which its float opacity (RenderOutput::
+  // opacity's running sum) is >= stop_opacity and, when level <= stop_opacity, its crossing of
+  // the level has happened (the float sum can reach the stop a sample before the double sum
+  // reaches an equal level); > 1: never. Its opacity and mean depth then stop there and its
+  // crossing is unchanged: an early exit for read-outs that need the opacity up to a level only.
+  float stop_opacity = 2.0f;
+};
+
 // ---- Input gradients for photometric pose refinement (field_backward_inputs, ray_gradients) ----
 
 // Gradients of the loss with respect to the field's inputs (written, not added), from the same
@@ -612,6 +639,20 @@ class ComputeBackend : public Plugin {
                                       StreamHandle stream = {}) {
     (void)samples, (void)sample_count, (void)t0, (void)d_density, (void)d_rgb, (void)mean_factor, (void)stream;
     return Status::unimplemented("this compute backend has no scale_near_gradients (SDK 1.5)");
+  }
+
+  // -- depth read-outs in the renderer (appended in SDK 1.6; see RenderReadout above) --
+  // render_rays (same rounds, samples, retirement and outputs, and the same equality with
+  // march_rays -> field_forward -> composite_forward up to float rounding), plus the readout's
+  // crossing per ray, its colour-free mode and its opacity stop. Waits for the stream, as
+  // render_rays. Backends without it return unimplemented; a map then renders colour with
+  // render_rays and reads depths from its own density pass.
+  virtual Status render_rays_readout(const FieldConfig& config, BufferHandle params, const OccupancyGrid& grid,
+                                     const RenderConfig& render, const RayBatch& rays, const RenderOutput& output,
+                                     const RenderReadout& readout, RenderStats& stats, StreamHandle stream = {}) {
+    (void)config, (void)params, (void)grid, (void)render, (void)rays, (void)output, (void)readout, (void)stream;
+    stats = RenderStats{};
+    return Status::unimplemented("this compute backend has no render_rays_readout (SDK 1.6)");
   }
 };
 

@@ -159,4 +159,13 @@ inline std::string near_gradient_problem(float t0) {
   return {};
 }
 
+// render_rays_readout: the level is an opacity strictly inside (0, 1); the stop is a positive
+// opacity (> 1 turns it off).
+inline std::string render_readout_problem(const RenderReadout& r) {
+  if (!(r.level > 0.0f && r.level < 1.0f)) return "RenderReadout.level must lie in (0, 1)";
+  if (!(r.stop_opacity > 0.0f) || std::isnan(r.stop_opacity))
+    return "RenderReadout.stop_opacity must be > 0 (> 1: never stop)";
+  return {};
+}
+
 ORBEEZ_SDK_NAMESPACE_END

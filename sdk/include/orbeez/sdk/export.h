@@ -208,6 +208,12 @@ class GuardedCompute final : public GuardedLifecycle<Impl, ComputeBackend> {
                               BufferHandle mean, StreamHandle st) override {
     ORBEEZ_SDK_GUARDED("scale_near_gradients", Impl::scale_near_gradients(s, n, t0, dd, dr, mean, st));
   }
+  // SDK 1.6 (likewise).
+  Status render_rays_readout(const FieldConfig& c, BufferHandle p, const OccupancyGrid& g, const RenderConfig& r,
+                             const RayBatch& rays, const RenderOutput& o, const RenderReadout& ro, RenderStats& stats,
+                             StreamHandle st) override {
+    ORBEEZ_SDK_GUARDED("render_rays_readout", Impl::render_rays_readout(c, p, g, r, rays, o, ro, stats, st));
+  }
 };
 
 // Picks the wrapper and the interface for a kind.

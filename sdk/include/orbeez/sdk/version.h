@@ -23,11 +23,14 @@
 // ComputeBackend::occupancy_finalize, occupancy_mark_cells, color_affine_forward / color_affine_backward and
 // scale_near_gradients (training-step work that nerf_map did on the host, so a GPU backend keeps
 // the step on the device); the host's proxy answers them with `unimplemented` for older backends,
-// and nerf_map then runs the host path.
+// and nerf_map then runs the host path. 1.6 appends ComputeBackend::render_rays_readout (render_rays
+// with the opacity-crossing depth, a density-only mode and an opacity stop, so a median depth map
+// needs no second pass); older backends get `unimplemented` from the proxy, and nerf_map keeps
+// its density pass for them.
 #pragma once
 
 #define ORBEEZ_SDK_VERSION_MAJOR 1
-#define ORBEEZ_SDK_VERSION_MINOR 5
+#define ORBEEZ_SDK_VERSION_MINOR 6
 
 #define ORBEEZ_SDK_NAMESPACE_BEGIN \
   namespace orbeez {                \
