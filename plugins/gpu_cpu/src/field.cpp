@@ -65,8 +65,12 @@ Level make_level(const FieldModel& model, const float* params, int l) {
 // Encoding of one level for a block, in two passes: corner indices and trilinear weights for all
 // kBlock samples first (arithmetic only, vectorised by the compiler in each clone), then the
 // gathers, prefetching the rows of a sample kPrefetchAhead samples on so the fine levels' cache
-// misses (tables of megabytes, hit at random) overlap instead of queueing one by one.
-constexpr int kPrefetchAhead = 8;
+// misses (tables of megabytes, hit at random) overlap instead of queueing one by one. 32 samples
+// ahead (256 rows in flight) measured best here (bench_gpu_cpu, Zen 5, 2 threads: field forward
+// 4.90 / 4.52 / 5.23 / 5.35 / 5.23 / 4.85 M samples/s at 8 / 4 / 16 / 32 / 64 / 128): the gathers
+// are bound by how many misses are in flight, not by their instructions (loading both features
+// of a row in one 8-byte load changed nothing).
+constexpr int kPrefetchAhead = 32;
 
 struct CornerBlock {
   alignas(64) std::uint32_t index[8][kBlock];
