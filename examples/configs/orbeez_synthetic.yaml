@@ -1,7 +1,7 @@
 # The README demo: the bundled synthetic room (rendered on the fly, nothing to download), RGB-D,
 # through the real pipeline - ORB front end -> NeRF on the CPU backend + TSDF - in realtime at
-# 30 fps, 40 s of further map training, then evaluation along the exact ground truth and
-# report.html. About 2 minutes on 2 idle cores (`scripts/demo.sh`).
+# 30 fps, 60 s of further map training, then evaluation along the exact ground truth and
+# report.html. About 1.5 minutes on 2 idle cores (`scripts/demo.sh`).
 dataset:
   format: synthetic
   sensor: rgbd
@@ -35,11 +35,13 @@ pipeline:
   # keyframe; the paper's drop rule still applies when a map falls this far behind.
   keyframe_queue: 32
   on_full: drop
-  train_after_s: 40
+  # 60 s since the renders got faster (SDK 1.6 render_rays_readout, 24 Dec 2026): 97 -> 74 s in
+  # all at 40 s; at 60 s 94 s in all and 21.3 -> 23.4 dB, Depth L1 0.29 -> 0.19 m (one run each).
+  train_after_s: 60
 evaluation:
   render_stride: 12
   render_scale: 0.5
   save_renders: 4
-  progress_at_s: [5, 10, 20, 40]
+  progress_at_s: [5, 10, 20, 40, 60]
 output:
   dir: runs/orbeez_synthetic
