@@ -619,15 +619,22 @@ TEST(GpuCudaParity, CompositeForwardBackwardAndLosses) {
 // field -> composite on the same contrasty field (tables scaled up, log-density row scaled so
 // some rays turn opaque within a few samples): the same image within the field's 1e-5 and
 // expf's few ulp, and fewer samples than marched.
-void render_parity(bool fused) {
-  REQUIRE_DEVICE_FUSED(cuda, false, fused);
-  const FieldConfig config = small_config();
+// The contrasty field of the render tests: gpu_cpu's initialisation (seed 5), hash tables x 2e4,
+// the log-density row of the density net's output layer x 12.
+std::vector<float> contrasty_params(Backend& cpu, const FieldConfig& config) {
   const FieldLayout L = field_layout(config);
   BufferHandle init = cpu.zeros<float>(L.total);
   EXPECT_OK(cpu->field_init(config, init, 5));
   std::vector<float> params = cpu.download<float>(init, L.total);
   for (std::uint64_t i = 0; i < L.hash_count; ++i) params[i] *= 2e4f;
   for (int k = 0; k < config.density_hidden; ++k) params[L.density_w1 + k] *= 12.0f;
+  return params;
+}
+
+void render_parity(bool fused) {
+  REQUIRE_DEVICE_FUSED(cuda, false, fused);
+  const FieldConfig config = small_config();
+  const std::vector<float> params = contrasty_params(cpu, config);
   const int R = 32, cascades = 2;
   const std::vector<std::uint8_t> bits = sphere_bits(R, cascades);
   const RayFrame frame = test_frame(64, 48, 0.4f, true);
@@ -702,12 +709,7 @@ TEST(GpuCudaParity, FusedRenderRaysMatchesMarchFieldComposite) { render_parity(t
 TEST(GpuCudaParity, RenderRaysReadoutMatchesGpuCpu) {
   REQUIRE_DEVICE(cuda);
   const FieldConfig config = small_config();
-  const FieldLayout L = field_layout(config);
-  BufferHandle init = cpu.zeros<float>(L.total);
-  EXPECT_OK(cpu->field_init(config, init, 5));
-  std::vector<float> params = cpu.download<float>(init, L.total);
-  for (std::uint64_t i = 0; i < L.hash_count; ++i) params[i] *= 2e4f;
-  for (int k = 0; k < config.density_hidden; ++k) params[L.density_w1 + k] *= 12.0f;
+  const std::vector<float> params = contrasty_params(cpu, config);
   const int R = 32, cascades = 2;
   const std::vector<std::uint8_t> bits = sphere_bits(R, cascades);
   const RayFrame frame = test_frame(64, 48, 0.4f, true);
