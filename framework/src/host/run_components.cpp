@@ -288,7 +288,14 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   // where the map gave no colour or the dataset no depth.
   std::ostringstream rows;
   rows << "frame_index,timestamp,psnr_db,ssim,depth_l1_m,depth_hit_fraction\n";
+  // Progress every 10 s: a NeRF evaluated along 500 poses renders for many minutes on a CPU.
+  auto last_progress = std::chrono::steady_clock::now();
   for (std::size_t k = 0; k < selected.size(); ++k) {
+    if (k > 0 && std::chrono::steady_clock::now() - last_progress >= std::chrono::seconds(10)) {
+      last_progress = std::chrono::steady_clock::now();
+      spdlog::info("evaluating map '{}': {}/{} frames rendered, {:.0f} ms a frame", map_name, k, selected.size(),
+                   ms_sum / static_cast<double>(k));
+    }
     const LoadedFrame frame = dataset.load(selected[k].first);
     sdk::RenderRequest request;
     request.camera = camera;
