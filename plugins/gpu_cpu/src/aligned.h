@@ -14,6 +14,7 @@ namespace orbeez::gpu_cpu {
 class AlignedBytes {
  public:
   static constexpr std::size_t kHugePage = std::size_t{2} << 20;
+  static constexpr std::size_t kHugeFrom = std::size_t{8} << 20;
 
   AlignedBytes() = default;
   explicit AlignedBytes(std::size_t bytes) { resize(bytes); }
@@ -25,12 +26,14 @@ class AlignedBytes {
     if (bytes == 0) return;
     // Large buffers (hash tables, their gradients and Adam moments: megabytes hit at random) go
     // on 2 MiB pages where the kernel offers transparent huge pages: with 4 KiB pages nearly
-    // every gather of a fine level misses the TLB as well as the caches.
-    const bool huge = bytes >= kHugePage;
-    const std::size_t alignment = huge ? kHugePage : 64;
-    const std::size_t rounded = (bytes + alignment - 1) / alignment * alignment;
-    void* p = std::aligned_alloc(alignment, rounded);
-    if (!p) throw std::bad_alloc();
+    // every gather of a fine level misses the TLB as well as the caches. Only from 8 MiB on: a
+    // partly used last huge page is resident whole, so the memory beyond what memory_usage
+    // reports (the requested bytes) stays under 2 MiB per buffer, a quarter at most.
+    if (bytes > std::size_t{1} << 62) throw std::bad_alloc();  // no wrap in the rounding below
+    const bool huge = bytes >= kHugeFrom;
+    const std::size_t rounded = (bytes + 63) / 64 * 64;
+    void* p = nullptr;
+    if (posix_memalign(&p, huge ? kHugePage : 64, rounded) != 0 || !p) throw std::bad_alloc();
 #ifdef MADV_HUGEPAGE
     if (huge) madvise(p, rounded, MADV_HUGEPAGE);  // advice only: no huge pages is not an error
 #endif

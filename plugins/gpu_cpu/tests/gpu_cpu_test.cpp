@@ -2000,6 +2000,21 @@ TEST(GpuCpuRender, ReadoutGivesTheOpacityCrossingDensityOnlyAndTheStop) {
         EXPECT_EQ(stopped.crossing, full.crossing);
         EXPECT_GT(cut, n / 4);
         EXPECT_LT(stopped.image.samples, full.image.samples);
+        // A level above the stop is not waited for: rays stop at 0.6 and cross 0.7 only where
+        // the stopping sample itself does.
+        RenderReadout high = readout;
+        high.level = 0.7f;
+        const ReadoutRender high_full = render_readout(be, config, params, g, rc, o, d, RenderReadout{0.7f, {}, false, 2.0f});
+        const ReadoutRender high_stopped = render_readout(be, config, params, g, rc, o, d, high);
+        std::uint32_t lost = 0;
+        for (std::uint32_t r = 0; r < n; ++r) {
+          if (high_stopped.crossing[r] != 0.0f) {
+            EXPECT_EQ(high_stopped.crossing[r], high_full.crossing[r]) << "ray " << r;
+          }
+          lost += high_stopped.crossing[r] == 0.0f && high_full.crossing[r] > 0.0f;
+        }
+        EXPECT_GT(lost, n / 20);  // 54 of 702 rays with the finest steps (config 2)
+        EXPECT_EQ(high_stopped.image.opacity, stopped.image.opacity);
       }
     }
   }

@@ -727,9 +727,10 @@ TEST(GpuCudaParity, RenderRaysReadoutMatchesGpuCpu) {
     g.density = be.zeros<float>(static_cast<std::size_t>(cascades) * R * R * R);
     RayBatch rays{be.zeros<float>(3 * n), be.zeros<float>(3 * n), n};
     EXPECT_OK(be->camera_rays(frame, 0, n, rays));
-    RenderOutput out{be.zeros<float>(3 * n), be.zeros<float>(n), be.zeros<float>(n)};
+    // Filled with -1 / 7: a miss must be written as 0, and density-only must leave rgb alone.
+    RenderOutput out{be.upload(std::vector<float>(3 * n, 7.0f)), be.zeros<float>(n), be.zeros<float>(n)};
     RenderReadout readout = readout_in;
-    readout.depth_at_level = be.zeros<float>(n);
+    readout.depth_at_level = be.upload(std::vector<float>(n, -1.0f));
     RenderStats stats;
     EXPECT_OK(be->render_rays_readout(config, be.upload(params), g, rc, rays, out, readout, stats));
     Out o;
@@ -745,7 +746,12 @@ TEST(GpuCudaParity, RenderRaysReadoutMatchesGpuCpu) {
     readout.density_only = mode > 0;
     if (mode == 2) readout.stop_opacity = 0.6f;
     const Out a = run(cuda, readout), b = run(cpu, readout);
-    if (mode == 0) expect_close(a.rgb, b.rgb, 1e-4, 1.0, "readout rgb");
+    if (mode == 0) {
+      expect_close(a.rgb, b.rgb, 1e-4, 1.0, "readout rgb");
+    } else {
+      EXPECT_EQ(a.rgb, std::vector<float>(3 * n, 7.0f));  // density-only: not written
+    }
+    EXPECT_EQ(std::count(a.crossing.begin(), a.crossing.end(), -1.0f), 0);  // every ray written
     expect_close(a.depth, b.depth, 1e-4, 1.0, "readout depth");
     expect_close(a.opacity, b.opacity, 1e-4, 1.0, "readout opacity");
     // A ray whose running opacity meets the level within an ulp may cross one sample later on

@@ -1353,7 +1353,7 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
         options_.field, params_.handle, grid_, rc, rays,
         sdk::RenderOutput{want_color ? ray_rgb_.handle : BufferHandle{}, ray_depth_.handle, ray_opacity_.handle},
         readout, stats);
-    if (s.code() == sdk::StatusCode::unimplemented && first == 0) {
+    if (s.code() == sdk::StatusCode::unimplemented && first == 0) {  // later: the backend's error
       backend_reads_out_ = supported = false;
       if (host_)
         ORBEEZ_LOG(*host_, info, "compute backend has no render_rays_readout (" << s.message()
@@ -1380,8 +1380,8 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
       result.opacity.data()[p] = std::clamp(opacity[i], 0.0f, 1.0f);
       if (opacity[i] < options_.render_min_opacity) continue;
       // depth_pass' choice: the crossing where the ray reaches 1/2 (0 when the double sum of its
-      // weights just misses it), else the mean sum w t / opacity.
-      const float d = opacity[i] >= 0.5f ? level_depth[i] : depth[i] / opacity[i];
+      // weights just misses it); rays below 1/2 are below render_min_opacity here (render()).
+      const float d = level_depth[i];
       const int u = static_cast<int>(p % cam.width), v = static_cast<int>(p / cam.width);
       const double z = d / world_to_field_.scale * cam.ray_direction(Eigen::Vector2d(u, v)).z();
       if (request.max_depth <= 0 || z <= request.max_depth) result.depth.data()[p] = static_cast<float>(z);
@@ -1463,11 +1463,15 @@ Status NerfEngine::render(const sdk::RenderRequest& request, sdk::RenderResult& 
   const sdk::SE3 T_world_color = extrinsic_.color_pose(request.T_world_cam);
   if (!request.want_depth)
     return render_pass(request, color_camera(cam), T_world_color, request.want_color, false, result);
-  if (median && options_.render_in_rounds && backend_renders_ && backend_reads_out_) {
+  // render_min_opacity below 1/2 reads the mean (sum w t / opacity) where the opacity stays under
+  // 1/2, which the density pass sums in double: that case keeps the density pass.
+  if (median && options_.render_in_rounds && backend_renders_ && backend_reads_out_ &&
+      options_.render_min_opacity >= 0.5f) {
     // SDK 1.6: the median comes out of the renderer, so one camera needs one pass, and the
     // depth camera's pass is the renderer's (marched once, in rounds) instead of density_batch's.
+    // A max_depth clips the colour pass's march (render_pass) but not the depth's: two passes.
     bool supported = true;
-    const bool together = request.want_color && !separate_colour;
+    const bool together = request.want_color && !separate_colour && request.max_depth <= 0;
     ORBEEZ_RETURN_IF_ERROR(readout_pass(request, cam, request.T_world_cam, together, result, supported));
     if (supported) {
       if (request.want_color && !together)

@@ -284,10 +284,10 @@ class NerfEngine {
                             DensityBatch& out);
   // Depth and opacity of a request through its camera by density passes (median or mean).
   sdk::Status depth_pass(const sdk::RenderRequest& request, sdk::RenderResult& result);
-  // The median read-out by the backend's render_rays_readout (SDK 1.6): one pass through
-  // `camera` at `T_world_cam` gives the opacity, the depth (the crossing of 1/2, or the mean where
-  // the opacity stays below 1/2) and, with want_color, the colour; without colour it runs
-  // density-only and stops each ray at max(1/2, render_min_opacity) (depth_early_stop).
+  // The median read-out by the backend's render_rays_readout (SDK 1.6; used while
+  // render_min_opacity >= 1/2): one pass through `camera` at `T_world_cam` gives the opacity, the
+  // depth (the crossing of 1/2) and, with want_color, the colour; without colour it runs
+  // density-only and stops each ray at render_min_opacity (depth_early_stop).
   // supported: false when the backend lacks the method (nothing written then).
   sdk::Status readout_pass(const sdk::RenderRequest& request, const sdk::Camera& camera, const sdk::SE3& T_world_cam,
                            bool want_color, sdk::RenderResult& result, bool& supported);

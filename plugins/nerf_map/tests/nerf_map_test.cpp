@@ -1375,6 +1375,7 @@ TEST(NerfMapBackend, MedianDepthFromTheRendererEqualsTheDensityPass) {
     struct Out {
       RenderResult both, colour_only;
       double samples = 0;
+      std::uint64_t render_download_bytes = 0;
     } out[2];
     for (int path = 0; path < 2; ++path) {  // 0: readout (SDK 1.6), 1: density pass (SDK 1.5)
       NerfOptions o = tiny_options();
@@ -1384,14 +1385,18 @@ TEST(NerfMapBackend, MedianDepthFromTheRendererEqualsTheDensityPass) {
         o.color_intrinsics = {scene.camera.fx, scene.camera.fy, scene.camera.cx, scene.camera.cy,
                               static_cast<double>(scene.camera.width), static_cast<double>(scene.camera.height)};
       }
-      ComputeBackend& backend = path == 0 ? static_cast<ComputeBackend&>(*b.backend) : sdk15;
+      // Both through a counting proxy: the readout path must download no per-sample data.
+      orbeez::VersionedCompute sdk16(*b.backend, "gpu_cpu", ORBEEZ_SDK_VERSION_MINOR);
+      orbeez::VersionedCompute& backend = path == 0 ? sdk16 : sdk15;
       NerfEngine engine(o, backend);
       ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
       for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
       StepResult r;
       ASSERT_TRUE(engine.step(StepBudget{0, 300}, r).is_ok());
       RenderRequest request = request_for(scene.camera, scene.pose(1, 2 * n));
+      const std::uint64_t before = backend.traffic().download_bytes;
       ASSERT_TRUE(engine.render(request, out[path].both).is_ok());
+      out[path].render_download_bytes = backend.traffic().download_bytes - before;
       out[path].samples = stat_of(engine, "render_samples_per_ray");
       request.want_depth = false;
       ASSERT_TRUE(engine.render(request, out[path].colour_only).is_ok());
@@ -1430,6 +1435,10 @@ TEST(NerfMapBackend, MedianDepthFromTheRendererEqualsTheDensityPass) {
     if (!separate_colour) {
       EXPECT_GT(saturated, with_depth / 10);
     }
+    // The readout path brings back a few floats per pixel; the density pass every sample's t,
+    // dt, position and density.
+    EXPECT_LT(4 * out[0].render_download_bytes, out[1].render_download_bytes)
+        << out[0].render_download_bytes << " vs " << out[1].render_download_bytes << " bytes";
     // render_samples_per_ray counts each pass's rays: the density path renders every pixel twice.
     std::cout << "[ readout  ] field samples per rendered ray: " << out[0].samples << " readout, " << out[1].samples
               << " colour + density passes\n";
