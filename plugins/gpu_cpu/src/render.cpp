@@ -38,21 +38,6 @@ void grow(std::vector<T>& v, std::size_t n) {
 
 }  // namespace
 
-bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing) {
-  const double wi = w > 0.0f && std::isfinite(w) ? w : 0.0;
-  if (before + wi < level) {
-    before += wi;
-    return false;
-  }
-  // Inside this step the opacity is before + T (1 - (1 - alpha)^f): solve for f.
-  const double T = std::max(1.0 - before, 1e-12);
-  const double alpha = std::min(wi / T, 1.0 - 1e-12);
-  const double need = std::clamp((level - before) / T, 0.0, alpha);
-  const double f = alpha > 0.0 ? std::log1p(-need) / std::log1p(-alpha) : 0.0;
-  crossing = static_cast<float>(t - 0.5 * dt + std::clamp(f, 0.0, 1.0) * dt);
-  return true;
-}
-
 sdk::RenderStats render_rays(const FieldModel& model, const float* params, const std::uint8_t* bitfield,
                              int resolution, int cascades, const sdk::RenderConfig& config, const float* origins,
                              const float* directions, std::uint32_t ray_count, float* out_rgb, float* out_depth,
@@ -185,7 +170,7 @@ sdk::RenderStats render_rays(const FieldModel& model, const float* params, const
           st.opacity += w;
           st.T *= 1.0f - alpha;
           if (readout && !st.crossed)
-            st.crossed = opacity_crossing(st.level_opacity, w, s.t[j], s.dt[j], level, st.crossing);
+            st.crossed = sdk::opacity_crossing_step(st.level_opacity, w, s.t[j], s.dt[j], level, st.crossing);
           if (stopped(st)) break;  // the readout's early exit
         }
         if (st.T < composite.min_transmittance || stopped(st) || march_done(march, st.t, st.t1, st.n)) {

@@ -48,9 +48,4 @@ sdk::RenderStats render_rays(const FieldModel& model, const float* params, const
                              float* opacity, RenderScratch& scratch, ThreadPool& pool,
                              const sdk::RenderReadout* readout = nullptr, float* depth_at_level = nullptr);
 
-// The crossing of `level` by one more sample of weight w at (t, dt), given the double sum of the
-// clean weights before it (compute_backend.h, RenderReadout::depth_at_level): true and the
-// distance when this sample crosses; false (and `before` grown by the clean weight) otherwise.
-bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing);
-
 }  // namespace orbeez::gpu_cpu

@@ -882,7 +882,8 @@ __device__ bool readout_stopped(const RenderRay& st, const ReadoutArgs& ro) {
   return st.opacity >= ro.stop_opacity && (st.crossed || ro.level > ro.stop_opacity);
 }
 
-// gpu_cpu's opacity_crossing (render.cpp), operation for operation in double.
+// The SDK's opacity_crossing_step (compute_backend.h; gpu_cpu and nerf_map call it), operation
+// for operation in double: a device copy, since the SDK header is host code.
 __device__ bool opacity_crossing(double& before, float w, float t, float dt, float level, float& crossing) {
   const double wi = w > 0.0f && isfinite(w) ? static_cast<double>(w) : 0.0;
   if (before + wi < level) {

@@ -1321,10 +1321,8 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
   const std::size_t pixels = static_cast<std::size_t>(cam.width) * cam.height;
   const sdk::RayFrame frame = make_ray_frame(cam, T_world_cam, world_to_field_);
   sdk::RenderConfig rc;
+  // To the grid's end, as density_batch: render() sends no max_depth request down this path.
   rc.march = march_config(false);
-  // As render_pass (colour) and density_batch (depth only, which marches to the grid's end).
-  if (want_color && request.max_depth > 0)
-    rc.march.t_far = static_cast<float>(request.max_depth * world_to_field_.scale * 2.0);
   std::copy(options_.background.begin(), options_.background.end(), rc.composite.background);
   sdk::RenderReadout readout;
   readout.level = 0.5f;
@@ -1334,13 +1332,12 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
   readout.stop_opacity =
       !want_color && options_.depth_early_stop ? std::max(0.5f, options_.render_min_opacity) : 2.0f;
   const std::uint32_t chunk = std::max<std::uint32_t>(1, options_.render_chunk);
-  std::vector<float> rgb, depth, level_depth, opacity;
+  std::vector<float> rgb, level_depth, opacity;
   for (std::size_t first = 0; first < pixels;) {
     if (host_ && host_->stop_requested()) return Status::cancelled("nerf_map: render cancelled");
     const auto n = static_cast<std::uint32_t>(std::min<std::size_t>(chunk, pixels - first));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_origins_, n * 12ull));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_directions_, n * 12ull));
-    ORBEEZ_RETURN_IF_ERROR(ensure(ray_depth_, n * 4ull));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_opacity_, n * 4ull));
     ORBEEZ_RETURN_IF_ERROR(ensure(ray_level_depth_, n * 4ull));
     if (want_color) ORBEEZ_RETURN_IF_ERROR(ensure(ray_rgb_, n * 12ull));
@@ -1351,7 +1348,7 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
     sdk::RenderStats stats;
     const Status s = backend_.render_rays_readout(
         options_.field, params_.handle, grid_, rc, rays,
-        sdk::RenderOutput{want_color ? ray_rgb_.handle : BufferHandle{}, ray_depth_.handle, ray_opacity_.handle},
+        sdk::RenderOutput{want_color ? ray_rgb_.handle : BufferHandle{}, BufferHandle{}, ray_opacity_.handle},
         readout, stats);
     if (s.code() == sdk::StatusCode::unimplemented && first == 0) {  // later: the backend's error
       backend_reads_out_ = supported = false;
@@ -1363,10 +1360,8 @@ Status NerfEngine::readout_pass(const sdk::RenderRequest& request, const sdk::Ca
     ORBEEZ_RETURN_IF_ERROR(s);
     render_samples_ += stats.samples;
     render_rays_ += n;
-    depth.resize(n);
     level_depth.resize(n);
     opacity.resize(n);
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_depth_.handle, 0, depth.data(), n * 4ull));
     ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_level_depth_.handle, 0, level_depth.data(), n * 4ull));
     ORBEEZ_RETURN_IF_ERROR(backend_.download(ray_opacity_.handle, 0, opacity.data(), n * 4ull));
     if (want_color) {

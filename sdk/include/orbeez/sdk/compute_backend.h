@@ -378,6 +378,25 @@ struct RenderReadout {
   float stop_opacity = 2.0f;
 };
 
+// The crossing arithmetic of RenderReadout::depth_at_level, one sample at a time, for backends
+// and maps to share: `before` is the double sum of the clean (finite, > 0) weights of the ray's
+// earlier samples. When this sample (weight w at t, step dt) brings it to `level`, returns true
+// with the crossing distance; otherwise adds its clean weight to `before` and returns false.
+inline bool opacity_crossing_step(double& before, float w, float t, float dt, float level, float& crossing) {
+  const double wi = w > 0.0f && std::isfinite(w) ? w : 0.0;
+  if (before + wi < level) {
+    before += wi;
+    return false;
+  }
+  // Inside this step the opacity is before + T (1 - (1 - alpha)^f): solve for f in [0, 1].
+  const double T = std::fmax(1.0 - before, 1e-12);
+  const double alpha = std::fmin(wi / T, 1.0 - 1e-12);
+  const double need = std::fmin(std::fmax((level - before) / T, 0.0), alpha);
+  const double f = alpha > 0.0 ? std::log1p(-need) / std::log1p(-alpha) : 0.0;
+  crossing = static_cast<float>(t - 0.5 * dt + std::fmin(std::fmax(f, 0.0), 1.0) * dt);
+  return true;
+}
+
 // ---- Input gradients for photometric pose refinement (field_backward_inputs, ray_gradients) ----
 
 // Gradients of the loss with respect to the field's inputs (written, not added), from the same
