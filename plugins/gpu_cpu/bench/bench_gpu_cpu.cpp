@@ -228,7 +228,7 @@ sdk::RayFrame look_at_frame(float angle, std::uint32_t w, std::uint32_t h) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  int threads = 2, repeats = 5;
+  int threads = 2, repeats = 5, log2_table = 19;
   std::uint32_t samples = 1 << 17, rays = 4096;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
@@ -240,16 +240,20 @@ int main(int argc, char** argv) {
       rays = static_cast<std::uint32_t>(std::atol(argv[i + 1]));
     else if (a == "--repeats")
       repeats = std::atoi(argv[i + 1]);
+    else if (a == "--log2-table")
+      log2_table = std::atoi(argv[i + 1]);
     else {
       std::fprintf(
           stderr,
-          "unknown option %s\nusage: bench_gpu_cpu [--threads N] [--samples N] [--rays N] [--repeats N]\n",
+          "unknown option %s\nusage: bench_gpu_cpu [--threads N] [--samples N] [--rays N] [--repeats N] "
+          "[--log2-table N]\n",
           argv[i]);
       return 2;
     }
   }
   core::ThreadPool pool(threads);
-  const sdk::FieldConfig config;  // 16 levels x 2 features, T = 2^19, 64-wide MLPs
+  sdk::FieldConfig config;  // 16 levels x 2 features, T = 2^19 unless --log2-table, 64-wide MLPs
+  config.grid.log2_table_size = log2_table;
   const core::FieldModel model = core::make_field_model(config);
   std::vector<float> params(model.layout.total), grads(model.layout.total, 0.0f);
   core::field_init(model, params.data(), 1, pool);
@@ -406,8 +410,8 @@ int main(int argc, char** argv) {
   const double t_opaque_reference = render_reference(opaque, opaque_reference_samples);
   const double t_opaque_rounds = render_in_rounds(opaque, opaque_stats);
 
-  std::printf("bench_gpu_cpu: %d threads, ISA %s, %u samples, field 16x2^19 + 64-wide MLPs, best of %d\n",
-              threads, core::simd::active_isa(), samples, repeats);
+  std::printf("bench_gpu_cpu: %d threads, ISA %s, %u samples, field 16x2^%d + 64-wide MLPs, best of %d\n",
+              threads, core::simd::active_isa(), samples, log2_table, repeats);
   std::printf("| measurement | value |\n|---|---|\n");
   std::printf("| FMA peak (measured, %d threads) | %.1f GFLOP/s |\n", threads, peak);
   std::printf("| MLP FLOPs per sample, fwd+bwd | %.1f k |\n", mlp_flops * 1e-3);
