@@ -3,7 +3,7 @@
 # the plugin and the tests.
 add_library(nerf_map_core STATIC src/field_space.cpp src/ray_frames.cpp src/snapshot.cpp src/nerf_engine.cpp src/depth_readout.cpp
   src/pose_refinement.cpp src/distortion_loss.cpp src/color_extrinsic.cpp src/keyframe_exposure.cpp
-  src/opacity_prior.cpp src/near_gradient_scale.cpp)
+  src/opacity_prior.cpp src/near_gradient_scale.cpp src/mesh.cpp)
 target_include_directories(nerf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(nerf_map_core PUBLIC orbeez::sdk)
 target_compile_features(nerf_map_core PUBLIC cxx_std_17)
@@ -49,6 +49,15 @@ if(ORBEEZ_BUILD_TESTS)
   target_include_directories(nerf_pose_refinement PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
   target_link_libraries(nerf_pose_refinement PRIVATE nerf_map_core orbeez::dataset orbeez::host)
   set_target_properties(nerf_pose_refinement PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()
+
+# A saved map meshed again at other iso-surface settings (README's mesh table).
+if(ORBEEZ_BUILD_TESTS)
+  add_executable(nerf_mesh bench/nerf_mesh.cpp)
+  target_compile_options(nerf_mesh PRIVATE ${ORBEEZ_WARNINGS})
+  target_include_directories(nerf_mesh PRIVATE ${CMAKE_SOURCE_DIR}/tests/support)
+  target_link_libraries(nerf_mesh PRIVATE nerf_map_core orbeez::host)
+  set_target_properties(nerf_mesh PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
 
 # Depth read-outs of a saved map against ground-truth depth, pixel by pixel (README's diagnosis).

@@ -2,7 +2,7 @@
 # SDK + OpenVDB + Eigen only) so the plugin, the tests and the benchmark share one build of it.
 find_package(OpenVDB REQUIRED)  # Debian's FindOpenVDB.cmake (top-level CMAKE_MODULE_PATH); pulls TBB, Boost
 
-add_library(tsdf_map_core STATIC src/tsdf_volume.cpp src/ply.cpp)
+add_library(tsdf_map_core STATIC src/tsdf_volume.cpp)
 target_include_directories(tsdf_map_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(tsdf_map_core PUBLIC orbeez::sdk OpenVDB::openvdb)
 # OpenVDB's and TBB's headers do not build cleanly under -Wpedantic -Werror: mark them SYSTEM.

@@ -1,11 +1,12 @@
-// The SDK's atomic file writer and point-cloud PLY (orbeez/sdk/file_io.h), shared by the host and
-// the plugins.
+// The SDK's atomic file writer and point-cloud and mesh PLYs (orbeez/sdk/file_io.h), shared by
+// the host and the plugins.
 #include "orbeez/sdk/file_io.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -146,6 +147,55 @@ TEST(SdkFileIo, PointCloudPlyLaysOutPositionsNormalsColoursAndDropsNonFinitePoin
   EXPECT_EQ(plain.properties, (std::vector<std::string>{"x", "y", "z"}));
   EXPECT_TRUE(plain.comment.empty());
   EXPECT_EQ(plain.body.size(), 2u * 3 * sizeof(float));
+  fs::remove_all(dir);
+}
+
+TEST(SdkFileIo, MeshPlyLaysOutVerticesColoursAndFacesAndRefusesBrokenMeshes) {
+  const fs::path dir = scratch("mesh");
+  sdk::TriangleMesh mesh;
+  mesh.vertices = {{0.f, 0.f, 0.f}, {1.f, 0.f, 0.f}, {0.f, 1.f, 0.f}, {0.f, 0.f, 1.f}};
+  mesh.colors = {{{1, 2, 3}}, {{40, 50, 60}}, {{7, 8, 9}}, {{10, 11, 12}}};
+  mesh.triangles = {{{0, 2, 1}}, {{0, 1, 3}}};
+  const std::string path = (dir / "mesh.ply").string();
+  ASSERT_TRUE(sdk::write_mesh_ply(path, mesh, "test mesh").is_ok());
+  const std::string header =
+      "ply\nformat binary_little_endian 1.0\ncomment test mesh\nelement vertex 4\nproperty float x\n"
+      "property float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
+      "element face 2\nproperty list uchar int vertex_indices\nend_header\n";
+  const std::string bytes = read_all(path);
+  ASSERT_EQ(bytes.substr(0, header.size()), header);
+  const std::string body = bytes.substr(header.size());
+  ASSERT_EQ(body.size(), 4u * 15 + 2u * 13);
+  float x = 0;
+  std::memcpy(&x, body.data() + 15, sizeof(x));  // the second vertex
+  EXPECT_EQ(x, 1.f);
+  EXPECT_EQ(static_cast<unsigned char>(body[15 + 12]), 40);
+  EXPECT_EQ(static_cast<unsigned char>(body[60]), 3) << "a face is a count then three ints";
+  std::int32_t face[3];
+  std::memcpy(face, body.data() + 61, sizeof(face));
+  EXPECT_EQ(face[0], 0);
+  EXPECT_EQ(face[1], 2);
+  EXPECT_EQ(face[2], 1);
+  // Colours of another count than the vertices are left out.
+  mesh.colors.pop_back();
+  ASSERT_TRUE(sdk::write_mesh_ply(path, mesh).is_ok());
+  const std::string plain = read_all(path);
+  EXPECT_EQ(plain.find("red"), std::string::npos);
+  EXPECT_EQ(plain.find("comment"), std::string::npos);
+  EXPECT_EQ(plain.size() - (plain.find("end_header\n") + 11), 4u * 12 + 2u * 13);
+  // A triangle past the vertices or a non-finite vertex: refused, the file there is kept.
+  sdk::TriangleMesh broken = mesh;
+  broken.triangles.push_back({{0, 1, 4}});
+  sdk::Status s = sdk::write_mesh_ply(path, broken);
+  EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("past its vertices"), std::string::npos) << s.message();
+  broken = mesh;
+  broken.vertices[2].y() = std::numeric_limits<float>::infinity();
+  s = sdk::write_mesh_ply(path, broken);
+  EXPECT_EQ(s.code(), sdk::StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("non-finite vertex"), std::string::npos) << s.message();
+  EXPECT_EQ(read_all(path), plain);
+  EXPECT_TRUE(only_file_is(dir, "mesh.ply"));
   fs::remove_all(dir);
 }
 

@@ -1,9 +1,10 @@
-// Accuracy of a dense cloud (a run's dense.ply) against the surface a dataset's ground-truth depth
-// saw: the fraction of points within `radius` metres of a back-projected GT depth pixel of every
-// `stride`-th frame (every 2nd pixel). The bar for the NeRF's ray-casting triangulation
-// on 7-Scenes: >= 80 % within 5 cm.
+// Accuracy of a dense cloud (a run's dense.ply) or of a mesh's vertices (mesh.ply) against the
+// surface a dataset's ground-truth depth saw: the fraction of points within `radius` metres of a
+// back-projected GT depth pixel of every `stride`-th frame (every 2nd pixel). The bar for
+// the NeRF's ray-casting triangulation on 7-Scenes: >= 80 % within 5 cm. Also the completeness:
+// the fraction of those GT pixels within `radius` of a point (a vertex, for a mesh).
 //
-//   nerf_cloud_accuracy DENSE.ply DATASET_DIR [--format 7scenes] [--radius 0.05] [--stride 5]
+//   nerf_cloud_accuracy DENSE_OR_MESH.ply DATASET_DIR [--format 7scenes] [--radius 0.05] [--stride 5]
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -57,7 +58,7 @@ bool read_ply(const std::string& path, std::vector<Eigen::Vector3f>& points, std
     error = "cannot open " + path;
     return false;
   }
-  std::string line;
+  std::string line, element;
   std::size_t count = 0, stride = 0;
   bool binary = false;
   while (std::getline(in, line)) {
@@ -66,10 +67,11 @@ bool read_ply(const std::string& path, std::vector<Eigen::Vector3f>& points, std
     ss >> word;
     if (word == "format") binary = line.find("binary_little_endian") != std::string::npos;
     if (word == "element") {
-      std::string what;
-      ss >> what >> count;
+      ss >> element;
+      if (element == "vertex") ss >> count;
     }
-    if (word == "property") {
+    // The vertex element comes first; later elements (a mesh's faces) are not read.
+    if (word == "property" && element == "vertex") {
       std::string type;
       ss >> type;
       stride += type == "float" ? 4 : type == "uchar" ? 1 : 0;
@@ -121,8 +123,9 @@ int main(int argc, char** argv) {
   try {
     options.stride = stride;
     const auto dataset = orbeez::open_dataset(options);
-    SurfaceHash surface(radius);
-    std::size_t frames = 0;
+    SurfaceHash surface(radius), cloud(radius);
+    for (const auto& p : points) cloud.insert(p);
+    std::size_t frames = 0, truth_pixels = 0, truth_covered = 0;
     for (std::size_t i = 0; i < dataset->size(); ++i) {
       const orbeez::LoadedFrame f = dataset->load(i);
       if (!f.T_world_cam_gt || f.depth.empty()) continue;
@@ -131,13 +134,19 @@ int main(int argc, char** argv) {
         for (int u = 0; u < f.depth.width(); u += 2) {
           const float d = f.depth.at(u, v);
           if (d <= 0) continue;
-          surface.insert((*f.T_world_cam_gt * dataset->camera().unproject(Eigen::Vector2d(u, v), d)).cast<float>());
+          const Eigen::Vector3f p =
+              (*f.T_world_cam_gt * dataset->camera().unproject(Eigen::Vector2d(u, v), d)).cast<float>();
+          surface.insert(p);
+          ++truth_pixels;
+          truth_covered += cloud.within(p);
         }
     }
     std::size_t near = 0;
     for (const auto& p : points) near += surface.within(p);
     std::printf("%zu points, %zu within %.3f m of the GT-depth surface of %zu frames: %.1f %%\n", points.size(), near,
                 radius, frames, points.empty() ? 0.0 : 100.0 * static_cast<double>(near) / points.size());
+    std::printf("completeness: %zu of %zu GT-depth pixels within %.3f m of a point: %.1f %%\n", truth_covered,
+                truth_pixels, radius, truth_pixels ? 100.0 * static_cast<double>(truth_covered) / truth_pixels : 0.0);
   } catch (const std::exception& e) {
     std::cerr << "error: " << e.what() << "\n";
     return 2;

@@ -16,6 +16,7 @@
 #include "depth_readout.h"
 #include "field_space.h"
 #include "keyframe_exposure.h"
+#include "mesh.h"
 #include "opacity_prior.h"
 #include "orbeez/sdk/compute_backend.h"
 #include "orbeez/sdk/map.h"
@@ -118,6 +119,13 @@ struct NerfOptions {
   double clip_margin = 0.3;
   double clip_quantile = 0.005;
   bool save_optimizer = true;
+  // save() also writes mesh.ply (export_mesh): the density's iso-surface at
+  // sigma = mesh_threshold / min_step (opacity per minimal step, as occupancy_threshold), on a
+  // lattice of mesh_resolution steps across the field cube (a multiple of grid_resolution), inside
+  // the ray-casting triangulation's surface cells grown by one.
+  bool save_mesh = true;
+  int mesh_resolution = 256;
+  float mesh_threshold = 0.03f;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
   // A shared colour-camera extrinsic T_depth_color learned from the photometric loss
@@ -149,6 +157,9 @@ class NerfEngine {
   // exposure correction of `timestamp` (KeyframeExposure::at_time); depth and opacity unchanged.
   sdk::Status render_at_time(const sdk::RenderRequest& request, double timestamp, sdk::RenderResult& result);
   sdk::Status export_points(sdk::PointCloud& cloud);
+  // The field's surface as a mesh (mesh.h), world frame, coloured by the colour net seen along
+  // each vertex's inward normal (a camera facing the surface). Empty before the first step.
+  sdk::Status export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats = nullptr);
   sdk::Status save(const std::string& dir);
   sdk::Status load(const std::string& dir);
   sdk::Status stats(sdk::MapStats& stats) const;

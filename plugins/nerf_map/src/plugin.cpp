@@ -128,6 +128,12 @@ class NerfMap : public Map {
         if (!(std::isfinite(v) && v > 0)) return bad("color_intrinsics", "values must be finite and > 0");
     }
     o.save_optimizer = params.get_bool("save_optimizer");
+    o.save_mesh = params.get_bool("save_mesh");
+    o.mesh_resolution = static_cast<int>(params.get_int("mesh_resolution"));
+    o.mesh_threshold = static_cast<float>(params.get_real("mesh_threshold"));
+    if (o.mesh_resolution % o.grid_resolution != 0)
+      return bad("mesh_resolution", "must be a multiple of grid_resolution (" + std::to_string(o.grid_resolution) +
+                                        "), got " + std::to_string(o.mesh_resolution));
     // Photometric pose refinement (the ablation's L_rpj + L_pht; pose_refinement.h).
     o.pose_refinement.enabled = params.get_bool("pose_refinement");
     o.pose_refinement.rotation_lr = params.get_real("pose_refinement_rotation_lr");
@@ -321,6 +327,12 @@ const ParamSpec kParams[] = {
      "colour camera [fx, fy, cx, cy, width, height] when the colour images are not registered to the dataset camera "
      "(7-Scenes: the given camera is the depth sensor's); empty = the keyframe camera"},
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
+    {"save_mesh", ParamType::boolean, "true",
+     "save() also writes mesh.ply: the density's iso-surface by marching tetrahedra, vertex colours from the colour net"},
+    {"mesh_resolution", ParamType::integer, "256",
+     "mesh lattice steps across the field cube (a multiple of grid_resolution)", 8, 4096},
+    {"mesh_threshold", ParamType::real, "0.03",
+     "mesh iso-surface: density as opacity per minimal step (sigma = this / min_step, as occupancy_threshold)", 1e-6, 1e6},
     {"pose_refinement", ParamType::boolean, "false",
      "photometric pose refinement: keyframe poses also optimised by the NeRF colour loss (paper ablation L_rpj + "
      "L_pht; off = poses from the front end / bundle adjustment only, as the paper)"},

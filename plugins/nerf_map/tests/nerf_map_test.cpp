@@ -24,6 +24,7 @@
 #include "depth_readout.h"
 #include "distortion_loss.h"
 #include "field_space.h"
+#include "mesh.h"
 #include "near_gradient_scale.h"
 #include "nerf_engine.h"
 #include "opacity_prior.h"
@@ -61,6 +62,202 @@ std::string temp_dir(const std::string& name) { return ::orbeez::test::make_temp
 std::string data_dir() {
   const char* env = std::getenv("ORBEEZ_DATA_DIR");
   return env && *env ? env : ORBEEZ_DEFAULT_DATA_DIR;
+}
+
+// Vertices and triangles of a binary little-endian PLY as sdk::write_mesh_ply writes it
+// (float x y z, optional uchar rgb, uchar-counted int faces).
+bool read_mesh_ply(const std::string& path, TriangleMesh& mesh) {
+  std::ifstream in(path, std::ios::binary);
+  std::string line;
+  std::size_t vertices = 0, faces = 0;
+  bool colors = false;
+  while (std::getline(in, line) && line != "end_header") {
+    std::istringstream words(line);
+    std::string a, b, c;
+    words >> a >> b >> c;
+    if (a == "element" && b == "vertex") vertices = std::stoul(c);
+    if (a == "element" && b == "face") faces = std::stoul(c);
+    if (a == "property" && c == "red") colors = true;
+  }
+  if (!in) return false;
+  mesh = TriangleMesh{};
+  for (std::size_t i = 0; i < vertices; ++i) {
+    Eigen::Vector3f v;
+    in.read(reinterpret_cast<char*>(v.data()), 12);
+    mesh.vertices.push_back(v);
+    if (colors) {
+      std::array<std::uint8_t, 3> rgb{};
+      in.read(reinterpret_cast<char*>(rgb.data()), 3);
+      mesh.colors.push_back(rgb);
+    }
+  }
+  for (std::size_t i = 0; i < faces; ++i) {
+    std::uint8_t count = 0;
+    std::int32_t index[3] = {0, 0, 0};
+    in.read(reinterpret_cast<char*>(&count), 1);
+    if (count != 3) return false;
+    in.read(reinterpret_cast<char*>(index), 12);
+    mesh.triangles.push_back({static_cast<std::uint32_t>(index[0]), static_cast<std::uint32_t>(index[1]),
+                              static_cast<std::uint32_t>(index[2])});
+  }
+  return static_cast<bool>(in);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Iso-surface (mesh.h)
+
+// A sphere as a density that grows linearly inward (sigma = k (r - |p - c|)): the iso-surface
+// at 0 is the sphere, and linear interpolation along an edge of length L misses it by at most
+// L^2 / (8 r).
+struct SphereDensity {
+  Eigen::Vector3f centre{0.5f, 0.45f, 0.52f};
+  float radius = 0.3f;
+  int calls = 0;
+  Status operator()(const std::vector<float>& positions, std::vector<float>& density) {
+    ++calls;
+    density.resize(positions.size() / 3);
+    for (std::size_t i = 0; i < density.size(); ++i)
+      density[i] =
+          1000.0f * (radius - (Eigen::Vector3f(positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]) - centre).norm());
+    return Status::ok();
+  }
+};
+
+TEST(IsoSurface, SphereIsClosedOrientedOutwardAndOnTheSurface) {
+  SphereDensity sphere;
+  IsoSurfaceLattice lattice;
+  lattice.grid_resolution = 16;
+  lattice.cells_per_axis = 64;
+  lattice.threshold = 0.0f;
+  lattice.query_chunk = 5000;  // many chunks
+  // The cells the sphere passes through, as an occupancy bitfield, grown by one.
+  const int R = lattice.grid_resolution;
+  std::vector<std::uint8_t> bits(R * R * R / 8, 0);
+  for (int i = 0; i < R * R * R; ++i) {
+    const Eigen::Vector3f centre((i % R + 0.5f) / R, ((i / R) % R + 0.5f) / R, (i / R / R + 0.5f) / R);
+    if (std::abs((centre - sphere.centre).norm() - sphere.radius) < 0.5f * std::sqrt(3.0f) / R)
+      bits[i / 8] |= static_cast<std::uint8_t>(1u << (i % 8));
+  }
+  const std::vector<std::uint32_t> cells = cells_grown(bits, R, 1);
+  ASSERT_TRUE(std::is_sorted(cells.begin(), cells.end()));
+  TriangleMesh mesh;
+  std::vector<Eigen::Vector3f> normals;
+  IsoSurfaceStats stats;
+  const DensityQuery query = [&](const std::vector<float>& p, std::vector<float>& d) { return sphere(p, d); };
+  ASSERT_TRUE(extract_iso_surface(cells, lattice, query, mesh, normals, &stats).is_ok());
+  EXPECT_EQ(stats.cells, cells.size());
+  EXPECT_EQ(stats.density_queries, cells.size() * 125u);  // (64 / 16 + 1)^3 per cell
+  EXPECT_EQ(sphere.calls, static_cast<int>((stats.density_queries + 4999) / 5000));
+  ASSERT_GT(mesh.triangles.size(), 1000u);
+  ASSERT_EQ(normals.size(), mesh.vertices.size());
+
+  // On the sphere: the longest tetrahedron edge is the cube diagonal sqrt(3) / 64.
+  const float h = 1.0f / 64.0f, bound = 3.0f * h * h / (8.0f * sphere.radius);
+  float worst = 0.0f;
+  for (const auto& v : mesh.vertices) worst = std::max(worst, std::abs((v - sphere.centre).norm() - sphere.radius));
+  EXPECT_LT(worst, bound) << "worst radial error " << worst;
+  // Oriented outward: every triangle's normal and every vertex normal point away from the centre.
+  std::size_t inward_triangles = 0, bad_normals = 0;
+  for (const auto& t : mesh.triangles) {
+    const Eigen::Vector3f n = (mesh.vertices[t[1]] - mesh.vertices[t[0]]).cross(mesh.vertices[t[2]] - mesh.vertices[t[0]]);
+    const Eigen::Vector3f mid = (mesh.vertices[t[0]] + mesh.vertices[t[1]] + mesh.vertices[t[2]]) / 3.0f;
+    inward_triangles += n.dot(mid - sphere.centre) <= 0.0f;
+  }
+  for (std::size_t i = 0; i < normals.size(); ++i)
+    bad_normals += !(normals[i].dot((mesh.vertices[i] - sphere.centre).normalized()) > 0.99f);
+  EXPECT_EQ(inward_triangles, 0u);
+  EXPECT_EQ(bad_normals, 0u);
+  // Closed, consistently wound 2-manifold: every directed edge once and its reverse once, no
+  // vertex unused, Euler characteristic V - E + F = 2 (a sphere).
+  std::map<std::pair<std::uint32_t, std::uint32_t>, int> directed;
+  std::vector<int> used(mesh.vertices.size(), 0);
+  for (const auto& t : mesh.triangles)
+    for (int k = 0; k < 3; ++k) {
+      ++directed[{t[k], t[(k + 1) % 3]}];
+      used[t[k]] = 1;
+    }
+  std::size_t unmatched = 0;
+  for (const auto& [edge, count] : directed) {
+    const auto reverse = directed.find({edge.second, edge.first});
+    unmatched += count != 1 || reverse == directed.end() || reverse->second != 1;
+  }
+  EXPECT_EQ(unmatched, 0u);
+  EXPECT_EQ(std::count(used.begin(), used.end(), 0), 0);
+  const long euler = static_cast<long>(mesh.vertices.size()) - static_cast<long>(directed.size() / 2) +
+                     static_cast<long>(mesh.triangles.size());
+  EXPECT_EQ(euler, 2);
+
+  // The cell order does not matter (repeats neither); every cell gives the same mesh.
+  std::vector<std::uint32_t> shuffled(cells);
+  shuffled.insert(shuffled.end(), cells.begin(), cells.begin() + 10);
+  std::shuffle(shuffled.begin(), shuffled.end(), std::mt19937(3));
+  TriangleMesh again;
+  std::vector<Eigen::Vector3f> again_normals;
+  ASSERT_TRUE(extract_iso_surface(shuffled, lattice, query, again, again_normals).is_ok());
+  ASSERT_EQ(again.vertices.size(), mesh.vertices.size());
+  EXPECT_EQ(0, std::memcmp(again.vertices.data(), mesh.vertices.data(), mesh.vertices.size() * sizeof(Eigen::Vector3f)));
+  EXPECT_EQ(again.triangles, mesh.triangles);
+  std::vector<std::uint32_t> all(R * R * R);
+  std::iota(all.begin(), all.end(), 0u);
+  TriangleMesh full;
+  ASSERT_TRUE(extract_iso_surface(all, lattice, query, full, again_normals).is_ok());
+  EXPECT_EQ(full.vertices.size(), mesh.vertices.size());
+  EXPECT_EQ(full.triangles.size(), mesh.triangles.size());
+
+  // Written and read back through the SDK's PLY writer.
+  const std::string dir = temp_dir("iso_sphere");
+  mesh.colors.assign(mesh.vertices.size(), {200, 100, 50});
+  ASSERT_TRUE(write_mesh_ply(dir + "/mesh.ply", mesh, "test sphere").is_ok());
+  TriangleMesh read;
+  ASSERT_TRUE(read_mesh_ply(dir + "/mesh.ply", read));
+  EXPECT_EQ(read.triangles, mesh.triangles);
+  ASSERT_EQ(read.colors.size(), mesh.vertices.size());
+  EXPECT_EQ(read.colors[7][1], 100);
+  fs::remove_all(dir);
+}
+
+TEST(IsoSurface, EmptyInputAndBadLatticesAreNamed) {
+  SphereDensity sphere;
+  const DensityQuery query = [&](const std::vector<float>& p, std::vector<float>& d) { return sphere(p, d); };
+  IsoSurfaceLattice lattice;
+  lattice.grid_resolution = 16;
+  lattice.cells_per_axis = 32;
+  TriangleMesh mesh;
+  std::vector<Eigen::Vector3f> normals;
+  ASSERT_TRUE(extract_iso_surface({}, lattice, query, mesh, normals).is_ok());
+  EXPECT_TRUE(mesh.vertices.empty());
+  EXPECT_EQ(sphere.calls, 0);
+  // A cell wholly inside or outside the sphere has no surface.
+  ASSERT_TRUE(extract_iso_surface({8 + 16 * (8 + 16 * 8)}, lattice, query, mesh, normals).is_ok());
+  EXPECT_TRUE(mesh.triangles.empty());
+  lattice.cells_per_axis = 40;
+  Status s = extract_iso_surface({0}, lattice, query, mesh, normals);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("multiple of the occupancy grid"), std::string::npos) << s.message();
+  lattice.cells_per_axis = 32;
+  s = extract_iso_surface({16 * 16 * 16}, lattice, query, mesh, normals);
+  EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+  EXPECT_NE(s.message().find("outside cascade 0"), std::string::npos) << s.message();
+  const DensityQuery short_query = [](const std::vector<float>&, std::vector<float>& d) {
+    d.assign(3, 0.0f);
+    return Status::ok();
+  };
+  s = extract_iso_surface({0}, lattice, short_query, mesh, normals);
+  EXPECT_EQ(s.code(), StatusCode::internal);
+  const DensityQuery failing = [](const std::vector<float>&, std::vector<float>&) {
+    return Status::unavailable("backend gone");
+  };
+  EXPECT_EQ(extract_iso_surface({0}, lattice, failing, mesh, normals).code(), StatusCode::unavailable);
+  // A mesh the PLY writer cannot write is refused before anything is written.
+  TriangleMesh broken;
+  broken.vertices = {Eigen::Vector3f(0, 0, 0), Eigen::Vector3f(1, 0, 0)};
+  broken.triangles = {{0, 1, 2}};
+  const std::string dir = temp_dir("iso_bad");
+  EXPECT_EQ(write_mesh_ply(dir + "/m.ply", broken).code(), StatusCode::invalid_argument);
+  broken.vertices.push_back(Eigen::Vector3f(0, std::nanf(""), 0));
+  EXPECT_EQ(write_mesh_ply(dir + "/m.ply", broken).code(), StatusCode::invalid_argument);
+  EXPECT_FALSE(fs::exists(dir + "/m.ply"));
+  fs::remove_all(dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1121,6 +1318,18 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
 
   // Snapshot: a fresh map loading it renders bit for bit the same.
   ASSERT_TRUE(map->save(dir).is_ok());
+  // ... and save() wrote the field's surface as a mesh (mesh.h) in the triangulation's surface
+  // cells (4.5 cm, grown by one): most of it on the plane. The rest is the young field's fog
+  // near the plane (800 steps of a 8-level field), which the median depth looks through.
+  TriangleMesh mesh;
+  ASSERT_TRUE(read_mesh_ply(dir + "/mesh.ply", mesh));
+  ASSERT_GT(mesh.triangles.size(), 100u);
+  ASSERT_EQ(mesh.colors.size(), mesh.vertices.size());
+  std::size_t mesh_near = 0;
+  for (const auto& v : mesh.vertices) mesh_near += std::abs(v.z() - scene.plane_z) < 0.05;
+  std::cout << "[ plane    ] mesh " << mesh.vertices.size() << " vertices, " << mesh.triangles.size() << " triangles, "
+            << 100.0 * mesh_near / mesh.vertices.size() << "% within 5 cm of the plane\n";
+  EXPECT_GT(static_cast<double>(mesh_near) / mesh.vertices.size(), 0.6);
   TestHost host2(b.backend.get(), dir);
   MapPtr loaded = make_map(host2, params);
   ASSERT_TRUE(loaded->load(dir).is_ok());

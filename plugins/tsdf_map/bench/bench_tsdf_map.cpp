@@ -242,7 +242,7 @@ int main(int argc, char** argv) {
   const tsdf::Mesh mesh = volume.extract_mesh();
   const double mesh_ms = ms_since(t0);
   if (!mesh_path.empty()) {
-    const sdk::Status s = tsdf::write_mesh_ply(mesh_path, mesh);
+    const sdk::Status s = sdk::write_mesh_ply(mesh_path, mesh, tsdf::kMeshComment);
     if (!s.is_ok()) std::fprintf(stderr, "warning: %s\n", s.to_string().c_str());
   }
 

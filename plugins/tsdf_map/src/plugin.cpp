@@ -175,7 +175,7 @@ class TsdfMap : public Map {
       const orbeez::tsdf::Mesh mesh = volume_->extract_mesh();
       mesh_ms_ = 1000.0 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       mesh_vertices_ = mesh.vertices.size();
-      ORBEEZ_RETURN_IF_ERROR(orbeez::tsdf::write_mesh_ply(dir + "/mesh.ply", mesh));
+      ORBEEZ_RETURN_IF_ERROR(orbeez::sdk::write_mesh_ply(dir + "/mesh.ply", mesh, orbeez::tsdf::kMeshComment));
       ORBEEZ_LOG(*host_, info,
                  "mesh.ply: " << mesh.vertices.size() << " vertices, " << mesh.triangles.size()
                               << " triangles in " << mesh_ms_ << " ms");

@@ -26,6 +26,7 @@
 
 #include "orbeez/sdk/camera.h"
 #include "orbeez/sdk/data.h"
+#include "orbeez/sdk/file_io.h"
 #include "orbeez/sdk/image.h"
 #include "orbeez/sdk/status.h"
 #include "vdb.h"
@@ -79,11 +80,9 @@ struct IntegrateStats {
   double ms_find = 0, ms_allocate = 0, ms_update = 0, ms_prune = 0;  // phase timings
 };
 
-struct Mesh {
-  std::vector<Eigen::Vector3f> vertices;                // world, metres
-  std::vector<std::array<std::uint8_t, 3>> colors;      // one per vertex
-  std::vector<std::array<std::uint32_t, 3>> triangles;  // indices into vertices
-};
+// World frame, metres; one colour per vertex; written with sdk::write_mesh_ply.
+using Mesh = sdk::TriangleMesh;
+inline constexpr const char* kMeshComment = "orbeez tsdf_map mesh, world frame, metres";
 
 class TsdfVolume {
  public:
@@ -148,6 +147,5 @@ class TsdfVolume {
 };
 
 // Binary little-endian PLY of the mesh, atomic (sdk::write_file_atomic). io_error naming the path.
-sdk::Status write_mesh_ply(const std::string& path, const Mesh& mesh);
 
 }  // namespace orbeez::tsdf

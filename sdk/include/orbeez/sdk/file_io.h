@@ -1,5 +1,5 @@
-// Writing output files so that nothing is ever half-written, and the point-cloud PLY every map
-// exports: shared by the host and the plugins (header-only, no ABI of its own).
+// Writing output files so that nothing is ever half-written, and the point-cloud and mesh PLYs
+// maps export: shared by the host and the plugins (header-only, no ABI of its own).
 //
 // write_file_atomic writes to a temporary `path`.tmp-<unique> and renames that over `path`
 // (atomic on POSIX within one file system): a reader, or a run stopped mid-write, sees the old
@@ -95,6 +95,51 @@ inline Status write_point_cloud_ply(const std::string& path, const PointCloud& c
         out.write(reinterpret_cast<const char*>(n.data()), 3 * sizeof(float));
       }
       if (colors) out.write(reinterpret_cast<const char*>(cloud.colors[i].data()), 3);
+    }
+  });
+}
+
+// A triangle mesh as maps save it (tsdf_map, nerf_map: mesh.ply in the map's folder, which
+// `orbeez export` copies). Vertices in the world frame, metres (map units for a monocular map);
+// colours one per vertex or none; triangles index the vertices (a map documents its winding;
+// nerf_map's are counter-clockwise seen from outside: (b - a) x (c - a) points out of the surface).
+struct TriangleMesh {
+  std::vector<Eigen::Vector3f> vertices;
+  std::vector<std::array<std::uint8_t, 3>> colors;
+  std::vector<std::array<std::uint32_t, 3>> triangles;
+};
+
+// Binary little-endian PLY of `mesh`: vertex x y z (float), red green blue (uchar) when there is
+// one colour per vertex, faces as uchar-counted int lists. A mesh with a non-finite vertex or a
+// triangle indexing past the vertices is refused (invalid_argument, nothing written): PLY
+// readers choke on both. `comment` (one line, may be empty) goes into the header. Written with
+// write_file_atomic.
+inline Status write_mesh_ply(const std::string& path, const TriangleMesh& mesh, const std::string& comment = "") {
+  const bool colors = mesh.colors.size() == mesh.vertices.size();
+  for (const auto& v : mesh.vertices)
+    if (!v.allFinite()) return Status::invalid_argument("mesh for '" + path + "' has a non-finite vertex");
+  for (const auto& t : mesh.triangles)
+    for (const std::uint32_t i : t)
+      if (i >= mesh.vertices.size())
+        return Status::invalid_argument("mesh for '" + path + "' has a triangle past its vertices");
+  return write_file_atomic(path, [&](std::ostream& out) {
+    out << "ply\nformat binary_little_endian 1.0\n";
+    if (!comment.empty()) out << "comment " << comment << "\n";
+    out << "element vertex " << mesh.vertices.size() << "\nproperty float x\nproperty float y\nproperty float z\n";
+    if (colors) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+    out << "element face " << mesh.triangles.size() << "\nproperty list uchar int vertex_indices\nend_header\n";
+    // x86-64 and aarch64 are little-endian, as the header declares.
+    for (std::size_t i = 0; i < mesh.vertices.size(); ++i) {
+      out.write(reinterpret_cast<const char*>(mesh.vertices[i].data()), 3 * sizeof(float));
+      if (colors) out.write(reinterpret_cast<const char*>(mesh.colors[i].data()), 3);
+    }
+    for (const auto& t : mesh.triangles) {
+      const std::uint8_t three = 3;
+      out.write(reinterpret_cast<const char*>(&three), 1);
+      for (const std::uint32_t i : t) {
+        const std::int32_t index = static_cast<std::int32_t>(i);
+        out.write(reinterpret_cast<const char*>(&index), sizeof(index));
+      }
     }
   });
 }
