@@ -118,52 +118,54 @@ Status extract_iso_surface(const std::vector<std::uint32_t>& cells, const IsoSur
   const float inv_n = 1.0f / static_cast<float>(N);
 
   // Densities at every cell's (s + 1)^3 lattice points (points on shared faces are evaluated in
-  // each cell: the same position gives the same density, so the shared vertices agree).
-  std::vector<float> values(sorted.size() * per_cell);
-  std::vector<float> positions, chunk_density;
-  for (std::uint64_t begin = 0; begin < values.size(); begin += lattice.query_chunk) {
-    const std::uint64_t end = std::min<std::uint64_t>(values.size(), begin + lattice.query_chunk);
-    positions.resize(3 * (end - begin));
-    for (std::uint64_t q = begin; q < end; ++q) {
-      const std::uint32_t cell = sorted[q / per_cell];
-      const std::uint64_t local = q % per_cell;
-      const std::uint32_t i = static_cast<std::uint32_t>(local % P), j = static_cast<std::uint32_t>((local / P) % P),
-                          k = static_cast<std::uint32_t>(local / P / P);
-      const std::uint32_t cx = cell % R, cy = (cell / R) % R, cz = cell / R / R;
-      float* p = &positions[3 * (q - begin)];
-      p[0] = static_cast<float>(cx * s + i) * inv_n;
-      p[1] = static_cast<float>(cy * s + j) * inv_n;
-      p[2] = static_cast<float>(cz * s + k) * inv_n;
-    }
-    chunk_density.clear();
-    ORBEEZ_RETURN_IF_ERROR(density(positions, chunk_density));
-    if (chunk_density.size() != end - begin)
-      return Status::internal("nerf_map mesh: the density query returned " + std::to_string(chunk_density.size()) +
-                              " values for " + std::to_string(end - begin) + " positions");
-    for (std::uint64_t q = begin; q < end; ++q) {
-      const float d = chunk_density[q - begin];
-      values[q] = std::isfinite(d) ? d : 0.0f;  // a non-finite density counts as empty space
-    }
-  }
-  if (stats) {
-    stats->cells = sorted.size();
-    stats->density_queries = values.size();
-  }
-
+  // each cell: the same position gives the same density, so the shared vertices agree), a batch
+  // of cells at a time so memory stays bounded at any lattice resolution.
+  const std::size_t cells_per_batch = std::max<std::uint64_t>(1, (std::uint64_t{1} << 22) / per_cell);
   Marcher marcher(N, lattice.threshold, mesh);
-  for (std::size_t ci = 0; ci < sorted.size(); ++ci) {
-    const std::uint32_t cell = sorted[ci];
-    const std::uint32_t cx = cell % R, cy = (cell / R) % R, cz = cell / R / R;
-    const float* v = &values[ci * per_cell];
-    for (std::uint32_t k = 0; k < s; ++k)
-      for (std::uint32_t j = 0; j < s; ++j)
-        for (std::uint32_t i = 0; i < s; ++i) {
-          float corner[8];
-          for (int c = 0; c < 8; ++c)
-            corner[c] = v[(i + (c & 1)) + P * ((j + ((c >> 1) & 1)) + P * (k + ((c >> 2) & 1)))];
-          marcher.cube(cx * s + i, cy * s + j, cz * s + k, corner);
-        }
+  std::vector<float> values, positions, chunk_density;
+  for (std::size_t first = 0; first < sorted.size(); first += cells_per_batch) {
+    const std::size_t last = std::min(sorted.size(), first + cells_per_batch);
+    values.assign((last - first) * per_cell, 0.0f);
+    for (std::uint64_t begin = 0; begin < values.size(); begin += lattice.query_chunk) {
+      const std::uint64_t end = std::min<std::uint64_t>(values.size(), begin + lattice.query_chunk);
+      positions.resize(3 * (end - begin));
+      for (std::uint64_t q = begin; q < end; ++q) {
+        const std::uint32_t cell = sorted[first + q / per_cell];
+        const std::uint64_t local = q % per_cell;
+        const std::uint32_t i = static_cast<std::uint32_t>(local % P), j = static_cast<std::uint32_t>((local / P) % P),
+                            k = static_cast<std::uint32_t>(local / P / P);
+        const std::uint32_t cx = cell % R, cy = (cell / R) % R, cz = cell / R / R;
+        float* p = &positions[3 * (q - begin)];
+        p[0] = static_cast<float>(cx * s + i) * inv_n;
+        p[1] = static_cast<float>(cy * s + j) * inv_n;
+        p[2] = static_cast<float>(cz * s + k) * inv_n;
+      }
+      chunk_density.clear();
+      ORBEEZ_RETURN_IF_ERROR(density(positions, chunk_density));
+      if (chunk_density.size() != end - begin)
+        return Status::internal("nerf_map mesh: the density query returned " + std::to_string(chunk_density.size()) +
+                                " values for " + std::to_string(end - begin) + " positions");
+      for (std::uint64_t q = begin; q < end; ++q) {
+        const float d = chunk_density[q - begin];
+        values[q] = std::isfinite(d) ? d : 0.0f;  // a non-finite density counts as empty space
+      }
+    }
+    if (stats) stats->density_queries += values.size();
+    for (std::size_t ci = first; ci < last; ++ci) {
+      const std::uint32_t cell = sorted[ci];
+      const std::uint32_t cx = cell % R, cy = (cell / R) % R, cz = cell / R / R;
+      const float* v = &values[(ci - first) * per_cell];
+      for (std::uint32_t k = 0; k < s; ++k)
+        for (std::uint32_t j = 0; j < s; ++j)
+          for (std::uint32_t i = 0; i < s; ++i) {
+            float corner[8];
+            for (int c = 0; c < 8; ++c)
+              corner[c] = v[(i + (c & 1)) + P * ((j + ((c >> 1) & 1)) + P * (k + ((c >> 2) & 1)))];
+            marcher.cube(cx * s + i, cy * s + j, cz * s + k, corner);
+          }
+    }
   }
+  if (stats) stats->cells = sorted.size();
 
   normals.assign(mesh.vertices.size(), Eigen::Vector3f::Zero());
   for (const auto& t : mesh.triangles) {

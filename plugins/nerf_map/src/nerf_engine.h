@@ -124,7 +124,7 @@ struct NerfOptions {
   // lattice of mesh_resolution steps across the field cube (a multiple of grid_resolution), inside
   // the ray-casting triangulation's surface cells grown by one.
   bool save_mesh = true;
-  int mesh_resolution = 256;
+  int mesh_resolution = 256;  // the plugin's default 0 means 2 x grid_resolution
   float mesh_threshold = 0.03f;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)

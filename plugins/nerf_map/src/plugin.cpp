@@ -130,6 +130,7 @@ class NerfMap : public Map {
     o.save_optimizer = params.get_bool("save_optimizer");
     o.save_mesh = params.get_bool("save_mesh");
     o.mesh_resolution = static_cast<int>(params.get_int("mesh_resolution"));
+    if (o.mesh_resolution == 0) o.mesh_resolution = 2 * o.grid_resolution;
     o.mesh_threshold = static_cast<float>(params.get_real("mesh_threshold"));
     if (o.mesh_resolution % o.grid_resolution != 0)
       return bad("mesh_resolution", "must be a multiple of grid_resolution (" + std::to_string(o.grid_resolution) +
@@ -329,8 +330,8 @@ const ParamSpec kParams[] = {
     {"save_optimizer", ParamType::boolean, "true", "store the Adam moments in snapshots (resumable training)"},
     {"save_mesh", ParamType::boolean, "true",
      "save() also writes mesh.ply: the density's iso-surface by marching tetrahedra, vertex colours from the colour net"},
-    {"mesh_resolution", ParamType::integer, "256",
-     "mesh lattice steps across the field cube (a multiple of grid_resolution)", 8, 4096},
+    {"mesh_resolution", ParamType::integer, "0",
+     "mesh lattice steps across the field cube, a multiple of grid_resolution (0 = 2 x grid_resolution)", 0, 4096},
     {"mesh_threshold", ParamType::real, "0.03",
      "mesh iso-surface: density as opacity per minimal step (sigma = this / min_step, as occupancy_threshold)", 1e-6, 1e6},
     {"pose_refinement", ParamType::boolean, "false",

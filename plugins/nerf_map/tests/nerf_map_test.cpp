@@ -204,6 +204,30 @@ TEST(IsoSurface, SphereIsClosedOrientedOutwardAndOnTheSurface) {
   EXPECT_EQ(full.vertices.size(), mesh.vertices.size());
   EXPECT_EQ(full.triangles.size(), mesh.triangles.size());
 
+  // One lattice, two occupancy grids, several batches of cells each (4 Mi values a batch: 116
+  // cells of 33^3 points on the 8-cell grid, 853 of 17^3 on the 16-cell one): the same surface.
+  IsoSurfaceLattice coarse = lattice, fine = lattice;
+  coarse.grid_resolution = 8;
+  coarse.cells_per_axis = 256;
+  fine.cells_per_axis = 256;
+  coarse.query_chunk = fine.query_chunk = 1u << 18;
+  std::vector<std::uint32_t> coarse_cells(8 * 8 * 8);
+  std::iota(coarse_cells.begin(), coarse_cells.end(), 0u);
+  TriangleMesh coarse_mesh, fine_mesh;
+  IsoSurfaceStats coarse_stats;
+  ASSERT_TRUE(extract_iso_surface(coarse_cells, coarse, query, coarse_mesh, again_normals, &coarse_stats).is_ok());
+  ASSERT_TRUE(extract_iso_surface(all, fine, query, fine_mesh, again_normals).is_ok());
+  EXPECT_EQ(coarse_stats.density_queries, 512u * 33 * 33 * 33);
+  EXPECT_EQ(coarse_mesh.vertices.size(), fine_mesh.vertices.size());
+  EXPECT_EQ(coarse_mesh.triangles.size(), fine_mesh.triangles.size());
+  auto sorted_vertices = [](const TriangleMesh& m) {
+    std::vector<std::array<float, 3>> v;
+    for (const auto& p : m.vertices) v.push_back({p.x(), p.y(), p.z()});
+    std::sort(v.begin(), v.end());
+    return v;
+  };
+  EXPECT_TRUE(sorted_vertices(coarse_mesh) == sorted_vertices(fine_mesh));
+
   // Written and read back through the SDK's PLY writer.
   const std::string dir = temp_dir("iso_sphere");
   mesh.colors.assign(mesh.vertices.size(), {200, 100, 50});
@@ -1155,6 +1179,15 @@ RenderRequest request_for(const Camera& camera, const SE3& pose) {
 TEST(NerfMapBackend, BadInputGivesClearStatus) {
   REQUIRE_GPU_CPU(b);
   TestHost host(b.backend.get());
+  {
+    // A mesh lattice that is no multiple of the occupancy grid is refused at configure, by name.
+    auto params = tiny_params();
+    params["mesh_resolution"] = "100";
+    MapPtr bad_mesh(static_cast<Map*>(orbeez_plugin_exports::create()));
+    const Status s = bad_mesh->configure(map_params(params), host);
+    EXPECT_EQ(s.code(), StatusCode::invalid_argument);
+    EXPECT_NE(s.message().find("mesh_resolution"), std::string::npos) << s.message();
+  }
   MapPtr map = make_map(host);
   const PlaneScene scene;
   // Render before any keyframe: background, opacity 0, no depth.
