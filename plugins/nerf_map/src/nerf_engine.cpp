@@ -81,6 +81,29 @@ Status NerfEngine::ensure(Buffer& buffer, std::size_t bytes) {
   return Status::ok();
 }
 
+Status NerfEngine::query_field_on_host(const float* positions, const float* directions, std::size_t n, float* sigma,
+                                       float* rgb) {
+  if (n == 0) return Status::ok();
+  const bool color = directions != nullptr;
+  ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
+  ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, n * 4));
+  ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, positions, n * 12));
+  if (color) {
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, n * 12));
+    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, n * 12));
+    ORBEEZ_RETURN_IF_ERROR(backend_.upload(sample_directions_.handle, 0, directions, n * 12));
+  }
+  const sdk::FieldQuery q{occ_positions_.handle, color ? sample_directions_.handle : BufferHandle{},
+                          static_cast<std::uint32_t>(n), !color};
+  ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
+                                                sdk::FieldOutput{occ_density_.handle,
+                                                                 color ? sample_rgb_.handle : BufferHandle{}},
+                                                sdk::WorkspaceHandle{}));
+  if (sigma) ORBEEZ_RETURN_IF_ERROR(backend_.download(occ_density_.handle, 0, sigma, n * 4));
+  if (rgb && color) ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_rgb_.handle, 0, rgb, n * 12));
+  return Status::ok();
+}
+
 float NerfEngine::occupancy_sigma_threshold() const {
   return options_.occupancy_threshold / sdk::MarchConfig{}.min_step;
 }
@@ -1213,16 +1236,7 @@ Status NerfEngine::density_batch(const sdk::RayFrame& frame, std::size_t first, 
       }
       const auto fresh = static_cast<std::uint32_t>(all_t.size() - base);
       sigma.resize(fresh);
-      if (fresh > 0) {
-        ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, fresh * 12ull));
-        ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, fresh * 4ull));
-        ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, new_positions.data(), fresh * 12ull));
-        const sdk::FieldQuery q{occ_positions_.handle, BufferHandle{}, fresh, true};
-        ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                      sdk::FieldOutput{occ_density_.handle, BufferHandle{}},
-                                                      sdk::WorkspaceHandle{}));
-        ORBEEZ_RETURN_IF_ERROR(backend_.download(occ_density_.handle, 0, sigma.data(), fresh * 4ull));
-      }
+      ORBEEZ_RETURN_IF_ERROR(query_field_on_host(new_positions.data(), nullptr, fresh, sigma.data(), nullptr));
       all_w.resize(all_t.size());
       const std::size_t first_segment = seg_ray.size() - m;
       for (std::uint32_t i = 0; i < m; ++i) {
@@ -1632,19 +1646,8 @@ Status NerfEngine::export_points(sdk::PointCloud& cloud) {
         }
       }
     }
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, n * 4));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, positions.data(), positions.size() * 4));
-    ORBEEZ_RETURN_IF_ERROR(backend_.upload(sample_directions_.handle, 0, directions.data(), directions.size() * 4));
-    const sdk::FieldQuery q{occ_positions_.handle, sample_directions_.handle, static_cast<std::uint32_t>(n), false};
-    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                  sdk::FieldOutput{occ_density_.handle, sample_rgb_.handle},
-                                                  sdk::WorkspaceHandle{}));
     std::vector<float> sigma(n), rgb(3 * n);
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(occ_density_.handle, 0, sigma.data(), n * 4));
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_rgb_.handle, 0, rgb.data(), n * 12));
+    ORBEEZ_RETURN_IF_ERROR(query_field_on_host(positions.data(), directions.data(), n, sigma.data(), rgb.data()));
     for (std::size_t j = 0; j < end - begin; ++j) {
       double wsum = 0, wmax = 0;
       Eigen::Vector3d p = Eigen::Vector3d::Zero(), color = Eigen::Vector3d::Zero();
@@ -1691,16 +1694,8 @@ Status NerfEngine::export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats) 
   lattice.threshold = options_.mesh_threshold / sdk::MarchConfig{}.min_step;
   lattice.query_chunk = 1u << 18;
   const DensityQuery density = [&](const std::vector<float>& positions, std::vector<float>& sigma) -> Status {
-    const std::uint32_t n = static_cast<std::uint32_t>(positions.size() / 3);
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, std::size_t{n} * 12));
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, std::size_t{n} * 4));
-    ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, positions.data(), positions.size() * 4));
-    const sdk::FieldQuery q{occ_positions_.handle, BufferHandle{}, n, true};
-    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                  sdk::FieldOutput{occ_density_.handle, BufferHandle{}},
-                                                  sdk::WorkspaceHandle{}));
-    sigma.resize(n);
-    return backend_.download(occ_density_.handle, 0, sigma.data(), std::size_t{n} * 4);
+    sigma.resize(positions.size() / 3);
+    return query_field_on_host(positions.data(), nullptr, sigma.size(), sigma.data(), nullptr);
   };
   std::vector<Eigen::Vector3f> normals;
   ORBEEZ_RETURN_IF_ERROR(extract_iso_surface(cells, lattice, density, mesh, normals, stats));
@@ -1719,17 +1714,7 @@ Status NerfEngine::export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats) 
         directions[3 * i + a] = inward[a];
       }
     }
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_positions_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_directions_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(ensure(occ_density_, n * 4));
-    ORBEEZ_RETURN_IF_ERROR(ensure(sample_rgb_, n * 12));
-    ORBEEZ_RETURN_IF_ERROR(backend_.upload(occ_positions_.handle, 0, positions.data(), n * 12));
-    ORBEEZ_RETURN_IF_ERROR(backend_.upload(sample_directions_.handle, 0, directions.data(), n * 12));
-    const sdk::FieldQuery q{occ_positions_.handle, sample_directions_.handle, static_cast<std::uint32_t>(n), false};
-    ORBEEZ_RETURN_IF_ERROR(backend_.field_forward(options_.field, params_.handle, q,
-                                                  sdk::FieldOutput{occ_density_.handle, sample_rgb_.handle},
-                                                  sdk::WorkspaceHandle{}));
-    ORBEEZ_RETURN_IF_ERROR(backend_.download(sample_rgb_.handle, 0, rgb.data(), n * 12));
+    ORBEEZ_RETURN_IF_ERROR(query_field_on_host(positions.data(), directions.data(), n, nullptr, rgb.data()));
     for (std::size_t i = 0; i < n; ++i)
       for (int a = 0; a < 3; ++a)
         mesh.colors[begin + i][a] =

@@ -217,6 +217,12 @@ class NerfEngine {
   };
 
   sdk::Status ensure(Buffer& buffer, std::size_t bytes);
+  // The field at n host positions (field frame, 3n floats) through the scratch buffers
+  // occ_positions_ / sample_directions_ / occ_density_ / sample_rgb_: sigma (n floats) and, with
+  // directions, rgb (3n floats) back on the host; either output may be null (not downloaded).
+  // Without directions the query is density-only and rgb must be null.
+  sdk::Status query_field_on_host(const float* positions, const float* directions, std::size_t n, float* sigma,
+                                  float* rgb);
   void free_buffer(Buffer& buffer);
   sdk::Status upload_images();
   sdk::Status upload_frames();

@@ -146,6 +146,4 @@ class TsdfVolume {
   std::vector<float> filtered_;  // the depth actually fused (edges removed), reused per call
 };
 
-// Binary little-endian PLY of the mesh, atomic (sdk::write_file_atomic). io_error naming the path.
-
 }  // namespace orbeez::tsdf
