@@ -3,6 +3,8 @@
 // geometry exported; bad input gets one error line and exit code 2.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -11,6 +13,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "orbeez/framework/dataset.h"
 #include "orbeez/framework/trajectory.h"
 #include "test_support.h"
 
@@ -106,6 +109,75 @@ TEST_F(RenderExport, RendersAlongAGivenTrajectory) {
             0)
       << out;
   EXPECT_EQ(count_files(*dir_ + "/along_keyframes", ".png"), keyframes.size());
+}
+
+// --sequence writes the renders as a TUM RGB-D sequence: it opens as a dataset, its poses are the
+// rendered ones, its depth is metric (the point map's renders against the synthetic scene's true
+// depth), and it runs again through `orbeez run`.
+TEST_F(RenderExport, SequenceOfRendersIsADatasetWithMetricDepth) {
+  ASSERT_EQ(exit_code_, 0) << *output_;
+  const std::string out_dir = *dir_ + "/as_sequence";
+  std::string out;
+  ASSERT_EQ(run_orbeez("render " + run() + " --stride 3 --sequence --no-video --out " + out_dir, &out), 0) << out;
+  const std::string seq = out_dir + "/pts_sequence";
+  EXPECT_NE(out.find("sequence (TUM RGB-D, metric depth): " + seq), std::string::npos) << out;
+
+  DatasetOptions options;
+  options.format = "auto";
+  options.path = seq;
+  options.sensor = sdk::SensorType::rgbd;
+  const std::unique_ptr<Dataset> renders = open_dataset(options);
+  ASSERT_EQ(renders->size(), 10u);
+  DatasetOptions truth_options;
+  truth_options.format = "synthetic";
+  truth_options.sensor = sdk::SensorType::rgbd;
+  truth_options.synthetic.seed = 5;
+  truth_options.synthetic.frames = 30;
+  truth_options.synthetic.width = 120;
+  truth_options.synthetic.height = 90;
+  const std::unique_ptr<Dataset> truth = open_dataset(truth_options);
+  EXPECT_EQ(renders->camera().width, truth->camera().width);
+  EXPECT_EQ(renders->camera().fx, truth->camera().fx);  // 17 digits round-trip exactly
+  for (std::size_t i = 0; i < renders->size(); ++i) {
+    SCOPED_TRACE("render " + std::to_string(i));
+    const LoadedFrame rendered = renders->load(i);
+    const LoadedFrame real = truth->load(3 * i);
+    EXPECT_NEAR(rendered.timestamp, real.timestamp, 1e-6);
+    // Replay poses: the run's alignment to the ground truth is the identity up to its solve.
+    EXPECT_LT((rendered.T_world_cam_gt->translation() - real.T_world_cam_gt->translation()).norm(), 1e-4);
+    std::vector<float> errors;
+    for (int y = 0; y < real.depth.height(); ++y) {
+      for (int x = 0; x < real.depth.width(); ++x) {
+        const float d = rendered.depth.at(x, y), t = real.depth.at(x, y);
+        if (d > 0 && t > 0) errors.push_back(std::abs(d - t));
+      }
+    }
+    ASSERT_GT(errors.size(), real.depth.size() / 2) << "the point map's renders cover the view";
+    std::nth_element(errors.begin(), errors.begin() + errors.size() / 2, errors.end());
+    EXPECT_LT(errors[errors.size() / 2], 0.03f) << "median depth error (m), 2 cm voxels";
+  }
+
+  // The renders run again as a dataset.
+  std::ofstream(*dir_ + "/rerun.yaml") << "dataset: {format: tum, path: " + seq + ", sensor: rgbd}\n"
+                                          "frontend: {plugin: replay_frontend, params: {keyframe_every: 2}}\n"
+                                          "maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.02}}]\n"
+                                          "evaluation: {render_stride: 5, save_renders: 0}\n"
+                                          "output: {dir: " + *dir_ + "/rerun}\n";
+  ASSERT_EQ(run_orbeez("run " + *dir_ + "/rerun.yaml", &out), 0) << out;
+  EXPECT_TRUE(fs::is_regular_file(*dir_ + "/rerun/metrics.json"));
+
+  // Poses out of time order cannot name a sequence's files: one line, exit 2.
+  Trajectory reversed = read_trajectory(run() + "/keyframes.txt");
+  ASSERT_GE(reversed.size(), 2u);
+  std::reverse(reversed.begin(), reversed.end());
+  write_trajectory_tum(*dir_ + "/reversed.txt", reversed);
+  EXPECT_EQ(run_orbeez("render " + run() + " --poses " + *dir_ + "/reversed.txt --sequence --no-video --out " +
+                           *dir_ + "/reversed",
+                       &out),
+            2)
+      << out;
+  EXPECT_NE(out.find("strictly increasing"), std::string::npos) << out;
+  EXPECT_NE(out.find("sort the poses file"), std::string::npos) << out;
 }
 
 TEST_F(RenderExport, ExportWritesCloudsAndMeshes) {

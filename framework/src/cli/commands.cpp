@@ -547,12 +547,14 @@ int render_command(const RenderArgs& args, bool quiet) {
   options.stride = args.stride;
   options.map = args.map;
   options.video = !args.no_video;
+  options.sequence = args.sequence;
   ProgressBar bar("rendering", !quiet);
   options.progress = [&](std::size_t done, std::size_t total) { bar.update(done, total, "frames"); };
   const RenderRunResult result = render_run_dir(args.run_dir, registry, options);
   bar.finish();
   std::cout << "orbeez render: " << result.frames << " frames per map in " << result.out_dir << "\n";
   for (const std::string& video : result.videos) std::cout << "video: " << video << "\n";
+  for (const std::string& dir : result.sequences) std::cout << "sequence (TUM RGB-D, metric depth): " << dir << "\n";
   return 0;
 }
 

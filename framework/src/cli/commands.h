@@ -52,6 +52,7 @@ struct RenderArgs {
   std::size_t stride = 1;
   std::string map;
   bool no_video = false;
+  bool sequence = false;
 };
 struct ExportArgs {
   std::string run_dir;

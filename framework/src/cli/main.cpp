@@ -91,6 +91,9 @@ int main(int argc, char** argv) {
       ->check(CLI::PositiveNumber);
   render->add_option("--map", render_args.map, "render only this map");
   render->add_flag("--no-video", render_args.no_video, "write PNGs only, even when ffmpeg is present");
+  render->add_flag("--sequence", render_args.sequence,
+                   "also write each map's renders as a TUM RGB-D sequence (metric 16-bit depth, poses, "
+                   "camera.yaml) in OUT/<map>_sequence, to run again as a dataset");
 
   cli::ExportArgs export_args;
   auto* export_cmd = app.add_subcommand("export", "write a finished run's dense cloud, sparse cloud and mesh");

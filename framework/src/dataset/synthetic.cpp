@@ -1,17 +1,11 @@
 #include "orbeez/framework/synthetic.h"
 
-#include <unistd.h>
-
-#include <cerrno>
 #include <cmath>
-#include <cstdio>
-#include <cstring>
-#include <filesystem>
-#include <sstream>
 
 #include <opencv2/core.hpp>
 
 #include "orbeez/framework/io.h"
+#include "orbeez/framework/tum_writer.h"
 #include "synthetic_scene.h"
 
 namespace orbeez {
@@ -98,27 +92,6 @@ class SyntheticDataset final : public Dataset {
   std::string name_;
 };
 
-std::string format_timestamp(double t) {
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, "%.6f", t);
-  return buffer;
-}
-
-void make_output_dirs(const std::string& out_dir) {
-  for (const fs::path& dir : {fs::path(out_dir), fs::path(out_dir) / "rgb", fs::path(out_dir) / "depth"}) {
-    std::error_code ec;
-    fs::create_directories(dir, ec);
-    if (ec) {
-      throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': creating '" +
-                               dir.string() + "' failed: " + ec.message() + "; choose another with --out");
-    }
-    if (::access(dir.c_str(), W_OK) != 0) {
-      throw std::runtime_error("cannot write the synthetic sequence to '" + out_dir + "': '" + dir.string() +
-                               "' is not writable: " + std::strerror(errno) + "; choose another with --out");
-    }
-  }
-}
-
 }  // namespace
 
 std::unique_ptr<Dataset> make_synthetic_dataset(const SyntheticOptions& options,
@@ -133,52 +106,14 @@ void write_synthetic_sequence(const SyntheticOptions& options, const std::string
   dataset_options.sensor = sdk::SensorType::rgbd;
   validate(options, "fix the option of orbeez synth (--frames, --width, --height, --fps, --path, --noise)");
   const SyntheticDataset dataset(options, dataset_options);
-  make_output_dirs(out_dir);
-  const fs::path root(out_dir);
-  const std::string header_name = "# file: '" + dataset.name() + "'\n";
-
-  std::ostringstream rgb_list, depth_list, ground_truth;
-  rgb_list << "# color images\n" << header_name << "# timestamp filename\n";
-  depth_list << "# depth maps\n" << header_name << "# timestamp filename\n";
-  ground_truth << "# ground truth trajectory\n" << header_name << "# timestamp tx ty tz qx qy qz qw\n";
-  constexpr double depth_scale = 5000.0;  // TUM RGB-D convention
+  TumSequenceWriter writer(out_dir, "the synthetic sequence", "choose another with --out");
   const std::size_t total = dataset.size();
   for (std::size_t i = 0; i < total; ++i) {
     const LoadedFrame frame = dataset.load(i);
-    const std::string stamp = format_timestamp(frame.timestamp);
-    write_image_atomic((root / "rgb" / (stamp + ".png")).string(), to_bgr_mat(frame.color.view()));
-    cv::Mat depth16(frame.depth.height(), frame.depth.width(), CV_16UC1);
-    for (int y = 0; y < depth16.rows; ++y) {
-      for (int x = 0; x < depth16.cols; ++x) {
-        const double scaled = std::round(frame.depth.at(x, y) * depth_scale);
-        depth16.at<std::uint16_t>(y, x) = static_cast<std::uint16_t>(std::clamp(scaled, 0.0, 65535.0));
-      }
-    }
-    write_image_atomic((root / "depth" / (stamp + ".png")).string(), depth16);
-    rgb_list << stamp << " rgb/" << stamp << ".png\n";
-    depth_list << stamp << " depth/" << stamp << ".png\n";
-    const sdk::SE3& T = *frame.T_world_cam_gt;
-    const Eigen::Vector3d& t = T.translation();
-    const Eigen::Quaterniond& q = T.rotation();
-    char line[256];
-    std::snprintf(line, sizeof line, "%s %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", stamp.c_str(), t.x(), t.y(),
-                  t.z(), q.x(), q.y(), q.z(), q.w());
-    ground_truth << line;
+    writer.add(frame.timestamp, to_bgr_mat(frame.color.view()), frame.depth.view(), *frame.T_world_cam_gt);
     if (progress) progress(i + 1, total);
   }
-  write_text_atomic((root / "rgb.txt").string(), rgb_list.str());
-  write_text_atomic((root / "depth.txt").string(), depth_list.str());
-  write_text_atomic((root / "groundtruth.txt").string(), ground_truth.str());
-
-  const sdk::Camera& c = dataset.camera();
-  char yaml[512];
-  std::snprintf(yaml, sizeof yaml,
-                "# Intrinsics of the synthetic sequence '%s' (pinhole, no distortion).\n"
-                "camera: {model: pinhole, width: %d, height: %d, fx: %.10g, fy: %.10g, cx: %.10g, cy: %.10g, "
-                "distortion: [0, 0, 0, 0, 0]}\n"
-                "depth_scale: 5000\n",
-                dataset.name().c_str(), c.width, c.height, c.fx, c.fy, c.cx, c.cy);
-  write_text_atomic((root / "camera.yaml").string(), yaml);
+  writer.finish(dataset.camera(), "Intrinsics of the synthetic sequence '" + dataset.name() + "'.");
 }
 
 }  // namespace orbeez

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
+#include <optional>
 #include <sstream>
 
 #include <opencv2/imgproc.hpp>
@@ -13,6 +14,7 @@
 
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/run.h"
+#include "orbeez/framework/tum_writer.h"
 #include "run_components.h"
 
 namespace orbeez {
@@ -99,6 +101,11 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
   const std::size_t total = (poses.size() + stride - 1) / stride;
   for (auto& instance : guard.maps) {
     std::size_t written = 0;
+    std::optional<TumSequenceWriter> sequence;
+    if (options.sequence) {
+      sequence.emplace(result.out_dir + "/" + instance->name + "_sequence",
+                       "map '" + instance->name + "''s renders as a sequence", "choose another with --out");
+    }
     for (std::size_t k = 0; k < poses.size(); k += stride) {
       sdk::RenderRequest request;
       request.camera = camera;
@@ -123,6 +130,15 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
         cv::minMaxLoc(d, nullptr, &max_depth);
         depth = colorize_depth(d, max_depth > 0 ? max_depth : 1.0);
       }
+      if (sequence) {
+        // Metric depth next to the colour, as a dataset reads them (the sheet's depth is a picture).
+        try {
+          sequence->add(poses[k].timestamp, color, rendered.depth.view(), request.T_world_cam);
+        } catch (const std::invalid_argument& e) {
+          throw RunError("map '" + instance->name + "': " + e.what() +
+                         (options.poses.empty() ? std::string() : "; sort the poses file (" + options.poses + ") by time"));
+        }
+      }
       cv::Mat sheet;
       cv::hconcat(color, depth, sheet);
       std::ostringstream name;
@@ -133,6 +149,10 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
       if (options.progress) options.progress(written, total);
     }
     result.frames = written;
+    if (sequence) {
+      sequence->finish(camera, "Camera of map '" + instance->name + "''s renders of run '" + run_dir + "'.");
+      result.sequences.push_back(sequence->dir());
+    }
     if (options.video && have_ffmpeg()) {
       const std::string video = result.out_dir + "/" + instance->name + ".mp4";
       const std::string tmp = result.out_dir + "/." + instance->name + ".tmp.mp4";

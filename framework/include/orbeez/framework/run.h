@@ -89,12 +89,17 @@ struct RenderRunOptions {
   std::size_t stride = 1;    // every stride-th pose
   std::string map;           // only this map ("" = all that load)
   bool video = true;         // MP4 via ffmpeg when available
+  // Also write each map's renders as a TUM RGB-D sequence in OUT/<map>_sequence (tum_writer.h:
+  // colour, metric 16-bit depth, the poses as groundtruth.txt, camera.yaml), so the renders can be
+  // run again as a dataset, e.g. fused by tsdf_map into a mesh. Needs strictly increasing stamps.
+  bool sequence = false;
   std::function<void(std::size_t done, std::size_t total)> progress;
 };
 struct RenderRunResult {
   std::string out_dir;
   std::size_t frames = 0;            // PNGs written per map
   std::vector<std::string> videos;   // MP4 files written
+  std::vector<std::string> sequences;  // TUM sequence folders written (options.sequence)
 };
 RenderRunResult render_run_dir(const std::string& run_dir, const Registry& registry, const RenderRunOptions& options);
 
