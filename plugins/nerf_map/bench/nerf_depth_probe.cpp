@@ -105,6 +105,7 @@ struct Sums {
   double w_front = 0, w_at = 0, w_behind = 0, opacity = 0, samples = 0, rays = 0;
   double within[4] = {0, 0, 0, 0};  // median error < 5, 10, 25, 50 cm
   double frame_mean_l1 = 0, frame_median_l1 = 0, frames = 0;
+  double mode_err = 0, mode_signed = 0, frame_mode_l1 = 0;  // the largest-weight sample's depth (hit rays)
   double by_camera[kDistanceBins][kGapBins] = {};   // (a) x (b)
   double by_free[kFreeBins][kGapBins] = {};         // (c) x (b)
   double by_keyframe[kDistanceBins] = {};           // (d)
@@ -116,6 +117,7 @@ struct Sums {
   void add(const Sums& f) {
     valid += f.valid, hit += f.hit, mean_err += f.mean_err, median_err += f.median_err;
     median_signed += f.median_signed, median_hits += f.median_hits;
+    mode_err += f.mode_err, mode_signed += f.mode_signed;
     w_front += f.w_front, w_at += f.w_at, w_behind += f.w_behind, opacity += f.opacity;
     samples += f.samples, rays += f.rays;
     for (int q = 0; q < 4; ++q) within[q] += f.within[q];
@@ -137,6 +139,7 @@ struct Sums {
     if (f.hit > 0) {
       frame_mean_l1 += f.mean_err / f.hit;
       frame_median_l1 += f.median_err / std::max(1.0, f.median_hits);
+      frame_mode_l1 += f.mode_err / f.hit;
       frames += 1;
     }
     eval_psnr += f.eval_psnr, eval_l1 += f.eval_l1;
@@ -177,6 +180,8 @@ void print_totals(const char* label, const Sums& total, double band, bool with_k
               total.hit / V);
   std::printf("Depth L1 (per-frame mean, as orbeez eval): mean read-out %.3f m, median read-out %.3f m\n",
               total.frame_mean_l1 / F, total.frame_median_l1 / F);
+  std::printf("largest-weight sample's depth: Depth L1 %.3f m (per-frame mean), signed %+.3f m\n",
+              total.frame_mode_l1 / F, total.mode_signed / std::max(1.0, total.hit));
   std::printf("median signed error %+.3f m; within 5/10/25/50 cm: %.3f %.3f %.3f %.3f\n", total.median_signed / M,
               total.within[0] / M, total.within[1] / M, total.within[2] / M, total.within[3] / M);
   std::printf("weight per valid pixel: in front of GT-%.2f m %.3f, within +-%.2f m %.3f, behind %.3f; opacity %.3f\n",
@@ -439,6 +444,15 @@ int main(int argc, char** argv) {
             fr.hit += 1;
             const double mean_z = wt / r.opacity * cos_axis;
             fr.mean_err += std::abs(mean_z - gt);
+            {
+              // The peak of the weight per unit length (w_i / dt_i: steps grow with distance).
+              std::size_t peak = 0;
+              for (std::size_t j = 1; j < r.w.size(); ++j)
+                if (r.w[j] * r.dt[peak] > r.w[peak] * r.dt[j]) peak = j;
+              const double e = r.t[peak] * cos_axis - gt;
+              fr.mode_err += std::abs(e);
+              fr.mode_signed += e;
+            }
             float med = 0;
             if (orbeez::nerf::depth_at_opacity(r.t.data(), r.dt.data(), r.w.data(),
                                                static_cast<std::uint32_t>(r.t.size()), 0.5f, med)) {
