@@ -51,12 +51,17 @@ maps:
 pipeline: {mode: realtime, pace: max, keyframe_queue: 2, on_full: block, map_step_ms: 0.1, seed: 9,
            train_after_s: 1e-7, threads: 3}
 evaluation: {enabled: false, render_stride: 3, render_scale: 0.333333333333, align: none, save_renders: 1,
-             holdout_every: 10, progress_at_s: [10, 30.5, 100], progress_frames: 3}
+             holdout_every: 10, progress_at_s: [10, 30.5, 100], progress_frames: 3, geometry: false,
+             geometry_radius: 0.025, geometry_stride: 7, geometry_voxel: 0.0125}
 output: {dir: "runs/with space", overwrite: false}
 log: {level: trace}
 )",
                                    "x.yaml", {"frontend.params.extra=7"}, "/base/configs");
   EXPECT_EQ(c.dataset.path, "/base/configs/rel/data");
+  EXPECT_FALSE(c.evaluation.geometry);
+  EXPECT_EQ(c.evaluation.geometry_radius, 0.025);
+  EXPECT_EQ(c.evaluation.geometry_stride, 7u);
+  EXPECT_EQ(c.evaluation.geometry_voxel, 0.0125);
   const RunConfig again = round_trip(c);
   EXPECT_EQ(again, c) << to_yaml(c);
   EXPECT_EQ(to_yaml(again), to_yaml(c));
@@ -75,6 +80,12 @@ TEST(ConfigRoundTrip, EqualityNoticesEveryChange) {
   EXPECT_NE(c, base);
   c = base;
   c.dataset.synthetic.noise_px = 1;
+  EXPECT_NE(c, base);
+  c = base;
+  c.evaluation.geometry_voxel *= 2;
+  EXPECT_NE(c, base);
+  c = base;
+  c.evaluation.geometry = !c.evaluation.geometry;
   EXPECT_NE(c, base);
   c = base;
   c.dataset.camera = sdk::Camera{};

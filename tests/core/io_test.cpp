@@ -120,6 +120,74 @@ TEST(PlyCheck, WholeFilesPassAndTruncatedOrForeignOnesAreNamed) {
   EXPECT_EQ(ply_file_problem(dir + "/cloud.ply"), "");
 }
 
+TEST(PlyRead, GeometryOfTheSdkWritersAsciiFilesAndPolygonsReadBack) {
+  const std::string dir = test::make_temp_dir("ply-read");
+  // The SDK's mesh writer (with colours, which are skipped) and point-cloud writer.
+  sdk::TriangleMesh mesh;
+  mesh.vertices = {{0, 0, 0}, {1.5f, 0, 0}, {0, 2.25f, 0}, {0, 0, -3}};
+  mesh.colors = {{1, 2, 3}, {4, 5, 6}, {7, 8, 9}, {10, 11, 12}};
+  mesh.triangles = {{0, 1, 2}, {0, 2, 3}};
+  ASSERT_TRUE(sdk::write_mesh_ply(dir + "/mesh.ply", mesh, "test").is_ok());
+  const PlyGeometry m = read_ply_geometry(dir + "/mesh.ply");
+  EXPECT_EQ(m.positions, mesh.vertices);
+  ASSERT_EQ(m.triangles.size(), 2u);
+  EXPECT_EQ(m.triangles[1], Eigen::Vector3i(0, 2, 3));
+  sdk::PointCloud cloud;
+  cloud.positions = {{0.25f, -1, 7}, {1, 2, 3}};
+  cloud.colors = {{255, 0, 0}, {0, 255, 0}};
+  ASSERT_TRUE(sdk::write_point_cloud_ply(dir + "/cloud.ply", cloud, "two points").is_ok());
+  const PlyGeometry c = read_ply_geometry(dir + "/cloud.ply");
+  EXPECT_EQ(c.positions, cloud.positions);
+  EXPECT_TRUE(c.triangles.empty());
+  // The binary test mesh with a quad: fanned into two triangles around its first corner.
+  std::ofstream(dir + "/quad.ply", std::ios::binary) << binary_mesh(4, {{0, 1, 2}, {3, 2, 1, 0}});
+  const PlyGeometry q = read_ply_geometry(dir + "/quad.ply");
+  ASSERT_EQ(q.triangles.size(), 3u);
+  EXPECT_EQ(q.triangles[1], Eigen::Vector3i(3, 2, 1));
+  EXPECT_EQ(q.triangles[2], Eigen::Vector3i(3, 1, 0));
+  EXPECT_EQ(q.positions[2], Eigen::Vector3f(2, 0.5f, -1));
+  // ASCII, double coordinates after another property, an extra element, a pentagon.
+  std::ofstream(dir + "/ascii.ply") << "ply\nformat ascii 1.0\nelement vertex 5\nproperty uchar flag\n"
+                                       "property double x\nproperty double y\nproperty double z\n"
+                                       "element face 1\nproperty list uchar uint vertex_index\n"
+                                       "element camera 1\nproperty float f\nend_header\n"
+                                       "1 0 0 0\n0 1 0 0\n1 1 1 0\n\n0 0 1 0\n1 0.5 0.5 2.5\n5 0 1 2 3 4\n"
+                                       "500\n";
+  const PlyGeometry a = read_ply_geometry(dir + "/ascii.ply");
+  ASSERT_EQ(a.positions.size(), 5u);
+  EXPECT_EQ(a.positions[4], Eigen::Vector3f(0.5f, 0.5f, 2.5f));
+  ASSERT_EQ(a.triangles.size(), 3u);
+  EXPECT_EQ(a.triangles[2], Eigen::Vector3i(0, 3, 4));
+}
+
+TEST(PlyRead, BrokenFilesAreOneLineNamingTheFile) {
+  const std::string dir = test::make_temp_dir("ply-read-bad");
+  const auto message_of = [&](const std::string& name, const std::string& bytes) {
+    std::ofstream(dir + "/" + name, std::ios::binary) << bytes;
+    try {
+      (void)read_ply_geometry(dir + "/" + name);
+    } catch (const std::runtime_error& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find("'" + dir + "/" + name + "'"), std::string::npos) << m;
+      EXPECT_EQ(m.find('\n'), std::string::npos) << m;
+      return m;
+    }
+    return std::string("no exception");
+  };
+  const std::string mesh = binary_mesh(4, {{0, 1, 2}});
+  EXPECT_NE(message_of("short.ply", mesh.substr(0, mesh.size() - 1)).find("truncated"), std::string::npos);
+  EXPECT_NE(message_of("index.ply", binary_mesh(3, {{0, 1, 3}})).find("face index 3"), std::string::npos);
+  EXPECT_NE(message_of("noxyz.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float u\nend_header\n1\n")
+                .find("without x, y, z"),
+            std::string::npos);
+  EXPECT_NE(message_of("shortline.ply",
+                       "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+                       "property float z\nend_header\n1 2\n")
+                .find("short record"),
+            std::string::npos);
+  EXPECT_NE(message_of("gif.ply", "GIF89a").find("not a PLY file"), std::string::npos);
+}
+
 TEST(ImageConversion, RgbBgrRoundTrip) {
   sdk::ColorImage rgb(4, 3, 3);
   for (int y = 0; y < 3; ++y)

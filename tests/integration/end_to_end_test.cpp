@@ -12,9 +12,11 @@
 #include <nlohmann/json.hpp>
 
 #include "orbeez/framework/config.h"
+#include "orbeez/framework/io.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/run.h"
 #include "orbeez/framework/trajectory.h"
+#include "orbeez/sdk/file_io.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -118,6 +120,79 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_NEAR(m2["psnr_db"].get<double>(), m["psnr_db"].get<double>(), 0.5);
   EXPECT_NEAR(m2["depth_l1_m"].get<double>(), m["depth_l1_m"].get<double>(), 0.01);
   EXPECT_LT(m2["ate_rmse_m"].get<double>(), 1e-6);  // re-read from trajectory.txt (9 decimals)
+  // Geometry: voxel means of exact depth lie on the surface (accuracy a few mm, well inside the
+  // 2 cm voxels), and cover what the ground-truth depth saw. `orbeez eval` gives the same.
+  EXPECT_EQ(m["geometry_reference_frames"].get<int>(), 60);
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.99);
+  EXPECT_GT(m["cloud_recall"].get<double>(), 0.95);
+  EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.01);
+  EXPECT_EQ(m["cloud_points"], m["map_points_cloud_points"]);
+  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall", "cloud_fscore"}) {
+    EXPECT_NEAR(m2[key].get<double>(), m[key].get<double>(), 1e-4) << key;  // alignment from 9-decimal poses
+  }
+}
+
+// The geometry metrics score a map in the estimate's frame: a run whose trajectory and dense
+// cloud are both moved by one similarity (as a monocular SLAM's frame is arbitrary) scores the
+// same as the original, through the Sim3 alignment of the trajectory. A monocular run is scored
+// against the dataset's depth all the same, and evaluation.geometry: false turns it off.
+TEST(EndToEnd, GeometryMetricsFollowTheTrajectoryAlignment) {
+  const std::string dir = test::make_temp_dir("e2e-geometry");
+  const auto config_text = [&](const std::string& sensor, const std::string& extra, const std::string& out) {
+    return R"(
+dataset: {format: synthetic, sensor: )" + sensor + R"(, synthetic: {seed: 3, frames: 24, width: 96, height: 72}}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 4}}
+maps: [{plugin: points_map, name: pts, params: {voxel_size: 0.03}}]
+evaluation: {render_stride: 12, save_renders: 0, align: sim3)" + extra + R"(}
+output: {dir: )" + out + "}\n";
+  };
+  const std::string run = dir + "/run";
+  std::ofstream(dir + "/a.yaml") << config_text("rgbd", "", run);
+  CommandResult r = orbeez("-q run " + dir + "/a.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(run + "/metrics.json");
+  ASSERT_TRUE(m["cloud_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.99);
+
+  // Move the estimate's frame: p' = s R p + t, on the trajectory and on the map's cloud.
+  const std::string moved = dir + "/moved";
+  fs::copy(run, moved, fs::copy_options::recursive);
+  const double s = 0.5;
+  const Eigen::Matrix3d R = Eigen::AngleAxisd(0.6, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+  const Eigen::Vector3d t(1.0, -2.0, 0.5);
+  Trajectory trajectory = read_trajectory(run + "/trajectory.txt");
+  for (StampedPose& p : trajectory) {
+    p.T_world_cam = sdk::SE3(Eigen::Matrix3d(R * p.T_world_cam.rotation_matrix()), s * (R * p.T_world_cam.translation()) + t);
+  }
+  write_trajectory_tum(moved + "/trajectory.txt", trajectory);
+  sdk::PointCloud cloud;
+  for (const Eigen::Vector3f& p : read_ply_geometry(run + "/maps/pts/dense.ply").positions) {
+    cloud.positions.push_back((s * (R * p.cast<double>()) + t).cast<float>());
+  }
+  ASSERT_GT(cloud.positions.size(), 100u);
+  ASSERT_TRUE(sdk::write_point_cloud_ply(moved + "/maps/pts/dense.ply", cloud).is_ok());
+  r = orbeez("-q eval " + moved);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json mm = read_json(moved + "/metrics.json");
+  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall"}) {
+    EXPECT_NEAR(mm[key].get<double>(), m[key].get<double>(), 2e-4) << key;  // poses stored to 9 decimals
+  }
+  EXPECT_NEAR(mm["ate_scale"].get<double>(), 1 / s, 1e-6);
+
+  // Monocular: the run loads no depth, the evaluation reopens the dataset with it.
+  std::ofstream(dir + "/mono.yaml") << config_text("monocular", "", dir + "/mono");
+  r = orbeez("-q run " + dir + "/mono.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json mono = read_json(dir + "/mono/metrics.json");
+  EXPECT_GT(mono.value("geometry_reference_points", 0), 1000) << mono.dump();
+  EXPECT_EQ(mono.value("geometry_reference_frames", 0), 24);
+
+  std::ofstream(dir + "/off.yaml") << config_text("rgbd", ", geometry: false", dir + "/off");
+  r = orbeez("-q run " + dir + "/off.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json off = read_json(dir + "/off/metrics.json");
+  EXPECT_FALSE(off.contains("cloud_precision"));
+  EXPECT_FALSE(off.contains("geometry_reference_points"));
 }
 
 // evaluation.render_at_estimate: the maps are also rendered at the front end's own poses. With
@@ -349,6 +424,13 @@ output: {dir: )" + dir + "/run}\n");
   // and 2 cm splats leave holes); the bounds catch a broken pose convention, which gives < 10 dB.
   EXPECT_GT(m["psnr_db"].get<double>(), 14.0);
   EXPECT_LT(m["depth_l1_m"].get<double>(), 0.15);
+  // The map is the keyframes' ground-truth depth voxelised: measured precision 1.000, recall 0.988
+  // (the other 90 frames see a little more), accuracy 4.8 mm; a wrong depth camera or pose
+  // convention puts most points off the surface.
+  EXPECT_EQ(m["geometry_reference_frames"].get<int>(), 100);
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.99);
+  EXPECT_GT(m["cloud_recall"].get<double>(), 0.95);
+  EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.01);
 }
 
 // The real system through the host on real data (DESIGN.md, Tests): 7-Scenes RGB-D, 150 frames,
@@ -379,6 +461,12 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m["ate_rmse_m"].get<double>(), 0.03);
   EXPECT_LT(m["est_depth_l1_m"].get<double>(), 0.09);
   EXPECT_EQ(m["rendered_frames"].get<int>(), 10);
+  // The TSDF built at the run's own poses against the ground-truth depth, through the SE3
+  // alignment: measured precision 0.46 (cloud) / 0.48 (mesh), recall 0.35 / 0.31 at 5 cm, as blurred
+  // as its renders at the estimate (6 cm); an alignment applied the wrong way gives ~0.
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.3);
+  EXPECT_GT(m["mesh_precision"].get<double>(), 0.3);
+  EXPECT_GT(m["mesh_recall"].get<double>(), 0.25);
 }
 
 TEST(EndToEnd, EvalScoresAnyTumTrajectory) {

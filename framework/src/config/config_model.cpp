@@ -57,7 +57,9 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
          a.association_max_dt == b.association_max_dt && a.save_renders == b.save_renders &&
          a.render_at_estimate == b.render_at_estimate &&
          a.holdout_every == b.holdout_every && a.progress_at_s == b.progress_at_s &&
-         a.progress_frames == b.progress_frames;
+         a.progress_frames == b.progress_frames && a.geometry == b.geometry &&
+         a.geometry_radius == b.geometry_radius && a.geometry_stride == b.geometry_stride &&
+         a.geometry_voxel == b.geometry_voxel;
 }
 
 bool operator==(const OutputConfig& a, const OutputConfig& b) {
@@ -302,6 +304,10 @@ std::string to_yaml(const RunConfig& c) {
   for (double t : e.progress_at_s) out << format_real(t);
   out << YAML::EndSeq;
   emit_count(out, "progress_frames", e.progress_frames);
+  emit_entry(out, "geometry", e.geometry ? "true" : "false");
+  emit_real(out, "geometry_radius", e.geometry_radius);
+  emit_count(out, "geometry_stride", e.geometry_stride);
+  emit_real(out, "geometry_voxel", e.geometry_voxel);
   out << YAML::EndMap;
 
   out << YAML::Key << "output" << YAML::Value << YAML::BeginMap;

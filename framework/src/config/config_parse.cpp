@@ -677,7 +677,7 @@ class Parser {
     const Section s(*this, node, "evaluation",
                     {"enabled", "render_stride", "max_render_frames", "render_scale", "align", "rpe_delta_s",
                      "association_max_dt", "save_renders", "render_at_estimate", "holdout_every", "progress_at_s",
-                     "progress_frames"});
+                     "progress_frames", "geometry", "geometry_radius", "geometry_stride", "geometry_voxel"});
     read_bool(s, "enabled", e.enabled);
     read_int(s, "render_stride", e.render_stride, 1);
     read_int(s, "max_render_frames", e.max_render_frames, 0);
@@ -697,6 +697,10 @@ class Parser {
            " is 1, which would hold out every frame; use 0 (off) or N >= 2 (every N-th frame held out)");
     }
     read_int(s, "progress_frames", e.progress_frames, 1);
+    read_bool(s, "geometry", e.geometry);
+    read_real(s, "geometry_radius", e.geometry_radius, above(0));
+    read_int(s, "geometry_stride", e.geometry_stride, 1);
+    read_real(s, "geometry_voxel", e.geometry_voxel, above(0));
     const YAML::Node at = s.get("progress_at_s");
     if (at.IsDefined() && !at.IsNull()) {
       const std::string expected = "'evaluation.progress_at_s' must be a list of increasing training times in "

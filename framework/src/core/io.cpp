@@ -62,60 +62,85 @@ int ply_type_size(const std::string& type) {
 }
 
 struct PlyProperty {
-  int size = 0;        // scalar bytes, or the list's item bytes
-  int count_size = 0;  // > 0 for a list: bytes of its count
+  std::string name;
+  std::string type;        // scalar type, or the list's item type
+  std::string count_type;  // a list's count type ("" for a scalar)
+  int size = 0;            // scalar bytes, or the list's item bytes
+  int count_size = 0;      // > 0 for a list: bytes of its count
 };
 struct PlyElement {
   std::string name;
   std::uint64_t count = 0;
   std::vector<PlyProperty> properties;
 };
+struct PlyHeader {
+  std::string format;
+  std::vector<PlyElement> elements;
+};
+
+// Reads the header up to and including end_header; "" when it parses, else what is wrong.
+std::string parse_ply_header(std::istream& in, PlyHeader& header) {
+  std::string line;
+  if (!std::getline(in, line) || line != "ply") return "is not a PLY file (no 'ply' first line)";
+  while (std::getline(in, line)) {
+    std::istringstream words(line);
+    std::string key;
+    words >> key;
+    if (key == "end_header") return "";
+    if (key == "format") {
+      words >> header.format;
+    } else if (key == "element") {
+      PlyElement e;
+      if (!(words >> e.name >> e.count)) return "has a malformed element line: '" + line + "'";
+      header.elements.push_back(e);
+    } else if (key == "property") {
+      if (header.elements.empty()) return "declares a property before any element";
+      PlyProperty prop;
+      words >> prop.type;
+      if (prop.type == "list") {
+        words >> prop.count_type >> prop.type;
+        prop.count_size = ply_type_size(prop.count_type);
+        prop.size = ply_type_size(prop.type);
+        if (prop.count_size == 0 || prop.size == 0) return "has an unknown list type: '" + line + "'";
+      } else {
+        prop.size = ply_type_size(prop.type);
+        if (prop.size == 0) return "has an unknown property type: '" + line + "'";
+      }
+      words >> prop.name;
+      header.elements.back().properties.push_back(prop);
+    } else if (key != "comment" && key != "obj_info" && !key.empty()) {
+      return "has an unknown header line: '" + line + "'";
+    }
+  }
+  return "is truncated in its header (no end_header)";
+}
+
+// A little-endian binary PLY scalar of `type` (a name ply_type_size knows) as a double.
+double decode_ply_scalar(const unsigned char* bytes, const std::string& type) {
+  const auto as = [&](auto value) {
+    std::memcpy(&value, bytes, sizeof value);
+    return static_cast<double>(value);
+  };
+  if (type == "char" || type == "int8") return as(std::int8_t{});
+  if (type == "uchar" || type == "uint8") return as(std::uint8_t{});
+  if (type == "short" || type == "int16") return as(std::int16_t{});
+  if (type == "ushort" || type == "uint16") return as(std::uint16_t{});
+  if (type == "int" || type == "int32") return as(std::int32_t{});
+  if (type == "uint" || type == "uint32") return as(std::uint32_t{});
+  if (type == "float" || type == "float32") return as(float{});
+  return as(double{});
+}
 }  // namespace
 
 std::string ply_file_problem(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return "cannot be opened";
+  PlyHeader header;
+  const std::string header_problem = parse_ply_header(in, header);
+  if (!header_problem.empty()) return header_problem;
+  const std::vector<PlyElement>& elements = header.elements;
   std::string line;
-  if (!std::getline(in, line) || line != "ply") return "is not a PLY file (no 'ply' first line)";
-  std::string format;
-  std::vector<PlyElement> elements;
-  bool ended = false;
-  while (std::getline(in, line)) {
-    std::istringstream words(line);
-    std::string key;
-    words >> key;
-    if (key == "end_header") {
-      ended = true;
-      break;
-    }
-    if (key == "format") {
-      words >> format;
-    } else if (key == "element") {
-      PlyElement e;
-      if (!(words >> e.name >> e.count)) return "has a malformed element line: '" + line + "'";
-      elements.push_back(e);
-    } else if (key == "property") {
-      if (elements.empty()) return "declares a property before any element";
-      std::string type;
-      words >> type;
-      PlyProperty prop;
-      if (type == "list") {
-        std::string count_type, item_type;
-        words >> count_type >> item_type;
-        prop.count_size = ply_type_size(count_type);
-        prop.size = ply_type_size(item_type);
-        if (prop.count_size == 0 || prop.size == 0) return "has an unknown list type: '" + line + "'";
-      } else {
-        prop.size = ply_type_size(type);
-        if (prop.size == 0) return "has an unknown property type: '" + line + "'";
-      }
-      elements.back().properties.push_back(prop);
-    } else if (key != "comment" && key != "obj_info" && !key.empty()) {
-      return "has an unknown header line: '" + line + "'";
-    }
-  }
-  if (!ended) return "is truncated in its header (no end_header)";
-  if (format == "ascii") {
+  if (header.format == "ascii") {
     std::uint64_t records = 0, lines = 0;
     for (const PlyElement& e : elements) records += e.count;
     while (std::getline(in, line))
@@ -126,7 +151,7 @@ std::string ply_file_problem(const std::string& path) {
     }
     return "";
   }
-  if (format != "binary_little_endian") return "has an unsupported format '" + format + "'";
+  if (header.format != "binary_little_endian") return "has an unsupported format '" + header.format + "'";
   const std::streamoff body = in.tellg();
   in.seekg(0, std::ios::end);
   const std::streamoff end = in.tellg();
@@ -170,6 +195,101 @@ std::string ply_file_problem(const std::string& path) {
     return "has " + std::to_string(end - at) + " bytes after the data its header declares (corrupt or not this format)";
   }
   return "";
+}
+
+PlyGeometry read_ply_geometry(const std::string& path) {
+  const std::string problem = ply_file_problem(path);
+  if (!problem.empty()) throw std::runtime_error("'" + path + "' " + problem);
+  std::ifstream in(path, std::ios::binary);
+  PlyHeader header;
+  (void)parse_ply_header(in, header);
+  const bool ascii = header.format == "ascii";
+  PlyGeometry geometry;
+  std::vector<double> values;           // one record's scalars (lists: their items), in order
+  std::vector<std::size_t> list_items;  // per property: items of that record's list (1 for scalars)
+  const auto read_record = [&](const PlyElement& e) {
+    values.clear();
+    list_items.clear();
+    if (ascii) {
+      std::string line;
+      do {
+        if (!std::getline(in, line)) throw std::runtime_error("'" + path + "' is truncated in element '" + e.name + "'");
+      } while (line.find_first_not_of(" \t\r") == std::string::npos);
+      std::istringstream words(line);
+      for (const PlyProperty& p : e.properties) {
+        double v = 0;
+        std::size_t n = 1;
+        if (p.count_size > 0) {
+          if (!(words >> v) || v < 0) throw std::runtime_error("'" + path + "' has a bad list count in '" + e.name + "'");
+          n = static_cast<std::size_t>(v);
+        }
+        for (std::size_t k = 0; k < n; ++k) {
+          if (!(words >> v)) throw std::runtime_error("'" + path + "' has a short record in '" + e.name + "': '" + line + "'");
+          values.push_back(v);
+        }
+        list_items.push_back(n);
+      }
+      return;
+    }
+    unsigned char bytes[8];
+    for (const PlyProperty& p : e.properties) {
+      std::size_t n = 1;
+      if (p.count_size > 0) {
+        in.read(reinterpret_cast<char*>(bytes), p.count_size);
+        n = static_cast<std::size_t>(decode_ply_scalar(bytes, p.count_type));
+      }
+      for (std::size_t k = 0; k < n; ++k) {
+        in.read(reinterpret_cast<char*>(bytes), p.size);
+        values.push_back(decode_ply_scalar(bytes, p.type));
+      }
+      list_items.push_back(n);
+    }
+    // ply_file_problem walked the whole body, so a short read means the file changed under us.
+    if (!in) throw std::runtime_error("'" + path + "' ended while being read");
+  };
+  for (const PlyElement& e : header.elements) {
+    // Where each wanted property's first value sits in a record of fixed-size scalars before it.
+    int x = -1, y = -1, z = -1, indices = -1;
+    for (std::size_t k = 0; k < e.properties.size(); ++k) {
+      const std::string& name = e.properties[k].name;
+      if (name == "x") x = static_cast<int>(k);
+      if (name == "y") y = static_cast<int>(k);
+      if (name == "z") z = static_cast<int>(k);
+      if ((name == "vertex_indices" || name == "vertex_index") && e.properties[k].count_size > 0) {
+        indices = static_cast<int>(k);
+      }
+    }
+    if (e.name == "vertex" && (x < 0 || y < 0 || z < 0)) {
+      throw std::runtime_error("'" + path + "' has vertices without x, y, z properties");
+    }
+    const auto offset_of = [&](int property) {
+      std::size_t at = 0;
+      for (int k = 0; k < property; ++k) at += list_items[static_cast<std::size_t>(k)];
+      return at;
+    };
+    for (std::uint64_t r = 0; r < e.count; ++r) {
+      read_record(e);
+      if (e.name == "vertex") {
+        geometry.positions.emplace_back(static_cast<float>(values[offset_of(x)]),
+                                        static_cast<float>(values[offset_of(y)]),
+                                        static_cast<float>(values[offset_of(z)]));
+      } else if (e.name == "face" && indices >= 0) {
+        const std::size_t first = offset_of(indices), n = list_items[static_cast<std::size_t>(indices)];
+        for (std::size_t k = first; k < first + n; ++k) {
+          if (!(values[k] >= 0) || values[k] >= static_cast<double>(geometry.positions.size())) {
+            throw std::runtime_error("'" + path + "' has a face index " + std::to_string(values[k]) + " past its " +
+                                     std::to_string(geometry.positions.size()) + " vertices");
+          }
+        }
+        // Polygons as triangle fans around their first corner.
+        for (std::size_t k = 2; k < n; ++k) {
+          geometry.triangles.emplace_back(static_cast<int>(values[first]), static_cast<int>(values[first + k - 1]),
+                                          static_cast<int>(values[first + k]));
+        }
+      }
+    }
+  }
+  return geometry;
 }
 
 cv::Mat to_bgr_mat(const sdk::ColorView& rgb) {

@@ -84,9 +84,9 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
                                                    dataset->ground_truth(), config));
   }
   const std::string abs_dir = fs::absolute(run_dir).string();
+  std::vector<std::pair<std::string, std::string>> map_dirs;
+  for (const MapConfig& m : config.maps) map_dirs.emplace_back(map_name(m), abs_dir + "/maps/" + map_name(m));
   if (fs::is_regular_file(run_dir + "/keyframes.txt")) {
-    std::vector<std::pair<std::string, std::string>> map_dirs;
-    for (const MapConfig& m : config.maps) map_dirs.emplace_back(map_name(m), abs_dir + "/maps/" + map_name(m));
     merge_json(metrics, evaluate_refined_keyframes(read_trajectory(run_dir + "/keyframes.txt", TrajectoryFormat::tum),
                                                    dataset->ground_truth(), config, map_dirs));
   }
@@ -106,6 +106,7 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   } stop_all{maps};
   load_run_maps(config, registry, abs_dir, abs_dir + "/eval", &stop, maps);
   merge_map_render_metrics(metrics, *dataset, config, alignment, estimate, maps, abs_dir + "/renders");
+  merge_json(metrics, evaluate_map_geometry(*dataset, config, alignment, map_dirs));
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);
   write_json_atomic(run_dir + "/metrics.json", metrics);

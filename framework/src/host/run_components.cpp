@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
+#include <thread>
 
 #include <opencv2/imgproc.hpp>
 #include <spdlog/spdlog.h>
@@ -429,6 +430,101 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
     }
     first = false;
   }
+}
+
+namespace {
+// The surface the ground-truth depth saw: every `stride`-th frame's depth (every 2nd pixel)
+// back-projected at its ground-truth pose, one point per voxel. Empty without depth.
+std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const RunConfig& config,
+                                               std::size_t& frames_used) {
+  std::unique_ptr<Dataset> reopened;
+  const Dataset* dataset = &run_dataset;
+  if (!run_dataset.has_depth()) {
+    DatasetOptions with_depth = config.dataset;
+    with_depth.sensor = sdk::SensorType::rgbd;
+    try {
+      reopened = open_dataset(with_depth);
+    } catch (const std::exception& e) {
+      spdlog::info("geometry metrics skipped: the dataset has no depth to compare with ({})", e.what());
+      return {};
+    }
+    if (!reopened->has_depth()) return {};
+    dataset = reopened.get();
+  }
+  const EvaluationConfig& e = config.evaluation;
+  const sdk::Camera& camera = dataset->camera();
+  VoxelMeans points(e.geometry_voxel);
+  frames_used = 0;
+  for (std::size_t i = 0; i < dataset->size(); i += e.geometry_stride) {
+    const LoadedFrame f = dataset->load(i);
+    if (!f.T_world_cam_gt || f.depth.empty()) continue;
+    ++frames_used;
+    for (int v = 0; v < f.depth.height(); v += 2) {
+      for (int u = 0; u < f.depth.width(); u += 2) {
+        const float d = f.depth.at(u, v);
+        if (!(d > 0) || !std::isfinite(d)) continue;
+        points.add((*f.T_world_cam_gt * camera.unproject(Eigen::Vector2d(u, v), d)).cast<float>());
+      }
+    }
+  }
+  return points.means();
+}
+}  // namespace
+
+nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
+                                     const std::vector<std::pair<std::string, std::string>>& map_dirs) {
+  nlohmann::json j = nlohmann::json::object();
+  const EvaluationConfig& e = config.evaluation;
+  if (!e.geometry || dataset.ground_truth().empty()) return j;
+  bool any = false;
+  for (const auto& [name, dir] : map_dirs) {
+    any = any || fs::is_regular_file(dir + "/dense.ply") || fs::is_regular_file(dir + "/mesh.ply");
+  }
+  if (!any) return j;
+  std::size_t frames = 0;
+  const std::vector<Eigen::Vector3f> reference = reference_surface(dataset, config, frames);
+  if (reference.empty()) {
+    spdlog::info("geometry metrics skipped: no ground-truth depth with a pose in the dataset");
+    return j;
+  }
+  j["geometry_reference_points"] = reference.size();
+  j["geometry_reference_frames"] = frames;
+  const int threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  bool first_cloud = true, first_mesh = true;
+  const auto put = [&](const std::string& name, const std::string& kind, const GeometryMetrics& m, bool& first) {
+    const std::pair<const char*, nlohmann::json> values[] = {
+        {"accuracy_m", m.accuracy_m}, {"completion_m", m.completion_m}, {"precision", m.precision},
+        {"recall", m.recall},         {"fscore", m.fscore},             {"points", m.points}};
+    for (const auto& [key, value] : values) {
+      const std::string k = kind + "_" + key;
+      j["map_" + name + "_" + k] = value;
+      if (first) j[k] = value;
+    }
+    first = false;
+  };
+  const auto aligned = [&](std::vector<Eigen::Vector3f> points) {
+    for (Eigen::Vector3f& p : points) p = alignment.apply(p.cast<double>()).cast<float>();
+    return points;
+  };
+  for (const auto& [name, dir] : map_dirs) {
+    try {
+      if (fs::is_regular_file(dir + "/dense.ply")) {
+        const std::vector<Eigen::Vector3f> cloud = aligned(read_ply_geometry(dir + "/dense.ply").positions);
+        put(name, "cloud", compare_point_sets(cloud, reference, e.geometry_radius, threads), first_cloud);
+      }
+      if (fs::is_regular_file(dir + "/mesh.ply")) {
+        PlyGeometry mesh = read_ply_geometry(dir + "/mesh.ply");
+        const std::vector<Eigen::Vector3f> vertices = aligned(std::move(mesh.positions));
+        // One sample per voxel face of surface, as dense as the reference; at most 4 M.
+        const std::vector<Eigen::Vector3f> samples = sample_mesh_surface(
+            vertices, mesh.triangles, 1.0 / (e.geometry_voxel * e.geometry_voxel), std::size_t{4} << 20);
+        put(name, "mesh", compare_point_sets(samples, reference, e.geometry_radius, threads), first_mesh);
+      }
+    } catch (const std::exception& ex) {
+      spdlog::warn("map '{}': geometry metrics skipped: {}", name, ex.what());
+    }
+  }
+  return j;
 }
 
 void write_ply(const std::string& path, const sdk::PointCloud& cloud) {

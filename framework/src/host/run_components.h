@@ -107,6 +107,16 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
                               const Sim3& alignment, const Trajectory& estimate,
                               std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir);
 
+// Reconstruction metrics of every map's saved geometry (evaluation.geometry in config.h): the
+// dense cloud (<dir>/dense.ply) and the mesh (<dir>/mesh.ply) of each (name, dir) in `map_dirs`
+// that has them, brought into the ground-truth frame by `alignment`, against the ground-truth
+// depth of `dataset` (reopened with depth when the run was monocular; skipped with a log line
+// where the dataset has none). Keys map_<name>_cloud_* / map_<name>_mesh_* and, for the first map
+// with each, the same without the map prefix; geometry_reference_points. A file that does not
+// read is a warning and no metric, not a failed evaluation.
+nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
+                                     const std::vector<std::pair<std::string, std::string>>& map_dirs);
+
 // The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
 // that maps the estimate into the ground truth (p_gt = s R p_est + t).
 sdk::SE3 to_map_frame(const sdk::SE3& T_world_cam_gt, const Sim3& alignment);

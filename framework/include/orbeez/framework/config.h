@@ -139,6 +139,17 @@ struct EvaluationConfig {
   // records PSNR / SSIM / Depth L1 in maps/<name>/progress.csv. Increasing, > 0; empty = off.
   std::vector<double> progress_at_s;
   std::size_t progress_frames = 5;  // >= 1
+  // Reconstruction metrics (evaluation.h: compare_point_sets) of each map's saved dense cloud
+  // (dense.ply) and mesh (mesh.ply, sampled at one point per geometry_voxel^2 of surface) against
+  // the dataset's ground-truth depth of every geometry_stride-th frame, back-projected at its
+  // ground-truth pose (every 2nd pixel, then one point per geometry_voxel); the maps' points are
+  // brought into the ground-truth frame by the trajectory alignment. Skipped (with a line in the
+  // log) where the dataset has no depth images. metrics: map_<name>_{cloud,mesh}_{accuracy_m,
+  // completion_m,precision,recall,fscore,points}, the first map's also without the prefix.
+  bool geometry = true;
+  double geometry_radius = 0.05;     // > 0, metres: the precision / recall radius
+  std::size_t geometry_stride = 1;   // >= 1; 1: all the depth the sensor saw, as the maps could
+  double geometry_voxel = 0.01;      // > 0, metres
 };
 // Whether sequence frame `index` is held out for evaluation.
 inline bool is_held_out(const EvaluationConfig& e, std::size_t index) {

@@ -5,7 +5,9 @@
 
 #include <cstddef>
 #include <limits>
+#include <cstdint>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include <Eigen/Core>
@@ -127,6 +129,54 @@ double ssim(const cv::Mat& a, const cv::Mat& b);
 // Mean |a - b| in metres over pixels where both depths are valid (> 0 and finite); NaN if none.
 // Single-channel CV_32F or CV_64F depth maps of equal size; throws std::invalid_argument otherwise.
 double depth_l1(const cv::Mat& estimate, const cv::Mat& groundtruth);
+
+// Reconstruction metrics of a point set (a dense cloud, or points sampled on a mesh) against
+// reference surface points (the ground-truth depth back-projected), both in metres and in one
+// frame, as NeRF-SLAM papers report them (NICE-SLAM, Zhu et al. 2022: accuracy, completion,
+// completion ratio) together with precision / recall / F-score at one radius (Knapitsch et al.
+// 2017, Tanks and Temples):
+//   accuracy_m   mean distance from each point to its nearest reference point
+//   completion_m mean distance from each reference point to its nearest point
+//   precision    fraction of points within `radius` of the reference
+//   recall       fraction of reference points within `radius` of a point (completion ratio)
+//   fscore       2 precision recall / (precision + recall), 0 when both are 0
+// Distances are exact nearest neighbours (a k-d tree). Either set empty: counts only, the rest NaN.
+// Uses up to `threads` threads; results do not depend on their number.
+struct GeometryMetrics {
+  std::size_t points = 0, reference_points = 0;
+  double accuracy_m = 0, completion_m = 0, precision = 0, recall = 0, fscore = 0;
+};
+GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
+                                   const std::vector<Eigen::Vector3f>& reference, double radius, int threads = 1);
+
+// Points spread uniformly over a triangle mesh's surface: each triangle gets floor(area x
+// density) samples plus one more with probability equal to the remainder (so the expected count is
+// area x density), at uniform barycentric positions; `max_samples` lowers the density to fit.
+// Degenerate triangles get none. Deterministic for a given seed. Throws std::invalid_argument for
+// an index past the vertices.
+std::vector<Eigen::Vector3f> sample_mesh_surface(const std::vector<Eigen::Vector3f>& vertices,
+                                                 const std::vector<Eigen::Vector3i>& triangles,
+                                                 double samples_per_m2, std::size_t max_samples,
+                                                 std::uint64_t seed = 1);
+
+// One point per occupied voxel of edge `voxel` (metres): the mean of the points in it, in the
+// order the voxels are first met. Non-finite points are dropped. Voxel keys hold 21 bits per axis
+// (+-2^20 voxels around the origin, 10 km at 1 cm); points farther out share keys.
+// VoxelMeans gathers points incrementally (memory by voxel, not by point), voxel_downsample at once.
+class VoxelMeans {
+ public:
+  explicit VoxelMeans(double voxel);  // throws std::invalid_argument unless voxel > 0
+  void add(const Eigen::Vector3f& p);
+  std::vector<Eigen::Vector3f> means() const;
+  std::size_t size() const { return sums_.size(); }
+
+ private:
+  double voxel_;
+  std::unordered_map<std::uint64_t, std::size_t> index_;
+  std::vector<Eigen::Vector3d> sums_;
+  std::vector<std::size_t> counts_;
+};
+std::vector<Eigen::Vector3f> voxel_downsample(const std::vector<Eigen::Vector3f>& points, double voxel);
 
 // Top-view (the two axes of largest ground-truth extent) and side-view (largest and smallest)
 // plot of estimate (aligned) vs ground truth, equal scale on both axes of a panel, ticks in

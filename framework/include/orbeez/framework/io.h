@@ -5,6 +5,9 @@
 #include <functional>
 #include <ostream>
 #include <string>
+#include <vector>
+
+#include <Eigen/Core>
 
 #include <opencv2/core.hpp>
 
@@ -30,6 +33,17 @@ void ensure_writable_dir(const std::string& path, const std::string& fix = "choo
 // record walked, lists included; ascii: a line per record). For files the host copies rather than
 // writes (export's sparse.ply and mesh.ply), so a truncated or foreign file is not passed on.
 std::string ply_file_problem(const std::string& path);
+
+// A PLY file's geometry, binary little-endian or ASCII, other properties and elements skipped:
+// vertex positions (x, y, z of any numeric type) and faces (vertex_indices / vertex_index lists)
+// as triangles, polygons fanned around their first corner. Faces must follow the vertices (as
+// every writer orders them). Throws std::runtime_error "'<path>' <problem>" for what
+// ply_file_problem reports, vertices without x/y/z, or a face index past the vertices.
+struct PlyGeometry {
+  std::vector<Eigen::Vector3f> positions;
+  std::vector<Eigen::Vector3i> triangles;
+};
+PlyGeometry read_ply_geometry(const std::string& path);
 
 // Conversions between SDK images (RGB order) and OpenCV matrices (BGR order for colour).
 // The returned Mat owns its pixels.
