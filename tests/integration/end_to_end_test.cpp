@@ -516,6 +516,8 @@ output: {dir: unused}
   EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
   EXPECT_NE(table.find("rotation ratio"), std::string::npos);
   EXPECT_NE(table.find("map waits/it"), std::string::npos);  // backend traffic (maps with compute)
+  EXPECT_NE(table.find("cloud precision %"), std::string::npos);
+  EXPECT_NE(table.find("mesh F-score"), std::string::npos);
   EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
   EXPECT_NE(table.find("| map_points_map_dense_points |"), std::string::npos) << "every metric is tabulated";
   EXPECT_TRUE(fs::exists(dir + "/cmp/fine_r1/metrics.json"));

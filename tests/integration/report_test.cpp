@@ -78,7 +78,8 @@ TEST_F(Report, RunWritesASelfContainedReport) {
   // Every section a reader looks for.
   for (const char* needle : {"<h2>Metrics</h2>", "ATE RMSE", "<h2>Trajectory</h2>", "<h2>Tracking</h2>",
                              "<h2>Renders</h2>", "<h2>Config</h2>", "landmarks tracked per frame",
-                             "PSNR of renders along the ground truth", "keyframes, 0 dropped", "The front end holds"}) {
+                             "PSNR of renders along the ground truth", "keyframes, 0 dropped", "The front end holds",
+                             "Geometry against the ground-truth depth", "<td>points</td><td>dense cloud</td>"}) {
     EXPECT_NE(html.find(needle), std::string::npos) << needle;
   }
   // The trajectory plot inline as PNG, the renders inline as JPEG (3 saved, all shown).

@@ -217,7 +217,11 @@ const Column kColumns[] = {
     {"refined keyframe ATE (m)", "map_refined_keyframe_ate_rmse_m", 4, 1.0},
     {"rotation ratio", "rpe_rot_ratio", 3, 1.0},
     {"PSNR (dB)", "psnr_db", 2, 1.0},               {"SSIM", "ssim", 3, 1.0},
-    {"Depth L1 (m)", "depth_l1_m", 4, 1.0},         {"tracking fps", "tracking_fps", 1, 1.0},
+    {"Depth L1 (m)", "depth_l1_m", 4, 1.0},
+    // The first map's geometry against the ground-truth depth (evaluation.geometry).
+    {"cloud precision %", "cloud_precision", 1, 100.0}, {"cloud recall %", "cloud_recall", 1, 100.0},
+    {"mesh F-score", "mesh_fscore", 3, 1.0},
+    {"tracking fps", "tracking_fps", 1, 1.0},
     {"map it/s", "map_iterations_per_s", 1, 1.0},
     // What the first map's backend sent back per training iteration (versioned_compute.h): on a
     // GPU, PCIe copies and stalls.
