@@ -1609,13 +1609,19 @@ Status NerfEngine::export_points(sdk::PointCloud& cloud) {
   if (cells.empty()) return Status::ok();
   const std::vector<Eigen::Vector3d> centres = camera_centres();
   const std::uint32_t k = std::max<std::uint32_t>(1, options_.export_samples_per_cell);
+  // Each cell as S^3 sub-cells of k jittered samples each, a point per sub-cell whose densest
+  // sample is occupied (S = 1: one point per cell, as the paper's triangulation marks voxels).
+  // The counters choose the cells, so fog outside them never enters; inside a 4.7 cm cell
+  // (7-Scenes) the sub-cells follow where the density is.
+  const std::uint32_t S = std::max<std::uint32_t>(1, options_.export_subdivisions);
+  const std::uint32_t subcells = S * S * S, per_cell = subcells * k;
   const float sigma_threshold = occupancy_sigma_threshold();
   std::mt19937_64 rng(mix_seed(options_.seed, 0xE4407));
   std::uniform_real_distribution<double> unit(0.0, 1.0);
-  const std::size_t cells_per_chunk = std::max<std::size_t>(1, (1u << 18) / k);
+  const std::size_t cells_per_chunk = std::max<std::size_t>(1, (1u << 18) / per_cell);
   for (std::size_t begin = 0; begin < cells.size(); begin += cells_per_chunk) {
     const std::size_t end = std::min(cells.size(), begin + cells_per_chunk);
-    const std::size_t n = (end - begin) * k;
+    const std::size_t n = (end - begin) * per_cell;
     std::vector<float> positions(3 * n), directions(3 * n);
     for (std::size_t j = begin; j < end; ++j) {
       const std::uint32_t cell = cells[j];
@@ -1635,20 +1641,24 @@ Status NerfEngine::export_points(sdk::PointCloud& cloud) {
           view_dir = (centre_world - cam).normalized();
         }
       }
-      for (std::uint32_t s = 0; s < k; ++s) {
-        const std::size_t q = (j - begin) * k + s;
-        const Eigen::Vector3d jitter = k == 1 ? Eigen::Vector3d::Constant(0.5)
-                                              : Eigen::Vector3d(unit(rng), unit(rng), unit(rng));
-        const Eigen::Vector3d p = corner + jitter * (side / R);
-        for (int a = 0; a < 3; ++a) {
-          positions[3 * q + a] = static_cast<float>(p[a]);
-          directions[3 * q + a] = static_cast<float>(view_dir[a]);
+      const double sub = side / R / S;
+      for (std::uint32_t b = 0; b < subcells; ++b) {
+        const Eigen::Vector3d sub_corner = corner + sub * Eigen::Vector3d(b % S, (b / S) % S, b / S / S);
+        for (std::uint32_t s = 0; s < k; ++s) {
+          const std::size_t q = (j - begin) * per_cell + b * k + s;
+          const Eigen::Vector3d jitter = k == 1 ? Eigen::Vector3d::Constant(0.5)
+                                                : Eigen::Vector3d(unit(rng), unit(rng), unit(rng));
+          const Eigen::Vector3d p = sub_corner + jitter * sub;
+          for (int a = 0; a < 3; ++a) {
+            positions[3 * q + a] = static_cast<float>(p[a]);
+            directions[3 * q + a] = static_cast<float>(view_dir[a]);
+          }
         }
       }
     }
     std::vector<float> sigma(n), rgb(3 * n);
     ORBEEZ_RETURN_IF_ERROR(query_field_on_host(positions.data(), directions.data(), n, sigma.data(), rgb.data()));
-    for (std::size_t j = 0; j < end - begin; ++j) {
+    for (std::size_t j = 0; j < (end - begin) * subcells; ++j) {
       double wsum = 0, wmax = 0;
       Eigen::Vector3d p = Eigen::Vector3d::Zero(), color = Eigen::Vector3d::Zero();
       for (std::uint32_t s = 0; s < k; ++s) {

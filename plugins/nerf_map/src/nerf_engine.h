@@ -61,6 +61,10 @@ struct NerfOptions {
   std::uint32_t triangulation_count = 64;
   std::uint32_t triangulation_boost = 64;
   std::uint32_t export_samples_per_cell = 8;
+  // Dense-cloud points per surface cell: its S^3 sub-cells (S = export_subdivisions) each give the
+  // density-weighted mean of their export_samples_per_cell jittered samples, where one exceeds the
+  // occupancy threshold; S = 1: one point per cell.
+  std::uint32_t export_subdivisions = 4;
   std::array<float, 3> background{{0, 0, 0}};
   float depth_weight = 0.0f;
   // mip-NeRF 360's distortion loss (Eq. 15, distortion_loss.h) on the training rays' weights,

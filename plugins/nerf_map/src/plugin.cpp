@@ -83,6 +83,7 @@ class NerfMap : public Map {
     o.triangulation_count = static_cast<std::uint32_t>(params.get_int("triangulation_count"));
     o.triangulation_boost = static_cast<std::uint32_t>(params.get_int("triangulation_boost"));
     o.export_samples_per_cell = static_cast<std::uint32_t>(params.get_int("export_samples_per_cell"));
+    o.export_subdivisions = static_cast<std::uint32_t>(params.get_int("export_subdivisions"));
     const std::vector<double>& bg = params.get_real_list("background");
     if (bg.size() != 3) return bad("background", "needs 3 values (RGB in [0, 1]), got " + std::to_string(bg.size()));
     for (int i = 0; i < 3; ++i) {
@@ -274,6 +275,8 @@ const ParamSpec kParams[] = {
     {"triangulation_count", ParamType::integer, "64", "hits for a cell to enter the dense cloud (paper: 64)", 1, 1e9},
     {"triangulation_boost", ParamType::integer, "64", "counter added to cells holding a sparse point (0 = off)", 0, 1e9},
     {"export_samples_per_cell", ParamType::integer, "8", "jittered density samples per dense-cloud cell", 1, 1024},
+    {"export_subdivisions", ParamType::integer, "4",
+     "dense cloud: each surface cell split into S^3 sub-cells, a point per occupied sub-cell (1: one per cell)", 1, 16},
     {"background", ParamType::real_list, "[0, 0, 0]", "background colour RGB in [0, 1] (NeRF-synthetic: [1, 1, 1])"},
     {"depth_weight", ParamType::real, "0", "depth supervision weight (0 = colour only, as the paper)", 0, 1e6},
     {"distortion_weight", ParamType::real, "0",

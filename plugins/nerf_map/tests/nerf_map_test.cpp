@@ -1375,6 +1375,28 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   ASSERT_TRUE(loaded->stats(loaded_stats).is_ok());
   EXPECT_EQ(loaded_stats.iterations, 801u);
   EXPECT_EQ(loaded_stats.keyframes, static_cast<std::uint64_t>(n));
+  // The dense cloud's sub-cells (export_subdivisions, default 4: 64 per surface cell) against one
+  // point per cell: the same cells, many more points, as near the plane. The loaded map exports
+  // the trained one's cloud exactly.
+  PointCloud loaded_cloud;
+  ASSERT_TRUE(loaded->export_points(loaded_cloud).is_ok());
+  EXPECT_EQ(loaded_cloud.positions, cloud.positions);
+  {
+    TestHost host_coarse(b.backend.get(), dir);
+    auto coarse_params = params;
+    coarse_params["export_subdivisions"] = "1";
+    MapPtr coarse = make_map(host_coarse, coarse_params);
+    ASSERT_TRUE(coarse->load(dir).is_ok());
+    PointCloud per_cell;
+    ASSERT_TRUE(coarse->export_points(per_cell).is_ok());
+    std::size_t per_cell_near = 0;
+    for (const auto& p : per_cell.positions) per_cell_near += std::abs(p.z() - scene.plane_z) < 0.05;
+    std::cout << "[ plane    ] one point per cell: " << per_cell.positions.size() << " points, "
+              << 100.0 * per_cell_near / per_cell.positions.size() << "% within 5 cm\n";
+    ASSERT_GT(per_cell.positions.size(), 20u);
+    EXPECT_GT(cloud.positions.size(), 8 * per_cell.positions.size());
+    EXPECT_GT(static_cast<double>(per_cell_near) / per_cell.positions.size(), 0.8);
+  }
 
   // A truncated snapshot loads nothing: the map keeps rendering what it had.
   const std::string path = dir + "/nerf.snapshot";
