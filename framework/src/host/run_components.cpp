@@ -482,6 +482,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   }
   if (!any) return j;
   std::size_t frames = 0;
+  const auto t0 = std::chrono::steady_clock::now();
   const std::vector<Eigen::Vector3f> reference = reference_surface(dataset, config, frames);
   if (reference.empty()) {
     spdlog::info("geometry metrics skipped: no ground-truth depth with a pose in the dataset");
@@ -524,6 +525,8 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
       spdlog::warn("map '{}': geometry metrics skipped: {}", name, ex.what());
     }
   }
+  spdlog::info("geometry: {} reference points from {} frames, {} maps scored in {:.1f} s", reference.size(), frames,
+               map_dirs.size(), std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   return j;
 }
 
