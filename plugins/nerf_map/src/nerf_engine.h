@@ -129,7 +129,8 @@ struct NerfOptions {
   // the ray-casting triangulation's surface cells grown by one.
   bool save_mesh = true;
   int mesh_resolution = 256;  // the plugin's default 0 means 2 x grid_resolution
-  float mesh_threshold = 0.03f;
+  // 0.015: the best F-score of the area-sampled geometry metrics on two maps (nerf_map README).
+  float mesh_threshold = 0.015f;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
   // A shared colour-camera extrinsic T_depth_color learned from the photometric loss

@@ -335,7 +335,7 @@ const ParamSpec kParams[] = {
      "save() also writes mesh.ply: the density's iso-surface by marching tetrahedra, vertex colours from the colour net"},
     {"mesh_resolution", ParamType::integer, "0",
      "mesh lattice steps across the field cube, a multiple of grid_resolution (0 = 2 x grid_resolution)", 0, 4096},
-    {"mesh_threshold", ParamType::real, "0.03",
+    {"mesh_threshold", ParamType::real, "0.015",
      "mesh iso-surface: density as opacity per minimal step (sigma = this / min_step, as occupancy_threshold)", 1e-6, 1e6},
     {"pose_refinement", ParamType::boolean, "false",
      "photometric pose refinement: keyframe poses also optimised by the NeRF colour loss (paper ablation L_rpj + "

@@ -1292,6 +1292,10 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   TestHost host(b.backend.get(), dir);
   auto params = tiny_params();
   params["grid_resolution"] = "64";
+  // The mesh at 0.03, not the default 0.015: this young field (800 steps, 8 levels) is thinner
+  // than the trained maps the default was chosen on (nerf_map README, "Mesh"). Its mesh area
+  // within 5 cm of the plane, measured: 69 % at 0.03, 61 % at 0.02, 51 % at 0.015 and 0.01.
+  params["mesh_threshold"] = "0.03";
   MapPtr map = make_map(host, params);
   const PlaneScene scene;
   const int n = 12;
