@@ -132,17 +132,38 @@ double decode_ply_scalar(const unsigned char* bytes, const std::string& type) {
 }
 }  // namespace
 
-std::string ply_file_problem(const std::string& path) {
+namespace {
+// A PLY file in memory (one read; a million-face mesh walked record by record through the stream
+// cost a seek and a read per face) with its parsed header.
+struct PlyBuffer {
+  PlyHeader header;
+  std::string bytes;
+  std::size_t body = 0;  // offset of the first byte after end_header
+};
+
+// Reads the file and parses its header; "" when both work, else what is wrong.
+std::string load_ply(const std::string& path, PlyBuffer& ply) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return "cannot be opened";
-  PlyHeader header;
-  const std::string header_problem = parse_ply_header(in, header);
-  if (!header_problem.empty()) return header_problem;
-  const std::vector<PlyElement>& elements = header.elements;
-  std::string line;
-  if (header.format == "ascii") {
+  std::ostringstream contents;
+  contents << in.rdbuf();
+  ply.bytes = contents.str();
+  std::istringstream header(ply.bytes);
+  const std::string problem = parse_ply_header(header, ply.header);
+  if (!problem.empty()) return problem;
+  ply.body = static_cast<std::size_t>(header.tellg());
+  return "";
+}
+
+// "" when the body holds exactly what the header declares (binary: every record walked, lists
+// included; ascii: a line per record).
+std::string ply_body_problem(const PlyBuffer& ply) {
+  const std::vector<PlyElement>& elements = ply.header.elements;
+  if (ply.header.format == "ascii") {
     std::uint64_t records = 0, lines = 0;
     for (const PlyElement& e : elements) records += e.count;
+    std::istringstream in(ply.bytes.substr(ply.body));
+    std::string line;
     while (std::getline(in, line))
       if (line.find_first_not_of(" \t\r") != std::string::npos) ++lines;
     if (lines < records) {
@@ -151,41 +172,36 @@ std::string ply_file_problem(const std::string& path) {
     }
     return "";
   }
-  if (header.format != "binary_little_endian") return "has an unsupported format '" + header.format + "'";
-  const std::streamoff body = in.tellg();
-  in.seekg(0, std::ios::end);
-  const std::streamoff end = in.tellg();
-  std::streamoff at = body;
+  if (ply.header.format != "binary_little_endian") return "has an unsupported format '" + ply.header.format + "'";
+  const std::uint64_t end = ply.bytes.size();
+  std::uint64_t at = ply.body;
   for (const PlyElement& e : elements) {
     bool fixed = true;
-    std::streamoff record = 0;
+    std::uint64_t record = 0;
     for (const PlyProperty& p : e.properties) {
       if (p.count_size > 0) fixed = false;
-      record += p.size;
+      record += static_cast<std::uint64_t>(p.size);
     }
     if (fixed) {
       // Guards the product against a header that declares more than any file could hold.
-      if (record > 0 && e.count > static_cast<std::uint64_t>(end - at) / static_cast<std::uint64_t>(record)) {
+      if (record > 0 && e.count > (end - at) / record) {
         return "is truncated: element '" + e.name + "' needs " + std::to_string(e.count) + " records of " +
                std::to_string(record) + " bytes";
       }
-      at += static_cast<std::streamoff>(e.count) * record;
+      at += e.count * record;
       continue;
     }
-    in.seekg(at);
     for (std::uint64_t r = 0; r < e.count; ++r) {
       for (const PlyProperty& p : e.properties) {
         if (p.count_size == 0) {
-          at += p.size;
+          at += static_cast<std::uint64_t>(p.size);
           continue;
         }
-        if (at + p.count_size > end) return "is truncated in element '" + e.name + "'";
-        in.seekg(at);
+        if (at + static_cast<std::uint64_t>(p.count_size) > end) return "is truncated in element '" + e.name + "'";
         std::uint64_t n = 0;  // little-endian count of up to 8 bytes
-        unsigned char bytes[8] = {};
-        in.read(reinterpret_cast<char*>(bytes), p.count_size);
-        for (int b = p.count_size - 1; b >= 0; --b) n = (n << 8) | bytes[b];
-        at += p.count_size + static_cast<std::streamoff>(n) * p.size;
+        for (int b = p.count_size - 1; b >= 0; --b) n = (n << 8) | static_cast<unsigned char>(ply.bytes[at + b]);
+        if (n > end) return "is truncated in element '" + e.name + "'";  // before n * size can overflow
+        at += static_cast<std::uint64_t>(p.count_size) + n * static_cast<std::uint64_t>(p.size);
       }
       if (at > end) return "is truncated in element '" + e.name + "'";
     }
@@ -196,14 +212,23 @@ std::string ply_file_problem(const std::string& path) {
   }
   return "";
 }
+}  // namespace
+
+std::string ply_file_problem(const std::string& path) {
+  PlyBuffer ply;
+  const std::string problem = load_ply(path, ply);
+  return problem.empty() ? ply_body_problem(ply) : problem;
+}
 
 PlyGeometry read_ply_geometry(const std::string& path) {
-  const std::string problem = ply_file_problem(path);
+  PlyBuffer ply;
+  std::string problem = load_ply(path, ply);
+  if (problem.empty()) problem = ply_body_problem(ply);
   if (!problem.empty()) throw std::runtime_error("'" + path + "' " + problem);
-  std::ifstream in(path, std::ios::binary);
-  PlyHeader header;
-  (void)parse_ply_header(in, header);
+  const PlyHeader& header = ply.header;
   const bool ascii = header.format == "ascii";
+  std::istringstream text(ascii ? ply.bytes.substr(ply.body) : std::string());
+  std::size_t at = ply.body;  // binary cursor; ply_body_problem checked every record fits
   PlyGeometry geometry;
   std::vector<double> values;           // one record's scalars (lists: their items), in order
   std::vector<std::size_t> list_items;  // per property: items of that record's list (1 for scalars)
@@ -213,7 +238,7 @@ PlyGeometry read_ply_geometry(const std::string& path) {
     if (ascii) {
       std::string line;
       do {
-        if (!std::getline(in, line)) throw std::runtime_error("'" + path + "' is truncated in element '" + e.name + "'");
+        if (!std::getline(text, line)) throw std::runtime_error("'" + path + "' is truncated in element '" + e.name + "'");
       } while (line.find_first_not_of(" \t\r") == std::string::npos);
       std::istringstream words(line);
       for (const PlyProperty& p : e.properties) {
@@ -231,21 +256,19 @@ PlyGeometry read_ply_geometry(const std::string& path) {
       }
       return;
     }
-    unsigned char bytes[8];
+    const auto* bytes = reinterpret_cast<const unsigned char*>(ply.bytes.data());
     for (const PlyProperty& p : e.properties) {
       std::size_t n = 1;
       if (p.count_size > 0) {
-        in.read(reinterpret_cast<char*>(bytes), p.count_size);
-        n = static_cast<std::size_t>(decode_ply_scalar(bytes, p.count_type));
+        n = static_cast<std::size_t>(decode_ply_scalar(bytes + at, p.count_type));
+        at += static_cast<std::size_t>(p.count_size);
       }
       for (std::size_t k = 0; k < n; ++k) {
-        in.read(reinterpret_cast<char*>(bytes), p.size);
-        values.push_back(decode_ply_scalar(bytes, p.type));
+        values.push_back(decode_ply_scalar(bytes + at, p.type));
+        at += static_cast<std::size_t>(p.size);
       }
       list_items.push_back(n);
     }
-    // ply_file_problem walked the whole body, so a short read means the file changed under us.
-    if (!in) throw std::runtime_error("'" + path + "' ended while being read");
   };
   for (const PlyElement& e : header.elements) {
     // Where each wanted property's first value sits in a record of fixed-size scalars before it.

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <exception>
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
@@ -453,18 +454,46 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   }
   const EvaluationConfig& e = config.evaluation;
   const sdk::Camera& camera = dataset->camera();
+  std::vector<std::size_t> indices;
+  for (std::size_t i = 0; i < dataset->size(); i += e.geometry_stride) indices.push_back(i);
+  // Frames load and back-project on every core (Dataset::load is thread-safe); the voxel means
+  // take them in frame order, so the reference does not depend on the thread count.
+  const std::size_t threads = std::max(1u, std::thread::hardware_concurrency());
+  const std::size_t batch = 4 * threads;
   VoxelMeans points(e.geometry_voxel);
   frames_used = 0;
-  for (std::size_t i = 0; i < dataset->size(); i += e.geometry_stride) {
-    const LoadedFrame f = dataset->load(i);
-    if (!f.T_world_cam_gt || f.depth.empty()) continue;
-    ++frames_used;
-    for (int v = 0; v < f.depth.height(); v += 2) {
-      for (int u = 0; u < f.depth.width(); u += 2) {
-        const float d = f.depth.at(u, v);
-        if (!(d > 0) || !std::isfinite(d)) continue;
-        points.add((*f.T_world_cam_gt * camera.unproject(Eigen::Vector2d(u, v), d)).cast<float>());
+  for (std::size_t begin = 0; begin < indices.size(); begin += batch) {
+    const std::size_t n = std::min(batch, indices.size() - begin);
+    std::vector<std::vector<Eigen::Vector3f>> per_frame(n);
+    std::vector<char> used(n, 0);
+    std::vector<std::exception_ptr> errors(threads);
+    const auto work = [&](std::size_t t) {
+      try {
+        for (std::size_t k = t; k < n; k += threads) {
+          const LoadedFrame f = dataset->load(indices[begin + k]);
+          if (!f.T_world_cam_gt || f.depth.empty()) continue;
+          used[k] = 1;
+          for (int v = 0; v < f.depth.height(); v += 2) {
+            for (int u = 0; u < f.depth.width(); u += 2) {
+              const float d = f.depth.at(u, v);
+              if (!(d > 0) || !std::isfinite(d)) continue;
+              per_frame[k].push_back((*f.T_world_cam_gt * camera.unproject(Eigen::Vector2d(u, v), d)).cast<float>());
+            }
+          }
+        }
+      } catch (...) {
+        errors[t] = std::current_exception();
       }
+    };
+    std::vector<std::thread> pool;
+    for (std::size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
+    work(0);
+    for (auto& th : pool) th.join();
+    for (const std::exception_ptr& error : errors)
+      if (error) std::rethrow_exception(error);
+    for (std::size_t k = 0; k < n; ++k) {
+      frames_used += static_cast<std::size_t>(used[k]);
+      for (const Eigen::Vector3f& p : per_frame[k]) points.add(p);
     }
   }
   return points.means();
@@ -488,6 +517,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     spdlog::info("geometry metrics skipped: no ground-truth depth with a pose in the dataset");
     return j;
   }
+  const double reference_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   j["geometry_reference_points"] = reference.size();
   j["geometry_reference_frames"] = frames;
   const int threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -516,17 +546,19 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
       if (fs::is_regular_file(dir + "/mesh.ply")) {
         PlyGeometry mesh = read_ply_geometry(dir + "/mesh.ply");
         const std::vector<Eigen::Vector3f> vertices = aligned(std::move(mesh.positions));
-        // One sample per voxel face of surface, as dense as the reference; at most 4 M.
+        // One sample per voxel face of surface, as dense as the reference, at most 1 Mi (a foggy
+        // NeRF mesh of the demo room has 270 m^2; the fractions need no more samples than that).
         const std::vector<Eigen::Vector3f> samples = sample_mesh_surface(
-            vertices, mesh.triangles, 1.0 / (e.geometry_voxel * e.geometry_voxel), std::size_t{4} << 20);
+            vertices, mesh.triangles, 1.0 / (e.geometry_voxel * e.geometry_voxel), std::size_t{1} << 20);
         put(name, "mesh", compare_point_sets(samples, reference, e.geometry_radius, threads), first_mesh);
       }
     } catch (const std::exception& ex) {
       spdlog::warn("map '{}': geometry metrics skipped: {}", name, ex.what());
     }
   }
-  spdlog::info("geometry: {} reference points from {} frames, {} maps scored in {:.1f} s", reference.size(), frames,
-               map_dirs.size(), std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  spdlog::info("geometry: {} reference points from {} frames in {:.1f} s, {} maps scored in {:.1f} s", reference.size(),
+               frames, reference_s, map_dirs.size(),
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - reference_s);
   return j;
 }
 
