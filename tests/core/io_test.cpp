@@ -178,7 +178,7 @@ TEST(PlyRead, BrokenFilesAreOneLineNamingTheFile) {
   EXPECT_NE(message_of("short.ply", mesh.substr(0, mesh.size() - 1)).find("truncated"), std::string::npos);
   EXPECT_NE(message_of("index.ply", binary_mesh(3, {{0, 1, 3}})).find("face index 3"), std::string::npos);
   EXPECT_NE(message_of("noxyz.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float u\nend_header\n1\n")
-                .find("without x, y, z"),
+                .find("without scalar x, y, z"),
             std::string::npos);
   EXPECT_NE(message_of("shortline.ply",
                        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
@@ -186,6 +186,37 @@ TEST(PlyRead, BrokenFilesAreOneLineNamingTheFile) {
                 .find("short record"),
             std::string::npos);
   EXPECT_NE(message_of("gif.ply", "GIF89a").find("not a PLY file"), std::string::npos);
+  // A signed count of -1 (byte 0xFF) and a floating-point count type are refused, not read past.
+  std::string signed_count = "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\n"
+                             "property float y\nproperty float z\nelement face 1\n"
+                             "property list char int vertex_indices\nend_header\n";
+  signed_count.append(12, '\0');
+  signed_count.push_back(static_cast<char>(0xFF));
+  signed_count.append(255 * 4, '\0');  // what the count read unsigned would need
+  EXPECT_NE(message_of("signed.ply", signed_count).find("negative list count"), std::string::npos);
+  EXPECT_NE(message_of("floatcount.ply", "ply\nformat ascii 1.0\nelement face 1\n"
+                                         "property list float int vertex_indices\nend_header\n3 0 1 2\n")
+                .find("floating-point"),
+            std::string::npos);
+  EXPECT_NE(message_of("listx.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty list uchar float x\n"
+                                    "property float y\nproperty float z\nend_header\n0 1 2\n")
+                .find("without scalar x, y, z"),
+            std::string::npos);
+}
+
+TEST(PlyRead, EdgeFilesNeitherThrowOddlyNorHang) {
+  const std::string dir = test::make_temp_dir("ply-read-edge");
+  // Ends right at end_header, no newline: an empty body, not an exception.
+  std::ofstream(dir + "/bare.ply", std::ios::binary) << "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+                                                        "property float y\nproperty float z\nend_header";
+  EXPECT_EQ(ply_file_problem(dir + "/bare.ply"), "");
+  EXPECT_TRUE(read_ply_geometry(dir + "/bare.ply").positions.empty());
+  // 2^64 - 1 records of nothing: no bytes, and stepped over at once.
+  std::string empty_records = binary_mesh(3, {{0, 1, 2}});
+  empty_records.insert(empty_records.find("end_header"), "element nothing 18446744073709551615\n");
+  std::ofstream(dir + "/nothing.ply", std::ios::binary) << empty_records;
+  ASSERT_EQ(ply_file_problem(dir + "/nothing.ply"), "");
+  EXPECT_EQ(read_ply_geometry(dir + "/nothing.ply").triangles.size(), 1u);
 }
 
 TEST(ImageConversion, RgbBgrRoundTrip) {

@@ -44,7 +44,8 @@ void brute_force(const std::vector<Eigen::Vector3f>& from, const std::vector<Eig
 }
 
 TEST(GeometryMetrics, EqualBruteForceOnClusteredCloudsForAnyThreadCount) {
-  const auto points = random_cloud(3000, 1, 0.05f), reference = random_cloud(5000, 2, 0.08f);
+  // More than 4096 queries a thread, so 3 threads do split the work (nearest_distances).
+  const auto points = random_cloud(13000, 1, 0.05f), reference = random_cloud(9000, 2, 0.08f);
   double accuracy, precision, completion, recall;
   brute_force(points, reference, 0.05, accuracy, precision);
   brute_force(reference, points, 0.05, completion, recall);
@@ -53,8 +54,8 @@ TEST(GeometryMetrics, EqualBruteForceOnClusteredCloudsForAnyThreadCount) {
   for (const int threads : {1, 3}) {
     SCOPED_TRACE("threads " + std::to_string(threads));
     const GeometryMetrics m = compare_point_sets(points, reference, 0.05, threads);
-    EXPECT_EQ(m.points, 3000u);
-    EXPECT_EQ(m.reference_points, 5000u);
+    EXPECT_EQ(m.points, 13000u);
+    EXPECT_EQ(m.reference_points, 9000u);
     EXPECT_DOUBLE_EQ(m.accuracy_m, accuracy);  // the same float minima, summed in the same order
     EXPECT_DOUBLE_EQ(m.completion_m, completion);
     EXPECT_DOUBLE_EQ(m.precision, precision);
@@ -98,8 +99,9 @@ TEST(GeometryMetrics, ClosedFormsOnPlanes) {
 }
 
 TEST(GeometryMetrics, EmptySetsAndBadRadius) {
-  const GeometryMetrics m = compare_point_sets({}, plane_grid(3, 0.0f), 0.05);
-  EXPECT_EQ(m.points, 0u);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const GeometryMetrics m = compare_point_sets({Eigen::Vector3f(nan, 0, 0)}, plane_grid(3, 0.0f), 0.05);
+  EXPECT_EQ(m.points, 0u);  // the NaN point is left out
   EXPECT_EQ(m.reference_points, 303u);
   EXPECT_TRUE(std::isnan(m.accuracy_m) && std::isnan(m.recall) && std::isnan(m.fscore));
   EXPECT_THROW(compare_point_sets(plane_grid(3, 0.0f), plane_grid(3, 0.0f), 0.0), std::invalid_argument);
@@ -130,9 +132,9 @@ TEST(GeometryMetrics, MeshSamplesAreUniformOnTheSurfaceAtTheDensityAsked) {
   // Deterministic per seed.
   EXPECT_EQ(sample_mesh_surface(v, t, 10000, 0, 7), samples);
   EXPECT_NE(sample_mesh_surface(v, t, 10000, 0, 8), samples);
-  // A cap lowers the density: 500 expected per triangle, exactly.
-  EXPECT_EQ(sample_mesh_surface(v, t, 10000, 1000, 7).size(), 1000u);
-  // A fractional density: 0.5 expected per triangle of a 1 cm^2 mesh, on average.
+  // A cap lowers the density to 95 % of it: 475 expected per triangle, exactly.
+  EXPECT_EQ(sample_mesh_surface(v, t, 10000, 1000, 7).size(), 950u);
+  // A fractional density: 0.5 expected per triangle of the 1 m^2 square at 1 per m^2, on average.
   std::size_t total = 0;
   for (std::uint64_t seed = 1; seed <= 200; ++seed) total += sample_mesh_surface(v, t, 1.0, 0, seed).size();
   EXPECT_NEAR(total / 200.0, 1.0, 0.25);

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "orbeez/framework/config.h"
+#include "orbeez/framework/dataset.h"
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/registry.h"
 #include "orbeez/framework/run.h"
@@ -178,6 +179,46 @@ output: {dir: )" + out + "}\n";
     EXPECT_NEAR(mm[key].get<double>(), m[key].get<double>(), 2e-4) << key;  // poses stored to 9 decimals
   }
   EXPECT_NEAR(mm["ate_scale"].get<double>(), 1 / s, 1e-6);
+
+  // `orbeez render --sequence` of the moved map (its snapshot moved too) writes metres: the map
+  // frame scaled by the alignment's 1 / s, so the depth matches the scene's true depth.
+  {
+    const PlyGeometry snapshot = read_ply_geometry(run + "/maps/pts/points.ply");
+    std::ofstream ply(moved + "/maps/pts/points.ply", std::ios::trunc);
+    ply << "ply\nformat ascii 1.0\nelement vertex " << snapshot.positions.size()
+        << "\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\n"
+           "property uchar blue\nend_header\n";
+    for (const Eigen::Vector3f& p : snapshot.positions) {
+      const Eigen::Vector3d q = s * (R * p.cast<double>()) + t;
+      ply << q.x() << ' ' << q.y() << ' ' << q.z() << " 128 128 128\n";
+    }
+  }
+  r = orbeez("-q render " + moved + " --stride 6 --sequence --no-video --out " + dir + "/moved_render");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  DatasetOptions rendered_options;
+  rendered_options.format = "tum";
+  rendered_options.path = dir + "/moved_render/pts_sequence";
+  rendered_options.sensor = sdk::SensorType::rgbd;
+  DatasetOptions truth_options;
+  truth_options.format = "synthetic";
+  truth_options.sensor = sdk::SensorType::rgbd;
+  truth_options.synthetic.seed = 3;
+  truth_options.synthetic.frames = 24;
+  truth_options.synthetic.width = 96;
+  truth_options.synthetic.height = 72;
+  const auto rendered = open_dataset(rendered_options);
+  const auto truth = open_dataset(truth_options);
+  ASSERT_EQ(rendered->size(), 4u);
+  for (std::size_t i = 0; i < rendered->size(); ++i) {
+    const LoadedFrame a = rendered->load(i), b = truth->load(6 * i);
+    std::vector<float> errors;
+    for (int y = 0; y < b.depth.height(); ++y)
+      for (int x = 0; x < b.depth.width(); ++x)
+        if (a.depth.at(x, y) > 0 && b.depth.at(x, y) > 0) errors.push_back(std::abs(a.depth.at(x, y) - b.depth.at(x, y)));
+    ASSERT_GT(errors.size(), b.depth.size() / 3) << "frame " << i;
+    std::nth_element(errors.begin(), errors.begin() + errors.size() / 2, errors.end());
+    EXPECT_LT(errors[errors.size() / 2], 0.06f) << "frame " << i << ": median depth error (m); in map units it is ~50 %";
+  }
 
   // Monocular: the run loads no depth, the evaluation reopens the dataset with it.
   std::ofstream(dir + "/mono.yaml") << config_text("monocular", "", dir + "/mono");

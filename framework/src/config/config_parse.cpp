@@ -701,6 +701,11 @@ class Parser {
     read_real(s, "geometry_radius", e.geometry_radius, above(0));
     read_int(s, "geometry_stride", e.geometry_stride, 1);
     read_real(s, "geometry_voxel", e.geometry_voxel, above(0));
+    if (e.geometry_voxel < 1e-4) {
+      // Voxel keys hold 21 bits an axis (evaluation.h: VoxelMeans): 0.1 mm voxels span 210 m.
+      fail(in_quotes(s.key_path("geometry_voxel")) + " is " + std::to_string(e.geometry_voxel) +
+           " m; use at least 0.0001 m (the reference surface's voxel, e.g. 0.01)");
+    }
     const YAML::Node at = s.get("progress_at_s");
     if (at.IsDefined() && !at.IsNull()) {
       const std::string expected = "'evaluation.progress_at_s' must be a list of increasing training times in "

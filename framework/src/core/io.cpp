@@ -100,6 +100,10 @@ std::string parse_ply_header(std::istream& in, PlyHeader& header) {
       if (prop.type == "list") {
         words >> prop.count_type >> prop.type;
         prop.count_size = ply_type_size(prop.count_type);
+        if (prop.count_type == "float" || prop.count_type == "float32" || prop.count_type == "double" ||
+            prop.count_type == "float64") {
+          return "has a list counted by a floating-point type: '" + line + "'";
+        }
         prop.size = ply_type_size(prop.type);
         if (prop.count_size == 0 || prop.size == 0) return "has an unknown list type: '" + line + "'";
       } else {
@@ -130,6 +134,13 @@ double decode_ply_scalar(const unsigned char* bytes, const std::string& type) {
   if (type == "float" || type == "float32") return as(float{});
   return as(double{});
 }
+// A binary list count of an integer `type`; false for a negative one (signed count types).
+bool decode_ply_count(const unsigned char* bytes, const std::string& type, std::uint64_t& count) {
+  const double v = decode_ply_scalar(bytes, type);
+  if (v < 0) return false;
+  count = static_cast<std::uint64_t>(v);
+  return true;
+}
 }  // namespace
 
 namespace {
@@ -151,7 +162,10 @@ std::string load_ply(const std::string& path, PlyBuffer& ply) {
   std::istringstream header(ply.bytes);
   const std::string problem = parse_ply_header(header, ply.header);
   if (!problem.empty()) return problem;
-  ply.body = static_cast<std::size_t>(header.tellg());
+  // A file that ends right after "end_header" (no newline) leaves the stream at eof, where tellg
+  // answers -1: its body is empty.
+  const std::streamoff body = header.tellg();
+  ply.body = body < 0 ? ply.bytes.size() : static_cast<std::size_t>(body);
   return "";
 }
 
@@ -198,8 +212,10 @@ std::string ply_body_problem(const PlyBuffer& ply) {
           continue;
         }
         if (at + static_cast<std::uint64_t>(p.count_size) > end) return "is truncated in element '" + e.name + "'";
-        std::uint64_t n = 0;  // little-endian count of up to 8 bytes
-        for (int b = p.count_size - 1; b >= 0; --b) n = (n << 8) | static_cast<unsigned char>(ply.bytes[at + b]);
+        std::uint64_t n = 0;
+        if (!decode_ply_count(reinterpret_cast<const unsigned char*>(ply.bytes.data()) + at, p.count_type, n)) {
+          return "has a negative list count in element '" + e.name + "'";
+        }
         if (n > end) return "is truncated in element '" + e.name + "'";  // before n * size can overflow
         at += static_cast<std::uint64_t>(p.count_size) + n * static_cast<std::uint64_t>(p.size);
       }
@@ -260,7 +276,9 @@ PlyGeometry read_ply_geometry(const std::string& path) {
     for (const PlyProperty& p : e.properties) {
       std::size_t n = 1;
       if (p.count_size > 0) {
-        n = static_cast<std::size_t>(decode_ply_scalar(bytes + at, p.count_type));
+        std::uint64_t count = 0;
+        (void)decode_ply_count(bytes + at, p.count_type, count);  // ply_body_problem refused negative ones
+        n = static_cast<std::size_t>(count);
         at += static_cast<std::size_t>(p.count_size);
       }
       for (std::size_t k = 0; k < n; ++k) {
@@ -275,15 +293,31 @@ PlyGeometry read_ply_geometry(const std::string& path) {
     int x = -1, y = -1, z = -1, indices = -1;
     for (std::size_t k = 0; k < e.properties.size(); ++k) {
       const std::string& name = e.properties[k].name;
-      if (name == "x") x = static_cast<int>(k);
-      if (name == "y") y = static_cast<int>(k);
-      if (name == "z") z = static_cast<int>(k);
+      const bool scalar = e.properties[k].count_size == 0;
+      if (name == "x" && scalar) x = static_cast<int>(k);
+      if (name == "y" && scalar) y = static_cast<int>(k);
+      if (name == "z" && scalar) z = static_cast<int>(k);
       if ((name == "vertex_indices" || name == "vertex_index") && e.properties[k].count_size > 0) {
         indices = static_cast<int>(k);
       }
     }
     if (e.name == "vertex" && (x < 0 || y < 0 || z < 0)) {
-      throw std::runtime_error("'" + path + "' has vertices without x, y, z properties");
+      throw std::runtime_error("'" + path + "' has vertices without scalar x, y, z properties");
+    }
+    // Elements the geometry does not use are stepped over whole where their records have a fixed
+    // size (an element of empty records, however many, takes no bytes and no time).
+    const bool wanted = e.name == "vertex" || (e.name == "face" && indices >= 0);
+    if (!wanted && !ascii) {
+      bool fixed = true;
+      std::size_t record = 0;
+      for (const PlyProperty& p : e.properties) {
+        fixed = fixed && p.count_size == 0;
+        record += static_cast<std::size_t>(p.size);
+      }
+      if (fixed) {
+        at += static_cast<std::size_t>(e.count) * record;  // ply_body_problem checked it fits
+        continue;
+      }
     }
     const auto offset_of = [&](int property) {
       std::size_t at = 0;

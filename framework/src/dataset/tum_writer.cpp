@@ -27,6 +27,9 @@ TumSequenceWriter::TumSequenceWriter(std::string dir, std::string what, std::str
                                "' is not writable: " + std::strerror(errno) + "; " + fix);
     }
   }
+  // An earlier sequence's rgb.txt would make the folder read as a dataset before finish().
+  std::error_code ignored;
+  fs::remove(fs::path(dir_) / "rgb.txt", ignored);
   rgb_list_ << "# color images\n# timestamp filename\n";
   depth_list_ << "# depth maps (16-bit, metres x " << kDepthScale << ", 0 = no depth)\n# timestamp filename\n";
   ground_truth_ << "# T_world_cam of each frame\n# timestamp tx ty tz qx qy qz qw\n";
@@ -85,16 +88,17 @@ void TumSequenceWriter::finish(const sdk::Camera& c, const std::string& comment)
   write_text_atomic((root / "depth.txt").string(), depth_list_.str());
   write_text_atomic((root / "groundtruth.txt").string(), ground_truth_.str());
   const bool radtan = c.has_distortion();
-  char yaml[768];
-  std::snprintf(yaml, sizeof yaml,
-                "# %s\n"
-                "camera: {model: %s, width: %d, height: %d, fx: %.17g, fy: %.17g, cx: %.17g, cy: %.17g, "
-                "distortion: [%.17g, %.17g, %.17g, %.17g, %.17g]}\n"
-                "depth_scale: %g\n",
-                comment.c_str(), radtan ? "pinhole_radtan" : "pinhole", c.width, c.height, c.fx, c.fy, c.cx, c.cy,
-                radtan ? c.distortion[0] : 0.0, radtan ? c.distortion[1] : 0.0, radtan ? c.distortion[2] : 0.0,
-                radtan ? c.distortion[3] : 0.0, radtan ? c.distortion[4] : 0.0, kDepthScale);
-  write_text_atomic((root / "camera.yaml").string(), yaml);
+  std::string one_line = comment;
+  for (char& ch : one_line)
+    if (ch == '\n' || ch == '\r') ch = ' ';  // a comment must stay one YAML comment line
+  std::ostringstream yaml;
+  yaml.precision(17);  // the intrinsics round-trip exactly
+  yaml << "# " << one_line << "\ncamera: {model: " << (radtan ? "pinhole_radtan" : "pinhole") << ", width: " << c.width
+       << ", height: " << c.height << ", fx: " << c.fx << ", fy: " << c.fy << ", cx: " << c.cx << ", cy: " << c.cy
+       << ", distortion: [";
+  for (int k = 0; k < 5; ++k) yaml << (k ? ", " : "") << (radtan ? c.distortion[k] : 0.0);
+  yaml << "]}\ndepth_scale: " << kDepthScale << "\n";
+  write_text_atomic((root / "camera.yaml").string(), yaml.str());
   // rgb.txt last: it is what marks the folder as a TUM sequence (dataset.cpp's format detection).
   write_text_atomic((root / "rgb.txt").string(), rgb_list_.str());
 }

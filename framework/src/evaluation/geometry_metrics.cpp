@@ -105,9 +105,18 @@ void summarize(const std::vector<float>& d, double radius, double& mean, double&
 
 }  // namespace
 
-GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
-                                   const std::vector<Eigen::Vector3f>& reference, double radius, int threads) {
+GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in,
+                                   const std::vector<Eigen::Vector3f>& reference_in, double radius, int threads) {
   if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
+  // Non-finite points (a PLY can hold NaN) have no distance and would break the tree's ordering.
+  const auto finite = [](const std::vector<Eigen::Vector3f>& in) {
+    std::vector<Eigen::Vector3f> out;
+    out.reserve(in.size());
+    for (const Eigen::Vector3f& p : in)
+      if (p.allFinite()) out.push_back(p);
+    return out;
+  };
+  const std::vector<Eigen::Vector3f> points = finite(points_in), reference = finite(reference_in);
   GeometryMetrics m;
   m.points = points.size();
   m.reference_points = reference.size();
@@ -143,7 +152,9 @@ std::vector<Eigen::Vector3f> sample_mesh_surface(const std::vector<Eigen::Vector
     total += areas[k];
   }
   double density = samples_per_m2;
-  if (total > 0 && max_samples > 0) density = std::min(density, static_cast<double>(max_samples) / total);
+  // Capped, the expected count is kept 5 % under the cap, so the last triangles are not the ones
+  // the hard stop below leaves out.
+  if (total > 0 && max_samples > 0) density = std::min(density, 0.95 * static_cast<double>(max_samples) / total);
   // Uniform doubles in [0, 1) from the engine's bits (std::uniform_real_distribution's algorithm is
   // the library's choice; this keeps samples the same on every platform).
   std::mt19937_64 rng(seed);

@@ -46,6 +46,14 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
   }
   std::unique_ptr<Dataset> dataset = open_dataset(config.dataset);
 
+  // The run's alignment to the ground truth, where it has both: it places ground-truth poses in
+  // the map's frame, and its scale makes a monocular map's sequence metric.
+  Sim3 alignment;
+  bool aligned = false;
+  if (!dataset->ground_truth().empty()) {
+    const Trajectory estimate = read_trajectory(run_dir + "/trajectory.txt", TrajectoryFormat::tum);
+    if (estimate.size() >= 3) (void)evaluate_trajectory(estimate, dataset->ground_truth(), config, alignment, aligned);
+  }
   // The poses, in the map's frame.
   Trajectory poses;
   if (!options.poses.empty()) {
@@ -59,10 +67,6 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
     if (gt.empty()) {
       throw RunError("dataset '" + config.dataset.path + "' has no ground truth to render along; pass --poses FILE");
     }
-    Sim3 alignment;
-    bool aligned = false;
-    const Trajectory estimate = read_trajectory(run_dir + "/trajectory.txt", TrajectoryFormat::tum);
-    if (estimate.size() >= 3) (void)evaluate_trajectory(estimate, gt, config, alignment, aligned);
     if (!aligned && effective_align(config.evaluation.align, config.dataset.sensor) != AlignMode::none) {
       throw RunError("the run's trajectory could not be aligned to the ground truth, so ground-truth poses have no "
                      "place in its maps; pass --poses FILE in the map's frame");
@@ -102,6 +106,14 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
   for (auto& instance : guard.maps) {
     std::size_t written = 0;
     std::optional<TumSequenceWriter> sequence;
+    // A map in the estimate's frame has the estimate's scale: 1 with depth (SE3), any for a
+    // monocular run (Sim3). The sequence is written in metres, the map frame scaled by it.
+    const double metres_per_unit = aligned ? alignment.scale : 1.0;
+    if (options.sequence && !aligned && effective_align(config.evaluation.align, config.dataset.sensor) == AlignMode::sim3) {
+      spdlog::warn("map '{}': the run has no alignment to a ground truth, so its sequence is in the map's own units "
+                   "(a monocular map's scale is arbitrary), not metres",
+                   instance->name);
+    }
     if (options.sequence) {
       sequence.emplace(result.out_dir + "/" + instance->name + "_sequence",
                        "map '" + instance->name + "''s renders as a sequence", "choose another with --out");
@@ -133,10 +145,15 @@ RenderRunResult render_run_dir(const std::string& run_dir_in, const Registry& re
       if (sequence) {
         // Metric depth next to the colour, as a dataset reads them (the sheet's depth is a picture).
         try {
-          sequence->add(poses[k].timestamp, color, rendered.depth.view(), request.T_world_cam);
+          sdk::DepthImage depth_m = rendered.depth;
+          for (std::size_t p = 0; p < depth_m.size(); ++p) depth_m.data()[p] *= static_cast<float>(metres_per_unit);
+          const sdk::SE3 T_metric(request.T_world_cam.rotation(), metres_per_unit * request.T_world_cam.translation());
+          sequence->add(poses[k].timestamp, color, depth_m.view(), T_metric);
         } catch (const std::invalid_argument& e) {
+          const bool order = std::string(e.what()).find("strictly increasing") != std::string::npos;
           throw RunError("map '" + instance->name + "': " + e.what() +
-                         (options.poses.empty() ? std::string() : "; sort the poses file (" + options.poses + ") by time"));
+                         (order && !options.poses.empty() ? "; sort the poses file (" + options.poses + ") by time"
+                                                          : std::string()));
         }
       }
       cv::Mat sheet;

@@ -512,7 +512,15 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   if (!any) return j;
   std::size_t frames = 0;
   const auto t0 = std::chrono::steady_clock::now();
-  const std::vector<Eigen::Vector3f> reference = reference_surface(dataset, config, frames);
+  std::vector<Eigen::Vector3f> reference;
+  try {
+    reference = reference_surface(dataset, config, frames);
+  } catch (const std::exception& ex) {
+    // A monocular run reads the depth images here for the first time: a corrupt one costs the
+    // geometry metrics, not the run's other results.
+    spdlog::warn("geometry metrics skipped: {}", ex.what());
+    return j;
+  }
   if (reference.empty()) {
     spdlog::info("geometry metrics skipped: no ground-truth depth with a pose in the dataset");
     return j;

@@ -140,7 +140,8 @@ double depth_l1(const cv::Mat& estimate, const cv::Mat& groundtruth);
 //   precision    fraction of points within `radius` of the reference
 //   recall       fraction of reference points within `radius` of a point (completion ratio)
 //   fscore       2 precision recall / (precision + recall), 0 when both are 0
-// Distances are exact nearest neighbours (a k-d tree). Either set empty: counts only, the rest NaN.
+// Distances are exact nearest neighbours (a k-d tree). Non-finite points are left out (and out of
+// the counts). Either set empty: counts only, the rest NaN.
 // Uses up to `threads` threads; results do not depend on their number.
 struct GeometryMetrics {
   std::size_t points = 0, reference_points = 0;
@@ -151,7 +152,8 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
 
 // Points spread uniformly over a triangle mesh's surface: each triangle gets floor(area x
 // density) samples plus one more with probability equal to the remainder (so the expected count is
-// area x density), at uniform barycentric positions; `max_samples` lowers the density to fit.
+// area x density), at uniform barycentric positions; `max_samples` lowers the density so that
+// 95 % of it is expected, and stops there in any case.
 // Degenerate triangles get none. Deterministic for a given seed. Throws std::invalid_argument for
 // an index past the vertices.
 std::vector<Eigen::Vector3f> sample_mesh_surface(const std::vector<Eigen::Vector3f>& vertices,

@@ -92,6 +92,9 @@ struct RenderRunOptions {
   // Also write each map's renders as a TUM RGB-D sequence in OUT/<map>_sequence (tum_writer.h:
   // colour, metric 16-bit depth, the poses as groundtruth.txt, camera.yaml), so the renders can be
   // run again as a dataset, e.g. fused by tsdf_map into a mesh. Needs strictly increasing stamps.
+  // Depth and pose translations are in metres: the map frame scaled by the run's trajectory
+  // alignment (a monocular map's Sim3 scale; 1 with depth); without a ground truth to align to, a
+  // monocular map's sequence stays in map units (with a warning).
   bool sequence = false;
   std::function<void(std::size_t done, std::size_t total)> progress;
 };
