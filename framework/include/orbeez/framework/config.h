@@ -149,7 +149,7 @@ struct EvaluationConfig {
   bool geometry = true;
   double geometry_radius = 0.05;     // > 0, metres: the precision / recall radius
   std::size_t geometry_stride = 1;   // >= 1; 1: all the depth the sensor saw, as the maps could
-  double geometry_voxel = 0.01;      // > 0, metres
+  double geometry_voxel = 0.01;      // >= 0.0001, metres
 };
 // Whether sequence frame `index` is held out for evaluation.
 inline bool is_held_out(const EvaluationConfig& e, std::size_t index) {

@@ -37,8 +37,9 @@ std::string ply_file_problem(const std::string& path);
 // A PLY file's geometry, binary little-endian or ASCII, other properties and elements skipped:
 // vertex positions (x, y, z of any numeric type) and faces (vertex_indices / vertex_index lists)
 // as triangles, polygons fanned around their first corner. Faces must follow the vertices (as
-// every writer orders them). Throws std::runtime_error "'<path>' <problem>" for what
-// ply_file_problem reports, vertices without x/y/z, or a face index past the vertices.
+// every writer orders them). List counts must have an integer type. Throws std::runtime_error
+// "'<path>' <problem>" for what ply_file_problem reports (a negative or floating-point list count
+// among them), vertices without scalar x/y/z, or a face index past the vertices.
 struct PlyGeometry {
   std::vector<Eigen::Vector3f> positions;
   std::vector<Eigen::Vector3i> triangles;
