@@ -144,28 +144,28 @@ bool decode_ply_count(const unsigned char* bytes, const std::string& type, std::
 }  // namespace
 
 namespace {
-// A PLY file in memory (one read; a million-face mesh walked record by record through the stream
-// cost a seek and a read per face) with its parsed header.
+// A PLY file's header and its body in memory (one read; a million-face mesh walked record by
+// record through the stream cost a seek and a read per face).
 struct PlyBuffer {
   PlyHeader header;
-  std::string bytes;
-  std::size_t body = 0;  // offset of the first byte after end_header
+  std::string body;  // everything after end_header's line
 };
 
-// Reads the file and parses its header; "" when both work, else what is wrong.
+// Parses the header from the file and reads the body; "" when both work, else what is wrong.
 std::string load_ply(const std::string& path, PlyBuffer& ply) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return "cannot be opened";
-  std::ostringstream contents;
-  contents << in.rdbuf();
-  ply.bytes = contents.str();
-  std::istringstream header(ply.bytes);
-  const std::string problem = parse_ply_header(header, ply.header);
+  const std::string problem = parse_ply_header(in, ply.header);
   if (!problem.empty()) return problem;
   // A file that ends right after "end_header" (no newline) leaves the stream at eof, where tellg
   // answers -1: its body is empty.
-  const std::streamoff body = header.tellg();
-  ply.body = body < 0 ? ply.bytes.size() : static_cast<std::size_t>(body);
+  const std::streamoff body = in.tellg();
+  if (body < 0) return "";
+  in.seekg(0, std::ios::end);
+  const std::streamoff end = in.tellg();
+  in.seekg(body);
+  ply.body.resize(static_cast<std::size_t>(end - body));
+  if (!in.read(ply.body.data(), static_cast<std::streamsize>(ply.body.size()))) return "cannot be read";
   return "";
 }
 
@@ -176,7 +176,7 @@ std::string ply_body_problem(const PlyBuffer& ply) {
   if (ply.header.format == "ascii") {
     std::uint64_t records = 0, lines = 0;
     for (const PlyElement& e : elements) records += e.count;
-    std::istringstream in(ply.bytes.substr(ply.body));
+    std::istringstream in(ply.body);
     std::string line;
     while (std::getline(in, line))
       if (line.find_first_not_of(" \t\r") != std::string::npos) ++lines;
@@ -187,8 +187,8 @@ std::string ply_body_problem(const PlyBuffer& ply) {
     return "";
   }
   if (ply.header.format != "binary_little_endian") return "has an unsupported format '" + ply.header.format + "'";
-  const std::uint64_t end = ply.bytes.size();
-  std::uint64_t at = ply.body;
+  const std::uint64_t end = ply.body.size();
+  std::uint64_t at = 0;
   for (const PlyElement& e : elements) {
     bool fixed = true;
     std::uint64_t record = 0;
@@ -213,7 +213,7 @@ std::string ply_body_problem(const PlyBuffer& ply) {
         }
         if (at + static_cast<std::uint64_t>(p.count_size) > end) return "is truncated in element '" + e.name + "'";
         std::uint64_t n = 0;
-        if (!decode_ply_count(reinterpret_cast<const unsigned char*>(ply.bytes.data()) + at, p.count_type, n)) {
+        if (!decode_ply_count(reinterpret_cast<const unsigned char*>(ply.body.data()) + at, p.count_type, n)) {
           return "has a negative list count in element '" + e.name + "'";
         }
         if (n > end) return "is truncated in element '" + e.name + "'";  // before n * size can overflow
@@ -243,8 +243,8 @@ PlyGeometry read_ply_geometry(const std::string& path) {
   if (!problem.empty()) throw std::runtime_error("'" + path + "' " + problem);
   const PlyHeader& header = ply.header;
   const bool ascii = header.format == "ascii";
-  std::istringstream text(ascii ? ply.bytes.substr(ply.body) : std::string());
-  std::size_t at = ply.body;  // binary cursor; ply_body_problem checked every record fits
+  std::istringstream text(ascii ? ply.body : std::string());
+  std::size_t at = 0;  // binary cursor; ply_body_problem checked every record fits
   PlyGeometry geometry;
   std::vector<double> values;           // one record's scalars (lists: their items), in order
   std::vector<std::size_t> list_items;  // per property: items of that record's list (1 for scalars)
@@ -272,7 +272,7 @@ PlyGeometry read_ply_geometry(const std::string& path) {
       }
       return;
     }
-    const auto* bytes = reinterpret_cast<const unsigned char*>(ply.bytes.data());
+    const auto* bytes = reinterpret_cast<const unsigned char*>(ply.body.data());
     for (const PlyProperty& p : e.properties) {
       std::size_t n = 1;
       if (p.count_size > 0) {

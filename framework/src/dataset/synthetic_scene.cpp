@@ -6,6 +6,8 @@
 #include <random>
 #include <thread>
 
+#include "orbeez/framework/parallel.h"
+
 namespace orbeez::synthetic {
 namespace {
 
@@ -605,10 +607,8 @@ void Renderer::render(const sdk::SE3& T_world_cam, sdk::ColorImage* color, sdk::
     render_rows(0, 1);
     return;
   }
-  std::vector<std::thread> workers;
-  for (int t = 1; t < threads; ++t) workers.emplace_back(render_rows, t, threads);
-  render_rows(0, threads);
-  for (std::thread& w : workers) w.join();
+  run_in_parallel(static_cast<std::size_t>(threads),
+                  [&](std::size_t t) { render_rows(static_cast<int>(t), threads); });
 }
 
 void add_image_noise(sdk::ColorImage& image, double sigma, std::uint64_t seed, std::size_t frame) {

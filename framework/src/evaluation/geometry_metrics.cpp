@@ -6,12 +6,12 @@
 #include <numeric>
 #include <random>
 #include <stdexcept>
-#include <thread>
 #include <unordered_map>
 
 #include <Eigen/Geometry>
 
 #include "orbeez/framework/evaluation.h"
+#include "orbeez/framework/parallel.h"
 
 namespace orbeez {
 namespace {
@@ -81,13 +81,9 @@ std::vector<float> nearest_distances(const KdTree& tree, const std::vector<Eigen
   std::vector<float> d(queries.size());
   const std::size_t n_threads =
       std::clamp<std::size_t>(static_cast<std::size_t>(std::max(threads, 1)), 1, std::max<std::size_t>(1, queries.size() / 4096));
-  const auto run = [&](std::size_t t) {
+  run_in_parallel(n_threads, [&](std::size_t t) {
     for (std::size_t i = t; i < queries.size(); i += n_threads) d[i] = std::sqrt(tree.nearest_squared(queries[i]));
-  };
-  std::vector<std::thread> pool;
-  for (std::size_t t = 1; t < n_threads; ++t) pool.emplace_back(run, t);
-  run(0);
-  for (auto& th : pool) th.join();
+  });
   return d;
 }
 

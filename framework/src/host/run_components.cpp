@@ -3,7 +3,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
-#include <exception>
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
@@ -14,6 +13,7 @@
 
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/metrics_json.h"
+#include "orbeez/framework/parallel.h"
 #include "orbeez/framework/run.h"
 #include "orbeez/sdk/file_io.h"
 
@@ -466,31 +466,20 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
     const std::size_t n = std::min(batch, indices.size() - begin);
     std::vector<std::vector<Eigen::Vector3f>> per_frame(n);
     std::vector<char> used(n, 0);
-    std::vector<std::exception_ptr> errors(threads);
-    const auto work = [&](std::size_t t) {
-      try {
-        for (std::size_t k = t; k < n; k += threads) {
-          const LoadedFrame f = dataset->load(indices[begin + k]);
-          if (!f.T_world_cam_gt || f.depth.empty()) continue;
-          used[k] = 1;
-          for (int v = 0; v < f.depth.height(); v += 2) {
-            for (int u = 0; u < f.depth.width(); u += 2) {
-              const float d = f.depth.at(u, v);
-              if (!(d > 0) || !std::isfinite(d)) continue;
-              per_frame[k].push_back((*f.T_world_cam_gt * camera.unproject(Eigen::Vector2d(u, v), d)).cast<float>());
-            }
+    run_in_parallel(threads, [&](std::size_t t) {
+      for (std::size_t k = t; k < n; k += threads) {
+        const LoadedFrame f = dataset->load(indices[begin + k]);
+        if (!f.T_world_cam_gt || f.depth.empty()) continue;
+        used[k] = 1;
+        for (int v = 0; v < f.depth.height(); v += 2) {
+          for (int u = 0; u < f.depth.width(); u += 2) {
+            const float d = f.depth.at(u, v);
+            if (!(d > 0) || !std::isfinite(d)) continue;
+            per_frame[k].push_back((*f.T_world_cam_gt * camera.unproject(Eigen::Vector2d(u, v), d)).cast<float>());
           }
         }
-      } catch (...) {
-        errors[t] = std::current_exception();
       }
-    };
-    std::vector<std::thread> pool;
-    for (std::size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
-    work(0);
-    for (auto& th : pool) th.join();
-    for (const std::exception_ptr& error : errors)
-      if (error) std::rethrow_exception(error);
+    });
     for (std::size_t k = 0; k < n; ++k) {
       frames_used += static_cast<std::size_t>(used[k]);
       for (const Eigen::Vector3f& p : per_frame[k]) points.add(p);

@@ -7,15 +7,13 @@
 //   nerf_cloud_accuracy DENSE_OR_MESH.ply DATASET_DIR [--format 7scenes] [--radius 0.05] [--stride 5]
 #include <cmath>
 #include <cstdio>
-#include <cstring>
-#include <fstream>
 #include <iostream>
-#include <sstream>
 #include <string>
 #include <unordered_map>
 #include <vector>
 
 #include "orbeez/framework/dataset.h"
+#include "orbeez/framework/io.h"
 
 namespace {
 
@@ -51,46 +49,6 @@ class SurfaceHash {
   std::unordered_map<std::uint64_t, std::vector<Eigen::Vector3f>> buckets_;
 };
 
-// Binary little-endian PLY with float x y z first (and optionally uchar rgb), as the host writes.
-bool read_ply(const std::string& path, std::vector<Eigen::Vector3f>& points, std::string& error) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    error = "cannot open " + path;
-    return false;
-  }
-  std::string line, element;
-  std::size_t count = 0, stride = 0;
-  bool binary = false;
-  while (std::getline(in, line)) {
-    std::istringstream ss(line);
-    std::string word;
-    ss >> word;
-    if (word == "format") binary = line.find("binary_little_endian") != std::string::npos;
-    if (word == "element") {
-      ss >> element;
-      if (element == "vertex") ss >> count;
-    }
-    // The vertex element comes first; later elements (a mesh's faces) are not read.
-    if (word == "property" && element == "vertex") {
-      std::string type;
-      ss >> type;
-      stride += type == "float" ? 4 : type == "uchar" ? 1 : 0;
-    }
-    if (word == "end_header") break;
-  }
-  if (!binary || stride < 12) {
-    error = path + " is not a binary little-endian PLY with float x y z";
-    return false;
-  }
-  std::vector<char> row(stride);
-  for (std::size_t i = 0; i < count && in.read(row.data(), static_cast<std::streamsize>(stride)); ++i) {
-    float xyz[3];
-    std::memcpy(xyz, row.data(), sizeof(xyz));
-    points.emplace_back(xyz[0], xyz[1], xyz[2]);
-  }
-  return true;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -114,13 +72,9 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  std::vector<Eigen::Vector3f> points;
-  std::string error;
-  if (!read_ply(argv[1], points, error)) {
-    std::cerr << "error: " << error << "\n";
-    return 2;
-  }
   try {
+    // Any PLY (a dense cloud, or a mesh: its vertices), as orbeez eval reads them.
+    const std::vector<Eigen::Vector3f> points = orbeez::read_ply_geometry(argv[1]).positions;
     options.stride = stride;
     const auto dataset = orbeez::open_dataset(options);
     SurfaceHash surface(radius), cloud(radius);
