@@ -2,6 +2,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <thread>
 
 #include "config_test_support.h"
 #include "orbeez/framework/config.h"
@@ -326,6 +327,15 @@ TEST(Config, EmptyOptionalSectionsMeanDefaults) {
   EXPECT_TRUE(c.maps.empty());
   EXPECT_EQ(c.pipeline, PipelineConfig{});
   EXPECT_EQ(c.evaluation, EvaluationConfig{});
+}
+
+TEST(Config, ThreadBudgetIsTheSettingOrTheHardware) {
+  PipelineConfig p;
+  p.threads = 3;
+  EXPECT_EQ(thread_budget(p), 3);
+  p.threads = 0;
+  const unsigned hardware = std::thread::hardware_concurrency();
+  EXPECT_EQ(thread_budget(p), hardware ? static_cast<int>(hardware) : 1);
 }
 
 TEST(Config, CameraDistortionAcceptsFourOrFiveCoefficients) {

@@ -154,6 +154,14 @@ output: {dir: )" + out + "}\n";
   const nlohmann::json m = read_json(run + "/metrics.json");
   ASSERT_TRUE(m["cloud_precision"].is_number()) << m.dump();
   EXPECT_GT(m["cloud_precision"].get<double>(), 0.99);
+  // The metrics do not depend on the thread budget (pipeline.threads bounds their loops too).
+  r = orbeez("-q run " + dir + "/a.yaml --set pipeline.threads=1 --set output.dir=" + dir + "/one_thread");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json one = read_json(dir + "/one_thread/metrics.json");
+  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall",
+                          "geometry_reference_points"}) {
+    EXPECT_EQ(one[key], m[key]) << key;
+  }
 
   // Move the estimate's frame: p' = s R p + t, on the trajectory and on the map's cloud.
   const std::string moved = dir + "/moved";

@@ -1,5 +1,6 @@
 // The RunConfig value type: equality, enum names and the resolved-YAML writer.
 #include <algorithm>
+#include <thread>
 
 #include <yaml-cpp/yaml.h>
 
@@ -40,6 +41,11 @@ bool operator==(const ComputeConfig& a, const ComputeConfig& b) {
 
 bool operator==(const MapConfig& a, const MapConfig& b) {
   return a.plugin == b.plugin && a.name == b.name && a.compute == b.compute && a.params == b.params;
+}
+
+int thread_budget(const PipelineConfig& pipeline) {
+  if (pipeline.threads > 0) return static_cast<int>(pipeline.threads);
+  return static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 }
 
 bool operator==(const PipelineConfig& a, const PipelineConfig& b) {

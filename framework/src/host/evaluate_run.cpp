@@ -31,7 +31,7 @@ RunConfig load_run_config(const std::string& run_dir) {
 void load_run_maps(const RunConfig& config, const Registry& registry, const std::string& run_dir,
                    const std::string& scratch_dir, const std::atomic<bool>* stop_flag,
                    std::vector<std::unique_ptr<MapInstance>>& maps) {
-  create_maps(config, registry, scratch_dir, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())),
+  create_maps(config, registry, scratch_dir, thread_budget(config.pipeline),
               stop_flag, maps);
   for (auto it = maps.begin(); it != maps.end();) {
     MapInstance& instance = **it;

@@ -318,9 +318,7 @@ class Pipeline {
   // Plugins created, configured and started (the front end, then each map behind its worker);
   // throws on the first failure, the plugins made so far are stopped by the destructor.
   void set_up(const std::string& out, bool realtime) {
-    const int threads = config_.pipeline.threads
-                            ? static_cast<int>(config_.pipeline.threads)
-                            : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+    const int threads = thread_budget(config_.pipeline);
     // Sequential runs use one thread at a time, so every plugin may use all of them; realtime
     // runs split them between the tracking side and the maps.
     const int frontend_threads = realtime ? std::max(1, threads / 2) : threads;

@@ -456,9 +456,9 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   const sdk::Camera& camera = dataset->camera();
   std::vector<std::size_t> indices;
   for (std::size_t i = 0; i < dataset->size(); i += e.geometry_stride) indices.push_back(i);
-  // Frames load and back-project on every core (Dataset::load is thread-safe); the voxel means
+  // Frames load and back-project on the run's threads (Dataset::load is thread-safe); the voxel means
   // take them in frame order, so the reference does not depend on the thread count.
-  const std::size_t threads = std::max(1u, std::thread::hardware_concurrency());
+  const std::size_t threads = static_cast<std::size_t>(thread_budget(config.pipeline));
   const std::size_t batch = 4 * threads;
   VoxelMeans points(e.geometry_voxel);
   frames_used = 0;
@@ -517,7 +517,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   const double reference_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   j["geometry_reference_points"] = reference.size();
   j["geometry_reference_frames"] = frames;
-  const int threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int threads = thread_budget(config.pipeline);
   bool first_cloud = true, first_mesh = true;
   const auto put = [&](const std::string& name, const std::string& kind, const GeometryMetrics& m, bool& first) {
     const std::pair<const char*, nlohmann::json> values[] = {

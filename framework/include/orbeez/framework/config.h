@@ -102,7 +102,7 @@ struct PipelineConfig {
   std::size_t map_steps_per_keyframe = 10;          // sequential: Map::step calls per keyframe
   double train_after_s = 0.0;                       // realtime: extra training after tracking
   std::size_t train_after_steps = 0;                // sequential: extra Map::step calls
-  std::size_t threads = 0;                          // plugin thread budget; 0 = hardware
+  std::size_t threads = 0;                          // thread budget; 0 = hardware (thread_budget)
   std::uint64_t seed = 0;
   // Realtime: nice value (0..19) of every map thread (workers, and the threads maps and their
   // compute backends start while configuring): tracking is latency-bound, training best-effort,
@@ -110,6 +110,10 @@ struct PipelineConfig {
   int map_nice = 10;
 };
 bool operator==(const PipelineConfig& a, const PipelineConfig& b);
+// How many threads a run may use: `threads`, or the hardware's count where it is 0 (at least 1).
+// The plugins' budget (HostContext::thread_count, split between tracking and maps in realtime) and
+// the bound on the host's own loops (the geometry metrics), so `threads: 1` keeps a run on one core.
+int thread_budget(const PipelineConfig& pipeline);
 
 // `auto` is a keyword, hence `automatic` (written `auto` in YAML).
 enum class AlignMode { automatic, se3, sim3, none };
