@@ -518,6 +518,56 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["mesh_recall"].get<double>(), 0.25);
 }
 
+// nerf_map's geometry on real data: 7-Scenes, 200 frames at their ground-truth poses (replay),
+// 20 keyframes, colour-only training for 800 steps, then the dense cloud (ray-casting
+// triangulation, Sec. IV-C, in 4^3 sub-cells) and the density's iso-surface mesh scored by the
+// geometry metrics against every 4th ground-truth depth map. Issue 3's bar is 80 % of the cloud
+// within 5 cm. Measured (2026-12-25, 2 threads, 16 s): cloud precision 0.9997 / recall 0.928,
+// mesh 0.818 / 0.735, PSNR 23.8 dB. One point per cell (export_subdivisions 1) gives recall 0.655;
+// no sparse-point boost gives 61 points (the young field's weights rarely pass 0.1); a cloud or
+// mesh in the wrong frame scores ~0.
+TEST(EndToEnd, SevenScenesReplayIntoNerfScoresItsCloudAndMesh) {
+  ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
+  for (const char* plugin : {"nerf_map", "gpu_cpu"}) {
+    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
+      GTEST_SKIP() << "plugin " << plugin << " is not built";
+    }
+  }
+  const std::string dir = test::make_temp_dir("e2e-7scenes-nerf");
+  const std::string config = write_config(dir, R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 200}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0}}
+maps:
+  - plugin: nerf_map
+    compute: gpu_cpu
+    params: {bounds_margin: 0.5, log2_table_size: 16, samples_per_step: 16384, depth_weight: 0,
+             color_intrinsics: [530, 530, 320, 240, 640, 480], clip_to_content: true,
+             cone_angle: 0.0078125, near_gradient_scale_m: 0.5, seed: 1}
+pipeline: {mode: sequential, map_steps_per_keyframe: 10, train_after_steps: 600}
+evaluation: {render_stride: 50, render_scale: 0.25, geometry_stride: 4}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("-q run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["keyframes"].get<int>(), 20);
+  EXPECT_EQ(m["map_nerf_map_steps"].get<int>(), 800);
+  EXPECT_EQ(m["geometry_reference_frames"].get<int>(), 50);
+  EXPECT_GT(m["psnr_db"].get<double>(), 20.0);
+  ASSERT_TRUE(m["cloud_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["cloud_points"].get<int>(), 50000);
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.95);
+  EXPECT_GT(m["cloud_recall"].get<double>(), 0.85);
+  EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.02);
+  ASSERT_TRUE(m["mesh_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["mesh_precision"].get<double>(), 0.7);
+  EXPECT_GT(m["mesh_recall"].get<double>(), 0.6);
+  EXPECT_GT(m["mesh_fscore"].get<double>(), 0.7);
+  // The same numbers under the map's own prefix, and the files the metrics read.
+  EXPECT_EQ(m["map_nerf_map_cloud_recall"], m["cloud_recall"]);
+  EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/dense.ply"));
+  EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/mesh.ply"));
+}
+
 TEST(EndToEnd, EvalScoresAnyTumTrajectory) {
   ORBEEZ_REQUIRE_DATASET(data, "trajectories");
   const std::string estimate = data + "/freiburg1_xyz-rgbdslam.txt";
