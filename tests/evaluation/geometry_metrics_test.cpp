@@ -107,6 +107,40 @@ TEST(GeometryMetrics, EmptySetsAndBadRadius) {
   EXPECT_THROW(compare_point_sets(plane_grid(3, 0.0f), plane_grid(3, 0.0f), 0.0), std::invalid_argument);
 }
 
+TEST(GeometryMetrics, DistancesBehindTheMetricsAreReturned) {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  std::vector<Eigen::Vector3f> points = plane_grid(51, 0.02f);
+  points.emplace_back(nan, 0.0f, 0.0f);  // left out of the distances as of the counts
+  const auto reference = plane_grid(101, 0.0f);
+  GeometryDistances d;
+  const GeometryMetrics m = compare_point_sets(points, reference, 0.045, 2, &d);
+  ASSERT_EQ(d.points.size(), m.points);
+  ASSERT_EQ(d.point_distance.size(), m.points);
+  ASSERT_EQ(d.reference.size(), reference.size());
+  ASSERT_EQ(d.reference_distance.size(), reference.size());
+  double accuracy = 0, completion = 0;
+  std::size_t recalled = 0;
+  for (const float v : d.point_distance) accuracy += v;
+  for (const float v : d.reference_distance) {
+    completion += v;
+    recalled += v <= 0.045;
+  }
+  EXPECT_NEAR(accuracy / m.points, m.accuracy_m, 1e-9);
+  EXPECT_NEAR(m.accuracy_m, 0.02, 1e-6);
+  EXPECT_NEAR(completion / reference.size(), m.completion_m, 1e-9);
+  EXPECT_EQ(static_cast<double>(recalled) / reference.size(), m.recall);
+  // Each reference point's distance is to its own nearest point: at x <= 0.5 m, 2 cm (above it).
+  for (std::size_t i = 0; i < reference.size(); ++i) {
+    if (reference[i].x() <= 0.5f) {
+      EXPECT_NEAR(d.reference_distance[i], 0.02f, 1e-6f) << i;
+    }
+  }
+  // Without the out-parameter nothing changes; with an empty set the distances are cleared.
+  EXPECT_EQ(compare_point_sets(points, reference, 0.045, 2).recall, m.recall);
+  compare_point_sets({}, reference, 0.045, 1, &d);
+  EXPECT_TRUE(d.points.empty() && d.reference.empty() && d.point_distance.empty());
+}
+
 TEST(GeometryMetrics, MeshSamplesAreUniformOnTheSurfaceAtTheDensityAsked) {
   // The unit square as two triangles, plus a degenerate one.
   const std::vector<Eigen::Vector3f> v = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0}, {0, 1, 0}, {2, 2, 2}};

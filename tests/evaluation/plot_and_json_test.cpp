@@ -122,6 +122,70 @@ TEST(Plot, RealMonocularRunAlignedWithSim3) {
   EXPECT_FALSE(cv::imread(dir + "/kitti00.png").empty());
 }
 
+TEST(GeometryPlot, ColourScaleRunsGreenYellowRed) {
+  const double r = 0.05;
+  EXPECT_EQ(distance_colour(0.0, r), cv::Vec3b(60, 170, 40));
+  EXPECT_EQ(distance_colour(r, r), cv::Vec3b(40, 210, 240));
+  EXPECT_EQ(distance_colour(2 * r, r), cv::Vec3b(40, 40, 210));
+  EXPECT_EQ(distance_colour(10 * r, r), cv::Vec3b(40, 40, 210));
+  EXPECT_EQ(distance_colour(std::nan(""), r), cv::Vec3b(40, 40, 210));
+  // Red grows and green falls with the distance beyond the radius: the scale is monotone.
+  for (int k = 0; k < 10; ++k) {
+    const double near = k * r / 10, far = r + k * r / 10;
+    EXPECT_GE(distance_colour(near + r / 10, r)[2], distance_colour(near, r)[2]) << near;
+    EXPECT_LE(distance_colour(far + r / 10, r)[1], distance_colour(far, r)[1]) << far;
+  }
+}
+
+// A 1 m square reference; the map has its left half on it and, of its right half, only the
+// lower quarter (y < 0.5 m), 20 cm above. Top view x-y: the map's panel shows the left half green,
+// the lower right quarter red and nothing in the upper right; the reference's panel shows its
+// left half green and its whole right half red (away from the map).
+TEST(GeometryPlot, PanelsColourWhereTheMapIsOff) {
+  std::vector<Eigen::Vector3f> reference, map;
+  for (int i = 0; i <= 100; ++i) {
+    for (int j = 0; j <= 100; ++j) {
+      if (i <= 50) map.emplace_back(0.01f * i, 0.01f * j, 0.0f);
+      if (i > 50 && j < 50) map.emplace_back(0.01f * i, 0.01f * j, 0.2f);
+    }
+  }
+  // Rows first, so a panel that took the other set's distances would be scrambled.
+  for (int j = 0; j <= 100; ++j)
+    for (int i = 0; i <= 100; ++i) reference.emplace_back(0.01f * i, 0.01f * j, 0.0f);
+  GeometryDistances distances;
+  const GeometryMetrics m = compare_point_sets(map, reference, 0.05, 1, &distances);
+  EXPECT_NEAR(m.precision, 51.0 * 101.0 / (51.0 * 101.0 + 50.0 * 50.0), 1e-9);
+  const std::string dir = plot_dir();
+  const std::string path = dir + "/geometry_halves.png";
+  plot_geometry(path, distances, 0.05, "left half on the plane, lower right quarter 20 cm above");
+  const cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty());
+  EXPECT_EQ(image.cols, 1600);
+  EXPECT_EQ(image.rows, 860);
+  // Panel centres (layout: 80 px margin, two 700 x 655 px panels 90 px apart from row 135): the
+  // data's (0.5 m, 0.5 m). The 1 cm grid is ~6 px apart at this scale, so its 2x2 bins fill ~12 %.
+  const auto count = [&](int x0, int x1, int y0, int y1, const cv::Scalar& bgr) {
+    return pixels_near(image(cv::Range(y0, y1), cv::Range(x0, x1)), bgr, 12);
+  };
+  const cv::Scalar green(60, 170, 40), red(40, 40, 210);
+  const int middle = 462, top = middle - 280, bottom = middle + 280;
+  for (const int centre : {430, 1220}) {
+    SCOPED_TRACE(centre);
+    const int left = centre - 280, right = centre + 280;
+    EXPECT_GT(count(left, centre - 10, top, bottom, green), 12000);
+    EXPECT_LT(count(left, centre - 10, top, bottom, red), 100);
+    EXPECT_GT(count(centre + 70, right, middle + 10, bottom, red), 5000);
+    EXPECT_LT(count(centre + 70, right, top, bottom, green), 100);
+  }
+  // The upper right quarter: the map has nothing there, the reference is missed (red).
+  EXPECT_EQ(count(430 + 20, 430 + 280, top, middle - 10, red) + count(430 + 20, 430 + 280, top, middle - 10, green), 0);
+  EXPECT_GT(count(1220 + 70, 1220 + 280, top, middle - 10, red), 5000);
+  // Empty sets still give a picture; an unwritable path throws.
+  plot_geometry(dir + "/geometry_empty.png", GeometryDistances{}, 0.05, "nothing");
+  EXPECT_FALSE(cv::imread(dir + "/geometry_empty.png").empty());
+  EXPECT_THROW(plot_geometry("/nonexistent-folder/x/g.png", distances, 0.05, "t"), std::runtime_error);
+}
+
 TEST(MetricsJson, AteAndRpeKeysInSiUnits) {
   const Trajectory gt = helix(300, 1.0, 0.3);
   Sim3 shift;

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
@@ -83,11 +84,20 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_NE(r.output.find("results: " + dir + "/run"), std::string::npos) << r.output;
   const std::string run = dir + "/run";
   for (const char* f : {"config.resolved.yaml", "trajectory.txt", "keyframes.txt", "metrics.json", "trajectory.png",
-                        "sparse.ply", "dense.ply", "maps/points/points.ply", "maps/points/dense.ply"}) {
+                        "sparse.ply", "dense.ply", "maps/points/points.ply", "maps/points/dense.ply",
+                        "geometry/points_cloud.png", "report.html"}) {
     EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
   }
   EXPECT_EQ(count_lines(run + "/trajectory.txt"), 60u);
   EXPECT_GE(count_lines(run + "/keyframes.txt"), 10u);
+  {
+    // The geometry plot is in the report (inlined).
+    std::ifstream in(run + "/report.html");
+    const std::string html((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_NE(html.find("<h2>Geometry</h2>"), std::string::npos);
+    EXPECT_NE(html.find("alt='points cloud: distances to the ground-truth surface' src='data:image/jpeg;base64,"),
+              std::string::npos);
+  }
   int renders = 0;
   for (const auto& e : fs::directory_iterator(run + "/renders")) renders += e.path().extension() == ".png";
   EXPECT_EQ(renders, 2);

@@ -102,7 +102,8 @@ void summarize(const std::vector<float>& d, double radius, double& mean, double&
 }  // namespace
 
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in,
-                                   const std::vector<Eigen::Vector3f>& reference_in, double radius, int threads) {
+                                   const std::vector<Eigen::Vector3f>& reference_in, double radius, int threads,
+                                   GeometryDistances* distances) {
   if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
   // Non-finite points (a PLY can hold NaN) have no distance and would break the tree's ordering.
   const auto finite = [](const std::vector<Eigen::Vector3f>& in) {
@@ -112,7 +113,8 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in
       if (p.allFinite()) out.push_back(p);
     return out;
   };
-  const std::vector<Eigen::Vector3f> points = finite(points_in), reference = finite(reference_in);
+  std::vector<Eigen::Vector3f> points = finite(points_in), reference = finite(reference_in);
+  if (distances) *distances = GeometryDistances{};
   GeometryMetrics m;
   m.points = points.size();
   m.reference_points = reference.size();
@@ -121,9 +123,17 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in
     m.accuracy_m = m.completion_m = m.precision = m.recall = m.fscore = nan;
     return m;
   }
-  summarize(nearest_distances(KdTree(reference), points, threads), radius, m.accuracy_m, m.precision);
-  summarize(nearest_distances(KdTree(points), reference, threads), radius, m.completion_m, m.recall);
+  std::vector<float> point_distance = nearest_distances(KdTree(reference), points, threads);
+  std::vector<float> reference_distance = nearest_distances(KdTree(points), reference, threads);
+  summarize(point_distance, radius, m.accuracy_m, m.precision);
+  summarize(reference_distance, radius, m.completion_m, m.recall);
   m.fscore = m.precision + m.recall > 0 ? 2 * m.precision * m.recall / (m.precision + m.recall) : 0.0;
+  if (distances) {
+    distances->points = std::move(points);
+    distances->reference = std::move(reference);
+    distances->point_distance = std::move(point_distance);
+    distances->reference_distance = std::move(reference_distance);
+  }
   return m;
 }
 

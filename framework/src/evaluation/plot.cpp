@@ -1,5 +1,6 @@
-// Trajectory plot: top view and side view of ground truth vs the aligned estimate, drawn with
-// OpenCV imgproc only (no plotting library), equal metres per pixel on both axes of a panel.
+// Trajectory plot (top view and side view of ground truth vs the aligned estimate) and geometry
+// plot (a map's points and the reference surface coloured by their distances), drawn with OpenCV
+// imgproc only (no plotting library), equal metres per pixel on both axes of a panel.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -233,7 +234,146 @@ void draw_legend(cv::Mat& canvas, bool has_estimate) {
   }
 }
 
+// The two axes of largest extent of `points`, in index order (plot_trajectories' top view), and
+// the remaining one.
+std::array<int, 3> view_axes(const std::vector<Eigen::Vector3d>& points) {
+  std::array<double, 3> extent{0.0, 0.0, 0.0};
+  if (!points.empty()) {
+    Eigen::Vector3d lo = points.front(), hi = points.front();
+    for (const Eigen::Vector3d& p : points) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    for (int a = 0; a < 3; ++a) extent[a] = hi(a) - lo(a);
+  }
+  std::array<int, 3> axes{0, 1, 2};
+  std::stable_sort(axes.begin(), axes.end(), [&](int a, int b) { return extent[a] > extent[b]; });
+  return {std::min(axes[0], axes[1]), std::max(axes[0], axes[1]), axes[2]};
+}
+
+// The title at the top left, shrunk to fit the width rather than cut off.
+void draw_title(cv::Mat& canvas, const std::string& title) {
+  double title_scale = 0.9;
+  int baseline = 0;
+  const int title_width = cv::getTextSize(title, kFont, title_scale, 2, &baseline).width;
+  if (title_width > kCanvasWidth - 60) title_scale *= static_cast<double>(kCanvasWidth - 60) / title_width;
+  cv::putText(canvas, title, {30, 40}, kFont, title_scale, kText, 2, cv::LINE_AA);
+}
+
 }  // namespace
+
+cv::Vec3b distance_colour(double distance, double radius) {
+  // Green -> yellow over [0, radius] (inside the precision / recall radius), yellow -> red over
+  // [radius, 2 radius], red beyond. NaN is drawn as beyond.
+  const double t = radius > 0 && distance == distance ? std::clamp(distance / (2.0 * radius), 0.0, 1.0) : 1.0;
+  const Eigen::Vector3d green(60, 170, 40), yellow(40, 210, 240), red(40, 40, 210);  // BGR
+  const Eigen::Vector3d c = t < 0.5 ? green + (yellow - green) * (2 * t) : yellow + (red - yellow) * (2 * t - 1);
+  return cv::Vec3b(static_cast<unsigned char>(std::lround(c[0])), static_cast<unsigned char>(std::lround(c[1])),
+                   static_cast<unsigned char>(std::lround(c[2])));
+}
+
+void plot_geometry(const std::string& png_path, const GeometryDistances& distances, double radius,
+                   const std::string& title) {
+  cv::Mat canvas(kCanvasHeight, kCanvasWidth, CV_8UC3, kBackground);
+  draw_title(canvas, title);
+  const auto as_double = [](const std::vector<Eigen::Vector3f>& in) {
+    std::vector<Eigen::Vector3d> out;
+    out.reserve(in.size());
+    for (const Eigen::Vector3f& p : in) out.push_back(p.cast<double>());
+    return out;
+  };
+  const std::vector<Eigen::Vector3d> points = as_double(distances.points);
+  const std::vector<Eigen::Vector3d> reference = as_double(distances.reference);
+  const std::array<int, 3> axes = view_axes(reference.empty() ? points : reference);
+
+  // The panels fit the 0.5-99.5 % range of both sets per axis, so one far floater does not
+  // shrink the room to a dot; what lies outside is left out of the picture (not of the metrics).
+  std::vector<Eigen::Vector3d> bounds;
+  {
+    std::array<std::vector<double>, 3> values;
+    for (const auto* set : {&points, &reference}) {
+      for (const Eigen::Vector3d& p : *set)
+        for (int a = 0; a < 3; ++a) values[a].push_back(p(a));
+    }
+    if (!values[0].empty()) {
+      Eigen::Vector3d lo, hi;
+      for (int a = 0; a < 3; ++a) {
+        std::vector<double>& v = values[a];
+        const std::size_t n = v.size();
+        const std::size_t k_lo = n / 200, k_hi = n - 1 - n / 200;
+        std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k_lo), v.end());
+        lo(a) = v[k_lo];
+        std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k_hi), v.end());
+        hi(a) = v[k_hi];
+      }
+      bounds = {lo, hi};
+    }
+  }
+
+  // Legend row: the colour scale with ticks at 0, the radius and twice the radius (centimetres).
+  {
+    const int x0 = 60, y0 = 62, width = 360, height = 16;
+    for (int i = 0; i < width; ++i) {
+      const cv::Vec3b c = distance_colour(2.0 * radius * i / (width - 1), radius);
+      cv::line(canvas, {x0 + i, y0}, {x0 + i, y0 + height}, cv::Scalar(c[0], c[1], c[2]), 1);
+    }
+    cv::rectangle(canvas, cv::Rect(x0, y0, width, height + 1), kFrame, 1);
+    for (int k = 0; k <= 2; ++k) {
+      const int x = x0 + k * (width - 1) / 2;
+      char label[32];
+      std::snprintf(label, sizeof(label), k == 2 ? ">= %.1f cm" : "%.1f cm", 100.0 * radius * k);
+      put_text_centered(canvas, label, {x, y0 + height + 14}, 0.45, 1, kText);
+    }
+    cv::putText(canvas, "mean distance to the other set, per 2x2 pixels (the radius is the yellow tick)",
+                {x0 + width + 40, y0 + 14}, kFont, 0.55, kText, 1, cv::LINE_AA);
+  }
+
+  const int margin_left = 80, margin_right = 30, margin_top = kTitleBand + 45, margin_bottom = 70, gap = 90;
+  const int panel_width = (kCanvasWidth - margin_left - margin_right - gap) / 2;
+  const int panel_height = kCanvasHeight - margin_top - margin_bottom;
+  const std::string view = std::string(" (") + axis_name(axes[0]) + "-" + axis_name(axes[1]) + ", top view)";
+  struct Side {
+    const std::vector<Eigen::Vector3d>* set;
+    const std::vector<float>* distance;
+    std::string heading;
+    int x;
+  };
+  const Side sides[] = {
+      {&points, &distances.point_distance, "map -> ground truth: accuracy, precision" + view, margin_left},
+      {&reference, &distances.reference_distance, "ground truth -> map: completion, recall" + view,
+       margin_left + panel_width + gap}};
+  constexpr int kBin = 2;  // pixels per bin side
+  for (const Side& side : sides) {
+    const cv::Rect area(side.x, margin_top, panel_width, panel_height);
+    Panel panel(area, axes[0], axes[1]);
+    panel.fit({&bounds});
+    panel.draw_axes(canvas, side.heading);
+    const int bins_x = panel_width / kBin, bins_y = panel_height / kBin;
+    std::vector<double> sum(static_cast<std::size_t>(bins_x) * bins_y, 0.0);
+    std::vector<std::uint32_t> count(sum.size(), 0);
+    const std::size_t n = std::min(side.set->size(), side.distance->size());
+    for (std::size_t i = 0; i < n; ++i) {
+      const cv::Point2d px = panel.to_pixel((*side.set)[i]);
+      const double bx = std::floor((px.x - area.x) / kBin), by = std::floor((px.y - area.y) / kBin);
+      if (!(bx >= 0 && bx < bins_x && by >= 0 && by < bins_y)) continue;
+      const std::size_t b = static_cast<std::size_t>(by) * bins_x + static_cast<std::size_t>(bx);
+      sum[b] += (*side.distance)[i];
+      ++count[b];
+    }
+    for (int by = 0; by < bins_y; ++by) {
+      for (int bx = 0; bx < bins_x; ++bx) {
+        const std::size_t b = static_cast<std::size_t>(by) * bins_x + bx;
+        if (!count[b]) continue;
+        const cv::Vec3b c = distance_colour(sum[b] / count[b], radius);
+        cv::rectangle(canvas, cv::Rect(area.x + bx * kBin, area.y + by * kBin, kBin, kBin), cv::Scalar(c[0], c[1], c[2]),
+                      cv::FILLED);
+      }
+    }
+    cv::rectangle(canvas, area, kFrame, 1);
+    if (n == 0) put_text_centered(canvas, "no points", {area.x + area.width / 2, area.y + area.height / 2}, 1.0, 2, kEndColour);
+  }
+  write_image_atomic(png_path, canvas);
+}
 
 void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned,
                        const Trajectory& groundtruth, const std::string& title) {
@@ -243,12 +383,7 @@ void plot_trajectories(const std::string& png_path, const Trajectory& estimate_a
   const std::vector<Eigen::Vector3d>& est = est_path.points;
 
   cv::Mat canvas(kCanvasHeight, kCanvasWidth, CV_8UC3, kBackground);
-  // Long titles are shrunk to fit the width rather than cut off.
-  double title_scale = 0.9;
-  int baseline = 0;
-  const int title_width = cv::getTextSize(title, kFont, title_scale, 2, &baseline).width;
-  if (title_width > kCanvasWidth - 60) title_scale *= static_cast<double>(kCanvasWidth - 60) / title_width;
-  cv::putText(canvas, title, {30, 40}, kFont, title_scale, kText, 2, cv::LINE_AA);
+  draw_title(canvas, title);
   draw_legend(canvas, !est.empty());
 
   // The top view shows the two axes along which the ground truth moves most (for a ground robot
@@ -256,22 +391,12 @@ void plot_trajectories(const std::string& png_path, const Trajectory& estimate_a
   // horizontal axis and shows the remaining one, as a front view under a plan drawing. Without
   // ground truth the estimate decides.
   const std::vector<Eigen::Vector3d>& reference = gt.empty() ? est : gt;
-  std::array<double, 3> extent{0.0, 0.0, 0.0};
-  if (!reference.empty()) {
-    Eigen::Vector3d lo = reference.front(), hi = reference.front();
-    for (const Eigen::Vector3d& p : reference) {
-      lo = lo.cwiseMin(p);
-      hi = hi.cwiseMax(p);
-    }
-    for (int a = 0; a < 3; ++a) extent[a] = hi(a) - lo(a);
-  }
-  std::array<int, 3> axes{0, 1, 2};
-  std::stable_sort(axes.begin(), axes.end(), [&](int a, int b) { return extent[a] > extent[b]; });
   // Top-view axes in index order (x-y, x-z or y-z): with z up (TUM, EuRoC) that looks down from
   // +z, with y down (KITTI, camera-initialised SLAM worlds) it looks down from -y, i.e. from above
   // in both conventions.
-  const int top_h = std::min(axes[0], axes[1]);
-  const int top_v = std::max(axes[0], axes[1]);
+  const std::array<int, 3> axes = view_axes(reference);
+  const int top_h = axes[0];
+  const int top_v = axes[1];
 
   const int margin_left = 80, margin_right = 30, margin_top = kTitleBand + 45, margin_bottom = 70, gap = 90;
   const int panel_width = (kCanvasWidth - margin_left - margin_right - gap) / 2;

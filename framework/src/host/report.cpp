@@ -388,6 +388,23 @@ std::string write_run_report(const std::string& run_dir) {
     h << "<img alt='trajectory: estimate vs ground truth' src='" << plot << "'>";
   }
 
+  // Where the geometry metrics come from (evaluate_map_geometry's plots), per map and kind.
+  std::ostringstream geometry;
+  for (const std::string& name : maps) {
+    for (const char* kind : {"cloud", "mesh"}) {
+      // As JPEG: the PNG of a dense cloud's coloured bins is ~0.8 MB, the JPEG a fifth of it.
+      const std::string uri = image_data_uri(run_dir + "/geometry/" + name + "_" + kind + ".png", true, 1600);
+      if (uri.empty()) continue;
+      geometry << "<img alt='" << html_escape(name) << " " << kind << ": distances to the ground-truth surface' src='"
+               << uri << "'>";
+    }
+  }
+  if (!geometry.str().empty()) {
+    h << "<h2>Geometry</h2><p>Each map's points by their distance to the ground-truth surface (left: "
+         "precision), and the ground-truth surface by its distance to the map (right: recall).</p>"
+      << geometry.str();
+  }
+
   h << "<h2>Training</h2>";
   std::vector<Series> losses;
   for (std::size_t i = 0; i < maps.size(); ++i) {

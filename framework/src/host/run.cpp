@@ -834,7 +834,7 @@ class Pipeline {
       }
       if (!gt.empty() && frames_known) {
         merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders");
-        merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs()));
+        merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry"));
       }
     }
     return m;

@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <iomanip>
@@ -490,7 +491,8 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
 }  // namespace
 
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
-                                     const std::vector<std::pair<std::string, std::string>>& map_dirs) {
+                                     const std::vector<std::pair<std::string, std::string>>& map_dirs,
+                                     const std::string& plot_dir) {
   nlohmann::json j = nlohmann::json::object();
   const EvaluationConfig& e = config.evaluation;
   if (!e.geometry || dataset.ground_truth().empty()) return j;
@@ -530,6 +532,25 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     }
     first = false;
   };
+  // The metrics, and with plot_dir the picture of where they come from.
+  const auto score = [&](const std::string& name, const std::string& kind, const std::vector<Eigen::Vector3f>& points,
+                         bool& first) {
+    GeometryDistances distances;
+    const GeometryMetrics m = compare_point_sets(points, reference, e.geometry_radius, threads,
+                                                 plot_dir.empty() ? nullptr : &distances);
+    put(name, kind, m, first);
+    if (plot_dir.empty()) return;
+    try {
+      fs::create_directories(plot_dir);
+      char title[256];
+      std::snprintf(title, sizeof(title), "%s %s: precision %.1f %%, recall %.1f %% within %.1f cm (%zu points, %zu reference)",
+                    name.c_str(), kind == "cloud" ? "dense cloud" : "mesh (area samples)", 100 * m.precision,
+                    100 * m.recall, 100 * e.geometry_radius, m.points, m.reference_points);
+      plot_geometry(plot_dir + "/" + name + "_" + kind + ".png", distances, e.geometry_radius, title);
+    } catch (const std::exception& ex) {
+      spdlog::warn("map '{}': geometry plot not written: {}", name, ex.what());
+    }
+  };
   const auto aligned = [&](std::vector<Eigen::Vector3f> points) {
     for (Eigen::Vector3f& p : points) p = alignment.apply(p.cast<double>()).cast<float>();
     return points;
@@ -537,8 +558,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   for (const auto& [name, dir] : map_dirs) {
     try {
       if (fs::is_regular_file(dir + "/dense.ply")) {
-        const std::vector<Eigen::Vector3f> cloud = aligned(read_ply_geometry(dir + "/dense.ply").positions);
-        put(name, "cloud", compare_point_sets(cloud, reference, e.geometry_radius, threads), first_cloud);
+        score(name, "cloud", aligned(read_ply_geometry(dir + "/dense.ply").positions), first_cloud);
       }
       if (fs::is_regular_file(dir + "/mesh.ply")) {
         PlyGeometry mesh = read_ply_geometry(dir + "/mesh.ply");
@@ -547,7 +567,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
         // NeRF mesh of the demo room has 270 m^2; the fractions need no more samples than that).
         const std::vector<Eigen::Vector3f> samples = sample_mesh_surface(
             vertices, mesh.triangles, 1.0 / (e.geometry_voxel * e.geometry_voxel), std::size_t{1} << 20);
-        put(name, "mesh", compare_point_sets(samples, reference, e.geometry_radius, threads), first_mesh);
+        score(name, "mesh", samples, first_mesh);
       }
     } catch (const std::exception& ex) {
       spdlog::warn("map '{}': geometry metrics skipped: {}", name, ex.what());

@@ -113,9 +113,12 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 // depth of `dataset` (reopened with depth when the run was monocular; skipped with a log line
 // where the dataset has none). Keys map_<name>_cloud_* / map_<name>_mesh_* and, for the first map
 // with each, the same without the map prefix; geometry_reference_points. A file that does not
-// read is a warning and no metric, not a failed evaluation.
+// read is a warning and no metric, not a failed evaluation. With `plot_dir`, each scored set is
+// also drawn there as <name>_cloud.png / <name>_mesh.png (plot_geometry; a plot that cannot be
+// written is a warning).
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
-                                     const std::vector<std::pair<std::string, std::string>>& map_dirs);
+                                     const std::vector<std::pair<std::string, std::string>>& map_dirs,
+                                     const std::string& plot_dir = "");
 
 // The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
 // that maps the estimate into the ground truth (p_gt = s R p_est + t).

@@ -147,8 +147,16 @@ struct GeometryMetrics {
   std::size_t points = 0, reference_points = 0;
   double accuracy_m = 0, completion_m = 0, precision = 0, recall = 0, fscore = 0;
 };
+// The per-point distances behind GeometryMetrics (for plot_geometry): the finite points and
+// reference points, each with its distance (metres) to the nearest point of the other set.
+struct GeometryDistances {
+  std::vector<Eigen::Vector3f> points, reference;
+  std::vector<float> point_distance, reference_distance;
+};
+// `distances`, when given, receives them (left empty where either set is).
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
-                                   const std::vector<Eigen::Vector3f>& reference, double radius, int threads = 1);
+                                   const std::vector<Eigen::Vector3f>& reference, double radius, int threads = 1,
+                                   GeometryDistances* distances = nullptr);
 
 // Points spread uniformly over a triangle mesh's surface: each triangle gets floor(area x
 // density) samples plus one more with probability equal to the remainder (so the expected count is
@@ -186,6 +194,18 @@ std::vector<Eigen::Vector3f> voxel_downsample(const std::vector<Eigen::Vector3f>
 // Throws std::runtime_error (from write_image_atomic) when the file cannot be written.
 void plot_trajectories(const std::string& png_path, const Trajectory& estimate_aligned,
                        const Trajectory& groundtruth, const std::string& title);
+
+// Where a map's geometry is right and where it is missing, as two top views (the two axes of
+// largest reference extent, as plot_trajectories): left, the map's points coloured by their
+// distance to the reference surface (accuracy / precision); right, the reference points coloured
+// by their distance to the map (completion / recall). Each 2x2-pixel bin shows the mean distance
+// of the points projecting into it on distance_colour's scale (0 .. 2 radius), the panels share
+// one scale and fit the 0.5-99.5 % extent of both sets. PNG 1600x860, written atomically; throws
+// std::runtime_error when the file cannot be written. Empty sets draw an empty panel.
+void plot_geometry(const std::string& png_path, const GeometryDistances& distances, double radius,
+                   const std::string& title);
+// The plot's colour (BGR) for a distance: green at 0, yellow at `radius`, red from 2 radius on.
+cv::Vec3b distance_colour(double distance, double radius);
 
 // Applies a Sim3 to every pose of a trajectory (rotations by R, positions by the full Sim3).
 Trajectory transform_trajectory(const Trajectory& trajectory, const Sim3& s);
