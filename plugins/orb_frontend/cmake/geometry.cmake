@@ -15,3 +15,27 @@ if(TARGET orb_geometry)
   target_link_libraries(bench_orb_geometry PRIVATE orb_geometry)
   set_target_properties(bench_orb_geometry PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 endif()
+
+# Relative pose on real image pairs with ground truth (../shared/data/scannet_pairs): ORB matches
+# into initialize_two_view, scored as SuperGlue scores pose (tests/two_view_pairs.h); the test
+# checks it, the bench prints it beside OpenCV's five-point RANSAC on the same matches.
+if(TARGET orb_geometry AND TARGET orb_features)
+  set(orb_two_view_includes ${CMAKE_CURRENT_SOURCE_DIR}/tests ${CMAKE_CURRENT_SOURCE_DIR}/src/features
+    ${CMAKE_CURRENT_SOURCE_DIR}/src/geometry)
+  if(ORBEEZ_BUILD_TESTS)
+    add_executable(test_orb_two_view_pairs ${CMAKE_CURRENT_SOURCE_DIR}/tests/two_view_pairs_test.cpp
+      ${CMAKE_SOURCE_DIR}/tests/support/test_support.cpp)
+    target_include_directories(test_orb_two_view_pairs PRIVATE ${orb_two_view_includes} ${CMAKE_SOURCE_DIR}/tests/support)
+    target_compile_options(test_orb_two_view_pairs PRIVATE ${ORBEEZ_WARNINGS})
+    target_link_libraries(test_orb_two_view_pairs PRIVATE orb_geometry orb_features opencv::imgcodecs opencv::calib3d
+      GTest::gtest GTest::gtest_main)
+    target_compile_definitions(test_orb_two_view_pairs PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${ORB_DEFAULT_DATA_DIR}")
+    gtest_discover_tests(test_orb_two_view_pairs PROPERTIES LABELS plugin DISCOVERY_TIMEOUT 60)
+  endif()
+  add_executable(bench_orb_two_view ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_orb_two_view.cpp)
+  target_include_directories(bench_orb_two_view PRIVATE ${orb_two_view_includes})
+  target_compile_options(bench_orb_two_view PRIVATE ${ORBEEZ_WARNINGS})
+  target_compile_definitions(bench_orb_two_view PRIVATE ORBEEZ_DEFAULT_DATA_DIR="${ORB_DEFAULT_DATA_DIR}")
+  target_link_libraries(bench_orb_two_view PRIVATE orb_geometry orb_features opencv::imgcodecs opencv::calib3d)
+  set_target_properties(bench_orb_two_view PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+endif()

@@ -100,6 +100,26 @@ TEST(GeometryTwoView, GeneralSceneSelectsFundamentalAndRecoversMotion) {
   expect_matches_ground_truth(scene, result);
 }
 
+// Wide baselines, as in image pairs taken far apart (SuperGlue's ScanNet pairs turn 30-80
+// degrees): the second camera 1-2 m to the side, turned back towards the points by 20-50 degrees.
+TEST(GeometryTwoView, WideBaselineRecoversMotion) {
+  for (const double yaw_deg : {20.0, 35.0, 50.0}) {
+    SCOPED_TRACE(yaw_deg);
+    test::SceneRng rng(7);
+    const PinholeK K = test::test_camera();
+    const double a = yaw_deg * kDegToRad;
+    // Camera 2's centre in camera 1's frame on a circle of 3.5 m around (0, 0, 3.5), looking at it.
+    const Eigen::Vector3d centre2(3.5 * std::sin(a), 0.1, 3.5 - 3.5 * std::cos(a));
+    const sdk::SE3 T_cam1_cam2(Eigen::Matrix3d(Eigen::AngleAxisd(-a, Eigen::Vector3d::UnitY())), centre2);
+    const auto points = test::points_in_view(rng, K, sdk::SE3::identity(), 800, 2.5, 4.5);
+    const TwoViewScene scene = observe(rng, T_cam1_cam2.inverse(), points, 0.7, 0.0);
+    ASSERT_GT(scene.pixels1.size(), 100u);
+    const TwoViewResult result = initialize_two_view(K, scene.pixels1, scene.pixels2, {});
+    ASSERT_TRUE(result.success) << result.failure;
+    expect_matches_ground_truth(scene, result);
+  }
+}
+
 TEST(GeometryTwoView, TwentyPercentOutliersTolerated) {
   const TwoViewScene scene = general_scene(22, 0.2);
   ASSERT_GT(std::count(scene.outlier.begin(), scene.outlier.end(), true), 50);
