@@ -135,10 +135,21 @@ TEST(GeometryMetrics, DistancesBehindTheMetricsAreReturned) {
       EXPECT_NEAR(d.reference_distance[i], 0.02f, 1e-6f) << i;
     }
   }
-  // Without the out-parameter nothing changes; with an empty set the distances are cleared.
-  EXPECT_EQ(compare_point_sets(points, reference, 0.045, 2).recall, m.recall);
+  // Without the out-parameter nothing changes.
+  const GeometryMetrics plain = compare_point_sets(points, reference, 0.045, 2);
+  EXPECT_EQ(plain.accuracy_m, m.accuracy_m);
+  EXPECT_EQ(plain.completion_m, m.completion_m);
+  EXPECT_EQ(plain.precision, m.precision);
+  EXPECT_EQ(plain.recall, m.recall);
+  // An empty map: the reference is returned, all of it infinitely far (all missed in a plot).
   compare_point_sets({}, reference, 0.045, 1, &d);
-  EXPECT_TRUE(d.points.empty() && d.reference.empty() && d.point_distance.empty());
+  EXPECT_TRUE(d.points.empty() && d.point_distance.empty());
+  ASSERT_EQ(d.reference.size(), reference.size());
+  ASSERT_EQ(d.reference_distance.size(), reference.size());
+  EXPECT_TRUE(std::isinf(d.reference_distance.front()) && std::isinf(d.reference_distance.back()));
+  // A bad radius throws and leaves nothing of an earlier call behind.
+  EXPECT_THROW(compare_point_sets(points, reference, 0.0, 1, &d), std::invalid_argument);
+  EXPECT_TRUE(d.points.empty() && d.reference.empty() && d.reference_distance.empty());
 }
 
 TEST(GeometryMetrics, MeshSamplesAreUniformOnTheSurfaceAtTheDensityAsked) {

@@ -238,6 +238,14 @@ output: {dir: )" + out + "}\n";
     EXPECT_LT(errors[errors.size() / 2], 0.06f) << "frame " << i << ": median depth error (m); in map units it is ~50 %";
   }
 
+  // A map whose cloud is gone loses its metrics and its plot at the next `orbeez eval`.
+  ASSERT_TRUE(fs::exists(moved + "/geometry/pts_cloud.png"));
+  fs::remove(moved + "/maps/pts/dense.ply");
+  r = orbeez("-q eval " + moved);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_FALSE(read_json(moved + "/metrics.json").contains("cloud_precision"));
+  EXPECT_FALSE(fs::exists(moved + "/geometry/pts_cloud.png"));
+
   // Monocular: the run loads no depth, the evaluation reopens the dataset with it.
   std::ofstream(dir + "/mono.yaml") << config_text("monocular", "", dir + "/mono");
   r = orbeez("-q run " + dir + "/mono.yaml");
@@ -252,6 +260,7 @@ output: {dir: )" + out + "}\n";
   const nlohmann::json off = read_json(dir + "/off/metrics.json");
   EXPECT_FALSE(off.contains("cloud_precision"));
   EXPECT_FALSE(off.contains("geometry_reference_points"));
+  EXPECT_FALSE(fs::exists(dir + "/off/geometry"));
 }
 
 // evaluation.render_at_estimate: the maps are also rendered at the front end's own poses. With

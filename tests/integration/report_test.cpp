@@ -82,13 +82,15 @@ TEST_F(Report, RunWritesASelfContainedReport) {
                              "Geometry against the ground-truth depth", "<td>points</td><td>dense cloud</td>"}) {
     EXPECT_NE(html.find(needle), std::string::npos) << needle;
   }
-  // The trajectory plot inline as PNG, the renders inline as JPEG (3 saved, all shown).
+  // The trajectory plot inline as PNG, the renders inline as JPEG (3 saved, all shown), and the
+  // dense cloud's geometry plot as JPEG.
   EXPECT_NE(html.find("src='data:image/png;base64,"), std::string::npos);
   std::size_t jpegs = 0;
   for (std::size_t p = html.find("data:image/jpeg;base64,"); p != std::string::npos;
        p = html.find("data:image/jpeg;base64,", p + 1))
     ++jpegs;
-  EXPECT_EQ(jpegs, 3u);
+  EXPECT_EQ(jpegs, 4u);
+  EXPECT_NE(html.find("<h2>Geometry</h2>"), std::string::npos);
   // Nothing outside the page: every src is a data URI, no stylesheet or script is fetched.
   const std::regex external(R"((src|href)\s*=\s*['"](?!data:))");
   EXPECT_FALSE(std::regex_search(html, external));

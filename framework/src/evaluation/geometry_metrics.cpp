@@ -104,6 +104,7 @@ void summarize(const std::vector<float>& d, double radius, double& mean, double&
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in,
                                    const std::vector<Eigen::Vector3f>& reference_in, double radius, int threads,
                                    GeometryDistances* distances) {
+  if (distances) *distances = GeometryDistances{};
   if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
   // Non-finite points (a PLY can hold NaN) have no distance and would break the tree's ordering.
   const auto finite = [](const std::vector<Eigen::Vector3f>& in) {
@@ -114,13 +115,20 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in
     return out;
   };
   std::vector<Eigen::Vector3f> points = finite(points_in), reference = finite(reference_in);
-  if (distances) *distances = GeometryDistances{};
   GeometryMetrics m;
   m.points = points.size();
   m.reference_points = reference.size();
   if (points.empty() || reference.empty()) {
     const double nan = std::numeric_limits<double>::quiet_NaN();
     m.accuracy_m = m.completion_m = m.precision = m.recall = m.fscore = nan;
+    if (distances) {
+      // The non-empty set is all unmatched: infinitely far from the other.
+      const float inf = std::numeric_limits<float>::infinity();
+      distances->point_distance.assign(points.size(), inf);
+      distances->reference_distance.assign(reference.size(), inf);
+      distances->points = std::move(points);
+      distances->reference = std::move(reference);
+    }
     return m;
   }
   std::vector<float> point_distance = nearest_distances(KdTree(reference), points, threads);

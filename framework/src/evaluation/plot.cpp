@@ -276,15 +276,21 @@ void plot_geometry(const std::string& png_path, const GeometryDistances& distanc
                    const std::string& title) {
   cv::Mat canvas(kCanvasHeight, kCanvasWidth, CV_8UC3, kBackground);
   draw_title(canvas, title);
-  const auto as_double = [](const std::vector<Eigen::Vector3f>& in) {
+  // Finite points with their distances (a distance may be +inf: drawn as beyond the scale).
+  const auto finite = [](const std::vector<Eigen::Vector3f>& in, const std::vector<float>& d,
+                         std::vector<float>& d_out) {
     std::vector<Eigen::Vector3d> out;
-    out.reserve(in.size());
-    for (const Eigen::Vector3f& p : in) out.push_back(p.cast<double>());
+    for (std::size_t i = 0; i < std::min(in.size(), d.size()); ++i) {
+      if (!in[i].allFinite()) continue;
+      out.push_back(in[i].cast<double>());
+      d_out.push_back(d[i]);
+    }
     return out;
   };
-  const std::vector<Eigen::Vector3d> points = as_double(distances.points);
-  const std::vector<Eigen::Vector3d> reference = as_double(distances.reference);
-  const std::array<int, 3> axes = view_axes(reference.empty() ? points : reference);
+  std::vector<float> point_distance, reference_distance;
+  const std::vector<Eigen::Vector3d> points = finite(distances.points, distances.point_distance, point_distance);
+  const std::vector<Eigen::Vector3d> reference =
+      finite(distances.reference, distances.reference_distance, reference_distance);
 
   // The panels fit the 0.5-99.5 % range of both sets per axis, so one far floater does not
   // shrink the room to a dot; what lies outside is left out of the picture (not of the metrics).
@@ -309,6 +315,7 @@ void plot_geometry(const std::string& png_path, const GeometryDistances& distanc
       bounds = {lo, hi};
     }
   }
+  const std::array<int, 3> axes = view_axes(bounds);
 
   // Legend row: the colour scale with ticks at 0, the radius and twice the radius (centimetres).
   {
@@ -339,8 +346,8 @@ void plot_geometry(const std::string& png_path, const GeometryDistances& distanc
     int x;
   };
   const Side sides[] = {
-      {&points, &distances.point_distance, "map -> ground truth: accuracy, precision" + view, margin_left},
-      {&reference, &distances.reference_distance, "ground truth -> map: completion, recall" + view,
+      {&points, &point_distance, "map -> ground truth: accuracy, precision" + view, margin_left},
+      {&reference, &reference_distance, "ground truth -> map: completion, recall" + view,
        margin_left + panel_width + gap}};
   constexpr int kBin = 2;  // pixels per bin side
   for (const Side& side : sides) {

@@ -106,6 +106,7 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   } stop_all{maps};
   load_run_maps(config, registry, abs_dir, abs_dir + "/eval", &stop, maps);
   merge_map_render_metrics(metrics, *dataset, config, alignment, estimate, maps, abs_dir + "/renders");
+  drop_geometry_metrics(metrics);
   merge_json(metrics, evaluate_map_geometry(*dataset, config, alignment, map_dirs, abs_dir + "/geometry"));
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);

@@ -392,6 +392,7 @@ std::string write_run_report(const std::string& run_dir) {
   std::ostringstream geometry;
   for (const std::string& name : maps) {
     for (const char* kind : {"cloud", "mesh"}) {
+      if (!m.contains("map_" + name + "_" + kind + "_points")) continue;  // a plot without its metrics
       // As JPEG: the PNG of a dense cloud's coloured bins is ~0.8 MB, the JPEG a fifth of it.
       const std::string uri = image_data_uri(run_dir + "/geometry/" + name + "_" + kind + ".png", true, 1600);
       if (uri.empty()) continue;

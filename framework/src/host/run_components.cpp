@@ -490,11 +490,41 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
 }
 }  // namespace
 
+namespace {
+// The per-set metric names evaluate_map_geometry writes after "<kind>_" (kind cloud or mesh).
+constexpr const char* kGeometryMetricNames[] = {"accuracy_m", "completion_m", "precision", "recall", "fscore", "points"};
+}  // namespace
+
+void drop_geometry_metrics(nlohmann::json& metrics) {
+  const auto ends_with = [](const std::string& s, const std::string& tail) {
+    return s.size() >= tail.size() && s.compare(s.size() - tail.size(), tail.size(), tail) == 0;
+  };
+  std::vector<std::string> doomed;
+  for (const auto& [key, value] : metrics.items()) {
+    bool geometry = key == "geometry_reference_points" || key == "geometry_reference_frames";
+    for (const char* kind : {"cloud_", "mesh_"}) {
+      for (const char* name : kGeometryMetricNames) {
+        const std::string tail = std::string(kind) + name;
+        // "<kind>_<name>" (the first map's) or "map_<map name>_<kind>_<name>".
+        geometry = geometry || key == tail || (key.rfind("map_", 0) == 0 && ends_with(key, "_" + tail));
+      }
+    }
+    if (geometry) doomed.push_back(key);
+  }
+  for (const std::string& key : doomed) metrics.erase(key);
+}
+
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
                                      const std::string& plot_dir) {
   nlohmann::json j = nlohmann::json::object();
   const EvaluationConfig& e = config.evaluation;
+  // Plots of an earlier evaluation of this folder would outlive metrics that are not computed
+  // again (geometry off, a map's files gone): the folder is this function's alone.
+  if (!plot_dir.empty()) {
+    std::error_code ec;
+    fs::remove_all(plot_dir, ec);
+  }
   if (!e.geometry || dataset.ground_truth().empty()) return j;
   bool any = false;
   for (const auto& [name, dir] : map_dirs) {
@@ -523,8 +553,9 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   bool first_cloud = true, first_mesh = true;
   const auto put = [&](const std::string& name, const std::string& kind, const GeometryMetrics& m, bool& first) {
     const std::pair<const char*, nlohmann::json> values[] = {
-        {"accuracy_m", m.accuracy_m}, {"completion_m", m.completion_m}, {"precision", m.precision},
-        {"recall", m.recall},         {"fscore", m.fscore},             {"points", m.points}};
+        {kGeometryMetricNames[0], m.accuracy_m}, {kGeometryMetricNames[1], m.completion_m},
+        {kGeometryMetricNames[2], m.precision},  {kGeometryMetricNames[3], m.recall},
+        {kGeometryMetricNames[4], m.fscore},     {kGeometryMetricNames[5], m.points}};
     for (const auto& [key, value] : values) {
       const std::string k = kind + "_" + key;
       j["map_" + name + "_" + k] = value;
@@ -542,10 +573,16 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     if (plot_dir.empty()) return;
     try {
       fs::create_directories(plot_dir);
+      const auto percent = [](double v) {
+        if (!std::isfinite(v)) return std::string("n/a");
+        char text[32];
+        std::snprintf(text, sizeof(text), "%.1f %%", 100 * v);
+        return std::string(text);
+      };
       char title[256];
-      std::snprintf(title, sizeof(title), "%s %s: precision %.1f %%, recall %.1f %% within %.1f cm (%zu points, %zu reference)",
-                    name.c_str(), kind == "cloud" ? "dense cloud" : "mesh (area samples)", 100 * m.precision,
-                    100 * m.recall, 100 * e.geometry_radius, m.points, m.reference_points);
+      std::snprintf(title, sizeof(title), "%s %s: precision %s, recall %s within %.1f cm (%zu points, %zu reference)",
+                    name.c_str(), kind == "cloud" ? "dense cloud" : "mesh (area samples)", percent(m.precision).c_str(),
+                    percent(m.recall).c_str(), 100 * e.geometry_radius, m.points, m.reference_points);
       plot_geometry(plot_dir + "/" + name + "_" + kind + ".png", distances, e.geometry_radius, title);
     } catch (const std::exception& ex) {
       spdlog::warn("map '{}': geometry plot not written: {}", name, ex.what());

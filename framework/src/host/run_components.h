@@ -116,6 +116,9 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 // read is a warning and no metric, not a failed evaluation. With `plot_dir`, each scored set is
 // also drawn there as <name>_cloud.png / <name>_mesh.png (plot_geometry; a plot that cannot be
 // written is a warning).
+// Removes every key evaluate_map_geometry writes from `metrics` (an earlier evaluation's, which
+// `orbeez eval` must not keep where it computes nothing this time).
+void drop_geometry_metrics(nlohmann::json& metrics);
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
                                      const std::string& plot_dir = "");

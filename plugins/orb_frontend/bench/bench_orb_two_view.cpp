@@ -8,7 +8,6 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
-#include <cstring>
 #include <string>
 #include <vector>
 
@@ -22,20 +21,40 @@ int main(int argc, char** argv) {
   options.orb.features = 2000;
   options.two_view.ransac_iterations = 2000;
   options.two_view.min_triangulated = 30;
-  for (int i = 1; i + 1 < argc; i += 2) {
+  const auto usage = [](const std::string& why) {
+    std::fprintf(stderr,
+                 "bench_orb_two_view: %s (flags: --data DIR --features N --ransac N --min_triangulated N "
+                 "--ratio R in (0, 1] --max_distance D in [0, 256])\n",
+                 why.c_str());
+    return 2;
+  };
+  for (int i = 1; i < argc; i += 2) {
     const std::string flag = argv[i];
-    const char* value = argv[i + 1];
+    if (i + 1 >= argc) return usage(flag + " needs a value");
+    const std::string value = argv[i + 1];
+    char* end = nullptr;
+    const double number = std::strtod(value.c_str(), &end);
+    const bool numeric = end && *end == '\0' && !value.empty();
+    const auto positive_int = [&](int& out) {
+      if (!numeric || number < 1 || number != static_cast<int>(number)) return false;
+      out = static_cast<int>(number);
+      return true;
+    };
+    bool ok = true;
     if (flag == "--data") data = value;
-    else if (flag == "--features") options.orb.features = std::atoi(value);
-    else if (flag == "--ransac") options.two_view.ransac_iterations = std::atoi(value);
-    else if (flag == "--min_triangulated") options.two_view.min_triangulated = std::atoi(value);
-    else if (flag == "--ratio") options.ratio = static_cast<float>(std::atof(value));
-    else if (flag == "--max_distance") options.max_distance = std::atoi(value);
-    else {
-      std::fprintf(stderr, "bench_orb_two_view: unknown flag %s (flags: --data --features --ransac --min_triangulated --ratio --max_distance)\n",
-                   flag.c_str());
-      return 2;
+    else if (flag == "--features") ok = positive_int(options.orb.features);
+    else if (flag == "--ransac") ok = positive_int(options.two_view.ransac_iterations);
+    else if (flag == "--min_triangulated") ok = positive_int(options.two_view.min_triangulated);
+    else if (flag == "--ratio") {
+      ok = numeric && number > 0 && number <= 1;
+      if (ok) options.ratio = static_cast<float>(number);
+    } else if (flag == "--max_distance") {
+      ok = numeric && number >= 0 && number <= 256 && number == static_cast<int>(number);
+      if (ok) options.max_distance = static_cast<int>(number);
+    } else {
+      return usage("unknown flag " + flag);
     }
+    if (!ok) return usage("bad value '" + value + "' for " + flag);
   }
   const std::string folder = data + "/scannet_pairs";
   try {
@@ -68,7 +87,7 @@ int main(int argc, char** argv) {
       } else {
         std::snprintf(cv_cell, sizeof(cv_cell), "failed (%.40s)", b.failure.c_str());
       }
-      std::printf("| %s / %s | %.1f | %d | %d | %s | %s | %.1f | %.1f |\n", pair.image0.c_str(), pair.image1.c_str() + 13,
+      std::printf("| %s / %s | %.1f | %d | %d | %s | %s | %.1f | %.1f |\n", pair.image0.c_str(), pair.image1.c_str(),
                   gt_angle, a.matches, pairs::consistent_with_ground_truth(m, pair), ours_cell, cv_cell,
                   std::chrono::duration<double, std::milli>(t1 - t0).count(),
                   std::chrono::duration<double, std::milli>(t2 - t1).count());

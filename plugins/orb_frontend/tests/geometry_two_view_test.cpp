@@ -100,8 +100,9 @@ TEST(GeometryTwoView, GeneralSceneSelectsFundamentalAndRecoversMotion) {
   expect_matches_ground_truth(scene, result);
 }
 
-// Wide baselines, as in image pairs taken far apart (SuperGlue's ScanNet pairs turn 30-80
-// degrees): the second camera 1-2 m to the side, turned back towards the points by 20-50 degrees.
+// Wide baselines, as in image pairs taken far apart (SuperGlue's ScanNet pairs turn 32-172
+// degrees): the second camera 1.2-2.7 m to the side, turned back towards the points by 20-50
+// degrees.
 TEST(GeometryTwoView, WideBaselineRecoversMotion) {
   for (const double yaw_deg : {20.0, 35.0, 50.0}) {
     SCOPED_TRACE(yaw_deg);

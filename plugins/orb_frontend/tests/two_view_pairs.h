@@ -44,16 +44,17 @@ inline std::vector<PosePair> read_pairs(const std::string& path) {
   std::vector<PosePair> pairs;
   std::string line;
   for (int number = 1; std::getline(in, line); ++number) {
-    if (line.empty() || line[0] == '#') continue;
+    if (line.find_first_not_of(" \t\r") == std::string::npos || line[0] == '#') continue;
     std::istringstream fields(line);
     PosePair p;
     int rot0 = 0, rot1 = 0;
     double v[34];
     fields >> p.image0 >> p.image1 >> rot0 >> rot1;
     for (double& x : v) fields >> x;
-    if (!fields) {
+    std::string extra;
+    if (!fields || (fields >> extra)) {
       throw std::runtime_error(path + ":" + std::to_string(number) +
-                               ": expected image0 image1 rot0 rot1 K0(9) K1(9) T_0to1(16)");
+                               ": expected image0 image1 rot0 rot1 K0(9) K1(9) T_0to1(16), 38 fields");
     }
     if (rot0 != 0 || rot1 != 0) {
       throw std::runtime_error(path + ":" + std::to_string(number) + ": EXIF rotations are not supported");
@@ -95,8 +96,11 @@ inline void score(const Eigen::Matrix3d& R_est, const Eigen::Vector3d& t_est, co
   const double c = std::clamp(((R_est.transpose() * gt.R_1_0).trace() - 1.0) / 2.0, -1.0, 1.0);
   e.rotation_error_deg = std::acos(c) * kRadToDeg;
   const double n = t_est.norm() * gt.t_1_0.norm();
-  const double ct = n > 0 ? std::clamp(t_est.dot(gt.t_1_0) / n, -1.0, 1.0) : -1.0;
-  const double angle = std::acos(ct) * kRadToDeg;
+  if (!(n > 0)) {  // no direction to compare: as bad as a failure
+    e.translation_error_deg = std::numeric_limits<double>::infinity();
+    return;
+  }
+  const double angle = std::acos(std::clamp(t_est.dot(gt.t_1_0) / n, -1.0, 1.0)) * kRadToDeg;
   e.translation_error_deg = std::min(angle, 180.0 - angle);
 }
 

@@ -2,6 +2,7 @@
 // real ScanNet pairs with ground-truth relative poses (../shared/data/scannet_pairs).
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -37,17 +38,23 @@ TEST(TwoViewPairs, ScoreMeasuresRotationAndTranslationDirection) {
   score(gt.R_1_0, Eigen::Vector3d(-1, 0.01, 0), gt, e);  // the opposite direction counts as ~0 (E's sign)
   EXPECT_NEAR(e.rotation_error_deg, 0.0, 1e-6);
   EXPECT_NEAR(e.translation_error_deg, 0.01 * kRadToDeg, 1e-3);
+  score(gt.R_1_0, Eigen::Vector3d::Zero(), gt, e);  // no direction at all is no answer
+  EXPECT_TRUE(std::isinf(e.translation_error_deg));
 }
 
 TEST(TwoViewPairs, PairFileErrorsNameTheLine) {
   const std::string dir = test::make_temp_dir("pairs");
-  std::ofstream(dir + "/bad.txt") << "a.jpg b.jpg 0 0 1 0 0\n";
+  std::ofstream(dir + "/bad.txt") << "  \n# comment\na.jpg b.jpg 0 0 1 0 0\n";
   try {
     read_pairs(dir + "/bad.txt");
     FAIL() << "a short line was read";
   } catch (const std::runtime_error& e) {
-    EXPECT_NE(std::string(e.what()).find("bad.txt:1: expected image0 image1"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("bad.txt:3: expected image0 image1"), std::string::npos) << e.what();
   }
+  std::string long_line = "a.jpg b.jpg 0 0";
+  for (int i = 0; i < 35; ++i) long_line += " 1";  // one number too many
+  std::ofstream(dir + "/long.txt") << long_line << "\n";
+  EXPECT_THROW(read_pairs(dir + "/long.txt"), std::runtime_error);
   EXPECT_THROW(read_pairs(dir + "/missing.txt"), std::runtime_error);
 }
 
@@ -57,8 +64,9 @@ TEST(TwoViewPairs, PairFileErrorsNameTheLine) {
 // five-point RANSAC on the same matches reaches pose AUC 5.2 / 10.5 / 15.2 % at 5 / 10 / 20
 // degrees, close to SuperGlue's ORB rows; our initializer (ORB-SLAM2's H/F, built for
 // consecutive video frames) refuses all 15, each for too few triangulated points. The test
-// holds the harness to those numbers (a wrong pose convention or intrinsics scaling puts the
-// baseline near 0 %) and the initializer to never accepting a wrong pose.
+// holds the harness to those numbers (a wrong pose convention, e.g. the rotation inverted in the
+// score, puts the baseline at 0 %) and the initializer to never accepting a pose more than 20
+// degrees off (vacuous while it refuses every pair; it guards later changes to the initializer).
 TEST(TwoViewPairs, ScanNetPairsAgainstGroundTruth) {
   ORBEEZ_REQUIRE_DATASET(data, "scannet_pairs");
   const std::vector<PosePair> list = read_pairs(data + "/scannet_sample_pairs_with_gt.txt");

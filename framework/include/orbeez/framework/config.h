@@ -111,7 +111,7 @@ struct PipelineConfig {
 };
 bool operator==(const PipelineConfig& a, const PipelineConfig& b);
 // How many threads a run may use: `threads`, or the hardware's count where it is 0 (at least 1).
-// The plugins' budget (HostContext::thread_count, split between tracking and maps in realtime) and
+// The plugins' budget (HostContext::thread_budget, split between tracking and maps in realtime) and
 // the bound on the host's own loops (the geometry metrics), so `threads: 1` keeps a run on one core.
 int thread_budget(const PipelineConfig& pipeline);
 

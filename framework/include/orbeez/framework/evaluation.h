@@ -153,7 +153,8 @@ struct GeometryDistances {
   std::vector<Eigen::Vector3f> points, reference;
   std::vector<float> point_distance, reference_distance;
 };
-// `distances`, when given, receives them (left empty where either set is).
+// `distances`, when given, receives them; where one set is empty, the other's distances are all
+// +infinity.
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
                                    const std::vector<Eigen::Vector3f>& reference, double radius, int threads = 1,
                                    GeometryDistances* distances = nullptr);
@@ -200,8 +201,9 @@ void plot_trajectories(const std::string& png_path, const Trajectory& estimate_a
 // distance to the reference surface (accuracy / precision); right, the reference points coloured
 // by their distance to the map (completion / recall). Each 2x2-pixel bin shows the mean distance
 // of the points projecting into it on distance_colour's scale (0 .. 2 radius), the panels share
-// one scale and fit the 0.5-99.5 % extent of both sets. PNG 1600x860, written atomically; throws
-// std::runtime_error when the file cannot be written. Empty sets draw an empty panel.
+// one scale and fit the 0.5-99.5 % extent of both sets (whose longest two axes are the view).
+// Non-finite points are left out. PNG 1600x860, written atomically; throws std::runtime_error
+// when the file cannot be written. An empty set draws an empty panel.
 void plot_geometry(const std::string& png_path, const GeometryDistances& distances, double radius,
                    const std::string& title);
 // The plot's colour (BGR) for a distance: green at 0, yellow at `radius`, red from 2 radius on.
