@@ -542,7 +542,7 @@ output: {dir: )" + dir + "/run}\n");
 // triangulation, Sec. IV-C, in 4^3 sub-cells) and the density's iso-surface mesh scored by the
 // geometry metrics against every 4th ground-truth depth map. Issue 3's bar is 80 % of the cloud
 // within 5 cm. Measured (2026-12-25, 2 threads, 16 s): cloud precision 0.9997 / recall 0.928,
-// mesh 0.818 / 0.735, PSNR 23.8 dB. One point per cell (export_subdivisions 1) gives recall 0.655;
+// mesh 0.982 / 0.684 (0.818 / 0.735 without mesh_cloud_subcells), PSNR 23.8 dB. One point per cell (export_subdivisions 1) gives recall 0.655;
 // no sparse-point boost gives 61 points (the young field's weights rarely pass 0.1); a cloud or
 // mesh in the wrong frame scores ~0.
 TEST(EndToEnd, SevenScenesReplayIntoNerfScoresItsCloudAndMesh) {
@@ -578,9 +578,9 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["cloud_recall"].get<double>(), 0.85);
   EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.02);
   ASSERT_TRUE(m["mesh_precision"].is_number()) << m.dump();
-  EXPECT_GT(m["mesh_precision"].get<double>(), 0.7);
+  EXPECT_GT(m["mesh_precision"].get<double>(), 0.9);
   EXPECT_GT(m["mesh_recall"].get<double>(), 0.6);
-  EXPECT_GT(m["mesh_fscore"].get<double>(), 0.7);
+  EXPECT_GT(m["mesh_fscore"].get<double>(), 0.75);
   // The same numbers under the map's own prefix, and the files the metrics read.
   EXPECT_EQ(m["map_nerf_map_cloud_recall"], m["cloud_recall"]);
   EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/dense.ply"));

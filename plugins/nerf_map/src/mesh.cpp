@@ -202,4 +202,62 @@ std::vector<std::uint32_t> cells_grown(const std::vector<std::uint8_t>& bitfield
   return out;
 }
 
+std::size_t keep_triangles_near(const std::vector<Eigen::Vector3f>& points, float radius, sdk::TriangleMesh& mesh,
+                                std::vector<Eigen::Vector3f>& normals) {
+  // Grid cell of a point: floor(p / radius) per axis, packed 21 bits each (offset so negative
+  // coordinates pack too; the field cube and its cascades are far inside +-2^20 cells).
+  const auto cell_of = [radius](const Eigen::Vector3f& p, int dx, int dy, int dz) -> std::uint64_t {
+    const auto axis = [radius](float v, int d) {
+      return static_cast<std::uint64_t>(static_cast<std::int64_t>(std::floor(v / radius)) + d + (1 << 20)) & 0x1FFFFF;
+    };
+    return axis(p.x(), dx) | (axis(p.y(), dy) << 21) | (axis(p.z(), dz) << 42);
+  };
+  std::unordered_map<std::uint64_t, std::vector<std::uint32_t>> grid;
+  if (radius > 0) {
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      if (points[i].allFinite()) grid[cell_of(points[i], 0, 0, 0)].push_back(static_cast<std::uint32_t>(i));
+    }
+  }
+  const float r2 = radius * radius;
+  const auto near_a_point = [&](const Eigen::Vector3f& c) {
+    for (int dz = -1; dz <= 1; ++dz)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const auto it = grid.find(cell_of(c, dx, dy, dz));
+          if (it == grid.end()) continue;
+          for (const std::uint32_t i : it->second)
+            if ((points[i] - c).squaredNorm() <= r2) return true;
+        }
+    return false;
+  };
+  std::vector<std::array<std::uint32_t, 3>> kept;
+  kept.reserve(mesh.triangles.size());
+  for (const auto& t : mesh.triangles) {
+    const Eigen::Vector3f c = (mesh.vertices[t[0]] + mesh.vertices[t[1]] + mesh.vertices[t[2]]) / 3.0f;
+    if (!grid.empty() && near_a_point(c)) kept.push_back(t);
+  }
+  const std::size_t removed = mesh.triangles.size() - kept.size();
+  // Compact the vertices in their old order.
+  constexpr std::uint32_t kUnused = 0xFFFFFFFFu;
+  std::vector<std::uint32_t> remap(mesh.vertices.size(), kUnused);
+  for (const auto& t : kept)
+    for (const std::uint32_t v : t) remap[v] = 0;
+  std::uint32_t next = 0;
+  for (std::size_t v = 0; v < remap.size(); ++v) {
+    if (remap[v] == kUnused) continue;
+    remap[v] = next;
+    mesh.vertices[next] = mesh.vertices[v];
+    if (v < mesh.colors.size()) mesh.colors[next] = mesh.colors[v];
+    if (v < normals.size()) normals[next] = normals[v];
+    ++next;
+  }
+  mesh.vertices.resize(next);
+  if (!mesh.colors.empty()) mesh.colors.resize(next);
+  if (!normals.empty()) normals.resize(next);
+  for (auto& t : kept)
+    for (std::uint32_t& v : t) v = remap[v];
+  mesh.triangles = std::move(kept);
+  return removed;
+}
+
 }  // namespace orbeez::nerf

@@ -52,6 +52,13 @@ sdk::Status extract_iso_surface(const std::vector<std::uint32_t>& cells, const I
                                 const DensityQuery& density, sdk::TriangleMesh& mesh,
                                 std::vector<Eigen::Vector3f>& normals, IsoSurfaceStats* stats = nullptr);
 
+// Keeps the triangles whose centroid lies within `radius` (Euclidean, the mesh's units) of one of
+// `points`, drops the vertices no kept triangle uses (indices and `normals` follow), and returns
+// the triangles removed. Exact: a uniform grid of `radius` cells, the 27 around the centroid
+// searched. radius <= 0 or no points: every triangle removed. Deterministic (order kept).
+std::size_t keep_triangles_near(const std::vector<Eigen::Vector3f>& points, float radius, sdk::TriangleMesh& mesh,
+                                std::vector<Eigen::Vector3f>& normals);
+
 // The cells of cascade 0 set in a bitfield of grid bit order (bit i % 8 of byte i / 8, as the
 // occupancy bitfield), grown by `grow` cells in each direction (26-neighbourhood, clipped to the
 // grid), sorted.

@@ -1584,7 +1584,7 @@ Status NerfEngine::download_grid(std::vector<float>& density, std::vector<std::u
 // it (so the point sits on the surface, not at the cell centre), coloured by the field as seen
 // from the nearest keyframe, or nothing when the field's density there is below the occupancy
 // threshold (a cell the field no longer believes in).
-Status NerfEngine::export_points(sdk::PointCloud& cloud) {
+Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors) {
   cloud = sdk::PointCloud{};
   if (!initialized_) return Status::ok();
   std::vector<std::uint32_t> counters;
@@ -1656,8 +1656,9 @@ Status NerfEngine::export_points(sdk::PointCloud& cloud) {
         }
       }
     }
-    std::vector<float> sigma(n), rgb(3 * n);
-    ORBEEZ_RETURN_IF_ERROR(query_field_on_host(positions.data(), directions.data(), n, sigma.data(), rgb.data()));
+    std::vector<float> sigma(n), rgb(colors ? 3 * n : 0);
+    ORBEEZ_RETURN_IF_ERROR(query_field_on_host(positions.data(), colors ? directions.data() : nullptr, n, sigma.data(),
+                                               colors ? rgb.data() : nullptr));
     for (std::size_t j = 0; j < (end - begin) * subcells; ++j) {
       double wsum = 0, wmax = 0;
       Eigen::Vector3d p = Eigen::Vector3d::Zero(), color = Eigen::Vector3d::Zero();
@@ -1667,11 +1668,12 @@ Status NerfEngine::export_points(sdk::PointCloud& cloud) {
         wmax = std::max(wmax, w);
         wsum += w;
         p += w * Eigen::Vector3d(positions[3 * q], positions[3 * q + 1], positions[3 * q + 2]);
-        color += w * Eigen::Vector3d(rgb[3 * q], rgb[3 * q + 1], rgb[3 * q + 2]);
+        if (colors) color += w * Eigen::Vector3d(rgb[3 * q], rgb[3 * q + 1], rgb[3 * q + 2]);
       }
       if (wmax <= sigma_threshold || wsum <= 0) continue;
       const Eigen::Vector3d world = world_to_field_.to_world(p / wsum);
       cloud.positions.push_back(world.cast<float>());
+      if (!colors) continue;
       color /= wsum;
       std::array<std::uint8_t, 3> c8{};
       for (int a = 0; a < 3; ++a) c8[a] = static_cast<std::uint8_t>(std::lround(255.0 * std::clamp(color[a], 0.0, 1.0)));
@@ -1709,6 +1711,14 @@ Status NerfEngine::export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats) 
   };
   std::vector<Eigen::Vector3f> normals;
   ORBEEZ_RETURN_IF_ERROR(extract_iso_surface(cells, lattice, density, mesh, normals, stats));
+  if (options_.mesh_cloud_subcells > 0 && !mesh.triangles.empty()) {
+    // Only where the dense cloud is (its points in field coordinates, as the mesh is here).
+    sdk::PointCloud cloud;
+    ORBEEZ_RETURN_IF_ERROR(dense_points(cloud, false));
+    for (Eigen::Vector3f& p : cloud.positions) p = world_to_field_.to_field(p.cast<double>()).cast<float>();
+    const double subcell = 1.0 / (grid_.resolution * std::max<std::uint32_t>(1, options_.export_subdivisions));
+    keep_triangles_near(cloud.positions, static_cast<float>(options_.mesh_cloud_subcells * subcell), mesh, normals);
+  }
 
   // Vertex colours: the colour net looking along the inward normal.
   mesh.colors.resize(mesh.vertices.size());

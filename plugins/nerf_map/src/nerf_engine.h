@@ -131,6 +131,11 @@ struct NerfOptions {
   int mesh_resolution = 256;  // the plugin's default 0 means 2 x grid_resolution
   // 0.015: the best F-score of the area-sampled geometry metrics on two maps (nerf_map README).
   float mesh_threshold = 0.015f;
+  // Keeps the mesh's triangles within this many sub-cells (cell / export_subdivisions) of the
+  // dense cloud's points (export_points): the iso-surface where the triangulation found surface
+  // and its continuation across cell borders, without the fog in the grown ring. 0 = keep all.
+  // 2 (2.3 cm in 7-Scenes): precision 86 -> 98 %, F-score 0.79 -> 0.81 (nerf_map README).
+  double mesh_cloud_subcells = 2.0;
   bool save_keyframe_images = true;  // keyframe pixels in snapshots (a loaded map resumes training)
   PoseRefinementOptions pose_refinement;  // photometric pose refinement (off: poses from L_rpj only)
   // A shared colour-camera extrinsic T_depth_color learned from the photometric loss
@@ -161,7 +166,7 @@ class NerfEngine {
   // render(), then (keyframe_exposure with keyframe_exposure_render_at_time) the colour at the
   // exposure correction of `timestamp` (KeyframeExposure::at_time); depth and opacity unchanged.
   sdk::Status render_at_time(const sdk::RenderRequest& request, double timestamp, sdk::RenderResult& result);
-  sdk::Status export_points(sdk::PointCloud& cloud);
+  sdk::Status export_points(sdk::PointCloud& cloud) { return dense_points(cloud, true); }
   // The field's surface as a mesh (mesh.h), world frame, coloured by the colour net seen along
   // each vertex's inward normal (a camera facing the surface). Empty before the first step.
   sdk::Status export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats = nullptr);
@@ -206,6 +211,8 @@ class NerfEngine {
   const KeyframeExposure& keyframe_exposure() const { return exposure_; }
 
  private:
+  // export_points' cloud; without colours (the mesh's culling) it skips the colour net.
+  sdk::Status dense_points(sdk::PointCloud& cloud, bool colors);
   struct Record {
     std::uint64_t id = 0;
     sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot without pixels

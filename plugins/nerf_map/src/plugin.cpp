@@ -133,6 +133,7 @@ class NerfMap : public Map {
     o.mesh_resolution = static_cast<int>(params.get_int("mesh_resolution"));
     if (o.mesh_resolution == 0) o.mesh_resolution = 2 * o.grid_resolution;
     o.mesh_threshold = static_cast<float>(params.get_real("mesh_threshold"));
+    o.mesh_cloud_subcells = params.get_real("mesh_cloud_subcells");
     if (o.mesh_resolution % o.grid_resolution != 0)
       return bad("mesh_resolution", "must be a multiple of grid_resolution (" + std::to_string(o.grid_resolution) +
                                         "), got " + std::to_string(o.mesh_resolution));
@@ -337,6 +338,9 @@ const ParamSpec kParams[] = {
      "mesh lattice steps across the field cube, a multiple of grid_resolution (0 = 2 x grid_resolution)", 0, 4096},
     {"mesh_threshold", ParamType::real, "0.015",
      "mesh iso-surface: density as opacity per minimal step (sigma = this / min_step, as occupancy_threshold)", 1e-6, 1e6},
+    {"mesh_cloud_subcells", ParamType::real, "2",
+     "keep the mesh's triangles within this many sub-cells (cell / export_subdivisions) of the dense cloud's points "
+     "(0 = keep all)", 0, 1e6},
     {"pose_refinement", ParamType::boolean, "false",
      "photometric pose refinement: keyframe poses also optimised by the NeRF colour loss (paper ablation L_rpj + "
      "L_pht; off = poses from the front end / bundle adjustment only, as the paper)"},

@@ -240,6 +240,72 @@ TEST(IsoSurface, SphereIsClosedOrientedOutwardAndOnTheSurface) {
   fs::remove_all(dir);
 }
 
+// keep_triangles_near: exactly the triangles whose centroid is within the radius of a point
+// (brute force over random triangles and points, grid cells of the radius straddled), with the
+// unused vertices dropped and the indices, colours and normals following.
+TEST(IsoSurface, KeepTrianglesNearPointsIsExactAndCompacts) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  TriangleMesh mesh;
+  std::vector<Eigen::Vector3f> normals;
+  for (int t = 0; t < 400; ++t) {
+    const Eigen::Vector3f c(u(rng), u(rng), u(rng));
+    for (int k = 0; k < 3; ++k) {
+      mesh.vertices.push_back(c + 0.02f * Eigen::Vector3f(u(rng), u(rng), u(rng)));
+      mesh.colors.push_back({static_cast<std::uint8_t>(t % 256), static_cast<std::uint8_t>(k), 7});
+      normals.push_back(Eigen::Vector3f(static_cast<float>(t), static_cast<float>(k), 0.0f));
+    }
+    const std::uint32_t v = static_cast<std::uint32_t>(3 * t);
+    mesh.triangles.push_back({v, v + 1, v + 2});
+  }
+  std::vector<Eigen::Vector3f> points;
+  for (int i = 0; i < 150; ++i) points.emplace_back(u(rng), u(rng), u(rng));
+  const float radius = 0.15f;
+  std::vector<int> expected;  // triangle indices that must stay, in order
+  for (int t = 0; t < 400; ++t) {
+    const auto& tri = mesh.triangles[static_cast<std::size_t>(t)];
+    const Eigen::Vector3f c = (mesh.vertices[tri[0]] + mesh.vertices[tri[1]] + mesh.vertices[tri[2]]) / 3.0f;
+    bool near = false;
+    for (const auto& p : points) near = near || (p - c).squaredNorm() <= radius * radius;
+    if (near) expected.push_back(t);
+  }
+  ASSERT_GT(expected.size(), 20u);
+  ASSERT_LT(expected.size(), 380u);
+  TriangleMesh kept = mesh;
+  std::vector<Eigen::Vector3f> kept_normals = normals;
+  EXPECT_EQ(keep_triangles_near(points, radius, kept, kept_normals), 400 - expected.size());
+  ASSERT_EQ(kept.triangles.size(), expected.size());
+  ASSERT_EQ(kept.vertices.size(), 3 * expected.size());  // no vertex is shared here
+  ASSERT_EQ(kept.colors.size(), kept.vertices.size());
+  ASSERT_EQ(kept_normals.size(), kept.vertices.size());
+  for (std::size_t i = 0; i < expected.size(); ++i) {
+    const auto& before = mesh.triangles[static_cast<std::size_t>(expected[i])];
+    for (int k = 0; k < 3; ++k) {
+      const std::uint32_t v = kept.triangles[i][static_cast<std::size_t>(k)];
+      ASSERT_LT(v, kept.vertices.size());
+      EXPECT_EQ(kept.vertices[v], mesh.vertices[before[static_cast<std::size_t>(k)]]);
+      EXPECT_EQ(kept.colors[v], mesh.colors[before[static_cast<std::size_t>(k)]]);
+      EXPECT_EQ(kept_normals[v], normals[before[static_cast<std::size_t>(k)]]);
+    }
+  }
+  // A shared vertex survives while one triangle uses it.
+  TriangleMesh fan;
+  fan.vertices = {Eigen::Vector3f(0, 0, 0), Eigen::Vector3f(1, 0, 0), Eigen::Vector3f(0, 1, 0),
+                  Eigen::Vector3f(10, 0, 0), Eigen::Vector3f(10, 1, 0)};
+  fan.triangles = {{0, 1, 2}, {0, 3, 4}};
+  std::vector<Eigen::Vector3f> no_normals;
+  EXPECT_EQ(keep_triangles_near({Eigen::Vector3f(0.3f, 0.3f, 0.0f)}, 0.1f, fan, no_normals), 1u);
+  ASSERT_EQ(fan.triangles.size(), 1u);
+  EXPECT_EQ(fan.vertices.size(), 3u);
+  EXPECT_TRUE(no_normals.empty());
+  // No points, or no radius: nothing stays.
+  TriangleMesh a = mesh, b = mesh;
+  std::vector<Eigen::Vector3f> na = normals, nb = normals;
+  EXPECT_EQ(keep_triangles_near({}, radius, a, na), 400u);
+  EXPECT_TRUE(a.vertices.empty() && a.triangles.empty() && na.empty());
+  EXPECT_EQ(keep_triangles_near(points, 0.0f, b, nb), 400u);
+}
+
 TEST(IsoSurface, EmptyInputAndBadLatticesAreNamed) {
   SphereDensity sphere;
   const DensityQuery query = [&](const std::vector<float>& p, std::vector<float>& d) { return sphere(p, d); };
@@ -1292,10 +1358,9 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   TestHost host(b.backend.get(), dir);
   auto params = tiny_params();
   params["grid_resolution"] = "64";
-  // The mesh at 0.03, not the default 0.015: this young field (800 steps, 8 levels) is thinner
-  // than the trained maps the default was chosen on (nerf_map README, "Mesh"). Its mesh area
-  // within 5 cm of the plane, measured: 69 % at 0.03, 61 % at 0.02, 51 % at 0.015 and 0.01.
-  params["mesh_threshold"] = "0.03";
+  // The mesh at the defaults (threshold 0.015, kept within 2 sub-cells of the dense cloud):
+  // 90.8 % of its vertices within 5 cm of the plane, 55.4 % without the cloud's culling (below).
+  // Before the culling this young field (800 steps, 8 levels) needed a threshold of 0.03 (69 %).
   MapPtr map = make_map(host, params);
   const PlaneScene scene;
   const int n = 12;
@@ -1356,8 +1421,9 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   // Snapshot: a fresh map loading it renders bit for bit the same.
   ASSERT_TRUE(map->save(dir).is_ok());
   // ... and save() wrote the field's surface as a mesh (mesh.h) in the triangulation's surface
-  // cells (4.5 cm, grown by one): most of it on the plane. The rest is the young field's fog
-  // near the plane (800 steps of a 8-level field), which the median depth looks through.
+  // cells (4.5 cm, grown by one) near the dense cloud: most of it on the plane. The rest is the
+  // young field's fog near the plane (800 steps of a 8-level field), which the median depth
+  // looks through.
   TriangleMesh mesh;
   ASSERT_TRUE(read_mesh_ply(dir + "/mesh.ply", mesh));
   ASSERT_GT(mesh.triangles.size(), 100u);
@@ -1366,7 +1432,28 @@ TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   for (const auto& v : mesh.vertices) mesh_near += std::abs(v.z() - scene.plane_z) < 0.05;
   std::cout << "[ plane    ] mesh " << mesh.vertices.size() << " vertices, " << mesh.triangles.size() << " triangles, "
             << 100.0 * mesh_near / mesh.vertices.size() << "% within 5 cm of the plane\n";
-  EXPECT_GT(static_cast<double>(mesh_near) / mesh.vertices.size(), 0.6);
+  EXPECT_GT(static_cast<double>(mesh_near) / mesh.vertices.size(), 0.8);
+  {
+    // The mesh is kept within mesh_cloud_subcells (2) sub-cells of the dense cloud; without that,
+    // the grown ring's fog stays: more triangles, fewer of them on the plane.
+    TestHost host_all(b.backend.get(), dir);
+    auto all_params = params;
+    all_params["mesh_cloud_subcells"] = "0";
+    MapPtr all = make_map(host_all, all_params);
+    ASSERT_TRUE(all->load(dir).is_ok());
+    const std::string all_dir = temp_dir("plane_mesh_all");
+    ASSERT_TRUE(all->save(all_dir).is_ok());
+    TriangleMesh unculled;
+    ASSERT_TRUE(read_mesh_ply(all_dir + "/mesh.ply", unculled));
+    std::size_t unculled_near = 0;
+    for (const auto& v : unculled.vertices) unculled_near += std::abs(v.z() - scene.plane_z) < 0.05;
+    std::cout << "[ plane    ] mesh without the cloud's culling: " << unculled.triangles.size() << " triangles, "
+              << 100.0 * unculled_near / unculled.vertices.size() << "% within 5 cm\n";
+    EXPECT_GT(unculled.triangles.size(), mesh.triangles.size());
+    EXPECT_LT(static_cast<double>(unculled_near) / unculled.vertices.size(),
+              static_cast<double>(mesh_near) / mesh.vertices.size());
+    fs::remove_all(all_dir);
+  }
   TestHost host2(b.backend.get(), dir);
   MapPtr loaded = make_map(host2, params);
   ASSERT_TRUE(loaded->load(dir).is_ok());
