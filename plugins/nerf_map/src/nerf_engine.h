@@ -126,7 +126,8 @@ struct NerfOptions {
   // save() also writes mesh.ply (export_mesh): the density's iso-surface at
   // sigma = mesh_threshold / min_step (opacity per minimal step, as occupancy_threshold), on a
   // lattice of mesh_resolution steps across the field cube (a multiple of grid_resolution), inside
-  // the ray-casting triangulation's surface cells grown by one.
+  // the ray-casting triangulation's surface cells grown by one, near the dense cloud
+  // (mesh_cloud_subcells).
   bool save_mesh = true;
   int mesh_resolution = 256;  // the plugin's default 0 means 2 x grid_resolution
   // 0.015: the best F-score of the area-sampled geometry metrics on two maps (nerf_map README).
