@@ -28,6 +28,28 @@ TEST(RunInParallel, EveryShareOnceAndShareZeroOnTheCaller) {
   }
 }
 
+// A run_in_parallel inside a share runs its shares on that share's thread, in order, so nested
+// loops stay within the outer thread count; after it, a top-level call starts threads again.
+TEST(RunInParallel, NestedCallsRunOnTheShareThread) {
+  std::vector<std::vector<std::size_t>> order(3);
+  std::vector<int> foreign(3, 0);
+  run_in_parallel(3, [&](std::size_t outer) {
+    const std::thread::id me = std::this_thread::get_id();
+    run_in_parallel(4, [&](std::size_t inner) {
+      foreign[outer] += std::this_thread::get_id() != me;
+      order[outer].push_back(inner);
+    });
+  });
+  for (std::size_t t = 0; t < 3; ++t) {
+    EXPECT_EQ(foreign[t], 0) << "share " << t;
+    EXPECT_EQ(order[t], (std::vector<std::size_t>{0, 1, 2, 3})) << "share " << t;
+  }
+  std::atomic<int> other_threads{0};
+  const std::thread::id caller = std::this_thread::get_id();
+  run_in_parallel(3, [&](std::size_t) { other_threads += std::this_thread::get_id() != caller; });
+  EXPECT_EQ(other_threads.load(), 2);
+}
+
 TEST(RunInParallel, TheFirstShareThatThrowsIsRethrownAfterAllFinished) {
   std::atomic<int> finished{0};
   try {

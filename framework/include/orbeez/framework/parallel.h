@@ -11,7 +11,8 @@ namespace orbeez {
 // have finished. threads 0 is taken as 1. The first exception a share throws (in share order) is
 // rethrown after every share has finished; a thread that cannot be started runs its share on the
 // calling thread instead. Callers that want results independent of the thread count write each
-// share's results to their own slots and combine them in a fixed order.
+// share's results to their own slots and combine them in a fixed order. Called from inside a
+// share, it starts no threads: every share runs on the calling thread, in order.
 void run_in_parallel(std::size_t threads, const std::function<void(std::size_t)>& work);
 
 }  // namespace orbeez
