@@ -19,6 +19,7 @@
 #include "orbeez/framework/run.h"
 #include "orbeez/framework/trajectory.h"
 #include "orbeez/sdk/file_io.h"
+#include "synthetic_options.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -217,15 +218,8 @@ output: {dir: )" + out + "}\n";
   rendered_options.format = "tum";
   rendered_options.path = dir + "/moved_render/pts_sequence";
   rendered_options.sensor = sdk::SensorType::rgbd;
-  DatasetOptions truth_options;
-  truth_options.format = "synthetic";
-  truth_options.sensor = sdk::SensorType::rgbd;
-  truth_options.synthetic.seed = 3;
-  truth_options.synthetic.frames = 24;
-  truth_options.synthetic.width = 96;
-  truth_options.synthetic.height = 72;
   const auto rendered = open_dataset(rendered_options);
-  const auto truth = open_dataset(truth_options);
+  const auto truth = open_dataset(test::synthetic_rgbd(3, 24, 96, 72));  // the config's sequence
   ASSERT_EQ(rendered->size(), 4u);
   for (std::size_t i = 0; i < rendered->size(); ++i) {
     const LoadedFrame a = rendered->load(i), b = truth->load(6 * i);

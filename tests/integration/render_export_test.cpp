@@ -15,6 +15,7 @@
 
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/trajectory.h"
+#include "synthetic_options.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -128,14 +129,7 @@ TEST_F(RenderExport, SequenceOfRendersIsADatasetWithMetricDepth) {
   options.sensor = sdk::SensorType::rgbd;
   const std::unique_ptr<Dataset> renders = open_dataset(options);
   ASSERT_EQ(renders->size(), 10u);
-  DatasetOptions truth_options;
-  truth_options.format = "synthetic";
-  truth_options.sensor = sdk::SensorType::rgbd;
-  truth_options.synthetic.seed = 5;
-  truth_options.synthetic.frames = 30;
-  truth_options.synthetic.width = 120;
-  truth_options.synthetic.height = 90;
-  const std::unique_ptr<Dataset> truth = open_dataset(truth_options);
+  const std::unique_ptr<Dataset> truth = open_dataset(test::synthetic_rgbd(5, 30, 120, 90));  // the fixture's run
   EXPECT_EQ(renders->camera().width, truth->camera().width);
   EXPECT_EQ(renders->camera().fx, truth->camera().fx);  // 17 digits round-trip exactly
   for (std::size_t i = 0; i < renders->size(); ++i) {

@@ -1,7 +1,6 @@
 // `orbeez eval RUN_DIR`: recompute a finished run's metrics from what it saved.
 #include <filesystem>
 #include <fstream>
-#include <thread>
 
 #include <spdlog/spdlog.h>
 

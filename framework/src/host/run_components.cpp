@@ -7,7 +7,6 @@
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
-#include <thread>
 
 #include <opencv2/imgproc.hpp>
 #include <spdlog/spdlog.h>
@@ -488,9 +487,7 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   }
   return points.means();
 }
-}  // namespace
 
-namespace {
 // The per-set metric names evaluate_map_geometry writes after "<kind>_" (kind cloud or mesh).
 constexpr const char* kGeometryMetricNames[] = {"accuracy_m", "completion_m", "precision", "recall", "fscore", "points"};
 }  // namespace
