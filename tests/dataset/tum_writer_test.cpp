@@ -13,6 +13,7 @@
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/io.h"
 #include "orbeez/framework/tum_writer.h"
+#include "dataset_options.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -66,11 +67,7 @@ TEST(TumSequenceWriter, WrittenFramesReadBackThroughTheTumReader) {
   writer.finish(camera, "written by a test");
   EXPECT_EQ(writer.frames(), 3u);
 
-  DatasetOptions options;
-  options.format = "auto";
-  options.path = dir;
-  options.sensor = sdk::SensorType::rgbd;
-  const std::unique_ptr<Dataset> dataset = open_dataset(options);
+  const std::unique_ptr<Dataset> dataset = open_dataset(test::rgbd_folder(dir));
   ASSERT_EQ(dataset->size(), 3u);
   const sdk::Camera& read = dataset->camera();
   EXPECT_EQ(read.model, sdk::CameraModel::pinhole_radtan);

@@ -19,7 +19,7 @@
 #include "orbeez/framework/run.h"
 #include "orbeez/framework/trajectory.h"
 #include "orbeez/sdk/file_io.h"
-#include "synthetic_options.h"
+#include "dataset_options.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -214,11 +214,7 @@ output: {dir: )" + out + "}\n";
   }
   r = orbeez("-q render " + moved + " --stride 6 --sequence --no-video --out " + dir + "/moved_render");
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  DatasetOptions rendered_options;
-  rendered_options.format = "tum";
-  rendered_options.path = dir + "/moved_render/pts_sequence";
-  rendered_options.sensor = sdk::SensorType::rgbd;
-  const auto rendered = open_dataset(rendered_options);
+  const auto rendered = open_dataset(test::rgbd_folder(dir + "/moved_render/pts_sequence", "tum"));
   const auto truth = open_dataset(test::synthetic_rgbd(3, 24, 96, 72));  // the config's sequence
   ASSERT_EQ(rendered->size(), 4u);
   for (std::size_t i = 0; i < rendered->size(); ++i) {

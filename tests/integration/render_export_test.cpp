@@ -15,7 +15,7 @@
 
 #include "orbeez/framework/dataset.h"
 #include "orbeez/framework/trajectory.h"
-#include "synthetic_options.h"
+#include "dataset_options.h"
 #include "test_support.h"
 
 namespace orbeez {
@@ -123,11 +123,7 @@ TEST_F(RenderExport, SequenceOfRendersIsADatasetWithMetricDepth) {
   const std::string seq = out_dir + "/pts_sequence";
   EXPECT_NE(out.find("sequence (TUM RGB-D, metric depth): " + seq), std::string::npos) << out;
 
-  DatasetOptions options;
-  options.format = "auto";
-  options.path = seq;
-  options.sensor = sdk::SensorType::rgbd;
-  const std::unique_ptr<Dataset> renders = open_dataset(options);
+  const std::unique_ptr<Dataset> renders = open_dataset(test::rgbd_folder(seq));
   ASSERT_EQ(renders->size(), 10u);
   const std::unique_ptr<Dataset> truth = open_dataset(test::synthetic_rgbd(5, 30, 120, 90));  // the fixture's run
   EXPECT_EQ(renders->camera().width, truth->camera().width);
