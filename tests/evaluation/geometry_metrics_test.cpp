@@ -152,6 +152,31 @@ TEST(GeometryMetrics, DistancesBehindTheMetricsAreReturned) {
   EXPECT_TRUE(d.points.empty() && d.reference.empty() && d.reference_distance.empty());
 }
 
+// One prepared reference scores several sets exactly as the one-call form does (brute force
+// checks that form above), and leaves its non-finite points out.
+TEST(GeometryMetrics, PreparedReferenceScoresManySetsAsTheOneCallForm) {
+  std::vector<Eigen::Vector3f> reference = random_cloud(3000, 11, 0.05f);
+  reference.push_back(Eigen::Vector3f(std::numeric_limits<float>::quiet_NaN(), 0, 0));
+  const GeometryReference prepared(reference);
+  EXPECT_EQ(prepared.size(), reference.size() - 1);
+  for (std::uint32_t seed : {12u, 13u, 14u}) {
+    const std::vector<Eigen::Vector3f> points = random_cloud(800 + 100 * seed, seed, 0.05f);
+    const GeometryMetrics once = compare_point_sets(points, reference, 0.03, 1);
+    GeometryDistances d;
+    const GeometryMetrics m = compare_point_sets(points, prepared, 0.03, 2, &d);
+    EXPECT_EQ(m.points, once.points);
+    EXPECT_EQ(m.reference_points, reference.size() - 1);
+    EXPECT_EQ(m.accuracy_m, once.accuracy_m);
+    EXPECT_EQ(m.completion_m, once.completion_m);
+    EXPECT_EQ(m.precision, once.precision);
+    EXPECT_EQ(m.recall, once.recall);
+    EXPECT_EQ(d.reference.size(), reference.size() - 1);
+    EXPECT_GT(m.precision, 0.0);
+    EXPECT_LT(m.precision, 1.0);
+  }
+  EXPECT_THROW(compare_point_sets(reference, prepared, -1.0), std::invalid_argument);
+}
+
 TEST(GeometryMetrics, MeshSamplesAreUniformOnTheSurfaceAtTheDensityAsked) {
   // The unit square as two triangles, plus a degenerate one.
   const std::vector<Eigen::Vector3f> v = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0}, {0, 1, 0}, {2, 2, 2}};

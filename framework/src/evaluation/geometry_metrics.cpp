@@ -101,20 +101,45 @@ void summarize(const std::vector<float>& d, double radius, double& mean, double&
 
 }  // namespace
 
+namespace {
+// Non-finite points (a PLY can hold NaN) have no distance and would break the tree's ordering.
+std::vector<Eigen::Vector3f> finite_points(const std::vector<Eigen::Vector3f>& in) {
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(in.size());
+  for (const Eigen::Vector3f& p : in)
+    if (p.allFinite()) out.push_back(p);
+  return out;
+}
+}  // namespace
+
+struct GeometryReference::Impl {
+  explicit Impl(std::vector<Eigen::Vector3f> finite) : points(std::move(finite)), tree(points) {}
+  std::vector<Eigen::Vector3f> points;
+  KdTree tree;
+};
+
+GeometryReference::GeometryReference(const std::vector<Eigen::Vector3f>& points)
+    : impl_(std::make_unique<const Impl>(finite_points(points))) {}
+GeometryReference::~GeometryReference() = default;
+GeometryReference::GeometryReference(GeometryReference&&) noexcept = default;
+GeometryReference& GeometryReference::operator=(GeometryReference&&) noexcept = default;
+std::size_t GeometryReference::size() const { return impl_->points.size(); }
+
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in,
-                                   const std::vector<Eigen::Vector3f>& reference_in, double radius, int threads,
+                                   const std::vector<Eigen::Vector3f>& reference, double radius, int threads,
                                    GeometryDistances* distances) {
   if (distances) *distances = GeometryDistances{};
+  // Checked before the tree is built for nothing.
   if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
-  // Non-finite points (a PLY can hold NaN) have no distance and would break the tree's ordering.
-  const auto finite = [](const std::vector<Eigen::Vector3f>& in) {
-    std::vector<Eigen::Vector3f> out;
-    out.reserve(in.size());
-    for (const Eigen::Vector3f& p : in)
-      if (p.allFinite()) out.push_back(p);
-    return out;
-  };
-  std::vector<Eigen::Vector3f> points = finite(points_in), reference = finite(reference_in);
+  return compare_point_sets(points_in, GeometryReference(reference), radius, threads, distances);
+}
+
+GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in, const GeometryReference& ref,
+                                   double radius, int threads, GeometryDistances* distances) {
+  if (distances) *distances = GeometryDistances{};
+  if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
+  std::vector<Eigen::Vector3f> points = finite_points(points_in);
+  const std::vector<Eigen::Vector3f>& reference = ref.impl_->points;
   GeometryMetrics m;
   m.points = points.size();
   m.reference_points = reference.size();
@@ -127,18 +152,18 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in
       distances->point_distance.assign(points.size(), inf);
       distances->reference_distance.assign(reference.size(), inf);
       distances->points = std::move(points);
-      distances->reference = std::move(reference);
+      distances->reference = reference;
     }
     return m;
   }
-  std::vector<float> point_distance = nearest_distances(KdTree(reference), points, threads);
+  std::vector<float> point_distance = nearest_distances(ref.impl_->tree, points, threads);
   std::vector<float> reference_distance = nearest_distances(KdTree(points), reference, threads);
   summarize(point_distance, radius, m.accuracy_m, m.precision);
   summarize(reference_distance, radius, m.completion_m, m.recall);
   m.fscore = m.precision + m.recall > 0 ? 2 * m.precision * m.recall / (m.precision + m.recall) : 0.0;
   if (distances) {
     distances->points = std::move(points);
-    distances->reference = std::move(reference);
+    distances->reference = reference;
     distances->point_distance = std::move(point_distance);
     distances->reference_distance = std::move(reference_distance);
   }

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <string>
 #include <unordered_map>
+#include <memory>
 #include <vector>
 
 #include <Eigen/Core>
@@ -158,6 +159,26 @@ struct GeometryDistances {
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
                                    const std::vector<Eigen::Vector3f>& reference, double radius, int threads = 1,
                                    GeometryDistances* distances = nullptr);
+// The reference side prepared once (its finite points and their k-d tree), for scoring several
+// sets against one ground truth without rebuilding the tree each time (the 7-Scenes reference has
+// 1.3 M points). Immutable after construction; may be shared by threads.
+class GeometryReference {
+ public:
+  explicit GeometryReference(const std::vector<Eigen::Vector3f>& points);
+  ~GeometryReference();
+  GeometryReference(GeometryReference&&) noexcept;
+  GeometryReference& operator=(GeometryReference&&) noexcept;
+  std::size_t size() const;  // finite points
+
+ private:
+  friend GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points,
+                                            const GeometryReference& reference, double radius, int threads,
+                                            GeometryDistances* distances);
+  struct Impl;
+  std::unique_ptr<const Impl> impl_;
+};
+GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points, const GeometryReference& reference,
+                                   double radius, int threads = 1, GeometryDistances* distances = nullptr);
 
 // Points spread uniformly over a triangle mesh's surface: each triangle gets floor(area x
 // density) samples plus one more with probability equal to the remainder (so the expected count is
