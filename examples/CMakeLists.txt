@@ -9,5 +9,20 @@ if(NOT TARGET orbeez::sdk)
   find_package(orbeez_sdk 1 REQUIRED)
 endif()
 
-orbeez_add_plugin(replay_frontend KIND frontend SOURCES replay_frontend/replay_frontend.cpp)
+# replay_frontend's triangulated sparse points use OpenCV's ORB detector. Inside the Orbeez tree
+# the top-level project has found OpenCV already; standalone, the module libraries are looked up
+# directly, because Debian's per-module packages (libopencv-features2d-dev, ...) ship no
+# OpenCVConfig.cmake.
+if(NOT TARGET opencv::features2d)
+  find_path(EXAMPLES_OPENCV_INCLUDE_DIR opencv2/features2d.hpp PATH_SUFFIXES opencv4 REQUIRED)
+  foreach(module core imgproc features2d)
+    find_library(EXAMPLES_OPENCV_${module}_LIBRARY NAMES opencv_${module} REQUIRED)
+    add_library(opencv::${module} UNKNOWN IMPORTED)
+    set_target_properties(opencv::${module} PROPERTIES IMPORTED_LOCATION "${EXAMPLES_OPENCV_${module}_LIBRARY}"
+                          INTERFACE_INCLUDE_DIRECTORIES "${EXAMPLES_OPENCV_INCLUDE_DIR}")
+  endforeach()
+endif()
+orbeez_add_plugin(replay_frontend KIND frontend
+  SOURCES replay_frontend/replay_frontend.cpp replay_frontend/point_triangulator.cpp
+  LINK opencv::core opencv::imgproc opencv::features2d)
 orbeez_add_plugin(points_map KIND map SOURCES points_map/points_map.cpp)

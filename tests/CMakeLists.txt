@@ -35,6 +35,12 @@ orbeez_test_area(config unit orbeez::config)
 orbeez_test_area(pipeline unit orbeez::host)
 orbeez_test_area(registry plugin orbeez::host)
 orbeez_test_area(integration integration orbeez::host)
+# The example plugins' algorithms, compiled into the test (a plugin module cannot be linked).
+orbeez_test_area(examples unit orbeez::dataset opencv::core opencv::imgproc opencv::features2d)
+if(TARGET test_examples)
+  target_sources(test_examples PRIVATE ${CMAKE_SOURCE_DIR}/examples/replay_frontend/point_triangulator.cpp)
+  target_include_directories(test_examples PRIVATE ${CMAKE_SOURCE_DIR}/examples/replay_frontend)
+endif()
 
 # Tests that load plugins or run the CLI need them built first.
 if(TARGET test_registry)

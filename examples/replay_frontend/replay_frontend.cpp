@@ -4,17 +4,24 @@
 // trajectory of any SLAM system.
 //
 // Keyframes: every `keyframe_every` frames, or earlier when the camera moved more than
-// `keyframe_distance` metres or `keyframe_angle_deg` degrees since the last keyframe. With depth,
-// each keyframe carries sparse points back-projected from a regular pixel grid.
+// `keyframe_distance` metres or `keyframe_angle_deg` degrees since the last keyframe.
+//
+// Sparse points (`sparse_points`): `depth` back-projects a regular pixel grid of each keyframe's
+// depth image (none without depth); `triangulated` matches ORB features between keyframes at the
+// replayed poses and triangulates them (point_triangulator.h), from colour alone, so that maps
+// that seed or boost from sparse points see what a feature-based front end would give them and
+// not the depth sensor; `none` gives none.
 #include <cmath>
 #include <cstdint>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <optional>
 #include <sstream>
 #include <string>
 
 #include "orbeez/sdk/orbeez_sdk.h"
+#include "point_triangulator.h"
 
 namespace {
 using namespace orbeez::sdk;
@@ -30,6 +37,29 @@ class ReplayFrontend : public Frontend {
     max_time_offset_ = params.get_real("max_time_offset");
     const std::string& file = params.get_string("trajectory");
     if (!file.empty()) ORBEEZ_RETURN_IF_ERROR(read_tum(file));
+    const std::string& source = params.get_string("sparse_points");
+    depth_points_ = source == "depth";
+    if (source == "triangulated") {
+      replay::TriangulatorOptions o;
+      o.features = static_cast<int>(params.get_int("triangulation_features"));
+      o.window = static_cast<int>(params.get_int("triangulation_window"));
+      o.min_views = static_cast<int>(params.get_int("triangulation_min_views"));
+      o.max_error_px = params.get_real("triangulation_max_error_px");
+      o.max_epipolar_px = o.max_error_px;
+      o.min_parallax_deg = params.get_real("triangulation_min_parallax_deg");
+      triangulator_ = std::make_unique<replay::PointTriangulator>(o);
+      triangulation_intrinsics_ = params.get_real_list("triangulation_intrinsics");
+      const auto& c = triangulation_intrinsics_;
+      if (!c.empty() && c.size() != 6) {
+        return Status::invalid_argument("replay_frontend: triangulation_intrinsics needs 6 values [fx, fy, cx, cy, "
+                                        "width, height], got " + std::to_string(c.size()));
+      }
+      for (double v : c) {
+        if (!(std::isfinite(v) && v > 0)) {
+          return Status::invalid_argument("replay_frontend: triangulation_intrinsics must be finite and > 0");
+        }
+      }
+    }
     return Status::ok();
   }
 
@@ -60,8 +90,9 @@ class ReplayFrontend : public Frontend {
     keyframe->color = ColorImage::from_view(frame.color);
     if (!frame.depth.empty()) {
       keyframe->depth = DepthImage::from_view(frame.depth);
-      add_depth_points(frame, *keyframe, result.output.sparse_points);
+      if (depth_points_) add_depth_points(frame, *keyframe, result.output.sparse_points);
     }
+    if (triangulator_) ORBEEZ_RETURN_IF_ERROR(add_triangulated_points(frame, *keyframe, result.output.sparse_points));
     result.tracked_points = static_cast<std::uint32_t>(keyframe->observations.size());
     last_keyframe_frame_ = frame.index;
     last_keyframe_pose_ = *pose;
@@ -93,7 +124,9 @@ class ReplayFrontend : public Frontend {
     stats = FrontendStats{};
     stats.points = all_points_.size();
     stats.memory_bytes = all_points_.capacity() * sizeof(SparsePoint) +
-                         trajectory_.size() * (sizeof(std::pair<const double, SE3>) + 4 * sizeof(void*));
+                         trajectory_.size() * (sizeof(std::pair<const double, SE3>) + 4 * sizeof(void*)) +
+                         (triangulator_ ? triangulator_->memory_bytes() : 0);
+    if (triangulator_) stats.extra.emplace_back("triangulation_candidates", static_cast<double>(triangulator_->landmarks()));
     stats.extra.emplace_back("keyframes_published", static_cast<double>(next_keyframe_id_));
     return Status::ok();
   }
@@ -173,6 +206,53 @@ class ReplayFrontend : public Frontend {
     }
   }
 
+  // Landmarks triangulated at the replayed poses; a moved one (a further view) replaces its entry.
+  Status add_triangulated_points(const Frame& frame, Keyframe& keyframe, std::vector<SparsePoint>& new_points) {
+    Camera camera = frame.camera;
+    if (!triangulation_intrinsics_.empty()) {
+      const auto& c = triangulation_intrinsics_;
+      if (static_cast<int>(c[4]) != frame.color.width || static_cast<int>(c[5]) != frame.color.height) {
+        return Status::invalid_argument(
+            "replay_frontend: triangulation_intrinsics are for " + std::to_string(static_cast<int>(c[4])) + "x" +
+            std::to_string(static_cast<int>(c[5])) + " images but the frames are " + std::to_string(frame.color.width) +
+            "x" + std::to_string(frame.color.height) + "; give the intrinsics of the colour images as they are read");
+      }
+      camera = Camera{};
+      camera.width = frame.color.width;
+      camera.height = frame.color.height;
+      camera.fx = c[0];
+      camera.fy = c[1];
+      camera.cx = c[2];
+      camera.cy = c[3];
+    }
+    std::vector<replay::TriangulatedPoint> points;
+    std::vector<replay::KeyframeObservation> observations;
+    try {
+      triangulator_->add_keyframe(keyframe.T_world_cam, camera, frame.color, next_landmark_id_, points, observations);
+    } catch (const std::exception& e) {
+      return Status::internal(std::string("replay_frontend: ORB features of frame ") + std::to_string(frame.index) +
+                              " failed: " + e.what());
+    }
+    for (const replay::TriangulatedPoint& p : points) {
+      SparsePoint point;
+      point.landmark_id = p.id;
+      point.position_world = p.position_world;
+      point.color = p.color;
+      point.observation_count = p.views;
+      new_points.push_back(point);
+      if (p.first_publication) {
+        point_index_[p.id] = all_points_.size();
+        all_points_.push_back(point);
+      } else {
+        all_points_[point_index_.at(p.id)] = point;
+      }
+    }
+    for (const replay::KeyframeObservation& o : observations) {
+      keyframe.observations.push_back(Observation{o.id, o.pixel, o.position_world});
+    }
+    return Status::ok();
+  }
+
   HostContext* host_ = nullptr;
   std::int64_t keyframe_every_ = 10;
   double keyframe_distance_ = 0.0;
@@ -188,13 +268,32 @@ class ReplayFrontend : public Frontend {
   SE3 last_keyframe_pose_;
   bool has_keyframe_ = false;
   std::vector<SparsePoint> all_points_;
+  bool depth_points_ = true;
+  std::unique_ptr<replay::PointTriangulator> triangulator_;
+  std::vector<double> triangulation_intrinsics_;
+  std::map<std::uint64_t, std::size_t> point_index_;  // triangulated landmark id -> all_points_ entry
 };
 
 const ParamSpec kParams[] = {
     {"keyframe_every", ParamType::integer, "10", "emit a keyframe at least every N frames", 1, 1e9},
     {"keyframe_distance", ParamType::real, "0.1", "also emit one after moving this many metres (0 = off)", 0, 1e3},
     {"keyframe_angle_deg", ParamType::real, "10", "also emit one after turning this many degrees (0 = off)", 0, 180},
+    {"sparse_points", ParamType::string, "depth",
+     "depth: a pixel grid of each keyframe's depth (none without depth); triangulated: ORB features matched between "
+     "keyframes and triangulated at the replayed poses, colour only; none", 1, 0, "depth|triangulated|none"},
     {"point_grid_px", ParamType::integer, "32", "pixel spacing of sparse points back-projected from depth", 1, 4096},
+    {"triangulation_features", ParamType::integer, "2000", "ORB features per keyframe (sparse_points: triangulated)",
+     100, 100000},
+    {"triangulation_window", ParamType::integer, "4", "earlier keyframes each keyframe is matched against", 1, 100},
+    {"triangulation_min_views", ParamType::integer, "3", "keyframes that must see a point before it is published", 2,
+     100},
+    {"triangulation_max_error_px", ParamType::real, "2",
+     "largest reprojection (and epipolar) error at the finest pyramid level, pixels", 0.1, 100},
+    {"triangulation_min_parallax_deg", ParamType::real, "1", "smallest angle between two views' rays of a new point",
+     0, 90},
+    {"triangulation_intrinsics", ParamType::real_list, "[]",
+     "colour camera [fx, fy, cx, cy, width, height] for triangulation when the dataset camera is another sensor's "
+     "(7-Scenes: the depth camera); empty = the dataset camera", 1, 0},
     {"trajectory", ParamType::string, "", "TUM file of poses to replay instead of the ground truth", 1, 0},
     {"max_time_offset", ParamType::real, "0.02", "seconds between a frame and its pose in `trajectory`", 0, 10},
 };

@@ -86,7 +86,7 @@ output: {dir: )" + dir + "/run}\n");
   const std::string run = dir + "/run";
   for (const char* f : {"config.resolved.yaml", "trajectory.txt", "keyframes.txt", "metrics.json", "trajectory.png",
                         "sparse.ply", "dense.ply", "maps/points/points.ply", "maps/points/dense.ply",
-                        "geometry/points_cloud.png", "report.html"}) {
+                        "geometry/points_cloud.png", "geometry/sparse.png", "report.html"}) {
     EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
   }
   EXPECT_EQ(count_lines(run + "/trajectory.txt"), 60u);
@@ -97,6 +97,8 @@ output: {dir: )" + dir + "/run}\n");
     const std::string html((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
     EXPECT_NE(html.find("<h2>Geometry</h2>"), std::string::npos);
     EXPECT_NE(html.find("alt='points cloud: distances to the ground-truth surface' src='data:image/jpeg;base64,"),
+              std::string::npos);
+    EXPECT_NE(html.find("alt='sparse cloud: distances to the ground-truth surface' src='data:image/jpeg;base64,"),
               std::string::npos);
   }
   int renders = 0;
@@ -139,7 +141,15 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["cloud_recall"].get<double>(), 0.95);
   EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.01);
   EXPECT_EQ(m["cloud_points"], m["map_points_cloud_points"]);
-  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall", "cloud_fscore"}) {
+  // The front end's sparse cloud is scored too: replay's points are back-projected exact depth.
+  EXPECT_EQ(m["sparse_points"].get<std::size_t>(), read_ply_geometry(run + "/sparse.ply").positions.size());
+  EXPECT_GT(m["sparse_points"].get<int>(), 100);
+  EXPECT_GT(m["sparse_precision"].get<double>(), 0.99);
+  EXPECT_LT(m["sparse_accuracy_m"].get<double>(), 0.01);
+  EXPECT_LT(m["sparse_recall"].get<double>(), m["cloud_recall"].get<double>());  // sparse is sparse
+  EXPECT_FALSE(m.contains("map_points_sparse_precision"));  // one front end: no per-map keys
+  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall", "cloud_fscore",
+                          "sparse_accuracy_m", "sparse_precision", "sparse_recall"}) {
     EXPECT_NEAR(m2[key].get<double>(), m[key].get<double>(), 1e-4) << key;  // alignment from 9-decimal poses
   }
 }
@@ -191,10 +201,16 @@ output: {dir: )" + out + "}\n";
   }
   ASSERT_GT(cloud.positions.size(), 100u);
   ASSERT_TRUE(sdk::write_point_cloud_ply(moved + "/maps/pts/dense.ply", cloud).is_ok());
+  sdk::PointCloud sparse;
+  for (const Eigen::Vector3f& p : read_ply_geometry(run + "/sparse.ply").positions) {
+    sparse.positions.push_back((s * (R * p.cast<double>()) + t).cast<float>());
+  }
+  ASSERT_TRUE(sdk::write_point_cloud_ply(moved + "/sparse.ply", sparse).is_ok());
   r = orbeez("-q eval " + moved);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json mm = read_json(moved + "/metrics.json");
-  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall"}) {
+  for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall",
+                          "sparse_accuracy_m", "sparse_precision"}) {
     EXPECT_NEAR(mm[key].get<double>(), m[key].get<double>(), 2e-4) << key;  // poses stored to 9 decimals
   }
   EXPECT_NEAR(mm["ate_scale"].get<double>(), 1 / s, 1e-6);
@@ -230,11 +246,15 @@ output: {dir: )" + out + "}\n";
 
   // A map whose cloud is gone loses its metrics and its plot at the next `orbeez eval`.
   ASSERT_TRUE(fs::exists(moved + "/geometry/pts_cloud.png"));
+  ASSERT_TRUE(fs::exists(moved + "/geometry/sparse.png"));
   fs::remove(moved + "/maps/pts/dense.ply");
+  fs::remove(moved + "/sparse.ply");
   r = orbeez("-q eval " + moved);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_FALSE(read_json(moved + "/metrics.json").contains("cloud_precision"));
+  EXPECT_FALSE(read_json(moved + "/metrics.json").contains("sparse_precision"));
   EXPECT_FALSE(fs::exists(moved + "/geometry/pts_cloud.png"));
+  EXPECT_FALSE(fs::exists(moved + "/geometry/sparse.png"));
 
   // Monocular: the run loads no depth, the evaluation reopens the dataset with it.
   std::ofstream(dir + "/mono.yaml") << config_text("monocular", "", dir + "/mono");
@@ -575,6 +595,40 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_EQ(m["map_nerf_map_cloud_recall"], m["cloud_recall"]);
   EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/dense.ply"));
   EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/mesh.ply"));
+}
+
+// replay_frontend's colour-only sparse points (sparse_points: triangulated) on real Kinect data,
+// scored by the evaluation's sparse_* metrics against the ground-truth depth. 7-Scenes' given
+// camera (585 px) is the depth sensor's; at the colour camera's ~530 px (as nerf_map's
+// color_intrinsics) 72 % of 6 577 points lie within 5 cm (mean 6.4 cm), at 585 px 44 % (mean
+// 21 cm): the test holds both, so the points follow the colour images' geometry. The depth grid's
+// points score ~1.0 (sensor depth at the ground-truth poses).
+TEST(EndToEnd, SevenScenesReplayTriangulatesSparsePointsFromColour) {
+  ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
+  const std::string dir = test::make_temp_dir("e2e-7scenes-triangulated");
+  const auto run = [&](const std::string& name, const std::string& params) {
+    const std::string config = write_config(dir, R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0, )" +
+                                                     params + R"(}}
+maps: []
+pipeline: {mode: sequential}
+evaluation: {render_stride: 50, geometry_stride: 4}
+output: {dir: )" + dir + "/" + name + "}\n");
+    const CommandResult r = orbeez("-q run " + config);
+    EXPECT_EQ(r.exit_code, 0) << r.output;
+    return read_json(dir + "/" + name + "/metrics.json");
+  };
+  const nlohmann::json colour = run("colour", "sparse_points: triangulated, triangulation_intrinsics: [530, 530, 320, 240, 640, 480]");
+  ASSERT_TRUE(colour["sparse_precision"].is_number()) << colour.dump();
+  EXPECT_GT(colour["sparse_points"].get<int>(), 4000);
+  EXPECT_GT(colour["sparse_precision"].get<double>(), 0.65);
+  EXPECT_LT(colour["sparse_accuracy_m"].get<double>(), 0.1);
+  EXPECT_EQ(colour["frontend_points"], colour["sparse_points"]);
+  const nlohmann::json depth_camera = run("depth_camera", "sparse_points: triangulated");
+  EXPECT_LT(depth_camera["sparse_precision"].get<double>(), colour["sparse_precision"].get<double>() - 0.15);
+  const nlohmann::json sensor = run("sensor", "sparse_points: depth");
+  EXPECT_GT(sensor["sparse_precision"].get<double>(), 0.99);
 }
 
 TEST(EndToEnd, EvalScoresAnyTumTrajectory) {

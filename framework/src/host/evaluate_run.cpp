@@ -106,7 +106,8 @@ RunSummary evaluate_run_dir(const std::string& run_dir, const Registry& registry
   load_run_maps(config, registry, abs_dir, abs_dir + "/eval", &stop, maps);
   merge_map_render_metrics(metrics, *dataset, config, alignment, estimate, maps, abs_dir + "/renders");
   drop_geometry_metrics(metrics);
-  merge_json(metrics, evaluate_map_geometry(*dataset, config, alignment, map_dirs, abs_dir + "/geometry"));
+  merge_json(metrics, evaluate_map_geometry(*dataset, config, alignment, map_dirs, abs_dir + "/geometry",
+                                          abs_dir + "/sparse.ply"));
   std::error_code ec;
   fs::remove_all(abs_dir + "/eval", ec);
   write_json_atomic(run_dir + "/metrics.json", metrics);

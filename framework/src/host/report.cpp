@@ -390,6 +390,10 @@ std::string write_run_report(const std::string& run_dir) {
 
   // Where the geometry metrics come from (evaluate_map_geometry's plots), per map and kind.
   std::ostringstream geometry;
+  if (m.contains("sparse_points")) {
+    const std::string uri = image_data_uri(run_dir + "/geometry/sparse.png", true, 1600);
+    if (!uri.empty()) geometry << "<img alt='sparse cloud: distances to the ground-truth surface' src='" << uri << "'>";
+  }
   for (const std::string& name : maps) {
     for (const char* kind : {"cloud", "mesh"}) {
       if (!m.contains("map_" + name + "_" + kind + "_points")) continue;  // a plot without its metrics

@@ -834,7 +834,8 @@ class Pipeline {
       }
       if (!gt.empty() && frames_known) {
         merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders");
-        merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry"));
+        merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry",
+                                            out + "/sparse.ply"));
       }
     }
     return m;

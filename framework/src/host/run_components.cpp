@@ -499,6 +499,7 @@ void drop_geometry_metrics(nlohmann::json& metrics) {
   std::vector<std::string> doomed;
   for (const auto& [key, value] : metrics.items()) {
     bool geometry = key == "geometry_reference_points" || key == "geometry_reference_frames";
+    for (const char* name : kGeometryMetricNames) geometry = geometry || key == std::string("sparse_") + name;
     for (const char* kind : {"cloud_", "mesh_"}) {
       for (const char* name : kGeometryMetricNames) {
         const std::string tail = std::string(kind) + name;
@@ -513,7 +514,7 @@ void drop_geometry_metrics(nlohmann::json& metrics) {
 
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
-                                     const std::string& plot_dir) {
+                                     const std::string& plot_dir, const std::string& sparse_ply) {
   nlohmann::json j = nlohmann::json::object();
   const EvaluationConfig& e = config.evaluation;
   // Plots of an earlier evaluation of this folder would outlive metrics that are not computed
@@ -523,31 +524,36 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     fs::remove_all(plot_dir, ec);
   }
   if (!e.geometry || dataset.ground_truth().empty()) return j;
-  bool any = false;
+  const bool sparse = !sparse_ply.empty() && fs::is_regular_file(sparse_ply);
+  bool any = sparse;
   for (const auto& [name, dir] : map_dirs) {
     any = any || fs::is_regular_file(dir + "/dense.ply") || fs::is_regular_file(dir + "/mesh.ply");
   }
   if (!any) return j;
   std::size_t frames = 0;
   const auto t0 = std::chrono::steady_clock::now();
-  std::vector<Eigen::Vector3f> reference;
+  std::vector<Eigen::Vector3f> reference_points;
   try {
-    reference = reference_surface(dataset, config, frames);
+    reference_points = reference_surface(dataset, config, frames);
   } catch (const std::exception& ex) {
     // A monocular run reads the depth images here for the first time: a corrupt one costs the
     // geometry metrics, not the run's other results.
     spdlog::warn("geometry metrics skipped: {}", ex.what());
     return j;
   }
-  if (reference.empty()) {
+  if (reference_points.empty()) {
     spdlog::info("geometry metrics skipped: no ground-truth depth with a pose in the dataset");
     return j;
   }
+  // One k-d tree of the reference for every scored set (up to 2 per map and the sparse cloud).
+  const GeometryReference reference(reference_points);
+  std::vector<Eigen::Vector3f>().swap(reference_points);
   const double reference_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   j["geometry_reference_points"] = reference.size();
   j["geometry_reference_frames"] = frames;
   const int threads = thread_budget(config.pipeline);
   bool first_cloud = true, first_mesh = true;
+  // name empty: the front end's sparse cloud (keys sparse_*, not per map).
   const auto put = [&](const std::string& name, const std::string& kind, const GeometryMetrics& m, bool& first) {
     const std::pair<const char*, nlohmann::json> values[] = {
         {kGeometryMetricNames[0], m.accuracy_m}, {kGeometryMetricNames[1], m.completion_m},
@@ -555,7 +561,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
         {kGeometryMetricNames[4], m.fscore},     {kGeometryMetricNames[5], m.points}};
     for (const auto& [key, value] : values) {
       const std::string k = kind + "_" + key;
-      j["map_" + name + "_" + k] = value;
+      if (!name.empty()) j["map_" + name + "_" + k] = value;
       if (first) j[k] = value;
     }
     first = false;
@@ -577,10 +583,12 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
         return std::string(text);
       };
       char title[256];
-      std::snprintf(title, sizeof(title), "%s %s: precision %s, recall %s within %.1f cm (%zu points, %zu reference)",
-                    name.c_str(), kind == "cloud" ? "dense cloud" : "mesh (area samples)", percent(m.precision).c_str(),
-                    percent(m.recall).c_str(), 100 * e.geometry_radius, m.points, m.reference_points);
-      plot_geometry(plot_dir + "/" + name + "_" + kind + ".png", distances, e.geometry_radius, title);
+      const char* what = kind == "cloud" ? "dense cloud" : kind == "mesh" ? "mesh (area samples)" : "sparse cloud";
+      std::snprintf(title, sizeof(title), "%s%s%s: precision %s, recall %s within %.1f cm (%zu points, %zu reference)",
+                    name.c_str(), name.empty() ? "" : " ", what, percent(m.precision).c_str(), percent(m.recall).c_str(),
+                    100 * e.geometry_radius, m.points, m.reference_points);
+      plot_geometry(plot_dir + "/" + (name.empty() ? kind : name + "_" + kind) + ".png", distances, e.geometry_radius,
+                    title);
     } catch (const std::exception& ex) {
       spdlog::warn("map '{}': geometry plot not written: {}", name, ex.what());
     }
@@ -589,6 +597,14 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     for (Eigen::Vector3f& p : points) p = alignment.apply(p.cast<double>()).cast<float>();
     return points;
   };
+  if (sparse) {
+    try {
+      bool first_sparse = true;
+      score("", "sparse", aligned(read_ply_geometry(sparse_ply).positions), first_sparse);
+    } catch (const std::exception& ex) {
+      spdlog::warn("sparse cloud: geometry metrics skipped: {}", ex.what());
+    }
+  }
   for (const auto& [name, dir] : map_dirs) {
     try {
       if (fs::is_regular_file(dir + "/dense.ply")) {
@@ -607,8 +623,8 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
       spdlog::warn("map '{}': geometry metrics skipped: {}", name, ex.what());
     }
   }
-  spdlog::info("geometry: {} reference points from {} frames in {:.1f} s, {} maps scored in {:.1f} s", reference.size(),
-               frames, reference_s, map_dirs.size(),
+  spdlog::info("geometry: {} reference points from {} frames in {:.1f} s, {} maps{} scored in {:.1f} s",
+               reference.size(), frames, reference_s, map_dirs.size(), sparse ? " and the sparse cloud" : "",
                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() - reference_s);
   return j;
 }

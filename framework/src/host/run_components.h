@@ -115,13 +115,15 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 // with each, the same without the map prefix; geometry_reference_points. A file that does not
 // read is a warning and no metric, not a failed evaluation. With `plot_dir`, each scored set is
 // also drawn there as <name>_cloud.png / <name>_mesh.png (plot_geometry; a plot that cannot be
-// written is a warning).
+// written is a warning). With `sparse_ply` (the run's sparse.ply, the front end's landmarks), that
+// cloud is scored too: keys sparse_*, plot sparse.png (its recall is low by nature; its precision
+// and accuracy say how good the front end's points are).
 // Removes every key evaluate_map_geometry writes from `metrics` (an earlier evaluation's, which
 // `orbeez eval` must not keep where it computes nothing this time).
 void drop_geometry_metrics(nlohmann::json& metrics);
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
-                                     const std::string& plot_dir = "");
+                                     const std::string& plot_dir = "", const std::string& sparse_ply = "");
 
 // The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
 // that maps the estimate into the ground truth (p_gt = s R p_est + t).
