@@ -600,8 +600,8 @@ output: {dir: )" + dir + "/run}\n");
 // replay_frontend's colour-only sparse points (sparse_points: triangulated) on real Kinect data,
 // scored by the evaluation's sparse_* metrics against the ground-truth depth. 7-Scenes' given
 // camera (585 px) is the depth sensor's; at the colour camera's ~530 px (as nerf_map's
-// color_intrinsics) 72 % of 6 577 points lie within 5 cm (mean 6.4 cm), at 585 px 44 % (mean
-// 21 cm): the test holds both, so the points follow the colour images' geometry. The depth grid's
+// color_intrinsics) 71 % of 6 575 points lie within 5 cm (mean 7.5 cm), at 585 px 41 % (mean
+// 23 cm): the test holds both, so the points follow the colour images' geometry. The depth grid's
 // points score ~1.0 (sensor depth at the ground-truth poses).
 TEST(EndToEnd, SevenScenesReplayTriangulatesSparsePointsFromColour) {
   ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
