@@ -79,17 +79,18 @@ TEST_F(Report, RunWritesASelfContainedReport) {
   for (const char* needle : {"<h2>Metrics</h2>", "ATE RMSE", "<h2>Trajectory</h2>", "<h2>Tracking</h2>",
                              "<h2>Renders</h2>", "<h2>Config</h2>", "landmarks tracked per frame",
                              "PSNR of renders along the ground truth", "keyframes, 0 dropped", "The front end holds",
-                             "Geometry against the ground-truth depth", "<td>points</td><td>dense cloud</td>"}) {
+                             "Geometry against the ground-truth depth", "<td>points</td><td>dense cloud</td>",
+                             "<td>front end</td><td>sparse cloud</td>"}) {
     EXPECT_NE(html.find(needle), std::string::npos) << needle;
   }
   // The trajectory plot inline as PNG, the renders inline as JPEG (3 saved, all shown), and the
-  // dense cloud's geometry plot as JPEG.
+  // geometry plots of the dense cloud and of the front end's sparse cloud as JPEG.
   EXPECT_NE(html.find("src='data:image/png;base64,"), std::string::npos);
   std::size_t jpegs = 0;
   for (std::size_t p = html.find("data:image/jpeg;base64,"); p != std::string::npos;
        p = html.find("data:image/jpeg;base64,", p + 1))
     ++jpegs;
-  EXPECT_EQ(jpegs, 4u);
+  EXPECT_EQ(jpegs, 5u);
   EXPECT_NE(html.find("<h2>Geometry</h2>"), std::string::npos);
   // Nothing outside the page: every src is a data URI, no stylesheet or script is fetched.
   const std::regex external(R"((src|href)\s*=\s*['"](?!data:))");

@@ -352,27 +352,30 @@ std::string write_run_report(const std::string& run_dir) {
         << metric_cell(m, p + "memory_bytes", 1.0 / (1 << 20), 0, " MiB") << "</td></tr>";
     }
     h << "</table>";
-    // Reconstruction metrics (evaluation.geometry), where the maps saved a cloud or a mesh.
-    std::ostringstream rows;
-    for (const std::string& name : maps) {
-      for (const char* kind : {"cloud", "mesh"}) {
-        const std::string p = "map_" + name + "_" + kind + "_";
-        if (!m.contains(p + "points")) continue;
-        rows << "<tr><td>" << html_escape(name) << "</td><td>" << (std::string(kind) == "cloud" ? "dense cloud" : "mesh")
-             << "</td><td>" << metric_cell(m, p + "points", 1, 0, "") << "</td><td>"
-             << metric_cell(m, p + "accuracy_m", 100, 2, " cm") << "</td><td>"
-             << metric_cell(m, p + "completion_m", 100, 2, " cm") << "</td><td>"
-             << metric_cell(m, p + "precision", 100, 1, " %") << "</td><td>" << metric_cell(m, p + "recall", 100, 1, " %")
-             << "</td><td>" << metric_cell(m, p + "fscore", 1, 3, "") << "</td></tr>";
-      }
+  }
+  // Reconstruction metrics (evaluation.geometry): the front end's sparse cloud, and each map's
+  // cloud and mesh where it saved them.
+  std::ostringstream rows;
+  const auto geometry_row = [&](const std::string& owner, const std::string& what, const std::string& p) {
+    rows << "<tr><td>" << html_escape(owner) << "</td><td>" << what << "</td><td>" << metric_cell(m, p + "points", 1, 0, "")
+         << "</td><td>" << metric_cell(m, p + "accuracy_m", 100, 2, " cm") << "</td><td>"
+         << metric_cell(m, p + "completion_m", 100, 2, " cm") << "</td><td>"
+         << metric_cell(m, p + "precision", 100, 1, " %") << "</td><td>" << metric_cell(m, p + "recall", 100, 1, " %")
+         << "</td><td>" << metric_cell(m, p + "fscore", 1, 3, "") << "</td></tr>";
+  };
+  if (m.contains("sparse_points")) geometry_row("front end", "sparse cloud", "sparse_");
+  for (const std::string& name : maps) {
+    for (const char* kind : {"cloud", "mesh"}) {
+      const std::string p = "map_" + name + "_" + kind + "_";
+      if (m.contains(p + "points")) geometry_row(name, std::string(kind) == "cloud" ? "dense cloud" : "mesh", p);
     }
-    if (!rows.str().empty()) {
-      h << "<p>Geometry against the ground-truth depth (" << metric_cell(m, "geometry_reference_frames", 1, 0, "")
-        << " frames; precision and recall within the config's evaluation.geometry_radius):</p>"
-        << "<table><tr><th>map</th><th>geometry</th><th>points</th><th>accuracy</th><th>completion</th>"
-           "<th>precision</th><th>recall</th><th>F-score</th></tr>"
-        << rows.str() << "</table>";
-    }
+  }
+  if (!rows.str().empty()) {
+    h << "<p>Geometry against the ground-truth depth (" << metric_cell(m, "geometry_reference_frames", 1, 0, "")
+      << " frames; precision and recall within the config's evaluation.geometry_radius):</p>"
+      << "<table><tr><th>map</th><th>geometry</th><th>points</th><th>accuracy</th><th>completion</th>"
+         "<th>precision</th><th>recall</th><th>F-score</th></tr>"
+      << rows.str() << "</table>";
   }
   h << "<details><summary>all metrics (metrics.json)</summary><table>";
   for (const auto& [key, value] : m.items()) {
