@@ -597,6 +597,47 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_TRUE(fs::is_regular_file(dir + "/run/maps/nerf_map/mesh.ply"));
 }
 
+// The same map with nothing of the depth sensor in it: replay_frontend's sparse points triangulated
+// from colour at the ground-truth poses (sparse_points: triangulated) give the bounds, the seeds
+// and the boost. They appear from the third keyframe on, nearer than the depth grid's, so the
+// box is taken from the cameras' view sphere (bounds_view_sphere). Measured: PSNR 23.2 dB (23.8
+// with the depth grid), Depth L1 0.28 m (0.23), dense cloud precision 0.68 / recall 0.17 (1.0 /
+// 0.93): the depth grid's points carry most of the cloud's quality, the field's geometry little
+// (nerf_map README, "Colour only, end to end").
+TEST(EndToEnd, SevenScenesColourOnlyReplayIntoNerf) {
+  ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
+  for (const char* plugin : {"nerf_map", "gpu_cpu"}) {
+    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
+      GTEST_SKIP() << "plugin " << plugin << " is not built";
+    }
+  }
+  const std::string dir = test::make_temp_dir("e2e-7scenes-colour-nerf");
+  const std::string config = write_config(dir, R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 200}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0,
+           sparse_points: triangulated, triangulation_intrinsics: [530, 530, 320, 240, 640, 480]}}
+maps:
+  - plugin: nerf_map
+    compute: gpu_cpu
+    params: {bounds_margin: 0.5, bounds_view_sphere: true, log2_table_size: 16, samples_per_step: 16384,
+             depth_weight: 0, color_intrinsics: [530, 530, 320, 240, 640, 480], clip_to_content: true,
+             cone_angle: 0.0078125, near_gradient_scale_m: 0.5, seed: 1}
+pipeline: {mode: sequential, map_steps_per_keyframe: 10, train_after_steps: 600}
+evaluation: {render_stride: 50, render_scale: 0.25, geometry_stride: 4}
+output: {dir: )" + dir + "/run}\n");
+  const CommandResult r = orbeez("-q run " + config);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir + "/run/metrics.json");
+  EXPECT_EQ(m["map_nerf_map_steps"].get<int>(), 800);
+  ASSERT_TRUE(m["sparse_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["sparse_points"].get<int>(), 1000);
+  EXPECT_GT(m["psnr_db"].get<double>(), 22.0);
+  EXPECT_LT(m["depth_l1_m"].get<double>(), 0.4);
+  ASSERT_TRUE(m["cloud_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["cloud_precision"].get<double>(), 0.6);
+  EXPECT_GT(m["cloud_recall"].get<double>(), 0.1);
+}
+
 // replay_frontend's colour-only sparse points (sparse_points: triangulated) on real Kinect data,
 // scored by the evaluation's sparse_* metrics against the ground-truth depth. 7-Scenes' given
 // camera (585 px) is the depth sensor's; at the colour camera's ~530 px (as nerf_map's
