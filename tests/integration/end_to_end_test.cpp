@@ -719,6 +719,7 @@ output: {dir: unused}
   EXPECT_NE(table.find("PSNR (dB)"), std::string::npos);
   EXPECT_NE(table.find("rotation ratio"), std::string::npos);
   EXPECT_NE(table.find("map waits/it"), std::string::npos);  // backend traffic (maps with compute)
+  EXPECT_NE(table.find("sparse precision %"), std::string::npos);
   EXPECT_NE(table.find("cloud precision %"), std::string::npos);
   EXPECT_NE(table.find("mesh F-score"), std::string::npos);
   EXPECT_EQ(count_lines(dir + "/cmp/compare.csv"), 3u);
