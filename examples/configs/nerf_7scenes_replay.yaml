@@ -3,6 +3,13 @@
 # replay_frontend's depth-grid points give the scene bounds and seed the occupancy grid and the
 # triangulation counters. 300 s of training after tracking, then renders along all 500
 # ground-truth poses at 320x240 for PSNR / Depth L1, and the dense cloud (maps/nerf_map/dense.ply).
+# Colour only end to end (no depth value reaches the map): add
+#   --set frontend.params.sparse_points=triangulated
+#   --set "frontend.params.triangulation_intrinsics=[530,530,320,240,640,480]"
+#   --set maps.0.params.bounds_view_sphere=true
+# (points triangulated from colour at the ground-truth poses; the view-sphere box because they
+# start nearer). One run: 23.33 dB, Depth L1 0.190 m, dense cloud 58.7 % within 5 cm (nerf_map
+# README, "Colour only, end to end").
 dataset:
   format: 7scenes
   path: ../../../shared/data/7scenes_redkitchen_a
