@@ -55,8 +55,9 @@ std::array<std::uint8_t, 3> pixel_color(const ColorView& color, const Eigen::Vec
 }  // namespace
 
 std::size_t PointTriangulator::memory_bytes() const {
-  std::size_t bytes = poses_.capacity() * sizeof(KeyframePose) + landmarks_.capacity() * sizeof(Landmark);
-  for (const Landmark& l : landmarks_) bytes += l.views.capacity() * sizeof(View);
+  std::size_t bytes = poses_.capacity() * sizeof(KeyframePose) + landmarks_.capacity() * sizeof(Landmark) +
+                      (active_.capacity() + free_.capacity()) * sizeof(std::size_t);
+  for (std::size_t index : active_) bytes += landmarks_[index].views.capacity() * sizeof(View);
   for (const KeyframeFeatures& f : window_) {
     bytes += f.features.capacity() * sizeof(View) + f.rays.capacity() * sizeof(Eigen::Vector3d) +
              f.descriptors.capacity() * sizeof(Descriptor) + f.landmark.capacity() * sizeof(std::int64_t);
@@ -118,13 +119,19 @@ void PointTriangulator::add_keyframe(const SE3& T_world_cam, const Camera& camer
   }
   window_.push_back(std::move(frame));
   while (window_.size() > static_cast<std::size_t>(options_.window) + 1) window_.pop_front();
-  // Landmarks no keyframe of the window sees can gain no view: their views are no longer needed
-  // for matching, but published ones keep them for nothing else either, so drop the storage.
-  // (Kept: position, colour, id; the landmark list itself only grows, like the published cloud.)
-  if (!window_.empty()) {
-    const std::uint32_t oldest = window_.front().keyframe;
-    for (Landmark& l : landmarks_) {
-      if (!l.views.empty() && l.views.back().keyframe < oldest) std::vector<View>().swap(l.views);
+  // A landmark that no keyframe of the window sees can gain no view and is referenced by no
+  // feature of the window: the caller holds what was published of it, so its slot is reused.
+  // Memory and this scan stay bounded by the window's landmarks, however long the run.
+  const std::uint32_t oldest = window_.front().keyframe;
+  for (std::size_t k = 0; k < active_.size();) {
+    Landmark& l = landmarks_[active_[k]];
+    if (l.views.back().keyframe < oldest) {
+      l = Landmark{};
+      free_.push_back(active_[k]);
+      active_[k] = active_.back();
+      active_.pop_back();
+    } else {
+      ++k;
     }
   }
 }
@@ -146,7 +153,8 @@ void PointTriangulator::match_pair(KeyframeFeatures& newer, KeyframeFeatures& ol
   for (std::size_t j = 0; j < older.rays.size(); ++j) {
     const Eigen::Vector3d l = E * older.rays[j];
     const double n = std::hypot(l.x(), l.y());
-    lines[j] = n > 0 ? Eigen::Vector3d(l * (focal / n)) : Eigen::Vector3d::Zero();
+    // A feature at the epipole has no line; NaN makes it fail every distance test below.
+    lines[j] = n > 0 ? Eigen::Vector3d(l * (focal / n)) : Eigen::Vector3d::Constant(std::nan(""));
   }
 
   constexpr int kNone = std::numeric_limits<int>::max();
@@ -161,7 +169,7 @@ void PointTriangulator::match_pair(KeyframeFeatures& newer, KeyframeFeatures& ol
     std::int64_t best_j = -1;
     for (std::size_t j = 0; j < older.rays.size(); ++j) {
       if (std::abs(older.features[j].octave - octave) > 1) continue;
-      if (std::abs(lines[j].dot(newer.rays[i])) > bound) continue;
+      if (!(std::abs(lines[j].dot(newer.rays[i])) <= bound)) continue;
       const int d = hamming(newer.descriptors[i], older.descriptors[j]);
       if (d < best) {
         second = best;
@@ -188,9 +196,7 @@ void PointTriangulator::match_pair(KeyframeFeatures& newer, KeyframeFeatures& ol
     if (older.landmark[j] >= 0) {
       const std::size_t index = static_cast<std::size_t>(older.landmark[j]);
       Landmark& l = landmarks_[index];
-      // One view per keyframe (another feature of this keyframe may have joined it already), and
-      // a landmark whose views were released (out of the window) can gain none.
-      if (l.views.empty()) continue;
+      // One view per keyframe (another feature of this keyframe may have joined it already).
       bool seen_here = false;
       for (const View& v : l.views) seen_here = seen_here || v.keyframe == newer.keyframe;
       if (seen_here) continue;
@@ -216,8 +222,15 @@ void PointTriangulator::match_pair(KeyframeFeatures& newer, KeyframeFeatures& ol
     const Eigen::Vector3d ray_new = (l.position - pose_new.T_world_cam.translation()).normalized();
     if (ray_old.dot(ray_new) > min_parallax_cos) continue;
     l.color = pixel_color(newer_color, view_new.pixel);
-    const std::size_t index = landmarks_.size();
-    landmarks_.push_back(std::move(l));
+    std::size_t index = landmarks_.size();
+    if (free_.empty()) {
+      landmarks_.push_back(std::move(l));
+    } else {
+      index = free_.back();
+      free_.pop_back();
+      landmarks_[index] = std::move(l);
+    }
+    active_.push_back(index);
     older.landmark[j] = static_cast<std::int64_t>(index);
     newer.landmark[i] = static_cast<std::int64_t>(index);
     touched.push_back(index);

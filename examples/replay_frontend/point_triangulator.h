@@ -19,11 +19,13 @@
 //     it lies in front of both cameras, within that error in both, and the rays meet at
 //     >= min_parallax_deg.
 // A landmark is published (handed to the maps) once min_views keyframes see it, and published
-// again, same id, each time a further view moves it. Positions are the least-squares point of
-// the viewing rays (sum of squared perpendicular distances), which for two rays is the midpoint
-// of their closest approach.
+// again, same id, each time a further view moves it. Positions: the least-squares point of the
+// viewing rays (sum of squared perpendicular distances; for two rays the midpoint of their
+// closest approach), finished by Gauss-Newton steps on the reprojection errors.
 //
-// Threads: none of its own; one instance is used by one thread at a time (the tracking thread).
+// Threads: one instance is used by one thread at a time (the tracking thread). OpenCV's ORB
+// detector may use OpenCV's own thread pool (cv::getNumThreads), which pipeline.threads does not
+// bound.
 // Units: metres, pixels; poses T_world_cam map camera points into the world.
 #pragma once
 
@@ -42,7 +44,7 @@ struct TriangulatorOptions {
   int min_views = 3;              // keyframes that must see a landmark before it is published
   double max_epipolar_px = 2.0;   // distance to the epipolar line at octave 0
   double max_error_px = 2.0;      // reprojection error at octave 0, in every view
-  double min_parallax_deg = 1.0;  // largest angle between two views' rays
+  double min_parallax_deg = 1.0;  // angle between the two rays that create a landmark
   int max_hamming = 50;           // of 256 descriptor bits
   double ratio = 0.8;             // best / second-best Hamming distance among the candidates
 };
@@ -76,14 +78,16 @@ class PointTriangulator {
                     const orbeez::sdk::ColorView& color, std::uint64_t& next_id, std::vector<TriangulatedPoint>& points,
                     std::vector<KeyframeObservation>& observations);
 
-  std::size_t landmarks() const { return landmarks_.size(); }
+  // Landmarks (published or not) that a keyframe of the window sees: the ones that can still
+  // gain views.
+  std::size_t landmarks() const { return active_.size(); }
   std::size_t published() const { return published_; }
   std::size_t memory_bytes() const;
 
  private:
   using Descriptor = std::array<std::uint64_t, 4>;
   // Every keyframe ever added (a landmark's views outlive the window, and a re-triangulation
-  // needs their poses): ~150 bytes each.
+  // needs their poses): ~230 bytes each.
   struct KeyframePose {
     orbeez::sdk::SE3 T_world_cam, T_cam_world;
     orbeez::sdk::Camera camera;
@@ -119,7 +123,9 @@ class PointTriangulator {
   TriangulatorOptions options_;
   std::vector<KeyframePose> poses_;
   std::deque<KeyframeFeatures> window_;  // newest last; at most options_.window + 1
-  std::vector<Landmark> landmarks_;
+  std::vector<Landmark> landmarks_;  // slots; those in free_ are unused
+  std::vector<std::size_t> active_;  // slots of landmarks some keyframe of the window sees
+  std::vector<std::size_t> free_;
   std::size_t published_ = 0;
 };
 

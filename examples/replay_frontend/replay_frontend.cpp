@@ -20,6 +20,8 @@
 #include <sstream>
 #include <string>
 
+#include <opencv2/core.hpp>
+
 #include "orbeez/sdk/orbeez_sdk.h"
 #include "point_triangulator.h"
 
@@ -126,7 +128,9 @@ class ReplayFrontend : public Frontend {
     stats.memory_bytes = all_points_.capacity() * sizeof(SparsePoint) +
                          trajectory_.size() * (sizeof(std::pair<const double, SE3>) + 4 * sizeof(void*)) +
                          (triangulator_ ? triangulator_->memory_bytes() : 0);
-    if (triangulator_) stats.extra.emplace_back("triangulation_candidates", static_cast<double>(triangulator_->landmarks()));
+    if (triangulator_) {
+      stats.extra.emplace_back("triangulation_live_landmarks", static_cast<double>(triangulator_->landmarks()));
+    }
     stats.extra.emplace_back("keyframes_published", static_cast<double>(next_keyframe_id_));
     return Status::ok();
   }
@@ -229,7 +233,8 @@ class ReplayFrontend : public Frontend {
     std::vector<replay::KeyframeObservation> observations;
     try {
       triangulator_->add_keyframe(keyframe.T_world_cam, camera, frame.color, next_landmark_id_, points, observations);
-    } catch (const std::exception& e) {
+    } catch (const cv::Exception& e) {
+      // Anything else (std::bad_alloc) reaches the host's guard, which names it.
       return Status::internal(std::string("replay_frontend: ORB features of frame ") + std::to_string(frame.index) +
                               " failed: " + e.what());
     }
@@ -240,11 +245,13 @@ class ReplayFrontend : public Frontend {
       point.color = p.color;
       point.observation_count = p.views;
       new_points.push_back(point);
+      // Triangulated ids are handed out in publication order from next_landmark_id_ (no depth
+      // points in this mode), so a landmark's entry is its id's offset from the first.
       if (p.first_publication) {
-        point_index_[p.id] = all_points_.size();
+        if (all_points_.empty()) first_triangulated_id_ = p.id;
         all_points_.push_back(point);
-      } else {
-        all_points_[point_index_.at(p.id)] = point;
+      } else if (p.id >= first_triangulated_id_ && p.id - first_triangulated_id_ < all_points_.size()) {
+        all_points_[p.id - first_triangulated_id_] = point;
       }
     }
     for (const replay::KeyframeObservation& o : observations) {
@@ -271,7 +278,7 @@ class ReplayFrontend : public Frontend {
   bool depth_points_ = true;
   std::unique_ptr<replay::PointTriangulator> triangulator_;
   std::vector<double> triangulation_intrinsics_;
-  std::map<std::uint64_t, std::size_t> point_index_;  // triangulated landmark id -> all_points_ entry
+  std::uint64_t first_triangulated_id_ = 0;  // id of all_points_[0] in triangulated mode
 };
 
 const ParamSpec kParams[] = {
@@ -300,5 +307,5 @@ const ParamSpec kParams[] = {
 
 }  // namespace
 
-ORBEEZ_PLUGIN(frontend, ReplayFrontend, "replay_frontend", "0.1.0",
+ORBEEZ_PLUGIN(frontend, ReplayFrontend, "replay_frontend", "0.2.0",
               "replays ground-truth (or given) poses; keyframes on a schedule (oracle front end)", kParams)

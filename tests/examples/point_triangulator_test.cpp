@@ -104,7 +104,8 @@ TEST(PointTriangulator, MoreViewsAndParallaxGiveFewerBetterPoints) {
   EXPECT_LT(quantile(tight.relative_depth, 0.9), quantile(loose.relative_depth, 0.9));
 }
 
-// No translation, no depth: a camera that only turns (or stands still) triangulates nothing.
+// No translation, no depth: a camera that only turns (or stands still) publishes nothing and
+// keeps no landmark.
 TEST(PointTriangulator, NoBaselineNoPoints) {
   const auto dataset = open_dataset(test::synthetic_rgbd(7, 2, 320, 240));
   const LoadedFrame frame = dataset->load(0);

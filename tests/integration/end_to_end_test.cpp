@@ -86,7 +86,7 @@ output: {dir: )" + dir + "/run}\n");
   const std::string run = dir + "/run";
   for (const char* f : {"config.resolved.yaml", "trajectory.txt", "keyframes.txt", "metrics.json", "trajectory.png",
                         "sparse.ply", "dense.ply", "maps/points/points.ply", "maps/points/dense.ply",
-                        "geometry/points_cloud.png", "geometry/sparse.png", "report.html"}) {
+                        "geometry/points_cloud.png", "geometry/sparse_cloud.png", "report.html"}) {
     EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
   }
   EXPECT_EQ(count_lines(run + "/trajectory.txt"), 60u);
@@ -142,14 +142,15 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_LT(m["cloud_accuracy_m"].get<double>(), 0.01);
   EXPECT_EQ(m["cloud_points"], m["map_points_cloud_points"]);
   // The front end's sparse cloud is scored too: replay's points are back-projected exact depth.
-  EXPECT_EQ(m["sparse_points"].get<std::size_t>(), read_ply_geometry(run + "/sparse.ply").positions.size());
-  EXPECT_GT(m["sparse_points"].get<int>(), 100);
-  EXPECT_GT(m["sparse_precision"].get<double>(), 0.99);
-  EXPECT_LT(m["sparse_accuracy_m"].get<double>(), 0.01);
-  EXPECT_LT(m["sparse_recall"].get<double>(), m["cloud_recall"].get<double>());  // sparse is sparse
-  EXPECT_FALSE(m.contains("map_points_sparse_precision"));  // one front end: no per-map keys
+  EXPECT_EQ(m["sparse_cloud_points"].get<std::size_t>(), read_ply_geometry(run + "/sparse.ply").positions.size());
+  EXPECT_GT(m["sparse_cloud_points"].get<int>(), 100);
+  // sparse_points is the run's own count of points handed to the map (each depth point once).
+  EXPECT_EQ(m["sparse_points"], m["sparse_cloud_points"]);
+  EXPECT_GT(m["sparse_cloud_precision"].get<double>(), 0.99);
+  EXPECT_LT(m["sparse_cloud_accuracy_m"].get<double>(), 0.01);
+  EXPECT_LT(m["sparse_cloud_recall"].get<double>(), m["cloud_recall"].get<double>());  // sparse is sparse
   for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall", "cloud_fscore",
-                          "sparse_accuracy_m", "sparse_precision", "sparse_recall"}) {
+                          "sparse_cloud_accuracy_m", "sparse_cloud_precision", "sparse_cloud_recall"}) {
     EXPECT_NEAR(m2[key].get<double>(), m[key].get<double>(), 1e-4) << key;  // alignment from 9-decimal poses
   }
 }
@@ -210,7 +211,7 @@ output: {dir: )" + out + "}\n";
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json mm = read_json(moved + "/metrics.json");
   for (const char* key : {"cloud_accuracy_m", "cloud_completion_m", "cloud_precision", "cloud_recall",
-                          "sparse_accuracy_m", "sparse_precision"}) {
+                          "sparse_cloud_accuracy_m", "sparse_cloud_precision"}) {
     EXPECT_NEAR(mm[key].get<double>(), m[key].get<double>(), 2e-4) << key;  // poses stored to 9 decimals
   }
   EXPECT_NEAR(mm["ate_scale"].get<double>(), 1 / s, 1e-6);
@@ -246,15 +247,16 @@ output: {dir: )" + out + "}\n";
 
   // A map whose cloud is gone loses its metrics and its plot at the next `orbeez eval`.
   ASSERT_TRUE(fs::exists(moved + "/geometry/pts_cloud.png"));
-  ASSERT_TRUE(fs::exists(moved + "/geometry/sparse.png"));
+  ASSERT_TRUE(fs::exists(moved + "/geometry/sparse_cloud.png"));
   fs::remove(moved + "/maps/pts/dense.ply");
   fs::remove(moved + "/sparse.ply");
   r = orbeez("-q eval " + moved);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_FALSE(read_json(moved + "/metrics.json").contains("cloud_precision"));
-  EXPECT_FALSE(read_json(moved + "/metrics.json").contains("sparse_precision"));
+  EXPECT_FALSE(read_json(moved + "/metrics.json").contains("sparse_cloud_precision"));
+  EXPECT_TRUE(read_json(moved + "/metrics.json").contains("sparse_points"));  // the run's count stays
   EXPECT_FALSE(fs::exists(moved + "/geometry/pts_cloud.png"));
-  EXPECT_FALSE(fs::exists(moved + "/geometry/sparse.png"));
+  EXPECT_FALSE(fs::exists(moved + "/geometry/sparse_cloud.png"));
 
   // Monocular: the run loads no depth, the evaluation reopens the dataset with it.
   std::ofstream(dir + "/mono.yaml") << config_text("monocular", "", dir + "/mono");
@@ -629,8 +631,8 @@ output: {dir: )" + dir + "/run}\n");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json m = read_json(dir + "/run/metrics.json");
   EXPECT_EQ(m["map_nerf_map_steps"].get<int>(), 800);
-  ASSERT_TRUE(m["sparse_precision"].is_number()) << m.dump();
-  EXPECT_GT(m["sparse_points"].get<int>(), 1000);
+  ASSERT_TRUE(m["sparse_cloud_precision"].is_number()) << m.dump();
+  EXPECT_GT(m["sparse_cloud_points"].get<int>(), 1000);
   EXPECT_GT(m["psnr_db"].get<double>(), 22.0);
   EXPECT_LT(m["depth_l1_m"].get<double>(), 0.4);
   ASSERT_TRUE(m["cloud_precision"].is_number()) << m.dump();
@@ -658,18 +660,22 @@ evaluation: {render_stride: 50, geometry_stride: 4}
 output: {dir: )" + dir + "/" + name + "}\n");
     const CommandResult r = orbeez("-q run " + config);
     EXPECT_EQ(r.exit_code, 0) << r.output;
-    return read_json(dir + "/" + name + "/metrics.json");
+    return r.exit_code == 0 ? read_json(dir + "/" + name + "/metrics.json") : nlohmann::json::object();
   };
   const nlohmann::json colour = run("colour", "sparse_points: triangulated, triangulation_intrinsics: [530, 530, 320, 240, 640, 480]");
-  ASSERT_TRUE(colour["sparse_precision"].is_number()) << colour.dump();
-  EXPECT_GT(colour["sparse_points"].get<int>(), 4000);
-  EXPECT_GT(colour["sparse_precision"].get<double>(), 0.65);
-  EXPECT_LT(colour["sparse_accuracy_m"].get<double>(), 0.1);
-  EXPECT_EQ(colour["frontend_points"], colour["sparse_points"]);
+  ASSERT_TRUE(colour["sparse_cloud_precision"].is_number()) << colour.dump();
+  EXPECT_GT(colour["sparse_cloud_points"].get<int>(), 4000);
+  EXPECT_GT(colour["sparse_cloud_precision"].get<double>(), 0.65);
+  EXPECT_LT(colour["sparse_cloud_accuracy_m"].get<double>(), 0.1);
+  EXPECT_EQ(colour["frontend_points"], colour["sparse_cloud_points"]);
+  // Points moved by a further view were handed to the maps again (same id): more than are kept.
+  EXPECT_GT(colour["sparse_points"].get<int>(), colour["sparse_cloud_points"].get<int>());
   const nlohmann::json depth_camera = run("depth_camera", "sparse_points: triangulated");
-  EXPECT_LT(depth_camera["sparse_precision"].get<double>(), colour["sparse_precision"].get<double>() - 0.15);
+  ASSERT_TRUE(depth_camera["sparse_cloud_precision"].is_number()) << depth_camera.dump();
+  EXPECT_LT(depth_camera["sparse_cloud_precision"].get<double>(), colour["sparse_cloud_precision"].get<double>() - 0.15);
   const nlohmann::json sensor = run("sensor", "sparse_points: depth");
-  EXPECT_GT(sensor["sparse_precision"].get<double>(), 0.99);
+  ASSERT_TRUE(sensor["sparse_cloud_precision"].is_number()) << sensor.dump();
+  EXPECT_GT(sensor["sparse_cloud_precision"].get<double>(), 0.99);
 }
 
 TEST(EndToEnd, EvalScoresAnyTumTrajectory) {

@@ -220,7 +220,7 @@ const Column kColumns[] = {
     {"Depth L1 (m)", "depth_l1_m", 4, 1.0},
     // The front end's sparse cloud and the first map's geometry against the ground-truth depth
     // (evaluation.geometry).
-    {"sparse precision %", "sparse_precision", 1, 100.0},
+    {"sparse precision %", "sparse_cloud_precision", 1, 100.0},
     {"cloud precision %", "cloud_precision", 1, 100.0}, {"cloud recall %", "cloud_recall", 1, 100.0},
     {"mesh F-score", "mesh_fscore", 3, 1.0},
     {"tracking fps", "tracking_fps", 1, 1.0},

@@ -123,7 +123,7 @@ GeometryReference::GeometryReference(const std::vector<Eigen::Vector3f>& points)
 GeometryReference::~GeometryReference() = default;
 GeometryReference::GeometryReference(GeometryReference&&) noexcept = default;
 GeometryReference& GeometryReference::operator=(GeometryReference&&) noexcept = default;
-std::size_t GeometryReference::size() const { return impl_->points.size(); }
+std::size_t GeometryReference::size() const { return impl_ ? impl_->points.size() : 0; }
 
 GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in,
                                    const std::vector<Eigen::Vector3f>& reference, double radius, int threads,
@@ -138,6 +138,7 @@ GeometryMetrics compare_point_sets(const std::vector<Eigen::Vector3f>& points_in
                                    double radius, int threads, GeometryDistances* distances) {
   if (distances) *distances = GeometryDistances{};
   if (!(radius > 0)) throw std::invalid_argument("compare_point_sets: radius must be > 0");
+  if (!ref.impl_) throw std::invalid_argument("compare_point_sets: the GeometryReference was moved from");
   std::vector<Eigen::Vector3f> points = finite_points(points_in);
   const std::vector<Eigen::Vector3f>& reference = ref.impl_->points;
   GeometryMetrics m;

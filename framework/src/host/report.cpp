@@ -363,7 +363,7 @@ std::string write_run_report(const std::string& run_dir) {
          << metric_cell(m, p + "precision", 100, 1, " %") << "</td><td>" << metric_cell(m, p + "recall", 100, 1, " %")
          << "</td><td>" << metric_cell(m, p + "fscore", 1, 3, "") << "</td></tr>";
   };
-  if (m.contains("sparse_points")) geometry_row("front end", "sparse cloud", "sparse_");
+  if (m.contains("sparse_cloud_points")) geometry_row("front end", "sparse cloud", "sparse_cloud_");
   for (const std::string& name : maps) {
     for (const char* kind : {"cloud", "mesh"}) {
       const std::string p = "map_" + name + "_" + kind + "_";
@@ -393,8 +393,8 @@ std::string write_run_report(const std::string& run_dir) {
 
   // Where the geometry metrics come from (evaluate_map_geometry's plots), per map and kind.
   std::ostringstream geometry;
-  if (m.contains("sparse_points")) {
-    const std::string uri = image_data_uri(run_dir + "/geometry/sparse.png", true, 1600);
+  if (m.contains("sparse_cloud_points")) {
+    const std::string uri = image_data_uri(run_dir + "/geometry/sparse_cloud.png", true, 1600);
     if (!uri.empty()) geometry << "<img alt='sparse cloud: distances to the ground-truth surface' src='" << uri << "'>";
   }
   for (const std::string& name : maps) {

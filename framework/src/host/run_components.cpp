@@ -499,7 +499,7 @@ void drop_geometry_metrics(nlohmann::json& metrics) {
   std::vector<std::string> doomed;
   for (const auto& [key, value] : metrics.items()) {
     bool geometry = key == "geometry_reference_points" || key == "geometry_reference_frames";
-    for (const char* name : kGeometryMetricNames) geometry = geometry || key == std::string("sparse_") + name;
+    for (const char* name : kGeometryMetricNames) geometry = geometry || key == std::string("sparse_cloud_") + name;
     for (const char* kind : {"cloud_", "mesh_"}) {
       for (const char* name : kGeometryMetricNames) {
         const std::string tail = std::string(kind) + name;
@@ -524,7 +524,17 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     fs::remove_all(plot_dir, ec);
   }
   if (!e.geometry || dataset.ground_truth().empty()) return j;
-  const bool sparse = !sparse_ply.empty() && fs::is_regular_file(sparse_ply);
+  // The front end's sparse cloud, when it has points (an empty one is no reason to build the
+  // reference; a tracking-only run with points gets its sparse_cloud_* metrics).
+  std::vector<Eigen::Vector3f> sparse_positions;
+  if (!sparse_ply.empty() && fs::is_regular_file(sparse_ply)) {
+    try {
+      sparse_positions = read_ply_geometry(sparse_ply).positions;
+    } catch (const std::exception& ex) {
+      spdlog::warn("sparse cloud: geometry metrics skipped: {}", ex.what());
+    }
+  }
+  const bool sparse = !sparse_positions.empty();
   bool any = sparse;
   for (const auto& [name, dir] : map_dirs) {
     any = any || fs::is_regular_file(dir + "/dense.ply") || fs::is_regular_file(dir + "/mesh.ply");
@@ -553,7 +563,8 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   j["geometry_reference_frames"] = frames;
   const int threads = thread_budget(config.pipeline);
   bool first_cloud = true, first_mesh = true;
-  // name empty: the front end's sparse cloud (keys sparse_*, not per map).
+  // name empty: the front end's sparse cloud (keys sparse_cloud_*, not per map; sparse_points is
+  // the run's own count of points handed to the maps, run.cpp).
   const auto put = [&](const std::string& name, const std::string& kind, const GeometryMetrics& m, bool& first) {
     const std::pair<const char*, nlohmann::json> values[] = {
         {kGeometryMetricNames[0], m.accuracy_m}, {kGeometryMetricNames[1], m.completion_m},
@@ -583,14 +594,14 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
         return std::string(text);
       };
       char title[256];
-      const char* what = kind == "cloud" ? "dense cloud" : kind == "mesh" ? "mesh (area samples)" : "sparse cloud";
+      const char* what = kind == "cloud" ? "dense cloud" : kind == "mesh" ? "mesh (area samples)" : "sparse cloud of the front end";
       std::snprintf(title, sizeof(title), "%s%s%s: precision %s, recall %s within %.1f cm (%zu points, %zu reference)",
                     name.c_str(), name.empty() ? "" : " ", what, percent(m.precision).c_str(), percent(m.recall).c_str(),
                     100 * e.geometry_radius, m.points, m.reference_points);
       plot_geometry(plot_dir + "/" + (name.empty() ? kind : name + "_" + kind) + ".png", distances, e.geometry_radius,
                     title);
     } catch (const std::exception& ex) {
-      spdlog::warn("map '{}': geometry plot not written: {}", name, ex.what());
+      spdlog::warn("{}: geometry plot not written: {}", name.empty() ? kind : "map '" + name + "'", ex.what());
     }
   };
   const auto aligned = [&](std::vector<Eigen::Vector3f> points) {
@@ -600,7 +611,7 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   if (sparse) {
     try {
       bool first_sparse = true;
-      score("", "sparse", aligned(read_ply_geometry(sparse_ply).positions), first_sparse);
+      score("", "sparse_cloud", aligned(std::move(sparse_positions)), first_sparse);
     } catch (const std::exception& ex) {
       spdlog::warn("sparse cloud: geometry metrics skipped: {}", ex.what());
     }

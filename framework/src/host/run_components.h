@@ -115,9 +115,10 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 // with each, the same without the map prefix; geometry_reference_points. A file that does not
 // read is a warning and no metric, not a failed evaluation. With `plot_dir`, each scored set is
 // also drawn there as <name>_cloud.png / <name>_mesh.png (plot_geometry; a plot that cannot be
-// written is a warning). With `sparse_ply` (the run's sparse.ply, the front end's landmarks), that
-// cloud is scored too: keys sparse_*, plot sparse.png (its recall is low by nature; its precision
-// and accuracy say how good the front end's points are).
+// written is a warning). With `sparse_ply` (the run's sparse.ply, the front end's landmarks) and
+// points in it, that cloud is scored too, also for a run without maps: keys sparse_cloud_*, plot
+// sparse_cloud.png (its recall is low by nature; its precision and accuracy say how good the front
+// end's points are). (sparse_points is another metric: the run's count of points handed to maps.)
 // Removes every key evaluate_map_geometry writes from `metrics` (an earlier evaluation's, which
 // `orbeez eval` must not keep where it computes nothing this time).
 void drop_geometry_metrics(nlohmann::json& metrics);
