@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <initializer_list>
 #include <iterator>
 #include <sstream>
 
@@ -61,6 +62,14 @@ Trajectory alternate_along_x(Trajectory trajectory, double dx) {
         sdk::SE3(T.rotation_matrix(), T.translation() + Eigen::Vector3d(i % 2 ? dx : -dx, 0, 0));
   }
   return trajectory;
+}
+
+// The first of `plugins` not built into the build tree's plugin folder, or "" when all are.
+std::string first_missing_plugin(std::initializer_list<const char*> plugins) {
+  for (const char* plugin : plugins) {
+    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) return plugin;
+  }
+  return "";
 }
 
 std::string write_config(const std::string& dir, const std::string& yaml) {
@@ -321,10 +330,9 @@ output: {dir: )" + dir + "/run}\n");
 // busy map in this size), the NeRF trained, both maps render the ground-truth views, and the
 // outputs of a realtime run (report, per-frame log, keyframe counts) are complete.
 TEST(EndToEnd, RealtimeOrbIntoNerfAndTsdf) {
-  for (const char* plugin : {"orb_frontend", "nerf_map", "gpu_cpu", "tsdf_map"}) {
-    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
-      GTEST_SKIP() << "plugin " << plugin << " is not built";
-    }
+  const std::string missing = first_missing_plugin({"orb_frontend", "nerf_map", "gpu_cpu", "tsdf_map"});
+  if (!missing.empty()) {
+    GTEST_SKIP() << "plugin " << missing << " is not built";
   }
   const std::string dir = test::make_temp_dir("e2e-realtime");
   const std::string config = write_config(dir, R"(
@@ -518,10 +526,8 @@ output: {dir: )" + dir + "/run}\n");
 // at the run's own poses, from the measured values with room for a few mm of BA-cap jitter.
 TEST(EndToEnd, SevenScenesOrbRgbdIntoTsdfSequential) {
   ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
-  for (const char* plugin : {"orb_frontend", "tsdf_map"}) {
-    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
-      GTEST_SKIP() << "plugin " << plugin << " is not built";
-    }
+  if (const std::string missing = first_missing_plugin({"orb_frontend", "tsdf_map"}); !missing.empty()) {
+    GTEST_SKIP() << "plugin " << missing << " is not built";
   }
   const std::string dir = test::make_temp_dir("e2e-7scenes-orb");
   const std::string config = write_config(dir, R"(
@@ -549,6 +555,27 @@ output: {dir: )" + dir + "/run}\n");
   EXPECT_GT(m["mesh_recall"].get<double>(), 0.25);
 }
 
+// 7-Scenes, 200 frames at their ground-truth poses (replay, a keyframe every 10th), into nerf_map
+// on gpu_cpu: 800 colour-only steps, renders every 50th pose, geometry against every 4th depth
+// map. `frontend_params` / `map_params` are appended (", key: value, ...").
+std::string seven_scenes_nerf_config(const std::string& data, const std::string& out, const std::string& frontend_params,
+                                     const std::string& map_params) {
+  return R"(
+dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 200}
+frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0)" +
+         frontend_params + R"(}}
+maps:
+  - plugin: nerf_map
+    compute: gpu_cpu
+    params: {bounds_margin: 0.5, log2_table_size: 16, samples_per_step: 16384, depth_weight: 0,
+             color_intrinsics: [530, 530, 320, 240, 640, 480], clip_to_content: true,
+             cone_angle: 0.0078125, near_gradient_scale_m: 0.5, seed: 1)" +
+         map_params + R"(}
+pipeline: {mode: sequential, map_steps_per_keyframe: 10, train_after_steps: 600}
+evaluation: {render_stride: 50, render_scale: 0.25, geometry_stride: 4}
+output: {dir: )" + out + "}\n";
+}
+
 // nerf_map's geometry on real data: 7-Scenes, 200 frames at their ground-truth poses (replay),
 // 20 keyframes, colour-only training for 800 steps, then the dense cloud (ray-casting
 // triangulation, Sec. IV-C, in 4^3 sub-cells) and the density's iso-surface mesh scored by the
@@ -559,24 +586,11 @@ output: {dir: )" + dir + "/run}\n");
 // mesh in the wrong frame scores ~0.
 TEST(EndToEnd, SevenScenesReplayIntoNerfScoresItsCloudAndMesh) {
   ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
-  for (const char* plugin : {"nerf_map", "gpu_cpu"}) {
-    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
-      GTEST_SKIP() << "plugin " << plugin << " is not built";
-    }
+  if (const std::string missing = first_missing_plugin({"nerf_map", "gpu_cpu"}); !missing.empty()) {
+    GTEST_SKIP() << "plugin " << missing << " is not built";
   }
   const std::string dir = test::make_temp_dir("e2e-7scenes-nerf");
-  const std::string config = write_config(dir, R"(
-dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 200}
-frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0}}
-maps:
-  - plugin: nerf_map
-    compute: gpu_cpu
-    params: {bounds_margin: 0.5, log2_table_size: 16, samples_per_step: 16384, depth_weight: 0,
-             color_intrinsics: [530, 530, 320, 240, 640, 480], clip_to_content: true,
-             cone_angle: 0.0078125, near_gradient_scale_m: 0.5, seed: 1}
-pipeline: {mode: sequential, map_steps_per_keyframe: 10, train_after_steps: 600}
-evaluation: {render_stride: 50, render_scale: 0.25, geometry_stride: 4}
-output: {dir: )" + dir + "/run}\n");
+  const std::string config = write_config(dir, seven_scenes_nerf_config(data, dir + "/run", "", ""));
   const CommandResult r = orbeez("-q run " + config);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json m = read_json(dir + "/run/metrics.json");
@@ -608,25 +622,14 @@ output: {dir: )" + dir + "/run}\n");
 // (nerf_map README, "Colour only, end to end").
 TEST(EndToEnd, SevenScenesColourOnlyReplayIntoNerf) {
   ORBEEZ_REQUIRE_DATASET(data, "7scenes_redkitchen_a");
-  for (const char* plugin : {"nerf_map", "gpu_cpu"}) {
-    if (!fs::exists(std::string(ORBEEZ_BUILD_PLUGIN_DIR) + "/orbeez_" + plugin + ".so")) {
-      GTEST_SKIP() << "plugin " << plugin << " is not built";
-    }
+  if (const std::string missing = first_missing_plugin({"nerf_map", "gpu_cpu"}); !missing.empty()) {
+    GTEST_SKIP() << "plugin " << missing << " is not built";
   }
   const std::string dir = test::make_temp_dir("e2e-7scenes-colour-nerf");
-  const std::string config = write_config(dir, R"(
-dataset: {format: 7scenes, path: )" + data + R"(, sensor: rgbd, max_frames: 200}
-frontend: {plugin: replay_frontend, params: {keyframe_every: 10, keyframe_distance: 0, keyframe_angle_deg: 0,
-           sparse_points: triangulated, triangulation_intrinsics: [530, 530, 320, 240, 640, 480]}}
-maps:
-  - plugin: nerf_map
-    compute: gpu_cpu
-    params: {bounds_margin: 0.5, bounds_view_sphere: true, log2_table_size: 16, samples_per_step: 16384,
-             depth_weight: 0, color_intrinsics: [530, 530, 320, 240, 640, 480], clip_to_content: true,
-             cone_angle: 0.0078125, near_gradient_scale_m: 0.5, seed: 1}
-pipeline: {mode: sequential, map_steps_per_keyframe: 10, train_after_steps: 600}
-evaluation: {render_stride: 50, render_scale: 0.25, geometry_stride: 4}
-output: {dir: )" + dir + "/run}\n");
+  const std::string config = write_config(
+      dir, seven_scenes_nerf_config(data, dir + "/run",
+                                    ", sparse_points: triangulated, triangulation_intrinsics: [530, 530, 320, 240, 640, 480]",
+                                    ", bounds_view_sphere: true"));
   const CommandResult r = orbeez("-q run " + config);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json m = read_json(dir + "/run/metrics.json");
