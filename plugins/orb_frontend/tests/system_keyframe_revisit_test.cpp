@@ -15,6 +15,7 @@
 
 #include <gtest/gtest.h>
 
+#include "dataset_options.h"
 #include "system_helpers.h"
 
 namespace orbeez::orb::test {
@@ -26,13 +27,8 @@ constexpr std::size_t kLapFrames = 150;
 constexpr std::size_t kFrames = 2 * kLapFrames;
 
 TEST(OrbKeyframeRevisit, SecondLapOfAnOrbitAddsFewKeyframes) {
-  DatasetOptions o;
-  o.format = "synthetic";
-  o.sensor = sdk::SensorType::rgbd;
-  o.synthetic.frames = kFrames;
+  DatasetOptions o = orbeez::test::synthetic_rgbd(SyntheticOptions{}.seed, kFrames, 320, 240);
   o.synthetic.fps = kFps;
-  o.synthetic.width = 320;
-  o.synthetic.height = 240;
   o.synthetic.path = "orbit";
   const auto orbit = open_dataset(o);
   TestHost host;

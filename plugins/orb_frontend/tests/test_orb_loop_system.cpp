@@ -31,6 +31,7 @@
 
 #include <gtest/gtest.h>
 
+#include "dataset_options.h"
 #include "system_helpers.h"
 
 namespace orbeez::orb::test {
@@ -52,13 +53,8 @@ double seconds_since(std::chrono::steady_clock::time_point t0) {
 // track through that noise at 320x240).
 CachedDataset render_orbit(double noise_px) {
   const auto t0 = std::chrono::steady_clock::now();
-  DatasetOptions o;
-  o.format = "synthetic";
-  o.sensor = sdk::SensorType::rgbd;
-  o.synthetic.frames = kOrbitFrames;
+  DatasetOptions o = orbeez::test::synthetic_rgbd(SyntheticOptions{}.seed, kOrbitFrames, kWidth, kHeight);
   o.synthetic.fps = kOrbitFps;
-  o.synthetic.width = kWidth;
-  o.synthetic.height = kHeight;
   o.synthetic.path = "orbit";
   o.synthetic.noise_px = noise_px;
   CachedDataset d(*open_dataset(o), true);
