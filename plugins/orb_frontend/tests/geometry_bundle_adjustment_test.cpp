@@ -1,6 +1,7 @@
 // bundle_adjust (Eq. 7-8) on a synthetic keyframe window with exact ground truth.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <vector>
 
 #include "geometry_scene.h"
@@ -67,21 +68,30 @@ double mean_rotation_error_deg(const std::vector<BaKeyframe>& keyframes, const B
   return sum / keyframes.size();
 }
 
-void run_convergence(bool depth) {
-  const PinholeK K = test::test_camera();
-  test::SceneRng rng(depth ? 32 : 31);
-  const BaScene scene = make_scene(rng, 10, 300, 0.05, depth);
-  // Two fixed keyframes fix the gauge, scale included (ORB-SLAM2 fixes the outer keyframes).
-  std::vector<BaKeyframe> keyframes;
-  for (int k = 0; k < 10; ++k) {
+// The scene's window as a local BA gets it: two keyframes fixed at the ground truth (they fix the
+// gauge, scale included; ORB-SLAM2 fixes the outer keyframes), the others 5 cm / 2 degrees off,
+// every point 5 cm off.
+void perturbed_window(test::SceneRng& rng, const BaScene& scene, std::vector<BaKeyframe>& keyframes,
+                      std::vector<Eigen::Vector3d>& points) {
+  keyframes.clear();
+  for (std::size_t k = 0; k < scene.T_cam_world_gt.size(); ++k) {
     BaKeyframe kf;
     kf.fixed = k < 2;
     kf.T_cam_world =
         kf.fixed ? scene.T_cam_world_gt[k] : rng.perturb(scene.T_cam_world_gt[k], 0.05, 2 * kDegToRad);
     keyframes.push_back(kf);
   }
-  std::vector<Eigen::Vector3d> points = scene.points_gt;
+  points = scene.points_gt;
   for (Eigen::Vector3d& X : points) X += 0.05 * rng.unit_vector();
+}
+
+void run_convergence(bool depth) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(depth ? 32 : 31);
+  const BaScene scene = make_scene(rng, 10, 300, 0.05, depth);
+  std::vector<BaKeyframe> keyframes;
+  std::vector<Eigen::Vector3d> points;
+  perturbed_window(rng, scene, keyframes, points);
   const double translation_before = mean_translation_error(keyframes, scene);
   const double rotation_before = mean_rotation_error_deg(keyframes, scene);
 
@@ -118,6 +128,66 @@ TEST(GeometryBundleAdjustment, MonocularWindowConvergesToGroundTruthAndFlagsOutl
 }
 
 TEST(GeometryBundleAdjustment, RgbdWindowConvergesToGroundTruthAndFlagsOutliers) { run_convergence(true); }
+
+// The interrupt (ORB-SLAM2's abort-BA flag, a new keyframe waiting) keeps the iterations done;
+// the stop (shutdown) restores the inputs. Polls are counted: Ceres calls back after its
+// initial evaluation and after every iteration.
+TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresTheInput) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(36);
+  const BaScene scene = make_scene(rng, 10, 300, 0.05, false);
+  std::vector<BaKeyframe> start_keyframes;
+  std::vector<Eigen::Vector3d> start_points;
+  perturbed_window(rng, scene, start_keyframes, start_points);
+  const double translation_before = mean_translation_error(start_keyframes, scene);
+
+  auto solve = [&](int interrupt_after_polls, int stop_after_polls, std::vector<BaKeyframe>& keyframes,
+                   std::vector<Eigen::Vector3d>& points) {
+    keyframes = start_keyframes;
+    points = start_points;
+    int polls = 0;
+    BundleAdjustmentOptions options;
+    options.max_seconds = 10;
+    if (stop_after_polls >= 0) options.stop = [&] { return polls >= stop_after_polls; };
+    options.interrupt = [&] { return ++polls > interrupt_after_polls; };
+    return bundle_adjust(K, keyframes, points, scene.observations, options);
+  };
+
+  std::vector<BaKeyframe> full_keyframes, early_keyframes, stopped_keyframes;
+  std::vector<Eigen::Vector3d> full_points, early_points, stopped_points;
+  const BundleAdjustmentResult full = solve(1000, -1, full_keyframes, full_points);
+  ASSERT_TRUE(full.ok) << full.failure;
+  EXPECT_FALSE(full.interrupted);
+
+  // One iteration of the robust stage, then the interrupt: kept, second stage skipped.
+  const BundleAdjustmentResult early = solve(1, -1, early_keyframes, early_points);
+  ASSERT_TRUE(early.ok) << early.failure;
+  EXPECT_TRUE(early.interrupted);
+  EXPECT_FALSE(early.cancelled);
+  ASSERT_EQ(early.outlier.size(), scene.observations.size());
+  const double translation_early = mean_translation_error(early_keyframes, scene);
+  const double translation_full = mean_translation_error(full_keyframes, scene);
+  EXPECT_LT(translation_early, 0.5 * translation_before) << "full solve " << translation_full;
+  // Not the whole solve: the full one goes on from there (it ends within noise of the truth).
+  double pose_gap = 0;
+  for (std::size_t k = 0; k < early_keyframes.size(); ++k)
+    pose_gap = std::max(pose_gap, (early_keyframes[k].T_cam_world.translation() -
+                                   full_keyframes[k].T_cam_world.translation()).norm());
+  EXPECT_GT(pose_gap, 1e-3);
+  // Seed 36: 4.7 cm before, 1.3 cm after one iteration, 0.42 cm after the whole solve.
+  EXPECT_LT(translation_full, 0.5 * translation_early);
+  EXPECT_LT(early.final_cost, early.initial_cost);
+  EXPECT_EQ(early_keyframes[0].T_cam_world.matrix(), scene.T_cam_world_gt[0].matrix());
+
+  // The stop wins over the interrupt and changes nothing.
+  const BundleAdjustmentResult stopped = solve(2, 1, stopped_keyframes, stopped_points);
+  EXPECT_FALSE(stopped.ok);
+  EXPECT_TRUE(stopped.cancelled);
+  EXPECT_FALSE(stopped.interrupted);
+  for (std::size_t k = 0; k < stopped_keyframes.size(); ++k)
+    EXPECT_EQ(stopped_keyframes[k].T_cam_world.matrix(), start_keyframes[k].T_cam_world.matrix());
+  EXPECT_EQ(stopped_points, start_points);
+}
 
 TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
   const PinholeK K = test::test_camera();

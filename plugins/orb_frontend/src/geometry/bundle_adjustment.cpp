@@ -16,19 +16,31 @@
 namespace orbeez::orb {
 namespace {
 
-// Ends a solve when the caller's stop predicate turns true (shutdown).
+// Polls the caller's predicates after every Ceres iteration. `stop` (shutdown) aborts: the
+// solve reports cancelled and its inputs are restored. `interrupt` (ORB-SLAM2's abort-BA flag:
+// a new keyframe waits) ends the solve at the current iterate, which Ceres writes back
+// (SOLVER_TERMINATE_SUCCESSFULLY), so the iterations done so far are kept.
 class StopCallback final : public ceres::IterationCallback {
  public:
-  explicit StopCallback(const std::function<bool()>& stop) : stop_(stop) {}
+  StopCallback(const std::function<bool()>& stop, const std::function<bool()>& interrupt)
+      : stop_(stop), interrupt_(interrupt) {}
   ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
-    if (!stop_ || !stop_()) return ceres::SOLVER_CONTINUE;
-    stopped = true;
-    return ceres::SOLVER_ABORT;
+    if (stop_ && stop_()) {
+      stopped = true;
+      return ceres::SOLVER_ABORT;
+    }
+    if (interrupt_ && interrupt_()) {
+      interrupted = true;
+      return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    }
+    return ceres::SOLVER_CONTINUE;
   }
   bool stopped = false;
+  bool interrupted = false;
 
  private:
   const std::function<bool()>& stop_;
+  const std::function<bool()>& interrupt_;
 };
 
 struct BaTerm {
@@ -167,7 +179,7 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
   const auto start = std::chrono::steady_clock::now();
 
   // One stage: the observations not excluded, robust or not. Returns Ceres' verdict.
-  StopCallback stop_callback(options.stop);
+  StopCallback stop_callback(options.stop, options.interrupt);
   auto solve = [&](const std::vector<char>& excluded, bool robust, int iterations) {
     ceres::Problem::Options problem_options;
     problem_options.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
@@ -215,7 +227,7 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     solver_options.minimizer_progress_to_stdout = false;
     const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     solver_options.max_solver_time_in_seconds = std::max(1e-3, options.max_seconds - elapsed);
-    if (options.stop) solver_options.callbacks.push_back(&stop_callback);
+    if (options.stop || options.interrupt) solver_options.callbacks.push_back(&stop_callback);
     ceres::Solver::Summary summary;
     ceres::Solve(solver_options, &problem, &summary);
     return summary.IsSolutionUsable() || stop_callback.stopped;
@@ -248,13 +260,18 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
   }
   // Stage 2: chi-square outliers out, plain least squares on the rest.
   classify(outlier);
-  const bool plain_ok = solve(outlier, false, options.iterations);
-  if (cancelled()) return result;
-  if (!plain_ok) {
-    result.failure = "Ceres found no usable solution after outlier removal";
-    return result;
+  // Interrupted in the robust stage: ORB-SLAM2 skips the second one (bDoMore = false) and keeps
+  // the robust estimate with its chi-square outliers.
+  if (!stop_callback.interrupted) {
+    const bool plain_ok = solve(outlier, false, options.iterations);
+    if (cancelled()) return result;
+    if (!plain_ok) {
+      result.failure = "Ceres found no usable solution after outlier removal";
+      return result;
+    }
+    classify(outlier);
   }
-  classify(outlier);
+  result.interrupted = stop_callback.interrupted;
 
   // A point with no inlier left is restored: nothing trustworthy moved it.
   std::vector<char> has_inlier(points.size(), 0);

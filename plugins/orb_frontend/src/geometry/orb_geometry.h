@@ -177,6 +177,10 @@ struct BundleAdjustmentOptions {
   // Polled after every Ceres iteration (thread-safe predicate, e.g. the host's stop_requested):
   // true aborts the BA, which then reports `cancelled` and leaves its inputs as they were.
   std::function<bool()> stop;
+  // Polled likewise (thread-safe): true ends the solve early but keeps it, as ORB-SLAM2's local
+  // mapping does when a new keyframe arrives: the iterate reached so far is the result (ok, with
+  // `interrupted` set); interrupted in the robust stage, the second stage is skipped.
+  std::function<bool()> interrupt;
 };
 
 struct BundleAdjustmentResult {
@@ -187,6 +191,7 @@ struct BundleAdjustmentResult {
   std::vector<bool> outlier;       // per observation after the final chi-square test
   std::string failure;             // why ok is false (bad input or Ceres failure)
   bool cancelled = false;          // BundleAdjustmentOptions::stop ended it (ok is false)
+  bool interrupted = false;        // BundleAdjustmentOptions::interrupt ended it early (ok stays true)
 };
 
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust

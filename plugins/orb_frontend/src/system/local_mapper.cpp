@@ -420,7 +420,8 @@ LocalBaProblem LocalMapper::prepare_bundle_adjustment(int keyframe_id) const {
   return problem;
 }
 
-void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop) const {
+void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop,
+                        const std::function<bool()>& interrupt) const {
   if (problem.empty()) return;
   BundleAdjustmentOptions ba;
   ba.iterations = options_.ba_iterations;
@@ -429,6 +430,7 @@ void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::
   ba.threads = options_.threads;
   ba.max_seconds = max_seconds;
   ba.stop = stop;
+  ba.interrupt = interrupt;
   problem.result =
       bundle_adjust(calibration_.K, problem.keyframes, problem.points, problem.observations, ba, problem.relative);
 }

@@ -69,7 +69,9 @@ class LocalMapper {
   // keyframe_id < 0 over every keyframe (first fixed).
   LocalBaProblem prepare_bundle_adjustment(int keyframe_id) const;
   // `stop` (optional, polled per Ceres iteration) cancels it: problem.result.cancelled, not ok.
-  void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {}) const;
+  // `interrupt` (optional, likewise) ends it early and keeps it (BundleAdjustmentOptions).
+  void solve(LocalBaProblem& problem, double max_seconds, const std::function<bool()>& stop = {},
+             const std::function<bool()>& interrupt = {}) const;
   // RGB-D with depth_alignment_neighbors > 0 (DepthEdgeJob): the new keyframe's depth against
   // the previous live keyframe's and its best covisible older ones'. prepare and apply with the
   // map mutex held, compute without; all on the mapping thread. The depth is back-projected with

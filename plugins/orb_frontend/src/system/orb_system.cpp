@@ -65,6 +65,7 @@ sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& c
   for (int id : out.new_keyframes) {
     result.output.keyframes.push_back(map_.keyframe(id).published);
     mapping_queue_.push_back(id);
+    keyframe_waiting_.store(true, std::memory_order_relaxed);
   }
   emit_points(out.new_points, result.output.sparse_points);
   return sdk::Status::ok();
@@ -99,11 +100,24 @@ void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendO
                              std::unique_lock<std::mutex>& lock) {
   LocalBaProblem problem = mapper_->prepare_bundle_adjustment(keyframe_id);
   if (!problem.empty()) ba_relative_terms_ += problem.relative.size();
+  // Only a local BA over a new keyframe's window yields to the next keyframe; the final BA
+  // (keyframe_id < 0) runs when tracking is over.
+  std::function<bool()> interrupt;
+  if (keyframe_id >= 0 && options_.ba_interrupt_on_keyframe) {
+    keyframe_waiting_.store(!mapping_queue_.empty(), std::memory_order_relaxed);
+    interrupt = [this] { return keyframe_waiting_.load(std::memory_order_relaxed); };
+  }
   lock.unlock();  // tracking goes on while the window is optimized
   const auto t0 = std::chrono::steady_clock::now();
-  mapper_->solve(problem, max_seconds, stop_);  // cancelled on shutdown: apply() then changes nothing
+  // Cancelled on shutdown: apply() then changes nothing. Interrupted: applied as far as it got.
+  mapper_->solve(problem, max_seconds, stop_, interrupt);
   last_local_ba_ms_ = ms_since(t0);
   lock.lock();
+  if (keyframe_id >= 0 && !problem.empty()) {
+    ++local_bas_;
+    local_ba_ms_ += last_local_ba_ms_;
+    if (problem.result.interrupted) ++local_bas_interrupted_;
+  }
   const std::vector<int> moved = mapper_->apply(problem);
   emit_corrections(moved, output.corrections);
 }
@@ -116,7 +130,10 @@ sdk::Status OrbSystem::background_step(sdk::FrontendOutput& output, bool& did_wo
   mapping_queue_.pop_front();
   did_work = true;
   std::vector<int> new_points;
+  const auto t0 = std::chrono::steady_clock::now();
   mapper_->process_keyframe(keyframe_id, new_points);
+  ++keyframes_mapped_;
+  keyframe_mapping_ms_ += ms_since(t0);
   DepthEdgeJob depth_job = mapper_->prepare_depth_edges(keyframe_id);
   if (!depth_job.empty()) {
     lock.unlock();  // tracking goes on while the depth maps are aligned (a few ms each)
@@ -186,6 +203,12 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.memory_bytes = map_.memory_bytes() + (loop_closer_ ? loop_closer_->index().memory_bytes() : 0);
   // Threads feature extraction splits the pyramid over (at most the host's budget; plugin.cpp).
   s.extra.emplace_back("feature_threads", static_cast<double>(options_.orb.threads));
+  // Where local mapping's time goes (realtime runs: whether it keeps up with tracking).
+  s.extra.emplace_back("keyframe_mapping_ms_mean",
+                       keyframes_mapped_ > 0 ? keyframe_mapping_ms_ / static_cast<double>(keyframes_mapped_) : 0.0);
+  s.extra.emplace_back("local_ba_count", static_cast<double>(local_bas_));
+  s.extra.emplace_back("local_ba_ms_mean", local_bas_ > 0 ? local_ba_ms_ / static_cast<double>(local_bas_) : 0.0);
+  s.extra.emplace_back("local_ba_interrupted", static_cast<double>(local_bas_interrupted_));
   if (tracker_) {
     s.extra.emplace_back("keyframe_candidates_redundant", tracker_->redundant_candidates());
     if (options_.depth_alignment_neighbors > 0 && mapper_) {

@@ -4,6 +4,7 @@
 // (background_step); the local BA solves outside the lock on a copy of its window.
 #pragma once
 
+#include <atomic>
 #include <deque>
 #include <functional>
 #include <memory>
@@ -78,6 +79,10 @@ class OrbSystem {
   std::uint64_t last_index_ = 0;
   Calibration calibration_;
 
+  // Set by track() when it queues a keyframe, cleared (under mutex_) as a local BA starts, read
+  // by that BA's solve without the lock (ba_interrupt_on_keyframe).
+  std::atomic<bool> keyframe_waiting_{false};
+
   mutable std::mutex mutex_;  // guards everything below
   SparseMap map_;
   std::deque<int> mapping_queue_;
@@ -86,6 +91,10 @@ class OrbSystem {
   std::unique_ptr<LoopCloser> loop_closer_;
   double last_extraction_ms_ = 0;
   double last_local_ba_ms_ = 0;
+  // Local mapping's time (stats): keyframes processed and their culling / triangulation / fusion
+  // time, local BAs solved, their solve time, and how many a queued keyframe interrupted.
+  std::uint64_t keyframes_mapped_ = 0, local_bas_ = 0, local_bas_interrupted_ = 0;
+  double keyframe_mapping_ms_ = 0, local_ba_ms_ = 0;
   std::uint64_t ba_relative_terms_ = 0;  // dense depth terms handed to local BAs and the final BA (stat)
 };
 

@@ -77,6 +77,13 @@ struct SystemOptions {
   int triangulation_neighbors_rgbd = 10;
   int ba_iterations = 10;
   double ba_max_seconds = 0.5;
+  // ORB-SLAM2's abort-BA flag (LocalMapping::InsertKeyFrame sets mbAbortBA): a keyframe queued
+  // for local mapping ends the running local BA at its next iteration, keeping what it reached,
+  // so the new keyframe is processed (and the next one accepted) sooner. Only in realtime runs
+  // does a keyframe arrive during a BA; sequential runs drain the queue first and are unchanged.
+  // Off: measured on 7-Scenes realtime (README "Local BA interrupted by a new keyframe") it
+  // doubles the monocular keyframes and the ATE with them (3.3 -> 7-14 cm); RGB-D unchanged.
+  bool ba_interrupt_on_keyframe = false;
   double chi2_mono = 5.991;   // 2 DOF 95% (Huber width sqrt of it)
   double chi2_depth = 7.815;  // 3 DOF 95%
   // RGB-D dense depth alignment (orb_geometry.h "dense depth alignment"; README "Dense depth
