@@ -45,6 +45,9 @@ endif()
 # Tests that load plugins or run the CLI need them built first.
 if(TARGET test_registry)
   add_dependencies(test_registry test_fixture_plugins replay_frontend points_map)
+  if(TARGET tsdf_map)
+    add_dependencies(test_registry tsdf_map)  # map_contract_test
+  endif()
 endif()
 if(TARGET test_integration)
   add_dependencies(test_integration orbeez replay_frontend points_map test_fixture_plugins)

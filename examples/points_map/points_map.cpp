@@ -4,7 +4,9 @@
 //
 // Pose corrections are honoured exactly: each keyframe's points are kept in its camera frame, so
 // a correction only changes the keyframe's pose and the voxel cloud is rebuilt from all
-// keyframes on the next step.
+// keyframes on the next step. A correction may name a keyframe not integrated yet: it waits with
+// it. render, export_points, save and stats show everything received so far, stepped or not
+// (catch_up): a realtime run's last keyframes can arrive after the last step.
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -25,6 +27,12 @@ struct StoredKeyframe {
   std::uint64_t id;
   SE3 T_world_cam;
   std::vector<CameraPoint> points;
+};
+
+// A keyframe received and not integrated yet, at its latest pose (corrections may come first).
+struct PendingKeyframe {
+  KeyframePtr keyframe;
+  SE3 T_world_cam;
 };
 
 struct VoxelSum {
@@ -51,16 +59,21 @@ class PointsMap : public Map {
       warned_no_depth_ = true;
       return Status::ok();
     }
-    pending_.push_back(keyframe);
+    pending_.push_back({keyframe, keyframe->T_world_cam});
     return Status::ok();
   }
 
   Status apply_corrections(const std::vector<PoseCorrection>& corrections) override {
     for (const auto& c : corrections) {
       auto it = index_.find(c.keyframe_id);
-      if (it == index_.end()) continue;
-      keyframes_[it->second].T_world_cam = c.T_world_cam;
-      dirty_ = true;
+      if (it != index_.end()) {
+        keyframes_[it->second].T_world_cam = c.T_world_cam;
+        dirty_ = true;
+        continue;
+      }
+      // Not integrated yet: it integrates at the corrected pose.
+      for (PendingKeyframe& k : pending_)
+        if (k.keyframe->id == c.keyframe_id) k.T_world_cam = c.T_world_cam;
     }
     return Status::ok();
   }
@@ -70,7 +83,7 @@ class PointsMap : public Map {
     result = StepResult{};
     const std::uint64_t limit = budget.iterations ? budget.iterations : ~0ull;
     while (!pending_.empty() && result.iterations < limit && !host_->stop_requested()) {
-      integrate(*pending_.front());
+      integrate(pending_.front());
       pending_.erase(pending_.begin());
       ++result.iterations;
     }
@@ -84,6 +97,7 @@ class PointsMap : public Map {
   Status render(const RenderRequest& request, RenderResult& result) override {
     const Camera& cam = request.camera;
     if (!cam.valid()) return Status::invalid_argument("points_map: render camera has no size/focal length");
+    catch_up();
     result.color = FloatImage(cam.width, cam.height, 3, 0.0f);
     result.depth = DepthImage(cam.width, cam.height, 1, 0.0f);
     result.opacity = FloatImage(cam.width, cam.height, 1, 0.0f);
@@ -114,6 +128,7 @@ class PointsMap : public Map {
   }
 
   Status export_points(PointCloud& cloud) override {
+    catch_up();
     cloud = PointCloud{};
     for (const auto& [key, voxel] : voxels_) {
       cloud.positions.push_back((voxel.position_sum / voxel.count).cast<float>());
@@ -170,7 +185,7 @@ class PointsMap : public Map {
   }
 
   Status stats(MapStats& stats) const override {
-    stats.keyframes = keyframes_.size();
+    stats.keyframes = keyframes_.size() + pending_.size();  // held: integrated or waiting
     stats.iterations = iterations_;
     stats.loss = std::nan("");
     std::uint64_t points = 0;
@@ -196,8 +211,9 @@ class PointsMap : public Map {
     ++v.count;
   }
 
-  void integrate(const Keyframe& keyframe) {
-    StoredKeyframe stored{keyframe.id, keyframe.T_world_cam, {}};
+  void integrate(const PendingKeyframe& pending) {
+    const Keyframe& keyframe = *pending.keyframe;
+    StoredKeyframe stored{keyframe.id, pending.T_world_cam, {}};
     const int step = std::max(1, pixel_stride_);
     for (int v = 0; v < keyframe.depth.height(); v += step) {
       for (int u = 0; u < keyframe.depth.width(); u += step) {
@@ -212,6 +228,14 @@ class PointsMap : public Map {
     }
     index_[keyframe.id] = keyframes_.size();
     keyframes_.push_back(std::move(stored));
+  }
+
+  // What step() has not done yet, all of it: the waiting keyframes, then the rebuild a
+  // correction asked for.
+  void catch_up() {
+    for (const PendingKeyframe& k : pending_) integrate(k);
+    pending_.clear();
+    if (dirty_) rebuild();
   }
 
   void rebuild() {
@@ -230,7 +254,7 @@ class PointsMap : public Map {
   bool warned_no_depth_ = false;
   bool dirty_ = false;
   std::uint64_t iterations_ = 0;
-  std::vector<KeyframePtr> pending_;
+  std::vector<PendingKeyframe> pending_;
   std::vector<StoredKeyframe> keyframes_;
   std::unordered_map<std::uint64_t, std::size_t> index_;
   std::vector<CameraPoint> loaded_;  // points read by load(), in world coordinates
