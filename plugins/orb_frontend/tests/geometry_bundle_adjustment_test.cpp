@@ -189,6 +189,33 @@ TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresThe
   EXPECT_EQ(stopped_points, start_points);
 }
 
+// The linear solver is a speed choice only: the dense and the sparse Schur complement reach the
+// same window.
+TEST(GeometryBundleAdjustment, DenseAndSparseSchurGiveTheSameSolution) {
+  const PinholeK K = test::test_camera();
+  test::SceneRng rng(37);
+  const BaScene scene = make_scene(rng, 10, 300, 0.05, false);
+  std::vector<BaKeyframe> start_keyframes;
+  std::vector<Eigen::Vector3d> start_points;
+  perturbed_window(rng, scene, start_keyframes, start_points);
+  std::vector<BaKeyframe> dense_keyframes = start_keyframes, sparse_keyframes = start_keyframes;
+  std::vector<Eigen::Vector3d> dense_points = start_points, sparse_points = start_points;
+  BundleAdjustmentOptions options;
+  options.max_seconds = 10;
+  const BundleAdjustmentResult dense = bundle_adjust(K, dense_keyframes, dense_points, scene.observations, options);
+  options.dense_schur_max_poses = 0;
+  const BundleAdjustmentResult sparse =
+      bundle_adjust(K, sparse_keyframes, sparse_points, scene.observations, options);
+  ASSERT_TRUE(dense.ok && sparse.ok) << dense.failure << sparse.failure;
+  EXPECT_LT(mean_translation_error(dense_keyframes, scene), 0.01);
+  for (std::size_t k = 0; k < dense_keyframes.size(); ++k) {
+    EXPECT_LT((dense_keyframes[k].T_cam_world.translation() - sparse_keyframes[k].T_cam_world.translation()).norm(),
+              1e-6);
+    EXPECT_LT(test::rotation_error_deg(dense_keyframes[k].T_cam_world, sparse_keyframes[k].T_cam_world), 1e-5);
+  }
+  EXPECT_EQ(dense.outlier, sparse.outlier);
+}
+
 TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(33);

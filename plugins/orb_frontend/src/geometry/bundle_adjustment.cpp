@@ -218,9 +218,12 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     }
     if (problem.NumResidualBlocks() == 0) return true;
     ceres::Solver::Options solver_options;
-    // Points are eliminated first (Ceres finds the independent set); the reduced camera system
-    // of a local window (tens of keyframes) is small and dense, larger windows go sparse.
-    solver_options.linear_solver_type = free_poses <= 40 ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
+    // Points are eliminated first (Ceres finds the independent set). The reduced camera system
+    // of a BA window is nearly dense (the window is a covisibility neighbourhood), so a dense
+    // Cholesky beats the sparse one's per-solve ordering and block bookkeeping up to a few hundred
+    // poses (BundleAdjustmentOptions::dense_schur_max_poses; same solution either way).
+    solver_options.linear_solver_type =
+        free_poses <= options.dense_schur_max_poses ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
     solver_options.max_num_iterations = iterations;
     solver_options.num_threads = options.threads;
     solver_options.logging_type = ceres::SILENT;

@@ -174,6 +174,11 @@ struct BundleAdjustmentOptions {
   double chi2_depth = 7.815;
   int threads = 1;
   double max_seconds = 0.5;     // wall-clock cap per solve; the mapper must keep up
+  // Dense Schur complement up to this many free poses, sparse beyond. Measured on 7-Scenes,
+  // sequential, `maps: []` (orb_frontend README "Local BA solver"): the limit at 40 (sparse for
+  // the larger monocular windows) against dense throughout gave the same ATE (3.171 cm), local
+  // BA 727 -> 465 ms a keyframe and the 302-pose final BA 3.34 -> 1.97 s.
+  int dense_schur_max_poses = 320;
   // Polled after every Ceres iteration (thread-safe predicate, e.g. the host's stop_requested):
   // true aborts the BA, which then reports `cancelled` and leaves its inputs as they were.
   std::function<bool()> stop;
