@@ -125,19 +125,22 @@ void bench_pnp(int repetitions) {
   std::printf("solve_pnp_ransac 300 matches 30%%  median %7.3f ms  (inliers %zu)\n", ms, inliers);
 }
 
-void bench_ba(int repetitions) {
+// A local BA window of `window` keyframes (two fixed) along a 0.15 m-a-keyframe path, each of
+// `point_count` points observed by every keyframe that sees it, solved with the dense and with
+// the sparse Schur complement on the same inputs (BundleAdjustmentOptions::dense_schur_max_poses;
+// the same solution, the ratio is the solver's).
+void bench_ba(int repetitions, int window, int point_count) {
   const PinholeK K = camera();
   Rng rng;
   std::vector<SE3> gt;
-  for (int k = 0; k < 10; ++k) {
-    gt.push_back(
-        SE3(rng.rotation(2 * kDeg), Eigen::Vector3d(0.15 * k, 0.1 * std::sin(k), 0.05 * k)).inverse());
+  for (int k = 0; k < window; ++k) {
+    gt.push_back(SE3(rng.rotation(2 * kDeg), Eigen::Vector3d(0.15 * k, 0.1 * std::sin(k), 0.05 * k)).inverse());
   }
   std::vector<Eigen::Vector3d> points_gt;
   std::vector<BaObservation> observations;
-  for (int p = 0; p < 1000; ++p) {
-    points_gt.push_back(point_in_view(rng, K, gt[5].inverse(), 3, 7));
-    for (int k = 0; k < 10; ++k) {
+  for (int p = 0; p < point_count; ++p) {
+    points_gt.push_back(point_in_view(rng, K, gt[(p * 7) % window].inverse(), 3, 7));
+    for (int k = 0; k < window; ++k) {
       const Eigen::Vector3d pc = gt[k] * points_gt.back();
       const Eigen::Vector2d uv = K.project(pc);
       if (pc.z() < 0.5 || uv.x() < 0 || uv.x() > 640 || uv.y() < 0 || uv.y() > 480) continue;
@@ -147,25 +150,32 @@ void bench_ba(int repetitions) {
   std::vector<BaKeyframe> keyframes;
   std::vector<Eigen::Vector3d> points;
   BundleAdjustmentResult result;
-  BundleAdjustmentOptions options;
-  options.max_seconds = 10;
-  const double ms = median_ms(
-      repetitions,
-      [&] {
-        keyframes.clear();
-        for (int k = 0; k < 10; ++k) {
-          const bool fixed = k < 2;
-          keyframes.push_back({fixed ? gt[k]
-                                     : SE3(rng.rotation(1 * kDeg) * gt[k].rotation(),
-                                           gt[k].translation() + 0.03 * rng.unit()),
-                               fixed});
-        }
-        points = points_gt;
-        for (Eigen::Vector3d& X : points) X += 0.03 * rng.unit();
-      },
-      [&] { result = bundle_adjust(K, keyframes, points, observations, options); });
-  std::printf("bundle_adjust 10 kf (2 fixed), %zu pts, %zu obs  median %7.3f ms  (cost %.0f -> %.0f)\n",
-              points.size(), observations.size(), ms, result.initial_cost, result.final_cost);
+  double ms[2] = {0, 0};
+  for (int sparse = 0; sparse < 2; ++sparse) {
+    BundleAdjustmentOptions options;
+    options.max_seconds = 60;
+    if (sparse) options.dense_schur_max_poses = 0;
+    Rng perturbation;  // the same start for both solvers
+    ms[sparse] = median_ms(
+        repetitions,
+        [&] {
+          keyframes.clear();
+          for (int k = 0; k < window; ++k) {
+            const bool fixed = k < 2;
+            keyframes.push_back({fixed ? gt[k]
+                                       : SE3(perturbation.rotation(1 * kDeg) * gt[k].rotation(),
+                                             gt[k].translation() + 0.03 * perturbation.unit()),
+                                 fixed});
+          }
+          points = points_gt;
+          for (Eigen::Vector3d& X : points) X += 0.03 * perturbation.unit();
+        },
+        [&] { result = bundle_adjust(K, keyframes, points, observations, options); });
+    std::printf("bundle_adjust %d kf (2 fixed), %zu pts, %zu obs, %s Schur  median %8.3f ms  (cost %.0f -> %.0f)\n",
+                window, points.size(), observations.size(), sparse ? "sparse" : "dense ", ms[sparse],
+                result.initial_cost, result.final_cost);
+  }
+  std::printf("  dense vs sparse: %.2fx\n", ms[1] / ms[0]);
 }
 
 // The Jacobians as relative_pose_residual computed them before the closed form: central
@@ -230,7 +240,11 @@ int main(int argc, char** argv) {
   bench_pose(repetitions, 1000, true);
   bench_two_view(std::max(1, repetitions / 5));
   bench_pnp(repetitions);
-  bench_ba(std::max(1, repetitions / 5));
+  bench_ba(std::max(1, repetitions / 5), 10, 1000);
+  bench_ba(std::max(1, repetitions / 10), 40, 3000);
+  bench_ba(std::max(1, repetitions / 20), 100, 5000);
+  bench_ba(std::max(1, repetitions / 40), 200, 10000);
+  bench_ba(std::max(1, repetitions / 40), 300, 15000);
   bench_relative_residual(repetitions);
   return 0;
 }
