@@ -5,8 +5,10 @@
 // Pose corrections are honoured exactly: each keyframe's points are kept in its camera frame, so
 // a correction only changes the keyframe's pose and the voxel cloud is rebuilt from all
 // keyframes on the next step. A correction may name a keyframe not integrated yet: it waits with
-// it. render, export_points, save and stats show everything received so far, stepped or not
-// (catch_up): a realtime run's last keyframes can arrive after the last step.
+// it. render, export_points and save show everything received so far, stepped or not
+// (catch_up, which ignores the step budget: the host asks for the whole map then); stats counts
+// the waiting keyframes as held, its voxel count is as of the last step or catch-up. A realtime
+// run's last keyframes can arrive after the last step.
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -234,6 +236,7 @@ class PointsMap : public Map {
   // correction asked for.
   void catch_up() {
     for (const PendingKeyframe& k : pending_) integrate(k);
+    iterations_ += pending_.size();  // the work step() would have counted
     pending_.clear();
     if (dirty_) rebuild();
   }

@@ -141,11 +141,13 @@ TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresThe
   perturbed_window(rng, scene, start_keyframes, start_points);
   const double translation_before = mean_translation_error(start_keyframes, scene);
 
+  int polls = 0;  // of the last solve
+  constexpr int kLateInterruptPolls = 7;  // obeyed at poll 8: the plain stage's first iteration
   auto solve = [&](int interrupt_after_polls, int stop_after_polls, std::vector<BaKeyframe>& keyframes,
                    std::vector<Eigen::Vector3d>& points) {
     keyframes = start_keyframes;
     points = start_points;
-    int polls = 0;
+    polls = 0;
     BundleAdjustmentOptions options;
     options.max_seconds = 10;
     if (stop_after_polls >= 0) options.stop = [&] { return polls >= stop_after_polls; };
@@ -158,6 +160,9 @@ TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresThe
   const BundleAdjustmentResult full = solve(1000, -1, full_keyframes, full_points);
   ASSERT_TRUE(full.ok) << full.failure;
   EXPECT_FALSE(full.interrupted);
+  const int full_polls = polls;
+  // Seed 36: the robust stage polls 6 times (initial evaluation + 5 iterations), the plain one 3.
+  ASSERT_GT(full_polls, kLateInterruptPolls + 1);
 
   // One iteration of the robust stage, then the interrupt: kept, second stage skipped.
   const BundleAdjustmentResult early = solve(1, -1, early_keyframes, early_points);
@@ -179,8 +184,34 @@ TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresThe
   EXPECT_LT(early.final_cost, early.initial_cost);
   EXPECT_EQ(early_keyframes[0].T_cam_world.matrix(), scene.T_cam_world_gt[0].matrix());
 
-  // The stop wins over the interrupt and changes nothing.
-  const BundleAdjustmentResult stopped = solve(2, 1, stopped_keyframes, stopped_points);
+  // An interrupt already raised at the start is obeyed after the first iteration, not at the
+  // initial evaluation (a stage ended there would classify outliers at the unoptimized state):
+  // the same one-iteration result.
+  std::vector<BaKeyframe> raised_keyframes;
+  std::vector<Eigen::Vector3d> raised_points;
+  const BundleAdjustmentResult raised = solve(0, -1, raised_keyframes, raised_points);
+  ASSERT_TRUE(raised.ok && raised.interrupted) << raised.failure;
+  for (std::size_t k = 0; k < raised_keyframes.size(); ++k)
+    EXPECT_EQ(raised_keyframes[k].T_cam_world.matrix(), early_keyframes[k].T_cam_world.matrix()) << k;
+  EXPECT_EQ(raised.outlier, early.outlier);
+
+  // Interrupted in the second stage: kept too. Against the solve interrupted at the robust
+  // stage's last iteration (poll 6), which skips the second stage, it has moved on.
+  std::vector<BaKeyframe> late_keyframes, robust_keyframes;
+  std::vector<Eigen::Vector3d> late_points, robust_points;
+  const BundleAdjustmentResult late = solve(kLateInterruptPolls, -1, late_keyframes, late_points);
+  const BundleAdjustmentResult robust = solve(5, -1, robust_keyframes, robust_points);
+  ASSERT_TRUE(late.ok && late.interrupted) << late.failure;
+  ASSERT_TRUE(robust.ok && robust.interrupted) << robust.failure;
+  EXPECT_LT(mean_translation_error(late_keyframes, scene), translation_early);
+  double stage_gap = 0;
+  for (std::size_t k = 0; k < late_keyframes.size(); ++k)
+    stage_gap = std::max(stage_gap, (late_keyframes[k].T_cam_world.translation() -
+                                     robust_keyframes[k].T_cam_world.translation()).norm());
+  EXPECT_GT(stage_gap, 1e-4);
+
+  // The stop wins over the interrupt and changes nothing: at poll 2 both are raised.
+  const BundleAdjustmentResult stopped = solve(1, 1, stopped_keyframes, stopped_points);
   EXPECT_FALSE(stopped.ok);
   EXPECT_TRUE(stopped.cancelled);
   EXPECT_FALSE(stopped.interrupted);
@@ -207,6 +238,8 @@ TEST(GeometryBundleAdjustment, DenseAndSparseSchurGiveTheSameSolution) {
   const BundleAdjustmentResult sparse =
       bundle_adjust(K, sparse_keyframes, sparse_points, scene.observations, options);
   ASSERT_TRUE(dense.ok && sparse.ok) << dense.failure << sparse.failure;
+  EXPECT_TRUE(dense.dense_schur);
+  EXPECT_FALSE(sparse.dense_schur);
   EXPECT_LT(mean_translation_error(dense_keyframes, scene), 0.01);
   for (std::size_t k = 0; k < dense_keyframes.size(); ++k) {
     EXPECT_LT((dense_keyframes[k].T_cam_world.translation() - sparse_keyframes[k].T_cam_world.translation()).norm(),

@@ -34,5 +34,39 @@ TEST(OrbSystemDeterminism, WallClockCapsDoNotCutSolvesInDeterministicRuns) {
   }
 }
 
+// ba_interrupt_on_keyframe acts only when a keyframe is queued while a local BA solves, which a
+// sequential run never lets happen (background_step drains the queue before the next frame):
+// the option on, the run is the same to the last bit, and the new stats say every local BA ran
+// to its end.
+TEST(OrbSystemDeterminism, BaInterruptNeverFiresInSequentialRuns) {
+  const CachedDataset dataset(*open_synthetic(sdk::SensorType::rgbd, 30, "sweep", 320, 240), true);
+  auto run = [&](const char* interrupt, sdk::FrontendStats& stats) {
+    TestHost host;
+    host.deterministic_run = true;
+    auto fe = make_frontend(host, {{"ba_interrupt_on_keyframe", interrupt}});
+    EXPECT_TRUE(fe);
+    if (!fe) return RunLog{};
+    RunLog log = run_sequential(*fe, dataset, dataset.size());
+    EXPECT_TRUE(fe->stats(stats).is_ok());
+    return log;
+  };
+  sdk::FrontendStats on_stats, off_stats;
+  const RunLog on = run("true", on_stats), off = run("false", off_stats);
+  auto stat = [](const sdk::FrontendStats& s, const std::string& key) {
+    for (const auto& [k, v] : s.extra)
+      if (k == key) return v;
+    ADD_FAILURE() << "no stat " << key;
+    return -1.0;
+  };
+  EXPECT_GE(stat(on_stats, "local_ba_count"), 2.0);  // 3 in these 30 frames
+  EXPECT_EQ(stat(on_stats, "local_ba_count"), stat(off_stats, "local_ba_count"));
+  EXPECT_EQ(stat(on_stats, "local_ba_interrupted"), 0.0);
+  EXPECT_GT(stat(on_stats, "local_ba_ms_mean"), 0.0);
+  ASSERT_EQ(on.trajectory.size(), off.trajectory.size());
+  for (std::size_t i = 0; i < on.trajectory.size(); ++i) {
+    EXPECT_EQ(on.trajectory[i].T_world_cam.translation(), off.trajectory[i].T_world_cam.translation()) << i;
+  }
+}
+
 }  // namespace
 }  // namespace orbeez::orb::test

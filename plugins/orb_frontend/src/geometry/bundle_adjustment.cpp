@@ -16,20 +16,23 @@
 namespace orbeez::orb {
 namespace {
 
-// Polls the caller's predicates after every Ceres iteration. `stop` (shutdown) aborts: the
-// solve reports cancelled and its inputs are restored. `interrupt` (ORB-SLAM2's abort-BA flag:
-// a new keyframe waits) ends the solve at the current iterate, which Ceres writes back
-// (SOLVER_TERMINATE_SUCCESSFULLY), so the iterations done so far are kept.
+// Polls the caller's predicates after Ceres' initial evaluation and after every iteration.
+// `stop` (shutdown) aborts: the solve reports cancelled and its inputs are restored.
+// `interrupt` (ORB-SLAM2's abort-BA flag: a new keyframe waits) ends the solve at the current
+// iterate, which Ceres writes back (SOLVER_TERMINATE_SUCCESSFULLY), so the iterations done so
+// far are kept. It takes effect from a stage's first iteration on, never at its initial
+// evaluation: a stage ended there would classify outliers at the unoptimized state.
 class StopCallback final : public ceres::IterationCallback {
  public:
   StopCallback(const std::function<bool()>& stop, const std::function<bool()>& interrupt)
       : stop_(stop), interrupt_(interrupt) {}
-  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& summary) override {
     if (stop_ && stop_()) {
       stopped = true;
       return ceres::SOLVER_ABORT;
     }
-    if (interrupt_ && interrupt_()) {
+    // Polled at iteration 0 too (the caller may count polls), but only obeyed after it.
+    if (interrupt_ && interrupt_() && summary.iteration > 0) {
       interrupted = true;
       return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
     }
@@ -224,6 +227,7 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     // poses (BundleAdjustmentOptions::dense_schur_max_poses; same solution either way).
     solver_options.linear_solver_type =
         free_poses <= options.dense_schur_max_poses ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
+    result.dense_schur = solver_options.linear_solver_type == ceres::DENSE_SCHUR;
     solver_options.max_num_iterations = iterations;
     solver_options.num_threads = options.threads;
     solver_options.logging_type = ceres::SILENT;

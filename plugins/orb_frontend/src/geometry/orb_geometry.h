@@ -184,7 +184,8 @@ struct BundleAdjustmentOptions {
   std::function<bool()> stop;
   // Polled likewise (thread-safe): true ends the solve early but keeps it, as ORB-SLAM2's local
   // mapping does when a new keyframe arrives: the iterate reached so far is the result (ok, with
-  // `interrupted` set); interrupted in the robust stage, the second stage is skipped.
+  // `interrupted` set); interrupted in the robust stage, the second stage is skipped. Obeyed
+  // only after a stage's first iteration, so an interrupted solve has moved at least once.
   std::function<bool()> interrupt;
 };
 
@@ -197,6 +198,7 @@ struct BundleAdjustmentResult {
   std::string failure;             // why ok is false (bad input or Ceres failure)
   bool cancelled = false;          // BundleAdjustmentOptions::stop ended it (ok is false)
   bool interrupted = false;        // BundleAdjustmentOptions::interrupt ended it early (ok stays true)
+  bool dense_schur = false;        // the last stage solved used the dense Schur complement
 };
 
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust

@@ -52,9 +52,10 @@ sdk::Status OrbSystem::track(const sdk::Frame& frame, const sdk::TrackContext& c
   const auto t0 = std::chrono::steady_clock::now();
   TrackFrame current;
   build_track_frame(frame, to_gray(frame.color), *extractor_, calibration_, rgbd_, options_, current);
-  last_extraction_ms_ = ms_since(t0);
+  const double extraction_ms = ms_since(t0);
 
   std::lock_guard<std::mutex> lock(mutex_);
+  last_extraction_ms_ = extraction_ms;
   TrackerOutput out;
   tracker_->track(current, frame, context.maps_busy, mapping_queue_.size(), out);
   result.state = out.state;
@@ -111,8 +112,9 @@ void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendO
   const auto t0 = std::chrono::steady_clock::now();
   // Cancelled on shutdown: apply() then changes nothing. Interrupted: applied as far as it got.
   mapper_->solve(problem, max_seconds, stop_, interrupt);
-  last_local_ba_ms_ = ms_since(t0);
+  const double solve_ms = ms_since(t0);
   lock.lock();
+  last_local_ba_ms_ = solve_ms;
   if (keyframe_id >= 0 && !problem.empty()) {
     ++local_bas_;
     local_ba_ms_ += last_local_ba_ms_;

@@ -50,8 +50,14 @@ class OrbSystem {
   // For tests and the benchmark: counters and timings of the last calls.
   std::size_t keyframe_count() const;
   std::size_t queued_keyframes() const;
-  double last_extraction_ms() const { return last_extraction_ms_; }
-  double last_local_ba_ms() const { return last_local_ba_ms_; }
+  double last_extraction_ms() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return last_extraction_ms_;
+  }
+  double last_local_ba_ms() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return last_local_ba_ms_;
+  }
   LoopStats loop_stats() const;
 
  private:

@@ -52,11 +52,12 @@ class Map : public Plugin {
   // New or updated landmarks (same landmark_id replaces).
   virtual Status add_sparse_points(const std::vector<SparsePoint>& points) { return Status::ok(); }
   // Train / integrate within the budget, then return: the host calls it again (the map keeps its
-  // own progress). With nothing to do, return promptly with result.idle = true. The host gives
-  // no step after the last input: in a realtime run the front end's last keyframes and
-  // corrections can arrive after the last step. So render, export_points, save and stats must
-  // show every keyframe, correction and sparse point received so far, stepped or not (a map
-  // that integrates in step() catches up first; a map that trains shows what it has learned).
+  // own progress). With nothing to do, return promptly with result.idle = true. The host may
+  // give no step after the last input: in a realtime run without train_after_s the front end's
+  // last keyframes and corrections can arrive after the last step. So render, export_points and
+  // save must show every keyframe, correction and sparse point received so far, stepped or not
+  // (a map that integrates in step() catches up first; a map that trains shows what it has
+  // learned), and MapStats::keyframes counts every keyframe held, integrated or waiting.
   virtual Status step(const StepBudget& budget, StepResult& result) = 0;
   // Renders colour, depth and opacity from any camera and pose (request.camera gives the size).
   virtual Status render(const RenderRequest& request, RenderResult& result) = 0;
