@@ -159,7 +159,7 @@ const ParamSpec kParams[] = {
      200},
     {"ba_iterations", ParamType::integer, "10", "local BA iterations per stage", 1, 1000},
     {"ba_max_seconds", ParamType::real, "0.5", "wall-clock cap of one local BA", 0.001, 600},
-    {"ba_interrupt_on_keyframe", ParamType::boolean, "false",
+    {"ba_interrupt_on_keyframe", ParamType::boolean, "true",
      "a keyframe queued for local mapping ends the running local BA early, keeping it (ORB-SLAM2)"},
     {"final_ba_seconds", ParamType::real, "2", "global BA at the end of the run (0 = none)", 0, 3600},
     {"chi2_mono", ParamType::real, "5.991", "chi-square outlier gate, 2 DOF (Huber width is its square root)", 0.1,

@@ -81,10 +81,9 @@ struct SystemOptions {
   // for local mapping ends the running local BA at its next iteration, keeping what it reached,
   // so the new keyframe is processed (and the next one accepted) sooner. Only in realtime runs
   // does a keyframe arrive during a BA; sequential runs drain the queue first and are unchanged.
-  // Off by default: measured on 7-Scenes realtime (README "Local BA interrupted by a new
-  // keyframe"), turning it on doubles the monocular keyframes and the ATE with them (3.3 -> 7-14
-  // cm); RGB-D unchanged.
-  bool ba_interrupt_on_keyframe = false;
+  // On, as ORB-SLAM2: measured on 7-Scenes realtime (README "Local BA interrupted by a new
+  // keyframe"), monocular 1.5x the keyframes and ATE 3.25-3.31 -> 3.20-3.23 cm; RGB-D unchanged.
+  bool ba_interrupt_on_keyframe = true;
   double chi2_mono = 5.991;   // 2 DOF 95% (Huber width sqrt of it)
   double chi2_depth = 7.815;  // 3 DOF 95%
   // RGB-D dense depth alignment (orb_geometry.h "dense depth alignment"; README "Dense depth
