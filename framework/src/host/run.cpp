@@ -913,15 +913,20 @@ class Pipeline {
       }
     }
     for (auto& m : maps_) {
-      check_status(m->map->save(m->dir), "map '" + m->name + "' save");
+      // The cloud before the snapshot: a map may reuse it in save (nerf_map's mesh is kept near
+      // its dense cloud). Both are attempted before either failure stops the run, so one failing
+      // does not lose the other.
       sdk::PointCloud dense;
-      const sdk::Status s = m->map->export_points(dense);
-      if (s.code() == sdk::StatusCode::unimplemented) continue;
-      check_status(s, "map '" + m->name + "' export_points");
-      write_ply(m->dir + "/dense.ply", dense);
-      if (first) write_ply(out + "/dense.ply", dense);
-      metrics["map_" + m->name + "_dense_points"] = dense.positions.size();
-      first = false;
+      const sdk::Status exported = m->map->export_points(dense);
+      const bool has_points = exported.code() != sdk::StatusCode::unimplemented;
+      if (has_points && exported.is_ok()) {
+        write_ply(m->dir + "/dense.ply", dense);
+        if (first) write_ply(out + "/dense.ply", dense);
+        metrics["map_" + m->name + "_dense_points"] = dense.positions.size();
+        first = false;
+      }
+      check_status(m->map->save(m->dir), "map '" + m->name + "' save");
+      if (has_points) check_status(exported, "map '" + m->name + "' export_points");
     }
   }
 

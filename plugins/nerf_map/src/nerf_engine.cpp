@@ -50,6 +50,7 @@ void NerfEngine::free_buffer(Buffer& buffer) {
 }
 
 void NerfEngine::release_all() {
+  invalidate_dense_cloud();
   for (Buffer* b : {&params_, &gradients_, &adam_m_, &adam_v_, &counters_, &images_, &frames_, &ray_origins_,
                     &ray_directions_, &target_rgba_, &target_depth_, &ray_frame_index_, &sample_positions_,
                     &sample_directions_, &sample_t_, &sample_dt_, &ray_ranges_, &sample_density_, &sample_rgb_,
@@ -128,6 +129,7 @@ std::vector<Eigen::Vector3d> NerfEngine::camera_centres() const {
 // Input
 
 Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
+  invalidate_dense_cloud();
   if (!keyframe) return Status::invalid_argument("nerf_map: add_keyframe got a null keyframe");
   const sdk::Keyframe& k = *keyframe;
   const std::string name = "nerf_map: keyframe " + std::to_string(k.id);
@@ -182,6 +184,7 @@ Status NerfEngine::add_keyframe(const sdk::KeyframePtr& keyframe) {
 }
 
 Status NerfEngine::apply_corrections(const std::vector<sdk::PoseCorrection>& corrections) {
+  invalidate_dense_cloud();
   for (const auto& c : corrections) {
     if (!finite_pose(c.T_world_cam)) {
       return Status::invalid_argument("nerf_map: pose correction for keyframe " + std::to_string(c.keyframe_id) +
@@ -200,6 +203,7 @@ Status NerfEngine::apply_corrections(const std::vector<sdk::PoseCorrection>& cor
 }
 
 Status NerfEngine::add_sparse_points(const std::vector<sdk::SparsePoint>& points) {
+  invalidate_dense_cloud();
   for (const auto& p : points) {
     if (!p.position_world.allFinite()) continue;  // a front end's failed triangulation: ignore
     const bool is_new = sparse_points_.count(p.landmark_id) == 0;
@@ -214,6 +218,7 @@ Status NerfEngine::add_sparse_points(const std::vector<sdk::SparsePoint>& points
 // Setup
 
 Status NerfEngine::initialize() {
+  invalidate_dense_cloud();
   if (initialized_) return Status::ok();
   std::vector<Eigen::Vector3d> points;
   points.reserve(sparse_points_.size());
@@ -578,6 +583,7 @@ float NerfEngine::learning_rate_at(std::uint64_t step) const {
 }
 
 Status NerfEngine::step(const sdk::StepBudget& budget, sdk::StepResult& result) {
+  invalidate_dense_cloud();
   result = sdk::StepResult{};
   result.loss = std::nan("");
   bool any_pixels = false;
@@ -1584,9 +1590,22 @@ Status NerfEngine::download_grid(std::vector<float>& density, std::vector<std::u
 // it (so the point sits on the surface, not at the cell centre), coloured by the field as seen
 // from the nearest keyframe, or nothing when the field's density there is below the occupancy
 // threshold (a cell the field no longer believes in).
-Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors) {
+// The host saves a map and then exports its cloud; save's mesh culling needs the same points. So
+// the last cloud is kept and handed out again while the generation it was made at holds (a cloud
+// without colours serves only calls without colours).
+Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors, std::vector<Eigen::Vector3f>* field_positions) {
   cloud = sdk::PointCloud{};
+  if (field_positions) field_positions->clear();
   if (!initialized_) return Status::ok();
+  if (dense_cache_.valid && dense_cache_.generation == generation_ && (dense_cache_.colors || !colors)) {
+    cloud.positions = dense_cache_.cloud.positions;
+    if (colors) cloud.colors = dense_cache_.cloud.colors;
+    if (field_positions) *field_positions = dense_cache_.field_positions;
+    return Status::ok();
+  }
+  dense_cache_ = DenseCloudCache{};
+  ++dense_cloud_passes_;
+  std::vector<Eigen::Vector3f> in_field;
   std::vector<std::uint32_t> counters;
   ORBEEZ_RETURN_IF_ERROR(download_counters(counters));
   const int R = grid_.resolution;
@@ -1672,6 +1691,7 @@ Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors) {
       }
       if (wmax <= sigma_threshold || wsum <= 0) continue;
       const Eigen::Vector3d world = world_to_field_.to_world(p / wsum);
+      in_field.push_back((p / wsum).cast<float>());
       cloud.positions.push_back(world.cast<float>());
       if (!colors) continue;
       color /= wsum;
@@ -1680,6 +1700,12 @@ Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors) {
       cloud.colors.push_back(c8);
     }
   }
+  dense_cache_.valid = true;
+  dense_cache_.colors = colors;
+  dense_cache_.generation = generation_;
+  dense_cache_.cloud = cloud;
+  if (field_positions) *field_positions = in_field;
+  dense_cache_.field_positions = std::move(in_field);
   return Status::ok();
 }
 
@@ -1716,10 +1742,10 @@ Status NerfEngine::export_mesh(sdk::TriangleMesh& mesh, IsoSurfaceStats* stats) 
   if (options_.mesh_cloud_subcells > 0 && !mesh.triangles.empty()) {
     // Only where the dense cloud is (its points in field coordinates, as the mesh is here).
     sdk::PointCloud cloud;
-    ORBEEZ_RETURN_IF_ERROR(dense_points(cloud, false));
-    for (Eigen::Vector3f& p : cloud.positions) p = world_to_field_.to_field(p.cast<double>()).cast<float>();
+    std::vector<Eigen::Vector3f> cloud_in_field;
+    ORBEEZ_RETURN_IF_ERROR(dense_points(cloud, false, &cloud_in_field));
     const double subcell = 1.0 / (grid_.resolution * std::max<std::uint32_t>(1, options_.export_subdivisions));
-    keep_triangles_near(cloud.positions, static_cast<float>(options_.mesh_cloud_subcells * subcell), mesh, normals);
+    keep_triangles_near(cloud_in_field, static_cast<float>(options_.mesh_cloud_subcells * subcell), mesh, normals);
   }
 
   // Vertex colours: the colour net looking along the inward normal.
@@ -1817,6 +1843,7 @@ Status NerfEngine::save(const std::string& dir) {
 }
 
 Status NerfEngine::load(const std::string& dir) {
+  invalidate_dense_cloud();
   Snapshot s;
   ORBEEZ_RETURN_IF_ERROR(read_snapshot(dir + "/" + kSnapshotFile, s));
   if (!same_shape(s.field, options_.field) || s.grid_resolution != options_.grid_resolution) {
@@ -2002,6 +2029,7 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
 }
 
 void NerfEngine::set_color_extrinsic(const Eigen::Vector3d& tau, const Eigen::Vector3d& phi) {
+  invalidate_dense_cloud();
   extrinsic_.set(tau, phi);
   frames_dirty_ = true;
 }

@@ -190,6 +190,9 @@ class NerfEngine {
   const WorldToField& world_to_field() const { return world_to_field_; }
   BoundsSource bounds_source() const { return bounds_source_; }
   std::uint64_t training_steps() const { return steps_; }
+  // How many times dense_points evaluated the field (export_points and save's mesh share a pass
+  // when nothing changed in between).
+  std::uint64_t dense_cloud_passes() const { return dense_cloud_passes_; }
   std::uint32_t rays_per_step() const { return static_cast<std::uint32_t>(rays_per_step_); }
   double last_samples_per_step() const { return last_samples_; }
   // RayFrames currently in the training buffer (as uploaded), in buffer order.
@@ -213,7 +216,23 @@ class NerfEngine {
 
  private:
   // export_points' cloud; without colours (the mesh's culling) it skips the colour net.
-  sdk::Status dense_points(sdk::PointCloud& cloud, bool colors);
+  // `field_positions` (optional) receives the same points in the field frame. The last cloud is
+  // kept (DenseCloudCache) and handed out again while nothing it depends on changed.
+  sdk::Status dense_points(sdk::PointCloud& cloud, bool colors, std::vector<Eigen::Vector3f>* field_positions = nullptr);
+  // Every input, step, load or test hook that can change what dense_points returns (the field,
+  // the occupancy grid and counters, the field frame, the keyframe poses that pick the colours'
+  // view directions) bumps this; the cache below is valid only for the generation it was made at.
+  void invalidate_dense_cloud() { ++generation_; }
+  struct DenseCloudCache {
+    bool valid = false;
+    bool colors = false;
+    std::uint64_t generation = 0;
+    sdk::PointCloud cloud;                       // world frame
+    std::vector<Eigen::Vector3f> field_positions;  // the same points in the field frame
+  };
+  std::uint64_t generation_ = 0;
+  DenseCloudCache dense_cache_;
+  std::uint64_t dense_cloud_passes_ = 0;  // field passes dense_points made (the cache's test)
   struct Record {
     std::uint64_t id = 0;
     sdk::KeyframePtr keyframe;  // null for keyframes restored from a snapshot without pixels

@@ -181,6 +181,7 @@ sdk::Status NerfEngine::set_pose_delta(std::uint64_t keyframe_id, const Eigen::V
     return sdk::Status::not_found("nerf_map: no keyframe " + std::to_string(keyframe_id) + " for a pose delta");
   refiner_.set_delta(it->second, tau, phi);
   frames_dirty_ = true;
+  invalidate_dense_cloud();
   return sdk::Status::ok();
 }
 

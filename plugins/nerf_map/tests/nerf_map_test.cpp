@@ -1351,6 +1351,77 @@ TEST(NerfMapBackend, PoseCorrectionsMoveTheTrainingRays) {
   EXPECT_EQ(engine.training_frames()[1].pixel_offset, 40u * 30u * 4u);
 }
 
+// The host exports a map's dense cloud and then saves it; save's mesh is culled to the same
+// cloud. One field pass serves both while nothing changed, and every change makes a new one.
+TEST(NerfMapBackend, DenseCloudIsComputedOncePerStateAndRecomputedAfterAnyChange) {
+  REQUIRE_GPU_CPU(b);
+  const PlaneScene scene;
+  NerfOptions o = tiny_options();
+  o.save_mesh = true;
+  NerfEngine engine(o, *b.backend);
+  ASSERT_TRUE(engine.add_sparse_points(scene.sparse_points()).is_ok());
+  const int n = 6;
+  for (int i = 0; i < n; ++i) ASSERT_TRUE(engine.add_keyframe(scene.keyframe(i, scene.pose(i, n))).is_ok());
+  StepResult r;
+  ASSERT_TRUE(engine.step(StepBudget{0, 120}, r).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), 0u);
+
+  PointCloud first, second;
+  ASSERT_TRUE(engine.export_points(first).is_ok());
+  ASSERT_GT(first.positions.size(), 20u);
+  ASSERT_EQ(first.colors.size(), first.positions.size());
+  EXPECT_EQ(engine.dense_cloud_passes(), 1u);
+  ASSERT_TRUE(engine.export_points(second).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), 1u);
+  EXPECT_EQ(second.positions, first.positions);
+  EXPECT_EQ(second.colors, first.colors);
+
+  // save() after export_points: the mesh's culling takes the kept cloud.
+  const std::string dir_a = temp_dir("cloud_cache_a");
+  ASSERT_TRUE(engine.save(dir_a).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), 1u);
+
+  // Each change below makes the next export evaluate the field again.
+  const auto changed = [&](const char* what) {
+    const std::uint64_t before = engine.dense_cloud_passes();
+    PointCloud c;
+    ASSERT_TRUE(engine.export_points(c).is_ok()) << what;
+    EXPECT_EQ(engine.dense_cloud_passes(), before + 1) << what;
+  };
+  ASSERT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+  changed("a training step");
+  ASSERT_TRUE(engine.apply_corrections({PoseCorrection{2, scene.pose(2, n)}}).is_ok());
+  changed("a pose correction");
+  ASSERT_TRUE(engine.add_keyframe(scene.keyframe(50, scene.pose(1, 2 * n))).is_ok());
+  changed("a keyframe");
+  ASSERT_TRUE(engine.add_sparse_points({SparsePoint{999, Eigen::Vector3d(0.05, 0.05, scene.plane_z), {{0, 0, 0}}, 2}}).is_ok());
+  changed("a sparse point");
+  ASSERT_TRUE(engine.set_pose_delta(3, Eigen::Vector3d(0.01, 0, 0), Eigen::Vector3d::Zero()).is_ok());
+  changed("a photometric pose delta");
+  engine.set_color_extrinsic(Eigen::Vector3d(0.01, 0, 0), Eigen::Vector3d::Zero());
+  changed("the colour extrinsic");
+  ASSERT_TRUE(engine.load(dir_a).is_ok());
+  changed("a load");
+
+  // save() alone takes a density-only pass (no colours); the export after it then needs the
+  // colours and evaluates again; a save after that reuses the coloured cloud. Both saves write the
+  // same mesh, byte for byte: the culling sees the same points either way.
+  ASSERT_TRUE(engine.step(StepBudget{0, 1}, r).is_ok());
+  const std::string dir_b = temp_dir("cloud_cache_b"), dir_c = temp_dir("cloud_cache_c");
+  const std::uint64_t before_save = engine.dense_cloud_passes();
+  ASSERT_TRUE(engine.save(dir_b).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), before_save + 1);
+  PointCloud coloured;
+  ASSERT_TRUE(engine.export_points(coloured).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), before_save + 2);
+  ASSERT_TRUE(engine.save(dir_c).is_ok());
+  EXPECT_EQ(engine.dense_cloud_passes(), before_save + 2);
+  const std::string mesh_b = read_bytes(dir_b + "/mesh.ply"), mesh_c = read_bytes(dir_c + "/mesh.ply");
+  EXPECT_GT(mesh_b.size(), 1000u);
+  EXPECT_EQ(mesh_b, mesh_c);
+  for (const std::string& d : {dir_a, dir_b, dir_c}) fs::remove_all(d);
+}
+
 // Trains the plane, then checks the render, the depth, the dense cloud and the snapshot.
 TEST(NerfMapBackend, PlaneTrainsRendersTriangulatesAndRoundTrips) {
   REQUIRE_GPU_CPU(b);
