@@ -150,13 +150,18 @@ void bench_ba(int repetitions, int window, int point_count) {
   std::vector<BaKeyframe> keyframes;
   std::vector<Eigen::Vector3d> points;
   BundleAdjustmentResult result;
-  double ms[2] = {0, 0};
-  for (int sparse = 0; sparse < 2; ++sparse) {
+  // 0: the native solver (BaSolver::native), 1: Ceres' dense Schur, 2: Ceres' sparse Schur, all
+  // from the same start; the native solution's largest pose difference to Ceres' dense one.
+  const char* names[3] = {"native      ", "Ceres dense ", "Ceres sparse"};
+  double ms[3] = {0, 0, 0};
+  std::vector<BaKeyframe> solution[3];
+  for (int solver = 0; solver < 3; ++solver) {
     BundleAdjustmentOptions options;
     options.max_seconds = 60;
-    if (sparse) options.dense_schur_max_poses = 0;
-    Rng perturbation;  // the same start for both solvers
-    ms[sparse] = median_ms(
+    options.solver = solver == 0 ? BaSolver::native : BaSolver::ceres;
+    if (solver == 2) options.dense_schur_max_poses = 0;
+    Rng perturbation;  // the same start for every solver
+    ms[solver] = median_ms(
         repetitions,
         [&] {
           keyframes.clear();
@@ -171,11 +176,19 @@ void bench_ba(int repetitions, int window, int point_count) {
           for (Eigen::Vector3d& X : points) X += 0.03 * perturbation.unit();
         },
         [&] { result = bundle_adjust(K, keyframes, points, observations, options); });
-    std::printf("bundle_adjust %d kf (2 fixed), %zu pts, %zu obs, %s Schur  median %8.3f ms  (cost %.0f -> %.0f)\n",
-                window, points.size(), observations.size(), sparse ? "sparse" : "dense ", ms[sparse],
-                result.initial_cost, result.final_cost);
+    solution[solver] = keyframes;
+    std::printf("bundle_adjust %d kf (2 fixed), %zu pts, %zu obs, %s median %8.3f ms  (cost %.0f -> %.0f)\n", window,
+                points.size(), observations.size(), names[solver], ms[solver], result.initial_cost,
+                result.final_cost);
   }
-  std::printf("  dense vs sparse: %.2fx\n", ms[1] / ms[0]);
+  double max_dt = 0;
+  for (int k = 0; k < window; ++k)
+    max_dt = std::max(max_dt, (solution[0][k].T_cam_world.inverse().translation() -
+                               solution[1][k].T_cam_world.inverse().translation())
+                                  .norm());
+  std::printf("  Ceres dense / native: %.2fx, Ceres sparse / native: %.2fx, Ceres dense / sparse: %.2fx; native vs "
+              "Ceres dense: camera centres within %.2e m\n",
+              ms[1] / ms[0], ms[2] / ms[0], ms[1] / ms[2], max_dt);
 }
 
 // The Jacobians as relative_pose_residual computed them before the closed form: central

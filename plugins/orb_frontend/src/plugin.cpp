@@ -44,6 +44,7 @@ class OrbFrontend : public Frontend {
     o.ba_iterations = static_cast<int>(params.get_int("ba_iterations"));
     o.ba_max_seconds = params.get_real("ba_max_seconds");
     o.ba_interrupt_on_keyframe = params.get_bool("ba_interrupt_on_keyframe");
+    o.ba_solver = params.get_string("ba_solver") == "ceres" ? orbeez::orb::BaSolver::ceres : orbeez::orb::BaSolver::native;
     o.final_ba_seconds = params.get_real("final_ba_seconds");
     o.chi2_mono = params.get_real("chi2_mono");
     o.chi2_depth = params.get_real("chi2_depth");
@@ -161,6 +162,9 @@ const ParamSpec kParams[] = {
     {"ba_max_seconds", ParamType::real, "0.5", "wall-clock cap of one local BA", 0.001, 600},
     {"ba_interrupt_on_keyframe", ParamType::boolean, "true",
      "a keyframe queued for local mapping ends the running local BA early, keeping it (ORB-SLAM2)"},
+    {"ba_solver", ParamType::string, "native",
+     "bundle adjustment solver: native (Levenberg-Marquardt on the dense reduced camera system) or ceres", 1, 0,
+     "native|ceres"},
     {"final_ba_seconds", ParamType::real, "2", "global BA at the end of the run (0 = none)", 0, 3600},
     {"chi2_mono", ParamType::real, "5.991", "chi-square outlier gate, 2 DOF (Huber width is its square root)", 0.1,
      1000},

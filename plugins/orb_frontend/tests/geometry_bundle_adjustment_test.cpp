@@ -85,7 +85,7 @@ void perturbed_window(test::SceneRng& rng, const BaScene& scene, std::vector<BaK
   for (Eigen::Vector3d& X : points) X += 0.05 * rng.unit_vector();
 }
 
-void run_convergence(bool depth) {
+void run_convergence(bool depth, BaSolver solver) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(depth ? 32 : 31);
   const BaScene scene = make_scene(rng, 10, 300, 0.05, depth);
@@ -96,6 +96,7 @@ void run_convergence(bool depth) {
   const double rotation_before = mean_rotation_error_deg(keyframes, scene);
 
   BundleAdjustmentOptions options;
+  options.solver = solver;
   options.max_seconds = 10;  // the cap is not under test; a slow CI machine must still converge
   const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, options);
   ASSERT_TRUE(result.ok) << result.failure;
@@ -123,16 +124,35 @@ void run_convergence(bool depth) {
   EXPECT_LT(false_alarms, static_cast<int>(scene.observations.size() / 50));
 }
 
-TEST(GeometryBundleAdjustment, MonocularWindowConvergesToGroundTruthAndFlagsOutliers) {
-  run_convergence(false);
+// Every behaviour below holds for both stage solvers (BaSolver): the native Schur-complement
+// Levenberg-Marquardt and Ceres.
+class BundleAdjustmentSolver : public ::testing::TestWithParam<BaSolver> {
+ protected:
+  BundleAdjustmentOptions options_for_solver() const {
+    BundleAdjustmentOptions options;
+    options.solver = GetParam();
+    return options;
+  }
+};
+
+INSTANTIATE_TEST_SUITE_P(GeometryBundleAdjustment, BundleAdjustmentSolver,
+                         ::testing::Values(BaSolver::native, BaSolver::ceres),
+                         [](const ::testing::TestParamInfo<BaSolver>& info) {
+                           return std::string(info.param == BaSolver::native ? "native" : "ceres");
+                         });
+
+TEST_P(BundleAdjustmentSolver, MonocularWindowConvergesToGroundTruthAndFlagsOutliers) {
+  run_convergence(false, GetParam());
 }
 
-TEST(GeometryBundleAdjustment, RgbdWindowConvergesToGroundTruthAndFlagsOutliers) { run_convergence(true); }
+TEST_P(BundleAdjustmentSolver, RgbdWindowConvergesToGroundTruthAndFlagsOutliers) {
+  run_convergence(true, GetParam());
+}
 
 // The interrupt (ORB-SLAM2's abort-BA flag, a new keyframe waiting) keeps the iterations done;
 // the stop (shutdown) restores the inputs. Polls are counted: Ceres calls back after its
 // initial evaluation and after every iteration.
-TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresTheInput) {
+TEST_P(BundleAdjustmentSolver, InterruptKeepsTheIterationsDoneAndStopRestoresTheInput) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(36);
   const BaScene scene = make_scene(rng, 10, 300, 0.05, false);
@@ -148,7 +168,7 @@ TEST(GeometryBundleAdjustment, InterruptKeepsTheIterationsDoneAndStopRestoresThe
     keyframes = start_keyframes;
     points = start_points;
     polls = 0;
-    BundleAdjustmentOptions options;
+    BundleAdjustmentOptions options = options_for_solver();
     options.max_seconds = 10;
     if (stop_after_polls >= 0) options.stop = [&] { return polls >= stop_after_polls; };
     options.interrupt = [&] { return ++polls > interrupt_after_polls; };
@@ -249,7 +269,73 @@ TEST(GeometryBundleAdjustment, DenseAndSparseSchurGiveTheSameSolution) {
   EXPECT_EQ(dense.outlier, sparse.outlier);
 }
 
-TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
+// The native solver takes the same steps as Ceres' (Levenberg-Marquardt on the reduced camera
+// system, Huber by IRLS, the same trust-region rule), so solved to convergence both land on the
+// same window and the same outliers: monocular and RGB-D observations, gross outliers, and
+// relative-pose terms (one between two free keyframes, one to a fixed keyframe).
+TEST(GeometryBundleAdjustment, NativeAndCeresSolversReachTheSameWindow) {
+  const PinholeK K = test::test_camera();
+  for (const bool depth : {false, true}) {
+    SCOPED_TRACE(depth ? "RGB-D" : "monocular");
+    test::SceneRng rng(depth ? 39 : 38);
+    const BaScene scene = make_scene(rng, 8, 250, 0.05, depth);
+    std::vector<BaKeyframe> start_keyframes;
+    std::vector<Eigen::Vector3d> start_points;
+    perturbed_window(rng, scene, start_keyframes, start_points);
+    std::vector<BaRelativePose> relative(2);
+    for (int t = 0; t < 2; ++t) {
+      relative[t].keyframe_a = t == 0 ? 3 : 1;
+      relative[t].keyframe_b = t == 0 ? 5 : 4;
+      relative[t].T_a_b = scene.T_cam_world_gt[relative[t].keyframe_a] * scene.T_cam_world_gt[relative[t].keyframe_b].inverse();
+      relative[t].sqrt_information = 30.0 * Eigen::Matrix<double, 6, 6>::Identity();
+    }
+    std::vector<BaKeyframe> keyframes[2] = {start_keyframes, start_keyframes};
+    std::vector<Eigen::Vector3d> points[2] = {start_points, start_points};
+    BundleAdjustmentResult result[2];
+    for (int which = 0; which < 2; ++which) {
+      BundleAdjustmentOptions options;
+      options.solver = which == 0 ? BaSolver::native : BaSolver::ceres;
+      options.iterations = 100;  // 50 robust + 100 plain: both run to convergence
+      options.max_seconds = 30;
+      result[which] = bundle_adjust(K, keyframes[which], points[which], scene.observations, options, relative);
+      ASSERT_TRUE(result[which].ok) << result[which].failure;
+      EXPECT_TRUE(result[which].dense_schur);
+    }
+    // Both stop where a step changes the cost by less than 1e-6 of it, so they agree to what
+    // that leaves (seeds 38/39: 2e-6 of the cost, 0.06 mm, 0.4 mm on the points).
+    EXPECT_LT(mean_translation_error(keyframes[0], scene), 0.01);
+    for (std::size_t k = 0; k < keyframes[0].size(); ++k) {
+      EXPECT_LT((keyframes[0][k].T_cam_world.inverse().translation() - keyframes[1][k].T_cam_world.inverse().translation()).norm(),
+                2e-4) << k;
+      EXPECT_LT(test::rotation_error_deg(keyframes[0][k].T_cam_world, keyframes[1][k].T_cam_world), 2e-3) << k;
+    }
+    double point_gap = 0;
+    for (std::size_t p = 0; p < points[0].size(); ++p) point_gap = std::max(point_gap, (points[0][p] - points[1][p]).norm());
+    EXPECT_LT(point_gap, 2e-3);
+    EXPECT_EQ(result[0].outlier, result[1].outlier);
+    EXPECT_NEAR(result[0].final_cost, result[1].final_cost, 2e-5 * result[1].final_cost);
+
+    // The steps themselves: with one robust and two plain iterations, the native solver gets as
+    // far as Ceres (a slip in the reduced camera system leaves a worse step, which the trust
+    // region still accepts but which gains less).
+    double short_cost[2] = {0, 0};
+    for (int which = 0; which < 2; ++which) {
+      std::vector<BaKeyframe> k_short = start_keyframes;
+      std::vector<Eigen::Vector3d> p_short = start_points;
+      BundleAdjustmentOptions options;
+      options.solver = which == 0 ? BaSolver::native : BaSolver::ceres;
+      options.iterations = 2;
+      options.max_seconds = 30;
+      const BundleAdjustmentResult r = bundle_adjust(K, k_short, p_short, scene.observations, options, relative);
+      ASSERT_TRUE(r.ok) << r.failure;
+      short_cost[which] = r.final_cost;
+    }
+    EXPECT_LT(short_cost[0], 1.02 * short_cost[1]) << "Ceres " << short_cost[1];
+    EXPECT_LT(short_cost[0], 1.2 * result[0].final_cost) << "converged " << result[0].final_cost;
+  }
+}
+
+TEST_P(BundleAdjustmentSolver, PointWithOnlyOutliersIsLeftWhereItWas) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(33);
   BaScene scene = make_scene(rng, 5, 80, 0.0, false);
@@ -264,7 +350,7 @@ TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
     o.pixel += sign * Eigen::Vector2d(50, -50);
     sign = -sign;
   }
-  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, options_for_solver());
   ASSERT_TRUE(result.ok) << result.failure;
   for (std::size_t i = 0; i < scene.observations.size(); ++i) {
     if (scene.observations[i].point == 0) {
@@ -276,7 +362,7 @@ TEST(GeometryBundleAdjustment, PointWithOnlyOutliersIsLeftWhereItWas) {
 
 // Every keyframe fixed: a points-only adjustment (structure refinement) moves each point to its
 // triangulation from the exact poses.
-TEST(GeometryBundleAdjustment, AllKeyframesFixedRefinesPointsOnly) {
+TEST_P(BundleAdjustmentSolver, AllKeyframesFixedRefinesPointsOnly) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(35);
   const BaScene scene = make_scene(rng, 6, 100, 0.0, false);
@@ -284,7 +370,7 @@ TEST(GeometryBundleAdjustment, AllKeyframesFixedRefinesPointsOnly) {
   for (const sdk::SE3& T : scene.T_cam_world_gt) keyframes.push_back({T, true});
   std::vector<Eigen::Vector3d> points = scene.points_gt;
   for (Eigen::Vector3d& X : points) X += 0.1 * rng.unit_vector();
-  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  const BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, options_for_solver());
   ASSERT_TRUE(result.ok) << result.failure;
   EXPECT_LT(result.final_cost, 0.01 * result.initial_cost);
   double error = 0;
@@ -296,7 +382,7 @@ TEST(GeometryBundleAdjustment, AllKeyframesFixedRefinesPointsOnly) {
   }
 }
 
-TEST(GeometryBundleAdjustment, BadInputRefusedWithReasonAndNothingChanged) {
+TEST_P(BundleAdjustmentSolver, BadInputRefusedWithReasonAndNothingChanged) {
   const PinholeK K = test::test_camera();
   test::SceneRng rng(34);
   BaScene scene = make_scene(rng, 3, 30, 0.0, false);
@@ -305,13 +391,13 @@ TEST(GeometryBundleAdjustment, BadInputRefusedWithReasonAndNothingChanged) {
   std::vector<Eigen::Vector3d> points = scene.points_gt;
   const auto keyframes_before = keyframes;
   scene.observations[5].point = 30;  // one past the end
-  BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  BundleAdjustmentResult result = bundle_adjust(K, keyframes, points, scene.observations, options_for_solver());
   EXPECT_FALSE(result.ok);
   EXPECT_NE(result.failure.find("out of range"), std::string::npos) << result.failure;
   EXPECT_EQ(keyframes[2].T_cam_world.matrix(), keyframes_before[2].T_cam_world.matrix());
   scene.observations[5].point = 3;
   scene.observations[7].inv_sigma2 = 0;
-  result = bundle_adjust(K, keyframes, points, scene.observations, {});
+  result = bundle_adjust(K, keyframes, points, scene.observations, options_for_solver());
   EXPECT_FALSE(result.ok);
   EXPECT_NE(result.failure.find("inv_sigma2"), std::string::npos) << result.failure;
 }

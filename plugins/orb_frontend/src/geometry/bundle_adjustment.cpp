@@ -131,6 +131,322 @@ double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObserva
   return cost;
 }
 
+
+// ---------------------------------------------------------------------------------------------
+// The native stage solver (BundleAdjustmentOptions::solver == native): Levenberg-Marquardt on
+// the reduced camera system, the same iteration Ceres' DENSE_SCHUR path makes, without its
+// general-problem bookkeeping (per-solve program and block-structure building, a mutex per cell
+// update). Per iteration, with r_i and J_i = [A_i (pose, 6 cols) | B_i (point, 3 cols)] of every
+// observation (IRLS-weighted by sqrt(rho') in the robust stage, which is what Ceres' corrector
+// does for Huber, whose rho'' <= 0):
+//   U_k = sum A^T A, V_p = sum B^T B, W_i = A_i^T B_i, g = J^T r, all damped by diag / radius;
+//   S = U - sum_p sum_{i,j in p} W_i V_p^-1 W_j^T,  S dx = -g_k + sum W V^-1 g_p  (dense LLT),
+//   dp = V_p^-1 (-g_p - sum_i W_i^T dx_k(i)).
+// Steps follow Ceres' LevenbergMarquardtStrategy: initial radius 1e4, ratio of actual to model
+// cost change > 1e-3 accepts (radius /= max(1/3, 1 - (2 rho - 1)^3)), else radius /= nu, nu *= 2;
+// a trial step that puts a point behind a camera is rejected. It stops at the iteration count,
+// the time cap, |cost change| / cost < 1e-6 or a step below 1e-8 of the parameters' size.
+// Relative-pose terms add their blocks to U and S directly. Single-threaded and deterministic.
+struct NativeStageOutcome {
+  bool usable = true;
+  int iterations = 0;  // iterations made (successful or not)
+};
+
+template <int kRows>
+struct ObservationLinearization {
+  Eigen::Matrix<double, kRows, 1> r;
+  Eigen::Matrix<double, kRows, 6> A;  // d r / d left tangent of the pose
+  Eigen::Matrix<double, kRows, 3> B;  // d r / d point
+};
+
+NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const std::vector<BaObservation>& observations,
+                                      const std::vector<int>& active, bool robust, int max_iterations,
+                                      const BundleAdjustmentOptions& options, const std::vector<BaKeyframe>& keyframes,
+                                      const std::vector<BaRelativePose>& relative,
+                                      std::vector<std::array<double, 7>>& poses, std::vector<Eigen::Vector3d>& points,
+                                      double seconds_left, StopCallback& callback) {
+  NativeStageOutcome outcome;
+  const auto start = std::chrono::steady_clock::now();
+  const double delta_mono = std::sqrt(options.chi2_mono), delta_depth = std::sqrt(options.chi2_depth);
+  // Free pose slots (fixed keyframes stay constant) and the points in the stage.
+  std::vector<int> slot(keyframes.size(), -1);
+  int free_poses = 0;
+  auto use_pose = [&](int k) {
+    if (!keyframes[static_cast<std::size_t>(k)].fixed && slot[static_cast<std::size_t>(k)] < 0)
+      slot[static_cast<std::size_t>(k)] = free_poses++;
+  };
+  for (int i : active) use_pose(observations[static_cast<std::size_t>(i)].keyframe);
+  for (const BaRelativePose& r : relative) {
+    use_pose(r.keyframe_a);
+    use_pose(r.keyframe_b);
+  }
+  std::vector<int> point_slot(points.size(), -1);
+  std::vector<int> stage_points;
+  for (int i : active) {
+    const int p = observations[static_cast<std::size_t>(i)].point;
+    if (point_slot[static_cast<std::size_t>(p)] < 0) {
+      point_slot[static_cast<std::size_t>(p)] = static_cast<int>(stage_points.size());
+      stage_points.push_back(p);
+    }
+  }
+  // Observations grouped by point (the Schur complement's per-point sums), as positions in `active`.
+  std::vector<std::vector<int>> by_point(stage_points.size());
+  for (std::size_t a = 0; a < active.size(); ++a) {
+    const int p = observations[static_cast<std::size_t>(active[a])].point;
+    by_point[static_cast<std::size_t>(point_slot[static_cast<std::size_t>(p)])].push_back(static_cast<int>(a));
+  }
+
+  // IRLS weight sqrt(rho'(s)) and rho(s) of the Huber kernel on s = chi2.
+  auto robustify = [&](const BaTerm& term, double chi2, double& rho) {
+    const double delta = term.mono ? delta_mono : delta_depth;
+    if (!robust || chi2 <= delta * delta) {
+      rho = chi2;
+      return 1.0;
+    }
+    const double root = std::sqrt(chi2);
+    rho = 2.0 * delta * root - delta * delta;
+    return std::sqrt(delta / root);
+  };
+  // 0.5 sum rho over the stage's observations plus the relative terms; +inf when a point is
+  // behind its camera or a term is not finite.
+  auto cost_at = [&](const std::vector<std::array<double, 7>>& x_poses, const std::vector<Eigen::Vector3d>& x_points) {
+    double cost = 0;
+    for (int i : active) {
+      const BaObservation& o = observations[static_cast<std::size_t>(i)];
+      const double chi2 = terms[static_cast<std::size_t>(i)].chi2(x_poses[static_cast<std::size_t>(o.keyframe)].data(),
+                                                                    x_points[static_cast<std::size_t>(o.point)].data());
+      if (!std::isfinite(chi2)) return std::numeric_limits<double>::infinity();
+      double rho = 0;
+      robustify(terms[static_cast<std::size_t>(i)], chi2, rho);
+      cost += 0.5 * rho;
+    }
+    for (const BaRelativePose& r : relative) {
+      Eigen::Matrix<double, 6, 1> e;
+      relative_pose_residual(detail::unpack_pose(x_poses[static_cast<std::size_t>(r.keyframe_a)].data()),
+                             detail::unpack_pose(x_poses[static_cast<std::size_t>(r.keyframe_b)].data()), r, e, nullptr,
+                             nullptr);
+      if (!e.allFinite()) return std::numeric_limits<double>::infinity();
+      cost += 0.5 * e.squaredNorm();
+    }
+    return cost;
+  };
+
+  const int np = static_cast<int>(stage_points.size());
+  const int n6 = 6 * free_poses;
+  Eigen::MatrixXd S(n6, n6);
+  Eigen::VectorXd g_pose(n6), b(n6), dx(n6), lm_pose(n6);
+  std::vector<Eigen::Matrix3d> V(static_cast<std::size_t>(np)), V_inv(static_cast<std::size_t>(np));
+  std::vector<Eigen::Vector3d> g_point(static_cast<std::size_t>(np)), lm_point(static_cast<std::size_t>(np)),
+      dp(static_cast<std::size_t>(np));
+  std::vector<Eigen::Matrix<double, 6, 3>> W(active.size());  // by position in `active`
+  std::vector<Eigen::Matrix<double, 6, 3>> Y;  // W_i V^-1 of one point's observations
+  std::vector<int> ks;                          // their pose slots (-1: fixed)
+
+  // Fills S with U (and the relative terms' pose-pose blocks), g, V and W at the current state.
+  auto linearize = [&]() {
+    S.setZero();
+    g_pose.setZero();
+    for (int q = 0; q < np; ++q) {
+      V[static_cast<std::size_t>(q)].setZero();
+      g_point[static_cast<std::size_t>(q)].setZero();
+    }
+    auto add = [&](std::size_t a, auto& lin, double weight) {
+      const BaObservation& o = observations[static_cast<std::size_t>(active[a])];
+      lin.r *= weight;
+      lin.A *= weight;
+      lin.B *= weight;
+      const int q = point_slot[static_cast<std::size_t>(o.point)];
+      V[static_cast<std::size_t>(q)].noalias() += lin.B.transpose() * lin.B;
+      g_point[static_cast<std::size_t>(q)].noalias() += lin.B.transpose() * lin.r;
+      const int k = slot[static_cast<std::size_t>(o.keyframe)];
+      if (k < 0) return;
+      S.block<6, 6>(6 * k, 6 * k).noalias() += lin.A.transpose() * lin.A;
+      g_pose.segment<6>(6 * k).noalias() += lin.A.transpose() * lin.r;
+      W[a].noalias() = lin.A.transpose() * lin.B;
+    };
+    for (std::size_t a = 0; a < active.size(); ++a) {
+      const int i = active[a];
+      const BaObservation& o = observations[static_cast<std::size_t>(i)];
+      const BaTerm& term = terms[static_cast<std::size_t>(i)];
+      double* params[2] = {poses[static_cast<std::size_t>(o.keyframe)].data(), points[static_cast<std::size_t>(o.point)].data()};
+      double rho = 0;
+      if (term.mono) {
+        ObservationLinearization<2> lin;
+        Eigen::Matrix<double, 2, 7, Eigen::RowMajor> J7;
+        Eigen::Matrix<double, 2, 3, Eigen::RowMajor> J3;
+        double* jac[2] = {J7.data(), J3.data()};
+        term.mono->Evaluate(params, lin.r.data(), jac);
+        lin.A = J7.leftCols<6>();
+        lin.B = J3;
+        add(a, lin, robustify(term, lin.r.squaredNorm(), rho));
+      } else {
+        ObservationLinearization<3> lin;
+        Eigen::Matrix<double, 3, 7, Eigen::RowMajor> J7;
+        Eigen::Matrix<double, 3, 3, Eigen::RowMajor> J3;
+        double* jac[2] = {J7.data(), J3.data()};
+        term.depth->Evaluate(params, lin.r.data(), jac);
+        lin.A = J7.leftCols<6>();
+        lin.B = J3;
+        add(a, lin, robustify(term, lin.r.squaredNorm(), rho));
+      }
+    }
+    for (const BaRelativePose& r : relative) {
+      Eigen::Matrix<double, 6, 1> e;
+      Eigen::Matrix<double, 6, 6> J_a, J_b;
+      relative_pose_residual(detail::unpack_pose(poses[static_cast<std::size_t>(r.keyframe_a)].data()),
+                             detail::unpack_pose(poses[static_cast<std::size_t>(r.keyframe_b)].data()), r, e, &J_a, &J_b);
+      const int a = slot[static_cast<std::size_t>(r.keyframe_a)], c = slot[static_cast<std::size_t>(r.keyframe_b)];
+      if (a >= 0) {
+        S.block<6, 6>(6 * a, 6 * a).noalias() += J_a.transpose() * J_a;
+        g_pose.segment<6>(6 * a).noalias() += J_a.transpose() * e;
+      }
+      if (c >= 0) {
+        S.block<6, 6>(6 * c, 6 * c).noalias() += J_b.transpose() * J_b;
+        g_pose.segment<6>(6 * c).noalias() += J_b.transpose() * e;
+      }
+      if (a >= 0 && c >= 0) {
+        S.block<6, 6>(6 * a, 6 * c).noalias() += J_a.transpose() * J_b;
+        S.block<6, 6>(6 * c, 6 * a).noalias() += J_b.transpose() * J_a;
+      }
+    }
+  };
+
+  double cost = cost_at(poses, points);
+  if (!std::isfinite(cost)) {
+    outcome.usable = false;
+    return outcome;
+  }
+  // Iteration 0: the initial evaluation (polled, as Ceres' callback is).
+  ceres::IterationSummary summary;
+  summary.iteration = 0;
+  if (callback(summary) != ceres::SOLVER_CONTINUE) return outcome;
+  double radius = 1e4, nu = 2.0;
+  bool relinearize = true;
+  Eigen::MatrixXd S_undamped;
+  std::vector<std::array<double, 7>> trial_poses;
+  std::vector<Eigen::Vector3d> trial_points;
+  for (int iteration = 1; iteration <= max_iterations; ++iteration) {
+    if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > seconds_left) break;
+    if (relinearize) {
+      linearize();
+      S_undamped = S;  // U with the relative blocks, before damping and elimination
+      relinearize = false;
+    } else {
+      S = S_undamped;
+    }
+    // Damping: diag(J^T J) / radius, the diagonal clamped to [1e-6, 1e32] as Ceres does.
+    for (int j = 0; j < n6; ++j) {
+      lm_pose(j) = std::clamp(S(j, j), 1e-6, 1e32) / radius;
+      S(j, j) += lm_pose(j);
+    }
+    b = -g_pose;
+    bool solvable = true;
+    for (int q = 0; q < np && solvable; ++q) {
+      Eigen::Matrix3d Vd = V[static_cast<std::size_t>(q)];
+      for (int j = 0; j < 3; ++j) {
+        lm_point[static_cast<std::size_t>(q)](j) = std::clamp(Vd(j, j), 1e-6, 1e32) / radius;
+        Vd(j, j) += lm_point[static_cast<std::size_t>(q)](j);
+      }
+      const Eigen::LLT<Eigen::Matrix3d> llt(Vd);
+      if (llt.info() != Eigen::Success) {
+        solvable = false;
+        break;
+      }
+      V_inv[static_cast<std::size_t>(q)] = llt.solve(Eigen::Matrix3d::Identity());
+      const std::vector<int>& obs = by_point[static_cast<std::size_t>(q)];
+      Y.clear();
+      ks.clear();
+      Y.clear();
+      for (int a : obs) {
+        const int k = slot[static_cast<std::size_t>(observations[static_cast<std::size_t>(active[static_cast<std::size_t>(a)])].keyframe)];
+        ks.push_back(k);
+        Y.push_back(k >= 0 ? Eigen::Matrix<double, 6, 3>(W[static_cast<std::size_t>(a)] * V_inv[static_cast<std::size_t>(q)])
+                           : Eigen::Matrix<double, 6, 3>::Zero());
+      }
+      for (std::size_t u = 0; u < obs.size(); ++u) {
+        const int ku = ks[u];
+        if (ku < 0) continue;
+        b.segment<6>(6 * ku).noalias() += Y[u] * g_point[static_cast<std::size_t>(q)];
+        for (std::size_t w = 0; w < obs.size(); ++w) {
+          const int kw = ks[w];
+          if (kw < ku) continue;  // upper triangle (fixed poses are -1); mirrored below
+          S.block<6, 6>(6 * ku, 6 * kw).noalias() -= Y[u] * W[static_cast<std::size_t>(obs[w])].transpose();
+        }
+      }
+    }
+    if (solvable && n6 > 0) {
+      // Two observations of one point in one keyframe (duplicate matches) land on the diagonal
+      // block twice, as they must; the strictly lower blocks were not written: mirror the upper.
+      S.triangularView<Eigen::StrictlyLower>() = S.transpose().triangularView<Eigen::StrictlyLower>();
+      const Eigen::LLT<Eigen::MatrixXd> llt(S);
+      solvable = llt.info() == Eigen::Success;
+      if (solvable) dx = llt.solve(b);
+      solvable = solvable && dx.allFinite();
+    }
+    outcome.iterations = iteration;
+    bool accepted = false;
+    if (solvable) {
+      double step_sq = dx.squaredNorm(), x_sq = 0;
+      for (int q = 0; q < np; ++q) {
+        Eigen::Vector3d rhs = -g_point[static_cast<std::size_t>(q)];
+        for (int a : by_point[static_cast<std::size_t>(q)]) {
+          const int k = slot[static_cast<std::size_t>(observations[static_cast<std::size_t>(active[static_cast<std::size_t>(a)])].keyframe)];
+          if (k >= 0) rhs.noalias() -= W[static_cast<std::size_t>(a)].transpose() * dx.segment<6>(6 * k);
+        }
+        dp[static_cast<std::size_t>(q)] = V_inv[static_cast<std::size_t>(q)] * rhs;
+        step_sq += dp[static_cast<std::size_t>(q)].squaredNorm();
+        x_sq += points[static_cast<std::size_t>(stage_points[static_cast<std::size_t>(q)])].squaredNorm();
+      }
+      for (std::size_t k = 0; k < keyframes.size(); ++k)
+        if (slot[k] >= 0) x_sq += Eigen::Map<const Eigen::Matrix<double, 7, 1>>(poses[k].data()).squaredNorm();
+      // The model's decrease for the damped step: 0.5 (-g^T d + d^T D d), D the damping added.
+      double model = 0;
+      for (int j = 0; j < n6; ++j) model += -g_pose(j) * dx(j) + lm_pose(j) * dx(j) * dx(j);
+      for (int q = 0; q < np; ++q)
+        for (int j = 0; j < 3; ++j)
+          model += -g_point[static_cast<std::size_t>(q)](j) * dp[static_cast<std::size_t>(q)](j) +
+                   lm_point[static_cast<std::size_t>(q)](j) * dp[static_cast<std::size_t>(q)](j) * dp[static_cast<std::size_t>(q)](j);
+      model *= 0.5;
+      if (std::sqrt(step_sq) <= 1e-8 * (std::sqrt(x_sq) + 1e-8)) break;  // parameter tolerance
+      trial_poses = poses;
+      trial_points = points;
+      for (std::size_t k = 0; k < keyframes.size(); ++k) {
+        if (slot[k] < 0) continue;
+        const Eigen::Matrix<double, 6, 1> xi = dx.segment<6>(6 * slot[k]);
+        detail::pack_pose(sdk::SE3::exp(xi) * detail::unpack_pose(poses[k].data()), trial_poses[k].data());
+      }
+      for (int q = 0; q < np; ++q)
+        trial_points[static_cast<std::size_t>(stage_points[static_cast<std::size_t>(q)])] += dp[static_cast<std::size_t>(q)];
+      const double trial_cost = cost_at(trial_poses, trial_points);
+      const double ratio = model > 0 ? (cost - trial_cost) / model : -1.0;
+      if (std::isfinite(trial_cost) && ratio > 1e-3) {
+        accepted = true;
+        const double change = cost - trial_cost;
+        poses.swap(trial_poses);
+        points.swap(trial_points);
+        cost = trial_cost;
+        radius = radius / std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * ratio - 1.0, 3));
+        radius = std::min(radius, 1e16);
+        nu = 2.0;
+        relinearize = true;
+        if (change <= 1e-6 * (cost + change)) {  // function tolerance (|change| / old cost)
+          summary.iteration = iteration;
+          (void)callback(summary);
+          break;
+        }
+      }
+    }
+    if (!accepted) {
+      radius /= nu;
+      nu *= 2.0;
+      if (radius < 1e-32) break;
+    }
+    summary.iteration = iteration;
+    if (callback(summary) != ceres::SOLVER_CONTINUE) break;
+  }
+  return outcome;
+}
+
 }  // namespace
 
 BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>& keyframes,
@@ -184,6 +500,31 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
   // One stage: the observations not excluded, robust or not. Returns Ceres' verdict.
   StopCallback stop_callback(options.stop, options.interrupt);
   auto solve = [&](const std::vector<char>& excluded, bool robust, int iterations) {
+    if (options.solver == BaSolver::native) {
+      // The stage's observations (a point behind its camera at the start has no residual) and
+      // its free poses; beyond dense_schur_max_poses the sparse Ceres path below takes over.
+      std::vector<int> active;
+      std::vector<char> free(keyframes.size(), 0);
+      for (std::size_t i = 0; i < observations.size(); ++i) {
+        if (excluded[i]) continue;
+        const BaObservation& o = observations[i];
+        if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
+        active.push_back(static_cast<int>(i));
+        free[static_cast<std::size_t>(o.keyframe)] = !keyframes[static_cast<std::size_t>(o.keyframe)].fixed;
+      }
+      for (const BaRelativePose& r : relative)
+        for (int k : {r.keyframe_a, r.keyframe_b}) free[static_cast<std::size_t>(k)] = !keyframes[static_cast<std::size_t>(k)].fixed;
+      const int free_poses = static_cast<int>(std::count(free.begin(), free.end(), 1));
+      if (free_poses <= options.dense_schur_max_poses) {
+        result.dense_schur = true;
+        if (active.empty() && relative.empty()) return true;
+        const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        const NativeStageOutcome outcome =
+            solve_stage_native(terms, observations, active, robust, iterations, options, keyframes, relative, poses,
+                               points, std::max(1e-3, options.max_seconds - elapsed), stop_callback);
+        return outcome.usable || stop_callback.stopped;
+      }
+    }
     ceres::Problem::Options problem_options;
     problem_options.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
     problem_options.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;

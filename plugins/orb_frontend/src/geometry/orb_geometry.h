@@ -168,8 +168,15 @@ struct BaRelativePose {
   Eigen::Matrix<double, 6, 6> sqrt_information = Eigen::Matrix<double, 6, 6>::Identity();
 };
 
+// Which solver runs a stage of bundle_adjust. `native`: Levenberg-Marquardt on the dense reduced
+// camera system written for this problem (bundle_adjustment.cpp), up to dense_schur_max_poses
+// free poses; `ceres`: Ceres' DENSE_SCHUR / SPARSE_SCHUR. Beyond the limit both take Ceres'
+// sparse Schur path.
+enum class BaSolver { native, ceres };
+
 struct BundleAdjustmentOptions {
   int iterations = 10;          // ORB-SLAM2: 5 robust + 10 after outlier removal
+  BaSolver solver = BaSolver::ceres;
   double chi2_mono = 5.991;
   double chi2_depth = 7.815;
   int threads = 1;

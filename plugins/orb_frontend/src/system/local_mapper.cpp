@@ -424,6 +424,7 @@ void LocalMapper::solve(LocalBaProblem& problem, double max_seconds, const std::
                         const std::function<bool()>& interrupt) const {
   if (problem.empty()) return;
   BundleAdjustmentOptions ba;
+  ba.solver = options_.ba_solver;
   ba.iterations = options_.ba_iterations;
   ba.chi2_mono = options_.chi2_mono;
   ba.chi2_depth = options_.chi2_depth;

@@ -84,6 +84,10 @@ struct SystemOptions {
   // On, as ORB-SLAM2: measured on 7-Scenes realtime (README "Local BA interrupted by a new
   // keyframe"), monocular 1.5x the keyframes and ATE 3.25-3.31 -> 3.20-3.23 cm; RGB-D unchanged.
   bool ba_interrupt_on_keyframe = true;
+  // Which solver runs every bundle adjustment (local, initial, global, final; orb_geometry.h
+  // BaSolver): native (Levenberg-Marquardt on the dense reduced camera system, up to 320 free
+  // poses) or ceres.
+  BaSolver ba_solver = BaSolver::native;
   double chi2_mono = 5.991;   // 2 DOF 95% (Huber width sqrt of it)
   double chi2_depth = 7.815;  // 3 DOF 95%
   // RGB-D dense depth alignment (orb_geometry.h "dense depth alignment"; README "Dense depth

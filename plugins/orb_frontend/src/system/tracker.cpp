@@ -297,6 +297,7 @@ bool Tracker::initialize_monocular(TrackFrame& frame, const sdk::Frame& images, 
       }
     }
     BundleAdjustmentOptions ba;
+    ba.solver = options_.ba_solver;
     ba.iterations = 20;
     ba.chi2_mono = options_.chi2_mono;
     ba.max_seconds = 2.0;
