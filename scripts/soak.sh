@@ -52,14 +52,18 @@ pid=$!
 echo "seconds,rss_mb" > "$out/rss.csv"
 start=$(date +%s)
 # Hard bound: twice the sequence's duration plus evaluation time, then SIGTERM (a run that has
-# not ended by then is a hang, and the run still writes what it has).
+# not ended by then is a hang, and the run still writes what it has). The run stops tracking (or
+# its evaluation) on the first signal, its evaluation on the second, and dies on the third, so
+# each further signal waits 120 s.
 deadline=$((start + minutes * 120 + 300))
+signals=0
 while kill -0 "$pid" 2> /dev/null; do
   rss_kb=$(awk '/VmRSS/ {print $2}' "/proc/$pid/status" 2> /dev/null || echo 0)
   echo "$(($(date +%s) - start)),$((rss_kb / 1024))" >> "$out/rss.csv"
-  if [ "$(date +%s)" -gt "$deadline" ]; then
-    echo "soak: run still going after the deadline: sending SIGTERM (this is a failure)"
+  if [ "$(date +%s)" -gt "$((deadline + 120 * signals))" ]; then
+    echo "soak: run still going after the deadline: sending SIGTERM $((signals + 1)) (this is a failure)"
     kill -TERM "$pid"
+    signals=$((signals + 1))
   fi
   sleep 10
 done

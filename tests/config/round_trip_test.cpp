@@ -52,7 +52,7 @@ pipeline: {mode: realtime, pace: max, keyframe_queue: 2, on_full: block, map_ste
            train_after_s: 1e-7, threads: 3}
 evaluation: {enabled: false, render_stride: 3, render_scale: 0.333333333333, align: none, save_renders: 1,
              holdout_every: 10, progress_at_s: [10, 30.5, 100], progress_frames: 3, geometry: false,
-             geometry_radius: 0.025, geometry_stride: 7, geometry_voxel: 0.0125}
+             geometry_radius: 0.025, geometry_stride: 7, geometry_max_frames: 40, geometry_voxel: 0.0125}
 output: {dir: "runs/with space", overwrite: false}
 log: {level: trace}
 )",
@@ -61,6 +61,7 @@ log: {level: trace}
   EXPECT_FALSE(c.evaluation.geometry);
   EXPECT_EQ(c.evaluation.geometry_radius, 0.025);
   EXPECT_EQ(c.evaluation.geometry_stride, 7u);
+  EXPECT_EQ(c.evaluation.geometry_max_frames, 40u);
   EXPECT_EQ(c.evaluation.geometry_voxel, 0.0125);
   const RunConfig again = round_trip(c);
   EXPECT_EQ(again, c) << to_yaml(c);

@@ -162,6 +162,23 @@ output: {dir: )" + dir + "/run}\n");
                           "sparse_cloud_accuracy_m", "sparse_cloud_precision", "sparse_cloud_recall"}) {
     EXPECT_NEAR(m2[key].get<double>(), m[key].get<double>(), 1e-4) << key;  // alignment from 9-decimal poses
   }
+  // evaluation.geometry_max_frames caps the reference's frames: 20 of the 60 (every 3rd), the
+  // same surface to within its sampling.
+  {
+    const std::string resolved = run + "/config.resolved.yaml";
+    std::ifstream in(resolved);
+    std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    in.close();
+    const std::string key = "geometry_max_frames: 1000";
+    ASSERT_NE(text.find(key), std::string::npos) << text;
+    text.replace(text.find(key), key.size(), "geometry_max_frames: 20");
+    std::ofstream(resolved) << text;
+    const CommandResult capped = orbeez("eval " + run);
+    ASSERT_EQ(capped.exit_code, 0) << capped.output;
+    const nlohmann::json m3 = read_json(run + "/metrics.json");
+    EXPECT_EQ(m3["geometry_reference_frames"].get<int>(), 20);
+    EXPECT_GT(m3["cloud_precision"].get<double>(), 0.99);
+  }
 }
 
 // The geometry metrics score a map in the estimate's frame: a run whose trajectory and dense

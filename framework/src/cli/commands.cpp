@@ -76,15 +76,23 @@ std::string fmt_number(const nlohmann::json& m, const std::string& key, int prec
 }  // namespace
 
 namespace {
-// Ctrl-C (SIGINT) or SIGTERM during `orbeez run`: the first stops tracking and still writes
-// results, a second one (default handler restored) ends the process. Signal handlers can only
-// reach process state, so these are the CLI's globals.
+// Ctrl-C (SIGINT) or SIGTERM during `orbeez run`: the first stops tracking (or, arriving during
+// the evaluation, the evaluation) and the results are still written; a second one ends an
+// evaluation the first did not reach; a third (default handler restored) ends the process.
+// Signal handlers can only reach process state, so these are the CLI's globals.
 std::atomic<bool> g_interrupt{false};
+std::atomic<bool> g_cancel_evaluation{false};
 std::atomic<int> g_signal{0};
+std::atomic<int> g_signals{0};
 extern "C" void on_sigint(int signal_number) {
-  g_interrupt = true;
   g_signal = signal_number;
-  std::signal(signal_number, SIG_DFL);
+  const int n = ++g_signals;
+  if (n == 1) {
+    g_interrupt = true;
+  } else {
+    g_cancel_evaluation = true;
+    std::signal(signal_number, SIG_DFL);
+  }
 }
 }  // namespace
 
@@ -102,6 +110,7 @@ int run_command(const RunArgs& args, bool quiet) {
   std::string stage = "tracking";
   RunCallbacks callbacks;
   callbacks.interrupt = &g_interrupt;
+  callbacks.cancel_evaluation = &g_cancel_evaluation;
   std::signal(SIGINT, on_sigint);
   std::signal(SIGTERM, on_sigint);
   callbacks.progress = [&](const RunProgress& p) {
@@ -121,7 +130,11 @@ int run_command(const RunArgs& args, bool quiet) {
   std::signal(SIGINT, SIG_DFL);
   std::signal(SIGTERM, SIG_DFL);
   const bool interrupted = summary.metrics.value("interrupted", false);
-  if (interrupted) std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
+  if (summary.metrics.value("evaluation_interrupted", false)) {
+    std::cout << "orbeez run: evaluation interrupted; metrics.json covers what was evaluated before the signal\n";
+  } else if (interrupted) {
+    std::cout << "orbeez run: interrupted; results cover the frames tracked so far\n";
+  }
   const nlohmann::json& m = summary.metrics;
   // One-line summary, then where the results are.
   std::cout << "orbeez run: " << m.value("frames", 0) << " frames, tracked "

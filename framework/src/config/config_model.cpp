@@ -65,6 +65,7 @@ bool operator==(const EvaluationConfig& a, const EvaluationConfig& b) {
          a.holdout_every == b.holdout_every && a.progress_at_s == b.progress_at_s &&
          a.progress_frames == b.progress_frames && a.geometry == b.geometry &&
          a.geometry_radius == b.geometry_radius && a.geometry_stride == b.geometry_stride &&
+         a.geometry_max_frames == b.geometry_max_frames &&
          a.geometry_voxel == b.geometry_voxel;
 }
 
@@ -313,6 +314,7 @@ std::string to_yaml(const RunConfig& c) {
   emit_entry(out, "geometry", e.geometry ? "true" : "false");
   emit_real(out, "geometry_radius", e.geometry_radius);
   emit_count(out, "geometry_stride", e.geometry_stride);
+  emit_count(out, "geometry_max_frames", e.geometry_max_frames);
   emit_real(out, "geometry_voxel", e.geometry_voxel);
   out << YAML::EndMap;
 

@@ -677,7 +677,8 @@ class Parser {
     const Section s(*this, node, "evaluation",
                     {"enabled", "render_stride", "max_render_frames", "render_scale", "align", "rpe_delta_s",
                      "association_max_dt", "save_renders", "render_at_estimate", "holdout_every", "progress_at_s",
-                     "progress_frames", "geometry", "geometry_radius", "geometry_stride", "geometry_voxel"});
+                     "progress_frames", "geometry", "geometry_radius", "geometry_stride", "geometry_max_frames",
+                     "geometry_voxel"});
     read_bool(s, "enabled", e.enabled);
     read_int(s, "render_stride", e.render_stride, 1);
     read_int(s, "max_render_frames", e.max_render_frames, 0);
@@ -700,6 +701,7 @@ class Parser {
     read_bool(s, "geometry", e.geometry);
     read_real(s, "geometry_radius", e.geometry_radius, above(0));
     read_int(s, "geometry_stride", e.geometry_stride, 1);
+    read_int(s, "geometry_max_frames", e.geometry_max_frames, 0);
     read_real(s, "geometry_voxel", e.geometry_voxel, above(0));
     if (e.geometry_voxel < 1e-4) {
       // Voxel keys hold 21 bits an axis (evaluation.h: VoxelMeans): 0.1 mm voxels span 210 m.

@@ -808,6 +808,14 @@ class Pipeline {
     bool aligned = false;
     if (config_.evaluation.enabled) {
       report("evaluating", dataset_->size());
+      // A signal during the evaluation ends it (what is evaluated stays): the first signal of a
+      // run interrupted while tracking has been spent on tracking, so there the evaluation stops
+      // on the second (RunCallbacks::cancel_evaluation).
+      const bool interrupted_before = interrupted();
+      const CancelFunction cancelled = [this, interrupted_before] {
+        return (callbacks_.cancel_evaluation && callbacks_.cancel_evaluation->load()) ||
+               (!interrupted_before && interrupted());
+      };
       const Trajectory& gt = dataset_->ground_truth();
       // The headline ATE and the renders use the trajectory through the keyframes' final poses (as
       // ORB-SLAM2 reports it); the poses as tracked, before later BA / loop corrections, get
@@ -833,9 +841,16 @@ class Pipeline {
         spdlog::warn("no trajectory alignment to the ground truth: render metrics are skipped");
       }
       if (!gt.empty() && frames_known) {
-        merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders");
-        merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry",
-                                            out + "/sparse.ply"));
+        merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders", cancelled);
+        if (!cancelled()) {
+          merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry",
+                                              out + "/sparse.ply", cancelled));
+        }
+      }
+      if (cancelled()) {
+        m["evaluation_interrupted"] = true;
+        m["interrupted"] = true;
+        spdlog::warn("evaluation interrupted: metrics.json has what was evaluated before the signal");
       }
     }
     return m;

@@ -254,7 +254,7 @@ cv::Mat colorize_depth(const cv::Mat& depth, double max_depth) {
 
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
-                                const std::string& renders_dir, const Trajectory* at_estimate) {
+                                const std::string& renders_dir, const Trajectory* at_estimate, const CancelFunction& cancelled) {
   const EvaluationConfig& ec = config.evaluation;
   // Frames with a pose (ground truth, or the estimate's), in order.
   const Trajectory& poses = at_estimate ? *at_estimate : dataset.ground_truth();
@@ -292,7 +292,16 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   rows << "frame_index,timestamp,psnr_db,ssim,depth_l1_m,depth_hit_fraction\n";
   // Progress every 10 s: a NeRF evaluated along 500 poses renders for many minutes on a CPU.
   auto last_progress = std::chrono::steady_clock::now();
+  bool cancelled_early = false;
+  std::size_t rendered = selected.size();  // frames evaluated (fewer when cancelled)
   for (std::size_t k = 0; k < selected.size(); ++k) {
+    if (cancelled && cancelled()) {
+      rendered = k;
+      spdlog::warn("evaluating map '{}': interrupted after {}/{} frames; its metrics cover those", map_name, k,
+                   selected.size());
+      cancelled_early = true;
+      break;
+    }
     if (k > 0 && std::chrono::steady_clock::now() - last_progress >= std::chrono::seconds(10)) {
       last_progress = std::chrono::steady_clock::now();
       spdlog::info("evaluating map '{}': {}/{} frames rendered, {:.0f} ms a frame", map_name, k, selected.size(),
@@ -400,8 +409,8 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
     ensure_writable_dir(renders_dir);
     write_text_atomic(renders_dir + "/" + map_name + "_frames.csv", rows.str());
   }
-  j["rendered_frames"] = selected.size();
-  j["render_ms_mean"] = ms_sum / selected.size();
+  j["rendered_frames"] = rendered;
+  if (rendered) j["render_ms_mean"] = ms_sum / static_cast<double>(rendered);
   if (color_n) {
     j["psnr_db"] = psnr_sum / color_n;
     j["psnr_cc_db"] = psnr_cc_sum / color_n;
@@ -409,22 +418,31 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   }
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
   if (depth_valid_pixels) j["depth_hit_fraction"] = static_cast<double>(depth_hit_pixels) / depth_valid_pixels;
+  if (cancelled_early) j["evaluation_interrupted"] = true;
   return j;
 }
 
 void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, const RunConfig& config,
                               const Sim3& alignment, const Trajectory& estimate,
-                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir) {
+                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir,
+                              const CancelFunction& cancelled) {
   bool first = true;
   for (auto& instance : maps) {
+    if (cancelled && cancelled()) {
+      metrics["evaluation_interrupted"] = true;
+      break;
+    }
     const RenderFunction render = [&](const sdk::RenderRequest& q, double timestamp, sdk::RenderResult& res) {
       return render_map_at_time(*instance->map, instance->sdk_minor, q, timestamp, res);
     };
-    nlohmann::json r = evaluate_renders(dataset, config, alignment, instance->name, render, renders_dir);
+    nlohmann::json r = evaluate_renders(dataset, config, alignment, instance->name, render, renders_dir, nullptr, cancelled);
     if (config.evaluation.render_at_estimate && !estimate.empty()) {
-      const nlohmann::json e = evaluate_renders(dataset, config, alignment, instance->name, render, "", &estimate);
+      const nlohmann::json e =
+          evaluate_renders(dataset, config, alignment, instance->name, render, "", &estimate, cancelled);
       for (const auto& [key, value] : e.items()) r["est_" + key] = value;
     }
+    if (r.value("evaluation_interrupted", false)) metrics["evaluation_interrupted"] = true;
+    r.erase("evaluation_interrupted");
     for (const auto& [key, value] : r.items()) {
       metrics["map_" + instance->name + "_" + key] = value;
       if (first) metrics[key] = value;  // the first map's figures are the run's headline numbers
@@ -437,7 +455,9 @@ namespace {
 // The surface the ground-truth depth saw: every `stride`-th frame's depth (every 2nd pixel)
 // back-projected at its ground-truth pose, one point per voxel. Empty without depth.
 std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const RunConfig& config,
-                                               std::size_t& frames_used) {
+                                               std::size_t& frames_used, const CancelFunction& cancelled,
+                                               bool& cancelled_early) {
+  cancelled_early = false;
   std::unique_ptr<Dataset> reopened;
   const Dataset* dataset = &run_dataset;
   if (!run_dataset.has_depth()) {
@@ -455,7 +475,14 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   const EvaluationConfig& e = config.evaluation;
   const sdk::Camera& camera = dataset->camera();
   std::vector<std::size_t> indices;
-  for (std::size_t i = 0; i < dataset->size(); i += e.geometry_stride) indices.push_back(i);
+  std::size_t stride = std::max<std::size_t>(1, e.geometry_stride);
+  if (e.geometry_max_frames > 0)
+    stride = std::max(stride, (dataset->size() + e.geometry_max_frames - 1) / e.geometry_max_frames);
+  if (stride != std::max<std::size_t>(1, e.geometry_stride)) {
+    spdlog::info("geometry reference: every {}th of {} frames (evaluation.geometry_max_frames {})", stride,
+                 dataset->size(), e.geometry_max_frames);
+  }
+  for (std::size_t i = 0; i < dataset->size(); i += stride) indices.push_back(i);
   // Frames load and back-project on the run's threads (Dataset::load is thread-safe); the voxel means
   // take them in frame order, so the reference does not depend on the thread count.
   const std::size_t threads = static_cast<std::size_t>(thread_budget(config.pipeline));
@@ -463,6 +490,10 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   VoxelMeans points(e.geometry_voxel);
   frames_used = 0;
   for (std::size_t begin = 0; begin < indices.size(); begin += batch) {
+    if (cancelled && cancelled()) {
+      cancelled_early = true;
+      return {};
+    }
     const std::size_t n = std::min(batch, indices.size() - begin);
     std::vector<std::vector<Eigen::Vector3f>> per_frame(n);
     std::vector<char> used(n, 0);
@@ -514,7 +545,8 @@ void drop_geometry_metrics(nlohmann::json& metrics) {
 
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
-                                     const std::string& plot_dir, const std::string& sparse_ply) {
+                                     const std::string& plot_dir, const std::string& sparse_ply,
+                                     const CancelFunction& cancelled) {
   nlohmann::json j = nlohmann::json::object();
   const EvaluationConfig& e = config.evaluation;
   // Plots of an earlier evaluation of this folder would outlive metrics that are not computed
@@ -543,12 +575,18 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
   std::size_t frames = 0;
   const auto t0 = std::chrono::steady_clock::now();
   std::vector<Eigen::Vector3f> reference_points;
+  bool cancelled_early = false;
   try {
-    reference_points = reference_surface(dataset, config, frames);
+    reference_points = reference_surface(dataset, config, frames, cancelled, cancelled_early);
   } catch (const std::exception& ex) {
     // A monocular run reads the depth images here for the first time: a corrupt one costs the
     // geometry metrics, not the run's other results.
     spdlog::warn("geometry metrics skipped: {}", ex.what());
+    return j;
+  }
+  if (cancelled_early) {
+    spdlog::warn("geometry metrics skipped: the evaluation was interrupted while building the reference");
+    j["evaluation_interrupted"] = true;
     return j;
   }
   if (reference_points.empty()) {
@@ -617,6 +655,10 @@ nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& co
     }
   }
   for (const auto& [name, dir] : map_dirs) {
+    if (cancelled && cancelled()) {
+      j["evaluation_interrupted"] = true;
+      break;
+    }
     try {
       if (fs::is_regular_file(dir + "/dense.ply")) {
         score(name, "cloud", aligned(read_ply_geometry(dir + "/dense.ply").positions), first_cloud);

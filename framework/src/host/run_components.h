@@ -1,6 +1,7 @@
 // Internal pieces of a run shared by run.cpp and evaluate_run.cpp.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -95,9 +96,13 @@ nlohmann::json evaluate_online_trajectory(const Trajectory& online, const Trajec
 // are still scaled into metres by alignment.scale.
 // Every render gets the frame's timestamp (dataset.timestamp), for maps with per-frame appearance.
 using RenderFunction = TimedRenderFunction;
+// `cancelled` (optional, polled per frame: a signal during the evaluation) ends it early: the
+// metrics then cover the frames rendered so far and say evaluation_interrupted: true.
+using CancelFunction = std::function<bool()>;
 nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                 const std::string& map_name, const RenderFunction& render,
-                                const std::string& renders_dir, const Trajectory* at_estimate = nullptr);
+                                const std::string& renders_dir, const Trajectory* at_estimate = nullptr,
+                                const CancelFunction& cancelled = {});
 
 // Every map's render metrics into `metrics` (map_<name>_<key>; the first map's also as the run's
 // headline <key>), along the ground truth into renders_dir; with evaluation.render_at_estimate
@@ -105,7 +110,8 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
 // and `orbeez eval`.
 void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, const RunConfig& config,
                               const Sim3& alignment, const Trajectory& estimate,
-                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir);
+                              std::vector<std::unique_ptr<MapInstance>>& maps, const std::string& renders_dir,
+                              const CancelFunction& cancelled = {});
 
 // Reconstruction metrics of every map's saved geometry (evaluation.geometry in config.h): the
 // dense cloud (<dir>/dense.ply) and the mesh (<dir>/mesh.ply) of each (name, dir) in `map_dirs`
@@ -124,7 +130,8 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
 void drop_geometry_metrics(nlohmann::json& metrics);
 nlohmann::json evaluate_map_geometry(const Dataset& dataset, const RunConfig& config, const Sim3& alignment,
                                      const std::vector<std::pair<std::string, std::string>>& map_dirs,
-                                     const std::string& plot_dir = "", const std::string& sparse_ply = "");
+                                     const std::string& plot_dir = "", const std::string& sparse_ply = "",
+                                     const CancelFunction& cancelled = {});
 
 // The ground-truth pose T_world_cam_gt in the map's (= estimate's) frame, through the alignment
 // that maps the estimate into the ground truth (p_gt = s R p_est + t).

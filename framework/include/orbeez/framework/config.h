@@ -153,6 +153,10 @@ struct EvaluationConfig {
   bool geometry = true;
   double geometry_radius = 0.05;     // > 0, metres: the precision / recall radius
   std::size_t geometry_stride = 1;   // >= 1; 1: all the depth the sensor saw, as the maps could
+  // At most this many frames make the reference (the stride grows to ceil(frames / this) where
+  // geometry_stride alone would take more): a long sequence's reference would otherwise cost a
+  // load per frame (a 20-minute synthetic run: 36 000 renders). 0 = no cap.
+  std::size_t geometry_max_frames = 1000;
   double geometry_voxel = 0.01;      // >= 0.0001, metres
 };
 // Whether sequence frame `index` is held out for evaluation.

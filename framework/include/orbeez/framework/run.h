@@ -49,6 +49,10 @@ struct RunCallbacks {
   // When set and it becomes true (Ctrl-C), tracking stops after the current frame; the run then
   // evaluates and writes what it has, and metrics.json says `interrupted: true`.
   const std::atomic<bool>* interrupt = nullptr;
+  // When set and it becomes true, the evaluation stops at its next frame: the metrics then cover
+  // what was evaluated, with evaluation_interrupted (and interrupted) true. `interrupt` rising
+  // during the evaluation does the same (a run interrupted while tracking has used it already).
+  const std::atomic<bool>* cancel_evaluation = nullptr;
 };
 
 struct RunSummary {
