@@ -25,46 +25,66 @@ std::size_t data_lines(const std::string& path) {
   return n;
 }
 
+struct SignalledRun {
+  int rc = -1;
+  std::string log;
+  std::string run;  // the output folder
+};
+
+// Runs `config_text` (output under dir/run) with the CLI and sends `signal_number` once the log
+// shows `log_pattern` (a grep regex) plus `delay_s`.
+SignalledRun run_and_signal(const std::string& dir, const std::string& config_text, const std::string& log_pattern,
+                            double delay_s, int signal_number) {
+  std::ofstream(dir + "/config.yaml") << config_text << "output: {dir: " << dir << "/run}\n";
+  const std::string cmd = "ORBEEZ_PLUGIN_PATH=" + std::string(ORBEEZ_BUILD_PLUGIN_DIR) + " " + ORBEEZ_CLI +
+                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; " +
+                          "for i in $(seq 1200); do grep -q \"" + log_pattern + "\" " + dir +
+                          "/log.txt && break; sleep 0.1; done; sleep " + std::to_string(delay_s) + "; kill -" +
+                          std::to_string(signal_number) + " $pid; wait $pid; echo $? > " + dir + "/rc.txt";
+  SignalledRun r;
+  if (std::system(("bash -c '" + cmd + "'").c_str()) != 0) return r;
+  std::ifstream(dir + "/rc.txt") >> r.rc;
+  std::ifstream log_file(dir + "/log.txt");
+  std::stringstream log;
+  log << log_file.rdbuf();
+  r.log = log.str();
+  r.run = dir + "/run";
+  return r;
+}
+
+// Every output of a run is there, and nothing is half-written (no temporary names left behind).
+void expect_outputs_whole(const std::string& run) {
+  for (const char* f : {"report.html", "frames.csv", "trajectory.png", "maps/points/dense.ply", "sparse.ply"}) {
+    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
+  }
+  for (const auto& e : fs::recursive_directory_iterator(run)) {
+    EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
+  }
+}
+
 void interrupt_run(int signal_number) {
   const std::string dir = test::make_temp_dir("interrupt");
   // 600 frames paced at 30 fps take 20 s; the signal comes once the progress line of frame 60 (a decile)
   // is out (a fixed 2 s sleep saw only 10 frames on a machine at load 11: start-up is slow).
-  std::ofstream(dir + "/config.yaml") << "dataset:\n  format: synthetic\n  sensor: rgbd\n"
-                                         "  synthetic: {seed: 2, frames: 600, width: 96, height: 72, fps: 30}\n"
-                                         "frontend: {plugin: replay_frontend, params: {keyframe_every: 5}}\n"
-                                         "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.03}}]\n"
-                                         "pipeline: {mode: realtime, pace: dataset}\n"
-                                         "evaluation: {render_stride: 50, save_renders: 1}\n"
-                                         "output: {dir: " + dir + "/run}\n";
-  const std::string cmd = "ORBEEZ_PLUGIN_PATH=" + std::string(ORBEEZ_BUILD_PLUGIN_DIR) + " " + ORBEEZ_CLI +
-                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; " +
-                          "for i in $(seq 300); do grep -q \"tracking 60/600\" " + dir +
-                          "/log.txt && break; sleep 0.1; done; kill -" +
-                          std::to_string(signal_number) + " $pid; wait $pid; echo $? > " + dir + "/rc.txt";
-  ASSERT_EQ(std::system(("bash -c '" + cmd + "'").c_str()), 0);
-  int rc = -1;
-  std::ifstream(dir + "/rc.txt") >> rc;
-  std::ifstream log_file(dir + "/log.txt");
-  std::stringstream log;
-  log << log_file.rdbuf();
-  EXPECT_EQ(rc, 128 + signal_number) << log.str();
-  EXPECT_NE(log.str().find("interrupted; results cover the frames tracked so far"), std::string::npos) << log.str();
-  const std::string run = dir + "/run";
-  ASSERT_TRUE(fs::exists(run + "/metrics.json")) << log.str();
-  std::ifstream metrics_file(run + "/metrics.json");
+  const SignalledRun r = run_and_signal(dir,
+                                        "dataset:\n  format: synthetic\n  sensor: rgbd\n"
+                                        "  synthetic: {seed: 2, frames: 600, width: 96, height: 72, fps: 30}\n"
+                                        "frontend: {plugin: replay_frontend, params: {keyframe_every: 5}}\n"
+                                        "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.03}}]\n"
+                                        "pipeline: {mode: realtime, pace: dataset}\n"
+                                        "evaluation: {render_stride: 50, save_renders: 1}\n",
+                                        "tracking 60/600", 0, signal_number);
+  EXPECT_EQ(r.rc, 128 + signal_number) << r.log;
+  EXPECT_NE(r.log.find("interrupted; results cover the frames tracked so far"), std::string::npos) << r.log;
+  ASSERT_TRUE(fs::exists(r.run + "/metrics.json")) << r.log;
+  std::ifstream metrics_file(r.run + "/metrics.json");
   const nlohmann::json m = nlohmann::json::parse(metrics_file);
   EXPECT_TRUE(m["interrupted"].get<bool>());
-  const std::size_t tracked = data_lines(run + "/trajectory.txt");
+  const std::size_t tracked = data_lines(r.run + "/trajectory.txt");
   EXPECT_GT(tracked, 10u);
   EXPECT_LT(tracked, 600u);
   EXPECT_EQ(m["frames"].get<std::size_t>(), tracked);
-  for (const char* f : {"report.html", "frames.csv", "trajectory.png", "maps/points/dense.ply", "sparse.ply"}) {
-    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
-  }
-  // Nothing half-written: no temporary names left behind.
-  for (const auto& e : fs::recursive_directory_iterator(run)) {
-    EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
-  }
+  expect_outputs_whole(r.run);
 }
 
 TEST(Interrupt, SigtermWritesPartialResults) { interrupt_run(SIGTERM); }
@@ -77,46 +97,29 @@ TEST(Interrupt, SigintWritesPartialResults) { interrupt_run(SIGINT); }
 // process with nothing written (the 20-minute soak, 2026-12-25).
 TEST(Interrupt, SigtermDuringTheEvaluationEndsItAndWritesTheResults) {
   const std::string dir = test::make_temp_dir("interrupt-eval");
-  std::ofstream(dir + "/config.yaml") << "dataset:\n  format: synthetic\n  sensor: rgbd\n"
-                                         "  synthetic: {seed: 2, frames: 1500, width: 96, height: 72, fps: 30}\n"
-                                         "frontend: {plugin: replay_frontend, params: {keyframe_every: 50}}\n"
-                                         "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.03}}]\n"
-                                         "pipeline: {mode: sequential}\n"
-                                         "evaluation: {render_stride: 1, save_renders: 1}\n"
-                                         "output: {dir: " + dir + "/run}\n";
-  const std::string cmd = "ORBEEZ_PLUGIN_PATH=" + std::string(ORBEEZ_BUILD_PLUGIN_DIR) + " " + ORBEEZ_CLI +
-                          " run " + dir + "/config.yaml > " + dir + "/log.txt 2>&1 & pid=$!; " +
-                          "for i in $(seq 1200); do grep -q \"evaluating\\.\\.\\.\" " + dir +
-                          "/log.txt && break; sleep 0.1; done; sleep 0.5; kill -TERM $pid; wait $pid; echo $? > " + dir +
-                          "/rc.txt";
-  ASSERT_EQ(std::system(("bash -c '" + cmd + "'").c_str()), 0);
-  int rc = -1;
-  std::ifstream(dir + "/rc.txt") >> rc;
-  std::ifstream log_file(dir + "/log.txt");
-  std::stringstream log;
-  log << log_file.rdbuf();
-  EXPECT_EQ(rc, 128 + SIGTERM) << log.str();
-  EXPECT_NE(log.str().find("evaluation interrupted; metrics.json covers what was evaluated"), std::string::npos)
-      << log.str();
-  const std::string run = dir + "/run";
-  ASSERT_TRUE(fs::exists(run + "/metrics.json")) << log.str();
-  std::ifstream metrics_file(run + "/metrics.json");
+  const SignalledRun r = run_and_signal(dir,
+                                        "dataset:\n  format: synthetic\n  sensor: rgbd\n"
+                                        "  synthetic: {seed: 2, frames: 1500, width: 96, height: 72, fps: 30}\n"
+                                        "frontend: {plugin: replay_frontend, params: {keyframe_every: 50}}\n"
+                                        "maps: [{plugin: points_map, name: points, params: {voxel_size: 0.03}}]\n"
+                                        "pipeline: {mode: sequential}\n"
+                                        "evaluation: {render_stride: 1, save_renders: 1}\n",
+                                        "evaluating\\.\\.\\.", 0.5, SIGTERM);
+  EXPECT_EQ(r.rc, 128 + SIGTERM) << r.log;
+  EXPECT_NE(r.log.find("evaluation interrupted; metrics.json covers what was evaluated"), std::string::npos) << r.log;
+  ASSERT_TRUE(fs::exists(r.run + "/metrics.json")) << r.log;
+  std::ifstream metrics_file(r.run + "/metrics.json");
   const nlohmann::json m = nlohmann::json::parse(metrics_file);
   EXPECT_TRUE(m["interrupted"].get<bool>());
   EXPECT_TRUE(m["evaluation_interrupted"].get<bool>());
   // Tracking was whole; the renders stopped part way (at least the first, not all 1500).
   EXPECT_EQ(m["frames"].get<std::size_t>(), 1500u);
-  EXPECT_EQ(data_lines(run + "/trajectory.txt"), 1500u);
+  EXPECT_EQ(data_lines(r.run + "/trajectory.txt"), 1500u);
   EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-6);
   ASSERT_TRUE(m.contains("rendered_frames")) << m.dump();
   EXPECT_GE(m["rendered_frames"].get<int>(), 1);
   EXPECT_LT(m["rendered_frames"].get<int>(), 1500);
-  for (const char* f : {"report.html", "frames.csv", "trajectory.png", "maps/points/dense.ply", "sparse.ply"}) {
-    EXPECT_TRUE(fs::exists(run + "/" + f)) << f;
-  }
-  for (const auto& e : fs::recursive_directory_iterator(run)) {
-    EXPECT_EQ(e.path().filename().string().find(".tmp"), std::string::npos) << e.path();
-  }
+  expect_outputs_whole(r.run);
 }
 
 }  // namespace

@@ -159,6 +159,20 @@ struct ObservationLinearization {
   Eigen::Matrix<double, kRows, 3> B;  // d r / d point
 };
 
+// The residual and tangent Jacobians of one observation at its pose and point (the cost's own
+// Evaluate: the pose Jacobian's first 6 ambient columns are the left-tangent one).
+template <int kRows>
+ObservationLinearization<kRows> linearize_observation(const detail::PosePointCost<kRows>& cost, double* const* params) {
+  ObservationLinearization<kRows> lin;
+  Eigen::Matrix<double, kRows, 7, Eigen::RowMajor> J7;
+  Eigen::Matrix<double, kRows, 3, Eigen::RowMajor> J3;
+  double* jacobians[2] = {J7.data(), J3.data()};
+  cost.Evaluate(params, lin.r.data(), jacobians);
+  lin.A = J7.template leftCols<6>();
+  lin.B = J3;
+  return lin;
+}
+
 NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const std::vector<BaObservation>& observations,
                                       const std::vector<int>& active, bool robust, int max_iterations,
                                       const BundleAdjustmentOptions& options, const std::vector<BaKeyframe>& keyframes,
@@ -250,7 +264,7 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       V[static_cast<std::size_t>(q)].setZero();
       g_point[static_cast<std::size_t>(q)].setZero();
     }
-    auto add = [&](std::size_t a, auto& lin, double weight) {
+    auto add = [&](std::size_t a, auto lin, double weight) {
       const BaObservation& o = observations[static_cast<std::size_t>(active[a])];
       lin.r *= weight;
       lin.A *= weight;
@@ -271,22 +285,10 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       double* params[2] = {poses[static_cast<std::size_t>(o.keyframe)].data(), points[static_cast<std::size_t>(o.point)].data()};
       double rho = 0;
       if (term.mono) {
-        ObservationLinearization<2> lin;
-        Eigen::Matrix<double, 2, 7, Eigen::RowMajor> J7;
-        Eigen::Matrix<double, 2, 3, Eigen::RowMajor> J3;
-        double* jac[2] = {J7.data(), J3.data()};
-        term.mono->Evaluate(params, lin.r.data(), jac);
-        lin.A = J7.leftCols<6>();
-        lin.B = J3;
+        const auto lin = linearize_observation(*term.mono, params);
         add(a, lin, robustify(term, lin.r.squaredNorm(), rho));
       } else {
-        ObservationLinearization<3> lin;
-        Eigen::Matrix<double, 3, 7, Eigen::RowMajor> J7;
-        Eigen::Matrix<double, 3, 3, Eigen::RowMajor> J3;
-        double* jac[2] = {J7.data(), J3.data()};
-        term.depth->Evaluate(params, lin.r.data(), jac);
-        lin.A = J7.leftCols<6>();
-        lin.B = J3;
+        const auto lin = linearize_observation(*term.depth, params);
         add(a, lin, robustify(term, lin.r.squaredNorm(), rho));
       }
     }
