@@ -356,7 +356,6 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       }
       V_inv[static_cast<std::size_t>(q)] = llt.solve(Eigen::Matrix3d::Identity());
       const std::vector<int>& obs = by_point[static_cast<std::size_t>(q)];
-      Y.clear();
       ks.clear();
       Y.clear();
       for (int a : obs) {
@@ -377,8 +376,9 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       }
     }
     if (solvable && n6 > 0) {
-      // Two observations of one point in one keyframe (duplicate matches) land on the diagonal
-      // block twice, as they must; the strictly lower blocks were not written: mirror the upper.
+      // Only blocks on and above the diagonal were reduced (a pair of one point's observations
+      // in one keyframe adds both cross terms to its diagonal block): mirror them for the LLT,
+      // which reads the lower triangle.
       S.triangularView<Eigen::StrictlyLower>() = S.transpose().triangularView<Eigen::StrictlyLower>();
       const Eigen::LLT<Eigen::MatrixXd> llt(S);
       solvable = llt.info() == Eigen::Success;
