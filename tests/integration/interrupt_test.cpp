@@ -112,13 +112,17 @@ TEST(Interrupt, SigtermDuringTheEvaluationEndsItAndWritesTheResults) {
   const nlohmann::json m = nlohmann::json::parse(metrics_file);
   EXPECT_TRUE(m["interrupted"].get<bool>());
   EXPECT_TRUE(m["evaluation_interrupted"].get<bool>());
-  // Tracking was whole; the renders stopped part way (at least the first, not all 1500).
+  // Tracking was whole; the renders (9 s here) stopped part way. On a machine slow enough that the
+  // signal comes before the first render, there are no render metrics at all; never all 1500.
   EXPECT_EQ(m["frames"].get<std::size_t>(), 1500u);
   EXPECT_EQ(data_lines(r.run + "/trajectory.txt"), 1500u);
   EXPECT_LT(m["ate_rmse_m"].get<double>(), 1e-6);
-  ASSERT_TRUE(m.contains("rendered_frames")) << m.dump();
-  EXPECT_GE(m["rendered_frames"].get<int>(), 1);
-  EXPECT_LT(m["rendered_frames"].get<int>(), 1500);
+  if (m.contains("rendered_frames")) {
+    EXPECT_GE(m["rendered_frames"].get<int>(), 1);
+    EXPECT_LT(m["rendered_frames"].get<int>(), 1500);
+    EXPECT_NE(r.log.find("interrupted after"), std::string::npos) << r.log;
+  }
+  EXPECT_FALSE(m.contains("cloud_precision")) << "the geometry metrics come after the renders";
   expect_outputs_whole(r.run);
 }
 

@@ -91,7 +91,9 @@ extern "C" void on_sigint(int signal_number) {
     g_interrupt = true;
   } else {
     g_cancel_evaluation = true;
-    std::signal(signal_number, SIG_DFL);
+    // Whichever of the two comes next ends the process (signal() is async-signal-safe).
+    std::signal(SIGINT, SIG_DFL);
+    std::signal(SIGTERM, SIG_DFL);
   }
 }
 }  // namespace

@@ -244,6 +244,11 @@ class Pipeline {
       }
     }
     for (auto& w : workers_) w->stop();
+    // A signal up to here has stopped tracking or the training after it; one from now on (saving,
+    // the evaluation) stops the evaluation.
+    interrupt_consumed_ = interrupted();
+    training_interrupted_ = interrupt_consumed_ && !tracking_interrupted_ &&
+                            (config_.pipeline.train_after_s > 0 || config_.pipeline.train_after_steps > 0);
     const double train_after_seconds = seconds_since(t_train_after);
     // The maps' backend traffic of tracking and training alone (saving and the evaluation renders
     // come after and are not a training cost).
@@ -459,6 +464,8 @@ class Pipeline {
   // Whether Ctrl-C cut tracking short (read when tracking ends, so a Ctrl-C during evaluation
   // does not mark a complete run as interrupted).
   bool tracking_interrupted_ = false;
+  bool training_interrupted_ = false;  // a signal cut the training after tracking short
+  bool interrupt_consumed_ = false;    // the signal (if any) stopped tracking or that training
   Clock::time_point t_track_ = Clock::now();
   // evaluation.progress_at_s rows, one list per map (written by that map's thread).
   struct ProgressRow {
@@ -737,7 +744,8 @@ class Pipeline {
     m["tracked_fraction"] = log_.frames ? static_cast<double>(log_.tracked) / log_.frames : 0.0;
     m["frames_lost"] = log_.lost;
     m["frames_initializing"] = log_.initializing;
-    m["interrupted"] = tracking_interrupted_;
+    m["interrupted"] = tracking_interrupted_ || training_interrupted_;
+    if (training_interrupted_) m["train_after_interrupted"] = true;
     m["keyframes"] = log_.keyframes.size();
     m["keyframes_withheld"] = log_.keyframes_withheld;
     m["pose_corrections"] = log_.corrections;
@@ -808,14 +816,14 @@ class Pipeline {
     bool aligned = false;
     if (config_.evaluation.enabled) {
       report("evaluating", dataset_->size());
-      // A signal during the evaluation ends it (what is evaluated stays): the first signal of a
-      // run interrupted while tracking has been spent on tracking, so there the evaluation stops
-      // on the second (RunCallbacks::cancel_evaluation).
-      const bool interrupted_before = interrupted();
-      const CancelFunction cancelled = [this, interrupted_before] {
+      // A signal after tracking and its training (saving, the evaluation) ends the evaluation
+      // (what is evaluated stays); one that stopped tracking or that training has been spent, so
+      // there the evaluation stops on the second (RunCallbacks::cancel_evaluation).
+      const CancelFunction cancelled = [this] {
         return (callbacks_.cancel_evaluation && callbacks_.cancel_evaluation->load()) ||
-               (!interrupted_before && interrupted());
+               (!interrupt_consumed_ && interrupted());
       };
+      bool evaluation_cut = false;
       const Trajectory& gt = dataset_->ground_truth();
       // The headline ATE and the renders use the trajectory through the keyframes' final poses (as
       // ORB-SLAM2 reports it); the poses as tracked, before later BA / loop corrections, get
@@ -842,12 +850,17 @@ class Pipeline {
       }
       if (!gt.empty() && frames_known) {
         merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders", cancelled);
-        if (!cancelled()) {
-          merge_json(m, evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(), out + "/geometry",
-                                              out + "/sparse.ply", cancelled));
+        evaluation_cut = m.value("evaluation_interrupted", false);
+        if (!evaluation_cut && cancelled()) {
+          evaluation_cut = true;  // the geometry metrics are not started
+        } else if (!evaluation_cut) {
+          const nlohmann::json geometry = evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(),
+                                                                out + "/geometry", out + "/sparse.ply", cancelled);
+          evaluation_cut = geometry.value("evaluation_interrupted", false);
+          merge_json(m, geometry);
         }
       }
-      if (cancelled()) {
+      if (evaluation_cut) {
         m["evaluation_interrupted"] = true;
         m["interrupted"] = true;
         spdlog::warn("evaluation interrupted: metrics.json has what was evaluated before the signal");

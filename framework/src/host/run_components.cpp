@@ -437,8 +437,9 @@ void merge_map_render_metrics(nlohmann::json& metrics, const Dataset& dataset, c
     };
     nlohmann::json r = evaluate_renders(dataset, config, alignment, instance->name, render, renders_dir, nullptr, cancelled);
     if (config.evaluation.render_at_estimate && !estimate.empty()) {
-      const nlohmann::json e =
-          evaluate_renders(dataset, config, alignment, instance->name, render, "", &estimate, cancelled);
+      nlohmann::json e = evaluate_renders(dataset, config, alignment, instance->name, render, "", &estimate, cancelled);
+      if (e.value("evaluation_interrupted", false)) r["evaluation_interrupted"] = true;
+      e.erase("evaluation_interrupted");
       for (const auto& [key, value] : e.items()) r["est_" + key] = value;
     }
     if (r.value("evaluation_interrupted", false)) metrics["evaluation_interrupted"] = true;

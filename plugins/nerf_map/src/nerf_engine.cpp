@@ -1625,7 +1625,13 @@ Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors, std::vector
     }
     cells.push_back(static_cast<std::uint32_t>(i));
   }
-  if (cells.empty()) return Status::ok();
+  if (cells.empty()) {
+    // No surface cell yet: an empty cloud, kept like any other.
+    dense_cache_.valid = true;
+    dense_cache_.colors = true;
+    dense_cache_.generation = generation_;
+    return Status::ok();
+  }
   const std::vector<Eigen::Vector3d> centres = camera_centres();
   const std::uint32_t k = std::max<std::uint32_t>(1, options_.export_samples_per_cell);
   // Each cell as S^3 sub-cells of k jittered samples each, a point per sub-cell whose densest

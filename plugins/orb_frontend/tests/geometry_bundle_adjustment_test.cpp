@@ -270,9 +270,9 @@ TEST(GeometryBundleAdjustment, DenseAndSparseSchurGiveTheSameSolution) {
 }
 
 // The native solver takes the same steps as Ceres' (Levenberg-Marquardt on the reduced camera
-// system, Huber by IRLS, the same trust-region rule), so solved to convergence both land on the
-// same window and the same outliers: monocular and RGB-D observations, gross outliers, and
-// relative-pose terms (one between two free keyframes, one to a fixed keyframe).
+// system, Huber by IRLS, the same trust-region and stopping rules), so both land on the same
+// window and the same outliers, to rounding: monocular and RGB-D observations, gross outliers,
+// and relative-pose terms (one between two free keyframes, one to a fixed keyframe).
 TEST(GeometryBundleAdjustment, NativeAndCeresSolversReachTheSameWindow) {
   const PinholeK K = test::test_camera();
   for (const bool depth : {false, true}) {
@@ -301,36 +301,42 @@ TEST(GeometryBundleAdjustment, NativeAndCeresSolversReachTheSameWindow) {
       ASSERT_TRUE(result[which].ok) << result[which].failure;
       EXPECT_TRUE(result[which].dense_schur);
     }
-    // Both stop where a step changes the cost by less than 1e-6 of it, so they agree to what
-    // that leaves (seeds 38/39: 2e-6 of the cost, 0.06 mm, 0.4 mm on the points).
+    // Solved to convergence with the same stopping rule, the two take the same steps: seeds 38/39
+    // agree to 1e-15 m on the poses and 1e-14 m on the points.
     EXPECT_LT(mean_translation_error(keyframes[0], scene), 0.01);
     for (std::size_t k = 0; k < keyframes[0].size(); ++k) {
       EXPECT_LT((keyframes[0][k].T_cam_world.inverse().translation() - keyframes[1][k].T_cam_world.inverse().translation()).norm(),
-                2e-4) << k;
-      EXPECT_LT(test::rotation_error_deg(keyframes[0][k].T_cam_world, keyframes[1][k].T_cam_world), 2e-3) << k;
+                1e-9) << k;
+      EXPECT_LT(test::rotation_error_deg(keyframes[0][k].T_cam_world, keyframes[1][k].T_cam_world), 1e-7) << k;
     }
     double point_gap = 0;
     for (std::size_t p = 0; p < points[0].size(); ++p) point_gap = std::max(point_gap, (points[0][p] - points[1][p]).norm());
-    EXPECT_LT(point_gap, 2e-3);
+    EXPECT_LT(point_gap, 1e-8);
     EXPECT_EQ(result[0].outlier, result[1].outlier);
-    EXPECT_NEAR(result[0].final_cost, result[1].final_cost, 2e-5 * result[1].final_cost);
+    EXPECT_NEAR(result[0].final_cost, result[1].final_cost, 1e-9 * result[1].final_cost);
 
-    // The steps themselves: with one robust and two plain iterations, the native solver gets as
-    // far as Ceres (a slip in the reduced camera system leaves a worse step, which the trust
-    // region still accepts but which gains less).
+    // The steps themselves: one robust and two plain iterations of each solver give the same
+    // window (the same damped reduced system, solved exactly either way; a slip in S or in the
+    // damping gives another step).
     double short_cost[2] = {0, 0};
+    std::vector<BaKeyframe> k_short[2];
     for (int which = 0; which < 2; ++which) {
-      std::vector<BaKeyframe> k_short = start_keyframes;
+      k_short[which] = start_keyframes;
       std::vector<Eigen::Vector3d> p_short = start_points;
       BundleAdjustmentOptions options;
       options.solver = which == 0 ? BaSolver::native : BaSolver::ceres;
       options.iterations = 2;
       options.max_seconds = 30;
-      const BundleAdjustmentResult r = bundle_adjust(K, k_short, p_short, scene.observations, options, relative);
+      const BundleAdjustmentResult r = bundle_adjust(K, k_short[which], p_short, scene.observations, options, relative);
       ASSERT_TRUE(r.ok) << r.failure;
       short_cost[which] = r.final_cost;
     }
-    EXPECT_LT(short_cost[0], 1.02 * short_cost[1]) << "Ceres " << short_cost[1];
+    double short_gap = 0;
+    for (std::size_t k = 0; k < k_short[0].size(); ++k)
+      short_gap = std::max(short_gap, (k_short[0][k].T_cam_world.inverse().translation() - k_short[1][k].T_cam_world.inverse().translation()).norm());
+    // Seeds 38/39: equal to 1e-15 m and to the printed digits of the cost.
+    EXPECT_LT(short_gap, 1e-9);
+    EXPECT_NEAR(short_cost[0], short_cost[1], 1e-9 * short_cost[1]);
     EXPECT_LT(short_cost[0], 1.2 * result[0].final_cost) << "converged " << result[0].final_cost;
   }
 }

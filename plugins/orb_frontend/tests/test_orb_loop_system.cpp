@@ -143,11 +143,11 @@ struct LoopRun {
 };
 
 LoopRun run(const Dataset& dataset, bool loop_closing, Alignment alignment, const std::string& sensor,
-            const std::string& features, const std::string& ba_solver = "native") {
+            const std::string& features) {
   const auto t0 = std::chrono::steady_clock::now();
   TestHost host;
   auto fe = make_frontend(host, {{"sensor", sensor}, {"features", features}, {"loop_closing", loop_closing ? "true" : "false"},
-                                 {"final_ba_seconds", "0"}, {"ba_solver", ba_solver}});
+                                 {"final_ba_seconds", "0"}});
   EXPECT_TRUE(fe);
   LoopRun r;
   if (!fe) return r;
@@ -212,33 +212,25 @@ TEST(OrbLoopSystem, RgbdOrbitWithDriftIsClosedAndAteHalves) {
 }
 
 // Monocular: the same orbit without depth. Verification estimates a Sim3 and the pose graph frees
-// every keyframe's scale, so the drift the focal error causes over the lap is corrected. Run with
-// both BA solvers: the focal error bends the lap either way, but how much of it becomes scale
-// drift depends on the realization (Ceres: the loop's similarity 0.84, the native solver: 0.97,
-// with a third less drift in all), so the scale is checked on Ceres' realization.
+// every keyframe's scale, so the scale drift the focal error causes over the lap is corrected.
 TEST(OrbLoopSystem, MonocularOrbitWithDriftIsClosedBySim3AndAteHalves) {
   const DriftedLoop dataset(orbit(), kMonoRevisit, 0.02, false);
-  for (const std::string solver : {"native", "ceres"}) {
-    SCOPED_TRACE("ba_solver " + solver);
-    const LoopRun off = run(dataset, false, Alignment::sim3, "monocular", "400", solver);
-    const LoopRun on = run(dataset, true, Alignment::sim3, "monocular", "400", solver);
-    print(("monocular orbit, focal +2%, " + solver + " BA").c_str(), off, on);
-    EXPECT_EQ(off.loops, 0);
-    // Two frames initialize (the two-view reference and the first tracked frame).
-    EXPECT_GE(off.ok_frames, dataset.size() - 5);
-    EXPECT_GE(on.ok_frames, dataset.size() - 5);
-    EXPECT_GT(off.ate_keyframes, 0.03) << "the injected drift must be visible (Sim3-aligned)";
-    ASSERT_GE(on.loops, 1) << "the revisit is detected";
-    EXPECT_LE(on.ate_keyframes, 0.5 * off.ate_keyframes);
-    LoopLine first;
-    ASSERT_TRUE(parse_loop_line(on.loop_lines.front(), first)) << on.loop_lines.front();
-    EXPECT_GE(first.query_frame, kOrbitFrames - 5) << on.loop_lines.front();
-    EXPECT_LE(first.loop_frame, kMonoRevisit + 10) << on.loop_lines.front();
-    // The scale drift is there (the loop's similarity is far from 1) and was the loop's to fix.
-    if (solver == "ceres") {
-      EXPECT_GT(std::abs(std::log(first.scale)), std::log(1.05)) << on.loop_lines.front();
-    }
-  }
+  const LoopRun off = run(dataset, false, Alignment::sim3, "monocular", "400");
+  const LoopRun on = run(dataset, true, Alignment::sim3, "monocular", "400");
+  print("monocular orbit, focal +2%", off, on);
+  EXPECT_EQ(off.loops, 0);
+  // Two frames initialize (the two-view reference and the first tracked frame).
+  EXPECT_GE(off.ok_frames, dataset.size() - 5);
+  EXPECT_GE(on.ok_frames, dataset.size() - 5);
+  EXPECT_GT(off.ate_keyframes, 0.03) << "the injected drift must be visible (Sim3-aligned)";
+  ASSERT_GE(on.loops, 1) << "the revisit is detected";
+  EXPECT_LE(on.ate_keyframes, 0.5 * off.ate_keyframes);
+  LoopLine first;
+  ASSERT_TRUE(parse_loop_line(on.loop_lines.front(), first)) << on.loop_lines.front();
+  EXPECT_GE(first.query_frame, kOrbitFrames - 5) << on.loop_lines.front();
+  EXPECT_LE(first.loop_frame, kMonoRevisit + 10) << on.loop_lines.front();
+  // The scale drift is there (the loop's similarity is far from 1) and was the loop's to fix.
+  EXPECT_GT(std::abs(std::log(first.scale)), std::log(1.05)) << on.loop_lines.front();
 }
 
 TEST(OrbLoopSystem, NoLoopOnTheSweep) {

@@ -144,8 +144,10 @@ double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObserva
 //   dp = V_p^-1 (-g_p - sum_i W_i^T dx_k(i)).
 // Steps follow Ceres' LevenbergMarquardtStrategy: initial radius 1e4, ratio of actual to model
 // cost change > 1e-3 accepts (radius /= max(1/3, 1 - (2 rho - 1)^3)), else radius /= nu, nu *= 2;
-// a trial step that puts a point behind a camera is rejected. It stops at the iteration count,
-// the time cap, |cost change| / cost < 1e-6 or a step below 1e-8 of the parameters' size.
+// a trial step that puts a point behind a camera is rejected (Ceres gives up after 5 such steps
+// in a row; this solver goes on shrinking the radius). It stops at the iteration count, the time
+// cap, a candidate changing the cost by at most 1e-6 of it (not applied, as in Ceres) or a step
+// below 1e-8 of the parameters' size.
 // Relative-pose terms add their blocks to U and S directly. Single-threaded and deterministic.
 struct NativeStageOutcome {
   bool usable = true;
@@ -420,10 +422,12 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       for (int q = 0; q < np; ++q)
         trial_points[static_cast<std::size_t>(stage_points[static_cast<std::size_t>(q)])] += dp[static_cast<std::size_t>(q)];
       const double trial_cost = cost_at(trial_poses, trial_points);
+      // Function tolerance, as Ceres checks it: on the candidate, kept or not, before the
+      // acceptance test; converged, the candidate is not applied and no callback follows.
+      if (std::isfinite(trial_cost) && std::abs(cost - trial_cost) <= 1e-6 * cost) break;
       const double ratio = model > 0 ? (cost - trial_cost) / model : -1.0;
       if (std::isfinite(trial_cost) && ratio > 1e-3) {
         accepted = true;
-        const double change = cost - trial_cost;
         poses.swap(trial_poses);
         points.swap(trial_points);
         cost = trial_cost;
@@ -431,11 +435,6 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
         radius = std::min(radius, 1e16);
         nu = 2.0;
         relinearize = true;
-        if (change <= 1e-6 * (cost + change)) {  // function tolerance (|change| / old cost)
-          summary.iteration = iteration;
-          (void)callback(summary);
-          break;
-        }
       }
     }
     if (!accepted) {
