@@ -28,7 +28,8 @@ std::size_t data_lines(const std::string& path) {
 struct SignalledRun {
   int rc = -1;
   std::string log;
-  std::string run;  // the output folder
+  std::string run;        // the output folder
+  nlohmann::json metrics;  // its metrics.json; null when there is none
 };
 
 // Runs `config_text` (output under dir/run) with the CLI and sends `signal_number` once the log
@@ -49,6 +50,10 @@ SignalledRun run_and_signal(const std::string& dir, const std::string& config_te
   log << log_file.rdbuf();
   r.log = log.str();
   r.run = dir + "/run";
+  if (fs::exists(r.run + "/metrics.json")) {
+    std::ifstream metrics_file(r.run + "/metrics.json");
+    r.metrics = nlohmann::json::parse(metrics_file);
+  }
   return r;
 }
 
@@ -76,9 +81,8 @@ void interrupt_run(int signal_number) {
                                         "tracking 60/600", 0, signal_number);
   EXPECT_EQ(r.rc, 128 + signal_number) << r.log;
   EXPECT_NE(r.log.find("interrupted; results cover the frames tracked so far"), std::string::npos) << r.log;
-  ASSERT_TRUE(fs::exists(r.run + "/metrics.json")) << r.log;
-  std::ifstream metrics_file(r.run + "/metrics.json");
-  const nlohmann::json m = nlohmann::json::parse(metrics_file);
+  ASSERT_TRUE(r.metrics.is_object()) << "no metrics.json\n" << r.log;
+  const nlohmann::json& m = r.metrics;
   EXPECT_TRUE(m["interrupted"].get<bool>());
   const std::size_t tracked = data_lines(r.run + "/trajectory.txt");
   EXPECT_GT(tracked, 10u);
@@ -107,9 +111,8 @@ TEST(Interrupt, SigtermDuringTheEvaluationEndsItAndWritesTheResults) {
                                         "evaluating\\.\\.\\.", 0.5, SIGTERM);
   EXPECT_EQ(r.rc, 128 + SIGTERM) << r.log;
   EXPECT_NE(r.log.find("evaluation interrupted; metrics.json covers what was evaluated"), std::string::npos) << r.log;
-  ASSERT_TRUE(fs::exists(r.run + "/metrics.json")) << r.log;
-  std::ifstream metrics_file(r.run + "/metrics.json");
-  const nlohmann::json m = nlohmann::json::parse(metrics_file);
+  ASSERT_TRUE(r.metrics.is_object()) << "no metrics.json\n" << r.log;
+  const nlohmann::json& m = r.metrics;
   EXPECT_TRUE(m["interrupted"].get<bool>());
   EXPECT_TRUE(m["evaluation_interrupted"].get<bool>());
   // Tracking was whole; the renders (9 s here) stopped part way. On a machine slow enough that the

@@ -850,10 +850,9 @@ class Pipeline {
       }
       if (!gt.empty() && frames_known) {
         merge_map_render_metrics(m, *dataset_, config_, alignment, corrected, maps_, out + "/renders", cancelled);
-        evaluation_cut = m.value("evaluation_interrupted", false);
-        if (!evaluation_cut && cancelled()) {
-          evaluation_cut = true;  // the geometry metrics are not started
-        } else if (!evaluation_cut) {
+        // Cut in the renders, or before the geometry metrics start: those are not started.
+        evaluation_cut = m.value("evaluation_interrupted", false) || cancelled();
+        if (!evaluation_cut) {
           const nlohmann::json geometry = evaluate_map_geometry(*dataset_, config_, alignment, map_dirs(),
                                                                 out + "/geometry", out + "/sparse.ply", cancelled);
           evaluation_cut = geometry.value("evaluation_interrupted", false);

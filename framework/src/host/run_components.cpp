@@ -292,14 +292,12 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   rows << "frame_index,timestamp,psnr_db,ssim,depth_l1_m,depth_hit_fraction\n";
   // Progress every 10 s: a NeRF evaluated along 500 poses renders for many minutes on a CPU.
   auto last_progress = std::chrono::steady_clock::now();
-  bool cancelled_early = false;
   std::size_t rendered = selected.size();  // frames evaluated (fewer when cancelled)
   for (std::size_t k = 0; k < selected.size(); ++k) {
     if (cancelled && cancelled()) {
       rendered = k;
       spdlog::warn("evaluating map '{}': interrupted after {}/{} frames; its metrics cover those", map_name, k,
                    selected.size());
-      cancelled_early = true;
       break;
     }
     if (k > 0 && std::chrono::steady_clock::now() - last_progress >= std::chrono::seconds(10)) {
@@ -418,7 +416,7 @@ nlohmann::json evaluate_renders(const Dataset& dataset, const RunConfig& config,
   }
   if (depth_n) j["depth_l1_m"] = depth_sum / depth_n;
   if (depth_valid_pixels) j["depth_hit_fraction"] = static_cast<double>(depth_hit_pixels) / depth_valid_pixels;
-  if (cancelled_early) j["evaluation_interrupted"] = true;
+  if (rendered < selected.size()) j["evaluation_interrupted"] = true;
   return j;
 }
 

@@ -1590,7 +1590,7 @@ Status NerfEngine::download_grid(std::vector<float>& density, std::vector<std::u
 // it (so the point sits on the surface, not at the cell centre), coloured by the field as seen
 // from the nearest keyframe, or nothing when the field's density there is below the occupancy
 // threshold (a cell the field no longer believes in).
-// The host saves a map and then exports its cloud; save's mesh culling needs the same points. So
+// The host exports a map's cloud and then saves it; save's mesh culling needs the same points. So
 // the last cloud is kept and handed out again while the generation it was made at holds (a cloud
 // without colours serves only calls without colours).
 Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors, std::vector<Eigen::Vector3f>* field_positions) {
@@ -1624,13 +1624,6 @@ Status NerfEngine::dense_points(sdk::PointCloud& cloud, bool colors, std::vector
       if (world_to_field_.inside_cascade(centre, c - 1)) continue;
     }
     cells.push_back(static_cast<std::uint32_t>(i));
-  }
-  if (cells.empty()) {
-    // No surface cell yet: an empty cloud, kept like any other.
-    dense_cache_.valid = true;
-    dense_cache_.colors = true;
-    dense_cache_.generation = generation_;
-    return Status::ok();
   }
   const std::vector<Eigen::Vector3d> centres = camera_centres();
   const std::uint32_t k = std::max<std::uint32_t>(1, options_.export_samples_per_cell);

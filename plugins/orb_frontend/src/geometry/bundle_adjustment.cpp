@@ -500,31 +500,34 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
 
   // One stage: the observations not excluded, robust or not. Returns Ceres' verdict.
   StopCallback stop_callback(options.stop, options.interrupt);
+  // What is left of the wall-clock cap, read when a stage's solve starts.
+  const auto seconds_left = [&] {
+    return std::max(1e-3, options.max_seconds - std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  };
   auto solve = [&](const std::vector<char>& excluded, bool robust, int iterations) {
-    if (options.solver == BaSolver::native) {
-      // The stage's observations (a point behind its camera at the start has no residual) and
-      // its free poses; beyond dense_schur_max_poses the sparse Ceres path below takes over.
-      std::vector<int> active;
-      std::vector<char> free(keyframes.size(), 0);
-      for (std::size_t i = 0; i < observations.size(); ++i) {
-        if (excluded[i]) continue;
-        const BaObservation& o = observations[i];
-        if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
-        active.push_back(static_cast<int>(i));
-        free[static_cast<std::size_t>(o.keyframe)] = !keyframes[static_cast<std::size_t>(o.keyframe)].fixed;
-      }
-      for (const BaRelativePose& r : relative)
-        for (int k : {r.keyframe_a, r.keyframe_b}) free[static_cast<std::size_t>(k)] = !keyframes[static_cast<std::size_t>(k)].fixed;
-      const int free_poses = static_cast<int>(std::count(free.begin(), free.end(), 1));
-      if (free_poses <= options.dense_schur_max_poses) {
-        result.dense_schur = true;
-        if (active.empty() && relative.empty()) return true;
-        const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-        const NativeStageOutcome outcome =
-            solve_stage_native(terms, observations, active, robust, iterations, options, keyframes, relative, poses,
-                               points, std::max(1e-3, options.max_seconds - elapsed), stop_callback);
-        return outcome.usable || stop_callback.stopped;
-      }
+    // The stage's observations (a point behind its camera at the start has no defined residual:
+    // left out this stage) and its free poses (the relative terms bring in theirs), for either
+    // solver.
+    std::vector<int> active;
+    std::vector<char> free(keyframes.size(), 0);
+    for (std::size_t i = 0; i < observations.size(); ++i) {
+      if (excluded[i]) continue;
+      const BaObservation& o = observations[i];
+      if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
+      active.push_back(static_cast<int>(i));
+      free[static_cast<std::size_t>(o.keyframe)] = !keyframes[static_cast<std::size_t>(o.keyframe)].fixed;
+    }
+    for (const BaRelativePose& r : relative)
+      for (int k : {r.keyframe_a, r.keyframe_b}) free[static_cast<std::size_t>(k)] = !keyframes[static_cast<std::size_t>(k)].fixed;
+    const int free_poses = static_cast<int>(std::count(free.begin(), free.end(), 1));
+    const bool dense = free_poses <= options.dense_schur_max_poses;
+    // Beyond dense_schur_max_poses the sparse Ceres path below takes over from the native solver.
+    if (options.solver == BaSolver::native && dense) {
+      result.dense_schur = true;
+      if (active.empty() && relative.empty()) return true;
+      const NativeStageOutcome outcome = solve_stage_native(terms, observations, active, robust, iterations, options,
+                                                            keyframes, relative, poses, points, seconds_left(), stop_callback);
+      return outcome.usable || stop_callback.stopped;
     }
     ceres::Problem::Options problem_options;
     problem_options.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
@@ -532,28 +535,21 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     problem_options.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
     ceres::Problem problem(problem_options);
     std::vector<char> pose_added(keyframes.size(), 0);
-    int free_poses = 0;
     // A keyframe's pose block, added on first use (fixed ones constant).
     auto pose_block = [&](int k) {
       double* pose = poses[static_cast<std::size_t>(k)].data();
       if (!pose_added[static_cast<std::size_t>(k)]) {
         problem.AddParameterBlock(pose, 7, &manifold);
-        if (keyframes[static_cast<std::size_t>(k)].fixed) {
-          problem.SetParameterBlockConstant(pose);
-        } else {
-          ++free_poses;
-        }
+        if (keyframes[static_cast<std::size_t>(k)].fixed) problem.SetParameterBlockConstant(pose);
         pose_added[static_cast<std::size_t>(k)] = 1;
       }
       return pose;
     };
-    for (std::size_t i = 0; i < observations.size(); ++i) {
-      if (excluded[i]) continue;
-      const BaObservation& o = observations[i];
-      // A point behind a camera at the start has no defined residual: leave it out this stage.
-      if (!std::isfinite(terms[i].chi2(poses[o.keyframe].data(), points[o.point].data()))) continue;
-      ceres::LossFunction* loss = robust ? (terms[i].mono ? &huber_mono : &huber_depth) : nullptr;
-      problem.AddResidualBlock(terms[i].cost(), loss, pose_block(o.keyframe), points[o.point].data());
+    for (int i : active) {
+      const BaObservation& o = observations[static_cast<std::size_t>(i)];
+      const BaTerm& term = terms[static_cast<std::size_t>(i)];
+      ceres::LossFunction* loss = robust ? (term.mono ? &huber_mono : &huber_depth) : nullptr;
+      problem.AddResidualBlock(term.cost(), loss, pose_block(o.keyframe), points[o.point].data());
     }
     // Relative terms bring in their poses too.
     for (std::size_t i = 0; i < relative.size(); ++i) {
@@ -567,15 +563,13 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     // of a BA window is nearly dense (the window is a covisibility neighbourhood), so a dense
     // Cholesky beats the sparse one's per-solve ordering and block bookkeeping up to a few hundred
     // poses (BundleAdjustmentOptions::dense_schur_max_poses; same solution either way).
-    solver_options.linear_solver_type =
-        free_poses <= options.dense_schur_max_poses ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
-    result.dense_schur = solver_options.linear_solver_type == ceres::DENSE_SCHUR;
+    solver_options.linear_solver_type = dense ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
+    result.dense_schur = dense;
     solver_options.max_num_iterations = iterations;
     solver_options.num_threads = options.threads;
     solver_options.logging_type = ceres::SILENT;
     solver_options.minimizer_progress_to_stdout = false;
-    const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    solver_options.max_solver_time_in_seconds = std::max(1e-3, options.max_seconds - elapsed);
+    solver_options.max_solver_time_in_seconds = seconds_left();
     if (options.stop || options.interrupt) solver_options.callbacks.push_back(&stop_callback);
     ceres::Solver::Summary summary;
     ceres::Solve(solver_options, &problem, &summary);
