@@ -31,6 +31,8 @@ endif()
 orb_static_lib(orb_geometry geometry)
 if(TARGET orb_geometry)
   target_link_libraries(orb_geometry PUBLIC orbeez::sdk Ceres::ceres opengv)
+  # The Schur complement's block products (target_clones) are contracted into FMAs.
+  set_source_files_properties(src/geometry/schur_kernels.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=fast")
 endif()
 
 # Each part's tests, benchmarks (and, for the system part, orb_system and the plugin itself) are

@@ -314,6 +314,17 @@ TEST(GeometryBundleAdjustment, NativeAndCeresSolversReachTheSameWindow) {
     EXPECT_LT(point_gap, 1e-8);
     EXPECT_EQ(result[0].outlier, result[1].outlier);
     EXPECT_NEAR(result[0].final_cost, result[1].final_cost, 1e-9 * result[1].final_cost);
+    // Both report the robust stage's size (every point and observation of the window, the
+    // keyframes not held fixed) and, taking the same steps, the same number of iterations.
+    const int free_keyframes = static_cast<int>(std::count_if(start_keyframes.begin(), start_keyframes.end(),
+                                                              [](const BaKeyframe& k) { return !k.fixed; }));
+    for (int which = 0; which < 2; ++which) {
+      EXPECT_EQ(result[which].free_poses, free_keyframes);
+      EXPECT_EQ(result[which].stage_points, static_cast<int>(start_points.size()));
+      EXPECT_EQ(result[which].stage_observations, static_cast<int>(scene.observations.size()));
+    }
+    EXPECT_GT(result[0].iterations, 2);
+    EXPECT_EQ(result[0].iterations, result[1].iterations);
 
     // The steps themselves: one robust and two plain iterations of each solver give the same
     // window (the same damped reduced system, solved exactly either way; a slip in S or in the

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "ceres_terms.h"
+#include "schur_kernels.h"
 #include "orb_geometry.h"
 
 namespace orbeez::orb {
@@ -151,7 +152,7 @@ double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObserva
 // Relative-pose terms add their blocks to U and S directly. Single-threaded and deterministic.
 struct NativeStageOutcome {
   bool usable = true;
-  int iterations = 0;  // iterations made (successful or not)
+  int iterations = 0;  // iterations completed (successful or not), as Ceres' summary counts them
 };
 
 template <int kRows>
@@ -255,8 +256,13 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
   std::vector<Eigen::Vector3d> g_point(static_cast<std::size_t>(np)), lm_point(static_cast<std::size_t>(np)),
       dp(static_cast<std::size_t>(np));
   std::vector<Eigen::Matrix<double, 6, 3>> W(active.size());  // by position in `active`
-  std::vector<Eigen::Matrix<double, 6, 3>> Y;  // W_i V^-1 of one point's observations
-  std::vector<int> ks;                          // their pose slots (-1: fixed)
+  // Of one point's observations with a free pose: Y_i = W_i V^-1 (6x3 column-major, back to
+  // back), their pose slots and their W_i.
+  std::vector<double> Y;
+  std::vector<int> ks;
+  std::vector<const double*> W_free;
+  // sum_p sum_{i,j in p} W_i V_p^-1 W_j^T on and above the diagonal, packed (schur_kernels.h).
+  std::vector<double> reduction(schur::packed_size(free_poses));
 
   // Fills S with U (and the relative terms' pose-pose blocks), g, V and W at the current state.
   auto linearize = [&]() {
@@ -344,6 +350,7 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       S(j, j) += lm_pose(j);
     }
     b = -g_pose;
+    std::fill(reduction.begin(), reduction.end(), 0.0);
     bool solvable = true;
     for (int q = 0; q < np && solvable; ++q) {
       Eigen::Matrix3d Vd = V[static_cast<std::size_t>(q)];
@@ -357,37 +364,29 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
         break;
       }
       V_inv[static_cast<std::size_t>(q)] = llt.solve(Eigen::Matrix3d::Identity());
-      const std::vector<int>& obs = by_point[static_cast<std::size_t>(q)];
       ks.clear();
       Y.clear();
-      for (int a : obs) {
+      W_free.clear();
+      for (int a : by_point[static_cast<std::size_t>(q)]) {
         const int k = slot[static_cast<std::size_t>(observations[static_cast<std::size_t>(active[static_cast<std::size_t>(a)])].keyframe)];
+        if (k < 0) continue;  // a fixed pose has no row in S
+        const Eigen::Matrix<double, 6, 3> Yk = W[static_cast<std::size_t>(a)] * V_inv[static_cast<std::size_t>(q)];
+        b.segment<6>(6 * k).noalias() += Yk * g_point[static_cast<std::size_t>(q)];
         ks.push_back(k);
-        Y.push_back(k >= 0 ? Eigen::Matrix<double, 6, 3>(W[static_cast<std::size_t>(a)] * V_inv[static_cast<std::size_t>(q)])
-                           : Eigen::Matrix<double, 6, 3>::Zero());
+        Y.insert(Y.end(), Yk.data(), Yk.data() + 18);
+        W_free.push_back(W[static_cast<std::size_t>(a)].data());
       }
-      for (std::size_t u = 0; u < obs.size(); ++u) {
-        const int ku = ks[u];
-        if (ku < 0) continue;
-        b.segment<6>(6 * ku).noalias() += Y[u] * g_point[static_cast<std::size_t>(q)];
-        for (std::size_t w = 0; w < obs.size(); ++w) {
-          const int kw = ks[w];
-          if (kw < ku) continue;  // upper triangle (fixed poses are -1); mirrored below
-          S.block<6, 6>(6 * ku, 6 * kw).noalias() -= Y[u] * W[static_cast<std::size_t>(obs[w])].transpose();
-        }
-      }
+      schur::accumulate_point(reduction.data(), static_cast<int>(ks.size()), ks.data(), Y.data(), W_free.data());
     }
     if (solvable && n6 > 0) {
-      // Only blocks on and above the diagonal were reduced (a pair of one point's observations
-      // in one keyframe adds both cross terms to its diagonal block): mirror them for the LLT,
-      // which reads the lower triangle.
-      S.triangularView<Eigen::StrictlyLower>() = S.transpose().triangularView<Eigen::StrictlyLower>();
+      // S = U + damping - the reduction, both triangles (a pair of one point's observations in
+      // one keyframe put both cross terms in its diagonal block), for the LLT.
+      schur::subtract_packed(reduction.data(), free_poses, S.data(), S.outerStride());
       const Eigen::LLT<Eigen::MatrixXd> llt(S);
       solvable = llt.info() == Eigen::Success;
       if (solvable) dx = llt.solve(b);
       solvable = solvable && dx.allFinite();
     }
-    outcome.iterations = iteration;
     bool accepted = false;
     if (solvable) {
       double step_sq = dx.squaredNorm(), x_sq = 0;
@@ -442,6 +441,8 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       nu *= 2.0;
       if (radius < 1e-32) break;
     }
+    // Counted as Ceres counts them: an iteration that ends in convergence (above) is not one.
+    outcome.iterations = iteration;
     summary.iteration = iteration;
     if (callback(summary) != ceres::SOLVER_CONTINUE) break;
   }
@@ -521,12 +522,20 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
       for (int k : {r.keyframe_a, r.keyframe_b}) free[static_cast<std::size_t>(k)] = !keyframes[static_cast<std::size_t>(k)].fixed;
     const int free_poses = static_cast<int>(std::count(free.begin(), free.end(), 1));
     const bool dense = free_poses <= options.dense_schur_max_poses;
+    if (robust) {
+      std::vector<char> in_stage(points.size(), 0);
+      for (int i : active) in_stage[static_cast<std::size_t>(observations[static_cast<std::size_t>(i)].point)] = 1;
+      result.free_poses = free_poses;
+      result.stage_points = static_cast<int>(std::count(in_stage.begin(), in_stage.end(), 1));
+      result.stage_observations = static_cast<int>(active.size());
+    }
     // Beyond dense_schur_max_poses the sparse Ceres path below takes over from the native solver.
     if (options.solver == BaSolver::native && dense) {
       result.dense_schur = true;
       if (active.empty() && relative.empty()) return true;
       const NativeStageOutcome outcome = solve_stage_native(terms, observations, active, robust, iterations, options,
                                                             keyframes, relative, poses, points, seconds_left(), stop_callback);
+      result.iterations += outcome.iterations;
       return outcome.usable || stop_callback.stopped;
     }
     ceres::Problem::Options problem_options;
@@ -573,6 +582,7 @@ BundleAdjustmentResult bundle_adjust(const PinholeK& K, std::vector<BaKeyframe>&
     if (options.stop || options.interrupt) solver_options.callbacks.push_back(&stop_callback);
     ceres::Solver::Summary summary;
     ceres::Solve(solver_options, &problem, &summary);
+    result.iterations += std::max(0, static_cast<int>(summary.iterations.size()) - 1);  // without iteration 0, the initial evaluation
     return summary.IsSolutionUsable() || stop_callback.stopped;
   };
   // A cancelled BA changes nothing: the points Ceres moved in place are restored.

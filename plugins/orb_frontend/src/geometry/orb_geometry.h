@@ -206,6 +206,10 @@ struct BundleAdjustmentResult {
   bool cancelled = false;          // BundleAdjustmentOptions::stop ended it (ok is false)
   bool interrupted = false;        // BundleAdjustmentOptions::interrupt ended it early (ok stays true)
   bool dense_schur = false;        // the last stage solved used the dense Schur complement
+  // The robust (first) stage's size: free poses, points and observations it optimized; and the
+  // iterations both stages made (the native solver counts them; Ceres' stages add theirs).
+  int free_poses = 0, stage_points = 0, stage_observations = 0;
+  int iterations = 0;
 };
 
 // Optimizes non-fixed keyframe poses and all points (Huber robust kernel, two stages: robust
