@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <iomanip>
 #include <sstream>
 
 #include "random.h"
@@ -509,10 +510,12 @@ FieldModel make_field_model(const sdk::FieldConfig& c) {
   return m;
 }
 
+// Every field that changes the model, per_level_scale to all 17 digits: configs that agree to the
+// stream's default 6 can floor to other level resolutions and must not share a cached model.
 std::string field_config_key(const sdk::FieldConfig& c) {
   std::ostringstream s;
   s << c.grid.levels << ',' << c.grid.features_per_level << ',' << c.grid.log2_table_size << ','
-    << c.grid.base_resolution << ',' << c.grid.per_level_scale << ',' << c.density_hidden << ','
+    << c.grid.base_resolution << ',' << std::setprecision(17) << c.grid.per_level_scale << ',' << c.density_hidden << ','
     << c.geo_features << ',' << c.color_hidden << ',' << c.color_hidden_layers << ',' << c.sh_degree;
   return s.str();
 }

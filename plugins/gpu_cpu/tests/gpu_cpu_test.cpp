@@ -13,6 +13,8 @@
 #include <limits>
 #include <random>
 #include <set>
+#include <sstream>
+#include <vector>
 
 #include "field.h"
 #include "kernels.h"
@@ -319,6 +321,51 @@ TEST(GpuCpuField, HashIndexingFollowsTheContract) {
   }
   EXPECT_EQ(dense, 5);
   EXPECT_EQ(hashed, 3);
+}
+
+// The backend caches the field's model (level resolutions, offsets) by a key of the config. Two
+// configs whose per_level_scale agree to 6 significant digits but floor to different finest
+// resolutions (63 / 64 cells here) must not share it: the key once printed the scale at the
+// stream's default precision, and the second config then ran with the first one's levels.
+TEST(GpuCpuField, ConfigsThatDifferBeyondSixDigitsAreNotConfused) {
+  FieldConfig a = small_config(), b = small_config();
+  const double exact = std::pow(16.0, 1.0 / 7.0);  // 4 * b^7 = 64 cells at the finest level
+  a.grid.per_level_scale = exact - 3e-7;
+  b.grid.per_level_scale = exact + 3e-7;
+  ASSERT_EQ(hash_level_resolution(a.grid, 7), 63u);
+  ASSERT_EQ(hash_level_resolution(b.grid, 7), 64u);
+  ASSERT_EQ(field_layout(a).total, field_layout(b).total);  // the same buffers fit both
+  std::ostringstream six_a, six_b;
+  six_a << a.grid.per_level_scale;
+  six_b << b.grid.per_level_scale;
+  ASSERT_EQ(six_a.str(), six_b.str());
+  const std::uint64_t n = 64;
+  std::vector<float> positions(3 * n), directions(3 * n, 0.0f);
+  for (std::uint64_t i = 0; i < n; ++i) {
+    for (int k = 0; k < 3; ++k) positions[3 * i + k] = static_cast<float>((i * (7 + 5 * k) + 3 * k) % 61) / 61.0f;
+    directions[3 * i + 2] = 1.0f;
+  }
+  auto forward = [&](Backend& be, const FieldConfig& config, BufferHandle params) {
+    BufferHandle pos = be.upload(positions), dir = be.upload(directions);
+    BufferHandle sigma = be.zeros<float>(n), rgb = be.zeros<float>(3 * n);
+    EXPECT_OK(be->field_forward(config, params, FieldQuery{pos, dir, n, false}, FieldOutput{sigma, rgb}, {}));
+    return be.download<float>(sigma, n);
+  };
+  Backend shared, fresh;
+  BufferHandle shared_params = shared.zeros<float>(field_layout(a).total);
+  BufferHandle fresh_params = fresh.zeros<float>(field_layout(b).total);
+  EXPECT_OK(shared->field_init(a, shared_params, 9));
+  EXPECT_OK(fresh->field_init(b, fresh_params, 9));
+  // The hash rows carry a visible signal (init leaves them at 1e-4).
+  std::vector<float> p = shared.download<float>(shared_params, field_layout(a).total);
+  for (std::uint64_t i = 0; i < field_layout(a).hash_count; ++i) p[i] = static_cast<float>((i * 2654435761u) % 1000) * 1e-3f;
+  EXPECT_OK(shared->upload(shared_params, 0, p.data(), p.size() * sizeof(float)));
+  EXPECT_OK(fresh->upload(fresh_params, 0, p.data(), p.size() * sizeof(float)));
+  const std::vector<float> sigma_a = forward(shared, a, shared_params);
+  const std::vector<float> sigma_b_after_a = forward(shared, b, shared_params);
+  const std::vector<float> sigma_b = forward(fresh, b, fresh_params);
+  EXPECT_NE(sigma_a, sigma_b);  // the finest level's lattice differs
+  EXPECT_EQ(sigma_b_after_a, sigma_b);
 }
 
 TEST(GpuCpuField, InitIsDeterministicAndInRange) {

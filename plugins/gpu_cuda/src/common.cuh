@@ -16,6 +16,7 @@ inline std::string launch_error(const char* kernel) {
 }
 inline std::string call_error(cudaError_t e, const char* what) {
   if (e == cudaSuccess) return {};
+  (void)cudaGetLastError();  // reported here, not again by the next launch_error (device.cu's error_text)
   return std::string(what) + ": " + cudaGetErrorName(e) + " (" + cudaGetErrorString(e) + ")";
 }
 

@@ -9,6 +9,10 @@ namespace orbeez::gpu_cuda {
 namespace {
 std::string error_text(cudaError_t e, const char* what) {
   if (e == cudaSuccess) return {};
+  // The runtime also keeps a failed call's error as the thread's last error, which the next
+  // kernel launch check (cudaGetLastError) would report as its own: consume it here, where it is
+  // reported. A sticky error (a lost context) stays whatever is done.
+  (void)cudaGetLastError();
   return std::string(what) + ": " + cudaGetErrorName(e) + " (" + cudaGetErrorString(e) + ")";
 }
 cudaStream_t as_stream(Stream s) { return static_cast<cudaStream_t>(s); }
@@ -38,6 +42,8 @@ std::string use_device(int ordinal, DeviceProperties& properties) {
   properties.minor = prop.minor;
   return {};
 }
+
+std::string set_device(int ordinal) { return error_text(cudaSetDevice(ordinal), "cudaSetDevice"); }
 
 std::string device_alloc(std::size_t bytes, void** pointer) {
   *pointer = nullptr;

@@ -25,6 +25,10 @@ struct DeviceProperties {
 // The runtime loads libcuda lazily here, so the plugin itself loads on a machine without one.
 std::string device_count(int& count);
 std::string use_device(int ordinal, DeviceProperties& properties);
+// Makes `ordinal` the calling thread's current device. The runtime keeps the current device per
+// host thread, and the SDK lets any one thread at a time call the backend (the map's worker
+// after the host's configure), so every entry point selects it again (cheap when unchanged).
+std::string set_device(int ordinal);
 // Rounds the allocation up to a multiple of 16 bytes (kernels may touch a byte buffer's last
 // partial 32-bit word with atomics); `bytes` stays the buffer's size for every check.
 std::string device_alloc(std::size_t bytes, void** pointer);

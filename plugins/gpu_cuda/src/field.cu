@@ -283,6 +283,10 @@ __global__ void __launch_bounds__(128) wmma_forward_kernel(int M, int N, int K, 
     const float v = Cs[r][c];
     C[static_cast<std::size_t>(m0 + r) * ldc + gn] = relu ? (v > 0.0f ? v : 0.0f) : v;
   }
+#elif defined(__CUDA_ARCH__)
+  // Built for an architecture below sm_80 (CMAKE_CUDA_ARCHITECTURES) and JIT-compiled for a newer
+  // device, configure would enable tensor_cores and this kernel would write nothing: fail loudly.
+  __trap();
 #endif
 }
 

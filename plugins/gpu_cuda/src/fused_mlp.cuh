@@ -144,6 +144,10 @@ __device__ __forceinline__ void fused_dense_tc(float* act, const float* w, int l
     wmma::store_matrix_sync(act + f * 16 * kFusedLdTc + col, acc[f], kFusedLdTc, wmma::mem_row_major);
   }
   __syncthreads();  // the next stage reads across strips (density row 0, SH, stores)
+#elif defined(__CUDA_ARCH__)
+  // Built for an architecture below sm_80 (CMAKE_CUDA_ARCHITECTURES) and JIT-compiled for a newer
+  // device, configure would enable tensor_cores and this kernel would write nothing: fail loudly.
+  __trap();
 #endif
 }
 

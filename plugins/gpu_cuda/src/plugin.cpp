@@ -7,6 +7,7 @@
 // `compute.fallback` takes over.
 #include <algorithm>
 #include <cmath>
+#include <iomanip>
 #include <map>
 #include <memory>
 #include <set>
@@ -38,10 +39,12 @@ Status cuda_failure(const std::string& where, const std::string& error) {
     if (!cuda_error_.empty()) return cuda_failure(where, cuda_error_); \
   } while (0)
 
+// Every field that changes the model, per_level_scale to all 17 digits: configs that agree to the
+// stream's default 6 can floor to other level resolutions and must not share a cached model.
 std::string config_key(const FieldConfig& c) {
   std::ostringstream s;
   s << c.grid.levels << ',' << c.grid.features_per_level << ',' << c.grid.log2_table_size << ','
-    << c.grid.base_resolution << ',' << c.grid.per_level_scale << ',' << c.density_hidden << ',' << c.geo_features
+    << c.grid.base_resolution << ',' << std::setprecision(17) << c.grid.per_level_scale << ',' << c.density_hidden << ',' << c.geo_features
     << ',' << c.color_hidden << ',' << c.color_hidden_layers << ',' << c.sh_degree;
   return s.str();
 }
@@ -82,6 +85,7 @@ class CudaBackend : public ComputeBackend {
       return Status::unavailable("gpu_cuda: parameter 'device' = " + std::to_string(device) + " but only " +
                                  std::to_string(count) + " CUDA device(s) are present");
     ORBEEZ_CUDA_TRY("configure", dev::use_device(static_cast<int>(device), properties_));
+    device_ = static_cast<int>(device);
     ORBEEZ_CUDA_TRY("configure (default stream)", dev::stream_create(&default_stream_));
     limit_bytes_ = static_cast<std::uint64_t>(limit_mb) << 20;
     // TF32 WMMA needs sm_80; older devices keep the fp32 kernels.
@@ -133,6 +137,7 @@ class CudaBackend : public ComputeBackend {
   Status release(BufferHandle buffer) override {
     auto it = buffers_.find(buffer.id);
     if (it == buffers_.end()) return unknown_buffer(buffer, "release");
+    select_device();
     device_free(it->second);
     buffers_.erase(it);
     return Status::ok();
@@ -180,6 +185,7 @@ class CudaBackend : public ComputeBackend {
     if (it == streams_.end())
       return Status::invalid_argument("gpu_cuda: destroy_stream: stream " + std::to_string(stream.id) +
                                       " was not created by this backend (or is already destroyed)");
+    select_device();
     (void)dev::stream_sync(it->second);
     dev::stream_destroy(it->second);
     streams_.erase(it);
@@ -207,6 +213,7 @@ class CudaBackend : public ComputeBackend {
       return Status::invalid_argument("gpu_cuda: release_workspace: workspace " + std::to_string(workspace.id) +
                                       " was not created by this backend (or is already released)");
     // Kernels queued on the workspace may still run: wait before freeing (cudaFree would too).
+    select_device();
     sync_all();
     device_free(it->second->storage);
     workspaces_.erase(it);
@@ -243,25 +250,42 @@ class CudaBackend : public ComputeBackend {
       ORBEEZ_RETURN_IF_ERROR(get(query.directions, 3 * n, where, "query.directions (N x 3 f32)", directions));
       ORBEEZ_RETURN_IF_ERROR(get(output.rgb, 3 * n, where, "output.rgb (N x 3 f32)", rgb));
     }
-    float* act = nullptr;
     if (workspace.valid()) {
       Workspace* ws = nullptr;
       ORBEEZ_RETURN_IF_ERROR(find_workspace(workspace, where, ws));
+      // Invalid until this forward has filled it: a failed regrow (grow frees the old storage
+      // first) or launch must not leave a backward pass reading storage that is gone.
+      ws->valid = false;
       const std::size_t need = std::max<std::size_t>(1, n * dev::field_floats_per_sample(m, false) * sizeof(float));
       ORBEEZ_RETURN_IF_ERROR(grow(ws->storage, need, "field_forward (workspace activations)"));
+      ORBEEZ_CUDA_TRY(where, dev::field_forward(m, p, positions, directions, query.count, query.density_only, density,
+                                                 rgb, static_cast<float*>(ws->storage.pointer), s));
       ws->count = query.count;
       ws->density_only = query.density_only;
       ws->key = config_key(config);
       ws->valid = true;
-      act = static_cast<float*>(ws->storage.pointer);
-    } else if (!dev::fused_mlp_active(m)) {  // the fused MLP keeps nothing without a workspace
-      void* scratch = nullptr;
-      ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, n * dev::field_floats_per_sample(m, true) * sizeof(float), where,
-                                            scratch));
-      act = static_cast<float*>(scratch);
+      return Status::ok();
     }
-    ORBEEZ_CUDA_TRY(where, dev::field_forward(m, p, positions, directions, query.count, query.density_only, density,
-                                               rgb, act, s));
+    if (dev::fused_mlp_active(m)) {  // the fused MLP keeps nothing without a workspace
+      ORBEEZ_CUDA_TRY(where, dev::field_forward(m, p, positions, directions, query.count, query.density_only, density,
+                                                 rgb, nullptr, s));
+      return Status::ok();
+    }
+    // Without a workspace nothing is kept, so the activations are scratch for one chunk at a
+    // time (each sample's outputs depend on that sample only: the same numbers as one call). A
+    // whole query at once took ~1 KB a sample: nerf_map's first occupancy updates query every
+    // grid cell (128^3 x cascades, 10-17 M samples), which asked for 11-17 GB of scratch that
+    // then stayed allocated for the run. 2^18 samples: ~270 MB at the default widths.
+    constexpr std::uint64_t kChunk = 1ull << 18;
+    void* scratch = nullptr;
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(
+        stream, std::min(n, kChunk) * dev::field_floats_per_sample(m, true) * sizeof(float), where, scratch));
+    for (std::uint64_t first = 0; first < n; first += kChunk) {
+      const std::uint64_t count = std::min(kChunk, n - first);
+      ORBEEZ_CUDA_TRY(where, dev::field_forward(m, p, positions + 3 * first, directions ? directions + 3 * first : nullptr,
+                                                 count, query.density_only, density + first,
+                                                 rgb ? rgb + 3 * first : nullptr, static_cast<float*>(scratch), s));
+    }
     return Status::ok();
   }
 
@@ -841,6 +865,7 @@ class CudaBackend : public ComputeBackend {
   }
   void release_all() {
     if (!configured_) return;
+    select_device();
     sync_all();
     for (auto& b : buffers_) device_free(b.second);
     for (auto& w : workspaces_) device_free(w.second->storage);
@@ -888,10 +913,18 @@ class CudaBackend : public ComputeBackend {
     out = b.pointer;
     return Status::ok();
   }
+  // Every entry point that touches the device comes through here (or select_device): the
+  // current device is per host thread, and configure may have run on another thread than the
+  // map's worker that trains (with device: 1 the worker would otherwise allocate on device 0).
   Status configured(const char* where) const {
     if (!configured_)
       return Status::failed_precondition(std::string("gpu_cuda: ") + where + " before configure (or after stop)");
+    ORBEEZ_CUDA_TRY(where, dev::set_device(device_));
     return Status::ok();
+  }
+  // The same for the release paths, which go on when selecting fails (nothing else to do).
+  void select_device() const {
+    if (configured_) (void)dev::set_device(device_);
   }
   Status ready(StreamHandle stream, const char* where, dev::Stream& out) const {
     ORBEEZ_RETURN_IF_ERROR(configured(where));
@@ -985,6 +1018,7 @@ class CudaBackend : public ComputeBackend {
   }
 
   bool configured_ = false;
+  int device_ = 0;  // the configured ordinal, selected again on every call (configured())
   bool tensor_cores_ = false;
   bool fused_mlp_ = false;
   dev::DeviceProperties properties_;

@@ -23,6 +23,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "orbeez/framework/registry.h"
@@ -927,6 +928,142 @@ TEST(GpuCudaParity, TrainingStepHelpers) {
   expect_close(a.d_density, b.d_density, 0.0, 1.0, "near-scaled dL/dsigma");
   expect_close(a.d_sample_rgb, b.d_sample_rgb, 0.0, 1.0, "near-scaled dL/drgb");
   expect_close(a.mean, b.mean, 1e-6, 1.0, "mean near factor");
+}
+
+// Inference without a workspace runs in chunks of 2^18 samples with one chunk's scratch: a query
+// of 3 x 2^18 + 77 samples gives what a workspace forward gives (bitwise: each sample's outputs
+// depend on that sample only) and leaves exactly the scratch a 2^18 query leaves (the whole
+// query at once took ~1 KB a sample, 11-17 GB for nerf_map's first occupancy updates).
+TEST(GpuCudaMemory, InferenceWithoutAWorkspaceRunsInChunksOfBoundedScratch) {
+  for (const bool density_only : {true, false}) {
+    SCOPED_TRACE(density_only ? "density only" : "density and colour");
+    Backend cuda("gpu_cuda");
+    if (cuda.configure_status.code() == StatusCode::unavailable)
+      GTEST_SKIP() << "no CUDA device: " << cuda.configure_status.message();
+    ASSERT_TRUE(cuda.configure_status.is_ok()) << cuda.configure_status.to_string();
+    const FieldConfig config = small_config();
+    const std::uint64_t total = field_layout(config).total;
+    BufferHandle params = cuda.zeros<float>(total);
+    EXPECT_OK(cuda->field_init(config, params, 3));
+    auto used_after = [&](std::uint32_t n, std::vector<float>& sigma_out, std::vector<float>& rgb_out) {
+      BufferHandle pos = cuda.upload(random_floats(3 * std::size_t{n}, 0, 1, 5));
+      BufferHandle dir = cuda.upload(random_directions(n, 6));
+      BufferHandle sigma = cuda.zeros<float>(n), rgb = cuda.zeros<float>(3 * std::size_t{n});
+      EXPECT_OK(cuda->field_forward(config, params, FieldQuery{pos, dir, n, density_only}, FieldOutput{sigma, rgb}, {}));
+      sigma_out = cuda.download<float>(sigma, n);
+      rgb_out = cuda.download<float>(rgb, 3 * std::size_t{n});
+      // Against a forward that keeps its activations in a workspace (one call, no chunks).
+      WorkspaceHandle ws;
+      EXPECT_OK(cuda->create_workspace(ws));
+      BufferHandle sigma_ws = cuda.zeros<float>(n), rgb_ws = cuda.zeros<float>(3 * std::size_t{n});
+      EXPECT_OK(cuda->field_forward(config, params, FieldQuery{pos, dir, n, density_only}, FieldOutput{sigma_ws, rgb_ws}, ws));
+      EXPECT_EQ(cuda.download<float>(sigma_ws, n), sigma_out);
+      if (!density_only) {
+        EXPECT_EQ(cuda.download<float>(rgb_ws, 3 * std::size_t{n}), rgb_out);
+      }
+      EXPECT_OK(cuda->release_workspace(ws));
+      for (BufferHandle b : {pos, dir, sigma, rgb, sigma_ws, rgb_ws}) EXPECT_OK(cuda->release(b));
+      MemoryUsage after;
+      EXPECT_OK(cuda->memory_usage(after));
+      return after.used_bytes;  // the parameters and the stream scratch left allocated
+    };
+    std::vector<float> sigma, rgb;
+    const std::uint64_t one_chunk = used_after(1u << 18, sigma, rgb);
+    const std::uint64_t three_chunks = used_after((3u << 18) + 77, sigma, rgb);
+    EXPECT_GT(one_chunk, total * sizeof(float));  // a chunk's scratch stays for the next query
+    EXPECT_EQ(three_chunks, one_chunk);           // and does not grow with the query
+  }
+}
+
+// A workspace whose regrow failed (the cap) is invalid: the backward on it is refused with a
+// status, not run on the storage grow had already freed.
+TEST(GpuCudaMemory, AWorkspaceWhoseForwardFailedIsRefusedByTheBackward) {
+  Backend cuda("gpu_cuda", 64);  // 64 MiB cap
+  if (cuda.configure_status.code() == StatusCode::unavailable)
+    GTEST_SKIP() << "no CUDA device: " << cuda.configure_status.message();
+  ASSERT_TRUE(cuda.configure_status.is_ok()) << cuda.configure_status.to_string();
+  const FieldConfig config = small_config();
+  const std::uint64_t total = field_layout(config).total;
+  BufferHandle params = cuda.zeros<float>(total), gradients = cuda.zeros<float>(total);
+  EXPECT_OK(cuda->field_init(config, params, 3));
+  const std::uint32_t small = 1024, large = 1u << 17;  // ~1 KB a sample: the large forward exceeds the cap
+  BufferHandle pos = cuda.upload(random_floats(3 * std::size_t{large}, 0, 1, 5));
+  BufferHandle dir = cuda.upload(random_directions(large, 6));
+  BufferHandle sigma = cuda.zeros<float>(large), rgb = cuda.zeros<float>(3 * std::size_t{large});
+  WorkspaceHandle ws;
+  EXPECT_OK(cuda->create_workspace(ws));
+  EXPECT_OK(cuda->field_forward(config, params, FieldQuery{pos, dir, small, false}, FieldOutput{sigma, rgb}, ws));
+  EXPECT_OK(cuda->field_backward(config, params, FieldQuery{pos, dir, small, false}, sigma, rgb, ws, gradients));
+  const Status grown = cuda->field_forward(config, params, FieldQuery{pos, dir, large, false}, FieldOutput{sigma, rgb}, ws);
+  ASSERT_EQ(grown.code(), StatusCode::out_of_memory) << grown.to_string();
+  const Status backward = cuda->field_backward(config, params, FieldQuery{pos, dir, small, false}, sigma, rgb, ws, gradients);
+  EXPECT_FALSE(backward.is_ok());
+  EXPECT_NE(backward.code(), StatusCode::internal) << backward.to_string();
+  EXPECT_OK(cuda->synchronize({}));  // the device is still usable
+}
+
+// A device-level allocation failure is reported once, by the call that failed: the next kernel
+// launch does not report it again as its own (the runtime keeps it as the thread's last error).
+TEST(GpuCudaBadInput, AFailedDeviceAllocationIsNotReportedAgainByTheNextLaunch) {
+  Backend cuda("gpu_cuda");
+  if (cuda.configure_status.code() == StatusCode::unavailable)
+    GTEST_SKIP() << "no CUDA device: " << cuda.configure_status.message();
+  ASSERT_TRUE(cuda.configure_status.is_ok()) << cuda.configure_status.to_string();
+  BufferHandle huge;
+  const Status s = cuda->alloc(std::size_t{1} << 52, huge);  // 4 PiB: cudaMalloc fails
+  EXPECT_EQ(s.code(), StatusCode::out_of_memory) << s.to_string();
+  const FieldConfig config = small_config();
+  BufferHandle params = cuda.zeros<float>(field_layout(config).total);
+  EXPECT_OK(cuda->field_init(config, params, 3));
+  EXPECT_OK(cuda->synchronize({}));
+}
+
+// The current device is per host thread: a backend configured on one thread and called from
+// another (the host configures, the map's worker trains) must still run on its own device. With
+// device 0 the runtime's default hides a slip, so this needs a second device.
+TEST(GpuCudaPlugin, ASecondDeviceIsUsedFromAnyThread) {
+  Backend probe("gpu_cuda");
+  if (probe.configure_status.code() == StatusCode::unavailable)
+    GTEST_SKIP() << "no CUDA device: " << probe.configure_status.message();
+  PluginPtr<ComputeBackend> cuda = registry().create_compute("gpu_cuda");
+  test::TestHost host;
+  ParamSet params;
+  params.set("device", std::int64_t{1});
+  params.set("memory_limit_mb", std::int64_t{0});
+  params.set("tensor_cores", false);
+  params.set("fused_mlp", false);
+  const Status configured = cuda->configure(params, host);
+  if (configured.code() == StatusCode::unavailable) GTEST_SKIP() << "one CUDA device: " << configured.message();
+  ASSERT_TRUE(configured.is_ok()) << configured.to_string();
+  Backend cpu("gpu_cpu");
+  const FieldConfig config = small_config();
+  const std::uint64_t total = field_layout(config).total;
+  const std::uint32_t n = 4096;
+  std::vector<float> sigma_cuda, sigma_cpu;
+  std::thread worker([&] {
+    BufferHandle p, pos, dir, sigma, rgb;
+    EXPECT_OK(cuda->alloc(total * sizeof(float), p));
+    EXPECT_OK(cuda->field_init(config, p, 3));
+    const std::vector<float> positions = random_floats(3 * n, 0, 1, 5), directions = random_directions(n, 6);
+    EXPECT_OK(cuda->alloc(positions.size() * sizeof(float), pos));
+    EXPECT_OK(cuda->alloc(directions.size() * sizeof(float), dir));
+    EXPECT_OK(cuda->alloc(n * sizeof(float), sigma));
+    EXPECT_OK(cuda->alloc(3 * n * sizeof(float), rgb));
+    EXPECT_OK(cuda->upload(pos, 0, positions.data(), positions.size() * sizeof(float)));
+    EXPECT_OK(cuda->upload(dir, 0, directions.data(), directions.size() * sizeof(float)));
+    EXPECT_OK(cuda->field_forward(config, p, FieldQuery{pos, dir, n, false}, FieldOutput{sigma, rgb}, {}));
+    sigma_cuda.resize(n);
+    EXPECT_OK(cuda->download(sigma, 0, sigma_cuda.data(), n * sizeof(float)));
+  });
+  worker.join();
+  BufferHandle p = cpu.zeros<float>(total);
+  EXPECT_OK(cpu->field_init(config, p, 3));
+  BufferHandle pos = cpu.upload(random_floats(3 * n, 0, 1, 5)), dir = cpu.upload(random_directions(n, 6));
+  BufferHandle sigma = cpu.zeros<float>(n), rgb = cpu.zeros<float>(3 * n);
+  EXPECT_OK(cpu->field_forward(config, p, FieldQuery{pos, dir, n, false}, FieldOutput{sigma, rgb}, {}));
+  sigma_cpu = cpu.download<float>(sigma, n);
+  expect_close(sigma_cuda, sigma_cpu, 1e-4, 1e-6, "sigma on device 1 from another thread");
+  EXPECT_OK(cuda->stop());
 }
 
 TEST(GpuCudaMemory, UsagePeakAndCap) {
