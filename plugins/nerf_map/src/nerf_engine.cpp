@@ -1965,8 +1965,16 @@ Status NerfEngine::stats(sdk::MapStats& stats) const {
   std::uint64_t host_bytes = 0;
   for (const auto& r : records_)
     if (r.keyframe) host_bytes += r.keyframe->color.size() + r.keyframe->depth.size() * sizeof(float);
+  // The kept dense cloud (world and field positions, colours, normals): held until the next
+  // export replaces it, valid or not.
+  const std::uint64_t cloud_bytes = dense_cache_.cloud.positions.capacity() * sizeof(Eigen::Vector3f) +
+                                    dense_cache_.cloud.colors.capacity() * sizeof(dense_cache_.cloud.colors[0]) +
+                                    dense_cache_.cloud.normals.capacity() * sizeof(Eigen::Vector3f) +
+                                    dense_cache_.field_positions.capacity() * sizeof(Eigen::Vector3f);
+  host_bytes += cloud_bytes;
   const bool have_usage = backend_.memory_usage(usage).is_ok();
   stats.memory_bytes = host_bytes + (have_usage ? usage.used_bytes : 0);
+  stats.extra.emplace_back("dense_cloud_bytes", static_cast<double>(cloud_bytes));
   stats.extra.emplace_back("training_steps", static_cast<double>(steps_));
   stats.extra.emplace_back("train_s", train_seconds_);
   stats.extra.emplace_back("steps_per_s", train_seconds_ > 0 ? static_cast<double>(steps_) / train_seconds_ : 0.0);

@@ -1366,11 +1366,28 @@ TEST(NerfMapBackend, DenseCloudIsComputedOncePerStateAndRecomputedAfterAnyChange
   ASSERT_TRUE(engine.step(StepBudget{0, 120}, r).is_ok());
   EXPECT_EQ(engine.dense_cloud_passes(), 0u);
 
+  // The kept cloud counts in the map's memory: before the first export none, then at least its
+  // positions (world and field) and colours; memory_bytes is the keyframes' pixels, the cloud and
+  // the backend's buffers.
+  const auto stat = [&](const char* name) {
+    MapStats st;
+    EXPECT_TRUE(engine.stats(st).is_ok());
+    if (std::string(name) == "memory_bytes") return static_cast<double>(st.memory_bytes);
+    for (const auto& [key, value] : st.extra)
+      if (key == name) return value;
+    ADD_FAILURE() << "no stat " << name;
+    return 0.0;
+  };
+  EXPECT_EQ(stat("dense_cloud_bytes"), 0.0);
+  const double pixels = stat("memory_bytes") - stat("backend_memory_bytes");
   PointCloud first, second;
   ASSERT_TRUE(engine.export_points(first).is_ok());
   ASSERT_GT(first.positions.size(), 20u);
   ASSERT_EQ(first.colors.size(), first.positions.size());
   EXPECT_EQ(engine.dense_cloud_passes(), 1u);
+  const double cloud_bytes = stat("dense_cloud_bytes");
+  EXPECT_GE(cloud_bytes, static_cast<double>(first.positions.size() * (2 * sizeof(Eigen::Vector3f) + 3)));
+  EXPECT_EQ(stat("memory_bytes") - stat("backend_memory_bytes"), pixels + cloud_bytes);
   ASSERT_TRUE(engine.export_points(second).is_ok());
   EXPECT_EQ(engine.dense_cloud_passes(), 1u);
   EXPECT_EQ(second.positions, first.positions);
