@@ -1,7 +1,8 @@
 // Micro-benchmark of the geometry solvers on synthetic scenes: median wall time per call of
 // optimize_pose (300 / 1000 points, mono and RGB-D), initialize_two_view, solve_pnp_ransac and
-// a 10-keyframe local bundle adjustment, and the relative-pose residual with its Jacobians in
-// closed form against central differences (its form before, the baseline). Usage:
+// bundle adjustment windows of 10-300 keyframes (native solver against Ceres' dense and sparse
+// Schur), the relative-pose residual with its Jacobians in closed form against central differences
+// (its form before, the baseline), and the native solver's dense Cholesky against Eigen's LLT. Usage:
 // bench_orb_geometry [repetitions]
 #include <algorithm>
 #include <chrono>
@@ -13,6 +14,7 @@
 #include <vector>
 
 #include "orb_geometry.h"
+#include "schur_kernels.h"
 
 namespace {
 
@@ -243,6 +245,31 @@ void bench_relative_residual(int repetitions) {
   (void)keep;
 }
 
+// The native solver's dense Cholesky (schur::cholesky_solve, blocked, target_clones) against
+// Eigen's LLT (this build's Eigen: SSE2) on the same SPD matrix, n^3 / 3 flops each.
+void bench_cholesky(int repetitions, int n) {
+  Rng rng;
+  Eigen::MatrixXd G(n, n);
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < n; ++i) G(i, j) = rng.normal(1);
+  const Eigen::MatrixXd A = G * G.transpose() + n * Eigen::MatrixXd::Identity(n, n);
+  const Eigen::VectorXd b = Eigen::VectorXd::Ones(n);
+  Eigen::VectorXd x_eigen(n), x_native(n);
+  Eigen::MatrixXd work;
+  const double eigen_ms = median_ms(repetitions, [&] { work = A; }, [&] {
+    const Eigen::LLT<Eigen::MatrixXd> llt(work);
+    x_eigen = llt.solve(b);
+  });
+  const double native_ms = median_ms(repetitions, [&] { work = A; }, [&] {
+    if (!schur::cholesky_solve(work.data(), n, work.outerStride(), b.data(), x_native.data())) x_native.setZero();
+  });
+  const double gflop = std::pow(static_cast<double>(n), 3) / 3.0 * 1e-9;
+  std::printf("dense Cholesky + solve n=%4d: Eigen LLT %8.3f ms (%5.1f GFLOP/s), native %8.3f ms (%5.1f GFLOP/s), "
+              "%.2fx; solutions within %.1e (relative)\n",
+              n, eigen_ms, gflop / (eigen_ms * 1e-3), native_ms, gflop / (native_ms * 1e-3), eigen_ms / native_ms,
+              (x_native - x_eigen).norm() / x_eigen.norm());
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -259,5 +286,6 @@ int main(int argc, char** argv) {
   bench_ba(std::max(1, repetitions / 40), 200, 10000);
   bench_ba(std::max(1, repetitions / 40), 300, 15000);
   bench_relative_residual(repetitions);
+  for (const int n : {60, 240, 600, 1200, 1920}) bench_cholesky(std::max(3, repetitions / (n >= 1200 ? 10 : 2)), n);
   return 0;
 }

@@ -141,7 +141,8 @@ double inlier_cost(const std::vector<BaTerm>& terms, const std::vector<BaObserva
 // observation (IRLS-weighted by sqrt(rho') in the robust stage, which is what Ceres' corrector
 // does for Huber, whose rho'' <= 0):
 //   U_k = sum A^T A, V_p = sum B^T B, W_i = A_i^T B_i, g = J^T r, all damped by diag / radius;
-//   S = U - sum_p sum_{i,j in p} W_i V_p^-1 W_j^T,  S dx = -g_k + sum W V^-1 g_p  (dense LLT),
+//   S = U - sum_p sum_{i,j in p} W_i V_p^-1 W_j^T,  S dx = -g_k + sum W V^-1 g_p  (dense Cholesky,
+//   schur_kernels.h),
 //   dp = V_p^-1 (-g_p - sum_i W_i^T dx_k(i)).
 // Steps follow Ceres' LevenbergMarquardtStrategy: initial radius 1e4, ratio of actual to model
 // cost change > 1e-3 accepts (radius /= max(1/3, 1 - (2 rho - 1)^3)), else radius /= nu, nu *= 2;
@@ -382,10 +383,8 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
       // S = U + damping - the reduction, both triangles (a pair of one point's observations in
       // one keyframe put both cross terms in its diagonal block), for the LLT.
       schur::subtract_packed(reduction.data(), free_poses, S.data(), S.outerStride());
-      const Eigen::LLT<Eigen::MatrixXd> llt(S);
-      solvable = llt.info() == Eigen::Success;
-      if (solvable) dx = llt.solve(b);
-      solvable = solvable && dx.allFinite();
+      // Factored in place (S is refilled or reset from S_undamped before the next solve).
+      solvable = schur::cholesky_solve(S.data(), n6, S.outerStride(), b.data(), dx.data()) && dx.allFinite();
     }
     bool accepted = false;
     if (solvable) {

@@ -1,6 +1,9 @@
 #include "schur_kernels.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
+#include <vector>
 
 // Compiled with -ffp-contract=fast (cmake/geometry.cmake): the clones' products are FMAs.
 #define ORBEEZ_SCHUR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
@@ -69,6 +72,127 @@ ORBEEZ_SCHUR_CLONES void subtract_packed(const double* packed, int n, double* de
         for (int r = 0; r < 6; ++r) lower[c * ld + r] -= R[c * 6 + r];
     }
   }
+}
+
+namespace {
+
+constexpr int kPanel = 32;
+
+// A(i, j) of a column-major matrix.
+inline double& at(double* A, std::ptrdiff_t ld, int i, int j) { return A[static_cast<std::ptrdiff_t>(j) * ld + i]; }
+
+// Unblocked Cholesky of the kb x kb diagonal block at D (left-looking, scalar: kb^3 / 3 flops).
+bool factor_diagonal(double* D, std::ptrdiff_t ld, int kb) {
+  for (int j = 0; j < kb; ++j) {
+    double d = at(D, ld, j, j);
+    for (int p = 0; p < j; ++p) d -= at(D, ld, j, p) * at(D, ld, j, p);
+    if (!(d > 0.0) || !std::isfinite(d)) return false;
+    const double l = std::sqrt(d);
+    at(D, ld, j, j) = l;
+    for (int i = j + 1; i < kb; ++i) {
+      double v = at(D, ld, i, j);
+      for (int p = 0; p < j; ++p) v -= at(D, ld, i, p) * at(D, ld, j, p);
+      at(D, ld, i, j) = v / l;
+    }
+  }
+  return true;
+}
+
+// The panel below a factored diagonal block: P = P L_kk^-T, column by column (rows contiguous).
+ORBEEZ_SCHUR_CLONES void panel_solve(double* P, std::ptrdiff_t ld, int rows, const double* D, int kb) {
+  for (int j = 0; j < kb; ++j) {
+    double* pj = P + static_cast<std::ptrdiff_t>(j) * ld;
+    for (int p = 0; p < j; ++p) {
+      const double l = D[static_cast<std::ptrdiff_t>(p) * ld + j];  // L_kk(j, p)
+      const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+      for (int i = 0; i < rows; ++i) pj[i] -= l * pp[i];
+    }
+    const double inverse = 1.0 / D[static_cast<std::ptrdiff_t>(j) * ld + j];
+    for (int i = 0; i < rows; ++i) pj[i] *= inverse;
+  }
+}
+
+// Trailing update T -= P P^T on and below the diagonal of the m x m block T (P: m x kb, both in
+// A's storage). Four columns of T at a time; rows in vectors of 4 from the block's first column
+// (the few entries above the diagonal in a 4-column block are updated too: they are in the strict
+// upper triangle, which the factorization never reads).
+ORBEEZ_SCHUR_CLONES void trailing_update(double* T, std::ptrdiff_t ld, int m, const double* P, int kb) {
+  int j = 0;
+  for (; j + 4 <= m; j += 4) {
+    double* c0 = T + static_cast<std::ptrdiff_t>(j) * ld;
+    double* c1 = c0 + ld;
+    double* c2 = c1 + ld;
+    double* c3 = c2 + ld;
+    int i = j;
+    for (; i + 4 <= m; i += 4) {
+      Double4 a0, a1, a2, a3;
+      std::memcpy(&a0, c0 + i, sizeof a0);
+      std::memcpy(&a1, c1 + i, sizeof a1);
+      std::memcpy(&a2, c2 + i, sizeof a2);
+      std::memcpy(&a3, c3 + i, sizeof a3);
+      for (int p = 0; p < kb; ++p) {
+        const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+        Double4 v;
+        std::memcpy(&v, pp + i, sizeof v);
+        a0 -= v * pp[j];
+        a1 -= v * pp[j + 1];
+        a2 -= v * pp[j + 2];
+        a3 -= v * pp[j + 3];
+      }
+      std::memcpy(c0 + i, &a0, sizeof a0);
+      std::memcpy(c1 + i, &a1, sizeof a1);
+      std::memcpy(c2 + i, &a2, sizeof a2);
+      std::memcpy(c3 + i, &a3, sizeof a3);
+    }
+    for (; i < m; ++i) {
+      for (int c = 0; c < 4; ++c) {
+        double v = c0[static_cast<std::ptrdiff_t>(c) * ld + i];
+        for (int p = 0; p < kb; ++p) {
+          const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+          v -= pp[i] * pp[j + c];
+        }
+        c0[static_cast<std::ptrdiff_t>(c) * ld + i] = v;
+      }
+    }
+  }
+  for (; j < m; ++j) {
+    double* cj = T + static_cast<std::ptrdiff_t>(j) * ld;
+    for (int p = 0; p < kb; ++p) {
+      const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+      const double l = pp[j];
+      for (int i = j; i < m; ++i) cj[i] -= pp[i] * l;
+    }
+  }
+}
+
+}  // namespace
+
+bool cholesky_solve(double* A, int n, std::ptrdiff_t ld, const double* b, double* x) {
+  for (int k = 0; k < n; k += kPanel) {
+    const int kb = std::min(kPanel, n - k), rest = n - k - kb;
+    double* D = A + static_cast<std::ptrdiff_t>(k) * ld + k;
+    if (!factor_diagonal(D, ld, kb)) return false;
+    if (rest == 0) break;
+    double* P = D + kb;  // rows k + kb .., columns k .. k + kb - 1
+    panel_solve(P, ld, rest, D, kb);
+    trailing_update(P + static_cast<std::ptrdiff_t>(kb) * ld, ld, rest, P, kb);
+  }
+  // L y = b, then L^T x = y.
+  std::vector<double> y(b, b + n);
+  for (int j = 0; j < n; ++j) {
+    y[static_cast<std::size_t>(j)] /= at(A, ld, j, j);
+    const double v = y[static_cast<std::size_t>(j)];
+    const double* column = A + static_cast<std::ptrdiff_t>(j) * ld;
+    for (int i = j + 1; i < n; ++i) y[static_cast<std::size_t>(i)] -= column[i] * v;
+  }
+  for (int j = n - 1; j >= 0; --j) {
+    const double* column = A + static_cast<std::ptrdiff_t>(j) * ld;
+    double v = y[static_cast<std::size_t>(j)];
+    for (int i = j + 1; i < n; ++i) v -= column[i] * y[static_cast<std::size_t>(i)];
+    y[static_cast<std::size_t>(j)] = v / column[j];
+  }
+  std::copy(y.begin(), y.end(), x);
+  return true;
 }
 
 }  // namespace orbeez::orb::schur

@@ -37,4 +37,12 @@ void accumulate_point(double* packed, int count, const int* slots, const double*
 // both): the reduced camera system, exactly symmetric when the dense one was.
 void subtract_packed(const double* packed, int n, double* dense, std::ptrdiff_t ld);
 
+// Solves A x = b for symmetric positive definite A (n x n, column-major, leading dimension ld),
+// reading its lower triangle: a blocked right-looking Cholesky A = L L^T (32-column panels; the
+// trailing update, n^3 / 3 of the flops, runs on the clones' FMA registers), then the two
+// triangular solves. A's lower triangle is overwritten by L and its strict upper triangle is left
+// unspecified. Returns false, with x untouched, when a pivot is not positive and finite (A not
+// positive definite to working precision), as Eigen's LLT reports NumericalIssue.
+bool cholesky_solve(double* A, int n, std::ptrdiff_t ld, const double* b, double* x);
+
 }  // namespace orbeez::orb::schur
