@@ -68,6 +68,9 @@ std::string field_init(const FieldShape& shape, float* params, std::uint64_t see
 // fused_mlp set and the shape one the fused kernel is built for (64-wide hidden layers, 16 density
 // outputs, encoding width and colour input multiples of 8 up to 64); other shapes run per layer.
 bool fused_mlp_active(const FieldShape& shape);
+// Whether this build's TF32 kernels were compiled for compute_80 or newer on the current device
+// (CMAKE_CUDA_ARCHITECTURES below 80 leaves them a trap, for a device JIT-compiling that PTX).
+std::string tensor_core_kernels_built(bool& built);
 // act: field_floats_per_sample(shape, false) * count floats (or forward_only for inference).
 // With fused_mlp_active, act may be null: nothing is kept (inference); non-null, the rows
 // field_backward reads are written (the per-layer backward then runs on them unchanged).

@@ -424,6 +424,16 @@ FieldShape make_field_shape(const sdk::FieldConfig& c) {
 
 bool fused_mlp_active(const FieldShape& shape) { return shape.fused_mlp && fused_shape_ok(shape); }
 
+std::string tensor_core_kernels_built(bool& built) {
+  built = false;
+  cudaFuncAttributes attributes{};
+  ORBEEZ_TRY(call_error(cudaFuncGetAttributes(&attributes, wmma_forward_kernel),
+                        "cudaFuncGetAttributes (wmma_forward_kernel)"));
+  // The virtual architecture the kernel was compiled from: below compute_80 its body is the trap.
+  built = attributes.ptxVersion >= 80;
+  return {};
+}
+
 std::size_t field_floats_per_sample(const FieldShape& shape, bool forward_only) {
   const Rows r = rows_of(shape);
   return forward_only ? r.forward_total : r.total;

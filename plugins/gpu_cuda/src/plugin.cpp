@@ -92,6 +92,15 @@ class CudaBackend : public ComputeBackend {
     tensor_cores_ = tensor_cores && properties_.major >= 8;
     if (tensor_cores && !tensor_cores_)
       host.log(LogLevel::warn, "gpu_cuda: tensor_cores needs sm_80 or newer; using the fp32 MLP kernels");
+    if (tensor_cores_) {
+      bool built = false;
+      ORBEEZ_CUDA_TRY("configure (tensor-core kernels)", dev::tensor_core_kernels_built(built));
+      if (!built) {
+        tensor_cores_ = false;
+        host.log(LogLevel::warn, "gpu_cuda: this build's tensor-core kernels were compiled for an architecture below "
+                                 "sm_80 (CMAKE_CUDA_ARCHITECTURES); using the fp32 MLP kernels");
+      }
+    }
     fused_mlp_ = fused_mlp;
     if (fused_mlp)
       host.log(LogLevel::info, std::string("gpu_cuda: fused MLP kernel (") + (tensor_cores_ ? "TF32 WMMA" : "fp32") +

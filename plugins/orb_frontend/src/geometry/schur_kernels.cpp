@@ -5,8 +5,15 @@
 #include <cstring>
 #include <vector>
 
-// Compiled with -ffp-contract=fast (cmake/geometry.cmake): the clones' products are FMAs.
+// Compiled with -ffp-contract=fast (plugins/orb_frontend/CMakeLists.txt): the AVX2 and AVX-512
+// clones' products are FMAs, the baseline clone's are not, so the last bits of a BA differ between
+// hosts with and without AVX2 (one host repeats itself exactly). GCC on x86-64 only; elsewhere
+// one plain build.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define ORBEEZ_SCHUR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define ORBEEZ_SCHUR_CLONES
+#endif
 
 namespace orbeez::orb::schur {
 namespace {
