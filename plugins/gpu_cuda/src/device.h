@@ -161,7 +161,10 @@ std::string render_rays(const FieldShape& shape, const float* params, const std:
                         const sdk::RenderReadout* readout = nullptr, float* depth_at_level = nullptr);
 
 // ---- training-step helpers (kernels.cu; compute_backend.h, SDK 1.5) ----
-// scratch: 32 bytes. Waits for the stream (result).
+// scratch: occupancy_finalize_scratch_bytes(cells) (the sums, then one slot per block of the
+// density sum, which is added in a fixed order: the threshold is the same run to run). Waits for
+// the stream (result).
+std::size_t occupancy_finalize_scratch_bytes(std::uint64_t cells);
 std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std::uint64_t cells,
                                const sdk::OccupancyFinalizeConfig& config, const std::uint8_t* keep_empty,
                                const std::uint8_t* mean_excluded, void* scratch, sdk::OccupancyFinalizeResult& result,

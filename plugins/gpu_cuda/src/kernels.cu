@@ -1212,13 +1212,37 @@ struct FinalizeSums {
 
 __device__ __forceinline__ bool bit_set(const std::uint8_t* bits, std::uint64_t i) { return (bits[i >> 3] >> (i & 7)) & 1u; }
 
+// The densities' sum in a fixed order, so the threshold is the same run to run: each block's
+// tree sum goes to its own slot of `block_sums` (not an atomic add in whatever order the blocks
+// finish), and reduce_block_sums adds the slots in one block, in index order per thread, then by
+// a tree. The count is of whole numbers (exact in double), so its atomic adds are exact.
 __global__ void mean_density_kernel(const float* density, std::uint64_t cells, const std::uint8_t* mean_excluded,
-                                    FinalizeSums* sums) {
+                                    FinalizeSums* sums, double* block_sums) {
   const std::uint64_t i = static_cast<std::uint64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   const bool counted = i < cells && !(mean_excluded && bit_set(mean_excluded, i));
-  block_add(counted ? static_cast<double>(density[i]) : 0.0, &sums->density_sum);
-  __syncthreads();  // block_add's shared partials are reused
+  __shared__ double partial[kThreads];
+  partial[threadIdx.x] = counted ? static_cast<double>(density[i]) : 0.0;
+  __syncthreads();
+  for (unsigned s = blockDim.x / 2; s > 0; s >>= 1) {
+    if (threadIdx.x < s) partial[threadIdx.x] += partial[threadIdx.x + s];
+    __syncthreads();
+  }
+  if (threadIdx.x == 0) block_sums[blockIdx.x] = partial[0];
+  __syncthreads();  // block_add reuses its own shared partials
   block_add(counted ? 1.0 : 0.0, &sums->counted);
+}
+
+__global__ void reduce_block_sums(const double* block_sums, std::uint64_t count, FinalizeSums* sums) {
+  __shared__ double partial[kThreads];
+  double v = 0.0;
+  for (std::uint64_t k = threadIdx.x; k < count; k += blockDim.x) v += block_sums[k];
+  partial[threadIdx.x] = v;
+  __syncthreads();
+  for (unsigned s = blockDim.x / 2; s > 0; s >>= 1) {
+    if (threadIdx.x < s) partial[threadIdx.x] += partial[threadIdx.x + s];
+    __syncthreads();
+  }
+  if (threadIdx.x == 0) sums->density_sum = partial[0];
 }
 
 // The threshold from the device's sums, computed by every thread alike (as the host does from the
@@ -1337,8 +1361,12 @@ std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std
   auto* sums = static_cast<FinalizeSums*>(scratch);
   ORBEEZ_TRY(call_error(cudaMemsetAsync(sums, 0, sizeof(FinalizeSums), stream), "cudaMemsetAsync"));
   if (config.adaptive) {
-    mean_density_kernel<<<blocks_for(cells), kThreads, 0, stream>>>(density, cells, mean_excluded, sums);
+    const unsigned blocks = blocks_for(cells);
+    double* block_sums = reinterpret_cast<double*>(static_cast<char*>(scratch) + 32);
+    mean_density_kernel<<<blocks, kThreads, 0, stream>>>(density, cells, mean_excluded, sums, block_sums);
     ORBEEZ_TRY(launch_error("mean_density_kernel"));
+    reduce_block_sums<<<1, kThreads, 0, stream>>>(block_sums, blocks, sums);
+    ORBEEZ_TRY(launch_error("reduce_block_sums"));
   }
   finalize_bits_kernel<<<blocks_for(cells / 8), kThreads, 0, stream>>>(config, density, cells / 8, keep_empty, bitfield,
                                                                        sums);
@@ -1352,6 +1380,10 @@ std::string occupancy_finalize(const float* density, std::uint8_t* bitfield, std
     result.threshold = finalize_threshold(config, host);
   }
   return {};
+}
+
+std::size_t occupancy_finalize_scratch_bytes(std::uint64_t cells) {
+  return 32 + static_cast<std::size_t>(blocks_for(cells)) * sizeof(double);
 }
 
 std::string occupancy_mark_cells(float* density, std::uint8_t* bitfield, const std::uint32_t* cells,

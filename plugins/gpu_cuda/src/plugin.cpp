@@ -748,7 +748,7 @@ class CudaBackend : public ComputeBackend {
       ORBEEZ_RETURN_IF_ERROR(
           get(mean_excluded, cells(grid) / 8, where, "mean_excluded (cascades x R^3 / 8 u8)", excluded));
     void* scratch = nullptr;
-    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, 32, where, scratch));
+    ORBEEZ_RETURN_IF_ERROR(stream_scratch(stream, dev::occupancy_finalize_scratch_bytes(cells(grid)), where, scratch));
     ORBEEZ_CUDA_TRY(where, dev::occupancy_finalize(density, bits, cells(grid), config, keep, excluded, scratch, result, s));
     return Status::ok();
   }

@@ -20,6 +20,7 @@ namespace {
 
 // GCC vector types: each clone lowers them to its own registers (a zmm / ymm half, two xmm).
 // Kept out of function signatures (their ABI differs between the clones).
+typedef double Double8 __attribute__((vector_size(64)));
 typedef double Double4 __attribute__((vector_size(32)));
 typedef double Double2 __attribute__((vector_size(16)));
 
@@ -120,7 +121,7 @@ ORBEEZ_SCHUR_CLONES void panel_solve(double* P, std::ptrdiff_t ld, int rows, con
 }
 
 // Trailing update T -= P P^T on and below the diagonal of the m x m block T (P: m x kb, both in
-// A's storage). Four columns of T at a time; rows in vectors of 4 from the block's first column
+// A's storage). Four columns of T at a time; rows in vectors of 8 and 4 from the block's first column
 // (the few entries above the diagonal in a 4-column block are updated too: they are in the strict
 // upper triangle, which the factorization never reads).
 ORBEEZ_SCHUR_CLONES void trailing_update(double* T, std::ptrdiff_t ld, int m, const double* P, int kb) {
@@ -131,6 +132,27 @@ ORBEEZ_SCHUR_CLONES void trailing_update(double* T, std::ptrdiff_t ld, int m, co
     double* c2 = c1 + ld;
     double* c3 = c2 + ld;
     int i = j;
+    // Rows in eights (one zmm in the AVX-512 clone, two ymm in the AVX2 one), then fours.
+    for (; i + 8 <= m; i += 8) {
+      Double8 a0, a1, a2, a3;
+      std::memcpy(&a0, c0 + i, sizeof a0);
+      std::memcpy(&a1, c1 + i, sizeof a1);
+      std::memcpy(&a2, c2 + i, sizeof a2);
+      std::memcpy(&a3, c3 + i, sizeof a3);
+      for (int p = 0; p < kb; ++p) {
+        const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+        Double8 v;
+        std::memcpy(&v, pp + i, sizeof v);
+        a0 -= v * pp[j];
+        a1 -= v * pp[j + 1];
+        a2 -= v * pp[j + 2];
+        a3 -= v * pp[j + 3];
+      }
+      std::memcpy(c0 + i, &a0, sizeof a0);
+      std::memcpy(c1 + i, &a1, sizeof a1);
+      std::memcpy(c2 + i, &a2, sizeof a2);
+      std::memcpy(c3 + i, &a3, sizeof a3);
+    }
     for (; i + 4 <= m; i += 4) {
       Double4 a0, a1, a2, a3;
       std::memcpy(&a0, c0 + i, sizeof a0);
