@@ -62,6 +62,13 @@ TEST(OrbSystemDeterminism, BaInterruptNeverFiresInSequentialRuns) {
   EXPECT_EQ(stat(on_stats, "local_ba_count"), stat(off_stats, "local_ba_count"));
   EXPECT_EQ(stat(on_stats, "local_ba_interrupted"), 0.0);
   EXPECT_GT(stat(on_stats, "local_ba_ms_mean"), 0.0);
+  // The windows' sizes: free poses (the first keyframe is fixed), more observations than points
+  // (RGB-D points from one keyframe's depth, most seen again: 2 175 / 1 336 here), and at least
+  // one iteration each (every local BA solved here).
+  EXPECT_GE(stat(on_stats, "local_ba_free_poses_mean"), 1.0);
+  EXPECT_GT(stat(on_stats, "local_ba_points_mean"), 20.0);
+  EXPECT_GT(stat(on_stats, "local_ba_observations_mean"), 1.2 * stat(on_stats, "local_ba_points_mean"));
+  EXPECT_GE(stat(on_stats, "local_ba_iterations_mean"), 1.0);
   ASSERT_EQ(on.trajectory.size(), off.trajectory.size());
   for (std::size_t i = 0; i < on.trajectory.size(); ++i) {
     EXPECT_EQ(on.trajectory[i].T_world_cam.translation(), off.trajectory[i].T_world_cam.translation()) << i;

@@ -119,10 +119,13 @@ void OrbSystem::run_local_ba(int keyframe_id, double max_seconds, sdk::FrontendO
     ++local_bas_;
     local_ba_ms_ += last_local_ba_ms_;
     if (problem.result.interrupted) ++local_bas_interrupted_;
-    local_ba_free_poses_ += problem.result.free_poses;
-    local_ba_points_ += problem.result.stage_points;
-    local_ba_observations_ += problem.result.stage_observations;
-    local_ba_iterations_ += problem.result.iterations;
+    if (problem.result.ok) {  // (an interrupted BA is ok too) a refused or cancelled one has no sizes
+      ++local_bas_solved_;
+      local_ba_free_poses_ += problem.result.free_poses;
+      local_ba_points_ += problem.result.stage_points;
+      local_ba_observations_ += problem.result.stage_observations;
+      local_ba_iterations_ += problem.result.iterations;
+    }
   }
   const std::vector<int> moved = mapper_->apply(problem);
   emit_corrections(moved, output.corrections);
@@ -215,7 +218,7 @@ sdk::FrontendStats OrbSystem::stats() const {
   s.extra.emplace_back("local_ba_count", static_cast<double>(local_bas_));
   s.extra.emplace_back("local_ba_ms_mean", local_bas_ > 0 ? local_ba_ms_ / static_cast<double>(local_bas_) : 0.0);
   s.extra.emplace_back("local_ba_interrupted", static_cast<double>(local_bas_interrupted_));
-  const double bas = std::max<double>(1.0, static_cast<double>(local_bas_));
+  const double bas = std::max<double>(1.0, static_cast<double>(local_bas_solved_));
   s.extra.emplace_back("local_ba_free_poses_mean", local_ba_free_poses_ / bas);
   s.extra.emplace_back("local_ba_points_mean", local_ba_points_ / bas);
   s.extra.emplace_back("local_ba_observations_mean", local_ba_observations_ / bas);

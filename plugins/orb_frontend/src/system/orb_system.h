@@ -101,8 +101,10 @@ class OrbSystem {
   // time, local BAs solved, their solve time, and how many a queued keyframe interrupted.
   std::uint64_t keyframes_mapped_ = 0, local_bas_ = 0, local_bas_interrupted_ = 0;
   double keyframe_mapping_ms_ = 0, local_ba_ms_ = 0;
-  // Sums over the local BAs counted in local_bas_: the robust stage's free poses, points and
-  // observations, and the iterations of both stages (stats: their means).
+  // Sums over the local BAs counted in local_bas_ that solved (ok or interrupted; local_bas_solved_
+  // of them): the robust stage's free poses, points and observations, and the iterations of both
+  // stages (stats: their means).
+  std::uint64_t local_bas_solved_ = 0;
   double local_ba_free_poses_ = 0, local_ba_points_ = 0, local_ba_observations_ = 0, local_ba_iterations_ = 0;
   std::uint64_t ba_relative_terms_ = 0;  // dense depth terms handed to local BAs and the final BA (stat)
 };
