@@ -381,7 +381,7 @@ NativeStageOutcome solve_stage_native(const std::vector<BaTerm>& terms, const st
     }
     if (solvable && n6 > 0) {
       // S = U + damping - the reduction, both triangles (a pair of one point's observations in
-      // one keyframe put both cross terms in its diagonal block), for the LLT.
+      // one keyframe put both cross terms in its diagonal block), for the Cholesky.
       schur::subtract_packed(reduction.data(), free_poses, S.data(), S.outerStride());
       // Factored in place (S is refilled or reset from S_undamped before the next solve).
       solvable = schur::cholesky_solve(S.data(), n6, S.outerStride(), b.data(), dx.data()) && dx.allFinite();
