@@ -1,7 +1,17 @@
 # Tests and benchmark of the geometry part (orb_geometry): synthetic scenes with exact ground truth.
 if(TARGET orb_geometry AND ORBEEZ_BUILD_TESTS)
   file(GLOB orb_geometry_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/tests/geometry_*.cpp)
-  add_executable(test_orb_geometry ${orb_geometry_tests})
+  # The Schur kernels once more per instruction set (schur::v1 / v3 / v4), so the kernel tests
+  # run every clone's code whatever this CPU picks (those it cannot run are skipped).
+  set(orb_schur_variants)
+  foreach(level 1 3 4)
+    add_library(orb_schur_v${level} OBJECT ${CMAKE_CURRENT_SOURCE_DIR}/src/geometry/schur_kernels.cpp)
+    target_compile_definitions(orb_schur_v${level} PRIVATE ORBEEZ_SCHUR_VARIANT_LEVEL=${level})
+    target_compile_options(orb_schur_v${level} PRIVATE ${ORBEEZ_WARNINGS} -ffp-contract=fast)
+    target_include_directories(orb_schur_v${level} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src/geometry)
+    list(APPEND orb_schur_variants $<TARGET_OBJECTS:orb_schur_v${level}>)
+  endforeach()
+  add_executable(test_orb_geometry ${orb_geometry_tests} ${orb_schur_variants})
   target_compile_options(test_orb_geometry PRIVATE ${ORBEEZ_WARNINGS})
   target_include_directories(test_orb_geometry PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/tests)
   target_link_libraries(test_orb_geometry PRIVATE orb_geometry GTest::gtest GTest::gtest_main)

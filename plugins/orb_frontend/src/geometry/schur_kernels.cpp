@@ -9,13 +9,30 @@
 // clones' products are FMAs, the baseline clone's are not, so the last bits of a BA differ between
 // hosts with and without AVX2 (one host repeats itself exactly). GCC on x86-64 only; elsewhere
 // one plain build.
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define ORBEEZ_SCHUR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+// ORBEEZ_SCHUR_VARIANT_LEVEL (1, 3 or 4; the kernel tests only) builds one instruction set's
+// variant instead, in namespace schur::v1 / v3 / v4, so the tests run every clone's code, not only
+// the one this CPU picks (target attributes, not -march: the header's inline functions stay
+// baseline in every object).
+#if defined(ORBEEZ_SCHUR_VARIANT_LEVEL)
+#if ORBEEZ_SCHUR_VARIANT_LEVEL == 4
+#define ORBEEZ_SCHUR_CLONES __attribute__((target("arch=x86-64-v4")))
+#define ORBEEZ_SCHUR_NAMESPACE schur::v4
+#elif ORBEEZ_SCHUR_VARIANT_LEVEL == 3
+#define ORBEEZ_SCHUR_CLONES __attribute__((target("arch=x86-64-v3")))
+#define ORBEEZ_SCHUR_NAMESPACE schur::v3
 #else
 #define ORBEEZ_SCHUR_CLONES
+#define ORBEEZ_SCHUR_NAMESPACE schur::v1
+#endif
+#elif defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define ORBEEZ_SCHUR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#define ORBEEZ_SCHUR_NAMESPACE schur
+#else
+#define ORBEEZ_SCHUR_CLONES
+#define ORBEEZ_SCHUR_NAMESPACE schur
 #endif
 
-namespace orbeez::orb::schur {
+namespace orbeez::orb::ORBEEZ_SCHUR_NAMESPACE {
 namespace {
 
 // GCC vector types: each clone lowers them to its own registers (a zmm / ymm half, two xmm).
@@ -224,4 +241,4 @@ bool cholesky_solve(double* A, int n, std::ptrdiff_t ld, const double* b, double
   return true;
 }
 
-}  // namespace orbeez::orb::schur
+}  // namespace orbeez::orb::ORBEEZ_SCHUR_NAMESPACE
