@@ -137,59 +137,34 @@ ORBEEZ_SCHUR_CLONES void panel_solve(double* P, std::ptrdiff_t ld, int rows, con
   }
 }
 
+// Rows i .. i + lanes - 1 of the four columns at c0 (c0 + ld, ..): c -= P(rows, :) P(j .. j+3, :)^T.
+// V is the vector type of `lanes` doubles; inlined into each clone, so V is that clone's registers.
+template <typename V>
+__attribute__((always_inline)) inline void update_four_columns(double* c0, std::ptrdiff_t ld, int i, int j,
+                                                               const double* P, int kb) {
+  V a[4];
+  for (int c = 0; c < 4; ++c) std::memcpy(&a[c], c0 + c * ld + i, sizeof(V));
+  for (int p = 0; p < kb; ++p) {
+    const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
+    V v;
+    std::memcpy(&v, pp + i, sizeof v);
+    for (int c = 0; c < 4; ++c) a[c] -= v * pp[j + c];
+  }
+  for (int c = 0; c < 4; ++c) std::memcpy(c0 + c * ld + i, &a[c], sizeof(V));
+}
+
 // Trailing update T -= P P^T on and below the diagonal of the m x m block T (P: m x kb, both in
-// A's storage). Four columns of T at a time; rows in vectors of 8 and 4 from the block's first column
-// (the few entries above the diagonal in a 4-column block are updated too: they are in the strict
-// upper triangle, which the factorization never reads).
+// A's storage). Four columns of T at a time; rows in vectors of 8 (one zmm in the AVX-512 clone,
+// two ymm in the AVX2 one), then 4, from the block's first column (the few entries above the
+// diagonal in a 4-column block are updated too: they are in the strict upper triangle, which the
+// factorization never reads).
 ORBEEZ_SCHUR_CLONES void trailing_update(double* T, std::ptrdiff_t ld, int m, const double* P, int kb) {
   int j = 0;
   for (; j + 4 <= m; j += 4) {
     double* c0 = T + static_cast<std::ptrdiff_t>(j) * ld;
-    double* c1 = c0 + ld;
-    double* c2 = c1 + ld;
-    double* c3 = c2 + ld;
     int i = j;
-    // Rows in eights (one zmm in the AVX-512 clone, two ymm in the AVX2 one), then fours.
-    for (; i + 8 <= m; i += 8) {
-      Double8 a0, a1, a2, a3;
-      std::memcpy(&a0, c0 + i, sizeof a0);
-      std::memcpy(&a1, c1 + i, sizeof a1);
-      std::memcpy(&a2, c2 + i, sizeof a2);
-      std::memcpy(&a3, c3 + i, sizeof a3);
-      for (int p = 0; p < kb; ++p) {
-        const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
-        Double8 v;
-        std::memcpy(&v, pp + i, sizeof v);
-        a0 -= v * pp[j];
-        a1 -= v * pp[j + 1];
-        a2 -= v * pp[j + 2];
-        a3 -= v * pp[j + 3];
-      }
-      std::memcpy(c0 + i, &a0, sizeof a0);
-      std::memcpy(c1 + i, &a1, sizeof a1);
-      std::memcpy(c2 + i, &a2, sizeof a2);
-      std::memcpy(c3 + i, &a3, sizeof a3);
-    }
-    for (; i + 4 <= m; i += 4) {
-      Double4 a0, a1, a2, a3;
-      std::memcpy(&a0, c0 + i, sizeof a0);
-      std::memcpy(&a1, c1 + i, sizeof a1);
-      std::memcpy(&a2, c2 + i, sizeof a2);
-      std::memcpy(&a3, c3 + i, sizeof a3);
-      for (int p = 0; p < kb; ++p) {
-        const double* pp = P + static_cast<std::ptrdiff_t>(p) * ld;
-        Double4 v;
-        std::memcpy(&v, pp + i, sizeof v);
-        a0 -= v * pp[j];
-        a1 -= v * pp[j + 1];
-        a2 -= v * pp[j + 2];
-        a3 -= v * pp[j + 3];
-      }
-      std::memcpy(c0 + i, &a0, sizeof a0);
-      std::memcpy(c1 + i, &a1, sizeof a1);
-      std::memcpy(c2 + i, &a2, sizeof a2);
-      std::memcpy(c3 + i, &a3, sizeof a3);
-    }
+    for (; i + 8 <= m; i += 8) update_four_columns<Double8>(c0, ld, i, j, P, kb);
+    for (; i + 4 <= m; i += 4) update_four_columns<Double4>(c0, ld, i, j, P, kb);
     for (; i < m; ++i) {
       for (int c = 0; c < 4; ++c) {
         double v = c0[static_cast<std::ptrdiff_t>(c) * ld + i];
