@@ -474,10 +474,11 @@ std::vector<Eigen::Vector3f> reference_surface(const Dataset& run_dataset, const
   const EvaluationConfig& e = config.evaluation;
   const sdk::Camera& camera = dataset->camera();
   std::vector<std::size_t> indices;
-  std::size_t stride = std::max<std::size_t>(1, e.geometry_stride);
+  const std::size_t configured_stride = std::max<std::size_t>(1, e.geometry_stride);
+  std::size_t stride = configured_stride;
   if (e.geometry_max_frames > 0)
     stride = std::max(stride, (dataset->size() + e.geometry_max_frames - 1) / e.geometry_max_frames);
-  if (stride != std::max<std::size_t>(1, e.geometry_stride)) {
+  if (stride != configured_stride) {
     spdlog::info("geometry reference: every {}th of {} frames (evaluation.geometry_max_frames {})", stride,
                  dataset->size(), e.geometry_max_frames);
   }
